@@ -1,0 +1,90 @@
+"""The one interface every controller (and, through an adapter, every learned policy) uses.
+
+A controller is constructed with the *nominal* vehicle (never the perturbed plant), the
+control period ``dt`` and the batch size ``num_envs``. Each control step it receives
+what an onboard controller would know, for the whole batch:
+
+* ``measured`` (N, 12): position, velocity (world, z up), Euler angles (phi, theta, psi),
+  body rates (p, q, r) — see docs/conventions.md;
+* ``reference`` (N, 12): position, velocity, acceleration, yaw, yaw rate, yaw
+  acceleration of the task's reference at this step;
+
+and returns rotor-speed commands (N, 4) in rad/s, already through the prioritised
+inverse mixer (:mod:`baselines.mixer`). It never sees the wind or the true parameters.
+Internal states (integrators, filters, adaptive gains) are kept per env;
+``reset(mask)`` re-initialises the envs where ``mask`` is True (all when None).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+
+import numpy as np
+
+from quad_gym.vehicle import X4_FLYER, Vehicle
+
+__all__ = ["Controller", "validate_gains"]
+
+
+class Controller:
+    """Base class: holds the nominal vehicle, batch size and control period."""
+
+    name = "controller"
+
+    def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1):
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"vehicle must be a quad_gym.Vehicle, got {type(vehicle).__name__}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite number > 0 (seconds), got {dt!r}")
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        self.num_envs = int(num_envs)
+        # Nominal parameters, one row per env (controllers may be given per-env nominal models).
+        self.params = np.repeat(vehicle.to_array()[None], self.num_envs, axis=0)
+        self.wrench = np.zeros((self.num_envs, 4))  # last [T, tau_x, tau_y, tau_z] command
+        self.saturated = np.zeros(self.num_envs, dtype=np.bool_)
+        self.omega = np.zeros((self.num_envs, 4))
+
+    def reset(self, mask=None) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def compute(self, measured: np.ndarray, reference: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def __call__(self, measured, reference):
+        return self.compute(measured, reference)
+
+    def _check_inputs(self, measured, reference):
+        n = self.num_envs
+        if measured.shape != (n, 12) or reference.shape != (n, 12):
+            raise ValueError(
+                f"{self.name}: measured and reference must have shape ({n}, 12), got "
+                f"{measured.shape} and {reference.shape}"
+            )
+
+    @staticmethod
+    def _mask(mask, n):
+        if mask is None:
+            return np.ones(n, dtype=np.bool_)
+        mask = np.asarray(mask, dtype=np.bool_)
+        if mask.shape != (n,):
+            raise ValueError(f"reset mask must have shape ({n},), got {mask.shape}")
+        return mask
+
+
+def validate_gains(gains) -> None:
+    """Every field of a gains dataclass must be a finite number; fields named in
+    ``gains._nonneg`` may be zero, all others must be > 0. Raises ValueError naming it."""
+    nonneg = set(getattr(gains, "_nonneg", ()))
+    for f in fields(gains):
+        v = getattr(gains, f.name)
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            raise ValueError(f"{type(gains).__name__}.{f.name} must be a finite number, got {v!r}")
+        if f.name in nonneg:
+            if v < 0:
+                raise ValueError(f"{type(gains).__name__}.{f.name} must be >= 0, got {v!r}")
+        elif v <= 0:
+            raise ValueError(f"{type(gains).__name__}.{f.name} must be > 0, got {v!r}")

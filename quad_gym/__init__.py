@@ -1,0 +1,41 @@
+"""quad_gym: quadrotor control research on the X-4 Flyer of the AGDI paper.
+
+``import quad_gym`` registers ``QuadAGDI-v0``; ``gym.make("quad_gym:QuadAGDI-v0")`` works
+without importing first. The core needs only numpy, gymnasium and numba.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from .randomization import RANDOMIZATION_PRESETS, Randomization, make_randomization
+from .tasks import TASK_NAMES, make_task
+from .vehicle import X4_FLYER, Vehicle
+from .wind import WIND_PRESETS, WindSpec, make_wind
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Vehicle",
+    "X4_FLYER",
+    "WindSpec",
+    "WIND_PRESETS",
+    "make_wind",
+    "Randomization",
+    "RANDOMIZATION_PRESETS",
+    "make_randomization",
+    "TASK_NAMES",
+    "make_task",
+    "register_envs",
+]
+
+
+def register_envs() -> None:
+    """Register ``QuadAGDI-v0`` (idempotent)."""
+    if "QuadAGDI-v0" not in registry:
+        register(
+            id="QuadAGDI-v0",
+            entry_point="quad_gym.envs.quad_env:QuadAGDIEnv",
+            vector_entry_point="quad_gym.envs.vector_env:QuadAGDIVectorEnv",
+        )
+
+
+register_envs()

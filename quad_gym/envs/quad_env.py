@@ -1,0 +1,207 @@
+"""``QuadAGDI-v0``: the X-4 Flyer quadrotor tracking a reference under wind and model error."""
+
+from __future__ import annotations
+
+import numpy as np
+import gymnasium as gym
+from gymnasium import spaces
+
+from . import kernel as K
+from .batch import EnvConfig, QuadBatch
+
+__all__ = ["QuadAGDIEnv"]
+
+
+class QuadAGDIEnv(gym.Env):
+    """
+    ## Description
+
+    A 6-DOF quadrotor (the X-4 Flyer of the AGDI paper, Table I) tracks a time-varying
+    reference (hover, waypoints, helix or random smooth trajectories) under wind (steady,
+    sinusoidal gusts, Dryden turbulence) and per-episode parameter errors. The physics
+    (``quad_gym.dynamics``) is rigid-body Newton-Euler with quaternion attitude, RK4 at
+    ``physics_rate`` (default 500 Hz), rotor speed limits 100-1200 rad/s, optional motor
+    lag, and airframe drag on the air-relative velocity. Frames: world z up, body
+    forward-left-up (``docs/conventions.md``). The defaults reproduce the paper's
+    scenario B: the helix, the "continuous wind field" preset ``"paper"`` and -10 % on
+    mass, inertia, thrust and drag coefficients and arm length.
+
+    ## Action Space
+
+    ``Box(-1, 1, (4,), float32)``; meaning set by ``action_mode``:
+
+    * ``"rotors"`` (default): each entry maps linearly to one rotor's speed command,
+      -1 -> ``omega_min`` (100 rad/s), +1 -> ``omega_max`` (1200 rad/s); hover is 0.384.
+    * ``"wrench"``: ``a[0]`` is collective thrust, -1 -> 0 N, +1 -> ``4 b omega_max^2``
+      (76 N); ``a[1:3]`` roll/pitch torque as a fraction of ``d b omega_max^2`` (6.0 N m),
+      ``a[3]`` yaw torque as a fraction of ``2 k omega_max^2`` (0.31 N m); allocated to
+      rotors by the prioritised mixer (thrust, then roll/pitch, then yaw).
+    * ``"residual"``: the reference controller (AGDI by default, ``reference_controller``)
+      computes rotor speeds each step; the action adds ``a * residual_scale *
+      (omega_max - omega_min) / 2`` to them (``residual_scale = 0.1`` -> +-55 rad/s, about
+      +-13 % of hover thrust per rotor). A zero action flies exactly the AGDI episode. The
+      controller's internal states advance every step and reset with the episode.
+
+    Actions outside ``[-1, 1]`` are clipped (the Gymnasium convention for a ``Box``);
+    NaN or infinite entries raise ``ValueError`` and leave the state unchanged; a wrong
+    shape raises ``ValueError``. All mappings use the *nominal* vehicle, like a real
+    autopilot; the plant saturates at its own limits.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (30,), float32)`` (34 in residual mode):
+
+    | index | observation                                   | scale      |
+    |-------|-----------------------------------------------|------------|
+    | 0-2   | position error ``p - p_ref`` (world)           | / 2 m      |
+    | 3-5   | velocity error ``v - v_ref``                    | / 2 m/s    |
+    | 6-14  | rotation matrix body to world, row-major      | 1          |
+    | 15-17 | body rates p, q, r                            | / 5 rad/s  |
+    | 18-20 | reference velocity                            | / 5 m/s    |
+    | 21-23 | reference acceleration                        | / 5 m/s^2  |
+    | 24-25 | sin, cos of the yaw error                     | 1          |
+    | 26-29 | previous action                               | 1          |
+    | 30-33 | (residual) reference controller's command as a ``rotors`` action | 1 |
+
+    The rotation matrix has no discontinuity (unlike Euler angles) and is what a policy
+    needs for the thrust direction. Absolute position is not observed (the task is
+    translation invariant); ``info`` has everything in SI units.
+
+    ## Rewards
+
+    Per step: ``exp(-|e_p| / 0.5 m) + 0.2 exp(-|e_v| / 1 m/s) - 0.02 |Omega| -
+    0.1 mean((a - a_prev)^2)``, minus ``0.05 mean(a^2)`` in residual mode (a small
+    correction is preferred), and ``-10`` on termination. The tracking terms are
+    positive and bounded (surviving is always better than crashing); the penalties
+    discourage violent rotation and chattering commands.
+
+    ## Starting State
+
+    At rest at the reference's position at t = 0, level, yawed to the reference yaw,
+    rotors at the plant's hover speed. ``initial_noise = s`` (default 0) adds uniform
+    offsets: +-s m position, +-s/2 m/s velocity, +-0.2 s rad attitude, +-s/2 rad/s rates.
+    ``reset(options={"initial_state": {"position": ..., "velocity": ..., "euler": ...,
+    "rates": ..., "rotors": ...}})`` sets any of them explicitly (validated).
+
+    ## Episode End
+
+    Terminated on: a crash (touching the ground, z = 0, after having been airborne;
+    a vehicle started on the ground may take off), a flip (tilt past ``max_tilt_deg``,
+    default 90 deg), leaving the box (more than ``max_position_error`` = 10 m from the
+    reference, or outside ``|x|, |y| <= 500 m``, ``z <= 500 m``), or a non-finite state.
+    Truncated at ``episode_length`` seconds (default: the task's length, 100 s for the
+    helix). ``info["termination"]`` names the reason.
+
+    ## Info
+
+    Every step: ``position``, ``velocity``, ``euler`` (phi, theta, psi), ``body_rates``,
+    ``rotor_speeds`` (true state, SI), ``reference`` (position, velocity, acceleration,
+    yaw, yaw_rate, yaw_acc), ``wind`` (air velocity, world frame), ``time``, ``tilt``,
+    ``termination``, and ``measured`` / ``reference_vector``, the 12-vectors a
+    :class:`baselines.base.Controller` takes. At reset also ``params``: the ``true``
+    (perturbed) and ``nominal`` vehicle parameters in effect for the episode.
+
+    ## Arguments
+
+    ``gym.make("QuadAGDI-v0", task="helix", wind="paper", randomize="paper",
+    action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
+    vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
+    residual_scale=0.1, reference_controller="baselines.agdi:AGDI", task_options={},
+    render_mode=None)``
+
+    * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
+      ``task_options`` are passed to ``make_task``.
+    * ``wind``: a preset (``quad_gym.wind.WIND_PRESETS``), a ``WindSpec`` or a dict of its
+      fields, or None.
+    * ``randomize``: a preset (``"none" | "paper" | "heavy" | "uniform15" | "uniform30"``),
+      a number f (+-f uniform), a dict ``{param: f or (lo, hi)}`` or a ``Randomization``.
+    * ``physics_rate`` must be an integer multiple of ``control_rate``.
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
+
+    def __init__(self, render_mode: str | None = None, **kwargs):
+        self.config = EnvConfig(**kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self._batch = QuadBatch(self.config, 1)
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self._batch.obs_size,), dtype=np.float32)
+        self._action = np.zeros((1, 4))
+        self._renderer = None
+        self._needs_reset = True
+
+    # ------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"initial_state"}
+        if unknown:
+            raise ValueError(f"reset options: unknown keys {sorted(unknown)}; allowed: ['initial_state']")
+        b = self._batch
+        b.reset_env(0, self.np_random, options.get("initial_state"))
+        b.refresh_reference_command(np.ones(1, dtype=np.bool_))
+        self._needs_reset = False
+        if self._renderer is not None:
+            self._renderer.reset()
+        info = b.info_dict(0)
+        info["params"] = b.params_dict(0)
+        return b.obs[0].copy(), info
+
+    def step(self, action):
+        b = self._batch
+        a = self._action
+        if np.shape(action) != (4,):
+            raise ValueError(f"action must have shape (4,), got {np.shape(action)}")
+        try:
+            a[0] = action
+        except (ValueError, TypeError):
+            raise ValueError(f"action must be 4 numbers, got {action!r}") from None
+        if b.step(a) >= 0:
+            raise ValueError(f"action must be finite (no NaN or inf), got {np.asarray(action).tolist()}")
+        b.refresh_reference_command()
+        terminated = bool(b.terminated[0])
+        truncated = (not terminated) and int(b.steps[0]) >= b.max_steps
+        if self.render_mode == "human":
+            self.render()
+        elif self._renderer is not None:
+            self._renderer.record(b)
+        return b.obs[0].copy(), float(b.reward[0]), terminated, truncated, b.info_dict(0)
+
+    # ------------------------------------------------------------------------------
+    @property
+    def plant(self):
+        """The perturbed vehicle of the current episode (``Vehicle``)."""
+        from ..vehicle import Vehicle
+
+        return Vehicle.from_array(self._batch.params[0])
+
+    @property
+    def batch(self) -> QuadBatch:
+        return self._batch
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from ..render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer()
+            self._renderer.reset()
+        self._renderer.record(self._batch)
+        frame = self._renderer.frame(self._batch)
+        if self.render_mode == "human":
+            self._renderer.show(frame)
+            return None
+        return frame
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
