@@ -32,7 +32,7 @@ from numba import njit
 __all__ = ["splitmix64", "hash_uniform", "hash_normal"]
 
 _TWO_PI = 2.0 * math.pi
-_INV_2_53 = 1.0 / 9007199254740992.0  # 2**-53
+_INV_2_52 = 1.0 / 4503599627370496.0  # 2**-52
 
 
 @njit(cache=True)
@@ -54,8 +54,9 @@ def _hash3(key, counter, channel):
 
 @njit(cache=True)
 def _to_unit(h):
-    # Top 53 bits, centred in their bin: (0, 1) open at both ends, never exactly 0 or 1.
-    return (float(h >> np.uint64(11)) + 0.5) * _INV_2_53
+    # Top 52 bits, centred in their bin: values 2^-53 ... 1 - 2^-53, all exact in float64,
+    # so never 0 or 1 (with 53 bits the top bin centre 1 - 2^-54 would round to 1.0).
+    return (float(h >> np.uint64(12)) + 0.5) * _INV_2_52
 
 
 @njit(cache=True)

@@ -111,13 +111,9 @@ class Vehicle:
                 f"Vehicle cannot hover: hover rotor speed {self.hover_omega:.1f} rad/s is not below "
                 f"omega_max={self.omega_max} rad/s (raise omega_max or b, or lower mass)"
             )
-        # Triangle inequality of a physical inertia tensor.
-        jx, jy, jz = self.Jx, self.Jy, self.Jz
-        if jx + jy < jz or jx + jz < jy or jy + jz < jx:
-            raise ValueError(
-                f"Vehicle inertia (Jx, Jy, Jz)=({jx}, {jy}, {jz}) violates the triangle inequality "
-                "J_i + J_j >= J_k of a rigid body"
-            )
+        # The triangle inequality J_i + J_j >= J_k of a rigid body is deliberately not
+        # enforced: the X-4 Flyer is nearly flat (Jx + Jy = 1.10 Jz), so independent
+        # +-15 % inertia errors can cross it, and Euler's equations do not need it.
 
     # Derived quantities -------------------------------------------------
     @property

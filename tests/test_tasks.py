@@ -185,11 +185,8 @@ def test_waypoints_speed_and_acc_bounds(options):
 
 
 def _random_batch(spec, seeds, times):
-    tps = np.stack([spec.sample_params(np.random.default_rng(s)) for s in seeds])
-    n, m = len(seeds), len(times)
-    out = np.empty((n * m, 12))
-    reference_batch(np.repeat(tps, m, axis=0), np.tile(times, n), out)
-    return out.reshape(n, m, 12)
+    """(n_seeds, n_times, 12) references of episodes drawn with the given seeds."""
+    return np.stack([reference_trajectory(spec.sample_params(np.random.default_rng(s)), times) for s in seeds])
 
 
 @pytest.mark.parametrize(
@@ -199,7 +196,7 @@ def _random_batch(spec, seeds, times):
 def test_random_bounds_and_altitude(options):
     spec = make_task("random", **options)
     times = np.linspace(0.0, spec.duration, int(spec.duration / 0.003) + 1)  # 3x the 10 ms sizing grid
-    ref = _random_batch(spec, range(200), times)
+    ref = _random_batch(spec, range(int(4000 / spec.duration)), times)
     speed = np.linalg.norm(ref[..., R.VEL], axis=-1)
     acc = np.linalg.norm(ref[..., R.ACC], axis=-1)
     assert speed.max() <= spec.max_speed

@@ -1,0 +1,131 @@
+"""``QuadAGDIVectorEnv``: N quadrotors stepped together by the same kernel as the single env.
+
+``gym.make_vec("QuadAGDI-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``
+returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
+
+* Autoreset: **same-step** (``metadata["autoreset_mode"] = AutoresetMode.SAME_STEP``):
+  when env ``i`` terminates or truncates, the returned ``obs[i]`` is already the first
+  observation of its next episode, and ``infos["final_obs"][i]`` /
+  ``infos["final_info"]`` (with masks ``"_final_obs"``, ``"_final_info"``) hold the last
+  observation and info of the finished one — Gymnasium's documented format, and exactly
+  what stable-baselines3 expects (see ``train/vec_env.py``).
+* Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list gives one seed per
+  env), so env ``i`` replays ``QuadAGDI-v0`` reset with seed ``s + i`` bit for bit,
+  including its autoresets, parameter draws and wind.
+* Infos: a dict of arrays over the batch (``position`` (N, 3), ``termination`` (N,)
+  reason codes into ``quad_gym.envs.kernel.REASONS``, ...), the vector form of the
+  single env's info; ``params_true`` (N, 13) holds each env's plant parameters.
+* A non-finite action raises ``ValueError`` naming the env index, before any env moves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import kernel as K
+from .batch import EnvConfig, QuadBatch
+
+__all__ = ["QuadAGDIVectorEnv"]
+
+
+class QuadAGDIVectorEnv(VectorEnv):
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs):
+        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if render_mode is not None:
+            raise ValueError("QuadAGDIVectorEnv does not render; use QuadAGDI-v0 with render_mode for videos")
+        self.num_envs = int(num_envs)
+        self.config = EnvConfig(**kwargs)
+        self._batch = QuadBatch(self.config, self.num_envs)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (self._batch.obs_size,), dtype=np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.render_mode = None
+        self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
+        self._actions = np.zeros((self.num_envs, 4))
+
+    @property
+    def batch(self) -> QuadBatch:
+        return self._batch
+
+    def reset(self, *, seed=None, options=None):
+        n = self.num_envs
+        if seed is not None:
+            seeds = [seed + i for i in range(n)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)} seeds")
+            self._rngs = [np.random.default_rng(s) for s in seeds]
+        options = options or {}
+        unknown = set(options) - {"initial_state"}
+        if unknown:
+            raise ValueError(f"reset options: unknown keys {sorted(unknown)}; allowed: ['initial_state']")
+        for i in range(n):
+            self._batch.reset_env(i, self._rngs[i], options.get("initial_state"))
+        self._batch.refresh_reference_command(np.ones(n, dtype=np.bool_))
+        infos = self._infos()
+        infos["params_true"] = self._batch.params.copy()
+        return self._batch.obs.copy(), infos
+
+    def step(self, actions):
+        b = self._batch
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, 4):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 4), got {actions.shape}")
+        self._actions[:] = actions
+        bad = b.step(self._actions)
+        if bad >= 0:
+            raise ValueError(
+                f"actions[{bad}] must be finite (no NaN or inf), got {actions[bad].tolist()}; no env was stepped"
+            )
+        terminated = b.terminated.copy()
+        truncated = ~terminated & (b.steps >= b.max_steps)
+        rewards = b.reward.copy()
+        infos = self._infos()
+        done = terminated | truncated
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_obs = np.empty(self.num_envs, dtype=object)
+            for i in idx:
+                final_obs[i] = b.obs[i].copy()
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = done.copy()
+            infos["final_info"] = self._infos()
+            infos["_final_info"] = done.copy()
+            for i in idx:
+                b.reset_env(int(i), self._rngs[i])
+            # The new episodes' first infos replace the finished ones in the top level.
+            fresh = self._infos()
+            for key, value in fresh.items():
+                infos[key][idx] = value[idx]
+            b.refresh_reference_command(done)
+        else:
+            b.refresh_reference_command()
+        return b.obs.copy(), rewards, terminated, truncated, infos
+
+    def _infos(self) -> dict:
+        row = self._batch.info.copy()
+        return {
+            "position": row[:, 0:3],
+            "velocity": row[:, 3:6],
+            "euler": row[:, 6:9],
+            "body_rates": row[:, 9:12],
+            "rotor_speeds": row[:, 12:16],
+            "reference": row[:, 16:28],
+            "wind": row[:, 28:31],
+            "time": row[:, 31],
+            "termination": row[:, 32].astype(np.int64),
+            "tilt": row[:, 33],
+            "measured": row[:, 0:12],
+        }
+
+    def close_extras(self, **kwargs):
+        pass
+
+
+assert K.INFO_SIZE == 34
