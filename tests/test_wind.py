@@ -191,6 +191,28 @@ def test_dryden_scales_mil_f_8785c():
     assert top[3] == pytest.approx(1000 * 0.3048) and top[0] == pytest.approx(top[2])  # isotropic at 1000 ft
 
 
+@pytest.mark.parametrize("r", [1e-7, 1e-4, 0.02, 0.4999, 0.5, 0.5001, 3.0, 40.0])
+def test_discretisation_is_exact_at_any_step(r):
+    # Deterministic check of the filter coefficients for dt = r T: the stationary
+    # covariance is preserved by one step and the discrete autocorrelation equals the
+    # continuous one at the sample lags (first order: exp(-s); second order: (1 - s/2) exp(-s)).
+    a = W._step_first_order(1.0, r, 0.0)
+    b = W._step_first_order(0.0, r, 1.0)
+    assert a == pytest.approx(math.exp(-r), rel=1e-14)
+    assert a * a + b * b == pytest.approx(1.0, rel=1e-14)
+    phi, l11, l21, l22 = W._second_order_coeffs(r)
+    F = phi * np.array([[1.0, 0.0], [r, 1.0]])
+    L = np.array([[l11, 0.0], [l21, l22]])
+    P = np.array([[1.0, 0.5], [0.5, 0.5]])
+    np.testing.assert_allclose(F @ P @ F.T + L @ L.T, P, rtol=0, atol=1e-15)
+    if r < 1e-3:  # the small-step noise covariance ~ (2r, r^2, 2r^3/3) keeps full precision
+        np.testing.assert_allclose(L @ L.T, [[2 * r, r * r], [r * r, 2 * r**3 / 3]], rtol=5 * r + 1e-12)
+    C = W._K2 * np.array([1.0, W._C2])
+    for k in range(6):
+        acf = C @ np.linalg.matrix_power(F, k) @ P @ C
+        assert acf == pytest.approx(math.exp(-k * r) * (1 - 0.5 * k * r), abs=1e-15)
+
+
 @pytest.mark.parametrize("dt", sorted(_CASES))
 @pytest.mark.parametrize("name", ["u", "v", "w"])
 def test_dryden_variance_matches_sigma(dt, name):

@@ -181,7 +181,7 @@ class QuadBatch:
         reference(self.tp[i], 0.0, ref)
         noise = cfg.initial_noise
         pos = ref[0:3].copy()
-        vel = np.zeros(3)
+        vel = ref[3:6].copy()  # already flying the reference (the helix starts at 3.7 m/s)
         euler = np.array([0.0, 0.0, ref[9]])
         rates = np.zeros(3)
         if noise > 0:

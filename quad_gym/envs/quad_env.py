@@ -77,8 +77,9 @@ class QuadAGDIEnv(gym.Env):
 
     ## Starting State
 
-    At rest at the reference's position at t = 0, level, yawed to the reference yaw,
-    rotors at the plant's hover speed. ``initial_noise = s`` (default 0) adds uniform
+    At the reference's position and velocity at t = 0 (at rest for hover, waypoints and
+    random; the paper's helix starts moving at (3.14, 0, 2) m/s), level, yawed to the
+    reference yaw, rotors at the plant's hover speed. ``initial_noise = s`` (default 0) adds uniform
     offsets: +-s m position, +-s/2 m/s velocity, +-0.2 s rad attitude, +-s/2 rad/s rates.
     ``reset(options={"initial_state": {"position": ..., "velocity": ..., "euler": ...,
     "rates": ..., "rotors": ...}})`` sets any of them explicitly (validated).
@@ -134,7 +135,10 @@ class QuadAGDIEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
         self._renderer = None
-        self._needs_reset = True
+        if render_mode is not None:
+            from ..render import Renderer
+
+            self._renderer = Renderer()
 
     # ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -146,9 +150,9 @@ class QuadAGDIEnv(gym.Env):
         b = self._batch
         b.reset_env(0, self.np_random, options.get("initial_state"))
         b.refresh_reference_command(np.ones(1, dtype=np.bool_))
-        self._needs_reset = False
         if self._renderer is not None:
             self._renderer.reset()
+            self._renderer.record(b)
         info = b.info_dict(0)
         info["params"] = b.params_dict(0)
         return b.obs[0].copy(), info
@@ -167,10 +171,10 @@ class QuadAGDIEnv(gym.Env):
         b.refresh_reference_command()
         terminated = bool(b.terminated[0])
         truncated = (not terminated) and int(b.steps[0]) >= b.max_steps
-        if self.render_mode == "human":
-            self.render()
-        elif self._renderer is not None:
+        if self._renderer is not None:
             self._renderer.record(b)
+            if self.render_mode == "human":
+                self.render()
         return b.obs[0].copy(), float(b.reward[0]), terminated, truncated, b.info_dict(0)
 
     # ------------------------------------------------------------------------------
@@ -189,12 +193,6 @@ class QuadAGDIEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        from ..render import Renderer
-
-        if self._renderer is None:
-            self._renderer = Renderer()
-            self._renderer.reset()
-        self._renderer.record(self._batch)
         frame = self._renderer.frame(self._batch)
         if self.render_mode == "human":
             self._renderer.show(frame)
