@@ -188,12 +188,12 @@ class AGDIGains:
 
 _NAMES = tuple(f.name for f in fields(AGDIGains))
 (C1, C2, C3, C4, C5, C6, ACC_XY_MAX, TILT_MAX_DEG, THRUST_MIN_RATIO, THRUST_MAX_RATIO, FILT_WN,
- FILT_ZETA, KAPPA1, KAPPA2, KAPPA3, A1, A2, GAMMA, NU0, EA_GUARD, Q_RP, Q_YAW, EPS, PDOT_WEIGHT,
+ FILT_ZETA, KAPPA1, KAPPA2, KAPPA3, GA1, GA2, GAMMA, NU0, EA_GUARD, Q_RP, Q_YAW, EPS, PDOT_WEIGHT,
  PDOT_TAU, ETA, G1, G2, EPS0, PHI_BL, CHAT0) = range(len(_NAMES))
 assert _NAMES[CHAT0] == "chat0" and _NAMES[Q_RP] == "q_rp" and _NAMES[ETA] == "eta"
 # Derived per-env constants appended to the gains row (computed once in Python).
 _NG = len(_NAMES)
-(F00, F01, F10, F11, H0, H1, E_NU, E_C, A_PDOT, TAN_TILT_RAD) = range(_NG, _NG + 10)
+(F00, F01, F10, F11, H0, H1, E_NU, E_C, A_PDOT, TILT_RAD) = range(_NG, _NG + 10)
 GAINS_SIZE = _NG + 10
 
 # Controller state columns, self._state (N, STATE_SIZE).
@@ -326,7 +326,7 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         dph = (-m21 * r1 + m11 * r2) / det
         theta_c = th0 + dth
         phi_c = ph0 + dph
-        tilt = g_[TAN_TILT_RAD]
+        tilt = g_[TILT_RAD]
         tilt_lim = False
         if theta_c > tilt:
             theta_c, tilt_lim = tilt, True
@@ -402,7 +402,7 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         A0 = 2.0 * de0 / jx
         A1 = 2.0 * (de0 * g01 + de1 * g11 + de2 * g21) / jy
         A2 = 2.0 * (de0 * g02 + de1 * g12 + de2 * g22) / jz
-        a1, a2 = g_[A1], g_[A2]
+        a1, a2 = g_[GA1], g_[GA2]
         # B, eq (37)
         B = (-2.0 * (k1 * ed0 * ed0 + k2 * ed1 * ed1 + k3 * ed2 * ed2) - a1 * chi_dot - a2 * chi
              - 2.0 * (de0 * f0 + de1 * f1 + de2 * f2)
@@ -610,7 +610,7 @@ def _pack_gains(g: AGDIGains, dt: float) -> np.ndarray:
     row[E_NU] = math.exp(-dt)  # eq (40) has unit rate
     row[E_C] = math.exp(-g.g1 * dt)
     row[A_PDOT] = 1.0 if g.pdot_tau == 0.0 else -math.expm1(-dt / g.pdot_tau)
-    row[TAN_TILT_RAD] = math.radians(g.tilt_max_deg)  # limit on the angle itself
+    row[TILT_RAD] = math.radians(g.tilt_max_deg)  # limit on the angle itself
     return row
 
 
@@ -767,7 +767,7 @@ def attitude_F_G(att, rates, vehicle: Vehicle = X4_FLYER):
     Jinv = np.linalg.inv(J)
     gam = _gamma(phi, theta)
     dphi, dtheta = (gam @ om)[:2]
-    # Numerical derivative of Gamma along (dphi, dtheta): exact enough for tests? use analytic.
+    # Gamma' along the Euler rates (dphi, dtheta), analytic.
     sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
     tt, sec = st / ct, 1.0 / ct
     gdot = np.array([

@@ -10,7 +10,10 @@ what an onboard controller would know, for the whole batch:
   acceleration of the task's reference at this step;
 
 and returns rotor-speed commands (N, 4) in rad/s, already through the prioritised
-inverse mixer (:mod:`baselines.mixer`). It never sees the wind or the true parameters.
+inverse mixer (:mod:`quad_gym.mixer`). After each call ``wrench`` (N, 4) holds the
+commanded [T, tau_x, tau_y, tau_z], ``saturated`` (N,) the mixer's flag and
+``attitude_desired`` (N, 3) the attitude the inner loop was asked to track (used for
+the attitude RMSE). It never sees the wind or the true parameters.
 Internal states (integrators, filters, adaptive gains) are kept per env;
 ``reset(mask)`` re-initialises the envs where ``mask`` is True (all when None).
 """
@@ -47,6 +50,7 @@ class Controller:
         self.wrench = np.zeros((self.num_envs, 4))  # last [T, tau_x, tau_y, tau_z] command
         self.saturated = np.zeros(self.num_envs, dtype=np.bool_)
         self.omega = np.zeros((self.num_envs, 4))
+        self.attitude_desired = np.zeros((self.num_envs, 3))  # (phi, theta, psi)_d, rad
 
     def reset(self, mask=None) -> None:  # pragma: no cover - overridden
         raise NotImplementedError

@@ -18,18 +18,21 @@ Protocol
   the rest perturbed like the others). The controllers always get the *nominal* X-4 Flyer.
 * **Objective** (lower is better), per gain set::
 
-      J = mean over the non-lag plants of [ pos_RMSE(t >= 5 s)  +  w_att * att_RMSE_deg ]
-          + crash_penalty * (number of crashed plants, lag plants included)
-          + crash_penalty * (number of lag plants that "failed")
+      J = mean over all plants of [ pos_RMSE(t >= 5 s)  +  w_att * att_RMSE_deg ]
+          + crash_penalty * (number of crashed plants)
+          + crash_penalty * (number of lag plants that "failed" the helix)
+          + crash_penalty * (number of lag plants that failed the hover recovery)
 
   ``pos_RMSE`` is the RMS of ``|p - p_ref|`` (m) after ``--t-skip`` = 5 s; ``att_RMSE_deg`` is
   the RMS over the same window of the geodesic angle between the controller's desired
-  attitude and the true attitude, in degrees (the inner loop's tracking error);
-  ``w_att = 0.05`` m/deg (``--w-att``). A plant *crashes* on ground contact, a non-finite
-  state or a position error above 20 m; a lag plant *fails* when it crashes or its
-  pos_RMSE exceeds 1 m or att_RMSE exceeds 10 deg (a sustained oscillation).
-  ``crash_penalty = 10``. So the lag plants act as a survival constraint (50 ms rotor lag
-  must not crash or oscillate) and do not otherwise enter the score.
+  attitude and the true attitude, in degrees (the inner loop's tracking error; it also
+  grows with any lag-induced oscillation); ``w_att = 0.1`` m/deg (``--w-att``). A crashed
+  plant scores ``crash_penalty = 10`` in the mean. A plant *crashes* on ground contact, a
+  non-finite state or a position error above 20 m; a lag plant *fails* the helix when it
+  crashes or its pos_RMSE exceeds 1 m or att_RMSE exceeds 10 deg, and fails the *hover
+  recovery* (10 s, start at rest 1 m from the target (0, 0, 5) and rolled 20 deg) when it
+  crashes or ends more than 0.2 m from the target. So 50 ms rotor lag enters as a survival
+  constraint on two manoeuvres, and through its plants' share of the mean.
 * **Search**: a (mu, lambda) evolution strategy on the logarithm of the tuned gains (the
   limits -- 30 deg tilt, acceleration caps, rate caps, thrust floor -- stay at their
   documented defaults), starting from the dataclass defaults, population ``--population``,
@@ -262,32 +265,56 @@ def make_plants(seed: int, seeds: int, lag_seeds: int, error: float, lag: float)
     return plants, is_lag
 
 
+RECOVERY_START = ((1.0, 0.0, 5.0), (math.radians(20.0), 0.0, 0.0))  # 1 m offset, 20 deg roll
+RECOVERY_TARGET = (0.0, 0.0, 5.0)
+
+
+def recovery_start_state(vehicle: Vehicle = X4_FLYER) -> np.ndarray:
+    """At rest 1 m from the hover target (0, 0, 5), rolled 20 deg, rotors at hover speed."""
+    return make_state(RECOVERY_START[0], euler=RECOVERY_START[1], rotors=(vehicle.hover_omega,) * 4)
+
+
 def evaluate(kind: str, gain_rows: np.ndarray, plants, is_lag, duration: float = 20.0,
-             t_skip: float = 5.0, w_att: float = 0.05, crash_penalty: float = 10.0) -> dict:
-    """Score every gain row (C, G) on every plant; returns objectives (C,) and metrics (C, S)."""
+             t_skip: float = 5.0, w_att: float = 0.1, crash_penalty: float = 10.0,
+             recovery: bool = True) -> dict:
+    """Score every gain row (C, G) on every plant; returns objectives (C,) and metrics (C, S).
+
+    With ``recovery``, every candidate also flies the hover recovery (1 m offset, 20 deg
+    roll, 10 s) on the lag plants; it fails if it crashes or ends more than 0.2 m off.
+    """
     cls, _ = CONTROLLERS[kind]
     c, s = gain_rows.shape[0], len(plants)
     ctrl = cls(X4_FLYER, DT, c * s)
     ctrl.gain_array[:] = np.repeat(gain_rows, s, axis=0)
     params = np.tile(np.stack([v.to_array() for v in plants]), (c, 1))
-    x0 = np.stack([helix_start_state(v) for v in plants])
-    x0 = np.tile(x0, (c, 1))
+    x0 = np.tile(np.stack([helix_start_state(v) for v in plants]), (c, 1))
     res = rollout(ctrl, params, x0, helix_reference, duration, t_skip=t_skip)
     pos = res["pos_rmse"].reshape(c, s)
     att = res["att_rmse_deg"].reshape(c, s)
     crashed = res["crashed"].reshape(c, s)
     chat = res["chatter"].reshape(c, s)
-    nominal = ~is_lag
     lag_fail = crashed[:, is_lag] | (pos[:, is_lag] > 1.0) | (att[:, is_lag] > 10.0)
-    score = np.where(crashed[:, nominal], crash_penalty, pos[:, nominal] + w_att * att[:, nominal])
-    obj = score.mean(axis=1) + crash_penalty * crashed.sum(axis=1) + crash_penalty * lag_fail.sum(axis=1)
+    rec_fail = np.zeros((c, int(is_lag.sum())), dtype=bool)
+    if recovery and is_lag.any():
+        lag_plants = [v for v, l in zip(plants, is_lag) if l]
+        sl = len(lag_plants)
+        rc = cls(X4_FLYER, DT, c * sl)
+        rc.gain_array[:] = np.repeat(gain_rows, sl, axis=0)
+        rp = np.tile(np.stack([v.to_array() for v in lag_plants]), (c, 1))
+        rx = np.tile(np.stack([recovery_start_state(v) for v in lag_plants]), (c, 1))
+        rr = rollout(rc, rp, rx, hover_reference(RECOVERY_TARGET), 10.0, t_skip=5.0)
+        final_err = np.linalg.norm(rr["final_state"][:, :3] - np.asarray(RECOVERY_TARGET), axis=1)
+        rec_fail = (rr["crashed"] | ~(final_err < 0.2)).reshape(c, sl)
+    score = np.where(crashed, crash_penalty, pos + w_att * att)
+    obj = (score.mean(axis=1) + crash_penalty * crashed.sum(axis=1) + crash_penalty * lag_fail.sum(axis=1)
+           + crash_penalty * rec_fail.sum(axis=1))
     obj = np.where(np.isfinite(obj), obj, 1e6)
     return {"objective": obj, "pos_rmse": pos, "att_rmse_deg": att, "crashed": crashed,
-            "chatter": chat, "lag_fail": lag_fail}
+            "chatter": chat, "lag_fail": lag_fail, "recovery_fail": rec_fail}
 
 
 def _summary(ev, i, is_lag):
-    nominal = ~is_lag
+    nominal = ~is_lag  # the lag-free plants
     return {
         "objective": float(ev["objective"][i]),
         "pos_rmse_mean": float(ev["pos_rmse"][i, nominal].mean()),
@@ -299,6 +326,7 @@ def _summary(ev, i, is_lag):
         "lag_pos_rmse": [float(v) for v in ev["pos_rmse"][i, is_lag]],
         "lag_att_rmse_deg": [float(v) for v in ev["att_rmse_deg"][i, is_lag]],
         "lag_failed": int(ev["lag_fail"][i].sum()),
+        "lag_recovery_failed": int(ev["recovery_fail"][i].sum()),
     }
 
 
@@ -369,7 +397,7 @@ def tune(kind: str, args, log=print) -> dict:
             "duration_s": args.duration, "t_skip_s": args.t_skip, "dt": DT, "substeps": SUBSTEPS,
             "param_error": args.param_error, "seeds": args.seeds, "lag_seeds": args.lag_seeds,
             "lag_motor_tau_s": args.lag, "check_seeds": args.check_seeds, "seed": args.seed,
-            "objective": "mean_nonlag(pos_rmse + w_att*att_rmse_deg) + 10*crashes + 10*lag_failures",
+            "objective": "mean_all_plants(pos_rmse + w_att*att_rmse_deg) + 10*crashes + 10*lag_helix_failures + 10*lag_recovery_failures",
             "w_att_m_per_deg": args.w_att, "population": args.population,
             "generations_run": len(trace) - 1, "sigma0": args.sigma, "sigma_decay": args.sigma_decay,
         },
@@ -383,16 +411,16 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="Protocol and objective: see the module docstring of baselines/tune_baselines.py.")
     ap.add_argument("--controller", choices=["pid", "se3", "both"], default="both")
-    ap.add_argument("--generations", type=int, default=40)
-    ap.add_argument("--population", type=int, default=24)
-    ap.add_argument("--seeds", type=int, default=4, help="perturbed plants without lag")
+    ap.add_argument("--generations", type=int, default=60)
+    ap.add_argument("--population", type=int, default=32)
+    ap.add_argument("--seeds", type=int, default=6, help="perturbed plants without lag")
     ap.add_argument("--lag-seeds", type=int, default=2, help="plants with rotor lag --lag")
     ap.add_argument("--check-seeds", type=int, default=8, help="fresh plants for the out-of-sample check")
     ap.add_argument("--param-error", type=float, default=0.15)
     ap.add_argument("--lag", type=float, default=0.05, help="motor_tau of the lag plants (s)")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--t-skip", type=float, default=5.0)
-    ap.add_argument("--w-att", type=float, default=0.05, help="objective weight, m per deg of attitude RMSE")
+    ap.add_argument("--w-att", type=float, default=0.1, help="objective weight, m per deg of attitude RMSE")
     ap.add_argument("--sigma", type=float, default=0.25, help="initial ES step on log-gains")
     ap.add_argument("--sigma-decay", type=float, default=0.96)
     ap.add_argument("--time-budget", type=float, default=130.0, help="seconds per controller (0 = none)")
@@ -407,9 +435,9 @@ def main(argv=None) -> int:
         res["protocol"]["wall_s"] = round(time.perf_counter() - t0, 1)
         m, mc = res["metrics_tuning_plants"], res["metrics_check_plants"]
         print(f"[{kind}] tuned: objective {m['objective']:.4f} pos {m['pos_rmse_mean']:.4f} m "
-              f"att {m['att_rmse_deg_mean']:.3f} deg crashed {m['crashed']} lag-failed {m['lag_failed']} | "
+              f"att {m['att_rmse_deg_mean']:.3f} deg crashed {m['crashed']} lag-failed {m['lag_failed']}+{m['lag_recovery_failed']} | "
               f"check plants: pos {mc['pos_rmse_mean']:.4f} (max {mc['pos_rmse_max']:.4f}) m "
-              f"att {mc['att_rmse_deg_mean']:.3f} deg crashed {mc['crashed']} lag-failed {mc['lag_failed']}")
+              f"att {mc['att_rmse_deg_mean']:.3f} deg crashed {mc['crashed']} lag-failed {mc['lag_failed']}+{mc['lag_recovery_failed']}")
         print(f"[{kind}] gains: {json.dumps({k: res['gains'][k] for k in res['tuned_fields']})}")
         if not args.dry_run:
             args.out_dir.mkdir(parents=True, exist_ok=True)

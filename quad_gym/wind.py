@@ -19,9 +19,9 @@ Gusts
     The phase is drawn uniformly in [0, 2 pi) once per episode. ``t`` is the simulation
     time passed to ``wind_step``.
 
-Dryden turbulence, MIL-F-8785C sec. 3.7.2 (identical low-altitude model in
-MIL-HDBK-1797 Appendix A), low altitude h < 1000 ft, with h in ft and W20 the wind speed
-at 20 ft:
+Dryden turbulence, MIL-F-8785C sec. 3.7 (atmospheric disturbances; the same
+low-altitude model is in MIL-HDBK-1797), low altitude h < 1000 ft, with h in ft and W20
+the wind speed at 20 ft:
 
     L_w = h,            L_u = L_v = h / (0.177 + 0.000823 h)^1.2
     sigma_w = 0.1 W20,  sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4
@@ -31,9 +31,10 @@ at 20 ft:
     H_w(s) = same form as H_v with L_w, sigma_w
 
 Intensity: ``turbulence`` in {"none", "light", "moderate", "severe"} means W20 = 0, 15,
-30, 45 knots (MIL-F-8785C fig. 11 / MIL-HDBK-1797 fig. 262 "light/moderate/severe"), or
-an explicit ``w20`` in m/s. u is along the mean-wind heading, v is horizontal and 90 deg
-to its left, w is world-up (the MIL axes at low altitude are aligned with the mean wind).
+30, 45 knots (the light / moderate / severe low-altitude intensities of MIL-F-8785C and
+MIL-HDBK-1797), or an explicit ``w20`` in m/s. u is along the mean-wind heading, v is
+horizontal and 90 deg to its left, w is world-up (the MIL low-altitude axes are aligned
+with the mean wind). W20 = 0 gives exactly zero turbulence (the filters are not run).
 
 Choices (the spec leaves these to the implementer):
 
@@ -56,7 +57,8 @@ Choices (the spec leaves these to the implementer):
   normalised filter is realised as two cascaded lags driven by unit white noise and
   advanced by its exact transition matrix plus the exact (Cholesky-factored) process
   noise covariance. Note the integral time scale of v and w is T/2 = L/(2V) (that is
-  what the Dryden transverse spectrum implies), the one of u is T = L_u/V.
+  what the Dryden transverse spectrum implies), the one of u is T = L_u/V. "Exact"
+  holds with the altitude (hence L) held over the step, which is how it is passed.
 * The filter states are kept **normalised** (unit stationary variance) and multiplied
   by sigma(h) on output; the stationary distribution of the normalised state does not
   depend on L/V, so a changing altitude changes the scales without transients.
@@ -65,7 +67,11 @@ Determinism: per-episode quantities (direction, gust phase) come from
 ``WindSpec.sample_params(rng)``; the turbulence noise is ``quad_gym.rng.hash_normal(key,
 counter, channel)`` with counter 0 for ``wind_reset`` and ``step + 1`` for
 ``wind_step``, channels 0-4, so a given (params, key) gives the same series in a batch
-or alone.
+or alone. Give the wind its own key (not one shared with another noise source).
+
+Presets (``WIND_PRESETS``): "none"; "steady" 5 m/s towards +x; "gusts" 2 m/s towards +x
+plus a 3 m/s, 5 s gust along it; "light/moderate/severe_turbulence" the Dryden levels
+alone (no mean wind), convected at V = W20; "paper" (see ``WIND_PRESETS``).
 """
 
 from __future__ import annotations

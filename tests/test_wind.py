@@ -182,8 +182,8 @@ def test_dryden_scales_mil_f_8785c():
     assert su == sv == pytest.approx(0.1 * w20 / base**0.4, rel=1e-12)
     assert lu == lv == pytest.approx(100 / base**1.2 * 0.3048, rel=1e-12)
     assert lw == pytest.approx(100 * 0.3048, rel=1e-12)
-    # sigma_u / sigma_w ~ 1.71 at 100 ft (MIL-HDBK-1797 fig. 265 reads ~1.7)
-    assert su / sw == pytest.approx(1.714, abs=0.005)
+    # sigma_u / sigma_w = 1 / 0.2593^0.4 = 1.716 at 100 ft
+    assert su / sw == pytest.approx(1.716, abs=0.001)
     # Clamps: below 10 ft (and NaN) -> 10 ft; above 1000 ft -> 1000 ft.
     assert dryden_scales(w20, 0.2) == dryden_scales(w20, 10 * 0.3048) == dryden_scales(w20, float("nan"))
     top = dryden_scales(w20, 5000.0)

@@ -116,7 +116,7 @@ class QuadAGDIVectorEnv(VectorEnv):
             "euler": row[:, 6:9],
             "body_rates": row[:, 9:12],
             "rotor_speeds": row[:, 12:16],
-            "reference": row[:, 16:28],
+            "reference_vector": row[:, 16:28],
             "wind": row[:, 28:31],
             "time": row[:, 31],
             "termination": row[:, 32].astype(np.int64),

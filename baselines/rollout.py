@@ -1,0 +1,155 @@
+"""Closed-loop rollouts of a controller on the batched env: one episode per env.
+
+The controller acts through the env exactly as a policy would (``action_mode="rotors"``,
+its rotor speeds mapped to actions), seeing only ``info["measured"]`` and
+``info["reference_vector"]`` and the nominal vehicle. Recording stops for an env when its
+episode ends, so every env contributes exactly one episode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quad_gym.envs import kernel as K
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+
+__all__ = ["Rollout", "rollout", "make_controller", "CONTROLLERS"]
+
+CONTROLLERS = {
+    "agdi": "baselines.agdi:AGDI",
+    "gdi": "baselines.agdi:GDI",
+    "pid": "baselines.pid:PID",
+    "se3": "baselines.se3:SE3",
+}
+
+
+def make_controller(name_or_factory, vehicle, dt, num_envs, **kwargs):
+    """A controller from a short name (``agdi``, ``gdi``, ``pid``, ``se3``) or a factory."""
+    if isinstance(name_or_factory, str):
+        import importlib
+
+        if name_or_factory not in CONTROLLERS:
+            raise ValueError(f"unknown controller {name_or_factory!r}; allowed: {list(CONTROLLERS)}")
+        mod, _, cls = CONTROLLERS[name_or_factory].partition(":")
+        factory = getattr(importlib.import_module(mod), cls)
+    else:
+        factory = name_or_factory
+    return factory(vehicle=vehicle, dt=dt, num_envs=num_envs, **kwargs)
+
+
+@dataclass
+class Rollout:
+    """Time series of N episodes, arrays shaped (T, N, ...); ``alive[t, n]`` is True while
+    env n's episode was running at step t (the first row is the reset state)."""
+
+    t: np.ndarray
+    measured: np.ndarray
+    reference: np.ndarray
+    omega_cmd: np.ndarray
+    rotor_speeds: np.ndarray
+    wind: np.ndarray
+    attitude_desired: np.ndarray
+    reward: np.ndarray
+    alive: np.ndarray
+    termination: np.ndarray  # (N,) reason codes (kernel.REASONS)
+    params_true: np.ndarray  # (N, 13)
+    compute_time: float  # seconds per controller call (whole batch)
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def terminated(self) -> np.ndarray:
+        return self.termination != 0
+
+    def episode(self, n: int) -> dict:
+        """The series of env ``n`` cut at its last alive step."""
+        last = int(np.flatnonzero(self.alive[:, n]).max()) + 1
+        return {k: v[:last, n] for k, v in (
+            ("t", np.broadcast_to(self.t[:, None], self.alive.shape)), ("measured", self.measured),
+            ("reference", self.reference), ("omega_cmd", self.omega_cmd), ("rotor_speeds", self.rotor_speeds),
+            ("wind", self.wind), ("attitude_desired", self.attitude_desired), ("reward", self.reward))}
+
+
+def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwargs=None, record: bool = True,
+            **env_kwargs) -> Rollout:
+    """Fly ``num_envs`` episodes (env ``i`` seeded ``seed + i``) with ``controller``.
+
+    ``env_kwargs`` are ``QuadAGDI-v0`` keyword arguments (task, wind, randomize, ...);
+    ``action_mode`` is forced to ``"rotors"``.
+    """
+    env_kwargs = dict(env_kwargs)
+    env_kwargs["action_mode"] = "rotors"
+    venv = QuadAGDIVectorEnv(num_envs=num_envs, **env_kwargs)
+    cfg = venv.config
+    ctrl = make_controller(controller, cfg.vehicle, cfg.dt, num_envs, **(controller_kwargs or {}))
+    n_steps = cfg.max_steps
+    obs, info = venv.reset(seed=seed)
+    ctrl.reset()
+    nominal = venv.batch.nominal
+    action = np.zeros((num_envs, 4))
+    T = n_steps + 1 if record else 1
+    rec = {
+        "measured": np.zeros((T, num_envs, 12)),
+        "reference": np.zeros((T, num_envs, 12)),
+        "omega_cmd": np.zeros((T, num_envs, 4)),
+        "rotor_speeds": np.zeros((T, num_envs, 4)),
+        "wind": np.zeros((T, num_envs, 3)),
+        "attitude_desired": np.zeros((T, num_envs, 3)),
+        "reward": np.zeros((T, num_envs)),
+    }
+    alive = np.zeros((n_steps + 1, num_envs), dtype=bool)
+    alive[0] = True
+    running = np.ones(num_envs, dtype=bool)
+    termination = np.zeros(num_envs, dtype=np.int64)
+    params_true = venv.batch.params.copy()
+    compute = 0.0
+    def record_state(k, src, rows=slice(None)):
+        rec["measured"][k, rows] = src["measured"][rows]
+        rec["reference"][k, rows] = src["reference_vector"][rows]
+        rec["rotor_speeds"][k, rows] = src["rotor_speeds"][rows]
+        rec["wind"][k, rows] = src["wind"][rows]
+
+    if record:
+        record_state(0, info)
+    just_done = np.zeros(num_envs, dtype=bool)
+    for k in range(n_steps + 1):
+        measured = np.ascontiguousarray(info["measured"])
+        ref = np.ascontiguousarray(info["reference_vector"])
+        t0 = time.perf_counter()
+        omega = ctrl.compute(measured, ref)
+        compute += time.perf_counter() - t0
+        if record:
+            rec["omega_cmd"][k] = omega
+            rec["attitude_desired"][k] = ctrl.attitude_desired
+            # An env that just ended shows its final state in row k; the command computed
+            # for its next (discarded) episode is not part of the record.
+            rec["omega_cmd"][k, just_done] = np.nan
+            rec["attitude_desired"][k, just_done] = np.nan
+        if k == n_steps:
+            break
+        K.omega_to_rotor_action(omega, nominal, action)
+        obs, reward, term, trunc, info = venv.step(action)
+        done = term | trunc
+        just_done = running & done
+        for n in np.flatnonzero(running & term):
+            termination[n] = int(info["final_info"]["termination"][n])
+        if record:
+            record_state(k + 1, info)
+            if just_done.any():
+                record_state(k + 1, info["final_info"], just_done)
+            rec["reward"][k + 1] = reward
+        alive[k + 1] = running
+        running &= ~done
+        if not running.any() and not record:
+            break
+        if done.any():
+            ctrl.reset(done)
+    if record:
+        # After the end of an env's episode its rows would hold the next (discarded) one.
+        for key in rec:
+            rec[key][~alive] = np.nan
+    t = np.arange(n_steps + 1) * cfg.dt
+    return Rollout(t=t, alive=alive, termination=termination, params_true=params_true,
+                   compute_time=compute / (n_steps + 1), **rec)

@@ -1,0 +1,384 @@
+"""Gain search for :class:`baselines.agdi.AGDI` (and :class:`GDI`): a rerunnable script.
+
+    python -m baselines.tune_agdi --help
+    python -m baselines.tune_agdi                      # default search, ~4 min on 2 cores
+    python -m baselines.tune_agdi --evaluate baselines/tuned/agdi.json   # report only
+
+Objective (lower is better), evaluated over a batch of closed-loop runs that fly all in
+one batched simulation (each env its own plant, wind and gains):
+
+* **scenarios**: helix scenario B (paper wind preset, -10 % on mass, inertia, b, k, arm),
+  helix with +-15 % parameter error (``uniform15``) and moderate turbulence, the
+  ``heavy`` (non-cancelling) plant on the helix, the waypoint square with +-15 % and
+  moderate turbulence, hover with +-15 % and moderate turbulence, and the helix with an
+  unmodelled 50 ms first-order rotor lag (``motor_tau = 0.05`` on the plant only) with
+  +-15 % and the paper wind; ``--seeds`` seeds each (default 2);
+* **per run**: position RMSE after the first ``t0`` = 5 s (m) plus ``w_att`` (default
+  0.2 per degree) times the attitude RMSE after t0 (deg, norm of the wrapped Euler error
+  against the filtered desired attitude), plus ``w_chatter`` (default 0.002 per rad/s)
+  times the mean |delta omega| per control step (rotor-command chatter);
+* **crash** (non-finite state, tilt beyond 80 deg, position error beyond 10 m, or ground
+  contact after the first second): the run scores ``crash_penalty`` (default 100);
+* **objective** = mean over runs of helix B and the other scenarios with weights
+  (B counts twice, it is the headline number), each run capped at the crash penalty.
+
+Search: a (1+lambda) random search in log space around the incumbent (``--iters``
+rounds of ``--pop`` candidates, each batch one vectorised simulation), with the step
+size shrinking on failure; the initial incumbent is ``AGDIGains()`` or ``--init`` JSON.
+The result is written to ``baselines/tuned/<controller>.json`` (``--out``), with the
+gains, the objective, the per-scenario metrics and the command line. The dataclass
+defaults of :class:`AGDIGains` are a copy of that file's gains.
+
+The simulation here (:func:`rollout`) is a small closed loop over
+``quad_gym.dynamics.simulate`` with the tasks and wind models of ``quad_gym``; it stays
+until the project's rollout harness can replace it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import zlib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from quad_gym.dynamics import make_state, simulate, states_to_measured
+from quad_gym.randomization import make_randomization
+from quad_gym.tasks import TASK_PARAM_SIZE, make_task, reference_batch
+from quad_gym.vehicle import X4_FLYER, Vehicle
+from quad_gym.wind import WIND_PARAM_SIZE, WIND_STATE_SIZE, make_wind, wind_reset, wind_step
+
+from .agdi import AGDI, GDI, AGDIGains, D, TUNED_DIR
+
+__all__ = ["Scenario", "SCENARIOS", "rollout", "evaluate", "objective", "main"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    task: str = "helix"
+    wind: str = "paper"
+    randomize: str = "paper"
+    motor_tau: float = 0.0
+    duration: float = 30.0
+    weight: float = 1.0
+
+
+SCENARIOS = {
+    "helix_B": Scenario("helix_B", "helix", "paper", "paper", 0.0, 30.0, 2.0),
+    "helix_u15": Scenario("helix_u15", "helix", "moderate_turbulence", "uniform15", 0.0, 30.0, 1.0),
+    "helix_heavy": Scenario("helix_heavy", "helix", "paper", "heavy", 0.0, 30.0, 1.0),
+    "waypoints_u15": Scenario("waypoints_u15", "waypoints", "moderate_turbulence", "uniform15", 0.0, 31.75, 1.0),
+    "hover_u15": Scenario("hover_u15", "hover", "moderate_turbulence", "uniform15", 0.0, 10.0, 0.5),
+    "helix_lag50": Scenario("helix_lag50", "helix", "paper", "uniform15", 0.05, 30.0, 1.0),
+}
+
+
+# --------------------------------------------------------------------------------------
+# Closed-loop rollout
+# --------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _wind_batch(wps, wss, keys, step, t, dt, state, out):
+    for n in range(wps.shape[0]):
+        wind_step(wps[n], wss[n], keys[n], step, t, dt, state[n, 2], out[n])
+
+
+@njit(cache=True)
+def _wind_reset_batch(wps, wss, keys):
+    for n in range(wps.shape[0]):
+        wind_reset(wps[n], wss[n], keys[n])
+
+
+@njit(cache=True)
+def _accumulate(meas, ref, omega, prev_omega, diag, contact, t, t0, acc, crashed, first):
+    """Per-env metric sums: [n, sum |e_p|^2, sum |e_att|^2, sum |d omega|, n_domega,
+    max |e_p|, sum |e_att_cmd|^2, max nu, max C_hat, min nu]."""
+    for n in range(meas.shape[0]):
+        if crashed[n]:
+            continue
+        ex = meas[n, 0] - ref[n, 0]
+        ey = meas[n, 1] - ref[n, 1]
+        ez = meas[n, 2] - ref[n, 2]
+        ep2 = ex * ex + ey * ey + ez * ez
+        phi, theta = meas[n, 6], meas[n, 7]
+        ok = True
+        for j in range(12):
+            if not math.isfinite(meas[n, j]):
+                ok = False
+        if not ok or math.cos(phi) * math.cos(theta) < 0.17364817766693041 or ep2 > 100.0:
+            ok = False
+        if contact[n] and t > 1.0:
+            ok = False
+        if not ok:
+            crashed[n] = True
+            continue
+        if not first:
+            dw = 0.0
+            for j in range(4):
+                dw += abs(omega[n, j] - prev_omega[n, j])
+            acc[n, 3] += 0.25 * dw
+            acc[n, 4] += 1.0
+        if t >= t0:
+            e0, e1, e2 = diag[n, 19], diag[n, 20], diag[n, 21]
+            c0 = phi - diag[n, 17]
+            c1 = theta - diag[n, 18]
+            acc[n, 0] += 1.0
+            acc[n, 1] += ep2
+            acc[n, 2] += e0 * e0 + e1 * e1 + e2 * e2
+            acc[n, 6] += c0 * c0 + c1 * c1 + e2 * e2
+            if ep2 > acc[n, 5]:
+                acc[n, 5] = ep2
+        nu = diag[n, 0]
+        if nu > acc[n, 7]:
+            acc[n, 7] = nu
+        if diag[n, 1] > acc[n, 8]:
+            acc[n, 8] = diag[n, 1]
+        if nu < acc[n, 9]:
+            acc[n, 9] = nu
+
+
+def build_batch(scenarios, seeds, nominal: Vehicle = X4_FLYER):
+    """Plants, task params, wind params/keys and labels for every (scenario, seed)."""
+    plants, tps, wps, keys, labels, durations = [], [], [], [], [], []
+    for sc in scenarios:
+        task = make_task(sc.task)
+        wind = make_wind(sc.wind)
+        rnd = make_randomization(sc.randomize)
+        for seed in seeds:
+            rng = np.random.default_rng([seed, zlib.crc32(sc.name.encode())])
+            plant = rnd.sample(nominal, rng).replace(motor_tau=sc.motor_tau)
+            plants.append(plant.to_array())
+            tps.append(task.sample_params(rng))
+            wps.append(wind.sample_params(rng))
+            keys.append(int(rng.integers(0, 2**63)))
+            labels.append((sc.name, seed))
+            durations.append(sc.duration)
+    return (np.array(plants), np.array(tps), np.array(wps), np.array(keys, dtype=np.uint64),
+            labels, np.array(durations))
+
+
+def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5, record=False):
+    """Fly ``ctrl`` (batched, ``ctrl.num_envs == len(plants)``) from rest at the
+    reference's start. Returns a dict of per-env metrics (and the history if ``record``).
+
+    ``duration`` is a float or a per-env array (envs stop counting after their own end).
+    """
+    n = plants.shape[0]
+    assert ctrl.num_envs == n
+    durations = np.broadcast_to(np.asarray(duration, dtype=np.float64), (n,))
+    steps = int(round(durations.max() / dt))
+    ref = np.zeros((n, 12))
+    reference_batch(tps, np.zeros(n), ref)
+    state = np.zeros((n, 17))
+    for i in range(n):
+        hover = math.sqrt(plants[i, 0] * plants[i, 12] / (4.0 * plants[i, 5]))
+        state[i] = make_state(position=ref[i, :3], euler=(0.0, 0.0, ref[i, 9]), rotors=(hover,) * 4)
+    wss = np.zeros((n, WIND_STATE_SIZE))
+    _wind_reset_batch(wps, wss, keys)
+    wind = np.zeros((n, 3))
+    meas = np.zeros((n, 12))
+    contact = np.zeros(n, dtype=np.bool_)
+    acc = np.zeros((n, 10))
+    acc[:, 9] = np.inf
+    crashed = np.zeros(n, dtype=np.bool_)
+    prev = np.zeros((n, 4))
+    ctrl.reset()
+    hist = [] if record else None
+    tvec = np.zeros(n)
+    for k in range(steps):
+        t = k * dt
+        tvec[:] = t
+        states_to_measured(state, meas)
+        reference_batch(tps, tvec, ref)
+        omega = ctrl.compute(meas, ref)
+        active = durations > t
+        _accumulate(meas, ref, omega, prev, ctrl.diag, contact, t, t0, acc, crashed | ~active, k == 0)
+        if record:
+            hist.append((t, meas.copy(), ref.copy(), omega.copy(), ctrl.diag.copy(), ctrl.wrench.copy()))
+        prev[:] = omega
+        _wind_batch(wps, wss, keys, k, t, dt, state, wind)
+        simulate(state, omega, wind, plants, dt / substeps, substeps, contact)
+        if crashed.all():
+            break
+    cnt = np.maximum(acc[:, 0], 1.0)
+    out = {
+        "crashed": crashed.copy(),
+        "pos_rmse": np.sqrt(acc[:, 1] / cnt),
+        "att_rmse_deg": np.degrees(np.sqrt(acc[:, 2] / cnt)),
+        "att_cmd_rmse_deg": np.degrees(np.sqrt(acc[:, 6] / cnt)),
+        "chatter": acc[:, 3] / np.maximum(acc[:, 4], 1.0),
+        "pos_max": np.sqrt(acc[:, 5]),
+        "nu_max": acc[:, 7],
+        "nu_min": acc[:, 9],
+        "chat_max": acc[:, 8],
+    }
+    if record:
+        out["history"] = hist
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Objective and search
+# --------------------------------------------------------------------------------------
+
+
+def run_score(m, i, w_att, w_chatter, penalty):
+    if m["crashed"][i] or not np.isfinite(m["pos_rmse"][i]):
+        return penalty
+    return min(penalty, m["pos_rmse"][i] + w_att * m["att_rmse_deg"][i] + w_chatter * m["chatter"][i])
+
+
+def evaluate(gains_list, scenarios, seeds, controller="agdi", projector="scaled", w_att=0.2,
+             w_chatter=0.002, penalty=100.0, t0=5.0):
+    """Score every gain set on every (scenario, seed) in one batched rollout.
+
+    Returns (objective per gain set (G,), metrics dict, labels)."""
+    plants, tps, wps, keys, labels, durs = build_batch(scenarios, seeds)
+    r = len(labels)
+    G = len(gains_list)
+    cls = AGDI if controller == "agdi" else GDI
+    ctrl = cls(X4_FLYER, 0.01, G * r, gains=gains_list[0], projector=projector)
+    for gi, g in enumerate(gains_list):
+        if gi:
+            ctrl.set_env_gains(g, np.arange(gi * r, (gi + 1) * r))
+    m = rollout(ctrl, np.tile(plants, (G, 1)), np.tile(tps, (G, 1)), np.tile(wps, (G, 1)),
+                np.tile(keys, G), np.tile(durs, G), t0=t0)
+    weights = {sc.name: sc.weight for sc in scenarios}
+    w = np.array([weights[lab[0]] for lab in labels])
+    obj = np.zeros(G)
+    for gi in range(G):
+        sc = np.array([run_score(m, gi * r + j, w_att, w_chatter, penalty) for j in range(r)])
+        obj[gi] = float((w * sc).sum() / w.sum())
+    return obj, m, labels
+
+
+def summarize(m, labels, gi=0):
+    r = len(labels)
+    rows = {}
+    for j, (name, seed) in enumerate(labels):
+        i = gi * r + j
+        rows.setdefault(name, []).append(i)
+    out = {}
+    for name, idx in rows.items():
+        idx = np.array(idx)
+        ok = ~m["crashed"][idx]
+        out[name] = {
+            "runs": int(idx.size),
+            "crashes": int((~ok).sum()),
+            "pos_rmse_m": float(np.mean(m["pos_rmse"][idx][ok])) if ok.any() else float("nan"),
+            "pos_max_m": float(np.max(m["pos_max"][idx][ok])) if ok.any() else float("nan"),
+            "att_rmse_deg": float(np.mean(m["att_rmse_deg"][idx][ok])) if ok.any() else float("nan"),
+            "att_cmd_rmse_deg": float(np.mean(m["att_cmd_rmse_deg"][idx][ok])) if ok.any() else float("nan"),
+            "chatter_rad_s": float(np.mean(m["chatter"][idx][ok])) if ok.any() else float("nan"),
+            "nu_min": float(np.min(m["nu_min"][idx][ok])) if ok.any() else float("nan"),
+            "nu_max": float(np.max(m["nu_max"][idx][ok])) if ok.any() else float("nan"),
+            "chat_max": float(np.max(m["chat_max"][idx][ok])) if ok.any() else float("nan"),
+        }
+    return out
+
+
+# Gains searched (log-space multiplicative steps) and their bounds.
+SEARCH = {
+    "c1": (1.0, 15.0), "c2": (1.0, 40.0), "c5": (1.0, 15.0), "c6": (1.0, 40.0),
+    "filt_wn": (5.0, 60.0), "a1": (2.0, 80.0), "a2": (1.0, 2000.0),
+    "gamma": (1e-7, 10.0), "nu0": (1e-3, 100.0), "q_rp": (2.0, 200.0), "q_yaw": (1.0, 100.0),
+    "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0),
+}
+TIED = {"c3": "c1", "c4": "c2"}  # x and y share gains (the vehicle is symmetric)
+
+
+def perturb(g: AGDIGains, rng, step, names):
+    d = g.as_dict()
+    for k in names:
+        lo, hi = SEARCH[k]
+        v = d[k] * math.exp(step * rng.standard_normal())
+        d[k] = float(min(hi, max(lo, v)))
+    for k, src in TIED.items():
+        d[k] = d[src]
+    return AGDIGains.from_dict(d)
+
+
+def search(init: AGDIGains, scenarios, seeds, iters, pop, step, rng, controller, projector, log, names):
+    best = init
+    best_obj, m, labels = evaluate([best], scenarios, seeds, controller, projector)
+    best_obj = float(best_obj[0])
+    log(f"init objective {best_obj:.4f}")
+    for it in range(iters):
+        t = time.time()
+        cands = [perturb(best, rng, step, names) for _ in range(pop)]
+        obj, _, _ = evaluate(cands, scenarios, seeds, controller, projector)
+        j = int(np.argmin(obj))
+        if obj[j] < best_obj:
+            best, best_obj = cands[j], float(obj[j])
+            step = min(step * 1.2, 1.0)
+            tag = "improved"
+        else:
+            step = max(step * 0.7, 0.02)
+            tag = "kept"
+        log(f"iter {it + 1}/{iters}: best cand {obj[j]:.4f}, incumbent {best_obj:.4f} ({tag}), "
+            f"step {step:.3f}, {time.time() - t:.1f} s")
+    return best, best_obj
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--controller", choices=("agdi", "gdi"), default="agdi")
+    ap.add_argument("--projector", choices=("scaled", "exact"), default="scaled")
+    ap.add_argument("--iters", type=int, default=12, help="search rounds (default 12)")
+    ap.add_argument("--pop", type=int, default=8, help="candidates per round (default 8)")
+    ap.add_argument("--step", type=float, default=0.3, help="initial log-space step (default 0.3)")
+    ap.add_argument("--seeds", type=int, default=2, help="seeds per scenario (default 2)")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated subset of " + ",".join(SCENARIOS))
+    ap.add_argument("--params", default=",".join(SEARCH), help="comma-separated gains to search")
+    ap.add_argument("--init", type=Path, default=None, help="JSON with initial gains (default AGDIGains())")
+    ap.add_argument("--out", type=Path, default=None, help="output JSON (default baselines/tuned/<controller>.json)")
+    ap.add_argument("--evaluate", type=Path, default=None, metavar="JSON",
+                    help="only evaluate the gains in JSON (or 'default') and print the metrics")
+    ap.add_argument("--rng", type=int, default=0, help="search RNG seed")
+    args = ap.parse_args(argv)
+
+    scenarios = [SCENARIOS[s] for s in args.scenarios.split(",") if s]
+    seeds = list(range(args.seeds))
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    if args.evaluate is not None:
+        g = AGDIGains() if str(args.evaluate) == "default" else AGDIGains.from_json(args.evaluate)
+        obj, m, labels = evaluate([g], scenarios, seeds, args.controller, args.projector)
+        print(json.dumps({"objective": float(obj[0]), "scenarios": summarize(m, labels)}, indent=2))
+        return 0
+    init = AGDIGains.from_json(args.init) if args.init else AGDIGains()
+    names = [s for s in args.params.split(",") if s]
+    for k in names:
+        if k not in SEARCH:
+            ap.error(f"unknown search parameter {k!r}; allowed {list(SEARCH)}")
+    t = time.time()
+    best, best_obj = search(init, scenarios, seeds, args.iters, args.pop, args.step,
+                            np.random.default_rng(args.rng), args.controller, args.projector, log, names)
+    obj, m, labels = evaluate([best], scenarios, seeds, args.controller, args.projector)
+    out = args.out or (TUNED_DIR / f"{args.controller}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = {
+        "controller": args.controller,
+        "projector": args.projector,
+        "objective": float(obj[0]),
+        "gains": best.as_dict(),
+        "scenarios": summarize(m, labels),
+        "command": "python -m baselines.tune_agdi " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "seconds": round(time.time() - t, 1),
+    }
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    log(json.dumps(result["scenarios"], indent=2))
+    log(f"wrote {out} (objective {obj[0]:.4f}, {time.time() - t:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
