@@ -98,11 +98,11 @@ def _wind_reset_batch(wps, wss, keys):
 
 
 @njit(cache=True)
-def _accumulate(meas, ref, omega, prev_omega, diag, contact, t, t0, acc, crashed, first):
+def _accumulate(meas, ref, omega, prev_omega, diag, contact, t, t0, acc, crashed, active, first):
     """Per-env metric sums: [n, sum |e_p|^2, sum |e_att|^2, sum |d omega|, n_domega,
     max |e_p|, sum |e_att_cmd|^2, max nu, max C_hat, min nu]."""
     for n in range(meas.shape[0]):
-        if crashed[n]:
+        if crashed[n] or not active[n]:
             continue
         ex = meas[n, 0] - ref[n, 0]
         ey = meas[n, 1] - ref[n, 1]
@@ -200,7 +200,7 @@ def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5,
         reference_batch(tps, tvec, ref)
         omega = ctrl.compute(meas, ref)
         active = durations > t
-        _accumulate(meas, ref, omega, prev, ctrl.diag, contact, t, t0, acc, crashed | ~active, k == 0)
+        _accumulate(meas, ref, omega, prev, ctrl.diag, contact, t, t0, acc, crashed, active, k == 0)
         if record:
             hist.append((t, meas.copy(), ref.copy(), omega.copy(), ctrl.diag.copy(), ctrl.wrench.copy()))
         prev[:] = omega
