@@ -150,6 +150,7 @@ class AGDIGains:
     eps0: float = 1.0  # C_hat adaptation gain factor (eq 55 uses g2 eps0 together)
     phi_bl: float = 0.1  # boundary layer Phi of sat(s / Phi)
     chat0: float = 0.0  # C_hat(0)
+    chat_max: float = 1.0  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
 
     _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3")
 
@@ -159,6 +160,8 @@ class AGDIGains:
             raise ValueError(f"AGDIGains.tilt_max_deg must be < 80, got {self.tilt_max_deg!r}")
         if not self.thrust_min_ratio < 1.0:
             raise ValueError(f"AGDIGains.thrust_min_ratio must be < 1, got {self.thrust_min_ratio!r}")
+        if not self.chat0 <= self.chat_max:
+            raise ValueError(f"AGDIGains.chat0 must be <= chat_max={self.chat_max!r}, got {self.chat0!r}")
         if not self.thrust_max_ratio <= 1.0:
             raise ValueError(f"AGDIGains.thrust_max_ratio must be <= 1, got {self.thrust_max_ratio!r}")
 
@@ -189,7 +192,7 @@ class AGDIGains:
 _NAMES = tuple(f.name for f in fields(AGDIGains))
 (C1, C2, C3, C4, C5, C6, ACC_XY_MAX, TILT_MAX_DEG, THRUST_MIN_RATIO, THRUST_MAX_RATIO, FILT_WN,
  FILT_ZETA, KAPPA1, KAPPA2, KAPPA3, GA1, GA2, GAMMA, NU0, EA_GUARD, Q_RP, Q_YAW, EPS, PDOT_WEIGHT,
- PDOT_TAU, ETA, G1, G2, EPS0, PHI_BL, CHAT0) = range(len(_NAMES))
+ PDOT_TAU, ETA, G1, G2, EPS0, PHI_BL, CHAT0, CHAT_MAX) = range(len(_NAMES))
 assert _NAMES[CHAT0] == "chat0" and _NAMES[Q_RP] == "q_rp" and _NAMES[ETA] == "eta"
 # Derived per-env constants appended to the gains row (computed once in Python).
 _NG = len(_NAMES)
@@ -513,6 +516,8 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
             un = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
             ec = g_[E_C]
             chat = ec * s_[_ST_CHAT] + (1.0 - ec) * g_[G2] * g_[EPS0] * un * abs(sv) / g_[G1]
+            if chat > g_[CHAT_MAX]:
+                chat = g_[CHAT_MAX]
             s_[_ST_CHAT] = chat
             cgain = un * chat + g_[ETA]
             sat = sv / g_[PHI_BL]
