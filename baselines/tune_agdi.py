@@ -15,7 +15,7 @@ one batched simulation (each env its own plant, wind and gains):
   +-15 % and the paper wind; ``--seeds`` seeds each (default 2);
 * **per run**: position RMSE after the first ``t0`` = 5 s (m) plus ``w_att`` (default
   0.2 per degree) times the attitude RMSE after t0 (deg, norm of the wrapped Euler error
-  against the filtered desired attitude), plus ``w_chatter`` (default 0.002 per rad/s)
+  against the filtered desired attitude), plus ``w_chatter`` (default 0.01 per rad/s)
   times the mean |delta omega| per control step (rotor-command chatter);
 * **crash** (non-finite state, tilt beyond 80 deg, position error beyond 10 m, or ground
   contact after the first second): the run scores ``crash_penalty`` (default 100);
@@ -77,6 +77,7 @@ SCENARIOS = {
     "waypoints_u15": Scenario("waypoints_u15", "waypoints", "moderate_turbulence", "uniform15", 0.0, 31.75, 1.0),
     "hover_u15": Scenario("hover_u15", "hover", "moderate_turbulence", "uniform15", 0.0, 10.0, 0.5),
     "helix_lag50": Scenario("helix_lag50", "helix", "paper", "uniform15", 0.05, 30.0, 1.0),
+    "waypoints_lag50": Scenario("waypoints_lag50", "waypoints", "moderate_turbulence", "uniform15", 0.05, 31.75, 1.0),
 }
 
 
@@ -237,7 +238,7 @@ def run_score(m, i, w_att, w_chatter, penalty):
 
 
 def evaluate(gains_list, scenarios, seeds, controller="agdi", projector="scaled", w_att=0.2,
-             w_chatter=0.002, penalty=100.0, t0=5.0):
+             w_chatter=0.01, penalty=100.0, t0=5.0):
     """Score every gain set on every (scenario, seed) in one batched rollout.
 
     Returns (objective per gain set (G,), metrics dict, labels)."""
@@ -290,7 +291,8 @@ SEARCH = {
     "c1": (1.0, 15.0), "c2": (1.0, 40.0), "c5": (1.0, 15.0), "c6": (1.0, 40.0),
     "filt_wn": (5.0, 60.0), "a1": (2.0, 80.0), "a2": (1.0, 2000.0),
     "gamma": (1e-7, 10.0), "nu0": (1e-3, 100.0), "q_rp": (2.0, 200.0), "q_yaw": (1.0, 100.0),
-    "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0),
+    "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0), "g2": (1e-4, 10.0),
+    "chat_max": (1e-3, 10.0), "g1": (0.05, 20.0), "eps": (1e-3, 10.0),
 }
 TIED = {"c3": "c1", "c4": "c2"}  # x and y share gains (the vehicle is symmetric)
 

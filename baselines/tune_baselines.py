@@ -11,7 +11,7 @@ Protocol
   1 m/s^2 centripetal, 2 m/s climb), ``--duration`` s (20 by default), starting *at rest*
   at (0, 10, 2) (the reference starts moving at 3.7 m/s, so the first seconds are a
   transient). Control period 0.01 s, physics 500 Hz (5 RK4 substeps), no wind.
-* **Plants**: ``--seeds`` vehicles whose mass, Jx, Jy, Jz, b, k, drag_lin and drag_quad
+* **Plants**: ``--seeds`` vehicles whose mass, arm, Jx, Jy, Jz, b, k, drag_lin and drag_quad
   are each scaled by an independent uniform factor in ``[1 - e, 1 + e]``, ``e = 0.15``
   (``--param-error``), resampled until physically valid; plus ``--lag-seeds`` plants with
   a first-order rotor lag ``motor_tau = 0.05 s`` (``--lag``; the first of them nominal,
@@ -35,7 +35,8 @@ Protocol
   constraint on two manoeuvres, and through its plants' share of the mean.
 * **Search**: a (mu, lambda) evolution strategy on the logarithm of the tuned gains (the
   limits -- 30 deg tilt, acceleration caps, rate caps, thrust floor -- stay at their
-  documented defaults), starting from the dataclass defaults, population ``--population``,
+  documented defaults) within the bounds ``TUNE_BOUNDS`` (cascade bandwidth-separation
+  rules, explained there), starting from the dataclass defaults, population ``--population``,
   ``--generations`` generations, step size shrinking geometrically. All candidates x plants
   are simulated as one batch (per-env gain rows). The best candidate of every generation is
   re-scored on the same plants; the overall best is written out together with its metrics,
@@ -80,12 +81,30 @@ HELIX_Z0 = 2.0
 OUT_DIR = Path(__file__).resolve().parent / "tuned"
 
 CONTROLLERS = {"pid": (PID, PIDGains), "se3": (SE3, SE3Gains)}
-# Gains the search changes (log-scale); the rest stay at their defaults.
-TUNED_FIELDS = {
-    "pid": ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "att_ff",
-            "kp_rate_xy", "ki_rate_xy", "kd_rate_xy", "kp_rate_z"),
-    "se3": ("kx_xy", "kv_xy", "ki_xy", "kx_z", "kv_z", "ki_z", "kR_xy", "kW_xy", "kR_z", "kW_z", "ff"),
+# Gains the search changes (log-scale) and their bounds; the rest stay at their defaults.
+# The helix objective alone rewards stiffness without limit (on a smooth reference with no
+# noise, higher gains always track better), and unbounded searches ended at gains that
+# failed the 50 ms lag check out of sample. The bounds encode the usual cascade design
+# rules at a 100 Hz control rate: rate loop <= 30 rad/s (PID kp_rate; SE(3) kW),
+# attitude loop <= ~12 rad/s (PID k_att; SE(3) sqrt(kR)), position loop natural frequency
+# <= 3 rad/s horizontally (kp, kx <= 9 1/s^2) and ~3.5 rad/s vertically (<= 12), i.e. each
+# loop at least ~3x slower than the one inside it.
+TUNE_BOUNDS = {
+    "pid": {
+        "kp_xy": (0.5, 9.0), "ki_xy": (1e-3, 2.0), "kd_xy": (0.5, 6.0),
+        "kp_z": (0.5, 12.0), "ki_z": (1e-3, 4.0), "kd_z": (0.5, 8.0),
+        "k_att_xy": (2.0, 12.0), "k_att_z": (0.5, 5.0), "att_ff": (1e-3, 1.0),
+        "kp_rate_xy": (5.0, 30.0), "ki_rate_xy": (1e-2, 20.0), "kd_rate_xy": (1e-3, 0.3),
+        "kp_rate_z": (1.0, 15.0),
+    },
+    "se3": {
+        "kx_xy": (0.5, 9.0), "kv_xy": (0.5, 6.0), "ki_xy": (1e-3, 2.0),
+        "kx_z": (0.5, 12.0), "kv_z": (0.5, 8.0), "ki_z": (1e-3, 4.0),
+        "kR_xy": (10.0, 150.0), "kW_xy": (3.0, 30.0), "kR_z": (1.0, 30.0), "kW_z": (1.0, 15.0),
+        "ff": (1e-3, 1.0),
+    },
 }
+TUNED_FIELDS = {kind: tuple(b) for kind, b in TUNE_BOUNDS.items()}
 
 
 # --- references -------------------------------------------------------------------
@@ -241,8 +260,9 @@ def rollout(controller, plant_params: np.ndarray, x0: np.ndarray, ref_fn, durati
 
 def perturbed_vehicles(rng: np.random.Generator, count: int, error: float = 0.15,
                        motor_tau: float = 0.0, base: Vehicle = X4_FLYER):
-    """``count`` vehicles with mass, inertia, b, k and drag each scaled by U[1-e, 1+e]."""
-    names = ("mass", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad")
+    """``count`` vehicles with mass, arm, inertia, b, k and drag each scaled by U[1-e, 1+e]
+    (the ``uniform15`` set of :mod:`quad_gym.randomization` for e = 0.15)."""
+    names = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad")
     out = []
     while len(out) < count:
         f = rng.uniform(1.0 - error, 1.0 + error, len(names))
@@ -341,6 +361,9 @@ def tune(kind: str, args, log=print) -> dict:
     rng = np.random.default_rng(args.seed + 1000)
     kw = dict(duration=args.duration, t_skip=args.t_skip, w_att=args.w_att)
 
+    lo = np.log([TUNE_BOUNDS[kind][nm][0] for nm in tuned])
+    hi = np.log([TUNE_BOUNDS[kind][nm][1] for nm in tuned])
+
     def rows_from(logv):
         rows = np.repeat(base_row[None], logv.shape[0], axis=0)
         rows[:, idx] = np.exp(logv)
@@ -348,7 +371,7 @@ def tune(kind: str, args, log=print) -> dict:
 
     # Zero-valued defaults (e.g. att_ff = 0) get a small seed value to be searchable.
     start = np.array([base_row[i] if base_row[i] > 0 else 1e-3 for i in idx])
-    mean = np.log(start)
+    mean = np.clip(np.log(start), lo, hi)
     sigma = args.sigma
     best_obj, best_log = math.inf, mean.copy()
     ev0 = evaluate(kind, base_row[None], plants, is_lag, **kw)
@@ -362,6 +385,7 @@ def tune(kind: str, args, log=print) -> dict:
     t0 = time.perf_counter()
     for gen in range(args.generations):
         pop = mean[None] + sigma * rng.standard_normal((args.population, len(idx)))
+        pop = np.clip(pop, lo, hi)
         pop[0] = best_log  # elitism: keep the incumbent in the batch
         ev = evaluate(kind, rows_from(pop), plants, is_lag, **kw)
         order = np.argsort(ev["objective"])
@@ -414,7 +438,7 @@ def main(argv=None) -> int:
     ap.add_argument("--generations", type=int, default=60)
     ap.add_argument("--population", type=int, default=32)
     ap.add_argument("--seeds", type=int, default=6, help="perturbed plants without lag")
-    ap.add_argument("--lag-seeds", type=int, default=2, help="plants with rotor lag --lag")
+    ap.add_argument("--lag-seeds", type=int, default=3, help="plants with rotor lag --lag")
     ap.add_argument("--check-seeds", type=int, default=8, help="fresh plants for the out-of-sample check")
     ap.add_argument("--param-error", type=float, default=0.15)
     ap.add_argument("--lag", type=float, default=0.05, help="motor_tau of the lag plants (s)")

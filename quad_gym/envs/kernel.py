@@ -25,6 +25,8 @@ index  quantity                              scale
        like a ``rotors`` action
 ====== ===================================== ========
 
+Every entry saturates at +-OBS_LIMIT = 50 (a sensor range; ``info`` has true values).
+
 Reward per step (all terms documented in the env's docstring)::
 
     r = exp(-|e_p| / 0.5) + 0.2 exp(-|e_v|) - 0.02 |Omega| - 0.1 mean((a - a_prev)^2)
@@ -50,6 +52,9 @@ from ..wind import wind_step
 
 OBS_SIZE = 30
 RESIDUAL_OBS_SIZE = 34
+# Observations saturate at +-OBS_LIMIT scaled units, like a sensor's range (250 rad/s for
+# the gyro, 100 m/s for the velocity error); the true values are always in ``info``.
+OBS_LIMIT = 50.0
 
 MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL = 0, 1, 2
 ACTION_MODES = ("rotors", "wrench", "residual")
@@ -146,6 +151,12 @@ def observe(state, tp, t, nominal, prev_action, wind, cfg, airborne, obs, info):
     obs[25] = math.cos(dpsi)
     for j in range(4):
         obs[26 + j] = prev_action[j]
+    for j in range(OBS_SIZE):
+        v = obs[j]
+        if v > OBS_LIMIT:
+            obs[j] = OBS_LIMIT
+        elif v < -OBS_LIMIT:
+            obs[j] = -OBS_LIMIT
     r22c = -1.0 if r22 < -1.0 else (1.0 if r22 > 1.0 else r22)
     info[33] = math.acos(r22c)
     # Termination, most specific reason first.

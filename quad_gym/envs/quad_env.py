@@ -49,7 +49,9 @@ class QuadAGDIEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(-inf, inf, (30,), float32)`` (34 in residual mode):
+    ``Box(-50, 50, (30,), float32)`` (34 in residual mode); every entry saturates at
+    +-50 scaled units, like a sensor's range (250 rad/s body rate, 100 m/s velocity
+    error; a 10 m position error already ends the episode). ``info`` has true values.
 
     | index | observation                                   | scale      |
     |-------|-----------------------------------------------|------------|
@@ -132,7 +134,7 @@ class QuadAGDIEnv(gym.Env):
         self.render_mode = render_mode
         self._batch = QuadBatch(self.config, 1)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (self._batch.obs_size,), dtype=np.float32)
+        self.observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
         self._renderer = None
         if render_mode is not None:

@@ -43,7 +43,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self.config = EnvConfig(**kwargs)
         self._batch = QuadBatch(self.config, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        self.single_observation_space = spaces.Box(-np.inf, np.inf, (self._batch.obs_size,), dtype=np.float32)
+        self.single_observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
