@@ -73,11 +73,13 @@ class Rollout:
 
 
 def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwargs=None, record: bool = True,
-            **env_kwargs) -> Rollout:
+            record_attrs=("diag",), **env_kwargs) -> Rollout:
     """Fly ``num_envs`` episodes (env ``i`` seeded ``seed + i``) with ``controller``.
 
     ``env_kwargs`` are ``QuadAGDI-v0`` keyword arguments (task, wind, randomize, ...);
-    ``action_mode`` is forced to ``"rotors"``.
+    ``action_mode`` is forced to ``"rotors"``. Controller attributes named in
+    ``record_attrs`` (per-env arrays, e.g. AGDI's ``diag``) are recorded into ``extras``
+    when the controller has them.
     """
     env_kwargs = dict(env_kwargs)
     env_kwargs["action_mode"] = "rotors"
@@ -99,6 +101,8 @@ def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwar
         "attitude_desired": np.zeros((T, num_envs, 3)),
         "reward": np.zeros((T, num_envs)),
     }
+    attrs = [a for a in record_attrs if record and isinstance(getattr(ctrl, a, None), np.ndarray)]
+    extras = {a: np.zeros((T,) + getattr(ctrl, a).shape) for a in attrs}
     alive = np.zeros((n_steps + 1, num_envs), dtype=bool)
     alive[0] = True
     running = np.ones(num_envs, dtype=bool)
@@ -123,6 +127,8 @@ def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwar
         if record:
             rec["omega_cmd"][k] = omega
             rec["attitude_desired"][k] = ctrl.attitude_desired
+            for a in attrs:
+                extras[a][k] = getattr(ctrl, a)
             # An env that just ended shows its final state in row k; the command computed
             # for its next (discarded) episode is not part of the record.
             rec["omega_cmd"][k, just_done] = np.nan
@@ -152,4 +158,4 @@ def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwar
             rec[key][~alive] = np.nan
     t = np.arange(n_steps + 1) * cfg.dt
     return Rollout(t=t, alive=alive, termination=termination, params_true=params_true,
-                   compute_time=compute / (n_steps + 1), **rec)
+                   compute_time=compute / (n_steps + 1), extras=extras, **rec)
