@@ -84,30 +84,30 @@ class PIDGains:
     """
 
     # Position loop: acceleration per unit error.
-    kp_xy: float = 1.6  # 1/s^2
-    ki_xy: float = 0.25  # 1/s^3
-    kd_xy: float = 2.2  # 1/s
-    kp_z: float = 3.0  # 1/s^2
-    ki_z: float = 0.8  # 1/s^3
-    kd_z: float = 3.2  # 1/s
-    i_acc_max: float = 2.0  # m/s^2, clamp of the integral contribution per axis
+    kp_xy: float = 9.0  # 1/s^2
+    ki_xy: float = 0.16  # 1/s^3
+    kd_xy: float = 3.85  # 1/s
+    kp_z: float = 3.45  # 1/s^2
+    ki_z: float = 1.69  # 1/s^3
+    kd_z: float = 2.5  # 1/s
+    i_acc_max: float = 4.0  # m/s^2, clamp of the integral contribution per axis
     # Limits.
     acc_xy_max: float = 6.0  # m/s^2
     acc_z_max: float = 5.0  # m/s^2 (must be < g)
     tilt_max_deg: float = 30.0  # deg, tilt of the desired thrust vector
     thrust_min_ratio: float = 0.2  # floor of the collective thrust, fraction of m g
     # Attitude loop (P) with optional desired-rate feed-forward.
-    k_att_xy: float = 6.0  # 1/s
-    k_att_z: float = 3.0  # 1/s
+    k_att_xy: float = 10.1  # 1/s
+    k_att_z: float = 2.81  # 1/s
     att_ff: float = 0.0  # weight of the d(phi_d, theta_d)/dt feed-forward (0..1)
     att_ff_tau: float = 0.03  # s, low-pass of that derivative
     rate_max_xy: float = 4.0  # rad/s
     rate_max_z: float = 1.5  # rad/s
     # Body-rate loop (PID, D on measurement), in angular acceleration per unit error.
-    kp_rate_xy: float = 16.0  # 1/s
-    ki_rate_xy: float = 4.0  # 1/s^2
-    kd_rate_xy: float = 0.05  # dimensionless (s * 1/s)
-    kp_rate_z: float = 6.0  # 1/s
+    kp_rate_xy: float = 28.1  # 1/s
+    ki_rate_xy: float = 2.4  # 1/s^2
+    kd_rate_xy: float = 0.0308  # dimensionless (s * 1/s)
+    kp_rate_z: float = 9.01  # 1/s
     ki_rate_z: float = 1.0  # 1/s^2
     kd_rate_z: float = 0.0  # dimensionless
     rate_i_max: float = 5.0  # rad/s^2, clamp of the rate integral contribution

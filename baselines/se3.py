@@ -86,21 +86,21 @@ class SE3Gains:
     An invalid value raises ``ValueError`` naming the field.
     """
 
-    kx_xy: float = 6.0  # 1/s^2  (kx / m)
-    kx_z: float = 8.0  # 1/s^2
-    kv_xy: float = 4.0  # 1/s    (kv / m)
-    kv_z: float = 5.0  # 1/s
-    ki_xy: float = 0.5  # 1/s^3  (integral extension, 0 = paper)
-    ki_z: float = 1.0  # 1/s^3
-    i_acc_max: float = 2.0  # m/s^2, clamp of the integral contribution per axis
+    kx_xy: float = 9.0  # 1/s^2  (kx / m)
+    kx_z: float = 6.36  # 1/s^2
+    kv_xy: float = 2.72  # 1/s    (kv / m)
+    kv_z: float = 4.02  # 1/s
+    ki_xy: float = 2.0  # 1/s^3  (integral extension, 0 = paper)
+    ki_z: float = 3.73  # 1/s^3
+    i_acc_max: float = 4.0  # m/s^2, clamp of the integral contribution per axis
     acc_xy_max: float = 6.0  # m/s^2
     acc_z_max: float = 5.0  # m/s^2 (must be < g)
     tilt_max_deg: float = 30.0  # deg, tilt of b3d from vertical
     thrust_min_ratio: float = 0.2  # floor of f, fraction of m g
-    kR_xy: float = 60.0  # 1/s^2  (kR / J), roll and pitch
-    kR_z: float = 10.0  # 1/s^2, yaw
-    kW_xy: float = 14.0  # 1/s    (kW / J)
-    kW_z: float = 5.0  # 1/s
+    kR_xy: float = 52.3  # 1/s^2  (kR / J), roll and pitch
+    kR_z: float = 17.1  # 1/s^2, yaw
+    kW_xy: float = 22.9  # 1/s    (kW / J)
+    kW_z: float = 9.11  # 1/s
     ff: float = 1.0  # weight of the W_d, W_d' feed-forward (0 = W_d = W_d' = 0)
     ff_tau: float = 0.03  # s, low-pass of the R_d derivative
 

@@ -1,8 +1,9 @@
 """Tune the PID and SE(3) baselines; writes ``baselines/tuned/{pid,se3}.json``.
 
 Rerunnable: ``python -m baselines.tune_baselines --help``. The default run (both
-controllers) takes about 3-5 minutes on two CPU cores and is deterministic for a given
-``--seed``.
+controllers) takes about 2-4 minutes on two CPU cores and is deterministic for a given
+``--seed`` (unless ``--time-budget`` cuts the search short on a slow machine; the number of
+generations run is recorded).
 
 Protocol
 --------
@@ -22,6 +23,7 @@ Protocol
           + crash_penalty * (number of crashed plants)
           + crash_penalty * (number of lag plants that "failed" the helix)
           + crash_penalty * (number of lag plants that failed the hover recovery)
+          + crash_penalty * (1 if the lag-margin plant failed the helix)
 
   ``pos_RMSE`` is the RMS of ``|p - p_ref|`` (m) after ``--t-skip`` = 5 s; ``att_RMSE_deg`` is
   the RMS over the same window of the geodesic angle between the controller's desired
@@ -31,16 +33,20 @@ Protocol
   non-finite state or a position error above 20 m; a lag plant *fails* the helix when it
   crashes or its pos_RMSE exceeds 1 m or att_RMSE exceeds 10 deg, and fails the *hover
   recovery* (10 s, start at rest 1 m from the target (0, 0, 5) and rolled 20 deg) when it
-  crashes or ends more than 0.2 m from the target. So 50 ms rotor lag enters as a survival
-  constraint on two manoeuvres, and through its plants' share of the mean.
+  crashes, ends more than 0.2 m from the target or overshoots it by more than 15 % of the
+  offset (the helix score alone does not penalise an underdamped outer loop). The
+  *lag-margin* plant, the nominal vehicle with ``motor_tau = 1.5 x 50 = 75 ms``
+  (``--lag-margin``), flies the helix as a constraint only (it fails like a lag plant):
+  without it the tuned PID survived 50 ms but crashed at 70 ms. So rotor lag enters as a
+  survival constraint with a 1.5x margin, and through its plants' share of the mean.
 * **Search**: a (mu, lambda) evolution strategy on the logarithm of the tuned gains (the
   limits -- 30 deg tilt, acceleration caps, rate caps, thrust floor -- stay at their
   documented defaults) within the bounds ``TUNE_BOUNDS`` (cascade bandwidth-separation
-  rules, explained there), starting from the dataclass defaults, population ``--population``,
+  rules, explained there), starting from ``START_GAINS``, population ``--population``,
   ``--generations`` generations, step size shrinking geometrically. All candidates x plants
-  are simulated as one batch (per-env gain rows). The best candidate of every generation is
-  re-scored on the same plants; the overall best is written out together with its metrics,
-  the protocol settings and the search trace. Finally the best gains are re-evaluated on
+  are simulated as one batch (per-env gain rows); the incumbent best is carried into every
+  generation (elitism). The best gains, rounded to 3 significant digits and re-scored,
+  are written out together with their metrics, the protocol settings and the search trace. Finally the best gains are re-evaluated on
   ``--check-seeds`` *fresh* plants (a different random stream) to report out-of-sample
   numbers.
 
@@ -64,7 +70,7 @@ import numpy as np
 from numba import njit
 
 from quad_gym.dynamics import make_state, simulate, states_to_measured
-from quad_gym.vehicle import P, X4_FLYER, Vehicle
+from quad_gym.vehicle import X4_FLYER, Vehicle
 
 from .pid import PID, PIDGains
 from .se3 import SE3, SE3Gains
@@ -105,6 +111,18 @@ TUNE_BOUNDS = {
     },
 }
 TUNED_FIELDS = {kind: tuple(b) for kind, b in TUNE_BOUNDS.items()}
+
+
+# Hand-picked starting point of the search (fixed here, not the dataclass defaults, so that
+# a rerun reproduces the written files): a moderate cascade for PID, and for SE(3) gains
+# near Lee et al.'s example (kR/J ~ 60, kW/J ~ 14, kx/m ~ 6, kv/m ~ 4) scaled down.
+START_GAINS = {
+    "pid": dict(kp_xy=1.6, ki_xy=0.25, kd_xy=2.2, kp_z=3.0, ki_z=0.8, kd_z=3.2, k_att_xy=6.0,
+                k_att_z=3.0, att_ff=0.0, kp_rate_xy=16.0, ki_rate_xy=4.0, kd_rate_xy=0.05,
+                kp_rate_z=6.0),
+    "se3": dict(kx_xy=6.0, kx_z=8.0, kv_xy=4.0, kv_z=5.0, ki_xy=0.5, ki_z=1.0, kR_xy=60.0,
+                kR_z=10.0, kW_xy=14.0, kW_z=5.0, ff=1.0),
+}
 
 
 # --- references -------------------------------------------------------------------
@@ -275,7 +293,7 @@ def perturbed_vehicles(rng: np.random.Generator, count: int, error: float = 0.15
 
 
 def make_plants(seed: int, seeds: int, lag_seeds: int, error: float, lag: float):
-    """The tuning plants: ``seeds`` perturbed ones, then ``lag_seeds`` with rotor lag."""
+    """The scored plants: ``seeds`` perturbed ones, then ``lag_seeds`` with rotor lag."""
     rng = np.random.default_rng(seed)
     plants = perturbed_vehicles(rng, seeds, error)
     if lag_seeds > 0:
@@ -296,24 +314,35 @@ def recovery_start_state(vehicle: Vehicle = X4_FLYER) -> np.ndarray:
 
 def evaluate(kind: str, gain_rows: np.ndarray, plants, is_lag, duration: float = 20.0,
              t_skip: float = 5.0, w_att: float = 0.1, crash_penalty: float = 10.0,
-             recovery: bool = True) -> dict:
+             recovery: bool = True, max_overshoot: float = 0.15, margin_plants=()) -> dict:
     """Score every gain row (C, G) on every plant; returns objectives (C,) and metrics (C, S).
 
+    ``margin_plants`` fly the helix too but only as a constraint (failure criterion of the
+    lag plants), not in the score: the lag-margin check.
+
     With ``recovery``, every candidate also flies the hover recovery (1 m offset, 20 deg
-    roll, 10 s) on the lag plants; it fails if it crashes or ends more than 0.2 m off.
+    roll, 10 s) on the lag plants; it fails if it crashes, ends more than 0.2 m off or
+    overshoots the target by more than ``max_overshoot`` of the offset.
     """
     cls, _ = CONTROLLERS[kind]
-    c, s = gain_rows.shape[0], len(plants)
-    ctrl = cls(X4_FLYER, DT, c * s)
-    ctrl.gain_array[:] = np.repeat(gain_rows, s, axis=0)
-    params = np.tile(np.stack([v.to_array() for v in plants]), (c, 1))
-    x0 = np.tile(np.stack([helix_start_state(v) for v in plants]), (c, 1))
+    everything = list(plants) + list(margin_plants)
+    c, s, sa = gain_rows.shape[0], len(plants), len(everything)
+    ctrl = cls(X4_FLYER, DT, c * sa)
+    ctrl.gain_array[:] = np.repeat(gain_rows, sa, axis=0)
+    params = np.tile(np.stack([v.to_array() for v in everything]), (c, 1))
+    x0 = np.tile(np.stack([helix_start_state(v) for v in everything]), (c, 1))
     res = rollout(ctrl, params, x0, helix_reference, duration, t_skip=t_skip)
-    pos = res["pos_rmse"].reshape(c, s)
-    att = res["att_rmse_deg"].reshape(c, s)
-    crashed = res["crashed"].reshape(c, s)
-    chat = res["chatter"].reshape(c, s)
-    lag_fail = crashed[:, is_lag] | (pos[:, is_lag] > 1.0) | (att[:, is_lag] > 10.0)
+    pos_all = res["pos_rmse"].reshape(c, sa)
+    att_all = res["att_rmse_deg"].reshape(c, sa)
+    crashed_all = res["crashed"].reshape(c, sa)
+    pos, att, crashed = pos_all[:, :s], att_all[:, :s], crashed_all[:, :s]
+    chat = res["chatter"].reshape(c, sa)[:, :s]
+
+    def failed(cols):
+        return crashed_all[:, cols] | (pos_all[:, cols] > 1.0) | (att_all[:, cols] > 10.0)
+
+    lag_fail = failed(np.flatnonzero(is_lag))
+    margin_fail = failed(np.arange(s, sa))
     rec_fail = np.zeros((c, int(is_lag.sum())), dtype=bool)
     if recovery and is_lag.any():
         lag_plants = [v for v, l in zip(plants, is_lag) if l]
@@ -322,15 +351,18 @@ def evaluate(kind: str, gain_rows: np.ndarray, plants, is_lag, duration: float =
         rc.gain_array[:] = np.repeat(gain_rows, sl, axis=0)
         rp = np.tile(np.stack([v.to_array() for v in lag_plants]), (c, 1))
         rx = np.tile(np.stack([recovery_start_state(v) for v in lag_plants]), (c, 1))
-        rr = rollout(rc, rp, rx, hover_reference(RECOVERY_TARGET), 10.0, t_skip=5.0)
+        rr = rollout(rc, rp, rx, hover_reference(RECOVERY_TARGET), 10.0, t_skip=5.0, record=True)
         final_err = np.linalg.norm(rr["final_state"][:, :3] - np.asarray(RECOVERY_TARGET), axis=1)
-        rec_fail = (rr["crashed"] | ~(final_err < 0.2)).reshape(c, sl)
+        # Overshoot past the target along the 1 m offset (x), as a fraction of the offset.
+        overshoot = -(rr["states"][:, :, 0].min(axis=0) - RECOVERY_TARGET[0]) / (RECOVERY_START[0][0] - RECOVERY_TARGET[0])
+        rec_fail = (rr["crashed"] | ~(final_err < 0.2) | ~(overshoot <= max_overshoot)).reshape(c, sl)
     score = np.where(crashed, crash_penalty, pos + w_att * att)
     obj = (score.mean(axis=1) + crash_penalty * crashed.sum(axis=1) + crash_penalty * lag_fail.sum(axis=1)
-           + crash_penalty * rec_fail.sum(axis=1))
+           + crash_penalty * rec_fail.sum(axis=1) + crash_penalty * margin_fail.sum(axis=1))
     obj = np.where(np.isfinite(obj), obj, 1e6)
     return {"objective": obj, "pos_rmse": pos, "att_rmse_deg": att, "crashed": crashed,
-            "chatter": chat, "lag_fail": lag_fail, "recovery_fail": rec_fail}
+            "chatter": chat, "lag_fail": lag_fail, "recovery_fail": rec_fail, "margin_fail": margin_fail,
+            "margin_pos_rmse": pos_all[:, s:], "margin_att_rmse_deg": att_all[:, s:]}
 
 
 def _summary(ev, i, is_lag):
@@ -347,19 +379,23 @@ def _summary(ev, i, is_lag):
         "lag_att_rmse_deg": [float(v) for v in ev["att_rmse_deg"][i, is_lag]],
         "lag_failed": int(ev["lag_fail"][i].sum()),
         "lag_recovery_failed": int(ev["recovery_fail"][i].sum()),
+        "lag_margin_failed": int(ev["margin_fail"][i].sum()),
+        "lag_margin_pos_rmse": [float(v) for v in ev["margin_pos_rmse"][i]],
+        "lag_margin_att_rmse_deg": [float(v) for v in ev["margin_att_rmse_deg"][i]],
     }
 
 
 def tune(kind: str, args, log=print) -> dict:
     cls, gcls = CONTROLLERS[kind]
     names = [f.name for f in fields(gcls)]
-    base = gcls()
+    base = gcls(**START_GAINS[kind])
     base_row = base.to_array()
     tuned = TUNED_FIELDS[kind]
     idx = np.array([names.index(nm) for nm in tuned])
     plants, is_lag = make_plants(args.seed, args.seeds, args.lag_seeds, args.param_error, args.lag)
     rng = np.random.default_rng(args.seed + 1000)
-    kw = dict(duration=args.duration, t_skip=args.t_skip, w_att=args.w_att)
+    margin = [X4_FLYER.replace(motor_tau=args.lag * args.lag_margin)] if args.lag_margin > 0 else []
+    kw = dict(duration=args.duration, t_skip=args.t_skip, w_att=args.w_att, margin_plants=margin)
 
     lo = np.log([TUNE_BOUNDS[kind][nm][0] for nm in tuned])
     hi = np.log([TUNE_BOUNDS[kind][nm][1] for nm in tuned])
@@ -401,8 +437,14 @@ def tune(kind: str, args, log=print) -> dict:
             log(f"[{kind}] time budget reached")
             break
     best_row = rows_from(best_log[None])[0]
-    # Round to 3 significant digits (readable defaults), then re-score what is written.
-    best_row[idx] = [float(f"{v:.3g}") for v in best_row[idx]]
+    # Round to 3 significant digits (readable defaults); a may-be-zero gain that ended
+    # within 1.5x of its lower search bound is set to 0. Then re-score what is written.
+    nonneg = set(getattr(gcls, "_nonneg", ()))
+    for j, nm in zip(idx, tuned):
+        v = float(f"{best_row[j]:.3g}")
+        if nm in nonneg and v <= 1.5 * TUNE_BOUNDS[kind][nm][0]:
+            v = 0.0
+        best_row[j] = v
     gains = gcls(**{nm: float(v) for nm, v in zip(names, best_row)})
     ev_in = evaluate(kind, np.stack([base_row, gains.to_array()]), plants, is_lag, **kw)
     check_plants, check_lag = make_plants(args.seed + 7919, args.check_seeds, args.lag_seeds,
@@ -420,8 +462,8 @@ def tune(kind: str, args, log=print) -> dict:
             "task": f"helix f={HELIX_F} Hz r={HELIX_R} m climb={HELIX_CLIMB} m/s from rest at (0, 10, 2), yaw 0",
             "duration_s": args.duration, "t_skip_s": args.t_skip, "dt": DT, "substeps": SUBSTEPS,
             "param_error": args.param_error, "seeds": args.seeds, "lag_seeds": args.lag_seeds,
-            "lag_motor_tau_s": args.lag, "check_seeds": args.check_seeds, "seed": args.seed,
-            "objective": "mean_all_plants(pos_rmse + w_att*att_rmse_deg) + 10*crashes + 10*lag_helix_failures + 10*lag_recovery_failures",
+            "lag_motor_tau_s": args.lag, "lag_margin": args.lag_margin, "check_seeds": args.check_seeds, "seed": args.seed,
+            "objective": "mean_all_plants(pos_rmse + w_att*att_rmse_deg) + 10*crashes + 10*lag_helix_failures + 10*lag_recovery_failures + 10*lag_margin_failures",
             "w_att_m_per_deg": args.w_att, "population": args.population,
             "generations_run": len(trace) - 1, "sigma0": args.sigma, "sigma_decay": args.sigma_decay,
         },
@@ -442,12 +484,14 @@ def main(argv=None) -> int:
     ap.add_argument("--check-seeds", type=int, default=8, help="fresh plants for the out-of-sample check")
     ap.add_argument("--param-error", type=float, default=0.15)
     ap.add_argument("--lag", type=float, default=0.05, help="motor_tau of the lag plants (s)")
+    ap.add_argument("--lag-margin", type=float, default=1.5,
+                    help="the nominal plant with motor_tau = lag * this must not fail the helix (0 = no check)")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--t-skip", type=float, default=5.0)
     ap.add_argument("--w-att", type=float, default=0.1, help="objective weight, m per deg of attitude RMSE")
     ap.add_argument("--sigma", type=float, default=0.25, help="initial ES step on log-gains")
     ap.add_argument("--sigma-decay", type=float, default=0.96)
-    ap.add_argument("--time-budget", type=float, default=130.0, help="seconds per controller (0 = none)")
+    ap.add_argument("--time-budget", type=float, default=140.0, help="seconds per controller (0 = none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out-dir", type=Path, default=OUT_DIR)
     ap.add_argument("--dry-run", action="store_true", help="do not write the JSON files")

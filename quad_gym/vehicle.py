@@ -14,7 +14,7 @@ so ``u = W w^2`` with ``u = [T, tau_x, tau_y, tau_z]`` (eq 6).
 
 Things the paper does not give, chosen here and documented:
 
-* Rotor speed range. Hover is ``sqrt(m g / 4 b)`` = 860.9 rad/s for the X-4 Flyer.
+* Rotor speed range. Hover is ``sqrt(m g / 4 b)`` = 861.1 rad/s for the X-4 Flyer.
   The upper limit 1200 rad/s gives a thrust-to-weight ratio of ``(1200/861)^2`` = 1.94,
   the usual 2:1 design margin of a hobby-class vehicle. The lower limit 100 rad/s models
   an ESC idle speed (props never stop in flight); it is 1.3 % of hover thrust.
