@@ -93,16 +93,20 @@ class Vehicle:
     g: float = 9.81  # m/s^2
 
     def __post_init__(self) -> None:
-        positive = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g")
-        for name in positive:
+        def number(name):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"Vehicle.{name} must be a finite number > 0, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(value):
+                raise ValueError(f"Vehicle.{name} must be a finite number, got {value!r}")
+            return float(value)
+
+        for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g"):
+            if number(name) <= 0:
+                raise ValueError(f"Vehicle.{name} must be a finite number > 0, got {getattr(self, name)!r}")
         for name in ("drag_lin", "drag_quad", "motor_tau", "omega_min"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {value!r}")
-        if not (math.isfinite(self.omega_max) and self.omega_max > self.omega_min):
+            if number(name) < 0:
+                raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        if number("omega_max") <= self.omega_min:
             raise ValueError(
                 f"Vehicle.omega_max must be finite and > omega_min={self.omega_min}, got {self.omega_max!r}"
             )

@@ -35,9 +35,20 @@ def _sim(state, omega, vehicle, steps, dt=DT, wind=(0.0, 0.0, 0.0)):
     return bool(contact[0])
 
 
+def _mixer_eq6(vehicle):
+    """W of eq (6) written from eqs (1)-(5) as printed (rotor 1 +x, 2 -y, 3 -x, 4 +y)."""
+    b, d, k = vehicle.b, vehicle.arm, vehicle.k
+    return np.array([[b, b, b, b], [0, -d * b, 0, d * b], [-d * b, 0, d * b, 0], [k, -k, k, -k]], dtype=np.float64)
+
+
+def test_vehicle_mixer_is_eq6():
+    v = Vehicle(arm=0.3, b=1.1e-5, k=2e-7)
+    assert np.array_equal(v.mixer, _mixer_eq6(v))
+
+
 def _rotors_for(vehicle, wrench):
     """Rotor speeds that produce ``wrench = [T, tau_x, tau_y, tau_z]`` through W (eq 6)."""
-    w2 = np.linalg.solve(vehicle.mixer, np.asarray(wrench, dtype=np.float64))
+    w2 = np.linalg.solve(_mixer_eq6(vehicle), np.asarray(wrench, dtype=np.float64))
     assert np.all(w2 > vehicle.omega_min**2) and np.all(w2 < vehicle.omega_max**2)
     return np.sqrt(w2)
 
@@ -114,7 +125,7 @@ def test_torque_signs_follow_the_conventions():
     for wrench, check in (
         ([v.mass * v.g, 0.3, 0.0, 0.0], lambda x, rz: rz[1] < 0 and abs(rz[0]) < 1e-12),
         ([v.mass * v.g, 0.0, 0.3, 0.0], lambda x, rz: rz[0] > 0 and abs(rz[1]) < 1e-12),
-        ([v.mass * v.g, 0.0, 0.0, 0.03], lambda x, rz: x[12] > 0 and x[10] == 0 and x[11] == 0),
+        ([v.mass * v.g, 0.0, 0.0, 0.03], lambda x, rz: x[12] > 1e-3 and abs(x[10]) < 1e-12 and abs(x[11]) < 1e-12),
     ):
         w = _rotors_for(v, wrench)
         x = make_state(position=(0.0, 0.0, 10.0), rotors=w)
@@ -147,8 +158,8 @@ def test_torque_free_tumbling_conserves_world_momentum_and_energy():
         max_dq = max(max_dq, abs(np.linalg.norm(x[S.QUAT]) - 1.0))
         moved = max(moved, np.linalg.norm(x[S.RATES] - [2.0, 0.1, 3.0]))
     assert moved > 0.5  # the body rates really change (non-trivial tumbling)
-    assert max_dL < 1e-7
-    assert max_dE < 1e-7
+    assert max_dL < 1e-9  # RK4 at 500 Hz: ~3e-12 observed
+    assert max_dE < 1e-9
     assert max_dq < 1e-14
 
 
@@ -228,7 +239,9 @@ def test_motor_lag_is_the_exact_first_order_step_response():
         d = w0 - wc
         integral = wc * wc * t + 2 * wc * d * tau * (1 - math.exp(-t / tau)) + d * d * tau / 2 * (1 - math.exp(-2 * t / tau))
         vz_exp = 4 * v.b * integral / v.mass - v.g * t
-        assert x[5] == pytest.approx(vz_exp, rel=1e-8, abs=1e-10)
+        # RK4 on a time-only forcing is Simpson's rule: error h^5/2880 max|f''''| per step,
+        # ~2e-10 m/s here; holding the rotors at their start-of-step speed would be ~1e-3.
+        assert x[5] == pytest.approx(vz_exp, rel=0, abs=1e-8 * k)
 
 
 def test_ideal_motors_reach_the_command_in_one_step():

@@ -57,7 +57,10 @@ class EnvConfig:
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         set_("task", make_task(self.task, **dict(self.task_options)) if isinstance(self.task, str) else make_task(self.task))
-        set_("wind", make_wind(self.wind))
+        try:
+            set_("wind", make_wind(self.wind))
+        except TypeError as e:
+            raise ValueError(f"wind: {e}") from None
         set_("randomize", make_randomization(self.randomize))
         if self.action_mode not in K.ACTION_MODES:
             raise ValueError(f"action_mode must be one of {list(K.ACTION_MODES)}, got {self.action_mode!r}")
@@ -122,6 +125,27 @@ def load_controller(spec, vehicle, dt, num_envs):
     return factory(vehicle=vehicle, dt=dt, num_envs=num_envs)
 
 
+def compute_masked(controller, measured, reference, mask):
+    """``controller.compute`` for the envs where ``mask`` is True only.
+
+    Every per-env array attribute of the controller (leading axis N: internal states,
+    diagnostics, outputs) keeps its old rows where ``mask`` is False, so envs that start
+    a new episode mid-batch get their first command without advancing the others'
+    controllers twice. A controller may provide its own ``compute_masked`` instead.
+    """
+    own = getattr(controller, "compute_masked", None)
+    if own is not None:
+        return own(measured, reference, mask)
+    n = mask.shape[0]
+    keep = ~mask
+    saved = {k: v[keep].copy() for k, v in vars(controller).items()
+             if isinstance(v, np.ndarray) and v.shape[:1] == (n,)}
+    out = controller.compute(measured, reference)
+    for k, v in saved.items():
+        getattr(controller, k)[keep] = v
+    return out
+
+
 class QuadBatch:
     """Arrays of N quadrotor episodes and the two operations on them: reset and step."""
 
@@ -169,16 +193,19 @@ class QuadBatch:
 
     # -- reset -----------------------------------------------------------------------
     def reset_env(self, i: int, rng: np.random.Generator, initial_state=None) -> None:
-        """Draw a new episode for env ``i`` from ``rng`` (fixed draw order)."""
+        """Draw a new episode for env ``i`` from ``rng`` (fixed draw order).
+
+        ``initial_state`` is validated before anything is drawn or written, so a rejected
+        reset leaves the running episode and the RNG untouched.
+        """
         cfg = self.config
+        overrides = self.validate_initial_state(initial_state, cfg.vehicle.omega_max)
         plant = cfg.randomize.sample(cfg.vehicle, rng)
-        self.params[i] = plant.to_array()
-        self.tp[i] = cfg.task.sample_params(rng)
-        self.wp[i] = cfg.wind.sample_params(rng)
-        self.keys[i] = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
-        wind_reset(self.wp[i], self.ws[i], self.keys[i])
+        tp = cfg.task.sample_params(rng)
+        wp = cfg.wind.sample_params(rng)
+        key = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
         ref = np.empty(12)
-        reference(self.tp[i], 0.0, ref)
+        reference(tp, 0.0, ref)
         noise = cfg.initial_noise
         pos = ref[0:3].copy()
         vel = ref[3:6].copy()  # already flying the reference (the helix starts at 3.7 m/s)
@@ -190,9 +217,15 @@ class QuadBatch:
             euler += rng.uniform(-0.2 * noise, 0.2 * noise, 3)
             rates += rng.uniform(-0.5 * noise, 0.5 * noise, 3)
             pos[2] = max(pos[2], 0.5)
-        x = dynamics.make_state(pos, vel, euler, rates, (plant.hover_omega,) * 4)
-        if initial_state is not None:
-            x = self._apply_initial_state(x, initial_state, plant)
+        x = dynamics.make_state(
+            overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
+            overrides.get("rates", rates), overrides.get("rotors", (plant.hover_omega,) * 4),
+        )
+        self.params[i] = plant.to_array()
+        self.tp[i] = tp
+        self.wp[i] = wp
+        self.keys[i] = key
+        wind_reset(self.wp[i], self.ws[i], self.keys[i])
         self.state[i] = x
         self.t[i] = 0.0
         self.steps[i] = 0
@@ -205,8 +238,16 @@ class QuadBatch:
         self.terminated[i] = False
         self.reward[i] = 0.0
 
-    @staticmethod
-    def _apply_initial_state(x, init, plant):
+    # Physical ranges of an initial state (beyond them the 500 Hz RK4 is no longer
+    # accurate; 250 rad/s is also the observation's +-50 saturation of the gyro).
+    MAX_INITIAL_SPEED = 100.0  # m/s
+    MAX_INITIAL_RATE = 250.0  # rad/s
+
+    @classmethod
+    def validate_initial_state(cls, init, omega_max) -> dict:
+        """Check ``options["initial_state"]``; returns the overrides as arrays."""
+        if init is None:
+            return {}
         allowed = {"position": 3, "velocity": 3, "euler": 3, "rates": 3, "rotors": 4}
         if not isinstance(init, dict):
             raise ValueError(f"options['initial_state'] must be a dict with keys {list(allowed)}, got {type(init).__name__}")
@@ -216,12 +257,21 @@ class QuadBatch:
         vals = {}
         for key, size in allowed.items():
             if key in init:
-                v = np.asarray(init[key], dtype=np.float64)
+                try:
+                    v = np.asarray(init[key], dtype=np.float64)
+                except (TypeError, ValueError):
+                    v = np.full(size + 1, np.nan)
                 if v.shape != (size,) or not np.all(np.isfinite(v)):
                     raise ValueError(f"options['initial_state'][{key!r}] must be {size} finite numbers, got {init[key]!r}")
                 vals[key] = v
         if "position" in vals and vals["position"][2] < 0:
             raise ValueError(f"options['initial_state']['position'] z must be >= 0 (ground at z=0), got {vals['position'][2]}")
+        if "velocity" in vals and np.linalg.norm(vals["velocity"]) > cls.MAX_INITIAL_SPEED:
+            raise ValueError(f"options['initial_state']['velocity'] must have norm <= {cls.MAX_INITIAL_SPEED} m/s, "
+                             f"got {vals['velocity'].tolist()}")
+        if "rates" in vals and np.max(np.abs(vals["rates"])) > cls.MAX_INITIAL_RATE:
+            raise ValueError(f"options['initial_state']['rates'] must be within +-{cls.MAX_INITIAL_RATE} rad/s, "
+                             f"got {vals['rates'].tolist()}")
         if "euler" in vals:
             phi, theta, psi = vals["euler"]
             if abs(theta) > math.pi / 2 or abs(phi) > math.pi or abs(psi) > math.pi:
@@ -229,24 +279,29 @@ class QuadBatch:
                     "options['initial_state']['euler'] must have |phi|, |psi| <= pi and |theta| <= pi/2 (rad), "
                     f"got {vals['euler'].tolist()}"
                 )
-        if "rotors" in vals and (np.any(vals["rotors"] < 0) or np.any(vals["rotors"] > plant.omega_max)):
-            raise ValueError(f"options['initial_state']['rotors'] must be in [0, {plant.omega_max}] rad/s, got {vals['rotors'].tolist()}")
-        cur = x.copy()
-        phi, theta, psi = dynamics.quat_to_euler(*cur[6:10])
-        return dynamics.make_state(
-            vals.get("position", cur[0:3]), vals.get("velocity", cur[3:6]), vals.get("euler", (phi, theta, psi)),
-            vals.get("rates", cur[10:13]), vals.get("rotors", cur[13:17]),
-        )
+        if "rotors" in vals and (np.any(vals["rotors"] < 0) or np.any(vals["rotors"] > omega_max)):
+            raise ValueError(f"options['initial_state']['rotors'] must be in [0, {omega_max}] rad/s, got {vals['rotors'].tolist()}")
+        return vals
 
-    def refresh_reference_command(self, reset_mask=None) -> None:
-        """Residual mode: the reference controller's command for the current states."""
+    def refresh_reference_command(self, reset_mask=None, only=None) -> None:
+        """Residual mode: the reference controller's command for the current states.
+
+        ``reset_mask`` re-initialises those envs' controller states first; ``only``
+        computes just those envs (the others' controller states are left as they are),
+        which is how a same-step autoreset gives a fresh episode its first command
+        without advancing the other envs' controllers twice.
+        """
         if self.controller is None:
             return
         if reset_mask is not None:
             self.controller.reset(reset_mask)
         measured = np.ascontiguousarray(self.info[:, K.I_MEASURED])
         ref = np.ascontiguousarray(self.info[:, K.I_REF])
-        self.base_cmd[:] = self.controller.compute(measured, ref)
+        if only is None:
+            self.base_cmd[:] = self.controller.compute(measured, ref)
+        else:
+            cmd = compute_masked(self.controller, measured, ref, only)
+            self.base_cmd[only] = cmd[only]
         K.omega_to_rotor_action(self.base_cmd, self.nominal, self._base_action)
         self.obs[:, K.OBS_SIZE:] = self._base_action
 

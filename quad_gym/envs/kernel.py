@@ -157,6 +157,8 @@ def observe(state, tp, t, nominal, prev_action, wind, cfg, airborne, obs, info):
             obs[j] = OBS_LIMIT
         elif v < -OBS_LIMIT:
             obs[j] = -OBS_LIMIT
+        elif v != v:  # a non-finite state ends the episode (reason 4); keep obs in the space
+            obs[j] = 0.0
     r22c = -1.0 if r22 < -1.0 else (1.0 if r22 > 1.0 else r22)
     info[33] = math.acos(r22c)
     # Termination, most specific reason first.

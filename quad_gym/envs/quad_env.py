@@ -136,6 +136,7 @@ class QuadAGDIEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
         self.observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
+        self._needs_reset = True
         self._renderer = None
         if render_mode is not None:
             from ..render import Renderer
@@ -152,6 +153,7 @@ class QuadAGDIEnv(gym.Env):
         b = self._batch
         b.reset_env(0, self.np_random, options.get("initial_state"))
         b.refresh_reference_command(np.ones(1, dtype=np.bool_))
+        self._needs_reset = False
         if self._renderer is not None:
             self._renderer.reset()
             self._renderer.record(b)
@@ -160,6 +162,8 @@ class QuadAGDIEnv(gym.Env):
         return b.obs[0].copy(), info
 
     def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("QuadAGDIEnv.step() called before reset()")
         b = self._batch
         a = self._action
         if np.shape(action) != (4,):

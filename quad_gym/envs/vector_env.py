@@ -14,7 +14,9 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   including its autoresets, parameter draws and wind.
 * Infos: a dict of arrays over the batch (``position`` (N, 3), ``termination`` (N,)
   reason codes into ``quad_gym.envs.kernel.REASONS``, ...), the vector form of the
-  single env's info; ``params_true`` (N, 13) holds each env's plant parameters.
+  single env's info; ``params_true`` (N, 13) holds the plant parameters of the episodes
+  that began at this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
+  ``"_params_true"``), columns in ``quad_gym.vehicle.PARAM_NAMES``.
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
 """
 
@@ -70,6 +72,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self._batch.refresh_reference_command(np.ones(n, dtype=np.bool_))
         infos = self._infos()
         infos["params_true"] = self._batch.params.copy()
+        infos["_params_true"] = np.ones(n, dtype=np.bool_)
         return self._batch.obs.copy(), infos
 
     def step(self, actions):
@@ -88,6 +91,9 @@ class QuadAGDIVectorEnv(VectorEnv):
         rewards = b.reward.copy()
         infos = self._infos()
         done = terminated | truncated
+        # Every env's next reference-controller command (residual mode), computed at the
+        # state just reached, so a finished episode's final observation is complete.
+        b.refresh_reference_command()
         if done.any():
             idx = np.flatnonzero(done)
             final_obs = np.empty(self.num_envs, dtype=object)
@@ -103,9 +109,9 @@ class QuadAGDIVectorEnv(VectorEnv):
             fresh = self._infos()
             for key, value in fresh.items():
                 infos[key][idx] = value[idx]
-            b.refresh_reference_command(done)
-        else:
-            b.refresh_reference_command()
+            infos["params_true"] = b.params.copy()
+            infos["_params_true"] = done.copy()
+            b.refresh_reference_command(reset_mask=done, only=done)
         return b.obs.copy(), rewards, terminated, truncated, infos
 
     def _infos(self) -> dict:
