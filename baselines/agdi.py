@@ -56,7 +56,9 @@ Structure, one control step (equation numbers of the paper)
    with time constant ``pdot_tau`` and weighted by ``pdot_weight`` (0 drops it).
 8. **Sliding-mode term (AGDI only), eqs (53)-(56).** ``u_eq = A* B + Pz``,
    ``C = |u_eq| C_hat + eta``, ``C_hat' = -g1 C_hat + g2 eps0 |u_eq| |s|`` (exact over the
-   step), ``s = chi' + a1 chi + a2 int chi dt`` and ``tau* = u_eq - C A* sat(s / Phi)``
+   step, then projected onto ``[0, chat_max]``: not in the paper; unbounded, C_hat and
+   the torque feed each other through ``|u_eq|`` and diverged under rotor lag),
+   ``s = chi' + a1 chi + a2 int chi dt`` and ``tau* = u_eq - C A* sat(s / Phi)``
    (boundary layer ``phi_bl`` instead of sign(s), which chatters). Note: chi >= 0, so
    int chi only grows and s stays positive after the first transient; the "sliding" term
    is then a continuous extra gain ``-C A*``, which near zero error is a proportional
@@ -67,7 +69,13 @@ Structure, one control step (equation numbers of the paper)
 The returned array is ``self.omega``, overwritten by the next call (copy it to keep it).
 Diagnostics per env are kept in ``self.diag`` (see :class:`D` for the columns) and
 exposed as properties (``nu``, ``c_hat``, ``s``, ``chi``, ``att_des`` ...), limit flags in
-``self.flags`` (mixer, acceleration, tilt, thrust); ``self.saturated`` is the mixer flag.
+``self.flags`` (mixer, acceleration, tilt, thrust); ``self.saturated`` is the mixer flag
+and ``self.attitude_desired`` (the base class's attitude for the attitude RMSE) is the
+attitude the *position loop* commands: the outer loop's (phi_d, theta_d) after the tilt
+limit and before the command filter, with the reference yaw. This is what PID and SE(3)
+report too, so attitude RMSEs compare like with like; the inner loop's own tracking
+error against the filtered command is ``diag[:, D.E_A]`` (far smaller, since the filter
+makes the command trackable).
 
 The default gains come from ``python -m baselines.tune_agdi`` (objective and protocol
 documented there), stored in ``baselines/tuned/agdi.json``; the dataclass defaults are a
@@ -84,7 +92,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from quad_gym.vehicle import P_ARM, P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle
+from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle
 
 from .base import Controller, validate_gains
 from .mixer import mix_one
@@ -113,44 +121,44 @@ class AGDIGains:
     """
 
     # Outer PD loop, eqs (18), (19), (26): acceleration per unit velocity / position error.
-    c1: float = 5.0  # 1/s, x velocity
-    c2: float = 9.0  # 1/s^2, x position
-    c3: float = 5.0  # 1/s, y velocity
-    c4: float = 9.0  # 1/s^2, y position
-    c5: float = 6.0  # 1/s, z velocity
-    c6: float = 9.0  # 1/s^2, z position
+    c1: float = 6.488297409355623  # 1/s, x velocity
+    c2: float = 14.42630094517008  # 1/s^2, x position
+    c3: float = 6.488297409355623  # 1/s, y velocity
+    c4: float = 14.42630094517008  # 1/s^2, y position
+    c5: float = 9.20795969853506  # 1/s, z velocity
+    c6: float = 40.0  # 1/s^2, z position
     # Limits (not in the paper).
     acc_xy_max: float = 6.0  # m/s^2, horizontal commanded acceleration
     tilt_max_deg: float = 30.0  # deg, on phi_d and theta_d each
     thrust_min_ratio: float = 0.2  # fraction of m g
     thrust_max_ratio: float = 0.85  # fraction of the four rotors' maximum thrust
     # Second-order command filter on (phi_d, theta_d).
-    filt_wn: float = 25.0  # rad/s
+    filt_wn: float = 14.885568873099501  # rad/s
     filt_zeta: float = 1.0
     # Attitude constraint, eqs (31)-(32).
     kappa1: float = 1.0  # roll weight
     kappa2: float = 1.0  # pitch weight
-    kappa3: float = 1.0  # yaw weight (eq 31 prints kappa1 twice)
-    a1: float = 20.0  # 1/s
-    a2: float = 100.0  # 1/s^2
+    kappa3: float = 0.5570359701818878  # yaw weight (eq 31 prints kappa1 twice)
+    a1: float = 26.93703287854076  # 1/s
+    a2: float = 182.4091975876691  # 1/s^2
     # Dynamic scaling, eqs (40)-(41).
-    gamma: float = 1e-3
-    nu0: float = 1.0  # nu(0) > 0
-    ea_guard: float = 1e-6  # rad^2, floor of |e_a|^2 in eq (40)
+    gamma: float = 0.0021746109778607507
+    nu0: float = 1.630522923649816  # nu(0) > 0
+    ea_guard: float = 9.521038959785452e-07  # rad^2, floor of |e_a|^2 in eq (40)
     # Null-space control, eqs (43)-(52).
-    q_rp: float = 40.0  # 1/s, Q for roll/pitch rates
-    q_yaw: float = 10.0  # 1/s, Q for the yaw rate
-    eps: float = 0.1  # Pbar = P + eps I
+    q_rp: float = 103.34788127751209  # 1/s, Q for roll/pitch rates
+    q_yaw: float = 21.84569495248187  # 1/s, Q for the yaw rate
+    eps: float = 0.11218328219187045  # Pbar = P + eps I
     pdot_weight: float = 0.0  # weight of the 0.5 P' e_r term (1 = paper, 0 = dropped)
     pdot_tau: float = 0.05  # s, low-pass of the finite-difference P' (0 = raw)
     # Adaptive sliding-mode term, eqs (53)-(56) (unused by GDI).
-    eta: float = 0.05  # N m, constant part of C
-    g1: float = 1.0  # 1/s, C_hat leakage
-    g2: float = 1.0  # C_hat adaptation gain
+    eta: float = 0.06500009710593002  # N m, constant part of C
+    g1: float = 0.4796658118518803  # 1/s, C_hat leakage
+    g2: float = 0.018447815058203778  # C_hat adaptation gain
     eps0: float = 1.0  # C_hat adaptation gain factor (eq 55 uses g2 eps0 together)
-    phi_bl: float = 0.1  # boundary layer Phi of sat(s / Phi)
+    phi_bl: float = 0.11524629441357682  # boundary layer Phi of sat(s / Phi)
     chat0: float = 0.0  # C_hat(0)
-    chat_max: float = 1.0  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
+    chat_max: float = 0.06069632091484905  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
 
     _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3")
 
@@ -244,6 +252,7 @@ FLAG_MIXER, FLAG_ACC, FLAG_TILT, FLAG_THRUST = 0, 1, 2, 3
 # Mode bits of the kernel.
 MODE_SLIDING = 1
 MODE_EXACT_P = 2
+MODE_NO_NULL = 4  # ablation: drop the null-space control (P zeta = 0)
 
 
 # --------------------------------------------------------------------------------------
@@ -264,6 +273,7 @@ def _wrap_pi(a):
 def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, mode):
     sliding = (mode & MODE_SLIDING) != 0
     exact_p = (mode & MODE_EXACT_P) != 0
+    no_null = (mode & MODE_NO_NULL) != 0
     for n in range(meas.shape[0]):
         m_ = meas[n]
         r_ = ref[n]
@@ -505,6 +515,8 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         tn0 = -(v0 - ad * A0)
         tn1 = -(v1 - ad * A1)
         tn2 = -(v2 - ad * A2)
+        if no_null:
+            tn0, tn1, tn2 = 0.0, 0.0, 0.0
         u0, u1, u2 = tp0 + tn0, tp1 + tn1, tp2 + tn2
 
         # ---------------- adaptive sliding-mode term, eqs (53)-(56)
@@ -629,7 +641,8 @@ class AGDI(Controller):
     ``vehicle`` is the *nominal* model (never the perturbed plant). ``gains`` defaults to
     ``AGDIGains()`` (the tuned values). ``projector``: ``"scaled"`` uses
     ``P = I - A* A`` with the dynamically scaled inverse (continuous, the default),
-    ``"exact"`` the Moore-Penrose projector ``I - A+ A`` of eq (39).
+    ``"exact"`` the Moore-Penrose projector ``I - A+ A`` of eq (39). ``null_space=False``
+    drops the null-space control (ablation only: the body rates are then undamped).
 
     ``compute(measured (N, 12), reference (N, 12)) -> omega (N, 4)`` rad/s; the returned
     array is ``self.omega`` and is overwritten by the next call. ``reset(mask)``
@@ -641,7 +654,7 @@ class AGDI(Controller):
     _sliding = True
 
     def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1,
-                 gains: AGDIGains | None = None, projector: str = "scaled"):
+                 gains: AGDIGains | None = None, projector: str = "scaled", null_space: bool = True):
         super().__init__(vehicle, dt, num_envs)
         if gains is None:
             gains = self.default_gains()
@@ -651,13 +664,17 @@ class AGDI(Controller):
             raise ValueError(f"projector must be one of {_PROJECTORS}, got {projector!r}")
         self.gains = gains
         self.projector = projector
-        self._mode = (MODE_SLIDING if self._sliding else 0) | (MODE_EXACT_P if projector == "exact" else 0)
+        self.null_space = bool(null_space)
+        self._mode = ((MODE_SLIDING if self._sliding else 0) | (MODE_EXACT_P if projector == "exact" else 0)
+                      | (0 if self.null_space else MODE_NO_NULL))
         n = self.num_envs
         self._gains = np.repeat(_pack_gains(gains, self.dt)[None], n, axis=0)
         self._state = np.zeros((n, STATE_SIZE))
         self.diag = np.zeros((n, D.SIZE))
         self.flags = np.zeros((n, 4), dtype=np.bool_)
         self.saturated = self.flags[:, FLAG_MIXER]
+        # The position loop's attitude command (before the filter) and the reference yaw.
+        self.attitude_desired = np.zeros((n, 3))
         self._shape = (n, 12)
         self.reset()
 
@@ -694,6 +711,8 @@ class AGDI(Controller):
             self._check_inputs(measured, reference)
         _agdi_kernel(measured, reference, self.params, self._gains, self._state, self.diag,
                      self.wrench, self.omega, self.flags, self.dt, self._mode)
+        self.attitude_desired[:, 0:2] = self.diag[:, _D_ATT_CMD:_D_ATT_CMD + 2]
+        self.attitude_desired[:, 2] = self.diag[:, _D_ATT_DES + 2]
         return self.omega
 
     # Diagnostics (views into self.diag).

@@ -1,0 +1,459 @@
+"""Tests of baselines.agdi (AGDI / GDI of the paper, sections IV-VI)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from baselines.agdi import (
+    AGDI,
+    D,
+    FLAG_TILT,
+    GDI,
+    AGDIGains,
+    attitude_F_G,
+    null_projector,
+    particular_torques,
+    scaled_inverse,
+)
+from baselines.tune_agdi import SCENARIOS, Scenario, build_batch, rollout
+from quad_gym.tasks import make_task, reference_trajectory
+from quad_gym.vehicle import X4_FLYER
+
+G = X4_FLYER.g
+M = X4_FLYER.mass
+
+
+def _at_ref(ref, att=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)):
+    """A measured state sitting exactly on the reference (zero position/velocity error)."""
+    meas = np.zeros((ref.shape[0], 12))
+    meas[:, 0:6] = ref[:, 0:6]
+    meas[:, 6:9] = att
+    meas[:, 9:12] = rates
+    return meas
+
+
+# ---------------------------------------------------------------- pure helpers
+
+
+def test_scaled_inverse_tends_to_pinv():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        A = rng.normal(size=3) * 10.0 ** rng.uniform(-2, 2)
+        pinv = np.linalg.pinv(A[None, :]).ravel()
+        prev = np.inf
+        for nu in (1e-1, 1e-3, 1e-6, 1e-9):
+            err = np.linalg.norm(scaled_inverse(A, nu) - pinv)
+            assert err <= prev + 1e-15
+            prev = err
+        np.testing.assert_allclose(scaled_inverse(A, 1e-12 * (A @ A)), pinv, rtol=1e-9)
+        np.testing.assert_allclose(scaled_inverse(A, 0.0), pinv, rtol=1e-12)
+        # eq (41) as written
+        nu = 0.37
+        np.testing.assert_allclose(scaled_inverse(A, nu), A / (A @ A + nu), rtol=1e-14)
+    assert np.all(scaled_inverse(np.zeros(3), 0.0) == 0.0)
+    assert np.all(scaled_inverse(np.zeros(3), 1.0) == 0.0)
+
+
+def test_projector_identities():
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        A = rng.normal(size=3)
+        P = null_projector(A, np.linalg.pinv(A[None, :]).ravel())
+        np.testing.assert_allclose(P @ P, P, atol=1e-12)  # idempotent
+        np.testing.assert_allclose(P, P.T, atol=1e-12)  # symmetric
+        np.testing.assert_allclose(A @ P, 0.0, atol=1e-12)  # A P = 0
+        np.testing.assert_allclose(P @ A, 0.0, atol=1e-12)  # P A^T = 0: P A+ B = 0
+        assert abs(np.trace(P) - 2.0) < 1e-12  # rank 2
+        # Scaled projector I - A* A: P A^T = A^T nu / (A A^T + nu), eigenvalue along A
+        nu = 0.5
+        Ps = null_projector(A, scaled_inverse(A, nu))
+        lam = nu / (A @ A + nu)
+        np.testing.assert_allclose(Ps @ A, lam * A, atol=1e-12)
+        np.testing.assert_allclose(A @ Ps, lam * A, atol=1e-12)
+        np.testing.assert_allclose(Ps, Ps.T, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(Ps) > 0.0)
+
+
+def test_F_G_match_euler_kinematics():
+    """theta'' = F + G tau (eq 15) against a finite difference of eqs (9) and (13)."""
+    rng = np.random.default_rng(3)
+    J = X4_FLYER.inertia
+
+    def euler_rates(att, om):
+        phi, th = att[0], att[1]
+        gam = np.array([[1, math.sin(phi) * math.tan(th), math.cos(phi) * math.tan(th)],
+                        [0, math.cos(phi), -math.sin(phi)],
+                        [0, math.sin(phi) / math.cos(th), math.cos(phi) / math.cos(th)]])
+        return gam @ om
+
+    for _ in range(10):
+        att = rng.uniform(-0.6, 0.6, 3)
+        om = rng.normal(size=3)
+        tau = rng.normal(size=3) * 0.2
+        F, Gm = attitude_F_G(att, om)
+        om_dot = np.linalg.solve(J, tau - np.cross(om, J @ om))
+        h = 1e-6
+        r0 = euler_rates(att, om)
+        r1 = euler_rates(att + h * r0, om + h * om_dot)
+        np.testing.assert_allclose((r1 - r0) / h, F + Gm @ tau, rtol=1e-4, atol=1e-4)
+
+
+def test_kernel_matches_numpy_reference():
+    """The kernel's particular torque A* B (and chi, chi') equals the numpy version."""
+    rng = np.random.default_rng(4)
+    c = AGDI(num_envs=3, gains=AGDIGains(kappa1=0.7, kappa2=1.3, kappa3=0.4))
+    meas = rng.normal(size=(3, 12)) * 0.2
+    ref = rng.normal(size=(3, 12)) * 0.2
+    for _ in range(3):
+        c.compute(meas, ref)
+    for n in range(3):
+        d = c.diag[n]
+        r = particular_torques(meas[n, 6:9], meas[n, 9:12], d[D.ATT_DES], d[D.ATT_DES_DOT],
+                               d[D.ATT_DES_DDOT], c.gains, X4_FLYER, nu=d[D.NU])
+        np.testing.assert_allclose(d[D.TAU_GDI], r["tau_scaled"], rtol=1e-9, atol=1e-12)
+        assert d[D.CHI] == pytest.approx(r["chi"], rel=1e-12)
+        assert d[D.CHI_DOT] == pytest.approx(r["chi_dot"], rel=1e-9)
+
+
+def test_null_term_in_null_space_exact_projector():
+    """With the exact projector, A (P zeta) = 0: the null control (eq 52, pre-multiplied
+    by P) does not disturb the attitude constraint A tau = B."""
+    rng = np.random.default_rng(8)
+    c = AGDI(num_envs=4, projector="exact", gains=AGDIGains(kappa1=0.7, kappa2=1.3, kappa3=0.4))
+    meas = rng.normal(size=(4, 12)) * 0.3
+    ref = rng.normal(size=(4, 12)) * 0.3
+    for _ in range(3):
+        c.compute(meas, ref)
+    for n in range(4):
+        d = c.diag[n]
+        r = particular_torques(meas[n, 6:9], meas[n, 9:12], d[D.ATT_DES], d[D.ATT_DES_DOT],
+                               d[D.ATT_DES_DDOT], c.gains, X4_FLYER, nu=d[D.NU])
+        tn = d[D.TAU_NULL]
+        assert np.linalg.norm(tn) > 1e-3
+        assert abs(r["A"] @ tn) <= 1e-12 * np.linalg.norm(r["A"]) * np.linalg.norm(tn)
+
+
+def test_nu_update_and_guard():
+    """eq (40) integrated exactly over the step, with |e_a|^2 floored at ea_guard: at zero
+    attitude error with a rate error nu is finite and follows the closed form."""
+    g = AGDIGains(gamma=0.01, nu0=2.0, ea_guard=1e-6)
+    c = AGDI(num_envs=1, gains=g)
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    rates = np.array([0.2, -0.1, 0.05])
+    c.compute(_at_ref(ref, rates=rates), ref)
+    assert np.all(c.diag[0, D.E_A] == 0.0)
+    e = math.exp(-c.dt)
+    expected = e * g.nu0 + (1.0 - e) * g.gamma * (rates @ rates) / g.ea_guard
+    assert c.nu[0] == pytest.approx(expected, rel=1e-12)
+    assert np.all(np.isfinite(c.omega))
+
+
+def test_scaled_inverse_removes_blow_up():
+    """Passing through zero attitude error with a non-zero error rate: A+ B grows like
+    1/|e_a|, A* B stays bounded (eqs 38 vs 42)."""
+    rates = np.array([0.3, -0.2, 0.1])
+    pinv, scaled = [], []
+    for e in (1e-1, 1e-2, 1e-3, 1e-4, 1e-5):
+        att_d = np.array([e, -e, 0.5 * e])
+        r = particular_torques(np.zeros(3), rates, att_d, np.zeros(3), np.zeros(3), nu=0.01)
+        pinv.append(np.linalg.norm(r["tau_pinv"]))
+        scaled.append(np.linalg.norm(r["tau_scaled"]))
+    assert pinv[-1] > 1e3 * pinv[0]  # blows up
+    assert pinv[-1] > 100.0  # N m, ~15x what the rotors can give (~6 N m)
+    assert max(scaled) < 1.0 and scaled[-1] < scaled[0]  # bounded, vanishes
+
+
+# ---------------------------------------------------------------- outer loop
+
+
+def _outer(att, acc, yaw=0.0):
+    c = AGDI(num_envs=1)
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    ref[0, 6:9] = acc
+    ref[0, 9] = yaw
+    meas = _at_ref(ref, att=(att[0], att[1], yaw))
+    c.compute(meas, ref)
+    return c, c.diag[0, D.ATT_CMD], c.wrench[0, 0]
+
+
+@pytest.mark.parametrize("a", [0.5, 1.0, 2.0, 4.0])
+def test_tilt_from_level_pure_x(a):
+    # Linearised from level with psi = 0: M = T/m diag(1, -1), N = 0, T = m g, so the
+    # 2x2 solve gives exactly theta_d = a / g, phi_d = 0; its error against the exact
+    # tilt atan(a / g) is below (a/g)^3 / 3.
+    c, (phi_c, theta_c), T = _outer((0.0, 0.0), (a, 0.0, 0.0))
+    assert T == pytest.approx(M * G, rel=1e-12)
+    assert phi_c == pytest.approx(0.0, abs=1e-12)
+    assert theta_c == pytest.approx(a / G, rel=1e-12)
+    assert abs(theta_c - math.atan(a / G)) <= (a / G) ** 3 / 3 + 1e-12
+
+
+@pytest.mark.parametrize("a", [0.5, 2.0, 4.0])
+def test_tilt_exact_at_fixed_point(a):
+    # Measured attitude already at the exact tilt atan(a/g): the Newton step is zero and
+    # eq (28) gives T = m sqrt(a^2 + g^2).
+    th = math.atan(a / G)
+    c, (phi_c, theta_c), T = _outer((0.0, th), (a, 0.0, 0.0))
+    assert theta_c == pytest.approx(th, abs=1e-12)
+    assert phi_c == pytest.approx(0.0, abs=1e-12)
+    assert T == pytest.approx(M * math.hypot(a, G), rel=1e-12)
+    # pure y acceleration: positive roll tilts the thrust towards -y
+    ph = math.atan(a / G)
+    c, (phi_c, theta_c), T = _outer((-ph, 0.0), (0.0, a, 0.0))
+    assert phi_c == pytest.approx(-ph, abs=1e-12)
+    assert theta_c == pytest.approx(0.0, abs=1e-12)
+    assert T == pytest.approx(M * math.hypot(a, G), rel=1e-12)
+
+
+def _f_xy(T, phi, theta, psi):
+    """Horizontal acceleration of thrust T at attitude (phi, theta, psi), eq (20) z-up."""
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                              math.cos(psi), math.sin(psi))
+    return T / M * np.array([cp * st * cf + sp * sf, sp * st * cf - cp * sf])
+
+
+def test_tilt_newton_step_general_attitude():
+    """At a general attitude (yaw, roll and pitch all non-zero) the 2x2 solve with the
+    derived M = df/d(theta, phi), N = f is a Newton step: the residual of eq (20) after
+    the step is quadratically small, |r1| <= |r0|^2 / g (a wrong M or N, e.g. the printed
+    eqs 22-23 or M with its off-diagonal entries swapped, gives ratios of 10-30)."""
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for _ in range(40):
+        psi = rng.uniform(-math.pi, math.pi)
+        phi0, th0 = rng.uniform(-0.45, 0.45, 2)  # where f equals the request
+        phi, th = phi0 + rng.uniform(-0.03, 0.03), th0 + rng.uniform(-0.03, 0.03)  # measured
+        T = M * G / (math.cos(phi) * math.cos(th))  # eq (28) with a_z = 0
+        a = _f_xy(T, phi0, th0, psi)
+        c = AGDI(num_envs=1, gains=AGDIGains(acc_xy_max=20.0))
+        ref = np.zeros((1, 12))
+        ref[0, 2] = 5.0
+        ref[0, 6:8] = a
+        ref[0, 9] = psi
+        c.compute(_at_ref(ref, att=(phi, th, psi)), ref)
+        assert c.wrench[0, 0] == pytest.approx(T, rel=1e-12)
+        assert not c.flags[0].any()
+        phi_c, th_c = c.diag[0, D.ATT_CMD]
+        r0 = np.linalg.norm(_f_xy(T, phi, th, psi) - a)
+        r1 = np.linalg.norm(_f_xy(T, phi_c, th_c, psi) - a)
+        worst = max(worst, r1 / (r0**2 / G))
+    assert worst <= 1.0, worst
+
+
+def test_tilt_with_yaw_and_limit():
+    # Heading +y (psi = 90 deg): an acceleration towards +y is a positive pitch.
+    c, (phi_c, theta_c), _ = _outer((0.0, 0.0), (0.0, 1.0, 0.0), yaw=math.pi / 2)
+    assert theta_c == pytest.approx(1.0 / G, rel=1e-9)
+    assert phi_c == pytest.approx(0.0, abs=1e-9)
+    # A large request is clamped to the tilt limit (30 deg) and flagged.
+    c, (phi_c, theta_c), _ = _outer((0.0, 0.0), (5.9, 0.0, 0.0))
+    assert theta_c == pytest.approx(math.radians(c.gains.tilt_max_deg))
+    assert c.flags[0, FLAG_TILT]
+
+
+def test_hover_rotor_speeds():
+    c = AGDI(num_envs=1)
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    meas = _at_ref(ref)
+    for _ in range(5):
+        w = c.compute(meas, ref)
+    assert np.all(np.isfinite(w))
+    np.testing.assert_allclose(w[0], X4_FLYER.hover_omega, rtol=1e-9)
+    assert X4_FLYER.hover_omega == pytest.approx(861.1, abs=0.1)  # sqrt(m g / 4 b)
+    np.testing.assert_allclose(c.wrench[0, 1:], 0.0, atol=1e-12)
+    assert not c.saturated[0]
+    assert c.attitude_desired.shape == (1, 3)
+    assert np.array_equal(c.attitude_desired, c.diag[:, D.ATT_DES])  # at rest: command == filtered
+    assert c.nu[0] > 0.0
+
+
+def test_attitude_desired_is_the_position_loops_command_before_the_filter():
+    """For the attitude RMSE, every controller reports the attitude its position loop
+    commands; AGDI's is the outer-loop (phi_d, theta_d) before the command filter."""
+    c = AGDI(num_envs=1)
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    ref[0, 9] = 0.3
+    meas = _at_ref(ref)
+    c.compute(meas, ref)  # the filter starts at the first command
+    meas[0, 0] = 0.05  # then 5 cm off in x: a pitch step the filter only follows gradually
+    c.compute(meas, ref)
+    np.testing.assert_array_equal(c.attitude_desired[0, 0:2], c.diag[0, D.ATT_CMD])
+    assert c.attitude_desired[0, 2] == c.diag[0, D.ATT_DES][2] == pytest.approx(0.3)
+    assert abs(c.attitude_desired[0, 1]) > abs(c.diag[0, D.ATT_DES][1])
+
+
+def test_yaw_error_wrapped():
+    c = AGDI(num_envs=1)
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    ref[0, 9] = math.pi - 0.01
+    meas = _at_ref(ref, att=(0.0, 0.0, -math.pi + 0.01))
+    c.compute(meas, ref)
+    assert c.diag[0, D.E_A][2] == pytest.approx(0.02, abs=1e-12)
+
+
+# ---------------------------------------------------------------- batching, reset, gains
+
+
+def _random_inputs(rng, n):
+    meas = rng.normal(size=(n, 12)) * 0.2
+    meas[:, 2] += 5.0
+    ref = rng.normal(size=(n, 12)) * 0.2
+    ref[:, 2] += 5.0
+    return meas, ref
+
+
+def test_batched_equals_single_bit_for_bit():
+    rng = np.random.default_rng(5)
+    n = 5
+    gains = [AGDIGains(), AGDIGains(c2=12.0, eta=0.2), AGDIGains(), AGDIGains(gamma=0.1), AGDIGains()]
+    for cls in (AGDI, GDI):
+        batch = cls(num_envs=n)
+        for i, g in enumerate(gains):
+            batch.set_env_gains(g, np.array([i]))
+        singles = [cls(num_envs=1, gains=g) for g in gains]
+        for _ in range(30):
+            meas, ref = _random_inputs(rng, n)
+            wb = batch.compute(meas, ref).copy()
+            for i, s in enumerate(singles):
+                ws = s.compute(meas[i : i + 1].copy(), ref[i : i + 1].copy())
+                assert np.array_equal(ws[0], wb[i])
+                assert np.array_equal(s.diag[0], batch.diag[i])
+                assert np.array_equal(s.wrench[0], batch.wrench[i])
+
+
+def test_reset_mask_only_those_envs():
+    rng = np.random.default_rng(6)
+    n = 4
+    c = AGDI(num_envs=n)
+    fresh = AGDI(num_envs=n)
+    meas, ref = _random_inputs(rng, n)
+    for _ in range(20):
+        c.compute(meas, ref)
+    before = c._state.copy()
+    mask = np.array([True, False, True, False])
+    c.reset(mask)
+    assert np.array_equal(c._state[~mask], before[~mask])
+    assert np.array_equal(c._state[mask], fresh._state[mask])
+    assert not np.array_equal(c._state[mask], before[mask])
+    # after reset, the reset envs behave exactly like fresh controllers
+    meas2, ref2 = _random_inputs(rng, n)
+    w = c.compute(meas2, ref2).copy()
+    w_fresh = fresh.compute(meas2, ref2)
+    assert np.array_equal(w[mask], w_fresh[mask])
+    assert not np.array_equal(w[~mask], w_fresh[~mask])
+    with pytest.raises(ValueError):
+        c.reset(np.ones(3, dtype=bool))
+
+
+@pytest.mark.parametrize("name", ["c1", "c6", "gamma", "eta", "q_rp", "filt_wn", "ea_guard", "g1"])
+@pytest.mark.parametrize("value", [-1.0, float("nan"), float("inf")])
+def test_bad_gains_raise(name, value):
+    with pytest.raises(ValueError, match=name):
+        AGDIGains(**{name: value})
+
+
+def test_zero_allowed_only_where_documented():
+    AGDIGains(gamma=0.0, eta=0.0, g2=0.0, chat0=0.0, pdot_weight=0.0)
+    with pytest.raises(ValueError, match="a1"):
+        AGDIGains(a1=0.0)
+    with pytest.raises(ValueError, match="tilt_max_deg"):
+        AGDIGains(tilt_max_deg=85.0)
+    with pytest.raises(TypeError):
+        AGDI(gains={"c1": 1.0})
+    with pytest.raises(ValueError):
+        AGDI(projector="nope")
+    c = AGDI(num_envs=2)
+    with pytest.raises(ValueError):
+        c.compute(np.zeros((1, 12)), np.zeros((1, 12)))
+
+
+def test_gdi_is_agdi_without_sliding_term():
+    """With the sliding term switched off in AGDI (eta = 0, C_hat = 0) both give the same
+    rotor commands bit for bit over a closed-loop run; with it on they differ."""
+    sc = Scenario("t", "helix", "paper", "paper", 0.0, 3.0)
+    plants, tps, wps, keys, _, durs = build_batch([sc], [0])
+    g_off = AGDIGains().replace(eta=0.0, g2=0.0, chat0=0.0)
+    a = rollout(AGDI(num_envs=1, gains=g_off), plants, tps, wps, keys, 3.0, record=True)["history"]
+    b = rollout(GDI(num_envs=1, gains=g_off), plants, tps, wps, keys, 3.0, record=True)["history"]
+    assert len(a) == len(b)
+    for ha, hb in zip(a, b):
+        assert np.array_equal(ha[3], hb[3])  # omega
+    c = rollout(AGDI(num_envs=1), plants, tps, wps, keys, 3.0, record=True)["history"]
+    assert not np.array_equal(c[-1][3], b[-1][3])
+    assert np.all(c[-1][4][:, D.TAU_SM] != 0.0)
+    assert np.all(b[-1][4][:, D.TAU_SM] == 0.0)
+
+
+# ---------------------------------------------------------------- closed loop
+
+
+def test_closed_loop_helix_and_hover():
+    """10 s of the helix (scenario B: paper wind, -10 % parameters) and of hover with
+    +-15 % parameters and moderate turbulence, AGDI and GDI: no crash, bounded errors,
+    nu positive and bounded, C_hat within its projection bound."""
+    scs = [Scenario("helix", "helix", "paper", "paper", 0.0, 10.0),
+           Scenario("hover", "hover", "moderate_turbulence", "uniform15", 0.0, 10.0)]
+    plants, tps, wps, keys, labels, durs = build_batch(scs, [0, 1])
+    for cls in (AGDI, GDI):
+        c = cls(num_envs=len(labels))
+        m = rollout(c, plants, tps, wps, keys, durs, t0=5.0)
+        assert not m["crashed"].any()
+        assert np.all(m["pos_rmse"] < 0.15), m["pos_rmse"]
+        assert np.all(m["pos_max"] < 0.4), m["pos_max"]
+        assert np.all(m["att_rmse_deg"] < 0.5), m["att_rmse_deg"]
+        assert np.all(m["nu_min"] > 0.0) and np.all(m["nu_max"] < 1e3)
+        if cls is AGDI:
+            assert np.all(m["chat_max"] <= c.gains.chat_max)
+
+
+def test_closed_loop_rotor_lag_50ms():
+    """Unmodelled 50 ms rotor lag on the plant only (helix with the start transient)."""
+    sc = SCENARIOS["helix_lag50"]
+    sc = Scenario(sc.name, sc.task, sc.wind, sc.randomize, 0.05, 12.0)
+    plants, tps, wps, keys, labels, durs = build_batch([sc], [0, 1])
+    assert np.all(plants[:, X4_FLYER.to_array().size - 2] == 0.05)
+    m = rollout(AGDI(num_envs=len(labels)), plants, tps, wps, keys, durs, t0=5.0)
+    assert not m["crashed"].any()
+    assert np.all(m["pos_rmse"] < 0.3)
+
+
+def test_reference_start_matches_helix():
+    # The helix the rollouts fly starts at (0, 10, 2) (x = 10 sin, y = 10 cos).
+    tp = make_task("helix").sample_params(np.random.default_rng(0))
+    r = reference_trajectory(tp, [0.0])[0]
+    np.testing.assert_allclose(r[:3], [0.0, 10.0, 2.0], atol=1e-12)
+
+
+def test_sliding_variable_stays_positive():
+    """Documented behaviour (docs/agdi.md): chi >= 0, so int chi never decreases and
+    s = chi' + a1 chi + a2 int chi stays positive after the start: sat(s / Phi) is then a
+    constant +1 and the surface s = 0 is never reached. nu stays positive, C_hat bounded."""
+    sc = Scenario("t", "helix", "paper", "paper", 0.0, 10.0)
+    plants, tps, wps, keys, _, _ = build_batch([sc], [0])
+    c = AGDI(num_envs=1)
+    h = rollout(c, plants, tps, wps, keys, 10.0, record=True)["history"]
+    t = np.array([x[0] for x in h])
+    d = np.array([x[4][0] for x in h])
+    assert np.all(d[:, D.CHI] >= 0.0)
+    assert np.all(np.diff(d[:, D.INT_CHI]) >= 0.0)
+    assert np.all(d[t > 1.0, D.S] > c.gains.phi_bl)
+    assert np.all(d[:, D.NU] > 0.0)
+    assert np.all((d[:, D.CHAT] >= 0.0) & (d[:, D.CHAT] <= c.gains.chat_max))
+
+
+def test_null_space_control_is_needed():
+    """Without the null-space control (eq 52) the body rates are not stabilised."""
+    sc = Scenario("t", "helix", "paper", "paper", 0.0, 5.0)
+    plants, tps, wps, keys, _, _ = build_batch([sc], [0])
+    m = rollout(AGDI(num_envs=1, null_space=False), plants, tps, wps, keys, 5.0, t0=0.0)
+    assert m["crashed"][0]
+    m = rollout(AGDI(num_envs=1), plants, tps, wps, keys, 5.0, t0=0.0)
+    assert not m["crashed"][0]
