@@ -53,6 +53,7 @@ class EnvConfig:
     residual_scale: float = 0.1
     reference_controller: str | object = DEFAULT_REFERENCE_CONTROLLER
     task_options: dict = field(default_factory=dict)
+    plant_overrides: dict = field(default_factory=dict)
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -84,6 +85,12 @@ class EnvConfig:
         for v in self.world_box:
             _positive("world_box", v)
         _positive("initial_noise", self.initial_noise, allow_zero=True)
+        # Unmodelled plant properties (e.g. {"motor_tau": 0.05}): applied to the plant after
+        # randomization; controllers still get the nominal vehicle.
+        try:
+            self.vehicle.replace(**dict(self.plant_overrides))
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"plant_overrides: {e}") from None
         rs = _positive("residual_scale", self.residual_scale)
         if rs > 1:
             raise ValueError(f"residual_scale must be in (0, 1] (fraction of half the rotor range), got {rs}")
@@ -201,6 +208,8 @@ class QuadBatch:
         cfg = self.config
         overrides = self.validate_initial_state(initial_state, cfg.vehicle.omega_max)
         plant = cfg.randomize.sample(cfg.vehicle, rng)
+        if cfg.plant_overrides:
+            plant = plant.replace(**cfg.plant_overrides)
         tp = cfg.task.sample_params(rng)
         wp = cfg.wind.sample_params(rng)
         key = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))

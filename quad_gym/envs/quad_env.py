@@ -110,7 +110,7 @@ class QuadAGDIEnv(gym.Env):
     action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
     residual_scale=0.1, reference_controller="baselines.agdi:AGDI", task_options={},
-    render_mode=None)``
+    plant_overrides={}, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -119,6 +119,8 @@ class QuadAGDIEnv(gym.Env):
     * ``randomize``: a preset (``"none" | "paper" | "heavy" | "uniform15" | "uniform30"``),
       a number f (+-f uniform), a dict ``{param: f or (lo, hi)}`` or a ``Randomization``.
     * ``physics_rate`` must be an integer multiple of ``control_rate``.
+    * ``plant_overrides``: unmodelled plant properties set after randomization, e.g.
+      ``{"motor_tau": 0.05}`` (a 50 ms rotor lag the controllers do not know about).
 
     ## Version History
 

@@ -1,0 +1,217 @@
+"""Controller targets of the AGDI issue, measured over many episodes, all four controllers.
+
+    python benchmarks/controller_targets.py            # full run (~5-10 min on 2 cores)
+    python benchmarks/controller_targets.py --quick    # fewer episodes, for a smoke check
+
+Prints tables and writes ``benchmarks/results/controller_targets.json``:
+
+1. **Robustness sweep**: ``--episodes`` (default 100) randomized episodes each of
+   ``waypoints``, ``helix`` and ``hover`` with ``uniform15`` parameter errors and
+   ``moderate_turbulence``: crashes / terminations, NaN, waypoints reached (closest
+   approach within 0.25 m during each hold).
+2. **Scenario B** (helix, "paper" wind, -10 % parameters, 100 s): position RMSE after
+   5 s and attitude RMSE (against the position loop's attitude command) with 95 %
+   bootstrap CIs over ``--b-episodes`` seeds, next to the targets 0.15 m and 0.5 deg.
+3. **Unmodelled rotor lag**: plant ``motor_tau`` in 0-80 ms (controllers assume none),
+   helix scenario B and waypoints: terminations.
+4. **Gain error**: every feedback gain multiplied by an independent factor
+   ``2^u, u ~ U(-1, 1)`` (up to 2x either way), ``--gain-sets`` sets per controller, on a
+   40 s helix B: fraction diverging (terminated, or max position error > 2 m).
+5. **AGDI's claims** over the scenario B episodes: nu > 0 and bounded, C_hat bounded,
+   sign of s after the first second (the sliding surface is never reached, NOTES), and
+   rotor-command chatter (mean |delta omega| per step) for every controller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from baselines.reproduce import waypoints_reached  # noqa: E402
+from baselines.rollout import rollout  # noqa: E402
+from quad_gym.metrics import bootstrap_ci, episode_metrics  # noqa: E402
+
+CONTROLLERS = ("agdi", "gdi", "pid", "se3")
+# Feedback gains perturbed in the gain-error test (limits, bounds and filter constants are
+# design constraints, not gains, and stay as they are).
+FEEDBACK_GAINS = {
+    "agdi": ("c1", "c2", "c3", "c4", "c5", "c6", "filt_wn", "kappa1", "kappa2", "kappa3", "a1", "a2", "gamma",
+             "q_rp", "q_yaw", "eps", "eta", "g1", "g2"),
+    "pid": ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "kp_rate_xy", "ki_rate_xy",
+            "kd_rate_xy", "kp_rate_z", "ki_rate_z"),
+    "se3": ("kx_xy", "kx_z", "kv_xy", "kv_z", "ki_xy", "ki_z", "kR_xy", "kR_z", "kW_xy", "kW_z"),
+}
+FEEDBACK_GAINS["gdi"] = FEEDBACK_GAINS["agdi"]
+SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")
+
+
+def gains_class(name):
+    if name in ("agdi", "gdi"):
+        from baselines.agdi import AGDIGains
+
+        return AGDIGains
+    if name == "pid":
+        from baselines.pid import PIDGains
+
+        return PIDGains
+    from baselines.se3 import SE3Gains
+
+    return SE3Gains
+
+
+def metrics_of(r, n, skip):
+    ep = r.episode(n)
+    m = episode_metrics(ep["t"], ep["measured"][:, 0:3], ep["reference"][:, 0:3], ep["measured"][:, 6:9],
+                        ep["attitude_desired"], ep["omega_cmd"], skip=skip, terminated=bool(r.termination[n]))
+    m["nan"] = bool(not np.all(np.isfinite(ep["measured"])))
+    return m, ep
+
+
+def fmt_ci(values, digits=3):
+    mean, lo, hi = bootstrap_ci(values)
+    return f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]", [mean, lo, hi]
+
+
+def robustness(episodes, seed):
+    out = {}
+    print(f"\n1. Robustness: {episodes} episodes per task, uniform15 parameters, moderate turbulence")
+    print(f"{'controller':<8} {'task':<10} {'terminated':>10} {'NaN':>4} {'waypoints':>11} {'pos RMSE m':>22}")
+    for c in CONTROLLERS:
+        for task in ("waypoints", "helix", "hover"):
+            r = rollout(c, num_envs=episodes, seed=seed, task=task, wind="moderate_turbulence", randomize="uniform15",
+                        episode_length=40.0 if task == "helix" else None)
+            rows, reached, total = [], 0, 0
+            for n in range(episodes):
+                m, ep = metrics_of(r, n, skip=5.0 if task == "helix" else 0.0)
+                rows.append(m)
+                if task == "waypoints":
+                    a, b = waypoints_reached(ep["t"], ep["measured"][:, 0:3])
+                    reached, total = reached + a, total + b
+            term = int(sum(m["terminated"] for m in rows))
+            nans = int(sum(m["nan"] for m in rows))
+            txt, ci = fmt_ci([m["position_rmse"] for m in rows])
+            wp = f"{reached}/{total}" if task == "waypoints" else "-"
+            print(f"{c:<8} {task:<10} {term:>10} {nans:>4} {wp:>11} {txt:>22}")
+            out.setdefault(c, {})[task] = {"terminated": term, "nan": nans, "episodes": episodes,
+                                           "waypoints_reached": reached, "waypoints_total": total,
+                                           "position_rmse": ci}
+    return out
+
+
+def scenario_b(episodes, seed):
+    out = {}
+    print(f"\n2. Scenario B: helix, paper wind, -10 % parameters, 100 s, {episodes} seeds (RMSE after 5 s)")
+    print(f"{'controller':<8} {'pos RMSE m (target 0.15)':>28} {'att RMSE deg (target 0.5)':>28} {'chatter rad/s':>22} {'term':>5}")
+    diag_stats = {}
+    for c in CONTROLLERS:
+        r = rollout(c, num_envs=episodes, seed=seed, **SCENARIO_B)
+        rows = [metrics_of(r, n, 5.0)[0] for n in range(episodes)]
+        pos, pos_ci = fmt_ci([m["position_rmse"] for m in rows])
+        att, att_ci = fmt_ci([m["attitude_rmse_deg"] for m in rows])
+        cha, cha_ci = fmt_ci([m["chatter"] for m in rows], 2)
+        term = int(sum(m["terminated"] for m in rows))
+        print(f"{c:<8} {pos:>28} {att:>28} {cha:>22} {term:>5}")
+        out[c] = {"position_rmse": pos_ci, "attitude_rmse_deg": att_ci, "chatter": cha_ci, "terminated": term,
+                  "episodes": episodes}
+        if c in ("agdi", "gdi") and "diag" in r.extras:
+            from baselines.agdi import D
+
+            d = r.extras["diag"]
+            alive = r.alive
+            after1s = alive & (r.t[:, None] >= 1.0)
+            nu = d[..., D.NU][alive]
+            chat = d[..., D.CHAT][alive]
+            s = d[..., D.S][after1s]
+            ea = np.linalg.norm(d[..., D.E_A], axis=-1)[alive & (r.t[:, None] >= 5.0)]
+            diag_stats[c] = {"nu_min": float(nu.min()), "nu_max": float(nu.max()), "c_hat_max": float(chat.max()),
+                             "s_positive_fraction_after_1s": float(np.mean(s > 0)),
+                             "inner_loop_tracking_rmse_deg": float(np.degrees(np.sqrt(np.mean(ea**2))))}
+    out["agdi_internals"] = diag_stats
+    for c, st in diag_stats.items():
+        print(f"   {c}: nu in [{st['nu_min']:.2e}, {st['nu_max']:.2e}], C_hat max {st['c_hat_max']:.3g}, "
+              f"s > 0 in {100 * st['s_positive_fraction_after_1s']:.1f} % of steps after 1 s, inner-loop error vs "
+              f"filtered command {st['inner_loop_tracking_rmse_deg']:.4f} deg")
+    return out
+
+
+def lag_sweep(episodes, seed, lags_ms):
+    out = {}
+    print(f"\n3. Unmodelled rotor lag (plant only), {episodes} episodes each: terminated / episodes")
+    print(f"{'controller':<8} {'task':<10} " + " ".join(f"{lag:>6.0f}ms" for lag in lags_ms))
+    for c in CONTROLLERS:
+        for task, kw in (("helix B", SCENARIO_B), ("waypoints", dict(task="waypoints", wind="moderate_turbulence",
+                                                                      randomize="uniform15"))):
+            cells = []
+            for lag in lags_ms:
+                r = rollout(c, num_envs=episodes, seed=seed, record=False, plant_overrides={"motor_tau": lag / 1000.0},
+                            **dict(kw, episode_length=40.0) if task == "helix B" else kw)
+                cells.append(int(np.count_nonzero(r.termination)))
+            out.setdefault(c, {})[task] = dict(zip([str(x) for x in lags_ms], cells))
+            print(f"{c:<8} {task:<10} " + " ".join(f"{x:>6}/{episodes}" for x in cells))
+    return out
+
+
+def gain_error(sets, seed):
+    out = {}
+    print(f"\n4. Gain error: {sets} random gain sets per controller, each feedback gain x 2^U(-1,1), 40 s helix B")
+    rng = np.random.default_rng(seed)
+    for c in CONTROLLERS:
+        G = gains_class(c)
+        base = G()
+        diverged = 0
+        for k in range(sets):
+            changes = {g: getattr(base, g) * 2.0 ** rng.uniform(-1, 1) for g in FEEDBACK_GAINS[c]}
+            gains = replace(base, **changes)
+            r = rollout(c, num_envs=1, seed=seed + k, controller_kwargs={"gains": gains}, episode_length=40.0,
+                        **SCENARIO_B)
+            m, _ = metrics_of(r, 0, 5.0)
+            if m["terminated"] or not math.isfinite(m["position_max"]) or m["position_max"] > 2.0:
+                diverged += 1
+        out[c] = {"diverged": diverged, "sets": sets, "fraction": diverged / sets, "gains": list(FEEDBACK_GAINS[c])}
+        print(f"{c:<8} diverged {diverged}/{sets} ({100 * diverged / sets:.0f} %)")
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--episodes", type=int, default=100, help="episodes per task in the robustness sweep")
+    p.add_argument("--b-episodes", type=int, default=20, help="seeds of scenario B")
+    p.add_argument("--lag-episodes", type=int, default=20)
+    p.add_argument("--gain-sets", type=int, default=64)
+    p.add_argument("--seed", type=int, default=2_000_000, help="first seed (disjoint from training seeds)")
+    p.add_argument("--quick", action="store_true", help="10 / 4 / 4 / 8 episodes, for a smoke check")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "controller_targets.json"))
+    args = p.parse_args(argv)
+    if args.quick:
+        args.episodes, args.b_episodes, args.lag_episodes, args.gain_sets = 10, 4, 4, 8
+    t0 = time.perf_counter()
+    lags = [0, 20, 35, 50, 65, 80]
+    results = {
+        "command": " ".join(["python", "benchmarks/controller_targets.py"] + (argv if argv is not None else sys.argv[1:])),
+        "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpus": __import__("os").cpu_count()},
+        "robustness": robustness(args.episodes, args.seed),
+        "scenario_b": scenario_b(args.b_episodes, args.seed),
+        "rotor_lag": lag_sweep(args.lag_episodes, args.seed, lags),
+        "gain_error": gain_error(args.gain_sets, args.seed),
+    }
+    results["wall_s"] = time.perf_counter() - t0
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1))
+    print(f"\nwrote {out} ({results['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
