@@ -1,0 +1,164 @@
+"""quad_gym.metrics on hand-made series with known answers, and bootstrap interval coverage."""
+
+import math
+
+import numpy as np
+import pytest
+
+from quad_gym.metrics import bootstrap_ci, episode_metrics, rmse, wrap_angle
+
+DT = 0.01
+
+
+def _t(n):
+    return np.arange(n) * DT
+
+
+def test_constant_offset_gives_rmse_and_max_equal_to_offset():
+    n, d = 500, 0.37
+    ref = np.column_stack([np.sin(_t(n)), np.cos(_t(n)), 2 + _t(n)])
+    direction = np.array([2.0, -1.0, 2.0]) / 3.0  # unit vector
+    m = episode_metrics(_t(n), ref + d * direction, ref)
+    assert m["position_rmse"] == pytest.approx(d, rel=1e-12)
+    assert m["position_max"] == pytest.approx(d, rel=1e-12)
+
+
+def test_sinusoid_over_whole_periods_gives_amplitude_over_sqrt2():
+    A, period, periods = 0.8, 2.0, 3
+    n = int(round(periods * period / DT))  # whole periods, endpoint excluded
+    t = _t(n)
+    ref = np.zeros((n, 3))
+    pos = ref.copy()
+    pos[:, 1] = A * np.sin(2 * np.pi * t / period)
+    m = episode_metrics(t, pos, ref)
+    assert m["position_rmse"] == pytest.approx(A / math.sqrt(2), rel=1e-9)
+    assert m["position_max"] == pytest.approx(A, rel=1e-6)
+
+
+def test_skip_window_excludes_the_start():
+    n = 1000
+    t = _t(n)
+    ref = np.zeros((n, 3))
+    pos = ref.copy()
+    pos[t < 2.0, 0] = 5.0  # a large transient in the first 2 s
+    pos[t >= 2.0, 0] = 0.1
+    m = episode_metrics(t, pos, ref, skip=2.0, bound=0.2)
+    assert m["position_rmse"] == pytest.approx(0.1)
+    assert m["position_max"] == pytest.approx(0.1)
+    assert m["success"]
+    assert not episode_metrics(t, pos, ref, skip=0.0, bound=0.2)["success"]
+
+
+def test_success_needs_no_termination_and_error_within_bound():
+    n = 100
+    ref = np.zeros((n, 3))
+    pos = ref + [0.3, 0, 0]
+    assert episode_metrics(_t(n), pos, ref, bound=0.5)["success"]
+    assert not episode_metrics(_t(n), pos, ref, bound=0.25)["success"]
+    assert not episode_metrics(_t(n), pos, ref, bound=0.5, terminated=True)["success"]
+
+
+@pytest.mark.parametrize("center", [math.pi, -math.pi])
+def test_attitude_error_wraps_around_pi(center):
+    n = 200
+    att = np.zeros((n, 3))
+    des = np.zeros((n, 3))
+    # yaw just below +pi against a command just above -pi: 0.02 rad apart, not 2 pi - 0.02
+    att[:, 2] = math.pi - 0.01
+    des[:, 2] = -math.pi + 0.01
+    if center < 0:
+        att, des = des, att
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, des)
+    assert m["attitude_rmse_deg"] == pytest.approx(math.degrees(0.02), rel=1e-9)
+
+
+def test_attitude_rmse_combines_the_three_angles():
+    n = 100
+    att = np.zeros((n, 3))
+    des = np.tile([0.03, -0.04, 0.0], (n, 1))
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, des)
+    assert m["attitude_rmse_deg"] == pytest.approx(math.degrees(0.05), rel=1e-12)
+    assert "attitude_rmse_deg" not in episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, None)
+
+
+def test_wrap_angle_range():
+    a = np.array([-3 * math.pi, -math.pi, 0.0, math.pi, 3 * math.pi + 0.1, 7.0])
+    w = wrap_angle(a)
+    assert np.all(w > -math.pi - 1e-12) and np.all(w <= math.pi + 1e-12)
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    assert wrap_angle(math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(-math.pi) == pytest.approx(math.pi)  # (-pi, pi]
+
+
+def test_saturation_fraction_on_a_constructed_series():
+    lo, hi = 100.0, 1200.0
+    n = 400
+    omega = np.full((n, 4), 800.0)
+    omega[:50, 2] = hi  # 50 steps at the upper limit (one rotor is enough)
+    omega[100:130, 0] = lo  # 30 steps at the lower limit
+    omega[200:210, :] = hi - 0.5e-3 * (hi - lo)  # within 0.1 % of the limit: saturated
+    omega[300:320, 1] = hi - 2e-3 * (hi - lo)  # 0.2 % away: not saturated
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), omega=omega, omega_limits=(lo, hi))
+    assert m["saturation"] == pytest.approx((50 + 30 + 10) / n)
+
+
+def test_chatter_and_effort_on_constructed_series():
+    n, hover, delta = 301, 860.0, 7.5
+    omega = np.full((n, 4), hover)
+    omega[1::2, :] += delta  # alternates every step: |diff| = delta on every rotor and step
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), omega=omega, omega_hover=hover)
+    assert m["chatter"] == pytest.approx(delta, rel=1e-12)
+    expected_effort = (151 * 1.0 + 150 * ((hover + delta) / hover) ** 2) / n
+    assert m["effort"] == pytest.approx(expected_effort, rel=1e-12)
+    steady = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), omega=np.full((n, 4), math.sqrt(2) * hover),
+                             omega_hover=hover)
+    assert steady["effort"] == pytest.approx(2.0)
+    assert steady["chatter"] == 0.0
+
+
+def test_non_finite_command_rows_are_ignored():
+    n = 100
+    omega = np.full((n, 4), 500.0)
+    omega[-1] = np.nan  # the command at an episode's final state is not part of the record
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), omega=omega, omega_limits=(100.0, 1200.0),
+                        omega_hover=500.0)
+    assert m["saturation"] == 0.0 and m["effort"] == pytest.approx(1.0) and m["chatter"] == 0.0
+    assert rmse(np.array([[3.0, 4.0], [np.nan, 1.0]])) == pytest.approx(5.0)
+
+
+def test_bootstrap_ci_basic_properties():
+    assert bootstrap_ci([2.5]) == (2.5, 2.5, 2.5)
+    assert all(math.isnan(v) for v in bootstrap_ci([]))
+    assert all(math.isnan(v) for v in bootstrap_ci([np.nan]))
+    v = np.random.default_rng(1).normal(size=40)
+    a, b = bootstrap_ci(v, seed=3), bootstrap_ci(v, seed=3)
+    assert a == b  # deterministic for a seed
+    mean, lo, hi = a
+    assert lo < mean < hi
+    assert mean == pytest.approx(v.mean())
+    assert bootstrap_ci(np.append(v, np.nan), seed=3) == a  # NaNs dropped
+
+
+def test_bootstrap_interval_covers_the_true_mean_at_the_nominal_rate():
+    reps, n, mu, sigma = 200, 40, 1.5, 2.0
+    rng = np.random.default_rng(12345)
+    covered = 0
+    for k in range(reps):
+        x = rng.normal(mu, sigma, size=n)
+        _, lo, hi = bootstrap_ci(x, level=0.95, n_boot=1000, seed=k)
+        covered += lo <= mu <= hi
+    # Binomial(200, 0.95): sd = 3.1; percentile intervals under-cover slightly at n = 40.
+    sd = math.sqrt(reps * 0.95 * 0.05)
+    assert reps * 0.95 - 3.5 * sd <= covered <= reps, covered
+
+
+def test_bootstrap_interval_level_is_honoured():
+    reps, n = 200, 40
+    rng = np.random.default_rng(7)
+    covered = 0
+    for k in range(reps):
+        x = rng.normal(0.0, 1.0, size=n)
+        _, lo, hi = bootstrap_ci(x, level=0.5, n_boot=1000, seed=k)
+        covered += lo <= 0.0 <= hi
+    sd = math.sqrt(reps * 0.5 * 0.5)
+    assert abs(covered - reps * 0.5) <= 3.5 * sd + 0.05 * reps, covered

@@ -1,0 +1,261 @@
+"""The benchmark's scenario suite: what ``quad-gym bench`` flies, for how long, and what counts as success.
+
+Each :class:`Scenario` is a set of ``QuadAGDI-v0`` keyword arguments (task, wind,
+parameter randomization, ...), an episode length, the start of the evaluated window
+(``skip``), a success bound on the maximum position error over that window, and a
+seed offset. Everything a number in the results depends on is here, so the same
+scenario name always means the same episodes.
+
+Scenarios (default episode length; ``--full`` length where it differs)
+======================================================================
+
+``hover_gusts`` (10 s)
+    Hold ``(0, 0, 5)`` m, yaw 0, under the ``"gusts"`` wind preset: 2 m/s mean towards +x
+    plus a 3 m/s sinusoidal gust of 5 s period along it (random phase per episode).
+    Nominal plant. Success: no termination and max position error <= 0.25 m.
+
+``waypoints`` (31.75 s) -- the paper's scenario A
+    The 5 m waypoint square at 5 m altitude of :class:`quad_gym.tasks.WaypointsTask`
+    (minimum-jerk segments, 2 m/s, 2 m/s^2, 1 s start hold, 3 s hold at every waypoint),
+    nominal plant, no wind: the paper's "nominal flight conditions". Those conditions
+    are deterministic (every seed would fly the same episode), so the bench adds a small
+    random start offset (``initial_noise = 0.1``: +-0.1 m position, +-0.05 m/s velocity,
+    +-0.02 rad attitude, +-0.05 rad/s rates) to make the episodes, and the confidence
+    intervals, mean something. Metrics after the 1 s start hold (``skip = 1``).
+    Success: no termination, max position error <= 0.5 m **and** every waypoint reached:
+    the closest approach to each waypoint during its hold window (the interval in which
+    the reference rests on it, :func:`quad_gym.tasks.waypoint_schedule`; for the start
+    waypoint the start hold) is below ``WAYPOINT_TOLERANCE = 0.25`` m (the same tolerance
+    as ``baselines/reproduce.py``).
+
+``helix_paper`` (40 s; ``--full``: 100 s, the paper's length) -- the paper's scenario B
+    The helix (R = 10 m, 0.05 Hz, 2 m/s climb from 2 m) under the ``"paper"`` continuous
+    wind field (3 m/s mean towards 45 deg, 1 m/s gust of 8 s period, Dryden turbulence
+    with W20 = 3 m/s) and the ``"paper"`` parameter error (-10 % on mass, inertia, thrust
+    and drag coefficients and arm length). Metrics after the first 5 s (``skip = 5``).
+    The default 40 s (two turns) keeps the default run short; ``--full`` flies the paper's
+    100 s. Success: no termination and max position error <= 0.5 m.
+
+``random_turbulence`` (20 s)
+    Random smooth trajectories (:class:`quad_gym.tasks.RandomTask`: up to 3 m/s and
+    2 m/s^2, intensity drawn per episode) under moderate Dryden turbulence (W20 = 30 kn,
+    no mean wind) with +-15 % uniform errors on mass, inertia, thrust, drag coefficients
+    and arm length (``"uniform15"``). Success: no termination and max error <= 0.5 m.
+
+``hard`` (20 s)
+    Random smooth trajectories in strong wind: 8 m/s mean in a random direction per
+    episode, a 3 m/s gust of 6 s period along it, severe Dryden turbulence (W20 = 45 kn),
+    and +-30 % uniform parameter errors (``"uniform30"``). The case that separates the
+    controllers. Success: no termination and max position error <= 1.0 m.
+
+Seeds
+=====
+
+Episode ``e`` (0, 1, 2, ...) of scenario ``s`` uses the env seed
+``base + s.seed_offset + e`` with ``base = EVAL_SEED_BASE = 3_000_000_000`` by default
+(``--seed`` changes the base) and offsets 0, 10_000, 20_000, 30_000, 40_000 in the order
+above (at most ``MAX_EPISODES = 10_000`` episodes per scenario, so the ranges never
+overlap). A scenario's episodes therefore do not depend on how many episodes are run,
+on the chunking into jobs, on the number of workers or backend, or on which other
+scenarios or entrants are run.
+
+``train/`` (``train/config.py``) uses: training seeds in ``[0, 10^9)`` (env ``i`` of a
+run with seed ``s`` is seeded ``s + i``, resumed runs ``s + num_timesteps + i``;
+validation requires ``s + total_timesteps + num_envs < 10^9``), validation (model
+selection) ``VALIDATION_SEED_BASE + k = 10^9 + k``, held-out test (``train.evaluate``)
+``TEST_SEED_BASE + k = 2 * 10^9 + k``. The benchmark's default seeds
+``[3_000_000_000, 3_000_050_000)`` are disjoint from all three. :func:`check_seed_base`
+refuses a ``--seed`` base below ``2 * 10^9`` (training or model-selection seeds) unless
+``--allow-training-seeds`` is given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Scenario",
+    "SCENARIOS",
+    "DEFAULT_SCENARIOS",
+    "EVAL_SEED_BASE",
+    "TRAINING_SEED_LIMIT",
+    "WAYPOINT_TOLERANCE",
+    "get_scenario",
+    "waypoints_reached",
+    "check_seed_base",
+]
+
+#: Default base of the evaluation seeds (``--seed``).
+EVAL_SEED_BASE = 3_000_000_000
+#: ``train/`` trains below 10^9 and selects models on 10^9 + k (``train.config``):
+#: benchmark seeds must be at or above this limit.
+TRAINING_SEED_LIMIT = 2_000_000_000
+#: A waypoint counts as reached when the vehicle comes this close (m) during its hold.
+WAYPOINT_TOLERANCE = 0.25
+#: Largest number of episodes per scenario that keeps the seed ranges of scenarios disjoint.
+MAX_EPISODES = 10_000
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One benchmark scenario (see the module docstring for the suite)."""
+
+    name: str
+    title: str
+    env: dict  # QuadAGDI-v0 kwargs except episode_length / action_mode
+    length: float  # default episode length, s
+    bound: float  # success: max position error over the window <= bound (m)
+    seed_offset: int
+    skip: float = 0.0  # metrics window starts at t >= skip (s)
+    full_length: float | None = None  # --full episode length (None: same as length)
+    waypoint_tolerance: float | None = None  # waypoints: every waypoint must be reached
+    description: str = ""
+
+    def episode_length(self, full: bool = False) -> float:
+        return float(self.full_length if (full and self.full_length is not None) else self.length)
+
+    def env_kwargs(self, full: bool = False) -> dict:
+        """``QuadAGDI-v0`` keyword arguments (fresh copies, safe to modify)."""
+        kw = json.loads(json.dumps(self.env))
+        kw["episode_length"] = self.episode_length(full)
+        return kw
+
+    def seed(self, episode: int, base: int = EVAL_SEED_BASE) -> int:
+        """Env seed of episode ``episode`` (0-based)."""
+        if not 0 <= int(episode) < MAX_EPISODES:
+            raise ValueError(f"episode index must be in [0, {MAX_EPISODES}), got {episode}")
+        return int(base) + self.seed_offset + int(episode)
+
+    def seeds(self, episodes: int, base: int = EVAL_SEED_BASE) -> list:
+        return [self.seed(e, base) for e in range(int(episodes))]
+
+    def spec(self, full: bool = False) -> dict:
+        """Everything that defines the scenario's numbers (hashed into ``fingerprint``)."""
+        return {
+            "name": self.name,
+            "env": self.env_kwargs(full),
+            "bound": self.bound,
+            "skip": self.skip,
+            "waypoint_tolerance": self.waypoint_tolerance,
+            "seed_offset": self.seed_offset,
+        }
+
+    def fingerprint(self, full: bool = False) -> str:
+        blob = json.dumps(self.spec(full), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+    def length_note(self, full: bool = False) -> str:
+        n = f"{self.episode_length(full):g} s"
+        if self.full_length is not None and not full:
+            n += f" (--full: {self.full_length:g} s)"
+        return n
+
+
+_HARD_WIND = {
+    "preset": "severe_turbulence",
+    "speed": 8.0,
+    "random_direction": True,
+    "gust_amplitude": 3.0,
+    "gust_period": 6.0,
+}
+
+SCENARIOS: dict = {
+    s.name: s
+    for s in (
+        Scenario(
+            name="hover_gusts",
+            title="Hover under sinusoidal gusts",
+            env={"task": "hover", "wind": "gusts", "randomize": "none"},
+            length=10.0,
+            bound=0.25,
+            seed_offset=0,
+            description="hold (0,0,5) m; 2 m/s mean + 3 m/s, 5 s gusts; nominal plant",
+        ),
+        Scenario(
+            name="waypoints",
+            title="Waypoint square (paper scenario A)",
+            env={"task": "waypoints", "wind": "none", "randomize": "none", "initial_noise": 0.1},
+            length=31.75,
+            bound=0.5,
+            seed_offset=10_000,
+            skip=1.0,
+            waypoint_tolerance=WAYPOINT_TOLERANCE,
+            description="5 m square at 5 m; nominal plant, no wind, +-0.1 m start offset; "
+                        f"every waypoint within {WAYPOINT_TOLERANCE} m during its hold",
+        ),
+        Scenario(
+            name="helix_paper",
+            title="Helix, paper wind and -10 % parameters (paper scenario B)",
+            env={"task": "helix", "wind": "paper", "randomize": "paper"},
+            length=40.0,
+            full_length=100.0,
+            bound=0.5,
+            seed_offset=20_000,
+            skip=5.0,
+            description="helix R=10 m, 0.05 Hz, 2 m/s climb; 'paper' wind; -10 % params; metrics after 5 s",
+        ),
+        Scenario(
+            name="random_turbulence",
+            title="Random trajectories, moderate turbulence, +-15 % parameters",
+            env={"task": "random", "wind": "moderate_turbulence", "randomize": "uniform15"},
+            length=20.0,
+            bound=0.5,
+            seed_offset=30_000,
+            description="random smooth trajectories (<= 3 m/s, 2 m/s^2); Dryden W20=30 kn; uniform15",
+        ),
+        Scenario(
+            name="hard",
+            title="Strong wind, severe turbulence, +-30 % parameters",
+            env={"task": "random", "wind": dict(_HARD_WIND), "randomize": "uniform30"},
+            length=20.0,
+            bound=1.0,
+            seed_offset=40_000,
+            description="random trajectories; 8 m/s wind (random heading) + 3 m/s, 6 s gusts + "
+                        "severe Dryden (W20=45 kn); uniform30",
+        ),
+    )
+}
+
+DEFAULT_SCENARIOS = tuple(SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; known: {list(SCENARIOS)}")
+    return SCENARIOS[name]
+
+
+def waypoints_reached(t, position, task="waypoints", tolerance=WAYPOINT_TOLERANCE) -> tuple:
+    """``(reached, total, closest)``: for each waypoint of ``task`` the closest approach
+    (m) during its hold window ``[t_arrive, t_leave]``; reached when below ``tolerance``.
+    A waypoint whose window the episode did not reach (it ended early) is not reached
+    (closest = inf)."""
+    from quad_gym.tasks import waypoint_schedule
+
+    t = np.asarray(t, dtype=np.float64)
+    position = np.asarray(position, dtype=np.float64)
+    closest = []
+    for wp, t_in, t_out in waypoint_schedule(task):
+        sel = (t >= t_in - 1e-9) & (t <= t_out + 1e-9) & np.all(np.isfinite(position), axis=1)
+        if sel.any():
+            closest.append(float(np.min(np.linalg.norm(position[sel] - np.asarray(wp), axis=1))))
+        else:
+            closest.append(float("inf"))
+    reached = sum(c < tolerance for c in closest)
+    return reached, len(closest), closest
+
+
+def check_seed_base(base: int, episodes: int, force: bool = False) -> None:
+    """Refuse evaluation seeds that could overlap training seeds (below TRAINING_SEED_LIMIT)."""
+    if int(episodes) > MAX_EPISODES:
+        raise ValueError(f"--episodes must be <= {MAX_EPISODES} (scenario seed ranges would overlap), got {episodes}")
+    if int(base) < TRAINING_SEED_LIMIT and not force:
+        raise ValueError(
+            f"--seed {base} is below {TRAINING_SEED_LIMIT}: evaluation seeds could overlap the training "
+            f"seeds [0, 10^9) or the model-selection seeds [10^9, 2*10^9) of train/. Use a base >= "
+            f"{TRAINING_SEED_LIMIT} (default {EVAL_SEED_BASE}), or --allow-training-seeds to do it anyway."
+        )
