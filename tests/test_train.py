@@ -1,0 +1,229 @@
+"""Training pipeline: config validation, smoke runs of every algorithm, save/load, residual init."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
+
+POLICIES = Path(__file__).resolve().parents[1] / "train" / "policies"
+
+# A tiny, fast run: hover task, short episodes, a handful of envs, no TensorBoard.
+TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
+            total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1,
+            buffer_size=2000, learning_starts=64, gradient_steps=1, eval_freq=128, eval_episodes=2,
+            checkpoint_freq=128, progress_bar=False, tensorboard=False, net_arch=[16, 16])
+
+
+def _tiny(tmp_path, **kw):
+    return TrainConfig(**{**TINY, "output_dir": str(tmp_path), **kw})
+
+
+# -- config ------------------------------------------------------------------------------
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="algo"):
+        TrainConfig(algo="dqn")
+    with pytest.raises(ValueError, match="total_timesteps"):
+        TrainConfig(total_timesteps=-1)
+    with pytest.raises(ValueError, match="seed"):
+        TrainConfig(seed=-3)
+    with pytest.raises(ValueError, match="num_envs"):
+        TrainConfig(num_envs=0)
+    with pytest.raises(ValueError, match="net_arch"):
+        TrainConfig(net_arch=[])
+    with pytest.raises(ValueError, match="gamma"):
+        TrainConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="unknown task"):
+        TrainConfig(task="loop")
+    with pytest.raises(ValueError, match="wind"):
+        TrainConfig(wind="hurricane")
+    with pytest.raises(ValueError, match="unknown field"):
+        TrainConfig.from_dict({"algorithm": "ppo"})
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(num_envs=2, n_steps=8, batch_size=64)
+
+
+def test_config_json_roundtrip_and_mix(tmp_path):
+    c = TrainConfig(task="random+hover", num_envs=5, task_options={"hover": {"spread": 1.0}}, seed=3)
+    c.to_json(tmp_path / "c.json")
+    d = load_config(tmp_path / "c.json")
+    assert d == c
+    assert c.env_split() == [3, 2]
+    assert [k["task"] for k in c.env_kwargs_list()] == ["random", "hover"]
+    assert c.env_kwargs_list()[1]["task_options"] == {"spread": 1.0}
+    assert c.eval_env_kwargs()["task"] == "random"
+    assert VALIDATION_SEED_BASE > c.seed + c.total_timesteps + 5 and TEST_SEED_BASE > VALIDATION_SEED_BASE
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="bad.json"):
+        load_config(tmp_path / "bad.json")
+    with pytest.raises(FileNotFoundError, match="missing.json"):
+        load_config(tmp_path / "missing.json")
+
+
+def test_main_rejects_bad_config(capsys):
+    from train.train import main
+
+    assert main(["--algo", "ppo", "--timesteps", "-5"]) == 2
+    assert "total_timesteps" in capsys.readouterr().err
+
+
+# -- smoke runs -----------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
+    from train.policy import load_policy
+    from train.train import train
+
+    run = train(_tiny(tmp_path, algo=algo))
+    for f in ("config.json", "run_info.json", "model.zip", "vecnormalize.pkl", "best_model.zip",
+              "best_vecnormalize.pkl", "evaluations.csv", "checkpoints/last.zip", "checkpoints/last.json"):
+        assert (run / f).exists(), f
+    if algo != "ppo":
+        assert (run / "checkpoints/last_replay_buffer.pkl").exists()
+    info = json.loads((run / "run_info.json").read_text())
+    assert info["status"] == "completed" and info["num_timesteps"] >= 256
+    assert load_config(run / "config.json").algo == algo
+    pol = load_policy(run)
+    env = pol.make_env(num_envs=3)
+    obs, _ = env.reset(seed=0)
+    a = pol.act(obs)
+    assert a.shape == (3, 4) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+    single, state = pol.predict(obs[0])
+    np.testing.assert_allclose(single, a[0], atol=1e-6)  # batched vs single matmul rounding
+    assert state is None
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_actions_identical_after_save_and_load(tmp_path, algo):
+    from train.policy import load_policy
+    from train.train import make_env, make_model, save_policy
+
+    cfg = _tiny(tmp_path, algo=algo)
+    env = make_env(cfg)
+    model = make_model(cfg, env)
+    model.learn(128)
+    obs = np.random.default_rng(0).normal(size=(16, 30)).astype(np.float32)
+    expected = model.predict(env.normalize_obs(obs), deterministic=True)[0]
+    save_policy(model, env, tmp_path / "p")
+    cfg.to_json(tmp_path / "p" / "config.json")
+    pol = load_policy(tmp_path / "p")
+    np.testing.assert_array_equal(pol.act(obs), expected)
+
+
+def test_same_seed_same_result(tmp_path):
+    from train.policy import load_policy
+    from train.train import train
+
+    a = load_policy(train(_tiny(tmp_path / "a", eval_freq=0)))
+    b = load_policy(train(_tiny(tmp_path / "b", eval_freq=0)))
+    for pa, pb in zip(a.model.policy.parameters(), b.model.policy.parameters()):
+        np.testing.assert_array_equal(pa.detach().numpy(), pb.detach().numpy())
+    np.testing.assert_array_equal(a.normalizer.obs_rms.mean, b.normalizer.obs_rms.mean)
+
+
+def test_resume_continues_from_last_checkpoint(tmp_path):
+    from train.train import main, train
+
+    run = train(_tiny(tmp_path))
+    assert main(["--resume", str(run), "--timesteps", "512", "--no-progress"]) == 0
+    info = json.loads((run / "run_info.json").read_text())
+    assert info["resumed_from"] >= 256 and info["num_timesteps"] >= 512
+    rows = (run / "evaluations.csv").read_text().strip().splitlines()
+    assert len(rows) >= 4  # header + evaluations of both segments
+    with pytest.raises(FileExistsError):
+        train(_tiny(tmp_path))  # the folder exists: resume or overwrite
+
+
+def test_interrupt_saves_what_was_learned(tmp_path, monkeypatch):
+    import train.train as T
+
+    original = T._callback_class
+
+    def interrupting():
+        cls = original()
+
+        class Boom(cls):
+            def evaluate(self):
+                if self.model.num_timesteps > 0:  # the first evaluation after some learning
+                    raise KeyboardInterrupt
+                return super().evaluate()
+
+        return Boom
+
+    monkeypatch.setattr(T, "_callback_class", interrupting)
+    cfg = _tiny(tmp_path, total_timesteps=2048)
+    assert T.main(["--config", _write(cfg, tmp_path / "cfg.json"), "--no-progress"]) == 130
+    run = tmp_path / cfg.name
+    info = json.loads((run / "run_info.json").read_text())
+    assert info["status"] == "interrupted" and 0 < info["num_timesteps"] < 2048
+    assert (run / "model.zip").exists() and (run / "vecnormalize.pkl").exists()
+
+
+def _write(cfg, path):
+    cfg.to_json(path)
+    return str(path)
+
+
+def test_load_policy_errors_name_the_file(tmp_path):
+    from train.policy import load_policy
+
+    with pytest.raises(FileNotFoundError, match="model.zip"):
+        load_policy(tmp_path)
+    (tmp_path / "model.zip").write_bytes(b"not a zip")
+    _tiny(tmp_path).to_json(tmp_path / "config.json")
+    with pytest.raises(ValueError, match="model.zip"):
+        load_policy(tmp_path)
+
+
+# -- residual -----------------------------------------------------------------------------
+@pytest.mark.parametrize("algo,sde", [("ppo", False), ("ppo", True), ("sac", False), ("td3", False)])
+def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
+    from train.evaluate import run_episodes
+    from train.policy import load_policy
+    from train.train import make_env, make_model, save_policy
+
+    cfg = _tiny(tmp_path, algo=algo, residual=True, task="helix", wind="moderate_turbulence",
+                randomize="uniform15", initial_noise=0.0, episode_length=1.0, use_sde=sde)
+    env = make_env(cfg)
+    model = make_model(cfg, env)
+    env.reset()  # some normalisation statistics, so the check is not trivial
+    for _ in range(5):
+        env.step(np.zeros((4, 4), dtype=np.float32))
+    save_policy(model, env, tmp_path / "p")
+    cfg.to_json(tmp_path / "p" / "config.json")
+    pol = load_policy(tmp_path / "p")
+    kw = pol.env_kwargs()
+    assert kw["action_mode"] == "residual" and kw["reference_controller"] == "baselines.agdi:AGDI"
+    seeds = [7, 8, 9]
+    a = pol.act(np.random.default_rng(0).normal(size=(5, 34)).astype(np.float32))
+    assert np.all(a == 0.0)
+    learned = run_episodes(pol.act, kw, seeds, record=True)
+    agdi = run_episodes(None, kw, seeds, record=True)
+    np.testing.assert_array_equal(learned["return"], agdi["return"])
+    np.testing.assert_array_equal(learned["positions"], agdi["positions"])
+    assert not learned["terminated"].any()
+
+
+# -- shipped policies ----------------------------------------------------------------------------
+SHIPPED = sorted(p for p in POLICIES.iterdir() if (p / "model.zip").exists()) if POLICIES.exists() else []
+
+
+@pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_policy_loads_and_flies(folder):
+    from train.evaluate import run_episodes
+    from train.policy import load_policy
+
+    pol = load_policy(folder)
+    for f in ("vecnormalize.pkl", "config.json", "README.md", "curve.png"):
+        assert (folder / f).exists(), f
+    res = run_episodes(pol.act, pol.env_kwargs(episode_length=5.0), [TEST_SEED_BASE])
+    assert not res["terminated"].any(), res["termination"]
+    assert res["length"][0] == 500 and res["position_max"][0] < 3.0
+
+
+def test_shipped_policies_are_small():
+    total = sum(f.stat().st_size for f in POLICIES.rglob("*") if f.is_file()) if POLICIES.exists() else 0
+    assert total < 5 * 2**20

@@ -1,0 +1,340 @@
+"""``TrainConfig``: everything a training run depends on, validated, saved as JSON beside the model.
+
+A run is fully described by its ``config.json``: ``python -m train.train --config
+RUN/config.json`` repeats it (same seed -> same result on the same machine and library
+versions: torch runs single-threaded and deterministic on the CPU).
+
+Seed scheme (all integers, disjoint by construction)
+----------------------------------------------------
+
+* **Training** episodes: env ``i`` (global index, over all task parts) is seeded
+  ``seed + i`` (stable-baselines3's ``VecEnv.seed`` convention) and then keeps its
+  generator across autoresets. A resumed run reseeds with ``seed + num_timesteps + i``
+  (so it does not replay the first episodes). Validation requires
+  ``seed + total_timesteps + num_envs < VALIDATION_SEED_BASE``, so every training seed is
+  below 10^9.
+* **Validation** (periodic evaluation during training, best-model selection): episode
+  ``k`` is seeded ``VALIDATION_SEED_BASE + k`` = 1,000,000,000 + k.
+* **Test** (final numbers reported for a policy, :mod:`train.evaluate`): episode ``k`` is
+  seeded ``TEST_SEED_BASE + k`` = 2,000,000,000 + k, never seen during training or model
+  selection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
+
+ALGORITHMS = ("ppo", "sac", "td3")
+VALIDATION_SEED_BASE = 1_000_000_000
+TEST_SEED_BASE = 2_000_000_000
+
+# Per-algorithm defaults for fields left at None, chosen on a 2-core CPU machine (train/README.md):
+# for PPO, small rollouts (128 envs x 64 steps) and 10 epochs of 2048-minibatches learned several
+# times faster per wall-clock second than big rollouts (1024 x 32), although the big ones have
+# ~4x the raw throughput: many policy iterations matter more than raw env steps here.
+_ALGO_DEFAULTS = {
+    "ppo": {"num_envs": 128, "batch_size": 2048, "learning_rate": 3e-4},
+    "sac": {"num_envs": 16, "batch_size": 256, "learning_rate": 3e-4},
+    "td3": {"num_envs": 16, "batch_size": 256, "learning_rate": 1e-3},
+}
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass
+class TrainConfig:
+    """A training run. ``None`` fields take the algorithm's default (``resolved()``)."""
+
+    # -- algorithm and run --------------------------------------------------------------
+    algo: str = "ppo"  # "ppo" | "sac" | "td3"
+    total_timesteps: int = 2_000_000  # env steps (summed over envs)
+    seed: int = 0
+    num_envs: int | None = None  # None -> ppo 128, sac/td3 16
+    output_dir: str = "runs"
+    run_name: str | None = None  # None -> "<algo>_<task>[_residual]_s<seed>"
+
+    # -- environment (QuadAGDI-v0 keyword arguments) -----------------------------------
+    task: str = "random"  # a task name, or a mix "random+hover" (envs split evenly)
+    task_options: dict = field(default_factory=dict)  # {task_name: {option: value}}
+    wind: Any = "none"
+    randomize: Any = "none"
+    action_mode: str = "rotors"  # "rotors" | "wrench"; --residual sets "residual"
+    residual: bool = False  # learn a residual on top of reference_controller
+    reference_controller: str = "baselines.agdi:AGDI"
+    residual_scale: float = 0.1
+    initial_noise: float = 0.0
+    episode_length: float | None = None  # s; None -> the task's length
+    env_options: dict = field(default_factory=dict)  # any other QuadAGDI-v0 kwargs
+
+    # -- policy and learner --------------------------------------------------------------
+    net_arch: list = field(default_factory=lambda: [64, 64])
+    learning_rate: float | None = None
+    gamma: float = 0.99
+    batch_size: int | None = None  # PPO minibatch / off-policy batch
+    # PPO
+    n_steps: int = 64  # per env per rollout
+    n_epochs: int = 10
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    log_std_init: float | None = None  # None -> 0.0 (from scratch), -1.5 (residual)
+    use_sde: bool = False  # PPO: generalized state-dependent exploration (smooth, gain-like noise)
+    sde_sample_freq: int = -1  # resample the gSDE noise matrix every n steps (-1: once per rollout)
+    action_bias: str = "zero"  # "zero" | "hover": initial mean action (PPO; ignored for residual runs)
+    # SAC / TD3
+    buffer_size: int = 300_000
+    learning_starts: int = 10_000
+    train_freq: int = 1  # vector steps between updates
+    gradient_steps: int = 4  # gradient steps per update
+    tau: float = 0.005
+    action_noise: float = 0.1  # TD3 Gaussian exploration noise (std, action units)
+    # training-reward shaping (train.vec_env.TrackingRewardWrapper; evaluation uses the env's reward)
+    tracking_reward: float = 0.0  # weight w of an added w exp(-|p - p_ref|^2 / sigma^2) reward (0: none)
+    tracking_sigma: float = 0.05  # m, width sigma of that term
+    # normalisation
+    norm_obs: bool = True
+    norm_reward: bool = True
+    clip_obs: float = 10.0
+
+    # -- evaluation, checkpoints, logging --------------------------------------------
+    eval_freq: int = 200_000  # env steps between validation evaluations (0: never)
+    eval_episodes: int = 32
+    eval_task: str | None = None  # None -> the first training task
+    eval_episode_length: float | None = None  # s; None -> the eval task's length
+    select_by: str = "return"  # best model: "return" (highest) or "rmse" (fewest crashes, then lowest RMSE)
+    eval_wind: Any = "same"  # "same" -> the training wind
+    eval_randomize: Any = "same"
+    eval_initial_noise: float | None = None  # None -> the training initial_noise
+    checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
+    max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
+    torch_threads: int = 1
+    progress_bar: bool = True
+    tensorboard: bool = True
+    verbose: int = 0
+
+    def __post_init__(self):
+        self.validate()
+
+    # -- validation -----------------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first invalid field."""
+        def bad(name, why):
+            raise ValueError(f"TrainConfig.{name}: {why}, got {getattr(self, name)!r}")
+
+        if self.algo not in ALGORITHMS:
+            bad("algo", f"unknown algorithm; allowed: {list(ALGORITHMS)}")
+        for name in ("total_timesteps", "seed", "eval_freq", "checkpoint_freq", "verbose"):
+            v = getattr(self, name)
+            if not _is_int(v) or v < 0:
+                bad(name, "must be an integer >= 0")
+        for name in ("n_steps", "n_epochs", "eval_episodes", "buffer_size", "train_freq", "gradient_steps",
+                     "torch_threads"):
+            v = getattr(self, name)
+            if not _is_int(v) or v < 1:
+                bad(name, "must be an integer >= 1")
+        if not _is_int(self.learning_starts) or self.learning_starts < 0:
+            bad("learning_starts", "must be an integer >= 0")
+        for name in ("num_envs", "batch_size"):
+            v = getattr(self, name)
+            if v is not None and (not _is_int(v) or v < 1):
+                bad(name, "must be an integer >= 1 or None")
+        if self.learning_rate is not None and (not _is_num(self.learning_rate) or self.learning_rate <= 0):
+            bad("learning_rate", "must be a number > 0 or None")
+        for name in ("gamma", "gae_lambda"):
+            v = getattr(self, name)
+            if not _is_num(v) or not 0 < v <= 1:
+                bad(name, "must be in (0, 1]")
+        for name in ("clip_range", "vf_coef", "max_grad_norm", "clip_obs", "tracking_sigma"):
+            v = getattr(self, name)
+            if not _is_num(v) or v <= 0:
+                bad(name, "must be a number > 0")
+        for name in ("ent_coef", "action_noise", "tracking_reward"):
+            v = getattr(self, name)
+            if not _is_num(v) or v < 0:
+                bad(name, "must be a number >= 0")
+        if not _is_num(self.tau) or not 0 < self.tau <= 1:
+            bad("tau", "must be in (0, 1]")
+        if self.target_kl is not None and (not _is_num(self.target_kl) or self.target_kl <= 0):
+            bad("target_kl", "must be a number > 0 or None")
+        if self.max_wall_s is not None and (not _is_num(self.max_wall_s) or self.max_wall_s <= 0):
+            bad("max_wall_s", "must be a number of seconds > 0 or None")
+        if self.log_std_init is not None and not _is_num(self.log_std_init):
+            bad("log_std_init", "must be a finite number or None")
+        if (not isinstance(self.net_arch, (list, tuple)) or not self.net_arch
+                or not all(_is_int(h) and h >= 1 for h in self.net_arch)):
+            bad("net_arch", "must be a non-empty list of layer widths >= 1")
+        self.net_arch = list(self.net_arch)
+        if not _is_int(self.sde_sample_freq) or self.sde_sample_freq == 0 or self.sde_sample_freq < -1:
+            bad("sde_sample_freq", "must be -1 or an integer >= 1")
+        for name in ("residual", "norm_obs", "norm_reward", "progress_bar", "tensorboard", "use_sde"):
+            if not isinstance(getattr(self, name), bool):
+                bad(name, "must be true or false")
+        if not isinstance(self.task, str) or not self.task:
+            bad("task", "must be a task name or a '+'-separated mix of task names")
+        if not isinstance(self.output_dir, str) or not self.output_dir:
+            bad("output_dir", "must be a non-empty path")
+        if self.run_name is not None and (not isinstance(self.run_name, str) or not self.run_name
+                                          or "/" in self.run_name):
+            bad("run_name", "must be a non-empty folder name without '/' or None")
+        if self.select_by not in ("return", "rmse"):
+            bad("select_by", "must be 'return' or 'rmse'")
+        if self.action_bias not in ("zero", "hover"):
+            bad("action_bias", "must be 'zero' or 'hover'")
+        if self.action_mode not in ("rotors", "wrench", "residual"):
+            bad("action_mode", "must be 'rotors' or 'wrench' (use residual=True for 'residual')")
+        if self.action_mode == "residual":  # normalise: the flag is the one source of truth
+            self.residual, self.action_mode = True, "rotors"
+        if not isinstance(self.task_options, dict) or not all(isinstance(v, dict) for v in self.task_options.values()):
+            bad("task_options", "must be a dict {task_name: {option: value}}")
+        unknown = set(self.task_options) - set(self.tasks) - ({self.eval_task} if self.eval_task else set())
+        if unknown:
+            bad("task_options", f"has options for tasks not used: {sorted(unknown)}")
+        if not isinstance(self.env_options, dict):
+            bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
+        clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
+                                         "reference_controller", "residual_scale", "initial_noise",
+                                         "episode_length"}
+        if clash:
+            bad("env_options", f"must not repeat fields of TrainConfig {sorted(clash)}")
+        r = self.resolved_values()
+        if r["batch_size"] > r["num_envs"] * self.n_steps and self.algo == "ppo":
+            bad("batch_size", f"must be <= num_envs * n_steps = {r['num_envs'] * self.n_steps} for PPO")
+        if self.seed + self.total_timesteps + r["num_envs"] >= VALIDATION_SEED_BASE:
+            bad("seed", f"seed + total_timesteps + num_envs must stay below {VALIDATION_SEED_BASE} "
+                        "(training seeds are disjoint from validation/test seeds)")
+        if len(self.tasks) > r["num_envs"]:
+            bad("num_envs", f"must be >= the number of tasks in the mix ({len(self.tasks)})")
+        # The env's own validation (tasks, wind, randomization, rates ...), naming its field.
+        from quad_gym.envs.batch import EnvConfig
+
+        for name, kwargs in [("task", k) for k in self.env_kwargs_list()] + [("eval_task", self.eval_env_kwargs())]:
+            try:
+                EnvConfig(**kwargs)
+            except (ValueError, TypeError) as e:
+                raise ValueError(f"TrainConfig ({name} / env settings): {e}") from None
+
+    # -- derived values -------------------------------------------------------------------
+    @property
+    def tasks(self) -> list[str]:
+        return [t.strip() for t in self.task.split("+")]
+
+    def resolved_values(self) -> dict:
+        d = _ALGO_DEFAULTS[self.algo]
+        n = self.num_envs if self.num_envs is not None else d["num_envs"]
+        bs = d["batch_size"] if self.algo != "ppo" else min(d["batch_size"], n * self.n_steps)
+        return {
+            "num_envs": n,
+            "batch_size": self.batch_size if self.batch_size is not None else bs,
+            "learning_rate": self.learning_rate if self.learning_rate is not None else d["learning_rate"],
+            "log_std_init": self.log_std_init if self.log_std_init is not None else (-1.5 if self.residual else 0.0),
+        }
+
+    @property
+    def name(self) -> str:
+        if self.run_name:
+            return self.run_name
+        task = self.task.replace("+", "-")
+        return f"{self.algo}_{task}{'_residual' if self.residual else ''}_s{self.seed}"
+
+    def _env_common(self) -> dict:
+        kw = dict(self.env_options)
+        kw.update(
+            action_mode="residual" if self.residual else self.action_mode,
+            residual_scale=self.residual_scale,
+            reference_controller=self.reference_controller,
+        )
+        return kw
+
+    def env_kwargs_list(self) -> list[dict]:
+        """``QuadAGDI-v0`` kwargs of each task part of the training batch."""
+        out = []
+        for t in self.tasks:
+            kw = self._env_common()
+            kw.update(task=t, task_options=dict(self.task_options.get(t, {})), wind=self.wind,
+                      randomize=self.randomize, initial_noise=self.initial_noise,
+                      episode_length=self.episode_length)
+            out.append(kw)
+        return out
+
+    def env_split(self) -> list[int]:
+        """Number of envs of each task part (as even as possible, in task order)."""
+        n, k = self.resolved_values()["num_envs"], len(self.tasks)
+        return [n // k + (1 if j < n % k else 0) for j in range(k)]
+
+    def eval_env_kwargs(self) -> dict:
+        """``QuadAGDI-v0`` kwargs of the validation env."""
+        t = self.eval_task or self.tasks[0]
+        kw = self._env_common()
+        kw.update(
+            task=t,
+            task_options=dict(self.task_options.get(t, {})),
+            wind=self.wind if _same(self.eval_wind) else self.eval_wind,
+            randomize=self.randomize if _same(self.eval_randomize) else self.eval_randomize,
+            initial_noise=self.initial_noise if self.eval_initial_noise is None else self.eval_initial_noise,
+            episode_length=self.eval_episode_length if self.eval_episode_length is not None else
+            (self.episode_length if self.eval_task is None else None),
+        )
+        return kw
+
+    # -- (de)serialisation ---------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self, path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        if not isinstance(d, dict):
+            raise ValueError(f"TrainConfig.from_dict needs a dict, got {type(d).__name__}")
+        allowed = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - allowed)
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown field(s) {unknown}; allowed: {sorted(allowed)}")
+        return cls(**d)
+
+    @classmethod
+    def from_json(cls, path) -> "TrainConfig":
+        return load_config(path)
+
+    def replace(self, **changes) -> "TrainConfig":
+        d = self.to_dict()
+        d.update(changes)
+        return TrainConfig.from_dict(d)
+
+
+def _same(v) -> bool:
+    return isinstance(v, str) and v == "same"
+
+
+def load_config(path) -> TrainConfig:
+    """``TrainConfig`` from a ``config.json``; a missing or corrupt file raises naming it."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"training config not found: {path}") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"training config {path} is not valid JSON ({e})") from None
+    try:
+        return TrainConfig.from_dict(d)
+    except ValueError as e:
+        raise ValueError(f"training config {path}: {e}") from None

@@ -1,0 +1,203 @@
+"""Held-out evaluation of a learned policy (or the zero action) on the batched env.
+
+:func:`run_episodes` flies one episode per seed, all in one ``QuadAGDIVectorEnv``
+(the episodes run in parallel; an env stops counting when its first episode ends), and
+returns per-episode arrays: return, length, terminated, termination reason, position
+RMSE and max position error (``quad_gym.metrics`` definitions, over ``t >= skip``).
+:func:`summarize` adds 95 % confidence intervals: percentile bootstrap of the mean for
+continuous metrics (``quad_gym.metrics.bootstrap_ci``), Wilson score interval for the
+crash rate.
+
+``act=None`` sends zero actions: in ``action_mode="residual"`` that is exactly the
+reference controller (AGDI) alone, the baseline a residual policy must beat.
+
+Command line (test seeds, :data:`train.config.TEST_SEED_BASE` + k)::
+
+    python -m train.evaluate train/policies/ppo_residual_agdi --task helix --episodes 100 \
+        --wind moderate_turbulence --randomize uniform15 [--baseline]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from quad_gym.envs import kernel as K
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+from quad_gym.metrics import bootstrap_ci
+
+from .config import TEST_SEED_BASE
+
+__all__ = ["run_episodes", "summarize", "wilson_ci", "main"]
+
+
+def _ref_position(infos) -> np.ndarray:
+    ref = infos["reference_vector"] if "reference_vector" in infos else infos["reference"]
+    return ref[:, 0:3]
+
+
+def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int | None = None,
+                 record: bool = False) -> dict:
+    """Fly one episode per seed; ``act(obs (N, d) float32) -> actions (N, 4)`` or None (zeros).
+
+    Returns a dict of per-episode arrays (``return``, ``length``, ``terminated``,
+    ``termination``, ``position_rmse``, ``position_max``), ``wall_s`` and, with
+    ``record=True``, ``positions`` / ``references`` (T, N, 3) of the whole run.
+    """
+    seeds = [int(s) for s in seeds]
+    n = len(seeds)
+    env = QuadAGDIVectorEnv(num_envs=n, **env_kwargs)
+    obs, infos = env.reset(seed=seeds)
+    steps = env.batch.max_steps if max_steps is None else min(int(max_steps), env.batch.max_steps)
+    alive = np.ones(n, dtype=bool)
+    ret = np.zeros(n)
+    length = np.zeros(n, dtype=np.int64)
+    terminated = np.zeros(n, dtype=bool)
+    reason = np.zeros(n, dtype=np.int64)
+    se = np.zeros(n)
+    cnt = np.zeros(n)
+    emax = np.zeros(n)
+    zeros = np.zeros((n, 4), dtype=np.float32)
+    pos_log, ref_log = [], []
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        a = zeros if act is None else act(obs)
+        obs, r, te, tr, infos = env.step(a)
+        done = te | tr
+        src_pos, src_ref, src_t = infos["position"], _ref_position(infos), infos["time"]
+        if done.any():  # the finished episodes' last state is in final_info
+            fi = infos["final_info"]
+            src_pos = np.where(done[:, None], fi["position"], src_pos)
+            src_ref = np.where(done[:, None], _ref_position(fi), src_ref)
+            src_t = np.where(done, fi["time"], src_t)
+            reason = np.where(alive & done, fi["termination"], reason)
+        err = np.linalg.norm(src_pos - src_ref, axis=1)
+        win = alive & (src_t >= skip - 1e-9)
+        se += np.where(win, err**2, 0.0)
+        cnt += win
+        emax = np.where(win, np.maximum(emax, err), emax)
+        ret += np.where(alive, r, 0.0)
+        length += alive
+        terminated |= alive & te
+        if record:
+            pos_log.append(np.where(alive[:, None], src_pos, np.nan))
+            ref_log.append(src_ref.copy())
+        alive &= ~done
+        if not alive.any():
+            break
+    wall = time.perf_counter() - t0
+    env.close()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rmse = np.where(cnt > 0, np.sqrt(se / np.maximum(cnt, 1)), np.nan)
+    out = {
+        "seeds": np.array(seeds),
+        "return": ret,
+        "length": length,
+        "terminated": terminated,
+        "termination": np.array([K.REASONS[int(c)] for c in reason]),
+        "position_rmse": rmse,
+        "position_max": np.where(cnt > 0, emax, np.nan),
+        "wall_s": wall,
+    }
+    if record:
+        out["positions"] = np.array(pos_log)
+        out["references"] = np.array(ref_log)
+    return out
+
+
+def wilson_ci(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a proportion k/n (95 % by default)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = p + z * z / (2 * n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, (c - h) / d), min(1.0, (c + h) / d))
+
+
+def summarize(res: dict) -> dict:
+    """Means with 95 % CIs of the per-episode arrays of :func:`run_episodes` (JSON-ready)."""
+    n = len(res["return"])
+    crashes = int(np.sum(res["terminated"]))
+    out = {"episodes": n, "crashes": crashes, "crash_rate": crashes / max(n, 1),
+           "crash_rate_ci95": list(wilson_ci(crashes, n))}
+    for key in ("return", "length", "position_rmse", "position_max"):
+        m, lo, hi = bootstrap_ci(np.asarray(res[key], dtype=float))
+        out[key] = m
+        out[key + "_ci95"] = [lo, hi]
+    ok = ~np.asarray(res["terminated"])
+    m, lo, hi = bootstrap_ci(np.asarray(res["position_rmse"], dtype=float)[ok]) if ok.any() else (float("nan"),) * 3
+    out["position_rmse_survivors"] = m
+    out["position_rmse_survivors_ci95"] = [lo, hi]
+    reasons = {}
+    for r in res["termination"][np.asarray(res["terminated"])]:
+        reasons[str(r)] = reasons.get(str(r), 0) + 1
+    out["termination_reasons"] = reasons
+    return out
+
+
+def paired_rmse_reduction(policy_res: dict, base_res: dict, seed: int = 0) -> dict:
+    """Relative RMSE reduction of a policy against a baseline on the same seeds (paired bootstrap)."""
+    a = np.asarray(policy_res["position_rmse"], dtype=float)
+    b = np.asarray(base_res["position_rmse"], dtype=float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    red = 1.0 - a.mean() / b.mean()
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(a), size=(2000, len(a)))
+    boot = 1.0 - a[idx].mean(axis=1) / b[idx].mean(axis=1)
+    lo, hi = np.quantile(boot, [0.025, 0.975])
+    return {"rmse_reduction": float(red), "rmse_reduction_ci95": [float(lo), float(hi)], "paired_episodes": int(len(a))}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("policy", help="policy folder (model.zip, vecnormalize.pkl, config.json)")
+    p.add_argument("--task", default=None, help="task (default: the policy's first training task)")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--wind", default="same")
+    p.add_argument("--randomize", default="same")
+    p.add_argument("--initial-noise", type=float, default=None)
+    p.add_argument("--episode-length", type=float, default=None)
+    p.add_argument("--skip", type=float, default=5.0, help="s excluded from the RMSE at the start")
+    p.add_argument("--seed-base", type=int, default=TEST_SEED_BASE)
+    p.add_argument("--baseline", action="store_true", help="also fly the zero action (AGDI alone in residual mode)")
+    args = p.parse_args(argv)
+
+    from .policy import load_policy
+
+    pol = load_policy(args.policy)
+    overrides = {}
+    if args.task:
+        overrides["task"] = args.task
+        overrides["task_options"] = dict(pol.config.task_options.get(args.task, {}))
+        overrides["episode_length"] = None
+    if args.wind != "same":
+        overrides["wind"] = args.wind
+    if args.randomize != "same":
+        overrides["randomize"] = args.randomize
+    if args.initial_noise is not None:
+        overrides["initial_noise"] = args.initial_noise
+    if args.episode_length is not None:
+        overrides["episode_length"] = args.episode_length
+    kw = pol.env_kwargs(**overrides)
+    seeds = range(args.seed_base, args.seed_base + args.episodes)
+    res = run_episodes(pol.act, kw, seeds, skip=args.skip)
+    report = {"policy": str(args.policy), "env": {k: v for k, v in kw.items() if k != "reference_controller"},
+              "seeds": [args.seed_base, args.seed_base + args.episodes - 1], "policy_metrics": summarize(res)}
+    if args.baseline:
+        base = run_episodes(None, kw, seeds, skip=args.skip)
+        report["baseline_metrics"] = summarize(base)
+        report["comparison"] = paired_rmse_reduction(res, base)
+    print(json.dumps(report, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

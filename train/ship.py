@@ -1,0 +1,151 @@
+"""Train, test and package the shipped policies (``train/policies/<name>/``).
+
+    python -m train.ship ppo_tracking            # train (<= 10 min here), test, package
+    python -m train.ship ppo_residual_agdi
+    python -m train.ship ppo_tracking --run runs/ppo_tracking   # package an existing run
+
+Each shipped folder holds ``model.zip`` (the validation-best model of the run),
+``vecnormalize.pkl``, ``config.json`` (the run's :class:`~train.config.TrainConfig`),
+``curve.png`` (validation learning curve), ``evaluations.csv``, ``metrics.json`` (the test
+results below, with 95 % CIs) and ``README.md`` (numbers and the exact retrain command).
+
+Test protocol: ``episodes`` episodes per scenario on the test seeds
+``TEST_SEED_BASE + k`` (never used in training or model selection), deterministic
+policy, position RMSE over ``t >= 5 s`` (``quad_gym.metrics`` definition). The baseline
+(``AGDI``) flies the same seeds, hence the same plants, wind and initial states: for the
+residual policy it is the same env with a zero residual; for the tracking policy AGDI
+flies the env in residual mode with zero residual (the same draws).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from .config import TEST_SEED_BASE, TrainConfig
+
+POLICIES = Path(__file__).resolve().parent / "policies"
+
+# The shipped runs. Hyperparameters found on this 2-core machine (see the README of each).
+SPECS = {
+    "ppo_tracking": dict(
+        description="PPO from scratch (rotor-speed actions, no controller): hover and trajectory tracking",
+        config=dict(
+            algo="ppo", task="random+hover+helix", task_options={"random": {"max_speed": 4.0, "max_acc": 2.5}},
+            wind="paper", randomize="uniform15", initial_noise=0.3, episode_length=20.0,
+            total_timesteps=9_000_000, seed=0, num_envs=129, n_steps=64, batch_size=2048, n_epochs=10,
+            log_std_init=-1.6, action_bias="hover", eval_task="helix", eval_episode_length=30.0,
+            eval_freq=250_000, eval_episodes=32, checkpoint_freq=1_000_000, max_wall_s=600.0,
+        ),
+        tests=[
+            dict(name="hover", task="hover", wind="paper", randomize="uniform15", initial_noise=0.3),
+            dict(name="helix", task="helix", wind="paper", randomize="uniform15", initial_noise=0.3),
+        ],
+    ),
+    "ppo_residual_agdi": dict(
+        description="PPO residual on top of AGDI (rotor-speed corrections, bounded by residual_scale)",
+        config=dict(
+            algo="ppo", residual=True, task="helix", wind="moderate_turbulence", randomize="uniform15",
+            episode_length=20.0, total_timesteps=4_000_000, seed=0, num_envs=128, n_steps=64, batch_size=2048,
+            n_epochs=10, log_std_init=-2.0, use_sde=True, tracking_reward=1.0, tracking_sigma=0.05, select_by="rmse",
+            eval_freq=250_000, eval_episodes=32, checkpoint_freq=500_000, max_wall_s=600.0,
+        ),
+        tests=[dict(name="helix_moderate_turbulence_uniform15", task="helix", wind="moderate_turbulence",
+                    randomize="uniform15", initial_noise=0.0)],
+    ),
+}
+
+
+def test_policy(folder, tests, episodes: int = 100) -> dict:
+    """Fly the test scenarios with the policy and with AGDI alone; JSON-ready results."""
+    from .evaluate import paired_rmse_reduction, run_episodes, summarize
+    from .policy import load_policy
+
+    pol = load_policy(folder, torch_threads=1)
+    seeds = range(TEST_SEED_BASE, TEST_SEED_BASE + episodes)
+    out = {}
+    for t in tests:
+        kw = pol.env_kwargs(task=t["task"], task_options=dict(pol.config.task_options.get(t["task"], {})),
+                            wind=t["wind"], randomize=t["randomize"], initial_noise=t["initial_noise"],
+                            episode_length=None)
+        t0 = time.time()
+        res = run_episodes(pol.act, kw, seeds, skip=5.0)
+        base_kw = dict(kw, action_mode="residual", reference_controller="baselines.agdi:AGDI")
+        base = run_episodes(None, base_kw, seeds, skip=5.0)
+        out[t["name"]] = {"scenario": {k: v for k, v in t.items() if k != "name"},
+                          "seeds": [seeds[0], seeds[-1]], "policy": summarize(res), "agdi": summarize(base),
+                          "comparison": paired_rmse_reduction(res, base), "eval_wall_s": round(time.time() - t0, 1)}
+    return out
+
+
+def _fmt(m: dict, key: str) -> str:
+    lo, hi = m[key + "_ci95"]
+    return f"{m[key]:.4f} [{lo:.4f}, {hi:.4f}]"
+
+
+def write_readme(folder: Path, name: str, spec: dict, metrics: dict, run_info: dict) -> None:
+    lines = [f"# {name}", "", spec["description"] + ".", "",
+             f"Retrain (exact command): `python -m train.ship {name}`  "
+             f"(= `python -m train.train --config train/policies/{name}/config.json --name {name} --overwrite`, "
+             "then test and package).", "",
+             f"Training: {run_info.get('num_timesteps')} env steps in {run_info.get('wall_s')} s wall clock "
+             f"(status: {run_info.get('status')}); model = best validation evaluation (`evaluations.csv`, `curve.png`).",
+             "", "## Test results (100 held-out episodes per scenario, seeds 2,000,000,000 + k, 95 % CI)", "",
+             "| scenario | who | crashes | position RMSE (m) | max error (m) | RMSE change vs AGDI |",
+             "|---|---|---|---|---|---|"]
+    for scen, m in metrics.items():
+        c = m["comparison"]
+        red = f"{-100 * c['rmse_reduction']:+.1f} % [{-100 * c['rmse_reduction_ci95'][1]:+.1f}, {-100 * c['rmse_reduction_ci95'][0]:+.1f}]"
+        for who in ("policy", "agdi"):
+            s = m[who]
+            lines.append(f"| {scen} | {who} | {s['crashes']}/{s['episodes']} | {_fmt(s, 'position_rmse')} | "
+                         f"{_fmt(s, 'position_max')} | {red if who == 'policy' else ''} |")
+    lines += ["", "Scenarios: " + "; ".join(f"{k}: {v['scenario']}" for k, v in metrics.items()), ""]
+    (folder / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir: str = "runs") -> Path:
+    from .train import train
+
+    spec = SPECS[name]
+    if run_dir is None:
+        cfg = TrainConfig(**spec["config"], output_dir=output_dir, run_name=name, progress_bar=True)
+        run = train(cfg, overwrite=True)
+    else:
+        run = Path(run_dir)
+    folder = POLICIES / name
+    folder.mkdir(parents=True, exist_ok=True)
+    best = run / "best_model.zip"
+    shutil.copy(best if best.exists() else run / "model.zip", folder / "model.zip")
+    shutil.copy(run / ("best_vecnormalize.pkl" if best.exists() else "vecnormalize.pkl"), folder / "vecnormalize.pkl")
+    cfg = TrainConfig.from_json(run / "config.json").replace(output_dir="runs", run_name=name, progress_bar=True)
+    cfg.to_json(folder / "config.json")
+    for f in ("curve.png", "evaluations.csv"):
+        if (run / f).exists():
+            shutil.copy(run / f, folder / f)
+    run_info = json.loads((run / "run_info.json").read_text())
+    metrics = test_policy(folder, spec["tests"], episodes)
+    (folder / "metrics.json").write_text(json.dumps({"training": {k: run_info.get(k) for k in (
+        "status", "num_timesteps", "wall_s", "steps_per_s", "versions")}, "test": metrics}, indent=2) + "\n")
+    write_readme(folder, name, spec, metrics, run_info)
+    return folder
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.ship")
+    p.add_argument("name", choices=sorted(SPECS))
+    p.add_argument("--run", help="package this existing run folder instead of training")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--output", default="runs")
+    args = p.parse_args(argv)
+    folder = ship(args.name, args.run, args.episodes, args.output)
+    print((folder / "README.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""End-to-end PPO throughput (env steps per second, learning included) on the batched env.
+
+    python -m train.throughput                                # the TrainConfig PPO defaults
+    python -m train.throughput --num-envs 1024 --n-steps 64 --batch-size 4096 --n-epochs 5
+    python -m train.throughput --residual --task helix --wind moderate_turbulence --randomize uniform15
+
+Runs one warm-up rollout + update (numba/torch start-up excluded), then times
+``--rollouts`` more through ``model.learn`` (collection + updates + VecMonitor/VecNormalize),
+with torch on ``--threads`` threads (1 by default: faster on a 2-core machine). Prints the
+wall-clock and process-CPU rates as JSON: on a shared machine the CPU-time rate is the
+steadier one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.throughput")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--n-steps", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--n-epochs", type=int, default=None)
+    p.add_argument("--rollouts", type=int, default=4)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--task", default="random")
+    p.add_argument("--wind", default="none")
+    p.add_argument("--randomize", default="none")
+    p.add_argument("--residual", action="store_true")
+    args = p.parse_args(argv)
+
+    import torch
+
+    from .config import TrainConfig
+    from .train import make_env, make_model
+
+    kw = {k: v for k, v in dict(num_envs=args.num_envs, n_steps=args.n_steps, batch_size=args.batch_size,
+                                 n_epochs=args.n_epochs).items() if v is not None}
+    cfg = TrainConfig(algo="ppo", task=args.task, wind=args.wind, randomize=args.randomize, residual=args.residual,
+                      progress_bar=False, tensorboard=False, torch_threads=args.threads, **kw)
+    torch.set_num_threads(args.threads)
+    env = make_env(cfg)
+    model = make_model(cfg, env)
+    r = cfg.resolved_values()
+    per_rollout = r["num_envs"] * cfg.n_steps
+    model.learn(per_rollout)  # warm-up: compilation, first allocations
+    w0, c0 = time.perf_counter(), time.process_time()
+    model.learn(per_rollout * args.rollouts, reset_num_timesteps=False)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    steps = per_rollout * args.rollouts
+    print(json.dumps({"num_envs": r["num_envs"], "n_steps": cfg.n_steps, "batch_size": r["batch_size"],
+                      "n_epochs": cfg.n_epochs, "threads": args.threads, "residual": args.residual, "task": args.task,
+                      "env_steps": steps, "wall_s": round(wall, 2), "steps_per_s_wall": round(steps / wall),
+                      "steps_per_s_cpu": round(steps / cpu)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

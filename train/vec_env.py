@@ -1,0 +1,284 @@
+"""``QuadSB3VecEnv``: the natively batched ``QuadAGDIVectorEnv`` as a stable-baselines3 ``VecEnv``.
+
+stable-baselines3 does not take a Gymnasium ``VectorEnv``; it has its own ``VecEnv`` API
+(``reset() -> obs``, ``step() -> obs, rewards, dones, infos`` with ``infos`` a *list* of
+one dict per env). This adapter translates, without copying the physics into N Python
+envs: one ``step_wait`` is one call of the batched kernel.
+
+Semantics (what SB3's algorithms and wrappers rely on)
+------------------------------------------------------
+
+* **Autoreset, same step.** When env ``i`` ends, ``obs[i]`` is already the first
+  observation of its next episode, ``dones[i]`` is True and ``infos[i]`` holds
+  ``"terminal_observation"`` (the last observation of the finished episode, exactly the
+  vector env's ``infos["final_obs"][i]``), ``"TimeLimit.truncated"`` (True when the episode
+  hit ``episode_length`` without terminating: PPO and the replay buffers then bootstrap
+  from the terminal observation) and ``"termination"`` (the env's reason string,
+  ``"none"`` on truncation). ``"episode"`` (return, length, time) is added by
+  :class:`~stable_baselines3.common.vec_env.VecMonitor`, as for every SB3 env.
+* **Infos are small.** Every step returns a fresh list of N dicts (distinct objects: SB3
+  wrappers write into the dicts of done envs, e.g. ``VecNormalize`` replaces
+  ``terminal_observation``); envs that did not finish get an empty dict. Measured at
+  N = 4096 (random task, 2 s episodes): 12.1 ms a step through the adapter against 11.6 ms
+  for the raw batched env (about 5 %, of which the list of dicts is 0.2-0.3 ms). The full
+  per-env state (positions, references, wind ...) is in ``self.last_infos``, the vector
+  env's dict of arrays, for callers that want it without the per-env cost.
+* **Seeding** follows SB3: ``seed(s)`` only stores ``s``; the next ``reset()`` seeds env
+  ``i`` with ``s + i`` (``QuadAGDIVectorEnv`` semantics, so env ``i`` replays the single
+  ``QuadAGDI-v0`` env reset with seed ``s + i``, autoresets included). ``reset()`` without a
+  stored seed keeps each env's generator running (a batch whose stored seeds are partly
+  None reseeds those envs from fresh entropy). Seeds are consumed by one ``reset()``.
+  ``set_options({"initial_state": ...})`` is applied at the next reset to every env (the
+  batched env takes one options dict for the batch; different per-env options raise).
+* ``reset()`` returns the observations only; ``self.reset_infos`` holds N empty dicts.
+* Rewards are returned as float32 (like ``DummyVecEnv``), dones as bool.
+
+A batch may also be the concatenation of several ``QuadAGDIVectorEnv`` (for instance
+256 envs on the ``random`` task and 256 on ``hover``): pass a list; they must share the
+observation and action spaces. Global env index ``i`` runs through the parts in order.
+
+Attribute and method access (``get_attr`` / ``set_attr`` / ``env_method``)
+---------------------------------------------------------------------------
+
+There are no per-env Python objects: the N envs of a part share one config and one
+batch. So:
+
+* ``get_attr(name, indices)``: the attribute of the ``QuadAGDIVectorEnv`` part that holds
+  each index (``config``, ``batch``, ``render_mode``, ``single_observation_space`` ...);
+  the same object is returned for all indices of a part.
+* ``set_attr(name, value, indices)`` and ``env_method(name, ..., indices)``: only for index
+  sets that cover whole parts (``indices=None`` = all); the method is called once per part
+  and its result repeated for each index. A subset of a part raises ``ValueError`` (the
+  batch cannot give one env an attribute of its own).
+* ``env_is_wrapped`` is False for every env (no Gymnasium wrappers); ``get_images`` and
+  ``render`` are not supported (use ``QuadAGDI-v0`` with ``render_mode`` for videos).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvWrapper
+
+from quad_gym.envs import kernel as K
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+
+__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper"]
+
+_REASONS = K.REASONS
+
+
+def _equal(a, b) -> bool:
+    """Structural equality of option values (dicts, sequences, arrays, numbers)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    try:
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    except (TypeError, ValueError):
+        return a == b
+
+
+class QuadSB3VecEnv(VecEnv):
+    """SB3 ``VecEnv`` over one or several ``QuadAGDIVectorEnv`` (see the module docstring).
+
+    ``QuadSB3VecEnv(vector_env)`` wraps existing batched envs (one or a list);
+    ``QuadSB3VecEnv.make(num_envs, **env_kwargs)`` builds one from ``QuadAGDI-v0`` kwargs.
+    """
+
+    def __init__(self, venv: QuadAGDIVectorEnv | Sequence[QuadAGDIVectorEnv]):
+        parts = [venv] if isinstance(venv, QuadAGDIVectorEnv) else list(venv)
+        if not parts:
+            raise ValueError("QuadSB3VecEnv needs at least one QuadAGDIVectorEnv")
+        for p in parts:
+            if not isinstance(p, QuadAGDIVectorEnv):
+                raise TypeError(f"QuadSB3VecEnv wraps QuadAGDIVectorEnv instances, got {type(p).__name__}")
+        obs_space, act_space = parts[0].single_observation_space, parts[0].single_action_space
+        for p in parts[1:]:
+            if p.single_observation_space != obs_space or p.single_action_space != act_space:
+                raise ValueError(
+                    "all parts must share observation and action spaces (same action_mode), got "
+                    f"{obs_space} / {act_space} and {p.single_observation_space} / {p.single_action_space}"
+                )
+        self.parts = parts
+        self.offsets = np.cumsum([0] + [p.num_envs for p in parts]).tolist()
+        num_envs = self.offsets[-1]
+        self._actions = None
+        self._needs_reset = True
+        self.last_infos: dict | list = {}
+        super().__init__(num_envs, obs_space, act_space)
+
+    @classmethod
+    def make(cls, num_envs: int = 1, **env_kwargs) -> "QuadSB3VecEnv":
+        """One ``QuadAGDIVectorEnv(num_envs, **env_kwargs)`` behind the SB3 API."""
+        return cls(QuadAGDIVectorEnv(num_envs=num_envs, **env_kwargs))
+
+    @property
+    def vector_env(self) -> QuadAGDIVectorEnv:
+        """The wrapped batched env (the first part when there are several)."""
+        return self.parts[0]
+
+    # -- core API -------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        options = self._batch_options()
+        seeds = self._seeds
+        obs, infos = [], []
+        for k, p in enumerate(self.parts):
+            lo, hi = self.offsets[k], self.offsets[k + 1]
+            s = seeds[lo:hi]
+            seed = None if all(x is None for x in s) else list(s)
+            o, info = p.reset(seed=seed, options=options)
+            obs.append(o)
+            infos.append(info)
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self.last_infos = infos[0] if len(infos) == 1 else infos
+        self._needs_reset = False
+        return obs[0] if len(obs) == 1 else np.concatenate(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        if self._needs_reset:
+            raise RuntimeError("QuadSB3VecEnv: call reset() before step()")
+        actions = np.asarray(self._actions)
+        self._actions = None
+        n = self.num_envs
+        if actions.shape != (n, 4):
+            raise ValueError(f"actions must have shape ({n}, 4), got {actions.shape}")
+        infos_list = [{} for _ in range(n)]
+        if len(self.parts) == 1:
+            obs, rew, term, trunc, info = self.parts[0].step(actions)
+            self._fill_done_infos(infos_list, 0, term, trunc, info)
+            self.last_infos = info
+        else:
+            obs_l, rew_l, term_l, trunc_l, info_l = [], [], [], [], []
+            for k, p in enumerate(self.parts):
+                lo, hi = self.offsets[k], self.offsets[k + 1]
+                o, r, te, tr, info = p.step(actions[lo:hi])
+                self._fill_done_infos(infos_list, lo, te, tr, info)
+                obs_l.append(o), rew_l.append(r), term_l.append(te), trunc_l.append(tr), info_l.append(info)
+            obs, rew = np.concatenate(obs_l), np.concatenate(rew_l)
+            term, trunc = np.concatenate(term_l), np.concatenate(trunc_l)
+            self.last_infos = info_l
+        dones = term | trunc
+        return obs, rew.astype(np.float32), dones, infos_list
+
+    @staticmethod
+    def _fill_done_infos(infos_list, offset, term, trunc, info) -> None:
+        if "final_obs" not in info:
+            return
+        final_obs = info["final_obs"]
+        reasons = info["final_info"]["termination"]
+        for i in np.flatnonzero(info["_final_obs"]):
+            infos_list[offset + i] = {
+                "terminal_observation": final_obs[i],
+                "TimeLimit.truncated": bool(trunc[i] and not term[i]),
+                "termination": _REASONS[int(reasons[i])],
+            }
+
+    def _batch_options(self):
+        opts = self._options
+        if all(not o for o in opts):
+            return None
+        first = opts[0]
+        for o in opts[1:]:
+            if not _equal(o, first):
+                raise ValueError("QuadSB3VecEnv: set_options with different options per env is not supported "
+                                 "(the batched env takes one options dict for all envs)")
+        return first
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+    # -- attribute access ----------------------------------------------------------------
+    def _part_of(self, i: int) -> int:
+        for k in range(len(self.parts)):
+            if i < self.offsets[k + 1]:
+                return k
+        raise IndexError(i)
+
+    def _whole_parts(self, indices: VecEnvIndices, what: str) -> list[int]:
+        idx = list(self._get_indices(indices))
+        wanted = set(idx)
+        parts = sorted({self._part_of(i) for i in idx})
+        for k in parts:
+            members = set(range(self.offsets[k], self.offsets[k + 1]))
+            if not members <= wanted:
+                raise ValueError(
+                    f"QuadSB3VecEnv.{what}: indices must cover whole batched envs (envs "
+                    f"{self.offsets[k]}..{self.offsets[k + 1] - 1} share one QuadAGDIVectorEnv); "
+                    "use indices=None for all envs"
+                )
+        return parts
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        idx = list(self._get_indices(indices))
+        return [getattr(self.parts[self._part_of(i)], attr_name) for i in idx]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for k in self._whole_parts(indices, "set_attr"):
+            setattr(self.parts[k], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        idx = list(self._get_indices(indices))
+        results = {k: getattr(self.parts[k], method_name)(*method_args, **method_kwargs)
+                   for k in self._whole_parts(indices, "env_method")}
+        return [results[self._part_of(i)] for i in idx]
+
+    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        raise NotImplementedError("QuadSB3VecEnv does not render; use QuadAGDI-v0 with render_mode for videos")
+
+    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, (int, np.integer)):
+            indices = [int(indices)]
+        out = [int(i) for i in indices]
+        for i in out:
+            if not 0 <= i < self.num_envs:
+                raise IndexError(f"env index {i} out of range for {self.num_envs} envs")
+        return out
+
+
+class TrackingRewardWrapper(VecEnvWrapper):
+    """Adds ``weight * exp(-|p - p_ref|^2 / sigma^2)`` to every reward (training-time shaping).
+
+    The env's tracking term ``exp(-|e_p| / 0.5 m)`` is nearly flat at the centimetre errors a
+    good controller already reaches (a residual on AGDI), so its gradient carries little
+    signal there; a Gaussian kernel of width ``sigma`` (e.g. 0.05 m) is steep exactly there.
+    It is positive and bounded, so surviving stays better than crashing (a quadratic
+    penalty would make a crash look cheap against a long run of large penalties).
+    The position error comes from the raw observation (entries 0-2 are ``(p - p_ref) / 2 m``,
+    see ``QuadAGDI-v0``), for a done env from its ``terminal_observation``: the error after
+    the step, like the env's reward. Wrap it around ``VecMonitor`` (so episode returns stay
+    the env's own reward, comparable across runs) and inside ``VecNormalize``.
+    """
+
+    POS_SCALE = 2.0  # m per observation unit of entries 0-2
+
+    def __init__(self, venv, weight: float, sigma: float):
+        super().__init__(venv)
+        if not (weight > 0 and sigma > 0):
+            raise ValueError(f"TrackingRewardWrapper: weight and sigma must be > 0, got {weight}, {sigma}")
+        self.weight = float(weight)
+        self.inv_sigma2 = 1.0 / float(sigma) ** 2
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rew, dones, infos = self.venv.step_wait()
+        e = obs[:, 0:3].astype(np.float64) * self.POS_SCALE
+        for i in np.flatnonzero(dones):
+            term = infos[i].get("terminal_observation")
+            if term is not None:
+                e[i] = np.asarray(term[0:3], dtype=np.float64) * self.POS_SCALE
+        bonus = self.weight * np.exp(-np.sum(e * e, axis=1) * self.inv_sigma2)
+        return obs, (rew + bonus).astype(np.float32), dones, infos
