@@ -62,112 +62,210 @@ class S:
 
 
 STATE_SIZE = 17
-_RB = 13  # size of the rigid-body part integrated by RK4 (pos, vel, quat, rates)
 
 
 @njit(cache=True, inline="always")
-def _rb_derivative(x, w2sum, tx, ty, tz, wind, p, dx):
-    """Time derivative of the 13 rigid-body states for given rotor forces."""
-    m = p[P_MASS]
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    pr, qr, rr = x[10], x[11], x[12]
-    thrust = p[P_B] * w2sum
+def _rb_derivative(vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v):
+    """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
+
+    Scalar in, tuple out (the position does not enter), so that the same code serves one
+    vehicle (:func:`_advance_one`) and a SIMD block of vehicles (:func:`advance_block`).
+    ``f``: (sum w^2, tau_x, tau_y, tau_z) from :func:`_rotor_forces`; ``wind``: (3,)
+    tuple; ``v``: the vehicle tuple of :func:`_vehicle` (m, b, c_lin, c_quad, g, Jx, Jy,
+    Jz, d b, k).
+    """
+    m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
+    thrust = b * f[0]
+    tx, ty, tz = f[1], f[2], f[3]
     # Third column of R(q): body z axis in the world.
     r13 = 2.0 * (qx * qz + qw * qy)
     r23 = 2.0 * (qy * qz - qw * qx)
     r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    vrx = x[3] - wind[0]
-    vry = x[4] - wind[1]
-    vrz = x[5] - wind[2]
+    vrx = vx - wind[0]
+    vry = vy - wind[1]
+    vrz = vz - wind[2]
     vrel = math.sqrt(vrx * vrx + vry * vry + vrz * vrz)
-    cd = p[P_DRAG_LIN] + p[P_DRAG_QUAD] * vrel
-    dx[0] = x[3]
-    dx[1] = x[4]
-    dx[2] = x[5]
-    dx[3] = (r13 * thrust - cd * vrx) / m
-    dx[4] = (r23 * thrust - cd * vry) / m
-    dx[5] = (r33 * thrust - cd * vrz) / m - p[P_G]
-    dx[6] = 0.5 * (-qx * pr - qy * qr - qz * rr)
-    dx[7] = 0.5 * (qw * pr + qy * rr - qz * qr)
-    dx[8] = 0.5 * (qw * qr + qz * pr - qx * rr)
-    dx[9] = 0.5 * (qw * rr + qx * qr - qy * pr)
-    jx, jy, jz = p[P_JX], p[P_JY], p[P_JZ]
-    dx[10] = (tx - (jz - jy) * qr * rr) / jx
-    dx[11] = (ty - (jx - jz) * rr * pr) / jy
-    dx[12] = (tz - (jy - jx) * pr * qr) / jz
+    cd = c_lin + c_quad * vrel
+    return (
+        vx,
+        vy,
+        vz,
+        (r13 * thrust - cd * vrx) / m,
+        (r23 * thrust - cd * vry) / m,
+        (r33 * thrust - cd * vrz) / m - g,
+        0.5 * (-qx * pr - qy * qr - qz * rr),
+        0.5 * (qw * pr + qy * rr - qz * qr),
+        0.5 * (qw * qr + qz * pr - qx * rr),
+        0.5 * (qw * rr + qx * qr - qy * pr),
+        (tx - (jz - jy) * qr * rr) / jx,
+        (ty - (jx - jz) * rr * pr) / jy,
+        (tz - (jy - jx) * pr * qr) / jz,
+    )
 
 
 @njit(cache=True, inline="always")
-def _rotor_forces(w0, wc, s, tau_m, p):
-    """(sum w^2, tau_x, tau_y, tau_z) at time s into the step (exact motor lag)."""
-    if tau_m > 0.0:
-        e = math.exp(-s / tau_m)
-    else:
-        e = 0.0
+def _stage(x, k, s, f, wind, v):
+    """RK4 stage: the derivative at ``x + s k`` (rigid-body part; position does not enter)."""
+    return _rb_derivative(x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6], x[7] + s * k[7],
+                          x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
+                          x[12] + s * k[12], f, wind, v)
+
+
+@njit(cache=True, inline="always")
+def _motor_decay(s, tau_m):
+    """exp(-s / tau_m): what is left of the motor lag's initial error s into the step."""
+    return math.exp(-s / tau_m) if tau_m > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def _rotor_forces(w0, wc, e, v):
+    """(sum w^2, tau_x, tau_y, tau_z) for rotor speeds ``wc + (w0 - wc) e`` (exact motor lag,
+    ``e`` from :func:`_motor_decay`)."""
     w1 = wc[0] + (w0[0] - wc[0]) * e
     w2 = wc[1] + (w0[1] - wc[1]) * e
     w3 = wc[2] + (w0[2] - wc[2]) * e
     w4 = wc[3] + (w0[3] - wc[3]) * e
     a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
-    db = p[P_ARM] * p[P_B]
-    return a1 + a2 + a3 + a4, db * (a4 - a2), db * (a3 - a1), p[P_K] * (a1 - a2 + a3 - a4)
+    db, k = v[8], v[9]
+    return a1 + a2 + a3 + a4, db * (a4 - a2), db * (a3 - a1), k * (a1 - a2 + a3 - a4)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _vehicle(p):
+    """The constants the derivative needs, as a tuple (see :func:`_rb_derivative`)."""
+    return (p[P_MASS], p[P_B], p[P_DRAG_LIN], p[P_DRAG_QUAD], p[P_G], p[P_JX], p[P_JY], p[P_JZ],
+            p[P_ARM] * p[P_B], p[P_K])
+
+
+@njit(cache=True, inline="always")
+def _rk4_substep(x, wc, e, wind, v, h):
+    """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
+
+    ``wc``: saturated rotor commands (4-tuple); ``e``: the motor decays at 0, h/2 and h
+    (:func:`_motor_decay`); ``wind``, ``v``: see :func:`_rb_derivative`. Straight-line
+    code on scalars (the ground plane as selects), so a loop over vehicles vectorises.
+    """
+    hh = 0.5 * h
+    w0 = (x[13], x[14], x[15], x[16])
+    f = _rotor_forces(w0, wc, e[0], v)
+    k1 = _rb_derivative(x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v)
+    f = _rotor_forces(w0, wc, e[1], v)
+    k2 = _stage(x, k1, hh, f, wind, v)
+    k3 = _stage(x, k2, hh, f, wind, v)
+    f = _rotor_forces(w0, wc, e[2], v)
+    k4 = _stage(x, k3, h, f, wind, v)
+    h6 = h / 6.0
+    y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    y1 = x[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    y2 = x[2] + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    y3 = x[3] + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    y4 = x[4] + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+    y5 = x[5] + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    y6 = x[6] + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+    y7 = x[7] + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+    y8 = x[8] + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+    y9 = x[9] + h6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+    y10 = x[10] + h6 * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
+    y11 = x[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
+    y12 = x[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
+    # Motors: exact solution of the first-order lag.
+    e1 = e[2]
+    m1 = wc[0] + (w0[0] - wc[0]) * e1
+    m2 = wc[1] + (w0[1] - wc[1]) * e1
+    m3 = wc[2] + (w0[2] - wc[2]) * e1
+    m4 = wc[3] + (w0[3] - wc[3]) * e1
+    # Keep the quaternion on the unit sphere.
+    n = math.sqrt(y6 * y6 + y7 * y7 + y8 * y8 + y9 * y9)
+    y6 /= n
+    y7 /= n
+    y8 /= n
+    y9 /= n
+    # Ground plane: no penetration, downward and sliding motion stopped.
+    contact = y2 < 0.0
+    stop = contact & (y5 < 0.0)
+    y2 = 0.0 if contact else y2
+    y3 = 0.0 if stop else y3
+    y4 = 0.0 if stop else y4
+    y5 = 0.0 if stop else y5
+    y10 = 0.0 if stop else y10
+    y11 = 0.0 if stop else y11
+    y12 = 0.0 if stop else y12
+    return (y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11, y12, m1, m2, m3, m4), contact
+
+
+@njit(cache=True, inline="always")
 def _advance_one(x, wcmd, wind, p, dt, substeps, work):
-    """Advance one vehicle's 17-state ``x`` in place; returns True on ground contact."""
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    xt = work[4]
-    w0 = work[5, :4]
-    wc = work[5, 4:8]
+    """Advance one vehicle's 17-state ``x`` in place; returns True on ground contact.
+
+    ``work`` is unused (kept for the callers' signature)."""
     lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
-    for i in range(4):
-        c = wcmd[i]
-        wc[i] = lo if c < lo else (hi if c > hi else c)
+    c0, c1, c2, c3 = wcmd[0], wcmd[1], wcmd[2], wcmd[3]
+    wc = (lo if c0 < lo else (hi if c0 > hi else c0), lo if c1 < lo else (hi if c1 > hi else c1),
+          lo if c2 < lo else (hi if c2 > hi else c2), lo if c3 < lo else (hi if c3 > hi else c3))
     tau_m = p[P_MOTOR_TAU]
+    e = (_motor_decay(0.0, tau_m), _motor_decay(0.5 * dt, tau_m), _motor_decay(dt, tau_m))
+    w = (wind[0], wind[1], wind[2])
+    v = _vehicle(p)
+    s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15], x[16])
     contact = False
-    h = dt
     for _ in range(substeps):
-        for i in range(4):
-            w0[i] = x[13 + i]
-        f = _rotor_forces(w0, wc, 0.0, tau_m, p)
-        _rb_derivative(x, f[0], f[1], f[2], f[3], wind, p, k1)
-        f = _rotor_forces(w0, wc, 0.5 * h, tau_m, p)
-        for j in range(_RB):
-            xt[j] = x[j] + 0.5 * h * k1[j]
-        _rb_derivative(xt, f[0], f[1], f[2], f[3], wind, p, k2)
-        for j in range(_RB):
-            xt[j] = x[j] + 0.5 * h * k2[j]
-        _rb_derivative(xt, f[0], f[1], f[2], f[3], wind, p, k3)
-        f = _rotor_forces(w0, wc, h, tau_m, p)
-        for j in range(_RB):
-            xt[j] = x[j] + h * k3[j]
-        _rb_derivative(xt, f[0], f[1], f[2], f[3], wind, p, k4)
-        for j in range(_RB):
-            x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        # Motors: exact solution of the first-order lag.
-        e = math.exp(-h / tau_m) if tau_m > 0.0 else 0.0
-        for i in range(4):
-            x[13 + i] = wc[i] + (w0[i] - wc[i]) * e
-        # Keep the quaternion on the unit sphere.
-        n = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
-        for j in range(6, 10):
-            x[j] /= n
-        # Ground plane: no penetration, downward and sliding motion stopped.
-        if x[2] < 0.0:
-            x[2] = 0.0
-            if x[5] < 0.0:
-                x[3] = 0.0
-                x[4] = 0.0
-                x[5] = 0.0
-                x[10] = 0.0
-                x[11] = 0.0
-                x[12] = 0.0
-            contact = True
+        s, c = _rk4_substep(s, wc, e, w, v, dt)
+        contact |= c
+    for j in range(STATE_SIZE):
+        x[j] = s[j]
     return contact
+
+
+#: Vehicles per SIMD block of :func:`advance_block`, and the rows of its buffer (state,
+#: saturated commands, wind, vehicle tuple, motor decays), one column per vehicle.
+BLOCK = 16
+_BLOCK_ROWS = 37
+
+
+@njit(cache=True, error_model="numpy")
+def advance_block(state, params, start, count, wcmd, wind, dt, substeps):
+    """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
+    bit for bit, a block at a time: the block is transposed into a buffer of constant
+    shape so that the loop over its vehicles compiles to SIMD code (several times faster).
+    ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
+    ``error_model="numpy"``: a zero divisor (impossible for a valid vehicle and a unit
+    quaternion) would give inf/NaN here instead of raising ``ZeroDivisionError``.
+    """
+    buf = np.empty((_BLOCK_ROWS, BLOCK))
+    for i in range(count):
+        n = start + i
+        p = params[n]
+        for j in range(STATE_SIZE):
+            buf[j, i] = state[n, j]
+        lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
+        for j in range(4):
+            c = wcmd[i, j]
+            buf[17 + j, i] = lo if c < lo else (hi if c > hi else c)
+        for j in range(3):
+            buf[21 + j, i] = wind[i, j]
+        v = _vehicle(p)
+        for j in range(10):
+            buf[24 + j, i] = v[j]
+        tau_m = p[P_MOTOR_TAU]
+        buf[34, i] = _motor_decay(0.0, tau_m)
+        buf[35, i] = _motor_decay(0.5 * dt, tau_m)
+        buf[36, i] = _motor_decay(dt, tau_m)
+    for _ in range(substeps):
+        for i in range(count):  # the SIMD loop
+            x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
+                 buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
+            wc = (buf[17, i], buf[18, i], buf[19, i], buf[20, i])
+            w = (buf[21, i], buf[22, i], buf[23, i])
+            v = (buf[24, i], buf[25, i], buf[26, i], buf[27, i], buf[28, i], buf[29, i], buf[30, i], buf[31, i],
+                 buf[32, i], buf[33, i])
+            e = (buf[34, i], buf[35, i], buf[36, i])
+            y, _ = _rk4_substep(x, wc, e, w, v, dt)
+            buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i] = y[0], y[1], y[2], y[3], y[4], y[5]
+            buf[6, i], buf[7, i], buf[8, i], buf[9, i], buf[10, i], buf[11, i] = y[6], y[7], y[8], y[9], y[10], y[11]
+            buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
+    for i in range(count):
+        for j in range(STATE_SIZE):
+            state[start + i, j] = buf[j, i]
 
 
 @njit(cache=True)

@@ -18,7 +18,7 @@ from .. import dynamics
 from ..randomization import Randomization, make_randomization
 from ..tasks import TASK_PARAM_SIZE, TaskSpec, make_task, reference
 from ..vehicle import NUM_PARAMS, X4_FLYER, Vehicle
-from ..wind import WIND_PARAM_SIZE, WIND_STATE_SIZE, WindSpec, make_wind, wind_reset, wind_step
+from ..wind import WIND_PARAM_SIZE, WIND_STATE_SIZE, WindSpec, make_wind
 from . import kernel as K
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
@@ -185,6 +185,9 @@ class QuadBatch:
         self.dt_phys = 1.0 / config.physics_rate
         self.substeps = config.substeps
         self.hover_action = self._hover_action()
+        # A randomization without random ranges draws nothing, so every episode's plant
+        # (immutable) is the same: built at the first reset, then reused (~18 us a reset).
+        self._fixed_plant = None
         self.controller = None
         if self.mode == K.MODE_RESIDUAL:
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
@@ -207,9 +210,15 @@ class QuadBatch:
         """
         cfg = self.config
         overrides = self.validate_initial_state(initial_state, cfg.vehicle.omega_max)
-        plant = cfg.randomize.sample(cfg.vehicle, rng)
-        if cfg.plant_overrides:
-            plant = plant.replace(**cfg.plant_overrides)
+        if self._fixed_plant is not None:
+            plant, plant_array = self._fixed_plant
+        else:
+            plant = cfg.randomize.sample(cfg.vehicle, rng)
+            if cfg.plant_overrides:
+                plant = plant.replace(**cfg.plant_overrides)
+            plant_array = plant.to_array()
+            if not cfg.randomize.is_random:
+                self._fixed_plant = (plant, plant_array)
         tp = cfg.task.sample_params(rng)
         wp = cfg.wind.sample_params(rng)
         key = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
@@ -230,22 +239,9 @@ class QuadBatch:
             overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
             overrides.get("rates", rates), overrides.get("rotors", (plant.hover_omega,) * 4),
         )
-        self.params[i] = plant.to_array()
-        self.tp[i] = tp
-        self.wp[i] = wp
-        self.keys[i] = key
-        wind_reset(self.wp[i], self.ws[i], self.keys[i])
-        self.state[i] = x
-        self.t[i] = 0.0
-        self.steps[i] = 0
-        self.airborne[i] = x[2] > self.cfg[K.C_AIRBORNE_H]
-        self.prev_action[i] = self.hover_action
-        wind = np.empty(3)
-        wind_step(self.wp[i], self.ws[i].copy(), self.keys[i], 0, 0.0, self.dt, x[2], wind)
-        K.observe(self.state[i], self.tp[i], 0.0, self.nominal[i], self.prev_action[i], wind, self.cfg,
-                  self.airborne[i], self.obs[i], self.info[i])
-        self.terminated[i] = False
-        self.reward[i] = 0.0
+        K.start_episode(i, x, plant_array, tp, wp, key, self.dt, self.state, self.params, self.tp, self.wp, self.ws,
+                        self.keys, self.t, self.steps, self.airborne, self.prev_action, self.hover_action,
+                        self.nominal, self.cfg, self.obs, self.info, self.terminated, self.reward)
 
     # Physical ranges of an initial state (beyond them the 500 Hz RK4 is no longer
     # accurate; 250 rad/s is also the observation's +-50 saturation of the gyro).

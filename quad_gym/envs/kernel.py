@@ -1,10 +1,11 @@
 """The fused control-step kernel shared by the single env and the vector env.
 
 One call advances a whole batch by one control period: action -> rotor command,
-wind, physics substeps (:func:`quad_gym.dynamics._advance_one`, the only copy of the
-equations), reference, observation, reward and termination. It composes the small
-per-concept kernels (wind, tasks, dynamics) so that numba inlines them into one loop;
-the Python side of ``step()`` is then a single call.
+wind, physics substeps (:func:`quad_gym.dynamics.advance_block`: blocks of 16 envs as
+SIMD code, the same equations and bits as ``_advance_one``), reference, observation,
+reward and termination. It composes the small per-concept kernels (wind, tasks,
+dynamics) so that numba inlines them into one loop; the Python side of ``step()`` is
+then a single call.
 
 Observation layout (float32, ``OBS_SIZE`` = 30; residual mode appends 4):
 
@@ -43,12 +44,47 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import cgutils
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array
 
-from ..dynamics import _advance_one, quat_to_euler
+from ..dynamics import BLOCK, advance_block, quat_to_euler
 from ..mixer import mix_one
 from ..tasks import reference
 from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
-from ..wind import wind_step
+from ..wind import wind_reset
+from ..wind import wind_step as _wind_step_dispatcher
+
+# The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
+# views then need no reference counting); only ever compiled as part of them, so no cache.
+wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
+
+
+@intrinsic
+def _borrow(typingctx, arr):
+    """The same array (data, shape, strides) without its meminfo: a borrowed reference.
+
+    Every row view (``state[n]``) of a normal array increments and decrements its
+    reference count with an atomic instruction, about 30 of them per env in the step
+    kernel, which cost a quarter of its time. Views of a borrowed array skip that. Only
+    for arrays that outlive the call (the kernel's arguments, which the caller holds) and
+    never for anything the kernel returns or stores.
+    """
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        dst = make_array(sig.return_type)(context, builder)
+        dst.meminfo = cgutils.get_null_value(src.meminfo.type)
+        dst.parent = src.parent
+        dst.nitems = src.nitems
+        dst.itemsize = src.itemsize
+        dst.data = src.data
+        dst.shape = src.shape
+        dst.strides = src.strides
+        return dst._getvalue()
+
+    return arr(arr), codegen
+
 
 OBS_SIZE = 30
 RESIDUAL_OBS_SIZE = 34
@@ -76,7 +112,7 @@ CFG_SIZE = 6
 REASONS = ("none", "crash", "flip", "out_of_bounds", "non_finite")
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def action_to_omega(a, mode, base, resid_scale, nominal, out):
     """Map one clipped action to rotor-speed commands (rad/s), nominal limits."""
     lo = nominal[P_OMEGA_MIN]
@@ -96,7 +132,7 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
             out[i] = base[i] + half * a[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observe(state, tp, t, nominal, prev_action, wind, cfg, airborne, obs, info):
     """Fill obs (float32) and info for one env; returns the termination reason code."""
     ref = info[16:28]
@@ -189,47 +225,100 @@ def step_kernel(state, params, nominal, actions, mode, base_cmd, wp, ws, keys, t
         for i in range(4):
             if not math.isfinite(actions[n, i]):
                 return n
-    work = np.empty((6, 17))
+    # Borrowed: the caller holds the arrays, and their row views then cost no atomics.
+    state, params, nominal, actions = _borrow(state), _borrow(params), _borrow(nominal), _borrow(actions)
+    base_cmd, wp, ws, keys, tp = _borrow(base_cmd), _borrow(wp), _borrow(ws), _borrow(keys), _borrow(tp)
+    t, steps, airborne, prev_action = _borrow(t), _borrow(steps), _borrow(airborne), _borrow(prev_action)
+    cfg, obs, reward, terminated, info = _borrow(cfg), _borrow(obs), _borrow(reward), _borrow(terminated), _borrow(info)
     a = np.empty(4)
     w = np.empty(4)
     wind = np.empty(3)
-    for n in range(n_env):
-        smooth = 0.0
-        effort = 0.0
-        for i in range(4):
-            v = actions[n, i]
-            v = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
-            a[i] = v
-            d = v - prev_action[n, i]
-            smooth += d * d
-            effort += v * v
-        action_to_omega(a, mode, base_cmd[n], cfg[C_RESID_SCALE], nominal[n], w)
-        wind_step(wp[n], ws[n], keys[n], steps[n], t[n], dt, state[n, 2], wind)
-        _advance_one(state[n], w, wind, params[n], dt_phys, substeps, work)
-        t[n] += dt
-        steps[n] += 1
-        if not airborne[n] and state[n, 2] > cfg[C_AIRBORNE_H]:
-            airborne[n] = True
-        for i in range(4):
-            prev_action[n, i] = a[i]
-        reason, ep = observe(state[n], tp[n], t[n], nominal[n], prev_action[n], wind, cfg, airborne[n],
-                             obs[n], info[n])
-        ev = 0.0
-        for j in range(3):
-            e = state[n, 3 + j] - info[n, 19 + j]
-            ev += e * e
-        ev = math.sqrt(ev)
-        rate = math.sqrt(state[n, 10] ** 2 + state[n, 11] ** 2 + state[n, 12] ** 2)
-        r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth / 4.0
-        if mode == MODE_RESIDUAL:
-            r -= 0.05 * effort / 4.0
-        terminated[n] = reason != 0
-        if reason != 0:
-            r -= 10.0
-        if not math.isfinite(r):
-            r = -10.0
-        reward[n] = r
+    # Per block of envs: commands and wind, then the physics of the whole block (SIMD),
+    # then observation and reward (env by env, same arithmetic as one env alone).
+    w_blk = np.empty((BLOCK, 4))
+    wind_blk = np.empty((BLOCK, 3))
+    smooth_blk = np.empty(BLOCK)
+    effort_blk = np.empty(BLOCK)
+    for s0 in range(0, n_env, BLOCK):
+        nb = min(BLOCK, n_env - s0)
+        for i in range(nb):
+            n = s0 + i
+            smooth = 0.0
+            effort = 0.0
+            for j in range(4):
+                v = actions[n, j]
+                v = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+                a[j] = v
+                d = v - prev_action[n, j]
+                smooth += d * d
+                effort += v * v
+            smooth_blk[i] = smooth
+            effort_blk[i] = effort
+            action_to_omega(a, mode, base_cmd[n], cfg[C_RESID_SCALE], nominal[n], w)
+            wind_step(wp[n], ws[n], keys[n], steps[n], t[n], dt, state[n, 2], wind)
+            for j in range(4):
+                prev_action[n, j] = a[j]
+                w_blk[i, j] = w[j]
+            for j in range(3):
+                wind_blk[i, j] = wind[j]
+        advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps)
+        for i in range(nb):
+            n = s0 + i
+            t[n] += dt
+            steps[n] += 1
+            if not airborne[n] and state[n, 2] > cfg[C_AIRBORNE_H]:
+                airborne[n] = True
+            for j in range(3):
+                wind[j] = wind_blk[i, j]
+            reason, ep = observe(state[n], tp[n], t[n], nominal[n], prev_action[n], wind, cfg, airborne[n],
+                                 obs[n], info[n])
+            ev = 0.0
+            for j in range(3):
+                e = state[n, 3 + j] - info[n, 19 + j]
+                ev += e * e
+            ev = math.sqrt(ev)
+            rate = math.sqrt(state[n, 10] ** 2 + state[n, 11] ** 2 + state[n, 12] ** 2)
+            r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth_blk[i] / 4.0
+            if mode == MODE_RESIDUAL:
+                r -= 0.05 * effort_blk[i] / 4.0
+            terminated[n] = reason != 0
+            if reason != 0:
+                r -= 10.0
+            if not math.isfinite(r):
+                r = -10.0
+            reward[n] = r
     return -1
+
+
+@njit(cache=True)
+def start_episode(i, x, plant, tp_i, wp_i, key, dt, state, params, tp, wp, ws, keys, t, steps, airborne,
+                  prev_action, hover_action, nominal, cfg, obs, info, terminated, reward):
+    """Write env ``i``'s new episode into the batch and compute its first observation.
+
+    ``x`` (17,) initial state, ``plant`` (13,) parameters, ``tp_i``/``wp_i`` task and wind
+    parameters, ``key`` the wind's noise key: what :meth:`QuadBatch.reset_env` has drawn.
+    One call instead of a dozen row assignments and three kernel calls from Python.
+    """
+    for j in range(x.shape[0]):
+        state[i, j] = x[j]
+    for j in range(plant.shape[0]):
+        params[i, j] = plant[j]
+    for j in range(tp_i.shape[0]):
+        tp[i, j] = tp_i[j]
+    for j in range(wp_i.shape[0]):
+        wp[i, j] = wp_i[j]
+    keys[i] = key
+    wind_reset(wp[i], ws[i], keys[i])
+    t[i] = 0.0
+    steps[i] = 0
+    airborne[i] = x[2] > cfg[C_AIRBORNE_H]
+    for j in range(4):
+        prev_action[i, j] = hover_action[j]
+    wind = np.empty(3)
+    wind_step(wp[i], ws[i].copy(), keys[i], 0, 0.0, dt, x[2], wind)  # the first step's wind, not kept
+    observe(state[i], tp[i], 0.0, nominal[i], prev_action[i], wind, cfg, airborne[i], obs[i], info[i])
+    terminated[i] = False
+    reward[i] = 0.0
 
 
 @njit(cache=True)

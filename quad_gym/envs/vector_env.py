@@ -22,6 +22,8 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -31,6 +33,37 @@ from . import kernel as K
 from .batch import EnvConfig, QuadBatch
 
 __all__ = ["QuadAGDIVectorEnv"]
+
+
+class _CopyPool:
+    """``copy(src)``: like ``src.copy()``, but into a recycled buffer when one is free.
+
+    A buffer is reused only when nothing outside the pool references it any more (every
+    array, view and dict returned with it has been dropped), so no returned array ever
+    changes under a caller; otherwise a new one is allocated. At N = 4096 this saves
+    allocating (and page-faulting) megabytes per step. Off where reference counts are not
+    reliable (no ``sys.getrefcount``, or a free-threaded build).
+    """
+
+    def __init__(self, size: int = 4):
+        gil = getattr(sys, "_is_gil_enabled", lambda: True)()
+        self._size = size if (hasattr(sys, "getrefcount") and gil) else 0
+        self._bufs = []
+        probe = [np.empty(0)]
+        self._free = sys.getrefcount(probe[0]) if self._size else 0  # count of an unreferenced entry
+
+    def copy(self, src: np.ndarray) -> np.ndarray:
+        bufs = self._bufs
+        for k in range(len(bufs)):
+            if sys.getrefcount(bufs[k]) <= self._free:
+                np.copyto(bufs[k], src)
+                return bufs[k]
+        out = src.copy()
+        if self._size:
+            if len(bufs) >= self._size:
+                del bufs[0]  # all in use: forget the oldest (its holder keeps it)
+            bufs.append(out)
+        return out
 
 
 class QuadAGDIVectorEnv(VectorEnv):
@@ -51,6 +84,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self.render_mode = None
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._actions = np.zeros((self.num_envs, 4))
+        self._obs_pool, self._info_pool = _CopyPool(), _CopyPool()
 
     @property
     def batch(self) -> QuadBatch:
@@ -89,33 +123,35 @@ class QuadAGDIVectorEnv(VectorEnv):
         terminated = b.terminated.copy()
         truncated = ~terminated & (b.steps >= b.max_steps)
         rewards = b.reward.copy()
-        infos = self._infos()
         done = terminated | truncated
         # Every env's next reference-controller command (residual mode), computed at the
         # state just reached, so a finished episode's final observation is complete.
         b.refresh_reference_command()
-        if done.any():
+        if not done.any():
+            infos = self._infos()
+        else:
             idx = np.flatnonzero(done)
             final_obs = np.empty(self.num_envs, dtype=object)
             for i in idx:
                 final_obs[i] = b.obs[i].copy()
-            infos["final_obs"] = final_obs
-            infos["_final_obs"] = done.copy()
-            infos["final_info"] = self._infos()
-            infos["_final_info"] = done.copy()
+            final_info = self._infos()
             for i in idx:
                 b.reset_env(int(i), self._rngs[i])
-            # The new episodes' first infos replace the finished ones in the top level.
-            fresh = self._infos()
-            for key, value in fresh.items():
-                infos[key][idx] = value[idx]
+            # The new episodes' first infos replace the finished ones in the top level:
+            # reset_env(i) rewrites only row i of the info array, so one copy taken now
+            # holds them and every other env's infos of this step.
+            infos = self._infos()
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = done.copy()
+            infos["final_info"] = final_info
+            infos["_final_info"] = done.copy()
             infos["params_true"] = b.params.copy()
             infos["_params_true"] = done.copy()
             b.refresh_reference_command(reset_mask=done, only=done)
-        return b.obs.copy(), rewards, terminated, truncated, infos
+        return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
 
     def _infos(self) -> dict:
-        row = self._batch.info.copy()
+        row = self._info_pool.copy(self._batch.info)
         return {
             "position": row[:, 0:3],
             "velocity": row[:, 3:6],

@@ -1,0 +1,850 @@
+#!/usr/bin/env python
+"""Throughput of quad_gym: single env, batched env, controllers, and peer simulators.
+
+Everything is measured in ONE run, side by side: the cases are timed in interleaved
+passes (pass 1 of every case, then pass 2 of every case, ...), so that a machine shared
+with other work slows all of them alike and the ratios stay meaningful. The last pass
+runs after the peers, so the table also shows whether the machine changed during the run
+(``spread``). Rates are reported per CPU-second of this process (``cpu``, robust to
+other processes taking the cores) and per wall-clock second (``wall``); targets are
+judged on both.
+
+    python benchmarks/throughput.py                 # everything (about 1.5 minutes on 2 cores)
+    python benchmarks/throughput.py --quick         # short chunks, 2 passes, N=65536 smoke
+    python benchmarks/throughput.py --no-peers      # skip PyFlyt / RotorPy
+
+Peers (``PyFlyt``, ``rotorpy``) are looked for in ``--peer-python`` (default: the
+``QUAD_GYM_PEER_PYTHON`` environment variable, else ``/work/peers-venv/bin/python`` if
+it exists, else this interpreter). They live in their own virtual environment because
+PyFlyt pins ``numpy<2`` (see ``benchmarks/README.md``). A peer that is not installed
+or fails is reported with the reason, never with a number.
+
+Writes ``benchmarks/results/throughput-<UTC time>.json`` (and ``latest.json``) with the
+machine, the versions, the command line, every pass of every case, the targets and,
+for a missed target, what limits it (a measured breakdown and a pyinstrument profile).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(ROOT))
+
+RESULTS_DIR = ROOT / "benchmarks" / "results"
+DEFAULT_SIZES = (1, 16, 256, 1024, 4096)
+BIG_N = 65536
+
+#: name -> (case key, kind, threshold, unit); kind "min": rate >= threshold,
+#: "max_us": microseconds per call <= threshold.
+TARGETS = {
+    "batched env >= 1,000,000 env-steps/s at N=4096 (random actions)": ("vec_n4096", "min", 1_000_000, "env-steps/s"),
+    "batched AGDI >= 1,000,000 calls/s at N=4096": ("ctrl_agdi_n4096", "min", 1_000_000, "calls/s"),
+    "single env >= 50,000 steps/s through gym.make": ("single_default", "min", 50_000, "steps/s"),
+    "one AGDI call <= 20 us (N=1)": ("ctrl_agdi_n1", "max_us", 20.0, "us/call"),
+}
+
+
+# ---------------------------------------------------------------------------------------
+# Timing
+# ---------------------------------------------------------------------------------------
+class Case:
+    """A benchmark case: ``run(k)`` does k iterations and returns the units done
+    (env-steps, controller calls); ``extra()`` returns case-specific counters."""
+
+    def __init__(self, key, label, unit, run, per_iter, group, note="", extra=None):
+        self.key, self.label, self.unit, self.run, self.per_iter = key, label, unit, run, per_iter
+        self.group, self.note, self.extra = group, note, extra
+        self.k = 1
+        self.passes = []  # dicts: units, wall, cpu
+
+    def calibrate(self, chunk_s):
+        self.run(1)  # warm-up (compilation, first allocations)
+        t0 = time.perf_counter()
+        self.run(1)
+        one = max(time.perf_counter() - t0, 1e-7)
+        self.k = max(1, int(chunk_s / one))
+
+    def measure(self):
+        w0, c0 = time.perf_counter(), time.process_time()
+        units = self.run(self.k)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        self.passes.append({"units": units, "wall_s": wall, "cpu_s": cpu,
+                            "rate_wall": units / wall, "rate_cpu": units / cpu if cpu > 0 else float("nan")})
+        # Keep the chunk near its intended length when the machine speeds up or slows down.
+        if wall > 0:
+            self.k = max(1, int(self.k * min(4.0, max(0.25, CHUNK_S / wall))))
+
+    def summary(self):
+        rw = [p["rate_wall"] for p in self.passes]
+        rc = [p["rate_cpu"] for p in self.passes if math.isfinite(p["rate_cpu"])]
+        out = {
+            "label": self.label, "unit": self.unit, "group": self.group, "note": self.note,
+            "best_wall": max(rw), "median_wall": statistics.median(rw), "min_wall": min(rw),
+            "best_cpu": max(rc) if rc else None, "median_cpu": statistics.median(rc) if rc else None,
+            "passes": self.passes,
+        }
+        if self.unit == "calls/s" and self.per_iter == 1:
+            out["us_per_call_best_cpu"] = 1e6 / out["best_cpu"] if out["best_cpu"] else None
+            out["us_per_call_best_wall"] = 1e6 / out["best_wall"]
+        if self.extra is not None:
+            out.update(self.extra())
+        return out
+
+
+CHUNK_S = 0.4
+
+
+# ---------------------------------------------------------------------------------------
+# Our cases
+# ---------------------------------------------------------------------------------------
+def _random_actions(rng, shape, pool):
+    return [rng.uniform(-1.0, 1.0, shape).astype(np.float32) for _ in range(pool)]
+
+
+def single_env_case(key, label, **kwargs):
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401  (registers QuadAGDI-v0)
+
+    env = gym.make("QuadAGDI-v0", **kwargs)
+    env.reset(seed=0)
+    acts = _random_actions(np.random.default_rng(1), (4,), 4096)
+    state = {"i": 0, "resets": 0, "steps": 0}
+
+    def run(k):
+        i = state["i"]
+        step, reset = env.step, env.reset
+        resets = 0
+        for _ in range(k):
+            _, _, term, trunc, _ = step(acts[i & 4095])
+            i += 1
+            if term or trunc:
+                reset()
+                resets += 1
+        state["i"] = i
+        state["resets"] += resets
+        state["steps"] += k
+        return k
+
+    def extra():
+        return {"resets_per_step": state["resets"] / max(state["steps"], 1)}
+
+    return Case(key, label, "steps/s", run, 1, "single env (gym.make)",
+                note="random actions in [-1, 1], autoreset by the loop (reset time included)", extra=extra)
+
+
+def vector_env_case(key, label, n, actions="random", warmup=300, **kwargs):
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401
+
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    env.reset(seed=0)
+    rng = np.random.default_rng(2)
+    pool = max(2, min(16, 65536 // n))
+    if actions == "random":
+        acts = _random_actions(rng, (n, 4), pool)
+        note = "random actions in [-1, 1] (same-step autoreset included)"
+    else:  # near hover: few resets, isolates the per-step cost
+        hover = float(env.unwrapped.batch.hover_action[0]) if hasattr(env, "unwrapped") else 0.384
+        acts = [(hover + rng.normal(0.0, 0.01, (n, 4))).astype(np.float32) for _ in range(pool)]
+        note = "actions hover +- 0.01 (almost no resets): per-step cost without autoreset"
+    # Warm up past the first, synchronised episode ends (all envs start together), so the
+    # autoreset rate is the steady one of random actions (~1 % of envs per step).
+    for i in range(warmup if actions == "random" else 0):
+        env.step(acts[i % pool])
+    state = {"i": 0, "resets": 0, "steps": 0}
+
+    def run(k):
+        i = state["i"]
+        resets = 0
+        step = env.step
+        for _ in range(k):
+            _, _, term, trunc, _ = step(acts[i % pool])
+            i += 1
+            resets += int(np.count_nonzero(term) + np.count_nonzero(trunc))
+        state["i"] = i
+        state["resets"] += resets
+        state["steps"] += k
+        return k * n
+
+    def extra():
+        return {"num_envs": n, "resets_per_step": state["resets"] / max(state["steps"], 1)}
+
+    return Case(key, label, "env-steps/s", run, n, "batched env (make_vec)", note=note, extra=extra)
+
+
+def kernel_case(key, label, n, **kwargs):
+    """The fused kernel alone (``QuadBatch.step``): no Python around it, no resets."""
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401
+
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    env.reset(seed=0)
+    b = env.unwrapped.batch if hasattr(env, "unwrapped") else env.batch
+    act = np.full((n, 4), float(b.hover_action[0]))
+
+    def run(k):
+        step = b.step
+        for _ in range(k):
+            step(act)
+        return k * n
+
+    return Case(key, label, "env-steps/s", run, n, "fused kernel (QuadBatch.step)",
+                note="hover actions, states not reset; no obs/info copies, no autoreset")
+
+
+def controller_cases(sizes=(1, 4096)):
+    """AGDI (and GDI, PID, SE3 when present) on states of the default env."""
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401
+
+    ctrls = []
+    for mod, cls in (("baselines.agdi", "AGDI"), ("baselines.agdi", "GDI"), ("baselines.pid", "PID"),
+                     ("baselines.se3", "SE3")):
+        try:
+            m = __import__(mod, fromlist=[cls])
+            ctrls.append((cls, getattr(m, cls)))
+        except Exception as e:  # noqa: BLE001 - a missing baseline is reported, not fatal
+            SKIPPED.append({"case": f"controller {cls}", "reason": f"{type(e).__name__}: {e}"})
+    nmax = max(sizes)
+    env = gym.make_vec("QuadAGDI-v0", num_envs=nmax, vectorization_mode="vector_entry_point")
+    _, info = env.reset(seed=3)
+    rng = np.random.default_rng(4)
+    meas = np.ascontiguousarray(info["measured"])
+    ref = np.ascontiguousarray(info["reference_vector"])
+    # Perturb the measured states so the controllers work away from the reference.
+    meas[:, 0:3] += rng.uniform(-0.5, 0.5, (nmax, 3))
+    meas[:, 3:6] += rng.uniform(-0.5, 0.5, (nmax, 3))
+    meas[:, 6:9] += rng.uniform(-0.1, 0.1, (nmax, 3))
+    meas[:, 9:12] += rng.uniform(-0.3, 0.3, (nmax, 3))
+    cases = []
+    for name, cls in ctrls:
+        for n in sizes:
+            c = cls(num_envs=n, dt=0.01)
+            m_, r_ = np.ascontiguousarray(meas[:n]), np.ascontiguousarray(ref[:n])
+
+            def run(k, c=c, m_=m_, r_=r_, n=n):
+                compute = c.compute
+                for _ in range(k):
+                    compute(m_, r_)
+                return k * n
+
+            cases.append(Case(f"ctrl_{name.lower()}_n{n}", f"{name} compute, N={n}", "calls/s", run, n,
+                              "controllers", note="compute(measured, reference) on perturbed env states"))
+    return cases
+
+
+SKIPPED: list = []
+
+
+# ---------------------------------------------------------------------------------------
+# Breakdown of where the time goes (for the 'limits' section)
+# ---------------------------------------------------------------------------------------
+def _time_per_call(fn, min_s=0.3, reps=3):
+    fn()
+    best = float("inf")
+    for _ in range(reps):
+        k, t0 = 0, time.process_time()
+        while True:
+            fn()
+            k += 1
+            dt = time.process_time() - t0
+            if dt > min_s:
+                break
+        best = min(best, dt / k)
+    return best
+
+
+def single_env_breakdown():
+    """Microseconds per step of the pieces of ``QuadAGDIEnv.step`` (CPU time, best of 3)."""
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401
+
+    env = gym.make("QuadAGDI-v0", episode_length=1e6)
+    env.reset(seed=0)
+    u = env.unwrapped
+    b = u.batch
+    a32 = np.full(4, float(b.hover_action[0]), dtype=np.float32)
+    a64 = np.full((1, 4), float(b.hover_action[0]))
+    parts = {
+        "gym.make(...).step (all wrappers)": lambda: env.step(a32),
+        "QuadAGDIEnv.step (unwrapped)": lambda: u.step(a32),
+        "QuadBatch.step (numba dispatch + fused kernel, N=1)": lambda: b.step(a64),
+        "QuadBatch.info_dict (the info dict, copies)": lambda: b.info_dict(0),
+        "obs copy": lambda: b.obs[0].copy(),
+    }
+    return {k: 1e6 * _time_per_call(f) for k, f in parts.items()}
+
+
+def vector_env_breakdown(n=4096):
+    """Per-step milliseconds at N: kernel alone, env step with hover actions, with random actions."""
+    out = {}
+    for key, case in (("kernel_ms", kernel_case("k", "", n)), ("env_step_hover_ms", vector_env_case("h", "", n, "hover")),
+                      ("env_step_random_ms", vector_env_case("r", "", n, "random"))):
+        case.calibrate(0.3)
+        for _ in range(3):
+            case.measure()
+        s = case.summary()
+        out[key] = 1e3 * n / s["best_cpu"]
+        if "resets_per_step" in s:
+            out[key.replace("_ms", "_resets_per_step")] = s["resets_per_step"]
+    out["python_overhead_ms (hover step - kernel)"] = out["env_step_hover_ms"] - out["kernel_ms"]
+    out["autoreset_ms (random - hover step)"] = out["env_step_random_ms"] - out["env_step_hover_ms"]
+    import gymnasium as gym
+
+    env = gym.make_vec("QuadAGDI-v0", num_envs=64, vectorization_mode="vector_entry_point")
+    env.reset(seed=0)
+    b = env.unwrapped.batch if hasattr(env, "unwrapped") else env.batch
+    rngs = [np.random.default_rng(i) for i in range(64)]
+    count = [0]
+
+    def one_reset():
+        j = count[0] = (count[0] + 1) % 64
+        b.reset_env(j, rngs[j])
+
+    out["reset_env_us (one env, Python)"] = 1e6 * _time_per_call(one_reset)
+    return out
+
+
+def profile_case(case, seconds=2.0):
+    """pyinstrument text profile of a case (Python frames; numba kernels show as one line)."""
+    try:
+        from pyinstrument import Profiler
+    except ImportError:
+        return "pyinstrument not installed (pip install pyinstrument)"
+    p = Profiler(interval=0.0005)
+    p.start()
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        case.run(max(1, case.k // 4))
+    p.stop()
+    return p.output_text(unicode=False, color=False, show_all=False)
+
+
+# ---------------------------------------------------------------------------------------
+# N = 65,536 in a child process (clean peak RSS)
+# ---------------------------------------------------------------------------------------
+def _rss_kib():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
+
+
+def _env_arrays_bytes(env):
+    b = env.unwrapped.batch if hasattr(env, "unwrapped") else env.batch
+    total = sum(v.nbytes for v in vars(b).values() if isinstance(v, np.ndarray))
+    return total + sum(v.nbytes for v in vars(env.unwrapped).values() if isinstance(v, np.ndarray))
+
+
+def child_big(n, steps, traced_n=4096):
+    import gc
+    import tracemalloc
+
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401
+
+    rss0 = _rss_kib()
+    t0 = time.perf_counter()
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    t_make = time.perf_counter() - t0
+    obs, info = env.reset(seed=0)
+    t_reset = time.perf_counter() - t0 - t_make
+    rss_env = _rss_kib()
+    array_bytes = _env_arrays_bytes(env)
+    acts = _random_actions(np.random.default_rng(5), (n, 4), 2)
+    env.step(acts[0])
+    resets, finite = 0, True
+    w0, c0 = time.perf_counter(), time.process_time()
+    for i in range(steps):
+        obs, _, term, trunc, _ = env.step(acts[i % 2])
+        resets += int(np.count_nonzero(term) + np.count_nonzero(trunc))
+        finite &= bool(np.all(np.isfinite(obs)))
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    rss_steps = _rss_kib()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    del env, obs, info
+    gc.collect()
+    # Python-level accounting on a smaller batch (tracemalloc slows allocation ~10x).
+    tracemalloc.start()
+    env = gym.make_vec("QuadAGDI-v0", num_envs=traced_n, vectorization_mode="vector_entry_point")
+    env.reset(seed=0)
+    traced, _ = tracemalloc.get_traced_memory()
+    tracemalloc.reset_peak()
+    env.step(_random_actions(np.random.default_rng(5), (traced_n, 4), 1)[0])
+    _, peak_step = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {
+        "num_envs": n, "steps": steps, "ok": finite,
+        "make_s": t_make, "reset_s": t_reset,
+        "rate_wall": n * steps / wall, "rate_cpu": n * steps / cpu, "resets_per_step": resets / steps,
+        "state_array_bytes_per_env": array_bytes / n,
+        "rss_before_env_mib": rss0 / 1024, "rss_after_reset_mib": rss_env / 1024, "rss_after_steps_mib": rss_steps / 1024,
+        "rss_per_env_bytes": (rss_env - rss0) * 1024 / n,
+        "peak_rss_mib": peak,
+        "traced_num_envs": traced_n,
+        "traced_bytes_per_env_after_reset": traced / traced_n,
+        "traced_peak_bytes_per_env_during_step": peak_step / traced_n,
+        "note": "state_array_bytes: the env's numpy arrays (QuadBatch + vector env); rss_per_env: resident memory "
+                "added by make_vec + reset (arrays, one numpy Generator per env, Python objects); traced_*: "
+                "tracemalloc (numpy buffers and Python objects) on a batch of traced_num_envs; peak_rss: whole child "
+                "process (getrusage). The first steps after reset have no resets (all episodes start together).",
+    }
+
+
+def run_big(n, steps, timeout):
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--_child-big", str(n), "--_child-steps", str(steps)]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"num_envs": n, "ok": False, "error": f"timed out after {timeout} s"}
+    if p.returncode != 0:
+        return {"num_envs": n, "ok": False, "error": p.stderr[-2000:]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------------------------
+# Peers (own interpreter: PyFlyt pins numpy<2)
+# ---------------------------------------------------------------------------------------
+PEER_SCRIPT = r'''
+import json, sys, time, warnings, os
+warnings.filterwarnings("ignore")
+import numpy as np
+which, seconds, passes = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+sizes = [int(s) for s in sys.argv[4].split(",")] if len(sys.argv) > 4 and sys.argv[4] else []
+out = {"peer": which, "python": sys.version.split()[0], "numpy": np.__version__, "results": []}
+
+def timed(step, n_per, seconds, passes, on_reset=None):
+    rates = []
+    for _ in range(passes):
+        k = 0; w0 = time.perf_counter(); c0 = time.process_time(); resets = 0; step_wall = 0.0
+        while time.perf_counter() - w0 < seconds:
+            s0 = time.perf_counter()
+            r = step(k)
+            step_wall += time.perf_counter() - s0
+            resets += r
+            k += 1
+        wall = time.perf_counter() - w0; cpu = time.process_time() - c0
+        rates.append({"steps": k, "rate_wall": k * n_per / wall, "rate_cpu": k * n_per / cpu if cpu > 0 else None,
+                      "rate_wall_step_only": k * n_per / step_wall, "resets": resets})
+    return rates
+
+import gymnasium as gym
+out["gymnasium"] = gym.__version__
+if which == "pyflyt":
+    import PyFlyt, PyFlyt.gym_envs  # noqa
+    from importlib.metadata import version
+    out["version"] = version("PyFlyt")
+    env_id = [k for k in gym.registry if k.startswith("PyFlyt/QuadX-Hover")]
+    env_id = sorted(env_id)[-1]
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(env.action_space.low, env.action_space.high, (4096, env.action_space.shape[0])).astype(np.float32)
+    def step(k):
+        _, _, te, tr, _ = env.step(acts[k & 4095])
+        if te or tr:
+            env.reset()
+            return 1
+        return 0
+    step(0)
+    agent_hz = 120 // u.env_step_ratio if hasattr(u, "env_step_ratio") else None
+    physics_hz = getattr(getattr(u, "env", None), "physics_hz", None)
+    drone = u.env.drones[0] if hasattr(u, "env") and hasattr(u.env, "drones") else None
+    control_hz = round(1.0 / drone.control_period, 6) if drone is not None and hasattr(drone, "control_period") else None
+    out["results"].append({"case": f"{env_id} via gym.make, N=1", "num_envs": 1,
+        "env_steps_per_sim_second": agent_hz, "control_hz": control_hz, "physics_hz": physics_hz,
+        "flight_mode": getattr(u, "flight_mode", None),
+        "rates_note": "env step at agent_hz; the drone's own controller runs at control_hz inside it; pybullet at physics_hz",
+        "passes": timed(step, 1, seconds, passes)})
+elif which == "rotorpy":
+    import torch
+    torch.set_num_threads(1)
+    from importlib.metadata import version
+    out["version"] = version("rotorpy"); out["torch"] = torch.__version__
+    import rotorpy.learning  # registers Quadrotor-v0
+    from rotorpy.learning.quadrotor_environments import QuadrotorEnv
+    from rotorpy.vehicles.crazyflie_params import quad_params
+    for n in [1] + sizes:
+        init = {"x": np.zeros((n, 3)), "v": np.zeros((n, 3)), "q": np.tile([0, 0, 0, 1.0], (n, 1)),
+                "w": np.zeros((n, 3)), "wind": np.zeros((n, 3)), "rotor_speeds": np.full((n, 4), 1788.53)}
+        how = "gym.make"
+        try:
+            env = gym.make("Quadrotor-v0", num_envs=n, initial_states=init, control_mode="cmd_motor_speeds",
+                           quad_params=dict(quad_params))
+        except TypeError as e:  # rotorpy >= 2: an SB3 VecEnv, which gym.make refuses
+            how = "QuadrotorEnv(...) directly (gym.make refuses it: " + str(e).split(".")[0] + ")"
+            env = QuadrotorEnv(num_envs=n, initial_states=init, control_mode="cmd_motor_speeds",
+                               quad_params=dict(quad_params))
+        env.reset()
+        rng = np.random.default_rng(0)
+        pool = max(2, min(64, 4096 // n))
+        acts = [rng.uniform(-1, 1, (n, 4)).astype(np.float32) for _ in range(pool)]
+        def step(k, env=env, acts=acts, pool=pool):
+            res = env.step(acts[k % pool])
+            return int(np.count_nonzero(res[2]))
+        step(0)
+        out["results"].append({"case": f"Quadrotor-v0, N={n}", "num_envs": n, "constructed_by": how,
+            "env_steps_per_sim_second": env.sim_rate, "control_hz": env.sim_rate, "physics_hz": env.sim_rate,
+            "integrator": "rk4, one step per control step (torchdiffeq odeint over [0, 1/sim_rate])",
+            "control_mode": "cmd_motor_speeds", "torch_threads": 1,
+            "passes": timed(step, n, seconds, passes)})
+print("@@JSON@@" + json.dumps(out))
+'''
+
+
+def default_peer_python():
+    env = os.environ.get("QUAD_GYM_PEER_PYTHON")
+    if env:
+        return env
+    if Path("/work/peers-venv/bin/python").exists():
+        return "/work/peers-venv/bin/python"
+    return sys.executable
+
+
+def run_peer(which, python, seconds, passes, sizes, timeout):
+    mod = {"pyflyt": "PyFlyt", "rotorpy": "rotorpy"}[which]
+    try:
+        chk = subprocess.run([python, "-c", f"import {mod}"], capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return {"peer": which, "ok": False, "reason": f"could not run {python}: {e}"}
+    if chk.returncode != 0:
+        last = (chk.stderr.strip().splitlines() or ["?"])[-1]
+        return {"peer": which, "ok": False, "reason": f"not importable in {python}: {last}"}
+    cmd = [python, "-c", PEER_SCRIPT, which, str(seconds), str(passes), ",".join(map(str, sizes))]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"peer": which, "ok": False, "reason": f"timed out after {timeout} s"}
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("@@JSON@@")]
+    if p.returncode != 0 or not line:
+        return {"peer": which, "ok": False, "reason": "failed: " + (p.stderr.strip()[-1500:] or f"rc={p.returncode}")}
+    res = json.loads(line[-1][len("@@JSON@@"):])
+    res["ok"] = True
+    res["interpreter"] = python
+    for r in res["results"]:
+        rw = [x["rate_wall"] for x in r["passes"]]
+        rc = [x["rate_cpu"] for x in r["passes"] if x["rate_cpu"]]
+        r["best_wall"], r["median_wall"] = max(rw), statistics.median(rw)
+        r["best_cpu"] = max(rc) if rc else None
+        r["best_wall_step_only"] = max(x["rate_wall_step_only"] for x in r["passes"])
+        steps = sum(x["steps"] for x in r["passes"])
+        r["resets_per_env_step"] = sum(x["resets"] for x in r["passes"]) / max(steps * r["num_envs"], 1)
+    return res
+
+
+# ---------------------------------------------------------------------------------------
+# Machine, versions
+# ---------------------------------------------------------------------------------------
+def machine_info():
+    info = {"platform": platform.platform(), "python": sys.version.split()[0], "cpu_count": os.cpu_count(),
+            "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    info["cpu_model"] = line.split(":", 1)[1].strip()
+                    break
+        with open("/proc/meminfo") as f:
+            info["mem_total_gib"] = int(f.readline().split()[1]) / 2**20
+    except OSError:
+        pass
+    info["loadavg_start"] = os.getloadavg()
+    return info
+
+
+def versions():
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for pkg in ("quad_gym", "numpy", "numba", "llvmlite", "gymnasium", "stable_baselines3", "torch", "pyinstrument"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    try:
+        import numba
+
+        out["numba_threads"] = numba.config.NUMBA_NUM_THREADS
+        out["numba_svml"] = bool(getattr(numba.config, "USING_SVML", False))
+    except Exception:  # noqa: BLE001
+        pass
+    try:
+        sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", "quad_gym", "baselines"],
+                               capture_output=True, text=True).stdout.strip()
+        out["git_commit"] = sha or None
+        out["git_dirty_quad_gym_or_baselines"] = bool(dirty)
+    except OSError:
+        pass
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------------------
+def fmt_rate(x):
+    if x is None or not math.isfinite(x):
+        return "-"
+    return f"{x:,.0f}"
+
+
+def judge(results):
+    out = []
+    for name, (key, kind, thr, unit) in TARGETS.items():
+        r = results.get(key)
+        if r is None:
+            out.append({"target": name, "case": key, "status": "not measured"})
+            continue
+        if kind == "min":
+            vc, vw = r["best_cpu"], r["best_wall"]
+            met_c, met_w = vc >= thr, vw >= thr
+            margin_c, margin_w = vc / thr, vw / thr
+        else:
+            vc, vw = r["us_per_call_best_cpu"], r["us_per_call_best_wall"]
+            met_c, met_w = vc <= thr, vw <= thr
+            margin_c, margin_w = thr / vc, thr / vw
+        status = "met" if met_c and met_w else ("met (CPU time only; missed on wall clock)" if met_c else "MISSED")
+        out.append({"target": name, "case": key, "threshold": thr, "unit": unit, "value_cpu": vc, "value_wall": vw,
+                    "factor_vs_target_cpu": margin_c, "factor_vs_target_wall": margin_w, "status": status})
+    return out
+
+
+def print_table(results, peers, big, targets, ref_single, ref_vec):
+    w = 58
+    print()
+    print(f"{'case':{w}s} {'best/CPU-s':>13s} {'best/wall-s':>13s} {'spread(wall)':>14s}  unit")
+    print("-" * (w + 60))
+    group = None
+    for key, r in results.items():
+        if r["group"] != group:
+            group = r["group"]
+            print(f"[{group}]")
+        spread = f"{r['min_wall'] / r['best_wall']:.2f}-1.00" if r["best_wall"] else "-"
+        unit = r["unit"]
+        extra = ""
+        if "us_per_call_best_cpu" in r and r["us_per_call_best_cpu"]:
+            extra = f"  ({r['us_per_call_best_cpu']:.2f} us/call CPU)"
+        if "resets_per_step" in r:
+            extra += f"  resets/step {r['resets_per_step']:.3g}"
+        print(f"  {r['label']:{w - 2}s} {fmt_rate(r['best_cpu']):>13s} {fmt_rate(r['best_wall']):>13s} {spread:>14s}  {unit}{extra}")
+    if big:
+        print(f"[N = {big.get('num_envs')} (child process)]")
+        if big.get("ok"):
+            print(f"  {'runs: ' + str(big['steps']) + ' random-action steps':{w - 2}s} {fmt_rate(big['rate_cpu']):>13s} "
+                  f"{fmt_rate(big['rate_wall']):>13s} {'':>14s}  env-steps/s")
+            print(f"  memory: arrays {big['state_array_bytes_per_env']:.0f} B/env, RSS {big['rss_per_env_bytes']:.0f} "
+                  f"B/env, traced {big['traced_bytes_per_env_after_reset']:.0f} B/env (+{big['traced_peak_bytes_per_env_during_step']:.0f}"
+                  f" B/env peak in a step), peak RSS {big['peak_rss_mib']:.0f} MiB; make {big['make_s']:.1f} s, "
+                  f"reset {big['reset_s']:.1f} s")
+        else:
+            print(f"  FAILED: {big.get('error', '')[:300]}")
+    if peers:
+        print("[peers: same random-action loop, their own interpreter]")
+        for p in peers:
+            if not p.get("ok"):
+                print(f"  {p['peer']}: not measured - {p['reason'][:200]}")
+                continue
+            for r in p["results"]:
+                ref = ref_single if r["num_envs"] == 1 else ref_vec.get(r["num_envs"])
+                ratio = f"  ours/peer x{ref / r['best_wall']:,.0f} (wall)" if ref else ""
+                print(f"  {p['peer'] + ' ' + p.get('version', '') + ': ' + r['case']:{w - 2}s} "
+                      f"{fmt_rate(r['best_cpu']):>13s} {fmt_rate(r['best_wall']):>13s} {'':>14s}  env-steps/s{ratio}")
+                print(f"      rates: {r['env_steps_per_sim_second']} env steps per simulated s, control "
+                      f"{r['control_hz']} Hz, physics {r['physics_hz']} Hz; simulated s per wall s "
+                      f"{r['best_wall'] / r['env_steps_per_sim_second']:,.1f} (ours: 100 steps per simulated s)")
+    print()
+    print("targets:")
+    for t in targets:
+        if "value_cpu" not in t:
+            print(f"  {t['target']}: {t['status']}")
+            continue
+        print(f"  {t['target']}: {t['status']}  (CPU {t['value_cpu']:,.2f}, wall {t['value_wall']:,.2f} {t['unit']}; "
+              f"x{t['factor_vs_target_cpu']:.2f} / x{t['factor_vs_target_wall']:.2f} of target)")
+    for s in SKIPPED:
+        print(f"  skipped {s['case']}: {s['reason']}")
+
+
+def main(argv=None):
+    global CHUNK_S
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=textwrap.dedent(__doc__.split("\n\n", 1)[1]))
+    ap.add_argument("--quick", action="store_true", help="short chunks (0.15 s), 2 passes, N=65536 for 3 steps")
+    ap.add_argument("--chunk", type=float, default=None, help="seconds per case per pass (default 0.4)")
+    ap.add_argument("--passes", type=int, default=None, help="interleaved passes per case (default 3; the last runs after the peers)")
+    ap.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)), help="batch sizes of the vector env")
+    ap.add_argument("--big", type=int, default=BIG_N, help="the large batch that must run (0 to skip)")
+    ap.add_argument("--big-steps", type=int, default=None, help="steps at --big (default 10; 3 with --quick)")
+    ap.add_argument("--peers", action=argparse.BooleanOptionalAction, default=True, help="measure PyFlyt and RotorPy if installed")
+    ap.add_argument("--peer-python", default=None, help="interpreter with the peers installed (default: $QUAD_GYM_PEER_PYTHON, "
+                    "/work/peers-venv/bin/python, or this one)")
+    ap.add_argument("--peer-seconds", type=float, default=None, help="seconds per peer case per pass (default 2)")
+    ap.add_argument("--peer-sizes", default="256,1024", help="batch sizes for RotorPy's batched env ('' for none)")
+    ap.add_argument("--profile", choices=("auto", "always", "never"), default="auto",
+                    help="pyinstrument profile of the cases of missed targets (auto), of all target cases, or none")
+    ap.add_argument("--out", default=None, help="results file (default benchmarks/results/throughput-<UTC>.json)")
+    ap.add_argument("--_child-big", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_child-steps", type=int, default=10, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args._child_big:
+        print(json.dumps(child_big(args._child_big, args._child_steps)))
+        return 0
+
+    CHUNK_S = args.chunk or (0.15 if args.quick else 0.4)
+    passes = args.passes or (2 if args.quick else 3)
+    peer_seconds = args.peer_seconds or (1.0 if args.quick else 2.0)
+    big_steps = args.big_steps or (3 if args.quick else 10)
+    sizes = [int(s) for s in args.sizes.split(",") if s]
+    started = _dt.datetime.now(_dt.timezone.utc)
+    t_start = time.perf_counter()
+    machine = machine_info()
+    print(f"quad_gym throughput - {machine.get('cpu_model', '?')}, {machine['cpu_count']} CPUs, "
+          f"load {machine['loadavg_start'][0]:.2f}; chunk {CHUNK_S} s x {passes} passes", flush=True)
+
+    # Build every case (compiles the kernels on first use; cached afterwards).
+    cases = [single_env_case("single_default", "QuadAGDI-v0 defaults (scenario B: helix, wind 'paper')"),
+             single_env_case("single_nowind", "QuadAGDI-v0 wind=None", wind=None)]
+    for n in sizes:
+        cases.append(vector_env_case(f"vec_n{n}", f"make_vec N={n}, defaults", n))
+    if 4096 in sizes:
+        cases.append(vector_env_case("vec_n4096_nowind", "make_vec N=4096, wind=None", 4096, wind=None))
+        cases.append(vector_env_case("vec_n4096_hover", "make_vec N=4096, defaults, near-hover actions", 4096, "hover"))
+        cases.append(kernel_case("kernel_n4096", "fused kernel N=4096, defaults", 4096))
+        cases.append(kernel_case("kernel_n4096_nowind", "fused kernel N=4096, wind=None", 4096, wind=None))
+    cases += controller_cases()
+    for c in cases:
+        c.calibrate(CHUNK_S)
+    print(f"set up {len(cases)} cases in {time.perf_counter() - t_start:.1f} s; measuring ...", flush=True)
+
+    for p in range(passes - 1 if passes > 1 else 1):
+        for c in cases:
+            c.measure()
+        print(f"  pass {p + 1}/{passes} done", flush=True)
+
+    big = None
+    if args.big:
+        print(f"N = {args.big}: child process ...", flush=True)
+        big = run_big(args.big, big_steps, timeout=600)
+
+    peers = []
+    if args.peers:
+        py = args.peer_python or default_peer_python()
+        peer_sizes = [int(s) for s in args.peer_sizes.split(",") if s]
+        for which in ("pyflyt", "rotorpy"):
+            print(f"peer {which} ({py}) ...", flush=True)
+            peers.append(run_peer(which, py, peer_seconds, 2, peer_sizes, timeout=900))
+
+    if passes > 1:
+        for c in cases:
+            c.measure()
+        print(f"  pass {passes}/{passes} (after the peers) done", flush=True)
+
+    results = {c.key: c.summary() for c in cases}
+    targets = judge(results)
+    ref_single = results["single_default"]["best_wall"]
+    ref_vec = {n: results[f"vec_n{n}"]["best_wall"] for n in sizes}
+    for p in peers:
+        for r in p.get("results", []):
+            ref = ref_single if r["num_envs"] == 1 else ref_vec.get(r["num_envs"])
+            r["ours_case"] = "single_default" if r["num_envs"] == 1 else (f"vec_n{r['num_envs']}" if ref else None)
+            r["ratio_ours_over_peer_wall"] = ref / r["best_wall"] if ref else None
+            # Simulated seconds per wall second (ours: 100 env steps per simulated s).
+            r["sim_seconds_per_wall_second"] = r["best_wall"] / r["env_steps_per_sim_second"]
+            r["ratio_ours_over_peer_sim_time"] = (ref / 100.0) / r["sim_seconds_per_wall_second"] if ref else None
+
+    limits = {}
+    missed = [t for t in targets if t["status"] != "met"]
+    want_profile = {t["case"] for t in (targets if args.profile == "always" else missed)} if args.profile != "never" else set()
+    if 4096 in sizes:  # cheap (a few seconds) and the best account of where the time goes
+        print("breakdown ...", flush=True)
+        limits["vector_env_breakdown_n4096"] = vector_env_breakdown(4096)
+    limits["single_env_breakdown_us"] = single_env_breakdown()
+    by_key = {c.key: c for c in cases}
+    for key in sorted(want_profile):
+        if key in by_key:
+            limits[f"profile_{key}"] = profile_case(by_key[key])
+    limits["analysis"] = ANALYSIS
+
+    ours_sim = {k: r["best_wall"] / 100.0 for k, r in results.items() if r["unit"] != "calls/s"}
+    doc = {
+        "benchmark": "quad_gym throughput", "started_utc": started.isoformat(timespec="seconds"),
+        "duration_s": time.perf_counter() - t_start,
+        "command": " ".join([Path(sys.executable).name, *sys.argv]), "cwd": os.getcwd(),
+        "machine": {**machine, "loadavg_end": os.getloadavg()}, "versions": versions(),
+        "method": {"chunk_s": CHUNK_S, "passes": passes,
+                   "note": "cases interleaved pass by pass; best = max over passes; rates per CPU-second of this "
+                           "process (cpu) and per wall second (wall); the last pass ran after the peers"},
+        "ours_control_hz": 100, "ours_physics_hz": 500,
+        "ours_sim_seconds_per_wall_second": ours_sim,
+        "results": results, "n_big": big, "peers": peers, "targets": targets, "skipped": SKIPPED,
+        "limits": limits,
+        "peak_rss_mib_this_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+    print_table(results, peers, big, targets, ref_single, ref_vec)
+    vb = limits.get("vector_env_breakdown_n4096")
+    if vb:
+        print(f"\nwhere the time goes at N=4096 (CPU ms per step): kernel {vb['kernel_ms']:.2f}, env step with "
+              f"near-hover actions {vb['env_step_hover_ms']:.2f} ({vb['env_step_hover_resets_per_step']:.1f} resets), "
+              f"with random actions {vb['env_step_random_ms']:.2f} ({vb['env_step_random_resets_per_step']:.1f} "
+              f"resets); one QuadBatch.reset_env {vb['reset_env_us (one env, Python)']:.1f} us")
+    sb = limits.get("single_env_breakdown_us")
+    if sb:
+        print("single env, us per call: " + ", ".join(f"{k} {v:.2f}" for k, v in sb.items()))
+    out = Path(args.out) if args.out else RESULTS_DIR / f"throughput-{started.strftime('%Y%m%dT%H%M%SZ')}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    if not args.out:
+        shutil.copyfile(out, RESULTS_DIR / "latest.json")
+    print(f"\nwrote {out} ({time.perf_counter() - t_start:.0f} s)")
+    return 0
+
+
+#: What limits each rate (measured on the 2-core development machine; the numbers behind
+#: it are in ``limits`` of the results file when a target is missed, or with --profile always).
+ANALYSIS = {
+    "batched_env": (
+        "Per step at N=4096 (about 4 ms with random actions, see vector_env_breakdown_n4096): the fused kernel "
+        "(QuadBatch.step, one numba call) is about half. Its physics (5 RK4 substeps) runs 16 envs at a time as SIMD code "
+        "(dynamics.advance_block), about 0.1 us per env-step; the rest of the kernel is scalar libm work: the "
+        "Dryden turbulence (5 Box-Muller normals = 5 log + 5 sqrt + 5 cos, 2 pow, 3 exp, 1 expm1 per env-step; "
+        "wind=None is ~45 % faster) and the observation/reward (2 atan2, asin, acos, sin, cos, 2 exp, the "
+        "reference's sin/cos). Around the kernel, Python copies obs and info (into recycled buffers) and, with "
+        "random actions, autoresets ~1.6 % of the envs per step (~65 at N=4096), each ~15 us of Python in "
+        "QuadBatch.reset_env (task, wind and key draws from the env's own Generator ~8 us, make_state ~5 us, "
+        "one numba call) plus the vector env's bookkeeping: about a third of the step. A randomization with random ranges adds ~16 us per reset "
+        "(Randomization.sample -> Vehicle.replace with validation); the default 'paper' preset is fixed and "
+        "its plant is built once. numba parallel=True (2 threads, prange over blocks) was 2.6x slower in wall "
+        "time on this shared machine, so it is not used."),
+    "single_env": (
+        "About 8 us per step through gym.make: ~2 us numba dispatch of the 22-argument kernel, ~1.5 us of "
+        "kernel, ~2.5 us building the info dict (13 array views of a copied row), ~1 us obs copy and "
+        "action conversion, the rest Python in step()."),
+    "controllers": "One numba call per compute(); at N=1 the cost is the dispatch (~1.5 us), at N=4096 the arithmetic.",
+}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
