@@ -84,17 +84,15 @@ copy of that file's ``"gains"``.
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, fields, replace
-from pathlib import Path
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
 
 from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle
 
-from .base import Controller, validate_gains
+from .base import Controller, Gains, validate_gains
 from .mixer import mix_one
 
 __all__ = [
@@ -108,11 +106,10 @@ __all__ = [
     "attitude_F_G",
 ]
 
-TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 
 
 @dataclass(frozen=True)
-class AGDIGains:
+class AGDIGains(Gains):
     """Gains of :class:`AGDI` / :class:`GDI` (SI units, angles in rad unless ``_deg``).
 
     Every field must be finite; fields in ``_nonneg`` may be 0, all others must be > 0.
@@ -160,6 +157,7 @@ class AGDIGains:
     chat0: float = 0.0  # C_hat(0)
     chat_max: float = 0.06069632091484905  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
 
+    _tuned_file = "agdi.json"
     _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3")
 
     def __post_init__(self) -> None:
@@ -172,29 +170,6 @@ class AGDIGains:
             raise ValueError(f"AGDIGains.chat0 must be <= chat_max={self.chat_max!r}, got {self.chat0!r}")
         if not self.thrust_max_ratio <= 1.0:
             raise ValueError(f"AGDIGains.thrust_max_ratio must be <= 1, got {self.thrust_max_ratio!r}")
-
-    def replace(self, **changes) -> "AGDIGains":
-        return replace(self, **changes)
-
-    def to_array(self) -> np.ndarray:
-        return np.array([float(getattr(self, f.name)) for f in fields(self)], dtype=np.float64)
-
-    def as_dict(self) -> dict:
-        return {k: float(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "AGDIGains":
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown AGDIGains field(s) {sorted(unknown)}")
-        return cls(**{k: float(v) for k, v in d.items()})
-
-    @classmethod
-    def from_json(cls, path=TUNED_DIR / "agdi.json") -> "AGDIGains":
-        """Gains from a ``tune_agdi.py`` output file (its ``"gains"`` entry)."""
-        data = json.loads(Path(path).read_text())
-        return cls.from_dict(data["gains"] if "gains" in data else data)
 
 
 _NAMES = tuple(f.name for f in fields(AGDIGains))

@@ -20,14 +20,19 @@ Internal states (integrators, filters, adaptive gains) are kept per env;
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from dataclasses import fields
+from pathlib import Path
 
 import numpy as np
 
 from quad_gym.vehicle import X4_FLYER, Vehicle
 
-__all__ = ["Controller", "validate_gains"]
+__all__ = ["Controller", "Gains", "validate_gains", "TUNED_DIR"]
+
+TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 
 
 class Controller:
@@ -92,3 +97,33 @@ def validate_gains(gains) -> None:
                 raise ValueError(f"{type(gains).__name__}.{f.name} must be >= 0, got {v!r}")
         elif v <= 0:
             raise ValueError(f"{type(gains).__name__}.{f.name} must be > 0, got {v!r}")
+
+
+class Gains:
+    """Conversions shared by the frozen gain dataclasses (``AGDIGains``, ``PIDGains``,
+    ``SE3Gains``). A subclass sets ``_tuned_file``, the tuner output its defaults come from."""
+
+    _nonneg: tuple = ()
+    _tuned_file: str = ""
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def to_array(self) -> np.ndarray:
+        return np.array([float(getattr(self, f.name)) for f in fields(self)], dtype=np.float64)
+
+    def as_dict(self) -> dict:
+        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        unknown = set(d) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} field(s) {sorted(unknown)}")
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    @classmethod
+    def from_json(cls, path=None):
+        """Gains from a tuner output file (its ``"gains"`` entry); default: the shipped one."""
+        data = json.loads(Path(path or TUNED_DIR / cls._tuned_file).read_text())
+        return cls.from_dict(data["gains"] if "gains" in data else data)

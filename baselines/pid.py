@@ -57,26 +57,23 @@ defaults below are a copy of that file.
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, fields
-from pathlib import Path
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
 
 from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS, X4_FLYER, Vehicle
 
-from .base import Controller, validate_gains
+from .base import Controller, Gains, validate_gains
 from .mixer import mix_one
 
 __all__ = ["PID", "PIDGains", "limit_accel", "euler_to_rotmat"]
 
-TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 
 
 @dataclass(frozen=True)
-class PIDGains:
+class PIDGains(Gains):
     """Gains of :class:`PID` (SI units; see the module docstring for where each acts).
 
     Every field must be finite; fields listed in ``_nonneg`` may be 0, all others > 0.
@@ -113,6 +110,7 @@ class PIDGains:
     rate_i_max: float = 5.0  # rad/s^2, clamp of the rate integral contribution
     d_filter_tau: float = 0.02  # s, low-pass of the measured angular acceleration
 
+    _tuned_file = "pid.json"
     _nonneg = ("ki_xy", "ki_z", "att_ff", "ki_rate_xy", "kd_rate_xy", "ki_rate_z", "kd_rate_z")
 
     def __post_init__(self) -> None:
@@ -121,26 +119,6 @@ class PIDGains:
             raise ValueError(f"PIDGains.tilt_max_deg must be < 90, got {self.tilt_max_deg!r}")
         if not self.thrust_min_ratio < 1.0:
             raise ValueError(f"PIDGains.thrust_min_ratio must be < 1, got {self.thrust_min_ratio!r}")
-
-    def to_array(self) -> np.ndarray:
-        return np.array([float(getattr(self, f.name)) for f in fields(self)], dtype=np.float64)
-
-    def as_dict(self) -> dict:
-        return {k: float(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PIDGains":
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown PIDGains field(s) {sorted(unknown)}")
-        return cls(**{k: float(v) for k, v in d.items()})
-
-    @classmethod
-    def from_json(cls, path=TUNED_DIR / "pid.json") -> "PIDGains":
-        """Gains from a ``tune_baselines.py`` output file (its ``"gains"`` entry)."""
-        data = json.loads(Path(path).read_text())
-        return cls.from_dict(data["gains"] if "gains" in data else data)
 
 
 _PID_NAMES = tuple(f.name for f in fields(PIDGains))

@@ -61,25 +61,23 @@ in ``baselines/tuned/se3.json``; the dataclass defaults are a copy of that file.
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, fields
-from pathlib import Path
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
 
 from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS, X4_FLYER, Vehicle
 
-from .base import Controller, validate_gains
+from .base import Controller, Gains, validate_gains
 from .mixer import mix_one
-from .pid import TUNED_DIR, euler_to_rotmat, limit_accel
+from .pid import euler_to_rotmat, limit_accel
 
 __all__ = ["SE3", "SE3Gains"]
 
 
 @dataclass(frozen=True)
-class SE3Gains:
+class SE3Gains(Gains):
     """Gains of :class:`SE3` (SI units, per unit mass / nominal inertia).
 
     Every field must be finite; fields listed in ``_nonneg`` may be 0, all others > 0.
@@ -104,6 +102,7 @@ class SE3Gains:
     ff: float = 1.0  # weight of the W_d, W_d' feed-forward (0 = W_d = W_d' = 0)
     ff_tau: float = 0.03  # s, low-pass of the R_d derivative
 
+    _tuned_file = "se3.json"
     _nonneg = ("ki_xy", "ki_z", "ff")
 
     def __post_init__(self) -> None:
@@ -112,25 +111,6 @@ class SE3Gains:
             raise ValueError(f"SE3Gains.tilt_max_deg must be < 90, got {self.tilt_max_deg!r}")
         if not self.thrust_min_ratio < 1.0:
             raise ValueError(f"SE3Gains.thrust_min_ratio must be < 1, got {self.thrust_min_ratio!r}")
-
-    def to_array(self) -> np.ndarray:
-        return np.array([float(getattr(self, f.name)) for f in fields(self)], dtype=np.float64)
-
-    def as_dict(self) -> dict:
-        return {k: float(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SE3Gains":
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown SE3Gains field(s) {sorted(unknown)}")
-        return cls(**{k: float(v) for k, v in d.items()})
-
-    @classmethod
-    def from_json(cls, path=TUNED_DIR / "se3.json") -> "SE3Gains":
-        data = json.loads(Path(path).read_text())
-        return cls.from_dict(data["gains"] if "gains" in data else data)
 
 
 _SE3_NAMES = tuple(f.name for f in fields(SE3Gains))

@@ -62,7 +62,8 @@ from quad_gym.tasks import make_task, reference_batch
 from quad_gym.vehicle import X4_FLYER, Vehicle
 from quad_gym.wind import WIND_STATE_SIZE, make_wind, wind_reset, wind_step
 
-from .agdi import AGDI, GDI, TUNED_DIR, AGDIGains, D
+from .agdi import AGDI, GDI, AGDIGains, D
+from .base import TUNED_DIR
 
 __all__ = ["Scenario", "SCENARIOS", "rollout", "evaluate", "objective", "main"]
 

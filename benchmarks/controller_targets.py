@@ -30,7 +30,7 @@ import math
 import platform
 import sys
 import time
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
