@@ -47,6 +47,19 @@ def test_config_validation_names_the_field():
         TrainConfig(num_envs=2, n_steps=8, batch_size=64)
 
 
+def test_config_validates_chatter_penalty(tmp_path):
+    for bad in (-0.1, float("nan"), float("inf"), True, "0.1"):
+        with pytest.raises(ValueError, match="chatter_penalty"):
+            TrainConfig(chatter_penalty=bad)
+    with pytest.raises(ValueError, match="chatter_penalty"):  # needs rotor-speed actions
+        TrainConfig(action_mode="wrench", chatter_penalty=0.1)
+    assert TrainConfig().chatter_penalty == 0.0  # off by default: older config.json files load unchanged
+    assert TrainConfig(action_mode="wrench").chatter_penalty == 0.0
+    c = TrainConfig(residual=True, chatter_penalty=0.1)
+    c.to_json(tmp_path / "c.json")
+    assert load_config(tmp_path / "c.json").chatter_penalty == 0.1
+
+
 def test_config_json_roundtrip_and_mix(tmp_path):
     c = TrainConfig(task="random+hover", num_envs=5, task_options={"hover": {"spread": 1.0}}, seed=3)
     c.to_json(tmp_path / "c.json")

@@ -107,6 +107,9 @@ class TrainConfig:
     # training-reward shaping (train.vec_env.TrackingRewardWrapper; evaluation uses the env's reward)
     tracking_reward: float = 0.0  # weight w of an added w exp(-|p - p_ref|^2 / sigma^2) reward (0: none)
     tracking_sigma: float = 0.05  # m, width sigma of that term
+    # train.vec_env.ChatterPenaltyWrapper: subtract w mean_i |omega_i(t) - omega_i(t-dt)| per step, w per rad/s
+    # of the applied rotor commands (residual: controller + residual); rotors / residual modes only (0: none)
+    chatter_penalty: float = 0.0
     # normalisation
     norm_obs: bool = True
     norm_reward: bool = True
@@ -164,7 +167,7 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
-        for name in ("ent_coef", "action_noise", "tracking_reward"):
+        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -200,6 +203,8 @@ class TrainConfig:
             bad("action_mode", "must be 'rotors' or 'wrench' (use residual=True for 'residual')")
         if self.action_mode == "residual":  # normalise: the flag is the one source of truth
             self.residual, self.action_mode = True, "rotors"
+        if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
+            bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
         if not isinstance(self.task_options, dict) or not all(isinstance(v, dict) for v in self.task_options.values()):
             bad("task_options", "must be a dict {task_name: {option: value}}")
         unknown = set(self.task_options) - set(self.tasks) - ({self.eval_task} if self.eval_task else set())

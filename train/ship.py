@@ -47,17 +47,45 @@ SPECS = {
         ],
     ),
     "ppo_residual_agdi": dict(
-        description="PPO residual on top of AGDI (rotor-speed corrections, bounded by residual_scale)",
+        description="PPO residual on top of AGDI (rotor-speed corrections, bounded by residual_scale = 0.055, "
+                    "i.e. +-30 rad/s), trained with a rotor-chatter penalty (chatter_penalty = 0.14 per rad/s)",
         config=dict(
             algo="ppo", residual=True, task="helix", wind="moderate_turbulence", randomize="uniform15",
             episode_length=20.0, total_timesteps=4_000_000, seed=0, num_envs=128, n_steps=64, batch_size=2048,
             n_epochs=10, log_std_init=-2.0, use_sde=True, tracking_reward=1.0, tracking_sigma=0.05, select_by="rmse",
+            residual_scale=0.055, chatter_penalty=0.14,
             eval_freq=250_000, eval_episodes=32, checkpoint_freq=500_000, max_wall_s=600.0,
         ),
         tests=[dict(name="helix_moderate_turbulence_uniform15", task="helix", wind="moderate_turbulence",
                     randomize="uniform15", initial_noise=0.0)],
     ),
 }
+
+
+def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
+    """Mean step-to-step change of the applied rotor commands, ``mean_t,i |omega_i(t) - omega_i(t - dt)|``
+    (rad/s), per episode over the whole episode, with its 95 % bootstrap CI: the ``quad-gym bench``
+    definition (:func:`train.bench.policy_rollout`, commands clipped to the plant's limits), on the
+    same seeds and hence the same episodes as :func:`train.evaluate.run_episodes`. ``act=None``
+    sends zero actions (in residual mode: AGDI alone)."""
+    import numpy as np
+
+    from quad_gym.metrics import bootstrap_ci, episode_metrics
+    from quad_gym.vehicle import Vehicle
+
+    from .bench import policy_rollout
+
+    if act is None:
+        act = lambda obs: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
+    r = policy_rollout(act, seeds, env_kwargs)
+    per_ep = []
+    for n in range(len(r.termination)):
+        ep = r.episode(n)
+        plant = Vehicle.from_array(r.params_true[n])
+        omega = np.clip(ep["omega_cmd"], plant.omega_min, plant.omega_max)
+        per_ep.append(episode_metrics(ep["t"], ep["measured"][:, 0:3], ep["reference"][:, 0:3], omega=omega)["chatter"])
+    m, lo, hi = bootstrap_ci(np.asarray(per_ep))
+    return {"chatter": m, "chatter_ci95": [lo, hi]}
 
 
 def test_policy(folder, tests, episodes: int = 100) -> dict:
@@ -76,15 +104,17 @@ def test_policy(folder, tests, episodes: int = 100) -> dict:
         res = run_episodes(pol.act, kw, seeds, skip=5.0)
         base_kw = dict(kw, action_mode="residual", reference_controller="baselines.agdi:AGDI")
         base = run_episodes(None, base_kw, seeds, skip=5.0)
+        pol_s = dict(summarize(res), **rotor_chatter(pol.act, kw, seeds))
+        base_s = dict(summarize(base), **rotor_chatter(None, base_kw, seeds))
         out[t["name"]] = {"scenario": {k: v for k, v in t.items() if k != "name"},
-                          "seeds": [seeds[0], seeds[-1]], "policy": summarize(res), "agdi": summarize(base),
+                          "seeds": [seeds[0], seeds[-1]], "policy": pol_s, "agdi": base_s,
                           "comparison": paired_rmse_reduction(res, base), "eval_wall_s": round(time.time() - t0, 1)}
     return out
 
 
-def _fmt(m: dict, key: str) -> str:
+def _fmt(m: dict, key: str, digits: int = 4) -> str:
     lo, hi = m[key + "_ci95"]
-    return f"{m[key]:.4f} [{lo:.4f}, {hi:.4f}]"
+    return f"{m[key]:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def write_readme(folder: Path, name: str, spec: dict, metrics: dict, run_info: dict) -> None:
@@ -95,16 +125,19 @@ def write_readme(folder: Path, name: str, spec: dict, metrics: dict, run_info: d
              f"Training: {run_info.get('num_timesteps')} env steps in {run_info.get('wall_s')} s wall clock "
              f"(status: {run_info.get('status')}); model = best validation evaluation (`evaluations.csv`, `curve.png`).",
              "", "## Test results (100 held-out episodes per scenario, seeds 2,000,000,000 + k, 95 % CI)", "",
-             "| scenario | who | crashes | position RMSE (m) | max error (m) | RMSE change vs AGDI |",
-             "|---|---|---|---|---|---|"]
+             "| scenario | who | crashes | position RMSE (m) | max error (m) | RMSE change vs AGDI | chatter (rad/s) |",
+             "|---|---|---|---|---|---|---|"]
     for scen, m in metrics.items():
         c = m["comparison"]
         red = f"{-100 * c['rmse_reduction']:+.1f} % [{-100 * c['rmse_reduction_ci95'][1]:+.1f}, {-100 * c['rmse_reduction_ci95'][0]:+.1f}]"
         for who in ("policy", "agdi"):
             s = m[who]
             lines.append(f"| {scen} | {who} | {s['crashes']}/{s['episodes']} | {_fmt(s, 'position_rmse')} | "
-                         f"{_fmt(s, 'position_max')} | {red if who == 'policy' else ''} |")
-    lines += ["", "Scenarios: " + "; ".join(f"{k}: {v['scenario']}" for k, v in metrics.items()), ""]
+                         f"{_fmt(s, 'position_max')} | {red if who == 'policy' else ''} | "
+                         f"{_fmt(s, 'chatter', 2) if 'chatter' in s else ''} |")
+    lines += ["", "Scenarios: " + "; ".join(f"{k}: {v['scenario']}" for k, v in metrics.items()), "",
+              "Chatter: mean over time and rotors of |omega(t) - omega(t - dt)| of the applied rotor commands "
+              "(rad/s, whole episode, same episodes; the `quad-gym bench` definition).", ""]
     (folder / "README.md").write_text("\n".join(lines) + "\n")
 
 

@@ -47,17 +47,19 @@ __all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
 # ---------------------------------------------------------------------------------------
 def make_env(config: TrainConfig):
     """Training env: the task parts batched behind the SB3 adapter, VecMonitor, (optional
-    tracking-reward shaping), VecNormalize."""
+    tracking-reward shaping, rotor-chatter penalty), VecNormalize."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-    from .vec_env import QuadSB3VecEnv, TrackingRewardWrapper
+    from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, TrackingRewardWrapper
 
     parts = [QuadAGDIVectorEnv(num_envs=n, **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
     venv = VecMonitor(QuadSB3VecEnv(parts), info_keywords=("termination",))
     if config.tracking_reward > 0:  # optional shaping; VecMonitor above still logs the env's reward
         venv = TrackingRewardWrapper(venv, config.tracking_reward, config.tracking_sigma)
+    if config.chatter_penalty > 0:  # optional penalty on rotor-command changes (anti-chatter)
+        venv = ChatterPenaltyWrapper(venv, config.chatter_penalty)
     return VecNormalize(venv, norm_obs=config.norm_obs, norm_reward=config.norm_reward,
                         clip_obs=config.clip_obs, gamma=config.gamma)
 

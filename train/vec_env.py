@@ -64,7 +64,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from quad_gym.envs import kernel as K
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper"]
+__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper"]
 
 _REASONS = K.REASONS
 
@@ -282,3 +282,78 @@ class TrackingRewardWrapper(VecEnvWrapper):
                 e[i] = np.asarray(term[0:3], dtype=np.float64) * self.POS_SCALE
         bonus = self.weight * np.exp(-np.sum(e * e, axis=1) * self.inv_sigma2)
         return obs, (rew + bonus).astype(np.float32), dones, infos
+
+
+
+class ChatterPenaltyWrapper(VecEnvWrapper):
+    """Subtracts ``weight * mean_i |omega_i(t) - omega_i(t - dt)|`` (rad/s) from every reward
+    (training-time shaping against rotor-command chatter).
+
+    ``omega`` is the rotor command the env applies: in ``residual`` mode the reference
+    controller's command plus the residual, in ``rotors`` mode the action itself (``wrench``
+    mode is not supported). The penalty is exactly the chatter metric of
+    :mod:`quad_gym.metrics` (the ``quad-gym bench`` column), per step. It is the *applied*
+    command that matters: a residual policy on AGDI chattered (~5 rad/s per step under
+    moderate turbulence against AGDI's 0.6) mostly through AGDI's reaction to the residual,
+    not through the residual's own steps, so a penalty on ``(a - a_prev)^2`` alone (the env's
+    own smoothness term, even 500x larger) left the chatter nearly unchanged.
+
+    Read from the raw observations (nominal rotor limits, like the env's action maps): the
+    action applied at a step is entry 26-29 of the observation after it (for a done env, of
+    its ``terminal_observation``), the reference controller's command for that step is
+    entry 30-33 of the observation before it. A new episode's first step is not penalised
+    (no previous command; the metric's ``diff`` starts there too). Wrap it around
+    ``VecMonitor`` (episode returns stay the env's reward) and inside ``VecNormalize``.
+    """
+
+    ACTION = slice(26, 30)  # the previous (applied, clipped) action
+    BASE = slice(30, 34)  # residual mode: the reference controller's command, as a rotors action
+
+    def __init__(self, venv, weight: float):
+        super().__init__(venv)
+        if not weight > 0:
+            raise ValueError(f"ChatterPenaltyWrapper: weight must be > 0, got {weight}")
+        self.weight = float(weight)
+        batch = venv.get_attr("batch", indices=[0])[0]
+        if batch.mode == K.MODE_RESIDUAL:
+            self.residual_scale = float(batch.cfg[K.C_RESID_SCALE])
+        elif batch.mode == K.MODE_ROTORS:
+            self.residual_scale = None
+        else:
+            raise ValueError("ChatterPenaltyWrapper: needs action_mode 'rotors' or 'residual' (not 'wrench')")
+        v = batch.nominal_vehicle
+        self.half_range = 0.5 * (v.omega_max - v.omega_min)  # rad/s per rotors-action unit
+        self._base = None
+        self._prev = None  # last applied command (rotors-action units), per env
+        self._has_prev = np.zeros(self.num_envs, dtype=bool)
+
+    def _command(self, a, base):
+        u = a if self.residual_scale is None else base + self.residual_scale * a
+        return np.clip(u, -1.0, 1.0)  # the nominal rotor limits
+
+    def reset(self):
+        obs = self.venv.reset()
+        self._base = self._read_base(obs)
+        self._prev = np.zeros((self.num_envs, 4))
+        self._has_prev[:] = False
+        return obs
+
+    def _read_base(self, obs):
+        return None if self.residual_scale is None else np.asarray(obs[:, self.BASE], dtype=np.float64).copy()
+
+    def step_wait(self):
+        obs, rew, dones, infos = self.venv.step_wait()
+        a = np.asarray(obs[:, self.ACTION], dtype=np.float64).copy()
+        for i in np.flatnonzero(dones):
+            term = infos[i].get("terminal_observation")
+            if term is not None:
+                a[i] = np.asarray(term[self.ACTION], dtype=np.float64)
+        if self._prev is None:  # stepped without a reset through this wrapper
+            self._prev, self._base = np.zeros((self.num_envs, 4)), self._read_base(obs)
+        u = self._command(a, self._base)
+        dw = self.half_range * np.mean(np.abs(u - self._prev), axis=1)
+        penalty = np.where(self._has_prev, self.weight * dw, 0.0)
+        self._prev = u
+        self._has_prev = ~np.asarray(dones, dtype=bool)
+        self._base = self._read_base(obs)  # for done envs: the new episode's first command
+        return obs, (rew - penalty).astype(np.float32), dones, infos
