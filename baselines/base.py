@@ -30,7 +30,7 @@ import numpy as np
 
 from quad_gym.vehicle import X4_FLYER, Vehicle
 
-__all__ = ["Controller", "Gains", "validate_gains", "TUNED_DIR"]
+__all__ = ["Controller", "KernelController", "Gains", "validate_gains", "TUNED_DIR"]
 
 TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 
@@ -82,6 +82,43 @@ class Controller:
         if mask.shape != (n,):
             raise ValueError(f"reset mask must have shape ({n},), got {mask.shape}")
         return mask
+
+
+class KernelController(Controller):
+    """A controller whose batch step is one numba kernel
+    ``kernel(measured, reference, params, gain_array, state, dt, wrench, omega, saturated,
+    attitude_desired)`` (PID, SE(3)). Subclasses set ``Gains``, ``state_size`` and
+    ``_kernel = staticmethod(...)``."""
+
+    Gains: type = None
+    state_size: int = 0
+
+    def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1, gains=None):
+        super().__init__(vehicle, dt, num_envs)
+        gains = self.Gains() if gains is None else gains
+        if not isinstance(gains, self.Gains):
+            raise TypeError(f"gains must be {self.Gains.__name__}, got {type(gains).__name__}")
+        if not gains.acc_z_max < vehicle.g:
+            raise ValueError(f"{self.Gains.__name__}.acc_z_max must be < g = {vehicle.g}, got {gains.acc_z_max!r}")
+        self.gains = gains
+        # One gain row per env (the tuners evaluate many gain sets in one batch).
+        self.gain_array = np.repeat(gains.to_array()[None], self.num_envs, axis=0)
+        self._state = np.zeros((self.num_envs, self.state_size))
+
+    def reset(self, mask=None) -> None:
+        mask = self._mask(mask, self.num_envs)
+        self._state[mask] = 0.0
+        self.wrench[mask] = 0.0
+        self.omega[mask] = 0.0
+        self.saturated[mask] = False
+        self.attitude_desired[mask] = 0.0
+
+    def compute(self, measured: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        if measured.shape != (self.num_envs, 12) or reference.shape != (self.num_envs, 12):
+            self._check_inputs(measured, reference)
+        self._kernel(measured, reference, self.params, self.gain_array, self._state, self.dt,
+                     self.wrench, self.omega, self.saturated, self.attitude_desired)
+        return self.omega
 
 
 def validate_gains(gains) -> None:

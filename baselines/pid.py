@@ -60,12 +60,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-import numpy as np
 from numba import njit
 
-from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS, X4_FLYER, Vehicle
+from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
 
-from .base import Controller, Gains, validate_gains
+from .base import Gains, KernelController, validate_gains
 from .mixer import mix_one
 
 __all__ = ["PID", "PIDGains", "limit_accel", "euler_to_rotmat"]
@@ -325,7 +324,7 @@ def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         s_[_ST_INIT] = 1.0
 
 
-class PID(Controller):
+class PID(KernelController):
     """Cascaded PID controller, batched over ``num_envs`` (see the module docstring).
 
     ``compute(measured (N, 12), reference (N, 12)) -> omega (N, 4)`` (rad/s). The returned
@@ -338,31 +337,5 @@ class PID(Controller):
     name = "pid"
     Gains = PIDGains
 
-    def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1,
-                 gains: PIDGains | None = None):
-        super().__init__(vehicle, dt, num_envs)
-        gains = PIDGains() if gains is None else gains
-        if not isinstance(gains, PIDGains):
-            raise TypeError(f"gains must be PIDGains, got {type(gains).__name__}")
-        if not gains.acc_z_max < vehicle.g:
-            raise ValueError(f"PIDGains.acc_z_max must be < g = {vehicle.g}, got {gains.acc_z_max!r}")
-        self.gains = gains
-        # One gain row per env (the tuner evaluates many gain sets in one batch).
-        self.gain_array = np.repeat(gains.to_array()[None], self.num_envs, axis=0)
-        self._state = np.zeros((self.num_envs, PID_STATE_SIZE))
-        self.attitude_desired = np.zeros((self.num_envs, 3))
-
-    def reset(self, mask=None) -> None:
-        mask = self._mask(mask, self.num_envs)
-        self._state[mask] = 0.0
-        self.wrench[mask] = 0.0
-        self.omega[mask] = 0.0
-        self.saturated[mask] = False
-        self.attitude_desired[mask] = 0.0
-
-    def compute(self, measured: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        if measured.shape != (self.num_envs, 12) or reference.shape != (self.num_envs, 12):
-            self._check_inputs(measured, reference)
-        _pid_kernel(measured, reference, self.params, self.gain_array, self._state, self.dt,
-                    self.wrench, self.omega, self.saturated, self.attitude_desired)
-        return self.omega
+    state_size = PID_STATE_SIZE
+    _kernel = staticmethod(_pid_kernel)

@@ -64,12 +64,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-import numpy as np
 from numba import njit
 
-from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS, X4_FLYER, Vehicle
+from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
 
-from .base import Controller, Gains, validate_gains
+from .base import Gains, KernelController, validate_gains
 from .mixer import mix_one
 from .pid import euler_to_rotmat, limit_accel
 
@@ -291,7 +290,7 @@ def _se3_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         s_[_ST_INIT] = 1.0
 
 
-class SE3(Controller):
+class SE3(KernelController):
     """Lee-Leok-McClamroch geometric controller, batched over ``num_envs``.
 
     ``compute(measured (N, 12), reference (N, 12)) -> omega (N, 4)`` (rad/s). The returned
@@ -304,30 +303,5 @@ class SE3(Controller):
     name = "se3"
     Gains = SE3Gains
 
-    def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1,
-                 gains: SE3Gains | None = None):
-        super().__init__(vehicle, dt, num_envs)
-        gains = SE3Gains() if gains is None else gains
-        if not isinstance(gains, SE3Gains):
-            raise TypeError(f"gains must be SE3Gains, got {type(gains).__name__}")
-        if not gains.acc_z_max < vehicle.g:
-            raise ValueError(f"SE3Gains.acc_z_max must be < g = {vehicle.g}, got {gains.acc_z_max!r}")
-        self.gains = gains
-        self.gain_array = np.repeat(gains.to_array()[None], self.num_envs, axis=0)
-        self._state = np.zeros((self.num_envs, SE3_STATE_SIZE))
-        self.attitude_desired = np.zeros((self.num_envs, 3))
-
-    def reset(self, mask=None) -> None:
-        mask = self._mask(mask, self.num_envs)
-        self._state[mask] = 0.0
-        self.wrench[mask] = 0.0
-        self.omega[mask] = 0.0
-        self.saturated[mask] = False
-        self.attitude_desired[mask] = 0.0
-
-    def compute(self, measured: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        if measured.shape != (self.num_envs, 12) or reference.shape != (self.num_envs, 12):
-            self._check_inputs(measured, reference)
-        _se3_kernel(measured, reference, self.params, self.gain_array, self._state, self.dt,
-                    self.wrench, self.omega, self.saturated, self.attitude_desired)
-        return self.omega
+    state_size = SE3_STATE_SIZE
+    _kernel = staticmethod(_se3_kernel)
