@@ -16,7 +16,7 @@ import numpy as np
 from quad_gym.envs import kernel as K
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["Rollout", "rollout", "make_controller", "CONTROLLERS"]
+__all__ = ["Rollout", "EpisodeRecorder", "rollout", "make_controller", "CONTROLLERS"]
 
 CONTROLLERS = {
     "agdi": "baselines.agdi:AGDI",
@@ -72,6 +72,77 @@ class Rollout:
             ("wind", self.wind), ("attitude_desired", self.attitude_desired), ("reward", self.reward))}
 
 
+class EpisodeRecorder:
+    """One episode per env, recorded from a same-step-autoreset vector env.
+
+    Row ``k`` holds the state after ``k`` steps. When env ``n`` ends at step ``k``, row
+    ``k`` shows its *final* state (from ``final_info``), its command row ``k`` is NaN (the
+    command computed there is for the next, discarded episode) and later rows are NaN.
+    Used by :func:`rollout` (controllers) and the benchmark's policy runner.
+    """
+
+    def __init__(self, num_envs: int, n_steps: int, params_true: np.ndarray, record: bool = True):
+        self.n_steps = n_steps
+        T = n_steps + 1 if record else 1
+        self.record = record
+        self.rec = {
+            "measured": np.zeros((T, num_envs, 12)),
+            "reference": np.zeros((T, num_envs, 12)),
+            "omega_cmd": np.zeros((T, num_envs, 4)),
+            "rotor_speeds": np.zeros((T, num_envs, 4)),
+            "wind": np.zeros((T, num_envs, 3)),
+            "attitude_desired": np.full((T, num_envs, 3), np.nan),
+            "reward": np.zeros((T, num_envs)),
+        }
+        self.alive = np.zeros((n_steps + 1, num_envs), dtype=bool)
+        self.alive[0] = True
+        self.running = np.ones(num_envs, dtype=bool)
+        self.just_done = np.zeros(num_envs, dtype=bool)
+        self.termination = np.zeros(num_envs, dtype=np.int64)
+        self.params_true = params_true.copy()
+
+    def record_state(self, k, src, rows=slice(None)):
+        if not self.record:
+            return
+        rec = self.rec
+        rec["measured"][k, rows] = src["measured"][rows]
+        rec["reference"][k, rows] = src["reference_vector"][rows]
+        rec["rotor_speeds"][k, rows] = src["rotor_speeds"][rows]
+        rec["wind"][k, rows] = src["wind"][rows]
+
+    def record_command(self, k, omega, attitude_desired=None):
+        if not self.record:
+            return
+        self.rec["omega_cmd"][k] = omega
+        self.rec["omega_cmd"][k, self.just_done] = np.nan
+        if attitude_desired is not None:
+            self.rec["attitude_desired"][k] = attitude_desired
+            self.rec["attitude_desired"][k, self.just_done] = np.nan
+
+    def after_step(self, k, reward, term, trunc, info) -> np.ndarray:
+        """Book the result of step ``k`` -> ``k + 1``; returns the envs that just ended."""
+        done = term | trunc
+        self.just_done = self.running & done
+        for n in np.flatnonzero(self.running & term):
+            self.termination[n] = int(info["final_info"]["termination"][n])
+        self.record_state(k + 1, info)
+        if self.just_done.any():
+            self.record_state(k + 1, info["final_info"], self.just_done)
+        if self.record:
+            self.rec["reward"][k + 1] = reward
+        self.alive[k + 1] = self.running
+        self.running &= ~done
+        return done
+
+    def result(self, dt, compute_time, extras=None) -> Rollout:
+        if self.record:
+            for key in self.rec:
+                self.rec[key][~self.alive] = np.nan
+        t = np.arange(self.n_steps + 1) * dt
+        return Rollout(t=t, alive=self.alive, termination=self.termination, params_true=self.params_true,
+                       compute_time=compute_time, extras=extras or {}, **self.rec)
+
+
 def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwargs=None, record: bool = True,
             record_attrs=("diag",), **env_kwargs) -> Rollout:
     """Fly ``num_envs`` episodes (env ``i`` seeded ``seed + i``) with ``controller``.
@@ -91,71 +162,27 @@ def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwar
     ctrl.reset()
     nominal = venv.batch.nominal
     action = np.zeros((num_envs, 4))
-    T = n_steps + 1 if record else 1
-    rec = {
-        "measured": np.zeros((T, num_envs, 12)),
-        "reference": np.zeros((T, num_envs, 12)),
-        "omega_cmd": np.zeros((T, num_envs, 4)),
-        "rotor_speeds": np.zeros((T, num_envs, 4)),
-        "wind": np.zeros((T, num_envs, 3)),
-        "attitude_desired": np.zeros((T, num_envs, 3)),
-        "reward": np.zeros((T, num_envs)),
-    }
+    rec = EpisodeRecorder(num_envs, n_steps, venv.batch.params, record)
     attrs = [a for a in record_attrs if record and isinstance(getattr(ctrl, a, None), np.ndarray)]
-    extras = {a: np.zeros((T,) + getattr(ctrl, a).shape) for a in attrs}
-    alive = np.zeros((n_steps + 1, num_envs), dtype=bool)
-    alive[0] = True
-    running = np.ones(num_envs, dtype=bool)
-    termination = np.zeros(num_envs, dtype=np.int64)
-    params_true = venv.batch.params.copy()
+    extras = {a: np.zeros((n_steps + 1,) + getattr(ctrl, a).shape) for a in attrs}
     compute = 0.0
-    def record_state(k, src, rows=slice(None)):
-        rec["measured"][k, rows] = src["measured"][rows]
-        rec["reference"][k, rows] = src["reference_vector"][rows]
-        rec["rotor_speeds"][k, rows] = src["rotor_speeds"][rows]
-        rec["wind"][k, rows] = src["wind"][rows]
-
-    if record:
-        record_state(0, info)
-    just_done = np.zeros(num_envs, dtype=bool)
+    rec.record_state(0, info)
     for k in range(n_steps + 1):
         measured = np.ascontiguousarray(info["measured"])
         ref = np.ascontiguousarray(info["reference_vector"])
         t0 = time.perf_counter()
         omega = ctrl.compute(measured, ref)
         compute += time.perf_counter() - t0
-        if record:
-            rec["omega_cmd"][k] = omega
-            rec["attitude_desired"][k] = ctrl.attitude_desired
-            for a in attrs:
-                extras[a][k] = getattr(ctrl, a)
-            # An env that just ended shows its final state in row k; the command computed
-            # for its next (discarded) episode is not part of the record.
-            rec["omega_cmd"][k, just_done] = np.nan
-            rec["attitude_desired"][k, just_done] = np.nan
+        rec.record_command(k, omega, ctrl.attitude_desired)
+        for a in attrs:
+            extras[a][k] = getattr(ctrl, a)
         if k == n_steps:
             break
         K.omega_to_rotor_action(omega, nominal, action)
         obs, reward, term, trunc, info = venv.step(action)
-        done = term | trunc
-        just_done = running & done
-        for n in np.flatnonzero(running & term):
-            termination[n] = int(info["final_info"]["termination"][n])
-        if record:
-            record_state(k + 1, info)
-            if just_done.any():
-                record_state(k + 1, info["final_info"], just_done)
-            rec["reward"][k + 1] = reward
-        alive[k + 1] = running
-        running &= ~done
-        if not running.any() and not record:
+        done = rec.after_step(k, reward, term, trunc, info)
+        if not record and not rec.running.any():
             break
         if done.any():
             ctrl.reset(done)
-    if record:
-        # After the end of an env's episode its rows would hold the next (discarded) one.
-        for key in rec:
-            rec[key][~alive] = np.nan
-    t = np.arange(n_steps + 1) * cfg.dt
-    return Rollout(t=t, alive=alive, termination=termination, params_true=params_true,
-                   compute_time=compute / (n_steps + 1), extras=extras, **rec)
+    return rec.result(cfg.dt, compute / (n_steps + 1), extras)

@@ -459,7 +459,7 @@ def policy_rollout(act, seeds, env_kwargs: dict):
     controllers' (row k = state k and the rotor command computed from it; an env stops
     recording when its first episode ends; ``attitude_desired`` is NaN: a policy
     commands no attitude)."""
-    from baselines.rollout import Rollout
+    from baselines.rollout import EpisodeRecorder
     from quad_gym.envs import kernel as K
     from quad_gym.envs.vector_env import QuadAGDIVectorEnv
     from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN
@@ -486,31 +486,10 @@ def policy_rollout(act, seeds, env_kwargs: dict):
     lo, hi = nominal[:, P_OMEGA_MIN][:, None], nominal[:, P_OMEGA_MAX][:, None]
     mode = batch.mode
     T = n_steps + 1
-    rec = {
-        "measured": np.zeros((T, num_envs, 12)),
-        "reference": np.zeros((T, num_envs, 12)),
-        "omega_cmd": np.zeros((T, num_envs, 4)),
-        "rotor_speeds": np.zeros((T, num_envs, 4)),
-        "wind": np.zeros((T, num_envs, 3)),
-        "attitude_desired": np.full((T, num_envs, 3), np.nan),
-        "reward": np.zeros((T, num_envs)),
-    }
-    alive = np.zeros((T, num_envs), dtype=bool)
-    alive[0] = True
-    running = np.ones(num_envs, dtype=bool)
-    termination = np.zeros(num_envs, dtype=np.int64)
-    params_true = batch.params.copy()
+    rec = EpisodeRecorder(num_envs, n_steps, batch.params)
     compute = 0.0
     omega = np.zeros((num_envs, 4))
-
-    def record_state(k, src, rows=slice(None)):
-        rec["measured"][k, rows] = src["measured"][rows]
-        rec["reference"][k, rows] = src["reference_vector"][rows]
-        rec["rotor_speeds"][k, rows] = src["rotor_speeds"][rows]
-        rec["wind"][k, rows] = src["wind"][rows]
-
-    record_state(0, info)
-    just_done = np.zeros(num_envs, dtype=bool)
+    rec.record_state(0, info)
     for k in range(T):
         t0 = time.perf_counter()
         action = act(obs)
@@ -523,26 +502,12 @@ def policy_rollout(act, seeds, env_kwargs: dict):
         else:
             for n in range(num_envs):
                 K.action_to_omega(a[n], mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], omega[n])
-        rec["omega_cmd"][k] = omega
-        rec["omega_cmd"][k, just_done] = np.nan
+        rec.record_command(k, omega)
         if k == n_steps:
             break
         obs, reward, term, trunc, info = venv.step(a)
-        done = term | trunc
-        just_done = running & done
-        for n in np.flatnonzero(running & term):
-            termination[n] = int(info["final_info"]["termination"][n])
-        record_state(k + 1, info)
-        if just_done.any():
-            record_state(k + 1, info["final_info"], just_done)
-        rec["reward"][k + 1] = reward
-        alive[k + 1] = running
-        running &= ~done
-    for key in rec:
-        rec[key][~alive] = np.nan
-    t = np.arange(T) * cfg.dt
-    return Rollout(t=t, alive=alive, termination=termination, params_true=params_true,
-                   compute_time=(compute + ref_time[0]) / T, **rec)
+        rec.after_step(k, reward, term, trunc, info)
+    return rec.result(cfg.dt, (compute + ref_time[0]) / T)
 
 
 def _clean(v):
