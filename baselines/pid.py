@@ -188,6 +188,25 @@ def _lpf_alpha(dt, tau):
     return dt / (tau + dt)
 
 
+@njit(cache=True, inline="always")
+def integrate_position_error(s_, i0, ex, ey, ez, dt, freeze, ki_xy, ki_z, imax):
+    """Position-error integral in ``s_[i0:i0+3]`` with anti-windup: frozen while ``freeze``
+    (a limit or the mixer saturated), and clamped so that ``|ki * integral| <= imax``
+    (zeroed where ``ki = 0``). Shared by PID and SE(3)."""
+    if not freeze:
+        s_[i0 + 0] += ex * dt
+        s_[i0 + 1] += ey * dt
+        s_[i0 + 2] += ez * dt
+    for j in range(3):
+        kij = ki_z if j == 2 else ki_xy
+        if kij > 0.0:
+            lim = imax / kij
+            v = s_[i0 + j]
+            s_[i0 + j] = lim if v > lim else (-lim if v < -lim else v)
+        else:
+            s_[i0 + j] = 0.0
+
+
 @njit(cache=True)
 def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_des):
     for n in range(meas.shape[0]):
@@ -208,20 +227,8 @@ def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         ey = r_[1] - m_[1]
         ez = r_[2] - m_[2]
         freeze = s_[_ST_LIMITED] != 0.0 or s_[_ST_SAT] != 0.0
-        ki_xy, ki_z, imax = g_[KI_XY], g_[KI_Z], g_[I_ACC_MAX]
-        if not freeze:
-            s_[_ST_IPOS + 0] += ex * dt
-            s_[_ST_IPOS + 1] += ey * dt
-            s_[_ST_IPOS + 2] += ez * dt
-        # Clamp the integral contribution (and the stored integral with it).
-        for j in range(3):
-            kij = ki_z if j == 2 else ki_xy
-            if kij > 0.0:
-                lim = imax / kij
-                v = s_[_ST_IPOS + j]
-                s_[_ST_IPOS + j] = lim if v > lim else (-lim if v < -lim else v)
-            else:
-                s_[_ST_IPOS + j] = 0.0
+        ki_xy, ki_z = g_[KI_XY], g_[KI_Z]
+        integrate_position_error(s_, _ST_IPOS, ex, ey, ez, dt, freeze, ki_xy, ki_z, g_[I_ACC_MAX])
         ax = r_[6] + g_[KP_XY] * ex + g_[KD_XY] * (r_[3] - m_[3]) + ki_xy * s_[_ST_IPOS + 0]
         ay = r_[7] + g_[KP_XY] * ey + g_[KD_XY] * (r_[4] - m_[4]) + ki_xy * s_[_ST_IPOS + 1]
         az = r_[8] + g_[KP_Z] * ez + g_[KD_Z] * (r_[5] - m_[5]) + ki_z * s_[_ST_IPOS + 2]

@@ -70,7 +70,7 @@ from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
 
 from .base import Gains, KernelController, validate_gains
 from .mixer import mix_one
-from .pid import euler_to_rotmat, limit_accel
+from .pid import euler_to_rotmat, integrate_position_error, limit_accel
 
 __all__ = ["SE3", "SE3Gains"]
 
@@ -149,19 +149,8 @@ def _se3_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         evy = m_[4] - r_[4]
         evz = m_[5] - r_[5]
         freeze = s_[_ST_LIMITED] != 0.0 or s_[_ST_SAT] != 0.0
-        ki_xy, ki_z, imax = g_[KI_XY], g_[KI_Z], g_[I_ACC_MAX]
-        if not freeze:
-            s_[_ST_IPOS + 0] += ex * dt
-            s_[_ST_IPOS + 1] += ey * dt
-            s_[_ST_IPOS + 2] += ez * dt
-        for j in range(3):
-            kij = ki_z if j == 2 else ki_xy
-            if kij > 0.0:
-                lim = imax / kij
-                v = s_[_ST_IPOS + j]
-                s_[_ST_IPOS + j] = lim if v > lim else (-lim if v < -lim else v)
-            else:
-                s_[_ST_IPOS + j] = 0.0
+        ki_xy, ki_z = g_[KI_XY], g_[KI_Z]
+        integrate_position_error(s_, _ST_IPOS, ex, ey, ez, dt, freeze, ki_xy, ki_z, g_[I_ACC_MAX])
         # Desired acceleration F_d/m - g e3, then the limits.
         ax = -g_[KX_XY] * ex - g_[KV_XY] * evx - ki_xy * s_[_ST_IPOS + 0] + r_[6]
         ay = -g_[KX_XY] * ey - g_[KV_XY] * evy - ki_xy * s_[_ST_IPOS + 1] + r_[7]
