@@ -4,6 +4,8 @@
 without importing first. The core needs only numpy, gymnasium and numba.
 """
 
+from . import _numba_cache  # noqa: F401  (first: the cache fence, before any kernel is defined)
+
 from gymnasium.envs.registration import register, registry
 
 from .randomization import RANDOMIZATION_PRESETS, Randomization, make_randomization

@@ -37,6 +37,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
 from .vehicle import NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_TAU, P_OMEGA_MAX, P_OMEGA_MIN
 
 __all__ = [
@@ -52,16 +53,13 @@ __all__ = [
 
 
 class S:
-    """Column indices of the state array (see docs/conventions.md)."""
+    """Column slices of the state array, for Python code (layout: ``quad_gym.envs.layout``)."""
 
-    POS = slice(0, 3)
-    VEL = slice(3, 6)
-    QUAT = slice(6, 10)
-    RATES = slice(10, 13)
-    ROTORS = slice(13, 17)
-
-
-STATE_SIZE = 17
+    POS = STATE_POS
+    VEL = STATE_VEL
+    QUAT = STATE_QUAT
+    RATES = STATE_RATES
+    ROTORS = STATE_ROTORS
 
 
 @njit(cache=True, inline="always")

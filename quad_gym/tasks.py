@@ -101,6 +101,8 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
+from .envs.layout import REF_ACC, REF_POS, REF_SIZE, REF_VEL, REF_YAW, REF_YAW_ACC, REF_YAW_RATE, TASK_PARAM_SIZE
+
 __all__ = [
     "TASK_NAMES",
     "TASK_PARAM_SIZE",
@@ -119,8 +121,6 @@ __all__ = [
 ]
 
 TASK_NAMES = ("hover", "waypoints", "helix", "random")
-TASK_PARAM_SIZE = 64
-REF_SIZE = 12
 MAX_WAYPOINTS = 10  # 4 header entries + 6 per waypoint = 64
 
 HOVER_ID, WAYPOINTS_ID, HELIX_ID, RANDOM_ID = range(len(TASK_NAMES))
@@ -145,12 +145,12 @@ assert _RND_BASE + 4 * _RND_SINES * 3 <= TASK_PARAM_SIZE
 class R:
     """Column indices of the 12-vector reference (``ref[:, R.POS]``...)."""
 
-    POS = slice(0, 3)
-    VEL = slice(3, 6)
-    ACC = slice(6, 9)
-    YAW = 9
-    YAW_RATE = 10
-    YAW_ACC = 11
+    POS = REF_POS
+    VEL = REF_VEL
+    ACC = REF_ACC
+    YAW = REF_YAW
+    YAW_RATE = REF_YAW_RATE
+    YAW_ACC = REF_YAW_ACC
 
 
 # ---------------------------------------------------------------------------

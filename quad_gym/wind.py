@@ -84,6 +84,10 @@ from typing import Optional
 import numpy as np
 from numba import njit
 
+from quad_gym.envs.layout import (
+    WIND_CONV_SPEED, WIND_GUST_AT, WIND_GUST_OMEGA, WIND_GUST_PHASE, WIND_MEAN_AT, WIND_PARAM_SIZE, WIND_STATE_SIZE,
+    WIND_STATE_U, WIND_STATE_V_AT, WIND_STATE_W_AT, WIND_TURB_COS, WIND_TURB_SIN, WIND_W20,
+)
 from quad_gym.rng import hash_normal, splitmix64
 
 __all__ = [
@@ -122,20 +126,16 @@ _K2 = math.sqrt(1.5)
 
 
 class WP:
-    """Indices into the per-episode wind parameter vector (``WIND_PARAM_SIZE`` floats)."""
+    """Indices into the per-episode wind parameter vector (``WIND_PARAM_SIZE`` floats), for
+    Python code; the layout is declared in :mod:`quad_gym.envs.layout` (``WIND_*``)."""
 
-    MEAN_X, MEAN_Y, MEAN_Z = 0, 1, 2  # mean wind, world frame, m/s
-    GUST_X, GUST_Y, GUST_Z = 3, 4, 5  # gust amplitude vector (direction * amplitude), m/s
-    GUST_OMEGA = 6  # 2 pi / gust_period, rad/s
-    GUST_PHASE = 7  # rad
-    TURB_COS, TURB_SIN = 8, 9  # heading of the turbulence u axis (mean-wind heading)
-    W20 = 10  # m/s, 0 = no turbulence
-    CONV_SPEED = 11  # frozen-field convection speed V, m/s
-
-
-WIND_PARAM_SIZE = 12
-#: Turbulence filter state: [u, v_x1, v_x2, w_x1, w_x2], each normalised (unit variance).
-WIND_STATE_SIZE = 5
+    MEAN_X, MEAN_Y, MEAN_Z = WIND_MEAN_AT, WIND_MEAN_AT + 1, WIND_MEAN_AT + 2  # mean wind, world frame, m/s
+    GUST_X, GUST_Y, GUST_Z = WIND_GUST_AT, WIND_GUST_AT + 1, WIND_GUST_AT + 2  # gust amplitude vector, m/s
+    GUST_OMEGA = WIND_GUST_OMEGA  # 2 pi / gust_period, rad/s
+    GUST_PHASE = WIND_GUST_PHASE  # rad
+    TURB_COS, TURB_SIN = WIND_TURB_COS, WIND_TURB_SIN  # heading of the turbulence u axis (mean-wind heading)
+    W20 = WIND_W20  # m/s, 0 = no turbulence
+    CONV_SPEED = WIND_CONV_SPEED  # frozen-field convection speed V, m/s
 
 
 def _is_number(value) -> bool:
@@ -375,10 +375,10 @@ def wind_reset(wp, ws, key):
     """
     k = np.uint64(key)
     c0 = np.uint64(0)
-    ws[0] = hash_normal(k, c0, np.uint64(0))
-    # Cholesky factor of P = [[1, 1/2], [1/2, 1/2]] is [[1, 0], [1/2, 1/2]].
-    for j in range(2):
-        i = 1 + 2 * j
+    ws[WIND_STATE_U] = hash_normal(k, c0, np.uint64(0))
+    # Cholesky factor of P = [[1, 1/2], [1/2, 1/2]] is [[1, 0], [1/2, 1/2]]; channels 1-2
+    # for the v cascade, 3-4 for the w cascade.
+    for i in (WIND_STATE_V_AT, WIND_STATE_W_AT):
         n1 = hash_normal(k, c0, np.uint64(i))
         n2 = hash_normal(k, c0, np.uint64(i + 1))
         ws[i] = n1
@@ -394,29 +394,30 @@ def wind_step(wp, ws, key, step, t, dt, altitude, out):
     ``step + 1``), ``t``: time for the gust (s), ``dt``: time step (s), ``altitude``: m
     above ground. ``out``: world-frame air velocity, m/s.
     """
-    vx = wp[0]
-    vy = wp[1]
-    vz = wp[2]
+    vx = wp[WIND_MEAN_AT]
+    vy = wp[WIND_MEAN_AT + 1]
+    vz = wp[WIND_MEAN_AT + 2]
     # Gust.
-    g = math.sin(wp[6] * t + wp[7])
-    vx += wp[3] * g
-    vy += wp[4] * g
-    vz += wp[5] * g
-    w20 = wp[10]
+    g = math.sin(wp[WIND_GUST_OMEGA] * t + wp[WIND_GUST_PHASE])
+    vx += wp[WIND_GUST_AT] * g
+    vy += wp[WIND_GUST_AT + 1] * g
+    vz += wp[WIND_GUST_AT + 2] * g
+    w20 = wp[WIND_W20]
     if w20 > 0.0:
         sig_u, sig_v, sig_w, l_u, l_v, l_w = dryden_scales(w20, altitude)
-        v = wp[11]
+        v = wp[WIND_CONV_SPEED]
         k = np.uint64(key)
         c = np.uint64(step) + np.uint64(1)
-        ws[0] = _step_first_order(ws[0], v * dt / l_u, hash_normal(k, c, np.uint64(0)))
-        _step_second_order(ws, 1, v * dt / l_v, hash_normal(k, c, np.uint64(1)), hash_normal(k, c, np.uint64(2)))
-        _step_second_order(ws, 3, v * dt / l_w, hash_normal(k, c, np.uint64(3)), hash_normal(k, c, np.uint64(4)))
-        tu = sig_u * ws[0]
-        tv = sig_v * _K2 * (ws[1] + _C2 * ws[2])
-        tw = sig_w * _K2 * (ws[3] + _C2 * ws[4])
+        iu, iv, iw = WIND_STATE_U, WIND_STATE_V_AT, WIND_STATE_W_AT
+        ws[iu] = _step_first_order(ws[iu], v * dt / l_u, hash_normal(k, c, np.uint64(0)))
+        _step_second_order(ws, iv, v * dt / l_v, hash_normal(k, c, np.uint64(1)), hash_normal(k, c, np.uint64(2)))
+        _step_second_order(ws, iw, v * dt / l_w, hash_normal(k, c, np.uint64(3)), hash_normal(k, c, np.uint64(4)))
+        tu = sig_u * ws[iu]
+        tv = sig_v * _K2 * (ws[iv] + _C2 * ws[iv + 1])
+        tw = sig_w * _K2 * (ws[iw] + _C2 * ws[iw + 1])
         # u along the mean-wind heading, v 90 deg to its left, w up.
-        ch = wp[8]
-        sh = wp[9]
+        ch = wp[WIND_TURB_COS]
+        sh = wp[WIND_TURB_SIN]
         vx += ch * tu - sh * tv
         vy += sh * tu + ch * tv
         vz += tw

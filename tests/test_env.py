@@ -16,6 +16,7 @@ import quad_gym
 from quad_gym.dynamics import quat_to_euler, quat_to_rotmat
 from quad_gym.envs.quad_env import QuadAGDIEnv
 from quad_gym.randomization import RANDOMIZATION_PRESETS
+from quad_gym.envs import layout as L
 from quad_gym.tasks import TASK_NAMES, reference
 from quad_gym.vehicle import PARAM_NAMES, X4_FLYER, Vehicle
 from quad_gym.wind import WIND_PRESETS
@@ -187,29 +188,32 @@ def test_info_keys_shapes_and_consistency_with_the_state():
         assert info["termination"] in REASONS
         # SI, and the same numbers as the simulator's state.
         x = batch.state[0]
-        assert np.array_equal(info["position"], x[0:3])
-        assert np.array_equal(info["velocity"], x[3:6])
-        assert np.allclose(info["euler"], quat_to_euler(*x[6:10]), rtol=0, atol=1e-15)
-        assert np.array_equal(info["body_rates"], x[10:13])
-        assert np.array_equal(info["rotor_speeds"], x[13:17])
-        assert np.array_equal(info["measured"], np.concatenate([x[0:6], info["euler"], x[10:13]]))
+        assert np.array_equal(info["position"], x[L.STATE_POS])
+        assert np.array_equal(info["velocity"], x[L.STATE_VEL])
+        assert np.allclose(info["euler"], quat_to_euler(*x[L.STATE_QUAT]), rtol=0, atol=1e-15)
+        assert np.array_equal(info["body_rates"], x[L.STATE_RATES])
+        assert np.array_equal(info["rotor_speeds"], x[L.STATE_ROTORS])
+        assert np.array_equal(info["measured"], np.concatenate([x[L.STATE_POS], x[L.STATE_VEL], info["euler"],
+                                                                x[L.STATE_RATES]]))
         assert info["time"] == pytest.approx(k * 0.01, abs=1e-12)
-        R = quat_to_rotmat(x[6:10])
+        R = quat_to_rotmat(x[L.STATE_QUAT])
         assert info["tilt"] == pytest.approx(math.acos(np.clip(R[2, 2], -1, 1)), abs=1e-12)
-        expected_ref = np.empty(12)
-        reference(batch.tp[0], info["time"], expected_ref)
+        expected_ref = np.empty(L.REF_SIZE)
+        reference(batch.task_params[0], info["time"], expected_ref)
         assert np.allclose(info["reference_vector"], expected_ref, rtol=0, atol=1e-12)
-        assert np.array_equal(ref["position"], info["reference_vector"][0:3])
-        assert ref["yaw"] == info["reference_vector"][9]
-        # Observation layout of the docstring, from the same numbers.
-        assert np.allclose(obs[0:3], (x[0:3] - expected_ref[0:3]) / 2, rtol=1e-6, atol=1e-6)
-        assert np.allclose(obs[3:6], (x[3:6] - expected_ref[3:6]) / 2, rtol=1e-6, atol=1e-6)
-        assert np.allclose(obs[6:15], R.ravel(), atol=1e-6)
-        assert np.allclose(obs[15:18], x[10:13] / 5, rtol=1e-6, atol=1e-6)
-        assert np.allclose(obs[18:21], expected_ref[3:6] / 5, rtol=1e-6, atol=1e-6)
-        assert np.allclose(obs[21:24], expected_ref[6:9] / 5, rtol=1e-6, atol=1e-6)
-        dpsi = info["euler"][2] - expected_ref[9]
-        assert np.allclose(obs[24:26], [math.sin(dpsi), math.cos(dpsi)], atol=1e-6)
+        assert np.array_equal(ref["position"], info["reference_vector"][L.REF_POS])
+        assert ref["yaw"] == info["reference_vector"][L.REF_YAW]
+        # Observation layout of the docstring (tests/test_layout.py pins it), from the same numbers.
+        e_p = (x[L.STATE_POS] - expected_ref[L.REF_POS]) / 2
+        e_v = (x[L.STATE_VEL] - expected_ref[L.REF_VEL]) / 2
+        assert np.allclose(obs[L.OBS_POS_ERR], e_p, rtol=1e-6, atol=1e-6)
+        assert np.allclose(obs[L.OBS_VEL_ERR], e_v, rtol=1e-6, atol=1e-6)
+        assert np.allclose(obs[L.OBS_ROTATION], R.ravel(), atol=1e-6)
+        assert np.allclose(obs[L.OBS_RATES], x[L.STATE_RATES] / 5, rtol=1e-6, atol=1e-6)
+        assert np.allclose(obs[L.OBS_REF_VEL], expected_ref[L.REF_VEL] / 5, rtol=1e-6, atol=1e-6)
+        assert np.allclose(obs[L.OBS_REF_ACC], expected_ref[L.REF_ACC] / 5, rtol=1e-6, atol=1e-6)
+        dpsi = info["euler"][2] - expected_ref[L.REF_YAW]
+        assert np.allclose(obs[L.OBS_YAW_ERR], [math.sin(dpsi), math.cos(dpsi)], atol=1e-6)
         if k:
             assert trunc is False and term is False
 
@@ -233,7 +237,8 @@ def test_observations_saturate_at_the_box_and_info_keeps_true_values():
     # The largest accepted initial body rates (250 rad/s) sit exactly on the box.
     rates = [250.0, -250.0, 0.5]
     obs, info = env.reset(seed=0, options={"initial_state": {"rates": rates}})
-    assert obs[15] == limit and obs[16] == -limit and obs[17] == pytest.approx(0.1)
+    rates_obs = obs[L.OBS_RATES]
+    assert rates_obs[0] == limit and rates_obs[1] == -limit and rates_obs[2] == pytest.approx(0.1)
     assert np.array_equal(info["body_rates"], rates)
     assert env.observation_space.contains(obs)
     # A state beyond the box (reached in flight) saturates; info keeps the true values.
@@ -241,12 +246,12 @@ def test_observations_saturate_at_the_box_and_info_keeps_true_values():
 
     b = env.unwrapped.batch
     state = b.state[0].copy()
-    state[10:13] = [6.0 * limit * 5.0, -7.0 * limit * 5.0, 0.5]
+    state[L.STATE_RATES] = [6.0 * limit * 5.0, -7.0 * limit * 5.0, 0.5]
     obs2 = np.zeros(b.obs_size, np.float32)
-    info2 = np.zeros(K.INFO_SIZE)
-    K.observe(state, b.tp[0], 0.0, b.nominal[0], b.prev_action[0], np.zeros(3), b.cfg, True, obs2, info2)
-    assert obs2[15] == limit and obs2[16] == -limit
-    assert info2[9] == state[10] and info2[10] == state[11]
+    info2 = np.zeros(L.INFO_SIZE)
+    K.observe(state, b.task_params[0], 0.0, b.prev_action[0], np.zeros(3), b.limits, True, obs2, info2)
+    assert obs2[L.OBS_RATES][0] == limit and obs2[L.OBS_RATES][1] == -limit
+    assert np.array_equal(info2[L.INFO_RATES], state[L.STATE_RATES])
 
 
 # --- determinism ---------------------------------------------------------------------------
@@ -404,9 +409,9 @@ def test_residual_zero_action_flies_the_reference_controller(stub_controller):
     assert isinstance(ctrl, stub_controller)
     for _ in range(5):
         base = batch.base_cmd[0].copy()
-        # obs[30:34] is the controller's command as a rotors action.
+        # OBS_REFERENCE_COMMAND is the controller's command as a rotors action.
         lo, hi = X4_FLYER.omega_min, X4_FLYER.omega_max
-        assert np.allclose(obs[30:34], 2 * (base - lo) / (hi - lo) - 1, atol=1e-6)
+        assert np.allclose(obs[L.OBS_REFERENCE_COMMAND], 2 * (base - lo) / (hi - lo) - 1, atol=1e-6)
         obs, r, term, trunc, info = env.step(np.zeros(4))
         assert np.allclose(info["rotor_speeds"], base, rtol=1e-14)
     # A residual of +1 adds residual_scale * (omega_max - omega_min) / 2 to every rotor.
@@ -489,7 +494,7 @@ def test_bad_actions_raise_value_error_and_leave_the_state_unchanged(action, wha
     env.reset(seed=0)
     env.step(_hover_action())
     b = env.unwrapped.batch
-    before = {k: getattr(b, k).copy() for k in ("state", "t", "steps", "ws", "prev_action", "obs", "info", "airborne")}
+    before = {k: getattr(b, k).copy() for k in ("state", "t", "steps", "wind_state", "prev_action", "obs", "info", "airborne")}
     with pytest.raises(ValueError, match=what):
         env.step(action)
     for k, v in before.items():
@@ -551,7 +556,7 @@ def test_invalid_initial_state_leaves_the_running_episode_untouched():
     env.reset(seed=4)
     ref.reset(seed=4)
     b = env.unwrapped.batch
-    names = ("state", "params", "tp", "wp", "ws", "keys", "t", "steps", "obs", "info")
+    names = ("state", "params", "task_params", "wind_params", "wind_state", "noise_keys", "t", "steps", "obs", "info")
     before = {k: getattr(b, k).copy() for k in names}
     with pytest.raises(ValueError, match="euler"):
         env.reset(options={"initial_state": {"euler": [0.0, 2.0, 0.0]}})

@@ -184,8 +184,8 @@ def test_reset_with_a_list_of_seeds():
         assert np.array_equal(obs[i], o)
         assert np.array_equal(infos["params_true"][i], _params_vector(info))
     b = venv.unwrapped.batch
-    assert np.array_equal(b.params[0], b.params[3]) and np.array_equal(b.tp[0], b.tp[3])
-    assert not np.array_equal(b.params[0], b.params[1]) and not np.array_equal(b.tp[0], b.tp[2])
+    assert np.array_equal(b.params[0], b.params[3]) and np.array_equal(b.task_params[0], b.task_params[3])
+    assert not np.array_equal(b.params[0], b.params[1]) and not np.array_equal(b.task_params[0], b.task_params[2])
     with pytest.raises(ValueError, match="seed"):
         venv.reset(seed=[1, 2, 3])
     # An int seed s means s, s+1, ...
@@ -200,10 +200,10 @@ def test_per_env_draws_differ_across_envs():
                 randomize="uniform30", initial_noise=0.5)
     obs, infos = venv.reset(seed=0)
     b = venv.unwrapped.batch
-    for arr in (b.params, b.tp, b.wp, b.state, infos["wind"], obs):
+    for arr in (b.params, b.task_params, b.wind_params, b.state, infos["wind"], obs):
         rows = {tuple(np.asarray(r).ravel()) for r in arr}
         assert len(rows) == 6
-    assert len(set(b.keys.tolist())) == 6
+    assert len(set(b.noise_keys.tolist())) == 6
     # The nominal (controller-facing) parameters are the same for all.
     assert np.all(b.nominal == X4_FLYER.to_array())
 
@@ -235,7 +235,7 @@ def test_non_finite_action_names_the_env_and_moves_no_env(bad_env, value):
     venv.reset(seed=0)
     venv.step(np.full((4, 4), HOVER))
     b = venv.unwrapped.batch
-    names = ("state", "t", "steps", "ws", "prev_action", "obs", "info", "airborne", "reward", "terminated", "params")
+    names = ("state", "t", "steps", "wind_state", "prev_action", "obs", "info", "airborne", "reward", "terminated", "params")
     before = {k: getattr(b, k).copy() for k in names}
     a = np.full((4, 4), HOVER)
     a[bad_env, 1] = value
@@ -258,7 +258,7 @@ def test_rejected_reset_leaves_every_env_untouched():
     venv.reset(seed=8)
     ref.reset(seed=8)
     b = venv.unwrapped.batch
-    names = ("state", "params", "tp", "wp", "ws", "keys", "t", "steps", "obs", "info")
+    names = ("state", "params", "task_params", "wind_params", "wind_state", "noise_keys", "t", "steps", "obs", "info")
     before = {k: getattr(b, k).copy() for k in names}
     with pytest.raises(ValueError, match="position"):
         venv.reset(options={"initial_state": {"position": [0.0, 0.0, -1.0]}})

@@ -62,6 +62,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvWrapper
 
 from quad_gym.envs import kernel as K
+from quad_gym.envs.layout import CFG_RESIDUAL_SCALE, OBS_POS_ERR, OBS_POS_SCALE, OBS_PREV_ACTION, OBS_REFERENCE_COMMAND
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
 __all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper"]
@@ -255,13 +256,11 @@ class TrackingRewardWrapper(VecEnvWrapper):
     signal there; a Gaussian kernel of width ``sigma`` (e.g. 0.05 m) is steep exactly there.
     It is positive and bounded, so surviving stays better than crashing (a quadratic
     penalty would make a crash look cheap against a long run of large penalties).
-    The position error comes from the raw observation (entries 0-2 are ``(p - p_ref) / 2 m``,
+    The position error comes from the raw observation (``OBS_POS_ERR`` is ``(p - p_ref) / OBS_POS_SCALE``,
     see ``QuadAGDI-v0``), for a done env from its ``terminal_observation``: the error after
     the step, like the env's reward. Wrap it around ``VecMonitor`` (so episode returns stay
     the env's own reward, comparable across runs) and inside ``VecNormalize``.
     """
-
-    POS_SCALE = 2.0  # m per observation unit of entries 0-2
 
     def __init__(self, venv, weight: float, sigma: float):
         super().__init__(venv)
@@ -275,11 +274,11 @@ class TrackingRewardWrapper(VecEnvWrapper):
 
     def step_wait(self):
         obs, rew, dones, infos = self.venv.step_wait()
-        e = obs[:, 0:3].astype(np.float64) * self.POS_SCALE
+        e = obs[:, OBS_POS_ERR].astype(np.float64) * OBS_POS_SCALE
         for i in np.flatnonzero(dones):
             term = infos[i].get("terminal_observation")
             if term is not None:
-                e[i] = np.asarray(term[0:3], dtype=np.float64) * self.POS_SCALE
+                e[i] = np.asarray(term[OBS_POS_ERR], dtype=np.float64) * OBS_POS_SCALE
         bonus = self.weight * np.exp(-np.sum(e * e, axis=1) * self.inv_sigma2)
         return obs, (rew + bonus).astype(np.float32), dones, infos
 
@@ -299,15 +298,15 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
     own smoothness term, even 500x larger) left the chatter nearly unchanged.
 
     Read from the raw observations (nominal rotor limits, like the env's action maps): the
-    action applied at a step is entry 26-29 of the observation after it (for a done env, of
+    action applied at a step is ``OBS_PREV_ACTION`` of the observation after it (for a done env, of
     its ``terminal_observation``), the reference controller's command for that step is
-    entry 30-33 of the observation before it. A new episode's first step is not penalised
+    ``OBS_REFERENCE_COMMAND`` of the observation before it. A new episode's first step is not penalised
     (no previous command; the metric's ``diff`` starts there too). Wrap it around
     ``VecMonitor`` (episode returns stay the env's reward) and inside ``VecNormalize``.
     """
 
-    ACTION = slice(26, 30)  # the previous (applied, clipped) action
-    BASE = slice(30, 34)  # residual mode: the reference controller's command, as a rotors action
+    ACTION = OBS_PREV_ACTION  # the previous (applied, clipped) action
+    BASE = OBS_REFERENCE_COMMAND  # residual mode: the reference controller's command, as a rotors action
 
     def __init__(self, venv, weight: float):
         super().__init__(venv)
@@ -316,7 +315,7 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
         self.weight = float(weight)
         batch = venv.get_attr("batch", indices=[0])[0]
         if batch.mode == K.MODE_RESIDUAL:
-            self.residual_scale = float(batch.cfg[K.C_RESID_SCALE])
+            self.residual_scale = float(batch.limits[CFG_RESIDUAL_SCALE])
         elif batch.mode == K.MODE_ROTORS:
             self.residual_scale = None
         else:

@@ -16,10 +16,11 @@ import numpy as np
 
 from .. import dynamics
 from ..randomization import Randomization, make_randomization
-from ..tasks import TASK_PARAM_SIZE, TaskSpec, make_task, reference
-from ..vehicle import NUM_PARAMS, X4_FLYER, Vehicle
-from ..wind import WIND_PARAM_SIZE, WIND_STATE_SIZE, WindSpec, make_wind
-from . import kernel as K
+from ..tasks import TaskSpec, make_task, reference
+from ..vehicle import X4_FLYER, Vehicle
+from ..wind import WindSpec, make_wind
+from . import kernel
+from . import layout as L
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
 
@@ -63,8 +64,8 @@ class EnvConfig:
         except TypeError as e:
             raise ValueError(f"wind: {e}") from None
         set_("randomize", make_randomization(self.randomize))
-        if self.action_mode not in K.ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {list(K.ACTION_MODES)}, got {self.action_mode!r}")
+        if self.action_mode not in kernel.ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(kernel.ACTION_MODES)}, got {self.action_mode!r}")
         cr = _positive("control_rate", self.control_rate)
         pr = _positive("physics_rate", self.physics_rate)
         ratio = pr / cr
@@ -108,14 +109,15 @@ class EnvConfig:
         length = self.task.duration if self.episode_length is None else self.episode_length
         return max(1, int(round(length * self.control_rate)))
 
-    def cfg_vector(self) -> np.ndarray:
-        cfg = np.zeros(K.CFG_SIZE)
-        cfg[K.C_COS_MAX_TILT] = math.cos(math.radians(self.max_tilt_deg))
-        cfg[K.C_MAX_POS_ERR] = self.max_position_error
-        cfg[K.C_BOX_XY] = self.world_box[0]
-        cfg[K.C_BOX_Z] = self.world_box[1]
-        cfg[K.C_AIRBORNE_H] = 0.05
-        cfg[K.C_RESID_SCALE] = self.residual_scale
+    def config_vector(self) -> np.ndarray:
+        """The kernels' termination limits and scales (layout ``CFG_*``)."""
+        cfg = np.zeros(L.CFG_SIZE)
+        cfg[L.CFG_COS_MAX_TILT] = math.cos(math.radians(self.max_tilt_deg))
+        cfg[L.CFG_MAX_POS_ERR] = self.max_position_error
+        cfg[L.CFG_BOX_XY] = self.world_box[0]
+        cfg[L.CFG_BOX_Z] = self.world_box[1]
+        cfg[L.CFG_AIRBORNE_HEIGHT] = 0.05
+        cfg[L.CFG_RESIDUAL_SCALE] = self.residual_scale
         return cfg
 
 
@@ -153,51 +155,89 @@ def compute_masked(controller, measured, reference, mask):
     return out
 
 
+def _record_property(record: str, name: str, doc: str):
+    return property(lambda self: getattr(getattr(self, record), name), doc=doc)
+
+
 class QuadBatch:
-    """Arrays of N quadrotor episodes and the two operations on them: reset and step."""
+    """Arrays of N quadrotor episodes and the two operations on them: reset and step.
+
+    The arrays live in three records (:class:`~quad_gym.envs.kernel.Episodes`,
+    :class:`~quad_gym.envs.kernel.Outputs`, :class:`~quad_gym.envs.kernel.Settings`)
+    that the kernels take; each array is also an attribute (``batch.state``,
+    ``batch.task_params``, ...). They are allocated once: write into them, never rebind.
+    """
 
     def __init__(self, config: EnvConfig, num_envs: int):
         self.config = config
         self.n = n = int(num_envs)
-        self.mode = K.ACTION_MODES.index(config.action_mode)
+        self.mode = kernel.ACTION_MODES.index(config.action_mode)
         self.nominal_vehicle = config.vehicle
-        self.nominal = np.repeat(config.vehicle.to_array()[None], n, axis=0)
-        self.params = self.nominal.copy()
-        self.state = np.zeros((n, dynamics.STATE_SIZE))
-        self.wp = np.zeros((n, WIND_PARAM_SIZE))
-        self.ws = np.zeros((n, WIND_STATE_SIZE))
-        self.keys = np.zeros(n, dtype=np.uint64)
-        self.tp = np.zeros((n, TASK_PARAM_SIZE))
-        self.t = np.zeros(n)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self.airborne = np.zeros(n, dtype=np.bool_)
-        self.prev_action = np.zeros((n, 4))
-        self.obs_size = K.RESIDUAL_OBS_SIZE if self.mode == K.MODE_RESIDUAL else K.OBS_SIZE
-        self.obs = np.zeros((n, self.obs_size), dtype=np.float32)
-        self.reward = np.zeros(n)
-        self.terminated = np.zeros(n, dtype=np.bool_)
-        self.info = np.zeros((n, K.INFO_SIZE))
-        self.cfg = config.cfg_vector()
-        self.base_cmd = np.zeros((n, 4))
+        nominal = np.repeat(config.vehicle.to_array()[None], n, axis=0)
+        self.episodes = kernel.Episodes(
+            state=np.zeros((n, L.STATE_SIZE)),
+            params=nominal.copy(),
+            nominal=nominal,
+            task_params=np.zeros((n, L.TASK_PARAM_SIZE)),
+            wind_params=np.zeros((n, L.WIND_PARAM_SIZE)),
+            wind_state=np.zeros((n, L.WIND_STATE_SIZE)),
+            noise_keys=np.zeros(n, dtype=np.uint64),
+            t=np.zeros(n),
+            steps=np.zeros(n, dtype=np.int64),
+            airborne=np.zeros(n, dtype=np.bool_),
+            prev_action=np.zeros((n, 4)),
+            base_cmd=np.zeros((n, 4)),
+        )
+        self.obs_size = L.RESIDUAL_OBS_SIZE if self.mode == kernel.MODE_RESIDUAL else L.OBS_SIZE
+        self.outputs = kernel.Outputs(
+            obs=np.zeros((n, self.obs_size), dtype=np.float32),
+            reward=np.zeros(n),
+            terminated=np.zeros(n, dtype=np.bool_),
+            info=np.zeros((n, L.INFO_SIZE)),
+        )
+        self.settings = kernel.Settings(
+            mode=self.mode, dt=config.dt, dt_phys=1.0 / config.physics_rate, substeps=config.substeps,
+            limits=config.config_vector(),
+        )
+        # What the kernels are called with (see kernel.py: plain tuples type faster).
+        self._args = (tuple(self.episodes), tuple(self.outputs), tuple(self.settings))
         self._base_action = np.zeros((n, 4))
         self.max_steps = config.max_steps
         self.dt = config.dt
-        self.dt_phys = 1.0 / config.physics_rate
+        self.dt_phys = self.settings.dt_phys
         self.substeps = config.substeps
         self.hover_action = self._hover_action()
         # A randomization without random ranges draws nothing, so every episode's plant
-        # (immutable) is the same: built at the first reset, then reused (~18 us a reset).
+        # (immutable) is the same: built at the first reset, then reused.
         self._fixed_plant = None
         self.controller = None
-        if self.mode == K.MODE_RESIDUAL:
+        if self.mode == kernel.MODE_RESIDUAL:
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
+
+    state = _record_property("episodes", "state", "(N, STATE_SIZE) true vehicle states, layout STATE_*")
+    params = _record_property("episodes", "params", "(N, NUM_PARAMS) the perturbed plants (vehicle.P_* columns)")
+    nominal = _record_property("episodes", "nominal", "(N, NUM_PARAMS) the nominal vehicle per env")
+    task_params = _record_property("episodes", "task_params", "(N, TASK_PARAM_SIZE) task parameter vectors")
+    wind_params = _record_property("episodes", "wind_params", "(N, WIND_PARAM_SIZE), layout WIND_*")
+    wind_state = _record_property("episodes", "wind_state", "(N, WIND_STATE_SIZE) turbulence filter states")
+    noise_keys = _record_property("episodes", "noise_keys", "(N,) uint64 noise key of each episode's wind")
+    t = _record_property("episodes", "t", "(N,) episode time, s")
+    steps = _record_property("episodes", "steps", "(N,) control steps taken")
+    airborne = _record_property("episodes", "airborne", "(N,) has been airborne (ground contact = crash)")
+    prev_action = _record_property("episodes", "prev_action", "(N, 4) last clipped action")
+    base_cmd = _record_property("episodes", "base_cmd", "(N, 4) residual mode: reference command, rad/s")
+    obs = _record_property("outputs", "obs", "(N, obs_size) float32 observations, layout OBS_*")
+    reward = _record_property("outputs", "reward", "(N,) last rewards")
+    terminated = _record_property("outputs", "terminated", "(N,) last terminations")
+    info = _record_property("outputs", "info", "(N, INFO_SIZE) info vectors, layout INFO_*")
+    limits = _record_property("settings", "limits", "(CFG_SIZE,) termination limits and scales, layout CFG_*")
 
     def _hover_action(self) -> np.ndarray:
         v = self.nominal_vehicle
-        if self.mode == K.MODE_ROTORS:
+        if self.mode == kernel.MODE_ROTORS:
             a = 2.0 * (v.hover_omega - v.omega_min) / (v.omega_max - v.omega_min) - 1.0
             return np.full(4, a)
-        if self.mode == K.MODE_WRENCH:
+        if self.mode == kernel.MODE_WRENCH:
             return np.array([2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0])
         return np.zeros(4)
 
@@ -219,15 +259,15 @@ class QuadBatch:
             plant_array = plant.to_array()
             if not cfg.randomize.is_random:
                 self._fixed_plant = (plant, plant_array)
-        tp = cfg.task.sample_params(rng)
-        wp = cfg.wind.sample_params(rng)
+        task_params = cfg.task.sample_params(rng)
+        wind_params = cfg.wind.sample_params(rng)
         key = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
-        ref = np.empty(12)
-        reference(tp, 0.0, ref)
+        ref = np.empty(L.REF_SIZE)
+        reference(task_params, 0.0, ref)
         noise = cfg.initial_noise
-        pos = ref[0:3].copy()
-        vel = ref[3:6].copy()  # already flying the reference (the helix starts at 3.7 m/s)
-        euler = np.array([0.0, 0.0, ref[9]])
+        pos = ref[L.REF_POS].copy()
+        vel = ref[L.REF_VEL].copy()  # already flying the reference (the helix starts at 3.7 m/s)
+        euler = np.array([0.0, 0.0, ref[L.REF_YAW]])
         rates = np.zeros(3)
         if noise > 0:
             pos += rng.uniform(-noise, noise, 3)
@@ -239,9 +279,8 @@ class QuadBatch:
             overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
             overrides.get("rates", rates), overrides.get("rotors", (plant.hover_omega,) * 4),
         )
-        K.start_episode(i, x, plant_array, tp, wp, key, self.dt, self.state, self.params, self.tp, self.wp, self.ws,
-                        self.keys, self.t, self.steps, self.airborne, self.prev_action, self.hover_action,
-                        self.nominal, self.cfg, self.obs, self.info, self.terminated, self.reward)
+        draw = (x, plant_array, task_params, wind_params, key)  # an EpisodeDraw, as a plain tuple
+        kernel.start_episode(i, draw, *self._args, self.hover_action)
 
     # Physical ranges of an initial state (beyond them the 500 Hz RK4 is no longer
     # accurate; 250 rad/s is also the observation's +-50 saturation of the gyro).
@@ -300,48 +339,43 @@ class QuadBatch:
             return
         if reset_mask is not None:
             self.controller.reset(reset_mask)
-        measured = np.ascontiguousarray(self.info[:, K.I_MEASURED])
-        ref = np.ascontiguousarray(self.info[:, K.I_REF])
+        measured = np.ascontiguousarray(self.info[:, L.INFO_MEASURED])
+        ref = np.ascontiguousarray(self.info[:, L.INFO_REF])
         if only is None:
             self.base_cmd[:] = self.controller.compute(measured, ref)
         else:
             cmd = compute_masked(self.controller, measured, ref, only)
             self.base_cmd[only] = cmd[only]
-        K.omega_to_rotor_action(self.base_cmd, self.nominal, self._base_action)
-        self.obs[:, K.OBS_SIZE:] = self._base_action
+        kernel.omega_to_rotor_action(self.base_cmd, self.nominal, self._base_action)
+        self.obs[:, L.OBS_REFERENCE_COMMAND] = self._base_action
 
     # -- step ------------------------------------------------------------------------
     def step(self, actions: np.ndarray) -> int:
         """One control period for every env; returns -1 or the index of a non-finite action."""
-        bad = K.step_kernel(
-            self.state, self.params, self.nominal, actions, self.mode, self.base_cmd, self.wp, self.ws,
-            self.keys, self.tp, self.t, self.steps, self.dt, self.dt_phys, self.substeps, self.airborne,
-            self.prev_action, self.cfg, self.obs, self.reward, self.terminated, self.info,
-        )
-        return bad
+        episodes, outputs, settings = self._args
+        return kernel.step_kernel(episodes, outputs, settings, actions)
 
     # -- reporting -------------------------------------------------------------------
     def info_dict(self, i: int) -> dict:
         """What an outside tool or a model-based controller needs, SI units, copies."""
         row = self.info[i].copy()
+        ref = row[L.INFO_REF]
         return {
-            "position": row[0:3],
-            "velocity": row[3:6],
-            "euler": row[6:9],
-            "body_rates": row[9:12],
-            "rotor_speeds": row[12:16],
-            "reference": {"position": row[16:19], "velocity": row[19:22], "acceleration": row[22:25],
-                          "yaw": row[25], "yaw_rate": row[26], "yaw_acc": row[27]},
-            "wind": row[28:31],
-            "time": row[31],
-            "termination": K.REASONS[int(row[32])],
-            "tilt": row[33],
-            "measured": row[0:12],
-            "reference_vector": row[16:28],
+            "position": row[L.INFO_POS],
+            "velocity": row[L.INFO_VEL],
+            "euler": row[L.INFO_EULER],
+            "body_rates": row[L.INFO_RATES],
+            "rotor_speeds": row[L.INFO_ROTORS],
+            "reference": {"position": ref[L.REF_POS], "velocity": ref[L.REF_VEL], "acceleration": ref[L.REF_ACC],
+                          "yaw": ref[L.REF_YAW], "yaw_rate": ref[L.REF_YAW_RATE], "yaw_acc": ref[L.REF_YAW_ACC]},
+            "wind": row[L.INFO_WIND],
+            "time": row[L.INFO_TIME],
+            "termination": L.REASONS[int(row[L.INFO_REASON])],
+            "tilt": row[L.INFO_TILT],
+            "measured": row[L.INFO_MEASURED],
+            "reference_vector": ref,
         }
 
     def params_dict(self, i: int) -> dict:
         return {"true": Vehicle.from_array(self.params[i]).as_dict(), "nominal": self.nominal_vehicle.as_dict()}
 
-
-assert NUM_PARAMS == 13

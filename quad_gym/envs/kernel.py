@@ -7,46 +7,19 @@ reward and termination. It composes the small per-concept kernels (wind, tasks,
 dynamics) so that numba inlines them into one loop; the Python side of ``step()`` is
 then a single call.
 
-Observation layout (float32, ``OBS_SIZE`` = 30; residual mode appends 4):
-
-====== ===================================== ========
-index  quantity                              scale
-====== ===================================== ========
-0-2    position error p - p_ref (world)      / 2 m
-3-5    velocity error v - v_ref (world)      / 2 m/s
-6-14   rotation matrix R (body to world),    1
-       row-major (continuous attitude)
-15-17  body rates p, q, r                    / 5 rad/s
-18-20  reference velocity                    / 5 m/s
-21-23  reference acceleration                / 5 m/s^2
-24-25  sin, cos of the yaw error psi-psi_ref 1
-26-29  previous action (clipped)             1
-30-33  residual mode: the reference          1
-       controller's rotor command, mapped
-       like a ``rotors`` action
-====== ===================================== ========
-
-Every entry saturates at +-OBS_LIMIT = 50 (a sensor range; ``info`` has true values).
-
-Reward per step (all terms documented in the env's docstring)::
-
-    r = exp(-|e_p| / 0.5) + 0.2 exp(-|e_v|) - 0.02 |Omega| - 0.1 mean((a - a_prev)^2)
-        - 0.05 mean(a^2) [residual mode only] - 10 [on termination]
-
-Termination reasons (``info["termination"]``): 0 none, 1 crash (ground contact after
-having been airborne), 2 flip (tilt past ``max_tilt_deg``), 3 out of bounds (position
-error beyond ``max_position_error`` or outside the world box), 4 non-finite state.
+The observation, reward, info and termination are documented once, in the env's
+docstring (:class:`quad_gym.envs.QuadAGDIEnv`); the array layouts are in
+:mod:`quad_gym.envs.layout`. The kernels take three named records of arrays
+(:class:`Episodes`, :class:`Outputs`, :class:`Settings`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
-from numba.core import cgutils
-from numba.extending import intrinsic
-from numba.np.arrayobj import make_array
 
 from ..dynamics import BLOCK, advance_block, quat_to_euler
 from ..mixer import mix_one
@@ -54,62 +27,78 @@ from ..tasks import reference
 from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
 from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
+from ._borrow import borrow as _borrow
+from .layout import (
+    CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    INFO_EULER_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
+    INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
+    OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
+    OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS, OBS_YAW_ERR_SIN, REASON_CRASH, REASON_FLIP, REASON_NONE,
+    REASON_NON_FINITE, REASON_OUT_OF_BOUNDS, REASONS, REF_ACC_AT, REF_VEL_AT, REF_YAW, RESIDUAL_OBS_SIZE,
+    STATE_POS_AT, STATE_QUAT_AT, STATE_RATES_AT, STATE_ROTORS_AT, STATE_SIZE, STATE_VEL_AT,
+)
+
+__all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraw", "step_kernel", "start_episode", "observe",
+           "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
+           "MODE_RESIDUAL", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
 # The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
 # views then need no reference counting); only ever compiled as part of them, so no cache.
 wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
 
-
-@intrinsic
-def _borrow(typingctx, arr):
-    """The same array (data, shape, strides) without its meminfo: a borrowed reference.
-
-    Every row view (``state[n]``) of a normal array increments and decrements its
-    reference count with an atomic instruction, about 30 of them per env in the step
-    kernel, which cost a quarter of its time. Views of a borrowed array skip that. Only
-    for arrays that outlive the call (the kernel's arguments, which the caller holds) and
-    never for anything the kernel returns or stores.
-    """
-
-    def codegen(context, builder, sig, args):
-        src = make_array(sig.args[0])(context, builder, value=args[0])
-        dst = make_array(sig.return_type)(context, builder)
-        dst.meminfo = cgutils.get_null_value(src.meminfo.type)
-        dst.parent = src.parent
-        dst.nitems = src.nitems
-        dst.itemsize = src.itemsize
-        dst.data = src.data
-        dst.shape = src.shape
-        dst.strides = src.strides
-        return dst._getvalue()
-
-    return arr(arr), codegen
-
-
-OBS_SIZE = 30
-RESIDUAL_OBS_SIZE = 34
-# Observations saturate at +-OBS_LIMIT scaled units, like a sensor's range (250 rad/s for
-# the gyro, 100 m/s for the velocity error); the true values are always in ``info``.
-OBS_LIMIT = 50.0
-
 MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL = 0, 1, 2
 ACTION_MODES = ("rotors", "wrench", "residual")
 
-# info vector layout (per env)
-I_MEASURED = slice(0, 12)  # pos, vel, euler, rates
-I_ROTORS = slice(12, 16)
-I_REF = slice(16, 28)
-I_WIND = slice(28, 31)
-I_TIME = 31
-I_REASON = 32
-I_TILT = 33
-INFO_SIZE = 34
 
-# configuration vector layout
-C_COS_MAX_TILT, C_MAX_POS_ERR, C_BOX_XY, C_BOX_Z, C_AIRBORNE_H, C_RESID_SCALE = range(6)
-CFG_SIZE = 6
+class Episodes(NamedTuple):
+    """The per-env arrays of the running episodes (leading axis N), owned by ``QuadBatch``."""
 
-REASONS = ("none", "crash", "flip", "out_of_bounds", "non_finite")
+    state: np.ndarray  # (N, STATE_SIZE) the true vehicle state
+    params: np.ndarray  # (N, NUM_PARAMS) the perturbed plant the physics flies
+    nominal: np.ndarray  # (N, NUM_PARAMS) the nominal vehicle the action maps use
+    task_params: np.ndarray  # (N, TASK_PARAM_SIZE)
+    wind_params: np.ndarray  # (N, WIND_PARAM_SIZE)
+    wind_state: np.ndarray  # (N, WIND_STATE_SIZE) turbulence filter state
+    noise_keys: np.ndarray  # (N,) uint64: the wind's counter-based noise key per episode
+    t: np.ndarray  # (N,) episode time, s
+    steps: np.ndarray  # (N,) int64 control steps taken
+    airborne: np.ndarray  # (N,) bool: has been above CFG_AIRBORNE_HEIGHT (contact is then a crash)
+    prev_action: np.ndarray  # (N, 4) last clipped action
+    base_cmd: np.ndarray  # (N, 4) residual mode: the reference controller's rotor command, rad/s
+
+
+class Outputs(NamedTuple):
+    """What a step returns per env (leading axis N)."""
+
+    obs: np.ndarray  # (N, obs size) float32
+    reward: np.ndarray  # (N,)
+    terminated: np.ndarray  # (N,) bool
+    info: np.ndarray  # (N, INFO_SIZE), layout INFO_*
+
+
+class Settings(NamedTuple):
+    """The env's constants."""
+
+    mode: int  # MODE_*
+    dt: float  # control period, s
+    dt_phys: float  # physics substep, s
+    substeps: int
+    limits: np.ndarray  # (CFG_SIZE,) termination limits and scales, layout CFG_*
+
+
+class EpisodeDraw(NamedTuple):
+    """One env's new episode, as drawn by ``QuadBatch.reset_env``."""
+
+    state: np.ndarray  # (STATE_SIZE,)
+    params: np.ndarray  # (NUM_PARAMS,)
+    task_params: np.ndarray  # (TASK_PARAM_SIZE,)
+    wind_params: np.ndarray  # (WIND_PARAM_SIZE,)
+    noise_key: np.uint64
+
+
+# numba types a plain tuple of arrays in C but a NamedTuple through Python (~1.7 us more
+# per call), so callers pass ``tuple(record)`` and the kernels rebuild the named record
+# (free in compiled code). Passing the NamedTuple itself works too, only slower.
 
 
 @njit(cache=True, inline="always")
@@ -133,103 +122,101 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
 
 
 @njit(cache=True, inline="always")
-def observe(state, tp, t, nominal, prev_action, wind, cfg, airborne, obs, info):
-    """Fill obs (float32) and info for one env; returns the termination reason code."""
-    ref = info[16:28]
-    reference(tp, t, ref)
+def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, info):
+    """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|)."""
+    ref = info[INFO_REF]
+    reference(task_params, t, ref)
     x = state
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    qw, qx, qy, qz = x[STATE_QUAT_AT], x[STATE_QUAT_AT + 1], x[STATE_QUAT_AT + 2], x[STATE_QUAT_AT + 3]
     phi, theta, psi = quat_to_euler(qw, qx, qy, qz)
-    for j in range(6):
-        info[j] = x[j]
-    info[6] = phi
-    info[7] = theta
-    info[8] = psi
-    info[9] = x[10]
-    info[10] = x[11]
-    info[11] = x[12]
+    for j in range(3):
+        info[INFO_POS_AT + j] = x[STATE_POS_AT + j]
+        info[INFO_VEL_AT + j] = x[STATE_VEL_AT + j]
+        info[INFO_RATES_AT + j] = x[STATE_RATES_AT + j]
+        info[INFO_WIND_AT + j] = wind[j]
+    info[INFO_EULER_AT] = phi
+    info[INFO_EULER_AT + 1] = theta
+    info[INFO_EULER_AT + 2] = psi
     for j in range(4):
-        info[12 + j] = x[13 + j]
-    info[28] = wind[0]
-    info[29] = wind[1]
-    info[30] = wind[2]
-    info[31] = t
+        info[INFO_ROTORS_AT + j] = x[STATE_ROTORS_AT + j]
+    info[INFO_TIME] = t
     ep = 0.0
     for j in range(3):
-        e = x[j] - ref[j]
+        e = x[STATE_POS_AT + j] - ref[j]
         ep += e * e
-        obs[j] = e / 2.0
-        obs[3 + j] = (x[3 + j] - ref[3 + j]) / 2.0
-        obs[15 + j] = x[10 + j] / 5.0
-        obs[18 + j] = ref[3 + j] / 5.0
-        obs[21 + j] = ref[6 + j] / 5.0
+        obs[OBS_POS_ERR_AT + j] = e / OBS_POS_SCALE
+        obs[OBS_VEL_ERR_AT + j] = (x[STATE_VEL_AT + j] - ref[REF_VEL_AT + j]) / OBS_VEL_SCALE
+        obs[OBS_RATES_AT + j] = x[STATE_RATES_AT + j] / OBS_RATE_SCALE
+        obs[OBS_REF_VEL_AT + j] = ref[REF_VEL_AT + j] / OBS_REF_SCALE
+        obs[OBS_REF_ACC_AT + j] = ref[REF_ACC_AT + j] / OBS_REF_SCALE
     ep = math.sqrt(ep)
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    obs[6] = r00
-    obs[7] = r01
-    obs[8] = r02
-    obs[9] = r10
-    obs[10] = r11
-    obs[11] = r12
-    obs[12] = r20
-    obs[13] = r21
-    obs[14] = r22
-    dpsi = psi - ref[9]
-    obs[24] = math.sin(dpsi)
-    obs[25] = math.cos(dpsi)
+    o = OBS_ROTATION_AT
+    obs[o] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    obs[o + 1] = 2.0 * (qx * qy - qw * qz)
+    obs[o + 2] = 2.0 * (qx * qz + qw * qy)
+    obs[o + 3] = 2.0 * (qx * qy + qw * qz)
+    obs[o + 4] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    obs[o + 5] = 2.0 * (qy * qz - qw * qx)
+    obs[o + 6] = 2.0 * (qx * qz - qw * qy)
+    obs[o + 7] = 2.0 * (qy * qz + qw * qx)
+    obs[o + 8] = r22
+    dpsi = psi - ref[REF_YAW]
+    obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
+    obs[OBS_YAW_ERR_COS] = math.cos(dpsi)
     for j in range(4):
-        obs[26 + j] = prev_action[j]
+        obs[OBS_PREV_ACTION_AT + j] = prev_action[j]
     for j in range(OBS_SIZE):
         v = obs[j]
         if v > OBS_LIMIT:
             obs[j] = OBS_LIMIT
         elif v < -OBS_LIMIT:
             obs[j] = -OBS_LIMIT
-        elif v != v:  # a non-finite state ends the episode (reason 4); keep obs in the space
+        elif v != v:  # a non-finite state ends the episode (REASON_NON_FINITE); keep obs in the space
             obs[j] = 0.0
     r22c = -1.0 if r22 < -1.0 else (1.0 if r22 > 1.0 else r22)
-    info[33] = math.acos(r22c)
+    info[INFO_TILT] = math.acos(r22c)
     # Termination, most specific reason first.
     finite = True
-    for j in range(17):
+    for j in range(STATE_SIZE):
         if not math.isfinite(x[j]):
             finite = False
-    reason = 0
+    reason = REASON_NONE
+    z = x[STATE_POS_AT + 2]
     if not finite:
-        reason = 4
-    elif airborne and x[2] <= 0.0:
-        reason = 1
-    elif r22 < cfg[C_COS_MAX_TILT]:
-        reason = 2
-    elif ep > cfg[C_MAX_POS_ERR] or abs(x[0]) > cfg[C_BOX_XY] or abs(x[1]) > cfg[C_BOX_XY] or x[2] > cfg[C_BOX_Z]:
-        reason = 3
-    info[32] = reason
+        reason = REASON_NON_FINITE
+    elif airborne and z <= 0.0:
+        reason = REASON_CRASH
+    elif r22 < limits[CFG_COS_MAX_TILT]:
+        reason = REASON_FLIP
+    elif (ep > limits[CFG_MAX_POS_ERR] or abs(x[STATE_POS_AT]) > limits[CFG_BOX_XY]
+          or abs(x[STATE_POS_AT + 1]) > limits[CFG_BOX_XY] or z > limits[CFG_BOX_Z]):
+        reason = REASON_OUT_OF_BOUNDS
+    info[INFO_REASON] = reason
     return reason, ep
 
 
 @njit(cache=True)
-def step_kernel(state, params, nominal, actions, mode, base_cmd, wp, ws, keys, tp, t, steps, dt,
-                dt_phys, substeps, airborne, prev_action, cfg, obs, reward, terminated, info):
-    """Advance every env one control period. Returns -1, or the index of the first env
-    whose action is not finite (then nothing at all was changed)."""
-    n_env = state.shape[0]
+def step_kernel(episodes, outputs, settings, actions):
+    """Advance every env one control period (records: :class:`Episodes`, :class:`Outputs`,
+    :class:`Settings`). Returns -1, or the index of the first env whose action is not
+    finite (then nothing at all was changed)."""
+    ep_ = Episodes(*episodes)
+    out = Outputs(*outputs)
+    st = Settings(*settings)
+    n_env = ep_.state.shape[0]
     for n in range(n_env):
         for i in range(4):
             if not math.isfinite(actions[n, i]):
                 return n
+    mode, dt, dt_phys, substeps = st.mode, st.dt, st.dt_phys, st.substeps
     # Borrowed: the caller holds the arrays, and their row views then cost no atomics.
-    state, params, nominal, actions = _borrow(state), _borrow(params), _borrow(nominal), _borrow(actions)
-    base_cmd, wp, ws, keys, tp = _borrow(base_cmd), _borrow(wp), _borrow(ws), _borrow(keys), _borrow(tp)
-    t, steps, airborne, prev_action = _borrow(t), _borrow(steps), _borrow(airborne), _borrow(prev_action)
-    cfg, obs, reward, terminated, info = _borrow(cfg), _borrow(obs), _borrow(reward), _borrow(terminated), _borrow(info)
+    state, params, nominal, actions = _borrow(ep_.state), _borrow(ep_.params), _borrow(ep_.nominal), _borrow(actions)
+    task_params, wind_params = _borrow(ep_.task_params), _borrow(ep_.wind_params)
+    wind_state, noise_keys, base_cmd = _borrow(ep_.wind_state), _borrow(ep_.noise_keys), _borrow(ep_.base_cmd)
+    t, steps, airborne, prev_action = _borrow(ep_.t), _borrow(ep_.steps), _borrow(ep_.airborne), _borrow(ep_.prev_action)
+    limits = _borrow(st.limits)
+    obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
     a = np.empty(4)
     w = np.empty(4)
     wind = np.empty(3)
@@ -254,8 +241,8 @@ def step_kernel(state, params, nominal, actions, mode, base_cmd, wp, ws, keys, t
                 effort += v * v
             smooth_blk[i] = smooth
             effort_blk[i] = effort
-            action_to_omega(a, mode, base_cmd[n], cfg[C_RESID_SCALE], nominal[n], w)
-            wind_step(wp[n], ws[n], keys[n], steps[n], t[n], dt, state[n, 2], wind)
+            action_to_omega(a, mode, base_cmd[n], limits[CFG_RESIDUAL_SCALE], nominal[n], w)
+            wind_step(wind_params[n], wind_state[n], noise_keys[n], steps[n], t[n], dt, state[n, STATE_POS_AT + 2], wind)
             for j in range(4):
                 prev_action[n, j] = a[j]
                 w_blk[i, j] = w[j]
@@ -266,23 +253,24 @@ def step_kernel(state, params, nominal, actions, mode, base_cmd, wp, ws, keys, t
             n = s0 + i
             t[n] += dt
             steps[n] += 1
-            if not airborne[n] and state[n, 2] > cfg[C_AIRBORNE_H]:
+            if not airborne[n] and state[n, STATE_POS_AT + 2] > limits[CFG_AIRBORNE_HEIGHT]:
                 airborne[n] = True
             for j in range(3):
                 wind[j] = wind_blk[i, j]
-            reason, ep = observe(state[n], tp[n], t[n], nominal[n], prev_action[n], wind, cfg, airborne[n],
+            reason, ep = observe(state[n], task_params[n], t[n], prev_action[n], wind, limits, airborne[n],
                                  obs[n], info[n])
             ev = 0.0
             for j in range(3):
-                e = state[n, 3 + j] - info[n, 19 + j]
+                e = state[n, STATE_VEL_AT + j] - info[n, INFO_REF_AT + REF_VEL_AT + j]
                 ev += e * e
             ev = math.sqrt(ev)
-            rate = math.sqrt(state[n, 10] ** 2 + state[n, 11] ** 2 + state[n, 12] ** 2)
+            rx, ry, rz = state[n, STATE_RATES_AT], state[n, STATE_RATES_AT + 1], state[n, STATE_RATES_AT + 2]
+            rate = math.sqrt(rx ** 2 + ry ** 2 + rz ** 2)
             r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth_blk[i] / 4.0
             if mode == MODE_RESIDUAL:
                 r -= 0.05 * effort_blk[i] / 4.0
-            terminated[n] = reason != 0
-            if reason != 0:
+            terminated[n] = reason != REASON_NONE
+            if reason != REASON_NONE:
                 r -= 10.0
             if not math.isfinite(r):
                 r = -10.0
@@ -291,34 +279,32 @@ def step_kernel(state, params, nominal, actions, mode, base_cmd, wp, ws, keys, t
 
 
 @njit(cache=True)
-def start_episode(i, x, plant, tp_i, wp_i, key, dt, state, params, tp, wp, ws, keys, t, steps, airborne,
-                  prev_action, hover_action, nominal, cfg, obs, info, terminated, reward):
-    """Write env ``i``'s new episode into the batch and compute its first observation.
-
-    ``x`` (17,) initial state, ``plant`` (13,) parameters, ``tp_i``/``wp_i`` task and wind
-    parameters, ``key`` the wind's noise key: what :meth:`QuadBatch.reset_env` has drawn.
-    One call instead of a dozen row assignments and three kernel calls from Python.
-    """
-    for j in range(x.shape[0]):
-        state[i, j] = x[j]
-    for j in range(plant.shape[0]):
-        params[i, j] = plant[j]
-    for j in range(tp_i.shape[0]):
-        tp[i, j] = tp_i[j]
-    for j in range(wp_i.shape[0]):
-        wp[i, j] = wp_i[j]
-    keys[i] = key
-    wind_reset(wp[i], ws[i], keys[i])
-    t[i] = 0.0
-    steps[i] = 0
-    airborne[i] = x[2] > cfg[C_AIRBORNE_H]
-    for j in range(4):
-        prev_action[i, j] = hover_action[j]
+def start_episode(i, draw, episodes, outputs, settings, hover_action):
+    """Write env ``i``'s new episode (an :class:`EpisodeDraw`, what
+    :meth:`QuadBatch.reset_env` has drawn) into the batch and compute its first
+    observation. One call instead of a dozen row assignments and three kernel calls."""
+    d = EpisodeDraw(*draw)
+    ep_ = Episodes(*episodes)
+    out = Outputs(*outputs)
+    st = Settings(*settings)
+    x = d.state
+    ep_.state[i, :] = x
+    ep_.params[i, :] = d.params
+    ep_.task_params[i, :] = d.task_params
+    ep_.wind_params[i, :] = d.wind_params
+    ep_.noise_keys[i] = d.noise_key
+    wind_reset(ep_.wind_params[i], ep_.wind_state[i], ep_.noise_keys[i])
+    ep_.t[i] = 0.0
+    ep_.steps[i] = 0
+    ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
+    ep_.prev_action[i, :] = hover_action
     wind = np.empty(3)
-    wind_step(wp[i], ws[i].copy(), keys[i], 0, 0.0, dt, x[2], wind)  # the first step's wind, not kept
-    observe(state[i], tp[i], 0.0, nominal[i], prev_action[i], wind, cfg, airborne[i], obs[i], info[i])
-    terminated[i] = False
-    reward[i] = 0.0
+    # The first step's wind (not kept: the step recomputes it from the same state).
+    wind_step(ep_.wind_params[i], ep_.wind_state[i].copy(), ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
+    observe(ep_.state[i], ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
+            out.obs[i], out.info[i])
+    out.terminated[i] = False
+    out.reward[i] = 0.0
 
 
 @njit(cache=True)

@@ -6,7 +6,7 @@ import numpy as np
 import gymnasium as gym
 from gymnasium import spaces
 
-from . import kernel as K
+from . import layout as L
 from .batch import EnvConfig, QuadBatch
 
 __all__ = ["QuadAGDIEnv"]
@@ -136,7 +136,7 @@ class QuadAGDIEnv(gym.Env):
         self.render_mode = render_mode
         self._batch = QuadBatch(self.config, 1)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        self.observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
+        self.observation_space = spaces.Box(-L.OBS_LIMIT, L.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
         self._needs_reset = True
         self._renderer = None

@@ -29,7 +29,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import kernel as K
+from . import layout as L
 from .batch import EnvConfig, QuadBatch
 
 __all__ = ["QuadAGDIVectorEnv"]
@@ -78,7 +78,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self.config = EnvConfig(**kwargs)
         self._batch = QuadBatch(self.config, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        self.single_observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
+        self.single_observation_space = spaces.Box(-L.OBS_LIMIT, L.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
@@ -153,21 +153,19 @@ class QuadAGDIVectorEnv(VectorEnv):
     def _infos(self) -> dict:
         row = self._info_pool.copy(self._batch.info)
         return {
-            "position": row[:, 0:3],
-            "velocity": row[:, 3:6],
-            "euler": row[:, 6:9],
-            "body_rates": row[:, 9:12],
-            "rotor_speeds": row[:, 12:16],
-            "reference_vector": row[:, 16:28],
-            "wind": row[:, 28:31],
-            "time": row[:, 31],
-            "termination": row[:, 32].astype(np.int64),
-            "tilt": row[:, 33],
-            "measured": row[:, 0:12],
+            "position": row[:, L.INFO_POS],
+            "velocity": row[:, L.INFO_VEL],
+            "euler": row[:, L.INFO_EULER],
+            "body_rates": row[:, L.INFO_RATES],
+            "rotor_speeds": row[:, L.INFO_ROTORS],
+            "reference_vector": row[:, L.INFO_REF],
+            "wind": row[:, L.INFO_WIND],
+            "time": row[:, L.INFO_TIME],
+            "termination": row[:, L.INFO_REASON].astype(np.int64),
+            "tilt": row[:, L.INFO_TILT],
+            "measured": row[:, L.INFO_MEASURED],
         }
 
     def close_extras(self, **kwargs):
         pass
 
-
-assert K.INFO_SIZE == 34
