@@ -155,17 +155,14 @@ def compute_masked(controller, measured, reference, mask):
     return out
 
 
-def _record_property(record: str, name: str, doc: str):
-    return property(lambda self: getattr(getattr(self, record), name), doc=doc)
-
-
 class QuadBatch:
     """Arrays of N quadrotor episodes and the two operations on them: reset and step.
 
     The arrays live in three records (:class:`~quad_gym.envs.kernel.Episodes`,
-    :class:`~quad_gym.envs.kernel.Outputs`, :class:`~quad_gym.envs.kernel.Settings`)
-    that the kernels take; each array is also an attribute (``batch.state``,
-    ``batch.task_params``, ...). They are allocated once: write into them, never rebind.
+    :class:`~quad_gym.envs.kernel.Outputs`, :class:`~quad_gym.envs.kernel.Settings`,
+    whose field comments give shapes and layouts) that the kernels take; each array is
+    also an attribute of the same name (``batch.state``, ``batch.task_params``,
+    ``batch.limits``, ...). They are allocated once: write into them, never rebind.
     """
 
     def __init__(self, config: EnvConfig, num_envs: int):
@@ -201,6 +198,12 @@ class QuadBatch:
         )
         # What the kernels are called with (see kernel.py: plain tuples type faster).
         self._args = (tuple(self.episodes), tuple(self.outputs), tuple(self.settings))
+        # Each array is also a plain attribute (batch.state, batch.task_params, batch.obs,
+        # ...; plain rather than properties: the envs read several of them every step).
+        for record in (self.episodes, self.outputs):
+            for name, array in record._asdict().items():
+                setattr(self, name, array)
+        self.limits = self.settings.limits
         self._base_action = np.zeros((n, 4))
         self.max_steps = config.max_steps
         self.dt = config.dt
@@ -213,24 +216,6 @@ class QuadBatch:
         self.controller = None
         if self.mode == kernel.MODE_RESIDUAL:
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
-
-    state = _record_property("episodes", "state", "(N, STATE_SIZE) true vehicle states, layout STATE_*")
-    params = _record_property("episodes", "params", "(N, NUM_PARAMS) the perturbed plants (vehicle.P_* columns)")
-    nominal = _record_property("episodes", "nominal", "(N, NUM_PARAMS) the nominal vehicle per env")
-    task_params = _record_property("episodes", "task_params", "(N, TASK_PARAM_SIZE) task parameter vectors")
-    wind_params = _record_property("episodes", "wind_params", "(N, WIND_PARAM_SIZE), layout WIND_*")
-    wind_state = _record_property("episodes", "wind_state", "(N, WIND_STATE_SIZE) turbulence filter states")
-    noise_keys = _record_property("episodes", "noise_keys", "(N,) uint64 noise key of each episode's wind")
-    t = _record_property("episodes", "t", "(N,) episode time, s")
-    steps = _record_property("episodes", "steps", "(N,) control steps taken")
-    airborne = _record_property("episodes", "airborne", "(N,) has been airborne (ground contact = crash)")
-    prev_action = _record_property("episodes", "prev_action", "(N, 4) last clipped action")
-    base_cmd = _record_property("episodes", "base_cmd", "(N, 4) residual mode: reference command, rad/s")
-    obs = _record_property("outputs", "obs", "(N, obs_size) float32 observations, layout OBS_*")
-    reward = _record_property("outputs", "reward", "(N,) last rewards")
-    terminated = _record_property("outputs", "terminated", "(N,) last terminations")
-    info = _record_property("outputs", "info", "(N, INFO_SIZE) info vectors, layout INFO_*")
-    limits = _record_property("settings", "limits", "(CFG_SIZE,) termination limits and scales, layout CFG_*")
 
     def _hover_action(self) -> np.ndarray:
         v = self.nominal_vehicle
