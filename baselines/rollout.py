@@ -16,7 +16,7 @@ import numpy as np
 from quad_gym.envs import kernel as K
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["Rollout", "EpisodeRecorder", "rollout", "make_controller", "CONTROLLERS"]
+__all__ = ["Rollout", "EpisodeRecorder", "rollout", "policy_rollout", "make_controller", "CONTROLLERS"]
 
 CONTROLLERS = {
     "agdi": "baselines.agdi:AGDI",
@@ -186,3 +186,57 @@ def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwar
         if done.any():
             ctrl.reset(done)
     return rec.result(cfg.dt, compute / (n_steps + 1), extras)
+
+
+def policy_rollout(act, seeds, env_kwargs: dict):
+    """Fly one episode per seed with ``act(obs (N, d) float32) -> actions (N, 4)`` on the
+    batched env; returns a :class:`Rollout` laid out exactly like the
+    controllers' (row k = state k and the rotor command computed from it; an env stops
+    recording when its first episode ends; ``attitude_desired`` is NaN: a policy
+    commands no attitude)."""
+    from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN
+
+    seeds = [int(s) for s in seeds]
+    num_envs = len(seeds)
+    venv = QuadAGDIVectorEnv(num_envs=num_envs, **env_kwargs)
+    cfg, batch = venv.config, venv.batch
+    ref_time = [0.0]
+    if batch.controller is not None:  # residual mode: time the reference controller too
+        ctrl = batch.controller
+        inner = ctrl.compute
+
+        def timed(measured, reference):
+            t0 = time.perf_counter()
+            out = inner(measured, reference)
+            ref_time[0] += time.perf_counter() - t0
+            return out
+
+        ctrl.compute = timed
+    obs, info = venv.reset(seed=seeds)
+    n_steps = cfg.max_steps
+    nominal = batch.nominal
+    lo, hi = nominal[:, P_OMEGA_MIN][:, None], nominal[:, P_OMEGA_MAX][:, None]
+    mode = batch.mode
+    T = n_steps + 1
+    rec = EpisodeRecorder(num_envs, n_steps, batch.params)
+    compute = 0.0
+    omega = np.zeros((num_envs, 4))
+    rec.record_state(0, info)
+    for k in range(T):
+        t0 = time.perf_counter()
+        action = act(obs)
+        compute += time.perf_counter() - t0
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if mode == K.MODE_ROTORS:
+            omega[:] = lo + 0.5 * (a + 1.0) * (hi - lo)
+        elif mode == K.MODE_RESIDUAL:
+            omega[:] = batch.base_cmd + 0.5 * (hi - lo) * cfg.residual_scale * a
+        else:
+            for n in range(num_envs):
+                K.action_to_omega(a[n], mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], omega[n])
+        rec.record_command(k, omega)
+        if k == n_steps:
+            break
+        obs, reward, term, trunc, info = venv.step(a)
+        rec.after_step(k, reward, term, trunc, info)
+    return rec.result(cfg.dt, (compute + ref_time[0]) / T)

@@ -13,7 +13,7 @@ import sys
 
 # name -> (module:function, one-line help, extra that provides its dependencies)
 SUBCOMMANDS = {
-    "bench": ("train.bench:main", "benchmark AGDI, baselines and learned policies side by side (the main job)", "bench,rl"),
+    "bench": ("bench.cli:main", "benchmark AGDI, baselines and learned policies side by side (the main job)", "bench,rl"),
     "demo": ("baselines.demo:main", "fly one episode with a controller and print what happened", None),
     "reproduce": ("baselines.reproduce:main", "reproduce the AGDI paper's scenarios A and B (figures + metrics)", "plot"),
     "train": ("train.train:main", "train a policy with stable-baselines3 (from scratch or residual on AGDI)", "rl"),

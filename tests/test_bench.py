@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train import bench as B
-from train.scenarios import (EVAL_SEED_BASE, MAX_EPISODES, SCENARIOS, TRAINING_SEED_LIMIT, check_seed_base,
+import bench as B
+from bench.scenarios import (EVAL_SEED_BASE, MAX_EPISODES, SCENARIOS, TRAINING_SEED_LIMIT, check_seed_base,
                              get_scenario, waypoints_reached)
 
 QUICK = dict(progress=False, plots=False, shipped=False, log=lambda m: None)
@@ -139,7 +139,7 @@ def test_rows_from_other_code_are_not_reused(tmp_path, monkeypatch):
     first = B.run_bench(tmp_path, **kw, **QUICK)
     assert first["rows"][0]["code_id"] == B.code_fingerprint()
     assert B.run_bench(tmp_path, **kw, **QUICK)["plan"].jobs == []
-    monkeypatch.setattr(B, "code_fingerprint", lambda: "edited-gains")  # e.g. a retuned controller
+    monkeypatch.setattr(B.results, "code_fingerprint", lambda: "edited-gains")  # e.g. a retuned controller
     logs = []
     again = B.run_bench(tmp_path, **kw, **dict(QUICK, log=logs.append))
     assert len(again["plan"].jobs) == 1 and len(again["rows"]) == 2
@@ -206,14 +206,15 @@ def tiny_policies(tmp_path_factory):
 
 
 def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
+    from train.actor import ExactActor, check_actor, extract_actor
     from train.policy import load_policy
 
     for path in tiny_policies.values():
         pol = load_policy(path, torch_threads=1)
-        spec = B.extract_actor(pol)
+        spec = extract_actor(pol)
         assert spec is not None
-        assert B.check_actor(spec, pol) < 1e-5
-        actor = B.ExactActor(spec)
+        assert check_actor(spec, pol) < 1e-5
+        actor = ExactActor(spec)
         obs = np.random.default_rng(0).normal(size=(37, pol.observation_size)).astype(np.float32)
         full = actor(obs)
         for i in (0, 5, 36):
@@ -222,13 +223,13 @@ def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
 
 
 def test_residual_harness_with_zero_actions_flies_exactly_agdi():
-    from baselines.rollout import rollout
+    from baselines.rollout import policy_rollout, rollout
 
     kw = get_scenario("hard").env_kwargs()
     kw["episode_length"] = 1.0
     seeds = [EVAL_SEED_BASE + 7, EVAL_SEED_BASE + 8]
     ref = rollout("agdi", num_envs=2, seed=seeds, **kw)
-    res = B.policy_rollout(lambda obs: np.zeros((obs.shape[0], 4)), seeds, dict(kw, action_mode="residual"))
+    res = policy_rollout(lambda obs: np.zeros((obs.shape[0], 4)), seeds, dict(kw, action_mode="residual"))
     # Same rows, same episode ends; the states agree to rounding (the controller's rotor
     # speeds pass through the rotors action map and back in the controller harness).
     np.testing.assert_array_equal(res.alive, ref.alive)

@@ -65,7 +65,7 @@ SPECS = {
 def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
     """Mean step-to-step change of the applied rotor commands, ``mean_t,i |omega_i(t) - omega_i(t - dt)|``
     (rad/s), per episode over the whole episode, with its 95 % bootstrap CI: the ``quad-gym bench``
-    definition (:func:`train.bench.policy_rollout`, commands clipped to the plant's limits), on the
+    definition (:func:`baselines.rollout.policy_rollout`, commands clipped to the plant's limits), on the
     same seeds and hence the same episodes as :func:`train.evaluate.run_episodes`. ``act=None``
     sends zero actions (in residual mode: AGDI alone)."""
     import numpy as np
@@ -73,7 +73,7 @@ def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
     from quad_gym.metrics import bootstrap_ci, episode_metrics
     from quad_gym.vehicle import Vehicle
 
-    from .bench import policy_rollout
+    from baselines.rollout import policy_rollout
 
     if act is None:
         act = lambda obs: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731

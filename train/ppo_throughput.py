@@ -1,8 +1,8 @@
 """End-to-end PPO throughput (env steps per second, learning included) on the batched env.
 
-    python -m train.throughput                                # the TrainConfig PPO defaults
-    python -m train.throughput --num-envs 1024 --n-steps 64 --batch-size 4096 --n-epochs 5
-    python -m train.throughput --residual --task helix --wind moderate_turbulence --randomize uniform15
+    python -m train.ppo_throughput                                # the TrainConfig PPO defaults
+    python -m train.ppo_throughput --num-envs 1024 --n-steps 64 --batch-size 4096 --n-epochs 5
+    python -m train.ppo_throughput --residual --task helix --wind moderate_turbulence --randomize uniform15
 
 Runs one warm-up rollout + update (numba/torch start-up excluded), then times
 ``--rollouts`` more through ``model.learn`` (collection + updates + VecMonitor/VecNormalize),
@@ -19,7 +19,7 @@ import time
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.throughput")
+    p = argparse.ArgumentParser(prog="python -m train.ppo_throughput")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--n-steps", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)

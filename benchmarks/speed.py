@@ -9,9 +9,9 @@ runs after the peers, so the table also shows whether the machine changed during
 other processes taking the cores) and per wall-clock second (``wall``); targets are
 judged on both.
 
-    python benchmarks/throughput.py                 # everything (about 1.5 minutes on 2 cores)
-    python benchmarks/throughput.py --quick         # short chunks, 2 passes, N=65536 smoke
-    python benchmarks/throughput.py --no-peers      # skip PyFlyt / RotorPy
+    python benchmarks/speed.py                 # everything (about 1.5 minutes on 2 cores)
+    python benchmarks/speed.py --quick         # short chunks, 2 passes, N=65536 smoke
+    python benchmarks/speed.py --no-peers      # skip PyFlyt / RotorPy
 
 Peers (``PyFlyt``, ``rotorpy``) are looked for in ``--peer-python`` (default: the
 ``QUAD_GYM_PEER_PYTHON`` environment variable, else ``/work/peers-venv/bin/python`` if
@@ -426,92 +426,8 @@ def run_big(n, steps, timeout):
 # ---------------------------------------------------------------------------------------
 # Peers (own interpreter: PyFlyt pins numpy<2)
 # ---------------------------------------------------------------------------------------
-PEER_SCRIPT = r'''
-import json, sys, time, warnings, os
-warnings.filterwarnings("ignore")
-import numpy as np
-which, seconds, passes = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
-sizes = [int(s) for s in sys.argv[4].split(",")] if len(sys.argv) > 4 and sys.argv[4] else []
-out = {"peer": which, "python": sys.version.split()[0], "numpy": np.__version__, "results": []}
-
-def timed(step, n_per, seconds, passes, on_reset=None):
-    rates = []
-    for _ in range(passes):
-        k = 0; w0 = time.perf_counter(); c0 = time.process_time(); resets = 0; step_wall = 0.0
-        while time.perf_counter() - w0 < seconds:
-            s0 = time.perf_counter()
-            r = step(k)
-            step_wall += time.perf_counter() - s0
-            resets += r
-            k += 1
-        wall = time.perf_counter() - w0; cpu = time.process_time() - c0
-        rates.append({"steps": k, "rate_wall": k * n_per / wall, "rate_cpu": k * n_per / cpu if cpu > 0 else None,
-                      "rate_wall_step_only": k * n_per / step_wall, "resets": resets})
-    return rates
-
-import gymnasium as gym
-out["gymnasium"] = gym.__version__
-if which == "pyflyt":
-    import PyFlyt, PyFlyt.gym_envs  # noqa
-    from importlib.metadata import version
-    out["version"] = version("PyFlyt")
-    env_id = [k for k in gym.registry if k.startswith("PyFlyt/QuadX-Hover")]
-    env_id = sorted(env_id)[-1]
-    env = gym.make(env_id)
-    env.reset(seed=0)
-    u = env.unwrapped
-    rng = np.random.default_rng(0)
-    acts = rng.uniform(env.action_space.low, env.action_space.high, (4096, env.action_space.shape[0])).astype(np.float32)
-    def step(k):
-        _, _, te, tr, _ = env.step(acts[k & 4095])
-        if te or tr:
-            env.reset()
-            return 1
-        return 0
-    step(0)
-    agent_hz = 120 // u.env_step_ratio if hasattr(u, "env_step_ratio") else None
-    physics_hz = getattr(getattr(u, "env", None), "physics_hz", None)
-    drone = u.env.drones[0] if hasattr(u, "env") and hasattr(u.env, "drones") else None
-    control_hz = round(1.0 / drone.control_period, 6) if drone is not None and hasattr(drone, "control_period") else None
-    out["results"].append({"case": f"{env_id} via gym.make, N=1", "num_envs": 1,
-        "env_steps_per_sim_second": agent_hz, "control_hz": control_hz, "physics_hz": physics_hz,
-        "flight_mode": getattr(u, "flight_mode", None),
-        "rates_note": "env step at agent_hz; the drone's own controller runs at control_hz inside it; pybullet at physics_hz",
-        "passes": timed(step, 1, seconds, passes)})
-elif which == "rotorpy":
-    import torch
-    torch.set_num_threads(1)
-    from importlib.metadata import version
-    out["version"] = version("rotorpy"); out["torch"] = torch.__version__
-    import rotorpy.learning  # registers Quadrotor-v0
-    from rotorpy.learning.quadrotor_environments import QuadrotorEnv
-    from rotorpy.vehicles.crazyflie_params import quad_params
-    for n in [1] + sizes:
-        init = {"x": np.zeros((n, 3)), "v": np.zeros((n, 3)), "q": np.tile([0, 0, 0, 1.0], (n, 1)),
-                "w": np.zeros((n, 3)), "wind": np.zeros((n, 3)), "rotor_speeds": np.full((n, 4), 1788.53)}
-        how = "gym.make"
-        try:
-            env = gym.make("Quadrotor-v0", num_envs=n, initial_states=init, control_mode="cmd_motor_speeds",
-                           quad_params=dict(quad_params))
-        except TypeError as e:  # rotorpy >= 2: an SB3 VecEnv, which gym.make refuses
-            how = "QuadrotorEnv(...) directly (gym.make refuses it: " + str(e).split(".")[0] + ")"
-            env = QuadrotorEnv(num_envs=n, initial_states=init, control_mode="cmd_motor_speeds",
-                               quad_params=dict(quad_params))
-        env.reset()
-        rng = np.random.default_rng(0)
-        pool = max(2, min(64, 4096 // n))
-        acts = [rng.uniform(-1, 1, (n, 4)).astype(np.float32) for _ in range(pool)]
-        def step(k, env=env, acts=acts, pool=pool):
-            res = env.step(acts[k % pool])
-            return int(np.count_nonzero(res[2]))
-        step(0)
-        out["results"].append({"case": f"Quadrotor-v0, N={n}", "num_envs": n, "constructed_by": how,
-            "env_steps_per_sim_second": env.sim_rate, "control_hz": env.sim_rate, "physics_hz": env.sim_rate,
-            "integrator": "rk4, one step per control step (torchdiffeq odeint over [0, 1/sim_rate])",
-            "control_mode": "cmd_motor_speeds", "torch_threads": 1,
-            "passes": timed(step, n, seconds, passes)})
-print("@@JSON@@" + json.dumps(out))
-'''
+#: The peer program, run with the peer interpreter (which may lack quad_gym and numpy 2).
+PEER_SCRIPT = Path(__file__).resolve().parent / "peers" / "run_peer.py"
 
 
 def default_peer_python():
@@ -532,7 +448,7 @@ def run_peer(which, python, seconds, passes, sizes, timeout):
     if chk.returncode != 0:
         last = (chk.stderr.strip().splitlines() or ["?"])[-1]
         return {"peer": which, "ok": False, "reason": f"not importable in {python}: {last}"}
-    cmd = [python, "-c", PEER_SCRIPT, which, str(seconds), str(passes), ",".join(map(str, sizes))]
+    cmd = [python, str(PEER_SCRIPT), which, str(seconds), str(passes), ",".join(map(str, sizes))]
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:

@@ -1,0 +1,125 @@
+"""``quad-gym bench`` command line (see :mod:`bench` for what it runs and writes)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shlex
+import sys
+from pathlib import Path
+
+from .plan import CONTROLLER_NAMES, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
+from .results import RESULTS_FILE
+from .run import StopRun, run_bench
+from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base
+
+__all__ = ["build_parser", "main"]
+
+
+def _csv_list(text, allowed, what):
+    items = [x.strip() for x in text.split(",") if x.strip()] if text.strip().lower() not in ("", "none") else []
+    bad = [x for x in items if x not in allowed]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown {what} {bad}; allowed: {', '.join(allowed)}")
+    return items
+
+
+def build_parser() -> argparse.ArgumentParser:
+    default_workers = max(1, min(2, os.cpu_count() or 1))
+    p = argparse.ArgumentParser(
+        prog="quad-gym bench",
+        description="Benchmark AGDI, the baseline controllers and learned policies on a fixed scenario suite "
+                    "(bench/scenarios.py). Writes OUT/results.jsonl (one row per episode, as jobs finish), "
+                    "summary.csv, table.txt and report.md with PNG plots.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--controllers", default=",".join(CONTROLLER_NAMES),
+                   help=f"comma-separated controllers ({', '.join(CONTROLLER_NAMES)}), or 'none'")
+    p.add_argument("--policy", action="append", default=[], metavar="PATH[:NAME]",
+                   help="a learned policy: a folder or model .zip with config.json and vecnormalize.pkl beside it "
+                        "(train.policy.load_policy); repeatable")
+    p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
+    p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
+                   help=f"comma-separated scenarios ({', '.join(SCENARIOS)})")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per scenario and entrant")
+    p.add_argument("--seed", type=int, default=EVAL_SEED_BASE,
+                   help="seed base: episode e of a scenario is seeded base + scenario offset + e")
+    p.add_argument("--allow-training-seeds", action="store_true",
+                   help="allow a --seed base below 2e9 (overlapping train/'s training or model-selection seeds)")
+    p.add_argument("--out", default="results/bench", help="output folder")
+    p.add_argument("--workers", type=int, default=default_workers,
+                   help="processes of the local backend (1: run in this process); CPUs of a local Ray")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where the jobs run (ray: pip install 'quad_gym[ray]')")
+    p.add_argument("--ray-address", default=None, help="address of a Ray cluster (default: start a local Ray)")
+    p.add_argument("--full", action="store_true", help="full-length episodes (helix_paper: the paper's 100 s)")
+    p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="episodes per job (batched in one vector env)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", dest="resume", action="store_true", default=True,
+                   help="keep the episodes already in OUT/results.jsonl and fly only the missing ones")
+    g.add_argument("--fresh", dest="resume", action="store_false", help="discard OUT/results.jsonl and start over")
+    p.add_argument("--episode-length", type=float, default=None, metavar="S",
+                   help="cap every episode at S seconds (quick smoke runs; the numbers are then not the benchmark's)")
+    p.add_argument("--stop-after", type=int, default=None, metavar="K",
+                   help="stop after K jobs, as if interrupted (finish later with the same command)")
+    p.add_argument("--no-plots", action="store_true", help="write report.md without the PNG plots")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        controllers = _csv_list(args.controllers, CONTROLLER_NAMES, "controller(s)")
+        scenarios = _csv_list(args.scenarios, list(SCENARIOS), "scenario(s)")
+        if not scenarios:
+            raise argparse.ArgumentTypeError("--scenarios: give at least one scenario")
+        policies = [parse_policy_arg(t) for t in args.policy]
+    except (argparse.ArgumentTypeError, ValueError) as e:
+        parser.error(str(e))
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    if args.chunk < 1:
+        parser.error("--chunk must be >= 1")
+    if args.workers < 1:
+        parser.error("--workers must be >= 1")
+    if args.stop_after is not None and args.stop_after < 1:
+        parser.error("--stop-after must be >= 1")
+    if args.episode_length is not None and not (math.isfinite(args.episode_length) and args.episode_length > 0):
+        parser.error("--episode-length must be > 0")
+    try:
+        check_seed_base(args.seed, args.episodes, force=args.allow_training_seeds)
+    except ValueError as e:
+        parser.error(str(e))
+    command = "quad-gym bench " + " ".join(shlex.quote(a) for a in argv)
+    try:
+        res = run_bench(args.out, scenarios=scenarios, controllers=controllers, policies=policies,
+                        shipped=not args.no_shipped, episodes=args.episodes, base=args.seed, full=args.full,
+                        length_cap=args.episode_length, chunk=args.chunk, backend=args.backend,
+                        workers=args.workers, ray_address=args.ray_address, resume=args.resume,
+                        stop_after=args.stop_after, progress=not args.no_progress, plots=not args.no_plots,
+                        command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True))
+    except StopRun as e:
+        print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
+              "(rerun the same command to resume)", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print(f"\nquad-gym bench: interrupted; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
+              "(rerun the same command to resume)", file=sys.stderr)
+        return 130
+    except RuntimeError as e:  # e.g. --backend ray without Ray installed
+        print(f"quad-gym bench: {e}", file=sys.stderr)
+        return 2
+    print(res["table"])
+    ph = res["phases"]
+    print(f"\n{len(res['rows'])} episodes in {res['wall_s']:.1f} s (loading entrants {ph['plan_s']:.1f} s, "
+          f"episodes {ph['jobs_s']:.1f} s, report {ph.get('report_s', 0.0):.1f} s); results: {res['out'] / RESULTS_FILE}, "
+          f"summary: {res['out'] / 'summary.csv'}, report: {res['out'] / 'report.md'}", flush=True)
+    return 1 if res["errors"] else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

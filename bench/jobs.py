@@ -1,0 +1,179 @@
+"""The benchmark's work unit: a :class:`Job` flies a chunk of episodes of one entrant on one
+scenario as one batch and turns each episode into a result row and a trace.
+
+Episodes are flown by the shared runner (:mod:`baselines.rollout`); metrics come from
+:func:`quad_gym.metrics.episode_metrics` (see :mod:`bench` for the row format). A job is a
+picklable value and its rows are a function of the job alone, so any backend gives the
+same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .results import clean, round_list, versions
+from .scenarios import get_scenario, waypoints_reached
+
+__all__ = ["Entrant", "Job", "run_job", "episode_row", "policy_env_kwargs", "POLICY_ENV_KEYS", "cap_tag"]
+
+ERROR_TRACE_DT = 0.1  # s, position-error trace resolution
+PATH_TRACE_DT = 0.05  # s, path trace resolution (episode 0 only)
+#: Env settings that belong to a policy's interface (taken from its training config).
+POLICY_ENV_KEYS = ("action_mode", "residual_scale", "reference_controller", "control_rate", "physics_rate")
+
+
+@dataclass(frozen=True)
+class Entrant:
+    """A controller (``kind="controller"``, ``name`` in CONTROLLER_NAMES) or a learned policy."""
+
+    name: str
+    kind: str  # "controller" | "policy"
+    path: str | None = None
+    fingerprint: str = ""
+    detail: str = ""
+
+    @property
+    def id(self) -> str:
+        return self.fingerprint or self.name
+
+
+@dataclass(frozen=True)
+class Job:
+    """One work unit: a chunk of episodes of one scenario for one entrant, flown as one batch."""
+
+    scenario: str
+    full: bool
+    entrant: Entrant
+    episodes: tuple  # episode indices
+    seeds: tuple  # env seeds, same length
+    trace_episode: int | None = 0  # this episode (if in the job) also records its 3-D path
+    length_cap: float | None = None
+    actor: dict | None = None  # policies: extract_actor() arrays (None: load the policy, torch forward)
+    policy_env: dict | None = None  # policies: env interface settings (POLICY_ENV_KEYS)
+
+    @property
+    def cost(self) -> float:
+        """Relative work, to start the longest jobs first: seconds flown x cost of a step (a
+        policy's forward pass about 1.5 controller calls) x (fixed per-job overhead + envs)."""
+        sc = get_scenario(self.scenario)
+        length = sc.episode_length(self.full)
+        if self.length_cap is not None:
+            length = min(length, self.length_cap)
+        per_step = 1.5 if self.entrant.kind == "policy" else 1.0
+        return length * per_step * (0.5 + len(self.seeds) / 16)
+
+
+_POLICY_CACHE: dict = {}
+
+
+def _load_cached_policy(entrant: Entrant):
+    pol = _POLICY_CACHE.get(entrant.id)
+    if pol is None:
+        from train.policy import load_policy
+
+        pol = load_policy(entrant.path, torch_threads=1)  # one thread: the same numbers everywhere
+        _POLICY_CACHE.clear()  # one policy at a time per process is plenty
+        _POLICY_CACHE[entrant.id] = pol
+    return pol
+
+
+def policy_env_kwargs(policy_env: dict | None, scenario_kwargs: dict) -> dict:
+    """The scenario's env kwargs with a policy's interface settings (``POLICY_ENV_KEYS``)."""
+    kw = dict(scenario_kwargs)
+    kw.update(policy_env or {})
+    return kw
+
+
+def episode_row(sc, r, n: int, kind: str, task_spec) -> dict:
+    """Metrics of episode ``n`` of rollout ``r`` (see the module docstring)."""
+    from quad_gym.envs.kernel import REASONS
+    from quad_gym.metrics import episode_metrics
+    from quad_gym.vehicle import Vehicle
+
+    ep = r.episode(n)
+    plant = Vehicle.from_array(r.params_true[n])
+    lo, hi = plant.omega_min, plant.omega_max
+    omega = np.clip(ep["omega_cmd"], lo, hi)  # what the env applies (actions are clipped); NaN stays NaN
+    pos = ep["measured"][:, 0:3]
+    att_d = ep["attitude_desired"] if kind == "controller" else None
+    m = episode_metrics(ep["t"], pos, ep["reference"][:, 0:3], ep["measured"][:, 6:9], att_d, omega,
+                        omega_limits=(lo, hi), omega_hover=plant.hover_omega, terminated=bool(r.termination[n]),
+                        skip=sc.skip, bound=sc.bound)
+    m.setdefault("attitude_rmse_deg", float("nan"))
+    m["termination"] = REASONS[int(r.termination[n])]
+    if sc.waypoint_tolerance is not None:
+        reached, total, closest = waypoints_reached(ep["t"], pos, task_spec, sc.waypoint_tolerance)
+        m["waypoints_reached"] = int(reached)
+        m["waypoints_total"] = int(total)
+        m["waypoint_closest"] = [round(c, 6) if math.isfinite(c) else None for c in closest]
+        m["success"] = bool(m["success"] and reached == total)
+    return m
+
+
+def cap_tag(cap) -> str:
+    return "" if cap is None else f"-cap{float(cap):g}"
+
+
+def run_job(job: Job) -> dict:
+    """Fly a job's episodes as one batch; returns ``{"rows": [...], "traces": [...]}``."""
+    from baselines.rollout import policy_rollout, rollout
+    from quad_gym.envs.batch import EnvConfig
+    from train.actor import ExactActor, PaddedActor
+
+    sc = get_scenario(job.scenario)
+    env_kw = sc.env_kwargs(job.full)
+    if job.length_cap is not None:
+        env_kw["episode_length"] = min(env_kw["episode_length"], float(job.length_cap))
+    t0 = time.perf_counter()
+    ent = job.entrant
+    if ent.kind == "controller":
+        r = rollout(ent.name, num_envs=len(job.seeds), seed=[int(s) for s in job.seeds], **env_kw)
+        task_spec = EnvConfig(**env_kw).task
+    elif ent.kind == "policy":
+        kw = policy_env_kwargs(job.policy_env, env_kw)
+        if job.actor is not None:
+            actor = ExactActor(job.actor)
+        else:
+            pol = _load_cached_policy(ent)
+            actor = PaddedActor(pol.act, pol.observation_size)
+            if job.policy_env is None:
+                train_kw = pol.env_kwargs()
+                kw = policy_env_kwargs({k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None},
+                                       env_kw)
+        r = policy_rollout(actor, job.seeds, kw)
+        task_spec = EnvConfig(**kw).task
+    else:
+        raise ValueError(f"unknown entrant kind {ent.kind!r}")
+    wall = time.perf_counter() - t0
+    n_env = len(job.seeds)
+    dt = float(r.t[1] - r.t[0]) if len(r.t) > 1 else 0.01
+    stride_e = max(1, int(round(ERROR_TRACE_DT / dt)))
+    stride_p = max(1, int(round(PATH_TRACE_DT / dt)))
+    vers = versions(ent.kind)
+    sid = sc.fingerprint(job.full) + cap_tag(job.length_cap)
+    rows, traces = [], []
+    for n, (e, seed) in enumerate(zip(job.episodes, job.seeds)):
+        m = episode_row(sc, r, n, ent.kind, task_spec)
+        rows.append({
+            "scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id, "kind": ent.kind,
+            "episode": int(e), "seed": int(seed), "full": bool(job.full),
+            "metrics": clean(m),
+            "timing": {"compute_us_per_step": clean(r.compute_time / n_env * 1e6),
+                       "job_wall_s": round(wall, 4), "job_episodes": n_env},
+            "versions": vers,
+        })
+        ep = r.episode(n)
+        err = np.linalg.norm(ep["measured"][:, 0:3] - ep["reference"][:, 0:3], axis=1)
+        tr = {"scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id,
+              "episode": int(e), "seed": int(seed), "dt": dt * stride_e, "error": round_list(err[::stride_e]),
+              "terminated": bool(r.termination[n])}
+        if job.trace_episode is not None and int(e) == int(job.trace_episode):
+            tr["path_dt"] = dt * stride_p
+            tr["path"] = round_list(ep["measured"][::stride_p, 0:3], 3)
+            tr["ref"] = round_list(ep["reference"][::stride_p, 0:3], 3)
+        traces.append(tr)
+    return {"rows": rows, "traces": traces}

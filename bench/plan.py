@@ -1,0 +1,173 @@
+"""What a benchmark run flies: its entrants (controllers, shipped and given policies, each
+loaded once here to check it) and the jobs of the episodes not yet in the results.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import train
+
+from . import results
+from .jobs import POLICY_ENV_KEYS, Entrant, Job, cap_tag
+from .results import file_hash
+from .scenarios import get_scenario
+
+__all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
+           "CONTROLLER_NAMES", "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
+
+CONTROLLER_NAMES = ("agdi", "gdi", "pid", "se3")
+DEFAULT_EPISODES = 32
+DEFAULT_CHUNK = 32
+#: Shipped policies: ``train/policies/<name>/``.
+SHIPPED_DIR = Path(train.__file__).resolve().parent / "policies"
+
+CONTROLLER_DETAILS = {
+    "agdi": "adaptive generalized dynamic inversion (the paper's controller)",
+    "gdi": "generalized dynamic inversion (AGDI without adaptation)",
+    "pid": "cascaded PID",
+    "se3": "geometric SE(3) tracking controller",
+}
+
+
+def policy_name_from_path(path: Path) -> str:
+    """Default entrant name: the folder of ``.../<name>/model.zip`` (or of a policy folder), else the file stem."""
+    path = Path(path)
+    if path.is_dir() or path.suffix != ".zip":
+        return path.name if path.name else "policy"
+    stem = path.stem
+    folder = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
+    if stem == "model" and folder:
+        return folder
+    if stem in ("best_model", "last") and folder:
+        return f"{folder}_{'best' if stem == 'best_model' else 'last'}"
+    return stem
+
+
+def parse_policy_arg(text: str) -> tuple[Path, str]:
+    """``PATH[:NAME]`` -> (path, name)."""
+    if ":" in text and not Path(text).exists():
+        path, _, name = text.rpartition(":")
+        if not path or not name or "/" in name:
+            raise ValueError(f"--policy {text!r}: expected PATH or PATH:NAME")
+        return Path(path), name
+    p = Path(text)
+    return p, policy_name_from_path(p)
+
+
+def discover_policies(root=None) -> list[tuple[Path, str]]:
+    """Shipped policies: every ``<root>/<name>/`` holding a ``model.zip`` (sorted by name)."""
+    root = Path(SHIPPED_DIR if root is None else root)
+    if not root.is_dir():
+        return []
+    return [(d, d.name) for d in sorted(root.iterdir()) if d.is_dir() and (d / "model.zip").exists()]
+
+
+def _policy_entrant(path: Path, name: str):
+    """``(Entrant, info, None)`` or ``(None, None, reason)`` after loading the policy once;
+    ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``."""
+    try:
+        from train.actor import check_actor, extract_actor
+        from train.policy import load_policy, policy_files
+
+        files = policy_files(path)
+        pol = load_policy(path, torch_threads=1)
+        cfg = pol.config
+        ref = cfg.reference_controller.rpartition(":")[2] or cfg.reference_controller
+        mode = f"residual on {ref}" if cfg.residual else cfg.action_mode
+        train_kw = pol.env_kwargs()
+        policy_env = {k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}
+        if policy_env.get("action_mode") != "residual":
+            policy_env.pop("reference_controller", None)
+            policy_env.pop("residual_scale", None)
+        from quad_gym.envs.batch import EnvConfig
+
+        EnvConfig(**policy_env)  # an interface this env supports
+        actor = extract_actor(pol)
+        forward = "torch float32 forward, padded batches"
+        if actor is not None:
+            try:
+                check_actor(actor, pol)
+                forward = "exact float64 MLP forward"
+            except ValueError:
+                actor = None
+        detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
+        ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
+                      fingerprint=f"{name}-{file_hash(files)}", detail=detail)
+        return ent, {"actor": actor, "policy_env": policy_env}, None
+    except ImportError as e:
+        return None, None, f"learned policies need stable-baselines3 and torch (pip install 'quad_gym[rl]'): {e}"
+    except Exception as e:  # noqa: BLE001 - any reason is reported, the run goes on
+        msg = str(e)
+        if str(path) not in msg:
+            msg = f"{path}: {msg}"
+        return None, None, f"{type(e).__name__}: {msg}"
+
+
+@dataclass
+class BenchPlan:
+    scenarios: list
+    entrants: list  # Entrant, in display order
+    skipped: list  # [(name, path, reason)]
+    episodes: int
+    base: int
+    full: bool
+    length_cap: float | None
+    chunk: int
+    policy_info: dict = field(default_factory=dict)  # entrant name -> {"actor", "policy_env"}
+    code_id: str = ""
+    jobs: list = field(default_factory=list)
+    expected: set = field(default_factory=set)  # row keys of the complete run
+
+
+def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
+              shipped=True, log=print, shipped_dir=None) -> BenchPlan:
+    """Entrants (loading each policy once to check it) and the episodes of a complete run."""
+    entrants, skipped, policy_info = [], [], {}
+    for c in controllers:
+        entrants.append(Entrant(name=c, kind="controller", detail=CONTROLLER_DETAILS.get(c, "")))
+    pol_specs = (discover_policies(shipped_dir) if shipped else []) + [(Path(p), n) for p, n in policies]
+    used = set(controllers)
+    for path, name in pol_specs:
+        base_name, k = name, 2
+        while name in used:
+            name, k = f"{base_name}-{k}", k + 1
+        used.add(name)
+        ent, info, reason = _policy_entrant(Path(path), name)
+        if ent is None:
+            log(f"quad-gym bench: skipping policy {name!r}: {reason}")
+            skipped.append((name, str(path), reason))
+        else:
+            entrants.append(ent)
+            policy_info[ent.name] = info
+    plan = BenchPlan(scenarios=list(scenarios), entrants=entrants, skipped=skipped, episodes=int(episodes),
+                     base=int(base), full=bool(full), length_cap=length_cap, chunk=max(1, int(chunk)),
+                     policy_info=policy_info, code_id=results.code_fingerprint())
+    for name in plan.scenarios:
+        sc = get_scenario(name)
+        sid = sc.fingerprint(full) + cap_tag(length_cap)
+        for ent in entrants:
+            for e in range(plan.episodes):
+                plan.expected.add((name, sid, ent.name, ent.id, plan.code_id, sc.seed(e, base)))
+    return plan
+
+
+def plan_jobs(plan: BenchPlan, done: set) -> list:
+    """Jobs for the episodes not in ``done``, longest first (better packing on the workers)."""
+    jobs = []
+    for name in plan.scenarios:
+        sc = get_scenario(name)
+        sid = sc.fingerprint(plan.full) + cap_tag(plan.length_cap)
+        for ent in plan.entrants:
+            missing = [e for e in range(plan.episodes)
+                       if (name, sid, ent.name, ent.id, plan.code_id, sc.seed(e, plan.base)) not in done]
+            info = plan.policy_info.get(ent.name, {}) if ent.kind == "policy" else {}
+            for i in range(0, len(missing), plan.chunk):
+                eps = tuple(missing[i:i + plan.chunk])
+                jobs.append(Job(scenario=name, full=plan.full, entrant=ent, episodes=eps,
+                                seeds=tuple(sc.seed(e, plan.base) for e in eps), trace_episode=0,
+                                length_cap=plan.length_cap, actor=info.get("actor"),
+                                policy_env=info.get("policy_env")))
+    jobs.sort(key=lambda j: -j.cost)
+    return jobs

@@ -1,0 +1,249 @@
+"""The PNG plots of ``quad-gym bench``'s report: 3-D paths, position error over time, metric bars."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from .report import METRICS, TIMING, entrant_colors
+from .scenarios import get_scenario
+
+__all__ = ["make_plots", "plot_paths", "plot_errors", "plot_bars"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 10, "axes.titlesize": 11, "figure.dpi": 110, "savefig.dpi": 110,
+                         "axes.grid": True, "grid.alpha": 0.3})
+    return plt
+
+
+def _nan_array(lst):
+    return np.array([np.nan if v is None else v for v in lst], dtype=np.float64)
+
+
+def plot_paths(plt, sname, traces, names, colors, path, styles=None):
+    """Left: 3-D paths of one episode against the reference. Right: the horizontal error
+    (p - p_ref in x-y) of the same episode, zoomed on the success bound."""
+    sc = get_scenario(sname)
+    styles = styles or {}
+    fig = plt.figure(figsize=(12.0, 5.6))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+    ref_done = False
+    lim = 0.0
+    for name in names:
+        tr = traces.get(name)
+        if tr is None:
+            continue
+        p = _nan_array(tr["path"]).reshape(-1, 3)
+        ref = _nan_array(tr["ref"]).reshape(-1, 3)
+        if not ref_done:
+            ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.6, label="reference", zorder=10)
+            ref_done = True
+        ok = np.all(np.isfinite(p), axis=1)
+        pe, re = p[ok], ref[ok]
+        ax.plot(pe[:, 0], pe[:, 1], pe[:, 2], color=colors[name], lw=1.2, ls=styles.get(name, "-"), label=name)
+        ended = bool(tr.get("terminated"))
+        if ended and len(pe):
+            ax.scatter([pe[-1, 0]], [pe[-1, 1]], [pe[-1, 2]], color=colors[name], marker="x", s=60)
+        e = pe - re
+        ax2.plot(e[:, 0], e[:, 1], color=colors[name], lw=1.0, ls=styles.get(name, "-"),
+                 label=name + (" (ended early)" if ended else ""))
+        if len(e):
+            ax2.plot(e[-1, 0], e[-1, 1], marker="x" if ended else "o", color=colors[name], ms=5)
+            if not ended:
+                lim = max(lim, float(np.max(np.abs(e[:, 0:2]))))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    seed = next(iter(traces.values()))["seed"] if traces else ""
+    ax.set_title(f"3-D path, episode 0 (seed {seed})", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
+    circle = plt.Circle((0, 0), sc.bound, fill=False, ls="--", color="0.4", lw=0.9)
+    ax2.add_patch(circle)
+    lim = min(max(lim * 1.15, 0.05 * sc.bound), 1.5 * sc.bound) if lim > 0 else 1.2 * sc.bound
+    ax2.set_xlim(-lim, lim)
+    ax2.set_ylim(-lim, lim)
+    ax2.set_aspect("equal")
+    ax2.axhline(0, color="0.6", lw=0.6)
+    ax2.axvline(0, color="0.6", lw=0.6)
+    ax2.set_xlabel("x error (m)")
+    ax2.set_ylabel("y error (m)")
+    ax2.set_title(f"horizontal error p - p_ref of the same episode\n(dashed: success bound {sc.bound:g} m; "
+                  "zoomed, paths leaving the frame left it)", fontsize=9)
+    ax2.legend(fontsize=8, loc="upper right", framealpha=0.8)
+    fig.suptitle(f"{sname}: {sc.title}", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _bootstrap_band(E, n_boot=400, level=0.95, seed=0):
+    """Mean over episodes (rows of E, NaN = episode over) and a percentile-bootstrap band
+    of that mean at every time, resampling episodes (deterministic)."""
+    n = E.shape[0]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (every episode over)
+        mean = np.nanmean(E, axis=0)
+        if n < 2:
+            return mean, mean, mean
+        idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
+        means = np.nanmean(E[idx], axis=1)  # (n_boot, T)
+        a = (1 - level) / 2
+        lo, hi = np.nanquantile(means, [a, 1 - a], axis=0)
+    return mean, lo, hi
+
+
+def plot_errors(plt, sname, traces_by_entrant, names, colors, path, skip, styles=None):
+    sc = get_scenario(sname)
+    styles = styles or {}
+    fig, ax = plt.subplots(figsize=(9.0, 5.2))
+    floor = []
+    for name in names:
+        trs = traces_by_entrant.get(name, [])
+        if not trs:
+            continue
+        dt = trs[0]["dt"]
+        T = max(len(t["error"]) for t in trs)
+        E = np.full((len(trs), T), np.nan)
+        for i, t in enumerate(trs):
+            e = _nan_array(t["error"])
+            E[i, : len(e)] = e
+        cnt = np.sum(np.isfinite(E), axis=0)
+        mean, lo, hi = _bootstrap_band(E)
+        t = np.arange(T) * dt
+        ok = cnt > 0
+        ended = sum(bool(t_.get("terminated")) for t_ in trs)
+        label = f"{name} (n={len(trs)}" + (f", {ended} ended early)" if ended else ")")
+        ax.plot(t[ok], mean[ok], color=colors[name], lw=1.4, ls=styles.get(name, "-"), label=label)
+        band = cnt > 1
+        ax.fill_between(t[band], lo[band], hi[band], color=colors[name], alpha=0.22, lw=0)
+        settled = ok & (t >= max(0.5, min(skip, 1.0)))
+        if settled.any():
+            floor.append(np.nanmin(mean[settled]))
+    if skip:
+        ax.axvspan(0, skip, color="0.85", alpha=0.5, lw=0)
+        ax.text(skip / 2, 0.98, "not scored", transform=ax.get_xaxis_transform(), fontsize=8, va="top",
+                ha="center", color="0.3")
+    ax.axhline(sc.bound, color="0.3", ls="--", lw=0.9)
+    ax.text(0.0, sc.bound, f" success bound {sc.bound:g} m", fontsize=8, va="bottom", color="0.3")
+    ax.set_yscale("log")
+    if floor:
+        ax.set_ylim(bottom=max(1e-4, 0.5 * min(f for f in floor if f > 0) if any(f > 0 for f in floor) else 1e-4))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error |p - p_ref| (m)")
+    ax.set_title(f"{sname}: position error, mean over the episodes still flying\n"
+                 "band: 95 % bootstrap CI of the mean across episodes", fontsize=10)
+    ax.legend(fontsize=8, ncol=min(4, max(1, len(names))), loc="upper center", bbox_to_anchor=(0.5, -0.13),
+              frameon=False)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_bars(plt, key, label, unit, scale, log, summary, plan, colors, path, timing=False):
+    names = [e.name for e in plan.entrants]
+    hatches = {e.name: "//" for e in plan.entrants if e.kind == "policy"}  # learned policies: hatched
+    S = len(plan.scenarios)
+    k = max(1, len(names))
+    width = 0.8 / k
+    fig, ax = plt.subplots(figsize=(min(14.0, max(8.0, 1.2 * S + 0.22 * S * k)), 4.4))
+    x = np.arange(S)
+    index = {(it["scenario"], it["entrant"]): it for it in summary if it["status"] != "skipped"}
+    any_bar = False
+    for j, name in enumerate(names):
+        means, los, his = [], [], []
+        for s in plan.scenarios:
+            it = index.get((s, name))
+            ci = (it["timing"] if timing else it["metrics"]).get(key, (np.nan,) * 3) if it else (np.nan,) * 3
+            m, lo, hi = (np.nan if v is None else v * scale for v in ci)
+            means.append(m), los.append(lo), his.append(hi)
+        means, los, his = map(np.asarray, (means, los, his))
+        ok = np.isfinite(means)
+        if log:
+            ok &= means > 0
+        if not ok.any():
+            continue
+        any_bar = True
+        yerr = np.vstack([np.maximum(means - los, 0), np.maximum(his - means, 0)])
+        xs = x + (j - (k - 1) / 2) * width
+        ax.bar(xs[ok], means[ok], width * 0.92, color=colors[name], label=name, hatch=hatches.get(name),
+               edgecolor="white" if hatches.get(name) else None, linewidth=0,
+               yerr=yerr[:, ok], capsize=2.5, error_kw={"lw": 0.9, "ecolor": "0.15"})
+        if not log:
+            for xv, mv in zip(xs[ok], means[ok]):
+                if mv == 0:
+                    ax.text(xv, 0, "0", ha="center", va="bottom", fontsize=7, color=colors[name])
+    ax.set_xticks(x)
+    ax.set_xticklabels(plan.scenarios, rotation=0)
+    if log and any_bar:
+        ax.set_yscale("log")
+    if key in ("success", "saturation"):
+        ax.set_ylim(0, 105)
+    ax.set_ylabel(f"{label} ({unit})")
+    note = " (wall clock; varies)" if timing else ""
+    ax.set_title(f"{label}{note}: mean per entrant and scenario, 95 % bootstrap CI")
+    if key == "attitude_rmse_deg":
+        ax.text(0.99, 0.97, "learned policies command no attitude: no bar", transform=ax.transAxes,
+                ha="right", va="top", fontsize=8, color="0.3")
+    ax.legend(fontsize=8, ncol=min(len(names), 6), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def make_plots(out, summary, plan, traces, progress=False) -> list:
+    plt = _plt()
+    names = [e.name for e in plan.entrants]
+    colors = entrant_colors(names)
+    styles = {e.name: ("--" if e.kind == "policy" else "-") for e in plan.entrants}
+    files = []
+    tasks = []
+    by_scen = {}
+    for t in traces:
+        by_scen.setdefault(t["scenario"], {}).setdefault(t["entrant"], []).append(t)
+    for s in plan.scenarios:
+        tasks.append(("paths", s))
+        tasks.append(("error", s))
+    for m in METRICS:
+        tasks.append(("bars", m))
+    for m in TIMING:
+        tasks.append(("timing", m))
+    bar = None
+    if progress:
+        try:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(tasks), desc="plots", unit="plot", dynamic_ncols=True)
+        except ImportError:
+            bar = None
+    for kind, what in tasks:
+        if kind == "paths":
+            per = {n: next((t for t in by_scen.get(what, {}).get(n, []) if "path" in t), None) for n in names}
+            per = {n: t for n, t in per.items() if t is not None}
+            if per:
+                f = out / f"paths_{what}.png"
+                plot_paths(plt, what, per, names, colors, f, styles)
+                files.append(f)
+        elif kind == "error":
+            per = {n: sorted(by_scen.get(what, {}).get(n, []), key=lambda t: t["seed"]) for n in names}
+            if any(per.values()):
+                f = out / f"error_{what}.png"
+                plot_errors(plt, what, per, names, colors, f, get_scenario(what).skip, styles)
+                files.append(f)
+        else:
+            key, label, unit, scale, log = what
+            f = out / f"bars_{key}.png"
+            plot_bars(plt, key, label, unit, scale, log, summary, plan, colors, f, timing=(kind == "timing"))
+            files.append(f)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return files

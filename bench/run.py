@@ -1,0 +1,139 @@
+"""``run_bench``: plan a benchmark run, fly the missing jobs on a backend, store and report them."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .jobs import run_job
+from .plan import CONTROLLER_NAMES, DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
+from .results import RESULTS_FILE, TRACES_FILE, JsonlWriter, git_commit, read_jsonl, row_key
+from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE
+
+__all__ = ["run_bench", "StopRun"]
+
+
+class _Progress:
+    def __init__(self, total, enabled, desc, unit="job"):
+        self.bar = None
+        if enabled and total:
+            try:
+                from tqdm.auto import tqdm
+
+                self.bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=True)
+            except ImportError:
+                self.bar = None
+
+    def update(self, n=1, **postfix):
+        if self.bar is not None:
+            self.bar.update(n)
+            if postfix:
+                self.bar.set_postfix(postfix, refresh=False)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+class StopRun(Exception):
+    """Raised by ``run_bench(stop_after=k)`` after k jobs were written (a simulated interruption)."""
+
+
+def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=CONTROLLER_NAMES, policies=(), shipped=True,
+              episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
+              backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
+              report=True, plots=True, command=None, log=print, shipped_dir=None) -> dict:
+    """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
+
+    ``policies``: ``[(path, name), ...]``. ``backend``: "local" (``workers`` processes, 1 =
+    this process) or "ray". ``stop_after=k`` raises :class:`StopRun` after ``k`` jobs were
+    written (a simulated interruption: rerun with ``resume=True`` to finish)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
+    if not resume:
+        for p in [results_path, traces_path] + sorted(out.glob("*.png")):
+            p.unlink(missing_ok=True)
+    t_start = time.perf_counter()
+    plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
+                     shipped_dir)
+    t_plan = time.perf_counter() - t_start
+    stored = [row_key(r) for r in read_jsonl(results_path) if "metrics" in r]
+    done = set(stored) & plan.expected
+    stale = len(stored) - sum(k in plan.expected for k in stored)
+    if stale:
+        log(f"quad-gym bench: {stale} rows of {results_path} are from other settings or code versions "
+            "(ignored; --fresh discards them)")
+    plan.jobs = plan_jobs(plan, done)
+    n_eps = sum(len(j.seeds) for j in plan.jobs)
+    if done:
+        log(f"quad-gym bench: resuming: {len(done)} of {len(plan.expected)} episodes already in {results_path}")
+    errors = []
+    if plan.jobs:
+        commit = git_commit()
+        be = _make_backend(backend, workers, ray_address)
+        where = f"local, {be.workers} worker{'s' if be.workers > 1 else ''}" if be.name == "local" else "ray"
+        log(f"quad-gym bench: {len(plan.jobs)} jobs, {n_eps} episodes ({len(plan.entrants)} entrants x "
+            f"{len(plan.scenarios)} scenarios), backend {where}")
+        writer, twriter = JsonlWriter(results_path), JsonlWriter(traces_path)
+        bar = _Progress(len(plan.jobs), progress, "bench")
+        finished = eps_done = 0
+        results = be.run(plan.jobs, run_job)
+        try:
+            for job, result, err in results:
+                if err is not None:
+                    first = err.splitlines()[0]
+                    log(f"quad-gym bench: job {job.scenario}/{job.entrant.name} (episodes {job.episodes[0]}.."
+                        f"{job.episodes[-1]}) failed: {first}")
+                    errors.append({"scenario": job.scenario, "entrant": job.entrant.name, "error": err})
+                else:
+                    for row in result["rows"]:
+                        row["versions"] = dict(row["versions"], git=commit)
+                        row["code_id"] = plan.code_id
+                    for tr in result["traces"]:
+                        tr["code_id"] = plan.code_id
+                    twriter.write(result["traces"])  # traces first: a row implies its trace
+                    writer.write(result["rows"])
+                    eps_done += len(result["rows"])
+                finished += 1
+                bar.update(1, episodes=eps_done)
+                if stop_after is not None and finished >= stop_after:
+                    raise StopRun(f"stopped after {finished} of {len(plan.jobs)} jobs")
+        finally:
+            results.close()  # stops the backend's pending jobs when interrupted
+            bar.close()
+            writer.close()
+            twriter.close()
+            if hasattr(be, "shutdown"):
+                be.shutdown()
+    uniq = {}
+    for r in read_jsonl(results_path):
+        if "metrics" in r and row_key(r) in plan.expected:
+            uniq.setdefault(row_key(r), r)  # a key written twice (two runs racing) counts once
+    rows = sorted(uniq.values(), key=lambda r: (plan.scenarios.index(r["scenario"]), r["entrant"], r["seed"]))
+    t_jobs = time.perf_counter() - t_start - t_plan
+    from . import report as R
+
+    summary = R.aggregate(rows, plan)
+    table = R.format_table(summary, plan)
+    (out / "table.txt").write_text(table + "\n", encoding="utf-8")
+    R.write_summary_csv(out / "summary.csv", summary, plan)
+    result = {"plan": plan, "rows": rows, "summary": summary, "errors": errors, "table": table, "out": out,
+              "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}
+    if report:
+        seen, traces = set(), []
+        for t in read_jsonl(traces_path):  # one trace per row (a resumed job may have written one twice)
+            k = row_key(t)
+            if k in uniq and k not in seen:
+                seen.add(k)
+                traces.append(t)
+        result["plots"] = R.write_report(out, summary, plan, traces, errors=errors, plots=plots, command=command,
+                                         phases=result["phases"], progress=progress)
+    result["wall_s"] = time.perf_counter() - t_start
+    return result
+
+
+def _make_backend(name, workers, address):
+    from .backends import make_backend  # Ray is imported there, only when asked for
+
+    return make_backend(name, workers, address)

@@ -1,0 +1,212 @@
+"""Batch-invariant inference of a trained SB3 MLP actor, in float64 without torch.
+
+:func:`extract_actor` turns a loaded :class:`train.policy.LearnedPolicy` into plain
+arrays (picklable, no torch); :class:`ExactActor` evaluates them row by row with
+:func:`mlp_forward`, so a row's action does not depend on the batch around it and
+results do not depend on how episodes are chunked into batches. :func:`check_actor`
+compares it with the torch forward pass. Architectures it does not recognise fall back
+to :class:`PaddedActor`: torch in fixed, zero-padded batches of ``POLICY_BATCH`` rows.
+Used by the benchmark (``bench/``); importing this module imports neither torch nor
+stable-baselines3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["mlp_forward", "extract_actor", "ExactActor", "check_actor", "PaddedActor", "POLICY_BATCH"]
+
+#: Rows per torch call of :class:`PaddedActor` (fixed, so float32 products keep one shape).
+POLICY_BATCH = 32
+
+_ACTIVATIONS = {"Identity": 0, "Tanh": 1, "ReLU": 2, "ELU": 3, "LeakyReLU": 4, "Sigmoid": 5, "SiLU": 6}
+
+
+@njit(cache=True)
+def mlp_forward(x, params, table, out):
+    """Row by row MLP in float64. ``table`` rows are ``(offset, n_in, n_out, activation)``;
+    a layer's weights are ``params[offset : offset + n_in * n_out]`` stored (n_in, n_out)
+    row-major, then its ``n_out`` biases. Each output element is the same sequence of
+    IEEE operations whatever the batch (no reassociation, no fastmath), so a row's result
+    does not depend on the rows around it."""
+    width = x.shape[1]
+    for l in range(table.shape[0]):
+        width = max(width, table[l, 1], table[l, 2])
+    N = x.shape[0]
+    A = np.empty((N, width))
+    B = np.empty((N, width))
+    A[:, : x.shape[1]] = x
+    n_last = x.shape[1]
+    for l in range(table.shape[0]):
+        off, n_in, n_out, act = table[l, 0], table[l, 1], table[l, 2], table[l, 3]
+        W = params[off : off + n_in * n_out].reshape((n_in, n_out))
+        bias = params[off + n_in * n_out : off + n_in * n_out + n_out]
+        for n in range(N):
+            row = B[n]
+            arow = A[n]
+            for j in range(n_out):
+                row[j] = 0.0
+            for k in range(n_in):
+                xk = arow[k]
+                wk = W[k]
+                for j in range(n_out):
+                    row[j] += xk * wk[j]
+            for j in range(n_out):
+                v = row[j] + bias[j]
+                if act == 1:
+                    v = math.tanh(v)
+                elif act == 2:
+                    v = v if v > 0.0 else 0.0
+                elif act == 3:
+                    v = v if v > 0.0 else math.expm1(v)
+                elif act == 4:
+                    v = v if v > 0.0 else 0.01 * v
+                elif act == 5:
+                    v = 1.0 / (1.0 + math.exp(-v))
+                elif act == 6:
+                    v = v / (1.0 + math.exp(-v))
+                row[j] = v
+        A, B = B, A
+        n_last = n_out
+    for n in range(N):
+        for j in range(n_last):
+            out[n, j] = A[n, j]
+
+
+def _sequential_layers(modules) -> list | None:
+    """``[[W (out, in), b, act_code], ...]`` of Linear/activation modules, or None if unsupported."""
+    layers = []
+    for m in modules:
+        kind = type(m).__name__
+        if kind == "Linear":
+            w = m.weight.detach().cpu().double().numpy()
+            bias = m.bias.detach().cpu().double().numpy() if m.bias is not None else np.zeros(w.shape[0])
+            layers.append([w, bias, 0])
+        elif kind in _ACTIVATIONS and kind != "Identity":
+            if not layers or layers[-1][2] != 0:
+                return None
+            if kind == "LeakyReLU" and float(m.negative_slope) != 0.01:
+                return None
+            layers[-1][2] = _ACTIVATIONS[kind]
+        elif kind in ("Identity", "Flatten"):
+            continue
+        else:
+            return None
+    return layers
+
+
+def extract_actor(policy) -> dict | None:
+    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` (an SB3 MLP
+    policy: PPO/A2C Gaussian or unsquashed gSDE mean, SAC tanh(mean), TD3 mu) as plain float64 arrays
+    (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
+    "obs_size"}``; None when the architecture is not a plain MLP."""
+    pol = policy.model.policy
+    try:
+        if type(pol.features_extractor).__name__ not in ("FlattenExtractor",):
+            return None
+        if hasattr(pol, "mlp_extractor") and hasattr(pol, "action_net"):  # PPO / A2C
+            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
+                                                                StateDependentNoiseDistribution)
+
+            # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
+            gaussian = isinstance(pol.action_dist, DiagGaussianDistribution) or (
+                isinstance(pol.action_dist, StateDependentNoiseDistribution)
+                and getattr(pol.action_dist, "bijector", None) is None)
+            if not gaussian or getattr(pol, "squash_output", False):
+                return None
+            layers = _sequential_layers(list(pol.mlp_extractor.policy_net))
+            head = _sequential_layers([pol.action_net])
+            squash = False
+        elif hasattr(pol, "actor") and hasattr(pol.actor, "latent_pi"):  # SAC: tanh(mean)
+            if getattr(pol.actor, "use_sde", False):
+                return None
+            layers = _sequential_layers(list(pol.actor.latent_pi))
+            head = _sequential_layers([pol.actor.mu])
+            squash = True
+        elif hasattr(pol, "actor") and hasattr(pol.actor, "mu"):  # TD3: mu ends with Tanh
+            layers = _sequential_layers(list(pol.actor.mu))
+            head = []
+            squash = False
+        else:
+            return None
+    except Exception:  # noqa: BLE001 - anything unexpected: fall back to torch
+        return None
+    if layers is None or head is None:
+        return None
+    layers = layers + head
+    if not layers:
+        return None
+    if squash:
+        if layers[-1][2] != 0:
+            return None
+        layers[-1][2] = _ACTIVATIONS["Tanh"]
+    params, table, off = [], [], 0
+    for w, b, act in layers:
+        wt = np.ascontiguousarray(w.T)  # (in, out)
+        params += [wt.ravel(), b]
+        table.append((off, wt.shape[0], wt.shape[1], act))
+        off += wt.size + b.size
+    d = int(policy.observation_size)
+    if table[0][1] != d or table[-1][2] != 4:
+        return None
+    norm = policy.normalizer
+    if norm is not None and norm.norm_obs:
+        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64).copy()
+        scale = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
+        clip = float(norm.clip_obs)
+    else:
+        mean, scale, clip = np.zeros(d), np.ones(d), float("inf")
+    return {"params": np.concatenate(params), "table": np.asarray(table, dtype=np.int64), "obs_mean": mean,
+            "obs_scale": scale, "clip_obs": clip, "obs_size": d}
+
+
+class ExactActor:
+    """Observation normalisation + :func:`mlp_forward` (float64, row by row) + clip to [-1, 1]."""
+
+    def __init__(self, spec: dict):
+        self.params = np.ascontiguousarray(spec["params"], dtype=np.float64)
+        self.table = np.ascontiguousarray(spec["table"], dtype=np.int64)
+        self.mean = np.asarray(spec["obs_mean"], dtype=np.float64)
+        self.scale = np.asarray(spec["obs_scale"], dtype=np.float64)
+        self.clip = float(spec["clip_obs"])
+
+    def __call__(self, obs) -> np.ndarray:
+        x = (np.asarray(obs, dtype=np.float64) - self.mean) / self.scale
+        if math.isfinite(self.clip):
+            np.clip(x, -self.clip, self.clip, out=x)
+        out = np.empty((x.shape[0], 4))
+        mlp_forward(np.ascontiguousarray(x), self.params, self.table, out)
+        return np.clip(out, -1.0, 1.0)
+
+
+def check_actor(spec, policy, n: int = 64, tol: float = 1e-4) -> float:
+    """Largest |exact - torch| action difference on typical observations; raises if > tol."""
+    rng = np.random.default_rng(0)
+    obs = (rng.normal(size=(n, policy.observation_size)) * spec["obs_scale"] + spec["obs_mean"]).astype(np.float32)
+    diff = float(np.max(np.abs(ExactActor(spec)(obs) - np.asarray(policy.act(obs), dtype=np.float64))))
+    if not diff <= tol:
+        raise ValueError(f"the float64 re-implementation of the policy differs from torch by {diff:.2e}")
+    return diff
+
+
+class PaddedActor:
+    """Fallback: the policy's own (torch) ``act`` in fixed-size, zero-padded batches of
+    ``batch`` rows, so the float32 matrix products always have the same shape."""
+
+    def __init__(self, act, obs_size: int, batch: int = POLICY_BATCH):
+        self.act = act
+        self.batch = int(batch)
+        self._buf = np.zeros((self.batch, obs_size), dtype=np.float32)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        n = obs.shape[0]
+        out = np.empty((n, 4), dtype=np.float64)
+        for lo in range(0, n, self.batch):
+            hi = min(n, lo + self.batch)
+            self._buf[:] = 0.0
+            self._buf[: hi - lo] = obs[lo:hi]
+            out[lo:hi] = np.asarray(self.act(self._buf), dtype=np.float64)[: hi - lo]
+        return out
