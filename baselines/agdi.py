@@ -626,6 +626,10 @@ class AGDI(Controller):
     """
 
     name = "agdi"
+    detail = "adaptive generalized dynamic inversion (the paper's controller)"
+    feedback_gains = ("c1", "c2", "c3", "c4", "c5", "c6", "filt_wn", "kappa1", "kappa2", "kappa3", "a1", "a2",
+                      "gamma", "q_rp", "q_yaw", "eps", "eta", "g1", "g2")
+    Gains = AGDIGains
     _sliding = True
 
     def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1,
@@ -724,6 +728,7 @@ class GDI(AGDI):
     ignored), same defaults: the paper's ablation."""
 
     name = "gdi"
+    detail = "generalized dynamic inversion (AGDI without adaptation)"
     _sliding = False
 
 

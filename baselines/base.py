@@ -36,9 +36,18 @@ TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 
 
 class Controller:
-    """Base class: holds the nominal vehicle, batch size and control period."""
+    """Base class: holds the nominal vehicle, batch size and control period.
+
+    Class attributes every registered controller sets (the benchmark, the paper apps and
+    the gain-robustness test read them): ``name`` (its registered name, see
+    ``pyproject.toml`` group ``quad_gym.controllers``), ``detail`` (one line for tables)
+    and ``feedback_gains`` (the fields of its gains dataclass that are feedback gains, as
+    opposed to limits, bounds and filter constants).
+    """
 
     name = "controller"
+    detail = ""
+    feedback_gains: tuple = ()
 
     def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1):
         if not isinstance(vehicle, Vehicle):

@@ -13,12 +13,13 @@ import numpy as np
 from quad_gym.envs.kernel import REASONS
 from quad_gym.metrics import episode_metrics
 
-from .rollout import CONTROLLERS, rollout
+from .rollout import controller_names, rollout
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="quad-gym demo", description=__doc__.splitlines()[0])
-    p.add_argument("--controllers", default="agdi,gdi,pid,se3", help="comma-separated, from: " + ", ".join(CONTROLLERS))
+    p.add_argument("--controllers", default=",".join(controller_names()),
+                   help="comma-separated, from: " + ", ".join(controller_names()))
     p.add_argument("--task", default="helix")
     p.add_argument("--wind", default="paper")
     p.add_argument("--randomize", default="paper")

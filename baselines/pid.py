@@ -342,6 +342,9 @@ class PID(KernelController):
     """
 
     name = "pid"
+    detail = "cascaded PID"
+    feedback_gains = ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "kp_rate_xy",
+                      "ki_rate_xy", "kd_rate_xy", "kp_rate_z", "ki_rate_z")
     Gains = PIDGains
 
     state_size = PID_STATE_SIZE

@@ -27,13 +27,12 @@ from quad_gym.envs.kernel import REASONS
 from quad_gym.metrics import bootstrap_ci, episode_metrics
 from quad_gym.tasks import make_task, waypoint_schedule
 
-from .rollout import rollout
+from .rollout import controller_names, rollout
 
 SCENARIOS = {
     "A": {"task": "waypoints", "wind": "none", "randomize": "none", "skip": 0.0},
     "B": {"task": "helix", "wind": "paper", "randomize": "paper", "skip": 5.0},
 }
-CONTROLLERS = ("agdi", "gdi", "pid", "se3")
 WAYPOINT_TOLERANCE = 0.25  # m: a waypoint is reached when the vehicle comes this close during its hold
 
 
@@ -197,7 +196,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results/reproduce", help="output folder")
     p.add_argument("--episodes", type=int, default=10, help="seeds per scenario and controller for the table")
     p.add_argument("--seed", type=int, default=0, help="first seed (figures use it)")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS))
+    p.add_argument("--controllers", default=",".join(controller_names()))
     p.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
     if args.episodes < 1:

@@ -13,30 +13,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quad_gym import plugins
 from quad_gym.envs import kernel as K
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["Rollout", "EpisodeRecorder", "rollout", "policy_rollout", "make_controller", "CONTROLLERS"]
+__all__ = ["Rollout", "EpisodeRecorder", "rollout", "policy_rollout", "make_controller", "controller_names",
+           "controller_class"]
 
-CONTROLLERS = {
-    "agdi": "baselines.agdi:AGDI",
-    "gdi": "baselines.agdi:GDI",
-    "pid": "baselines.pid:PID",
-    "se3": "baselines.se3:SE3",
-}
+
+def controller_names() -> tuple:
+    """The registered controllers (entry points ``quad_gym.controllers`` of ``pyproject.toml``)."""
+    return plugins.controller_names()
+
+
+def controller_class(name: str):
+    """The controller class registered as ``name``; ``ValueError`` naming the registered ones."""
+    return plugins.controller_class(name)
 
 
 def make_controller(name_or_factory, vehicle, dt, num_envs, **kwargs):
-    """A controller from a short name (``agdi``, ``gdi``, ``pid``, ``se3``) or a factory."""
-    if isinstance(name_or_factory, str):
-        import importlib
-
-        if name_or_factory not in CONTROLLERS:
-            raise ValueError(f"unknown controller {name_or_factory!r}; allowed: {list(CONTROLLERS)}")
-        mod, _, cls = CONTROLLERS[name_or_factory].partition(":")
-        factory = getattr(importlib.import_module(mod), cls)
-    else:
-        factory = name_or_factory
+    """A controller from a registered name (:func:`controller_names`) or a factory."""
+    factory = controller_class(name_or_factory) if isinstance(name_or_factory, str) else name_or_factory
     return factory(vehicle=vehicle, dt=dt, num_envs=num_envs, **kwargs)
 
 

@@ -290,6 +290,8 @@ class SE3(KernelController):
     """
 
     name = "se3"
+    detail = "geometric SE(3) tracking controller"
+    feedback_gains = ("kx_xy", "kx_z", "kv_xy", "kv_z", "ki_xy", "ki_z", "kR_xy", "kR_z", "kW_xy", "kW_z")
     Gains = SE3Gains
 
     state_size = SE3_STATE_SIZE

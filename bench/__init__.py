@@ -74,10 +74,10 @@ Modules: :mod:`bench.cli` (command line), :mod:`bench.run` (``run_bench``),
 
 from .cli import build_parser, main
 from .jobs import Entrant, Job, run_job
-from .plan import CONTROLLER_NAMES, BenchPlan, discover_policies, make_plan, parse_policy_arg, plan_jobs
+from .plan import BenchPlan, discover_policies, make_plan, parse_policy_arg, plan_jobs
 from .results import BENCH_VERSION, RESULTS_FILE, TRACES_FILE, code_fingerprint, read_jsonl
 from .run import StopRun, run_bench
 
 __all__ = ["Entrant", "Job", "run_job", "run_bench", "main", "build_parser", "discover_policies", "make_plan",
-           "plan_jobs", "parse_policy_arg", "BenchPlan", "CONTROLLER_NAMES", "StopRun", "BENCH_VERSION",
+           "plan_jobs", "parse_policy_arg", "BenchPlan", "StopRun", "BENCH_VERSION",
            "RESULTS_FILE", "TRACES_FILE", "code_fingerprint", "read_jsonl"]

@@ -1,4 +1,7 @@
-"""``quad-gym bench`` command line (see :mod:`bench` for what it runs and writes)."""
+"""``quad-gym bench``: benchmark AGDI, the baselines and learned policies side by side (the main job).
+
+The command line of :func:`bench.run.run_bench`; see :mod:`bench` for what it runs and writes.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +12,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from .plan import CONTROLLER_NAMES, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
+from baselines.rollout import controller_names
+
+from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
 from .results import RESULTS_FILE
 from .run import StopRun, run_bench
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base
@@ -34,8 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--controllers", default=",".join(CONTROLLER_NAMES),
-                   help=f"comma-separated controllers ({', '.join(CONTROLLER_NAMES)}), or 'none'")
+    p.add_argument("--controllers", default=",".join(controller_names()),
+                   help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")
     p.add_argument("--policy", action="append", default=[], metavar="PATH[:NAME]",
                    help="a learned policy: a folder or model .zip with config.json and vecnormalize.pkl beside it "
                         "(train.policy.load_policy); repeatable")
@@ -73,7 +78,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        controllers = _csv_list(args.controllers, CONTROLLER_NAMES, "controller(s)")
+        controllers = _csv_list(args.controllers, controller_names(), "controller(s)")
         scenarios = _csv_list(args.scenarios, list(SCENARIOS), "scenario(s)")
         if not scenarios:
             raise argparse.ArgumentTypeError("--scenarios: give at least one scenario")

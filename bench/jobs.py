@@ -28,7 +28,7 @@ POLICY_ENV_KEYS = ("action_mode", "residual_scale", "reference_controller", "con
 
 @dataclass(frozen=True)
 class Entrant:
-    """A controller (``kind="controller"``, ``name`` in CONTROLLER_NAMES) or a learned policy."""
+    """A controller (``kind="controller"``, ``name`` a registered controller) or a learned policy."""
 
     name: str
     kind: str  # "controller" | "policy"

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import train
+from baselines.rollout import controller_class
 
 from . import results
 from .jobs import POLICY_ENV_KEYS, Entrant, Job, cap_tag
@@ -15,20 +16,12 @@ from .results import file_hash
 from .scenarios import get_scenario
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
-           "CONTROLLER_NAMES", "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
+           "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
 
-CONTROLLER_NAMES = ("agdi", "gdi", "pid", "se3")
 DEFAULT_EPISODES = 32
 DEFAULT_CHUNK = 32
 #: Shipped policies: ``train/policies/<name>/``.
 SHIPPED_DIR = Path(train.__file__).resolve().parent / "policies"
-
-CONTROLLER_DETAILS = {
-    "agdi": "adaptive generalized dynamic inversion (the paper's controller)",
-    "gdi": "generalized dynamic inversion (AGDI without adaptation)",
-    "pid": "cascaded PID",
-    "se3": "geometric SE(3) tracking controller",
-}
 
 
 def policy_name_from_path(path: Path) -> str:
@@ -126,7 +119,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
     """Entrants (loading each policy once to check it) and the episodes of a complete run."""
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
-        entrants.append(Entrant(name=c, kind="controller", detail=CONTROLLER_DETAILS.get(c, "")))
+        entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
     pol_specs = (discover_policies(shipped_dir) if shipped else []) + [(Path(p), n) for p, n in policies]
     used = set(controllers)
     for path, name in pol_specs:

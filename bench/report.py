@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines.rollout import controller_names
 from quad_gym.metrics import bootstrap_ci
 
 from .scenarios import get_scenario
@@ -37,17 +38,21 @@ METRICS = (
 )
 TIMING = (("compute_us_per_step", "compute*", "us/step", 1.0, True),)
 
-_CONTROLLER_COLORS = {"agdi": "#1f77b4", "gdi": "#ff7f0e", "pid": "#2ca02c", "se3": "#d62728"}
-_OTHER_COLORS = ("#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939")
+#: Plot colours (matplotlib's tab10 order, then two more).
+_PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
+            "#7f7f7f", "#393b79", "#637939")
 
 
 def entrant_colors(names) -> dict:
+    """A registered controller keeps one colour in every plot (its place in the registry);
+    other entrants take the colours after the controllers', in order."""
+    registered = controller_names()
     out, k = {}, 0
     for n in names:
-        if n in _CONTROLLER_COLORS:
-            out[n] = _CONTROLLER_COLORS[n]
+        if n in registered:
+            out[n] = _PALETTE[registered.index(n) % len(_PALETTE)]
         else:
-            out[n] = _OTHER_COLORS[k % len(_OTHER_COLORS)]
+            out[n] = _PALETTE[(len(registered) + k) % len(_PALETTE)]
             k += 1
     return out
 

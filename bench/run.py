@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 from .jobs import run_job
-from .plan import CONTROLLER_NAMES, DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
+from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
 from .results import RESULTS_FILE, TRACES_FILE, JsonlWriter, git_commit, read_jsonl, row_key
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE
 
@@ -39,12 +39,13 @@ class StopRun(Exception):
     """Raised by ``run_bench(stop_after=k)`` after k jobs were written (a simulated interruption)."""
 
 
-def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=CONTROLLER_NAMES, policies=(), shipped=True,
+def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), shipped=True,
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
+    ``controllers``: registered names (None: every registered controller).
     ``policies``: ``[(path, name), ...]``. ``backend``: "local" (``workers`` processes, 1 =
     this process) or "ray". ``stop_after=k`` raises :class:`StopRun` after ``k`` jobs were
     written (a simulated interruption: rerun with ``resume=True`` to finish)."""
@@ -55,6 +56,10 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=CONTROLLER_NAMES, po
         for p in [results_path, traces_path] + sorted(out.glob("*.png")):
             p.unlink(missing_ok=True)
     t_start = time.perf_counter()
+    if controllers is None:
+        from baselines.rollout import controller_names
+
+        controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
                      shipped_dir)
     t_plan = time.perf_counter() - t_start

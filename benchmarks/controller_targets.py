@@ -39,35 +39,21 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from baselines.reproduce import waypoints_reached  # noqa: E402
-from baselines.rollout import rollout  # noqa: E402
+from baselines.rollout import controller_class, controller_names, rollout  # noqa: E402
 from quad_gym.metrics import bootstrap_ci, episode_metrics  # noqa: E402
 
-CONTROLLERS = ("agdi", "gdi", "pid", "se3")
-# Feedback gains perturbed in the gain-error test (limits, bounds and filter constants are
-# design constraints, not gains, and stay as they are).
-FEEDBACK_GAINS = {
-    "agdi": ("c1", "c2", "c3", "c4", "c5", "c6", "filt_wn", "kappa1", "kappa2", "kappa3", "a1", "a2", "gamma",
-             "q_rp", "q_yaw", "eps", "eta", "g1", "g2"),
-    "pid": ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "kp_rate_xy", "ki_rate_xy",
-            "kd_rate_xy", "kp_rate_z", "ki_rate_z"),
-    "se3": ("kx_xy", "kx_z", "kv_xy", "kv_z", "ki_xy", "ki_z", "kR_xy", "kR_z", "kW_xy", "kW_z"),
-}
-FEEDBACK_GAINS["gdi"] = FEEDBACK_GAINS["agdi"]
+CONTROLLERS = controller_names()
 SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")
 
 
+def feedback_gains(name):
+    """The gains perturbed in the gain-error test (limits, bounds and filter constants are
+    design constraints, not gains, and stay as they are): the controller's ``feedback_gains``."""
+    return controller_class(name).feedback_gains
+
+
 def gains_class(name):
-    if name in ("agdi", "gdi"):
-        from baselines.agdi import AGDIGains
-
-        return AGDIGains
-    if name == "pid":
-        from baselines.pid import PIDGains
-
-        return PIDGains
-    from baselines.se3 import SE3Gains
-
-    return SE3Gains
+    return controller_class(name).Gains
 
 
 def metrics_of(r, n, skip):
@@ -171,14 +157,14 @@ def gain_error(sets, seed):
         base = G()
         diverged = 0
         for k in range(sets):
-            changes = {g: getattr(base, g) * 2.0 ** rng.uniform(-1, 1) for g in FEEDBACK_GAINS[c]}
+            changes = {g: getattr(base, g) * 2.0 ** rng.uniform(-1, 1) for g in feedback_gains(c)}
             gains = replace(base, **changes)
             r = rollout(c, num_envs=1, seed=seed + k, controller_kwargs={"gains": gains}, episode_length=40.0,
                         **SCENARIO_B)
             m, _ = metrics_of(r, 0, 5.0)
             if m["terminated"] or not math.isfinite(m["position_max"]) or m["position_max"] > 2.0:
                 diverged += 1
-        out[c] = {"diverged": diverged, "sets": sets, "fraction": diverged / sets, "gains": list(FEEDBACK_GAINS[c])}
+        out[c] = {"diverged": diverged, "sets": sets, "fraction": diverged / sets, "gains": list(feedback_gains(c))}
         print(f"{c:<8} diverged {diverged}/{sets} ({100 * diverged / sets:.0f} %)")
     return out
 

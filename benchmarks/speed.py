@@ -213,19 +213,18 @@ def kernel_case(key, label, n, **kwargs):
 
 
 def controller_cases(sizes=(1, 4096)):
-    """AGDI (and GDI, PID, SE3 when present) on states of the default env."""
+    """Every registered controller (quad_gym.plugins) on states of the default env."""
     import gymnasium as gym
 
     import quad_gym  # noqa: F401
+    from quad_gym import plugins
 
     ctrls = []
-    for mod, cls in (("baselines.agdi", "AGDI"), ("baselines.agdi", "GDI"), ("baselines.pid", "PID"),
-                     ("baselines.se3", "SE3")):
+    for name in plugins.controller_names():
         try:
-            m = __import__(mod, fromlist=[cls])
-            ctrls.append((cls, getattr(m, cls)))
-        except Exception as e:  # noqa: BLE001 - a missing baseline is reported, not fatal
-            SKIPPED.append({"case": f"controller {cls}", "reason": f"{type(e).__name__}: {e}"})
+            ctrls.append((name, plugins.controller_class(name)))
+        except Exception as e:  # noqa: BLE001 - a controller that does not load is reported, not fatal
+            SKIPPED.append({"case": f"controller {name}", "reason": f"{type(e).__name__}: {e}"})
     nmax = max(sizes)
     env = gym.make_vec("QuadAGDI-v0", num_envs=nmax, vectorization_mode="vector_entry_point")
     _, info = env.reset(seed=3)
@@ -249,7 +248,7 @@ def controller_cases(sizes=(1, 4096)):
                     compute(m_, r_)
                 return k * n
 
-            cases.append(Case(f"ctrl_{name.lower()}_n{n}", f"{name} compute, N={n}", "calls/s", run, n,
+            cases.append(Case(f"ctrl_{name}_n{n}", f"{cls.__name__} compute, N={n}", "calls/s", run, n,
                               "controllers", note="compute(measured, reference) on perturbed env states"))
     return cases
 

@@ -1,26 +1,39 @@
 """``quad-gym``: the project's command line.
 
-Subcommands are thin: each forwards its arguments to the ``main(argv)`` of the module
-that does the work, imported only when used (so ``quad-gym --help`` and ``demo`` need
-neither torch nor matplotlib).
+The subcommands are the entry points of group ``quad_gym.commands`` (declared in
+``pyproject.toml``, see :mod:`quad_gym.plugins`): each is a ``main(argv) -> int`` that
+gets the rest of the command line. This module names no package: a command is imported
+only when it runs (so ``quad-gym --help`` needs neither torch nor matplotlib), and its
+one-line help is the first line of its module's docstring, read without importing it.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import ast
+import importlib.util
+import re
 import sys
 
-# name -> (module:function, one-line help, extra that provides its dependencies)
-SUBCOMMANDS = {
-    "bench": ("bench.cli:main", "benchmark AGDI, baselines and learned policies side by side (the main job)", "bench,rl"),
-    "demo": ("baselines.demo:main", "fly one episode with a controller and print what happened", None),
-    "reproduce": ("baselines.reproduce:main", "reproduce the AGDI paper's scenarios A and B (figures + metrics)", "plot"),
-    "train": ("train.train:main", "train a policy with stable-baselines3 (from scratch or residual on AGDI)", "rl"),
-}
+from . import plugins
 
 
-def _parser() -> argparse.ArgumentParser:
+def _help_line(entry_point) -> str:
+    """First docstring line of the entry point's module, without importing the module."""
+    try:
+        spec = importlib.util.find_spec(entry_point.module)
+        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            return ""
+        with open(spec.origin, encoding="utf-8") as f:
+            doc = ast.get_docstring(ast.parse(f.read())) or ""
+    except (ImportError, OSError, SyntaxError, ValueError):
+        return ""
+    line = doc.strip().splitlines()[0] if doc.strip() else ""
+    line = re.sub(r"^``quad-gym \w+``\s*:\s*", "", line).replace("``", "")
+    return line[:1].lower() + line[1:].rstrip(".")
+
+
+def _parser(commands) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="quad-gym",
         description="Quadrotor control research gym: the AGDI controller and learned policies on the same physics.",
@@ -28,8 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"quad_gym {_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (_, help_, _) in SUBCOMMANDS.items():
-        sub.add_parser(name, help=help_, add_help=False)
+    for name, ep in commands.items():
+        sub.add_parser(name, help=_help_line(ep), add_help=False)
     return p
 
 
@@ -41,17 +54,19 @@ def _version() -> str:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = _parser()
-    if not argv or argv[0] not in SUBCOMMANDS:
-        parser.parse_args(argv or ["--help"])
+    commands = plugins.entry_points(plugins.COMMANDS)
+    if not argv:
+        _parser(commands).print_help()
+        return 0
+    if argv[0] not in commands:
+        _parser(commands).parse_args(argv)  # --help, --version, or an error naming the commands
         return 0
     name, rest = argv[0], argv[1:]
-    target, _, extra = SUBCOMMANDS[name]
-    module, _, func = target.partition(":")
     try:
-        entry = getattr(importlib.import_module(module), func)
+        entry = commands[name].load()
     except ImportError as e:
-        hint = f" Install it with: pip install 'quad_gym[{extra}]'" if extra else ""
+        extras = plugins.extras_providing(e.name or "")
+        hint = f" Install it with: pip install 'quad_gym[{extras[0]}]'" if extras else ""
         print(f"quad-gym {name}: a dependency is missing ({e}).{hint}", file=sys.stderr)
         return 2
     result = entry(rest)

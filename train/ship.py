@@ -102,7 +102,7 @@ def test_policy(folder, tests, episodes: int = 100) -> dict:
                             episode_length=None)
         t0 = time.time()
         res = run_episodes(pol.act, kw, seeds, skip=5.0)
-        base_kw = dict(kw, action_mode="residual", reference_controller="baselines.agdi:AGDI")
+        base_kw = dict(kw, action_mode="residual", reference_controller="agdi")
         base = run_episodes(None, base_kw, seeds, skip=5.0)
         pol_s = dict(summarize(res), **rotor_chatter(pol.act, kw, seeds))
         base_s = dict(summarize(base), **rotor_chatter(None, base_kw, seeds))

@@ -23,7 +23,8 @@ from . import kernel as K
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
 
-DEFAULT_REFERENCE_CONTROLLER = "baselines.agdi:AGDI"
+#: A name registered in the ``quad_gym.controllers`` entry points (:mod:`quad_gym.plugins`).
+DEFAULT_REFERENCE_CONTROLLER = "agdi"
 
 
 def _positive(name, value, allow_zero=False):
@@ -120,12 +121,18 @@ class EnvConfig:
 
 
 def load_controller(spec, vehicle, dt, num_envs):
-    """Build the residual mode's reference controller from ``"module:Class"`` or a factory."""
+    """Build the residual mode's reference controller from a registered name (``"agdi"``,
+    :mod:`quad_gym.plugins`), a ``"module:Class"`` path, or a factory."""
     if isinstance(spec, str):
-        mod, _, name = spec.partition(":")
+        from .. import plugins
+
         try:
-            factory = getattr(importlib.import_module(mod), name)
-        except (ImportError, AttributeError) as e:
+            if ":" in spec:
+                mod, _, name = spec.partition(":")
+                factory = getattr(importlib.import_module(mod), name)
+            else:
+                factory = plugins.controller_class(spec)
+        except (ImportError, AttributeError, ValueError) as e:
             raise ValueError(f"reference_controller {spec!r} could not be loaded ({e})") from None
     else:
         factory = spec

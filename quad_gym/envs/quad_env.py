@@ -109,7 +109,7 @@ class QuadAGDIEnv(gym.Env):
     ``gym.make("QuadAGDI-v0", task="helix", wind="paper", randomize="paper",
     action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
-    residual_scale=0.1, reference_controller="baselines.agdi:AGDI", task_options={},
+    residual_scale=0.1, reference_controller="agdi", task_options={},
     plant_overrides={}, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
