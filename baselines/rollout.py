@@ -154,7 +154,7 @@ def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwar
     """
     env_kwargs = dict(env_kwargs)
     env_kwargs["action_mode"] = "rotors"
-    venv = QuadAGDIVectorEnv(num_envs=num_envs, **env_kwargs)
+    venv = QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs)
     cfg = venv.config
     ctrl = make_controller(controller, cfg.vehicle, cfg.dt, num_envs, **(controller_kwargs or {}))
     n_steps = cfg.max_steps

@@ -155,7 +155,7 @@ def vector_env_case(key, label, n, actions="random", warmup=300, **kwargs):
 
     import quad_gym  # noqa: F401
 
-    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="SameStep", **kwargs)
     env.reset(seed=0)
     rng = np.random.default_rng(2)
     pool = max(2, min(16, 65536 // n))
@@ -197,7 +197,7 @@ def kernel_case(key, label, n, **kwargs):
 
     import quad_gym  # noqa: F401
 
-    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="SameStep", **kwargs)
     env.reset(seed=0)
     b = env.unwrapped.batch if hasattr(env, "unwrapped") else env.batch
     act = np.full((n, 4), float(b.hover_action[0]))
@@ -227,7 +227,7 @@ def controller_cases(sizes=(1, 4096)):
         except Exception as e:  # noqa: BLE001 - a missing baseline is reported, not fatal
             SKIPPED.append({"case": f"controller {cls}", "reason": f"{type(e).__name__}: {e}"})
     nmax = max(sizes)
-    env = gym.make_vec("QuadAGDI-v0", num_envs=nmax, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("QuadAGDI-v0", num_envs=nmax, vectorization_mode="vector_entry_point", autoreset_mode="SameStep")
     _, info = env.reset(seed=3)
     rng = np.random.default_rng(4)
     meas = np.ascontiguousarray(info["measured"])
@@ -313,7 +313,7 @@ def vector_env_breakdown(n=4096):
     out["autoreset_ms (random - hover step)"] = out["env_step_random_ms"] - out["env_step_hover_ms"]
     import gymnasium as gym
 
-    env = gym.make_vec("QuadAGDI-v0", num_envs=64, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("QuadAGDI-v0", num_envs=64, vectorization_mode="vector_entry_point", autoreset_mode="SameStep")
     env.reset(seed=0)
     b = env.unwrapped.batch if hasattr(env, "unwrapped") else env.batch
     rngs = [np.random.default_rng(i) for i in range(64)]
@@ -366,7 +366,7 @@ def child_big(n, steps, traced_n=4096):
 
     rss0 = _rss_kib()
     t0 = time.perf_counter()
-    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="SameStep")
     t_make = time.perf_counter() - t0
     obs, info = env.reset(seed=0)
     t_reset = time.perf_counter() - t0 - t_make
@@ -387,7 +387,7 @@ def child_big(n, steps, traced_n=4096):
     gc.collect()
     # Python-level accounting on a smaller batch (tracemalloc slows allocation ~10x).
     tracemalloc.start()
-    env = gym.make_vec("QuadAGDI-v0", num_envs=traced_n, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("QuadAGDI-v0", num_envs=traced_n, vectorization_mode="vector_entry_point", autoreset_mode="SameStep")
     env.reset(seed=0)
     traced, _ = tracemalloc.get_traced_memory()
     tracemalloc.reset_peak()

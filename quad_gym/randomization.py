@@ -66,6 +66,11 @@ class Randomization:
             clean[name] = (lo, hi)
         object.__setattr__(self, "ranges", MappingProxyType(clean))
 
+    def __reduce__(self):
+        # A MappingProxyType cannot be pickled or deep-copied; rebuild from a plain dict
+        # (re-validated by __post_init__), so envs, configs and specs pickle.
+        return (type(self), (dict(self.ranges),))
+
     @property
     def is_random(self) -> bool:
         return any(lo != hi for lo, hi in self.ranges.values())

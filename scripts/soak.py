@@ -267,7 +267,7 @@ def main(argv=None) -> int:
                              list(RANDOMIZABLE), X4_FLYER)
         seed = int(rng.integers(2**31))
         try:
-            env = QuadAGDIVectorEnv(num_envs=n, **cfg)
+            env = QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **cfg)
         except ValueError:
             # A random configuration may be invalid (e.g. a plant that cannot hover): that is a
             # documented error, as long as it is a ValueError.

@@ -15,7 +15,7 @@ KW = dict(task="hover", wind="none", randomize="uniform15", initial_noise=0.3)
 
 def _pair(n=4, **kw):
     args = {**KW, **kw}
-    return QuadSB3VecEnv.make(n, **args), QuadAGDIVectorEnv(num_envs=n, **args)
+    return QuadSB3VecEnv.make(n, **args), QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **args)
 
 
 def test_spaces_and_reset_returns_obs_only():
@@ -36,7 +36,7 @@ def test_seed_convention_env_i_gets_seed_plus_i_and_is_consumed():
     assert env.seed(5) == [5, 6, 7]
     obs = env.reset()
     for i in range(3):
-        single = QuadAGDIVectorEnv(num_envs=1, **KW)
+        single = QuadAGDIVectorEnv(num_envs=1, autoreset_mode="SameStep", **KW)
         o, _ = single.reset(seed=5 + i)
         np.testing.assert_array_equal(obs[i], o[0])
     # The seed is used once: the next reset continues each env's generator.
@@ -117,19 +117,19 @@ def test_attr_and_method_access():
 
 
 def test_mixed_parts_concatenate_with_global_seeds():
-    parts = [QuadAGDIVectorEnv(num_envs=2, **KW), QuadAGDIVectorEnv(num_envs=3, task="random", wind="none")]
+    parts = [QuadAGDIVectorEnv(num_envs=2, autoreset_mode="SameStep", **KW), QuadAGDIVectorEnv(num_envs=3, autoreset_mode="SameStep", task="random", wind="none")]
     env = QuadSB3VecEnv(parts)
     assert env.num_envs == 5
     env.seed(100)
     obs = env.reset()
-    o, _ = QuadAGDIVectorEnv(num_envs=3, task="random", wind="none").reset(seed=102)
+    o, _ = QuadAGDIVectorEnv(num_envs=3, autoreset_mode="SameStep", task="random", wind="none").reset(seed=102)
     np.testing.assert_array_equal(obs[2:], o)
     assert [c.task.name for c in env.get_attr("config")] == ["hover"] * 2 + ["random"] * 3
     obs, rew, dones, infos = env.step(np.full((5, 4), 0.38, dtype=np.float32))
     assert obs.shape == (5, 30) and rew.shape == (5,) and len(infos) == 5
     with pytest.raises(ValueError, match="observation and action spaces"):
-        QuadSB3VecEnv([QuadAGDIVectorEnv(num_envs=1, **KW),
-                       QuadAGDIVectorEnv(num_envs=1, action_mode="residual", reference_controller="baselines.pid:PID", **KW)])
+        QuadSB3VecEnv([QuadAGDIVectorEnv(num_envs=1, autoreset_mode="SameStep", **KW),
+                       QuadAGDIVectorEnv(num_envs=1, autoreset_mode="SameStep", action_mode="residual", reference_controller="baselines.pid:PID", **KW)])
 
 
 def test_vecnormalize_and_vecmonitor_wrap_and_run():

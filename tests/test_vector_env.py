@@ -20,7 +20,8 @@ HOVER = 2.0 * (X4_FLYER.hover_omega - X4_FLYER.omega_min) / (X4_FLYER.omega_max 
 
 
 def _vec(n, **kw):
-    return gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", **kw)
+    return gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                       **{"autoreset_mode": AutoresetMode.SAME_STEP, **kw})
 
 
 def _actions(rng, n):

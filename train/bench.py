@@ -466,7 +466,7 @@ def policy_rollout(act, seeds, env_kwargs: dict):
 
     seeds = [int(s) for s in seeds]
     num_envs = len(seeds)
-    venv = QuadAGDIVectorEnv(num_envs=num_envs, **env_kwargs)
+    venv = QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs)
     cfg, batch = venv.config, venv.batch
     ref_time = [0.0]
     if batch.controller is not None:  # residual mode: time the reference controller too

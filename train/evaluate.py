@@ -51,7 +51,7 @@ def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int
     """
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    env = QuadAGDIVectorEnv(num_envs=n, **env_kwargs)
+    env = QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **env_kwargs)
     obs, infos = env.reset(seed=seeds)
     steps = env.batch.max_steps if max_steps is None else min(int(max_steps), env.batch.max_steps)
     alive = np.ones(n, dtype=bool)

@@ -111,7 +111,7 @@ class LearnedPolicy:
         """A ``QuadAGDIVectorEnv`` like the training env (``overrides``: any env kwargs)."""
         from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-        return QuadAGDIVectorEnv(num_envs=num_envs, **self.env_kwargs(**overrides))
+        return QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **self.env_kwargs(**overrides))
 
     def __repr__(self) -> str:
         c = self.config

@@ -54,7 +54,7 @@ def make_env(config: TrainConfig):
 
     from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, TrackingRewardWrapper
 
-    parts = [QuadAGDIVectorEnv(num_envs=n, **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
+    parts = [QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
     venv = VecMonitor(QuadSB3VecEnv(parts), info_keywords=("termination",))
     if config.tracking_reward > 0:  # optional shaping; VecMonitor above still logs the env's reward
         venv = TrackingRewardWrapper(venv, config.tracking_reward, config.tracking_sigma)

@@ -59,6 +59,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvWrapper
 
 from quad_gym.envs import kernel as K
@@ -93,6 +94,11 @@ class QuadSB3VecEnv(VecEnv):
         for p in parts:
             if not isinstance(p, QuadAGDIVectorEnv):
                 raise TypeError(f"QuadSB3VecEnv wraps QuadAGDIVectorEnv instances, got {type(p).__name__}")
+            if p.autoreset_mode != AutoresetMode.SAME_STEP:
+                raise ValueError(
+                    "QuadSB3VecEnv needs QuadAGDIVectorEnv(..., autoreset_mode='SameStep') (SB3's VecEnv resets in the "
+                    f"same step), got autoreset_mode={p.autoreset_mode.value!r}"
+                )
         obs_space, act_space = parts[0].single_observation_space, parts[0].single_action_space
         for p in parts[1:]:
             if p.single_observation_space != obs_space or p.single_action_space != act_space:
@@ -111,7 +117,7 @@ class QuadSB3VecEnv(VecEnv):
     @classmethod
     def make(cls, num_envs: int = 1, **env_kwargs) -> "QuadSB3VecEnv":
         """One ``QuadAGDIVectorEnv(num_envs, **env_kwargs)`` behind the SB3 API."""
-        return cls(QuadAGDIVectorEnv(num_envs=num_envs, **env_kwargs))
+        return cls(QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs))
 
     @property
     def vector_env(self) -> QuadAGDIVectorEnv:
@@ -126,7 +132,10 @@ class QuadSB3VecEnv(VecEnv):
         for k, p in enumerate(self.parts):
             lo, hi = self.offsets[k], self.offsets[k + 1]
             s = seeds[lo:hi]
-            seed = None if all(x is None for x in s) else list(s)
+            # Partly None: those envs are reseeded from fresh entropy (the vector env takes
+            # only integer seeds in a list).
+            seed = None if all(x is None for x in s) else [
+                np.random.SeedSequence().entropy if x is None else x for x in s]
             o, info = p.reset(seed=seed, options=options)
             obs.append(o)
             infos.append(info)

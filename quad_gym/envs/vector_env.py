@@ -3,15 +3,31 @@
 ``gym.make_vec("QuadAGDI-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``
 returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
 
-* Autoreset: **same-step** (``metadata["autoreset_mode"] = AutoresetMode.SAME_STEP``):
-  when env ``i`` terminates or truncates, the returned ``obs[i]`` is already the first
-  observation of its next episode, and ``infos["final_obs"][i]`` /
-  ``infos["final_info"]`` (with masks ``"_final_obs"``, ``"_final_info"``) hold the last
-  observation and info of the finished one — Gymnasium's documented format, and exactly
-  what stable-baselines3 expects (see ``train/vec_env.py``).
-* Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list gives one seed per
-  env), so env ``i`` replays ``QuadAGDI-v0`` reset with seed ``s + i`` bit for bit,
-  including its autoresets, parameter draws and wind.
+* Autoreset: Gymnasium 1.x's three modes, chosen by ``autoreset_mode=`` (an
+  ``AutoresetMode`` or its value string) and declared in ``metadata["autoreset_mode"]``
+  and the ``autoreset_mode`` attribute:
+
+  - ``NEXT_STEP`` (the default, Gymnasium's): the step that ends env ``i`` returns its last
+    observation and info; the next ``step()`` ignores ``actions[i]``, resets env ``i`` and
+    returns its first observation with reward 0 and ``terminated = truncated = False``.
+    Gymnasium's vector wrappers (``NormalizeObservation``, ``FlattenObservation``, ...) need it.
+  - ``SAME_STEP`` (what stable-baselines3 and this project's runners use, see
+    ``train/vec_env.py``): when env ``i`` ends, the returned ``obs[i]`` is already the first
+    observation of its next episode, and ``infos["final_obs"][i]`` / ``infos["final_info"]``
+    (masks ``"_final_obs"``, ``"_final_info"``) hold the last observation and info of the
+    finished one.
+  - ``DISABLED``: nothing is reset by ``step()``; reset the finished envs with
+    ``reset(options={"reset_mask": mask})`` (a bool array of shape (N,)); stepping an env
+    that has ended and was not reset raises ``RuntimeError``.
+
+  Every mode gives env ``i`` exactly the episodes of a ``SyncVectorEnv`` of ``QuadAGDI-v0``
+  in the same mode (tested bit for bit).
+* ``max_episode_steps`` (like ``gym.make``'s ``TimeLimit``): truncate every episode after
+  that many steps (besides ``episode_length``); ``make_vec`` passes the registered value.
+* Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list gives one int seed per
+  env; seeds are integers >= 0), so env ``i`` replays ``QuadAGDI-v0`` reset with seed
+  ``s + i`` bit for bit, including its autoresets, parameter draws and wind. With a
+  ``reset_mask`` only the masked envs are reseeded.
 * Infos: a dict of arrays over the batch (``position`` (N, 3), ``termination`` (N,)
   reason codes into ``quad_gym.envs.kernel.REASONS``, ...), the vector form of the
   single env's info; ``params_true`` (N, 13) holds the plant parameters of the episodes
@@ -66,15 +82,53 @@ class _CopyPool:
         return out
 
 
-class QuadAGDIVectorEnv(VectorEnv):
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+def _autoreset_mode(value) -> AutoresetMode:
+    try:
+        return AutoresetMode(value)
+    except ValueError:
+        allowed = [m.value for m in AutoresetMode]
+        raise ValueError(f"autoreset_mode must be an AutoresetMode or one of {allowed}, got {value!r}") from None
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs):
+
+def _max_episode_steps(value) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"max_episode_steps must be None or an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _seed_list(seed, n) -> list[int]:
+    """``reset(seed=...)`` as one Python int per env (no uint64 wrap-around)."""
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if seed < 0:
+            raise ValueError(f"seed must be an integer >= 0 or a list of {n} of them, got {seed!r}")
+        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, (str, bytes, dict)) or not hasattr(seed, "__len__"):
+        raise ValueError(f"seed must be None, an integer >= 0 or a list of {n} of them, got {seed!r}")
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must be an int or a list of {n} seeds (one per env), got {len(seeds)} seeds")
+    for i, s in enumerate(seeds):
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+            raise ValueError(f"seed[{i}] must be an integer >= 0, got {s!r} (seed=None keeps every env's generator)")
+    return [int(s) for s in seeds]
+
+
+class QuadAGDIVectorEnv(VectorEnv):
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 max_episode_steps: int | None = None, **kwargs):
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("QuadAGDIVectorEnv does not render; use QuadAGDI-v0 with render_mode for videos")
         self.num_envs = int(num_envs)
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.max_episode_steps = _max_episode_steps(max_episode_steps)
         self.config = EnvConfig(**kwargs)
         self._batch = QuadBatch(self.config, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
@@ -85,6 +139,10 @@ class QuadAGDIVectorEnv(VectorEnv):
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._actions = np.zeros((self.num_envs, 4))
         self._obs_pool, self._info_pool = _CopyPool(), _CopyPool()
+        # Envs whose episode ended at the last step and that are not reset yet (NEXT_STEP:
+        # reset by the next step; DISABLED: by reset(options={"reset_mask": ...})).
+        self._ended = np.zeros(self.num_envs, dtype=np.bool_)
+        self._needs_reset = True  # before the first reset(), and after a failed autoreset
 
     @property
     def batch(self) -> QuadBatch:
@@ -92,29 +150,54 @@ class QuadAGDIVectorEnv(VectorEnv):
 
     def reset(self, *, seed=None, options=None):
         n = self.num_envs
-        if seed is not None:
-            seeds = [seed + i for i in range(n)] if isinstance(seed, (int, np.integer)) else list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)} seeds")
-            self._rngs = [np.random.default_rng(s) for s in seeds]
-        options = options or {}
+        seeds = None if seed is None else _seed_list(seed, n)
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
         unknown = set(options) - {"initial_state"}
         if unknown:
-            raise ValueError(f"reset options: unknown keys {sorted(unknown)}; allowed: ['initial_state']")
-        for i in range(n):
-            self._batch.reset_env(i, self._rngs[i], options.get("initial_state"))
-        self._batch.refresh_reference_command(np.ones(n, dtype=np.bool_))
+            raise ValueError(f"reset options: unknown keys {sorted(unknown)}; allowed: ['initial_state', 'reset_mask']")
+        if mask is None:
+            mask = np.ones(n, dtype=np.bool_)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) with at least one True, "
+                                 f"got {mask!r}")
+            if self._needs_reset and not mask.all():
+                raise ValueError("options['reset_mask']: the first reset() (or the one after a failed autoreset) "
+                                 "must reset every env")
+        initial_state = options.get("initial_state")
+        QuadBatch.validate_initial_state(initial_state, self.config.vehicle.omega_max)
+        if seeds is not None:
+            for i in np.flatnonzero(mask):
+                self._rngs[i] = np.random.default_rng(seeds[i])
+        for i in np.flatnonzero(mask):
+            self._batch.reset_env(int(i), self._rngs[i], initial_state)
+        self._batch.refresh_reference_command(mask, only=None if mask.all() else mask)
+        self._ended[mask] = False
+        self._needs_reset = False
         infos = self._infos()
         infos["params_true"] = self._batch.params.copy()
-        infos["_params_true"] = np.ones(n, dtype=np.bool_)
+        infos["_params_true"] = mask.copy()
         return self._batch.obs.copy(), infos
 
     def step(self, actions):
+        if self._needs_reset:
+            raise RuntimeError("QuadAGDIVectorEnv.step() called before reset() (or after an autoreset failed)")
         b = self._batch
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs, 4):
             raise ValueError(f"actions must have shape ({self.num_envs}, 4), got {actions.shape}")
+        mode = self.autoreset_mode
+        pending = self._ended
+        if pending.any() and mode == AutoresetMode.DISABLED:
+            raise RuntimeError(
+                f"envs {np.flatnonzero(pending).tolist()} have ended; with autoreset_mode=DISABLED reset them "
+                "first: reset(options={'reset_mask': terminated | truncated})"
+            )
         self._actions[:] = actions
+        if pending.any():  # NEXT_STEP: these envs are reset below, their actions ignored
+            self._actions[pending] = 0.0
         bad = b.step(self._actions)
         if bad >= 0:
             raise ValueError(
@@ -122,33 +205,67 @@ class QuadAGDIVectorEnv(VectorEnv):
             )
         terminated = b.terminated.copy()
         truncated = ~terminated & (b.steps >= b.max_steps)
+        if self.max_episode_steps is not None:  # gym.make's TimeLimit: truncated even if terminated
+            truncated |= b.steps >= self.max_episode_steps
         rewards = b.reward.copy()
         done = terminated | truncated
         # Every env's next reference-controller command (residual mode), computed at the
         # state just reached, so a finished episode's final observation is complete.
         b.refresh_reference_command()
-        if not done.any():
-            infos = self._infos()
-        else:
-            idx = np.flatnonzero(done)
-            final_obs = np.empty(self.num_envs, dtype=object)
-            for i in idx:
-                final_obs[i] = b.obs[i].copy()
-            final_info = self._infos()
-            for i in idx:
-                b.reset_env(int(i), self._rngs[i])
-            # The new episodes' first infos replace the finished ones in the top level:
-            # reset_env(i) rewrites only row i of the info array, so one copy taken now
-            # holds them and every other env's infos of this step.
-            infos = self._infos()
-            infos["final_obs"] = final_obs
-            infos["_final_obs"] = done.copy()
-            infos["final_info"] = final_info
-            infos["_final_info"] = done.copy()
+        if mode == AutoresetMode.SAME_STEP:
+            if not done.any():
+                infos = self._infos()
+            else:
+                idx = np.flatnonzero(done)
+                final_obs = np.empty(self.num_envs, dtype=object)
+                for i in idx:
+                    final_obs[i] = b.obs[i].copy()
+                final_info = self._infos()
+                self._autoreset(done)
+                # The new episodes' first infos replace the finished ones in the top level:
+                # reset_env(i) rewrites only row i of the info array, so one copy taken now
+                # holds them and every other env's infos of this step.
+                infos = self._infos()
+                infos["final_obs"] = final_obs
+                infos["_final_obs"] = done.copy()
+                infos["final_info"] = final_info
+                infos["_final_info"] = done.copy()
+                infos["params_true"] = b.params.copy()
+                infos["_params_true"] = done.copy()
+            return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
+        if pending.any():
+            # NEXT_STEP: the envs that ended at the previous step were stepped above with a
+            # zero action only to keep the kernel call whole; they now start their next
+            # episode, exactly as SyncVectorEnv's env.reset() at this step.
+            self._autoreset(pending)
+            rewards[pending] = 0.0
+            terminated[pending] = False
+            truncated[pending] = False
+            done = terminated | truncated
+        infos = self._infos()
+        if pending.any():
             infos["params_true"] = b.params.copy()
-            infos["_params_true"] = done.copy()
-            b.refresh_reference_command(reset_mask=done, only=done)
+            infos["_params_true"] = pending.copy()
+        self._ended = done
         return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
+
+    def _autoreset(self, mask) -> None:
+        """Start the next episode of the envs in ``mask`` (each from its own generator).
+
+        Should a reset fail (it cannot once the config was validated, but a user's
+        controller or task may raise), no env is left half-way: the vector env then needs
+        ``reset()`` before the next ``step()``, and the error names the env.
+        """
+        b = self._batch
+        i = -1
+        try:
+            for i in np.flatnonzero(mask):
+                b.reset_env(int(i), self._rngs[i])
+            b.refresh_reference_command(reset_mask=mask, only=mask)
+        except Exception as e:
+            self._needs_reset = True
+            raise RuntimeError(f"autoreset of env {i} failed ({type(e).__name__}: {e}); "
+                               "call reset() before the next step()") from e
 
     def _infos(self) -> dict:
         row = self._info_pool.copy(self._batch.info)
