@@ -27,10 +27,10 @@ from numba.core import caching
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
-def numba_sources() -> list:
+def numba_sources(package_dir: str = _PACKAGE_DIR) -> list:
     """The package's modules that use numba (their content keys every cached kernel)."""
     out = []
-    for root, dirs, files in os.walk(_PACKAGE_DIR):
+    for root, dirs, files in os.walk(package_dir):
         dirs[:] = sorted(d for d in dirs if d != "__pycache__")
         for name in sorted(files):
             if name.endswith(".py"):
@@ -41,26 +41,32 @@ def numba_sources() -> list:
     return out
 
 
-def _borrow_enabled() -> bool:
+def borrow_enabled() -> bool:
+    """False when the environment sets ``QUAD_GYM_NO_BORROW=1`` (see ``envs/_borrow.py``)."""
     return os.environ.get("QUAD_GYM_NO_BORROW", "") != "1"
 
 
-@functools.lru_cache(maxsize=None)
-def sources_stamp() -> str:
-    """A digest of every numba module's path and content, and the borrow switch (once per
-    process: a kernel compiled in this process is what this process runs)."""
+def sources_digest(package_dir: str = _PACKAGE_DIR) -> str:
+    """A digest of every numba module's path (relative) and content, and the borrow switch."""
     h = hashlib.sha256()
-    for path in numba_sources():
+    for path in numba_sources(package_dir):
         with open(path, "rb") as f:
-            h.update(os.path.relpath(path, _PACKAGE_DIR).encode())
+            h.update(os.path.relpath(path, package_dir).encode())
+            h.update(b"\0")
             h.update(f.read())
-    return f"{h.hexdigest()}-borrow={_borrow_enabled()}"
+    return f"{h.hexdigest()}-borrow={borrow_enabled()}"
+
+
+# Once per process and package: a kernel compiled in this process is what it runs.
+_stamp = functools.lru_cache(maxsize=None)(sources_digest)
 
 
 class PackageCacheLocator(caching.InTreeCacheLocator):
-    """numba's in-tree locator (``__pycache__``, or numba's user-wide cache directory when
-    that is not writable, or ``NUMBA_CACHE_DIR`` when set) whose freshness stamp covers all
-    of quad_gym's numba code."""
+    """numba's in-tree locator (``__pycache__``; ``NUMBA_CACHE_DIR`` when set; numba's
+    user-wide cache directory when neither is writable) for the files under
+    ``package_dir``, whose freshness stamp covers all of that package's numba code."""
+
+    package_dir = _PACKAGE_DIR
 
     def __init__(self, py_func, py_file, cache_path=None):
         super().__init__(py_func, py_file)
@@ -68,15 +74,15 @@ class PackageCacheLocator(caching.InTreeCacheLocator):
             self._cache_path = cache_path
 
     def get_source_stamp(self):
-        return (super().get_source_stamp(), sources_stamp())
+        return (super().get_source_stamp(), _stamp(self.package_dir))
 
     def get_disambiguator(self):
         # The borrow and no-borrow builds are cached side by side (a test runs both).
-        return super().get_disambiguator() + ("" if _borrow_enabled() else "-noborrow")
+        return super().get_disambiguator() + ("" if borrow_enabled() else "-noborrow")
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        if not os.path.abspath(py_file).startswith(_PACKAGE_DIR + os.sep):
+        if not os.path.abspath(py_file).startswith(cls.package_dir + os.sep):
             return None
         from numba.core import config
         from numba.misc.appdirs import AppDirs
@@ -94,19 +100,25 @@ class PackageCacheLocator(caching.InTreeCacheLocator):
         return None
 
 
-def install() -> None:
-    impl = getattr(caching, "CacheImpl", None)
+def install(package_dir: str = _PACKAGE_DIR) -> type:
+    """Put a :class:`PackageCacheLocator` for ``package_dir`` first in numba's locators."""
+    package_dir = os.path.abspath(package_dir)
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
     classes = getattr(impl, "_locator_classes", None)
-    if not isinstance(classes, list):
+    if not isinstance(classes, list) or not hasattr(caching, "InTreeCacheLocator"):
         import numba
 
         raise ImportError(
-            f"quad_gym: numba {numba.__version__} has no cache locator hook; the cache fence "
-            "(quad_gym._numba_cache) cannot guard against stale kernels. Install a numba version "
-            "in the range pyproject.toml allows."
+            f"quad_gym: numba {numba.__version__} lacks the cache locator hook that quad_gym's cache fence "
+            "(quad_gym/_numba_cache.py) needs to rule out stale compiled kernels; install a numba "
+            "version in the range pyproject.toml allows."
         )
-    if not any(c is PackageCacheLocator or c.__name__ == "PackageCacheLocator" for c in classes):
-        classes.insert(0, PackageCacheLocator)
+    for c in classes:
+        if getattr(c, "package_dir", None) == package_dir:
+            return c
+    locator = type("PackageCacheLocator", (PackageCacheLocator,), {"package_dir": package_dir})
+    classes.insert(0, locator)
+    return locator
 
 
 install()

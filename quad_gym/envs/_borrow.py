@@ -15,12 +15,12 @@ builds apart (``quad_gym._numba_cache``).
 
 from __future__ import annotations
 
-import os
-
 from numba import njit
 
+from .._numba_cache import borrow_enabled
+
 #: False when the environment sets ``QUAD_GYM_NO_BORROW=1``: plain (reference-counted) views.
-ENABLED = os.environ.get("QUAD_GYM_NO_BORROW", "") != "1"
+ENABLED = borrow_enabled()
 
 if ENABLED:
     from numba.core import cgutils

@@ -1,0 +1,181 @@
+"""Fences around the speed tricks (numba internals and reference counts): each fails
+loudly, not with silently wrong numbers, if the trick breaks."""
+
+import copy
+import hashlib
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from numba import njit
+
+import quad_gym
+from quad_gym import _numba_cache
+from quad_gym.envs import _borrow, kernel
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _fingerprint() -> str:
+    """sha256 of every obs, reward, termination and info of a run with autoresets."""
+    h = hashlib.sha256()
+    env = gym.make_vec("QuadAGDI-v0", num_envs=37, vectorization_mode="vector_entry_point",
+                       autoreset_mode="SameStep", wind="moderate_turbulence", randomize="uniform30", max_tilt_deg=30)
+    obs, infos = env.reset(seed=7)
+    rng = np.random.default_rng(0)
+    h.update(obs.tobytes())
+    for _ in range(120):
+        obs, rew, term, trunc, infos = env.step(rng.uniform(-0.2, 1.0, (37, 4)))
+        for a in (obs, rew, term, trunc, infos["measured"], infos["reference_vector"], infos["wind"]):
+            h.update(np.ascontiguousarray(a).tobytes())
+    single = gym.make("QuadAGDI-v0", task="waypoints")
+    obs, _ = single.reset(seed=3)
+    for _ in range(50):
+        obs, rew, *_ = single.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        h.update(obs.tobytes())
+        h.update(np.float64(rew).tobytes())
+    return h.hexdigest()
+
+
+def test_borrowed_and_plain_builds_agree_bit_for_bit():
+    """QUAD_GYM_NO_BORROW=1 compiles the kernels with reference-counted views; the borrowed
+    build (the default) must give the same bits. A numba that changes the array struct
+    breaks the intrinsic's compilation or this comparison."""
+    assert _borrow.ENABLED
+    script = (f"import sys; sys.path.insert(0, {str(ROOT / 'tests')!r}); sys.path.insert(0, {str(ROOT)!r})\n"
+              "from quad_gym.envs import _borrow\n"
+              "from test_speed_fences import _fingerprint\n"
+              "print(_borrow.ENABLED, _fingerprint())\n")
+    env = dict(os.environ, QUAD_GYM_NO_BORROW="1")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=ROOT,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    enabled, digest = out.stdout.split()
+    assert enabled == "False"
+    assert digest == _fingerprint()
+
+
+def test_borrow_gives_the_same_array_views():
+    @njit
+    def rows_through_borrow(a):
+        b = _borrow.borrow(a)
+        total = 0.0
+        for n in range(b.shape[0]):
+            row = b[n]
+            row[1] += 1.0
+            total += row[0] * row[2]
+        return total, b.shape[0], b.shape[1], b.strides[0]
+
+    a = np.arange(12.0).reshape(4, 3)
+    expected = sum(a[n, 0] * a[n, 2] for n in range(4))
+    total, rows, cols, stride = rows_through_borrow(a)
+    assert (total, rows, cols, stride) == (expected, 4, 3, a.strides[0])
+    assert np.array_equal(a[:, 1], np.arange(1.0, 12.0, 3) + 1.0)
+
+
+def test_numba_version_is_in_the_tested_range():
+    import numba
+
+    spec = re.search(r'"numba([^"]*)"', (ROOT / "pyproject.toml").read_text()).group(1)
+    bounds = dict((op, tuple(int(x) for x in v.split("."))) for op, v in re.findall(r"(>=|<)\s*([\d.]+)", spec))
+    assert ">=" in bounds and "<" in bounds, f"numba must have a lower and an upper bound in pyproject.toml: {spec}"
+    have = tuple(int(x) for x in numba.__version__.split(".")[:2])
+    assert bounds[">="][:2] <= have < bounds["<"][:2], (numba.__version__, spec)
+
+
+# --- _CopyPool: a buffer a caller still holds is never reused -----------------------------
+
+
+@pytest.mark.parametrize("mode", ["SameStep", "NextStep"])
+def test_held_observations_and_infos_are_never_overwritten(mode):
+    env = gym.make_vec("QuadAGDI-v0", num_envs=24, vectorization_mode="vector_entry_point", autoreset_mode=mode,
+                       max_tilt_deg=10, randomize="uniform30", episode_length=0.05)
+    env.reset(seed=1)
+    rng = np.random.default_rng(2)
+    held = []  # (returned objects, deep copies taken when they were returned)
+    resets = 0
+    for k in range(14):
+        obs, rew, term, trunc, infos = env.step(rng.uniform(-1, 1, (24, 4)))
+        resets += int((term | trunc).sum())
+        if k in (1, 3):
+            held.append(((obs, infos), copy.deepcopy((obs, infos))))
+    assert resets >= 10  # the 10+ later steps included autoresets
+    for (obs, infos), (obs0, infos0) in held:
+        assert np.array_equal(obs, obs0)
+        assert infos.keys() == infos0.keys()
+        for key in infos0:
+            if isinstance(infos0[key], dict):
+                for sub in infos0[key]:
+                    assert np.array_equal(infos[key][sub], infos0[key][sub]), (key, sub)
+            elif infos0[key].dtype != object:
+                assert np.array_equal(infos[key], infos0[key]), key
+    # A dropped result is recycled (the pool works at all): same buffer, new contents.
+    obs, *_ = env.step(np.zeros((24, 4)))
+    first = id(obs)
+    del obs
+    obs, *_ = env.step(np.zeros((24, 4)))
+    assert id(obs) == first
+
+
+# --- the numba cache fence ----------------------------------------------------------------
+
+
+def test_every_cached_kernel_of_the_package_is_fenced():
+    impl = kernel.step_kernel._cache._impl
+    assert isinstance(impl.locator, _numba_cache.PackageCacheLocator)
+    sources = {Path(p).relative_to(Path(quad_gym.__file__).parent).as_posix() for p in _numba_cache.numba_sources()}
+    # what the step kernel inlines or calls
+    for module in ("envs/kernel.py", "envs/layout.py", "envs/_borrow.py", "dynamics.py", "mixer.py", "wind.py",
+                   "rng.py", "vehicle.py"):
+        assert module in sources, module
+    assert any(s.startswith("tasks") for s in sources)
+    stamp = impl.locator.get_source_stamp()
+    assert stamp[1] == _numba_cache.sources_digest()
+
+
+_FENCE_SCRIPT = """
+import sys
+sys.path.insert(0, {pkg_parent!r})
+sys.path.insert(0, {root!r})
+if sys.argv[1] == "fenced":
+    from quad_gym import _numba_cache
+    _numba_cache.install({pkg!r})
+from fencepkg.caller import cached_value
+print(cached_value())
+"""
+
+
+@pytest.mark.parametrize("fenced", [True, False])
+def test_editing_an_inlined_module_recompiles_the_cached_caller(tmp_path, fenced):
+    """A cached function inlines a function of another module, which is then edited: with
+    the fence the next process runs the new code; without it (numba alone) the stale
+    compiled code, which is what the fence is for."""
+    pkg = tmp_path / "fencepkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "inlined.py").write_text("from numba import njit\n\n@njit(inline='always')\ndef value():\n    return 1\n")
+    (pkg / "caller.py").write_text(textwrap.dedent("""
+        from numba import njit
+        from .inlined import value
+
+        @njit(cache=True)
+        def cached_value():
+            return value()
+    """))
+    script = _FENCE_SCRIPT.format(pkg_parent=str(tmp_path), root=str(ROOT), pkg=str(pkg))
+    arg = "fenced" if fenced else "plain"
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", script, arg], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return int(out.stdout.split()[-1])
+
+    assert run() == 1
+    (pkg / "inlined.py").write_text("from numba import njit\n\n@njit(inline='always')\ndef value():\n    return 2\n")
+    assert run() == (2 if fenced else 1)
