@@ -242,11 +242,12 @@ def test_residual_harness_with_zero_actions_flies_exactly_agdi():
 def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_policies, tmp_path):
     broken_zip = tmp_path / "broken.zip"
     broken_zip.write_bytes(np.random.default_rng(0).bytes(4096))
-    folder = tmp_path / "corrupt_policy"  # a policy folder whose model.zip is random bytes
+    folder = tmp_path / "corrupt_policy"  # a policy folder whose weights file is random bytes
     folder.mkdir()
-    (folder / "model.zip").write_bytes(np.random.default_rng(1).bytes(4096))
-    (folder / "config.json").write_text((tiny_policies["resid"] / "config.json").read_text())
-    policies = [(tiny_policies["scratch"], "scratch"), (tiny_policies["resid"] / "model.zip", "resid"),
+    (folder / "policy.safetensors").write_bytes(np.random.default_rng(1).bytes(4096))
+    for f in ("config.json", "policy.json", "obs_norm.json"):
+        (folder / f).write_text((tiny_policies["resid"] / f).read_text())
+    policies = [(tiny_policies["scratch"], "scratch"), (tiny_policies["resid"] / "policy.safetensors", "resid"),
                 (broken_zip, "broken"), (folder, "corrupt")]
     logs = []
     kw = dict(scenarios=("hover_gusts", "helix_paper"), controllers=("agdi",), episodes=2, chunk=2, length_cap=1.0)
@@ -254,7 +255,7 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
     plan = res["plan"]
     assert [e.name for e in plan.entrants] == ["agdi", "scratch", "resid"]
     assert [s[0] for s in plan.skipped] == ["broken", "corrupt"]
-    assert str(broken_zip) in plan.skipped[0][2] and str(folder / "model.zip") in plan.skipped[1][2]
+    assert str(broken_zip) in plan.skipped[0][2] and str(folder / "policy.safetensors") in plan.skipped[1][2]
     assert any("skipping policy 'broken'" in m for m in logs)
     rows = res["rows"]
     assert len(rows) == 2 * 3 * 2
@@ -283,7 +284,7 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
 def test_shipped_policies_are_discovered(tiny_policies, tmp_path):
     root = tmp_path / "policies"
     root.mkdir()
-    (root / "empty").mkdir()  # no model.zip: not a policy
+    (root / "empty").mkdir()  # no policy.safetensors: not a policy
     import shutil
 
     shutil.copytree(tiny_policies["resid"], root / "my_residual")

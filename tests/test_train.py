@@ -1,6 +1,7 @@
 """Training pipeline: config validation, smoke runs of every algorithm, save/load, residual init."""
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -91,11 +92,13 @@ def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
     from train.train import train
 
     run = train(_tiny(tmp_path, algo=algo))
-    for f in ("config.json", "run_info.json", "model.zip", "vecnormalize.pkl", "best_model.zip",
-              "best_vecnormalize.pkl", "evaluations.csv", "checkpoints/last.zip", "checkpoints/last.json"):
+    for f in ("config.json", "run_info.json", ".quad_gym_run", "policy.safetensors", "policy.json", "obs_norm.json",
+              "best_policy.safetensors", "best_policy.json", "best_obs_norm.json", "evaluations.csv",
+              "checkpoints/last_policy.safetensors", "checkpoints/last_state.safetensors", "checkpoints/last.json"):
         assert (run / f).exists(), f
+    assert not list(run.rglob("*.pkl")) and not list(run.rglob("*.zip"))  # nothing that needs unpickling
     if algo != "ppo":
-        assert (run / "checkpoints/last_replay_buffer.pkl").exists()
+        assert (run / "checkpoints/last_replay_buffer.safetensors").exists()
     info = json.loads((run / "run_info.json").read_text())
     assert info["status"] == "completed" and info["num_timesteps"] >= 256
     assert load_config(run / "config.json").algo == algo
@@ -132,9 +135,9 @@ def test_same_seed_same_result(tmp_path):
 
     a = load_policy(train(_tiny(tmp_path / "a", eval_freq=0)))
     b = load_policy(train(_tiny(tmp_path / "b", eval_freq=0)))
-    for pa, pb in zip(a.model.policy.parameters(), b.model.policy.parameters()):
+    for pa, pb in zip(a.torch_policy.parameters(), b.torch_policy.parameters()):
         np.testing.assert_array_equal(pa.detach().numpy(), pb.detach().numpy())
-    np.testing.assert_array_equal(a.normalizer.obs_rms.mean, b.normalizer.obs_rms.mean)
+    np.testing.assert_array_equal(a.obs_mean, b.obs_mean)
 
 
 def test_resume_continues_from_last_checkpoint(tmp_path):
@@ -172,7 +175,7 @@ def test_interrupt_saves_what_was_learned(tmp_path, monkeypatch):
     run = tmp_path / cfg.name
     info = json.loads((run / "run_info.json").read_text())
     assert info["status"] == "interrupted" and 0 < info["num_timesteps"] < 2048
-    assert (run / "model.zip").exists() and (run / "vecnormalize.pkl").exists()
+    assert (run / "policy.safetensors").exists() and (run / "obs_norm.json").exists()
 
 
 def _write(cfg, path):
@@ -183,12 +186,16 @@ def _write(cfg, path):
 def test_load_policy_errors_name_the_file(tmp_path):
     from train.policy import load_policy
 
-    with pytest.raises(FileNotFoundError, match="model.zip"):
+    with pytest.raises(FileNotFoundError, match="policy.safetensors"):
+        load_policy(tmp_path)
+    (tmp_path / "policy.safetensors").write_bytes(b"not a safetensors file")
+    (tmp_path / "policy.json").write_text("{}")
+    _tiny(tmp_path).to_json(tmp_path / "config.json")
+    with pytest.raises(ValueError, match="policy.safetensors"):
         load_policy(tmp_path)
     (tmp_path / "model.zip").write_bytes(b"not a zip")
-    _tiny(tmp_path).to_json(tmp_path / "config.json")
     with pytest.raises(ValueError, match="model.zip"):
-        load_policy(tmp_path)
+        load_policy(tmp_path / "model.zip", trust_pickle=True)
 
 
 # -- residual -----------------------------------------------------------------------------
@@ -221,7 +228,7 @@ def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
 
 
 # -- shipped policies ----------------------------------------------------------------------------
-SHIPPED = sorted(p for p in POLICIES.iterdir() if (p / "model.zip").exists()) if POLICIES.exists() else []
+SHIPPED = sorted(p for p in POLICIES.iterdir() if (p / "policy.safetensors").exists()) if POLICIES.exists() else []
 
 
 @pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
@@ -230,7 +237,7 @@ def test_shipped_policy_loads_and_flies(folder):
     from train.policy import load_policy
 
     pol = load_policy(folder)
-    for f in ("vecnormalize.pkl", "config.json", "README.md", "curve.png"):
+    for f in ("policy.json", "obs_norm.json", "config.json", "README.md", "curve.png"):
         assert (folder / f).exists(), f
     res = run_episodes(pol.act, pol.env_kwargs(episode_length=5.0), [TEST_SEED_BASE])
     assert not res["terminated"].any(), res["termination"]
@@ -240,3 +247,42 @@ def test_shipped_policy_loads_and_flies(folder):
 def test_shipped_policies_are_small():
     total = sum(f.stat().st_size for f in POLICIES.rglob("*") if f.is_file()) if POLICIES.exists() else 0
     assert total < 5 * 2**20
+
+
+# -- logging --------------------------------------------------------------------------------------
+def test_tensorboard_eval_points_are_at_their_timesteps_and_include_the_final_one(tmp_path):
+    pytest.importorskip("tensorboard")
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from train.train import train
+
+    run = train(_tiny(tmp_path, tensorboard=True, total_timesteps=300, checkpoint_freq=0))
+    with open(run / "evaluations.csv") as f:
+        csv_steps = [int(r["timesteps"]) for r in csv.DictReader(f)]
+    assert csv_steps == [0, 128, 256, 384]  # initial, every eval_freq, and the final policy
+    acc = EventAccumulator(str(next((run / "tb").iterdir())))
+    acc.Reload()
+    for key in ("eval/mean_return", "eval/crash_rate", "eval/position_rmse"):
+        assert [e.step for e in acc.Scalars(key)] == csv_steps, key
+    with open(run / "evaluations.csv") as f:
+        returns = [float(r["mean_return"]) for r in csv.DictReader(f)]
+    np.testing.assert_allclose([e.value for e in acc.Scalars("eval/mean_return")], returns, rtol=1e-6)
+
+
+def test_progress_bar_total_is_the_steps_really_run_and_off_without_a_terminal(tmp_path, monkeypatch, capsys):
+    import io
+
+    import train.train as T
+
+    cfg = _tiny(tmp_path, total_timesteps=300, eval_freq=0, checkpoint_freq=0, progress_bar=True)
+    monkeypatch.setattr(sys, "stdout", io.StringIO())
+    assert not T.progress_enabled(cfg)  # redirected: no bar in the log
+    monkeypatch.undo()
+    monkeypatch.setattr(T, "progress_enabled", lambda c: c.progress_bar)
+    run = T.train(cfg)
+    ran = json.loads((run / "run_info.json").read_text())["num_timesteps"]
+    assert ran == T.steps_to_run(cfg, 300) == 384
+    err = capsys.readouterr().err
+    assert "384/384" in err and "/300" not in err

@@ -123,6 +123,7 @@ class Entrant:
     path: str | None = None
     fingerprint: str = ""
     detail: str = ""
+    trust_pickle: bool = False  # a legacy pickle policy the user chose to trust (--trust-pickle)
 
     @property
     def id(self) -> str:
@@ -166,16 +167,17 @@ def _file_hash(paths) -> str:
 
 
 def policy_name_from_path(path: Path) -> str:
-    """Default entrant name: the folder of ``.../<name>/model.zip`` (or of a policy folder), else the file stem."""
+    """Default entrant name: the folder of ``.../<name>/policy.safetensors`` (or legacy ``model.zip``,
+    or of a policy folder), else the file stem."""
     path = Path(path)
-    if path.is_dir() or path.suffix != ".zip":
+    if path.is_dir() or path.suffix not in (".zip", ".safetensors"):
         return path.name if path.name else "policy"
     stem = path.stem
     folder = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
-    if stem == "model" and folder:
+    if stem in ("model", "policy") and folder:
         return folder
-    if stem in ("best_model", "last") and folder:
-        return f"{folder}_{'best' if stem == 'best_model' else 'last'}"
+    if stem in ("best_model", "best_policy", "last", "last_policy") and folder:
+        return f"{folder}_{'best' if stem.startswith('best') else 'last'}"
     return stem
 
 
@@ -191,15 +193,16 @@ def parse_policy_arg(text: str) -> tuple[Path, str]:
 
 
 def discover_policies(root=None) -> list[tuple[Path, str]]:
-    """Shipped policies: every ``<root>/<name>/`` holding a ``model.zip`` (sorted by name)."""
+    """Shipped policies: every ``<root>/<name>/`` holding a ``policy.safetensors`` (or a legacy
+    ``model.zip``, which then needs ``--trust-pickle``), sorted by name."""
     root = Path(SHIPPED_DIR if root is None else root)
     if not root.is_dir():
         return []
-    return [(d, d.name) for d in sorted(root.iterdir()) if d.is_dir() and (d / "model.zip").exists()]
+    return [(d, d.name) for d in sorted(root.iterdir())
+            if d.is_dir() and ((d / "policy.safetensors").exists() or (d / "model.zip").exists())]
 
 
 # -- exact, batch-invariant policy forward pass ------------------------------------------
-_ACTIVATIONS = {"Identity": 0, "Tanh": 1, "ReLU": 2, "ELU": 3, "LeakyReLU": 4, "Sigmoid": 5, "SiLU": 6}
 
 
 @njit(cache=True)
@@ -253,91 +256,18 @@ def mlp_forward(x, params, table, out):
             out[n, j] = A[n, j]
 
 
-def _sequential_layers(modules) -> list | None:
-    """``[[W (out, in), b, act_code], ...]`` of Linear/activation modules, or None if unsupported."""
-    layers = []
-    for m in modules:
-        kind = type(m).__name__
-        if kind == "Linear":
-            w = m.weight.detach().cpu().double().numpy()
-            bias = m.bias.detach().cpu().double().numpy() if m.bias is not None else np.zeros(w.shape[0])
-            layers.append([w, bias, 0])
-        elif kind in _ACTIVATIONS and kind != "Identity":
-            if not layers or layers[-1][2] != 0:
-                return None
-            if kind == "LeakyReLU" and float(m.negative_slope) != 0.01:
-                return None
-            layers[-1][2] = _ACTIVATIONS[kind]
-        elif kind in ("Identity", "Flatten"):
-            continue
-        else:
-            return None
-    return layers
-
-
 def extract_actor(policy) -> dict | None:
-    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` (an SB3 MLP
-    policy: PPO/A2C Gaussian or unsquashed gSDE mean, SAC tanh(mean), TD3 mu) as plain float64 arrays
-    (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
-    "obs_size"}``; None when the architecture is not a plain MLP."""
-    pol = policy.model.policy
-    try:
-        if type(pol.features_extractor).__name__ not in ("FlattenExtractor",):
-            return None
-        if hasattr(pol, "mlp_extractor") and hasattr(pol, "action_net"):  # PPO / A2C
-            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
-                                                                StateDependentNoiseDistribution)
+    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` as plain float64
+    arrays (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
+    "obs_size"}``, read from its weights (:meth:`~train.policy.LearnedPolicy.actor_spec`);
+    None when the architecture is not a plain MLP."""
+    return policy.actor_spec()
 
-            # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
-            gaussian = isinstance(pol.action_dist, DiagGaussianDistribution) or (
-                isinstance(pol.action_dist, StateDependentNoiseDistribution)
-                and getattr(pol.action_dist, "bijector", None) is None)
-            if not gaussian or getattr(pol, "squash_output", False):
-                return None
-            layers = _sequential_layers(list(pol.mlp_extractor.policy_net))
-            head = _sequential_layers([pol.action_net])
-            squash = False
-        elif hasattr(pol, "actor") and hasattr(pol.actor, "latent_pi"):  # SAC: tanh(mean)
-            if getattr(pol.actor, "use_sde", False):
-                return None
-            layers = _sequential_layers(list(pol.actor.latent_pi))
-            head = _sequential_layers([pol.actor.mu])
-            squash = True
-        elif hasattr(pol, "actor") and hasattr(pol.actor, "mu"):  # TD3: mu ends with Tanh
-            layers = _sequential_layers(list(pol.actor.mu))
-            head = []
-            squash = False
-        else:
-            return None
-    except Exception:  # noqa: BLE001 - anything unexpected: fall back to torch
-        return None
-    if layers is None or head is None:
-        return None
-    layers = layers + head
-    if not layers:
-        return None
-    if squash:
-        if layers[-1][2] != 0:
-            return None
-        layers[-1][2] = _ACTIVATIONS["Tanh"]
-    params, table, off = [], [], 0
-    for w, b, act in layers:
-        wt = np.ascontiguousarray(w.T)  # (in, out)
-        params += [wt.ravel(), b]
-        table.append((off, wt.shape[0], wt.shape[1], act))
-        off += wt.size + b.size
-    d = int(policy.observation_size)
-    if table[0][1] != d or table[-1][2] != 4:
-        return None
-    norm = policy.normalizer
-    if norm is not None and norm.norm_obs:
-        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64).copy()
-        scale = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
-        clip = float(norm.clip_obs)
-    else:
-        mean, scale, clip = np.zeros(d), np.ones(d), float("inf")
-    return {"params": np.concatenate(params), "table": np.asarray(table, dtype=np.int64), "obs_mean": mean,
-            "obs_scale": scale, "clip_obs": clip, "obs_size": d}
+
+def _has_torch() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("torch") is not None and importlib.util.find_spec("stable_baselines3") is not None
 
 
 class ExactActor:
@@ -389,14 +319,15 @@ class PaddedActor:
         return out
 
 
-def _policy_entrant(path: Path, name: str):
+def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
     """``(Entrant, info, None)`` or ``(None, None, reason)`` after loading the policy once;
-    ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``."""
+    ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``. Loading runs no code
+    from the files (safetensors + JSON) unless ``trust_pickle`` lets a legacy SB3 zip load."""
     try:
         from .policy import load_policy, policy_files
 
         files = policy_files(path)
-        pol = load_policy(path, torch_threads=1)
+        pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
         cfg = pol.config
         ref = cfg.reference_controller.rpartition(":")[2] or cfg.reference_controller
         mode = f"residual on {ref}" if cfg.residual else cfg.action_mode
@@ -412,13 +343,14 @@ def _policy_entrant(path: Path, name: str):
         forward = "torch float32 forward, padded batches"
         if actor is not None:
             try:
-                check_actor(actor, pol)
+                if _has_torch():  # the float64 actor is read from the weights; checked against torch if present
+                    check_actor(actor, pol)
                 forward = "exact float64 MLP forward"
             except ValueError:
                 actor = None
         detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
-                      fingerprint=f"{name}-{_file_hash(files)}", detail=detail)
+                      fingerprint=f"{name}-{_file_hash(files)}", detail=detail, trust_pickle=trust_pickle)
         return ent, {"actor": actor, "policy_env": policy_env}, None
     except ImportError as e:
         return None, None, f"learned policies need stable-baselines3 and torch (pip install 'quad_gym[rl]'): {e}"
@@ -440,7 +372,7 @@ def _load_cached_policy(entrant: Entrant):
     if pol is None:
         from .policy import load_policy
 
-        pol = load_policy(entrant.path, torch_threads=1)  # one thread: the same numbers everywhere
+        pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle)  # one thread: same numbers
         _POLICY_CACHE.clear()  # one policy at a time per process is plenty
         _POLICY_CACHE[entrant.id] = pol
     return pol
@@ -746,7 +678,7 @@ def _git_commit() -> str | None:
 
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
-              shipped=True, log=print, shipped_dir=None) -> BenchPlan:
+              shipped=True, log=print, shipped_dir=None, trust_pickle=False) -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run."""
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
@@ -758,7 +690,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
         while name in used:
             name, k = f"{base_name}-{k}", k + 1
         used.add(name)
-        ent, info, reason = _policy_entrant(Path(path), name)
+        ent, info, reason = _policy_entrant(Path(path), name, trust_pickle)
         if ent is None:
             log(f"quad-gym bench: skipping policy {name!r}: {reason}")
             skipped.append((name, str(path), reason))
@@ -826,7 +758,7 @@ class StopRun(Exception):
 def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=CONTROLLER_NAMES, policies=(), shipped=True,
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
-              report=True, plots=True, command=None, log=print, shipped_dir=None) -> dict:
+              report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``policies``: ``[(path, name), ...]``. ``backend``: "local" (``workers`` processes, 1 =
@@ -840,7 +772,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=CONTROLLER_NAMES, po
             p.unlink(missing_ok=True)
     t_start = time.perf_counter()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
-                     shipped_dir)
+                     shipped_dir, trust_pickle)
     t_plan = time.perf_counter() - t_start
     stored = [row_key(r) for r in read_jsonl(results_path) if "metrics" in r]
     done = set(stored) & plan.expected
@@ -943,11 +875,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    from .policy import TRUST_PICKLE_HELP
+
     p.add_argument("--controllers", default=",".join(CONTROLLER_NAMES),
                    help=f"comma-separated controllers ({', '.join(CONTROLLER_NAMES)}), or 'none'")
     p.add_argument("--policy", action="append", default=[], metavar="PATH[:NAME]",
-                   help="a learned policy: a folder or model .zip with config.json and vecnormalize.pkl beside it "
-                        "(train.policy.load_policy); repeatable")
+                   help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
+                        "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
+                        "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
+    p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
     p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
     p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
                    help=f"comma-separated scenarios ({', '.join(SCENARIOS)})")
@@ -1010,7 +946,8 @@ def main(argv=None) -> int:
                         length_cap=args.episode_length, chunk=args.chunk, backend=args.backend,
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=not args.no_progress, plots=not args.no_plots,
-                        command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True))
+                        command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
+                        trust_pickle=args.trust_pickle)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

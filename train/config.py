@@ -50,6 +50,18 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+_SAFE_NAME_RULE = ("letters, digits, '_', '-', '.', '+', '=', ',', '@' only, not starting with '.' or '-', "
+                   "at most 128 characters")
+_SAFE_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.+=,@")
+
+
+def _is_safe_name(name) -> bool:
+    """A single path component that names a folder inside its parent: no separators, not '.'
+    / '..', not hidden, no control or shell characters (``--overwrite`` deletes that folder)."""
+    return (isinstance(name, str) and 0 < len(name) <= 128 and set(name) <= _SAFE_NAME_CHARS
+            and name[0] not in ".-")
+
+
 def _is_num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -192,9 +204,10 @@ class TrainConfig:
             bad("task", "must be a task name or a '+'-separated mix of task names")
         if not isinstance(self.output_dir, str) or not self.output_dir:
             bad("output_dir", "must be a non-empty path")
-        if self.run_name is not None and (not isinstance(self.run_name, str) or not self.run_name
-                                          or "/" in self.run_name):
-            bad("run_name", "must be a non-empty folder name without '/' or None")
+        if self.run_name is not None and not _is_safe_name(self.run_name):
+            bad("run_name", f"must be None or one plain folder name ({_SAFE_NAME_RULE})")
+        if self.run_name is None and not _is_safe_name(self.name):
+            bad("task", f"gives the run folder name {self.name!r}, which is not {_SAFE_NAME_RULE}; set run_name")
         if self.select_by not in ("return", "rmse"):
             bad("select_by", "must be 'return' or 'rmse'")
         if self.action_bias not in ("zero", "hover"):

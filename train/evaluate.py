@@ -158,7 +158,7 @@ def paired_rmse_reduction(policy_res: dict, base_res: dict, seed: int = 0) -> di
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("policy", help="policy folder (model.zip, vecnormalize.pkl, config.json)")
+    p.add_argument("policy", help="policy folder (policy.safetensors, policy.json, obs_norm.json, config.json)")
     p.add_argument("--task", default=None, help="task (default: the policy's first training task)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--wind", default="same")

@@ -1,27 +1,41 @@
-"""Load a trained policy (model + observation normalisation + config) for flying, not training.
+"""Load a trained policy (weights + observation normalisation + config) for flying, not training.
+
+A policy is stored as plain data, so loading one never runs code from a file:
+
+* ``policy.safetensors``: the SB3 policy's weights (``state_dict``, float32), readable with
+  numpy alone (``safetensors.numpy``);
+* ``policy.json``: the architecture (algorithm, policy class, constructor arguments, the
+  observation and action spaces, and the layers of the deterministic actor);
+* ``obs_norm.json``: the frozen observation normalisation (running mean / variance,
+  epsilon, clip);
+* ``config.json``: the :class:`~train.config.TrainConfig` of the run.
 
 ``load_policy(path)`` takes a policy folder (``train/policies/<name>/`` or a run folder
-written by :func:`train.train.train`) holding ``model.zip``, ``vecnormalize.pkl`` and
-``config.json``, or the path of a model ``.zip`` (then ``<stem>_vecnormalize.pkl``,
-``best_vecnormalize.pkl`` for ``best_model.zip``, or ``vecnormalize.pkl`` beside it, and ``config.json`` beside it or one folder up, as in a run's
-``checkpoints/``). Nothing is downloaded and no env or training state is built.
-
-The returned :class:`LearnedPolicy` normalises raw env observations with the saved
-running statistics (frozen) and returns deterministic actions::
+written by :func:`train.train.train`) or the path of a weights file
+(``best_policy.safetensors`` -> ``best_policy.json`` + ``best_obs_norm.json``, and
+``config.json`` beside it or one folder up, as in a run's ``checkpoints/``)::
 
     pol = load_policy("train/policies/ppo_tracking")
     env = pol.make_env(num_envs=8)               # the env it was trained on (overridable)
     obs, _ = env.reset(seed=0)
-    actions = pol.act(obs)                       # (8, 4) float32 in [-1, 1]
+    actions = pol.act(obs)                       # (8, 4) float32 in [-1, 1] (torch forward)
     action, _ = pol.predict(obs[0])              # SB3-style: (4,), state None
+    spec = pol.actor_spec()                      # float64 arrays of the actor, numpy only
 
-``vecnormalize.pkl`` is a pickle (stable-baselines3's format): load only files you trust.
+Legacy stable-baselines3 files (``model.zip`` + ``vecnormalize.pkl``) are pickles: loading
+one can run any code stored in it. They are refused unless the caller passes
+``trust_pickle=True`` (``--trust-pickle`` on the command line), which warns; convert such a
+policy once to the safe format with ``python -m train.policy convert SRC [DST] --trust-pickle``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import pickle
+import math
+import os
+import sys
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -29,60 +43,354 @@ import numpy as np
 
 from .config import TrainConfig
 
-__all__ = ["LearnedPolicy", "load_policy", "policy_files"]
+__all__ = ["LearnedPolicy", "load_policy", "policy_files", "save_policy_files", "obs_norm_state",
+           "convert_legacy", "PickleRefusedError", "UnsafeLoadWarning", "TRUST_PICKLE_HELP"]
 
-MODEL_FILE = "model.zip"
-VECNORM_FILE = "vecnormalize.pkl"
+WEIGHTS_FILE = "policy.safetensors"
+ARCH_FILE = "policy.json"
+NORM_FILE = "obs_norm.json"
 CONFIG_FILE = "config.json"
+LEGACY_MODEL_FILE = "model.zip"
+LEGACY_VECNORM_FILE = "vecnormalize.pkl"
+FORMAT = "quad_gym.policy/1"
+
+TRUST_PICKLE_HELP = ("load legacy stable-baselines3 .zip / vecnormalize.pkl files: they are pickles, and "
+                     "loading one runs any code stored in it; only for files you trust (the only option that "
+                     "runs code from files)")
 
 
-def _algo_class(algo: str):
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+class PickleRefusedError(ValueError):
+    """A legacy (pickle) policy or checkpoint was given without ``trust_pickle=True``."""
 
 
-def policy_files(path) -> tuple[Path, Path, Path]:
-    """``(model.zip, vecnormalize.pkl, config.json)`` for a policy folder or model path."""
+class UnsafeLoadWarning(UserWarning):
+    """Issued when a pickle is loaded because the caller passed ``trust_pickle=True``."""
+
+
+def refuse_pickle(path, what: str = "policy") -> PickleRefusedError:
+    return PickleRefusedError(
+        f"{path} is a legacy stable-baselines3 {what} (a pickle): loading it can run any code stored in the file, "
+        f"so it is not loaded by default. If you trust the file, pass --trust-pickle (trust_pickle=True), or "
+        f"convert it once: python -m train.policy convert {path} --trust-pickle")
+
+
+def warn_pickle(path) -> None:
+    warnings.warn(f"trust_pickle=True: unpickling {path}; this runs any code stored in the file",
+                  UnsafeLoadWarning, stacklevel=4)
+
+
+# ---------------------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------------------
+def _prefixed(folder: Path, prefix: str) -> tuple[Path, Path, Path]:
+    return folder / f"{prefix}{WEIGHTS_FILE}", folder / f"{prefix}{ARCH_FILE}", folder / f"{prefix}{NORM_FILE}"
+
+
+def _config_near(path: Path) -> Path:
+    config = path.with_name(CONFIG_FILE)
+    if not config.exists() and (path.parent.parent / CONFIG_FILE).exists():
+        config = path.parent.parent / CONFIG_FILE
+    return config
+
+
+def _legacy_files(path: Path) -> tuple[Path, Path, Path]:
+    if path.is_dir():
+        return path / LEGACY_MODEL_FILE, path / LEGACY_VECNORM_FILE, path / CONFIG_FILE
+    model = path if path.suffix == ".zip" else path.with_suffix(".zip")
+    # last.zip -> last_vecnormalize.pkl; best_model.zip -> best_vecnormalize.pkl; else vecnormalize.pkl
+    stem = model.stem
+    candidates = [model.with_name(f"{stem}_{LEGACY_VECNORM_FILE}")]
+    if stem.endswith("model"):
+        candidates.append(model.with_name(stem[: -len("model")] + LEGACY_VECNORM_FILE))
+    vecnorm = next((c for c in candidates if c.exists()), model.with_name(LEGACY_VECNORM_FILE))
+    return model, vecnorm, _config_near(model)
+
+
+def is_legacy(path) -> bool:
+    """True when ``path`` names a legacy SB3 policy (a ``.zip``, or a folder with only ``model.zip``)."""
     path = Path(path)
     if path.is_dir():
-        model, vecnorm, config = path / MODEL_FILE, path / VECNORM_FILE, path / CONFIG_FILE
+        return not (path / WEIGHTS_FILE).exists() and (path / LEGACY_MODEL_FILE).exists()
+    return path.suffix in (".zip", ".pkl")
+
+
+def policy_files(path) -> tuple[Path, ...]:
+    """The files a policy is loaded from: ``(policy.safetensors, policy.json, obs_norm.json,
+    config.json)``, or for a legacy policy ``(model.zip, vecnormalize.pkl, config.json)``."""
+    path = Path(path)
+    if is_legacy(path):
+        model, vecnorm, config = _legacy_files(path)
+        files, named = (model, vecnorm, config), ((model, "model"), (config, "training config"))
     else:
-        model = path if path.suffix == ".zip" else path.with_suffix(".zip")
-        # last.zip -> last_vecnormalize.pkl; best_model.zip -> best_vecnormalize.pkl; else vecnormalize.pkl
-        stem = model.stem
-        candidates = [model.with_name(f"{stem}_{VECNORM_FILE}")]
-        if stem.endswith("model"):
-            candidates.append(model.with_name(stem[: -len("model")] + VECNORM_FILE))
-        vecnorm = next((c for c in candidates if c.exists()), model.with_name(VECNORM_FILE))
-        config = model.with_name(CONFIG_FILE)
-        if not config.exists() and (model.parent.parent / CONFIG_FILE).exists():
-            config = model.parent.parent / CONFIG_FILE
-    for f, what in ((model, "model"), (config, "training config")):
+        if path.is_dir():
+            weights, arch, norm = _prefixed(path, "")
+            config = path / CONFIG_FILE
+        else:
+            if path.suffix != ".safetensors":
+                raise ValueError(f"load_policy: {path} is neither a policy folder nor a {WEIGHTS_FILE} file")
+            prefix = path.name[: -len(WEIGHTS_FILE)] if path.name.endswith(WEIGHTS_FILE) else path.stem + "_"
+            weights, (_, arch, norm) = path, _prefixed(path.parent, prefix)
+            config = _config_near(path)
+        files = (weights, arch, norm, config)
+        named = ((weights, "policy weights"), (arch, "policy architecture"), (config, "training config"))
+    for f, what in named:
         if not f.exists():
             raise FileNotFoundError(f"load_policy: {what} file not found: {f}")
-    return model, vecnorm, config
+    return files
 
 
+# ---------------------------------------------------------------------------------------
+# From a stable-baselines3 model to plain data (needs torch; used when saving)
+# ---------------------------------------------------------------------------------------
+_ACTIVATIONS = ("Identity", "Tanh", "ReLU", "ELU", "LeakyReLU", "Sigmoid", "SiLU")
+# Classes a policy.json may name (constructor arguments), resolved from this table only.
+_CLASSES = {
+    **{f"torch.nn.{a}": ("torch.nn", a) for a in _ACTIVATIONS},
+    "torch.optim.Adam": ("torch.optim", "Adam"),
+    "stable_baselines3.common.torch_layers.FlattenExtractor": ("stable_baselines3.common.torch_layers",
+                                                              "FlattenExtractor"),
+}
+_POLICY_CLASSES = {
+    "ActorCriticPolicy": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
+    "SACPolicy": ("stable_baselines3.sac.policies", "SACPolicy"),
+    "TD3Policy": ("stable_baselines3.td3.policies", "TD3Policy"),
+}
+
+
+def _class_name(cls) -> str:
+    for name, (module, attr) in _CLASSES.items():
+        mod = sys.modules.get(module)
+        if mod is not None and getattr(mod, attr, None) is cls:
+            return name
+    raise ValueError(f"policy constructor argument of class {cls!r} cannot be stored safely")
+
+
+def _kwargs_to_json(v):
+    if isinstance(v, type):
+        return {"__class__": _class_name(v)}
+    if isinstance(v, dict):
+        return {k: _kwargs_to_json(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_kwargs_to_json(x) for x in v]
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    raise ValueError(f"policy constructor argument {v!r} cannot be stored safely")
+
+
+def _kwargs_from_json(v):
+    import importlib
+
+    if isinstance(v, dict):
+        if set(v) == {"__class__"}:
+            if v["__class__"] not in _CLASSES:
+                raise ValueError(f"policy.json names class {v['__class__']!r}, not one of {sorted(_CLASSES)}")
+            module, attr = _CLASSES[v["__class__"]]
+            return getattr(importlib.import_module(module), attr)
+        return {k: _kwargs_from_json(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_kwargs_from_json(x) for x in v]
+    return v
+
+
+def _box(space) -> dict:
+    return {"shape": list(space.shape), "dtype": str(space.dtype),
+            "low": [float(x) for x in np.asarray(space.low).ravel()],
+            "high": [float(x) for x in np.asarray(space.high).ravel()]}
+
+
+def _box_from(d):
+    from gymnasium.spaces import Box
+
+    shape = tuple(int(s) for s in d["shape"])
+    return Box(np.asarray(d["low"], dtype=d["dtype"]).reshape(shape), np.asarray(d["high"], dtype=d["dtype"]).reshape(shape),
+               dtype=d["dtype"])
+
+
+def _layers(named_modules) -> list | None:
+    """``[[weight_key, bias_key | None, activation], ...]`` of Linear/activation modules, or None if unsupported."""
+    layers = []
+    for name, m in named_modules:
+        kind = type(m).__name__
+        if kind == "Linear":
+            layers.append([f"{name}.weight", f"{name}.bias" if m.bias is not None else None, "Identity"])
+        elif kind in _ACTIVATIONS and kind != "Identity":
+            if not layers or layers[-1][2] != "Identity":
+                return None
+            if kind == "LeakyReLU" and float(m.negative_slope) != 0.01:
+                return None
+            layers[-1][2] = kind
+        elif kind in ("Identity", "Flatten"):
+            continue
+        else:
+            return None
+    return layers
+
+
+def actor_layout(policy) -> dict | None:
+    """The deterministic actor of an SB3 MLP policy (PPO/A2C Gaussian or unsquashed gSDE mean,
+    SAC tanh(mean), TD3 mu) as ``{"layers": [[weight_key, bias_key, activation], ...]}``
+    naming ``state_dict`` entries; None when it is not a plain MLP."""
+    def seq(prefix, container):
+        return [(f"{prefix}.{i}", m) for i, m in enumerate(container)]
+
+    try:
+        if type(policy.features_extractor).__name__ != "FlattenExtractor":
+            return None
+        if hasattr(policy, "mlp_extractor") and hasattr(policy, "action_net"):  # PPO / A2C
+            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
+                                                                StateDependentNoiseDistribution)
+
+            # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
+            gaussian = isinstance(policy.action_dist, DiagGaussianDistribution) or (
+                isinstance(policy.action_dist, StateDependentNoiseDistribution)
+                and getattr(policy.action_dist, "bijector", None) is None)
+            if not gaussian or getattr(policy, "squash_output", False):
+                return None
+            layers = _layers(seq("mlp_extractor.policy_net", policy.mlp_extractor.policy_net))
+            head = _layers([("action_net", policy.action_net)])
+            squash = False
+        elif hasattr(policy, "actor") and hasattr(policy.actor, "latent_pi"):  # SAC: tanh(mean)
+            if getattr(policy.actor, "use_sde", False):
+                return None
+            layers = _layers(seq("actor.latent_pi", policy.actor.latent_pi))
+            head = _layers([("actor.mu", policy.actor.mu)])
+            squash = True
+        elif hasattr(policy, "actor") and hasattr(policy.actor, "mu"):  # TD3: mu ends with Tanh
+            layers = _layers(seq("actor.mu", policy.actor.mu))
+            head = []
+            squash = False
+        else:
+            return None
+    except Exception:  # noqa: BLE001 - anything unexpected: no exact actor (torch forward instead)
+        return None
+    if layers is None or head is None or not layers + head:
+        return None
+    layers = layers + head
+    if squash:
+        if layers[-1][2] != "Identity":
+            return None
+        layers[-1][2] = "Tanh"
+    return {"layers": layers}
+
+
+def policy_arch(model) -> dict:
+    """``policy.json`` contents for an SB3 algorithm ``model``."""
+    algo = type(model).__name__.lower()
+    policy = model.policy
+    if type(policy).__name__ not in _POLICY_CLASSES:
+        raise ValueError(f"policy class {type(policy).__name__} cannot be stored (allowed: {sorted(_POLICY_CLASSES)})")
+    kwargs = {k: v for k, v in policy._get_constructor_parameters().items()
+              if k not in ("observation_space", "action_space", "lr_schedule")}
+    return {"format": FORMAT, "algo": algo, "policy_class": type(policy).__name__,
+            "observation_space": _box(policy.observation_space), "action_space": _box(policy.action_space),
+            "policy_kwargs": _kwargs_to_json(kwargs), "actor": actor_layout(policy)}
+
+
+def obs_norm_state(vecnormalize, full: bool = False) -> dict:
+    """``obs_norm.json`` contents of an SB3 ``VecNormalize`` (``full``: also the reward
+    statistics and running returns, for resuming training)."""
+    v = vecnormalize
+    d = {"format": FORMAT, "norm_obs": bool(v.norm_obs), "clip_obs": float(v.clip_obs), "epsilon": float(v.epsilon),
+         "mean": [float(x) for x in np.asarray(v.obs_rms.mean, dtype=np.float64).ravel()],
+         "var": [float(x) for x in np.asarray(v.obs_rms.var, dtype=np.float64).ravel()],
+         "count": float(v.obs_rms.count)}
+    if full:
+        d.update(norm_reward=bool(v.norm_reward), clip_reward=float(v.clip_reward), gamma=float(v.gamma),
+                 ret_mean=float(np.asarray(v.ret_rms.mean)), ret_var=float(np.asarray(v.ret_rms.var)),
+                 ret_count=float(v.ret_rms.count), returns=[float(x) for x in np.asarray(v.returns).ravel()])
+    return d
+
+
+def restore_obs_norm(vecnormalize, d: dict) -> None:
+    """Put the statistics of :func:`obs_norm_state` (``full=True``) back into a ``VecNormalize``."""
+    v = vecnormalize
+    v.obs_rms.mean = np.asarray(d["mean"], dtype=np.float64).reshape(v.obs_rms.mean.shape)
+    v.obs_rms.var = np.asarray(d["var"], dtype=np.float64).reshape(v.obs_rms.var.shape)
+    v.obs_rms.count = float(d["count"])
+    if "ret_mean" in d:
+        v.ret_rms.mean = np.float64(d["ret_mean"])
+        v.ret_rms.var = np.float64(d["ret_var"])
+        v.ret_rms.count = float(d["ret_count"])
+        v.returns = np.asarray(d["returns"], dtype=np.float64).reshape(v.returns.shape)
+
+
+def _write_json(path: Path, d: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def save_policy_files(model, vecnormalize, folder, prefix: str = "", full_norm: bool = False) -> None:
+    """``<prefix>policy.safetensors``, ``<prefix>policy.json``, ``<prefix>obs_norm.json`` in ``folder``
+    (each written through a temporary file and a rename)."""
+    from safetensors.numpy import save_file
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    weights, arch, norm = _prefixed(folder, prefix)
+    sd = {k: np.array(t.detach().cpu().numpy(), order="C") for k, t in model.policy.state_dict().items()}
+    tmp = weights.with_name(weights.name + ".tmp")
+    save_file(sd, str(tmp), metadata={"format": FORMAT})
+    os.replace(tmp, weights)
+    _write_json(arch, policy_arch(model))
+    if vecnormalize is not None:
+        _write_json(norm, obs_norm_state(vecnormalize, full=full_norm))
+    else:
+        _write_json(norm, {"format": FORMAT, "norm_obs": False})
+
+
+# ---------------------------------------------------------------------------------------
+# The policy
+# ---------------------------------------------------------------------------------------
 class LearnedPolicy:
-    """A trained SB3 model with its frozen observation normalisation and training config."""
+    """A trained policy as data: weights, architecture, frozen observation normalisation, config.
 
-    def __init__(self, model, normalizer, config: TrainConfig, path: Path):
-        self.model = model
-        self.normalizer = normalizer  # a VecNormalize without venv, or None (no normalisation)
+    ``act`` runs the SB3 policy rebuilt from the weights (torch, float32: the numbers the
+    policy had in training); :meth:`actor_spec` gives the deterministic actor as float64
+    arrays for an exact numpy forward pass (no torch)."""
+
+    def __init__(self, weights: dict, arch: dict, obs_norm: dict, config: TrainConfig, path: Path):
+        self.weights = weights
+        self.arch = arch
+        self.obs_norm = obs_norm
         self.config = config
         self.path = Path(path)
-        self.observation_size = int(model.observation_space.shape[0])
+        self.observation_size = int(np.prod(arch["observation_space"]["shape"]))
+        self._torch_policy = None
+        norm = obs_norm.get("norm_obs", False)
+        self.obs_mean = np.asarray(obs_norm["mean"], dtype=np.float64) if norm else None
+        self.obs_var = np.asarray(obs_norm["var"], dtype=np.float64) if norm else None
 
     @property
     def residual(self) -> bool:
         return self.config.residual
 
+    @property
+    def torch_policy(self):
+        """The SB3 policy module rebuilt from :attr:`arch` with the stored weights (needs torch)."""
+        if self._torch_policy is None:
+            import importlib
+
+            import torch
+
+            module, attr = _POLICY_CLASSES[self.arch["policy_class"]]
+            cls = getattr(importlib.import_module(module), attr)
+            kwargs = _kwargs_from_json(self.arch["policy_kwargs"])
+            pol = cls(_box_from(self.arch["observation_space"]), _box_from(self.arch["action_space"]),
+                      lambda _: 0.0, **kwargs)
+            pol.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in self.weights.items()}, strict=True)
+            pol.set_training_mode(False)
+            self._torch_policy = pol
+        return self._torch_policy
+
     def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """The frozen observation normalisation (stable-baselines3's ``VecNormalize.normalize_obs``)."""
         obs = np.asarray(obs, dtype=np.float32)
-        if self.normalizer is None or not self.normalizer.norm_obs:
+        if self.obs_mean is None:
             return obs
-        return self.normalizer.normalize_obs(obs).astype(np.float32)
+        clip = self.obs_norm["clip_obs"]
+        return np.clip((obs - self.obs_mean) / np.sqrt(self.obs_var + self.obs_norm["epsilon"]),
+                       -clip, clip).astype(np.float32)
 
     def act(self, obs) -> np.ndarray:
         """Deterministic actions for raw observations ``(N, d)`` (or one ``(d,)``), float32."""
@@ -92,7 +400,7 @@ class LearnedPolicy:
                 f"observations must have shape (N, {self.observation_size}) or ({self.observation_size},), "
                 f"got {obs.shape} (a residual policy needs action_mode='residual' observations)"
             )
-        actions, _ = self.model.policy.predict(self.normalize(obs), deterministic=True)
+        actions, _ = self.torch_policy.predict(self.normalize(obs), deterministic=True)
         return np.asarray(actions, dtype=np.float32)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
@@ -100,6 +408,34 @@ class LearnedPolicy:
         return self.act(obs), None
 
     __call__ = act
+
+    def actor_spec(self) -> dict | None:
+        """The deterministic actor as float64 arrays (numpy only): ``{"params", "table",
+        "obs_mean", "obs_scale", "clip_obs", "obs_size"}``, the input of the bench's exact MLP
+        actor (``table`` rows ``(offset, n_in, n_out, activation code)``, each layer's weights
+        stored (n_in, n_out) row-major, then its biases); None when the actor is not a plain MLP."""
+        layout = self.arch.get("actor")
+        if not layout:
+            return None
+        params, table, off = [], [], 0
+        for wkey, bkey, act in layout["layers"]:
+            w = np.asarray(self.weights[wkey], dtype=np.float64)  # (out, in)
+            b = np.asarray(self.weights[bkey], dtype=np.float64) if bkey else np.zeros(w.shape[0])
+            wt = np.ascontiguousarray(w.T)  # (in, out)
+            params += [wt.ravel(), b]
+            table.append((off, wt.shape[0], wt.shape[1], _ACTIVATIONS.index(act)))
+            off += wt.size + b.size
+        d = self.observation_size
+        if table[0][1] != d or table[-1][2] != 4:
+            return None
+        if self.obs_mean is not None:
+            mean = self.obs_mean.copy()
+            scale = np.sqrt(self.obs_var + float(self.obs_norm["epsilon"]))
+            clip = float(self.obs_norm["clip_obs"])
+        else:
+            mean, scale, clip = np.zeros(d), np.ones(d), float("inf")
+        return {"params": np.concatenate(params), "table": np.asarray(table, dtype=np.int64), "obs_mean": mean,
+                "obs_scale": scale, "clip_obs": clip, "obs_size": d}
 
     def env_kwargs(self, **overrides) -> dict:
         """``QuadAGDI-v0`` kwargs of the (first) training task, with ``overrides`` applied."""
@@ -113,56 +449,167 @@ class LearnedPolicy:
 
         return QuadAGDIVectorEnv(num_envs=num_envs, **self.env_kwargs(**overrides))
 
+    def save(self, folder, prefix: str = "") -> None:
+        """Write this policy in the safe format (weights, ``policy.json``, ``obs_norm.json``, ``config.json``)."""
+        from safetensors.numpy import save_file
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        weights, arch, norm = _prefixed(folder, prefix)
+        save_file({k: np.array(v, order="C") for k, v in self.weights.items()}, str(weights),
+                  metadata={"format": FORMAT})
+        _write_json(arch, self.arch)
+        _write_json(norm, self.obs_norm)
+        self.config.to_json(folder / CONFIG_FILE)
+
     def __repr__(self) -> str:
         c = self.config
         return (f"LearnedPolicy({self.path}, algo={c.algo}, task={c.task!r}, "
                 f"{'residual on ' + c.reference_controller if c.residual else c.action_mode})")
 
 
-def load_policy(path, torch_threads: int | None = None) -> LearnedPolicy:
-    """Load a policy folder or model zip (see the module docstring).
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        d = json.loads(path.read_text())
+        if not isinstance(d, dict):
+            raise ValueError("not a JSON object")
+        return d
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"load_policy: could not read {what} file {path} ({type(e).__name__}: {e})") from None
 
-    Missing files raise ``FileNotFoundError`` and unreadable ones ``ValueError``, both naming
-    the file. ``torch_threads`` (e.g. 1) calls ``torch.set_num_threads`` (process-wide).
-    """
-    model_path, vecnorm_path, config_path = policy_files(path)
-    from .config import load_config
 
-    config = load_config(config_path)
-    if torch_threads is not None:
-        import torch
+def _check_norm(norm: dict, path: Path, size: int) -> None:
+    if not norm.get("norm_obs", False):
+        return
+    try:
+        mean, var = np.asarray(norm["mean"], dtype=np.float64), np.asarray(norm["var"], dtype=np.float64)
+        eps, clip = float(norm["epsilon"]), float(norm["clip_obs"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"load_policy: normalisation file {path} is incomplete ({type(e).__name__}: {e})") from None
+    if mean.shape != (size,) or var.shape != (size,) or not (np.all(np.isfinite(mean)) and np.all(var >= 0)
+                                                            and eps > 0 and clip > 0 and not math.isnan(clip)):
+        raise ValueError(f"load_policy: normalisation file {path} does not hold {size} finite means, "
+                         "variances >= 0, epsilon > 0 and clip_obs > 0")
 
-        torch.set_num_threads(int(torch_threads))
+
+def _load_safe(files, path) -> tuple[dict, dict, dict]:
+    from safetensors.numpy import load_file
+
+    weights_path, arch_path, norm_path, _ = files
+    try:
+        weights = load_file(str(weights_path))
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"load_policy: could not load weights file {weights_path} ({type(e).__name__}: {e})") from None
+    arch = _read_json(arch_path, "policy architecture")
+    if arch.get("format") != FORMAT or arch.get("policy_class") not in _POLICY_CLASSES:
+        raise ValueError(f"load_policy: {arch_path} is not a {FORMAT} architecture file "
+                         f"(policy_class must be one of {sorted(_POLICY_CLASSES)})")
+    layout = arch.get("actor")
+    if layout:
+        for wkey, bkey, act in layout["layers"]:
+            if wkey not in weights or (bkey and bkey not in weights) or act not in _ACTIVATIONS:
+                raise ValueError(f"load_policy: {arch_path} names actor layer {wkey!r} that {weights_path} lacks")
+    norm = _read_json(norm_path, "observation normalisation") if norm_path.exists() else {"norm_obs": False}
+    return weights, arch, norm
+
+
+def _load_legacy(files, config: TrainConfig) -> tuple[dict, dict, dict]:
+    """Unpickle an SB3 zip and its VecNormalize (only with trust_pickle=True) into plain data."""
+    import pickle
+
+    from stable_baselines3 import PPO, SAC, TD3
+
+    model_path, vecnorm_path, _ = files
+    warn_pickle(model_path)
     try:
         with zipfile.ZipFile(model_path) as z:
             bad = z.testzip()
         if bad is not None:
             raise ValueError(f"corrupt member {bad}")
-        model = _algo_class(config.algo).load(str(model_path), device="cpu")
+        model = {"ppo": PPO, "sac": SAC, "td3": TD3}[config.algo].load(str(model_path), device="cpu")
     except Exception as e:  # noqa: BLE001 - any failure to read the file is reported with its name
         raise ValueError(f"load_policy: could not load model file {model_path} ({type(e).__name__}: {e})") from None
-    normalizer = None
+    norm = {"format": FORMAT, "norm_obs": False}
     if config.norm_obs:
         if not vecnorm_path.exists():
             raise FileNotFoundError(f"load_policy: observation normalisation file not found: {vecnorm_path}")
         try:
             with open(vecnorm_path, "rb") as f:
-                normalizer = pickle.load(f)
-            normalizer.obs_rms  # noqa: B018 - must be a VecNormalize
-            normalizer.training = False
+                normalizer = pickle.load(f)  # noqa: S301 - the caller passed trust_pickle=True
+            norm = obs_norm_state(normalizer)
         except Exception as e:  # noqa: BLE001
             raise ValueError(f"load_policy: could not load normalisation file {vecnorm_path} "
                              f"({type(e).__name__}: {e})") from None
+    weights = {k: t.detach().cpu().numpy().copy() for k, t in model.policy.state_dict().items()}
+    return weights, policy_arch(model), norm
+
+
+def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = False) -> LearnedPolicy:
+    """Load a policy folder or weights file (see the module docstring); never runs code from
+    a file unless ``trust_pickle=True`` is given for a legacy SB3 ``.zip`` (then it warns).
+
+    Missing files raise ``FileNotFoundError`` and unreadable ones ``ValueError``, both naming
+    the file; a legacy file without ``trust_pickle`` raises :class:`PickleRefusedError`.
+    ``torch_threads`` (e.g. 1) calls ``torch.set_num_threads`` (process-wide) if torch is installed.
+    """
+    files = policy_files(path)
+    legacy = is_legacy(path)
+    if legacy and not trust_pickle:
+        raise refuse_pickle(files[0])
+    from .config import load_config
+
+    config = load_config(files[-1])
+    if torch_threads is not None:
+        try:
+            import torch
+
+            torch.set_num_threads(int(torch_threads))
+        except ImportError:
+            pass
+    weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path)
+    size = int(np.prod(arch["observation_space"]["shape"]))
+    _check_norm(norm, files[1] if legacy else files[2], size)
     from quad_gym.envs import kernel as K
 
     expected = K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE
-    if model.observation_space.shape != (expected,):
-        raise ValueError(f"load_policy: {model_path} expects observations of shape {model.observation_space.shape}, "
-                         f"but its config {config_path} describes a {expected}-observation env")
-    return LearnedPolicy(model, normalizer, config, Path(path))
+    if arch["observation_space"]["shape"] != [expected]:
+        raise ValueError(f"load_policy: {files[0]} expects observations of shape {tuple(arch['observation_space']['shape'])}, "
+                         f"but its config {files[-1]} describes a {expected}-observation env")
+    return LearnedPolicy(weights, arch, norm, config, Path(path))
+
+
+def convert_legacy(src, dst=None, trust_pickle: bool = False) -> Path:
+    """Load a legacy SB3 policy (needs ``trust_pickle=True``) and write it in the safe format to
+    ``dst`` (default: the source folder); returns ``dst``."""
+    src = Path(src)
+    pol = load_policy(src, trust_pickle=trust_pickle)
+    dst = Path(dst) if dst is not None else (src if src.is_dir() else src.parent)
+    pol.save(dst)
+    return dst
 
 
 def read_metrics(path) -> dict | None:
     """The ``metrics.json`` of a shipped policy folder, or None."""
     f = Path(path) / "metrics.json"
     return json.loads(f.read_text()) if f.exists() else None
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.policy", description="Policy file utilities.")
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("convert", help="convert a legacy SB3 policy (model.zip + vecnormalize.pkl) to the safe format")
+    c.add_argument("src", help="legacy policy folder or model .zip (config.json beside it)")
+    c.add_argument("dst", nargs="?", help="output folder (default: the source folder)")
+    c.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
+    args = p.parse_args(argv)
+    try:
+        dst = convert_legacy(args.src, args.dst, trust_pickle=args.trust_pickle)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {dst / WEIGHTS_FILE}, {dst / ARCH_FILE}, {dst / NORM_FILE}, {dst / CONFIG_FILE}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

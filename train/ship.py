@@ -4,8 +4,8 @@
     python -m train.ship ppo_residual_agdi
     python -m train.ship ppo_tracking --run runs/ppo_tracking   # package an existing run
 
-Each shipped folder holds ``model.zip`` (the validation-best model of the run),
-``vecnormalize.pkl``, ``config.json`` (the run's :class:`~train.config.TrainConfig`),
+Each shipped folder holds ``policy.safetensors`` + ``policy.json`` + ``obs_norm.json`` (the
+validation-best model of the run as weights and JSON, :mod:`train.policy`), ``config.json`` (the run's :class:`~train.config.TrainConfig`),
 ``curve.png`` (validation learning curve), ``evaluations.csv``, ``metrics.json`` (the test
 results below, with 95 % CIs) and ``README.md`` (numbers and the exact retrain command).
 
@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from .config import TEST_SEED_BASE, TrainConfig
+from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
 
 POLICIES = Path(__file__).resolve().parent / "policies"
 
@@ -152,9 +153,9 @@ def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir:
         run = Path(run_dir)
     folder = POLICIES / name
     folder.mkdir(parents=True, exist_ok=True)
-    best = run / "best_model.zip"
-    shutil.copy(best if best.exists() else run / "model.zip", folder / "model.zip")
-    shutil.copy(run / ("best_vecnormalize.pkl" if best.exists() else "vecnormalize.pkl"), folder / "vecnormalize.pkl")
+    prefix = "best_" if (run / f"best_{WEIGHTS_FILE}").exists() else ""
+    for f in (WEIGHTS_FILE, ARCH_FILE, NORM_FILE):  # weights + JSON: loading them runs no code
+        shutil.copy(run / f"{prefix}{f}", folder / f)
     cfg = TrainConfig.from_json(run / "config.json").replace(output_dir="runs", run_name=name, progress_bar=True)
     cfg.to_json(folder / "config.json")
     for f in ("curve.png", "evaluations.csv"):

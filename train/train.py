@@ -10,11 +10,15 @@
 
 * ``config.json`` (the :class:`~train.config.TrainConfig`; repeat the run with ``--config``),
   ``run_info.json`` (library versions, status, timings);
-* ``model.zip`` + ``vecnormalize.pkl``: the final policy and its observation statistics
-  (also written when training is interrupted by Ctrl-C or crashes: ``try/finally``);
-* ``best_model.zip`` + ``best_vecnormalize.pkl``: the best validation evaluation;
-* ``checkpoints/last.zip`` (+ ``last_vecnormalize.pkl``, ``last_replay_buffer.pkl`` for
-  SAC/TD3): the state ``--resume`` continues from;
+* ``.quad_gym_run``: the marker that makes the folder a run (``--overwrite`` deletes only such folders);
+* ``policy.safetensors`` + ``policy.json`` + ``obs_norm.json``: the final policy (weights,
+  architecture, observation statistics; :mod:`train.policy`, no pickle), also written when
+  training is interrupted by Ctrl-C / SIGTERM or crashes (``try/finally``);
+* ``best_policy.*``, ``best_obs_norm.json``: the best validation evaluation;
+* ``checkpoints/last_policy.*``, ``last_obs_norm.json`` (with the reward statistics),
+  ``last_state.safetensors`` (optimizers, counters) and, for SAC/TD3,
+  ``last_replay_buffer.safetensors``: the state ``--resume`` continues from (no pickle:
+  :mod:`train.safe_state`; legacy ``last.zip`` checkpoints need ``--trust-pickle``);
 * ``evaluations.csv`` and ``curve.png`` (validation learning curve), ``tb/`` (TensorBoard).
 
 Steps: (1) seeds and threads; (2) the batched env through the SB3 adapter, VecMonitor and
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import platform
 import shutil
@@ -160,20 +165,95 @@ def _atomic(save_fn, path: Path) -> None:
 
 
 def save_policy(model, env, folder: Path, prefix: str = "") -> None:
-    """``<prefix>model.zip`` and ``<prefix>vecnormalize.pkl`` in ``folder``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    _atomic(model.save, folder / f"{prefix}model.zip")
-    _atomic(env.save, folder / f"{prefix}vecnormalize.pkl")
+    """``<prefix>policy.safetensors``, ``<prefix>policy.json`` and ``<prefix>obs_norm.json`` in
+    ``folder`` (:func:`train.policy.save_policy_files`: weights and JSON, no pickle)."""
+    from .policy import save_policy_files
+
+    save_policy_files(model, env, folder, prefix=prefix)
+
+
+CHECKPOINT_POLICY = "last_policy.safetensors"
+CHECKPOINT_STATE = "last_state.safetensors"
+CHECKPOINT_BUFFER = "last_replay_buffer.safetensors"
+LEGACY_CHECKPOINT = "last.zip"
+_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def training_state(model) -> dict:
+    """What continues a run besides the policy weights: optimizer states, SAC's entropy
+    coefficient, the counters (everything SB3 would pickle that matters for learning)."""
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    names, tensors = model._get_torch_save_params()
+    return {"algo": type(model).__name__.lower(), "num_timesteps": int(model.num_timesteps),
+            "n_updates": int(getattr(model, "_n_updates", 0)), "episode_num": int(getattr(model, "_episode_num", 0)),
+            "state_dicts": {n: recursive_getattr(model, n).state_dict() for n in names if n != "policy"},
+            "tensors": {n: recursive_getattr(model, n) for n in tensors}}
 
 
 def save_checkpoint(model, env, run_dir: Path) -> None:
+    from .policy import save_policy_files
+    from .safe_state import save_state
+
     ck = run_dir / "checkpoints"
     ck.mkdir(parents=True, exist_ok=True)
-    _atomic(model.save, ck / "last.zip")
-    _atomic(env.save, ck / "last_vecnormalize.pkl")
-    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        _atomic(model.save_replay_buffer, ck / "last_replay_buffer.pkl")
+    save_policy_files(model, env, ck, prefix="last_", full_norm=True)
+    save_state(ck / CHECKPOINT_STATE, training_state(model))
+    rb = getattr(model, "replay_buffer", None)
+    if rb is not None:
+        arrays = {k: getattr(rb, k) for k in _BUFFER_ARRAYS if getattr(rb, k, None) is not None}
+        save_state(ck / CHECKPOINT_BUFFER, {"pos": int(rb.pos), "full": bool(rb.full), "arrays": arrays})
     (ck / "last.json").write_text(json.dumps({"num_timesteps": int(model.num_timesteps), "time": time.time()}) + "\n")
+
+
+def restore_checkpoint(model, env, ck: Path) -> None:
+    """Load ``checkpoints/last_*`` (written by :func:`save_checkpoint`) into a fresh ``model``
+    and its ``VecNormalize`` ``env``: weights, observation/reward statistics, optimizer states,
+    counters, replay buffer. Reads safetensors and JSON only."""
+    import torch as th
+    from safetensors.numpy import load_file
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    from .policy import NORM_FILE, restore_obs_norm
+    from .safe_state import load_state
+
+    weights = load_file(str(ck / CHECKPOINT_POLICY))
+    model.policy.load_state_dict({k: th.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
+    restore_obs_norm(env, json.loads((ck / f"last_{NORM_FILE}").read_text()))
+    st = load_state(ck / CHECKPOINT_STATE, as_torch=True)
+    if st["algo"] != type(model).__name__.lower():
+        raise ValueError(f"--resume: checkpoint {ck} is of algorithm {st['algo']!r}, the config says "
+                         f"{type(model).__name__.lower()!r}")
+    for name, sd in st["state_dicts"].items():
+        recursive_getattr(model, name).load_state_dict(sd)
+    with th.no_grad():
+        for name, t in st["tensors"].items():
+            recursive_getattr(model, name).copy_(t)
+    model.num_timesteps = int(st["num_timesteps"])
+    model._n_updates = int(st["n_updates"])
+    model._episode_num = int(st["episode_num"])
+    rb = getattr(model, "replay_buffer", None)
+    if rb is not None and (ck / CHECKPOINT_BUFFER).exists():
+        buf = load_state(ck / CHECKPOINT_BUFFER)
+        for k, a in buf["arrays"].items():
+            if getattr(rb, k).shape != a.shape:
+                raise ValueError(f"--resume: replay buffer {k} in {ck} has shape {a.shape}, expected {getattr(rb, k).shape}")
+            getattr(rb, k)[...] = a
+        rb.pos, rb.full = int(buf["pos"]), bool(buf["full"])
+
+
+def _load_legacy_checkpoint(config: TrainConfig, env, ck: Path, tb):
+    """``--trust-pickle``: continue from an SB3 ``last.zip`` + ``last_vecnormalize.pkl`` (pickles)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .policy import warn_pickle
+
+    warn_pickle(ck / LEGACY_CHECKPOINT)
+    env = VecNormalize.load(str(ck / "last_vecnormalize.pkl"), env.venv)
+    model = _algo_class(config.algo).load(str(ck / LEGACY_CHECKPOINT), env=env, device="cpu", tensorboard_log=tb)
+    if (ck / "last_replay_buffer.pkl").exists() and hasattr(model, "replay_buffer"):
+        model.load_replay_buffer(str(ck / "last_replay_buffer.pkl"))
+    return model, env
 
 
 # ---------------------------------------------------------------------------------------
@@ -204,9 +284,17 @@ def _callback_class():
             self.next_eval = self.next_ckpt = None
             self.last_eval_at = None
             self.hit_wall_limit = False
+            self.tb = None
 
         def _on_training_start(self) -> None:
             c, t = self.config, self.model.num_timesteps
+            folder = self.logger.get_dir()
+            if c.tensorboard and folder:
+                # eval/* go through their own writer, at the step they were measured: SB3's logger
+                # would write them at its next dump (a rollout later) and drop the final one.
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(log_dir=folder, filename_suffix=".eval")
             if c.eval_freq and t == 0:
                 self.evaluate()  # the initial policy (a residual run: exactly the reference controller)
             self.next_eval = (t // c.eval_freq + 1) * c.eval_freq if c.eval_freq else None
@@ -239,8 +327,10 @@ def _callback_class():
                 if new:
                     w.writeheader()
                 w.writerow(row)
-            for k in ("mean_return", "crash_rate", "mean_length", "position_rmse"):
-                self.logger.record(f"eval/{k}", row[k])
+            if self.tb is not None:
+                for k in ("mean_return", "crash_rate", "mean_length", "position_rmse"):
+                    self.tb.add_scalar(f"eval/{k}", row[k], global_step=row["timesteps"])
+                self.tb.flush()
             if self.score(row) < self.best:
                 self.best = self.score(row)
                 save_policy(self.model, self.train_env, self.run_dir, prefix="best_")
@@ -261,7 +351,50 @@ def _callback_class():
                 save_checkpoint(self.model, self.train_env, self.run_dir)
             return True
 
+        def close(self) -> None:
+            if self.tb is not None:
+                self.tb.close()
+                self.tb = None
+
     return EvalCheckpointCallback
+
+
+def steps_to_run(config: TrainConfig, remaining: int) -> int:
+    """Env steps ``model.learn(remaining)`` really takes: it stops at the first whole
+    iteration past ``remaining`` (PPO: ``num_envs * n_steps``; SAC/TD3: ``num_envs * train_freq``)."""
+    n = config.resolved_values()["num_envs"]
+    chunk = n * (config.n_steps if config.algo == "ppo" else config.train_freq)
+    return -(-int(remaining) // chunk) * chunk
+
+
+def progress_enabled(config: TrainConfig) -> bool:
+    """A progress bar only on a terminal (not into redirected logs): stdout and stderr both TTYs."""
+    return bool(config.progress_bar) and sys.stdout.isatty() and sys.stderr.isatty()
+
+
+def _progress_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ProgressBar(BaseCallback):
+        """tqdm bar over the steps this ``learn`` really takes (:func:`steps_to_run`)."""
+
+        def __init__(self, total: int):
+            super().__init__()
+            self.total, self.bar = int(total), None
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, unit="step", unit_scale=True, dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return ProgressBar
 
 
 # ---------------------------------------------------------------------------------------
@@ -321,23 +454,93 @@ def _versions() -> dict:
 # ---------------------------------------------------------------------------------------
 # the run
 # ---------------------------------------------------------------------------------------
-def train(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> Path:
+RUN_MARKER = ".quad_gym_run"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM during training: handled like Ctrl-C (what was learned is saved)."""
+
+
+def _is_within(inner: Path, outer: Path) -> bool:
+    return inner == outer or outer in inner.parents
+
+
+def _check_deletable(run_dir: Path, output_dir: Path) -> None:
+    """``--overwrite`` deletes ``run_dir`` only if it is a quad_gym run folder (marker file) and
+    neither the working directory, nor a folder holding it, nor the output folder or one above it."""
+    if run_dir.is_symlink():
+        raise FileExistsError(f"--overwrite: {run_dir} is a symbolic link; not deleting it")
+    real = run_dir.resolve()
+    for what, other in (("the working directory", Path.cwd().resolve()), ("the output folder", output_dir.resolve())):
+        if _is_within(other, real):
+            raise FileExistsError(f"--overwrite: {run_dir} is or holds {what} ({other}); not deleting it")
+    if not (run_dir / RUN_MARKER).is_file():
+        raise FileExistsError(f"--overwrite: {run_dir} is not a quad_gym run folder (no {RUN_MARKER} file); "
+                              "not deleting it (delete it yourself, or choose another --name / --output)")
+
+
+def _write_marker(run_dir: Path) -> None:
+    marker = run_dir / RUN_MARKER
+    if not marker.exists():
+        marker.write_text(json.dumps({"quad_gym_run": 1, "created": time.time()}) + "\n")
+
+
+class _TermAsInterrupt:
+    """While active (main thread only), SIGTERM raises :class:`Terminated` like Ctrl-C's KeyboardInterrupt."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.previous, self.fired = None, False
+        if threading.current_thread() is threading.main_thread():
+            def handler(signum, frame):
+                if self.fired:  # a second SIGTERM while saving: let the save finish
+                    return
+                self.fired = True
+                raise Terminated("SIGTERM")
+
+            self.previous = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+        return False
+
+
+def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, trust_pickle: bool = False) -> Path:
     """Train per ``config``; returns the run folder. ``resume=True`` continues from its last
-    checkpoint up to ``config.total_timesteps``. Whatever happens in learning, the model and
-    normalisation learned so far are saved (``model.zip``, ``vecnormalize.pkl``)."""
+    checkpoint up to ``config.total_timesteps`` (a legacy pickle checkpoint only with
+    ``trust_pickle=True``). Whatever happens in learning (Ctrl-C, SIGTERM, a crash), the model
+    and normalisation learned so far are saved and ``run_info.json`` gets the final status."""
     import torch as th
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import VecNormalize
 
-    run_dir = Path(config.output_dir) / config.name
+    from .policy import refuse_pickle
+
+    output_dir = Path(config.output_dir)
+    run_dir = output_dir / config.name
+    ck = run_dir / "checkpoints"
+    legacy = False
     if resume:
-        if not (run_dir / "checkpoints" / "last.zip").exists():
-            raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'} (file last.zip)")
-    elif run_dir.exists() and any(run_dir.iterdir()):
+        if not (ck / CHECKPOINT_POLICY).exists():
+            if not (ck / LEGACY_CHECKPOINT).exists():
+                raise FileNotFoundError(f"--resume: no checkpoint in {ck} (file {CHECKPOINT_POLICY})")
+            if not trust_pickle:
+                raise refuse_pickle(ck / LEGACY_CHECKPOINT, "checkpoint")
+            legacy = True
+    elif run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
         if not overwrite:
             raise FileExistsError(f"run folder {run_dir} exists; pass resume=True (--resume) or overwrite=True (--overwrite)")
+        if not run_dir.is_dir():
+            raise FileExistsError(f"--overwrite: {run_dir} is a file, not a run folder; not deleting it")
+        _check_deletable(run_dir, output_dir)
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    _write_marker(run_dir)
     config.to_json(run_dir / "config.json")
 
     # (1) seeds and threads: same seed -> same run (single-threaded torch on the CPU).
@@ -347,15 +550,14 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False) ->
     # (2) env, (3) model — fresh, or the last checkpoint with its normalisation statistics.
     env = make_env(config)
     tb = str(run_dir / "tb") if config.tensorboard else None
-    if resume:
-        ck = run_dir / "checkpoints"
-        env = VecNormalize.load(str(ck / "last_vecnormalize.pkl"), env.venv)
-        model = _algo_class(config.algo).load(str(ck / "last.zip"), env=env, device="cpu", tensorboard_log=tb)
-        if (ck / "last_replay_buffer.pkl").exists() and hasattr(model, "replay_buffer"):
-            model.load_replay_buffer(str(ck / "last_replay_buffer.pkl"))
-        model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
+    if legacy:
+        model, env = _load_legacy_checkpoint(config, env, ck, tb)
     else:
         model = make_model(config, env, tensorboard_log=tb)
+        if resume:
+            restore_checkpoint(model, env, ck)
+    if resume:
+        model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
 
     info = {"status": "running", "resumed_from": int(model.num_timesteps) if resume else None,
             "versions": _versions(), "start_time": time.time()}
@@ -366,25 +568,33 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False) ->
     t0_steps = int(model.num_timesteps)
     callback = _callback_class()(config, run_dir, env, t_start)
     remaining = max(0, config.total_timesteps - model.num_timesteps)
+    callbacks = [callback]
+    if progress_enabled(config) and remaining > 0:
+        callbacks.append(_progress_class()(steps_to_run(config, remaining)))
     status = "crashed"
-    try:
-        if remaining > 0:
-            model.learn(remaining, callback=callback, reset_num_timesteps=not resume, tb_log_name="run",
-                        progress_bar=config.progress_bar)
-        if config.eval_freq and remaining > 0 and model.num_timesteps != callback.last_eval_at:
-            callback.evaluate()  # the final policy's validation numbers
-        status = "stopped_at_max_wall_s" if callback.hit_wall_limit else "completed"
-    except KeyboardInterrupt:
-        status = "interrupted"
-        raise
-    finally:
-        save_policy(model, env, run_dir)
-        save_checkpoint(model, env, run_dir)
-        wall = time.time() - t_start
-        info.update(status=status, num_timesteps=int(model.num_timesteps), wall_s=round(wall, 2),
-                    steps_per_s=round((model.num_timesteps - t0_steps) / max(wall, 1e-9), 1))
-        (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
-        env.close()
+    with _TermAsInterrupt():
+        try:
+            if remaining > 0:
+                model.learn(remaining, callback=callbacks, reset_num_timesteps=not resume, tb_log_name="run",
+                            progress_bar=False)
+            if config.eval_freq and remaining > 0 and model.num_timesteps != callback.last_eval_at:
+                callback.evaluate()  # the final policy's validation numbers
+            status = "stopped_at_max_wall_s" if callback.hit_wall_limit else "completed"
+        except Terminated:
+            status = "terminated"
+            raise
+        except KeyboardInterrupt:
+            status = "interrupted"
+            raise
+        finally:
+            save_policy(model, env, run_dir)
+            save_checkpoint(model, env, run_dir)
+            callback.close()
+            wall = time.time() - t_start
+            info.update(status=status, num_timesteps=int(model.num_timesteps), wall_s=round(wall, 2),
+                        steps_per_s=round((model.num_timesteps - t0_steps) / max(wall, 1e-9), 1))
+            (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+            env.close()
     # (6) learning curve
     plot_curve(run_dir)
     return run_dir
@@ -401,37 +611,65 @@ def _parse_value(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quad-gym train", description="Train a policy on QuadAGDI-v0 (stable-baselines3).")
+    from .policy import TRUST_PICKLE_HELP
+
+    p = argparse.ArgumentParser(prog="quad-gym train", description="Train a policy on QuadAGDI-v0 (stable-baselines3).",
+                                epilog="Other TrainConfig fields: --set FIELD=VALUE (train/config.py lists them).")
     p.add_argument("--config", help="start from this config.json (other flags override it)")
-    p.add_argument("--algo", choices=ALGORITHMS)
-    p.add_argument("--task", help="task or '+' mix, e.g. random+hover")
-    p.add_argument("--wind", help="wind preset (quad_gym.wind.WIND_PRESETS) or 'none'")
-    p.add_argument("--randomize", help="randomization preset, e.g. uniform15")
-    p.add_argument("--residual", action="store_true", default=None, help="learn a residual on top of AGDI")
-    p.add_argument("--action-mode", dest="action_mode", choices=("rotors", "wrench"))
-    p.add_argument("--timesteps", dest="total_timesteps", type=lambda s: int(float(s)))
-    p.add_argument("--seed", type=int)
-    p.add_argument("--num-envs", dest="num_envs", type=int)
-    p.add_argument("--initial-noise", dest="initial_noise", type=float)
-    p.add_argument("--episode-length", dest="episode_length", type=float)
-    p.add_argument("--eval-task", dest="eval_task")
-    p.add_argument("--eval-episode-length", dest="eval_episode_length", type=float)
-    p.add_argument("--eval-freq", dest="eval_freq", type=lambda s: int(float(s)))
+    p.add_argument("--algo", choices=ALGORITHMS, help="learning algorithm (default ppo)")
+    p.add_argument("--task", help="task or '+' mix, e.g. random+hover (default random)")
+    p.add_argument("--wind", help="wind preset (quad_gym.wind.WIND_PRESETS) or 'none' (default none)")
+    p.add_argument("--randomize", help="randomization preset, e.g. uniform15 (default none)")
+    p.add_argument("--residual", action="store_true", default=None,
+                   help="learn a residual on top of the reference controller (AGDI)")
+    p.add_argument("--action-mode", dest="action_mode", choices=("rotors", "wrench"),
+                   help="what a non-residual policy commands (default rotors)")
+    p.add_argument("--timesteps", dest="total_timesteps", type=_count, metavar="N",
+                   help="total env steps, e.g. 2e6 (default 2,000,000)")
+    p.add_argument("--seed", type=int, help="training seed (default 0)")
+    p.add_argument("--num-envs", dest="num_envs", type=int, help="parallel envs (default: ppo 128, sac/td3 16)")
+    p.add_argument("--initial-noise", dest="initial_noise", type=float, help="initial-state noise scale (default 0)")
+    p.add_argument("--episode-length", dest="episode_length", type=float, metavar="S",
+                   help="training episode length in seconds (default: the task's)")
+    p.add_argument("--eval-task", dest="eval_task", help="validation task (default: the first training task)")
+    p.add_argument("--eval-episode-length", dest="eval_episode_length", type=float, metavar="S",
+                   help="validation episode length in seconds")
+    p.add_argument("--eval-freq", dest="eval_freq", type=_count, metavar="N",
+                   help="env steps between validation evaluations (0: never; default 200,000)")
     p.add_argument("--output", dest="output_dir", help="parent folder of the run folder (default runs/)")
-    p.add_argument("--name", dest="run_name", help="run folder name")
+    p.add_argument("--name", dest="run_name",
+                   help="run folder name: one plain folder name (no '/', not '.' or '..', not hidden)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="any TrainConfig field, VALUE as JSON (e.g. --set net_arch=[128,128])")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue RUN_DIR from its last checkpoint")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--resume", metavar="RUN_DIR",
+                   help="continue RUN_DIR from its last checkpoint (safetensors + JSON: runs no code from files; "
+                        "a legacy pickle checkpoint needs --trust-pickle)")
+    p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing run folder (only one holding a quad_gym run marker)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (none anyway when stdout is not a terminal)")
+    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     return p
+
+
+def _count(text: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of steps, got {text!r}") from None
+    if not math.isfinite(v) or v != int(v):
+        raise argparse.ArgumentTypeError(f"expected a whole number of steps, got {text!r}")
+    return int(v)
 
 
 def config_from_args(args) -> TrainConfig:
     if args.resume:
-        base = load_config(Path(args.resume) / "config.json").to_dict()
-        base["output_dir"] = str(Path(args.resume).parent)
-        base["run_name"] = Path(args.resume).name
+        run = Path(args.resume)
+        if run.name in ("", ".", ".."):
+            run = run.resolve()
+        base = load_config(run / "config.json").to_dict()
+        base["output_dir"] = str(run.parent)
+        base["run_name"] = run.name
     elif args.config:
         base = load_config(args.config).to_dict()
     else:
@@ -453,21 +691,32 @@ def config_from_args(args) -> TrainConfig:
 
 
 def main(argv=None) -> int:
-    """``quad-gym train`` / ``python -m train.train``: returns 0, 2 on a bad config, 130 on Ctrl-C."""
+    """``quad-gym train`` / ``python -m train.train``: returns 0; 2 on bad arguments or config;
+    1 on a runtime error (one line; ``--debug`` for the traceback); 130 on Ctrl-C, 143 on SIGTERM."""
     args = build_parser().parse_args(argv)
     try:
         config = config_from_args(args)
     except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"quad-gym train: error: {e}", file=sys.stderr)
         return 2
     try:
-        run_dir = train(config, resume=bool(args.resume), overwrite=args.overwrite)
+        run_dir = train(config, resume=bool(args.resume), overwrite=args.overwrite, trust_pickle=args.trust_pickle)
+    except Terminated:
+        print(f"quad-gym train: terminated (SIGTERM); saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print(f"interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
+        print(f"quad-gym train: interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
         return 130
     except (FileExistsError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        if args.debug:
+            raise
+        print(f"quad-gym train: error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # noqa: BLE001 - one line for users; --debug shows the traceback
+        if args.debug:
+            raise
+        print(f"quad-gym train: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
     print(f"saved run to {run_dir}")
     return 0
 

@@ -1,0 +1,281 @@
+"""Safe by default (issue 10): loading a policy or checkpoint runs no code from a file unless
+the user passes --trust-pickle; --overwrite deletes only quad_gym run folders; SIGTERM saves."""
+
+import base64
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from train.config import TrainConfig  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
+            total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1,
+            buffer_size=2000, learning_starts=64, gradient_steps=1, eval_freq=128, eval_episodes=2,
+            checkpoint_freq=128, progress_bar=False, tensorboard=False, net_arch=[16, 16])
+
+
+def _tiny(out, **kw):
+    return TrainConfig(**{**TINY, "output_dir": str(out), **kw})
+
+
+class _Payload:
+    """Unpickling this writes ``marker``: what a hostile file would do instead."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('pwned')",))
+
+
+def _malicious_zip(path: Path, marker: Path) -> None:
+    """An SB3-style model.zip whose serialized ``policy_class`` entry is a pickle payload."""
+    blob = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
+    data = {"policy_class": {":type:": "<class 'abc.ABCMeta'>", ":serialized:": blob}}
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("data", json.dumps(data))
+        z.writestr("_stable_baselines3_version", "2.3.0")
+
+
+def _malicious_pickle(path: Path, marker: Path) -> None:
+    path.write_bytes(pickle.dumps(_Payload(marker)))
+
+
+def _legacy_files(tmp_path):
+    """A folder with a malicious model.zip, vecnormalize.pkl and a valid config.json; the markers."""
+    folder = tmp_path / "evil"
+    folder.mkdir()
+    mz, mp = tmp_path / "ran_zip", tmp_path / "ran_pkl"
+    _malicious_zip(folder / "model.zip", mz)
+    _malicious_pickle(folder / "vecnormalize.pkl", mp)
+    _tiny(tmp_path).to_json(folder / "config.json")
+    return folder, mz, mp
+
+
+# -- policies ---------------------------------------------------------------------------------
+def test_malicious_policy_files_do_not_run_without_the_flag(tmp_path):
+    from train.policy import PickleRefusedError, UnsafeLoadWarning, load_policy
+
+    folder, mz, mp = _legacy_files(tmp_path)
+    for target in (folder, folder / "model.zip"):
+        with pytest.raises(PickleRefusedError, match="--trust-pickle"):
+            load_policy(target)
+    assert not mz.exists() and not mp.exists()
+    # The flag means what it says: the pickle is loaded (and the payload runs), with a warning.
+    with pytest.warns(UnsafeLoadWarning, match="runs any code"):
+        with pytest.raises(ValueError):
+            load_policy(folder, trust_pickle=True)
+    assert mz.exists()
+
+
+def test_bench_refuses_a_malicious_policy_and_names_the_flag(tmp_path):
+    folder, mz, mp = _legacy_files(tmp_path)
+    out = subprocess.run([sys.executable, "-m", "quad_gym.cli", "bench", "--controllers", "none", "--no-shipped",
+                          "--policy", str(folder), "--episodes", "1", "--scenarios", "hover_gusts",
+                          "--out", str(tmp_path / "out"), "--no-plots", "--workers", "1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert "--trust-pickle" in out.stderr, out.stderr
+    assert not mz.exists() and not mp.exists()
+
+
+def test_train_resume_refuses_a_malicious_checkpoint(tmp_path):
+    from train.train import main
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    _tiny(tmp_path, run_name="run").to_json(run / "config.json")
+    mz, mp = tmp_path / "ran_zip", tmp_path / "ran_pkl"
+    _malicious_zip(run / "checkpoints" / "last.zip", mz)
+    _malicious_pickle(run / "checkpoints" / "last_vecnormalize.pkl", mp)
+    _malicious_pickle(run / "checkpoints" / "last_replay_buffer.pkl", mp)
+    assert main(["--resume", str(run), "--no-progress"]) != 0
+    assert not mz.exists() and not mp.exists()
+
+
+def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp_path):
+    from train.policy import convert_legacy, load_policy
+    from train.train import make_env, make_model
+
+    cfg = _tiny(tmp_path)
+    env = make_env(cfg)
+    model = make_model(cfg, env)
+    model.learn(128)
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    model.save(str(legacy / "model.zip"))
+    env.save(str(legacy / "vecnormalize.pkl"))
+    cfg.to_json(legacy / "config.json")
+    obs = np.random.default_rng(0).normal(size=(16, 30)).astype(np.float32)
+    expected = model.predict(env.normalize_obs(obs), deterministic=True)[0]
+    with pytest.warns(UserWarning, match="trust_pickle"):
+        old = load_policy(legacy, trust_pickle=True)
+    np.testing.assert_array_equal(old.act(obs), expected)
+    with pytest.warns(UserWarning):
+        convert_legacy(legacy, tmp_path / "safe", trust_pickle=True)
+    new = load_policy(tmp_path / "safe")  # no warning, no pickle
+    np.testing.assert_array_equal(new.act(obs), expected)
+    for k, v in old.actor_spec().items():
+        np.testing.assert_array_equal(new.actor_spec()[k], v)
+
+
+def test_safe_policy_files_name_only_allowed_classes(tmp_path):
+    from train.policy import load_policy
+    from train.train import make_env, make_model, save_policy
+
+    cfg = _tiny(tmp_path)
+    env = make_env(cfg)
+    save_policy(make_model(cfg, env), env, tmp_path / "p")
+    cfg.to_json(tmp_path / "p" / "config.json")
+    arch = json.loads((tmp_path / "p" / "policy.json").read_text())
+    arch["policy_kwargs"]["activation_fn"] = {"__class__": "os.system"}
+    (tmp_path / "p" / "policy.json").write_text(json.dumps(arch))
+    pol = load_policy(tmp_path / "p")
+    assert pol.actor_spec() is not None  # the numpy actor needs no class at all
+    with pytest.raises(ValueError, match="os.system"):
+        pol.act(np.zeros((1, 30), dtype=np.float32))
+
+
+def test_safe_policy_loads_without_torch(tmp_path):
+    """The shipped policies load into the float64 actor with numpy only (as the bench's workers do)."""
+    code = ("import sys; sys.modules['torch'] = None; sys.modules['stable_baselines3'] = None\n"
+            "from train.policy import load_policy\n"
+            "spec = load_policy('train/policies/ppo_tracking').actor_spec()\n"
+            "print(spec['params'].dtype, spec['table'].shape[0])\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["float64", "3"]
+
+
+# -- resume state without pickle ---------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_checkpoint_restores_weights_optimizer_and_statistics(tmp_path, algo):
+    import torch
+
+    from train.train import make_env, make_model, restore_checkpoint, save_checkpoint
+
+    cfg = _tiny(tmp_path, algo=algo)
+    env = make_env(cfg)
+    model = make_model(cfg, env)
+    model.learn(192)
+    save_checkpoint(model, env, tmp_path)
+    env2 = make_env(cfg)
+    fresh = make_model(cfg.replace(seed=5), env2)
+    restore_checkpoint(fresh, env2, tmp_path / "checkpoints")
+    assert fresh.num_timesteps == model.num_timesteps and fresh._n_updates == model._n_updates
+    for (ka, a), (kb, b) in zip(model.policy.state_dict().items(), fresh.policy.state_dict().items()):
+        assert ka == kb and torch.equal(a, b), ka
+    names, tensors = model._get_torch_save_params()
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    for n in names[1:]:
+        sa, sb = recursive_getattr(model, n).state_dict(), recursive_getattr(fresh, n).state_dict()
+        assert sa["param_groups"] == sb["param_groups"]
+        for i, st in sa["state"].items():
+            for k, v in st.items():
+                assert torch.equal(v, sb["state"][i][k]), (n, i, k)
+    for n in tensors:
+        assert torch.equal(recursive_getattr(model, n), recursive_getattr(fresh, n))
+    np.testing.assert_array_equal(env.obs_rms.mean, env2.obs_rms.mean)
+    np.testing.assert_array_equal(env.obs_rms.var, env2.obs_rms.var)
+    assert env.ret_rms.var == env2.ret_rms.var and np.array_equal(env.returns, env2.returns)
+    if algo == "sac":
+        assert fresh.replay_buffer.pos == model.replay_buffer.pos
+        np.testing.assert_array_equal(fresh.replay_buffer.observations, model.replay_buffer.observations)
+
+
+# -- run names and --overwrite ---------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["..", ".", "", "a/b", "/tmp/x", ".hidden", "a\\b", "x\n", "-rf", "a b", "ü" * 3,
+                                  "x" * 200, 5])
+def test_run_name_must_be_one_plain_folder_name(name):
+    with pytest.raises(ValueError, match="run_name"):
+        TrainConfig(run_name=name)
+
+
+def test_cli_rejects_dangerous_names_and_leaves_files(tmp_path, monkeypatch, capsys):
+    from train.train import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "precious.txt").write_text("keep")
+    (tmp_path / "runs" / "other_run").mkdir(parents=True)
+    for name in ("..", "."):
+        assert main(["--name", name, "--overwrite", "--timesteps", "256", "--no-progress"]) == 2
+        assert "run_name" in capsys.readouterr().err
+    assert (tmp_path / "precious.txt").read_text() == "keep" and (tmp_path / "runs" / "other_run").is_dir()
+
+
+def test_overwrite_deletes_only_marked_run_folders(tmp_path, monkeypatch):
+    from train.train import RUN_MARKER, _check_deletable, train
+
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "thesis.tex").write_text("keep")
+    with pytest.raises(FileExistsError, match=RUN_MARKER):
+        train(_tiny(tmp_path, run_name="victim"), overwrite=True)
+    assert (victim / "thesis.tex").read_text() == "keep"
+    (tmp_path / "a_file").write_text("keep")
+    with pytest.raises(FileExistsError, match="file"):
+        train(_tiny(tmp_path, run_name="a_file"), overwrite=True)
+    assert (tmp_path / "a_file").read_text() == "keep"
+    # A marked run folder that is (or holds) the working directory, or a link, is not deleted either.
+    marked = tmp_path / "marked"
+    (marked / "sub").mkdir(parents=True)
+    (marked / RUN_MARKER).write_text("{}")
+    monkeypatch.chdir(marked / "sub")
+    with pytest.raises(FileExistsError, match="working directory"):
+        _check_deletable(marked, tmp_path)
+    monkeypatch.chdir(tmp_path)
+    link = tmp_path / "link"
+    link.symlink_to(marked)
+    with pytest.raises(FileExistsError, match="symbolic link"):
+        _check_deletable(link, tmp_path)
+    with pytest.raises(FileExistsError, match="output folder"):
+        _check_deletable(marked, marked / "sub")
+    _check_deletable(marked, tmp_path)  # a marked run folder elsewhere may go
+
+
+def test_overwrite_replaces_a_real_run(tmp_path):
+    from train.train import train
+
+    cfg = _tiny(tmp_path, eval_freq=0, checkpoint_freq=0, total_timesteps=128)
+    run = train(cfg)
+    (run / "stale.txt").write_text("old")
+    assert train(cfg, overwrite=True) == run and not (run / "stale.txt").exists()
+
+
+# -- SIGTERM -----------------------------------------------------------------------------------------
+def test_sigterm_during_training_saves_and_records_the_status(tmp_path):
+    cfg = _tiny(tmp_path, total_timesteps=10_000_000, eval_freq=0, checkpoint_freq=0, run_name="long")
+    cfg.to_json(tmp_path / "cfg.json")
+    proc = subprocess.Popen([sys.executable, "-m", "train.train", "--config", str(tmp_path / "cfg.json")],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    info_file = tmp_path / "long" / "run_info.json"
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not info_file.exists():
+            time.sleep(0.2)
+        assert info_file.exists(), proc.stderr.read() if proc.poll() is not None else "no run_info.json"
+        time.sleep(1.0)  # inside learn()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err
+    info = json.loads(info_file.read_text())
+    assert info["status"] == "terminated" and 0 < info["num_timesteps"] < 10_000_000
+    assert (tmp_path / "long" / "policy.safetensors").exists()
+    assert (tmp_path / "long" / "checkpoints" / "last_state.safetensors").exists()
+    assert not (tmp_path / "long" / "policy.safetensors.tmp").exists() and os.path.exists(info_file)
