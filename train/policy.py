@@ -447,7 +447,7 @@ class LearnedPolicy:
         """A ``QuadAGDIVectorEnv`` like the training env (``overrides``: any env kwargs)."""
         from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-        return QuadAGDIVectorEnv(num_envs=num_envs, **self.env_kwargs(**overrides))
+        return QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **self.env_kwargs(**overrides))
 
     def save(self, folder, prefix: str = "") -> None:
         """Write this policy in the safe format (weights, ``policy.json``, ``obs_norm.json``, ``config.json``)."""
