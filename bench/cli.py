@@ -39,11 +39,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    from train.policy import TRUST_PICKLE_HELP
+
     p.add_argument("--controllers", default=",".join(controller_names()),
                    help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")
     p.add_argument("--policy", action="append", default=[], metavar="PATH[:NAME]",
-                   help="a learned policy: a folder or model .zip with config.json and vecnormalize.pkl beside it "
-                        "(train.policy.load_policy); repeatable")
+                   help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
+                        "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
+                        "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
+    p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
     p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
     p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
                    help=f"comma-separated scenarios ({', '.join(SCENARIOS)})")
@@ -106,7 +110,8 @@ def main(argv=None) -> int:
                         length_cap=args.episode_length, chunk=args.chunk, backend=args.backend,
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=not args.no_progress, plots=not args.no_plots,
-                        command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True))
+                        command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
+                        trust_pickle=args.trust_pickle)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

@@ -25,16 +25,17 @@ SHIPPED_DIR = Path(train.__file__).resolve().parent / "policies"
 
 
 def policy_name_from_path(path: Path) -> str:
-    """Default entrant name: the folder of ``.../<name>/model.zip`` (or of a policy folder), else the file stem."""
+    """Default entrant name: the folder of ``.../<name>/policy.safetensors`` (or legacy ``model.zip``,
+    or of a policy folder), else the file stem."""
     path = Path(path)
-    if path.is_dir() or path.suffix != ".zip":
+    if path.is_dir() or path.suffix not in (".zip", ".safetensors"):
         return path.name if path.name else "policy"
     stem = path.stem
     folder = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
-    if stem == "model" and folder:
+    if stem in ("model", "policy") and folder:
         return folder
-    if stem in ("best_model", "last") and folder:
-        return f"{folder}_{'best' if stem == 'best_model' else 'last'}"
+    if stem in ("best_model", "best_policy", "last", "last_policy") and folder:
+        return f"{folder}_{'best' if stem.startswith('best') else 'last'}"
     return stem
 
 
@@ -50,22 +51,25 @@ def parse_policy_arg(text: str) -> tuple[Path, str]:
 
 
 def discover_policies(root=None) -> list[tuple[Path, str]]:
-    """Shipped policies: every ``<root>/<name>/`` holding a ``model.zip`` (sorted by name)."""
+    """Shipped policies: every ``<root>/<name>/`` holding a ``policy.safetensors`` (or a legacy
+    ``model.zip``, which then needs ``--trust-pickle``), sorted by name."""
     root = Path(SHIPPED_DIR if root is None else root)
     if not root.is_dir():
         return []
-    return [(d, d.name) for d in sorted(root.iterdir()) if d.is_dir() and (d / "model.zip").exists()]
+    return [(d, d.name) for d in sorted(root.iterdir())
+            if d.is_dir() and ((d / "policy.safetensors").exists() or (d / "model.zip").exists())]
 
 
-def _policy_entrant(path: Path, name: str):
+def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
     """``(Entrant, info, None)`` or ``(None, None, reason)`` after loading the policy once;
-    ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``."""
+    ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``. Loading runs no code
+    from the files (safetensors + JSON) unless ``trust_pickle`` lets a legacy SB3 zip load."""
     try:
         from train.actor import check_actor, extract_actor
         from train.policy import load_policy, policy_files
 
         files = policy_files(path)
-        pol = load_policy(path, torch_threads=1)
+        pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
         cfg = pol.config
         ref = cfg.reference_controller.rpartition(":")[2] or cfg.reference_controller
         mode = f"residual on {ref}" if cfg.residual else cfg.action_mode
@@ -81,13 +85,14 @@ def _policy_entrant(path: Path, name: str):
         forward = "torch float32 forward, padded batches"
         if actor is not None:
             try:
-                check_actor(actor, pol)
+                if _has_torch():  # the float64 actor is read from the weights; checked against torch if present
+                    check_actor(actor, pol)
                 forward = "exact float64 MLP forward"
             except ValueError:
                 actor = None
         detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
-                      fingerprint=f"{name}-{file_hash(files)}", detail=detail)
+                      fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle)
         return ent, {"actor": actor, "policy_env": policy_env}, None
     except ImportError as e:
         return None, None, f"learned policies need stable-baselines3 and torch (pip install 'quad_gym[rl]'): {e}"
@@ -96,6 +101,12 @@ def _policy_entrant(path: Path, name: str):
         if str(path) not in msg:
             msg = f"{path}: {msg}"
         return None, None, f"{type(e).__name__}: {msg}"
+
+
+def _has_torch() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("torch") is not None and importlib.util.find_spec("stable_baselines3") is not None
 
 
 @dataclass
@@ -115,7 +126,7 @@ class BenchPlan:
 
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
-              shipped=True, log=print, shipped_dir=None) -> BenchPlan:
+              shipped=True, log=print, shipped_dir=None, trust_pickle=False) -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run."""
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
@@ -127,7 +138,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
         while name in used:
             name, k = f"{base_name}-{k}", k + 1
         used.add(name)
-        ent, info, reason = _policy_entrant(Path(path), name)
+        ent, info, reason = _policy_entrant(Path(path), name, trust_pickle)
         if ent is None:
             log(f"quad-gym bench: skipping policy {name!r}: {reason}")
             skipped.append((name, str(path), reason))
