@@ -55,7 +55,7 @@ class Rollout:
     reward: np.ndarray
     alive: np.ndarray
     termination: np.ndarray  # (N,) reason codes (kernel.REASONS)
-    params_true: np.ndarray  # (N, 13)
+    params_true: np.ndarray  # (N, NUM_PARAMS)
     compute_time: float  # seconds per controller call (whole batch)
     extras: dict = field(default_factory=dict)
 

@@ -211,7 +211,7 @@ def _metrics(state, ref, att_des, omega, prev_omega, use, crashed, contact, pos_
 def rollout(controller, plant_params: np.ndarray, x0: np.ndarray, ref_fn, duration: float,
             t_skip: float = 5.0, pos_fail: float = 20.0, wind=None, substeps: int = SUBSTEPS,
             record: bool = False) -> dict:
-    """Closed loop of ``controller`` on plants ``plant_params`` (N, 13) from states ``x0``.
+    """Closed loop of ``controller`` on plants ``plant_params`` (N, NUM_PARAMS) from states ``x0``.
 
     ``ref_fn(t, out)`` fills the (N, 12) reference at time ``t``. Returns per-env arrays:
     ``pos_rmse`` (m) and ``att_rmse_deg`` (deg, desired vs true attitude) over
@@ -223,7 +223,7 @@ def rollout(controller, plant_params: np.ndarray, x0: np.ndarray, ref_fn, durati
     n = controller.num_envs
     dt = controller.dt
     state = np.array(np.broadcast_to(x0, (n, 17)), dtype=np.float64)
-    params = np.ascontiguousarray(np.broadcast_to(plant_params, (n, 13)), dtype=np.float64)
+    params = np.ascontiguousarray(np.broadcast_to(plant_params, (n, plant_params.shape[-1])), dtype=np.float64)
     wind = np.zeros((n, 3)) if wind is None else np.ascontiguousarray(np.broadcast_to(wind, (n, 3)), dtype=np.float64)
     meas = np.empty((n, 12))
     ref = np.zeros((n, 12))

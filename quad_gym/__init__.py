@@ -8,7 +8,7 @@ from gymnasium.envs.registration import register, registry
 
 from .randomization import RANDOMIZATION_PRESETS, Randomization, make_randomization
 from .tasks import TASK_NAMES, make_task
-from .vehicle import X4_FLYER, Vehicle
+from .vehicle import CRAZYFLIE2, HUMMINGBIRD, VEHICLE_PRESETS, X4_FLYER, Vehicle, make_vehicle, with_aero
 from .wind import WIND_PRESETS, WindSpec, make_wind
 
 __version__ = "0.1.0"
@@ -16,6 +16,11 @@ __version__ = "0.1.0"
 __all__ = [
     "Vehicle",
     "X4_FLYER",
+    "CRAZYFLIE2",
+    "HUMMINGBIRD",
+    "VEHICLE_PRESETS",
+    "make_vehicle",
+    "with_aero",
     "WindSpec",
     "WIND_PRESETS",
     "make_wind",

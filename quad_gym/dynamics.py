@@ -7,7 +7,9 @@ in ``docs/conventions.md``.
 
 Equations (paper section II, written z-up, see the conventions for why):
 
-* rotor thrust ``T_i = b w_i^2`` (eq 1), total ``T`` (eq 2), torques eqs (3)-(5);
+* rotor thrust ``T_i = b w_i^2`` (eq 1), total ``T`` (eq 2), torques from the vehicle's
+  rotor geometry (``quad_gym.vehicle``: eqs (3)-(5) for the plus layout, the same code for
+  X and any four-rotor layout);
 * translation, eq (7) in z-up form plus airframe drag on the air-relative velocity::
 
       m v' = R(q) [0, 0, T] - m g e_z - (c_lin + c_quad |v - w|) (v - w)
@@ -21,6 +23,15 @@ Equations (paper section II, written z-up, see the conventions for why):
   commands are saturated to ``[omega_min, omega_max]``: that is the physical limit of
   the motor, not a clip of the user's action. Rotor gyroscopic and blade-flapping
   effects are neglected, as in the paper.
+
+Optional aerodynamics (off unless the vehicle's coefficients are non-zero; sources in
+``quad_gym.vehicle``), added to the forces and torques above:
+
+* ground effect: thrust and roll/pitch torques times ``1 / (1 - c (R / 4 z)^2)``
+  (Cheeseman-Bennett) at the centre-of-mass height ``z``, held at ``z >= R/2``;
+* rotor drag ``F_B = -(sum_i w_i) diag(k_xy, k_xy, k_z) R^T (v - w)`` (Förster 2015,
+  Faessler et al. 2018), applied at the centre of mass;
+* rotational damping ``tau = -c_rot Omega``.
 
 Integration: classic fixed-step RK4, ``substeps`` steps of ``dt`` per call, with the
 wind and rotor command held over the call (zero-order hold at the control rate).
@@ -37,7 +48,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .vehicle import NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_TAU, P_OMEGA_MAX, P_OMEGA_MIN
+from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K,
+                      P_MASS, P_MOTOR_TAU, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z,
+                      P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
 
 __all__ = [
     "S",
@@ -48,6 +61,7 @@ __all__ = [
     "quat_to_rotmat",
     "states_to_measured",
     "make_state",
+    "derivative",
 ]
 
 
@@ -65,14 +79,16 @@ STATE_SIZE = 17
 
 
 @njit(cache=True, inline="always")
-def _rb_derivative(vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v):
+def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v, va, aero):
     """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
 
-    Scalar in, tuple out (the position does not enter), so that the same code serves one
-    vehicle (:func:`_advance_one`) and a SIMD block of vehicles (:func:`advance_block`).
-    ``f``: (sum w^2, tau_x, tau_y, tau_z) from :func:`_rotor_forces`; ``wind``: (3,)
-    tuple; ``v``: the vehicle tuple of :func:`_vehicle` (m, b, c_lin, c_quad, g, Jx, Jy,
-    Jz, d b, k).
+    Scalar in, tuple out, so that the same code serves one vehicle (:func:`_advance_one`)
+    and a SIMD block of vehicles (:func:`advance_block`). ``z``: height (ground effect
+    only); ``f``: (sum w^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`;
+    ``wind``: (3,) tuple; ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the
+    aerodynamics tuple (rotor radius, ground effect, rotor drag xy, z, rotational
+    damping); ``aero``: False skips the optional aerodynamics (callers pass a constant,
+    so the compiled code without it is the code that never had it).
     """
     m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
     thrust = b * f[0]
@@ -86,13 +102,44 @@ def _rb_derivative(vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v):
     vrz = vz - wind[2]
     vrel = math.sqrt(vrx * vrx + vry * vry + vrz * vrz)
     cd = c_lin + c_quad * vrel
+    fx = -cd * vrx
+    fy = -cd * vry
+    fz = -cd * vrz
+    if aero:
+        radius, c_ge, kxy, kz, c_rot = va[0], va[1], va[2], va[3], va[4]
+        # Ground effect (Cheeseman-Bennett), at the centre-of-mass height, which is held at
+        # >= R/2 (ratio 4/3 for c = 1): the formula diverges at z = R/4.
+        zz = z if z > 0.5 * radius else 0.5 * radius
+        qge = radius / (4.0 * zz)
+        ratio = 1.0 / (1.0 - c_ge * qge * qge)
+        thrust *= ratio
+        tx *= ratio
+        ty *= ratio
+        # Rotor drag: F_B = -(sum w) diag(kxy, kxy, kz) R^T v_rel, applied at the centre of mass.
+        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r12 = 2.0 * (qx * qy - qw * qz)
+        r21 = 2.0 * (qx * qy + qw * qz)
+        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r31 = 2.0 * (qx * qz - qw * qy)
+        r32 = 2.0 * (qy * qz + qw * qx)
+        ws = f[4]
+        bx = -ws * kxy * (r11 * vrx + r21 * vry + r31 * vrz)
+        by = -ws * kxy * (r12 * vrx + r22 * vry + r32 * vrz)
+        bz = -ws * kz * (r13 * vrx + r23 * vry + r33 * vrz)
+        fx += r11 * bx + r12 * by + r13 * bz
+        fy += r21 * bx + r22 * by + r23 * bz
+        fz += r31 * bx + r32 * by + r33 * bz
+        # Rotational air damping.
+        tx -= c_rot * pr
+        ty -= c_rot * qr
+        tz -= c_rot * rr
     return (
         vx,
         vy,
         vz,
-        (r13 * thrust - cd * vrx) / m,
-        (r23 * thrust - cd * vry) / m,
-        (r33 * thrust - cd * vrz) / m - g,
+        (r13 * thrust + fx) / m,
+        (r23 * thrust + fy) / m,
+        (r33 * thrust + fz) / m - g,
         0.5 * (-qx * pr - qy * qr - qz * rr),
         0.5 * (qw * pr + qy * rr - qz * qr),
         0.5 * (qw * qr + qz * pr - qx * rr),
@@ -104,11 +151,11 @@ def _rb_derivative(vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v):
 
 
 @njit(cache=True, inline="always")
-def _stage(x, k, s, f, wind, v):
-    """RK4 stage: the derivative at ``x + s k`` (rigid-body part; position does not enter)."""
-    return _rb_derivative(x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6], x[7] + s * k[7],
-                          x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
-                          x[12] + s * k[12], f, wind, v)
+def _stage(x, k, s, f, wind, v, va, aero):
+    """RK4 stage: the derivative at ``x + s k`` (rigid-body part; x, y do not enter)."""
+    return _rb_derivative(x[2] + s * k[2], x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6],
+                          x[7] + s * k[7], x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
+                          x[12] + s * k[12], f, wind, v, va, aero)
 
 
 @njit(cache=True, inline="always")
@@ -119,41 +166,70 @@ def _motor_decay(s, tau_m):
 
 @njit(cache=True, inline="always")
 def _rotor_forces(w0, wc, e, v):
-    """(sum w^2, tau_x, tau_y, tau_z) for rotor speeds ``wc + (w0 - wc) e`` (exact motor lag,
-    ``e`` from :func:`_motor_decay`)."""
+    """(sum w^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``wc + (w0 - wc) e`` (exact
+    motor lag, ``e`` from :func:`_motor_decay`).
+
+    The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
+    any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
+    +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc."""
     w1 = wc[0] + (w0[0] - wc[0]) * e
     w2 = wc[1] + (w0[1] - wc[1]) * e
     w3 = wc[2] + (w0[2] - wc[2]) * e
     w4 = wc[3] + (w0[3] - wc[3]) * e
     a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
     db, k = v[8], v[9]
-    return a1 + a2 + a3 + a4, db * (a4 - a2), db * (a3 - a1), k * (a1 - a2 + a3 - a4)
+    tx = db * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
+    ty = db * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
+    tz = k * (((v[18] * a1 + v[19] * a2) + v[20] * a3) + v[21] * a4)
+    return a1 + a2 + a3 + a4, tx, ty, tz, w1 + w2 + w3 + w4
+
+
+#: Length of the vehicle tuple of :func:`_vehicle` and the aero tuple of :func:`_aero`.
+_VEH = 22
+_AER = 5
 
 
 @njit(cache=True, inline="always")
 def _vehicle(p):
-    """The constants the derivative needs, as a tuple (see :func:`_rb_derivative`)."""
+    """The constants the derivative needs, as a tuple: m, b, c_lin, c_quad, g, Jx, Jy, Jz,
+    d b, k, then per rotor y_i (roll arm), -x_i (pitch arm), spin_i (see :func:`_rb_derivative`)."""
     return (p[P_MASS], p[P_B], p[P_DRAG_LIN], p[P_DRAG_QUAD], p[P_G], p[P_JX], p[P_JY], p[P_JZ],
-            p[P_ARM] * p[P_B], p[P_K])
+            p[P_ARM] * p[P_B], p[P_K],
+            p[P_ROTOR_Y], p[P_ROTOR_Y + 1], p[P_ROTOR_Y + 2], p[P_ROTOR_Y + 3],
+            -p[P_ROTOR_X], -p[P_ROTOR_X + 1], -p[P_ROTOR_X + 2], -p[P_ROTOR_X + 3],
+            p[P_SPIN], p[P_SPIN + 1], p[P_SPIN + 2], p[P_SPIN + 3])
 
 
 @njit(cache=True, inline="always")
-def _rk4_substep(x, wc, e, wind, v, h):
+def _aero(p):
+    """(rotor radius, ground effect, rotor drag xy, rotor drag z, rotational damping)."""
+    return (p[P_ROTOR_RADIUS], p[P_GROUND_EFFECT], p[P_ROTOR_DRAG_XY], p[P_ROTOR_DRAG_Z], p[P_ROT_DAMPING])
+
+
+@njit(cache=True, inline="always")
+def _has_aero(p):
+    return p[P_GROUND_EFFECT] != 0.0 or p[P_ROTOR_DRAG_XY] != 0.0 or p[P_ROTOR_DRAG_Z] != 0.0 \
+        or p[P_ROT_DAMPING] != 0.0
+
+
+@njit(cache=True, inline="always")
+def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
 
     ``wc``: saturated rotor commands (4-tuple); ``e``: the motor decays at 0, h/2 and h
-    (:func:`_motor_decay`); ``wind``, ``v``: see :func:`_rb_derivative`. Straight-line
-    code on scalars (the ground plane as selects), so a loop over vehicles vectorises.
+    (:func:`_motor_decay`); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`.
+    Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
+    vectorises.
     """
     hh = 0.5 * h
     w0 = (x[13], x[14], x[15], x[16])
     f = _rotor_forces(w0, wc, e[0], v)
-    k1 = _rb_derivative(x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v)
+    k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v, va, aero)
     f = _rotor_forces(w0, wc, e[1], v)
-    k2 = _stage(x, k1, hh, f, wind, v)
-    k3 = _stage(x, k2, hh, f, wind, v)
+    k2 = _stage(x, k1, hh, f, wind, v, va, aero)
+    k3 = _stage(x, k2, hh, f, wind, v, va, aero)
     f = _rotor_forces(w0, wc, e[2], v)
-    k4 = _stage(x, k3, h, f, wind, v)
+    k4 = _stage(x, k3, h, f, wind, v, va, aero)
     h6 = h / 6.0
     y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
     y1 = x[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -206,20 +282,54 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     e = (_motor_decay(0.0, tau_m), _motor_decay(0.5 * dt, tau_m), _motor_decay(dt, tau_m))
     w = (wind[0], wind[1], wind[2])
     v = _vehicle(p)
+    va = _aero(p)
     s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15], x[16])
     contact = False
-    for _ in range(substeps):
-        s, c = _rk4_substep(s, wc, e, w, v, dt)
-        contact |= c
+    if _has_aero(p):
+        for _ in range(substeps):
+            s, c = _rk4_substep(s, wc, e, w, v, va, dt, True)
+            contact |= c
+    else:
+        for _ in range(substeps):
+            s, c = _rk4_substep(s, wc, e, w, v, va, dt, False)
+            contact |= c
     for j in range(STATE_SIZE):
         x[j] = s[j]
     return contact
 
 
 #: Vehicles per SIMD block of :func:`advance_block`, and the rows of its buffer (state,
-#: saturated commands, wind, vehicle tuple, motor decays), one column per vehicle.
+#: saturated commands, wind, vehicle tuple, aero tuple, motor decays), one column per vehicle.
 BLOCK = 16
-_BLOCK_ROWS = 37
+_B_WC = 17
+_B_WIND = 21
+_B_VEH = 24
+_B_AERO = _B_VEH + _VEH
+_B_DECAY = _B_AERO + _AER
+_BLOCK_ROWS = _B_DECAY + 3
+
+
+@njit(cache=True, inline="always")
+def _block_substeps(buf, count, dt, substeps, aero):
+    """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles)."""
+    for _ in range(substeps):
+        for i in range(count):
+            x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
+                 buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
+            wc = (buf[_B_WC, i], buf[_B_WC + 1, i], buf[_B_WC + 2, i], buf[_B_WC + 3, i])
+            w = (buf[_B_WIND, i], buf[_B_WIND + 1, i], buf[_B_WIND + 2, i])
+            o = _B_VEH
+            v = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i], buf[o + 6, i],
+                 buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i], buf[o + 12, i],
+                 buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i],
+                 buf[o + 19, i], buf[o + 20, i], buf[o + 21, i])
+            o = _B_AERO
+            va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i])
+            e = (buf[_B_DECAY, i], buf[_B_DECAY + 1, i], buf[_B_DECAY + 2, i])
+            y, _ = _rk4_substep(x, wc, e, w, v, va, dt, aero)
+            buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i] = y[0], y[1], y[2], y[3], y[4], y[5]
+            buf[6, i], buf[7, i], buf[8, i], buf[9, i], buf[10, i], buf[11, i] = y[6], y[7], y[8], y[9], y[10], y[11]
+            buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
 
 
 @njit(cache=True, error_model="numpy")
@@ -227,11 +337,13 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps):
     """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
     bit for bit, a block at a time: the block is transposed into a buffer of constant
     shape so that the loop over its vehicles compiles to SIMD code (several times faster).
+    A block without optional aerodynamics runs the code compiled without them.
     ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
     ``error_model="numpy"``: a zero divisor (impossible for a valid vehicle and a unit
     quaternion) would give inf/NaN here instead of raising ``ZeroDivisionError``.
     """
     buf = np.empty((_BLOCK_ROWS, BLOCK))
+    aero = False
     for i in range(count):
         n = start + i
         p = params[n]
@@ -240,29 +352,24 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps):
         lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
         for j in range(4):
             c = wcmd[i, j]
-            buf[17 + j, i] = lo if c < lo else (hi if c > hi else c)
+            buf[_B_WC + j, i] = lo if c < lo else (hi if c > hi else c)
         for j in range(3):
-            buf[21 + j, i] = wind[i, j]
+            buf[_B_WIND + j, i] = wind[i, j]
         v = _vehicle(p)
-        for j in range(10):
-            buf[24 + j, i] = v[j]
+        for j in range(_VEH):
+            buf[_B_VEH + j, i] = v[j]
+        va = _aero(p)
+        for j in range(_AER):
+            buf[_B_AERO + j, i] = va[j]
+        aero |= _has_aero(p)
         tau_m = p[P_MOTOR_TAU]
-        buf[34, i] = _motor_decay(0.0, tau_m)
-        buf[35, i] = _motor_decay(0.5 * dt, tau_m)
-        buf[36, i] = _motor_decay(dt, tau_m)
-    for _ in range(substeps):
-        for i in range(count):  # the SIMD loop
-            x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
-                 buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
-            wc = (buf[17, i], buf[18, i], buf[19, i], buf[20, i])
-            w = (buf[21, i], buf[22, i], buf[23, i])
-            v = (buf[24, i], buf[25, i], buf[26, i], buf[27, i], buf[28, i], buf[29, i], buf[30, i], buf[31, i],
-                 buf[32, i], buf[33, i])
-            e = (buf[34, i], buf[35, i], buf[36, i])
-            y, _ = _rk4_substep(x, wc, e, w, v, dt)
-            buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i] = y[0], y[1], y[2], y[3], y[4], y[5]
-            buf[6, i], buf[7, i], buf[8, i], buf[9, i], buf[10, i], buf[11, i] = y[6], y[7], y[8], y[9], y[10], y[11]
-            buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
+        buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
+        buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
+        buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
+    if aero:
+        _block_substeps(buf, count, dt, substeps, True)
+    else:
+        _block_substeps(buf, count, dt, substeps, False)
     for i in range(count):
         for j in range(STATE_SIZE):
             state[start + i, j] = buf[j, i]
@@ -274,11 +381,31 @@ def simulate(state, omega_cmd, wind, params, dt, substeps, contact):
 
     state (N, 17) is updated in place; omega_cmd (N, 4) rotor-speed commands in rad/s
     (saturated to each vehicle's range); wind (N, 3) air velocity in the world frame;
-    params (N, 13); contact (N,) bool output, True where the vehicle touched the ground.
+    params (N, NUM_PARAMS); contact (N,) bool output, True where the vehicle touched the ground.
     """
     work = np.empty((6, 17))
     for n in range(state.shape[0]):
         contact[n] = _advance_one(state[n], omega_cmd[n], wind[n], params[n], dt, substeps, work)
+
+
+@njit(cache=True)
+def _derivative_kernel(x, omega, wind, p, out):
+    v = _vehicle(p)
+    f = _rotor_forces((omega[0], omega[1], omega[2], omega[3]), (omega[0], omega[1], omega[2], omega[3]), 0.0, v)
+    d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f,
+                       (wind[0], wind[1], wind[2]), v, _aero(p), _has_aero(p))
+    for j in range(13):
+        out[j] = d[j]
+
+
+def derivative(state, omega, wind, vehicle_params) -> np.ndarray:
+    """d/dt of the 13 rigid-body states of one vehicle at rotor speeds ``omega`` (4,) and
+    air velocity ``wind`` (3,): the exact right-hand side the integrator uses (for tests
+    and model-based tools)."""
+    out = np.empty(13)
+    _derivative_kernel(np.asarray(state, dtype=np.float64), np.asarray(omega, dtype=np.float64),
+                       np.asarray(wind, dtype=np.float64), np.asarray(vehicle_params, dtype=np.float64), out)
+    return out
 
 
 # --- attitude helpers -------------------------------------------------------------
@@ -354,4 +481,4 @@ def make_state(position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), euler=(0.0, 0
     return x
 
 
-assert NUM_PARAMS == 13
+assert NUM_PARAMS == 46

@@ -11,8 +11,12 @@ of importance, as flight stacks do:
    until every rotor stays inside ``[omega_min^2, omega_max^2]``;
 3. **yaw** torque, clipped to the margin the first two left.
 
-Rotor layout (docs/conventions.md): roll uses rotors 2 and 4, pitch 1 and 3, yaw the
-difference between the (1, 3) and (2, 4) pairs.
+The allocation comes from the vehicle's rotor geometry (:func:`quad_gym.vehicle.allocation`,
+the exact inverse of the normalised mixer, stored in the parameter row): squared rotor
+speeds ``w^2 = t T/(4b) + cx tau_x/(2 d b) + cy tau_y/(2 d b) + cz tau_z/(4k)``. Every
+stage bounds each rotor separately, so one code serves the plus layout (where it is bit
+for bit the paper's inverse: roll on rotors 2 and 4, pitch on 1 and 3, yaw on the
+difference of the pairs), the X layout and any four-rotor geometry.
 """
 
 from __future__ import annotations
@@ -22,9 +26,21 @@ import math
 import numpy as np
 from numba import njit
 
-from .vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
+from .vehicle import P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z, P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
 
 __all__ = ["mix", "mix_one"]
+
+
+@njit(cache=True, inline="always")
+def _room(base, offset, lo, hi, s):
+    """Largest ``s' <= s`` with ``lo <= base + s' offset <= hi`` (``base`` inside the range)."""
+    if offset > 0.0:
+        r = (hi - base) / offset
+    elif offset < 0.0:
+        r = (lo - base) / offset
+    else:
+        return s
+    return r if r < s else s
 
 
 @njit(cache=True)
@@ -36,38 +52,58 @@ def mix_one(thrust, tx, ty, tz, p, out):
     b, d, k = p[P_B], p[P_ARM], p[P_K]
     lo = p[P_OMEGA_MIN] ** 2
     hi = p[P_OMEGA_MAX] ** 2
+    t1, t2, t3, t4 = p[P_ALLOC_T], p[P_ALLOC_T + 1], p[P_ALLOC_T + 2], p[P_ALLOC_T + 3]
     saturated = False
+    # 1. Thrust: the largest collective inside every rotor's range.
     base = thrust / (4.0 * b)
-    if base < lo:
-        base, saturated = lo, True
-    elif base > hi:
-        base, saturated = hi, True
-    # Roll (rotors 4 +, 2 -) and pitch (rotors 3 +, 1 -) as squared-speed offsets.
+    b_lo = max(max(lo / t1, lo / t2), max(lo / t3, lo / t4))
+    b_hi = min(min(hi / t1, hi / t2), min(hi / t3, hi / t4))
+    if base < b_lo:
+        base, saturated = b_lo, True
+    elif base > b_hi:
+        base, saturated = b_hi, True
+    c1, c2, c3, c4 = base * t1, base * t2, base * t3, base * t4
+    # 2. Roll and pitch as squared-speed offsets, scaled together into what is left.
     dx = tx / (2.0 * d * b)
     dy = ty / (2.0 * d * b)
-    margin = min(base - lo, hi - base)
-    big = max(abs(dx), abs(dy))
-    if big > margin:
-        s = margin / big if big > 0.0 else 0.0
+    o1 = dx * p[P_ALLOC_X] + dy * p[P_ALLOC_Y]
+    o2 = dx * p[P_ALLOC_X + 1] + dy * p[P_ALLOC_Y + 1]
+    o3 = dx * p[P_ALLOC_X + 2] + dy * p[P_ALLOC_Y + 2]
+    o4 = dx * p[P_ALLOC_X + 3] + dy * p[P_ALLOC_Y + 3]
+    s = _room(c4, o4, lo, hi, _room(c3, o3, lo, hi, _room(c2, o2, lo, hi, _room(c1, o1, lo, hi, 1.0))))
+    if s < 1.0:
+        s = s if s > 0.0 else 0.0
         dx *= s
         dy *= s
         saturated = True
-    w1 = base - dy
-    w3 = base + dy
-    w2 = base - dx
-    w4 = base + dx
-    # Yaw: +dz on rotors 1 and 3, -dz on 2 and 4, within what is left.
+        o1 = dx * p[P_ALLOC_X] + dy * p[P_ALLOC_Y]
+        o2 = dx * p[P_ALLOC_X + 1] + dy * p[P_ALLOC_Y + 1]
+        o3 = dx * p[P_ALLOC_X + 2] + dy * p[P_ALLOC_Y + 2]
+        o4 = dx * p[P_ALLOC_X + 3] + dy * p[P_ALLOC_Y + 3]
+    w1 = c1 + o1
+    w2 = c2 + o2
+    w3 = c3 + o3
+    w4 = c4 + o4
+    # 3. Yaw, within what is left: dz in [dz_min, dz_max] keeps every rotor in range.
     dz = tz / (4.0 * k)
-    dz_max = min(hi - max(w1, w3), min(w2, w4) - lo)
-    dz_min = -min(min(w1, w3) - lo, hi - max(w2, w4))
+    z1, z2, z3, z4 = p[P_ALLOC_Z], p[P_ALLOC_Z + 1], p[P_ALLOC_Z + 2], p[P_ALLOC_Z + 3]
+    dz_max = math.inf
+    dz_min = -math.inf
+    for w, z in ((w1, z1), (w2, z2), (w3, z3), (w4, z4)):
+        if z > 0.0:
+            dz_max = min(dz_max, (hi - w) / z)
+            dz_min = max(dz_min, (lo - w) / z)
+        elif z < 0.0:
+            dz_max = min(dz_max, (lo - w) / z)
+            dz_min = max(dz_min, (hi - w) / z)
     if dz > dz_max:
         dz, saturated = dz_max, True
     elif dz < dz_min:
         dz, saturated = dz_min, True
-    out[0] = math.sqrt(max(w1 + dz, 0.0))
-    out[1] = math.sqrt(max(w2 - dz, 0.0))
-    out[2] = math.sqrt(max(w3 + dz, 0.0))
-    out[3] = math.sqrt(max(w4 - dz, 0.0))
+    out[0] = math.sqrt(max(w1 + dz * z1, 0.0))
+    out[1] = math.sqrt(max(w2 + dz * z2, 0.0))
+    out[2] = math.sqrt(max(w3 + dz * z3, 0.0))
+    out[3] = math.sqrt(max(w4 + dz * z4, 0.0))
     return saturated
 
 

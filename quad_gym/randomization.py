@@ -37,7 +37,8 @@ from .vehicle import PARAM_NAMES, Vehicle
 __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RANDOMIZABLE"]
 
 # Parameters that may be perturbed (rotor limits and g are design constants, not errors).
-RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau")
+RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau",
+                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
 _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 

@@ -1,18 +1,41 @@
-"""Vehicle parameters: a validated, immutable parameter set and its array form.
+"""Vehicle parameters as data: a validated, immutable parameter set and its array form.
 
-The default vehicle is the X-4 Flyer of the AGDI paper (Table I). Rotor layout and
-mixer follow the paper's eqs (1)-(6), written in the body frame of
-``docs/conventions.md`` (x forward, y left, z up; rotor 1 on +x, 2 on -y, 3 on -x,
-4 on +y, seen from above in that order they go clockwise):
+A :class:`Vehicle` holds everything the physics, the mixer and the controllers know about
+an airframe: mass and inertia, the rotor thrust and drag (yaw) coefficients ``b`` and
+``k``, the rotor geometry (``rotor_xy``, ``rotor_spin``), the rotor speed range, the
+airframe drag and the optional aerodynamic effects. The body frame is that of
+``docs/conventions.md`` (x forward, y left, z up). Rotor ``i`` sits at
+``arm * rotor_xy[i]`` (so randomizing ``arm`` scales the whole frame) and gives
 
-    T    = b (w1^2 + w2^2 + w3^2 + w4^2)        eqs (1)-(2)
-    tau_x = d b (w4^2 - w2^2)                   eq (3)
-    tau_y = d b (w3^2 - w1^2)                   eq (4)
-    tau_z = k (w1^2 - w2^2 + w3^2 - w4^2)       eq (5)
+    T_i   = b w_i^2                                   thrust along body z (eq 1)
+    tau   = sum_i  arm * (y_i, -x_i, 0) T_i           moment of the thrusts
+          + (0, 0, k sum_i rotor_spin[i] w_i^2)        rotor drag (reaction) torques
 
-so ``u = W w^2`` with ``u = [T, tau_x, tau_y, tau_z]`` (eq 6).
+``rotor_spin[i] = +1`` for a rotor turning clockwise seen from above (its reaction
+torque on the body is +z), ``-1`` for counter-clockwise. With the plus layout
+(``PLUS_LAYOUT``: rotor 1 on +x, 2 on -y, 3 on -x, 4 on +y, spins +-+-) this is the
+paper's eqs (3)-(5) as printed; the X layout (``X_LAYOUT``: rotor 1 front-right, 2
+back-right, 3 back-left, 4 front-left, the same clockwise order turned by 45 deg) is the
+Crazyflie's. Any four-rotor geometry that can hover goes through the same code path
+(:mod:`quad_gym.dynamics`, :mod:`quad_gym.mixer`, the ``wrench`` action mode and every
+controller's allocation). Other rotor counts raise ``ValueError``.
 
-Things the paper does not give, chosen here and documented:
+The kernels get the parameters as one float64 row per vehicle: the columns of
+``PARAM_NAMES`` (the fields, geometry flattened) followed by the control allocation
+(``ALLOC_NAMES``), the exact inverse of the normalised mixer matrix, derived from the
+geometry (see :func:`allocation`).
+
+Presets (``VEHICLE_PRESETS``, ``vehicle="name"`` in the env):
+
+* ``"x4_flyer"`` (:data:`X4_FLYER`, the default): the AGDI paper's Table I, plus layout.
+* ``"crazyflie2"`` (:data:`CRAZYFLIE2`): Bitcraze Crazyflie 2.x, X layout, 27 g.
+* ``"hummingbird"`` (:data:`HUMMINGBIRD`): AscTec Hummingbird, X layout, 0.5 kg.
+
+Each preset's docstring-level sources are in ``_PRESET_SOURCES`` (printed by
+``vehicle_sources()``). :func:`with_aero` returns a preset with its published
+aerodynamic coefficients switched on.
+
+X-4 Flyer choices the paper does not give, documented:
 
 * Rotor speed range. Hover is ``sqrt(m g / 4 b)`` = 861.1 rad/s for the X-4 Flyer.
   The upper limit 1200 rad/s gives a thrust-to-weight ratio of ``(1200/861)^2`` = 1.94,
@@ -24,54 +47,135 @@ Things the paper does not give, chosen here and documented:
   ``C_d A ~ 0.1 m^2``) give 6.6 N at 10 m/s air speed, 17 % of the weight: typical of a
   4 kg frame.
 * Motor lag: first-order, time constant ``motor_tau`` (0 = ideal motors, the paper's
-  assumption and the default).
+  assumption and the default of every preset).
+
+Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dynamics`):
+
+* ``ground_effect``: the factor ``c`` of the Cheeseman-Bennett ground effect
+  ``T_IGE / T_OGE = 1 / (1 - c (R / 4 z)^2)`` (Cheeseman & Bennett, "The effect of the
+  ground on a helicopter rotor in forward flight", ARC R&M 3021, 1955; ``c = 1`` is their
+  formula), ``R = rotor_radius``.
+* ``rotor_drag_xy``, ``rotor_drag_z`` (kg/rad): rotor (induced + blade-profile) drag
+  ``F_B = -(sum_i w_i) diag(k_xy, k_xy, k_z) R^T (v - wind)``, linear in rotor speed and
+  air-relative velocity: the model identified for the Crazyflie 2.0 by Förster ("System
+  Identification of the Crazyflie 2.0 Nano Quadrocopter", BSc thesis, ETH Zurich 2015)
+  and used by Faessler, Franchi & Scaramuzza ("Differential flatness of quadrotor
+  dynamics subject to rotor drag", IEEE RA-L 3(2), 2018).
+* ``rot_damping`` (N m s/rad): rotational air damping ``tau = -c_rot Omega`` (the
+  aerodynamic friction torque of Bouabdallah, "Design and control of quadrotors with
+  application to autonomous flying", EPFL thesis 3727, 2007).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
-__all__ = ["Vehicle", "X4_FLYER", "PARAM_NAMES", "NUM_PARAMS", "P", "pack_params"]
+__all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
+           "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
+           "make_vehicle", "with_aero", "allocation", "vehicle_sources"]
 
+NUM_ROTORS = 4
 
-# Column layout of the per-vehicle parameter array used by the kernels.
-PARAM_NAMES = (
-    "mass",
-    "arm",
-    "Jx",
-    "Jy",
-    "Jz",
-    "b",
-    "k",
-    "drag_lin",
-    "drag_quad",
-    "omega_min",
-    "omega_max",
-    "motor_tau",
-    "g",
-)
-NUM_PARAMS = len(PARAM_NAMES)
+#: Rotor positions in units of ``arm``: plus layout (rotor 1 on +x, then clockwise seen
+#: from above: -y, -x, +y) and X layout (the same order turned 45 deg clockwise: front-right,
+#: back-right, back-left, front-left).
+PLUS_LAYOUT = ((1.0, 0.0), (0.0, -1.0), (-1.0, 0.0), (0.0, 1.0))
+_H = math.sqrt(0.5)
+X_LAYOUT = ((_H, -_H), (-_H, -_H), (-_H, _H), (_H, _H))
+#: Spin pattern +1, -1, +1, -1 (diagonally opposite rotors turn the same way).
+PLUS_SPIN = (1.0, -1.0, 1.0, -1.0)
+
+# Column layout of the per-vehicle parameter array used by the kernels. The first 13 are
+# the scalar parameters (unchanged order), then the geometry, then the aerodynamics.
+_SCALARS = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "omega_min", "omega_max",
+            "motor_tau", "g")
+_GEOMETRY = tuple(f"rotor_x{i + 1}" for i in range(4)) + tuple(f"rotor_y{i + 1}" for i in range(4)) \
+    + tuple(f"spin{i + 1}" for i in range(4))
+_AERO = ("rotor_radius", "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
+PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO
+NUM_FIELDS = len(PARAM_NAMES)
+#: Derived columns: the allocation (see :func:`allocation`): squared rotor speeds
+#: ``w_i^2 = t_i T/(4b) + x_i tau_x/(2 arm b) + y_i tau_y/(2 arm b) + z_i tau_z/(4k)``.
+ALLOC_NAMES = tuple(f"alloc_{c}{i + 1}" for c in "txyz" for i in range(4))
+NUM_PARAMS = NUM_FIELDS + len(ALLOC_NAMES)
 
 
 # Column indices as module constants (numba compiles them in as literals).
 (P_MASS, P_ARM, P_JX, P_JY, P_JZ, P_B, P_K, P_DRAG_LIN, P_DRAG_QUAD, P_OMEGA_MIN, P_OMEGA_MAX,
- P_MOTOR_TAU, P_G) = range(NUM_PARAMS)
+ P_MOTOR_TAU, P_G) = range(13)
+P_ROTOR_X = 13  # 13-16: rotor x positions / arm
+P_ROTOR_Y = 17  # 17-20: rotor y positions / arm
+P_SPIN = 21  # 21-24: spin directions
+P_ROTOR_RADIUS, P_GROUND_EFFECT, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROT_DAMPING = range(25, 30)
+P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = 30, 34, 38, 42  # 4 columns each
 
 
 class P:
     """Column indices into a parameter array for Python code (``params[:, P.MASS]``)."""
 
     (MASS, ARM, JX, JY, JZ, B, K, DRAG_LIN, DRAG_QUAD, OMEGA_MIN, OMEGA_MAX, MOTOR_TAU,
-     G) = range(NUM_PARAMS)
+     G) = range(13)
+    ROTOR_X = slice(P_ROTOR_X, P_ROTOR_X + 4)
+    ROTOR_Y = slice(P_ROTOR_Y, P_ROTOR_Y + 4)
+    SPIN = slice(P_SPIN, P_SPIN + 4)
+    ROTOR_RADIUS, GROUND_EFFECT, ROTOR_DRAG_XY, ROTOR_DRAG_Z, ROT_DAMPING = range(25, 30)
+
+
+def _exact_inverse(m):
+    """Inverse of a small float matrix in exact rational arithmetic, rounded once to float
+    (so that a layout whose inverse is dyadic, e.g. plus, gets exactly 0, +-1 entries)."""
+    n = len(m)
+    a = [[Fraction(float(v)) for v in row] + [Fraction(int(i == j)) for j in range(n)] for i, row in enumerate(m)]
+    for c in range(n):
+        piv = next((r for r in range(c, n) if a[r][c] != 0), None)
+        if piv is None:
+            return None
+        a[c], a[piv] = a[piv], a[c]
+        pv = a[c][c]
+        a[c] = [v / pv for v in a[c]]
+        for r in range(n):
+            if r != c and a[r][c] != 0:
+                f = a[r][c]
+                a[r] = [v - f * w for v, w in zip(a[r], a[c])]
+    return [[float(v) for v in row[n:]] for row in a]
+
+
+@functools.lru_cache(maxsize=64)
+def allocation(rotor_xy: tuple, rotor_spin: tuple):
+    """Normalised control allocation of a four-rotor geometry (cached; depends on the
+    layout only, not on ``arm``, ``b`` or ``k``).
+
+    With ``G`` the normalised mixer (rows: ones, ``y_i``, ``-x_i``, ``spin_i``), so that
+    ``[T/b, tau_x/(arm b), tau_y/(arm b), tau_z/k] = G w^2``, returns the four columns
+    ``(t, cx, cy, cz)`` of ``G^-1 diag(4, 2, 2, 4)``: then
+    ``w^2 = t T/(4b) + cx tau_x/(2 arm b) + cy tau_y/(2 arm b) + cz tau_z/(4k)``. For the
+    plus layout they are exactly (1,1,1,1), (0,-1,0,1), (-1,0,1,0), (1,-1,1,-1), the
+    paper's inverse. ``None`` if the geometry cannot produce independent torques.
+    """
+    g = [[1.0] * 4, [xy[1] for xy in rotor_xy], [-xy[0] for xy in rotor_xy], list(rotor_spin)]
+    inv = _exact_inverse(g)
+    if inv is None:
+        return None
+    scale = (4.0, 2.0, 2.0, 4.0)
+    return tuple(tuple(inv[i][j] * scale[j] for i in range(4)) for j in range(4))
+
+
+def _number(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not math.isfinite(value):
+        raise ValueError(f"Vehicle.{name} must be a finite number, got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)
 class Vehicle:
-    """Physical parameters of a plus-configuration quadrotor (SI units).
+    """Physical parameters of a four-rotor vehicle (SI units); defaults: the X-4 Flyer.
 
     Construct with keyword arguments to change any parameter, e.g.
     ``Vehicle(mass=4.4)`` or ``X4_FLYER.replace(motor_tau=0.03)``. Every value is
@@ -91,84 +195,238 @@ class Vehicle:
     omega_max: float = 1200.0  # rad/s, ~2:1 thrust-to-weight
     motor_tau: float = 0.0  # s, first-order motor lag (0 = ideal)
     g: float = 9.81  # m/s^2
+    rotor_xy: tuple = PLUS_LAYOUT  # rotor positions / arm, body frame (x forward, y left)
+    rotor_spin: tuple = PLUS_SPIN  # +1: clockwise seen from above (reaction torque +z)
+    rotor_radius: float = 0.165  # m (only used by the ground effect)
+    ground_effect: float = 0.0  # Cheeseman-Bennett factor c (0 = off, 1 = their formula)
+    rotor_drag_xy: float = 0.0  # kg/rad, rotor drag in the rotor plane (0 = off)
+    rotor_drag_z: float = 0.0  # kg/rad, rotor drag along the rotor axis (0 = off)
+    rot_damping: float = 0.0  # N m s/rad, rotational air damping (0 = off)
 
     def __post_init__(self) -> None:
-        def number(name):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-                    or not math.isfinite(value):
-                raise ValueError(f"Vehicle.{name} must be a finite number, got {value!r}")
-            return float(value)
-
-        for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g"):
-            if number(name) <= 0:
+        for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g", "rotor_radius"):
+            if _number(name, getattr(self, name)) <= 0:
                 raise ValueError(f"Vehicle.{name} must be a finite number > 0, got {getattr(self, name)!r}")
-        for name in ("drag_lin", "drag_quad", "motor_tau", "omega_min"):
-            if number(name) < 0:
+        for name in ("drag_lin", "drag_quad", "motor_tau", "omega_min", "rotor_drag_xy", "rotor_drag_z",
+                     "rot_damping", "ground_effect"):
+            if _number(name, getattr(self, name)) < 0:
                 raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
-        if number("omega_max") <= self.omega_min:
+        if self.ground_effect > 2.0:
+            raise ValueError(f"Vehicle.ground_effect must be in [0, 2] (1 = Cheeseman-Bennett), got {self.ground_effect!r}")
+        if _number("omega_max", self.omega_max) <= self.omega_min:
             raise ValueError(
                 f"Vehicle.omega_max must be finite and > omega_min={self.omega_min}, got {self.omega_max!r}"
             )
-        if self.hover_omega >= self.omega_max:
+        object.__setattr__(self, "rotor_xy", self._geometry("rotor_xy", self.rotor_xy, 2))
+        object.__setattr__(self, "rotor_spin", self._geometry("rotor_spin", self.rotor_spin, 0))
+        if any(s not in (-1.0, 1.0) for s in self.rotor_spin):
+            raise ValueError(f"Vehicle.rotor_spin entries must be +1 or -1, got {self.rotor_spin!r}")
+        alloc = allocation(self.rotor_xy, self.rotor_spin)
+        if alloc is None:
             raise ValueError(
-                f"Vehicle cannot hover: hover rotor speed {self.hover_omega:.1f} rad/s is not below "
+                f"Vehicle.rotor_xy / rotor_spin: this rotor geometry cannot produce independent thrust, roll, "
+                f"pitch and yaw (singular mixer), got rotor_xy={self.rotor_xy!r}, rotor_spin={self.rotor_spin!r}"
+            )
+        if min(alloc[0]) <= 0.0:
+            raise ValueError(f"Vehicle cannot hover: with rotor_xy={self.rotor_xy!r} some rotor would need a "
+                             f"non-positive thrust to hold the weight without torque")
+        if max(self.hover_omegas) >= self.omega_max:
+            raise ValueError(
+                f"Vehicle cannot hover: hover rotor speed {max(self.hover_omegas):.1f} rad/s is not below "
                 f"omega_max={self.omega_max} rad/s (raise omega_max or b, or lower mass)"
+            )
+        if min(self.hover_omegas) <= self.omega_min:
+            raise ValueError(
+                f"Vehicle cannot hover: hover rotor speed {min(self.hover_omegas):.1f} rad/s is not above "
+                f"omega_min={self.omega_min} rad/s"
             )
         # The triangle inequality J_i + J_j >= J_k of a rigid body is deliberately not
         # enforced: the X-4 Flyer is nearly flat (Jx + Jy = 1.10 Jz), so independent
         # +-15 % inertia errors can cross it, and Euler's equations do not need it.
 
+    @staticmethod
+    def _geometry(name, value, width):
+        try:
+            rows = tuple(value)
+        except TypeError:
+            raise ValueError(f"Vehicle.{name} must be a sequence of {NUM_ROTORS} entries, got {value!r}") from None
+        if len(rows) != NUM_ROTORS:
+            raise ValueError(f"Vehicle.{name} must have exactly {NUM_ROTORS} entries (only four-rotor vehicles "
+                             f"are supported), got {len(rows)}")
+        if width == 0:
+            return tuple(_number(name, v) for v in rows)
+        out = []
+        for r in rows:
+            try:
+                r = tuple(r)
+            except TypeError:
+                r = ()
+            if len(r) != width:
+                raise ValueError(f"Vehicle.{name} entries must be (x, y) pairs, got {value!r}")
+            out.append(tuple(_number(name, v) for v in r))
+        return tuple(out)
+
+    def __getattr__(self, name):
+        # The flattened geometry columns of PARAM_NAMES read like fields (rotor_x1, spin3...).
+        if name in _GEOMETRY:
+            i = int(name[-1]) - 1
+            if name.startswith("spin"):
+                return self.rotor_spin[i]
+            return self.rotor_xy[i][0 if name.startswith("rotor_x") else 1]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     # Derived quantities -------------------------------------------------
     @property
     def hover_omega(self) -> float:
-        """Rotor speed at which four rotors carry the weight: sqrt(m g / 4 b)."""
+        """Rotor speed at which four equal rotors carry the weight: sqrt(m g / 4 b)."""
         return math.sqrt(self.mass * self.g / (4.0 * self.b))
+
+    @property
+    def hover_omegas(self) -> tuple:
+        """Per-rotor hover speeds (equal for a symmetric layout): the weight, no torque."""
+        base = self.mass * self.g / (4.0 * self.b)
+        return tuple(math.sqrt(base * t) for t in allocation(self.rotor_xy, self.rotor_spin)[0])
 
     @property
     def inertia(self) -> np.ndarray:
         return np.diag([self.Jx, self.Jy, self.Jz])
 
     @property
+    def rotor_positions(self) -> np.ndarray:
+        """(4, 2) rotor positions in the body frame, m."""
+        return self.arm * np.asarray(self.rotor_xy)
+
+    @property
     def mixer(self) -> np.ndarray:
         """W of eq (6): ``[T, tau_x, tau_y, tau_z] = W @ omega**2``."""
         b, d, k = self.b, self.arm, self.k
-        return np.array(
-            [
-                [b, b, b, b],
-                [0.0, -d * b, 0.0, d * b],
-                [-d * b, 0.0, d * b, 0.0],
-                [k, -k, k, -k],
-            ]
-        )
+        xy = np.asarray(self.rotor_xy)
+        return np.array([np.full(4, b), d * b * xy[:, 1], -d * b * xy[:, 0], k * np.asarray(self.rotor_spin)])
 
     @property
     def max_thrust(self) -> float:
         return 4.0 * self.b * self.omega_max**2
 
+    @property
+    def has_aero(self) -> bool:
+        return bool(self.ground_effect or self.rotor_drag_xy or self.rotor_drag_z or self.rot_damping)
+
     def replace(self, **changes) -> "Vehicle":
         """A copy with some parameters changed (validated like the constructor)."""
-        unknown = set(changes) - set(PARAM_NAMES)
+        unknown = set(changes) - _FIELD_NAMES
         if unknown:
-            raise ValueError(f"unknown Vehicle parameter(s) {sorted(unknown)}; allowed: {list(PARAM_NAMES)}")
+            raise ValueError(f"unknown Vehicle parameter(s) {sorted(unknown)}; allowed: {sorted(_FIELD_NAMES)}")
         return dataclasses.replace(self, **changes)
 
     def to_array(self) -> np.ndarray:
-        """The parameter vector in ``PARAM_NAMES`` order (float64)."""
-        return np.array([float(getattr(self, n)) for n in PARAM_NAMES], dtype=np.float64)
+        """The parameter row: ``PARAM_NAMES`` then ``ALLOC_NAMES`` (float64)."""
+        xy = self.rotor_xy
+        values = [float(getattr(self, n)) for n in _SCALARS]
+        values += [p[0] for p in xy] + [p[1] for p in xy] + list(self.rotor_spin)
+        values += [float(getattr(self, n)) for n in _AERO]
+        for col in allocation(self.rotor_xy, self.rotor_spin):
+            values += list(col)
+        return np.array(values, dtype=np.float64)
 
     @classmethod
     def from_array(cls, values) -> "Vehicle":
         values = np.asarray(values, dtype=np.float64)
-        if values.shape != (NUM_PARAMS,):
+        if values.shape not in ((NUM_PARAMS,), (NUM_FIELDS,)):
             raise ValueError(f"parameter vector must have shape ({NUM_PARAMS},), got {values.shape}")
-        return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, values)})
+        d = {n: float(values[i]) for i, n in enumerate(PARAM_NAMES) if n in _SCALARS or n in _AERO}
+        rx, ry = values[P_ROTOR_X:P_ROTOR_X + 4], values[P_ROTOR_Y:P_ROTOR_Y + 4]
+        d["rotor_xy"] = tuple((float(a), float(b)) for a, b in zip(rx, ry))
+        d["rotor_spin"] = tuple(float(s) for s in values[P_SPIN:P_SPIN + 4])
+        return cls(**d)
 
     def as_dict(self) -> dict:
-        return {n: float(getattr(self, n)) for n in PARAM_NAMES}
+        """``{name: value}`` for every column of ``PARAM_NAMES`` (geometry flattened)."""
+        return {n: float(v) for n, v in zip(PARAM_NAMES, self.to_array())}
 
+
+_FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(Vehicle))
 
 X4_FLYER = Vehicle()
+
+_RPM2 = (60.0 / (2.0 * math.pi)) ** 2  # (rad/s)^-2 per rpm^-2: converts N/rpm^2 to N s^2
+
+CRAZYFLIE2 = Vehicle(
+    mass=0.027, arm=0.0397, Jx=1.4e-5, Jy=1.4e-5, Jz=2.17e-5,
+    b=3.16e-10 * _RPM2, k=7.94e-12 * _RPM2,
+    drag_lin=4.0 * 9.1785e-7 * math.sqrt(0.027 * 9.81 / (4.0 * 3.16e-10 * _RPM2)), drag_quad=0.0,
+    omega_min=0.0, omega_max=math.sqrt(2.25 * 0.027 * 9.81 / (4.0 * 3.16e-10 * _RPM2)),
+    rotor_xy=X_LAYOUT, rotor_spin=PLUS_SPIN, rotor_radius=0.0231348,
+)
+
+HUMMINGBIRD = Vehicle(
+    mass=0.5, arm=0.17, Jx=3.65e-3, Jy=3.68e-3, Jz=7.03e-3, b=5.57e-6, k=1.36e-7,
+    drag_lin=0.0, drag_quad=0.005, omega_min=0.0, omega_max=838.0,
+    rotor_xy=X_LAYOUT, rotor_spin=PLUS_SPIN, rotor_radius=0.10,
+)
+
+VEHICLE_PRESETS = {"x4_flyer": X4_FLYER, "crazyflie2": CRAZYFLIE2, "hummingbird": HUMMINGBIRD}
+
+#: Where every preset number comes from.
+_PRESET_SOURCES = {
+    "x4_flyer": (
+        "mass, arm, Jx, Jy, Jz, b, k: the AGDI paper's Table I (X-4 Flyer). Rotor speed range, airframe "
+        "drag: chosen here (see the module docstring). rotor_radius 0.165 m: the X-4 Flyer Mk II rotors "
+        "(Pounds, Mahony & Corke, 'Modelling and control of a large quadrotor robot', Control Eng. "
+        "Practice 18, 2010). Plus layout as in the paper's Fig. 1."
+    ),
+    "crazyflie2": (
+        "mass 0.027 kg, arm 0.0397 m, Jx = Jy = 1.4e-5, Jz = 2.17e-5 kg m^2, thrust coefficient "
+        "3.16e-10 N/rpm^2 and yaw coefficient 7.94e-12 N m/rpm^2 (b, k here in (rad/s)^-2), "
+        "thrust-to-weight 2.25 (gives omega_max = 2274 rad/s), rotor radius 0.0231348 m: "
+        "gym-pybullet-drones cf2x.urdf / BaseAviary (utiasDSL), which take them from Luis & Le Ny, "
+        "'Design of a trajectory tracking controller for a nanoquadcopter', arXiv:1608.05786 (2016) "
+        "and Förster, 'System Identification of the Crazyflie 2.0 Nano Quadrocopter', BSc thesis, "
+        "ETH Zurich 2015. Rotor drag k_xy = 9.1785e-7, k_z = 10.311e-7 kg/rad: Förster 2015 "
+        "(Kaero); drag_lin is that rotor drag linearised at hover (4 w_hover k_xy = 5.57e-3 kg/s), "
+        "replaced by the full model in with_aero(). omega_min 0 (brushed motors stop; RotorPy's "
+        "rotor_speed_min). X layout, spins alternating (RotorPy crazyflie_params)."
+    ),
+    "hummingbird": (
+        "mass 0.5 kg, Jx 3.65e-3, Jy 3.68e-3, Jz 7.03e-3 kg m^2, arm 0.17 m, rotor radius 0.10 m, "
+        "b 5.57e-6 N s^2, k 1.36e-7 N m s^2, parasitic drag 0.5e-2 N/(m/s)^2 (x, y; used as the "
+        "isotropic drag_quad), rotor drag k_d 1.19e-4, k_z 2.32e-4 kg/rad (with_aero()), X layout: "
+        "RotorPy hummingbird_params (spencerfolk/rotorpy; Folk et al., 'RotorPy: A Python-based "
+        "multirotor simulator with aerodynamics for education and research', arXiv:2306.04485, "
+        "2023). omega_max 838 rad/s: the AscTec Hummingbird model of RotorS (ethz-asl/"
+        "rotors_simulator hummingbird.xacro, max_rot_velocity; Furrer et al., 'RotorS - a modular "
+        "Gazebo MAV simulator framework', 2016) -- RotorPy's 1500 rad/s bound would give a "
+        "thrust-to-weight of 10; with 838 it is 3.2."
+    ),
+}
+
+#: Published aerodynamic coefficients per preset (switched on by :func:`with_aero`).
+_PRESET_AERO = {
+    "x4_flyer": {"ground_effect": 1.0},
+    "crazyflie2": {"ground_effect": 1.0, "rotor_drag_xy": 9.1785e-7, "rotor_drag_z": 10.311e-7, "drag_lin": 0.0},
+    "hummingbird": {"ground_effect": 1.0, "rotor_drag_xy": 1.19e-4, "rotor_drag_z": 2.32e-4},
+}
+
+
+def vehicle_sources(name: str | None = None):
+    """Where each preset's numbers come from (one preset, or all as a dict)."""
+    return dict(_PRESET_SOURCES) if name is None else _PRESET_SOURCES[name]
+
+
+def make_vehicle(vehicle) -> Vehicle:
+    """Resolve the env's ``vehicle=`` argument: a :class:`Vehicle` or a preset name."""
+    if isinstance(vehicle, Vehicle):
+        return vehicle
+    if isinstance(vehicle, str):
+        if vehicle not in VEHICLE_PRESETS:
+            raise ValueError(f"vehicle: unknown preset {vehicle!r}; allowed: {list(VEHICLE_PRESETS)}")
+        return VEHICLE_PRESETS[vehicle]
+    raise ValueError(f"vehicle must be a quad_gym.Vehicle or a preset name {list(VEHICLE_PRESETS)}, "
+                     f"got {type(vehicle).__name__}")
+
+
+def with_aero(name: str) -> Vehicle:
+    """Preset ``name`` with its published aerodynamics on (ground effect, rotor drag)."""
+    return make_vehicle(name).replace(**_PRESET_AERO[name])
 
 
 def pack_params(vehicles) -> np.ndarray:

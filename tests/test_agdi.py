@@ -20,7 +20,7 @@ from baselines.agdi import (
 )
 from baselines.tune_agdi import SCENARIOS, Scenario, build_batch, rollout
 from quad_gym.tasks import make_task, reference_trajectory
-from quad_gym.vehicle import X4_FLYER
+from quad_gym.vehicle import X4_FLYER, P
 
 G = X4_FLYER.g
 M = X4_FLYER.mass
@@ -419,7 +419,7 @@ def test_closed_loop_rotor_lag_50ms():
     sc = SCENARIOS["helix_lag50"]
     sc = Scenario(sc.name, sc.task, sc.wind, sc.randomize, 0.05, 12.0)
     plants, tps, wps, keys, labels, durs = build_batch([sc], [0, 1])
-    assert np.all(plants[:, X4_FLYER.to_array().size - 2] == 0.05)
+    assert np.all(plants[:, P.MOTOR_TAU] == 0.05)
     m = rollout(AGDI(num_envs=len(labels)), plants, tps, wps, keys, durs, t0=5.0)
     assert not m["crashed"].any()
     assert np.all(m["pos_rmse"] < 0.3)

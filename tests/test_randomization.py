@@ -150,12 +150,13 @@ def test_invalid_perturbed_plant_raises_value_error():
 
 
 def test_all_randomizable_parameters_can_be_perturbed():
-    nominal = X4_FLYER.replace(motor_tau=0.02)
+    nominal = X4_FLYER.replace(motor_tau=0.02, ground_effect=0.5, rotor_drag_xy=1e-5, rotor_drag_z=2e-5,
+                               rot_damping=1e-3)
     rand = make_randomization({n: (0.05, 0.05) for n in RANDOMIZABLE})
-    plant = rand.sample(nominal, np.random.default_rng(0))
+    plant = rand.sample(nominal, np.random.default_rng(0)).as_dict()
     for n in PARAM_NAMES:
         factor = 1.05 if n in RANDOMIZABLE else 1.0
-        assert getattr(plant, n) == getattr(nominal, n) * factor, n
+        assert plant[n] == nominal.as_dict()[n] * factor, n
 
 
 @pytest.mark.parametrize("preset", list(RANDOMIZATION_PRESETS))

@@ -169,7 +169,7 @@ def test_autoreset_reports_the_new_episodes_params_like_sync_vector_env():
             break
     assert (te | tr).all()
     expected = np.stack([[i2["params"]["true"][k][i] for k in PARAM_NAMES] for i in range(n)])
-    assert np.array_equal(expected, venv.unwrapped.batch.params)  # the new episodes' plants
+    assert np.array_equal(expected, venv.unwrapped.batch.params[:, :len(PARAM_NAMES)])  # the new episodes' plants
     assert "params_true" in i1, "params of the new episodes are not reported at an autoreset"
     assert np.array_equal(i1["params_true"], expected)
 

@@ -17,7 +17,7 @@ import numpy as np
 from .. import dynamics
 from ..randomization import Randomization, make_randomization
 from ..tasks import TASK_PARAM_SIZE, TaskSpec, make_task, reference
-from ..vehicle import NUM_PARAMS, X4_FLYER, Vehicle
+from ..vehicle import NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WIND_PARAM_SIZE, WIND_STATE_SIZE, WindSpec, make_wind
 from . import kernel as K
 
@@ -45,7 +45,7 @@ class EnvConfig:
     control_rate: float = 100.0
     physics_rate: float = 500.0
     episode_length: float | None = None
-    vehicle: Vehicle = X4_FLYER
+    vehicle: Vehicle | str = X4_FLYER
     max_tilt_deg: float = 90.0
     max_position_error: float = 10.0
     world_box: tuple = (500.0, 500.0)
@@ -74,8 +74,7 @@ class EnvConfig:
             )
         if self.episode_length is not None:
             _positive("episode_length", self.episode_length)
-        if not isinstance(self.vehicle, Vehicle):
-            raise ValueError(f"vehicle must be a quad_gym.Vehicle, got {type(self.vehicle).__name__}")
+        set_("vehicle", make_vehicle(self.vehicle))
         tilt = _positive("max_tilt_deg", self.max_tilt_deg)
         if not 0 < tilt <= 180:
             raise ValueError(f"max_tilt_deg must be in (0, 180], got {tilt}")
@@ -195,8 +194,7 @@ class QuadBatch:
     def _hover_action(self) -> np.ndarray:
         v = self.nominal_vehicle
         if self.mode == K.MODE_ROTORS:
-            a = 2.0 * (v.hover_omega - v.omega_min) / (v.omega_max - v.omega_min) - 1.0
-            return np.full(4, a)
+            return np.array([2.0 * (w - v.omega_min) / (v.omega_max - v.omega_min) - 1.0 for w in v.hover_omegas])
         if self.mode == K.MODE_WRENCH:
             return np.array([2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0])
         return np.zeros(4)
@@ -237,7 +235,7 @@ class QuadBatch:
             pos[2] = max(pos[2], 0.5)
         x = dynamics.make_state(
             overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
-            overrides.get("rates", rates), overrides.get("rotors", (plant.hover_omega,) * 4),
+            overrides.get("rates", rates), overrides.get("rotors", plant.hover_omegas),
         )
         K.start_episode(i, x, plant_array, tp, wp, key, self.dt, self.state, self.params, self.tp, self.wp, self.ws,
                         self.keys, self.t, self.steps, self.airborne, self.prev_action, self.hover_action,
@@ -344,4 +342,4 @@ class QuadBatch:
         return {"true": Vehicle.from_array(self.params[i]).as_dict(), "nominal": self.nominal_vehicle.as_dict()}
 
 
-assert NUM_PARAMS == 13
+assert NUM_PARAMS == 46

@@ -51,7 +51,7 @@ from numba.np.arrayobj import make_array
 from ..dynamics import BLOCK, advance_block, quat_to_euler
 from ..mixer import mix_one
 from ..tasks import reference
-from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
+from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
 from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 
@@ -125,7 +125,13 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
         thrust = 0.5 * (a[0] + 1.0) * 4.0 * b * hi * hi
         txy = d * b * hi * hi
         tz = 2.0 * k * hi * hi
-        mix_one(thrust, a[1] * txy, a[2] * txy, a[3] * tz, nominal, out)
+        # Torque scale per axis from the rotor geometry: half the summed moment arms
+        # (exactly 1 for the plus layout, sqrt 2 for the X layout of the same arm).
+        sx = 0.5 * (abs(nominal[P_ROTOR_Y]) + abs(nominal[P_ROTOR_Y + 1]) + abs(nominal[P_ROTOR_Y + 2])
+                    + abs(nominal[P_ROTOR_Y + 3]))
+        sy = 0.5 * (abs(nominal[P_ROTOR_X]) + abs(nominal[P_ROTOR_X + 1]) + abs(nominal[P_ROTOR_X + 2])
+                    + abs(nominal[P_ROTOR_X + 3]))
+        mix_one(thrust, a[1] * (txy * sx), a[2] * (txy * sy), a[3] * tz, nominal, out)
     else:
         half = 0.5 * (hi - lo) * resid_scale
         for i in range(4):
@@ -295,7 +301,7 @@ def start_episode(i, x, plant, tp_i, wp_i, key, dt, state, params, tp, wp, ws, k
                   prev_action, hover_action, nominal, cfg, obs, info, terminated, reward):
     """Write env ``i``'s new episode into the batch and compute its first observation.
 
-    ``x`` (17,) initial state, ``plant`` (13,) parameters, ``tp_i``/``wp_i`` task and wind
+    ``x`` (17,) initial state, ``plant`` (NUM_PARAMS,) parameters, ``tp_i``/``wp_i`` task and wind
     parameters, ``key`` the wind's noise key: what :meth:`QuadBatch.reset_env` has drawn.
     One call instead of a dozen row assignments and three kernel calls from Python.
     """

@@ -119,6 +119,9 @@ class QuadAGDIEnv(gym.Env):
     * ``randomize``: a preset (``"none" | "paper" | "heavy" | "uniform15" | "uniform30"``),
       a number f (+-f uniform), a dict ``{param: f or (lo, hi)}`` or a ``Randomization``.
     * ``physics_rate`` must be an integer multiple of ``control_rate``.
+    * ``vehicle``: a ``quad_gym.Vehicle`` or a preset name (``"x4_flyer"`` (default),
+      ``"crazyflie2"``, ``"hummingbird"``; ``quad_gym.vehicle.VEHICLE_PRESETS``).
+      ``quad_gym.vehicle.with_aero(name)`` is a preset with its published aerodynamics on.
     * ``plant_overrides``: unmodelled plant properties set after randomization, e.g.
       ``{"motor_tau": 0.05}`` (a 50 ms rotor lag the controllers do not know about).
 

@@ -14,7 +14,7 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   including its autoresets, parameter draws and wind.
 * Infos: a dict of arrays over the batch (``position`` (N, 3), ``termination`` (N,)
   reason codes into ``quad_gym.envs.kernel.REASONS``, ...), the vector form of the
-  single env's info; ``params_true`` (N, 13) holds the plant parameters of the episodes
+  single env's info; ``params_true`` (N, NUM_FIELDS) holds the plant parameters of the episodes
   that began at this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
   ``"_params_true"``), columns in ``quad_gym.vehicle.PARAM_NAMES``.
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
@@ -31,6 +31,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import kernel as K
 from .batch import EnvConfig, QuadBatch
+from ..vehicle import NUM_FIELDS
 
 __all__ = ["QuadAGDIVectorEnv"]
 
@@ -105,7 +106,7 @@ class QuadAGDIVectorEnv(VectorEnv):
             self._batch.reset_env(i, self._rngs[i], options.get("initial_state"))
         self._batch.refresh_reference_command(np.ones(n, dtype=np.bool_))
         infos = self._infos()
-        infos["params_true"] = self._batch.params.copy()
+        infos["params_true"] = self._batch.params[:, :NUM_FIELDS].copy()
         infos["_params_true"] = np.ones(n, dtype=np.bool_)
         return self._batch.obs.copy(), infos
 
@@ -145,7 +146,7 @@ class QuadAGDIVectorEnv(VectorEnv):
             infos["_final_obs"] = done.copy()
             infos["final_info"] = final_info
             infos["_final_info"] = done.copy()
-            infos["params_true"] = b.params.copy()
+            infos["params_true"] = b.params[:, :NUM_FIELDS].copy()
             infos["_params_true"] = done.copy()
             b.refresh_reference_command(reset_mask=done, only=done)
         return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
