@@ -51,7 +51,7 @@ def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int
     """
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    env = QuadAGDIVectorEnv(num_envs=n, **env_kwargs)
+    env = QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **env_kwargs)
     obs, infos = env.reset(seed=seeds)
     steps = env.batch.max_steps if max_steps is None else min(int(max_steps), env.batch.max_steps)
     alive = np.ones(n, dtype=bool)
@@ -158,7 +158,7 @@ def paired_rmse_reduction(policy_res: dict, base_res: dict, seed: int = 0) -> di
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("policy", help="policy folder (model.zip, vecnormalize.pkl, config.json)")
+    p.add_argument("policy", help="policy folder (policy.safetensors, policy.json, obs_norm.json, config.json)")
     p.add_argument("--task", default=None, help="task (default: the policy's first training task)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--wind", default="same")
