@@ -304,12 +304,15 @@ _B_WIND = 21
 _B_VEH = 24
 _B_AERO = _B_VEH + _VEH
 _B_DECAY = _B_AERO + _AER
-_BLOCK_ROWS = _B_DECAY + 3
+_B_AIRBORNE = _B_DECAY + 3  # 1.0 once the vehicle has been above the airborne height
+_B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any substep
+_BLOCK_ROWS = _B_CRASH + 1
 
 
 @njit(cache=True, inline="always")
-def _block_substeps(buf, count, dt, substeps, aero):
-    """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles)."""
+def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
+    """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles),
+    tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``)."""
     for _ in range(substeps):
         for i in range(count):
             x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
@@ -324,19 +327,26 @@ def _block_substeps(buf, count, dt, substeps, aero):
             o = _B_AERO
             va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i])
             e = (buf[_B_DECAY, i], buf[_B_DECAY + 1, i], buf[_B_DECAY + 2, i])
-            y, _ = _rk4_substep(x, wc, e, w, v, va, dt, aero)
+            y, contact = _rk4_substep(x, wc, e, w, v, va, dt, aero)
+            up = buf[_B_AIRBORNE, i]
+            buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
+            buf[_B_AIRBORNE, i] = 1.0 if y[2] > airborne_height else up
             buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i] = y[0], y[1], y[2], y[3], y[4], y[5]
             buf[6, i], buf[7, i], buf[8, i], buf[9, i], buf[10, i], buf[11, i] = y[6], y[7], y[8], y[9], y[10], y[11]
             buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
 
 
 @njit(cache=True, error_model="numpy")
-def advance_block(state, params, start, count, wcmd, wind, dt, substeps):
+def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborne, airborne_height, crashed):
     """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
     bit for bit, a block at a time: the block is transposed into a buffer of constant
     shape so that the loop over its vehicles compiles to SIMD code (several times faster).
     A block without optional aerodynamics runs the code compiled without them.
     ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
+    Ground contact is checked at every substep: ``airborne`` (N,) bool becomes True once a
+    vehicle is above ``airborne_height`` (m) and ``crashed[i]`` (>= count,) says whether
+    block vehicle ``i`` touched the ground after that in any substep of this call (an
+    impact and lift-off inside one control period is still a crash).
     ``error_model="numpy"``: a zero divisor (impossible for a valid vehicle and a unit
     quaternion) would give inf/NaN here instead of raising ``ZeroDivisionError``.
     """
@@ -364,13 +374,17 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps):
         buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
         buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
         buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
+        buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
+        buf[_B_CRASH, i] = 0.0
     if aero:
-        _block_substeps(buf, count, dt, substeps, True)
+        _block_substeps(buf, count, dt, substeps, True, airborne_height)
     else:
-        _block_substeps(buf, count, dt, substeps, False)
+        _block_substeps(buf, count, dt, substeps, False, airborne_height)
     for i in range(count):
         for j in range(STATE_SIZE):
             state[start + i, j] = buf[j, i]
+        airborne[start + i] = buf[_B_AIRBORNE, i] > 0.0
+        crashed[i] = buf[_B_CRASH, i] > 0.0
 
 
 @njit(cache=True)

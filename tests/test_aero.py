@@ -94,9 +94,13 @@ def test_block_physics_with_aero_equals_single_vehicle_physics_bit_for_bit():
     contact = np.zeros(n, dtype=np.bool_)
     simulate(a, cmd, wind, params, 0.002, 5, contact)
     b = state.copy()
+    airborne = np.ones(n, dtype=np.bool_)  # so that every substep contact counts
+    crashed = np.zeros(16, dtype=np.bool_)
     for s0 in range(0, n, 16):
         nb = min(16, n - s0)
-        advance_block(b, params, s0, nb, cmd[s0:s0 + nb].copy(), wind[s0:s0 + nb].copy(), 0.002, 5)
+        advance_block(b, params, s0, nb, cmd[s0:s0 + nb].copy(), wind[s0:s0 + nb].copy(), 0.002, 5,
+                      airborne, 0.05, crashed)
+        assert np.array_equal(crashed[:nb], contact[s0:s0 + nb])
     assert np.array_equal(a, b)
     assert a.shape == (n, STATE_SIZE)
 

@@ -249,7 +249,7 @@ def test_observations_saturate_at_the_box_and_info_keeps_true_values():
     state[L.STATE_RATES] = [6.0 * limit * 5.0, -7.0 * limit * 5.0, 0.5]
     obs2 = np.zeros(b.obs_size, np.float32)
     info2 = np.zeros(L.INFO_SIZE)
-    K.observe(state, b.task_params[0], 0.0, b.prev_action[0], np.zeros(3), b.limits, True, obs2, info2)
+    K.observe(state, b.task_params[0], 0.0, b.prev_action[0], np.zeros(3), b.limits, True, False, obs2, info2)
     assert obs2[L.OBS_RATES][0] == limit and obs2[L.OBS_RATES][1] == -limit
     assert np.array_equal(info2[L.INFO_RATES], state[L.STATE_RATES])
 
@@ -630,6 +630,25 @@ def test_flying_into_the_ground_is_a_crash():
     # Falling 5 m takes about 1 s.
     assert 90 <= k <= 130
     assert r < -8.0
+
+
+def test_an_impact_inside_a_control_step_is_a_crash_even_after_lifting_off():
+    """Airborne at 6 cm, falling at 12 m/s under full thrust: the ground is hit in the 3rd of
+    the 5 physics substeps and the vehicle has lifted off again by the end of the step."""
+    omega_max = X4_FLYER.omega_max
+    for make in (lambda: _make(**CALM), lambda: gym.make_vec("QuadAGDI-v0", num_envs=3, **CALM,
+                                                                vectorization_mode="vector_entry_point")):
+        env = make()
+        init = {"position": [0.0, 0.0, 0.06], "velocity": [0.0, 0.0, -12.0], "rotors": [omega_max] * 4}
+        env.reset(seed=0, options={"initial_state": init})
+        batch = env.unwrapped.batch
+        assert batch.airborne.all()
+        single = batch.n == 1
+        _, _, term, _, info = env.step(np.ones(4) if single else np.ones((3, 4)))
+        z = info["position"][2] if single else info["position"][:, 2]  # NEXT_STEP: this step's info
+        assert np.all(np.asarray(z) > 0.0)  # lifted off again: the end state alone shows no contact
+        assert np.all(term)
+        assert np.all(np.asarray(info["termination"]) == ("crash" if single else L.REASONS.index("crash")))
 
 
 def test_flip_terminates():

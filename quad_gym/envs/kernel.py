@@ -128,8 +128,11 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
 
 
 @njit(cache=True, inline="always")
-def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, info):
-    """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|)."""
+def observe(state, task_params, t, prev_action, wind, limits, airborne, touched_down, obs, info):
+    """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|).
+
+    ``touched_down``: the vehicle touched the ground after take-off in a substep of the step
+    just taken (``advance_block``), a crash even if it lifted off again."""
     ref = info[INFO_REF]
     reference(task_params, t, ref)
     x = state
@@ -191,7 +194,7 @@ def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, inf
     z = x[STATE_POS_AT + 2]
     if not finite:
         reason = REASON_NON_FINITE
-    elif airborne and z <= 0.0:
+    elif touched_down or (airborne and z <= 0.0):
         reason = REASON_CRASH
     elif r22 < limits[CFG_COS_MAX_TILT]:
         reason = REASON_FLIP
@@ -232,6 +235,7 @@ def step_kernel(episodes, outputs, settings, actions):
     wind_blk = np.empty((BLOCK, 3))
     smooth_blk = np.empty(BLOCK)
     effort_blk = np.empty(BLOCK)
+    crash_blk = np.empty(BLOCK, dtype=np.bool_)
     for s0 in range(0, n_env, BLOCK):
         nb = min(BLOCK, n_env - s0)
         for i in range(nb):
@@ -254,17 +258,16 @@ def step_kernel(episodes, outputs, settings, actions):
                 w_blk[i, j] = w[j]
             for j in range(3):
                 wind_blk[i, j] = wind[j]
-        advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps)
+        advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne,
+                      limits[CFG_AIRBORNE_HEIGHT], crash_blk)
         for i in range(nb):
             n = s0 + i
             t[n] += dt
             steps[n] += 1
-            if not airborne[n] and state[n, STATE_POS_AT + 2] > limits[CFG_AIRBORNE_HEIGHT]:
-                airborne[n] = True
             for j in range(3):
                 wind[j] = wind_blk[i, j]
             reason, ep = observe(state[n], task_params[n], t[n], prev_action[n], wind, limits, airborne[n],
-                                 obs[n], info[n])
+                                 crash_blk[i], obs[n], info[n])
             ev = 0.0
             for j in range(3):
                 e = state[n, STATE_VEL_AT + j] - info[n, INFO_REF_AT + REF_VEL_AT + j]
@@ -308,7 +311,7 @@ def start_episode(i, draw, episodes, outputs, settings, hover_action):
     # The first step's wind (not kept: the step recomputes it from the same state).
     wind_step(ep_.wind_params[i], ep_.wind_state[i].copy(), ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
     observe(ep_.state[i], ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
-            out.obs[i], out.info[i])
+            False, out.obs[i], out.info[i])
     out.terminated[i] = False
     out.reward[i] = 0.0
 
