@@ -22,6 +22,16 @@ Presets (``randomize=`` accepts any of these names):
 
 ``randomize`` also accepts a float ``f`` (``+-f`` on the ``uniform`` set), a dict
 ``{name: f}`` or ``{name: (lo, hi)}``, or a :class:`Randomization`.
+
+Absolute ranges: ``{name: ("abs", lo, hi)}`` draws the plant's value itself uniformly in
+``[lo, hi]`` (SI units; ``lo == hi`` fixes it), for parameters whose nominal can be 0,
+e.g. ``{"motor_tau": ("abs", 0.0, 0.05)}`` (a motor lag of 0 to 50 ms) or
+``{"ground_effect": ("abs", 0.0, 1.0)}``. Both ends must give a valid vehicle (checked
+when the env is built). A relative range on a parameter whose nominal is 0 would change
+nothing, so a ``randomize`` dict (or ``Randomization``) that asks for one is a
+``ValueError`` saying so; the presets and the float shorthand are relative changes of
+whatever their parameters are and leave a zero nominal at 0 (e.g. the Crazyflie's
+``drag_quad``).
 """
 
 from __future__ import annotations
@@ -43,23 +53,48 @@ _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_qua
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
 
+ABSOLUTE = "abs"  # marks an absolute range: (ABSOLUTE, lo, hi)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
 @dataclass(frozen=True)
 class Randomization:
-    """Relative parameter ranges ``{name: (lo, hi)}`` with ``-1 < lo <= hi``."""
+    """Parameter ranges: ``{name: (lo, hi)}`` relative (``-1 < lo <= hi``, value
+    ``nominal * (1 + u)``) or ``{name: ("abs", lo, hi)}`` absolute (value ``~ U(lo, hi)``).
+
+    ``zero_nominal``: what a relative range does to a parameter whose nominal is 0:
+    ``"error"`` (:meth:`check_vehicle` raises) or ``"keep"`` (it stays 0; the presets).
+    """
 
     ranges: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    zero_nominal: str = "error"
 
     def __post_init__(self):
+        if self.zero_nominal not in ("error", "keep"):
+            raise ValueError(f"Randomization.zero_nominal must be 'error' or 'keep', got {self.zero_nominal!r}")
         clean = {}
         for name, rng in dict(self.ranges).items():
             if name not in RANDOMIZABLE:
                 raise ValueError(f"randomize: unknown parameter {name!r}; allowed: {list(RANDOMIZABLE)}")
-            if isinstance(rng, (int, float)):
+            if isinstance(rng, (tuple, list)) and len(rng) == 3 and rng[0] == ABSOLUTE:
+                lo, hi = rng[1], rng[2]
+                if not (_is_number(lo) and _is_number(hi) and math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                    raise ValueError(f"randomize[{name!r}] absolute range ('abs', lo, hi) must have finite "
+                                     f"lo <= hi (SI units), got {rng!r}")
+                clean[name] = (ABSOLUTE, float(lo), float(hi))
+                continue
+            if _is_number(rng):
                 rng = (-abs(float(rng)), abs(float(rng)))
             try:
+                if isinstance(rng, str) or len(rng) != 2 or not all(_is_number(v) for v in rng):
+                    raise TypeError
                 lo, hi = (float(rng[0]), float(rng[1]))
-            except (TypeError, IndexError, ValueError):
-                raise ValueError(f"randomize[{name!r}] must be a number f (meaning +-f) or a pair (lo, hi), got {rng!r}") from None
+            except TypeError:
+                raise ValueError(f"randomize[{name!r}] must be a number f (meaning +-f), a relative pair (lo, hi) "
+                                 f"or an absolute range ('abs', lo, hi), got {rng!r}") from None
             if not (math.isfinite(lo) and math.isfinite(hi) and -1.0 < lo <= hi):
                 raise ValueError(
                     f"randomize[{name!r}] relative range must satisfy -1 < lo <= hi (finite), got ({lo}, {hi})"
@@ -70,24 +105,54 @@ class Randomization:
     def __reduce__(self):
         # A MappingProxyType cannot be pickled or deep-copied; rebuild from a plain dict
         # (re-validated by __post_init__), so envs, configs and specs pickle.
-        return (type(self), (dict(self.ranges),))
+        return (type(self), (dict(self.ranges), self.zero_nominal))
+
+    @staticmethod
+    def _bounds(rng) -> tuple:
+        return (rng[1], rng[2]) if rng[0] == ABSOLUTE else rng
 
     @property
     def is_random(self) -> bool:
-        return any(lo != hi for lo, hi in self.ranges.values())
+        return any(lo != hi for lo, hi in map(self._bounds, self.ranges.values()))
 
-    def factors(self, rng: np.random.Generator) -> dict:
-        """Draw the relative changes ``u`` for one episode (fixed order: PARAM_NAMES)."""
+    def check_vehicle(self, nominal: Vehicle) -> None:
+        """Raise ``ValueError`` for a relative range on a zero nominal (``zero_nominal="error"``)
+        and for an absolute range whose ends do not give a valid vehicle."""
+        for name, rng in self.ranges.items():
+            if rng[0] == ABSOLUTE:
+                for end in rng[1:]:
+                    try:
+                        nominal.replace(**{name: end})
+                    except ValueError as e:
+                        raise ValueError(f"randomize[{name!r}] = {rng!r}: {name} = {end} is not a valid vehicle "
+                                         f"parameter ({e})") from None
+            elif getattr(nominal, name) == 0.0 and self.zero_nominal == "error":
+                raise ValueError(
+                    f"randomize[{name!r}] = {rng!r} is relative, but the nominal {name} is 0, so it would change "
+                    f"nothing; give an absolute range in SI units instead, e.g. {{{name!r}: ('abs', lo, hi)}}"
+                )
+
+    def draws(self, rng: np.random.Generator) -> dict:
+        """One episode's draws ``{name: (kind, value)}``, kind ``"rel"`` (the change u) or
+        ``"abs"`` (the value); fixed order (PARAM_NAMES), one uniform per random range."""
         out = {}
         for name in PARAM_NAMES:
             if name in self.ranges:
-                lo, hi = self.ranges[name]
-                out[name] = lo if lo == hi else float(rng.uniform(lo, hi))
+                r = self.ranges[name]
+                lo, hi = self._bounds(r)
+                out[name] = (ABSOLUTE if r[0] == ABSOLUTE else "rel", lo if lo == hi else float(rng.uniform(lo, hi)))
         return out
 
+    def factors(self, rng: np.random.Generator) -> dict:
+        """Draw the relative changes ``u`` of the relative ranges for one episode (the same
+        generator draws as :meth:`draws`, whose absolute values are left out)."""
+        return {name: u for name, (kind, u) in self.draws(rng).items() if kind == "rel"}
+
     def sample(self, nominal: Vehicle, rng: np.random.Generator) -> Vehicle:
-        """The plant for one episode: ``nominal * (1 + u)`` for every perturbed parameter."""
-        changes = {name: getattr(nominal, name) * (1.0 + u) for name, u in self.factors(rng).items()}
+        """The plant for one episode: ``nominal * (1 + u)`` for every relative range, the
+        drawn value for every absolute one."""
+        changes = {name: (v if kind == ABSOLUTE else getattr(nominal, name) * (1.0 + v))
+                   for name, (kind, v) in self.draws(rng).items()}
         try:
             return nominal.replace(**changes) if changes else nominal
         except ValueError as e:
@@ -98,11 +163,11 @@ class Randomization:
 
 
 def _fixed(names, u):
-    return Randomization(MappingProxyType({n: (u, u) for n in names}))
+    return Randomization(MappingProxyType({n: (u, u) for n in names}), zero_nominal="keep")
 
 
 def _sym(names, f):
-    return Randomization(MappingProxyType({n: (-f, f) for n in names}))
+    return Randomization(MappingProxyType({n: (-f, f) for n in names}), zero_nominal="keep")
 
 
 RANDOMIZATION_PRESETS = MappingProxyType(
@@ -112,7 +177,8 @@ RANDOMIZATION_PRESETS = MappingProxyType(
         "heavy": Randomization(
             MappingProxyType(
                 {"mass": (0.15, 0.15), "Jx": (0.2, 0.2), "Jy": (0.2, 0.2), "Jz": (0.2, 0.2), "b": (-0.1, -0.1), "k": (-0.1, -0.1)}
-            )
+            ),
+            zero_nominal="keep",
         ),
         "uniform15": _sym(_UNIFORM_SET, 0.15),
         "uniform30": _sym(_UNIFORM_SET, 0.30),

@@ -9,7 +9,7 @@ import pytest
 
 import quad_gym  # noqa: F401
 from quad_gym.randomization import RANDOMIZABLE, RANDOMIZATION_PRESETS, Randomization, make_randomization
-from quad_gym.vehicle import PARAM_NAMES, X4_FLYER, Vehicle
+from quad_gym.vehicle import PARAM_NAMES, X4_FLYER, P, Vehicle
 
 PAPER_SEVEN = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
@@ -193,3 +193,45 @@ def test_env_draws_follow_the_ranges():
     assert masses.min() >= -0.25 and masses.max() <= 0.25 and masses.std() > 0.1
     assert drags.min() >= 0.5 - 1e-12 and drags.max() <= 0.9 + 1e-12 and drags.std() > 0.08
     assert math.isclose(np.mean(masses), 0.0, abs_tol=0.04)
+
+
+# --- absolute ranges for parameters whose nominal can be 0 ---------------------------------
+
+
+def test_absolute_range_randomizes_a_zero_nominal_parameter():
+    assert X4_FLYER.motor_tau == 0.0
+    rand = make_randomization({"motor_tau": ("abs", 0.0, 0.05), "mass": 0.1})
+    assert rand.is_random and rand.ranges["motor_tau"] == ("abs", 0.0, 0.05)
+    taus = [rand.sample(X4_FLYER, np.random.default_rng(s)).motor_tau for s in range(200)]
+    assert 0.0 <= min(taus) < 0.005 and 0.045 < max(taus) <= 0.05
+    assert make_randomization(rand.as_dict()) == rand
+    # The env flies the drawn lag; the controller's nominal stays 0.
+    env = gym.make("QuadAGDI-v0", randomize={"motor_tau": ("abs", 0.02, 0.03)})
+    env.reset(seed=3)
+    b = env.unwrapped.batch
+    assert 0.02 <= b.params[0, P.MOTOR_TAU] <= 0.03 and b.nominal[0, P.MOTOR_TAU] == 0.0
+    # lo == hi fixes the value (not random).
+    fixed = make_randomization({"motor_tau": ("abs", 0.04, 0.04)})
+    assert not fixed.is_random and fixed.sample(X4_FLYER, np.random.default_rng(0)).motor_tau == 0.04
+
+
+def test_relative_range_on_a_zero_nominal_is_an_error_at_construction():
+    with pytest.raises(ValueError, match=r"motor_tau.*nominal motor_tau is 0.*'abs'"):
+        gym.make("QuadAGDI-v0", randomize={"motor_tau": 0.3})
+    with pytest.raises(ValueError, match="motor_tau"):
+        gym.make_vec("QuadAGDI-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                     randomize={"motor_tau": (-0.2, 0.5)})
+    # Presets are relative changes of whatever they cover: a zero nominal stays 0.
+    from quad_gym.vehicle import VEHICLE_PRESETS
+
+    cf = VEHICLE_PRESETS["crazyflie2"]
+    assert cf.drag_quad == 0.0
+    plant = make_randomization("uniform30").sample(cf, np.random.default_rng(0))
+    assert plant.drag_quad == 0.0 and plant.mass != cf.mass
+
+
+@pytest.mark.parametrize("bad", [("abs", -0.01, 0.05), ("abs", 0.05, 0.01), ("abs", 0.0, float("inf")),
+                                 ("abs", "a", 0.1), ("rel", 0.0, 0.1), (0.1, 0.2, 0.3)])
+def test_bad_absolute_ranges_are_value_errors_naming_the_parameter(bad):
+    with pytest.raises(ValueError, match="motor_tau"):
+        gym.make("QuadAGDI-v0", randomize={"motor_tau": bad})

@@ -174,6 +174,7 @@ class QuadBatch:
     def __init__(self, config: EnvConfig, num_envs: int):
         self.config = config
         self.n = n = int(num_envs)
+        config.randomize.check_vehicle(config.vehicle)  # a ValueError at construction, not at a reset
         self.mode = kernel.ACTION_MODES.index(config.action_mode)
         self.nominal_vehicle = config.vehicle
         nominal = np.repeat(config.vehicle.to_array()[None], n, axis=0)
