@@ -810,3 +810,17 @@ def test_rgb_array_render_returns_an_image():
     plain.reset(seed=0)
     with pytest.warns(UserWarning, match="render"):
         assert plain.unwrapped.render() is None
+
+
+def test_task_options_apply_to_a_task_spec_too():
+    from quad_gym.tasks import HelixTask
+
+    env = gym.make("QuadAGDI-v0", task=HelixTask(), task_options={"radius": 4.0, "climb_rate": 0.0})
+    task = env.unwrapped.config.task
+    assert task.radius == 4.0 and task.climb_rate == 0.0 and isinstance(task, HelixTask)
+    _, info = env.reset(seed=0)
+    assert np.allclose(info["position"], [0.0, 4.0, 2.0])
+    with pytest.raises(ValueError, match="bogus"):
+        gym.make("QuadAGDI-v0", task=HelixTask(), task_options={"bogus": 1.0})
+    with pytest.raises(ValueError, match="radius"):
+        gym.make("QuadAGDI-v0", task=HelixTask(), task_options={"radius": -1.0})

@@ -2,6 +2,7 @@
 
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -184,6 +185,21 @@ def test_waypoints_speed_and_acc_bounds(options):
     assert max(speed.max() / spec.max_speed, acc.max() / spec.max_acc) > 0.99
 
 
+def _random_bound_ratio(spec, tp):
+    """max(bound |v| / max_speed, bound |a| / max_acc) for all time, from the parameters:
+    per axis |p'| <= B1 = sum_k A_k w_k, |p''| <= B2 = sum_k A_k w_k^2 in warped time, so
+    |v| <= tau' |B1| and |a| <= |tau'^2 B2 + tau'' B1| (tau' = s(t/ramp) on the ramp)."""
+    from quad_gym.tasks import random as rnd
+
+    sines = tp[rnd.SINES_AT : rnd.SINES_AT + rnd.CHANNELS * rnd.SINES * 3].reshape(rnd.CHANNELS, rnd.SINES, 3)
+    amp, w = sines[:3, :, 0], sines[:3, :, 1]
+    b1, b2 = (amp * w).sum(axis=1), (amp * w * w).sum(axis=1)
+    u = np.linspace(0.0, 1.0, 10001)[:, None]
+    s, ds = 10 * u**3 - 15 * u**4 + 6 * u**5, 30 * u**2 - 60 * u**3 + 30 * u**4
+    acc = np.linalg.norm(s * s * b2 + ds / spec.ramp * b1, axis=1).max() if spec.ramp > 0 else np.linalg.norm(b2)
+    return max(np.linalg.norm(b1) / spec.max_speed, acc / spec.max_acc)
+
+
 def _random_batch(spec, seeds, times):
     """(n_seeds, n_times, 12) references of episodes drawn with the given seeds."""
     return np.stack([reference_trajectory(spec.sample_params(np.random.default_rng(s)), times) for s in seeds])
@@ -208,11 +224,16 @@ def test_random_bounds_and_altitude(options):
         assert np.all(ref[..., R.YAW :] == 0.0)
     else:
         assert np.abs(ref[..., R.YAW]).max() > 0.1
-    # episode intensity: peak / limit spans the intensity range (scaling is not vacuous)
+    # Episode intensity: the all-time bound / limit spans the intensity range (scaling is
+    # not vacuous), and the peaks reached in the episode are a good part of it.
+    bound = np.array([_random_bound_ratio(spec, spec.sample_params(np.random.default_rng(s)))
+                      for s in range(int(4000 / spec.duration))])
     ratio = np.maximum(speed.max(axis=1) / spec.max_speed, acc.max(axis=1) / spec.max_acc)
     lo, hi = spec.intensity
-    assert ratio.max() > 0.98 * hi
-    assert ratio.min() < lo + 0.1 * (hi - lo) + 0.02
+    assert np.all(ratio <= bound + 1e-9)
+    assert bound.max() > 0.98 * hi and bound.max() <= 0.995 * hi * (1 + 1e-5)
+    assert bound.min() < lo + 0.1 * (hi - lo) + 0.02
+    assert ratio.max() > 0.6 * hi
     if spec.ramp > 0:  # start at rest
         np.testing.assert_allclose(ref[:, 0, 3:9], 0.0, atol=0)
 
@@ -316,3 +337,18 @@ def test_reference_batch_matches_single():
     for i in range(64):
         reference(tps[i], t[i], one)
         np.testing.assert_array_equal(out[i], one)
+
+
+def test_random_task_reset_cost_does_not_grow_with_the_duration():
+    """A 10^6 s episode resets like a 20 s one (the old peak search allocated a 10 ms grid
+    over the whole duration: MemoryError at 10^6 s) and stays within its limits at its end."""
+    spec = make_task("random", duration=1e6, intensity=(1.0, 1.0))
+    env = gym.make("QuadAGDI-v0", task=spec, wind=None, randomize=None)
+    env.reset(seed=0)
+    env.reset(seed=1)
+    tp = env.unwrapped.batch.task_params[0]
+    times = np.linspace(1e6 - 60.0, 1e6, 20001)
+    ref = reference_trajectory(tp, times)
+    assert np.linalg.norm(ref[:, R.VEL], axis=1).max() <= spec.max_speed
+    assert np.linalg.norm(ref[:, R.ACC], axis=1).max() <= spec.max_acc
+    assert ref[:, 2].min() >= spec.min_altitude

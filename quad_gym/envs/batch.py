@@ -59,7 +59,8 @@ class EnvConfig:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        set_("task", make_task(self.task, **dict(self.task_options)) if isinstance(self.task, str) else make_task(self.task))
+        # task_options apply to a TaskSpec too (a modified, re-validated copy), as to a name.
+        set_("task", make_task(self.task, **dict(self.task_options)))
         try:
             set_("wind", make_wind(self.wind))
         except TypeError as e:

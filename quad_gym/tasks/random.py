@@ -7,21 +7,22 @@ yaw): ``centre + sum_k A_k sin(w_k tau + phi_k)``, 3 sinusoids, frequencies unif
 Altitude: z's amplitudes are scaled so that ``sum_k A_zk <= centre_z - min_altitude``,
 hence ``z >= min_altitude = 3`` m at all times, by construction. Speed and
 acceleration: an episode intensity ``rho`` is drawn uniform in ``intensity =
-(0.3, 1.0)``; the peaks of ``|v|`` and ``|a|`` over the episode ``[0, duration]`` are
-measured on a 10 ms grid, and the x, y, z amplitudes are scaled by one common factor
-(never above 1) so that ``max(peak |v| / max_speed, peak |a| / max_acc) = 0.995 rho``
-(``max_speed = 3`` m/s, ``max_acc = 2`` m/s^2; the 0.5 % margin covers what the grid
-can miss). So episodes span gentle to limit-hugging, and both limits hold over the
-episode (beyond ``duration`` the curve goes on, smooth, but is not bounded by them).
-Measuring the peaks instead of bounding them in closed form (``sum_k A_k w_k``) is
-deliberate: the closed-form bound is about twice the real peak, which left the
-trajectories far slower than the limits (and than the helix). Yaw is 0 by default
-(``yaw_amplitude = 0``); with ``yaw_amplitude > 0`` (rad per sinusoid, <= pi/3 so
-that ``|yaw| <= pi``) it is scaled the same way against ``max_yaw_rate = 0.5`` rad/s
-and ``max_yaw_acc = 0.5`` rad/s^2. To start at rest, time is warped:
-``tau(t) = ramp H(t/ramp)`` for ``t < ramp``, where ``tau' = s(t/ramp)`` (the quintic
-``s(u) = 10u^3 - 15u^4 + 6u^5``) and ``H`` its integral, and ``tau = t - ramp/2`` after; ``ramp = 3`` s. So
-velocity and acceleration are 0 at t = 0 and the curve is C3.
+(0.3, 1.0)``, and the x, y, z amplitudes are scaled by one common factor (never above 1)
+so that ``max(bound |v| / max_speed, bound |a| / max_acc) = 0.995 rho`` (``max_speed =
+3`` m/s, ``max_acc = 2`` m/s^2), where the bounds hold for all time: ``|v| <= |B1|`` with
+``B1_c = sum_k A_ck w_ck`` per axis (times the warp's ``tau'`` during the ramp), and
+``|a|`` likewise from ``B2_c = sum_k A_ck w_ck^2`` and the warp's ``tau'``, ``tau''``.
+So both limits hold at every time, for any ``duration`` (the cost of a reset does not
+depend on it). For sums of sinusoids with unrelated frequencies these bounds are the
+true suprema over unbounded time; over a short episode the peaks reached are lower
+(about half the bound over 20 s), so a 20 s episode of intensity ``rho`` reaches about
+``rho / 2`` of the limits. Yaw is 0 by default (``yaw_amplitude = 0``); with
+``yaw_amplitude > 0`` (rad per sinusoid, <= pi/3 so that ``|yaw| <= pi``) it is scaled
+the same way against ``max_yaw_rate = 0.5`` rad/s and ``max_yaw_acc = 0.5`` rad/s^2. To
+start at rest, time is warped: ``tau(t) = ramp H(t/ramp)`` for ``t < ramp``, where
+``tau' = s(t/ramp)`` (the quintic ``s(u) = 10u^3 - 15u^4 + 6u^5``) and ``H`` its
+integral, and ``tau = t - ramp/2`` after; ``ramp = 3`` s. So velocity and acceleration
+are 0 at t = 0 and the curve is C3.
 
 Parameter vector (after ``tp[TASK_TYPE]``): ``RAMP``, ``CENTER_AT`` (x, y, z), then
 ``CHANNELS`` (x, y, z, yaw) x ``SINES`` x (amplitude, angular frequency, phase) from
@@ -37,8 +38,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from ..envs.layout import (REF_ACC, REF_ACC_AT, REF_POS_AT, REF_VEL, REF_VEL_AT, REF_YAW, REF_YAW_ACC,
-                           REF_YAW_RATE)
+from ..envs.layout import REF_ACC_AT, REF_POS_AT, REF_VEL_AT, REF_YAW, REF_YAW_ACC, REF_YAW_RATE
 from ._common import TASK_BODY_AT, TASK_PARAM_SIZE, TaskSpec, as_generator, check, time_warp, vec3, wrap
 
 NAME = "random"
@@ -49,11 +49,21 @@ CHANNELS = 4  # x, y, z, yaw
 SINES = 3  # per channel
 assert SINES_AT + CHANNELS * SINES * 3 <= TASK_PARAM_SIZE
 
-# Random task: grid step (s) on which episode peaks are measured, and the margin kept
-# below the limits for what the grid may miss between samples (relative error of a
-# sampled peak ~ (w dt)^2 / 8 ~ 2e-5 at 0.2 Hz).
-_BOUND_DT = 0.01
+# Margin kept below the limits (the bounds are exact; this only absorbs rounding).
 _BOUND_SAFETY = 0.995
+
+
+def _warp_profile(points: int = 2001):
+    """tau'(u) and ramp * tau''(u) of the start-from-rest warp on a fine grid of u in [0, 1]."""
+    u = np.linspace(0.0, 1.0, points)
+    s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+    ds = 30.0 * u * u * (1.0 + u * (-2.0 + u))
+    return s, ds
+
+
+# The largest |s^2 B2 + s' B1 / ramp| on this grid misses the true one by at most
+# (grid step)^2 / 8 times its curvature, ~3e-7 relative: well inside _BOUND_SAFETY.
+_WARP_PROFILE = _warp_profile()
 
 
 @dataclass(frozen=True)
@@ -110,8 +120,6 @@ class RandomTask(TaskSpec):
         super().__post_init__()
 
     def _fill(self, tp, rng) -> None:
-        from . import reference_trajectory
-
         g = as_generator(rng)
         k = SINES
         # Fixed draw order (deterministic given the generator state).
@@ -129,25 +137,60 @@ class RandomTask(TaskSpec):
         if zsum > room:
             amp[2] *= room / zsum
 
-        tp[RAMP] = self.ramp
-        tp[CENTER_AT : CENTER_AT + 3] = centre
-        tp[SINES_AT : SINES_AT + CHANNELS * k * 3] = np.stack([amp, omega, phase], axis=-1).ravel()
+        # Speed and acceleration bounds for all time (see the module docstring), so the
+        # cost does not depend on the duration; one numba call (numpy's per-call overhead
+        # would dominate at these sizes).
+        _scale_and_pack(tp, amp, omega, phase, centre, self.ramp, self.max_speed, self.max_acc,
+                        self.max_yaw_rate, self.max_yaw_acc, rho * _BOUND_SAFETY, _WARP_PROFILE[0],
+                        _WARP_PROFILE[1])
 
-        # Peaks over the episode, on a dense grid; v and a scale linearly with the amplitudes
-        # (the time warp does not depend on them), so one evaluation fixes the scale.
-        ref = reference_trajectory(tp, np.arange(0.0, self.duration + _BOUND_DT, _BOUND_DT))
-        v_pk = float(np.sqrt((ref[:, REF_VEL] ** 2).sum(axis=1)).max())
-        a_pk = float(np.sqrt((ref[:, REF_ACC] ** 2).sum(axis=1)).max())
-        r_pk = float(np.abs(ref[:, REF_YAW_RATE]).max())
-        ra_pk = float(np.abs(ref[:, REF_YAW_ACC]).max())
-        target = rho * _BOUND_SAFETY
 
-        def factor(ratio):
-            return min(1.0, target / ratio) if ratio > 0.0 else 1.0
+@njit(cache=True)
+def _acc_bound(b1, b2, c0, c1, ramp, s, ds):
+    """Bound of the acceleration norm of channels ``c0 .. c1 - 1`` whose derivative bounds
+    in warped time are ``b1`` (first) and ``b2`` (second): ``|a| <= tau'^2 B2 + tau'' B1``,
+    largest over the warp's profile (``tau' = 1``, ``tau'' = 0`` after the ramp)."""
+    if ramp <= 0.0:
+        tot = 0.0
+        for c in range(c0, c1):
+            tot += b2[c] * b2[c]
+        return math.sqrt(tot)
+    best = 0.0
+    for m in range(s.shape[0]):
+        tot = 0.0
+        for c in range(c0, c1):
+            a = s[m] * s[m] * b2[c] + ds[m] / ramp * b1[c]
+            tot += a * a
+        best = max(best, tot)
+    return math.sqrt(best)
 
-        amp[:3] *= factor(max(v_pk / self.max_speed, a_pk / self.max_acc))
-        amp[3] *= factor(max(r_pk / self.max_yaw_rate, ra_pk / self.max_yaw_acc))
-        tp[SINES_AT : SINES_AT + CHANNELS * k * 3] = np.stack([amp, omega, phase], axis=-1).ravel()
+
+@njit(cache=True)
+def _scale_and_pack(tp, amp, omega, phase, centre, ramp, max_speed, max_acc, max_yaw_rate, max_yaw_acc, target,
+                    s, ds):
+    """Scale the amplitudes so that the bounds are ``target`` times the limits (never up),
+    then write the parameter vector."""
+    b1 = np.zeros(CHANNELS)
+    b2 = np.zeros(CHANNELS)
+    for c in range(CHANNELS):
+        for k in range(SINES):
+            b1[c] += amp[c, k] * omega[c, k]
+            b2[c] += amp[c, k] * omega[c, k] * omega[c, k]
+    v_xyz = math.sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2])
+    ratio_xyz = max(v_xyz / max_speed, _acc_bound(b1, b2, 0, 3, ramp, s, ds) / max_acc)
+    ratio_yaw = max(b1[3] / max_yaw_rate, _acc_bound(b1, b2, 3, 4, ramp, s, ds) / max_yaw_acc)
+    f_xyz = min(1.0, target / ratio_xyz) if ratio_xyz > 0.0 else 1.0
+    f_yaw = min(1.0, target / ratio_yaw) if ratio_yaw > 0.0 else 1.0
+    tp[RAMP] = ramp
+    for j in range(3):
+        tp[CENTER_AT + j] = centre[j]
+    for c in range(CHANNELS):
+        f = f_yaw if c == 3 else f_xyz
+        for k in range(SINES):
+            b = SINES_AT + 3 * (SINES * c + k)
+            tp[b] = amp[c, k] * f
+            tp[b + 1] = omega[c, k]
+            tp[b + 2] = phase[c, k]
 
 
 @njit(cache=True)
