@@ -17,8 +17,10 @@ actions and its frozen observation normalisation. The env's interface settings
 (``action_mode``, ``residual_scale``, ``reference_controller``, ``control_rate``,
 ``physics_rate``) come from the policy's training config; everything else (task, wind,
 randomization, episode length, termination limits) from the scenario, the same for every
-entrant. A policy that cannot be loaded (corrupt, missing, incompatible file) is
-reported as skipped, naming the file and the reason, and the run goes on.
+entrant. A policy that cannot be loaded (corrupt, missing, incompatible file) is an error
+naming the file and the reason (exit 1), unless ``--skip-broken`` reports it as skipped
+and runs the rest. Loading a policy never runs code from its files (safetensors + JSON);
+a legacy stable-baselines3 ``.zip`` (a pickle) loads only with ``--trust-pickle``.
 
 Policies are evaluated through an exact float64 re-implementation of their MLP actor
 (:func:`train.actor.extract_actor`, checked against the torch forward pass to 1e-4 at load time),
@@ -53,7 +55,11 @@ Outputs (``--out``, default ``results/bench``)
 
 Resume: by default rows already in ``results.jsonl`` for the same (scenario definition,
 entrant, seed) are kept and only missing episodes are flown (``--fresh`` starts over).
-An interrupted run (Ctrl-C, crash, ``--stop-after``) loses at most the jobs in flight.
+Every line carries a checksum; a line that is not UTF-8, not JSON, has wrong field types
+or fails its checksum is skipped, counted in a message and its episode flown again
+(:mod:`bench.results`). An interrupted run (Ctrl-C, SIGTERM, a crash, a full disk,
+``--stop-after``) loses at most the jobs in flight; the pool's workers exit with the
+run, even when it is SIGKILLed. One run at a time per ``--out`` (a lock file).
 
 Metrics per episode (definitions in :mod:`quad_gym.metrics`): position RMSE and max error
 over the window ``t >= skip``; attitude RMSE against the attitude the controller
@@ -76,8 +82,8 @@ from .cli import build_parser, main
 from .jobs import Entrant, Job, run_job
 from .plan import BenchPlan, discover_policies, make_plan, parse_policy_arg, plan_jobs
 from .results import BENCH_VERSION, RESULTS_FILE, TRACES_FILE, code_fingerprint, read_jsonl
-from .run import StopRun, run_bench
+from .run import BrokenEntrantError, StopRun, run_bench
 
-__all__ = ["Entrant", "Job", "run_job", "run_bench", "main", "build_parser", "discover_policies", "make_plan",
+__all__ = ["Entrant", "Job", "run_job", "run_bench", "BrokenEntrantError", "main", "build_parser", "discover_policies", "make_plan",
            "plan_jobs", "parse_policy_arg", "BenchPlan", "StopRun", "BENCH_VERSION",
            "RESULTS_FILE", "TRACES_FILE", "code_fingerprint", "read_jsonl"]

@@ -24,7 +24,7 @@ import os
 import sys
 import traceback
 
-__all__ = ["LocalBackend", "RayBackend", "make_backend", "worker_init"]
+__all__ = ["LocalBackend", "RayBackend", "make_backend", "worker_init", "exit_with_parent", "check_reachable"]
 
 
 def worker_init() -> None:
@@ -101,17 +101,74 @@ def _terminate_workers(pool, procs) -> None:
 
 
 def _pool_worker_init() -> None:
-    """Pool workers leave Ctrl-C to the parent (which stops them), then :func:`worker_init`."""
+    """Pool workers leave Ctrl-C to the parent (which stops them), exit with their parent
+    (:func:`exit_with_parent`), then :func:`worker_init`."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
     worker_init()
+
+
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """Make this process end when its parent does, even if the parent is SIGKILLed (then no
+    ``finally`` of the parent runs): on Linux the kernel sends SIGTERM (``prctl
+    PR_SET_PDEATHSIG``); everywhere a daemon thread exits when the parent pid changes."""
+    import signal
+    import threading
+    import time
+
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            PR_SET_PDEATHSIG = 1
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread below still works
+            pass
+    if os.getppid() != parent or parent == 1:  # the parent is already gone
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """``RuntimeError`` naming ``address`` when nothing accepts a TCP connection there within
+    ``timeout_s`` (``ray.init`` would wait forever). ``auto`` / ``local`` are not checked."""
+    import socket
+
+    addr = address.split("://", 1)[-1]
+    if address in ("auto", "local") or ":" not in addr:
+        return
+    host, _, port = addr.rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise RuntimeError(f"--ray-address {address!r}: expected HOST:PORT, 'auto' or ray://HOST:PORT") from None
+    try:
+        with socket.create_connection((host.strip("[]"), port_n), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise RuntimeError(f"cannot reach a Ray cluster at {address} within {timeout_s:g} s "
+                           f"({e.strerror or type(e).__name__}); is it running? (ray status)") from None
 
 
 class RayBackend:
     name = "ray"
+    #: seconds to wait for a Ray cluster's address to accept a connection (checked before ``ray.init``)
+    CONNECT_TIMEOUT_S = 10.0
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, **ray_init_kwargs):
+        if address:
+            check_reachable(address, self.CONNECT_TIMEOUT_S)
         try:
             import ray
         except ImportError as e:

@@ -15,8 +15,8 @@ from pathlib import Path
 from baselines.rollout import controller_names
 
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
-from .results import RESULTS_FILE
-from .run import StopRun, run_bench
+from .results import RESULTS_FILE, BenchOutputError
+from .run import BrokenEntrantError, StopRun, run_bench
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base
 
 __all__ = ["build_parser", "main"]
@@ -30,6 +30,34 @@ def _csv_list(text, allowed, what):
     return items
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, except for on/off flags (whose default is the flag's absence)."""
+
+    def _get_help_string(self, action):
+        if action.nargs == 0:
+            return action.help
+        return super()._get_help_string(action)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM: handled like Ctrl-C (the pool's workers are stopped, finished episodes kept)."""
+
+
+def _sigterm_as_interrupt():
+    """Make SIGTERM raise :class:`Terminated` in the main thread (returns the previous handler)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: let the cleanup finish
+        raise Terminated("SIGTERM")
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     default_workers = max(1, min(2, os.cpu_count() or 1))
     p = argparse.ArgumentParser(
@@ -37,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Benchmark AGDI, the baseline controllers and learned policies on a fixed scenario suite "
                     "(bench/scenarios.py). Writes OUT/results.jsonl (one row per episode, as jobs finish), "
                     "summary.csv, table.txt and report.md with PNG plots.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     from train.policy import TRUST_PICKLE_HELP
 
@@ -48,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
                         "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
+    p.add_argument("--skip-broken", action="store_true",
+                   help="run without a requested policy that cannot be loaded (default: that is an error, exit 1)")
     p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
     p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
                    help=f"comma-separated scenarios ({', '.join(SCENARIOS)})")
@@ -66,14 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="episodes per job (batched in one vector env)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", dest="resume", action="store_true", default=True,
-                   help="keep the episodes already in OUT/results.jsonl and fly only the missing ones")
-    g.add_argument("--fresh", dest="resume", action="store_false", help="discard OUT/results.jsonl and start over")
+                   help="keep the episodes already in OUT/results.jsonl and fly only the missing ones (the default)")
+    g.add_argument("--fresh", dest="resume", action="store_false",
+                   help="discard OUT/results.jsonl and start over (instead of resuming)")
     p.add_argument("--episode-length", type=float, default=None, metavar="S",
                    help="cap every episode at S seconds (quick smoke runs; the numbers are then not the benchmark's)")
     p.add_argument("--stop-after", type=int, default=None, metavar="K",
                    help="stop after K jobs, as if interrupted (finish later with the same command)")
     p.add_argument("--no-plots", action="store_true", help="write report.md without the PNG plots")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (none anyway when stdout is not a terminal)")
+    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     return p
 
 
@@ -104,25 +137,46 @@ def main(argv=None) -> int:
     except ValueError as e:
         parser.error(str(e))
     command = "quad-gym bench " + " ".join(shlex.quote(a) for a in argv)
+    progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
+    previous = _sigterm_as_interrupt()
     try:
         res = run_bench(args.out, scenarios=scenarios, controllers=controllers, policies=policies,
                         shipped=not args.no_shipped, episodes=args.episodes, base=args.seed, full=args.full,
                         length_cap=args.episode_length, chunk=args.chunk, backend=args.backend,
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
-                        stop_after=args.stop_after, progress=not args.no_progress, plots=not args.no_plots,
+                        stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
-                        trust_pickle=args.trust_pickle)
+                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
         return 3
-    except KeyboardInterrupt:
-        print(f"\nquad-gym bench: interrupted; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
+    except KeyboardInterrupt as e:
+        how = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+        print(f"\nquad-gym bench: {how}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
-        return 130
-    except RuntimeError as e:  # e.g. --backend ray without Ray installed
-        print(f"quad-gym bench: {e}", file=sys.stderr)
-        return 2
+        return 143 if isinstance(e, Terminated) else 130
+    except (BrokenEntrantError, BenchOutputError) as e:
+        if args.debug:
+            raise
+        print(f"quad-gym bench: error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # e.g. the disk is full: rows already written stay valid (each line has a checksum)
+        if args.debug:
+            raise
+        print(f"quad-gym bench: error: cannot write to {args.out}: {e.strerror or e}; the episodes written so far "
+              f"are in {Path(args.out) / RESULTS_FILE} (rerun the same command to resume)", file=sys.stderr)
+        return 1
+    except RuntimeError as e:  # e.g. --backend ray without Ray installed, or Ray unreachable
+        if args.debug:
+            raise
+        print(f"quad-gym bench: error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
     print(res["table"])
     ph = res["phases"]
     print(f"\n{len(res['rows'])} episodes in {res['wall_s']:.1f} s (loading entrants {ph['plan_s']:.1f} s, "

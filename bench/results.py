@@ -1,14 +1,22 @@
 """The benchmark's results store: JSON-lines rows, the code fingerprint that keys them, versions.
 
 ``results.jsonl`` holds one row per episode and ``traces.jsonl`` one trace per episode,
-appended and flushed as each job finishes (:class:`JsonlWriter`), read back tolerantly
-(:func:`read_jsonl` skips a line torn by an interrupted write). A row is reused on
-resume only when its :func:`row_key` (scenario definition, entrant, code fingerprint,
-seed) matches the plan.
+appended and flushed as each job finishes (:class:`JsonlWriter`), each line with a
+``checksum`` of its contents. They are read back tolerantly (:func:`read_jsonl`): a line
+that is not UTF-8, not JSON, lacks a field or has one of the wrong type, or whose checksum
+does not match (torn by an interrupted write, edited, corrupted) is skipped and counted
+(:class:`ReadStats`), never fatal; its episode is flown again, and every valid line is
+kept. A row is reused on resume only when its :func:`row_key` (scenario definition,
+entrant, code fingerprint, seed) matches the plan.
+
+One process at a time writes an output folder (:class:`OutputLock`, an ``fcntl`` lock on
+``OUT/.bench.lock``); :func:`prepare_out` turns an ``--out`` that is a file or cannot be
+created or written into one :class:`BenchOutputError` line.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -16,16 +24,20 @@ import os
 import platform
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["BENCH_VERSION", "RESULTS_FILE", "TRACES_FILE", "read_jsonl", "row_key", "code_fingerprint",
-           "JsonlWriter", "file_hash", "clean", "round_list", "versions", "git_commit"]
+           "JsonlWriter", "file_hash", "clean", "round_list", "versions", "git_commit", "ReadStats", "row_checksum",
+           "OutputLock", "BenchOutputError", "BenchLockedError", "prepare_out", "exclusive_output", "LOCK_FILE"]
 
 BENCH_VERSION = 1
 RESULTS_FILE = "results.jsonl"
 TRACES_FILE = "traces.jsonl"
+LOCK_FILE = ".bench.lock"
+CHECKSUM_FIELD = "checksum"
 
 
 def file_hash(paths) -> str:
@@ -80,24 +92,100 @@ def versions(kind: str) -> dict:
     return v
 
 
-def read_jsonl(path) -> list[dict]:
-    """Rows of a JSON-lines file; a truncated or corrupt line (an interrupted write) is skipped."""
+def row_checksum(row: dict) -> str:
+    """SHA-256 (16 hex digits) of a line's canonical JSON without its ``checksum`` field."""
+    body = {k: v for k, v in row.items() if k != CHECKSUM_FIELD}
+    text = json.dumps(body, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+#: Fields every results / traces line must have, with their types (bool is not an int here).
+_KEY_FIELDS = {"scenario": str, "scenario_id": str, "entrant": str, "entrant_id": str, "code_id": str,
+               "seed": int, "episode": int}
+ROW_FIELDS = {**_KEY_FIELDS, "metrics": dict}
+TRACE_FIELDS = {**_KEY_FIELDS, "error": list}
+
+
+@dataclass
+class ReadStats:
+    """What :func:`read_jsonl` skipped, by reason."""
+
+    valid: int = 0
+    not_utf8: int = 0
+    not_json: int = 0
+    bad_fields: int = 0
+    bad_checksum: int = 0
+
+    @property
+    def skipped(self) -> int:
+        return self.not_utf8 + self.not_json + self.bad_fields + self.bad_checksum
+
+    def describe(self) -> str:
+        parts = [f"{n} {what}" for n, what in ((self.not_utf8, "not UTF-8"), (self.not_json, "not JSON"),
+                                               (self.bad_fields, "missing or mistyped fields"),
+                                               (self.bad_checksum, "checksum mismatch")) if n]
+        return f"{self.skipped} line{'s' if self.skipped != 1 else ''} ({', '.join(parts)})"
+
+
+def _fields_ok(row: dict, fields: dict) -> bool:
+    for k, t in fields.items():
+        v = row.get(k)
+        if not isinstance(v, t) or (t is int and isinstance(v, bool)):
+            return False
+    return True
+
+
+def read_jsonl(path, fields: dict | None = None, checksum: bool = False, stats: ReadStats | None = None) -> list[dict]:
+    """The JSON objects of a JSON-lines file, skipping (and counting in ``stats``) every line
+    that is not UTF-8 or not a JSON object, lacks one of ``fields`` (name -> type) or has it
+    with another type, or (``checksum=True``) whose ``checksum`` does not match its contents."""
     path = Path(path)
+    stats = stats if stats is not None else ReadStats()
     if not path.exists():
         return []
     out = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            line = line.strip()
-            if not line:
+    with open(path, "rb") as f:
+        for raw in f:
+            raw = raw.strip()
+            if not raw:
+                continue
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                stats.not_utf8 += 1
                 continue
             try:
                 row = json.loads(line)
-            except json.JSONDecodeError:
+            except (json.JSONDecodeError, RecursionError):
+                stats.not_json += 1
                 continue
-            if isinstance(row, dict):
-                out.append(row)
+            if not isinstance(row, dict):
+                stats.not_json += 1
+                continue
+            if fields is not None and not _fields_ok(row, fields):
+                stats.bad_fields += 1
+                continue
+            if checksum:
+                try:
+                    ok = row.get(CHECKSUM_FIELD) == row_checksum(row)
+                except (TypeError, ValueError):
+                    ok = False
+                if not ok:
+                    stats.bad_checksum += 1
+                    continue
+            stats.valid += 1
+            out.append(row)
     return out
+
+
+def read_rows(path, stats: ReadStats | None = None) -> list[dict]:
+    """Valid rows of a ``results.jsonl`` (fields, types and checksum checked)."""
+    return read_jsonl(path, ROW_FIELDS, checksum=True, stats=stats)
+
+
+def read_traces(path, stats: ReadStats | None = None) -> list[dict]:
+    """Valid traces of a ``traces.jsonl`` (fields, types and checksum checked)."""
+    return read_jsonl(path, TRACE_FIELDS, checksum=True, stats=stats)
 
 
 def row_key(row) -> tuple:
@@ -139,8 +227,10 @@ class JsonlWriter:
             return f.read(1) == b"\n"
 
     def write(self, rows) -> None:
-        for row in rows:
-            self.f.write(json.dumps(row, sort_keys=True, allow_nan=False) + "\n")
+        """Append ``rows``, each with its ``checksum``; one write call, then flush and fsync."""
+        text = "".join(json.dumps(dict(row, **{CHECKSUM_FIELD: row_checksum(row)}), sort_keys=True,
+                                  allow_nan=False) + "\n" for row in rows)
+        self.f.write(text)
         self.f.flush()
         try:
             os.fsync(self.f.fileno())
@@ -164,3 +254,78 @@ def git_commit() -> str | None:
         return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+class BenchOutputError(RuntimeError):
+    """``--out`` cannot be used (a file, not creatable, not writable)."""
+
+
+class BenchLockedError(BenchOutputError):
+    """Another benchmark process holds ``OUT/.bench.lock``."""
+
+
+def prepare_out(out) -> Path:
+    """Create the output folder; :class:`BenchOutputError` (one line) if ``out`` is a file or
+    cannot be created."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise BenchOutputError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BenchOutputError(f"cannot create --out {out}: {e.strerror or e}") from None
+    return out
+
+
+class OutputLock:
+    """An exclusive ``fcntl.flock`` on ``OUT/.bench.lock`` for as long as a run writes ``OUT``
+    (released by the kernel if the process dies; the file holds the owner's pid, for the message)."""
+
+    def __init__(self, out):
+        self.out = Path(out)
+        self.path = self.out / LOCK_FILE
+        self.f = None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX: no lock
+            return self
+        try:
+            self.f = open(self.path, "a+", encoding="utf-8")
+        except OSError as e:
+            raise BenchOutputError(f"cannot write to --out {self.out}: {e.strerror or e}") from None
+        try:
+            fcntl.flock(self.f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.f.seek(0)
+            owner = self.f.read().strip() or "?"
+            self.f.close()
+            self.f = None
+            raise BenchLockedError(f"another quad-gym bench (pid {owner}) is writing to {self.out}; "
+                                   "wait for it to finish, or use another --out") from None
+        self.f.seek(0)
+        self.f.truncate()
+        self.f.write(f"{os.getpid()}\n")
+        self.f.flush()
+        return self
+
+    def __exit__(self, *exc):
+        if self.f is not None:
+            import fcntl
+
+            fcntl.flock(self.f.fileno(), fcntl.LOCK_UN)
+            self.f.close()
+            self.f = None
+        return False
+
+
+def exclusive_output(fn):
+    """Decorator for ``fn(out, ...)``: prepare ``out`` and hold its :class:`OutputLock` while ``fn`` runs."""
+    @functools.wraps(fn)
+    def wrapper(out, *args, **kwargs):
+        out = prepare_out(out)
+        with OutputLock(out):
+            return fn(out, *args, **kwargs)
+
+    return wrapper

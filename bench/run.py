@@ -7,10 +7,11 @@ from pathlib import Path
 
 from .jobs import run_job
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
-from .results import RESULTS_FILE, TRACES_FILE, JsonlWriter, git_commit, read_jsonl, row_key
+from .results import (RESULTS_FILE, TRACES_FILE, JsonlWriter, ReadStats, exclusive_output, git_commit, read_rows,
+                      read_traces, row_key)
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE
 
-__all__ = ["run_bench", "StopRun"]
+__all__ = ["run_bench", "StopRun", "BrokenEntrantError"]
 
 
 class _Progress:
@@ -39,18 +40,26 @@ class StopRun(Exception):
     """Raised by ``run_bench(stop_after=k)`` after k jobs were written (a simulated interruption)."""
 
 
+class BrokenEntrantError(RuntimeError):
+    """A requested policy cannot be loaded (and ``skip_broken`` was not given), or nothing is left to run."""
+
+
+@exclusive_output  # one process at a time per output folder (bench.results.OutputLock)
 def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), shipped=True,
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
-              report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False) -> dict:
+              report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
+              skip_broken=False) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
     ``policies``: ``[(path, name), ...]``. ``backend``: "local" (``workers`` processes, 1 =
     this process) or "ray". ``stop_after=k`` raises :class:`StopRun` after ``k`` jobs were
-    written (a simulated interruption: rerun with ``resume=True`` to finish)."""
+    written (a simulated interruption: rerun with ``resume=True`` to finish). A policy that
+    cannot be loaded raises :class:`BrokenEntrantError` unless ``skip_broken`` (then it is
+    reported as skipped). Lines of ``results.jsonl`` that are unreadable, mistyped or fail
+    their checksum are skipped, counted and flown again; valid rows are always kept."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
     if not resume:
         for p in [results_path, traces_path] + sorted(out.glob("*.png")):
@@ -63,7 +72,16 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
                      shipped_dir, trust_pickle)
     t_plan = time.perf_counter() - t_start
-    stored = [row_key(r) for r in read_jsonl(results_path) if "metrics" in r]
+    if plan.skipped and not skip_broken:
+        raise BrokenEntrantError("; ".join(f"cannot load policy {n!r}: {r.splitlines()[0]}" for n, _, r in plan.skipped)
+                                 + " (pass --skip-broken to run without it)")
+    if not plan.entrants:
+        raise BrokenEntrantError("nothing to run: no controller or policy entrant is left")
+    read_stats = ReadStats()
+    stored = [row_key(r) for r in read_rows(results_path, read_stats)]
+    if read_stats.skipped:
+        log(f"quad-gym bench: skipped {read_stats.describe()} of {results_path}; their episodes are flown again "
+            "(every valid row is kept)")
     done = set(stored) & plan.expected
     stale = len(stored) - sum(k in plan.expected for k in stored)
     if stale:
@@ -112,8 +130,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
             if hasattr(be, "shutdown"):
                 be.shutdown()
     uniq = {}
-    for r in read_jsonl(results_path):
-        if "metrics" in r and row_key(r) in plan.expected:
+    for r in read_rows(results_path):
+        if row_key(r) in plan.expected:
             uniq.setdefault(row_key(r), r)  # a key written twice (two runs racing) counts once
     rows = sorted(uniq.values(), key=lambda r: (plan.scenarios.index(r["scenario"]), r["entrant"], r["seed"]))
     t_jobs = time.perf_counter() - t_start - t_plan
@@ -127,7 +145,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}
     if report:
         seen, traces = set(), []
-        for t in read_jsonl(traces_path):  # one trace per row (a resumed job may have written one twice)
+        for t in read_traces(traces_path):  # one trace per row (a resumed job may have written one twice)
             k = row_key(t)
             if k in uniq and k not in seen:
                 seen.add(k)

@@ -252,7 +252,11 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
                 (broken_zip, "broken"), (folder, "corrupt")]
     logs = []
     kw = dict(scenarios=("hover_gusts", "helix_paper"), controllers=("agdi",), episodes=2, chunk=2, length_cap=1.0)
-    res = B.run_bench(tmp_path / "out", policies=policies, **kw, **dict(QUICK, log=logs.append, plots=True))
+    with pytest.raises(B.BrokenEntrantError, match="skip-broken"):  # requested but broken: an error by default
+        B.run_bench(tmp_path / "out", policies=policies, **kw, **dict(QUICK, log=logs.append))
+    logs.clear()
+    res = B.run_bench(tmp_path / "out", policies=policies, skip_broken=True, **kw,
+                      **dict(QUICK, log=logs.append, plots=True))
     plan = res["plan"]
     assert [e.name for e in plan.entrants] == ["agdi", "scratch", "resid"]
     assert [s[0] for s in plan.skipped] == ["broken", "corrupt"]

@@ -279,3 +279,159 @@ def test_sigterm_during_training_saves_and_records_the_status(tmp_path):
     assert (tmp_path / "long" / "policy.safetensors").exists()
     assert (tmp_path / "long" / "checkpoints" / "last_state.safetensors").exists()
     assert not (tmp_path / "long" / "policy.safetensors.tmp").exists() and os.path.exists(info_file)
+
+
+# -- the benchmark: resume, output folder, broken entrants, signals, Ray ---------------------------
+BENCH_QUICK = dict(progress=False, plots=False, shipped=False, log=lambda m: None, report=False)
+BENCH_SMALL = dict(scenarios=("hover_gusts",), controllers=("agdi",), episodes=6, chunk=2, length_cap=0.5)
+
+
+def _metrics(rows):
+    return sorted((r["scenario"], r["entrant"], r["seed"], json.dumps(r["metrics"], sort_keys=True)) for r in rows)
+
+
+def test_bench_resume_skips_counts_and_reflies_bad_lines_only(tmp_path):
+    import bench as B
+
+    first = B.run_bench(tmp_path, **BENCH_SMALL, **BENCH_QUICK)
+    path = tmp_path / B.RESULTS_FILE
+    lines = path.read_bytes().splitlines(keepends=True)
+    assert len(lines) == 6
+    rows = [json.loads(x) for x in lines]
+    rows[0]["seed"] = "abc"
+    rows[1]["seed"] = None
+    rows[2]["metrics"] = None
+    rows[3]["metrics"]["position_rmse"] = 1e-9  # tampered: still valid JSON and types, checksum fails
+    edited = [(json.dumps(r) + "\n").encode() for r in rows[:4]]
+    path.write_bytes(b"".join(edited) + b"\xff\xfe not utf-8 \x80\n" + b"".join(lines[4:]))
+    logs = []
+    again = B.run_bench(tmp_path, **BENCH_SMALL, **dict(BENCH_QUICK, log=logs.append))
+    msg = " ".join(logs)
+    assert "skipped 5 lines" in msg and "1 not UTF-8" in msg and "3 missing or mistyped" in msg, msg
+    assert "1 checksum mismatch" in msg
+    assert sum(len(j.seeds) for j in again["plan"].jobs) == 4  # only the four bad rows are flown again
+    assert _metrics(again["rows"]) == _metrics(first["rows"])
+    assert b"".join(lines[4:]) in path.read_bytes()  # valid rows were never rewritten
+
+
+def test_bench_refuses_a_second_process_on_the_same_out(tmp_path, capsys):
+    import bench as B
+    from bench.results import BenchLockedError, OutputLock
+
+    with OutputLock(tmp_path):
+        with pytest.raises(BenchLockedError, match=f"pid {os.getpid()}"):
+            B.run_bench(tmp_path, **BENCH_SMALL, **BENCH_QUICK)
+        assert B.main(["--out", str(tmp_path), "--controllers", "agdi", "--no-shipped", "--episodes", "1",
+                       "--scenarios", "hover_gusts"]) == 1
+        err = capsys.readouterr().err
+        assert "another quad-gym bench" in err and "Traceback" not in err
+    assert not (tmp_path / B.RESULTS_FILE).exists()
+    B.run_bench(tmp_path, **BENCH_SMALL, **BENCH_QUICK)  # released: runs
+
+
+@pytest.mark.parametrize("where", ["file", "under_file", "proc"])
+def test_bench_unusable_out_is_one_line(tmp_path, capsys, where):
+    import bench as B
+
+    (tmp_path / "f").write_text("keep")
+    out = {"file": tmp_path / "f", "under_file": tmp_path / "f" / "out", "proc": Path("/proc/quad_gym_bench")}[where]
+    code = B.main(["--out", str(out), "--controllers", "agdi", "--no-shipped", "--episodes", "1",
+                   "--scenarios", "hover_gusts"])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1 and str(out) in err, err
+    assert (tmp_path / "f").read_text() == "keep"
+
+
+def test_bench_disk_full_is_one_line_and_resumes(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import bench as B
+    from bench import results as R
+
+    args = ["--out", str(tmp_path), "--controllers", "agdi", "--no-shipped", "--episodes", "6", "--chunk", "2",
+            "--scenarios", "hover_gusts", "--episode-length", "0.5", "--workers", "1", "--no-plots"]
+    original = R.JsonlWriter.write
+    calls = []
+
+    def full_disk(self, rows):
+        calls.append(self.path.name)
+        if calls.count(B.RESULTS_FILE) == 2:  # the second job: half a line reaches the disk, then ENOSPC
+            text = json.dumps(rows[0])
+            self.f.write(text[: len(text) // 2])
+            self.f.flush()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return original(self, rows)
+
+    monkeypatch.setattr(R.JsonlWriter, "write", full_disk)
+    assert B.main(args) == 1
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "Traceback" not in err
+    monkeypatch.setattr(R.JsonlWriter, "write", original)
+    assert len(R.read_rows(tmp_path / B.RESULTS_FILE)) == 2  # the first job's rows are intact
+    assert B.main(args) == 0
+    assert len(R.read_rows(tmp_path / B.RESULTS_FILE)) == 6
+
+
+def test_bench_broken_or_missing_policy_is_an_error_unless_skipped(tmp_path):
+    (tmp_path / "broken.safetensors").write_bytes(b"junk")
+    base = [sys.executable, "-m", "quad_gym.cli", "bench", "--no-shipped", "--episodes", "1",
+            "--scenarios", "hover_gusts", "--episode-length", "0.3", "--workers", "1", "--no-plots"]
+    for extra in (["--controllers", "none", "--policy", str(tmp_path / "broken.safetensors")],
+                  ["--controllers", "agdi", "--policy", str(tmp_path / "does_not_exist")]):
+        out = subprocess.run(base + ["--out", str(tmp_path / "o")] + extra, cwd=ROOT, capture_output=True,
+                             text=True, timeout=120)
+        assert out.returncode == 1 and "--skip-broken" in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr + out.stdout
+    # Skipped on request: with nothing else left it is still an error, without a traceback.
+    out = subprocess.run(base + ["--out", str(tmp_path / "o"), "--controllers", "none", "--skip-broken",
+                                 "--policy", str(tmp_path / "broken.safetensors")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1 and "nothing to run" in out.stderr and "Traceback" not in out.stderr, out.stderr
+    out = subprocess.run(base + ["--out", str(tmp_path / "o2"), "--controllers", "agdi", "--skip-broken",
+                                 "--policy", str(tmp_path / "does_not_exist")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "skipping policy" in out.stderr, out.stderr
+
+
+def test_bench_unreachable_ray_fails_fast_with_the_address():
+    from bench.backends import make_backend
+
+    t0 = time.time()
+    with pytest.raises(RuntimeError, match="127.0.0.1:1"):
+        make_backend("ray", 1, "127.0.0.1:1")
+    assert time.time() - t0 < 15
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_bench_killed_leaves_no_worker_holding_stdout(tmp_path, sig):
+    """Killing ``bench --workers 2`` ends its pool workers (and whatever holds its stdout) too."""
+    import threading
+
+    proc = subprocess.Popen([sys.executable, "-m", "quad_gym.cli", "bench", "--out", str(tmp_path), "--no-shipped",
+                             "--controllers", "agdi,pid", "--scenarios", "helix_paper", "--episodes", "8",
+                             "--chunk", "1", "--workers", "2", "--no-plots"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    err_lines = []
+    started = threading.Event()
+
+    def read_err():
+        for line in proc.stderr:
+            err_lines.append(line.decode(errors="replace"))
+            if b"jobs," in line:
+                started.set()
+
+    threading.Thread(target=read_err, daemon=True).start()
+    try:
+        assert started.wait(120), "".join(err_lines)
+        time.sleep(3.0)  # the workers are up and flying
+        proc.send_signal(sig)
+        eof = threading.Event()
+        threading.Thread(target=lambda: (proc.stdout.read(), eof.set()), daemon=True).start()
+        assert eof.wait(30), "something still holds the bench's stdout open"
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 143, "".join(err_lines)
+        assert "terminated" in "".join(err_lines) and "Traceback" not in "".join(err_lines)
