@@ -256,17 +256,17 @@ def test_overwrite_replaces_a_real_run(tmp_path):
 
 # -- SIGTERM -----------------------------------------------------------------------------------------
 def test_sigterm_during_training_saves_and_records_the_status(tmp_path):
-    cfg = _tiny(tmp_path, total_timesteps=10_000_000, eval_freq=0, checkpoint_freq=0, run_name="long")
+    cfg = _tiny(tmp_path, total_timesteps=10_000_000, eval_freq=0, checkpoint_freq=128, run_name="long")
     cfg.to_json(tmp_path / "cfg.json")
     proc = subprocess.Popen([sys.executable, "-m", "train.train", "--config", str(tmp_path / "cfg.json")],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     info_file = tmp_path / "long" / "run_info.json"
+    first_checkpoint = tmp_path / "long" / "checkpoints" / "last.json"  # learn() is running
     try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not info_file.exists():
+        deadline = time.time() + 180
+        while time.time() < deadline and not first_checkpoint.exists() and proc.poll() is None:
             time.sleep(0.2)
-        assert info_file.exists(), proc.stderr.read() if proc.poll() is not None else "no run_info.json"
-        time.sleep(1.0)  # inside learn()
+        assert first_checkpoint.exists(), proc.stderr.read() if proc.poll() is not None else "no checkpoint"
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
     finally:
