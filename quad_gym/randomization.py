@@ -26,7 +26,9 @@ Presets (``randomize=`` accepts any of these names):
 
 from __future__ import annotations
 
+import itertools
 import math
+import numbers
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -42,6 +44,10 @@ _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_qua
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
 
+# Boxes of ranges (with their nominal vehicle and overrides) already found valid.
+_VALID_EXTREMES: set = set()
+
+
 @dataclass(frozen=True)
 class Randomization:
     """Relative parameter ranges ``{name: (lo, hi)}`` with ``-1 < lo <= hi``."""
@@ -53,7 +59,7 @@ class Randomization:
         for name, rng in dict(self.ranges).items():
             if name not in RANDOMIZABLE:
                 raise ValueError(f"randomize: unknown parameter {name!r}; allowed: {list(RANDOMIZABLE)}")
-            if isinstance(rng, (int, float)):
+            if isinstance(rng, numbers.Real) and not isinstance(rng, bool):  # numpy scalars too
                 rng = (-abs(float(rng)), abs(float(rng)))
             try:
                 lo, hi = (float(rng[0]), float(rng[1]))
@@ -95,6 +101,63 @@ class Randomization:
     def as_dict(self) -> dict:
         return {k: list(v) for k, v in self.ranges.items()}
 
+    def check_extremes(self, nominal: Vehicle, plant_overrides: dict | None = None) -> None:
+        """Raise ``ValueError`` if some episode could draw a plant that is not a valid vehicle
+        (e.g. one that cannot hover), naming the parameters; call it at construction.
+
+        Every corner of the box of ranges is built (each randomized parameter at its low
+        and at its high end, ``plant_overrides`` applied after, as at a reset): the vehicle
+        checks are monotone in each parameter, so a box whose corners are all valid holds
+        only valid plants. At most 2^10 corners (~20 ms for ``uniform30``; a box found
+        valid is remembered, so constructing many envs of one config checks it once).
+        """
+        overrides = dict(plant_overrides or {})
+        try:
+            key = (tuple(sorted(self.ranges.items())), nominal, tuple(sorted(overrides.items())))
+            hash(key)
+        except TypeError:
+            key = None
+        if key is not None and key in _VALID_EXTREMES:
+            return
+        self._check_corners(nominal, overrides)
+        if key is not None:
+            if len(_VALID_EXTREMES) > 256:
+                _VALID_EXTREMES.clear()
+            _VALID_EXTREMES.add(key)
+
+    def _check_corners(self, nominal: Vehicle, overrides: dict) -> None:
+        names = [n for n in PARAM_NAMES if n in self.ranges]
+        ends = [sorted(set(self.ranges[n])) for n in names]
+
+        def plant(us):
+            changes = {n: getattr(nominal, n) * (1.0 + u) for n, u in zip(names, us)}
+            return nominal.replace(**changes).replace(**overrides)
+
+        for corner in itertools.product(*ends):
+            try:
+                plant(corner)
+            except ValueError as e:
+                # Name the parameters whose move to the other end (or to nominal) alone
+                # makes this corner valid: those the range must narrow.
+                culprits = []
+                for k, n in enumerate(names):
+                    for u in (*ends[k], 0.0):
+                        if u == corner[k]:
+                            continue
+                        try:
+                            plant(corner[:k] + (u,) + corner[k + 1:])
+                        except ValueError:
+                            continue
+                        culprits.append(n)
+                        break
+                culprits = culprits or names
+                at = ", ".join(f"{n} {corner[names.index(n)]:+.0%}" for n in culprits)
+                extra = f" with plant_overrides {overrides}" if overrides else ""
+                raise ValueError(
+                    f"randomize: the ranges of {culprits} can draw a plant that is not a valid vehicle "
+                    f"(at {at}{extra}: {e}); narrow them"
+                ) from None
+
 
 def _fixed(names, u):
     return Randomization(MappingProxyType({n: (u, u) for n in names}))
@@ -129,7 +192,7 @@ def make_randomization(randomize) -> Randomization:
         if randomize not in RANDOMIZATION_PRESETS:
             raise ValueError(f"randomize: unknown preset {randomize!r}; allowed: {list(RANDOMIZATION_PRESETS)}")
         return RANDOMIZATION_PRESETS[randomize]
-    if isinstance(randomize, (int, float)) and not isinstance(randomize, bool):
+    if isinstance(randomize, numbers.Real) and not isinstance(randomize, bool):  # numpy scalars too
         f = float(randomize)
         if not (math.isfinite(f) and 0.0 <= f < 1.0):
             raise ValueError(f"randomize as a number is the symmetric relative range f, need 0 <= f < 1, got {f}")

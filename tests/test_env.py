@@ -133,11 +133,11 @@ def test_make_with_module_prefix_in_a_fresh_interpreter(tmp_path):
 # --- spaces, defaults, info -------------------------------------------------------------
 
 
-def test_spaces():
+def test_spaces(stub_controller):
     env = _make()
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
     assert env.observation_space.shape == (30,) and env.observation_space.dtype == np.float32
-    env = _make(action_mode="residual", reference_controller=lambda **kw: None)
+    env = _make(action_mode="residual", reference_controller=stub_controller)
     assert env.observation_space.shape == (34,)
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import importlib
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -26,12 +27,23 @@ __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
 DEFAULT_REFERENCE_CONTROLLER = "baselines.agdi:AGDI"
 
 
-def _positive(name, value, allow_zero=False):
+def _positive(name, value, allow_zero=False, high=None, unit=""):
+    """``float(value)`` (numpy scalars normalised, so the kernels see one type), or a
+    ``ValueError`` naming ``name`` and its allowed range."""
     ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
+    if not ok or value < 0 or (value == 0 and not allow_zero) or (high is not None and value > high):
         rng = ">= 0" if allow_zero else "> 0"
+        if high is not None:
+            rng = f"in [0, {high:g}]{unit}" if allow_zero else f"in (0, {high:g}]{unit}"
         raise ValueError(f"{name} must be a finite number {rng}, got {value!r}")
     return float(value)
+
+
+# Upper bounds (beyond them a step never ends or the numbers overflow).
+MAX_CONTROL_RATE = 10_000.0  # Hz
+MAX_PHYSICS_RATE = 100_000.0  # Hz (1e12 Hz would run 1e10 RK4 substeps per control step)
+MIN_CONTROL_RATE = 1.0  # Hz
+MAX_EPISODE_LENGTH = 1e7  # s (1e9 control steps at 100 Hz)
 
 
 @dataclass(frozen=True)
@@ -57,43 +69,77 @@ class EnvConfig:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        set_("task", make_task(self.task, **dict(self.task_options)) if isinstance(self.task, str) else make_task(self.task))
+        for name in ("task_options", "plant_overrides"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
+        # Options apply to a TaskSpec too (make_task(spec, **options) returns a changed copy).
+        set_("task", make_task(self.task, **dict(self.task_options)))
         try:
             set_("wind", make_wind(self.wind))
         except TypeError as e:
             raise ValueError(f"wind: {e}") from None
         set_("randomize", make_randomization(self.randomize))
-        if self.action_mode not in K.ACTION_MODES:
+        if not isinstance(self.action_mode, str) or self.action_mode not in K.ACTION_MODES:
             raise ValueError(f"action_mode must be one of {list(K.ACTION_MODES)}, got {self.action_mode!r}")
-        cr = _positive("control_rate", self.control_rate)
-        pr = _positive("physics_rate", self.physics_rate)
+        cr = _positive("control_rate", self.control_rate, high=MAX_CONTROL_RATE, unit=" Hz")
+        if cr < MIN_CONTROL_RATE:
+            raise ValueError(f"control_rate must be in [{MIN_CONTROL_RATE:g}, {MAX_CONTROL_RATE:g}] Hz, got {cr!r}")
+        pr = _positive("physics_rate", self.physics_rate, high=MAX_PHYSICS_RATE, unit=" Hz")
         ratio = pr / cr
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
                 f"physics_rate ({pr} Hz) must be an integer multiple of control_rate ({cr} Hz)"
             )
+        set_("control_rate", cr)
+        set_("physics_rate", pr)
         if self.episode_length is not None:
-            _positive("episode_length", self.episode_length)
+            set_("episode_length", _positive("episode_length", self.episode_length, high=MAX_EPISODE_LENGTH, unit=" s"))
+        elif not self.task.duration <= MAX_EPISODE_LENGTH:
+            raise ValueError(f"the task's duration ({self.task.duration:g} s, from its options) must be <= "
+                             f"{MAX_EPISODE_LENGTH:g} s (or set episode_length)")
         if not isinstance(self.vehicle, Vehicle):
             raise ValueError(f"vehicle must be a quad_gym.Vehicle, got {type(self.vehicle).__name__}")
         tilt = _positive("max_tilt_deg", self.max_tilt_deg)
         if not 0 < tilt <= 180:
             raise ValueError(f"max_tilt_deg must be in (0, 180], got {tilt}")
-        _positive("max_position_error", self.max_position_error)
-        if len(self.world_box) != 2:
-            raise ValueError(f"world_box must be (half-width xy, height) in m, got {self.world_box!r}")
-        for v in self.world_box:
-            _positive("world_box", v)
-        _positive("initial_noise", self.initial_noise, allow_zero=True)
+        set_("max_tilt_deg", tilt)
+        set_("max_position_error", _positive("max_position_error", self.max_position_error))
+        box = self.world_box
+        if isinstance(box, (str, bytes)) or not hasattr(box, "__len__") or len(box) != 2:
+            raise ValueError(f"world_box must be (half-width xy, height) in m, got {box!r}")
+        set_("world_box", tuple(_positive("world_box", v) for v in box))
+        set_("initial_noise", _positive("initial_noise", self.initial_noise, allow_zero=True,
+                                        high=self.MAX_INITIAL_NOISE))
         # Unmodelled plant properties (e.g. {"motor_tau": 0.05}): applied to the plant after
         # randomization; controllers still get the nominal vehicle.
         try:
             self.vehicle.replace(**dict(self.plant_overrides))
         except (ValueError, TypeError) as e:
             raise ValueError(f"plant_overrides: {e}") from None
+        # Every plant a reset can draw must be valid: checked now, not at a random reset.
+        self.randomize.check_extremes(self.vehicle, self.plant_overrides)
         rs = _positive("residual_scale", self.residual_scale)
         if rs > 1:
             raise ValueError(f"residual_scale must be in (0, 1] (fraction of half the rotor range), got {rs}")
+        set_("residual_scale", rs)
+        rc = self.reference_controller
+        if not (isinstance(rc, str) and ":" in rc) and not callable(rc):
+            raise ValueError(
+                f"reference_controller must be 'module:Class' or a factory(vehicle=, dt=, num_envs=), got {rc!r}"
+            )
+
+    # initial_noise s offsets the attitude by up to +-0.2 s rad: s <= 2.5 pi keeps it within
+    # the |theta| <= pi/2 enforced on an explicit initial state (and velocity, rates within theirs).
+    MAX_INITIAL_NOISE = 2.5 * math.pi
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> "EnvConfig":
+        """``EnvConfig(**kwargs)``, with an unknown keyword a ``ValueError`` naming it."""
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown keyword argument(s) {unknown} for QuadAGDI-v0; allowed: {allowed}")
+        return cls(**kwargs)
 
     @property
     def substeps(self) -> int:
@@ -129,7 +175,30 @@ def load_controller(spec, vehicle, dt, num_envs):
             raise ValueError(f"reference_controller {spec!r} could not be loaded ({e})") from None
     else:
         factory = spec
-    return factory(vehicle=vehicle, dt=dt, num_envs=num_envs)
+    try:
+        controller = factory(vehicle=vehicle, dt=dt, num_envs=num_envs)
+    except TypeError as e:
+        raise ValueError(f"reference_controller {spec!r}: factory(vehicle=, dt=, num_envs=) failed ({e})") from None
+    _check_controller(spec, controller, vehicle, num_envs)
+    return controller
+
+
+def _check_controller(spec, controller, vehicle, num_envs) -> None:
+    """A residual mode's base command must exist and be (N, 4) finite rotor speeds: probed
+    once at construction on hover states (the env resets the controller at every reset)."""
+    if not (callable(getattr(controller, "compute", None)) and callable(getattr(controller, "reset", None))):
+        raise ValueError(f"reference_controller {spec!r} must build an object with reset(mask) and "
+                         f"compute(measured, reference), got {controller!r}")
+    hover = np.zeros((num_envs, 12))
+    hover[:, 2] = 1.0
+    mask = np.ones(num_envs, dtype=np.bool_)
+    controller.reset(mask)
+    out = controller.compute(hover.copy(), hover.copy())
+    controller.reset(mask)
+    shape = np.shape(out)
+    if shape != (num_envs, 4) or not np.all(np.isfinite(np.asarray(out, dtype=np.float64))):
+        raise ValueError(f"reference_controller {spec!r}: compute() must return finite rotor speeds of shape "
+                         f"({num_envs}, 4), got {'shape ' + str(shape) if shape != (num_envs, 4) else out!r}")
 
 
 def compute_masked(controller, measured, reference, mask):

@@ -129,7 +129,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self.max_episode_steps = _max_episode_steps(max_episode_steps)
-        self.config = EnvConfig(**kwargs)
+        self.config = EnvConfig.from_kwargs(**kwargs)
         self._batch = QuadBatch(self.config, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
         self.single_observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
