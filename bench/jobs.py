@@ -28,13 +28,14 @@ POLICY_ENV_KEYS = ("action_mode", "residual_scale", "reference_controller", "con
 
 @dataclass(frozen=True)
 class Entrant:
-    """A controller (``kind="controller"``, ``name`` in CONTROLLER_NAMES) or a learned policy."""
+    """A controller (``kind="controller"``, ``name`` a registered controller) or a learned policy."""
 
     name: str
     kind: str  # "controller" | "policy"
     path: str | None = None
     fingerprint: str = ""
     detail: str = ""
+    trust_pickle: bool = False  # a legacy pickle policy the user chose to trust (--trust-pickle)
 
     @property
     def id(self) -> str:
@@ -75,7 +76,7 @@ def _load_cached_policy(entrant: Entrant):
     if pol is None:
         from train.policy import load_policy
 
-        pol = load_policy(entrant.path, torch_threads=1)  # one thread: the same numbers everywhere
+        pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle)  # 1 thread: same numbers
         _POLICY_CACHE.clear()  # one policy at a time per process is plenty
         _POLICY_CACHE[entrant.id] = pol
     return pol

@@ -95,9 +95,9 @@ def test_huge_unsigned_seeds_do_not_wrap_around():
     for i in range(2):
         single.reset(seed=int(big) + i)
         assert np.array_equal(env.batch.params[i], single.batch.params[0])
-        assert env.batch.keys[i] == single.batch.keys[0]
+        assert env.batch.noise_keys[i] == single.batch.noise_keys[0]
     single.reset(seed=0)
-    assert env.batch.keys[1] != single.batch.keys[0]  # env 1 got 2**64, not 0
+    assert env.batch.noise_keys[1] != single.batch.noise_keys[0]  # env 1 got 2**64, not 0
 
 
 @pytest.mark.parametrize("make", ENVS, ids=ENV_IDS)

@@ -22,9 +22,6 @@ __all__ = ["mlp_forward", "extract_actor", "ExactActor", "check_actor", "PaddedA
 #: Rows per torch call of :class:`PaddedActor` (fixed, so float32 products keep one shape).
 POLICY_BATCH = 32
 
-_ACTIVATIONS = {"Identity": 0, "Tanh": 1, "ReLU": 2, "ELU": 3, "LeakyReLU": 4, "Sigmoid": 5, "SiLU": 6}
-
-
 @njit(cache=True)
 def mlp_forward(x, params, table, out):
     """Row by row MLP in float64. ``table`` rows are ``(offset, n_in, n_out, activation)``;
@@ -76,91 +73,13 @@ def mlp_forward(x, params, table, out):
             out[n, j] = A[n, j]
 
 
-def _sequential_layers(modules) -> list | None:
-    """``[[W (out, in), b, act_code], ...]`` of Linear/activation modules, or None if unsupported."""
-    layers = []
-    for m in modules:
-        kind = type(m).__name__
-        if kind == "Linear":
-            w = m.weight.detach().cpu().double().numpy()
-            bias = m.bias.detach().cpu().double().numpy() if m.bias is not None else np.zeros(w.shape[0])
-            layers.append([w, bias, 0])
-        elif kind in _ACTIVATIONS and kind != "Identity":
-            if not layers or layers[-1][2] != 0:
-                return None
-            if kind == "LeakyReLU" and float(m.negative_slope) != 0.01:
-                return None
-            layers[-1][2] = _ACTIVATIONS[kind]
-        elif kind in ("Identity", "Flatten"):
-            continue
-        else:
-            return None
-    return layers
-
-
 def extract_actor(policy) -> dict | None:
-    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` (an SB3 MLP
-    policy: PPO/A2C Gaussian or unsquashed gSDE mean, SAC tanh(mean), TD3 mu) as plain float64 arrays
-    (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
-    "obs_size"}``; None when the architecture is not a plain MLP."""
-    pol = policy.model.policy
-    try:
-        if type(pol.features_extractor).__name__ not in ("FlattenExtractor",):
-            return None
-        if hasattr(pol, "mlp_extractor") and hasattr(pol, "action_net"):  # PPO / A2C
-            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
-                                                                StateDependentNoiseDistribution)
-
-            # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
-            gaussian = isinstance(pol.action_dist, DiagGaussianDistribution) or (
-                isinstance(pol.action_dist, StateDependentNoiseDistribution)
-                and getattr(pol.action_dist, "bijector", None) is None)
-            if not gaussian or getattr(pol, "squash_output", False):
-                return None
-            layers = _sequential_layers(list(pol.mlp_extractor.policy_net))
-            head = _sequential_layers([pol.action_net])
-            squash = False
-        elif hasattr(pol, "actor") and hasattr(pol.actor, "latent_pi"):  # SAC: tanh(mean)
-            if getattr(pol.actor, "use_sde", False):
-                return None
-            layers = _sequential_layers(list(pol.actor.latent_pi))
-            head = _sequential_layers([pol.actor.mu])
-            squash = True
-        elif hasattr(pol, "actor") and hasattr(pol.actor, "mu"):  # TD3: mu ends with Tanh
-            layers = _sequential_layers(list(pol.actor.mu))
-            head = []
-            squash = False
-        else:
-            return None
-    except Exception:  # noqa: BLE001 - anything unexpected: fall back to torch
-        return None
-    if layers is None or head is None:
-        return None
-    layers = layers + head
-    if not layers:
-        return None
-    if squash:
-        if layers[-1][2] != 0:
-            return None
-        layers[-1][2] = _ACTIVATIONS["Tanh"]
-    params, table, off = [], [], 0
-    for w, b, act in layers:
-        wt = np.ascontiguousarray(w.T)  # (in, out)
-        params += [wt.ravel(), b]
-        table.append((off, wt.shape[0], wt.shape[1], act))
-        off += wt.size + b.size
-    d = int(policy.observation_size)
-    if table[0][1] != d or table[-1][2] != 4:
-        return None
-    norm = policy.normalizer
-    if norm is not None and norm.norm_obs:
-        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64).copy()
-        scale = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
-        clip = float(norm.clip_obs)
-    else:
-        mean, scale, clip = np.zeros(d), np.ones(d), float("inf")
-    return {"params": np.concatenate(params), "table": np.asarray(table, dtype=np.int64), "obs_mean": mean,
-            "obs_scale": scale, "clip_obs": clip, "obs_size": d}
+    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` as plain float64
+    arrays (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
+    "obs_size"}``, read from its stored weights (:meth:`train.policy.LearnedPolicy.actor_spec`:
+    PPO/A2C Gaussian or unsquashed gSDE mean, SAC tanh(mean), TD3 mu); None when the
+    architecture is not a plain MLP."""
+    return policy.actor_spec()
 
 
 class ExactActor:
