@@ -24,7 +24,7 @@ from numba import njit
 from ..dynamics import BLOCK, advance_block, quat_to_euler
 from ..mixer import mix_one
 from ..tasks import reference
-from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
+from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
 from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
@@ -114,7 +114,13 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
         thrust = 0.5 * (a[0] + 1.0) * 4.0 * b * hi * hi
         txy = d * b * hi * hi
         tz = 2.0 * k * hi * hi
-        mix_one(thrust, a[1] * txy, a[2] * txy, a[3] * tz, nominal, out)
+        # Torque scale per axis from the rotor geometry: half the summed moment arms
+        # (exactly 1 for the plus layout, sqrt 2 for the X layout of the same arm).
+        sx = 0.5 * (abs(nominal[P_ROTOR_Y]) + abs(nominal[P_ROTOR_Y + 1]) + abs(nominal[P_ROTOR_Y + 2])
+                    + abs(nominal[P_ROTOR_Y + 3]))
+        sy = 0.5 * (abs(nominal[P_ROTOR_X]) + abs(nominal[P_ROTOR_X + 1]) + abs(nominal[P_ROTOR_X + 2])
+                    + abs(nominal[P_ROTOR_X + 3]))
+        mix_one(thrust, a[1] * (txy * sx), a[2] * (txy * sy), a[3] * tz, nominal, out)
     else:
         half = 0.5 * (hi - lo) * resid_scale
         for i in range(4):

@@ -30,7 +30,7 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   ``reset_mask`` only the masked envs are reseeded.
 * Infos: a dict of arrays over the batch (``position`` (N, 3), ``termination`` (N,)
   reason codes into ``quad_gym.envs.kernel.REASONS``, ...), the vector form of the
-  single env's info; ``params_true`` (N, 13) holds the plant parameters of the episodes
+  single env's info; ``params_true`` (N, NUM_FIELDS) holds the plant parameters of the episodes
   that began at this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
   ``"_params_true"``), columns in ``quad_gym.vehicle.PARAM_NAMES``.
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
@@ -47,6 +47,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import layout as L
 from .batch import EnvConfig, QuadBatch
+from ..vehicle import NUM_FIELDS
 
 __all__ = ["QuadAGDIVectorEnv"]
 
@@ -177,7 +178,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self._ended[mask] = False
         self._needs_reset = False
         infos = self._infos()
-        infos["params_true"] = self._batch.params.copy()
+        infos["params_true"] = self._batch.params[:, :NUM_FIELDS].copy()
         infos["_params_true"] = mask.copy()
         return self._batch.obs.copy(), infos
 
@@ -230,7 +231,7 @@ class QuadAGDIVectorEnv(VectorEnv):
                 infos["_final_obs"] = done.copy()
                 infos["final_info"] = final_info
                 infos["_final_info"] = done.copy()
-                infos["params_true"] = b.params.copy()
+                infos["params_true"] = b.params[:, :NUM_FIELDS].copy()
                 infos["_params_true"] = done.copy()
             return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
         if pending.any():
@@ -244,7 +245,7 @@ class QuadAGDIVectorEnv(VectorEnv):
             done = terminated | truncated
         infos = self._infos()
         if pending.any():
-            infos["params_true"] = b.params.copy()
+            infos["params_true"] = b.params[:, :NUM_FIELDS].copy()
             infos["_params_true"] = pending.copy()
         self._ended = done
         return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
