@@ -114,6 +114,13 @@ class KernelController(Controller):
         self.gain_array = np.repeat(gains.to_array()[None], self.num_envs, axis=0)
         self._state = np.zeros((self.num_envs, self.state_size))
 
+    def set_env_gains(self, gains, envs) -> None:
+        """Give the envs ``envs`` (indices or a bool mask) other gains (the tuners fly many
+        gain sets in one batch)."""
+        if not isinstance(gains, self.Gains):
+            raise TypeError(f"gains must be {self.Gains.__name__}, got {type(gains).__name__}")
+        self.gain_array[envs] = gains.to_array()
+
     def reset(self, mask=None) -> None:
         mask = self._mask(mask, self.num_envs)
         self._state[mask] = 0.0

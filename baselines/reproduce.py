@@ -23,52 +23,37 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_gym.envs.kernel import REASONS
-from quad_gym.metrics import bootstrap_ci, episode_metrics
-from quad_gym.tasks import make_task, waypoint_schedule
+from quad_gym.metrics import WAYPOINT_TOLERANCE, bootstrap_ci
 
-from .rollout import controller_names, rollout
+from .rollout import controller_names, run_episodes
 
 SCENARIOS = {
     "A": {"task": "waypoints", "wind": "none", "randomize": "none", "skip": 0.0},
     "B": {"task": "helix", "wind": "paper", "randomize": "paper", "skip": 5.0},
 }
-WAYPOINT_TOLERANCE = 0.25  # m: a waypoint is reached when the vehicle comes this close during its hold
-
-
-def waypoints_reached(t, position, task="waypoints", tolerance=WAYPOINT_TOLERANCE) -> tuple:
-    """(number reached, number of waypoints): closest approach during each hold window."""
-    sched = waypoint_schedule(make_task(task))
-    reached = 0
-    for wp, t_in, t_out in sched:
-        sel = (t >= t_in) & (t <= t_out)
-        if sel.any() and np.min(np.linalg.norm(position[sel] - np.asarray(wp), axis=1)) < tolerance:
-            reached += 1
-    return reached, len(sched)
-
-
 def run_scenario(name, controller, episodes, seed):
+    """Fly ``episodes`` seeds of scenario ``name`` with the shared runner; the time series
+    (for the figures) and one metrics row per episode."""
     sc = SCENARIOS[name]
     t0 = time.perf_counter()
-    r = rollout(controller, num_envs=episodes, seed=seed, task=sc["task"], wind=sc["wind"], randomize=sc["randomize"])
+    env_kw = {"task": sc["task"], "wind": sc["wind"], "randomize": sc["randomize"]}
+    res = run_episodes(controller, env_kw, [seed + n for n in range(episodes)], traces=True, skip=sc["skip"],
+                       waypoint_tolerance=WAYPOINT_TOLERANCE if sc["task"] == "waypoints" else None)
     wall = time.perf_counter() - t0
     rows = []
-    for n in range(episodes):
-        ep = r.episode(n)
-        m = episode_metrics(ep["t"], ep["measured"][:, 0:3], ep["reference"][:, 0:3], ep["measured"][:, 6:9],
-                            ep["attitude_desired"], ep["omega_cmd"], skip=sc["skip"], terminated=bool(r.termination[n]),
-                            omega_limits=(100.0, 1200.0))
-        m["end"] = REASONS[int(r.termination[n])] if r.termination[n] else "completed"
-        if sc["task"] == "waypoints":
-            m["waypoints_reached"], m["waypoints"] = waypoints_reached(ep["t"], ep["measured"][:, 0:3])
-        m["seed"] = seed + n
+    for m, s in zip(res.records, res.seeds):
+        m["end"] = m["termination"] if m["terminated"] else "completed"
+        if "waypoints_total" in m:
+            m["waypoints"] = m["waypoints_total"]
+        m["seed"] = s
         rows.append(m)
-    return r, rows, wall
+    return res.rollout, rows, wall
 
 
 def summarize(rows) -> dict:
     out = {}
-    for key in ("position_rmse", "position_max", "attitude_rmse_deg", "chatter", "saturation"):
+    for key in ("position_rmse", "position_max", "attitude_rmse_deg", "attitude_cmd_rmse_deg", "chatter",
+                "saturation"):
         mean, lo, hi = bootstrap_ci([r[key] for r in rows if key in r])
         out[key] = {"mean": mean, "ci95": [lo, hi]}
     out["crashes"] = int(sum(r["terminated"] for r in rows))
@@ -223,17 +208,19 @@ def main(argv=None) -> int:
         metrics["scaled_vs_pinv"] = _pinv_figure(plt, runs[("B", "agdi")], out / "scaled_vs_pinv.png")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=float))
     lines = [f"# Paper scenarios: {args.episodes} seeds from {args.seed}, 95 % bootstrap CI", "",
-             "| scenario | controller | position RMSE [m] | max error [m] | attitude RMSE [deg] | crashes | waypoints |",
-             "|---|---|---|---|---|---|---|"]
+             "| scenario | controller | position RMSE [m] | max error [m] | attitude RMSE [deg] | "
+             "commanded-attitude RMSE [deg] | crashes | waypoints |",
+             "|---|---|---|---|---|---|---|---|"]
     fmt = lambda d: f"{d['mean']:.3f} [{d['ci95'][0]:.3f}, {d['ci95'][1]:.3f}]"  # noqa: E731
     for sc, per in metrics["results"].items():
         for c, res in per.items():
             s = res["summary"]
             wp = f"{s['waypoints_reached']}/{s['waypoints_total']}" if "waypoints_total" in s else "-"
             lines.append(f"| {sc} | {c} | {fmt(s['position_rmse'])} | {fmt(s['position_max'])} | "
-                         f"{fmt(s['attitude_rmse_deg'])} | {s['crashes']} | {wp} |")
-    lines += ["", "Scenario B metrics exclude the first 5 s. Attitude error is against each controller's own "
-              "commanded attitude."]
+                         f"{fmt(s['attitude_rmse_deg'])} | {fmt(s['attitude_cmd_rmse_deg'])} | {s['crashes']} | {wp} |")
+    lines += ["", "Scenario B metrics exclude the first 5 s. Attitude RMSE: geodesic angle to the attitude the "
+              "reference implies (thrust along a_ref + g e_z, reference yaw); commanded-attitude RMSE: to the "
+              "attitude each controller's inner loop was commanded (quad_gym.metrics)."]
     (out / "comparison.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {out}/")

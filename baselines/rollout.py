@@ -1,24 +1,45 @@
-"""Closed-loop rollouts of a controller on the batched env: one episode per env.
+"""The one closed-loop runner: fly any entrant on the batched env, one episode per env.
 
-The controller acts through the env exactly as a policy would (``action_mode="rotors"``,
-its rotor speeds mapped to actions), seeing only ``info["measured"]`` and
-``info["reference_vector"]`` and the nominal vehicle. Recording stops for an env when its
-episode ends, so every env contributes exactly one episode.
+:func:`run_episodes` flies an *entrant* on a scenario (``QuadAGDI-v0`` keyword arguments)
+and a list of seeds, as one batch, and returns a per-episode record
+(:func:`episode_record`, metrics from :mod:`quad_gym.metrics`) and, when asked, the time
+series (:class:`Rollout`). An entrant is
+
+* a controller: a registered name (``"agdi"``, :func:`controller_names`), a controller
+  class or factory ``f(vehicle=, dt=, num_envs=)``, or a built instance (e.g. one with
+  per-env gains from ``set_env_gains``). It flies through the env exactly as a policy
+  would (``action_mode="rotors"``, its rotor speeds mapped to actions), seeing only
+  ``info["measured"]``, ``info["reference_vector"]`` and the nominal vehicle;
+* a policy: a callable ``act(obs (N, d) float32) -> actions (N, 4)`` flown in the env's
+  ``action_mode``; in ``"residual"`` mode it is a residual on the env's reference
+  controller.
+
+``env_kwargs`` may also be a list of scenarios with one list of seeds each: their
+episodes fly side by side, one vector env per scenario, under one controller of the
+combined batch (the tuners score every candidate on every scenario in one batch).
+``initial_state`` (e.g. ``{"velocity": (0, 0, 0)}``: start at rest on the reference)
+goes to every env's reset. Recording stops for an env when its episode ends, so every env
+contributes exactly one episode; the rows are laid out by :class:`EpisodeRecorder`.
+:func:`rollout` and :func:`policy_rollout` are the time-series front ends the benchmark
+and the paper scripts use.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from quad_gym import metrics as M
 from quad_gym import plugins
 from quad_gym.envs import kernel as K
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN, Vehicle
 
-__all__ = ["Rollout", "EpisodeRecorder", "rollout", "policy_rollout", "make_controller", "controller_names",
-           "controller_class"]
+__all__ = ["Rollout", "Episodes", "EpisodeRecorder", "run_episodes", "episode_record", "rollout", "policy_rollout",
+           "make_controller", "controller_names", "controller_class", "is_controller"]
 
 
 def controller_names() -> tuple:
@@ -37,10 +58,18 @@ def make_controller(name_or_factory, vehicle, dt, num_envs, **kwargs):
     return factory(vehicle=vehicle, dt=dt, num_envs=num_envs, **kwargs)
 
 
+def is_controller(entrant) -> bool:
+    """True for a controller (name, class, factory or instance), False for an ``act(obs)`` policy."""
+    return isinstance(entrant, (str, type)) or hasattr(entrant, "compute")
+
+
 @dataclass
 class Rollout:
     """Time series of N episodes, arrays shaped (T, N, ...); ``alive[t, n]`` is True while
-    env n's episode was running at step t (the first row is the reset state)."""
+    env n's episode was running at step t (the first row is the reset state).
+    ``attitude_command`` is the attitude the controller's inner loop tracks after its
+    filters (``attitude_command`` of the controller, else its ``attitude_desired``);
+    NaN for a policy, which commands none."""
 
     t: np.ndarray
     measured: np.ndarray
@@ -49,11 +78,12 @@ class Rollout:
     rotor_speeds: np.ndarray
     wind: np.ndarray
     attitude_desired: np.ndarray
+    attitude_command: np.ndarray
     reward: np.ndarray
     alive: np.ndarray
     termination: np.ndarray  # (N,) reason codes (kernel.REASONS)
     params_true: np.ndarray  # (N, 13)
-    compute_time: float  # seconds per controller call (whole batch)
+    compute_time: float  # seconds per control step (whole batch)
     extras: dict = field(default_factory=dict)
 
     @property
@@ -63,34 +93,48 @@ class Rollout:
     def episode(self, n: int) -> dict:
         """The series of env ``n`` cut at its last alive step."""
         last = int(np.flatnonzero(self.alive[:, n]).max()) + 1
-        return {k: v[:last, n] for k, v in (
+        out = {k: v[:last, n] for k, v in (
             ("t", np.broadcast_to(self.t[:, None], self.alive.shape)), ("measured", self.measured),
             ("reference", self.reference), ("omega_cmd", self.omega_cmd), ("rotor_speeds", self.rotor_speeds),
-            ("wind", self.wind), ("attitude_desired", self.attitude_desired), ("reward", self.reward))}
+            ("wind", self.wind), ("attitude_desired", self.attitude_desired),
+            ("attitude_command", self.attitude_command), ("reward", self.reward))}
+        for k, v in self.extras.items():
+            out[k] = v[:last, n]
+        return out
+
+
+#: What :class:`EpisodeRecorder` keeps: everything, or only what the metrics read.
+ALL_SERIES = ("measured", "reference", "omega_cmd", "rotor_speeds", "wind", "attitude_desired", "attitude_command",
+              "reward")
+METRIC_SERIES = ("measured", "reference", "omega_cmd", "attitude_command", "reward")
 
 
 class EpisodeRecorder:
     """One episode per env, recorded from a same-step-autoreset vector env.
 
-    Row ``k`` holds the state after ``k`` steps. When env ``n`` ends at step ``k``, row
-    ``k`` shows its *final* state (from ``final_info``), its command row ``k`` is NaN (the
-    command computed there is for the next, discarded episode) and later rows are NaN.
-    Used by :func:`rollout` (controllers) and the benchmark's policy runner.
+    Row ``k`` holds the state after ``k`` steps and the command computed from it. When env
+    ``n`` ends at step ``k``, row ``k`` shows its *final* state (from ``final_info``); every
+    command-side row ``k`` (rotor command, attitude commands, controller attributes) is NaN,
+    because what the controller computed there belongs to the next, discarded episode;
+    later rows are NaN. ``series`` names the arrays kept (None: none, only the episode ends).
     """
 
-    def __init__(self, num_envs: int, n_steps: int, params_true: np.ndarray, record: bool = True):
+    def __init__(self, num_envs: int, n_steps: int, params_true: np.ndarray, record: bool = True,
+                 series=ALL_SERIES):
         self.n_steps = n_steps
-        T = n_steps + 1 if record else 1
-        self.record = record
-        self.rec = {
-            "measured": np.zeros((T, num_envs, 12)),
-            "reference": np.zeros((T, num_envs, 12)),
-            "omega_cmd": np.zeros((T, num_envs, 4)),
-            "rotor_speeds": np.zeros((T, num_envs, 4)),
-            "wind": np.zeros((T, num_envs, 3)),
-            "attitude_desired": np.full((T, num_envs, 3), np.nan),
-            "reward": np.zeros((T, num_envs)),
-        }
+        self.record = bool(record) and bool(series)
+        T = n_steps + 1
+        shapes = {"measured": 12, "reference": 12, "omega_cmd": 4, "rotor_speeds": 4, "wind": 3,
+                  "attitude_desired": 3, "attitude_command": 3, "reward": None}
+        keep = set(series) if self.record else set()
+        self.rec = {}
+        for key, width in shapes.items():
+            rows = T if key in keep else 1  # a placeholder row keeps the Rollout's layout
+            shape = (rows, num_envs) if width is None else (rows, num_envs, width)
+            command_side = key.startswith("attitude") or key == "omega_cmd"  # NaN until computed
+            self.rec[key] = np.full(shape, np.nan) if command_side else np.zeros(shape)
+        self.keep = keep
+        self.extras: dict = {}
         self.alive = np.zeros((n_steps + 1, num_envs), dtype=bool)
         self.alive[0] = True
         self.running = np.ones(num_envs, dtype=bool)
@@ -101,20 +145,27 @@ class EpisodeRecorder:
     def record_state(self, k, src, rows=slice(None)):
         if not self.record:
             return
-        rec = self.rec
-        rec["measured"][k, rows] = src["measured"][rows]
-        rec["reference"][k, rows] = src["reference_vector"][rows]
-        rec["rotor_speeds"][k, rows] = src["rotor_speeds"][rows]
-        rec["wind"][k, rows] = src["wind"][rows]
+        for key, src_key in (("measured", "measured"), ("reference", "reference_vector"),
+                             ("rotor_speeds", "rotor_speeds"), ("wind", "wind")):
+            if key in self.keep:
+                self.rec[key][k, rows] = src[src_key][rows]
 
-    def record_command(self, k, omega, attitude_desired=None):
+    def record_command(self, k, omega, attitude_desired=None, attitude_command=None, attrs=None):
+        """The command computed from row ``k``'s state (NaN where that state starts the next episode)."""
         if not self.record:
             return
-        self.rec["omega_cmd"][k] = omega
-        self.rec["omega_cmd"][k, self.just_done] = np.nan
-        if attitude_desired is not None:
-            self.rec["attitude_desired"][k] = attitude_desired
-            self.rec["attitude_desired"][k, self.just_done] = np.nan
+        done = self.just_done
+        for key, value in (("omega_cmd", omega), ("attitude_desired", attitude_desired),
+                           ("attitude_command", attitude_command)):
+            if value is not None and key in self.keep:
+                self.rec[key][k] = value
+                self.rec[key][k, done] = np.nan
+        for name, value in (attrs or {}).items():
+            arr = self.extras.get(name)
+            if arr is None:
+                arr = self.extras[name] = np.full((self.n_steps + 1,) + np.shape(value), np.nan)
+            arr[k] = value
+            arr[k, done] = np.nan
 
     def after_step(self, k, reward, term, trunc, info) -> np.ndarray:
         """Book the result of step ``k`` -> ``k + 1``; returns the envs that just ended."""
@@ -125,7 +176,7 @@ class EpisodeRecorder:
         self.record_state(k + 1, info)
         if self.just_done.any():
             self.record_state(k + 1, info["final_info"], self.just_done)
-        if self.record:
+        if "reward" in self.keep:
             self.rec["reward"][k + 1] = reward
         self.alive[k + 1] = self.running
         self.running &= ~done
@@ -133,107 +184,273 @@ class EpisodeRecorder:
 
     def result(self, dt, compute_time, extras=None) -> Rollout:
         if self.record:
-            for key in self.rec:
+            for key in self.keep:
                 self.rec[key][~self.alive] = np.nan
+            for arr in self.extras.values():
+                arr[~self.alive] = np.nan
         t = np.arange(self.n_steps + 1) * dt
         return Rollout(t=t, alive=self.alive, termination=self.termination, params_true=self.params_true,
-                       compute_time=compute_time, extras=extras or {}, **self.rec)
+                       compute_time=compute_time, extras=dict(self.extras, **(extras or {})), **self.rec)
 
 
-def rollout(controller="agdi", num_envs: int = 1, seed: int = 0, controller_kwargs=None, record: bool = True,
-            record_attrs=("diag",), **env_kwargs) -> Rollout:
-    """Fly ``num_envs`` episodes (env ``i`` seeded ``seed + i``) with ``controller``.
+# ---------------------------------------------------------------------------------------
+# The closed loop
+# ---------------------------------------------------------------------------------------
+class _Scenarios:
+    """One vector env per scenario, stepped side by side and seen as one batch of N envs."""
 
-    ``env_kwargs`` are ``QuadAGDI-v0`` keyword arguments (task, wind, randomize, ...);
-    ``action_mode`` is forced to ``"rotors"``. Controller attributes named in
-    ``record_attrs`` (per-env arrays, e.g. AGDI's ``diag``) are recorded into ``extras``
-    when the controller has them.
-    """
-    env_kwargs = dict(env_kwargs)
-    env_kwargs["action_mode"] = "rotors"
-    venv = QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs)
-    cfg = venv.config
-    ctrl = make_controller(controller, cfg.vehicle, cfg.dt, num_envs, **(controller_kwargs or {}))
-    n_steps = cfg.max_steps
-    obs, info = venv.reset(seed=seed)
-    ctrl.reset()
-    nominal = venv.batch.nominal
-    action = np.zeros((num_envs, 4))
-    rec = EpisodeRecorder(num_envs, n_steps, venv.batch.params, record)
-    attrs = [a for a in record_attrs if record and isinstance(getattr(ctrl, a, None), np.ndarray)]
-    extras = {a: np.zeros((n_steps + 1,) + getattr(ctrl, a).shape) for a in attrs}
-    compute = 0.0
-    rec.record_state(0, info)
-    for k in range(n_steps + 1):
-        measured = np.ascontiguousarray(info["measured"])
-        ref = np.ascontiguousarray(info["reference_vector"])
-        t0 = time.perf_counter()
-        omega = ctrl.compute(measured, ref)
-        compute += time.perf_counter() - t0
-        rec.record_command(k, omega, ctrl.attitude_desired)
-        for a in attrs:
-            extras[a][k] = getattr(ctrl, a)
-        if k == n_steps:
-            break
-        K.omega_to_rotor_action(omega, nominal, action)
-        obs, reward, term, trunc, info = venv.step(action)
-        done = rec.after_step(k, reward, term, trunc, info)
-        if not record and not rec.running.any():
-            break
-        if done.any():
-            ctrl.reset(done)
-    return rec.result(cfg.dt, compute / (n_steps + 1), extras)
+    def __init__(self, env_kwargs, seeds, controller: bool):
+        if isinstance(env_kwargs, dict):
+            groups = [(dict(env_kwargs), [int(s) for s in seeds])]
+        else:
+            groups = [(dict(kw), [int(s) for s in ss]) for kw, ss in zip(env_kwargs, seeds, strict=True)]
+        if not groups or any(not ss for _, ss in groups):
+            raise ValueError("seeds: give at least one seed per scenario")
+        self.venvs = []
+        for kw, ss in groups:
+            if controller:
+                kw["action_mode"] = "rotors"
+            self.venvs.append(QuadAGDIVectorEnv(num_envs=len(ss), autoreset_mode="SameStep", **kw))
+        self.seeds = [ss for _, ss in groups]
+        sizes = [len(ss) for ss in self.seeds]
+        self.slices = [slice(a, a + n) for a, n in zip(np.cumsum([0] + sizes[:-1]), sizes)]
+        self.num_envs = sum(sizes)
+        self.single = len(self.venvs) == 1
+        first = self.venvs[0].config
+        for v in self.venvs[1:]:
+            if v.config.dt != first.dt or v.config.vehicle != first.vehicle:
+                raise ValueError("env_kwargs: scenarios flown together need the same control rate and vehicle")
+        self.dt, self.vehicle = first.dt, first.vehicle
+        self.n_steps = max(v.config.max_steps for v in self.venvs)
+        cat = (lambda xs: xs[0]) if self.single else np.concatenate
+        self.nominal = cat([v.batch.nominal for v in self.venvs])
+        self._cat = cat
+        self._last = [None] * len(self.venvs)
+        self.active = [True] * len(self.venvs)
+
+    def params(self):
+        return self._cat([v.batch.params for v in self.venvs])
+
+    def _merge(self, infos, dones=None):
+        if self.single:
+            return infos[0]
+        keys = ("measured", "reference_vector", "rotor_speeds", "wind", "termination")
+        out = {k: np.concatenate([inf[k] for inf in infos]) for k in keys}
+        if dones is not None and any(d.any() for d in dones):
+            out["final_info"] = {k: np.concatenate([inf.get("final_info", inf)[k] for inf in infos]) for k in keys}
+        return out
+
+    def reset(self, initial_state):
+        options = None if initial_state is None else {"initial_state": initial_state}
+        res = [v.reset(seed=ss, options=options) for v, ss in zip(self.venvs, self.seeds)]
+        self._last = [r[1] for r in res]
+        return self._cat([r[0] for r in res]), self._merge(self._last)
+
+    def step(self, actions, running):
+        obs, rew, term, trunc, infos, dones = [], [], [], [], [], []
+        for g, (v, sl) in enumerate(zip(self.venvs, self.slices)):
+            if self.active[g] and not running[sl].any():
+                self.active[g] = False  # every episode of this scenario is over: stop stepping it
+            if self.active[g]:
+                o, r, te, tr, inf = v.step(actions[sl])
+                self._last[g] = inf
+            else:
+                o, r = np.zeros((v.num_envs,) + v.single_observation_space.shape, np.float32), np.zeros(v.num_envs)
+                te, tr, inf = np.zeros(v.num_envs, bool), np.ones(v.num_envs, bool), self._last[g]
+                inf = {k: x for k, x in inf.items() if k != "final_info"}
+            obs.append(o), rew.append(r), term.append(te), trunc.append(tr), infos.append(inf)
+            dones.append(te | tr)
+        if self.single:
+            return obs[0], rew[0], term[0], trunc[0], infos[0]
+        return (np.concatenate(obs), np.concatenate(rew), np.concatenate(term), np.concatenate(trunc),
+                self._merge(infos, dones))
 
 
-def policy_rollout(act, seeds, env_kwargs: dict):
-    """Fly one episode per seed with ``act(obs (N, d) float32) -> actions (N, 4)`` on the
-    batched env; returns a :class:`Rollout` laid out exactly like the
-    controllers' (row k = state k and the rotor command computed from it; an env stops
-    recording when its first episode ends; ``attitude_desired`` is NaN: a policy
-    commands no attitude)."""
-    from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN
-
-    seeds = [int(s) for s in seeds]
-    num_envs = len(seeds)
-    venv = QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs)
-    cfg, batch = venv.config, venv.batch
+def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, controller_kwargs=None,
+         record_attrs=(), stop_early=False) -> Rollout:
+    """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`."""
+    controller = is_controller(entrant)
+    sc = _Scenarios(env_kwargs, seeds, controller)
+    N, n_steps = sc.num_envs, sc.n_steps
+    ctrl = None
     ref_time = [0.0]
-    if batch.controller is not None:  # residual mode: time the reference controller too
-        ctrl = batch.controller
-        inner = ctrl.compute
+    patched = []
+    if controller:
+        if hasattr(entrant, "compute"):
+            ctrl = entrant
+            if ctrl.num_envs != N:
+                raise ValueError(f"the controller was built for num_envs={ctrl.num_envs}, the seeds give {N} episodes")
+        else:
+            ctrl = make_controller(entrant, sc.vehicle, sc.dt, N, **(controller_kwargs or {}))
+    else:
+        for v in sc.venvs:  # residual mode: time the env's reference controller too
+            ref = v.batch.controller
+            if ref is not None:
+                inner = ref.compute
 
-        def timed(measured, reference):
-            t0 = time.perf_counter()
-            out = inner(measured, reference)
-            ref_time[0] += time.perf_counter() - t0
-            return out
+                def timed(measured, reference, inner=inner):
+                    t0 = time.perf_counter()
+                    out = inner(measured, reference)
+                    ref_time[0] += time.perf_counter() - t0
+                    return out
 
-        ctrl.compute = timed
-    obs, info = venv.reset(seed=seeds)
-    n_steps = cfg.max_steps
+                ref.compute = timed
+                patched.append(ref)
+    try:
+        obs, info = sc.reset(initial_state)
+        if ctrl is not None:
+            ctrl.reset()
+        rec = EpisodeRecorder(N, n_steps, sc.params(), record=bool(series), series=series or ())
+        attrs = [a for a in record_attrs if ctrl is not None and isinstance(getattr(ctrl, a, None), np.ndarray)]
+        action = np.zeros((N, 4))
+        omega = np.zeros((N, 4))
+        compute = 0.0
+        rec.record_state(0, info)
+        for k in range(n_steps + 1):
+            if ctrl is not None:
+                measured = np.ascontiguousarray(info["measured"])
+                reference = np.ascontiguousarray(info["reference_vector"])
+                t0 = time.perf_counter()
+                omega = ctrl.compute(measured, reference)
+                compute += time.perf_counter() - t0
+                att_cmd = getattr(ctrl, "attitude_command", None)
+                rec.record_command(k, omega, ctrl.attitude_desired,
+                                   ctrl.attitude_desired if att_cmd is None else att_cmd,
+                                   {a: getattr(ctrl, a) for a in attrs})
+                if k == n_steps:
+                    break
+                K.omega_to_rotor_action(omega, sc.nominal, action)
+                step_action = action
+            else:
+                t0 = time.perf_counter()
+                raw = entrant(obs)
+                compute += time.perf_counter() - t0
+                step_action = np.clip(np.asarray(raw, dtype=np.float64), -1.0, 1.0)
+                for v, sl in zip(sc.venvs, sc.slices):
+                    _action_to_omega(v, step_action[sl], omega[sl])
+                rec.record_command(k, omega)
+                if k == n_steps:
+                    break
+            obs, reward, term, trunc, info = sc.step(step_action, rec.running)
+            done = rec.after_step(k, reward, term, trunc, info)
+            if stop_early and not rec.running.any():
+                break
+            if ctrl is not None and done.any():
+                ctrl.reset(done)
+    finally:
+        for ref in patched:
+            del ref.compute  # back to the class's method
+    return rec.result(sc.dt, (compute + ref_time[0]) / (n_steps + 1))
+
+
+def _action_to_omega(venv, a, out):
+    """The rotor speeds the env applies for actions ``a`` (its action map, vectorised)."""
+    batch, cfg = venv.batch, venv.config
     nominal = batch.nominal
     lo, hi = nominal[:, P_OMEGA_MIN][:, None], nominal[:, P_OMEGA_MAX][:, None]
-    mode = batch.mode
-    T = n_steps + 1
-    rec = EpisodeRecorder(num_envs, n_steps, batch.params)
-    compute = 0.0
-    omega = np.zeros((num_envs, 4))
-    rec.record_state(0, info)
-    for k in range(T):
-        t0 = time.perf_counter()
-        action = act(obs)
-        compute += time.perf_counter() - t0
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        if mode == K.MODE_ROTORS:
-            omega[:] = lo + 0.5 * (a + 1.0) * (hi - lo)
-        elif mode == K.MODE_RESIDUAL:
-            omega[:] = batch.base_cmd + 0.5 * (hi - lo) * cfg.residual_scale * a
-        else:
-            for n in range(num_envs):
-                K.action_to_omega(a[n], mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], omega[n])
-        rec.record_command(k, omega)
-        if k == n_steps:
-            break
-        obs, reward, term, trunc, info = venv.step(a)
-        rec.after_step(k, reward, term, trunc, info)
-    return rec.result(cfg.dt, (compute + ref_time[0]) / T)
+    if batch.mode == K.MODE_ROTORS:
+        out[:] = lo + 0.5 * (a + 1.0) * (hi - lo)
+    elif batch.mode == K.MODE_RESIDUAL:
+        out[:] = batch.base_cmd + 0.5 * (hi - lo) * cfg.residual_scale * a
+    else:
+        for n in range(a.shape[0]):
+            K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], out[n])
+
+
+# ---------------------------------------------------------------------------------------
+# Per-episode records and the runner
+# ---------------------------------------------------------------------------------------
+def episode_record(r: Rollout, n: int, *, skip: float = 0.0, bound: float = math.inf, task=None,
+                   waypoint_tolerance: float | None = None) -> dict:
+    """Metrics of episode ``n`` of ``r`` (:func:`quad_gym.metrics.episode_metrics`): the
+    commands are clipped to the plant's limits (what the env applies; NaN stays NaN);
+    ``task`` and ``waypoint_tolerance`` add the waypoints reached (and make them part of
+    success); ``termination`` names the reason the episode ended early; ``steps`` and
+    ``return`` are the episode's length and sum of rewards."""
+    ep = r.episode(n)
+    plant = Vehicle.from_array(r.params_true[n])
+    lo, hi = plant.omega_min, plant.omega_max
+    omega = np.clip(ep["omega_cmd"], lo, hi)
+    pos = ep["measured"][:, 0:3]
+    m = M.episode_metrics(ep["t"], pos, ep["reference"][:, 0:3], ep["measured"][:, 6:9], omega=omega,
+                          omega_limits=(lo, hi), omega_hover=plant.hover_omega, terminated=bool(r.termination[n]),
+                          skip=skip, bound=bound, reference=ep["reference"], attitude_command=ep["attitude_command"],
+                          g=plant.g)
+    m["termination"] = K.REASONS[int(r.termination[n])]
+    m["steps"] = len(ep["t"]) - 1
+    m["return"] = float(np.sum(ep["reward"][1:]))
+    if waypoint_tolerance is not None:
+        reached, total, closest = M.waypoints_reached(ep["t"], pos, task, waypoint_tolerance)
+        m["waypoints_reached"] = int(reached)
+        m["waypoints_total"] = int(total)
+        m["waypoint_closest"] = [round(c, 6) if math.isfinite(c) else None for c in closest]
+        m["success"] = bool(m["success"] and reached == total)
+    return m
+
+
+@dataclass
+class Episodes:
+    """What :func:`run_episodes` returns: ``records[i]`` are the metrics of the episode
+    flown with seed ``seeds[i]`` (:func:`episode_record`); ``rollout`` holds the time series
+    when ``traces=True`` (else None); ``compute_time`` is seconds per control step for the
+    whole batch (controller call, or policy plus reference controller)."""
+
+    records: list
+    seeds: list
+    rollout: Rollout | None
+    compute_time: float
+
+
+def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_state=None, skip: float = 0.0,
+                 bound: float = math.inf, waypoint_tolerance: float | None = None, controller_kwargs=None,
+                 record_attrs=("diag",)) -> Episodes:
+    """Fly ``entrant`` (see the module docstring) for one episode per seed, as one batch.
+
+    ``env_kwargs``: ``QuadAGDI-v0`` keyword arguments (a controller always flies
+    ``action_mode="rotors"``), or a list of them with ``seeds`` a list of seed lists (one
+    per scenario, flown side by side). Metrics over ``t >= skip``; success needs max
+    position error <= ``bound`` and, with ``waypoint_tolerance``, every waypoint reached
+    (on the ``waypoints`` scenarios).
+    ``traces=True`` keeps the full time series (and the controller attributes named in
+    ``record_attrs``, e.g. AGDI's ``diag``) in ``Episodes.rollout``; without it only what
+    the metrics read is kept and the loop stops when the last episode ends.
+    """
+    from quad_gym.envs.batch import EnvConfig
+
+    groups = [env_kwargs] if isinstance(env_kwargs, dict) else list(env_kwargs)
+    seed_groups = [list(seeds)] if isinstance(env_kwargs, dict) else [list(s) for s in seeds]
+    r = _fly(entrant, env_kwargs, seeds, series=ALL_SERIES if traces else METRIC_SERIES,
+             initial_state=initial_state, controller_kwargs=controller_kwargs,
+             record_attrs=record_attrs if traces else (), stop_early=not traces)
+    tasks = [EnvConfig(**{k: v for k, v in kw.items() if k != "action_mode"}).task for kw in groups]
+    records, flat_seeds, n = [], [], 0
+    for task, ss in zip(tasks, seed_groups):
+        tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints
+        for s in ss:
+            records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol))
+            flat_seeds.append(int(s))
+            n += 1
+    return Episodes(records=records, seeds=flat_seeds, rollout=r if traces else None, compute_time=r.compute_time)
+
+
+def rollout(controller="agdi", num_envs: int = 1, seed=0, controller_kwargs=None, record: bool = True,
+            record_attrs=("diag",), initial_state=None, **env_kwargs) -> Rollout:
+    """Time series of ``num_envs`` episodes of a controller (env ``i`` seeded ``seed + i``,
+    or ``seed[i]`` for a list). ``env_kwargs`` are ``QuadAGDI-v0`` keyword arguments
+    (``action_mode`` is forced to ``"rotors"``); controller attributes named in
+    ``record_attrs`` (per-env arrays, e.g. AGDI's ``diag``) are recorded into ``extras``.
+    ``record=False`` keeps only the episode ends (and stops when the last one ends)."""
+    seeds = [int(s) for s in seed] if isinstance(seed, (list, tuple, np.ndarray)) else \
+        [int(seed) + i for i in range(num_envs)]
+    if len(seeds) != num_envs:
+        raise ValueError(f"seed: a list needs num_envs={num_envs} seeds, got {len(seeds)}")
+    return _fly(controller, env_kwargs, seeds, series=ALL_SERIES if record else (), initial_state=initial_state,
+                controller_kwargs=controller_kwargs, record_attrs=record_attrs if record else (),
+                stop_early=not record)
+
+
+def policy_rollout(act, seeds, env_kwargs: dict, initial_state=None) -> Rollout:
+    """Time series of one episode per seed with ``act(obs (N, d) float32) -> actions (N, 4)``,
+    laid out exactly like the controllers' (``attitude_*`` are NaN: a policy commands no
+    attitude)."""
+    return _fly(act, env_kwargs, seeds, series=ALL_SERIES, initial_state=initial_state)

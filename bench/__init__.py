@@ -56,8 +56,10 @@ entrant, seed) are kept and only missing episodes are flown (``--fresh`` starts 
 An interrupted run (Ctrl-C, crash, ``--stop-after``) loses at most the jobs in flight.
 
 Metrics per episode (definitions in :mod:`quad_gym.metrics`): position RMSE and max error
-over the window ``t >= skip``; attitude RMSE against the attitude the controller
-commanded (``attitude_desired``; learned policies command none: NaN, shown as "—");
+over the window ``t >= skip``; attitude RMSE (geodesic angle to the attitude the
+reference implies by differential flatness, every entrant) and commanded-attitude RMSE
+(against what each controller's inner loop was commanded; learned policies command
+none: NaN, shown as "—");
 success (no termination, max error <= the scenario's bound and, for ``waypoints``, every
 waypoint reached); control effort (mean of (omega / omega_hover)^2 with the plant's own
 hover speed, so 1 = hover thrust); saturation (fraction of steps with a rotor command at a

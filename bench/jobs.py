@@ -9,14 +9,13 @@ same numbers.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from .results import clean, round_list, versions
-from .scenarios import get_scenario, waypoints_reached
+from .scenarios import get_scenario
 
 __all__ = ["Entrant", "Job", "run_job", "episode_row", "policy_env_kwargs", "POLICY_ENV_KEYS", "cap_tag"]
 
@@ -88,30 +87,11 @@ def policy_env_kwargs(policy_env: dict | None, scenario_kwargs: dict) -> dict:
     return kw
 
 
-def episode_row(sc, r, n: int, kind: str, task_spec) -> dict:
-    """Metrics of episode ``n`` of rollout ``r`` (see the module docstring)."""
-    from quad_gym.envs.kernel import REASONS
-    from quad_gym.metrics import episode_metrics
-    from quad_gym.vehicle import Vehicle
+def episode_row(sc, r, n: int, task_spec) -> dict:
+    """Metrics of episode ``n`` of rollout ``r`` on scenario ``sc`` (:func:`baselines.rollout.episode_record`)."""
+    from baselines.rollout import episode_record
 
-    ep = r.episode(n)
-    plant = Vehicle.from_array(r.params_true[n])
-    lo, hi = plant.omega_min, plant.omega_max
-    omega = np.clip(ep["omega_cmd"], lo, hi)  # what the env applies (actions are clipped); NaN stays NaN
-    pos = ep["measured"][:, 0:3]
-    att_d = ep["attitude_desired"] if kind == "controller" else None
-    m = episode_metrics(ep["t"], pos, ep["reference"][:, 0:3], ep["measured"][:, 6:9], att_d, omega,
-                        omega_limits=(lo, hi), omega_hover=plant.hover_omega, terminated=bool(r.termination[n]),
-                        skip=sc.skip, bound=sc.bound)
-    m.setdefault("attitude_rmse_deg", float("nan"))
-    m["termination"] = REASONS[int(r.termination[n])]
-    if sc.waypoint_tolerance is not None:
-        reached, total, closest = waypoints_reached(ep["t"], pos, task_spec, sc.waypoint_tolerance)
-        m["waypoints_reached"] = int(reached)
-        m["waypoints_total"] = int(total)
-        m["waypoint_closest"] = [round(c, 6) if math.isfinite(c) else None for c in closest]
-        m["success"] = bool(m["success"] and reached == total)
-    return m
+    return episode_record(r, n, skip=sc.skip, bound=sc.bound, task=task_spec, waypoint_tolerance=sc.waypoint_tolerance)
 
 
 def cap_tag(cap) -> str:
@@ -157,7 +137,7 @@ def run_job(job: Job) -> dict:
     sid = sc.fingerprint(job.full) + cap_tag(job.length_cap)
     rows, traces = [], []
     for n, (e, seed) in enumerate(zip(job.episodes, job.seeds)):
-        m = episode_row(sc, r, n, ent.kind, task_spec)
+        m = episode_row(sc, r, n, task_spec)
         rows.append({
             "scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id, "kind": ent.kind,
             "episode": int(e), "seed": int(seed), "full": bool(job.full),

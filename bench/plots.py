@@ -189,7 +189,7 @@ def plot_bars(plt, key, label, unit, scale, log, summary, plan, colors, path, ti
     ax.set_ylabel(f"{label} ({unit})")
     note = " (wall clock; varies)" if timing else ""
     ax.set_title(f"{label}{note}: mean per entrant and scenario, 95 % bootstrap CI")
-    if key == "attitude_rmse_deg":
+    if key == "attitude_cmd_rmse_deg":
         ax.text(0.99, 0.97, "learned policies command no attitude: no bar", transform=ax.transAxes,
                 ha="right", va="top", fontsize=8, color="0.3")
     ax.legend(fontsize=8, ncol=min(len(names), 6), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)

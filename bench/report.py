@@ -3,9 +3,9 @@
 Aggregation: per (scenario, entrant), the mean and 95 % percentile-bootstrap confidence
 interval of each per-episode metric (:func:`quad_gym.metrics.bootstrap_ci`, 2000
 resamples, seed 0, episodes ordered by seed: deterministic). Success is averaged as 0/1,
-so its interval is the bootstrap interval of the success rate. NaN metrics (attitude
-RMSE of a learned policy, which commands no attitude) are left out, and an entrant with
-no finite value shows "—". Compute time is a wall-clock measurement: reported (columns
+so its interval is the bootstrap interval of the success rate. NaN metrics (the
+commanded-attitude RMSE of a learned policy, which commands no attitude) are left out,
+and an entrant with no finite value shows "—". Compute time is a wall-clock measurement: reported (columns
 ``timing_*``, marked ``*`` in the table), never part of what must repeat exactly.
 """
 
@@ -32,6 +32,7 @@ METRICS = (
     ("position_rmse", "pos RMSE", "m", 1.0, True),
     ("position_max", "max err", "m", 1.0, True),
     ("attitude_rmse_deg", "att RMSE", "deg", 1.0, True),
+    ("attitude_cmd_rmse_deg", "att cmd RMSE", "deg", 1.0, True),
     ("effort", "effort", "x hover", 1.0, False),
     ("saturation", "saturated", "%", 100.0, False),
     ("chatter", "chatter", "rad/s", 1.0, True),
@@ -153,6 +154,7 @@ _TABLE_COLS = (  # key, header, with CI
     ("position_rmse", "pos RMSE m", True),
     ("position_max", "max err m", True),
     ("attitude_rmse_deg", "att RMSE deg", False),
+    ("attitude_cmd_rmse_deg", "att cmd deg", False),
     ("effort", "effort", False),
     ("saturation", "sat %", False),
     ("chatter", "chatter rad/s", False),
@@ -188,7 +190,7 @@ def format_table(summary, plan) -> str:
                 lines.append("  ".join(c.ljust(widths[i]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(r)))
         lines.append("")
     lines.append("Means over episodes [95 % bootstrap CI]. term.: episodes terminated early (crash, flip, out of "
-                 "bounds). att RMSE: against the commanded attitude (learned policies command none: —). effort: mean (omega/omega_hover)^2. sat: steps with a rotor at a limit. "
+                 "bounds). att RMSE: geodesic angle to the attitude the reference implies (thrust along a_ref + g e_z, reference yaw). att cmd: to the attitude the inner loop was commanded (learned policies command none: —). effort: mean (omega/omega_hover)^2. sat: steps with a rotor at a limit. "
                  "* compute time per control step per env, wall clock (varies run to run).")
     return "\n".join(lines)
 
@@ -297,7 +299,8 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
     L += ["## Results", "", "Mean over episodes [95 % bootstrap CI]. `—`: not defined (learned policies command no "
           "attitude) or no data. Compute time (`*`) is wall clock per control step per env and varies from run to "
           "run; everything else repeats exactly.", ""]
-    heads = ["entrant", "n", "terminated", "success %", "pos RMSE (m)", "max err (m)", "att RMSE (deg)", "effort",
+    heads = ["entrant", "n", "terminated", "success %", "pos RMSE (m)", "max err (m)", "att RMSE (deg)", "att cmd RMSE (deg)",
+             "effort",
              "saturated %", "chatter (rad/s)", "compute* (us)"]
     for s in plan.scenarios:
         L += [f"### {s}", "", f"{get_scenario(s).title}. " + _header_tail(s, plan), ""]
@@ -306,12 +309,12 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
             if it["scenario"] != s:
                 continue
             if it["status"] == "skipped":
-                rows.append([it["entrant"], 0, "", "skipped", "", "", "", "", "", "", ""])
+                rows.append([it["entrant"], 0, "", "skipped", "", "", "", "", "", "", "", ""])
                 continue
             term = ", ".join(f"{v} {k}" for k, v in sorted(it["terminations"].items())) or "0"
             r = [it["entrant"], it["n"] if it["status"] == "ok" else f"{it['n']} of {it['expected']}", term]
-            for key in ("success", "position_rmse", "position_max", "attitude_rmse_deg", "effort", "saturation",
-                        "chatter"):
+            for key in ("success", "position_rmse", "position_max", "attitude_rmse_deg", "attitude_cmd_rmse_deg",
+                        "effort", "saturation", "chatter"):
                 r.append(_cell(it["metrics"][key], scale[key]))
             r.append(_cell(it["timing"]["compute_us_per_step"], with_ci=False))
             if it.get("waypoints"):
@@ -334,8 +337,10 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
                 L += [f"![{label}]({f.name})", ""]
     L += ["## Definitions", "",
           "- **position RMSE / max error**: of |p - p_ref| over the window (after `skip`).",
-          "- **attitude RMSE**: of the wrapped roll, pitch, yaw errors against the attitude the controller commanded "
-          "to its inner loop (degrees).",
+          "- **attitude RMSE**: of the geodesic angle (degrees) between the vehicle's attitude and the attitude the "
+          "reference implies by differential flatness (thrust axis along a_ref + g e_z, heading psi_ref): the same "
+          "target for every entrant. **att cmd RMSE**: the same angle against the attitude each controller's inner "
+          "loop was commanded after its filters (learned policies command none).",
           "- **success**: no termination (crash, flip, out of bounds) and max error <= the scenario's bound; for "
           "`waypoints` also every waypoint reached: closest approach during its hold window below the tolerance.",
           "- **effort**: mean over steps of mean_i (omega_i / omega_hover)^2, omega_hover of the episode's plant "

@@ -75,7 +75,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 
-import numpy as np
+from quad_gym.metrics import WAYPOINT_TOLERANCE, waypoints_reached
 
 __all__ = [
     "Scenario",
@@ -94,8 +94,6 @@ EVAL_SEED_BASE = 3_000_000_000
 #: ``train/`` trains below 10^9 and selects models on 10^9 + k (``train.config``):
 #: benchmark seeds must be at or above this limit.
 TRAINING_SEED_LIMIT = 2_000_000_000
-#: A waypoint counts as reached when the vehicle comes this close (m) during its hold.
-WAYPOINT_TOLERANCE = 0.25
 #: Largest number of episodes per scenario that keeps the seed ranges of scenarios disjoint.
 MAX_EPISODES = 10_000
 
@@ -227,26 +225,6 @@ def get_scenario(name: str) -> Scenario:
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {list(SCENARIOS)}")
     return SCENARIOS[name]
-
-
-def waypoints_reached(t, position, task="waypoints", tolerance=WAYPOINT_TOLERANCE) -> tuple:
-    """``(reached, total, closest)``: for each waypoint of ``task`` the closest approach
-    (m) during its hold window ``[t_arrive, t_leave]``; reached when below ``tolerance``.
-    A waypoint whose window the episode did not reach (it ended early) is not reached
-    (closest = inf)."""
-    from quad_gym.tasks import waypoint_schedule
-
-    t = np.asarray(t, dtype=np.float64)
-    position = np.asarray(position, dtype=np.float64)
-    closest = []
-    for wp, t_in, t_out in waypoint_schedule(task):
-        sel = (t >= t_in - 1e-9) & (t <= t_out + 1e-9) & np.all(np.isfinite(position), axis=1)
-        if sel.any():
-            closest.append(float(np.min(np.linalg.norm(position[sel] - np.asarray(wp), axis=1))))
-        else:
-            closest.append(float("inf"))
-    reached = sum(c < tolerance for c in closest)
-    return reached, len(closest), closest
 
 
 def check_seed_base(base: int, episodes: int, force: bool = False) -> None:

@@ -38,9 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from baselines.reproduce import waypoints_reached  # noqa: E402
-from baselines.rollout import controller_class, controller_names, rollout  # noqa: E402
-from quad_gym.metrics import bootstrap_ci, episode_metrics  # noqa: E402
+from baselines.rollout import controller_class, controller_names, episode_record, rollout  # noqa: E402
+from quad_gym.metrics import WAYPOINT_TOLERANCE, bootstrap_ci  # noqa: E402
 
 CONTROLLERS = controller_names()
 SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")
@@ -56,12 +55,12 @@ def gains_class(name):
     return controller_class(name).Gains
 
 
-def metrics_of(r, n, skip):
-    ep = r.episode(n)
-    m = episode_metrics(ep["t"], ep["measured"][:, 0:3], ep["reference"][:, 0:3], ep["measured"][:, 6:9],
-                        ep["attitude_desired"], ep["omega_cmd"], skip=skip, terminated=bool(r.termination[n]))
-    m["nan"] = bool(not np.all(np.isfinite(ep["measured"])))
-    return m, ep
+def metrics_of(r, n, skip, task=None):
+    """The shared per-episode record (:func:`baselines.rollout.episode_record`), plus a NaN flag;
+    ``task="waypoints"`` adds the waypoints reached."""
+    m = episode_record(r, n, skip=skip, task=task, waypoint_tolerance=WAYPOINT_TOLERANCE if task else None)
+    m["nan"] = bool(not np.all(np.isfinite(r.episode(n)["measured"])))
+    return m
 
 
 def fmt_ci(values, digits=3):
@@ -79,11 +78,11 @@ def robustness(episodes, seed):
                         episode_length=40.0 if task == "helix" else None)
             rows, reached, total = [], 0, 0
             for n in range(episodes):
-                m, ep = metrics_of(r, n, skip=5.0 if task == "helix" else 0.0)
+                m = metrics_of(r, n, skip=5.0 if task == "helix" else 0.0,
+                               task="waypoints" if task == "waypoints" else None)
                 rows.append(m)
                 if task == "waypoints":
-                    a, b = waypoints_reached(ep["t"], ep["measured"][:, 0:3])
-                    reached, total = reached + a, total + b
+                    reached, total = reached + m["waypoints_reached"], total + m["waypoints_total"]
             term = int(sum(m["terminated"] for m in rows))
             nans = int(sum(m["nan"] for m in rows))
             txt, ci = fmt_ci([m["position_rmse"] for m in rows])
@@ -98,23 +97,24 @@ def robustness(episodes, seed):
 def scenario_b(episodes, seed):
     out = {}
     print(f"\n2. Scenario B: helix, paper wind, -10 % parameters, 100 s, {episodes} seeds (RMSE after 5 s)")
-    print(f"{'controller':<8} {'pos RMSE m (target 0.15)':>28} {'att RMSE deg (target 0.5)':>28} {'chatter rad/s':>22} {'term':>5}")
+    print(f"{'controller':<8} {'pos RMSE m (target 0.15)':>28} {'att cmd RMSE deg (target 0.5)':>30} {'chatter rad/s':>22} {'term':>5}")
     diag_stats = {}
     for c in CONTROLLERS:
         r = rollout(c, num_envs=episodes, seed=seed, **SCENARIO_B)
-        rows = [metrics_of(r, n, 5.0)[0] for n in range(episodes)]
+        rows = [metrics_of(r, n, 5.0) for n in range(episodes)]
         pos, pos_ci = fmt_ci([m["position_rmse"] for m in rows])
-        att, att_ci = fmt_ci([m["attitude_rmse_deg"] for m in rows])
+        att, att_ci = fmt_ci([m["attitude_cmd_rmse_deg"] for m in rows])
+        _, att_ref_ci = fmt_ci([m["attitude_rmse_deg"] for m in rows])
         cha, cha_ci = fmt_ci([m["chatter"] for m in rows], 2)
         term = int(sum(m["terminated"] for m in rows))
         print(f"{c:<8} {pos:>28} {att:>28} {cha:>22} {term:>5}")
-        out[c] = {"position_rmse": pos_ci, "attitude_rmse_deg": att_ci, "chatter": cha_ci, "terminated": term,
-                  "episodes": episodes}
+        out[c] = {"position_rmse": pos_ci, "attitude_cmd_rmse_deg": att_ci, "attitude_rmse_deg": att_ref_ci,
+                  "chatter": cha_ci, "terminated": term, "episodes": episodes}
         if c in ("agdi", "gdi") and "diag" in r.extras:
             from baselines.agdi import D
 
             d = r.extras["diag"]
-            alive = r.alive
+            alive = r.alive & np.isfinite(d[..., D.NU])  # rows with a command of this episode
             after1s = alive & (r.t[:, None] >= 1.0)
             nu = d[..., D.NU][alive]
             chat = d[..., D.CHAT][alive]
@@ -161,7 +161,7 @@ def gain_error(sets, seed):
             gains = replace(base, **changes)
             r = rollout(c, num_envs=1, seed=seed + k, controller_kwargs={"gains": gains}, episode_length=40.0,
                         **SCENARIO_B)
-            m, _ = metrics_of(r, 0, 5.0)
+            m = metrics_of(r, 0, 5.0)
             if m["terminated"] or not math.isfinite(m["position_max"]) or m["position_max"] > 2.0:
                 diverged += 1
         out[c] = {"diverged": diverged, "sets": sets, "fraction": diverged / sets, "gains": list(feedback_gains(c))}

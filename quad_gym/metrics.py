@@ -5,21 +5,34 @@ Definitions (used by the benchmark, the paper reproduction and the tests):
 * **position RMSE**: ``sqrt(mean_t |p(t) - p_ref(t)|^2)`` over the evaluated window
   (default: after the first ``skip`` seconds, 5 s for the paper's scenario B);
 * **max position error**: ``max_t |p(t) - p_ref(t)|`` over the same window;
-* **attitude RMSE**: ``sqrt(mean_t |wrap(theta(t) - theta_d(t))|^2)`` over roll, pitch and
-  yaw, in degrees, where ``theta_d`` is the attitude the controller commanded to its
-  inner loop (the paper's Fig. 4c compares exactly these);
+* **attitude RMSE** (``attitude_rmse_deg``, every entrant): RMS over the window of the
+  geodesic angle (degrees) between the vehicle's attitude and the attitude its *reference
+  trajectory* implies by differential flatness: thrust axis along ``a_ref + g e_z``,
+  heading ``psi_ref`` (:func:`reference_attitude`). The same target for every
+  controller and learned policy;
+* **commanded-attitude RMSE** (``attitude_cmd_rmse_deg``, controllers): the same angle
+  against the attitude the controller's inner loop was commanded (after its filters),
+  i.e. how well the inner loop tracks what it was asked;
 * **control effort**: mean over time of ``mean_i (omega_i / omega_hover)^2``, i.e. thrust
   relative to hover (1.0 = hovering);
 * **saturation**: fraction of steps where any rotor command is within 0.1 % of a limit;
 * **chatter**: mean over time of ``mean_i |omega_i(t) - omega_i(t - dt)|`` in rad/s;
-* **success**: no termination before the end and max position error below ``bound``.
+* **success**: no termination before the end and max position error below ``bound``;
+* **waypoints reached** (:func:`waypoints_reached`): closest approach to each waypoint
+  during its hold window below a tolerance.
+
+Rows with a NaN (a command not computed at an episode's last state) are left out.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["wrap_angle", "episode_metrics", "bootstrap_ci", "rmse"]
+__all__ = ["wrap_angle", "episode_metrics", "bootstrap_ci", "rmse", "attitude_angle", "euler_to_quaternion",
+           "reference_attitude", "waypoints_reached", "WAYPOINT_TOLERANCE"]
+
+#: A waypoint counts as reached when the vehicle comes this close (m) during its hold.
+WAYPOINT_TOLERANCE = 0.25
 
 
 def wrap_angle(a):
@@ -38,9 +51,78 @@ def rmse(err) -> float:
     return float(np.sqrt(np.mean(sq)))
 
 
-def episode_metrics(t, position, reference_position, attitude=None, attitude_desired=None, omega=None,
-                    omega_limits=None, omega_hover=None, terminated=False, skip=0.0, bound=1.0) -> dict:
-    """Metrics of one episode from its time series (see the module docstring)."""
+def euler_to_quaternion(euler) -> np.ndarray:
+    """Unit quaternions ``(w, x, y, z)`` (..., 4) of Z-Y-X Euler angles (..., 3) (phi, theta, psi)."""
+    e = 0.5 * np.asarray(euler, dtype=np.float64)
+    cr, sr = np.cos(e[..., 0]), np.sin(e[..., 0])
+    cp, sp = np.cos(e[..., 1]), np.sin(e[..., 1])
+    cy, sy = np.cos(e[..., 2]), np.sin(e[..., 2])
+    return np.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy], axis=-1)
+
+
+def _rotmat_to_quaternion(R) -> np.ndarray:
+    """Unit quaternions (..., 4) of rotation matrices (..., 3, 3) (Shepperd: largest pivot)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    piv = np.stack([tr, R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]], axis=-1)
+    k = np.argmax(piv, axis=-1)
+    q = np.empty(R.shape[:-2] + (4,))
+    for case in range(4):
+        sel = k == case
+        if not sel.any():
+            continue
+        r = R[sel]
+        if case == 0:
+            s = 2.0 * np.sqrt(1.0 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2])
+            qc = [0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s]
+        elif case == 1:
+            s = 2.0 * np.sqrt(1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2])
+            qc = [(r[:, 2, 1] - r[:, 1, 2]) / s, 0.25 * s, (r[:, 0, 1] + r[:, 1, 0]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s]
+        elif case == 2:
+            s = 2.0 * np.sqrt(1.0 + r[:, 1, 1] - r[:, 0, 0] - r[:, 2, 2])
+            qc = [(r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 0, 1] + r[:, 1, 0]) / s, 0.25 * s, (r[:, 1, 2] + r[:, 2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + r[:, 2, 2] - r[:, 0, 0] - r[:, 1, 1])
+            qc = [(r[:, 1, 0] - r[:, 0, 1]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s, (r[:, 1, 2] + r[:, 2, 1]) / s, 0.25 * s]
+        q[sel] = np.stack(qc, axis=-1)
+    return q
+
+
+def reference_attitude(reference, g: float = 9.81) -> np.ndarray:
+    """The attitude (unit quaternions (T, 4)) a reference (T, 12) implies by differential
+    flatness: body z along ``a_ref + g e_z`` (the thrust the reference needs), heading
+    ``psi_ref`` (body x in the plane spanned by ``(cos psi, sin psi, 0)`` and z)."""
+    ref = np.asarray(reference, dtype=np.float64)
+    z = ref[..., 6:9] + np.array([0.0, 0.0, g])
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    psi = ref[..., 9]
+    xc = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], axis=-1)
+    y = np.cross(z, xc)
+    y = y / np.linalg.norm(y, axis=-1, keepdims=True)
+    x = np.cross(y, z)
+    return _rotmat_to_quaternion(np.stack([x, y, z], axis=-1))
+
+
+def attitude_angle(q, q_target) -> np.ndarray:
+    """Geodesic angle (rad, in [0, pi]) between unit quaternions ``q`` and ``q_target``
+    (..., 4): the rotation angle of ``q_target^-1 q``, computed with ``atan2`` so that
+    angles down to 1e-9 rad keep their precision."""
+    q = np.asarray(q, dtype=np.float64)
+    p = np.asarray(q_target, dtype=np.float64)
+    w = p[..., 0] * q[..., 0] + np.sum(p[..., 1:] * q[..., 1:], axis=-1)
+    v = p[..., :1] * q[..., 1:] - q[..., :1] * p[..., 1:] - np.cross(p[..., 1:], q[..., 1:])
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=-1), np.abs(w))
+
+
+def episode_metrics(t, position, reference_position, attitude=None, omega=None, omega_limits=None,
+                    omega_hover=None, terminated=False, skip=0.0, bound=1.0, reference=None, attitude_command=None,
+                    g: float = 9.81) -> dict:
+    """Metrics of one episode from its time series (see the module docstring).
+
+    ``attitude``: Z-Y-X Euler angles (T, 3); with ``reference`` (T, 12) it gives
+    ``attitude_rmse_deg``, with ``attitude_command`` (T, 3, Euler) ``attitude_cmd_rmse_deg``
+    (NaN when the command is all NaN: a learned policy commands no attitude)."""
     t = np.asarray(t, dtype=np.float64)
     window = t >= skip
     if not window.any():
@@ -53,9 +135,14 @@ def episode_metrics(t, position, reference_position, attitude=None, attitude_des
         "terminated": bool(terminated),
         "duration": float(t[-1] - t[0] + (t[1] - t[0] if len(t) > 1 else 0.0)) if len(t) else 0.0,
     }
-    if attitude is not None and attitude_desired is not None:
-        att_err = wrap_angle(np.asarray(attitude)[window] - np.asarray(attitude_desired)[window])
-        out["attitude_rmse_deg"] = float(np.degrees(rmse(att_err)))
+    if attitude is not None:
+        q = euler_to_quaternion(np.asarray(attitude)[window])
+        if reference is not None:
+            q_ref = reference_attitude(np.asarray(reference)[window], g)
+            out["attitude_rmse_deg"] = float(np.degrees(rmse(attitude_angle(q, q_ref))))
+        if attitude_command is not None:
+            q_cmd = euler_to_quaternion(np.asarray(attitude_command)[window])
+            out["attitude_cmd_rmse_deg"] = float(np.degrees(rmse(attitude_angle(q, q_cmd))))
     if omega is not None:
         omega = np.asarray(omega, dtype=np.float64)
         omega = omega[np.all(np.isfinite(omega), axis=-1)]
@@ -69,6 +156,26 @@ def episode_metrics(t, position, reference_position, attitude=None, attitude_des
         out["chatter"] = float(np.mean(np.abs(np.diff(omega, axis=0)))) if len(omega) > 1 else 0.0
     out["success"] = bool((not terminated) and out["position_max"] <= bound)
     return out
+
+
+def waypoints_reached(t, position, task="waypoints", tolerance=WAYPOINT_TOLERANCE) -> tuple:
+    """``(reached, total, closest)``: for each waypoint of ``task`` (a task name or spec) the
+    closest approach (m) during its hold window ``[t_arrive, t_leave]``; reached when below
+    ``tolerance``. A waypoint whose window the episode did not reach (it ended early) is
+    not reached (closest = inf)."""
+    from .tasks import waypoint_schedule
+
+    t = np.asarray(t, dtype=np.float64)
+    position = np.asarray(position, dtype=np.float64)
+    closest = []
+    for wp, t_in, t_out in waypoint_schedule(task):
+        sel = (t >= t_in - 1e-9) & (t <= t_out + 1e-9) & np.all(np.isfinite(position), axis=1)
+        if sel.any():
+            closest.append(float(np.min(np.linalg.norm(position[sel] - np.asarray(wp), axis=1))))
+        else:
+            closest.append(float("inf"))
+    reached = sum(c < tolerance for c in closest)
+    return reached, len(closest), closest
 
 
 def bootstrap_ci(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0):

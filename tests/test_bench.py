@@ -153,7 +153,8 @@ def test_episode_rows_are_complete_and_json_clean(tmp_path):
     assert "NaN" not in text and "Infinity" not in text
     row = res["rows"][0]
     m = row["metrics"]
-    for key in ("position_rmse", "position_max", "attitude_rmse_deg", "effort", "saturation", "chatter", "success",
+    for key in ("position_rmse", "position_max", "attitude_rmse_deg", "attitude_cmd_rmse_deg", "effort", "saturation",
+                "chatter", "success",
                 "terminated", "termination", "waypoints_reached", "waypoints_total"):
         assert key in m, key
     assert m["waypoints_total"] == 5
@@ -237,7 +238,7 @@ def test_residual_harness_with_zero_actions_flies_exactly_agdi():
     np.testing.assert_allclose(res.measured, ref.measured, rtol=0, atol=1e-9, equal_nan=True)
     np.testing.assert_array_equal(np.isnan(res.measured), np.isnan(ref.measured))
     np.testing.assert_allclose(res.omega_cmd, ref.omega_cmd, rtol=0, atol=1e-9, equal_nan=True)
-    assert np.all(np.isnan(res.attitude_desired))
+    assert np.all(np.isnan(res.attitude_desired)) and np.all(np.isnan(res.attitude_command))
 
 
 def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_policies, tmp_path):
@@ -260,8 +261,10 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
     rows = res["rows"]
     assert len(rows) == 2 * 3 * 2
     pol_rows = [r for r in rows if r["kind"] == "policy"]
-    assert pol_rows and all(r["metrics"]["attitude_rmse_deg"] is None for r in pol_rows)
-    assert all(r["metrics"]["attitude_rmse_deg"] > 0 for r in rows if r["kind"] == "controller")
+    # Every entrant has an attitude error against the reference; only controllers command an attitude.
+    assert pol_rows and all(r["metrics"]["attitude_cmd_rmse_deg"] is None for r in pol_rows)
+    assert all(r["metrics"]["attitude_rmse_deg"] > 0 for r in rows)
+    assert all(r["metrics"]["attitude_cmd_rmse_deg"] > 0 for r in rows if r["kind"] == "controller")
     assert "exact float64" in plan.entrants[1].detail
     report = (tmp_path / "out" / "report.md").read_text()
     assert "skipped" in report and "broken.zip" in report

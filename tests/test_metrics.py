@@ -68,17 +68,79 @@ def test_attitude_error_wraps_around_pi(center):
     des[:, 2] = -math.pi + 0.01
     if center < 0:
         att, des = des, att
-    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, des)
-    assert m["attitude_rmse_deg"] == pytest.approx(math.degrees(0.02), rel=1e-9)
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, attitude_command=des)
+    assert m["attitude_cmd_rmse_deg"] == pytest.approx(math.degrees(0.02), rel=1e-9)
 
 
 def test_attitude_rmse_combines_the_three_angles():
+    """The geodesic angle of R_cmd^T R: for a command Ry(theta) Rx(phi) against level flight,
+    cos(angle) = (trace - 1) / 2 with trace = cos(theta) + cos(phi) + cos(theta) cos(phi)."""
     n = 100
     att = np.zeros((n, 3))
     des = np.tile([0.03, -0.04, 0.0], (n, 1))
-    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, des)
-    assert m["attitude_rmse_deg"] == pytest.approx(math.degrees(0.05), rel=1e-12)
-    assert "attitude_rmse_deg" not in episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, None)
+    m = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, attitude_command=des)
+    tr = math.cos(0.04) + math.cos(0.03) + math.cos(0.04) * math.cos(0.03)
+    assert m["attitude_cmd_rmse_deg"] == pytest.approx(math.degrees(math.acos((tr - 1) / 2)), rel=1e-9)
+    assert m["attitude_cmd_rmse_deg"] == pytest.approx(math.degrees(0.05), rel=1e-3)  # ~ the Euler norm
+    assert "attitude_cmd_rmse_deg" not in episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att)
+    # A policy commands no attitude: all-NaN commands give NaN, not an error.
+    nan = episode_metrics(_t(n), np.zeros((n, 3)), np.zeros((n, 3)), att, attitude_command=np.full((n, 3), np.nan))
+    assert math.isnan(nan["attitude_cmd_rmse_deg"])
+
+
+def _reference(n, acc=(0.0, 0.0, 0.0), yaw=0.0):
+    ref = np.zeros((n, 12))
+    ref[:, 6:9] = acc
+    ref[:, 9] = yaw
+    return ref
+
+
+def test_reference_attitude_is_the_flat_output_attitude():
+    """Hovering at the reference's heading is exact; a reference accelerating along +x at
+    a = g tan(theta) asks for pitch theta (thrust tilted towards +x); heading errors count."""
+    n, g = 50, 9.81
+    zeros = np.zeros((n, 3))
+    att = np.tile([0.0, 0.0, 0.7], (n, 1))
+    m = episode_metrics(_t(n), zeros, zeros, att, reference=_reference(n, yaw=0.7), g=g)
+    assert m["attitude_rmse_deg"] == pytest.approx(0.0, abs=1e-12)
+    theta = 0.3
+    att = np.tile([0.0, theta, 0.0], (n, 1))
+    m = episode_metrics(_t(n), zeros, zeros, att, reference=_reference(n, acc=(g * math.tan(theta), 0, 0)), g=g)
+    assert m["attitude_rmse_deg"] == pytest.approx(0.0, abs=1e-9)
+    m = episode_metrics(_t(n), zeros, zeros, np.zeros((n, 3)), reference=_reference(n, acc=(g * math.tan(theta), 0, 0)))
+    assert m["attitude_rmse_deg"] == pytest.approx(math.degrees(theta), rel=1e-9)
+    m = episode_metrics(_t(n), zeros, zeros, np.zeros((n, 3)), reference=_reference(n, yaw=-0.2))
+    assert m["attitude_rmse_deg"] == pytest.approx(math.degrees(0.2), rel=1e-9)
+    # Tiny errors keep their precision (an inner loop tracking to 1e-5 deg).
+    tiny = math.radians(1e-5)
+    m = episode_metrics(_t(n), zeros, zeros, np.tile([tiny, 0, 0], (n, 1)), reference=_reference(n))
+    assert m["attitude_rmse_deg"] == pytest.approx(1e-5, rel=1e-6)
+
+
+def test_reference_attitude_matches_random_rotations():
+    from quad_gym.metrics import attitude_angle, euler_to_quaternion, reference_attitude
+
+    rng = np.random.default_rng(3)
+    n = 200
+    ref = np.zeros((n, 12))
+    ref[:, 6:9] = rng.normal(0, 3, (n, 3))
+    ref[:, 9] = rng.uniform(-math.pi, math.pi, n)
+    q = reference_attitude(ref)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    from quad_gym.dynamics import quat_to_rotmat
+
+    for i in range(0, n, 17):
+        R = quat_to_rotmat(q[i])
+        thrust = ref[i, 6:9] + [0, 0, 9.81]
+        np.testing.assert_allclose(R[:, 2], thrust / np.linalg.norm(thrust), atol=1e-12)
+        # heading: body y is perpendicular to (cos psi, sin psi, 0), so body x lies in its plane with z
+        assert abs(R[0, 1] * math.cos(ref[i, 9]) + R[1, 1] * math.sin(ref[i, 9])) < 1e-12
+    e = rng.uniform(-1, 1, (n, 3))
+    f = e + rng.normal(0, 0.1, (n, 3))
+    a = attitude_angle(euler_to_quaternion(e), euler_to_quaternion(f))
+    for i in range(0, n, 23):
+        Ra, Rb = quat_to_rotmat(euler_to_quaternion(e[i])), quat_to_rotmat(euler_to_quaternion(f[i]))
+        assert a[i] == pytest.approx(math.acos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)), abs=1e-7)
 
 
 def test_wrap_angle_range():

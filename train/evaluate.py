@@ -1,9 +1,9 @@
 """Held-out evaluation of a learned policy (or the zero action) on the batched env.
 
-:func:`run_episodes` flies one episode per seed, all in one ``QuadAGDIVectorEnv``
-(the episodes run in parallel; an env stops counting when its first episode ends), and
-returns per-episode arrays: return, length, terminated, termination reason, position
-RMSE and max position error (``quad_gym.metrics`` definitions, over ``t >= skip``).
+:func:`run_episodes` flies one episode per seed through the project's one runner
+(:func:`baselines.rollout.run_episodes`, all episodes in one batch) and returns
+per-episode arrays: return, length, terminated, termination reason, position RMSE and
+max position error, attitude RMSE and chatter (:mod:`quad_gym.metrics`, over ``t >= skip``).
 :func:`summarize` adds 95 % confidence intervals: percentile bootstrap of the mean for
 continuous metrics (``quad_gym.metrics.bootstrap_ci``), Wilson score interval for the
 crash rate.
@@ -27,8 +27,6 @@ import time
 
 import numpy as np
 
-from quad_gym.envs import kernel as K
-from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.metrics import bootstrap_ci
 
 from .config import TEST_SEED_BASE
@@ -36,77 +34,43 @@ from .config import TEST_SEED_BASE
 __all__ = ["run_episodes", "summarize", "wilson_ci", "main"]
 
 
-def _ref_position(infos) -> np.ndarray:
-    ref = infos["reference_vector"] if "reference_vector" in infos else infos["reference"]
-    return ref[:, 0:3]
-
-
 def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int | None = None,
                  record: bool = False) -> dict:
     """Fly one episode per seed; ``act(obs (N, d) float32) -> actions (N, 4)`` or None (zeros).
 
-    Returns a dict of per-episode arrays (``return``, ``length``, ``terminated``,
-    ``termination``, ``position_rmse``, ``position_max``), ``wall_s`` and, with
-    ``record=True``, ``positions`` / ``references`` (T, N, 3) of the whole run.
+    The shared runner (:func:`baselines.rollout.run_episodes`) as per-episode arrays:
+    ``return``, ``length``, ``terminated``, ``termination``, ``position_rmse``,
+    ``position_max``, ``attitude_rmse_deg``, ``chatter``, ``wall_s`` and, with
+    ``record=True``, ``positions`` / ``references`` (T, N, 3) of the whole run (NaN after
+    an episode's end). ``max_steps`` caps the episodes (seconds = steps / control rate).
     """
-    seeds = [int(s) for s in seeds]
-    n = len(seeds)
-    env = QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **env_kwargs)
-    obs, infos = env.reset(seed=seeds)
-    steps = env.batch.max_steps if max_steps is None else min(int(max_steps), env.batch.max_steps)
-    alive = np.ones(n, dtype=bool)
-    ret = np.zeros(n)
-    length = np.zeros(n, dtype=np.int64)
-    terminated = np.zeros(n, dtype=bool)
-    reason = np.zeros(n, dtype=np.int64)
-    se = np.zeros(n)
-    cnt = np.zeros(n)
-    emax = np.zeros(n)
-    zeros = np.zeros((n, 4), dtype=np.float32)
-    pos_log, ref_log = [], []
+    from baselines.rollout import run_episodes as fly
+
+    kw = dict(env_kwargs)
+    if max_steps is not None:
+        from quad_gym.envs.batch import EnvConfig
+
+        cfg = EnvConfig(**kw)
+        kw["episode_length"] = min(int(max_steps), cfg.max_steps) / cfg.control_rate
+    if act is None:
+        act = lambda obs: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
     t0 = time.perf_counter()
-    for _ in range(steps):
-        a = zeros if act is None else act(obs)
-        obs, r, te, tr, infos = env.step(a)
-        done = te | tr
-        src_pos, src_ref, src_t = infos["position"], _ref_position(infos), infos["time"]
-        if done.any():  # the finished episodes' last state is in final_info
-            fi = infos["final_info"]
-            src_pos = np.where(done[:, None], fi["position"], src_pos)
-            src_ref = np.where(done[:, None], _ref_position(fi), src_ref)
-            src_t = np.where(done, fi["time"], src_t)
-            reason = np.where(alive & done, fi["termination"], reason)
-        err = np.linalg.norm(src_pos - src_ref, axis=1)
-        win = alive & (src_t >= skip - 1e-9)
-        se += np.where(win, err**2, 0.0)
-        cnt += win
-        emax = np.where(win, np.maximum(emax, err), emax)
-        ret += np.where(alive, r, 0.0)
-        length += alive
-        terminated |= alive & te
-        if record:
-            pos_log.append(np.where(alive[:, None], src_pos, np.nan))
-            ref_log.append(src_ref.copy())
-        alive &= ~done
-        if not alive.any():
-            break
+    res = fly(act, kw, [int(s) for s in seeds], traces=record, skip=skip)
     wall = time.perf_counter() - t0
-    env.close()
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rmse = np.where(cnt > 0, np.sqrt(se / np.maximum(cnt, 1)), np.nan)
+    rec = res.records
     out = {
-        "seeds": np.array(seeds),
-        "return": ret,
-        "length": length,
-        "terminated": terminated,
-        "termination": np.array([K.REASONS[int(c)] for c in reason]),
-        "position_rmse": rmse,
-        "position_max": np.where(cnt > 0, emax, np.nan),
+        "seeds": np.array(res.seeds),
+        "return": np.array([r["return"] for r in rec]),
+        "length": np.array([r["steps"] for r in rec], dtype=np.int64),
+        "terminated": np.array([r["terminated"] for r in rec]),
+        "termination": np.array([r["termination"] for r in rec]),
         "wall_s": wall,
     }
+    for key in ("position_rmse", "position_max", "attitude_rmse_deg", "chatter"):
+        out[key] = np.array([r[key] for r in rec], dtype=np.float64)
     if record:
-        out["positions"] = np.array(pos_log)
-        out["references"] = np.array(ref_log)
+        out["positions"] = res.rollout.measured[..., 0:3]
+        out["references"] = res.rollout.reference[..., 0:3]
     return out
 
 

@@ -65,26 +65,18 @@ SPECS = {
 def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
     """Mean step-to-step change of the applied rotor commands, ``mean_t,i |omega_i(t) - omega_i(t - dt)|``
     (rad/s), per episode over the whole episode, with its 95 % bootstrap CI: the ``quad-gym bench``
-    definition (:func:`baselines.rollout.policy_rollout`, commands clipped to the plant's limits), on the
+    definition (:func:`baselines.rollout.run_episodes`, commands clipped to the plant's limits), on the
     same seeds and hence the same episodes as :func:`train.evaluate.run_episodes`. ``act=None``
     sends zero actions (in residual mode: AGDI alone)."""
     import numpy as np
 
-    from quad_gym.metrics import bootstrap_ci, episode_metrics
-    from quad_gym.vehicle import Vehicle
-
-    from baselines.rollout import policy_rollout
+    from baselines.rollout import run_episodes
+    from quad_gym.metrics import bootstrap_ci
 
     if act is None:
         act = lambda obs: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
-    r = policy_rollout(act, seeds, env_kwargs)
-    per_ep = []
-    for n in range(len(r.termination)):
-        ep = r.episode(n)
-        plant = Vehicle.from_array(r.params_true[n])
-        omega = np.clip(ep["omega_cmd"], plant.omega_min, plant.omega_max)
-        per_ep.append(episode_metrics(ep["t"], ep["measured"][:, 0:3], ep["reference"][:, 0:3], omega=omega)["chatter"])
-    m, lo, hi = bootstrap_ci(np.asarray(per_ep))
+    res = run_episodes(act, env_kwargs, seeds)
+    m, lo, hi = bootstrap_ci(np.asarray([r["chatter"] for r in res.records]))
     return {"chatter": m, "chatter_ci95": [lo, hi]}
 
 

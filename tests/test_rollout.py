@@ -1,0 +1,94 @@
+"""The one closed-loop runner (baselines.rollout): entrants, batching, scenarios side by side,
+the episode's last row, and traces on/off giving the same records."""
+
+import json
+
+import numpy as np
+import pytest
+
+from baselines.rollout import controller_class, rollout, run_episodes
+
+SHORT = dict(task="helix", wind="paper", randomize="paper", episode_length=1.0)
+
+
+def _same(a, b):
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def test_batched_records_equal_one_episode_at_a_time_and_traces_do_not_change_them():
+    seeds = [11, 12, 13]
+    batch = run_episodes("pid", SHORT, seeds, skip=0.5)
+    alone = [run_episodes("pid", SHORT, [s], skip=0.5).records[0] for s in seeds]
+    assert batch.seeds == seeds
+    assert all(_same(a, b) for a, b in zip(batch.records, alone))
+    traced = run_episodes("pid", SHORT, seeds, skip=0.5, traces=True)
+    assert traced.rollout is not None and batch.rollout is None
+    assert all(_same(a, b) for a, b in zip(batch.records, traced.records))
+    m = batch.records[0]
+    for key in ("position_rmse", "position_max", "attitude_rmse_deg", "attitude_cmd_rmse_deg", "effort", "saturation",
+                "chatter", "success", "terminated", "termination", "steps", "return"):
+        assert key in m, key
+    assert m["steps"] == 100 and not m["terminated"] and m["attitude_rmse_deg"] > m["attitude_cmd_rmse_deg"] > 0
+
+
+def test_scenarios_flown_side_by_side_equal_each_flown_alone():
+    hover = dict(task="hover", wind="gusts", randomize="none", episode_length=0.6)
+    waypoints = dict(task="waypoints", wind="none", randomize="uniform15", episode_length=1.2)
+    both = run_episodes("agdi", [hover, waypoints], [[1, 2], [3]], waypoint_tolerance=0.25)
+    first = run_episodes("agdi", hover, [1, 2], waypoint_tolerance=0.25).records
+    second = run_episodes("agdi", waypoints, [3], waypoint_tolerance=0.25).records
+    assert both.seeds == [1, 2, 3]
+    assert all(_same(a, b) for a, b in zip(both.records, first + second))
+    assert [r["steps"] for r in both.records] == [60, 60, 120]
+
+
+def test_a_built_controller_with_per_env_gains_is_flown_as_given():
+    cls = controller_class("pid")
+    base = cls.Gains()
+    from dataclasses import replace
+
+    from quad_gym import X4_FLYER
+
+    soft = replace(base, kp_xy=0.5 * base.kp_xy)
+    ctrl = cls(X4_FLYER, 0.01, 2)
+    ctrl.set_env_gains(soft, np.array([1]))
+    res = run_episodes(ctrl, SHORT, [5, 5])
+    alone = run_episodes("pid", SHORT, [5], controller_kwargs={"gains": soft}).records[0]
+    assert _same(res.records[1], alone) and not _same(res.records[0], alone)
+    with pytest.raises(ValueError, match="num_envs=2"):
+        run_episodes(ctrl, SHORT, [5, 6, 7])
+
+
+def test_initial_state_starts_every_episode_at_rest_on_the_reference():
+    res = run_episodes("se3", SHORT, [0, 1], initial_state={"velocity": (0.0, 0.0, 0.0)}, traces=True)
+    r = res.rollout
+    np.testing.assert_array_equal(r.measured[0, :, 3:6], 0.0)
+    np.testing.assert_allclose(r.measured[0, :, 0:3], r.reference[0, :, 0:3], atol=1e-12)
+    moving = run_episodes("se3", SHORT, [0], traces=True).rollout
+    assert np.linalg.norm(moving.measured[0, 0, 3:6]) > 3.0  # by default the helix starts at speed
+
+
+def test_the_last_row_of_an_episode_holds_nothing_of_the_next_one():
+    """When an episode ends, the command-side rows computed from the next episode's first
+    state (rotor command, attitude commands, controller internals) are NaN, not data."""
+    r = rollout("agdi", num_envs=2, seed=3, **SHORT)
+    last = int(np.flatnonzero(r.alive[:, 0]).max())
+    assert last == 100
+    diag = r.extras["diag"]
+    assert np.all(np.isfinite(diag[:last])) and np.all(np.isnan(diag[last:]))
+    assert np.all(np.isnan(r.omega_cmd[last])) and np.all(np.isnan(r.attitude_command[last]))
+    assert np.all(np.isfinite(r.measured[last]))  # the final state of this episode
+    ep = r.episode(0)
+    assert ep["diag"].shape[0] == last + 1
+
+
+def test_a_policy_flies_in_its_action_mode_and_has_the_reference_attitude_error():
+    hover = dict(task="hover", wind="none", randomize="none", episode_length=0.5, action_mode="rotors")
+    from quad_gym import X4_FLYER
+
+    a_hover = 2.0 * (X4_FLYER.hover_omega - X4_FLYER.omega_min) / (X4_FLYER.omega_max - X4_FLYER.omega_min) - 1.0
+    res = run_episodes(lambda obs: np.full((obs.shape[0], 4), a_hover), hover, [0], traces=True)
+    m = res.records[0]
+    np.testing.assert_allclose(res.rollout.omega_cmd[:-1, 0], X4_FLYER.hover_omega, rtol=1e-12)
+    assert m["position_max"] < 1e-6 and m["attitude_rmse_deg"] < 1e-6  # hovering exactly at the reference
+    assert np.isnan(m["attitude_cmd_rmse_deg"]) and m["chatter"] == pytest.approx(0.0, abs=1e-9)
