@@ -2,7 +2,7 @@
 
     quad-gym bench                                   # everything, default suite (about a minute, 2 cores)
     quad-gym bench --episodes 64 --full              # more episodes, the paper's 100 s helix
-    quad-gym bench --policy runs/ppo_x/model.zip:mine --no-shipped --controllers agdi
+    quad-gym bench --policy runs/ppo_x/best_policy.safetensors:mine --no-shipped --controllers agdi
     quad-gym bench --backend ray --ray-address auto  # the same jobs on a Ray cluster
 
 What runs

@@ -42,7 +42,7 @@ class StopRun(Exception):
 def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), shipped=True,
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
-              report=True, plots=True, command=None, log=print, shipped_dir=None) -> dict:
+              report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -61,7 +61,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
         controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
-                     shipped_dir)
+                     shipped_dir, trust_pickle)
     t_plan = time.perf_counter() - t_start
     stored = [row_key(r) for r in read_jsonl(results_path) if "metrics" in r]
     done = set(stored) & plan.expected
