@@ -26,8 +26,8 @@ Presets (``randomize=`` accepts any of these names):
 Absolute ranges: ``{name: ("abs", lo, hi)}`` draws the plant's value itself uniformly in
 ``[lo, hi]`` (SI units; ``lo == hi`` fixes it), for parameters whose nominal can be 0,
 e.g. ``{"motor_tau": ("abs", 0.0, 0.05)}`` (a motor lag of 0 to 50 ms) or
-``{"ground_effect": ("abs", 0.0, 1.0)}``. Both ends must give a valid vehicle (checked
-when the env is built). A relative range on a parameter whose nominal is 0 would change
+``{"ground_effect": ("abs", 0.0, 1.0)}``. Every corner of the ranges must give a valid
+vehicle (``check_extremes``, when the env is built). A relative range on a parameter whose nominal is 0 would change
 nothing, so a ``randomize`` dict (or ``Randomization``) that asks for one is a
 ``ValueError`` saying so; the presets and the float shorthand are relative changes of
 whatever their parameters are and leave a zero nominal at 0 (e.g. the Crazyflie's
@@ -36,7 +36,9 @@ whatever their parameters are and leave a zero nominal at 0 (e.g. the Crazyflie'
 
 from __future__ import annotations
 
+import itertools
 import math
+import numbers
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -55,9 +57,12 @@ _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
 ABSOLUTE = "abs"  # marks an absolute range: (ABSOLUTE, lo, hi)
 
+# Boxes of ranges (with their nominal vehicle and overrides) already found valid.
+_VALID_EXTREMES: set = set()
+
 
 def _is_number(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))  # numpy scalars too
 
 
 @dataclass(frozen=True)
@@ -116,17 +121,13 @@ class Randomization:
         return any(lo != hi for lo, hi in map(self._bounds, self.ranges.values()))
 
     def check_vehicle(self, nominal: Vehicle) -> None:
-        """Raise ``ValueError`` for a relative range on a zero nominal (``zero_nominal="error"``)
-        and for an absolute range whose ends do not give a valid vehicle."""
+        """Raise ``ValueError`` for a relative range on a parameter whose nominal is 0 (it
+        would change nothing) unless ``zero_nominal="keep"``. (Whether every draw gives a
+        valid vehicle is :meth:`check_extremes`.)"""
+        if self.zero_nominal == "keep":
+            return
         for name, rng in self.ranges.items():
-            if rng[0] == ABSOLUTE:
-                for end in rng[1:]:
-                    try:
-                        nominal.replace(**{name: end})
-                    except ValueError as e:
-                        raise ValueError(f"randomize[{name!r}] = {rng!r}: {name} = {end} is not a valid vehicle "
-                                         f"parameter ({e})") from None
-            elif getattr(nominal, name) == 0.0 and self.zero_nominal == "error":
+            if rng[0] != ABSOLUTE and getattr(nominal, name) == 0.0:
                 raise ValueError(
                     f"randomize[{name!r}] = {rng!r} is relative, but the nominal {name} is 0, so it would change "
                     f"nothing; give an absolute range in SI units instead, e.g. {{{name!r}: ('abs', lo, hi)}}"
@@ -160,6 +161,65 @@ class Randomization:
 
     def as_dict(self) -> dict:
         return {k: list(v) for k, v in self.ranges.items()}
+
+    def check_extremes(self, nominal: Vehicle, plant_overrides: dict | None = None) -> None:
+        """Raise ``ValueError`` if some episode could draw a plant that is not a valid vehicle
+        (e.g. one that cannot hover), naming the parameters; call it at construction.
+
+        Every corner of the box of ranges is built (each randomized parameter at its low
+        and at its high end, ``plant_overrides`` applied after, as at a reset): the vehicle
+        checks are monotone in each parameter, so a box whose corners are all valid holds
+        only valid plants. At most 2^10 corners (~20 ms for ``uniform30``; a box found
+        valid is remembered, so constructing many envs of one config checks it once).
+        """
+        overrides = dict(plant_overrides or {})
+        try:
+            key = (tuple(sorted(self.ranges.items())), nominal, tuple(sorted(overrides.items())))
+            hash(key)
+        except TypeError:
+            key = None
+        if key is not None and key in _VALID_EXTREMES:
+            return
+        self._check_corners(nominal, overrides)
+        if key is not None:
+            if len(_VALID_EXTREMES) > 256:
+                _VALID_EXTREMES.clear()
+            _VALID_EXTREMES.add(key)
+
+    def _check_corners(self, nominal: Vehicle, overrides: dict) -> None:
+        names = [n for n in PARAM_NAMES if n in self.ranges]
+        ends = [sorted(set(self._bounds(self.ranges[n]))) for n in names]
+        absolute = [self.ranges[n][0] == ABSOLUTE for n in names]
+
+        def plant(us):
+            changes = {n: (u if ab else getattr(nominal, n) * (1.0 + u)) for n, u, ab in zip(names, us, absolute)}
+            return nominal.replace(**changes).replace(**overrides)
+
+        for corner in itertools.product(*ends):
+            try:
+                plant(corner)
+            except ValueError as e:
+                # Name the parameters whose move to the other end (or to nominal) alone
+                # makes this corner valid: those the range must narrow.
+                culprits = []
+                for k, n in enumerate(names):
+                    for u in (*ends[k], getattr(nominal, n) if absolute[k] else 0.0):
+                        if u == corner[k]:
+                            continue
+                        try:
+                            plant(corner[:k] + (u,) + corner[k + 1:])
+                        except ValueError:
+                            continue
+                        culprits.append(n)
+                        break
+                culprits = culprits or names
+                at = ", ".join(f"{n} = {corner[names.index(n)]:g}" if absolute[names.index(n)]
+                               else f"{n} {corner[names.index(n)]:+.0%}" for n in culprits)
+                extra = f" with plant_overrides {overrides}" if overrides else ""
+                raise ValueError(
+                    f"randomize: the ranges of {culprits} can draw a plant that is not a valid vehicle "
+                    f"(at {at}{extra}: {e}); narrow them"
+                ) from None
 
 
 def _fixed(names, u):
@@ -196,7 +256,7 @@ def make_randomization(randomize) -> Randomization:
         if randomize not in RANDOMIZATION_PRESETS:
             raise ValueError(f"randomize: unknown preset {randomize!r}; allowed: {list(RANDOMIZATION_PRESETS)}")
         return RANDOMIZATION_PRESETS[randomize]
-    if isinstance(randomize, (int, float)) and not isinstance(randomize, bool):
+    if isinstance(randomize, numbers.Real) and not isinstance(randomize, bool):  # numpy scalars too
         f = float(randomize)
         if not (math.isfinite(f) and 0.0 <= f < 1.0):
             raise ValueError(f"randomize as a number is the symmetric relative range f, need 0 <= f < 1, got {f}")
