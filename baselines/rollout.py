@@ -172,7 +172,7 @@ class EpisodeRecorder:
         done = term | trunc
         self.just_done = self.running & done
         for n in np.flatnonzero(self.running & term):
-            self.termination[n] = int(info["final_info"]["termination"][n])
+            self.termination[n] = int(info["final_info"]["termination_code"][n])
         self.record_state(k + 1, info)
         if self.just_done.any():
             self.record_state(k + 1, info["final_info"], self.just_done)

@@ -127,7 +127,7 @@ class Randomization:
         if self.zero_nominal == "keep":
             return
         for name, rng in self.ranges.items():
-            if rng[0] != ABSOLUTE and getattr(nominal, name) == 0.0:
+            if rng[0] != ABSOLUTE and rng != (0.0, 0.0) and getattr(nominal, name) == 0.0:
                 raise ValueError(
                     f"randomize[{name!r}] = {rng!r} is relative, but the nominal {name} is 0, so it would change "
                     f"nothing; give an absolute range in SI units instead, e.g. {{{name!r}: ('abs', lo, hi)}}"

@@ -317,7 +317,7 @@ def main(argv=None) -> int:
                 _check_step(obs, rew, infos, env.single_observation_space, b, problems)
                 done = term | trunc
                 if done.any():
-                    codes = infos["final_info"]["termination"][done]
+                    codes = infos["final_info"]["termination_code"][done]
                     for c in codes:
                         reasons[REASONS[int(c)]] += 1
                         if REASONS[int(c)] == "non_finite":

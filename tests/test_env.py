@@ -648,7 +648,7 @@ def test_an_impact_inside_a_control_step_is_a_crash_even_after_lifting_off():
         z = info["position"][2] if single else info["position"][:, 2]  # NEXT_STEP: this step's info
         assert np.all(np.asarray(z) > 0.0)  # lifted off again: the end state alone shows no contact
         assert np.all(term)
-        assert np.all(np.asarray(info["termination"]) == ("crash" if single else L.REASONS.index("crash")))
+        assert np.all(info["termination"] == "crash")
 
 
 def test_flip_terminates():

@@ -97,12 +97,12 @@ def test_batched_equals_sequential_single_envs_bit_for_bit(case, stub_controller
                 assert np.array_equal(infos["final_obs"][i], o), "final_obs"
                 for vk, sk in KEYS.items():
                     assert np.array_equal(infos["final_info"][vk][i], info[sk]), vk
-                assert REASONS[infos["final_info"]["termination"][i]] == info["termination"]
+                assert infos["final_info"]["termination"][i] == info["termination"]
                 o, info = env.reset()
             else:
                 if "_final_obs" in infos:
                     assert not infos["_final_obs"][i] and not infos["_final_info"][i]
-                assert REASONS[infos["termination"][i]] == info["termination"]
+                assert infos["termination"][i] == info["termination"]
             assert np.array_equal(obs[i], o), "obs"
             for vk, sk in KEYS.items():
                 assert np.array_equal(infos[vk][i], info[sk]), vk
@@ -134,7 +134,8 @@ def test_same_step_autoreset_agrees_with_gymnasium_sync_vector_env(case):
         # Top level: the returned obs/info of a finished env are those of its new episode.
         for key in ("position", "velocity", "rotor_speeds", "time", "wind"):
             assert np.array_equal(i1[key], i2[key]), key
-        assert [REASONS[c] for c in i1["termination"]] == list(i2["termination"])
+        assert list(i1["termination"]) == list(i2["termination"])
+        assert [REASONS[c] for c in i1["termination_code"]] == list(i2["termination"])
         assert ("final_obs" in i1) == ("final_obs" in i2) == done.any()
         if done.any():
             done_steps += 1
@@ -146,7 +147,7 @@ def test_same_step_autoreset_agrees_with_gymnasium_sync_vector_env(case):
                 assert f2["_position"][i]
                 for key in ("position", "velocity", "euler", "time", "tilt"):
                     assert np.array_equal(i1["final_info"][key][i], f2[key][i]), key
-                assert REASONS[i1["final_info"]["termination"][i]] == f2["termination"][i]
+                assert i1["final_info"]["termination"][i] == f2["termination"][i]
                 assert i1["time"][i] == 0.0  # new episode
             for i in np.flatnonzero(~done):
                 assert i1["final_obs"][i] is None and i2["final_obs"][i] is None
@@ -275,3 +276,44 @@ def test_vector_env_validates_like_the_single_env():
                      (dict(physics_rate=333.0), "physics_rate"), (dict(render_mode="rgb_array"), "render")):
         with pytest.raises(ValueError, match=name):
             QuadAGDIVectorEnv(num_envs=2, **kw)
+
+
+def test_one_info_schema_for_the_native_and_the_gymnasium_vector_env():
+    """Same keys, shapes, values and types as SyncVectorEnv over QuadAGDI-v0 (Gymnasium's own
+    vector form of the single env's info), masks included; termination compares to names."""
+    kw = dict(task="waypoints", wind="gusts", randomize="uniform15", max_tilt_deg=3, max_position_error=0.3)
+    n = 4
+    venv, sync = _vec(n, **kw), _sync(n, kw)
+    venv.reset(seed=2)
+    sync.reset(seed=2)
+    rng = np.random.default_rng(0)
+    crashed = False
+    for _ in range(40):
+        a = _actions(rng, n)
+        *_, te, tr, i1 = venv.step(a)
+        *_, i2 = sync.step(a)
+        skip = {"final_obs", "_final_obs", "final_info", "_final_info", "params", "_params"}
+        reset_only = {"params_true", "_params_true"}  # SyncVectorEnv: only when some env reset
+        assert set(i1) - skip == (set(i2) - skip) | reset_only
+        if "params_true" not in i2:
+            assert not i1["_params_true"].any() and not i1["params_true"].any()
+        for key in set(i2) - skip:
+            if key == "reference":
+                assert set(i1[key]) == set(i2[key])
+                for sub in i2[key]:
+                    assert np.array_equal(i1[key][sub], i2[key][sub]), sub
+            elif key in ("params_true",):
+                m = i1["_params_true"]
+                assert np.array_equal(m, i2["_params_true"]) and np.array_equal(i1[key][m], i2[key][m])
+            else:
+                assert np.shape(i1[key]) == np.shape(i2[key]), key
+                assert list(np.asarray(i1[key]).ravel()) == list(np.asarray(i2[key]).ravel()), key
+        assert i1["termination"].dtype.kind == "U"
+        assert np.array_equal(i1["termination"] == "flip", np.asarray(i2["termination"]) == "flip")
+        if te.any():
+            crashed = True
+            f1, f2 = i1["final_info"], i2["final_info"]
+            assert np.array_equal(f1["termination"][te] == "none", np.asarray(f2["termination"])[te] == "none")
+            assert list(f1["termination"][te]) == list(np.asarray(f2["termination"])[te])
+            assert list(f1["termination_code"][te]) == [REASONS.index(r) for r in np.asarray(f2["termination"])[te]]
+    assert crashed

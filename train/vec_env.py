@@ -68,7 +68,6 @@ from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
 __all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper"]
 
-_REASONS = K.REASONS
 
 
 def _equal(a, b) -> bool:
@@ -181,12 +180,12 @@ class QuadSB3VecEnv(VecEnv):
         if "final_obs" not in info:
             return
         final_obs = info["final_obs"]
-        reasons = info["final_info"]["termination"]
+        reasons = info["final_info"]["termination"]  # reason names
         for i in np.flatnonzero(info["_final_obs"]):
             infos_list[offset + i] = {
                 "terminal_observation": final_obs[i],
                 "TimeLimit.truncated": bool(trunc[i] and not term[i]),
-                "termination": _REASONS[int(reasons[i])],
+                "termination": str(reasons[i]),
             }
 
     def _batch_options(self):

@@ -18,10 +18,11 @@ import numpy as np
 from .. import dynamics
 from ..randomization import Randomization, make_randomization
 from ..tasks import TaskSpec, make_task, reference
-from ..vehicle import X4_FLYER, Vehicle, make_vehicle
+from ..vehicle import NUM_FIELDS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
 from . import kernel
 from . import layout as L
+from .info import info_views
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
 
@@ -418,24 +419,15 @@ class QuadBatch:
 
     # -- reporting -------------------------------------------------------------------
     def info_dict(self, i: int) -> dict:
-        """What an outside tool or a model-based controller needs, SI units, copies."""
-        row = self.info[i].copy()
-        ref = row[L.INFO_REF]
-        return {
-            "position": row[L.INFO_POS],
-            "velocity": row[L.INFO_VEL],
-            "euler": row[L.INFO_EULER],
-            "body_rates": row[L.INFO_RATES],
-            "rotor_speeds": row[L.INFO_ROTORS],
-            "reference": {"position": ref[L.REF_POS], "velocity": ref[L.REF_VEL], "acceleration": ref[L.REF_ACC],
-                          "yaw": ref[L.REF_YAW], "yaw_rate": ref[L.REF_YAW_RATE], "yaw_acc": ref[L.REF_YAW_ACC]},
-            "wind": row[L.INFO_WIND],
-            "time": row[L.INFO_TIME],
-            "termination": L.REASONS[int(row[L.INFO_REASON])],
-            "tilt": row[L.INFO_TILT],
-            "measured": row[L.INFO_MEASURED],
-            "reference_vector": ref,
-        }
+        """Env ``i``'s info in the schema of :mod:`quad_gym.envs.info` (copies, SI units)."""
+        return info_views(self.info[i].copy())
+
+    def reset_info(self, i: int) -> dict:
+        """:meth:`info_dict` plus the reset-only keys: ``params_true`` and ``params``."""
+        info = self.info_dict(i)
+        info["params_true"] = self.params[i, :NUM_FIELDS].copy()
+        info["params"] = self.params_dict(i)
+        return info
 
     def params_dict(self, i: int) -> dict:
         return {"true": Vehicle.from_array(self.params[i]).as_dict(), "nominal": self.nominal_vehicle.as_dict()}

@@ -100,9 +100,12 @@ class QuadAGDIEnv(gym.Env):
     Every step: ``position``, ``velocity``, ``euler`` (phi, theta, psi), ``body_rates``,
     ``rotor_speeds`` (true state, SI), ``reference`` (position, velocity, acceleration,
     yaw, yaw_rate, yaw_acc), ``wind`` (air velocity, world frame), ``time``, ``tilt``,
-    ``termination``, and ``measured`` / ``reference_vector``, the 12-vectors a
-    :class:`baselines.base.Controller` takes. At reset also ``params``: the ``true``
-    (perturbed) and ``nominal`` vehicle parameters in effect for the episode.
+    ``termination`` (the reason's name; ``termination_code`` its index in ``REASONS``), and
+    ``measured`` / ``reference_vector``, the 12-vectors a :class:`baselines.base.Controller`
+    takes. At reset also ``params_true`` (the plant's parameter vector) and ``params``: the
+    ``true`` (perturbed) and ``nominal`` vehicle parameters in effect for the episode. The
+    vector env gives the same keys with the env axis first and ``"_key"`` masks; the full
+    table is in :mod:`quad_gym.envs.info`.
 
     ## Arguments
 
@@ -162,8 +165,7 @@ class QuadAGDIEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.reset()
             self._renderer.record(b)
-        info = b.info_dict(0)
-        info["params"] = b.params_dict(0)
+        info = b.reset_info(0)
         return b.obs[0].copy(), info
 
     def step(self, action):

@@ -28,11 +28,13 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   env; seeds are integers >= 0), so env ``i`` replays ``QuadAGDI-v0`` reset with seed
   ``s + i`` bit for bit, including its autoresets, parameter draws and wind. With a
   ``reset_mask`` only the masked envs are reseeded.
-* Infos: a dict of arrays over the batch (``position`` (N, 3), ``termination`` (N,)
-  reason codes into ``quad_gym.envs.kernel.REASONS``, ...), the vector form of the
-  single env's info; ``params_true`` (N, NUM_FIELDS) holds the plant parameters of the episodes
-  that began at this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
-  ``"_params_true"``), columns in ``quad_gym.vehicle.PARAM_NAMES``.
+* Infos: the single env's schema (:mod:`quad_gym.envs.info`) with the env axis first and
+  Gymnasium's ``"_key"`` masks: ``position`` (N, 3), ``termination`` (N,) reason names
+  (``infos["termination"] == "crash"`` is a mask; ``termination_code`` the ints), ...;
+  ``params_true`` (N, NUM_FIELDS) holds the plant parameters of the episodes that began at
+  this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
+  ``"_params_true"``; present at every call, other rows 0), columns in
+  ``quad_gym.vehicle.PARAM_NAMES``.
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
 """
 
@@ -47,6 +49,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import layout as L
 from .batch import EnvConfig, QuadBatch
+from .info import info_views
 from ..vehicle import NUM_FIELDS
 
 __all__ = ["QuadAGDIVectorEnv"]
@@ -116,6 +119,11 @@ def _seed_list(seed, n) -> list[int]:
     return [int(s) for s in seeds]
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 class QuadAGDIVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -140,6 +148,10 @@ class QuadAGDIVectorEnv(VectorEnv):
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._actions = np.zeros((self.num_envs, 4))
         self._obs_pool, self._info_pool = _CopyPool(), _CopyPool()
+        # Shared read-only masks and the rows of params_true when no episode began.
+        self._all_true = _read_only(np.ones(self.num_envs, dtype=np.bool_))
+        self._none_began = _read_only(np.zeros(self.num_envs, dtype=np.bool_))
+        self._no_params = _read_only(np.zeros((self.num_envs, NUM_FIELDS)))
         # Envs whose episode ended at the last step and that are not reset yet (NEXT_STEP:
         # reset by the next step; DISABLED: by reset(options={"reset_mask": ...})).
         self._ended = np.zeros(self.num_envs, dtype=np.bool_)
@@ -177,10 +189,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         self._batch.refresh_reference_command(mask, only=None if mask.all() else mask)
         self._ended[mask] = False
         self._needs_reset = False
-        infos = self._infos()
-        infos["params_true"] = self._batch.params[:, :NUM_FIELDS].copy()
-        infos["_params_true"] = mask.copy()
-        return self._batch.obs.copy(), infos
+        return self._batch.obs.copy(), self._infos(began=mask)
 
     def step(self, actions):
         if self._needs_reset:
@@ -226,13 +235,11 @@ class QuadAGDIVectorEnv(VectorEnv):
                 # The new episodes' first infos replace the finished ones in the top level:
                 # reset_env(i) rewrites only row i of the info array, so one copy taken now
                 # holds them and every other env's infos of this step.
-                infos = self._infos()
+                infos = self._infos(began=done)
                 infos["final_obs"] = final_obs
                 infos["_final_obs"] = done.copy()
                 infos["final_info"] = final_info
                 infos["_final_info"] = done.copy()
-                infos["params_true"] = b.params[:, :NUM_FIELDS].copy()
-                infos["_params_true"] = done.copy()
             return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
         if pending.any():
             # NEXT_STEP: the envs that ended at the previous step were stepped above with a
@@ -243,10 +250,7 @@ class QuadAGDIVectorEnv(VectorEnv):
             terminated[pending] = False
             truncated[pending] = False
             done = terminated | truncated
-        infos = self._infos()
-        if pending.any():
-            infos["params_true"] = b.params[:, :NUM_FIELDS].copy()
-            infos["_params_true"] = pending.copy()
+        infos = self._infos(began=pending if pending.any() else None)
         self._ended = done
         return self._obs_pool.copy(b.obs), rewards, terminated, truncated, infos
 
@@ -268,21 +272,18 @@ class QuadAGDIVectorEnv(VectorEnv):
             raise RuntimeError(f"autoreset of env {i} failed ({type(e).__name__}: {e}); "
                                "call reset() before the next step()") from e
 
-    def _infos(self) -> dict:
-        row = self._info_pool.copy(self._batch.info)
-        return {
-            "position": row[:, L.INFO_POS],
-            "velocity": row[:, L.INFO_VEL],
-            "euler": row[:, L.INFO_EULER],
-            "body_rates": row[:, L.INFO_RATES],
-            "rotor_speeds": row[:, L.INFO_ROTORS],
-            "reference_vector": row[:, L.INFO_REF],
-            "wind": row[:, L.INFO_WIND],
-            "time": row[:, L.INFO_TIME],
-            "termination": row[:, L.INFO_REASON].astype(np.int64),
-            "tilt": row[:, L.INFO_TILT],
-            "measured": row[:, L.INFO_MEASURED],
-        }
+    def _infos(self, began=None) -> dict:
+        """The info schema of both envs (:mod:`quad_gym.envs.info`) for the whole batch;
+        ``began``: the envs whose episode began at this call (their ``params_true`` rows)."""
+        b = self._batch
+        infos = info_views(self._info_pool.copy(b.info), self._all_true)
+        if began is None or not began.any():
+            infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
+        else:
+            params = b.params[:, :NUM_FIELDS].copy()
+            params[~began] = 0.0
+            infos["params_true"], infos["_params_true"] = params, began.copy()
+        return infos
 
     def close_extras(self, **kwargs):
         pass

@@ -1,0 +1,85 @@
+"""The one info schema of both envs: :func:`info_views` builds it from info vectors.
+
+The single env's ``info`` is ``info_views(row)`` of its one (copied) info vector; the
+vector env's ``infos`` is ``info_views(rows, masks=...)`` of the (N, INFO_SIZE) copy, so
+every key has the same meaning, the env axis first, and Gymnasium's ``"_key"`` masks:
+
+=================== ============== ==================================================
+key                 single env     meaning
+=================== ============== ==================================================
+position, velocity  (3,)           true state, world frame, SI
+euler               (3,)           phi, theta, psi (rad)
+body_rates          (3,)           p, q, r (rad/s)
+rotor_speeds        (4,)           rad/s
+reference           dict           position, velocity, acceleration (3,), yaw,
+                                   yaw_rate, yaw_acc (scalars)
+reference_vector    (12,)          the same reference as one vector (``REF_*`` layout)
+measured            (12,)          position, velocity, euler, rates: what a controller takes
+wind                (3,)           air velocity, world frame
+time, tilt          scalar         s; angle of the body z axis from vertical (rad)
+termination         str            reason name, one of ``REASONS`` ("none", "crash", ...)
+termination_code    int            its index in ``REASONS``
+params_true         (NUM_FIELDS,)  at reset: the episode's plant parameters (``PARAM_NAMES``)
+=================== ============== ==================================================
+
+In the vector env each array gains the env axis ((N, 3), (N,), ...), ``termination`` is
+a numpy string array (``infos["termination"] == "crash"`` is a bool mask) and every key
+``k`` has its mask ``"_k"`` (all True; ``reference`` has its own inner masks).
+``params_true`` is reset-only: the single env gives it from ``reset()``; the vector env
+at every call, with ``"_params_true"`` True only for the envs whose episode began at that
+call (reset, autoreset; the other rows are 0), which is what Gymnasium's own vector envs
+over the single env report. The single env's ``reset()`` also gives ``params``: the
+``true`` and ``nominal`` parameters as dicts by name.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import layout as L
+
+__all__ = ["info_views", "REASON_NAMES"]
+
+#: Reason names as a numpy array, indexed by code (``REASON_NAMES[codes]``).
+REASON_NAMES = np.array(L.REASONS)
+
+_REFERENCE = (("position", L.REF_POS), ("velocity", L.REF_VEL), ("acceleration", L.REF_ACC),
+              ("yaw", L.REF_YAW), ("yaw_rate", L.REF_YAW_RATE), ("yaw_acc", L.REF_YAW_ACC))
+
+
+def info_views(rows: np.ndarray, masks: np.ndarray | None = None) -> dict:
+    """The info dict of ``rows``: one info vector (INFO_SIZE,) or a batch (N, INFO_SIZE).
+
+    The arrays are views of ``rows`` (pass a copy the caller may keep). ``masks``: an (N,)
+    bool array used as every ``"_key"`` mask of a batch (the vector env passes one shared,
+    read-only all-True array); None adds no masks.
+    """
+    ref = rows[..., L.INFO_REF]
+    codes = rows[..., L.INFO_REASON].astype(np.int64)
+    if rows.ndim == 1:
+        codes = int(codes)
+        names = L.REASONS[codes]
+    else:
+        names = REASON_NAMES[codes]
+    reference = {name: ref[..., col] for name, col in _REFERENCE}
+    out = {
+        "position": rows[..., L.INFO_POS],
+        "velocity": rows[..., L.INFO_VEL],
+        "euler": rows[..., L.INFO_EULER],
+        "body_rates": rows[..., L.INFO_RATES],
+        "rotor_speeds": rows[..., L.INFO_ROTORS],
+        "reference": reference,
+        "reference_vector": ref,
+        "measured": rows[..., L.INFO_MEASURED],
+        "wind": rows[..., L.INFO_WIND],
+        "time": rows[..., L.INFO_TIME],
+        "tilt": rows[..., L.INFO_TILT],
+        "termination": names,
+        "termination_code": codes,
+    }
+    if masks is not None:
+        for name in list(reference):
+            reference["_" + name] = masks
+        for name in list(out):
+            out["_" + name] = masks
+    return out
