@@ -69,7 +69,6 @@ from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 __all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper"]
 
 
-
 def _equal(a, b) -> bool:
     """Structural equality of option values (dicts, sequences, arrays, numbers)."""
     if isinstance(a, dict) and isinstance(b, dict):
