@@ -2,8 +2,9 @@
 
 Aggregation: per (scenario, entrant), the mean and 95 % percentile-bootstrap confidence
 interval of each per-episode metric (:func:`quad_gym.metrics.bootstrap_ci`, 2000
-resamples, seed 0, episodes ordered by seed: deterministic). Success is averaged as 0/1,
-so its interval is the bootstrap interval of the success rate. NaN metrics (the
+resamples, seed 0, episodes ordered by seed: deterministic). Rates (success, crashes) get
+the Wilson score interval (:func:`quad_gym.metrics.wilson_ci`), which a bootstrap of 0/1
+outcomes would collapse to a point at 0/n or n/n. NaN metrics (the
 commanded-attitude RMSE of a learned policy, which commands no attitude) are left out,
 and an entrant with no finite value shows "—". Compute time is a wall-clock measurement: reported (columns
 ``timing_*``, marked ``*`` in the table), never part of what must repeat exactly.
@@ -20,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from baselines.rollout import controller_names
-from quad_gym.metrics import bootstrap_ci
+from quad_gym.envs.kernel import REASONS
+from quad_gym.metrics import bootstrap_ci, rate_ci
 
 from .scenarios import get_scenario
 
@@ -78,9 +80,10 @@ def aggregate(rows, plan) -> list:
                     "expected": plan.episodes, "status": "ok" if len(rs) == plan.episodes else
                     ("missing" if not rs else "partial"), "metrics": {}, "timing": {}}
             for key, *_ in METRICS:
+                if key == "success":  # a rate: Wilson interval
+                    item["metrics"][key] = rate_ci([r["metrics"].get("success") for r in rs])
+                    continue
                 vals = [_f(r["metrics"].get(key)) for r in rs]
-                if key == "success":
-                    vals = [float(bool(r["metrics"].get("success"))) for r in rs]
                 item["metrics"][key] = bootstrap_ci(vals, seed=0) if rs else (float("nan"),) * 3
             for key, *_ in TIMING:
                 vals = [_f(r["timing"].get(key)) for r in rs]
@@ -92,6 +95,7 @@ def aggregate(rows, plan) -> list:
                     reasons[reason] = reasons.get(reason, 0) + 1
             item["terminations"] = reasons
             item["crashes"] = sum(reasons.values())
+            item["crash_rate"] = rate_ci([r["metrics"].get("termination", "none") != "none" for r in rs])
             if rs and "waypoints_total" in rs[0]["metrics"]:
                 item["waypoints"] = (sum(int(r["metrics"]["waypoints_reached"]) for r in rs),
                                      sum(int(r["metrics"]["waypoints_total"]) for r in rs))
@@ -189,7 +193,7 @@ def format_table(summary, plan) -> str:
             else:
                 lines.append("  ".join(c.ljust(widths[i]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(r)))
         lines.append("")
-    lines.append("Means over episodes [95 % bootstrap CI]. term.: episodes terminated early (crash, flip, out of "
+    lines.append("Means over episodes [95 % bootstrap CI; success: Wilson interval]. term.: episodes terminated early (crash, flip, out of "
                  "bounds). att RMSE: geodesic angle to the attitude the reference implies (thrust along a_ref + g e_z, reference yaw). att cmd: to the attitude the inner loop was commanded (learned policies command none: —). effort: mean (omega/omega_hover)^2. sat: steps with a rotor at a limit. "
                  "* compute time per control step per env, wall clock (varies run to run).")
     return "\n".join(lines)
@@ -200,7 +204,9 @@ def _g(v) -> str:
 
 
 def write_summary_csv(path, summary, plan) -> None:
-    cols = ["scenario", "entrant", "kind", "status", "episodes", "terminations"]
+    reasons = [r for r in REASONS if r != "none"]  # one count column per termination reason
+    cols = ["scenario", "entrant", "kind", "status", "episodes"] + [f"terminations_{r}" for r in reasons]
+    cols += ["crash_rate_mean", "crash_rate_lo", "crash_rate_hi"]
     for key, *_ in METRICS:
         cols += [f"{key}_mean", f"{key}_lo", f"{key}_hi"]
     cols += ["waypoints_reached", "waypoints_total"]
@@ -212,7 +218,8 @@ def write_summary_csv(path, summary, plan) -> None:
         for it in summary:
             row = [it["scenario"], it["entrant"], it["kind"],
                    it["status"] if it["status"] != "skipped" else "skipped: " + it["reason"].splitlines()[0],
-                   it["n"], ";".join(f"{k}={v}" for k, v in sorted(it["terminations"].items()))]
+                   it["n"]] + [it["terminations"].get(r, 0) for r in reasons]
+            row += [_g(v) for v in it.get("crash_rate", (None,) * 3)]
             for key, *_ in METRICS:
                 row += [_g(v) for v in it["metrics"].get(key, (None,) * 3)]
             wp = it.get("waypoints")
@@ -296,7 +303,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
         L += ["**Failed jobs** (their episodes are missing below):", ""]
         L += [f"- {e['scenario']} / {e['entrant']}: {e['error'].splitlines()[0]}" for e in errors]
         L += [""]
-    L += ["## Results", "", "Mean over episodes [95 % bootstrap CI]. `—`: not defined (learned policies command no "
+    L += ["## Results", "", "Mean over episodes [95 % bootstrap CI; success: Wilson interval]. `—`: not defined (learned policies command no "
           "attitude) or no data. Compute time (`*`) is wall clock per control step per env and varies from run to "
           "run; everything else repeats exactly.", ""]
     heads = ["entrant", "n", "terminated", "success %", "pos RMSE (m)", "max err (m)", "att RMSE (deg)", "att cmd RMSE (deg)",

@@ -435,3 +435,38 @@ def test_bench_killed_leaves_no_worker_holding_stdout(tmp_path, sig):
     if sig == signal.SIGTERM:
         assert proc.returncode == 143, "".join(err_lines)
         assert "terminated" in "".join(err_lines) and "Traceback" not in "".join(err_lines)
+
+
+# -- rates and summary.csv --------------------------------------------------------------------------
+def test_wilson_interval_is_the_one_rate_interval():
+    from quad_gym.metrics import rate_ci, wilson_ci
+    from train.evaluate import wilson_ci as train_wilson
+
+    assert train_wilson is wilson_ci  # one implementation
+    lo, hi = wilson_ci(32, 32)
+    assert hi == 1.0 and lo == pytest.approx(32 / (32 + 1.96 ** 2))  # closed form at k = n
+    lo, hi = wilson_ci(0, 32)
+    assert lo == 0.0 and hi == pytest.approx(1.96 ** 2 / (32 + 1.96 ** 2))
+    lo, hi = wilson_ci(16, 32)
+    assert lo + hi == pytest.approx(1.0) and 0.32 < lo < 0.35  # symmetric about 1/2
+    assert rate_ci([True, False, True, True]) == (0.75, *wilson_ci(3, 4))
+    assert all(np.isnan(rate_ci([])))
+
+
+def test_bench_summary_has_wilson_success_and_one_column_per_termination(tmp_path):
+    import csv
+
+    import bench as B
+    from quad_gym.envs.kernel import REASONS
+
+    res = B.run_bench(tmp_path, **dict(BENCH_SMALL, episodes=4), **dict(BENCH_QUICK, report=True))
+    item = next(it for it in res["summary"] if it["entrant"] == "agdi")
+    mean, lo, hi = item["metrics"]["success"]
+    assert mean == 1.0 and hi == 1.0 and lo == pytest.approx(4 / (4 + 1.96 ** 2))  # not [100, 100]
+    with open(tmp_path / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert "terminations" not in rows[0]
+    for reason in REASONS:
+        if reason != "none":
+            assert rows[0][f"terminations_{reason}"] == "0"
+    assert float(rows[0]["crash_rate_mean"]) == 0.0 and float(rows[0]["crash_rate_hi"]) > 0.0

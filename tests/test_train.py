@@ -286,3 +286,14 @@ def test_progress_bar_total_is_the_steps_really_run_and_off_without_a_terminal(t
     assert ran == T.steps_to_run(cfg, 300) == 384
     err = capsys.readouterr().err
     assert "384/384" in err and "/300" not in err
+
+
+def test_config_rejects_randomization_that_cannot_hover_at_construction():
+    # The env's corner check (EnvConfig), named, when the config is built, not thousands of steps later.
+    for kw, names in ((dict(randomize=0.45), "mass"), (dict(randomize={"mass": (0.9, 0.95)}), "mass"),
+                      (dict(randomize="uniform30", env_options={"plant_overrides": {"omega_max": 950}}), "omega_max"),
+                      (dict(randomize="uniform15", eval_randomize=0.45), "eval_task")):
+        with pytest.raises(ValueError, match="randomize") as e:
+            TrainConfig(**kw)
+        assert "cannot hover" in str(e.value) and names in str(e.value), str(e.value)
+    TrainConfig(randomize="uniform15")  # the shipped policies' settings are fine

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from quad_gym.metrics import bootstrap_ci
+from quad_gym.metrics import bootstrap_ci, wilson_ci  # wilson_ci: re-exported (one implementation)
 
 from .config import TEST_SEED_BASE
 
@@ -72,17 +72,6 @@ def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int
         out["positions"] = res.rollout.measured[..., 0:3]
         out["references"] = res.rollout.reference[..., 0:3]
     return out
-
-
-def wilson_ci(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a proportion k/n (95 % by default)."""
-    if n == 0:
-        return (float("nan"), float("nan"))
-    p = k / n
-    d = 1 + z * z / n
-    c = p + z * z / (2 * n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (max(0.0, (c - h) / d), min(1.0, (c + h) / d))
 
 
 def summarize(res: dict) -> dict:
