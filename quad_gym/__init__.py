@@ -35,6 +35,16 @@ __all__ = [
 ]
 
 
+def __getattr__(name):
+    # ``quad_gym.envs`` (e.g. ``help(quad_gym.envs.QuadAGDIEnv)``) without importing the
+    # env modules at ``import quad_gym`` (PEP 562).
+    if name == "envs":
+        import importlib
+
+        return importlib.import_module(".envs", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def register_envs() -> None:
     """Register ``QuadAGDI-v0`` (idempotent)."""
     if "QuadAGDI-v0" not in registry:

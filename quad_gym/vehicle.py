@@ -78,7 +78,7 @@ import numpy as np
 
 __all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
            "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
-           "make_vehicle", "with_aero", "allocation", "vehicle_sources"]
+           "make_vehicle", "vehicle_to_json", "with_aero", "allocation", "vehicle_sources"]
 
 NUM_ROTORS = 4
 
@@ -413,15 +413,46 @@ def vehicle_sources(name: str | None = None):
 
 
 def make_vehicle(vehicle) -> Vehicle:
-    """Resolve the env's ``vehicle=`` argument: a :class:`Vehicle` or a preset name."""
+    """Resolve the env's ``vehicle=`` argument: a :class:`Vehicle`, a preset name, or a dict
+    ``{"preset": name, field: value, ...}`` (a preset with some fields changed; without
+    ``"preset"`` the fields change ``x4_flyer``), the JSON form :func:`vehicle_to_json` gives."""
     if isinstance(vehicle, Vehicle):
         return vehicle
     if isinstance(vehicle, str):
         if vehicle not in VEHICLE_PRESETS:
             raise ValueError(f"vehicle: unknown preset {vehicle!r}; allowed: {list(VEHICLE_PRESETS)}")
         return VEHICLE_PRESETS[vehicle]
-    raise ValueError(f"vehicle must be a quad_gym.Vehicle or a preset name {list(VEHICLE_PRESETS)}, "
-                     f"got {type(vehicle).__name__}")
+    if isinstance(vehicle, dict):
+        changes = dict(vehicle)
+        base = make_vehicle(changes.pop("preset", "x4_flyer"))
+        unknown = sorted(set(changes) - _FIELD_NAMES)
+        if unknown:
+            raise ValueError(f"vehicle: unknown field(s) {unknown}; allowed: ['preset', {', '.join(map(repr, sorted(_FIELD_NAMES)))}]")
+        return base.replace(**{k: _tuples(v) for k, v in changes.items()})
+    raise ValueError(f"vehicle must be a quad_gym.Vehicle, a preset name {list(VEHICLE_PRESETS)} or a dict of "
+                     f"fields, got {type(vehicle).__name__}")
+
+
+def _tuples(v):
+    """JSON lists back to the tuples a Vehicle holds (rotor_xy, rotor_spin)."""
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def _lists(v):
+    return [_lists(x) for x in v] if isinstance(v, (tuple, list)) else (float(v) if isinstance(v, (np.floating, np.integer)) else v)
+
+
+def vehicle_to_json(vehicle: Vehicle):
+    """The JSON form of a vehicle that :func:`make_vehicle` turns back into an equal one: the
+    preset name, or ``{"preset": name, ...}`` with the fields that differ from the nearest preset."""
+    best = None
+    for name, preset in VEHICLE_PRESETS.items():
+        diff = {f: _lists(getattr(vehicle, f)) for f in sorted(_FIELD_NAMES) if getattr(vehicle, f) != getattr(preset, f)}
+        if not diff:
+            return name
+        if best is None or len(diff) < len(best[1]):
+            best = (name, diff)
+    return {"preset": best[0], **best[1]}
 
 
 def with_aero(name: str) -> Vehicle:

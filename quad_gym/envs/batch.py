@@ -41,6 +41,11 @@ def _positive(name, value, allow_zero=False, high=None, unit=""):
     return float(value)
 
 
+def _tuples(v):
+    """JSON lists back to tuples (the form spec objects hold)."""
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
 # Upper bounds (beyond them a step never ends or the numbers overflow).
 MAX_CONTROL_RATE = 10_000.0  # Hz
 MAX_PHYSICS_RATE = 100_000.0  # Hz (1e12 Hz would run 1e10 RK4 substeps per control step)
@@ -75,7 +80,8 @@ class EnvConfig:
             if not isinstance(getattr(self, name), Mapping):
                 raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
         # Options apply to a TaskSpec too (make_task(spec, **options) returns a changed copy).
-        set_("task", make_task(self.task, **dict(self.task_options)))
+        # (JSON lists back to tuples, so a spec read from JSON gives an equal task.)
+        set_("task", make_task(self.task, **{k: _tuples(v) for k, v in self.task_options.items()}))
         try:
             set_("wind", make_wind(self.wind))
         except TypeError as e:
