@@ -308,7 +308,7 @@ def test_one_info_schema_for_the_native_and_the_gymnasium_vector_env():
             else:
                 assert np.shape(i1[key]) == np.shape(i2[key]), key
                 assert list(np.asarray(i1[key]).ravel()) == list(np.asarray(i2[key]).ravel()), key
-        assert i1["termination"].dtype.kind == "U"
+        assert i1["termination"].dtype == np.asarray(i2["termination"]).dtype == object
         assert np.array_equal(i1["termination"] == "flip", np.asarray(i2["termination"]) == "flip")
         if te.any():
             crashed = True

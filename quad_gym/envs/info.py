@@ -23,7 +23,8 @@ params_true         (NUM_FIELDS,)  at reset: the episode's plant parameters (``P
 =================== ============== ==================================================
 
 In the vector env each array gains the env axis ((N, 3), (N,), ...), ``termination`` is
-a numpy string array (``infos["termination"] == "crash"`` is a bool mask) and every key
+an (N,) array of ``str`` (dtype object, like Gymnasium's vector envs; ``infos["termination"]
+== "crash"`` is a bool mask) and every key
 ``k`` has its mask ``"_k"`` (all True; ``reference`` has its own inner masks).
 ``params_true`` is reset-only: the single env gives it from ``reset()``; the vector env
 at every call, with ``"_params_true"`` True only for the envs whose episode began at that
@@ -40,8 +41,10 @@ from . import layout as L
 
 __all__ = ["info_views", "REASON_NAMES"]
 
-#: Reason names as a numpy array, indexed by code (``REASON_NAMES[codes]``).
-REASON_NAMES = np.array(L.REASONS)
+#: Reason names as a numpy array of ``str`` objects, indexed by code (``REASON_NAMES[codes]``):
+#: dtype object, as Gymnasium's own vector envs store strings (``gymnasium.utils``'
+#: ``data_equivalence`` and other clients cannot handle numpy's fixed-width str dtype).
+REASON_NAMES = np.array(L.REASONS, dtype=object)
 
 _REFERENCE = (("position", L.REF_POS), ("velocity", L.REF_VEL), ("acceleration", L.REF_ACC),
               ("yaw", L.REF_YAW), ("yaw_rate", L.REF_YAW_RATE), ("yaw_acc", L.REF_YAW_ACC))

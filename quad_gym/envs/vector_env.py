@@ -30,7 +30,8 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   ``reset_mask`` only the masked envs are reseeded.
 * Infos: the single env's schema (:mod:`quad_gym.envs.info`) with the env axis first and
   Gymnasium's ``"_key"`` masks: ``position`` (N, 3), ``termination`` (N,) reason names
-  (``infos["termination"] == "crash"`` is a mask; ``termination_code`` the ints), ...;
+  (``str`` objects; ``infos["termination"] == "crash"`` is a mask; ``termination_code``
+  the ints), ...;
   ``params_true`` (N, NUM_FIELDS) holds the plant parameters of the episodes that began at
   this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
   ``"_params_true"``; present at every call, other rows 0), columns in
