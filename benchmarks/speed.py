@@ -58,6 +58,7 @@ TARGETS = {
     "batched AGDI >= 1,000,000 calls/s at N=4096": ("ctrl_agdi_n4096", "min", 1_000_000, "calls/s"),
     "single env >= 50,000 steps/s through gym.make": ("single_default", "min", 50_000, "steps/s"),
     "one AGDI call <= 20 us (N=1)": ("ctrl_agdi_n1", "max_us", 20.0, "us/call"),
+    "random-task draw <= 50 us per reset whatever the duration (1e6 s)": ("task_random_1e6s", "max_us", 50.0, "us/call"),
 }
 
 
@@ -210,6 +211,38 @@ def kernel_case(key, label, n, **kwargs):
 
     return Case(key, label, "env-steps/s", run, n, "fused kernel (QuadBatch.step)",
                 note="hover actions, states not reset; no obs/info copies, no autoreset")
+
+
+def reset_case(key, label, **kwargs):
+    """``env.reset()`` of the single env (the whole reset: plant, task, wind, first observation)."""
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401  (registers QuadAGDI-v0)
+
+    env = gym.make("QuadAGDI-v0", **kwargs)
+    env.reset(seed=0)
+
+    def run(k):
+        for _ in range(k):
+            env.reset()
+        return k
+
+    return Case(key, label, "calls/s", run, 1, "single env reset")
+
+
+def task_draw_case(key, label, task, **options):
+    """One episode's task parameters (``TaskSpec.sample_params``), the task's share of a reset."""
+    from quad_gym.tasks import make_task
+
+    spec = make_task(task, **options)
+    rng = np.random.default_rng(0)
+
+    def run(k):
+        for _ in range(k):
+            spec.sample_params(rng)
+        return k
+
+    return Case(key, label, "calls/s", run, 1, "single env reset")
 
 
 def controller_cases(sizes=(1, 4096)):
@@ -649,6 +682,11 @@ def main(argv=None):
         cases.append(vector_env_case("vec_n4096_hover", "make_vec N=4096, defaults, near-hover actions", 4096, "hover"))
         cases.append(kernel_case("kernel_n4096", "fused kernel N=4096, defaults", 4096))
         cases.append(kernel_case("kernel_n4096_nowind", "fused kernel N=4096, wind=None", 4096, wind=None))
+    cases.append(reset_case("reset_random_20s", "reset(), task 'random' (20 s)", task="random"))
+    cases.append(reset_case("reset_random_1e6s", "reset(), task 'random' with duration 1e6 s", task="random",
+                            task_options={"duration": 1e6}))
+    cases.append(task_draw_case("task_random_1e6s", "random task draw (sample_params), duration 1e6 s", "random",
+                                duration=1e6))
     cases += controller_cases()
     for c in cases:
         c.calibrate(CHUNK_S)
