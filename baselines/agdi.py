@@ -77,7 +77,7 @@ report too, so attitude RMSEs compare like with like; the inner loop's own track
 error against the filtered command is ``diag[:, D.E_A]`` (far smaller, since the filter
 makes the command trackable).
 
-The default gains come from ``python -m baselines.tune_agdi`` (objective and protocol
+The default gains come from the tuner (then ``baselines/tune_agdi.py``, now ``python -m baselines.tuning.agdi``) (objective and protocol
 documented there), stored in ``baselines/tuned/agdi.json``; the dataclass defaults are a
 copy of that file's ``"gains"``.
 """
@@ -114,7 +114,7 @@ class AGDIGains(Gains):
 
     Every field must be finite; fields in ``_nonneg`` may be 0, all others must be > 0.
     An invalid value raises ``ValueError`` naming the field. The paper gives none of
-    these values; the defaults are the output of ``baselines/tune_agdi.py``.
+    these values; the defaults are a copy of ``baselines/tuned/agdi.json`` (the tuner's output).
     """
 
     # Outer PD loop, eqs (18), (19), (26): acceleration per unit velocity / position error.

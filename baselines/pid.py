@@ -50,8 +50,8 @@ or the plant's true parameters. The whole batch is evaluated in one ``@njit`` ca
 over envs with scalar arithmetic, no allocation per env; the per-env controller state
 (integrators, filters, previous values) lives in ``self._state`` (N, 19).
 
-The default gains were produced by ``python -m baselines.tune_baselines`` (objective and
-protocol documented there) and are stored in ``baselines/tuned/pid.json``; the dataclass
+The default gains were produced by the tuner (then ``baselines/tune_baselines.py``, now
+``python -m baselines.tuning.pid_se3``; objective and protocol documented there) and are stored in ``baselines/tuned/pid.json``; the dataclass
 defaults below are a copy of that file.
 """
 

@@ -335,8 +335,8 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
             done = rec.after_step(k, reward, term, trunc, info)
             if stop_early and not rec.running.any():
                 break
-            if ctrl is not None and done.any():
-                ctrl.reset(done)
+            if ctrl is not None and rec.just_done.any():
+                ctrl.reset(rec.just_done)  # a finished env's later episodes are not recorded
     finally:
         for ref in patched:
             del ref.compute  # back to the class's method
@@ -361,7 +361,7 @@ def _action_to_omega(venv, a, out):
 # Per-episode records and the runner
 # ---------------------------------------------------------------------------------------
 def episode_record(r: Rollout, n: int, *, skip: float = 0.0, bound: float = math.inf, task=None,
-                   waypoint_tolerance: float | None = None) -> dict:
+                   waypoint_tolerance: float | None = None, steady_after: float | None = None) -> dict:
     """Metrics of episode ``n`` of ``r`` (:func:`quad_gym.metrics.episode_metrics`): the
     commands are clipped to the plant's limits (what the env applies; NaN stays NaN);
     ``task`` and ``waypoint_tolerance`` add the waypoints reached (and make them part of
@@ -375,7 +375,7 @@ def episode_record(r: Rollout, n: int, *, skip: float = 0.0, bound: float = math
     m = M.episode_metrics(ep["t"], pos, ep["reference"][:, 0:3], ep["measured"][:, 6:9], omega=omega,
                           omega_limits=(lo, hi), omega_hover=plant.hover_omega, terminated=bool(r.termination[n]),
                           skip=skip, bound=bound, reference=ep["reference"], attitude_command=ep["attitude_command"],
-                          g=plant.g)
+                          g=plant.g, steady_after=steady_after)
     m["termination"] = K.REASONS[int(r.termination[n])]
     m["steps"] = len(ep["t"]) - 1
     m["return"] = float(np.sum(ep["reward"][1:]))
@@ -403,7 +403,7 @@ class Episodes:
 
 def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_state=None, skip: float = 0.0,
                  bound: float = math.inf, waypoint_tolerance: float | None = None, controller_kwargs=None,
-                 record_attrs=("diag",)) -> Episodes:
+                 record_attrs=("diag",), steady_after: float | None = None) -> Episodes:
     """Fly ``entrant`` (see the module docstring) for one episode per seed, as one batch.
 
     ``env_kwargs``: ``QuadAGDI-v0`` keyword arguments (a controller always flies
@@ -414,6 +414,7 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     ``traces=True`` keeps the full time series (and the controller attributes named in
     ``record_attrs``, e.g. AGDI's ``diag``) in ``Episodes.rollout``; without it only what
     the metrics read is kept and the loop stops when the last episode ends.
+    ``steady_after`` adds the records' ``chatter_steady`` (chatter after that time).
     """
     from quad_gym.envs.batch import EnvConfig
 
@@ -427,7 +428,8 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     for task, ss in zip(tasks, seed_groups):
         tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints
         for s in ss:
-            records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol))
+            records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol,
+                                          steady_after=steady_after))
             flat_seeds.append(int(s))
             n += 1
     return Episodes(records=records, seeds=flat_seeds, rollout=r if traces else None, compute_time=r.compute_time)

@@ -16,7 +16,8 @@ Definitions (used by the benchmark, the paper reproduction and the tests):
 * **control effort**: mean over time of ``mean_i (omega_i / omega_hover)^2``, i.e. thrust
   relative to hover (1.0 = hovering);
 * **saturation**: fraction of steps where any rotor command is within 0.1 % of a limit;
-* **chatter**: mean over time of ``mean_i |omega_i(t) - omega_i(t - dt)|`` in rad/s;
+* **chatter**: mean over time of ``mean_i |omega_i(t) - omega_i(t - dt)|`` in rad/s, over
+  the whole episode (``chatter_steady``: only after ``steady_after`` seconds);
 * **success**: no termination before the end and max position error below ``bound``;
 * **waypoints reached** (:func:`waypoints_reached`): closest approach to each waypoint
   during its hold window below a tolerance.
@@ -94,14 +95,19 @@ def reference_attitude(reference, g: float = 9.81) -> np.ndarray:
     flatness: body z along ``a_ref + g e_z`` (the thrust the reference needs), heading
     ``psi_ref`` (body x in the plane spanned by ``(cos psi, sin psi, 0)`` and z)."""
     ref = np.asarray(reference, dtype=np.float64)
-    z = ref[..., 6:9] + np.array([0.0, 0.0, g])
-    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
-    psi = ref[..., 9]
-    xc = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], axis=-1)
-    y = np.cross(z, xc)
-    y = y / np.linalg.norm(y, axis=-1, keepdims=True)
-    x = np.cross(y, z)
-    return _rotmat_to_quaternion(np.stack([x, y, z], axis=-1))
+    zx, zy, zz = ref[..., 6], ref[..., 7], ref[..., 8] + g
+    n = np.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    cpsi, spsi = np.cos(ref[..., 9]), np.sin(ref[..., 9])
+    yx, yy, yz = -zz * spsi, zz * cpsi, zx * spsi - zy * cpsi  # z x (cos psi, sin psi, 0)
+    n = np.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / n, yy / n, yz / n
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # y x z
+    R = np.empty(ref.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 1, 0], R[..., 2, 0] = xx, xy, xz
+    R[..., 0, 1], R[..., 1, 1], R[..., 2, 1] = yx, yy, yz
+    R[..., 0, 2], R[..., 1, 2], R[..., 2, 2] = zx, zy, zz
+    return _rotmat_to_quaternion(R)
 
 
 def attitude_angle(q, q_target) -> np.ndarray:
@@ -110,19 +116,25 @@ def attitude_angle(q, q_target) -> np.ndarray:
     angles down to 1e-9 rad keep their precision."""
     q = np.asarray(q, dtype=np.float64)
     p = np.asarray(q_target, dtype=np.float64)
-    w = p[..., 0] * q[..., 0] + np.sum(p[..., 1:] * q[..., 1:], axis=-1)
-    v = p[..., :1] * q[..., 1:] - q[..., :1] * p[..., 1:] - np.cross(p[..., 1:], q[..., 1:])
-    return 2.0 * np.arctan2(np.linalg.norm(v, axis=-1), np.abs(w))
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    w = pw * qw + px * qx + py * qy + pz * qz  # conj(p) * q
+    vx = pw * qx - qw * px - (py * qz - pz * qy)
+    vy = pw * qy - qw * py - (pz * qx - px * qz)
+    vz = pw * qz - qw * pz - (px * qy - py * qx)
+    return 2.0 * np.arctan2(np.sqrt(vx * vx + vy * vy + vz * vz), np.abs(w))
 
 
 def episode_metrics(t, position, reference_position, attitude=None, omega=None, omega_limits=None,
                     omega_hover=None, terminated=False, skip=0.0, bound=1.0, reference=None, attitude_command=None,
-                    g: float = 9.81) -> dict:
+                    g: float = 9.81, steady_after: float | None = None) -> dict:
     """Metrics of one episode from its time series (see the module docstring).
 
     ``attitude``: Z-Y-X Euler angles (T, 3); with ``reference`` (T, 12) it gives
     ``attitude_rmse_deg``, with ``attitude_command`` (T, 3, Euler) ``attitude_cmd_rmse_deg``
-    (NaN when the command is all NaN: a learned policy commands no attitude)."""
+    (NaN when the command is all NaN: a learned policy commands no attitude).
+    ``steady_after`` (s) adds ``chatter_steady``: the chatter over ``t >= steady_after``
+    only, without the start transient."""
     t = np.asarray(t, dtype=np.float64)
     window = t >= skip
     if not window.any():
@@ -145,7 +157,11 @@ def episode_metrics(t, position, reference_position, attitude=None, omega=None, 
             out["attitude_cmd_rmse_deg"] = float(np.degrees(rmse(attitude_angle(q, q_cmd))))
     if omega is not None:
         omega = np.asarray(omega, dtype=np.float64)
-        omega = omega[np.all(np.isfinite(omega), axis=-1)]
+        finite = np.all(np.isfinite(omega), axis=-1)
+        if steady_after is not None:
+            late = omega[finite & (t >= steady_after)]
+            out["chatter_steady"] = float(np.mean(np.abs(np.diff(late, axis=0)))) if len(late) > 1 else float("nan")
+        omega = omega[finite]
         if omega_hover is not None:
             out["effort"] = float(np.mean((omega / omega_hover) ** 2))
         if omega_limits is not None:

@@ -18,7 +18,8 @@ from baselines.agdi import (
     particular_torques,
     scaled_inverse,
 )
-from baselines.tune_agdi import SCENARIOS, Scenario, build_batch, rollout
+from baselines.rollout import run_episodes
+from baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import X4_FLYER, P
 
@@ -375,21 +376,38 @@ def test_zero_allowed_only_where_documented():
         c.compute(np.zeros((1, 12)), np.zeros((1, 12)))
 
 
+def _flown(ctrl, sc, seeds=(0,), t0=5.0):
+    """Closed loop through the project's runner (from rest on the reference, tuners' crash
+    tilt 80 deg); returns (records, rollout, the rows where a command was computed)."""
+    res = run_episodes(ctrl, scenario_env(sc), list(seeds), initial_state=AT_REST, skip=t0, traces=True)
+    r = res.rollout
+    return res.records, r, np.isfinite(r.extras["diag"][..., D.NU])
+
+
+def _diag_stats(r, rows, t0=5.0):
+    d = r.extras["diag"]
+    late = rows & (r.t[:, None] >= t0)
+    ea2 = np.where(late, np.sum(d[..., D.E_A] ** 2, axis=-1), np.nan)
+    return {"nu_min": np.nanmin(np.where(rows, d[..., D.NU], np.nan), axis=0),
+            "nu_max": np.nanmax(np.where(rows, d[..., D.NU], np.nan), axis=0),
+            "chat_max": np.nanmax(np.where(rows, d[..., D.CHAT], np.nan), axis=0),
+            "att_rmse_deg": np.degrees(np.sqrt(np.nanmean(ea2, axis=0)))}  # vs the filtered command
+
+
 def test_gdi_is_agdi_without_sliding_term():
     """With the sliding term switched off in AGDI (eta = 0, C_hat = 0) both give the same
     rotor commands bit for bit over a closed-loop run; with it on they differ."""
     sc = Scenario("t", "helix", "paper", "paper", 0.0, 3.0)
-    plants, tps, wps, keys, _, durs = build_batch([sc], [0])
     g_off = AGDIGains().replace(eta=0.0, g2=0.0, chat0=0.0)
-    a = rollout(AGDI(num_envs=1, gains=g_off), plants, tps, wps, keys, 3.0, record=True)["history"]
-    b = rollout(GDI(num_envs=1, gains=g_off), plants, tps, wps, keys, 3.0, record=True)["history"]
-    assert len(a) == len(b)
-    for ha, hb in zip(a, b):
-        assert np.array_equal(ha[3], hb[3])  # omega
-    c = rollout(AGDI(num_envs=1), plants, tps, wps, keys, 3.0, record=True)["history"]
-    assert not np.array_equal(c[-1][3], b[-1][3])
-    assert np.all(c[-1][4][:, D.TAU_SM] != 0.0)
-    assert np.all(b[-1][4][:, D.TAU_SM] == 0.0)
+    _, a, rows = _flown(AGDI(num_envs=1, gains=g_off), sc)
+    _, b, _ = _flown(GDI(num_envs=1, gains=g_off), sc)
+    assert a.omega_cmd.shape == b.omega_cmd.shape
+    np.testing.assert_array_equal(a.omega_cmd, b.omega_cmd)  # omega, NaN where no command
+    _, c, _ = _flown(AGDI(num_envs=1), sc)
+    last = int(np.flatnonzero(rows[:, 0]).max())
+    assert not np.array_equal(c.omega_cmd[last], b.omega_cmd[last])
+    assert np.all(c.extras["diag"][last][:, D.TAU_SM] != 0.0)
+    assert np.all(b.extras["diag"][last][:, D.TAU_SM] == 0.0)
 
 
 # ---------------------------------------------------------------- closed loop
@@ -401,28 +419,30 @@ def test_closed_loop_helix_and_hover():
     nu positive and bounded, C_hat within its projection bound."""
     scs = [Scenario("helix", "helix", "paper", "paper", 0.0, 10.0),
            Scenario("hover", "hover", "moderate_turbulence", "uniform15", 0.0, 10.0)]
-    plants, tps, wps, keys, labels, durs = build_batch(scs, [0, 1])
     for cls in (AGDI, GDI):
-        c = cls(num_envs=len(labels))
-        m = rollout(c, plants, tps, wps, keys, durs, t0=5.0)
-        assert not m["crashed"].any()
-        assert np.all(m["pos_rmse"] < 0.15), m["pos_rmse"]
-        assert np.all(m["pos_max"] < 0.4), m["pos_max"]
-        assert np.all(m["att_rmse_deg"] < 0.5), m["att_rmse_deg"]
-        assert np.all(m["nu_min"] > 0.0) and np.all(m["nu_max"] < 1e3)
-        if cls is AGDI:
-            assert np.all(m["chat_max"] <= c.gains.chat_max)
+        for sc in scs:
+            c = cls(num_envs=2)
+            records, r, rows = _flown(c, sc, seeds=(0, 1))
+            m = _diag_stats(r, rows)
+            assert not any(x["terminated"] for x in records)
+            pos = np.array([x["position_rmse"] for x in records])
+            pmax = np.array([x["position_max"] for x in records])
+            assert np.all(pos < 0.15), pos
+            assert np.all(pmax < 0.4), pmax
+            assert np.all(m["att_rmse_deg"] < 0.5), m["att_rmse_deg"]
+            assert np.all(m["nu_min"] > 0.0) and np.all(m["nu_max"] < 1e3)
+            if cls is AGDI:
+                assert np.all(m["chat_max"] <= c.gains.chat_max)
 
 
 def test_closed_loop_rotor_lag_50ms():
     """Unmodelled 50 ms rotor lag on the plant only (helix with the start transient)."""
     sc = SCENARIOS["helix_lag50"]
     sc = Scenario(sc.name, sc.task, sc.wind, sc.randomize, 0.05, 12.0)
-    plants, tps, wps, keys, labels, durs = build_batch([sc], [0, 1])
-    assert np.all(plants[:, P.MOTOR_TAU] == 0.05)
-    m = rollout(AGDI(num_envs=len(labels)), plants, tps, wps, keys, durs, t0=5.0)
-    assert not m["crashed"].any()
-    assert np.all(m["pos_rmse"] < 0.3)
+    records, r, _ = _flown(AGDI(num_envs=2), sc, seeds=(0, 1))
+    assert np.all(r.params_true[:, P.MOTOR_TAU] == 0.05)
+    assert not any(x["terminated"] for x in records)
+    assert all(x["position_rmse"] < 0.3 for x in records)
 
 
 def test_reference_start_matches_helix():
@@ -437,11 +457,10 @@ def test_sliding_variable_stays_positive():
     s = chi' + a1 chi + a2 int chi stays positive after the start: sat(s / Phi) is then a
     constant +1 and the surface s = 0 is never reached. nu stays positive, C_hat bounded."""
     sc = Scenario("t", "helix", "paper", "paper", 0.0, 10.0)
-    plants, tps, wps, keys, _, _ = build_batch([sc], [0])
     c = AGDI(num_envs=1)
-    h = rollout(c, plants, tps, wps, keys, 10.0, record=True)["history"]
-    t = np.array([x[0] for x in h])
-    d = np.array([x[4][0] for x in h])
+    _, r, rows = _flown(c, sc)
+    t = r.t[rows[:, 0]]
+    d = r.extras["diag"][rows[:, 0], 0]
     assert np.all(d[:, D.CHI] >= 0.0)
     assert np.all(np.diff(d[:, D.INT_CHI]) >= 0.0)
     assert np.all(d[t > 1.0, D.S] > c.gains.phi_bl)
@@ -452,8 +471,7 @@ def test_sliding_variable_stays_positive():
 def test_null_space_control_is_needed():
     """Without the null-space control (eq 52) the body rates are not stabilised."""
     sc = Scenario("t", "helix", "paper", "paper", 0.0, 5.0)
-    plants, tps, wps, keys, _, _ = build_batch([sc], [0])
-    m = rollout(AGDI(num_envs=1, null_space=False), plants, tps, wps, keys, 5.0, t0=0.0)
-    assert m["crashed"][0]
-    m = rollout(AGDI(num_envs=1), plants, tps, wps, keys, 5.0, t0=0.0)
-    assert not m["crashed"][0]
+    records, _, _ = _flown(AGDI(num_envs=1, null_space=False), sc, t0=0.0)
+    assert records[0]["terminated"]
+    records, _, _ = _flown(AGDI(num_envs=1), sc, t0=0.0)
+    assert not records[0]["terminated"]

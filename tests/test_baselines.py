@@ -1,8 +1,8 @@
 """Tests of the PID and SE(3) baselines (baselines/pid.py, baselines/se3.py) and the mixer.
 
-Closed loops use the minimal harness of ``baselines.tune_baselines`` (dynamics.simulate at
-500 Hz, control at 100 Hz). Bounds were measured (numbers in the comments) and carry a
-margin of about 2x.
+Closed loops fly through the project's runner (``baselines.rollout.run_episodes``: the env
+at 500 Hz physics, control at 100 Hz); open-loop batching checks step ``dynamics.simulate``
+directly. Bounds were measured (numbers in the comments) and carry a margin of about 2x.
 """
 
 from __future__ import annotations
@@ -18,15 +18,11 @@ import pytest
 from baselines.mixer import mix_one
 from baselines.pid import PID, PIDGains
 from baselines.se3 import SE3, SE3Gains
-from baselines.tune_baselines import (
-    OUT_DIR,
-    helix_reference,
-    helix_start_state,
-    hover_reference,
-    perturbed_vehicles,
-    rollout,
-)
-from quad_gym.dynamics import make_state, quat_to_rotmat, simulate, states_to_measured
+from baselines.base import TUNED_DIR as OUT_DIR
+from baselines.rollout import run_episodes
+from quad_gym.dynamics import make_state, simulate, states_to_measured
+from quad_gym.randomization import make_randomization
+from quad_gym.tasks import make_task, reference
 from quad_gym.vehicle import X4_FLYER
 
 CONTROLLERS = [PID, SE3]
@@ -35,13 +31,41 @@ V = X4_FLYER
 HOVER = math.sqrt(V.mass * V.g / (4 * V.b))
 
 
-def _tilt_deg(states):
-    r = quat_to_rotmat(states[..., 6:10])
-    return np.degrees(np.arccos(np.clip(r[..., 2, 2], -1.0, 1.0)))
-
-
 def _realised_wrench(omega, vehicle=V):
     return vehicle.mixer @ (np.asarray(omega) ** 2)
+
+
+def _euler_tilt_deg(euler):
+    return np.degrees(np.arccos(np.clip(np.cos(euler[..., 0]) * np.cos(euler[..., 1]), -1.0, 1.0)))
+
+
+def _hover(c, start, euler_deg=(0, 0, 0), yaw_rad=0.0, target=(0, 0, 5), target_yaw=0.0, seconds=10.0,
+           pos_fail=10.0, max_tilt_deg=90.0):
+    """One hover episode of controller ``c`` through the runner, nominal plant, no wind,
+    starting at rest at ``start`` with the given attitude; returns (record, measured (T, 12))."""
+    euler = (math.radians(euler_deg[0]), math.radians(euler_deg[1]), yaw_rad)
+    env = dict(task="hover", task_options={"position": tuple(target), "yaw": target_yaw}, wind="none",
+               randomize="none", episode_length=seconds, max_position_error=pos_fail, max_tilt_deg=max_tilt_deg)
+    res = run_episodes(c, env, [0], initial_state={"position": start, "euler": euler, "velocity": (0, 0, 0)},
+                       traces=True)
+    r = res.rollout
+    return res.records[0], r.measured[r.alive[:, 0], 0]
+
+
+_HELIX = make_task("helix").sample_params(0)
+
+
+def helix_reference(t: float, out: np.ndarray) -> np.ndarray:
+    """Every row of ``out`` (N, 12): the helix task's reference at time ``t``."""
+    row = np.empty(12)
+    reference(_HELIX, t, row)
+    out[:] = row
+    return out
+
+
+def perturbed_vehicles(rng, count, error=0.15):
+    rnd = make_randomization({0.15: "uniform15", 0.3: "uniform30"}[error])
+    return [rnd.sample(V, rng) for _ in range(count)]
 
 
 # --- open loop ---------------------------------------------------------------------
@@ -143,14 +167,13 @@ def test_mixer_unsaturated_is_exact_inverse():
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_huge_yaw_request_does_not_upset_roll_pitch(cls):
     """Tilted 20 deg with a 3 rad yaw error: the yaw request saturates, tilt still recovers."""
-    x0 = make_state((0, 0, 5), euler=(math.radians(20), 0, 0), rotors=(HOVER,) * 4)
     c = cls(V, 0.01, 1)
-    r = rollout(c, V.to_array()[None], x0[None], hover_reference((0, 0, 5), yaw=3.0), 10.0, record=True)
-    assert not r["crashed"][0]
+    m, x = _hover(c, (0, 0, 5), euler_deg=(20, 0, 0), target_yaw=3.0, seconds=10.0)
+    assert not m["terminated"]
     # measured: max position error 0.07 m (PID) / 0.47 m (SE3, e_R ~ sin of the yaw error)
-    assert np.linalg.norm(r["states"][:, 0, :3] - (0, 0, 5), axis=1).max() < 1.0
-    assert _tilt_deg(r["states"][100:, 0]).max() < 20.0  # measured 2.5 / 9.7 deg
-    assert np.linalg.norm(r["final_state"][0, :3] - (0, 0, 5)) < 0.1
+    assert np.linalg.norm(x[:, :3] - (0, 0, 5), axis=1).max() < 1.0
+    assert _euler_tilt_deg(x[100:, 6:9]).max() < 20.0  # measured 2.5 / 9.7 deg
+    assert np.linalg.norm(x[-1, :3] - (0, 0, 5)) < 0.1
 
 
 # --- closed loop --------------------------------------------------------------------
@@ -162,61 +185,54 @@ HELIX_POS_BOUND = {"pid": 0.07, "se3": 0.06}
 HELIX_ATT_BOUND = {"pid": 0.4, "se3": 0.05}
 
 
-def _helix_plants(motor_tau=0.0):
-    rng = np.random.default_rng(2024)
-    return [V.replace(motor_tau=motor_tau)] + perturbed_vehicles(rng, 3, 0.15, motor_tau=motor_tau)
-
-
 @pytest.mark.parametrize("motor_tau", [0.0, 0.05], ids=["ideal-motors", "lag-50ms"])
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_helix_tracking(cls, motor_tau):
-    plants = _helix_plants(motor_tau)
-    c = cls(V, 0.01, len(plants))
-    r = rollout(c, np.stack([v.to_array() for v in plants]), np.stack([helix_start_state(v) for v in plants]),
-                helix_reference, 15.0, t_skip=5.0)
-    assert not r["crashed"].any()
-    assert r["pos_rmse"].max() < HELIX_POS_BOUND[cls.name], r["pos_rmse"]
-    assert r["att_rmse_deg"].max() < HELIX_ATT_BOUND[cls.name], r["att_rmse_deg"]
+    """The tuners' helix from rest: the nominal plant and 3 at +-15 % (all with ``motor_tau``)."""
+    groups = [(dict(randomize="none"), [0]), (dict(randomize="uniform15"), [2024, 2025, 2026])]
+    over = {"plant_overrides": {"motor_tau": motor_tau}} if motor_tau else {}
+    envs = [dict(task="helix", wind="none", episode_length=15.0, max_position_error=20.0, **kw, **over)
+            for kw, _ in groups]
+    res = run_episodes(cls(V, 0.01, 4), envs, [ss for _, ss in groups], initial_state={"velocity": (0, 0, 0)},
+                       skip=5.0)
+    pos = np.array([m["position_rmse"] for m in res.records])
+    att = np.array([m["attitude_cmd_rmse_deg"] for m in res.records])
+    assert not any(m["terminated"] for m in res.records)
+    assert pos.max() < HELIX_POS_BOUND[cls.name], pos
+    assert att.max() < HELIX_ATT_BOUND[cls.name], att
 
 
 @pytest.mark.parametrize("euler", [(20, 0, 0), (0, -20, 0.5), (14, 14, 0)], ids=["roll", "pitch+yaw", "both"])
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_hover_recovers_from_offset_and_tilt(cls, euler):
-    x0 = make_state((1.0, 0.0, 5.0), euler=(math.radians(euler[0]), math.radians(euler[1]), euler[2]),
-                    rotors=(HOVER,) * 4)
     c = cls(V, 0.01, 1)
-    r = rollout(c, V.to_array()[None], x0[None], hover_reference((0, 0, 5)), 6.0, record=True)
-    assert not r["crashed"][0]
-    s = r["states"][:, 0]
+    m, s = _hover(c, (1.0, 0.0, 5.0), euler_deg=euler[:2], yaw_rad=euler[2], seconds=6.0)
+    assert not m["terminated"]
     err = np.linalg.norm(s[:, :3] - (0, 0, 5), axis=1)
     assert err[-1] < 0.05  # measured < 0.02 m at 5 s
     assert err.max() < 1.2
-    assert _tilt_deg(s[-1]) < 1.0
+    assert _euler_tilt_deg(s[-1, 6:9]) < 1.0
     assert s[:, 0].min() > -0.2  # overshoot past the target < 20 % of the 1 m offset
 
 
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_tilt_limit(cls):
     """A target 50 m away: the desired and the actual tilt stay near the 30 deg limit."""
-    x0 = make_state((0, 0, 5), rotors=(HOVER,) * 4)
     c = cls(V, 0.01, 1)
-    r = rollout(c, V.to_array()[None], x0[None], hover_reference((50, 0, 5)), 6.0, record=True, pos_fail=100.0)
-    assert not r["crashed"][0]
-    assert _tilt_deg(r["states"][:, 0]).max() < 32.0  # measured 30.3 / 30.0 deg
-    assert abs(r["states"][-1, 0, 2] - 5.0) < 0.5
+    m, x = _hover(c, (0, 0, 5), target=(50, 0, 5), seconds=6.0, pos_fail=100.0)
+    assert not m["terminated"]
+    assert _euler_tilt_deg(x[:, 6:9]).max() < 32.0  # measured 30.3 / 30.0 deg
+    assert abs(x[-1, 2] - 5.0) < 0.5
 
 
 @pytest.mark.parametrize("euler", [(90, 0, 0), (-90, 30, 0), (90, 0, 1.0)], ids=["roll90", "roll-90+pitch30", "roll90+yaw"])
 def test_se3_survives_90deg_roll(euler):
-    x0 = make_state((0, 0, 5), euler=(math.radians(euler[0]), math.radians(euler[1]), euler[2]),
-                    rotors=(HOVER,) * 4)
     c = SE3(V, 0.01, 1)
-    r = rollout(c, V.to_array()[None], x0[None], hover_reference((0, 0, 5)), 8.0, record=True)
-    assert not r["crashed"][0]
-    s = r["states"][:, 0]
+    m, s = _hover(c, (0, 0, 5), euler_deg=euler[:2], yaw_rad=euler[2], seconds=8.0, max_tilt_deg=180.0)
+    assert not m["terminated"]
     assert s[:, 2].min() > 1.0  # measured lowest 2.2-2.7 m (from 5 m)
     assert np.linalg.norm(s[-1, :3] - (0, 0, 5)) < 0.05
-    assert _tilt_deg(s[-1]) < 1.0
+    assert _euler_tilt_deg(s[-1, 6:9]) < 1.0
 
 
 # --- batching and reset ---------------------------------------------------------------
@@ -337,17 +353,6 @@ def test_defaults_are_the_tuned_gains(cls):
 
 
 # --- references and speed ---------------------------------------------------------------
-
-
-def test_helix_reference_matches_tasks_module():
-    tasks = pytest.importorskip("quad_gym.tasks")
-    tp = tasks.make_task("helix").sample_params(0)
-    out = np.empty(12)
-    mine = np.empty((1, 12))
-    for t in (0.0, 1.234, 7.5, 19.99, 50.0):
-        tasks.reference(tp, t, out)
-        helix_reference(t, mine)
-        np.testing.assert_allclose(mine[0], out, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
