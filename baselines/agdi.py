@@ -92,12 +92,16 @@ from numba import njit
 
 from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle
 
-from .base import Controller, Gains, validate_gains
+from .base import TUNED_DIR, Controller, Gains, validate_gains
 from .mixer import mix_one
 
 __all__ = [
     "AGDI",
+    "AGDIPaper",
     "GDI",
+    "paper_gains",
+    "sampled_stiffness_limit",
+    "nu_floor_for_stability",
     "AGDIGains",
     "D",
     "scaled_inverse",
@@ -135,30 +139,33 @@ class AGDIGains(Gains):
     # Attitude constraint, eqs (31)-(32).
     kappa1: float = 1.0  # roll weight
     kappa2: float = 1.0  # pitch weight
-    kappa3: float = 0.5570359701818878  # yaw weight (eq 31 prints kappa1 twice)
+    kappa3: float = 0.3484881607929837  # yaw weight (eq 31 prints kappa1 twice)
     a1: float = 26.93703287854076  # 1/s
     a2: float = 182.4091975876691  # 1/s^2
     # Dynamic scaling, eqs (40)-(41).
-    gamma: float = 0.0021746109778607507
-    nu0: float = 1.630522923649816  # nu(0) > 0
-    ea_guard: float = 9.521038959785452e-07  # rad^2, floor of |e_a|^2 in eq (40)
+    gamma: float = 0.0017700263629260582
+    nu0: float = 0.9850755987741503  # nu(0) > 0
+    ea_guard: float = 4.3319319371947653e-07  # rad^2, floor of |e_a|^2 in eq (40)
+    # Floor of nu (not in the paper; 0 = the paper's law). Keeps the near-zero-error
+    # stiffness of the sliding term below the sampled loop's limit: nu_floor_for_stability().
+    nu_min: float = 0.5864648054933332
     # Null-space control, eqs (43)-(52).
-    q_rp: float = 103.34788127751209  # 1/s, Q for roll/pitch rates
-    q_yaw: float = 21.84569495248187  # 1/s, Q for the yaw rate
-    eps: float = 0.11218328219187045  # Pbar = P + eps I
+    q_rp: float = 83.39747511617344  # 1/s, Q for roll/pitch rates
+    q_yaw: float = 6.05921032838918  # 1/s, Q for the yaw rate
+    eps: float = 0.04432298358008849  # Pbar = P + eps I
     pdot_weight: float = 0.0  # weight of the 0.5 P' e_r term (1 = paper, 0 = dropped)
     pdot_tau: float = 0.05  # s, low-pass of the finite-difference P' (0 = raw)
     # Adaptive sliding-mode term, eqs (53)-(56) (unused by GDI).
-    eta: float = 0.06500009710593002  # N m, constant part of C
-    g1: float = 0.4796658118518803  # 1/s, C_hat leakage
-    g2: float = 0.018447815058203778  # C_hat adaptation gain
+    eta: float = 0.12352017981886483  # rad^2/s^2 (the units of B, eq 37: C A* B is N m), constant part of C
+    g1: float = 0.5507918655748981  # 1/s, C_hat leakage
+    g2: float = 0.027256666899161845  # C_hat adaptation gain
     eps0: float = 1.0  # C_hat adaptation gain factor (eq 55 uses g2 eps0 together)
-    phi_bl: float = 0.11524629441357682  # boundary layer Phi of sat(s / Phi)
+    phi_bl: float = 0.027118185482338082  # boundary layer Phi of sat(s / Phi)
     chat0: float = 0.0  # C_hat(0)
-    chat_max: float = 0.06069632091484905  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
+    chat_max: float = 0.06926694899785066  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
 
     _tuned_file = "agdi.json"
-    _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3")
+    _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3", "nu_min")
 
     def __post_init__(self) -> None:
         validate_gains(self)
@@ -174,9 +181,9 @@ class AGDIGains(Gains):
 
 _NAMES = tuple(f.name for f in fields(AGDIGains))
 (C1, C2, C3, C4, C5, C6, ACC_XY_MAX, TILT_MAX_DEG, THRUST_MIN_RATIO, THRUST_MAX_RATIO, FILT_WN,
- FILT_ZETA, KAPPA1, KAPPA2, KAPPA3, GA1, GA2, GAMMA, NU0, EA_GUARD, Q_RP, Q_YAW, EPS, PDOT_WEIGHT,
+ FILT_ZETA, KAPPA1, KAPPA2, KAPPA3, GA1, GA2, GAMMA, NU0, EA_GUARD, NU_MIN, Q_RP, Q_YAW, EPS, PDOT_WEIGHT,
  PDOT_TAU, ETA, G1, G2, EPS0, PHI_BL, CHAT0, CHAT_MAX) = range(len(_NAMES))
-assert _NAMES[CHAT0] == "chat0" and _NAMES[Q_RP] == "q_rp" and _NAMES[ETA] == "eta"
+assert _NAMES[CHAT0] == "chat0" and _NAMES[Q_RP] == "q_rp" and _NAMES[ETA] == "eta" and _NAMES[NU_MIN] == "nu_min"
 # Derived per-env constants appended to the gains row (computed once in Python).
 _NG = len(_NAMES)
 (F00, F01, F10, F11, H0, H1, E_NU, E_C, A_PDOT, TILT_RAD) = range(_NG, _NG + 10)
@@ -414,6 +421,8 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         den = ea2n if ea2n > g_[EA_GUARD] else g_[EA_GUARD]
         en = g_[E_NU]
         nu = en * s_[_ST_NU] + (1.0 - en) * g_[GAMMA] * er2n / den
+        if nu < g_[NU_MIN]:  # projection onto [nu_min, inf) (nu_min = 0: the paper's law)
+            nu = g_[NU_MIN]
         s_[_ST_NU] = nu
 
         # ---------------- scaled inverse, eq (41), and the particular torque A* B (eq 42)
@@ -650,12 +659,18 @@ class AGDI(Controller):
         self.saturated = self.flags[:, FLAG_MIXER]
         # The position loop's attitude command (before the filter) and the reference yaw.
         self.attitude_desired = np.zeros((n, 3))
+        # What the inner loop tracks: the command filter's output (a view into diag).
+        self.attitude_command = self.diag[:, D.ATT_DES]
         self._shape = (n, 12)
         self.reset()
 
     @classmethod
     def default_gains(cls) -> AGDIGains:
         return AGDIGains()
+
+    def nu_floor_for_stability(self, margin: float = 1.0) -> float:
+        """:func:`nu_floor_for_stability` for this controller's gains, vehicle and dt."""
+        return nu_floor_for_stability(self.gains, self.vehicle, self.dt, margin)
 
     def set_env_gains(self, gains: AGDIGains, envs=None) -> None:
         """Use ``gains`` for the envs ``envs`` (index array or mask; all when None) and
@@ -673,10 +688,11 @@ class AGDI(Controller):
     def reset(self, mask=None) -> None:
         mask = self._mask(mask, self.num_envs)
         self._state[mask] = 0.0
-        self._state[mask, _ST_NU] = self._gains[mask, NU0]
+        nu0 = np.maximum(self._gains[mask, NU0], self._gains[mask, NU_MIN])
+        self._state[mask, _ST_NU] = nu0
         self._state[mask, _ST_CHAT] = self._gains[mask, CHAT0] if self._sliding else 0.0
         self.diag[mask] = 0.0
-        self.diag[mask, D.NU] = self._gains[mask, NU0]
+        self.diag[mask, D.NU] = nu0
         self.flags[mask] = False
         self.wrench[mask] = 0.0
         self.omega[mask] = 0.0
@@ -718,13 +734,79 @@ class AGDI(Controller):
         return self.diag[:, D.ATT_CMD]
 
 
+PAPER_GAINS_FILE = "agdi_paper.json"
+
+
+def paper_gains() -> AGDIGains:
+    """The gains of the paper-exact variant (``baselines/tuned/agdi_paper.json``): the first
+    tuning, with ``nu_min = 0`` (eq 40 as printed, only the 0/0 guard)."""
+    return AGDIGains.from_json(TUNED_DIR / PAPER_GAINS_FILE)
+
+
+class AGDIPaper(AGDI):
+    """AGDI exactly as the paper's eq (40) has it (``nu_min = 0``, the first tuning's gains,
+    ``baselines/tuned/agdi_paper.json``): the ablation of the nu floor. On smooth flight its
+    nu sinks until the sliding term's stiffness reaches the sampled loop's stability limit
+    and the loop sits on a ~15 Hz limit cycle (docs/agdi.md, "The nu floor")."""
+
+    name = "agdi_paper"
+
+    @classmethod
+    def default_gains(cls) -> AGDIGains:
+        return paper_gains()
+
+
 class GDI(AGDI):
     """AGDI without the adaptive sliding-mode term of eq (53): ``tau* = A* B + P zeta``
     (eq 42 with the null control of eq 52). Same gains dataclass (the sliding gains are
-    ignored), same defaults: the paper's ablation."""
+    ignored); its defaults are :func:`paper_gains`, so that GDI is the paper's own ablation
+    of :class:`AGDIPaper` (without the sliding term GDI has no limit cycle to floor)."""
 
     name = "gdi"
     _sliding = False
+
+    @classmethod
+    def default_gains(cls) -> AGDIGains:
+        return paper_gains()
+
+
+# --------------------------------------------------------------------------------------
+# Sampled-loop stability of the near-zero-error attitude loop (the nu floor)
+# --------------------------------------------------------------------------------------
+
+
+def sampled_stiffness_limit(gains: AGDIGains, dt: float) -> np.ndarray:
+    """Largest attitude stiffness K (1/s^2) per axis (roll, pitch, yaw) that the sampled
+    inner loop tolerates near zero error.
+
+    Near zero error (A A^T << nu, P ~ I) the null term is a body-rate damper
+    ``c = q / (2 (1 + eps))`` (1/s) and the sliding term a proportional attitude feedback of
+    stiffness K; with the torque held over the control period ``dt`` (ZOH) each axis is the
+    sampled double integrator ``x+ = [[1, dt], [0, 1]] x - [dt^2/2, dt] (K x0 + c x1)``,
+    whose characteristic polynomial is ``z^2 - (2 - K dt^2/2 - c dt) z + 1 - c dt + K dt^2/2``.
+    Its Jury conditions reduce to ``K < 2 c / dt`` (the constant term must stay below 1;
+    the other two hold for ``c dt < 2``), i.e. ``K_lim = q / ((1 + eps) dt)``: 9292 s^-2 for
+    roll/pitch at 100 Hz with the first tuning's gains."""
+    c = 1.0 + gains.eps
+    return np.array([gains.q_rp, gains.q_rp, gains.q_yaw]) / (c * dt)
+
+
+def nu_floor_for_stability(gains: AGDIGains, vehicle: Vehicle = X4_FLYER, dt: float = 0.01,
+                           margin: float = 1.0) -> float:
+    """The nu at which the sliding term's near-zero-error stiffness ``K = 2 kappa eta /
+    (J^2 nu)`` (``-eta A* ~ -eta A^T / nu`` with ``A = 2 e^T D J^-1``) reaches
+    :func:`sampled_stiffness_limit`, times ``margin``, the largest over the three axes.
+
+    eq (40) as printed drives nu down to this value on smooth flight (a stable loop lets
+    e_r decay, nu follows and K rises until the loop is marginally stable: the limit
+    cycle). ``nu_min >= 5 * nu_floor_for_stability(...)`` keeps K at most a fifth of the
+    limit. 2.08e-3 (roll/pitch) for the first tuning at 100 Hz."""
+    if not (math.isfinite(margin) and margin > 0):
+        raise ValueError(f"margin must be a finite number > 0, got {margin!r}")
+    k_lim = sampled_stiffness_limit(gains, dt)
+    kappa = np.array([gains.kappa1, gains.kappa2, gains.kappa3])
+    J = np.array([vehicle.Jx, vehicle.Jy, vehicle.Jz])
+    return float(margin * np.max(2.0 * kappa * gains.eta / (J * J * k_lim)))
 
 
 # --------------------------------------------------------------------------------------

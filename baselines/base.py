@@ -10,10 +10,22 @@ what an onboard controller would know, for the whole batch:
   acceleration of the task's reference at this step;
 
 and returns rotor-speed commands (N, 4) in rad/s, already through the prioritised
-inverse mixer (:mod:`quad_gym.mixer`). After each call ``wrench`` (N, 4) holds the
-commanded [T, tau_x, tau_y, tau_z], ``saturated`` (N,) the mixer's flag and
-``attitude_desired`` (N, 3) the attitude the inner loop was asked to track (used for
-the attitude RMSE). It never sees the wind or the true parameters.
+inverse mixer (:mod:`quad_gym.mixer`). After each call:
+
+* ``wrench`` (N, 4): the commanded [T, tau_x, tau_y, tau_z] (before the mixer);
+* ``saturated`` (N,): the mixer's flag;
+* ``attitude_desired`` (N, 3): roll, pitch, yaw (rad) the *position loop* asks for at this
+  step, before any filter of the inner loop (AGDI/GDI: the outer loop's (phi_d, theta_d)
+  after the tilt limit and before the command filter, with the reference yaw);
+* ``attitude_command`` (N, 3): roll, pitch, yaw (rad) that the *inner loop actually
+  tracks* at this step, after its own filters: AGDI/GDI the command filter's output
+  (filtered phi_d, theta_d and the reference yaw, ``diag[:, D.ATT_DES]``); PID the
+  (phi_d, theta_d, psi_d) its attitude P loop acts on (no filter on the set-point, so the
+  same values as ``attitude_desired``); SE(3) the Z-Y-X Euler angles of ``R_d`` (likewise
+  unfiltered). The error against it measures the inner loop alone; the error against
+  ``attitude_desired`` adds the command-to-attitude delay of each design's filters.
+
+It never sees the wind or the true parameters.
 Internal states (integrators, filters, adaptive gains) are kept per env;
 ``reset(mask)`` re-initialises the envs where ``mask`` is True (all when None).
 """
@@ -56,6 +68,7 @@ class Controller:
         self.saturated = np.zeros(self.num_envs, dtype=np.bool_)
         self.omega = np.zeros((self.num_envs, 4))
         self.attitude_desired = np.zeros((self.num_envs, 3))  # (phi, theta, psi)_d, rad
+        self.attitude_command = self.attitude_desired  # subclasses with a command filter override
 
     def reset(self, mask=None) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
@@ -88,7 +101,8 @@ class KernelController(Controller):
     """A controller whose batch step is one numba kernel
     ``kernel(measured, reference, params, gain_array, state, dt, wrench, omega, saturated,
     attitude_desired)`` (PID, SE(3)). Subclasses set ``Gains``, ``state_size`` and
-    ``_kernel = staticmethod(...)``."""
+    ``_kernel = staticmethod(...)``. Their attitude loops track the kernel's
+    ``attitude_desired`` unfiltered, so ``attitude_command`` is that same array."""
 
     Gains: type = None
     state_size: int = 0

@@ -20,6 +20,7 @@ __all__ = ["Rollout", "EpisodeRecorder", "rollout", "make_controller", "CONTROLL
 
 CONTROLLERS = {
     "agdi": "baselines.agdi:AGDI",
+    "agdi_paper": "baselines.agdi:AGDIPaper",
     "gdi": "baselines.agdi:GDI",
     "pid": "baselines.pid:PID",
     "se3": "baselines.se3:SE3",

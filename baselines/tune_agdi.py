@@ -59,13 +59,13 @@ from numba import njit
 from quad_gym.dynamics import make_state, simulate, states_to_measured
 from quad_gym.randomization import make_randomization
 from quad_gym.tasks import make_task, reference_batch
-from quad_gym.vehicle import X4_FLYER, Vehicle
+from quad_gym.vehicle import P_ARM, P_B, P_K, X4_FLYER, Vehicle
 from quad_gym.wind import WIND_STATE_SIZE, make_wind, wind_reset, wind_step
 
-from .agdi import AGDI, GDI, AGDIGains, D
+from .agdi import AGDI, GDI, AGDIGains, D, nu_floor_for_stability
 from .base import TUNED_DIR
 
-__all__ = ["Scenario", "SCENARIOS", "rollout", "evaluate", "objective", "main"]
+__all__ = ["Scenario", "SCENARIOS", "EXTRA_SCENARIOS", "rollout", "evaluate", "main"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,9 @@ class Scenario:
     motor_tau: float = 0.0
     duration: float = 30.0
     weight: float = 1.0
+    att_noise: float = 0.0  # rad, white noise on the Euler angles the controller sees
+    torque: tuple = (0.0, 0.0, 0.0)  # N m, body torque disturbance step (exact, see rollout)
+    torque_time: float = 10.0  # s, when the torque step starts
 
 
 SCENARIOS = {
@@ -87,6 +90,13 @@ SCENARIOS = {
     "hover_u15": Scenario("hover_u15", "hover", "moderate_turbulence", "uniform15", 0.0, 10.0, 0.5),
     "helix_lag50": Scenario("helix_lag50", "helix", "paper", "uniform15", 0.05, 30.0, 1.0),
     "waypoints_lag50": Scenario("waypoints_lag50", "waypoints", "moderate_turbulence", "uniform15", 0.05, 31.75, 1.0),
+    "helix_B_noise": Scenario("helix_B_noise", "helix", "paper", "paper", 0.0, 30.0, 1.0, 2e-4),
+}
+# Available by name (--scenarios), not in the default objective: with it the search trades the
+# floored AGDI's noise rejection for torque stiffness (docs/agdi.md, "The nu floor").
+EXTRA_SCENARIOS = {
+    "hover_torque": Scenario("hover_torque", "hover", "moderate_turbulence", "uniform15", 0.0, 20.0, 1.0,
+                             torque=(0.1, 0.1, 0.02)),
 }
 
 
@@ -117,7 +127,7 @@ def _wind_reset_batch(wps, wss, keys):
 @njit(cache=True)
 def _accumulate(meas, ref, omega, prev_omega, diag, contact, t, t0, acc, crashed, active, first):
     """Per-env metric sums: [n, sum |e_p|^2, sum |e_att|^2, sum |d omega|, n_domega,
-    max |e_p|, sum |e_att_cmd|^2, max nu, max C_hat, min nu]."""
+    max |e_p|, sum |e_att_cmd|^2, max nu, max C_hat, min nu, sum |d omega| after t0]."""
     for n in range(meas.shape[0]):
         if crashed[n] or not active[n]:
             continue
@@ -143,6 +153,8 @@ def _accumulate(meas, ref, omega, prev_omega, diag, contact, t, t0, acc, crashed
                 dw += abs(omega[n, j] - prev_omega[n, j])
             acc[n, 3] += 0.25 * dw
             acc[n, 4] += 1.0
+            if t >= t0:
+                acc[n, 10] += 0.25 * dw
         if t >= t0:
             e0, e1, e2 = diag[n, _EA0], diag[n, _EA0 + 1], diag[n, _EA0 + 2]
             c0 = phi - diag[n, _CMD0]
@@ -182,7 +194,8 @@ def build_batch(scenarios, seeds, nominal: Vehicle = X4_FLYER):
             labels, np.array(durations))
 
 
-def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5, record=False):
+def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5, record=False, att_noise=0.0,
+            torque=None, torque_time=None):
     """Fly ``ctrl`` (batched, ``ctrl.num_envs == len(plants)``) from rest at the
     reference's start. Returns a dict of per-env metrics (and the history if ``record``).
 
@@ -192,6 +205,14 @@ def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5,
     ``att_cmd_rmse_deg`` after ``t0``, ``pos_max``, ``chatter`` (mean |delta omega| per
     step), ``nu_min``, ``nu_max``, ``chat_max``. With ``record=True`` also ``history``: a
     list of ``(t, measured, reference, omega, ctrl.diag, ctrl.wrench)`` copies per step.
+    ``att_noise`` (rad, scalar or per env): white noise added to the Euler angles the
+    controller sees; envs with the same wind key (the same scenario and seed, e.g. one per
+    candidate gain set) get the same noise sequence, so candidates are compared on it.
+    ``chatter_ss`` is the chatter after ``t0`` only (the steady state, without the start).
+    ``torque`` (N, 3) N m with ``torque_time`` (N,) s: a body torque disturbance step, applied
+    exactly by replacing the rotor command w with sqrt(w^2 + delta), delta = the *plant's*
+    inverse mixer applied to [0, torque] (rotor forces are b w^2, torques linear in w^2);
+    exact while no rotor leaves its range and the motors are ideal.
     """
     n = plants.shape[0]
     assert ctrl.num_envs == n
@@ -208,25 +229,46 @@ def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5,
     wind = np.zeros((n, 3))
     meas = np.zeros((n, 12))
     contact = np.zeros(n, dtype=np.bool_)
-    acc = np.zeros((n, 10))
+    acc = np.zeros((n, 11))
     acc[:, 9] = np.inf
     crashed = np.zeros(n, dtype=np.bool_)
     prev = np.zeros((n, 4))
     ctrl.reset()
     hist = [] if record else None
     tvec = np.zeros(n)
+    noise = np.broadcast_to(np.asarray(att_noise, dtype=np.float64), (n,))[:, None]
+    noisy = bool(np.any(noise > 0.0))
+    uniq, inv = np.unique(keys, return_inverse=True)
+    noise_rng = np.random.default_rng(int(uniq[0]))
+    seen = np.zeros((n, 12))
+    delta = None
+    if torque is not None and np.any(np.asarray(torque) != 0.0):
+        delta = np.zeros((n, 4))
+        for i in range(n):
+            b, db, kk = plants[i, P_B], plants[i, P_ARM] * plants[i, P_B], plants[i, P_K]
+            W = np.array([[b, b, b, b], [0.0, -db, 0.0, db], [-db, 0.0, db, 0.0], [kk, -kk, kk, -kk]])
+            delta[i] = np.linalg.solve(W, [0.0, *torque[i]])
+        torque_time = np.broadcast_to(np.asarray(torque_time, dtype=np.float64), (n,))
     for k in range(steps):
         t = k * dt
         tvec[:] = t
         states_to_measured(state, meas)
         reference_batch(tps, tvec, ref)
-        omega = ctrl.compute(meas, ref)
+        if noisy:
+            seen[:] = meas
+            seen[:, 6:9] += noise * noise_rng.standard_normal((uniq.size, 3))[inv]
+            omega = ctrl.compute(seen, ref)
+        else:
+            omega = ctrl.compute(meas, ref)
         active = durations > t
         _accumulate(meas, ref, omega, prev, ctrl.diag, contact, t, t0, acc, crashed, active, k == 0)
         if record:
             hist.append((t, meas.copy(), ref.copy(), omega.copy(), ctrl.diag.copy(), ctrl.wrench.copy()))
         prev[:] = omega
         _wind_batch(wps, wss, keys, k, t, dt, state, wind)
+        if delta is not None:
+            on = (t >= torque_time)[:, None]
+            omega = np.sqrt(np.maximum(omega * omega + np.where(on, delta, 0.0), 0.0))
         simulate(state, omega, wind, plants, dt / substeps, substeps, contact)
         if crashed.all():
             break
@@ -237,6 +279,7 @@ def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5,
         "att_rmse_deg": np.degrees(np.sqrt(acc[:, 2] / cnt)),
         "att_cmd_rmse_deg": np.degrees(np.sqrt(acc[:, 6] / cnt)),
         "chatter": acc[:, 3] / np.maximum(acc[:, 4], 1.0),
+        "chatter_ss": acc[:, 10] / cnt,
         "pos_max": np.sqrt(acc[:, 5]),
         "nu_max": acc[:, 7],
         "nu_min": acc[:, 9],
@@ -252,14 +295,15 @@ def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5,
 # --------------------------------------------------------------------------------------
 
 
-def run_score(m, i, w_att, w_chatter, penalty):
+def run_score(m, i, w_att, w_chatter, penalty, w_chatter_ss=0.0):
     if m["crashed"][i] or not np.isfinite(m["pos_rmse"][i]):
         return penalty
-    return min(penalty, m["pos_rmse"][i] + w_att * m["att_rmse_deg"][i] + w_chatter * m["chatter"][i])
+    return min(penalty, m["pos_rmse"][i] + w_att * m["att_rmse_deg"][i] + w_chatter * m["chatter"][i]
+               + w_chatter_ss * m["chatter_ss"][i])
 
 
 def evaluate(gains_list, scenarios, seeds, controller="agdi", projector="scaled", w_att=0.2,
-             w_chatter=0.03, penalty=100.0, t0=5.0, null_space=True):
+             w_chatter=0.03, penalty=100.0, t0=5.0, null_space=True, w_chatter_ss=0.0):
     """Score every gain set on every (scenario, seed) in one batched rollout.
 
     Returns (objective per gain set (G,), metrics dict, labels)."""
@@ -271,13 +315,17 @@ def evaluate(gains_list, scenarios, seeds, controller="agdi", projector="scaled"
     for gi, g in enumerate(gains_list):
         if gi:
             ctrl.set_env_gains(g, np.arange(gi * r, (gi + 1) * r))
+    by_name = {sc.name: sc for sc in scenarios}
     m = rollout(ctrl, np.tile(plants, (G, 1)), np.tile(tps, (G, 1)), np.tile(wps, (G, 1)),
-                np.tile(keys, G), np.tile(durs, G), t0=t0)
+                np.tile(keys, G), np.tile(durs, G), t0=t0,
+                att_noise=np.tile([by_name[lab[0]].att_noise for lab in labels], G),
+                torque=np.tile([by_name[lab[0]].torque for lab in labels], (G, 1)),
+                torque_time=np.tile([by_name[lab[0]].torque_time for lab in labels], G))
     weights = {sc.name: sc.weight for sc in scenarios}
     w = np.array([weights[lab[0]] for lab in labels])
     obj = np.zeros(G)
     for gi in range(G):
-        sc = np.array([run_score(m, gi * r + j, w_att, w_chatter, penalty) for j in range(r)])
+        sc = np.array([run_score(m, gi * r + j, w_att, w_chatter, penalty, w_chatter_ss) for j in range(r)])
         obj[gi] = float((w * sc).sum() / w.sum())
     return obj, m, labels
 
@@ -300,6 +348,7 @@ def summarize(m, labels, gi=0):
             "att_rmse_deg": float(np.mean(m["att_rmse_deg"][idx][ok])) if ok.any() else float("nan"),
             "att_cmd_rmse_deg": float(np.mean(m["att_cmd_rmse_deg"][idx][ok])) if ok.any() else float("nan"),
             "chatter_rad_s": float(np.mean(m["chatter"][idx][ok])) if ok.any() else float("nan"),
+            "chatter_ss_rad_s": float(np.mean(m["chatter_ss"][idx][ok])) if ok.any() else float("nan"),
             "nu_min": float(np.min(m["nu_min"][idx][ok])) if ok.any() else float("nan"),
             "nu_max": float(np.max(m["nu_max"][idx][ok])) if ok.any() else float("nan"),
             "chat_max": float(np.max(m["chat_max"][idx][ok])) if ok.any() else float("nan"),
@@ -351,7 +400,11 @@ SEARCH = {
     "gamma": (1e-7, 10.0), "nu0": (1e-3, 100.0), "q_rp": (2.0, 200.0), "q_yaw": (1.0, 100.0),
     "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0), "g2": (1e-4, 10.0),
     "chat_max": (1e-3, 10.0), "g1": (0.05, 20.0), "eps": (1e-3, 10.0), "ea_guard": (1e-10, 1e-4),
+    "nu_min": (1e-3, 1.0),
 }
+# nu_min is kept at or above this multiple of the sampled loop's limit (agdi.nu_floor_for_stability):
+# at most a fifth of the stiffness at which eq (40)'s nu settles on the limit cycle.
+NU_MIN_MARGIN = 5.0
 TIED = {"c3": "c1", "c4": "c2"}  # x and y share gains (the vehicle is symmetric)
 
 
@@ -363,6 +416,8 @@ def perturb(g: AGDIGains, rng, step, names):
         d[k] = float(min(hi, max(lo, v)))
     for k, src in TIED.items():
         d[k] = d[src]
+    if "nu_min" in names:
+        d["nu_min"] = max(d["nu_min"], nu_floor_for_stability(AGDIGains.from_dict(d), X4_FLYER, 0.01, NU_MIN_MARGIN))
     return AGDIGains.from_dict(d)
 
 
@@ -533,6 +588,8 @@ def main(argv=None):
     ap.add_argument("--params", default=",".join(SEARCH), help="comma-separated gains to search")
     ap.add_argument("--init", type=Path, default=None,
                     help="JSON with initial gains, or 'default' for AGDIGains() (default: the fixed START)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override one field of the initial gains (repeatable), e.g. --set nu_min=0.3")
     ap.add_argument("--out", type=Path, default=None, help="output JSON (default baselines/tuned/<controller>.json)")
     ap.add_argument("--evaluate", type=Path, default=None, metavar="JSON",
                     help="only evaluate the gains in JSON (or 'default') and print the metrics")
@@ -544,13 +601,21 @@ def main(argv=None):
     ap.add_argument("--w-att", type=float, default=0.2, help="objective weight per degree of attitude RMSE (0.2)")
     ap.add_argument("--w-chatter", type=float, default=0.03,
                     help="objective weight per rad/s of mean |delta omega| per step (0.03)")
+    ap.add_argument("--w-chatter-ss", type=float, default=0.1,
+                    help="objective weight per rad/s of mean |delta omega| per step after t0 (0.1; the steady state, "
+                         "where a limit cycle shows; the whole-run term is dominated by the start transient)")
     ap.add_argument("--crash-penalty", type=float, default=100.0, help="score of a crashed run (100)")
     args = ap.parse_args(argv)
 
-    scenarios = [SCENARIOS[s] for s in args.scenarios.split(",") if s]
+    known = {**SCENARIOS, **EXTRA_SCENARIOS}
+    for s in args.scenarios.split(","):
+        if s and s not in known:
+            ap.error(f"unknown scenario {s!r}; allowed {list(known)}")
+    scenarios = [known[s] for s in args.scenarios.split(",") if s]
     seeds = list(range(args.seeds))
     log = lambda s: print(s, flush=True)  # noqa: E731
-    weights = dict(w_att=args.w_att, w_chatter=args.w_chatter, penalty=args.crash_penalty)
+    weights = dict(w_att=args.w_att, w_chatter=args.w_chatter, penalty=args.crash_penalty,
+                   w_chatter_ss=args.w_chatter_ss)
     if args.bench:
         bench()
         return 0
@@ -569,6 +634,14 @@ def main(argv=None):
         init = AGDIGains()
     else:
         init = AGDIGains.from_json(args.init)
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set needs NAME=VALUE, got {item!r}")
+        try:
+            init = init.replace(**{key: float(value)})
+        except (TypeError, ValueError) as e:
+            ap.error(f"--set {item}: {e}")
     names = [s for s in args.params.split(",") if s]
     for k in names:
         if k not in SEARCH:

@@ -13,9 +13,13 @@ from baselines.agdi import (
     FLAG_TILT,
     GDI,
     AGDIGains,
+    AGDIPaper,
     attitude_F_G,
+    nu_floor_for_stability,
     null_projector,
+    paper_gains,
     particular_torques,
+    sampled_stiffness_limit,
     scaled_inverse,
 )
 from baselines.tune_agdi import SCENARIOS, Scenario, build_batch, rollout
@@ -287,6 +291,61 @@ def test_attitude_desired_is_the_position_loops_command_before_the_filter():
     np.testing.assert_array_equal(c.attitude_desired[0, 0:2], c.diag[0, D.ATT_CMD])
     assert c.attitude_desired[0, 2] == c.diag[0, D.ATT_DES][2] == pytest.approx(0.3)
     assert abs(c.attitude_desired[0, 1]) > abs(c.diag[0, D.ATT_DES][1])
+    # What the inner loop tracks is the filter's output (base-class attitude_command).
+    np.testing.assert_array_equal(c.attitude_command[0], c.diag[0, D.ATT_DES])
+    assert c.attitude_command.shape == (1, 3)
+    assert abs(c.attitude_command[0, 1]) < abs(c.attitude_desired[0, 1])
+    c.reset()
+    assert np.all(c.attitude_command == 0.0)
+
+
+def test_sampled_stiffness_limit_is_the_zoh_stability_boundary():
+    """K_lim = q / ((1 + eps) dt): just below it the sampled double integrator with the null
+    term's damping c = q / (2 (1 + eps)) is stable, just above it is not."""
+    g = AGDIGains()
+    for dt in (0.01, 0.005, 0.002):
+        k_lim = sampled_stiffness_limit(g, dt)
+        for K, q in zip(k_lim, (g.q_rp, g.q_rp, g.q_yaw)):
+            c = q / (2.0 * (1.0 + g.eps))
+            for f, stable in ((0.99, True), (1.01, False)):
+                A = np.array([[1.0, dt], [0.0, 1.0]]) - np.outer([dt * dt / 2, dt], [f * K, c])
+                assert (np.abs(np.linalg.eigvals(A)).max() < 1.0) == stable
+    # 100 Hz with the paper variant's gains: the review's 9292 s^-2 and nu 2.08e-3
+    p = paper_gains()
+    assert sampled_stiffness_limit(p, 0.01)[0] == pytest.approx(9292.3, abs=0.1)
+    assert nu_floor_for_stability(p, X4_FLYER, 0.01) == pytest.approx(2.0806e-3, rel=1e-4)
+    assert nu_floor_for_stability(p, X4_FLYER, 0.01, margin=5.0) == pytest.approx(5 * 2.0806e-3, rel=1e-4)
+    with pytest.raises(ValueError, match="margin"):
+        nu_floor_for_stability(p, X4_FLYER, 0.01, margin=0.0)
+
+
+def test_nu_floor_is_a_projection():
+    """nu = max(eq (40)'s exact step, nu_min); nu_min = 0 is eq (40) itself, and a floor
+    above nu(0) starts nu at the floor."""
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    meas = _at_ref(ref, rates=(1e-3, 0.0, 0.0))
+    e = math.exp(-0.01)
+    for nu_min in (0.0, 0.5, 5.0):
+        g = AGDIGains(gamma=0.01, nu0=2.0, ea_guard=1e-6, nu_min=nu_min)
+        c = AGDI(num_envs=1, gains=g)
+        assert c.nu[0] == max(2.0, nu_min)
+        c.compute(meas, ref)
+        law = e * max(2.0, nu_min) + (1.0 - e) * 0.01 * 1e-6 / 1e-6
+        assert c.nu[0] == pytest.approx(max(law, nu_min), rel=1e-12)
+    with pytest.raises(ValueError, match="nu_min"):
+        AGDIGains(nu_min=-1e-3)
+
+
+def test_shipped_gains_and_the_paper_variant():
+    """AGDIGains() is baselines/tuned/agdi.json (the retune with the floor); AGDIPaper and
+    GDI use baselines/tuned/agdi_paper.json, the first tuning with nu_min = 0."""
+    assert AGDIGains() == AGDIGains.from_json()
+    assert AGDIGains().nu_min > 0.0
+    p = paper_gains()
+    assert p.nu_min == 0.0
+    assert AGDIPaper(num_envs=1).gains == p == GDI(num_envs=1).gains
+    assert AGDI(num_envs=1).gains == AGDIGains()
 
 
 def test_yaw_error_wrapped():

@@ -67,6 +67,22 @@ def test_zero_error_hover_gives_hover_rotor_speeds(cls):
 
 
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
+def test_attitude_command_is_the_unfiltered_set_point(cls):
+    """PID's attitude P loop and SE(3)'s R_d act on the set-point without a filter, so the
+    attitude their inner loops track (``attitude_command``) is ``attitude_desired``."""
+    c = cls(V, 0.01, 2)
+    meas = np.zeros((2, 12))
+    meas[:, 2] = 5.0
+    meas[1, 0] = 0.3  # 30 cm off in x: a pitch command
+    ref = np.zeros((2, 12))
+    ref[:, 2] = 5.0
+    ref[:, 9] = 0.2
+    c.compute(meas, ref)
+    assert c.attitude_command is c.attitude_desired
+    assert abs(c.attitude_command[1, 1]) > 1e-3 and c.attitude_command[0, 2] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_input_shape_checked(cls):
     c = cls(V, 0.01, 2)
     with pytest.raises(ValueError, match="shape"):
