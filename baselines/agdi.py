@@ -122,9 +122,9 @@ class AGDIGains(Gains):
     """
 
     # Outer PD loop, eqs (18), (19), (26): acceleration per unit velocity / position error.
-    c1: float = 6.488297409355623  # 1/s, x velocity
+    c1: float = 5.0  # 1/s, x velocity
     c2: float = 14.42630094517008  # 1/s^2, x position
-    c3: float = 6.488297409355623  # 1/s, y velocity
+    c3: float = 5.0  # 1/s, y velocity
     c4: float = 14.42630094517008  # 1/s^2, y position
     c5: float = 9.20795969853506  # 1/s, z velocity
     c6: float = 40.0  # 1/s^2, z position
@@ -134,35 +134,35 @@ class AGDIGains(Gains):
     thrust_min_ratio: float = 0.2  # fraction of m g
     thrust_max_ratio: float = 0.85  # fraction of the four rotors' maximum thrust
     # Second-order command filter on (phi_d, theta_d).
-    filt_wn: float = 14.885568873099501  # rad/s
+    filt_wn: float = 17.0  # rad/s
     filt_zeta: float = 1.0
     # Attitude constraint, eqs (31)-(32).
     kappa1: float = 1.0  # roll weight
     kappa2: float = 1.0  # pitch weight
-    kappa3: float = 0.3484881607929837  # yaw weight (eq 31 prints kappa1 twice)
+    kappa3: float = 0.12263599040134157  # yaw weight (eq 31 prints kappa1 twice)
     a1: float = 26.93703287854076  # 1/s
     a2: float = 182.4091975876691  # 1/s^2
     # Dynamic scaling, eqs (40)-(41).
-    gamma: float = 0.0017700263629260582
-    nu0: float = 0.9850755987741503  # nu(0) > 0
-    ea_guard: float = 4.3319319371947653e-07  # rad^2, floor of |e_a|^2 in eq (40)
+    gamma: float = 0.004570282298537772
+    nu0: float = 2.057363866299445  # nu(0) > 0
+    ea_guard: float = 1.4369988656769178e-06  # rad^2, floor of |e_a|^2 in eq (40)
     # Floor of nu (not in the paper; 0 = the paper's law). Keeps the near-zero-error
     # stiffness of the sliding term below the sampled loop's limit: nu_floor_for_stability().
-    nu_min: float = 0.5864648054933332
+    nu_min: float = 0.3084463221063573
     # Null-space control, eqs (43)-(52).
-    q_rp: float = 83.39747511617344  # 1/s, Q for roll/pitch rates
-    q_yaw: float = 6.05921032838918  # 1/s, Q for the yaw rate
-    eps: float = 0.04432298358008849  # Pbar = P + eps I
+    q_rp: float = 62.48111255387901  # 1/s, Q for roll/pitch rates
+    q_yaw: float = 8.213020865733062  # 1/s, Q for the yaw rate
+    eps: float = 0.07985603306733038  # Pbar = P + eps I
     pdot_weight: float = 0.0  # weight of the 0.5 P' e_r term (1 = paper, 0 = dropped)
     pdot_tau: float = 0.05  # s, low-pass of the finite-difference P' (0 = raw)
     # Adaptive sliding-mode term, eqs (53)-(56) (unused by GDI).
-    eta: float = 0.12352017981886483  # rad^2/s^2 (the units of B, eq 37: C A* B is N m), constant part of C
-    g1: float = 0.5507918655748981  # 1/s, C_hat leakage
-    g2: float = 0.027256666899161845  # C_hat adaptation gain
+    eta: float = 0.13225640406032596  # rad^2/s^2 (the units of B, eq 37: C A* B is N m), constant part of C
+    g1: float = 1.887773761933331  # 1/s, C_hat leakage
+    g2: float = 0.011080460124107835  # C_hat adaptation gain
     eps0: float = 1.0  # C_hat adaptation gain factor (eq 55 uses g2 eps0 together)
-    phi_bl: float = 0.027118185482338082  # boundary layer Phi of sat(s / Phi)
+    phi_bl: float = 0.043287293939859674  # boundary layer Phi of sat(s / Phi)
     chat0: float = 0.0  # C_hat(0)
-    chat_max: float = 0.06926694899785066  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
+    chat_max: float = 0.02628535650664078  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
 
     _tuned_file = "agdi.json"
     _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3", "nu_min")
@@ -635,6 +635,14 @@ class AGDI(Controller):
     """
 
     name = "agdi"
+    detail = "adaptive generalized dynamic inversion, nu floored (docs/agdi.md)"
+    # The command filter's bandwidth is a filter constant (the review: perturbing it as a
+    # "feedback gain" caused all of the old 3/64 divergences; PID's and SE(3)'s filters were
+    # not perturbed). nu_min is the nu law's floor, a gain like gamma.
+    feedback_gains = ("c1", "c2", "c3", "c4", "c5", "c6", "kappa1", "kappa2", "kappa3", "a1", "a2",
+                      "gamma", "nu_min", "q_rp", "q_yaw", "eps", "eta", "g1", "g2")
+    filter_constants = ("filt_wn", "filt_zeta", "chat_max")
+    Gains = AGDIGains
     _sliding = True
 
     def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1,
@@ -750,6 +758,7 @@ class AGDIPaper(AGDI):
     and the loop sits on a ~15 Hz limit cycle (docs/agdi.md, "The nu floor")."""
 
     name = "agdi_paper"
+    detail = "AGDI with eq (40) as printed (no nu floor), first tuning"
 
     @classmethod
     def default_gains(cls) -> AGDIGains:
@@ -763,6 +772,7 @@ class GDI(AGDI):
     of :class:`AGDIPaper` (without the sliding term GDI has no limit cycle to floor)."""
 
     name = "gdi"
+    detail = "generalized dynamic inversion (AGDI without adaptation)"
     _sliding = False
 
     @classmethod

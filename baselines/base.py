@@ -48,9 +48,29 @@ TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 
 
 class Controller:
-    """Base class: holds the nominal vehicle, batch size and control period."""
+    """Base class: holds the nominal vehicle, batch size and control period.
+
+    Class attributes every registered controller sets (the benchmark, the paper apps and
+    the gain-robustness test read them): ``name`` (its registered name, see
+    ``pyproject.toml`` group ``quad_gym.controllers``), ``detail`` (one line for tables),
+    ``feedback_gains`` (the fields of its gains dataclass that are feedback gains, as
+    opposed to limits, bounds and filter constants) and ``filter_constants`` (the fields
+    that are filter and integrator constants: filter bandwidths and time constants,
+    integrator and adaptation clamps). The gain-robustness test perturbs each group in its
+    own sweep, so that every controller is perturbed in the same class of constants.
+    ``default_gains()`` is the gain set the class flies when given none.
+    """
 
     name = "controller"
+    detail = ""
+    feedback_gains: tuple = ()
+    filter_constants: tuple = ()
+    Gains: type = None
+
+    @classmethod
+    def default_gains(cls):
+        """The gains used when none are given (the shipped tuning)."""
+        return cls.Gains()
 
     def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1):
         if not isinstance(vehicle, Vehicle):
@@ -109,7 +129,7 @@ class KernelController(Controller):
 
     def __init__(self, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1, gains=None):
         super().__init__(vehicle, dt, num_envs)
-        gains = self.Gains() if gains is None else gains
+        gains = self.default_gains() if gains is None else gains
         if not isinstance(gains, self.Gains):
             raise TypeError(f"gains must be {self.Gains.__name__}, got {type(gains).__name__}")
         if not gains.acc_z_max < vehicle.g:

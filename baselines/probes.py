@@ -47,12 +47,9 @@ __all__ = ["probe", "recovery_metrics", "step_metrics", "tilt_deg"]
 
 
 def _plant_inverse_mixer(plant: Vehicle) -> np.ndarray:
-    """(4, 4) map from [T, tau_x, tau_y, tau_z] to rotor w^2 of the plant (the inverse of
-    quad_gym.dynamics' T = b sum w^2, tau_x = d b (w4^2 - w2^2), tau_y = d b (w3^2 - w1^2),
-    tau_z = k (w1^2 - w2^2 + w3^2 - w4^2))."""
-    b, db, k = plant.b, plant.arm * plant.b, plant.k
-    W = np.array([[b, b, b, b], [0.0, -db, 0.0, db], [-db, 0.0, db, 0.0], [k, -k, k, -k]])
-    return np.linalg.inv(W)
+    """(4, 4) map from [T, tau_x, tau_y, tau_z] to rotor w^2 of the *plant* (the inverse of
+    its eq (6) mixer ``Vehicle.mixer``, whatever its rotor layout)."""
+    return np.linalg.inv(plant.mixer)
 
 
 def _reference(task, task_options, duration, dt, yaw):

@@ -17,13 +17,17 @@ at rest at the reference's start, so the helix begins with its 3.1 m/s catch-up)
   non-cancelling ``heavy`` plant, paper wind); ``waypoints_u15`` and ``hover_u15``
   (+-15 %, moderate turbulence; hover weight 0.5); ``helix_lag50`` and
   ``waypoints_lag50`` (+-15 % and an unmodelled 50 ms first-order rotor lag,
-  ``motor_tau = 0.05`` on the plant only). ``--seeds`` seeds each (default 3: seeds
-  0, 1, 2; the report uses held-out seeds 100+);
+  ``motor_tau = 0.05`` on the plant only), ``helix_B_noise`` (scenario B with 0.2 mrad
+  white noise on the Euler angles the controller sees). ``--seeds`` seeds each (default
+  3: seeds 0, 1, 2; the report uses held-out seeds 100+). ``EXTRA_SCENARIOS`` are
+  available by name only (``hover_torque``: an exact body torque step);
 * **per run**: position RMSE after the first ``t0`` = 5 s (m) plus ``w_att`` (default
   0.2 per degree) times the attitude RMSE after t0 (deg, norm of the wrapped Euler error
   against the filtered desired attitude) plus ``w_chatter`` (default 0.03 per rad/s)
   times the mean |delta omega| per control step (rotor-command chatter, averaged over
-  the four rotors and the whole run);
+  the four rotors and the whole run) plus ``w_chatter_ss`` (default 0.1 per rad/s) times
+  the same chatter after t0 only: the whole-run term is dominated by the start transient
+  from rest, the steady-state term sees a limit cycle (docs/agdi.md, "The nu floor");
 * **crash** (non-finite state, tilt beyond 80 deg, position error beyond 10 m, or ground
   contact after the first second): the run scores ``crash_penalty`` (default 100);
 * **objective** = weighted mean of the run scores (each capped at the crash penalty).
@@ -32,7 +36,9 @@ Search: a (1+lambda) random search in log space around the incumbent over the ga
 ``SEARCH`` (x and y outer-loop gains tied), ``--iters`` rounds of ``--pop`` candidates,
 each round one vectorised simulation; the step grows 1.2x on success, shrinks 0.7x on
 failure and is reset when it falls below 0.03. The initial incumbent is the hand-set
-``START`` below (or ``--init``). Deterministic for a given ``--rng``.
+``START`` below (or ``--init``, with single fields overridden by ``--set NAME=VALUE``).
+A candidate's ``nu_min`` is lifted to ``NU_MIN_MARGIN`` (5) times
+``agdi.nu_floor_for_stability`` of its gains. Deterministic for a given ``--rng``.
 The result is written to ``baselines/tuned/<controller>.json`` (``--out``), with the
 gains, the objective, the per-scenario metrics and the command line. The dataclass
 defaults of :class:`AGDIGains` are a copy of that file's gains.
@@ -59,7 +65,7 @@ from numba import njit
 from quad_gym.dynamics import make_state, simulate, states_to_measured
 from quad_gym.randomization import make_randomization
 from quad_gym.tasks import make_task, reference_batch
-from quad_gym.vehicle import P_ARM, P_B, P_K, X4_FLYER, Vehicle
+from quad_gym.vehicle import X4_FLYER, Vehicle
 from quad_gym.wind import WIND_STATE_SIZE, make_wind, wind_reset, wind_step
 
 from .agdi import AGDI, GDI, AGDIGains, D, nu_floor_for_stability
@@ -244,10 +250,8 @@ def rollout(ctrl, plants, tps, wps, keys, duration, t0=5.0, dt=0.01, substeps=5,
     delta = None
     if torque is not None and np.any(np.asarray(torque) != 0.0):
         delta = np.zeros((n, 4))
-        for i in range(n):
-            b, db, kk = plants[i, P_B], plants[i, P_ARM] * plants[i, P_B], plants[i, P_K]
-            W = np.array([[b, b, b, b], [0.0, -db, 0.0, db], [-db, 0.0, db, 0.0], [kk, -kk, kk, -kk]])
-            delta[i] = np.linalg.solve(W, [0.0, *torque[i]])
+        for i in range(n):  # the plant's own mixer (eq 6), whatever its layout
+            delta[i] = np.linalg.solve(Vehicle.from_array(plants[i]).mixer, [0.0, *torque[i]])
         torque_time = np.broadcast_to(np.asarray(torque_time, dtype=np.float64), (n,))
     for k in range(steps):
         t = k * dt

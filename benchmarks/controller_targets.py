@@ -14,9 +14,13 @@ Prints tables and writes ``benchmarks/results/controller_targets.json``:
    bootstrap CIs over ``--b-episodes`` seeds, next to the targets 0.15 m and 0.5 deg.
 3. **Unmodelled rotor lag**: plant ``motor_tau`` in 0-80 ms (controllers assume none),
    helix scenario B and waypoints: terminations.
-4. **Gain error**: every feedback gain multiplied by an independent factor
-   ``2^u, u ~ U(-1, 1)`` (up to 2x either way), ``--gain-sets`` sets per controller, on a
-   40 s helix B: fraction diverging (terminated, or max position error > 2 m).
+4. **Gain error**, like for like, in two sweeps: (a) every *feedback gain* (the
+   controller's ``feedback_gains`` class data) and (b) every *filter and integrator
+   constant* (``filter_constants``: AGDI's command-filter bandwidth and damping and C_hat
+   bound, PID's feed-forward and D-filter time constants and integrator clamps, SE(3)'s
+   feed-forward time constant and integrator clamp), each multiplied by an independent
+   factor ``2^u, u ~ U(-1, 1)`` (up to 2x either way), ``--gain-sets`` sets per controller,
+   on a 40 s helix B: fraction diverging (terminated, or max position error > 2 m).
 5. **AGDI's claims** over the scenario B episodes: nu > 0 and bounded, C_hat bounded,
    sign of s after the first second (the sliding surface is never reached, NOTES), and
    rotor-command chatter (mean |delta omega| per step) for every controller.
@@ -30,6 +34,7 @@ import math
 import platform
 import sys
 import time
+import zlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -39,35 +44,21 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from baselines.reproduce import waypoints_reached  # noqa: E402
-from baselines.rollout import rollout  # noqa: E402
+from baselines.rollout import controller_class, controller_names, rollout  # noqa: E402
 from quad_gym.metrics import bootstrap_ci, episode_metrics  # noqa: E402
 
-CONTROLLERS = ("agdi", "gdi", "pid", "se3")
-# Feedback gains perturbed in the gain-error test (limits, bounds and filter constants are
-# design constraints, not gains, and stay as they are).
-FEEDBACK_GAINS = {
-    "agdi": ("c1", "c2", "c3", "c4", "c5", "c6", "filt_wn", "kappa1", "kappa2", "kappa3", "a1", "a2", "gamma",
-             "q_rp", "q_yaw", "eps", "eta", "g1", "g2"),
-    "pid": ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "kp_rate_xy", "ki_rate_xy",
-            "kd_rate_xy", "kp_rate_z", "ki_rate_z"),
-    "se3": ("kx_xy", "kx_z", "kv_xy", "kv_z", "ki_xy", "ki_z", "kR_xy", "kR_z", "kW_xy", "kW_z"),
-}
-FEEDBACK_GAINS["gdi"] = FEEDBACK_GAINS["agdi"]
+CONTROLLERS = controller_names()
 SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")
 
 
+def feedback_gains(name):
+    """The gains perturbed in the gain-error test (limits, bounds and filter constants are
+    design constraints, not gains, and stay as they are): the controller's ``feedback_gains``."""
+    return controller_class(name).feedback_gains
+
+
 def gains_class(name):
-    if name in ("agdi", "gdi"):
-        from baselines.agdi import AGDIGains
-
-        return AGDIGains
-    if name == "pid":
-        from baselines.pid import PIDGains
-
-        return PIDGains
-    from baselines.se3 import SE3Gains
-
-    return SE3Gains
+    return controller_class(name).Gains
 
 
 def metrics_of(r, n, skip):
@@ -119,12 +110,12 @@ def scenario_b(episodes, seed):
         rows = [metrics_of(r, n, 5.0)[0] for n in range(episodes)]
         pos, pos_ci = fmt_ci([m["position_rmse"] for m in rows])
         att, att_ci = fmt_ci([m["attitude_rmse_deg"] for m in rows])
-        cha, cha_ci = fmt_ci([m["chatter"] for m in rows], 2)
+        cha, cha_ci = fmt_ci([m["chatter"] for m in rows], 4)
         term = int(sum(m["terminated"] for m in rows))
         print(f"{c:<8} {pos:>28} {att:>28} {cha:>22} {term:>5}")
         out[c] = {"position_rmse": pos_ci, "attitude_rmse_deg": att_ci, "chatter": cha_ci, "terminated": term,
                   "episodes": episodes}
-        if c in ("agdi", "gdi") and "diag" in r.extras:
+        if c in ("agdi", "agdi_paper", "gdi") and "diag" in r.extras:
             from baselines.agdi import D
 
             d = r.extras["diag"]
@@ -133,7 +124,9 @@ def scenario_b(episodes, seed):
             nu = d[..., D.NU][alive]
             chat = d[..., D.CHAT][alive]
             s = d[..., D.S][after1s]
-            ea = np.linalg.norm(d[..., D.E_A], axis=-1)[alive & (r.t[:, None] >= 5.0)]
+            # Rows whose command is NaN belong to the next (autoreset) episode: not this one's.
+            own = alive & np.isfinite(r.omega_cmd[..., 0])
+            ea = np.linalg.norm(d[..., D.E_A], axis=-1)[own & (r.t[:, None] >= 5.0)]
             diag_stats[c] = {"nu_min": float(nu.min()), "nu_max": float(nu.max()), "c_hat_max": float(chat.max()),
                              "s_positive_fraction_after_1s": float(np.mean(s > 0)),
                              "inner_loop_tracking_rmse_deg": float(np.degrees(np.sqrt(np.mean(ea**2))))}
@@ -162,24 +155,56 @@ def lag_sweep(episodes, seed, lags_ms):
     return out
 
 
-def gain_error(sets, seed):
+GAIN_GROUPS = {
+    "feedback_gains": "feedback gains",
+    "filter_constants": "filter and integrator constants (bandwidths, time constants, clamps)",
+}
+
+
+def _with_env_gains(cls, gain_sets):
+    """A factory for ``rollout``: one controller whose env ``i`` flies ``gain_sets[i]``."""
+
+    def make(**kw):
+        ctrl = cls(gains=gain_sets[0], **kw)
+        for i, g in enumerate(gain_sets):
+            if hasattr(ctrl, "set_env_gains"):
+                ctrl.set_env_gains(g, np.array([i]))
+            else:
+                ctrl.gain_array[i] = g.to_array()
+        return ctrl
+
+    return make
+
+
+def gain_error(sets, seed, group="feedback_gains"):
+    """``sets`` random gain sets per controller: every constant of the controller's
+    ``group`` (its ``feedback_gains`` or ``filter_constants`` class data) times
+    ``2^U(-1, 1)``, independently; the others at their defaults. Each set flies one 40 s
+    helix B (env ``k`` seeded ``seed + k``, as before); diverged = terminated or max
+    position error > 2 m. The draws of a controller do not depend on the others."""
     out = {}
-    print(f"\n4. Gain error: {sets} random gain sets per controller, each feedback gain x 2^U(-1,1), 40 s helix B")
-    rng = np.random.default_rng(seed)
+    print(f"\n4. Gain error, {GAIN_GROUPS[group]}: {sets} random sets per controller, each x 2^U(-1,1), "
+          f"40 s helix B")
     for c in CONTROLLERS:
-        G = gains_class(c)
-        base = G()
-        diverged = 0
+        cls = controller_class(c)
+        names = tuple(getattr(cls, group, ()))
+        if not names:
+            out[c] = {"diverged": None, "sets": 0, "gains": []}
+            print(f"{c:<10} has none")
+            continue
+        base = cls.default_gains()  # agdi_paper and gdi fly the paper gains
+        rng = np.random.default_rng([seed, zlib.crc32(f"{group}:{c}".encode())])
+        gain_sets = [replace(base, **{g: getattr(base, g) * 2.0 ** rng.uniform(-1, 1) for g in names})
+                     for _ in range(sets)]
+        r = rollout(_with_env_gains(cls, gain_sets), num_envs=sets, seed=seed, episode_length=40.0, **SCENARIO_B)
+        bad = []
         for k in range(sets):
-            changes = {g: getattr(base, g) * 2.0 ** rng.uniform(-1, 1) for g in FEEDBACK_GAINS[c]}
-            gains = replace(base, **changes)
-            r = rollout(c, num_envs=1, seed=seed + k, controller_kwargs={"gains": gains}, episode_length=40.0,
-                        **SCENARIO_B)
-            m, _ = metrics_of(r, 0, 5.0)
+            m, _ = metrics_of(r, k, 5.0)
             if m["terminated"] or not math.isfinite(m["position_max"]) or m["position_max"] > 2.0:
-                diverged += 1
-        out[c] = {"diverged": diverged, "sets": sets, "fraction": diverged / sets, "gains": list(FEEDBACK_GAINS[c])}
-        print(f"{c:<8} diverged {diverged}/{sets} ({100 * diverged / sets:.0f} %)")
+                bad.append(k)
+        out[c] = {"diverged": len(bad), "sets": sets, "fraction": len(bad) / sets, "gains": list(names),
+                  "diverged_sets": bad}
+        print(f"{c:<10} diverged {len(bad)}/{sets} ({100 * len(bad) / sets:.0f} %)  [{', '.join(names)}]")
     return out
 
 
@@ -203,7 +228,8 @@ def main(argv=None) -> int:
         "robustness": robustness(args.episodes, args.seed),
         "scenario_b": scenario_b(args.b_episodes, args.seed),
         "rotor_lag": lag_sweep(args.lag_episodes, args.seed, lags),
-        "gain_error": gain_error(args.gain_sets, args.seed),
+        "gain_error": gain_error(args.gain_sets, args.seed, "feedback_gains"),
+        "filter_constant_error": gain_error(args.gain_sets, args.seed, "filter_constants"),
     }
     results["wall_s"] = time.perf_counter() - t0
     out = Path(args.out)

@@ -37,7 +37,8 @@ from .vehicle import PARAM_NAMES, Vehicle
 __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RANDOMIZABLE"]
 
 # Parameters that may be perturbed (rotor limits and g are design constants, not errors).
-RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau")
+RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau",
+                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
 _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
@@ -65,6 +66,11 @@ class Randomization:
                 )
             clean[name] = (lo, hi)
         object.__setattr__(self, "ranges", MappingProxyType(clean))
+
+    def __reduce__(self):
+        # A MappingProxyType cannot be pickled or deep-copied; rebuild from a plain dict
+        # (re-validated by __post_init__), so envs, configs and specs pickle.
+        return (type(self), (dict(self.ranges),))
 
     @property
     def is_random(self) -> bool:

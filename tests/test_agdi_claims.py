@@ -48,8 +48,8 @@ def test_paper_nu_settles_on_the_sampled_stability_limit():
 def test_nu_floor_meets_the_design_rule_and_removes_the_limit_cycle():
     """The shipped AGDI keeps nu_min at least 5x the limit (stiffness at most a fifth of
     the sampled loop's limit), nu never goes below it, and the rotor chatter on scenario B
-    drops to at most half of the paper variant's (bound: half; measured 0.064 against
-    0.376 rad/s per step, 40 s, 2 seeds)."""
+    drops to at most half of the paper variant's (bound: half; measured 0.063 and 0.056 against
+    0.400 and 0.360 rad/s per step, 40 s, seeds 0 and 1)."""
     g = AGDIGains()
     assert g.nu_min >= 5.0 * nu_floor_for_stability(g, X4_FLYER, 0.01)
     paper = rollout("agdi_paper", num_envs=2, seed=0, episode_length=40.0, **SCENARIO_B)
@@ -102,8 +102,9 @@ def test_recovery_from_large_attitude_and_rates(ctrl, euler0, rates0):
     from hover at 10 m with a large initial attitude or rate the vehicle must be upright
     (tilt < 10 deg) within 1 s, lose less than 3 m of height and be back within 0.1 m of the
     hover point within 8 s (bounds: a generous multiple of the rate loop's time scale;
-    below the 5 m at which the benchmark's hover flies). Measured (AGDI): upright 0.36 s after 85 deg roll, 0.47 s after 120 deg;
-    height loss 0.36 m (85 deg), 2.1 m (120 deg); back within 0.1 m in 2.9-5 s."""
+    below the 5 m at which the benchmark's hover flies). Measured (AGDI): upright in
+    0.31-0.47 s, height loss 0.02-2.14 m (120 deg roll), back within 0.1 m in 2.9-6.6 s
+    (benchmarks/results/agdi_claims.json)."""
     r = probe(ctrl, duration=10.0, task_options=HIGH_HOVER, euler0=euler0, rates0=rates0)
     m = recovery_metrics(r)
     assert not m["crashed"][0]
@@ -138,8 +139,9 @@ def test_torque_step_rejection(ctrl):
     and 0.05 N m yaw (a sixth of the yaw authority). Bounds (from the 0.5 deg attitude and
     0.15 m position targets): roll peak below 1 deg and position error below 5 cm; settled
     yaw error (4-7 s after the step) below 5 deg; injection exact in every step. Measured
-    (AGDI): roll peak 0.28 deg, position 1.5 cm; yaw 2.7 deg (SE(3) 1.1, PID 0.43,
-    paper variant 0.03: the nu floor trades torque stiffness for noise rejection)."""
+    (AGDI): roll peak 0.69 deg, settled position error 0.8 cm; yaw 4.0 deg (SE(3) 1.1,
+    PID 0.43, GDI 0.52, paper variant 0.03: the nu floor trades torque stiffness for
+    noise rejection, docs/agdi.md)."""
     r = probe(ctrl, duration=8.0, step_time=1.0, torque_step=(0.1, 0.0, 0.0))
     assert r["exact_fraction"] == 1.0
     m = step_metrics(r, 1.0, settle=(4.0, None))
@@ -155,8 +157,8 @@ def test_force_steps_leave_the_pd_offset():
     """A thrust step of 4 N (10 % of the weight, along body z: a payload released) and a
     5 m/s wind step (a lateral drag step) from t = 1 s: AGDI's PD outer loop has no
     integral action, so the settled offset is F / (m c) (c6 vertical, c2 lateral; NOTES).
-    Bound: within 10 % of that prediction (measured: 0.0250 m against 0.0250, 0.035 against
-    0.035)."""
+    Bound: within 10 % of that prediction (measured: 0.0250 m against 0.0250, 0.0350 against
+    0.0347)."""
     g = AGDIGains()
     r = probe("agdi", duration=8.0, step_time=1.0, thrust_step=4.0)
     assert r["exact_fraction"] == 1.0
@@ -174,7 +176,7 @@ def test_force_steps_leave_the_pd_offset():
 def test_yaw_tracking_helix_nose_along_the_path():
     """The helix flown with the nose along the path (yaw rate -0.314 rad/s throughout).
     Bounds: the project's targets, yaw RMSE against the reference below 0.5 deg and
-    position RMSE below 0.15 m, after 5 s. Measured: yaw < 0.001 deg, position 0.018 m."""
+    position RMSE below 0.15 m, after 5 s. Measured: yaw 0.0003 deg, position 0.018 m."""
     r = probe("agdi", task="helix", duration=30.0, yaw=("along_path",))
     assert not r["crashed"][0]
     t, m, ref = r["t"], r["measured"][:, 0], r["reference"][:, 0]
@@ -188,10 +190,10 @@ def test_yaw_tracking_helix_nose_along_the_path():
 def test_yaw_step_90deg_raw():
     """A raw 90 deg step of the reference yaw at t = 1 s, hover. Bounds: within 9 deg (10 %)
     of the new heading within 3 s, no crash, position within 0.1 m throughout (yaw must not
-    upset the position loop: the prioritised mixer gives yaw last). Measured: 1.20 s
+    upset the position loop: the prioritised mixer gives yaw last). Measured: 1.22 s
     (PID 1.37, SE(3) 1.87 s), position error < 1 mm. Not bounded, reported: the overshoot
-    (AGDI 32-47 deg, PID 4, SE(3) 0; docs/agdi.md): the yaw torque saturates and nothing
-    in the paper's law knows it."""
+    (AGDI and the paper variant 32 deg, PID 5, SE(3) 0; docs/agdi.md): the yaw torque
+    saturates and nothing in the paper's law knows it."""
     r = probe("agdi", duration=6.0, yaw=("step", math.pi / 2, 1.0))
     assert not r["crashed"][0]
     t, m, ref = r["t"], r["measured"][:, 0], r["reference"][:, 0]
@@ -205,7 +207,7 @@ def test_yaw_turn_90deg_within_the_yaw_limits():
     """A 90 deg turn on the spot as the waypoints task plans it (yaw rate <= 0.5 rad/s and
     acceleration <= 0.5 rad/s^2, well inside the yaw authority). Bounds: the largest yaw
     error during the turn below 3 deg, and below 0.5 deg (the attitude target) from 1 s
-    after the turn ends."""
+    after the turn ends. Measured: 0.02 deg (PID 0.60, SE(3) 0.27)."""
     opts = {"waypoints": ((0.0, 0.0, 5.0, 0.0), (0.0, 0.0, 5.0, math.pi / 2)), "hold": 3.0}
     r = probe("agdi", task="waypoints", task_options=opts, duration=8.0)
     assert not r["crashed"][0]
@@ -232,7 +234,8 @@ def test_attitude_noise_chatter_at_most_se3s():
     """White noise of 0.1 mrad on the Euler angles the controller sees, helix, 4 noise
     streams. The review measured the paper variant at 8-20x the others' chatter (its stiff
     limit-cycle loop). Bounds: the floored AGDI chatters no more than SE(3), and the paper
-    variant at least 5x more than the floored one (the ablation)."""
+    variant at least 5x more than the floored one (the ablation). Measured: AGDI 0.157,
+    SE(3) 0.398, paper variant 4.13 rad/s per step (benchmark, 8 streams)."""
     agdi = _noise_chatter("agdi", att_noise=1e-4)
     assert agdi <= _noise_chatter("se3", att_noise=1e-4)
     assert _noise_chatter("agdi_paper", att_noise=1e-4) >= 5.0 * agdi
@@ -241,7 +244,7 @@ def test_attitude_noise_chatter_at_most_se3s():
 def test_rate_noise_chatter_like_the_others():
     """White noise of 1 mrad/s on the body rates: every design turns it into similar chatter
     (the review: 2.15-2.38 rad/s per step). Bound: AGDI within 1.25x the lowest of GDI, PID
-    and SE(3)."""
+    and SE(3). Measured: AGDI 0.89 (its softer rate loop), GDI 2.31, PID 2.11, SE(3) 2.12."""
     agdi = _noise_chatter("agdi", rate_noise=1e-3)
     assert agdi <= 1.25 * min(_noise_chatter(c, rate_noise=1e-3) for c in ("gdi", "pid", "se3"))
 
@@ -253,8 +256,8 @@ def test_adaptive_gain_has_no_measurable_effect_on_a_heavier_inertia():
     """The adaptive modulation gain C_hat (eq 55) against none (g2 = 0) on a plant with
     +50 % inertia (the controller keeps the nominal J): helix, then a 0.1 N m roll torque
     step at 10 s. The review found no effect; it stays so. Bound: the two flights differ by
-    less than 1 mm and 0.01 deg anywhere (measured: MEAS_ADAPT), because C_hat stays
-    ~1e-3 and C = |u_eq| C_hat + eta is eta to 0.1 %."""
+    less than 1 mm and 0.01 deg anywhere (measured: 4e-6 m, 2e-4 deg), because C_hat
+    stays below 1e-4 and C = |u_eq| C_hat + eta is eta to far better than 0.1 %."""
     plant = X4_FLYER.replace(Jx=1.5 * X4_FLYER.Jx, Jy=1.5 * X4_FLYER.Jy, Jz=1.5 * X4_FLYER.Jz)
     runs = []
     for g2 in (AGDIGains().g2, 0.0):

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train import bench as B
-from train.scenarios import (EVAL_SEED_BASE, MAX_EPISODES, SCENARIOS, TRAINING_SEED_LIMIT, check_seed_base,
+import bench as B
+from bench.scenarios import (EVAL_SEED_BASE, MAX_EPISODES, SCENARIOS, TRAINING_SEED_LIMIT, check_seed_base,
                              get_scenario, waypoints_reached)
 
 QUICK = dict(progress=False, plots=False, shipped=False, log=lambda m: None)
@@ -139,7 +139,7 @@ def test_rows_from_other_code_are_not_reused(tmp_path, monkeypatch):
     first = B.run_bench(tmp_path, **kw, **QUICK)
     assert first["rows"][0]["code_id"] == B.code_fingerprint()
     assert B.run_bench(tmp_path, **kw, **QUICK)["plan"].jobs == []
-    monkeypatch.setattr(B, "code_fingerprint", lambda: "edited-gains")  # e.g. a retuned controller
+    monkeypatch.setattr(B.results, "code_fingerprint", lambda: "edited-gains")  # e.g. a retuned controller
     logs = []
     again = B.run_bench(tmp_path, **kw, **dict(QUICK, log=logs.append))
     assert len(again["plan"].jobs) == 1 and len(again["rows"]) == 2
@@ -206,14 +206,15 @@ def tiny_policies(tmp_path_factory):
 
 
 def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
+    from train.actor import ExactActor, check_actor, extract_actor
     from train.policy import load_policy
 
     for path in tiny_policies.values():
         pol = load_policy(path, torch_threads=1)
-        spec = B.extract_actor(pol)
+        spec = extract_actor(pol)
         assert spec is not None
-        assert B.check_actor(spec, pol) < 1e-5
-        actor = B.ExactActor(spec)
+        assert check_actor(spec, pol) < 1e-5
+        actor = ExactActor(spec)
         obs = np.random.default_rng(0).normal(size=(37, pol.observation_size)).astype(np.float32)
         full = actor(obs)
         for i in (0, 5, 36):
@@ -222,13 +223,13 @@ def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
 
 
 def test_residual_harness_with_zero_actions_flies_exactly_agdi():
-    from baselines.rollout import rollout
+    from baselines.rollout import policy_rollout, rollout
 
     kw = get_scenario("hard").env_kwargs()
     kw["episode_length"] = 1.0
     seeds = [EVAL_SEED_BASE + 7, EVAL_SEED_BASE + 8]
     ref = rollout("agdi", num_envs=2, seed=seeds, **kw)
-    res = B.policy_rollout(lambda obs: np.zeros((obs.shape[0], 4)), seeds, dict(kw, action_mode="residual"))
+    res = policy_rollout(lambda obs: np.zeros((obs.shape[0], 4)), seeds, dict(kw, action_mode="residual"))
     # Same rows, same episode ends; the states agree to rounding (the controller's rotor
     # speeds pass through the rotors action map and back in the controller harness).
     np.testing.assert_array_equal(res.alive, ref.alive)
@@ -242,11 +243,12 @@ def test_residual_harness_with_zero_actions_flies_exactly_agdi():
 def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_policies, tmp_path):
     broken_zip = tmp_path / "broken.zip"
     broken_zip.write_bytes(np.random.default_rng(0).bytes(4096))
-    folder = tmp_path / "corrupt_policy"  # a policy folder whose model.zip is random bytes
+    folder = tmp_path / "corrupt_policy"  # a policy folder whose weights file is random bytes
     folder.mkdir()
-    (folder / "model.zip").write_bytes(np.random.default_rng(1).bytes(4096))
-    (folder / "config.json").write_text((tiny_policies["resid"] / "config.json").read_text())
-    policies = [(tiny_policies["scratch"], "scratch"), (tiny_policies["resid"] / "model.zip", "resid"),
+    (folder / "policy.safetensors").write_bytes(np.random.default_rng(1).bytes(4096))
+    for f in ("config.json", "policy.json", "obs_norm.json"):
+        (folder / f).write_text((tiny_policies["resid"] / f).read_text())
+    policies = [(tiny_policies["scratch"], "scratch"), (tiny_policies["resid"] / "policy.safetensors", "resid"),
                 (broken_zip, "broken"), (folder, "corrupt")]
     logs = []
     kw = dict(scenarios=("hover_gusts", "helix_paper"), controllers=("agdi",), episodes=2, chunk=2, length_cap=1.0)
@@ -254,7 +256,7 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
     plan = res["plan"]
     assert [e.name for e in plan.entrants] == ["agdi", "scratch", "resid"]
     assert [s[0] for s in plan.skipped] == ["broken", "corrupt"]
-    assert str(broken_zip) in plan.skipped[0][2] and str(folder / "model.zip") in plan.skipped[1][2]
+    assert str(broken_zip) in plan.skipped[0][2] and str(folder / "policy.safetensors") in plan.skipped[1][2]
     assert any("skipping policy 'broken'" in m for m in logs)
     rows = res["rows"]
     assert len(rows) == 2 * 3 * 2
@@ -283,7 +285,7 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
 def test_shipped_policies_are_discovered(tiny_policies, tmp_path):
     root = tmp_path / "policies"
     root.mkdir()
-    (root / "empty").mkdir()  # no model.zip: not a policy
+    (root / "empty").mkdir()  # no policy.safetensors: not a policy
     import shutil
 
     shutil.copytree(tiny_policies["resid"], root / "my_residual")
@@ -317,6 +319,9 @@ def test_cli_help_and_argument_errors(capsys):
     assert B.parse_policy_arg("runs/x/model.zip:mine") == (Path("runs/x/model.zip"), "mine")
     assert B.parse_policy_arg("runs/ppo_a/model.zip") == (Path("runs/ppo_a/model.zip"), "ppo_a")
     assert B.parse_policy_arg("runs/ppo_a/best_model.zip")[1] == "ppo_a_best"
+    assert B.parse_policy_arg("runs/ppo_a/policy.safetensors")[1] == "ppo_a"
+    assert B.parse_policy_arg("runs/ppo_a/best_policy.safetensors")[1] == "ppo_a_best"
+    assert B.parse_policy_arg("runs/ppo_a/checkpoints/last_policy.safetensors")[1] == "ppo_a_last"
 
 
 def test_cli_end_to_end_stop_and_resume(tmp_path, capsys):

@@ -6,7 +6,7 @@ import numpy as np
 import gymnasium as gym
 from gymnasium import spaces
 
-from . import kernel as K
+from . import layout as L
 from .batch import EnvConfig, QuadBatch
 
 __all__ = ["QuadAGDIEnv"]
@@ -109,7 +109,7 @@ class QuadAGDIEnv(gym.Env):
     ``gym.make("QuadAGDI-v0", task="helix", wind="paper", randomize="paper",
     action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
-    residual_scale=0.1, reference_controller="baselines.agdi:AGDI", task_options={},
+    residual_scale=0.1, reference_controller="agdi", task_options={},
     plant_overrides={}, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
@@ -119,6 +119,9 @@ class QuadAGDIEnv(gym.Env):
     * ``randomize``: a preset (``"none" | "paper" | "heavy" | "uniform15" | "uniform30"``),
       a number f (+-f uniform), a dict ``{param: f or (lo, hi)}`` or a ``Randomization``.
     * ``physics_rate`` must be an integer multiple of ``control_rate``.
+    * ``vehicle``: a ``quad_gym.Vehicle`` or a preset name (``"x4_flyer"`` (default),
+      ``"crazyflie2"``, ``"hummingbird"``; ``quad_gym.vehicle.VEHICLE_PRESETS``).
+      ``quad_gym.vehicle.with_aero(name)`` is a preset with its published aerodynamics on.
     * ``plant_overrides``: unmodelled plant properties set after randomization, e.g.
       ``{"motor_tau": 0.05}`` (a 50 ms rotor lag the controllers do not know about).
 
@@ -136,7 +139,7 @@ class QuadAGDIEnv(gym.Env):
         self.render_mode = render_mode
         self._batch = QuadBatch(self.config, 1)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        self.observation_space = spaces.Box(-K.OBS_LIMIT, K.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
+        self.observation_space = spaces.Box(-L.OBS_LIMIT, L.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
         self._needs_reset = True
         self._renderer = None
