@@ -55,7 +55,8 @@ def test_nu_floor_meets_the_design_rule_and_removes_the_limit_cycle():
     paper = rollout("agdi_paper", num_envs=2, seed=0, episode_length=40.0, **SCENARIO_B)
     floored = rollout("agdi", num_envs=2, seed=0, episode_length=40.0, **SCENARIO_B)
     nu = floored.extras["diag"][..., D.NU][floored.alive]
-    assert nu.min() >= g.nu_min
+    nu = nu[np.isfinite(nu)]  # the row where an episode ends carries no command of it
+    assert nu.size > 7000 and nu.min() >= g.nu_min
     for n in range(2):
         assert _chatter(floored, n) <= 0.5 * _chatter(paper, n)
 
