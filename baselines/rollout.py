@@ -332,7 +332,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 if k == n_steps:
                     break
             obs, reward, term, trunc, info = sc.step(step_action, rec.running)
-            done = rec.after_step(k, reward, term, trunc, info)
+            rec.after_step(k, reward, term, trunc, info)
             if stop_early and not rec.running.any():
                 break
             if ctrl is not None and rec.just_done.any():

@@ -12,15 +12,16 @@ from baselines.tuning.objective import Weights, run_score
 from baselines.tuning.search import evolution_strategy, random_search
 
 SHORT = [TA.Scenario("hover", "hover", "moderate_turbulence", "uniform15", 0.0, 1.0, 0.5),
-         TA.Scenario("helix", "helix", "paper", "paper", 0.0, 1.5, 2.0)]
+         TA.Scenario("helix", "helix", "paper", "paper", 0.0, 1.5, 2.0, 2e-4)]  # with attitude-sensor noise
 
 
 def test_run_score_weighs_the_terms_and_penalises_crashes():
     r = {"terminated": False, "position_rmse": 0.1, "attitude_cmd_rmse_deg": 2.0, "chatter": 1.0,
          "chatter_steady": 0.5}
-    assert run_score(r, Weights()) == pytest.approx(0.1 + 0.2 * 2.0 + 0.03 * 1.0)
-    # The steady-state chatter term is one weight away (the start transient stays out of it).
-    assert run_score(r, Weights(chatter_steady=0.4)) == pytest.approx(0.1 + 0.4 + 0.03 + 0.4 * 0.5)
+    assert run_score(r, Weights(chatter_steady=0.0)) == pytest.approx(0.1 + 0.2 * 2.0 + 0.03 * 1.0)
+    # The steady-state chatter term (default 0.1 per rad/s, after 5 s: no start transient).
+    assert Weights().chatter_steady == 0.1 and Weights().steady_after == 5.0
+    assert run_score(r, Weights()) == pytest.approx(0.1 + 0.4 + 0.03 + 0.1 * 0.5)
     assert run_score(dict(r, chatter_steady=math.nan), Weights(chatter_steady=0.4)) == pytest.approx(0.53)
     assert run_score(dict(r, terminated=True), Weights()) == 100.0
     assert run_score(dict(r, position_rmse=math.nan), Weights(crash_penalty=7.0)) == 7.0
@@ -28,6 +29,8 @@ def test_run_score_weighs_the_terms_and_penalises_crashes():
 
 
 def test_each_candidate_scores_as_if_flown_alone():
+    """Per-env gains, scenarios side by side and the sensor-noise streams (one per scenario
+    and seed, shared by the candidates) make a candidate's score independent of the others."""
     g0 = AGDIGains()
     g1 = g0.replace(c1=0.5 * g0.c1, c3=0.5 * g0.c3)
     both, records, labels, cand = TA.evaluate([g0, g1], SHORT, [0, 1])

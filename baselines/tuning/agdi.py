@@ -19,20 +19,25 @@ catch-up; the env ends a run early on a tilt beyond 80 deg, a position error bey
   non-cancelling ``heavy`` plant, paper wind); ``waypoints_u15`` and ``hover_u15``
   (+-15 %, moderate turbulence; hover weight 0.5); ``helix_lag50`` and
   ``waypoints_lag50`` (+-15 % and an unmodelled 50 ms first-order rotor lag,
-  ``motor_tau = 0.05`` on the plant only). ``--seeds`` env seeds each (default 3: seeds
-  0, 1, 2; the report uses held-out seeds 100+);
+  ``motor_tau = 0.05`` on the plant only), ``helix_B_noise`` (scenario B with 0.2 mrad
+  white noise on the Euler angles the controller sees, :class:`AttitudeNoise`).
+  ``--seeds`` env seeds each (default 3: seeds 0, 1, 2; the report uses held-out seeds 100+);
 * **per run** (``Weights``): position RMSE after ``t0`` = 5 s (m) plus ``w_att`` (default
   0.2 per degree) times the commanded-attitude RMSE after t0 (geodesic angle to the
   attitude the inner loop was commanded, :mod:`quad_gym.metrics`) plus ``w_chatter``
   (default 0.03 per rad/s) times the rotor-command chatter over the whole run, plus
-  ``w_chatter_steady`` (default 0) times the chatter after ``--steady-after`` s;
+  ``w_chatter_ss`` (default 0.1 per rad/s) times the chatter after ``--steady-after`` = 5 s
+  only: the whole-run term is dominated by the start transient from rest, the
+  steady-state term sees a limit cycle (docs/agdi.md, "The nu floor");
 * **crash** (the run ended early): the run scores ``crash_penalty`` (default 100);
 * **objective** = weighted mean of the run scores (each capped at the crash penalty).
 
 Search (:func:`.search.random_search`): a (1+lambda) random search in log space around
 the incumbent over the gains in ``SEARCH`` (x and y outer-loop gains tied), ``--iters``
 rounds of ``--pop`` candidates, each round one batch. The initial incumbent is the
-hand-set ``START`` below (or ``--init``). Deterministic for a given ``--rng``.
+hand-set ``START`` below (or ``--init``, with single fields overridden by ``--set
+NAME=VALUE``). A candidate's ``nu_min`` is lifted to ``NU_MIN_MARGIN`` (5) times
+``agdi.nu_floor_for_stability`` of its gains. Deterministic for a given ``--rng``.
 The result is written to ``baselines/tuned/<controller>.json`` (``--out``), with the
 gains, the objective, the per-scenario metrics and the command line. The dataclass
 defaults of :class:`AGDIGains` are a copy of that file's gains.
@@ -52,14 +57,14 @@ import numpy as np
 
 from quad_gym.vehicle import X4_FLYER
 
-from ..agdi import AGDI, GDI, AGDIGains
+from ..agdi import AGDI, GDI, AGDIGains, nu_floor_for_stability
 from ..base import TUNED_DIR
 from ..rollout import controller_class, run_episodes
 from .objective import Weights, gain_set_objectives
 from .search import perturb_log, random_search
 
-__all__ = ["Scenario", "SCENARIOS", "SEARCH", "START", "AT_REST", "scenario_env", "fly", "evaluate", "summarize",
-           "perturb", "main"]
+__all__ = ["Scenario", "SCENARIOS", "SEARCH", "START", "AT_REST", "AttitudeNoise", "scenario_env", "fly", "evaluate",
+           "summarize", "perturb", "main"]
 
 #: Every run starts at rest on the reference's start (position, yaw; rotors at hover).
 AT_REST = {"velocity": (0.0, 0.0, 0.0)}
@@ -76,6 +81,7 @@ class Scenario:
     motor_tau: float = 0.0
     duration: float = 30.0
     weight: float = 1.0
+    att_noise: float = 0.0  # rad, white noise on the Euler angles the controller sees
 
 
 SCENARIOS = {
@@ -86,7 +92,34 @@ SCENARIOS = {
     "hover_u15": Scenario("hover_u15", "hover", "moderate_turbulence", "uniform15", 0.0, 10.0, 0.5),
     "helix_lag50": Scenario("helix_lag50", "helix", "paper", "uniform15", 0.05, 30.0, 1.0),
     "waypoints_lag50": Scenario("waypoints_lag50", "waypoints", "moderate_turbulence", "uniform15", 0.05, 31.75, 1.0),
+    "helix_B_noise": Scenario("helix_B_noise", "helix", "paper", "paper", 0.0, 30.0, 1.0, 2e-4),
 }
+
+
+class AttitudeNoise:
+    """A controller that sees its Euler angles with white noise of ``sigma[n]`` rad (env n);
+    the physics uses the true state. Envs with the same ``stream[n]`` (the same scenario and
+    seed: one per candidate gain set) see the same noise, so candidates are compared on it.
+    Everything else is the wrapped controller's."""
+
+    def __init__(self, inner, sigma, stream, seed: int = 0):
+        self.inner = inner
+        self.sigma = np.asarray(sigma, dtype=np.float64)[:, None]
+        self.stream = np.asarray(stream)
+        self.n_streams = int(self.stream.max()) + 1
+        self.rng = np.random.default_rng(seed)
+        self._seen = np.zeros((len(self.stream), 12))
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, mask=None) -> None:
+        self.inner.reset(mask)
+
+    def compute(self, measured, reference):
+        self._seen[:] = measured
+        self._seen[:, 6:9] += self.sigma * self.rng.standard_normal((self.n_streams, 3))[self.stream]
+        return self.inner.compute(self._seen, reference)
 
 
 def scenario_env(sc: Scenario) -> dict:
@@ -108,6 +141,10 @@ def fly(gains_list, scenarios, seeds, controller="agdi", projector="scaled", nul
     ctrl = cls(X4_FLYER, 0.01, len(cand), gains=gains_list[0], projector=projector, null_space=null_space)
     for gi in range(1, G):
         ctrl.set_env_gains(gains_list[gi], np.flatnonzero(cand == gi))
+    sigma = np.repeat([sc.att_noise for sc in scenarios], G * S)
+    if np.any(sigma > 0):
+        stream = np.tile(np.arange(S), G * len(scenarios)) + S * np.repeat(np.arange(len(scenarios)), G * S)
+        ctrl = AttitudeNoise(ctrl, sigma, stream)
     res = run_episodes(ctrl, [scenario_env(sc) for sc in scenarios], [list(seeds) * G for _ in scenarios],
                        initial_state=AT_REST, skip=t0, steady_after=steady_after, traces=traces)
     labels = [(sc.name, int(s)) for sc in scenarios for _ in range(G) for s in seeds]
@@ -205,7 +242,11 @@ SEARCH = {
     "gamma": (1e-7, 10.0), "nu0": (1e-3, 100.0), "q_rp": (2.0, 200.0), "q_yaw": (1.0, 100.0),
     "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0), "g2": (1e-4, 10.0),
     "chat_max": (1e-3, 10.0), "g1": (0.05, 20.0), "eps": (1e-3, 10.0), "ea_guard": (1e-10, 1e-4),
+    "nu_min": (1e-3, 1.0),
 }
+# nu_min is kept at or above this multiple of the sampled loop's limit (agdi.nu_floor_for_stability):
+# at most a fifth of the stiffness at which eq (40)'s nu settles on the limit cycle.
+NU_MIN_MARGIN = 5.0
 TIED = {"c3": "c1", "c4": "c2"}  # x and y share gains (the vehicle is symmetric)
 
 
@@ -213,6 +254,8 @@ def perturb(g: AGDIGains, rng, step, names) -> AGDIGains:
     d = perturb_log(g.as_dict(), SEARCH, names, rng, step)
     for k, src in TIED.items():
         d[k] = d[src]
+    if "nu_min" in names:
+        d["nu_min"] = max(d["nu_min"], nu_floor_for_stability(AGDIGains.from_dict(d), X4_FLYER, 0.01, NU_MIN_MARGIN))
     return AGDIGains.from_dict(d)
 
 
@@ -247,7 +290,7 @@ def _gains_arg(path) -> AGDIGains:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    ap.add_argument("--controller", choices=("agdi", "gdi"), default="agdi")
+    ap.add_argument("--controller", choices=("agdi", "gdi", "agdi_paper"), default="agdi")
     ap.add_argument("--projector", choices=("scaled", "exact"), default="scaled")
     ap.add_argument("--iters", type=int, default=100, help="search rounds (default 100)")
     ap.add_argument("--pop", type=int, default=8, help="candidates per round (default 8)")
@@ -257,6 +300,8 @@ def main(argv=None):
     ap.add_argument("--params", default=",".join(SEARCH), help="comma-separated gains to search")
     ap.add_argument("--init", type=Path, default=None,
                     help="JSON with initial gains, or 'default' for AGDIGains() (default: the fixed START)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override one field of the initial gains (repeatable), e.g. --set nu_min=0.3")
     ap.add_argument("--out", type=Path, default=None, help="output JSON (default baselines/tuned/<controller>.json)")
     ap.add_argument("--evaluate", type=Path, default=None, metavar="JSON",
                     help="only evaluate the gains in JSON (or 'default') and print the metrics")
@@ -268,16 +313,20 @@ def main(argv=None):
     ap.add_argument("--w-att", type=float, default=0.2, help="objective weight per degree of attitude RMSE (0.2)")
     ap.add_argument("--w-chatter", type=float, default=0.03,
                     help="objective weight per rad/s of mean |delta omega| per step, whole run (0.03)")
-    ap.add_argument("--w-chatter-steady", type=float, default=0.0,
-                    help="objective weight per rad/s of chatter after --steady-after s (0)")
-    ap.add_argument("--steady-after", type=float, default=10.0, help="start of the steady-state window, s (10)")
+    ap.add_argument("--w-chatter-ss", type=float, default=0.1,
+                    help="objective weight per rad/s of mean |delta omega| per step after --steady-after s (0.1; the "
+                         "steady state, where a limit cycle shows; the whole-run term is dominated by the start)")
+    ap.add_argument("--steady-after", type=float, default=5.0, help="start of the steady-state window, s (5)")
     ap.add_argument("--crash-penalty", type=float, default=100.0, help="score of a crashed run (100)")
     args = ap.parse_args(argv)
 
+    for s in args.scenarios.split(","):
+        if s and s not in SCENARIOS:
+            ap.error(f"unknown scenario {s!r}; allowed {list(SCENARIOS)}")
     scenarios = [SCENARIOS[s] for s in args.scenarios.split(",") if s]
     seeds = list(range(args.seeds))
     log = lambda s: print(s, flush=True)  # noqa: E731
-    weights = Weights(attitude=args.w_att, chatter=args.w_chatter, chatter_steady=args.w_chatter_steady,
+    weights = Weights(attitude=args.w_att, chatter=args.w_chatter, chatter_steady=args.w_chatter_ss,
                       crash_penalty=args.crash_penalty, steady_after=args.steady_after)
     if args.bench:
         bench()
@@ -298,6 +347,14 @@ def main(argv=None):
         init = AGDIGains()
     else:
         init = AGDIGains.from_json(args.init)
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set needs NAME=VALUE, got {item!r}")
+        try:
+            init = init.replace(**{key: float(value)})
+        except (TypeError, ValueError) as e:
+            ap.error(f"--set {item}: {e}")
     names = [s for s in args.params.split(",") if s]
     for k in names:
         if k not in SEARCH:

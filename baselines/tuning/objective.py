@@ -3,8 +3,9 @@
 A run scores ``sum_k weights[k] * record[TERMS[k]]`` (capped at ``crash_penalty``), or
 ``crash_penalty`` when it ended early (the env terminated it: crash, flip, out of bounds,
 non-finite state) or a term is not finite. Adding a term is one entry in ``TERMS`` and one
-weight, e.g. the steady-state chatter (``chatter_steady``: chatter after
-``Weights.steady_after`` seconds, without the start transient): ``Weights(chatter_steady=0.1)``.
+weight. The steady-state chatter (``chatter_steady``: chatter after
+``Weights.steady_after`` = 5 s, without the start transient from rest, which dominates the
+whole-run term) is one: a limit cycle shows there.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ class Weights:
     position: float = 1.0
     attitude: float = 0.2
     chatter: float = 0.03
-    chatter_steady: float = 0.0
+    chatter_steady: float = 0.1
     crash_penalty: float = 100.0
-    steady_after: float = 10.0
+    steady_after: float = 5.0
 
     def as_dict(self) -> dict:
         return asdict(self)
