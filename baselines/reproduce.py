@@ -176,16 +176,27 @@ def _pinv_figure(plt, r, path) -> dict:
             "pinv_torque_p99": float(np.quantile(tp, 0.99)), "scaled_torque_p99": float(np.quantile(ts, 0.99))}
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="quad-gym reproduce", description=__doc__.split("\n\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quad-gym reproduce", description=__doc__.split("\n\n")[0].replace("``", ""))
     p.add_argument("--out", default="results/reproduce", help="output folder")
     p.add_argument("--episodes", type=int, default=10, help="seeds per scenario and controller for the table")
     p.add_argument("--seed", type=int, default=0, help="first seed (figures use it)")
-    p.add_argument("--controllers", default=",".join(controller_names()))
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--controllers", default=",".join(controller_names()),
+                   help="comma-separated, from: " + ", ".join(controller_names()))
+    p.add_argument("--no-figures", action="store_true", help="only the table and metrics.json (no matplotlib)")
+    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error("--episodes must be >= 1")
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    unknown = [c for c in names if c not in controller_names()]
+    if not names or unknown:
+        p.error(f"--controllers: unknown {unknown or 'none given'}; allowed: {', '.join(controller_names())}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]

@@ -2,7 +2,9 @@
 
 The subcommands are the entry points of group ``quad_gym.commands`` (declared in
 ``pyproject.toml``, see :mod:`quad_gym.plugins`): each is a ``main(argv) -> int`` that
-gets the rest of the command line. This module names no package: a command is imported
+gets the rest of the command line. Every command exits 2 on bad arguments and 1 with a
+one-line message on a runtime error (an exception escaping the command is caught here);
+``--debug`` shows the traceback instead. This module names no package: a command is imported
 only when it runs (so ``quad-gym --help`` needs neither torch nor matplotlib), and its
 one-line help is the first line of its module's docstring, read without importing it.
 """
@@ -69,7 +71,16 @@ def main(argv=None) -> int:
         hint = f" Install it with: pip install 'quad_gym[{extras[0]}]'" if extras else ""
         print(f"quad-gym {name}: a dependency is missing ({e}).{hint}", file=sys.stderr)
         return 2
-    result = entry(rest)
+    try:
+        result = entry(rest)
+    except KeyboardInterrupt:
+        print(f"quad-gym {name}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - a runtime error is one line; --debug shows the traceback
+        if "--debug" in rest:
+            raise
+        print(f"quad-gym {name}: error: {type(e).__name__}: {e} (--debug shows the traceback)", file=sys.stderr)
+        return 1
     return int(result or 0)
 
 
