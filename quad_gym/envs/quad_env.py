@@ -128,15 +128,26 @@ class QuadAGDIEnv(gym.Env):
     * ``plant_overrides``: unmodelled plant properties set after randomization, e.g.
       ``{"motor_tau": 0.05}`` (a 50 ms rotor lag the controllers do not know about).
 
+    ## Rendering
+
+    ``render_mode="rgb_array"``: (480, 960, 3) frames, top and side view (Pillow, the
+    ``render`` extra); ``"human"`` shows them with matplotlib. ``metadata["render_fps"]`` is
+    the control rate, so a recorded video plays at real speed. The drawn path is the last
+    6 s, so a frame costs the same all episode (``quad_gym.render``).
+
     ## Version History
 
     * v0: initial release.
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
+    # render_fps is the control rate (one frame per step, so videos play at real speed);
+    # the class value is the default rate, an instance's follows its control_rate.
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
 
     def __init__(self, render_mode: str | None = None, **kwargs):
         self.config = EnvConfig.from_kwargs(**kwargs)
+        rate = self.config.control_rate
+        self.metadata = {**type(self).metadata, "render_fps": int(rate) if rate == int(rate) else rate}
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
