@@ -150,18 +150,22 @@ def single_env_case(key, label, **kwargs):
                 note="random actions in [-1, 1], autoreset by the loop (reset time included)", extra=extra)
 
 
-def vector_env_case(key, label, n, actions="random", warmup=300, **kwargs):
+def vector_env_case(key, label, n, actions="random", warmup=300, autoreset_mode="SameStep", **kwargs):
+    """``autoreset_mode`` "SameStep" (the default cases), "NextStep" or "Disabled" (the loop
+    then resets the finished envs with ``reset(options={"reset_mask": ...})``, as a user would)."""
     import gymnasium as gym
 
     import quad_gym  # noqa: F401
 
-    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="SameStep", **kwargs)
+    env = gym.make_vec("QuadAGDI-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                       autoreset_mode=autoreset_mode, **kwargs)
     env.reset(seed=0)
     rng = np.random.default_rng(2)
     pool = max(2, min(16, 65536 // n))
+    disabled = autoreset_mode == "Disabled"
     if actions == "random":
         acts = _random_actions(rng, (n, 4), pool)
-        note = "random actions in [-1, 1] (same-step autoreset included)"
+        note = f"random actions in [-1, 1] ({autoreset_mode} autoreset included)"
     else:  # near hover: few resets, isolates the per-step cost
         hover = float(env.unwrapped.batch.hover_action[0]) if hasattr(env, "unwrapped") else 0.384
         acts = [(hover + rng.normal(0.0, 0.01, (n, 4))).astype(np.float32) for _ in range(pool)]
@@ -169,7 +173,9 @@ def vector_env_case(key, label, n, actions="random", warmup=300, **kwargs):
     # Warm up past the first, synchronised episode ends (all envs start together), so the
     # autoreset rate is the steady one of random actions (~1 % of envs per step).
     for i in range(warmup if actions == "random" else 0):
-        env.step(acts[i % pool])
+        _, _, term, trunc, _ = env.step(acts[i % pool])
+        if disabled and (term.any() or trunc.any()):
+            env.reset(options={"reset_mask": term | trunc})
     state = {"i": 0, "resets": 0, "steps": 0}
 
     def run(k):
@@ -179,7 +185,10 @@ def vector_env_case(key, label, n, actions="random", warmup=300, **kwargs):
         for _ in range(k):
             _, _, term, trunc, _ = step(acts[i % pool])
             i += 1
-            resets += int(np.count_nonzero(term) + np.count_nonzero(trunc))
+            ended = int(np.count_nonzero(term) + np.count_nonzero(trunc))
+            resets += ended
+            if disabled and ended:
+                env.reset(options={"reset_mask": term | trunc})
         state["i"] = i
         state["resets"] += resets
         state["steps"] += k
@@ -189,6 +198,28 @@ def vector_env_case(key, label, n, actions="random", warmup=300, **kwargs):
         return {"num_envs": n, "resets_per_step": state["resets"] / max(state["steps"], 1)}
 
     return Case(key, label, "env-steps/s", run, n, "batched env (make_vec)", note=note, extra=extra)
+
+
+def render_case(key, label, warmup=700, **kwargs):
+    """``env.render()`` of an rgb_array env with the path buffer full (600 points drawn)."""
+    import gymnasium as gym
+
+    import quad_gym  # noqa: F401
+
+    env = gym.make("QuadAGDI-v0", render_mode="rgb_array", action_mode="residual", **kwargs)
+    env.reset(seed=0)
+    zero = np.zeros(4, np.float32)
+    for _ in range(warmup):  # AGDI flies (zero residual); fills the drawn path
+        env.step(zero)
+
+    def run(k):
+        render = env.render
+        for _ in range(k):
+            render()
+        return k
+
+    return Case(key, label, "frames/s", run, 1, "rendering (rgb_array, 480x960)",
+                note="env.render() with the drawn path full (600 steps); Pillow ImageDraw")
 
 
 def kernel_case(key, label, n, **kwargs):
@@ -647,9 +678,15 @@ def main(argv=None):
     if 4096 in sizes:
         cases.append(vector_env_case("vec_n4096_nowind", "make_vec N=4096, wind=None", 4096, wind=None))
         cases.append(vector_env_case("vec_n4096_hover", "make_vec N=4096, defaults, near-hover actions", 4096, "hover"))
+        # Gymnasium's other autoreset modes, side by side with vec_n4096 (SameStep).
+        cases.append(vector_env_case("vec_n4096_nextstep", "make_vec N=4096, autoreset_mode=NextStep", 4096,
+                                     autoreset_mode="NextStep"))
+        cases.append(vector_env_case("vec_n4096_disabled", "make_vec N=4096, Disabled + reset(reset_mask)", 4096,
+                                     autoreset_mode="Disabled"))
         cases.append(kernel_case("kernel_n4096", "fused kernel N=4096, defaults", 4096))
         cases.append(kernel_case("kernel_n4096_nowind", "fused kernel N=4096, wind=None", 4096, wind=None))
     cases += controller_cases()
+    cases.append(render_case("render_rgb_array", "QuadAGDI-v0 render() (rgb_array), helix"))
     for c in cases:
         c.calibrate(CHUNK_S)
     print(f"set up {len(cases)} cases in {time.perf_counter() - t_start:.1f} s; measuring ...", flush=True)
@@ -678,6 +715,15 @@ def main(argv=None):
         print(f"  pass {passes}/{passes} (after the peers) done", flush=True)
 
     results = {c.key: c.summary() for c in cases}
+    modes = {}
+    if "vec_n4096" in results:  # each autoreset mode against same-step, same run
+        same = results["vec_n4096"]
+        for key in ("vec_n4096_nextstep", "vec_n4096_disabled"):
+            r = results.get(key)
+            if r:
+                modes[key] = {"ratio_best_wall_vs_same_step": r["best_wall"] / same["best_wall"],
+                              "ratio_best_cpu_vs_same_step": (r["best_cpu"] / same["best_cpu"]
+                                                              if r["best_cpu"] and same["best_cpu"] else None)}
     targets = judge(results)
     ref_single = results["single_default"]["best_wall"]
     ref_vec = {n: results[f"vec_n{n}"]["best_wall"] for n in sizes}
@@ -714,7 +760,7 @@ def main(argv=None):
                            "process (cpu) and per wall second (wall); the last pass ran after the peers"},
         "ours_control_hz": 100, "ours_physics_hz": 500,
         "ours_sim_seconds_per_wall_second": ours_sim,
-        "results": results, "n_big": big, "peers": peers, "targets": targets, "skipped": SKIPPED,
+        "results": results, "autoreset_modes_vs_same_step_n4096": modes, "n_big": big, "peers": peers, "targets": targets, "skipped": SKIPPED,
         "limits": limits,
         "peak_rss_mib_this_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -725,6 +771,10 @@ def main(argv=None):
               f"near-hover actions {vb['env_step_hover_ms']:.2f} ({vb['env_step_hover_resets_per_step']:.1f} resets), "
               f"with random actions {vb['env_step_random_ms']:.2f} ({vb['env_step_random_resets_per_step']:.1f} "
               f"resets); one QuadBatch.reset_env {vb['reset_env_us (one env, Python)']:.1f} us")
+    if modes:
+        print("autoreset modes at N=4096 vs SameStep (best, CPU / wall): " + ", ".join(
+            f"{k.rsplit('_', 1)[1]} x{m['ratio_best_cpu_vs_same_step'] or float('nan'):.3f} / "
+            f"x{m['ratio_best_wall_vs_same_step']:.3f}" for k, m in modes.items()))
     sb = limits.get("single_env_breakdown_us")
     if sb:
         print("single env, us per call: " + ", ".join(f"{k} {v:.2f}" for k, v in sb.items()))
