@@ -345,6 +345,7 @@ class PID(KernelController):
     detail = "cascaded PID"
     feedback_gains = ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "kp_rate_xy",
                       "ki_rate_xy", "kd_rate_xy", "kp_rate_z", "ki_rate_z")
+    filter_constants = ("att_ff_tau", "d_filter_tau", "i_acc_max", "rate_i_max")
     Gains = PIDGains
 
     state_size = PID_STATE_SIZE
