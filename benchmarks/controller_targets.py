@@ -161,19 +161,19 @@ GAIN_GROUPS = {
 }
 
 
-def _with_env_gains(cls, gain_sets):
-    """A factory for ``rollout``: one controller whose env ``i`` flies ``gain_sets[i]``."""
+def _with_env_gains(cls, gain_sets, env_kwargs):
+    """One controller (an instance, for ``rollout``) whose env ``i`` flies ``gain_sets[i]``,
+    built with the scenario's nominal vehicle and control period."""
+    from quad_gym.envs.batch import EnvConfig
 
-    def make(**kw):
-        ctrl = cls(gains=gain_sets[0], **kw)
-        for i, g in enumerate(gain_sets):
-            if hasattr(ctrl, "set_env_gains"):
-                ctrl.set_env_gains(g, np.array([i]))
-            else:
-                ctrl.gain_array[i] = g.to_array()
-        return ctrl
-
-    return make
+    cfg = EnvConfig(**env_kwargs)
+    ctrl = cls(vehicle=cfg.vehicle, dt=cfg.dt, num_envs=len(gain_sets), gains=gain_sets[0])
+    for i, g in enumerate(gain_sets):
+        if hasattr(ctrl, "set_env_gains"):
+            ctrl.set_env_gains(g, np.array([i]))
+        else:
+            ctrl.gain_array[i] = g.to_array()
+    return ctrl
 
 
 def gain_error(sets, seed, group="feedback_gains"):
@@ -196,7 +196,8 @@ def gain_error(sets, seed, group="feedback_gains"):
         rng = np.random.default_rng([seed, zlib.crc32(f"{group}:{c}".encode())])
         gain_sets = [replace(base, **{g: getattr(base, g) * 2.0 ** rng.uniform(-1, 1) for g in names})
                      for _ in range(sets)]
-        r = rollout(_with_env_gains(cls, gain_sets), num_envs=sets, seed=seed, episode_length=40.0, **SCENARIO_B)
+        env = dict(SCENARIO_B, episode_length=40.0)
+        r = rollout(_with_env_gains(cls, gain_sets, env), num_envs=sets, seed=seed, **env)
         bad = []
         for k in range(sets):
             m = metrics_of(r, k, 5.0)

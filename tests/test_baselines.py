@@ -383,3 +383,20 @@ def test_speed(cls):
                 c.compute(meas, ref)
             best = min(best, (time.perf_counter() - t0) / reps)
         assert best < limit, f"{cls.name} N={n}: {best * 1e6:.1f} us per call"
+
+
+def test_gain_groups_are_disjoint_fields_of_every_controller():
+    """The like-for-like gain-robustness sweeps (benchmarks/controller_targets.py) perturb a
+    controller's ``feedback_gains`` in one sweep and its ``filter_constants`` in another:
+    both must be fields of its gains dataclass, non-empty and disjoint; AGDI's command
+    filter bandwidth is a filter constant, as PID's and SE(3)'s filter time constants are."""
+    from baselines.rollout import controller_class, controller_names
+
+    for name in controller_names():
+        cls = controller_class(name)
+        names = {f.name for f in fields(cls.default_gains())}
+        fb, fc = set(cls.feedback_gains), set(cls.filter_constants)
+        assert fb and fc and fb <= names and fc <= names and not fb & fc, name
+    assert "filt_wn" in controller_class("agdi").filter_constants
+    assert {"att_ff_tau", "d_filter_tau"} <= set(controller_class("pid").filter_constants)
+    assert "ff_tau" in controller_class("se3").filter_constants
