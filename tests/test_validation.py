@@ -178,3 +178,21 @@ def test_task_options_apply_to_a_task_spec_too():
 def test_make_passes_unknown_kwargs_as_a_named_value_error():
     with pytest.raises(ValueError, match="nonsense"):
         gym.make("QuadAGDI-v0", nonsense=3)
+
+
+def test_the_soak_input_fuzzer_finds_no_unnamed_silent_or_late_failure():
+    """scripts/soak.py's hostile-input phase, a short run: every invalid input is a named
+    ValueError at construction, every valid one runs (the oracle is independent)."""
+    import importlib.util
+    from pathlib import Path
+
+    from quad_gym.randomization import RANDOMIZABLE
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "soak.py"
+    spec = importlib.util.spec_from_file_location("soak_for_test", path)
+    soak = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(soak)
+    out = soak.fuzz_inputs(np.random.default_rng(3), 60, 20.0, quad_gym.X4_FLYER, list(RANDOMIZABLE), QuadAGDIVectorEnv)
+    assert out["named_errors"] > 20 and out["accepted_valid"] > 5
+    for kind in ("unnamed_errors", "silent_acceptances", "late_failures", "false_rejections", "hangs"):
+        assert out[kind] == 0, (kind, out["examples"].get(kind))
