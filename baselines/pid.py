@@ -50,8 +50,8 @@ or the plant's true parameters. The whole batch is evaluated in one ``@njit`` ca
 over envs with scalar arithmetic, no allocation per env; the per-env controller state
 (integrators, filters, previous values) lives in ``self._state`` (N, 19).
 
-The default gains were produced by ``python -m baselines.tune_baselines`` (objective and
-protocol documented there) and are stored in ``baselines/tuned/pid.json``; the dataclass
+The default gains were produced by the tuner (then ``baselines/tune_baselines.py``, now
+``python -m baselines.tuning.pid_se3``; objective and protocol documented there) and are stored in ``baselines/tuned/pid.json``; the dataclass
 defaults below are a copy of that file.
 """
 
@@ -345,6 +345,7 @@ class PID(KernelController):
     detail = "cascaded PID"
     feedback_gains = ("kp_xy", "ki_xy", "kd_xy", "kp_z", "ki_z", "kd_z", "k_att_xy", "k_att_z", "kp_rate_xy",
                       "ki_rate_xy", "kd_rate_xy", "kp_rate_z", "ki_rate_z")
+    filter_constants = ("att_ff_tau", "d_filter_tau", "i_acc_max", "rate_i_max")
     Gains = PIDGains
 
     state_size = PID_STATE_SIZE

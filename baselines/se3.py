@@ -55,7 +55,7 @@ Only nominal parameters (``self.params``) are used; the batch is evaluated by on
 ``@njit`` kernel (loop over envs, scalar arithmetic, no per-env allocation); per-env state
 (integrator, previous ``R_d``, filters) lives in ``self._state`` (N, 23).
 
-The default gains were produced by ``python -m baselines.tune_baselines`` and are stored
+The default gains were produced by the tuner (then ``baselines/tune_baselines.py``, now ``python -m baselines.tuning.pid_se3``) and are stored
 in ``baselines/tuned/se3.json``; the dataclass defaults are a copy of that file.
 """
 
@@ -292,6 +292,7 @@ class SE3(KernelController):
     name = "se3"
     detail = "geometric SE(3) tracking controller"
     feedback_gains = ("kx_xy", "kx_z", "kv_xy", "kv_z", "ki_xy", "ki_z", "kR_xy", "kR_z", "kW_xy", "kW_z")
+    filter_constants = ("ff_tau", "i_acc_max")
     Gains = SE3Gains
 
     state_size = SE3_STATE_SIZE
