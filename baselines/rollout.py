@@ -234,7 +234,7 @@ class _Scenarios:
     def _merge(self, infos, dones=None):
         if self.single:
             return infos[0]
-        keys = ("measured", "reference_vector", "rotor_speeds", "wind", "termination")
+        keys = ("measured", "reference_vector", "rotor_speeds", "wind", "termination", "termination_code")
         out = {k: np.concatenate([inf[k] for inf in infos]) for k in keys}
         if dones is not None and any(d.any() for d in dones):
             out["final_info"] = {k: np.concatenate([inf.get("final_info", inf)[k] for inf in infos]) for k in keys}
