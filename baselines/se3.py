@@ -53,7 +53,7 @@ Choices and extensions, all documented:
 
 Only nominal parameters (``self.params``) are used; the batch is evaluated by one
 ``@njit`` kernel (loop over envs, scalar arithmetic, no per-env allocation); per-env state
-(integrator, previous ``R_d``, filters) lives in ``self._state`` (N, 23).
+(integrator, previous ``R_d``, filters) lives in ``self._state`` (N, ``SE3_STATE_SIZE`` = 21).
 
 The default gains were produced by the tuner (then ``baselines/tune_baselines.py``, now ``python -m baselines.tuning.pid_se3``) and are stored
 in ``baselines/tuned/se3.json``; the dataclass defaults are a copy of that file.
