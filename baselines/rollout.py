@@ -6,8 +6,9 @@ and a list of seeds, as one batch, and returns a per-episode record
 series (:class:`Rollout`). An entrant is
 
 * a controller: a registered name (``"agdi"``, :func:`controller_names`), a controller
-  class or factory ``f(vehicle=, dt=, num_envs=)``, or a built instance (e.g. one with
-  per-env gains from ``set_env_gains``). It flies through the env exactly as a policy
+  class (built as ``cls(vehicle=, dt=, num_envs=)``), or a built instance (e.g. one with
+  per-env gains from ``set_env_gains``). Any other callable is a policy: give a factory
+  *function* to :func:`rollout`, which flies controllers only. It flies through the env exactly as a policy
   would (``action_mode="rotors"``, its rotor speeds mapped to actions), seeing only
   ``info["measured"]``, ``info["reference_vector"]`` and the nominal vehicle;
 * a policy: a callable ``act(obs (N, d) float32) -> actions (N, 4)`` flown in the env's
@@ -267,16 +268,17 @@ class _Scenarios:
 
 
 def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, controller_kwargs=None,
-         record_attrs=(), stop_early=False) -> Rollout:
-    """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`."""
-    controller = is_controller(entrant)
+         record_attrs=(), stop_early=False, controller=None) -> Rollout:
+    """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`
+    (``controller``: True / False, or None to tell from the entrant, :func:`is_controller`)."""
+    controller = is_controller(entrant) if controller is None else bool(controller)
     sc = _Scenarios(env_kwargs, seeds, controller)
     N, n_steps = sc.num_envs, sc.n_steps
     ctrl = None
     ref_time = [0.0]
     patched = []
     if controller:
-        if hasattr(entrant, "compute"):
+        if hasattr(entrant, "compute") and not isinstance(entrant, type):  # a built instance
             ctrl = entrant
             if ctrl.num_envs != N:
                 raise ValueError(f"the controller was built for num_envs={ctrl.num_envs}, the seeds give {N} episodes")
@@ -437,7 +439,8 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
 
 def rollout(controller="agdi", num_envs: int = 1, seed=0, controller_kwargs=None, record: bool = True,
             record_attrs=("diag",), initial_state=None, **env_kwargs) -> Rollout:
-    """Time series of ``num_envs`` episodes of a controller (env ``i`` seeded ``seed + i``,
+    """Time series of ``num_envs`` episodes of a controller (a registered name, a class or
+    factory ``f(vehicle=, dt=, num_envs=)``, or an instance; env ``i`` seeded ``seed + i``,
     or ``seed[i]`` for a list). ``env_kwargs`` are ``QuadAGDI-v0`` keyword arguments
     (``action_mode`` is forced to ``"rotors"``); controller attributes named in
     ``record_attrs`` (per-env arrays, e.g. AGDI's ``diag``) are recorded into ``extras``.
@@ -448,11 +451,11 @@ def rollout(controller="agdi", num_envs: int = 1, seed=0, controller_kwargs=None
         raise ValueError(f"seed: a list needs num_envs={num_envs} seeds, got {len(seeds)}")
     return _fly(controller, env_kwargs, seeds, series=ALL_SERIES if record else (), initial_state=initial_state,
                 controller_kwargs=controller_kwargs, record_attrs=record_attrs if record else (),
-                stop_early=not record)
+                stop_early=not record, controller=True)
 
 
 def policy_rollout(act, seeds, env_kwargs: dict, initial_state=None) -> Rollout:
     """Time series of one episode per seed with ``act(obs (N, d) float32) -> actions (N, 4)``,
     laid out exactly like the controllers' (``attitude_*`` are NaN: a policy commands no
     attitude)."""
-    return _fly(act, env_kwargs, seeds, series=ALL_SERIES, initial_state=initial_state)
+    return _fly(act, env_kwargs, seeds, series=ALL_SERIES, initial_state=initial_state, controller=False)

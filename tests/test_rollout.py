@@ -92,3 +92,14 @@ def test_a_policy_flies_in_its_action_mode_and_has_the_reference_attitude_error(
     np.testing.assert_allclose(res.rollout.omega_cmd[:-1, 0], X4_FLYER.hover_omega, rtol=1e-12)
     assert m["position_max"] < 1e-6 and m["attitude_rmse_deg"] < 1e-6  # hovering exactly at the reference
     assert np.isnan(m["attitude_cmd_rmse_deg"]) and m["chatter"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_rollout_takes_a_controller_factory_and_run_episodes_a_class():
+    from functools import partial
+
+    from baselines.pid import PID
+
+    factory = partial(PID, gains=PID.Gains())
+    a = rollout(factory, num_envs=1, seed=4, **SHORT)
+    b = run_episodes(PID, SHORT, [4], traces=True).rollout
+    np.testing.assert_array_equal(a.omega_cmd, b.omega_cmd)
