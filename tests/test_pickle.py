@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
+from gymnasium.utils.env_match import check_environments_match
 from gymnasium.vector import AsyncVectorEnv
 
 import quad_gym
@@ -40,6 +41,12 @@ def test_gymnasium_pickle_env_check():
     pickled_env = pickle.loads(pickle.dumps(env))
     assert data_equivalence(env_reset, pickled_env.reset(seed=123))
     assert data_equivalence(env_step, pickled_env.step(action))
+
+
+def test_gymnasium_env_match_between_an_env_and_its_pickled_and_spec_made_twins():
+    env = gym.make("QuadAGDI-v0", render_mode="rgb_array", **KW)
+    for twin in (pickle.loads(pickle.dumps(env)), gym.make(env.spec)):
+        check_environments_match(env, twin, num_steps=40, seed=5)
 
 
 @pytest.mark.parametrize("action_mode", ["rotors", "residual"])
