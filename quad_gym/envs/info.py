@@ -28,8 +28,9 @@ an (N,) array of ``str`` (dtype object, like Gymnasium's vector envs; ``infos["t
 ``k`` has its mask ``"_k"`` (all True; ``reference`` has its own inner masks).
 ``params_true`` is reset-only: the single env gives it from ``reset()``; the vector env
 at every call, with ``"_params_true"`` True only for the envs whose episode began at that
-call (reset, autoreset; the other rows are 0), which is what Gymnasium's own vector envs
-over the single env report. The single env's ``reset()`` also gives ``params``: the
+call (reset, autoreset; unmasked rows are not to be read: zeros when no episode began,
+else those envs' current plants), which is what Gymnasium's vector envs over the single
+env report. The single env's ``reset()`` also gives ``params``: the
 ``true`` and ``nominal`` parameters as dicts by name.
 """
 
@@ -46,43 +47,60 @@ __all__ = ["info_views", "REASON_NAMES"]
 #: ``data_equivalence`` and other clients cannot handle numpy's fixed-width str dtype).
 REASON_NAMES = np.array(L.REASONS, dtype=object)
 
-_REFERENCE = (("position", L.REF_POS), ("velocity", L.REF_VEL), ("acceleration", L.REF_ACC),
-              ("yaw", L.REF_YAW), ("yaw_rate", L.REF_YAW_RATE), ("yaw_acc", L.REF_YAW_ACC))
-
-
 def info_views(rows: np.ndarray, masks: np.ndarray | None = None) -> dict:
     """The info dict of ``rows``: one info vector (INFO_SIZE,) or a batch (N, INFO_SIZE).
 
     The arrays are views of ``rows`` (pass a copy the caller may keep). ``masks``: an (N,)
     bool array used as every ``"_key"`` mask of a batch (the vector env passes one shared,
-    read-only all-True array); None adds no masks.
+    read-only all-True array); None adds no masks. (Two spelled-out branches: this runs
+    every step, and indexing with ``...`` costs several times a plain slice.)
     """
-    ref = rows[..., L.INFO_REF]
-    codes = rows[..., L.INFO_REASON].astype(np.int64)
     if rows.ndim == 1:
-        codes = int(codes)
-        names = L.REASONS[codes]
-    else:
-        names = REASON_NAMES[codes]
-    reference = {name: ref[..., col] for name, col in _REFERENCE}
+        ref = rows[L.INFO_REF]
+        code = int(rows[L.INFO_REASON])
+        return {
+            "position": rows[L.INFO_POS],
+            "velocity": rows[L.INFO_VEL],
+            "euler": rows[L.INFO_EULER],
+            "body_rates": rows[L.INFO_RATES],
+            "rotor_speeds": rows[L.INFO_ROTORS],
+            "reference": {"position": ref[L.REF_POS], "velocity": ref[L.REF_VEL], "acceleration": ref[L.REF_ACC],
+                          "yaw": ref[L.REF_YAW], "yaw_rate": ref[L.REF_YAW_RATE], "yaw_acc": ref[L.REF_YAW_ACC]},
+            "reference_vector": ref,
+            "measured": rows[L.INFO_MEASURED],
+            "wind": rows[L.INFO_WIND],
+            "time": rows[L.INFO_TIME],
+            "tilt": rows[L.INFO_TILT],
+            "termination": L.REASONS[code],
+            "termination_code": code,
+        }
+    ref = rows[:, L.INFO_REF]
+    codes = rows[:, L.INFO_REASON].astype(np.int64)
+    reference = {"position": ref[:, L.REF_POS], "velocity": ref[:, L.REF_VEL], "acceleration": ref[:, L.REF_ACC],
+                 "yaw": ref[:, L.REF_YAW], "yaw_rate": ref[:, L.REF_YAW_RATE], "yaw_acc": ref[:, L.REF_YAW_ACC]}
     out = {
-        "position": rows[..., L.INFO_POS],
-        "velocity": rows[..., L.INFO_VEL],
-        "euler": rows[..., L.INFO_EULER],
-        "body_rates": rows[..., L.INFO_RATES],
-        "rotor_speeds": rows[..., L.INFO_ROTORS],
+        "position": rows[:, L.INFO_POS],
+        "velocity": rows[:, L.INFO_VEL],
+        "euler": rows[:, L.INFO_EULER],
+        "body_rates": rows[:, L.INFO_RATES],
+        "rotor_speeds": rows[:, L.INFO_ROTORS],
         "reference": reference,
         "reference_vector": ref,
-        "measured": rows[..., L.INFO_MEASURED],
-        "wind": rows[..., L.INFO_WIND],
-        "time": rows[..., L.INFO_TIME],
-        "tilt": rows[..., L.INFO_TILT],
-        "termination": names,
+        "measured": rows[:, L.INFO_MEASURED],
+        "wind": rows[:, L.INFO_WIND],
+        "time": rows[:, L.INFO_TIME],
+        "tilt": rows[:, L.INFO_TILT],
+        "termination": REASON_NAMES[codes],
         "termination_code": codes,
     }
     if masks is not None:
-        for name in list(reference):
+        for name in _REFERENCE_KEYS:
             reference["_" + name] = masks
-        for name in list(out):
+        for name in _KEYS:
             out["_" + name] = masks
     return out
+
+
+_REFERENCE_KEYS = ("position", "velocity", "acceleration", "yaw", "yaw_rate", "yaw_acc")
+_KEYS = ("position", "velocity", "euler", "body_rates", "rotor_speeds", "reference", "reference_vector", "measured",
+         "wind", "time", "tilt", "termination", "termination_code")

@@ -34,7 +34,8 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   the ints), ...;
   ``params_true`` (N, NUM_FIELDS) holds the plant parameters of the episodes that began at
   this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
-  ``"_params_true"``; present at every call, other rows 0), columns in
+  ``"_params_true"``; present at every call: zeros when no episode began, else every
+  env's current plant), columns in
   ``quad_gym.vehicle.PARAM_NAMES``.
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
 """
@@ -296,9 +297,7 @@ class QuadAGDIVectorEnv(VectorEnv):
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
         else:
-            params = b.params[:, :NUM_FIELDS].copy()
-            params[~began] = 0.0
-            infos["params_true"], infos["_params_true"] = params, began.copy()
+            infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), began.copy()
         return infos
 
     def close_extras(self, **kwargs):
