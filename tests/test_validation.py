@@ -7,7 +7,7 @@ from gymnasium.vector import AutoresetMode
 
 import quad_gym  # noqa: F401
 from quad_gym.envs import kernel as K
-from quad_gym.envs.batch import EnvConfig
+from quad_gym.envs.batch import EnvConfig, UnknownArgumentError
 from quad_gym.envs.quad_env import QuadAGDIEnv
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.randomization import make_randomization
@@ -196,3 +196,16 @@ def test_the_soak_input_fuzzer_finds_no_unnamed_silent_or_late_failure():
     assert out["named_errors"] > 20 and out["accepted_valid"] > 5
     for kind in ("unnamed_errors", "silent_acceptances", "late_failures", "false_rejections", "hangs"):
         assert out[kind] == 0, (kind, out["examples"].get(kind))
+
+
+@pytest.mark.parametrize("make", [lambda **kw: gym.make("QuadAGDI-v0", **kw),
+                                  lambda **kw: gym.make_vec("QuadAGDI-v0", num_envs=2,
+                                                            vectorization_mode="vector_entry_point", **kw)])
+def test_an_unknown_keyword_is_both_a_value_error_and_a_python_style_type_error(make):
+    # TorchRL's GymEnv passes frameskip= and drops it only on a TypeError worded like Python's.
+    for error in (ValueError, TypeError, UnknownArgumentError):
+        with pytest.raises(error, match=r"unexpected keyword argument 'frameskip'.*allowed: \[.*'task'"):
+            make(frameskip=4)
+    with pytest.raises(ValueError, match="unexpected keyword argument 'a', unexpected keyword argument 'b'"):
+        make(b=1, a=2)
+    make(task="hover").close()  # known keywords still pass

@@ -24,7 +24,14 @@ from . import kernel
 from . import layout as L
 from .info import info_views
 
-__all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
+__all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError"]
+
+
+class UnknownArgumentError(ValueError, TypeError):
+    """An unknown keyword argument to an env: a ``ValueError`` (the project's bad-input rule)
+    and a ``TypeError`` (Python's own for unexpected keywords), worded like Python's, because
+    wrappers probe optional kwargs that way: TorchRL's ``GymEnv`` passes ``frameskip`` and
+    drops it only on a ``TypeError`` reading "unexpected keyword argument 'frameskip'"."""
 
 #: A name registered in the ``quad_gym.controllers`` entry points (:mod:`quad_gym.plugins`).
 DEFAULT_REFERENCE_CONTROLLER = "agdi"
@@ -144,11 +151,12 @@ class EnvConfig:
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
-        """``EnvConfig(**kwargs)``, with an unknown keyword a ``ValueError`` naming it."""
+        """``EnvConfig(**kwargs)``, with an unknown keyword an :class:`UnknownArgumentError` naming it."""
         allowed = [f.name for f in fields(cls)]
         unknown = sorted(set(kwargs) - set(allowed))
         if unknown:
-            raise ValueError(f"unknown keyword argument(s) {unknown} for QuadAGDI-v0; allowed: {allowed}")
+            named = ", ".join(f"unexpected keyword argument {name!r}" for name in unknown)
+            raise UnknownArgumentError(f"QuadAGDI-v0 got an {named}; allowed: {allowed}")
         return cls(**kwargs)
 
     @property
