@@ -36,10 +36,11 @@ import numpy as np
 from quad_gym import metrics as M
 from quad_gym import plugins
 from quad_gym.envs import kernel as K
+from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN, Vehicle
 
-__all__ = ["Rollout", "Episodes", "EpisodeRecorder", "run_episodes", "episode_record", "rollout", "policy_rollout",
+__all__ = ["Rollout", "Episodes", "EpisodeRecorder", "StreamRecorder", "run_episodes", "episode_record", "rollout", "policy_rollout",
            "make_controller", "controller_names", "controller_class", "is_controller"]
 
 
@@ -194,6 +195,77 @@ class EpisodeRecorder:
                        compute_time=compute_time, extras=dict(self.extras, **(extras or {})), **self.rec)
 
 
+class StreamRecorder(EpisodeRecorder):
+    """An :class:`EpisodeRecorder` that keeps only the last ``block`` rows of what the
+    metrics read and feeds them to a :class:`quad_gym.metrics.MetricStream` (no full time
+    series: memory does not grow with the episode length; the records equal
+    :func:`episode_record`'s to ~1e-15 relative)."""
+
+    def __init__(self, num_envs: int, n_steps: int, params_true: np.ndarray, dt: float, block: int = 64, **metric_kw):
+        super().__init__(num_envs, block - 1, params_true, record=True, series=METRIC_SERIES)
+        self.block, self.k0 = block, 0
+        self.alive_all = np.zeros((n_steps + 1, num_envs), dtype=bool)
+        self.alive_all[0] = True
+        self.alive = self.alive_all  # after_step books into the full array
+        plants = {}
+        for n in range(num_envs):  # plants shared by many envs (the same seed) are read once
+            key = params_true[n].tobytes()
+            if key not in plants:
+                plants[key] = Vehicle.from_array(params_true[n])
+        rows = [plants[params_true[n].tobytes()] for n in range(num_envs)]
+        self.lo = np.array([p.omega_min for p in rows])[:, None]
+        self.hi = np.array([p.omega_max for p in rows])[:, None]
+        self.stream = M.MetricStream(num_envs, dt, (self.lo[:, 0], self.hi[:, 0]), [p.hover_omega for p in rows],
+                                     [p.g for p in rows], **metric_kw)
+
+    def record_state(self, k, src, rows=slice(None)):
+        super().record_state(k % self.block, src, rows)
+
+    def record_command(self, k, omega, attitude_desired=None, attitude_command=None, attrs=None):
+        super().record_command(k % self.block, omega, attitude_desired, attitude_command)
+        if (k + 1) % self.block == 0:  # the block is complete (row k + 1 starts the next one)
+            self.flush(k)
+
+    def after_step(self, k, reward, term, trunc, info) -> np.ndarray:
+        done = term | trunc
+        self.just_done = self.running & done
+        for n in np.flatnonzero(self.running & term):
+            self.termination[n] = int(info["final_info"]["termination"][n])
+        j = (k + 1) % self.block
+        self.record_state(k + 1, info)
+        if self.just_done.any():
+            self.record_state(k + 1, info["final_info"], self.just_done)
+        self.rec["reward"][j] = reward
+        self.alive_all[k + 1] = self.running
+        self.running &= ~done
+        return done
+
+    def flush(self, k_end: int) -> None:
+        """Feed rows ``k0 .. k_end`` to the metric stream and start a new block."""
+        if k_end < self.k0:
+            return
+        b = k_end - self.k0 + 1
+        r = self.rec
+        omega = np.clip(r["omega_cmd"][:b], self.lo, self.hi)  # what the env applies; NaN stays NaN
+        self.stream.add(self.k0, self.alive_all[self.k0:k_end + 1], r["measured"][:b, :, 0:3], r["reference"][:b],
+                        r["measured"][:b, :, 6:9], r["attitude_command"][:b], omega, r["reward"][:b])
+        for key in ("omega_cmd", "attitude_command", "attitude_desired"):
+            if key in self.keep:
+                r[key][:] = np.nan
+        self.k0 = k_end + 1
+
+    def records(self, last_row: int) -> list:
+        """Flush the rows up to ``last_row`` and return every env's record."""
+        self.flush(last_row)
+        out = []
+        for n in range(len(self.termination)):
+            m = self.stream.result(n, bool(self.termination[n]))
+            m["termination"] = K.REASONS[int(self.termination[n])]
+            m["steps"], m["return"] = m.pop("steps"), m.pop("return")
+            out.append(m)
+        return out
+
+
 # ---------------------------------------------------------------------------------------
 # The closed loop
 # ---------------------------------------------------------------------------------------
@@ -247,6 +319,37 @@ class _Scenarios:
         self._last = [r[1] for r in res]
         return self._cat([r[0] for r in res]), self._merge(self._last)
 
+    def _batch_infos(self):
+        """The info keys the runner reads, as views of one copy of every batch's info rows."""
+        rows = np.concatenate([v.batch.info for v in self.venvs]) if not self.single else self.venvs[0].batch.info.copy()
+        info = {"measured": rows[:, L.INFO_MEASURED], "reference_vector": rows[:, L.INFO_REF],
+                "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND],
+                "termination": rows[:, L.INFO_REASON].astype(np.int64)}
+        info["final_info"] = info  # no autoreset: an episode's final state is the current row
+        return info
+
+    def step_batches(self, actions, running):
+        """One control period of a controller's batch, stepping each scenario's
+        :class:`QuadBatch` directly (no observations, no autoreset): each env flies one
+        episode, an env whose episode ended is stepped with a zero action and its rows are
+        no longer recorded, so every recorded value equals the vector env's. Returns
+        ``(reward, terminated, truncated, info)``."""
+        actions = np.where(running[:, None], actions, 0.0)
+        rew, term, trunc = np.zeros(self.num_envs), np.zeros(self.num_envs, bool), np.ones(self.num_envs, bool)
+        for g, (v, sl) in enumerate(zip(self.venvs, self.slices)):
+            if self.active[g] and not running[sl].any():
+                self.active[g] = False  # every episode of this scenario is over: stop stepping it
+            if not self.active[g]:
+                continue
+            b = v.batch
+            bad = b.step(actions[sl])
+            if bad >= 0:
+                raise ValueError(f"actions[{sl.start + bad}] must be finite (no NaN or inf), "
+                                 f"got {actions[sl.start + bad].tolist()}")
+            rew[sl], term[sl] = b.reward, b.terminated
+            trunc[sl] = ~b.terminated & (b.steps >= b.max_steps)
+        return rew, term, trunc, self._batch_infos()
+
     def step(self, actions, running):
         obs, rew, term, trunc, infos, dones = [], [], [], [], [], []
         for g, (v, sl) in enumerate(zip(self.venvs, self.slices)):
@@ -268,9 +371,12 @@ class _Scenarios:
 
 
 def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, controller_kwargs=None,
-         record_attrs=(), stop_early=False, controller=None) -> Rollout:
+         record_attrs=(), stop_early=False, controller=None, stream_metrics=None):
     """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`
-    (``controller``: True / False, or None to tell from the entrant, :func:`is_controller`)."""
+    (``controller``: True / False, or None to tell from the entrant, :func:`is_controller`).
+    Returns a :class:`Rollout`; with ``stream_metrics`` (keyword arguments of
+    :class:`quad_gym.metrics.MetricStream`, controllers only) ``(records, compute_time)``
+    from a :class:`StreamRecorder` instead."""
     controller = is_controller(entrant) if controller is None else bool(controller)
     sc = _Scenarios(env_kwargs, seeds, controller)
     N, n_steps = sc.num_envs, sc.n_steps
@@ -302,7 +408,11 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
         obs, info = sc.reset(initial_state)
         if ctrl is not None:
             ctrl.reset()
-        rec = EpisodeRecorder(N, n_steps, sc.params(), record=bool(series), series=series or ())
+        if stream_metrics is not None and ctrl is not None:
+            rec = StreamRecorder(N, n_steps, sc.params(), sc.dt, **stream_metrics)
+        else:
+            stream_metrics = None
+            rec = EpisodeRecorder(N, n_steps, sc.params(), record=bool(series), series=series or ())
         attrs = [a for a in record_attrs if ctrl is not None and isinstance(getattr(ctrl, a, None), np.ndarray)]
         action = np.zeros((N, 4))
         omega = np.zeros((N, 4))
@@ -319,6 +429,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 rec.record_command(k, omega, ctrl.attitude_desired,
                                    ctrl.attitude_desired if att_cmd is None else att_cmd,
                                    {a: getattr(ctrl, a) for a in attrs})
+                last_row = k
                 if k == n_steps:
                     break
                 K.omega_to_rotor_action(omega, sc.nominal, action)
@@ -333,15 +444,21 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 rec.record_command(k, omega)
                 if k == n_steps:
                     break
-            obs, reward, term, trunc, info = sc.step(step_action, rec.running)
+            if ctrl is not None:
+                reward, term, trunc, info = sc.step_batches(step_action, rec.running)
+            else:
+                obs, reward, term, trunc, info = sc.step(step_action, rec.running)
             rec.after_step(k, reward, term, trunc, info)
             if stop_early and not rec.running.any():
+                last_row = k + 1
                 break
             if ctrl is not None and rec.just_done.any():
                 ctrl.reset(rec.just_done)  # a finished env's later episodes are not recorded
     finally:
         for ref in patched:
             del ref.compute  # back to the class's method
+    if stream_metrics is not None:
+        return rec.records(last_row), compute / (n_steps + 1)
     return rec.result(sc.dt, (compute + ref_time[0]) / (n_steps + 1))
 
 
@@ -405,7 +522,7 @@ class Episodes:
 
 def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_state=None, skip: float = 0.0,
                  bound: float = math.inf, waypoint_tolerance: float | None = None, controller_kwargs=None,
-                 record_attrs=("diag",), steady_after: float | None = None) -> Episodes:
+                 record_attrs=("diag",), steady_after: float | None = None, streaming: bool = False, metrics=None) -> Episodes:
     """Fly ``entrant`` (see the module docstring) for one episode per seed, as one batch.
 
     ``env_kwargs``: ``QuadAGDI-v0`` keyword arguments (a controller always flies
@@ -417,22 +534,34 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     ``record_attrs``, e.g. AGDI's ``diag``) in ``Episodes.rollout``; without it only what
     the metrics read is kept and the loop stops when the last episode ends.
     ``steady_after`` adds the records' ``chatter_steady`` (chatter after that time).
+    ``streaming=True`` (a controller, no traces, no waypoints): the metrics are summed over
+    blocks of steps as the batch flies (:class:`StreamRecorder`), no time series is kept;
+    the records equal the default ones to ~1e-15 relative, at a fraction of the memory and
+    time (what the tuners use); ``metrics`` (record keys, :attr:`MetricStream.KEYS`) then
+    limits them to those (the others' terms are not computed; None: all).
     """
     from quad_gym.envs.batch import EnvConfig
 
     groups = [env_kwargs] if isinstance(env_kwargs, dict) else list(env_kwargs)
     seed_groups = [list(seeds)] if isinstance(env_kwargs, dict) else [list(s) for s in seeds]
+    tasks = [EnvConfig(**{k: v for k, v in kw.items() if k != "action_mode"}).task for kw in groups]
+    flat_seeds = [int(s) for ss in seed_groups for s in ss]
+    waypoints = waypoint_tolerance is not None and any(task.name == "waypoints" for task in tasks)
+    if streaming and not traces and not waypoints and is_controller(entrant):
+        # Metrics only: streamed over blocks of steps (quad_gym.metrics.MetricStream), no time series kept.
+        records, compute_time = _fly(entrant, env_kwargs, seeds, initial_state=initial_state,
+                                     controller_kwargs=controller_kwargs, stop_early=True, controller=True,
+                                     stream_metrics=dict(skip=skip, bound=bound, steady_after=steady_after, keys=metrics))
+        return Episodes(records=records, seeds=flat_seeds, rollout=None, compute_time=compute_time)
     r = _fly(entrant, env_kwargs, seeds, series=ALL_SERIES if traces else METRIC_SERIES,
              initial_state=initial_state, controller_kwargs=controller_kwargs,
              record_attrs=record_attrs if traces else (), stop_early=not traces)
-    tasks = [EnvConfig(**{k: v for k, v in kw.items() if k != "action_mode"}).task for kw in groups]
-    records, flat_seeds, n = [], [], 0
+    records, n = [], 0
     for task, ss in zip(tasks, seed_groups):
         tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints
         for s in ss:
             records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol,
                                           steady_after=steady_after))
-            flat_seeds.append(int(s))
             n += 1
     return Episodes(records=records, seeds=flat_seeds, rollout=r if traces else None, compute_time=r.compute_time)
 

@@ -23,6 +23,12 @@ Definitions (used by the benchmark, the paper reproduction and the tests):
   during its hold window below a tolerance.
 
 Rows with a NaN (a command not computed at an episode's last state) are left out.
+
+:func:`episode_metrics` computes them from one episode's time series; :class:`MetricStream`
+computes the same quantities for a batch of episodes from blocks of time steps (running
+sums, no full time series kept): the terms per step are the same functions
+(:func:`_step_terms`), only the order of the sums differs (results equal to ~1e-15
+relative; the tests hold it to 1e-12).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ import math
 import numpy as np
 
 __all__ = ["wrap_angle", "episode_metrics", "bootstrap_ci", "wilson_ci", "rate_ci", "rmse", "attitude_angle", "euler_to_quaternion",
-           "reference_attitude", "waypoints_reached", "WAYPOINT_TOLERANCE"]
+           "reference_attitude", "waypoints_reached", "WAYPOINT_TOLERANCE", "MetricStream"]
 
 #: A waypoint counts as reached when the vehicle comes this close (m) during its hold.
 WAYPOINT_TOLERANCE = 0.25
@@ -127,6 +133,163 @@ def attitude_angle(q, q_target) -> np.ndarray:
     return 2.0 * np.arctan2(np.sqrt(vx * vx + vy * vy + vz * vz), np.abs(w))
 
 
+def _saturated(omega, lo, hi):
+    """True where any rotor command is within 0.1 % of a limit (rows of ``omega`` (..., 4))."""
+    tol = 1e-3 * (hi - lo)
+    return np.any((omega <= lo + tol) | (omega >= hi - tol), axis=-1)
+
+
+class MetricStream:
+    """:func:`episode_metrics` of ``N`` episodes at once, fed blocks of time steps.
+
+    Each env's episode is the rows where ``alive`` is True (a prefix of the run: rows
+    ``0 .. steps``). ``omega_limits`` = ``(lo (N,), hi (N,))``, ``omega_hover`` and ``g``
+    are per env (the plant's); ``omega`` must be already clipped to them (what the env
+    applies), NaN where no command was computed. Only running sums are kept, so memory does
+    not grow with the episode length. :meth:`result` gives env ``n``'s dict with the keys
+    and meaning of :func:`episode_metrics` called with ``attitude``, ``reference``,
+    ``attitude_command``, ``omega`` and ``steady_after``, plus ``steps`` and ``return``
+    (sum of the rewards of rows 1 .. steps).
+    """
+
+    _SUMS = ("pos_sq", "pos_n", "att_sq", "att_n", "cmd_sq", "cmd_n")
+    #: What a record holds; ``keys`` may leave out the optional ones (their terms are then not computed).
+    KEYS = ("position_rmse", "position_max", "terminated", "duration", "attitude_rmse_deg", "attitude_cmd_rmse_deg",
+            "chatter_steady", "effort", "saturation", "chatter", "success", "steps", "return")
+
+    def __init__(self, num_envs: int, dt: float, omega_limits, omega_hover, g, *, skip: float = 0.0,
+                 bound: float = math.inf, steady_after: float | None = None, keys=None):
+        n = int(num_envs)
+        optional = {"attitude_rmse_deg", "attitude_cmd_rmse_deg", "effort", "saturation"}
+        if keys is not None and not set(keys) <= set(self.KEYS):
+            raise ValueError(f"keys must be a subset of {sorted(self.KEYS)}, got {sorted(set(keys) - set(self.KEYS))}")
+        self.skipped = set() if keys is None else optional - set(keys)
+        self.dt, self.skip, self.bound, self.steady_after = float(dt), float(skip), float(bound), steady_after
+        self.lo, self.hi = (np.asarray(x, dtype=np.float64).reshape(n, 1) for x in omega_limits)
+        self.hover = np.asarray(omega_hover, dtype=np.float64).reshape(n, 1)
+        self.g = np.asarray(g, dtype=np.float64).reshape(n)
+        # Sums over the window (t >= skip) and over the whole episode (the window of an
+        # episode that ends before ``skip``, as in episode_metrics).
+        self.win = {k: np.zeros(n) for k in self._SUMS}
+        self.all = {k: np.zeros(n) for k in self._SUMS}
+        self.pos_max_win, self.pos_max_all = np.full(n, -np.inf), np.full(n, -np.inf)
+        self.pos_nan_win, self.pos_nan_all = np.zeros(n, bool), np.zeros(n, bool)
+        self.omega_n, self.effort, self.sat = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.chat, self.chat_n, self.steady, self.steady_n = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        self.steady_rows = np.zeros(n)
+        self.ret = np.zeros(n)
+        self.last_row = np.full(n, -1)
+        self.prev_omega = np.full((n, 4), np.nan)  # the last row of the previous block
+        self.prev_row = -2
+
+    def add(self, k0: int, alive, position, reference, attitude, attitude_command, omega, reward) -> None:
+        """Rows ``k0 .. k0 + B - 1`` of every env: ``alive`` (B, N) bool, ``position`` (B, N, 3),
+        ``reference`` (B, N, 12), ``attitude`` and ``attitude_command`` (B, N, 3) Euler,
+        ``omega`` (B, N, 4) clipped rotor commands, ``reward`` (B, N)."""
+        B = alive.shape[0]
+        if k0 != self.prev_row + 1 and self.prev_row != -2:
+            raise ValueError(f"k0: blocks must follow each other, expected row {self.prev_row + 1}, got {k0}")
+        t = (np.arange(k0, k0 + B) * self.dt)[:, None]
+        rows = np.arange(k0, k0 + B)[:, None]
+        in_win = alive & (t >= self.skip)
+        self.last_row = np.where(alive.any(axis=0), np.max(np.where(alive, rows, -1), axis=0), self.last_row)
+        self.ret += np.where(alive & (rows >= 1), reward, 0.0).sum(axis=0)
+        # position
+        sq = _position_sq(position, reference)
+        fin = np.isfinite(sq)
+        for sums, sel in ((self.win, in_win), (self.all, alive)):
+            ok = sel & fin
+            sums["pos_sq"] += np.where(ok, sq, 0.0).sum(axis=0)
+            sums["pos_n"] += ok.sum(axis=0)
+        norm = np.sqrt(sq)
+        self.pos_max_win = np.maximum(self.pos_max_win, np.where(in_win & fin, norm, -np.inf).max(axis=0))
+        self.pos_max_all = np.maximum(self.pos_max_all, np.where(alive & fin, norm, -np.inf).max(axis=0))
+        self.pos_nan_win |= (in_win & ~fin).any(axis=0)
+        self.pos_nan_all |= (alive & ~fin).any(axis=0)
+        # attitude: against the reference's and against the commanded attitude
+        q = euler_to_quaternion(attitude)
+        g = np.broadcast_to(self.g, alive.shape)
+        targets = []
+        if "attitude_rmse_deg" not in self.skipped:
+            targets.append(("att", reference_attitude(reference, g)))
+        if "attitude_cmd_rmse_deg" not in self.skipped:
+            targets.append(("cmd", euler_to_quaternion(attitude_command)))
+        for key, target in targets:
+            a = attitude_angle(q, target)
+            fa = np.isfinite(a)
+            a2 = a * a
+            for sums, sel in ((self.win, in_win), (self.all, alive)):
+                ok = sel & fa
+                sums[key + "_sq"] += np.where(ok, a2, 0.0).sum(axis=0)
+                sums[key + "_n"] += ok.sum(axis=0)
+        # rotor commands: rows with a command (finite) of a live env
+        has = alive & np.all(np.isfinite(omega), axis=-1)
+        w = np.where(has[..., None], omega, 0.0)
+        self.omega_n += has.sum(axis=0)
+        if "effort" not in self.skipped:
+            self.effort += np.where(has[..., None], (w / self.hover) ** 2, 0.0).sum(axis=(0, 2))
+        if "saturation" not in self.skipped:
+            self.sat += (has & _saturated(w, self.lo, self.hi)).sum(axis=0)
+        prev = np.concatenate([self.prev_omega[None], omega[:-1]])
+        prev_has = np.concatenate([np.all(np.isfinite(self.prev_omega), axis=-1)[None], has[:-1]])
+        pair = has & prev_has
+        d = np.where(pair[..., None], np.abs(np.where(has[..., None], omega, 0.0) - np.where(pair[..., None], prev, 0.0)),
+                     0.0).sum(axis=-1)
+        self.chat += d.sum(axis=0)
+        self.chat_n += 4 * pair.sum(axis=0)
+        if self.steady_after is not None:
+            late = t >= self.steady_after
+            late_prev = (t - self.dt) >= self.steady_after
+            sp = pair & late & late_prev
+            self.steady += np.where(sp, d, 0.0).sum(axis=0)
+            self.steady_n += 4 * sp.sum(axis=0)
+            self.steady_rows += (has & late).sum(axis=0)
+        self.prev_omega = np.where(has[-1][:, None], omega[-1], np.nan)
+        self.prev_row = k0 + B - 1
+
+    def result(self, n: int, terminated: bool) -> dict:
+        """The metrics of env ``n`` (see the class docstring)."""
+        last = int(self.last_row[n])
+        t_last, t1 = last * self.dt, (1 * self.dt if last >= 1 else 0.0)
+        use_win = self.skip <= t_last  # some row of the episode is in the window
+        sums = self.win if use_win else self.all
+        pmax = (self.pos_max_win if use_win else self.pos_max_all)[n]
+        if (self.pos_nan_win if use_win else self.pos_nan_all)[n]:
+            pmax = math.nan
+
+        def root_mean(key):
+            cnt = sums[key + "_n"][n]
+            return float(np.sqrt(sums[key + "_sq"][n] / cnt)) if cnt else float("nan")
+
+        out = {
+            "position_rmse": root_mean("pos"),
+            "position_max": float(pmax) if sums["pos_n"][n] or math.isnan(pmax) else float("nan"),
+            "terminated": bool(terminated),
+            "duration": float(t_last - 0.0 + t1),
+            "attitude_rmse_deg": float(np.degrees(root_mean("att"))),
+            "attitude_cmd_rmse_deg": float(np.degrees(root_mean("cmd"))),
+        }
+        if self.steady_after is not None:
+            rows = self.steady_rows[n]
+            out["chatter_steady"] = float(self.steady[n] / self.steady_n[n]) if rows > 1 else float("nan")
+        cnt = self.omega_n[n]
+        out["effort"] = float(self.effort[n] / (4 * cnt)) if cnt else float("nan")
+        out["saturation"] = float(self.sat[n] / cnt) if cnt else float("nan")
+        out["chatter"] = float(self.chat[n] / self.chat_n[n]) if cnt > 1 else 0.0
+        out["success"] = bool((not terminated) and out["position_max"] <= self.bound)
+        for key in self.skipped:
+            del out[key]
+        out["steps"] = last
+        out["return"] = float(self.ret[n])
+        return out
+
+
+def _position_sq(position, reference):
+    """Squared position error per row: ``|p - p_ref|^2`` (``reference`` (..., >= 3))."""
+    e = np.asarray(position, dtype=np.float64) - np.asarray(reference, dtype=np.float64)[..., 0:3]
+    return np.sum(e**2, axis=-1)
+
+
 def episode_metrics(t, position, reference_position, attitude=None, omega=None, omega_limits=None,
                     omega_hover=None, terminated=False, skip=0.0, bound=1.0, reference=None, attitude_command=None,
                     g: float = 9.81, steady_after: float | None = None) -> dict:
@@ -168,9 +331,7 @@ def episode_metrics(t, position, reference_position, attitude=None, omega=None, 
             out["effort"] = float(np.mean((omega / omega_hover) ** 2))
         if omega_limits is not None:
             lo, hi = omega_limits
-            tol = 1e-3 * (hi - lo)
-            sat = np.any((omega <= lo + tol) | (omega >= hi - tol), axis=-1)
-            out["saturation"] = float(np.mean(sat))
+            out["saturation"] = float(np.mean(_saturated(omega, lo, hi)))
         out["chatter"] = float(np.mean(np.abs(np.diff(omega, axis=0)))) if len(omega) > 1 else 0.0
     out["success"] = bool((not terminated) and out["position_max"] <= bound)
     return out

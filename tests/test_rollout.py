@@ -103,3 +103,44 @@ def test_rollout_takes_a_controller_factory_and_run_episodes_a_class():
     a = rollout(factory, num_envs=1, seed=4, **SHORT)
     b = run_episodes(PID, SHORT, [4], traces=True).rollout
     np.testing.assert_array_equal(a.omega_cmd, b.omega_cmd)
+
+
+def _close_records(a, b, rtol=1e-12):
+    """Same keys in the same order; floats equal to ``rtol`` relative (NaN == NaN), the rest equal."""
+    assert list(a) == list(b)
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, float):
+            assert (np.isnan(x) and np.isnan(y)) or x == pytest.approx(y, rel=rtol, abs=0.0), (key, x, y)
+        else:
+            assert x == y, (key, x, y)
+
+
+def test_streamed_metrics_equal_the_per_episode_ones():
+    """run_episodes(streaming=True) sums the metrics over blocks of steps as the batch flies
+    (quad_gym.metrics.MetricStream); every record equals episode_metrics' on the full time
+    series: episodes of different lengths side by side (a hover that ends first, runs
+    terminated before ``skip``, blocks of 64 steps crossed), with the steady-state chatter."""
+    from baselines.pid import PID
+    from quad_gym.vehicle import X4_FLYER
+
+    hover = dict(task="hover", wind="gusts", randomize="uniform15", episode_length=0.7)
+    helix = dict(task="helix", wind="paper", randomize="paper", episode_length=1.6)
+    tight = dict(helix, max_position_error=0.02)  # ends early: out of bounds before skip
+    groups, seeds = [hover, helix, tight], [[1, 2], [3, 4, 5], [6, 7]]
+    kw = dict(skip=0.5, steady_after=0.3, initial_state={"velocity": (0.0, 0.0, 0.0)})
+    full = run_episodes(PID(X4_FLYER, 0.01, 7), groups, seeds, **kw).records
+    streamed = run_episodes(PID(X4_FLYER, 0.01, 7), groups, seeds, streaming=True, **kw).records
+    assert [r["terminated"] for r in full] == [False] * 5 + [True] * 2
+    assert all(r["steps"] < 50 for r in full[5:]) and full[2]["steps"] == 160 > 64
+    for a, b in zip(full, streamed):
+        _close_records(a, b)
+    # Asked for fewer metrics, the stream leaves the others out and computes the same values.
+    keys = ("position_rmse", "terminated", "attitude_cmd_rmse_deg", "chatter")
+    few = run_episodes(PID(X4_FLYER, 0.01, 7), groups, seeds, streaming=True, metrics=keys, **kw).records
+    assert "attitude_rmse_deg" not in few[0] and "effort" not in few[0] and "saturation" not in few[0]
+    for a, b in zip(full, few):
+        for key in keys:
+            assert a[key] == pytest.approx(b[key], rel=1e-12, abs=0.0)
+    with pytest.raises(ValueError, match="keys"):
+        run_episodes("pid", helix, [3], streaming=True, metrics=("no_such_metric",))

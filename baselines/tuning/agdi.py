@@ -60,7 +60,7 @@ from quad_gym.vehicle import X4_FLYER
 from ..agdi import AGDI, GDI, AGDIGains, nu_floor_for_stability
 from ..base import TUNED_DIR
 from ..rollout import controller_class, run_episodes
-from .objective import Weights, gain_set_objectives
+from .objective import OBJECTIVE_KEYS, Weights, gain_set_objectives
 from .search import perturb_log, random_search
 
 __all__ = ["Scenario", "SCENARIOS", "SEARCH", "START", "AT_REST", "AttitudeNoise", "scenario_env", "fly", "evaluate",
@@ -132,7 +132,7 @@ def scenario_env(sc: Scenario) -> dict:
 
 
 def fly(gains_list, scenarios, seeds, controller="agdi", projector="scaled", null_space=True, t0=5.0,
-        steady_after=None, traces=False):
+        steady_after=None, traces=False, metrics=None):
     """Every gain set on every (scenario, seed), one batch; returns ``(Episodes, candidate
     index per run, labels (scenario, seed) per run)``. Runs are ordered scenario, candidate, seed."""
     G, S = len(gains_list), len(seeds)
@@ -146,16 +146,18 @@ def fly(gains_list, scenarios, seeds, controller="agdi", projector="scaled", nul
         stream = np.tile(np.arange(S), G * len(scenarios)) + S * np.repeat(np.arange(len(scenarios)), G * S)
         ctrl = AttitudeNoise(ctrl, sigma, stream)
     res = run_episodes(ctrl, [scenario_env(sc) for sc in scenarios], [list(seeds) * G for _ in scenarios],
-                       initial_state=AT_REST, skip=t0, steady_after=steady_after, traces=traces)
+                       initial_state=AT_REST, skip=t0, steady_after=steady_after, traces=traces, streaming=not traces, metrics=metrics)
     labels = [(sc.name, int(s)) for sc in scenarios for _ in range(G) for s in seeds]
     return res, cand, labels
 
 
 def evaluate(gains_list, scenarios, seeds, controller="agdi", projector="scaled", weights: Weights = Weights(),
-             t0=5.0, null_space=True):
-    """Objective per gain set (G,), the runs' records and labels (candidate-major per scenario)."""
+             t0=5.0, null_space=True, metrics=OBJECTIVE_KEYS):
+    """Objective per gain set (G,), the runs' records and labels (candidate-major per scenario).
+    The records hold what the objective reads (``metrics``; None: every metric, for
+    :func:`summarize`)."""
     res, cand, labels = fly(gains_list, scenarios, seeds, controller, projector, null_space, t0,
-                            steady_after=weights.steady_after)
+                            steady_after=weights.steady_after, metrics=metrics)
     w_of = {sc.name: sc.weight for sc in scenarios}
     obj = gain_set_objectives(res.records, cand, [w_of[lab[0]] for lab in labels], weights, len(gains_list))
     return obj, res.records, labels, cand
@@ -172,13 +174,13 @@ def summarize(records, labels, cand=None, gi=0) -> dict:
     for name, rs in rows.items():
         ok = [r for r in rs if not r["terminated"]]
 
-        def mean(key, ok=ok):
-            return float(np.mean([r[key] for r in ok])) if ok else float("nan")
+        def mean(key, ok=ok):  # NaN for a metric the records do not hold (evaluate's ``metrics``)
+            return float(np.mean([r.get(key, math.nan) for r in ok])) if ok else float("nan")
 
         out[name] = {
             "runs": len(rs), "crashes": len(rs) - len(ok),
             "pos_rmse_m": mean("position_rmse"),
-            "pos_max_m": float(np.max([r["position_max"] for r in ok])) if ok else float("nan"),
+            "pos_max_m": float(np.max([r.get("position_max", math.nan) for r in ok])) if ok else float("nan"),
             "att_cmd_rmse_deg": mean("attitude_cmd_rmse_deg"),
             "att_rmse_deg": mean("attitude_rmse_deg"),
             "chatter_rad_s": mean("chatter"),
@@ -338,7 +340,7 @@ def main(argv=None):
         return 0
     if args.evaluate is not None:
         obj, records, labels, cand = evaluate([_gains_arg(args.evaluate)], scenarios, seeds, args.controller,
-                                              args.projector, weights)
+                                              args.projector, weights, metrics=None)
         print(json.dumps({"objective": float(obj[0]), "scenarios": summarize(records, labels, cand)}, indent=2))
         return 0
     if args.init is None:
@@ -366,7 +368,8 @@ def main(argv=None):
 
     best, _ = random_search(init, objective, lambda g, rng, step: perturb(g, rng, step, names), args.iters,
                             args.pop, args.step, np.random.default_rng(args.rng), log)
-    obj, records, labels, cand = evaluate([best], scenarios, seeds, args.controller, args.projector, weights)
+    obj, records, labels, cand = evaluate([best], scenarios, seeds, args.controller, args.projector, weights,
+                                          metrics=None)
     out = args.out or (TUNED_DIR / f"{args.controller}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     result = {

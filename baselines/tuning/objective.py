@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["TERMS", "Weights", "run_score", "gain_set_objectives"]
+__all__ = ["TERMS", "OBJECTIVE_KEYS", "Weights", "run_score", "gain_set_objectives"]
 
 #: Objective term -> the record key it weighs (:func:`baselines.rollout.episode_record`).
 TERMS = {
@@ -24,6 +24,9 @@ TERMS = {
     "chatter": "chatter",  # rad/s per step, whole run
     "chatter_steady": "chatter_steady",  # rad/s per step after steady_after
 }
+
+#: The record keys the objective reads (what the runner is asked to compute while searching).
+OBJECTIVE_KEYS = ("position_rmse", "terminated", *TERMS.values())
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,10 @@ def plant_groups(seed: int, seeds: int, lag_seeds: int, param_error: float, lag:
     return groups
 
 
+#: The record keys the PID / SE(3) objective reads.
+OBJECTIVE_KEYS = ("position_rmse", "terminated", "attitude_cmd_rmse_deg", "chatter")
+
+
 def _fly(kind, gain_rows, groups, task_kw, initial_state, traces=False, skip=5.0):
     """Every gain row on every group's plants in one batch; records ordered group, candidate, seed."""
     cls = controller_class(kind)
@@ -133,7 +137,8 @@ def _fly(kind, gain_rows, groups, task_kw, initial_state, traces=False, skip=5.0
         cand += [i for i in range(c) for _ in ss]
     ctrl = cls(X4_FLYER, DT, len(cand))
     ctrl.gain_array[:] = gain_rows[np.asarray(cand)]
-    res = run_episodes(ctrl, envs, seeds, initial_state=initial_state, skip=skip, traces=traces)
+    res = run_episodes(ctrl, envs, seeds, initial_state=initial_state, skip=skip, traces=traces, streaming=not traces,
+                       metrics=OBJECTIVE_KEYS)
     return res, np.asarray(cand)
 
 
