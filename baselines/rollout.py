@@ -300,6 +300,8 @@ class _Scenarios:
         self._cat = cat
         self._last = [None] * len(self.venvs)
         self.active = [True] * len(self.venvs)
+        self._max_steps = None  # step_batches: per env, and the episodes still running per scenario
+        self._left = None
 
     def params(self):
         return self._cat([v.batch.params for v in self.venvs])
@@ -319,36 +321,38 @@ class _Scenarios:
         self._last = [r[1] for r in res]
         return self._cat([r[0] for r in res]), self._merge(self._last)
 
-    def _batch_infos(self):
-        """The info keys the runner reads, as views of one copy of every batch's info rows."""
-        rows = np.concatenate([v.batch.info for v in self.venvs]) if not self.single else self.venvs[0].batch.info.copy()
-        info = {"measured": rows[:, L.INFO_MEASURED], "reference_vector": rows[:, L.INFO_REF],
-                "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND],
-                "termination": rows[:, L.INFO_REASON].astype(np.int64)}
-        info["final_info"] = info  # no autoreset: an episode's final state is the current row
-        return info
-
-    def step_batches(self, actions, running):
-        """One control period of a controller's batch, stepping each scenario's
-        :class:`QuadBatch` directly (no observations, no autoreset): each env flies one
-        episode, an env whose episode ended is stepped with a zero action and its rows are
-        no longer recorded, so every recorded value equals the vector env's. Returns
-        ``(reward, terminated, truncated, info)``."""
-        actions = np.where(running[:, None], actions, 0.0)
-        rew, term, trunc = np.zeros(self.num_envs), np.zeros(self.num_envs, bool), np.ones(self.num_envs, bool)
+    def step_batches(self, k, actions, running):
+        """Step ``k`` of a controller's batch, stepping each scenario's :class:`QuadBatch`
+        directly (no observations, no autoreset): each env flies one episode; an env whose
+        episode ended is stepped with a zero action and no longer recorded, so every
+        recorded value equals the vector env's. A scenario whose episodes all ended is not
+        stepped. Returns ``(reward, terminated, truncated, info)`` like :meth:`step`."""
+        if self._max_steps is None:
+            self._max_steps = np.concatenate([np.full(len(ss), v.batch.max_steps) for v, ss in
+                                              zip(self.venvs, self.seeds)])
+            self._left = [len(ss) for ss in self.seeds]
+        if not running.all():
+            actions = np.where(running[:, None], actions, 0.0)
         for g, (v, sl) in enumerate(zip(self.venvs, self.slices)):
-            if self.active[g] and not running[sl].any():
-                self.active[g] = False  # every episode of this scenario is over: stop stepping it
-            if not self.active[g]:
-                continue
-            b = v.batch
-            bad = b.step(actions[sl])
-            if bad >= 0:
-                raise ValueError(f"actions[{sl.start + bad}] must be finite (no NaN or inf), "
-                                 f"got {actions[sl.start + bad].tolist()}")
-            rew[sl], term[sl] = b.reward, b.terminated
-            trunc[sl] = ~b.terminated & (b.steps >= b.max_steps)
-        return rew, term, trunc, self._batch_infos()
+            if self._left[g]:
+                bad = v.batch.step(actions[sl])
+                if bad >= 0:
+                    raise ValueError(f"actions[{sl.start + bad}] must be finite (no NaN or inf), "
+                                     f"got {actions[sl.start + bad].tolist()}")
+        batches = [v.batch for v in self.venvs]
+        rows = batches[0].info.copy() if self.single else np.concatenate([b.info for b in batches])
+        reason = rows[:, L.INFO_REASON].astype(np.int64)
+        term = reason != 0
+        trunc = ~term & (k + 1 >= self._max_steps)
+        reward = batches[0].reward.copy() if self.single else np.concatenate([b.reward for b in batches])
+        info = {"measured": rows[:, L.INFO_MEASURED], "reference_vector": rows[:, L.INFO_REF],
+                "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND], "termination": reason}
+        info["final_info"] = info  # no autoreset: an episode's final state is the current row
+        ended = running & (term | trunc)
+        if ended.any():
+            for g, sl in enumerate(self.slices):
+                self._left[g] -= int(ended[sl].sum())
+        return reward, term, trunc, info
 
     def step(self, actions, running):
         obs, rew, term, trunc, infos, dones = [], [], [], [], [], []
@@ -445,7 +449,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 if k == n_steps:
                     break
             if ctrl is not None:
-                reward, term, trunc, info = sc.step_batches(step_action, rec.running)
+                reward, term, trunc, info = sc.step_batches(k, step_action, rec.running)
             else:
                 obs, reward, term, trunc, info = sc.step(step_action, rec.running)
             rec.after_step(k, reward, term, trunc, info)
@@ -544,9 +548,12 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
 
     groups = [env_kwargs] if isinstance(env_kwargs, dict) else list(env_kwargs)
     seed_groups = [list(seeds)] if isinstance(env_kwargs, dict) else [list(s) for s in seeds]
-    tasks = [EnvConfig(**{k: v for k, v in kw.items() if k != "action_mode"}).task for kw in groups]
     flat_seeds = [int(s) for ss in seed_groups for s in ss]
-    waypoints = waypoint_tolerance is not None and any(task.name == "waypoints" for task in tasks)
+
+    def tasks():  # (validating a config costs milliseconds: only when needed)
+        return [EnvConfig(**{k: v for k, v in kw.items() if k != "action_mode"}).task for kw in groups]
+
+    waypoints = waypoint_tolerance is not None and any(task.name == "waypoints" for task in tasks())
     if streaming and not traces and not waypoints and is_controller(entrant):
         # Metrics only: streamed over blocks of steps (quad_gym.metrics.MetricStream), no time series kept.
         records, compute_time = _fly(entrant, env_kwargs, seeds, initial_state=initial_state,
@@ -557,7 +564,7 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
              initial_state=initial_state, controller_kwargs=controller_kwargs,
              record_attrs=record_attrs if traces else (), stop_early=not traces)
     records, n = [], 0
-    for task, ss in zip(tasks, seed_groups):
+    for task, ss in zip(tasks(), seed_groups):
         tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints
         for s in ss:
             records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol,
