@@ -230,7 +230,7 @@ class StreamRecorder(EpisodeRecorder):
         done = term | trunc
         self.just_done = self.running & done
         for n in np.flatnonzero(self.running & term):
-            self.termination[n] = int(info["final_info"]["termination"][n])
+            self.termination[n] = int(info["final_info"]["termination_code"][n])
         j = (k + 1) % self.block
         self.record_state(k + 1, info)
         if self.just_done.any():
@@ -346,7 +346,7 @@ class _Scenarios:
         trunc = ~term & (k + 1 >= self._max_steps)
         reward = batches[0].reward.copy() if self.single else np.concatenate([b.reward for b in batches])
         info = {"measured": rows[:, L.INFO_MEASURED], "reference_vector": rows[:, L.INFO_REF],
-                "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND], "termination": reason}
+                "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND], "termination_code": reason}
         info["final_info"] = info  # no autoreset: an episode's final state is the current row
         ended = running & (term | trunc)
         if ended.any():
