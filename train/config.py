@@ -110,6 +110,9 @@ class TrainConfig:
     # train.vec_env.ChatterPenaltyWrapper: subtract w mean_i |omega_i(t) - omega_i(t-dt)| per step, w per rad/s
     # of the applied rotor commands (residual: controller + residual); rotors / residual modes only (0: none)
     chatter_penalty: float = 0.0
+    # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
+    # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
+    obs_error_integral: float = 0.0
     # normalisation
     norm_obs: bool = True
     norm_reward: bool = True
@@ -126,6 +129,8 @@ class TrainConfig:
     eval_initial_noise: float | None = None  # None -> the training initial_noise
     checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
     max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
+    # stop learning at the first validation evaluation with no crash and position RMSE <= this (m; None: never)
+    stop_rmse: float | None = None
     torch_threads: int = 1
     progress_bar: bool = True
     tensorboard: bool = True
@@ -167,7 +172,7 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
-        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty"):
+        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "obs_error_integral"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -177,6 +182,8 @@ class TrainConfig:
             bad("target_kl", "must be a number > 0 or None")
         if self.max_wall_s is not None and (not _is_num(self.max_wall_s) or self.max_wall_s <= 0):
             bad("max_wall_s", "must be a number of seconds > 0 or None")
+        if self.stop_rmse is not None and (not _is_num(self.stop_rmse) or self.stop_rmse <= 0 or not self.eval_freq):
+            bad("stop_rmse", "must be a number of metres > 0 (with eval_freq > 0) or None")
         if self.log_std_init is not None and not _is_num(self.log_std_init):
             bad("log_std_init", "must be a finite number or None")
         if (not isinstance(self.net_arch, (list, tuple)) or not self.net_arch

@@ -188,7 +188,7 @@ def main(argv=None) -> int:
         overrides["episode_length"] = args.episode_length
     kw = pol.env_kwargs(**overrides)
     seeds = range(args.seed_base, args.seed_base + args.episodes)
-    res = run_episodes(pol.act, kw, seeds, skip=args.skip)
+    res = run_episodes(pol.actor(), kw, seeds, skip=args.skip)
     report = {"policy": str(args.policy), "env": {k: v for k, v in kw.items() if k != "reference_controller"},
               "seeds": [args.seed_base, args.seed_base + args.episodes - 1], "policy_metrics": summarize(res)}
     if args.baseline:

@@ -13,6 +13,8 @@ running statistics (frozen) and returns deterministic actions::
     env = pol.make_env(num_envs=8)               # the env it was trained on (overridable)
     obs, _ = env.reset(seed=0)
     actions = pol.act(obs)                       # (8, 4) float32 in [-1, 1]
+    act = pol.actor()                            # the same, or with the error-integral observation
+                                                 # appended (stateful: one per batch of episodes)
     action, _ = pol.predict(obs[0])              # SB3-style: (4,), state None
 
 ``vecnormalize.pkl`` is a pickle (stable-baselines3's format): load only files you trust.
@@ -95,6 +97,14 @@ class LearnedPolicy:
         actions, _ = self.model.policy.predict(self.normalize(obs), deterministic=True)
         return np.asarray(actions, dtype=np.float32)
 
+    def actor(self):
+        """A fresh ``act(env_obs)`` for flying one batch of episodes from their reset: ``act``
+        itself, or, for a policy with the error-integral observation (``train.obs_integral``),
+        an actor that appends it (stateful: one actor per batch of episodes)."""
+        from .obs_integral import augmenter_spec, wrap_actor
+
+        return wrap_actor(self.act, augmenter_spec(self.config))
+
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         """SB3-compatible ``predict``: ``(actions, None)``; always deterministic."""
         return self.act(obs), None
@@ -155,7 +165,9 @@ def load_policy(path, torch_threads: int | None = None) -> LearnedPolicy:
                              f"({type(e).__name__}: {e})") from None
     from quad_gym.envs import kernel as K
 
-    expected = K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE
+    from .obs_integral import augmenter_spec, observation_size
+
+    expected = observation_size(K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE, augmenter_spec(config))
     if model.observation_space.shape != (expected,):
         raise ValueError(f"load_policy: {model_path} expects observations of shape {model.observation_space.shape}, "
                          f"but its config {config_path} describes a {expected}-observation env")

@@ -101,10 +101,10 @@ def test_policy(folder, tests, episodes: int = 100) -> dict:
                             wind=t["wind"], randomize=t["randomize"], initial_noise=t["initial_noise"],
                             episode_length=None)
         t0 = time.time()
-        res = run_episodes(pol.act, kw, seeds, skip=5.0)
+        res = run_episodes(pol.actor(), kw, seeds, skip=5.0)
         base_kw = dict(kw, action_mode="residual", reference_controller="baselines.agdi:AGDI")
         base = run_episodes(None, base_kw, seeds, skip=5.0)
-        pol_s = dict(summarize(res), **rotor_chatter(pol.act, kw, seeds))
+        pol_s = dict(summarize(res), **rotor_chatter(pol.actor(), kw, seeds))
         base_s = dict(summarize(base), **rotor_chatter(None, base_kw, seeds))
         out[t["name"]] = {"scenario": {k: v for k, v in t.items() if k != "name"},
                           "seeds": [seeds[0], seeds[-1]], "policy": pol_s, "agdi": base_s,

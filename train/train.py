@@ -52,10 +52,15 @@ def make_env(config: TrainConfig):
 
     from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
+    from .obs_integral import ErrorIntegralVecEnv, augmenter_spec
     from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, TrackingRewardWrapper
 
     parts = [QuadAGDIVectorEnv(num_envs=n, **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
-    venv = VecMonitor(QuadSB3VecEnv(parts), info_keywords=("termination",))
+    venv = QuadSB3VecEnv(parts)
+    spec = augmenter_spec(config)
+    if spec:  # the error-integral observation (train.obs_integral), the same when the policy flies
+        venv = ErrorIntegralVecEnv(venv, spec["error_integral"], spec["dt"])
+    venv = VecMonitor(venv, info_keywords=("termination",))
     if config.tracking_reward > 0:  # optional shaping; VecMonitor above still logs the env's reward
         venv = TrackingRewardWrapper(venv, config.tracking_reward, config.tracking_sigma)
     if config.chatter_penalty > 0:  # optional penalty on rotor-command changes (anti-chatter)
@@ -183,6 +188,7 @@ def _callback_class():
     from stable_baselines3.common.callbacks import BaseCallback
 
     from .evaluate import run_episodes, summarize
+    from .obs_integral import augmenter_spec, wrap_actor
 
     class EvalCheckpointCallback(BaseCallback):
         """Every ``eval_freq`` env steps: fly ``eval_episodes`` validation episodes (seeds
@@ -204,6 +210,7 @@ def _callback_class():
             self.next_eval = self.next_ckpt = None
             self.last_eval_at = None
             self.hit_wall_limit = False
+            self.reached_stop_rmse = False
 
         def _on_training_start(self) -> None:
             c, t = self.config, self.model.num_timesteps
@@ -227,7 +234,7 @@ def _callback_class():
         def evaluate(self) -> dict:
             c = self.config
             seeds = range(VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + c.eval_episodes)
-            res = run_episodes(self.act, c.eval_env_kwargs(), seeds)
+            res = run_episodes(wrap_actor(self.act, augmenter_spec(c)), c.eval_env_kwargs(), seeds)
             s = summarize(res)
             row = {"timesteps": int(self.model.num_timesteps), "wall_s": round(time.time() - self.t_start, 2),
                    "mean_return": s["return"], "return_lo": s["return_ci95"][0], "return_hi": s["return_ci95"][1],
@@ -241,6 +248,9 @@ def _callback_class():
                 w.writerow(row)
             for k in ("mean_return", "crash_rate", "mean_length", "position_rmse"):
                 self.logger.record(f"eval/{k}", row[k])
+            if (c.stop_rmse is not None and row["crash_rate"] == 0 and np.isfinite(row["position_rmse"])
+                    and row["position_rmse"] <= c.stop_rmse):
+                self.reached_stop_rmse = True  # learning stops at the next step (train.presets: time to fly)
             if self.score(row) < self.best:
                 self.best = self.score(row)
                 save_policy(self.model, self.train_env, self.run_dir, prefix="best_")
@@ -253,6 +263,8 @@ def _callback_class():
             if self.config.max_wall_s is not None and time.time() - self.t_start > self.config.max_wall_s:
                 self.hit_wall_limit = True
                 return False  # stop learning: the wall-clock cap was reached
+            if self.reached_stop_rmse:
+                return False
             if self.next_eval is not None and t >= self.next_eval:
                 self.next_eval += self.config.eval_freq * max(1, (t - self.next_eval) // self.config.eval_freq + 1)
                 self.evaluate()
@@ -373,7 +385,8 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False) ->
                         progress_bar=config.progress_bar)
         if config.eval_freq and remaining > 0 and model.num_timesteps != callback.last_eval_at:
             callback.evaluate()  # the final policy's validation numbers
-        status = "stopped_at_max_wall_s" if callback.hit_wall_limit else "completed"
+        status = ("stopped_at_max_wall_s" if callback.hit_wall_limit else
+                  "reached_stop_rmse" if callback.reached_stop_rmse else "completed")
     except KeyboardInterrupt:
         status = "interrupted"
         raise
@@ -403,7 +416,12 @@ def _parse_value(text: str):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quad-gym train", description="Train a policy on QuadAGDI-v0 (stable-baselines3).")
     p.add_argument("--config", help="start from this config.json (other flags override it)")
-    p.add_argument("--algo", choices=ALGORITHMS)
+    p.add_argument("--preset", help="start from a named preset (train.presets: hover-fast); other flags override it")
+    p.add_argument("--seeds", type=int, metavar="N",
+                   help="train N independently seeded runs of the config into one policy set folder (train.sets)")
+    p.add_argument("--algo", choices=ALGORITHMS,
+                   help="ppo (the tuned one: every shipped policy); sac and td3 run but are UNTUNED here "
+                        "(defaults not tuned to fly this task; see train/README.md)")
     p.add_argument("--task", help="task or '+' mix, e.g. random+hover")
     p.add_argument("--wind", help="wind preset (quad_gym.wind.WIND_PRESETS) or 'none'")
     p.add_argument("--randomize", help="randomization preset, e.g. uniform15")
@@ -436,6 +454,10 @@ def config_from_args(args) -> TrainConfig:
         base = load_config(args.config).to_dict()
     else:
         base = {}
+    if args.preset:
+        from .presets import preset
+
+        base.update(preset(args.preset))
     for key in ("algo", "task", "wind", "randomize", "residual", "action_mode", "total_timesteps", "seed", "num_envs",
                 "initial_noise", "episode_length", "eval_task", "eval_episode_length", "eval_freq", "output_dir",
                 "run_name"):
@@ -455,13 +477,30 @@ def config_from_args(args) -> TrainConfig:
 def main(argv=None) -> int:
     """``quad-gym train`` / ``python -m train.train``: returns 0, 2 on a bad config, 130 on Ctrl-C."""
     args = build_parser().parse_args(argv)
+    from .sets import is_set, run_seeds, train_set
+
+    n_set = None
     try:
-        config = config_from_args(args)
-    except (ValueError, FileNotFoundError) as e:
+        if args.resume and is_set(args.resume):  # a policy set: finish / continue every run
+            meta = json.loads((Path(args.resume) / "set.json").read_text())
+            base = TrainConfig.from_dict(meta["config"])
+            config = base.replace(seed=meta["seeds"][0], output_dir=str(Path(args.resume).parent),
+                                  run_name=Path(args.resume).name)
+            n_set = len(meta["seeds"])
+        else:
+            config = config_from_args(args)
+            if args.seeds is not None:
+                n_set = args.seeds
+        if n_set is not None:
+            run_seeds(config, n_set)  # validates the count
+    except (ValueError, FileNotFoundError, KeyError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        run_dir = train(config, resume=bool(args.resume), overwrite=args.overwrite)
+        if n_set is not None:
+            run_dir = train_set(config, n_set, resume=bool(args.resume), overwrite=args.overwrite)
+        else:
+            run_dir = train(config, resume=bool(args.resume), overwrite=args.overwrite)
     except KeyboardInterrupt:
         print(f"interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
         return 130

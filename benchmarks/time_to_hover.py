@@ -1,0 +1,133 @@
+"""Time to a flying policy: wall clock of ``quad-gym train --preset hover-fast`` until it hovers.
+
+    python benchmarks/time_to_hover.py                   # 3 seeds (median), ~ a few minutes on 2 cores
+    python benchmarks/time_to_hover.py --seeds 0 1 2 --out benchmarks/results
+
+For each seed it trains the ``hover-fast`` preset (:mod:`train.presets`): learning stops at
+the first validation evaluation (validation seeds) with no crash and position RMSE <=
+``stop_rmse``; the wall clock of the whole ``train()`` call (env construction, learning,
+validation, saving) is the time to a flying policy. The stopped policy is then tested
+once on ``--test-episodes`` (default 100) held-out test episodes (seeds ``TEST_SEED_BASE +
+k``): the same task, paper wind and start offsets, 10 s, RMSE over the whole episode.
+Target: 0 crashes and RMSE <= 0.10 m, in <= 60 s (median over the seeds).
+
+Writes ``<out>/time_to_hover.json`` (per seed: wall s, env steps, status, test numbers, the
+validation learning curve; the median; machine load; versions) and
+``<out>/time_to_hover.png`` (validation RMSE and crash rate against wall-clock seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TARGET_S = 60.0
+TARGET_RMSE = 0.10
+
+
+def run_seed(seed: int, runs: Path, test_episodes: int) -> dict:
+    from train.config import TEST_SEED_BASE, TrainConfig
+    from train.evaluate import run_episodes, summarize
+    from train.policy import load_policy
+    from train.presets import preset
+    from train.train import train
+
+    cfg = TrainConfig(**{**preset("hover-fast"), "seed": seed, "output_dir": str(runs), "run_name": f"seed{seed}",
+                         "progress_bar": False})
+    t0 = time.perf_counter()
+    run = train(cfg, overwrite=True)
+    wall = time.perf_counter() - t0
+    info = json.loads((run / "run_info.json").read_text())
+    with open(run / "evaluations.csv") as f:
+        curve = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    pol = load_policy(run, torch_threads=1)  # the policy at the stop (model.zip), not a later one
+    kw = pol.env_kwargs(episode_length=10.0)
+    res = run_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
+    s = summarize(res)
+    return {"seed": seed, "wall_s": round(wall, 2), "env_steps": info.get("num_timesteps"), "status": info.get("status"),
+            "test": {"episodes": test_episodes, "crashes": s["crashes"], "position_rmse": s["position_rmse"],
+                     "position_rmse_ci95": s["position_rmse_ci95"]},
+            "met": bool(s["crashes"] == 0 and s["position_rmse"] <= TARGET_RMSE),
+            "curve": [{"wall_s": r["wall_s"], "timesteps": int(r["timesteps"]), "crash_rate": r["crash_rate"],
+                       "position_rmse": r["position_rmse"]} for r in curve]}
+
+
+def plot(results: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
+    for k, r in enumerate(results):
+        t = [c["wall_s"] for c in r["curve"]]
+        ax[0].plot(t, [c["position_rmse"] for c in r["curve"]], "o-", ms=3, color=f"C{k}", label=f"seed {r['seed']}")
+        ax[1].plot(t, [c["crash_rate"] for c in r["curve"]], "o-", ms=3, color=f"C{k}")
+    ax[0].axhline(TARGET_RMSE, color="k", ls="--", lw=0.8)
+    ax[0].set_yscale("log")
+    ax[0].set_title("validation position RMSE (m)")
+    ax[1].set_title("validation crash rate")
+    for a in ax:
+        a.axvline(TARGET_S, color="k", ls=":", lw=0.8)
+        a.set_xlabel("wall clock (s, from the start of train())")
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    fig.suptitle("quad-gym train --preset hover-fast", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--test-episodes", type=int, default=100)
+    p.add_argument("--runs", default="runs/time_to_hover", help="where the run folders go")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    load0 = os.getloadavg()
+    results = [run_seed(s, Path(args.runs), args.test_episodes) for s in args.seeds]
+    med = statistics.median(r["wall_s"] for r in results)
+    print(f"{'seed':>6} {'wall s':>8} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}")
+    for r in results:
+        t = r["test"]
+        print(f"{r['seed']:>6} {r['wall_s']:>8.1f} {r['env_steps']:>10} {r['status']:>18} "
+              f"{t['crashes']:>4}/{t['episodes']:<3} {t['position_rmse']:>12.4f}")
+    all_met = all(r["met"] for r in results)
+    print(f"median wall clock {med:.1f} s (target <= {TARGET_S:.0f} s: {'met' if med <= TARGET_S else 'missed'}); "
+          f"test target (0 crashes, RMSE <= {TARGET_RMSE} m) {'met' if all_met else 'missed'} by "
+          f"{sum(r['met'] for r in results)}/{len(results)} seeds")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    import numpy
+    import stable_baselines3
+
+    doc = {"command": " ".join([Path(sys.argv[0]).name] + list(argv if argv is not None else sys.argv[1:])),
+           "median_wall_s": med, "target_s": TARGET_S, "target_rmse_m": TARGET_RMSE, "all_seeds_met_test_target": all_met,
+           "results": results, "loadavg_start": load0, "loadavg_end": os.getloadavg(), "cpus": os.cpu_count(),
+           "versions": {"python": platform.python_version(), "numpy": numpy.__version__, "torch": torch.__version__,
+                        "stable_baselines3": stable_baselines3.__version__}}
+    (out / "time_to_hover.json").write_text(json.dumps(doc, indent=2) + "\n")
+    try:
+        plot(results, out / "time_to_hover.png")
+    except ImportError:
+        pass
+    print(f"wrote {out / 'time_to_hover.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""Policy sets (train/sets.py), presets (train/presets.py) and the early stop at a validation RMSE."""
+
+import json
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
+from train.sets import SET_FILE, load_set, run_seeds, train_set  # noqa: E402
+
+TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
+            total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,
+            eval_episodes=2, checkpoint_freq=0, progress_bar=False, tensorboard=False, net_arch=[16, 16])
+
+
+def test_run_seeds_are_disjoint_and_validated():
+    c = TrainConfig(total_timesteps=2_500_000, num_envs=128, seed=3)
+    seeds = run_seeds(c, 5)
+    assert seeds == [3, 3_000_003, 6_000_003, 9_000_003, 12_000_003]
+    span = c.total_timesteps + 128
+    assert all(b - a >= span for a, b in zip(seeds, seeds[1:]))  # training episodes never shared
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="--seeds"):
+            run_seeds(c, bad)
+    with pytest.raises(ValueError, match="validation seeds"):
+        run_seeds(TrainConfig(total_timesteps=300_000_000), 5)
+    assert seeds[-1] + span < VALIDATION_SEED_BASE
+
+
+def test_train_set_writes_one_folder_per_seed(tmp_path):
+    calls = []
+
+    def fake_train(c, resume=False, overwrite=False):
+        calls.append((c.seed, c.run_name, resume, overwrite))
+        (tmp_path / "s" / c.run_name).mkdir(parents=True)
+        c.to_json(tmp_path / "s" / c.run_name / "config.json")
+
+    c = TrainConfig(**TINY, output_dir=str(tmp_path), run_name="s")
+    d = train_set(c, 3, train_fn=fake_train)
+    meta = json.loads((d / SET_FILE).read_text())
+    assert meta["seeds"] == [0, 1_000_000, 2_000_000] and meta["runs"] == ["seed0", "seed1000000", "seed2000000"]
+    assert [x[0] for x in calls] == meta["seeds"] and all(not r for _, _, r, _ in calls)
+    assert TrainConfig.from_dict(meta["config"]).replace(output_dir=str(tmp_path), run_name="s") == c
+    runs = load_set(d)
+    assert [n for _, n in runs] == meta["runs"]
+    assert load_config(runs[1][0] / "config.json").seed == 1_000_000
+
+
+def test_set_with_different_observation_spaces_is_a_one_line_error(tmp_path):
+    d = tmp_path / "mixed"
+    for run, extra in (("a", {}), ("b", {"obs_error_integral": 0.5})):
+        (d / run).mkdir(parents=True)
+        TrainConfig(**TINY, **extra).to_json(d / run / "config.json")
+    (d / SET_FILE).write_text(json.dumps({"runs": ["a", "b"]}))
+    with pytest.raises(ValueError, match=r"policy set .*mixed: its runs have different observation spaces \(a: 30, b: 33\)"):
+        load_set(d)
+    (d / SET_FILE).write_text("{}")
+    with pytest.raises(ValueError, match="mixed: unreadable set.json"):
+        load_set(d)
+
+
+def test_cli_seeds_trains_a_set_and_rejects_bad_counts(tmp_path, capsys):
+    from train.train import main
+
+    assert main(["--seeds", "0", "--output", str(tmp_path)]) == 2
+    assert "--seeds" in capsys.readouterr().err
+    args = ["--seeds", "2", "--output", str(tmp_path), "--name", "tiny", "--no-progress"]
+    for k, v in TINY.items():
+        if k != "progress_bar":
+            args += ["--set", f"{k}={json.dumps(v)}"]
+    assert main(args) == 0
+    runs = load_set(tmp_path / "tiny")
+    assert len(runs) == 2 and all((r / "model.zip").exists() for r, _ in runs)
+    assert main(["--resume", str(tmp_path / "tiny"), "--no-progress"]) == 0  # a finished set: nothing left to do
+
+
+def test_preset_and_stop_rmse(tmp_path):
+    from train.presets import PRESETS, preset
+    from train.train import train
+
+    for name in PRESETS:
+        TrainConfig(**preset(name))  # every preset is a valid config
+    with pytest.raises(ValueError, match="--preset 'x'"):
+        preset("x")
+    with pytest.raises(ValueError, match="stop_rmse"):
+        TrainConfig(stop_rmse=0.0)
+    with pytest.raises(ValueError, match="stop_rmse"):
+        TrainConfig(stop_rmse=0.1, eval_freq=0)
+    # a bound every validation passes (no crash in 0.5 s episodes, RMSE < 10 m): stops at the first evaluation
+    c = TrainConfig(**{**TINY, "total_timesteps": 100_000}, stop_rmse=10.0, output_dir=str(tmp_path))
+    run = train(c)
+    info = json.loads((run / "run_info.json").read_text())
+    assert info["status"] == "reached_stop_rmse" and info["num_timesteps"] < 1000

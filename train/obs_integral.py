@@ -1,0 +1,156 @@
+"""An optional observation for learned policies: the bounded integral of the position error.
+
+A memoryless policy ``a = pi(obs)`` cannot remove a steady offset (a waypoint hold under a
+parameter error, a steady wind): it has no integral action. ``TrainConfig.obs_error_integral
+= B`` (m s, 0 = off) appends three entries to the env observation:
+
+    I_0 = 0 at every episode start,  I_k = clip(I_{k-1} + dt * e_k, -B, B),  obs += I_k / B
+
+where ``e_k = p - p_ref`` (m, world frame) is read from the observation itself (entries 0-2,
+scaled by 1/2 m; :mod:`quad_gym.envs.kernel`) and ``dt`` is the control period. Clipping is
+the anti-windup: the entry stays in [-1, 1] and forgets what lies beyond the bound. The
+integral is computed in float64 and appended as float32.
+
+One definition, :class:`ErrorIntegral`, serves both places that must agree bit for bit:
+
+* training: :class:`ErrorIntegralVecEnv`, an SB3 ``VecEnvWrapper`` directly on the batched
+  env (it resets the integral of every env that autoresets and completes the
+  ``terminal_observation``);
+* flying (``train.evaluate``, the benchmark's policy runner, ``LearnedPolicy.actor()``):
+  :class:`IntegralActor` wraps ``act(policy_obs)`` into ``act(env_obs)``. It keeps the
+  state between calls, so one actor flies one batch of episodes from their reset (the
+  runners do: one episode per env, a fresh actor per rollout); ``reset()`` starts over.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["ErrorIntegral", "ErrorIntegralVecEnv", "IntegralActor", "INTEGRAL_SIZE", "augmenter_spec",
+           "wrap_actor", "observation_size"]
+
+INTEGRAL_SIZE = 3
+POS_SCALE = 2.0  # m per observation unit of entries 0-2 (quad_gym.envs.kernel)
+
+
+class ErrorIntegral:
+    """The per-env integral state (N, 3) in m s, bounded by ``bound``."""
+
+    def __init__(self, bound: float, dt: float):
+        if not (isinstance(bound, (int, float)) and np.isfinite(bound) and bound > 0):
+            raise ValueError(f"obs_error_integral bound must be a number > 0 (m s), got {bound!r}")
+        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a number > 0 (s), got {dt!r}")
+        self.bound, self.dt = float(bound), float(dt)
+        self.value: np.ndarray | None = None
+
+    def reset(self, num_envs: int, mask=None) -> None:
+        """Zero the integral of every env (``mask`` None) or of the envs where ``mask`` is True."""
+        if mask is None or self.value is None or len(self.value) != num_envs:
+            self.value = np.zeros((num_envs, INTEGRAL_SIZE))
+        else:
+            self.value[np.asarray(mask, dtype=bool)] = 0.0
+
+    def advance(self, obs, value=None) -> np.ndarray:
+        """``clip(value + dt * e(obs))`` (``value``: the current state); does not store it."""
+        v = self.value if value is None else value
+        e = np.asarray(obs, dtype=np.float64)[..., 0:3] * POS_SCALE
+        return np.clip(v + self.dt * e, -self.bound, self.bound)
+
+    def augment(self, obs, value=None) -> np.ndarray:
+        """``obs`` with ``value / bound`` appended (float32)."""
+        v = self.value if value is None else value
+        obs = np.asarray(obs, dtype=np.float32)
+        return np.concatenate([obs, (v / self.bound).astype(np.float32)], axis=-1)
+
+
+def augmenter_spec(config) -> dict | None:
+    """``{"error_integral": bound, "dt": s}`` for a :class:`~train.config.TrainConfig` that asks
+    for the integral observation, else None (the env observation as it is). JSON-ready: the
+    benchmark ships it to its workers with the policy."""
+    bound = float(getattr(config, "obs_error_integral", 0.0) or 0.0)
+    if bound <= 0:
+        return None
+    from quad_gym.envs.batch import EnvConfig
+
+    dt = EnvConfig(**config.env_kwargs_list()[0]).dt
+    return {"error_integral": bound, "dt": float(dt)}
+
+
+def observation_size(env_obs_size: int, spec: dict | None) -> int:
+    return env_obs_size + (INTEGRAL_SIZE if spec else 0)
+
+
+class IntegralActor:
+    """``act(policy_obs)`` as ``act(env_obs)``: appends the error integral, kept between calls.
+
+    The first call after construction or :meth:`reset` (or with a new batch size) is taken
+    as the episodes' first observation (integral 0), every later call as the next step.
+    """
+
+    def __init__(self, act, bound: float, dt: float):
+        self.act = act
+        self.integral = ErrorIntegral(bound, dt)
+        self._started = False
+
+    def reset(self) -> None:
+        self._started = False
+
+    def __call__(self, obs):
+        obs = np.asarray(obs)
+        single = obs.ndim == 1
+        obs2 = obs[None, :] if single else obs
+        n = obs2.shape[0]
+        if not self._started or self.integral.value is None or len(self.integral.value) != n:
+            self.integral.reset(n)
+            self._started = True
+        else:
+            self.integral.value = self.integral.advance(obs2)
+        out = self.act(self.integral.augment(obs2))
+        return out[0] if single else out
+
+
+def wrap_actor(act, spec: dict | None):
+    """``act`` itself when ``spec`` is None, else an :class:`IntegralActor` around it."""
+    if not spec:
+        return act
+    return IntegralActor(act, spec["error_integral"], spec["dt"])
+
+
+def _vec_wrapper_class():
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvWrapper
+
+    class _ErrorIntegralVecEnv(VecEnvWrapper):
+        """SB3 wrapper appending the bounded error integral (see the module docstring)."""
+
+        def __init__(self, venv, bound: float, dt: float):
+            space = venv.observation_space
+            low = np.concatenate([space.low, -np.ones(INTEGRAL_SIZE, dtype=space.dtype)])
+            high = np.concatenate([space.high, np.ones(INTEGRAL_SIZE, dtype=space.dtype)])
+            super().__init__(venv, observation_space=gym.spaces.Box(low, high, dtype=space.dtype))
+            self.integral = ErrorIntegral(bound, dt)
+
+        def reset(self):
+            obs = self.venv.reset()
+            self.integral.reset(self.num_envs)
+            return self.integral.augment(obs)
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            nxt = self.integral.advance(obs)
+            for i in np.flatnonzero(dones):
+                term = infos[i].get("terminal_observation")
+                if term is not None:
+                    v = self.integral.advance(term[None, :], self.integral.value[i:i + 1])
+                    infos[i]["terminal_observation"] = self.integral.augment(term[None, :], v)[0]
+            nxt[np.asarray(dones, dtype=bool)] = 0.0  # the new episodes start from zero
+            self.integral.value = nxt
+            return self.integral.augment(obs), rewards, dones, infos
+
+    return _ErrorIntegralVecEnv
+
+
+def ErrorIntegralVecEnv(venv, bound: float, dt: float):  # noqa: N802 - a class, built lazily (SB3 is optional)
+    """The SB3 ``VecEnvWrapper`` (SB3 is imported only when it is built)."""
+    return _vec_wrapper_class()(venv, bound, dt)

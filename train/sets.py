@@ -1,0 +1,109 @@
+"""Policy sets: N independently seeded training runs of one config, the unit a learned entrant is.
+
+    quad-gym train --preset hover-fast --seeds 5           # runs/<set>/seed<k>/ (5 runs) + set.json
+    quad-gym bench --policy runs/<set>                      # every run on the same episodes, aggregated
+
+A set folder holds ``set.json`` (``{"name", "config", "seeds", "runs"}``: the shared config
+and the run folder of each seed) and one ordinary run folder per seed (``seed<s>/``, written
+by :func:`train.train.train`). Run ``k`` trains with seed ``seed + k * stride``, ``stride`` =
+``total_timesteps + num_envs`` rounded up to a multiple of 10^6, so the runs' training
+episodes (env ``i`` of a run is seeded ``run_seed + i``, resumed ``run_seed + t + i``) never
+overlap; validation and test seeds are shared by all runs (``train.config``).
+
+:func:`load_set` checks that every run exists and that all runs have the same observation
+space (same action mode and observation options), else a one-line ``ValueError`` naming the
+set and the differing runs.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .config import VALIDATION_SEED_BASE, TrainConfig, load_config
+
+__all__ = ["SET_FILE", "run_seeds", "train_set", "is_set", "load_set", "set_observation_size"]
+
+SET_FILE = "set.json"
+
+
+def run_seeds(config: TrainConfig, n: int) -> list[int]:
+    """The training seed of each of ``n`` runs of ``config`` (disjoint training episodes)."""
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"--seeds: the number of training runs must be an integer >= 1, got {n!r}")
+    span = config.total_timesteps + config.resolved_values()["num_envs"]
+    stride = -(-span // 1_000_000) * 1_000_000
+    seeds = [config.seed + k * stride for k in range(n)]
+    if seeds[-1] + span >= VALIDATION_SEED_BASE:
+        raise ValueError(f"--seeds {n}: the runs' training seeds would reach the validation seeds "
+                         f"({VALIDATION_SEED_BASE}); use fewer runs or a smaller total_timesteps")
+    return seeds
+
+
+def set_name(config: TrainConfig, n: int) -> str:
+    if config.run_name:
+        return config.run_name
+    task = config.task.replace("+", "-")
+    return f"{config.algo}_{task}{'_residual' if config.residual else ''}_x{n}"
+
+
+def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool = False, train_fn=None) -> Path:
+    """Train ``n`` seeded runs of ``config`` one after the other into one set folder; returns it.
+
+    ``resume=True`` continues every run that has a checkpoint and starts the others (a set
+    interrupted half way is finished by the same command with ``--resume``)."""
+    from .train import train as train_one
+
+    train_fn = train_fn or train_one
+    seeds = run_seeds(config, n)
+    name = set_name(config, n)
+    set_dir = Path(config.output_dir) / name
+    runs = [f"seed{s}" for s in seeds]
+    set_dir.mkdir(parents=True, exist_ok=True)
+    meta = {"name": name, "config": config.replace(run_name=None, output_dir=".").to_dict(), "seeds": seeds,
+            "runs": runs}
+    (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    for s, run in zip(seeds, runs):
+        c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
+        has_ckpt = (set_dir / run / "checkpoints" / "last.zip").exists()
+        train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt))
+    return set_dir
+
+
+def is_set(path) -> bool:
+    return (Path(path) / SET_FILE).is_file()
+
+
+def _obs_size(config: TrainConfig) -> int:
+    from quad_gym.envs import kernel as K
+
+    from .obs_integral import augmenter_spec, observation_size
+
+    return observation_size(K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE, augmenter_spec(config))
+
+
+def load_set(path) -> list[tuple[Path, str]]:
+    """``[(run_folder, run_name), ...]`` of a set folder, checked (see the module docstring)."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / SET_FILE).read_text())
+        runs = list(meta["runs"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"policy set {path}: unreadable {SET_FILE} ({type(e).__name__}: {e})") from None
+    if not runs:
+        raise ValueError(f"policy set {path}: {SET_FILE} lists no runs")
+    sizes = {}
+    for run in runs:
+        if not isinstance(run, str) or "/" in run or run in ("", ".", ".."):
+            raise ValueError(f"policy set {path}: bad run folder name {run!r} in {SET_FILE}")
+        sizes[run] = _obs_size(load_config(path / run / "config.json"))
+    if len(set(sizes.values())) > 1:
+        detail = ", ".join(f"{r}: {n}" for r, n in sizes.items())
+        raise ValueError(f"policy set {path}: its runs have different observation spaces ({detail})")
+    return [(path / run, run) for run in runs]
+
+
+def set_observation_size(path) -> int:
+    """The (common) observation size of the runs of a set."""
+    (run, _), *_ = load_set(path)
+    return _obs_size(load_config(run / "config.json"))
