@@ -8,7 +8,8 @@ the first validation evaluation (validation seeds) with no crash and position RM
 ``stop_rmse``; the wall clock of the whole ``train()`` call (env construction, learning,
 validation, saving) is the time to a flying policy. The stopped policy is then tested
 once on ``--test-episodes`` (default 100) held-out test episodes (seeds ``TEST_SEED_BASE +
-k``): the same task, paper wind and start offsets, 10 s, RMSE over the whole episode.
+k``): the validation conditions (hover, paper wind, start offsets up to 0.1 m, 10 s), RMSE
+over the whole episode (start transient included).
 Target: 0 crashes and RMSE <= 0.10 m, in <= 60 s (median over the seeds).
 
 Writes ``<out>/time_to_hover.json`` (per seed: wall s, env steps, status, test numbers, the
@@ -51,7 +52,7 @@ def run_seed(seed: int, runs: Path, test_episodes: int) -> dict:
     with open(run / "evaluations.csv") as f:
         curve = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
     pol = load_policy(run, torch_threads=1)  # the policy at the stop (model.zip), not a later one
-    kw = pol.env_kwargs(episode_length=10.0)
+    kw = pol.config.eval_env_kwargs()  # the validation conditions (10 s, start offsets <= 0.1 m), test seeds
     res = run_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
     s = summarize(res)
     return {"seed": seed, "wall_s": round(wall, 2), "env_steps": info.get("num_timesteps"), "status": info.get("status"),

@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     "demo": ("baselines.demo:main", "fly one episode with a controller and print what happened", None),
     "reproduce": ("baselines.reproduce:main", "reproduce the AGDI paper's scenarios A and B (figures + metrics)", "plot"),
     "train": ("train.train:main", "train a policy with stable-baselines3 (from scratch or residual on AGDI)", "rl"),
+    "sweep": ("train.sweep:main", "grid / random search over training settings x seeds with Ray Tune", "rl,ray"),
 }
 
 

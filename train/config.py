@@ -32,6 +32,7 @@ from typing import Any
 __all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
+TASK_ENV_KEYS = ("wind", "randomize", "initial_noise", "episode_length")
 VALIDATION_SEED_BASE = 1_000_000_000
 TEST_SEED_BASE = 2_000_000_000
 
@@ -77,6 +78,9 @@ class TrainConfig:
     residual_scale: float = 0.1
     initial_noise: float = 0.0
     episode_length: float | None = None  # s; None -> the task's length
+    # per task part of a mix: env settings that differ from the fields above, e.g.
+    # {"random": {"wind": "severe_turbulence", "randomize": "uniform30"}} (keys: TASK_ENV_KEYS)
+    task_env: dict = field(default_factory=dict)
     env_options: dict = field(default_factory=dict)  # any other QuadAGDI-v0 kwargs
 
     # -- policy and learner --------------------------------------------------------------
@@ -217,6 +221,10 @@ class TrainConfig:
         unknown = set(self.task_options) - set(self.tasks) - ({self.eval_task} if self.eval_task else set())
         if unknown:
             bad("task_options", f"has options for tasks not used: {sorted(unknown)}")
+        if (not isinstance(self.task_env, dict) or not all(isinstance(v, dict) for v in self.task_env.values())
+                or set(self.task_env) - set(self.tasks)
+                or any(set(v) - set(TASK_ENV_KEYS) for v in self.task_env.values())):
+            bad("task_env", f"must be a dict {{task in the mix: {{key: value}}}} with keys in {list(TASK_ENV_KEYS)}")
         if not isinstance(self.env_options, dict):
             bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
         clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
@@ -281,6 +289,7 @@ class TrainConfig:
             kw.update(task=t, task_options=dict(self.task_options.get(t, {})), wind=self.wind,
                       randomize=self.randomize, initial_noise=self.initial_noise,
                       episode_length=self.episode_length)
+            kw.update(self.task_env.get(t, {}))
             out.append(kw)
         return out
 

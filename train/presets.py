@@ -22,7 +22,8 @@ PRESETS: dict[str, dict] = {
         algo="ppo", task="hover", wind="paper", randomize="none", initial_noise=0.3, episode_length=5.0,
         total_timesteps=3_000_000, num_envs=128, n_steps=32, batch_size=1024, n_epochs=4,
         learning_rate=1e-3, gamma=0.98, log_std_init=-1.6, action_bias="hover", obs_error_integral=0.5,
-        eval_freq=50_000, eval_episodes=16, eval_episode_length=10.0, select_by="rmse", stop_rmse=0.07,
+        eval_freq=50_000, eval_episodes=16, eval_episode_length=10.0, eval_initial_noise=0.1, select_by="rmse",
+        stop_rmse=0.08,
         checkpoint_freq=0, max_wall_s=600.0, tensorboard=False,
     ),
 }
