@@ -6,6 +6,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from quad_gym.envs import kernel as K  # noqa: E402
+from quad_gym.envs.layout import OBS_POS_ERR, OBS_POS_SCALE  # noqa: E402
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv  # noqa: E402
 from train.config import TrainConfig  # noqa: E402
 from train.obs_integral import ErrorIntegral, ErrorIntegralVecEnv, IntegralActor, augmenter_spec  # noqa: E402
@@ -18,7 +19,7 @@ def test_integral_of_a_constant_error_grows_linearly_then_saturates():
     ig = ErrorIntegral(bound=0.05, dt=0.01)
     ig.reset(2)
     obs = np.zeros((2, K.OBS_SIZE), dtype=np.float32)
-    obs[0, 0:3] = [0.05, -0.1, 0.0]  # observation units: e = 2 * obs = (0.1, -0.2, 0) m
+    obs[0, OBS_POS_ERR] = [0.05, -0.1, 0.0]  # observation units: e = 2 * obs = (0.1, -0.2, 0) m
     obs[1, 2] = 0.5  # e_z = 1 m
     for k in range(1, 4):
         ig.value = ig.advance(obs)
@@ -75,7 +76,7 @@ def test_autoreset_zeroes_the_integral_and_completes_the_terminal_observation():
     for i in range(2):
         term = infos[i]["terminal_observation"]
         assert term.shape == (K.OBS_SIZE + 3,)
-        expect = np.clip(prev[i] + 0.01 * 2.0 * term[0:3].astype(np.float64), -1, 1)
+        expect = np.clip(prev[i] + 0.01 * OBS_POS_SCALE * term[OBS_POS_ERR].astype(np.float64), -1, 1)
         np.testing.assert_array_equal(term[-3:], expect.astype(np.float32))
 
 

@@ -71,7 +71,7 @@ def test_cli_seeds_trains_a_set_and_rejects_bad_counts(tmp_path, capsys):
             args += ["--set", f"{k}={json.dumps(v)}"]
     assert main(args) == 0
     runs = load_set(tmp_path / "tiny")
-    assert len(runs) == 2 and all((r / "model.zip").exists() for r, _ in runs)
+    assert len(runs) == 2 and all((r / "policy.safetensors").exists() for r, _ in runs)
     assert main(["--resume", str(tmp_path / "tiny"), "--no-progress"]) == 0  # a finished set: nothing left to do
 
 

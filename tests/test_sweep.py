@@ -90,6 +90,6 @@ def test_tiny_local_sweep_writes_run_folders_and_resumes(tmp_path):
     rows = list(csv.DictReader(open(d / "sweep.csv")))
     assert len(rows) == 2 and all(r["status"] == "completed" and float(r["val_position_rmse"]) > 0 for r in rows)
     assert len(list(csv.DictReader(open(d / "sweep_summary.csv")))) == 2
-    stamp = (d / runs[0] / "model.zip").stat().st_mtime_ns
+    stamp = (d / runs[0] / "policy.safetensors").stat().st_mtime_ns
     assert main(args) == 0  # resumed: finished trials are not trained again
-    assert (d / runs[0] / "model.zip").stat().st_mtime_ns == stamp
+    assert (d / runs[0] / "policy.safetensors").stat().st_mtime_ns == stamp

@@ -6,8 +6,8 @@ parameter error, a steady wind): it has no integral action. ``TrainConfig.obs_er
 
     I_0 = 0 at every episode start,  I_k = clip(I_{k-1} + dt * e_k, -B, B),  obs += I_k / B
 
-where ``e_k = p - p_ref`` (m, world frame) is read from the observation itself (entries 0-2,
-scaled by 1/2 m; :mod:`quad_gym.envs.kernel`) and ``dt`` is the control period. Clipping is
+where ``e_k = p - p_ref`` (m, world frame) is read from the observation itself
+(``quad_gym.envs.layout.OBS_POS_ERR``, scaled by ``1 / OBS_POS_SCALE``) and ``dt`` is the control period. Clipping is
 the anti-windup: the entry stays in [-1, 1] and forgets what lies beyond the bound. The
 integral is computed in float64 and appended as float32.
 
@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from quad_gym.envs.layout import OBS_POS_ERR, OBS_POS_SCALE
+
 __all__ = ["ErrorIntegral", "ErrorIntegralVecEnv", "IntegralActor", "INTEGRAL_SIZE", "augmenter_spec",
            "wrap_actor", "observation_size"]
 
 INTEGRAL_SIZE = 3
-POS_SCALE = 2.0  # m per observation unit of entries 0-2 (quad_gym.envs.kernel)
 
 
 class ErrorIntegral:
@@ -54,7 +55,7 @@ class ErrorIntegral:
     def advance(self, obs, value=None) -> np.ndarray:
         """``clip(value + dt * e(obs))`` (``value``: the current state); does not store it."""
         v = self.value if value is None else value
-        e = np.asarray(obs, dtype=np.float64)[..., 0:3] * POS_SCALE
+        e = np.asarray(obs, dtype=np.float64)[..., OBS_POS_ERR] * OBS_POS_SCALE
         return np.clip(v + self.dt * e, -self.bound, self.bound)
 
     def augment(self, obs, value=None) -> np.ndarray:

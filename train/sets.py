@@ -47,7 +47,8 @@ def set_name(config: TrainConfig, n: int) -> str:
     return f"{config.algo}_{task}{'_residual' if config.residual else ''}_x{n}"
 
 
-def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool = False, train_fn=None) -> Path:
+def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool = False, train_fn=None,
+              trust_pickle: bool = False) -> Path:
     """Train ``n`` seeded runs of ``config`` one after the other into one set folder; returns it.
 
     ``resume=True`` continues every run that has a checkpoint and starts the others (a set
@@ -65,8 +66,9 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
     (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     for s, run in zip(seeds, runs):
         c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
-        has_ckpt = (set_dir / run / "checkpoints" / "last.zip").exists()
-        train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt))
+        has_ckpt = (set_dir / run / "checkpoints" / "last.json").exists()
+        kw = {"trust_pickle": True} if trust_pickle else {}
+        train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt), **kw)
     return set_dir
 
 

@@ -137,7 +137,7 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
     info_f = run_dir / "run_info.json"
     status = json.loads(info_f.read_text()).get("status") if info_f.exists() else None
     if status not in DONE_STATUSES:
-        resume = (run_dir / "checkpoints" / "last.zip").exists()
+        resume = (run_dir / "checkpoints" / "last.json").exists()
         train(cfg, resume=resume, overwrite=not resume)
         status = json.loads(info_f.read_text()).get("status")
     return {"trial": cfg.name, "status": status, **_best_row(run_dir, cfg.select_by)}
