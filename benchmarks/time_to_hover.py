@@ -1,9 +1,11 @@
 """Time to a flying policy: wall clock of ``quad-gym train --preset hover-fast`` until it hovers.
 
     python benchmarks/time_to_hover.py                   # 3 seeds (median), ~ a few minutes on 2 cores
-    python benchmarks/time_to_hover.py --seeds 0 1 2 --out benchmarks/results
+    python benchmarks/time_to_hover.py --seeds 3 --out benchmarks/results
 
-For each seed it trains the ``hover-fast`` preset (:mod:`train.presets`): learning stops at
+It trains the ``hover-fast`` preset (:mod:`train.presets`) as a policy set of ``--seeds`` runs
+(``quad-gym train --preset hover-fast --seeds 3``: independent seeds) into
+``<runs>/ppo_hover_fast/``, timing each run; learning stops at
 the first validation evaluation (validation seeds) with no crash and position RMSE <=
 ``stop_rmse``; the wall clock of the whole ``train()`` call (env construction, learning,
 validation, saving) is the time to a flying policy. The stopped policy is then tested
@@ -36,31 +38,47 @@ TARGET_S = 60.0
 TARGET_RMSE = 0.10
 
 
-def run_seed(seed: int, runs: Path, test_episodes: int) -> dict:
+def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> list[dict]:
+    """Train the preset's set of ``n`` runs (``quad-gym train --preset hover-fast --seeds n``:
+    independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
     from train.config import TEST_SEED_BASE, TrainConfig
     from train.evaluate import run_episodes, summarize
     from train.policy import load_policy
     from train.presets import preset
+    from train.sets import train_set
     from train.train import train
 
-    cfg = TrainConfig(**{**preset("hover-fast"), "seed": seed, "output_dir": str(runs), "run_name": f"seed{seed}",
+    walls = {}
+
+    def timed(c, **kw):
+        t0 = time.perf_counter()
+        out = train(c, **kw)
+        walls[c.seed] = time.perf_counter() - t0
+        return out
+
+    cfg = TrainConfig(**{**preset("hover-fast"), "output_dir": str(runs), "run_name": "ppo_hover_fast",
                          "progress_bar": False})
-    t0 = time.perf_counter()
-    run = train(cfg, overwrite=True)
-    wall = time.perf_counter() - t0
-    info = json.loads((run / "run_info.json").read_text())
-    with open(run / "evaluations.csv") as f:
-        curve = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
-    pol = load_policy(run, torch_threads=1)  # the policy at the stop (model.zip), not a later one
-    kw = pol.config.eval_env_kwargs()  # the validation conditions (10 s, start offsets <= 0.1 m), test seeds
-    res = run_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
-    s = summarize(res)
-    return {"seed": seed, "wall_s": round(wall, 2), "env_steps": info.get("num_timesteps"), "status": info.get("status"),
+    set_dir = train_set(cfg, n, overwrite=True, train_fn=timed)
+    meta = json.loads((set_dir / "set.json").read_text())
+    results = []
+    for seed, name in zip(meta["seeds"], meta["runs"]):
+        run = set_dir / name
+        info = json.loads((run / "run_info.json").read_text())
+        with open(run / "evaluations.csv") as f:
+            curve = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        pol = load_policy(run, torch_threads=1)  # the policy at the stop (policy.*), not a later one
+        kw = pol.config.eval_env_kwargs()  # the validation conditions (10 s, start offsets <= 0.1 m), test seeds
+        res = run_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
+        s = summarize(res)
+        results.append({
+            "seed": seed, "wall_s": round(walls[seed], 2), "env_steps": info.get("num_timesteps"),
+            "status": info.get("status"),
             "test": {"episodes": test_episodes, "crashes": s["crashes"], "position_rmse": s["position_rmse"],
                      "position_rmse_ci95": s["position_rmse_ci95"]},
             "met": bool(s["crashes"] == 0 and s["position_rmse"] <= TARGET_RMSE),
             "curve": [{"wall_s": r["wall_s"], "timesteps": int(r["timesteps"]), "crash_rate": r["crash_rate"],
-                       "position_rmse": r["position_rmse"]} for r in curve]}
+                       "position_rmse": r["position_rmse"]} for r in curve]})
+    return results
 
 
 def plot(results: list[dict], path: Path) -> None:
@@ -91,7 +109,7 @@ def plot(results: list[dict], path: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=int, default=3, help="number of seeded runs (default 3; the median is over them)")
     p.add_argument("--test-episodes", type=int, default=100)
     p.add_argument("--runs", default="runs/time_to_hover", help="where the run folders go")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
@@ -100,7 +118,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     load0 = os.getloadavg()
-    results = [run_seed(s, Path(args.runs), args.test_episodes) for s in args.seeds]
+    results = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes)
     med = statistics.median(r["wall_s"] for r in results)
     print(f"{'seed':>6} {'wall s':>8} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}")
     for r in results:

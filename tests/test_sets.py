@@ -92,3 +92,21 @@ def test_preset_and_stop_rmse(tmp_path):
     run = train(c)
     info = json.loads((run / "run_info.json").read_text())
     assert info["status"] == "reached_stop_rmse" and info["num_timesteps"] < 1000
+
+
+POLICIES = __import__("pathlib").Path(__file__).resolve().parents[1] / "train" / "policies"
+SHIPPED_SETS = sorted(p for p in POLICIES.iterdir() if (p / SET_FILE).exists()) if POLICIES.exists() else []
+
+
+@pytest.mark.parametrize("folder", SHIPPED_SETS, ids=[p.name for p in SHIPPED_SETS])
+def test_shipped_sets_load_and_every_run_flies(folder):
+    from train.config import TEST_SEED_BASE
+    from train.evaluate import run_episodes
+    from train.policy import load_policy
+
+    runs = load_set(folder)
+    assert len(runs) >= 5 and (folder / "README.md").exists()
+    for run, _ in runs:
+        pol = load_policy(run)
+        res = run_episodes(pol.actor(), pol.env_kwargs(episode_length=2.0), [TEST_SEED_BASE])
+        assert not res["terminated"].any(), (run, res["termination"])

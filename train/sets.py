@@ -25,6 +25,7 @@ from .config import VALIDATION_SEED_BASE, TrainConfig, load_config
 __all__ = ["SET_FILE", "run_seeds", "train_set", "is_set", "load_set", "set_observation_size"]
 
 SET_FILE = "set.json"
+DONE_STATUSES = ("completed", "reached_stop_rmse")
 
 
 def run_seeds(config: TrainConfig, n: int) -> list[int]:
@@ -66,6 +67,9 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
     (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     for s, run in zip(seeds, runs):
         c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
+        info = set_dir / run / "run_info.json"
+        if resume and info.exists() and json.loads(info.read_text()).get("status") in DONE_STATUSES:
+            continue  # finished (all steps, or stopped at stop_rmse): nothing to resume
         has_ckpt = (set_dir / run / "checkpoints" / "last.json").exists()
         kw = {"trust_pickle": True} if trust_pickle else {}
         train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt), **kw)

@@ -725,7 +725,7 @@ def main(argv=None) -> int:
             meta = json.loads((Path(args.resume) / "set.json").read_text())
             config = TrainConfig.from_dict(meta["config"]).replace(
                 seed=meta["seeds"][0], output_dir=str(Path(args.resume).parent), run_name=Path(args.resume).name)
-            n_set = len(meta["seeds"])
+            n_set = args.seeds if args.seeds is not None else len(meta["seeds"])  # --seeds N: grow the set
         else:
             config = config_from_args(args)
             n_set = args.seeds

@@ -1,0 +1,84 @@
+"""Package a trained policy set (``train.sets``) as a shipped policy set in ``train/policies/<name>/``.
+
+    python -m train.ship_set runs/ppo_residual_agdi_x5 ppo_residual_agdi --bench results/bench_sets \\
+        --description "PPO residual on AGDI" --retrain "quad-gym train --config ... --seeds 5"
+
+Copies, for each run, what flying it needs and nothing that can be regenerated: the
+validation-best policy (``best_policy.*`` renamed ``policy.*``: safetensors + JSON, no pickle),
+``config.json`` and ``evaluations.csv`` (the validation curve that chose it); writes the
+set's ``set.json`` and a ``README.md`` with the retrain command and, from a ``quad-gym bench``
+output folder holding this set (``--bench``), the aggregate table over runs x episodes
+(``aggregate.txt``) with the bench command that produced it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from .sets import SET_FILE, load_set
+
+POLICIES = Path(__file__).resolve().parent / "policies"
+RUN_FILES = {"best_policy.safetensors": "policy.safetensors", "best_policy.json": "policy.json",
+             "best_obs_norm.json": "obs_norm.json", "config.json": "config.json", "evaluations.csv": "evaluations.csv",
+             "run_info.json": "run_info.json"}
+
+
+def package(src, name: str, description: str, retrain: str, bench=None, bench_command: str = "",
+            dest_root=None) -> Path:
+    src = Path(src)
+    runs = load_set(src)
+    dest = Path(dest_root or POLICIES) / name
+    if dest.exists():
+        if not dest.resolve().is_relative_to(Path(dest_root or POLICIES).resolve()):
+            raise ValueError(f"refusing to replace {dest}: not under the policies folder")
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
+    meta = json.loads((src / SET_FILE).read_text())
+    meta["name"] = name
+    (dest / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    infos = []
+    for run, run_name in runs:
+        (dest / run_name).mkdir()
+        for a, b in RUN_FILES.items():
+            f = run / a
+            if not f.exists() and a.startswith("best_"):
+                f = run / a[len("best_"):]  # no validation during training: the final policy
+            shutil.copy2(f, dest / run_name / b)
+        infos.append(json.loads((run / "run_info.json").read_text()))
+    lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
+             f"(seeds {meta['seeds']}); each run's policy is its validation-best checkpoint (`evaluations.csv`).", "",
+             f"Retrain: `{retrain}`", "",
+             "Training: " + "; ".join(f"{r}: {i.get('num_timesteps')} steps, {i.get('wall_s')} s ({i.get('status')})"
+                                      for (_, r), i in zip(runs, infos)), ""]
+    if bench:
+        table = (Path(bench) / "aggregate.txt").read_text()
+        lines += ["## Benchmark aggregates (held-out bench seeds)", "",
+                  f"Command: `{bench_command}`", "", "```", table.rstrip(), "```", ""]
+    (dest / "README.md").write_text("\n".join(lines))
+    return dest
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.ship_set", description=__doc__.split("\n\n")[0])
+    p.add_argument("set", help="a trained set folder (quad-gym train --seeds N)")
+    p.add_argument("name", help="the shipped name: train/policies/<name>/")
+    p.add_argument("--description", default="")
+    p.add_argument("--retrain", default="", help="the exact retrain command, for the README")
+    p.add_argument("--bench", help="a quad-gym bench output folder that flew this set (aggregate.txt)")
+    p.add_argument("--bench-command", default="", help="the bench command, for the README")
+    args = p.parse_args(argv)
+    try:
+        out = package(args.set, args.name, args.description, args.retrain, args.bench, args.bench_command)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"shipped {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
