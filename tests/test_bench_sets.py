@@ -61,3 +61,16 @@ def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tm
     assert [s[0] for s in res["plan"].skipped] == ["bad"]
     (msg,) = [m for m in msgs if "bad" in m]
     assert "different observation spaces" in msg and "\n" not in msg
+
+
+def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
+    from train.policy import load_policy
+    from train.sets import load_set
+    from train.ship_set import package
+
+    out = package(tiny_set, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path)
+    runs = load_set(out)
+    assert len(runs) == 2 and (out / "README.md").read_text().startswith("# tiny_shipped")
+    suffixes = {f.suffix for f in out.rglob("*") if f.is_file()}
+    assert suffixes <= {".json", ".safetensors", ".csv", ".md"}  # no pickle, nothing regenerable
+    assert load_policy(runs[0][0]).observation_size == 33

@@ -143,11 +143,43 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
     return {"trial": cfg.name, "status": status, **_best_row(run_dir, cfg.select_by)}
 
 
-def _tune_trainable(config: dict):
+def _warm_up(base: TrainConfig) -> None:
+    """Compile (or load from numba's cache) every kernel the trials use, once, here: trials that
+    compile in Ray's worker threads at the same time were seen to deadlock (workers asleep
+    on a lock, no progress), and N workers compiling the same kernels waste N-1 compiles."""
+    import numpy as np
+
+    from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+
+    for kw in base.env_kwargs_list() + [base.eval_env_kwargs()]:
+        env = QuadAGDIVectorEnv(num_envs=2, **kw)
+        env.reset(seed=0)
+        env.step(np.zeros((2, 4), dtype=np.float32))
+        env.close()
+
+
+def _trainable_class():
     from ray import tune
 
-    base, sweep_dir = config.pop("__base__"), config.pop("__dir__")
-    tune.report(run_trial(config, base, sweep_dir))
+    class SweepTrial(tune.Trainable):
+        """One trial = one training run, in one ``step`` on the actor's main thread. (A function
+        trainable runs in a side thread of the worker; with this project's imports that thread
+        was seen to deadlock on the GIL under load: workers asleep, no progress.)"""
+
+        def setup(self, config):
+            self.params = {k: v for k, v in config.items() if not k.startswith("__")}
+            self.base, self.dir = config["__base__"], config["__dir__"]
+
+        def step(self):
+            return {**run_trial(self.params, self.base, self.dir), "done": True}
+
+        def save_checkpoint(self, checkpoint_dir):  # the run folder holds the checkpoints (resume: rerun)
+            return None
+
+        def load_checkpoint(self, checkpoint):
+            pass
+
+    return SweepTrial
 
 
 def connect_ray(address: str | None, timeout: float, num_cpus: int | None, pythonpath: str):
@@ -212,10 +244,12 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
         {"base": base_d, "space": {k: list(v) for k, v in space.items()}, "seeds": seed_list, "samples": samples,
          "search_seed": search_seed}, indent=2, sort_keys=True) + "\n")
     root = str(Path(__file__).resolve().parents[1])
+    if ray_address in (None, "", "local"):
+        _warm_up(base)
     own = connect_ray(ray_address, connect_timeout, max_concurrent, root)
     try:
         tuner = tune.Tuner(
-            tune.with_resources(_tune_trainable, {"cpu": 1}),
+            tune.with_resources(_trainable_class(), {"cpu": 1}),
             param_space=param_space,
             tune_config=tune.TuneConfig(num_samples=samples,
                                         search_alg=BasicVariantGenerator(random_state=search_seed,
