@@ -144,9 +144,8 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
 
 
 def _warm_up(base: TrainConfig) -> None:
-    """Compile (or load from numba's cache) every kernel the trials use, once, here: trials that
-    compile in Ray's worker threads at the same time were seen to deadlock (workers asleep
-    on a lock, no progress), and N workers compiling the same kernels waste N-1 compiles."""
+    """Compile (or load from numba's cache) every kernel the trials use, once, here: N workers
+    compiling the same kernels at once waste N-1 compiles (and, niced by Ray, take minutes)."""
     import numpy as np
 
     from quad_gym.envs.vector_env import QuadAGDIVectorEnv
@@ -162,11 +161,16 @@ def _trainable_class():
     from ray import tune
 
     class SweepTrial(tune.Trainable):
-        """One trial = one training run, in one ``step`` on the actor's main thread. (A function
-        trainable runs in a side thread of the worker; with this project's imports that thread
-        was seen to deadlock on the GIL under load: workers asleep, no progress.)"""
+        """One trial = one training run, in one ``step`` on the actor's main thread (a function
+        trainable runs in a side thread of the worker, which SIGTERM handling cannot use)."""
 
         def setup(self, config):
+            import os
+
+            try:  # Ray starts workers niced; on a loaded machine a niced trial starves (no progress)
+                os.setpriority(os.PRIO_PROCESS, 0, 0)
+            except (OSError, AttributeError):
+                pass  # not allowed (non-root): keep Ray's niceness
             self.params = {k: v for k, v in config.items() if not k.startswith("__")}
             self.base, self.dir = config["__base__"], config["__dir__"]
 
