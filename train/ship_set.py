@@ -47,6 +47,8 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
             f = run / a
             if not f.exists() and a.startswith("best_"):
                 f = run / a[len("best_"):]  # no validation during training: the final policy
+            if not f.exists() and b == "evaluations.csv":
+                continue  # trained without validation: no curve
             shutil.copy2(f, dest / run_name / b)
         infos.append(json.loads((run / "run_info.json").read_text()))
     lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
