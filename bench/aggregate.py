@@ -99,14 +99,14 @@ def format_aggregate(agg: dict) -> str:
         lines.append("")
         lines.append(f"{sname}")
         w = max(len(g) for g in per) + 2
-        lines.append(f"{'entrant':<{w}}{'runs':>5}{'eps':>5}  {'RMSE IQM':<26}{'RMSE mean':<26}{'RMSE per run':<24}"
-                     f"{'success':<22}{'terminated':<22}{'chatter IQM':<22}")
+        lines.append(f"{'entrant':<{w}}{'runs':>5}{'eps':>5}  {'RMSE IQM':<30}{'RMSE mean':<30}{'RMSE per run':<28}"
+                     f"{'success':<20}{'terminated':<20}{'chatter IQM':<24}")
         for g, it in per.items():
             sp = it["position_rmse"]["spread"]
             runs = f"{sp['min']:.3g} / {sp['median']:.3g} / {sp['max']:.3g}" if it["position_rmse"]["runs"] > 1 else "-"
-            lines.append(f"{g:<{w}}{len(it['runs']):>5}{it['episodes']:>5}  {_c(it['position_rmse'], 'iqm'):<26}"
-                         f"{_c(it['position_rmse'], 'mean'):<26}{runs:<24}{_c(it['success'], 'mean', 2):<22}"
-                         f"{_c(it['terminated'], 'mean', 2):<22}{_c(it['chatter'], 'iqm'):<22}")
+            lines.append(f"{g:<{w}}{len(it['runs']):>5}{it['episodes']:>5}  {_c(it['position_rmse'], 'iqm'):<30}"
+                         f"{_c(it['position_rmse'], 'mean'):<30}{runs:<28}{_c(it['success'], 'mean', 2):<20}"
+                         f"{_c(it['terminated'], 'mean', 2):<20}{_c(it['chatter'], 'iqm'):<24}")
     return "\n".join(lines)
 
 

@@ -55,9 +55,15 @@ def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tm
     for run, integral in zip(meta["runs"], (0.5, 0.0)):
         (bad / run).mkdir()
         (bad / run / "config.json").write_text(json.dumps(dict(cfg, obs_error_integral=integral)))
+    from bench.run import BrokenEntrantError
+
+    kw = dict(scenarios=["hover_gusts"], controllers=["agdi"], policies=[(bad, "bad")], shipped=False, episodes=2,
+              length_cap=0.5, progress=False, report=False)
+    with pytest.raises(BrokenEntrantError, match=r"policy set .*bad: its runs have different observation spaces") as e:
+        run_bench(tmp_path / "out", log=lambda *a: None, **kw)
+    assert "\n" not in str(e.value)
     msgs = []
-    res = run_bench(tmp_path / "out", scenarios=["hover_gusts"], controllers=["agdi"], policies=[(bad, "bad")],
-                    shipped=False, episodes=2, length_cap=0.5, progress=False, report=False, log=msgs.append)
+    res = run_bench(tmp_path / "out", log=msgs.append, skip_broken=True, **kw)
     assert [s[0] for s in res["plan"].skipped] == ["bad"]
     (msg,) = [m for m in msgs if "bad" in m]
     assert "different observation spaces" in msg and "\n" not in msg

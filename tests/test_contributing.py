@@ -93,7 +93,7 @@ def test_recipe_learned_entrant_is_a_folder(tmp_path):
     pytest.importorskip("stable_baselines3")
     from bench.plan import SHIPPED_DIR, discover_policies, make_plan
 
-    shipped = discover_policies()
+    shipped = [s for s in discover_policies() if (s[0] / "policy.safetensors").exists()]  # a single run, not a set
     assert shipped, "no shipped policy under train/policies/"
     mine = tmp_path / "policies" / "my_policy"
     shutil.copytree(shipped[0][0], mine)

@@ -316,13 +316,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loguniform", action="append", default=[], metavar="FIELD=[lo,hi]", help="drawn log-uniformly")
     p.add_argument("--samples", type=int, default=1, help="random samples of the --choice/--uniform fields (default 1)")
     p.add_argument("--seeds", type=int, default=1, help="training runs per setting (train.sets seeds; default 1)")
-    p.add_argument("--name", default="sweep", help="sweep folder name under --output")
-    p.add_argument("--output", default="runs/sweeps")
+    p.add_argument("--name", default="sweep", help="sweep folder name under --output (default sweep)")
+    p.add_argument("--output", default="runs/sweeps", help="parent folder of the sweep folder (default runs/sweeps)")
     p.add_argument("--ray-address", default=None, help="a running Ray cluster (auto, HOST:PORT, ray://HOST:PORT); "
                                                         "default: a local Ray on this machine")
     p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds a --ray-address has to answer")
     p.add_argument("--max-concurrent", type=int, default=None, help="trials at once (local default: the CPU count)")
     p.add_argument("--search-seed", type=int, default=0, help="seed of the random search (same seed, same samples)")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     return p
 
 
@@ -352,9 +353,13 @@ def main(argv=None) -> int:
                         ray_address=args.ray_address, connect_timeout=args.connect_timeout,
                         max_concurrent=args.max_concurrent, search_seed=args.search_seed)
     except (ValueError, FileNotFoundError, ConnectionError) as e:
+        if args.debug:
+            raise
         print(f"error: {e}", file=sys.stderr)
         return 2
     except ImportError as e:
+        if args.debug:
+            raise
         print(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", file=sys.stderr)
         return 2
     print(f"sweep results in {out} (sweep.csv, sweep_summary.csv)")
