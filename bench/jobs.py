@@ -54,6 +54,7 @@ class Job:
     length_cap: float | None = None
     actor: dict | None = None  # policies: extract_actor() arrays (None: load the policy, torch forward)
     policy_env: dict | None = None  # policies: env interface settings (POLICY_ENV_KEYS)
+    obs_augment: dict | None = None  # policies: extra observations (train.obs_integral.augmenter_spec)
 
     @property
     def cost(self) -> float:
@@ -125,7 +126,11 @@ def run_job(job: Job) -> dict:
                 train_kw = pol.env_kwargs()
                 kw = policy_env_kwargs({k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None},
                                        env_kw)
-        r = policy_rollout(actor, job.seeds, kw)
+        # the policy's own extra observations (error integral), built exactly as in training;
+        # a fresh actor per job: its state starts at the episodes' reset
+        from train.obs_integral import wrap_actor
+
+        r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task
     else:
         raise ValueError(f"unknown entrant kind {ent.kind!r}")

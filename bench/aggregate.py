@@ -1,0 +1,150 @@
+"""Aggregate statistics per entrant over its training runs and episodes (``aggregate.*`` files).
+
+A learned entrant may be a *policy set* (:mod:`train.sets`): N seeded training runs, each a
+benchmark entrant of its own (``<set>.<run>``), all flying the same episodes. Per scenario and
+per entrant group (a set, or a single controller / policy: a group of one run) this module
+computes, with :mod:`train.aggregate` (the estimators of Agarwal et al. 2021, as in
+``rliable``), for position RMSE, max error and chatter: the IQM and the mean with 95 %
+stratified-bootstrap CIs over runs and episodes, the spread across runs (per-run means: min,
+median, max); for success and termination the mean rate with its CI; and a performance
+profile per scenario (fraction of episodes with position RMSE <= tau, terminated episodes
+counted as never below any tau), one plot per scenario.
+
+Outputs in the bench folder: ``aggregate.json`` (everything), ``aggregate.txt`` (the table)
+and ``profile_<scenario>.png``. Bootstrap seed 0, 2000 replicates: deterministic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from train import aggregate as A
+
+__all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS"]
+
+#: (metric key, column title, lower is better)
+METRICS = (("position_rmse", "pos RMSE m", True), ("position_max", "max err m", True), ("chatter", "chatter rad/s", True),
+           ("success", "success", False), ("terminated", "terminated", True))
+PROFILE_POINTS = 60
+
+
+def groups(plan) -> dict:
+    """``{group name: [entrant names]}`` in plan order: each set, then every other entrant alone."""
+    sets = dict(getattr(plan, "sets", {}) or {})
+    member = {m for ms in sets.values() for m in ms}
+    out = {}
+    for ent in plan.entrants:
+        for name, ms in sets.items():
+            if ent.name == ms[0] and all(m in {e.name for e in plan.entrants} for m in ms):
+                out[name] = list(ms)
+        if ent.name not in member:
+            out[ent.name] = [ent.name]
+    return out
+
+
+def _profile_scores(rows, runs, scenario) -> np.ndarray:
+    m, _ = A.score_matrix(rows, "position_rmse", runs, scenario)
+    t, _ = A.score_matrix(rows, "terminated", runs, scenario)
+    return np.where(t > 0, np.inf, m)
+
+
+def aggregate_rows(rows, plan, reps: int = A.DEFAULT_REPS) -> dict:
+    """``{scenario: {group: {"runs", "episodes", metric: aggregate(...)}, "profile": ...}}``."""
+    out: dict = {}
+    grp = groups(plan)
+    for sname in plan.scenarios:
+        per: dict = {}
+        finite = []
+        for g, runs in grp.items():
+            try:
+                item = {"runs": runs}
+                for key, _, _ in METRICS:
+                    m, eps = A.score_matrix(rows, key, runs, sname)
+                    item[key] = A.aggregate(m, reps=reps)
+                item["episodes"] = len(eps)
+                prof = _profile_scores(rows, runs, sname)
+            except ValueError:  # no episode flown by every run (a skipped or partial entrant)
+                continue
+            finite.extend(prof[np.isfinite(prof)].ravel().tolist())
+            item["_prof"] = prof
+            per[g] = item
+        if finite:
+            lo, hi = max(min(finite), 1e-4), max(finite)
+            taus = np.geomspace(lo * 0.9, hi * 1.1, PROFILE_POINTS) if hi > lo else np.array([lo * 0.9, lo * 1.1])
+            for item in per.values():
+                item["profile"] = A.performance_profile(item.pop("_prof"), taus, reps=reps)
+        else:
+            for item in per.values():
+                item.pop("_prof", None)
+        out[sname] = per
+    return out
+
+
+def _c(a: dict, stat: str, digits: int = 3) -> str:
+    p, (lo, hi) = a[stat], a[stat + "_ci95"]
+    f = (lambda v: "inf" if not math.isfinite(v) else f"{v:.{digits}g}")  # noqa: E731
+    return f"{f(p)} [{f(lo)}, {f(hi)}]"
+
+
+def format_aggregate(agg: dict) -> str:
+    """The table: per scenario, one line per entrant group."""
+    lines = ["Aggregates over runs x episodes (IQM and mean, 95 % stratified bootstrap CI; runs: per-run mean"
+             " min / median / max)"]
+    for sname, per in agg.items():
+        if not per:
+            continue
+        lines.append("")
+        lines.append(f"{sname}")
+        w = max(len(g) for g in per) + 2
+        lines.append(f"{'entrant':<{w}}{'runs':>5}{'eps':>5}  {'RMSE IQM':<30}{'RMSE mean':<30}{'RMSE per run':<28}"
+                     f"{'success':<20}{'terminated':<20}{'chatter IQM':<24}")
+        for g, it in per.items():
+            sp = it["position_rmse"]["spread"]
+            runs = f"{sp['min']:.3g} / {sp['median']:.3g} / {sp['max']:.3g}" if it["position_rmse"]["runs"] > 1 else "-"
+            lines.append(f"{g:<{w}}{len(it['runs']):>5}{it['episodes']:>5}  {_c(it['position_rmse'], 'iqm'):<30}"
+                         f"{_c(it['position_rmse'], 'mean'):<30}{runs:<28}{_c(it['success'], 'mean', 2):<20}"
+                         f"{_c(it['terminated'], 'mean', 2):<20}{_c(it['chatter'], 'iqm'):<24}")
+    return "\n".join(lines)
+
+
+def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_REPS) -> dict:
+    """Compute and write ``aggregate.json``, ``aggregate.txt`` and the profile plots; returns
+    ``{"aggregate": ..., "table": ..., "plots": [...]}``."""
+    from pathlib import Path
+
+    out = Path(out)
+    agg = aggregate_rows(rows, plan, reps=reps)
+    table = format_aggregate(agg)
+    (out / "aggregate.txt").write_text(table + "\n", encoding="utf-8")
+    (out / "aggregate.json").write_text(_dumps({"groups": groups(plan), "reps": reps, "seed": 0, "scenarios": agg}),
+                                        encoding="utf-8")
+    written = []
+    if plots:
+        try:
+            for sname, per in agg.items():
+                profs = {g: it["profile"] for g, it in per.items() if "profile" in it}
+                if profs:
+                    f = out / f"profile_{sname}.png"
+                    A.plot_performance_profiles(profs, f, title=f"{sname}: fraction of episodes with position RMSE <= "
+                                                               "tau (terminated: never), 95 % CI")
+                    written.append(f)
+        except ImportError:
+            pass
+    return {"aggregate": agg, "table": table, "plots": written}
+
+
+def _clean(v):
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
+
+
+def _dumps(doc) -> str:
+    return json.dumps(_clean(doc), indent=1) + "\n"
