@@ -373,6 +373,58 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps):
             state[start + i, j] = buf[j, i]
 
 
+@njit(cache=True, error_model="numpy")
+def advance_block_delayed(state, params, start, count, wcmd_prev, wcmd, switch, sample_at, sample, wind, dt,
+                          substeps):
+    """:func:`advance_block` with latency: vehicle ``start + i`` flies ``wcmd_prev[i]`` for
+    its first ``switch[i]`` substeps, then ``wcmd[i]``; its rigid-body state (the first 13
+    entries) after ``sample_at[i]`` substeps (1..substeps) is written to ``sample[i]``.
+
+    The block runs one substep at a time through the same SIMD loop as
+    :func:`advance_block` (so the same bits per substep); between substeps a short scalar
+    loop switches commands and takes the samples."""
+    buf = np.empty((_BLOCK_ROWS, BLOCK))
+    aero = False
+    for i in range(count):
+        n = start + i
+        p = params[n]
+        for j in range(STATE_SIZE):
+            buf[j, i] = state[n, j]
+        for j in range(3):
+            buf[_B_WIND + j, i] = wind[i, j]
+        v = _vehicle(p)
+        for j in range(_VEH):
+            buf[_B_VEH + j, i] = v[j]
+        va = _aero(p)
+        for j in range(_AER):
+            buf[_B_AERO + j, i] = va[j]
+        aero |= _has_aero(p)
+        tau_m = p[P_MOTOR_TAU]
+        buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
+        buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
+        buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
+    for j in range(substeps):
+        for i in range(count):
+            if j == 0 or j == switch[i]:
+                src = wcmd_prev if j < switch[i] else wcmd
+                p = params[start + i]
+                lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
+                for r in range(4):
+                    c = src[i, r]
+                    buf[_B_WC + r, i] = lo if c < lo else (hi if c > hi else c)
+        if aero:
+            _block_substeps(buf, count, dt, 1, True)
+        else:
+            _block_substeps(buf, count, dt, 1, False)
+        for i in range(count):
+            if j + 1 == sample_at[i]:
+                for r in range(13):
+                    sample[i, r] = buf[r, i]
+    for i in range(count):
+        for j in range(STATE_SIZE):
+            state[start + i, j] = buf[j, i]
+
+
 @njit(cache=True)
 def simulate(state, omega_cmd, wind, params, dt, substeps, contact):
     """Advance every vehicle of the batch by ``substeps`` RK4 steps of ``dt`` seconds.

@@ -37,10 +37,10 @@ def test_each_layout_covers_its_array_exactly_once():
     obs = _covered_once("OBS_", "OBS_SIZE", exclude=("OBS_YAW_ERR", "OBS_LIMIT") + tuple(
         n for n in vars(L) if n.endswith("_SCALE")))
     assert obs == list(range(L.RESIDUAL_OBS_SIZE))
-    # INFO_MEASURED is a view over position, velocity, Euler angles and rates.
-    info = _covered_once("INFO_", "INFO_SIZE", exclude=("INFO_MEASURED",))
+    # INFO_MEASURED (what the sensors measured) has its own entries, after the true values.
+    info = _covered_once("INFO_", "INFO_SIZE")
     assert info == list(range(L.INFO_SIZE))
-    assert _fields("INFO_", "INFO_SIZE")["INFO_MEASURED"] == set(range(L.INFO_ROTORS_AT))
+    assert L.INFO_MEASURED.stop - L.INFO_MEASURED.start == 12
     assert _covered_once("WIND_", "WIND_PARAM_SIZE", exclude=[n for n in vars(L) if n.startswith("WIND_STATE")]) \
         == list(range(L.WIND_PARAM_SIZE))
     assert _covered_once("CFG_", "CFG_SIZE") == list(range(L.CFG_SIZE))

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import dynamics
+from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
+from ..sensors import SENSOR_STATE_SIZE, SensorSpec, make_sensors
 from ..tasks import TaskSpec, make_task, reference
 from ..vehicle import X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
@@ -56,6 +58,8 @@ class EnvConfig:
     reference_controller: str | object = DEFAULT_REFERENCE_CONTROLLER
     task_options: dict = field(default_factory=dict)
     plant_overrides: dict = field(default_factory=dict)
+    sensors: SensorSpec | str | dict | None = "none"
+    latency: LatencySpec | float | dict | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -92,6 +96,8 @@ class EnvConfig:
             self.vehicle.replace(**dict(self.plant_overrides))
         except (ValueError, TypeError) as e:
             raise ValueError(f"plant_overrides: {e}") from None
+        set_("sensors", make_sensors(self.sensors))
+        set_("latency", make_latency(self.latency))
         rs = _positive("residual_scale", self.residual_scale)
         if rs > 1:
             raise ValueError(f"residual_scale must be in (0, 1] (fraction of half the rotor range), got {rs}")
@@ -177,6 +183,11 @@ class QuadBatch:
         self.mode = kernel.ACTION_MODES.index(config.action_mode)
         self.nominal_vehicle = config.vehicle
         nominal = np.repeat(config.vehicle.to_array()[None], n, axis=0)
+        dt_phys = 1.0 / config.physics_rate
+        delayed = config.latency.enabled
+        ring = config.latency.max_steps(dt_phys, config.substeps) if delayed else 1
+        self._latency = config.latency.sample(None, dt_phys, config.substeps) if not config.latency.is_random \
+            else None
         self.episodes = kernel.Episodes(
             state=np.zeros((n, L.STATE_SIZE)),
             params=nominal.copy(),
@@ -190,6 +201,10 @@ class QuadBatch:
             airborne=np.zeros(n, dtype=np.bool_),
             prev_action=np.zeros((n, 4)),
             base_cmd=np.zeros((n, 4)),
+            sensor_bias=np.zeros((n, SENSOR_STATE_SIZE)),
+            latency=np.zeros((n, L.LATENCY_SIZE), dtype=np.int64),
+            command_ring=np.zeros((n, ring, 4)),
+            sample_ring=np.zeros((n, ring, L.SAMPLE_SIZE)),
         )
         self.obs_size = L.RESIDUAL_OBS_SIZE if self.mode == kernel.MODE_RESIDUAL else L.OBS_SIZE
         self.outputs = kernel.Outputs(
@@ -200,7 +215,8 @@ class QuadBatch:
         )
         self.settings = kernel.Settings(
             mode=self.mode, dt=config.dt, dt_phys=1.0 / config.physics_rate, substeps=config.substeps,
-            limits=config.config_vector(),
+            limits=config.config_vector(), sensor=config.sensors.to_array(),
+            sensing=bool(config.sensors.enabled or delayed), delayed=bool(delayed),
         )
         # What the kernels are called with (see kernel.py: plain tuples type faster).
         self._args = (tuple(self.episodes), tuple(self.outputs), tuple(self.settings))
@@ -269,7 +285,10 @@ class QuadBatch:
             overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
             overrides.get("rates", rates), overrides.get("rotors", plant.hover_omegas),
         )
-        draw = (x, plant_array, task_params, wind_params, key)  # an EpisodeDraw, as a plain tuple
+        # Drawn last, and only when random, so that other configs keep their draws.
+        latency = self._latency if self._latency is not None else \
+            cfg.latency.sample(rng, self.dt_phys, self.substeps)
+        draw = (x, plant_array, task_params, wind_params, key, latency)  # an EpisodeDraw, as a plain tuple
         kernel.start_episode(i, draw, *self._args, self.hover_action)
 
     # Physical ranges of an initial state (beyond them the 500 Hz RK4 is no longer

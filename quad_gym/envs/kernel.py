@@ -21,8 +21,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ..dynamics import BLOCK, advance_block, quat_to_euler
+from ..dynamics import BLOCK, advance_block, advance_block_delayed, quat_to_euler
 from ..mixer import mix_one
+from ..sensors import sensor_key, sensor_reset, sensor_sample
 from ..tasks import reference
 from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
 from ..wind import wind_reset
@@ -30,11 +31,12 @@ from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
 from .layout import (
     CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
-    INFO_EULER_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
+    INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
     OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS, OBS_YAW_ERR_SIN, REASON_CRASH, REASON_FLIP, REASON_NONE,
     REASON_NON_FINITE, REASON_OUT_OF_BOUNDS, REASONS, REF_ACC_AT, REF_VEL_AT, REF_YAW, RESIDUAL_OBS_SIZE,
+    LATENCY_ACT_STEPS, LATENCY_ACT_SUBSTEPS, LATENCY_MEAS_STEPS, LATENCY_MEAS_SUBSTEPS, SAMPLE_SIZE,
     STATE_POS_AT, STATE_QUAT_AT, STATE_RATES_AT, STATE_ROTORS_AT, STATE_SIZE, STATE_VEL_AT,
 )
 
@@ -65,6 +67,10 @@ class Episodes(NamedTuple):
     airborne: np.ndarray  # (N,) bool: has been above CFG_AIRBORNE_HEIGHT (contact is then a crash)
     prev_action: np.ndarray  # (N, 4) last clipped action
     base_cmd: np.ndarray  # (N, 4) residual mode: the reference controller's rotor command, rad/s
+    sensor_bias: np.ndarray  # (N, SENSOR_STATE_SIZE) current sensor biases (quad_gym.sensors)
+    latency: np.ndarray  # (N, LATENCY_SIZE) int64 this episode's delays (layout LATENCY_*)
+    command_ring: np.ndarray  # (N, ring, 4) rotor commands of the last ring control steps (actuation delay)
+    sample_ring: np.ndarray  # (N, ring, SAMPLE_SIZE) sampled states of the last ring steps (measurement delay)
 
 
 class Outputs(NamedTuple):
@@ -84,6 +90,9 @@ class Settings(NamedTuple):
     dt_phys: float  # physics substep, s
     substeps: int
     limits: np.ndarray  # (CFG_SIZE,) termination limits and scales, layout CFG_*
+    sensor: np.ndarray  # (SENSOR_PARAM_SIZE,) the sensor model (SensorSpec.to_array)
+    sensing: bool  # measurements differ from the true state (sensor noise or latency)
+    delayed: bool  # latency on: ring buffers and the substep-resolved physics
 
 
 class EpisodeDraw(NamedTuple):
@@ -94,6 +103,7 @@ class EpisodeDraw(NamedTuple):
     task_params: np.ndarray  # (TASK_PARAM_SIZE,)
     wind_params: np.ndarray  # (WIND_PARAM_SIZE,)
     noise_key: np.uint64
+    latency: np.ndarray  # (LATENCY_SIZE,) int64
 
 
 # numba types a plain tuple of arrays in C but a NamedTuple through Python (~1.7 us more
@@ -143,6 +153,8 @@ def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, inf
     info[INFO_EULER_AT] = phi
     info[INFO_EULER_AT + 1] = theta
     info[INFO_EULER_AT + 2] = psi
+    for j in range(12):  # measured = true (sensors "none", no latency); measure() overwrites
+        info[INFO_MEASURED_AT + j] = info[INFO_POS_AT + j]
     for j in range(4):
         info[INFO_ROTORS_AT + j] = x[STATE_ROTORS_AT + j]
     info[INFO_TIME] = t
@@ -202,6 +214,52 @@ def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, inf
     return reason, ep
 
 
+@njit(cache=True, inline="always")
+def _clip_obs(obs, j):
+    v = obs[j]
+    if v > OBS_LIMIT:
+        obs[j] = OBS_LIMIT
+    elif v < -OBS_LIMIT:
+        obs[j] = -OBS_LIMIT
+    elif v != v:
+        obs[j] = 0.0
+
+
+@njit(cache=True, inline="always")
+def measure(sample, sensor, bias, key, counter, dt, obs, info):
+    """The sensors' view of the (possibly delayed) rigid-body ``sample`` (SAMPLE_SIZE):
+    writes ``info[INFO_MEASURED]`` and the measured entries of ``obs`` (position and
+    velocity errors, rotation, rates, yaw error), after :func:`observe` filled the rest."""
+    m = sensor_sample(sensor, bias, key, counter, dt, sample)
+    qw, qx, qy, qz = m[6], m[7], m[8], m[9]
+    phi, theta, psi = quat_to_euler(qw, qx, qy, qz)
+    for j in range(3):
+        info[INFO_MEASURED_AT + j] = m[j]
+        info[INFO_MEASURED_AT + 3 + j] = m[3 + j]
+        info[INFO_MEASURED_AT + 9 + j] = m[10 + j]
+        obs[OBS_POS_ERR_AT + j] = (m[j] - info[INFO_REF_AT + j]) / OBS_POS_SCALE
+        obs[OBS_VEL_ERR_AT + j] = (m[3 + j] - info[INFO_REF_AT + REF_VEL_AT + j]) / OBS_VEL_SCALE
+        obs[OBS_RATES_AT + j] = m[10 + j] / OBS_RATE_SCALE
+    info[INFO_MEASURED_AT + 6] = phi
+    info[INFO_MEASURED_AT + 7] = theta
+    info[INFO_MEASURED_AT + 8] = psi
+    o = OBS_ROTATION_AT
+    obs[o] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    obs[o + 1] = 2.0 * (qx * qy - qw * qz)
+    obs[o + 2] = 2.0 * (qx * qz + qw * qy)
+    obs[o + 3] = 2.0 * (qx * qy + qw * qz)
+    obs[o + 4] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    obs[o + 5] = 2.0 * (qy * qz - qw * qx)
+    obs[o + 6] = 2.0 * (qx * qz - qw * qy)
+    obs[o + 7] = 2.0 * (qy * qz + qw * qx)
+    obs[o + 8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    dpsi = psi - info[INFO_REF_AT + REF_YAW]
+    obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
+    obs[OBS_YAW_ERR_COS] = math.cos(dpsi)
+    for j in range(OBS_PREV_ACTION_AT):
+        _clip_obs(obs, j)
+
+
 @njit(cache=True)
 def step_kernel(episodes, outputs, settings, actions):
     """Advance every env one control period (records: :class:`Episodes`, :class:`Outputs`,
@@ -222,6 +280,10 @@ def step_kernel(episodes, outputs, settings, actions):
     wind_state, noise_keys, base_cmd = _borrow(ep_.wind_state), _borrow(ep_.noise_keys), _borrow(ep_.base_cmd)
     t, steps, airborne, prev_action = _borrow(ep_.t), _borrow(ep_.steps), _borrow(ep_.airborne), _borrow(ep_.prev_action)
     limits = _borrow(st.limits)
+    sensor, sensor_bias, latency = _borrow(st.sensor), _borrow(ep_.sensor_bias), _borrow(ep_.latency)
+    command_ring, sample_ring = _borrow(ep_.command_ring), _borrow(ep_.sample_ring)
+    sensing, delayed = st.sensing, st.delayed
+    ring = command_ring.shape[1]
     obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
     a = np.empty(4)
     w = np.empty(4)
@@ -232,6 +294,10 @@ def step_kernel(episodes, outputs, settings, actions):
     wind_blk = np.empty((BLOCK, 3))
     smooth_blk = np.empty(BLOCK)
     effort_blk = np.empty(BLOCK)
+    w_prev_blk = np.empty((BLOCK, 4))
+    switch_blk = np.zeros(BLOCK, dtype=np.int64)
+    sample_at_blk = np.zeros(BLOCK, dtype=np.int64)
+    sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
     for s0 in range(0, n_env, BLOCK):
         nb = min(BLOCK, n_env - s0)
         for i in range(nb):
@@ -254,7 +320,23 @@ def step_kernel(episodes, outputs, settings, actions):
                 w_blk[i, j] = w[j]
             for j in range(3):
                 wind_blk[i, j] = wind[j]
-        advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps)
+            if delayed:
+                # Actuation delay q steps + r substeps: the command issued q steps ago
+                # takes over from the one before it after r substeps of this step.
+                k = steps[n]
+                for j in range(4):
+                    command_ring[n, k % ring, j] = w[j]
+                qa = latency[n, LATENCY_ACT_STEPS]
+                for j in range(4):
+                    w_blk[i, j] = command_ring[n, (k - qa) % ring, j]
+                    w_prev_blk[i, j] = command_ring[n, (k - qa - 1) % ring, j]
+                switch_blk[i] = latency[n, LATENCY_ACT_SUBSTEPS]
+                sample_at_blk[i] = substeps - latency[n, LATENCY_MEAS_SUBSTEPS]
+        if delayed:
+            advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
+                                  wind_blk, dt_phys, substeps)
+        else:
+            advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps)
         for i in range(nb):
             n = s0 + i
             t[n] += dt
@@ -265,6 +347,17 @@ def step_kernel(episodes, outputs, settings, actions):
                 wind[j] = wind_blk[i, j]
             reason, ep = observe(state[n], task_params[n], t[n], prev_action[n], wind, limits, airborne[n],
                                  obs[n], info[n])
+            if delayed:
+                # Measurement delay q steps + r substeps: this step's sample (taken r
+                # substeps before its end) goes into the ring; the one of q steps ago is measured.
+                k = steps[n] - 1
+                for j in range(SAMPLE_SIZE):
+                    sample_ring[n, k % ring, j] = sample_blk[i, j]
+                measure(sample_ring[n, (k - latency[n, LATENCY_MEAS_STEPS]) % ring], sensor, sensor_bias[n],
+                        sensor_key(noise_keys[n]), steps[n], dt, obs[n], info[n])
+            elif sensing:
+                measure(state[n], sensor, sensor_bias[n], sensor_key(noise_keys[n]), steps[n], dt,
+                        obs[n], info[n])
             ev = 0.0
             for j in range(3):
                 e = state[n, STATE_VEL_AT + j] - info[n, INFO_REF_AT + REF_VEL_AT + j]
@@ -304,11 +397,20 @@ def start_episode(i, draw, episodes, outputs, settings, hover_action):
     ep_.steps[i] = 0
     ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
     ep_.prev_action[i, :] = hover_action
+    ep_.latency[i, :] = d.latency
+    # Before the episode the motors held their initial speeds and the vehicle its state.
+    for s in range(ep_.command_ring.shape[1]):
+        ep_.command_ring[i, s, :] = x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4]
+        ep_.sample_ring[i, s, :] = x[0:SAMPLE_SIZE]
+    key = sensor_key(d.noise_key)
+    sensor_reset(st.sensor, ep_.sensor_bias[i], key)
     wind = np.empty(3)
     # The first step's wind (not kept: the step recomputes it from the same state).
     wind_step(ep_.wind_params[i], ep_.wind_state[i].copy(), ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
     observe(ep_.state[i], ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
             out.obs[i], out.info[i])
+    if st.sensing:
+        measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
     out.terminated[i] = False
     out.reward[i] = 0.0
 

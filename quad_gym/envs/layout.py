@@ -83,15 +83,18 @@ INFO_POS_AT = 0
 INFO_VEL_AT = 3
 INFO_EULER_AT = 6  # phi, theta, psi
 INFO_RATES_AT = 9
-INFO_MEASURED_AT = 0  # the 12-vector a controller takes: pos, vel, euler, rates
-INFO_MEASURED_SIZE = 12
 INFO_ROTORS_AT = 12
 INFO_REF_AT = 16  # the reference, REF_* layout
 INFO_WIND_AT = 28
 INFO_TIME = 31
 INFO_REASON = 32  # termination reason code (index into REASONS)
 INFO_TILT = 33
-INFO_SIZE = 34
+#: The 12-vector a controller takes (pos, vel, euler, rates) as the sensors measured it
+#: (quad_gym.sensors, quad_gym.latency); equal to the true values with sensors="none" and
+#: no latency.
+INFO_MEASURED_AT = 34
+INFO_MEASURED_SIZE = 12
+INFO_SIZE = 46
 INFO_POS = _span(INFO_POS_AT, 3)
 INFO_VEL = _span(INFO_VEL_AT, 3)
 INFO_EULER = _span(INFO_EULER_AT, 3)
@@ -122,6 +125,15 @@ WIND_STATE_U = 0
 WIND_STATE_V_AT = 1
 WIND_STATE_W_AT = 3
 WIND_STATE_SIZE = 5
+
+# -- latency per env (quad_gym.latency.LatencySpec.sample) ------------------------------
+LATENCY_ACT_STEPS = 0  # actuation delay: whole control steps
+LATENCY_ACT_SUBSTEPS = 1  # and remaining physics substeps
+LATENCY_MEAS_STEPS = 2  # measurement delay: whole control steps
+LATENCY_MEAS_SUBSTEPS = 3  # and remaining physics substeps
+LATENCY_SIZE = 4
+#: The sampled (delayed) state of the measurement ring: position, velocity, quaternion, rates.
+SAMPLE_SIZE = 13
 
 # -- task parameters (quad_gym.tasks) ----------------------------------------------------
 TASK_TYPE = 0  # the task's type id (its index in quad_gym.tasks.TASK_NAMES)

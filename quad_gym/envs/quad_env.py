@@ -101,7 +101,11 @@ class QuadAGDIEnv(gym.Env):
     ``rotor_speeds`` (true state, SI), ``reference`` (position, velocity, acceleration,
     yaw, yaw_rate, yaw_acc), ``wind`` (air velocity, world frame), ``time``, ``tilt``,
     ``termination``, and ``measured`` / ``reference_vector``, the 12-vectors a
-    :class:`baselines.base.Controller` takes. At reset also ``params``: the ``true``
+    :class:`baselines.base.Controller` takes. ``measured`` is what the sensors measured
+    (``sensors``, ``latency``); the observation's position and velocity errors, rotation,
+    body rates and yaw error are computed from the same measurement; every other entry
+    is true. With the defaults (``sensors="none"``, no latency) ``measured`` is the true
+    state. At reset also ``params``: the ``true``
     (perturbed) and ``nominal`` vehicle parameters in effect for the episode.
 
     ## Arguments
@@ -110,7 +114,7 @@ class QuadAGDIEnv(gym.Env):
     action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
     residual_scale=0.1, reference_controller="agdi", task_options={},
-    plant_overrides={}, render_mode=None)``
+    plant_overrides={}, sensors="none", latency=None, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -124,6 +128,12 @@ class QuadAGDIEnv(gym.Env):
       ``quad_gym.vehicle.with_aero(name)`` is a preset with its published aerodynamics on.
     * ``plant_overrides``: unmodelled plant properties set after randomization, e.g.
       ``{"motor_tau": 0.05}`` (a 50 ms rotor lag the controllers do not know about).
+    * ``sensors``: ``"none" | "mocap" | "onboard"`` (``quad_gym.sensors.SENSOR_PRESETS``,
+      sources there), a ``SensorSpec`` or a dict of its fields: white noise, turn-on bias
+      and bias random walk on position, velocity, attitude and body rates.
+    * ``latency``: measurement and actuation delays in s (``quad_gym.latency.LatencySpec``,
+      a dict ``{"measurement": s, "actuation": s}``, or one number: the measurement
+      delay); a pair ``(lo, hi)`` is drawn per episode. Applied at physics substeps.
 
     ## Version History
 

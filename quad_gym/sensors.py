@@ -1,0 +1,235 @@
+"""Sensor model: what the controllers and policies measure instead of the true state.
+
+Between the plant and everything that acts on it sits one batched, seeded sensor model:
+the controllers' measured state (``info["measured"]``) and the policies' observations are
+computed from the same corrupted measurement; every other ``info`` entry keeps the true
+value. For each of the four channel groups (position, velocity, attitude, body rates; 3
+axes each), at every control step ``k``::
+
+    measured_k = true_k + bias_k + sigma n_k            (white noise, std sigma)
+    bias_0     = sigma_b0 n                             (turn-on bias, std sigma_b0)
+    bias_k+1   = bias_k + sigma_bw sqrt(dt) n_k'        (bias random walk, per sqrt(s))
+
+The attitude error is a small rotation in the body frame: the measured attitude is
+``q (x) exp(e / 2)`` with ``e`` the attitude noise + bias (rad) per body axis; the
+measured Euler angles and the observation's rotation matrix both come from it. Position
+and velocity errors are in the world frame, rate errors in the body frame (a gyro).
+
+Determinism: every number is ``quad_gym.rng`` hashed from ``(key, counter, channel)``, the
+key derived from the episode's noise key (no extra draw from the env's generator), the
+counter the control step, so a batch gives bit for bit the single envs' measurements.
+
+Presets (``SENSOR_PRESETS``, ``sensors="name"`` in the env):
+
+``none`` (default)
+    the true state (the paper's scenario B, unchanged).
+``mocap``
+    a motion-capture system (Vicon / OptiTrack class) for position and attitude, the
+    onboard gyro for rates. Position sigma 0.5 mm: Merriaux et al., "A Study of Vicon
+    System Positioning Performance", Sensors 17(7) 1591, 2017 report about 0.15 mm static
+    and up to 2 mm dynamic error. Velocity 10 mm/s: differentiating 0.5 mm at 100 Hz
+    gives sqrt(2) 0.5 mm / 10 ms = 7 mm/s (derived). Attitude 0.1 deg: 0.5 mm over a
+    0.3 m marker baseline is 1.7 mrad (derived). Rates: the gyro below.
+``onboard``
+    onboard estimation only (an IMU plus a radio positioning system). Position sigma
+    0.05 m with a 0.02 m turn-on bias and a 0.005 m/sqrt(s) walk: Bitcraze's Loco
+    Positioning System (UWB) quotes +-10 cm accuracy (bitcraze.io, LPS product page).
+    Velocity 0.05 m/s, attitude 0.5 deg (1 deg bias): chosen, typical of an onboard EKF
+    of this class. Rates: the gyro below.
+
+Gyro (both presets): the Bosch BMI088 of the Crazyflie 2.1 (datasheet BST-BMI088-DS001:
+noise density 0.014 deg/s/sqrt(Hz), bias stability 2 deg/h, zero-rate offset +-1 deg/s).
+White noise 0.014 sqrt(50 Hz) = 0.1 deg/s over the 50 Hz bandwidth of a 100 Hz loop;
+turn-on bias 0.1 deg/s (chosen: the residual after the startup calibration of flight
+stacks, 10 % of the uncalibrated offset); bias walk 2 deg/h per sqrt(s) (the bias
+stability used as the random-walk density: an upper bound).
+
+``sensors`` also accepts a :class:`SensorSpec`, a dict of its fields (``{"preset":
+"mocap", "pos_noise": 0.002}`` starts from a preset) or None.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .rng import splitmix64
+
+__all__ = ["SensorSpec", "SENSOR_PRESETS", "make_sensors", "SENSOR_PARAM_SIZE", "SENSOR_STATE_SIZE",
+           "sensor_key", "sensor_reset", "sensor_sample"]
+
+_GROUPS = ("pos", "vel", "att", "rate")
+_KINDS = ("noise", "bias", "bias_walk")
+#: Per-group parameters, in this order: (noise, bias, bias_walk) x (pos, vel, att, rate).
+SENSOR_PARAM_SIZE = 12
+#: Per-env state: the current biases, 3 axes x 4 groups.
+SENSOR_STATE_SIZE = 12
+# Salt mixed into the episode's noise key: the sensors' own, independent stream.
+_SENSOR_SALT = np.uint64(0x5E25_0125_D1CE_0B5E)
+
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Noise of the four measured channel groups (see the module docstring).
+
+    ``<group>_noise``: white-noise std per sample; ``<group>_bias``: std of the turn-on
+    bias drawn per episode; ``<group>_bias_walk``: bias random walk per sqrt(s). Units:
+    m (pos), m/s (vel), rad (att), rad/s (rate). All >= 0 and finite, else ``ValueError``.
+    """
+
+    pos_noise: float = 0.0
+    pos_bias: float = 0.0
+    pos_bias_walk: float = 0.0
+    vel_noise: float = 0.0
+    vel_bias: float = 0.0
+    vel_bias_walk: float = 0.0
+    att_noise: float = 0.0
+    att_bias: float = 0.0
+    att_bias_walk: float = 0.0
+    rate_noise: float = 0.0
+    rate_bias: float = 0.0
+    rate_bias_walk: float = 0.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(v) or v < 0:
+                raise ValueError(f"SensorSpec.{f.name} must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+        if self.att_noise + self.att_bias > 0.5:
+            raise ValueError(f"SensorSpec.att_noise + att_bias must be <= 0.5 rad (small-angle errors), "
+                             f"got {self.att_noise + self.att_bias}")
+
+    @property
+    def enabled(self) -> bool:
+        return any(getattr(self, f.name) > 0 for f in dataclasses.fields(self))
+
+    def to_array(self) -> np.ndarray:
+        """Parameters in kernel order: noise (pos, vel, att, rate), bias (...), walk (...)."""
+        return np.array([getattr(self, f"{g}_{k}") for k in ("noise", "bias", "bias_walk") for g in _GROUPS])
+
+
+_GYRO = dict(rate_noise=0.014 * math.sqrt(50.0) * _DEG, rate_bias=0.1 * _DEG, rate_bias_walk=2.0 / 3600.0 * _DEG)
+
+SENSOR_PRESETS = {
+    "none": SensorSpec(),
+    "mocap": SensorSpec(pos_noise=0.0005, vel_noise=0.01, att_noise=0.1 * _DEG, **_GYRO),
+    "onboard": SensorSpec(pos_noise=0.05, pos_bias=0.02, pos_bias_walk=0.005, vel_noise=0.05,
+                          att_noise=0.5 * _DEG, att_bias=1.0 * _DEG, **_GYRO),
+}
+
+
+def make_sensors(sensors=None) -> SensorSpec:
+    """Resolve the env's ``sensors=`` argument (see the module docstring)."""
+    if sensors is None:
+        return SENSOR_PRESETS["none"]
+    if isinstance(sensors, SensorSpec):
+        return sensors
+    if isinstance(sensors, str):
+        if sensors not in SENSOR_PRESETS:
+            raise ValueError(f"sensors: unknown preset {sensors!r}; allowed: {list(SENSOR_PRESETS)}")
+        return SENSOR_PRESETS[sensors]
+    if isinstance(sensors, dict):
+        fields = dict(sensors)
+        base = make_sensors(fields.pop("preset")) if "preset" in fields else SENSOR_PRESETS["none"]
+        names = {f.name for f in dataclasses.fields(SensorSpec)}
+        unknown = set(fields) - names
+        if unknown:
+            raise ValueError(f"sensors: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
+        return dataclasses.replace(base, **fields)
+    raise ValueError(f"sensors must be None, a preset name {list(SENSOR_PRESETS)}, a dict or a SensorSpec, "
+                     f"got {type(sensors).__name__}")
+
+
+# -- kernels --------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def sensor_key(noise_key):
+    """The sensors' key, derived from the episode's noise key."""
+    return splitmix64(np.uint64(noise_key) ^ _SENSOR_SALT)
+
+
+_LANE = 1.0 / 65536.0
+_SQRT3 = math.sqrt(3.0)
+
+
+@njit(cache=True, inline="always")
+def _lanes_normal(h):
+    """An approximately standard normal from the four 16-bit lanes of ``h``: the
+    Irwin-Hall sum of four uniforms, centred and scaled to unit variance (support
+    +-3.46 sigma). Box-Muller costs four transcendental calls per pair, more than the whole
+    physics step's budget for 15-18 numbers; this costs a few integer operations."""
+    m = np.uint64(0xFFFF)
+    s = (float(h & m) + float((h >> np.uint64(16)) & m) + float((h >> np.uint64(32)) & m)
+         + float(h >> np.uint64(48)) + 2.0) * _LANE
+    return (s - 2.0) * _SQRT3
+
+
+@njit(cache=True, inline="always")
+def _three(key, counter, channel):
+    """Three approximately standard normals of one hashed (key, counter, channel)."""
+    h = splitmix64(splitmix64(splitmix64(key) ^ np.uint64(counter)) ^ np.uint64(channel))
+    h2 = splitmix64(h)
+    h3 = splitmix64(h2)
+    return _lanes_normal(h), _lanes_normal(h2), _lanes_normal(h3)
+
+
+@njit(cache=True, inline="always")
+def sensor_reset(sp, bias, key):
+    """Draw the turn-on biases (counter 0, channels 8-11) into ``bias`` (12,)."""
+    for g in range(4):
+        s = sp[4 + g]
+        if s > 0.0:
+            a, b, c = _three(key, 0, 8 + g)
+            bias[3 * g], bias[3 * g + 1], bias[3 * g + 2] = s * a, s * b, s * c
+        else:
+            bias[3 * g], bias[3 * g + 1], bias[3 * g + 2] = 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _group(sp, bias, key, counter, g, sq):
+    """Group ``g``'s error (bias + white noise, 3 axes); then its bias takes a random-walk step."""
+    ex, ey, ez = bias[3 * g], bias[3 * g + 1], bias[3 * g + 2]
+    s = sp[g]
+    if s > 0.0:
+        a, b, c = _three(key, counter, g)
+        ex += s * a
+        ey += s * b
+        ez += s * c
+    s = sp[8 + g] * sq
+    if s > 0.0:
+        a, b, c = _three(key, counter, 4 + g)
+        bias[3 * g] += s * a
+        bias[3 * g + 1] += s * b
+        bias[3 * g + 2] += s * c
+    return ex, ey, ez
+
+
+@njit(cache=True, inline="always")
+def sensor_sample(sp, bias, key, counter, dt, x):
+    """One measurement at control step ``counter`` (>= 0) of the rigid-body sample ``x``
+    (position, velocity, quaternion, rates): returns the corrupted 13 values as a tuple
+    and advances the biases ``bias`` (12,) by ``dt``. Allocation-free (it runs per env
+    and step inside the step kernel)."""
+    sq = math.sqrt(dt)
+    px, py, pz = _group(sp, bias, key, counter, 0, sq)
+    vx, vy, vz = _group(sp, bias, key, counter, 1, sq)
+    ax, ay, az = _group(sp, bias, key, counter, 2, sq)
+    rx, ry, rz = _group(sp, bias, key, counter, 3, sq)
+    # Attitude: q (x) dq, dq = (1, e/2) normalised: the rotation by 2 atan(|e|/2) = |e|
+    # (1 - |e|^2/12 ...) about e, e the body-frame error (cheaper than the exponential map).
+    s = 1.0 / math.sqrt(1.0 + 0.25 * (ax * ax + ay * ay + az * az))
+    dw, dx, dy, dz = s, 0.5 * ax * s, 0.5 * ay * s, 0.5 * az * s
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    return (x[0] + px, x[1] + py, x[2] + pz, x[3] + vx, x[4] + vy, x[5] + vz,
+            qw * dw - qx * dx - qy * dy - qz * dz, qw * dx + qx * dw + qy * dz - qz * dy,
+            qw * dy - qx * dz + qy * dw + qz * dx, qw * dz + qx * dy - qy * dx + qz * dw,
+            x[10] + rx, x[11] + ry, x[12] + rz)
