@@ -2,10 +2,11 @@
 
 Aggregation: per (scenario, entrant), the mean and 95 % percentile-bootstrap confidence
 interval of each per-episode metric (:func:`quad_gym.metrics.bootstrap_ci`, 2000
-resamples, seed 0, episodes ordered by seed: deterministic). Success is averaged as 0/1,
-so its interval is the bootstrap interval of the success rate. NaN metrics (attitude
-RMSE of a learned policy, which commands no attitude) are left out, and an entrant with
-no finite value shows "—". Compute time is a wall-clock measurement: reported (columns
+resamples, seed 0, episodes ordered by seed: deterministic). Rates (success, crashes) get
+the Wilson score interval (:func:`quad_gym.metrics.wilson_ci`), which a bootstrap of 0/1
+outcomes would collapse to a point at 0/n or n/n. NaN metrics (the
+commanded-attitude RMSE of a learned policy, which commands no attitude) are left out,
+and an entrant with no finite value shows "—". Compute time is a wall-clock measurement: reported (columns
 ``timing_*``, marked ``*`` in the table), never part of what must repeat exactly.
 """
 
@@ -20,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from baselines.rollout import controller_names
-from quad_gym.metrics import bootstrap_ci
+from quad_gym.envs.kernel import REASONS
+from quad_gym.metrics import bootstrap_ci, rate_ci
 
 from .scenarios import get_scenario
 
@@ -32,6 +34,7 @@ METRICS = (
     ("position_rmse", "pos RMSE", "m", 1.0, True),
     ("position_max", "max err", "m", 1.0, True),
     ("attitude_rmse_deg", "att RMSE", "deg", 1.0, True),
+    ("attitude_cmd_rmse_deg", "att cmd RMSE", "deg", 1.0, True),
     ("effort", "effort", "x hover", 1.0, False),
     ("saturation", "saturated", "%", 100.0, False),
     ("chatter", "chatter", "rad/s", 1.0, True),
@@ -77,9 +80,10 @@ def aggregate(rows, plan) -> list:
                     "expected": plan.episodes, "status": "ok" if len(rs) == plan.episodes else
                     ("missing" if not rs else "partial"), "metrics": {}, "timing": {}}
             for key, *_ in METRICS:
+                if key == "success":  # a rate: Wilson interval
+                    item["metrics"][key] = rate_ci([r["metrics"].get("success") for r in rs])
+                    continue
                 vals = [_f(r["metrics"].get(key)) for r in rs]
-                if key == "success":
-                    vals = [float(bool(r["metrics"].get("success"))) for r in rs]
                 item["metrics"][key] = bootstrap_ci(vals, seed=0) if rs else (float("nan"),) * 3
             for key, *_ in TIMING:
                 vals = [_f(r["timing"].get(key)) for r in rs]
@@ -91,6 +95,7 @@ def aggregate(rows, plan) -> list:
                     reasons[reason] = reasons.get(reason, 0) + 1
             item["terminations"] = reasons
             item["crashes"] = sum(reasons.values())
+            item["crash_rate"] = rate_ci([r["metrics"].get("termination", "none") != "none" for r in rs])
             if rs and "waypoints_total" in rs[0]["metrics"]:
                 item["waypoints"] = (sum(int(r["metrics"]["waypoints_reached"]) for r in rs),
                                      sum(int(r["metrics"]["waypoints_total"]) for r in rs))
@@ -153,6 +158,7 @@ _TABLE_COLS = (  # key, header, with CI
     ("position_rmse", "pos RMSE m", True),
     ("position_max", "max err m", True),
     ("attitude_rmse_deg", "att RMSE deg", False),
+    ("attitude_cmd_rmse_deg", "att cmd deg", False),
     ("effort", "effort", False),
     ("saturation", "sat %", False),
     ("chatter", "chatter rad/s", False),
@@ -187,8 +193,8 @@ def format_table(summary, plan) -> str:
             else:
                 lines.append("  ".join(c.ljust(widths[i]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(r)))
         lines.append("")
-    lines.append("Means over episodes [95 % bootstrap CI]. term.: episodes terminated early (crash, flip, out of "
-                 "bounds). att RMSE: against the commanded attitude (learned policies command none: —). effort: mean (omega/omega_hover)^2. sat: steps with a rotor at a limit. "
+    lines.append("Means over episodes [95 % bootstrap CI; success: Wilson interval]. term.: episodes terminated early (crash, flip, out of "
+                 "bounds). att RMSE: geodesic angle to the attitude the reference implies (thrust along a_ref + g e_z, reference yaw). att cmd: to the attitude the inner loop was commanded (learned policies command none: —). effort: mean (omega/omega_hover)^2. sat: steps with a rotor at a limit. "
                  "* compute time per control step per env, wall clock (varies run to run).")
     return "\n".join(lines)
 
@@ -198,7 +204,9 @@ def _g(v) -> str:
 
 
 def write_summary_csv(path, summary, plan) -> None:
-    cols = ["scenario", "entrant", "kind", "status", "episodes", "terminations"]
+    reasons = [r for r in REASONS if r != "none"]  # one count column per termination reason
+    cols = ["scenario", "entrant", "kind", "status", "episodes"] + [f"terminations_{r}" for r in reasons]
+    cols += ["crash_rate_mean", "crash_rate_lo", "crash_rate_hi"]
     for key, *_ in METRICS:
         cols += [f"{key}_mean", f"{key}_lo", f"{key}_hi"]
     cols += ["waypoints_reached", "waypoints_total"]
@@ -210,7 +218,8 @@ def write_summary_csv(path, summary, plan) -> None:
         for it in summary:
             row = [it["scenario"], it["entrant"], it["kind"],
                    it["status"] if it["status"] != "skipped" else "skipped: " + it["reason"].splitlines()[0],
-                   it["n"], ";".join(f"{k}={v}" for k, v in sorted(it["terminations"].items()))]
+                   it["n"]] + [it["terminations"].get(r, 0) for r in reasons]
+            row += [_g(v) for v in it.get("crash_rate", (None,) * 3)]
             for key, *_ in METRICS:
                 row += [_g(v) for v in it["metrics"].get(key, (None,) * 3)]
             wp = it.get("waypoints")
@@ -294,10 +303,11 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
         L += ["**Failed jobs** (their episodes are missing below):", ""]
         L += [f"- {e['scenario']} / {e['entrant']}: {e['error'].splitlines()[0]}" for e in errors]
         L += [""]
-    L += ["## Results", "", "Mean over episodes [95 % bootstrap CI]. `—`: not defined (learned policies command no "
+    L += ["## Results", "", "Mean over episodes [95 % bootstrap CI; success: Wilson interval]. `—`: not defined (learned policies command no "
           "attitude) or no data. Compute time (`*`) is wall clock per control step per env and varies from run to "
           "run; everything else repeats exactly.", ""]
-    heads = ["entrant", "n", "terminated", "success %", "pos RMSE (m)", "max err (m)", "att RMSE (deg)", "effort",
+    heads = ["entrant", "n", "terminated", "success %", "pos RMSE (m)", "max err (m)", "att RMSE (deg)", "att cmd RMSE (deg)",
+             "effort",
              "saturated %", "chatter (rad/s)", "compute* (us)"]
     for s in plan.scenarios:
         L += [f"### {s}", "", f"{get_scenario(s).title}. " + _header_tail(s, plan), ""]
@@ -306,12 +316,12 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
             if it["scenario"] != s:
                 continue
             if it["status"] == "skipped":
-                rows.append([it["entrant"], 0, "", "skipped", "", "", "", "", "", "", ""])
+                rows.append([it["entrant"], 0, "", "skipped", "", "", "", "", "", "", "", ""])
                 continue
             term = ", ".join(f"{v} {k}" for k, v in sorted(it["terminations"].items())) or "0"
             r = [it["entrant"], it["n"] if it["status"] == "ok" else f"{it['n']} of {it['expected']}", term]
-            for key in ("success", "position_rmse", "position_max", "attitude_rmse_deg", "effort", "saturation",
-                        "chatter"):
+            for key in ("success", "position_rmse", "position_max", "attitude_rmse_deg", "attitude_cmd_rmse_deg",
+                        "effort", "saturation", "chatter"):
                 r.append(_cell(it["metrics"][key], scale[key]))
             r.append(_cell(it["timing"]["compute_us_per_step"], with_ci=False))
             if it.get("waypoints"):
@@ -334,8 +344,10 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
                 L += [f"![{label}]({f.name})", ""]
     L += ["## Definitions", "",
           "- **position RMSE / max error**: of |p - p_ref| over the window (after `skip`).",
-          "- **attitude RMSE**: of the wrapped roll, pitch, yaw errors against the attitude the controller commanded "
-          "to its inner loop (degrees).",
+          "- **attitude RMSE**: of the geodesic angle (degrees) between the vehicle's attitude and the attitude the "
+          "reference implies by differential flatness (thrust axis along a_ref + g e_z, heading psi_ref): the same "
+          "target for every entrant. **att cmd RMSE**: the same angle against the attitude each controller's inner "
+          "loop was commanded after its filters (learned policies command none).",
           "- **success**: no termination (crash, flip, out of bounds) and max error <= the scenario's bound; for "
           "`waypoints` also every waypoint reached: closest approach during its hold window below the tolerance.",
           "- **effort**: mean over steps of mean_i (omega_i / omega_hover)^2, omega_hover of the episode's plant "

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import gymnasium as gym
 from gymnasium import spaces
 
 from . import layout as L
 from .batch import EnvConfig, QuadBatch
+from .spec_json import json_kwargs
 
 __all__ = ["QuadAGDIEnv"]
 
@@ -143,7 +146,7 @@ class QuadAGDIEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
 
     def __init__(self, render_mode: str | None = None, **kwargs):
-        self.config = EnvConfig(**kwargs)
+        self.config = EnvConfig.from_kwargs(**kwargs)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -157,6 +160,18 @@ class QuadAGDIEnv(gym.Env):
             from ..render import Renderer
 
             self._renderer = Renderer()
+
+    # The spec Gymnasium sets after construction keeps its kwargs in plain JSON form, so
+    # gym.make(env.spec) and spec.to_json() round-trip every argument (see spec_json.py).
+    _spec = None
+
+    @property
+    def spec(self):
+        return self._spec
+
+    @spec.setter
+    def spec(self, value):
+        self._spec = value if value is None else dataclasses.replace(value, kwargs=json_kwargs(value.kwargs))
 
     # ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
