@@ -69,7 +69,10 @@ class Rollout:
     env n's episode was running at step t (the first row is the reset state).
     ``attitude_command`` is the attitude the controller's inner loop tracks after its
     filters (``attitude_command`` of the controller, else its ``attitude_desired``);
-    NaN for a policy, which commands none."""
+    NaN for a policy, which commands none. ``measured`` is the *true* state (position,
+    velocity, Euler angles, rates: the metrics are computed on it); ``sensed`` is what
+    the sensors gave the controller (``info["measured"]``: the same with ``sensors="none"``
+    and no latency)."""
 
     t: np.ndarray
     measured: np.ndarray
@@ -85,6 +88,7 @@ class Rollout:
     params_true: np.ndarray  # (N, NUM_PARAMS)
     compute_time: float  # seconds per control step (whole batch)
     extras: dict = field(default_factory=dict)
+    sensed: np.ndarray | None = None
 
     @property
     def terminated(self) -> np.ndarray:
@@ -105,7 +109,7 @@ class Rollout:
 
 #: What :class:`EpisodeRecorder` keeps: everything, or only what the metrics read.
 ALL_SERIES = ("measured", "reference", "omega_cmd", "rotor_speeds", "wind", "attitude_desired", "attitude_command",
-              "reward")
+              "reward", "sensed")
 METRIC_SERIES = ("measured", "reference", "omega_cmd", "attitude_command", "reward")
 
 
@@ -124,7 +128,7 @@ class EpisodeRecorder:
         self.n_steps = n_steps
         self.record = bool(record) and bool(series)
         T = n_steps + 1
-        shapes = {"measured": 12, "reference": 12, "omega_cmd": 4, "rotor_speeds": 4, "wind": 3,
+        shapes = {"measured": 12, "sensed": 12, "reference": 12, "omega_cmd": 4, "rotor_speeds": 4, "wind": 3,
                   "attitude_desired": 3, "attitude_command": 3, "reward": None}
         keep = set(series) if self.record else set()
         self.rec = {}
@@ -145,7 +149,11 @@ class EpisodeRecorder:
     def record_state(self, k, src, rows=slice(None)):
         if not self.record:
             return
-        for key, src_key in (("measured", "measured"), ("reference", "reference_vector"),
+        if "measured" in self.keep:  # the true state (the metrics' input)
+            m = self.rec["measured"]
+            for j, src_key in ((0, "position"), (3, "velocity"), (6, "euler"), (9, "body_rates")):
+                m[k, rows, j:j + 3] = src[src_key][rows]
+        for key, src_key in (("sensed", "measured"), ("reference", "reference_vector"),
                              ("rotor_speeds", "rotor_speeds"), ("wind", "wind")):
             if key in self.keep:
                 self.rec[key][k, rows] = src[src_key][rows]
@@ -234,7 +242,8 @@ class _Scenarios:
     def _merge(self, infos, dones=None):
         if self.single:
             return infos[0]
-        keys = ("measured", "reference_vector", "rotor_speeds", "wind", "termination")
+        keys = ("measured", "position", "velocity", "euler", "body_rates", "reference_vector", "rotor_speeds", "wind",
+                "termination")
         out = {k: np.concatenate([inf[k] for inf in infos]) for k in keys}
         if dones is not None and any(d.any() for d in dones):
             out["final_info"] = {k: np.concatenate([inf.get("final_info", inf)[k] for inf in infos]) for k in keys}

@@ -13,11 +13,12 @@ import sys
 from pathlib import Path
 
 from baselines.rollout import controller_names
+from quad_gym.vehicle import VEHICLE_PRESETS
 
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
 from .results import RESULTS_FILE, BenchOutputError
 from .run import BrokenEntrantError, StopRun, run_bench
-from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base
+from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base, on_vehicle
 
 __all__ = ["build_parser", "main"]
 
@@ -81,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
     p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
                    help=f"comma-separated scenarios ({', '.join(SCENARIOS)})")
+    p.add_argument("--vehicle", default=None, choices=sorted(VEHICLE_PRESETS),
+                   help="fly every chosen scenario on this vehicle preset (scenario@vehicle; default: each "
+                        "scenario's own vehicle)")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per scenario and entrant")
     p.add_argument("--seed", type=int, default=EVAL_SEED_BASE,
                    help="seed base: episode e of a scenario is seeded base + scenario offset + e")
@@ -119,6 +123,7 @@ def main(argv=None) -> int:
         scenarios = _csv_list(args.scenarios, list(SCENARIOS), "scenario(s)")
         if not scenarios:
             raise argparse.ArgumentTypeError("--scenarios: give at least one scenario")
+        scenarios = on_vehicle(scenarios, args.vehicle)
         policies = [parse_policy_arg(t) for t in args.policy]
     except (argparse.ArgumentTypeError, ValueError) as e:
         parser.error(str(e))

@@ -48,13 +48,34 @@ Scenarios (default episode length; ``--full`` length where it differs)
     and +-30 % uniform parameter errors (``"uniform30"``). The case that separates the
     controllers. Success: no termination and max position error <= 1.0 m.
 
+``sensors_latency`` (20 s)
+    The paper's scenario B conditions (helix, ``"paper"`` wind, -10 % parameters) flown
+    through a motion-capture sensor model (``sensors="mocap"``: 0.5 mm position, 10 mm/s
+    velocity, 0.1 deg attitude noise, the BMI088 gyro's noise and bias; sources in
+    :mod:`quad_gym.sensors`) with 20 ms of latency: 15 ms measurement delay (the
+    capture-and-radio pipeline) and 5 ms actuation delay. Metrics on the true state after
+    5 s. Success: no termination and max position error <= 0.5 m.
+
+``crazyflie_gusts`` (10 s)
+    The ``hover_gusts`` conditions (2 m/s mean + 3 m/s, 5 s gusts) on the Crazyflie 2.x
+    preset (27 g, X layout; ``quad_gym.vehicle.CRAZYFLIE2``), whose drag-to-mass ratio is
+    ten times the X-4 Flyer's: the same wind pushes it far harder. Success: no
+    termination and max position error <= 0.25 m.
+
+Vehicles
+========
+
+Any scenario runs on any vehicle preset as ``<scenario>@<vehicle>`` (``quad-gym bench
+--vehicle crazyflie2`` maps every chosen scenario to it): the env's ``vehicle`` is
+replaced and the name, and so the fingerprint, records it; the episodes' seeds are those
+of the base scenario, so a vehicle comparison flies the same winds and tasks.
+
 Seeds
 =====
 
 Episode ``e`` (0, 1, 2, ...) of scenario ``s`` uses the env seed
 ``base + s.seed_offset + e`` with ``base = EVAL_SEED_BASE = 3_000_000_000`` by default
-(``--seed`` changes the base) and offsets 0, 10_000, 20_000, 30_000, 40_000 in the order
-above (at most ``MAX_EPISODES = 10_000`` episodes per scenario, so the ranges never
+(``--seed`` changes the base) and offsets 0, 10_000, ..., 60_000 in the order above (at most ``MAX_EPISODES = 10_000`` episodes per scenario, so the ranges never
 overlap). A scenario's episodes therefore do not depend on how many episodes are run,
 on the chunking into jobs, on the number of workers or backend, or on which other
 scenarios or entrants are run.
@@ -71,6 +92,7 @@ refuses a ``--seed`` base below ``2 * 10^9`` (training or model-selection seeds)
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -85,6 +107,7 @@ __all__ = [
     "TRAINING_SEED_LIMIT",
     "WAYPOINT_TOLERANCE",
     "get_scenario",
+    "on_vehicle",
     "waypoints_reached",
     "check_seed_base",
 ]
@@ -206,6 +229,27 @@ SCENARIOS: dict = {
             description="random smooth trajectories (<= 3 m/s, 2 m/s^2); Dryden W20=30 kn; uniform15",
         ),
         Scenario(
+            name="sensors_latency",
+            title="Helix B through mocap sensors with 20 ms latency",
+            env={"task": "helix", "wind": "paper", "randomize": "paper", "sensors": "mocap",
+                 "latency": {"measurement": 0.015, "actuation": 0.005}},
+            length=20.0,
+            bound=0.5,
+            seed_offset=50_000,
+            skip=5.0,
+            description="scenario B conditions; mocap noise + BMI088 gyro; 15 ms measurement + 5 ms actuation "
+                        "delay; metrics after 5 s",
+        ),
+        Scenario(
+            name="crazyflie_gusts",
+            title="Crazyflie 2.x hovering under gusts",
+            env={"task": "hover", "wind": "gusts", "randomize": "none", "vehicle": "crazyflie2"},
+            length=10.0,
+            bound=0.25,
+            seed_offset=60_000,
+            description="hold (0,0,5) m; 2 m/s mean + 3 m/s, 5 s gusts; Crazyflie 2.x preset",
+        ),
+        Scenario(
             name="hard",
             title="Strong wind, severe turbulence, +-30 % parameters",
             env={"task": "random", "wind": dict(_HARD_WIND), "randomize": "uniform30"},
@@ -222,9 +266,28 @@ DEFAULT_SCENARIOS = tuple(SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known: {list(SCENARIOS)}")
-    return SCENARIOS[name]
+    """A scenario by name; ``"<scenario>@<vehicle>"`` is that scenario on a vehicle preset."""
+    base, at, vehicle = name.partition("@")
+    if base not in SCENARIOS:
+        raise ValueError(f"unknown scenario {base!r}; known: {list(SCENARIOS)}")
+    sc = SCENARIOS[base]
+    if not at:
+        return sc
+    from quad_gym.vehicle import VEHICLE_PRESETS
+
+    if vehicle not in VEHICLE_PRESETS:
+        raise ValueError(f"unknown vehicle {vehicle!r} in scenario {name!r}; known: {list(VEHICLE_PRESETS)}")
+    return dataclasses.replace(sc, name=name, title=f"{sc.title} [{vehicle}]", env=dict(sc.env, vehicle=vehicle))
+
+
+def on_vehicle(names, vehicle: str | None) -> list:
+    """Scenario names mapped to ``vehicle`` (``name@vehicle``; None: unchanged)."""
+    if vehicle is None:
+        return list(names)
+    out = [f"{n.partition('@')[0]}@{vehicle}" for n in names]
+    for n in out:
+        get_scenario(n)
+    return out
 
 
 def check_seed_base(base: int, episodes: int, force: bool = False) -> None:

@@ -56,6 +56,8 @@ BIG_N = 65536
 TARGETS = {
     "batched env >= 1,000,000 env-steps/s at N=4096 (random actions)": ("vec_n4096", "min", 1_000_000, "env-steps/s"),
     "batched AGDI >= 1,000,000 calls/s at N=4096": ("ctrl_agdi_n4096", "min", 1_000_000, "calls/s"),
+    "batched env, sensors + latency on, >= 800,000 env-steps/s at N=4096":
+        ("vec_n4096_sensors_latency", "min", 800_000, "env-steps/s"),
     "single env >= 50,000 steps/s through gym.make": ("single_default", "min", 50_000, "steps/s"),
     "one AGDI call <= 20 us (N=1)": ("ctrl_agdi_n1", "max_us", 20.0, "us/call"),
 }
@@ -683,6 +685,12 @@ def main(argv=None):
                                      autoreset_mode="NextStep"))
         cases.append(vector_env_case("vec_n4096_disabled", "make_vec N=4096, Disabled + reset(reset_mask)", 4096,
                                      autoreset_mode="Disabled"))
+        # Sensors and latency (issue 12), side by side with vec_n4096 (both off).
+        cases.append(vector_env_case("vec_n4096_sensors", "make_vec N=4096, sensors='onboard'", 4096,
+                                     sensors="onboard"))
+        cases.append(vector_env_case("vec_n4096_sensors_latency",
+                                     "make_vec N=4096, sensors='mocap', latency 15 ms meas + 5 ms act", 4096,
+                                     sensors="mocap", latency={"measurement": 0.015, "actuation": 0.005}))
         cases.append(kernel_case("kernel_n4096", "fused kernel N=4096, defaults", 4096))
         cases.append(kernel_case("kernel_n4096_nowind", "fused kernel N=4096, wind=None", 4096, wind=None))
     cases += controller_cases()

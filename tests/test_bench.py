@@ -42,7 +42,8 @@ def test_scenarios_build_valid_envs_and_have_disjoint_documented_seeds():
     from quad_gym.envs.batch import EnvConfig
     from train import config as C
 
-    assert list(SCENARIOS) == ["hover_gusts", "waypoints", "helix_paper", "random_turbulence", "hard"]
+    assert list(SCENARIOS) == ["hover_gusts", "waypoints", "helix_paper", "random_turbulence", "sensors_latency",
+                               "crazyflie_gusts", "hard"]
     ranges = []
     for sc in SCENARIOS.values():
         cfg = EnvConfig(**sc.env_kwargs())
@@ -64,6 +65,29 @@ def test_scenarios_build_valid_envs_and_have_disjoint_documented_seeds():
     check_seed_base(0, 10, force=True)
     with pytest.raises(ValueError):
         get_scenario("nope")
+
+
+def test_any_scenario_runs_on_any_vehicle():
+    from bench.scenarios import on_vehicle
+    from quad_gym.envs.batch import EnvConfig
+    from quad_gym.vehicle import CRAZYFLIE2, HUMMINGBIRD
+
+    base = get_scenario("hover_gusts")
+    cf = get_scenario("hover_gusts@crazyflie2")
+    assert cf.env["vehicle"] == "crazyflie2" and "vehicle" not in base.env
+    assert EnvConfig(**cf.env_kwargs()).vehicle == CRAZYFLIE2
+    assert cf.fingerprint() != base.fingerprint() and cf.seeds(3) == base.seeds(3)
+    assert get_scenario("crazyflie_gusts@hummingbird").env["vehicle"] == "hummingbird"
+    assert EnvConfig(**get_scenario("sensors_latency@hummingbird").env_kwargs()).vehicle == HUMMINGBIRD
+    assert on_vehicle(["hard", "waypoints@crazyflie2"], "x4_flyer") == ["hard@x4_flyer", "waypoints@x4_flyer"]
+    assert on_vehicle(["hard"], None) == ["hard"]
+    with pytest.raises(ValueError, match="vehicle"):
+        get_scenario("hard@crazyflie3")
+    from bench.cli import build_parser
+
+    assert build_parser().parse_args(["--vehicle", "crazyflie2"]).vehicle == "crazyflie2"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--vehicle", "blimp"])
 
 
 def test_waypoints_reached_uses_the_hold_windows():

@@ -92,7 +92,8 @@ def test_controllers_see_the_measurement_and_still_fly():
     r_true = rollout("pid", num_envs=2, seed=1, task="hover", wind="none", randomize="none", episode_length=3.0)
     r = rollout("pid", num_envs=2, seed=1, task="hover", wind="none", randomize="none", episode_length=3.0,
                 sensors="mocap")
-    assert not np.array_equal(r.measured, r_true.measured)
+    assert np.array_equal(r_true.sensed, r_true.measured, equal_nan=True)
+    assert not np.array_equal(r.sensed, r.measured)  # the controller saw the sensors; metrics use the truth
     assert (r.termination == 0).all()
     e = np.linalg.norm(r.measured[-50:, :, :3] - r.reference[-50:, :, :3], axis=-1)
     assert e.max() < 0.02
