@@ -6,8 +6,9 @@ and a list of seeds, as one batch, and returns a per-episode record
 series (:class:`Rollout`). An entrant is
 
 * a controller: a registered name (``"agdi"``, :func:`controller_names`), a controller
-  class or factory ``f(vehicle=, dt=, num_envs=)``, or a built instance (e.g. one with
-  per-env gains from ``set_env_gains``). It flies through the env exactly as a policy
+  class (built as ``cls(vehicle=, dt=, num_envs=)``), or a built instance (e.g. one with
+  per-env gains from ``set_env_gains``). Any other callable is a policy: give a factory
+  *function* to :func:`rollout`, which flies controllers only. It flies through the env exactly as a policy
   would (``action_mode="rotors"``, its rotor speeds mapped to actions), seeing only
   ``info["measured"]``, ``info["reference_vector"]`` and the nominal vehicle;
 * a policy: a callable ``act(obs (N, d) float32) -> actions (N, 4)`` flown in the env's
@@ -276,16 +277,17 @@ class _Scenarios:
 
 
 def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, controller_kwargs=None,
-         record_attrs=(), stop_early=False) -> Rollout:
-    """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`."""
-    controller = is_controller(entrant)
+         record_attrs=(), stop_early=False, controller=None) -> Rollout:
+    """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`
+    (``controller``: True / False, or None to tell from the entrant, :func:`is_controller`)."""
+    controller = is_controller(entrant) if controller is None else bool(controller)
     sc = _Scenarios(env_kwargs, seeds, controller)
     N, n_steps = sc.num_envs, sc.n_steps
     ctrl = None
     ref_time = [0.0]
     patched = []
     if controller:
-        if hasattr(entrant, "compute"):
+        if hasattr(entrant, "compute") and not isinstance(entrant, type):  # a built instance
             ctrl = entrant
             if ctrl.num_envs != N:
                 raise ValueError(f"the controller was built for num_envs={ctrl.num_envs}, the seeds give {N} episodes")
@@ -341,11 +343,11 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 if k == n_steps:
                     break
             obs, reward, term, trunc, info = sc.step(step_action, rec.running)
-            done = rec.after_step(k, reward, term, trunc, info)
+            rec.after_step(k, reward, term, trunc, info)
             if stop_early and not rec.running.any():
                 break
-            if ctrl is not None and done.any():
-                ctrl.reset(done)
+            if ctrl is not None and rec.just_done.any():
+                ctrl.reset(rec.just_done)  # a finished env's later episodes are not recorded
     finally:
         for ref in patched:
             del ref.compute  # back to the class's method
@@ -370,7 +372,7 @@ def _action_to_omega(venv, a, out):
 # Per-episode records and the runner
 # ---------------------------------------------------------------------------------------
 def episode_record(r: Rollout, n: int, *, skip: float = 0.0, bound: float = math.inf, task=None,
-                   waypoint_tolerance: float | None = None) -> dict:
+                   waypoint_tolerance: float | None = None, steady_after: float | None = None) -> dict:
     """Metrics of episode ``n`` of ``r`` (:func:`quad_gym.metrics.episode_metrics`): the
     commands are clipped to the plant's limits (what the env applies; NaN stays NaN);
     ``task`` and ``waypoint_tolerance`` add the waypoints reached (and make them part of
@@ -384,7 +386,7 @@ def episode_record(r: Rollout, n: int, *, skip: float = 0.0, bound: float = math
     m = M.episode_metrics(ep["t"], pos, ep["reference"][:, 0:3], ep["measured"][:, 6:9], omega=omega,
                           omega_limits=(lo, hi), omega_hover=plant.hover_omega, terminated=bool(r.termination[n]),
                           skip=skip, bound=bound, reference=ep["reference"], attitude_command=ep["attitude_command"],
-                          g=plant.g)
+                          g=plant.g, steady_after=steady_after)
     m["termination"] = K.REASONS[int(r.termination[n])]
     m["steps"] = len(ep["t"]) - 1
     m["return"] = float(np.sum(ep["reward"][1:]))
@@ -412,7 +414,7 @@ class Episodes:
 
 def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_state=None, skip: float = 0.0,
                  bound: float = math.inf, waypoint_tolerance: float | None = None, controller_kwargs=None,
-                 record_attrs=("diag",)) -> Episodes:
+                 record_attrs=("diag",), steady_after: float | None = None) -> Episodes:
     """Fly ``entrant`` (see the module docstring) for one episode per seed, as one batch.
 
     ``env_kwargs``: ``QuadAGDI-v0`` keyword arguments (a controller always flies
@@ -423,6 +425,7 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     ``traces=True`` keeps the full time series (and the controller attributes named in
     ``record_attrs``, e.g. AGDI's ``diag``) in ``Episodes.rollout``; without it only what
     the metrics read is kept and the loop stops when the last episode ends.
+    ``steady_after`` adds the records' ``chatter_steady`` (chatter after that time).
     """
     from quad_gym.envs.batch import EnvConfig
 
@@ -436,7 +439,8 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     for task, ss in zip(tasks, seed_groups):
         tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints
         for s in ss:
-            records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol))
+            records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol,
+                                          steady_after=steady_after))
             flat_seeds.append(int(s))
             n += 1
     return Episodes(records=records, seeds=flat_seeds, rollout=r if traces else None, compute_time=r.compute_time)
@@ -444,7 +448,8 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
 
 def rollout(controller="agdi", num_envs: int = 1, seed=0, controller_kwargs=None, record: bool = True,
             record_attrs=("diag",), initial_state=None, **env_kwargs) -> Rollout:
-    """Time series of ``num_envs`` episodes of a controller (env ``i`` seeded ``seed + i``,
+    """Time series of ``num_envs`` episodes of a controller (a registered name, a class or
+    factory ``f(vehicle=, dt=, num_envs=)``, or an instance; env ``i`` seeded ``seed + i``,
     or ``seed[i]`` for a list). ``env_kwargs`` are ``QuadAGDI-v0`` keyword arguments
     (``action_mode`` is forced to ``"rotors"``); controller attributes named in
     ``record_attrs`` (per-env arrays, e.g. AGDI's ``diag``) are recorded into ``extras``.
@@ -455,11 +460,11 @@ def rollout(controller="agdi", num_envs: int = 1, seed=0, controller_kwargs=None
         raise ValueError(f"seed: a list needs num_envs={num_envs} seeds, got {len(seeds)}")
     return _fly(controller, env_kwargs, seeds, series=ALL_SERIES if record else (), initial_state=initial_state,
                 controller_kwargs=controller_kwargs, record_attrs=record_attrs if record else (),
-                stop_early=not record)
+                stop_early=not record, controller=True)
 
 
 def policy_rollout(act, seeds, env_kwargs: dict, initial_state=None) -> Rollout:
     """Time series of one episode per seed with ``act(obs (N, d) float32) -> actions (N, 4)``,
     laid out exactly like the controllers' (``attitude_*`` are NaN: a policy commands no
     attitude)."""
-    return _fly(act, env_kwargs, seeds, series=ALL_SERIES, initial_state=initial_state)
+    return _fly(act, env_kwargs, seeds, series=ALL_SERIES, initial_state=initial_state, controller=False)
