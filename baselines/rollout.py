@@ -181,7 +181,7 @@ class EpisodeRecorder:
         done = term | trunc
         self.just_done = self.running & done
         for n in np.flatnonzero(self.running & term):
-            self.termination[n] = int(info["final_info"]["termination"][n])
+            self.termination[n] = int(info["final_info"]["termination_code"][n])
         self.record_state(k + 1, info)
         if self.just_done.any():
             self.record_state(k + 1, info["final_info"], self.just_done)
@@ -244,7 +244,7 @@ class _Scenarios:
         if self.single:
             return infos[0]
         keys = ("measured", "position", "velocity", "euler", "body_rates", "reference_vector", "rotor_speeds", "wind",
-                "termination")
+                "termination", "termination_code")
         out = {k: np.concatenate([inf[k] for inf in infos]) for k in keys}
         if dones is not None and any(d.any() for d in dones):
             out["final_info"] = {k: np.concatenate([inf.get("final_info", inf)[k] for inf in infos]) for k in keys}

@@ -138,8 +138,11 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
 
 
 @njit(cache=True, inline="always")
-def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, info):
-    """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|)."""
+def observe(state, task_params, t, prev_action, wind, limits, airborne, touched_down, obs, info):
+    """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|).
+
+    ``touched_down``: the vehicle touched the ground after take-off in a substep of the step
+    just taken (``advance_block``), a crash even if it lifted off again."""
     ref = info[INFO_REF]
     reference(task_params, t, ref)
     x = state
@@ -203,7 +206,7 @@ def observe(state, task_params, t, prev_action, wind, limits, airborne, obs, inf
     z = x[STATE_POS_AT + 2]
     if not finite:
         reason = REASON_NON_FINITE
-    elif airborne and z <= 0.0:
+    elif touched_down or (airborne and z <= 0.0):
         reason = REASON_CRASH
     elif r22 < limits[CFG_COS_MAX_TILT]:
         reason = REASON_FLIP
@@ -298,6 +301,7 @@ def step_kernel(episodes, outputs, settings, actions):
     switch_blk = np.zeros(BLOCK, dtype=np.int64)
     sample_at_blk = np.zeros(BLOCK, dtype=np.int64)
     sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
+    crash_blk = np.empty(BLOCK, dtype=np.bool_)
     for s0 in range(0, n_env, BLOCK):
         nb = min(BLOCK, n_env - s0)
         for i in range(nb):
@@ -334,19 +338,18 @@ def step_kernel(episodes, outputs, settings, actions):
                 sample_at_blk[i] = substeps - latency[n, LATENCY_MEAS_SUBSTEPS]
         if delayed:
             advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
-                                  wind_blk, dt_phys, substeps)
+                                  wind_blk, dt_phys, substeps, airborne, limits[CFG_AIRBORNE_HEIGHT], crash_blk)
         else:
-            advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps)
+            advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne,
+                          limits[CFG_AIRBORNE_HEIGHT], crash_blk)
         for i in range(nb):
             n = s0 + i
             t[n] += dt
             steps[n] += 1
-            if not airborne[n] and state[n, STATE_POS_AT + 2] > limits[CFG_AIRBORNE_HEIGHT]:
-                airborne[n] = True
             for j in range(3):
                 wind[j] = wind_blk[i, j]
             reason, ep = observe(state[n], task_params[n], t[n], prev_action[n], wind, limits, airborne[n],
-                                 obs[n], info[n])
+                                 crash_blk[i], obs[n], info[n])
             if delayed:
                 # Measurement delay q steps + r substeps: this step's sample (taken r
                 # substeps before its end) goes into the ring; the one of q steps ago is measured.
@@ -408,7 +411,7 @@ def start_episode(i, draw, episodes, outputs, settings, hover_action):
     # The first step's wind (not kept: the step recomputes it from the same state).
     wind_step(ep_.wind_params[i], ep_.wind_state[i].copy(), ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
     observe(ep_.state[i], ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
-            out.obs[i], out.info[i])
+            False, out.obs[i], out.info[i])
     if st.sensing:
         measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
     out.terminated[i] = False
