@@ -183,6 +183,8 @@ def main(argv=None) -> int:
 
             signal.signal(signal.SIGTERM, previous)
     print(res["table"])
+    if res["plan"].sets:  # policy sets: the aggregates over their runs (all entrants: aggregate.txt)
+        print("\n" + res["aggregate_table"])
     ph = res["phases"]
     print(f"\n{len(res['rows'])} episodes in {res['wall_s']:.1f} s (loading entrants {ph['plan_s']:.1f} s, "
           f"episodes {ph['jobs_s']:.1f} s, report {ph.get('report_s', 0.0):.1f} s); results: {res['out'] / RESULTS_FILE}, "

@@ -14,6 +14,7 @@ from . import results
 from .jobs import POLICY_ENV_KEYS, Entrant, Job, cap_tag
 from .results import file_hash
 from .scenarios import get_scenario
+from train.sets import is_set, load_set
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
@@ -57,7 +58,27 @@ def discover_policies(root=None) -> list[tuple[Path, str]]:
     if not root.is_dir():
         return []
     return [(d, d.name) for d in sorted(root.iterdir())
-            if d.is_dir() and ((d / "policy.safetensors").exists() or (d / "model.zip").exists())]
+            if d.is_dir() and ((d / "policy.safetensors").exists() or (d / "model.zip").exists() or is_set(d))]
+
+
+def expand_sets(specs, log=print):
+    """``[(path, name)]`` with every policy set (train.sets) replaced by its runs, named
+    ``<set>.<run>``; returns ``(specs, sets, skipped)``. A set that does not load (missing run,
+    runs with different observation spaces) is one skipped entry with a one-line reason."""
+    out, sets, skipped = [], {}, []
+    for path, name in specs:
+        if not is_set(path):
+            out.append((path, name))
+            continue
+        try:
+            runs = load_set(path)
+        except (ValueError, FileNotFoundError) as e:
+            log(f"quad-gym bench: skipping policy set {name!r}: {e}")
+            skipped.append((name, str(path), str(e)))
+            continue
+        sets[name] = [f"{name}.{run}" for _, run in runs]
+        out.extend((p, f"{name}.{run}") for p, run in runs)
+    return out, sets, skipped
 
 
 def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
@@ -93,7 +114,9 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
                       fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle)
-        return ent, {"actor": actor, "policy_env": policy_env}, None
+        from train.obs_integral import augmenter_spec
+
+        return ent, {"actor": actor, "policy_env": policy_env, "obs_augment": augmenter_spec(cfg)}, None
     except ImportError as e:
         return None, None, f"learned policies need stable-baselines3 and torch (pip install 'quad_gym[rl]'): {e}"
     except Exception as e:  # noqa: BLE001 - any reason is reported, the run goes on
@@ -119,7 +142,8 @@ class BenchPlan:
     full: bool
     length_cap: float | None
     chunk: int
-    policy_info: dict = field(default_factory=dict)  # entrant name -> {"actor", "policy_env"}
+    policy_info: dict = field(default_factory=dict)  # entrant name -> {"actor", "policy_env", "obs_augment"}
+    sets: dict = field(default_factory=dict)  # policy set name -> its runs' entrant names (train.sets)
     code_id: str = ""
     jobs: list = field(default_factory=list)
     expected: set = field(default_factory=set)  # row keys of the complete run
@@ -132,6 +156,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
     for c in controllers:
         entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
     pol_specs = (discover_policies(shipped_dir) if shipped else []) + [(Path(p), n) for p, n in policies]
+    pol_specs, sets, skipped = expand_sets(pol_specs, log)
     used = set(controllers)
     for path, name in pol_specs:
         base_name, k = name, 2
@@ -147,7 +172,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
             policy_info[ent.name] = info
     plan = BenchPlan(scenarios=list(scenarios), entrants=entrants, skipped=skipped, episodes=int(episodes),
                      base=int(base), full=bool(full), length_cap=length_cap, chunk=max(1, int(chunk)),
-                     policy_info=policy_info, code_id=results.code_fingerprint())
+                     policy_info=policy_info, code_id=results.code_fingerprint(), sets=sets)
     for name in plan.scenarios:
         sc = get_scenario(name)
         sid = sc.fingerprint(full) + cap_tag(length_cap)
@@ -172,6 +197,6 @@ def plan_jobs(plan: BenchPlan, done: set) -> list:
                 jobs.append(Job(scenario=name, full=plan.full, entrant=ent, episodes=eps,
                                 seeds=tuple(sc.seed(e, plan.base) for e in eps), trace_episode=0,
                                 length_cap=plan.length_cap, actor=info.get("actor"),
-                                policy_env=info.get("policy_env")))
+                                policy_env=info.get("policy_env"), obs_augment=info.get("obs_augment")))
     jobs.sort(key=lambda j: -j.cost)
     return jobs

@@ -143,6 +143,10 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     R.write_summary_csv(out / "summary.csv", summary, plan)
     result = {"plan": plan, "rows": rows, "summary": summary, "errors": errors, "table": table, "out": out,
               "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}
+    from .aggregate import write_aggregates  # IQM / mean over runs x episodes, performance profiles
+
+    agg = write_aggregates(out, rows, plan, plots=report and plots)
+    result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
     if report:
         seen, traces = set(), []
         for t in read_traces(traces_path):  # one trace per row (a resumed job may have written one twice)

@@ -19,6 +19,8 @@ written by :func:`train.train.train`) or the path of a weights file
     env = pol.make_env(num_envs=8)               # the env it was trained on (overridable)
     obs, _ = env.reset(seed=0)
     actions = pol.act(obs)                       # (8, 4) float32 in [-1, 1] (torch forward)
+    act = pol.actor()                            # the same, or with the error-integral observation
+                                                 # appended (stateful: one per batch of episodes)
     action, _ = pol.predict(obs[0])              # SB3-style: (4,), state None
     spec = pol.actor_spec()                      # float64 arrays of the actor, numpy only
 
@@ -403,6 +405,14 @@ class LearnedPolicy:
         actions, _ = self.torch_policy.predict(self.normalize(obs), deterministic=True)
         return np.asarray(actions, dtype=np.float32)
 
+    def actor(self):
+        """A fresh ``act(env_obs)`` for flying one batch of episodes from their reset: ``act``
+        itself, or, for a policy with the error-integral observation (``train.obs_integral``),
+        an actor that appends it (stateful: one actor per batch of episodes)."""
+        from .obs_integral import augmenter_spec, wrap_actor
+
+        return wrap_actor(self.act, augmenter_spec(self.config))
+
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         """SB3-compatible ``predict``: ``(actions, None)``; always deterministic."""
         return self.act(obs), None
@@ -571,7 +581,9 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     _check_norm(norm, files[1] if legacy else files[2], size)
     from quad_gym.envs import kernel as K
 
-    expected = K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE
+    from .obs_integral import augmenter_spec, observation_size
+
+    expected = observation_size(K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE, augmenter_spec(config))
     if arch["observation_space"]["shape"] != [expected]:
         raise ValueError(f"load_policy: {files[0]} expects observations of shape {tuple(arch['observation_space']['shape'])}, "
                          f"but its config {files[-1]} describes a {expected}-observation env")

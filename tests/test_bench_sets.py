@@ -1,0 +1,82 @@
+"""``quad-gym bench`` with policy sets: every run on the same episodes, aggregates over runs x episodes."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from bench.run import run_bench  # noqa: E402
+from train import aggregate as A  # noqa: E402
+from train.config import TrainConfig  # noqa: E402
+from train.sets import SET_FILE, train_set  # noqa: E402
+
+TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
+            total_timesteps=128, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=0,
+            checkpoint_freq=0, progress_bar=False, tensorboard=False, net_arch=[8])
+
+
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sets")
+    return train_set(TrainConfig(**TINY, obs_error_integral=0.5, output_dir=str(d), run_name="tiny"), 2)
+
+
+def test_bench_evaluates_every_run_of_a_set_and_aggregates(tiny_set, tmp_path):
+    res = run_bench(tmp_path, scenarios=["hover_gusts"], controllers=["agdi"], policies=[(tiny_set, "tiny")],
+                    shipped=False, episodes=4, length_cap=1.0, progress=False, report=False, log=lambda *a: None)
+    plan = res["plan"]
+    assert plan.sets == {"tiny": ["tiny.seed0", "tiny.seed1000000"]}
+    runs = plan.sets["tiny"]
+    seeds = {r: sorted(x["seed"] for x in res["rows"] if x["entrant"] == r) for r in runs + ["agdi"]}
+    assert seeds[runs[0]] == seeds[runs[1]] == seeds["agdi"] and len(seeds["agdi"]) == 4  # the same episodes
+    doc = json.loads((tmp_path / "aggregate.json").read_text())
+    assert doc["groups"] == {"agdi": ["agdi"], "tiny": runs}
+    item = doc["scenarios"]["hover_gusts"]["tiny"]
+    m, _ = A.score_matrix(res["rows"], "position_rmse", runs, "hover_gusts")
+    assert m.shape == (2, 4)
+    assert item["position_rmse"]["iqm"] == pytest.approx(A.iqm(m))
+    assert item["position_rmse"]["mean"] == pytest.approx(m.mean())
+    assert item["position_rmse"]["spread"]["per_run_mean"] == pytest.approx(m.mean(axis=1).tolist())
+    assert doc["scenarios"]["hover_gusts"]["agdi"]["position_rmse"]["runs"] == 1
+    prof = item["profile"]
+    assert prof["fraction"][-1] == pytest.approx(1 - np.mean([r["metrics"]["terminated"] for r in res["rows"]
+                                                              if r["entrant"] in runs]))
+    assert "tiny" in res["aggregate_table"] and (tmp_path / "aggregate.txt").exists()
+
+
+def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tmp_path):
+    meta = json.loads((tiny_set / SET_FILE).read_text())
+    cfg = json.loads((tiny_set / meta["runs"][1] / "config.json").read_text())
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / SET_FILE).write_text(json.dumps(meta))
+    for run, integral in zip(meta["runs"], (0.5, 0.0)):
+        (bad / run).mkdir()
+        (bad / run / "config.json").write_text(json.dumps(dict(cfg, obs_error_integral=integral)))
+    from bench.run import BrokenEntrantError
+
+    kw = dict(scenarios=["hover_gusts"], controllers=["agdi"], policies=[(bad, "bad")], shipped=False, episodes=2,
+              length_cap=0.5, progress=False, report=False)
+    with pytest.raises(BrokenEntrantError, match=r"policy set .*bad: its runs have different observation spaces") as e:
+        run_bench(tmp_path / "out", log=lambda *a: None, **kw)
+    assert "\n" not in str(e.value)
+    msgs = []
+    res = run_bench(tmp_path / "out", log=msgs.append, skip_broken=True, **kw)
+    assert [s[0] for s in res["plan"].skipped] == ["bad"]
+    (msg,) = [m for m in msgs if "bad" in m]
+    assert "different observation spaces" in msg and "\n" not in msg
+
+
+def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
+    from train.policy import load_policy
+    from train.sets import load_set
+    from train.ship_set import package
+
+    out = package(tiny_set, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path)
+    runs = load_set(out)
+    assert len(runs) == 2 and (out / "README.md").read_text().startswith("# tiny_shipped")
+    suffixes = {f.suffix for f in out.rglob("*") if f.is_file()}
+    assert suffixes <= {".json", ".safetensors", ".csv", ".md"}  # no pickle, nothing regenerable
+    assert load_policy(runs[0][0]).observation_size == 33
