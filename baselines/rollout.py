@@ -354,7 +354,8 @@ class _Scenarios:
         term = reason != 0
         trunc = ~term & (k + 1 >= self._max_steps)
         reward = batches[0].reward.copy() if self.single else np.concatenate([b.reward for b in batches])
-        info = {"measured": rows[:, L.INFO_MEASURED], "reference_vector": rows[:, L.INFO_REF],
+        info = {"measured": rows[:, L.INFO_MEASURED], "position": rows[:, L.INFO_POS], "velocity": rows[:, L.INFO_VEL],
+                "euler": rows[:, L.INFO_EULER], "body_rates": rows[:, L.INFO_RATES], "reference_vector": rows[:, L.INFO_REF],
                 "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND], "termination_code": reason}
         info["final_info"] = info  # no autoreset: an episode's final state is the current row
         ended = running & (term | trunc)
