@@ -1,5 +1,7 @@
 """TorchRL clients (tested with torchrl 0.15.0, tensordict 0.15.7 on torch 2.13.0)."""
 
+import multiprocessing
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -8,7 +10,11 @@ import quad_gym  # noqa: F401
 from quad_gym.envs.layout import REASONS
 from quad_gym.envs.numeric_info import NumericInfo
 
+_start_method = multiprocessing.get_start_method(allow_none=True)
 torchrl_gym = pytest.importorskip("torchrl.envs.libs.gym")
+# Importing torchrl sets the 'spawn' start method process-wide (at collection, for every
+# test): spawned AsyncVectorEnv workers elsewhere in the suite then miss QuadAGDI-v0.
+multiprocessing.set_start_method(_start_method, force=True)
 
 
 def _native(n, mode="SameStep"):
