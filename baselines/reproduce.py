@@ -73,6 +73,18 @@ def _plt():
     return plt
 
 
+def _equal_axes(ax, points, min_half_span=0.5):
+    """Equal scales on x, y, z around the path, so a flat path looks flat (matplotlib would
+    stretch a 20 um altitude wobble over the whole z axis)."""
+    pts = points[np.all(np.isfinite(points), axis=1)]
+    centre = (pts.max(axis=0) + pts.min(axis=0)) / 2
+    half = max(float((pts.max(axis=0) - pts.min(axis=0)).max()) / 2, min_half_span)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
 def _paths_figure(plt, ep, title, path, first_panel):
     fig = plt.figure(figsize=(13, 9))
     t, meas, ref = ep["t"], ep["measured"], ep["reference"]
@@ -81,6 +93,7 @@ def _paths_figure(plt, ep, title, path, first_panel):
         ax.plot(*ref[:, 0:3].T, "k--", lw=1, label="reference")
         ax.plot(*meas[:, 0:3].T, "C0", lw=1.2, label="AGDI")
         ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+        _equal_axes(ax, np.concatenate([ref[:, 0:3], meas[:, 0:3]]))
         ax.set_title("(a) path")
     else:
         for j, c in enumerate("xyz"):
@@ -93,6 +106,7 @@ def _paths_figure(plt, ep, title, path, first_panel):
         ax.plot(*ref[:, 0:3].T, "k--", lw=1, label="reference")
         ax.plot(*meas[:, 0:3].T, "C0", lw=1.2, label="AGDI")
         ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+        _equal_axes(ax, np.concatenate([ref[:, 0:3], meas[:, 0:3]]))
         ax.set_title("(b) tracking")
         ax.legend(fontsize=8)
     else:
