@@ -32,6 +32,7 @@ from typing import Any
 __all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
+TASK_ENV_KEYS = ("wind", "randomize", "initial_noise", "episode_length")
 VALIDATION_SEED_BASE = 1_000_000_000
 TEST_SEED_BASE = 2_000_000_000
 
@@ -89,6 +90,9 @@ class TrainConfig:
     residual_scale: float = 0.1
     initial_noise: float = 0.0
     episode_length: float | None = None  # s; None -> the task's length
+    # per task part of a mix: env settings that differ from the fields above, e.g.
+    # {"random": {"wind": "severe_turbulence", "randomize": "uniform30"}} (keys: TASK_ENV_KEYS)
+    task_env: dict = field(default_factory=dict)
     env_options: dict = field(default_factory=dict)  # any other QuadAGDI-v0 kwargs
 
     # -- policy and learner --------------------------------------------------------------
@@ -122,6 +126,9 @@ class TrainConfig:
     # train.vec_env.ChatterPenaltyWrapper: subtract w mean_i |omega_i(t) - omega_i(t-dt)| per step, w per rad/s
     # of the applied rotor commands (residual: controller + residual); rotors / residual modes only (0: none)
     chatter_penalty: float = 0.0
+    # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
+    # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
+    obs_error_integral: float = 0.0
     # normalisation
     norm_obs: bool = True
     norm_reward: bool = True
@@ -138,6 +145,8 @@ class TrainConfig:
     eval_initial_noise: float | None = None  # None -> the training initial_noise
     checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
     max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
+    # stop learning at the first validation evaluation with no crash and position RMSE <= this (m; None: never)
+    stop_rmse: float | None = None
     torch_threads: int = 1
     progress_bar: bool = True
     tensorboard: bool = True
@@ -179,7 +188,7 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
-        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty"):
+        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "obs_error_integral"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -189,6 +198,8 @@ class TrainConfig:
             bad("target_kl", "must be a number > 0 or None")
         if self.max_wall_s is not None and (not _is_num(self.max_wall_s) or self.max_wall_s <= 0):
             bad("max_wall_s", "must be a number of seconds > 0 or None")
+        if self.stop_rmse is not None and (not _is_num(self.stop_rmse) or self.stop_rmse <= 0 or not self.eval_freq):
+            bad("stop_rmse", "must be a number of metres > 0 (with eval_freq > 0) or None")
         if self.log_std_init is not None and not _is_num(self.log_std_init):
             bad("log_std_init", "must be a finite number or None")
         if (not isinstance(self.net_arch, (list, tuple)) or not self.net_arch
@@ -223,6 +234,10 @@ class TrainConfig:
         unknown = set(self.task_options) - set(self.tasks) - ({self.eval_task} if self.eval_task else set())
         if unknown:
             bad("task_options", f"has options for tasks not used: {sorted(unknown)}")
+        if (not isinstance(self.task_env, dict) or not all(isinstance(v, dict) for v in self.task_env.values())
+                or set(self.task_env) - set(self.tasks)
+                or any(set(v) - set(TASK_ENV_KEYS) for v in self.task_env.values())):
+            bad("task_env", f"must be a dict {{task in the mix: {{key: value}}}} with keys in {list(TASK_ENV_KEYS)}")
         if not isinstance(self.env_options, dict):
             bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
         clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
@@ -287,6 +302,7 @@ class TrainConfig:
             kw.update(task=t, task_options=dict(self.task_options.get(t, {})), wind=self.wind,
                       randomize=self.randomize, initial_noise=self.initial_noise,
                       episode_length=self.episode_length)
+            kw.update(self.task_env.get(t, {}))
             out.append(kw)
         return out
 
