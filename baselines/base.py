@@ -40,7 +40,14 @@ from pathlib import Path
 
 import numpy as np
 
+import quad_gym
+from quad_gym import _numba_cache
 from quad_gym.vehicle import X4_FLYER, Vehicle
+
+# Every controller module imports this one before defining its kernels: fence their numba
+# cache on baselines' and quad_gym's sources, since they inline quad_gym's mixer and fold
+# its vehicle constants (without this an edit there would leave stale controller kernels).
+_numba_cache.install(str(Path(__file__).resolve().parent), depends_on=(str(Path(quad_gym.__file__).resolve().parent),))
 
 __all__ = ["Controller", "KernelController", "Gains", "validate_gains", "TUNED_DIR"]
 

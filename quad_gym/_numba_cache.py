@@ -61,12 +61,19 @@ def sources_digest(package_dir: str = _PACKAGE_DIR) -> str:
 _stamp = functools.lru_cache(maxsize=None)(sources_digest)
 
 
+def stamp(dirs: tuple) -> str:
+    """The freshness stamp of kernels whose code comes from the numba modules under ``dirs``
+    (a package and the packages its kernels inline, e.g. ``baselines`` and ``quad_gym``)."""
+    return "+".join(_stamp(d) for d in dirs)
+
+
 class PackageCacheLocator(caching.InTreeCacheLocator):
     """numba's in-tree locator (``__pycache__``; ``NUMBA_CACHE_DIR`` when set; numba's
     user-wide cache directory when neither is writable) for the files under
     ``package_dir``, whose freshness stamp covers all of that package's numba code."""
 
     package_dir = _PACKAGE_DIR
+    stamp_dirs = (_PACKAGE_DIR,)
 
     def __init__(self, py_func, py_file, cache_path=None):
         super().__init__(py_func, py_file)
@@ -74,7 +81,7 @@ class PackageCacheLocator(caching.InTreeCacheLocator):
             self._cache_path = cache_path
 
     def get_source_stamp(self):
-        return (super().get_source_stamp(), _stamp(self.package_dir))
+        return (super().get_source_stamp(), stamp(self.stamp_dirs))
 
     def get_disambiguator(self):
         # The borrow and no-borrow builds are cached side by side (a test runs both).
@@ -100,9 +107,17 @@ class PackageCacheLocator(caching.InTreeCacheLocator):
         return None
 
 
-def install(package_dir: str = _PACKAGE_DIR) -> type:
-    """Put a :class:`PackageCacheLocator` for ``package_dir`` first in numba's locators."""
+def install(package_dir: str = _PACKAGE_DIR, depends_on: tuple = ()) -> type:
+    """Put a :class:`PackageCacheLocator` for ``package_dir`` first in numba's locators.
+
+    ``depends_on``: folders of other packages whose numba code the kernels of
+    ``package_dir`` inline (their content joins the stamp). Upper layers fence their own
+    cached kernels this way, e.g. ``baselines`` (whose controller kernels inline
+    ``quad_gym``'s mixer and fold its vehicle constants) calls
+    ``install(<baselines>, depends_on=(<quad_gym>,))``.
+    """
     package_dir = os.path.abspath(package_dir)
+    stamp_dirs = (package_dir, *(os.path.abspath(d) for d in depends_on))
     impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
     classes = getattr(impl, "_locator_classes", None)
     if not isinstance(classes, list) or not hasattr(caching, "InTreeCacheLocator"):
@@ -114,9 +129,9 @@ def install(package_dir: str = _PACKAGE_DIR) -> type:
             "version in the range pyproject.toml allows."
         )
     for c in classes:
-        if getattr(c, "package_dir", None) == package_dir:
+        if getattr(c, "package_dir", None) == package_dir and getattr(c, "stamp_dirs", None) == stamp_dirs:
             return c
-    locator = type("PackageCacheLocator", (PackageCacheLocator,), {"package_dir": package_dir})
+    locator = type("PackageCacheLocator", (PackageCacheLocator,), {"package_dir": package_dir, "stamp_dirs": stamp_dirs})
     classes.insert(0, locator)
     return locator
 

@@ -139,6 +139,24 @@ def test_every_cached_kernel_of_the_package_is_fenced():
     assert stamp[1] == _numba_cache.sources_digest()
 
 
+def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():
+    """The controllers' cached kernels inline quad_gym's mixer and fold its vehicle
+    constants: their stamp covers both packages, so an edit in either recompiles them."""
+    from baselines import agdi, pid, se3
+
+    qg = str(Path(quad_gym.__file__).resolve().parent)
+    bl = str(Path(agdi.__file__).resolve().parent)
+    for module in (agdi, pid, se3):
+        kernels = [v for v in vars(module).values() if hasattr(v, "_cache") and hasattr(v._cache, "_impl")
+                   and v.py_func.__module__ == module.__name__]
+        assert kernels, module
+        for k in kernels:
+            locator = k._cache._impl.locator
+            assert isinstance(locator, _numba_cache.PackageCacheLocator), (module, k)
+            assert locator.stamp_dirs == (bl, qg)
+            assert locator.get_source_stamp()[1] == _numba_cache.sources_digest(bl) + "+" + _numba_cache.sources_digest(qg)
+
+
 _FENCE_SCRIPT = """
 import sys
 sys.path.insert(0, {pkg_parent!r})
