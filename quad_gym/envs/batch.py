@@ -16,7 +16,9 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from .. import dynamics
+from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
+from ..sensors import SENSOR_STATE_SIZE, SensorSpec, make_sensors
 from ..tasks import TaskSpec, make_task, reference
 from ..vehicle import NUM_FIELDS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
@@ -24,7 +26,14 @@ from . import kernel
 from . import layout as L
 from .info import info_views
 
-__all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER"]
+__all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError"]
+
+
+class UnknownArgumentError(ValueError, TypeError):
+    """An unknown keyword argument to an env: a ``ValueError`` (the project's bad-input rule)
+    and a ``TypeError`` (Python's own for unexpected keywords), worded like Python's, because
+    wrappers probe optional kwargs that way: TorchRL's ``GymEnv`` passes ``frameskip`` and
+    drops it only on a ``TypeError`` reading "unexpected keyword argument 'frameskip'"."""
 
 #: A name registered in the ``quad_gym.controllers`` entry points (:mod:`quad_gym.plugins`).
 DEFAULT_REFERENCE_CONTROLLER = "agdi"
@@ -74,6 +83,8 @@ class EnvConfig:
     reference_controller: str | object = DEFAULT_REFERENCE_CONTROLLER
     task_options: dict = field(default_factory=dict)
     plant_overrides: dict = field(default_factory=dict)
+    sensors: SensorSpec | str | dict | None = "none"
+    latency: LatencySpec | float | dict | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -124,6 +135,8 @@ class EnvConfig:
             self.vehicle.replace(**dict(self.plant_overrides))
         except (ValueError, TypeError) as e:
             raise ValueError(f"plant_overrides: {e}") from None
+        set_("sensors", make_sensors(self.sensors))
+        set_("latency", make_latency(self.latency))
         # Every plant a reset can draw must be valid: checked now, not at a random reset.
         self.randomize.check_vehicle(self.vehicle)  # a relative range on a zero nominal
         self.randomize.check_extremes(self.vehicle, self.plant_overrides)
@@ -144,11 +157,12 @@ class EnvConfig:
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
-        """``EnvConfig(**kwargs)``, with an unknown keyword a ``ValueError`` naming it."""
+        """``EnvConfig(**kwargs)``, with an unknown keyword an :class:`UnknownArgumentError` naming it."""
         allowed = [f.name for f in fields(cls)]
         unknown = sorted(set(kwargs) - set(allowed))
         if unknown:
-            raise ValueError(f"unknown keyword argument(s) {unknown} for QuadAGDI-v0; allowed: {allowed}")
+            named = ", ".join(f"unexpected keyword argument {name!r}" for name in unknown)
+            raise UnknownArgumentError(f"QuadAGDI-v0 got an {named}; allowed: {allowed}")
         return cls(**kwargs)
 
     @property
@@ -255,6 +269,11 @@ class QuadBatch:
         self.mode = kernel.ACTION_MODES.index(config.action_mode)
         self.nominal_vehicle = config.vehicle
         nominal = np.repeat(config.vehicle.to_array()[None], n, axis=0)
+        dt_phys = 1.0 / config.physics_rate
+        delayed = config.latency.enabled
+        ring = config.latency.max_steps(dt_phys, config.substeps) if delayed else 1
+        self._latency = config.latency.sample(None, dt_phys, config.substeps) if not config.latency.is_random \
+            else None
         self.episodes = kernel.Episodes(
             state=np.zeros((n, L.STATE_SIZE)),
             params=nominal.copy(),
@@ -268,6 +287,10 @@ class QuadBatch:
             airborne=np.zeros(n, dtype=np.bool_),
             prev_action=np.zeros((n, 4)),
             base_cmd=np.zeros((n, 4)),
+            sensor_bias=np.zeros((n, SENSOR_STATE_SIZE)),
+            latency=np.zeros((n, L.LATENCY_SIZE), dtype=np.int64),
+            command_ring=np.zeros((n, ring, 4)),
+            sample_ring=np.zeros((n, ring, L.SAMPLE_SIZE)),
         )
         self.obs_size = L.RESIDUAL_OBS_SIZE if self.mode == kernel.MODE_RESIDUAL else L.OBS_SIZE
         self.outputs = kernel.Outputs(
@@ -278,7 +301,8 @@ class QuadBatch:
         )
         self.settings = kernel.Settings(
             mode=self.mode, dt=config.dt, dt_phys=1.0 / config.physics_rate, substeps=config.substeps,
-            limits=config.config_vector(),
+            limits=config.config_vector(), sensor=config.sensors.to_array(),
+            sensing=bool(config.sensors.enabled or delayed), delayed=bool(delayed),
         )
         # What the kernels are called with (see kernel.py: plain tuples type faster).
         self._args = (tuple(self.episodes), tuple(self.outputs), tuple(self.settings))
@@ -347,7 +371,10 @@ class QuadBatch:
             overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
             overrides.get("rates", rates), overrides.get("rotors", plant.hover_omegas),
         )
-        draw = (x, plant_array, task_params, wind_params, key)  # an EpisodeDraw, as a plain tuple
+        # Drawn last, and only when random, so that other configs keep their draws.
+        latency = self._latency if self._latency is not None else \
+            cfg.latency.sample(rng, self.dt_phys, self.substeps)
+        draw = (x, plant_array, task_params, wind_params, key, latency)  # an EpisodeDraw, as a plain tuple
         kernel.start_episode(i, draw, *self._args, self.hover_action)
 
     # Physical ranges of an initial state (beyond them the 500 Hz RK4 is no longer
