@@ -6,7 +6,10 @@ per entrant group (a set, or a single controller / policy: a group of one run) t
 computes, with :mod:`train.aggregate` (the estimators of Agarwal et al. 2021, as in
 ``rliable``), for position RMSE, max error and chatter: the IQM and the mean with 95 %
 stratified-bootstrap CIs over runs and episodes, the spread across runs (per-run means: min,
-median, max); for success and termination the mean rate with its CI; and a performance
+median, max); for success and termination the mean rate with a CI that is the wider of the
+stratified bootstrap and the Wilson interval of the pooled count (a bootstrap of 0/1 outcomes
+collapses to [1, 1] at 32/32; Wilson does not, and the bootstrap adds the spread across runs);
+and a performance
 profile per scenario (fraction of episodes with position RMSE <= tau, terminated episodes
 counted as never below any tau), one plot per scenario.
 
@@ -21,9 +24,12 @@ import math
 
 import numpy as np
 
+from quad_gym.metrics import wilson_ci
 from train import aggregate as A
 
 __all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS"]
+
+RATES = ("success", "terminated")
 
 #: (metric key, column title, lower is better)
 METRICS = (("position_rmse", "pos RMSE m", True), ("position_max", "max err m", True), ("chatter", "chatter rad/s", True),
@@ -64,6 +70,8 @@ def aggregate_rows(rows, plan, reps: int = A.DEFAULT_REPS) -> dict:
                 for key, _, _ in METRICS:
                     m, eps = A.score_matrix(rows, key, runs, sname)
                     item[key] = A.aggregate(m, reps=reps)
+                    if key in RATES:
+                        item[key]["mean_ci95"] = _rate_ci(m, item[key]["mean_ci95"])
                 item["episodes"] = len(eps)
                 prof = _profile_scores(rows, runs, sname)
             except ValueError:  # no episode flown by every run (a skipped or partial entrant)
@@ -81,6 +89,15 @@ def aggregate_rows(rows, plan, reps: int = A.DEFAULT_REPS) -> dict:
                 item.pop("_prof", None)
         out[sname] = per
     return out
+
+
+def _rate_ci(outcomes, bootstrap_ci) -> tuple:
+    """The wider of the bootstrap CI and the Wilson interval of the pooled 0/1 outcomes."""
+    o = np.asarray(outcomes, dtype=np.float64)
+    o = o[np.isfinite(o)]
+    w_lo, w_hi = wilson_ci(int(round(o.sum())), int(o.size))
+    b_lo, b_hi = bootstrap_ci
+    return (float(np.fmin(b_lo, w_lo)), float(np.fmax(b_hi, w_hi)))
 
 
 def _c(a: dict, stat: str, digits: int = 3) -> str:

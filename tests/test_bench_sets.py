@@ -80,3 +80,19 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
     suffixes = {f.suffix for f in out.rglob("*") if f.is_file()}
     assert suffixes <= {".json", ".safetensors", ".csv", ".md"}  # no pickle, nothing regenerable
     assert load_policy(runs[0][0]).observation_size == 33
+
+
+def test_rate_ci_never_collapses_at_all_or_nothing():
+    """32/32 successes: the bootstrap of 0/1 outcomes gives [1, 1]; the aggregate's rate CI is
+    the wider of it and Wilson's, so it reads [0.89, 1] (and [0, 0.11] for 0/32)."""
+    from bench.aggregate import _rate_ci
+    from quad_gym.metrics import wilson_ci
+
+    ones = np.ones((1, 32))
+    lo, hi = _rate_ci(ones, (1.0, 1.0))
+    assert (lo, hi) == (wilson_ci(32, 32)[0], 1.0) and 0.88 < lo < 0.90
+    lo, hi = _rate_ci(np.zeros((5, 32)), (0.0, 0.0))
+    assert lo == 0.0 and abs(hi - wilson_ci(0, 160)[1]) < 1e-15
+    # a wide bootstrap CI (spread across runs) is kept
+    mixed = np.array([[1.0] * 16 + [0.0] * 16, [1.0] * 32])
+    assert _rate_ci(mixed, (0.2, 1.0)) == (0.2, 1.0)
