@@ -85,12 +85,12 @@ copy of that file's ``"gains"``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numba import njit
 
-from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle
+from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle, make_vehicle
 
 from .base import TUNED_DIR, Controller, Gains, validate_gains
 from .mixer import mix_one
@@ -102,6 +102,8 @@ __all__ = [
     "paper_gains",
     "sampled_stiffness_limit",
     "nu_floor_for_stability",
+    "inertia_scale",
+    "gains_for_vehicle",
     "AGDIGains",
     "D",
     "scaled_inverse",
@@ -595,6 +597,51 @@ def _expm(a: np.ndarray) -> np.ndarray:
     return out
 
 
+# The vehicle whose inertia the gains' units refer to: every shipped AGDI/GDI gain set was
+# tuned on the X-4 Flyer. The gains that carry the inertia in their units are converted to
+# the nominal vehicle at construction (:func:`gains_for_vehicle`, docs/agdi.md "Scaling with
+# the vehicle"); all the others are kinematic (per unit inertia already).
+GAINS_VEHICLE = "x4_flyer"
+# nu has the units of A A^T (A = 2 e^T D Gamma J^-1, so ~ J^-2); gamma and nu(0) those of
+# nu; g2 those of C_hat / (|u_eq| |s|) with C_hat ~ J^-1 and u_eq a torque (~ J).
+NU_UNIT_GAINS = ("gamma", "nu0", "nu_min", "g2")
+# C = |u_eq| C_hat + eta is kinematic (the units of B), u_eq a torque: C_hat ~ J^-1.
+CHAT_UNIT_GAINS = ("chat0", "chat_max")
+
+
+def inertia_scale(gains: AGDIGains, vehicle: Vehicle, reference: Vehicle, dt: float = 0.01) -> float:
+    """The factor that converts nu-like gains tuned on ``reference`` to ``vehicle``:
+    ``nu_lim(vehicle) / nu_lim(reference)`` (:func:`nu_floor_for_stability`), so a floor
+    stays the same multiple of the sampled loop's limit and the near-zero-error stiffness
+    ``2 kappa eta / (J^2 nu)`` is the same in s^-2 on both (``(J_ref / J)^2`` for a vehicle
+    whose inertia is a multiple of the reference's; dt and eta cancel). Exactly 1.0 when
+    the two have the same inertia."""
+    k_lim = sampled_stiffness_limit(gains, dt)
+    kappa = np.array([gains.kappa1, gains.kappa2, gains.kappa3])
+
+    def worst(v):
+        J = np.array([v.Jx, v.Jy, v.Jz])
+        return float(np.max(kappa / (J * J * k_lim)))
+
+    return worst(vehicle) / worst(reference)
+
+
+def gains_for_vehicle(gains: AGDIGains, vehicle: Vehicle, dt: float = 0.01,
+                      reference=GAINS_VEHICLE) -> AGDIGains:
+    """``gains`` (in the units of ``reference``, a :class:`Vehicle` or preset name)
+    converted to ``vehicle``: :data:`NU_UNIT_GAINS` times :func:`inertia_scale`,
+    :data:`CHAT_UNIT_GAINS` times its square root. Returns ``gains`` itself when the
+    inertias agree (the X-4 Flyer's numbers stay bit-identical)."""
+    ref = make_vehicle(reference)
+    scale = inertia_scale(gains, vehicle, ref, dt)
+    if scale == 1.0:
+        return gains
+    root = math.sqrt(scale)
+    changes = {n: getattr(gains, n) * scale for n in NU_UNIT_GAINS}
+    changes.update({n: getattr(gains, n) * root for n in CHAT_UNIT_GAINS})
+    return replace(gains, **changes)
+
+
 def _pack_gains(g: AGDIGains, dt: float) -> np.ndarray:
     """Gains row for the kernel: the dataclass fields, then derived constants."""
     row = np.empty(GAINS_SIZE)
@@ -655,12 +702,15 @@ class AGDI(Controller):
         if projector not in _PROJECTORS:
             raise ValueError(f"projector must be one of {_PROJECTORS}, got {projector!r}")
         self.gains = gains
+        # What the kernel flies: the gains in the nominal vehicle's units (GAINS_VEHICLE's
+        # numbers converted by their dimensions; the same object on the X-4 Flyer).
+        self.vehicle_gains = gains_for_vehicle(gains, self.vehicle, self.dt)
         self.projector = projector
         self.null_space = bool(null_space)
         self._mode = ((MODE_SLIDING if self._sliding else 0) | (MODE_EXACT_P if projector == "exact" else 0)
                       | (0 if self.null_space else MODE_NO_NULL))
         n = self.num_envs
-        self._gains = np.repeat(_pack_gains(gains, self.dt)[None], n, axis=0)
+        self._gains = np.repeat(_pack_gains(self.vehicle_gains, self.dt)[None], n, axis=0)
         self._state = np.zeros((n, STATE_SIZE))
         self.diag = np.zeros((n, D.SIZE))
         self.flags = np.zeros((n, 4), dtype=np.bool_)
@@ -677,8 +727,9 @@ class AGDI(Controller):
         return AGDIGains()
 
     def nu_floor_for_stability(self, margin: float = 1.0) -> float:
-        """:func:`nu_floor_for_stability` for this controller's gains, vehicle and dt."""
-        return nu_floor_for_stability(self.gains, self.vehicle, self.dt, margin)
+        """:func:`nu_floor_for_stability` for this controller's gains (in its vehicle's
+        units, ``vehicle_gains``), vehicle and dt."""
+        return nu_floor_for_stability(self.vehicle_gains, self.vehicle, self.dt, margin)
 
     def set_env_gains(self, gains: AGDIGains, envs=None) -> None:
         """Use ``gains`` for the envs ``envs`` (index array or mask; all when None) and
@@ -686,11 +737,12 @@ class AGDI(Controller):
         if not isinstance(gains, AGDIGains):
             raise TypeError(f"gains must be AGDIGains, got {type(gains).__name__}")
         idx = np.arange(self.num_envs) if envs is None else envs
-        self._gains[idx] = _pack_gains(gains, self.dt)
+        converted = gains_for_vehicle(gains, self.vehicle, self.dt)
+        self._gains[idx] = _pack_gains(converted, self.dt)
         mask = np.zeros(self.num_envs, dtype=np.bool_)
         mask[idx] = True
         if envs is None:
-            self.gains = gains
+            self.gains, self.vehicle_gains = gains, converted
         self.reset(mask)
 
     def reset(self, mask=None) -> None:

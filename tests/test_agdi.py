@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,7 +15,12 @@ from baselines.agdi import (
     GDI,
     AGDIGains,
     AGDIPaper,
+    CHAT_UNIT_GAINS,
+    NU_MIN,
+    NU_UNIT_GAINS,
     attitude_F_G,
+    gains_for_vehicle,
+    inertia_scale,
     nu_floor_for_stability,
     null_projector,
     paper_gains,
@@ -25,7 +31,7 @@ from baselines.agdi import (
 from baselines.rollout import run_episodes
 from baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
 from quad_gym.tasks import make_task, reference_trajectory
-from quad_gym.vehicle import X4_FLYER, P
+from quad_gym.vehicle import CRAZYFLIE2, HUMMINGBIRD, X4_FLYER, P
 
 G = X4_FLYER.g
 M = X4_FLYER.mass
@@ -534,3 +540,46 @@ def test_null_space_control_is_needed():
     assert records[0]["terminated"]
     records, _, _ = _flown(AGDI(num_envs=1), sc, t0=0.0)
     assert not records[0]["terminated"]
+
+
+def test_inertia_dependent_gains_scale_with_the_vehicle():
+    """The gains are in the X-4 Flyer's units: on it they are flown as they are (the same
+    object, so its numbers stay bit-identical); on another vehicle the nu-like gains are
+    multiplied by nu_lim(vehicle) / nu_lim(X-4) (the floor stays the same multiple of the
+    sampled loop's limit, the near-zero-error stiffness 2 kappa eta / (J^2 nu_min) the same
+    in s^-2), C_hat's by its square root; the kinematic ones (eta, ea_guard) are unchanged."""
+    g = AGDIGains()
+    x4 = AGDI(X4_FLYER, num_envs=1)
+    assert x4.vehicle_gains is x4.gains and x4.vehicle_gains.nu_min == 0.3084463221063573
+    assert x4._gains[0, NU_MIN] == g.nu_min
+    multiple = g.nu_min / nu_floor_for_stability(g, X4_FLYER, 0.01)
+    for v in (CRAZYFLIE2, HUMMINGBIRD):
+        c = AGDI(v, num_envs=1)
+        vg = c.vehicle_gains
+        assert vg.nu_min / c.nu_floor_for_stability() == pytest.approx(multiple, rel=1e-12)
+        stiffness = 2 * g.eta / (np.array([v.Jx, X4_FLYER.Jx]) ** 2 * np.array([vg.nu_min, g.nu_min]))
+        assert stiffness[0] == pytest.approx(stiffness[1], rel=1e-12)
+        s = vg.nu_min / g.nu_min
+        assert s > 100.0  # both are far lighter than the X-4 Flyer
+        for name in NU_UNIT_GAINS:
+            assert getattr(vg, name) == pytest.approx(s * getattr(g, name), rel=1e-12)
+        for name in CHAT_UNIT_GAINS:
+            assert getattr(vg, name) == pytest.approx(math.sqrt(s) * getattr(g, name), rel=1e-12)
+        assert (vg.eta, vg.ea_guard, vg.q_rp, vg.c1) == (g.eta, g.ea_guard, g.q_rp, g.c1)
+        assert c._gains[0, NU_MIN] == vg.nu_min and c.gains == g
+    # A vehicle with a tenth of the X-4's inertia on every axis: (J_ref / J)^2 = 100.
+    small = dataclasses.replace(X4_FLYER, Jx=X4_FLYER.Jx / 10, Jy=X4_FLYER.Jy / 10, Jz=X4_FLYER.Jz / 10)
+    assert inertia_scale(g, small, X4_FLYER) == pytest.approx(100.0, rel=1e-12)
+    assert gains_for_vehicle(paper_gains(), small).nu_min == 0.0  # the paper variant keeps no floor
+
+
+def test_agdi_chatter_on_a_crazyflie_under_gusts_is_like_se3s():
+    """With the gains converted to its inertia, AGDI hovers the Crazyflie 2.x under gusts
+    with chatter within 2x SE(3)'s (bound chosen before the run; with the X-4's numbers
+    flown as they are it chattered ~2000x SE(3)'s, 6 % of steps saturated) and no rotor at
+    a limit."""
+    env = {"task": "hover", "wind": "gusts", "randomize": "none", "vehicle": "crazyflie2", "episode_length": 3.0}
+    rec = {c: run_episodes(c, env, [0, 1], streaming=True).records for c in ("agdi", "se3")}
+    chatter = {c: np.mean([r["chatter"] for r in rs]) for c, rs in rec.items()}
+    assert chatter["agdi"] <= 2.0 * chatter["se3"]
+    assert all(r["saturation"] == 0.0 and not r["terminated"] for r in rec["agdi"])
