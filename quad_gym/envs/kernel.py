@@ -138,6 +138,22 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
 
 
 @njit(cache=True, inline="always")
+def _write_rotation(obs, qw, qx, qy, qz):
+    """The rotation matrix of the unit quaternion into the observation (row-major), one
+    copy for the true and the sensed observation."""
+    o = OBS_ROTATION_AT
+    obs[o] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    obs[o + 1] = 2.0 * (qx * qy - qw * qz)
+    obs[o + 2] = 2.0 * (qx * qz + qw * qy)
+    obs[o + 3] = 2.0 * (qx * qy + qw * qz)
+    obs[o + 4] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    obs[o + 5] = 2.0 * (qy * qz - qw * qx)
+    obs[o + 6] = 2.0 * (qx * qz - qw * qy)
+    obs[o + 7] = 2.0 * (qy * qz + qw * qx)
+    obs[o + 8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+@njit(cache=True, inline="always")
 def observe(state, task_params, t, prev_action, wind, limits, airborne, touched_down, obs, info):
     """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|).
 
@@ -172,16 +188,7 @@ def observe(state, task_params, t, prev_action, wind, limits, airborne, touched_
         obs[OBS_REF_ACC_AT + j] = ref[REF_ACC_AT + j] / OBS_REF_SCALE
     ep = math.sqrt(ep)
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    o = OBS_ROTATION_AT
-    obs[o] = 1.0 - 2.0 * (qy * qy + qz * qz)
-    obs[o + 1] = 2.0 * (qx * qy - qw * qz)
-    obs[o + 2] = 2.0 * (qx * qz + qw * qy)
-    obs[o + 3] = 2.0 * (qx * qy + qw * qz)
-    obs[o + 4] = 1.0 - 2.0 * (qx * qx + qz * qz)
-    obs[o + 5] = 2.0 * (qy * qz - qw * qx)
-    obs[o + 6] = 2.0 * (qx * qz - qw * qy)
-    obs[o + 7] = 2.0 * (qy * qz + qw * qx)
-    obs[o + 8] = r22
+    _write_rotation(obs, qw, qx, qy, qz)
     dpsi = psi - ref[REF_YAW]
     obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
     obs[OBS_YAW_ERR_COS] = math.cos(dpsi)
@@ -246,16 +253,7 @@ def measure(sample, sensor, bias, key, counter, dt, obs, info):
     info[INFO_MEASURED_AT + 6] = phi
     info[INFO_MEASURED_AT + 7] = theta
     info[INFO_MEASURED_AT + 8] = psi
-    o = OBS_ROTATION_AT
-    obs[o] = 1.0 - 2.0 * (qy * qy + qz * qz)
-    obs[o + 1] = 2.0 * (qx * qy - qw * qz)
-    obs[o + 2] = 2.0 * (qx * qz + qw * qy)
-    obs[o + 3] = 2.0 * (qx * qy + qw * qz)
-    obs[o + 4] = 1.0 - 2.0 * (qx * qx + qz * qz)
-    obs[o + 5] = 2.0 * (qy * qz - qw * qx)
-    obs[o + 6] = 2.0 * (qx * qz - qw * qy)
-    obs[o + 7] = 2.0 * (qy * qz + qw * qx)
-    obs[o + 8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    _write_rotation(obs, qw, qx, qy, qz)
     dpsi = psi - info[INFO_REF_AT + REF_YAW]
     obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
     obs[OBS_YAW_ERR_COS] = math.cos(dpsi)

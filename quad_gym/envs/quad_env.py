@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import gymnasium as gym
@@ -10,12 +9,12 @@ from gymnasium import spaces
 
 from . import layout as L
 from .batch import EnvConfig, QuadBatch
-from .spec_json import json_kwargs
+from .spec_json import JsonSpec
 
 __all__ = ["QuadAGDIEnv"]
 
 
-class QuadAGDIEnv(gym.Env):
+class QuadAGDIEnv(JsonSpec, gym.Env):
     """
     ## Description
 
@@ -173,18 +172,6 @@ class QuadAGDIEnv(gym.Env):
             from ..render import Renderer
 
             self._renderer = Renderer()
-
-    # The spec Gymnasium sets after construction keeps its kwargs in plain JSON form, so
-    # gym.make(env.spec) and spec.to_json() round-trip every argument (see spec_json.py).
-    _spec = None
-
-    @property
-    def spec(self):
-        return self._spec
-
-    @spec.setter
-    def spec(self, value):
-        self._spec = value if value is None else dataclasses.replace(value, kwargs=json_kwargs(value.kwargs))
 
     # ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -28,7 +28,7 @@ from ..tasks import TaskSpec, make_task
 from ..vehicle import Vehicle, vehicle_to_json
 from ..wind import WindSpec
 
-__all__ = ["json_kwargs"]
+__all__ = ["json_kwargs", "JsonSpec"]
 
 
 def _plain(v):
@@ -84,3 +84,18 @@ def json_kwargs(kwargs: dict) -> dict:
     if mode is not None and hasattr(mode, "value"):
         out["autoreset_mode"] = mode.value
     return {k: (v if k in ("reference_controller",) else _plain(v)) for k, v in out.items()}
+
+
+class JsonSpec:
+    """Mixin of both envs: the spec Gymnasium sets after construction keeps its kwargs in
+    plain JSON form, so ``gym.make(env.spec)`` and ``spec.to_json()`` round-trip every argument."""
+
+    _spec = None
+
+    @property
+    def spec(self):
+        return self._spec
+
+    @spec.setter
+    def spec(self, value):
+        self._spec = value if value is None else dataclasses.replace(value, kwargs=json_kwargs(value.kwargs))

@@ -42,7 +42,6 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
 
 from __future__ import annotations
 
-import dataclasses
 
 import sys
 
@@ -54,7 +53,7 @@ from gymnasium.vector.utils import batch_space
 from . import layout as L
 from .batch import EnvConfig, QuadBatch
 from .info import info_views
-from .spec_json import json_kwargs
+from .spec_json import JsonSpec
 from ..vehicle import NUM_FIELDS
 
 __all__ = ["QuadAGDIVectorEnv"]
@@ -129,7 +128,7 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
-class QuadAGDIVectorEnv(VectorEnv):
+class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, render_mode: str | None = None,
@@ -161,18 +160,6 @@ class QuadAGDIVectorEnv(VectorEnv):
         # reset by the next step; DISABLED: by reset(options={"reset_mask": ...})).
         self._ended = np.zeros(self.num_envs, dtype=np.bool_)
         self._needs_reset = True  # before the first reset(), and after a failed autoreset
-
-    # The spec Gymnasium sets after construction keeps its kwargs in plain JSON form, so
-    # gym.make(env.spec) and spec.to_json() round-trip every argument (see spec_json.py).
-    _spec = None
-
-    @property
-    def spec(self):
-        return self._spec
-
-    @spec.setter
-    def spec(self, value):
-        self._spec = value if value is None else dataclasses.replace(value, kwargs=json_kwargs(value.kwargs))
 
     @property
     def batch(self) -> QuadBatch:
