@@ -14,8 +14,15 @@ k``): the validation conditions (hover, paper wind, start offsets up to 0.1 m, 1
 over the whole episode (start transient included).
 Target: 0 crashes and RMSE <= 0.10 m, in <= 60 s (median over the seeds).
 
-Writes ``<out>/time_to_hover.json`` (per seed: wall s, env steps, status, test numbers, the
-validation learning curve; the median; machine load; versions) and
+Before the timed runs it builds and steps the training and validation envs once (numba
+compiles its kernels on the first use in a fresh checkout and caches them, ``cache=True``);
+that one-time cost is reported separately as ``numba_warmup_s``. Each timed run is the
+wall clock of ``train()``, split in ``run_info.json`` into setup, rollouts (env steps and the
+policy's forward pass), PPO updates, validation and checkpoints.
+
+Writes ``<out>/time_to_hover.json`` (per seed: wall s, CPU s, load average before and after,
+the time split, env steps, status, test numbers, the validation learning curve; the median;
+machine load; versions) and
 ``<out>/time_to_hover.png`` (validation RMSE and crash rate against wall-clock seconds).
 """
 
@@ -38,7 +45,24 @@ TARGET_S = 60.0
 TARGET_RMSE = 0.10
 
 
-def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> list[dict]:
+def numba_warmup(cfg) -> float:
+    """Seconds to build and step the training and validation envs once: numba compiles the
+    kernels here on a fresh checkout (then loads them from its cache), not inside a timed run."""
+    import numpy as np
+
+    from train.evaluate import run_episodes
+    from train.train import make_env
+
+    t0 = time.perf_counter()
+    env = make_env(cfg.replace(num_envs=2))
+    env.reset()
+    env.step(np.zeros((2, 4), dtype=np.float32))
+    env.close()
+    run_episodes(None, cfg.eval_env_kwargs(), range(2), max_steps=2)
+    return time.perf_counter() - t0
+
+
+def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict], float]:
     """Train the preset's set of ``n`` runs (``quad-gym train --preset hover-fast --seeds n``:
     independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
     from train.config import TEST_SEED_BASE, TrainConfig
@@ -48,16 +72,18 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> list[dict]:
     from train.sets import train_set
     from train.train import train
 
-    walls = {}
+    walls, cpus, loads = {}, {}, {}
 
     def timed(c, **kw):
-        t0 = time.perf_counter()
+        load0, t0, c0 = os.getloadavg()[0], time.perf_counter(), time.process_time()
         out = train(c, **kw)
-        walls[c.seed] = time.perf_counter() - t0
+        walls[c.seed], cpus[c.seed] = time.perf_counter() - t0, time.process_time() - c0
+        loads[c.seed] = [round(load0, 2), round(os.getloadavg()[0], 2)]
         return out
 
     cfg = TrainConfig(**{**preset("hover-fast"), "output_dir": str(runs), "run_name": "ppo_hover_fast",
                          "progress_bar": False})
+    warmup_s = numba_warmup(cfg)
     set_dir = train_set(cfg, n, overwrite=True, train_fn=timed)
     meta = json.loads((set_dir / "set.json").read_text())
     results = []
@@ -71,14 +97,15 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> list[dict]:
         res = run_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
         s = summarize(res)
         results.append({
-            "seed": seed, "wall_s": round(walls[seed], 2), "env_steps": info.get("num_timesteps"),
-            "status": info.get("status"),
+            "seed": seed, "wall_s": round(walls[seed], 2), "cpu_s": round(cpus[seed], 2), "loadavg_1min": loads[seed],
+            "setup_s": info.get("setup_s"), "time_split_s": info.get("time_split_s"),
+            "env_steps": info.get("num_timesteps"), "status": info.get("status"),
             "test": {"episodes": test_episodes, "crashes": s["crashes"], "position_rmse": s["position_rmse"],
                      "position_rmse_ci95": s["position_rmse_ci95"]},
             "met": bool(s["crashes"] == 0 and s["position_rmse"] <= TARGET_RMSE),
             "curve": [{"wall_s": r["wall_s"], "timesteps": int(r["timesteps"]), "crash_rate": r["crash_rate"],
                        "position_rmse": r["position_rmse"]} for r in curve]})
-    return results
+    return results, warmup_s
 
 
 def plot(results: list[dict], path: Path) -> None:
@@ -118,12 +145,13 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     load0 = os.getloadavg()
-    results = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes)
+    results, warmup_s = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes)
     med = statistics.median(r["wall_s"] for r in results)
-    print(f"{'seed':>6} {'wall s':>8} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}")
+    print(f"numba warm-up (compile on a fresh checkout, else cache load): {warmup_s:.1f} s")
+    print(f"{'seed':>6} {'wall s':>8} {'CPU s':>7} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}")
     for r in results:
         t = r["test"]
-        print(f"{r['seed']:>6} {r['wall_s']:>8.1f} {r['env_steps']:>10} {r['status']:>18} "
+        print(f"{r['seed']:>6} {r['wall_s']:>8.1f} {r['cpu_s']:>7.1f} {r['env_steps']:>10} {r['status']:>18} "
               f"{t['crashes']:>4}/{t['episodes']:<3} {t['position_rmse']:>12.4f}")
     all_met = all(r["met"] for r in results)
     print(f"median wall clock {med:.1f} s (target <= {TARGET_S:.0f} s: {'met' if med <= TARGET_S else 'missed'}); "
@@ -135,7 +163,8 @@ def main(argv=None) -> int:
     import stable_baselines3
 
     doc = {"command": " ".join([Path(sys.argv[0]).name] + list(argv if argv is not None else sys.argv[1:])),
-           "median_wall_s": med, "target_s": TARGET_S, "target_rmse_m": TARGET_RMSE, "all_seeds_met_test_target": all_met,
+           "median_wall_s": med, "median_cpu_s": statistics.median(r["cpu_s"] for r in results),
+           "numba_warmup_s": round(warmup_s, 2), "target_s": TARGET_S, "target_rmse_m": TARGET_RMSE, "all_seeds_met_test_target": all_met,
            "results": results, "loadavg_start": load0, "loadavg_end": os.getloadavg(), "cpus": os.cpu_count(),
            "versions": {"python": platform.python_version(), "numpy": numpy.__version__, "torch": torch.__version__,
                         "stable_baselines3": stable_baselines3.__version__}}

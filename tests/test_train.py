@@ -101,6 +101,11 @@ def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
         assert (run / "checkpoints/last_replay_buffer.safetensors").exists()
     info = json.loads((run / "run_info.json").read_text())
     assert info["status"] == "completed" and info["num_timesteps"] >= 256
+    # where the wall clock went: every part measured, none counted twice, together within the run's wall
+    split = info["time_split_s"]
+    assert set(split) == {"rollouts", "updates", "validation", "checkpoints"}
+    assert split["rollouts"] > 0 and split["updates"] > 0 and split["validation"] > 0 and split["checkpoints"] > 0
+    assert sum(split.values()) <= info["wall_s"] + 0.05 and info["setup_s"] > 0 and info["cpu_s"] > 0
     assert load_config(run / "config.json").algo == algo
     pol = load_policy(run)
     env = pol.make_env(num_envs=3)

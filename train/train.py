@@ -292,6 +292,33 @@ def _callback_class():
             self.hit_wall_limit = False
             self.tb = None
             self.reached_stop_rmse = False
+            # where learning's wall clock goes (run_info.json "time_split_s"): env stepping with the
+            # policy's forward pass (rollouts), gradient updates (between rollouts), validation, checkpoints
+            self.seconds = dict.fromkeys(("rollouts", "updates", "validation", "checkpoints"), 0.0)
+            self._rollout_t0 = self._rollout_t1 = None
+            self._within_rollouts = 0.0  # validation and checkpoint seconds spent inside a rollout
+
+        def _on_rollout_start(self) -> None:
+            now = time.perf_counter()
+            if self._rollout_t1 is not None:  # the update ran since the last rollout ended
+                self.seconds["updates"] += now - self._rollout_t1
+            self._rollout_t0, self._rollout_t1 = now, None
+
+        def _on_rollout_end(self) -> None:
+            self._rollout_t1 = time.perf_counter()
+            self.seconds["rollouts"] += self._rollout_t1 - self._rollout_t0
+            self._rollout_t0 = None
+
+        def _on_training_end(self) -> None:
+            if self._rollout_t0 is not None:  # learning stopped inside a rollout (stop_rmse, max_wall_s)
+                self._on_rollout_end()
+
+        def time_split(self) -> dict:
+            """Seconds spent in each part of learning; validation and checkpoints run inside the
+            rollouts (from the step callback) and are not counted twice."""
+            s = dict(self.seconds)
+            s["rollouts"] -= self._within_rollouts
+            return {k: round(max(v, 0.0), 4) for k, v in s.items()}
 
         def _on_training_start(self) -> None:
             c, t = self.config, self.model.num_timesteps
@@ -320,6 +347,18 @@ def _callback_class():
             return self.model.policy.predict(self.train_env.normalize_obs(obs), deterministic=True)[0]
 
         def evaluate(self) -> dict:
+            t0 = time.perf_counter()
+            try:
+                return self._evaluate()
+            finally:
+                self._count("validation", time.perf_counter() - t0)
+
+        def _count(self, part: str, seconds: float) -> None:
+            self.seconds[part] += seconds
+            if self._rollout_t0 is not None:
+                self._within_rollouts += seconds
+
+        def _evaluate(self) -> dict:
             c = self.config
             seeds = range(VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + c.eval_episodes)
             res = run_episodes(wrap_actor(self.act, augmenter_spec(c)), c.eval_env_kwargs(), seeds)
@@ -360,7 +399,9 @@ def _callback_class():
                 self.evaluate()
             if self.next_ckpt is not None and t >= self.next_ckpt:
                 self.next_ckpt += self.config.checkpoint_freq * max(1, (t - self.next_ckpt) // self.config.checkpoint_freq + 1)
+                t0 = time.perf_counter()
                 save_checkpoint(self.model, self.train_env, self.run_dir)
+                self._count("checkpoints", time.perf_counter() - t0)
             return True
 
         def close(self) -> None:
@@ -534,6 +575,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
 
     from .policy import refuse_pickle
 
+    t_call, cpu_call = time.perf_counter(), time.process_time()
     output_dir = Path(config.output_dir)
     run_dir = output_dir / config.name
     ck = run_dir / "checkpoints"
@@ -578,6 +620,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
 
     # (4) validation + checkpoints, (5) learn; save whatever was learned.
     t_start = time.time()
+    setup_s = time.perf_counter() - t_call  # folder, env and model construction (numba-compiled kernels load here)
     t0_steps = int(model.num_timesteps)
     callback = _callback_class()(config, run_dir, env, t_start)
     remaining = max(0, config.total_timesteps - model.num_timesteps)
@@ -606,7 +649,9 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
             callback.close()
             wall = time.time() - t_start
             info.update(status=status, num_timesteps=int(model.num_timesteps), wall_s=round(wall, 2),
-                        steps_per_s=round((model.num_timesteps - t0_steps) / max(wall, 1e-9), 1))
+                        steps_per_s=round((model.num_timesteps - t0_steps) / max(wall, 1e-9), 1),
+                        setup_s=round(setup_s, 2), time_split_s=callback.time_split(),
+                        cpu_s=round(time.process_time() - cpu_call, 2))
             (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
             env.close()
     # (6) learning curve
