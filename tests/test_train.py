@@ -85,6 +85,26 @@ def test_main_rejects_bad_config(capsys):
     assert "total_timesteps" in capsys.readouterr().err
 
 
+def test_validation_actions_equal_sb3_predict_bit_for_bit(tmp_path):
+    """The validation callback's direct deterministic forward pass is SB3's predict(), for PPO
+    (plain and gSDE, large gains pushing some actions past the box) and SAC (which goes through predict)."""
+    from train.train import deterministic_action, make_env, make_model
+
+    obs = np.random.default_rng(0).normal(0, 3, (7, 30)).astype(np.float32)
+    for kw in ({"algo": "ppo", "action_bias": "hover"}, {"algo": "ppo", "use_sde": True}, {"algo": "sac"}):
+        c = _tiny(tmp_path, **kw)
+        env = make_env(c)
+        model = make_model(c, env)
+        with __import__("torch").no_grad():
+            if kw["algo"] == "ppo":
+                model.policy.action_net.weight.mul_(300.0)  # some means outside [-1, 1]: clipped like predict()
+        want = model.policy.predict(obs, deterministic=True)[0]
+        got = deterministic_action(model.policy, obs)
+        assert got.dtype == want.dtype and np.array_equal(got, want), kw
+        assert kw["algo"] != "ppo" or (0 < (np.abs(got) == 1).mean() < 1)
+        env.close()
+
+
 # -- smoke runs -----------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_smoke_run_writes_files_and_reloads(tmp_path, algo):

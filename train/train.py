@@ -344,7 +344,7 @@ def _callback_class():
             return (-row["mean_return"], 0.0)
 
         def act(self, obs):
-            return self.model.policy.predict(self.train_env.normalize_obs(obs), deterministic=True)[0]
+            return deterministic_action(self.model.policy, self.train_env.normalize_obs(obs))
 
         def evaluate(self) -> dict:
             t0 = time.perf_counter()
@@ -411,6 +411,31 @@ def _callback_class():
             self.reached_stop_rmse = False
 
     return EvalCheckpointCallback
+
+
+def deterministic_action(policy, obs) -> np.ndarray:
+    """``policy.predict(obs, deterministic=True)[0]`` for a batch ``obs`` (N, d), bit for bit.
+
+    For SB3's Gaussian actor-critic policies (PPO, with or without gSDE) it computes the same
+    thing directly: the actor MLP's mean action, clipped to the action box. ``predict()``
+    spends about two thirds of a validation step on per-call overhead (mode switches over
+    every module, a distribution object with argument checks); validation flies ~1000 such
+    steps per evaluation. Any other policy goes through ``predict()``.
+    """
+    import torch as th
+    from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    if not (isinstance(policy, ActorCriticPolicy) and not policy.squash_output
+            and isinstance(policy.action_dist, (DiagGaussianDistribution, StateDependentNoiseDistribution))):
+        return policy.predict(obs, deterministic=True)[0]
+    if policy.training:
+        policy.set_training_mode(False)
+    with th.no_grad():
+        features = policy.extract_features(th.as_tensor(np.array(obs)), policy.pi_features_extractor)
+        mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+    space = policy.action_space
+    return np.clip(mean.numpy().reshape((-1, *space.shape)), space.low, space.high)
 
 
 def steps_to_run(config: TrainConfig, remaining: int) -> int:
