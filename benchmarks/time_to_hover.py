@@ -14,9 +14,11 @@ k``): the validation conditions (hover, paper wind, start offsets up to 0.1 m, 1
 over the whole episode (start transient included).
 Target: 0 crashes and RMSE <= 0.10 m, in <= 60 s (median over the seeds).
 
-Before the timed runs it builds and steps the training and validation envs once (numba
-compiles its kernels on the first use in a fresh checkout and caches them, ``cache=True``);
-that one-time cost is reported separately as ``numba_warmup_s``. Each timed run is the
+Before the timed runs it imports torch and stable-baselines3 and builds, steps and validates
+a small copy of the config once (numba compiles its kernels on their first use in a fresh
+checkout and caches them, ``cache=True``): that once-per-process cost is reported apart,
+as ``startup`` (``import_s``, ``numba_warmup_s``); a ``quad-gym train`` command pays it
+on top of the run's wall clock. Each timed run is the
 wall clock of ``train()``, split in ``run_info.json`` into setup, rollouts (env steps and the
 policy's forward pass), PPO updates, validation and checkpoints.
 
@@ -45,24 +47,34 @@ TARGET_S = 60.0
 TARGET_RMSE = 0.10
 
 
-def numba_warmup(cfg) -> float:
-    """Seconds to build and step the training and validation envs once: numba compiles the
-    kernels here on a fresh checkout (then loads them from its cache), not inside a timed run."""
+def startup(cfg) -> dict:
+    """What a ``quad-gym train`` process pays once before learning, timed apart from the runs:
+    imports (torch, stable-baselines3, the package) and the numba kernels (compiled on their
+    first use in a fresh checkout and cached, ``cache=True``; later processes load them), by
+    building, stepping and validating a 2-env copy of the config and building its model."""
     import numpy as np
 
-    from train.evaluate import run_episodes
-    from train.train import make_env
-
     t0 = time.perf_counter()
-    env = make_env(cfg.replace(num_envs=2))
+    import stable_baselines3  # noqa: F401
+    import torch
+
+    torch.set_num_threads(1)  # as train() does (TrainConfig.torch_threads = 1)
+
+    from train.evaluate import run_episodes
+    from train.train import make_env, make_model
+
+    t1 = time.perf_counter()
+    small = cfg.replace(num_envs=2, batch_size=64)
+    env = make_env(small)
     env.reset()
     env.step(np.zeros((2, 4), dtype=np.float32))
+    make_model(small, env)
     env.close()
     run_episodes(None, cfg.eval_env_kwargs(), range(2), max_steps=2)
-    return time.perf_counter() - t0
+    return {"import_s": round(t1 - t0, 2), "numba_warmup_s": round(time.perf_counter() - t1, 2)}
 
 
-def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict], float]:
+def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict], dict]:
     """Train the preset's set of ``n`` runs (``quad-gym train --preset hover-fast --seeds n``:
     independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
     from train.config import TEST_SEED_BASE, TrainConfig
@@ -83,7 +95,7 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
 
     cfg = TrainConfig(**{**preset("hover-fast"), "output_dir": str(runs), "run_name": "ppo_hover_fast",
                          "progress_bar": False})
-    warmup_s = numba_warmup(cfg)
+    started = startup(cfg)
     set_dir = train_set(cfg, n, overwrite=True, train_fn=timed)
     meta = json.loads((set_dir / "set.json").read_text())
     results = []
@@ -105,7 +117,7 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
             "met": bool(s["crashes"] == 0 and s["position_rmse"] <= TARGET_RMSE),
             "curve": [{"wall_s": r["wall_s"], "timesteps": int(r["timesteps"]), "crash_rate": r["crash_rate"],
                        "position_rmse": r["position_rmse"]} for r in curve]})
-    return results, warmup_s
+    return results, started
 
 
 def plot(results: list[dict], path: Path) -> None:
@@ -141,13 +153,11 @@ def main(argv=None) -> int:
     p.add_argument("--runs", default="runs/time_to_hover", help="where the run folders go")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(1)
     load0 = os.getloadavg()
-    results, warmup_s = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes)
+    results, started = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes)
     med = statistics.median(r["wall_s"] for r in results)
-    print(f"numba warm-up (compile on a fresh checkout, else cache load): {warmup_s:.1f} s")
+    print(f"startup once per process (not in the runs): imports {started['import_s']:.1f} s, numba kernels "
+          f"{started['numba_warmup_s']:.1f} s (compiled on a fresh checkout, else loaded from the cache)")
     print(f"{'seed':>6} {'wall s':>8} {'CPU s':>7} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}")
     for r in results:
         t = r["test"]
@@ -161,10 +171,11 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     import numpy
     import stable_baselines3
+    import torch
 
     doc = {"command": " ".join([Path(sys.argv[0]).name] + list(argv if argv is not None else sys.argv[1:])),
            "median_wall_s": med, "median_cpu_s": statistics.median(r["cpu_s"] for r in results),
-           "numba_warmup_s": round(warmup_s, 2), "target_s": TARGET_S, "target_rmse_m": TARGET_RMSE, "all_seeds_met_test_target": all_met,
+           "startup": started, "target_s": TARGET_S, "target_rmse_m": TARGET_RMSE, "all_seeds_met_test_target": all_met,
            "results": results, "loadavg_start": load0, "loadavg_end": os.getloadavg(), "cpus": os.cpu_count(),
            "versions": {"python": platform.python_version(), "numpy": numpy.__version__, "torch": torch.__version__,
                         "stable_baselines3": stable_baselines3.__version__}}

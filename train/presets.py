@@ -1,16 +1,20 @@
 """Named training presets: ``quad-gym train --preset NAME`` starts from these TrainConfig fields.
 
 ``hover-fast`` -- time to a flying policy (benchmarks/time_to_hover.py measures it)
-    PPO from scratch, rotor-speed actions, on the hover task under the paper's wind
-    (``"paper"``: 3 m/s mean, 1 m/s gust, Dryden turbulence), nominal plant, random start
-    offsets (``initial_noise=0.3``). Learning stops at the first validation evaluation
-    (16 episodes of 10 s on the validation seeds) with no crash and position RMSE <= 0.07 m
-    (``stop_rmse``; the target on the test seeds is <= 0.10 m, with 0 crashes in 100).
-    What it combines (train/README.md says which mattered): the hover action prior
-    (``action_bias="hover"``) and a small initial action noise (``log_std_init=-1.6``); the
-    error-integral observation (``obs_error_integral``) that removes the steady offset the
-    mean wind pushes a memoryless policy into; short 5 s episodes; and many small PPO
-    iterations (128 envs x 32 steps, 4 epochs of 1024-minibatches).
+    PPO from scratch on the hover task under the paper's wind (``"paper"``: 3 m/s mean,
+    1 m/s gust, Dryden turbulence), nominal plant, random start offsets
+    (``initial_noise=0.3``). Learning stops at the first validation evaluation (16
+    episodes of 10 s on the validation seeds, start offsets up to 0.1 m) with no crash and
+    position RMSE <= 0.08 m (``stop_rmse``; the target on the test seeds is <= 0.10 m, with
+    0 crashes in 100).
+    What it combines (train/README.md "Presets" has the A/B runs, validation seeds only):
+    collective-thrust + body-torque actions (``action_mode="wrench"``, allocated by the
+    mixer) instead of four rotor speeds; gSDE exploration (``use_sde``, noise resampled
+    every 4 steps, ``log_std_init=-2``) instead of white Gaussian noise; learning rate
+    3e-3; the hover action prior (``action_bias="hover"``); the error-integral
+    observation (``obs_error_integral``) that removes the steady offset the mean wind
+    pushes a memoryless policy into; short 5 s episodes; many small PPO iterations
+    (128 envs x 32 steps, 4 epochs of 1024-minibatches).
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ __all__ = ["PRESETS", "preset"]
 PRESETS: dict[str, dict] = {
     "hover-fast": dict(
         algo="ppo", task="hover", wind="paper", randomize="none", initial_noise=0.3, episode_length=5.0,
-        total_timesteps=3_000_000, num_envs=128, n_steps=32, batch_size=1024, n_epochs=4,
-        learning_rate=1e-3, gamma=0.98, log_std_init=-1.6, action_bias="hover", obs_error_integral=0.5,
+        action_mode="wrench", total_timesteps=3_000_000, num_envs=128, n_steps=32, batch_size=1024, n_epochs=4,
+        learning_rate=3e-3, gamma=0.98, use_sde=True, sde_sample_freq=4, log_std_init=-2.0, action_bias="hover",
+        obs_error_integral=0.5,
         eval_freq=50_000, eval_episodes=16, eval_episode_length=10.0, eval_initial_noise=0.1, select_by="rmse",
         stop_rmse=0.08,
         checkpoint_freq=0, max_wall_s=600.0, tensorboard=False,
