@@ -29,6 +29,7 @@ CASES = {
     "world-box": dict(world_box=(100.0, 50.0), initial_noise=0.1, plant_overrides={"motor_tau": 0.03}),
     "residual-class": dict(action_mode="residual", reference_controller=StubReferenceController),
     "residual-name": dict(action_mode="residual", reference_controller="pid"),
+    "info-numeric": dict(info_format="numeric", task="hover"),
 }
 
 
@@ -59,8 +60,10 @@ def test_make_from_the_spec_and_from_its_json_gives_the_same_env(kw):
 def test_vector_env_spec_round_trips_through_json():
     venv = gym.make_vec("QuadAGDI-v0", num_envs=3, vectorization_mode="vector_entry_point",
                         vehicle=quad_gym.X4_FLYER.replace(mass=4.1), task=quad_gym.make_task("hover"),
-                        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, max_episode_steps=5)
+                        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, max_episode_steps=5,
+                        info_format="numeric")
     twin = gym.make_vec(EnvSpec.from_json(venv.spec.to_json()))
+    assert twin.unwrapped.config.info_format == "numeric"
     assert twin.num_envs == 3 and twin.unwrapped.max_episode_steps == 5
     assert twin.unwrapped.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP
     _same_config(venv.unwrapped.config, twin.unwrapped.config)

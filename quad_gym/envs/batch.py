@@ -24,7 +24,7 @@ from ..vehicle import NUM_FIELDS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
 from . import kernel
 from . import layout as L
-from .info import info_views
+from .info import INFO_FORMATS, info_views
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError"]
 
@@ -85,6 +85,7 @@ class EnvConfig:
     plant_overrides: dict = field(default_factory=dict)
     sensors: SensorSpec | str | dict | None = "none"
     latency: LatencySpec | float | dict | None = None
+    info_format: str = "gymnasium"
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -144,6 +145,8 @@ class EnvConfig:
         if rs > 1:
             raise ValueError(f"residual_scale must be in (0, 1] (fraction of half the rotor range), got {rs}")
         set_("residual_scale", rs)
+        if not isinstance(self.info_format, str) or self.info_format not in INFO_FORMATS:
+            raise ValueError(f"info_format must be one of {list(INFO_FORMATS)}, got {self.info_format!r}")
         rc = self.reference_controller
         if not (isinstance(rc, str) and rc) and not callable(rc):
             raise ValueError(

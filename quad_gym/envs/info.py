@@ -32,6 +32,18 @@ call (reset, autoreset; unmasked rows are not to be read: zeros when no episode 
 else those envs' current plants), which is what Gymnasium's vector envs over the single
 env report. The single env's ``reset()`` also gives ``params``: the
 ``true`` and ``nominal`` parameters as dicts by name.
+
+``info_format="numeric"`` (an env keyword, :data:`INFO_FORMATS`; the default is
+``"gymnasium"``, the schema above) is for tensor-based clients (TorchRL's ``GymEnv`` and
+``GymWrapper``), which infer one fixed spec per key from the first info: every value is a
+number or a numeric array, and every key is present at every call. It leaves out the three
+keys with no tensor form, each of which has a numeric twin: ``reference``
+(``reference_vector``), ``termination`` (``termination_code``, ``REASONS[code]``) and
+``params`` (``params_true``; the nominal values are the env's ``config.vehicle``), and
+gives ``params_true`` at every call: the plant of the episode in progress (constant over
+an episode); in the vector env for every env, so its mask ``"_params_true"`` is all True
+like every other mask. Both envs give the same keys, so Gymnasium's vector envs over the
+single env give what the native vector env gives.
 """
 
 from __future__ import annotations
@@ -40,25 +52,33 @@ import numpy as np
 
 from . import layout as L
 
-__all__ = ["info_views", "REASON_NAMES"]
+__all__ = ["info_views", "REASON_NAMES", "INFO_FORMATS", "NON_NUMERIC_KEYS"]
+
+#: The values of the envs' ``info_format`` keyword (the first is the default).
+INFO_FORMATS = ("gymnasium", "numeric")
+
+#: The keys that the ``"numeric"`` format leaves out (each has a numeric twin).
+NON_NUMERIC_KEYS = ("reference", "termination", "params")
 
 #: Reason names as a numpy array of ``str`` objects, indexed by code (``REASON_NAMES[codes]``):
 #: dtype object, as Gymnasium's own vector envs store strings (``gymnasium.utils``'
 #: ``data_equivalence`` and other clients cannot handle numpy's fixed-width str dtype).
 REASON_NAMES = np.array(L.REASONS, dtype=object)
 
-def info_views(rows: np.ndarray, masks: np.ndarray | None = None) -> dict:
+def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool = False) -> dict:
     """The info dict of ``rows``: one info vector (INFO_SIZE,) or a batch (N, INFO_SIZE).
 
     The arrays are views of ``rows`` (pass a copy the caller may keep). ``masks``: an (N,)
     bool array used as every ``"_key"`` mask of a batch (the vector env passes one shared,
-    read-only all-True array); None adds no masks. (Two spelled-out branches: this runs
-    every step, and indexing with ``...`` costs several times a plain slice.)
+    read-only all-True array); None adds no masks. ``numeric``: the ``"numeric"`` format's
+    keys (without ``reference`` and ``termination``; the envs add ``params_true``). (Two
+    spelled-out branches: this runs every step, and indexing with ``...`` costs several
+    times a plain slice.)
     """
     if rows.ndim == 1:
         ref = rows[L.INFO_REF]
         code = int(rows[L.INFO_REASON])
-        return {
+        out = {
             "position": rows[L.INFO_POS],
             "velocity": rows[L.INFO_VEL],
             "euler": rows[L.INFO_EULER],
@@ -74,6 +94,10 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None) -> dict:
             "termination": L.REASONS[code],
             "termination_code": code,
         }
+        if numeric:  # numpy scalars only: clients read every value's dtype
+            del out["reference"], out["termination"]
+            out["termination_code"] = np.int64(code)
+        return out
     ref = rows[:, L.INFO_REF]
     codes = rows[:, L.INFO_REASON].astype(np.int64)
     reference = {"position": ref[:, L.REF_POS], "velocity": ref[:, L.REF_VEL], "acceleration": ref[:, L.REF_ACC],
@@ -93,10 +117,12 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None) -> dict:
         "termination": REASON_NAMES[codes],
         "termination_code": codes,
     }
+    if numeric:
+        del out["reference"], out["termination"]
     if masks is not None:
         for name in _REFERENCE_KEYS:
             reference["_" + name] = masks
-        for name in _KEYS:
+        for name in (_NUMERIC_KEYS if numeric else _KEYS):
             out["_" + name] = masks
     return out
 
@@ -104,3 +130,4 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None) -> dict:
 _REFERENCE_KEYS = ("position", "velocity", "acceleration", "yaw", "yaw_rate", "yaw_acc")
 _KEYS = ("position", "velocity", "euler", "body_rates", "rotor_speeds", "reference", "reference_vector", "measured",
          "wind", "time", "tilt", "termination", "termination_code")
+_NUMERIC_KEYS = tuple(k for k in _KEYS if k not in NON_NUMERIC_KEYS)

@@ -9,7 +9,9 @@ from gymnasium import spaces
 
 from . import layout as L
 from .batch import EnvConfig, QuadBatch
+from .info import info_views
 from .spec_json import JsonSpec
+from ..vehicle import NUM_FIELDS
 
 __all__ = ["QuadAGDIEnv"]
 
@@ -110,7 +112,10 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     (``sensors="none"``, no latency) ``measured`` is the true state. At reset also ``params_true`` (the plant's parameter vector) and ``params``: the
     ``true`` (perturbed) and ``nominal`` vehicle parameters in effect for the episode. The
     vector env gives the same keys with the env axis first and ``"_key"`` masks; the full
-    table is in :mod:`quad_gym.envs.info`.
+    table is in :mod:`quad_gym.envs.info`. ``info_format="numeric"`` gives only numbers
+    and numeric arrays, the same keys at every step: without ``reference``,
+    ``termination`` and ``params`` (their numeric twins stay) and with ``params_true``
+    at every step, as tensor-based clients (TorchRL) need.
 
     ## Arguments
 
@@ -118,7 +123,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
     residual_scale=0.1, reference_controller="agdi", task_options={},
-    plant_overrides={}, sensors="none", latency=None, render_mode=None)``
+    plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
+    render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -138,6 +144,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``latency``: measurement and actuation delays in s (``quad_gym.latency.LatencySpec``,
       a dict ``{"measurement": s, "actuation": s}``, or one number: the measurement
       delay); a pair ``(lo, hi)`` is drawn per episode. Applied at physics substeps.
+    * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
+      ``quad_gym.envs.info.INFO_FORMATS``).
 
     ## Rendering
 
@@ -187,8 +195,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         if self._renderer is not None:
             self._renderer.reset()
             self._renderer.record(b)
-        info = b.reset_info(0)
-        return b.obs[0].copy(), info
+        return b.obs[0].copy(), self._info(reset=True)
 
     def step(self, action):
         if self._needs_reset:
@@ -210,7 +217,18 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
             self._renderer.record(b)
             if self.render_mode == "human":
                 self.render()
-        return b.obs[0].copy(), float(b.reward[0]), terminated, truncated, b.info_dict(0)
+        return b.obs[0].copy(), float(b.reward[0]), terminated, truncated, self._info(reset=False)
+
+    def _info(self, reset: bool) -> dict:
+        """The info in the env's ``info_format`` (:mod:`quad_gym.envs.info`): ``"numeric"`` has
+        the same keys at every call (``params_true`` included), ``"gymnasium"`` adds the
+        reset-only keys at reset."""
+        b = self._batch
+        if self.config.info_format == "numeric":
+            info = info_views(b.info[0].copy(), numeric=True)
+            info["params_true"] = b.params[0, :NUM_FIELDS].copy()
+            return info
+        return b.reset_info(0) if reset else b.info_dict(0)
 
     # ------------------------------------------------------------------------------
     @property

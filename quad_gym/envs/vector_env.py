@@ -36,7 +36,9 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
   ``"_params_true"``; present at every call: zeros when no episode began, else every
   env's current plant), columns in
-  ``quad_gym.vehicle.PARAM_NAMES``.
+  ``quad_gym.vehicle.PARAM_NAMES``. ``info_format="numeric"``: numbers only, the same keys
+  at every call (``params_true`` every env's current plant, all masks True), as the single
+  env in that format gives through Gymnasium's vector envs (:mod:`quad_gym.envs.info`).
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
 """
 
@@ -280,6 +282,10 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         """The info schema of both envs (:mod:`quad_gym.envs.info`) for the whole batch;
         ``began``: the envs whose episode began at this call (their ``params_true`` rows)."""
         b = self._batch
+        if self.config.info_format == "numeric":  # every key at every call: params_true too
+            infos = info_views(self._info_pool.copy(b.info), self._all_true, numeric=True)
+            infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), self._all_true
+            return infos
         infos = info_views(self._info_pool.copy(b.info), self._all_true)
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
