@@ -77,6 +77,7 @@ alone (no mean wind), convected at V = W20; "paper" (see ``WIND_PRESETS``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -213,31 +214,50 @@ class WindSpec:
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 
-    def sample_params(self, rng: np.random.Generator) -> np.ndarray:
-        """The per-episode parameter vector (``WIND_PARAM_SIZE`` float64, layout ``WP``).
+    def sample_params(self, rng: np.random.Generator, out=None) -> np.ndarray:
+        """The per-episode parameter vector (``WIND_PARAM_SIZE`` float64, layout ``WP``),
+        written into ``out`` (and returned) when given.
 
         Always draws exactly two uniforms from ``rng`` (direction, then gust phase),
         whether or not they are used, so the generator's later draws do not depend on
         the wind settings.
         """
         u_dir, u_phase = rng.random(2)
-        heading = 2.0 * math.pi * u_dir if self.random_direction else math.radians(self.direction_deg)
-        gust_heading = heading if self.gust_direction_deg is None else math.radians(self.gust_direction_deg)
-        c, s = math.cos(heading), math.sin(heading)
-        wp = np.zeros(WIND_PARAM_SIZE, dtype=np.float64)
-        wp[WP.MEAN_X] = self.speed * c
-        wp[WP.MEAN_Y] = self.speed * s
-        wp[WP.MEAN_Z] = self.vertical
-        wp[WP.GUST_X] = self.gust_amplitude * math.cos(gust_heading)
-        wp[WP.GUST_Y] = self.gust_amplitude * math.sin(gust_heading)
-        wp[WP.GUST_Z] = 0.0
-        wp[WP.GUST_OMEGA] = 2.0 * math.pi / self.gust_period
+        wp = np.zeros(WIND_PARAM_SIZE, dtype=np.float64) if out is None else out
+        wp[:] = _fixed_params(self)
         wp[WP.GUST_PHASE] = 2.0 * math.pi * u_phase
-        wp[WP.TURB_COS] = c
-        wp[WP.TURB_SIN] = s
-        wp[WP.W20] = self.w20_mps
-        wp[WP.CONV_SPEED] = self.convection_speed
+        if self.random_direction:
+            heading = 2.0 * math.pi * u_dir
+            gust_heading = heading if self.gust_direction_deg is None else math.radians(self.gust_direction_deg)
+            _write_headings(self, heading, gust_heading, wp)
         return wp
+
+
+@functools.lru_cache(maxsize=64)
+def _fixed_params(spec: WindSpec) -> np.ndarray:
+    """The entries of :meth:`WindSpec.sample_params` that no draw changes (all but the gust
+    phase, and the headings of a random direction), computed once per spec (read-only)."""
+    wp = np.zeros(WIND_PARAM_SIZE, dtype=np.float64)
+    heading = math.radians(spec.direction_deg)
+    gust_heading = heading if spec.gust_direction_deg is None else math.radians(spec.gust_direction_deg)
+    _write_headings(spec, heading, gust_heading, wp)
+    wp[WP.MEAN_Z] = spec.vertical
+    wp[WP.GUST_Z] = 0.0
+    wp[WP.GUST_OMEGA] = 2.0 * math.pi / spec.gust_period
+    wp[WP.W20] = spec.w20_mps
+    wp[WP.CONV_SPEED] = spec.convection_speed
+    wp.flags.writeable = False
+    return wp
+
+
+def _write_headings(spec: WindSpec, heading: float, gust_heading: float, wp: np.ndarray) -> None:
+    c, s = math.cos(heading), math.sin(heading)
+    wp[WP.MEAN_X] = spec.speed * c
+    wp[WP.MEAN_Y] = spec.speed * s
+    wp[WP.GUST_X] = spec.gust_amplitude * math.cos(gust_heading)
+    wp[WP.GUST_Y] = spec.gust_amplitude * math.sin(gust_heading)
+    wp[WP.TURB_COS] = c
+    wp[WP.TURB_SIN] = s
 
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(WindSpec))

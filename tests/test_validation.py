@@ -43,14 +43,12 @@ def test_a_reset_that_fails_inside_a_vector_step_leaves_every_env_consistent(mod
     kw = dict(task="hover", wind="paper", randomize="uniform15", episode_length=0.02)
     env = QuadAGDIVectorEnv(3, autoreset_mode=mode, **kw)
     env.reset(seed=0)
-    real = env.batch.reset_env
 
-    def failing(i, rng, initial_state=None):
-        if i == 1:
+    class Failing:  # env 1's generator: every draw from it fails
+        def __getattr__(self, name):
             raise ValueError("injected failure")
-        real(i, rng, initial_state)
 
-    monkeypatch.setattr(env.batch, "reset_env", failing)
+    env._rngs[1] = Failing()  # reset(seed=...) below gives every env a new generator
     hover = np.zeros((3, 4))
     with pytest.raises(RuntimeError, match="env 1"):
         for _ in range(4):

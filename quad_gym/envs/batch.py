@@ -20,13 +20,21 @@ from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
 from ..sensors import SENSOR_STATE_SIZE, SensorSpec, make_sensors
 from ..tasks import TaskSpec, make_task, reference
-from ..vehicle import NUM_FIELDS, X4_FLYER, Vehicle, make_vehicle
+from ..vehicle import NUM_FIELDS, NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
 from . import kernel
 from . import layout as L
 from .info import info_views
 
-__all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError"]
+__all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError", "ResetError"]
+
+
+class ResetError(RuntimeError):
+    """Drawing env ``index``'s new episode failed (``__cause__``: the original error)."""
+
+    def __init__(self, index: int, error: Exception):
+        super().__init__(f"reset of env {index} failed ({type(error).__name__}: {error})")
+        self.index = index
 
 
 class UnknownArgumentError(ValueError, TypeError):
@@ -272,8 +280,6 @@ class QuadBatch:
         dt_phys = 1.0 / config.physics_rate
         delayed = config.latency.enabled
         ring = config.latency.max_steps(dt_phys, config.substeps) if delayed else 1
-        self._latency = config.latency.sample(None, dt_phys, config.substeps) if not config.latency.is_random \
-            else None
         self.episodes = kernel.Episodes(
             state=np.zeros((n, L.STATE_SIZE)),
             params=nominal.copy(),
@@ -318,9 +324,7 @@ class QuadBatch:
         self.dt_phys = self.settings.dt_phys
         self.substeps = config.substeps
         self.hover_action = self._hover_action()
-        # A randomization without random ranges draws nothing, so every episode's plant
-        # (immutable) is the same: built at the first reset, then reused.
-        self._fixed_plant = None
+        self._allocate_draws()
         self.controller = None
         if self.mode == kernel.MODE_RESIDUAL:
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
@@ -334,48 +338,94 @@ class QuadBatch:
         return np.zeros(4)
 
     # -- reset -----------------------------------------------------------------------
-    def reset_env(self, i: int, rng: np.random.Generator, initial_state=None) -> None:
-        """Draw a new episode for env ``i`` from ``rng`` (fixed draw order).
+    #: Envs drawn per start_episodes call (bounds the draw buffers whatever N is).
+    RESET_CHUNK = 256
 
-        ``initial_state`` is validated before anything is drawn or written, so a rejected
-        reset leaves the running episode and the RNG untouched.
+    def reset_env(self, i: int, rng: np.random.Generator, initial_state=None) -> None:
+        """Draw a new episode for env ``i`` from ``rng``: :meth:`reset_envs` of one."""
+        self.reset_envs((i,), (rng,), initial_state)
+
+    def reset_envs(self, indices, rngs, initial_state=None) -> None:
+        """Draw new episodes for envs ``indices``, env ``indices[j]`` from ``rngs[j]`` (fixed
+        draw order per env: plant, task, wind, noise key, initial offsets, latency), then
+        start them all in one compiled call.
+
+        ``initial_state`` (the same for every env) is validated before anything is drawn or
+        written, so a rejected reset leaves the running episodes and the generators
+        untouched. A draw that fails raises :class:`ResetError` naming the env; envs of the
+        failing call may then be half-started (the vector env then demands a reset()).
         """
-        cfg = self.config
-        overrides = self.validate_initial_state(initial_state, cfg.vehicle.omega_max)
-        if self._fixed_plant is not None:
-            plant, plant_array = self._fixed_plant
-        else:
+        start = self._initial_state_record(self.validate_initial_state(initial_state, self.config.vehicle.omega_max))
+        d = self._draws
+        for c0 in range(0, len(indices), self.RESET_CHUNK):
+            chunk = np.asarray(indices[c0:c0 + self.RESET_CHUNK], dtype=np.int64)
+            for j, i in enumerate(chunk):
+                try:
+                    self._draw(j, rngs[c0 + j])
+                except Exception as e:
+                    raise ResetError(int(i), e) from e
+            m = len(chunk)
+            kernel.start_episodes(chunk, tuple(a[:m] for a in d), start, *self._args, self.hover_action)
+
+    def _draw(self, j: int, rng: np.random.Generator) -> None:
+        """One env's episode into row ``j`` of the draw buffers (rows of a fixed plant or a
+        fixed latency are filled once, at construction)."""
+        cfg, d = self.config, self._draws
+        if not self._fixed_plant:
             plant = cfg.randomize.sample(cfg.vehicle, rng)
             if cfg.plant_overrides:
                 plant = plant.replace(**cfg.plant_overrides)
-            plant_array = plant.to_array()
-            if not cfg.randomize.is_random:
-                self._fixed_plant = (plant, plant_array)
-        task_params = cfg.task.sample_params(rng)
-        wind_params = cfg.wind.sample_params(rng)
-        key = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
-        ref = np.empty(L.REF_SIZE)
-        reference(task_params, 0.0, ref)
+            d.params[j] = plant.to_array()
+            d.rotors[j] = plant.hover_omegas
+        cfg.task.sample_params(rng, out=d.task_params[j])
+        cfg.wind.sample_params(rng, out=d.wind_params[j])
+        d.noise_keys[j] = rng.integers(0, 2**63 - 1, dtype=np.int64)
         noise = cfg.initial_noise
-        pos = ref[L.REF_POS].copy()
-        vel = ref[L.REF_VEL].copy()  # already flying the reference (the helix starts at 3.7 m/s)
-        euler = np.array([0.0, 0.0, ref[L.REF_YAW]])
-        rates = np.zeros(3)
         if noise > 0:
-            pos += rng.uniform(-noise, noise, 3)
-            vel += rng.uniform(-0.5 * noise, 0.5 * noise, 3)
-            euler += rng.uniform(-0.2 * noise, 0.2 * noise, 3)
-            rates += rng.uniform(-0.5 * noise, 0.5 * noise, 3)
-            pos[2] = max(pos[2], 0.5)
-        x = dynamics.make_state(
-            overrides.get("position", pos), overrides.get("velocity", vel), overrides.get("euler", euler),
-            overrides.get("rates", rates), overrides.get("rotors", plant.hover_omegas),
-        )
+            off = d.offsets[j]
+            off[0:3] = rng.uniform(-noise, noise, 3)
+            off[3:6] = rng.uniform(-0.5 * noise, 0.5 * noise, 3)
+            off[6:9] = rng.uniform(-0.2 * noise, 0.2 * noise, 3)
+            off[9:12] = rng.uniform(-0.5 * noise, 0.5 * noise, 3)
         # Drawn last, and only when random, so that other configs keep their draws.
-        latency = self._latency if self._latency is not None else \
-            cfg.latency.sample(rng, self.dt_phys, self.substeps)
-        draw = (x, plant_array, task_params, wind_params, key, latency)  # an EpisodeDraw, as a plain tuple
-        kernel.start_episode(i, draw, *self._args, self.hover_action)
+        if cfg.latency.is_random:
+            d.latency[j] = cfg.latency.sample(rng, self.dt_phys, self.substeps)
+
+    def _allocate_draws(self) -> None:
+        """The draw buffers of :meth:`reset_envs` (``RESET_CHUNK`` rows) and their leading
+        views per chunk length (what ``start_episodes`` is called with, as plain tuples)."""
+        cfg = self.config
+        k = min(self.n, self.RESET_CHUNK)
+        d = self._draws = kernel.EpisodeDraws(
+            params=np.zeros((k, NUM_PARAMS)), rotors=np.zeros((k, 4)), task_params=np.zeros((k, L.TASK_PARAM_SIZE)),
+            wind_params=np.zeros((k, L.WIND_PARAM_SIZE)), noise_keys=np.zeros(k, dtype=np.uint64),
+            offsets=np.zeros((k, 12)), latency=np.zeros((k, L.LATENCY_SIZE), dtype=np.int64),
+        )
+        # A randomization without random ranges draws nothing, so every episode's plant is
+        # the same: its rows are written once.
+        self._fixed_plant = not cfg.randomize.is_random
+        if self._fixed_plant:
+            plant = cfg.randomize.sample(cfg.vehicle, np.random.default_rng(0))
+            if cfg.plant_overrides:
+                plant = plant.replace(**cfg.plant_overrides)
+            d.params[:] = plant.to_array()
+            d.rotors[:] = plant.hover_omegas
+        if not cfg.latency.is_random:
+            d.latency[:] = cfg.latency.sample(None, self.dt_phys, self.substeps)
+        self._no_overrides = self._initial_state_record({})
+
+    def _initial_state_record(self, overrides: dict) -> tuple:
+        """The :class:`~quad_gym.envs.kernel.InitialState` of a reset (as a plain tuple)."""
+        if not overrides and getattr(self, "_no_overrides", None) is not None:
+            return self._no_overrides
+        on = np.zeros(5, dtype=np.bool_)
+        values = np.zeros(16)
+        for k, (key, at) in enumerate((("position", 0), ("velocity", 3), ("euler", 6), ("rates", 9), ("rotors", 12))):
+            if key in overrides:
+                on[k] = True
+                v = overrides[key]
+                values[at:at + len(v)] = v
+        return (bool(self.config.initial_noise > 0), on, values)
 
     # Physical ranges of an initial state (beyond them the 500 Hz RK4 is no longer
     # accurate; 250 rad/s is also the observation's +-50 saturation of the gyro).

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ..dynamics import BLOCK, advance_block, advance_block_delayed, quat_to_euler
+from ..dynamics import BLOCK, advance_block, advance_block_delayed, euler_to_quat, quat_to_euler
 from ..mixer import mix_one
 from ..sensors import sensor_key, sensor_reset, sensor_sample
 from ..tasks import reference
@@ -35,12 +35,12 @@ from .layout import (
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
     OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS, OBS_YAW_ERR_SIN, REASON_CRASH, REASON_FLIP, REASON_NONE,
-    REASON_NON_FINITE, REASON_OUT_OF_BOUNDS, REASONS, REF_ACC_AT, REF_VEL_AT, REF_YAW, RESIDUAL_OBS_SIZE,
+    REASON_NON_FINITE, REASON_OUT_OF_BOUNDS, REASONS, REF_ACC_AT, REF_SIZE, REF_VEL_AT, REF_YAW, RESIDUAL_OBS_SIZE,
     LATENCY_ACT_STEPS, LATENCY_ACT_SUBSTEPS, LATENCY_MEAS_STEPS, LATENCY_MEAS_SUBSTEPS, SAMPLE_SIZE,
     STATE_POS_AT, STATE_QUAT_AT, STATE_RATES_AT, STATE_ROTORS_AT, STATE_SIZE, STATE_VEL_AT,
 )
 
-__all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraw", "step_kernel", "start_episode", "observe",
+__all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "step_kernel", "start_episodes", "observe",
            "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
            "MODE_RESIDUAL", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
@@ -95,15 +95,24 @@ class Settings(NamedTuple):
     delayed: bool  # latency on: ring buffers and the substep-resolved physics
 
 
-class EpisodeDraw(NamedTuple):
-    """One env's new episode, as drawn by ``QuadBatch.reset_env``."""
+class EpisodeDraws(NamedTuple):
+    """New episodes as drawn by ``QuadBatch.reset_envs`` (row j: the j-th env reset)."""
 
-    state: np.ndarray  # (STATE_SIZE,)
-    params: np.ndarray  # (NUM_PARAMS,)
-    task_params: np.ndarray  # (TASK_PARAM_SIZE,)
-    wind_params: np.ndarray  # (WIND_PARAM_SIZE,)
-    noise_key: np.uint64
-    latency: np.ndarray  # (LATENCY_SIZE,) int64
+    params: np.ndarray  # (K, NUM_PARAMS) the plants
+    rotors: np.ndarray  # (K, 4) their hover rotor speeds, the initial rotor state, rad/s
+    task_params: np.ndarray  # (K, TASK_PARAM_SIZE)
+    wind_params: np.ndarray  # (K, WIND_PARAM_SIZE)
+    noise_keys: np.ndarray  # (K,) uint64
+    offsets: np.ndarray  # (K, 12) initial-state offsets: position, velocity, Euler angles, rates
+    latency: np.ndarray  # (K, LATENCY_SIZE) int64
+
+
+class InitialState(NamedTuple):
+    """How a reset builds the initial states, the same for every env of one reset call."""
+
+    noisy: bool  # add EpisodeDraws.offsets (the env's initial_noise > 0)
+    override_on: np.ndarray  # (5,) bool: position, velocity, euler, rates, rotors given
+    override_values: np.ndarray  # (16,) their values (options["initial_state"])
 
 
 # numba types a plain tuple of arrays in C but a NamedTuple through Python (~1.7 us more
@@ -378,42 +387,82 @@ def step_kernel(episodes, outputs, settings, actions):
     return -1
 
 
+@njit(cache=True, inline="always")
+def _initial_state(draws, j, start, ref, x):
+    """Env ``j`` of ``draws``'s initial state into ``x`` (STATE_SIZE): on the reference at
+    t = 0 (position, velocity, yaw; the helix starts at 3.7 m/s), plus the drawn offsets,
+    then the caller's overrides (:class:`InitialState`)."""
+    off = draws.offsets[j]
+    noisy = start.noisy
+    for k in range(3):
+        x[STATE_POS_AT + k] = ref[k] + off[k] if noisy else ref[k]
+        x[STATE_VEL_AT + k] = ref[REF_VEL_AT + k] + off[3 + k] if noisy else ref[REF_VEL_AT + k]
+        x[STATE_RATES_AT + k] = off[9 + k] if noisy else 0.0
+    if noisy and x[STATE_POS_AT + 2] < 0.5:
+        x[STATE_POS_AT + 2] = 0.5
+    phi, theta, psi = (0.0 + off[6], 0.0 + off[7], ref[REF_YAW] + off[8]) if noisy else (0.0, 0.0, ref[REF_YAW])
+    on, v = start.override_on, start.override_values
+    if on[0]:
+        for k in range(3):
+            x[STATE_POS_AT + k] = v[k]
+    if on[1]:
+        for k in range(3):
+            x[STATE_VEL_AT + k] = v[3 + k]
+    if on[2]:
+        phi, theta, psi = v[6], v[7], v[8]
+    if on[3]:
+        for k in range(3):
+            x[STATE_RATES_AT + k] = v[9 + k]
+    qw, qx, qy, qz = euler_to_quat(phi, theta, psi)
+    x[STATE_QUAT_AT], x[STATE_QUAT_AT + 1], x[STATE_QUAT_AT + 2], x[STATE_QUAT_AT + 3] = qw, qx, qy, qz
+    for k in range(4):
+        x[STATE_ROTORS_AT + k] = v[12 + k] if on[4] else draws.rotors[j, k]
+
+
 @njit(cache=True)
-def start_episode(i, draw, episodes, outputs, settings, hover_action):
-    """Write env ``i``'s new episode (an :class:`EpisodeDraw`, what
-    :meth:`QuadBatch.reset_env` has drawn) into the batch and compute its first
-    observation. One call instead of a dozen row assignments and three kernel calls."""
-    d = EpisodeDraw(*draw)
+def start_episodes(indices, draws, start, episodes, outputs, settings, hover_action):
+    """Start the new episodes of envs ``indices`` (drawn by :meth:`QuadBatch.reset_envs`:
+    ``draws`` an :class:`EpisodeDraws` whose row ``j`` belongs to env ``indices[j]``,
+    ``start`` an :class:`InitialState`): write them into the batch and compute their first
+    observations. One call for all of them instead of a dozen row assignments each."""
+    d = EpisodeDraws(*draws)
+    st0 = InitialState(*start)
     ep_ = Episodes(*episodes)
     out = Outputs(*outputs)
     st = Settings(*settings)
-    x = d.state
-    ep_.state[i, :] = x
-    ep_.params[i, :] = d.params
-    ep_.task_params[i, :] = d.task_params
-    ep_.wind_params[i, :] = d.wind_params
-    ep_.noise_keys[i] = d.noise_key
-    wind_reset(ep_.wind_params[i], ep_.wind_state[i], ep_.noise_keys[i])
-    ep_.t[i] = 0.0
-    ep_.steps[i] = 0
-    ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
-    ep_.prev_action[i, :] = hover_action
-    ep_.latency[i, :] = d.latency
-    # Before the episode the motors held their initial speeds and the vehicle its state.
-    for s in range(ep_.command_ring.shape[1]):
-        ep_.command_ring[i, s, :] = x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4]
-        ep_.sample_ring[i, s, :] = x[0:SAMPLE_SIZE]
-    key = sensor_key(d.noise_key)
-    sensor_reset(st.sensor, ep_.sensor_bias[i], key)
+    ref = np.empty(REF_SIZE)
     wind = np.empty(3)
-    # The first step's wind (not kept: the step recomputes it from the same state).
-    wind_step(ep_.wind_params[i], ep_.wind_state[i].copy(), ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
-    observe(ep_.state[i], ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
-            False, out.obs[i], out.info[i])
-    if st.sensing:
-        measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
-    out.terminated[i] = False
-    out.reward[i] = 0.0
+    ws = np.empty(ep_.wind_state.shape[1])
+    for j in range(indices.shape[0]):
+        i = indices[j]
+        reference(d.task_params[j], 0.0, ref)
+        x = ep_.state[i]
+        _initial_state(d, j, st0, ref, x)
+        ep_.params[i, :] = d.params[j]
+        ep_.task_params[i, :] = d.task_params[j]
+        ep_.wind_params[i, :] = d.wind_params[j]
+        ep_.noise_keys[i] = d.noise_keys[j]
+        wind_reset(ep_.wind_params[i], ep_.wind_state[i], ep_.noise_keys[i])
+        ep_.t[i] = 0.0
+        ep_.steps[i] = 0
+        ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
+        ep_.prev_action[i, :] = hover_action
+        ep_.latency[i, :] = d.latency[j]
+        # Before the episode the motors held their initial speeds and the vehicle its state.
+        for s in range(ep_.command_ring.shape[1]):
+            ep_.command_ring[i, s, :] = x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4]
+            ep_.sample_ring[i, s, :] = x[0:SAMPLE_SIZE]
+        key = sensor_key(d.noise_keys[j])
+        sensor_reset(st.sensor, ep_.sensor_bias[i], key)
+        # The first step's wind (not kept: the step recomputes it from the same state).
+        ws[:] = ep_.wind_state[i]
+        wind_step(ep_.wind_params[i], ws, ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
+        observe(x, ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
+                False, out.obs[i], out.info[i])
+        if st.sensing:
+            measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
+        out.terminated[i] = False
+        out.reward[i] = 0.0
 
 
 @njit(cache=True)

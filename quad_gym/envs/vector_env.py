@@ -51,7 +51,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import layout as L
-from .batch import EnvConfig, QuadBatch
+from .batch import EnvConfig, QuadBatch, ResetError
 from .info import info_views
 from .spec_json import JsonSpec
 from ..vehicle import NUM_FIELDS
@@ -188,8 +188,8 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         if seeds is not None:
             for i in np.flatnonzero(mask):
                 self._rngs[i] = np.random.default_rng(seeds[i])
-        for i in np.flatnonzero(mask):
-            self._batch.reset_env(int(i), self._rngs[i], initial_state)
+        idx = np.flatnonzero(mask)
+        self._batch.reset_envs(idx, [self._rngs[i] for i in idx], initial_state)
         self._batch.refresh_reference_command(mask, only=None if mask.all() else mask)
         self._ended[mask] = False
         self._needs_reset = False
@@ -237,7 +237,7 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
                 final_info = self._infos()
                 self._autoreset(done)
                 # The new episodes' first infos replace the finished ones in the top level:
-                # reset_env(i) rewrites only row i of the info array, so one copy taken now
+                # reset_envs rewrites only the reset rows of the info array, so one copy taken now
                 # holds them and every other env's infos of this step.
                 infos = self._infos(began=done)
                 infos["final_obs"] = final_obs
@@ -266,14 +266,15 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         ``reset()`` before the next ``step()``, and the error names the env.
         """
         b = self._batch
-        i = -1
+        idx = np.flatnonzero(mask)
         try:
-            for i in np.flatnonzero(mask):
-                b.reset_env(int(i), self._rngs[i])
+            b.reset_envs(idx, [self._rngs[i] for i in idx])
             b.refresh_reference_command(reset_mask=mask, only=mask)
         except Exception as e:
             self._needs_reset = True
-            raise RuntimeError(f"autoreset of env {i} failed ({type(e).__name__}: {e}); "
+            cause = e.__cause__ if isinstance(e, ResetError) else e
+            which = f"env {e.index}" if isinstance(e, ResetError) else f"envs {idx.tolist()}"
+            raise RuntimeError(f"autoreset of {which} failed ({type(cause).__name__}: {cause}); "
                                "call reset() before the next step()") from e
 
     def _infos(self, began=None) -> dict:

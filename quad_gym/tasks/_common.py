@@ -92,14 +92,19 @@ class TaskSpec:
                 self, "duration", check(type(self).__name__, "duration", self.duration, low=0.0, low_open=True)
             )
 
-    def sample_params(self, rng=None) -> np.ndarray:
+    def sample_params(self, rng=None, out=None) -> np.ndarray:
         """The per-episode task parameter vector, shape ``(TASK_PARAM_SIZE,)``.
 
         ``rng`` is a ``np.random.Generator`` (or a seed for ``np.random.default_rng``);
         the result is a deterministic function of the generator state. Tasks without
-        randomness draw nothing from it.
+        randomness draw nothing from it. ``out``: a float64 array of that shape to write
+        into (and return) instead of a new one.
         """
-        tp = np.zeros(TASK_PARAM_SIZE, dtype=np.float64)
+        if out is None:
+            tp = np.zeros(TASK_PARAM_SIZE, dtype=np.float64)
+        else:
+            tp = out
+            tp.fill(0.0)
         tp[TASK_TYPE] = float(self.type_id)
         self._fill(tp, rng)
         return tp
