@@ -15,11 +15,10 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from .. import dynamics
 from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
 from ..sensors import SENSOR_STATE_SIZE, SensorSpec, make_sensors
-from ..tasks import TaskSpec, make_task, reference
+from ..tasks import TaskSpec, make_task
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
 from . import kernel
