@@ -389,6 +389,8 @@ def vector_env_breakdown(n=4096):
         b.reset_env(j, rngs[j])
 
     out["reset_env_us (one env, Python)"] = 1e6 * _time_per_call(one_reset)
+    every = np.arange(64)
+    out["reset_envs_us_per_env (64 envs, one call)"] = 1e6 * _time_per_call(lambda: b.reset_envs(every, rngs)) / 64
     return out
 
 
@@ -816,7 +818,8 @@ def main(argv=None):
         print(f"\nwhere the time goes at N=4096 (CPU ms per step): kernel {vb['kernel_ms']:.2f}, env step with "
               f"near-hover actions {vb['env_step_hover_ms']:.2f} ({vb['env_step_hover_resets_per_step']:.1f} resets), "
               f"with random actions {vb['env_step_random_ms']:.2f} ({vb['env_step_random_resets_per_step']:.1f} "
-              f"resets); one QuadBatch.reset_env {vb['reset_env_us (one env, Python)']:.1f} us")
+              f"resets); one QuadBatch.reset_env {vb['reset_env_us (one env, Python)']:.1f} us, "
+              f"reset_envs of 64 {vb['reset_envs_us_per_env (64 envs, one call)']:.1f} us per env")
     if modes:
         print("autoreset modes at N=4096 vs SameStep (best, CPU / wall): " + ", ".join(
             f"{k.rsplit('_', 1)[1]} x{m['ratio_best_cpu_vs_same_step'] or float('nan'):.3f} / "
@@ -837,22 +840,23 @@ def main(argv=None):
 #: it are in ``limits`` of the results file when a target is missed, or with --profile always).
 ANALYSIS = {
     "batched_env": (
-        "Per step at N=4096 (about 4 ms with random actions, see vector_env_breakdown_n4096): the fused kernel "
-        "(QuadBatch.step, one numba call) is about half. Its physics (5 RK4 substeps) runs 16 envs at a time as SIMD code "
-        "(dynamics.advance_block), about 0.1 us per env-step; the rest of the kernel is scalar libm work: the "
-        "Dryden turbulence (5 Box-Muller normals = 5 log + 5 sqrt + 5 cos, 2 pow, 3 exp, 1 expm1 per env-step; "
-        "wind=None is ~45 % faster) and the observation/reward (2 atan2, asin, acos, sin, cos, 2 exp, the "
-        "reference's sin/cos). Around the kernel, Python copies obs and info (into recycled buffers) and, with "
-        "random actions, autoresets ~1.6 % of the envs per step (~65 at N=4096), each ~15 us of Python in "
-        "QuadBatch.reset_env (task, wind and key draws from the env's own Generator ~8 us, make_state ~5 us, "
-        "one numba call) plus the vector env's bookkeeping: about a third of the step. A randomization with random ranges adds ~16 us per reset "
-        "(Randomization.sample -> Vehicle.replace with validation); the default 'paper' preset is fixed and "
-        "its plant is built once. numba parallel=True (2 threads, prange over blocks) was 2.6x slower in wall "
-        "time on this shared machine, so it is not used."),
+        "Per step at N=4096 (see vector_env_breakdown_n4096 for this run's figures): the fused kernel "
+        "(QuadBatch.step, one numba call) is well over half. Its physics (5 RK4 substeps) runs 16 envs at a time as "
+        "SIMD code (dynamics.advance_block); the rest of the kernel is scalar libm work: the Dryden turbulence "
+        "(5 Box-Muller normals = 5 log + 5 sqrt + 5 cos, 2 pow, 3 exp, 1 expm1 per env-step; wind=None is ~40 % "
+        "faster) and the observation/reward (2 atan2, asin, acos, sin, cos, 2 exp, the reference's sin/cos). "
+        "Around the kernel, Python copies obs and info (into recycled buffers) and, with random actions, "
+        "autoresets ~1.6 % of the envs per step (~65 at N=4096) in one QuadBatch.reset_envs call: per env, the "
+        "task, wind and key draws from the env's own Generator in Python (bit-identical replay of a single env "
+        "needs one generator per env), then one compiled start_episodes call for all of them (initial state, "
+        "first observation). A randomization with random ranges adds ~20 us per reset (Randomization.sample -> "
+        "Vehicle.replace with validation); the default 'paper' preset is fixed and its plant is built once. "
+        "numba parallel=True (2 threads, prange over blocks) was 2.6x slower in wall time on this shared "
+        "machine, so it is not used."),
     "single_env": (
-        "About 8 us per step through gym.make: ~2 us numba dispatch of the 22-argument kernel, ~1.5 us of "
-        "kernel, ~2.5 us building the info dict (13 array views of a copied row), ~1 us obs copy and "
-        "action conversion, the rest Python in step()."),
+        "About 8 us per step through gym.make (single_env_breakdown_us): the numba dispatch of the kernel's three "
+        "records (28 arrays and scalars unboxed per call), the kernel itself, building the info dict (array "
+        "views of a copied row), the obs copy and action conversion, the rest Python in step()."),
     "controllers": "One numba call per compute(); at N=1 the cost is the dispatch (~1.5 us), at N=4096 the arithmetic.",
 }
 

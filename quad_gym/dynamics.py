@@ -336,6 +336,54 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
             buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
 
 
+@njit(cache=True, inline="always")
+def _load_block(buf, state, params, start, count, wind, dt, airborne):
+    """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle and aero
+    tuples, motor decays, take-off flag) into the block buffer; True if any of them has
+    optional aerodynamics. The rotor commands are loaded by :func:`_saturate_command`."""
+    aero = False
+    for i in range(count):
+        n = start + i
+        p = params[n]
+        for j in range(STATE_SIZE):
+            buf[j, i] = state[n, j]
+        for j in range(3):
+            buf[_B_WIND + j, i] = wind[i, j]
+        v = _vehicle(p)
+        for j in range(_VEH):
+            buf[_B_VEH + j, i] = v[j]
+        va = _aero(p)
+        for j in range(_AER):
+            buf[_B_AERO + j, i] = va[j]
+        aero |= _has_aero(p)
+        tau_m = p[P_MOTOR_TAU]
+        buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
+        buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
+        buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
+        buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
+        buf[_B_CRASH, i] = 0.0
+    return aero
+
+
+@njit(cache=True, inline="always")
+def _saturate_command(buf, i, p, wcmd):
+    """Block vehicle ``i``'s rotor command ``wcmd`` (4,), saturated to its motors' range."""
+    lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
+    for j in range(4):
+        c = wcmd[j]
+        buf[_B_WC + j, i] = lo if c < lo else (hi if c > hi else c)
+
+
+@njit(cache=True, inline="always")
+def _store_block(buf, state, start, count, airborne, crashed):
+    """The block buffer's states and flags back into the batch."""
+    for i in range(count):
+        for j in range(STATE_SIZE):
+            state[start + i, j] = buf[j, i]
+        airborne[start + i] = buf[_B_AIRBORNE, i] > 0.0
+        crashed[i] = buf[_B_CRASH, i] > 0.0
+
+
 @njit(cache=True, error_model="numpy")
 def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborne, airborne_height, crashed):
     """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
@@ -351,40 +399,14 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborn
     quaternion) would give inf/NaN here instead of raising ``ZeroDivisionError``.
     """
     buf = np.empty((_BLOCK_ROWS, BLOCK))
-    aero = False
+    aero = _load_block(buf, state, params, start, count, wind, dt, airborne)
     for i in range(count):
-        n = start + i
-        p = params[n]
-        for j in range(STATE_SIZE):
-            buf[j, i] = state[n, j]
-        lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
-        for j in range(4):
-            c = wcmd[i, j]
-            buf[_B_WC + j, i] = lo if c < lo else (hi if c > hi else c)
-        for j in range(3):
-            buf[_B_WIND + j, i] = wind[i, j]
-        v = _vehicle(p)
-        for j in range(_VEH):
-            buf[_B_VEH + j, i] = v[j]
-        va = _aero(p)
-        for j in range(_AER):
-            buf[_B_AERO + j, i] = va[j]
-        aero |= _has_aero(p)
-        tau_m = p[P_MOTOR_TAU]
-        buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
-        buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
-        buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
-        buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
-        buf[_B_CRASH, i] = 0.0
+        _saturate_command(buf, i, params[start + i], wcmd[i])
     if aero:
         _block_substeps(buf, count, dt, substeps, True, airborne_height)
     else:
         _block_substeps(buf, count, dt, substeps, False, airborne_height)
-    for i in range(count):
-        for j in range(STATE_SIZE):
-            state[start + i, j] = buf[j, i]
-        airborne[start + i] = buf[_B_AIRBORNE, i] > 0.0
-        crashed[i] = buf[_B_CRASH, i] > 0.0
+    _store_block(buf, state, start, count, airborne, crashed)
 
 
 @njit(cache=True, error_model="numpy")
@@ -398,36 +420,11 @@ def advance_block_delayed(state, params, start, count, wcmd_prev, wcmd, switch, 
     :func:`advance_block` (so the same bits per substep); between substeps a short scalar
     loop switches commands and takes the samples."""
     buf = np.empty((_BLOCK_ROWS, BLOCK))
-    aero = False
-    for i in range(count):
-        n = start + i
-        p = params[n]
-        for j in range(STATE_SIZE):
-            buf[j, i] = state[n, j]
-        for j in range(3):
-            buf[_B_WIND + j, i] = wind[i, j]
-        v = _vehicle(p)
-        for j in range(_VEH):
-            buf[_B_VEH + j, i] = v[j]
-        va = _aero(p)
-        for j in range(_AER):
-            buf[_B_AERO + j, i] = va[j]
-        aero |= _has_aero(p)
-        tau_m = p[P_MOTOR_TAU]
-        buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
-        buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
-        buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
-        buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
-        buf[_B_CRASH, i] = 0.0
+    aero = _load_block(buf, state, params, start, count, wind, dt, airborne)
     for j in range(substeps):
         for i in range(count):
             if j == 0 or j == switch[i]:
-                src = wcmd_prev if j < switch[i] else wcmd
-                p = params[start + i]
-                lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
-                for r in range(4):
-                    c = src[i, r]
-                    buf[_B_WC + r, i] = lo if c < lo else (hi if c > hi else c)
+                _saturate_command(buf, i, params[start + i], wcmd_prev[i] if j < switch[i] else wcmd[i])
         if aero:
             _block_substeps(buf, count, dt, 1, True, airborne_height)
         else:
@@ -436,11 +433,7 @@ def advance_block_delayed(state, params, start, count, wcmd_prev, wcmd, switch, 
             if j + 1 == sample_at[i]:
                 for r in range(13):
                     sample[i, r] = buf[r, i]
-    for i in range(count):
-        for j in range(STATE_SIZE):
-            state[start + i, j] = buf[j, i]
-        airborne[start + i] = buf[_B_AIRBORNE, i] > 0.0
-        crashed[i] = buf[_B_CRASH, i] > 0.0
+    _store_block(buf, state, start, count, airborne, crashed)
 
 
 @njit(cache=True)

@@ -77,7 +77,6 @@ alone (no mean wind), convected at V = W20; "paper" (see ``WIND_PRESETS``).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -214,6 +213,16 @@ class WindSpec:
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def _fixed_params(self) -> np.ndarray:
+        """:func:`_fixed_params` of this spec, computed once (kept outside the fields, so
+        equality, hashing and ``as_dict`` ignore it)."""
+        cached = self.__dict__.get("_fixed")
+        if cached is None:
+            cached = _fixed_params(self)
+            cached.flags.writeable = False
+            object.__setattr__(self, "_fixed", cached)
+        return cached
+
     def sample_params(self, rng: np.random.Generator, out=None) -> np.ndarray:
         """The per-episode parameter vector (``WIND_PARAM_SIZE`` float64, layout ``WP``),
         written into ``out`` (and returned) when given.
@@ -224,7 +233,7 @@ class WindSpec:
         """
         u_dir, u_phase = rng.random(2)
         wp = np.zeros(WIND_PARAM_SIZE, dtype=np.float64) if out is None else out
-        wp[:] = _fixed_params(self)
+        wp[:] = self._fixed_params()
         wp[WP.GUST_PHASE] = 2.0 * math.pi * u_phase
         if self.random_direction:
             heading = 2.0 * math.pi * u_dir
@@ -233,10 +242,9 @@ class WindSpec:
         return wp
 
 
-@functools.lru_cache(maxsize=64)
 def _fixed_params(spec: WindSpec) -> np.ndarray:
     """The entries of :meth:`WindSpec.sample_params` that no draw changes (all but the gust
-    phase, and the headings of a random direction), computed once per spec (read-only)."""
+    phase, and the headings of a random direction)."""
     wp = np.zeros(WIND_PARAM_SIZE, dtype=np.float64)
     heading = math.radians(spec.direction_deg)
     gust_heading = heading if spec.gust_direction_deg is None else math.radians(spec.gust_direction_deg)
@@ -246,7 +254,6 @@ def _fixed_params(spec: WindSpec) -> np.ndarray:
     wp[WP.GUST_OMEGA] = 2.0 * math.pi / spec.gust_period
     wp[WP.W20] = spec.w20_mps
     wp[WP.CONV_SPEED] = spec.convection_speed
-    wp.flags.writeable = False
     return wp
 
 
