@@ -184,7 +184,7 @@ def _write(cfg, path):
 
 
 def test_load_policy_errors_name_the_file(tmp_path):
-    from train.policy import load_policy
+    from train.policy import UnsafeLoadWarning, load_policy
 
     with pytest.raises(FileNotFoundError, match="policy.safetensors"):
         load_policy(tmp_path)
@@ -194,7 +194,7 @@ def test_load_policy_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="policy.safetensors"):
         load_policy(tmp_path)
     (tmp_path / "model.zip").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="model.zip"):
+    with pytest.raises(ValueError, match="model.zip"), pytest.warns(UnsafeLoadWarning, match="runs any code"):
         load_policy(tmp_path / "model.zip", trust_pickle=True)
 
 
