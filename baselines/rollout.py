@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from quad_gym import metrics as M
 from quad_gym import plugins
@@ -40,7 +41,7 @@ from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN, Vehicle
 
-__all__ = ["Rollout", "Episodes", "EpisodeRecorder", "StreamRecorder", "run_episodes", "episode_record", "rollout", "policy_rollout",
+__all__ = ["Rollout", "Episodes", "EpisodeRecorder", "metric_stream", "run_episodes", "episode_record", "rollout", "policy_rollout",
            "make_controller", "controller_names", "controller_class", "is_controller"]
 
 
@@ -203,75 +204,43 @@ class EpisodeRecorder:
                        compute_time=compute_time, extras=dict(self.extras, **(extras or {})), **self.rec)
 
 
-class StreamRecorder(EpisodeRecorder):
-    """An :class:`EpisodeRecorder` that keeps only the last ``block`` rows of what the
-    metrics read and feeds them to a :class:`quad_gym.metrics.MetricStream` (no full time
-    series: memory does not grow with the episode length; the records equal
-    :func:`episode_record`'s to ~1e-15 relative)."""
+def metric_stream(params_true: np.ndarray, dt: float, **metric_kw) -> M.MetricStream:
+    """A :class:`quad_gym.metrics.MetricStream` for episodes flown on the plants
+    ``params_true`` (N, NUM_PARAMS): their rotor limits, hover speeds and gravity."""
+    plants = {}
+    for row in params_true:  # plants shared by many envs (the same seed) are read once
+        key = row.tobytes()
+        if key not in plants:
+            plants[key] = Vehicle.from_array(row)
+    rows = [plants[row.tobytes()] for row in params_true]
+    return M.MetricStream(len(rows), dt, (np.array([p.omega_min for p in rows]), np.array([p.omega_max for p in rows])),
+                          [p.hover_omega for p in rows], [p.g for p in rows], **metric_kw)
 
-    def __init__(self, num_envs: int, n_steps: int, params_true: np.ndarray, dt: float, block: int = 64, **metric_kw):
-        super().__init__(num_envs, block - 1, params_true, record=True, series=METRIC_SERIES)
-        self.block, self.k0 = block, 0
-        self.alive_all = np.zeros((n_steps + 1, num_envs), dtype=bool)
-        self.alive_all[0] = True
-        self.alive = self.alive_all  # after_step books into the full array
-        plants = {}
-        for n in range(num_envs):  # plants shared by many envs (the same seed) are read once
-            key = params_true[n].tobytes()
-            if key not in plants:
-                plants[key] = Vehicle.from_array(params_true[n])
-        rows = [plants[params_true[n].tobytes()] for n in range(num_envs)]
-        self.lo = np.array([p.omega_min for p in rows])[:, None]
-        self.hi = np.array([p.omega_max for p in rows])[:, None]
-        self.stream = M.MetricStream(num_envs, dt, (self.lo[:, 0], self.hi[:, 0]), [p.hover_omega for p in rows],
-                                     [p.g for p in rows], **metric_kw)
 
-    def record_state(self, k, src, rows=slice(None)):
-        super().record_state(k % self.block, src, rows)
-
-    def record_command(self, k, omega, attitude_desired=None, attitude_command=None, attrs=None):
-        super().record_command(k % self.block, omega, attitude_desired, attitude_command)
-        if (k + 1) % self.block == 0:  # the block is complete (row k + 1 starts the next one)
-            self.flush(k)
-
-    def after_step(self, k, reward, term, trunc, info) -> np.ndarray:
-        done = term | trunc
-        self.just_done = self.running & done
-        for n in np.flatnonzero(self.running & term):
-            self.termination[n] = int(info["final_info"]["termination_code"][n])
-        j = (k + 1) % self.block
-        self.record_state(k + 1, info)
-        if self.just_done.any():
-            self.record_state(k + 1, info["final_info"], self.just_done)
-        self.rec["reward"][j] = reward
-        self.alive_all[k + 1] = self.running
-        self.running &= ~done
-        return done
-
-    def flush(self, k_end: int) -> None:
-        """Feed rows ``k0 .. k_end`` to the metric stream and start a new block."""
-        if k_end < self.k0:
-            return
-        b = k_end - self.k0 + 1
-        r = self.rec
-        omega = np.clip(r["omega_cmd"][:b], self.lo, self.hi)  # what the env applies; NaN stays NaN
-        self.stream.add(self.k0, self.alive_all[self.k0:k_end + 1], r["measured"][:b, :, 0:3], r["reference"][:b],
-                        r["measured"][:b, :, 6:9], r["attitude_command"][:b], omega, r["reward"][:b])
-        for key in ("omega_cmd", "attitude_command", "attitude_desired"):
-            if key in self.keep:
-                r[key][:] = np.nan
-        self.k0 = k_end + 1
-
-    def records(self, last_row: int) -> list:
-        """Flush the rows up to ``last_row`` and return every env's record."""
-        self.flush(last_row)
-        out = []
-        for n in range(len(self.termination)):
-            m = self.stream.result(n, bool(self.termination[n]))
-            m["termination"] = K.REASONS[int(self.termination[n])]
-            m["steps"], m["return"] = m.pop("steps"), m.pop("return")
-            out.append(m)
-        return out
+@njit(cache=True)
+def _book_step(k, reason, max_steps, running, alive, command_ok, termination):
+    """Book control step ``k`` -> ``k + 1`` of a one-episode-per-env batch (no autoreset):
+    ``alive`` := the envs that were running (row ``k + 1`` is theirs), ``command_ok`` :=
+    not ended at this step (no command belongs to its row ``k + 1``), the termination
+    code of an env that terminated now, ``running`` without the envs that ended (terminated,
+    or truncated at their ``max_steps``). Returns (envs still running, any ended now)."""
+    n_running = 0
+    ended = False
+    for n in range(running.shape[0]):
+        code = int(reason[n])
+        term = code != 0
+        done = term or k + 1 >= max_steps[n]
+        was = running[n]
+        alive[n] = was
+        command_ok[n] = not (was and done)
+        if was and done:
+            ended = True
+            running[n] = False
+            if term:
+                termination[n] = code
+        elif was:
+            n_running += 1
+    return n_running, ended
 
 
 # ---------------------------------------------------------------------------------------
@@ -308,8 +277,6 @@ class _Scenarios:
         self._cat = cat
         self._last = [None] * len(self.venvs)
         self.active = [True] * len(self.venvs)
-        self._max_steps = None  # step_batches: per env, and the episodes still running per scenario
-        self._left = None
 
     def params(self):
         return self._cat([v.batch.params for v in self.venvs])
@@ -330,39 +297,95 @@ class _Scenarios:
         self._last = [r[1] for r in res]
         return self._cat([r[0] for r in res]), self._merge(self._last)
 
-    def step_batches(self, k, actions, running):
-        """Step ``k`` of a controller's batch, stepping each scenario's :class:`QuadBatch`
-        directly (no observations, no autoreset): each env flies one episode; an env whose
-        episode ended is stepped with a zero action and no longer recorded, so every
-        recorded value equals the vector env's. A scenario whose episodes all ended is not
-        stepped. Returns ``(reward, terminated, truncated, info)`` like :meth:`step`."""
-        if self._max_steps is None:
-            self._max_steps = np.concatenate([np.full(len(ss), v.batch.max_steps) for v, ss in
-                                              zip(self.venvs, self.seeds)])
-            self._left = [len(ss) for ss in self.seeds]
-        if not running.all():
-            actions = np.where(running[:, None], actions, 0.0)
-        for g, (v, sl) in enumerate(zip(self.venvs, self.slices)):
-            if self._left[g]:
-                bad = v.batch.step(actions[sl])
-                if bad >= 0:
-                    raise ValueError(f"actions[{sl.start + bad}] must be finite (no NaN or inf), "
-                                     f"got {actions[sl.start + bad].tolist()}")
+    # -- a controller's batch: the scenarios' arrays as one batch, stepped by the kernel ----
+    def fuse(self) -> None:
+        """After :meth:`reset`, gather the scenarios' :class:`QuadBatch` arrays into one
+        batch of N envs (one episode each, no autoreset): ``self.info``, ``self.reward``
+        (N, ...) hold every env's rows, and consecutive scenarios with the same kernel
+        settings share one array per field, so that :meth:`step_fused` steps them with one
+        kernel call (per-env arithmetic does not depend on the batch: the same bits)."""
         batches = [v.batch for v in self.venvs]
-        rows = batches[0].info.copy() if self.single else np.concatenate([b.info for b in batches])
+        whole = self.single
+        cat = (lambda xs: xs[0]) if whole else np.concatenate
+        self.info = cat([b.info for b in batches])
+        self.reward = cat([b.reward for b in batches])
+        terminated = cat([b.terminated for b in batches])
+        self.max_steps = np.concatenate([np.full(len(ss), b.max_steps) for b, ss in zip(batches, self.seeds)])
+
+        def key(b):
+            st = b.settings
+            return (st.mode, st.dt, st.dt_phys, st.substeps, st.limits.tobytes(), st.sensor.tobytes(), st.sensing,
+                    st.delayed, b.obs.shape[1:], tuple(x.shape[1:] for x in b.episodes))
+
+        self._chunks = []  # (first group, last group + 1, episodes, obs, settings)
+        g0 = 0
+        for g in range(1, len(batches) + 1):
+            if g == len(batches) or key(batches[g]) != key(batches[g0]):
+                part = batches[g0:g]
+                join = (lambda xs: xs[0]) if len(part) == 1 else np.concatenate
+                episodes = tuple(join(list(xs)) for xs in zip(*(tuple(b.episodes) for b in part)))
+                self._chunks.append((g0, g, episodes, join([b.obs for b in part]), tuple(part[0].settings)))
+                g0 = g
+        self._terminated = terminated
+        self._calls = None
+
+    def _kernel_calls(self):
+        """``(first env, last env + 1, kernel arguments)`` for each run of consecutive active
+        scenarios within a chunk (views of the fused arrays: no copies)."""
+        calls = []
+        for g0, g1, episodes, obs, settings in self._chunks:
+            base = self.slices[g0].start
+            g = g0
+            while g < g1:
+                if not self.active[g]:
+                    g += 1
+                    continue
+                h = g
+                while h < g1 and self.active[h]:
+                    h += 1
+                a, b = self.slices[g].start, self.slices[h - 1].stop
+                views = tuple(x[a - base:b - base] for x in episodes)
+                outputs = (obs[a - base:b - base], self.reward[a:b], self._terminated[a:b], self.info[a:b])
+                calls.append((a, b, (views, outputs, settings)))
+                g = h
+        return calls
+
+    def step_fused(self, actions, running) -> None:
+        """One control step of the fused batch (:meth:`fuse`); an env whose episode ended is
+        stepped with a zero action (and no longer recorded), a scenario whose episodes all
+        ended is not stepped (:meth:`retire`)."""
+        if self._calls is None:
+            self._calls = self._kernel_calls()
+        if not running.all():
+            actions[~running] = 0.0
+        for a, b, (episodes, outputs, settings) in self._calls:
+            bad = K.step_kernel(episodes, outputs, settings, actions[a:b])
+            if bad >= 0:
+                raise ValueError(f"actions[{a + bad}] must be finite (no NaN or inf), got {actions[a + bad].tolist()}")
+
+    def retire(self, running) -> None:
+        """Stop stepping the scenarios none of whose episodes is running."""
+        for g, sl in enumerate(self.slices):
+            if self.active[g] and not running[sl].any():
+                self.active[g] = False
+                self._calls = None
+
+    def step_batches(self, k, actions, running):
+        """Step ``k`` of a controller's batch (:meth:`step_fused`: no observations, no
+        autoreset, each env flies one episode, every recorded value equals the vector
+        env's). Returns ``(reward, terminated, truncated, info)`` like :meth:`step`."""
+        self.step_fused(actions, running)
+        rows = self.info.copy()
         reason = rows[:, L.INFO_REASON].astype(np.int64)
         term = reason != 0
-        trunc = ~term & (k + 1 >= self._max_steps)
-        reward = batches[0].reward.copy() if self.single else np.concatenate([b.reward for b in batches])
+        trunc = ~term & (k + 1 >= self.max_steps)
         info = {"measured": rows[:, L.INFO_MEASURED], "position": rows[:, L.INFO_POS], "velocity": rows[:, L.INFO_VEL],
                 "euler": rows[:, L.INFO_EULER], "body_rates": rows[:, L.INFO_RATES], "reference_vector": rows[:, L.INFO_REF],
                 "rotor_speeds": rows[:, L.INFO_ROTORS], "wind": rows[:, L.INFO_WIND], "termination_code": reason}
         info["final_info"] = info  # no autoreset: an episode's final state is the current row
-        ended = running & (term | trunc)
-        if ended.any():
-            for g, sl in enumerate(self.slices):
-                self._left[g] -= int(ended[sl].sum())
-        return reward, term, trunc, info
+        if (running & (term | trunc)).any():
+            self.retire(running & ~(term | trunc))
+        return self.reward.copy(), term, trunc, info
 
     def step(self, actions, running):
         obs, rew, term, trunc, infos, dones = [], [], [], [], [], []
@@ -390,7 +413,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
     (``controller``: True / False, or None to tell from the entrant, :func:`is_controller`).
     Returns a :class:`Rollout`; with ``stream_metrics`` (keyword arguments of
     :class:`quad_gym.metrics.MetricStream`, controllers only) ``(records, compute_time)``
-    from a :class:`StreamRecorder` instead."""
+    from :func:`_fly_streamed` instead."""
     controller = is_controller(entrant) if controller is None else bool(controller)
     sc = _Scenarios(env_kwargs, seeds, controller)
     N, n_steps = sc.num_envs, sc.n_steps
@@ -418,15 +441,14 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
 
                 ref.compute = timed
                 patched.append(ref)
+    if stream_metrics is not None and ctrl is not None:
+        return _fly_streamed(ctrl, sc, initial_state, stream_metrics)
     try:
         obs, info = sc.reset(initial_state)
         if ctrl is not None:
             ctrl.reset()
-        if stream_metrics is not None and ctrl is not None:
-            rec = StreamRecorder(N, n_steps, sc.params(), sc.dt, **stream_metrics)
-        else:
-            stream_metrics = None
-            rec = EpisodeRecorder(N, n_steps, sc.params(), record=bool(series), series=series or ())
+            sc.fuse()
+        rec = EpisodeRecorder(N, n_steps, sc.params(), record=bool(series), series=series or ())
         attrs = [a for a in record_attrs if ctrl is not None and isinstance(getattr(ctrl, a, None), np.ndarray)]
         action = np.zeros((N, 4))
         omega = np.zeros((N, 4))
@@ -471,9 +493,56 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
     finally:
         for ref in patched:
             del ref.compute  # back to the class's method
-    if stream_metrics is not None:
-        return rec.records(last_row), compute / (n_steps + 1)
     return rec.result(sc.dt, (compute + ref_time[0]) / (n_steps + 1))
+
+
+def _fly_streamed(ctrl, sc, initial_state, metric_kw):
+    """The closed loop of :func:`_fly` for a controller with the metrics streamed: the same
+    steps, rows and commands as :class:`EpisodeRecorder` books (row ``k``: the state after
+    ``k`` steps and the command computed from it, no command at an episode's last row),
+    each row fed to a :class:`quad_gym.metrics.MetricStream` as it is flown (read from the
+    fused batch's info rows, layout :mod:`quad_gym.envs.layout`), no time series kept; stops
+    when the last episode ends. Returns ``(records, compute seconds per step)``."""
+    N, n_steps = sc.num_envs, sc.n_steps
+    sc.reset(initial_state)
+    ctrl.reset()
+    sc.fuse()
+    stream = metric_stream(sc.params(), sc.dt, **metric_kw)
+    info, reward = sc.info, sc.reward
+    position, reference_rows, euler, reason = (info[:, L.INFO_POS], info[:, L.INFO_REF], info[:, L.INFO_EULER],
+                                               info[:, L.INFO_REASON])
+    measured, reference = np.empty((N, 12)), np.empty((N, 12))
+    action = np.zeros((N, 4))
+    running, alive, command_ok = np.ones(N, bool), np.ones(N, bool), np.ones(N, bool)
+    termination = np.zeros(N, dtype=np.int64)
+    compute = 0.0
+    for k in range(n_steps + 1):
+        np.copyto(measured, info[:, L.INFO_MEASURED])
+        np.copyto(reference, reference_rows)
+        t0 = time.perf_counter()
+        omega = ctrl.compute(measured, reference)
+        compute += time.perf_counter() - t0
+        att_cmd = getattr(ctrl, "attitude_command", None)
+        att_cmd = ctrl.attitude_desired if att_cmd is None else att_cmd
+        stream.add_row(k, alive, position, reference_rows, euler, att_cmd, omega, reward, command_ok)
+        if k == n_steps:
+            break
+        K.omega_to_rotor_action(omega, sc.nominal, action)
+        sc.step_fused(action, running)
+        n_running, ended = _book_step(k, reason, sc.max_steps, running, alive, command_ok, termination)
+        if not n_running:  # the last row: the final states, no commands
+            stream.add_row(k + 1, alive, position, reference_rows, euler, att_cmd, omega, reward, command_ok)
+            break
+        if ended:
+            ctrl.reset(~command_ok)  # a finished env's later episodes are not recorded
+            sc.retire(running)
+    records = []
+    for n in range(N):
+        m = stream.result(n, bool(termination[n]))
+        m["termination"] = K.REASONS[int(termination[n])]
+        m["steps"], m["return"] = m.pop("steps"), m.pop("return")
+        records.append(m)
+    return records, compute / (n_steps + 1)
 
 
 def _action_to_omega(venv, a, out):
@@ -548,10 +617,10 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     ``record_attrs``, e.g. AGDI's ``diag``) in ``Episodes.rollout``; without it only what
     the metrics read is kept and the loop stops when the last episode ends.
     ``steady_after`` adds the records' ``chatter_steady`` (chatter after that time).
-    ``streaming=True`` (a controller, no traces, no waypoints): the metrics are summed over
-    blocks of steps as the batch flies (:class:`StreamRecorder`), no time series is kept;
-    the records equal the default ones to ~1e-15 relative, at a fraction of the memory and
-    time (what the tuners use); ``metrics`` (record keys, :attr:`MetricStream.KEYS`) then
+    ``streaming=True`` (a controller, no traces, no waypoints): each step's metric terms are
+    summed as the batch flies (:func:`_fly_streamed`, :class:`quad_gym.metrics.MetricStream`),
+    no time series is kept; the records equal the default ones to ~1e-15 relative, at a
+    fraction of the memory and time (what the tuners use); ``metrics`` (record keys, :attr:`MetricStream.KEYS`) then
     limits them to those (the others' terms are not computed; None: all).
     """
     from quad_gym.envs.batch import EnvConfig

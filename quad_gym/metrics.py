@@ -140,147 +140,150 @@ def _saturated(omega, lo, hi):
 
 
 class MetricStream:
-    """:func:`episode_metrics` of ``N`` episodes at once, fed blocks of time steps.
+    """:func:`episode_metrics` of ``N`` episodes at once, fed one time step (:meth:`add_row`)
+    or a block of steps (:meth:`add`) at a time.
 
     Each env's episode is the rows where ``alive`` is True (a prefix of the run: rows
     ``0 .. steps``). ``omega_limits`` = ``(lo (N,), hi (N,))``, ``omega_hover`` and ``g``
-    are per env (the plant's); ``omega`` must be already clipped to them (what the env
+    are per env (the plant's); the rotor commands are clipped to those limits (what the env
     applies), NaN where no command was computed. Only running sums are kept, so memory does
-    not grow with the episode length. :meth:`result` gives env ``n``'s dict with the keys
-    and meaning of :func:`episode_metrics` called with ``attitude``, ``reference``,
-    ``attitude_command``, ``omega`` and ``steady_after``, plus ``steps`` and ``return``
-    (sum of the rewards of rows 1 .. steps).
+    not grow with the episode length; the sums are compiled (:mod:`quad_gym.metric_kernels`,
+    the per-step terms in numpy's order) and gathered per block of rows (``block`` rows of
+    :meth:`add_row`, or one :meth:`add` call) before they join the totals. :meth:`result`
+    gives env ``n``'s dict with the keys and meaning of :func:`episode_metrics` called with
+    ``attitude``, ``reference``, ``attitude_command``, ``omega`` and ``steady_after``, plus
+    ``steps`` and ``return`` (sum of the rewards of rows 1 .. steps).
     """
 
-    _SUMS = ("pos_sq", "pos_n", "att_sq", "att_n", "cmd_sq", "cmd_n")
     #: What a record holds; ``keys`` may leave out the optional ones (their terms are then not computed).
     KEYS = ("position_rmse", "position_max", "terminated", "duration", "attitude_rmse_deg", "attitude_cmd_rmse_deg",
             "chatter_steady", "effort", "saturation", "chatter", "success", "steps", "return")
 
     def __init__(self, num_envs: int, dt: float, omega_limits, omega_hover, g, *, skip: float = 0.0,
-                 bound: float = math.inf, steady_after: float | None = None, keys=None):
+                 bound: float = math.inf, steady_after: float | None = None, keys=None, block: int = 64):
+        from . import metric_kernels as MK
+
         n = int(num_envs)
         optional = {"attitude_rmse_deg", "attitude_cmd_rmse_deg", "effort", "saturation"}
         if keys is not None and not set(keys) <= set(self.KEYS):
             raise ValueError(f"keys must be a subset of {sorted(self.KEYS)}, got {sorted(set(keys) - set(self.KEYS))}")
+        if int(block) < 1:
+            raise ValueError(f"block must be an integer >= 1, got {block!r}")
         self.skipped = set() if keys is None else optional - set(keys)
         self.dt, self.skip, self.bound, self.steady_after = float(dt), float(skip), float(bound), steady_after
-        self.lo, self.hi = (np.asarray(x, dtype=np.float64).reshape(n, 1) for x in omega_limits)
-        self.hover = np.asarray(omega_hover, dtype=np.float64).reshape(n, 1)
-        self.g = np.asarray(g, dtype=np.float64).reshape(n)
-        # Sums over the window (t >= skip) and over the whole episode (the window of an
-        # episode that ends before ``skip``, as in episode_metrics).
-        self.win = {k: np.zeros(n) for k in self._SUMS}
-        self.all = {k: np.zeros(n) for k in self._SUMS}
-        self.pos_max_win, self.pos_max_all = np.full(n, -np.inf), np.full(n, -np.inf)
-        self.pos_nan_win, self.pos_nan_all = np.zeros(n, bool), np.zeros(n, bool)
-        self.omega_n, self.effort, self.sat = np.zeros(n), np.zeros(n), np.zeros(n)
-        self.chat, self.chat_n, self.steady, self.steady_n = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-        self.steady_rows = np.zeros(n)
-        self.ret = np.zeros(n)
-        self.last_row = np.full(n, -1)
-        self.prev_omega = np.full((n, 4), np.nan)  # the last row of the previous block
-        self.prev_row = -2
+        self._mk = MK
+        self.plant = np.zeros((n, MK.PLANT_COLS))
+        lo, hi = omega_limits
+        for col, value in ((MK.PL_LO, lo), (MK.PL_HI, hi), (MK.PL_HOVER, omega_hover), (MK.PL_G, g)):
+            self.plant[:, col] = np.asarray(value, dtype=np.float64).reshape(n)
+        self.opt = np.zeros(MK.OPT_SIZE)
+        self.opt[MK.OPT_DT], self.opt[MK.OPT_SKIP] = self.dt, self.skip
+        self.opt[MK.OPT_STEADY] = math.nan if steady_after is None else float(steady_after)
+        for col, key in ((MK.OPT_ATT, "attitude_rmse_deg"), (MK.OPT_CMD, "attitude_cmd_rmse_deg"),
+                         (MK.OPT_EFFORT, "effort"), (MK.OPT_SAT, "saturation")):
+            self.opt[col] = key not in self.skipped
+        self.acc = MK.new_accumulator(n)
+        self.prev_w = np.zeros((n, 4))
+        self.block = int(block)
+        self._grow(self.block)
+        self._rows = 0  # rows of the current block not yet folded into the totals
+        self._all_ok = np.ones(n, dtype=np.bool_)
+        self.prev_row = -1
+
+    def _grow(self, rows: int) -> None:
+        n = self.plant.shape[0]
+        self._buf = np.full((2, 2, rows, n), np.nan)  # (target, arctan2 argument, row, env)
+        self._sel = np.zeros((rows, n), dtype=np.int8)
+
+    def add_row(self, k: int, alive, position, reference, attitude, attitude_command, omega, reward,
+                command_ok=None) -> None:
+        """Row ``k`` of every env (rows must follow each other from 0): ``alive`` (N,) bool,
+        ``position`` (N, 3), ``reference`` (N, 12), ``attitude`` and ``attitude_command``
+        (N, 3) Euler, ``omega`` (N, 4) rotor commands, ``reward`` (N,) (the reward of the
+        step that led to row ``k``); ``command_ok`` (N,) bool, False where no command was
+        computed (its commands are then ignored; None: all computed)."""
+        if k != self.prev_row + 1:
+            raise ValueError(f"k: rows must follow each other, expected row {self.prev_row + 1}, got {k}")
+        self._mk.stream_row(self._rows, k, alive, position, reference, attitude, attitude_command, omega, reward,
+                            self._all_ok if command_ok is None else command_ok, self.plant, self.opt, self.acc,
+                            self.prev_w, self._buf, self._sel)
+        self._rows += 1
+        self.prev_row = k
+        if self._rows == self._sel.shape[0]:
+            self._fold()
 
     def add(self, k0: int, alive, position, reference, attitude, attitude_command, omega, reward) -> None:
-        """Rows ``k0 .. k0 + B - 1`` of every env: ``alive`` (B, N) bool, ``position`` (B, N, 3),
-        ``reference`` (B, N, 12), ``attitude`` and ``attitude_command`` (B, N, 3) Euler,
-        ``omega`` (B, N, 4) clipped rotor commands, ``reward`` (B, N)."""
+        """Rows ``k0 .. k0 + B - 1`` of every env as one block: ``alive`` (B, N) bool,
+        ``position`` (B, N, 3), ``reference`` (B, N, 12), ``attitude`` and
+        ``attitude_command`` (B, N, 3) Euler, ``omega`` (B, N, 4) rotor commands, ``reward`` (B, N)."""
         B = alive.shape[0]
-        if k0 != self.prev_row + 1 and self.prev_row != -2:
+        if k0 != self.prev_row + 1:
             raise ValueError(f"k0: blocks must follow each other, expected row {self.prev_row + 1}, got {k0}")
-        t = (np.arange(k0, k0 + B) * self.dt)[:, None]
-        rows = np.arange(k0, k0 + B)[:, None]
-        in_win = alive & (t >= self.skip)
-        self.last_row = np.where(alive.any(axis=0), np.max(np.where(alive, rows, -1), axis=0), self.last_row)
-        self.ret += np.where(alive & (rows >= 1), reward, 0.0).sum(axis=0)
-        # position
-        sq = _position_sq(position, reference)
-        fin = np.isfinite(sq)
-        for sums, sel in ((self.win, in_win), (self.all, alive)):
-            ok = sel & fin
-            sums["pos_sq"] += np.where(ok, sq, 0.0).sum(axis=0)
-            sums["pos_n"] += ok.sum(axis=0)
-        norm = np.sqrt(sq)
-        self.pos_max_win = np.maximum(self.pos_max_win, np.where(in_win & fin, norm, -np.inf).max(axis=0))
-        self.pos_max_all = np.maximum(self.pos_max_all, np.where(alive & fin, norm, -np.inf).max(axis=0))
-        self.pos_nan_win |= (in_win & ~fin).any(axis=0)
-        self.pos_nan_all |= (alive & ~fin).any(axis=0)
-        # attitude: against the reference's and against the commanded attitude
-        q = euler_to_quaternion(attitude)
-        g = np.broadcast_to(self.g, alive.shape)
-        targets = []
-        if "attitude_rmse_deg" not in self.skipped:
-            targets.append(("att", reference_attitude(reference, g)))
-        if "attitude_cmd_rmse_deg" not in self.skipped:
-            targets.append(("cmd", euler_to_quaternion(attitude_command)))
-        for key, target in targets:
-            a = attitude_angle(q, target)
-            fa = np.isfinite(a)
-            a2 = a * a
-            for sums, sel in ((self.win, in_win), (self.all, alive)):
-                ok = sel & fa
-                sums[key + "_sq"] += np.where(ok, a2, 0.0).sum(axis=0)
-                sums[key + "_n"] += ok.sum(axis=0)
-        # rotor commands: rows with a command (finite) of a live env
-        has = alive & np.all(np.isfinite(omega), axis=-1)
-        w = np.where(has[..., None], omega, 0.0)
-        self.omega_n += has.sum(axis=0)
-        if "effort" not in self.skipped:
-            self.effort += np.where(has[..., None], (w / self.hover) ** 2, 0.0).sum(axis=(0, 2))
-        if "saturation" not in self.skipped:
-            self.sat += (has & _saturated(w, self.lo, self.hi)).sum(axis=0)
-        prev = np.concatenate([self.prev_omega[None], omega[:-1]])
-        prev_has = np.concatenate([np.all(np.isfinite(self.prev_omega), axis=-1)[None], has[:-1]])
-        pair = has & prev_has
-        d = np.where(pair[..., None], np.abs(np.where(has[..., None], omega, 0.0) - np.where(pair[..., None], prev, 0.0)),
-                     0.0).sum(axis=-1)
-        self.chat += d.sum(axis=0)
-        self.chat_n += 4 * pair.sum(axis=0)
-        if self.steady_after is not None:
-            late = t >= self.steady_after
-            late_prev = (t - self.dt) >= self.steady_after
-            sp = pair & late & late_prev
-            self.steady += np.where(sp, d, 0.0).sum(axis=0)
-            self.steady_n += 4 * sp.sum(axis=0)
-            self.steady_rows += (has & late).sum(axis=0)
-        self.prev_omega = np.where(has[-1][:, None], omega[-1], np.nan)
+        self._fold()
+        if B > self._sel.shape[0]:
+            self._grow(B)
+        as_f = lambda x: np.ascontiguousarray(x, dtype=np.float64)  # noqa: E731
+        alive = np.ascontiguousarray(alive, dtype=np.bool_)
+        position, reference, attitude, attitude_command, omega, reward = map(
+            as_f, (position, reference, attitude, attitude_command, omega, reward))
+        for r in range(B):
+            self._mk.stream_row(r, k0 + r, alive[r], position[r], reference[r], attitude[r], attitude_command[r],
+                                omega[r], reward[r], self._all_ok, self.plant, self.opt, self.acc, self.prev_w,
+                                self._buf, self._sel)
+        self._rows = B
         self.prev_row = k0 + B - 1
+        self._fold()
+
+    def _fold(self) -> None:
+        """The current block's sums into the totals. The attitude angles' ``arctan2`` is
+        numpy's (as in :func:`attitude_angle`), on the block's contiguous arguments."""
+        b = self._rows
+        if b == 0:
+            return
+        MK, opt = self._mk, self.opt
+        angles = np.empty((2,) + self._sel[:b].shape)
+        for target, col in ((0, MK.OPT_ATT), (1, MK.OPT_CMD)):
+            if opt[col]:
+                angles[target] = 2.0 * np.arctan2(self._buf[target, 0, :b], self._buf[target, 1, :b])
+        MK.stream_fold(b, self._sel, angles, bool(opt[MK.OPT_ATT]), bool(opt[MK.OPT_CMD]), self.acc)
+        self._rows = 0
 
     def result(self, n: int, terminated: bool) -> dict:
         """The metrics of env ``n`` (see the class docstring)."""
-        last = int(self.last_row[n])
+        self._fold()
+        MK, acc = self._mk, self.acc
+        last = int(acc[MK.LAST_ROW, n])
         t_last, t1 = last * self.dt, (1 * self.dt if last >= 1 else 0.0)
         use_win = self.skip <= t_last  # some row of the episode is in the window
-        sums = self.win if use_win else self.all
-        pmax = (self.pos_max_win if use_win else self.pos_max_all)[n]
-        if (self.pos_nan_win if use_win else self.pos_nan_all)[n]:
-            pmax = math.nan
+        pos_sq, pos_n, att_sq, att_n, cmd_sq, cmd_n, pmax, nan = (
+            (MK.POS_W, MK.POS_NW, MK.ATT_W, MK.ATT_NW, MK.CMD_W, MK.CMD_NW, MK.MAX_W, MK.NAN_W) if use_win else
+            (MK.POS_A, MK.POS_NA, MK.ATT_A, MK.ATT_NA, MK.CMD_A, MK.CMD_NA, MK.MAX_A, MK.NAN_A))
+        pmax = math.nan if acc[nan, n] else acc[pmax, n]
 
-        def root_mean(key):
-            cnt = sums[key + "_n"][n]
-            return float(np.sqrt(sums[key + "_sq"][n] / cnt)) if cnt else float("nan")
+        def root_mean(sq, cnt):
+            cnt = acc[cnt, n]
+            return float(np.sqrt(acc[sq, n] / cnt)) if cnt else float("nan")
 
         out = {
-            "position_rmse": root_mean("pos"),
-            "position_max": float(pmax) if sums["pos_n"][n] or math.isnan(pmax) else float("nan"),
+            "position_rmse": root_mean(pos_sq, pos_n),
+            "position_max": float(pmax) if acc[pos_n, n] or math.isnan(pmax) else float("nan"),
             "terminated": bool(terminated),
             "duration": float(t_last - 0.0 + t1),
-            "attitude_rmse_deg": float(np.degrees(root_mean("att"))),
-            "attitude_cmd_rmse_deg": float(np.degrees(root_mean("cmd"))),
+            "attitude_rmse_deg": float(np.degrees(root_mean(att_sq, att_n))),
+            "attitude_cmd_rmse_deg": float(np.degrees(root_mean(cmd_sq, cmd_n))),
         }
         if self.steady_after is not None:
-            rows = self.steady_rows[n]
-            out["chatter_steady"] = float(self.steady[n] / self.steady_n[n]) if rows > 1 else float("nan")
-        cnt = self.omega_n[n]
-        out["effort"] = float(self.effort[n] / (4 * cnt)) if cnt else float("nan")
-        out["saturation"] = float(self.sat[n] / cnt) if cnt else float("nan")
-        out["chatter"] = float(self.chat[n] / self.chat_n[n]) if cnt > 1 else 0.0
+            rows = acc[MK.STEADY_ROWS, n]
+            out["chatter_steady"] = float(acc[MK.STEADY, n] / acc[MK.STEADY_N, n]) if rows > 1 else float("nan")
+        cnt = acc[MK.OMEGA_N, n]
+        out["effort"] = float(acc[MK.EFFORT, n] / (4 * cnt)) if cnt else float("nan")
+        out["saturation"] = float(acc[MK.SAT, n] / cnt) if cnt else float("nan")
+        out["chatter"] = float(acc[MK.CHAT, n] / acc[MK.CHAT_N, n]) if cnt > 1 else 0.0
         out["success"] = bool((not terminated) and out["position_max"] <= self.bound)
         for key in self.skipped:
             del out[key]
         out["steps"] = last
-        out["return"] = float(self.ret[n])
+        out["return"] = float(acc[MK.RET, n])
         return out
 
 
