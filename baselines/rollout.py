@@ -193,6 +193,14 @@ class EpisodeRecorder:
         self.running &= ~done
         return done
 
+    def record_row(self, k, src, reward, alive) -> None:
+        """Row ``k`` of a batch without autoreset (an episode's final state is its row):
+        the envs ``alive`` there, their state from ``src`` and the reward that led to it."""
+        self.alive[k] = alive
+        self.record_state(k, src)
+        if "reward" in self.keep:
+            self.rec["reward"][k] = reward
+
     def result(self, dt, compute_time, extras=None) -> Rollout:
         if self.record:
             for key in self.keep:
@@ -412,8 +420,8 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
     """The closed loop behind :func:`run_episodes`, :func:`rollout` and :func:`policy_rollout`
     (``controller``: True / False, or None to tell from the entrant, :func:`is_controller`).
     Returns a :class:`Rollout`; with ``stream_metrics`` (keyword arguments of
-    :class:`quad_gym.metrics.MetricStream`, controllers only) ``(records, compute_time)``
-    from :func:`_fly_streamed` instead."""
+    :class:`quad_gym.metrics.MetricStream`, controllers only) ``(records, compute_time,
+    Rollout of the ``series`` or None)`` from :func:`_fly_streamed` instead."""
     controller = is_controller(entrant) if controller is None else bool(controller)
     sc = _Scenarios(env_kwargs, seeds, controller)
     N, n_steps = sc.num_envs, sc.n_steps
@@ -442,7 +450,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 ref.compute = timed
                 patched.append(ref)
     if stream_metrics is not None and ctrl is not None:
-        return _fly_streamed(ctrl, sc, initial_state, stream_metrics)
+        return _fly_streamed(ctrl, sc, initial_state, stream_metrics, series)
     try:
         obs, info = sc.reset(initial_state)
         if ctrl is not None:
@@ -496,13 +504,14 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
     return rec.result(sc.dt, (compute + ref_time[0]) / (n_steps + 1))
 
 
-def _fly_streamed(ctrl, sc, initial_state, metric_kw):
+def _fly_streamed(ctrl, sc, initial_state, metric_kw, series=()):
     """The closed loop of :func:`_fly` for a controller with the metrics streamed: the same
     steps, rows and commands as :class:`EpisodeRecorder` books (row ``k``: the state after
     ``k`` steps and the command computed from it, no command at an episode's last row),
     each row fed to a :class:`quad_gym.metrics.MetricStream` as it is flown (read from the
-    fused batch's info rows, layout :mod:`quad_gym.envs.layout`), no time series kept; stops
-    when the last episode ends. Returns ``(records, compute seconds per step)``."""
+    fused batch's info rows, layout :mod:`quad_gym.envs.layout`); stops when the last
+    episode ends. Only the time series named in ``series`` are kept (:class:`EpisodeRecorder`).
+    Returns ``(records, compute seconds per step, Rollout of those series or None)``."""
     N, n_steps = sc.num_envs, sc.n_steps
     sc.reset(initial_state)
     ctrl.reset()
@@ -515,6 +524,14 @@ def _fly_streamed(ctrl, sc, initial_state, metric_kw):
     action = np.zeros((N, 4))
     running, alive, command_ok = np.ones(N, bool), np.ones(N, bool), np.ones(N, bool)
     termination = np.zeros(N, dtype=np.int64)
+    rec = None
+    if series:
+        rec = EpisodeRecorder(N, n_steps, sc.params(), series=series)
+        rec.termination = termination
+        rows = {"measured": info[:, L.INFO_MEASURED], "position": position, "velocity": info[:, L.INFO_VEL],
+                "euler": euler, "body_rates": info[:, L.INFO_RATES], "reference_vector": reference_rows,
+                "rotor_speeds": info[:, L.INFO_ROTORS], "wind": info[:, L.INFO_WIND]}
+        rec.record_state(0, rows)
     compute = 0.0
     for k in range(n_steps + 1):
         np.copyto(measured, info[:, L.INFO_MEASURED])
@@ -525,11 +542,16 @@ def _fly_streamed(ctrl, sc, initial_state, metric_kw):
         att_cmd = getattr(ctrl, "attitude_command", None)
         att_cmd = ctrl.attitude_desired if att_cmd is None else att_cmd
         stream.add_row(k, alive, position, reference_rows, euler, att_cmd, omega, reward, command_ok)
+        if rec is not None:
+            rec.just_done = ~command_ok
+            rec.record_command(k, omega, ctrl.attitude_desired, att_cmd)
         if k == n_steps:
             break
         K.omega_to_rotor_action(omega, sc.nominal, action)
         sc.step_fused(action, running)
         n_running, ended = _book_step(k, reason, sc.max_steps, running, alive, command_ok, termination)
+        if rec is not None:
+            rec.record_row(k + 1, rows, reward, alive)
         if not n_running:  # the last row: the final states, no commands
             stream.add_row(k + 1, alive, position, reference_rows, euler, att_cmd, omega, reward, command_ok)
             break
@@ -542,7 +564,8 @@ def _fly_streamed(ctrl, sc, initial_state, metric_kw):
         m["termination"] = K.REASONS[int(termination[n])]
         m["steps"], m["return"] = m.pop("steps"), m.pop("return")
         records.append(m)
-    return records, compute / (n_steps + 1)
+    compute_time = compute / (n_steps + 1)
+    return records, compute_time, None if rec is None else rec.result(sc.dt, compute_time)
 
 
 def _action_to_omega(venv, a, out):
@@ -603,7 +626,7 @@ class Episodes:
     compute_time: float
 
 
-def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_state=None, skip: float = 0.0,
+def run_episodes(entrant, env_kwargs, seeds, *, traces: bool | tuple = False, initial_state=None, skip: float = 0.0,
                  bound: float = math.inf, waypoint_tolerance: float | None = None, controller_kwargs=None,
                  record_attrs=("diag",), steady_after: float | None = None, streaming: bool = False, metrics=None) -> Episodes:
     """Fly ``entrant`` (see the module docstring) for one episode per seed, as one batch.
@@ -615,7 +638,9 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
     (on the ``waypoints`` scenarios).
     ``traces=True`` keeps the full time series (and the controller attributes named in
     ``record_attrs``, e.g. AGDI's ``diag``) in ``Episodes.rollout``; without it only what
-    the metrics read is kept and the loop stops when the last episode ends.
+    the metrics read is kept and the loop stops when the last episode ends; a tuple of
+    series names (from ``ALL_SERIES``, e.g. ``("measured",)``) keeps those in
+    ``Episodes.rollout`` (the others are placeholder rows).
     ``steady_after`` adds the records' ``chatter_steady`` (chatter after that time).
     ``streaming=True`` (a controller, no traces, no waypoints): each step's metric terms are
     summed as the batch flies (:func:`_fly_streamed`, :class:`quad_gym.metrics.MetricStream`),
@@ -633,15 +658,20 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool = False, initial_st
         return [EnvConfig(**{k: v for k, v in kw.items() if k != "action_mode"}).task for kw in groups]
 
     waypoints = waypoint_tolerance is not None and any(task.name == "waypoints" for task in tasks())
-    if streaming and not traces and not waypoints and is_controller(entrant):
-        # Metrics only: streamed over blocks of steps (quad_gym.metrics.MetricStream), no time series kept.
-        records, compute_time = _fly(entrant, env_kwargs, seeds, initial_state=initial_state,
-                                     controller_kwargs=controller_kwargs, stop_early=True, controller=True,
-                                     stream_metrics=dict(skip=skip, bound=bound, steady_after=steady_after, keys=metrics))
-        return Episodes(records=records, seeds=flat_seeds, rollout=None, compute_time=compute_time)
-    r = _fly(entrant, env_kwargs, seeds, series=ALL_SERIES if traces else METRIC_SERIES,
+    some = () if isinstance(traces, bool) else tuple(traces)  # the names of the series to keep
+    if some and not set(some) <= set(ALL_SERIES):
+        raise ValueError(f"traces must be True, False or names from {ALL_SERIES}, got {sorted(set(some) - set(ALL_SERIES))}")
+    if streaming and traces is not True and not waypoints and is_controller(entrant):
+        # Metrics streamed as the batch flies (quad_gym.metrics.MetricStream); only the series in ``some`` kept.
+        records, compute_time, r = _fly(entrant, env_kwargs, seeds, series=some, initial_state=initial_state,
+                                        controller_kwargs=controller_kwargs, stop_early=True, controller=True,
+                                        stream_metrics=dict(skip=skip, bound=bound, steady_after=steady_after,
+                                                            keys=metrics))
+        return Episodes(records=records, seeds=flat_seeds, rollout=r, compute_time=compute_time)
+    full = traces is True
+    r = _fly(entrant, env_kwargs, seeds, series=ALL_SERIES if full else tuple(dict.fromkeys(METRIC_SERIES + some)),
              initial_state=initial_state, controller_kwargs=controller_kwargs,
-             record_attrs=record_attrs if traces else (), stop_early=not traces)
+             record_attrs=record_attrs if full else (), stop_early=not full)
     records, n = [], 0
     for task, ss in zip(tasks(), seed_groups):
         tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints

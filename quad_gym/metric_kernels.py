@@ -118,7 +118,7 @@ def stream_row(r, k, alive, position, reference, attitude, command, omega, rewar
     t = k * dt
     steady = steady_after == steady_after
     late = steady and t >= steady_after
-    late_prev = steady and (t - dt) >= steady_after
+    late_prev = steady and (k - 1) * dt >= steady_after  # the previous row's time, as episode_metrics sees it
     for n in range(alive.shape[0]):
         if not alive[n]:
             sel[r, n] = SEL_DEAD

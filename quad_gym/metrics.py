@@ -1,4 +1,4 @@
-"""Per-episode tracking metrics and bootstrap confidence intervals (pure numpy).
+"""Per-episode tracking metrics and bootstrap confidence intervals (numpy; the streamed sums compiled).
 
 Definitions (used by the benchmark, the paper reproduction and the tests):
 
@@ -25,10 +25,10 @@ Definitions (used by the benchmark, the paper reproduction and the tests):
 Rows with a NaN (a command not computed at an episode's last state) are left out.
 
 :func:`episode_metrics` computes them from one episode's time series; :class:`MetricStream`
-computes the same quantities for a batch of episodes from blocks of time steps (running
-sums, no full time series kept): the terms per step are the same functions
-(:func:`_step_terms`), only the order of the sums differs (results equal to ~1e-15
-relative; the tests hold it to 1e-12).
+computes the same quantities for a batch of episodes row by row as it flies (running sums,
+no full time series kept; compiled in :mod:`quad_gym.metric_kernels` with numpy's
+expressions for each step's terms): only the order of the sums differs (results equal to
+~1e-15 relative; the tests hold it to 1e-12).
 """
 
 from __future__ import annotations

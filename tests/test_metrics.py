@@ -1,5 +1,6 @@
 """quad_gym.metrics on hand-made series with known answers, and bootstrap interval coverage."""
 
+import json
 import math
 
 import numpy as np
@@ -224,3 +225,41 @@ def test_bootstrap_interval_level_is_honoured():
         covered += lo <= 0.0 <= hi
     sd = math.sqrt(reps * 0.5 * 0.5)
     assert abs(covered - reps * 0.5) <= 3.5 * sd + 0.05 * reps, covered
+
+
+def test_metric_stream_row_by_row_equals_blocks_bit_for_bit():
+    """MetricStream fed one row at a time (add_row, folded every ``block`` rows) gives the
+    same bits as the same rows in blocks of that size (add), and the episode_metrics values:
+    random episodes of different lengths (blocks crossed), commands beyond the limits."""
+    from quad_gym.metrics import MetricStream
+
+    rng = np.random.default_rng(5)
+    T, N, dt = 150, 5, 0.01
+    pos, ref = rng.normal(size=(T, N, 3)), rng.normal(size=(T, N, 12))
+    att, cmd = 0.3 * rng.normal(size=(T, N, 3)), 0.3 * rng.normal(size=(T, N, 3))
+    omega = rng.uniform(50.0, 1250.0, size=(T, N, 4))
+    reward = rng.normal(size=(T, N))
+    steps = np.array([149, 120, 64, 3, 100])
+    omega[steps, np.arange(N)] = np.nan  # no command at an episode's last row (as the runner gives)
+    alive = np.arange(T)[:, None] <= steps[None, :]
+    lims = (np.full(N, 100.0), np.full(N, 1200.0))
+    kw = dict(skip=0.5, steady_after=0.2, bound=2.0)
+    rows, blocks = (MetricStream(N, dt, lims, np.full(N, 600.0), np.full(N, 9.81), block=64, **kw) for _ in range(2))
+    clipped = np.clip(omega, 100.0, 1200.0)
+    for k in range(T):
+        rows.add_row(k, alive[k], pos[k], ref[k], att[k], cmd[k], omega[k], reward[k])
+    for k0 in range(0, T, 64):
+        sl = slice(k0, k0 + 64)
+        blocks.add(k0, alive[sl], pos[sl], ref[sl], att[sl], cmd[sl], clipped[sl], reward[sl])
+    t = np.arange(T) * dt
+    for n in range(N):
+        a, b = rows.result(n, n == 3), blocks.result(n, n == 3)
+        assert json.dumps(a) == json.dumps(b)
+        last = steps[n] + 1
+        m = episode_metrics(t[:last], pos[:last, n], ref[:last, n, 0:3], att[:last, n], omega=clipped[:last, n],
+                            omega_limits=(100.0, 1200.0), omega_hover=600.0, terminated=n == 3,
+                            reference=ref[:last, n], attitude_command=cmd[:last, n], **kw)
+        for key, value in m.items():
+            assert a[key] == pytest.approx(value, rel=1e-12, abs=0.0, nan_ok=True), (n, key)
+    with pytest.raises(ValueError, match="rows must follow"):
+        rows.add_row(T + 1, alive[0], pos[0], ref[0], att[0], cmd[0], omega[0], reward[0])

@@ -144,3 +144,38 @@ def test_streamed_metrics_equal_the_per_episode_ones():
             assert a[key] == pytest.approx(b[key], rel=1e-12, abs=0.0)
     with pytest.raises(ValueError, match="keys"):
         run_episodes("pid", helix, [3], streaming=True, metrics=("no_such_metric",))
+
+
+def test_scenarios_with_different_kernel_settings_fly_in_one_batch_as_each_alone():
+    """The runner fuses a controller's scenarios into one batch, one kernel call per run of
+    scenarios with equal settings: here three settings (tilt limits) and a scenario that
+    ends first in the middle (then the runs around it are stepped apart); every streamed
+    record is bit-identical to the scenario flown alone."""
+    from baselines.pid import PID
+    from quad_gym.vehicle import X4_FLYER
+
+    a = dict(task="helix", wind="paper", randomize="uniform15", episode_length=0.9, max_tilt_deg=80.0)
+    short = dict(task="hover", wind="gusts", randomize="uniform15", episode_length=0.3, max_tilt_deg=80.0)
+    b = dict(a, max_tilt_deg=60.0)
+    groups, seeds = [a, short, a, b], [[1, 2], [3], [4], [5, 6]]
+    kw = dict(skip=0.2, steady_after=0.1, initial_state={"velocity": (0.0, 0.0, 0.0)}, streaming=True)
+    together = run_episodes(PID(X4_FLYER, 0.01, 6), groups, seeds, **kw).records
+    alone = [r for g, ss in zip(groups, seeds) for r in run_episodes(PID(X4_FLYER, 0.01, len(ss)), g, ss, **kw).records]
+    assert [r["steps"] for r in together] == [90, 90, 30, 90, 90, 90]
+    assert all(_same(x, y) for x, y in zip(together, alone))
+
+
+def test_streamed_records_can_keep_some_time_series():
+    """traces=("measured",) with streaming: the streamed records, plus the true-state series
+    equal to the full traces' (NaN after each episode's end)."""
+    tight = dict(SHORT, max_position_error=0.02)  # ends early (from rest, the reference moves on)
+    groups, seeds, rest = [SHORT, tight], [[1, 2], [3]], {"velocity": (0.0, 0.0, 0.0)}
+    full = run_episodes("pid", groups, seeds, traces=True, initial_state=rest)
+    some = run_episodes("pid", groups, seeds, traces=("measured",), streaming=True, initial_state=rest)
+    streamed = run_episodes("pid", groups, seeds, streaming=True, initial_state=rest).records
+    assert some.records[2]["terminated"] and all(_same(x, y) for x, y in zip(some.records, streamed))
+    np.testing.assert_array_equal(some.rollout.alive, full.rollout.alive)
+    np.testing.assert_array_equal(some.rollout.measured, full.rollout.measured)
+    assert some.rollout.omega_cmd.shape[0] == 1  # not kept: a placeholder row
+    with pytest.raises(ValueError, match="traces"):
+        run_episodes("pid", SHORT, [1], traces=("no_such_series",), streaming=True)

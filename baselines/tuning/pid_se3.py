@@ -126,8 +126,10 @@ def plant_groups(seed: int, seeds: int, lag_seeds: int, param_error: float, lag:
 OBJECTIVE_KEYS = ("position_rmse", "terminated", "attitude_cmd_rmse_deg", "chatter")
 
 
-def _fly(kind, gain_rows, groups, task_kw, initial_state, traces=False, skip=5.0):
-    """Every gain row on every group's plants in one batch; records ordered group, candidate, seed."""
+def _fly(kind, gain_rows, groups, task_kw, initial_state, traces=False, skip=5.0, metrics=OBJECTIVE_KEYS):
+    """Every gain row on every group's plants in one batch; records ordered group, candidate,
+    seed. The metrics are streamed (only ``metrics`` computed); ``traces`` names the time
+    series kept (:func:`baselines.rollout.run_episodes`)."""
     cls = controller_class(kind)
     c = gain_rows.shape[0]
     envs, seeds, cand = [], [], []
@@ -137,8 +139,8 @@ def _fly(kind, gain_rows, groups, task_kw, initial_state, traces=False, skip=5.0
         cand += [i for i in range(c) for _ in ss]
     ctrl = cls(X4_FLYER, DT, len(cand))
     ctrl.gain_array[:] = gain_rows[np.asarray(cand)]
-    res = run_episodes(ctrl, envs, seeds, initial_state=initial_state, skip=skip, traces=traces, streaming=not traces,
-                       metrics=OBJECTIVE_KEYS)
+    res = run_episodes(ctrl, envs, seeds, initial_state=initial_state, skip=skip, traces=traces, streaming=True,
+                       metrics=metrics)
     return res, np.asarray(cand)
 
 
@@ -184,7 +186,7 @@ def evaluate(kind: str, gain_rows: np.ndarray, groups, duration: float = 20.0, t
         lag_groups = [g for g in groups if g[2]]
         hover = dict(task="hover", wind="none", episode_length=10.0, max_position_error=POS_FAIL)
         start = {"position": RECOVERY_START[0], "euler": RECOVERY_START[1], "velocity": (0.0, 0.0, 0.0)}
-        rr, _ = _fly(kind, gain_rows, lag_groups, hover, start, traces=True)
+        rr, _ = _fly(kind, gain_rows, lag_groups, hover, start, traces=("measured",), metrics=("terminated",))
         r = rr.rollout
         last = np.array([int(np.flatnonzero(r.alive[:, n]).max()) for n in range(r.alive.shape[1])])
         final = r.measured[last, np.arange(len(last)), 0:3]
