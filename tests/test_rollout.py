@@ -148,9 +148,10 @@ def test_streamed_metrics_equal_the_per_episode_ones():
 
 def test_scenarios_with_different_kernel_settings_fly_in_one_batch_as_each_alone():
     """The runner fuses a controller's scenarios into one batch, one kernel call per run of
-    scenarios with equal settings: here three settings (tilt limits) and a scenario that
-    ends first in the middle (then the runs around it are stepped apart); every streamed
-    record is bit-identical to the scenario flown alone."""
+    consecutive scenarios with equal settings: here two settings (tilt limits: the first
+    three scenarios share one batch, the last has its own), with a scenario that ends first
+    in the middle (then the scenarios around it are stepped apart); every streamed record is
+    bit-identical to its scenario flown alone."""
     from baselines.pid import PID
     from quad_gym.vehicle import X4_FLYER
 
