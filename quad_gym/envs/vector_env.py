@@ -36,7 +36,9 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   this call (all envs at ``reset``, the autoreset ones in ``step``, masked by
   ``"_params_true"``; present at every call: zeros when no episode began, else every
   env's current plant), columns in
-  ``quad_gym.vehicle.PARAM_NAMES``.
+  ``quad_gym.vehicle.PARAM_NAMES``. ``info_format="numeric"``: numbers only, the same keys
+  at every call (``params_true`` every env's current plant, all masks True), as the single
+  env in that format gives through Gymnasium's vector envs (:mod:`quad_gym.envs.info`).
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
 """
 
@@ -51,7 +53,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import layout as L
-from .batch import EnvConfig, QuadBatch
+from .batch import EnvConfig, QuadBatch, ResetError
 from .info import info_views
 from .spec_json import JsonSpec
 from ..vehicle import NUM_FIELDS
@@ -188,8 +190,8 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         if seeds is not None:
             for i in np.flatnonzero(mask):
                 self._rngs[i] = np.random.default_rng(seeds[i])
-        for i in np.flatnonzero(mask):
-            self._batch.reset_env(int(i), self._rngs[i], initial_state)
+        idx = np.flatnonzero(mask)
+        self._batch.reset_envs(idx, [self._rngs[i] for i in idx], initial_state)
         self._batch.refresh_reference_command(mask, only=None if mask.all() else mask)
         self._ended[mask] = False
         self._needs_reset = False
@@ -237,7 +239,7 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
                 final_info = self._infos()
                 self._autoreset(done)
                 # The new episodes' first infos replace the finished ones in the top level:
-                # reset_env(i) rewrites only row i of the info array, so one copy taken now
+                # reset_envs rewrites only the reset rows of the info array, so one copy taken now
                 # holds them and every other env's infos of this step.
                 infos = self._infos(began=done)
                 infos["final_obs"] = final_obs
@@ -266,20 +268,25 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         ``reset()`` before the next ``step()``, and the error names the env.
         """
         b = self._batch
-        i = -1
+        idx = np.flatnonzero(mask)
         try:
-            for i in np.flatnonzero(mask):
-                b.reset_env(int(i), self._rngs[i])
+            b.reset_envs(idx, [self._rngs[i] for i in idx])
             b.refresh_reference_command(reset_mask=mask, only=mask)
         except Exception as e:
             self._needs_reset = True
-            raise RuntimeError(f"autoreset of env {i} failed ({type(e).__name__}: {e}); "
+            cause = e.__cause__ if isinstance(e, ResetError) else e
+            which = f"env {e.index}" if isinstance(e, ResetError) else f"envs {idx.tolist()}"
+            raise RuntimeError(f"autoreset of {which} failed ({type(cause).__name__}: {cause}); "
                                "call reset() before the next step()") from e
 
     def _infos(self, began=None) -> dict:
         """The info schema of both envs (:mod:`quad_gym.envs.info`) for the whole batch;
         ``began``: the envs whose episode began at this call (their ``params_true`` rows)."""
         b = self._batch
+        if self.config.info_format == "numeric":  # every key at every call: params_true too
+            infos = info_views(self._info_pool.copy(b.info), self._all_true, numeric=True)
+            infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), self._all_true
+            return infos
         infos = info_views(self._info_pool.copy(b.info), self._all_true)
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
