@@ -675,7 +675,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
             wall = time.time() - t_start
             info.update(status=status, num_timesteps=int(model.num_timesteps), wall_s=round(wall, 2),
                         steps_per_s=round((model.num_timesteps - t0_steps) / max(wall, 1e-9), 1),
-                        setup_s=round(setup_s, 2), time_split_s=callback.time_split(),
+                        setup_s=round(setup_s, 4), time_split_s=callback.time_split(),
                         cpu_s=round(time.process_time() - cpu_call, 2))
             (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
             env.close()
