@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -226,6 +227,17 @@ def metric_stream(params_true: np.ndarray, dt: float, **metric_kw) -> M.MetricSt
 
 
 @njit(cache=True)
+def _rotor_actions(omega, nominal, running, out):
+    """The ``rotors`` actions of the commands ``omega`` (the env's action map inverted);
+    zero for an env whose episode ended (it is stepped on, no longer recorded)."""
+    K.omega_to_rotor_action(omega, nominal, out)
+    for n in range(out.shape[0]):
+        if not running[n]:
+            for i in range(4):
+                out[n, i] = 0.0
+
+
+@njit(cache=True)
 def _book_step(k, reason, max_steps, running, alive, command_ok, termination):
     """Book control step ``k`` -> ``k + 1`` of a one-episode-per-env batch (no autoreset):
     ``alive`` := the envs that were running (row ``k + 1`` is theirs), ``command_ok`` :=
@@ -254,6 +266,12 @@ def _book_step(k, reason, max_steps, running, alive, command_ok, termination):
 # ---------------------------------------------------------------------------------------
 # The closed loop
 # ---------------------------------------------------------------------------------------
+#: Fused batches just after their reset (:meth:`_Scenarios.fused`), the most recent last.
+_RESET_CACHE: OrderedDict = OrderedDict()
+_RESET_CACHE_SIZE = 4
+_RESET_CACHE_MAX_ENVS = 4096
+
+
 class _Scenarios:
     """One vector env per scenario, stepped side by side and seen as one batch of N envs."""
 
@@ -285,9 +303,47 @@ class _Scenarios:
         self._cat = cat
         self._last = [None] * len(self.venvs)
         self.active = [True] * len(self.venvs)
+        self._chunks = None  # fuse()
 
     def params(self):
+        if self._chunks:  # fused: the batch's own copy (the venvs may not have been reset, :meth:`fused`)
+            at = K.Episodes._fields.index("params")
+            return np.concatenate([chunk[2][at] for chunk in self._chunks])
         return self._cat([v.batch.params for v in self.venvs])
+
+    @classmethod
+    def fused(cls, env_kwargs, seeds, initial_state) -> "_Scenarios":
+        """A controller's scenarios, reset and fused (:meth:`fuse`). A reset's draws depend
+        only on the envs' configs, the seeds and the initial state, so the fused arrays of
+        the last few resets are kept, keyed on those, and a call that asks for the same
+        episodes again (a tuner scores every candidate set on them) starts from a copy
+        instead of resetting every env."""
+        sc = cls(env_kwargs, seeds, True)
+        key = (tuple(repr(v.config) for v in sc.venvs), tuple(tuple(ss) for ss in sc.seeds), repr(initial_state))
+        if sc.num_envs > _RESET_CACHE_MAX_ENVS or any("..." in part for part in key[0] + key[2:]):
+            key = None  # too large to keep, or a repr that numpy abbreviated (not a faithful key)
+        kept = _RESET_CACHE.get(key) if key is not None else None
+        if kept is None:
+            sc.reset(initial_state)
+            sc.fuse()
+            if key is not None:
+                _RESET_CACHE[key] = sc._fused_arrays(copy=True)
+                while len(_RESET_CACHE) > _RESET_CACHE_SIZE:
+                    _RESET_CACHE.popitem(last=False)
+        else:
+            _RESET_CACHE.move_to_end(key)
+            info, reward, terminated, max_steps, chunks = kept
+            sc.info, sc.reward, sc._terminated, sc.max_steps = info.copy(), reward.copy(), terminated.copy(), max_steps
+            sc._chunks = [(g0, g1, tuple(x.copy() for x in episodes), obs.copy(), settings)
+                          for g0, g1, episodes, obs, settings in chunks]
+            sc._calls = None
+        return sc
+
+    def _fused_arrays(self, copy=False):
+        c = (lambda x: x.copy()) if copy else (lambda x: x)
+        return (c(self.info), c(self.reward), c(self._terminated), self.max_steps,
+                [(g0, g1, tuple(c(x) for x in episodes), c(obs), settings)
+                 for g0, g1, episodes, obs, settings in self._chunks])
 
     def _merge(self, infos, dones=None):
         if self.single:
@@ -313,8 +369,7 @@ class _Scenarios:
         settings share one array per field, so that :meth:`step_fused` steps them with one
         kernel call (per-env arithmetic does not depend on the batch: the same bits)."""
         batches = [v.batch for v in self.venvs]
-        whole = self.single
-        cat = (lambda xs: xs[0]) if whole else np.concatenate
+        cat = np.concatenate  # copies: the batch owns its arrays, the venvs keep theirs
         self.info = cat([b.info for b in batches])
         self.reward = cat([b.reward for b in batches])
         terminated = cat([b.terminated for b in batches])
@@ -330,9 +385,8 @@ class _Scenarios:
         for g in range(1, len(batches) + 1):
             if g == len(batches) or key(batches[g]) != key(batches[g0]):
                 part = batches[g0:g]
-                join = (lambda xs: xs[0]) if len(part) == 1 else np.concatenate
-                episodes = tuple(join(list(xs)) for xs in zip(*(tuple(b.episodes) for b in part)))
-                self._chunks.append((g0, g, episodes, join([b.obs for b in part]), tuple(part[0].settings)))
+                episodes = tuple(cat(list(xs)) for xs in zip(*(tuple(b.episodes) for b in part)))
+                self._chunks.append((g0, g, episodes, cat([b.obs for b in part]), tuple(part[0].settings)))
                 g0 = g
         self._terminated = terminated
         self._calls = None
@@ -358,14 +412,11 @@ class _Scenarios:
                 g = h
         return calls
 
-    def step_fused(self, actions, running) -> None:
-        """One control step of the fused batch (:meth:`fuse`); an env whose episode ended is
-        stepped with a zero action (and no longer recorded), a scenario whose episodes all
+    def step_fused(self, actions) -> None:
+        """One control step of the fused batch (:meth:`fuse`); a scenario whose episodes all
         ended is not stepped (:meth:`retire`)."""
         if self._calls is None:
             self._calls = self._kernel_calls()
-        if not running.all():
-            actions[~running] = 0.0
         for a, b, (episodes, outputs, settings) in self._calls:
             bad = K.step_kernel(episodes, outputs, settings, actions[a:b])
             if bad >= 0:
@@ -381,8 +432,11 @@ class _Scenarios:
     def step_batches(self, k, actions, running):
         """Step ``k`` of a controller's batch (:meth:`step_fused`: no observations, no
         autoreset, each env flies one episode, every recorded value equals the vector
-        env's). Returns ``(reward, terminated, truncated, info)`` like :meth:`step`."""
-        self.step_fused(actions, running)
+        env's; an env whose episode ended is stepped with a zero action, and no longer
+        recorded). Returns ``(reward, terminated, truncated, info)`` like :meth:`step`."""
+        if not running.all():
+            actions[~running] = 0.0
+        self.step_fused(actions)
         rows = self.info.copy()
         reason = rows[:, L.INFO_REASON].astype(np.int64)
         term = reason != 0
@@ -423,7 +477,8 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
     :class:`quad_gym.metrics.MetricStream`, controllers only) ``(records, compute_time,
     Rollout of the ``series`` or None)`` from :func:`_fly_streamed` instead."""
     controller = is_controller(entrant) if controller is None else bool(controller)
-    sc = _Scenarios(env_kwargs, seeds, controller)
+    streamed = stream_metrics is not None and controller
+    sc = _Scenarios.fused(env_kwargs, seeds, initial_state) if streamed else _Scenarios(env_kwargs, seeds, controller)
     N, n_steps = sc.num_envs, sc.n_steps
     ctrl = None
     ref_time = [0.0]
@@ -450,7 +505,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 ref.compute = timed
                 patched.append(ref)
     if stream_metrics is not None and ctrl is not None:
-        return _fly_streamed(ctrl, sc, initial_state, stream_metrics, series)
+        return _fly_streamed(ctrl, sc, stream_metrics, series)
     try:
         obs, info = sc.reset(initial_state)
         if ctrl is not None:
@@ -504,7 +559,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
     return rec.result(sc.dt, (compute + ref_time[0]) / (n_steps + 1))
 
 
-def _fly_streamed(ctrl, sc, initial_state, metric_kw, series=()):
+def _fly_streamed(ctrl, sc, metric_kw, series=()):
     """The closed loop of :func:`_fly` for a controller with the metrics streamed: the same
     steps, rows and commands as :class:`EpisodeRecorder` books (row ``k``: the state after
     ``k`` steps and the command computed from it, no command at an episode's last row),
@@ -513,9 +568,7 @@ def _fly_streamed(ctrl, sc, initial_state, metric_kw, series=()):
     episode ends. Only the time series named in ``series`` are kept (:class:`EpisodeRecorder`).
     Returns ``(records, compute seconds per step, Rollout of those series or None)``."""
     N, n_steps = sc.num_envs, sc.n_steps
-    sc.reset(initial_state)
     ctrl.reset()
-    sc.fuse()
     stream = metric_stream(sc.params(), sc.dt, **metric_kw)
     info, reward = sc.info, sc.reward
     position, reference_rows, euler, reason = (info[:, L.INFO_POS], info[:, L.INFO_REF], info[:, L.INFO_EULER],
@@ -547,8 +600,8 @@ def _fly_streamed(ctrl, sc, initial_state, metric_kw, series=()):
             rec.record_command(k, omega, ctrl.attitude_desired, att_cmd)
         if k == n_steps:
             break
-        K.omega_to_rotor_action(omega, sc.nominal, action)
-        sc.step_fused(action, running)
+        _rotor_actions(omega, sc.nominal, running, action)
+        sc.step_fused(action)
         n_running, ended = _book_step(k, reason, sc.max_steps, running, alive, command_ok, termination)
         if rec is not None:
             rec.record_row(k + 1, rows, reward, alive)

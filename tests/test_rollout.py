@@ -180,3 +180,22 @@ def test_streamed_records_can_keep_some_time_series():
     assert some.rollout.omega_cmd.shape[0] == 1  # not kept: a placeholder row
     with pytest.raises(ValueError, match="traces"):
         run_episodes("pid", SHORT, [1], traces=("no_such_series",), streaming=True)
+
+
+def test_a_repeated_streamed_run_starts_from_its_kept_reset_and_flies_the_same():
+    """A controller's streamed run keeps its batch just after the reset (keyed on the envs'
+    configs, the seeds and the initial state); the same run again starts from a copy of it
+    (no env reset) and gives the same records; another initial state is another reset."""
+    from baselines import rollout as R
+
+    R._RESET_CACHE.clear()
+    groups, seeds, rest = [SHORT, dict(SHORT, randomize="uniform15")], [[1, 2], [3]], {"velocity": (0.0, 0.0, 0.0)}
+    first = run_episodes("pid", groups, seeds, streaming=True, initial_state=rest).records
+    assert len(R._RESET_CACHE) == 1
+    kept = [x.copy() for x in R._RESET_CACHE[next(iter(R._RESET_CACHE))][4][0][2]]
+    again = run_episodes("pid", groups, seeds, streaming=True, initial_state=rest).records
+    assert len(R._RESET_CACHE) == 1 and all(_same(a, b) for a, b in zip(first, again))
+    for a, b in zip(kept, R._RESET_CACHE[next(iter(R._RESET_CACHE))][4][0][2]):
+        np.testing.assert_array_equal(a, b)  # flying did not touch the kept arrays
+    other = run_episodes("pid", groups, seeds, streaming=True).records
+    assert len(R._RESET_CACHE) == 2 and not _same(other[0], first[0])

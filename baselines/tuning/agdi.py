@@ -102,6 +102,10 @@ class AttitudeNoise:
     seed: one per candidate gain set) see the same noise, so candidates are compared on it.
     Everything else is the wrapped controller's."""
 
+    #: Steps of noise drawn at once (the same numbers as one draw per step: numpy's
+    #: generator fills an array element by element).
+    DRAW_BLOCK = 64
+
     def __init__(self, inner, sigma, stream, seed: int = 0):
         self.inner = inner
         self.sigma = np.asarray(sigma, dtype=np.float64)[:, None]
@@ -109,6 +113,8 @@ class AttitudeNoise:
         self.n_streams = int(self.stream.max()) + 1
         self.rng = np.random.default_rng(seed)
         self._seen = np.zeros((len(self.stream), 12))
+        self._noise = np.zeros((0, self.n_streams, 3))
+        self._next = 0
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
@@ -117,8 +123,13 @@ class AttitudeNoise:
         self.inner.reset(mask)
 
     def compute(self, measured, reference):
+        if self._next == len(self._noise):
+            self._noise = self.rng.standard_normal((self.DRAW_BLOCK, self.n_streams, 3))
+            self._next = 0
+        z = self._noise[self._next]
+        self._next += 1
         self._seen[:] = measured
-        self._seen[:, 6:9] += self.sigma * self.rng.standard_normal((self.n_streams, 3))[self.stream]
+        self._seen[:, 6:9] += self.sigma * z[self.stream]
         return self.inner.compute(self._seen, reference)
 
 
