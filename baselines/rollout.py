@@ -375,10 +375,9 @@ class _Scenarios:
         terminated = cat([b.terminated for b in batches])
         self.max_steps = np.concatenate([np.full(len(ss), b.max_steps) for b, ss in zip(batches, self.seeds)])
 
-        def key(b):
-            st = b.settings
-            return (st.mode, st.dt, st.dt_phys, st.substeps, st.limits.tobytes(), st.sensor.tobytes(), st.sensing,
-                    st.delayed, b.obs.shape[1:], tuple(x.shape[1:] for x in b.episodes))
+        def key(b):  # every kernel setting, and the per-env array shapes
+            return (tuple(x.tobytes() if isinstance(x, np.ndarray) else x for x in b.settings), b.obs.shape[1:],
+                    tuple(x.shape[1:] for x in b.episodes))
 
         self._chunks = []  # (first group, last group + 1, episodes, obs, settings)
         g0 = 0
