@@ -316,4 +316,7 @@ def test_one_info_schema_for_the_native_and_the_gymnasium_vector_env():
             assert np.array_equal(f1["termination"][te] == "none", np.asarray(f2["termination"])[te] == "none")
             assert list(f1["termination"][te]) == list(np.asarray(f2["termination"])[te])
             assert list(f1["termination_code"][te]) == [REASONS.index(r) for r in np.asarray(f2["termination"])[te]]
+            # final_info's masks mark the envs that ended, as Gymnasium's do.
+            for key in ("_position", "_termination", "_time"):
+                assert np.array_equal(f1[key], f2[key]) and np.array_equal(f1[key], i1["_final_info"]), key
     assert crashed

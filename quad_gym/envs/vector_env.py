@@ -236,7 +236,7 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
                 final_obs = np.empty(self.num_envs, dtype=object)
                 for i in idx:
                     final_obs[i] = b.obs[i].copy()
-                final_info = self._infos()
+                final_info = self._infos(masks=_read_only(done.copy()))
                 self._autoreset(done)
                 # The new episodes' first infos replace the finished ones in the top level:
                 # reset_envs rewrites only the reset rows of the info array, so one copy taken now
@@ -279,15 +279,18 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
             raise RuntimeError(f"autoreset of {which} failed ({type(cause).__name__}: {cause}); "
                                "call reset() before the next step()") from e
 
-    def _infos(self, began=None) -> dict:
+    def _infos(self, began=None, masks=None) -> dict:
         """The info schema of both envs (:mod:`quad_gym.envs.info`) for the whole batch;
-        ``began``: the envs whose episode began at this call (their ``params_true`` rows)."""
+        ``began``: the envs whose episode began at this call (their ``params_true`` rows);
+        ``masks``: the envs the infos are about (default all; ``final_info``: the ended ones,
+        as Gymnasium's vector envs mark it)."""
         b = self._batch
+        masks = self._all_true if masks is None else masks
         if self.config.info_format == "numeric":  # every key at every call: params_true too
-            infos = info_views(self._info_pool.copy(b.info), self._all_true, numeric=True)
-            infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), self._all_true
+            infos = info_views(self._info_pool.copy(b.info), masks, numeric=True)
+            infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), masks
             return infos
-        infos = info_views(self._info_pool.copy(b.info), self._all_true)
+        infos = info_views(self._info_pool.copy(b.info), masks)
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
         else:
