@@ -297,3 +297,31 @@ def test_config_rejects_randomization_that_cannot_hover_at_construction():
             TrainConfig(**kw)
         assert "cannot hover" in str(e.value) and names in str(e.value), str(e.value)
     TrainConfig(randomize="uniform15")  # the shipped policies' settings are fine
+
+
+def test_residual_penalty_subtracts_w_mean_square_of_the_applied_residual():
+    """Same seeds, same actions: the wrapped reward is the env's minus w mean_i a_i^2 of the
+    applied (clipped) residual action, including the step that ends an episode."""
+    from train.vec_env import QuadSB3VecEnv, ResidualPenaltyWrapper
+
+    kw = dict(task="hover", action_mode="residual", residual_scale=0.05, episode_length=0.05, wind="moderate_turbulence")
+    plain, wrapped = QuadSB3VecEnv.make(2, **kw), ResidualPenaltyWrapper(QuadSB3VecEnv.make(2, **kw), 0.7)
+    plain.seed(4), wrapped.seed(4)
+    plain.reset(), wrapped.reset()
+    acts = np.array([[0.5, -0.25, 0.0, 2.0], [-1.0, 0.1, 0.2, -0.3]], dtype=np.float32)  # 2.0 is clipped to 1
+    applied = np.clip(acts, -1, 1)
+    saw_done = False
+    for _ in range(8):  # 0.05 s episodes: autoresets happen within these steps
+        _, r0, d0, _ = plain.step(acts)
+        _, r1, d1, _ = wrapped.step(acts)
+        np.testing.assert_array_equal(d0, d1)
+        np.testing.assert_allclose(r0 - r1, 0.7 * np.mean(applied ** 2, axis=1), rtol=1e-5, atol=1e-6)
+        saw_done |= bool(d0.any())
+    assert saw_done
+    with pytest.raises(ValueError, match="residual"):
+        ResidualPenaltyWrapper(QuadSB3VecEnv.make(1, task="hover"), 0.7)
+    with pytest.raises(ValueError, match="residual_penalty"):
+        TrainConfig(residual_penalty=0.1)  # needs residual=True
+    with pytest.raises(ValueError, match="residual_penalty"):
+        TrainConfig(residual=True, residual_penalty=-1.0)
+    assert TrainConfig().residual_penalty == 0.0  # off by default: older config.json files load unchanged

@@ -126,6 +126,9 @@ class TrainConfig:
     # train.vec_env.ChatterPenaltyWrapper: subtract w mean_i |omega_i(t) - omega_i(t-dt)| per step, w per rad/s
     # of the applied rotor commands (residual: controller + residual); rotors / residual modes only (0: none)
     chatter_penalty: float = 0.0
+    # train.vec_env.ResidualPenaltyWrapper: subtract w mean_i a_i^2 per step, a the applied residual action
+    # in [-1, 1] (residual=True only; 0: none): the residual costs something wherever it does not help
+    residual_penalty: float = 0.0
     # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
     # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
     obs_error_integral: float = 0.0
@@ -188,7 +191,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
-        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "obs_error_integral"):
+        for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "residual_penalty",
+                     "obs_error_integral"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -229,6 +233,8 @@ class TrainConfig:
             self.residual, self.action_mode = True, "rotors"
         if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
             bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
+        if self.residual_penalty > 0 and not self.residual:
+            bad("residual_penalty", "needs residual=True (it penalises the residual action)")
         if not isinstance(self.task_options, dict) or not all(isinstance(v, dict) for v in self.task_options.values()):
             bad("task_options", "must be a dict {task_name: {option: value}}")
         unknown = set(self.task_options) - set(self.tasks) - ({self.eval_task} if self.eval_task else set())

@@ -52,13 +52,13 @@ __all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
 # ---------------------------------------------------------------------------------------
 def make_env(config: TrainConfig):
     """Training env: the task parts batched behind the SB3 adapter, VecMonitor, (optional
-    tracking-reward shaping, rotor-chatter penalty), VecNormalize."""
+    tracking-reward shaping, rotor-chatter penalty, residual-size penalty), VecNormalize."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
     from .obs_integral import ErrorIntegralVecEnv, augmenter_spec
-    from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, TrackingRewardWrapper
+    from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, ResidualPenaltyWrapper, TrackingRewardWrapper
 
     parts = [QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
     venv = QuadSB3VecEnv(parts)
@@ -70,6 +70,8 @@ def make_env(config: TrainConfig):
         venv = TrackingRewardWrapper(venv, config.tracking_reward, config.tracking_sigma)
     if config.chatter_penalty > 0:  # optional penalty on rotor-command changes (anti-chatter)
         venv = ChatterPenaltyWrapper(venv, config.chatter_penalty)
+    if config.residual_penalty > 0:  # optional cost of the residual's size (quiet where AGDI does well)
+        venv = ResidualPenaltyWrapper(venv, config.residual_penalty)
     return VecNormalize(venv, norm_obs=config.norm_obs, norm_reward=config.norm_reward,
                         clip_obs=config.clip_obs, gamma=config.gamma)
 

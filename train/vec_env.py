@@ -363,3 +363,38 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
         self._has_prev = ~np.asarray(dones, dtype=bool)
         self._base = self._read_base(obs)  # for done envs: the new episode's first command
         return obs, (rew - penalty).astype(np.float32), dones, infos
+
+
+class ResidualPenaltyWrapper(VecEnvWrapper):
+    """Subtracts ``weight * mean_i a_i^2`` from every reward, ``a`` the residual action the env
+    applied at the step (in [-1, 1]: ``OBS_PREV_ACTION`` of the observation after it; for a done
+    env, of its ``terminal_observation``), residual mode only (training-time shaping).
+
+    A residual trained under turbulence and parameter errors kept correcting where AGDI alone
+    does better (nominal plant, no wind: waypoints RMSE 2.4x AGDI's on validation seeds); this
+    makes every unit of residual cost reward, so it is used only where it pays. Wrap it around
+    ``VecMonitor`` (episode returns stay the env's reward) and inside ``VecNormalize``.
+    """
+
+    ACTION = OBS_PREV_ACTION
+
+    def __init__(self, venv, weight: float):
+        super().__init__(venv)
+        if not weight > 0:
+            raise ValueError(f"ResidualPenaltyWrapper: weight must be > 0, got {weight}")
+        if venv.get_attr("batch", indices=[0])[0].mode != K.MODE_RESIDUAL:
+            raise ValueError("ResidualPenaltyWrapper: needs action_mode 'residual'")
+        self.weight = float(weight)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rew, dones, infos = self.venv.step_wait()
+        a = np.asarray(obs[:, self.ACTION], dtype=np.float64).copy()
+        for i in np.flatnonzero(dones):
+            term = infos[i].get("terminal_observation")
+            if term is not None:
+                a[i] = np.asarray(term[self.ACTION], dtype=np.float64)
+        penalty = self.weight * np.mean(a * a, axis=1)
+        return obs, (rew - penalty).astype(np.float32), dones, infos
