@@ -93,7 +93,7 @@ from numba import njit
 from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle, make_vehicle
 
 from .base import TUNED_DIR, Controller, Gains, validate_gains
-from .mixer import mix_one
+from .mixer import command_wrench
 
 __all__ = [
     "AGDI",
@@ -527,11 +527,7 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
             u2 += ts2
 
         # ---------------- mixer (nominal parameters)
-        wrench[n, 0] = thrust
-        wrench[n, 1] = u0
-        wrench[n, 2] = u1
-        wrench[n, 3] = u2
-        flags[n, 0] = mix_one(thrust, u0, u1, u2, p_, omega[n])
+        flags[n, 0] = command_wrench(n, thrust, u0, u1, u2, p_, wrench, omega)
         flags[n, 1] = acc_lim
         flags[n, 2] = tilt_lim
         flags[n, 3] = thr_lim

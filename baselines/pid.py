@@ -65,7 +65,7 @@ from numba import njit
 from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
 
 from .base import Gains, KernelController, validate_gains
-from .mixer import mix_one
+from .mixer import command_wrench
 
 __all__ = ["PID", "PIDGains", "limit_accel", "euler_to_rotmat"]
 
@@ -321,11 +321,7 @@ def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         ty = jy * aly + (jx - jz) * rr * pr
         tz = jz * alz + (jy - jx) * pr * qr
 
-        wrench[n, 0] = thrust
-        wrench[n, 1] = tx
-        wrench[n, 2] = ty
-        wrench[n, 3] = tz
-        sat = mix_one(thrust, tx, ty, tz, p_, omega[n])
+        sat = command_wrench(n, thrust, tx, ty, tz, p_, wrench, omega)
         saturated[n] = sat
         s_[_ST_SAT] = 1.0 if sat else 0.0
         s_[_ST_INIT] = 1.0

@@ -69,7 +69,7 @@ from numba import njit
 from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
 
 from .base import Gains, KernelController, validate_gains
-from .mixer import mix_one
+from .mixer import command_wrench
 from .pid import euler_to_rotmat, integrate_position_error, limit_accel
 
 __all__ = ["SE3", "SE3Gains"]
@@ -269,11 +269,7 @@ def _se3_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         ty = -jy * g_[KR_XY] * eRy - jy * g_[KW_XY] * eWy + cy - jy * (ky_ - dcy)
         tz = -jz * g_[KR_Z] * eRz - jz * g_[KW_Z] * eWz + cz - jz * (kz_ - dcz)
 
-        wrench[n, 0] = thrust
-        wrench[n, 1] = tx
-        wrench[n, 2] = ty
-        wrench[n, 3] = tz
-        sat = mix_one(thrust, tx, ty, tz, p_, omega[n])
+        sat = command_wrench(n, thrust, tx, ty, tz, p_, wrench, omega)
         saturated[n] = sat
         s_[_ST_SAT] = 1.0 if sat else 0.0
         s_[_ST_INIT] = 1.0

@@ -24,10 +24,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from side_by_side import commit, run_child, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,9 +85,7 @@ TARGETS = {"single": 100_000, "n4096": 1_000_000, "n4096_sensors_latency": 800_0
 
 
 def time_tree(tree: Path, case: str, seconds: float) -> float | None:
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    out = subprocess.run([sys.executable, "-c", CHILD, case, str(seconds)], cwd=tree, capture_output=True, text=True,
-                         env=env)
+    out = run_child(tree, CHILD, case, str(seconds))
     if out.returncode != 0:
         if "sensors" in out.stderr and case == "n4096_sensors_latency":
             return None  # a tree without sensors
@@ -126,18 +124,12 @@ def main(argv=None) -> int:
         print(f"{label:42s} {new or float('nan'):12,.0f} {old or float('nan'):12,.0f} {ratio or float('nan'):8.3f}  "
               + ("" if target is None else f">= {target:,}: {'met' if met else 'MISSED'}"))
         rows[case] = {"new": new, "old": old, "ratio": ratio, "target": target, "met": met}
-    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
-    old_git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=args.old, capture_output=True,
-                             text=True).stdout if args.old else ""
-    result = {"command": " ".join(["python", "benchmarks/speed_vs.py"] + (argv if argv is not None else sys.argv[1:])),
-              "commit": git.strip(), "old_tree": str(args.old) if args.old else None, "old_commit": old_git.strip(),
-              "rounds": args.rounds, "seconds": args.seconds,
-              "timing": "best rate over rounds, per CPU second of the child process (time.process_time)",
-              "loadavg_start": load0, "loadavg_end": os.getloadavg(), "cases": rows,
-              "wall_s": round(time.perf_counter() - t0, 1)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, "benchmarks/speed_vs.py", argv, ROOT, {
+        "old_tree": str(args.old) if args.old else None, "old_commit": commit(args.old),
+        "rounds": args.rounds, "seconds": args.seconds,
+        "timing": "best rate over rounds, per CPU second of the child process (time.process_time)",
+        "loadavg_start": load0, "loadavg_end": os.getloadavg(), "cases": rows,
+        "wall_s": round(time.perf_counter() - t0, 1)})
     return 0
 
 

@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from side_by_side import run_child, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +71,7 @@ print(json.dumps({"cpu_s": best, "objective": obj}))
 
 
 def time_tree(tree: Path, which: str, repeats: int) -> dict:
-    out = subprocess.run([sys.executable, "-c", CHILD, which, str(repeats)], cwd=tree, capture_output=True, text=True)
+    out = run_child(tree, CHILD, which, str(repeats))
     if out.returncode != 0:
         raise RuntimeError(f"{which} in {tree} failed:\n{out.stderr[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -106,14 +106,10 @@ def main(argv=None) -> int:
               + (f" ({old['objective']:.4f})" if old else ""))
         rows[which] = {"new_cpu_s": new["cpu_s"], "old_cpu_s": old["cpu_s"] if old else None, "ratio": ratio,
                        "objective_new": new["objective"], "objective_old": old["objective"] if old else None}
-    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
-    result = {"command": " ".join(["python", "benchmarks/tuner_speed.py"] + (argv if argv is not None else sys.argv[1:])),
-              "commit": git.strip(), "old_tree": str(args.old) if args.old else None, "rounds": args.rounds,
-              "repeats": args.repeats, "timing": "CPU s (time.process_time), best over repeats and rounds",
-              "evaluations": rows, "wall_s": round(time.perf_counter() - t0, 1)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, "benchmarks/tuner_speed.py", argv, ROOT, {
+        "old_tree": str(args.old) if args.old else None, "rounds": args.rounds, "repeats": args.repeats,
+        "timing": "CPU s (time.process_time), best over repeats and rounds", "evaluations": rows,
+        "wall_s": round(time.perf_counter() - t0, 1)})
     return 0
 
 
