@@ -319,4 +319,7 @@ def test_one_info_schema_for_the_native_and_the_gymnasium_vector_env():
             # final_info's masks mark the envs that ended, as Gymnasium's do.
             for key in ("_position", "_termination", "_time"):
                 assert np.array_equal(f1[key], f2[key]) and np.array_equal(f1[key], i1["_final_info"]), key
+            # ... and hold zeros for the others, as Gymnasium's (every row compared).
+            for key in ("position", "velocity", "rotor_speeds", "time", "termination_code"):
+                assert np.array_equal(f1[key], f2[key]), key
     assert crashed

@@ -79,17 +79,59 @@ class _CopyPool:
         self._free = sys.getrefcount(probe[0]) if self._size else 0  # count of an unreferenced entry
 
     def copy(self, src: np.ndarray) -> np.ndarray:
+        k = self._reusable()
+        if k >= 0:
+            np.copyto(self._bufs[k], src)
+            return self._bufs[k]
+        return self._keep(src.copy())
+
+    def _reusable(self) -> int:
+        """The index of a buffer nothing outside the pool references, or -1."""
         bufs = self._bufs
         for k in range(len(bufs)):
             if sys.getrefcount(bufs[k]) <= self._free:
-                np.copyto(bufs[k], src)
-                return bufs[k]
-        out = src.copy()
+                return k
+        return -1
+
+    def _keep(self, out: np.ndarray) -> np.ndarray:
         if self._size:
-            if len(bufs) >= self._size:
-                del bufs[0]  # all in use: forget the oldest (its holder keeps it)
-            bufs.append(out)
+            if len(self._bufs) >= self._size:
+                del self._bufs[0]  # all in use: forget the oldest (its holder keeps it)
+                self._forget_oldest()
+            self._bufs.append(out)
         return out
+
+    def _forget_oldest(self) -> None:
+        pass
+
+
+class _RowsPool(_CopyPool):
+    """``take(src, rows)``: an array like ``src`` holding ``src[rows]`` in those rows and 0 in
+    the others (what Gymnasium's vector envs hold for the envs a masked key is not about),
+    recycled like :class:`_CopyPool`; a reused buffer clears only the rows it held before, so
+    the cost is in the rows taken, not in N (``final_info`` of a same-step autoreset)."""
+
+    def __init__(self, size: int = 4):
+        super().__init__(size)
+        self._rows = []  # per buffer: the rows it holds
+
+    def take(self, src: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        k = self._reusable()
+        if k >= 0:
+            buf = self._bufs[k]
+            buf[self._rows[k]] = 0
+            buf[rows] = src[rows]
+            self._rows[k] = rows
+            return buf
+        out = np.zeros_like(src)
+        out[rows] = src[rows]
+        out = self._keep(out)
+        if self._size:
+            self._rows.append(rows)
+        return out
+
+    def _forget_oldest(self) -> None:
+        del self._rows[0]
 
 
 def _autoreset_mode(value) -> AutoresetMode:
@@ -153,7 +195,7 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         self.render_mode = None
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._actions = np.zeros((self.num_envs, 4))
-        self._obs_pool, self._info_pool = _CopyPool(), _CopyPool()
+        self._obs_pool, self._info_pool, self._rows_pool = _CopyPool(), _CopyPool(), _RowsPool()
         # Shared read-only masks and the rows of params_true when no episode began.
         self._all_true = _read_only(np.ones(self.num_envs, dtype=np.bool_))
         self._none_began = _read_only(np.zeros(self.num_envs, dtype=np.bool_))
@@ -234,9 +276,10 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
             else:
                 idx = np.flatnonzero(done)
                 final_obs = np.empty(self.num_envs, dtype=object)
-                for i in idx:
-                    final_obs[i] = b.obs[i].copy()
-                final_info = self._infos(masks=_read_only(done.copy()))
+                ended_obs = b.obs[idx]  # one copy; each final_obs[i] is a row of it
+                for j, i in enumerate(idx):
+                    final_obs[i] = ended_obs[j]
+                final_info = self._infos(masks=_read_only(done.copy()), rows=idx)
                 self._autoreset(done)
                 # The new episodes' first infos replace the finished ones in the top level:
                 # reset_envs rewrites only the reset rows of the info array, so one copy taken now
@@ -279,18 +322,20 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
             raise RuntimeError(f"autoreset of {which} failed ({type(cause).__name__}: {cause}); "
                                "call reset() before the next step()") from e
 
-    def _infos(self, began=None, masks=None) -> dict:
+    def _infos(self, began=None, masks=None, rows=None) -> dict:
         """The info schema of both envs (:mod:`quad_gym.envs.info`) for the whole batch;
         ``began``: the envs whose episode began at this call (their ``params_true`` rows);
         ``masks``: the envs the infos are about (default all; ``final_info``: the ended ones,
-        as Gymnasium's vector envs mark it)."""
+        as Gymnasium's vector envs mark it), ``rows``: their indices when not all (the
+        other rows then hold zeros, as in Gymnasium's)."""
         b = self._batch
         masks = self._all_true if masks is None else masks
+        info = self._info_pool.copy(b.info) if rows is None else self._rows_pool.take(b.info, rows)
         if self.config.info_format == "numeric":  # every key at every call: params_true too
-            infos = info_views(self._info_pool.copy(b.info), masks, numeric=True)
+            infos = info_views(info, masks, numeric=True)
             infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), masks
             return infos
-        infos = info_views(self._info_pool.copy(b.info), masks)
+        infos = info_views(info, masks)
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
         else:
