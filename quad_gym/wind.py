@@ -214,11 +214,11 @@ class WindSpec:
         return dataclasses.asdict(self)
 
     def _fixed_params(self) -> np.ndarray:
-        """:func:`_fixed_params` of this spec, computed once (kept outside the fields, so
+        """:func:`_draw_free_params` of this spec, computed once (kept outside the fields, so
         equality, hashing and ``as_dict`` ignore it)."""
         cached = self.__dict__.get("_fixed")
         if cached is None:
-            cached = _fixed_params(self)
+            cached = _draw_free_params(self)
             cached.flags.writeable = False
             object.__setattr__(self, "_fixed", cached)
         return cached
@@ -242,7 +242,7 @@ class WindSpec:
         return wp
 
 
-def _fixed_params(spec: WindSpec) -> np.ndarray:
+def _draw_free_params(spec: WindSpec) -> np.ndarray:
     """The entries of :meth:`WindSpec.sample_params` that no draw changes (all but the gust
     phase, and the headings of a random direction)."""
     wp = np.zeros(WIND_PARAM_SIZE, dtype=np.float64)

@@ -66,7 +66,7 @@ from quad_gym.envs import kernel as K
 from quad_gym.envs.layout import CFG_RESIDUAL_SCALE, OBS_POS_ERR, OBS_POS_SCALE, OBS_PREV_ACTION, OBS_REFERENCE_COMMAND
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper"]
+__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper", "ResidualPenaltyWrapper", "applied_actions"]
 
 
 def _equal(a, b) -> bool:
@@ -291,6 +291,18 @@ class TrackingRewardWrapper(VecEnvWrapper):
 
 
 
+def applied_actions(obs, dones, infos, column) -> np.ndarray:
+    """The action each env applied at the step just taken, float64: ``obs[:, column]`` (the
+    observation's previous-action block), for a done env from its ``terminal_observation``
+    (its ``obs`` row is already the next episode's)."""
+    a = np.asarray(obs[:, column], dtype=np.float64).copy()
+    for i in np.flatnonzero(dones):
+        term = infos[i].get("terminal_observation")
+        if term is not None:
+            a[i] = np.asarray(term[column], dtype=np.float64)
+    return a
+
+
 class ChatterPenaltyWrapper(VecEnvWrapper):
     """Subtracts ``weight * mean_i |omega_i(t) - omega_i(t - dt)|`` (rad/s) from every reward
     (training-time shaping against rotor-command chatter).
@@ -349,11 +361,7 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
 
     def step_wait(self):
         obs, rew, dones, infos = self.venv.step_wait()
-        a = np.asarray(obs[:, self.ACTION], dtype=np.float64).copy()
-        for i in np.flatnonzero(dones):
-            term = infos[i].get("terminal_observation")
-            if term is not None:
-                a[i] = np.asarray(term[self.ACTION], dtype=np.float64)
+        a = applied_actions(obs, dones, infos, self.ACTION)
         if self._prev is None:  # stepped without a reset through this wrapper
             self._prev, self._base = np.zeros((self.num_envs, 4)), self._read_base(obs)
         u = self._command(a, self._base)
@@ -391,10 +399,6 @@ class ResidualPenaltyWrapper(VecEnvWrapper):
 
     def step_wait(self):
         obs, rew, dones, infos = self.venv.step_wait()
-        a = np.asarray(obs[:, self.ACTION], dtype=np.float64).copy()
-        for i in np.flatnonzero(dones):
-            term = infos[i].get("terminal_observation")
-            if term is not None:
-                a[i] = np.asarray(term[self.ACTION], dtype=np.float64)
+        a = applied_actions(obs, dones, infos, self.ACTION)
         penalty = self.weight * np.mean(a * a, axis=1)
         return obs, (rew - penalty).astype(np.float32), dones, infos

@@ -244,17 +244,6 @@ SEARCH = {
     "gamma": (1e-7, 10.0), "nu0": (1e-3, 100.0), "q_rp": (2.0, 200.0), "q_yaw": (1.0, 100.0),
     "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0), "g2": (1e-4, 10.0),
     "chat_max": (1e-3, 10.0), "g1": (0.05, 20.0), "eps": (1e-3, 10.0), "ea_guard": (1e-10, 1e-4),
-}
-TIED = {"c3": "c1", "c4": "c2"}  # x and y share gains (the vehicle is symmetric)
-
-
-# Gains searched (log-space multiplicative steps) and their bounds.
-SEARCH = {
-    "c1": (1.0, 15.0), "c2": (1.0, 40.0), "c5": (1.0, 15.0), "c6": (1.0, 40.0),
-    "filt_wn": (5.0, 60.0), "a1": (2.0, 80.0), "a2": (1.0, 2000.0),
-    "gamma": (1e-7, 10.0), "nu0": (1e-3, 100.0), "q_rp": (2.0, 200.0), "q_yaw": (1.0, 100.0),
-    "eta": (1e-4, 10.0), "phi_bl": (1e-4, 10.0), "kappa3": (0.05, 10.0), "g2": (1e-4, 10.0),
-    "chat_max": (1e-3, 10.0), "g1": (0.05, 20.0), "eps": (1e-3, 10.0), "ea_guard": (1e-10, 1e-4),
     "nu_min": (1e-3, 1.0),
 }
 # nu_min is kept at or above this multiple of the sampled loop's limit (agdi.nu_floor_for_stability):

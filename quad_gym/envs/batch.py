@@ -357,7 +357,8 @@ class QuadBatch:
         untouched. A draw that fails raises :class:`ResetError` naming the env; envs of the
         failing call may then be half-started (the vector env then demands a reset()).
         """
-        start = self._initial_state_record(self.validate_initial_state(initial_state, self.config.vehicle.omega_max))
+        overrides = self.validate_initial_state(initial_state, self.config.vehicle.omega_max)
+        start = self._initial_state_record(overrides) if overrides else self._no_overrides
         d = self._draws
         for c0 in range(0, len(indices), self.RESET_CHUNK):
             chunk = np.asarray(indices[c0:c0 + self.RESET_CHUNK], dtype=np.int64)
@@ -374,11 +375,7 @@ class QuadBatch:
         fixed latency are filled once, at construction)."""
         cfg, d = self.config, self._draws
         if not self._fixed_plant:
-            plant = cfg.randomize.sample(cfg.vehicle, rng)
-            if cfg.plant_overrides:
-                plant = plant.replace(**cfg.plant_overrides)
-            d.params[j] = plant.to_array()
-            d.rotors[j] = plant.hover_omegas
+            d.params[j], d.rotors[j] = self._plant(rng)
         cfg.task.sample_params(rng, out=d.task_params[j])
         cfg.wind.sample_params(rng, out=d.wind_params[j])
         d.noise_keys[j] = rng.integers(0, 2**63 - 1, dtype=np.int64)
@@ -393,9 +390,18 @@ class QuadBatch:
         if cfg.latency.is_random:
             d.latency[j] = cfg.latency.sample(rng, self.dt_phys, self.substeps)
 
+    def _plant(self, rng: np.random.Generator) -> tuple:
+        """One episode's plant: its parameter row and hover rotor speeds."""
+        cfg = self.config
+        plant = cfg.randomize.sample(cfg.vehicle, rng)
+        if cfg.plant_overrides:
+            plant = plant.replace(**cfg.plant_overrides)
+        return plant.to_array(), plant.hover_omegas
+
     def _allocate_draws(self) -> None:
-        """The draw buffers of :meth:`reset_envs` (``RESET_CHUNK`` rows) and their leading
-        views per chunk length (what ``start_episodes`` is called with, as plain tuples)."""
+        """The draw buffers of :meth:`reset_envs` (``RESET_CHUNK`` rows), with the rows that
+        no draw changes filled once, and the initial-state record of a reset without
+        overrides."""
         cfg = self.config
         k = min(self.n, self.RESET_CHUNK)
         d = self._draws = kernel.EpisodeDraws(
@@ -407,19 +413,13 @@ class QuadBatch:
         # the same: its rows are written once.
         self._fixed_plant = not cfg.randomize.is_random
         if self._fixed_plant:
-            plant = cfg.randomize.sample(cfg.vehicle, np.random.default_rng(0))
-            if cfg.plant_overrides:
-                plant = plant.replace(**cfg.plant_overrides)
-            d.params[:] = plant.to_array()
-            d.rotors[:] = plant.hover_omegas
+            d.params[:], d.rotors[:] = self._plant(np.random.default_rng(0))  # draws nothing
         if not cfg.latency.is_random:
             d.latency[:] = cfg.latency.sample(None, self.dt_phys, self.substeps)
         self._no_overrides = self._initial_state_record({})
 
     def _initial_state_record(self, overrides: dict) -> tuple:
         """The :class:`~quad_gym.envs.kernel.InitialState` of a reset (as a plain tuple)."""
-        if not overrides and getattr(self, "_no_overrides", None) is not None:
-            return self._no_overrides
         on = np.zeros(5, dtype=np.bool_)
         values = np.zeros(16)
         for k, (key, at) in enumerate((("position", 0), ("velocity", 3), ("euler", 6), ("rates", 9), ("rotors", 12))):
