@@ -286,6 +286,9 @@ class _Scenarios:
         for kw, ss in groups:
             if controller:
                 kw["action_mode"] = "rotors"
+                if kw.get("action_time_constant"):  # the recorded command would not be the one applied
+                    raise ValueError("action_time_constant must be 0 for a controller: the low-pass is part of "
+                                     f"a learned policy's action interface, got {kw['action_time_constant']!r}")
             self.venvs.append(QuadAGDIVectorEnv(num_envs=len(ss), autoreset_mode="SameStep", **kw))
         self.seeds = [ss for _, ss in groups]
         sizes = [len(ss) for ss in self.seeds]
@@ -538,7 +541,7 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 compute += time.perf_counter() - t0
                 step_action = np.clip(np.asarray(raw, dtype=np.float64), -1.0, 1.0)
                 for v, sl in zip(sc.venvs, sc.slices):
-                    _action_to_omega(v, step_action[sl], omega[sl])
+                    _action_to_omega(v, v.batch.applied_actions(step_action[sl]), omega[sl])
                 rec.record_command(k, omega)
                 if k == n_steps:
                     break
@@ -621,7 +624,8 @@ def _fly_streamed(ctrl, sc, metric_kw, series=()):
 
 
 def _action_to_omega(venv, a, out):
-    """The rotor speeds the env applies for actions ``a`` (its action map, vectorised)."""
+    """The rotor speeds the env applies for applied actions ``a`` (clipped and low-passed,
+    ``QuadBatch.applied_actions``; its action map, vectorised)."""
     batch, cfg = venv.batch, venv.config
     nominal = batch.nominal
     lo, hi = nominal[:, P_OMEGA_MIN][:, None], nominal[:, P_OMEGA_MAX][:, None]

@@ -88,6 +88,7 @@ class TrainConfig:
     residual: bool = False  # learn a residual on top of reference_controller
     reference_controller: str = "baselines.agdi:AGDI"
     residual_scale: float = 0.1
+    action_time_constant: float = 0.0  # s, the env's action low-pass (0: off; QuadAGDI-v0 docstring)
     initial_noise: float = 0.0
     episode_length: float | None = None  # s; None -> the task's length
     # per task part of a mix: env settings that differ from the fields above, e.g.
@@ -248,7 +249,7 @@ class TrainConfig:
             bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
         clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
                                          "reference_controller", "residual_scale", "initial_noise",
-                                         "episode_length"}
+                                         "episode_length", "action_time_constant"}
         if clash:
             bad("env_options", f"must not repeat fields of TrainConfig {sorted(clash)}")
         r = self.resolved_values()
@@ -298,6 +299,8 @@ class TrainConfig:
             residual_scale=self.residual_scale,
             reference_controller=self.reference_controller,
         )
+        if self.action_time_constant:  # only when on: older runs' env kwargs stay as they were
+            kw["action_time_constant"] = self.action_time_constant
         return kw
 
     def env_kwargs_list(self) -> list[dict]:

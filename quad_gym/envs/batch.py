@@ -93,6 +93,7 @@ class EnvConfig:
     sensors: SensorSpec | str | dict | None = "none"
     latency: LatencySpec | float | dict | None = None
     info_format: str = "gymnasium"
+    action_time_constant: float = 0.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -152,6 +153,8 @@ class EnvConfig:
         if rs > 1:
             raise ValueError(f"residual_scale must be in (0, 1] (fraction of half the rotor range), got {rs}")
         set_("residual_scale", rs)
+        set_("action_time_constant", _positive("action_time_constant", self.action_time_constant, allow_zero=True,
+                                                high=self.MAX_ACTION_TIME_CONSTANT, unit=" s"))
         if not isinstance(self.info_format, str) or self.info_format not in INFO_FORMATS:
             raise ValueError(f"info_format must be one of {list(INFO_FORMATS)}, got {self.info_format!r}")
         rc = self.reference_controller
@@ -164,6 +167,15 @@ class EnvConfig:
     # initial_noise s offsets the attitude by up to +-0.2 s rad: s <= 2.5 pi keeps it within
     # the |theta| <= pi/2 enforced on an explicit initial state (and velocity, rates within theirs).
     MAX_INITIAL_NOISE = 2.5 * math.pi
+    # A low-pass slower than 1 s would leave a 100 Hz policy almost no authority.
+    MAX_ACTION_TIME_CONSTANT = 1.0
+
+    @property
+    def action_alpha(self) -> float:
+        """The action low-pass's weight on the previous applied action per control step,
+        ``exp(-dt / action_time_constant)`` (0 when off)."""
+        tau = self.action_time_constant
+        return math.exp(-self.dt / tau) if tau > 0 else 0.0
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
@@ -197,6 +209,7 @@ class EnvConfig:
         cfg[L.CFG_BOX_Z] = self.world_box[1]
         cfg[L.CFG_AIRBORNE_HEIGHT] = 0.05
         cfg[L.CFG_RESIDUAL_SCALE] = self.residual_scale
+        cfg[L.CFG_ACTION_ALPHA] = self.action_alpha
         return cfg
 
 
@@ -330,6 +343,17 @@ class QuadBatch:
         self.controller = None
         if self.mode == kernel.MODE_RESIDUAL:
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
+
+    def applied_actions(self, clipped: np.ndarray, rows=slice(None)) -> np.ndarray:
+        """The actions the next step applies for the clipped actions ``clipped`` of envs
+        ``rows``: the low-pass ``alpha * prev_action + (1 - alpha) * clipped`` when
+        ``action_time_constant > 0`` (the step kernel's arithmetic, bit for bit), else
+        ``clipped`` itself. After the step they are ``prev_action`` and the observation's
+        previous-action entries."""
+        alpha = self.limits[L.CFG_ACTION_ALPHA]
+        if alpha > 0.0:
+            return alpha * self.prev_action[rows] + (1.0 - alpha) * clipped
+        return clipped
 
     def _hover_action(self) -> np.ndarray:
         v = self.nominal_vehicle

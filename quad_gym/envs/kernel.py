@@ -30,7 +30,7 @@ from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
 from .layout import (
-    CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    CFG_ACTION_ALPHA, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
     INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
@@ -65,7 +65,7 @@ class Episodes(NamedTuple):
     t: np.ndarray  # (N,) episode time, s
     steps: np.ndarray  # (N,) int64 control steps taken
     airborne: np.ndarray  # (N,) bool: has been above CFG_AIRBORNE_HEIGHT (contact is then a crash)
-    prev_action: np.ndarray  # (N, 4) last clipped action
+    prev_action: np.ndarray  # (N, 4) last applied action (clipped, then low-passed if action_time_constant > 0)
     base_cmd: np.ndarray  # (N, 4) residual mode: the reference controller's rotor command, rad/s
     sensor_bias: np.ndarray  # (N, SENSOR_STATE_SIZE) current sensor biases (quad_gym.sensors)
     latency: np.ndarray  # (N, LATENCY_SIZE) int64 this episode's delays (layout LATENCY_*)
@@ -309,6 +309,7 @@ def step_kernel(episodes, outputs, settings, actions):
     sample_at_blk = np.zeros(BLOCK, dtype=np.int64)
     sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
     crash_blk = np.empty(BLOCK, dtype=np.bool_)
+    alpha = limits[CFG_ACTION_ALPHA]
     for s0 in range(0, n_env, BLOCK):
         nb = min(BLOCK, n_env - s0)
         for i in range(nb):
@@ -318,6 +319,8 @@ def step_kernel(episodes, outputs, settings, actions):
             for j in range(4):
                 v = actions[n, j]
                 v = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+                if alpha > 0.0:  # the action low-pass (QuadBatch.applied_actions, the same arithmetic)
+                    v = alpha * prev_action[n, j] + (1.0 - alpha) * v
                 a[j] = v
                 d = v - prev_action[n, j]
                 smooth += d * d

@@ -147,4 +147,5 @@ CFG_BOX_XY = 2
 CFG_BOX_Z = 3
 CFG_AIRBORNE_HEIGHT = 4  # m: above it an episode counts as airborne (contact then = crash)
 CFG_RESIDUAL_SCALE = 5
-CFG_SIZE = 6
+CFG_ACTION_ALPHA = 6  # the action low-pass's weight on the previous applied action (0 = off)
+CFG_SIZE = 7

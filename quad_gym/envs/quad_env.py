@@ -46,6 +46,13 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       +-13 % of hover thrust per rotor). A zero action flies exactly the AGDI episode. The
       controller's internal states advance every step and reset with the episode.
 
+    ``action_time_constant = tau`` (s, default 0 = off) low-passes the clipped action
+    before any of these maps: ``u_t = alpha u_{t-1} + (1 - alpha) a_t`` with ``alpha =
+    exp(-dt / tau)``, ``u`` starting each episode at the hover action. ``u`` is what is
+    applied, observed as the previous action and penalised by the reward, so the
+    observation still holds the whole state (a smooth actuator a policy cannot switch
+    bang-bang; ``tau = 0.02`` s at 100 Hz gives ``alpha = 0.61``).
+
     Actions outside ``[-1, 1]`` are clipped (the Gymnasium convention for a ``Box``);
     NaN or infinite entries raise ``ValueError`` and leave the state unchanged; a wrong
     shape raises ``ValueError``. All mappings use the *nominal* vehicle, like a real
@@ -66,7 +73,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     | 18-20 | reference velocity                            | / 5 m/s    |
     | 21-23 | reference acceleration                        | / 5 m/s^2  |
     | 24-25 | sin, cos of the yaw error                     | 1          |
-    | 26-29 | previous action                               | 1          |
+    | 26-29 | previous action (the applied one)             | 1          |
     | 30-33 | (residual) reference controller's command as a ``rotors`` action | 1 |
 
     The rotation matrix has no discontinuity (unlike Euler angles) and is what a policy
@@ -76,7 +83,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     ## Rewards
 
     Per step: ``exp(-|e_p| / 0.5 m) + 0.2 exp(-|e_v| / 1 m/s) - 0.02 |Omega| -
-    0.1 mean((a - a_prev)^2)``, minus ``0.05 mean(a^2)`` in residual mode (a small
+    0.1 mean((a - a_prev)^2)`` (``a`` the applied action), minus ``0.05 mean(a^2)`` in residual mode (a small
     correction is preferred), and ``-10`` on termination. The tracking terms are
     positive and bounded (surviving is always better than crashing); the penalties
     discourage violent rotation and chattering commands.
@@ -124,7 +131,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
     residual_scale=0.1, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
-    render_mode=None)``
+    action_time_constant=0, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -146,6 +153,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       delay); a pair ``(lo, hi)`` is drawn per episode. Applied at physics substeps.
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
+    * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s.
 
     ## Rendering
 
