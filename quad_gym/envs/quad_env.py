@@ -164,7 +164,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release; later additions are keyword arguments that default to the
+      earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
