@@ -14,7 +14,9 @@
     3e-3; the hover action prior (``action_bias="hover"``); the error-integral
     observation (``obs_error_integral``) that removes the steady offset the mean wind
     pushes a memoryless policy into; short 5 s episodes; many small PPO iterations
-    (128 envs x 32 steps, 4 epochs of 1024-minibatches).
+    (128 envs x 32 steps, 4 epochs of 1024-minibatches); and an 80 ms low-pass on the
+    actions (``action_time_constant=0.08``), without which the learned thrust and
+    torques switch bang-bang (~150 rad/s of rotor chatter per step, against ~1 with it).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ PRESETS: dict[str, dict] = {
         algo="ppo", task="hover", wind="paper", randomize="none", initial_noise=0.3, episode_length=5.0,
         action_mode="wrench", total_timesteps=3_000_000, num_envs=128, n_steps=32, batch_size=1024, n_epochs=4,
         learning_rate=3e-3, gamma=0.98, use_sde=True, sde_sample_freq=4, log_std_init=-2.0, action_bias="hover",
-        obs_error_integral=0.5,
+        obs_error_integral=0.5, action_time_constant=0.08,
         eval_freq=50_000, eval_episodes=16, eval_episode_length=10.0, eval_initial_noise=0.1, select_by="rmse",
         stop_rmse=0.08,
         checkpoint_freq=0, max_wall_s=600.0, tensorboard=False,
