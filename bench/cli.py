@@ -15,7 +15,7 @@ from pathlib import Path
 from baselines.rollout import controller_names
 from quad_gym.vehicle import VEHICLE_PRESETS
 
-from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
+from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
 from .results import RESULTS_FILE, BenchOutputError
 from .run import BrokenEntrantError, StopRun, run_bench
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base, on_vehicle
@@ -76,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
                         "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
                         "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
+    p.add_argument("--checkpoint", choices=CHECKPOINTS, default="final",
+                   help="which policy of a run folder given with --policy (or of each run of a set) flies: its final "
+                        "policy.* (default) or its validation-best best_policy.*, the one train.ship_set ships "
+                        "(shipped policies are packaged validation-best policies)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
     p.add_argument("--skip-broken", action="store_true",
                    help="run without a requested policy that cannot be loaded (default: that is an error, exit 1)")
@@ -151,7 +155,7 @@ def main(argv=None) -> int:
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
-                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken)
+                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

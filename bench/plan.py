@@ -17,6 +17,7 @@ from .scenarios import get_scenario
 from train.sets import is_set, load_set
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
+           "best_checkpoint", "CHECKPOINTS",
            "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
 
 DEFAULT_EPISODES = 32
@@ -38,6 +39,22 @@ def policy_name_from_path(path: Path) -> str:
     if stem in ("best_model", "best_policy", "last", "last_policy") and folder:
         return f"{folder}_{'best' if stem.startswith('best') else 'last'}"
     return stem
+
+
+CHECKPOINTS = ("final", "best")
+
+
+def best_checkpoint(path: Path) -> Path:
+    """A run folder's validation-best policy file (``best_policy.safetensors``, written by
+    ``train.train`` at each new best validation evaluation); any other path is returned as given."""
+    path = Path(path)
+    if not (path.is_dir() and (path / "config.json").exists()):
+        return path
+    best = path / "best_policy.safetensors"
+    if not best.exists():
+        raise ValueError(f"--checkpoint best: run folder {path} has no best_policy.safetensors "
+                         "(trained without validation evaluations); use --checkpoint final")
+    return best
 
 
 def parse_policy_arg(text: str) -> tuple[Path, str]:
@@ -150,13 +167,28 @@ class BenchPlan:
 
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
-              shipped=True, log=print, shipped_dir=None, trust_pickle=False) -> BenchPlan:
-    """Entrants (loading each policy once to check it) and the episodes of a complete run."""
+              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final") -> BenchPlan:
+    """Entrants (loading each policy once to check it) and the episodes of a complete run.
+    ``checkpoint="best"`` flies the validation-best policy (``best_policy.*``) of every run folder
+    given in ``policies`` (a set's runs included) instead of its final one (``policy.*``); the
+    shipped policies are packaged validation-best policies already."""
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint must be one of {list(CHECKPOINTS)}, got {checkpoint!r}")
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
         entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
-    pol_specs = (discover_policies(shipped_dir) if shipped else []) + [(Path(p), n) for p, n in policies]
-    pol_specs, sets, skipped = expand_sets(pol_specs, log)
+    own, own_sets, skipped = expand_sets([(Path(p), n) for p, n in policies], log)
+    if checkpoint == "best":
+        chosen = []
+        for p, n in own:
+            try:
+                chosen.append((best_checkpoint(p), n))
+            except ValueError as e:  # reported like a policy that does not load
+                skipped.append((n, str(p), str(e)))
+        own = chosen
+    pol_specs, sets, skipped_shipped = expand_sets(discover_policies(shipped_dir) if shipped else [], log)
+    pol_specs, skipped = pol_specs + own, skipped_shipped + skipped
+    sets.update(own_sets)
     used = set(controllers)
     for path, name in pol_specs:
         base_name, k = name, 2

@@ -49,7 +49,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
-              skip_broken=False) -> dict:
+              skip_broken=False, checkpoint="final") -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -57,7 +57,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     this process) or "ray". ``stop_after=k`` raises :class:`StopRun` after ``k`` jobs were
     written (a simulated interruption: rerun with ``resume=True`` to finish). A policy that
     cannot be loaded raises :class:`BrokenEntrantError` unless ``skip_broken`` (then it is
-    reported as skipped). Lines of ``results.jsonl`` that are unreadable, mistyped or fail
+    reported as skipped). ``checkpoint="best"``: the run folders in ``policies`` fly their
+    validation-best policy (:func:`bench.plan.best_checkpoint`), not their final one. Lines of ``results.jsonl`` that are unreadable, mistyped or fail
     their checksum are skipped, counted and flown again; valid rows are always kept."""
     out = Path(out)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
@@ -70,7 +71,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
         controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
-                     shipped_dir, trust_pickle)
+                     shipped_dir, trust_pickle, checkpoint)
     t_plan = time.perf_counter() - t_start
     if plan.skipped and not skip_broken:
         raise BrokenEntrantError("; ".join(f"cannot load policy {n!r}: {r.splitlines()[0]}" for n, _, r in plan.skipped)

@@ -96,3 +96,34 @@ def test_rate_ci_never_collapses_at_all_or_nothing():
     # a wide bootstrap CI (spread across runs) is kept
     mixed = np.array([[1.0] * 16 + [0.0] * 16, [1.0] * 32])
     assert _rate_ci(mixed, (0.2, 1.0)) == (0.2, 1.0)
+
+
+def test_checkpoint_best_flies_each_runs_validation_best_policy(tiny_set, tmp_path):
+    import shutil
+
+    from bench.run import BrokenEntrantError
+
+    s = tmp_path / "set"
+    shutil.copytree(tiny_set, s)
+    meta = json.loads((s / SET_FILE).read_text())
+    run0, run1 = (s / r for r in meta["runs"])
+    for run in (run0, run1):  # both runs' "best" = run 1's final policy
+        for src, dst in (("policy.safetensors", "best_policy.safetensors"), ("policy.json", "best_policy.json"),
+                         ("obs_norm.json", "best_obs_norm.json")):
+            shutil.copy(run1 / src, run / dst)
+    kw = dict(scenarios=["hover_gusts"], controllers=[], policies=[(s, "tiny")], shipped=False, episodes=3,
+              length_cap=0.5, progress=False, report=False, plots=False, log=lambda *a: None)
+
+    def metrics(res, entrant):
+        return {r["seed"]: r["metrics"] for r in res["rows"] if r["entrant"] == entrant}
+
+    final = run_bench(tmp_path / "final", **kw)
+    best = run_bench(tmp_path / "best", checkpoint="best", **kw)
+    assert metrics(final, "tiny.seed0") != metrics(final, "tiny.seed1000000")  # two different policies
+    assert metrics(best, "tiny.seed0") == metrics(best, "tiny.seed1000000") == metrics(final, "tiny.seed1000000")
+    (run1 / "best_policy.safetensors").unlink()
+    with pytest.raises(BrokenEntrantError, match=r"--checkpoint best: run folder .*seed1000000 has no "
+                                                 r"best_policy.safetensors"):
+        run_bench(tmp_path / "missing", checkpoint="best", **kw)
+    with pytest.raises(ValueError, match=r"checkpoint must be one of \['final', 'best'\]"):
+        run_bench(tmp_path / "bad", checkpoint="last", **kw)
