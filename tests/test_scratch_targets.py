@@ -1,0 +1,36 @@
+"""scripts/scratch_targets.py: the item-3 target check on a hand-made bench aggregate."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+
+def _load():
+    path = Path(__file__).resolve().parents[1] / "scripts" / "scratch_targets.py"
+    spec = importlib.util.spec_from_file_location("scratch_targets_for_test", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _entry(rmse, terminated=0.0):
+    return {"position_rmse": {"iqm": rmse}, "terminated": {"mean": terminated}}
+
+
+def test_ratios_terminations_and_hard_survival_against_agdi_of_the_same_folder(tmp_path):
+    st = _load()
+    doc = {"groups": {"agdi": ["agdi"], "a": ["a.seed0", "a.seed1"], "b": ["b"]},
+           "scenarios": {
+               "hover_gusts": {"agdi": _entry(0.02), "a": _entry(0.03), "b": _entry(0.031)},    # 1.5 (met), 1.55
+               "waypoints": {"agdi": _entry(0.01), "a": _entry(0.02, 0.125), "b": _entry(0.012)},  # 2.0, 1.2 (met)
+               "hard": {"agdi": _entry(0.2, 0.0), "a": _entry(0.3, 0.25), "b": _entry(0.3, 0.26)}}}  # 75 % (met), 74 %
+    (tmp_path / "aggregate.json").write_text(json.dumps(doc))
+    a, b = st.rows(tmp_path)
+    assert (a["entrant"], b["entrant"]) == ("a", "b")
+    assert a["hover_gusts"] == pytest.approx(1.5) and a["waypoints"] == pytest.approx(2.0)
+    assert a["waypoints_terminated"] == pytest.approx(0.125) and a["hard_survived"] == pytest.approx(0.75)
+    assert sorted(a["met"]) == ["hard_survived", "hover_gusts", "hover_gusts_no_term"]
+    assert sorted(b["met"]) == ["hover_gusts_no_term", "waypoints", "waypoints_no_term"]
+    assert a["mean_ratio"] == pytest.approx(1.75) and b["mean_ratio"] == pytest.approx((1.55 + 1.2) / 2)
