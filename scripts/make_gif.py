@@ -7,7 +7,8 @@ the paper's scenario B (helix, ``paper`` wind and -10 % parameters), every ``--e
 control step so that it plays at real speed (100 Hz / 5 = 20 frames/s), the central
 +-4 m of each view (the vehicle is at the centre), in the renderer's own colours (a fixed
 palette, no dithering), so that each file stays under 1 MB. AGDI flies as the
-residual env with a zero action (exactly the AGDI episode); the policy adds its residual.
+residual env with a zero action (exactly the AGDI episode); the policy (run ``seed0`` of the
+shipped set, ``train/policies/ppo_residual_agdi``) adds its residual.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 import quad_gym  # noqa: E402,F401
 from quad_gym import render  # noqa: E402
 from train.policy import load_policy  # noqa: E402
+from train.sets import is_set, load_set  # noqa: E402
 
 POLICY = ROOT / "train" / "policies" / "ppo_residual_agdi"
 SCENARIO = dict(task="helix", wind="paper", randomize="paper")
@@ -86,13 +88,14 @@ def main(argv=None):
                     help="central fraction of each view kept (default: 0.5 -> +-4 m, 480x240 pixels)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "img", help="output folder (default: docs/img)")
     args = ap.parse_args(argv)
-    policy = load_policy(POLICY)
+    policy = load_policy(load_set(POLICY)[0][0] if is_set(POLICY) else POLICY)  # a set: its first run
+    actor = policy.actor()  # the policy's own observation (one episode, flown from its reset)
     kwargs = policy.env_kwargs()
     kwargs = {k: v for k, v in kwargs.items() if k not in SCENARIO}
     args.out.mkdir(parents=True, exist_ok=True)
     for name, act, label in (
         ("agdi", lambda obs: np.zeros(4, np.float32), "AGDI"),
-        ("ppo_residual_agdi", lambda obs: policy.act(obs[None])[0], "PPO residual on AGDI"),
+        ("ppo_residual_agdi", lambda obs: actor(obs[None])[0], "PPO residual on AGDI"),
     ):
         frames, fps = fly(act, kwargs, args.seconds, args.every, args.scale, label)
         path = args.out / f"flight_{name}.gif"
