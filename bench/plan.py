@@ -4,6 +4,7 @@ loaded once here to check it) and the jobs of the episodes not yet in the result
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,16 +46,25 @@ CHECKPOINTS = ("final", "best")
 
 
 def best_checkpoint(path: Path) -> Path:
-    """A run folder's validation-best policy file (``best_policy.safetensors``, written by
-    ``train.train`` at each new best validation evaluation); any other path is returned as given."""
+    """A run folder's validation-best policy: its ``best_policy.safetensors`` (written by
+    ``train.train`` at each new best validation evaluation), or the folder itself when it is a
+    packaged run whose ``policy.*`` is that checkpoint (``train.ship_set`` records
+    ``"policy_checkpoint": "best"`` in its ``run_info.json``); any other path is returned as given."""
     path = Path(path)
     if not (path.is_dir() and (path / "config.json").exists()):
         return path
     best = path / "best_policy.safetensors"
-    if not best.exists():
+    if best.exists():
+        return best
+    info = path / "run_info.json"
+    try:
+        packaged = info.exists() and json.loads(info.read_text()).get("policy_checkpoint") == "best"
+    except (ValueError, AttributeError):
+        packaged = False
+    if not packaged:
         raise ValueError(f"--checkpoint best: run folder {path} has no best_policy.safetensors "
                          "(trained without validation evaluations); use --checkpoint final")
-    return best
+    return path
 
 
 def parse_policy_arg(text: str) -> tuple[Path, str]:

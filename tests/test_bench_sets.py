@@ -121,6 +121,12 @@ def test_checkpoint_best_flies_each_runs_validation_best_policy(tiny_set, tmp_pa
     best = run_bench(tmp_path / "best", checkpoint="best", **kw)
     assert metrics(final, "tiny.seed0") != metrics(final, "tiny.seed1000000")  # two different policies
     assert metrics(best, "tiny.seed0") == metrics(best, "tiny.seed1000000") == metrics(final, "tiny.seed1000000")
+    from train.ship_set import package
+
+    shipped = package(s, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path / "pol")
+    assert json.loads((shipped / meta["runs"][0] / "run_info.json").read_text())["policy_checkpoint"] == "best"
+    packaged = run_bench(tmp_path / "packaged", checkpoint="best", **{**kw, "policies": [(shipped, "tiny")]})
+    assert metrics(packaged, "tiny.seed0") == metrics(final, "tiny.seed1000000")  # its policy.* is the best
     (run1 / "best_policy.safetensors").unlink()
     with pytest.raises(BrokenEntrantError, match=r"--checkpoint best: run folder .*seed1000000 has no "
                                                  r"best_policy.safetensors"):

@@ -50,7 +50,11 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
             if not f.exists() and b == "evaluations.csv":
                 continue  # trained without validation: no curve
             shutil.copy2(f, dest / run_name / b)
-        infos.append(json.loads((run / "run_info.json").read_text()))
+        info = json.loads((run / "run_info.json").read_text())
+        # which checkpoint the packaged policy.* is (bench --checkpoint best reads it)
+        info["policy_checkpoint"] = "best" if (run / "best_policy.safetensors").exists() else "final"
+        (dest / run_name / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+        infos.append(info)
     lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
              f"(seeds {meta['seeds']}); each run's policy is its validation-best checkpoint (`evaluations.csv`).", "",
              f"Retrain: `{retrain}`", "",
