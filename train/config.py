@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .selection import SELECT_BY
+
 __all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -143,7 +145,11 @@ class TrainConfig:
     eval_episodes: int = 32
     eval_task: str | None = None  # None -> the first training task
     eval_episode_length: float | None = None  # s; None -> the eval task's length
-    select_by: str = "return"  # best model: "return" (highest) or "rmse" (fewest crashes, then lowest RMSE)
+    # best model (train.selection): "return" (highest), "rmse" (fewest crashes, then lowest RMSE) or
+    # "rmse_chatter" (fewest crashes, then lowest RMSE among the evaluations with mean rotor chatter
+    # <= select_chatter_max rad/s; those over it rank behind, by how far over)
+    select_by: str = "return"
+    select_chatter_max: float | None = None  # rad/s; required by (and only used with) select_by="rmse_chatter"
     eval_wind: Any = "same"  # "same" -> the training wind
     eval_randomize: Any = "same"
     eval_initial_noise: float | None = None  # None -> the training initial_noise
@@ -224,8 +230,14 @@ class TrainConfig:
             bad("run_name", f"must be None or one plain folder name ({_SAFE_NAME_RULE})")
         if self.run_name is None and not _is_safe_name(self.name):
             bad("task", f"gives the run folder name {self.name!r}, which is not {_SAFE_NAME_RULE}; set run_name")
-        if self.select_by not in ("return", "rmse"):
-            bad("select_by", "must be 'return' or 'rmse'")
+        if self.select_by not in SELECT_BY:
+            bad("select_by", f"must be one of {list(SELECT_BY)}")
+        if self.select_by == "rmse_chatter":
+            if (self.select_chatter_max is None or not _is_num(self.select_chatter_max)
+                    or not self.select_chatter_max > 0):
+                bad("select_chatter_max", "must be a chatter bound in rad/s > 0 with select_by='rmse_chatter'")
+        elif self.select_chatter_max is not None:
+            bad("select_chatter_max", "must be None unless select_by='rmse_chatter' (it would be ignored)")
         if self.action_bias not in ("zero", "hover"):
             bad("action_bias", "must be 'zero' or 'hover'")
         if self.action_mode not in ("rotors", "wrench", "residual"):

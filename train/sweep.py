@@ -108,7 +108,7 @@ def trial_name(params: dict) -> str:
     return "__".join(f"{k}-{_fmt(params[k])}" for k in sorted(params)) or "base"
 
 
-def _best_row(run_dir: Path, select_by: str) -> dict:
+def _best_row(run_dir: Path, select_by: str, chatter_max: float | None = None) -> dict:
     f = run_dir / "evaluations.csv"
     if not f.exists():
         return {}
@@ -117,12 +117,7 @@ def _best_row(run_dir: Path, select_by: str) -> dict:
     if not rows:
         return {}
 
-    def score(r):
-        if select_by == "rmse":
-            return (r["crash_rate"], r["position_rmse"] if math.isfinite(r["position_rmse"]) else math.inf)
-        return (-r["mean_return"], 0.0)
-
-    b = min(rows, key=score)
+    b = best_row(rows, select_by, chatter_max)
     return {"val_position_rmse": b["position_rmse"], "val_crash_rate": b["crash_rate"], "val_return": b["mean_return"],
             "val_at_timesteps": int(b["timesteps"]), "val_evaluations": len(rows)}
 
@@ -140,7 +135,7 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
         resume = (run_dir / "checkpoints" / "last.json").exists()
         train(cfg, resume=resume, overwrite=not resume)
         status = json.loads(info_f.read_text()).get("status")
-    return {"trial": cfg.name, "status": status, **_best_row(run_dir, cfg.select_by)}
+    return {"trial": cfg.name, "status": status, **_best_row(run_dir, cfg.select_by, cfg.select_chatter_max)}
 
 
 def _warm_up(base: TrainConfig) -> None:

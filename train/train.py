@@ -271,6 +271,7 @@ def _callback_class():
 
     from .evaluate import run_episodes, summarize
     from .obs_integral import augmenter_spec, wrap_actor
+    from .selection import selection_score
 
     class EvalCheckpointCallback(BaseCallback):
         """Every ``eval_freq`` env steps: fly ``eval_episodes`` validation episodes (seeds
@@ -283,7 +284,7 @@ def _callback_class():
             self.config, self.run_dir, self.train_env = config, run_dir, train_env
             self.t_start = t_start
             self.csv = run_dir / "evaluations.csv"
-            self.best = (np.inf, np.inf)
+            self.best = (np.inf, np.inf, np.inf)
             if self.csv.exists():  # resumed: the best so far
                 with open(self.csv) as f:
                     rows = list(csv.DictReader(f))
@@ -337,13 +338,8 @@ def _callback_class():
             self.next_ckpt = (t // c.checkpoint_freq + 1) * c.checkpoint_freq if c.checkpoint_freq else None
 
         def score(self, row) -> tuple:
-            """Lower is better: ``select_by="return"`` ranks by mean return, ``"rmse"`` by crash
-            rate, then position RMSE (a residual's return falls with its action penalty even
-            while it tracks better, so return would keep the earliest model)."""
-            if self.config.select_by == "rmse":
-                rmse = row["position_rmse"]
-                return (row["crash_rate"], rmse if np.isfinite(rmse) else np.inf)
-            return (-row["mean_return"], 0.0)
+            """Lower is better (:func:`train.selection.selection_score`, the ``select_by`` rule)."""
+            return selection_score(row, self.config.select_by, self.config.select_chatter_max)
 
         def act(self, obs):
             return deterministic_action(self.model.policy, self.train_env.normalize_obs(obs))
@@ -367,7 +363,8 @@ def _callback_class():
             s = summarize(res)
             row = {"timesteps": int(self.model.num_timesteps), "wall_s": round(time.time() - self.t_start, 2),
                    "mean_return": s["return"], "return_lo": s["return_ci95"][0], "return_hi": s["return_ci95"][1],
-                   "crash_rate": s["crash_rate"], "mean_length": s["length"], "position_rmse": s["position_rmse"]}
+                   "crash_rate": s["crash_rate"], "mean_length": s["length"], "position_rmse": s["position_rmse"],
+                   "chatter": float(np.mean(res["chatter"]))}
             self.last_eval_at = row["timesteps"]
             new = not self.csv.exists()
             with open(self.csv, "a", newline="") as f:
@@ -376,7 +373,7 @@ def _callback_class():
                     w.writeheader()
                 w.writerow(row)
             if self.tb is not None:
-                for k in ("mean_return", "crash_rate", "mean_length", "position_rmse"):
+                for k in ("mean_return", "crash_rate", "mean_length", "position_rmse", "chatter"):
                     self.tb.add_scalar(f"eval/{k}", row[k], global_step=row["timesteps"])
                 self.tb.flush()
             if (c.stop_rmse is not None and row["crash_rate"] == 0 and np.isfinite(row["position_rmse"])
