@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .selection import SELECT_BY
+from .checkpoint_select import SELECT_BY
 
 __all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
 
@@ -145,7 +145,7 @@ class TrainConfig:
     eval_episodes: int = 32
     eval_task: str | None = None  # None -> the first training task
     eval_episode_length: float | None = None  # s; None -> the eval task's length
-    # best model (train.selection): "return" (highest), "rmse" (fewest crashes, then lowest RMSE) or
+    # best model (train.checkpoint_select): "return" (highest), "rmse" (fewest crashes, then lowest RMSE) or
     # "rmse_chatter" (fewest crashes, then lowest RMSE among the evaluations with mean rotor chatter
     # <= select_chatter_max rad/s; those over it rank behind, by how far over)
     select_by: str = "return"

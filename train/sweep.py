@@ -34,13 +34,13 @@ import csv
 import dataclasses
 import json
 import logging
-import math
 import re
 import socket
 import sys
 import threading
 from pathlib import Path
 
+from .checkpoint_select import best_row
 from .config import TrainConfig, load_config
 
 __all__ = ["parse_space", "validate_space", "trial_name", "run_sweep", "main", "connect_ray"]

@@ -269,9 +269,9 @@ def _load_legacy_checkpoint(config: TrainConfig, env, ck: Path, tb):
 def _callback_class():
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from .checkpoint_select import selection_score
     from .evaluate import run_episodes, summarize
     from .obs_integral import augmenter_spec, wrap_actor
-    from .selection import selection_score
 
     class EvalCheckpointCallback(BaseCallback):
         """Every ``eval_freq`` env steps: fly ``eval_episodes`` validation episodes (seeds
@@ -338,7 +338,7 @@ def _callback_class():
             self.next_ckpt = (t // c.checkpoint_freq + 1) * c.checkpoint_freq if c.checkpoint_freq else None
 
         def score(self, row) -> tuple:
-            """Lower is better (:func:`train.selection.selection_score`, the ``select_by`` rule)."""
+            """Lower is better (:func:`train.checkpoint_select.selection_score`, the ``select_by`` rule)."""
             return selection_score(row, self.config.select_by, self.config.select_chatter_max)
 
         def act(self, obs):
