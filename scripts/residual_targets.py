@@ -13,33 +13,31 @@ in train/README.md, "Residual policy targets").
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_ratios import learned_entrants, ratio_to_agdi  # noqa: E402
 
 TARGETS = {"helix_paper": 0.70, "random_turbulence": 0.70, "hover_gusts": 1.05, "waypoints": 1.05}
 CHATTER = ("helix_paper", 2.0)
 
 
 def rows(folder) -> list[dict]:
-    agg = json.loads((Path(folder) / "aggregate.json").read_text())
-    sc = agg["scenarios"]
     out = []
-    for ent in agg["groups"]:
-        if ent == "agdi":
-            continue
+    for ent, sc in learned_entrants(folder):
         r = {"folder": str(folder), "entrant": ent, "met": [], "terminated": 0.0}
         for name, bound in TARGETS.items():
             if name not in sc:
                 continue
-            ratio = sc[name][ent]["position_rmse"]["iqm"] / sc[name]["agdi"]["position_rmse"]["iqm"]
+            ratio = ratio_to_agdi(sc, name, ent)
             r[name] = ratio
             r["terminated"] += sc[name][ent]["terminated"]["mean"]
             if ratio <= bound:
                 r["met"].append(name)
         name, bound = CHATTER
         if name in sc:
-            r["chatter_ratio"] = sc[name][ent]["chatter"]["iqm"] / sc[name]["agdi"]["chatter"]["iqm"]
+            r["chatter_ratio"] = ratio_to_agdi(sc, name, ent, "chatter")
             if r["chatter_ratio"] <= bound:
                 r["met"].append("chatter")
         ratios = [r[n] for n in TARGETS if n in r]

@@ -13,9 +13,11 @@ benchmarks/results/scratch_tracker/RULE.md and RULE-round2.md).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_ratios import learned_entrants, ratio_to_agdi  # noqa: E402
 
 RATIO_BOUND = 1.5
 RATIO_SCENARIOS = ("hover_gusts", "waypoints")
@@ -24,17 +26,13 @@ TARGETS = ("hover_gusts", "waypoints", "hover_gusts_no_term", "waypoints_no_term
 
 
 def rows(folder) -> list[dict]:
-    agg = json.loads((Path(folder) / "aggregate.json").read_text())
-    sc = agg["scenarios"]
     out = []
-    for ent in agg["groups"]:
-        if ent == "agdi":
-            continue
+    for ent, sc in learned_entrants(folder):
         r = {"folder": str(folder), "entrant": ent, "met": []}
         for name in RATIO_SCENARIOS:
             if name not in sc:
                 continue
-            r[name] = sc[name][ent]["position_rmse"]["iqm"] / sc[name]["agdi"]["position_rmse"]["iqm"]
+            r[name] = ratio_to_agdi(sc, name, ent)
             r[f"{name}_terminated"] = sc[name][ent]["terminated"]["mean"]
             if r[name] <= RATIO_BOUND:
                 r["met"].append(name)

@@ -344,15 +344,15 @@ class QuadBatch:
         if self.mode == kernel.MODE_RESIDUAL:
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
 
-    def applied_actions(self, clipped: np.ndarray, rows=slice(None)) -> np.ndarray:
-        """The actions the next step applies for the clipped actions ``clipped`` of envs
-        ``rows``: the low-pass ``alpha * prev_action + (1 - alpha) * clipped`` when
+    def applied_actions(self, clipped: np.ndarray) -> np.ndarray:
+        """The actions the next step applies for the clipped actions ``clipped`` (N, 4): the
+        low-pass ``alpha * prev_action + (1 - alpha) * clipped`` when
         ``action_time_constant > 0`` (the step kernel's arithmetic, bit for bit), else
         ``clipped`` itself. After the step they are ``prev_action`` and the observation's
         previous-action entries."""
         alpha = self.limits[L.CFG_ACTION_ALPHA]
         if alpha > 0.0:
-            return alpha * self.prev_action[rows] + (1.0 - alpha) * clipped
+            return alpha * self.prev_action + (1.0 - alpha) * clipped
         return clipped
 
     def _hover_action(self) -> np.ndarray:
