@@ -633,6 +633,8 @@ def _action_to_omega(venv, a, out):
         out[:] = lo + 0.5 * (a + 1.0) * (hi - lo)
     elif batch.mode == K.MODE_RESIDUAL:
         out[:] = batch.base_cmd + 0.5 * (hi - lo) * cfg.residual_scale * a
+    elif batch.mode == K.MODE_RESIDUAL_ACCEL:  # the controller's command for the shaped reference
+        out[:] = batch.accel_residual_command(a, peek=True)
     else:
         for n in range(a.shape[0]):
             K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], out[n])

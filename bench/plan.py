@@ -120,12 +120,17 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
         cfg = pol.config
         ref = cfg.reference_controller.rpartition(":")[2] or cfg.reference_controller
-        mode = f"residual on {ref}" if cfg.residual else cfg.action_mode
+        target = " (acceleration)" if cfg.residual and cfg.action_mode == "accel" else ""
+        mode = f"residual{target} on {ref}" if cfg.residual else cfg.action_mode
         train_kw = pol.env_kwargs()
         policy_env = {k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}
-        if policy_env.get("action_mode") != "residual":
+        env_mode = policy_env.get("action_mode")
+        if env_mode not in ("residual", "residual_accel"):
             policy_env.pop("reference_controller", None)
+        if env_mode != "residual":
             policy_env.pop("residual_scale", None)
+        if env_mode != "residual_accel":
+            policy_env.pop("residual_accel_scale", None)
         from quad_gym.envs.batch import EnvConfig
 
         EnvConfig(**policy_env)  # an interface this env supports

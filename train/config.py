@@ -86,10 +86,13 @@ class TrainConfig:
     task_options: dict = field(default_factory=dict)  # {task_name: {option: value}}
     wind: Any = "none"
     randomize: Any = "none"
-    action_mode: str = "rotors"  # "rotors" | "wrench"; --residual sets "residual"
+    # "rotors" | "wrench"; with residual=True, what the residual corrects: "rotors" (rotor speeds, env
+    # action_mode "residual") or "accel" (the reference controller's acceleration, env "residual_accel")
+    action_mode: str = "rotors"
     residual: bool = False  # learn a residual on top of reference_controller
     reference_controller: str = "baselines.agdi:AGDI"
     residual_scale: float = 0.1
+    residual_accel_scale: float = 2.0  # m/s^2 per action unit (action_mode "accel" only)
     action_time_constant: float = 0.0  # s, the env's action low-pass (0: off; QuadAGDI-v0 docstring)
     initial_noise: float = 0.0
     episode_length: float | None = None  # s; None -> the task's length
@@ -203,6 +206,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
+        if not _is_num(self.residual_accel_scale) or self.residual_accel_scale <= 0:
+            bad("residual_accel_scale", "must be a number of m/s^2 > 0")
         if not _is_num(self.tau) or not 0 < self.tau <= 1:
             bad("tau", "must be in (0, 1]")
         if self.target_kl is not None and (not _is_num(self.target_kl) or self.target_kl <= 0):
@@ -240,10 +245,16 @@ class TrainConfig:
             bad("select_chatter_max", "must be None unless select_by='rmse_chatter' (it would be ignored)")
         if self.action_bias not in ("zero", "hover"):
             bad("action_bias", "must be 'zero' or 'hover'")
-        if self.action_mode not in ("rotors", "wrench", "residual"):
-            bad("action_mode", "must be 'rotors' or 'wrench' (use residual=True for 'residual')")
-        if self.action_mode == "residual":  # normalise: the flag is the one source of truth
-            self.residual, self.action_mode = True, "rotors"
+        if self.action_mode not in ("rotors", "wrench", "accel", "residual", "residual_accel"):
+            bad("action_mode", "must be 'rotors' or 'wrench', or with residual=True 'rotors' or 'accel'")
+        if self.action_mode in ("residual", "residual_accel"):  # normalise: the flag is the one source of truth
+            self.residual, self.action_mode = True, ("accel" if self.action_mode == "residual_accel" else "rotors")
+        if self.action_mode == "accel" and not self.residual:
+            bad("action_mode", "'accel' is a residual's target: it needs residual=True")
+        if self.residual and self.action_mode == "wrench":
+            bad("action_mode", "a residual corrects 'rotors' or 'accel', not 'wrench'")
+        if self.chatter_penalty > 0 and self.action_mode == "accel":
+            bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors'), not 'accel'")
         if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
             bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
         if self.residual_penalty > 0 and not self.residual:
@@ -260,7 +271,7 @@ class TrainConfig:
         if not isinstance(self.env_options, dict):
             bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
         clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
-                                         "reference_controller", "residual_scale", "initial_noise",
+                                         "reference_controller", "residual_scale", "residual_accel_scale", "initial_noise",
                                          "episode_length", "action_time_constant"}
         if clash:
             bad("env_options", f"must not repeat fields of TrainConfig {sorted(clash)}")
@@ -306,11 +317,14 @@ class TrainConfig:
 
     def _env_common(self) -> dict:
         kw = dict(self.env_options)
+        accel = self.residual and self.action_mode == "accel"
         kw.update(
-            action_mode="residual" if self.residual else self.action_mode,
+            action_mode=("residual_accel" if accel else "residual") if self.residual else self.action_mode,
             residual_scale=self.residual_scale,
             reference_controller=self.reference_controller,
         )
+        if accel:  # only then: other runs' env kwargs stay as they were
+            kw["residual_accel_scale"] = self.residual_accel_scale
         if self.action_time_constant:  # only when on: older runs' env kwargs stay as they were
             kw["action_time_constant"] = self.action_time_constant
         return kw

@@ -338,7 +338,8 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
         elif batch.mode == K.MODE_ROTORS:
             self.residual_scale = None
         else:
-            raise ValueError("ChatterPenaltyWrapper: needs action_mode 'rotors' or 'residual' (not 'wrench')")
+            raise ValueError("ChatterPenaltyWrapper: needs action_mode 'rotors' or 'residual' "
+                             f"(not {K.ACTION_MODES[batch.mode]!r})")
         v = batch.nominal_vehicle
         self.half_range = 0.5 * (v.omega_max - v.omega_min)  # rad/s per rotors-action unit
         self._base = None
@@ -376,7 +377,7 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
 class ResidualPenaltyWrapper(VecEnvWrapper):
     """Subtracts ``weight * mean_i a_i^2`` from every reward, ``a`` the residual action the env
     applied at the step (in [-1, 1]: ``OBS_PREV_ACTION`` of the observation after it; for a done
-    env, of its ``terminal_observation``), residual mode only (training-time shaping).
+    env, of its ``terminal_observation``), residual modes only (training-time shaping).
 
     A residual trained under turbulence and parameter errors kept correcting where AGDI alone
     does better (nominal plant, no wind: waypoints RMSE 2.4x AGDI's on validation seeds); this
@@ -390,8 +391,8 @@ class ResidualPenaltyWrapper(VecEnvWrapper):
         super().__init__(venv)
         if not weight > 0:
             raise ValueError(f"ResidualPenaltyWrapper: weight must be > 0, got {weight}")
-        if venv.get_attr("batch", indices=[0])[0].mode != K.MODE_RESIDUAL:
-            raise ValueError("ResidualPenaltyWrapper: needs action_mode 'residual'")
+        if venv.get_attr("batch", indices=[0])[0].mode not in (K.MODE_RESIDUAL, K.MODE_RESIDUAL_ACCEL):
+            raise ValueError("ResidualPenaltyWrapper: needs action_mode 'residual' or 'residual_accel'")
         self.weight = float(weight)
 
     def reset(self):

@@ -87,6 +87,7 @@ class EnvConfig:
     world_box: tuple = (500.0, 500.0)
     initial_noise: float = 0.0
     residual_scale: float = 0.1
+    residual_accel_scale: float = 2.0
     reference_controller: str | object = DEFAULT_REFERENCE_CONTROLLER
     task_options: dict = field(default_factory=dict)
     plant_overrides: dict = field(default_factory=dict)
@@ -153,6 +154,8 @@ class EnvConfig:
         if rs > 1:
             raise ValueError(f"residual_scale must be in (0, 1] (fraction of half the rotor range), got {rs}")
         set_("residual_scale", rs)
+        set_("residual_accel_scale", _positive("residual_accel_scale", self.residual_accel_scale,
+                                               high=self.MAX_RESIDUAL_ACCEL, unit=" m/s^2"))
         set_("action_time_constant", _positive("action_time_constant", self.action_time_constant, allow_zero=True,
                                                 high=self.MAX_ACTION_TIME_CONSTANT, unit=" s"))
         if not isinstance(self.info_format, str) or self.info_format not in INFO_FORMATS:
@@ -169,6 +172,8 @@ class EnvConfig:
     MAX_INITIAL_NOISE = 2.5 * math.pi
     # A low-pass slower than 1 s would leave a 100 Hz policy almost no authority.
     MAX_ACTION_TIME_CONSTANT = 1.0
+    # An acceleration correction of 2 g is no longer a correction of the reference controller.
+    MAX_RESIDUAL_ACCEL = 20.0
 
     @property
     def action_alpha(self) -> float:
@@ -255,6 +260,20 @@ def _check_controller(spec, controller, vehicle, num_envs) -> None:
                          f"({num_envs}, 4), got {'shape ' + str(shape) if shape != (num_envs, 4) else out!r}")
 
 
+def _per_env_arrays(controller, n) -> dict:
+    return {k: v for k, v in vars(controller).items() if isinstance(v, np.ndarray) and v.shape[:1] == (n,)}
+
+
+def compute_peek(controller, measured, reference) -> np.ndarray:
+    """``controller.compute`` without side effects: a copy of the command, with every
+    per-env array attribute of the controller (states, diagnostics, outputs) restored."""
+    saved = {k: v.copy() for k, v in _per_env_arrays(controller, measured.shape[0]).items()}
+    out = np.array(controller.compute(measured, reference), dtype=np.float64)
+    for k, v in saved.items():
+        getattr(controller, k)[...] = v
+    return out
+
+
 def compute_masked(controller, measured, reference, mask):
     """``controller.compute`` for the envs where ``mask`` is True only.
 
@@ -268,8 +287,7 @@ def compute_masked(controller, measured, reference, mask):
         return own(measured, reference, mask)
     n = mask.shape[0]
     keep = ~mask
-    saved = {k: v[keep].copy() for k, v in vars(controller).items()
-             if isinstance(v, np.ndarray) and v.shape[:1] == (n,)}
+    saved = {k: v[keep].copy() for k, v in _per_env_arrays(controller, n).items()}
     out = controller.compute(measured, reference)
     for k, v in saved.items():
         getattr(controller, k)[keep] = v
@@ -314,6 +332,7 @@ class QuadBatch:
             sample_ring=np.zeros((n, ring, L.SAMPLE_SIZE)),
         )
         self.obs_size = L.RESIDUAL_OBS_SIZE if self.mode == kernel.MODE_RESIDUAL else L.OBS_SIZE
+        self.accel_scale = config.residual_accel_scale
         self.outputs = kernel.Outputs(
             obs=np.zeros((n, self.obs_size), dtype=np.float32),
             reward=np.zeros(n),
@@ -341,7 +360,7 @@ class QuadBatch:
         self.hover_action = self._hover_action()
         self._allocate_draws()
         self.controller = None
-        if self.mode == kernel.MODE_RESIDUAL:
+        if self.mode in (kernel.MODE_RESIDUAL, kernel.MODE_RESIDUAL_ACCEL):
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
 
     def applied_actions(self, clipped: np.ndarray) -> np.ndarray:
@@ -510,6 +529,8 @@ class QuadBatch:
             return
         if reset_mask is not None:
             self.controller.reset(reset_mask)
+        if self.mode == kernel.MODE_RESIDUAL_ACCEL:  # its command needs the action: computed in step()
+            return
         measured = np.ascontiguousarray(self.info[:, L.INFO_MEASURED])
         ref = np.ascontiguousarray(self.info[:, L.INFO_REF])
         if only is None:
@@ -522,9 +543,37 @@ class QuadBatch:
 
     # -- step ------------------------------------------------------------------------
     def step(self, actions: np.ndarray) -> int:
-        """One control period for every env; returns -1 or the index of a non-finite action."""
+        """One control period for every env; returns -1 or the index of a non-finite action
+        (then no env was stepped)."""
         episodes, outputs, settings = self._args
+        if self.mode == kernel.MODE_RESIDUAL_ACCEL:
+            finite = np.isfinite(actions).all(axis=1)
+            if not finite.all():
+                return int(np.flatnonzero(~finite)[0])
+            self.base_cmd[:] = self.accel_residual_command(self.applied_actions(np.clip(actions, -1.0, 1.0)))
         return kernel.step_kernel(episodes, outputs, settings, actions)
+
+    def shaped_reference(self, applied: np.ndarray) -> np.ndarray:
+        """``residual_accel`` mode: the reference the controller tracks at this step for the
+        applied actions ``applied`` (N, 4): the task's reference with ``residual_accel_scale *
+        applied[:, :3]`` m/s^2 added to its acceleration and ``residual_accel_scale *
+        applied[:, 3]`` rad/s^2 to its yaw acceleration (the feed-forward terms every
+        controller takes; position, velocity and yaw are the task's)."""
+        ref = self.info[:, L.INFO_REF].copy()
+        ref[:, L.REF_ACC] += self.accel_scale * applied[:, 0:3]
+        ref[:, L.REF_YAW_ACC] += self.accel_scale * applied[:, 3]
+        return ref
+
+    def accel_residual_command(self, applied: np.ndarray, peek: bool = False) -> np.ndarray:
+        """``residual_accel`` mode: the reference controller's rotor command (N, 4), rad/s, for
+        the applied actions ``applied`` (:meth:`applied_actions`) at the current measured
+        states: what the next step flies. ``peek=True`` leaves the controller's states as they
+        were (the bench records the command before it steps)."""
+        measured = np.ascontiguousarray(self.info[:, L.INFO_MEASURED])
+        ref = self.shaped_reference(applied)
+        if peek:
+            return compute_peek(self.controller, measured, ref)
+        return self.controller.compute(measured, ref)
 
     # -- reporting -------------------------------------------------------------------
     def info_dict(self, i: int) -> dict:

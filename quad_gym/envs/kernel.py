@@ -42,14 +42,14 @@ from .layout import (
 
 __all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "step_kernel", "start_episodes", "observe",
            "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
-           "MODE_RESIDUAL", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
+           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
 # The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
 # views then need no reference counting); only ever compiled as part of them, so no cache.
 wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
 
-MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL = 0, 1, 2
-ACTION_MODES = ("rotors", "wrench", "residual")
+MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL = 0, 1, 2, 3
+ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel")
 
 
 class Episodes(NamedTuple):
@@ -66,7 +66,8 @@ class Episodes(NamedTuple):
     steps: np.ndarray  # (N,) int64 control steps taken
     airborne: np.ndarray  # (N,) bool: has been above CFG_AIRBORNE_HEIGHT (contact is then a crash)
     prev_action: np.ndarray  # (N, 4) last applied action (clipped, then low-passed if action_time_constant > 0)
-    base_cmd: np.ndarray  # (N, 4) residual mode: the reference controller's rotor command, rad/s
+    base_cmd: np.ndarray  # (N, 4) residual modes: the reference controller's rotor command, rad/s
+    #   ("residual": at the state reached, before the action; "residual_accel": this step's, for the shaped reference)
     sensor_bias: np.ndarray  # (N, SENSOR_STATE_SIZE) current sensor biases (quad_gym.sensors)
     latency: np.ndarray  # (N, LATENCY_SIZE) int64 this episode's delays (layout LATENCY_*)
     command_ring: np.ndarray  # (N, ring, 4) rotor commands of the last ring control steps (actuation delay)
@@ -140,10 +141,13 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
         sy = 0.5 * (abs(nominal[P_ROTOR_X]) + abs(nominal[P_ROTOR_X + 1]) + abs(nominal[P_ROTOR_X + 2])
                     + abs(nominal[P_ROTOR_X + 3]))
         mix_one(thrust, a[1] * (txy * sx), a[2] * (txy * sy), a[3] * tz, nominal, out)
-    else:
+    elif mode == MODE_RESIDUAL:
         half = 0.5 * (hi - lo) * resid_scale
         for i in range(4):
             out[i] = base[i] + half * a[i]
+    else:  # MODE_RESIDUAL_ACCEL: the action went into the reference; the controller's command flies
+        for i in range(4):
+            out[i] = base[i]
 
 
 @njit(cache=True, inline="always")
@@ -379,7 +383,7 @@ def step_kernel(episodes, outputs, settings, actions):
             rx, ry, rz = state[n, STATE_RATES_AT], state[n, STATE_RATES_AT + 1], state[n, STATE_RATES_AT + 2]
             rate = math.sqrt(rx ** 2 + ry ** 2 + rz ** 2)
             r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth_blk[i] / 4.0
-            if mode == MODE_RESIDUAL:
+            if mode >= MODE_RESIDUAL:  # both residual modes: a residual costs a little
                 r -= 0.05 * effort_blk[i] / 4.0
             terminated[n] = reason != REASON_NONE
             if reason != REASON_NONE:
