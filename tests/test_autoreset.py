@@ -21,6 +21,8 @@ CASES = [
                       episode_length=0.25), id="hover"),
     pytest.param(dict(task="hover", wind="paper", randomize="uniform15", episode_length=0.2, action_mode="residual"),
                  id="residual"),
+    pytest.param(dict(task="hover", wind="paper", randomize="uniform15", episode_length=0.2,
+                      action_mode="residual_accel"), id="residual_accel"),
 ]
 
 

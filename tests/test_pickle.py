@@ -49,7 +49,7 @@ def test_gymnasium_env_match_between_an_env_and_its_pickled_and_spec_made_twins(
         check_environments_match(env, twin, num_steps=40, seed=5)
 
 
-@pytest.mark.parametrize("action_mode", ["rotors", "residual"])
+@pytest.mark.parametrize("action_mode", ["rotors", "residual", "residual_accel"])
 def test_a_pickled_env_continues_mid_episode_bit_for_bit(action_mode):
     env = gym.make("QuadAGDI-v0", action_mode=action_mode, **{**KW, "episode_length": 2.0})
     env.reset(seed=4)

@@ -60,6 +60,10 @@ CASES = [
     # command) must be the ones the single env returns at its last step.
     pytest.param(dict(task="hover", wind="paper", randomize="uniform15", episode_length=0.2, action_mode="residual"),
                  id="residual-hover-paper"),
+    # The acceleration residual (its controller runs inside step(); AGDI's states must reset
+    # with each episode), through the action low-pass.
+    pytest.param(dict(task="random", wind="paper", randomize="uniform15", episode_length=0.2,
+                      action_mode="residual_accel", action_time_constant=0.03), id="residual_accel-random-paper"),
 ]
 
 

@@ -309,6 +309,14 @@ class TrainConfig:
         }
 
     @property
+    def env_observation_size(self) -> int:
+        """The env's observation size for this config's action mode (before any augmenter):
+        the rotor residual also observes the reference controller's command."""
+        from quad_gym.envs import layout as L
+
+        return L.RESIDUAL_OBS_SIZE if self.residual and self.action_mode == "rotors" else L.OBS_SIZE
+
+    @property
     def name(self) -> str:
         if self.run_name:
             return self.run_name

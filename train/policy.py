@@ -579,11 +579,9 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path)
     size = int(np.prod(arch["observation_space"]["shape"]))
     _check_norm(norm, files[1] if legacy else files[2], size)
-    from quad_gym.envs import kernel as K
-
     from .obs_integral import augmenter_spec, observation_size
 
-    expected = observation_size(K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE, augmenter_spec(config))
+    expected = observation_size(config.env_observation_size, augmenter_spec(config))
     if arch["observation_space"]["shape"] != [expected]:
         raise ValueError(f"load_policy: {files[0]} expects observations of shape {tuple(arch['observation_space']['shape'])}, "
                          f"but its config {files[-1]} describes a {expected}-observation env")

@@ -81,11 +81,9 @@ def is_set(path) -> bool:
 
 
 def _obs_size(config: TrainConfig) -> int:
-    from quad_gym.envs import kernel as K
-
     from .obs_integral import augmenter_spec, observation_size
 
-    return observation_size(K.RESIDUAL_OBS_SIZE if config.residual else K.OBS_SIZE, augmenter_spec(config))
+    return observation_size(config.env_observation_size, augmenter_spec(config))
 
 
 def load_set(path) -> list[tuple[Path, str]]:

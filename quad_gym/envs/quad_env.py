@@ -45,6 +45,14 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       (omega_max - omega_min) / 2`` to them (``residual_scale = 0.1`` -> +-55 rad/s, about
       +-13 % of hover thrust per rotor). A zero action flies exactly the AGDI episode. The
       controller's internal states advance every step and reset with the episode.
+    * ``"residual_accel"``: a residual on the reference controller's *outer loop*: the
+      controller tracks the task's reference with ``residual_accel_scale * a[0:3]`` m/s^2
+      added to its acceleration (world frame, the feed-forward every controller takes) and
+      ``residual_accel_scale * a[3]`` rad/s^2 to its yaw acceleration (default 2.0: up to
+      +-2 m/s^2, 0.2 g, per axis); its rotor command then flies. The correction passes
+      through the controller's own attitude loop and filters, so it cannot fight that loop
+      or switch the rotors directly (the rotor residual can). A zero action flies exactly
+      the AGDI episode of ``"residual"`` mode; the controller runs inside ``step()``, once.
 
     ``action_time_constant = tau`` (s, default 0 = off) low-passes the clipped action
     before any of these maps: ``u_t = alpha u_{t-1} + (1 - alpha) a_t`` with ``alpha =
@@ -60,7 +68,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     ## Observation Space
 
-    ``Box(-50, 50, (30,), float32)`` (34 in residual mode); every entry saturates at
+    ``Box(-50, 50, (30,), float32)`` (34 in ``"residual"`` mode); every entry saturates at
     +-50 scaled units, like a sensor's range (250 rad/s body rate, 100 m/s velocity
     error; a 10 m position error already ends the episode). ``info`` has true values.
 
@@ -74,7 +82,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     | 21-23 | reference acceleration                        | / 5 m/s^2  |
     | 24-25 | sin, cos of the yaw error                     | 1          |
     | 26-29 | previous action (the applied one)             | 1          |
-    | 30-33 | (residual) reference controller's command as a ``rotors`` action | 1 |
+    | 30-33 | (``"residual"`` only) reference controller's command as a ``rotors`` action | 1 |
 
     The rotation matrix has no discontinuity (unlike Euler angles) and is what a policy
     needs for the thrust direction. Absolute position is not observed (the task is
@@ -83,7 +91,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     ## Rewards
 
     Per step: ``exp(-|e_p| / 0.5 m) + 0.2 exp(-|e_v| / 1 m/s) - 0.02 |Omega| -
-    0.1 mean((a - a_prev)^2)`` (``a`` the applied action), minus ``0.05 mean(a^2)`` in residual mode (a small
+    0.1 mean((a - a_prev)^2)`` (``a`` the applied action), minus ``0.05 mean(a^2)`` in both residual modes (a small
     correction is preferred), and ``-10`` on termination. The tracking terms are
     positive and bounded (surviving is always better than crashing); the penalties
     discourage violent rotation and chattering commands.
@@ -129,7 +137,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     ``gym.make("QuadAGDI-v0", task="helix", wind="paper", randomize="paper",
     action_mode="rotors", control_rate=100, physics_rate=500, episode_length=None,
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
-    residual_scale=0.1, reference_controller="agdi", task_options={},
+    residual_scale=0.1, residual_accel_scale=2.0, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
     action_time_constant=0, render_mode=None)``
 
@@ -154,6 +162,9 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s.
+    * ``residual_scale``: in (0, 1] (``"residual"``); ``residual_accel_scale``: in (0, 20]
+      m/s^2 (``"residual_accel"``); ``reference_controller``: a registered controller name
+      (``quad_gym.plugins``), ``"module:Class"`` or a factory ``(vehicle=, dt=, num_envs=)``.
 
     ## Rendering
 
@@ -165,7 +176,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     ## Version History
 
     * v0: initial release; later additions are keyword arguments that default to the
-      earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``).
+      earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
+      ``action_mode="residual_accel"`` with ``residual_accel_scale``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
