@@ -175,8 +175,7 @@ def test_training_config_maps_accel_to_the_env_mode_and_refuses_what_it_cannot_d
     assert TrainConfig(action_mode="residual_accel", task="helix").residual  # the env's name normalises too
     with pytest.raises(ValueError, match="action_mode.*needs residual=True"):
         TrainConfig(action_mode="accel")
-    with pytest.raises(ValueError, match="chatter_penalty.*not 'accel'"):
-        TrainConfig(residual=True, action_mode="accel", chatter_penalty=0.1)
+    assert TrainConfig(residual=True, action_mode="accel", chatter_penalty=0.1).chatter_penalty == 0.1
     with pytest.raises(ValueError, match="residual_accel_scale"):
         TrainConfig(residual=True, action_mode="accel", residual_accel_scale=0.0)
     with pytest.raises(ValueError, match="residual_accel_scale must be a finite number in"):
@@ -184,7 +183,7 @@ def test_training_config_maps_accel_to_the_env_mode_and_refuses_what_it_cannot_d
 
 
 def test_the_residual_penalty_reads_the_applied_correction():
-    from train.vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, ResidualPenaltyWrapper
+    from train.vec_env import QuadSB3VecEnv, ResidualPenaltyWrapper
 
     make = lambda: QuadSB3VecEnv(QuadAGDIVectorEnv(num_envs=2, action_mode="residual_accel",  # noqa: E731
                                                    autoreset_mode="SameStep", **SCENE))
@@ -194,5 +193,33 @@ def test_the_residual_penalty_reads_the_applied_correction():
     a = np.array([[0.5, -1.0, 0.0, 0.2]] * 2, dtype=np.float32)
     np.testing.assert_allclose(raw.step(a)[1] - wrapped.step(a)[1], 0.5 * np.mean(a[0].astype(np.float64) ** 2),
                                rtol=1e-5)
-    with pytest.raises(ValueError, match="ChatterPenaltyWrapper: needs action_mode 'rotors' or 'residual'"):
-        ChatterPenaltyWrapper(make(), weight=1.0)
+
+
+def test_the_chatter_penalty_reads_the_command_each_part_of_a_task_mix_flew():
+    from quad_gym import X4_FLYER
+    from train.vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv
+
+    def make():
+        parts = [QuadAGDIVectorEnv(num_envs=k, action_mode="residual_accel", autoreset_mode="SameStep",
+                                   **dict(SCENE, task=task, episode_length=0.05))
+                 for k, task in ((2, "helix"), (1, "hover"))]
+        return QuadSB3VecEnv(parts)
+
+    raw, wrapped = make(), ChatterPenaltyWrapper(make(), weight=0.7)
+    raw.seed(3), wrapped.seed(3)
+    raw.reset(), wrapped.reset()
+    batches = [p.batch for p in wrapped.venv.parts]
+    lo, hi = X4_FLYER.omega_min, X4_FLYER.omega_max
+    rng = np.random.default_rng(2)
+    prev, fresh, ends = np.zeros((3, 4)), np.ones(3, dtype=bool), 0
+    for _ in range(12):  # every 5th step ends the episodes (0.05 s): the next first step is not penalised
+        a = rng.uniform(-1, 1, (3, 4)).astype(np.float32)
+        r_raw = raw.step(a)[1]
+        _, r_wrapped, dones, _ = wrapped.step(a)
+        w = np.concatenate([b.base_cmd for b in batches])
+        u = np.clip(2.0 * (w - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+        expected = np.where(fresh, 0.0, 0.7 * 0.5 * (hi - lo) * np.mean(np.abs(u - prev), axis=1))
+        np.testing.assert_allclose(r_raw - r_wrapped, expected, rtol=1e-4, atol=1e-5)
+        prev, fresh = u, np.asarray(dones, dtype=bool)
+        ends += int(fresh.sum())
+    assert ends == 6 and expected.max() > 0.1  # two episode ends per env, and real penalties

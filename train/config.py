@@ -130,7 +130,7 @@ class TrainConfig:
     tracking_reward: float = 0.0  # weight w of an added w exp(-|p - p_ref|^2 / sigma^2) reward (0: none)
     tracking_sigma: float = 0.05  # m, width sigma of that term
     # train.vec_env.ChatterPenaltyWrapper: subtract w mean_i |omega_i(t) - omega_i(t-dt)| per step, w per rad/s
-    # of the applied rotor commands (residual: controller + residual); rotors / residual modes only (0: none)
+    # of the applied rotor commands (residual: controller + residual; accel: the controller's); not wrench (0: none)
     chatter_penalty: float = 0.0
     # train.vec_env.ResidualPenaltyWrapper: subtract w mean_i a_i^2 per step, a the applied residual action
     # in [-1, 1] (residual=True only; 0: none): the residual costs something wherever it does not help
@@ -253,8 +253,6 @@ class TrainConfig:
             bad("action_mode", "'accel' is a residual's target: it needs residual=True")
         if self.residual and self.action_mode == "wrench":
             bad("action_mode", "a residual corrects 'rotors' or 'accel', not 'wrench'")
-        if self.chatter_penalty > 0 and self.action_mode == "accel":
-            bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors'), not 'accel'")
         if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
             bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
         if self.residual_penalty > 0 and not self.residual:

@@ -308,8 +308,9 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
     (training-time shaping against rotor-command chatter).
 
     ``omega`` is the rotor command the env applies: in ``residual`` mode the reference
-    controller's command plus the residual, in ``rotors`` mode the action itself (``wrench``
-    mode is not supported). The penalty is exactly the chatter metric of
+    controller's command plus the residual, in ``rotors`` mode the action itself, in
+    ``residual_accel`` mode the controller's command for the shaped reference (read from the
+    batches' ``base_cmd``, so the in-process batched env only; ``wrench`` mode is not supported). The penalty is exactly the chatter metric of
     :mod:`quad_gym.metrics` (the ``quad-gym bench`` column), per step. It is the *applied*
     command that matters: a residual policy on AGDI chattered (~5 rad/s per step under
     moderate turbulence against AGDI's 0.6) mostly through AGDI's reaction to the residual,
@@ -333,15 +334,20 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
             raise ValueError(f"ChatterPenaltyWrapper: weight must be > 0, got {weight}")
         self.weight = float(weight)
         batch = venv.get_attr("batch", indices=[0])[0]
+        self._accel_batches = None
         if batch.mode == K.MODE_RESIDUAL:
             self.residual_scale = float(batch.limits[CFG_RESIDUAL_SCALE])
         elif batch.mode == K.MODE_ROTORS:
             self.residual_scale = None
+        elif batch.mode == K.MODE_RESIDUAL_ACCEL:
+            self.residual_scale = None
+            self._accel_batches = _distinct_batches(venv)
         else:
-            raise ValueError("ChatterPenaltyWrapper: needs action_mode 'rotors' or 'residual' "
+            raise ValueError("ChatterPenaltyWrapper: needs action_mode 'rotors', 'residual' or 'residual_accel' "
                              f"(not {K.ACTION_MODES[batch.mode]!r})")
         v = batch.nominal_vehicle
         self.half_range = 0.5 * (v.omega_max - v.omega_min)  # rad/s per rotors-action unit
+        self.omega_limits = (v.omega_min, v.omega_max)
         self._base = None
         self._prev = None  # last applied command (rotors-action units), per env
         self._has_prev = np.zeros(self.num_envs, dtype=bool)
@@ -360,18 +366,40 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
     def _read_base(self, obs):
         return None if self.residual_scale is None else np.asarray(obs[:, self.BASE], dtype=np.float64).copy()
 
+    def _accel_command(self):
+        """``residual_accel``: the controller's command each env flew at this step (its batch's
+        ``base_cmd``, untouched by an autoreset), as a rotors action."""
+        w = np.concatenate([b.base_cmd for b in self._accel_batches])
+        lo, hi = self.omega_limits
+        return np.clip(2.0 * (w - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+
     def step_wait(self):
         obs, rew, dones, infos = self.venv.step_wait()
-        a = applied_actions(obs, dones, infos, self.ACTION)
         if self._prev is None:  # stepped without a reset through this wrapper
             self._prev, self._base = np.zeros((self.num_envs, 4)), self._read_base(obs)
-        u = self._command(a, self._base)
+        if self._accel_batches is not None:
+            u = self._accel_command()
+        else:
+            u = self._command(applied_actions(obs, dones, infos, self.ACTION), self._base)
         dw = self.half_range * np.mean(np.abs(u - self._prev), axis=1)
         penalty = np.where(self._has_prev, self.weight * dw, 0.0)
         self._prev = u
         self._has_prev = ~np.asarray(dones, dtype=bool)
         self._base = self._read_base(obs)  # for done envs: the new episode's first command
         return obs, (rew - penalty).astype(np.float32), dones, infos
+
+
+def _distinct_batches(venv) -> list:
+    """The in-process ``QuadBatch`` objects behind ``venv`` in env order (a task mix has one per
+    part); their rows, concatenated, are the envs."""
+    batches = venv.get_attr("batch")
+    out, i = [], 0
+    while i < len(batches):
+        out.append(batches[i])
+        i += batches[i].n
+    if i != venv.num_envs:
+        raise ValueError("ChatterPenaltyWrapper: 'residual_accel' needs the in-process batched env (QuadSB3VecEnv)")
+    return out
 
 
 class ResidualPenaltyWrapper(VecEnvWrapper):
