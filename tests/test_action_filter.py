@@ -114,3 +114,73 @@ def test_controllers_refuse_a_filter_their_recorded_command_would_not_match():
 
     with pytest.raises(ValueError, match="action_time_constant must be 0 for a controller"):
         run_episodes("agdi", dict(CALM, action_time_constant=0.02, episode_length=0.1), [0])
+
+
+# -- two stages (action_filter_order=2) ------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["rotors", "residual", "residual_accel"])
+def test_two_stages_follow_the_closed_form_and_the_first_stage_is_observed(mode):
+    tau, dt = 0.1, 0.01
+    env = gym.make("QuadAGDI-v0", action_mode=mode, action_time_constant=tau, action_filter_order=2,
+                   episode_length=1.0, **CALM)
+    obs, _ = env.reset(seed=0)
+    base = 34 if mode == "residual" else 30
+    assert obs.shape == (base + 4,) and env.observation_space.shape == (base + 4,)
+    u0 = obs[L.OBS_PREV_ACTION].astype(np.float64)  # the hover action (residuals: zero)
+    np.testing.assert_array_equal(obs[base:], obs[L.OBS_PREV_ACTION])  # both stages start there
+    target = u0 + np.array([0.3, -0.2, 0.1, -0.05])
+    alpha = math.exp(-dt / tau)
+    for k in range(1, 21):
+        obs, *_ = env.step(target.astype(np.float32))
+        # two cascaded first-order stages from rest: 1 - a^k - k (1 - a) a^k of the step
+        np.testing.assert_allclose(obs[L.OBS_PREV_ACTION], target + (u0 - target) * (alpha ** k + k * (1 - alpha) * alpha ** k),
+                                   atol=2e-7)
+        np.testing.assert_allclose(obs[base:], target + (u0 - target) * alpha ** k, atol=2e-7)
+
+
+def test_two_stages_attenuate_white_noise_far_more_than_one():
+    rng = np.random.default_rng(0)
+    noise = rng.uniform(-1, 1, (400, 1, 4))
+    steps = {}
+    for order in (1, 2):
+        env = QuadAGDIVectorEnv(num_envs=1, action_mode="residual_accel", action_time_constant=0.2,
+                                action_filter_order=order, **CALM)
+        env.reset(seed=0)
+        prev, total = np.zeros(4), 0.0
+        for a in noise:
+            obs, *_ = env.step(a)
+            total += np.abs(obs[0, L.OBS_PREV_ACTION] - prev).mean()
+            prev = obs[0, L.OBS_PREV_ACTION].astype(np.float64)
+        steps[order] = total / len(noise)
+    assert steps[2] < steps[1] / 4  # per-step change of the applied action
+
+
+def test_the_runner_and_the_env_agree_on_the_two_stage_command():
+    kw = dict(CALM, action_mode="rotors", action_time_constant=0.05, action_filter_order=2, episode_length=0.3)
+    rng = np.random.default_rng(5)
+    table = rng.uniform(-0.2, 0.9, (40, 2, 4))
+    calls = iter(range(10 ** 6))
+    r = policy_rollout(lambda obs: table[next(calls)], [0, 1], kw)
+    env = QuadAGDIVectorEnv(num_envs=2, **kw)
+    env.reset(seed=0)
+    lo, hi = X4_FLYER.omega_min, X4_FLYER.omega_max
+    for k in range(r.omega_cmd.shape[0] - 1):
+        obs, *_ = env.step(table[k])
+        applied = lo + 0.5 * (obs[:, L.OBS_PREV_ACTION].astype(np.float64) + 1.0) * (hi - lo)
+        np.testing.assert_allclose(r.omega_cmd[k], applied, rtol=1e-6)  # float32 observation
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"action_filter_order": 2}, r"action_filter_order=2 needs action_time_constant > 0"),
+    ({"action_filter_order": 3, "action_time_constant": 0.1}, r"action_filter_order must be 1 or 2"),
+    ({"action_filter_order": True, "action_time_constant": 0.1}, r"action_filter_order must be 1 or 2"),
+    ({"action_filter_order": "2", "action_time_constant": 0.1}, r"action_filter_order must be 1 or 2"),
+])
+def test_a_bad_filter_order_is_a_named_error_at_construction(kw, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("QuadAGDI-v0", **kw)
+    from train.config import TrainConfig
+
+    with pytest.raises(ValueError, match="action_filter_order"):
+        TrainConfig(**kw)

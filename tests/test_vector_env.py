@@ -64,6 +64,8 @@ CASES = [
     # with each episode), through the action low-pass.
     pytest.param(dict(task="random", wind="paper", randomize="uniform15", episode_length=0.2,
                       action_mode="residual_accel", action_time_constant=0.03), id="residual_accel-random-paper"),
+    pytest.param(dict(task="hover", wind="moderate_turbulence", randomize="uniform15", episode_length=0.2,
+                      action_time_constant=0.05, action_filter_order=2), id="two-stage-low-pass"),
 ]
 
 

@@ -94,6 +94,7 @@ class TrainConfig:
     residual_scale: float = 0.1
     residual_accel_scale: float = 2.0  # m/s^2 per action unit (action_mode "accel" only)
     action_time_constant: float = 0.0  # s, the env's action low-pass (0: off; QuadAGDI-v0 docstring)
+    action_filter_order: int = 1  # 1 or 2 low-pass stages of action_time_constant each (2: the env observes stage 1)
     initial_noise: float = 0.0
     episode_length: float | None = None  # s; None -> the task's length
     # per task part of a mix: env settings that differ from the fields above, e.g.
@@ -206,6 +207,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
+        if isinstance(self.action_filter_order, bool) or self.action_filter_order not in (1, 2):
+            bad("action_filter_order", "must be 1 or 2 (low-pass stages of action_time_constant each)")
         if not _is_num(self.residual_accel_scale) or self.residual_accel_scale <= 0:
             bad("residual_accel_scale", "must be a number of m/s^2 > 0")
         if not _is_num(self.tau) or not 0 < self.tau <= 1:
@@ -270,7 +273,7 @@ class TrainConfig:
             bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
         clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
                                          "reference_controller", "residual_scale", "residual_accel_scale", "initial_noise",
-                                         "episode_length", "action_time_constant"}
+                                         "episode_length", "action_time_constant", "action_filter_order"}
         if clash:
             bad("env_options", f"must not repeat fields of TrainConfig {sorted(clash)}")
         r = self.resolved_values()
@@ -309,10 +312,12 @@ class TrainConfig:
     @property
     def env_observation_size(self) -> int:
         """The env's observation size for this config's action mode (before any augmenter):
-        the rotor residual also observes the reference controller's command."""
+        the rotor residual also observes the reference controller's command, a two-stage
+        action low-pass its first stage."""
         from quad_gym.envs import layout as L
 
-        return L.RESIDUAL_OBS_SIZE if self.residual and self.action_mode == "rotors" else L.OBS_SIZE
+        size = L.RESIDUAL_OBS_SIZE if self.residual and self.action_mode == "rotors" else L.OBS_SIZE
+        return size + (L.FILTER_STAGE_OBS_SIZE if self.action_filter_order == 2 else 0)
 
     @property
     def name(self) -> str:
@@ -333,6 +338,8 @@ class TrainConfig:
             kw["residual_accel_scale"] = self.residual_accel_scale
         if self.action_time_constant:  # only when on: older runs' env kwargs stay as they were
             kw["action_time_constant"] = self.action_time_constant
+        if self.action_filter_order != 1:
+            kw["action_filter_order"] = self.action_filter_order
         return kw
 
     def env_kwargs_list(self) -> list[dict]:

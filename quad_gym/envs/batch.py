@@ -95,6 +95,7 @@ class EnvConfig:
     latency: LatencySpec | float | dict | None = None
     info_format: str = "gymnasium"
     action_time_constant: float = 0.0
+    action_filter_order: int = 1
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -158,6 +159,12 @@ class EnvConfig:
                                                high=self.MAX_RESIDUAL_ACCEL, unit=" m/s^2"))
         set_("action_time_constant", _positive("action_time_constant", self.action_time_constant, allow_zero=True,
                                                 high=self.MAX_ACTION_TIME_CONSTANT, unit=" s"))
+        order = self.action_filter_order
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order not in (1, 2):
+            raise ValueError(f"action_filter_order must be 1 or 2 (low-pass stages), got {order!r}")
+        set_("action_filter_order", int(order))
+        if order == 2 and self.action_time_constant == 0:
+            raise ValueError("action_filter_order=2 needs action_time_constant > 0 s (the time constant of each stage)")
         if not isinstance(self.info_format, str) or self.info_format not in INFO_FORMATS:
             raise ValueError(f"info_format must be one of {list(INFO_FORMATS)}, got {self.info_format!r}")
         rc = self.reference_controller
@@ -215,7 +222,19 @@ class EnvConfig:
         cfg[L.CFG_AIRBORNE_HEIGHT] = 0.05
         cfg[L.CFG_RESIDUAL_SCALE] = self.residual_scale
         cfg[L.CFG_ACTION_ALPHA] = self.action_alpha
+        cfg[L.CFG_ACTION_ORDER] = self.action_filter_order
+        cfg[L.CFG_FILTER_OBS_AT] = self.base_observation_size
         return cfg
+
+    @property
+    def base_observation_size(self) -> int:
+        """The observation size before the filter-stage entries: 34 in ``residual`` mode (the
+        reference controller's command), else 30."""
+        return L.RESIDUAL_OBS_SIZE if self.action_mode == "residual" else L.OBS_SIZE
+
+    @property
+    def observation_size(self) -> int:
+        return self.base_observation_size + (L.FILTER_STAGE_OBS_SIZE if self.action_filter_order == 2 else 0)
 
 
 def load_controller(spec, vehicle, dt, num_envs):
@@ -325,13 +344,14 @@ class QuadBatch:
             steps=np.zeros(n, dtype=np.int64),
             airborne=np.zeros(n, dtype=np.bool_),
             prev_action=np.zeros((n, 4)),
+            filter_stage=np.zeros((n, 4)),
             base_cmd=np.zeros((n, 4)),
             sensor_bias=np.zeros((n, SENSOR_STATE_SIZE)),
             latency=np.zeros((n, L.LATENCY_SIZE), dtype=np.int64),
             command_ring=np.zeros((n, ring, 4)),
             sample_ring=np.zeros((n, ring, L.SAMPLE_SIZE)),
         )
-        self.obs_size = L.RESIDUAL_OBS_SIZE if self.mode == kernel.MODE_RESIDUAL else L.OBS_SIZE
+        self.obs_size = config.observation_size
         self.accel_scale = config.residual_accel_scale
         self.outputs = kernel.Outputs(
             obs=np.zeros((n, self.obs_size), dtype=np.float32),
@@ -366,11 +386,14 @@ class QuadBatch:
     def applied_actions(self, clipped: np.ndarray) -> np.ndarray:
         """The actions the next step applies for the clipped actions ``clipped`` (N, 4): the
         low-pass ``alpha * prev_action + (1 - alpha) * clipped`` when
-        ``action_time_constant > 0`` (the step kernel's arithmetic, bit for bit), else
-        ``clipped`` itself. After the step they are ``prev_action`` and the observation's
+        ``action_time_constant > 0`` (with ``action_filter_order=2`` its input is first
+        ``alpha * filter_stage + (1 - alpha) * clipped``; the step kernel's arithmetic, bit
+        for bit), else ``clipped`` itself. After the step they are ``prev_action`` and the observation's
         previous-action entries."""
         alpha = self.limits[L.CFG_ACTION_ALPHA]
         if alpha > 0.0:
+            if self.config.action_filter_order == 2:
+                clipped = alpha * self.filter_stage + (1.0 - alpha) * clipped
             return alpha * self.prev_action + (1.0 - alpha) * clipped
         return clipped
 

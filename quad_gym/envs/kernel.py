@@ -30,7 +30,7 @@ from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
 from .layout import (
-    CFG_ACTION_ALPHA, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    CFG_ACTION_ALPHA, CFG_ACTION_ORDER, CFG_FILTER_OBS_AT, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
     INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
@@ -66,6 +66,7 @@ class Episodes(NamedTuple):
     steps: np.ndarray  # (N,) int64 control steps taken
     airborne: np.ndarray  # (N,) bool: has been above CFG_AIRBORNE_HEIGHT (contact is then a crash)
     prev_action: np.ndarray  # (N, 4) last applied action (clipped, then low-passed if action_time_constant > 0)
+    filter_stage: np.ndarray  # (N, 4) action_filter_order = 2: the low-pass's first stage (its input is the clipped action)
     base_cmd: np.ndarray  # (N, 4) residual modes: the reference controller's rotor command, rad/s
     #   ("residual": at the state reached, before the action; "residual_accel": this step's, for the shaped reference)
     sensor_bias: np.ndarray  # (N, SENSOR_STATE_SIZE) current sensor biases (quad_gym.sensors)
@@ -314,6 +315,9 @@ def step_kernel(episodes, outputs, settings, actions):
     sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
     crash_blk = np.empty(BLOCK, dtype=np.bool_)
     alpha = limits[CFG_ACTION_ALPHA]
+    second = limits[CFG_ACTION_ORDER] > 1.5
+    stage_at = int(limits[CFG_FILTER_OBS_AT])
+    filter_stage = _borrow(ep_.filter_stage)
     for s0 in range(0, n_env, BLOCK):
         nb = min(BLOCK, n_env - s0)
         for i in range(nb):
@@ -324,6 +328,9 @@ def step_kernel(episodes, outputs, settings, actions):
                 v = actions[n, j]
                 v = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
                 if alpha > 0.0:  # the action low-pass (QuadBatch.applied_actions, the same arithmetic)
+                    if second:
+                        v = alpha * filter_stage[n, j] + (1.0 - alpha) * v
+                        filter_stage[n, j] = v
                     v = alpha * prev_action[n, j] + (1.0 - alpha) * v
                 a[j] = v
                 d = v - prev_action[n, j]
@@ -375,6 +382,9 @@ def step_kernel(episodes, outputs, settings, actions):
             elif sensing:
                 measure(state[n], sensor, sensor_bias[n], sensor_key(noise_keys[n]), steps[n], dt,
                         obs[n], info[n])
+            if second:
+                for j in range(4):
+                    obs[n, stage_at + j] = filter_stage[n, j]
             ev = 0.0
             for j in range(3):
                 e = state[n, STATE_VEL_AT + j] - info[n, INFO_REF_AT + REF_VEL_AT + j]
@@ -454,6 +464,7 @@ def start_episodes(indices, draws, start, episodes, outputs, settings, hover_act
         ep_.steps[i] = 0
         ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
         ep_.prev_action[i, :] = hover_action
+        ep_.filter_stage[i, :] = hover_action
         ep_.latency[i, :] = d.latency[j]
         # Before the episode the motors held their initial speeds and the vehicle its state.
         for s in range(ep_.command_ring.shape[1]):
@@ -468,6 +479,10 @@ def start_episodes(indices, draws, start, episodes, outputs, settings, hover_act
                 False, out.obs[i], out.info[i])
         if st.sensing:
             measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
+        if st.limits[CFG_ACTION_ORDER] > 1.5:
+            at = int(st.limits[CFG_FILTER_OBS_AT])
+            for k in range(4):
+                out.obs[i, at + k] = hover_action[k]
         out.terminated[i] = False
         out.reward[i] = 0.0
 

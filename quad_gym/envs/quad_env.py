@@ -59,7 +59,11 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     exp(-dt / tau)``, ``u`` starting each episode at the hover action. ``u`` is what is
     applied, observed as the previous action and penalised by the reward, so the
     observation still holds the whole state (a smooth actuator a policy cannot switch
-    bang-bang; ``tau = 0.02`` s at 100 Hz gives ``alpha = 0.61``).
+    bang-bang; ``tau = 0.02`` s at 100 Hz gives ``alpha = 0.61``). ``action_filter_order=2``
+    cascades two such stages (``s_t = alpha s_{t-1} + (1 - alpha) a_t``, then ``u_t = alpha
+    u_{t-1} + (1 - alpha) s_t``, both starting at hover): white noise on the action then
+    reaches ``u`` attenuated by ``(dt / tau)^2`` instead of ``dt / tau`` at high frequency,
+    and the first stage ``s`` is appended to the observation.
 
     Actions outside ``[-1, 1]`` are clipped (the Gymnasium convention for a ``Box``);
     NaN or infinite entries raise ``ValueError`` and leave the state unchanged; a wrong
@@ -68,7 +72,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     ## Observation Space
 
-    ``Box(-50, 50, (30,), float32)`` (34 in ``"residual"`` mode); every entry saturates at
+    ``Box(-50, 50, (30,), float32)`` (34 in ``"residual"`` mode; 4 more with
+    ``action_filter_order=2``); every entry saturates at
     +-50 scaled units, like a sensor's range (250 rad/s body rate, 100 m/s velocity
     error; a 10 m position error already ends the episode). ``info`` has true values.
 
@@ -83,6 +88,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     | 24-25 | sin, cos of the yaw error                     | 1          |
     | 26-29 | previous action (the applied one)             | 1          |
     | 30-33 | (``"residual"`` only) reference controller's command as a ``rotors`` action | 1 |
+    | last 4 | (``action_filter_order=2`` only) the action low-pass's first stage ``s`` | 1 |
 
     The rotation matrix has no discontinuity (unlike Euler angles) and is what a policy
     needs for the thrust direction. Absolute position is not observed (the task is
@@ -139,7 +145,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
     residual_scale=0.1, residual_accel_scale=2.0, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
-    action_time_constant=0, render_mode=None)``
+    action_time_constant=0, action_filter_order=1, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -161,7 +167,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       delay); a pair ``(lo, hi)`` is drawn per episode. Applied at physics substeps.
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
-    * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s.
+    * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
+      ``action_filter_order``: 1 or 2 stages of it (2 needs ``action_time_constant > 0``).
     * ``residual_scale``: in (0, 1] (``"residual"``); ``residual_accel_scale``: in (0, 20]
       m/s^2 (``"residual_accel"``); ``reference_controller``: a registered controller name
       (``quad_gym.plugins``), ``"module:Class"`` or a factory ``(vehicle=, dt=, num_envs=)``.
@@ -177,7 +184,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     * v0: initial release; later additions are keyword arguments that default to the
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
-      ``action_mode="residual_accel"`` with ``residual_accel_scale``).
+      ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
