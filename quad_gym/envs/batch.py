@@ -223,7 +223,7 @@ class EnvConfig:
         cfg[L.CFG_RESIDUAL_SCALE] = self.residual_scale
         cfg[L.CFG_ACTION_ALPHA] = self.action_alpha
         cfg[L.CFG_ACTION_ORDER] = self.action_filter_order
-        cfg[L.CFG_FILTER_OBS_AT] = self.base_observation_size
+        cfg[L.CFG_FILTER_STAGE_INDEX] = self.base_observation_size
         return cfg
 
     @property

@@ -30,7 +30,7 @@ from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
 from .layout import (
-    CFG_ACTION_ALPHA, CFG_ACTION_ORDER, CFG_FILTER_OBS_AT, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    CFG_ACTION_ALPHA, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
     INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
@@ -316,7 +316,7 @@ def step_kernel(episodes, outputs, settings, actions):
     crash_blk = np.empty(BLOCK, dtype=np.bool_)
     alpha = limits[CFG_ACTION_ALPHA]
     second = limits[CFG_ACTION_ORDER] > 1.5
-    stage_at = int(limits[CFG_FILTER_OBS_AT])
+    stage_at = int(limits[CFG_FILTER_STAGE_INDEX])
     filter_stage = _borrow(ep_.filter_stage)
     for s0 in range(0, n_env, BLOCK):
         nb = min(BLOCK, n_env - s0)
@@ -480,7 +480,7 @@ def start_episodes(indices, draws, start, episodes, outputs, settings, hover_act
         if st.sensing:
             measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
         if st.limits[CFG_ACTION_ORDER] > 1.5:
-            at = int(st.limits[CFG_FILTER_OBS_AT])
+            at = int(st.limits[CFG_FILTER_STAGE_INDEX])
             for k in range(4):
                 out.obs[i, at + k] = hover_action[k]
         out.terminated[i] = False

@@ -149,7 +149,7 @@ CFG_AIRBORNE_HEIGHT = 4  # m: above it an episode counts as airborne (contact th
 CFG_RESIDUAL_SCALE = 5
 CFG_ACTION_ALPHA = 6  # the action low-pass's weight on the previous applied action (0 = off)
 CFG_ACTION_ORDER = 7  # 1 or 2: one low-pass stage, or two in cascade (the first stage's state is observed)
-CFG_FILTER_OBS_AT = 8  # where the observation holds that first stage (action_filter_order = 2)
+CFG_FILTER_STAGE_INDEX = 8  # where the observation holds that first stage (action_filter_order = 2)
 CFG_SIZE = 9
 #: ``action_filter_order = 2``: the filter's first stage, appended to the observation.
 FILTER_STAGE_OBS_SIZE = 4
