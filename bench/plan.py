@@ -45,6 +45,11 @@ def policy_name_from_path(path: Path) -> str:
 CHECKPOINTS = ("final", "best")
 
 
+#: Policy interface keys that belong to some action modes only.
+MODE_ONLY_KEYS = {"reference_controller": ("residual", "residual_accel"), "residual_scale": ("residual",),
+                  "residual_accel_scale": ("residual_accel",)}
+
+
 def best_checkpoint(path: Path) -> Path:
     """A run folder's validation-best policy: its ``best_policy.safetensors`` (written by
     ``train.train`` at each new best validation evaluation), or the folder itself when it is a
@@ -124,13 +129,9 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         mode = f"residual{target} on {ref}" if cfg.residual else cfg.action_mode
         train_kw = pol.env_kwargs()
         policy_env = {k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}
-        env_mode = policy_env.get("action_mode")
-        if env_mode not in ("residual", "residual_accel"):
-            policy_env.pop("reference_controller", None)
-        if env_mode != "residual":
-            policy_env.pop("residual_scale", None)
-        if env_mode != "residual_accel":
-            policy_env.pop("residual_accel_scale", None)
+        for key, modes in MODE_ONLY_KEYS.items():  # settings another action mode would not accept
+            if policy_env.get("action_mode") not in modes:
+                policy_env.pop(key, None)
         from quad_gym.envs.batch import EnvConfig
 
         EnvConfig(**policy_env)  # an interface this env supports

@@ -1,23 +1,12 @@
 """scripts/integral_headroom.py: its hand-made outer-loop correction is AGDI at ki = 0, and
 exactly what ``action_mode="residual_accel"`` flies for the same correction as an action."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
 from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
 SCENE = dict(task="helix", wind="paper", randomize="paper", episode_length=1.0)
-
-
-def _load():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "integral_headroom.py"
-    spec = importlib.util.spec_from_file_location("integral_headroom_for_test", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _states(ki=None, mod=None, accel_by_hand=None, n=2, steps=100):
@@ -40,8 +29,8 @@ def _states(ki=None, mod=None, accel_by_hand=None, n=2, steps=100):
     return np.array(out)
 
 
-def test_ki_zero_is_agdi_and_the_correction_is_what_the_acceleration_residual_flies():
-    mod = _load()
+def test_ki_zero_is_agdi_and_the_correction_is_what_the_acceleration_residual_flies(load_script):
+    mod = load_script("integral_headroom")
     agdi = _states(accel_by_hand=0.0)
     assert np.array_equal(_states(0.0, mod), agdi)
     by_hand = _states(accel_by_hand=3.0)
@@ -49,8 +38,8 @@ def test_ki_zero_is_agdi_and_the_correction_is_what_the_acceleration_residual_fl
     assert np.abs(by_hand[:, :, 0:3] - agdi[:, :, 0:3]).max() > 1e-4  # the correction does act
 
 
-def test_the_integral_resets_with_the_episode():
-    mod = _load()
+def test_the_integral_resets_with_the_episode(load_script):
+    mod = load_script("integral_headroom")
     from quad_gym import X4_FLYER
 
     c = mod.IntegralAGDI(X4_FLYER, 0.01, 3, 2.0)

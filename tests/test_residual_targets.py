@@ -1,26 +1,16 @@
 """scripts/residual_targets.py: the item-4 target check on a hand-made bench aggregate."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-
-
-def _load():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "residual_targets.py"
-    spec = importlib.util.spec_from_file_location("residual_targets_for_test", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _entry(rmse, chatter, terminated=0.0):
     return {"position_rmse": {"iqm": rmse}, "chatter": {"iqm": chatter}, "terminated": {"mean": terminated}}
 
 
-def test_ratios_and_targets_against_agdi_of_the_same_folder(tmp_path):
-    rt = _load()
+def test_ratios_and_targets_against_agdi_of_the_same_folder(tmp_path, load_script):
+    rt = load_script("residual_targets")
     agdi = {"helix_paper": (0.04, 0.05), "random_turbulence": (0.05, 0.5), "hover_gusts": (0.02, 0.01),
             "waypoints": (0.01, 0.1)}
     pol = {"helix_paper": (0.028, 0.10), "random_turbulence": (0.036, 0.6), "hover_gusts": (0.021, 0.3),

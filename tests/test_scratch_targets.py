@@ -1,26 +1,16 @@
 """scripts/scratch_targets.py: the item-3 target check on a hand-made bench aggregate."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-
-
-def _load():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "scratch_targets.py"
-    spec = importlib.util.spec_from_file_location("scratch_targets_for_test", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _entry(rmse, terminated=0.0):
     return {"position_rmse": {"iqm": rmse}, "terminated": {"mean": terminated}}
 
 
-def test_ratios_terminations_and_hard_survival_against_agdi_of_the_same_folder(tmp_path):
-    st = _load()
+def test_ratios_terminations_and_hard_survival_against_agdi_of_the_same_folder(tmp_path, load_script):
+    st = load_script("scratch_targets")
     doc = {"groups": {"agdi": ["agdi"], "a": ["a.seed0", "a.seed1"], "b": ["b"]},
            "scenarios": {
                "hover_gusts": {"agdi": _entry(0.02), "a": _entry(0.03), "b": _entry(0.031)},    # 1.5 (met), 1.55

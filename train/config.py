@@ -311,13 +311,11 @@ class TrainConfig:
 
     @property
     def env_observation_size(self) -> int:
-        """The env's observation size for this config's action mode (before any augmenter):
-        the rotor residual also observes the reference controller's command, a two-stage
-        action low-pass its first stage."""
-        from quad_gym.envs import layout as L
+        """The env's observation size for this config (before any augmenter): the env's own
+        rule (``EnvConfig.observation_size``), the same for every task part of a mix."""
+        from quad_gym.envs.batch import EnvConfig
 
-        size = L.RESIDUAL_OBS_SIZE if self.residual and self.action_mode == "rotors" else L.OBS_SIZE
-        return size + (L.FILTER_STAGE_OBS_SIZE if self.action_filter_order == 2 else 0)
+        return EnvConfig(**self.env_kwargs_list()[0]).observation_size
 
     @property
     def name(self) -> str:

@@ -342,12 +342,13 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
         elif batch.mode == K.MODE_RESIDUAL_ACCEL:
             self.residual_scale = None
             self._accel_batches = _distinct_batches(venv)
+            self._accel_nominal = np.concatenate([b.nominal for b in self._accel_batches])
+            self._accel_u = np.empty((self.num_envs, 4))
         else:
             raise ValueError("ChatterPenaltyWrapper: needs action_mode 'rotors', 'residual' or 'residual_accel' "
                              f"(not {K.ACTION_MODES[batch.mode]!r})")
         v = batch.nominal_vehicle
         self.half_range = 0.5 * (v.omega_max - v.omega_min)  # rad/s per rotors-action unit
-        self.omega_limits = (v.omega_min, v.omega_max)
         self._base = None
         self._prev = None  # last applied command (rotors-action units), per env
         self._has_prev = np.zeros(self.num_envs, dtype=bool)
@@ -370,8 +371,8 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
         """``residual_accel``: the controller's command each env flew at this step (its batch's
         ``base_cmd``, untouched by an autoreset), as a rotors action."""
         w = np.concatenate([b.base_cmd for b in self._accel_batches])
-        lo, hi = self.omega_limits
-        return np.clip(2.0 * (w - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+        K.omega_to_rotor_action(w, self._accel_nominal, self._accel_u)  # the env's inverse rotors map
+        return np.clip(self._accel_u, -1.0, 1.0)
 
     def step_wait(self):
         obs, rew, dones, infos = self.venv.step_wait()
