@@ -139,6 +139,11 @@ class TrainConfig:
     # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
     # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
     obs_error_integral: float = 0.0
+    # PPO only, train.smooth_ppo (CAPS, Mysore et al. 2021): add to the loss lambda_T E|mu(s_t) - mu(s_t+1)|
+    # + lambda_S E|mu(s) - mu(s + sigma N(0, I))|, mu the mean action, s the (normalised) observation (0: off)
+    smooth_temporal: float = 0.0
+    smooth_spatial: float = 0.0
+    smooth_sigma: float = 0.05  # the spatial term's observation noise, in the policy's (normalised) obs units
     # normalisation
     norm_obs: bool = True
     norm_reward: bool = True
@@ -198,12 +203,12 @@ class TrainConfig:
             v = getattr(self, name)
             if not _is_num(v) or not 0 < v <= 1:
                 bad(name, "must be in (0, 1]")
-        for name in ("clip_range", "vf_coef", "max_grad_norm", "clip_obs", "tracking_sigma"):
+        for name in ("clip_range", "vf_coef", "max_grad_norm", "clip_obs", "tracking_sigma", "smooth_sigma"):
             v = getattr(self, name)
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
         for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "residual_penalty",
-                     "obs_error_integral"):
+                     "obs_error_integral", "smooth_temporal", "smooth_spatial"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -258,6 +263,9 @@ class TrainConfig:
             bad("action_mode", "a residual corrects 'rotors' or 'accel', not 'wrench'")
         if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
             bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
+        for name in ("smooth_temporal", "smooth_spatial"):
+            if getattr(self, name) > 0 and self.algo != "ppo":
+                bad(name, f"is a PPO loss term (train.smooth_ppo); algo is {self.algo!r}")
         if self.residual_penalty > 0 and not self.residual:
             bad("residual_penalty", "needs residual=True (it penalises the residual action)")
         if not isinstance(self.task_options, dict) or not all(isinstance(v, dict) for v in self.task_options.values()):

@@ -275,9 +275,16 @@ def actor_layout(policy) -> dict | None:
     return {"layers": layers}
 
 
+def algo_name(model) -> str:
+    """``"ppo"``, ``"sac"`` or ``"td3"`` for an SB3 model (``train.smooth_ppo.SmoothPPO`` is PPO)."""
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return next(name for name, cls in (("ppo", PPO), ("sac", SAC), ("td3", TD3)) if isinstance(model, cls))
+
+
 def policy_arch(model) -> dict:
     """``policy.json`` contents for an SB3 algorithm ``model``."""
-    algo = type(model).__name__.lower()
+    algo = algo_name(model)
     policy = model.policy
     if type(policy).__name__ not in _POLICY_CLASSES:
         raise ValueError(f"policy class {type(policy).__name__} cannot be stored (allowed: {sorted(_POLICY_CLASSES)})")

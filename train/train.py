@@ -89,13 +89,19 @@ def make_model(config: TrainConfig, env, tensorboard_log: str | None = None):
     common = dict(learning_rate=r["learning_rate"], gamma=config.gamma, seed=config.seed, device="cpu",
                   verbose=config.verbose, tensorboard_log=tensorboard_log)
     if config.algo == "ppo":
+        smooth = dict(smooth_temporal=config.smooth_temporal, smooth_spatial=config.smooth_spatial,
+                      smooth_sigma=config.smooth_sigma)
+        if config.smooth_temporal > 0 or config.smooth_spatial > 0:
+            from .smooth_ppo import SmoothPPO as PPO  # noqa: N814 - PPO plus the CAPS loss terms
+        else:
+            smooth = {}  # SB3's PPO itself: runs without smoothing are unchanged
         model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=r["batch_size"], n_epochs=config.n_epochs,
                     gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
                     vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,
                     use_sde=config.use_sde, sde_sample_freq=config.sde_sample_freq,
                     policy_kwargs=dict(net_arch=dict(pi=config.net_arch, vf=config.net_arch),
                                        log_std_init=r["log_std_init"], activation_fn=th.nn.Tanh),
-                    **common)
+                    **smooth, **common)
     else:
         off = dict(buffer_size=config.buffer_size, learning_starts=config.learning_starts,
                    batch_size=r["batch_size"], tau=config.tau, train_freq=(config.train_freq, "step"),
@@ -191,8 +197,10 @@ def training_state(model) -> dict:
     coefficient, the counters (everything SB3 would pickle that matters for learning)."""
     from stable_baselines3.common.save_util import recursive_getattr
 
+    from .policy import algo_name
+
     names, tensors = model._get_torch_save_params()
-    return {"algo": type(model).__name__.lower(), "num_timesteps": int(model.num_timesteps),
+    return {"algo": algo_name(model), "num_timesteps": int(model.num_timesteps),
             "n_updates": int(getattr(model, "_n_updates", 0)), "episode_num": int(getattr(model, "_episode_num", 0)),
             "state_dicts": {n: recursive_getattr(model, n).state_dict() for n in names if n != "policy"},
             "tensors": {n: recursive_getattr(model, n) for n in tensors}}
@@ -221,16 +229,16 @@ def restore_checkpoint(model, env, ck: Path) -> None:
     from safetensors.numpy import load_file
     from stable_baselines3.common.save_util import recursive_getattr
 
-    from .policy import NORM_FILE, restore_obs_norm
+    from .policy import NORM_FILE, algo_name, restore_obs_norm
     from .safe_state import load_state
 
     weights = load_file(str(ck / CHECKPOINT_POLICY))
     model.policy.load_state_dict({k: th.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
     restore_obs_norm(env, json.loads((ck / f"last_{NORM_FILE}").read_text()))
     st = load_state(ck / CHECKPOINT_STATE, as_torch=True)
-    if st["algo"] != type(model).__name__.lower():
+    if st["algo"] != algo_name(model):
         raise ValueError(f"--resume: checkpoint {ck} is of algorithm {st['algo']!r}, the config says "
-                         f"{type(model).__name__.lower()!r}")
+                         f"{algo_name(model)!r}")
     for name, sd in st["state_dicts"].items():
         recursive_getattr(model, name).load_state_dict(sd)
     with th.no_grad():

@@ -1,0 +1,161 @@
+"""PPO with CAPS action-smoothness regularisation (``TrainConfig.smooth_temporal`` / ``smooth_spatial``).
+
+Mysore et al., "Regularizing Action Policies for Smooth Control with Reinforcement
+Learning" (ICRA 2021): add to PPO's loss
+
+    lambda_T * E ||mu(s_t) - mu(s_{t+1})||   (temporal: consecutive steps of one episode)
+  + lambda_S * E ||mu(s_t) - mu(s~_t)||      (spatial: s~ = s + sigma * N(0, I))
+
+where ``mu`` is the policy's deterministic (mean) action and ``s`` the observation the
+policy saw (normalised by VecNormalize when ``norm_obs``). Why here: a reward penalty on
+rotor chatter (``chatter_penalty``) charges the *flown* command, which includes PPO's own
+exploration noise, amplified by the reference controller's command filter in the residual
+modes (train/README.md, rounds 7-10); PPO then escapes by saturating its action, or the
+penalty's signal about the mean's roughness drowns in that noise. CAPS acts on the mean
+directly, by gradient, and leaves exploration untouched.
+
+:meth:`SmoothPPO.train` is PPO's clipped-surrogate update (the same minibatches, loss and
+clipping as stable-baselines3's ``PPO.train``: with both weights 0 it is that update bit for
+bit, ``tests/test_smooth_ppo.py``) with the two terms added. ``make_model`` uses this class
+only when a weight is > 0, so runs without smoothing train with SB3's PPO itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.utils import explained_variance
+from torch.nn import functional as F
+
+__all__ = ["SmoothPPO", "mean_actions", "next_step_index"]
+
+
+def mean_actions(policy, obs: th.Tensor) -> th.Tensor:
+    """The policy's deterministic action before clipping (the Gaussian's mean), with gradient."""
+    return policy.get_distribution(obs).distribution.mean
+
+
+def next_step_index(episode_starts: np.ndarray) -> np.ndarray:
+    """For a rollout buffer flattened env-major (SB3's ``swap_and_flatten``: flat index
+    ``e * n_steps + t``), each sample's successor in the same episode (flat index + 1), or -1
+    where there is none: the rollout's last step, or the next step starts a new episode."""
+    n_steps, n_envs = episode_starts.shape
+    has_next = np.zeros((n_steps, n_envs), dtype=bool)
+    has_next[:-1] = episode_starts[1:] == 0
+    flat = has_next.T.reshape(-1)  # env-major, like swap_and_flatten
+    return np.where(flat, np.arange(flat.size) + 1, -1)
+
+
+class SmoothPPO(PPO):
+    """stable-baselines3 PPO plus the CAPS terms (module docstring); weights per action unit."""
+
+    def __init__(self, *args, smooth_temporal: float = 0.0, smooth_spatial: float = 0.0,
+                 smooth_sigma: float = 0.05, **kwargs):
+        self.smooth_temporal = float(smooth_temporal)
+        self.smooth_spatial = float(smooth_spatial)
+        self.smooth_sigma = float(smooth_sigma)
+        super().__init__(*args, **kwargs)
+
+    def train(self) -> None:
+        """One PPO update on the rollout buffer, with the smoothness terms in the loss."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
+        buf = self.rollout_buffer
+        successor = next_step_index(buf.episode_starts)  # read before get() flattens the buffer
+        logs = {k: [] for k in ("entropy", "pg", "value", "clip", "temporal", "spatial")}
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for idx, data in _minibatches_with_indices(buf, self.batch_size):
+                values, log_prob, entropy = self.policy.evaluate_actions(data.observations, data.actions)
+                values = values.flatten()
+                advantages = data.advantages
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                ratio = th.exp(log_prob - data.old_log_prob)
+                policy_loss = -th.min(advantages * ratio,
+                                      advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)).mean()
+                values_pred = values if clip_range_vf is None else data.old_values + th.clamp(
+                    values - data.old_values, -clip_range_vf, clip_range_vf)
+                value_loss = F.mse_loss(data.returns, values_pred)
+                entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                loss = loss + self._smoothness(data.observations, idx, successor, logs)
+
+                logs["pg"].append(policy_loss.item())
+                logs["clip"].append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+                logs["value"].append(value_loss.item())
+                logs["entropy"].append(entropy_loss.item())
+                with th.no_grad():
+                    log_ratio = log_prob - data.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).cpu().numpy()
+                    approx_kl_divs.append(approx_kl_div)
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        rec = self.logger.record
+        rec("train/entropy_loss", np.mean(logs["entropy"]))
+        rec("train/policy_gradient_loss", np.mean(logs["pg"]))
+        rec("train/value_loss", np.mean(logs["value"]))
+        rec("train/approx_kl", np.mean(approx_kl_divs))
+        rec("train/clip_fraction", np.mean(logs["clip"]))
+        rec("train/loss", loss.item())
+        rec("train/explained_variance", explained_variance(buf.values.flatten(), buf.returns.flatten()))
+        if hasattr(self.policy, "log_std"):
+            rec("train/std", th.exp(self.policy.log_std).mean().item())
+        for k in ("temporal", "spatial"):
+            if logs[k]:
+                rec(f"train/smooth_{k}", np.mean(logs[k]))  # mean action distance, action units
+        rec("train/n_updates", self._n_updates, exclude="tensorboard")
+        rec("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            rec("train/clip_range_vf", clip_range_vf)
+
+    def _smoothness(self, obs: th.Tensor, idx: np.ndarray, successor: np.ndarray, logs: dict):
+        """lambda_T * temporal + lambda_S * spatial distance of the mean action (0 when both are off)."""
+        total = 0.0
+        if self.smooth_temporal == 0 and self.smooth_spatial == 0:
+            return total
+        mu = mean_actions(self.policy, obs)
+        if self.smooth_temporal > 0:
+            nxt = successor[idx]
+            keep = nxt >= 0
+            if keep.any():
+                obs_next = self.rollout_buffer.to_torch(self.rollout_buffer.observations[nxt[keep]])
+                d = th.linalg.vector_norm(mu[th.as_tensor(keep)] - mean_actions(self.policy, obs_next), dim=-1).mean()
+                total = total + self.smooth_temporal * d
+                logs["temporal"].append(d.item())
+        if self.smooth_spatial > 0:
+            near = obs + self.smooth_sigma * th.randn_like(obs)
+            d = th.linalg.vector_norm(mu - mean_actions(self.policy, near), dim=-1).mean()
+            total = total + self.smooth_spatial * d
+            logs["spatial"].append(d.item())
+        return total
+
+
+def _minibatches_with_indices(buf, batch_size: int):
+    """What ``RolloutBuffer.get(batch_size)`` yields (the same ``np.random.permutation`` draw,
+    the same flattening, the same samples), each minibatch with its flat indices."""
+    total = buf.buffer_size * buf.n_envs
+    indices = np.random.permutation(total)
+    if not buf.generator_ready:
+        for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
+            buf.__dict__[name] = buf.swap_and_flatten(buf.__dict__[name])
+        buf.generator_ready = True
+    size = total if batch_size is None else batch_size
+    for start in range(0, total, size):
+        idx = indices[start:start + size]
+        yield idx, buf._get_samples(idx)
