@@ -1,8 +1,11 @@
 """Train, test and package the shipped policies (``train/policies/<name>/``).
 
     python -m train.ship ppo_tracking            # train (<= 10 min here), test, package
-    python -m train.ship ppo_residual_agdi
     python -m train.ship ppo_tracking --run runs/ppo_tracking   # package an existing run
+
+The single-run shipped policy (``ppo_tracking``). The shipped *sets* (``ppo_residual_agdi``,
+``ppo_hover_fast``) are trained with ``quad-gym train --config .../seed0/config.json --seeds 5``
+and packaged by :mod:`train.ship_set` (each set's README has its exact commands).
 
 Each shipped folder holds ``policy.safetensors`` + ``policy.json`` + ``obs_norm.json`` (the
 validation-best model of the run as weights and JSON, :mod:`train.policy`), ``config.json`` (the run's :class:`~train.config.TrainConfig`),
@@ -46,19 +49,6 @@ SPECS = {
             dict(name="hover", task="hover", wind="paper", randomize="uniform15", initial_noise=0.3),
             dict(name="helix", task="helix", wind="paper", randomize="uniform15", initial_noise=0.3),
         ],
-    ),
-    "ppo_residual_agdi": dict(
-        description="PPO residual on top of AGDI (rotor-speed corrections, bounded by residual_scale = 0.055, "
-                    "i.e. +-30 rad/s), trained with a rotor-chatter penalty (chatter_penalty = 0.14 per rad/s)",
-        config=dict(
-            algo="ppo", residual=True, task="helix", wind="moderate_turbulence", randomize="uniform15",
-            episode_length=20.0, total_timesteps=4_000_000, seed=0, num_envs=128, n_steps=64, batch_size=2048,
-            n_epochs=10, log_std_init=-2.0, use_sde=True, tracking_reward=1.0, tracking_sigma=0.05, select_by="rmse",
-            residual_scale=0.055, chatter_penalty=0.14,
-            eval_freq=250_000, eval_episodes=32, checkpoint_freq=500_000, max_wall_s=600.0,
-        ),
-        tests=[dict(name="helix_moderate_turbulence_uniform15", task="helix", wind="moderate_turbulence",
-                    randomize="uniform15", initial_noise=0.0)],
     ),
 }
 
