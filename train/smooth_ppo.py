@@ -64,7 +64,7 @@ class SmoothPPO(PPO):
         clip_range = self.clip_range(self._current_progress_remaining)
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
         buf = self.rollout_buffer
-        successor = next_step_index(buf.episode_starts)  # read before get() flattens the buffer
+        successor = next_step_index(buf.episode_starts)  # get() never flattens episode_starts: (n_steps, n_envs)
         logs = {k: [] for k in ("entropy", "pg", "value", "clip", "temporal", "spatial")}
         continue_training = True
         for epoch in range(self.n_epochs):
