@@ -32,18 +32,10 @@ from train.config import TrainConfig  # noqa: E402
 from train.evaluate import run_episodes  # noqa: E402
 from train.policy import load_policy  # noqa: E402
 from train.train import make_env, make_model  # noqa: E402
+from train.vec_env import distinct_batches  # noqa: E402
 
 VALIDATION_SEED = 10 ** 9
 PUSHED_MEAN = 2.0  # pre-clip mean of the third actor, in action units (the bound is 1)
-
-
-def _batches(venv) -> list:
-    """The in-process ``QuadBatch`` objects behind the SB3 env in env order (one per task part)."""
-    per_env, out, i = venv.get_attr("batch"), [], 0
-    while i < len(per_env):
-        out.append(per_env[i])
-        i += per_env[i].n
-    return out
 
 
 def flown_chatter(config: TrainConfig, actor: str, steps: int) -> float:
@@ -54,7 +46,7 @@ def flown_chatter(config: TrainConfig, actor: str, steps: int) -> float:
     model = make_model(config, env)  # residual: zeroed mean layer, the step-0 policy
     env.seed(config.seed)
     obs = env.reset()
-    parts = _batches(env)
+    parts = distinct_batches(env)
     v = parts[0].nominal_vehicle
     prev, changes = None, []
     for t in range(steps):

@@ -89,12 +89,11 @@ def make_model(config: TrainConfig, env, tensorboard_log: str | None = None):
     common = dict(learning_rate=r["learning_rate"], gamma=config.gamma, seed=config.seed, device="cpu",
                   verbose=config.verbose, tensorboard_log=tensorboard_log)
     if config.algo == "ppo":
-        smooth = dict(smooth_temporal=config.smooth_temporal, smooth_spatial=config.smooth_spatial,
-                      smooth_sigma=config.smooth_sigma)
+        smooth = {}  # no smoothing: SB3's PPO itself, so runs without it are unchanged
         if config.smooth_temporal > 0 or config.smooth_spatial > 0:
             from .smooth_ppo import SmoothPPO as PPO  # noqa: N814 - PPO plus the CAPS loss terms
-        else:
-            smooth = {}  # SB3's PPO itself: runs without smoothing are unchanged
+            smooth = dict(smooth_temporal=config.smooth_temporal, smooth_spatial=config.smooth_spatial,
+                          smooth_sigma=config.smooth_sigma)
         model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=r["batch_size"], n_epochs=config.n_epochs,
                     gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
                     vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,

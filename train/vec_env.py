@@ -66,7 +66,8 @@ from quad_gym.envs import kernel as K
 from quad_gym.envs.layout import CFG_RESIDUAL_SCALE, OBS_POS_ERR, OBS_POS_SCALE, OBS_PREV_ACTION, OBS_REFERENCE_COMMAND
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper", "ResidualPenaltyWrapper", "applied_actions"]
+__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper", "ResidualPenaltyWrapper", "applied_actions",
+           "distinct_batches"]
 
 
 def _equal(a, b) -> bool:
@@ -341,7 +342,7 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
             self.residual_scale = None
         elif batch.mode == K.MODE_RESIDUAL_ACCEL:
             self.residual_scale = None
-            self._accel_batches = _distinct_batches(venv)
+            self._accel_batches = distinct_batches(venv)
             self._accel_nominal = np.concatenate([b.nominal for b in self._accel_batches])
             self._accel_u = np.empty((self.num_envs, 4))
         else:
@@ -390,7 +391,7 @@ class ChatterPenaltyWrapper(VecEnvWrapper):
         return obs, (rew - penalty).astype(np.float32), dones, infos
 
 
-def _distinct_batches(venv) -> list:
+def distinct_batches(venv) -> list:
     """The in-process ``QuadBatch`` objects behind ``venv`` in env order (a task mix has one per
     part); their rows, concatenated, are the envs."""
     batches = venv.get_attr("batch")
@@ -399,7 +400,8 @@ def _distinct_batches(venv) -> list:
         out.append(batches[i])
         i += batches[i].n
     if i != venv.num_envs:
-        raise ValueError("ChatterPenaltyWrapper: 'residual_accel' needs the in-process batched env (QuadSB3VecEnv)")
+        raise ValueError("distinct_batches: needs the in-process batched env (QuadSB3VecEnv), whose batches' rows are "
+                         "its envs")
     return out
 
 
