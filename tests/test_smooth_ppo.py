@@ -47,14 +47,15 @@ def test_without_the_terms_the_update_is_sb3_ppo_bit_for_bit(extra):
 
 
 def test_the_terms_are_the_mean_action_distances_of_their_definition():
-    model = SmoothPPO("MlpPolicy", _pendulum(), smooth_temporal=2.0, smooth_spatial=0.5, smooth_sigma=0.1, **PPO_KW)
+    model = SmoothPPO("MlpPolicy", _pendulum(), smooth_temporal=2.0, smooth_spatial=0.5, smooth_sigma=0.1,
+                      mean_action_penalty=0.25, **PPO_KW)
     model.learn(64)  # fills (and flattens) the rollout buffer: 64 steps x 2 envs
     buf = model.rollout_buffer
     obs_all = buf.to_torch(buf.observations)
     successor = next_step_index(buf.episode_starts)  # tested above; episodes end at step 50 here
     assert (successor == -1).sum() == 4  # each env: its rollout's last step and its episode's last step
     idx = np.arange(0, 128, 3)
-    logs = {"temporal": [], "spatial": []}
+    logs = {"temporal": [], "spatial": [], "magnitude": []}
     th.manual_seed(11)
     total = model._smoothness(obs_all[idx], idx, successor, logs)
     with th.no_grad():
@@ -64,9 +65,12 @@ def test_the_terms_are_the_mean_action_distances_of_their_definition():
         th.manual_seed(11)
         near = obs_all[idx] + 0.1 * th.randn_like(obs_all[idx])
         spatial = th.linalg.vector_norm(mu - mean_actions(model.policy, near), dim=-1).mean()
+        magnitude = mu.abs().mean()  # Pendulum's action is 1-D: the norm is |mu|
     assert logs["temporal"] == [pytest.approx(temporal.item(), rel=1e-6)]
     assert logs["spatial"] == [pytest.approx(spatial.item(), rel=1e-6)]
-    assert total.item() == pytest.approx(2.0 * temporal.item() + 0.5 * spatial.item(), rel=1e-6)
+    assert logs["magnitude"] == [pytest.approx(magnitude.item(), rel=1e-6)]
+    assert total.item() == pytest.approx(2.0 * temporal.item() + 0.5 * spatial.item() + 0.25 * magnitude.item(),
+                                         rel=1e-6)
     assert total.requires_grad  # it is a loss term, not a logged number
 
 
@@ -97,8 +101,28 @@ def test_each_term_makes_the_learned_mean_action_smoother_than_ppo_from_the_same
     assert spatial[1] < 0.5 * plain[1], (plain, spatial)
 
 
+def test_the_magnitude_term_drives_the_mean_action_toward_zero():
+    # Pendulum pays for torque, so the advantage keeps some: the term must still cut the mean |mu| along the
+    # learned policy's own rollout by more than half against PPO from the same seed.
+    kw = dict(PPO_KW, n_epochs=5, learning_rate=3e-3)
+
+    def mean_abs_action(model, steps=400):
+        env = gym.make("Pendulum-v1", max_episode_steps=steps)
+        obs, _ = env.reset(seed=0)
+        total = 0.0
+        for _ in range(steps):
+            a = model.predict(obs, deterministic=True)[0]
+            total += float(np.abs(a).sum())
+            obs, *_ = env.step(a)
+        return total / steps
+
+    plain = mean_abs_action(PPO("MlpPolicy", _pendulum(4), **kw).learn(2048))
+    shrunk = mean_abs_action(SmoothPPO("MlpPolicy", _pendulum(4), mean_action_penalty=3.0, **kw).learn(2048))
+    assert shrunk < 0.5 * plain, (plain, shrunk)
+
+
 def test_config_validates_the_terms():
-    for name in ("smooth_temporal", "smooth_spatial"):
+    for name in ("smooth_temporal", "smooth_spatial", "mean_action_penalty"):
         with pytest.raises(ValueError, match=name):
             TrainConfig(**{name: -0.1})
         with pytest.raises(ValueError, match=name):  # a PPO loss term
@@ -107,7 +131,7 @@ def test_config_validates_the_terms():
         with pytest.raises(ValueError, match="smooth_sigma"):
             TrainConfig(smooth_sigma=bad)
     c = TrainConfig()
-    assert (c.smooth_temporal, c.smooth_spatial) == (0.0, 0.0)  # off by default: older config.json files load
+    assert (c.smooth_temporal, c.smooth_spatial, c.mean_action_penalty) == (0.0, 0.0, 0.0)  # off by default
 
 
 def test_a_smoothed_run_trains_saves_as_ppo_and_resumes(tmp_path):
@@ -121,6 +145,8 @@ def test_a_smoothed_run_trains_saves_as_ppo_and_resumes(tmp_path):
     env = make_env(cfg)
     assert type(make_model(cfg, env)) is SmoothPPO
     assert type(make_model(cfg.replace(smooth_temporal=0.0, smooth_spatial=0.0), env)) is PPO
+    alone = make_model(cfg.replace(smooth_temporal=0.0, smooth_spatial=0.0, mean_action_penalty=0.5), env)
+    assert type(alone) is SmoothPPO and alone.mean_action_penalty == 0.5
     env.close()
     run = train(cfg)
     assert json.loads((run / "policy.json").read_text())["algo"] == "ppo"

@@ -144,6 +144,9 @@ class TrainConfig:
     smooth_temporal: float = 0.0
     smooth_spatial: float = 0.0
     smooth_sigma: float = 0.05  # the spatial term's observation noise, in the policy's (normalised) obs units
+    # PPO only, train.smooth_ppo: add lambda_M E|mu(s)| (the mean action's norm; a residual's mu = 0 is the
+    # reference controller) to the loss: drives out steady biases the reward does not pay for (0: off)
+    mean_action_penalty: float = 0.0
     # normalisation
     norm_obs: bool = True
     norm_reward: bool = True
@@ -208,7 +211,8 @@ class TrainConfig:
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
         for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "residual_penalty",
-                     "obs_error_integral", "smooth_temporal", "smooth_spatial"):
+                     "obs_error_integral", "smooth_temporal", "smooth_spatial",
+                     "mean_action_penalty"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -263,7 +267,7 @@ class TrainConfig:
             bad("action_mode", "a residual corrects 'rotors' or 'accel', not 'wrench'")
         if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
             bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
-        for name in ("smooth_temporal", "smooth_spatial"):
+        for name in ("smooth_temporal", "smooth_spatial", "mean_action_penalty"):
             if getattr(self, name) > 0 and self.algo != "ppo":
                 bad(name, f"is a PPO loss term (train.smooth_ppo); algo is {self.algo!r}")
         if self.residual_penalty > 0 and not self.residual:

@@ -14,9 +14,20 @@ modes (train/README.md, rounds 7-10); PPO then escapes by saturating its action,
 penalty's signal about the mean's roughness drowns in that noise. CAPS acts on the mean
 directly, by gradient, and leaves exploration untouched.
 
+A third, optional term (not in CAPS) pulls the mean action itself toward zero:
+
+  + lambda_M * E ||mu(s_t)||                 (``mean_action_penalty``)
+
+For a residual policy ``mu = 0`` is the reference controller, so this is "correct only where
+it pays". Why on the mean and not in the reward: ``residual_penalty`` charges the sampled
+action, whose size is dominated by the exploration noise, so a small steady bias of the mean
+(a few hundredths of an action unit, millimetres of offset under AGDI's position loop) costs
+almost nothing there. The norm is not squared: its gradient does not vanish near zero, so a
+bias the advantage does not pay for is driven out rather than merely shrunk.
+
 :meth:`SmoothPPO.train` is PPO's clipped-surrogate update (the same minibatches, loss and
-clipping as stable-baselines3's ``PPO.train``: with both weights 0 it is that update bit for
-bit, ``tests/test_smooth_ppo.py``) with the two terms added. ``make_model`` uses this class
+clipping as stable-baselines3's ``PPO.train``: with every weight 0 it is that update bit for
+bit, ``tests/test_smooth_ppo.py``) with the terms added. ``make_model`` uses this class
 only when a weight is > 0, so runs without smoothing train with SB3's PPO itself.
 """
 
@@ -51,8 +62,9 @@ class SmoothPPO(PPO):
     """stable-baselines3 PPO plus the CAPS terms (module docstring); weights per action unit."""
 
     def __init__(self, *args, smooth_temporal: float = 0.0, smooth_spatial: float = 0.0,
-                 smooth_sigma: float = 0.05, **kwargs):
+                 smooth_sigma: float = 0.05, mean_action_penalty: float = 0.0, **kwargs):
         self.smooth_temporal = float(smooth_temporal)
+        self.mean_action_penalty = float(mean_action_penalty)
         self.smooth_spatial = float(smooth_spatial)
         self.smooth_sigma = float(smooth_sigma)
         super().__init__(*args, **kwargs)
@@ -65,7 +77,7 @@ class SmoothPPO(PPO):
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
         buf = self.rollout_buffer
         successor = next_step_index(buf.episode_starts)  # get() never flattens episode_starts: (n_steps, n_envs)
-        logs = {k: [] for k in ("entropy", "pg", "value", "clip", "temporal", "spatial")}
+        logs = {k: [] for k in ("entropy", "pg", "value", "clip", "temporal", "spatial", "magnitude")}
         continue_training = True
         for epoch in range(self.n_epochs):
             approx_kl_divs = []
@@ -116,18 +128,19 @@ class SmoothPPO(PPO):
         rec("train/explained_variance", explained_variance(buf.values.flatten(), buf.returns.flatten()))
         if hasattr(self.policy, "log_std"):
             rec("train/std", th.exp(self.policy.log_std).mean().item())
-        for k in ("temporal", "spatial"):
+        for k in ("temporal", "spatial", "magnitude"):
             if logs[k]:
-                rec(f"train/smooth_{k}", np.mean(logs[k]))  # mean action distance, action units
+                rec(f"train/smooth_{k}", np.mean(logs[k]))  # mean action distance (norm), action units
         rec("train/n_updates", self._n_updates, exclude="tensorboard")
         rec("train/clip_range", clip_range)
         if clip_range_vf is not None:
             rec("train/clip_range_vf", clip_range_vf)
 
     def _smoothness(self, obs: th.Tensor, idx: np.ndarray, successor: np.ndarray, logs: dict):
-        """lambda_T * temporal + lambda_S * spatial distance of the mean action (0 when both are off)."""
+        """lambda_T * temporal + lambda_S * spatial distance of the mean action + lambda_M * its norm
+        (0 when every weight is off)."""
         total = 0.0
-        if self.smooth_temporal == 0 and self.smooth_spatial == 0:
+        if self.smooth_temporal == 0 and self.smooth_spatial == 0 and self.mean_action_penalty == 0:
             return total
         mu = mean_actions(self.policy, obs)
         if self.smooth_temporal > 0:
@@ -143,6 +156,10 @@ class SmoothPPO(PPO):
             d = th.linalg.vector_norm(mu - mean_actions(self.policy, near), dim=-1).mean()
             total = total + self.smooth_spatial * d
             logs["spatial"].append(d.item())
+        if self.mean_action_penalty > 0:
+            d = th.linalg.vector_norm(mu, dim=-1).mean()
+            total = total + self.mean_action_penalty * d
+            logs["magnitude"].append(d.item())
         return total
 
 
