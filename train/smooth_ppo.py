@@ -64,9 +64,9 @@ class SmoothPPO(PPO):
     def __init__(self, *args, smooth_temporal: float = 0.0, smooth_spatial: float = 0.0,
                  smooth_sigma: float = 0.05, mean_action_penalty: float = 0.0, **kwargs):
         self.smooth_temporal = float(smooth_temporal)
-        self.mean_action_penalty = float(mean_action_penalty)
         self.smooth_spatial = float(smooth_spatial)
         self.smooth_sigma = float(smooth_sigma)
+        self.mean_action_penalty = float(mean_action_penalty)
         super().__init__(*args, **kwargs)
 
     def train(self) -> None:
@@ -130,7 +130,7 @@ class SmoothPPO(PPO):
             rec("train/std", th.exp(self.policy.log_std).mean().item())
         for k in ("temporal", "spatial", "magnitude"):
             if logs[k]:
-                rec(f"train/smooth_{k}", np.mean(logs[k]))  # mean action distance (norm), action units
+                rec(f"train/smooth_{k}", np.mean(logs[k]))  # action units: mean action distance, or its norm
         rec("train/n_updates", self._n_updates, exclude="tensorboard")
         rec("train/clip_range", clip_range)
         if clip_range_vf is not None:
