@@ -24,14 +24,32 @@ sys.path.insert(0, str(ROOT))
 
 from baselines.rollout import policy_rollout, rollout  # noqa: E402
 from bench.scenarios import SCENARIOS  # noqa: E402
+from quad_gym.metrics import rmse  # noqa: E402
+from train.config import VALIDATION_SEED_BASE  # noqa: E402
 from train.policy import load_policy  # noqa: E402
-
-VALIDATION_SEED = 10 ** 9
 
 
 def position_error(r) -> np.ndarray:
     """(T, N) distance between position and reference (m)."""
     return np.linalg.norm(r.measured[..., 0:3] - r.reference[..., 0:3], axis=-1)
+
+
+def fly(policy_path, scenario: str, episodes: int):
+    """``(t, policy error, AGDI error, policy actions)``: (T,), (T, N), (T, N), (steps, N, 4), the
+    policy and AGDI flown on the same ``episodes`` validation episodes of a bench scenario."""
+    sc = SCENARIOS[scenario]
+    seeds = [VALIDATION_SEED_BASE + k for k in range(episodes)]
+    policy = load_policy(policy_path)
+    act, actions = policy.actor(), []
+
+    def recorded(obs):
+        out = act(obs)
+        actions.append(np.array(out))
+        return out
+
+    flown = policy_rollout(recorded, seeds, policy.env_kwargs(episode_length=sc.length, **sc.env))
+    agdi = rollout("agdi", num_envs=episodes, seed=seeds, episode_length=sc.length, **sc.env)
+    return flown.t, position_error(flown), position_error(agdi), np.array(actions)
 
 
 def main(argv=None) -> int:
@@ -43,21 +61,9 @@ def main(argv=None) -> int:
     if a.episodes < 1:
         p.error(f"--episodes must be >= 1, got {a.episodes}")
     sc = SCENARIOS[a.scenario]
-    seeds = [VALIDATION_SEED + k for k in range(a.episodes)]
-    policy = load_policy(a.policy)
-    act, actions = policy.actor(), []
-
-    def recorded(obs):
-        out = act(obs)
-        actions.append(np.array(out))
-        return out
-
-    flown = policy_rollout(recorded, seeds, policy.env_kwargs(episode_length=sc.length, **sc.env))
-    agdi = rollout("agdi", num_envs=a.episodes, seed=seeds, episode_length=sc.length, **sc.env)
-    t = flown.t
-    e_pol, e_agdi, act_arr = position_error(flown), position_error(agdi), np.array(actions)
+    t, e_pol, e_agdi, act_arr = fly(a.policy, a.scenario, a.episodes)
     metric = t >= sc.skip
-    rms = lambda e, sel: 1000 * float(np.sqrt(np.mean(e[sel] ** 2)))  # noqa: E731
+    rms = lambda e, sel: 1000 * rmse(e[sel].ravel())  # noqa: E731 - mm, over the window's steps of every episode
     print(f"{a.scenario}, {a.episodes} validation episodes; policy {a.policy}")
     print(f"position RMSE over t >= {sc.skip} s: policy {rms(e_pol, metric):.2f} mm, AGDI {rms(e_agdi, metric):.2f} mm")
     print(f"{'window (s)':>11} {'policy mm':>10} {'AGDI mm':>8}  mean action (x, y, z, yaw)")
