@@ -166,6 +166,9 @@ class TrainConfig:
     eval_randomize: Any = "same"
     eval_initial_noise: float | None = None  # None -> the training initial_noise
     checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
+    # also keep the policy of every validation evaluation, as evaluated/step_<timesteps>_policy.* (a few
+    # 10 kB each): lets train.select_checkpoint choose a checkpoint afterwards on other validation scenarios
+    keep_evaluated_policies: bool = False
     max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
     # stop learning at the first validation evaluation with no crash and position RMSE <= this (m; None: never)
     stop_rmse: float | None = None
@@ -236,7 +239,8 @@ class TrainConfig:
         self.net_arch = list(self.net_arch)
         if not _is_int(self.sde_sample_freq) or self.sde_sample_freq == 0 or self.sde_sample_freq < -1:
             bad("sde_sample_freq", "must be -1 or an integer >= 1")
-        for name in ("residual", "norm_obs", "norm_reward", "progress_bar", "tensorboard", "use_sde"):
+        for name in ("residual", "norm_obs", "norm_reward", "progress_bar", "tensorboard", "use_sde",
+                     "keep_evaluated_policies"):
             if not isinstance(getattr(self, name), bool):
                 bad(name, "must be true or false")
         if not isinstance(self.task, str) or not self.task:

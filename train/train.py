@@ -184,6 +184,14 @@ def save_policy(model, env, folder: Path, prefix: str = "") -> None:
     save_policy_files(model, env, folder, prefix=prefix)
 
 
+EVALUATED_DIR = "evaluated"  # keep_evaluated_policies: one policy per validation evaluation
+
+
+def evaluated_prefix(timesteps: int) -> str:
+    """``step_<timesteps, 10 digits>_``: the evaluated policies sort by step as text."""
+    return f"step_{int(timesteps):010d}_"
+
+
 CHECKPOINT_POLICY = "last_policy.safetensors"
 CHECKPOINT_STATE = "last_state.safetensors"
 CHECKPOINT_BUFFER = "last_replay_buffer.safetensors"
@@ -386,6 +394,9 @@ def _callback_class():
             if (c.stop_rmse is not None and row["crash_rate"] == 0 and np.isfinite(row["position_rmse"])
                     and row["position_rmse"] <= c.stop_rmse):
                 self.reached_stop_rmse = True  # learning stops at the next step (train.presets: time to fly)
+            if c.keep_evaluated_policies:
+                save_policy(self.model, self.train_env, self.run_dir / EVALUATED_DIR,
+                            prefix=evaluated_prefix(row["timesteps"]))
             if self.score(row) < self.best:
                 self.best = self.score(row)
                 save_policy(self.model, self.train_env, self.run_dir, prefix="best_")
