@@ -18,7 +18,7 @@ from .scenarios import get_scenario
 from train.sets import is_set, load_set
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
-           "best_checkpoint", "CHECKPOINTS",
+           "run_checkpoint", "CHECKPOINTS",
            "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
 
 DEFAULT_EPISODES = 32
@@ -42,33 +42,36 @@ def policy_name_from_path(path: Path) -> str:
     return stem
 
 
-CHECKPOINTS = ("final", "best")
-
+CHECKPOINTS = ("final", "best", "selected")
 
 #: Policy interface keys that belong to some action modes only.
 MODE_ONLY_KEYS = {"reference_controller": ("residual", "residual_accel"), "residual_scale": ("residual",),
                   "residual_accel_scale": ("residual_accel",)}
 
 
-def best_checkpoint(path: Path) -> Path:
-    """A run folder's validation-best policy: its ``best_policy.safetensors`` (written by
-    ``train.train`` at each new best validation evaluation), or the folder itself when it is a
-    packaged run whose ``policy.*`` is that checkpoint (``train.ship_set`` records
-    ``"policy_checkpoint": "best"`` in its ``run_info.json``); any other path is returned as given."""
+def run_checkpoint(path: Path, checkpoint: str) -> Path:
+    """The policy of a run folder that ``--checkpoint`` names: ``"best"``, its validation-best
+    ``best_policy.safetensors`` (written by ``train.train`` at each new best validation
+    evaluation); ``"selected"``, its ``selected_policy.safetensors`` (written by
+    ``train.select_checkpoint``); or the folder itself when it is a packaged run whose
+    ``policy.*`` is that checkpoint (``train.ship_set`` records ``"policy_checkpoint"`` in its
+    ``run_info.json``). ``"final"``, or a path that is not a run folder, is returned as given."""
     path = Path(path)
-    if not (path.is_dir() and (path / "config.json").exists()):
+    if checkpoint == "final" or not (path.is_dir() and (path / "config.json").exists()):
         return path
-    best = path / "best_policy.safetensors"
-    if best.exists():
-        return best
+    chosen = path / f"{checkpoint}_policy.safetensors"
+    if chosen.exists():
+        return chosen
     info = path / "run_info.json"
     try:
-        packaged = info.exists() and json.loads(info.read_text()).get("policy_checkpoint") == "best"
+        packaged = info.exists() and json.loads(info.read_text()).get("policy_checkpoint") == checkpoint
     except (ValueError, AttributeError):
         packaged = False
     if not packaged:
-        raise ValueError(f"--checkpoint best: run folder {path} has no best_policy.safetensors "
-                         "(trained without validation evaluations); use --checkpoint final")
+        how = ("trained without validation evaluations" if checkpoint == "best" else
+               "run python -m train.select_checkpoint on it first")
+        raise ValueError(f"--checkpoint {checkpoint}: run folder {path} has no {chosen.name} ({how}); "
+                         "use --checkpoint final")
     return path
 
 
@@ -186,19 +189,20 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
               shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final") -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run.
     ``checkpoint="best"`` flies the validation-best policy (``best_policy.*``) of every run folder
-    given in ``policies`` (a set's runs included) instead of its final one (``policy.*``); the
-    shipped policies are packaged validation-best policies already."""
+    given in ``policies`` (a set's runs included) instead of its final one (``policy.*``),
+    ``"selected"`` its ``selected_policy.*`` (:func:`run_checkpoint`); the shipped policies are
+    packaged chosen checkpoints already."""
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint must be one of {list(CHECKPOINTS)}, got {checkpoint!r}")
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
         entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
     own, own_sets, skipped = expand_sets([(Path(p), n) for p, n in policies], log)
-    if checkpoint == "best":
+    if checkpoint != "final":
         chosen = []
         for p, n in own:
             try:
-                chosen.append((best_checkpoint(p), n))
+                chosen.append((run_checkpoint(p, checkpoint), n))
             except ValueError as e:  # reported like a policy that does not load
                 skipped.append((n, str(p), str(e)))
         own = chosen

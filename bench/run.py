@@ -57,8 +57,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     this process) or "ray". ``stop_after=k`` raises :class:`StopRun` after ``k`` jobs were
     written (a simulated interruption: rerun with ``resume=True`` to finish). A policy that
     cannot be loaded raises :class:`BrokenEntrantError` unless ``skip_broken`` (then it is
-    reported as skipped). ``checkpoint="best"``: the run folders in ``policies`` fly their
-    validation-best policy (:func:`bench.plan.best_checkpoint`), not their final one. Lines of ``results.jsonl`` that are unreadable, mistyped or fail
+    reported as skipped). ``checkpoint="best"`` / ``"selected"``: the run folders in ``policies`` fly
+    that policy (:func:`bench.plan.run_checkpoint`), not their final one. Lines of ``results.jsonl`` that are unreadable, mistyped or fail
     their checksum are skipped, counted and flown again; valid rows are always kept."""
     out = Path(out)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE

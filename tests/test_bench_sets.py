@@ -131,5 +131,5 @@ def test_checkpoint_best_flies_each_runs_validation_best_policy(tiny_set, tmp_pa
     with pytest.raises(BrokenEntrantError, match=r"--checkpoint best: run folder .*seed1000000 has no "
                                                  r"best_policy.safetensors"):
         run_bench(tmp_path / "missing", checkpoint="best", **kw)
-    with pytest.raises(ValueError, match=r"checkpoint must be one of \['final', 'best'\]"):
+    with pytest.raises(ValueError, match=r"checkpoint must be one of \['final', 'best', 'selected'\]"):
         run_bench(tmp_path / "bad", checkpoint="last", **kw)

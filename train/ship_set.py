@@ -4,8 +4,9 @@
         --description "PPO residual on AGDI" --retrain "quad-gym train --config ... --seeds 5"
 
 Copies, for each run, what flying it needs and nothing that can be regenerated: the
-validation-best policy (``best_policy.*`` renamed ``policy.*``: safetensors + JSON, no pickle),
-``config.json`` and ``evaluations.csv`` (the validation curve that chose it); writes the
+validation-best policy (``best_policy.*`` renamed ``policy.*``: safetensors + JSON, no pickle;
+with ``--checkpoint selected`` the one :mod:`train.select_checkpoint` chose, ``selected_policy.*``,
+and its ``selection.json``), ``config.json`` and ``evaluations.csv`` (the validation curve); writes the
 set's ``set.json`` and a ``README.md`` with the retrain command and, from a ``quad-gym bench``
 output folder holding this set (``--bench``), the aggregate table over runs x episodes
 (``aggregate.txt``) with the bench command that produced it.
@@ -22,15 +23,25 @@ from pathlib import Path
 from .sets import SET_FILE, load_set
 
 POLICIES = Path(__file__).resolve().parent / "policies"
-RUN_FILES = {"best_policy.safetensors": "policy.safetensors", "best_policy.json": "policy.json",
-             "best_obs_norm.json": "obs_norm.json", "config.json": "config.json", "evaluations.csv": "evaluations.csv",
-             "run_info.json": "run_info.json"}
+POLICY_FILES = ("policy.safetensors", "policy.json", "obs_norm.json")
+RUN_FILES = ("config.json", "evaluations.csv", "run_info.json", "selection.json")
+CHECKPOINTS = {"best": "validation-best checkpoint (`evaluations.csv`)",
+               "selected": "checkpoint chosen by `train.select_checkpoint` on the target scenarios (`selection.json`)"}
 
 
 def package(src, name: str, description: str, retrain: str, bench=None, bench_command: str = "",
-            dest_root=None) -> Path:
+            dest_root=None, checkpoint: str = "best") -> Path:
+    """``checkpoint``: which policy of each run ships: ``"best"`` (``best_policy.*``, the final
+    ``policy.*`` for a run trained without validation) or ``"selected"`` (``selected_policy.*``)."""
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint: must be one of {list(CHECKPOINTS)}, got {checkpoint!r}")
     src = Path(src)
     runs = load_set(src)
+    if checkpoint == "selected":
+        missing = [r for r, _ in runs if not (r / "selected_policy.safetensors").exists()]
+        if missing:
+            raise ValueError(f"checkpoint 'selected': {missing[0]} has no selected_policy.safetensors "
+                             "(run python -m train.select_checkpoint on the set first)")
     dest = Path(dest_root or POLICIES) / name
     if dest.exists():
         if not dest.resolve().is_relative_to(Path(dest_root or POLICIES).resolve()):
@@ -43,20 +54,19 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
     infos = []
     for run, run_name in runs:
         (dest / run_name).mkdir()
-        for a, b in RUN_FILES.items():
-            f = run / a
-            if not f.exists() and a.startswith("best_"):
-                f = run / a[len("best_"):]  # no validation during training: the final policy
-            if not f.exists() and b == "evaluations.csv":
-                continue  # trained without validation: no curve
-            shutil.copy2(f, dest / run_name / b)
+        chosen = checkpoint if (run / f"{checkpoint}_policy.safetensors").exists() else "final"
+        for b in POLICY_FILES:  # no validation during training: the final policy
+            shutil.copy2(run / (b if chosen == "final" else f"{chosen}_{b}"), dest / run_name / b)
+        for b in RUN_FILES:
+            if (run / b).exists() or b == "config.json":  # no curve or selection without validation
+                shutil.copy2(run / b, dest / run_name / b)
         info = json.loads((run / "run_info.json").read_text())
-        # which checkpoint the packaged policy.* is (bench --checkpoint best reads it)
-        info["policy_checkpoint"] = "best" if (run / "best_policy.safetensors").exists() else "final"
+        # which checkpoint the packaged policy.* is (bench --checkpoint best / selected reads it)
+        info["policy_checkpoint"] = chosen
         (dest / run_name / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
         infos.append(info)
     lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
-             f"(seeds {meta['seeds']}); each run's policy is its validation-best checkpoint (`evaluations.csv`).", "",
+             f"(seeds {meta['seeds']}); each run's policy is its {CHECKPOINTS[checkpoint]}.", "",
              f"Retrain: `{retrain}`", "",
              "Training: " + "; ".join(f"{r}: {i.get('num_timesteps')} steps, {i.get('wall_s')} s ({i.get('status')})"
                                       for (_, r), i in zip(runs, infos)), ""]
@@ -76,9 +86,13 @@ def main(argv=None) -> int:
     p.add_argument("--retrain", default="", help="the exact retrain command, for the README")
     p.add_argument("--bench", help="a quad-gym bench output folder that flew this set (aggregate.txt)")
     p.add_argument("--bench-command", default="", help="the bench command, for the README")
+    p.add_argument("--checkpoint", choices=list(CHECKPOINTS), default="best",
+                   help="which policy of each run ships: best_policy.* (validation-best) or selected_policy.* "
+                        "(train.select_checkpoint)")
     args = p.parse_args(argv)
     try:
-        out = package(args.set, args.name, args.description, args.retrain, args.bench, args.bench_command)
+        out = package(args.set, args.name, args.description, args.retrain, args.bench, args.bench_command,
+                      checkpoint=args.checkpoint)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

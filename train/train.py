@@ -19,7 +19,9 @@
   ``last_state.safetensors`` (optimizers, counters) and, for SAC/TD3,
   ``last_replay_buffer.safetensors``: the state ``--resume`` continues from (no pickle:
   :mod:`train.safe_state`; legacy ``last.zip`` checkpoints need ``--trust-pickle``);
-* ``evaluations.csv`` and ``curve.png`` (validation learning curve), ``tb/`` (TensorBoard).
+* ``evaluations.csv`` and ``curve.png`` (validation learning curve), ``tb/`` (TensorBoard);
+* with ``keep_evaluated_policies``: ``evaluated/step_<steps>_policy.*``, the policy of every
+  validation evaluation (:mod:`train.select_checkpoint` chooses among them afterwards).
 
 Steps: (1) seeds and threads; (2) the batched env through the SB3 adapter, VecMonitor and
 VecNormalize; (3) the model (residual: zero-initialised output, so it starts as AGDI);
@@ -184,14 +186,6 @@ def save_policy(model, env, folder: Path, prefix: str = "") -> None:
     save_policy_files(model, env, folder, prefix=prefix)
 
 
-EVALUATED_DIR = "evaluated"  # keep_evaluated_policies: one policy per validation evaluation
-
-
-def evaluated_prefix(timesteps: int) -> str:
-    """``step_<timesteps, 10 digits>_``: the evaluated policies sort by step as text."""
-    return f"step_{int(timesteps):010d}_"
-
-
 CHECKPOINT_POLICY = "last_policy.safetensors"
 CHECKPOINT_STATE = "last_state.safetensors"
 CHECKPOINT_BUFFER = "last_replay_buffer.safetensors"
@@ -285,6 +279,7 @@ def _callback_class():
     from stable_baselines3.common.callbacks import BaseCallback
 
     from .checkpoint_select import selection_score
+    from .select_checkpoint import EVALUATED_DIR, evaluated_prefix
     from .evaluate import run_episodes, summarize
     from .obs_integral import augmenter_spec, wrap_actor
 

@@ -1,0 +1,157 @@
+"""``keep_evaluated_policies`` and :mod:`train.select_checkpoint`: every validation evaluation's
+policy kept, flown afterwards through the bench on other scenarios, one chosen per run."""
+
+import csv
+import json
+import math
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from bench.run import BrokenEntrantError, run_bench  # noqa: E402
+from train.config import TrainConfig  # noqa: E402
+from train.select_checkpoint import evaluated_policies, main, parse_bounds, score, select  # noqa: E402
+from train.sets import SET_FILE, train_set  # noqa: E402
+from train.ship_set import package  # noqa: E402
+
+# a residual on AGDI: its first evaluation (step 0) is AGDI itself
+TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
+            total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=64, eval_episodes=2,
+            checkpoint_freq=0, progress_bar=False, tensorboard=False, net_arch=[8], residual=True,
+            action_mode="accel", log_std_init=0.0, keep_evaluated_policies=True)
+TARGETS = {"hover_gusts": 1.05, "waypoints": 1.05}
+CHATTER = {"hover_gusts": 2.0}
+QUIET = dict(episodes=2, length_cap=1.0, progress=False, log=lambda *a: None)
+
+
+@pytest.fixture(scope="module")
+def kept_set(tmp_path_factory):
+    d = tmp_path_factory.mktemp("kept")
+    return train_set(TrainConfig(**TINY, output_dir=str(d), run_name="kept"), 2)
+
+
+@pytest.fixture(scope="module")
+def selected(kept_set, tmp_path_factory):
+    out = tmp_path_factory.mktemp("selection_bench")
+    return out, select([kept_set], TARGETS, CHATTER, seed=1_500_000_000, out=out, **QUIET)
+
+
+def _runs(set_dir):
+    return [set_dir / r for r in json.loads((set_dir / SET_FILE).read_text())["runs"]]
+
+
+def test_every_evaluation_keeps_its_policy_and_the_best_one_is_among_them(kept_set):
+    for run in _runs(kept_set):
+        with open(run / "evaluations.csv") as f:
+            rows = list(csv.DictReader(f))
+        kept = evaluated_policies(run)
+        assert [s for s, _ in kept] == [int(r["timesteps"]) for r in rows] and kept[0][0] == 0 and len(kept) >= 4
+        best = (run / "best_policy.safetensors").read_bytes()
+        assert sum(f.read_bytes() == best for _, f in kept) >= 1  # best_policy.* is one of the kept ones
+        assert kept[-1][1].read_bytes() != kept[0][1].read_bytes()  # it learned: the kept policies differ
+
+
+def test_selection_keeps_the_lowest_score_by_the_bench_aggregates(selected):
+    out, chosen = selected
+    agg = json.loads((out / "aggregate.json").read_text())["scenarios"]
+    assert set(agg) == set(TARGETS) | set(CHATTER)
+    for name, doc in chosen.items():
+        scores = {}
+        for c in doc["candidates"]:
+            ent = f"{name}@{c['timesteps']}"
+            ratios = {s: agg[s][ent]["position_rmse"]["iqm"] / agg[s]["agdi"]["position_rmse"]["iqm"] for s in TARGETS}
+            ratios.update({f"chatter:{s}": agg[s][ent]["chatter"]["iqm"] / agg[s]["agdi"]["chatter"]["iqm"]
+                           for s in CHATTER})
+            by_hand = max([ratios[s] / b for s, b in TARGETS.items()] + [ratios["chatter:hover_gusts"] / 2.0])
+            assert c["hover_gusts"] == pytest.approx(ratios["hover_gusts"])
+            terminated = sum(agg[s][ent]["terminated"]["mean"] for s in TARGETS)
+            scores[c["timesteps"]] = by_hand if terminated == 0 else math.inf
+            assert (c["score"] is None) == (terminated > 0)
+            if c["score"] is not None:
+                assert c["score"] == pytest.approx(by_hand)
+        # step 0 of a residual is AGDI itself (a zero correction): every ratio is 1 to rounding
+        step0 = next(c for c in doc["candidates"] if c["timesteps"] == 0)
+        for key in ("hover_gusts", "waypoints", "chatter:hover_gusts"):
+            assert step0[key] == pytest.approx(1.0, rel=1e-12)
+        best = min(scores.values())
+        assert doc["selected_timesteps"] == min(s for s, v in scores.items() if v == best)
+
+
+def test_selected_policy_is_the_chosen_step_and_flies_as_it_did_in_the_selection(kept_set, selected, tmp_path):
+    out, chosen = selected
+    for run in _runs(kept_set):
+        doc = json.loads((run / "selection.json").read_text())
+        step = doc["selected_timesteps"]
+        src = dict(evaluated_policies(run))[step]
+        assert (run / "selected_policy.safetensors").read_bytes() == src.read_bytes()
+        assert (run / "selected_obs_norm.json").read_text() == src.with_name(
+            src.name.replace("policy.safetensors", "obs_norm.json")).read_text()
+    res = run_bench(tmp_path / "b", scenarios=["waypoints"], controllers=[], policies=[(kept_set, "kept")],
+                    shipped=False, base=1_500_000_000, checkpoint="selected", report=False, plots=False, **QUIET)
+    sel = {(r["entrant"].split(".")[1], r["seed"]): r["metrics"]["position_rmse"] for r in res["rows"]}
+    with open(out / "results.jsonl") as f:
+        rows = [json.loads(line) for line in f]
+    for run in _runs(kept_set):
+        ent = f"{run.name}@{chosen[run.name]['selected_timesteps']}"
+        then = {r["seed"]: r["metrics"]["position_rmse"] for r in rows if r["entrant"] == ent and r["scenario"] == "waypoints"}
+        assert then and all(sel[(run.name, s)] == v for s, v in then.items())
+    # shipped as the selected checkpoint; the packaged set flies the same
+    shipped = package(kept_set, "kept_shipped", "tiny", "retrain", dest_root=tmp_path / "pol", checkpoint="selected")
+    run0 = shipped / _runs(kept_set)[0].name
+    assert json.loads((run0 / "run_info.json").read_text())["policy_checkpoint"] == "selected"
+    assert (run0 / "policy.safetensors").read_bytes() == (_runs(kept_set)[0] / "selected_policy.safetensors").read_bytes()
+    assert (run0 / "selection.json").exists() and "chosen by `train.select_checkpoint`" in (shipped / "README.md").read_text()
+    again = run_bench(tmp_path / "c", scenarios=["waypoints"], controllers=[], policies=[(shipped, "kept")],
+                      shipped=False, base=1_500_000_000, checkpoint="selected", report=False, plots=False, **QUIET)
+    assert {(r["entrant"].split(".")[1], r["seed"]): r["metrics"]["position_rmse"] for r in again["rows"]} == sel
+
+
+def test_missing_selection_and_missing_kept_policies_are_named(tmp_path):
+    plain = train_set(TrainConfig(**{**TINY, "keep_evaluated_policies": False}, output_dir=str(tmp_path),
+                                  run_name="plain"), 1)
+    with pytest.raises(ValueError, match=r"has no evaluated/step_\*_policy.safetensors: train it with "
+                                         r"keep_evaluated_policies=true"):
+        select([plain], TARGETS, **QUIET)
+    with pytest.raises(BrokenEntrantError, match=r"--checkpoint selected: run folder .* has no "
+                                                 r"selected_policy.safetensors \(run python -m train.select_checkpoint"):
+        run_bench(tmp_path / "b", scenarios=["waypoints"], controllers=[], policies=[(plain, "p")], shipped=False,
+                  checkpoint="selected", report=False, plots=False, **QUIET)
+    with pytest.raises(ValueError, match=r"checkpoint 'selected': .* has no selected_policy.safetensors"):
+        package(plain, "p", "", "", dest_root=tmp_path / "pol", checkpoint="selected")
+
+
+@pytest.mark.parametrize("text, match", [
+    ("waypoints", r"--targets: expected SCENARIO=BOUND\[,...\] with each bound a number > 0, got 'waypoints'"),
+    ("waypoints=0", r"got 'waypoints=0'"),
+    ("waypoints=nan", r"got 'waypoints=nan'"),
+    ("nowhere=1.0", r"--targets: unknown scenario 'nowhere'; allowed: .*waypoints"),
+])
+def test_bad_bounds_name_the_option(text, match):
+    from bench.scenarios import SCENARIOS
+
+    with pytest.raises(ValueError, match=match):
+        parse_bounds(text, "--targets", SCENARIOS)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"seed": 2_000_000_000}, r"seed: the bench seed base must be a validation seed in \[1000000000, "),
+    ({"seed": 12}, r"seed: the bench seed base must be a validation seed"),
+    ({"episodes": 0}, r"episodes: must be an integer >= 1, got 0"),
+    ({"reference": "pid9"}, r"reference: unknown controller 'pid9'; allowed: .*agdi"),
+])
+def test_bad_selection_settings_are_refused_before_flying(kept_set, kw, match):
+    with pytest.raises(ValueError, match=match):
+        select([kept_set], TARGETS, **{**QUIET, **kw})
+
+
+def test_score_is_the_worst_ratio_over_its_bound():
+    r = {"helix_paper": 0.63, "waypoints": 1.26, "chatter:helix_paper": 1.5}
+    assert score(r, {"helix_paper": 0.70, "waypoints": 1.05}, {"helix_paper": 2.0}) == pytest.approx(1.2)
+    assert score({"waypoints": 0.9}, {"waypoints": 1.05}, {}) == pytest.approx(0.9 / 1.05)
+
+
+def test_cli_reports_a_bad_option_in_one_line(capsys):
+    assert main(["nowhere", "--targets", "waypoints=-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --targets:") and err.count("\n") == 1

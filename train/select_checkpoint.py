@@ -1,0 +1,228 @@
+"""Choose each run's checkpoint after training, on the scenarios the policy will be judged on.
+
+    python -m train.select_checkpoint runs/r21/oi05 \\
+        --targets helix_paper=0.70,random_turbulence=0.70,hover_gusts=1.05,waypoints=1.05 \\
+        --chatter helix_paper=2.0 --episodes 16 --seed 1500000000
+
+The training-time validation keeps one "best" policy per run, judged on one task
+(``TrainConfig.eval_task``). A residual policy is judged against its reference controller on
+several scenarios at once, and a checkpoint that is best on one of them can lose on another.
+A run trained with ``keep_evaluated_policies`` keeps the policy of every validation
+evaluation (``evaluated/step_<steps>_policy.*``); this module flies all of them and the
+reference controller through ``quad-gym bench`` (:func:`bench.run.run_bench`, the bench's own
+episodes, metrics and IQM) and keeps, per run, the one that meets the targets best:
+
+* ``ratio(scenario)`` = the policy's position-RMSE IQM over the controller's, on the same
+  episodes; ``chatter ratio`` the same for rotor chatter (``--chatter SCENARIO=BOUND``);
+* ``score`` = ``max(ratio / bound)`` over the targets and the chatter bound: below 1 means
+  every target is met on these episodes, and the score says by how much the worst one is
+  missed or met;
+* a policy with a terminated episode is not eligible; among the others the lowest score wins
+  (ties: the earlier step).
+
+The chosen policy is copied to ``selected_policy.*`` in its run folder beside
+``selection.json`` (every candidate's ratios and score, the settings); ``quad-gym bench
+--checkpoint selected`` flies it, ``python -m train.ship_set --checkpoint selected`` ships it.
+
+Seeds: the bench's episodes are seeded ``--seed + scenario offset + e``. Choose a base in the
+validation range [10^9, 2*10^9) that the later validation does not use (e.g. 1.5e9 when the
+validation runs at 1e9): selection is model selection, so it must not see the test seeds
+(>= 2*10^9), and an estimate on the episodes it chose on would be optimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+
+from .config import TEST_SEED_BASE, VALIDATION_SEED_BASE
+from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
+from .sets import is_set, load_set
+
+__all__ = ["EVALUATED_DIR", "evaluated_prefix", "evaluated_policies", "parse_bounds", "score", "select", "SELECTED_PREFIX", "SELECTION_FILE"]
+
+EVALUATED_DIR = "evaluated"  # train.train writes one policy per validation evaluation here (keep_evaluated_policies)
+SELECTED_PREFIX = "selected_"
+SELECTION_FILE = "selection.json"
+_STEP_PREFIX = "step_"
+
+
+def evaluated_prefix(timesteps: int) -> str:
+    """``step_<timesteps, 10 digits>_``: the kept policies sort by step as text."""
+    return f"{_STEP_PREFIX}{int(timesteps):010d}_"
+
+
+def evaluated_policies(run: Path) -> list[tuple[int, Path]]:
+    """``[(timesteps, weights file)]`` of a run's kept policies, by step."""
+    folder = Path(run) / EVALUATED_DIR
+    found = []
+    for f in folder.glob(f"{_STEP_PREFIX}*_{WEIGHTS_FILE}") if folder.is_dir() else ():
+        digits = f.name[len(_STEP_PREFIX):-len(f"_{WEIGHTS_FILE}")]
+        if digits.isdigit():
+            found.append((int(digits), f))
+    if not found:
+        raise ValueError(f"run {run} has no {EVALUATED_DIR}/{_STEP_PREFIX}*_{WEIGHTS_FILE}: train it with "
+                         "keep_evaluated_policies=true to choose among its checkpoints")
+    return sorted(found)
+
+
+def parse_bounds(text: str, what: str, scenarios) -> dict[str, float]:
+    """``"a=0.7,b=1.05"`` -> ``{"a": 0.7, "b": 1.05}``; each name a bench scenario, each bound > 0."""
+    out = {}
+    for item in (text or "").split(","):
+        name, sep, value = item.strip().partition("=")
+        try:
+            bound = float(value)
+        except ValueError:
+            bound = math.nan
+        if not sep or not name or not math.isfinite(bound) or bound <= 0:
+            raise ValueError(f"{what}: expected SCENARIO=BOUND[,...] with each bound a number > 0, got {item!r}")
+        if name not in scenarios:
+            raise ValueError(f"{what}: unknown scenario {name!r}; allowed: {', '.join(scenarios)}")
+        out[name] = bound
+    return out
+
+
+def score(ratios: dict, targets: dict, chatter: dict) -> float:
+    """``max(ratio / bound)`` over the position-RMSE targets and the chatter bounds (keys ``"<scenario>"``
+    and ``"chatter:<scenario>"`` of ``ratios``)."""
+    parts = [ratios[s] / b for s, b in targets.items()] + [ratios[f"chatter:{s}"] / b for s, b in chatter.items()]
+    return max(parts)
+
+
+def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatter: dict) -> dict:
+    def r(scenario, metric):
+        return scenarios[scenario][entrant][metric]["iqm"] / scenarios[scenario][reference][metric]["iqm"]
+
+    out = {s: r(s, "position_rmse") for s in targets}
+    out.update({f"chatter:{s}": r(s, "chatter") for s in chatter})
+    out["terminated"] = sum(scenarios[s][entrant]["terminated"]["mean"] for s in {*targets, *chatter})
+    return out
+
+
+def select(runs, targets: dict, chatter: dict | None = None, reference: str = "agdi", episodes: int = 16,
+           seed: int = VALIDATION_SEED_BASE + 500_000_000, out=None, workers: int = 1, progress: bool = True,
+           log=print, length_cap: float | None = None) -> dict:
+    """Fly every kept policy of ``runs`` (a set folder or run folders) and ``reference`` on the
+    ``targets``' scenarios (bench output in ``out``, default ``<first>/selection_bench``), write
+    ``selected_policy.*`` and ``selection.json`` in each run; returns ``{run name: selection}``.
+    ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests)."""
+    from bench.run import run_bench
+
+    from baselines.rollout import controller_names
+
+    chatter = dict(chatter or {})
+    if reference not in controller_names():
+        raise ValueError(f"reference: unknown controller {reference!r}; allowed: {', '.join(controller_names())}")
+    if not targets:
+        raise ValueError("targets: at least one SCENARIO=BOUND is needed")
+    if not (_is_int(episodes) and episodes >= 1):
+        raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
+    if not (_is_int(seed) and VALIDATION_SEED_BASE <= seed < TEST_SEED_BASE - 100_000):
+        raise ValueError(f"seed: the bench seed base must be a validation seed in [{VALIDATION_SEED_BASE}, "
+                         f"{TEST_SEED_BASE - 100_000}) (selection never sees test seeds), got {seed!r}")
+    runs = [Path(r) for r in runs]
+    folders = [(p, n) for r in runs for p, n in (load_set(r) if is_set(r) else [(r, r.name)])]
+    candidates = {}  # entrant name -> (run folder, step, weights file)
+    for run, name in folders:
+        for step, f in evaluated_policies(run):
+            candidates[f"{name}@{step}"] = (run, step, f)
+    out = Path(out) if out else runs[0] / "selection_bench"
+    scenarios = list(dict.fromkeys([*targets, *chatter]))
+    res = run_bench(out, scenarios=scenarios, controllers=[reference],
+                    policies=[(f, n) for n, (_, _, f) in candidates.items()], shipped=False, episodes=episodes,
+                    base=seed, length_cap=length_cap, workers=workers, progress=progress, report=False, plots=False,
+                    log=log)
+    if res["errors"]:
+        raise RuntimeError(f"selection bench in {out}: {len(res['errors'])} jobs failed; first: "
+                           f"{res['errors'][0]['error'].splitlines()[0]}")
+    agg = json.loads((out / "aggregate.json").read_text())["scenarios"]
+    chosen = {}
+    for run, name in folders:
+        rows = []
+        for ent, (_, step, f) in candidates.items():
+            if candidates[ent][0] != run:
+                continue
+            r = _ratios(agg, ent, reference, targets, chatter)
+            r["score"] = score(r, targets, chatter) if r["terminated"] == 0 else math.inf
+            rows.append({"timesteps": step, **r})
+        best = min(rows, key=lambda r: (r["score"], r["timesteps"]))  # rows are by step: ties keep the earlier
+        if not math.isfinite(best["score"]):
+            raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
+        _copy_selected(candidates[f"{name}@{best['timesteps']}"][2], run)
+        doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
+               "targets": targets, "chatter": chatter, "episodes": episodes, "seed": seed, "length_cap": length_cap, "bench": str(out),
+               "rule": "lowest max(ratio / bound) among the policies with no terminated episode; ties: earlier step"}
+        (run / SELECTION_FILE).write_text(json.dumps(_finite(doc), indent=2) + "\n")
+        chosen[name] = doc
+    return chosen
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _finite(v):
+    """JSON without Infinity: a non-eligible candidate's score is written as null."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_finite(x) for x in v]
+    return v
+
+
+def _copy_selected(weights: Path, run: Path) -> None:
+    prefix = weights.name[: -len(WEIGHTS_FILE)]
+    for name in (WEIGHTS_FILE, ARCH_FILE, NORM_FILE):
+        tmp = run / f"{SELECTED_PREFIX}{name}.tmp"
+        shutil.copy2(weights.with_name(prefix + name), tmp)
+        tmp.replace(run / f"{SELECTED_PREFIX}{name}")  # never half a policy
+
+
+def format_selection(chosen: dict) -> str:
+    lines = []
+    for name, doc in chosen.items():
+        b = doc["selected"]
+        ratios = ", ".join(f"{k} {v:.3f}" for k, v in b.items() if k not in ("timesteps", "score", "terminated"))
+        lines.append(f"{name}: step {b['timesteps']}, score {b['score']:.3f} ({ratios})")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from bench.scenarios import SCENARIOS
+
+    p = argparse.ArgumentParser(prog="python -m train.select_checkpoint", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("runs", nargs="+", help="policy set folders or run folders trained with keep_evaluated_policies")
+    p.add_argument("--targets", required=True, metavar="SCENARIO=BOUND[,...]",
+                   help="position-RMSE ratio bounds against the reference controller, e.g. waypoints=1.05")
+    p.add_argument("--chatter", default="", metavar="SCENARIO=BOUND[,...]",
+                   help="rotor-chatter ratio bounds against the reference controller (default: none)")
+    p.add_argument("--reference", default="agdi", help="the registered controller the ratios are taken against")
+    p.add_argument("--episodes", type=int, default=16, help="episodes per scenario and candidate")
+    p.add_argument("--seed", type=int, default=VALIDATION_SEED_BASE + 500_000_000,
+                   help="bench seed base: a validation seed the later validation does not use")
+    p.add_argument("--out", default=None, help="bench output folder (default: <first run>/selection_bench)")
+    p.add_argument("--workers", type=int, default=1, help="bench processes")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        targets = parse_bounds(args.targets, "--targets", SCENARIOS)
+        chatter = parse_bounds(args.chatter, "--chatter", SCENARIOS) if args.chatter else {}
+        chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
+                        args.workers, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_selection(chosen))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
