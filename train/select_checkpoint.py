@@ -1,6 +1,6 @@
-"""Choose each run's checkpoint after training, on the scenarios the policy will be judged on.
+"""``quad-gym select``: choose each run's checkpoint after training, on the scenarios the policy is judged on.
 
-    python -m train.select_checkpoint runs/r21/oi05 \\
+    quad-gym select runs/r21/oi05 \\
         --targets helix_paper=0.70,random_turbulence=0.70,hover_gusts=1.05,waypoints=1.05 \\
         --chatter helix_paper=2.0 --episodes 16 --seed 1500000000
 
@@ -39,7 +39,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from .config import TEST_SEED_BASE, VALIDATION_SEED_BASE
+from .config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int
 from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
 from .sets import is_set, load_set
 
@@ -162,10 +162,6 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     return chosen
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
 def _finite(v):
     """JSON without Infinity: a non-eligible candidate's score is written as null."""
     if isinstance(v, float) and not math.isfinite(v):
@@ -194,30 +190,39 @@ def format_selection(chosen: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    from bench.scenarios import SCENARIOS
-
-    p = argparse.ArgumentParser(prog="python -m train.select_checkpoint", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quad-gym select", description="Choose each run's checkpoint after training: fly "
+                                "every kept policy and the reference controller through the bench on the target "
+                                "scenarios (validation seeds) and keep the one with the lowest max(ratio / bound).")
     p.add_argument("runs", nargs="+", help="policy set folders or run folders trained with keep_evaluated_policies")
     p.add_argument("--targets", required=True, metavar="SCENARIO=BOUND[,...]",
                    help="position-RMSE ratio bounds against the reference controller, e.g. waypoints=1.05")
     p.add_argument("--chatter", default="", metavar="SCENARIO=BOUND[,...]",
                    help="rotor-chatter ratio bounds against the reference controller (default: none)")
-    p.add_argument("--reference", default="agdi", help="the registered controller the ratios are taken against")
-    p.add_argument("--episodes", type=int, default=16, help="episodes per scenario and candidate")
+    p.add_argument("--reference", default="agdi", help="the registered controller the ratios are taken against (default agdi)")
+    p.add_argument("--episodes", type=int, default=16, help="episodes per scenario and candidate (default 16)")
     p.add_argument("--seed", type=int, default=VALIDATION_SEED_BASE + 500_000_000,
-                   help="bench seed base: a validation seed the later validation does not use")
+                   help="bench seed base: a validation seed the later validation does not use (default 1500000000)")
     p.add_argument("--out", default=None, help="bench output folder (default: <first run>/selection_bench)")
-    p.add_argument("--workers", type=int, default=1, help="bench processes")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = p.parse_args(argv)
+    p.add_argument("--workers", type=int, default=1, help="bench processes (default 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (also off when output is not a terminal)")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
+    return p
+
+
+def main(argv=None) -> int:
+    from bench.scenarios import SCENARIOS
+
+    args = build_parser().parse_args(argv)
     try:
         targets = parse_bounds(args.targets, "--targets", SCENARIOS)
         chatter = parse_bounds(args.chatter, "--chatter", SCENARIOS) if args.chatter else {}
+        progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
         chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
-                        args.workers, progress=not args.no_progress)
+                        args.workers, progress=progress)
     except (ValueError, FileNotFoundError) as e:
+        if args.debug:
+            raise
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(format_selection(chosen))
