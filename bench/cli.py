@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", choices=CHECKPOINTS, default="final",
                    help="which policy of a run folder given with --policy (or of each run of a set) flies: its final "
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
-                        "train.select_checkpoint chose (shipped policies are packaged chosen checkpoints)")
+                        "train.scenario_select chose (shipped policies are packaged chosen checkpoints)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
     p.add_argument("--skip-broken", action="store_true",
                    help="run without a requested policy that cannot be loaded (default: that is an error, exit 1)")

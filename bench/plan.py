@@ -53,7 +53,7 @@ def run_checkpoint(path: Path, checkpoint: str) -> Path:
     """The policy of a run folder that ``--checkpoint`` names: ``"best"``, its validation-best
     ``best_policy.safetensors`` (written by ``train.train`` at each new best validation
     evaluation); ``"selected"``, its ``selected_policy.safetensors`` (written by
-    ``train.select_checkpoint``); or the folder itself when it is a packaged run whose
+    ``train.scenario_select``); or the folder itself when it is a packaged run whose
     ``policy.*`` is that checkpoint (``train.ship_set`` records ``"policy_checkpoint"`` in its
     ``run_info.json``). ``"final"``, or a path that is not a run folder, is returned as given."""
     path = Path(path)
@@ -69,7 +69,7 @@ def run_checkpoint(path: Path, checkpoint: str) -> Path:
         packaged = False
     if not packaged:
         how = ("trained without validation evaluations" if checkpoint == "best" else
-               "run python -m train.select_checkpoint on it first")
+               "run quad-gym select on it first")
         raise ValueError(f"--checkpoint {checkpoint}: run folder {path} has no {chosen.name} ({how}); "
                          "use --checkpoint final")
     return path

@@ -1,5 +1,9 @@
 """Which validation evaluation's model a run keeps as its best (``TrainConfig.select_by``).
 
+This is the choice made *during* training, on the one validation task (``eval_task``). To choose
+after training among every evaluation's policy on several bench scenarios at once, see
+:mod:`train.scenario_select` (``quad-gym select``).
+
 One rule, shared by the training-time validation callback (:mod:`train.train`, which saves
 ``best_policy.*``) and the sweep summary (:mod:`train.sweep`), so both name the same evaluation.
 :func:`selection_score` maps one ``evaluations.csv`` row to a key; lower is better, and a new

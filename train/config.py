@@ -167,7 +167,7 @@ class TrainConfig:
     eval_initial_noise: float | None = None  # None -> the training initial_noise
     checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
     # also keep the policy of every validation evaluation, as evaluated/step_<timesteps>_policy.* (a few
-    # 10 kB each): lets train.select_checkpoint choose a checkpoint afterwards on other validation scenarios
+    # 10 kB each): lets train.scenario_select choose a checkpoint afterwards on other validation scenarios
     keep_evaluated_policies: bool = False
     max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
     # stop learning at the first validation evaluation with no crash and position RMSE <= this (m; None: never)

@@ -5,7 +5,7 @@
 
 Copies, for each run, what flying it needs and nothing that can be regenerated: the
 validation-best policy (``best_policy.*`` renamed ``policy.*``: safetensors + JSON, no pickle;
-with ``--checkpoint selected`` the one :mod:`train.select_checkpoint` chose, ``selected_policy.*``,
+with ``--checkpoint selected`` the one :mod:`train.scenario_select` chose, ``selected_policy.*``,
 and its ``selection.json``), ``config.json`` and ``evaluations.csv`` (the validation curve); writes the
 set's ``set.json`` and a ``README.md`` with the retrain command and, from a ``quad-gym bench``
 output folder holding this set (``--bench``), the aggregate table over runs x episodes
@@ -26,7 +26,7 @@ POLICIES = Path(__file__).resolve().parent / "policies"
 POLICY_FILES = ("policy.safetensors", "policy.json", "obs_norm.json")
 RUN_FILES = ("config.json", "evaluations.csv", "run_info.json", "selection.json")
 CHECKPOINTS = {"best": "validation-best checkpoint (`evaluations.csv`)",
-               "selected": "checkpoint chosen by `train.select_checkpoint` on the target scenarios (`selection.json`)"}
+               "selected": "checkpoint chosen by `train.scenario_select` on the target scenarios (`selection.json`)"}
 
 
 def package(src, name: str, description: str, retrain: str, bench=None, bench_command: str = "",
@@ -41,7 +41,7 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
         missing = [r for r, _ in runs if not (r / "selected_policy.safetensors").exists()]
         if missing:
             raise ValueError(f"checkpoint 'selected': {missing[0]} has no selected_policy.safetensors "
-                             "(run python -m train.select_checkpoint on the set first)")
+                             "(run quad-gym select on the set first)")
     dest = Path(dest_root or POLICIES) / name
     if dest.exists():
         if not dest.resolve().is_relative_to(Path(dest_root or POLICIES).resolve()):
@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     p.add_argument("--bench-command", default="", help="the bench command, for the README")
     p.add_argument("--checkpoint", choices=list(CHECKPOINTS), default="best",
                    help="which policy of each run ships: best_policy.* (validation-best) or selected_policy.* "
-                        "(train.select_checkpoint)")
+                        "(train.scenario_select)")
     args = p.parse_args(argv)
     try:
         out = package(args.set, args.name, args.description, args.retrain, args.bench, args.bench_command,

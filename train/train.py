@@ -21,7 +21,7 @@
   :mod:`train.safe_state`; legacy ``last.zip`` checkpoints need ``--trust-pickle``);
 * ``evaluations.csv`` and ``curve.png`` (validation learning curve), ``tb/`` (TensorBoard);
 * with ``keep_evaluated_policies``: ``evaluated/step_<steps>_policy.*``, the policy of every
-  validation evaluation (:mod:`train.select_checkpoint` chooses among them afterwards).
+  validation evaluation (:mod:`train.scenario_select` chooses among them afterwards).
 
 Steps: (1) seeds and threads; (2) the batched env through the SB3 adapter, VecMonitor and
 VecNormalize; (3) the model (residual: zero-initialised output, so it starts as AGDI);
@@ -279,7 +279,7 @@ def _callback_class():
     from stable_baselines3.common.callbacks import BaseCallback
 
     from .checkpoint_select import selection_score
-    from .select_checkpoint import EVALUATED_DIR, evaluated_prefix
+    from .scenario_select import EVALUATED_DIR, evaluated_prefix
     from .evaluate import run_episodes, summarize
     from .obs_integral import augmenter_spec, wrap_actor
 

@@ -1,4 +1,4 @@
-"""``keep_evaluated_policies`` and :mod:`train.select_checkpoint`: every validation evaluation's
+"""``keep_evaluated_policies`` and :mod:`train.scenario_select`: every validation evaluation's
 policy kept, flown afterwards through the bench on other scenarios, one chosen per run."""
 
 import csv
@@ -11,7 +11,7 @@ pytest.importorskip("stable_baselines3")
 
 from bench.run import BrokenEntrantError, run_bench  # noqa: E402
 from train.config import TrainConfig  # noqa: E402
-from train.select_checkpoint import evaluated_policies, main, parse_bounds, score, select  # noqa: E402
+from train.scenario_select import evaluated_policies, main, parse_bounds, score, select  # noqa: E402
 from train.sets import SET_FILE, train_set  # noqa: E402
 from train.ship_set import package  # noqa: E402
 
@@ -101,7 +101,7 @@ def test_selected_policy_is_the_chosen_step_and_flies_as_it_did_in_the_selection
     run0 = shipped / _runs(kept_set)[0].name
     assert json.loads((run0 / "run_info.json").read_text())["policy_checkpoint"] == "selected"
     assert (run0 / "policy.safetensors").read_bytes() == (_runs(kept_set)[0] / "selected_policy.safetensors").read_bytes()
-    assert (run0 / "selection.json").exists() and "chosen by `train.select_checkpoint`" in (shipped / "README.md").read_text()
+    assert (run0 / "selection.json").exists() and "chosen by `train.scenario_select`" in (shipped / "README.md").read_text()
     again = run_bench(tmp_path / "c", scenarios=["waypoints"], controllers=[], policies=[(shipped, "kept")],
                       shipped=False, base=1_500_000_000, checkpoint="selected", report=False, plots=False, **QUIET)
     assert {(r["entrant"].split(".")[1], r["seed"]): r["metrics"]["position_rmse"] for r in again["rows"]} == sel
@@ -114,7 +114,7 @@ def test_missing_selection_and_missing_kept_policies_are_named(tmp_path):
                                          r"keep_evaluated_policies=true"):
         select([plain], TARGETS, **QUIET)
     with pytest.raises(BrokenEntrantError, match=r"--checkpoint selected: run folder .* has no "
-                                                 r"selected_policy.safetensors \(run python -m train.select_checkpoint"):
+                                                 r"selected_policy.safetensors \(run quad-gym select on it first\)"):
         run_bench(tmp_path / "b", scenarios=["waypoints"], controllers=[], policies=[(plain, "p")], shipped=False,
                   checkpoint="selected", report=False, plots=False, **QUIET)
     with pytest.raises(ValueError, match=r"checkpoint 'selected': .* has no selected_policy.safetensors"):
