@@ -21,7 +21,8 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
   (ties: the earlier step).
 
 The chosen policy is copied to ``selected_policy.*`` in its run folder beside
-``selection.json`` (every candidate's ratios and score, the settings); ``quad-gym bench
+``selection.json`` (every candidate's ratios and score, the settings); the bench folder gets
+``selection.png`` (each run's ratios / bounds against the step, the chosen one marked); ``quad-gym bench
 --checkpoint selected`` flies it, ``python -m train.ship_set --checkpoint selected`` ships it.
 
 Seeds: the bench's episodes are seeded ``--seed + scenario offset + e``. Choose a base in the
@@ -159,7 +160,41 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
                "rule": "lowest max(ratio / bound) among the policies with no terminated episode; ties: earlier step"}
         (run / SELECTION_FILE).write_text(json.dumps(_finite(doc), indent=2) + "\n")
         chosen[name] = doc
+    plot_selection(chosen, out / "selection.png")
     return chosen
+
+
+def plot_selection(chosen: dict, path) -> Path | None:
+    """``selection.png``: per run, each target's ratio / bound against the step (1 = the bound), the
+    score (their maximum) in black and the chosen step marked; None without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, axes = plt.subplots(1, len(chosen), figsize=(3.2 * len(chosen) + 0.6, 3.0), sharey=True, squeeze=False)
+    for ax, (name, doc) in zip(axes[0], chosen.items()):
+        rows = doc["candidates"]
+        steps = [r["timesteps"] / 1e6 for r in rows]
+        bounds = {**doc["targets"], **{f"chatter:{s}": b for s, b in doc["chatter"].items()}}
+        for k, (key, bound) in enumerate(bounds.items()):
+            ax.plot(steps, [r[key] / bound for r in rows], ".-", color=f"C{k}", lw=1, ms=3, label=key)
+        ax.plot(steps, [r["score"] for r in rows], "k-", lw=1.6, label="score (max)")
+        ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
+        ax.axvline(doc["selected_timesteps"] / 1e6, color="k", lw=0.8, ls=":")
+        ax.set_title(f"{name}: step {doc['selected_timesteps'] / 1e6:.3g} M", fontsize=8)
+        ax.set_xlabel("env steps (M)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("ratio to reference / bound")
+    axes[0][0].set_ylim(0, 2)
+    axes[0][-1].legend(fontsize=6, loc="upper right")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
 
 
 def _finite(v):
