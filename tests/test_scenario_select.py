@@ -56,6 +56,7 @@ def test_selection_keeps_the_lowest_score_by_the_bench_aggregates(selected):
     out, chosen = selected
     agg = json.loads((out / "aggregate.json").read_text())["scenarios"]
     assert set(agg) == set(TARGETS) | set(CHATTER)
+    assert (out / "selection.png").stat().st_size > 1000  # the plot of every candidate's ratios
     for name, doc in chosen.items():
         scores = {}
         for c in doc["candidates"]:
