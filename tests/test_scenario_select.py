@@ -139,6 +139,8 @@ def test_bad_bounds_name_the_option(text, match):
     ({"seed": 2_000_000_000}, r"seed: the bench seed base must be a validation seed in \[1000000000, "),
     ({"seed": 12}, r"seed: the bench seed base must be a validation seed"),
     ({"episodes": 0}, r"episodes: must be an integer >= 1, got 0"),
+    ({"workers": 0}, r"workers: must be an integer >= 1, got 0"),
+    ({"length_cap": -1.0}, r"length_cap: must be None or a number of seconds > 0, got -1.0"),
     ({"reference": "pid9"}, r"reference: unknown controller 'pid9'; allowed: .*agdi"),
 ])
 def test_bad_selection_settings_are_refused_before_flying(kept_set, kw, match):

@@ -123,6 +123,11 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         raise ValueError("targets: at least one SCENARIO=BOUND is needed")
     if not (_is_int(episodes) and episodes >= 1):
         raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
+    if not (_is_int(workers) and workers >= 1):
+        raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
+    if length_cap is not None and not (isinstance(length_cap, (int, float)) and not isinstance(length_cap, bool)
+                                       and math.isfinite(length_cap) and length_cap > 0):
+        raise ValueError(f"length_cap: must be None or a number of seconds > 0, got {length_cap!r}")
     if not (_is_int(seed) and VALIDATION_SEED_BASE <= seed < TEST_SEED_BASE - 100_000):
         raise ValueError(f"seed: the bench seed base must be a validation seed in [{VALIDATION_SEED_BASE}, "
                          f"{TEST_SEED_BASE - 100_000}) (selection never sees test seeds), got {seed!r}")
