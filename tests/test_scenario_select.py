@@ -148,6 +148,12 @@ def test_bad_selection_settings_are_refused_before_flying(kept_set, kw, match):
         select([kept_set], TARGETS, **{**QUIET, **kw})
 
 
+def test_two_runs_of_one_name_are_refused(kept_set):
+    run0 = _runs(kept_set)[0]
+    with pytest.raises(ValueError, match=r"runs: two runs are named 'seed0'; select them in separate calls"):
+        select([kept_set, run0], TARGETS, **QUIET)
+
+
 def test_score_is_the_worst_ratio_over_its_bound():
     r = {"helix_paper": 0.63, "waypoints": 1.26, "chatter:helix_paper": 1.5}
     assert score(r, {"helix_paper": 0.70, "waypoints": 1.05}, {"helix_paper": 2.0}) == pytest.approx(1.2)

@@ -112,6 +112,7 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     ``targets``' scenarios (bench output in ``out``, default ``<first>/selection_bench``), write
     ``selected_policy.*`` and ``selection.json`` in each run; returns ``{run name: selection}``.
     ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests)."""
+    from bench.results import clean
     from bench.run import run_bench
 
     from baselines.rollout import controller_names
@@ -133,14 +134,16 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
                          f"{TEST_SEED_BASE - 100_000}) (selection never sees test seeds), got {seed!r}")
     runs = [Path(r) for r in runs]
     folders = [(p, n) for r in runs for p, n in (load_set(r) if is_set(r) else [(r, r.name)])]
-    candidates = {}  # entrant name -> (run folder, step, weights file)
-    for run, name in folders:
-        for step, f in evaluated_policies(run):
-            candidates[f"{name}@{step}"] = (run, step, f)
+    names = [n for _, n in folders]
+    if len(set(names)) < len(names):  # the bench entrants "<run>@<step>" would collide
+        raise ValueError(f"runs: two runs are named {next(n for n in names if names.count(n) > 1)!r}; "
+                         "select them in separate calls")
+    kept = {name: evaluated_policies(run) for run, name in folders}  # run name -> [(step, weights file)]
     out = Path(out) if out else runs[0] / "selection_bench"
     scenarios = list(dict.fromkeys([*targets, *chatter]))
     res = run_bench(out, scenarios=scenarios, controllers=[reference],
-                    policies=[(f, n) for n, (_, _, f) in candidates.items()], shipped=False, episodes=episodes,
+                    policies=[(f, f"{n}@{step}") for n, steps in kept.items() for step, f in steps], shipped=False,
+                    episodes=episodes,
                     base=seed, length_cap=length_cap, workers=workers, progress=progress, report=False, plots=False,
                     log=log)
     if res["errors"]:
@@ -150,20 +153,18 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     chosen = {}
     for run, name in folders:
         rows = []
-        for ent, (_, step, f) in candidates.items():
-            if candidates[ent][0] != run:
-                continue
-            r = _ratios(agg, ent, reference, targets, chatter)
+        for step, _ in kept[name]:
+            r = _ratios(agg, f"{name}@{step}", reference, targets, chatter)
             r["score"] = score(r, targets, chatter) if r["terminated"] == 0 else math.inf
             rows.append({"timesteps": step, **r})
-        best = min(rows, key=lambda r: (r["score"], r["timesteps"]))  # rows are by step: ties keep the earlier
+        best = min(rows, key=lambda r: (r["score"], r["timesteps"]))  # ties keep the earlier step
         if not math.isfinite(best["score"]):
             raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
-        _copy_selected(candidates[f"{name}@{best['timesteps']}"][2], run)
+        _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
                "targets": targets, "chatter": chatter, "episodes": episodes, "seed": seed, "length_cap": length_cap, "bench": str(out),
                "rule": "lowest max(ratio / bound) among the policies with no terminated episode; ties: earlier step"}
-        (run / SELECTION_FILE).write_text(json.dumps(_finite(doc), indent=2) + "\n")
+        (run / SELECTION_FILE).write_text(json.dumps(clean(doc), indent=2) + "\n")  # inf score -> null
         chosen[name] = doc
     plot_selection(chosen, out / "selection.png")
     return chosen
@@ -200,17 +201,6 @@ def plot_selection(chosen: dict, path) -> Path | None:
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
-
-
-def _finite(v):
-    """JSON without Infinity: a non-eligible candidate's score is written as null."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_finite(x) for x in v]
-    return v
 
 
 def _copy_selected(weights: Path, run: Path) -> None:
