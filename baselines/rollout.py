@@ -635,9 +635,10 @@ def _action_to_omega(venv, a, out):
         out[:] = batch.base_cmd + 0.5 * (hi - lo) * cfg.residual_scale * a
     elif batch.mode == K.MODE_RESIDUAL_ACCEL:  # the controller's command for the shaped reference
         out[:] = batch.accel_residual_command(a, peek=True)
-    else:
+    else:  # wrench and rates: the env's own map ("rates" reads the measured body rates of this step's observation)
+        rates = batch.obs[:, L.OBS_RATES].astype(np.float64) * L.OBS_RATE_SCALE
         for n in range(a.shape[0]):
-            K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], out[n])
+            K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], rates[n], out[n])
 
 
 # ---------------------------------------------------------------------------------------

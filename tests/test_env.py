@@ -74,7 +74,7 @@ def _check_without_warnings(env):
         sb3_check_env(env.unwrapped, warn=True)
 
 
-@pytest.mark.parametrize("mode", ["rotors", "wrench"])
+@pytest.mark.parametrize("mode", ["rotors", "wrench", "rates"])
 def test_gymnasium_and_sb3_env_checkers_pass_without_warnings(mode):
     _check_without_warnings(_make(action_mode=mode))
 
@@ -344,6 +344,56 @@ def test_wrench_roll_pitch_yaw_actions_rotate_the_right_way():
         assert np.all(np.abs(np.delete(rates, axis)) < 1e-6 * abs(rates[axis]) + 1e-12)
 
 
+def test_rates_hover_action_keeps_the_nominal_vehicle_in_place():
+    env = _make(action_mode="rates", **CALM)
+    _, info = env.reset(seed=0)
+    v = X4_FLYER
+    a = np.array([2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0])
+    assert np.array_equal(env.unwrapped.batch.hover_action, a)
+    for _ in range(200):
+        _, _, term, trunc, info = env.step(a)
+        assert not term and not trunc
+    assert np.linalg.norm(info["position"] - [0, 0, 5]) < 1e-6
+    assert np.allclose(info["rotor_speeds"], v.hover_omega, rtol=1e-9)
+
+
+@pytest.mark.parametrize("axis, command", [(0, 0.1), (1, 0.1), (2, 0.01)])
+def test_rates_mode_tracks_a_body_rate_command_like_its_proportional_loop(axis, command):
+    """One axis commanded from hover: the torque J K (w_cmd - w) is held over each 10 ms step,
+    so the rate follows the discrete first-order loop w_k = w_cmd (1 - (1 - K dt)^k) exactly
+    (no gyroscopic coupling with one axis turning, the plant being the nominal vehicle). The
+    yaw command is small: the X-4's yaw authority (~0.3 N m) saturates the loop above ~0.1 rad/s
+    of error, and the mixer then clips the yaw torque."""
+    from quad_gym.envs.kernel import RATE_COMMAND_MAX, RATE_GAIN
+
+    env = _make(action_mode="rates", **CALM)
+    env.reset(seed=0)
+    a = env.unwrapped.batch.hover_action.copy()
+    a[1 + axis] = command
+    target = command * RATE_COMMAND_MAX[axis]
+    pole = 1.0 - RATE_GAIN * 0.01
+    for k in range(1, 31):
+        _, _, term, _, info = env.step(a)
+        assert not term
+        rates = info["body_rates"]
+        assert rates[axis] == pytest.approx(target * (1.0 - pole ** k), rel=1e-6), (k, rates)
+        assert np.all(np.abs(np.delete(rates, axis)) < 1e-9)
+
+
+def test_rates_mode_reads_the_measured_rates_through_the_sensors():
+    """The rate loop closes on what the gyro measures (the observation), not on the true
+    rates: with a gyro bias the same hover action turns the vehicle; without, it does not."""
+    env = _make(action_mode="rates", sensors={"rate_bias": 0.05}, **CALM)  # rad/s turn-on bias (std) per axis
+    env.reset(seed=0)
+    a = env.unwrapped.batch.hover_action
+    for _ in range(30):
+        _, _, _, _, info = env.step(a)
+    measured, true = info["measured"][9:12], info["body_rates"]
+    # The loop drives the *measured* rate to the 0 command; the true rate is then minus the bias.
+    assert np.allclose(measured, 0.0, atol=0.01 * np.linalg.norm(true)), (measured, true)
+    assert np.linalg.norm(true) > 0.01, true
+
+
 def test_wrench_action_mapping_endpoints():
     v = X4_FLYER
     for a0, omega in ((1.0, v.omega_max), (-1.0, v.omega_min), (0.0, math.sqrt(0.5) * v.omega_max)):
@@ -589,7 +639,7 @@ def test_initial_state_is_applied():
     assert np.all(np.isfinite(info["euler"]))
 
 
-@pytest.mark.parametrize("mode", ["rotors", "wrench"])
+@pytest.mark.parametrize("mode", ["rotors", "wrench", "rates"])
 def test_actions_outside_the_box_behave_exactly_like_clipped_actions(mode):
     e1, e2 = _make(action_mode=mode), _make(action_mode=mode)
     o1, _ = e1.reset(seed=3)

@@ -56,6 +56,8 @@ CASES = [
                  id="random-paper"),
     pytest.param(dict(task="random", wind="paper", randomize="paper", episode_length=0.2, action_mode="wrench"),
                  id="random-paper-wrench"),
+    pytest.param(dict(task="random", wind="paper", randomize="uniform30", episode_length=0.3, action_mode="rates"),
+                 id="random-paper-rates"),
     # Residual mode: the final observation's last 4 entries (the reference controller's
     # command) must be the ones the single env returns at its last step.
     pytest.param(dict(task="hover", wind="paper", randomize="uniform15", episode_length=0.2, action_mode="residual"),

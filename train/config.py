@@ -86,7 +86,7 @@ class TrainConfig:
     task_options: dict = field(default_factory=dict)  # {task_name: {option: value}}
     wind: Any = "none"
     randomize: Any = "none"
-    # "rotors" | "wrench"; with residual=True, what the residual corrects: "rotors" (rotor speeds, env
+    # "rotors" | "wrench" | "rates" (collective thrust + body rates); with residual=True, what the residual corrects: "rotors" (rotor speeds, env
     # action_mode "residual") or "accel" (the reference controller's acceleration, env "residual_accel")
     action_mode: str = "rotors"
     residual: bool = False  # learn a residual on top of reference_controller
@@ -261,16 +261,17 @@ class TrainConfig:
             bad("select_chatter_max", "must be None unless select_by='rmse_chatter' (it would be ignored)")
         if self.action_bias not in ("zero", "hover"):
             bad("action_bias", "must be 'zero' or 'hover'")
-        if self.action_mode not in ("rotors", "wrench", "accel", "residual", "residual_accel"):
-            bad("action_mode", "must be 'rotors' or 'wrench', or with residual=True 'rotors' or 'accel'")
+        if self.action_mode not in ("rotors", "wrench", "rates", "accel", "residual", "residual_accel"):
+            bad("action_mode", "must be 'rotors', 'wrench' or 'rates', or with residual=True 'rotors' or 'accel'")
         if self.action_mode in ("residual", "residual_accel"):  # normalise: the flag is the one source of truth
             self.residual, self.action_mode = True, ("accel" if self.action_mode == "residual_accel" else "rotors")
         if self.action_mode == "accel" and not self.residual:
             bad("action_mode", "'accel' is a residual's target: it needs residual=True")
-        if self.residual and self.action_mode == "wrench":
-            bad("action_mode", "a residual corrects 'rotors' or 'accel', not 'wrench'")
-        if self.chatter_penalty > 0 and not self.residual and self.action_mode == "wrench":
-            bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), not 'wrench'")
+        if self.residual and self.action_mode in ("wrench", "rates"):
+            bad("action_mode", f"a residual corrects 'rotors' or 'accel', not {self.action_mode!r}")
+        if self.chatter_penalty > 0 and not self.residual and self.action_mode in ("wrench", "rates"):
+            bad("chatter_penalty", "needs rotor-speed actions (action_mode 'rotors' or residual=True), "
+                                   f"not {self.action_mode!r}")
         for name in ("smooth_temporal", "smooth_spatial", "mean_action_penalty"):
             if getattr(self, name) > 0 and self.algo != "ppo":
                 bad(name, f"is a PPO loss term (train.smooth_ppo); algo is {self.algo!r}")

@@ -723,8 +723,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--randomize", help="randomization preset, e.g. uniform15 (default none)")
     p.add_argument("--residual", action="store_true", default=None,
                    help="learn a residual on top of the reference controller (AGDI)")
-    p.add_argument("--action-mode", dest="action_mode", choices=("rotors", "wrench", "accel"),
-                   help="what the policy commands (default rotors); with --residual: what the residual corrects, "
+    p.add_argument("--action-mode", dest="action_mode", choices=("rotors", "wrench", "rates", "accel"),
+                   help="what the policy commands (default rotors; 'rates': collective thrust and body rates "
+                        "through the env's rate loop); with --residual: what the residual corrects, "
                         "'rotors' (rotor speeds) or 'accel' (the reference controller's acceleration, m/s^2)")
     p.add_argument("--timesteps", dest="total_timesteps", type=_count, metavar="N",
                    help="total env steps, e.g. 2e6 (default 2,000,000)")

@@ -401,7 +401,7 @@ class QuadBatch:
         v = self.nominal_vehicle
         if self.mode == kernel.MODE_ROTORS:
             return np.array([2.0 * (w - v.omega_min) / (v.omega_max - v.omega_min) - 1.0 for w in v.hover_omegas])
-        if self.mode == kernel.MODE_WRENCH:
+        if self.mode in (kernel.MODE_WRENCH, kernel.MODE_RATES):
             return np.array([2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0])
         return np.zeros(4)
 

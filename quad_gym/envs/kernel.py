@@ -25,7 +25,7 @@ from ..dynamics import BLOCK, advance_block, advance_block_delayed, euler_to_qua
 from ..mixer import mix_one
 from ..sensors import sensor_key, sensor_reset, sensor_sample
 from ..tasks import reference
-from ..vehicle import P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
+from ..vehicle import P_ARM, P_B, P_JX, P_JY, P_JZ, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
 from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
@@ -42,14 +42,21 @@ from .layout import (
 
 __all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "step_kernel", "start_episodes", "observe",
            "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
-           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
+           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES", "RESIDUAL_MODES", "RATE_COMMAND_MAX", "RATE_GAIN", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
 # The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
 # views then need no reference counting); only ever compiled as part of them, so no cache.
 wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
 
-MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL = 0, 1, 2, 3
-ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel")
+MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_RATES = 0, 1, 2, 3, 4
+ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel", "rates")
+RESIDUAL_MODES = (MODE_RESIDUAL, MODE_RESIDUAL_ACCEL)
+
+# ``"rates"`` mode (collective thrust and body rates, CTBR): the body-rate command at +-1,
+# rad/s (roll, pitch, yaw), and the proportional rate loop's gain, 1/s (a 50 ms time
+# constant; at 100 Hz the discrete loop's pole is 1 - 20 * 0.01 = 0.8, well inside the unit circle).
+RATE_COMMAND_MAX = (6.0, 6.0, 3.0)
+RATE_GAIN = 20.0
 
 
 class Episodes(NamedTuple):
@@ -123,8 +130,9 @@ class InitialState(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def action_to_omega(a, mode, base, resid_scale, nominal, out):
-    """Map one clipped action to rotor-speed commands (rad/s), nominal limits."""
+def action_to_omega(a, mode, base, resid_scale, nominal, rates, out):
+    """Map one clipped action to rotor-speed commands (rad/s), nominal vehicle. ``rates``
+    (3,) are the measured body rates, rad/s (read by ``"rates"`` mode only)."""
     lo = nominal[P_OMEGA_MIN]
     hi = nominal[P_OMEGA_MAX]
     if mode == MODE_ROTORS:
@@ -142,6 +150,17 @@ def action_to_omega(a, mode, base, resid_scale, nominal, out):
         sy = 0.5 * (abs(nominal[P_ROTOR_X]) + abs(nominal[P_ROTOR_X + 1]) + abs(nominal[P_ROTOR_X + 2])
                     + abs(nominal[P_ROTOR_X + 3]))
         mix_one(thrust, a[1] * (txy * sx), a[2] * (txy * sy), a[3] * tz, nominal, out)
+    elif mode == MODE_RATES:
+        # Collective thrust as in "wrench"; the body-rate loop an autopilot runs innermost:
+        # tau = J (K (w_cmd - w)) + w x J w with the nominal inertia, then the same mixer.
+        b = nominal[P_B]
+        thrust = 0.5 * (a[0] + 1.0) * 4.0 * b * hi * hi
+        jx, jy, jz = nominal[P_JX], nominal[P_JY], nominal[P_JZ]
+        p, q, r = rates[0], rates[1], rates[2]
+        tx = jx * RATE_GAIN * (a[1] * RATE_COMMAND_MAX[0] - p) + (jz - jy) * q * r
+        ty = jy * RATE_GAIN * (a[2] * RATE_COMMAND_MAX[1] - q) + (jx - jz) * r * p
+        tz = jz * RATE_GAIN * (a[3] * RATE_COMMAND_MAX[2] - r) + (jy - jx) * p * q
+        mix_one(thrust, tx, ty, tz, nominal, out)
     elif mode == MODE_RESIDUAL:
         half = 0.5 * (hi - lo) * resid_scale
         for i in range(4):
@@ -303,6 +322,7 @@ def step_kernel(episodes, outputs, settings, actions):
     a = np.empty(4)
     w = np.empty(4)
     wind = np.empty(3)
+    body_rates = np.zeros(3)
     # Per block of envs: commands and wind, then the physics of the whole block (SIMD),
     # then observation and reward (env by env, same arithmetic as one env alone).
     w_blk = np.empty((BLOCK, 4))
@@ -338,7 +358,10 @@ def step_kernel(episodes, outputs, settings, actions):
                 effort += v * v
             smooth_blk[i] = smooth
             effort_blk[i] = effort
-            action_to_omega(a, mode, base_cmd[n], limits[CFG_RESIDUAL_SCALE], nominal[n], w)
+            if mode == MODE_RATES:  # the measured rates: this step's observation, before it is overwritten
+                for j in range(3):
+                    body_rates[j] = obs[n, OBS_RATES_AT + j] * OBS_RATE_SCALE
+            action_to_omega(a, mode, base_cmd[n], limits[CFG_RESIDUAL_SCALE], nominal[n], body_rates, w)
             wind_step(wind_params[n], wind_state[n], noise_keys[n], steps[n], t[n], dt, state[n, STATE_POS_AT + 2], wind)
             for j in range(4):
                 prev_action[n, j] = a[j]
@@ -393,7 +416,7 @@ def step_kernel(episodes, outputs, settings, actions):
             rx, ry, rz = state[n, STATE_RATES_AT], state[n, STATE_RATES_AT + 1], state[n, STATE_RATES_AT + 2]
             rate = math.sqrt(rx ** 2 + ry ** 2 + rz ** 2)
             r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth_blk[i] / 4.0
-            if mode >= MODE_RESIDUAL:  # both residual modes: a residual costs a little
+            if mode == MODE_RESIDUAL or mode == MODE_RESIDUAL_ACCEL:  # a residual costs a little
                 r -= 0.05 * effort_blk[i] / 4.0
             terminated[n] = reason != REASON_NONE
             if reason != REASON_NONE:

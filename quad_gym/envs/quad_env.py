@@ -40,6 +40,13 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       (76 N); ``a[1:3]`` roll/pitch torque as a fraction of ``d b omega_max^2`` (6.0 N m),
       ``a[3]`` yaw torque as a fraction of ``2 k omega_max^2`` (0.31 N m); allocated to
       rotors by the prioritised mixer (thrust, then roll/pitch, then yaw).
+    * ``"rates"``: collective thrust and body rates (CTBR, the interface of most learned
+      flight policies): ``a[0]`` is collective thrust as in ``"wrench"``; ``a[1:4]`` command
+      the body rates p, q, r, +-1 -> +-6, +-6, +-3 rad/s (``kernel.RATE_COMMAND_MAX``). A
+      proportional rate loop, the innermost loop of an autopilot, turns them into torques
+      ``tau = J K (w_cmd - w) + w x J w`` (nominal inertia ``J``, gain ``K = 20`` 1/s,
+      ``kernel.RATE_GAIN``; ``w`` the *measured* rates, the observation's) for the same
+      mixer. It runs at the control rate; no reference controller is involved.
     * ``"residual"``: the reference controller (AGDI by default, ``reference_controller``)
       computes rotor speeds each step; the action adds ``a * residual_scale *
       (omega_max - omega_min) / 2`` to them (``residual_scale = 0.1`` -> +-55 rad/s, about
@@ -184,7 +191,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     * v0: initial release; later additions are keyword arguments that default to the
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
-      ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``).
+      ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
+      ``action_mode="rates"``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
