@@ -638,7 +638,7 @@ def _action_to_omega(venv, a, out):
     else:  # wrench and rates: the env's own map ("rates" reads the measured body rates of this step's observation)
         rates = batch.obs[:, L.OBS_RATES].astype(np.float64) * L.OBS_RATE_SCALE
         for n in range(a.shape[0]):
-            K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], cfg.residual_scale, nominal[n], rates[n], out[n])
+            K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], batch.limits, nominal[n], rates[n], out[n])
 
 
 # ---------------------------------------------------------------------------------------

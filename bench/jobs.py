@@ -23,7 +23,7 @@ ERROR_TRACE_DT = 0.1  # s, position-error trace resolution
 PATH_TRACE_DT = 0.05  # s, path trace resolution (episode 0 only)
 #: Env settings that belong to a policy's interface (taken from its training config).
 POLICY_ENV_KEYS = ("action_mode", "residual_scale", "residual_accel_scale", "reference_controller", "control_rate",
-                   "physics_rate", "action_time_constant", "action_filter_order")
+                   "physics_rate", "action_time_constant", "action_filter_order", "rate_gain", "rate_limits")
 
 
 @dataclass(frozen=True)

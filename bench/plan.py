@@ -46,7 +46,7 @@ CHECKPOINTS = ("final", "best", "selected")
 
 #: Policy interface keys that belong to some action modes only.
 MODE_ONLY_KEYS = {"reference_controller": ("residual", "residual_accel"), "residual_scale": ("residual",),
-                  "residual_accel_scale": ("residual_accel",)}
+                  "residual_accel_scale": ("residual_accel",), "rate_gain": ("rates",), "rate_limits": ("rates",)}
 
 
 def run_checkpoint(path: Path, checkpoint: str) -> Path:

@@ -366,3 +366,37 @@ def test_cli_end_to_end_stop_and_resume(tmp_path, capsys):
     assert "hover_gusts" in out and "gdi" in out and "4 episodes" in out
     assert len(_file_rows(tmp_path)) == 4
     assert (tmp_path / "report.md").exists() and (tmp_path / "summary.csv").exists()
+
+
+def test_a_rates_policy_flies_with_the_rate_loop_it_was_trained_with(tmp_path):
+    """``rate_gain`` / ``rate_limits`` are part of a policy's interface: the bench flies the
+    policy through its training's rate loop, not the env defaults (the same weights behind
+    the default loop fly differently)."""
+    pytest.importorskip("stable_baselines3")
+    import json
+    import shutil
+
+    from train.config import TrainConfig
+    from train.train import train
+
+    loop = {"rate_gain": [10.0, 10.0, 5.0], "rate_limits": [3.0, 3.0, 1.0]}
+    cfg = TrainConfig(algo="ppo", total_timesteps=256, num_envs=8, n_steps=32, batch_size=64, n_epochs=1,
+                      eval_freq=0, checkpoint_freq=0, tensorboard=False, progress_bar=False, action_mode="rates",
+                      action_bias="hover", env_options=loop, output_dir=str(tmp_path), run_name="rates", task="hover")
+    path = Path(train(cfg, overwrite=True))
+    default_loop = tmp_path / "rates_default_loop"
+    shutil.copytree(path, default_loop)
+    conf = json.loads((default_loop / "config.json").read_text())
+    conf["env_options"] = {}
+    (default_loop / "config.json").write_text(json.dumps(conf))
+    kw = dict(scenarios=("hover_gusts",), controllers=(), episodes=2, chunk=2, length_cap=1.0)
+    res = B.run_bench(tmp_path / "out", policies=[(path, "trained_loop"), (default_loop, "default_loop")],
+                      **kw, **QUICK)
+    env = {name: info["policy_env"] for name, info in res["plan"].policy_info.items()}
+    assert env["trained_loop"]["rate_gain"] == loop["rate_gain"]
+    assert env["trained_loop"]["rate_limits"] == loop["rate_limits"]
+    assert "rate_gain" not in env["default_loop"]
+    rmse = {}
+    for r in res["rows"]:
+        rmse.setdefault(r["entrant"], []).append(r["metrics"]["position_rmse"])
+    assert rmse["trained_loop"] != rmse["default_loop"]

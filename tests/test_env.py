@@ -364,9 +364,8 @@ def test_rates_mode_tracks_a_body_rate_command_like_its_proportional_loop(axis, 
     (no gyroscopic coupling with one axis turning, the plant being the nominal vehicle). The
     yaw command is small: the X-4's yaw authority (~0.3 N m) saturates the loop above ~0.1 rad/s
     of error, and the mixer then clips the yaw torque."""
-    from quad_gym.envs.kernel import RATE_COMMAND_MAX, RATE_GAIN
-
     env = _make(action_mode="rates", **CALM)
+    RATE_COMMAND_MAX, RATE_GAIN = env.unwrapped.config.rate_limits, env.unwrapped.config.rate_gain[axis]
     env.reset(seed=0)
     a = env.unwrapped.batch.hover_action.copy()
     a[1 + axis] = command
@@ -378,6 +377,41 @@ def test_rates_mode_tracks_a_body_rate_command_like_its_proportional_loop(axis, 
         rates = info["body_rates"]
         assert rates[axis] == pytest.approx(target * (1.0 - pole ** k), rel=1e-6), (k, rates)
         assert np.all(np.abs(np.delete(rates, axis)) < 1e-9)
+
+
+def test_rates_mode_gain_and_limits_are_the_env_settings():
+    """Per-axis gain and command limit: the first step of a command is K dt w_cmd, and after
+    k steps the rate is w_cmd (1 - (1 - K dt)^k)."""
+    env = _make(action_mode="rates", rate_gain=(10.0, 40.0, 5.0), rate_limits=[2.0, 1.0, 0.5], **CALM)
+    assert env.unwrapped.config.rate_gain == (10.0, 40.0, 5.0) and env.unwrapped.config.rate_limits == (2.0, 1.0, 0.5)
+    for axis, (gain, limit) in enumerate(((10.0, 2.0), (40.0, 1.0), (5.0, 0.5))):
+        env.reset(seed=0)
+        a = env.unwrapped.batch.hover_action.copy()
+        a[1 + axis] = 0.1
+        _, _, _, _, info = env.step(a)
+        assert info["body_rates"][axis] == pytest.approx(gain * 0.01 * 0.1 * limit, rel=1e-6)
+        for _ in range(200):
+            _, _, _, _, info = env.step(a)
+        assert info["body_rates"][axis] == pytest.approx(0.1 * limit * (1 - (1 - gain * 0.01) ** 201), rel=1e-6)
+
+
+@pytest.mark.parametrize("kwargs, name, allowed", [
+    ({"rate_gain": 0.0}, "rate_gain", "(0, 100] 1/s"),
+    ({"rate_gain": 150.0}, "rate_gain", "(0, 100] 1/s"),
+    ({"rate_gain": 150.0, "control_rate": 250}, None, None),  # the bound is the control rate
+    ({"rate_gain": (10.0, 10.0)}, "rate_gain", "3 numbers"),
+    ({"rate_gain": float("nan")}, "rate_gain", "(0, 100] 1/s"),
+    ({"rate_limits": (6.0, 6.0, 60.0)}, "rate_limits", "(0, 50] rad/s"),
+    ({"rate_limits": (6.0, -1.0, 3.0)}, "rate_limits", "(0, 50] rad/s"),
+    ({"rate_limits": "fast"}, "rate_limits", "3 numbers"),
+])
+def test_bad_rate_loop_settings_are_named_errors_at_make(kwargs, name, allowed):
+    if name is None:
+        assert _make(action_mode="rates", **kwargs).unwrapped.config.rate_gain == (150.0,) * 3
+        return
+    with pytest.raises(ValueError) as e:
+        _make(action_mode="rates", **kwargs)
+    assert name in str(e.value) and allowed in str(e.value)
 
 
 def test_rates_mode_reads_the_measured_rates_through_the_sensors():

@@ -96,6 +96,8 @@ class EnvConfig:
     info_format: str = "gymnasium"
     action_time_constant: float = 0.0
     action_filter_order: int = 1
+    rate_gain: float | tuple = 20.0
+    rate_limits: tuple = (6.0, 6.0, 3.0)
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -165,6 +167,8 @@ class EnvConfig:
         set_("action_filter_order", int(order))
         if order == 2 and self.action_time_constant == 0:
             raise ValueError("action_filter_order=2 needs action_time_constant > 0 s (the time constant of each stage)")
+        set_("rate_gain", self._rate_triple("rate_gain", self.rate_gain, high=cr, unit=" 1/s"))
+        set_("rate_limits", self._rate_triple("rate_limits", self.rate_limits, high=self.MAX_RATE_LIMIT, unit=" rad/s"))
         if not isinstance(self.info_format, str) or self.info_format not in INFO_FORMATS:
             raise ValueError(f"info_format must be one of {list(INFO_FORMATS)}, got {self.info_format!r}")
         rc = self.reference_controller
@@ -181,6 +185,28 @@ class EnvConfig:
     MAX_ACTION_TIME_CONSTANT = 1.0
     # An acceleration correction of 2 g is no longer a correction of the reference controller.
     MAX_RESIDUAL_ACCEL = 20.0
+    # "rates" mode: a body-rate command past 50 rad/s is beyond any quadrotor's rate loop (and
+    # near the observation's 250 rad/s range).
+    MAX_RATE_LIMIT = 50.0
+
+    @staticmethod
+    def _rate_triple(name, value, high, open_high=False, unit=""):
+        """``rate_gain`` / ``rate_limits``: one positive number (every axis) or three (roll,
+        pitch, yaw), each in (0, high] (``open_high``: (0, high)). The gain's bound is the
+        control rate: its product with the control period is at most 1 (1 is a deadbeat
+        loop; beyond it the discrete loop overshoots, and past 2 it diverges)."""
+        vals = [value] * 3 if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
+            else value
+        rng = f"(0, {high:g}){unit}" if open_high else f"(0, {high:g}]{unit}"
+        if isinstance(vals, (str, bytes)) or not hasattr(vals, "__len__") or len(vals) != 3:
+            raise ValueError(f"{name} must be a number or 3 numbers (roll, pitch, yaw), each in {rng}, got {value!r}")
+        out = []
+        for v in vals:
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v) \
+                    or not (0 < v < high if open_high else 0 < v <= high):
+                raise ValueError(f"{name} must be a number or 3 numbers (roll, pitch, yaw), each in {rng}, got {value!r}")
+            out.append(float(v))
+        return tuple(out)
 
     @property
     def action_alpha(self) -> float:
@@ -224,6 +250,8 @@ class EnvConfig:
         cfg[L.CFG_ACTION_ALPHA] = self.action_alpha
         cfg[L.CFG_ACTION_ORDER] = self.action_filter_order
         cfg[L.CFG_FILTER_STAGE_INDEX] = self.base_observation_size
+        cfg[L.CFG_RATE_GAIN_AT:L.CFG_RATE_GAIN_AT + 3] = self.rate_gain
+        cfg[L.CFG_RATE_LIMIT_AT:L.CFG_RATE_LIMIT_AT + 3] = self.rate_limits
         return cfg
 
     @property

@@ -30,7 +30,7 @@ from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
 from .layout import (
-    CFG_ACTION_ALPHA, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    CFG_ACTION_ALPHA, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT, CFG_RESIDUAL_SCALE, CFG_SIZE,
     INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
@@ -42,7 +42,7 @@ from .layout import (
 
 __all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "step_kernel", "start_episodes", "observe",
            "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
-           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES", "RESIDUAL_MODES", "RATE_COMMAND_MAX", "RATE_GAIN", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
+           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES", "RESIDUAL_MODES", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
 # The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
 # views then need no reference counting); only ever compiled as part of them, so no cache.
@@ -51,12 +51,6 @@ wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
 MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_RATES = 0, 1, 2, 3, 4
 ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel", "rates")
 RESIDUAL_MODES = (MODE_RESIDUAL, MODE_RESIDUAL_ACCEL)
-
-# ``"rates"`` mode (collective thrust and body rates, CTBR): the body-rate command at +-1,
-# rad/s (roll, pitch, yaw), and the proportional rate loop's gain, 1/s (a 50 ms time
-# constant; at 100 Hz the discrete loop's pole is 1 - 20 * 0.01 = 0.8, well inside the unit circle).
-RATE_COMMAND_MAX = (6.0, 6.0, 3.0)
-RATE_GAIN = 20.0
 
 
 class Episodes(NamedTuple):
@@ -130,9 +124,10 @@ class InitialState(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def action_to_omega(a, mode, base, resid_scale, nominal, rates, out):
-    """Map one clipped action to rotor-speed commands (rad/s), nominal vehicle. ``rates``
-    (3,) are the measured body rates, rad/s (read by ``"rates"`` mode only)."""
+def action_to_omega(a, mode, base, cfg, nominal, rates, out):
+    """Map one clipped action to rotor-speed commands (rad/s), nominal vehicle. ``cfg`` is the
+    env's settings vector (layout ``CFG_*``); ``rates`` (3,) the measured body rates, rad/s
+    (read by ``"rates"`` mode only)."""
     lo = nominal[P_OMEGA_MIN]
     hi = nominal[P_OMEGA_MAX]
     if mode == MODE_ROTORS:
@@ -157,12 +152,13 @@ def action_to_omega(a, mode, base, resid_scale, nominal, rates, out):
         thrust = 0.5 * (a[0] + 1.0) * 4.0 * b * hi * hi
         jx, jy, jz = nominal[P_JX], nominal[P_JY], nominal[P_JZ]
         p, q, r = rates[0], rates[1], rates[2]
-        tx = jx * RATE_GAIN * (a[1] * RATE_COMMAND_MAX[0] - p) + (jz - jy) * q * r
-        ty = jy * RATE_GAIN * (a[2] * RATE_COMMAND_MAX[1] - q) + (jx - jz) * r * p
-        tz = jz * RATE_GAIN * (a[3] * RATE_COMMAND_MAX[2] - r) + (jy - jx) * p * q
+        g, m = CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT
+        tx = jx * cfg[g] * (a[1] * cfg[m] - p) + (jz - jy) * q * r
+        ty = jy * cfg[g + 1] * (a[2] * cfg[m + 1] - q) + (jx - jz) * r * p
+        tz = jz * cfg[g + 2] * (a[3] * cfg[m + 2] - r) + (jy - jx) * p * q
         mix_one(thrust, tx, ty, tz, nominal, out)
     elif mode == MODE_RESIDUAL:
-        half = 0.5 * (hi - lo) * resid_scale
+        half = 0.5 * (hi - lo) * cfg[CFG_RESIDUAL_SCALE]
         for i in range(4):
             out[i] = base[i] + half * a[i]
     else:  # MODE_RESIDUAL_ACCEL: the action went into the reference; the controller's command flies
@@ -361,7 +357,7 @@ def step_kernel(episodes, outputs, settings, actions):
             if mode == MODE_RATES:  # the measured rates: this step's observation, before it is overwritten
                 for j in range(3):
                     body_rates[j] = obs[n, OBS_RATES_AT + j] * OBS_RATE_SCALE
-            action_to_omega(a, mode, base_cmd[n], limits[CFG_RESIDUAL_SCALE], nominal[n], body_rates, w)
+            action_to_omega(a, mode, base_cmd[n], limits, nominal[n], body_rates, w)
             wind_step(wind_params[n], wind_state[n], noise_keys[n], steps[n], t[n], dt, state[n, STATE_POS_AT + 2], wind)
             for j in range(4):
                 prev_action[n, j] = a[j]

@@ -150,6 +150,8 @@ CFG_RESIDUAL_SCALE = 5
 CFG_ACTION_ALPHA = 6  # the action low-pass's weight on the previous applied action (0 = off)
 CFG_ACTION_ORDER = 7  # 1 or 2: one low-pass stage, or two in cascade (the first stage's state is observed)
 CFG_FILTER_STAGE_INDEX = 8  # where the observation holds that first stage (action_filter_order = 2)
-CFG_SIZE = 9
+CFG_RATE_GAIN_AT = 9  # 9-11: "rates" mode's rate-loop gains (roll, pitch, yaw), 1/s
+CFG_RATE_LIMIT_AT = 12  # 12-14: "rates" mode's body-rate command at +-1, rad/s
+CFG_SIZE = 15
 #: ``action_filter_order = 2``: the filter's first stage, appended to the observation.
 FILTER_STAGE_OBS_SIZE = 4

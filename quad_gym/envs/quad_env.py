@@ -42,11 +42,14 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       rotors by the prioritised mixer (thrust, then roll/pitch, then yaw).
     * ``"rates"``: collective thrust and body rates (CTBR, the interface of most learned
       flight policies): ``a[0]`` is collective thrust as in ``"wrench"``; ``a[1:4]`` command
-      the body rates p, q, r, +-1 -> +-6, +-6, +-3 rad/s (``kernel.RATE_COMMAND_MAX``). A
+      the body rates p, q, r, +-1 -> +-``rate_limits`` (default 6, 6, 3 rad/s). A
       proportional rate loop, the innermost loop of an autopilot, turns them into torques
-      ``tau = J K (w_cmd - w) + w x J w`` (nominal inertia ``J``, gain ``K = 20`` 1/s,
-      ``kernel.RATE_GAIN``; ``w`` the *measured* rates, the observation's) for the same
-      mixer. It runs at the control rate; no reference controller is involved.
+      ``tau = J K (w_cmd - w) + w x J w`` (nominal inertia ``J``, per-axis gain ``K =
+      rate_gain``, default 20 1/s; ``w`` the *measured* rates, the observation's) for the
+      same mixer. It runs at the control rate; no reference controller is involved. The
+      product ``K * limit`` is how hard one unit of action drives the rotors: at the
+      defaults one unit of roll is ~680 rad/s of rotor-speed difference on the X-4, and its
+      yaw loop saturates the rotors past ~0.1 rad/s of yaw-rate error.
     * ``"residual"``: the reference controller (AGDI by default, ``reference_controller``)
       computes rotor speeds each step; the action adds ``a * residual_scale *
       (omega_max - omega_min) / 2`` to them (``residual_scale = 0.1`` -> +-55 rad/s, about
@@ -152,7 +155,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     vehicle=X4_FLYER, max_tilt_deg=90, max_position_error=10, initial_noise=0,
     residual_scale=0.1, residual_accel_scale=2.0, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
-    action_time_constant=0, action_filter_order=1, render_mode=None)``
+    action_time_constant=0, action_filter_order=1, rate_gain=20, rate_limits=(6, 6, 3),
+    render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -176,6 +180,9 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
       ``action_filter_order``: 1 or 2 stages of it (2 needs ``action_time_constant > 0``).
+    * ``rate_gain``, ``rate_limits`` (``"rates"`` mode; see Action Space): a number or 3
+      (roll, pitch, yaw); the gain in (0, ``control_rate``] 1/s (its product with the
+      control period at most 1), the limits in (0, 50] rad/s.
     * ``residual_scale``: in (0, 1] (``"residual"``); ``residual_accel_scale``: in (0, 20]
       m/s^2 (``"residual_accel"``); ``reference_controller``: a registered controller name
       (``quad_gym.plugins``), ``"module:Class"`` or a factory ``(vehicle=, dt=, num_envs=)``.
@@ -192,7 +199,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * v0: initial release; later additions are keyword arguments that default to the
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
-      ``action_mode="rates"``).
+      ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
