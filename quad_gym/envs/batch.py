@@ -250,8 +250,8 @@ class EnvConfig:
         cfg[L.CFG_ACTION_ALPHA] = self.action_alpha
         cfg[L.CFG_ACTION_ORDER] = self.action_filter_order
         cfg[L.CFG_FILTER_STAGE_INDEX] = self.base_observation_size
-        cfg[L.CFG_RATE_GAIN_AT:L.CFG_RATE_GAIN_AT + 3] = self.rate_gain
-        cfg[L.CFG_RATE_LIMIT_AT:L.CFG_RATE_LIMIT_AT + 3] = self.rate_limits
+        cfg[L.CFG_RATE_GAIN] = self.rate_gain
+        cfg[L.CFG_RATE_LIMIT] = self.rate_limits
         return cfg
 
     @property

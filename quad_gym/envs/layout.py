@@ -153,5 +153,7 @@ CFG_FILTER_STAGE_INDEX = 8  # where the observation holds that first stage (acti
 CFG_RATE_GAIN_AT = 9  # 9-11: "rates" mode's rate-loop gains (roll, pitch, yaw), 1/s
 CFG_RATE_LIMIT_AT = 12  # 12-14: "rates" mode's body-rate command at +-1, rad/s
 CFG_SIZE = 15
+CFG_RATE_GAIN = _span(CFG_RATE_GAIN_AT, 3)
+CFG_RATE_LIMIT = _span(CFG_RATE_LIMIT_AT, 3)
 #: ``action_filter_order = 2``: the filter's first stage, appended to the observation.
 FILTER_STAGE_OBS_SIZE = 4
