@@ -395,6 +395,15 @@ def test_rates_mode_gain_and_limits_are_the_env_settings():
         assert info["body_rates"][axis] == pytest.approx(0.1 * limit * (1 - (1 - gain * 0.01) ** 201), rel=1e-6)
 
 
+def test_rate_loop_settings_belong_to_rates_mode():
+    # The default gain is no error at a control rate below it while the loop does not run ...
+    assert _make(action_mode="rotors", control_rate=10, physics_rate=500).unwrapped.config.rate_gain == (20.0,) * 3
+    # ... and a setting another mode would ignore is a named error.
+    for kwargs in ({"rate_gain": 10.0}, {"rate_limits": (3.0, 3.0, 1.0)}):
+        with pytest.raises(ValueError, match=f"{next(iter(kwargs))} sets the rate loop of action_mode='rates'"):
+            _make(action_mode="wrench", **kwargs)
+
+
 @pytest.mark.parametrize("kwargs, name, allowed", [
     ({"rate_gain": 0.0}, "rate_gain", "(0, 100] 1/s"),
     ({"rate_gain": 150.0}, "rate_gain", "(0, 100] 1/s"),

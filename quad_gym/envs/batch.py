@@ -167,8 +167,17 @@ class EnvConfig:
         set_("action_filter_order", int(order))
         if order == 2 and self.action_time_constant == 0:
             raise ValueError("action_filter_order=2 needs action_time_constant > 0 s (the time constant of each stage)")
-        set_("rate_gain", self._rate_triple("rate_gain", self.rate_gain, high=cr, unit=" 1/s"))
+        # The rate loop's gain is bounded by the control rate (see _rate_triple), so it is checked
+        # against it in "rates" mode only; elsewhere the loop does not run, and a setting that is
+        # not the default would be silently ignored: an error instead.
+        rates_mode = self.action_mode == "rates"
+        set_("rate_gain", self._rate_triple("rate_gain", self.rate_gain, high=cr if rates_mode else math.inf,
+                                            unit=" 1/s"))
         set_("rate_limits", self._rate_triple("rate_limits", self.rate_limits, high=self.MAX_RATE_LIMIT, unit=" rad/s"))
+        for name, default in (("rate_gain", (20.0,) * 3), ("rate_limits", (6.0, 6.0, 3.0))):
+            if not rates_mode and getattr(self, name) != default:
+                raise ValueError(f"{name} sets the rate loop of action_mode='rates'; with action_mode="
+                                 f"{self.action_mode!r} it would be ignored (got {getattr(self, name)!r})")
         if not isinstance(self.info_format, str) or self.info_format not in INFO_FORMATS:
             raise ValueError(f"info_format must be one of {list(INFO_FORMATS)}, got {self.info_format!r}")
         rc = self.reference_controller
@@ -197,7 +206,7 @@ class EnvConfig:
         loop; beyond it the discrete loop overshoots, and past 2 it diverges)."""
         vals = [value] * 3 if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
             else value
-        rng = f"(0, {high:g}){unit}" if open_high else f"(0, {high:g}]{unit}"
+        rng = f"> 0{unit}" if high == math.inf else f"(0, {high:g}){unit}" if open_high else f"(0, {high:g}]{unit}"
         if isinstance(vals, (str, bytes)) or not hasattr(vals, "__len__") or len(vals) != 3:
             raise ValueError(f"{name} must be a number or 3 numbers (roll, pitch, yaw), each in {rng}, got {value!r}")
         out = []
