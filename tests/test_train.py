@@ -48,6 +48,18 @@ def test_config_validation_names_the_field():
         TrainConfig(num_envs=2, n_steps=8, batch_size=64)
 
 
+def test_config_takes_the_rates_action_mode_from_scratch_only():
+    c = TrainConfig(action_mode="rates", env_options={"rate_gain": [10.0, 10.0, 5.0]})
+    kw = c.env_kwargs_list()[0]
+    assert kw["action_mode"] == "rates" and kw["rate_gain"] == [10.0, 10.0, 5.0]
+    with pytest.raises(ValueError, match="action_mode.*not 'rates'"):
+        TrainConfig(action_mode="rates", residual=True)
+    with pytest.raises(ValueError, match="chatter_penalty.*not 'rates'"):
+        TrainConfig(action_mode="rates", chatter_penalty=0.1)
+    with pytest.raises(ValueError, match="rate_gain sets the rate loop"):  # the env's own check, named
+        TrainConfig(action_mode="rotors", env_options={"rate_gain": 10.0})
+
+
 def test_config_validates_chatter_penalty(tmp_path):
     for bad in (-0.1, float("nan"), float("inf"), True, "0.1"):
         with pytest.raises(ValueError, match="chatter_penalty"):
