@@ -86,8 +86,9 @@ class TrainConfig:
     task_options: dict = field(default_factory=dict)  # {task_name: {option: value}}
     wind: Any = "none"
     randomize: Any = "none"
-    # "rotors" | "wrench" | "rates" (collective thrust + body rates); with residual=True, what the residual corrects: "rotors" (rotor speeds, env
-    # action_mode "residual") or "accel" (the reference controller's acceleration, env "residual_accel")
+    # "rotors" | "wrench" | "rates" (collective thrust + body rates); with residual=True, what the
+    # residual corrects: "rotors" (rotor speeds, env action_mode "residual") or "accel" (the reference
+    # controller's acceleration, env "residual_accel")
     action_mode: str = "rotors"
     residual: bool = False  # learn a residual on top of reference_controller
     reference_controller: str = "baselines.agdi:AGDI"

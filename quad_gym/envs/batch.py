@@ -97,7 +97,7 @@ class EnvConfig:
     action_time_constant: float = 0.0
     action_filter_order: int = 1
     rate_gain: float | tuple = 20.0
-    rate_limits: tuple = (6.0, 6.0, 3.0)
+    rate_limits: float | tuple = (6.0, 6.0, 3.0)
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -199,20 +199,20 @@ class EnvConfig:
     MAX_RATE_LIMIT = 50.0
 
     @staticmethod
-    def _rate_triple(name, value, high, open_high=False, unit=""):
+    def _rate_triple(name, value, high, unit=""):
         """``rate_gain`` / ``rate_limits``: one positive number (every axis) or three (roll,
-        pitch, yaw), each in (0, high] (``open_high``: (0, high)). The gain's bound is the
-        control rate: its product with the control period is at most 1 (1 is a deadbeat
-        loop; beyond it the discrete loop overshoots, and past 2 it diverges)."""
+        pitch, yaw), each in (0, high]. The gain's bound is the control rate: its product with
+        the control period is at most 1 (1 is a deadbeat loop; beyond it the discrete loop
+        overshoots, and past 2 it diverges)."""
         vals = [value] * 3 if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
             else value
-        rng = f"> 0{unit}" if high == math.inf else f"(0, {high:g}){unit}" if open_high else f"(0, {high:g}]{unit}"
+        rng = f"> 0{unit}" if high == math.inf else f"(0, {high:g}]{unit}"
         if isinstance(vals, (str, bytes)) or not hasattr(vals, "__len__") or len(vals) != 3:
             raise ValueError(f"{name} must be a number or 3 numbers (roll, pitch, yaw), each in {rng}, got {value!r}")
         out = []
         for v in vals:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v) \
-                    or not (0 < v < high if open_high else 0 < v <= high):
+                    or not 0 < v <= high:
                 raise ValueError(f"{name} must be a number or 3 numbers (roll, pitch, yaw), each in {rng}, got {value!r}")
             out.append(float(v))
         return tuple(out)

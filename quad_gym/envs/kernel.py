@@ -42,7 +42,7 @@ from .layout import (
 
 __all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "step_kernel", "start_episodes", "observe",
            "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
-           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES", "RESIDUAL_MODES", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
+           "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
 # The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
 # views then need no reference counting); only ever compiled as part of them, so no cache.
@@ -50,7 +50,6 @@ wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
 
 MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_RATES = 0, 1, 2, 3, 4
 ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel", "rates")
-RESIDUAL_MODES = (MODE_RESIDUAL, MODE_RESIDUAL_ACCEL)
 
 
 class Episodes(NamedTuple):
