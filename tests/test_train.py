@@ -362,3 +362,20 @@ def test_residual_penalty_subtracts_w_mean_square_of_the_applied_residual():
     with pytest.raises(ValueError, match="residual_penalty"):
         TrainConfig(residual=True, residual_penalty=-1.0)
     assert TrainConfig().residual_penalty == 0.0  # off by default: older config.json files load unchanged
+
+
+def test_a_rates_run_with_its_own_rate_loop_trains_and_validates(tmp_path):
+    """The training-time validation flies the policy through the run's own rate loop (a
+    custom rate_gain / rate_limits must not trip the task lookup, which validates the env
+    settings without the action mode)."""
+    pytest.importorskip("stable_baselines3")
+    from train.train import train
+
+    cfg = TrainConfig(algo="ppo", total_timesteps=512, num_envs=8, n_steps=32, batch_size=64, n_epochs=1,
+                      eval_freq=256, eval_episodes=2, eval_episode_length=0.5, checkpoint_freq=0, tensorboard=False,
+                      progress_bar=False, action_mode="rates", action_bias="hover", task="waypoints",
+                      env_options={"rate_gain": [15.0, 15.0, 8.0], "rate_limits": [4.5, 4.5, 2.0]},
+                      output_dir=str(tmp_path), run_name="rates")
+    run = Path(train(cfg, overwrite=True))
+    rows = (run / "evaluations.csv").read_text().strip().splitlines()
+    assert len(rows) >= 3  # header, step 0 and at least one later evaluation
