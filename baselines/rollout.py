@@ -713,12 +713,8 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool | tuple = False, in
     seed_groups = [list(seeds)] if isinstance(env_kwargs, dict) else [list(s) for s in seeds]
     flat_seeds = [int(s) for ss in seed_groups for s in ss]
 
-    # Only the task is wanted: without the action interface (its mode and the settings that
-    # belong to one mode, which the default mode would refuse).
-    interface = ("action_mode", "rate_gain", "rate_limits")
-
     def tasks():  # (validating a config costs milliseconds: only when needed)
-        return [EnvConfig(**{k: v for k, v in kw.items() if k not in interface}).task for kw in groups]
+        return [EnvConfig(**kw).task for kw in groups]
 
     waypoints = waypoint_tolerance is not None and any(task.name == "waypoints" for task in tasks())
     some = () if isinstance(traces, bool) else tuple(traces)  # the names of the series to keep
