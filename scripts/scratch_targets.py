@@ -8,11 +8,15 @@ hover_gusts and waypoints, termination rates, and which of the five targets are 
 hover_gusts and waypoints ratio <= 1.5, no termination on hover_gusts nor on waypoints,
 ``hard`` survived (not terminated) in >= 75 % of episodes. ``score`` = targets met; ``mean
 ratio`` = mean of the two RMSE ratios (the tie-break of the rule in
-benchmarks/results/scratch_tracker/RULE.md and RULE-round2.md).
+benchmarks/results/scratch_tracker/RULE.md and RULE-round2.md); ``shortfall`` = how far the three
+graded targets are missed, in log units, ``max(0, ln(hover ratio / 1.5)) + max(0, ln(waypoints ratio
+/ 1.5)) + max(0, ln(0.75 / hard survived))`` (0 when all three are met; the second key of round 10's
+rule, RULE-round10.md).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -23,6 +27,14 @@ RATIO_BOUND = 1.5
 RATIO_SCENARIOS = ("hover_gusts", "waypoints")
 HARD_SURVIVED = 0.75
 TARGETS = ("hover_gusts", "waypoints", "hover_gusts_no_term", "waypoints_no_term", "hard_survived")
+
+
+def shortfall(r: dict) -> float:
+    """Sum of the log misses of the graded targets a row has (a hard case never survived: inf)."""
+    total = sum(max(0.0, math.log(r[n] / RATIO_BOUND)) for n in RATIO_SCENARIOS if n in r)
+    if "hard_survived" in r:
+        total += max(0.0, math.log(HARD_SURVIVED / r["hard_survived"])) if r["hard_survived"] > 0 else math.inf
+    return total
 
 
 def rows(folder) -> list[dict]:
@@ -44,6 +56,7 @@ def rows(folder) -> list[dict]:
                 r["met"].append("hard_survived")
         ratios = [r[n] for n in RATIO_SCENARIOS if n in r]
         r["mean_ratio"] = sum(ratios) / len(ratios) if ratios else float("nan")
+        r["shortfall"] = shortfall(r)
         out.append(r)
     return out
 
@@ -51,7 +64,7 @@ def rows(folder) -> list[dict]:
 def main(argv=None) -> int:
     folders = (argv if argv is not None else sys.argv[1:]) or ["runs/bench_scratch"]
     head = ["entrant", "hover ratio", "hover term.", "waypoints ratio", "wp term.", "hard survived", "score",
-            "mean ratio"]
+            "mean ratio", "shortfall"]
     print(" | ".join(head))
     for f in folders:
         for r in rows(f):
@@ -59,7 +72,7 @@ def main(argv=None) -> int:
             for n in RATIO_SCENARIOS:
                 cells += [f"{r[n]:.3f}" if n in r else "-", f"{r[f'{n}_terminated']:.3f}" if n in r else "-"]
             cells += [f"{r['hard_survived']:.3f}" if "hard_survived" in r else "-", f"{len(r['met'])}/5",
-                      f"{r['mean_ratio']:.3f}"]
+                      f"{r['mean_ratio']:.3f}", f"{r['shortfall']:.3f}"]
             print(" | ".join(cells))
     return 0
 

@@ -1,6 +1,7 @@
 """scripts/scratch_targets.py: the item-3 target check on a hand-made bench aggregate."""
 
 import json
+import math
 
 import pytest
 
@@ -24,3 +25,12 @@ def test_ratios_terminations_and_hard_survival_against_agdi_of_the_same_folder(t
     assert sorted(a["met"]) == ["hard_survived", "hover_gusts", "hover_gusts_no_term"]
     assert sorted(b["met"]) == ["hover_gusts_no_term", "waypoints", "waypoints_no_term"]
     assert a["mean_ratio"] == pytest.approx(1.75) and b["mean_ratio"] == pytest.approx((1.55 + 1.2) / 2)
+    # shortfall: log misses of the graded targets; a: waypoints 2.0 / 1.5 only; b: hover 1.55 / 1.5 and 0.75 / 0.74
+    assert a["shortfall"] == pytest.approx(math.log(2.0 / 1.5))
+    assert b["shortfall"] == pytest.approx(math.log(1.55 / 1.5) + math.log(0.75 / 0.74))
+
+
+def test_shortfall_is_zero_when_every_graded_target_is_met_and_infinite_when_hard_is_never_survived(load_script):
+    st = load_script("scratch_targets")
+    assert st.shortfall({"hover_gusts": 1.2, "waypoints": 1.5, "hard_survived": 0.9}) == 0.0
+    assert st.shortfall({"hover_gusts": 1.2, "waypoints": 1.5, "hard_survived": 0.0}) == math.inf
