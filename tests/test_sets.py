@@ -73,6 +73,13 @@ def test_cli_seeds_trains_a_set_and_rejects_bad_counts(tmp_path, capsys):
     runs = load_set(tmp_path / "tiny")
     assert len(runs) == 2 and all((r / "policy.safetensors").exists() for r, _ in runs)
     assert main(["--resume", str(tmp_path / "tiny"), "--no-progress"]) == 0  # a finished set: nothing left to do
+    capsys.readouterr()
+    # a flag that would change the set's stored config is refused by name, not silently ignored
+    before = (tmp_path / "tiny" / SET_FILE).read_text()
+    assert main(["--resume", str(tmp_path / "tiny"), "--timesteps", "2048", "--set", "max_wall_s=60"]) == 2
+    err = capsys.readouterr().err
+    assert "policy set" in err and "--timesteps, --set would be ignored" in err and "seedS" in err
+    assert (tmp_path / "tiny" / SET_FILE).read_text() == before
 
 
 def test_preset_and_stop_rmse(tmp_path):

@@ -797,6 +797,24 @@ def config_from_args(args) -> TrainConfig:
     return TrainConfig.from_dict(base)
 
 
+_CONFIG_FLAGS = {"config": "--config", "preset": "--preset", "algo": "--algo", "task": "--task", "wind": "--wind",
+                 "randomize": "--randomize", "residual": "--residual", "action_mode": "--action-mode",
+                 "total_timesteps": "--timesteps", "seed": "--seed", "num_envs": "--num-envs",
+                 "initial_noise": "--initial-noise", "episode_length": "--episode-length", "eval_task": "--eval-task",
+                 "eval_episode_length": "--eval-episode-length", "eval_freq": "--eval-freq", "output_dir": "--output",
+                 "run_name": "--name", "set": "--set"}
+
+
+def _refuse_set_overrides(args) -> None:
+    """``--resume SET`` finishes the set's runs with the config stored in its ``set.json``; a flag that would
+    change that config is refused (named), not silently ignored."""
+    given = [flag for key, flag in _CONFIG_FLAGS.items() if getattr(args, key) not in (None, [], False)]
+    if given:
+        raise ValueError(f"--resume {args.resume} is a policy set: it continues with the config in its set.json, so "
+                         f"{', '.join(given)} would be ignored; to train a finished run further, resume that run "
+                         f"(--resume {Path(args.resume) / 'seedS'} --timesteps N)")
+
+
 def main(argv=None) -> int:
     """``quad-gym train`` / ``python -m train.train``: returns 0; 2 on bad arguments or config;
     1 on a runtime error (one line; ``--debug`` for the traceback); 130 on Ctrl-C, 143 on SIGTERM."""
@@ -806,6 +824,7 @@ def main(argv=None) -> int:
     n_set = None
     try:
         if args.resume and is_set(args.resume):  # a policy set: finish / continue every run
+            _refuse_set_overrides(args)
             meta = json.loads((Path(args.resume) / "set.json").read_text())
             config = TrainConfig.from_dict(meta["config"]).replace(
                 seed=meta["seeds"][0], output_dir=str(Path(args.resume).parent), run_name=Path(args.resume).name)
