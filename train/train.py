@@ -765,6 +765,16 @@ def _count(text: str) -> int:
     return int(v)
 
 
+_CONFIG_FLAGS = {"config": "--config", "preset": "--preset", "algo": "--algo", "task": "--task", "wind": "--wind",
+                 "randomize": "--randomize", "residual": "--residual", "action_mode": "--action-mode",
+                 "total_timesteps": "--timesteps", "seed": "--seed", "num_envs": "--num-envs",
+                 "initial_noise": "--initial-noise", "episode_length": "--episode-length", "eval_task": "--eval-task",
+                 "eval_episode_length": "--eval-episode-length", "eval_freq": "--eval-freq", "output_dir": "--output",
+                 "run_name": "--name", "set": "--set"}
+# the flags that set one TrainConfig field each (the others: --config, --preset, --set)
+_FIELD_FLAGS = tuple(k for k in _CONFIG_FLAGS if k not in ("config", "preset", "set"))
+
+
 def config_from_args(args) -> TrainConfig:
     if args.resume:
         run = Path(args.resume)
@@ -781,9 +791,7 @@ def config_from_args(args) -> TrainConfig:
         from .presets import preset
 
         base.update(preset(args.preset))
-    for key in ("algo", "task", "wind", "randomize", "residual", "action_mode", "total_timesteps", "seed", "num_envs",
-                "initial_noise", "episode_length", "eval_task", "eval_episode_length", "eval_freq", "output_dir",
-                "run_name"):
+    for key in _FIELD_FLAGS:
         v = getattr(args, key)
         if v is not None:
             base[key] = v
@@ -795,14 +803,6 @@ def config_from_args(args) -> TrainConfig:
     if args.no_progress:
         base["progress_bar"] = False
     return TrainConfig.from_dict(base)
-
-
-_CONFIG_FLAGS = {"config": "--config", "preset": "--preset", "algo": "--algo", "task": "--task", "wind": "--wind",
-                 "randomize": "--randomize", "residual": "--residual", "action_mode": "--action-mode",
-                 "total_timesteps": "--timesteps", "seed": "--seed", "num_envs": "--num-envs",
-                 "initial_noise": "--initial-noise", "episode_length": "--episode-length", "eval_task": "--eval-task",
-                 "eval_episode_length": "--eval-episode-length", "eval_freq": "--eval-freq", "output_dir": "--output",
-                 "run_name": "--name", "set": "--set"}
 
 
 def _refuse_set_overrides(args) -> None:
