@@ -1,0 +1,53 @@
+"""How the episodes of a ``quad-gym bench`` folder ended, per entrant (runs of a set pooled).
+
+    python scripts/termination_causes.py runs/bench_scratch_r10 [--scenario hard]
+
+Reads ``results.jsonl`` (one row per episode; ``metrics.termination`` is the env's reason:
+``none``, ``flip``, ``out_of_bounds``, ``crash``, ...) and prints, per entrant and scenario, the
+count of each reason and the median time to termination of the terminated episodes. A flip is a
+lost attitude; out of bounds is a lost position (the distinction that sent round 6 of the
+from-scratch tracker to the rate interface).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from collections import Counter, defaultdict
+from pathlib import Path
+
+
+def causes(folder, scenario: str | None = None) -> dict:
+    """``{(entrant, scenario): {"counts": Counter(reason), "median_s": float | None}}``."""
+    counts, times = defaultdict(Counter), defaultdict(list)
+    for line in (Path(folder) / "results.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        if scenario is not None and row["scenario"] != scenario:
+            continue
+        key = (row["entrant"].split(".")[0], row["scenario"])  # a set's runs are "<set>.<run>"
+        m = row["metrics"]
+        counts[key][m["termination"]] += 1
+        if m["terminated"]:
+            times[key].append(m["duration"])
+    return {k: {"counts": counts[k], "median_s": statistics.median(times[k]) if times[k] else None}
+            for k in sorted(counts)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("folder", help="a quad-gym bench output folder")
+    p.add_argument("--scenario", help="only this scenario (default: all)")
+    args = p.parse_args(argv)
+    res = causes(args.folder, args.scenario)
+    reasons = sorted({r for v in res.values() for r in v["counts"]})
+    print(" | ".join(["entrant", "scenario", "episodes", *reasons, "median s to termination"]))
+    for (ent, sc), v in res.items():
+        c = v["counts"]
+        med = "-" if v["median_s"] is None else f"{v['median_s']:.1f}"
+        print(" | ".join([ent, sc, str(sum(c.values())), *(str(c.get(r, 0)) for r in reasons), med]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
