@@ -17,7 +17,8 @@ import numpy as np
 from .results import clean, round_list, versions
 from .scenarios import get_scenario
 
-__all__ = ["Entrant", "Job", "run_job", "episode_row", "policy_env_kwargs", "POLICY_ENV_KEYS", "cap_tag"]
+__all__ = ["Entrant", "Job", "run_job", "episode_row", "policy_env_kwargs", "policy_interface", "POLICY_ENV_KEYS",
+           "cap_tag"]
 
 ERROR_TRACE_DT = 0.1  # s, position-error trace resolution
 PATH_TRACE_DT = 0.05  # s, path trace resolution (episode 0 only)
@@ -83,6 +84,11 @@ def _load_cached_policy(entrant: Entrant):
     return pol
 
 
+def policy_interface(train_kw: dict) -> dict:
+    """A policy's interface settings (``POLICY_ENV_KEYS``) from its training env kwargs."""
+    return {k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}
+
+
 def policy_env_kwargs(policy_env: dict | None, scenario_kwargs: dict) -> dict:
     """The scenario's env kwargs with a policy's interface settings (``POLICY_ENV_KEYS``)."""
     kw = dict(scenario_kwargs)
@@ -124,9 +130,7 @@ def run_job(job: Job) -> dict:
             pol = _load_cached_policy(ent)
             actor = PaddedActor(pol.act, pol.observation_size)
             if job.policy_env is None:
-                train_kw = pol.env_kwargs()
-                kw = policy_env_kwargs({k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None},
-                                       env_kw)
+                kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
         from train.obs_integral import wrap_actor

@@ -12,7 +12,7 @@ import train
 from baselines.rollout import controller_class
 
 from . import results
-from .jobs import POLICY_ENV_KEYS, Entrant, Job, cap_tag
+from .jobs import Entrant, Job, cap_tag, policy_interface
 from .results import file_hash
 from .scenarios import get_scenario
 from train.sets import is_set, load_set
@@ -130,8 +130,7 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         ref = cfg.reference_controller.rpartition(":")[2] or cfg.reference_controller
         target = " (acceleration)" if cfg.residual and cfg.action_mode == "accel" else ""
         mode = f"residual{target} on {ref}" if cfg.residual else cfg.action_mode
-        train_kw = pol.env_kwargs()
-        policy_env = {k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}
+        policy_env = policy_interface(pol.env_kwargs())
         for key, modes in MODE_ONLY_KEYS.items():  # settings another action mode would not accept
             if policy_env.get("action_mode") not in modes:
                 policy_env.pop(key, None)

@@ -2,8 +2,10 @@
 
     python scripts/termination_causes.py runs/bench_scratch_r10 [--scenario hard]
 
-Reads ``results.jsonl`` (one row per episode; ``metrics.termination`` is the env's reason:
-``none``, ``flip``, ``out_of_bounds``, ``crash``, ...) and prints, per entrant and scenario, the
+Reads ``results.jsonl`` with the bench's own reader (:func:`bench.results.read_rows`: one checked row
+per episode; ``metrics.termination`` is the env's reason: ``none``, ``flip``, ``out_of_bounds``,
+``crash``, ...), pools a set's runs by the folder's ``aggregate.json`` groups, and prints, per entrant
+and scenario, the
 count of each reason and the median time to termination of the terminated episodes. A flip is a
 lost attitude; out of bounds is a lost position (the distinction that sent round 6 of the
 from-scratch tracker to the rate interface).
@@ -14,18 +16,26 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from collections import Counter, defaultdict
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
 
 def causes(folder, scenario: str | None = None) -> dict:
     """``{(entrant, scenario): {"counts": Counter(reason), "median_s": float | None}}``."""
+    from bench.results import RESULTS_FILE, read_rows
+
+    folder = Path(folder)
+    groups = json.loads((folder / "aggregate.json").read_text())["groups"]  # entrant -> its runs
+    entrant_of = {run: ent for ent, runs in groups.items() for run in runs}
     counts, times = defaultdict(Counter), defaultdict(list)
-    for line in (Path(folder) / "results.jsonl").read_text().splitlines():
-        row = json.loads(line)
+    for row in read_rows(folder / RESULTS_FILE):
         if scenario is not None and row["scenario"] != scenario:
             continue
-        key = (row["entrant"].split(".")[0], row["scenario"])  # a set's runs are "<set>.<run>"
+        key = (entrant_of.get(row["entrant"], row["entrant"]), row["scenario"])
         m = row["metrics"]
         counts[key][m["termination"]] += 1
         if m["terminated"]:

@@ -13,9 +13,13 @@ power below 0.5 Hz and 1 Hz in the last hold (a slow, poorly damped position mod
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
 
 def split(err: np.ndarray, t: np.ndarray, hold: np.ndarray, skip: float, last_hold: tuple) -> dict:
@@ -40,7 +44,7 @@ def split(err: np.ndarray, t: np.ndarray, hold: np.ndarray, skip: float, last_ho
 def fly(run: Path, episodes: int, seed: int):
     """The position errors of ``run`` on the bench's waypoint episodes (as ``quad-gym bench`` flies them)."""
     from baselines.rollout import policy_rollout
-    from bench.jobs import POLICY_ENV_KEYS, policy_env_kwargs
+    from bench.jobs import policy_env_kwargs, policy_interface
     from bench.scenarios import get_scenario
     from train.actor import PaddedActor
     from train.obs_integral import augmenter_spec, wrap_actor
@@ -48,8 +52,7 @@ def fly(run: Path, episodes: int, seed: int):
 
     sc = get_scenario("waypoints")
     pol = load_policy(run, torch_threads=1)
-    train_kw = pol.env_kwargs()
-    kw = policy_env_kwargs({k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}, sc.env_kwargs())
+    kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), sc.env_kwargs())
     actor = wrap_actor(PaddedActor(pol.act, pol.observation_size), augmenter_spec(pol.config))
     r = policy_rollout(actor, sc.seeds(episodes, seed), kw)
     err = np.stack([r.episode(n)["measured"][:, 0:3] - r.episode(n)["reference"][:, 0:3] for n in range(episodes)], 1)

@@ -174,7 +174,8 @@ class EnvConfig:
         set_("rate_gain", self._rate_triple("rate_gain", self.rate_gain, high=cr if rates_mode else math.inf,
                                             unit=" 1/s"))
         set_("rate_limits", self._rate_triple("rate_limits", self.rate_limits, high=self.MAX_RATE_LIMIT, unit=" rad/s"))
-        for name, default in (("rate_gain", (20.0,) * 3), ("rate_limits", (6.0, 6.0, 3.0))):
+        for name in ("rate_gain", "rate_limits"):
+            default = self._rate_triple(name, type(self).__dataclass_fields__[name].default, high=math.inf)
             if not rates_mode and getattr(self, name) != default:
                 raise ValueError(f"{name} sets the rate loop of action_mode='rates'; with action_mode="
                                  f"{self.action_mode!r} it would be ignored (got {getattr(self, name)!r})")
