@@ -4,6 +4,7 @@ policy kept, flown afterwards through the bench on other scenarios, one chosen p
 import csv
 import json
 import math
+import shutil
 
 import pytest
 
@@ -142,10 +143,26 @@ def test_bad_bounds_name_the_option(text, match):
     ({"workers": 0}, r"workers: must be an integer >= 1, got 0"),
     ({"length_cap": -1.0}, r"length_cap: must be None or a number of seconds > 0, got -1.0"),
     ({"reference": "pid9"}, r"reference: unknown controller 'pid9'; allowed: .*agdi"),
+    ({"since": -1}, r"since: must be an integer number of env steps >= 0, got -1"),
+    ({"since": 10**9}, r"since: run .*seed0 has no kept policy at or after step 1000000000 \(its last is at step "),
 ])
 def test_bad_selection_settings_are_refused_before_flying(kept_set, kw, match):
     with pytest.raises(ValueError, match=match):
         select([kept_set], TARGETS, **{**QUIET, **kw})
+
+
+def test_since_chooses_only_among_the_later_policies(kept_set, selected, tmp_path):
+    out, chosen = selected
+    run0 = shutil.copytree(_runs(kept_set)[0], tmp_path / "seed0")  # a copy: the fixture's selection stays
+    steps = [s for s, _ in evaluated_policies(run0)]
+    since = steps[len(steps) // 2]
+    later = select([run0], TARGETS, CHATTER, seed=1_500_000_000, out=tmp_path / "b", since=since, **QUIET)[run0.name]
+    assert [c["timesteps"] for c in later["candidates"]] == [s for s in steps if s >= since]
+    assert later["since"] == since and later["selected_timesteps"] >= since
+    # the same episodes as the full selection: each later candidate's ratios are the same
+    full = {c["timesteps"]: c for c in chosen[run0.name]["candidates"]}
+    for c in later["candidates"]:
+        assert c["hover_gusts"] == full[c["timesteps"]]["hover_gusts"]
 
 
 def test_two_runs_of_one_name_are_refused(kept_set):

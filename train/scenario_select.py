@@ -18,7 +18,8 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
   every target is met on these episodes, and the score says by how much the worst one is
   missed or met;
 * a policy with a terminated episode is not eligible; among the others the lowest score wins
-  (ties: the earlier step).
+  (ties: the earlier step); ``--since STEPS`` leaves out the policies kept before that step (to choose within
+  the stage that a ``quad-gym train --resume RUN --timesteps N`` added).
 
 The chosen policy is copied to ``selected_policy.*`` in its run folder beside
 ``selection.json`` (every candidate's ratios and score, the settings); the bench folder gets
@@ -107,11 +108,13 @@ def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatte
 
 def select(runs, targets: dict, chatter: dict | None = None, reference: str = "agdi", episodes: int = 16,
            seed: int = VALIDATION_SEED_BASE + 500_000_000, out=None, workers: int = 1, progress: bool = True,
-           log=print, length_cap: float | None = None) -> dict:
+           log=print, length_cap: float | None = None, since: int = 0) -> dict:
     """Fly every kept policy of ``runs`` (a set folder or run folders) and ``reference`` on the
     ``targets``' scenarios (bench output in ``out``, default ``<first>/selection_bench``), write
     ``selected_policy.*`` and ``selection.json`` in each run; returns ``{run name: selection}``.
-    ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests)."""
+    ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests); ``since``
+    (env steps) leaves out the kept policies of earlier steps (e.g. to choose within the stage a ``--resume``
+    added)."""
     from bench.results import clean
     from bench.run import run_bench
 
@@ -126,6 +129,8 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
     if not (_is_int(workers) and workers >= 1):
         raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
+    if not (_is_int(since) and since >= 0):
+        raise ValueError(f"since: must be an integer number of env steps >= 0, got {since!r}")
     if length_cap is not None and not (isinstance(length_cap, (int, float)) and not isinstance(length_cap, bool)
                                        and math.isfinite(length_cap) and length_cap > 0):
         raise ValueError(f"length_cap: must be None or a number of seconds > 0, got {length_cap!r}")
@@ -138,7 +143,13 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     if len(set(names)) < len(names):  # the bench entrants "<run>@<step>" would collide
         raise ValueError(f"runs: two runs are named {next(n for n in names if names.count(n) > 1)!r}; "
                          "select them in separate calls")
-    kept = {name: evaluated_policies(run) for run, name in folders}  # run name -> [(step, weights file)]
+    kept = {}  # run name -> [(step, weights file)]
+    for run, name in folders:
+        steps = evaluated_policies(run)
+        kept[name] = [(step, f) for step, f in steps if step >= since]
+        if not kept[name]:
+            raise ValueError(f"since: run {run} has no kept policy at or after step {since} (its last is at step "
+                             f"{steps[-1][0]})")
     out = Path(out) if out else runs[0] / "selection_bench"
     scenarios = list(dict.fromkeys([*targets, *chatter]))
     res = run_bench(out, scenarios=scenarios, controllers=[reference],
@@ -162,7 +173,8 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
             raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
         _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
-               "targets": targets, "chatter": chatter, "episodes": episodes, "seed": seed, "length_cap": length_cap, "bench": str(out),
+               "targets": targets, "chatter": chatter, "episodes": episodes, "seed": seed, "length_cap": length_cap,
+               "since": since, "bench": str(out),
                "rule": "lowest max(ratio / bound) among the policies with no terminated episode; ties: earlier step"}
         (run / SELECTION_FILE).write_text(json.dumps(clean(doc), indent=2) + "\n")  # inf score -> null
         chosen[name] = doc
@@ -233,6 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=16, help="episodes per scenario and candidate (default 16)")
     p.add_argument("--seed", type=int, default=VALIDATION_SEED_BASE + 500_000_000,
                    help="bench seed base: a validation seed the later validation does not use (default 1500000000)")
+    p.add_argument("--since", type=int, default=0, metavar="STEPS",
+                   help="choose only among the policies kept at or after this env step, e.g. the stage a --resume "
+                        "added (default 0: all)")
     p.add_argument("--out", default=None, help="bench output folder (default: <first run>/selection_bench)")
     p.add_argument("--workers", type=int, default=1, help="bench processes (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (also off when output is not a terminal)")
@@ -249,7 +264,7 @@ def main(argv=None) -> int:
         chatter = parse_bounds(args.chatter, "--chatter", SCENARIOS) if args.chatter else {}
         progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
         chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
-                        args.workers, progress=progress)
+                        args.workers, progress=progress, since=args.since)
     except (ValueError, FileNotFoundError) as e:
         if args.debug:
             raise
