@@ -82,6 +82,25 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
     assert load_policy(runs[0][0]).observation_size == 33
 
 
+def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path):
+    import shutil
+
+    from train.ship_set import package
+    from train.train import STAGES_FILE, main
+
+    s = shutil.copytree(tiny_set, tmp_path / "tiny")
+    run0 = s / json.loads((s / "set.json").read_text())["runs"][0]
+    before = json.loads((run0 / "run_info.json").read_text())
+    more = before["num_timesteps"] + 128
+    assert main(["--resume", str(run0), "--timesteps", str(more), "--no-progress"]) == 0
+    after = json.loads((run0 / "run_info.json").read_text())
+    out = package(s, "resumed", "a resumed set", "retrain", dest_root=tmp_path / "pol")
+    assert (out / run0.name / STAGES_FILE).read_text() == (run0 / STAGES_FILE).read_text()
+    line = (f"{run0.name}: 2 stages to {before['num_timesteps']}, {after['num_timesteps']} steps, "
+            f"{before['wall_s']} + {after['wall_s']} s (completed)")
+    assert line in (out / "README.md").read_text()
+
+
 def test_rate_ci_never_collapses_at_all_or_nothing():
     """32/32 successes: the bootstrap of 0/1 outcomes gives [1, 1]; the aggregate's rate CI is
     the wider of it and Wilson's, so it reads [0.89, 1] (and [0, 0.11] for 0/32)."""

@@ -190,6 +190,26 @@ def test_resume_continues_from_last_checkpoint(tmp_path):
         train(_tiny(tmp_path))  # the folder exists: resume or overwrite
 
 
+def test_a_resume_keeps_each_earlier_stage_in_stages_jsonl(tmp_path):
+    from train.train import STAGES_FILE, main, train
+
+    run = train(_tiny(tmp_path))
+    first = {f: (run / f).read_text() for f in ("config.json", "run_info.json")}
+    # a refused resume (another algorithm than the checkpoint's) leaves every file as it was
+    assert main(["--resume", str(run), "--algo", "sac", "--timesteps", "512", "--no-progress"]) != 0
+    assert not (run / STAGES_FILE).exists() and (run / "config.json").read_text() == first["config.json"]
+    assert main(["--resume", str(run), "--timesteps", "512", "--set", "ent_coef=0.01", "--no-progress"]) == 0
+    assert main(["--resume", str(run), "--timesteps", "768", "--no-progress"]) == 0
+    stages = [json.loads(line) for line in (run / STAGES_FILE).read_text().splitlines()]
+    assert len(stages) == 2
+    assert stages[0] == {"config": json.loads(first["config.json"]), "run_info": json.loads(first["run_info.json"])}
+    assert stages[0]["config"]["ent_coef"] == 0.0 and stages[1]["config"]["ent_coef"] == 0.01
+    assert stages[1]["config"]["total_timesteps"] == 512 and stages[1]["run_info"]["num_timesteps"] >= 512
+    now = json.loads((run / "config.json").read_text())
+    assert now["total_timesteps"] == 768 and now["ent_coef"] == 0.01
+    assert json.loads((run / "run_info.json").read_text())["resumed_from"] == stages[1]["run_info"]["num_timesteps"]
+
+
 def test_interrupt_saves_what_was_learned(tmp_path, monkeypatch):
     import train.train as T
 

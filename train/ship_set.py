@@ -21,10 +21,11 @@ import sys
 from pathlib import Path
 
 from .sets import SET_FILE, load_set
+from .train import STAGES_FILE
 
 POLICIES = Path(__file__).resolve().parent / "policies"
 POLICY_FILES = ("policy.safetensors", "policy.json", "obs_norm.json")
-RUN_FILES = ("config.json", "evaluations.csv", "run_info.json", "selection.json")
+RUN_FILES = ("config.json", "evaluations.csv", "run_info.json", "selection.json", STAGES_FILE)
 CHECKPOINTS = {"best": "validation-best checkpoint (`evaluations.csv`)",
                "selected": "checkpoint chosen by `train.scenario_select` on the target scenarios (`selection.json`)"}
 
@@ -68,14 +69,25 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
     lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
              f"(seeds {meta['seeds']}); each run's policy is its {CHECKPOINTS[checkpoint]}.", "",
              f"Retrain: `{retrain}`", "",
-             "Training: " + "; ".join(f"{r}: {i.get('num_timesteps')} steps, {i.get('wall_s')} s ({i.get('status')})"
-                                      for (_, r), i in zip(runs, infos)), ""]
+             "Training: " + "; ".join(_training_line(run, r, i) for (run, r), i in zip(runs, infos)), ""]
     if bench:
         table = (Path(bench) / "aggregate.txt").read_text()
         lines += ["## Benchmark aggregates (held-out bench seeds)", "",
                   f"Command: `{bench_command}`", "", "```", table.rstrip(), "```", ""]
     (dest / "README.md").write_text("\n".join(lines))
     return dest
+
+
+def _training_line(run: Path, name: str, info: dict) -> str:
+    """``seedS: N steps, W s (status)``; a resumed run lists its stages (``stages.jsonl``) and their wall clock."""
+    stages = run / STAGES_FILE
+    earlier = [json.loads(line)["run_info"] or {} for line in stages.read_text().splitlines()] if stages.exists() else []
+    if not earlier:
+        return f"{name}: {info.get('num_timesteps')} steps, {info.get('wall_s')} s ({info.get('status')})"
+    parts = [*earlier, info]
+    steps = ", ".join(f"{p.get('num_timesteps')}" for p in parts)
+    walls = " + ".join(f"{p.get('wall_s')}" for p in parts)
+    return f"{name}: {len(parts)} stages to {steps} steps, {walls} s ({info.get('status')})"
 
 
 def main(argv=None) -> int:

@@ -9,7 +9,8 @@
 ``<output_dir>/<run_name>/``:
 
 * ``config.json`` (the :class:`~train.config.TrainConfig`; repeat the run with ``--config``),
-  ``run_info.json`` (library versions, status, timings);
+  ``run_info.json`` (library versions, status, timings); a resumed run keeps each earlier stage's
+  two as they were, one line per stage, in ``stages.jsonl`` (a resume may change the config);
 * ``.quad_gym_run``: the marker that makes the folder a run (``--overwrite`` deletes only such folders);
 * ``policy.safetensors`` + ``policy.json`` + ``obs_norm.json``: the final policy (weights,
   architecture, observation statistics; :mod:`train.policy`, no pickle), also written when
@@ -602,6 +603,18 @@ class _TermAsInterrupt:
         return False
 
 
+STAGES_FILE = "stages.jsonl"
+
+
+def _record_stage(run_dir: Path) -> None:
+    """Before a resume overwrites them: append the finished stage's config and run info to ``stages.jsonl``."""
+    info = run_dir / "run_info.json"
+    stage = {"config": json.loads((run_dir / "config.json").read_text()),
+             "run_info": json.loads(info.read_text()) if info.exists() else None}
+    with open(run_dir / STAGES_FILE, "a") as f:
+        f.write(json.dumps(stage, sort_keys=True) + "\n")
+
+
 def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, trust_pickle: bool = False) -> Path:
     """Train per ``config``; returns the run folder. ``resume=True`` continues from its last
     checkpoint up to ``config.total_timesteps`` (a legacy pickle checkpoint only with
@@ -633,7 +646,8 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_marker(run_dir)
-    config.to_json(run_dir / "config.json")
+    if not resume:
+        config.to_json(run_dir / "config.json")
 
     # (1) seeds and threads: same seed -> same run (single-threaded torch on the CPU).
     th.set_num_threads(config.torch_threads)
@@ -650,6 +664,8 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
             restore_checkpoint(model, env, ck)
     if resume:
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
+        _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were
+        config.to_json(run_dir / "config.json")
 
     info = {"status": "running", "resumed_from": int(model.num_timesteps) if resume else None,
             "versions": _versions(), "start_time": time.time()}
