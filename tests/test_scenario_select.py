@@ -12,7 +12,7 @@ pytest.importorskip("stable_baselines3")
 
 from bench.run import BrokenEntrantError, run_bench  # noqa: E402
 from train.config import TrainConfig  # noqa: E402
-from train.scenario_select import evaluated_policies, main, parse_bounds, score, select  # noqa: E402
+from train.scenario_select import _ratios, evaluated_policies, main, parse_bounds, score, select  # noqa: E402
 from train.sets import SET_FILE, train_set  # noqa: E402
 from train.ship_set import package  # noqa: E402
 
@@ -175,9 +175,49 @@ def test_score_is_the_worst_ratio_over_its_bound():
     r = {"helix_paper": 0.63, "waypoints": 1.26, "chatter:helix_paper": 1.5}
     assert score(r, {"helix_paper": 0.70, "waypoints": 1.05}, {"helix_paper": 2.0}) == pytest.approx(1.2)
     assert score({"waypoints": 0.9}, {"waypoints": 1.05}, {}) == pytest.approx(0.9 / 1.05)
+    # a survival target scores rate / survived: 0.75 / 0.5 = 1.5 is the worst part here, 0.75 / 0.9 is not
+    assert score({"waypoints": 0.9, "survival:hard": 0.5}, {"waypoints": 1.05}, {}, {"hard": 0.75}) == 1.5
+    assert score({"waypoints": 1.26, "survival:hard": 0.9}, {"waypoints": 1.05}, {}, {"hard": 0.75}) == \
+        pytest.approx(1.2)
+    assert score({"waypoints": 0.9, "survival:hard": 0.0}, {"waypoints": 1.05}, {}, {"hard": 0.75}) == math.inf
+
+
+def test_survival_target_scores_terminations_instead_of_disqualifying(kept_set, tmp_path):
+    """A residual's first kept policy is AGDI itself; on ``hard`` under a 1 s cap every policy's episodes are
+    flown, and each candidate's survival and score follow from the bench aggregate by hand."""
+    run0 = shutil.copytree(_runs(kept_set)[0], tmp_path / "seed0")
+    out = tmp_path / "b"
+    doc = select([run0], {"waypoints": 1.05}, seed=1_500_000_000, out=out, survival={"hard": 0.75}, **QUIET)["seed0"]
+    agg = json.loads((out / "aggregate.json").read_text())["scenarios"]
+    assert set(agg) == {"waypoints", "hard"} and doc["survival"] == {"hard": 0.75}
+    for c in doc["candidates"]:
+        ent = f"seed0@{c['timesteps']}"
+        survived = 1.0 - agg["hard"][ent]["terminated"]["mean"]
+        assert c["survival:hard"] == pytest.approx(survived)
+        assert c["terminated"] == agg["waypoints"][ent]["terminated"]["mean"]  # hard's do not count here
+        if c["score"] is not None:
+            ratio = agg["waypoints"][ent]["position_rmse"]["iqm"] / agg["waypoints"]["agdi"]["position_rmse"]["iqm"]
+            assert c["score"] == pytest.approx(max(ratio / 1.05, 0.75 / survived if survived else math.inf))
+    # the eligibility rule on a synthetic aggregate: half the hard episodes lost is scored, one waypoint one is not
+    def ent(rmse, terminated):
+        return {"position_rmse": {"iqm": rmse}, "chatter": {"iqm": 1.0}, "terminated": {"mean": terminated}}
+
+    fake = {"waypoints": {"p": ent(0.02, 0.0), "q": ent(0.01, 0.0625), "agdi": ent(0.01, 0.0)},
+            "hard": {"p": ent(0.5, 0.5), "q": ent(0.3, 0.0), "agdi": ent(0.2, 0.0)}}
+    p_, q_ = (_ratios(fake, e, "agdi", {"waypoints": 1.05}, {}, {"hard": 0.75}) for e in ("p", "q"))
+    assert p_ == {"waypoints": 2.0, "survival:hard": 0.5, "terminated": 0.0}
+    assert score(p_, {"waypoints": 1.05}, {}, {"hard": 0.75}) == pytest.approx(2.0 / 1.05)
+    assert q_["terminated"] == 0.0625  # select() gives q an infinite score: not eligible
+    with pytest.raises(ValueError, match=r"survival: 'waypoints' is also a --targets or --chatter scenario"):
+        select([run0], {"waypoints": 1.05}, survival={"waypoints": 0.75}, **QUIET)
+    with pytest.raises(ValueError, match=r"survival: hard's rate must be a fraction in \(0, 1\], got 1.5"):
+        select([run0], {"waypoints": 1.05}, survival={"hard": 1.5}, **QUIET)
 
 
 def test_cli_reports_a_bad_option_in_one_line(capsys):
     assert main(["nowhere", "--targets", "waypoints=-1"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --targets:") and err.count("\n") == 1
+    assert main(["nowhere", "--targets", "waypoints=1", "--survival", "hard=0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --survival: expected SCENARIO=BOUND") and err.count("\n") == 1

@@ -14,10 +14,14 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
 
 * ``ratio(scenario)`` = the policy's position-RMSE IQM over the controller's, on the same
   episodes; ``chatter ratio`` the same for rotor chatter (``--chatter SCENARIO=BOUND``);
-* ``score`` = ``max(ratio / bound)`` over the targets and the chatter bound: below 1 means
-  every target is met on these episodes, and the score says by how much the worst one is
-  missed or met;
-* a policy with a terminated episode is not eligible; among the others the lowest score wins
+* ``--survival SCENARIO=RATE``: a scenario where surviving is the target (e.g. ``hard=0.75``): it
+  adds ``RATE / survived`` (the fraction of episodes not terminated) to the score, and its
+  terminated episodes are scored this way instead of disqualifying;
+* ``score`` = ``max(ratio / bound)`` over the targets, the chatter bounds and the survival
+  targets: below 1 means every target is met on these episodes, and the score says by how much
+  the worst one is missed or met;
+* a policy with a terminated episode on a target or chatter scenario is not eligible; among the
+  others the lowest score wins
   (ties: the earlier step); ``--since STEPS`` leaves out the policies kept before that step (to choose within
   the stage that a ``quad-gym train --resume RUN --timesteps N`` added).
 
@@ -89,26 +93,31 @@ def parse_bounds(text: str, what: str, scenarios) -> dict[str, float]:
     return out
 
 
-def score(ratios: dict, targets: dict, chatter: dict) -> float:
-    """``max(ratio / bound)`` over the position-RMSE targets and the chatter bounds (keys ``"<scenario>"``
-    and ``"chatter:<scenario>"`` of ``ratios``)."""
+def score(ratios: dict, targets: dict, chatter: dict, survival: dict | None = None) -> float:
+    """``max(ratio / bound)`` over the position-RMSE targets, the chatter bounds and the survival targets
+    (keys ``"<scenario>"``, ``"chatter:<scenario>"`` and ``"survival:<scenario>"`` of ``ratios``; a survival
+    target's part is ``rate / survived``, infinite when no episode survived)."""
     parts = [ratios[s] / b for s, b in targets.items()] + [ratios[f"chatter:{s}"] / b for s, b in chatter.items()]
+    for s, rate in (survival or {}).items():
+        survived = ratios[f"survival:{s}"]
+        parts.append(rate / survived if survived > 0 else math.inf)
     return max(parts)
 
 
-def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatter: dict) -> dict:
+def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatter: dict, survival: dict) -> dict:
     def r(scenario, metric):
         return scenarios[scenario][entrant][metric]["iqm"] / scenarios[scenario][reference][metric]["iqm"]
 
     out = {s: r(s, "position_rmse") for s in targets}
     out.update({f"chatter:{s}": r(s, "chatter") for s in chatter})
+    out.update({f"survival:{s}": 1.0 - scenarios[s][entrant]["terminated"]["mean"] for s in survival})
     out["terminated"] = sum(scenarios[s][entrant]["terminated"]["mean"] for s in {*targets, *chatter})
     return out
 
 
 def select(runs, targets: dict, chatter: dict | None = None, reference: str = "agdi", episodes: int = 16,
            seed: int = VALIDATION_SEED_BASE + 500_000_000, out=None, workers: int = 1, progress: bool = True,
-           log=print, length_cap: float | None = None, since: int = 0) -> dict:
+           log=print, length_cap: float | None = None, since: int = 0, survival: dict | None = None) -> dict:
     """Fly every kept policy of ``runs`` (a set folder or run folders) and ``reference`` on the
     ``targets``' scenarios (bench output in ``out``, default ``<first>/selection_bench``), write
     ``selected_policy.*`` and ``selection.json`` in each run; returns ``{run name: selection}``.
@@ -120,11 +129,17 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
 
     from baselines.rollout import controller_names
 
-    chatter = dict(chatter or {})
+    chatter, survival = dict(chatter or {}), dict(survival or {})
     if reference not in controller_names():
         raise ValueError(f"reference: unknown controller {reference!r}; allowed: {', '.join(controller_names())}")
     if not targets:
         raise ValueError("targets: at least one SCENARIO=BOUND is needed")
+    for s, rate in survival.items():
+        if not (isinstance(rate, (int, float)) and 0 < rate <= 1):
+            raise ValueError(f"survival: {s}'s rate must be a fraction in (0, 1], got {rate!r}")
+        if s in targets or s in chatter:
+            raise ValueError(f"survival: {s!r} is also a --targets or --chatter scenario, where a terminated "
+                             "episode disqualifies; name it in one of them")
     if not (_is_int(episodes) and episodes >= 1):
         raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
     if not (_is_int(workers) and workers >= 1):
@@ -151,7 +166,7 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
             raise ValueError(f"since: run {run} has no kept policy at or after step {since} (its last is at step "
                              f"{steps[-1][0]})")
     out = Path(out) if out else runs[0] / "selection_bench"
-    scenarios = list(dict.fromkeys([*targets, *chatter]))
+    scenarios = list(dict.fromkeys([*targets, *chatter, *survival]))
     res = run_bench(out, scenarios=scenarios, controllers=[reference],
                     policies=[(f, f"{n}@{step}") for n, steps in kept.items() for step, f in steps], shipped=False,
                     episodes=episodes,
@@ -165,17 +180,18 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     for run, name in folders:
         rows = []
         for step, _ in kept[name]:
-            r = _ratios(agg, f"{name}@{step}", reference, targets, chatter)
-            r["score"] = score(r, targets, chatter) if r["terminated"] == 0 else math.inf
+            r = _ratios(agg, f"{name}@{step}", reference, targets, chatter, survival)
+            r["score"] = score(r, targets, chatter, survival) if r["terminated"] == 0 else math.inf
             rows.append({"timesteps": step, **r})
         best = min(rows, key=lambda r: (r["score"], r["timesteps"]))  # ties keep the earlier step
         if not math.isfinite(best["score"]):
             raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
         _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
-               "targets": targets, "chatter": chatter, "episodes": episodes, "seed": seed, "length_cap": length_cap,
+               "targets": targets, "chatter": chatter, "survival": survival, "episodes": episodes, "seed": seed, "length_cap": length_cap,
                "since": since, "bench": str(out),
-               "rule": "lowest max(ratio / bound) among the policies with no terminated episode; ties: earlier step"}
+               "rule": "lowest max(ratio / bound, rate / survived) among the policies with no terminated episode "
+                       "on a target or chatter scenario; ties: earlier step"}
         (run / SELECTION_FILE).write_text(json.dumps(clean(doc), indent=2) + "\n")  # inf score -> null
         chosen[name] = doc
     plot_selection(chosen, out / "selection.png")
@@ -199,6 +215,9 @@ def plot_selection(chosen: dict, path) -> Path | None:
         bounds = {**doc["targets"], **{f"chatter:{s}": b for s, b in doc["chatter"].items()}}
         for k, (key, bound) in enumerate(bounds.items()):
             ax.plot(steps, [r[key] / bound for r in rows], ".-", color=f"C{k}", lw=1, ms=3, label=key)
+        for k, (s, rate) in enumerate(doc.get("survival", {}).items(), start=len(bounds)):
+            ax.plot(steps, [rate / max(r[f"survival:{s}"], 1e-9) for r in rows], ".-", color=f"C{k}", lw=1, ms=3,
+                    label=f"{rate:g} / survival:{s}")
         ax.plot(steps, [r["score"] for r in rows], "k-", lw=1.6, label="score (max)")
         ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
         ax.axvline(doc["selected_timesteps"] / 1e6, color="k", lw=0.8, ls=":")
@@ -245,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=16, help="episodes per scenario and candidate (default 16)")
     p.add_argument("--seed", type=int, default=VALIDATION_SEED_BASE + 500_000_000,
                    help="bench seed base: a validation seed the later validation does not use (default 1500000000)")
+    p.add_argument("--survival", default="", metavar="SCENARIO=RATE[,...]",
+                   help="scenarios where surviving is the target, e.g. hard=0.75: adds RATE / survived to the "
+                        "score, and their terminated episodes do not disqualify (default: none)")
     p.add_argument("--since", type=int, default=0, metavar="STEPS",
                    help="choose only among the policies kept at or after this env step, e.g. the stage a --resume "
                         "added (default 0: all)")
@@ -262,9 +284,10 @@ def main(argv=None) -> int:
     try:
         targets = parse_bounds(args.targets, "--targets", SCENARIOS)
         chatter = parse_bounds(args.chatter, "--chatter", SCENARIOS) if args.chatter else {}
+        survival = parse_bounds(args.survival, "--survival", SCENARIOS) if args.survival else {}
         progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
         chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
-                        args.workers, progress=progress, since=args.since)
+                        args.workers, progress=progress, since=args.since, survival=survival)
     except (ValueError, FileNotFoundError) as e:
         if args.debug:
             raise
