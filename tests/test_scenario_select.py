@@ -12,7 +12,7 @@ pytest.importorskip("stable_baselines3")
 
 from bench.run import BrokenEntrantError, run_bench  # noqa: E402
 from train.config import TrainConfig  # noqa: E402
-from train.scenario_select import _ratios, evaluated_policies, main, parse_bounds, score, select  # noqa: E402
+from train.scenario_select import _ratios, evaluated_policies, main, misses, parse_bounds, score, select  # noqa: E402
 from train.sets import SET_FILE, train_set  # noqa: E402
 from train.ship_set import package  # noqa: E402
 
@@ -180,6 +180,33 @@ def test_score_is_the_worst_ratio_over_its_bound():
     assert score({"waypoints": 1.26, "survival:hard": 0.9}, {"waypoints": 1.05}, {}, {"hard": 0.75}) == \
         pytest.approx(1.2)
     assert score({"waypoints": 0.9, "survival:hard": 0.0}, {"waypoints": 1.05}, {}, {"hard": 0.75}) == math.inf
+
+
+def test_misses_count_the_missed_targets_and_sum_their_log_misses():
+    assert misses([0.9, 1.0, 0.2]) == (0, 0.0)  # a part of exactly 1 is met
+    n, shortfall = misses([2.0, 0.5, 1.5])
+    assert n == 2 and shortfall == pytest.approx(math.log(2.0) + math.log(1.5))
+    assert misses([math.inf, 0.3]) == (1, math.inf)
+
+
+def test_rank_misses_prefers_fewer_missed_targets_over_a_lower_worst_part(kept_set, tmp_path):
+    """On the same bench episodes, ``rank="misses"`` keeps the candidate the rule's order puts first, computed
+    here from each candidate's parts; ``rank="worst"`` the lowest worst part."""
+    run0 = shutil.copytree(_runs(kept_set)[0], tmp_path / "seed0")
+    kw = dict(seed=1_500_000_000, out=tmp_path / "b", survival={"hard": 0.75}, **QUIET)
+    worst = select([run0], TARGETS, **kw)["seed0"]
+    by_misses = select([run0], TARGETS, rank="misses", **kw)["seed0"]  # the same bench folder: no episode reflown
+    assert worst["rank"] == "worst" and by_misses["rank"] == "misses"
+    assert [c["score"] for c in worst["candidates"]] == [c["score"] for c in by_misses["candidates"]]
+    rows = [c for c in by_misses["candidates"] if c["score"] is not None]
+    for c in rows:
+        parts = [c[s] / b for s, b in TARGETS.items()] + [0.75 / c["survival:hard"]]
+        assert (c["missed"], c["shortfall"]) == pytest.approx(misses(parts))
+    first = min(rows, key=lambda c: (c["missed"], c["shortfall"], c["score"], c["timesteps"]))
+    assert by_misses["selected_timesteps"] == first["timesteps"]
+    assert worst["selected_timesteps"] == min(rows, key=lambda c: (c["score"], c["timesteps"]))["timesteps"]
+    with pytest.raises(ValueError, match=r"rank: must be one of \['worst', 'misses'\], got 'best'"):
+        select([run0], TARGETS, rank="best", **QUIET)
 
 
 def test_survival_target_scores_terminations_instead_of_disqualifying(kept_set, tmp_path):

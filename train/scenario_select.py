@@ -21,7 +21,8 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
   targets: below 1 means every target is met on these episodes, and the score says by how much
   the worst one is missed or met;
 * a policy with a terminated episode on a target or chatter scenario is not eligible; among the
-  others the lowest score wins
+  others the lowest score wins (``--rank misses``: the fewest targets missed, then the lowest
+  sum of ``ln(part)`` over the missed ones, how far they are missed in log units)
   (ties: the earlier step); ``--since STEPS`` leaves out the policies kept before that step (to choose within
   the stage that a ``quad-gym train --resume RUN --timesteps N`` added).
 
@@ -49,12 +50,16 @@ from .config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int
 from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
 from .sets import is_set, load_set
 
-__all__ = ["EVALUATED_DIR", "evaluated_prefix", "evaluated_policies", "parse_bounds", "score", "select", "SELECTED_PREFIX", "SELECTION_FILE"]
+__all__ = ["EVALUATED_DIR", "evaluated_prefix", "evaluated_policies", "misses", "parse_bounds", "score", "score_parts",
+           "select", "SELECTED_PREFIX", "SELECTION_FILE"]
 
 EVALUATED_DIR = "evaluated"  # train.train writes one policy per validation evaluation here (keep_evaluated_policies)
 SELECTED_PREFIX = "selected_"
 SELECTION_FILE = "selection.json"
 _STEP_PREFIX = "step_"
+RANKS = {"worst": "lowest max(ratio / bound, rate / survived)",
+         "misses": "fewest targets missed (a part above 1), then the lowest sum of ln(part) over the missed ones, "
+                   "then the lowest max(part)"}
 
 
 def evaluated_prefix(timesteps: int) -> str:
@@ -93,15 +98,26 @@ def parse_bounds(text: str, what: str, scenarios) -> dict[str, float]:
     return out
 
 
-def score(ratios: dict, targets: dict, chatter: dict, survival: dict | None = None) -> float:
-    """``max(ratio / bound)`` over the position-RMSE targets, the chatter bounds and the survival targets
-    (keys ``"<scenario>"``, ``"chatter:<scenario>"`` and ``"survival:<scenario>"`` of ``ratios``; a survival
-    target's part is ``rate / survived``, infinite when no episode survived)."""
+def score_parts(ratios: dict, targets: dict, chatter: dict, survival: dict | None = None) -> list[float]:
+    """Each target's ``ratio / bound`` (above 1: missed): the position-RMSE targets, the chatter bounds and the
+    survival targets (keys ``"<scenario>"``, ``"chatter:<scenario>"`` and ``"survival:<scenario>"`` of
+    ``ratios``; a survival target's part is ``rate / survived``, infinite when no episode survived)."""
     parts = [ratios[s] / b for s, b in targets.items()] + [ratios[f"chatter:{s}"] / b for s, b in chatter.items()]
     for s, rate in (survival or {}).items():
         survived = ratios[f"survival:{s}"]
         parts.append(rate / survived if survived > 0 else math.inf)
-    return max(parts)
+    return parts
+
+
+def score(ratios: dict, targets: dict, chatter: dict, survival: dict | None = None) -> float:
+    """The worst part (:func:`score_parts`): below 1 when every target is met."""
+    return max(score_parts(ratios, targets, chatter, survival))
+
+
+def misses(parts: list[float]) -> tuple[int, float]:
+    """``(targets missed, shortfall)``: how many parts are above 1, and the sum of their ``ln(part)``."""
+    missed = [p for p in parts if p > 1]
+    return len(missed), sum(math.log(p) for p in missed)
 
 
 def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatter: dict, survival: dict) -> dict:
@@ -117,7 +133,8 @@ def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatte
 
 def select(runs, targets: dict, chatter: dict | None = None, reference: str = "agdi", episodes: int = 16,
            seed: int = VALIDATION_SEED_BASE + 500_000_000, out=None, workers: int = 1, progress: bool = True,
-           log=print, length_cap: float | None = None, since: int = 0, survival: dict | None = None) -> dict:
+           log=print, length_cap: float | None = None, since: int = 0, survival: dict | None = None,
+           rank: str = "worst") -> dict:
     """Fly every kept policy of ``runs`` (a set folder or run folders) and ``reference`` on the
     ``targets``' scenarios (bench output in ``out``, default ``<first>/selection_bench``), write
     ``selected_policy.*`` and ``selection.json`` in each run; returns ``{run name: selection}``.
@@ -134,6 +151,8 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         raise ValueError(f"reference: unknown controller {reference!r}; allowed: {', '.join(controller_names())}")
     if not targets:
         raise ValueError("targets: at least one SCENARIO=BOUND is needed")
+    if rank not in RANKS:
+        raise ValueError(f"rank: must be one of {list(RANKS)}, got {rank!r}")
     for s, rate in survival.items():
         if not (isinstance(rate, (int, float)) and 0 < rate <= 1):
             raise ValueError(f"survival: {s}'s rate must be a fraction in (0, 1], got {rate!r}")
@@ -181,17 +200,21 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         rows = []
         for step, _ in kept[name]:
             r = _ratios(agg, f"{name}@{step}", reference, targets, chatter, survival)
-            r["score"] = score(r, targets, chatter, survival) if r["terminated"] == 0 else math.inf
+            parts = score_parts(r, targets, chatter, survival)
+            eligible = r["terminated"] == 0
+            r["score"] = max(parts) if eligible else math.inf
+            r["missed"], r["shortfall"] = misses(parts) if eligible else (math.inf, math.inf)
             rows.append({"timesteps": step, **r})
-        best = min(rows, key=lambda r: (r["score"], r["timesteps"]))  # ties keep the earlier step
+        by = (lambda r: (r["score"],)) if rank == "worst" else (lambda r: (r["missed"], r["shortfall"], r["score"]))
+        best = min(rows, key=lambda r: (*by(r), r["timesteps"]))  # ties keep the earlier step
         if not math.isfinite(best["score"]):
             raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
         _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
                "targets": targets, "chatter": chatter, "survival": survival, "episodes": episodes, "seed": seed, "length_cap": length_cap,
-               "since": since, "bench": str(out),
-               "rule": "lowest max(ratio / bound, rate / survived) among the policies with no terminated episode "
-                       "on a target or chatter scenario; ties: earlier step"}
+               "since": since, "rank": rank, "bench": str(out),
+               "rule": RANKS[rank] + ", among the policies with no terminated episode on a target or chatter "
+                       "scenario; ties: earlier step"}
         (run / SELECTION_FILE).write_text(json.dumps(clean(doc), indent=2) + "\n")  # inf score -> null
         chosen[name] = doc
     plot_selection(chosen, out / "selection.png")
@@ -246,8 +269,10 @@ def format_selection(chosen: dict) -> str:
     lines = []
     for name, doc in chosen.items():
         b = doc["selected"]
-        ratios = ", ".join(f"{k} {v:.3f}" for k, v in b.items() if k not in ("timesteps", "score", "terminated"))
-        lines.append(f"{name}: step {b['timesteps']}, score {b['score']:.3f} ({ratios})")
+        ratios = ", ".join(f"{k} {v:.3f}" for k, v in b.items()
+                           if k not in ("timesteps", "score", "terminated", "missed", "shortfall"))
+        lines.append(f"{name}: step {b['timesteps']}, score {b['score']:.3f}, missed {b['missed']}, shortfall "
+                     f"{b['shortfall']:.3f} ({ratios})")
     return "\n".join(lines)
 
 
@@ -267,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--survival", default="", metavar="SCENARIO=RATE[,...]",
                    help="scenarios where surviving is the target, e.g. hard=0.75: adds RATE / survived to the "
                         "score, and their terminated episodes do not disqualify (default: none)")
+    p.add_argument("--rank", choices=list(RANKS), default="worst",
+                   help="worst: the lowest worst part max(ratio / bound) (default); misses: the fewest targets "
+                        "missed, then the lowest sum of ln(part) over the missed ones")
     p.add_argument("--since", type=int, default=0, metavar="STEPS",
                    help="choose only among the policies kept at or after this env step, e.g. the stage a --resume "
                         "added (default 0: all)")
@@ -287,7 +315,8 @@ def main(argv=None) -> int:
         survival = parse_bounds(args.survival, "--survival", SCENARIOS) if args.survival else {}
         progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
         chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
-                        args.workers, progress=progress, since=args.since, survival=survival)
+                        args.workers, progress=progress, since=args.since, survival=survival,
+                        rank=args.rank)
     except (ValueError, FileNotFoundError) as e:
         if args.debug:
             raise
