@@ -21,10 +21,11 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
   targets: below 1 means every target is met on these episodes, and the score says by how much
   the worst one is missed or met;
 * a policy with a terminated episode on a target or chatter scenario is not eligible; among the
-  others the lowest score wins (``--rank misses``: the fewest targets missed, then the lowest
-  sum of ``ln(part)`` over the missed ones, how far they are missed in log units)
-  (ties: the earlier step); ``--since STEPS`` leaves out the policies kept before that step (to choose within
-  the stage that a ``quad-gym train --resume RUN --timesteps N`` added).
+  others the lowest score wins, ties the earlier step (``--rank misses``: the fewest targets
+  missed, then the lowest sum of ``ln(part)`` over the missed ones, how far they are missed in
+  log units);
+* ``--since STEPS`` leaves out the policies kept before that step (to choose within the stage
+  that a ``quad-gym train --resume RUN --timesteps N`` added).
 
 The chosen policy is copied to ``selected_policy.*`` in its run folder beside
 ``selection.json`` (every candidate's ratios and score, the settings); the bench folder gets
@@ -211,8 +212,8 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
             raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
         _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
-               "targets": targets, "chatter": chatter, "survival": survival, "episodes": episodes, "seed": seed, "length_cap": length_cap,
-               "since": since, "rank": rank, "bench": str(out),
+               "targets": targets, "chatter": chatter, "survival": survival, "episodes": episodes, "seed": seed,
+               "length_cap": length_cap, "since": since, "rank": rank, "bench": str(out),
                "rule": RANKS[rank] + ", among the policies with no terminated episode on a target or chatter "
                        "scenario; ties: earlier step"}
         (run / SELECTION_FILE).write_text(json.dumps(clean(doc), indent=2) + "\n")  # inf score -> null
