@@ -81,7 +81,8 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
 def _training_line(run: Path, name: str, info: dict) -> str:
     """``seedS: N steps, W s (status)``; a resumed run lists its stages (``stages.jsonl``) and their wall clock."""
     stages = run / STAGES_FILE
-    earlier = [json.loads(line)["run_info"] or {} for line in stages.read_text().splitlines()] if stages.exists() else []
+    lines = stages.read_text().splitlines() if stages.exists() else []
+    earlier = [json.loads(line)["run_info"] or {} for line in lines]
     if not earlier:
         return f"{name}: {info.get('num_timesteps')} steps, {info.get('wall_s')} s ({info.get('status')})"
     parts = [*earlier, info]
