@@ -104,3 +104,62 @@ def test_trained_policy_with_integral_loads_and_flies(tmp_path):
         pol.act(np.zeros((2, K.OBS_SIZE), dtype=np.float32))  # raw env observations need actor()
     res = run_episodes(pol.actor(), pol.env_kwargs(), [5, 6])
     assert np.isfinite(res["return"]).all()
+
+
+# -- the fine-error observation (obs_fine_error) ------------------------------------------------
+
+def test_fine_error_is_tanh_of_the_si_errors_appended_after_the_integral():
+    from quad_gym.envs.layout import OBS_VEL_ERR, OBS_VEL_SCALE
+    from train.obs_integral import FINE_SIZE, ObsAugmenter, fine_error
+
+    obs = np.zeros((2, K.OBS_SIZE), dtype=np.float32)
+    obs[0, OBS_POS_ERR] = np.array([0.01, -0.05, 1.0]) / OBS_POS_SCALE  # e_p = 1 cm, -5 cm, 1 m
+    obs[1, OBS_VEL_ERR] = np.array([0.02, 0.0, -0.2]) / OBS_VEL_SCALE  # e_v in m/s
+    f = fine_error(obs, 0.05)
+    assert f.shape == (2, FINE_SIZE) and f.dtype == np.float32
+    np.testing.assert_allclose(f[0, :3], np.tanh([0.2, -1.0, 20.0]), rtol=1e-6)
+    np.testing.assert_allclose(f[1, 3:], np.tanh([0.4, 0.0, -4.0]), rtol=1e-6)
+    assert np.all(f[0, 3:] == 0) and np.all(f[1, :3] == 0)
+    aug = ObsAugmenter({"error_integral": 0.5, "dt": 0.01, "fine_error": 0.05})
+    aug.reset(2)
+    aug.value = aug.advance(obs)
+    out = aug.augment(obs)
+    assert out.shape == (2, K.OBS_SIZE + 3 + FINE_SIZE) and aug.size == 9
+    np.testing.assert_array_equal(out[:, :K.OBS_SIZE], obs)
+    np.testing.assert_allclose(out[0, K.OBS_SIZE:K.OBS_SIZE + 3], [0.01 * 0.01 / 0.5, -0.05 * 0.01 / 0.5, 0.01 / 0.5],
+                               rtol=1e-5)
+    np.testing.assert_array_equal(out[:, -FINE_SIZE:], f)
+    only = ObsAugmenter({"error_integral": 0.0, "dt": 0.01, "fine_error": 0.05})
+    assert only.size == FINE_SIZE and only.advance(obs) is None
+    np.testing.assert_array_equal(only.augment(obs)[:, K.OBS_SIZE:], f)
+    with pytest.raises(ValueError, match="obs_error_integral > 0 or obs_fine_error"):
+        ObsAugmenter({"error_integral": 0.0, "dt": 0.01})
+
+
+def test_fine_error_training_wrapper_equals_the_flying_actor():
+    n, steps = 2, 30
+    wrapped = ErrorIntegralVecEnv(QuadSB3VecEnv.make(n, **ENV), 0.5, 0.01, fine_error=0.05)
+    assert wrapped.observation_space.shape == (K.OBS_SIZE + 9,)
+    wrapped.seed(3)
+    obs_train = [wrapped.reset()]
+    actions = np.random.default_rng(1).uniform(0.3, 0.45, size=(steps, n, 4)).astype(np.float32)
+    for k in range(steps):
+        obs_train.append(wrapped.step(actions[k])[0])
+    seen = []
+    actor = IntegralActor(lambda o: seen.append(o.copy()) or actions[min(len(seen), steps) - 1], 0.5, 0.01, 0.05)
+    env = QuadAGDIVectorEnv(num_envs=n, **ENV)
+    o, _ = env.reset(seed=3)
+    for k in range(steps):
+        o, *_ = env.step(actor(o))
+    actor(o)
+    for k in range(steps + 1):
+        np.testing.assert_array_equal(seen[k], obs_train[k])
+    assert np.abs(obs_train[-1][:, -6:]).max() > 0.1  # the channel sees the initial-noise errors
+
+
+def test_fine_error_config_validated_and_in_the_spec():
+    for bad in (-0.1, float("nan"), "0.05"):
+        with pytest.raises(ValueError, match="obs_fine_error"):
+            TrainConfig(obs_fine_error=bad)
+    assert augmenter_spec(TrainConfig(obs_fine_error=0.05)) == {"error_integral": 0.0, "dt": 0.01, "fine_error": 0.05}
+    assert augmenter_spec(TrainConfig(obs_error_integral=0.5, obs_fine_error=0.02))["fine_error"] == 0.02

@@ -82,8 +82,10 @@ class TrainConfig:
     run_name: str | None = None  # None -> "<algo>_<task>[_residual]_s<seed>"
 
     # -- environment (QuadAGDI-v0 keyword arguments) -----------------------------------
-    task: str = "random"  # a task name, or a mix "random+hover" (envs split evenly)
-    task_options: dict = field(default_factory=dict)  # {task_name: {option: value}}
+    # a task name, or a mix "random+hover" (envs split evenly); a part may carry a label, "random@hard", so that
+    # one task can appear twice under different task_env settings (the label names the part, not the task)
+    task: str = "random"
+    task_options: dict = field(default_factory=dict)  # {task name or labelled part: {option: value}}
     wind: Any = "none"
     randomize: Any = "none"
     # "rotors" | "wrench" | "rates" (collective thrust + body rates); with residual=True, what the
@@ -140,6 +142,12 @@ class TrainConfig:
     # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
     # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
     obs_error_integral: float = 0.0
+    # observation: append tanh(position error / s) and tanh(velocity error / (s per second)), s this many m:
+    # a steep channel for centimetre errors (train.obs_integral; applied identically when flying; 0: off)
+    obs_fine_error: float = 0.0
+    # warm start (train.warm_start): a fresh run begins from this trained policy folder's weights and
+    # observation statistics (a policy set: run k from its run k); None: from random weights
+    init_policy: str | None = None
     # PPO only, train.smooth_ppo (CAPS, Mysore et al. 2021): add to the loss lambda_T E|mu(s_t) - mu(s_t+1)|
     # + lambda_S E|mu(s) - mu(s + sigma N(0, I))|, mu the mean action, s the (normalised) observation (0: off)
     smooth_temporal: float = 0.0
@@ -215,7 +223,7 @@ class TrainConfig:
             if not _is_num(v) or v <= 0:
                 bad(name, "must be a number > 0")
         for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "residual_penalty",
-                     "obs_error_integral", "smooth_temporal", "smooth_spatial",
+                     "obs_error_integral", "obs_fine_error", "smooth_temporal", "smooth_spatial",
                      "mean_action_penalty"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
@@ -226,6 +234,8 @@ class TrainConfig:
             bad("residual_accel_scale", "must be a number of m/s^2 > 0")
         if not _is_num(self.tau) or not 0 < self.tau <= 1:
             bad("tau", "must be in (0, 1]")
+        if self.init_policy is not None and (not isinstance(self.init_policy, str) or not self.init_policy):
+            bad("init_policy", "must be a policy folder or set (a path) or None")
         if self.target_kl is not None and (not _is_num(self.target_kl) or self.target_kl <= 0):
             bad("target_kl", "must be a number > 0 or None")
         if self.max_wall_s is not None and (not _is_num(self.max_wall_s) or self.max_wall_s <= 0):
@@ -280,7 +290,15 @@ class TrainConfig:
             bad("residual_penalty", "needs residual=True (it penalises the residual action)")
         if not isinstance(self.task_options, dict) or not all(isinstance(v, dict) for v in self.task_options.values()):
             bad("task_options", "must be a dict {task_name: {option: value}}")
-        unknown = set(self.task_options) - set(self.tasks) - ({self.eval_task} if self.eval_task else set())
+        parts = self.tasks
+        for part in parts:
+            base, _, label = part.partition("@")
+            if "@" in part and not (base and label.isidentifier()):
+                bad("task", f"part {part!r}: a labelled part is 'task@label', the label letters, digits or '_'")
+        if len(set(parts)) < len(parts):
+            bad("task", f"repeats a part ({self.task!r}); label the repeats, e.g. 'random+random@hard'")
+        unknown = (set(self.task_options) - set(parts) - {self.task_of(t) for t in parts}
+                   - ({self.eval_task} if self.eval_task else set()))
         if unknown:
             bad("task_options", f"has options for tasks not used: {sorted(unknown)}")
         if (not isinstance(self.task_env, dict) or not all(isinstance(v, dict) for v in self.task_env.values())
@@ -314,7 +332,16 @@ class TrainConfig:
     # -- derived values -------------------------------------------------------------------
     @property
     def tasks(self) -> list[str]:
+        """The parts of the mix, labels included ("random@hard")."""
         return [t.strip() for t in self.task.split("+")]
+
+    @staticmethod
+    def task_of(part: str) -> str:
+        """The task a part of the mix flies: ``"random@hard"`` -> ``"random"``."""
+        return part.partition("@")[0]
+
+    def _task_options(self, part: str) -> dict:
+        return dict(self.task_options.get(part, self.task_options.get(self.task_of(part), {})))
 
     def resolved_values(self) -> dict:
         d = _ALGO_DEFAULTS[self.algo]
@@ -339,7 +366,7 @@ class TrainConfig:
     def name(self) -> str:
         if self.run_name:
             return self.run_name
-        task = self.task.replace("+", "-")
+        task = self.task.replace("+", "-").replace("@", "_")
         return f"{self.algo}_{task}{'_residual' if self.residual else ''}_s{self.seed}"
 
     def _env_common(self) -> dict:
@@ -363,7 +390,7 @@ class TrainConfig:
         out = []
         for t in self.tasks:
             kw = self._env_common()
-            kw.update(task=t, task_options=dict(self.task_options.get(t, {})), wind=self.wind,
+            kw.update(task=self.task_of(t), task_options=self._task_options(t), wind=self.wind,
                       randomize=self.randomize, initial_noise=self.initial_noise,
                       episode_length=self.episode_length)
             kw.update(self.task_env.get(t, {}))
@@ -380,8 +407,8 @@ class TrainConfig:
         t = self.eval_task or self.tasks[0]
         kw = self._env_common()
         kw.update(
-            task=t,
-            task_options=dict(self.task_options.get(t, {})),
+            task=self.task_of(t),
+            task_options=self._task_options(t),
             wind=self.wind if _same(self.eval_wind) else self.eval_wind,
             randomize=self.randomize if _same(self.eval_randomize) else self.eval_randomize,
             initial_noise=self.initial_noise if self.eval_initial_noise is None else self.eval_initial_noise,

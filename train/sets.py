@@ -44,7 +44,7 @@ def run_seeds(config: TrainConfig, n: int) -> list[int]:
 def set_name(config: TrainConfig, n: int) -> str:
     if config.run_name:
         return config.run_name
-    task = config.task.replace("+", "-")
+    task = config.task.replace("+", "-").replace("@", "_")
     return f"{config.algo}_{task}{'_residual' if config.residual else ''}_x{n}"
 
 
@@ -65,8 +65,12 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
     meta = {"name": name, "config": config.replace(run_name=None, output_dir=".").to_dict(), "seeds": seeds,
             "runs": runs}
     (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    for s, run in zip(seeds, runs):
+    for k, (s, run) in enumerate(zip(seeds, runs)):
         c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
+        if config.init_policy:  # warm start: run k from run k of a source set (train.warm_start)
+            from .warm_start import init_source
+
+            c = c.replace(init_policy=init_source(config.init_policy, k, n))
         info = set_dir / run / "run_info.json"
         if resume and info.exists() and json.loads(info.read_text()).get("status") in DONE_STATUSES:
             continue  # finished (all steps, or stopped at stop_rmse): nothing to resume

@@ -66,8 +66,8 @@ def make_env(config: TrainConfig):
     parts = [QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
     venv = QuadSB3VecEnv(parts)
     spec = augmenter_spec(config)
-    if spec:  # the error-integral observation (train.obs_integral), the same when the policy flies
-        venv = ErrorIntegralVecEnv(venv, spec["error_integral"], spec["dt"])
+    if spec:  # the error-integral / fine-error observations (train.obs_integral), the same when the policy flies
+        venv = ErrorIntegralVecEnv(venv, spec["error_integral"], spec["dt"], spec.get("fine_error", 0.0))
     venv = VecMonitor(venv, info_keywords=("termination",))
     if config.tracking_reward > 0:  # optional shaping; VecMonitor above still logs the env's reward
         venv = TrackingRewardWrapper(venv, config.tracking_reward, config.tracking_sigma)
@@ -630,6 +630,10 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     run_dir = output_dir / config.name
     ck = run_dir / "checkpoints"
     legacy = False
+    if config.init_policy and not resume:  # refused before any folder is made (a resume ignores it)
+        from .warm_start import check_init_policy
+
+        check_init_policy(config)
     if resume:
         if not (ck / CHECKPOINT_POLICY).exists():
             if not (ck / LEGACY_CHECKPOINT).exists():
@@ -662,6 +666,10 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         model = make_model(config, env, tensorboard_log=tb)
         if resume:
             restore_checkpoint(model, env, ck)
+        elif config.init_policy:  # warm start from a trained policy (train.warm_start)
+            from .warm_start import warm_start
+
+            warm_start(model, env, config)
     if resume:
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
         _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were
