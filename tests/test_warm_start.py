@@ -112,3 +112,15 @@ def test_labelled_parts_let_one_task_appear_twice():
             TrainConfig(task=bad)
     with pytest.raises(ValueError, match="task_env"):
         TrainConfig(task="random+random@hard", task_env={"random@calm": hard})
+
+
+def test_cli_init_policy_flag(source, tmp_path):
+    from train.train import main
+
+    assert main(["--task", "hover", "--timesteps", "0", "--num-envs", "4", "--set", "n_steps=32",
+                 "--set", "batch_size=64", "--set", "net_arch=[16,16]", "--set", "obs_error_integral=0.5",
+                 "--set", "obs_fine_error=0.05", "--set", "initial_noise=0.2", "--set", "episode_length=0.5",
+                 "--eval-freq", "0", "--output", str(tmp_path), "--name", "w", "--init-policy", str(source),
+                 "--no-progress"]) == 0
+    assert load_config(tmp_path / "w" / "config.json").init_policy == str(source)
+    assert load_policy(tmp_path / "w").observation_size == K.OBS_SIZE + 9

@@ -4,6 +4,7 @@
     python -m train.train --residual --task helix --wind moderate_turbulence --randomize uniform15
     python -m train.train --resume runs/ppo_random_s0          # continue from the last checkpoint
     python -m train.train --config train/policies/ppo_tracking/config.json   # repeat a run
+    python -m train.train --config CFG --init-policy train/policies/ppo_tracker --seeds 5   # warm start
 
 (``quad-gym train ...`` is the same entry point, :func:`main`.) One run writes, in
 ``<output_dir>/<run_name>/``:
@@ -25,9 +26,10 @@
   validation evaluation (:mod:`train.scenario_select` chooses among them afterwards).
 
 Steps: (1) seeds and threads; (2) the batched env through the SB3 adapter, VecMonitor and
-VecNormalize; (3) the model (residual: zero-initialised output, so it starts as AGDI);
-(4) a callback that evaluates on held-out validation seeds and checkpoints; (5) learn,
-saving whatever happens; (6) the learning curve. Seeds: see :mod:`train.config`.
+VecNormalize; (3) the model (residual: zero-initialised output, so it starts as AGDI; or a
+warm start, ``init_policy``: :mod:`train.warm_start`); (4) a callback that evaluates on
+held-out validation seeds and checkpoints; (5) learn, saving whatever happens; (6) the
+learning curve. Seeds: see :mod:`train.config`.
 """
 
 from __future__ import annotations
@@ -763,6 +765,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validation episode length in seconds")
     p.add_argument("--eval-freq", dest="eval_freq", type=_count, metavar="N",
                    help="env steps between validation evaluations (0: never; default 200,000)")
+    p.add_argument("--init-policy", dest="init_policy", metavar="POLICY",
+                   help="warm start: begin from this trained policy folder's weights and observation statistics "
+                        "(a policy set with --seeds N: run k from its run k; train.warm_start)")
     p.add_argument("--output", dest="output_dir", help="parent folder of the run folder (default runs/)")
     p.add_argument("--name", dest="run_name",
                    help="run folder name: one plain folder name (no '/', not '.' or '..', not hidden)")
@@ -793,7 +798,7 @@ _CONFIG_FLAGS = {"config": "--config", "preset": "--preset", "algo": "--algo", "
                  "randomize": "--randomize", "residual": "--residual", "action_mode": "--action-mode",
                  "total_timesteps": "--timesteps", "seed": "--seed", "num_envs": "--num-envs",
                  "initial_noise": "--initial-noise", "episode_length": "--episode-length", "eval_task": "--eval-task",
-                 "eval_episode_length": "--eval-episode-length", "eval_freq": "--eval-freq", "output_dir": "--output",
+                 "eval_episode_length": "--eval-episode-length", "eval_freq": "--eval-freq", "init_policy": "--init-policy", "output_dir": "--output",
                  "run_name": "--name", "set": "--set"}
 # the flags that set one TrainConfig field each (the others: --config, --preset, --set)
 _FIELD_FLAGS = tuple(k for k in _CONFIG_FLAGS if k not in ("config", "preset", "set"))
