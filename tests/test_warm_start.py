@@ -52,6 +52,17 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
     pol = load_policy(run)
     assert not np.array_equal(pol.weights["action_net.weight"], src.weights["action_net.weight"])
     assert load_config(run / "config.json").init_policy == str(source)
+    # its lineage: the source's stage first, marked, and the packaged README names the warm start
+    from train.ship_set import _training_line
+
+    (stage,) = [json.loads(line) for line in (run / "stages.jsonl").read_text().splitlines()]
+    src_info = json.loads((source / "run_info.json").read_text())
+    assert stage["warm_start_from"] == str(source) and stage["run_info"] == src_info
+    assert stage["warm_start_steps"] == src_info["num_timesteps"] == 256
+    info = json.loads((run / "run_info.json").read_text())
+    assert _training_line(run, "on", info) == (
+        f"on: 2 stages to 256 (warm start from its policy at 256 steps), then {info['num_timesteps']} steps, "
+        f"{src_info['wall_s']} + {info['wall_s']} s (completed)")
 
 
 def test_warm_start_from_the_shipped_tracker_keeps_its_actions(tmp_path):

@@ -82,11 +82,17 @@ def _training_line(run: Path, name: str, info: dict) -> str:
     """``seedS: N steps, W s (status)``; a resumed run lists its stages (``stages.jsonl``) and their wall clock."""
     stages = run / STAGES_FILE
     lines = stages.read_text().splitlines() if stages.exists() else []
-    earlier = [json.loads(line)["run_info"] or {} for line in lines]
-    if not earlier:
+    stages = [json.loads(line) for line in lines]
+    if not stages:
         return f"{name}: {info.get('num_timesteps')} steps, {info.get('wall_s')} s ({info.get('status')})"
-    parts = [*earlier, info]
-    steps = ", ".join(f"{p.get('num_timesteps')}" for p in parts)
+    parts = [st["run_info"] or {} for st in stages] + [info]
+    steps = ""
+    for st, p in zip(stages + [{}], parts):
+        steps += f"{p.get('num_timesteps')}"
+        if "warm_start_from" in st:  # the counter starts again after a warm start (train.warm_start)
+            steps += f" (warm start from its policy at {st.get('warm_start_steps')} steps), then "
+        elif st:
+            steps += ", "
     walls = " + ".join(f"{p.get('wall_s')}" for p in parts)
     return f"{name}: {len(parts)} stages to {steps} steps, {walls} s ({info.get('status')})"
 

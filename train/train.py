@@ -668,10 +668,12 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         model = make_model(config, env, tensorboard_log=tb)
         if resume:
             restore_checkpoint(model, env, ck)
-        elif config.init_policy:  # warm start from a trained policy (train.warm_start)
-            from .warm_start import warm_start
+        elif config.init_policy:  # warm start from a trained policy (train.warm_start), its lineage kept
+            from .warm_start import inherited_stages, warm_start
 
             warm_start(model, env, config)
+            (run_dir / STAGES_FILE).write_text("".join(json.dumps(st, sort_keys=True) + "\n"
+                                                       for st in inherited_stages(config.init_policy)))
     if resume:
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
         _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were

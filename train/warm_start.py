@@ -15,13 +15,17 @@ observation alike. One change is allowed: the new config may add the fine-error 
 actor and of the critic then gets zero weights for them and the observation statistics mean 0,
 variance 1, so the new run starts out flying exactly as its source did and learns to use them.
 Anything else that differs is a one-line ``ValueError`` naming ``init_policy``.
+
+The new run's ``stages.jsonl`` starts with its source's history (the source's own
+``stages.jsonl`` lines, then its ``config.json`` and ``run_info.json`` marked
+``"warm_start_from"``), so a run's lineage travels with it (``train.ship_set`` lists it).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["init_source", "check_init_policy", "warm_start"]
+__all__ = ["init_source", "check_init_policy", "warm_start", "inherited_stages"]
 
 _FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
 
@@ -102,3 +106,33 @@ def warm_start(model, env, config) -> None:
         env.obs_rms.mean = np.concatenate([np.asarray(norm["mean"], dtype=np.float64), np.zeros(pad)])
         env.obs_rms.var = np.concatenate([np.asarray(norm["var"], dtype=np.float64), np.ones(pad)])
         env.obs_rms.count = float(norm.get("count", 1e4))
+
+
+def inherited_stages(source) -> list[dict]:
+    """The ``stages.jsonl`` lines a run warm-started from the policy folder ``source`` begins with."""
+    import json
+    from pathlib import Path
+
+    from .train import STAGES_FILE
+
+    src = Path(source)
+    if src.is_file():
+        src = src.parent
+    lines = (src / STAGES_FILE).read_text().splitlines() if (src / STAGES_FILE).exists() else []
+    stages = [json.loads(line) for line in lines if line.strip()]
+    info = json.loads((src / "run_info.json").read_text()) if (src / "run_info.json").exists() else None
+    stages.append({"config": json.loads((src / "config.json").read_text()), "run_info": info,
+                   "warm_start_from": str(source), "warm_start_steps": _policy_steps(src, info)})
+    return stages
+
+
+def _policy_steps(src, info) -> int | None:
+    """The training step of the policy a folder ships: its selected checkpoint's, or the final one's."""
+    import json
+
+    kind = (info or {}).get("policy_checkpoint", "final")
+    if kind == "selected" and (src / "selection.json").exists():
+        return int(json.loads((src / "selection.json").read_text())["selected_timesteps"])
+    if kind == "final" and info:
+        return info.get("num_timesteps")
+    return None  # "best": the validation-best policy, step not recorded here
