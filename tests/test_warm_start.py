@@ -65,16 +65,20 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
         f"{src_info['wall_s']} + {info['wall_s']} s (completed)")
 
 
-def test_warm_start_from_the_shipped_tracker_keeps_its_actions(tmp_path):
-    shipped = ROOT / "train/policies/ppo_tracker/seed0"
+@pytest.mark.parametrize("shipped", ["ppo_tracking", "ppo_tracker/seed0"])
+def test_warm_start_from_a_shipped_policy_keeps_its_actions(shipped, tmp_path):
+    """With the fine-error entries added (zero-padded) or already there, the copy acts as its source."""
+    shipped = ROOT / "train/policies" / shipped
     src = load_policy(shipped)
     c = load_config(shipped / "config.json").replace(
-        total_timesteps=0, eval_freq=0, num_envs=10, batch_size=64, output_dir=str(tmp_path), run_name="w", obs_fine_error=0.05,
-        init_policy=str(shipped), progress_bar=False)
+        total_timesteps=0, eval_freq=0, num_envs=10, batch_size=64, output_dir=str(tmp_path), run_name="w",
+        obs_fine_error=src.config.obs_fine_error or 0.05, init_policy=str(shipped), progress_bar=False)
     pol = load_policy(train(c))
-    obs = np.random.default_rng(0).normal(0, 0.2, size=(16, K.OBS_SIZE + 3)).astype(np.float32)
-    fine = np.tanh(np.random.default_rng(1).normal(0, 1, size=(16, 6))).astype(np.float32)
-    np.testing.assert_allclose(pol.act(np.concatenate([obs, fine], 1)), src.act(obs), atol=1e-6)
+    n = src.observation_size
+    assert pol.observation_size == n + (0 if src.config.obs_fine_error else 6)
+    obs = np.random.default_rng(0).normal(0, 0.2, size=(16, pol.observation_size)).astype(np.float32)
+    obs[:, n:] = np.tanh(obs[:, n:] * 5)
+    np.testing.assert_allclose(pol.act(obs), src.act(obs[:, :n]), atol=1e-6)
 
 
 def test_bad_init_policy_is_a_one_line_error_before_any_folder(source, tmp_path):
