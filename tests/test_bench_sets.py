@@ -82,6 +82,17 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
     assert load_policy(runs[0][0]).observation_size == 33
 
 
+def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
+    from train.sets import load_set
+    from train.ship_set import package
+
+    out = package(tiny_set, "fin", "final policies", "retrain", dest_root=tmp_path, checkpoint="final")
+    for (src, name), (dst, _) in zip(load_set(tiny_set), load_set(out)):
+        assert (dst / "policy.safetensors").read_bytes() == (src / "policy.safetensors").read_bytes()
+        assert json.loads((dst / "run_info.json").read_text())["policy_checkpoint"] == "final"
+    assert "each run's policy is its final policy" in (out / "README.md").read_text()
+
+
 def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path):
     import shutil
 

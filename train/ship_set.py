@@ -27,6 +27,7 @@ POLICIES = Path(__file__).resolve().parent / "policies"
 POLICY_FILES = ("policy.safetensors", "policy.json", "obs_norm.json")
 RUN_FILES = ("config.json", "evaluations.csv", "run_info.json", "selection.json", STAGES_FILE)
 CHECKPOINTS = {"best": "validation-best checkpoint (`evaluations.csv`)",
+               "final": "final policy (its last training step)",
                "selected": "checkpoint chosen by `train.scenario_select` on the target scenarios (`selection.json`)"}
 
 
