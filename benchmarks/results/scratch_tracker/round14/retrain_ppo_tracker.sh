@@ -1,5 +1,6 @@
 #!/bin/sh
-# Retrain the from-scratch tracker of round 14 of issue 14.3 (train/policies/ppo_tracker if round 14 shipped it).
+# Retrain round 14 of issue 14.3's from-scratch tracker (shipped as train/policies/ppo_tracker by round 14, then
+# replaced by round 15's final policies of the same runs: round15/retrain_ppo_tracker.sh).
 # 1. round 11's set (its own script; it packages itself as train/policies/ppo_tracker, the source set here);
 # 2. its five runs warm-started (run k from run k) with the fine-error observation, 9 M steps on the five-part mix
 #    that keeps the calm random part and adds the hard one beside it (cand_both14.json: seed base 2e8);
