@@ -65,10 +65,14 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
         f"{src_info['wall_s']} + {info['wall_s']} s (completed)")
 
 
-@pytest.mark.parametrize("shipped", ["ppo_tracking", "ppo_tracker/seed0"])
+@pytest.mark.parametrize("shipped", ["ppo_tracking", "ppo_tracker"])
 def test_warm_start_from_a_shipped_policy_keeps_its_actions(shipped, tmp_path):
     """With the fine-error entries added (zero-padded) or already there, the copy acts as its source."""
+    from train.sets import is_set, load_set
+
     shipped = ROOT / "train/policies" / shipped
+    if is_set(shipped):
+        shipped = load_set(shipped)[0][0]
     src = load_policy(shipped)
     c = load_config(shipped / "config.json").replace(
         total_timesteps=0, eval_freq=0, num_envs=10, batch_size=64, output_dir=str(tmp_path), run_name="w",
