@@ -81,8 +81,8 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
 
 def _training_line(run: Path, name: str, info: dict) -> str:
     """``seedS: N steps, W s (status)``; a resumed run lists its stages (``stages.jsonl``) and their wall clock."""
-    stages = run / STAGES_FILE
-    lines = stages.read_text().splitlines() if stages.exists() else []
+    path = run / STAGES_FILE
+    lines = path.read_text().splitlines() if path.exists() else []
     stages = [json.loads(line) for line in lines]
     if not stages:
         return f"{name}: {info.get('num_timesteps')} steps, {info.get('wall_s')} s ({info.get('status')})"
