@@ -611,10 +611,13 @@ STAGES_FILE = "stages.jsonl"
 def _record_stage(run_dir: Path) -> None:
     """Before a resume overwrites them: append the finished stage's config and run info to ``stages.jsonl``."""
     info = run_dir / "run_info.json"
-    stage = {"config": json.loads((run_dir / "config.json").read_text()),
-             "run_info": json.loads(info.read_text()) if info.exists() else None}
+    _append_stages(run_dir, [{"config": json.loads((run_dir / "config.json").read_text()),
+                              "run_info": json.loads(info.read_text()) if info.exists() else None}])
+
+
+def _append_stages(run_dir: Path, stages: list) -> None:
     with open(run_dir / STAGES_FILE, "a") as f:
-        f.write(json.dumps(stage, sort_keys=True) + "\n")
+        f.write("".join(json.dumps(st, sort_keys=True) + "\n" for st in stages))
 
 
 def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, trust_pickle: bool = False) -> Path:
@@ -632,10 +635,11 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     run_dir = output_dir / config.name
     ck = run_dir / "checkpoints"
     legacy = False
-    if config.init_policy and not resume:  # refused before any folder is made (a resume ignores it)
+    source = None  # a warm start's source policy, checked before any folder is made (a resume ignores it)
+    if config.init_policy and not resume:
         from .warm_start import check_init_policy
 
-        check_init_policy(config)
+        source = check_init_policy(config)
     if resume:
         if not (ck / CHECKPOINT_POLICY).exists():
             if not (ck / LEGACY_CHECKPOINT).exists():
@@ -668,12 +672,11 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         model = make_model(config, env, tensorboard_log=tb)
         if resume:
             restore_checkpoint(model, env, ck)
-        elif config.init_policy:  # warm start from a trained policy (train.warm_start), its lineage kept
+        elif source is not None:  # warm start from a trained policy (train.warm_start), its lineage kept
             from .warm_start import inherited_stages, warm_start
 
-            warm_start(model, env, config)
-            (run_dir / STAGES_FILE).write_text("".join(json.dumps(st, sort_keys=True) + "\n"
-                                                       for st in inherited_stages(config.init_policy)))
+            warm_start(model, env, source)
+            _append_stages(run_dir, inherited_stages(config.init_policy))  # a fresh folder: the file starts here
     if resume:
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
         _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were

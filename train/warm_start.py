@@ -23,6 +23,9 @@ The new run's ``stages.jsonl`` starts with its source's history (the source's ow
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
 __all__ = ["init_source", "check_init_policy", "warm_start", "inherited_stages"]
@@ -76,31 +79,31 @@ def check_init_policy(config):
     return src
 
 
-def warm_start(model, env, config) -> None:
-    """Copy ``config.init_policy``'s weights and observation statistics into a fresh ``model`` and
-    its ``VecNormalize`` ``env`` (zero-padded for added fine-error entries; see the module docstring)."""
+def warm_start(model, env, src) -> None:
+    """Copy the weights and observation statistics of ``src`` (the policy :func:`check_init_policy`
+    returned) into a fresh ``model`` and its ``VecNormalize`` ``env`` (zero-padded for added
+    fine-error entries; see the module docstring)."""
     import torch as th
 
-    src = check_init_policy(config)
     n_new = int(np.prod(model.observation_space.shape))
     n_src = src.observation_size
     own = model.policy.state_dict()
     weights = {}
     for key, target in own.items():
         if key not in src.weights:
-            raise ValueError(f"init_policy: {config.init_policy} has no weight {key!r}")
+            raise ValueError(f"init_policy: {src.path} has no weight {key!r}")
         w = np.asarray(src.weights[key], dtype=np.float32)
         if key in _FIRST_LAYERS and w.shape != tuple(target.shape):
             w = np.concatenate([w, np.zeros((w.shape[0], n_new - n_src), dtype=np.float32)], axis=1)
         if w.shape != tuple(target.shape):
-            raise ValueError(f"init_policy: weight {key} of {config.init_policy} has shape {w.shape}, "
+            raise ValueError(f"init_policy: weight {key} of {src.path} has shape {w.shape}, "
                              f"this model's is {tuple(target.shape)}")
         weights[key] = th.from_numpy(w)
     model.policy.load_state_dict(weights, strict=True)
     norm = src.obs_norm
     if getattr(env, "norm_obs", False):
         if not norm.get("norm_obs", False):
-            raise ValueError(f"init_policy: {config.init_policy} was trained without observation normalisation "
+            raise ValueError(f"init_policy: {src.path} was trained without observation normalisation "
                              "(norm_obs); this config normalises")
         pad = n_new - n_src
         env.obs_rms.mean = np.concatenate([np.asarray(norm["mean"], dtype=np.float64), np.zeros(pad)])
@@ -110,9 +113,6 @@ def warm_start(model, env, config) -> None:
 
 def inherited_stages(source) -> list[dict]:
     """The ``stages.jsonl`` lines a run warm-started from the policy folder ``source`` begins with."""
-    import json
-    from pathlib import Path
-
     from .train import STAGES_FILE
 
     src = Path(source)
@@ -128,8 +128,6 @@ def inherited_stages(source) -> list[dict]:
 
 def _policy_steps(src, info) -> int | None:
     """The training step of the policy a folder ships: its selected checkpoint's, or the final one's."""
-    import json
-
     kind = (info or {}).get("policy_checkpoint", "final")
     if kind == "selected" and (src / "selection.json").exists():
         return int(json.loads((src / "selection.json").read_text())["selected_timesteps"])
