@@ -10,12 +10,9 @@ set -e
 OUT=${1:-runs/retrain_r11}
 SET=$OUT/rates_wp
 HARD='{"waypoints": {"episode_length": 31.75, "initial_noise": 0.1, "randomize": "none", "wind": "none"}, "random": {"randomize": "uniform30", "wind": {"preset": "severe_turbulence", "speed": 8.0, "random_direction": true, "gust_amplitude": 3.0, "gust_period": 6.0}}}'
-python -m quad_gym.cli train --config benchmarks/results/scratch_tracker/round9/cand_rates_wp.json --seeds 5 \
-    --name rates_wp --output "$OUT" --no-progress
+# round 10's runs, trained by its own script (which also selects and packages round 10's set on the way)
+sh benchmarks/results/scratch_tracker/round10/retrain_ppo_tracker.sh "$OUT"
 for s in 0 10000000 20000000 30000000 40000000; do
-    for n in 18000000 27000000; do
-        python -m quad_gym.cli train --resume "$SET/seed$s" --timesteps $n --set max_wall_s=3600 --no-progress
-    done
     python -m quad_gym.cli train --resume "$SET/seed$s" --timesteps 36000000 --set max_wall_s=3600 \
         --set "task_env=$HARD" --no-progress
 done
