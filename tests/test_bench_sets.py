@@ -105,6 +105,8 @@ def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path)
     more = before["num_timesteps"] + 128
     assert main(["--resume", str(run0), "--timesteps", str(more), "--no-progress"]) == 0
     after = json.loads((run0 / "run_info.json").read_text())
+    differs = json.loads((s / "set.json").read_text())["run_config_differs"]  # the resume refreshed set.json
+    assert list(differs) == ["total_timesteps"] and differs["total_timesteps"][run0.name] == more
     out = package(s, "resumed", "a resumed set", "retrain", dest_root=tmp_path / "pol")
     assert (out / run0.name / STAGES_FILE).read_text() == (run0 / STAGES_FILE).read_text()
     line = (f"{run0.name}: 2 stages to {before['num_timesteps']}, {after['num_timesteps']} steps, "

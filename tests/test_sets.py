@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
-from train.sets import SET_FILE, load_set, run_seeds, train_set  # noqa: E402
+from train.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,
@@ -45,6 +45,30 @@ def test_train_set_writes_one_folder_per_seed(tmp_path):
     runs = load_set(d)
     assert [n for _, n in runs] == meta["runs"]
     assert load_config(runs[1][0] / "config.json").seed == 1_000_000
+
+
+def test_set_json_follows_its_runs_after_a_per_run_resume_with_a_changed_config(tmp_path):
+    def fake_train(c, resume=False, overwrite=False):
+        (tmp_path / "s" / c.run_name).mkdir(parents=True)
+        c.to_json(tmp_path / "s" / c.run_name / "config.json")
+
+    d = train_set(TrainConfig(**TINY, output_dir=str(tmp_path), run_name="s"), 2, train_fn=fake_train)
+    runs = json.loads((d / SET_FILE).read_text())["runs"]
+
+    def resume(run, **change):  # what `train --resume SET/RUN --timesteps N --set F=V` writes, then refreshes
+        load_config(d / run / "config.json").replace(**change).to_json(d / run / "config.json")
+        assert refresh_set_config(d, run)
+        return json.loads((d / SET_FILE).read_text())
+
+    meta = resume(runs[0], total_timesteps=512, tracking_reward=0.5)
+    assert meta["config"]["tracking_reward"] == 0.0 and meta["config"]["total_timesteps"] == 256  # not yet shared
+    assert meta["run_config_differs"] == {"total_timesteps": {runs[0]: 512, runs[1]: 256},
+                                          "tracking_reward": {runs[0]: 0.5, runs[1]: 0.0}}
+    meta = resume(runs[1], total_timesteps=512, tracking_reward=0.5)
+    assert "run_config_differs" not in meta  # the runs agree again: it is the set's config
+    assert meta["config"]["tracking_reward"] == 0.5 and meta["config"]["total_timesteps"] == 512
+    assert meta["config"]["seed"] == 0 and meta["runs"] == runs  # per-run fields untouched
+    assert not refresh_set_config(d, "seed42") and not refresh_set_config(tmp_path, runs[0])  # not its run / no set
 
 
 def test_set_with_different_observation_spaces_is_a_one_line_error(tmp_path):

@@ -22,9 +22,11 @@ from pathlib import Path
 
 from .config import VALIDATION_SEED_BASE, TrainConfig, load_config
 
-__all__ = ["SET_FILE", "run_seeds", "train_set", "is_set", "load_set", "set_observation_size"]
+__all__ = ["SET_FILE", "run_seeds", "train_set", "is_set", "load_set", "set_observation_size", "refresh_set_config"]
 
 SET_FILE = "set.json"
+# Fields a set's runs differ in by design (train_set gives each its own); the rest is the set's config.
+PER_RUN_FIELDS = ("seed", "output_dir", "run_name", "init_policy")
 DONE_STATUSES = ("completed", "reached_stop_rmse")
 
 
@@ -115,3 +117,33 @@ def set_observation_size(path) -> int:
     """The (common) observation size of the runs of a set."""
     (run, _), *_ = load_set(path)
     return _obs_size(load_config(run / "config.json"))
+
+
+def refresh_set_config(set_dir, run: str) -> bool:
+    """Keep ``set.json`` true after run ``run`` of the set ``set_dir`` was resumed with a changed config
+    (``quad-gym train --resume SET/RUN --timesteps N --set FIELD=VALUE``): a field on which the set's trained runs
+    now agree becomes the set's; one on which they differ is listed in ``set.json``'s ``"run_config_differs"``
+    (``{field: {run: value}}``) with the set's own value left as it was. Returns False (and writes nothing) when
+    ``set_dir`` is not a set listing ``run``."""
+    set_dir = Path(set_dir)
+    try:
+        meta = json.loads((set_dir / SET_FILE).read_text())
+        if run not in meta["runs"]:
+            return False
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    configs = {r: json.loads((set_dir / r / "config.json").read_text()) for r in meta["runs"]
+               if (set_dir / r / "config.json").is_file()}
+    shared, differs = dict(meta["config"]), {}
+    for field in sorted({k for c in configs.values() for k in c} - set(PER_RUN_FIELDS)):
+        values = {r: c.get(field) for r, c in configs.items()}
+        if len({json.dumps(v, sort_keys=True) for v in values.values()}) == 1:
+            shared[field] = next(iter(values.values()))
+        else:
+            differs[field] = values
+    meta["config"] = shared
+    meta.pop("run_config_differs", None)
+    if differs:
+        meta["run_config_differs"] = differs
+    (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return True

@@ -681,6 +681,9 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
         _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were
         config.to_json(run_dir / "config.json")
+        from .sets import refresh_set_config
+
+        refresh_set_config(output_dir, config.name)  # a run of a set: its set.json says what the runs are now
 
     info = {"status": "running", "resumed_from": int(model.num_timesteps) if resume else None,
             "versions": _versions(), "start_time": time.time()}
