@@ -10,8 +10,5 @@
 set -e
 OUT=${1:-runs/retrain_r17}
 sh benchmarks/results/scratch_tracker/round16/retrain_ppo_tracker.sh "$OUT"
-for k in 0 1 2 3 4; do
-    python -m quad_gym.cli train --resume "$OUT/trk16/seed$((250000000 + k * 5000000))" --timesteps 9000000 \
-        --set tracking_reward=1.0 --no-progress
-done
+sh benchmarks/results/scratch_tracker/round17/train_round17.sh trk17w "$OUT/trk16"
 python -m train.ship_set "$OUT/trk16" ppo_tracker --checkpoint final
