@@ -12,7 +12,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from baselines.rollout import controller_names
+from quad_gym.baselines.rollout import controller_names
 from quad_gym.vehicle import VEHICLE_PRESETS
 
 from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=_HelpFormatter,
     )
-    from train.policy import TRUST_PICKLE_HELP
+    from quad_gym.train.policy import TRUST_PICKLE_HELP
 
     p.add_argument("--controllers", default=",".join(controller_names()),
                    help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")

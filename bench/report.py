@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.rollout import controller_names
+from quad_gym.baselines.rollout import controller_names
 from quad_gym.envs.kernel import REASONS
 from quad_gym.metrics import bootstrap_ci, rate_ci
 

@@ -67,7 +67,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
             p.unlink(missing_ok=True)
     t_start = time.perf_counter()
     if controllers is None:
-        from baselines.rollout import controller_names
+        from quad_gym.baselines.rollout import controller_names
 
         controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,

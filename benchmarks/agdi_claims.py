@@ -37,8 +37,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from baselines.agdi import AGDI, AGDIGains  # noqa: E402
-from baselines.probes import probe, recovery_metrics, step_metrics  # noqa: E402
+from quad_gym.baselines.agdi import AGDI, AGDIGains  # noqa: E402
+from quad_gym.baselines.probes import probe, recovery_metrics, step_metrics  # noqa: E402
 from quad_gym.metrics import bootstrap_ci  # noqa: E402
 from quad_gym.vehicle import X4_FLYER  # noqa: E402
 

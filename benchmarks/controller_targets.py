@@ -43,7 +43,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from baselines.rollout import controller_class, controller_names, episode_record, rollout  # noqa: E402
+from quad_gym.baselines.rollout import controller_class, controller_names, episode_record, rollout  # noqa: E402
 from quad_gym.metrics import WAYPOINT_TOLERANCE, bootstrap_ci  # noqa: E402
 
 CONTROLLERS = controller_names()
@@ -116,7 +116,7 @@ def scenario_b(episodes, seed):
         out[c] = {"position_rmse": pos_ci, "attitude_cmd_rmse_deg": att_ci, "attitude_rmse_deg": att_ref_ci,
                   "chatter": cha_ci, "terminated": term, "episodes": episodes}
         if c in ("agdi", "agdi_paper", "gdi") and "diag" in r.extras:
-            from baselines.agdi import D
+            from quad_gym.baselines.agdi import D
 
             d = r.extras["diag"]
             alive = r.alive & np.isfinite(d[..., D.NU])  # rows with a command of this episode

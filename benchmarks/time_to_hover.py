@@ -60,8 +60,8 @@ def startup(cfg) -> dict:
 
     torch.set_num_threads(1)  # as train() does (TrainConfig.torch_threads = 1)
 
-    from train.evaluate import run_episodes
-    from train.train import make_env, make_model
+    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.train import make_env, make_model
 
     t1 = time.perf_counter()
     small = cfg.replace(num_envs=2, batch_size=64)
@@ -77,12 +77,12 @@ def startup(cfg) -> dict:
 def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict], dict]:
     """Train the preset's set of ``n`` runs (``quad-gym train --preset hover-fast --seeds n``:
     independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
-    from train.config import TEST_SEED_BASE, TrainConfig
-    from train.evaluate import run_episodes, summarize
-    from train.policy import load_policy
-    from train.presets import preset
-    from train.sets import train_set
-    from train.train import train
+    from quad_gym.train.config import TEST_SEED_BASE, TrainConfig
+    from quad_gym.train.evaluate import run_episodes, summarize
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.presets import preset
+    from quad_gym.train.sets import train_set
+    from quad_gym.train.train import train
 
     walls, cpus, loads = {}, {}, {}
 

@@ -38,25 +38,25 @@ sys.path.insert(0, ".")
 which, repeats = sys.argv[1], int(sys.argv[2])
 legacy = __import__("pathlib").Path("baselines/tune_agdi.py").exists()
 if which == "agdi":
-    from baselines.agdi import AGDIGains
+    from quad_gym.baselines.agdi import AGDIGains
     if legacy:
-        import baselines.tune_agdi as T
+        import quad_gym.baselines.tune_agdi as T
     else:
-        from baselines.tuning import agdi as T
+        from quad_gym.baselines.tuning import agdi as T
     g, sc = [AGDIGains()] * 8, list(T.SCENARIOS.values())
     T.evaluate(g[:1], sc[:1], [0])
     run = lambda: float(T.evaluate(g, sc, [0, 1, 2])[0][0])
 else:
-    from baselines.pid import PIDGains
+    from quad_gym.baselines.pid import PIDGains
     rows = np.repeat(PIDGains().to_array()[None], 32, axis=0)
     if legacy:
-        import baselines.tune_baselines as T
+        import quad_gym.baselines.tune_baselines as T
         from quad_gym.vehicle import X4_FLYER
         plants, is_lag = T.make_plants(0, 6, 3, 0.15, 0.05)
         margin = [X4_FLYER.replace(motor_tau=0.075)]
         ev = lambda r: T.evaluate("pid", r, plants, is_lag, margin_plants=margin)
     else:
-        from baselines.tuning import pid_se3 as T
+        from quad_gym.baselines.tuning import pid_se3 as T
         groups = T.plant_groups(0, 6, 3, 0.15, 0.05)
         ev = lambda r: T.evaluate("pid", r, groups, lag_margin_tau=0.075)
     ev(rows[:1])

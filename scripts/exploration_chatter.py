@@ -28,11 +28,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from train.config import TrainConfig  # noqa: E402
-from train.evaluate import run_episodes  # noqa: E402
-from train.policy import load_policy  # noqa: E402
-from train.train import make_env, make_model  # noqa: E402
-from train.vec_env import distinct_batches  # noqa: E402
+from quad_gym.train.config import TrainConfig  # noqa: E402
+from quad_gym.train.evaluate import run_episodes  # noqa: E402
+from quad_gym.train.policy import load_policy  # noqa: E402
+from quad_gym.train.train import make_env, make_model  # noqa: E402
+from quad_gym.train.vec_env import distinct_batches  # noqa: E402
 
 VALIDATION_SEED = 10 ** 9
 PUSHED_MEAN = 2.0  # pre-clip mean of the third actor, in action units (the bound is 1)

@@ -23,11 +23,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from baselines.agdi import AGDI  # noqa: E402
-from bench.scenarios import SCENARIOS  # noqa: E402
+from quad_gym.baselines.agdi import AGDI  # noqa: E402
+from quad_gym.bench.scenarios import SCENARIOS  # noqa: E402
 from quad_gym.envs import layout as L  # noqa: E402
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv  # noqa: E402
-from train.config import VALIDATION_SEED_BASE as VALIDATION_SEED  # noqa: E402  (10^9: never a bench seed)
+from quad_gym.train.config import VALIDATION_SEED_BASE as VALIDATION_SEED  # noqa: E402  (10^9: never a bench seed)
 
 SCENES = ("helix_paper", "random_turbulence", "hover_gusts", "waypoints")
 INTEGRAL_CLAMP = 2.0  # m s: anti-windup

@@ -22,11 +22,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from baselines.rollout import policy_rollout, rollout  # noqa: E402
-from bench.scenarios import SCENARIOS  # noqa: E402
+from quad_gym.baselines.rollout import policy_rollout, rollout  # noqa: E402
+from quad_gym.bench.scenarios import SCENARIOS  # noqa: E402
 from quad_gym.metrics import rmse  # noqa: E402
-from train.config import VALIDATION_SEED_BASE  # noqa: E402
-from train.policy import load_policy  # noqa: E402
+from quad_gym.train.config import VALIDATION_SEED_BASE  # noqa: E402
+from quad_gym.train.policy import load_policy  # noqa: E402
 
 
 def position_error(r) -> np.ndarray:

@@ -425,7 +425,7 @@ def main(argv=None) -> int:
     residual_note = "disabled by --no-residual"
     if not args.no_residual:
         try:
-            import baselines.agdi  # noqa: F401
+            import quad_gym.baselines.agdi  # noqa: F401
 
             modes.append("residual")
             residual_note = "enabled (baselines.agdi:AGDI)"

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 def causes(folder, scenario: str | None = None) -> dict:
     """``{(entrant, scenario): {"counts": Counter(reason), "median_s": float | None}}``."""
-    from bench.results import RESULTS_FILE, read_rows
+    from quad_gym.bench.results import RESULTS_FILE, read_rows
 
     folder = Path(folder)
     groups = json.loads((folder / "aggregate.json").read_text())["groups"]  # entrant -> its runs

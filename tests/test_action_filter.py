@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import quad_gym  # noqa: F401
-from baselines.rollout import policy_rollout
+from quad_gym.baselines.rollout import policy_rollout
 from quad_gym import X4_FLYER
 from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
@@ -82,7 +82,7 @@ def test_the_runner_records_the_filtered_command_the_env_applies():
 
 
 def test_the_chatter_penalty_reads_the_filtered_command():
-    from train.vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv
+    from quad_gym.train.vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv
 
     tau = 0.05
     alpha = math.exp(-0.01 / tau)
@@ -110,7 +110,7 @@ def test_a_bad_time_constant_is_a_named_error_at_construction(value):
 
 
 def test_controllers_refuse_a_filter_their_recorded_command_would_not_match():
-    from baselines.rollout import run_episodes
+    from quad_gym.baselines.rollout import run_episodes
 
     with pytest.raises(ValueError, match="action_time_constant must be 0 for a controller"):
         run_episodes("agdi", dict(CALM, action_time_constant=0.02, episode_length=0.1), [0])
@@ -180,7 +180,7 @@ def test_the_runner_and_the_env_agree_on_the_two_stage_command():
 def test_a_bad_filter_order_is_a_named_error_at_construction(kw, match):
     with pytest.raises(ValueError, match=match):
         gym.make("QuadAGDI-v0", **kw)
-    from train.config import TrainConfig
+    from quad_gym.train.config import TrainConfig
 
     with pytest.raises(ValueError, match="action_filter_order"):
         TrainConfig(**kw)

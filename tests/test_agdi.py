@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from baselines.agdi import (
+from quad_gym.baselines.agdi import (
     AGDI,
     D,
     FLAG_TILT,
@@ -28,8 +28,8 @@ from baselines.agdi import (
     sampled_stiffness_limit,
     scaled_inverse,
 )
-from baselines.rollout import run_episodes
-from baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
+from quad_gym.baselines.rollout import run_episodes
+from quad_gym.baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import CRAZYFLIE2, HUMMINGBIRD, X4_FLYER, P
 

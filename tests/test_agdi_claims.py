@@ -15,9 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from baselines.agdi import AGDI, D, AGDIGains, AGDIPaper, nu_floor_for_stability, paper_gains
-from baselines.probes import probe, recovery_metrics, step_metrics
-from baselines.rollout import rollout
+from quad_gym.baselines.agdi import AGDI, D, AGDIGains, AGDIPaper, nu_floor_for_stability, paper_gains
+from quad_gym.baselines.probes import probe, recovery_metrics, step_metrics
+from quad_gym.baselines.rollout import rollout
 from quad_gym.metrics import episode_metrics
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import X4_FLYER

@@ -15,11 +15,11 @@ from dataclasses import FrozenInstanceError, fields
 import numpy as np
 import pytest
 
-from baselines.mixer import mix_one
-from baselines.pid import PID, PIDGains
-from baselines.se3 import SE3, SE3Gains
-from baselines.base import TUNED_DIR as OUT_DIR
-from baselines.rollout import run_episodes
+from quad_gym.baselines.mixer import mix_one
+from quad_gym.baselines.pid import PID, PIDGains
+from quad_gym.baselines.se3 import SE3, SE3Gains
+from quad_gym.baselines.base import TUNED_DIR as OUT_DIR
+from quad_gym.baselines.rollout import run_episodes
 from quad_gym.dynamics import make_state, simulate, states_to_measured
 from quad_gym.randomization import make_randomization
 from quad_gym.tasks import make_task, reference
@@ -395,7 +395,7 @@ def test_gain_groups_are_disjoint_fields_of_every_controller():
     controller's ``feedback_gains`` in one sweep and its ``filter_constants`` in another:
     both must be fields of its gains dataclass, non-empty and disjoint; AGDI's command
     filter bandwidth is a filter constant, as PID's and SE(3)'s filter time constants are."""
-    from baselines.rollout import controller_class, controller_names
+    from quad_gym.baselines.rollout import controller_class, controller_names
 
     for name in controller_names():
         cls = controller_class(name)

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import bench as B
-from bench.scenarios import (EVAL_SEED_BASE, MAX_EPISODES, SCENARIOS, TRAINING_SEED_LIMIT, check_seed_base,
+import quad_gym.bench as B
+from quad_gym.bench.scenarios import (EVAL_SEED_BASE, MAX_EPISODES, SCENARIOS, TRAINING_SEED_LIMIT, check_seed_base,
                              get_scenario, waypoints_reached)
 
 QUICK = dict(progress=False, plots=False, shipped=False, log=lambda m: None)
@@ -40,7 +40,7 @@ def _csv_without_timing(path):
 # ---------------------------------------------------------------------------------------
 def test_scenarios_build_valid_envs_and_have_disjoint_documented_seeds():
     from quad_gym.envs.batch import EnvConfig
-    from train import config as C
+    from quad_gym.train import config as C
 
     assert list(SCENARIOS) == ["hover_gusts", "waypoints", "helix_paper", "random_turbulence", "sensors_latency",
                                "crazyflie_gusts", "hard"]
@@ -68,7 +68,7 @@ def test_scenarios_build_valid_envs_and_have_disjoint_documented_seeds():
 
 
 def test_any_scenario_runs_on_any_vehicle():
-    from bench.scenarios import on_vehicle
+    from quad_gym.bench.scenarios import on_vehicle
     from quad_gym.envs.batch import EnvConfig
     from quad_gym.vehicle import CRAZYFLIE2, HUMMINGBIRD
 
@@ -83,7 +83,7 @@ def test_any_scenario_runs_on_any_vehicle():
     assert on_vehicle(["hard"], None) == ["hard"]
     with pytest.raises(ValueError, match="vehicle"):
         get_scenario("hard@crazyflie3")
-    from bench.cli import build_parser
+    from quad_gym.bench.cli import build_parser
 
     assert build_parser().parse_args(["--vehicle", "crazyflie2"]).vehicle == "crazyflie2"
     with pytest.raises(SystemExit):
@@ -217,8 +217,8 @@ def test_ray_backend_gives_identical_rows(tmp_path):
 def tiny_policies(tmp_path_factory):
     """Two PPO policies trained for 256 steps by train.train (from scratch, residual on AGDI)."""
     pytest.importorskip("stable_baselines3")
-    from train.config import TrainConfig
-    from train.train import train
+    from quad_gym.train.config import TrainConfig
+    from quad_gym.train.train import train
 
     root = tmp_path_factory.mktemp("policies")
     out = {}
@@ -231,8 +231,8 @@ def tiny_policies(tmp_path_factory):
 
 
 def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
-    from train.actor import ExactActor, check_actor, extract_actor
-    from train.policy import load_policy
+    from quad_gym.train.actor import ExactActor, check_actor, extract_actor
+    from quad_gym.train.policy import load_policy
 
     for path in tiny_policies.values():
         pol = load_policy(path, torch_threads=1)
@@ -248,7 +248,7 @@ def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
 
 
 def test_residual_harness_with_zero_actions_flies_exactly_agdi():
-    from baselines.rollout import policy_rollout, rollout
+    from quad_gym.baselines.rollout import policy_rollout, rollout
 
     kw = get_scenario("hard").env_kwargs()
     kw["episode_length"] = 1.0
@@ -376,8 +376,8 @@ def test_a_rates_policy_flies_with_the_rate_loop_it_was_trained_with(tmp_path):
     import json
     import shutil
 
-    from train.config import TrainConfig
-    from train.train import train
+    from quad_gym.train.config import TrainConfig
+    from quad_gym.train.train import train
 
     loop = {"rate_gain": [10.0, 10.0, 5.0], "rate_limits": [3.0, 3.0, 1.0]}
     cfg = TrainConfig(algo="ppo", total_timesteps=256, num_envs=8, n_steps=32, batch_size=64, n_epochs=1,

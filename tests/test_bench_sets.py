@@ -7,10 +7,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from bench.run import run_bench  # noqa: E402
-from train import aggregate as A  # noqa: E402
-from train.config import TrainConfig  # noqa: E402
-from train.sets import SET_FILE, train_set  # noqa: E402
+from quad_gym.bench.run import run_bench  # noqa: E402
+from quad_gym.train import aggregate as A  # noqa: E402
+from quad_gym.train.config import TrainConfig  # noqa: E402
+from quad_gym.train.sets import SET_FILE, train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=128, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=0,
@@ -55,7 +55,7 @@ def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tm
     for run, integral in zip(meta["runs"], (0.5, 0.0)):
         (bad / run).mkdir()
         (bad / run / "config.json").write_text(json.dumps(dict(cfg, obs_error_integral=integral)))
-    from bench.run import BrokenEntrantError
+    from quad_gym.bench.run import BrokenEntrantError
 
     kw = dict(scenarios=["hover_gusts"], controllers=["agdi"], policies=[(bad, "bad")], shipped=False, episodes=2,
               length_cap=0.5, progress=False, report=False)
@@ -70,9 +70,9 @@ def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tm
 
 
 def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
-    from train.policy import load_policy
-    from train.sets import load_set
-    from train.ship_set import package
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.sets import load_set
+    from quad_gym.train.ship_set import package
 
     out = package(tiny_set, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path)
     runs = load_set(out)
@@ -83,8 +83,8 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
 
 
 def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
-    from train.sets import load_set
-    from train.ship_set import package
+    from quad_gym.train.sets import load_set
+    from quad_gym.train.ship_set import package
 
     out = package(tiny_set, "fin", "final policies", "retrain", dest_root=tmp_path, checkpoint="final")
     for (src, name), (dst, _) in zip(load_set(tiny_set), load_set(out)):
@@ -96,8 +96,8 @@ def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
 def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path):
     import shutil
 
-    from train.ship_set import package
-    from train.train import STAGES_FILE, main
+    from quad_gym.train.ship_set import package
+    from quad_gym.train.train import STAGES_FILE, main
 
     s = shutil.copytree(tiny_set, tmp_path / "tiny")
     run0 = s / json.loads((s / "set.json").read_text())["runs"][0]
@@ -117,7 +117,7 @@ def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path)
 def test_rate_ci_never_collapses_at_all_or_nothing():
     """32/32 successes: the bootstrap of 0/1 outcomes gives [1, 1]; the aggregate's rate CI is
     the wider of it and Wilson's, so it reads [0.89, 1] (and [0, 0.11] for 0/32)."""
-    from bench.aggregate import _rate_ci
+    from quad_gym.bench.aggregate import _rate_ci
     from quad_gym.metrics import wilson_ci
 
     ones = np.ones((1, 32))
@@ -133,7 +133,7 @@ def test_rate_ci_never_collapses_at_all_or_nothing():
 def test_checkpoint_best_flies_each_runs_validation_best_policy(tiny_set, tmp_path):
     import shutil
 
-    from bench.run import BrokenEntrantError
+    from quad_gym.bench.run import BrokenEntrantError
 
     s = tmp_path / "set"
     shutil.copytree(tiny_set, s)
@@ -153,7 +153,7 @@ def test_checkpoint_best_flies_each_runs_validation_best_policy(tiny_set, tmp_pa
     best = run_bench(tmp_path / "best", checkpoint="best", **kw)
     assert metrics(final, "tiny.seed0") != metrics(final, "tiny.seed1000000")  # two different policies
     assert metrics(best, "tiny.seed0") == metrics(best, "tiny.seed1000000") == metrics(final, "tiny.seed1000000")
-    from train.ship_set import package
+    from quad_gym.train.ship_set import package
 
     shipped = package(s, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path / "pol")
     assert json.loads((shipped / meta["runs"][0] / "run_info.json").read_text())["policy_checkpoint"] == "best"

@@ -85,7 +85,7 @@ def test_demo_short_episode_has_a_metric_window(capsys):
 
 
 def test_bench_progress_is_off_without_a_terminal(monkeypatch, tmp_path):
-    import bench.cli as C
+    import quad_gym.bench.cli as C
 
     seen = {}
 

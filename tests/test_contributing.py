@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.rollout import controller_names, run_episodes
+from quad_gym.baselines.rollout import controller_names, run_episodes
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -20,7 +20,7 @@ ALTITUDE_HOLD = textwrap.dedent('''
 
     import numpy as np
 
-    from baselines.base import Controller, Gains
+    from quad_gym.baselines.base import Controller, Gains
 
 
     @dataclass(frozen=True)
@@ -74,8 +74,8 @@ def altitude_hold(tmp_path, monkeypatch):
 
 
 def test_recipe_controller_one_module_and_one_entry_point(altitude_hold, tmp_path):
-    import bench
-    from baselines.demo import main as demo
+    import quad_gym.bench as bench
+    from quad_gym.baselines.demo import main as demo
 
     assert altitude_hold in controller_names()
     hover = dict(task="hover", wind="none", randomize="none", episode_length=6.0)
@@ -91,7 +91,7 @@ def test_recipe_controller_one_module_and_one_entry_point(altitude_hold, tmp_pat
 
 def test_recipe_learned_entrant_is_a_folder(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from bench.plan import SHIPPED_DIR, discover_policies, make_plan
+    from quad_gym.bench.plan import SHIPPED_DIR, discover_policies, make_plan
 
     shipped = [s for s in discover_policies() if (s[0] / "policy.safetensors").exists()]  # a single run, not a set
     assert shipped, "no shipped policy under train/policies/"

@@ -75,7 +75,7 @@ def test_the_residual_default_is_the_registered_name_agdi():
     env = gym.make("QuadAGDI-v0", action_mode="residual", task="hover", wind="none", randomize="none")
     assert type(env.unwrapped.batch.controller).__name__ == "AGDI"
     # A saved config that spells the class out ("module:Class") still loads.
-    env2 = gym.make("QuadAGDI-v0", action_mode="residual", reference_controller="baselines.pid:PID")
+    env2 = gym.make("QuadAGDI-v0", action_mode="residual", reference_controller="quad_gym.baselines.pid:PID")
     assert type(env2.unwrapped.batch.controller).__name__ == "PID"
     with pytest.raises(ValueError, match="reference_controller 'nope'.*registered"):
         gym.make("QuadAGDI-v0", action_mode="residual", reference_controller="nope").reset(seed=0)
@@ -87,7 +87,7 @@ def _fake_distribution(root: Path) -> Path:
     pkg.write_text(textwrap.dedent('''
         """A third-party package: one controller and one quad-gym command."""
         import numpy as np
-        from baselines.base import Controller, Gains
+        from quad_gym.baselines.base import Controller, Gains
 
 
         class HoverThrustGains(Gains):
@@ -131,7 +131,7 @@ def fake_plugin(tmp_path, monkeypatch):
 
 
 def test_a_third_party_distribution_adds_a_controller_and_a_command(fake_plugin, capsys):
-    from baselines.rollout import controller_names, rollout
+    from quad_gym.baselines.rollout import controller_names, rollout
 
     assert "hover_thrust" in controller_names()
     assert plugins.controller_names()[:4] == ("agdi", "gdi", "pid", "se3")  # this project's come first

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import quad_gym  # noqa: F401
-from baselines.agdi import AGDI
-from baselines.rollout import policy_rollout
+from quad_gym.baselines.agdi import AGDI
+from quad_gym.baselines.rollout import policy_rollout
 from quad_gym.envs import layout as L
 from quad_gym.envs.batch import compute_peek
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
@@ -166,7 +166,7 @@ def test_a_bad_accel_scale_is_a_named_error_at_construction(value):
 
 
 def test_training_config_maps_accel_to_the_env_mode_and_refuses_what_it_cannot_do():
-    from train.config import TrainConfig
+    from quad_gym.train.config import TrainConfig
 
     cfg = TrainConfig(residual=True, action_mode="accel", residual_accel_scale=3.0, task="helix")
     kw = cfg.env_kwargs_list()[0]
@@ -183,7 +183,7 @@ def test_training_config_maps_accel_to_the_env_mode_and_refuses_what_it_cannot_d
 
 
 def test_the_residual_penalty_reads_the_applied_correction():
-    from train.vec_env import QuadSB3VecEnv, ResidualPenaltyWrapper
+    from quad_gym.train.vec_env import QuadSB3VecEnv, ResidualPenaltyWrapper
 
     make = lambda: QuadSB3VecEnv(QuadAGDIVectorEnv(num_envs=2, action_mode="residual_accel",  # noqa: E731
                                                    autoreset_mode="SameStep", **SCENE))
@@ -197,7 +197,7 @@ def test_the_residual_penalty_reads_the_applied_correction():
 
 def test_the_chatter_penalty_reads_the_command_each_part_of_a_task_mix_flew():
     from quad_gym import X4_FLYER
-    from train.vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv
+    from quad_gym.train.vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv
 
     def make():
         parts = [QuadAGDIVectorEnv(num_envs=k, action_mode="residual_accel", autoreset_mode="SameStep",

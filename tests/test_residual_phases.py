@@ -20,10 +20,10 @@ def test_position_error_is_the_distance_to_the_reference(load_script):
 
 
 def test_agdi_window_rmse_is_the_bench_record_and_the_policy_flies_every_step(load_script):
-    from baselines.rollout import run_episodes
-    from bench.scenarios import SCENARIOS
+    from quad_gym.baselines.rollout import run_episodes
+    from quad_gym.bench.scenarios import SCENARIOS
     from quad_gym.metrics import rmse
-    from train.config import VALIDATION_SEED_BASE
+    from quad_gym.train.config import VALIDATION_SEED_BASE
 
     mod = load_script("residual_phases")
     sc = SCENARIOS["hover_gusts"]

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from baselines.rollout import controller_class, rollout, run_episodes
+from quad_gym.baselines.rollout import controller_class, rollout, run_episodes
 
 SHORT = dict(task="helix", wind="paper", randomize="paper", episode_length=1.0)
 
@@ -97,7 +97,7 @@ def test_a_policy_flies_in_its_action_mode_and_has_the_reference_attitude_error(
 def test_rollout_takes_a_controller_factory_and_run_episodes_a_class():
     from functools import partial
 
-    from baselines.pid import PID
+    from quad_gym.baselines.pid import PID
 
     factory = partial(PID, gains=PID.Gains())
     a = rollout(factory, num_envs=1, seed=4, **SHORT)
@@ -121,7 +121,7 @@ def test_streamed_metrics_equal_the_per_episode_ones():
     (quad_gym.metrics.MetricStream); every record equals episode_metrics' on the full time
     series: episodes of different lengths side by side (a hover that ends first, runs
     terminated before ``skip``, blocks of 64 steps crossed), with the steady-state chatter."""
-    from baselines.pid import PID
+    from quad_gym.baselines.pid import PID
     from quad_gym.vehicle import X4_FLYER
 
     hover = dict(task="hover", wind="gusts", randomize="uniform15", episode_length=0.7)
@@ -152,7 +152,7 @@ def test_scenarios_with_different_kernel_settings_fly_in_one_batch_as_each_alone
     three scenarios share one batch, the last has its own), with a scenario that ends first
     in the middle (then the scenarios around it are stepped apart); every streamed record is
     bit-identical to its scenario flown alone."""
-    from baselines.pid import PID
+    from quad_gym.baselines.pid import PID
     from quad_gym.vehicle import X4_FLYER
 
     a = dict(task="helix", wind="paper", randomize="uniform15", episode_length=0.9, max_tilt_deg=80.0)
@@ -186,7 +186,7 @@ def test_a_repeated_streamed_run_starts_from_its_kept_reset_and_flies_the_same()
     """A controller's streamed run keeps its batch just after the reset (keyed on the envs'
     configs, the seeds and the initial state); the same run again starts from a copy of it
     (no env reset) and gives the same records; another initial state is another reset."""
-    from baselines import rollout as R
+    from quad_gym.baselines import rollout as R
 
     R._RESET_CACHE.clear()
     groups, seeds, rest = [SHORT, dict(SHORT, randomize="uniform15")], [[1, 2], [3]], {"velocity": (0.0, 0.0, 0.0)}

@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from train.config import TrainConfig  # noqa: E402
+from quad_gym.train.config import TrainConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
@@ -66,7 +66,7 @@ def _legacy_files(tmp_path):
 
 # -- policies ---------------------------------------------------------------------------------
 def test_malicious_policy_files_do_not_run_without_the_flag(tmp_path):
-    from train.policy import PickleRefusedError, UnsafeLoadWarning, load_policy
+    from quad_gym.train.policy import PickleRefusedError, UnsafeLoadWarning, load_policy
 
     folder, mz, mp = _legacy_files(tmp_path)
     for target in (folder, folder / "model.zip"):
@@ -91,7 +91,7 @@ def test_bench_refuses_a_malicious_policy_and_names_the_flag(tmp_path):
 
 
 def test_train_resume_refuses_a_malicious_checkpoint(tmp_path):
-    from train.train import main
+    from quad_gym.train.train import main
 
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
@@ -105,8 +105,8 @@ def test_train_resume_refuses_a_malicious_checkpoint(tmp_path):
 
 
 def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp_path):
-    from train.policy import convert_legacy, load_policy
-    from train.train import make_env, make_model
+    from quad_gym.train.policy import convert_legacy, load_policy
+    from quad_gym.train.train import make_env, make_model
 
     cfg = _tiny(tmp_path)
     env = make_env(cfg)
@@ -131,8 +131,8 @@ def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp
 
 
 def test_safe_policy_files_name_only_allowed_classes(tmp_path):
-    from train.policy import load_policy
-    from train.train import make_env, make_model, save_policy
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.train import make_env, make_model, save_policy
 
     cfg = _tiny(tmp_path)
     env = make_env(cfg)
@@ -150,7 +150,7 @@ def test_safe_policy_files_name_only_allowed_classes(tmp_path):
 def test_safe_policy_loads_without_torch(tmp_path):
     """The shipped policies load into the float64 actor with numpy only (as the bench's workers do)."""
     code = ("import sys; sys.modules['torch'] = None; sys.modules['stable_baselines3'] = None\n"
-            "from train.policy import load_policy\n"
+            "from quad_gym.train.policy import load_policy\n"
             "spec = load_policy('train/policies/ppo_tracking').actor_spec()\n"
             "print(spec['params'].dtype, spec['table'].shape[0])\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
@@ -163,7 +163,7 @@ def test_safe_policy_loads_without_torch(tmp_path):
 def test_checkpoint_restores_weights_optimizer_and_statistics(tmp_path, algo):
     import torch
 
-    from train.train import make_env, make_model, restore_checkpoint, save_checkpoint
+    from quad_gym.train.train import make_env, make_model, restore_checkpoint, save_checkpoint
 
     cfg = _tiny(tmp_path, algo=algo)
     env = make_env(cfg)
@@ -204,7 +204,7 @@ def test_run_name_must_be_one_plain_folder_name(name):
 
 
 def test_cli_rejects_dangerous_names_and_leaves_files(tmp_path, monkeypatch, capsys):
-    from train.train import main
+    from quad_gym.train.train import main
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "precious.txt").write_text("keep")
@@ -216,7 +216,7 @@ def test_cli_rejects_dangerous_names_and_leaves_files(tmp_path, monkeypatch, cap
 
 
 def test_overwrite_deletes_only_marked_run_folders(tmp_path, monkeypatch):
-    from train.train import RUN_MARKER, _check_deletable, train
+    from quad_gym.train.train import RUN_MARKER, _check_deletable, train
 
     victim = tmp_path / "victim"
     victim.mkdir()
@@ -246,7 +246,7 @@ def test_overwrite_deletes_only_marked_run_folders(tmp_path, monkeypatch):
 
 
 def test_overwrite_replaces_a_real_run(tmp_path):
-    from train.train import train
+    from quad_gym.train.train import train
 
     cfg = _tiny(tmp_path, eval_freq=0, checkpoint_freq=0, total_timesteps=128)
     run = train(cfg)
@@ -258,7 +258,7 @@ def test_overwrite_replaces_a_real_run(tmp_path):
 def test_sigterm_during_training_saves_and_records_the_status(tmp_path):
     cfg = _tiny(tmp_path, total_timesteps=10_000_000, eval_freq=0, checkpoint_freq=128, run_name="long")
     cfg.to_json(tmp_path / "cfg.json")
-    proc = subprocess.Popen([sys.executable, "-m", "train.train", "--config", str(tmp_path / "cfg.json")],
+    proc = subprocess.Popen([sys.executable, "-m", "quad_gym.train.train", "--config", str(tmp_path / "cfg.json")],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     info_file = tmp_path / "long" / "run_info.json"
     first_checkpoint = tmp_path / "long" / "checkpoints" / "last.json"  # learn() is running
@@ -291,7 +291,7 @@ def _metrics(rows):
 
 
 def test_bench_resume_skips_counts_and_reflies_bad_lines_only(tmp_path):
-    import bench as B
+    import quad_gym.bench as B
 
     first = B.run_bench(tmp_path, **BENCH_SMALL, **BENCH_QUICK)
     path = tmp_path / B.RESULTS_FILE
@@ -315,8 +315,8 @@ def test_bench_resume_skips_counts_and_reflies_bad_lines_only(tmp_path):
 
 
 def test_bench_refuses_a_second_process_on_the_same_out(tmp_path, capsys):
-    import bench as B
-    from bench.results import BenchLockedError, OutputLock
+    import quad_gym.bench as B
+    from quad_gym.bench.results import BenchLockedError, OutputLock
 
     with OutputLock(tmp_path):
         with pytest.raises(BenchLockedError, match=f"pid {os.getpid()}"):
@@ -331,7 +331,7 @@ def test_bench_refuses_a_second_process_on_the_same_out(tmp_path, capsys):
 
 @pytest.mark.parametrize("where", ["file", "under_file", "proc"])
 def test_bench_unusable_out_is_one_line(tmp_path, capsys, where):
-    import bench as B
+    import quad_gym.bench as B
 
     (tmp_path / "f").write_text("keep")
     out = {"file": tmp_path / "f", "under_file": tmp_path / "f" / "out", "proc": Path("/proc/quad_gym_bench")}[where]
@@ -345,8 +345,8 @@ def test_bench_unusable_out_is_one_line(tmp_path, capsys, where):
 def test_bench_disk_full_is_one_line_and_resumes(tmp_path, capsys, monkeypatch):
     import errno
 
-    import bench as B
-    from bench import results as R
+    import quad_gym.bench as B
+    from quad_gym.bench import results as R
 
     args = ["--out", str(tmp_path), "--controllers", "agdi", "--no-shipped", "--episodes", "6", "--chunk", "2",
             "--scenarios", "hover_gusts", "--episode-length", "0.5", "--workers", "1", "--no-plots"]
@@ -394,7 +394,7 @@ def test_bench_broken_or_missing_policy_is_an_error_unless_skipped(tmp_path):
 
 
 def test_bench_unreachable_ray_fails_fast_with_the_address():
-    from bench.backends import make_backend
+    from quad_gym.bench.backends import make_backend
 
     t0 = time.time()
     with pytest.raises(RuntimeError, match="127.0.0.1:1"):
@@ -440,7 +440,7 @@ def test_bench_killed_leaves_no_worker_holding_stdout(tmp_path, sig):
 # -- rates and summary.csv --------------------------------------------------------------------------
 def test_wilson_interval_is_the_one_rate_interval():
     from quad_gym.metrics import rate_ci, wilson_ci
-    from train.evaluate import wilson_ci as train_wilson
+    from quad_gym.train.evaluate import wilson_ci as train_wilson
 
     assert train_wilson is wilson_ci  # one implementation
     lo, hi = wilson_ci(32, 32)
@@ -456,7 +456,7 @@ def test_wilson_interval_is_the_one_rate_interval():
 def test_bench_summary_has_wilson_success_and_one_column_per_termination(tmp_path):
     import csv
 
-    import bench as B
+    import quad_gym.bench as B
     from quad_gym.envs.kernel import REASONS
 
     res = B.run_bench(tmp_path, **dict(BENCH_SMALL, episodes=4), **dict(BENCH_QUICK, report=True))

@@ -8,7 +8,7 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize  # noqa: E402
 
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv  # noqa: E402
-from train.vec_env import QuadSB3VecEnv  # noqa: E402
+from quad_gym.train.vec_env import QuadSB3VecEnv  # noqa: E402
 
 KW = dict(task="hover", wind="none", randomize="uniform15", initial_noise=0.3)
 
@@ -129,7 +129,7 @@ def test_mixed_parts_concatenate_with_global_seeds():
     assert obs.shape == (5, 30) and rew.shape == (5,) and len(infos) == 5
     with pytest.raises(ValueError, match="observation and action spaces"):
         QuadSB3VecEnv([QuadAGDIVectorEnv(num_envs=1, autoreset_mode="SameStep", **KW),
-                       QuadAGDIVectorEnv(num_envs=1, autoreset_mode="SameStep", action_mode="residual", reference_controller="baselines.pid:PID", **KW)])
+                       QuadAGDIVectorEnv(num_envs=1, autoreset_mode="SameStep", action_mode="residual", reference_controller="quad_gym.baselines.pid:PID", **KW)])
 
 
 def test_vecnormalize_and_vecmonitor_wrap_and_run():

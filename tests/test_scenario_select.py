@@ -10,11 +10,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from bench.run import BrokenEntrantError, run_bench  # noqa: E402
-from train.config import TrainConfig  # noqa: E402
-from train.scenario_select import _ratios, evaluated_policies, main, misses, parse_bounds, score, select  # noqa: E402
-from train.sets import SET_FILE, train_set  # noqa: E402
-from train.ship_set import package  # noqa: E402
+from quad_gym.bench.run import BrokenEntrantError, run_bench  # noqa: E402
+from quad_gym.train.config import TrainConfig  # noqa: E402
+from quad_gym.train.scenario_select import _ratios, evaluated_policies, main, misses, parse_bounds, score, select  # noqa: E402
+from quad_gym.train.sets import SET_FILE, train_set  # noqa: E402
+from quad_gym.train.ship_set import package  # noqa: E402
 
 # a residual on AGDI: its first evaluation (step 0) is AGDI itself
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
@@ -130,7 +130,7 @@ def test_missing_selection_and_missing_kept_policies_are_named(tmp_path):
     ("nowhere=1.0", r"--targets: unknown scenario 'nowhere'; allowed: .*waypoints"),
 ])
 def test_bad_bounds_name_the_option(text, match):
-    from bench.scenarios import SCENARIOS
+    from quad_gym.bench.scenarios import SCENARIOS
 
     with pytest.raises(ValueError, match=match):
         parse_bounds(text, "--targets", SCENARIOS)

@@ -1,6 +1,6 @@
 """The validation-only selection rule of train/selection.py."""
 
-from train.selection import select
+from quad_gym.train.selection import select
 
 
 def _row(scale, seed, rmse, chatter, crashes=0):

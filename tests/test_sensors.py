@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import quad_gym  # noqa: F401
-from baselines.rollout import rollout
+from quad_gym.baselines.rollout import rollout
 from quad_gym.dynamics import quat_to_rotmat
 from quad_gym.envs import layout as L
 from quad_gym.sensors import SENSOR_PRESETS, SensorSpec, make_sensors

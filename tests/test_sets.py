@@ -6,8 +6,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
-from train.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
+from quad_gym.train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
+from quad_gym.train.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,
@@ -85,7 +85,7 @@ def test_set_with_different_observation_spaces_is_a_one_line_error(tmp_path):
 
 
 def test_cli_seeds_trains_a_set_and_rejects_bad_counts(tmp_path, capsys):
-    from train.train import main
+    from quad_gym.train.train import main
 
     assert main(["--seeds", "0", "--output", str(tmp_path)]) == 2
     assert "--seeds" in capsys.readouterr().err
@@ -107,8 +107,8 @@ def test_cli_seeds_trains_a_set_and_rejects_bad_counts(tmp_path, capsys):
 
 
 def test_preset_and_stop_rmse(tmp_path):
-    from train.presets import PRESETS, preset
-    from train.train import train
+    from quad_gym.train.presets import PRESETS, preset
+    from quad_gym.train.train import train
 
     for name in PRESETS:
         TrainConfig(**preset(name))  # every preset is a valid config
@@ -131,9 +131,9 @@ SHIPPED_SETS = sorted(p for p in POLICIES.iterdir() if (p / SET_FILE).exists()) 
 
 @pytest.mark.parametrize("folder", SHIPPED_SETS, ids=[p.name for p in SHIPPED_SETS])
 def test_shipped_sets_load_and_every_run_flies(folder):
-    from train.config import TEST_SEED_BASE
-    from train.evaluate import run_episodes
-    from train.policy import load_policy
+    from quad_gym.train.config import TEST_SEED_BASE
+    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.policy import load_policy
 
     runs = load_set(folder)
     assert len(runs) >= 5 and (folder / "README.md").exists()

@@ -13,8 +13,8 @@ import torch as th  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
-from train.config import TrainConfig  # noqa: E402
-from train.smooth_ppo import SmoothPPO, mean_actions, next_step_index  # noqa: E402
+from quad_gym.train.config import TrainConfig  # noqa: E402
+from quad_gym.train.smooth_ppo import SmoothPPO, mean_actions, next_step_index  # noqa: E402
 
 PPO_KW = dict(n_steps=64, batch_size=32, n_epochs=3, seed=3, device="cpu",
               policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16, 16])))
@@ -135,8 +135,8 @@ def test_config_validates_the_terms():
 
 
 def test_a_smoothed_run_trains_saves_as_ppo_and_resumes(tmp_path):
-    from train.policy import load_policy
-    from train.train import main, make_env, make_model, train
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.train import main, make_env, make_model, train
 
     cfg = TrainConfig(task="hover", episode_length=0.5, total_timesteps=256, num_envs=4, n_steps=32, batch_size=64,
                       n_epochs=1, eval_freq=128, eval_episodes=2, checkpoint_freq=128, progress_bar=False,

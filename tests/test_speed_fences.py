@@ -142,7 +142,7 @@ def test_every_cached_kernel_of_the_package_is_fenced():
 def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():
     """The controllers' cached kernels inline quad_gym's mixer and fold its vehicle
     constants: their stamp covers both packages, so an edit in either recompiles them."""
-    from baselines import agdi, pid, se3
+    from quad_gym.baselines import agdi, pid, se3
 
     qg = str(Path(quad_gym.__file__).resolve().parent)
     bl = str(Path(agdi.__file__).resolve().parent)

@@ -13,8 +13,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("ray.tune")
 
-from train.config import TrainConfig  # noqa: E402
-from train.sweep import connect_ray, main, parse_space, trial_name, validate_space  # noqa: E402
+from quad_gym.train.config import TrainConfig  # noqa: E402
+from quad_gym.train.sweep import connect_ray, main, parse_space, trial_name, validate_space  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
@@ -66,7 +66,7 @@ def test_ray_address_that_accepts_but_never_answers_does_not_hang():
     port = srv.getsockname()[1]
     try:
         t0 = time.monotonic()
-        p = subprocess.run([sys.executable, "-m", "train.sweep", "--ray-address", f"127.0.0.1:{port}",
+        p = subprocess.run([sys.executable, "-m", "quad_gym.train.sweep", "--ray-address", f"127.0.0.1:{port}",
                             "--connect-timeout", "2", "--grid", "gamma=[0.9]"], capture_output=True, text=True,
                            timeout=120, cwd=ROOT)
         assert p.returncode == 2

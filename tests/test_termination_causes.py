@@ -2,7 +2,7 @@
 
 import json
 
-from bench.results import row_checksum
+from quad_gym.bench.results import row_checksum
 
 
 def _row(entrant, scenario, termination, duration, seed):

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
+from quad_gym.train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
 
 POLICIES = Path(__file__).resolve().parents[1] / "train" / "policies"
 
@@ -91,7 +91,7 @@ def test_config_json_roundtrip_and_mix(tmp_path):
 
 
 def test_main_rejects_bad_config(capsys):
-    from train.train import main
+    from quad_gym.train.train import main
 
     assert main(["--algo", "ppo", "--timesteps", "-5"]) == 2
     assert "total_timesteps" in capsys.readouterr().err
@@ -100,7 +100,7 @@ def test_main_rejects_bad_config(capsys):
 def test_validation_actions_equal_sb3_predict_bit_for_bit(tmp_path):
     """The validation callback's direct deterministic forward pass is SB3's predict(), for PPO
     (plain and gSDE, large gains pushing some actions past the box) and SAC (which goes through predict)."""
-    from train.train import deterministic_action, make_env, make_model
+    from quad_gym.train.train import deterministic_action, make_env, make_model
 
     obs = np.random.default_rng(0).normal(0, 3, (7, 30)).astype(np.float32)
     for kw in ({"algo": "ppo", "action_bias": "hover"}, {"algo": "ppo", "use_sde": True}, {"algo": "sac"}):
@@ -120,8 +120,8 @@ def test_validation_actions_equal_sb3_predict_bit_for_bit(tmp_path):
 # -- smoke runs -----------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
-    from train.policy import load_policy
-    from train.train import train
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.train import train
 
     run = train(_tiny(tmp_path, algo=algo))
     for f in ("config.json", "run_info.json", ".quad_gym_run", "policy.safetensors", "policy.json", "obs_norm.json",
@@ -151,8 +151,8 @@ def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_actions_identical_after_save_and_load(tmp_path, algo):
-    from train.policy import load_policy
-    from train.train import make_env, make_model, save_policy
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.train import make_env, make_model, save_policy
 
     cfg = _tiny(tmp_path, algo=algo)
     env = make_env(cfg)
@@ -167,8 +167,8 @@ def test_actions_identical_after_save_and_load(tmp_path, algo):
 
 
 def test_same_seed_same_result(tmp_path):
-    from train.policy import load_policy
-    from train.train import train
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.train import train
 
     a = load_policy(train(_tiny(tmp_path / "a", eval_freq=0)))
     b = load_policy(train(_tiny(tmp_path / "b", eval_freq=0)))
@@ -178,7 +178,7 @@ def test_same_seed_same_result(tmp_path):
 
 
 def test_resume_continues_from_last_checkpoint(tmp_path):
-    from train.train import main, train
+    from quad_gym.train.train import main, train
 
     run = train(_tiny(tmp_path))
     assert main(["--resume", str(run), "--timesteps", "512", "--no-progress"]) == 0
@@ -191,7 +191,7 @@ def test_resume_continues_from_last_checkpoint(tmp_path):
 
 
 def test_a_resume_keeps_each_earlier_stage_in_stages_jsonl(tmp_path):
-    from train.train import STAGES_FILE, main, train
+    from quad_gym.train.train import STAGES_FILE, main, train
 
     run = train(_tiny(tmp_path))
     first = {f: (run / f).read_text() for f in ("config.json", "run_info.json")}
@@ -211,7 +211,7 @@ def test_a_resume_keeps_each_earlier_stage_in_stages_jsonl(tmp_path):
 
 
 def test_interrupt_saves_what_was_learned(tmp_path, monkeypatch):
-    import train.train as T
+    import quad_gym.train.train as T
 
     original = T._callback_class
 
@@ -241,7 +241,7 @@ def _write(cfg, path):
 
 
 def test_load_policy_errors_name_the_file(tmp_path):
-    from train.policy import UnsafeLoadWarning, load_policy
+    from quad_gym.train.policy import UnsafeLoadWarning, load_policy
 
     with pytest.raises(FileNotFoundError, match="policy.safetensors"):
         load_policy(tmp_path)
@@ -258,9 +258,9 @@ def test_load_policy_errors_name_the_file(tmp_path):
 # -- residual -----------------------------------------------------------------------------
 @pytest.mark.parametrize("algo,sde", [("ppo", False), ("ppo", True), ("sac", False), ("td3", False)])
 def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
-    from train.evaluate import run_episodes
-    from train.policy import load_policy
-    from train.train import make_env, make_model, save_policy
+    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.policy import load_policy
+    from quad_gym.train.train import make_env, make_model, save_policy
 
     cfg = _tiny(tmp_path, algo=algo, residual=True, task="helix", wind="moderate_turbulence",
                 randomize="uniform15", initial_noise=0.0, episode_length=1.0, use_sde=sde)
@@ -273,7 +273,7 @@ def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
     cfg.to_json(tmp_path / "p" / "config.json")
     pol = load_policy(tmp_path / "p")
     kw = pol.env_kwargs()
-    assert kw["action_mode"] == "residual" and kw["reference_controller"] == "baselines.agdi:AGDI"
+    assert kw["action_mode"] == "residual" and kw["reference_controller"] == "quad_gym.baselines.agdi:AGDI"
     seeds = [7, 8, 9]
     a = pol.act(np.random.default_rng(0).normal(size=(5, 34)).astype(np.float32))
     assert np.all(a == 0.0)
@@ -290,8 +290,8 @@ SHIPPED = sorted(p for p in POLICIES.iterdir() if (p / "policy.safetensors").exi
 
 @pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_shipped_policy_loads_and_flies(folder):
-    from train.evaluate import run_episodes
-    from train.policy import load_policy
+    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.policy import load_policy
 
     pol = load_policy(folder)
     for f in ("policy.json", "obs_norm.json", "config.json", "README.md", "curve.png"):
@@ -313,7 +313,7 @@ def test_tensorboard_eval_points_are_at_their_timesteps_and_include_the_final_on
 
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    from train.train import train
+    from quad_gym.train.train import train
 
     run = train(_tiny(tmp_path, tensorboard=True, total_timesteps=300, checkpoint_freq=0))
     with open(run / "evaluations.csv") as f:
@@ -331,7 +331,7 @@ def test_tensorboard_eval_points_are_at_their_timesteps_and_include_the_final_on
 def test_progress_bar_total_is_the_steps_really_run_and_off_without_a_terminal(tmp_path, monkeypatch, capsys):
     import io
 
-    import train.train as T
+    import quad_gym.train.train as T
 
     cfg = _tiny(tmp_path, total_timesteps=300, eval_freq=0, checkpoint_freq=0, progress_bar=True)
     monkeypatch.setattr(sys, "stdout", io.StringIO())
@@ -359,7 +359,7 @@ def test_config_rejects_randomization_that_cannot_hover_at_construction():
 def test_residual_penalty_subtracts_w_mean_square_of_the_applied_residual():
     """Same seeds, same actions: the wrapped reward is the env's minus w mean_i a_i^2 of the
     applied (clipped) residual action, including the step that ends an episode."""
-    from train.vec_env import QuadSB3VecEnv, ResidualPenaltyWrapper
+    from quad_gym.train.vec_env import QuadSB3VecEnv, ResidualPenaltyWrapper
 
     kw = dict(task="hover", action_mode="residual", residual_scale=0.05, episode_length=0.05, wind="moderate_turbulence")
     plain, wrapped = QuadSB3VecEnv.make(2, **kw), ResidualPenaltyWrapper(QuadSB3VecEnv.make(2, **kw), 0.7)
@@ -389,7 +389,7 @@ def test_a_rates_run_with_its_own_rate_loop_trains_and_validates(tmp_path):
     custom rate_gain / rate_limits must not trip the task lookup, which validates the env
     settings without the action mode)."""
     pytest.importorskip("stable_baselines3")
-    from train.train import train
+    from quad_gym.train.train import train
 
     cfg = TrainConfig(algo="ppo", total_timesteps=512, num_envs=8, n_steps=32, batch_size=64, n_epochs=1,
                       eval_freq=256, eval_episodes=2, eval_episode_length=0.5, checkpoint_freq=0, tensorboard=False,

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from baselines.agdi import AGDIGains
-from baselines.tuning import agdi as TA
-from baselines.tuning import pid_se3 as TP
-from baselines.tuning.objective import Weights, run_score
-from baselines.tuning.search import evolution_strategy, random_search
+from quad_gym.baselines.agdi import AGDIGains
+from quad_gym.baselines.tuning import agdi as TA
+from quad_gym.baselines.tuning import pid_se3 as TP
+from quad_gym.baselines.tuning.objective import Weights, run_score
+from quad_gym.baselines.tuning.search import evolution_strategy, random_search
 
 SHORT = [TA.Scenario("hover", "hover", "moderate_turbulence", "uniform15", 0.0, 1.0, 0.5),
          TA.Scenario("helix", "helix", "paper", "paper", 0.0, 1.5, 2.0, 2e-4)]  # with attitude-sensor noise
@@ -65,7 +65,7 @@ def test_random_search_keeps_the_incumbent_unless_a_candidate_is_better():
 
 
 def test_pid_objective_flags_a_slow_loop_and_counts_the_lag_plants():
-    from baselines.pid import PIDGains
+    from quad_gym.baselines.pid import PIDGains
 
     groups = TP.plant_groups(0, 2, 2, 0.15, 0.05)
     assert [len(g[1]) for g in groups] == [2, 1, 1] and [g[2] for g in groups] == [False, True, True]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import quad_gym  # noqa: F401  (registers the env)
-from baselines.rollout import rollout
+from quad_gym.baselines.rollout import rollout
 from quad_gym.dynamics import derivative, make_state
 from quad_gym.envs import kernel as K
 from quad_gym.mixer import mix_numpy

@@ -9,11 +9,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from quad_gym.envs import kernel as K  # noqa: E402
-from train.config import TrainConfig, load_config  # noqa: E402
-from train.evaluate import run_episodes  # noqa: E402
-from train.policy import load_policy  # noqa: E402
-from train.sets import train_set  # noqa: E402
-from train.train import train  # noqa: E402
+from quad_gym.train.config import TrainConfig, load_config  # noqa: E402
+from quad_gym.train.evaluate import run_episodes  # noqa: E402
+from quad_gym.train.policy import load_policy  # noqa: E402
+from quad_gym.train.sets import train_set  # noqa: E402
+from quad_gym.train.train import train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
@@ -53,7 +53,7 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
     assert not np.array_equal(pol.weights["action_net.weight"], src.weights["action_net.weight"])
     assert load_config(run / "config.json").init_policy == str(source)
     # its lineage: the source's stage first, marked, and the packaged README names the warm start
-    from train.ship_set import _training_line
+    from quad_gym.train.ship_set import _training_line
 
     (stage,) = [json.loads(line) for line in (run / "stages.jsonl").read_text().splitlines()]
     src_info = json.loads((source / "run_info.json").read_text())
@@ -68,7 +68,7 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
 @pytest.mark.parametrize("shipped", ["ppo_tracking", "ppo_tracker"])
 def test_warm_start_from_a_shipped_policy_keeps_its_actions(shipped, tmp_path):
     """With the fine-error entries added (zero-padded) or already there, the copy acts as its source."""
-    from train.sets import is_set, load_set
+    from quad_gym.train.sets import is_set, load_set
 
     shipped = ROOT / "train/policies" / shipped
     if is_set(shipped):
@@ -134,7 +134,7 @@ def test_labelled_parts_let_one_task_appear_twice():
 
 
 def test_cli_init_policy_flag(source, tmp_path):
-    from train.train import main
+    from quad_gym.train.train import main
 
     assert main(["--task", "hover", "--timesteps", "0", "--num-envs", "4", "--set", "n_steps=32",
                  "--set", "batch_size=64", "--set", "net_arch=[16,16]", "--set", "obs_error_integral=0.5",

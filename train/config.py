@@ -93,7 +93,7 @@ class TrainConfig:
     # controller's acceleration, env "residual_accel")
     action_mode: str = "rotors"
     residual: bool = False  # learn a residual on top of reference_controller
-    reference_controller: str = "baselines.agdi:AGDI"
+    reference_controller: str = "quad_gym.baselines.agdi:AGDI"
     residual_scale: float = 0.1
     residual_accel_scale: float = 2.0  # m/s^2 per action unit (action_mode "accel" only)
     action_time_constant: float = 0.0  # s, the env's action low-pass (0: off; QuadAGDI-v0 docstring)

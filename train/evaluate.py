@@ -44,7 +44,7 @@ def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int
     ``record=True``, ``positions`` / ``references`` (T, N, 3) of the whole run (NaN after
     an episode's end). ``max_steps`` caps the episodes (seconds = steps / control rate).
     """
-    from baselines.rollout import run_episodes as fly
+    from quad_gym.baselines.rollout import run_episodes as fly
 
     kw = dict(env_kwargs)
     if max_steps is not None:

@@ -142,10 +142,10 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests); ``since``
     (env steps) leaves out the kept policies of earlier steps (e.g. to choose within the stage a ``--resume``
     added)."""
-    from bench.results import clean
-    from bench.run import run_bench
+    from quad_gym.bench.results import clean
+    from quad_gym.bench.run import run_bench
 
-    from baselines.rollout import controller_names
+    from quad_gym.baselines.rollout import controller_names
 
     chatter, survival = dict(chatter or {}), dict(survival or {})
     if reference not in controller_names():
@@ -307,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from bench.scenarios import SCENARIOS
+    from quad_gym.bench.scenarios import SCENARIOS
 
     args = build_parser().parse_args(argv)
     try:

@@ -61,7 +61,7 @@ def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
     sends zero actions (in residual mode: AGDI alone)."""
     import numpy as np
 
-    from baselines.rollout import run_episodes
+    from quad_gym.baselines.rollout import run_episodes
     from quad_gym.metrics import bootstrap_ci
 
     if act is None:

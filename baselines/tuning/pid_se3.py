@@ -291,7 +291,7 @@ def tune(kind: str, args, log=print) -> dict:
         "start_gains_metrics_check_plants": _summary(ev_out, 0, ev_out["is_lag"]),
         "protocol": {
             "task": "quad_gym 'helix' task from rest at its start (0, 10, 2), no wind",
-            "runner": "baselines.rollout.run_episodes", "duration_s": args.duration, "t_skip_s": args.t_skip,
+            "runner": "quad_gym.baselines.rollout.run_episodes", "duration_s": args.duration, "t_skip_s": args.t_skip,
             "dt": DT, "param_error": args.param_error, "seeds": args.seeds, "lag_seeds": args.lag_seeds,
             "lag_motor_tau_s": args.lag, "lag_margin": args.lag_margin, "check_seeds": args.check_seeds,
             "seed": args.seed,

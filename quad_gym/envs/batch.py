@@ -284,6 +284,8 @@ def load_controller(spec, vehicle, dt, num_envs):
         try:
             if ":" in spec:
                 mod, _, name = spec.partition(":")
+                if mod.partition(".")[0] in ("baselines", "train", "bench"):
+                    mod = "quad_gym." + mod  # named before the layers moved under one namespace
                 factory = getattr(importlib.import_module(mod), name)
             else:
                 factory = plugins.controller_class(spec)
