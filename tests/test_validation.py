@@ -179,14 +179,14 @@ def test_make_passes_unknown_kwargs_as_a_named_value_error():
 
 
 def test_the_soak_input_fuzzer_finds_no_unnamed_silent_or_late_failure():
-    """scripts/soak.py's hostile-input phase, a short run: every invalid input is a named
+    """benchmarks/soak.py's hostile-input phase, a short run: every invalid input is a named
     ValueError at construction, every valid one runs (the oracle is independent)."""
     import importlib.util
     from pathlib import Path
 
     from quad_gym.randomization import RANDOMIZABLE
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "soak.py"
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "soak.py"
     spec = importlib.util.spec_from_file_location("soak_for_test", path)
     soak = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(soak)

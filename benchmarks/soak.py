@@ -33,8 +33,8 @@ exception at a later reset or step), a *false rejection* (a valid input refused)
 
 Writes a JSON summary (``--output``) and exits with status 1 when anything failed.
 
-    python scripts/soak.py --episodes 20000 --seed 1 --output soak_results.json
-    python scripts/soak.py --episodes 2000 --inputs 500 --output soak_results.json
+    python benchmarks/soak.py --episodes 20000 --seed 1 --output soak_results.json
+    python benchmarks/soak.py --episodes 2000 --inputs 500 --output soak_results.json
 """
 
 from __future__ import annotations
