@@ -76,7 +76,8 @@ controller for residual policies; microseconds, wall clock).
 Modules: :mod:`bench.cli` (command line), :mod:`bench.run` (``run_bench``),
 :mod:`bench.plan` (entrants, jobs to fly), :mod:`bench.jobs` (one job: episodes -> rows),
 :mod:`bench.results` (the JSON-lines store and code fingerprint), :mod:`bench.scenarios`,
-:mod:`bench.report` (aggregates, table, CSV, ``report.md``), :mod:`bench.plots`,
+:mod:`bench.report` (aggregates, table, CSV, ``report.md`` with its termination causes),
+:mod:`bench.targets` (``--targets FILE``: bounds on ratios to AGDI, ``targets.txt``), :mod:`bench.plots`,
 :mod:`bench.backends` (local processes, Ray).
 """
 

@@ -19,6 +19,7 @@ from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
 from .results import RESULTS_FILE, BenchOutputError
 from .run import BrokenEntrantError, StopRun, run_bench
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base, on_vehicle
+from .targets import TargetsError, load_targets
 
 __all__ = ["build_parser", "main"]
 
@@ -111,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cap every episode at S seconds (quick smoke runs; the numbers are then not the benchmark's)")
     p.add_argument("--stop-after", type=int, default=None, metavar="K",
                    help="stop after K jobs, as if interrupted (finish later with the same command)")
+    p.add_argument("--targets", default=None, metavar="FILE",
+                   help="a TOML or JSON file of per-scenario bounds on each learned entrant's IQM ratio to AGDI's "
+                        "(position_rmse, position_max, chatter) and on its rates (max_terminated, min_success); "
+                        "writes OUT/targets.txt and exits 1 when a target is unmet (docs/benchmark.md)")
     p.add_argument("--no-plots", action="store_true", help="write report.md without the PNG plots")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bars (none anyway when stdout is not a terminal)")
@@ -129,6 +134,7 @@ def main(argv=None) -> int:
             raise argparse.ArgumentTypeError("--scenarios: give at least one scenario")
         scenarios = on_vehicle(scenarios, args.vehicle)
         policies = [parse_policy_arg(t) for t in args.policy]
+        targets = load_targets(args.targets, scenarios) if args.targets else None
     except (argparse.ArgumentTypeError, ValueError) as e:
         parser.error(str(e))
     if args.episodes < 1:
@@ -155,7 +161,8 @@ def main(argv=None) -> int:
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
-                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint)
+                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
+                        targets=targets)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
@@ -165,7 +172,7 @@ def main(argv=None) -> int:
         print(f"\nquad-gym bench: {how}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
         return 143 if isinstance(e, Terminated) else 130
-    except (BrokenEntrantError, BenchOutputError) as e:
+    except (BrokenEntrantError, BenchOutputError, TargetsError) as e:
         if args.debug:
             raise
         print(f"quad-gym bench: error: {e}", file=sys.stderr)
@@ -193,6 +200,11 @@ def main(argv=None) -> int:
     print(f"\n{len(res['rows'])} episodes in {res['wall_s']:.1f} s (loading entrants {ph['plan_s']:.1f} s, "
           f"episodes {ph['jobs_s']:.1f} s, report {ph.get('report_s', 0.0):.1f} s); results: {res['out'] / RESULTS_FILE}, "
           f"summary: {res['out'] / 'summary.csv'}, report: {res['out'] / 'report.md'}", flush=True)
+    if targets is not None:
+        print("\n" + res["targets_table"])
+        if not all(r["met"] for r in res["targets"]):
+            print(f"quad-gym bench: targets unmet (see {res['out'] / 'targets.txt'})", file=sys.stderr)
+            return 1
     return 1 if res["errors"] else 0
 
 

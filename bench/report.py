@@ -26,7 +26,7 @@ from quad_gym.metrics import bootstrap_ci, rate_ci
 
 from .scenarios import get_scenario
 
-__all__ = ["METRICS", "TIMING", "aggregate", "format_table", "write_summary_csv", "write_report", "entrant_colors"]
+__all__ = ["METRICS", "TIMING", "aggregate", "termination_causes", "format_table", "write_summary_csv", "write_report", "entrant_colors"]
 
 # key, label, unit, scale for display, log axis in bar charts
 METRICS = (
@@ -94,6 +94,8 @@ def aggregate(rows, plan) -> list:
                 if reason != "none":
                     reasons[reason] = reasons.get(reason, 0) + 1
             item["terminations"] = reasons
+            item["termination_times"] = [float(r["metrics"]["duration"]) for r in rs
+                                         if r["metrics"].get("termination", "none") != "none"]
             item["crashes"] = sum(reasons.values())
             item["crash_rate"] = rate_ci([r["metrics"].get("termination", "none") != "none" for r in rs])
             if rs and "waypoints_total" in rs[0]["metrics"]:
@@ -103,8 +105,45 @@ def aggregate(rows, plan) -> list:
         for name, path, reason in plan.skipped:
             out.append({"scenario": sname, "entrant": name, "kind": "policy", "detail": "", "n": 0,
                         "expected": plan.episodes, "status": "skipped", "reason": reason, "path": path,
-                        "metrics": {}, "timing": {}, "terminations": {}, "crashes": 0})
+                        "metrics": {}, "timing": {}, "terminations": {}, "termination_times": [], "crashes": 0})
     return out
+
+
+def termination_causes(summary, groups) -> list:
+    """How episodes ended, per scenario and entrant group (a set's runs pooled; ``groups``:
+    :func:`bench.aggregate.groups`): ``{"scenario", "entrant", "episodes", "counts": {reason: n},
+    "median_s"}``, ``median_s`` the median time to termination of the terminated episodes (None if
+    none). A flip is a lost attitude, out of bounds a lost position, a crash a ground contact."""
+    by = {(it["scenario"], it["entrant"]): it for it in summary if it["status"] != "skipped"}
+    out = []
+    for sname in dict.fromkeys(it["scenario"] for it in summary):
+        for g, runs in groups.items():
+            items = [by[(sname, r)] for r in runs if (sname, r) in by]
+            if not items:
+                continue
+            counts, times = {}, []
+            for it in items:
+                for reason, n in it["terminations"].items():
+                    counts[reason] = counts.get(reason, 0) + n
+                times += it["termination_times"]
+            out.append({"scenario": sname, "entrant": g, "episodes": sum(it["n"] for it in items), "counts": counts,
+                        "median_s": float(np.median(times)) if times else None})
+    return out
+
+
+def _termination_section(summary, plan) -> list:
+    from .aggregate import groups
+
+    causes = termination_causes(summary, groups(plan))
+    reasons = [r for r in REASONS if r != "none" and any(c["counts"].get(r) for c in causes)]
+    L = ["## Termination causes", "", "Episodes that ended early, by the env's reason, per entrant (a set's runs "
+         "pooled): flip = lost attitude, out_of_bounds = lost position, crash = ground contact; median time to "
+         "termination of those episodes.", ""]
+    if not reasons:
+        return L + ["No episode ended early.", ""]
+    rows = [[c["scenario"], c["entrant"], c["episodes"], *(c["counts"].get(r, 0) for r in reasons),
+             "—" if c["median_s"] is None else f"{c['median_s']:.2f}"] for c in causes]
+    return L + [_md_table(["scenario", "entrant", "episodes", *reasons, "median s to termination"], rows), ""]
 
 
 # ---------------------------------------------------------------------------------------
@@ -328,6 +367,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
                 r[3] += f" ({it['waypoints'][0]}/{it['waypoints'][1]} wp)"
             rows.append(r)
         L += [_md_table(heads, rows), ""]
+    L += _termination_section(summary, plan)
     if plot_note:
         L += ["## Plots", "", plot_note, ""]
     if files:

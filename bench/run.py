@@ -49,7 +49,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
-              skip_broken=False, checkpoint="final") -> dict:
+              skip_broken=False, checkpoint="final", targets=None) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -58,7 +58,9 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     written (a simulated interruption: rerun with ``resume=True`` to finish). A policy that
     cannot be loaded raises :class:`BrokenEntrantError` unless ``skip_broken`` (then it is
     reported as skipped). ``checkpoint="best"`` / ``"selected"``: the run folders in ``policies`` fly
-    that policy (:func:`bench.plan.run_checkpoint`), not their final one. Lines of ``results.jsonl`` that are unreadable, mistyped or fail
+    that policy (:func:`bench.plan.run_checkpoint`), not their final one. ``targets``: a
+    :class:`bench.targets.Targets` checked against the plan before any episode flies and evaluated
+    after (``result["targets"]``, one row per entrant and target; ``targets.txt``). Lines of ``results.jsonl`` that are unreadable, mistyped or fail
     their checksum are skipped, counted and flown again; valid rows are always kept."""
     out = Path(out)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
@@ -78,6 +80,11 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
                                  + " (pass --skip-broken to run without it)")
     if not plan.entrants:
         raise BrokenEntrantError("nothing to run: no controller or policy entrant is left")
+    if targets is not None:
+        from .aggregate import groups
+        from .targets import check_against_plan
+
+        check_against_plan(targets, plan, groups(plan))  # a bad file fails before any episode flies
     read_stats = ReadStats()
     stored = [row_key(r) for r in read_rows(results_path, read_stats)]
     if read_stats.skipped:
@@ -148,6 +155,14 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
     agg = write_aggregates(out, rows, plan, plots=report and plots)
     result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
+    if targets is not None:
+        from . import targets as T
+        from .aggregate import groups
+
+        grp = groups(plan)
+        result["targets"] = T.evaluate(targets, agg["aggregate"], grp, T.learned_groups(plan, grp))
+        result["targets_table"] = T.format_targets(targets, result["targets"])
+        T.write_targets(out, result["targets_table"])
     if report:
         seen, traces = set(), []
         for t in read_traces(traces_path):  # one trace per row (a resumed job may have written one twice)

@@ -42,19 +42,3 @@ class StubReferenceController:
 @pytest.fixture
 def stub_controller():
     return StubReferenceController
-
-
-@pytest.fixture
-def load_script():
-    """``load_script("name")``: the module ``scripts/name.py`` (scripts are not a package)."""
-    import importlib.util
-    from pathlib import Path
-
-    def load(name: str):
-        path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
-        spec = importlib.util.spec_from_file_location(f"{name}_for_test", path)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        return mod
-
-    return load
