@@ -239,6 +239,20 @@ def _script_text(command) -> str | None:
     return main.read_text(encoding="utf-8") if main.is_file() else ""
 
 
+def script_defines(source: str, option: str) -> bool:
+    """Whether a script's argparse source defines ``option``: as a literal, as the ``--no-``
+    form of a ``BooleanOptionalAction``, or generated from a field name (``"--" + name``)."""
+    def literal(opt):
+        return f'"{opt}"' in source or f"'{opt}'" in source
+
+    if literal(option):
+        return True
+    if option.startswith("--no-") and "BooleanOptionalAction" in source and literal("--" + option[5:]):
+        return True
+    generated = re.search(r"""f["']--\{|["']--["']\s*\+""", source)
+    return bool(generated) and re.search(rf"\b{option[2:].replace('-', '_')}\b", source) is not None
+
+
 def command_problems(refs) -> list:
     from quad_gym import plugins
 
@@ -262,7 +276,7 @@ def command_problems(refs) -> list:
             text = _script_text(command)
             if text is None:
                 problems.append(f"{name}: no such {'script' if what == 'script' else 'module'}")
-            elif option not in (None, "--help") and f'"{option}"' not in text and f"'{option}'" not in text:
+            elif option not in (None, "--help") and not script_defines(text, option):
                 problems.append(f"{name} {option}: the script defines no such option")
     return problems
 
@@ -340,6 +354,7 @@ def test_the_checks_accept_what_exists():
     text = ("`train/policies/ppo_tracker` and [agdi](docs/agdi.md), `quad_gym.baselines.rollout.run_episodes`, "
             "`python -m quad_gym.train.evaluate x --baseline`, `runs/<run>:mine`, `quad-gym bench --targets F`, "
             "`git show 0654c0d:benchmarks/results/residual_round24/RULE.md`, `ray start --head`, "
+            "`python examples/cleanrl_ppo.py --total-timesteps 1`, `python benchmarks/speed.py --no-peers`, "
             "| `quad-gym demo` | `--seconds` |\n| `quad-gym select` | `--since` |")
     assert all(p.exists() for _, p in path_refs(text, ROOT / "README.md"))
     assert not [r for r in module_refs(text) if module_problem(r)]
