@@ -175,6 +175,7 @@ def test_rate_bounds_are_absolute_and_a_missing_value_is_unmet(tmp_path):
     assert "—" in T.format_targets(tg, last)
 
 
+@pytest.mark.slow  # flies a small bench
 def test_cli_targets_exit_1_when_unmet_0_when_met_and_2_on_a_bad_file(tmp_path, capsys):
     args = ["--out", str(tmp_path / "out"), "--controllers", "agdi,pid", "--no-shipped", "--scenarios", "hover_gusts",
             "--episodes", "2", "--episode-length", "0.5", "--no-plots", "--no-progress", "--workers", "1"]
