@@ -359,3 +359,24 @@ def test_the_checks_accept_what_exists():
     assert all(p.exists() for _, p in path_refs(text, ROOT / "README.md"))
     assert not [r for r in module_refs(text) if module_problem(r)]
     assert not command_problems(command_refs(text))
+
+
+HISTORY = re.compile(r"\b([0-9a-f]{7,40}\^?):([\w./-]+)")
+
+
+def history_refs(text: str) -> list:
+    """``COMMIT:path`` records named by the docs (``git show 0654c0d:...``), placeholders
+    (``roundN``) left out."""
+    return [f"{c}:{p.rstrip('.')}" for c, p in HISTORY.findall(text) if not re.search(r"[a-z]N\b", p)]
+
+
+def test_every_record_the_docs_point_to_in_git_history_exists():
+    import subprocess
+
+    refs = sorted({r for doc in DOCS for r in history_refs(doc.read_text(encoding="utf-8"))})
+    assert len(refs) >= 3
+    out = subprocess.run(["git", "-C", str(ROOT), "cat-file", "--batch-check"], input="\n".join(refs) + "\n",
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    missing = [r for r, line in zip(refs, out) if line.endswith("missing")]
+    assert not missing, "records named in the docs that git history does not hold:\n" + "\n".join(missing)
+    assert history_refs("`git show 0654c0d:benchmarks/results/residual_roundN/RULE.md`") == []
