@@ -11,7 +11,9 @@ What counts as a reference:
   so are not references; placeholders (``<run>``, ``*``, ``{}``) and ``COMMIT:path`` are skipped;
 * a module: ``python -m MODULE``, ``import MODULE`` / ``from MODULE import NAME`` in a fenced
   block, and any dotted name starting with ``quad_gym.`` (the longest prefix that is a module,
-  then one attribute defined at its top level);
+  then one attribute defined at its top level); a dependency's modules need only the
+  dependency installed; ``baselines.``, ``train.`` and ``bench.`` names are stale (they resolve
+  from a checkout only);
 * a command: ``quad-gym SUB``; an option ``--opt`` belongs to the last command named before it
   in the same paragraph (a table is one paragraph, a fenced block's continued line is one line):
   a subcommand's parser, or the source of a ``python -m MODULE`` / ``python path.py`` script;
@@ -203,6 +205,8 @@ def module_problem(dotted: str) -> str | None:
     parts = dotted.split(".")
     if parts[0] in LAYER_FOLDERS:  # resolvable from a checkout only, not once installed
         return f"{parts[0]} is a folder of the checkout: import it as quad_gym.{dotted}"
+    if parts[0] != "quad_gym":  # a dependency (torchrl, gymnasium): installed, not imported (torch is slow)
+        return None if _find(parts[0]) else f"no module {parts[0]!r} installed"
     for k in range(len(parts), 0, -1):
         spec = _find(".".join(parts[:k]))
         if spec is None:
