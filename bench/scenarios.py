@@ -52,9 +52,10 @@ Scenarios (default episode length; ``--full`` length where it differs)
     The paper's scenario B conditions (helix, ``"paper"`` wind, -10 % parameters) flown
     through a motion-capture sensor model (``sensors="mocap"``: 0.5 mm position, 10 mm/s
     velocity, 0.1 deg attitude noise, the BMI088 gyro's noise and bias; sources in
-    :mod:`quad_gym.sensors`) with 20 ms of latency: 15 ms measurement delay (the
-    capture-and-radio pipeline) and 5 ms actuation delay. Metrics on the true state after
-    5 s. Success: no termination and max position error <= 0.5 m.
+    :mod:`quad_gym.sensors`) with 20 ms of latency: 16 ms measurement delay (the
+    capture-and-radio pipeline) and 4 ms actuation delay. (Declared 15 + 5 ms until the
+    latency rounding was fixed; on the 2 ms physics grid they always acted as 16 + 4 ms, which
+    the scenario now says, so its rows are unchanged.) Metrics on the true state after 5 s. Success: no termination and max position error <= 0.5 m.
 
 ``crazyflie_gusts`` (10 s)
     The ``hover_gusts`` conditions (2 m/s mean + 3 m/s, 5 s gusts) on the Crazyflie 2.x
@@ -232,12 +233,12 @@ SCENARIOS: dict = {
             name="sensors_latency",
             title="Helix B through mocap sensors with 20 ms latency",
             env={"task": "helix", "wind": "paper", "randomize": "paper", "sensors": "mocap",
-                 "latency": {"measurement": 0.015, "actuation": 0.005}},
+                 "latency": {"measurement": 0.016, "actuation": 0.004}},
             length=20.0,
             bound=0.5,
             seed_offset=50_000,
             skip=5.0,
-            description="scenario B conditions; mocap noise + BMI088 gyro; 15 ms measurement + 5 ms actuation "
+            description="scenario B conditions; mocap noise + BMI088 gyro; 16 ms measurement + 4 ms actuation "
                         "delay; metrics after 5 s",
         ),
         Scenario(

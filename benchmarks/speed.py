@@ -724,8 +724,8 @@ def main(argv=None):
         cases.append(vector_env_case("vec_n4096_sensors", "make_vec N=4096, sensors='onboard'", 4096,
                                      sensors="onboard"))
         cases.append(vector_env_case("vec_n4096_sensors_latency",
-                                     "make_vec N=4096, sensors='mocap', latency 15 ms meas + 5 ms act", 4096,
-                                     sensors="mocap", latency={"measurement": 0.015, "actuation": 0.005}))
+                                     "make_vec N=4096, sensors='mocap', latency 16 ms meas + 4 ms act", 4096,
+                                     sensors="mocap", latency={"measurement": 0.016, "actuation": 0.004}))
         cases.append(kernel_case("kernel_n4096", "fused kernel N=4096, defaults", 4096))
         cases.append(kernel_case("kernel_n4096_nowind", "fused kernel N=4096, wind=None", 4096, wind=None))
     cases.append(reset_case("reset_random_20s", "reset(), task 'random' (20 s)", task="random"))

@@ -10,7 +10,7 @@ from gymnasium.envs.registration import register, registry
 
 from .randomization import RANDOMIZATION_PRESETS, Randomization, make_randomization
 from .tasks import TASK_NAMES, make_task
-from .vehicle import CRAZYFLIE2, HUMMINGBIRD, VEHICLE_PRESETS, X4_FLYER, Vehicle, make_vehicle, with_aero
+from .vehicle import CRAZYFLIE2, HUMMINGBIRD, VEHICLE_PRESETS, X4_FLYER, Vehicle, make_vehicle, with_aero, with_motor_lag
 from .wind import WIND_PRESETS, WindSpec, make_wind
 
 __version__ = "0.1.0"
@@ -23,6 +23,7 @@ __all__ = [
     "VEHICLE_PRESETS",
     "make_vehicle",
     "with_aero",
+    "with_motor_lag",
     "WindSpec",
     "WIND_PRESETS",
     "make_wind",

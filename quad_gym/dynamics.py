@@ -50,7 +50,7 @@ from numba import njit
 
 from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
 from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K,
-                      P_MASS, P_MOTOR_TAU, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z,
+                      P_MASS, P_MOTOR_TAU, P_MOTOR_TAU_DOWN, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z,
                       P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
 
 __all__ = [
@@ -164,16 +164,16 @@ def _motor_decay(s, tau_m):
 
 @njit(cache=True, inline="always")
 def _rotor_forces(w0, wc, e, v):
-    """(sum w^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``wc + (w0 - wc) e`` (exact
-    motor lag, ``e`` from :func:`_motor_decay`).
+    """(sum w^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``wc + (w0 - wc) e_i`` (exact
+    motor lag, ``e`` the 4-tuple of per-rotor decays from :func:`_motor_decay`).
 
     The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
     any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
     +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc."""
-    w1 = wc[0] + (w0[0] - wc[0]) * e
-    w2 = wc[1] + (w0[1] - wc[1]) * e
-    w3 = wc[2] + (w0[2] - wc[2]) * e
-    w4 = wc[3] + (w0[3] - wc[3]) * e
+    w1 = wc[0] + (w0[0] - wc[0]) * e[0]
+    w2 = wc[1] + (w0[1] - wc[1]) * e[1]
+    w3 = wc[2] + (w0[2] - wc[2]) * e[2]
+    w4 = wc[3] + (w0[3] - wc[3]) * e[3]
     a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
     db, k = v[8], v[9]
     tx = db * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
@@ -215,18 +215,25 @@ def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
 
     ``wc``: saturated rotor commands (4-tuple); ``e``: the motor decays at 0, h/2 and h
-    (:func:`_motor_decay`); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`.
+    (:func:`_motor_decay`) of spin-up, then the same three of spin-down; ``wind``, ``v``,
+    ``va``, ``aero``: see :func:`_rb_derivative`. Each rotor takes the decays of its direction:
+    with the command constant over the substep it approaches it without crossing, so the
+    direction at the start holds throughout and the lag stays exact.
     Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
     vectorises.
     """
     hh = 0.5 * h
     w0 = (x[13], x[14], x[15], x[16])
-    f = _rotor_forces(w0, wc, e[0], v)
+    u1, u2, u3, u4 = wc[0] >= w0[0], wc[1] >= w0[1], wc[2] >= w0[2], wc[3] >= w0[3]
+    ea = (e[0] if u1 else e[3], e[0] if u2 else e[3], e[0] if u3 else e[3], e[0] if u4 else e[3])
+    eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
+    ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
+    f = _rotor_forces(w0, wc, ea, v)
     k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v, va, aero)
-    f = _rotor_forces(w0, wc, e[1], v)
+    f = _rotor_forces(w0, wc, eb, v)
     k2 = _stage(x, k1, hh, f, wind, v, va, aero)
     k3 = _stage(x, k2, hh, f, wind, v, va, aero)
-    f = _rotor_forces(w0, wc, e[2], v)
+    f = _rotor_forces(w0, wc, ec, v)
     k4 = _stage(x, k3, h, f, wind, v, va, aero)
     h6 = h / 6.0
     y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
@@ -243,11 +250,10 @@ def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     y11 = x[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
     y12 = x[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
     # Motors: exact solution of the first-order lag.
-    e1 = e[2]
-    m1 = wc[0] + (w0[0] - wc[0]) * e1
-    m2 = wc[1] + (w0[1] - wc[1]) * e1
-    m3 = wc[2] + (w0[2] - wc[2]) * e1
-    m4 = wc[3] + (w0[3] - wc[3]) * e1
+    m1 = wc[0] + (w0[0] - wc[0]) * ec[0]
+    m2 = wc[1] + (w0[1] - wc[1]) * ec[1]
+    m3 = wc[2] + (w0[2] - wc[2]) * ec[2]
+    m4 = wc[3] + (w0[3] - wc[3]) * ec[3]
     # Keep the quaternion on the unit sphere.
     n = math.sqrt(y6 * y6 + y7 * y7 + y8 * y8 + y9 * y9)
     y6 /= n
@@ -276,8 +282,9 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     c0, c1, c2, c3 = wcmd[0], wcmd[1], wcmd[2], wcmd[3]
     wc = (lo if c0 < lo else (hi if c0 > hi else c0), lo if c1 < lo else (hi if c1 > hi else c1),
           lo if c2 < lo else (hi if c2 > hi else c2), lo if c3 < lo else (hi if c3 > hi else c3))
-    tau_m = p[P_MOTOR_TAU]
-    e = (_motor_decay(0.0, tau_m), _motor_decay(0.5 * dt, tau_m), _motor_decay(dt, tau_m))
+    tau_m, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
+    e = (_motor_decay(0.0, tau_m), _motor_decay(0.5 * dt, tau_m), _motor_decay(dt, tau_m),
+         _motor_decay(0.0, tau_d), _motor_decay(0.5 * dt, tau_d), _motor_decay(dt, tau_d))
     w = (wind[0], wind[1], wind[2])
     v = _vehicle(p)
     va = _aero(p)
@@ -304,7 +311,7 @@ _B_WIND = 21
 _B_VEH = 24
 _B_AERO = _B_VEH + _VEH
 _B_DECAY = _B_AERO + _AER
-_B_AIRBORNE = _B_DECAY + 3  # 1.0 once the vehicle has been above the airborne height
+_B_AIRBORNE = _B_DECAY + 6  # 1.0 once the vehicle has been above the airborne height
 _B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any substep
 _BLOCK_ROWS = _B_CRASH + 1
 
@@ -326,7 +333,8 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
                  buf[o + 19, i], buf[o + 20, i], buf[o + 21, i])
             o = _B_AERO
             va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i])
-            e = (buf[_B_DECAY, i], buf[_B_DECAY + 1, i], buf[_B_DECAY + 2, i])
+            o = _B_DECAY
+            e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
             y, contact = _rk4_substep(x, wc, e, w, v, va, dt, aero)
             up = buf[_B_AIRBORNE, i]
             buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
@@ -356,10 +364,13 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         for j in range(_AER):
             buf[_B_AERO + j, i] = va[j]
         aero |= _has_aero(p)
-        tau_m = p[P_MOTOR_TAU]
+        tau_m, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
         buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
         buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
         buf[_B_DECAY + 2, i] = _motor_decay(dt, tau_m)
+        buf[_B_DECAY + 3, i] = _motor_decay(0.0, tau_d)
+        buf[_B_DECAY + 4, i] = _motor_decay(0.5 * dt, tau_d)
+        buf[_B_DECAY + 5, i] = _motor_decay(dt, tau_d)
         buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
         buf[_B_CRASH, i] = 0.0
     return aero
@@ -452,7 +463,7 @@ def simulate(state, omega_cmd, wind, params, dt, substeps, contact):
 @njit(cache=True)
 def _derivative_kernel(x, omega, wind, p, out):
     v = _vehicle(p)
-    f = _rotor_forces((omega[0], omega[1], omega[2], omega[3]), (omega[0], omega[1], omega[2], omega[3]), 0.0, v)
+    f = _rotor_forces((omega[0], omega[1], omega[2], omega[3]), (omega[0], omega[1], omega[2], omega[3]), (0.0, 0.0, 0.0, 0.0), v)
     d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f,
                        (wind[0], wind[1], wind[2]), v, _aero(p), _has_aero(p))
     for j in range(13):
@@ -542,4 +553,4 @@ def make_state(position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), euler=(0.0, 0
     return x
 
 
-assert NUM_PARAMS == 46
+assert NUM_PARAMS == 47

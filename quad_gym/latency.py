@@ -10,8 +10,9 @@ one number for a measurement delay alone) delays
 * **actuation**: a rotor command issued at ``t`` reaches the motors at ``t + actuation``
   (the ESC and radio path); before the episode the motors held their initial speeds.
 
-Each delay is rounded to a whole number of physics substeps (``1 / physics_rate``, 2 ms
-by default), so a delay that is not a multiple of the control period takes effect inside
+Each delay is rounded to the nearest whole number of physics substeps (``1 / physics_rate``,
+2 ms by default; halves round up, so 5 ms is 6 ms and 1 ms is 2 ms at 2 ms substeps, and a
+fixed delay off that grid warns once, saying what it acts as), so a delay that is not a multiple of the control period takes effect inside
 the control step: the command switches, and the measurement is sampled, at the right
 substep. The kernel keeps per-env ring buffers of past commands and past measured states.
 
@@ -26,6 +27,7 @@ The sensor noise (:mod:`quad_gym.sensors`) is applied to the delayed sample.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,7 +74,20 @@ class LatencySpec:
         return self.measurement[0] != self.measurement[1] or self.actuation[0] != self.actuation[1]
 
     def substeps(self, value: float, dt_phys: float) -> int:
-        return int(round(value / dt_phys))
+        """``value`` s in whole substeps of ``dt_phys``, halves rounded up (Python's ``round``
+        rounds halves to even: 5 ms would act as 4 ms at 2 ms substeps, and 1 ms as none)."""
+        return int(math.floor(value / dt_phys + 0.5 + 1e-9))
+
+    def warn_off_grid(self, dt_phys: float) -> None:
+        """One warning per fixed delay that is not a whole number of substeps, naming what it
+        acts as (called when an env is built; random delays are rounded per draw)."""
+        for name, (lo, hi) in (("measurement", self.measurement), ("actuation", self.actuation)):
+            if lo != hi or lo == 0.0:
+                continue
+            steps = self.substeps(lo, dt_phys)
+            if abs(lo / dt_phys - steps) > 1e-6:
+                warnings.warn(f"latency.{name} = {lo:g} s is not a whole number of {dt_phys:g} s physics substeps; "
+                              f"it acts as {steps * dt_phys:g} s (raise physics_rate for a finer grid)", stacklevel=3)
 
     def max_steps(self, dt_phys: float, substeps: int) -> int:
         """Control steps of history the ring buffers must hold."""

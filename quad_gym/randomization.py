@@ -50,12 +50,17 @@ __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RAND
 
 # Parameters that may be perturbed (rotor limits and g are design constants, not errors).
 RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau",
-                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
+                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping", "motor_tau_down")
 _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
 
 ABSOLUTE = "abs"  # marks an absolute range: (ABSOLUTE, lo, hi)
+
+
+def _nominal(vehicle: Vehicle, name: str) -> float:
+    """The value a relative range scales: a spin-down constant left at None is motor_tau's."""
+    return vehicle.spin_down_tau if name == "motor_tau_down" else getattr(vehicle, name)
 
 # Boxes of ranges (with their nominal vehicle and overrides) already found valid.
 _VALID_EXTREMES: set = set()
@@ -127,7 +132,7 @@ class Randomization:
         if self.zero_nominal == "keep":
             return
         for name, rng in self.ranges.items():
-            if rng[0] != ABSOLUTE and rng != (0.0, 0.0) and getattr(nominal, name) == 0.0:
+            if rng[0] != ABSOLUTE and rng != (0.0, 0.0) and _nominal(nominal, name) == 0.0:
                 raise ValueError(
                     f"randomize[{name!r}] = {rng!r} is relative, but the nominal {name} is 0, so it would change "
                     f"nothing; give an absolute range in SI units instead, e.g. {{{name!r}: ('abs', lo, hi)}}"
@@ -152,7 +157,7 @@ class Randomization:
     def sample(self, nominal: Vehicle, rng: np.random.Generator) -> Vehicle:
         """The plant for one episode: ``nominal * (1 + u)`` for every relative range, the
         drawn value for every absolute one."""
-        changes = {name: (v if kind == ABSOLUTE else getattr(nominal, name) * (1.0 + v))
+        changes = {name: (v if kind == ABSOLUTE else _nominal(nominal, name) * (1.0 + v))
                    for name, (kind, v) in self.draws(rng).items()}
         try:
             return nominal.replace(**changes) if changes else nominal
@@ -192,7 +197,7 @@ class Randomization:
         absolute = [self.ranges[n][0] == ABSOLUTE for n in names]
 
         def plant(us):
-            changes = {n: (u if ab else getattr(nominal, n) * (1.0 + u)) for n, u, ab in zip(names, us, absolute)}
+            changes = {n: (u if ab else _nominal(nominal, n) * (1.0 + u)) for n, u, ab in zip(names, us, absolute)}
             return nominal.replace(**changes).replace(**overrides)
 
         for corner in itertools.product(*ends):
@@ -203,7 +208,7 @@ class Randomization:
                 # makes this corner valid: those the range must narrow.
                 culprits = []
                 for k, n in enumerate(names):
-                    for u in (*ends[k], getattr(nominal, n) if absolute[k] else 0.0):
+                    for u in (*ends[k], _nominal(nominal, n) if absolute[k] else 0.0):
                         if u == corner[k]:
                             continue
                         try:

@@ -28,8 +28,12 @@ geometry (see :func:`allocation`).
 Presets (``VEHICLE_PRESETS``, ``vehicle="name"`` in the env):
 
 * ``"x4_flyer"`` (:data:`X4_FLYER`, the default): the AGDI paper's Table I, plus layout.
-* ``"crazyflie2"`` (:data:`CRAZYFLIE2`): Bitcraze Crazyflie 2.x, X layout, 27 g.
-* ``"hummingbird"`` (:data:`HUMMINGBIRD`): AscTec Hummingbird, X layout, 0.5 kg.
+* ``"crazyflie2"`` (:data:`CRAZYFLIE2`): Bitcraze Crazyflie 2.0, X layout, 28 g, per Förster
+  2015 (mass, inertia, thrust, torque and motor constants) and the Bitcraze firmware (arm,
+  motor order and spin directions); ideal motors by default, Förster's 64.7 ms lag through
+  :func:`with_motor_lag` (AGDI and GDI are not yet robust to it).
+* ``"hummingbird"`` (:data:`HUMMINGBIRD`): AscTec Hummingbird, plus layout, 0.68 kg, all from
+  RotorS; 12.5 ms up / 25 ms down motor lag on.
 
 Each preset's docstring-level sources are in ``_PRESET_SOURCES`` (printed by
 ``vehicle_sources()``). :func:`with_aero` returns a preset with its published
@@ -46,8 +50,11 @@ X-4 Flyer choices the paper does not give, documented:
   ``c_lin = 0.10 kg/s`` and ``c_quad = 0.06 kg/m`` (``0.5 rho C_d A`` with
   ``C_d A ~ 0.1 m^2``) give 6.6 N at 10 m/s air speed, 17 % of the weight: typical of a
   4 kg frame.
-* Motor lag: first-order, time constant ``motor_tau`` (0 = ideal motors, the paper's
-  assumption and the default of every preset).
+* Motor lag: first-order, ``d w / dt = (w_cmd - w) / tau`` with ``tau = motor_tau`` while
+  the rotor spins up (``w_cmd > w``) and ``tau = motor_tau_down`` while it spins down
+  (``None``: the same as ``motor_tau``). The kernel integrates it exactly: over a substep the
+  command is constant, so the rotor approaches it monotonically and never changes direction.
+  0 = ideal motors: the paper's assumption, and the X-4 Flyer's default.
 
 Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dynamics`):
 
@@ -78,7 +85,7 @@ import numpy as np
 
 __all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
            "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
-           "make_vehicle", "vehicle_to_json", "with_aero", "allocation", "vehicle_sources"]
+           "make_vehicle", "vehicle_to_json", "with_aero", "with_motor_lag", "allocation", "vehicle_sources"]
 
 NUM_ROTORS = 4
 
@@ -98,7 +105,8 @@ _SCALARS = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", 
 _GEOMETRY = tuple(f"rotor_x{i + 1}" for i in range(4)) + tuple(f"rotor_y{i + 1}" for i in range(4)) \
     + tuple(f"spin{i + 1}" for i in range(4))
 _AERO = ("rotor_radius", "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
-PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO
+_MOTOR = ("motor_tau_down",)  # last, so that every older column keeps its index
+PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO + _MOTOR
 NUM_FIELDS = len(PARAM_NAMES)
 #: Derived columns: the allocation (see :func:`allocation`): squared rotor speeds
 #: ``w_i^2 = t_i T/(4b) + x_i tau_x/(2 arm b) + y_i tau_y/(2 arm b) + z_i tau_z/(4k)``.
@@ -113,7 +121,8 @@ P_ROTOR_X = 13  # 13-16: rotor x positions / arm
 P_ROTOR_Y = 17  # 17-20: rotor y positions / arm
 P_SPIN = 21  # 21-24: spin directions
 P_ROTOR_RADIUS, P_GROUND_EFFECT, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROT_DAMPING = range(25, 30)
-P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = 30, 34, 38, 42  # 4 columns each
+P_MOTOR_TAU_DOWN = 30  # the spin-down time constant (motor_tau, when the vehicle gives None)
+P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = 31, 35, 39, 43  # 4 columns each
 
 
 class P:
@@ -125,6 +134,7 @@ class P:
     ROTOR_Y = slice(P_ROTOR_Y, P_ROTOR_Y + 4)
     SPIN = slice(P_SPIN, P_SPIN + 4)
     ROTOR_RADIUS, GROUND_EFFECT, ROTOR_DRAG_XY, ROTOR_DRAG_Z, ROT_DAMPING = range(25, 30)
+    MOTOR_TAU_DOWN = P_MOTOR_TAU_DOWN
 
 
 def _exact_inverse(m):
@@ -193,7 +203,7 @@ class Vehicle:
     drag_quad: float = 0.06  # kg/m, airframe quadratic drag (not in the paper)
     omega_min: float = 100.0  # rad/s, idle rotor speed
     omega_max: float = 1200.0  # rad/s, ~2:1 thrust-to-weight
-    motor_tau: float = 0.0  # s, first-order motor lag (0 = ideal)
+    motor_tau: float = 0.0  # s, first-order motor lag, spin-up (and spin-down unless given) (0 = ideal)
     g: float = 9.81  # m/s^2
     rotor_xy: tuple = PLUS_LAYOUT  # rotor positions / arm, body frame (x forward, y left)
     rotor_spin: tuple = PLUS_SPIN  # +1: clockwise seen from above (reaction torque +z)
@@ -202,6 +212,7 @@ class Vehicle:
     rotor_drag_xy: float = 0.0  # kg/rad, rotor drag in the rotor plane (0 = off)
     rotor_drag_z: float = 0.0  # kg/rad, rotor drag along the rotor axis (0 = off)
     rot_damping: float = 0.0  # N m s/rad, rotational air damping (0 = off)
+    motor_tau_down: float | None = None  # s, spin-down time constant (None: motor_tau)
 
     def __post_init__(self) -> None:
         for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g", "rotor_radius"):
@@ -211,6 +222,9 @@ class Vehicle:
                      "rot_damping", "ground_effect"):
             if _number(name, getattr(self, name)) < 0:
                 raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        if self.motor_tau_down is not None and _number("motor_tau_down", self.motor_tau_down) < 0:
+            raise ValueError(f"Vehicle.motor_tau_down must be None (= motor_tau) or a finite number >= 0 s, "
+                             f"got {self.motor_tau_down!r}")
         if self.ground_effect > 2.0:
             raise ValueError(f"Vehicle.ground_effect must be in [0, 2] (1 = Cheeseman-Bennett), got {self.ground_effect!r}")
         if _number("omega_max", self.omega_max) <= self.omega_min:
@@ -288,6 +302,11 @@ class Vehicle:
         return tuple(math.sqrt(base * t) for t in allocation(self.rotor_xy, self.rotor_spin)[0])
 
     @property
+    def spin_down_tau(self) -> float:
+        """The motor time constant while a rotor spins down (``motor_tau_down``, else ``motor_tau``)."""
+        return self.motor_tau if self.motor_tau_down is None else float(self.motor_tau_down)
+
+    @property
     def inertia(self) -> np.ndarray:
         return np.diag([self.Jx, self.Jy, self.Jz])
 
@@ -324,6 +343,7 @@ class Vehicle:
         values = [float(getattr(self, n)) for n in _SCALARS]
         values += [p[0] for p in xy] + [p[1] for p in xy] + list(self.rotor_spin)
         values += [float(getattr(self, n)) for n in _AERO]
+        values.append(self.spin_down_tau)
         for col in allocation(self.rotor_xy, self.rotor_spin):
             values += list(col)
         return np.array(values, dtype=np.float64)
@@ -337,6 +357,8 @@ class Vehicle:
         rx, ry = values[P_ROTOR_X:P_ROTOR_X + 4], values[P_ROTOR_Y:P_ROTOR_Y + 4]
         d["rotor_xy"] = tuple((float(a), float(b)) for a, b in zip(rx, ry))
         d["rotor_spin"] = tuple(float(s) for s in values[P_SPIN:P_SPIN + 4])
+        down = float(values[P_MOTOR_TAU_DOWN])
+        d["motor_tau_down"] = None if down == d["motor_tau"] else down
         return cls(**d)
 
     def as_dict(self) -> dict:
@@ -348,20 +370,62 @@ _FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(Vehicle))
 
 X4_FLYER = Vehicle()
 
-_RPM2 = (60.0 / (2.0 * math.pi)) ** 2  # (rad/s)^-2 per rpm^-2: converts N/rpm^2 to N s^2
+# -- Crazyflie 2.0: Förster, "System Identification of the Crazyflie 2.0 Nano Quadrocopter",
+# BSc thesis, ETH Zurich 2015 (doi:10.3929/ethz-b-000214143), summary table p. 57, and the
+# Bitcraze firmware (bitcraze/crazyflie-firmware, platform_defaults_cf2.h, power_distribution_quadrotor.c).
+_CF_THRUST_OF_CMD = (5.484560e-4, 1.032633e-6, 2.130295e-11)  # N per rotor vs PWM cmd in [0, 65535], eq 3.3
+_CF_OMEGA_OF_CMD = (380.8359, 0.04076521)  # rad/s vs cmd (valid above cmd 1000), eq 3.4
+_CF_TORQUE_PER_THRUST = 0.005964552  # m: yaw torque / thrust, eq 3.5; the firmware's THRUST2TORQUE
+_CF_POLE, _CF_POLE_TS = 0.9695404, 0.002  # cmd-to-thrust pole H2(z) at 500 Hz, eq 3.16
+_CF_MASS = 0.028  # kg, Förster (the firmware's CF_MASS is 0.027 for a bare 2.1)
+_CF_CMD_MAX = 65535.0
+
+
+def _cf_thrust(cmd: float) -> float:
+    a0, a1, a2 = _CF_THRUST_OF_CMD
+    return a0 + a1 * cmd + a2 * cmd * cmd
+
+
+def _cf_hover_cmd(mass: float, g: float = 9.81) -> float:
+    """The PWM command at which Förster's thrust map carries a quarter of the weight."""
+    a0, a1, a2 = _CF_THRUST_OF_CMD
+    c = a0 - mass * g / 4.0
+    return (-a1 + math.sqrt(a1 * a1 - 4.0 * a2 * c)) / (2.0 * a2)
+
+
+# quad_gym's rotor model is T = b w^2: b matches Förster's two maps at hover (the trim every
+# controller flies), omega_max is where b w^2 reaches the map's full-command thrust (the
+# saturation a controller meets), so trim and thrust ceiling are both Förster's.
+_CF_OMEGA_HOVER = _CF_OMEGA_OF_CMD[0] + _CF_OMEGA_OF_CMD[1] * _cf_hover_cmd(_CF_MASS)
+_CF_B = _CF_MASS * 9.81 / 4.0 / _CF_OMEGA_HOVER**2
+_CF_ROTOR_DRAG_XY, _CF_ROTOR_DRAG_Z = 9.1785e-7, 10.311e-7  # kg/rad, Förster Kaero (ch. 4)
 
 CRAZYFLIE2 = Vehicle(
-    mass=0.027, arm=0.0397, Jx=1.4e-5, Jy=1.4e-5, Jz=2.17e-5,
-    b=3.16e-10 * _RPM2, k=7.94e-12 * _RPM2,
-    drag_lin=4.0 * 9.1785e-7 * math.sqrt(0.027 * 9.81 / (4.0 * 3.16e-10 * _RPM2)), drag_quad=0.0,
-    omega_min=0.0, omega_max=math.sqrt(2.25 * 0.027 * 9.81 / (4.0 * 3.16e-10 * _RPM2)),
-    rotor_xy=X_LAYOUT, rotor_spin=PLUS_SPIN, rotor_radius=0.0231348,
+    mass=_CF_MASS, arm=0.046,  # arm: firmware ARM_LENGTH (centre to motor)
+    Jx=16.571710e-6, Jy=16.655602e-6, Jz=29.261652e-6,  # kg m^2, Förster ch. 2 (diagonal)
+    b=_CF_B, k=_CF_TORQUE_PER_THRUST * _CF_B,
+    drag_lin=4.0 * _CF_OMEGA_HOVER * _CF_ROTOR_DRAG_XY, drag_quad=0.0,  # rotor drag linearised at hover
+    omega_min=0.0, omega_max=math.sqrt(_cf_thrust(_CF_CMD_MAX) / _CF_B),
+    # Ideal motors by default: with Förster's 64.7 ms lag (with_motor_lag) AGDI and GDI, tuned for
+    # ideal motors, flip in some gust episodes (measured: 1 of 4 hover episodes; none up to 45 ms).
+    # Firmware motor order M1 front-right, M2 back-right, M3 back-left, M4 front-left; its mixer
+    # (m1 = T - r - p - y, m2 = T - r + p + y, ...) makes M1 and M3 counter-clockwise.
+    rotor_xy=X_LAYOUT, rotor_spin=(-1.0, 1.0, -1.0, 1.0), rotor_radius=0.0231348,
 )
 
+# -- AscTec Hummingbird: RotorS (ethz-asl/rotors_simulator, rotors_description/urdf/hummingbird.xacro;
+# Furrer et al., "RotorS - a modular Gazebo MAV simulator framework", 2016), one source for all.
+_HB_B = 8.54858e-06  # N s^2, motor_constant
+_HB_ROTOR_DRAG = 8.06428e-05  # kg/rad, rotor_drag_coefficient (in-plane, |w| v_perp, as rotor_drag_xy)
+_HB_MASS = 0.68  # kg, the body link (the four 9 g rotor links are left out, as the T/W of 3.6 assumes)
+
 HUMMINGBIRD = Vehicle(
-    mass=0.5, arm=0.17, Jx=3.65e-3, Jy=3.68e-3, Jz=7.03e-3, b=5.57e-6, k=1.36e-7,
-    drag_lin=0.0, drag_quad=0.005, omega_min=0.0, omega_max=838.0,
-    rotor_xy=X_LAYOUT, rotor_spin=PLUS_SPIN, rotor_radius=0.10,
+    mass=_HB_MASS, arm=0.17, Jx=0.007, Jy=0.007, Jz=0.012, b=_HB_B, k=0.016 * _HB_B,  # moment_constant 0.016 m
+    drag_lin=4.0 * math.sqrt(_HB_MASS * 9.81 / (4.0 * _HB_B)) * _HB_ROTOR_DRAG, drag_quad=0.0,
+    omega_min=0.0, omega_max=838.0, motor_tau=0.0125, motor_tau_down=0.025,
+    # Rotors front (cw), left (ccw), back (cw), right (ccw): in PLUS_LAYOUT's order front, right,
+    # back, left that is PLUS_SPIN.
+    rotor_xy=PLUS_LAYOUT, rotor_spin=PLUS_SPIN, rotor_radius=0.1,
 )
 
 VEHICLE_PRESETS = {"x4_flyer": X4_FLYER, "crazyflie2": CRAZYFLIE2, "hummingbird": HUMMINGBIRD}
@@ -375,35 +439,43 @@ _PRESET_SOURCES = {
         "Practice 18, 2010). Plus layout as in the paper's Fig. 1."
     ),
     "crazyflie2": (
-        "mass 0.027 kg, arm 0.0397 m, Jx = Jy = 1.4e-5, Jz = 2.17e-5 kg m^2, thrust coefficient "
-        "3.16e-10 N/rpm^2 and yaw coefficient 7.94e-12 N m/rpm^2 (b, k here in (rad/s)^-2), "
-        "thrust-to-weight 2.25 (gives omega_max = 2274 rad/s), rotor radius 0.0231348 m: "
-        "gym-pybullet-drones cf2x.urdf / BaseAviary (utiasDSL), which take them from Luis & Le Ny, "
-        "'Design of a trajectory tracking controller for a nanoquadcopter', arXiv:1608.05786 (2016) "
-        "and Förster, 'System Identification of the Crazyflie 2.0 Nano Quadrocopter', BSc thesis, "
-        "ETH Zurich 2015. Rotor drag k_xy = 9.1785e-7, k_z = 10.311e-7 kg/rad: Förster 2015 "
-        "(Kaero); drag_lin is that rotor drag linearised at hover (4 w_hover k_xy = 5.57e-3 kg/s), "
-        "replaced by the full model in with_aero(). omega_min 0 (brushed motors stop; RotorPy's "
-        "rotor_speed_min). X layout, spins alternating (RotorPy crazyflie_params)."
+        "Förster, 'System Identification of the Crazyflie 2.0 Nano Quadrocopter', BSc thesis, ETH Zurich "
+        "2015: mass 0.028 kg; Jx, Jy, Jz = 16.571710e-6, 16.655602e-6, 29.261652e-6 kg m^2; thrust per rotor "
+        "f = 2.130295e-11 c^2 + 1.032633e-6 c + 5.484560e-4 N and rotor speed w = 0.04076521 c + 380.8359 "
+        "rad/s over the PWM command c (b = 1.90e-8 N s^2 matches both at hover; omega_max 2899 rad/s gives "
+        "the map's 0.160 N at full command, thrust-to-weight 2.33); yaw torque 0.005964552 m per N of "
+        "thrust (k = 0.005964552 b); motor lag 64.7 ms (with_motor_lag(); ideal motors by default), the "
+        "command-to-thrust pole 0.9695404 at 500 Hz (eq 3.16); rotor drag k_xy = 9.1785e-7, k_z = 10.311e-7 kg/rad (Kaero), linearised at hover in "
+        "drag_lin, the full model in with_aero(). Bitcraze firmware (platform_defaults_cf2.h, "
+        "power_distribution_quadrotor.c): arm 0.046 m, motors M1 front-right, M2 back-right, M3 back-left, "
+        "M4 front-left, M1 and M3 counter-clockwise. Rotor radius 0.0231348 m: gym-pybullet-drones cf2x.urdf. "
+        "omega_min 0: brushed motors stop."
     ),
     "hummingbird": (
-        "mass 0.5 kg, Jx 3.65e-3, Jy 3.68e-3, Jz 7.03e-3 kg m^2, arm 0.17 m, rotor radius 0.10 m, "
-        "b 5.57e-6 N s^2, k 1.36e-7 N m s^2, parasitic drag 0.5e-2 N/(m/s)^2 (x, y; used as the "
-        "isotropic drag_quad), rotor drag k_d 1.19e-4, k_z 2.32e-4 kg/rad (with_aero()), X layout: "
-        "RotorPy hummingbird_params (spencerfolk/rotorpy; Folk et al., 'RotorPy: A Python-based "
-        "multirotor simulator with aerodynamics for education and research', arXiv:2306.04485, "
-        "2023). omega_max 838 rad/s: the AscTec Hummingbird model of RotorS (ethz-asl/"
-        "rotors_simulator hummingbird.xacro, max_rot_velocity; Furrer et al., 'RotorS - a modular "
-        "Gazebo MAV simulator framework', 2016) -- RotorPy's 1500 rad/s bound would give a "
-        "thrust-to-weight of 10; with 838 it is 3.2."
+        "RotorS (ethz-asl/rotors_simulator, hummingbird.xacro; Furrer et al., 'RotorS - a modular Gazebo "
+        "MAV simulator framework', 2016): mass 0.68 kg, arm 0.17 m, Jx = Jy = 0.007, Jz = 0.012 kg m^2, "
+        "motor_constant b = 8.54858e-6 N s^2, moment_constant 0.016 m (k = 0.016 b), max_rot_velocity 838 "
+        "rad/s (thrust-to-weight 3.60), time_constant_up 0.0125 s and time_constant_down 0.025 s, rotor "
+        "radius 0.1 m, rotor_drag_coefficient 8.06428e-5 kg/rad (in-plane rotor drag, linearised at hover "
+        "in drag_lin, the full model in with_aero()). Plus frame: rotors front (cw), left (ccw), back (cw), "
+        "right (ccw)."
     ),
+}
+
+#: Published motor time constants per preset (switched on by :func:`with_motor_lag`; the
+#: Hummingbird's are its default already).
+_PRESET_MOTOR_LAG = {
+    "x4_flyer": {},  # the paper gives none: ideal motors
+    "crazyflie2": {"motor_tau": -_CF_POLE_TS / math.log(_CF_POLE)},  # 64.7 ms, Förster eq 3.16
+    "hummingbird": {"motor_tau": 0.0125, "motor_tau_down": 0.025},  # RotorS
 }
 
 #: Published aerodynamic coefficients per preset (switched on by :func:`with_aero`).
 _PRESET_AERO = {
     "x4_flyer": {"ground_effect": 1.0},
-    "crazyflie2": {"ground_effect": 1.0, "rotor_drag_xy": 9.1785e-7, "rotor_drag_z": 10.311e-7, "drag_lin": 0.0},
-    "hummingbird": {"ground_effect": 1.0, "rotor_drag_xy": 1.19e-4, "rotor_drag_z": 2.32e-4},
+    "crazyflie2": {"ground_effect": 1.0, "rotor_drag_xy": _CF_ROTOR_DRAG_XY, "rotor_drag_z": _CF_ROTOR_DRAG_Z,
+                   "drag_lin": 0.0},
+    "hummingbird": {"ground_effect": 1.0, "rotor_drag_xy": _HB_ROTOR_DRAG, "drag_lin": 0.0},
 }
 
 
@@ -453,6 +525,13 @@ def vehicle_to_json(vehicle: Vehicle):
         if best is None or len(diff) < len(best[1]):
             best = (name, diff)
     return {"preset": best[0], **best[1]}
+
+
+def with_motor_lag(name: str) -> Vehicle:
+    """Preset ``name`` with its published motor time constants (see ``_PRESET_MOTOR_LAG``)."""
+    if name not in _PRESET_MOTOR_LAG:
+        raise ValueError(f"with_motor_lag: unknown preset {name!r}; allowed: {list(_PRESET_MOTOR_LAG)}")
+    return make_vehicle(name).replace(**_PRESET_MOTOR_LAG[name])
 
 
 def with_aero(name: str) -> Vehicle:

@@ -135,7 +135,7 @@ def test_recipe_vehicle_is_data():
     from quad_gym.vehicle import HUMMINGBIRD, VEHICLE_PRESETS, X_LAYOUT, make_vehicle
 
     mine = HUMMINGBIRD.replace(mass=0.6, rotor_xy=X_LAYOUT)
-    assert make_vehicle({"preset": "hummingbird", "mass": 0.6}) == mine
+    assert make_vehicle({"preset": "hummingbird", "mass": 0.6, "rotor_xy": [list(xy) for xy in X_LAYOUT]}) == mine
     assert set(VEHICLE_PRESETS) >= {"x4_flyer", "crazyflie2", "hummingbird"}
     env = dict(task="hover", wind="none", randomize="none", vehicle=mine, episode_length=4.0)
     m = run_episodes("se3", env, [0], initial_state={"position": (0.3, -0.2, 4.8)}).records[0]

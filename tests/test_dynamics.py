@@ -329,3 +329,35 @@ def test_batched_simulate_equals_single_calls_bit_for_bit():
         assert np.array_equal(one[0], batch[i])
         assert c1[0] == contact[i]
     assert contact[0] and not np.array_equal(batch, states)
+
+
+def test_spin_up_and_spin_down_follow_their_own_exact_first_order_responses():
+    up, down = 0.0125, 0.025  # RotorS's Hummingbird constants
+    v = Vehicle(motor_tau=up, motor_tau_down=down, **NO_DRAG)
+    w0 = np.array([900.0, 700.0, 900.0, 700.0])
+    wc = np.array([1000.0, 500.0, 1000.0, 500.0])  # rotors 1, 3 spin up; 2, 4 spin down
+    x = make_state(position=(0.0, 0.0, 100.0), rotors=tuple(w0))
+    t = 0.0
+    for _ in range(20):
+        _sim(x, wc, v, 5)
+        t += 5 * DT
+        tau = np.where(wc > w0, up, down)
+        assert np.allclose(x[S.ROTORS], wc + (w0 - wc) * np.exp(-t / tau), rtol=1e-12, atol=0)
+    # A command that reverses mid-flight switches each rotor to the other constant at once.
+    w1 = x[S.ROTORS].copy()
+    _sim(x, w0, v, 5)
+    tau = np.where(w0 > w1, up, down)
+    assert np.allclose(x[S.ROTORS], w0 + (w1 - w0) * np.exp(-5 * DT / tau), rtol=1e-12, atol=0)
+
+
+def test_equal_up_and_down_constants_are_the_symmetric_lag_bit_for_bit():
+    rng = np.random.default_rng(3)
+    x0 = make_state(position=(0.0, 0.0, 50.0), euler=(0.2, -0.1, 0.3), rates=(1.0, -2.0, 0.5), rotors=(850.0,) * 4)
+    cmds = rng.uniform(300.0, 1150.0, (30, 4))
+    runs = []
+    for v in (Vehicle(motor_tau=0.03), Vehicle(motor_tau=0.03, motor_tau_down=0.03)):
+        x = x0.copy()
+        for c in cmds:
+            _sim(x, c, v, 5)
+        runs.append(x)
+    assert np.array_equal(runs[0], runs[1])

@@ -1,5 +1,7 @@
 """Latency against closed-form delayed responses, per-episode randomization, bad input."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -106,3 +108,17 @@ def test_make_latency_forms():
     # Rounded to physics substeps: 0.014 s = 7 substeps of 2 ms = 1 control step + 2 substeps.
     assert list(LatencySpec(measurement=0.014, actuation=0.046).sample(None, 0.002, 5)) == [4, 3, 1, 2]
     assert L.LATENCY_SIZE == 4
+
+
+@pytest.mark.parametrize("delay_ms, substeps", [(1, 1), (3, 2), (5, 3), (7, 4), (9, 5), (4, 2), (0.9, 0), (15, 8)])
+def test_delays_round_to_the_nearest_substep_with_halves_up(delay_ms, substeps):
+    # Python's round() (halves to even) made 5 ms act as 4 ms and 1 ms as none at 2 ms substeps.
+    assert LatencySpec().substeps(delay_ms / 1000.0, 0.002) == substeps
+
+
+def test_a_fixed_delay_off_the_substep_grid_warns_what_it_acts_as():
+    with pytest.warns(UserWarning, match=r"latency.actuation = 0.005 s .* acts as 0.006 s"):
+        LatencySpec(actuation=0.005).warn_off_grid(0.002)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        LatencySpec(measurement=0.016, actuation=(0.001, 0.005)).warn_off_grid(0.002)  # on the grid / random

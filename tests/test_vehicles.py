@@ -13,7 +13,8 @@ from quad_gym.dynamics import derivative, make_state
 from quad_gym.envs import kernel as K
 from quad_gym.mixer import mix_numpy
 from quad_gym.vehicle import (CRAZYFLIE2, HUMMINGBIRD, PLUS_LAYOUT, PLUS_SPIN, VEHICLE_PRESETS, X4_FLYER, X_LAYOUT,
-                              Vehicle, allocation, make_vehicle, vehicle_sources)
+                              Vehicle, allocation, make_vehicle, vehicle_sources, vehicle_to_json, with_aero,
+                              with_motor_lag)
 
 # An asymmetric "H" frame: front rotors on longer arms than the rear ones, so the hover
 # speeds differ per rotor (the centre of mass is not the centre of the rotors).
@@ -90,7 +91,7 @@ def test_x_layout_wrench_mode_rolls_and_pitches_the_right_way():
 def test_gym_make_with_a_preset_name_and_bad_names():
     env = gym.make("QuadAGDI-v0", vehicle="crazyflie2")
     obs, info = env.reset(seed=0)
-    assert info["params"]["nominal"]["mass"] == 0.027
+    assert info["params"]["nominal"]["mass"] == 0.028  # Förster 2015
     assert make_vehicle("hummingbird") is HUMMINGBIRD
     with pytest.raises(ValueError, match="vehicle"):
         gym.make("QuadAGDI-v0", vehicle="crazyflie3")
@@ -139,3 +140,57 @@ def test_every_controller_flies_every_vehicle(controller, vehicle):
     assert r.termination[0] == 0
     e = np.linalg.norm(r.measured[:, 0, :3] - r.reference[:, 0, :3], axis=-1)
     assert math.sqrt(np.mean(e[r.alive[:, 0]] ** 2)) < 0.15
+
+
+# --- presets against their cited sources (quad_gym/vehicle.py _PRESET_SOURCES) --------------
+def test_crazyflie_matches_foerster_2015_and_the_bitcraze_firmware():
+    v = CRAZYFLIE2
+    # Förster 2015, summary table p. 57: mass, inertia diagonal, torque per thrust, maps.
+    assert (v.mass, v.Jx, v.Jy, v.Jz) == (0.028, 16.571710e-6, 16.655602e-6, 29.261652e-6)
+    assert v.k / v.b == pytest.approx(0.005964552, rel=1e-12)
+
+    def thrust(cmd):  # eq 3.3, N per rotor
+        return 2.130295e-11 * cmd**2 + 1.032633e-6 * cmd + 5.484560e-4
+
+    def omega(cmd):  # eq 3.4, rad/s
+        return 0.04076521 * cmd + 380.8359
+
+    hover_cmd = next(c for c in np.arange(1000.0, 65535.0, 0.01) if thrust(c) >= v.mass * v.g / 4)
+    assert v.b * omega(hover_cmd) ** 2 == pytest.approx(thrust(hover_cmd), rel=1e-5)  # trim: both maps
+    assert v.b * v.omega_max**2 == pytest.approx(thrust(65535.0), rel=1e-12)  # full command: the ceiling
+    assert v.max_thrust / (v.mass * v.g) == pytest.approx(2.326, abs=1e-3)
+    lagged = with_motor_lag("crazyflie2")  # the cmd-to-thrust pole 0.9695404 at 500 Hz, eq 3.16
+    assert lagged.motor_tau == pytest.approx(-0.002 / math.log(0.9695404)) and lagged.spin_down_tau == lagged.motor_tau
+    assert v.motor_tau == 0.0 and lagged == v.replace(motor_tau=lagged.motor_tau)
+    # Firmware: ARM_LENGTH, and power_distribution_quadrotor.c's force-torque mixer
+    # (motorForces = T/4 -+ tau_x/(4 a) -+ tau_y/(4 a) -+ tau_z/(4 c)) over M1..M4.
+    assert v.arm == 0.046 and v.rotor_xy == X_LAYOUT
+    firmware_signs = np.array([[-1, -1, -1], [-1, 1, 1], [1, 1, -1], [1, -1, 1]])  # (roll, pitch, yaw) per motor
+    t, cx, cy, cz = (np.array(c) for c in allocation(v.rotor_xy, v.rotor_spin))
+    assert np.array_equal(np.sign(np.stack([cx, cy, cz], axis=1)), firmware_signs)
+    assert v.rotor_spin == (-1.0, 1.0, -1.0, 1.0)  # M1 (front right) counter-clockwise
+
+
+def test_hummingbird_is_rotors_plus_frame_from_one_source():
+    v = HUMMINGBIRD
+    # RotorS hummingbird.xacro: every number from that one file.
+    assert (v.mass, v.arm, v.Jx, v.Jy, v.Jz, v.b, v.omega_max) == (0.68, 0.17, 0.007, 0.007, 0.012, 8.54858e-06, 838.0)
+    assert v.k / v.b == pytest.approx(0.016, rel=1e-12)
+    assert (v.motor_tau, v.motor_tau_down, v.rotor_radius) == (0.0125, 0.025, 0.1)  # on by default
+    assert with_motor_lag("hummingbird") == v
+    assert v.max_thrust / (v.mass * v.g) == pytest.approx(3.60, abs=0.005)
+    # Rotors front (cw), left (ccw), back (cw), right (ccw); +1 = clockwise in quad_gym.
+    spin_at = {xy: s for xy, s in zip(v.rotor_xy, v.rotor_spin)}
+    assert spin_at == {(1.0, 0.0): 1.0, (0.0, 1.0): -1.0, (-1.0, 0.0): 1.0, (0.0, -1.0): -1.0}
+    assert with_aero("hummingbird").rotor_drag_xy == 8.06428e-05  # rotor_drag_coefficient
+
+
+def test_spin_down_constant_none_follows_motor_tau_and_round_trips():
+    v = X4_FLYER.replace(motor_tau=0.05)
+    assert v.motor_tau_down is None and v.spin_down_tau == 0.05
+    assert np.array_equal(v.to_array(), X4_FLYER.replace(motor_tau=0.05, motor_tau_down=0.05).to_array())
+    assert Vehicle.from_array(v.to_array()) == v
+    hb = Vehicle.from_array(HUMMINGBIRD.to_array())
+    assert hb == HUMMINGBIRD and make_vehicle(vehicle_to_json(hb)) == HUMMINGBIRD
+    with pytest.raises(ValueError, match="motor_tau_down"):
+        X4_FLYER.replace(motor_tau_down=-0.01)

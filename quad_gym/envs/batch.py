@@ -150,6 +150,7 @@ class EnvConfig:
             raise ValueError(f"plant_overrides: {e}") from None
         set_("sensors", make_sensors(self.sensors))
         set_("latency", make_latency(self.latency))
+        self.latency.warn_off_grid(1.0 / pr)
         # Every plant a reset can draw must be valid: checked now, not at a random reset.
         self.randomize.check_vehicle(self.vehicle)  # a relative range on a zero nominal
         self.randomize.check_extremes(self.vehicle, self.plant_overrides)
