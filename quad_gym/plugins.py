@@ -30,7 +30,7 @@ from importlib import metadata
 from pathlib import Path
 
 __all__ = ["CONTROLLERS", "COMMANDS", "entry_points", "names", "load", "controller_class", "controller_names",
-           "extras_providing", "clear_cache"]
+           "extras_providing", "clear_cache", "registered_name", "name_from_file", "import_target", "LAYERS"]
 
 CONTROLLERS = "quad_gym.controllers"
 COMMANDS = "quad_gym.commands"
@@ -98,6 +98,55 @@ def load(group: str, name: str, what: str = "name"):
         raise ValueError(f"unknown {what} {name!r}; registered: {', '.join(eps) or 'none'} "
                          f"(entry point group {group!r})")
     return eps[name].load()
+
+
+#: The layer packages that once were top-level modules (``baselines.agdi:AGDI`` is now
+#: ``quad_gym.baselines.agdi:AGDI``): files written before the move name them so.
+LAYERS = ("baselines", "train", "bench")
+
+
+def import_target(value: str) -> str:
+    """A ``"module:attr"`` path with a legacy top-level layer module put under ``quad_gym``."""
+    module, sep, attr = value.partition(":")
+    if module.partition(".")[0] in LAYERS:
+        module = "quad_gym." + module
+    return module + sep + attr
+
+
+def registered_name(group: str, value) -> str | None:
+    """The registered name ``value`` stands for: itself when registered in ``group``, the name
+    whose entry point targets the ``"module:attr"`` path ``value`` (a legacy layer path such as
+    ``"baselines.agdi:AGDI"`` included), else None. Imports nothing."""
+    if not isinstance(value, str):
+        return None
+    eps = entry_points(group)
+    if value in eps:
+        return value
+    if ":" not in value:
+        return None
+    target = import_target(value.strip())
+    return next((name for name, ep in eps.items() if import_target(ep.value.strip()) == target), None)
+
+
+def name_from_file(group: str, value, source, key: str, allow_imports=(), what: str = "controller") -> str:
+    """A plugin name read from a file (``source``, at ``key``), resolved through the registry
+    only: a registered name, or a ``"module:attr"`` equal to a registered entry point's target
+    (returned as that name). Any other import path is a one-line ``ValueError`` naming the file
+    and key, unless its module (or a package above it) is in ``allow_imports``, the modules the
+    user named with ``--allow-import`` (then it is returned as given). Imports nothing."""
+    name = registered_name(group, value)
+    if name is not None:
+        return name
+    if isinstance(value, str) and ":" in value:
+        module = value.partition(":")[0].strip()
+        for allowed in allow_imports or ():
+            if module == allowed or module.startswith(allowed + "."):
+                return value
+    registered = ", ".join(entry_points(group)) or "none"
+    hint = (f" (to import it anyway, pass --allow-import {value.partition(':')[0].strip()}, or allow_imports= "
+            "in Python)" if isinstance(value, str) and ":" in value else "")
+    raise ValueError(f"{source}: {key} {value!r} is not a registered {what} (registered: {registered}); "
+                     f"files name registered plugins, never code to import{hint}")
 
 
 def controller_class(name: str):

@@ -273,7 +273,7 @@ def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
     cfg.to_json(tmp_path / "p" / "config.json")
     pol = load_policy(tmp_path / "p")
     kw = pol.env_kwargs()
-    assert kw["action_mode"] == "residual" and kw["reference_controller"] == "quad_gym.baselines.agdi:AGDI"
+    assert kw["action_mode"] == "residual" and kw["reference_controller"] == "agdi"
     seeds = [7, 8, 9]
     a = pol.act(np.random.default_rng(0).normal(size=(5, 34)).astype(np.float32))
     assert np.all(a == 0.0)

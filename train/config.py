@@ -93,7 +93,7 @@ class TrainConfig:
     # controller's acceleration, env "residual_accel")
     action_mode: str = "rotors"
     residual: bool = False  # learn a residual on top of reference_controller
-    reference_controller: str = "quad_gym.baselines.agdi:AGDI"
+    reference_controller: str = "agdi"  # a registered controller (quad_gym.plugins); "module:attr" from code only
     residual_scale: float = 0.1
     residual_accel_scale: float = 2.0  # m/s^2 per action unit (action_mode "accel" only)
     action_time_constant: float = 0.0  # s, the env's action low-pass (0: off; QuadAGDI-v0 docstring)
@@ -422,7 +422,9 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     def to_json(self, path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
+        from quad_gym.safe_io import write_json
+
+        write_json(path, self.to_dict(), "training config", indent=2, sort_keys=True)
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
@@ -448,17 +450,20 @@ def _same(v) -> bool:
     return isinstance(v, str) and v == "same"
 
 
-def load_config(path) -> TrainConfig:
-    """``TrainConfig`` from a ``config.json``; a missing or corrupt file raises naming it."""
+def load_config(path, allow_imports=()) -> TrainConfig:
+    """``TrainConfig`` from a ``config.json``; a missing, oversized, non-regular or corrupt file
+    raises naming it. Its ``reference_controller`` must name a registered controller (a legacy
+    path equal to a registered target becomes that name): a file names no code to import,
+    unless its module is in ``allow_imports`` (``--allow-import``; :func:`quad_gym.plugins.name_from_file`)."""
+    from quad_gym import plugins
+    from quad_gym.safe_io import read_json
+
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise FileNotFoundError(f"training config not found: {path}") from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"training config {path} is not valid JSON ({e})") from None
+    d = read_json(path, "training config")
+    if isinstance(d, dict) and "reference_controller" in d:
+        d = dict(d, reference_controller=plugins.name_from_file(
+            plugins.CONTROLLERS, d["reference_controller"], f"training config {path}", "reference_controller",
+            allow_imports))
     try:
         return TrainConfig.from_dict(d)
     except ValueError as e:

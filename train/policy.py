@@ -33,8 +33,6 @@ policy once to the safe format with ``python -m train.policy convert SRC [DST] -
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
 import warnings
@@ -324,23 +322,27 @@ def restore_obs_norm(vecnormalize, d: dict) -> None:
 
 
 def _write_json(path: Path, d: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    from quad_gym.safe_io import write_json
+
+    write_json(path, d, "policy file", indent=1, allow_nan=False)
+
+
+def _write_weights(path: Path, tensors: dict) -> None:
+    """A safetensors file written atomically, never through a symbolic link (quad_gym.safe_io)."""
+    from safetensors.numpy import save
+
+    from quad_gym.safe_io import write_bytes
+
+    write_bytes(path, save(tensors, metadata={"format": FORMAT}), "policy weights")
 
 
 def save_policy_files(model, vecnormalize, folder, prefix: str = "", full_norm: bool = False) -> None:
     """``<prefix>policy.safetensors``, ``<prefix>policy.json``, ``<prefix>obs_norm.json`` in ``folder``
     (each written through a temporary file and a rename)."""
-    from safetensors.numpy import save_file
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     weights, arch, norm = _prefixed(folder, prefix)
-    sd = {k: np.array(t.detach().cpu().numpy(), order="C") for k, t in model.policy.state_dict().items()}
-    tmp = weights.with_name(weights.name + ".tmp")
-    save_file(sd, str(tmp), metadata={"format": FORMAT})
-    os.replace(tmp, weights)
+    _write_weights(weights, {k: np.array(t.detach().cpu().numpy(), order="C") for k, t in model.policy.state_dict().items()})
     _write_json(arch, policy_arch(model))
     if vecnormalize is not None:
         _write_json(norm, obs_norm_state(vecnormalize, full=full_norm))
@@ -468,13 +470,10 @@ class LearnedPolicy:
 
     def save(self, folder, prefix: str = "") -> None:
         """Write this policy in the safe format (weights, ``policy.json``, ``obs_norm.json``, ``config.json``)."""
-        from safetensors.numpy import save_file
-
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         weights, arch, norm = _prefixed(folder, prefix)
-        save_file({k: np.array(v, order="C") for k, v in self.weights.items()}, str(weights),
-                  metadata={"format": FORMAT})
+        _write_weights(weights, {k: np.array(v, order="C") for k, v in self.weights.items()})
         _write_json(arch, self.arch)
         _write_json(norm, self.obs_norm)
         self.config.to_json(folder / CONFIG_FILE)
@@ -486,47 +485,57 @@ class LearnedPolicy:
 
 
 def _read_json(path: Path, what: str) -> dict:
+    """A JSON object file, bounded and regular-only (quad_gym.safe_io), errors naming it."""
+    from quad_gym.safe_io import read_json
+
     try:
-        d = json.loads(path.read_text())
+        d = read_json(path, f"{what} file")
         if not isinstance(d, dict):
             raise ValueError("not a JSON object")
         return d
-    except Exception as e:  # noqa: BLE001
-        raise ValueError(f"load_policy: could not read {what} file {path} ({type(e).__name__}: {e})") from None
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"load_policy: {e}") from None
+    except (OSError, ValueError) as e:
+        raise ValueError(f"load_policy: could not read {what} file {path} ({e})") from None
 
 
 def _check_norm(norm: dict, path: Path, size: int) -> None:
-    if not norm.get("norm_obs", False):
-        return
+    from quad_gym.train.loader_checks import check_obs_norm
+
+    check_obs_norm(norm, path, size, (FORMAT,))
+
+
+def _load_safe(files, path, config: TrainConfig) -> tuple[dict, dict, dict]:
+    """Weights, architecture and normalisation of a safe-format policy, each file read bounded
+    and checked (quad_gym.train.loader_checks) before the weights are decoded."""
+    from safetensors.numpy import load
+
+    from quad_gym.safe_io import WEIGHTS_MAX_BYTES, read_bytes
+    from quad_gym.train.loader_checks import check_arch, check_weights, safetensors_shapes
+
+    weights_path, arch_path, norm_path, config_path = files
     try:
-        mean, var = np.asarray(norm["mean"], dtype=np.float64), np.asarray(norm["var"], dtype=np.float64)
-        eps, clip = float(norm["epsilon"]), float(norm["clip_obs"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"load_policy: normalisation file {path} is incomplete ({type(e).__name__}: {e})") from None
-    if mean.shape != (size,) or var.shape != (size,) or not (np.all(np.isfinite(mean)) and np.all(var >= 0)
-                                                            and eps > 0 and clip > 0 and not math.isnan(clip)):
-        raise ValueError(f"load_policy: normalisation file {path} does not hold {size} finite means, "
-                         "variances >= 0, epsilon > 0 and clip_obs > 0")
-
-
-def _load_safe(files, path) -> tuple[dict, dict, dict]:
-    from safetensors.numpy import load_file
-
-    weights_path, arch_path, norm_path, _ = files
+        data = read_bytes(weights_path, "policy weights file", WEIGHTS_MAX_BYTES)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"load_policy: could not load weights file {weights_path} ({e})") from None
+    shapes = safetensors_shapes(data, weights_path)
+    arch = _read_json(arch_path, "policy architecture")
+    check_arch(arch, shapes, arch_path, weights_path, (FORMAT,), _POLICY_CLASSES, _ACTIVATIONS)
     try:
-        weights = load_file(str(weights_path))
+        weights = load(data)
     except Exception as e:  # noqa: BLE001
         raise ValueError(f"load_policy: could not load weights file {weights_path} ({type(e).__name__}: {e})") from None
-    arch = _read_json(arch_path, "policy architecture")
-    if arch.get("format") != FORMAT or arch.get("policy_class") not in _POLICY_CLASSES:
-        raise ValueError(f"load_policy: {arch_path} is not a {FORMAT} architecture file "
-                         f"(policy_class must be one of {sorted(_POLICY_CLASSES)})")
-    layout = arch.get("actor")
-    if layout:
-        for wkey, bkey, act in layout["layers"]:
-            if wkey not in weights or (bkey and bkey not in weights) or act not in _ACTIVATIONS:
-                raise ValueError(f"load_policy: {arch_path} names actor layer {wkey!r} that {weights_path} lacks")
-    norm = _read_json(norm_path, "observation normalisation") if norm_path.exists() else {"norm_obs": False}
+    check_weights(weights, weights_path)
+    if norm_path.exists() or os.path.islink(norm_path):
+        norm = _read_json(norm_path, "observation normalisation")
+    elif config.norm_obs:
+        raise FileNotFoundError(f"load_policy: observation normalisation file not found: {norm_path} "
+                                f"(its config {config_path} says norm_obs: true)")
+    else:
+        norm = {"norm_obs": False}
+    if config.norm_obs and norm.get("norm_obs") is False:
+        raise ValueError(f"load_policy: normalisation file {norm_path} says norm_obs: false, but its config "
+                         f"{config_path} normalises observations (norm_obs: true)")
     return weights, arch, norm
 
 
@@ -561,13 +570,16 @@ def _load_legacy(files, config: TrainConfig) -> tuple[dict, dict, dict]:
     return weights, policy_arch(model), norm
 
 
-def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = False) -> LearnedPolicy:
+def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = False, allow_imports=()) -> LearnedPolicy:
     """Load a policy folder or weights file (see the module docstring); never runs code from
     a file unless ``trust_pickle=True`` is given for a legacy SB3 ``.zip`` (then it warns).
 
     Missing files raise ``FileNotFoundError`` and unreadable ones ``ValueError``, both naming
     the file; a legacy file without ``trust_pickle`` raises :class:`PickleRefusedError`.
     ``torch_threads`` (e.g. 1) calls ``torch.set_num_threads`` (process-wide) if torch is installed.
+    Names in the files resolve through the registries only (``config.json``'s
+    ``reference_controller``: :func:`train.config.load_config`); ``allow_imports``: modules a
+    file may name anyway (``--allow-import``).
     """
     files = policy_files(path)
     legacy = is_legacy(path)
@@ -575,7 +587,7 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
         raise refuse_pickle(files[0])
     from .config import load_config
 
-    config = load_config(files[-1])
+    config = load_config(files[-1], allow_imports)
     if torch_threads is not None:
         try:
             import torch
@@ -583,7 +595,7 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
             torch.set_num_threads(int(torch_threads))
         except ImportError:
             pass
-    weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path)
+    weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path, config)
     size = int(np.prod(arch["observation_space"]["shape"]))
     _check_norm(norm, files[1] if legacy else files[2], size)
     from .obs_integral import augmenter_spec, observation_size
@@ -607,8 +619,10 @@ def convert_legacy(src, dst=None, trust_pickle: bool = False) -> Path:
 
 def read_metrics(path) -> dict | None:
     """The ``metrics.json`` of a shipped policy folder, or None."""
+    from quad_gym.safe_io import read_json
+
     f = Path(path) / "metrics.json"
-    return json.loads(f.read_text()) if f.exists() else None
+    return read_json(f, "policy metrics file") if f.exists() else None
 
 
 def main(argv=None) -> int:

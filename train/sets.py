@@ -10,9 +10,10 @@ by :func:`train.train.train`). Run ``k`` trains with seed ``seed + k * stride``,
 episodes (env ``i`` of a run is seeded ``run_seed + i``, resumed ``run_seed + t + i``) never
 overlap; validation and test seeds are shared by all runs (``train.config``).
 
-:func:`load_set` checks that every run exists and that all runs have the same observation
-space (same action mode and observation options), else a one-line ``ValueError`` naming the
-set and the differing runs.
+:func:`load_set` checks that ``runs`` is a list of at most 1,000 distinct plain folder
+names, each a real folder inside the set (no symbolic link, none of its policy files one), and
+that all runs have the same observation and action spaces, action mode, reference controller
+and observation features, else a one-line ``ValueError`` naming the set and the differing runs.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
     set_dir.mkdir(parents=True, exist_ok=True)
     meta = {"name": name, "config": config.replace(run_name=None, output_dir=".").to_dict(), "seeds": seeds,
             "runs": runs}
-    (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    _write_set_file(set_dir, meta)
     for k, (s, run) in enumerate(zip(seeds, runs)):
         c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
         if config.init_policy:  # warm start: run k from run k of a source set (train.warm_start)
@@ -92,25 +93,73 @@ def _obs_size(config: TrainConfig) -> int:
     return observation_size(config.env_observation_size, augmenter_spec(config))
 
 
-def load_set(path) -> list[tuple[Path, str]]:
-    """``[(run_folder, run_name), ...]`` of a set folder, checked (see the module docstring)."""
-    path = Path(path)
+def _write_set_file(set_dir: Path, meta: dict) -> None:
+    from quad_gym.safe_io import write_json
+
+    write_json(set_dir / SET_FILE, meta, "policy set file", indent=2, sort_keys=True)
+
+
+def _set_runs(path: Path) -> list:
+    """The ``runs`` of ``set.json``: a list of at most ``MAX_SET_RUNS`` distinct plain names."""
+    from quad_gym.safe_io import read_json
+    from quad_gym.train.loader_checks import MAX_SET_RUNS
+
+    from .config import _SAFE_NAME_RULE, _is_safe_name
+
     try:
-        meta = json.loads((path / SET_FILE).read_text())
-        runs = list(meta["runs"])
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"policy set {path}: unreadable {SET_FILE} ({type(e).__name__}: {e})") from None
+        meta = read_json(path / SET_FILE, "policy set file")
+    except (OSError, ValueError) as e:
+        raise ValueError(f"policy set {path}: unreadable {SET_FILE} ({e})") from None
+    runs = meta.get("runs") if isinstance(meta, dict) else None
+    if not isinstance(runs, list):
+        got = type(runs).__name__ if isinstance(meta, dict) and "runs" in meta else "no 'runs' key"
+        raise ValueError(f"policy set {path}: unreadable {SET_FILE} ('runs' must be a list of run folder names, "
+                         f"got {got})")
     if not runs:
         raise ValueError(f"policy set {path}: {SET_FILE} lists no runs")
-    sizes = {}
+    if len(runs) > MAX_SET_RUNS:
+        raise ValueError(f"policy set {path}: {SET_FILE} lists {len(runs)} runs; at most {MAX_SET_RUNS} are allowed")
     for run in runs:
-        if not isinstance(run, str) or "/" in run or run in ("", ".", ".."):
-            raise ValueError(f"policy set {path}: bad run folder name {run!r} in {SET_FILE}")
-        sizes[run] = _obs_size(load_config(path / run / "config.json"))
-    if len(set(sizes.values())) > 1:
-        detail = ", ".join(f"{r}: {n}" for r, n in sizes.items())
-        raise ValueError(f"policy set {path}: its runs have different observation spaces ({detail})")
-    return [(path / run, run) for run in runs]
+        if not _is_safe_name(run):
+            raise ValueError(f"policy set {path}: bad run folder name {run!r} in {SET_FILE} ({_SAFE_NAME_RULE})")
+    dup = sorted({r for r in runs if runs.count(r) > 1})
+    if dup:
+        raise ValueError(f"policy set {path}: {SET_FILE} lists run {dup[0]!r} more than once")
+    return runs
+
+
+def _check_inside(path: Path, run: str) -> Path:
+    """The run folder, refused when it or one of its policy files is a symbolic link or leads
+    out of the set folder."""
+    import os
+
+    folder = path / run
+    real = path.resolve()
+    for f in [folder] + [folder / n for n in ("config.json", "policy.safetensors", "policy.json", "obs_norm.json")]:
+        if os.path.islink(f) or (f.exists() and real not in f.resolve().parents):
+            raise ValueError(f"policy set {path}: run {run!r}: {f} is a symbolic link or lies outside the set "
+                             "folder (a set's runs are real folders inside it)")
+    if not folder.is_dir():
+        raise FileNotFoundError(f"policy set {path}: run folder not found: {folder}")
+    return folder
+
+
+def load_set(path, allow_imports=()) -> list[tuple[Path, str]]:
+    """``[(run_folder, run_name), ...]`` of a set folder, checked (see the module docstring);
+    ``allow_imports``: as in :func:`train.config.load_config`."""
+    from quad_gym.safe_io import read_json
+    from quad_gym.train.loader_checks import check_set_interfaces, run_interface
+
+    path = Path(path)
+    interfaces = {}
+    for run in _set_runs(path):
+        folder = _check_inside(path, run)
+        arch_file = folder / "policy.json"
+        arch = read_json(arch_file, "policy architecture file") if arch_file.exists() else None
+        interfaces[run] = run_interface(load_config(folder / "config.json", allow_imports),
+                                        arch if isinstance(arch, dict) else None)
+    check_set_interfaces(path, interfaces)
+    return [(path / run, run) for run in interfaces]
 
 
 def set_observation_size(path) -> int:
@@ -145,5 +194,5 @@ def refresh_set_config(set_dir, run: str) -> bool:
     meta.pop("run_config_differs", None)
     if differs:
         meta["run_config_differs"] = differs
-    (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    _write_set_file(set_dir, meta)
     return True

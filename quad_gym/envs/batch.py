@@ -277,16 +277,20 @@ class EnvConfig:
 
 def load_controller(spec, vehicle, dt, num_envs):
     """Build the residual mode's reference controller from a registered name (``"agdi"``,
-    :mod:`quad_gym.plugins`), a ``"module:Class"`` path, or a factory."""
+    :mod:`quad_gym.plugins`), a ``"module:Class"`` path (given in code: files name registered
+    controllers only, :func:`quad_gym.plugins.name_from_file`), or a factory. A path that is a
+    registered entry point's target, legacy layer paths (``"baselines.agdi:AGDI"``) included,
+    loads through that entry point."""
     if isinstance(spec, str):
         from .. import plugins
 
         try:
-            if ":" in spec:
-                mod, _, name = spec.partition(":")
-                if mod.partition(".")[0] in ("baselines", "train", "bench"):
-                    mod = "quad_gym." + mod  # named before the layers moved under one namespace
-                factory = getattr(importlib.import_module(mod), name)
+            name = plugins.registered_name(plugins.CONTROLLERS, spec)
+            if name is not None:
+                factory = plugins.controller_class(name)
+            elif ":" in spec:
+                mod, _, attr = plugins.import_target(spec).partition(":")
+                factory = getattr(importlib.import_module(mod), attr)
             else:
                 factory = plugins.controller_class(spec)
         except (ImportError, AttributeError, ValueError) as e:
