@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from quad_gym import safe_io
 from quad_gym.metrics import wilson_ci
 from quad_gym.train import aggregate as A
 
@@ -135,9 +136,9 @@ def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_
     out = Path(out)
     agg = aggregate_rows(rows, plan, reps=reps)
     table = format_aggregate(agg)
-    (out / "aggregate.txt").write_text(table + "\n", encoding="utf-8")
-    (out / "aggregate.json").write_text(_dumps({"groups": groups(plan), "reps": reps, "seed": 0, "scenarios": agg}),
-                                        encoding="utf-8")
+    safe_io.write_text(out / "aggregate.txt", table + "\n", "aggregate table")
+    safe_io.write_text(out / "aggregate.json", _dumps({"groups": groups(plan), "reps": reps, "seed": 0, "scenarios": agg}),
+                       "aggregate file")
     written = []
     if plots:
         try:

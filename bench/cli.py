@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from quad_gym.baselines.rollout import controller_names
+from quad_gym.safe_io import UnsafePathError
 from quad_gym.vehicle import VEHICLE_PRESETS
 
 from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
@@ -81,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
                         "train.scenario_select chose (shipped policies are packaged chosen checkpoints)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
+    p.add_argument("--allow-import", action="append", default=[], metavar="MODULE",
+                   help="let a policy's config.json name a reference controller 'MODULE:attr' that is not a "
+                        "registered controller: importing it runs that module's code (files name registered "
+                        "controllers only otherwise); repeatable")
     p.add_argument("--skip-broken", action="store_true",
                    help="run without a requested policy that cannot be loaded (default: that is an error, exit 1)")
     p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
@@ -129,6 +134,9 @@ def main(argv=None) -> int:
             raise argparse.ArgumentTypeError("--scenarios: give at least one scenario")
         scenarios = on_vehicle(scenarios, args.vehicle)
         policies = [parse_policy_arg(t) for t in args.policy]
+        for module in args.allow_import:
+            if not all(part.isidentifier() for part in module.split(".")):
+                raise ValueError(f"--allow-import {module!r}: expected a module name such as 'my_pkg.controllers'")
     except (argparse.ArgumentTypeError, ValueError) as e:
         parser.error(str(e))
     if args.episodes < 1:
@@ -155,7 +163,8 @@ def main(argv=None) -> int:
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
-                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint)
+                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
+                        allow_imports=tuple(args.allow_import))
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
@@ -165,7 +174,7 @@ def main(argv=None) -> int:
         print(f"\nquad-gym bench: {how}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
         return 143 if isinstance(e, Terminated) else 130
-    except (BrokenEntrantError, BenchOutputError) as e:
+    except (BrokenEntrantError, BenchOutputError, UnsafePathError) as e:
         if args.debug:
             raise
         print(f"quad-gym bench: error: {e}", file=sys.stderr)

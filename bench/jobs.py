@@ -37,6 +37,7 @@ class Entrant:
     fingerprint: str = ""
     detail: str = ""
     trust_pickle: bool = False  # a legacy pickle policy the user chose to trust (--trust-pickle)
+    allow_imports: tuple = ()  # modules its config may name as code (--allow-import; else registered names only)
 
     @property
     def id(self) -> str:
@@ -78,7 +79,8 @@ def _load_cached_policy(entrant: Entrant):
     if pol is None:
         from quad_gym.train.policy import load_policy
 
-        pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle)  # 1 thread: same numbers
+        pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle,  # 1 thread: same numbers
+                          allow_imports=entrant.allow_imports)
         _POLICY_CACHE.clear()  # one policy at a time per process is plenty
         _POLICY_CACHE[entrant.id] = pol
     return pol

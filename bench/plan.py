@@ -96,7 +96,7 @@ def discover_policies(root=None) -> list[tuple[Path, str]]:
             if d.is_dir() and ((d / "policy.safetensors").exists() or (d / "model.zip").exists() or is_set(d))]
 
 
-def expand_sets(specs, log=print):
+def expand_sets(specs, log=print, allow_imports=()):
     """``[(path, name)]`` with every policy set (train.sets) replaced by its runs, named
     ``<set>.<run>``; returns ``(specs, sets, skipped)``. A set that does not load (missing run,
     runs with different observation spaces) is one skipped entry with a one-line reason."""
@@ -106,7 +106,7 @@ def expand_sets(specs, log=print):
             out.append((path, name))
             continue
         try:
-            runs = load_set(path)
+            runs = load_set(path, allow_imports)
         except (ValueError, FileNotFoundError) as e:
             log(f"quad-gym bench: skipping policy set {name!r}: {e}")
             skipped.append((name, str(path), str(e)))
@@ -116,7 +116,7 @@ def expand_sets(specs, log=print):
     return out, sets, skipped
 
 
-def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
+def _policy_entrant(path: Path, name: str, trust_pickle: bool = False, allow_imports=()):
     """``(Entrant, info, None)`` or ``(None, None, reason)`` after loading the policy once;
     ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``. Loading runs no code
     from the files (safetensors + JSON) unless ``trust_pickle`` lets a legacy SB3 zip load."""
@@ -125,9 +125,9 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         from quad_gym.train.policy import load_policy, policy_files
 
         files = policy_files(path)
-        pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
+        pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle, allow_imports=allow_imports)
         cfg = pol.config
-        ref = cfg.reference_controller.rpartition(":")[2] or cfg.reference_controller
+        ref = _controller_label(cfg.reference_controller)
         target = " (acceleration)" if cfg.residual and cfg.action_mode == "accel" else ""
         mode = f"residual{target} on {ref}" if cfg.residual else cfg.action_mode
         policy_env = policy_interface(pol.env_kwargs())
@@ -148,7 +148,8 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
                 actor = None
         detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
-                      fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle)
+                      fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle,
+                      allow_imports=tuple(allow_imports))
         from quad_gym.train.obs_integral import augmenter_spec
 
         return ent, {"actor": actor, "policy_env": policy_env, "obs_augment": augmenter_spec(cfg)}, None
@@ -159,6 +160,15 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         if str(path) not in msg:
             msg = f"{path}: {msg}"
         return None, None, f"{type(e).__name__}: {msg}"
+
+
+def _controller_label(ref: str) -> str:
+    """A reference controller as the report names it: its class name (``agdi`` -> ``AGDI``)."""
+    from quad_gym import plugins
+
+    ep = plugins.entry_points(plugins.CONTROLLERS).get(ref)
+    target = ep.value if ep is not None else ref
+    return target.rpartition(":")[2].strip() or ref
 
 
 def _has_torch() -> bool:
@@ -185,7 +195,8 @@ class BenchPlan:
 
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
-              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final") -> BenchPlan:
+              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final",
+              allow_imports=()) -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run.
     ``checkpoint="best"`` flies the validation-best policy (``best_policy.*``) of every run folder
     given in ``policies`` (a set's runs included) instead of its final one (``policy.*``),
@@ -196,7 +207,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
         entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
-    own, own_sets, skipped = expand_sets([(Path(p), n) for p, n in policies], log)
+    own, own_sets, skipped = expand_sets([(Path(p), n) for p, n in policies], log, allow_imports)
     if checkpoint != "final":
         chosen = []
         for p, n in own:
@@ -214,7 +225,7 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
         while name in used:
             name, k = f"{base_name}-{k}", k + 1
         used.add(name)
-        ent, info, reason = _policy_entrant(Path(path), name, trust_pickle)
+        ent, info, reason = _policy_entrant(Path(path), name, trust_pickle, allow_imports)
         if ent is None:
             log(f"quad-gym bench: skipping policy {name!r}: {reason}")
             skipped.append((name, str(path), reason))

@@ -6,6 +6,8 @@ import warnings
 
 import numpy as np
 
+from quad_gym.safe_io import save_figure
+
 from .report import METRICS, TIMING, entrant_colors
 from .scenarios import get_scenario
 
@@ -80,7 +82,7 @@ def plot_paths(plt, sname, traces, names, colors, path, styles=None):
     ax2.legend(fontsize=8, loc="upper right", framealpha=0.8)
     fig.suptitle(f"{sname}: {sc.title}", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -143,7 +145,7 @@ def plot_errors(plt, sname, traces_by_entrant, names, colors, path, skip, styles
     ax.legend(fontsize=8, ncol=min(4, max(1, len(names))), loc="upper center", bbox_to_anchor=(0.5, -0.13),
               frameon=False)
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -194,7 +196,7 @@ def plot_bars(plt, key, label, unit, scale, log, summary, plan, colors, path, ti
                 ha="right", va="top", fontsize=8, color="0.3")
     ax.legend(fontsize=8, ncol=min(len(names), 6), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym import safe_io
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.envs.kernel import REASONS
 from quad_gym.metrics import bootstrap_ci, rate_ci
@@ -212,7 +213,7 @@ def write_summary_csv(path, summary, plan) -> None:
     cols += ["waypoints_reached", "waypoints_total"]
     for key, *_ in TIMING:
         cols += [f"timing_{key}_mean", f"timing_{key}_lo", f"timing_{key}_hi"]
-    with open(path, "w", newline="", encoding="utf-8") as f:
+    with safe_io.atomic_open(path, "w", "summary table", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for it in summary:
@@ -357,7 +358,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
           "residual policies) per control step and env, microseconds, batched as the benchmark runs it.",
           "- Files: `results.jsonl` (one row per episode), `summary.csv` (these aggregates; `timing_*` columns vary "
           "run to run), `traces.jsonl` (error traces and paths for the plots).", ""]
-    (out / "report.md").write_text("\n".join(L), encoding="utf-8")
+    safe_io.write_text(out / "report.md", "\n".join(L), "bench report")
     return files
 
 

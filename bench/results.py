@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym import safe_io
+
 __all__ = ["BENCH_VERSION", "RESULTS_FILE", "TRACES_FILE", "read_jsonl", "row_key", "code_fingerprint",
            "JsonlWriter", "file_hash", "clean", "round_list", "versions", "git_commit", "ReadStats", "row_checksum",
            "OutputLock", "BenchOutputError", "BenchLockedError", "prepare_out", "exclusive_output", "LOCK_FILE"]
@@ -47,7 +49,7 @@ def file_hash(paths) -> str:
         p = Path(p)
         h.update(p.name.encode())
         if p.exists():
-            with open(p, "rb") as f:
+            with os.fdopen(safe_io.open_regular(p, "policy file"), "rb") as f:  # never a FIFO or a device
                 for block in iter(lambda: f.read(1 << 20), b""):
                     h.update(block)
     return h.hexdigest()[:12]
@@ -115,13 +117,15 @@ class ReadStats:
     not_json: int = 0
     bad_fields: int = 0
     bad_checksum: int = 0
+    too_long: int = 0
 
     @property
     def skipped(self) -> int:
-        return self.not_utf8 + self.not_json + self.bad_fields + self.bad_checksum
+        return self.not_utf8 + self.not_json + self.bad_fields + self.bad_checksum + self.too_long
 
     def describe(self) -> str:
         parts = [f"{n} {what}" for n, what in ((self.not_utf8, "not UTF-8"), (self.not_json, "not JSON"),
+                                               (self.too_long, f"over {safe_io.LINE_MAX_BYTES >> 20} MiB"),
                                                (self.bad_fields, "missing or mistyped fields"),
                                                (self.bad_checksum, "checksum mismatch")) if n]
         return f"{self.skipped} line{'s' if self.skipped != 1 else ''} ({', '.join(parts)})"
@@ -138,43 +142,47 @@ def _fields_ok(row: dict, fields: dict) -> bool:
 def read_jsonl(path, fields: dict | None = None, checksum: bool = False, stats: ReadStats | None = None) -> list[dict]:
     """The JSON objects of a JSON-lines file, skipping (and counting in ``stats``) every line
     that is not UTF-8 or not a JSON object, lacks one of ``fields`` (name -> type) or has it
-    with another type, or (``checksum=True``) whose ``checksum`` does not match its contents."""
+    with another type, or (``checksum=True``) whose ``checksum`` does not match its contents.
+    Read line by line (a line over ``safe_io.LINE_MAX_BYTES`` is skipped and counted); a path
+    that is not a regular file (a FIFO, a device, a folder) raises ``safe_io.UnsafePathError``."""
     path = Path(path)
     stats = stats if stats is not None else ReadStats()
-    if not path.exists():
+    if not os.path.lexists(path):
         return []
     out = []
-    with open(path, "rb") as f:
-        for raw in f:
-            raw = raw.strip()
-            if not raw:
-                continue
+    for raw in safe_io.iter_lines(path, "results file"):
+        if raw is None:
+            stats.too_long += 1
+            continue
+        raw = raw.strip()
+        if not raw:
+            continue
+        try:
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            stats.not_utf8 += 1
+            continue
+        try:
+            row = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            stats.not_json += 1
+            continue
+        if not isinstance(row, dict):
+            stats.not_json += 1
+            continue
+        if fields is not None and not _fields_ok(row, fields):
+            stats.bad_fields += 1
+            continue
+        if checksum:
             try:
-                line = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                stats.not_utf8 += 1
+                ok = row.get(CHECKSUM_FIELD) == row_checksum(row)
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                stats.bad_checksum += 1
                 continue
-            try:
-                row = json.loads(line)
-            except (json.JSONDecodeError, RecursionError):
-                stats.not_json += 1
-                continue
-            if not isinstance(row, dict):
-                stats.not_json += 1
-                continue
-            if fields is not None and not _fields_ok(row, fields):
-                stats.bad_fields += 1
-                continue
-            if checksum:
-                try:
-                    ok = row.get(CHECKSUM_FIELD) == row_checksum(row)
-                except (TypeError, ValueError):
-                    ok = False
-                if not ok:
-                    stats.bad_checksum += 1
-                    continue
-            stats.valid += 1
-            out.append(row)
+        stats.valid += 1
+        out.append(row)
     return out
 
 
@@ -216,15 +224,15 @@ class JsonlWriter:
     def __init__(self, path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        torn = self.path.exists() and self.path.stat().st_size > 0 and not self._ends_with_newline()
-        self.f = open(self.path, "a", encoding="utf-8")
-        if torn:  # a previous run died mid-line: start on a fresh line
+        self.f = safe_io.open_append(self.path, "results file")  # O_APPEND | O_NOFOLLOW, a regular file only
+        if not self._ends_with_newline():  # a previous run died mid-line: start on a fresh line
             self.f.write("\n")
 
     def _ends_with_newline(self) -> bool:
-        with open(self.path, "rb") as f:
-            f.seek(-1, os.SEEK_END)
-            return f.read(1) == b"\n"
+        """True when the file is empty or ends with a newline (read through the open descriptor)."""
+        fd = self.f.fileno()
+        size = os.fstat(fd).st_size
+        return size == 0 or os.pread(fd, 1, size - 1) == b"\n"
 
     def write(self, rows) -> None:
         """Append ``rows``, each with its ``checksum``; one write call, then flush and fsync."""
@@ -268,13 +276,36 @@ def prepare_out(out) -> Path:
     """Create the output folder; :class:`BenchOutputError` (one line) if ``out`` is a file or
     cannot be created."""
     out = Path(out)
+    if os.path.islink(out):
+        raise BenchOutputError(f"--out {out} is a symbolic link; refusing to write through it (pass the folder "
+                               "it points to)")
     if out.exists() and not out.is_dir():
         raise BenchOutputError(f"--out {out} is a file, not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise BenchOutputError(f"cannot create --out {out}: {e.strerror or e}") from None
+    _check_out_files(out)
     return out
+
+
+#: What a bench run writes in ``--out`` (checked before any work starts).
+OUTPUT_SUFFIXES = (".jsonl", ".csv", ".txt", ".md", ".json", ".png", ".html", ".lock")
+
+
+def _check_out_files(out: Path) -> None:
+    """Refuse (one :class:`BenchOutputError` line) an ``--out`` holding a symbolic link or a
+    non-regular file where the bench writes or reads its files, before any work starts."""
+    import stat
+
+    for entry in os.scandir(out):
+        if not entry.name.endswith(OUTPUT_SUFFIXES):
+            continue
+        mode = entry.stat(follow_symlinks=False).st_mode
+        if stat.S_ISLNK(mode) or not stat.S_ISREG(mode):
+            what = "a symbolic link" if stat.S_ISLNK(mode) else "not a regular file"
+            raise BenchOutputError(f"--out {out}: {entry.name} is {what}; the bench writes and reads only regular "
+                                   "files there (not following links). Remove it or use another --out")
 
 
 class OutputLock:
@@ -292,7 +323,9 @@ class OutputLock:
         except ImportError:  # pragma: no cover - not POSIX: no lock
             return self
         try:
-            self.f = open(self.path, "a+", encoding="utf-8")
+            self.f = safe_io.open_lock(self.path)  # O_NOFOLLOW: a planted link is refused, its target untouched
+        except safe_io.UnsafePathError as e:
+            raise BenchOutputError(str(e)) from None
         except OSError as e:
             raise BenchOutputError(f"cannot write to --out {self.out}: {e.strerror or e}") from None
         try:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from quad_gym import safe_io
+
 from .jobs import run_job
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
 from .results import (RESULTS_FILE, TRACES_FILE, JsonlWriter, ReadStats, exclusive_output, git_commit, read_rows,
@@ -49,7 +51,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
-              skip_broken=False, checkpoint="final") -> dict:
+              skip_broken=False, checkpoint="final", allow_imports=()) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -59,7 +61,9 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     cannot be loaded raises :class:`BrokenEntrantError` unless ``skip_broken`` (then it is
     reported as skipped). ``checkpoint="best"`` / ``"selected"``: the run folders in ``policies`` fly
     that policy (:func:`bench.plan.run_checkpoint`), not their final one. Lines of ``results.jsonl`` that are unreadable, mistyped or fail
-    their checksum are skipped, counted and flown again; valid rows are always kept."""
+    their checksum are skipped, counted and flown again; valid rows are always kept. ``allow_imports``:
+    modules a policy's config may name as its reference controller (files name registered controllers
+    only otherwise; ``--allow-import``)."""
     out = Path(out)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
     if not resume:
@@ -71,7 +75,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
         controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
-                     shipped_dir, trust_pickle, checkpoint)
+                     shipped_dir, trust_pickle, checkpoint, allow_imports)
     t_plan = time.perf_counter() - t_start
     if plan.skipped and not skip_broken:
         raise BrokenEntrantError("; ".join(f"cannot load policy {n!r}: {r.splitlines()[0]}" for n, _, r in plan.skipped)
@@ -140,7 +144,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
     summary = R.aggregate(rows, plan)
     table = R.format_table(summary, plan)
-    (out / "table.txt").write_text(table + "\n", encoding="utf-8")
+    safe_io.write_text(out / "table.txt", table + "\n", "bench table")
     R.write_summary_csv(out / "summary.csv", summary, plan)
     result = {"plan": plan, "rows": rows, "summary": summary, "errors": errors, "table": table, "out": out,
               "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}

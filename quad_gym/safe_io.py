@@ -30,7 +30,7 @@ from pathlib import Path
 __all__ = ["UnsafePathError", "FileTooLargeError", "JSON_MAX_BYTES", "WEIGHTS_MAX_BYTES", "LINE_MAX_BYTES",
            "TEXT_MAX_BYTES", "read_bytes", "read_text", "read_json", "iter_lines", "open_regular", "write_bytes",
            "write_text", "write_json", "atomic_open", "open_append", "open_lock", "atomic_folder",
-           "recover_folder", "check_writable_folder"]
+           "recover_folder", "check_writable_folder", "save_figure", "copy_file"]
 
 #: JSON metadata (``config.json``, ``policy.json``, ``obs_norm.json``, ``set.json``, ...): 16 MiB
 #: is over 100x the largest shipped one (a 256x256 policy's ``policy.json`` is a few kB).
@@ -249,7 +249,7 @@ def _open_nofollow(path: Path, flags: int, what: str) -> int:
     _check_destination(path, what)
     try:
         fd = os.open(path, flags | _NOFOLLOW | _CLOEXEC | _NONBLOCK, 0o666)
-    except OSError as e:
+    except OSError:
         if os.path.islink(path):
             raise UnsafePathError(f"cannot write {what} {path}: it is a symbolic link (not followed)") from None
         raise
@@ -334,3 +334,17 @@ def atomic_folder(dest, what: str = "folder"):
         shutil.rmtree(tmp, ignore_errors=True)
         recover_folder(dest)  # renamed aside but the new one not in: the previous one comes back
         raise
+
+
+def save_figure(fig, path, **savefig_kwargs) -> None:
+    """``fig.savefig`` (matplotlib) into ``path`` atomically, never through a symbolic link; the
+    format from the suffix."""
+    path = Path(path)
+    with atomic_open(path, "wb", "plot") as f:
+        fig.savefig(f, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
+
+
+def copy_file(src, dst, what: str = "file", cap: int = WEIGHTS_MAX_BYTES) -> None:
+    """Copy the regular file ``src`` (at most ``cap`` bytes) to ``dst`` with :func:`write_bytes`
+    (never through a symbolic link at ``dst``; ``shutil.copy`` would write through one)."""
+    write_bytes(dst, read_bytes(src, what, cap), what)

@@ -37,6 +37,8 @@ import math
 
 import numpy as np
 
+from quad_gym.safe_io import save_figure
+
 __all__ = ["iqm", "trimmed_mean", "stratified_bootstrap", "interval_estimate", "performance_profile",
            "run_spread", "aggregate", "score_matrix", "plot_performance_profiles"]
 
@@ -195,5 +197,5 @@ def plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90)
     plt.close(fig)

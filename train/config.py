@@ -23,7 +23,6 @@ Seed scheme (all integers, disjoint by construction)
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path

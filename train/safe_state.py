@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -83,14 +82,14 @@ def _decode(node, tensors: dict, as_torch: bool):
 
 def save_state(path, tree) -> None:
     """Write ``tree`` to ``path`` (through a temporary file and a rename: never half a file)."""
-    from safetensors.numpy import save_file
-
     path = Path(path)
     tensors: dict = {}
     meta = json.dumps(_encode(tree, tensors, ""), allow_nan=False)
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata={"format": FORMAT, "tree": meta})
-    os.replace(tmp, path)
+    from safetensors.numpy import save
+
+    from quad_gym.safe_io import write_bytes
+
+    write_bytes(path, save(tensors, metadata={"format": FORMAT, "tree": meta}), "training state")
 
 
 def load_state(path, as_torch: bool = False):

@@ -41,11 +41,12 @@ validation runs at 1e9): selection is model selection, so it must not see the te
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import shutil
 import sys
 from pathlib import Path
+
+from quad_gym import safe_io
+from quad_gym.safe_io import save_figure
 
 from .config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int
 from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
@@ -195,7 +196,7 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     if res["errors"]:
         raise RuntimeError(f"selection bench in {out}: {len(res['errors'])} jobs failed; first: "
                            f"{res['errors'][0]['error'].splitlines()[0]}")
-    agg = json.loads((out / "aggregate.json").read_text())["scenarios"]
+    agg = safe_io.read_json(out / "aggregate.json", "aggregate file")["scenarios"]
     chosen = {}
     for run, name in folders:
         rows = []
@@ -216,7 +217,7 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
                "length_cap": length_cap, "since": since, "rank": rank, "bench": str(out),
                "rule": RANKS[rank] + ", among the policies with no terminated episode on a target or chatter "
                        "scenario; ties: earlier step"}
-        (run / SELECTION_FILE).write_text(json.dumps(clean(doc), indent=2) + "\n")  # inf score -> null
+        safe_io.write_json(run / SELECTION_FILE, clean(doc), "selection file", indent=2)  # inf score -> null
         chosen[name] = doc
     plot_selection(chosen, out / "selection.png")
     return chosen
@@ -253,17 +254,15 @@ def plot_selection(chosen: dict, path) -> Path | None:
     axes[0][-1].legend(fontsize=6, loc="upper right")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=80)
+    save_figure(fig, path, dpi=80)
     plt.close(fig)
     return path
 
 
 def _copy_selected(weights: Path, run: Path) -> None:
     prefix = weights.name[: -len(WEIGHTS_FILE)]
-    for name in (WEIGHTS_FILE, ARCH_FILE, NORM_FILE):
-        tmp = run / f"{SELECTED_PREFIX}{name}.tmp"
-        shutil.copy2(weights.with_name(prefix + name), tmp)
-        tmp.replace(run / f"{SELECTED_PREFIX}{name}")  # never half a policy
+    for name in (WEIGHTS_FILE, ARCH_FILE, NORM_FILE):  # each file whole (temp + rename), never through a link
+        safe_io.copy_file(weights.with_name(prefix + name), run / f"{SELECTED_PREFIX}{name}", "selected policy")
 
 
 def format_selection(chosen: dict) -> str:

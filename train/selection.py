@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym import safe_io
+
 from .config import VALIDATION_SEED_BASE, load_config
 
 __all__ = ["evaluate_run", "select", "main"]
@@ -106,7 +108,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     sweep = Path(args.sweep)
-    meta = json.loads((sweep / "sweep.json").read_text())
+    meta = safe_io.read_json(sweep / "sweep.json", "sweep file")
     fields = sorted(meta["space"])
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     rows = []
@@ -118,9 +120,9 @@ def main(argv=None) -> int:
         rows.append(r)
     sel = select(rows, fields, args.chatter_ratio)
     sel.update(runs=rows, episodes=args.episodes, seeds=[VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + args.episodes - 1])
-    (sweep / "selection.json").write_text(json.dumps(sel, indent=2) + "\n")
+    safe_io.write_json(sweep / "selection.json", sel, "selection file", indent=2)
     md = _md(sel, fields)
-    (sweep / "selection.md").write_text(md + "\n")
+    safe_io.write_text(sweep / "selection.md", md + "\n", "selection table")
     print(md)
     return 0
 

@@ -77,10 +77,17 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
         info = set_dir / run / "run_info.json"
         if resume and info.exists() and json.loads(info.read_text()).get("status") in DONE_STATUSES:
             continue  # finished (all steps, or stopped at stop_rmse): nothing to resume
-        has_ckpt = (set_dir / run / "checkpoints" / "last.json").exists()
+        has_ckpt = _has_checkpoint(set_dir / run)
         kw = {"trust_pickle": True} if trust_pickle else {}
         train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt), **kw)
     return set_dir
+
+
+def _has_checkpoint(run_dir: Path) -> bool:
+    """A checkpoint to resume from (a checkpoint swap cut short is finished first: quad_gym.safe_io)."""
+    from quad_gym.safe_io import recover_folder
+
+    return (recover_folder(run_dir / "checkpoints") / "last.json").exists()
 
 
 def is_set(path) -> bool:

@@ -23,11 +23,11 @@ flies the env in residual mode with zero residual (the same draws).
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
 import sys
 import time
 from pathlib import Path
+
+from quad_gym import safe_io
 
 from .config import TEST_SEED_BASE, TrainConfig
 from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
@@ -121,7 +121,7 @@ def write_readme(folder: Path, name: str, spec: dict, metrics: dict, run_info: d
     lines += ["", "Scenarios: " + "; ".join(f"{k}: {v['scenario']}" for k, v in metrics.items()), "",
               "Chatter: mean over time and rotors of |omega(t) - omega(t - dt)| of the applied rotor commands "
               "(rad/s, whole episode, same episodes; the `quad-gym bench` definition).", ""]
-    (folder / "README.md").write_text("\n".join(lines) + "\n")
+    safe_io.write_text(folder / "README.md", "\n".join(lines) + "\n", "README")
 
 
 def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir: str = "runs") -> Path:
@@ -137,16 +137,16 @@ def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir:
     folder.mkdir(parents=True, exist_ok=True)
     prefix = "best_" if (run / f"best_{WEIGHTS_FILE}").exists() else ""
     for f in (WEIGHTS_FILE, ARCH_FILE, NORM_FILE):  # weights + JSON: loading them runs no code
-        shutil.copy(run / f"{prefix}{f}", folder / f)
+        safe_io.copy_file(run / f"{prefix}{f}", folder / f, "policy file")
     cfg = TrainConfig.from_json(run / "config.json").replace(output_dir="runs", run_name=name, progress_bar=True)
     cfg.to_json(folder / "config.json")
     for f in ("curve.png", "evaluations.csv"):
         if (run / f).exists():
-            shutil.copy(run / f, folder / f)
-    run_info = json.loads((run / "run_info.json").read_text())
+            safe_io.copy_file(run / f, folder / f, "training log")
+    run_info = safe_io.read_json(run / "run_info.json", "run info file")
     metrics = test_policy(folder, spec["tests"], episodes)
-    (folder / "metrics.json").write_text(json.dumps({"training": {k: run_info.get(k) for k in (
-        "status", "num_timesteps", "wall_s", "steps_per_s", "versions")}, "test": metrics}, indent=2) + "\n")
+    safe_io.write_json(folder / "metrics.json", {"training": {k: run_info.get(k) for k in (
+        "status", "num_timesteps", "wall_s", "steps_per_s", "versions")}, "test": metrics}, "metrics file", indent=2)
     write_readme(folder, name, spec, metrics, run_info)
     return folder
 

@@ -20,6 +20,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from quad_gym import safe_io
+
 from .sets import SET_FILE, load_set
 from .train import STAGES_FILE
 
@@ -50,32 +52,32 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
             raise ValueError(f"refusing to replace {dest}: not under the policies folder")
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
-    meta = json.loads((src / SET_FILE).read_text())
+    meta = safe_io.read_json(src / SET_FILE, "policy set file")
     meta["name"] = name
-    (dest / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    safe_io.write_json(dest / SET_FILE, meta, "policy set file", indent=2, sort_keys=True)
     infos = []
     for run, run_name in runs:
         (dest / run_name).mkdir()
         chosen = checkpoint if (run / f"{checkpoint}_policy.safetensors").exists() else "final"
         for b in POLICY_FILES:  # no validation during training: the final policy
-            shutil.copy2(run / (b if chosen == "final" else f"{chosen}_{b}"), dest / run_name / b)
+            safe_io.copy_file(run / (b if chosen == "final" else f"{chosen}_{b}"), dest / run_name / b, "policy file")
         for b in RUN_FILES:
             if (run / b).exists() or b == "config.json":  # no curve or selection without validation
-                shutil.copy2(run / b, dest / run_name / b)
-        info = json.loads((run / "run_info.json").read_text())
+                safe_io.copy_file(run / b, dest / run_name / b, "run file")
+        info = safe_io.read_json(run / "run_info.json", "run info file")
         # which checkpoint the packaged policy.* is (bench --checkpoint best / selected reads it)
         info["policy_checkpoint"] = chosen
-        (dest / run_name / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+        safe_io.write_json(dest / run_name / "run_info.json", info, "run info file", indent=2)
         infos.append(info)
     lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
              f"(seeds {meta['seeds']}); each run's policy is its {CHECKPOINTS[checkpoint]}.", "",
              f"Retrain: `{retrain}`", "",
              "Training: " + "; ".join(_training_line(run, r, i) for (run, r), i in zip(runs, infos)), ""]
     if bench:
-        table = (Path(bench) / "aggregate.txt").read_text()
+        table = safe_io.read_text(Path(bench) / "aggregate.txt", "aggregate table", safe_io.TEXT_MAX_BYTES)
         lines += ["## Benchmark aggregates (held-out bench seeds)", "",
                   f"Command: `{bench_command}`", "", "```", table.rstrip(), "```", ""]
-    (dest / "README.md").write_text("\n".join(lines))
+    safe_io.write_text(dest / "README.md", "\n".join(lines), "README")
     return dest
 
 

@@ -40,8 +40,10 @@ import sys
 import threading
 from pathlib import Path
 
+from quad_gym import safe_io
+
 from .checkpoint_select import best_row
-from .config import TrainConfig, load_config
+from .config import _SAFE_NAME_RULE, TrainConfig, _is_safe_name, load_config
 
 __all__ = ["parse_space", "validate_space", "trial_name", "run_sweep", "main", "connect_ray"]
 
@@ -112,8 +114,8 @@ def _best_row(run_dir: Path, select_by: str, chatter_max: float | None = None) -
     f = run_dir / "evaluations.csv"
     if not f.exists():
         return {}
-    with open(f) as fh:
-        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    text = safe_io.read_text(f, "evaluations file", safe_io.TEXT_MAX_BYTES)
+    rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(text.splitlines())]
     if not rows:
         return {}
 
@@ -130,12 +132,31 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
     cfg = TrainConfig.from_dict({**base, **params, "output_dir": sweep_dir, "run_name": trial_name(params)})
     run_dir = Path(sweep_dir) / cfg.name
     info_f = run_dir / "run_info.json"
-    status = json.loads(info_f.read_text()).get("status") if info_f.exists() else None
+    status = _status(info_f) if info_f.exists() else None
     if status not in DONE_STATUSES:
-        resume = (run_dir / "checkpoints" / "last.json").exists()
+        resume = (safe_io.recover_folder(run_dir / "checkpoints") / "last.json").exists()
         train(cfg, resume=resume, overwrite=not resume)
-        status = json.loads(info_f.read_text()).get("status")
+        status = _status(info_f)
     return {"trial": cfg.name, "status": status, **_best_row(run_dir, cfg.select_by, cfg.select_chatter_max)}
+
+
+def _status(info_f: Path):
+    info = safe_io.read_json(info_f, "run info file")
+    return info.get("status") if isinstance(info, dict) else None
+
+
+def check_sweep_target(base: TrainConfig, space: dict, name: str, output) -> None:
+    """Before any trial: ``name`` is one plain folder name (the rule of ``train --name``), ``output``
+    is not a file, and every trial evaluates (a sweep ranks trials by their validation evaluations)."""
+    if not _is_safe_name(name):
+        raise ValueError(f"--name {name!r}: the sweep folder must be one plain folder name inside --output "
+                         f"({_SAFE_NAME_RULE})")
+    if Path(output).exists() and not Path(output).is_dir():
+        raise ValueError(f"--output {output} is a file, not a folder")
+    evals = [base.eval_freq, *space.get("eval_freq", ("grid", []))[1]]  # the base and every swept value
+    if any(not v for v in evals):
+        raise ValueError("eval_freq=0: a sweep ranks its trials by their validation evaluations, so every trial "
+                         "needs eval_freq > 0 (env steps between evaluations)")
 
 
 def _warm_up(base: TrainConfig) -> None:
@@ -227,6 +248,7 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
     from .sets import run_seeds
 
     validate_space(base, space)
+    check_sweep_target(base, space, name, output)
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"--samples must be an integer >= 1, got {samples!r}")
     seed_list = run_seeds(base, seeds)
@@ -239,9 +261,9 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
     base_d = base.replace(output_dir=str(sweep_dir), run_name=None).to_dict()
     param_space["__base__"] = base_d
     param_space["__dir__"] = str(sweep_dir)
-    (sweep_dir / "sweep.json").write_text(json.dumps(
-        {"base": base_d, "space": {k: list(v) for k, v in space.items()}, "seeds": seed_list, "samples": samples,
-         "search_seed": search_seed}, indent=2, sort_keys=True) + "\n")
+    safe_io.write_json(sweep_dir / "sweep.json",
+                       {"base": base_d, "space": {k: list(v) for k, v in space.items()}, "seeds": seed_list,
+                        "samples": samples, "search_seed": search_seed}, "sweep file", indent=2, sort_keys=True)
     root = str(Path(__file__).resolve().parents[1])
     if ray_address in (None, "", "local"):
         _warm_up(base)
@@ -282,14 +304,14 @@ def _write_tables(sweep_dir: Path, rows: list[dict], fields: list[str]) -> None:
     if not rows:
         return
     keys = list(rows[0])
-    with open(sweep_dir / "sweep.csv", "w", newline="") as f:
+    with safe_io.atomic_open(sweep_dir / "sweep.csv", "w", "sweep table", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
     groups: dict = {}
     for r in rows:
         groups.setdefault(tuple(json.dumps(r.get(k)) for k in fields), []).append(r)
-    with open(sweep_dir / "sweep_summary.csv", "w", newline="") as f:
+    with safe_io.atomic_open(sweep_dir / "sweep_summary.csv", "w", "sweep table", newline="") as f:
         w = csv.writer(f)
         w.writerow(fields + ["seeds", "val_rmse_iqm", "val_rmse_mean", "val_rmse_min", "val_rmse_max",
                              "val_crash_rate_mean"])

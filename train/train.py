@@ -47,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym import safe_io
+
 from .config import ALGORITHMS, VALIDATION_SEED_BASE, TrainConfig, load_config
 
 __all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
@@ -211,18 +213,30 @@ def training_state(model) -> dict:
 
 
 def save_checkpoint(model, env, run_dir: Path) -> None:
+    """``checkpoints/``: the policy, normalisation, training state (and replay buffer) of one
+    moment, written into a temporary folder and renamed into place (``safe_io.atomic_folder``):
+    a failed write (a full disk) leaves the previous checkpoint whole, never half of a new one."""
     from .policy import save_policy_files
     from .safe_state import save_state
 
-    ck = run_dir / "checkpoints"
-    ck.mkdir(parents=True, exist_ok=True)
-    save_policy_files(model, env, ck, prefix="last_", full_norm=True)
-    save_state(ck / CHECKPOINT_STATE, training_state(model))
-    rb = getattr(model, "replay_buffer", None)
-    if rb is not None:
-        arrays = {k: getattr(rb, k) for k in _BUFFER_ARRAYS if getattr(rb, k, None) is not None}
-        save_state(ck / CHECKPOINT_BUFFER, {"pos": int(rb.pos), "full": bool(rb.full), "arrays": arrays})
-    (ck / "last.json").write_text(json.dumps({"num_timesteps": int(model.num_timesteps), "time": time.time()}) + "\n")
+    with safe_io.atomic_folder(run_dir / "checkpoints", "checkpoint") as ck:
+        save_policy_files(model, env, ck, prefix="last_", full_norm=True)
+        save_state(ck / CHECKPOINT_STATE, training_state(model))
+        rb = getattr(model, "replay_buffer", None)
+        if rb is not None:
+            arrays = {k: getattr(rb, k) for k in _BUFFER_ARRAYS if getattr(rb, k, None) is not None}
+            save_state(ck / CHECKPOINT_BUFFER, {"pos": int(rb.pos), "full": bool(rb.full), "arrays": arrays})
+        safe_io.write_json(ck / "last.json", {"num_timesteps": int(model.num_timesteps), "time": time.time()},
+                           "checkpoint")
+
+
+def _check_checkpoint(ck: Path) -> None:
+    """A checkpoint is whole or refused, naming the first missing file (before any model is built)."""
+    if (ck / CHECKPOINT_POLICY).exists():
+        for name in ("last_policy.json", "last_obs_norm.json", CHECKPOINT_STATE, "last.json"):
+            if not (ck / name).is_file():
+                raise FileNotFoundError(f"--resume: checkpoint {ck} is incomplete: {name} is missing (it was "
+                                        "written by an older version that could leave half a checkpoint)")
 
 
 def restore_checkpoint(model, env, ck: Path) -> None:
@@ -230,15 +244,15 @@ def restore_checkpoint(model, env, ck: Path) -> None:
     and its ``VecNormalize`` ``env``: weights, observation/reward statistics, optimizer states,
     counters, replay buffer. Reads safetensors and JSON only."""
     import torch as th
-    from safetensors.numpy import load_file
+    from safetensors.numpy import load
     from stable_baselines3.common.save_util import recursive_getattr
 
     from .policy import NORM_FILE, algo_name, restore_obs_norm
     from .safe_state import load_state
 
-    weights = load_file(str(ck / CHECKPOINT_POLICY))
+    weights = load(safe_io.read_bytes(ck / CHECKPOINT_POLICY, "checkpoint weights", safe_io.WEIGHTS_MAX_BYTES))
     model.policy.load_state_dict({k: th.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
-    restore_obs_norm(env, json.loads((ck / f"last_{NORM_FILE}").read_text()))
+    restore_obs_norm(env, safe_io.read_json(ck / f"last_{NORM_FILE}", "checkpoint normalisation file"))
     st = load_state(ck / CHECKPOINT_STATE, as_torch=True)
     if st["algo"] != algo_name(model):
         raise ValueError(f"--resume: checkpoint {ck} is of algorithm {st['algo']!r}, the config says "
@@ -299,8 +313,7 @@ def _callback_class():
             self.csv = run_dir / "evaluations.csv"
             self.best = (np.inf, np.inf, np.inf)
             if self.csv.exists():  # resumed: the best so far
-                with open(self.csv) as f:
-                    rows = list(csv.DictReader(f))
+                rows = _csv_rows(self.csv)
                 if rows:
                     self.best = min(self.score({k: float(v) for k, v in r.items()}) for r in rows)
             self.next_eval = self.next_ckpt = None
@@ -380,7 +393,7 @@ def _callback_class():
                    "chatter": float(np.mean(res["chatter"]))}
             self.last_eval_at = row["timesteps"]
             new = not self.csv.exists()
-            with open(self.csv, "a", newline="") as f:
+            with safe_io.open_append(self.csv, "evaluations file", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(row))
                 if new:
                     w.writeheader()
@@ -494,6 +507,11 @@ def _progress_class():
 # ---------------------------------------------------------------------------------------
 # (6) learning curve
 # ---------------------------------------------------------------------------------------
+def _csv_rows(path: Path) -> list:
+    """The rows of a CSV log (bounded, a regular file only)."""
+    return list(csv.DictReader(safe_io.read_text(path, "evaluations file", safe_io.TEXT_MAX_BYTES).splitlines()))
+
+
 def plot_curve(run_dir) -> Path | None:
     """``curve.png`` from ``evaluations.csv`` (validation return and crash rate); None if
     matplotlib or the data are missing."""
@@ -508,8 +526,7 @@ def plot_curve(run_dir) -> Path | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    with open(f) as fh:
-        rows = list(csv.DictReader(fh))
+    rows = _csv_rows(f)
     if not rows:
         return None
     col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
@@ -530,7 +547,7 @@ def plot_curve(run_dir) -> Path | None:
     fig.suptitle(run_dir.name, fontsize=9)
     fig.tight_layout()
     out = run_dir / "curve.png"
-    fig.savefig(out, dpi=80)
+    safe_io.save_figure(fig, out, dpi=80)
     plt.close(fig)
     return out
 
@@ -576,7 +593,7 @@ def _check_deletable(run_dir: Path, output_dir: Path) -> None:
 def _write_marker(run_dir: Path) -> None:
     marker = run_dir / RUN_MARKER
     if not marker.exists():
-        marker.write_text(json.dumps({"quad_gym_run": 1, "created": time.time()}) + "\n")
+        safe_io.write_json(marker, {"quad_gym_run": 1, "created": time.time()}, "run marker")
 
 
 class _TermAsInterrupt:
@@ -608,15 +625,19 @@ class _TermAsInterrupt:
 STAGES_FILE = "stages.jsonl"
 
 
+def _write_run_info(run_dir: Path, info: dict) -> None:
+    safe_io.write_json(run_dir / "run_info.json", info, "run info file", indent=2)
+
+
 def _record_stage(run_dir: Path) -> None:
     """Before a resume overwrites them: append the finished stage's config and run info to ``stages.jsonl``."""
     info = run_dir / "run_info.json"
-    _append_stages(run_dir, [{"config": json.loads((run_dir / "config.json").read_text()),
-                              "run_info": json.loads(info.read_text()) if info.exists() else None}])
+    _append_stages(run_dir, [{"config": safe_io.read_json(run_dir / "config.json", "training config"),
+                              "run_info": safe_io.read_json(info, "run info file") if info.exists() else None}])
 
 
 def _append_stages(run_dir: Path, stages: list) -> None:
-    with open(run_dir / STAGES_FILE, "a") as f:
+    with safe_io.open_append(run_dir / STAGES_FILE, "stages file") as f:
         f.write("".join(json.dumps(st, sort_keys=True) + "\n" for st in stages))
 
 
@@ -640,7 +661,11 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         from .warm_start import check_init_policy
 
         source = check_init_policy(config)
+    if output_dir.exists() and not output_dir.is_dir():
+        raise FileExistsError(f"--output {output_dir} is a file, not a folder (the parent folder of run folders)")
     if resume:
+        safe_io.recover_folder(ck)  # a checkpoint swap cut short: the previous checkpoint comes back
+        _check_checkpoint(ck)
         if not (ck / CHECKPOINT_POLICY).exists():
             if not (ck / LEGACY_CHECKPOINT).exists():
                 raise FileNotFoundError(f"--resume: no checkpoint in {ck} (file {CHECKPOINT_POLICY})")
@@ -687,7 +712,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
 
     info = {"status": "running", "resumed_from": int(model.num_timesteps) if resume else None,
             "versions": _versions(), "start_time": time.time()}
-    (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+    _write_run_info(run_dir, info)
 
     # (4) validation + checkpoints, (5) learn; save whatever was learned.
     t_start = time.time()
@@ -698,7 +723,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     callbacks = [callback]
     if progress_enabled(config) and remaining > 0:
         callbacks.append(_progress_class()(steps_to_run(config, remaining)))
-    status = "crashed"
+    status, failure = "crashed", None
     with _TermAsInterrupt():
         try:
             if remaining > 0:
@@ -714,17 +739,30 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         except KeyboardInterrupt:
             status = "interrupted"
             raise
+        except OSError as e:  # a write failed (a full disk, a refused link): the run failed, the reason kept
+            status, failure = "failed", f"{type(e).__name__}: {e}"
+            raise
         finally:
-            save_policy(model, env, run_dir)
-            save_checkpoint(model, env, run_dir)
+            try:
+                save_policy(model, env, run_dir)
+                save_checkpoint(model, env, run_dir)
+            except OSError as e:
+                status, failure = "failed", f"saving the final policy or checkpoint: {type(e).__name__}: {e}"
+                failure_error = e
+            else:
+                failure_error = None
             callback.close()
             wall = time.time() - t_start
             info.update(status=status, num_timesteps=int(model.num_timesteps), wall_s=round(wall, 2),
                         steps_per_s=round((model.num_timesteps - t0_steps) / max(wall, 1e-9), 1),
                         setup_s=round(setup_s, 4), time_split_s=callback.time_split(),
                         cpu_s=round(time.process_time() - cpu_call, 2))
-            (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+            if failure is not None:
+                info["failure"] = failure
+            _write_run_info(run_dir, info)
             env.close()
+    if failure_error is not None:
+        raise failure_error
     # (6) learning curve
     plot_curve(run_dir)
     return run_dir
@@ -785,6 +823,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue RUN_DIR from its last checkpoint (safetensors + JSON: runs no code from files; "
                         "a legacy pickle checkpoint needs --trust-pickle)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
+    p.add_argument("--allow-import", action="append", default=[], metavar="MODULE",
+                   help="let reference_controller (from --config, --resume or --set) be 'MODULE:attr', not a "
+                        "registered controller: importing it runs that module's code; repeatable")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing run folder (only one holding a quad_gym run marker)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (none anyway when stdout is not a terminal)")
@@ -817,11 +858,11 @@ def config_from_args(args) -> TrainConfig:
         run = Path(args.resume)
         if run.name in ("", ".", ".."):
             run = run.resolve()
-        base = load_config(run / "config.json").to_dict()
+        base = load_config(run / "config.json", args.allow_import).to_dict()
         base["output_dir"] = str(run.parent)
         base["run_name"] = run.name
     elif args.config:
-        base = load_config(args.config).to_dict()
+        base = load_config(args.config, args.allow_import).to_dict()
     else:
         base = {}
     if args.preset:
@@ -839,7 +880,17 @@ def config_from_args(args) -> TrainConfig:
         base[k.strip()] = _parse_value(v)
     if args.no_progress:
         base["progress_bar"] = False
-    return TrainConfig.from_dict(base)
+    return _registered_controller(TrainConfig.from_dict(base), "quad-gym train", args.allow_import)
+
+
+def _registered_controller(config: TrainConfig, source: str, allow_imports) -> TrainConfig:
+    """``config`` with its reference controller resolved through the registry: an import path
+    only for a module the user named with ``--allow-import`` (quad_gym.plugins.name_from_file)."""
+    from quad_gym import plugins
+
+    name = plugins.name_from_file(plugins.CONTROLLERS, config.reference_controller, source, "reference_controller",
+                                  allow_imports)
+    return config if name == config.reference_controller else config.replace(reference_controller=name)
 
 
 def _refuse_set_overrides(args) -> None:
@@ -862,8 +913,10 @@ def main(argv=None) -> int:
     try:
         if args.resume and is_set(args.resume):  # a policy set: finish / continue every run
             _refuse_set_overrides(args)
-            meta = json.loads((Path(args.resume) / "set.json").read_text())
-            config = TrainConfig.from_dict(meta["config"]).replace(
+            set_file = Path(args.resume) / "set.json"
+            meta = safe_io.read_json(set_file, "policy set file")
+            config = _registered_controller(TrainConfig.from_dict(meta["config"]), f"policy set file {set_file}",
+                                            args.allow_import).replace(
                 seed=meta["seeds"][0], output_dir=str(Path(args.resume).parent), run_name=Path(args.resume).name)
             n_set = args.seeds if args.seeds is not None else len(meta["seeds"])  # --seeds N: grow the set
         else:
@@ -871,7 +924,9 @@ def main(argv=None) -> int:
             n_set = args.seeds
         if n_set is not None:
             run_seeds(config, n_set)  # validates the count
-    except (ValueError, FileNotFoundError, KeyError) as e:
+        if Path(config.output_dir).exists() and not Path(config.output_dir).is_dir():
+            raise ValueError(f"--output {config.output_dir} is a file, not a folder (the parent folder of run folders)")
+    except (ValueError, FileNotFoundError, KeyError, TypeError, safe_io.UnsafePathError) as e:
         print(f"quad-gym train: error: {e}", file=sys.stderr)
         return 2
     try:
@@ -886,7 +941,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"quad-gym train: interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
         return 130
-    except (FileExistsError, FileNotFoundError) as e:
+    except (FileExistsError, FileNotFoundError, safe_io.UnsafePathError) as e:
         if args.debug:
             raise
         print(f"quad-gym train: error: {e}", file=sys.stderr)
