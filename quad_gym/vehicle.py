@@ -455,9 +455,17 @@ def vehicle_to_json(vehicle: Vehicle):
     return {"preset": best[0], **best[1]}
 
 
-def with_aero(name: str) -> Vehicle:
-    """Preset ``name`` with its published aerodynamics on (ground effect, rotor drag)."""
-    return make_vehicle(name).replace(**_PRESET_AERO[name])
+def with_aero(vehicle: str | Vehicle) -> Vehicle:
+    """A vehicle with its published aerodynamics on (ground effect, rotor drag): preset
+    ``vehicle`` (a name), or a :class:`Vehicle` with those of the preset it is nearest to (the
+    preset :func:`vehicle_to_json` names: the one it differs from in the fewest fields)."""
+    if isinstance(vehicle, Vehicle):
+        nearest = vehicle_to_json(vehicle)
+        return vehicle.replace(**_PRESET_AERO[nearest if isinstance(nearest, str) else nearest["preset"]])
+    if not isinstance(vehicle, str) or vehicle not in _PRESET_AERO:
+        raise ValueError(f"with_aero: expected a preset name {sorted(_PRESET_AERO)} or a quad_gym.Vehicle, "
+                         f"got {vehicle!r}")
+    return make_vehicle(vehicle).replace(**_PRESET_AERO[vehicle])
 
 
 def pack_params(vehicles) -> np.ndarray:

@@ -63,6 +63,10 @@ def _tuples(v):
     return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
 
 
+#: Seeds of every reset, single and vector env, are integers in [0, SEED_LIMIT) (Gymnasium's
+#: generators take any size; the limit keeps every seed an int64 and rules out uint64 wrap-around).
+SEED_LIMIT = 2**63
+
 # Upper bounds (beyond them a step never ends or the numbers overflow).
 MAX_CONTROL_RATE = 10_000.0  # Hz
 MAX_PHYSICS_RATE = 100_000.0  # Hz (1e12 Hz would run 1e10 RK4 substeps per control step)

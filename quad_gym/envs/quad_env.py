@@ -8,7 +8,7 @@ import gymnasium as gym
 from gymnasium import spaces
 
 from . import layout as L
-from .batch import EnvConfig, QuadBatch
+from .batch import SEED_LIMIT, EnvConfig, QuadBatch
 from .info import info_views
 from .spec_json import JsonSpec
 from ..vehicle import NUM_FIELDS
@@ -120,6 +120,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     offsets: +-s m position, +-s/2 m/s velocity, +-0.2 s rad attitude, +-s/2 rad/s rates.
     ``reset(options={"initial_state": {"position": ..., "velocity": ..., "euler": ...,
     "rates": ..., "rotors": ...}})`` sets any of them explicitly (validated).
+    ``reset(seed=s)`` takes an integer in ``[0, 2**63)`` (``SEED_LIMIT``; the vector env: every
+    ``s + i`` in that range); anything else is a ``ValueError``.
 
     ## Episode End
 
@@ -226,7 +228,10 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     # ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or not 0 <= int(seed) < SEED_LIMIT):
+            raise ValueError(f"seed must be None or an integer in [0, 2**63), got {seed!r}")
+        super().reset(seed=None if seed is None else int(seed))
         options = options or {}
         unknown = set(options) - {"initial_state"}
         if unknown:

@@ -25,7 +25,7 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
 * ``max_episode_steps`` (like ``gym.make``'s ``TimeLimit``): truncate every episode after
   that many steps (besides ``episode_length``); ``make_vec`` passes the registered value.
 * Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list gives one int seed per
-  env; seeds are integers >= 0), so env ``i`` replays ``QuadAGDI-v0`` reset with seed
+  env; seeds are integers in ``[0, 2**63)``, ``quad_gym.envs.batch.SEED_LIMIT``), so env ``i`` replays ``QuadAGDI-v0`` reset with seed
   ``s + i`` bit for bit, including its autoresets, parameter draws and wind. With a
   ``reset_mask`` only the masked envs are reseeded.
 * Infos: the single env's schema (:mod:`quad_gym.envs.info`) with the env axis first and
@@ -53,7 +53,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import layout as L
-from .batch import EnvConfig, QuadBatch, ResetError
+from .batch import SEED_LIMIT, EnvConfig, QuadBatch, ResetError
 from .info import info_views
 from .spec_json import JsonSpec
 from ..vehicle import NUM_FIELDS
@@ -151,10 +151,12 @@ def _max_episode_steps(value) -> int | None:
 
 
 def _seed_list(seed, n) -> list[int]:
-    """``reset(seed=...)`` as one Python int per env (no uint64 wrap-around)."""
+    """``reset(seed=...)`` as one Python int per env, each in ``[0, SEED_LIMIT)`` (no uint64
+    wrap-around: ``seed + i`` past the range is refused, not wrapped)."""
     if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-        if seed < 0:
-            raise ValueError(f"seed must be an integer >= 0 or a list of {n} of them, got {seed!r}")
+        if not 0 <= int(seed) <= SEED_LIMIT - n:
+            raise ValueError(f"seed must be an integer in [0, 2**63 - {n}] (env i is seeded seed + i < 2**63) or a "
+                             f"list of {n} of them, got {seed!r}")
         return [int(seed) + i for i in range(n)]
     if isinstance(seed, (str, bytes, dict)) or not hasattr(seed, "__len__"):
         raise ValueError(f"seed must be None, an integer >= 0 or a list of {n} of them, got {seed!r}")
@@ -162,8 +164,9 @@ def _seed_list(seed, n) -> list[int]:
     if len(seeds) != n:
         raise ValueError(f"seed must be an int or a list of {n} seeds (one per env), got {len(seeds)} seeds")
     for i, s in enumerate(seeds):
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seed[{i}] must be an integer >= 0, got {s!r} (seed=None keeps every env's generator)")
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not 0 <= int(s) < SEED_LIMIT:
+            raise ValueError(f"seed[{i}] must be an integer in [0, 2**63), got {s!r} (seed=None keeps every env's "
+                             "generator)")
     return [int(s) for s in seeds]
 
 
