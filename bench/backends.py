@@ -85,7 +85,10 @@ class LocalBackend:
                 pool.shutdown(wait=True)
             else:  # interrupted, or the consumer stopped early: drop everything in flight, now
                 procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() forgets them
-                pool.shutdown(wait=False, cancel_futures=True)
+                try:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                except OSError:  # its wake-up pipe closed under it (the pool broke meanwhile): stopping anyway
+                    pass
                 _terminate_workers(pool, procs)
 
 
@@ -98,6 +101,21 @@ def _terminate_workers(pool, procs) -> None:
             pass
     for proc in procs:
         proc.join(timeout=5)
+    _forget_manager_thread(pool)
+
+
+def _forget_manager_thread(pool) -> None:
+    """Wait for the pool's manager thread to see its workers gone, and take it off the list that
+    ``concurrent.futures`` wakes at exit: waking a pool whose pipe it already closed prints an
+    ``OSError: [Errno 9]`` traceback after the one-line SIGTERM message."""
+    import concurrent.futures.process as cfp
+
+    thread = getattr(pool, "_executor_manager_thread", None)
+    if thread is None:
+        return
+    thread.join(timeout=5)
+    if not thread.is_alive():
+        getattr(cfp, "_threads_wakeups", {}).pop(thread, None)
 
 
 def _pool_worker_init() -> None:

@@ -45,6 +45,16 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM: handled like Ctrl-C (the pool's workers are stopped, finished episodes kept)."""
 
 
+def _unsafe_to_raise(frame) -> bool:
+    """True while ``frame`` is inside an import or a ``__del__``: an exception raised there is
+    swallowed with a traceback (``__del__``) or aborts the process (torch's C++ import callbacks)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib") or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _sigterm_as_interrupt():
     """Make SIGTERM raise :class:`Terminated` in the main thread (returns the previous handler)."""
     import signal
@@ -54,6 +64,11 @@ def _sigterm_as_interrupt():
         return None
 
     def handler(signum, frame):
+        if _unsafe_to_raise(frame):
+            t = threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM))  # deliver it again once it is done
+            t.daemon = True
+            t.start()
+            return
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: let the cleanup finish
         raise Terminated("SIGTERM")
 

@@ -242,13 +242,13 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
               output: str = "runs/sweeps", ray_address: str | None = None, connect_timeout: float = 30.0,
               max_concurrent: int | None = None, search_seed: int = 0, verbose: int = 0) -> Path:
     """Run the sweep (see the module docstring); returns the sweep folder."""
+    validate_space(base, space)
+    check_sweep_target(base, space, name, output)  # before Ray is imported or anything is written
     from ray import tune
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
     from .sets import run_seeds
 
-    validate_space(base, space)
-    check_sweep_target(base, space, name, output)
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"--samples must be an integer >= 1, got {samples!r}")
     seed_list = run_seeds(base, seeds)
