@@ -86,8 +86,12 @@ def test_vector_env_seeds_are_validated(seed):
 
 
 def test_huge_unsigned_seeds_do_not_wrap_around():
-    big = np.uint64(2**64 - 1)
+    # Seeds are documented as [0, 2**63) (issue 27): a uint64 past it is refused, never wrapped;
+    # the largest seeds in range replay the single env's.
     env = QuadAGDIVectorEnv(2, task="hover", randomize="uniform15")
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*63 - 2\]"):
+        env.reset(seed=np.uint64(2**64 - 1))
+    big = np.uint64(2**63 - 2)
     env.reset(seed=big)
     single = QuadAGDIEnv(task="hover", randomize="uniform15")
     for i in range(2):
@@ -95,7 +99,7 @@ def test_huge_unsigned_seeds_do_not_wrap_around():
         assert np.array_equal(env.batch.params[i], single.batch.params[0])
         assert env.batch.noise_keys[i] == single.batch.noise_keys[0]
     single.reset(seed=0)
-    assert env.batch.noise_keys[1] != single.batch.noise_keys[0]  # env 1 got 2**64, not 0
+    assert env.batch.noise_keys[1] != single.batch.noise_keys[0]  # env 1 got 2**63 - 1, not 0
 
 
 @pytest.mark.parametrize("make", ENVS, ids=ENV_IDS)

@@ -496,7 +496,8 @@ def _read_json(path: Path, what: str) -> dict:
     except FileNotFoundError as e:
         raise FileNotFoundError(f"load_policy: {e}") from None
     except (OSError, ValueError) as e:
-        raise ValueError(f"load_policy: could not read {what} file {path} ({e})") from None
+        msg = str(e) if str(path) in str(e) else f"could not read {what} file {path} ({e})"
+        raise ValueError(f"load_policy: {msg}") from None
 
 
 def _check_norm(norm: dict, path: Path, size: int) -> None:
