@@ -4,11 +4,10 @@ loaded once here to check it) and the jobs of the episodes not yet in the result
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quad_gym import train
+from quad_gym import safe_io, train
 from quad_gym.baselines.rollout import controller_class
 
 from . import results
@@ -64,8 +63,8 @@ def run_checkpoint(path: Path, checkpoint: str) -> Path:
         return chosen
     info = path / "run_info.json"
     try:
-        packaged = info.exists() and json.loads(info.read_text()).get("policy_checkpoint") == checkpoint
-    except (ValueError, AttributeError):
+        packaged = info.exists() and safe_io.read_json(info, "run info file").get("policy_checkpoint") == checkpoint
+    except (ValueError, AttributeError, OSError):
         packaged = False
     if not packaged:
         how = ("trained without validation evaluations" if checkpoint == "best" else

@@ -100,8 +100,8 @@ def load(group: str, name: str, what: str = "name"):
     return eps[name].load()
 
 
-#: The layer packages that once were top-level modules (``baselines.agdi:AGDI`` is now
-#: ``quad_gym.baselines.agdi:AGDI``): files written before the move name them so.
+#: The layer packages that once were top-level modules (now subpackages of ``quad_gym``):
+#: files written before the move name their paths without the ``quad_gym.`` prefix.
 LAYERS = ("baselines", "train", "bench")
 
 
@@ -115,8 +115,8 @@ def import_target(value: str) -> str:
 
 def registered_name(group: str, value) -> str | None:
     """The registered name ``value`` stands for: itself when registered in ``group``, the name
-    whose entry point targets the ``"module:attr"`` path ``value`` (a legacy layer path such as
-    ``"baselines.agdi:AGDI"`` included), else None. Imports nothing."""
+    whose entry point targets the ``"module:attr"`` path ``value`` (a legacy layer path, one
+    without its ``quad_gym.`` prefix, included), else None. Imports nothing."""
     if not isinstance(value, str):
         return None
     eps = entry_points(group)

@@ -30,7 +30,7 @@ from pathlib import Path
 __all__ = ["UnsafePathError", "FileTooLargeError", "JSON_MAX_BYTES", "WEIGHTS_MAX_BYTES", "LINE_MAX_BYTES",
            "TEXT_MAX_BYTES", "read_bytes", "read_text", "read_json", "iter_lines", "open_regular", "write_bytes",
            "write_text", "write_json", "atomic_open", "open_append", "open_lock", "atomic_folder",
-           "recover_folder", "check_writable_folder", "save_figure", "copy_file"]
+           "recover_folder", "check_writable_folder", "save_figure", "copy_file", "read_json_lines"]
 
 #: JSON metadata (``config.json``, ``policy.json``, ``obs_norm.json``, ``set.json``, ...): 16 MiB
 #: is over 100x the largest shipped one (a 256x256 policy's ``policy.json`` is a few kB).
@@ -348,3 +348,18 @@ def copy_file(src, dst, what: str = "file", cap: int = WEIGHTS_MAX_BYTES) -> Non
     """Copy the regular file ``src`` (at most ``cap`` bytes) to ``dst`` with :func:`write_bytes`
     (never through a symbolic link at ``dst``; ``shutil.copy`` would write through one)."""
     write_bytes(dst, read_bytes(src, what, cap), what)
+
+
+def read_json_lines(path, what: str = "JSON-lines file", cap: int = LINE_MAX_BYTES) -> list:
+    """The JSON value of every non-blank line of ``path`` (read line by line, each at most
+    ``cap`` bytes); ``ValueError`` naming the file and line otherwise."""
+    out = []
+    for k, line in enumerate(iter_lines(path, what, cap), 1):
+        if line is None:
+            raise FileTooLargeError(f"{what} {path}: line {k} is longer than the {_mib(cap)} allowed")
+        if line.strip():
+            try:
+                out.append(json.loads(line))
+            except (ValueError, RecursionError) as e:
+                raise ValueError(f"{what} {path}: line {k} is not JSON ({e})") from None
+    return out

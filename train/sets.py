@@ -75,12 +75,19 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
 
             c = c.replace(init_policy=init_source(config.init_policy, k, n))
         info = set_dir / run / "run_info.json"
-        if resume and info.exists() and json.loads(info.read_text()).get("status") in DONE_STATUSES:
+        if resume and info.exists() and _status(info) in DONE_STATUSES:
             continue  # finished (all steps, or stopped at stop_rmse): nothing to resume
         has_ckpt = _has_checkpoint(set_dir / run)
         kw = {"trust_pickle": True} if trust_pickle else {}
         train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt), **kw)
     return set_dir
+
+
+def _status(info: Path):
+    from quad_gym.safe_io import read_json
+
+    d = read_json(info, "run info file")
+    return d.get("status") if isinstance(d, dict) else None
 
 
 def _has_checkpoint(run_dir: Path) -> bool:

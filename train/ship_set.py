@@ -15,7 +15,6 @@ output folder holding this set (``--bench``), the aggregate table over runs x ep
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from pathlib import Path
@@ -84,8 +83,7 @@ def package(src, name: str, description: str, retrain: str, bench=None, bench_co
 def _training_line(run: Path, name: str, info: dict) -> str:
     """``seedS: N steps, W s (status)``; a resumed run lists its stages (``stages.jsonl``) and their wall clock."""
     path = run / STAGES_FILE
-    lines = path.read_text().splitlines() if path.exists() else []
-    stages = [json.loads(line) for line in lines]
+    stages = safe_io.read_json_lines(path, "stages file") if path.exists() else []
     if not stages:
         return f"{name}: {info.get('num_timesteps')} steps, {info.get('wall_s')} s ({info.get('status')})"
     parts = [st["run_info"] or {} for st in stages] + [info]

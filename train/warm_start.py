@@ -23,10 +23,11 @@ The new run's ``stages.jsonl`` starts with its source's history (the source's ow
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
+
+from quad_gym import safe_io
 
 __all__ = ["init_source", "check_init_policy", "warm_start", "inherited_stages"]
 
@@ -118,10 +119,9 @@ def inherited_stages(source) -> list[dict]:
     src = Path(source)
     if src.is_file():
         src = src.parent
-    lines = (src / STAGES_FILE).read_text().splitlines() if (src / STAGES_FILE).exists() else []
-    stages = [json.loads(line) for line in lines if line.strip()]
-    info = json.loads((src / "run_info.json").read_text()) if (src / "run_info.json").exists() else None
-    stages.append({"config": json.loads((src / "config.json").read_text()), "run_info": info,
+    stages = safe_io.read_json_lines(src / STAGES_FILE, "stages file") if (src / STAGES_FILE).exists() else []
+    info = safe_io.read_json(src / "run_info.json", "run info file") if (src / "run_info.json").exists() else None
+    stages.append({"config": safe_io.read_json(src / "config.json", "training config"), "run_info": info,
                    "warm_start_from": str(source), "warm_start_steps": _policy_steps(src, info)})
     return stages
 
@@ -130,7 +130,7 @@ def _policy_steps(src, info) -> int | None:
     """The training step of the policy a folder ships: its selected checkpoint's, or the final one's."""
     kind = (info or {}).get("policy_checkpoint", "final")
     if kind == "selected" and (src / "selection.json").exists():
-        return int(json.loads((src / "selection.json").read_text())["selected_timesteps"])
+        return int(safe_io.read_json(src / "selection.json", "selection file")["selected_timesteps"])
     if kind == "final" and info:
         return info.get("num_timesteps")
     return None  # "best": the validation-best policy, step not recorded here

@@ -283,7 +283,7 @@ def load_controller(spec, vehicle, dt, num_envs):
     """Build the residual mode's reference controller from a registered name (``"agdi"``,
     :mod:`quad_gym.plugins`), a ``"module:Class"`` path (given in code: files name registered
     controllers only, :func:`quad_gym.plugins.name_from_file`), or a factory. A path that is a
-    registered entry point's target, legacy layer paths (``"baselines.agdi:AGDI"``) included,
+    registered entry point's target, legacy layer paths (written before the layers moved under ``quad_gym.``) included,
     loads through that entry point."""
     if isinstance(spec, str):
         from .. import plugins
