@@ -266,8 +266,8 @@ def _open_nofollow(path: Path, flags: int, what: str) -> int:
 
 def open_append(path, what: str = "file", encoding: str = "utf-8", newline=None):
     """A text file appending to ``path`` (created if missing): ``O_APPEND | O_NOFOLLOW``, a
-    regular file only."""
-    fd = _open_nofollow(Path(path), os.O_WRONLY | os.O_APPEND | os.O_CREAT, what)
+    regular file only (opened read-write, so its descriptor can also ``os.pread`` the file's end)."""
+    fd = _open_nofollow(Path(path), os.O_RDWR | os.O_APPEND | os.O_CREAT, what)
     return open(fd, "a", encoding=encoding, newline=newline)
 
 

@@ -93,16 +93,22 @@ def save_state(path, tree) -> None:
 
 
 def load_state(path, as_torch: bool = False):
-    """The tree saved by :func:`save_state`; ``ValueError`` naming the file if it is not one."""
-    from safetensors import safe_open
+    """The tree saved by :func:`save_state`; ``ValueError`` naming the file if it is not one
+    (read bounded, a regular file only: quad_gym.safe_io)."""
+    import struct
+
+    from safetensors.numpy import load
+
+    from quad_gym.safe_io import WEIGHTS_MAX_BYTES, read_bytes
 
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"state file not found: {path}")
     try:
-        with safe_open(str(path), framework="np") as f:
-            meta = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
+        data = read_bytes(path, "state file", WEIGHTS_MAX_BYTES)
+        (n,) = struct.unpack("<Q", data[:8])
+        meta = json.loads(data[8:8 + n].decode("utf-8")).get("__metadata__") or {}
+        tensors = load(data)
         if meta.get("format") != FORMAT:
             raise ValueError(f"not a {FORMAT} file (format {meta.get('format')!r})")
         return _decode(json.loads(meta["tree"]), tensors, as_torch)

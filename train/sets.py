@@ -188,14 +188,16 @@ def refresh_set_config(set_dir, run: str) -> bool:
     now agree becomes the set's; one on which they differ is listed in ``set.json``'s ``"run_config_differs"``
     (``{field: {run: value}}``) with the set's own value left as it was. Returns False (and writes nothing) when
     ``set_dir`` is not a set listing ``run``."""
+    from quad_gym.safe_io import read_json
+
     set_dir = Path(set_dir)
     try:
-        meta = json.loads((set_dir / SET_FILE).read_text())
+        meta = read_json(set_dir / SET_FILE, "policy set file")
         if run not in meta["runs"]:
             return False
     except (OSError, ValueError, KeyError, TypeError):
         return False
-    configs = {r: json.loads((set_dir / r / "config.json").read_text()) for r in meta["runs"]
+    configs = {r: read_json(set_dir / r / "config.json", "training config") for r in meta["runs"]
                if (set_dir / r / "config.json").is_file()}
     shared, differs = dict(meta["config"]), {}
     for field in sorted({k for c in configs.values() for k in c} - set(PER_RUN_FIELDS)):
