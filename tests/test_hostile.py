@@ -291,6 +291,18 @@ def test_bench_refuses_a_symlinked_out_folder(tmp_path):
         prepare_out(tmp_path / "o")
 
 
+def test_results_appends_start_a_torn_file_on_a_fresh_line(tmp_path):
+    from quad_gym.bench.results import JsonlWriter, ReadStats, read_jsonl
+
+    f = tmp_path / "results.jsonl"
+    f.write_bytes(b'{"torn": ')
+    w = JsonlWriter(f)
+    w.write([{"a": 1}])
+    w.close()
+    stats = ReadStats()
+    assert [r["a"] for r in read_jsonl(f, checksum=True, stats=stats)] == [1] and stats.not_json == 1
+
+
 def test_results_appends_never_follow_a_link(tmp_path, victim):
     from quad_gym.bench.results import JsonlWriter
 
