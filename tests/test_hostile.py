@@ -147,6 +147,7 @@ def test_the_default_reference_controller_is_a_registered_name_and_code_paths_st
     assert np.array_equal(oa, ob)
 
 
+@pytest.mark.slow  # the train CLI imports torch and stable-baselines3
 def test_train_cli_needs_allow_import_for_an_import_path(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
     from quad_gym.train.train import build_parser, config_from_args, main
@@ -724,3 +725,18 @@ def test_bench_sigterm_with_two_workers_prints_one_line_and_no_traceback(tmp_pat
         assert "Traceback" not in err and "Error" not in err, err
         if p.returncode == 143:
             assert err.strip().splitlines()[-1].startswith("quad-gym bench: terminated (SIGTERM)")
+
+
+@pytest.mark.slow
+def test_the_soak_file_probes_find_only_named_errors():
+    """scripts/soak.py's policy-file and set-file probes, a short run: every spoiled folder is one
+    named line, none loads silently, fails deep or hangs, and no code shipped in a folder runs."""
+    import importlib.util
+
+    pytest.importorskip("stable_baselines3")
+    spec = importlib.util.spec_from_file_location("soak_for_files", ROOT / "scripts" / "soak.py")
+    soak = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(soak)
+    out = soak.fuzz_files(np.random.default_rng(5), 40, 20.0)
+    assert out["named"] == 40 and out["policy_probes"] > 10 and out["set_probes"] > 5, out["examples"]
+    assert out["silent"] == out["deep"] == out["hangs"] == out["code_ran"] == 0

@@ -1,6 +1,7 @@
 """Warm starts (train/warm_start.py) and labelled task parts (train/config.py)."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -102,8 +103,8 @@ def test_bad_init_policy_is_a_one_line_error_before_any_folder(source, tmp_path)
 def test_a_set_warm_starts_run_k_from_run_k(source, tmp_path):
     src_set = tmp_path / "srcset"
     src_set.mkdir()
-    for k in range(2):
-        (src_set / f"seed{k}").symlink_to(source, target_is_directory=True)
+    for k in range(2):  # copies: a set's runs are real folders inside it (issue 27, N7)
+        shutil.copytree(source, src_set / f"seed{k}")
     (src_set / "set.json").write_text(json.dumps({"name": "srcset", "config": {}, "seeds": [0, 1],
                                                   "runs": ["seed0", "seed1"]}))
     calls = []

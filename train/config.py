@@ -244,8 +244,8 @@ class TrainConfig:
         if self.log_std_init is not None and not _is_num(self.log_std_init):
             bad("log_std_init", "must be a finite number or None")
         if (not isinstance(self.net_arch, (list, tuple)) or not self.net_arch
-                or not all(_is_int(h) and h >= 1 for h in self.net_arch)):
-            bad("net_arch", "must be a non-empty list of layer widths >= 1")
+                or not all(_is_int(h) and 1 <= h <= 65_536 for h in self.net_arch)):
+            bad("net_arch", "must be a non-empty list of layer widths in [1, 65536]")
         self.net_arch = list(self.net_arch)
         if not _is_int(self.sde_sample_freq) or self.sde_sample_freq == 0 or self.sde_sample_freq < -1:
             bad("sde_sample_freq", "must be -1 or an integer >= 1")
