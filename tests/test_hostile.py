@@ -717,14 +717,17 @@ def test_bench_sigterm_with_two_workers_prints_one_line_and_no_traceback(tmp_pat
     cmd = [str(Path(sys.executable).parent / "quad-gym"), "bench", "--controllers", "agdi,pid", "--no-shipped", "--scenarios",
            "hover_gusts,helix_paper", "--episodes", "16", "--chunk", "2", "--no-plots", "--workers", "2",
            "--out", str(tmp_path / "o")]
-    for delay in (2.0, 6.0):
+    codes = []
+    for delay in (2.0, 6.0):  # while loading (imports), and while the two workers fly
         p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         time.sleep(delay)
         p.send_signal(signal.SIGTERM)
         _, err = p.communicate(timeout=60)
-        assert "Traceback" not in err and "Error" not in err, err
+        assert "Traceback" not in err and "Error" not in err and "terminate called" not in err, err
+        codes.append(p.returncode)
         if p.returncode == 143:
             assert err.strip().splitlines()[-1].startswith("quad-gym bench: terminated (SIGTERM)")
+    assert 143 in codes, codes
 
 
 @pytest.mark.slow
