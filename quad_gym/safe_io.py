@@ -222,9 +222,11 @@ def atomic_open(path, mode: str = "w", what: str = "file", encoding: str = "utf-
             os.fsync(raw.fileno())
         _check_destination(path, what)
         os.replace(tmp, path)  # rename replaces a link planted meanwhile, never writes through it
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if type(e) is OSError and e.errno and not e.filename:  # a full disk: say which file it was
+            raise OSError(e.errno, f"{e.strerror}: cannot write {what} {path}") from None
         raise
     _fsync_folder(path.parent)
 

@@ -746,8 +746,9 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
             try:
                 save_policy(model, env, run_dir)
                 save_checkpoint(model, env, run_dir)
-            except OSError as e:
-                status, failure = "failed", f"saving the final policy or checkpoint: {type(e).__name__}: {e}"
+            except OSError as e:  # the first failure is the reason; this one follows from it, or is it
+                status = "failed"
+                failure = failure or f"saving the final policy or checkpoint: {type(e).__name__}: {e}"
                 failure_error = e
             else:
                 failure_error = None
