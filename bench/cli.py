@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from quad_gym.baselines.rollout import controller_names
+from quad_gym.safe_io import UnsafePathError
 from quad_gym.vehicle import VEHICLE_PRESETS
 
 from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
@@ -45,6 +46,16 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM: handled like Ctrl-C (the pool's workers are stopped, finished episodes kept)."""
 
 
+def _unsafe_to_raise(frame) -> bool:
+    """True while ``frame`` is inside an import or a ``__del__``: an exception raised there is
+    swallowed with a traceback (``__del__``) or aborts the process (torch's C++ import callbacks)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib") or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _sigterm_as_interrupt():
     """Make SIGTERM raise :class:`Terminated` in the main thread (returns the previous handler)."""
     import signal
@@ -54,6 +65,11 @@ def _sigterm_as_interrupt():
         return None
 
     def handler(signum, frame):
+        if _unsafe_to_raise(frame):
+            t = threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM))  # deliver it again once it is done
+            t.daemon = True
+            t.start()
+            return
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: let the cleanup finish
         raise Terminated("SIGTERM")
 
@@ -82,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
                         "train.scenario_select chose (shipped policies are packaged chosen checkpoints)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
+    p.add_argument("--allow-import", action="append", default=[], metavar="MODULE",
+                   help="let a policy's config.json name a reference controller 'MODULE:attr' that is not a "
+                        "registered controller: importing it runs that module's code (files name registered "
+                        "controllers only otherwise); repeatable")
     p.add_argument("--skip-broken", action="store_true",
                    help="run without a requested policy that cannot be loaded (default: that is an error, exit 1)")
     p.add_argument("--no-shipped", action="store_true", help="leave out the shipped policies of train/policies/")
@@ -135,6 +155,9 @@ def main(argv=None) -> int:
         scenarios = on_vehicle(scenarios, args.vehicle)
         policies = [parse_policy_arg(t) for t in args.policy]
         targets = load_targets(args.targets, scenarios) if args.targets else None
+        for module in args.allow_import:
+            if not all(part.isidentifier() for part in module.split(".")):
+                raise ValueError(f"--allow-import {module!r}: expected a module name such as 'my_pkg.controllers'")
     except (argparse.ArgumentTypeError, ValueError) as e:
         parser.error(str(e))
     if args.episodes < 1:
@@ -162,7 +185,7 @@ def main(argv=None) -> int:
                         stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
                         trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
-                        targets=targets)
+                        targets=targets, allow_imports=tuple(args.allow_import))
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
@@ -172,7 +195,7 @@ def main(argv=None) -> int:
         print(f"\nquad-gym bench: {how}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)
         return 143 if isinstance(e, Terminated) else 130
-    except (BrokenEntrantError, BenchOutputError, TargetsError) as e:
+    except (BrokenEntrantError, BenchOutputError, TargetsError, UnsafePathError) as e:
         if args.debug:
             raise
         print(f"quad-gym bench: error: {e}", file=sys.stderr)

@@ -28,6 +28,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from quad_gym import safe_io
+
 __all__ = ["RATIO_METRICS", "RATE_KEYS", "Target", "Targets", "TargetsError", "load_targets", "learned_groups",
            "checked_entrants", "check_against_plan",
            "evaluate", "format_targets", "write_targets"]
@@ -67,9 +69,10 @@ class Targets:
 
 
 def _read(path: Path) -> dict:
-    if not path.is_file():
-        raise TargetsError(f"--targets: {path} is not a file")
-    text = path.read_bytes()
+    try:
+        text = safe_io.read_bytes(path, "--targets file")  # a regular file, size-capped
+    except (OSError, ValueError) as e:
+        raise TargetsError(f"--targets: {e}") from None
     try:
         if path.suffix.lower() == ".json":
             doc = json.loads(text)
@@ -194,5 +197,5 @@ def format_targets(targets: Targets, results: list) -> str:
 
 def write_targets(out, table: str) -> Path:
     path = Path(out) / TARGETS_FILE
-    path.write_text(table + "\n", encoding="utf-8")
+    safe_io.write_text(path, table + "\n", "targets table")
     return path

@@ -63,6 +63,10 @@ def _tuples(v):
     return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
 
 
+#: Seeds of every reset, single and vector env, are integers in [0, SEED_LIMIT) (Gymnasium's
+#: generators take any size; the limit keeps every seed an int64 and rules out uint64 wrap-around).
+SEED_LIMIT = 2**63
+
 # Upper bounds (beyond them a step never ends or the numbers overflow).
 MAX_CONTROL_RATE = 10_000.0  # Hz
 MAX_PHYSICS_RATE = 100_000.0  # Hz (1e12 Hz would run 1e10 RK4 substeps per control step)
@@ -278,16 +282,20 @@ class EnvConfig:
 
 def load_controller(spec, vehicle, dt, num_envs):
     """Build the residual mode's reference controller from a registered name (``"agdi"``,
-    :mod:`quad_gym.plugins`), a ``"module:Class"`` path, or a factory."""
+    :mod:`quad_gym.plugins`), a ``"module:Class"`` path (given in code: files name registered
+    controllers only, :func:`quad_gym.plugins.name_from_file`), or a factory. A path that is a
+    registered entry point's target, legacy layer paths (written before the layers moved under ``quad_gym.``) included,
+    loads through that entry point."""
     if isinstance(spec, str):
         from .. import plugins
 
         try:
-            if ":" in spec:
-                mod, _, name = spec.partition(":")
-                if mod.partition(".")[0] in ("baselines", "train", "bench"):
-                    mod = "quad_gym." + mod  # named before the layers moved under one namespace
-                factory = getattr(importlib.import_module(mod), name)
+            name = plugins.registered_name(plugins.CONTROLLERS, spec)
+            if name is not None:
+                factory = plugins.controller_class(name)
+            elif ":" in spec:
+                mod, _, attr = plugins.import_target(spec).partition(":")
+                factory = getattr(importlib.import_module(mod), attr)
             else:
                 factory = plugins.controller_class(spec)
         except (ImportError, AttributeError, ValueError) as e:
