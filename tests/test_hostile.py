@@ -732,12 +732,12 @@ def test_bench_sigterm_with_two_workers_prints_one_line_and_no_traceback(tmp_pat
 
 @pytest.mark.slow
 def test_the_soak_file_probes_find_only_named_errors():
-    """scripts/soak.py's policy-file and set-file probes, a short run: every spoiled folder is one
+    """benchmarks/soak.py's policy-file and set-file probes, a short run: every spoiled folder is one
     named line, none loads silently, fails deep or hangs, and no code shipped in a folder runs."""
     import importlib.util
 
     pytest.importorskip("stable_baselines3")
-    spec = importlib.util.spec_from_file_location("soak_for_files", ROOT / "scripts" / "soak.py")
+    spec = importlib.util.spec_from_file_location("soak_for_files", ROOT / "benchmarks" / "soak.py")
     soak = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(soak)
     out = soak.fuzz_files(np.random.default_rng(5), 40, 20.0)
