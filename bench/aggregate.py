@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from quad_gym.metrics import wilson_ci
-from quad_gym.train import aggregate as A
+from quad_gym import stats as A
 
 __all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS"]
 

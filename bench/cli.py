@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=_HelpFormatter,
     )
-    from quad_gym.train.policy import TRUST_PICKLE_HELP
+    from quad_gym.train.inference.policy import TRUST_PICKLE_HELP
 
     p.add_argument("--controllers", default=",".join(controller_names()),
                    help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")

@@ -76,7 +76,7 @@ _POLICY_CACHE: dict = {}
 def _load_cached_policy(entrant: Entrant):
     pol = _POLICY_CACHE.get(entrant.id)
     if pol is None:
-        from quad_gym.train.policy import load_policy
+        from quad_gym.train.inference.policy import load_policy
 
         pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle)  # 1 thread: same numbers
         _POLICY_CACHE.clear()  # one policy at a time per process is plenty
@@ -111,7 +111,7 @@ def run_job(job: Job) -> dict:
     """Fly a job's episodes as one batch; returns ``{"rows": [...], "traces": [...]}``."""
     from quad_gym.baselines.rollout import policy_rollout, rollout
     from quad_gym.envs.batch import EnvConfig
-    from quad_gym.train.actor import ExactActor, PaddedActor
+    from quad_gym.train.inference.actor import ExactActor, PaddedActor
 
     sc = get_scenario(job.scenario)
     env_kw = sc.env_kwargs(job.full)
@@ -133,7 +133,7 @@ def run_job(job: Job) -> dict:
                 kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
-        from quad_gym.train.obs_integral import wrap_actor
+        from quad_gym.train.inference.augment import wrap_actor
 
         r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task

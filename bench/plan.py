@@ -15,7 +15,7 @@ from . import results
 from .jobs import Entrant, Job, cap_tag, policy_interface
 from .results import file_hash
 from .scenarios import get_scenario
-from quad_gym.train.sets import is_set, load_set
+from quad_gym.train.inference.sets import is_set, load_set
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "run_checkpoint", "CHECKPOINTS",
@@ -121,8 +121,8 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
     ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``. Loading runs no code
     from the files (safetensors + JSON) unless ``trust_pickle`` lets a legacy SB3 zip load."""
     try:
-        from quad_gym.train.actor import check_actor, extract_actor
-        from quad_gym.train.policy import load_policy, policy_files
+        from quad_gym.train.inference.actor import check_actor, extract_actor
+        from quad_gym.train.inference.policy import load_policy, policy_files
 
         files = policy_files(path)
         pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
@@ -149,7 +149,7 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
                       fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle)
-        from quad_gym.train.obs_integral import augmenter_spec
+        from quad_gym.train.inference.augment import augmenter_spec
 
         return ent, {"actor": actor, "policy_env": policy_env, "obs_augment": augmenter_spec(cfg)}, None
     except ImportError as e:

@@ -79,9 +79,9 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
     independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
     from quad_gym.train.config import TEST_SEED_BASE, TrainConfig
     from quad_gym.train.evaluate import run_episodes, summarize
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.presets import preset
-    from quad_gym.train.sets import train_set
+    from quad_gym.train.inference.sets import train_set
     from quad_gym.train.train import train
 
     walls, cpus, loads = {}, {}, {}

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from quad_gym.train.config import TrainConfig  # noqa: E402
 from quad_gym.train.evaluate import run_episodes  # noqa: E402
-from quad_gym.train.policy import load_policy  # noqa: E402
+from quad_gym.train.inference.policy import load_policy  # noqa: E402
 from quad_gym.train.train import make_env, make_model  # noqa: E402
 from quad_gym.train.vec_env import distinct_batches  # noqa: E402
 

@@ -26,8 +26,8 @@ sys.path.insert(0, str(ROOT))
 
 import quad_gym  # noqa: E402,F401
 from quad_gym import render  # noqa: E402
-from quad_gym.train.policy import load_policy  # noqa: E402
-from quad_gym.train.sets import is_set, load_set  # noqa: E402
+from quad_gym.train.inference.policy import load_policy  # noqa: E402
+from quad_gym.train.inference.sets import is_set, load_set  # noqa: E402
 
 POLICY = ROOT / "train" / "policies" / "ppo_residual_agdi"
 SCENARIO = dict(task="helix", wind="paper", randomize="paper")

@@ -26,7 +26,7 @@ from quad_gym.baselines.rollout import policy_rollout, rollout  # noqa: E402
 from quad_gym.bench.scenarios import SCENARIOS  # noqa: E402
 from quad_gym.metrics import rmse  # noqa: E402
 from quad_gym.train.config import VALIDATION_SEED_BASE  # noqa: E402
-from quad_gym.train.policy import load_policy  # noqa: E402
+from quad_gym.train.inference.policy import load_policy  # noqa: E402
 
 
 def position_error(r) -> np.ndarray:

@@ -46,9 +46,9 @@ def fly(run: Path, episodes: int, seed: int):
     from quad_gym.baselines.rollout import policy_rollout
     from quad_gym.bench.jobs import policy_env_kwargs, policy_interface
     from quad_gym.bench.scenarios import get_scenario
-    from quad_gym.train.actor import PaddedActor
-    from quad_gym.train.obs_integral import augmenter_spec, wrap_actor
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.actor import PaddedActor
+    from quad_gym.train.inference.augment import augmenter_spec, wrap_actor
+    from quad_gym.train.inference.policy import load_policy
 
     sc = get_scenario("waypoints")
     pol = load_policy(run, torch_threads=1)
@@ -61,7 +61,7 @@ def fly(run: Path, episodes: int, seed: int):
 
 def main(argv=None) -> int:
     from quad_gym.tasks import make_task, waypoint_schedule
-    from quad_gym.train.sets import is_set, load_set
+    from quad_gym.train.inference.sets import is_set, load_set
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("policy", help="a run folder or a policy set folder")

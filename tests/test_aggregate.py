@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from quad_gym.train import aggregate as A
+from quad_gym import stats as A
 
 
 def test_trimmed_mean_matches_scipy_definition_by_hand():

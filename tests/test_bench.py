@@ -231,8 +231,8 @@ def tiny_policies(tmp_path_factory):
 
 
 def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
-    from quad_gym.train.actor import ExactActor, check_actor, extract_actor
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.actor import ExactActor, check_actor, extract_actor
+    from quad_gym.train.inference.policy import load_policy
 
     for path in tiny_policies.values():
         pol = load_policy(path, torch_threads=1)

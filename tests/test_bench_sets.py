@@ -8,9 +8,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from quad_gym.bench.run import run_bench  # noqa: E402
-from quad_gym.train import aggregate as A  # noqa: E402
+from quad_gym import stats as A  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
-from quad_gym.train.sets import SET_FILE, train_set  # noqa: E402
+from quad_gym.train.inference.sets import SET_FILE, train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=128, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=0,
@@ -70,8 +70,8 @@ def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tm
 
 
 def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
-    from quad_gym.train.policy import load_policy
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.policy import load_policy
+    from quad_gym.train.inference.sets import load_set
     from quad_gym.train.ship_set import package
 
     out = package(tiny_set, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path)
@@ -83,7 +83,7 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
 
 
 def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
     from quad_gym.train.ship_set import package
 
     out = package(tiny_set, "fin", "final policies", "retrain", dest_root=tmp_path, checkpoint="final")

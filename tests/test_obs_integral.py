@@ -9,7 +9,7 @@ from quad_gym.envs import kernel as K  # noqa: E402
 from quad_gym.envs.layout import OBS_POS_ERR, OBS_POS_SCALE  # noqa: E402
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
-from quad_gym.train.obs_integral import ErrorIntegral, ErrorIntegralVecEnv, IntegralActor, augmenter_spec  # noqa: E402
+from quad_gym.train.inference.augment import ErrorIntegral, ErrorIntegralVecEnv, IntegralActor, augmenter_spec  # noqa: E402
 from quad_gym.train.vec_env import QuadSB3VecEnv  # noqa: E402
 
 ENV = dict(task="hover", wind="gusts", randomize="none", initial_noise=0.3)
@@ -91,7 +91,7 @@ def test_config_field_validated_and_sets_the_observation_size(tmp_path):
 
 def test_trained_policy_with_integral_loads_and_flies(tmp_path):
     from quad_gym.train.evaluate import run_episodes
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import train
 
     c = TrainConfig(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
@@ -110,7 +110,7 @@ def test_trained_policy_with_integral_loads_and_flies(tmp_path):
 
 def test_fine_error_is_tanh_of_the_si_errors_appended_after_the_integral():
     from quad_gym.envs.layout import OBS_VEL_ERR, OBS_VEL_SCALE
-    from quad_gym.train.obs_integral import FINE_SIZE, ObsAugmenter, fine_error
+    from quad_gym.train.inference.augment import FINE_SIZE, ObsAugmenter, fine_error
 
     obs = np.zeros((2, K.OBS_SIZE), dtype=np.float32)
     obs[0, OBS_POS_ERR] = np.array([0.01, -0.05, 1.0]) / OBS_POS_SCALE  # e_p = 1 cm, -5 cm, 1 m

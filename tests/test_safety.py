@@ -66,7 +66,7 @@ def _legacy_files(tmp_path):
 
 # -- policies ---------------------------------------------------------------------------------
 def test_malicious_policy_files_do_not_run_without_the_flag(tmp_path):
-    from quad_gym.train.policy import PickleRefusedError, UnsafeLoadWarning, load_policy
+    from quad_gym.train.inference.policy import PickleRefusedError, UnsafeLoadWarning, load_policy
 
     folder, mz, mp = _legacy_files(tmp_path)
     for target in (folder, folder / "model.zip"):
@@ -105,7 +105,7 @@ def test_train_resume_refuses_a_malicious_checkpoint(tmp_path):
 
 
 def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp_path):
-    from quad_gym.train.policy import convert_legacy, load_policy
+    from quad_gym.train.inference.policy import convert_legacy, load_policy
     from quad_gym.train.train import make_env, make_model
 
     cfg = _tiny(tmp_path)
@@ -131,7 +131,7 @@ def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp
 
 
 def test_safe_policy_files_name_only_allowed_classes(tmp_path):
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import make_env, make_model, save_policy
 
     cfg = _tiny(tmp_path)
@@ -150,7 +150,7 @@ def test_safe_policy_files_name_only_allowed_classes(tmp_path):
 def test_safe_policy_loads_without_torch(tmp_path):
     """The shipped policies load into the float64 actor with numpy only (as the bench's workers do)."""
     code = ("import sys; sys.modules['torch'] = None; sys.modules['stable_baselines3'] = None\n"
-            "from quad_gym.train.policy import load_policy\n"
+            "from quad_gym.train.inference.policy import load_policy\n"
             "spec = load_policy('train/policies/ppo_tracking').actor_spec()\n"
             "print(spec['params'].dtype, spec['table'].shape[0])\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)

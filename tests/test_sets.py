@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from quad_gym.train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
-from quad_gym.train.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
+from quad_gym.train.inference.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,
@@ -133,7 +133,7 @@ SHIPPED_SETS = sorted(p for p in POLICIES.iterdir() if (p / SET_FILE).exists()) 
 def test_shipped_sets_load_and_every_run_flies(folder):
     from quad_gym.train.config import TEST_SEED_BASE
     from quad_gym.train.evaluate import run_episodes
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     runs = load_set(folder)
     assert len(runs) >= 5 and (folder / "README.md").exists()

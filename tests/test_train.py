@@ -120,7 +120,7 @@ def test_validation_actions_equal_sb3_predict_bit_for_bit(tmp_path):
 # -- smoke runs -----------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import train
 
     run = train(_tiny(tmp_path, algo=algo))
@@ -151,7 +151,7 @@ def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_actions_identical_after_save_and_load(tmp_path, algo):
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import make_env, make_model, save_policy
 
     cfg = _tiny(tmp_path, algo=algo)
@@ -167,7 +167,7 @@ def test_actions_identical_after_save_and_load(tmp_path, algo):
 
 
 def test_same_seed_same_result(tmp_path):
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import train
 
     a = load_policy(train(_tiny(tmp_path / "a", eval_freq=0)))
@@ -241,7 +241,7 @@ def _write(cfg, path):
 
 
 def test_load_policy_errors_name_the_file(tmp_path):
-    from quad_gym.train.policy import UnsafeLoadWarning, load_policy
+    from quad_gym.train.inference.policy import UnsafeLoadWarning, load_policy
 
     with pytest.raises(FileNotFoundError, match="policy.safetensors"):
         load_policy(tmp_path)
@@ -259,7 +259,7 @@ def test_load_policy_errors_name_the_file(tmp_path):
 @pytest.mark.parametrize("algo,sde", [("ppo", False), ("ppo", True), ("sac", False), ("td3", False)])
 def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
     from quad_gym.train.evaluate import run_episodes
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import make_env, make_model, save_policy
 
     cfg = _tiny(tmp_path, algo=algo, residual=True, task="helix", wind="moderate_turbulence",
@@ -291,7 +291,7 @@ SHIPPED = sorted(p for p in POLICIES.iterdir() if (p / "policy.safetensors").exi
 @pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_shipped_policy_loads_and_flies(folder):
     from quad_gym.train.evaluate import run_episodes
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     pol = load_policy(folder)
     for f in ("policy.json", "obs_norm.json", "config.json", "README.md", "curve.png"):

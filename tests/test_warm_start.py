@@ -11,8 +11,8 @@ pytest.importorskip("stable_baselines3")
 from quad_gym.envs import kernel as K  # noqa: E402
 from quad_gym.train.config import TrainConfig, load_config  # noqa: E402
 from quad_gym.train.evaluate import run_episodes  # noqa: E402
-from quad_gym.train.policy import load_policy  # noqa: E402
-from quad_gym.train.sets import train_set  # noqa: E402
+from quad_gym.train.inference.policy import load_policy  # noqa: E402
+from quad_gym.train.inference.sets import train_set  # noqa: E402
 from quad_gym.train.train import train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,7 +68,7 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
 @pytest.mark.parametrize("shipped", ["ppo_tracking", "ppo_tracker"])
 def test_warm_start_from_a_shipped_policy_keeps_its_actions(shipped, tmp_path):
     """With the fine-error entries added (zero-padded) or already there, the copy acts as its source."""
-    from quad_gym.train.sets import is_set, load_set
+    from quad_gym.train.inference.sets import is_set, load_set
 
     shipped = ROOT / "train/policies" / shipped
     if is_set(shipped):

@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     p.add_argument("--baseline", action="store_true", help="also fly the zero action (AGDI alone in residual mode)")
     args = p.parse_args(argv)
 
-    from .policy import load_policy
+    from .inference.policy import load_policy
 
     pol = load_policy(args.policy)
     overrides = {}

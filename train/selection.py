@@ -34,7 +34,7 @@ __all__ = ["evaluate_run", "select", "main"]
 
 def evaluate_run(run: Path, tasks, episodes: int) -> dict:
     from .evaluate import run_episodes
-    from .policy import load_policy
+    from .inference.policy import load_policy
     from .ship import rotor_chatter
 
     model = run / "best_policy.safetensors"
@@ -55,7 +55,7 @@ def evaluate_run(run: Path, tasks, episodes: int) -> dict:
 
 def select(rows: list[dict], fields: list[str], chatter_ratio: float = 2.0) -> dict:
     """Group rows by the swept fields and apply the rule of the module docstring."""
-    from .aggregate import iqm
+    from quad_gym.stats import iqm
 
     groups: dict = {}
     for r in rows:

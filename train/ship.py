@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from .config import TEST_SEED_BASE, TrainConfig
-from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
+from .inference.policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
 
 POLICIES = Path(__file__).resolve().parent / "policies"
 
@@ -74,7 +74,7 @@ def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
 def test_policy(folder, tests, episodes: int = 100) -> dict:
     """Fly the test scenarios with the policy and with AGDI alone; JSON-ready results."""
     from .evaluate import paired_rmse_reduction, run_episodes, summarize
-    from .policy import load_policy
+    from .inference.policy import load_policy
 
     pol = load_policy(folder, torch_threads=1)
     seeds = range(TEST_SEED_BASE, TEST_SEED_BASE + episodes)

@@ -20,7 +20,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from .sets import SET_FILE, load_set
+from .inference.sets import SET_FILE, load_set
 from .train import STAGES_FILE
 
 POLICIES = Path(__file__).resolve().parent / "policies"

@@ -224,7 +224,7 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
     from ray import tune
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
-    from .sets import run_seeds
+    from .inference.sets import run_seeds
 
     validate_space(base, space)
     if not isinstance(samples, int) or samples < 1:
@@ -276,7 +276,7 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
 
 
 def _write_tables(sweep_dir: Path, rows: list[dict], fields: list[str]) -> None:
-    from .aggregate import iqm
+    from quad_gym.stats import iqm
 
     rows = sorted(rows, key=lambda r: r.get("trial") or "")
     if not rows:

@@ -62,7 +62,7 @@ def make_env(config: TrainConfig):
 
     from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-    from .obs_integral import ErrorIntegralVecEnv, augmenter_spec
+    from .inference.augment import ErrorIntegralVecEnv, augmenter_spec
     from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, ResidualPenaltyWrapper, TrackingRewardWrapper
 
     parts = [QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
@@ -184,7 +184,7 @@ def _atomic(save_fn, path: Path) -> None:
 def save_policy(model, env, folder: Path, prefix: str = "") -> None:
     """``<prefix>policy.safetensors``, ``<prefix>policy.json`` and ``<prefix>obs_norm.json`` in
     ``folder`` (:func:`train.policy.save_policy_files`: weights and JSON, no pickle)."""
-    from .policy import save_policy_files
+    from .inference.policy import save_policy_files
 
     save_policy_files(model, env, folder, prefix=prefix)
 
@@ -201,7 +201,7 @@ def training_state(model) -> dict:
     coefficient, the counters (everything SB3 would pickle that matters for learning)."""
     from stable_baselines3.common.save_util import recursive_getattr
 
-    from .policy import algo_name
+    from .inference.policy import algo_name
 
     names, tensors = model._get_torch_save_params()
     return {"algo": algo_name(model), "num_timesteps": int(model.num_timesteps),
@@ -211,7 +211,7 @@ def training_state(model) -> dict:
 
 
 def save_checkpoint(model, env, run_dir: Path) -> None:
-    from .policy import save_policy_files
+    from .inference.policy import save_policy_files
     from .safe_state import save_state
 
     ck = run_dir / "checkpoints"
@@ -233,7 +233,7 @@ def restore_checkpoint(model, env, ck: Path) -> None:
     from safetensors.numpy import load_file
     from stable_baselines3.common.save_util import recursive_getattr
 
-    from .policy import NORM_FILE, algo_name, restore_obs_norm
+    from .inference.policy import NORM_FILE, algo_name, restore_obs_norm
     from .safe_state import load_state
 
     weights = load_file(str(ck / CHECKPOINT_POLICY))
@@ -265,7 +265,7 @@ def _load_legacy_checkpoint(config: TrainConfig, env, ck: Path, tb):
     """``--trust-pickle``: continue from an SB3 ``last.zip`` + ``last_vecnormalize.pkl`` (pickles)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .policy import warn_pickle
+    from .inference.policy import warn_pickle
 
     warn_pickle(ck / LEGACY_CHECKPOINT)
     env = VecNormalize.load(str(ck / "last_vecnormalize.pkl"), env.venv)
@@ -282,9 +282,9 @@ def _callback_class():
     from stable_baselines3.common.callbacks import BaseCallback
 
     from .checkpoint_select import selection_score
-    from .scenario_select import EVALUATED_DIR, evaluated_prefix
+    from quad_gym.bench.select import EVALUATED_DIR, evaluated_prefix
     from .evaluate import run_episodes, summarize
-    from .obs_integral import augmenter_spec, wrap_actor
+    from .inference.augment import augmenter_spec, wrap_actor
 
     class EvalCheckpointCallback(BaseCallback):
         """Every ``eval_freq`` env steps: fly ``eval_episodes`` validation episodes (seeds
@@ -628,7 +628,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     import torch as th
     from stable_baselines3.common.utils import set_random_seed
 
-    from .policy import refuse_pickle
+    from .inference.policy import refuse_pickle
 
     t_call, cpu_call = time.perf_counter(), time.process_time()
     output_dir = Path(config.output_dir)
@@ -681,7 +681,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
         _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were
         config.to_json(run_dir / "config.json")
-        from .sets import refresh_set_config
+        from .inference.sets import refresh_set_config
 
         refresh_set_config(output_dir, config.name)  # a run of a set: its set.json says what the runs are now
 
@@ -741,7 +741,7 @@ def _parse_value(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .policy import TRUST_PICKLE_HELP
+    from .inference.policy import TRUST_PICKLE_HELP
 
     p = argparse.ArgumentParser(prog="quad-gym train", description="Train a policy on QuadAGDI-v0 (stable-baselines3).",
                                 epilog="Other TrainConfig fields: --set FIELD=VALUE (train/config.py lists them).")
@@ -856,7 +856,7 @@ def main(argv=None) -> int:
     """``quad-gym train`` / ``python -m train.train``: returns 0; 2 on bad arguments or config;
     1 on a runtime error (one line; ``--debug`` for the traceback); 130 on Ctrl-C, 143 on SIGTERM."""
     args = build_parser().parse_args(argv)
-    from .sets import is_set, run_seeds, train_set
+    from .inference.sets import is_set, run_seeds, train_set
 
     n_set = None
     try:

@@ -36,7 +36,7 @@ _FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0
 def init_source(init_policy: str, index: int, n_runs: int) -> str:
     """The policy folder run ``index`` of ``n_runs`` starts from: ``init_policy`` itself, or
     for a set its run ``index`` (the set must have at least ``n_runs`` runs)."""
-    from .sets import is_set, load_set
+    from .inference.sets import is_set, load_set
 
     if not is_set(init_policy):
         return str(init_policy)
@@ -47,7 +47,7 @@ def init_source(init_policy: str, index: int, n_runs: int) -> str:
 
 
 def _layout(config) -> dict:
-    from .obs_integral import augmenter_spec
+    from .inference.augment import augmenter_spec
 
     spec = augmenter_spec(config) or {}
     return {"env": config.env_observation_size, "integral": float(spec.get("error_integral") or 0.0),
@@ -56,8 +56,8 @@ def _layout(config) -> dict:
 
 def check_init_policy(config):
     """Load ``config.init_policy`` and check that ``config`` can start from it; returns the policy."""
-    from .policy import load_policy
-    from .sets import is_set
+    from .inference.policy import load_policy
+    from .inference.sets import is_set
 
     path = config.init_policy
     if is_set(path):

@@ -47,9 +47,9 @@ import shutil
 import sys
 from pathlib import Path
 
-from .config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int
-from .policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
-from .sets import is_set, load_set
+from quad_gym.train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int
+from quad_gym.train.inference.policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
+from quad_gym.train.inference.sets import is_set, load_set
 
 __all__ = ["EVALUATED_DIR", "evaluated_prefix", "evaluated_policies", "misses", "parse_bounds", "score", "score_parts",
            "select", "SELECTED_PREFIX", "SELECTION_FILE"]
@@ -142,8 +142,8 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests); ``since``
     (env steps) leaves out the kept policies of earlier steps (e.g. to choose within the stage a ``--resume``
     added)."""
-    from quad_gym.bench.results import clean
-    from quad_gym.bench.run import run_bench
+    from .results import clean
+    from .run import run_bench
 
     from quad_gym.baselines.rollout import controller_names
 
@@ -307,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from quad_gym.bench.scenarios import SCENARIOS
+    from .scenarios import SCENARIOS
 
     args = build_parser().parse_args(argv)
     try:

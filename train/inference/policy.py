@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import TrainConfig
+from ..config import TrainConfig
 
 __all__ = ["LearnedPolicy", "load_policy", "policy_files", "save_policy_files", "obs_norm_state",
            "convert_legacy", "PickleRefusedError", "UnsafeLoadWarning", "TRUST_PICKLE_HELP"]
@@ -416,7 +416,7 @@ class LearnedPolicy:
         """A fresh ``act(env_obs)`` for flying one batch of episodes from their reset: ``act``
         itself, or, for a policy with the error-integral observation (``train.obs_integral``),
         an actor that appends it (stateful: one actor per batch of episodes)."""
-        from .obs_integral import augmenter_spec, wrap_actor
+        from .augment import augmenter_spec, wrap_actor
 
         return wrap_actor(self.act, augmenter_spec(self.config))
 
@@ -573,7 +573,7 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     legacy = is_legacy(path)
     if legacy and not trust_pickle:
         raise refuse_pickle(files[0])
-    from .config import load_config
+    from ..config import load_config
 
     config = load_config(files[-1])
     if torch_threads is not None:
@@ -586,7 +586,7 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path)
     size = int(np.prod(arch["observation_space"]["shape"]))
     _check_norm(norm, files[1] if legacy else files[2], size)
-    from .obs_integral import augmenter_spec, observation_size
+    from .augment import augmenter_spec, observation_size
 
     expected = observation_size(config.env_observation_size, augmenter_spec(config))
     if arch["observation_space"]["shape"] != [expected]:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .config import VALIDATION_SEED_BASE, TrainConfig, load_config
+from ..config import VALIDATION_SEED_BASE, TrainConfig, load_config
 
 __all__ = ["SET_FILE", "run_seeds", "train_set", "is_set", "load_set", "set_observation_size", "refresh_set_config"]
 
@@ -56,7 +56,7 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
 
     ``resume=True`` continues every run that has a checkpoint and starts the others (a set
     interrupted half way is finished by the same command with ``--resume``)."""
-    from .train import train as train_one
+    from ..train import train as train_one
 
     train_fn = train_fn or train_one
     seeds = run_seeds(config, n)
@@ -70,7 +70,7 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
     for k, (s, run) in enumerate(zip(seeds, runs)):
         c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
         if config.init_policy:  # warm start: run k from run k of a source set (train.warm_start)
-            from .warm_start import init_source
+            from ..warm_start import init_source
 
             c = c.replace(init_policy=init_source(config.init_policy, k, n))
         info = set_dir / run / "run_info.json"
@@ -87,7 +87,7 @@ def is_set(path) -> bool:
 
 
 def _obs_size(config: TrainConfig) -> int:
-    from .obs_integral import augmenter_spec, observation_size
+    from .augment import augmenter_spec, observation_size
 
     return observation_size(config.env_observation_size, augmenter_spec(config))
 
