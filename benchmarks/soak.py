@@ -532,8 +532,8 @@ def fuzz_files(rng, count: int, seconds: float) -> dict:
 
     from quad_gym.train import __file__ as train_init
     from quad_gym.train.config import TrainConfig
-    from quad_gym.train.policy import load_policy
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.policy import load_policy
+    from quad_gym.train.inference.sets import load_set
 
     base_run = Path(train_init).resolve().parent / "policies" / "ppo_hover_fast" / "seed0"
     base_config = TrainConfig(task="hover", wind="none", randomize="none")

@@ -67,7 +67,7 @@ def _payload(folder: Path, marker: Path) -> None:
 # ---------------------------------------------------------------------------------------
 def test_policy_folder_naming_its_own_code_is_refused_and_the_code_never_runs(run_copy, tmp_path, monkeypatch):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     marker = tmp_path / "ran"
     _payload(run_copy, marker)
@@ -173,8 +173,8 @@ def test_bench_cli_rejects_an_allow_import_that_is_not_a_module_name(capsys):
 
 def test_every_shipped_entrant_loads_with_no_flag_and_its_reference_is_the_registered_name():
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
-    from quad_gym.train.sets import is_set, load_set
+    from quad_gym.train.inference.policy import load_policy
+    from quad_gym.train.inference.sets import is_set, load_set
 
     n = 0
     for d in sorted(SHIPPED.iterdir()):
@@ -254,7 +254,7 @@ def test_an_atomic_folder_appears_whole_or_not_at_all_and_recovers_a_cut_swap(tm
 
 def test_policy_save_refuses_a_planted_link_and_keeps_its_target(run_copy, tmp_path, victim):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     pol = load_policy(run_copy)
     dest = tmp_path / "dest"
@@ -315,7 +315,7 @@ def test_results_appends_never_follow_a_link(tmp_path, victim):
 
 def test_train_config_and_set_files_are_written_through_safe_io(tmp_path, victim):
     from quad_gym.train.config import TrainConfig
-    from quad_gym.train.sets import SET_FILE, refresh_set_config
+    from quad_gym.train.inference.sets import SET_FILE, refresh_set_config
 
     (tmp_path / "config.json").symlink_to(victim)
     with pytest.raises(UnsafePathError):
@@ -342,7 +342,7 @@ def _fifo(path: Path) -> Path:
 @pytest.mark.parametrize("name", ["config.json", "policy.json", "obs_norm.json", "policy.safetensors"])
 def test_policy_files_that_are_devices_fifos_or_folders_are_refused_by_name(run_copy, kind, name, no_hang):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     target = run_copy / name
     target.unlink()
@@ -361,7 +361,7 @@ def test_policy_files_that_are_devices_fifos_or_folders_are_refused_by_name(run_
 
 
 def test_set_file_on_dev_zero_or_a_fifo_is_refused(tmp_path, no_hang):
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
 
     for make in (lambda p: p.symlink_to("/dev/zero"), _fifo):
         d = tmp_path / f"s{make.__name__}"
@@ -416,7 +416,7 @@ def test_bench_refuses_a_results_fifo_or_device_in_out(tmp_path, no_hang):
 # ---------------------------------------------------------------------------------------
 def test_a_missing_obs_norm_where_the_config_normalises_is_an_error_naming_the_file(run_copy):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     (run_copy / "obs_norm.json").unlink()
     with pytest.raises(FileNotFoundError) as e:
@@ -432,7 +432,7 @@ def test_a_missing_obs_norm_where_the_config_normalises_is_an_error_naming_the_f
                                         ("mean", ["a"] * 33), ("norm_obs", "yes"), ("count", -1), ("format", "x")])
 def test_obs_norm_fields_are_type_and_range_checked(run_copy, key, value):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     _edit(run_copy / "obs_norm.json", **{key: value})
     with pytest.raises(ValueError) as e:
@@ -442,7 +442,7 @@ def test_obs_norm_fields_are_type_and_range_checked(run_copy, key, value):
 
 def test_infinity_in_a_json_file_is_refused(run_copy):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     text = (run_copy / "obs_norm.json").read_text().replace('"epsilon": 1e-08', '"epsilon": Infinity')
     (run_copy / "obs_norm.json").write_text(text)
@@ -468,7 +468,7 @@ def test_infinity_in_a_json_file_is_refused(run_copy):
 ])
 def test_policy_json_is_checked_against_the_weights_before_torch_builds_anything(run_copy, change, key):
     pytest.importorskip("safetensors")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     arch = json.loads((run_copy / "policy.json").read_text())
     change(arch)
@@ -490,7 +490,7 @@ def test_truncated_corrupt_or_non_finite_weights_are_refused(run_copy):
     pytest.importorskip("safetensors")
     from safetensors.numpy import load
 
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     w = run_copy / "policy.safetensors"
     data = w.read_bytes()
@@ -526,7 +526,7 @@ def _set(d: Path, runs) -> Path:
     ({"obs_error_integral": 1.0}, {"obs_error_integral": 0.5}, "observation features"),
 ])
 def test_a_set_of_runs_with_different_interfaces_is_refused(tmp_path, a, b, what):
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
 
     d = tmp_path / "mixed"
     _run(d / "r1", **a)
@@ -538,7 +538,7 @@ def test_a_set_of_runs_with_different_interfaces_is_refused(tmp_path, a, b, what
 
 
 def test_set_runs_with_mismatched_action_spaces_in_their_policy_files_are_refused(tmp_path):
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
 
     d = tmp_path / "s"
     for r in ("r1", "r2"):
@@ -563,7 +563,7 @@ def test_set_runs_with_mismatched_action_spaces_in_their_policy_files_are_refuse
     (["gone"], "run folder not found"),
 ])
 def test_malformed_set_files_are_named_errors(tmp_path, runs, match):
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
 
     d = tmp_path / "s"
     _run(d / "r1")
@@ -576,7 +576,7 @@ def test_malformed_set_files_are_named_errors(tmp_path, runs, match):
 
 
 def test_set_runs_that_are_symlinks_or_lead_outside_the_set_are_refused(tmp_path):
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
 
     _run(tmp_path / "outside")
     d = _set(tmp_path / "s", ["r1"])
@@ -592,7 +592,7 @@ def test_set_runs_that_are_symlinks_or_lead_outside_the_set_are_refused(tmp_path
 
 
 def test_shipped_sets_still_load():
-    from quad_gym.train.sets import load_set
+    from quad_gym.train.inference.sets import load_set
 
     assert [r for _, r in load_set(RESIDUAL_SET)] == json.loads((RESIDUAL_SET / "set.json").read_text())["runs"]
 

@@ -186,7 +186,7 @@ def run_interface(config, arch: dict | None) -> dict:
     """What the runs of one policy set must share to fly as one entrant: observation and action
     spaces, action mode, reference controller and observation features."""
     from quad_gym.envs.batch import EnvConfig
-    from quad_gym.train.obs_integral import augmenter_spec, observation_size
+    from quad_gym.train.inference.augment import augmenter_spec, observation_size
 
     env = EnvConfig(**config.env_kwargs_list()[0])
     space = lambda key: None if not arch else json.dumps(arch.get(key), sort_keys=True)  # noqa: E731

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from quad_gym import safe_io
 
-from .sets import SET_FILE, load_set
+from .inference.sets import SET_FILE, load_set
 from .train import STAGES_FILE
 
 POLICIES = Path(__file__).resolve().parent / "policies"
