@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_gym.metrics import WAYPOINT_TOLERANCE, bootstrap_ci
+from quad_gym.metrics import WAYPOINT_TOLERANCE
+from quad_gym.stats import bootstrap_ci
 
 from .rollout import controller_names, run_episodes
 

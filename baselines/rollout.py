@@ -530,7 +530,6 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 rec.record_command(k, omega, ctrl.attitude_desired,
                                    ctrl.attitude_desired if att_cmd is None else att_cmd,
                                    {a: getattr(ctrl, a) for a in attrs})
-                last_row = k
                 if k == n_steps:
                     break
                 K.omega_to_rotor_action(omega, sc.nominal, action)
@@ -551,7 +550,6 @@ def _fly(entrant, env_kwargs, seeds, *, series=ALL_SERIES, initial_state=None, c
                 obs, reward, term, trunc, info = sc.step(step_action, rec.running)
             rec.after_step(k, reward, term, trunc, info)
             if stop_early and not rec.running.any():
-                last_row = k + 1
                 break
             if ctrl is not None and rec.just_done.any():
                 ctrl.reset(rec.just_done)  # a finished env's later episodes are not recorded
@@ -734,7 +732,7 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool | tuple = False, in
     records, n = [], 0
     for task, ss in zip(tasks(), seed_groups):
         tol = waypoint_tolerance if task.name == "waypoints" else None  # only a waypoints task has waypoints
-        for s in ss:
+        for _ in ss:
             records.append(episode_record(r, n, skip=skip, bound=bound, task=task, waypoint_tolerance=tol,
                                           steady_after=steady_after))
             n += 1

@@ -49,7 +49,7 @@ Outputs (``--out``, default ``results/bench``)
 * ``traces.jsonl``: per episode, the position error at 10 Hz, and for episode 0 of each
   scenario the path and reference at 20 Hz (for the plots).
 * ``summary.csv``: per (scenario, entrant), the mean and 95 % bootstrap CI
-  (:func:`quad_gym.metrics.bootstrap_ci`, seed 0, over episodes ordered by seed) of every
+  (:func:`quad_gym.stats.bootstrap_ci`, seed 0, over episodes ordered by seed) of every
   metric; the ``timing_*`` columns are measurements, not deterministic.
 * ``table.txt`` (the table printed at the end), ``report.md`` and its PNG plots.
 

@@ -24,8 +24,8 @@ import math
 
 import numpy as np
 
-from quad_gym.metrics import wilson_ci
 from quad_gym import stats as A
+from quad_gym.stats import wilson_ci
 
 __all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS"]
 
@@ -145,7 +145,7 @@ def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_
                 profs = {g: it["profile"] for g, it in per.items() if "profile" in it}
                 if profs:
                     f = out / f"profile_{sname}.png"
-                    A.plot_performance_profiles(profs, f, title=f"{sname}: fraction of episodes with position RMSE <= "
+                    _plot_performance_profiles(profs, f, title=f"{sname}: fraction of episodes with position RMSE <= "
                                                                "tau (terminated: never), 95 % CI")
                     written.append(f)
         except ImportError:
@@ -165,3 +165,26 @@ def _clean(v):
 
 def _dumps(doc) -> str:
     return json.dumps(_clean(doc), indent=1) + "\n"
+
+
+def _plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str = "position RMSE (m)") -> None:
+    """One plot: ``profiles = {entrant: performance_profile(...)}``, log x axis, CI bands."""
+    import matplotlib  # optional (the plot extra): only when plotting
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # after use('Agg')
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for k, (name, p) in enumerate(profiles.items()):
+        ax.plot(p["tau"], p["fraction"], color=f"C{k}", label=name, lw=1.6)
+        ax.fill_between(p["tau"], p["lo"], p["hi"], color=f"C{k}", alpha=0.2, lw=0)
+    ax.set_xscale("log")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("fraction of episodes <= error")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -8,7 +8,6 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quad_gym import train
 from quad_gym.baselines.rollout import controller_class
 
 from . import results
@@ -16,6 +15,7 @@ from .jobs import Entrant, Job, cap_tag, policy_interface
 from .results import file_hash
 from .scenarios import get_scenario
 from quad_gym.train.inference.sets import is_set, load_set
+from quad_gym.train.run_folder import SHIPPED_DIR  # the shipped policies: train/policies/<name>/
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "run_checkpoint", "CHECKPOINTS",
@@ -23,8 +23,6 @@ __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_po
 
 DEFAULT_EPISODES = 32
 DEFAULT_CHUNK = 32
-#: Shipped policies: ``train/policies/<name>/``.
-SHIPPED_DIR = Path(train.__file__).resolve().parent / "policies"
 
 
 def policy_name_from_path(path: Path) -> str:

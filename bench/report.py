@@ -1,9 +1,9 @@
 """Aggregates, the terminal table, ``summary.csv`` and ``report.md`` of ``quad-gym bench`` (plots: :mod:`bench.plots`).
 
 Aggregation: per (scenario, entrant), the mean and 95 % percentile-bootstrap confidence
-interval of each per-episode metric (:func:`quad_gym.metrics.bootstrap_ci`, 2000
+interval of each per-episode metric (:func:`quad_gym.stats.bootstrap_ci`, 2000
 resamples, seed 0, episodes ordered by seed: deterministic). Rates (success, crashes) get
-the Wilson score interval (:func:`quad_gym.metrics.wilson_ci`), which a bootstrap of 0/1
+the Wilson score interval (:func:`quad_gym.stats.wilson_ci`), which a bootstrap of 0/1
 outcomes would collapse to a point at 0/n or n/n. NaN metrics (the
 commanded-attitude RMSE of a learned policy, which commands no attitude) are left out,
 and an entrant with no finite value shows "—". Compute time is a wall-clock measurement: reported (columns
@@ -22,7 +22,7 @@ import numpy as np
 
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.envs.kernel import REASONS
-from quad_gym.metrics import bootstrap_ci, rate_ci
+from quad_gym.stats import bootstrap_ci, rate_ci
 
 from .scenarios import get_scenario
 
@@ -256,17 +256,16 @@ def _versions_line() -> str:
 
 
 def write_report(out, summary, plan, traces, errors=(), plots=True, command=None, phases=None,
-                 progress=False) -> list:
-    """``report.md`` (+ the PNG plots unless ``plots=False``); returns the plot files.
+                 progress=False, make_plots=None) -> list:
+    """``report.md`` (+ the PNG plots by ``make_plots``, :func:`bench.plots.make_plots`, unless ``plots=False``;
+    passed in because the plots module reads this one's metric table); returns the plot files.
     ``phases`` (seconds of the run so far) gets ``report_s`` added."""
     t0 = time.perf_counter()
     out = Path(out)
     files = []
     plot_note = None
-    if plots:
+    if plots and make_plots is not None:
         try:
-            from .plots import make_plots  # matplotlib only when plotting
-
             files = make_plots(out, summary, plan, traces, progress=progress)
         except ImportError as e:  # matplotlib is an optional extra
             plot_note = f"Plots skipped: matplotlib is not installed ({e}); pip install 'quad_gym[bench]'."

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from .jobs import run_job
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
+from .plots import make_plots  # matplotlib is imported inside, only when plotting
 from .results import (RESULTS_FILE, TRACES_FILE, JsonlWriter, ReadStats, exclusive_output, git_commit, read_rows,
                       read_traces, row_key)
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE
@@ -156,7 +157,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
                 seen.add(k)
                 traces.append(t)
         result["plots"] = R.write_report(out, summary, plan, traces, errors=errors, plots=plots, command=command,
-                                         phases=result["phases"], progress=progress)
+                                         phases=result["phases"], progress=progress, make_plots=make_plots)
     result["wall_s"] = time.perf_counter() - t_start
     return result
 

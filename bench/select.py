@@ -32,6 +32,15 @@ The chosen policy is copied to ``selected_policy.*`` in its run folder beside
 ``selection.png`` (each run's ratios / bounds against the step, the chosen one marked); ``quad-gym bench
 --checkpoint selected`` flies it, ``python -m train.ship_set --checkpoint selected`` ships it.
 
+``--among trials`` chooses a sweep's setting (:mod:`train.sweep`) instead: every trial's
+validation-best model flies ``--episodes`` validation episodes (seeds ``VALIDATION_SEED_BASE + k``,
+never the test seeds) of each ``--tasks`` entry in its training conditions, and AGDI alone (zero
+residual) the same episodes. The rule, fixed before looking at any number: feasible is no crash
+and rotor chatter <= ``--chatter-ratio`` (2) x AGDI's on every task; chosen is the feasible
+setting with the lowest mean over tasks of the RMSE ratio policy / AGDI (IQM over its seeds), or
+if none is feasible the one with the lowest worst chatter ratio. It writes ``selection.json`` and
+``selection.md`` into the sweep folder; the test seeds are touched once, by the final bench.
+
 Seeds: the bench's episodes are seeded ``--seed + scenario offset + e``. Choose a base in the
 validation range [10^9, 2*10^9) that the later validation does not use (e.g. 1.5e9 when the
 validation runs at 1e9): selection is model selection, so it must not see the test seeds
@@ -47,37 +56,39 @@ import shutil
 import sys
 from pathlib import Path
 
-from quad_gym.train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int
-from quad_gym.train.inference.policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
+import numpy as np
+
+from quad_gym.baselines.rollout import controller_names, run_episodes
+from quad_gym.stats import bootstrap_ci, iqm
+from quad_gym.train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, _is_int, load_config
+from quad_gym.train.inference.policy import load_policy
 from quad_gym.train.inference.sets import is_set, load_set
+from quad_gym.train.run_folder import (ARCH_FILE, BEST_PREFIX, CONFIG_FILE, EVALUATED_DIR, EVALUATED_STEP_PREFIX,
+                                       NORM_FILE, RUN_INFO_FILE, SELECTED_PREFIX, SELECTION_FILE, WEIGHTS_FILE,
+                                       evaluated_prefix)
+
+from .results import clean
+from .run import run_bench
+from .scenarios import SCENARIOS
 
 __all__ = ["EVALUATED_DIR", "evaluated_prefix", "evaluated_policies", "misses", "parse_bounds", "score", "score_parts",
-           "select", "SELECTED_PREFIX", "SELECTION_FILE"]
+           "select", "select_trials", "choose_setting", "evaluate_trial", "SELECTED_PREFIX", "SELECTION_FILE"]
 
-EVALUATED_DIR = "evaluated"  # train.train writes one policy per validation evaluation here (keep_evaluated_policies)
-SELECTED_PREFIX = "selected_"
-SELECTION_FILE = "selection.json"
-_STEP_PREFIX = "step_"
 RANKS = {"worst": "lowest max(ratio / bound, rate / survived)",
          "misses": "fewest targets missed (a part above 1), then the lowest sum of ln(part) over the missed ones, "
                    "then the lowest max(part)"}
-
-
-def evaluated_prefix(timesteps: int) -> str:
-    """``step_<timesteps, 10 digits>_``: the kept policies sort by step as text."""
-    return f"{_STEP_PREFIX}{int(timesteps):010d}_"
 
 
 def evaluated_policies(run: Path) -> list[tuple[int, Path]]:
     """``[(timesteps, weights file)]`` of a run's kept policies, by step."""
     folder = Path(run) / EVALUATED_DIR
     found = []
-    for f in folder.glob(f"{_STEP_PREFIX}*_{WEIGHTS_FILE}") if folder.is_dir() else ():
-        digits = f.name[len(_STEP_PREFIX):-len(f"_{WEIGHTS_FILE}")]
+    for f in folder.glob(f"{EVALUATED_STEP_PREFIX}*_{WEIGHTS_FILE}") if folder.is_dir() else ():
+        digits = f.name[len(EVALUATED_STEP_PREFIX):-len(f"_{WEIGHTS_FILE}")]
         if digits.isdigit():
             found.append((int(digits), f))
     if not found:
-        raise ValueError(f"run {run} has no {EVALUATED_DIR}/{_STEP_PREFIX}*_{WEIGHTS_FILE}: train it with "
+        raise ValueError(f"run {run} has no {EVALUATED_DIR}/{EVALUATED_STEP_PREFIX}*_{WEIGHTS_FILE}: train it with "
                          "keep_evaluated_policies=true to choose among its checkpoints")
     return sorted(found)
 
@@ -142,11 +153,6 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
     ``length_cap`` (s) shortens every episode (the bench's ``--length-cap``: quick looks, tests); ``since``
     (env steps) leaves out the kept policies of earlier steps (e.g. to choose within the stage a ``--resume``
     added)."""
-    from .results import clean
-    from .run import run_bench
-
-    from quad_gym.baselines.rollout import controller_names
-
     chatter, survival = dict(chatter or {}), dict(survival or {})
     if reference not in controller_names():
         raise ValueError(f"reference: unknown controller {reference!r}; allowed: {', '.join(controller_names())}")
@@ -226,10 +232,10 @@ def plot_selection(chosen: dict, path) -> Path | None:
     """``selection.png``: per run, each target's ratio / bound against the step (1 = the bound), the
     score (their maximum) in black and the chosen step marked; None without matplotlib."""
     try:
-        import matplotlib
+        import matplotlib  # optional (the plot extra): the plot is skipped without it
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # after use('Agg')
     except ImportError:
         return None
     fig, axes = plt.subplots(1, len(chosen), figsize=(3.2 * len(chosen) + 0.6, 3.0), sharey=True, squeeze=False)
@@ -277,17 +283,121 @@ def format_selection(chosen: dict) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------------------
+# --among trials: a sweep's settings, each trial's validation-best policy against AGDI alone
+# ---------------------------------------------------------------------------------------
+def _fly_validation(act, kw: dict, seeds) -> dict:
+    """Mean position RMSE (over t >= 5 s), crashes and mean rotor chatter (whole episodes) of ``act``
+    (None: zero actions, AGDI alone in residual mode) on the validation episodes ``seeds``."""
+    if act is None:
+        act = lambda obs: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
+    tracked = run_episodes(act, kw, seeds, skip=5.0).records
+    whole = run_episodes(act, kw, seeds).records
+    return {"rmse": float(np.nanmean(np.array([r["position_rmse"] for r in tracked], dtype=np.float64))),
+            "crashes": int(np.sum([r["terminated"] for r in tracked])),
+            "chatter": bootstrap_ci(np.asarray([r["chatter"] for r in whole]))[0]}
+
+
+def evaluate_trial(run: Path, tasks, episodes: int) -> dict:
+    """Per task: the trial's validation-best policy and AGDI alone on ``episodes`` validation episodes."""
+    model = run / f"{BEST_PREFIX}{WEIGHTS_FILE}"
+    pol = load_policy(model if model.exists() else run, torch_threads=1)
+    cfg = pol.config
+    seeds = [int(s) for s in range(VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + episodes)]
+    out = {}
+    for task in tasks:
+        kw = next((k for k in cfg.env_kwargs_list() if k["task"] == task), None) or pol.env_kwargs(task=task)
+        mine, base = _fly_validation(pol.actor(), kw, seeds), _fly_validation(None, kw, seeds)
+        out[task] = {"rmse": mine["rmse"], "agdi_rmse": base["rmse"], "crashes": mine["crashes"],
+                     "agdi_crashes": base["crashes"], "chatter": mine["chatter"], "agdi_chatter": base["chatter"]}
+    return out
+
+
+def choose_setting(rows: list[dict], fields: list[str], chatter_ratio: float = 2.0) -> dict:
+    """``--among trials``: group the trials by the swept fields and apply the rule of the module docstring."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(tuple(json.dumps(r["params"].get(f)) for f in fields), []).append(r)
+    table = []
+    for key, rs in groups.items():
+        tasks = list(rs[0]["tasks"])
+        ratio = iqm([[np.mean([r["tasks"][t]["rmse"] / r["tasks"][t]["agdi_rmse"] for t in tasks]) for r in rs]])
+        chat = max(r["tasks"][t]["chatter"] / r["tasks"][t]["agdi_chatter"] for r in rs for t in tasks)
+        crashes = sum(r["tasks"][t]["crashes"] for r in rs for t in tasks)
+        table.append({"params": {f: json.loads(k) for f, k in zip(fields, key)}, "seeds": len(rs), "rmse_ratio": ratio,
+                      "worst_chatter_ratio": chat, "crashes": crashes,
+                      "feasible": bool(crashes == 0 and chat <= chatter_ratio),
+                      "per_task": {t: {k: float(np.mean([r["tasks"][t][k] for r in rs])) for k in rs[0]["tasks"][t]}
+                                   for t in tasks}})
+    feas = [t for t in table if t["feasible"]]
+    chosen = min(feas, key=lambda t: t["rmse_ratio"]) if feas else min(table, key=lambda t: t["worst_chatter_ratio"])
+    return {"rule": f"feasible: 0 crashes and chatter <= {chatter_ratio} x AGDI on every task; chosen: lowest mean "
+                    "RMSE ratio to AGDI (IQM over seeds)", "table": sorted(table, key=lambda t: t["rmse_ratio"]),
+            "chosen": chosen["params"], "chosen_feasible": chosen["feasible"]}
+
+
+def _setting_table(sel: dict, fields) -> str:
+    tasks = list(sel["table"][0]["per_task"]) if sel["table"] else []
+    head = fields + [f"{t} RMSE (AGDI)" for t in tasks] + [f"{t} chatter (AGDI)" for t in tasks] + ["RMSE ratio", "feasible"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for t in sel["table"]:
+        pt = t["per_task"]
+        cells = [str(t["params"][f]) for f in fields]
+        cells += [f"{pt[k]['rmse']:.4f} ({pt[k]['agdi_rmse']:.4f})" for k in tasks]
+        cells += [f"{pt[k]['chatter']:.2f} ({pt[k]['agdi_chatter']:.2f})" for k in tasks]
+        cells += [f"{t['rmse_ratio']:.3f}", "yes" if t["feasible"] else "no"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(f"Rule: {sel['rule']}. Chosen: {sel['chosen']}"
+                 f"{'' if sel['chosen_feasible'] else ' (none feasible: least chatter)'}.")
+    return "\n".join(lines)
+
+
+def select_trials(sweep, tasks, episodes: int = 32, chatter_ratio: float = 2.0) -> dict:
+    """``--among trials``: evaluate every trial of a sweep folder and choose its setting; writes
+    ``selection.json`` and ``selection.md`` into the sweep folder and returns the selection."""
+    sweep = Path(sweep)
+    try:
+        meta = json.loads((sweep / "sweep.json").read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"sweep {sweep}: unreadable sweep.json ({type(e).__name__}: {e})") from None
+    fields = sorted(meta["space"])
+    rows = []
+    for run in sorted(d for d in sweep.iterdir() if (d / CONFIG_FILE).exists() and (d / RUN_INFO_FILE).exists()):
+        cfg = load_config(run / CONFIG_FILE)
+        r = {"run": run.name, "params": {f: getattr(cfg, f) for f in fields}, "seed": cfg.seed,
+             "tasks": evaluate_trial(run, tasks, episodes)}
+        print(json.dumps(r), flush=True)
+        rows.append(r)
+    sel = choose_setting(rows, fields, chatter_ratio)
+    sel.update(runs=rows, episodes=episodes, seeds=[VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + episodes - 1])
+    (sweep / SELECTION_FILE).write_text(json.dumps(sel, indent=2) + "\n")
+    md = _setting_table(sel, fields)
+    (sweep / "selection.md").write_text(md + "\n")
+    print(md)
+    return sel
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quad-gym select", description="Choose each run's checkpoint after training: fly "
-                                "every kept policy and the reference controller through the bench on the target "
-                                "scenarios (validation seeds) and keep the one with the lowest max(ratio / bound).")
-    p.add_argument("runs", nargs="+", help="policy set folders or run folders trained with keep_evaluated_policies")
-    p.add_argument("--targets", required=True, metavar="SCENARIO=BOUND[,...]",
-                   help="position-RMSE ratio bounds against the reference controller, e.g. waypoints=1.05")
+    p = argparse.ArgumentParser(prog="quad-gym select", description="Choose on validation episodes by a rule fixed in "
+                                "advance: each run's checkpoint (--among checkpoints: fly every kept policy and the "
+                                "reference controller through the bench on the target scenarios and keep the one with "
+                                "the lowest max(ratio / bound)), or a sweep's setting (--among trials).")
+    p.add_argument("runs", nargs="+", help="policy set folders or run folders trained with keep_evaluated_policies "
+                                           "(--among trials: one sweep folder)")
+    p.add_argument("--among", choices=("checkpoints", "trials"), default="checkpoints",
+                   help="what is chosen: each run's checkpoint (default) or a sweep's setting (quad_gym.train.sweep)")
+    p.add_argument("--targets", default=None, metavar="SCENARIO=BOUND[,...]",
+                   help="position-RMSE ratio bounds against the reference controller, e.g. waypoints=1.05 "
+                        "(required with --among checkpoints)")
+    p.add_argument("--tasks", default="helix,random", help="--among trials: the tasks each trial flies (default helix,random)")
+    p.add_argument("--chatter-ratio", type=float, default=2.0,
+                   help="--among trials: the feasible chatter bound as a multiple of AGDI's (default 2)")
     p.add_argument("--chatter", default="", metavar="SCENARIO=BOUND[,...]",
                    help="rotor-chatter ratio bounds against the reference controller (default: none)")
     p.add_argument("--reference", default="agdi", help="the registered controller the ratios are taken against (default agdi)")
-    p.add_argument("--episodes", type=int, default=16, help="episodes per scenario and candidate (default 16)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per scenario and candidate (default 16; --among trials: per task, default 32)")
     p.add_argument("--seed", type=int, default=VALIDATION_SEED_BASE + 500_000_000,
                    help="bench seed base: a validation seed the later validation does not use (default 1500000000)")
     p.add_argument("--survival", default="", metavar="SCENARIO=RATE[,...]",
@@ -307,15 +417,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .scenarios import SCENARIOS
-
     args = build_parser().parse_args(argv)
+    if args.among == "trials":
+        return _main_trials(args)
     try:
+        if args.targets is None:
+            raise ValueError("--targets: required with --among checkpoints (SCENARIO=BOUND[,...])")
+        episodes = 16 if args.episodes is None else args.episodes
         targets = parse_bounds(args.targets, "--targets", SCENARIOS)
         chatter = parse_bounds(args.chatter, "--chatter", SCENARIOS) if args.chatter else {}
         survival = parse_bounds(args.survival, "--survival", SCENARIOS) if args.survival else {}
         progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
-        chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
+        chosen = select(args.runs, targets, chatter, args.reference, episodes, args.seed, args.out,
                         args.workers, progress=progress, since=args.since, survival=survival,
                         rank=args.rank)
     except (ValueError, FileNotFoundError) as e:
@@ -324,6 +437,30 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(format_selection(chosen))
+    return 0
+
+
+def _main_trials(args) -> int:
+    try:
+        if len(args.runs) != 1:
+            raise ValueError(f"--among trials: give one sweep folder, got {len(args.runs)}")
+        episodes = 32 if args.episodes is None else args.episodes
+        if not (_is_int(episodes) and episodes >= 1):
+            raise ValueError(f"--episodes: must be an integer >= 1, got {episodes!r}")
+        if not (args.chatter_ratio > 0 and math.isfinite(args.chatter_ratio)):
+            raise ValueError(f"--chatter-ratio: must be a finite number > 0, got {args.chatter_ratio!r}")
+        tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+        if not tasks:
+            raise ValueError("--tasks: name at least one task")
+        import torch  # optional (the rl extra): a legacy policy may fly through torch; keep it single-threaded
+
+        torch.set_num_threads(1)
+        select_trials(args.runs[0], tasks, episodes, args.chatter_ratio)
+    except (ValueError, FileNotFoundError) as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -44,7 +44,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from quad_gym.baselines.rollout import controller_class, controller_names, episode_record, rollout  # noqa: E402
-from quad_gym.metrics import WAYPOINT_TOLERANCE, bootstrap_ci  # noqa: E402
+from quad_gym.metrics import WAYPOINT_TOLERANCE  # noqa: E402
+from quad_gym.stats import bootstrap_ci  # noqa: E402
 
 CONTROLLERS = controller_names()
 SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")

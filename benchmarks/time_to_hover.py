@@ -60,8 +60,8 @@ def startup(cfg) -> dict:
 
     torch.set_num_threads(1)  # as train() does (TrainConfig.torch_threads = 1)
 
-    from quad_gym.train.evaluate import run_episodes
-    from quad_gym.train.train import make_env, make_model
+    from quad_gym.train.evaluate import evaluate_episodes
+    from quad_gym.train.model import make_env, make_model
 
     t1 = time.perf_counter()
     small = cfg.replace(num_envs=2, batch_size=64)
@@ -70,7 +70,7 @@ def startup(cfg) -> dict:
     env.step(np.zeros((2, 4), dtype=np.float32))
     make_model(small, env)
     env.close()
-    run_episodes(None, cfg.eval_env_kwargs(), range(2), max_steps=2)
+    evaluate_episodes(None, cfg.eval_env_kwargs(), range(2), max_steps=2)
     return {"import_s": round(t1 - t0, 2), "numba_warmup_s": round(time.perf_counter() - t1, 2)}
 
 
@@ -78,10 +78,10 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
     """Train the preset's set of ``n`` runs (``quad-gym train --preset hover-fast --seeds n``:
     independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
     from quad_gym.train.config import TEST_SEED_BASE, TrainConfig
-    from quad_gym.train.evaluate import run_episodes, summarize
+    from quad_gym.train.evaluate import evaluate_episodes, summarize
     from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.presets import preset
-    from quad_gym.train.inference.sets import train_set
+    from quad_gym.train.train import train_set
     from quad_gym.train.train import train
 
     walls, cpus, loads = {}, {}, {}
@@ -106,7 +106,7 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
             curve = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
         pol = load_policy(run, torch_threads=1)  # the policy at the stop (policy.*), not a later one
         kw = pol.config.eval_env_kwargs()  # the validation conditions (10 s, start offsets <= 0.1 m), test seeds
-        res = run_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
+        res = evaluate_episodes(pol.actor(), kw, range(TEST_SEED_BASE, TEST_SEED_BASE + test_episodes))
         s = summarize(res)
         results.append({
             "seed": seed, "wall_s": round(walls[seed], 2), "cpu_s": round(cpus[seed], 2), "loadavg_1min": loads[seed],

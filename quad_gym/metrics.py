@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-__all__ = ["wrap_angle", "episode_metrics", "bootstrap_ci", "wilson_ci", "rate_ci", "rmse", "attitude_angle", "euler_to_quaternion",
+__all__ = ["wrap_angle", "episode_metrics", "rmse", "attitude_angle", "euler_to_quaternion",
            "reference_attitude", "waypoints_reached", "WAYPOINT_TOLERANCE", "MetricStream"]
 
 #: A waypoint counts as reached when the vehicle comes this close (m) during its hold.
@@ -358,47 +358,3 @@ def waypoints_reached(t, position, task="waypoints", tolerance=WAYPOINT_TOLERANC
             closest.append(float("inf"))
     reached = sum(c < tolerance for c in closest)
     return reached, len(closest), closest
-
-
-def wilson_ci(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval ``(lo, hi)`` of a proportion ``k / n`` (95 % by default; NaNs for n = 0).
-
-    For rates (success, crashes): unlike a bootstrap of 0/1 outcomes it does not collapse to
-    a zero-width interval at 0/n or n/n (32/32 gives [0.89, 1], not [1, 1]).
-    """
-    if n == 0:
-        return (float("nan"), float("nan"))
-    p = k / n
-    d = 1 + z * z / n
-    c = p + z * z / (2 * n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (max(0.0, (c - h) / d), min(1.0, (c + h) / d))
-
-
-def rate_ci(outcomes, z: float = 1.96) -> tuple[float, float, float]:
-    """``(rate, lo, hi)`` of boolean ``outcomes`` with the :func:`wilson_ci` interval (NaNs when empty)."""
-    k, n = int(sum(bool(x) for x in outcomes)), len(outcomes)
-    if n == 0:
-        return (float("nan"),) * 3
-    return (k / n, *wilson_ci(k, n, z))
-
-
-def bootstrap_ci(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0):
-    """Mean and percentile-bootstrap confidence interval ``(mean, lo, hi)`` of ``values``.
-
-    NaNs are dropped; a single value gives ``(v, v, v)``; none gives NaNs.
-    Deterministic for a given ``seed``.
-    """
-    v = np.asarray(values, dtype=np.float64)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return (float("nan"),) * 3
-    mean = float(v.mean())
-    if v.size == 1:
-        return mean, mean, mean
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, v.size, size=(n_boot, v.size))
-    means = v[idx].mean(axis=1)
-    alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
-    return mean, float(lo), float(hi)

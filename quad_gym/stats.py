@@ -1,4 +1,8 @@
-"""Aggregate statistics over training runs and episodes (Agarwal et al., NeurIPS 2021).
+"""The project's statistics (numpy only): aggregates over runs and episodes, confidence intervals.
+
+:func:`bootstrap_ci` (percentile bootstrap of a mean), :func:`wilson_ci` and :func:`rate_ci` (Wilson
+score interval of a rate) serve one episode set; the rest aggregates over training runs and episodes
+(Agarwal et al., NeurIPS 2021).
 
 A learned entrant is a *set* of independently seeded training runs; each run flies the same
 held-out episodes. Its scores for one scenario and one metric form a matrix ``scores[run,
@@ -38,7 +42,7 @@ import math
 import numpy as np
 
 __all__ = ["iqm", "trimmed_mean", "stratified_bootstrap", "interval_estimate", "performance_profile",
-           "run_spread", "aggregate", "score_matrix", "plot_performance_profiles"]
+           "run_spread", "aggregate", "score_matrix", "bootstrap_ci", "wilson_ci", "rate_ci"]
 
 DEFAULT_REPS = 2000
 DEFAULT_CONFIDENCE = 0.95
@@ -176,24 +180,48 @@ def score_matrix(rows, metric: str, runs: list[str], scenario: str) -> tuple[np.
     return np.array([[by_run[r][e] for e in common] for r in runs], dtype=np.float64), common
 
 
-def plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str = "position RMSE (m)") -> None:
-    """One plot: ``profiles = {entrant: performance_profile(...)}``, log x axis, CI bands."""
-    import matplotlib
+# ---------------------------------------------------------------------------------------
+# Confidence intervals of a mean and of a rate (one episode set, one entrant)
+# ---------------------------------------------------------------------------------------
+def wilson_ci(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval ``(lo, hi)`` of a proportion ``k / n`` (95 % by default; NaNs for n = 0).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    For rates (success, crashes): unlike a bootstrap of 0/1 outcomes it does not collapse to
+    a zero-width interval at 0/n or n/n (32/32 gives [0.89, 1], not [1, 1]).
+    """
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = p + z * z / (2 * n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, (c - h) / d), min(1.0, (c + h) / d))
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for k, (name, p) in enumerate(profiles.items()):
-        ax.plot(p["tau"], p["fraction"], color=f"C{k}", label=name, lw=1.6)
-        ax.fill_between(p["tau"], p["lo"], p["hi"], color=f"C{k}", alpha=0.2, lw=0)
-    ax.set_xscale("log")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("fraction of episodes <= error")
-    ax.set_title(title, fontsize=9)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+
+def rate_ci(outcomes, z: float = 1.96) -> tuple[float, float, float]:
+    """``(rate, lo, hi)`` of boolean ``outcomes`` with the :func:`wilson_ci` interval (NaNs when empty)."""
+    k, n = int(sum(bool(x) for x in outcomes)), len(outcomes)
+    if n == 0:
+        return (float("nan"),) * 3
+    return (k / n, *wilson_ci(k, n, z))
+
+
+def bootstrap_ci(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0):
+    """Mean and percentile-bootstrap confidence interval ``(mean, lo, hi)`` of ``values``.
+
+    NaNs are dropped; a single value gives ``(v, v, v)``; none gives NaNs.
+    Deterministic for a given ``seed``.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return (float("nan"),) * 3
+    mean = float(v.mean())
+    if v.size == 1:
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, v.size, size=(n_boot, v.size))
+    means = v[idx].mean(axis=1)
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+    return mean, float(lo), float(hi)

@@ -29,9 +29,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from quad_gym.train.config import TrainConfig  # noqa: E402
-from quad_gym.train.evaluate import run_episodes  # noqa: E402
+from quad_gym.train.evaluate import evaluate_episodes  # noqa: E402
 from quad_gym.train.inference.policy import load_policy  # noqa: E402
-from quad_gym.train.train import make_env, make_model  # noqa: E402
+from quad_gym.train.model import make_env, make_model  # noqa: E402
 from quad_gym.train.vec_env import distinct_batches  # noqa: E402
 
 VALIDATION_SEED = 10 ** 9
@@ -75,7 +75,7 @@ def clip_share(run: str, episodes: int = 4) -> tuple[np.ndarray, np.ndarray]:
     seen = []
     act = pol.act
     pol.act = lambda o: (seen.append(np.array(o, dtype=np.float32)), act(o))[1]  # the augmented observation
-    run_episodes(pol.actor(), pol.config.env_kwargs_list()[0], [VALIDATION_SEED + k for k in range(episodes)])
+    evaluate_episodes(pol.actor(), pol.config.env_kwargs_list()[0], [VALIDATION_SEED + k for k in range(episodes)])
     tp = pol.torch_policy
     x = torch.as_tensor(pol.normalize(np.concatenate(seen)))
     with torch.no_grad():

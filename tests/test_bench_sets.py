@@ -10,7 +10,8 @@ pytest.importorskip("stable_baselines3")
 from quad_gym.bench.run import run_bench  # noqa: E402
 from quad_gym import stats as A  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
-from quad_gym.train.inference.sets import SET_FILE, train_set  # noqa: E402
+from quad_gym.train.inference.sets import SET_FILE  # noqa: E402
+from quad_gym.train.train import train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=128, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=0,
@@ -72,7 +73,7 @@ def test_set_with_mixed_observation_spaces_is_skipped_with_one_line(tiny_set, tm
 def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
     from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.inference.sets import load_set
-    from quad_gym.train.ship_set import package
+    from quad_gym.train.ship import package
 
     out = package(tiny_set, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path)
     runs = load_set(out)
@@ -84,10 +85,10 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
 
 def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
     from quad_gym.train.inference.sets import load_set
-    from quad_gym.train.ship_set import package
+    from quad_gym.train.ship import package
 
     out = package(tiny_set, "fin", "final policies", "retrain", dest_root=tmp_path, checkpoint="final")
-    for (src, name), (dst, _) in zip(load_set(tiny_set), load_set(out)):
+    for (src, _name), (dst, _) in zip(load_set(tiny_set), load_set(out)):
         assert (dst / "policy.safetensors").read_bytes() == (src / "policy.safetensors").read_bytes()
         assert json.loads((dst / "run_info.json").read_text())["policy_checkpoint"] == "final"
     assert "each run's policy is its final policy" in (out / "README.md").read_text()
@@ -96,7 +97,7 @@ def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
 def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path):
     import shutil
 
-    from quad_gym.train.ship_set import package
+    from quad_gym.train.ship import package
     from quad_gym.train.train import STAGES_FILE, main
 
     s = shutil.copytree(tiny_set, tmp_path / "tiny")
@@ -118,7 +119,7 @@ def test_rate_ci_never_collapses_at_all_or_nothing():
     """32/32 successes: the bootstrap of 0/1 outcomes gives [1, 1]; the aggregate's rate CI is
     the wider of it and Wilson's, so it reads [0.89, 1] (and [0, 0.11] for 0/32)."""
     from quad_gym.bench.aggregate import _rate_ci
-    from quad_gym.metrics import wilson_ci
+    from quad_gym.stats import wilson_ci
 
     ones = np.ones((1, 32))
     lo, hi = _rate_ci(ones, (1.0, 1.0))
@@ -153,7 +154,7 @@ def test_checkpoint_best_flies_each_runs_validation_best_policy(tiny_set, tmp_pa
     best = run_bench(tmp_path / "best", checkpoint="best", **kw)
     assert metrics(final, "tiny.seed0") != metrics(final, "tiny.seed1000000")  # two different policies
     assert metrics(best, "tiny.seed0") == metrics(best, "tiny.seed1000000") == metrics(final, "tiny.seed1000000")
-    from quad_gym.train.ship_set import package
+    from quad_gym.train.ship import package
 
     shipped = package(s, "tiny_shipped", "a tiny set", "quad-gym train --seeds 2", dest_root=tmp_path / "pol")
     assert json.loads((shipped / meta["runs"][0] / "run_info.json").read_text())["policy_checkpoint"] == "best"

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from quad_gym.train.checkpoint_select import best_row, selection_score
+from quad_gym.train.config import best_row, selection_score
 from quad_gym.train.config import TrainConfig
 
 # a synthetic validation sequence: step 0 is the reference controller; RMSE falls while chatter rises
@@ -50,7 +50,7 @@ def test_select_chatter_max_is_checked_at_construction():
 
 def test_the_callback_and_the_sweep_summary_resume_the_same_best(tmp_path):
     from quad_gym.train import sweep
-    from quad_gym.train.train import _callback_class
+    from quad_gym.train.callbacks import _callback_class
 
     with open(tmp_path / "evaluations.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(ROWS[0]))

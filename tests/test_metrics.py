@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from quad_gym.metrics import bootstrap_ci, episode_metrics, rmse, wrap_angle
+from quad_gym.metrics import episode_metrics, rmse, wrap_angle
+from quad_gym.stats import bootstrap_ci
 
 DT = 0.01
 

@@ -9,7 +9,8 @@ from quad_gym.envs import kernel as K  # noqa: E402
 from quad_gym.envs.layout import OBS_POS_ERR, OBS_POS_SCALE  # noqa: E402
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
-from quad_gym.train.inference.augment import ErrorIntegral, ErrorIntegralVecEnv, IntegralActor, augmenter_spec  # noqa: E402
+from quad_gym.train.inference.augment import ErrorIntegral, IntegralActor, augmenter_spec  # noqa: E402
+from quad_gym.train.vec_env import ErrorIntegralVecEnv  # noqa: E402
 from quad_gym.train.vec_env import QuadSB3VecEnv  # noqa: E402
 
 ENV = dict(task="hover", wind="gusts", randomize="none", initial_noise=0.3)
@@ -49,7 +50,7 @@ def test_training_wrapper_and_flying_actor_see_the_same_observations():
     actor = IntegralActor(lambda o: seen.append(o.copy()) or actions[min(len(seen), steps) - 1], 0.5, 0.01)
     env = QuadAGDIVectorEnv(num_envs=n, **ENV)
     o, _ = env.reset(seed=7)
-    for k in range(steps):
+    for _ in range(steps):
         o, *_ = env.step(actor(o))
     actor(o)
     assert len(seen) == steps + 1
@@ -90,7 +91,7 @@ def test_config_field_validated_and_sets_the_observation_size(tmp_path):
 
 
 def test_trained_policy_with_integral_loads_and_flies(tmp_path):
-    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.evaluate import evaluate_episodes
     from quad_gym.train.inference.policy import load_policy
     from quad_gym.train.train import train
 
@@ -102,7 +103,7 @@ def test_trained_policy_with_integral_loads_and_flies(tmp_path):
     assert pol.observation_size == K.OBS_SIZE + 3
     with pytest.raises(ValueError, match="33"):
         pol.act(np.zeros((2, K.OBS_SIZE), dtype=np.float32))  # raw env observations need actor()
-    res = run_episodes(pol.actor(), pol.env_kwargs(), [5, 6])
+    res = evaluate_episodes(pol.actor(), pol.env_kwargs(), [5, 6])
     assert np.isfinite(res["return"]).all()
 
 
@@ -149,7 +150,7 @@ def test_fine_error_training_wrapper_equals_the_flying_actor():
     actor = IntegralActor(lambda o: seen.append(o.copy()) or actions[min(len(seen), steps) - 1], 0.5, 0.01, 0.05)
     env = QuadAGDIVectorEnv(num_envs=n, **ENV)
     o, _ = env.reset(seed=3)
-    for k in range(steps):
+    for _ in range(steps):
         o, *_ = env.step(actor(o))
     actor(o)
     for k in range(steps + 1):

@@ -106,7 +106,7 @@ def test_train_resume_refuses_a_malicious_checkpoint(tmp_path):
 
 def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp_path):
     from quad_gym.train.inference.policy import convert_legacy, load_policy
-    from quad_gym.train.train import make_env, make_model
+    from quad_gym.train.model import make_env, make_model
 
     cfg = _tiny(tmp_path)
     env = make_env(cfg)
@@ -132,7 +132,8 @@ def test_legacy_policy_loads_with_the_flag_and_converts_to_identical_numbers(tmp
 
 def test_safe_policy_files_name_only_allowed_classes(tmp_path):
     from quad_gym.train.inference.policy import load_policy
-    from quad_gym.train.train import make_env, make_model, save_policy
+    from quad_gym.train.checkpoints import save_policy
+    from quad_gym.train.model import make_env, make_model
 
     cfg = _tiny(tmp_path)
     env = make_env(cfg)
@@ -163,7 +164,8 @@ def test_safe_policy_loads_without_torch(tmp_path):
 def test_checkpoint_restores_weights_optimizer_and_statistics(tmp_path, algo):
     import torch
 
-    from quad_gym.train.train import make_env, make_model, restore_checkpoint, save_checkpoint
+    from quad_gym.train.checkpoints import restore_checkpoint, save_checkpoint
+    from quad_gym.train.model import make_env, make_model
 
     cfg = _tiny(tmp_path, algo=algo)
     env = make_env(cfg)
@@ -439,7 +441,7 @@ def test_bench_killed_leaves_no_worker_holding_stdout(tmp_path, sig):
 
 # -- rates and summary.csv --------------------------------------------------------------------------
 def test_wilson_interval_is_the_one_rate_interval():
-    from quad_gym.metrics import rate_ci, wilson_ci
+    from quad_gym.stats import rate_ci, wilson_ci
     from quad_gym.train.evaluate import wilson_ci as train_wilson
 
     assert train_wilson is wilson_ci  # one implementation

@@ -13,8 +13,9 @@ pytest.importorskip("stable_baselines3")
 from quad_gym.bench.run import BrokenEntrantError, run_bench  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
 from quad_gym.bench.select import _ratios, evaluated_policies, main, misses, parse_bounds, score, select  # noqa: E402
-from quad_gym.train.inference.sets import SET_FILE, train_set  # noqa: E402
-from quad_gym.train.ship_set import package  # noqa: E402
+from quad_gym.train.inference.sets import SET_FILE  # noqa: E402
+from quad_gym.train.train import train_set  # noqa: E402
+from quad_gym.train.ship import package  # noqa: E402
 
 # a residual on AGDI: its first evaluation (step 0) is AGDI itself
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,

@@ -1,6 +1,6 @@
-"""The validation-only selection rule of train/selection.py."""
+"""The validation-only selection rule of a sweep's settings (quad-gym select --among trials)."""
 
-from quad_gym.train.selection import select
+from quad_gym.bench.select import choose_setting as select
 
 
 def _row(scale, seed, rmse, chatter, crashes=0):

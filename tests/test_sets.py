@@ -7,7 +7,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from quad_gym.train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
-from quad_gym.train.inference.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
+from quad_gym.train.inference.sets import SET_FILE, load_set  # noqa: E402
+from quad_gym.train.set_folder import refresh_set_config, run_seeds  # noqa: E402
+from quad_gym.train.train import train_set  # noqa: E402
 
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,
@@ -132,12 +134,12 @@ SHIPPED_SETS = sorted(p for p in POLICIES.iterdir() if (p / SET_FILE).exists()) 
 @pytest.mark.parametrize("folder", SHIPPED_SETS, ids=[p.name for p in SHIPPED_SETS])
 def test_shipped_sets_load_and_every_run_flies(folder):
     from quad_gym.train.config import TEST_SEED_BASE
-    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.evaluate import evaluate_episodes
     from quad_gym.train.inference.policy import load_policy
 
     runs = load_set(folder)
     assert len(runs) >= 5 and (folder / "README.md").exists()
     for run, _ in runs:
         pol = load_policy(run)
-        res = run_episodes(pol.actor(), pol.env_kwargs(episode_length=2.0), [TEST_SEED_BASE])
+        res = evaluate_episodes(pol.actor(), pol.env_kwargs(episode_length=2.0), [TEST_SEED_BASE])
         assert not res["terminated"].any(), (run, res["termination"])

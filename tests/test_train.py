@@ -100,7 +100,8 @@ def test_main_rejects_bad_config(capsys):
 def test_validation_actions_equal_sb3_predict_bit_for_bit(tmp_path):
     """The validation callback's direct deterministic forward pass is SB3's predict(), for PPO
     (plain and gSDE, large gains pushing some actions past the box) and SAC (which goes through predict)."""
-    from quad_gym.train.train import deterministic_action, make_env, make_model
+    from quad_gym.train.callbacks import deterministic_action
+    from quad_gym.train.model import make_env, make_model
 
     obs = np.random.default_rng(0).normal(0, 3, (7, 30)).astype(np.float32)
     for kw in ({"algo": "ppo", "action_bias": "hover"}, {"algo": "ppo", "use_sde": True}, {"algo": "sac"}):
@@ -152,7 +153,8 @@ def test_smoke_run_writes_files_and_reloads(tmp_path, algo):
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_actions_identical_after_save_and_load(tmp_path, algo):
     from quad_gym.train.inference.policy import load_policy
-    from quad_gym.train.train import make_env, make_model, save_policy
+    from quad_gym.train.checkpoints import save_policy
+    from quad_gym.train.model import make_env, make_model
 
     cfg = _tiny(tmp_path, algo=algo)
     env = make_env(cfg)
@@ -258,9 +260,10 @@ def test_load_policy_errors_name_the_file(tmp_path):
 # -- residual -----------------------------------------------------------------------------
 @pytest.mark.parametrize("algo,sde", [("ppo", False), ("ppo", True), ("sac", False), ("td3", False)])
 def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
-    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.evaluate import evaluate_episodes
     from quad_gym.train.inference.policy import load_policy
-    from quad_gym.train.train import make_env, make_model, save_policy
+    from quad_gym.train.checkpoints import save_policy
+    from quad_gym.train.model import make_env, make_model
 
     cfg = _tiny(tmp_path, algo=algo, residual=True, task="helix", wind="moderate_turbulence",
                 randomize="uniform15", initial_noise=0.0, episode_length=1.0, use_sde=sde)
@@ -277,8 +280,8 @@ def test_residual_policy_at_init_reproduces_agdi(tmp_path, algo, sde):
     seeds = [7, 8, 9]
     a = pol.act(np.random.default_rng(0).normal(size=(5, 34)).astype(np.float32))
     assert np.all(a == 0.0)
-    learned = run_episodes(pol.act, kw, seeds, record=True)
-    agdi = run_episodes(None, kw, seeds, record=True)
+    learned = evaluate_episodes(pol.act, kw, seeds, record=True)
+    agdi = evaluate_episodes(None, kw, seeds, record=True)
     np.testing.assert_array_equal(learned["return"], agdi["return"])
     np.testing.assert_array_equal(learned["positions"], agdi["positions"])
     assert not learned["terminated"].any()
@@ -290,13 +293,13 @@ SHIPPED = sorted(p for p in POLICIES.iterdir() if (p / "policy.safetensors").exi
 
 @pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_shipped_policy_loads_and_flies(folder):
-    from quad_gym.train.evaluate import run_episodes
+    from quad_gym.train.evaluate import evaluate_episodes
     from quad_gym.train.inference.policy import load_policy
 
     pol = load_policy(folder)
     for f in ("policy.json", "obs_norm.json", "config.json", "README.md", "curve.png"):
         assert (folder / f).exists(), f
-    res = run_episodes(pol.act, pol.env_kwargs(episode_length=5.0), [TEST_SEED_BASE])
+    res = evaluate_episodes(pol.act, pol.env_kwargs(episode_length=5.0), [TEST_SEED_BASE])
     assert not res["terminated"].any(), res["termination"]
     assert res["length"][0] == 500 and res["position_max"][0] < 3.0
 

@@ -10,9 +10,9 @@ pytest.importorskip("stable_baselines3")
 
 from quad_gym.envs import kernel as K  # noqa: E402
 from quad_gym.train.config import TrainConfig, load_config  # noqa: E402
-from quad_gym.train.evaluate import run_episodes  # noqa: E402
+from quad_gym.train.evaluate import evaluate_episodes  # noqa: E402
 from quad_gym.train.inference.policy import load_policy  # noqa: E402
-from quad_gym.train.inference.sets import train_set  # noqa: E402
+from quad_gym.train.train import train_set  # noqa: E402
 from quad_gym.train.train import train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,7 +29,7 @@ def source(tmp_path_factory):
 
 
 def _fly(pol, seeds=(5, 6)):
-    return run_episodes(pol.actor(), pol.env_kwargs(), list(seeds))
+    return evaluate_episodes(pol.actor(), pol.env_kwargs(), list(seeds))
 
 
 def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
@@ -53,7 +53,7 @@ def test_warm_start_flies_as_its_source_then_learns(source, tmp_path):
     assert not np.array_equal(pol.weights["action_net.weight"], src.weights["action_net.weight"])
     assert load_config(run / "config.json").init_policy == str(source)
     # its lineage: the source's stage first, marked, and the packaged README names the warm start
-    from quad_gym.train.ship_set import _training_line
+    from quad_gym.train.ship import _training_line
 
     (stage,) = [json.loads(line) for line in (run / "stages.jsonl").read_text().splitlines()]
     src_info = json.loads((source / "run_info.json").read_text())

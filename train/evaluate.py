@@ -1,11 +1,11 @@
 """Held-out evaluation of a learned policy (or the zero action) on the batched env.
 
-:func:`run_episodes` flies one episode per seed through the project's one runner
+:func:`evaluate_episodes` flies one episode per seed through the project's one runner
 (:func:`baselines.rollout.run_episodes`, all episodes in one batch) and returns
 per-episode arrays: return, length, terminated, termination reason, position RMSE and
 max position error, attitude RMSE and chatter (:mod:`quad_gym.metrics`, over ``t >= skip``).
 :func:`summarize` adds 95 % confidence intervals: percentile bootstrap of the mean for
-continuous metrics (``quad_gym.metrics.bootstrap_ci``), Wilson score interval for the
+continuous metrics (``quad_gym.stats.bootstrap_ci``), Wilson score interval for the
 crash rate.
 
 ``act=None`` sends zero actions: in ``action_mode="residual"`` that is exactly the
@@ -21,20 +21,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 
 import numpy as np
 
-from quad_gym.metrics import bootstrap_ci, wilson_ci  # wilson_ci: re-exported (one implementation)
+from quad_gym.baselines.rollout import run_episodes as fly
+from quad_gym.envs.batch import EnvConfig
+from quad_gym.stats import bootstrap_ci, wilson_ci  # wilson_ci: re-exported (one implementation)
 
 from .config import TEST_SEED_BASE
+from .inference.policy import load_policy
 
-__all__ = ["run_episodes", "summarize", "wilson_ci", "main"]
+__all__ = ["evaluate_episodes", "summarize", "paired_rmse_reduction", "wilson_ci", "main"]
 
 
-def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int | None = None,
+def evaluate_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int | None = None,
                  record: bool = False) -> dict:
     """Fly one episode per seed; ``act(obs (N, d) float32) -> actions (N, 4)`` or None (zeros).
 
@@ -44,12 +46,8 @@ def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int
     ``record=True``, ``positions`` / ``references`` (T, N, 3) of the whole run (NaN after
     an episode's end). ``max_steps`` caps the episodes (seconds = steps / control rate).
     """
-    from quad_gym.baselines.rollout import run_episodes as fly
-
     kw = dict(env_kwargs)
     if max_steps is not None:
-        from quad_gym.envs.batch import EnvConfig
-
         cfg = EnvConfig(**kw)
         kw["episode_length"] = min(int(max_steps), cfg.max_steps) / cfg.control_rate
     if act is None:
@@ -75,7 +73,7 @@ def run_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps: int
 
 
 def summarize(res: dict) -> dict:
-    """Means with 95 % CIs of the per-episode arrays of :func:`run_episodes` (JSON-ready)."""
+    """Means with 95 % CIs of the per-episode arrays of :func:`evaluate_episodes` (JSON-ready)."""
     n = len(res["return"])
     crashes = int(np.sum(res["terminated"]))
     out = {"episodes": n, "crashes": crashes, "crash_rate": crashes / max(n, 1),
@@ -123,8 +121,6 @@ def main(argv=None) -> int:
     p.add_argument("--baseline", action="store_true", help="also fly the zero action (AGDI alone in residual mode)")
     args = p.parse_args(argv)
 
-    from .inference.policy import load_policy
-
     pol = load_policy(args.policy)
     overrides = {}
     if args.task:
@@ -141,11 +137,11 @@ def main(argv=None) -> int:
         overrides["episode_length"] = args.episode_length
     kw = pol.env_kwargs(**overrides)
     seeds = range(args.seed_base, args.seed_base + args.episodes)
-    res = run_episodes(pol.actor(), kw, seeds, skip=args.skip)
+    res = evaluate_episodes(pol.actor(), kw, seeds, skip=args.skip)
     report = {"policy": str(args.policy), "env": {k: v for k, v in kw.items() if k != "reference_controller"},
               "seeds": [args.seed_base, args.seed_base + args.episodes - 1], "policy_metrics": summarize(res)}
     if args.baseline:
-        base = run_episodes(None, kw, seeds, skip=args.skip)
+        base = evaluate_episodes(None, kw, seeds, skip=args.skip)
         report["baseline_metrics"] = summarize(base)
         report["comparison"] = paired_rmse_reduction(res, base)
     print(json.dumps(report, indent=2, default=str))

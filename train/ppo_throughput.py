@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     import torch
 
     from .config import TrainConfig
-    from .train import make_env, make_model
+    from .model import make_env, make_model
 
     kw = {k: v for k, v in dict(num_envs=args.num_envs, n_steps=args.n_steps, batch_size=args.batch_size,
                                  n_epochs=args.n_epochs).items() if v is not None}

@@ -1,18 +1,25 @@
-"""Train, test and package the shipped policies (``train/policies/<name>/``).
+"""Package trained policies as shipped entrants (``train/policies/<name>/``): one module, a run is a set of one.
 
-    python -m train.ship ppo_tracking            # train (<= 10 min here), test, package
-    python -m train.ship ppo_tracking --run runs/ppo_tracking   # package an existing run
+    python -m quad_gym.train.ship runs/ppo_residual_agdi_x5 ppo_residual_agdi --bench results/bench_sets \\
+        --description "PPO residual on AGDI" --retrain "quad-gym train --config ... --seeds 5"
+    python -m quad_gym.train.ship ppo_tracking              # train (<= 10 min here), test, package
+    python -m quad_gym.train.ship ppo_tracking --run runs/ppo_tracking   # test and package an existing run
 
-The single-run shipped policy (``ppo_tracking``). The shipped *sets* (``ppo_residual_agdi``,
-``ppo_hover_fast``) are trained with ``quad-gym train --config .../seed0/config.json --seeds 5``
-and packaged by :mod:`train.ship_set` (each set's README has its exact commands).
+:func:`package` copies, for each run of a set folder (``train.train_set``), or for one run folder
+(packaged as a set of one), what flying it needs and nothing that can be regenerated: the
+validation-best policy (``best_policy.*`` renamed ``policy.*``: safetensors + JSON, no pickle;
+with ``--checkpoint selected`` the one ``quad-gym select`` chose, ``selected_policy.*``, and its
+``selection.json``), ``config.json`` and ``evaluations.csv`` (the validation curve); writes the
+set's ``set.json`` and a ``README.md`` with the retrain command and, from a ``quad-gym bench``
+output folder holding this set (``--bench``), the aggregate table over runs x episodes
+(``aggregate.txt``) with the bench command that produced it.
 
-Each shipped folder holds ``policy.safetensors`` + ``policy.json`` + ``obs_norm.json`` (the
-validation-best model of the run as weights and JSON, :mod:`train.policy`), ``config.json`` (the run's :class:`~train.config.TrainConfig`),
-``curve.png`` (validation learning curve), ``evaluations.csv``, ``metrics.json`` (the test
-results below, with 95 % CIs) and ``README.md`` (numbers and the exact retrain command).
+:func:`ship` is the single-run shipped policy of :data:`SPECS` (``ppo_tracking``): it trains
+the run (or takes ``--run``), copies its validation-best model into ``train/policies/<name>/``
+with ``config.json``, ``curve.png``, ``evaluations.csv``, ``metrics.json`` (the test results
+below, with 95 % CIs) and ``README.md`` (numbers and the exact retrain command).
 
-Test protocol: ``episodes`` episodes per scenario on the test seeds
+Test protocol (:func:`test_policy`): ``episodes`` episodes per scenario on the test seeds
 ``TEST_SEED_BASE + k`` (never used in training or model selection), deterministic
 policy, position RMSE over ``t >= 5 s`` (``quad_gym.metrics`` definition). The baseline
 (``AGDI``) flies the same seeds, hence the same plants, wind and initial states: for the
@@ -29,10 +36,25 @@ import sys
 import time
 from pathlib import Path
 
-from .config import TEST_SEED_BASE, TrainConfig
-from .inference.policy import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
+import numpy as np
 
-POLICIES = Path(__file__).resolve().parent / "policies"
+from quad_gym.baselines.rollout import run_episodes
+from quad_gym.stats import bootstrap_ci
+
+from .config import TEST_SEED_BASE, TrainConfig
+from .evaluate import evaluate_episodes, paired_rmse_reduction, summarize
+from .inference.policy import load_policy
+from .inference.sets import is_set, load_set
+from .run_folder import (ARCH_FILE, BEST_PREFIX, CONFIG_FILE, EVALUATIONS_FILE, NORM_FILE, POLICY_FILES,
+                         RUN_INFO_FILE, SELECTED_PREFIX, SELECTION_FILE, SET_FILE, SHIPPED_DIR, STAGES_FILE, WEIGHTS_FILE)
+
+__all__ = ["package", "ship", "test_policy", "rotor_chatter", "SPECS", "CHECKPOINTS"]
+
+POLICIES = SHIPPED_DIR
+RUN_FILES = (CONFIG_FILE, EVALUATIONS_FILE, RUN_INFO_FILE, SELECTION_FILE, STAGES_FILE)
+CHECKPOINTS = {"best": "validation-best checkpoint (`evaluations.csv`)",
+               "final": "final policy (its last training step)",
+               "selected": "checkpoint chosen by `train.scenario_select` on the target scenarios (`selection.json`)"}
 
 # The shipped runs. Hyperparameters found on this 2-core machine (see the README of each).
 SPECS = {
@@ -57,13 +79,8 @@ def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
     """Mean step-to-step change of the applied rotor commands, ``mean_t,i |omega_i(t) - omega_i(t - dt)|``
     (rad/s), per episode over the whole episode, with its 95 % bootstrap CI: the ``quad-gym bench``
     definition (:func:`baselines.rollout.run_episodes`, commands clipped to the plant's limits), on the
-    same seeds and hence the same episodes as :func:`train.evaluate.run_episodes`. ``act=None``
+    same seeds and hence the same episodes as :func:`train.evaluate.evaluate_episodes`. ``act=None``
     sends zero actions (in residual mode: AGDI alone)."""
-    import numpy as np
-
-    from quad_gym.baselines.rollout import run_episodes
-    from quad_gym.metrics import bootstrap_ci
-
     if act is None:
         act = lambda obs: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
     res = run_episodes(act, env_kwargs, seeds)
@@ -73,9 +90,6 @@ def rotor_chatter(act, env_kwargs: dict, seeds) -> dict:
 
 def test_policy(folder, tests, episodes: int = 100) -> dict:
     """Fly the test scenarios with the policy and with AGDI alone; JSON-ready results."""
-    from .evaluate import paired_rmse_reduction, run_episodes, summarize
-    from .inference.policy import load_policy
-
     pol = load_policy(folder, torch_threads=1)
     seeds = range(TEST_SEED_BASE, TEST_SEED_BASE + episodes)
     out = {}
@@ -84,9 +98,9 @@ def test_policy(folder, tests, episodes: int = 100) -> dict:
                             wind=t["wind"], randomize=t["randomize"], initial_noise=t["initial_noise"],
                             episode_length=None)
         t0 = time.time()
-        res = run_episodes(pol.actor(), kw, seeds, skip=5.0)
+        res = evaluate_episodes(pol.actor(), kw, seeds, skip=5.0)
         base_kw = dict(kw, action_mode="residual", reference_controller="agdi")
-        base = run_episodes(None, base_kw, seeds, skip=5.0)
+        base = evaluate_episodes(None, base_kw, seeds, skip=5.0)
         pol_s = dict(summarize(res), **rotor_chatter(pol.actor(), kw, seeds))
         base_s = dict(summarize(base), **rotor_chatter(None, base_kw, seeds))
         out[t["name"]] = {"scenario": {k: v for k, v in t.items() if k != "name"},
@@ -125,7 +139,7 @@ def write_readme(folder: Path, name: str, spec: dict, metrics: dict, run_info: d
 
 
 def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir: str = "runs") -> Path:
-    from .train import train
+    from .train import train  # train.train is the heavy training stack (torch, SB3): only when training here
 
     spec = SPECS[name]
     if run_dir is None:
@@ -135,15 +149,15 @@ def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir:
         run = Path(run_dir)
     folder = POLICIES / name
     folder.mkdir(parents=True, exist_ok=True)
-    prefix = "best_" if (run / f"best_{WEIGHTS_FILE}").exists() else ""
+    prefix = BEST_PREFIX if (run / f"{BEST_PREFIX}{WEIGHTS_FILE}").exists() else ""
     for f in (WEIGHTS_FILE, ARCH_FILE, NORM_FILE):  # weights + JSON: loading them runs no code
         shutil.copy(run / f"{prefix}{f}", folder / f)
-    cfg = TrainConfig.from_json(run / "config.json").replace(output_dir="runs", run_name=name, progress_bar=True)
-    cfg.to_json(folder / "config.json")
-    for f in ("curve.png", "evaluations.csv"):
+    cfg = TrainConfig.from_json(run / CONFIG_FILE).replace(output_dir="runs", run_name=name, progress_bar=True)
+    cfg.to_json(folder / CONFIG_FILE)
+    for f in ("curve.png", EVALUATIONS_FILE):
         if (run / f).exists():
             shutil.copy(run / f, folder / f)
-    run_info = json.loads((run / "run_info.json").read_text())
+    run_info = json.loads((run / RUN_INFO_FILE).read_text())
     metrics = test_policy(folder, spec["tests"], episodes)
     (folder / "metrics.json").write_text(json.dumps({"training": {k: run_info.get(k) for k in (
         "status", "num_timesteps", "wall_s", "steps_per_s", "versions")}, "test": metrics}, indent=2) + "\n")
@@ -151,15 +165,110 @@ def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir:
     return folder
 
 
+def package(src, name: str, description: str, retrain: str, bench=None, bench_command: str = "",
+            dest_root=None, checkpoint: str = "best") -> Path:
+    """Package the set (or the single run) ``src`` as ``<dest_root>/<name>/`` (see the module docstring).
+
+    ``checkpoint``: which policy of each run ships: ``"best"`` (``best_policy.*``, the final
+    ``policy.*`` for a run trained without validation) or ``"selected"`` (``selected_policy.*``)."""
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint: must be one of {list(CHECKPOINTS)}, got {checkpoint!r}")
+    src = Path(src)
+    single = not is_set(src)  # a run is a set of one
+    runs = [(src, src.name)] if single else load_set(src)
+    if checkpoint == "selected":
+        missing = [r for r, _ in runs if not (r / f"{SELECTED_PREFIX}{WEIGHTS_FILE}").exists()]
+        if missing:
+            raise ValueError(f"checkpoint 'selected': {missing[0]} has no selected_policy.safetensors "
+                             "(run quad-gym select on the set first)")
+    dest = Path(dest_root or POLICIES) / name
+    if dest.exists():
+        if not dest.resolve().is_relative_to(Path(dest_root or POLICIES).resolve()):
+            raise ValueError(f"refusing to replace {dest}: not under the policies folder")
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
+    if single:
+        config = json.loads((src / CONFIG_FILE).read_text())
+        meta = {"config": config, "runs": [src.name], "seeds": [config.get("seed")]}
+    else:
+        meta = json.loads((src / SET_FILE).read_text())
+    meta["name"] = name
+    (dest / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    infos = []
+    for run, run_name in runs:
+        (dest / run_name).mkdir()
+        chosen = checkpoint if (run / f"{checkpoint}_{WEIGHTS_FILE}").exists() else "final"
+        for b in POLICY_FILES:  # no validation during training: the final policy
+            shutil.copy2(run / (b if chosen == "final" else f"{chosen}_{b}"), dest / run_name / b)
+        for b in RUN_FILES:
+            if (run / b).exists() or b == CONFIG_FILE:  # no curve or selection without validation
+                shutil.copy2(run / b, dest / run_name / b)
+        info = json.loads((run / RUN_INFO_FILE).read_text())
+        # which checkpoint the packaged policy.* is (bench --checkpoint best / selected reads it)
+        info["policy_checkpoint"] = chosen
+        (dest / run_name / RUN_INFO_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        infos.append(info)
+    lines = [f"# {name}", "", description, "", f"Policy set: {len(runs)} independently seeded training runs "
+             f"(seeds {meta['seeds']}); each run's policy is its {CHECKPOINTS[checkpoint]}.", "",
+             f"Retrain: `{retrain}`", "",
+             "Training: " + "; ".join(_training_line(run, r, i) for (run, r), i in zip(runs, infos)), ""]
+    if bench:
+        table = (Path(bench) / "aggregate.txt").read_text()
+        lines += ["## Benchmark aggregates (held-out bench seeds)", "",
+                  f"Command: `{bench_command}`", "", "```", table.rstrip(), "```", ""]
+    (dest / "README.md").write_text("\n".join(lines))
+    return dest
+
+
+def _training_line(run: Path, name: str, info: dict) -> str:
+    """``seedS: N steps, W s (status)``; a resumed run lists its stages (``stages.jsonl``) and their wall clock."""
+    path = run / STAGES_FILE
+    lines = path.read_text().splitlines() if path.exists() else []
+    stages = [json.loads(line) for line in lines]
+    if not stages:
+        return f"{name}: {info.get('num_timesteps')} steps, {info.get('wall_s')} s ({info.get('status')})"
+    parts = [st["run_info"] or {} for st in stages] + [info]
+    steps = ""
+    for st, p in zip(stages + [{}], parts):
+        steps += f"{p.get('num_timesteps')}"
+        if "warm_start_from" in st:  # the counter starts again after a warm start (train.warm_start)
+            steps += f" (warm start from its policy at {st.get('warm_start_steps')} steps), then "
+        elif st:
+            steps += ", "
+    walls = " + ".join(f"{p.get('wall_s')}" for p in parts)
+    return f"{name}: {len(parts)} stages to {steps} steps, {walls} s ({info.get('status')})"
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.ship")
-    p.add_argument("name", choices=sorted(SPECS))
-    p.add_argument("--run", help="package this existing run folder instead of training")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--output", default="runs")
+    p = argparse.ArgumentParser(prog="python -m quad_gym.train.ship", description=__doc__.split("\n\n")[0])
+    p.add_argument("src", help=f"a trained set or run folder to package, or the name of a spec'd shipped run ({', '.join(sorted(SPECS))})")
+    p.add_argument("name", nargs="?", help="the shipped name: train/policies/<name>/ (omitted for a spec'd run)")
+    p.add_argument("--description", default="")
+    p.add_argument("--retrain", default="", help="the exact retrain command, for the README")
+    p.add_argument("--bench", help="a quad-gym bench output folder that flew this set (aggregate.txt)")
+    p.add_argument("--bench-command", default="", help="the bench command, for the README")
+    p.add_argument("--checkpoint", choices=list(CHECKPOINTS), default="best",
+                   help="which policy of each run ships: best_policy.* (validation-best) or selected_policy.* "
+                        "(quad-gym select)")
+    p.add_argument("--run", help="spec'd run: test and package this existing run folder instead of training")
+    p.add_argument("--episodes", type=int, default=100, help="spec'd run: test episodes per scenario")
+    p.add_argument("--output", default="runs", help="spec'd run: where it trains")
     args = p.parse_args(argv)
-    folder = ship(args.name, args.run, args.episodes, args.output)
-    print((folder / "README.md").read_text())
+    if args.name is None:
+        if args.src not in SPECS:
+            print(f"error: {args.src!r} is not a spec'd shipped run ({', '.join(sorted(SPECS))}); to package a "
+                  "folder give SRC NAME", file=sys.stderr)
+            return 2
+        folder = ship(args.src, args.run, args.episodes, args.output)
+        print((folder / "README.md").read_text())
+        return 0
+    try:
+        out = package(args.src, args.name, args.description, args.retrain, args.bench, args.bench_command,
+                      checkpoint=args.checkpoint)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"shipped {out}")
     return 0
 
 

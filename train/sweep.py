@@ -40,8 +40,7 @@ import sys
 import threading
 from pathlib import Path
 
-from .checkpoint_select import best_row
-from .config import TrainConfig, load_config
+from .config import TrainConfig, best_row, load_config
 
 __all__ = ["parse_space", "validate_space", "trial_name", "run_sweep", "main", "connect_ray"]
 
@@ -85,7 +84,7 @@ def parse_space(grid=(), choice=(), uniform=(), loguniform=()) -> dict:
 def validate_space(base: TrainConfig, space: dict) -> None:
     """Every field a TrainConfig field, every value (range ends) valid on ``base``: else a
     one-line ``ValueError`` naming the field and the value."""
-    for field, (kind, values) in space.items():
+    for field, (_kind, values) in space.items():
         if field not in FIELDS:
             raise ValueError(f"sweep space: unknown TrainConfig field {field!r}")
         if field in RESERVED:
@@ -224,7 +223,7 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
     from ray import tune
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
-    from .inference.sets import run_seeds
+    from .set_folder import run_seeds
 
     validate_space(base, space)
     if not isinstance(samples, int) or samples < 1:

@@ -35,10 +35,8 @@ learning curve. Seeds: see :mod:`train.config`.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-import os
 import platform
 import shutil
 import sys
@@ -47,492 +45,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ALGORITHMS, VALIDATION_SEED_BASE, TrainConfig, load_config
+from .callbacks import _callback_class, _progress_class, plot_curve, progress_enabled, steps_to_run
+from .checkpoints import _load_legacy_checkpoint, restore_checkpoint, save_checkpoint, save_policy
+from .config import ALGORITHMS, TrainConfig, load_config
+from .model import make_env, make_model, zero_init_residual
+from .run_folder import (CHECKPOINT_INFO, CHECKPOINT_POLICY, CHECKPOINTS_DIR, LEGACY_CHECKPOINT, RUN_INFO_FILE, RUN_MARKER,
+                         SET_FILE, STAGES_FILE)
+from .set_folder import DONE_STATUSES, refresh_set_config, run_seeds, set_name
+from .warm_start import init_source
 
 __all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
-
-
-# ---------------------------------------------------------------------------------------
-# (2) environment
-# ---------------------------------------------------------------------------------------
-def make_env(config: TrainConfig):
-    """Training env: the task parts batched behind the SB3 adapter, VecMonitor, (optional
-    tracking-reward shaping, rotor-chatter penalty, residual-size penalty), VecNormalize."""
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
-
-    from quad_gym.envs.vector_env import QuadAGDIVectorEnv
-
-    from .inference.augment import ErrorIntegralVecEnv, augmenter_spec
-    from .vec_env import ChatterPenaltyWrapper, QuadSB3VecEnv, ResidualPenaltyWrapper, TrackingRewardWrapper
-
-    parts = [QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
-    venv = QuadSB3VecEnv(parts)
-    spec = augmenter_spec(config)
-    if spec:  # the error-integral / fine-error observations (train.obs_integral), the same when the policy flies
-        venv = ErrorIntegralVecEnv(venv, spec["error_integral"], spec["dt"], spec.get("fine_error", 0.0))
-    venv = VecMonitor(venv, info_keywords=("termination",))
-    if config.tracking_reward > 0:  # optional shaping; VecMonitor above still logs the env's reward
-        venv = TrackingRewardWrapper(venv, config.tracking_reward, config.tracking_sigma)
-    if config.chatter_penalty > 0:  # optional penalty on rotor-command changes (anti-chatter)
-        venv = ChatterPenaltyWrapper(venv, config.chatter_penalty)
-    if config.residual_penalty > 0:  # optional cost of the residual's size (quiet where AGDI does well)
-        venv = ResidualPenaltyWrapper(venv, config.residual_penalty)
-    return VecNormalize(venv, norm_obs=config.norm_obs, norm_reward=config.norm_reward,
-                        clip_obs=config.clip_obs, gamma=config.gamma)
-
-
-# ---------------------------------------------------------------------------------------
-# (3) model
-# ---------------------------------------------------------------------------------------
-def make_model(config: TrainConfig, env, tensorboard_log: str | None = None):
-    """A fresh SB3 model for ``config.algo`` (zero-initialised output for residual runs)."""
-    import torch as th
-    from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.noise import NormalActionNoise
-
-    r = config.resolved_values()
-    common = dict(learning_rate=r["learning_rate"], gamma=config.gamma, seed=config.seed, device="cpu",
-                  verbose=config.verbose, tensorboard_log=tensorboard_log)
-    if config.algo == "ppo":
-        smooth = {}  # no smoothing: SB3's PPO itself, so runs without it are unchanged
-        if config.smooth_temporal > 0 or config.smooth_spatial > 0 or config.mean_action_penalty > 0:
-            from .smooth_ppo import SmoothPPO as PPO  # noqa: N814 - PPO plus the CAPS loss terms
-            smooth = dict(smooth_temporal=config.smooth_temporal, smooth_spatial=config.smooth_spatial,
-                          smooth_sigma=config.smooth_sigma, mean_action_penalty=config.mean_action_penalty)
-        model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=r["batch_size"], n_epochs=config.n_epochs,
-                    gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-                    vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,
-                    use_sde=config.use_sde, sde_sample_freq=config.sde_sample_freq,
-                    policy_kwargs=dict(net_arch=dict(pi=config.net_arch, vf=config.net_arch),
-                                       log_std_init=r["log_std_init"], activation_fn=th.nn.Tanh),
-                    **smooth, **common)
-    else:
-        off = dict(buffer_size=config.buffer_size, learning_starts=config.learning_starts,
-                   batch_size=r["batch_size"], tau=config.tau, train_freq=(config.train_freq, "step"),
-                   gradient_steps=config.gradient_steps, policy_kwargs=dict(net_arch=config.net_arch))
-        if config.algo == "sac":
-            model = SAC("MlpPolicy", env, **off, **common)
-        else:
-            noise = NormalActionNoise(np.zeros(4), config.action_noise * np.ones(4)) if config.action_noise > 0 else None
-            model = TD3("MlpPolicy", env, action_noise=noise, **off, **common)
-    if config.residual:
-        zero_init_residual(model, r["log_std_init"])
-    elif config.action_bias == "hover" and config.algo == "ppo":
-        hover_init(model, env)
-    return model
-
-
-def hover_init(model, env) -> None:
-    """PPO from scratch: start the action mean at the env's hover action (weights untouched).
-
-    A prior, not a controller: the initial policy commands the nominal hover thrust
-    everywhere (in ``rotors`` mode every rotor at the hover speed, 0.384; in ``wrench``
-    mode the hover collective thrust), so early episodes do not all start by falling.
-    """
-    import torch as th
-
-    hover = env.unwrapped.get_attr("batch", indices=[0])[0].hover_action
-    with th.no_grad():
-        model.policy.action_net.bias.copy_(th.as_tensor(hover, dtype=th.float32))
-
-
-def zero_init_residual(model, log_std_init: float = -1.5) -> None:
-    """Make the policy's deterministic output exactly 0 (residual RL: start as the controller).
-
-    PPO: the action-mean layer is zeroed (the state-independent log-std is set by
-    ``log_std_init`` at construction). SAC: the mean layer is zeroed, the log-std layer's
-    weights zeroed and its bias set to ``log_std_init``. TD3: the actor's last linear layer
-    is zeroed and copied to the target actor. The critics are left as initialised.
-    """
-    import torch as th
-    from stable_baselines3 import PPO, SAC, TD3
-
-    with th.no_grad():
-        if isinstance(model, PPO):
-            model.policy.action_net.weight.zero_()
-            model.policy.action_net.bias.zero_()
-        elif isinstance(model, SAC):
-            model.actor.mu.weight.zero_()
-            model.actor.mu.bias.zero_()
-            model.actor.log_std.weight.zero_()
-            model.actor.log_std.bias.fill_(log_std_init)
-        elif isinstance(model, TD3):
-            last = [m for m in model.actor.mu if isinstance(m, th.nn.Linear)][-1]
-            last.weight.zero_()
-            last.bias.zero_()
-            model.actor_target.load_state_dict(model.actor.state_dict())
-        else:  # pragma: no cover
-            raise TypeError(f"zero_init_residual: unsupported model {type(model).__name__}")
-
-
-def _algo_class(algo: str):
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
-
-
-# ---------------------------------------------------------------------------------------
-# saving
-# ---------------------------------------------------------------------------------------
-def _atomic(save_fn, path: Path) -> None:
-    """Write through a temporary file and rename, so an interrupt never leaves half a file."""
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
-    save_fn(str(tmp))
-    os.replace(tmp, path)
-
-
-def save_policy(model, env, folder: Path, prefix: str = "") -> None:
-    """``<prefix>policy.safetensors``, ``<prefix>policy.json`` and ``<prefix>obs_norm.json`` in
-    ``folder`` (:func:`train.policy.save_policy_files`: weights and JSON, no pickle)."""
-    from .inference.policy import save_policy_files
-
-    save_policy_files(model, env, folder, prefix=prefix)
-
-
-CHECKPOINT_POLICY = "last_policy.safetensors"
-CHECKPOINT_STATE = "last_state.safetensors"
-CHECKPOINT_BUFFER = "last_replay_buffer.safetensors"
-LEGACY_CHECKPOINT = "last.zip"
-_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-
-
-def training_state(model) -> dict:
-    """What continues a run besides the policy weights: optimizer states, SAC's entropy
-    coefficient, the counters (everything SB3 would pickle that matters for learning)."""
-    from stable_baselines3.common.save_util import recursive_getattr
-
-    from .inference.policy import algo_name
-
-    names, tensors = model._get_torch_save_params()
-    return {"algo": algo_name(model), "num_timesteps": int(model.num_timesteps),
-            "n_updates": int(getattr(model, "_n_updates", 0)), "episode_num": int(getattr(model, "_episode_num", 0)),
-            "state_dicts": {n: recursive_getattr(model, n).state_dict() for n in names if n != "policy"},
-            "tensors": {n: recursive_getattr(model, n) for n in tensors}}
-
-
-def save_checkpoint(model, env, run_dir: Path) -> None:
-    from .inference.policy import save_policy_files
-    from .safe_state import save_state
-
-    ck = run_dir / "checkpoints"
-    ck.mkdir(parents=True, exist_ok=True)
-    save_policy_files(model, env, ck, prefix="last_", full_norm=True)
-    save_state(ck / CHECKPOINT_STATE, training_state(model))
-    rb = getattr(model, "replay_buffer", None)
-    if rb is not None:
-        arrays = {k: getattr(rb, k) for k in _BUFFER_ARRAYS if getattr(rb, k, None) is not None}
-        save_state(ck / CHECKPOINT_BUFFER, {"pos": int(rb.pos), "full": bool(rb.full), "arrays": arrays})
-    (ck / "last.json").write_text(json.dumps({"num_timesteps": int(model.num_timesteps), "time": time.time()}) + "\n")
-
-
-def restore_checkpoint(model, env, ck: Path) -> None:
-    """Load ``checkpoints/last_*`` (written by :func:`save_checkpoint`) into a fresh ``model``
-    and its ``VecNormalize`` ``env``: weights, observation/reward statistics, optimizer states,
-    counters, replay buffer. Reads safetensors and JSON only."""
-    import torch as th
-    from safetensors.numpy import load_file
-    from stable_baselines3.common.save_util import recursive_getattr
-
-    from .inference.policy import NORM_FILE, algo_name, restore_obs_norm
-    from .safe_state import load_state
-
-    weights = load_file(str(ck / CHECKPOINT_POLICY))
-    model.policy.load_state_dict({k: th.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
-    restore_obs_norm(env, json.loads((ck / f"last_{NORM_FILE}").read_text()))
-    st = load_state(ck / CHECKPOINT_STATE, as_torch=True)
-    if st["algo"] != algo_name(model):
-        raise ValueError(f"--resume: checkpoint {ck} is of algorithm {st['algo']!r}, the config says "
-                         f"{algo_name(model)!r}")
-    for name, sd in st["state_dicts"].items():
-        recursive_getattr(model, name).load_state_dict(sd)
-    with th.no_grad():
-        for name, t in st["tensors"].items():
-            recursive_getattr(model, name).copy_(t)
-    model.num_timesteps = int(st["num_timesteps"])
-    model._n_updates = int(st["n_updates"])
-    model._episode_num = int(st["episode_num"])
-    rb = getattr(model, "replay_buffer", None)
-    if rb is not None and (ck / CHECKPOINT_BUFFER).exists():
-        buf = load_state(ck / CHECKPOINT_BUFFER)
-        for k, a in buf["arrays"].items():
-            if getattr(rb, k).shape != a.shape:
-                raise ValueError(f"--resume: replay buffer {k} in {ck} has shape {a.shape}, expected {getattr(rb, k).shape}")
-            getattr(rb, k)[...] = a
-        rb.pos, rb.full = int(buf["pos"]), bool(buf["full"])
-
-
-def _load_legacy_checkpoint(config: TrainConfig, env, ck: Path, tb):
-    """``--trust-pickle``: continue from an SB3 ``last.zip`` + ``last_vecnormalize.pkl`` (pickles)."""
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from .inference.policy import warn_pickle
-
-    warn_pickle(ck / LEGACY_CHECKPOINT)
-    env = VecNormalize.load(str(ck / "last_vecnormalize.pkl"), env.venv)
-    model = _algo_class(config.algo).load(str(ck / LEGACY_CHECKPOINT), env=env, device="cpu", tensorboard_log=tb)
-    if (ck / "last_replay_buffer.pkl").exists() and hasattr(model, "replay_buffer"):
-        model.load_replay_buffer(str(ck / "last_replay_buffer.pkl"))
-    return model, env
-
-
-# ---------------------------------------------------------------------------------------
-# (4) validation and checkpoints during training
-# ---------------------------------------------------------------------------------------
-def _callback_class():
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    from .checkpoint_select import selection_score
-    from quad_gym.bench.select import EVALUATED_DIR, evaluated_prefix
-    from .evaluate import run_episodes, summarize
-    from .inference.augment import augmenter_spec, wrap_actor
-
-    class EvalCheckpointCallback(BaseCallback):
-        """Every ``eval_freq`` env steps: fly ``eval_episodes`` validation episodes (seeds
-        ``VALIDATION_SEED_BASE + k``, deterministic policy, frozen normalisation), log them
-        (TensorBoard ``eval/*``, ``evaluations.csv``), keep the best model (``select_by``); every
-        ``checkpoint_freq`` env steps: write ``checkpoints/last.*``."""
-
-        def __init__(self, config: TrainConfig, run_dir: Path, train_env, t_start: float):
-            super().__init__()
-            self.config, self.run_dir, self.train_env = config, run_dir, train_env
-            self.t_start = t_start
-            self.csv = run_dir / "evaluations.csv"
-            self.best = (np.inf, np.inf, np.inf)
-            if self.csv.exists():  # resumed: the best so far
-                with open(self.csv) as f:
-                    rows = list(csv.DictReader(f))
-                if rows:
-                    self.best = min(self.score({k: float(v) for k, v in r.items()}) for r in rows)
-            self.next_eval = self.next_ckpt = None
-            self.last_eval_at = None
-            self.hit_wall_limit = False
-            self.tb = None
-            self.reached_stop_rmse = False
-            # where learning's wall clock goes (run_info.json "time_split_s"): env stepping with the
-            # policy's forward pass (rollouts), gradient updates (between rollouts), validation, checkpoints
-            self.seconds = dict.fromkeys(("rollouts", "updates", "validation", "checkpoints"), 0.0)
-            self._rollout_t0 = self._rollout_t1 = None
-            self._within_rollouts = 0.0  # validation and checkpoint seconds spent inside a rollout
-
-        def _on_rollout_start(self) -> None:
-            now = time.perf_counter()
-            if self._rollout_t1 is not None:  # the update ran since the last rollout ended
-                self.seconds["updates"] += now - self._rollout_t1
-            self._rollout_t0, self._rollout_t1 = now, None
-
-        def _on_rollout_end(self) -> None:
-            self._rollout_t1 = time.perf_counter()
-            self.seconds["rollouts"] += self._rollout_t1 - self._rollout_t0
-            self._rollout_t0 = None
-
-        def _on_training_end(self) -> None:
-            if self._rollout_t0 is not None:  # learning stopped inside a rollout (stop_rmse, max_wall_s)
-                self._on_rollout_end()
-
-        def time_split(self) -> dict:
-            """Seconds spent in each part of learning; validation and checkpoints run inside the
-            rollouts (from the step callback) and are not counted twice."""
-            s = dict(self.seconds)
-            s["rollouts"] -= self._within_rollouts
-            return {k: round(max(v, 0.0), 4) for k, v in s.items()}
-
-        def _on_training_start(self) -> None:
-            c, t = self.config, self.model.num_timesteps
-            folder = self.logger.get_dir()
-            if c.tensorboard and folder:
-                # eval/* go through their own writer, at the step they were measured: SB3's logger
-                # would write them at its next dump (a rollout later) and drop the final one.
-                from torch.utils.tensorboard import SummaryWriter
-
-                self.tb = SummaryWriter(log_dir=folder, filename_suffix=".eval")
-            if c.eval_freq and t == 0:
-                self.evaluate()  # the initial policy (a residual run: exactly the reference controller)
-            self.next_eval = (t // c.eval_freq + 1) * c.eval_freq if c.eval_freq else None
-            self.next_ckpt = (t // c.checkpoint_freq + 1) * c.checkpoint_freq if c.checkpoint_freq else None
-
-        def score(self, row) -> tuple:
-            """Lower is better (:func:`train.checkpoint_select.selection_score`, the ``select_by`` rule)."""
-            return selection_score(row, self.config.select_by, self.config.select_chatter_max)
-
-        def act(self, obs):
-            return deterministic_action(self.model.policy, self.train_env.normalize_obs(obs))
-
-        def evaluate(self) -> dict:
-            t0 = time.perf_counter()
-            try:
-                return self._evaluate()
-            finally:
-                self._count("validation", time.perf_counter() - t0)
-
-        def _count(self, part: str, seconds: float) -> None:
-            self.seconds[part] += seconds
-            if self._rollout_t0 is not None:
-                self._within_rollouts += seconds
-
-        def _evaluate(self) -> dict:
-            c = self.config
-            seeds = range(VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + c.eval_episodes)
-            res = run_episodes(wrap_actor(self.act, augmenter_spec(c)), c.eval_env_kwargs(), seeds)
-            s = summarize(res)
-            row = {"timesteps": int(self.model.num_timesteps), "wall_s": round(time.time() - self.t_start, 2),
-                   "mean_return": s["return"], "return_lo": s["return_ci95"][0], "return_hi": s["return_ci95"][1],
-                   "crash_rate": s["crash_rate"], "mean_length": s["length"], "position_rmse": s["position_rmse"],
-                   "chatter": float(np.mean(res["chatter"]))}
-            self.last_eval_at = row["timesteps"]
-            new = not self.csv.exists()
-            with open(self.csv, "a", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(row))
-                if new:
-                    w.writeheader()
-                w.writerow(row)
-            if self.tb is not None:
-                for k in ("mean_return", "crash_rate", "mean_length", "position_rmse", "chatter"):
-                    self.tb.add_scalar(f"eval/{k}", row[k], global_step=row["timesteps"])
-                self.tb.flush()
-            if (c.stop_rmse is not None and row["crash_rate"] == 0 and np.isfinite(row["position_rmse"])
-                    and row["position_rmse"] <= c.stop_rmse):
-                self.reached_stop_rmse = True  # learning stops at the next step (train.presets: time to fly)
-            if c.keep_evaluated_policies:
-                save_policy(self.model, self.train_env, self.run_dir / EVALUATED_DIR,
-                            prefix=evaluated_prefix(row["timesteps"]))
-            if self.score(row) < self.best:
-                self.best = self.score(row)
-                save_policy(self.model, self.train_env, self.run_dir, prefix="best_")
-            if c.verbose:
-                print(f"[eval] {row}")
-            return row
-
-        def _on_step(self) -> bool:
-            t = self.model.num_timesteps
-            if self.config.max_wall_s is not None and time.time() - self.t_start > self.config.max_wall_s:
-                self.hit_wall_limit = True
-                return False  # stop learning: the wall-clock cap was reached
-            if self.reached_stop_rmse:
-                return False
-            if self.next_eval is not None and t >= self.next_eval:
-                self.next_eval += self.config.eval_freq * max(1, (t - self.next_eval) // self.config.eval_freq + 1)
-                self.evaluate()
-            if self.next_ckpt is not None and t >= self.next_ckpt:
-                self.next_ckpt += self.config.checkpoint_freq * max(1, (t - self.next_ckpt) // self.config.checkpoint_freq + 1)
-                t0 = time.perf_counter()
-                save_checkpoint(self.model, self.train_env, self.run_dir)
-                self._count("checkpoints", time.perf_counter() - t0)
-            return True
-
-        def close(self) -> None:
-            if self.tb is not None:
-                self.tb.close()
-                self.tb = None
-            self.reached_stop_rmse = False
-
-    return EvalCheckpointCallback
-
-
-def deterministic_action(policy, obs) -> np.ndarray:
-    """``policy.predict(obs, deterministic=True)[0]`` for a batch ``obs`` (N, d), bit for bit.
-
-    For SB3's Gaussian actor-critic policies (PPO, with or without gSDE) it computes the same
-    thing directly: the actor MLP's mean action, clipped to the action box. ``predict()``
-    spends about two thirds of a validation step on per-call overhead (mode switches over
-    every module, a distribution object with argument checks); validation flies ~1000 such
-    steps per evaluation. Any other policy goes through ``predict()``.
-    """
-    import torch as th
-    from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
-    from stable_baselines3.common.policies import ActorCriticPolicy
-
-    if not (isinstance(policy, ActorCriticPolicy) and not policy.squash_output
-            and isinstance(policy.action_dist, (DiagGaussianDistribution, StateDependentNoiseDistribution))):
-        return policy.predict(obs, deterministic=True)[0]
-    if policy.training:
-        policy.set_training_mode(False)
-    with th.no_grad():
-        features = policy.extract_features(th.as_tensor(np.array(obs)), policy.pi_features_extractor)
-        mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
-    space = policy.action_space
-    return np.clip(mean.numpy().reshape((-1, *space.shape)), space.low, space.high)
-
-
-def steps_to_run(config: TrainConfig, remaining: int) -> int:
-    """Env steps ``model.learn(remaining)`` really takes: it stops at the first whole
-    iteration past ``remaining`` (PPO: ``num_envs * n_steps``; SAC/TD3: ``num_envs * train_freq``)."""
-    n = config.resolved_values()["num_envs"]
-    chunk = n * (config.n_steps if config.algo == "ppo" else config.train_freq)
-    return -(-int(remaining) // chunk) * chunk
-
-
-def progress_enabled(config: TrainConfig) -> bool:
-    """A progress bar only on a terminal (not into redirected logs): stdout and stderr both TTYs."""
-    return bool(config.progress_bar) and sys.stdout.isatty() and sys.stderr.isatty()
-
-
-def _progress_class():
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class ProgressBar(BaseCallback):
-        """tqdm bar over the steps this ``learn`` really takes (:func:`steps_to_run`)."""
-
-        def __init__(self, total: int):
-            super().__init__()
-            self.total, self.bar = int(total), None
-
-        def _on_training_start(self) -> None:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=self.total, unit="step", unit_scale=True, dynamic_ncols=True)
-
-        def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
-            return True
-
-        def _on_training_end(self) -> None:
-            self.bar.close()
-
-    return ProgressBar
-
-
-# ---------------------------------------------------------------------------------------
-# (6) learning curve
-# ---------------------------------------------------------------------------------------
-def plot_curve(run_dir) -> Path | None:
-    """``curve.png`` from ``evaluations.csv`` (validation return and crash rate); None if
-    matplotlib or the data are missing."""
-    run_dir = Path(run_dir)
-    f = run_dir / "evaluations.csv"
-    if not f.exists():
-        return None
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-    with open(f) as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        return None
-    col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
-    t = col("timesteps")
-    fig, ax = plt.subplots(1, 3, figsize=(12, 3.2))
-    ax[0].plot(t, col("mean_return"), "o-")
-    ax[0].fill_between(t, col("return_lo"), col("return_hi"), alpha=0.3)
-    ax[0].set_title("validation return (95 % CI)")
-    ax[1].plot(t, col("crash_rate"), "o-", color="C3")
-    ax[1].set_ylim(-0.05, 1.05)
-    ax[1].set_title("crash rate")
-    ax[2].plot(t, col("position_rmse"), "o-", color="C2")
-    ax[2].set_yscale("log")
-    ax[2].set_title("position RMSE (m)")
-    for a in ax:
-        a.set_xlabel("env steps")
-        a.grid(alpha=0.3)
-    fig.suptitle(run_dir.name, fontsize=9)
-    fig.tight_layout()
-    out = run_dir / "curve.png"
-    fig.savefig(out, dpi=80)
-    plt.close(fig)
-    return out
 
 
 def _versions() -> dict:
@@ -548,9 +70,6 @@ def _versions() -> dict:
 # ---------------------------------------------------------------------------------------
 # the run
 # ---------------------------------------------------------------------------------------
-RUN_MARKER = ".quad_gym_run"
-
-
 class Terminated(KeyboardInterrupt):
     """SIGTERM during training: handled like Ctrl-C (what was learned is saved)."""
 
@@ -603,9 +122,6 @@ class _TermAsInterrupt:
         if self.previous is not None:
             signal.signal(signal.SIGTERM, self.previous)
         return False
-
-
-STAGES_FILE = "stages.jsonl"
 
 
 def _record_stage(run_dir: Path) -> None:
@@ -681,8 +197,6 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         model.set_random_seed(config.seed + model.num_timesteps)  # fresh episodes: seed + t + i
         _record_stage(run_dir)  # only now: a refused resume leaves the run's files as they were
         config.to_json(run_dir / "config.json")
-        from .inference.sets import refresh_set_config
-
         refresh_set_config(output_dir, config.name)  # a run of a set: its set.json says what the runs are now
 
     info = {"status": "running", "resumed_from": int(model.num_timesteps) if resume else None,
@@ -728,6 +242,34 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     # (6) learning curve
     plot_curve(run_dir)
     return run_dir
+
+
+def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool = False, train_fn=None,
+              trust_pickle: bool = False) -> Path:
+    """Train ``n`` seeded runs of ``config`` one after the other into one set folder; returns it.
+
+    ``resume=True`` continues every run that has a checkpoint and starts the others (a set
+    interrupted half way is finished by the same command with ``--resume``)."""
+    train_fn = train_fn or train
+    seeds = run_seeds(config, n)
+    name = set_name(config, n)
+    set_dir = Path(config.output_dir) / name
+    runs = [f"seed{s}" for s in seeds]
+    set_dir.mkdir(parents=True, exist_ok=True)
+    meta = {"name": name, "config": config.replace(run_name=None, output_dir=".").to_dict(), "seeds": seeds,
+            "runs": runs}
+    (set_dir / SET_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    for k, (s, run) in enumerate(zip(seeds, runs)):
+        c = config.replace(seed=s, output_dir=str(set_dir), run_name=run)
+        if config.init_policy:  # warm start: run k from run k of a source set (train.warm_start)
+            c = c.replace(init_policy=init_source(config.init_policy, k, n))
+        info = set_dir / run / RUN_INFO_FILE
+        if resume and info.exists() and json.loads(info.read_text()).get("status") in DONE_STATUSES:
+            continue  # finished (all steps, or stopped at stop_rmse): nothing to resume
+        has_ckpt = (set_dir / run / CHECKPOINTS_DIR / CHECKPOINT_INFO).exists()
+        kw = {"trust_pickle": True} if trust_pickle else {}
+        train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt), **kw)
+    return set_dir
 
 
 # ---------------------------------------------------------------------------------------
@@ -856,7 +398,7 @@ def main(argv=None) -> int:
     """``quad-gym train`` / ``python -m train.train``: returns 0; 2 on bad arguments or config;
     1 on a runtime error (one line; ``--debug`` for the traceback); 130 on Ctrl-C, 143 on SIGTERM."""
     args = build_parser().parse_args(argv)
-    from .inference.sets import is_set, run_seeds, train_set
+    from .inference.sets import is_set
 
     n_set = None
     try:

@@ -59,6 +59,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvWrapper
 
@@ -66,7 +67,9 @@ from quad_gym.envs import kernel as K
 from quad_gym.envs.layout import CFG_RESIDUAL_SCALE, OBS_POS_ERR, OBS_POS_SCALE, OBS_PREV_ACTION, OBS_REFERENCE_COMMAND
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
-__all__ = ["QuadSB3VecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper", "ResidualPenaltyWrapper", "applied_actions",
+from .inference.augment import ObsAugmenter
+
+__all__ = ["QuadSB3VecEnv", "ErrorIntegralVecEnv", "TrackingRewardWrapper", "ChatterPenaltyWrapper", "ResidualPenaltyWrapper", "applied_actions",
            "distinct_batches"]
 
 
@@ -434,3 +437,33 @@ class ResidualPenaltyWrapper(VecEnvWrapper):
         a = applied_actions(obs, dones, infos, self.ACTION)
         penalty = self.weight * np.mean(a * a, axis=1)
         return obs, (rew - penalty).astype(np.float32), dones, infos
+
+
+class ErrorIntegralVecEnv(VecEnvWrapper):
+    """SB3 wrapper appending the observation augmenter's entries (:mod:`train.inference.augment`): it resets
+    the integral of every env that autoresets and completes the ``terminal_observation``."""
+
+    def __init__(self, venv, bound: float, dt: float, fine_error: float = 0.0):
+        self.integral = ObsAugmenter({"error_integral": bound, "dt": dt, "fine_error": fine_error})
+        space = venv.observation_space
+        low = np.concatenate([space.low, -np.ones(self.integral.size, dtype=space.dtype)])
+        high = np.concatenate([space.high, np.ones(self.integral.size, dtype=space.dtype)])
+        super().__init__(venv, observation_space=spaces.Box(low, high, dtype=space.dtype))
+
+    def reset(self):
+        obs = self.venv.reset()
+        self.integral.reset(self.num_envs)
+        return self.integral.augment(obs)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        nxt = self.integral.advance(obs)
+        for i in np.flatnonzero(dones):
+            term = infos[i].get("terminal_observation")
+            if term is not None:
+                v = None if nxt is None else self.integral.advance(term[None, :], self.integral.value[i:i + 1])
+                infos[i]["terminal_observation"] = self.integral.augment(term[None, :], v)[0]
+        if nxt is not None:
+            nxt[np.asarray(dones, dtype=bool)] = 0.0  # the new episodes start from zero
+        self.integral.value = nxt
+        return self.integral.augment(obs), rewards, dones, infos

@@ -28,6 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .inference.augment import augmenter_spec
+from .inference.policy import load_policy
+from .inference.sets import is_set, load_set
+from .run_folder import STAGES_FILE
+
 __all__ = ["init_source", "check_init_policy", "warm_start", "inherited_stages"]
 
 _FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
@@ -36,8 +41,6 @@ _FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0
 def init_source(init_policy: str, index: int, n_runs: int) -> str:
     """The policy folder run ``index`` of ``n_runs`` starts from: ``init_policy`` itself, or
     for a set its run ``index`` (the set must have at least ``n_runs`` runs)."""
-    from .inference.sets import is_set, load_set
-
     if not is_set(init_policy):
         return str(init_policy)
     runs = load_set(init_policy)
@@ -47,8 +50,6 @@ def init_source(init_policy: str, index: int, n_runs: int) -> str:
 
 
 def _layout(config) -> dict:
-    from .inference.augment import augmenter_spec
-
     spec = augmenter_spec(config) or {}
     return {"env": config.env_observation_size, "integral": float(spec.get("error_integral") or 0.0),
             "fine": float(spec.get("fine_error") or 0.0)}
@@ -56,9 +57,6 @@ def _layout(config) -> dict:
 
 def check_init_policy(config):
     """Load ``config.init_policy`` and check that ``config`` can start from it; returns the policy."""
-    from .inference.policy import load_policy
-    from .inference.sets import is_set
-
     path = config.init_policy
     if is_set(path):
         raise ValueError(f"init_policy: {path} is a policy set; train a set (--seeds N) to start each run from one "
@@ -113,8 +111,6 @@ def warm_start(model, env, src) -> None:
 
 def inherited_stages(source) -> list[dict]:
     """The ``stages.jsonl`` lines a run warm-started from the policy folder ``source`` begins with."""
-    from .train import STAGES_FILE
-
     src = Path(source)
     if src.is_file():
         src = src.parent

@@ -30,15 +30,15 @@ def mlp_forward(x, params, table, out):
     IEEE operations whatever the batch (no reassociation, no fastmath), so a row's result
     does not depend on the rows around it."""
     width = x.shape[1]
-    for l in range(table.shape[0]):
-        width = max(width, table[l, 1], table[l, 2])
+    for layer in range(table.shape[0]):
+        width = max(width, table[layer, 1], table[layer, 2])
     N = x.shape[0]
     A = np.empty((N, width))
     B = np.empty((N, width))
     A[:, : x.shape[1]] = x
     n_last = x.shape[1]
-    for l in range(table.shape[0]):
-        off, n_in, n_out, act = table[l, 0], table[l, 1], table[l, 2], table[l, 3]
+    for layer in range(table.shape[0]):
+        off, n_in, n_out, act = table[layer, 0], table[layer, 1], table[layer, 2], table[layer, 3]
         W = params[off : off + n_in * n_out].reshape((n_in, n_out))
         bias = params[off + n_in * n_out : off + n_in * n_out + n_out]
         for n in range(N):

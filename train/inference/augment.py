@@ -24,7 +24,7 @@ They are memoryless (computed from the observation alone).
 
 One definition, :class:`ObsAugmenter`, serves both places that must agree bit for bit:
 
-* training: :class:`ErrorIntegralVecEnv`, an SB3 ``VecEnvWrapper`` directly on the batched
+* training: :class:`train.vec_env.ErrorIntegralVecEnv`, an SB3 ``VecEnvWrapper`` directly on the batched
   env (it resets the integral of every env that autoresets and completes the
   ``terminal_observation``);
 * flying (``train.evaluate``, the benchmark's policy runner, ``LearnedPolicy.actor()``):
@@ -39,7 +39,7 @@ import numpy as np
 
 from quad_gym.envs.layout import OBS_POS_ERR, OBS_POS_SCALE, OBS_VEL_ERR, OBS_VEL_SCALE
 
-__all__ = ["ErrorIntegral", "ObsAugmenter", "ErrorIntegralVecEnv", "IntegralActor", "INTEGRAL_SIZE", "FINE_SIZE",
+__all__ = ["ErrorIntegral", "ObsAugmenter", "IntegralActor", "INTEGRAL_SIZE", "FINE_SIZE",
            "augmenter_spec", "fine_error", "wrap_actor", "observation_size"]
 
 INTEGRAL_SIZE = 3
@@ -181,43 +181,3 @@ def wrap_actor(act, spec: dict | None):
     if not spec:
         return act
     return IntegralActor(act, spec["error_integral"], spec["dt"], spec.get("fine_error", 0.0))
-
-
-def _vec_wrapper_class():
-    import gymnasium as gym
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnvWrapper
-
-    class _ErrorIntegralVecEnv(VecEnvWrapper):
-        """SB3 wrapper appending the augmenter's entries (see the module docstring)."""
-
-        def __init__(self, venv, bound: float, dt: float, fine_error: float = 0.0):
-            self.integral = ObsAugmenter({"error_integral": bound, "dt": dt, "fine_error": fine_error})
-            space = venv.observation_space
-            low = np.concatenate([space.low, -np.ones(self.integral.size, dtype=space.dtype)])
-            high = np.concatenate([space.high, np.ones(self.integral.size, dtype=space.dtype)])
-            super().__init__(venv, observation_space=gym.spaces.Box(low, high, dtype=space.dtype))
-
-        def reset(self):
-            obs = self.venv.reset()
-            self.integral.reset(self.num_envs)
-            return self.integral.augment(obs)
-
-        def step_wait(self):
-            obs, rewards, dones, infos = self.venv.step_wait()
-            nxt = self.integral.advance(obs)
-            for i in np.flatnonzero(dones):
-                term = infos[i].get("terminal_observation")
-                if term is not None:
-                    v = None if nxt is None else self.integral.advance(term[None, :], self.integral.value[i:i + 1])
-                    infos[i]["terminal_observation"] = self.integral.augment(term[None, :], v)[0]
-            if nxt is not None:
-                nxt[np.asarray(dones, dtype=bool)] = 0.0  # the new episodes start from zero
-            self.integral.value = nxt
-            return self.integral.augment(obs), rewards, dones, infos
-
-    return _ErrorIntegralVecEnv
-
-
-def ErrorIntegralVecEnv(venv, bound: float, dt: float, fine_error: float = 0.0):  # noqa: N802 - a class, built lazily
-    """The SB3 ``VecEnvWrapper`` (SB3 is optional: imported only when it is built)."""
-    return _vec_wrapper_class()(venv, bound, dt, fine_error)

@@ -27,7 +27,7 @@ written by :func:`train.train.train`) or the path of a weights file
 Legacy stable-baselines3 files (``model.zip`` + ``vecnormalize.pkl``) are pickles: loading
 one can run any code stored in it. They are refused unless the caller passes
 ``trust_pickle=True`` (``--trust-pickle`` on the command line), which warns; convert such a
-policy once to the safe format with ``python -m train.policy convert SRC [DST] --trust-pickle``.
+policy once to the safe format with ``python -m quad_gym.train.inference.policy convert SRC [DST] --trust-pickle``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import warnings
 import zipfile
@@ -44,17 +43,13 @@ from pathlib import Path
 import numpy as np
 
 from ..config import TrainConfig
+from ..run_folder import ARCH_FILE, CONFIG_FILE, LEGACY_MODEL_FILE, LEGACY_VECNORM_FILE, NORM_FILE, WEIGHTS_FILE
+from .policy_format import (_ACTIVATIONS, _POLICY_CLASSES, FORMAT, _box_from, _kwargs_from_json, _prefixed, _write_json,
+                            obs_norm_state, policy_arch, save_policy_files)
 
 __all__ = ["LearnedPolicy", "load_policy", "policy_files", "save_policy_files", "obs_norm_state",
            "convert_legacy", "PickleRefusedError", "UnsafeLoadWarning", "TRUST_PICKLE_HELP"]
 
-WEIGHTS_FILE = "policy.safetensors"
-ARCH_FILE = "policy.json"
-NORM_FILE = "obs_norm.json"
-CONFIG_FILE = "config.json"
-LEGACY_MODEL_FILE = "model.zip"
-LEGACY_VECNORM_FILE = "vecnormalize.pkl"
-FORMAT = "quad_gym.policy/1"
 
 TRUST_PICKLE_HELP = ("load legacy stable-baselines3 .zip / vecnormalize.pkl files: they are pickles, and "
                      "loading one runs any code stored in it; only for files you trust (the only option that "
@@ -73,7 +68,7 @@ def refuse_pickle(path, what: str = "policy") -> PickleRefusedError:
     return PickleRefusedError(
         f"{path} is a legacy stable-baselines3 {what} (a pickle): loading it can run any code stored in the file, "
         f"so it is not loaded by default. If you trust the file, pass --trust-pickle (trust_pickle=True), or "
-        f"convert it once: python -m train.policy convert {path} --trust-pickle")
+        f"convert it once: python -m quad_gym.train.inference.policy convert {path} --trust-pickle")
 
 
 def warn_pickle(path) -> None:
@@ -84,10 +79,6 @@ def warn_pickle(path) -> None:
 # ---------------------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------------------
-def _prefixed(folder: Path, prefix: str) -> tuple[Path, Path, Path]:
-    return folder / f"{prefix}{WEIGHTS_FILE}", folder / f"{prefix}{ARCH_FILE}", folder / f"{prefix}{NORM_FILE}"
-
-
 def _config_near(path: Path) -> Path:
     config = path.with_name(CONFIG_FILE)
     if not config.exists() and (path.parent.parent / CONFIG_FILE).exists():
@@ -139,213 +130,6 @@ def policy_files(path) -> tuple[Path, ...]:
         if not f.exists():
             raise FileNotFoundError(f"load_policy: {what} file not found: {f}")
     return files
-
-
-# ---------------------------------------------------------------------------------------
-# From a stable-baselines3 model to plain data (needs torch; used when saving)
-# ---------------------------------------------------------------------------------------
-_ACTIVATIONS = ("Identity", "Tanh", "ReLU", "ELU", "LeakyReLU", "Sigmoid", "SiLU")
-# Classes a policy.json may name (constructor arguments), resolved from this table only.
-_CLASSES = {
-    **{f"torch.nn.{a}": ("torch.nn", a) for a in _ACTIVATIONS},
-    "torch.optim.Adam": ("torch.optim", "Adam"),
-    "stable_baselines3.common.torch_layers.FlattenExtractor": ("stable_baselines3.common.torch_layers",
-                                                              "FlattenExtractor"),
-}
-_POLICY_CLASSES = {
-    "ActorCriticPolicy": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
-    "SACPolicy": ("stable_baselines3.sac.policies", "SACPolicy"),
-    "TD3Policy": ("stable_baselines3.td3.policies", "TD3Policy"),
-}
-
-
-def _class_name(cls) -> str:
-    for name, (module, attr) in _CLASSES.items():
-        mod = sys.modules.get(module)
-        if mod is not None and getattr(mod, attr, None) is cls:
-            return name
-    raise ValueError(f"policy constructor argument of class {cls!r} cannot be stored safely")
-
-
-def _kwargs_to_json(v):
-    if isinstance(v, type):
-        return {"__class__": _class_name(v)}
-    if isinstance(v, dict):
-        return {k: _kwargs_to_json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_kwargs_to_json(x) for x in v]
-    if v is None or isinstance(v, (bool, int, float, str)):
-        return v
-    raise ValueError(f"policy constructor argument {v!r} cannot be stored safely")
-
-
-def _kwargs_from_json(v):
-    import importlib
-
-    if isinstance(v, dict):
-        if set(v) == {"__class__"}:
-            if v["__class__"] not in _CLASSES:
-                raise ValueError(f"policy.json names class {v['__class__']!r}, not one of {sorted(_CLASSES)}")
-            module, attr = _CLASSES[v["__class__"]]
-            return getattr(importlib.import_module(module), attr)
-        return {k: _kwargs_from_json(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_kwargs_from_json(x) for x in v]
-    return v
-
-
-def _box(space) -> dict:
-    return {"shape": list(space.shape), "dtype": str(space.dtype),
-            "low": [float(x) for x in np.asarray(space.low).ravel()],
-            "high": [float(x) for x in np.asarray(space.high).ravel()]}
-
-
-def _box_from(d):
-    from gymnasium.spaces import Box
-
-    shape = tuple(int(s) for s in d["shape"])
-    return Box(np.asarray(d["low"], dtype=d["dtype"]).reshape(shape), np.asarray(d["high"], dtype=d["dtype"]).reshape(shape),
-               dtype=d["dtype"])
-
-
-def _layers(named_modules) -> list | None:
-    """``[[weight_key, bias_key | None, activation], ...]`` of Linear/activation modules, or None if unsupported."""
-    layers = []
-    for name, m in named_modules:
-        kind = type(m).__name__
-        if kind == "Linear":
-            layers.append([f"{name}.weight", f"{name}.bias" if m.bias is not None else None, "Identity"])
-        elif kind in _ACTIVATIONS and kind != "Identity":
-            if not layers or layers[-1][2] != "Identity":
-                return None
-            if kind == "LeakyReLU" and float(m.negative_slope) != 0.01:
-                return None
-            layers[-1][2] = kind
-        elif kind in ("Identity", "Flatten"):
-            continue
-        else:
-            return None
-    return layers
-
-
-def actor_layout(policy) -> dict | None:
-    """The deterministic actor of an SB3 MLP policy (PPO/A2C Gaussian or unsquashed gSDE mean,
-    SAC tanh(mean), TD3 mu) as ``{"layers": [[weight_key, bias_key, activation], ...]}``
-    naming ``state_dict`` entries; None when it is not a plain MLP."""
-    def seq(prefix, container):
-        return [(f"{prefix}.{i}", m) for i, m in enumerate(container)]
-
-    try:
-        if type(policy.features_extractor).__name__ != "FlattenExtractor":
-            return None
-        if hasattr(policy, "mlp_extractor") and hasattr(policy, "action_net"):  # PPO / A2C
-            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
-                                                                StateDependentNoiseDistribution)
-
-            # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
-            gaussian = isinstance(policy.action_dist, DiagGaussianDistribution) or (
-                isinstance(policy.action_dist, StateDependentNoiseDistribution)
-                and getattr(policy.action_dist, "bijector", None) is None)
-            if not gaussian or getattr(policy, "squash_output", False):
-                return None
-            layers = _layers(seq("mlp_extractor.policy_net", policy.mlp_extractor.policy_net))
-            head = _layers([("action_net", policy.action_net)])
-            squash = False
-        elif hasattr(policy, "actor") and hasattr(policy.actor, "latent_pi"):  # SAC: tanh(mean)
-            if getattr(policy.actor, "use_sde", False):
-                return None
-            layers = _layers(seq("actor.latent_pi", policy.actor.latent_pi))
-            head = _layers([("actor.mu", policy.actor.mu)])
-            squash = True
-        elif hasattr(policy, "actor") and hasattr(policy.actor, "mu"):  # TD3: mu ends with Tanh
-            layers = _layers(seq("actor.mu", policy.actor.mu))
-            head = []
-            squash = False
-        else:
-            return None
-    except Exception:  # noqa: BLE001 - anything unexpected: no exact actor (torch forward instead)
-        return None
-    if layers is None or head is None or not layers + head:
-        return None
-    layers = layers + head
-    if squash:
-        if layers[-1][2] != "Identity":
-            return None
-        layers[-1][2] = "Tanh"
-    return {"layers": layers}
-
-
-def algo_name(model) -> str:
-    """``"ppo"``, ``"sac"`` or ``"td3"`` for an SB3 model (``train.smooth_ppo.SmoothPPO`` is PPO)."""
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return next(name for name, cls in (("ppo", PPO), ("sac", SAC), ("td3", TD3)) if isinstance(model, cls))
-
-
-def policy_arch(model) -> dict:
-    """``policy.json`` contents for an SB3 algorithm ``model``."""
-    algo = algo_name(model)
-    policy = model.policy
-    if type(policy).__name__ not in _POLICY_CLASSES:
-        raise ValueError(f"policy class {type(policy).__name__} cannot be stored (allowed: {sorted(_POLICY_CLASSES)})")
-    kwargs = {k: v for k, v in policy._get_constructor_parameters().items()
-              if k not in ("observation_space", "action_space", "lr_schedule")}
-    return {"format": FORMAT, "algo": algo, "policy_class": type(policy).__name__,
-            "observation_space": _box(policy.observation_space), "action_space": _box(policy.action_space),
-            "policy_kwargs": _kwargs_to_json(kwargs), "actor": actor_layout(policy)}
-
-
-def obs_norm_state(vecnormalize, full: bool = False) -> dict:
-    """``obs_norm.json`` contents of an SB3 ``VecNormalize`` (``full``: also the reward
-    statistics and running returns, for resuming training)."""
-    v = vecnormalize
-    d = {"format": FORMAT, "norm_obs": bool(v.norm_obs), "clip_obs": float(v.clip_obs), "epsilon": float(v.epsilon),
-         "mean": [float(x) for x in np.asarray(v.obs_rms.mean, dtype=np.float64).ravel()],
-         "var": [float(x) for x in np.asarray(v.obs_rms.var, dtype=np.float64).ravel()],
-         "count": float(v.obs_rms.count)}
-    if full:
-        d.update(norm_reward=bool(v.norm_reward), clip_reward=float(v.clip_reward), gamma=float(v.gamma),
-                 ret_mean=float(np.asarray(v.ret_rms.mean)), ret_var=float(np.asarray(v.ret_rms.var)),
-                 ret_count=float(v.ret_rms.count), returns=[float(x) for x in np.asarray(v.returns).ravel()])
-    return d
-
-
-def restore_obs_norm(vecnormalize, d: dict) -> None:
-    """Put the statistics of :func:`obs_norm_state` (``full=True``) back into a ``VecNormalize``."""
-    v = vecnormalize
-    v.obs_rms.mean = np.asarray(d["mean"], dtype=np.float64).reshape(v.obs_rms.mean.shape)
-    v.obs_rms.var = np.asarray(d["var"], dtype=np.float64).reshape(v.obs_rms.var.shape)
-    v.obs_rms.count = float(d["count"])
-    if "ret_mean" in d:
-        v.ret_rms.mean = np.float64(d["ret_mean"])
-        v.ret_rms.var = np.float64(d["ret_var"])
-        v.ret_rms.count = float(d["ret_count"])
-        v.returns = np.asarray(d["returns"], dtype=np.float64).reshape(v.returns.shape)
-
-
-def _write_json(path: Path, d: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
-    os.replace(tmp, path)
-
-
-def save_policy_files(model, vecnormalize, folder, prefix: str = "", full_norm: bool = False) -> None:
-    """``<prefix>policy.safetensors``, ``<prefix>policy.json``, ``<prefix>obs_norm.json`` in ``folder``
-    (each written through a temporary file and a rename)."""
-    from safetensors.numpy import save_file
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    weights, arch, norm = _prefixed(folder, prefix)
-    sd = {k: np.array(t.detach().cpu().numpy(), order="C") for k, t in model.policy.state_dict().items()}
-    tmp = weights.with_name(weights.name + ".tmp")
-    save_file(sd, str(tmp), metadata={"format": FORMAT})
-    os.replace(tmp, weights)
-    _write_json(arch, policy_arch(model))
-    if vecnormalize is not None:
-        _write_json(norm, obs_norm_state(vecnormalize, full=full_norm))
-    else:
-        _write_json(norm, {"format": FORMAT, "norm_obs": False})
 
 
 # ---------------------------------------------------------------------------------------
@@ -612,7 +396,7 @@ def read_metrics(path) -> dict | None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.policy", description="Policy file utilities.")
+    p = argparse.ArgumentParser(prog="python -m quad_gym.train.inference.policy", description="Policy file utilities.")
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("convert", help="convert a legacy SB3 policy (model.zip + vecnormalize.pkl) to the safe format")
     c.add_argument("src", help="legacy policy folder or model .zip (config.json beside it)")
