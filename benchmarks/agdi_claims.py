@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from quad_gym.baselines.agdi import AGDI, AGDIGains  # noqa: E402
 from quad_gym.baselines.probes import probe, recovery_metrics, step_metrics  # noqa: E402
-from quad_gym.metrics import bootstrap_ci  # noqa: E402
+from quad_gym.stats import bootstrap_ci  # noqa: E402
 from quad_gym.vehicle import X4_FLYER  # noqa: E402
 
 CONTROLLERS = ("agdi", "agdi_paper", "gdi", "pid", "se3")
@@ -143,9 +143,9 @@ def adaptation():
     for label, g2 in (("AGDI", AGDIGains().g2), ("AGDI, g2 = 0", 0.0)):
         holder = {}
 
-        def make(_g2=g2, **k):
-            holder["c"] = AGDI(gains=AGDIGains().replace(g2=_g2), **k)
-            return holder["c"]
+        def make(_g2=g2, _holder=holder, **k):
+            _holder["c"] = AGDI(gains=AGDIGains().replace(g2=_g2), **k)
+            return _holder["c"]
 
         r = probe(make, task="helix", duration=20.0, plant=plant, step_time=10.0, torque_step=(0.1, 0.0, 0.0))
         runs[label] = r

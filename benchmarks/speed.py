@@ -620,7 +620,7 @@ def print_table(results, peers, big, targets, ref_single, ref_vec):
     print(f"{'case':{w}s} {'best/CPU-s':>13s} {'best/wall-s':>13s} {'spread(wall)':>14s}  unit")
     print("-" * (w + 60))
     group = None
-    for key, r in results.items():
+    for r in results.values():
         if r["group"] != group:
             group = r["group"]
             print(f"[{group}]")

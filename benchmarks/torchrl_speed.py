@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 
-import quad_gym  # noqa: F401  (registers QuadAGDI-v0; TorchRL's spawned workers import this script)
+import quad_gym  # noqa: F401, E402  (registers QuadAGDI-v0; TorchRL's spawned workers import this script)
 
 
 def _rate(env, steps, n):

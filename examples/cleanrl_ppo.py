@@ -212,7 +212,7 @@ def train(args: Args) -> dict:
 
         b_inds = np.arange(args.batch_size)
         clipfracs = []
-        for epoch in range(args.update_epochs):
+        for _epoch in range(args.update_epochs):
             np.random.shuffle(b_inds)
             for start in range(0, args.batch_size, args.minibatch_size):
                 mb = b_inds[start:start + args.minibatch_size]

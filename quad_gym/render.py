@@ -100,7 +100,7 @@ class Renderer:
         path, ref_path = self.paths()
         for panel, axes in ((0, (0, 1)), (1, (0, 2))):
             off = panel * W
-            px = lambda pts: self._to_px(np.asarray(pts, float).reshape(-1, 3), centre, axes, off)  # noqa: E731
+            px = lambda pts, axes=axes, off=off: self._to_px(np.asarray(pts, float).reshape(-1, 3), centre, axes, off)  # noqa: E731
             self._grid(draw, off, centre, axes)
             if axes[1] == 2:
                 draw.line(px([[centre[0] - SPAN, 0, 0], [centre[0] + SPAN, 0, 0]]), fill=_COLORS["ground"], width=2)

@@ -68,6 +68,7 @@ def mean_rmse(scenario: str, ki: float, episodes: int) -> tuple[float, float]:
     chatter = np.zeros(episodes)
     count = 0
     zero = np.zeros((episodes, 4))
+    previous = None  # the last step's command (chatter from the second step on)
     for k in range(b.max_steps):
         flown = b.base_cmd.copy()  # residual mode, zero action: this step's command is the controller's
         _, _, term, _, _ = env.step(zero)

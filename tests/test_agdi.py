@@ -223,7 +223,7 @@ def test_tilt_exact_at_fixed_point(a):
 
 def _f_xy(T, phi, theta, psi):
     """Horizontal acceleration of thrust T at attitude (phi, theta, psi), eq (20) z-up."""
-    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+    cf, sf, _ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
                               math.cos(psi), math.sin(psi))
     return T / M * np.array([cp * st * cf + sp * sf, sp * st * cf - cp * sf])
 

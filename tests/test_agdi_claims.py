@@ -263,7 +263,7 @@ def test_adaptive_gain_has_no_measurable_effect_on_a_heavier_inertia():
     runs = []
     for g2 in (AGDIGains().g2, 0.0):
         g = AGDIGains().replace(g2=g2)
-        r = probe(lambda **k: AGDI(gains=g, **k), task="helix", duration=20.0, plant=plant, step_time=10.0,
+        r = probe(lambda g=g, **k: AGDI(gains=g, **k), task="helix", duration=20.0, plant=plant, step_time=10.0,
                   torque_step=(0.1, 0.0, 0.0))
         assert not r["crashed"][0]
         runs.append(r["measured"][:, 0])

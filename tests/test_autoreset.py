@@ -155,7 +155,7 @@ def test_max_episode_steps_truncates_like_gym_make_time_limit(mode):
     o1, _ = nat.reset(seed=3)
     o2, _ = syn.reset(seed=3)
     truncations = 0
-    for k in range(10):
+    for _ in range(10):
         a = np.full((2, 4), HOVER)
         o1, r1, te1, tr1, _ = nat.step(a)
         o2, r2, te2, tr2, _ = syn.step(a)

@@ -51,7 +51,7 @@ def test_truncation_terminal_observation_and_same_step_reset():
     raw.reset(seed=3)
     rng = np.random.default_rng(0)
     seen = 0
-    for step in range(12):
+    for _ in range(12):
         a = rng.uniform(-0.1, 0.1, (4, 4)).astype(np.float32) + 0.38
         env.step_async(a)
         obs, rew, dones, infos = env.step_wait()

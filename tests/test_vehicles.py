@@ -10,10 +10,9 @@ import pytest
 import quad_gym  # noqa: F401  (registers the env)
 from quad_gym.baselines.rollout import rollout
 from quad_gym.dynamics import derivative, make_state
-from quad_gym.envs import kernel as K
 from quad_gym.mixer import mix_numpy
-from quad_gym.vehicle import (CRAZYFLIE2, HUMMINGBIRD, PLUS_LAYOUT, PLUS_SPIN, VEHICLE_PRESETS, X4_FLYER, X_LAYOUT,
-                              Vehicle, allocation, make_vehicle, vehicle_sources)
+from quad_gym.vehicle import (CRAZYFLIE2, HUMMINGBIRD, PLUS_LAYOUT, PLUS_SPIN, VEHICLE_PRESETS, X4_FLYER, allocation,
+                              make_vehicle, vehicle_sources)
 
 # An asymmetric "H" frame: front rotors on longer arms than the rear ones, so the hover
 # speeds differ per rotor (the centre of mass is not the centre of the rotors).

@@ -17,14 +17,15 @@ import numpy as np
 def timed(step, n_per, seconds, passes, on_reset=None):
     rates = []
     for _ in range(passes):
-        k = 0; w0 = time.perf_counter(); c0 = time.process_time(); resets = 0; step_wall = 0.0
+        k, resets, step_wall = 0, 0, 0.0
+        w0, c0 = time.perf_counter(), time.process_time()
         while time.perf_counter() - w0 < seconds:
             s0 = time.perf_counter()
             r = step(k)
             step_wall += time.perf_counter() - s0
             resets += r
             k += 1
-        wall = time.perf_counter() - w0; cpu = time.process_time() - c0
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         rates.append({"steps": k, "rate_wall": k * n_per / wall, "rate_cpu": k * n_per / cpu if cpu > 0 else None,
                       "rate_wall_step_only": k * n_per / step_wall, "resets": resets})
     return rates
@@ -68,8 +69,8 @@ def main():
         import torch
         torch.set_num_threads(1)
         from importlib.metadata import version
-        out["version"] = version("rotorpy"); out["torch"] = torch.__version__
-        import rotorpy.learning  # registers Quadrotor-v0
+        out["version"], out["torch"] = version("rotorpy"), torch.__version__
+        import rotorpy.learning  # noqa: F401 - registers Quadrotor-v0
         from rotorpy.learning.quadrotor_environments import QuadrotorEnv
         from rotorpy.vehicles.crazyflie_params import quad_params
         for n in [1] + sizes:

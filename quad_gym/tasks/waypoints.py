@@ -76,7 +76,7 @@ class WaypointsTask(TaskSpec):
         try:
             rows = list(self.waypoints)
         except TypeError:
-            raise ValueError(f"{own}.waypoints must be a sequence of (x, y, z[, yaw]), got {self.waypoints!r}")
+            raise ValueError(f"{own}.waypoints must be a sequence of (x, y, z[, yaw]), got {self.waypoints!r}") from None
         if not 1 <= len(rows) <= MAX_WAYPOINTS:
             raise ValueError(
                 f"{own}.waypoints must hold 1 to MAX_WAYPOINTS={MAX_WAYPOINTS} entries, got {len(rows)}"
@@ -113,7 +113,7 @@ class WaypointsTask(TaskSpec):
         """Rows (x, y, z, unwrapped yaw, t_arrive, t_leave)."""
         out = []
         prev = None
-        for i, (x, y, z, yaw) in enumerate(self.waypoints):
+        for x, y, z, yaw in self.waypoints:
             if prev is None:
                 yaw_u = wrap_angle(yaw)
                 t_arr, t_leave = 0.0, self.start_hold
