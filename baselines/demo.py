@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from quad_gym.envs.batch import EnvConfig
+
 from .rollout import controller_names, run_episodes
 
 
@@ -41,7 +43,6 @@ def main(argv=None) -> int:
     if not names or unknown:
         p.error(f"--controllers: unknown {unknown or 'none given'}; allowed: {', '.join(controller_names())}")
     env_kw = {"task": args.task, "wind": args.wind, "randomize": args.randomize, "episode_length": args.seconds}
-    from quad_gym.envs.batch import EnvConfig
 
     try:  # bad values are reported now, naming the option, not as a traceback from inside the episode
         config = EnvConfig(**env_kw)

@@ -25,8 +25,10 @@ import numpy as np
 
 from quad_gym.metrics import WAYPOINT_TOLERANCE
 from quad_gym.stats import bootstrap_ci
+from quad_gym.vehicle import X4_FLYER
 
 from .rollout import controller_names, run_episodes
+from .agdi import AGDIGains, D, particular_torques
 
 SCENARIOS = {
     "A": {"task": "waypoints", "wind": "none", "randomize": "none", "skip": 0.0},
@@ -66,10 +68,10 @@ def summarize(rows) -> dict:
 
 # -- figures ------------------------------------------------------------------------------
 def _plt():
-    import matplotlib
+    import matplotlib  # matplotlib (the plot extra): only when plotting
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib (the plot extra): only when plotting
 
     return plt
 
@@ -134,8 +136,6 @@ def _paths_figure(plt, ep, title, path, first_panel):
 
 
 def _internals_figure(plt, r, path):
-    from .agdi import D
-
     diag = r.extras.get("diag")
     if diag is None:
         return False
@@ -157,9 +157,6 @@ def _internals_figure(plt, r, path):
 
 def _pinv_figure(plt, r, path) -> dict:
     """Plain Moore-Penrose A+B against the scaled A*B on scenario B's recorded states."""
-    from .agdi import D, AGDIGains, particular_torques
-    from quad_gym.vehicle import X4_FLYER
-
     diag = r.extras.get("diag")
     if diag is None:
         return {}

@@ -41,6 +41,7 @@ from quad_gym.envs import kernel as K
 from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN, Vehicle
+from quad_gym.envs.batch import EnvConfig
 
 __all__ = ["Rollout", "Episodes", "EpisodeRecorder", "metric_stream", "run_episodes", "episode_record", "rollout", "policy_rollout",
            "make_controller", "controller_names", "controller_class", "is_controller"]
@@ -705,8 +706,6 @@ def run_episodes(entrant, env_kwargs, seeds, *, traces: bool | tuple = False, in
     fraction of the memory and time (what the tuners use); ``metrics`` (record keys, :attr:`MetricStream.KEYS`) then
     limits them to those (the others' terms are not computed; None: all).
     """
-    from quad_gym.envs.batch import EnvConfig
-
     groups = [env_kwargs] if isinstance(env_kwargs, dict) else list(env_kwargs)
     seed_groups = [list(seeds)] if isinstance(env_kwargs, dict) else [list(s) for s in seeds]
     flat_seeds = [int(s) for ss in seed_groups for s in ss]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -130,8 +131,6 @@ def format_aggregate(agg: dict) -> str:
 def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_REPS) -> dict:
     """Compute and write ``aggregate.json``, ``aggregate.txt`` and the profile plots; returns
     ``{"aggregate": ..., "table": ..., "plots": [...]}``."""
-    from pathlib import Path
-
     out = Path(out)
     agg = aggregate_rows(rows, plan, reps=reps)
     table = format_aggregate(agg)

@@ -23,6 +23,13 @@ from __future__ import annotations
 import os
 import sys
 import traceback
+import ctypes
+import multiprocessing as mp
+import signal
+import socket
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 __all__ = ["LocalBackend", "RayBackend", "make_backend", "worker_init", "exit_with_parent", "check_reachable"]
 
@@ -60,8 +67,6 @@ class LocalBackend:
                 except Exception as e:  # reported, the run goes on
                     yield job, None, _error_text(e) + "\n" + traceback.format_exc(limit=4)
             return
-        import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         ctx = mp.get_context("spawn")
         n = min(self.workers, len(jobs))
@@ -103,8 +108,6 @@ def _terminate_workers(pool, procs) -> None:
 def _pool_worker_init() -> None:
     """Pool workers leave Ctrl-C to the parent (which stops them), exit with their parent
     (:func:`exit_with_parent`), then :func:`worker_init`."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     exit_with_parent()
     worker_init()
@@ -114,15 +117,9 @@ def exit_with_parent(poll_s: float = 1.0) -> None:
     """Make this process end when its parent does, even if the parent is SIGKILLed (then no
     ``finally`` of the parent runs): on Linux the kernel sends SIGTERM (``prctl
     PR_SET_PDEATHSIG``); everywhere a daemon thread exits when the parent pid changes."""
-    import signal
-    import threading
-    import time
-
     parent = os.getppid()
     if sys.platform.startswith("linux"):
         try:
-            import ctypes
-
             libc = ctypes.CDLL(None, use_errno=True)
             PR_SET_PDEATHSIG = 1
             libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
@@ -143,8 +140,6 @@ def exit_with_parent(poll_s: float = 1.0) -> None:
 def check_reachable(address: str, timeout_s: float = 10.0) -> None:
     """``RuntimeError`` naming ``address`` when nothing accepts a TCP connection there within
     ``timeout_s`` (``ray.init`` would wait forever). ``auto`` / ``local`` are not checked."""
-    import socket
-
     addr = address.split("://", 1)[-1]
     if address in ("auto", "local") or ":" not in addr:
         return
@@ -170,7 +165,7 @@ class RayBackend:
         if address:
             check_reachable(address, self.CONNECT_TIMEOUT_S)
         try:
-            import ray
+            import ray  # Ray (the ray extra): only for the Ray backend
         except ImportError as e:
             raise RuntimeError(
                 "--backend ray needs Ray: pip install 'quad_gym[ray]' (or pip install ray)"

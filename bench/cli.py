@@ -11,9 +11,12 @@ import os
 import shlex
 import sys
 from pathlib import Path
+import signal
+import threading
 
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.vehicle import VEHICLE_PRESETS
+from quad_gym.train.inference.policy import TRUST_PICKLE_HELP
 
 from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
 from .results import RESULTS_FILE, BenchOutputError
@@ -46,9 +49,6 @@ class Terminated(KeyboardInterrupt):
 
 def _sigterm_as_interrupt():
     """Make SIGTERM raise :class:`Terminated` in the main thread (returns the previous handler)."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         return None
 
@@ -68,7 +68,6 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=_HelpFormatter,
     )
-    from quad_gym.train.inference.policy import TRUST_PICKLE_HELP
 
     p.add_argument("--controllers", default=",".join(controller_names()),
                    help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")
@@ -183,8 +182,6 @@ def main(argv=None) -> int:
         return 1
     finally:
         if previous is not None:
-            import signal
-
             signal.signal(signal.SIGTERM, previous)
     print(res["table"])
     if res["plan"].sets:  # policy sets: the aggregates over their runs (all entrants: aggregate.txt)

@@ -14,6 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quad_gym.baselines.rollout import episode_record, policy_rollout, rollout
+from quad_gym.envs.batch import EnvConfig
+from quad_gym.train.inference.actor import ExactActor, PaddedActor
+from quad_gym.train.inference.augment import wrap_actor
+from quad_gym.train.inference.policy import load_policy
+
 from .results import clean, round_list, versions
 from .scenarios import get_scenario
 
@@ -76,8 +82,6 @@ _POLICY_CACHE: dict = {}
 def _load_cached_policy(entrant: Entrant):
     pol = _POLICY_CACHE.get(entrant.id)
     if pol is None:
-        from quad_gym.train.inference.policy import load_policy
-
         pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle)  # 1 thread: same numbers
         _POLICY_CACHE.clear()  # one policy at a time per process is plenty
         _POLICY_CACHE[entrant.id] = pol
@@ -98,8 +102,6 @@ def policy_env_kwargs(policy_env: dict | None, scenario_kwargs: dict) -> dict:
 
 def episode_row(sc, r, n: int, task_spec) -> dict:
     """Metrics of episode ``n`` of rollout ``r`` on scenario ``sc`` (:func:`baselines.rollout.episode_record`)."""
-    from quad_gym.baselines.rollout import episode_record
-
     return episode_record(r, n, skip=sc.skip, bound=sc.bound, task=task_spec, waypoint_tolerance=sc.waypoint_tolerance)
 
 
@@ -109,10 +111,6 @@ def cap_tag(cap) -> str:
 
 def run_job(job: Job) -> dict:
     """Fly a job's episodes as one batch; returns ``{"rows": [...], "traces": [...]}``."""
-    from quad_gym.baselines.rollout import policy_rollout, rollout
-    from quad_gym.envs.batch import EnvConfig
-    from quad_gym.train.inference.actor import ExactActor, PaddedActor
-
     sc = get_scenario(job.scenario)
     env_kw = sc.env_kwargs(job.full)
     if job.length_cap is not None:
@@ -133,7 +131,6 @@ def run_job(job: Job) -> dict:
                 kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
-        from quad_gym.train.inference.augment import wrap_actor
 
         r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task

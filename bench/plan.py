@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+import importlib.util
 
 from quad_gym.baselines.rollout import controller_class
 
@@ -16,6 +17,10 @@ from .results import file_hash
 from .scenarios import get_scenario
 from quad_gym.train.inference.sets import is_set, load_set
 from quad_gym.train.run_folder import SHIPPED_DIR  # the shipped policies: train/policies/<name>/
+from quad_gym.envs.batch import EnvConfig
+from quad_gym.train.inference.actor import check_actor, extract_actor
+from quad_gym.train.inference.augment import augmenter_spec
+from quad_gym.train.inference.policy import load_policy, policy_files
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "run_checkpoint", "CHECKPOINTS",
@@ -119,9 +124,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
     ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``. Loading runs no code
     from the files (safetensors + JSON) unless ``trust_pickle`` lets a legacy SB3 zip load."""
     try:
-        from quad_gym.train.inference.actor import check_actor, extract_actor
-        from quad_gym.train.inference.policy import load_policy, policy_files
-
         files = policy_files(path)
         pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
         cfg = pol.config
@@ -132,7 +134,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         for key, modes in MODE_ONLY_KEYS.items():  # settings another action mode would not accept
             if policy_env.get("action_mode") not in modes:
                 policy_env.pop(key, None)
-        from quad_gym.envs.batch import EnvConfig
 
         EnvConfig(**policy_env)  # an interface this env supports
         actor = extract_actor(pol)
@@ -147,7 +148,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
         detail = f"{cfg.algo.upper()}, {mode}, trained on {cfg.task} ({forward})"
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
                       fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle)
-        from quad_gym.train.inference.augment import augmenter_spec
 
         return ent, {"actor": actor, "policy_env": policy_env, "obs_augment": augmenter_spec(cfg)}, None
     except ImportError as e:
@@ -160,8 +160,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False):
 
 
 def _has_torch() -> bool:
-    import importlib.util
-
     return importlib.util.find_spec("torch") is not None and importlib.util.find_spec("stable_baselines3") is not None
 
 

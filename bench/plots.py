@@ -13,10 +13,10 @@ __all__ = ["make_plots", "plot_paths", "plot_errors", "plot_bars"]
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # matplotlib (the plot extra): only when plotting
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib (the plot extra): only when plotting
 
     plt.rcParams.update({"font.size": 10, "axes.titlesize": 11, "figure.dpi": 110, "savefig.dpi": 110,
                          "axes.grid": True, "grid.alpha": 0.3})
@@ -218,7 +218,7 @@ def make_plots(out, summary, plan, traces, progress=False) -> list:
     bar = None
     if progress:
         try:
-            from tqdm.auto import tqdm
+            from tqdm.auto import tqdm  # tqdm (optional): only for a progress bar
 
             bar = tqdm(total=len(tasks), desc="plots", unit="plot", dynamic_ncols=True)
         except ImportError:

@@ -19,10 +19,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import numba
 
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.envs.kernel import REASONS
 from quad_gym.stats import bootstrap_ci, rate_ci
+import quad_gym
 
 from .scenarios import get_scenario
 
@@ -239,15 +241,11 @@ def _md_table(heads, rows) -> str:
 
 
 def _versions_line() -> str:
-    import numba
-
-    import quad_gym
-
     parts = [f"quad_gym {quad_gym.__version__}", f"numpy {np.__version__}", f"numba {numba.__version__}",
              f"python {platform.python_version()}"]
     try:
-        import stable_baselines3
-        import torch
+        import stable_baselines3  # SB3 (the rl extra): only when this path runs
+        import torch  # torch (the rl extra): only when this path runs
 
         parts += [f"torch {torch.__version__}", f"stable-baselines3 {stable_baselines3.__version__}"]
     except ImportError:

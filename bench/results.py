@@ -29,6 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+import quad_gym
+import numba
+
 __all__ = ["BENCH_VERSION", "RESULTS_FILE", "TRACES_FILE", "read_jsonl", "row_key", "code_fingerprint",
            "JsonlWriter", "file_hash", "clean", "round_list", "versions", "git_commit", "ReadStats", "row_checksum",
            "OutputLock", "BenchOutputError", "BenchLockedError", "prepare_out", "exclusive_output", "LOCK_FILE"]
@@ -74,16 +77,12 @@ def round_list(a, digits=4):
 
 
 def versions(kind: str) -> dict:
-    import numba
-
-    import quad_gym
-
     v = {"bench": BENCH_VERSION, "quad_gym": quad_gym.__version__, "numpy": np.__version__,
          "numba": numba.__version__, "python": platform.python_version()}
     if kind == "policy" and "torch" in sys.modules:
         try:
-            import stable_baselines3
-            import torch
+            import stable_baselines3  # SB3 (the rl extra): only when this path runs
+            import torch  # torch (the rl extra): only when this path runs
 
             v["torch"] = torch.__version__
             v["stable_baselines3"] = stable_baselines3.__version__
@@ -288,7 +287,7 @@ class OutputLock:
 
     def __enter__(self):
         try:
-            import fcntl
+            import fcntl  # POSIX only: the file lock
         except ImportError:  # pragma: no cover - not POSIX: no lock
             return self
         try:
@@ -312,7 +311,7 @@ class OutputLock:
 
     def __exit__(self, *exc):
         if self.f is not None:
-            import fcntl
+            import fcntl  # POSIX only: the file lock
 
             fcntl.flock(self.f.fileno(), fcntl.LOCK_UN)
             self.f.close()

@@ -5,12 +5,17 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from quad_gym.baselines.rollout import controller_names
+
 from .jobs import run_job
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
 from .plots import make_plots  # matplotlib is imported inside, only when plotting
 from .results import (RESULTS_FILE, TRACES_FILE, JsonlWriter, ReadStats, exclusive_output, git_commit, read_rows,
                       read_traces, row_key)
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE
+from . import report as R
+from .aggregate import write_aggregates
+from .backends import make_backend
 
 __all__ = ["run_bench", "StopRun", "BrokenEntrantError"]
 
@@ -20,7 +25,7 @@ class _Progress:
         self.bar = None
         if enabled and total:
             try:
-                from tqdm.auto import tqdm
+                from tqdm.auto import tqdm  # tqdm (optional): only for a progress bar
 
                 self.bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=True)
             except ImportError:
@@ -68,8 +73,6 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
             p.unlink(missing_ok=True)
     t_start = time.perf_counter()
     if controllers is None:
-        from quad_gym.baselines.rollout import controller_names
-
         controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
                      shipped_dir, trust_pickle, checkpoint)
@@ -137,7 +140,6 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
             uniq.setdefault(row_key(r), r)  # a key written twice (two runs racing) counts once
     rows = sorted(uniq.values(), key=lambda r: (plan.scenarios.index(r["scenario"]), r["entrant"], r["seed"]))
     t_jobs = time.perf_counter() - t_start - t_plan
-    from . import report as R
 
     summary = R.aggregate(rows, plan)
     table = R.format_table(summary, plan)
@@ -145,7 +147,6 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     R.write_summary_csv(out / "summary.csv", summary, plan)
     result = {"plan": plan, "rows": rows, "summary": summary, "errors": errors, "table": table, "out": out,
               "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}
-    from .aggregate import write_aggregates  # IQM / mean over runs x episodes, performance profiles
 
     agg = write_aggregates(out, rows, plan, plots=report and plots)
     result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
@@ -163,6 +164,4 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
 
 def _make_backend(name, workers, address):
-    from .backends import make_backend  # Ray is imported there, only when asked for
-
     return make_backend(name, workers, address)

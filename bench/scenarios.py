@@ -98,6 +98,7 @@ import json
 from dataclasses import dataclass
 
 from quad_gym.metrics import WAYPOINT_TOLERANCE, waypoints_reached
+from quad_gym.vehicle import VEHICLE_PRESETS
 
 __all__ = [
     "Scenario",
@@ -273,7 +274,6 @@ def get_scenario(name: str) -> Scenario:
     sc = SCENARIOS[base]
     if not at:
         return sc
-    from quad_gym.vehicle import VEHICLE_PRESETS
 
     if vehicle not in VEHICLE_PRESETS:
         raise ValueError(f"unknown vehicle {vehicle!r} in scenario {name!r}; known: {list(VEHICLE_PRESETS)}")

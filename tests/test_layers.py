@@ -6,8 +6,8 @@ A layer imports only layers below it; training and the bench are independent of 
 bench flies policies through ``quad_gym.train.inference`` alone), and no module imports itself back
 through a circle. ``quad_gym.train.config`` and ``quad_gym.train.run_folder`` are the run folder's schema (what
 ``config.json`` holds, the file names): reading a policy needs them, so they sit in the inference layer.
-Imports inside functions are read too (an AST walk, not the import system), and are allowed only
-for the optional heavy dependencies, each with a comment saying so.
+Imports inside functions are read too (an AST walk, not the import system); above the core they are
+allowed only for the optional heavy dependencies (and platform-only modules), each with a comment.
 """
 
 from __future__ import annotations
@@ -25,7 +25,12 @@ LAYERS = {"quad_gym": 0, "quad_gym.baselines": 1, "quad_gym.train.inference": 2,
           "quad_gym.train": 3, "quad_gym.bench": 3}
 INDEPENDENT = ("quad_gym.train", "quad_gym.bench")
 # Optional dependencies (extras) that a function may import late, so that importing quad_gym needs none of them.
-LAZY_OK = ("torch", "stable_baselines3", "ray", "matplotlib", "safetensors", "tqdm", "tensorboard", "PIL")
+LAZY_OK = ("torch", "stable_baselines3", "ray", "matplotlib", "safetensors", "tqdm", "tensorboard", "PIL",
+           "fcntl", "msvcrt")  # and the platform-only modules, imported where the platform has them
+# The core keeps its deliberate late imports (PEP 562 attributes, the renderer, tomllib on 3.10, numba's
+# cache internals): they serve `import quad_gym`'s speed and name nothing above the core, which the
+# layers test checks. The rule below is for the layers built on it.
+LATE_RULE_PACKAGES = ("quad_gym.baselines", "quad_gym.train", "quad_gym.bench")
 
 
 def modules() -> dict[str, Path]:
@@ -65,9 +70,10 @@ def imports(name: str, path: Path, known=()):
             targets = [f"{mod}.{a.name}" if f"{mod}.{a.name}" in known else mod for a in node.names]
         else:
             continue
-        text = " ".join(lines[max(node.lineno - 2, 0): node.end_lineno])
+        above = lines[node.lineno - 2].strip() if node.lineno > 1 else ""
+        commented = above.startswith("#") or any("#" in x for x in lines[node.lineno - 1: node.end_lineno])
         for t in dict.fromkeys(targets):
-            yield t, node.lineno, id(node) in top, "#" in text
+            yield t, node.lineno, id(node) in top, commented
 
 
 def layer(mod: str):
@@ -175,6 +181,8 @@ def test_function_level_imports_only_for_optional_heavy_dependencies():
     heavy = _heavy_modules(mods)
     bad = []
     for name, path in mods.items():
+        if not name.startswith(LATE_RULE_PACKAGES):
+            continue
         for target, line, top, commented in imports(name, path, mods):
             if top or target is None:
                 continue

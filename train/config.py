@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from quad_gym.envs.batch import EnvConfig
+
 
 __all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config", "SELECT_BY",
            "selection_score", "best_row"]
@@ -323,7 +325,6 @@ class TrainConfig:
         if len(self.tasks) > r["num_envs"]:
             bad("num_envs", f"must be >= the number of tasks in the mix ({len(self.tasks)})")
         # The env's own validation (tasks, wind, randomization, rates ...), naming its field.
-        from quad_gym.envs.batch import EnvConfig
 
         for name, kwargs in [("task", k) for k in self.env_kwargs_list()] + [("eval_task", self.eval_env_kwargs())]:
             try:
@@ -360,8 +361,6 @@ class TrainConfig:
     def env_observation_size(self) -> int:
         """The env's observation size for this config (before any augmenter): the env's own
         rule (``EnvConfig.observation_size``), the same for every task part of a mix."""
-        from quad_gym.envs.batch import EnvConfig
-
         return EnvConfig(**self.env_kwargs_list()[0]).observation_size
 
     @property

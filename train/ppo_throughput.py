@@ -17,6 +17,9 @@ import argparse
 import json
 import time
 
+from .config import TrainConfig
+from .model import make_env, make_model
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m train.ppo_throughput")
@@ -32,10 +35,8 @@ def main(argv=None) -> int:
     p.add_argument("--residual", action="store_true")
     args = p.parse_args(argv)
 
-    import torch
+    import torch  # torch (the rl extra): only when this path runs
 
-    from .config import TrainConfig
-    from .model import make_env, make_model
 
     kw = {k: v for k, v in dict(num_envs=args.num_envs, n_steps=args.n_steps, batch_size=args.batch_size,
                                  n_epochs=args.n_epochs).items() if v is not None}

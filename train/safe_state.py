@@ -65,7 +65,7 @@ def _decode(node, tensors: dict, as_torch: bool):
         if "__tensor__" in node:
             arr = tensors[node["__tensor__"]]
             if as_torch and node.get("torch"):
-                import torch
+                import torch  # torch (the rl extra): only when this path runs
 
                 return torch.from_numpy(np.array(arr))  # a writable copy
             return arr
@@ -83,7 +83,7 @@ def _decode(node, tensors: dict, as_torch: bool):
 
 def save_state(path, tree) -> None:
     """Write ``tree`` to ``path`` (through a temporary file and a rename: never half a file)."""
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save_file  # safetensors (the rl / bench extra): only when reading or writing weights
 
     path = Path(path)
     tensors: dict = {}
@@ -95,7 +95,7 @@ def save_state(path, tree) -> None:
 
 def load_state(path, as_torch: bool = False):
     """The tree saved by :func:`save_state`; ``ValueError`` naming the file if it is not one."""
-    from safetensors import safe_open
+    from safetensors import safe_open  # safetensors (the rl / bench extra): only when reading or writing weights
 
     path = Path(path)
     if not path.exists():

@@ -47,6 +47,7 @@ from .inference.policy import load_policy
 from .inference.sets import is_set, load_set
 from .run_folder import (ARCH_FILE, BEST_PREFIX, CONFIG_FILE, EVALUATIONS_FILE, NORM_FILE, POLICY_FILES,
                          RUN_INFO_FILE, SELECTED_PREFIX, SELECTION_FILE, SET_FILE, SHIPPED_DIR, STAGES_FILE, WEIGHTS_FILE)
+from .train import train
 
 __all__ = ["package", "ship", "test_policy", "rotor_chatter", "SPECS", "CHECKPOINTS"]
 
@@ -139,8 +140,6 @@ def write_readme(folder: Path, name: str, spec: dict, metrics: dict, run_info: d
 
 
 def ship(name: str, run_dir: str | None = None, episodes: int = 100, output_dir: str = "runs") -> Path:
-    from .train import train  # train.train is the heavy training stack (torch, SB3): only when training here
-
     spec = SPECS[name]
     if run_dir is None:
         cfg = TrainConfig(**spec["config"], output_dir=output_dir, run_name=name, progress_bar=True)

@@ -40,7 +40,16 @@ import sys
 import threading
 from pathlib import Path
 
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+from quad_gym.stats import iqm
+import os
+
+import numpy as np
+
 from .config import TrainConfig, best_row, load_config
+from .presets import preset
+from .set_folder import run_seeds
+from .train import train
 
 __all__ = ["parse_space", "validate_space", "trial_name", "run_sweep", "main", "connect_ray"]
 
@@ -123,8 +132,6 @@ def _best_row(run_dir: Path, select_by: str, chatter_max: float | None = None) -
 
 def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
     """One trial: train (or resume, or skip a finished run) and return its validation numbers."""
-    from .train import train
-
     params = dict(params)
     cfg = TrainConfig.from_dict({**base, **params, "output_dir": sweep_dir, "run_name": trial_name(params)})
     run_dir = Path(sweep_dir) / cfg.name
@@ -140,10 +147,6 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
 def _warm_up(base: TrainConfig) -> None:
     """Compile (or load from numba's cache) every kernel the trials use, once, here: N workers
     compiling the same kernels at once waste N-1 compiles (and, niced by Ray, take minutes)."""
-    import numpy as np
-
-    from quad_gym.envs.vector_env import QuadAGDIVectorEnv
-
     for kw in base.env_kwargs_list() + [base.eval_env_kwargs()]:
         env = QuadAGDIVectorEnv(num_envs=2, **kw)
         env.reset(seed=0)
@@ -152,15 +155,13 @@ def _warm_up(base: TrainConfig) -> None:
 
 
 def _trainable_class():
-    from ray import tune
+    from ray import tune  # Ray (the ray extra): only for the Ray backend
 
     class SweepTrial(tune.Trainable):
         """One trial = one training run, in one ``step`` on the actor's main thread (a function
         trainable runs in a side thread of the worker, which SIGTERM handling cannot use)."""
 
         def setup(self, config):
-            import os
-
             try:  # Ray starts workers niced; on a loaded machine a niced trial starves (no progress)
                 os.setpriority(os.PRIO_PROCESS, 0, 0)
             except (OSError, AttributeError):
@@ -182,7 +183,7 @@ def _trainable_class():
 
 def connect_ray(address: str | None, timeout: float, num_cpus: int | None, pythonpath: str):
     """``ray.init``: local (``address`` None), or a cluster that must answer within ``timeout`` s."""
-    import ray
+    import ray  # Ray (the ray extra): only for the Ray backend
 
     if ray.is_initialized():
         return False
@@ -220,10 +221,9 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
               output: str = "runs/sweeps", ray_address: str | None = None, connect_timeout: float = 30.0,
               max_concurrent: int | None = None, search_seed: int = 0, verbose: int = 0) -> Path:
     """Run the sweep (see the module docstring); returns the sweep folder."""
-    from ray import tune
-    from ray.tune.search.basic_variant import BasicVariantGenerator
+    from ray import tune  # Ray (the ray extra): only for the Ray backend
+    from ray.tune.search.basic_variant import BasicVariantGenerator  # Ray (the ray extra): only for the Ray backend
 
-    from .set_folder import run_seeds
 
     validate_space(base, space)
     if not isinstance(samples, int) or samples < 1:
@@ -259,7 +259,7 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
         grid = tuner.fit()
     finally:
         if own:
-            import ray
+            import ray  # Ray (the ray extra): only for the Ray backend
 
             ray.shutdown()
     rows = []
@@ -275,8 +275,6 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
 
 
 def _write_tables(sweep_dir: Path, rows: list[dict], fields: list[str]) -> None:
-    from quad_gym.stats import iqm
-
     rows = sorted(rows, key=lambda r: r.get("trial") or "")
     if not rows:
         return
@@ -326,8 +324,6 @@ def main(argv=None) -> int:
     try:
         base = load_config(args.config).to_dict() if args.config else {}
         if args.preset:
-            from .presets import preset
-
             base.update(preset(args.preset))
         for item in args.set:
             if "=" not in item:

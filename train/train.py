@@ -42,8 +42,11 @@ import shutil
 import sys
 import time
 from pathlib import Path
+import signal
+import threading
 
 import numpy as np
+import gymnasium
 
 from .callbacks import _callback_class, _progress_class, plot_curve, progress_enabled, steps_to_run
 from .checkpoints import _load_legacy_checkpoint, restore_checkpoint, save_checkpoint, save_policy
@@ -52,15 +55,17 @@ from .model import make_env, make_model, zero_init_residual
 from .run_folder import (CHECKPOINT_INFO, CHECKPOINT_POLICY, CHECKPOINTS_DIR, LEGACY_CHECKPOINT, RUN_INFO_FILE, RUN_MARKER,
                          SET_FILE, STAGES_FILE)
 from .set_folder import DONE_STATUSES, refresh_set_config, run_seeds, set_name
-from .warm_start import init_source
+from .warm_start import check_init_policy, inherited_stages, init_source, warm_start
+from .inference.policy import refuse_pickle, TRUST_PICKLE_HELP
+from .inference.sets import is_set
+from .presets import preset
 
 __all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
 
 
 def _versions() -> dict:
-    import gymnasium
-    import stable_baselines3
-    import torch
+    import stable_baselines3  # SB3 (the rl extra): only when this path runs
+    import torch  # torch (the rl extra): only when this path runs
 
     return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
@@ -102,9 +107,6 @@ class _TermAsInterrupt:
     """While active (main thread only), SIGTERM raises :class:`Terminated` like Ctrl-C's KeyboardInterrupt."""
 
     def __enter__(self):
-        import signal
-        import threading
-
         self.previous, self.fired = None, False
         if threading.current_thread() is threading.main_thread():
             def handler(signum, frame):
@@ -117,8 +119,6 @@ class _TermAsInterrupt:
         return self
 
     def __exit__(self, *exc):
-        import signal
-
         if self.previous is not None:
             signal.signal(signal.SIGTERM, self.previous)
         return False
@@ -141,10 +141,9 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     checkpoint up to ``config.total_timesteps`` (a legacy pickle checkpoint only with
     ``trust_pickle=True``). Whatever happens in learning (Ctrl-C, SIGTERM, a crash), the model
     and normalisation learned so far are saved and ``run_info.json`` gets the final status."""
-    import torch as th
-    from stable_baselines3.common.utils import set_random_seed
+    import torch as th  # torch (the rl extra): only when this path runs
+    from stable_baselines3.common.utils import set_random_seed  # SB3 (the rl extra): only when this path runs
 
-    from .inference.policy import refuse_pickle
 
     t_call, cpu_call = time.perf_counter(), time.process_time()
     output_dir = Path(config.output_dir)
@@ -153,8 +152,6 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
     legacy = False
     source = None  # a warm start's source policy, checked before any folder is made (a resume ignores it)
     if config.init_policy and not resume:
-        from .warm_start import check_init_policy
-
         source = check_init_policy(config)
     if resume:
         if not (ck / CHECKPOINT_POLICY).exists():
@@ -189,7 +186,6 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False, tr
         if resume:
             restore_checkpoint(model, env, ck)
         elif source is not None:  # warm start from a trained policy (train.warm_start), its lineage kept
-            from .warm_start import inherited_stages, warm_start
 
             warm_start(model, env, source)
             _append_stages(run_dir, inherited_stages(config.init_policy))  # a fresh folder: the file starts here
@@ -283,8 +279,6 @@ def _parse_value(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .inference.policy import TRUST_PICKLE_HELP
-
     p = argparse.ArgumentParser(prog="quad-gym train", description="Train a policy on QuadAGDI-v0 (stable-baselines3).",
                                 epilog="Other TrainConfig fields: --set FIELD=VALUE (train/config.py lists them).")
     p.add_argument("--config", help="start from this config.json (other flags override it)")
@@ -367,8 +361,6 @@ def config_from_args(args) -> TrainConfig:
     else:
         base = {}
     if args.preset:
-        from .presets import preset
-
         base.update(preset(args.preset))
     for key in _FIELD_FLAGS:
         v = getattr(args, key)
@@ -398,7 +390,6 @@ def main(argv=None) -> int:
     """``quad-gym train`` / ``python -m train.train``: returns 0; 2 on bad arguments or config;
     1 on a runtime error (one line; ``--debug`` for the traceback); 130 on Ctrl-C, 143 on SIGTERM."""
     args = build_parser().parse_args(argv)
-    from .inference.sets import is_set
 
     n_set = None
     try:

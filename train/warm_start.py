@@ -81,7 +81,7 @@ def warm_start(model, env, src) -> None:
     """Copy the weights and observation statistics of ``src`` (the policy :func:`check_init_policy`
     returned) into a fresh ``model`` and its ``VecNormalize`` ``env`` (zero-padded for added
     fine-error entries; see the module docstring)."""
-    import torch as th
+    import torch as th  # torch (the rl extra): only when this path runs
 
     n_new = int(np.prod(model.observation_space.shape))
     n_src = src.observation_size

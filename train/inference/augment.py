@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from quad_gym.envs.layout import OBS_POS_ERR, OBS_POS_SCALE, OBS_VEL_ERR, OBS_VEL_SCALE
+from quad_gym.envs.batch import EnvConfig
 
 __all__ = ["ErrorIntegral", "ObsAugmenter", "IntegralActor", "INTEGRAL_SIZE", "FINE_SIZE",
            "augmenter_spec", "fine_error", "wrap_actor", "observation_size"]
@@ -132,7 +133,6 @@ def augmenter_spec(config) -> dict | None:
     fine = float(getattr(config, "obs_fine_error", 0.0) or 0.0)
     if bound <= 0 and fine <= 0:
         return None
-    from quad_gym.envs.batch import EnvConfig
 
     dt = EnvConfig(**config.env_kwargs_list()[0]).dt
     spec = {"error_integral": bound, "dt": float(dt)}

@@ -39,13 +39,18 @@ import sys
 import warnings
 import zipfile
 from pathlib import Path
+import importlib
+import pickle
 
 import numpy as np
 
-from ..config import TrainConfig
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+
+from ..config import load_config, TrainConfig
 from ..run_folder import ARCH_FILE, CONFIG_FILE, LEGACY_MODEL_FILE, LEGACY_VECNORM_FILE, NORM_FILE, WEIGHTS_FILE
 from .policy_format import (_ACTIVATIONS, _POLICY_CLASSES, FORMAT, _box_from, _kwargs_from_json, _prefixed, _write_json,
                             obs_norm_state, policy_arch, save_policy_files)
+from .augment import augmenter_spec, observation_size, wrap_actor
 
 __all__ = ["LearnedPolicy", "load_policy", "policy_files", "save_policy_files", "obs_norm_state",
            "convert_legacy", "PickleRefusedError", "UnsafeLoadWarning", "TRUST_PICKLE_HELP"]
@@ -162,9 +167,7 @@ class LearnedPolicy:
     def torch_policy(self):
         """The SB3 policy module rebuilt from :attr:`arch` with the stored weights (needs torch)."""
         if self._torch_policy is None:
-            import importlib
-
-            import torch
+            import torch  # torch (the rl extra): only when this path runs
 
             module, attr = _POLICY_CLASSES[self.arch["policy_class"]]
             cls = getattr(importlib.import_module(module), attr)
@@ -200,8 +203,6 @@ class LearnedPolicy:
         """A fresh ``act(env_obs)`` for flying one batch of episodes from their reset: ``act``
         itself, or, for a policy with the error-integral observation (``train.obs_integral``),
         an actor that appends it (stateful: one actor per batch of episodes)."""
-        from .augment import augmenter_spec, wrap_actor
-
         return wrap_actor(self.act, augmenter_spec(self.config))
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
@@ -246,13 +247,11 @@ class LearnedPolicy:
 
     def make_env(self, num_envs: int = 1, **overrides):
         """A ``QuadAGDIVectorEnv`` like the training env (``overrides``: any env kwargs)."""
-        from quad_gym.envs.vector_env import QuadAGDIVectorEnv
-
         return QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **self.env_kwargs(**overrides))
 
     def save(self, folder, prefix: str = "") -> None:
         """Write this policy in the safe format (weights, ``policy.json``, ``obs_norm.json``, ``config.json``)."""
-        from safetensors.numpy import save_file
+        from safetensors.numpy import save_file  # safetensors (the rl / bench extra): only when reading or writing weights
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -294,7 +293,7 @@ def _check_norm(norm: dict, path: Path, size: int) -> None:
 
 
 def _load_safe(files, path) -> tuple[dict, dict, dict]:
-    from safetensors.numpy import load_file
+    from safetensors.numpy import load_file  # safetensors (the rl / bench extra): only when reading or writing weights
 
     weights_path, arch_path, norm_path, _ = files
     try:
@@ -316,9 +315,7 @@ def _load_safe(files, path) -> tuple[dict, dict, dict]:
 
 def _load_legacy(files, config: TrainConfig) -> tuple[dict, dict, dict]:
     """Unpickle an SB3 zip and its VecNormalize (only with trust_pickle=True) into plain data."""
-    import pickle
-
-    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3 import PPO, SAC, TD3  # SB3 (the rl extra): only when this path runs
 
     model_path, vecnorm_path, _ = files
     warn_pickle(model_path)
@@ -357,12 +354,11 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     legacy = is_legacy(path)
     if legacy and not trust_pickle:
         raise refuse_pickle(files[0])
-    from ..config import load_config
 
     config = load_config(files[-1])
     if torch_threads is not None:
         try:
-            import torch
+            import torch  # torch (the rl extra): only when this path runs
 
             torch.set_num_threads(int(torch_threads))
         except ImportError:
@@ -370,7 +366,6 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path)
     size = int(np.prod(arch["observation_space"]["shape"]))
     _check_norm(norm, files[1] if legacy else files[2], size)
-    from .augment import augmenter_spec, observation_size
 
     expected = observation_size(config.env_observation_size, augmenter_spec(config))
     if arch["observation_space"]["shape"] != [expected]:

@@ -12,8 +12,10 @@ import json
 import os
 import sys
 from pathlib import Path
+import importlib
 
 import numpy as np
+from gymnasium.spaces import Box
 
 from ..run_folder import ARCH_FILE, NORM_FILE, WEIGHTS_FILE
 
@@ -62,8 +64,6 @@ def _kwargs_to_json(v):
 
 
 def _kwargs_from_json(v):
-    import importlib
-
     if isinstance(v, dict):
         if set(v) == {"__class__"}:
             if v["__class__"] not in _CLASSES:
@@ -83,8 +83,6 @@ def _box(space) -> dict:
 
 
 def _box_from(d):
-    from gymnasium.spaces import Box
-
     shape = tuple(int(s) for s in d["shape"])
     return Box(np.asarray(d["low"], dtype=d["dtype"]).reshape(shape), np.asarray(d["high"], dtype=d["dtype"]).reshape(shape),
                dtype=d["dtype"])
@@ -121,8 +119,8 @@ def actor_layout(policy) -> dict | None:
         if type(policy.features_extractor).__name__ != "FlattenExtractor":
             return None
         if hasattr(policy, "mlp_extractor") and hasattr(policy, "action_net"):  # PPO / A2C
-            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
-                                                                StateDependentNoiseDistribution)
+            from stable_baselines3.common.distributions import (  # SB3 (the rl extra): only for an SB3 policy
+                DiagGaussianDistribution, StateDependentNoiseDistribution)
 
             # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
             gaussian = isinstance(policy.action_dist, DiagGaussianDistribution) or (
@@ -159,7 +157,7 @@ def actor_layout(policy) -> dict | None:
 
 def algo_name(model) -> str:
     """``"ppo"``, ``"sac"`` or ``"td3"`` for an SB3 model (``train.smooth_ppo.SmoothPPO`` is PPO)."""
-    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3 import PPO, SAC, TD3  # SB3 (the rl extra): only when this path runs
 
     return next(name for name, cls in (("ppo", PPO), ("sac", SAC), ("td3", TD3)) if isinstance(model, cls))
 
@@ -214,7 +212,7 @@ def _write_json(path: Path, d: dict) -> None:
 def save_policy_files(model, vecnormalize, folder, prefix: str = "", full_norm: bool = False) -> None:
     """``<prefix>policy.safetensors``, ``<prefix>policy.json``, ``<prefix>obs_norm.json`` in ``folder``
     (each written through a temporary file and a rename)."""
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save_file  # safetensors (the rl / bench extra): only when reading or writing weights
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
