@@ -90,9 +90,11 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba import njit
 
-from quad_gym.vehicle import P_B, P_G, P_JX, P_JY, P_JZ, P_MASS, P_OMEGA_MAX, X4_FLYER, Vehicle, make_vehicle
+from quad_gym.envs import layout as L
+from quad_gym.vehicle import P_B, P_OMEGA_MAX, X4_FLYER, Vehicle, make_vehicle
 
 from .base import TUNED_DIR, Controller, Gains, validate_gains
+from .common import vehicle_terms, wrap_pi
 from .mixer import command_wrench
 
 __all__ = [
@@ -168,13 +170,10 @@ class AGDIGains(Gains):
 
     _tuned_file = "agdi.json"
     _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3", "nu_min")
+    _below = {"tilt_max_deg": 80.0, "thrust_min_ratio": 1.0}
 
     def __post_init__(self) -> None:
         validate_gains(self)
-        if not self.tilt_max_deg < 80.0:
-            raise ValueError(f"AGDIGains.tilt_max_deg must be < 80, got {self.tilt_max_deg!r}")
-        if not self.thrust_min_ratio < 1.0:
-            raise ValueError(f"AGDIGains.thrust_min_ratio must be < 1, got {self.thrust_min_ratio!r}")
         if not self.chat0 <= self.chat_max:
             raise ValueError(f"AGDIGains.chat0 must be <= chat_max={self.chat_max!r}, got {self.chat0!r}")
         if not self.thrust_max_ratio <= 1.0:
@@ -246,8 +245,8 @@ MODE_NO_NULL = 4  # ablation: drop the null-space control (P zeta = 0)
 
 @njit(cache=True, inline="always")
 def _wrap_pi(a):
-    """Angle wrapped to (-pi, pi]."""
-    w = a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+    """Angle wrapped to (-pi, pi] (:func:`baselines.common.wrap_pi`, with -pi itself mapped to pi)."""
+    w = wrap_pi(a)
     if w == -math.pi:
         w = math.pi
     return w
@@ -259,15 +258,8 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
     exact_p = (mode & MODE_EXACT_P) != 0
     no_null = (mode & MODE_NO_NULL) != 0
     for n in range(meas.shape[0]):
-        m_ = meas[n]
-        r_ = ref[n]
-        p_ = params[n]
-        g_ = gains[n]
-        s_ = st[n]
-        d_ = diag[n]
-        mass = p_[P_MASS]
-        grav = p_[P_G]
-        jx, jy, jz = p_[P_JX], p_[P_JY], p_[P_JZ]
+        m_, r_, p_, g_, s_, d_ = meas[n], ref[n], params[n], gains[n], st[n], diag[n]
+        mass, grav, jx, jy, jz = vehicle_terms(p_)
         phi, theta, psi = m_[6], m_[7], m_[8]
         pr, qr, rr = m_[9], m_[10], m_[11]
         first = s_[_ST_INIT] == 0.0
@@ -758,7 +750,7 @@ class AGDI(Controller):
             self._check_inputs(measured, reference)
         _agdi_kernel(measured, reference, self.params, self._gains, self._state, self.diag,
                      self.wrench, self.omega, self.flags, self.dt, self._mode)
-        self.attitude_desired[:, 0:2] = self.diag[:, _D_ATT_CMD:_D_ATT_CMD + 2]
+        self.attitude_desired[:, L.EULER_ROLL_PITCH] = self.diag[:, _D_ATT_CMD:_D_ATT_CMD + 2]
         self.attitude_desired[:, 2] = self.diag[:, _D_ATT_DES + 2]
         return self.omega
 

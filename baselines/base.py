@@ -171,7 +171,8 @@ class KernelController(Controller):
 
 def validate_gains(gains) -> None:
     """Every field of a gains dataclass must be a finite number; fields named in
-    ``gains._nonneg`` may be zero, all others must be > 0. Raises ValueError naming it."""
+    ``gains._nonneg`` may be zero, all others must be > 0; a field of ``gains._below``
+    (``{name: bound}``) must be below its bound. Raises ValueError naming it."""
     nonneg = set(getattr(gains, "_nonneg", ()))
     for f in fields(gains):
         v = getattr(gains, f.name)
@@ -182,6 +183,10 @@ def validate_gains(gains) -> None:
                 raise ValueError(f"{type(gains).__name__}.{f.name} must be >= 0, got {v!r}")
         elif v <= 0:
             raise ValueError(f"{type(gains).__name__}.{f.name} must be > 0, got {v!r}")
+    for name, bound in getattr(gains, "_below", {}).items():
+        v = getattr(gains, name)
+        if not v < bound:
+            raise ValueError(f"{type(gains).__name__}.{name} must be < {bound:g}, got {v!r}")
 
 
 class Gains:
@@ -189,6 +194,7 @@ class Gains:
     ``SE3Gains``). A subclass sets ``_tuned_file``, the tuner output its defaults come from."""
 
     _nonneg: tuple = ()
+    _below: dict = {}
     _tuned_file: str = ""
 
     def replace(self, **changes):

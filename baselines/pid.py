@@ -62,10 +62,9 @@ from dataclasses import dataclass, fields
 
 from numba import njit
 
-from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
-
 from .base import Gains, KernelController, validate_gains
-from .mixer import command_wrench
+from .common import (clamp_integral, euler_to_rotmat, finish_step, integrate_position_error, limit_accel, vehicle_terms,
+                     wrap_pi)
 
 __all__ = ["PID", "PIDGains", "limit_accel", "euler_to_rotmat"]
 
@@ -111,13 +110,10 @@ class PIDGains(Gains):
 
     _tuned_file = "pid.json"
     _nonneg = ("ki_xy", "ki_z", "att_ff", "ki_rate_xy", "kd_rate_xy", "ki_rate_z", "kd_rate_z")
+    _below = {"tilt_max_deg": 90.0, "thrust_min_ratio": 1.0}
 
     def __post_init__(self) -> None:
         validate_gains(self)
-        if not self.tilt_max_deg < 90.0:
-            raise ValueError(f"PIDGains.tilt_max_deg must be < 90, got {self.tilt_max_deg!r}")
-        if not self.thrust_min_ratio < 1.0:
-            raise ValueError(f"PIDGains.thrust_min_ratio must be < 1, got {self.thrust_min_ratio!r}")
 
 
 _PID_NAMES = tuple(f.name for f in fields(PIDGains))
@@ -139,85 +135,16 @@ _ST_SAT = 18  # 1 if the mixer saturated at the previous step
 PID_STATE_SIZE = 19
 
 
-# --- helpers shared with se3.py -----------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def wrap_pi(a):
-    """Angle wrapped to (-pi, pi]."""
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
-@njit(cache=True, inline="always")
-def euler_to_rotmat(phi, theta, psi):
-    """R = Rz(psi) Ry(theta) Rx(phi), row-major as a 9-tuple (body to world)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
-            sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
-            -st, ct * sf, ct * cf)
-
-
-@njit(cache=True, inline="always")
-def limit_accel(ax, ay, az, acc_xy_max, acc_z_max, tan_tilt, g):
-    """Acceleration and tilt limits (see the module docstring, step 2).
-
-    Returns the limited (ax, ay, az) and a flag, True when any limit was active.
-    """
-    limited = False
-    if az > acc_z_max:
-        az, limited = acc_z_max, True
-    elif az < -acc_z_max:
-        az, limited = -acc_z_max, True
-    h = math.sqrt(ax * ax + ay * ay)
-    hmax = acc_xy_max
-    tilt_cap = (az + g) * tan_tilt
-    if tilt_cap < hmax:
-        hmax = tilt_cap
-    if h > hmax:
-        s = hmax / h
-        ax *= s
-        ay *= s
-        limited = True
-    return ax, ay, az, limited
-
-
 @njit(cache=True, inline="always")
 def _lpf_alpha(dt, tau):
     return dt / (tau + dt)
 
 
-@njit(cache=True, inline="always")
-def integrate_position_error(s_, i0, ex, ey, ez, dt, freeze, ki_xy, ki_z, imax):
-    """Position-error integral in ``s_[i0:i0+3]`` with anti-windup: frozen while ``freeze``
-    (a limit or the mixer saturated), and clamped so that ``|ki * integral| <= imax``
-    (zeroed where ``ki = 0``). Shared by PID and SE(3)."""
-    if not freeze:
-        s_[i0 + 0] += ex * dt
-        s_[i0 + 1] += ey * dt
-        s_[i0 + 2] += ez * dt
-    for j in range(3):
-        kij = ki_z if j == 2 else ki_xy
-        if kij > 0.0:
-            lim = imax / kij
-            v = s_[i0 + j]
-            s_[i0 + j] = lim if v > lim else (-lim if v < -lim else v)
-        else:
-            s_[i0 + j] = 0.0
-
-
 @njit(cache=True)
 def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_des):
     for n in range(meas.shape[0]):
-        m_ = meas[n]
-        r_ = ref[n]
-        g_ = gains[n]
-        p_ = params[n]
-        s_ = st[n]
-        mass = p_[P_MASS]
-        grav = p_[P_G]
-        jx, jy, jz = p_[P_JX], p_[P_JY], p_[P_JZ]
+        m_, r_, g_, p_, s_ = meas[n], ref[n], gains[n], params[n], st[n]
+        mass, grav, jx, jy, jz = vehicle_terms(p_)
         phi, theta, psi = m_[6], m_[7], m_[8]
         pr, qr, rr = m_[9], m_[10], m_[11]
         first = s_[_ST_INIT] == 0.0
@@ -304,15 +231,7 @@ def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
             s_[_ST_IRATE + 0] += ep * dt
             s_[_ST_IRATE + 1] += eq * dt
             s_[_ST_IRATE + 2] += er * dt
-        rimax = g_[RATE_I_MAX]
-        for j in range(3):
-            kij = g_[KI_RATE_Z] if j == 2 else g_[KI_RATE_XY]
-            if kij > 0.0:
-                lim = rimax / kij
-                v = s_[_ST_IRATE + j]
-                s_[_ST_IRATE + j] = lim if v > lim else (-lim if v < -lim else v)
-            else:
-                s_[_ST_IRATE + j] = 0.0
+        clamp_integral(s_, _ST_IRATE, g_[KI_RATE_XY], g_[KI_RATE_Z], g_[RATE_I_MAX])
         alx = g_[KP_RATE_XY] * ep + g_[KI_RATE_XY] * s_[_ST_IRATE + 0] - g_[KD_RATE_XY] * s_[_ST_DRATE + 0]
         aly = g_[KP_RATE_XY] * eq + g_[KI_RATE_XY] * s_[_ST_IRATE + 1] - g_[KD_RATE_XY] * s_[_ST_DRATE + 1]
         alz = g_[KP_RATE_Z] * er + g_[KI_RATE_Z] * s_[_ST_IRATE + 2] - g_[KD_RATE_Z] * s_[_ST_DRATE + 2]
@@ -321,10 +240,7 @@ def _pid_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         ty = jy * aly + (jx - jz) * rr * pr
         tz = jz * alz + (jy - jx) * pr * qr
 
-        sat = command_wrench(n, thrust, tx, ty, tz, p_, wrench, omega)
-        saturated[n] = sat
-        s_[_ST_SAT] = 1.0 if sat else 0.0
-        s_[_ST_INIT] = 1.0
+        finish_step(n, thrust, tx, ty, tz, p_, s_, _ST_SAT, _ST_INIT, wrench, omega, saturated)
 
 
 class PID(KernelController):

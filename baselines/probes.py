@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from quad_gym.envs import layout as L
 from quad_gym.dynamics import make_state, simulate, states_to_measured
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import X4_FLYER, Vehicle
@@ -122,9 +123,9 @@ def probe(controller, *, duration=5.0, task="hover", task_options=None, euler0=(
             break
         seen[:] = meas
         if att_noise > 0.0:
-            seen[:, 6:9] += att_noise * rng.standard_normal((n, 3))
+            seen[:, L.MEAS_EULER] += att_noise * rng.standard_normal((n, 3))
         if rate_noise > 0.0:
-            seen[:, 9:12] += rate_noise * rng.standard_normal((n, 3))
+            seen[:, L.MEAS_RATES] += rate_noise * rng.standard_normal((n, 3))
         ref = np.ascontiguousarray(out["reference"][k])
         omega = ctrl.compute(seen, ref)
         out["omega"][k] = omega

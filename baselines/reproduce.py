@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym.envs import layout as L
 from quad_gym.metrics import WAYPOINT_TOLERANCE
 from quad_gym.stats import bootstrap_ci
 from quad_gym.vehicle import X4_FLYER
@@ -88,16 +89,21 @@ def _equal_axes(ax, points, min_half_span=0.5):
     ax.set_box_aspect((1, 1, 1))
 
 
+def _path_panel(ax, ref, meas, title):
+    """The 3-D path against the reference, equal axes."""
+    ax.plot(*ref[:, L.REF_POS].T, "k--", lw=1, label="reference")
+    ax.plot(*meas[:, L.MEAS_POS].T, "C0", lw=1.2, label="AGDI")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    _equal_axes(ax, np.concatenate([ref[:, L.REF_POS], meas[:, L.MEAS_POS]]))
+    ax.set_title(title)
+
+
 def _paths_figure(plt, ep, title, path, first_panel):
     fig = plt.figure(figsize=(13, 9))
     t, meas, ref = ep["t"], ep["measured"], ep["reference"]
     ax = fig.add_subplot(2, 2, 1, projection="3d") if first_panel == "path" else fig.add_subplot(2, 2, 1)
     if first_panel == "path":
-        ax.plot(*ref[:, 0:3].T, "k--", lw=1, label="reference")
-        ax.plot(*meas[:, 0:3].T, "C0", lw=1.2, label="AGDI")
-        ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-        _equal_axes(ax, np.concatenate([ref[:, 0:3], meas[:, 0:3]]))
-        ax.set_title("(a) path")
+        _path_panel(ax, ref, meas, "(a) path")
     else:
         for j, c in enumerate("xyz"):
             ax.plot(t, ep["wind"][:, j], label=f"wind {c}")
@@ -106,11 +112,7 @@ def _paths_figure(plt, ep, title, path, first_panel):
     ax.legend(fontsize=8)
     ax = fig.add_subplot(2, 2, 2, projection="3d") if first_panel == "wind" else fig.add_subplot(2, 2, 2)
     if first_panel == "wind":
-        ax.plot(*ref[:, 0:3].T, "k--", lw=1, label="reference")
-        ax.plot(*meas[:, 0:3].T, "C0", lw=1.2, label="AGDI")
-        ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-        _equal_axes(ax, np.concatenate([ref[:, 0:3], meas[:, 0:3]]))
-        ax.set_title("(b) tracking")
+        _path_panel(ax, ref, meas, "(b) tracking")
         ax.legend(fontsize=8)
     else:
         for j, c in enumerate("xyz"):

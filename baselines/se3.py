@@ -66,11 +66,8 @@ from dataclasses import dataclass, fields
 
 from numba import njit
 
-from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
-
 from .base import Gains, KernelController, validate_gains
-from .mixer import command_wrench
-from .pid import euler_to_rotmat, integrate_position_error, limit_accel
+from .common import euler_to_rotmat, finish_step, integrate_position_error, limit_accel, vehicle_terms
 
 __all__ = ["SE3", "SE3Gains"]
 
@@ -103,13 +100,10 @@ class SE3Gains(Gains):
 
     _tuned_file = "se3.json"
     _nonneg = ("ki_xy", "ki_z", "ff")
+    _below = {"tilt_max_deg": 90.0, "thrust_min_ratio": 1.0}
 
     def __post_init__(self) -> None:
         validate_gains(self)
-        if not self.tilt_max_deg < 90.0:
-            raise ValueError(f"SE3Gains.tilt_max_deg must be < 90, got {self.tilt_max_deg!r}")
-        if not self.thrust_min_ratio < 1.0:
-            raise ValueError(f"SE3Gains.thrust_min_ratio must be < 1, got {self.thrust_min_ratio!r}")
 
 
 _SE3_NAMES = tuple(f.name for f in fields(SE3Gains))
@@ -130,14 +124,8 @@ SE3_STATE_SIZE = 21
 @njit(cache=True)
 def _se3_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_des):
     for n in range(meas.shape[0]):
-        m_ = meas[n]
-        r_ = ref[n]
-        g_ = gains[n]
-        p_ = params[n]
-        s_ = st[n]
-        mass = p_[P_MASS]
-        grav = p_[P_G]
-        jx, jy, jz = p_[P_JX], p_[P_JY], p_[P_JZ]
+        m_, r_, g_, p_, s_ = meas[n], ref[n], gains[n], params[n], st[n]
+        mass, grav, jx, jy, jz = vehicle_terms(p_)
         wx, wy, wz = m_[9], m_[10], m_[11]
         first = s_[_ST_INIT] == 0.0
 
@@ -269,10 +257,7 @@ def _se3_kernel(meas, ref, params, gains, st, dt, wrench, omega, saturated, att_
         ty = -jy * g_[KR_XY] * eRy - jy * g_[KW_XY] * eWy + cy - jy * (ky_ - dcy)
         tz = -jz * g_[KR_Z] * eRz - jz * g_[KW_Z] * eWz + cz - jz * (kz_ - dcz)
 
-        sat = command_wrench(n, thrust, tx, ty, tz, p_, wrench, omega)
-        saturated[n] = sat
-        s_[_ST_SAT] = 1.0 if sat else 0.0
-        s_[_ST_INIT] = 1.0
+        finish_step(n, thrust, tx, ty, tz, p_, s_, _ST_SAT, _ST_INIT, wrench, omega, saturated)
 
 
 class SE3(KernelController):

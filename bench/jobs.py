@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quad_gym.baselines.rollout import episode_record, policy_rollout, rollout
+from quad_gym.envs import layout as L
 from quad_gym.envs.batch import EnvConfig
 from quad_gym.train.inference.actor import ExactActor, PaddedActor
 from quad_gym.train.inference.augment import wrap_actor
@@ -155,7 +156,7 @@ def run_job(job: Job) -> dict:
             "versions": vers,
         })
         ep = r.episode(n)
-        err = np.linalg.norm(ep["measured"][:, 0:3] - ep["reference"][:, 0:3], axis=1)
+        err = np.linalg.norm(ep["measured"][:, L.MEAS_POS] - ep["reference"][:, L.REF_POS], axis=1)
         tr = {"scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id,
               "episode": int(e), "seed": int(seed), "dt": dt * stride_e, "error": round_list(err[::stride_e]),
               "terminated": bool(r.termination[n])}

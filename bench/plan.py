@@ -4,23 +4,23 @@ loaded once here to check it) and the jobs of the episodes not yet in the result
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-import importlib.util
 
 from quad_gym.baselines.rollout import controller_class
+from quad_gym.envs.batch import EnvConfig
+from quad_gym.train.inference.actor import check_actor, extract_actor
+from quad_gym.train.inference.augment import augmenter_spec
+from quad_gym.train.inference.policy import load_policy, policy_files
+from quad_gym.train.inference.sets import is_set, load_set
+from quad_gym.train.run_folder import SHIPPED_DIR  # the shipped policies: train/policies/<name>/
 
 from . import results
 from .jobs import Entrant, Job, cap_tag, policy_interface
 from .results import file_hash
 from .scenarios import get_scenario
-from quad_gym.train.inference.sets import is_set, load_set
-from quad_gym.train.run_folder import SHIPPED_DIR  # the shipped policies: train/policies/<name>/
-from quad_gym.envs.batch import EnvConfig
-from quad_gym.train.inference.actor import check_actor, extract_actor
-from quad_gym.train.inference.augment import augmenter_spec
-from quad_gym.train.inference.policy import load_policy, policy_files
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "run_checkpoint", "CHECKPOINTS",

@@ -6,6 +6,8 @@ import warnings
 
 import numpy as np
 
+from quad_gym.envs import layout as L
+
 from .report import METRICS, TIMING, entrant_colors
 from .scenarios import get_scenario
 
@@ -58,7 +60,7 @@ def plot_paths(plt, sname, traces, names, colors, path, styles=None):
         if len(e):
             ax2.plot(e[-1, 0], e[-1, 1], marker="x" if ended else "o", color=colors[name], ms=5)
             if not ended:
-                lim = max(lim, float(np.max(np.abs(e[:, 0:2]))))
+                lim = max(lim, float(np.max(np.abs(e[:, L.HORIZONTAL]))))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")

@@ -27,10 +27,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 import quad_gym
-import numba
 
 __all__ = ["BENCH_VERSION", "RESULTS_FILE", "TRACES_FILE", "read_jsonl", "row_key", "code_fingerprint",
            "JsonlWriter", "file_hash", "clean", "round_list", "versions", "git_commit", "ReadStats", "row_checksum",
@@ -81,8 +81,8 @@ def versions(kind: str) -> dict:
          "numba": numba.__version__, "python": platform.python_version()}
     if kind == "policy" and "torch" in sys.modules:
         try:
-            import stable_baselines3  # SB3 (the rl extra): only when this path runs
-            import torch  # torch (the rl extra): only when this path runs
+            import stable_baselines3  # SB3 (the rl extra), loaded already: only to read its version
+            import torch  # torch (the rl extra), loaded already: only to read its version
 
             v["torch"] = torch.__version__
             v["stable_baselines3"] = stable_baselines3.__version__

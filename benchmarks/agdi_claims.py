@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 from quad_gym.baselines.agdi import AGDI, AGDIGains  # noqa: E402
 from quad_gym.baselines.probes import probe, recovery_metrics, step_metrics  # noqa: E402
 from quad_gym.stats import bootstrap_ci  # noqa: E402
+from quad_gym.envs import layout as L  # noqa: E402
 from quad_gym.vehicle import X4_FLYER  # noqa: E402
 
 CONTROLLERS = ("agdi", "agdi_paper", "gdi", "pid", "se3")
@@ -156,7 +157,7 @@ def adaptation():
               f"C_hat at the end {out[label]['c_hat_end']:.2e}")
     a, b = runs["AGDI"], runs["AGDI, g2 = 0"]
     out["max_position_difference_m"] = float(np.abs(a["measured"][..., :3] - b["measured"][..., :3]).max())
-    out["max_attitude_difference_deg"] = float(np.degrees(np.abs(a["measured"][..., 6:9] - b["measured"][..., 6:9]).max()))
+    out["max_attitude_difference_deg"] = float(np.degrees(np.abs(a["measured"][..., L.MEAS_EULER] - b["measured"][..., L.MEAS_EULER]).max()))
     print(f"largest difference between the two flights: {out['max_position_difference_m']:.2e} m, "
           f"{out['max_attitude_difference_deg']:.2e} deg")
     return out

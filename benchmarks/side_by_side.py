@@ -3,6 +3,7 @@ timing snippet in a child process of a tree, naming a tree's commit, writing the
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -31,3 +32,17 @@ def write_result(out: Path, script: str, argv, root: Path, fields: dict) -> None
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"command": command, "commit": commit(root), **fields}, indent=1) + "\n")
     print(f"wrote {out}")
+
+
+def side_by_side_parser(description: str, result_file: str, rounds: int, root: Path) -> argparse.ArgumentParser:
+    """The options every side-by-side script takes: ``--old TREE``, ``--rounds`` and ``--out``."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--old", type=Path, default=None, help="a checkout of an older tree to time side by side")
+    ap.add_argument("--rounds", type=int, default=rounds, help=f"interleaved rounds (best kept, default {rounds})")
+    ap.add_argument("--out", type=Path, default=root / "benchmarks" / "results" / result_file)
+    return ap
+
+
+def trees(args, root: Path) -> dict:
+    """``{"new": this tree, "old": --old}`` (without "old" when no --old is given)."""
+    return {"new": root} | ({"old": args.old.resolve()} if args.old else {})

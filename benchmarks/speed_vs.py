@@ -21,13 +21,13 @@ on the machine inflate least) is kept. Prints a table and writes
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
 from pathlib import Path
 
-from side_by_side import commit, run_child, write_result
+from side_by_side import commit, run_child, side_by_side_parser, write_result
+from side_by_side import trees as side_by_side_trees
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,15 +94,12 @@ def time_tree(tree: Path, case: str, seconds: float) -> float | None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--old", type=Path, default=None, help="a checkout of an older tree to time side by side")
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best kept, default 3)")
+    ap = side_by_side_parser(__doc__.split("\n\n")[0], "speed_vs.json", 3, ROOT)
     ap.add_argument("--seconds", type=float, default=3.0, help="timed seconds per case per child (default 3)")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "speed_vs.json")
     args = ap.parse_args(argv)
     if args.rounds < 1 or not args.seconds > 0:
         ap.error("--rounds must be >= 1 and --seconds > 0")
-    trees = {"new": ROOT} | ({"old": args.old.resolve()} if args.old else {})
+    trees = side_by_side_trees(args, ROOT)
     best: dict = {}
     t0 = time.perf_counter()
     load0 = os.getloadavg()

@@ -22,12 +22,12 @@ tuners to ``baselines/tuning/``) is timed through its own modules. Prints a tabl
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
-from side_by_side import run_child, write_result
+from side_by_side import run_child, side_by_side_parser, write_result
+from side_by_side import trees as side_by_side_trees
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,15 +78,12 @@ def time_tree(tree: Path, which: str, repeats: int) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--old", type=Path, default=None, help="a checkout of an older tree to time side by side")
-    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds (best kept, default 2)")
+    ap = side_by_side_parser(__doc__.split("\n\n")[0], "tuner_speed.json", 2, ROOT)
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per child process (default 3)")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "tuner_speed.json")
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.repeats < 1:
         ap.error("--rounds and --repeats must be >= 1")
-    trees = {"new": ROOT} | ({"old": args.old.resolve()} if args.old else {})
+    trees = side_by_side_trees(args, ROOT)
     best: dict = {}
     t0 = time.perf_counter()
     for _ in range(args.rounds):

@@ -37,6 +37,8 @@ import math
 
 import numpy as np
 
+from .envs import layout as L
+
 __all__ = ["wrap_angle", "episode_metrics", "rmse", "attitude_angle", "euler_to_quaternion",
            "reference_attitude", "waypoints_reached", "WAYPOINT_TOLERANCE", "MetricStream"]
 
@@ -289,7 +291,7 @@ class MetricStream:
 
 def _position_sq(position, reference):
     """Squared position error per row: ``|p - p_ref|^2`` (``reference`` (..., >= 3))."""
-    e = np.asarray(position, dtype=np.float64) - np.asarray(reference, dtype=np.float64)[..., 0:3]
+    e = np.asarray(position, dtype=np.float64) - np.asarray(reference, dtype=np.float64)[..., L.REF_POS]
     return np.sum(e**2, axis=-1)
 
 

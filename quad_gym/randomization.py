@@ -44,6 +44,8 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .presets import resolve_preset
+
 from .vehicle import PARAM_NAMES, Vehicle
 
 __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RANDOMIZABLE"]
@@ -248,22 +250,17 @@ RANDOMIZATION_PRESETS = MappingProxyType(
 
 def make_randomization(randomize) -> Randomization:
     """Resolve the env's ``randomize=`` argument (see module docstring)."""
-    if randomize is None or randomize is False:
+    return resolve_preset("randomize", randomize, Randomization, RANDOMIZATION_PRESETS, default="none",
+                          from_dict=lambda d: Randomization(MappingProxyType(d)), other=_randomization_other)
+
+
+def _randomization_other(randomize):
+    """``False`` (no randomization) and a number ``f`` (every parameter within +-f)."""
+    if randomize is False:
         return RANDOMIZATION_PRESETS["none"]
-    if isinstance(randomize, Randomization):
-        return randomize
-    if isinstance(randomize, str):
-        if randomize not in RANDOMIZATION_PRESETS:
-            raise ValueError(f"randomize: unknown preset {randomize!r}; allowed: {list(RANDOMIZATION_PRESETS)}")
-        return RANDOMIZATION_PRESETS[randomize]
     if isinstance(randomize, numbers.Real) and not isinstance(randomize, bool):  # numpy scalars too
         f = float(randomize)
         if not (math.isfinite(f) and 0.0 <= f < 1.0):
             raise ValueError(f"randomize as a number is the symmetric relative range f, need 0 <= f < 1, got {f}")
         return _sym(_UNIFORM_SET, f)
-    if isinstance(randomize, dict):
-        return Randomization(MappingProxyType(dict(randomize)))
-    raise ValueError(
-        f"randomize must be None, a preset name {list(RANDOMIZATION_PRESETS)}, a number, a dict or a "
-        f"Randomization, got {type(randomize).__name__}"
-    )
+    return None

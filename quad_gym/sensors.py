@@ -57,6 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .presets import resolve_preset
+
 from .rng import splitmix64
 
 __all__ = ["SensorSpec", "SENSOR_PRESETS", "make_sensors", "SENSOR_PARAM_SIZE", "SENSOR_STATE_SIZE",
@@ -128,24 +130,16 @@ SENSOR_PRESETS = {
 
 def make_sensors(sensors=None) -> SensorSpec:
     """Resolve the env's ``sensors=`` argument (see the module docstring)."""
-    if sensors is None:
-        return SENSOR_PRESETS["none"]
-    if isinstance(sensors, SensorSpec):
-        return sensors
-    if isinstance(sensors, str):
-        if sensors not in SENSOR_PRESETS:
-            raise ValueError(f"sensors: unknown preset {sensors!r}; allowed: {list(SENSOR_PRESETS)}")
-        return SENSOR_PRESETS[sensors]
-    if isinstance(sensors, dict):
-        fields = dict(sensors)
-        base = make_sensors(fields.pop("preset")) if "preset" in fields else SENSOR_PRESETS["none"]
-        names = {f.name for f in dataclasses.fields(SensorSpec)}
-        unknown = set(fields) - names
-        if unknown:
-            raise ValueError(f"sensors: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
-        return dataclasses.replace(base, **fields)
-    raise ValueError(f"sensors must be None, a preset name {list(SENSOR_PRESETS)}, a dict or a SensorSpec, "
-                     f"got {type(sensors).__name__}")
+    return resolve_preset("sensors", sensors, SensorSpec, SENSOR_PRESETS, default="none", from_dict=_sensors_from_dict)
+
+
+def _sensors_from_dict(fields: dict) -> SensorSpec:
+    base = make_sensors(fields.pop("preset")) if "preset" in fields else SENSOR_PRESETS["none"]
+    names = {f.name for f in dataclasses.fields(SensorSpec)}
+    unknown = set(fields) - names
+    if unknown:
+        raise ValueError(f"sensors: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
+    return dataclasses.replace(base, **fields)
 
 
 # -- kernels --------------------------------------------------------------------------------

@@ -76,6 +76,8 @@ from fractions import Fraction
 
 import numpy as np
 
+from .presets import resolve_preset
+
 __all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
            "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
            "make_vehicle", "vehicle_to_json", "with_aero", "allocation", "vehicle_sources"]
@@ -416,21 +418,15 @@ def make_vehicle(vehicle) -> Vehicle:
     """Resolve the env's ``vehicle=`` argument: a :class:`Vehicle`, a preset name, or a dict
     ``{"preset": name, field: value, ...}`` (a preset with some fields changed; without
     ``"preset"`` the fields change ``x4_flyer``), the JSON form :func:`vehicle_to_json` gives."""
-    if isinstance(vehicle, Vehicle):
-        return vehicle
-    if isinstance(vehicle, str):
-        if vehicle not in VEHICLE_PRESETS:
-            raise ValueError(f"vehicle: unknown preset {vehicle!r}; allowed: {list(VEHICLE_PRESETS)}")
-        return VEHICLE_PRESETS[vehicle]
-    if isinstance(vehicle, dict):
-        changes = dict(vehicle)
-        base = make_vehicle(changes.pop("preset", "x4_flyer"))
-        unknown = sorted(set(changes) - _FIELD_NAMES)
-        if unknown:
-            raise ValueError(f"vehicle: unknown field(s) {unknown}; allowed: ['preset', {', '.join(map(repr, sorted(_FIELD_NAMES)))}]")
-        return base.replace(**{k: _tuples(v) for k, v in changes.items()})
-    raise ValueError(f"vehicle must be a quad_gym.Vehicle, a preset name {list(VEHICLE_PRESETS)} or a dict of "
-                     f"fields, got {type(vehicle).__name__}")
+    return resolve_preset("vehicle", vehicle, Vehicle, VEHICLE_PRESETS, from_dict=_vehicle_from_dict)
+
+
+def _vehicle_from_dict(changes: dict) -> Vehicle:
+    base = make_vehicle(changes.pop("preset", "x4_flyer"))
+    unknown = sorted(set(changes) - _FIELD_NAMES)
+    if unknown:
+        raise ValueError(f"vehicle: unknown field(s) {unknown}; allowed: ['preset', {', '.join(map(repr, sorted(_FIELD_NAMES)))}]")
+    return base.replace(**{k: _tuples(v) for k, v in changes.items()})
 
 
 def _tuples(v):

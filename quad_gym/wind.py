@@ -90,6 +90,8 @@ from quad_gym.envs.layout import (
 )
 from quad_gym.rng import hash_normal, splitmix64
 
+from .presets import resolve_preset
+
 __all__ = [
     "WindSpec",
     "WIND_PRESETS",
@@ -304,20 +306,14 @@ def make_wind(wind=None) -> WindSpec:
     A dict may hold ``"preset"`` to start from a preset and override some fields, e.g.
     ``{"preset": "paper", "speed": 5.0}``.
     """
-    if wind is None:
-        return WIND_PRESETS["none"]
-    if isinstance(wind, WindSpec):
-        return wind
-    if isinstance(wind, str):
-        if wind not in WIND_PRESETS:
-            raise ValueError(f"unknown wind preset {wind!r}; allowed: {sorted(WIND_PRESETS)}")
-        return WIND_PRESETS[wind]
-    if isinstance(wind, dict):
-        fields = dict(wind)
-        base = make_wind(fields.pop("preset")) if "preset" in fields else WIND_PRESETS["none"]
-        _check_keys(fields)
-        return dataclasses.replace(base, **fields)
-    raise TypeError(f"wind must be a preset name, WindSpec, dict or None, got {type(wind).__name__}")
+    return resolve_preset("wind", wind, WindSpec, WIND_PRESETS, default="none", from_dict=_wind_from_dict,
+                          error=TypeError)
+
+
+def _wind_from_dict(fields: dict) -> WindSpec:
+    base = make_wind(fields.pop("preset")) if "preset" in fields else WIND_PRESETS["none"]
+    _check_keys(fields)
+    return dataclasses.replace(base, **fields)
 
 
 # ---------------------------------------------------------------------------------------

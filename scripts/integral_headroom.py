@@ -46,7 +46,7 @@ class IntegralAGDI:
         self.integral[slice(None) if mask is None else np.asarray(mask, dtype=bool)] = 0.0
 
     def compute(self, measured, reference):
-        e = measured[:, 0:3] - reference[:, L.REF_POS]
+        e = measured[:, L.MEAS_POS] - reference[:, L.REF_POS]
         self.integral = np.clip(self.integral + e * self.dt, -INTEGRAL_CLAMP, INTEGRAL_CLAMP)
         ref = reference.copy()
         ref[:, L.REF_ACC] -= self.ki * self.integral

@@ -27,11 +27,12 @@ from quad_gym.bench.scenarios import SCENARIOS  # noqa: E402
 from quad_gym.metrics import rmse  # noqa: E402
 from quad_gym.train.config import VALIDATION_SEED_BASE  # noqa: E402
 from quad_gym.train.inference.policy import load_policy  # noqa: E402
+from quad_gym.envs import layout as L  # noqa: E402
 
 
 def position_error(r) -> np.ndarray:
     """(T, N) distance between position and reference (m)."""
-    return np.linalg.norm(r.measured[..., 0:3] - r.reference[..., 0:3], axis=-1)
+    return np.linalg.norm(r.measured[..., L.MEAS_POS] - r.reference[..., L.REF_POS], axis=-1)
 
 
 def fly(policy_path, scenario: str, episodes: int):

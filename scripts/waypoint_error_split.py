@@ -44,6 +44,7 @@ def split(err: np.ndarray, t: np.ndarray, hold: np.ndarray, skip: float, last_ho
 def fly(run: Path, episodes: int, seed: int):
     """The position errors of ``run`` on the bench's waypoint episodes (as ``quad-gym bench`` flies them)."""
     from quad_gym.baselines.rollout import policy_rollout
+    from quad_gym.envs import layout as L
     from quad_gym.bench.jobs import policy_env_kwargs, policy_interface
     from quad_gym.bench.scenarios import get_scenario
     from quad_gym.train.inference.actor import PaddedActor
@@ -55,7 +56,7 @@ def fly(run: Path, episodes: int, seed: int):
     kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), sc.env_kwargs())
     actor = wrap_actor(PaddedActor(pol.act, pol.observation_size), augmenter_spec(pol.config))
     r = policy_rollout(actor, sc.seeds(episodes, seed), kw)
-    err = np.stack([r.episode(n)["measured"][:, 0:3] - r.episode(n)["reference"][:, 0:3] for n in range(episodes)], 1)
+    err = np.stack([r.episode(n)["measured"][:, L.MEAS_POS] - r.episode(n)["reference"][:, L.REF_POS] for n in range(episodes)], 1)
     return err, np.asarray(r.t)[: err.shape[0]], sc
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from quad_gym.dynamics import STATE_SIZE, advance_block, derivative, make_state, quat_to_rotmat, simulate
 from quad_gym.randomization import make_randomization
-from quad_gym.vehicle import CRAZYFLIE2, VEHICLE_PRESETS, X4_FLYER, with_aero
+from quad_gym.vehicle import CRAZYFLIE2, P_OMEGA_MAX, VEHICLE_PRESETS, X4_FLYER, with_aero
 
 BARE = dict(drag_lin=0.0, drag_quad=0.0)
 
@@ -88,7 +88,7 @@ def test_block_physics_with_aero_equals_single_vehicle_physics_bit_for_bit():
     state = np.stack([make_state(position=(0, 0, rng.uniform(0.01, 1.0)), velocity=rng.uniform(-2, 2, 3),
                                  euler=rng.uniform(-0.3, 0.3, 3), rates=rng.uniform(-1, 1, 3),
                                  rotors=(params[i, 10] * 0.6,) * 4) for i in range(n)])
-    cmd = params[:, 10:11] * rng.uniform(0.5, 0.8, (n, 4))
+    cmd = params[:, P_OMEGA_MAX:P_OMEGA_MAX + 1] * rng.uniform(0.5, 0.8, (n, 4))
     wind = rng.uniform(-3, 3, (n, 3))
     a = state.copy()
     contact = np.zeros(n, dtype=np.bool_)

@@ -32,6 +32,7 @@ from quad_gym.baselines.rollout import run_episodes
 from quad_gym.baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import CRAZYFLIE2, HUMMINGBIRD, X4_FLYER, P
+from quad_gym.envs import layout as L
 
 G = X4_FLYER.g
 M = X4_FLYER.mass
@@ -40,9 +41,10 @@ M = X4_FLYER.mass
 def _at_ref(ref, att=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)):
     """A measured state sitting exactly on the reference (zero position/velocity error)."""
     meas = np.zeros((ref.shape[0], 12))
-    meas[:, 0:6] = ref[:, 0:6]
-    meas[:, 6:9] = att
-    meas[:, 9:12] = rates
+    meas[:, L.MEAS_POS] = ref[:, L.REF_POS]
+    meas[:, L.MEAS_VEL] = ref[:, L.REF_VEL]
+    meas[:, L.MEAS_EULER] = att
+    meas[:, L.MEAS_RATES] = rates
     return meas
 
 

@@ -21,6 +21,7 @@ from quad_gym.baselines.rollout import rollout
 from quad_gym.metrics import episode_metrics
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import X4_FLYER
+from quad_gym.envs import layout as L
 
 HIGH_HOVER = {"position": (0.0, 0.0, 10.0)}  # room below for the recoveries
 SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")
@@ -125,7 +126,7 @@ def test_reference_never_asks_for_large_tilt():
         for seed in range(3):
             tp = make_task(name).sample_params(np.random.default_rng(seed))
             ref = reference_trajectory(tp, times)
-            a = ref[:, 6:9] + np.array([0.0, 0.0, X4_FLYER.g])
+            a = ref[:, L.REF_ACC] + np.array([0.0, 0.0, X4_FLYER.g])
             tilt = np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), a[:, 2]))
             assert tilt.max() < 30.0, (name, seed, tilt.max())
 
@@ -269,7 +270,7 @@ def test_adaptive_gain_has_no_measurable_effect_on_a_heavier_inertia():
         runs.append(r["measured"][:, 0])
     assert AGDIGains().g2 > 0.0
     assert np.abs(runs[0][:, :3] - runs[1][:, :3]).max() < 1e-3
-    assert np.degrees(np.abs(runs[0][:, 6:9] - runs[1][:, 6:9]).max()) < 0.01
+    assert np.degrees(np.abs(runs[0][:, L.MEAS_EULER] - runs[1][:, L.MEAS_EULER]).max()) < 0.01
 
 
 def test_agdi_paper_is_registered_with_the_paper_law():

@@ -24,6 +24,7 @@ from quad_gym.dynamics import make_state, simulate, states_to_measured
 from quad_gym.randomization import make_randomization
 from quad_gym.tasks import make_task, reference
 from quad_gym.vehicle import X4_FLYER
+from quad_gym.envs import layout as L
 
 CONTROLLERS = [PID, SE3]
 IDS = ["pid", "se3"]
@@ -76,10 +77,10 @@ def test_zero_error_hover_gives_hover_rotor_speeds(cls):
     assert HOVER == pytest.approx(861.1, abs=0.05)  # sqrt(m g / 4 b)
     c = cls(V, 0.01, 3)
     meas = np.zeros((3, 12))
-    meas[:, 0:3] = (1.0, -2.0, 5.0)
+    meas[:, L.MEAS_POS] = (1.0, -2.0, 5.0)
     meas[:, 8] = 0.3  # any heading
     ref = np.zeros((3, 12))
-    ref[:, 0:3] = meas[:, 0:3]
+    ref[:, L.REF_POS] = meas[:, L.MEAS_POS]
     ref[:, 9] = 0.3
     for _ in range(3):  # stays there: integrators and filters see zero error
         omega = c.compute(meas, ref).copy()
@@ -121,12 +122,12 @@ def test_outputs_within_rotor_limits(cls):
     n = 64
     c = cls(V, 0.01, n)
     meas = np.zeros((n, 12))
-    meas[:, 0:3] = rng.uniform(-5, 5, (n, 3))
-    meas[:, 3:6] = rng.uniform(-5, 5, (n, 3))
-    meas[:, 6:9] = rng.uniform(-1.5, 1.5, (n, 3))
-    meas[:, 9:12] = rng.uniform(-5, 5, (n, 3))
+    meas[:, L.MEAS_POS] = rng.uniform(-5, 5, (n, 3))
+    meas[:, L.MEAS_VEL] = rng.uniform(-5, 5, (n, 3))
+    meas[:, L.MEAS_EULER] = rng.uniform(-1.5, 1.5, (n, 3))
+    meas[:, L.MEAS_RATES] = rng.uniform(-5, 5, (n, 3))
     ref = np.zeros((n, 12))
-    ref[:, 0:3] = rng.uniform(-5, 5, (n, 3))
+    ref[:, L.REF_POS] = rng.uniform(-5, 5, (n, 3))
     ref[:, 9] = rng.uniform(-3, 3, n)
     omega = c.compute(meas, ref)
     assert np.isfinite(omega).all()
@@ -237,7 +238,7 @@ def test_tilt_limit(cls):
     c = cls(V, 0.01, 1)
     m, x = _hover(c, (0, 0, 5), target=(50, 0, 5), seconds=6.0, pos_fail=100.0)
     assert not m["terminated"]
-    assert _euler_tilt_deg(x[:, 6:9]).max() < 32.0  # measured 30.3 / 30.0 deg
+    assert _euler_tilt_deg(x[:, L.MEAS_EULER]).max() < 32.0  # measured 30.3 / 30.0 deg
     assert abs(x[-1, 2] - 5.0) < 0.5
 
 

@@ -21,7 +21,7 @@ def _states(ki=None, mod=None, accel_by_hand=None, n=2, steps=100):
     for _ in range(steps):
         a = np.zeros((n, 4))
         if accel_by_hand is not None:  # the probe's correction, as the residual's action (scale 2 m/s^2)
-            e = env.batch.info[:, L.INFO_MEASURED][:, 0:3] - env.batch.info[:, L.INFO_REF][:, L.REF_POS]
+            e = env.batch.info[:, L.INFO_MEASURED][:, L.MEAS_POS] - env.batch.info[:, L.INFO_REF][:, L.REF_POS]
             integral = np.clip(integral + e * env.batch.dt, -2.0, 2.0)
             a[:, :3] = -accel_by_hand * integral / 2.0
         env.step(a)

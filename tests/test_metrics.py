@@ -8,6 +8,7 @@ import pytest
 
 from quad_gym.metrics import episode_metrics, rmse, wrap_angle
 from quad_gym.stats import bootstrap_ci
+from quad_gym.envs import layout as L
 
 DT = 0.01
 
@@ -92,7 +93,7 @@ def test_attitude_rmse_combines_the_three_angles():
 
 def _reference(n, acc=(0.0, 0.0, 0.0), yaw=0.0):
     ref = np.zeros((n, 12))
-    ref[:, 6:9] = acc
+    ref[:, L.REF_ACC] = acc
     ref[:, 9] = yaw
     return ref
 
@@ -125,7 +126,7 @@ def test_reference_attitude_matches_random_rotations():
     rng = np.random.default_rng(3)
     n = 200
     ref = np.zeros((n, 12))
-    ref[:, 6:9] = rng.normal(0, 3, (n, 3))
+    ref[:, L.REF_ACC] = rng.normal(0, 3, (n, 3))
     ref[:, 9] = rng.uniform(-math.pi, math.pi, n)
     q = reference_attitude(ref)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)

@@ -52,7 +52,7 @@ def test_white_noise_has_the_specified_std_and_no_bias(group, cols):
 def test_bias_random_walk_variance_grows_linearly_in_time():
     walk = 0.02  # m / sqrt(s)
     true, meas, _ = _hover_batch(SensorSpec(pos_bias_walk=walk), steps=101)
-    err = (meas - true)[..., 0:3]
+    err = (meas - true)[..., L.MEAS_POS]
     # Measurement k (k = 1..) carries k walk steps of 0.01 s: variance walk^2 * 0.01 k.
     for k in (25, 100):
         assert err[k].var() == pytest.approx(walk**2 * 0.01 * k, rel=0.12)
@@ -60,7 +60,7 @@ def test_bias_random_walk_variance_grows_linearly_in_time():
 
 def test_turn_on_bias_is_constant_within_an_episode_and_varies_across_episodes():
     true, meas, _ = _hover_batch(SensorSpec(vel_bias=0.05), steps=20)
-    err = (meas - true)[..., 3:6]
+    err = (meas - true)[..., L.MEAS_VEL]
     assert np.allclose(err, err[0], atol=1e-12)
     assert err[0].std() == pytest.approx(0.05, rel=0.08)
 
@@ -68,7 +68,7 @@ def test_turn_on_bias_is_constant_within_an_episode_and_varies_across_episodes()
 def test_attitude_noise_is_a_body_rotation_seen_by_obs_and_measured_euler_alike():
     sigma = 0.01
     true, meas, obs = _hover_batch(SensorSpec(att_noise=sigma), steps=20)
-    err = meas[..., 6:9] - true[..., 6:9]
+    err = meas[..., L.MEAS_EULER] - true[..., L.MEAS_EULER]
     assert err.std() == pytest.approx(sigma, rel=0.05)
     # The observation's rotation matrix is that of the measured Euler angles.
     phi, th, psi = meas[-1, :, 6], meas[-1, :, 7], meas[-1, :, 8]
@@ -84,7 +84,7 @@ def test_observation_is_computed_from_the_measurement():
     true, meas, obs = _hover_batch("onboard", steps=5)
     ref_z = 5.0  # hover task reference height (the start position)
     assert np.allclose(obs[-1][:, L.OBS_POS_ERR][:, 2], (meas[-1][:, 2] - ref_z) / L.OBS_POS_SCALE, atol=1e-6)
-    assert np.allclose(obs[-1][:, L.OBS_RATES], meas[-1][:, 9:12] / L.OBS_RATE_SCALE, atol=1e-6)
+    assert np.allclose(obs[-1][:, L.OBS_RATES], meas[-1][:, L.MEAS_RATES] / L.OBS_RATE_SCALE, atol=1e-6)
     assert not np.allclose(meas, true)
 
 

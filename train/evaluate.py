@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from quad_gym.baselines.rollout import run_episodes as fly
+from quad_gym.envs import layout as L
 from quad_gym.envs.batch import EnvConfig
 from quad_gym.stats import bootstrap_ci, wilson_ci  # wilson_ci: re-exported (one implementation)
 
@@ -67,8 +68,8 @@ def evaluate_episodes(act, env_kwargs: dict, seeds, skip: float = 0.0, max_steps
     for key in ("position_rmse", "position_max", "attitude_rmse_deg", "chatter"):
         out[key] = np.array([r[key] for r in rec], dtype=np.float64)
     if record:
-        out["positions"] = res.rollout.measured[..., 0:3]
-        out["references"] = res.rollout.reference[..., 0:3]
+        out["positions"] = res.rollout.measured[..., L.MEAS_POS]
+        out["references"] = res.rollout.reference[..., L.REF_POS]
     return out
 
 

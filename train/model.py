@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import TrainConfig
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 
+from .config import TrainConfig
 from .inference.augment import augmenter_spec
 
 __all__ = ["make_env", "make_model", "hover_init", "zero_init_residual"]

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym.command_line import user_error
 from quad_gym.baselines.rollout import run_episodes
 from quad_gym.stats import bootstrap_ci
 
@@ -265,8 +266,7 @@ def main(argv=None) -> int:
         out = package(args.src, args.name, args.description, args.retrain, args.bench, args.bench_command,
                       checkpoint=args.checkpoint)
     except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        return user_error(f"error: {e}")
     print(f"shipped {out}")
     return 0
 

@@ -34,17 +34,18 @@ import csv
 import dataclasses
 import json
 import logging
+import os
 import re
 import socket
 import sys
 import threading
 from pathlib import Path
 
+import numpy as np
+
+from quad_gym.command_line import user_error
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.stats import iqm
-import os
-
-import numpy as np
 
 from .config import TrainConfig, best_row, load_config
 from .presets import preset
@@ -343,15 +344,9 @@ def main(argv=None) -> int:
                         ray_address=args.ray_address, connect_timeout=args.connect_timeout,
                         max_concurrent=args.max_concurrent, search_seed=args.search_seed)
     except (ValueError, FileNotFoundError, ConnectionError) as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        return user_error(f"error: {e}", args.debug)
     except ImportError as e:
-        if args.debug:
-            raise
-        print(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", file=sys.stderr)
-        return 2
+        return user_error(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", args.debug)
     print(f"sweep results in {out} (sweep.csv, sweep_summary.csv)")
     return 0
 

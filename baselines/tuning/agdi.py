@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym.envs import layout as L
 from quad_gym.vehicle import X4_FLYER
 
 from ..agdi import AGDI, GDI, D, AGDIGains, nu_floor_for_stability
@@ -129,7 +130,7 @@ class AttitudeNoise:
         z = self._noise[self._next]
         self._next += 1
         self._seen[:] = measured
-        self._seen[:, 6:9] += self.sigma * z[self.stream]
+        self._seen[:, L.MEAS_EULER] += self.sigma * z[self.stream]
         return self.inner.compute(self._seen, reference)
 
 

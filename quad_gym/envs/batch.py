@@ -8,7 +8,6 @@ a batch seeded ``s + i`` replays a single env seeded ``s + i`` bit for bit.
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -24,6 +23,7 @@ from ..wind import WindSpec, make_wind
 from . import kernel
 from . import layout as L
 from .info import INFO_FORMATS, info_views
+from .reference_controller import compute_masked, compute_peek, load_controller
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError", "ResetError"]
 
@@ -273,84 +273,6 @@ class EnvConfig:
     @property
     def observation_size(self) -> int:
         return self.base_observation_size + (L.FILTER_STAGE_OBS_SIZE if self.action_filter_order == 2 else 0)
-
-
-def load_controller(spec, vehicle, dt, num_envs):
-    """Build the residual mode's reference controller from a registered name (``"agdi"``,
-    :mod:`quad_gym.plugins`), a ``"module:Class"`` path, or a factory."""
-    if isinstance(spec, str):
-        from .. import plugins
-
-        try:
-            if ":" in spec:
-                mod, _, name = spec.partition(":")
-                if mod.partition(".")[0] in ("baselines", "train", "bench"):
-                    mod = "quad_gym." + mod  # named before the layers moved under one namespace
-                factory = getattr(importlib.import_module(mod), name)
-            else:
-                factory = plugins.controller_class(spec)
-        except (ImportError, AttributeError, ValueError) as e:
-            raise ValueError(f"reference_controller {spec!r} could not be loaded ({e})") from None
-    else:
-        factory = spec
-    try:
-        controller = factory(vehicle=vehicle, dt=dt, num_envs=num_envs)
-    except TypeError as e:
-        raise ValueError(f"reference_controller {spec!r}: factory(vehicle=, dt=, num_envs=) failed ({e})") from None
-    _check_controller(spec, controller, vehicle, num_envs)
-    return controller
-
-
-def _check_controller(spec, controller, vehicle, num_envs) -> None:
-    """A residual mode's base command must exist and be (N, 4) finite rotor speeds: probed
-    once at construction on hover states (the env resets the controller at every reset)."""
-    if not (callable(getattr(controller, "compute", None)) and callable(getattr(controller, "reset", None))):
-        raise ValueError(f"reference_controller {spec!r} must build an object with reset(mask) and "
-                         f"compute(measured, reference), got {controller!r}")
-    hover = np.zeros((num_envs, 12))
-    hover[:, 2] = 1.0
-    mask = np.ones(num_envs, dtype=np.bool_)
-    controller.reset(mask)
-    out = controller.compute(hover.copy(), hover.copy())
-    controller.reset(mask)
-    shape = np.shape(out)
-    if shape != (num_envs, 4) or not np.all(np.isfinite(np.asarray(out, dtype=np.float64))):
-        raise ValueError(f"reference_controller {spec!r}: compute() must return finite rotor speeds of shape "
-                         f"({num_envs}, 4), got {'shape ' + str(shape) if shape != (num_envs, 4) else out!r}")
-
-
-def _per_env_arrays(controller, n) -> dict:
-    return {k: v for k, v in vars(controller).items() if isinstance(v, np.ndarray) and v.shape[:1] == (n,)}
-
-
-def compute_peek(controller, measured, reference) -> np.ndarray:
-    """``controller.compute`` without side effects: a copy of the command, with every
-    per-env array attribute of the controller (states, diagnostics, outputs) restored."""
-    saved = {k: v.copy() for k, v in _per_env_arrays(controller, measured.shape[0]).items()}
-    out = np.array(controller.compute(measured, reference), dtype=np.float64)
-    for k, v in saved.items():
-        getattr(controller, k)[...] = v
-    return out
-
-
-def compute_masked(controller, measured, reference, mask):
-    """``controller.compute`` for the envs where ``mask`` is True only.
-
-    Every per-env array attribute of the controller (leading axis N: internal states,
-    diagnostics, outputs) keeps its old rows where ``mask`` is False, so envs that start
-    a new episode mid-batch get their first command without advancing the others'
-    controllers twice. A controller may provide its own ``compute_masked`` instead.
-    """
-    own = getattr(controller, "compute_masked", None)
-    if own is not None:
-        return own(measured, reference, mask)
-    n = mask.shape[0]
-    keep = ~mask
-    saved = {k: v[keep].copy() for k, v in _per_env_arrays(controller, n).items()}
-    out = controller.compute(measured, reference)
-    for k, v in saved.items():
-        getattr(controller, k)[keep] = v
-    return out
 
 
 class QuadBatch:
@@ -623,8 +545,8 @@ class QuadBatch:
         applied[:, 3]`` rad/s^2 to its yaw acceleration (the feed-forward terms every
         controller takes; position, velocity and yaw are the task's)."""
         ref = self.info[:, L.INFO_REF].copy()
-        ref[:, L.REF_ACC] += self.accel_scale * applied[:, 0:3]
-        ref[:, L.REF_YAW_ACC] += self.accel_scale * applied[:, 3]
+        ref[:, L.REF_ACC] += self.accel_scale * applied[:, L.ACCEL_ACT_ACC]
+        ref[:, L.REF_YAW_ACC] += self.accel_scale * applied[:, L.ACCEL_ACT_YAW_ACC]
         return ref
 
     def accel_residual_command(self, applied: np.ndarray, peek: bool = False) -> np.ndarray:

@@ -47,6 +47,24 @@ REF_POS = _span(REF_POS_AT, 3)
 REF_VEL = _span(REF_VEL_AT, 3)
 REF_ACC = _span(REF_ACC_AT, 3)
 
+# -- measured: the 12-vector a controller takes (baselines.base.Controller.compute) -------------
+MEAS_POS_AT = 0  # position, world, m
+MEAS_VEL_AT = 3  # velocity, world, m/s
+MEAS_EULER_AT = 6  # roll, pitch, yaw (ZYX), rad
+MEAS_RATES_AT = 9  # body rates p, q, r, rad/s
+MEAS_SIZE = 12
+MEAS_POS = _span(MEAS_POS_AT, 3)
+MEAS_VEL = _span(MEAS_VEL_AT, 3)
+MEAS_EULER = _span(MEAS_EULER_AT, 3)
+MEAS_RATES = _span(MEAS_RATES_AT, 3)
+# Parts of a 3-vector: the horizontal (x, y) of a world-frame vector; roll and pitch of an euler triple.
+HORIZONTAL = slice(0, 2)
+EULER_ROLL_PITCH = slice(0, 2)
+
+# -- residual_accel action (N, 4): acceleration residual (m/s^2 per unit), yaw-acceleration residual --
+ACCEL_ACT_ACC = _span(0, 3)
+ACCEL_ACT_YAW_ACC = 3
+
 # -- observation (float32) --------------------------------------------------------------
 OBS_POS_ERR_AT = 0  # (p - p_ref) / OBS_POS_SCALE
 OBS_VEL_ERR_AT = 3  # (v - v_ref) / OBS_VEL_SCALE
