@@ -11,7 +11,7 @@ What runs
 *Entrants*: the controllers (``--controllers``, default ``agdi,gdi,pid,se3``, flown by
 :func:`baselines.rollout.rollout`), every shipped policy under ``train/policies/<name>/``
 (``--no-shipped`` leaves them out) and any ``--policy PATH[:NAME]`` (a policy folder or a
-model ``.zip``, see :func:`train.policy.load_policy`). A policy flies in its own action
+model ``.zip``, see :func:`train.inference.policy.load_policy`). A policy flies in its own action
 mode (a residual policy on top of its reference controller, AGDI) with deterministic
 actions and its frozen observation normalisation. The env's interface settings
 (``action_mode``, ``residual_scale``, ``reference_controller``, ``control_rate``,
@@ -23,7 +23,7 @@ and runs the rest. Loading a policy never runs code from its files (safetensors 
 a legacy stable-baselines3 ``.zip`` (a pickle) loads only with ``--trust-pickle``.
 
 Policies are evaluated through an exact float64 re-implementation of their MLP actor
-(:func:`train.actor.extract_actor`, checked against the torch forward pass to 1e-4 at load time),
+(:func:`train.inference.actor.extract_actor`, checked against the torch forward pass to 1e-4 at load time),
 computed row by row: a row's action does not depend on the batch around it, so results
 do not depend on chunking, and the workers need neither torch nor stable-baselines3.
 Architectures it does not recognise fall back to torch in fixed, zero-padded batches of

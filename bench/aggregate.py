@@ -1,9 +1,9 @@
 """Aggregate statistics per entrant over its training runs and episodes (``aggregate.*`` files).
 
-A learned entrant may be a *policy set* (:mod:`train.sets`): N seeded training runs, each a
+A learned entrant may be a *policy set* (:mod:`train.inference.sets`): N seeded training runs, each a
 benchmark entrant of its own (``<set>.<run>``), all flying the same episodes. Per scenario and
 per entrant group (a set, or a single controller / policy: a group of one run) this module
-computes, with :mod:`train.aggregate` (the estimators of Agarwal et al. 2021, as in
+computes, with :mod:`quad_gym.stats` (the estimators of Agarwal et al. 2021, as in
 ``rliable``), for position RMSE, max error and chatter: the IQM and the mean with 95 %
 stratified-bootstrap CIs over runs and episodes, the spread across runs (per-run means: min,
 median, max); for success and termination the mean rate with a CI that is the wider of the

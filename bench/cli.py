@@ -73,12 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")
     p.add_argument("--policy", action="append", default=[], metavar="PATH[:NAME]",
                    help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
-                        "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
+                        "config.json, or such a .safetensors file (train.inference.policy.load_policy); loading runs no code "
                         "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
     p.add_argument("--checkpoint", choices=CHECKPOINTS, default="final",
                    help="which policy of a run folder given with --policy (or of each run of a set) flies: its final "
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
-                        "train.scenario_select chose (shipped policies are packaged chosen checkpoints)")
+                        "quad-gym select chose (shipped policies are packaged chosen checkpoints)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
     p.add_argument("--skip-broken", action="store_true",
                    help="run without a requested policy that cannot be loaded (default: that is an error, exit 1)")

@@ -63,7 +63,7 @@ class Job:
     length_cap: float | None = None
     actor: dict | None = None  # policies: extract_actor() arrays (None: load the policy, torch forward)
     policy_env: dict | None = None  # policies: env interface settings (POLICY_ENV_KEYS)
-    obs_augment: dict | None = None  # policies: extra observations (train.obs_integral.augmenter_spec)
+    obs_augment: dict | None = None  # policies: extra observations (train.inference.augment.augmenter_spec)
 
     @property
     def cost(self) -> float:

@@ -56,8 +56,8 @@ def run_checkpoint(path: Path, checkpoint: str) -> Path:
     """The policy of a run folder that ``--checkpoint`` names: ``"best"``, its validation-best
     ``best_policy.safetensors`` (written by ``train.train`` at each new best validation
     evaluation); ``"selected"``, its ``selected_policy.safetensors`` (written by
-    ``train.scenario_select``); or the folder itself when it is a packaged run whose
-    ``policy.*`` is that checkpoint (``train.ship_set`` records ``"policy_checkpoint"`` in its
+    ``bench.select``); or the folder itself when it is a packaged run whose
+    ``policy.*`` is that checkpoint (``train.ship`` records ``"policy_checkpoint"`` in its
     ``run_info.json``). ``"final"``, or a path that is not a run folder, is returned as given."""
     path = Path(path)
     if checkpoint == "final" or not (path.is_dir() and (path / "config.json").exists()):
@@ -100,7 +100,7 @@ def discover_policies(root=None) -> list[tuple[Path, str]]:
 
 
 def expand_sets(specs, log=print):
-    """``[(path, name)]`` with every policy set (train.sets) replaced by its runs, named
+    """``[(path, name)]`` with every policy set (train.inference.sets) replaced by its runs, named
     ``<set>.<run>``; returns ``(specs, sets, skipped)``. A set that does not load (missing run,
     runs with different observation spaces) is one skipped entry with a one-line reason."""
     out, sets, skipped = [], {}, []
@@ -174,7 +174,7 @@ class BenchPlan:
     length_cap: float | None
     chunk: int
     policy_info: dict = field(default_factory=dict)  # entrant name -> {"actor", "policy_env", "obs_augment"}
-    sets: dict = field(default_factory=dict)  # policy set name -> its runs' entrant names (train.sets)
+    sets: dict = field(default_factory=dict)  # policy set name -> its runs' entrant names (train.inference.sets)
     code_id: str = ""
     jobs: list = field(default_factory=list)
     expected: set = field(default_factory=set)  # row keys of the complete run

@@ -193,8 +193,8 @@ def row_key(row) -> tuple:
 
 
 #: The code a row's numbers depend on: the simulator, the controllers and their tuned gains,
-#: the runner and metrics, the float64 policy actor, and the bench code that makes a row.
-_CODE_GLOBS = ("quad_gym/**/*.py", "baselines/*.py", "baselines/tuned/*.json", "train/actor.py", "bench/jobs.py",
+#: the runner and metrics, policy inference (the float64 actor, the augmenters), and the bench code that makes a row.
+_CODE_GLOBS = ("quad_gym/**/*.py", "baselines/*.py", "baselines/tuned/*.json", "train/inference/*.py", "bench/jobs.py",
                "bench/results.py", "bench/scenarios.py")
 
 

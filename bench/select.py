@@ -30,7 +30,7 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
 The chosen policy is copied to ``selected_policy.*`` in its run folder beside
 ``selection.json`` (every candidate's ratios and score, the settings); the bench folder gets
 ``selection.png`` (each run's ratios / bounds against the step, the chosen one marked); ``quad-gym bench
---checkpoint selected`` flies it, ``python -m train.ship_set --checkpoint selected`` ships it.
+--checkpoint selected`` flies it, ``python -m quad_gym.train.ship --checkpoint selected`` ships it.
 
 ``--among trials`` chooses a sweep's setting (:mod:`train.sweep`) instead: every trial's
 validation-best model flies ``--episodes`` validation episodes (seeds ``VALIDATION_SEED_BASE + k``,

@@ -1,4 +1,4 @@
-"""Aggregate statistics over runs and episodes (train/aggregate.py) against hand-computed cases."""
+"""Aggregate statistics over runs and episodes (quad_gym/stats.py) against hand-computed cases."""
 
 import math
 

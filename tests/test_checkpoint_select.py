@@ -1,4 +1,4 @@
-"""The checkpoint choice of a training run (train/checkpoint_select.py, TrainConfig.select_by)."""
+"""The checkpoint choice of a training run (train/config.py, TrainConfig.select_by)."""
 
 import csv
 import math

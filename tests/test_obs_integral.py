@@ -1,4 +1,4 @@
-"""The error-integral observation (train/obs_integral.py): math, training == flying, autoreset, config."""
+"""The error-integral observation (train/inference/augment.py): math, training == flying, autoreset, config."""
 
 import numpy as np
 import pytest

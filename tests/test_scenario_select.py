@@ -1,4 +1,4 @@
-"""``keep_evaluated_policies`` and :mod:`train.scenario_select`: every validation evaluation's
+"""``keep_evaluated_policies`` and :mod:`bench.select`: every validation evaluation's
 policy kept, flown afterwards through the bench on other scenarios, one chosen per run."""
 
 import csv
@@ -104,7 +104,7 @@ def test_selected_policy_is_the_chosen_step_and_flies_as_it_did_in_the_selection
     run0 = shipped / _runs(kept_set)[0].name
     assert json.loads((run0 / "run_info.json").read_text())["policy_checkpoint"] == "selected"
     assert (run0 / "policy.safetensors").read_bytes() == (_runs(kept_set)[0] / "selected_policy.safetensors").read_bytes()
-    assert (run0 / "selection.json").exists() and "chosen by `train.scenario_select`" in (shipped / "README.md").read_text()
+    assert (run0 / "selection.json").exists() and "chosen by `quad-gym select`" in (shipped / "README.md").read_text()
     again = run_bench(tmp_path / "c", scenarios=["waypoints"], controllers=[], policies=[(shipped, "kept")],
                       shipped=False, base=1_500_000_000, checkpoint="selected", report=False, plots=False, **QUIET)
     assert {(r["entrant"].split(".")[1], r["seed"]): r["metrics"]["position_rmse"] for r in again["rows"]} == sel

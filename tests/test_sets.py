@@ -1,4 +1,4 @@
-"""Policy sets (train/sets.py), presets (train/presets.py) and the early stop at a validation RMSE."""
+"""Policy sets (train/inference/sets.py), presets (train/presets.py) and the early stop at a validation RMSE."""
 
 import json
 

@@ -2,7 +2,7 @@
 
 Training side: :mod:`train.vec_env` (SB3 adapter over the batched env), :mod:`train.config`
 (run configuration), :mod:`train.train` (``train(config)``, ``quad-gym train``),
-:mod:`train.policy` (``load_policy``), :mod:`train.actor` (exact float64 actor inference),
+:mod:`train.inference.policy` (``load_policy``), :mod:`train.inference.actor` (exact float64 actor inference),
 :mod:`train.evaluate` (held-out evaluation), :mod:`train.ppo_throughput` (PPO env-steps/s).
 Shipped policies: ``train/policies/<name>/``.
 Nothing here is imported by ``quad_gym`` itself, and importing this package imports

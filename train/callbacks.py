@@ -92,7 +92,7 @@ def _callback_class():
             self.next_ckpt = (t // c.checkpoint_freq + 1) * c.checkpoint_freq if c.checkpoint_freq else None
 
         def score(self, row) -> tuple:
-            """Lower is better (:func:`train.checkpoint_select.selection_score`, the ``select_by`` rule)."""
+            """Lower is better (:func:`train.config.selection_score`, the ``select_by`` rule)."""
             return selection_score(row, self.config.select_by, self.config.select_chatter_max)
 
         def act(self, obs):

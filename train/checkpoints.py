@@ -35,7 +35,7 @@ def _atomic(save_fn, path: Path) -> None:
 
 def save_policy(model, env, folder: Path, prefix: str = "") -> None:
     """``<prefix>policy.safetensors``, ``<prefix>policy.json`` and ``<prefix>obs_norm.json`` in
-    ``folder`` (:func:`train.policy.save_policy_files`: weights and JSON, no pickle)."""
+    ``folder`` (:func:`train.inference.policy.save_policy_files`: weights and JSON, no pickle)."""
     save_policy_files(model, env, folder, prefix=prefix)
 
 

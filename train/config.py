@@ -144,10 +144,10 @@ class TrainConfig:
     # in [-1, 1] (residual=True only; 0: none): the residual costs something wherever it does not help
     residual_penalty: float = 0.0
     # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
-    # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
+    # scaled to [-1, 1] (train.inference.augment; applied identically when the policy flies; 0: off)
     obs_error_integral: float = 0.0
     # observation: append tanh(position error / s) and tanh(velocity error / (s per second)), s this many m:
-    # a steep channel for centimetre errors (train.obs_integral; applied identically when flying; 0: off)
+    # a steep channel for centimetre errors (train.inference.augment; applied identically when flying; 0: off)
     obs_fine_error: float = 0.0
     # warm start (train.warm_start): a fresh run begins from this trained policy folder's weights and
     # observation statistics (a policy set: run k from its run k); None: from random weights
@@ -170,7 +170,7 @@ class TrainConfig:
     eval_episodes: int = 32
     eval_task: str | None = None  # None -> the first training task
     eval_episode_length: float | None = None  # s; None -> the eval task's length
-    # best model (train.checkpoint_select): "return" (highest), "rmse" (fewest crashes, then lowest RMSE) or
+    # best model (selection_score, at the end of this module): "return" (highest), "rmse" (fewest crashes, then lowest RMSE) or
     # "rmse_chatter" (fewest crashes, then lowest RMSE among the evaluations with mean rotor chatter
     # <= select_chatter_max rad/s; those over it rank behind, by how far over)
     select_by: str = "return"
@@ -180,7 +180,7 @@ class TrainConfig:
     eval_initial_noise: float | None = None  # None -> the training initial_noise
     checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
     # also keep the policy of every validation evaluation, as evaluated/step_<timesteps>_policy.* (a few
-    # 10 kB each): lets train.scenario_select choose a checkpoint afterwards on other validation scenarios
+    # 10 kB each): lets quad-gym select (bench.select) choose a checkpoint afterwards on other validation scenarios
     keep_evaluated_policies: bool = False
     max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
     # stop learning at the first validation evaluation with no crash and position RMSE <= this (m; None: never)

@@ -32,7 +32,7 @@ def make_env(config: TrainConfig):
     parts = [QuadAGDIVectorEnv(num_envs=n, autoreset_mode="SameStep", **kw) for n, kw in zip(config.env_split(), config.env_kwargs_list())]
     venv = QuadSB3VecEnv(parts)
     spec = augmenter_spec(config)
-    if spec:  # the error-integral / fine-error observations (train.obs_integral), the same when the policy flies
+    if spec:  # the error-integral / fine-error observations (train.inference.augment), the same when the policy flies
         venv = ErrorIntegralVecEnv(venv, spec["error_integral"], spec["dt"], spec.get("fine_error", 0.0))
     venv = VecMonitor(venv, info_keywords=("termination",))
     if config.tracking_reward > 0:  # optional shaping; VecMonitor above still logs the env's reward

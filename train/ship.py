@@ -56,7 +56,7 @@ POLICIES = SHIPPED_DIR
 RUN_FILES = (CONFIG_FILE, EVALUATIONS_FILE, RUN_INFO_FILE, SELECTION_FILE, STAGES_FILE)
 CHECKPOINTS = {"best": "validation-best checkpoint (`evaluations.csv`)",
                "final": "final policy (its last training step)",
-               "selected": "checkpoint chosen by `train.scenario_select` on the target scenarios (`selection.json`)"}
+               "selected": "checkpoint chosen by `quad-gym select` on the target scenarios (`selection.json`)"}
 
 # The shipped runs. Hyperparameters found on this 2-core machine (see the README of each).
 SPECS = {

@@ -308,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uniform", action="append", default=[], metavar="FIELD=[lo,hi]", help="drawn uniformly per sample")
     p.add_argument("--loguniform", action="append", default=[], metavar="FIELD=[lo,hi]", help="drawn log-uniformly")
     p.add_argument("--samples", type=int, default=1, help="random samples of the --choice/--uniform fields (default 1)")
-    p.add_argument("--seeds", type=int, default=1, help="training runs per setting (train.sets seeds; default 1)")
+    p.add_argument("--seeds", type=int, default=1, help="training runs per setting (train.set_folder.run_seeds; default 1)")
     p.add_argument("--name", default="sweep", help="sweep folder name under --output (default sweep)")
     p.add_argument("--output", default="runs/sweeps", help="parent folder of the sweep folder (default runs/sweeps)")
     p.add_argument("--ray-address", default=None, help="a running Ray cluster (auto, HOST:PORT, ray://HOST:PORT); "

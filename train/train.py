@@ -14,7 +14,7 @@
   two as they were, one line per stage, in ``stages.jsonl`` (a resume may change the config);
 * ``.quad_gym_run``: the marker that makes the folder a run (``--overwrite`` deletes only such folders);
 * ``policy.safetensors`` + ``policy.json`` + ``obs_norm.json``: the final policy (weights,
-  architecture, observation statistics; :mod:`train.policy`, no pickle), also written when
+  architecture, observation statistics; :mod:`train.inference.policy`, no pickle), also written when
   training is interrupted by Ctrl-C / SIGTERM or crashes (``try/finally``);
 * ``best_policy.*``, ``best_obs_norm.json``: the best validation evaluation;
 * ``checkpoints/last_policy.*``, ``last_obs_norm.json`` (with the reward statistics),
@@ -23,7 +23,7 @@
   :mod:`train.safe_state`; legacy ``last.zip`` checkpoints need ``--trust-pickle``);
 * ``evaluations.csv`` and ``curve.png`` (validation learning curve), ``tb/`` (TensorBoard);
 * with ``keep_evaluated_policies``: ``evaluated/step_<steps>_policy.*``, the policy of every
-  validation evaluation (:mod:`train.scenario_select` chooses among them afterwards).
+  validation evaluation (``quad-gym select``, :mod:`bench.select`, chooses among them afterwards).
 
 Steps: (1) seeds and threads; (2) the batched env through the SB3 adapter, VecMonitor and
 VecNormalize; (3) the model (residual: zero-initialised output, so it starts as AGDI; or a

@@ -11,14 +11,14 @@ continue a run exactly).
 
 The source must fly the same env interface: algorithm, action mode, network and env
 observation alike. One change is allowed: the new config may add the fine-error observation
-(``obs_fine_error``, ``train.obs_integral``), whose entries come last. The first layer of the
+(``obs_fine_error``, ``train.inference.augment``), whose entries come last. The first layer of the
 actor and of the critic then gets zero weights for them and the observation statistics mean 0,
 variance 1, so the new run starts out flying exactly as its source did and learns to use them.
 Anything else that differs is a one-line ``ValueError`` naming ``init_policy``.
 
 The new run's ``stages.jsonl`` starts with its source's history (the source's own
 ``stages.jsonl`` lines, then its ``config.json`` and ``run_info.json`` marked
-``"warm_start_from"``), so a run's lineage travels with it (``train.ship_set`` lists it).
+``"warm_start_from"``), so a run's lineage travels with it (``train.ship`` lists it).
 """
 
 from __future__ import annotations

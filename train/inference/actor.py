@@ -1,6 +1,6 @@
 """Batch-invariant inference of a trained SB3 MLP actor, in float64 without torch.
 
-:func:`extract_actor` turns a loaded :class:`train.policy.LearnedPolicy` into plain
+:func:`extract_actor` turns a loaded :class:`train.inference.policy.LearnedPolicy` into plain
 arrays (picklable, no torch); :class:`ExactActor` evaluates them row by row with
 :func:`mlp_forward`, so a row's action does not depend on the batch around it and
 results do not depend on how episodes are chunked into batches. :func:`check_actor`
@@ -74,9 +74,9 @@ def mlp_forward(x, params, table, out):
 
 
 def extract_actor(policy) -> dict | None:
-    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` as plain float64
+    """The deterministic actor of a loaded :class:`train.inference.policy.LearnedPolicy` as plain float64
     arrays (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
-    "obs_size"}``, read from its stored weights (:meth:`train.policy.LearnedPolicy.actor_spec`:
+    "obs_size"}``, read from its stored weights (:meth:`train.inference.policy.LearnedPolicy.actor_spec`:
     PPO/A2C Gaussian or unsquashed gSDE mean, SAC tanh(mean), TD3 mu); None when the
     architecture is not a plain MLP."""
     return policy.actor_spec()

@@ -201,7 +201,7 @@ class LearnedPolicy:
 
     def actor(self):
         """A fresh ``act(env_obs)`` for flying one batch of episodes from their reset: ``act``
-        itself, or, for a policy with the error-integral observation (``train.obs_integral``),
+        itself, or, for a policy with the error-integral observation (``train.inference.augment``),
         an actor that appends it (stateful: one actor per batch of episodes)."""
         return wrap_actor(self.act, augmenter_spec(self.config))
 
