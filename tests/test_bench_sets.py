@@ -83,6 +83,19 @@ def test_ship_set_packages_weights_and_json_only(tiny_set, tmp_path):
     assert load_policy(runs[0][0]).observation_size == 33
 
 
+def test_ship_packages_a_single_run_as_a_set_of_one(tiny_set, tmp_path):
+    from quad_gym.train.inference.sets import load_set
+    from quad_gym.train.ship import package
+
+    (run, name), _ = load_set(tiny_set)
+    out = package(run, "one", "a single run", "retrain", dest_root=tmp_path)
+    (shipped, shipped_name), = load_set(out)
+    assert shipped_name == name and json.loads((out / "set.json").read_text())["runs"] == [name]
+    best = run / "best_policy.safetensors"
+    assert (shipped / "policy.safetensors").read_bytes() == (best if best.exists() else run / "policy.safetensors").read_bytes()
+    assert "Policy set: 1 independently seeded training runs" in (out / "README.md").read_text()
+
+
 def test_ship_set_final_ships_each_runs_last_policy(tiny_set, tmp_path):
     from quad_gym.train.inference.sets import load_set
     from quad_gym.train.ship import package

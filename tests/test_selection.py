@@ -22,3 +22,18 @@ def test_a_crash_makes_a_setting_infeasible_and_none_feasible_picks_least_chatte
     assert sel["chosen"] == {"residual_scale": 0.04}
     sel = select([_row(0.07, 0, 0.02, 3.0), _row(0.04, 0, 0.04, 2.5)], ["residual_scale"])
     assert sel["chosen"] == {"residual_scale": 0.04} and not sel["chosen_feasible"]
+
+
+def test_among_trials_bad_input_is_one_line_naming_it(capsys, tmp_path):
+    from quad_gym.bench.select import main
+
+    cases = [(["--among", "trials", "a", "b"], "give one sweep folder"),
+             (["--among", "trials", str(tmp_path), "--episodes", "0"], "--episodes"),
+             (["--among", "trials", str(tmp_path), "--chatter-ratio", "-1"], "--chatter-ratio"),
+             (["--among", "trials", str(tmp_path), "--tasks", ","], "--tasks"),
+             (["--among", "trials", str(tmp_path)], "sweep.json")]
+    for argv, named in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and named in err, (argv, err)
+    assert list(tmp_path.iterdir()) == []  # nothing written
