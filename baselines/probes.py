@@ -100,7 +100,7 @@ def probe(controller, *, duration=5.0, task="hover", task_options=None, euler0=(
     steps = times.size - 1
     ctrl = make_controller(controller, nominal, dt, n, **(controller_kwargs or {}))
     params = np.repeat(plant.to_array()[None], n, axis=0)
-    state = np.repeat(make_state(position=ref1[0, 0:3], velocity=ref1[0, 3:6], euler=euler0, rates=rates0,
+    state = np.repeat(make_state(position=ref1[0, L.REF_POS], velocity=ref1[0, L.REF_VEL], euler=euler0, rates=rates0,
                                  rotors=(plant.hover_omega,) * 4)[None], n, axis=0)
     delta = _plant_inverse_mixer(plant) @ np.array([thrust_step, *torque_step], dtype=np.float64)
     inject = bool(np.any(delta != 0.0))
@@ -179,7 +179,7 @@ def recovery_metrics(r, tilt_ok_deg=10.0, pos_ok=0.1) -> dict:
     altitude), ``position_max`` (m, largest distance from the reference), ``final_error``
     (m, at the end) and ``crashed``."""
     m, ref, t = r["measured"], r["reference"], r["t"]
-    err = np.linalg.norm(m[..., 0:3] - ref[..., 0:3], axis=-1)
+    err = np.linalg.norm(m[..., L.MEAS_POS] - ref[..., L.REF_POS], axis=-1)
     return {"upright_time": _first_time(tilt_deg(m) < tilt_ok_deg, t), "settle_time": _settle_time(err < pos_ok, t),
             "altitude_loss": np.max(m[0, :, 2] - m[..., 2], axis=0), "position_max": err.max(axis=0),
             "final_error": err[-1], "crashed": r["crashed"]}
@@ -197,9 +197,10 @@ def step_metrics(r, step_time, settle=(1.0, None)) -> dict:
     post = t >= step_time
     a, b = settle
     win = (t >= step_time + a) & (t <= (t[-1] if b is None else step_time + b))
-    att0 = m[pre][..., 6:8].mean(axis=0) if pre.any() else np.zeros((m.shape[1], 2))
-    dev = np.degrees(np.abs(m[..., 6:8] - att0[None]))
-    err = np.linalg.norm(m[..., 0:3] - ref[..., 0:3], axis=-1)
+    roll_pitch = m[..., L.MEAS_EULER][..., L.EULER_ROLL_PITCH]
+    att0 = roll_pitch[pre].mean(axis=0) if pre.any() else np.zeros((m.shape[1], 2))
+    dev = np.degrees(np.abs(roll_pitch - att0[None]))
+    err = np.linalg.norm(m[..., L.MEAS_POS] - ref[..., L.REF_POS], axis=-1)
     yaw = np.degrees(np.abs((m[..., 8] - ref[..., 9] + np.pi) % (2 * np.pi) - np.pi))
     dom = np.abs(np.diff(om[post], axis=0))[:-1].mean(axis=(0, 2))
     return {"att_peak_deg": dev[post].max(axis=(0, 2)), "att_settled_deg": dev[win].mean(axis=(0, 2)),

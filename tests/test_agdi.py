@@ -187,7 +187,7 @@ def _outer(att, acc, yaw=0.0):
     c = AGDI(num_envs=1)
     ref = np.zeros((1, 12))
     ref[0, 2] = 5.0
-    ref[0, 6:9] = acc
+    ref[0, L.REF_ACC] = acc
     ref[0, 9] = yaw
     meas = _at_ref(ref, att=(att[0], att[1], yaw))
     c.compute(meas, ref)
@@ -246,7 +246,7 @@ def test_tilt_newton_step_general_attitude():
         c = AGDI(num_envs=1, gains=AGDIGains(acc_xy_max=20.0))
         ref = np.zeros((1, 12))
         ref[0, 2] = 5.0
-        ref[0, 6:8] = a
+        ref[0, L.REF_ACC][L.HORIZONTAL] = a
         ref[0, 9] = psi
         c.compute(_at_ref(ref, att=(phi, th, psi)), ref)
         assert c.wrench[0, 0] == pytest.approx(T, rel=1e-12)
@@ -297,7 +297,7 @@ def test_attitude_desired_is_the_position_loops_command_before_the_filter():
     c.compute(meas, ref)  # the filter starts at the first command
     meas[0, 0] = 0.05  # then 5 cm off in x: a pitch step the filter only follows gradually
     c.compute(meas, ref)
-    np.testing.assert_array_equal(c.attitude_desired[0, 0:2], c.diag[0, D.ATT_CMD])
+    np.testing.assert_array_equal(c.attitude_desired[0, L.EULER_ROLL_PITCH], c.diag[0, D.ATT_CMD])
     assert c.attitude_desired[0, 2] == c.diag[0, D.ATT_DES][2] == pytest.approx(0.3)
     assert abs(c.attitude_desired[0, 1]) > abs(c.diag[0, D.ATT_DES][1])
     # What the inner loop tracks is the filter's output (base-class attitude_command).

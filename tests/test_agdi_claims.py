@@ -71,9 +71,9 @@ def test_floored_sliding_term_is_the_predicted_linear_stiffness():
     ref = np.zeros((1, 12))
     ref[0, 2] = 5.0
     meas = np.zeros((1, 12))
-    meas[0, 0:3] = ref[0, 0:3]
+    meas[0, L.MEAS_POS] = ref[0, L.REF_POS]
     e = np.array([1e-4, -2e-4, 1.5e-4])
-    meas[0, 6:9] = e
+    meas[0, L.MEAS_EULER] = e
     c.compute(meas, ref)  # first step: the filter starts at the command; nu = max(nu0, nu_min)
     c._state[0, 5] = g.nu_min  # nu at its floor, as in steady flight
     c._state[0, 0] = 0.0  # restart the filter on the same command

@@ -18,6 +18,7 @@ from quad_gym.dynamics import (
     simulate,
     states_to_measured,
 )
+from quad_gym.envs import layout as L
 from quad_gym.vehicle import X4_FLYER, Vehicle, pack_params
 
 DT = 0.002  # physics step of the default env (500 Hz)
@@ -179,7 +180,7 @@ def test_gimbal_lock_and_flip_stay_finite(case):
         assert np.all(np.isfinite(x))
         states_to_measured(x[None], meas)
         assert np.all(np.isfinite(meas))
-        phi, theta, psi = meas[0, 6:9]
+        phi, theta, psi = meas[0, L.MEAS_EULER]
         assert -math.pi <= phi <= math.pi and -math.pi / 2 <= theta <= math.pi / 2 and -math.pi <= psi <= math.pi
         thetas.append(theta)
     if case == "flip":
