@@ -23,9 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_gym.metrics import WAYPOINT_TOLERANCE, bootstrap_ci
+from quad_gym.envs import layout as L
+from quad_gym.metrics import WAYPOINT_TOLERANCE
+from quad_gym.stats import bootstrap_ci
+from quad_gym.vehicle import X4_FLYER
 
 from .rollout import controller_names, run_episodes
+from .agdi import AGDIGains, D, particular_torques
 
 SCENARIOS = {
     "A": {"task": "waypoints", "wind": "none", "randomize": "none", "skip": 0.0},
@@ -65,10 +69,10 @@ def summarize(rows) -> dict:
 
 # -- figures ------------------------------------------------------------------------------
 def _plt():
-    import matplotlib
+    import matplotlib  # matplotlib (the plot extra): only when plotting
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib (the plot extra): only when plotting
 
     return plt
 
@@ -85,16 +89,21 @@ def _equal_axes(ax, points, min_half_span=0.5):
     ax.set_box_aspect((1, 1, 1))
 
 
+def _path_panel(ax, ref, meas, title):
+    """The 3-D path against the reference, equal axes."""
+    ax.plot(*ref[:, L.REF_POS].T, "k--", lw=1, label="reference")
+    ax.plot(*meas[:, L.MEAS_POS].T, "C0", lw=1.2, label="AGDI")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    _equal_axes(ax, np.concatenate([ref[:, L.REF_POS], meas[:, L.MEAS_POS]]))
+    ax.set_title(title)
+
+
 def _paths_figure(plt, ep, title, path, first_panel):
     fig = plt.figure(figsize=(13, 9))
     t, meas, ref = ep["t"], ep["measured"], ep["reference"]
     ax = fig.add_subplot(2, 2, 1, projection="3d") if first_panel == "path" else fig.add_subplot(2, 2, 1)
     if first_panel == "path":
-        ax.plot(*ref[:, 0:3].T, "k--", lw=1, label="reference")
-        ax.plot(*meas[:, 0:3].T, "C0", lw=1.2, label="AGDI")
-        ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-        _equal_axes(ax, np.concatenate([ref[:, 0:3], meas[:, 0:3]]))
-        ax.set_title("(a) path")
+        _path_panel(ax, ref, meas, "(a) path")
     else:
         for j, c in enumerate("xyz"):
             ax.plot(t, ep["wind"][:, j], label=f"wind {c}")
@@ -103,11 +112,7 @@ def _paths_figure(plt, ep, title, path, first_panel):
     ax.legend(fontsize=8)
     ax = fig.add_subplot(2, 2, 2, projection="3d") if first_panel == "wind" else fig.add_subplot(2, 2, 2)
     if first_panel == "wind":
-        ax.plot(*ref[:, 0:3].T, "k--", lw=1, label="reference")
-        ax.plot(*meas[:, 0:3].T, "C0", lw=1.2, label="AGDI")
-        ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-        _equal_axes(ax, np.concatenate([ref[:, 0:3], meas[:, 0:3]]))
-        ax.set_title("(b) tracking")
+        _path_panel(ax, ref, meas, "(b) tracking")
         ax.legend(fontsize=8)
     else:
         for j, c in enumerate("xyz"):
@@ -133,8 +138,6 @@ def _paths_figure(plt, ep, title, path, first_panel):
 
 
 def _internals_figure(plt, r, path):
-    from .agdi import D
-
     diag = r.extras.get("diag")
     if diag is None:
         return False
@@ -156,9 +159,6 @@ def _internals_figure(plt, r, path):
 
 def _pinv_figure(plt, r, path) -> dict:
     """Plain Moore-Penrose A+B against the scaled A*B on scenario B's recorded states."""
-    from .agdi import D, AGDIGains, particular_torques
-    from quad_gym.vehicle import X4_FLYER
-
     diag = r.extras.get("diag")
     if diag is None:
         return {}

@@ -11,7 +11,7 @@ What runs
 *Entrants*: the controllers (``--controllers``, default ``agdi,gdi,pid,se3``, flown by
 :func:`baselines.rollout.rollout`), every shipped policy under ``train/policies/<name>/``
 (``--no-shipped`` leaves them out) and any ``--policy PATH[:NAME]`` (a policy folder or a
-model ``.zip``, see :func:`train.policy.load_policy`). A policy flies in its own action
+model ``.zip``, see :func:`train.inference.policy.load_policy`). A policy flies in its own action
 mode (a residual policy on top of its reference controller, AGDI) with deterministic
 actions and its frozen observation normalisation. The env's interface settings
 (``action_mode``, ``residual_scale``, ``reference_controller``, ``control_rate``,
@@ -23,7 +23,7 @@ and runs the rest. Loading a policy never runs code from its files (safetensors 
 a legacy stable-baselines3 ``.zip`` (a pickle) loads only with ``--trust-pickle``.
 
 Policies are evaluated through an exact float64 re-implementation of their MLP actor
-(:func:`train.actor.extract_actor`, checked against the torch forward pass to 1e-4 at load time),
+(:func:`train.inference.actor.extract_actor`, checked against the torch forward pass to 1e-4 at load time),
 computed row by row: a row's action does not depend on the batch around it, so results
 do not depend on chunking, and the workers need neither torch nor stable-baselines3.
 Architectures it does not recognise fall back to torch in fixed, zero-padded batches of
@@ -49,7 +49,7 @@ Outputs (``--out``, default ``results/bench``)
 * ``traces.jsonl``: per episode, the position error at 10 Hz, and for episode 0 of each
   scenario the path and reference at 20 Hz (for the plots).
 * ``summary.csv``: per (scenario, entrant), the mean and 95 % bootstrap CI
-  (:func:`quad_gym.metrics.bootstrap_ci`, seed 0, over episodes ordered by seed) of every
+  (:func:`quad_gym.stats.bootstrap_ci`, seed 0, over episodes ordered by seed) of every
   metric; the ``timing_*`` columns are measurements, not deterministic.
 * ``table.txt`` (the table printed at the end), ``report.md`` and its PNG plots.
 

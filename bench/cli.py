@@ -11,10 +11,13 @@ import os
 import shlex
 import sys
 from pathlib import Path
+import signal
+import threading
 
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.safe_io import UnsafePathError
 from quad_gym.vehicle import VEHICLE_PRESETS
+from quad_gym.train.inference.policy import TRUST_PICKLE_HELP
 
 from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
 from .results import RESULTS_FILE, BenchOutputError
@@ -58,9 +61,6 @@ def _unsafe_to_raise(frame) -> bool:
 
 def _sigterm_as_interrupt():
     """Make SIGTERM raise :class:`Terminated` in the main thread (returns the previous handler)."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         return None
 
@@ -85,18 +85,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "summary.csv, table.txt and report.md with PNG plots.",
         formatter_class=_HelpFormatter,
     )
-    from quad_gym.train.inference.policy import TRUST_PICKLE_HELP
 
     p.add_argument("--controllers", default=",".join(controller_names()),
                    help=f"comma-separated registered controllers ({', '.join(controller_names())}), or 'none'")
     p.add_argument("--policy", action="append", default=[], metavar="PATH[:NAME]",
                    help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
-                        "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
+                        "config.json, or such a .safetensors file (train.inference.policy.load_policy); loading runs no code "
                         "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
     p.add_argument("--checkpoint", choices=CHECKPOINTS, default="final",
                    help="which policy of a run folder given with --policy (or of each run of a set) flies: its final "
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
-                        "train.scenario_select chose (shipped policies are packaged chosen checkpoints)")
+                        "quad-gym select chose (shipped policies are packaged chosen checkpoints)")
     p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
     p.add_argument("--allow-import", action="append", default=[], metavar="MODULE",
                    help="let a policy's config.json name a reference controller 'MODULE:attr' that is not a "
@@ -213,8 +212,6 @@ def main(argv=None) -> int:
         return 1
     finally:
         if previous is not None:
-            import signal
-
             signal.signal(signal.SIGTERM, previous)
     print(res["table"])
     if res["plan"].sets:  # policy sets: the aggregates over their runs (all entrants: aggregate.txt)

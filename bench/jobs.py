@@ -14,6 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quad_gym.baselines.rollout import episode_record, policy_rollout, rollout
+from quad_gym.envs import layout as L
+from quad_gym.envs.batch import EnvConfig
+from quad_gym.train.inference.actor import ExactActor, PaddedActor
+from quad_gym.train.inference.augment import wrap_actor
+from quad_gym.train.inference.policy import load_policy
+
 from .results import clean, round_list, versions
 from .scenarios import get_scenario
 
@@ -57,7 +64,7 @@ class Job:
     length_cap: float | None = None
     actor: dict | None = None  # policies: extract_actor() arrays (None: load the policy, torch forward)
     policy_env: dict | None = None  # policies: env interface settings (POLICY_ENV_KEYS)
-    obs_augment: dict | None = None  # policies: extra observations (train.obs_integral.augmenter_spec)
+    obs_augment: dict | None = None  # policies: extra observations (train.inference.augment.augmenter_spec)
 
     @property
     def cost(self) -> float:
@@ -77,8 +84,6 @@ _POLICY_CACHE: dict = {}
 def _load_cached_policy(entrant: Entrant):
     pol = _POLICY_CACHE.get(entrant.id)
     if pol is None:
-        from quad_gym.train.inference.policy import load_policy
-
         pol = load_policy(entrant.path, torch_threads=1, trust_pickle=entrant.trust_pickle,  # 1 thread: same numbers
                           allow_imports=entrant.allow_imports)
         _POLICY_CACHE.clear()  # one policy at a time per process is plenty
@@ -100,8 +105,6 @@ def policy_env_kwargs(policy_env: dict | None, scenario_kwargs: dict) -> dict:
 
 def episode_row(sc, r, n: int, task_spec) -> dict:
     """Metrics of episode ``n`` of rollout ``r`` on scenario ``sc`` (:func:`baselines.rollout.episode_record`)."""
-    from quad_gym.baselines.rollout import episode_record
-
     return episode_record(r, n, skip=sc.skip, bound=sc.bound, task=task_spec, waypoint_tolerance=sc.waypoint_tolerance)
 
 
@@ -111,10 +114,6 @@ def cap_tag(cap) -> str:
 
 def run_job(job: Job) -> dict:
     """Fly a job's episodes as one batch; returns ``{"rows": [...], "traces": [...]}``."""
-    from quad_gym.baselines.rollout import policy_rollout, rollout
-    from quad_gym.envs.batch import EnvConfig
-    from quad_gym.train.inference.actor import ExactActor, PaddedActor
-
     sc = get_scenario(job.scenario)
     env_kw = sc.env_kwargs(job.full)
     if job.length_cap is not None:
@@ -135,7 +134,6 @@ def run_job(job: Job) -> dict:
                 kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
-        from quad_gym.train.inference.augment import wrap_actor
 
         r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task
@@ -160,7 +158,7 @@ def run_job(job: Job) -> dict:
             "versions": vers,
         })
         ep = r.episode(n)
-        err = np.linalg.norm(ep["measured"][:, 0:3] - ep["reference"][:, 0:3], axis=1)
+        err = np.linalg.norm(ep["measured"][:, L.MEAS_POS] - ep["reference"][:, L.REF_POS], axis=1)
         tr = {"scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id,
               "episode": int(e), "seed": int(seed), "dt": dt * stride_e, "error": round_list(err[::stride_e]),
               "terminated": bool(r.termination[n])}

@@ -4,17 +4,23 @@ loaded once here to check it) and the jobs of the episodes not yet in the result
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quad_gym import safe_io, train
+from quad_gym import safe_io
 from quad_gym.baselines.rollout import controller_class
+from quad_gym.envs.batch import EnvConfig
+from quad_gym.train.inference.actor import check_actor, extract_actor
+from quad_gym.train.inference.augment import augmenter_spec
+from quad_gym.train.inference.policy import load_policy, policy_files
+from quad_gym.train.inference.sets import is_set, load_set
+from quad_gym.train.run_folder import SHIPPED_DIR  # the shipped policies: train/policies/<name>/
 
 from . import results
 from .jobs import Entrant, Job, cap_tag, policy_interface
 from .results import file_hash
 from .scenarios import get_scenario
-from quad_gym.train.inference.sets import is_set, load_set
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "run_checkpoint", "CHECKPOINTS",
@@ -22,8 +28,6 @@ __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_po
 
 DEFAULT_EPISODES = 32
 DEFAULT_CHUNK = 32
-#: Shipped policies: ``train/policies/<name>/``.
-SHIPPED_DIR = Path(train.__file__).resolve().parent / "policies"
 
 
 def policy_name_from_path(path: Path) -> str:
@@ -52,8 +56,8 @@ def run_checkpoint(path: Path, checkpoint: str) -> Path:
     """The policy of a run folder that ``--checkpoint`` names: ``"best"``, its validation-best
     ``best_policy.safetensors`` (written by ``train.train`` at each new best validation
     evaluation); ``"selected"``, its ``selected_policy.safetensors`` (written by
-    ``train.scenario_select``); or the folder itself when it is a packaged run whose
-    ``policy.*`` is that checkpoint (``train.ship_set`` records ``"policy_checkpoint"`` in its
+    ``bench.select``); or the folder itself when it is a packaged run whose
+    ``policy.*`` is that checkpoint (``train.ship`` records ``"policy_checkpoint"`` in its
     ``run_info.json``). ``"final"``, or a path that is not a run folder, is returned as given."""
     path = Path(path)
     if checkpoint == "final" or not (path.is_dir() and (path / "config.json").exists()):
@@ -96,7 +100,7 @@ def discover_policies(root=None) -> list[tuple[Path, str]]:
 
 
 def expand_sets(specs, log=print, allow_imports=()):
-    """``[(path, name)]`` with every policy set (train.sets) replaced by its runs, named
+    """``[(path, name)]`` with every policy set (train.inference.sets) replaced by its runs, named
     ``<set>.<run>``; returns ``(specs, sets, skipped)``. A set that does not load (missing run,
     runs with different observation spaces) is one skipped entry with a one-line reason."""
     out, sets, skipped = [], {}, []
@@ -120,9 +124,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False, allow_imp
     ``info = {"actor": extract_actor(...) or None, "policy_env": {...}}``. Loading runs no code
     from the files (safetensors + JSON) unless ``trust_pickle`` lets a legacy SB3 zip load."""
     try:
-        from quad_gym.train.inference.actor import check_actor, extract_actor
-        from quad_gym.train.inference.policy import load_policy, policy_files
-
         files = policy_files(path)
         pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle, allow_imports=allow_imports)
         cfg = pol.config
@@ -133,7 +134,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False, allow_imp
         for key, modes in MODE_ONLY_KEYS.items():  # settings another action mode would not accept
             if policy_env.get("action_mode") not in modes:
                 policy_env.pop(key, None)
-        from quad_gym.envs.batch import EnvConfig
 
         EnvConfig(**policy_env)  # an interface this env supports
         actor = extract_actor(pol)
@@ -149,7 +149,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False, allow_imp
         ent = Entrant(name=name, kind="policy", path=str(Path(path).resolve()),
                       fingerprint=f"{name}-{file_hash(files)}", detail=detail, trust_pickle=trust_pickle,
                       allow_imports=tuple(allow_imports))
-        from quad_gym.train.inference.augment import augmenter_spec
 
         return ent, {"actor": actor, "policy_env": policy_env, "obs_augment": augmenter_spec(cfg)}, None
     except ImportError as e:
@@ -171,8 +170,6 @@ def _controller_label(ref: str) -> str:
 
 
 def _has_torch() -> bool:
-    import importlib.util
-
     return importlib.util.find_spec("torch") is not None and importlib.util.find_spec("stable_baselines3") is not None
 
 
@@ -187,7 +184,7 @@ class BenchPlan:
     length_cap: float | None
     chunk: int
     policy_info: dict = field(default_factory=dict)  # entrant name -> {"actor", "policy_env", "obs_augment"}
-    sets: dict = field(default_factory=dict)  # policy set name -> its runs' entrant names (train.sets)
+    sets: dict = field(default_factory=dict)  # policy set name -> its runs' entrant names (train.inference.sets)
     code_id: str = ""
     jobs: list = field(default_factory=list)
     expected: set = field(default_factory=set)  # row keys of the complete run

@@ -7,6 +7,7 @@ import warnings
 import numpy as np
 
 from quad_gym.safe_io import save_figure
+from quad_gym.envs import layout as L
 
 from .report import METRICS, TIMING, entrant_colors
 from .scenarios import get_scenario
@@ -15,10 +16,10 @@ __all__ = ["make_plots", "plot_paths", "plot_errors", "plot_bars"]
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # matplotlib (the plot extra): only when plotting
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib (the plot extra): only when plotting
 
     plt.rcParams.update({"font.size": 10, "axes.titlesize": 11, "figure.dpi": 110, "savefig.dpi": 110,
                          "axes.grid": True, "grid.alpha": 0.3})
@@ -60,7 +61,7 @@ def plot_paths(plt, sname, traces, names, colors, path, styles=None):
         if len(e):
             ax2.plot(e[-1, 0], e[-1, 1], marker="x" if ended else "o", color=colors[name], ms=5)
             if not ended:
-                lim = max(lim, float(np.max(np.abs(e[:, 0:2]))))
+                lim = max(lim, float(np.max(np.abs(e[:, L.HORIZONTAL]))))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
@@ -220,7 +221,7 @@ def make_plots(out, summary, plan, traces, progress=False) -> list:
     bar = None
     if progress:
         try:
-            from tqdm.auto import tqdm
+            from tqdm.auto import tqdm  # tqdm (optional): only for a progress bar
 
             bar = tqdm(total=len(tasks), desc="plots", unit="plot", dynamic_ncols=True)
         except ImportError:

@@ -27,9 +27,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from quad_gym import safe_io
+import quad_gym
 
 __all__ = ["BENCH_VERSION", "RESULTS_FILE", "TRACES_FILE", "read_jsonl", "row_key", "code_fingerprint",
            "JsonlWriter", "file_hash", "clean", "round_list", "versions", "git_commit", "ReadStats", "row_checksum",
@@ -76,16 +78,12 @@ def round_list(a, digits=4):
 
 
 def versions(kind: str) -> dict:
-    import numba
-
-    import quad_gym
-
     v = {"bench": BENCH_VERSION, "quad_gym": quad_gym.__version__, "numpy": np.__version__,
          "numba": numba.__version__, "python": platform.python_version()}
     if kind == "policy" and "torch" in sys.modules:
         try:
-            import stable_baselines3
-            import torch
+            import stable_baselines3  # SB3 (the rl extra), loaded already: only to read its version
+            import torch  # torch (the rl extra), loaded already: only to read its version
 
             v["torch"] = torch.__version__
             v["stable_baselines3"] = stable_baselines3.__version__
@@ -202,8 +200,8 @@ def row_key(row) -> tuple:
 
 
 #: The code a row's numbers depend on: the simulator, the controllers and their tuned gains,
-#: the runner and metrics, the float64 policy actor, and the bench code that makes a row.
-_CODE_GLOBS = ("quad_gym/**/*.py", "baselines/*.py", "baselines/tuned/*.json", "train/actor.py", "bench/jobs.py",
+#: the runner and metrics, policy inference (the float64 actor, the augmenters), and the bench code that makes a row.
+_CODE_GLOBS = ("quad_gym/**/*.py", "baselines/*.py", "baselines/tuned/*.json", "train/inference/*.py", "bench/jobs.py",
                "bench/results.py", "bench/scenarios.py")
 
 
@@ -319,7 +317,7 @@ class OutputLock:
 
     def __enter__(self):
         try:
-            import fcntl
+            import fcntl  # POSIX only: the file lock
         except ImportError:  # pragma: no cover - not POSIX: no lock
             return self
         try:
@@ -345,7 +343,7 @@ class OutputLock:
 
     def __exit__(self, *exc):
         if self.f is not None:
-            import fcntl
+            import fcntl  # POSIX only: the file lock
 
             fcntl.flock(self.f.fileno(), fcntl.LOCK_UN)
             self.f.close()

@@ -183,7 +183,7 @@ def check_writable_folder(folder, what: str = "output folder") -> Path:
 
 
 def _temp_file(path: Path) -> tuple[int, Path]:
-    for k in range(100):
+    for _ in range(100):
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
         try:
             return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, 0o666), tmp

@@ -32,6 +32,7 @@ from quad_gym.baselines.rollout import run_episodes
 from quad_gym.baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
 from quad_gym.tasks import make_task, reference_trajectory
 from quad_gym.vehicle import CRAZYFLIE2, HUMMINGBIRD, X4_FLYER, P
+from quad_gym.envs import layout as L
 
 G = X4_FLYER.g
 M = X4_FLYER.mass
@@ -40,9 +41,10 @@ M = X4_FLYER.mass
 def _at_ref(ref, att=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)):
     """A measured state sitting exactly on the reference (zero position/velocity error)."""
     meas = np.zeros((ref.shape[0], 12))
-    meas[:, 0:6] = ref[:, 0:6]
-    meas[:, 6:9] = att
-    meas[:, 9:12] = rates
+    meas[:, L.MEAS_POS] = ref[:, L.REF_POS]
+    meas[:, L.MEAS_VEL] = ref[:, L.REF_VEL]
+    meas[:, L.MEAS_EULER] = att
+    meas[:, L.MEAS_RATES] = rates
     return meas
 
 
@@ -185,7 +187,7 @@ def _outer(att, acc, yaw=0.0):
     c = AGDI(num_envs=1)
     ref = np.zeros((1, 12))
     ref[0, 2] = 5.0
-    ref[0, 6:9] = acc
+    ref[0, L.REF_ACC] = acc
     ref[0, 9] = yaw
     meas = _at_ref(ref, att=(att[0], att[1], yaw))
     c.compute(meas, ref)
@@ -223,7 +225,7 @@ def test_tilt_exact_at_fixed_point(a):
 
 def _f_xy(T, phi, theta, psi):
     """Horizontal acceleration of thrust T at attitude (phi, theta, psi), eq (20) z-up."""
-    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+    cf, sf, _ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
                               math.cos(psi), math.sin(psi))
     return T / M * np.array([cp * st * cf + sp * sf, sp * st * cf - cp * sf])
 
@@ -244,7 +246,7 @@ def test_tilt_newton_step_general_attitude():
         c = AGDI(num_envs=1, gains=AGDIGains(acc_xy_max=20.0))
         ref = np.zeros((1, 12))
         ref[0, 2] = 5.0
-        ref[0, 6:8] = a
+        ref[0, L.REF_ACC][L.HORIZONTAL] = a
         ref[0, 9] = psi
         c.compute(_at_ref(ref, att=(phi, th, psi)), ref)
         assert c.wrench[0, 0] == pytest.approx(T, rel=1e-12)
@@ -295,7 +297,7 @@ def test_attitude_desired_is_the_position_loops_command_before_the_filter():
     c.compute(meas, ref)  # the filter starts at the first command
     meas[0, 0] = 0.05  # then 5 cm off in x: a pitch step the filter only follows gradually
     c.compute(meas, ref)
-    np.testing.assert_array_equal(c.attitude_desired[0, 0:2], c.diag[0, D.ATT_CMD])
+    np.testing.assert_array_equal(c.attitude_desired[0, L.EULER_ROLL_PITCH], c.diag[0, D.ATT_CMD])
     assert c.attitude_desired[0, 2] == c.diag[0, D.ATT_DES][2] == pytest.approx(0.3)
     assert abs(c.attitude_desired[0, 1]) > abs(c.diag[0, D.ATT_DES][1])
     # What the inner loop tracks is the filter's output (base-class attitude_command).

@@ -315,7 +315,8 @@ def test_results_appends_never_follow_a_link(tmp_path, victim):
 
 def test_train_config_and_set_files_are_written_through_safe_io(tmp_path, victim):
     from quad_gym.train.config import TrainConfig
-    from quad_gym.train.inference.sets import SET_FILE, refresh_set_config
+    from quad_gym.train.run_folder import SET_FILE
+    from quad_gym.train.set_folder import refresh_set_config
 
     (tmp_path / "config.json").symlink_to(victim)
     with pytest.raises(UnsafePathError):

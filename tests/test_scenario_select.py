@@ -1,4 +1,4 @@
-"""``keep_evaluated_policies`` and :mod:`train.scenario_select`: every validation evaluation's
+"""``keep_evaluated_policies`` and :mod:`bench.select`: every validation evaluation's
 policy kept, flown afterwards through the bench on other scenarios, one chosen per run."""
 
 import csv
@@ -13,8 +13,9 @@ pytest.importorskip("stable_baselines3")
 from quad_gym.bench.run import BrokenEntrantError, run_bench  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
 from quad_gym.bench.select import _ratios, evaluated_policies, main, misses, parse_bounds, score, select  # noqa: E402
-from quad_gym.train.inference.sets import SET_FILE, train_set  # noqa: E402
-from quad_gym.train.ship_set import package  # noqa: E402
+from quad_gym.train.inference.sets import SET_FILE  # noqa: E402
+from quad_gym.train.train import train_set  # noqa: E402
+from quad_gym.train.ship import package  # noqa: E402
 
 # a residual on AGDI: its first evaluation (step 0) is AGDI itself
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
@@ -103,7 +104,7 @@ def test_selected_policy_is_the_chosen_step_and_flies_as_it_did_in_the_selection
     run0 = shipped / _runs(kept_set)[0].name
     assert json.loads((run0 / "run_info.json").read_text())["policy_checkpoint"] == "selected"
     assert (run0 / "policy.safetensors").read_bytes() == (_runs(kept_set)[0] / "selected_policy.safetensors").read_bytes()
-    assert (run0 / "selection.json").exists() and "chosen by `train.scenario_select`" in (shipped / "README.md").read_text()
+    assert (run0 / "selection.json").exists() and "chosen by `quad-gym select`" in (shipped / "README.md").read_text()
     again = run_bench(tmp_path / "c", scenarios=["waypoints"], controllers=[], policies=[(shipped, "kept")],
                       shipped=False, base=1_500_000_000, checkpoint="selected", report=False, plots=False, **QUIET)
     assert {(r["entrant"].split(".")[1], r["seed"]): r["metrics"]["position_rmse"] for r in again["rows"]} == sel

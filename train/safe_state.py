@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
+
+from quad_gym import safe_io
 
 __all__ = ["save_state", "load_state", "FORMAT"]
 
@@ -64,7 +67,7 @@ def _decode(node, tensors: dict, as_torch: bool):
         if "__tensor__" in node:
             arr = tensors[node["__tensor__"]]
             if as_torch and node.get("torch"):
-                import torch
+                import torch  # torch (the rl extra): only when tensors are asked for
 
                 return torch.from_numpy(np.array(arr))  # a writable copy
             return arr
@@ -85,27 +88,21 @@ def save_state(path, tree) -> None:
     path = Path(path)
     tensors: dict = {}
     meta = json.dumps(_encode(tree, tensors, ""), allow_nan=False)
-    from safetensors.numpy import save
+    from safetensors.numpy import save  # safetensors (the rl / bench extra): only when reading or writing weights
 
-    from quad_gym.safe_io import write_bytes
-
-    write_bytes(path, save(tensors, metadata={"format": FORMAT, "tree": meta}), "training state")
+    safe_io.write_bytes(path, save(tensors, metadata={"format": FORMAT, "tree": meta}), "training state")
 
 
 def load_state(path, as_torch: bool = False):
     """The tree saved by :func:`save_state`; ``ValueError`` naming the file if it is not one
     (read bounded, a regular file only: quad_gym.safe_io)."""
-    import struct
-
-    from safetensors.numpy import load
-
-    from quad_gym.safe_io import WEIGHTS_MAX_BYTES, read_bytes
+    from safetensors.numpy import load  # safetensors (the rl / bench extra): only when reading or writing weights
 
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"state file not found: {path}")
     try:
-        data = read_bytes(path, "state file", WEIGHTS_MAX_BYTES)
+        data = safe_io.read_bytes(path, "state file", safe_io.WEIGHTS_MAX_BYTES)
         (n,) = struct.unpack("<Q", data[:8])
         meta = json.loads(data[8:8 + n].decode("utf-8")).get("__metadata__") or {}
         tensors = load(data)

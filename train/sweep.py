@@ -34,16 +34,24 @@ import csv
 import dataclasses
 import json
 import logging
+import os
 import re
 import socket
 import sys
 import threading
 from pathlib import Path
 
-from quad_gym import safe_io
+import numpy as np
 
-from .checkpoint_select import best_row
-from .config import _SAFE_NAME_RULE, TrainConfig, _is_safe_name, load_config
+from quad_gym import safe_io
+from quad_gym.command_line import user_error
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+from quad_gym.stats import iqm
+
+from .config import _SAFE_NAME_RULE, TrainConfig, _is_safe_name, best_row, load_config
+from .presets import preset
+from .set_folder import run_seeds
+from .train import train
 
 __all__ = ["parse_space", "validate_space", "trial_name", "run_sweep", "main", "connect_ray"]
 
@@ -87,7 +95,7 @@ def parse_space(grid=(), choice=(), uniform=(), loguniform=()) -> dict:
 def validate_space(base: TrainConfig, space: dict) -> None:
     """Every field a TrainConfig field, every value (range ends) valid on ``base``: else a
     one-line ``ValueError`` naming the field and the value."""
-    for field, (kind, values) in space.items():
+    for field, (_kind, values) in space.items():
         if field not in FIELDS:
             raise ValueError(f"sweep space: unknown TrainConfig field {field!r}")
         if field in RESERVED:
@@ -126,8 +134,6 @@ def _best_row(run_dir: Path, select_by: str, chatter_max: float | None = None) -
 
 def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
     """One trial: train (or resume, or skip a finished run) and return its validation numbers."""
-    from .train import train
-
     params = dict(params)
     cfg = TrainConfig.from_dict({**base, **params, "output_dir": sweep_dir, "run_name": trial_name(params)})
     run_dir = Path(sweep_dir) / cfg.name
@@ -140,32 +146,9 @@ def run_trial(params: dict, base: dict, sweep_dir: str) -> dict:
     return {"trial": cfg.name, "status": status, **_best_row(run_dir, cfg.select_by, cfg.select_chatter_max)}
 
 
-def _status(info_f: Path):
-    info = safe_io.read_json(info_f, "run info file")
-    return info.get("status") if isinstance(info, dict) else None
-
-
-def check_sweep_target(base: TrainConfig, space: dict, name: str, output) -> None:
-    """Before any trial: ``name`` is one plain folder name (the rule of ``train --name``), ``output``
-    is not a file, and every trial evaluates (a sweep ranks trials by their validation evaluations)."""
-    if not _is_safe_name(name):
-        raise ValueError(f"--name {name!r}: the sweep folder must be one plain folder name inside --output "
-                         f"({_SAFE_NAME_RULE})")
-    if Path(output).exists() and not Path(output).is_dir():
-        raise ValueError(f"--output {output} is a file, not a folder")
-    evals = [base.eval_freq, *space.get("eval_freq", ("grid", []))[1]]  # the base and every swept value
-    if any(not v for v in evals):
-        raise ValueError("eval_freq=0: a sweep ranks its trials by their validation evaluations, so every trial "
-                         "needs eval_freq > 0 (env steps between evaluations)")
-
-
 def _warm_up(base: TrainConfig) -> None:
     """Compile (or load from numba's cache) every kernel the trials use, once, here: N workers
     compiling the same kernels at once waste N-1 compiles (and, niced by Ray, take minutes)."""
-    import numpy as np
-
-    from quad_gym.envs.vector_env import QuadAGDIVectorEnv
-
     for kw in base.env_kwargs_list() + [base.eval_env_kwargs()]:
         env = QuadAGDIVectorEnv(num_envs=2, **kw)
         env.reset(seed=0)
@@ -174,15 +157,13 @@ def _warm_up(base: TrainConfig) -> None:
 
 
 def _trainable_class():
-    from ray import tune
+    from ray import tune  # Ray (the ray extra): only for the Ray backend
 
     class SweepTrial(tune.Trainable):
         """One trial = one training run, in one ``step`` on the actor's main thread (a function
         trainable runs in a side thread of the worker, which SIGTERM handling cannot use)."""
 
         def setup(self, config):
-            import os
-
             try:  # Ray starts workers niced; on a loaded machine a niced trial starves (no progress)
                 os.setpriority(os.PRIO_PROCESS, 0, 0)
             except (OSError, AttributeError):
@@ -204,7 +185,7 @@ def _trainable_class():
 
 def connect_ray(address: str | None, timeout: float, num_cpus: int | None, pythonpath: str):
     """``ray.init``: local (``address`` None), or a cluster that must answer within ``timeout`` s."""
-    import ray
+    import ray  # Ray (the ray extra): only for the Ray backend
 
     if ray.is_initialized():
         return False
@@ -238,16 +219,33 @@ def connect_ray(address: str | None, timeout: float, num_cpus: int | None, pytho
     return True
 
 
+def _status(info_f: Path):
+    info = safe_io.read_json(info_f, "run info file")
+    return info.get("status") if isinstance(info, dict) else None
+
+
+def check_sweep_target(base: TrainConfig, space: dict, name: str, output) -> None:
+    """Before any trial: ``name`` is one plain folder name (the rule of ``train --name``), ``output``
+    is not a file, and every trial evaluates (a sweep ranks trials by their validation evaluations)."""
+    if not _is_safe_name(name):
+        raise ValueError(f"--name {name!r}: the sweep folder must be one plain folder name inside --output "
+                         f"({_SAFE_NAME_RULE})")
+    if Path(output).exists() and not Path(output).is_dir():
+        raise ValueError(f"--output {output} is a file, not a folder")
+    evals = [base.eval_freq, *space.get("eval_freq", ("grid", []))[1]]  # the base and every swept value
+    if any(not v for v in evals):
+        raise ValueError("eval_freq=0: a sweep ranks its trials by their validation evaluations, so every trial "
+                         "needs eval_freq > 0 (env steps between evaluations)")
+
+
 def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, name: str = "sweep",
               output: str = "runs/sweeps", ray_address: str | None = None, connect_timeout: float = 30.0,
               max_concurrent: int | None = None, search_seed: int = 0, verbose: int = 0) -> Path:
     """Run the sweep (see the module docstring); returns the sweep folder."""
     validate_space(base, space)
     check_sweep_target(base, space, name, output)  # before Ray is imported or anything is written
-    from ray import tune
-    from ray.tune.search.basic_variant import BasicVariantGenerator
-
-    from .inference.sets import run_seeds
+    from ray import tune  # Ray (the ray extra): only for the Ray backend
+    from ray.tune.search.basic_variant import BasicVariantGenerator  # Ray (the ray extra): only for the Ray backend
 
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"--samples must be an integer >= 1, got {samples!r}")
@@ -282,7 +280,7 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
         grid = tuner.fit()
     finally:
         if own:
-            import ray
+            import ray  # Ray (the ray extra): only for the Ray backend
 
             ray.shutdown()
     rows = []
@@ -298,8 +296,6 @@ def run_sweep(base: TrainConfig, space: dict, seeds: int = 1, samples: int = 1, 
 
 
 def _write_tables(sweep_dir: Path, rows: list[dict], fields: list[str]) -> None:
-    from quad_gym.stats import iqm
-
     rows = sorted(rows, key=lambda r: r.get("trial") or "")
     if not rows:
         return
@@ -332,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uniform", action="append", default=[], metavar="FIELD=[lo,hi]", help="drawn uniformly per sample")
     p.add_argument("--loguniform", action="append", default=[], metavar="FIELD=[lo,hi]", help="drawn log-uniformly")
     p.add_argument("--samples", type=int, default=1, help="random samples of the --choice/--uniform fields (default 1)")
-    p.add_argument("--seeds", type=int, default=1, help="training runs per setting (train.sets seeds; default 1)")
+    p.add_argument("--seeds", type=int, default=1, help="training runs per setting (train.set_folder.run_seeds; default 1)")
     p.add_argument("--name", default="sweep", help="sweep folder name under --output (default sweep)")
     p.add_argument("--output", default="runs/sweeps", help="parent folder of the sweep folder (default runs/sweeps)")
     p.add_argument("--ray-address", default=None, help="a running Ray cluster (auto, HOST:PORT, ray://HOST:PORT); "
@@ -349,8 +345,6 @@ def main(argv=None) -> int:
     try:
         base = load_config(args.config).to_dict() if args.config else {}
         if args.preset:
-            from .presets import preset
-
             base.update(preset(args.preset))
         for item in args.set:
             if "=" not in item:
@@ -370,15 +364,9 @@ def main(argv=None) -> int:
                         ray_address=args.ray_address, connect_timeout=args.connect_timeout,
                         max_concurrent=args.max_concurrent, search_seed=args.search_seed)
     except (ValueError, FileNotFoundError, ConnectionError) as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        return user_error(f"error: {e}", args.debug)
     except ImportError as e:
-        if args.debug:
-            raise
-        print(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", file=sys.stderr)
-        return 2
+        return user_error(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", args.debug)
     print(f"sweep results in {out} (sweep.csv, sweep_summary.csv)")
     return 0
 

@@ -11,14 +11,14 @@ continue a run exactly).
 
 The source must fly the same env interface: algorithm, action mode, network and env
 observation alike. One change is allowed: the new config may add the fine-error observation
-(``obs_fine_error``, ``train.obs_integral``), whose entries come last. The first layer of the
+(``obs_fine_error``, ``train.inference.augment``), whose entries come last. The first layer of the
 actor and of the critic then gets zero weights for them and the observation statistics mean 0,
 variance 1, so the new run starts out flying exactly as its source did and learns to use them.
 Anything else that differs is a one-line ``ValueError`` naming ``init_policy``.
 
 The new run's ``stages.jsonl`` starts with its source's history (the source's own
 ``stages.jsonl`` lines, then its ``config.json`` and ``run_info.json`` marked
-``"warm_start_from"``), so a run's lineage travels with it (``train.ship_set`` lists it).
+``"warm_start_from"``), so a run's lineage travels with it (``train.ship`` lists it).
 """
 
 from __future__ import annotations
@@ -29,6 +29,11 @@ import numpy as np
 
 from quad_gym import safe_io
 
+from .inference.augment import augmenter_spec
+from .inference.policy import load_policy
+from .inference.sets import is_set, load_set
+from .run_folder import STAGES_FILE
+
 __all__ = ["init_source", "check_init_policy", "warm_start", "inherited_stages"]
 
 _FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
@@ -37,8 +42,6 @@ _FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0
 def init_source(init_policy: str, index: int, n_runs: int) -> str:
     """The policy folder run ``index`` of ``n_runs`` starts from: ``init_policy`` itself, or
     for a set its run ``index`` (the set must have at least ``n_runs`` runs)."""
-    from .inference.sets import is_set, load_set
-
     if not is_set(init_policy):
         return str(init_policy)
     runs = load_set(init_policy)
@@ -48,8 +51,6 @@ def init_source(init_policy: str, index: int, n_runs: int) -> str:
 
 
 def _layout(config) -> dict:
-    from .inference.augment import augmenter_spec
-
     spec = augmenter_spec(config) or {}
     return {"env": config.env_observation_size, "integral": float(spec.get("error_integral") or 0.0),
             "fine": float(spec.get("fine_error") or 0.0)}
@@ -57,9 +58,6 @@ def _layout(config) -> dict:
 
 def check_init_policy(config):
     """Load ``config.init_policy`` and check that ``config`` can start from it; returns the policy."""
-    from .inference.policy import load_policy
-    from .inference.sets import is_set
-
     path = config.init_policy
     if is_set(path):
         raise ValueError(f"init_policy: {path} is a policy set; train a set (--seeds N) to start each run from one "
@@ -84,7 +82,7 @@ def warm_start(model, env, src) -> None:
     """Copy the weights and observation statistics of ``src`` (the policy :func:`check_init_policy`
     returned) into a fresh ``model`` and its ``VecNormalize`` ``env`` (zero-padded for added
     fine-error entries; see the module docstring)."""
-    import torch as th
+    import torch as th  # torch (the rl extra): only when this path runs
 
     n_new = int(np.prod(model.observation_space.shape))
     n_src = src.observation_size
@@ -114,8 +112,6 @@ def warm_start(model, env, src) -> None:
 
 def inherited_stages(source) -> list[dict]:
     """The ``stages.jsonl`` lines a run warm-started from the policy folder ``source`` begins with."""
-    from .train import STAGES_FILE
-
     src = Path(source)
     if src.is_file():
         src = src.parent

@@ -1,6 +1,6 @@
 """Batch-invariant inference of a trained SB3 MLP actor, in float64 without torch.
 
-:func:`extract_actor` turns a loaded :class:`train.policy.LearnedPolicy` into plain
+:func:`extract_actor` turns a loaded :class:`train.inference.policy.LearnedPolicy` into plain
 arrays (picklable, no torch); :class:`ExactActor` evaluates them row by row with
 :func:`mlp_forward`, so a row's action does not depend on the batch around it and
 results do not depend on how episodes are chunked into batches. :func:`check_actor`
@@ -30,15 +30,15 @@ def mlp_forward(x, params, table, out):
     IEEE operations whatever the batch (no reassociation, no fastmath), so a row's result
     does not depend on the rows around it."""
     width = x.shape[1]
-    for l in range(table.shape[0]):
-        width = max(width, table[l, 1], table[l, 2])
+    for layer in range(table.shape[0]):
+        width = max(width, table[layer, 1], table[layer, 2])
     N = x.shape[0]
     A = np.empty((N, width))
     B = np.empty((N, width))
     A[:, : x.shape[1]] = x
     n_last = x.shape[1]
-    for l in range(table.shape[0]):
-        off, n_in, n_out, act = table[l, 0], table[l, 1], table[l, 2], table[l, 3]
+    for layer in range(table.shape[0]):
+        off, n_in, n_out, act = table[layer, 0], table[layer, 1], table[layer, 2], table[layer, 3]
         W = params[off : off + n_in * n_out].reshape((n_in, n_out))
         bias = params[off + n_in * n_out : off + n_in * n_out + n_out]
         for n in range(N):
@@ -74,9 +74,9 @@ def mlp_forward(x, params, table, out):
 
 
 def extract_actor(policy) -> dict | None:
-    """The deterministic actor of a loaded :class:`train.policy.LearnedPolicy` as plain float64
+    """The deterministic actor of a loaded :class:`train.inference.policy.LearnedPolicy` as plain float64
     arrays (picklable, no torch): ``{"params", "table", "obs_mean", "obs_scale", "clip_obs",
-    "obs_size"}``, read from its stored weights (:meth:`train.policy.LearnedPolicy.actor_spec`:
+    "obs_size"}``, read from its stored weights (:meth:`train.inference.policy.LearnedPolicy.actor_spec`:
     PPO/A2C Gaussian or unsquashed gSDE mean, SAC tanh(mean), TD3 mu); None when the
     architecture is not a plain MLP."""
     return policy.actor_spec()

@@ -27,7 +27,7 @@ written by :func:`train.train.train`) or the path of a weights file
 Legacy stable-baselines3 files (``model.zip`` + ``vecnormalize.pkl``) are pickles: loading
 one can run any code stored in it. They are refused unless the caller passes
 ``trust_pickle=True`` (``--trust-pickle`` on the command line), which warns; convert such a
-policy once to the safe format with ``python -m train.policy convert SRC [DST] --trust-pickle``.
+policy once to the safe format with ``python -m quad_gym.train.inference.policy convert SRC [DST] --trust-pickle``.
 """
 
 from __future__ import annotations
@@ -38,21 +38,25 @@ import sys
 import warnings
 import zipfile
 from pathlib import Path
+import importlib
+import pickle
 
 import numpy as np
 
-from ..config import TrainConfig
+from quad_gym import safe_io
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+
+from ..config import load_config, TrainConfig
+from ..run_folder import ARCH_FILE, CONFIG_FILE, LEGACY_MODEL_FILE, LEGACY_VECNORM_FILE, NORM_FILE, WEIGHTS_FILE
+from .loader_checks import check_arch, check_obs_norm, check_weights, safetensors_shapes
+from .policy_format import (_ACTIVATIONS, _POLICY_CLASSES, FORMAT, _box_from, _kwargs_from_json, _prefixed, _write_json,
+                            _write_weights,
+                            obs_norm_state, policy_arch, save_policy_files)
+from .augment import augmenter_spec, observation_size, wrap_actor
 
 __all__ = ["LearnedPolicy", "load_policy", "policy_files", "save_policy_files", "obs_norm_state",
            "convert_legacy", "PickleRefusedError", "UnsafeLoadWarning", "TRUST_PICKLE_HELP"]
 
-WEIGHTS_FILE = "policy.safetensors"
-ARCH_FILE = "policy.json"
-NORM_FILE = "obs_norm.json"
-CONFIG_FILE = "config.json"
-LEGACY_MODEL_FILE = "model.zip"
-LEGACY_VECNORM_FILE = "vecnormalize.pkl"
-FORMAT = "quad_gym.policy/1"
 
 TRUST_PICKLE_HELP = ("load legacy stable-baselines3 .zip / vecnormalize.pkl files: they are pickles, and "
                      "loading one runs any code stored in it; only for files you trust (the only option that "
@@ -71,7 +75,7 @@ def refuse_pickle(path, what: str = "policy") -> PickleRefusedError:
     return PickleRefusedError(
         f"{path} is a legacy stable-baselines3 {what} (a pickle): loading it can run any code stored in the file, "
         f"so it is not loaded by default. If you trust the file, pass --trust-pickle (trust_pickle=True), or "
-        f"convert it once: python -m train.policy convert {path} --trust-pickle")
+        f"convert it once: python -m quad_gym.train.inference.policy convert {path} --trust-pickle")
 
 
 def warn_pickle(path) -> None:
@@ -82,10 +86,6 @@ def warn_pickle(path) -> None:
 # ---------------------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------------------
-def _prefixed(folder: Path, prefix: str) -> tuple[Path, Path, Path]:
-    return folder / f"{prefix}{WEIGHTS_FILE}", folder / f"{prefix}{ARCH_FILE}", folder / f"{prefix}{NORM_FILE}"
-
-
 def _config_near(path: Path) -> Path:
     config = path.with_name(CONFIG_FILE)
     if not config.exists() and (path.parent.parent / CONFIG_FILE).exists():
@@ -140,217 +140,6 @@ def policy_files(path) -> tuple[Path, ...]:
 
 
 # ---------------------------------------------------------------------------------------
-# From a stable-baselines3 model to plain data (needs torch; used when saving)
-# ---------------------------------------------------------------------------------------
-_ACTIVATIONS = ("Identity", "Tanh", "ReLU", "ELU", "LeakyReLU", "Sigmoid", "SiLU")
-# Classes a policy.json may name (constructor arguments), resolved from this table only.
-_CLASSES = {
-    **{f"torch.nn.{a}": ("torch.nn", a) for a in _ACTIVATIONS},
-    "torch.optim.Adam": ("torch.optim", "Adam"),
-    "stable_baselines3.common.torch_layers.FlattenExtractor": ("stable_baselines3.common.torch_layers",
-                                                              "FlattenExtractor"),
-}
-_POLICY_CLASSES = {
-    "ActorCriticPolicy": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
-    "SACPolicy": ("stable_baselines3.sac.policies", "SACPolicy"),
-    "TD3Policy": ("stable_baselines3.td3.policies", "TD3Policy"),
-}
-
-
-def _class_name(cls) -> str:
-    for name, (module, attr) in _CLASSES.items():
-        mod = sys.modules.get(module)
-        if mod is not None and getattr(mod, attr, None) is cls:
-            return name
-    raise ValueError(f"policy constructor argument of class {cls!r} cannot be stored safely")
-
-
-def _kwargs_to_json(v):
-    if isinstance(v, type):
-        return {"__class__": _class_name(v)}
-    if isinstance(v, dict):
-        return {k: _kwargs_to_json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_kwargs_to_json(x) for x in v]
-    if v is None or isinstance(v, (bool, int, float, str)):
-        return v
-    raise ValueError(f"policy constructor argument {v!r} cannot be stored safely")
-
-
-def _kwargs_from_json(v):
-    import importlib
-
-    if isinstance(v, dict):
-        if set(v) == {"__class__"}:
-            if v["__class__"] not in _CLASSES:
-                raise ValueError(f"policy.json names class {v['__class__']!r}, not one of {sorted(_CLASSES)}")
-            module, attr = _CLASSES[v["__class__"]]
-            return getattr(importlib.import_module(module), attr)
-        return {k: _kwargs_from_json(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_kwargs_from_json(x) for x in v]
-    return v
-
-
-def _box(space) -> dict:
-    return {"shape": list(space.shape), "dtype": str(space.dtype),
-            "low": [float(x) for x in np.asarray(space.low).ravel()],
-            "high": [float(x) for x in np.asarray(space.high).ravel()]}
-
-
-def _box_from(d):
-    from gymnasium.spaces import Box
-
-    shape = tuple(int(s) for s in d["shape"])
-    return Box(np.asarray(d["low"], dtype=d["dtype"]).reshape(shape), np.asarray(d["high"], dtype=d["dtype"]).reshape(shape),
-               dtype=d["dtype"])
-
-
-def _layers(named_modules) -> list | None:
-    """``[[weight_key, bias_key | None, activation], ...]`` of Linear/activation modules, or None if unsupported."""
-    layers = []
-    for name, m in named_modules:
-        kind = type(m).__name__
-        if kind == "Linear":
-            layers.append([f"{name}.weight", f"{name}.bias" if m.bias is not None else None, "Identity"])
-        elif kind in _ACTIVATIONS and kind != "Identity":
-            if not layers or layers[-1][2] != "Identity":
-                return None
-            if kind == "LeakyReLU" and float(m.negative_slope) != 0.01:
-                return None
-            layers[-1][2] = kind
-        elif kind in ("Identity", "Flatten"):
-            continue
-        else:
-            return None
-    return layers
-
-
-def actor_layout(policy) -> dict | None:
-    """The deterministic actor of an SB3 MLP policy (PPO/A2C Gaussian or unsquashed gSDE mean,
-    SAC tanh(mean), TD3 mu) as ``{"layers": [[weight_key, bias_key, activation], ...]}``
-    naming ``state_dict`` entries; None when it is not a plain MLP."""
-    def seq(prefix, container):
-        return [(f"{prefix}.{i}", m) for i, m in enumerate(container)]
-
-    try:
-        if type(policy.features_extractor).__name__ != "FlattenExtractor":
-            return None
-        if hasattr(policy, "mlp_extractor") and hasattr(policy, "action_net"):  # PPO / A2C
-            from stable_baselines3.common.distributions import (DiagGaussianDistribution,
-                                                                StateDependentNoiseDistribution)
-
-            # Gaussian (or gSDE without squashing): the deterministic action is the mean, action_net(latent).
-            gaussian = isinstance(policy.action_dist, DiagGaussianDistribution) or (
-                isinstance(policy.action_dist, StateDependentNoiseDistribution)
-                and getattr(policy.action_dist, "bijector", None) is None)
-            if not gaussian or getattr(policy, "squash_output", False):
-                return None
-            layers = _layers(seq("mlp_extractor.policy_net", policy.mlp_extractor.policy_net))
-            head = _layers([("action_net", policy.action_net)])
-            squash = False
-        elif hasattr(policy, "actor") and hasattr(policy.actor, "latent_pi"):  # SAC: tanh(mean)
-            if getattr(policy.actor, "use_sde", False):
-                return None
-            layers = _layers(seq("actor.latent_pi", policy.actor.latent_pi))
-            head = _layers([("actor.mu", policy.actor.mu)])
-            squash = True
-        elif hasattr(policy, "actor") and hasattr(policy.actor, "mu"):  # TD3: mu ends with Tanh
-            layers = _layers(seq("actor.mu", policy.actor.mu))
-            head = []
-            squash = False
-        else:
-            return None
-    except Exception:  # noqa: BLE001 - anything unexpected: no exact actor (torch forward instead)
-        return None
-    if layers is None or head is None or not layers + head:
-        return None
-    layers = layers + head
-    if squash:
-        if layers[-1][2] != "Identity":
-            return None
-        layers[-1][2] = "Tanh"
-    return {"layers": layers}
-
-
-def algo_name(model) -> str:
-    """``"ppo"``, ``"sac"`` or ``"td3"`` for an SB3 model (``train.smooth_ppo.SmoothPPO`` is PPO)."""
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return next(name for name, cls in (("ppo", PPO), ("sac", SAC), ("td3", TD3)) if isinstance(model, cls))
-
-
-def policy_arch(model) -> dict:
-    """``policy.json`` contents for an SB3 algorithm ``model``."""
-    algo = algo_name(model)
-    policy = model.policy
-    if type(policy).__name__ not in _POLICY_CLASSES:
-        raise ValueError(f"policy class {type(policy).__name__} cannot be stored (allowed: {sorted(_POLICY_CLASSES)})")
-    kwargs = {k: v for k, v in policy._get_constructor_parameters().items()
-              if k not in ("observation_space", "action_space", "lr_schedule")}
-    return {"format": FORMAT, "algo": algo, "policy_class": type(policy).__name__,
-            "observation_space": _box(policy.observation_space), "action_space": _box(policy.action_space),
-            "policy_kwargs": _kwargs_to_json(kwargs), "actor": actor_layout(policy)}
-
-
-def obs_norm_state(vecnormalize, full: bool = False) -> dict:
-    """``obs_norm.json`` contents of an SB3 ``VecNormalize`` (``full``: also the reward
-    statistics and running returns, for resuming training)."""
-    v = vecnormalize
-    d = {"format": FORMAT, "norm_obs": bool(v.norm_obs), "clip_obs": float(v.clip_obs), "epsilon": float(v.epsilon),
-         "mean": [float(x) for x in np.asarray(v.obs_rms.mean, dtype=np.float64).ravel()],
-         "var": [float(x) for x in np.asarray(v.obs_rms.var, dtype=np.float64).ravel()],
-         "count": float(v.obs_rms.count)}
-    if full:
-        d.update(norm_reward=bool(v.norm_reward), clip_reward=float(v.clip_reward), gamma=float(v.gamma),
-                 ret_mean=float(np.asarray(v.ret_rms.mean)), ret_var=float(np.asarray(v.ret_rms.var)),
-                 ret_count=float(v.ret_rms.count), returns=[float(x) for x in np.asarray(v.returns).ravel()])
-    return d
-
-
-def restore_obs_norm(vecnormalize, d: dict) -> None:
-    """Put the statistics of :func:`obs_norm_state` (``full=True``) back into a ``VecNormalize``."""
-    v = vecnormalize
-    v.obs_rms.mean = np.asarray(d["mean"], dtype=np.float64).reshape(v.obs_rms.mean.shape)
-    v.obs_rms.var = np.asarray(d["var"], dtype=np.float64).reshape(v.obs_rms.var.shape)
-    v.obs_rms.count = float(d["count"])
-    if "ret_mean" in d:
-        v.ret_rms.mean = np.float64(d["ret_mean"])
-        v.ret_rms.var = np.float64(d["ret_var"])
-        v.ret_rms.count = float(d["ret_count"])
-        v.returns = np.asarray(d["returns"], dtype=np.float64).reshape(v.returns.shape)
-
-
-def _write_json(path: Path, d: dict) -> None:
-    from quad_gym.safe_io import write_json
-
-    write_json(path, d, "policy file", indent=1, allow_nan=False)
-
-
-def _write_weights(path: Path, tensors: dict) -> None:
-    """A safetensors file written atomically, never through a symbolic link (quad_gym.safe_io)."""
-    from safetensors.numpy import save
-
-    from quad_gym.safe_io import write_bytes
-
-    write_bytes(path, save(tensors, metadata={"format": FORMAT}), "policy weights")
-
-
-def save_policy_files(model, vecnormalize, folder, prefix: str = "", full_norm: bool = False) -> None:
-    """``<prefix>policy.safetensors``, ``<prefix>policy.json``, ``<prefix>obs_norm.json`` in ``folder``
-    (each written through a temporary file and a rename)."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    weights, arch, norm = _prefixed(folder, prefix)
-    _write_weights(weights, {k: np.array(t.detach().cpu().numpy(), order="C") for k, t in model.policy.state_dict().items()})
-    _write_json(arch, policy_arch(model))
-    if vecnormalize is not None:
-        _write_json(norm, obs_norm_state(vecnormalize, full=full_norm))
-    else:
-        _write_json(norm, {"format": FORMAT, "norm_obs": False})
-
-
-# ---------------------------------------------------------------------------------------
 # The policy
 # ---------------------------------------------------------------------------------------
 class LearnedPolicy:
@@ -380,9 +169,7 @@ class LearnedPolicy:
     def torch_policy(self):
         """The SB3 policy module rebuilt from :attr:`arch` with the stored weights (needs torch)."""
         if self._torch_policy is None:
-            import importlib
-
-            import torch
+            import torch  # torch (the rl extra): only when this path runs
 
             module, attr = _POLICY_CLASSES[self.arch["policy_class"]]
             cls = getattr(importlib.import_module(module), attr)
@@ -416,10 +203,8 @@ class LearnedPolicy:
 
     def actor(self):
         """A fresh ``act(env_obs)`` for flying one batch of episodes from their reset: ``act``
-        itself, or, for a policy with the error-integral observation (``train.obs_integral``),
+        itself, or, for a policy with the error-integral observation (``train.inference.augment``),
         an actor that appends it (stateful: one actor per batch of episodes)."""
-        from .augment import augmenter_spec, wrap_actor
-
         return wrap_actor(self.act, augmenter_spec(self.config))
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
@@ -464,8 +249,6 @@ class LearnedPolicy:
 
     def make_env(self, num_envs: int = 1, **overrides):
         """A ``QuadAGDIVectorEnv`` like the training env (``overrides``: any env kwargs)."""
-        from quad_gym.envs.vector_env import QuadAGDIVectorEnv
-
         return QuadAGDIVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **self.env_kwargs(**overrides))
 
     def save(self, folder, prefix: str = "") -> None:
@@ -486,10 +269,8 @@ class LearnedPolicy:
 
 def _read_json(path: Path, what: str) -> dict:
     """A JSON object file, bounded and regular-only (quad_gym.safe_io), errors naming it."""
-    from quad_gym.safe_io import read_json
-
     try:
-        d = read_json(path, f"{what} file")
+        d = safe_io.read_json(path, f"{what} file")
         if not isinstance(d, dict):
             raise ValueError("not a JSON object")
         return d
@@ -501,22 +282,17 @@ def _read_json(path: Path, what: str) -> dict:
 
 
 def _check_norm(norm: dict, path: Path, size: int) -> None:
-    from quad_gym.train.loader_checks import check_obs_norm
-
     check_obs_norm(norm, path, size, (FORMAT,))
 
 
 def _load_safe(files, path, config: TrainConfig) -> tuple[dict, dict, dict]:
     """Weights, architecture and normalisation of a safe-format policy, each file read bounded
-    and checked (quad_gym.train.loader_checks) before the weights are decoded."""
-    from safetensors.numpy import load
-
-    from quad_gym.safe_io import WEIGHTS_MAX_BYTES, read_bytes
-    from quad_gym.train.loader_checks import check_arch, check_weights, safetensors_shapes
+    and checked (:mod:`.loader_checks`) before the weights are decoded."""
+    from safetensors.numpy import load  # safetensors (the rl / bench extra): only when reading or writing weights
 
     weights_path, arch_path, norm_path, config_path = files
     try:
-        data = read_bytes(weights_path, "policy weights file", WEIGHTS_MAX_BYTES)
+        data = safe_io.read_bytes(weights_path, "policy weights file", safe_io.WEIGHTS_MAX_BYTES)
     except (OSError, ValueError) as e:
         raise ValueError(f"load_policy: could not load weights file {weights_path} ({e})") from None
     shapes = safetensors_shapes(data, weights_path)
@@ -542,9 +318,7 @@ def _load_safe(files, path, config: TrainConfig) -> tuple[dict, dict, dict]:
 
 def _load_legacy(files, config: TrainConfig) -> tuple[dict, dict, dict]:
     """Unpickle an SB3 zip and its VecNormalize (only with trust_pickle=True) into plain data."""
-    import pickle
-
-    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3 import PPO, SAC, TD3  # SB3 (the rl extra): only when this path runs
 
     model_path, vecnorm_path, _ = files
     warn_pickle(model_path)
@@ -579,19 +353,18 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     the file; a legacy file without ``trust_pickle`` raises :class:`PickleRefusedError`.
     ``torch_threads`` (e.g. 1) calls ``torch.set_num_threads`` (process-wide) if torch is installed.
     Names in the files resolve through the registries only (``config.json``'s
-    ``reference_controller``: :func:`train.config.load_config`); ``allow_imports``: modules a
+    ``reference_controller``: :func:`quad_gym.train.config.load_config`); ``allow_imports``: modules a
     file may name anyway (``--allow-import``).
     """
     files = policy_files(path)
     legacy = is_legacy(path)
     if legacy and not trust_pickle:
         raise refuse_pickle(files[0])
-    from ..config import load_config
 
     config = load_config(files[-1], allow_imports)
     if torch_threads is not None:
         try:
-            import torch
+            import torch  # torch (the rl extra): only when this path runs
 
             torch.set_num_threads(int(torch_threads))
         except ImportError:
@@ -599,7 +372,6 @@ def load_policy(path, torch_threads: int | None = None, trust_pickle: bool = Fal
     weights, arch, norm = _load_legacy(files, config) if legacy else _load_safe(files, path, config)
     size = int(np.prod(arch["observation_space"]["shape"]))
     _check_norm(norm, files[1] if legacy else files[2], size)
-    from .augment import augmenter_spec, observation_size
 
     expected = observation_size(config.env_observation_size, augmenter_spec(config))
     if arch["observation_space"]["shape"] != [expected]:
@@ -620,14 +392,12 @@ def convert_legacy(src, dst=None, trust_pickle: bool = False) -> Path:
 
 def read_metrics(path) -> dict | None:
     """The ``metrics.json`` of a shipped policy folder, or None."""
-    from quad_gym.safe_io import read_json
-
     f = Path(path) / "metrics.json"
-    return read_json(f, "policy metrics file") if f.exists() else None
+    return safe_io.read_json(f, "policy metrics file") if f.exists() else None
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.policy", description="Policy file utilities.")
+    p = argparse.ArgumentParser(prog="python -m quad_gym.train.inference.policy", description="Policy file utilities.")
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("convert", help="convert a legacy SB3 policy (model.zip + vecnormalize.pkl) to the safe format")
     c.add_argument("src", help="legacy policy folder or model .zip (config.json beside it)")

@@ -15,6 +15,10 @@ import struct
 
 import numpy as np
 
+from quad_gym.envs.batch import EnvConfig
+
+from .augment import augmenter_spec, observation_size
+
 __all__ = ["safetensors_shapes", "check_arch", "check_weights", "check_obs_norm", "MAX_WIDTH", "MAX_OBS_SIZE"]
 
 #: Largest layer width and observation size a policy file may declare.
@@ -185,8 +189,6 @@ MAX_SET_RUNS = 1000
 def run_interface(config, arch: dict | None) -> dict:
     """What the runs of one policy set must share to fly as one entrant: observation and action
     spaces, action mode, reference controller and observation features."""
-    from quad_gym.envs.batch import EnvConfig
-    from quad_gym.train.inference.augment import augmenter_spec, observation_size
 
     env = EnvConfig(**config.env_kwargs_list()[0])
     space = lambda key: None if not arch else json.dumps(arch.get(key), sort_keys=True)  # noqa: E731
