@@ -31,7 +31,7 @@ from typing import Any
 
 from .checkpoint_select import SELECT_BY
 
-__all__ = ["TrainConfig", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
+__all__ = ["TrainConfig", "SECTIONS", "ALGORITHMS", "VALIDATION_SEED_BASE", "TEST_SEED_BASE", "load_config"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
 TASK_ENV_KEYS = ("wind", "randomize", "initial_noise", "episode_length")
@@ -69,122 +69,150 @@ def _is_num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+SECTIONS = {
+    "env": "environment: the QuadAGDI-v0 settings the policy trains in",
+    "algorithm": "algorithm, learner and run",
+    "reward": "training-reward shaping and extra loss terms (evaluation uses the env's own reward)",
+    "observation": "observation: normalisation and the appended error channels",
+    "selection": "validation, checkpoints and which policy is kept",
+}
+
+
+def _f(default, section: str, help: str, unit: str = "", factory=None):
+    """A TrainConfig field: its section, unit and one-line help (``quad-gym train --help``, the train/README
+    reference table) live in the field's metadata."""
+    assert section in SECTIONS, section
+    meta = {"section": section, "help": help, "unit": unit}
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
 @dataclass
 class TrainConfig:
-    """A training run. ``None`` fields take the algorithm's default (``resolved()``)."""
+    """A training run. ``None`` fields take the algorithm's default (``resolved()``). The fields are grouped in
+    named sections (``SECTIONS``, each field's ``metadata["section"]``); ``config.json`` stays flat."""
 
     # -- algorithm and run --------------------------------------------------------------
-    algo: str = "ppo"  # "ppo" | "sac" | "td3"
-    total_timesteps: int = 2_000_000  # env steps (summed over envs)
-    seed: int = 0
-    num_envs: int | None = None  # None -> ppo 128, sac/td3 16
-    output_dir: str = "runs"
-    run_name: str | None = None  # None -> "<algo>_<task>[_residual]_s<seed>"
-
+    algo: str = _f("ppo", "algorithm", "learning algorithm: ppo (tuned; every shipped policy), sac or td3 (untuned)")
+    total_timesteps: int = _f(2_000_000, "algorithm", "env steps to train (summed over envs)", "steps")
+    seed: int = _f(0, "algorithm", "training seed (env i of the batch: seed + i)")
+    num_envs: int | None = _f(None, "algorithm", "parallel envs (None: ppo 128, sac/td3 16)")
+    output_dir: str = _f("runs", "algorithm", "parent folder of the run folder", "path")
+    run_name: str | None = _f(None, "algorithm", "run folder name (None: <algo>_<task>[_residual]_s<seed>)")
     # -- environment (QuadAGDI-v0 keyword arguments) -----------------------------------
-    # a task name, or a mix "random+hover" (envs split evenly); a part may carry a label, "random@hard", so that
-    # one task can appear twice under different task_env settings (the label names the part, not the task)
-    task: str = "random"
-    task_options: dict = field(default_factory=dict)  # {task name or labelled part: {option: value}}
-    wind: Any = "none"
-    randomize: Any = "none"
-    # "rotors" | "wrench" | "rates" (collective thrust + body rates); with residual=True, what the
-    # residual corrects: "rotors" (rotor speeds, env action_mode "residual") or "accel" (the reference
-    # controller's acceleration, env "residual_accel")
-    action_mode: str = "rotors"
-    residual: bool = False  # learn a residual on top of reference_controller
-    reference_controller: str = "quad_gym.baselines.agdi:AGDI"
-    residual_scale: float = 0.1
-    residual_accel_scale: float = 2.0  # m/s^2 per action unit (action_mode "accel" only)
-    action_time_constant: float = 0.0  # s, the env's action low-pass (0: off; QuadAGDI-v0 docstring)
-    action_filter_order: int = 1  # 1 or 2 low-pass stages of action_time_constant each (2: the env observes stage 1)
-    initial_noise: float = 0.0
-    episode_length: float | None = None  # s; None -> the task's length
-    # per task part of a mix: env settings that differ from the fields above, e.g.
-    # {"random": {"wind": "severe_turbulence", "randomize": "uniform30"}} (keys: TASK_ENV_KEYS)
-    task_env: dict = field(default_factory=dict)
-    env_options: dict = field(default_factory=dict)  # any other QuadAGDI-v0 kwargs
+    task: str = _f("random", "env", "task, or a '+' mix (envs split evenly); a part may carry a label, "
+                   "'random@hard', to appear twice under different task_env settings")
+    task_options: dict = _f(None, "env", "per task (or labelled part): {option: value}", factory=dict)
+    wind: Any = _f("none", "env", "wind preset name (quad_gym.wind.WIND_PRESETS), 'none' or a {preset: ...} table")
+    randomize: Any = _f("none", "env", "parameter randomization preset, e.g. uniform15, or 'none'")
+    action_mode: str = _f("rotors", "env", "what the policy commands: rotors, wrench or rates (collective thrust "
+                          "+ body rates); with residual: what it corrects, rotors or accel (the controller's "
+                          "acceleration)")
+    residual: bool = _f(False, "env", "learn a residual on top of reference_controller")
+    reference_controller: str = _f("quad_gym.baselines.agdi:AGDI", "env", "the residual's controller: a "
+                                   "registered name (agdi, pid, se3, ...) or 'module:Class'")
+    residual_scale: float = _f(0.1, "env", "residual rotor-speed range per action unit (fraction of hover)")
+    residual_accel_scale: float = _f(2.0, "env", "residual acceleration per action unit (action_mode accel)",
+                                     "m/s^2")
+    action_time_constant: float = _f(0.0, "env", "the env's action low-pass time constant (0: off)", "s")
+    action_filter_order: int = _f(1, "env", "low-pass stages of action_time_constant each, 1 or 2 "
+                                  "(2: the env observes stage 1)")
+    initial_noise: float = _f(0.0, "env", "initial-state noise scale")
+    episode_length: float | None = _f(None, "env", "training episode length (None: the task's)", "s")
+    task_env: dict = _f(None, "env", "per part of a mix: env settings that differ from the fields above, "
+                        f"keys {list(TASK_ENV_KEYS)}", factory=dict)
+    env_options: dict = _f(None, "env", "any other QuadAGDI-v0 keyword arguments", factory=dict)
 
     # -- policy and learner --------------------------------------------------------------
-    net_arch: list = field(default_factory=lambda: [64, 64])
-    learning_rate: float | None = None
-    gamma: float = 0.99
-    batch_size: int | None = None  # PPO minibatch / off-policy batch
-    # PPO
-    n_steps: int = 64  # per env per rollout
-    n_epochs: int = 10
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    target_kl: float | None = None
-    log_std_init: float | None = None  # None -> 0.0 (from scratch), -1.5 (residual)
-    use_sde: bool = False  # PPO: generalized state-dependent exploration (smooth, gain-like noise)
-    sde_sample_freq: int = -1  # resample the gSDE noise matrix every n steps (-1: once per rollout)
-    action_bias: str = "zero"  # "zero" | "hover": initial mean action (PPO; ignored for residual runs)
-    # SAC / TD3
-    buffer_size: int = 300_000
-    learning_starts: int = 10_000
-    train_freq: int = 1  # vector steps between updates
-    gradient_steps: int = 4  # gradient steps per update
-    tau: float = 0.005
-    action_noise: float = 0.1  # TD3 Gaussian exploration noise (std, action units)
+    net_arch: list = _f(None, "algorithm", "hidden layer widths of actor and critic", factory=lambda: [64, 64])
+    learning_rate: float | None = _f(None, "algorithm", "learning rate (None: ppo/sac 3e-4, td3 1e-3)")
+    gamma: float = _f(0.99, "algorithm", "discount factor")
+    batch_size: int | None = _f(None, "algorithm", "PPO minibatch / off-policy batch (None: ppo 2048 or "
+                                "num_envs * n_steps, sac/td3 256)")
+    n_steps: int = _f(64, "algorithm", "PPO: env steps per env per rollout", "steps")
+    n_epochs: int = _f(10, "algorithm", "PPO: epochs per rollout")
+    gae_lambda: float = _f(0.95, "algorithm", "PPO: GAE lambda")
+    clip_range: float = _f(0.2, "algorithm", "PPO: clip range")
+    ent_coef: float = _f(0.0, "algorithm", "PPO: entropy coefficient")
+    vf_coef: float = _f(0.5, "algorithm", "PPO: value-loss coefficient")
+    max_grad_norm: float = _f(0.5, "algorithm", "PPO: gradient-norm clip")
+    target_kl: float | None = _f(None, "algorithm", "PPO: stop an update's epochs past this KL (None: never)")
+    log_std_init: float | None = _f(None, "algorithm", "initial log-std of the actions (None: 0.0, residual -1.5)")
+    use_sde: bool = _f(False, "algorithm", "PPO: generalized state-dependent exploration (smooth, gain-like noise)")
+    sde_sample_freq: int = _f(-1, "algorithm", "resample the gSDE noise every n steps (-1: once per rollout)",
+                              "steps")
+    action_bias: str = _f("zero", "algorithm", "initial mean action, zero or hover (PPO; not for residual runs)")
+    buffer_size: int = _f(300_000, "algorithm", "SAC/TD3: replay buffer size", "transitions")
+    learning_starts: int = _f(10_000, "algorithm", "SAC/TD3: env steps before learning starts", "steps")
+    train_freq: int = _f(1, "algorithm", "SAC/TD3: vector steps between updates", "steps")
+    gradient_steps: int = _f(4, "algorithm", "SAC/TD3: gradient steps per update")
+    tau: float = _f(0.005, "algorithm", "SAC/TD3: target-network soft-update rate")
+    action_noise: float = _f(0.1, "algorithm", "TD3: Gaussian exploration noise std", "action units")
     # training-reward shaping (train.vec_env.TrackingRewardWrapper; evaluation uses the env's reward)
-    tracking_reward: float = 0.0  # weight w of an added w exp(-|p - p_ref|^2 / sigma^2) reward (0: none)
-    tracking_sigma: float = 0.05  # m, width sigma of that term
+    tracking_reward: float = _f(0.0, "reward", "weight w of an added w exp(-|p - p_ref|^2 / sigma^2) per step "
+                                "(0: none)")
+    tracking_sigma: float = _f(0.05, "reward", "width sigma of the tracking reward", "m")
     # train.vec_env.ChatterPenaltyWrapper: subtract w mean_i |omega_i(t) - omega_i(t-dt)| per step, w per rad/s
     # of the applied rotor commands (residual: controller + residual; accel: the controller's); not wrench (0: none)
-    chatter_penalty: float = 0.0
+    chatter_penalty: float = _f(0.0, "reward", "subtract w mean_i |omega_i(t) - omega_i(t-dt)| of the applied "
+                                "rotor commands per step (0: none)", "1/(rad/s)")
     # train.vec_env.ResidualPenaltyWrapper: subtract w mean_i a_i^2 per step, a the applied residual action
-    # in [-1, 1] (residual=True only; 0: none): the residual costs something wherever it does not help
-    residual_penalty: float = 0.0
+    residual_penalty: float = _f(0.0, "reward", "subtract w mean_i a_i^2 of the residual action per step "
+                                 "(residual only; 0: none)")
     # observation: append the per-episode integral of the position error, clipped to +-this bound (m s),
     # scaled to [-1, 1] (train.obs_integral; applied identically when the policy flies; 0: off)
-    obs_error_integral: float = 0.0
-    # observation: append tanh(position error / s) and tanh(velocity error / (s per second)), s this many m:
-    # a steep channel for centimetre errors (train.obs_integral; applied identically when flying; 0: off)
-    obs_fine_error: float = 0.0
+    obs_error_integral: float = _f(0.0, "observation", "append the episode's position-error integral, clipped "
+                                   "to +-this bound and scaled to [-1, 1] (train.obs_integral; 0: off)", "m s")
+    # observation: append tanh(position error / s) and tanh(velocity error / (s per second)), s this many m
+    obs_fine_error: float = _f(0.0, "observation", "append tanh(position error / s) and tanh(velocity error / "
+                               "(s per second)), s this scale (train.obs_integral; 0: off)", "m")
     # warm start (train.warm_start): a fresh run begins from this trained policy folder's weights and
     # observation statistics (a policy set: run k from its run k); None: from random weights
-    init_policy: str | None = None
+    init_policy: str | None = _f(None, "algorithm", "warm start from this trained policy folder (a set: run k "
+                                 "from its run k; train.warm_start)", "path")
     # PPO only, train.smooth_ppo (CAPS, Mysore et al. 2021): add to the loss lambda_T E|mu(s_t) - mu(s_t+1)|
     # + lambda_S E|mu(s) - mu(s + sigma N(0, I))|, mu the mean action, s the (normalised) observation (0: off)
-    smooth_temporal: float = 0.0
-    smooth_spatial: float = 0.0
-    smooth_sigma: float = 0.05  # the spatial term's observation noise, in the policy's (normalised) obs units
-    # PPO only, train.smooth_ppo: add lambda_M E|mu(s)| (the mean action's norm; a residual's mu = 0 is the
-    # reference controller) to the loss: drives out steady biases the reward does not pay for (0: off)
-    mean_action_penalty: float = 0.0
+    smooth_temporal: float = _f(0.0, "reward", "PPO loss term lambda_T E|mu(s_t) - mu(s_t+1)| (CAPS; 0: off)")
+    smooth_spatial: float = _f(0.0, "reward", "PPO loss term lambda_S E|mu(s) - mu(s + sigma N(0, I))| "
+                               "(CAPS; 0: off)")
+    smooth_sigma: float = _f(0.05, "reward", "the spatial term's observation noise sigma",
+                             "normalised obs units")
+    # PPO only, train.smooth_ppo: add lambda_M E|mu(s)| (a residual's mu = 0 is the reference controller)
+    mean_action_penalty: float = _f(0.0, "reward", "PPO loss term lambda_M E|mu(s)|, the mean action's norm "
+                                    "(0: off)")
     # normalisation
-    norm_obs: bool = True
-    norm_reward: bool = True
-    clip_obs: float = 10.0
+    norm_obs: bool = _f(True, "observation", "normalise observations (VecNormalize)")
+    norm_reward: bool = _f(True, "reward", "normalise rewards (VecNormalize)")
+    clip_obs: float = _f(10.0, "observation", "clip normalised observations to +-this", "std")
 
     # -- evaluation, checkpoints, logging --------------------------------------------
-    eval_freq: int = 200_000  # env steps between validation evaluations (0: never)
-    eval_episodes: int = 32
-    eval_task: str | None = None  # None -> the first training task
-    eval_episode_length: float | None = None  # s; None -> the eval task's length
+    eval_freq: int = _f(200_000, "selection", "env steps between validation evaluations (0: never)", "steps")
+    eval_episodes: int = _f(32, "selection", "validation episodes per evaluation")
+    eval_task: str | None = _f(None, "selection", "validation task (None: the first training task)")
+    eval_episode_length: float | None = _f(None, "selection", "validation episode length (None: the eval "
+                                           "task's)", "s")
     # best model (train.checkpoint_select): "return" (highest), "rmse" (fewest crashes, then lowest RMSE) or
     # "rmse_chatter" (fewest crashes, then lowest RMSE among the evaluations with mean rotor chatter
     # <= select_chatter_max rad/s; those over it rank behind, by how far over)
-    select_by: str = "return"
-    select_chatter_max: float | None = None  # rad/s; required by (and only used with) select_by="rmse_chatter"
-    eval_wind: Any = "same"  # "same" -> the training wind
-    eval_randomize: Any = "same"
-    eval_initial_noise: float | None = None  # None -> the training initial_noise
-    checkpoint_freq: int = 500_000  # env steps between checkpoints (0: only at the end)
-    # also keep the policy of every validation evaluation, as evaluated/step_<timesteps>_policy.* (a few
-    # 10 kB each): lets train.scenario_select choose a checkpoint afterwards on other validation scenarios
-    keep_evaluated_policies: bool = False
-    max_wall_s: float | None = None  # stop learning after this many seconds (a safety cap; None: no cap)
-    # stop learning at the first validation evaluation with no crash and position RMSE <= this (m; None: never)
-    stop_rmse: float | None = None
-    torch_threads: int = 1
-    progress_bar: bool = True
-    tensorboard: bool = True
-    verbose: int = 0
+    select_by: str = _f("return", "selection", "best model: return (highest), rmse (fewest crashes, then lowest "
+                        "RMSE) or rmse_chatter (rmse among evaluations with chatter <= select_chatter_max)")
+    select_chatter_max: float | None = _f(None, "selection", "chatter bound of select_by rmse_chatter "
+                                          "(required by it, else None)", "rad/s")
+    eval_wind: Any = _f("same", "selection", "validation wind ('same': the training wind)")
+    eval_randomize: Any = _f("same", "selection", "validation randomization ('same': the training one)")
+    eval_initial_noise: float | None = _f(None, "selection", "validation initial noise (None: the training one)")
+    checkpoint_freq: int = _f(500_000, "selection", "env steps between checkpoints (0: only at the end)", "steps")
+    keep_evaluated_policies: bool = _f(False, "selection", "keep the policy of every validation evaluation "
+                                       "(evaluated/; quad-gym select chooses among them)")
+    max_wall_s: float | None = _f(None, "algorithm", "stop learning after this long (a safety cap; None: none)",
+                                  "s")
+    stop_rmse: float | None = _f(None, "selection", "stop at the first validation with no crash and position "
+                                 "RMSE <= this (None: never)", "m")
+    torch_threads: int = _f(1, "algorithm", "torch CPU threads (1: deterministic)")
+    progress_bar: bool = _f(True, "algorithm", "progress bar (only on a terminal)")
+    tensorboard: bool = _f(True, "algorithm", "write TensorBoard logs (tb/)")
+    verbose: int = _f(0, "algorithm", "stable-baselines3 verbosity")
 
     def __post_init__(self):
         self.validate()
