@@ -363,16 +363,23 @@ def _lineage_rates(entrant: str) -> list[list[float]] | None:
     ``run_info.json``: wall clock with validation, on the machine that trained it), or None."""
     folder = POLICIES_DIR / entrant
     try:
-        runs = json.loads((folder / "set.json").read_text())["runs"]
+        runs = [folder / r for r in json.loads((folder / "set.json").read_text())["runs"]]
+    except FileNotFoundError:
+        runs = [folder]  # a single shipped run (train.ship: its run info is metrics.json's "training")
     except (OSError, ValueError, KeyError):
         return None
     rates = []
     for run in runs:
         infos = []
-        stages = folder / run / "stages.jsonl"
-        if stages.exists():
-            infos = [json.loads(line).get("run_info") for line in stages.read_text().splitlines() if line.strip()]
-        infos.append(json.loads((folder / run / "run_info.json").read_text()))
+        stages = run / "stages.jsonl"
+        try:
+            if stages.exists():
+                infos = [json.loads(line).get("run_info") for line in stages.read_text().splitlines() if line.strip()]
+            info = run / "run_info.json"
+            infos.append(json.loads(info.read_text()) if info.exists()
+                         else json.loads((run / "metrics.json").read_text())["training"])
+        except (OSError, ValueError, KeyError):
+            return None
         rates.append([(i or {}).get("steps_per_s") for i in infos])
     return rates
 
@@ -384,7 +391,7 @@ def estimate(recipe: Recipe, n_seeds: int) -> tuple[list[float], str]:
     if rates and all(len(r) == len(recipe.stages) for r in rates):
         per_stage = [statistics.median(r[k] for r in rates if r[k]) for k in range(len(recipe.stages))]
         how = (f"each stage's env steps / the median steps/s the shipped runs of train/policies/{recipe.name} "
-               "measured in that stage (run_info.json, stages.jsonl; validation included, selection benches not)")
+               "measured in that stage (run_info.json, stages.jsonl, metrics.json; validation included, selection benches not)")
     else:
         every = [v for name in recipe_names() for r in (_lineage_rates(name) or []) for v in r if v]
         rate = statistics.median(every) if every else None
@@ -410,13 +417,15 @@ def describe(recipe: Recipe, n_seeds: int | None = None, out=None) -> str:
              f"{'stage':<12} {'starts':<22} {'steps':>12}  {'policy':<9} {'est. wall':>10}  run seeds"]
     for st, runs, s in zip(recipe.stages, configs, seconds):
         start = {"fresh": "fresh", "resume": f"resume {st.source}", "warm": f"warm start {st.source}"}[st.start]
-        lines.append(f"{st.name:<12} {start:<22} {st.steps:>12,}  {st.policy:<9} {_hms(s):>10}  "
+        bound = "<=" if runs[0].stop_rmse is not None or runs[0].max_wall_s is not None else ""
+        lines.append(f"{st.name:<12} {start:<22} {st.steps:>12,}  {st.policy:<9} {bound + _hms(s):>10}  "
                      + ", ".join(str(c.seed) for c in runs))
         if st.delta and st.start != "fresh":
             lines.append(f"{'':<12} changes: " + ", ".join(f"{k}={json.dumps(v)}" for k, v in st.delta.items()))
         if st.selection:
             lines.append(f"{'':<12} then quad-gym select " + " ".join(st.selection.argv(Path("SET"), Path("BENCH"))[1:-3]))
-    lines.append(f"estimated wall time: {_hms(sum(seconds))} for training ({how})")
+    lines.append(f"estimated wall time: {_hms(sum(seconds))} for training ({how}; '<=': the stage may stop "
+                 "earlier, at stop_rmse or max_wall_s)")
     return "\n".join(lines)
 
 
