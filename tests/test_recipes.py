@@ -327,5 +327,6 @@ def test_an_interrupted_recipe_resumes_stage_by_stage_and_run_by_run(tmp_path):
     # the finished stage and run are not redone; the rest continue from the copies of their sources' checkpoints
     assert seen == [("to18m", "seed0", True), ("to18m", "seed1000000", True), ("to27m", "seed0", True),
                     ("to27m", "seed1000000", True)]
-    assert json.loads((tmp_path / "stages" / "rates_wp" / "seed0" / "config.json").read_text())["total_timesteps"] == 256
+    first = tmp_path / "stages" / "rates_wp" / "seed0" / "config.json"
+    assert json.loads(first.read_text())["total_timesteps"] == 256
     assert json.loads((tmp_path / "ppo_tracker" / "seed0" / "config.json").read_text())["total_timesteps"] == 768

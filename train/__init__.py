@@ -1,7 +1,8 @@
 """Learned policies for quad_gym (stable-baselines3); the benchmark that compares them is ``bench/``.
 
 Training side: :mod:`train.vec_env` (SB3 adapter over the batched env), :mod:`train.config`
-(run configuration), :mod:`train.train` (``train(config)``, ``quad-gym train``),
+(run configuration, in sections), :mod:`train.train` (``train(config)``), :mod:`train.cli` (``quad-gym train``,
+generated from the config), :mod:`train.recipe` (the shipped entrants' recipes, ``train/recipes/*.toml``),
 :mod:`train.policy` (``load_policy``), :mod:`train.actor` (exact float64 actor inference),
 :mod:`train.evaluate` (held-out evaluation), :mod:`train.ppo_throughput` (PPO env-steps/s).
 Shipped policies: ``train/policies/<name>/``.

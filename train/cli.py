@@ -28,7 +28,6 @@ __all__ = ["build_parser", "config_from_args", "main", "FLAG_ALIASES", "flags_of
 FLAG_ALIASES = {"total_timesteps": "--timesteps", "output_dir": "--output", "run_name": "--name"}
 _CHOICES = {"algo": ALGORITHMS, "action_mode": ("rotors", "wrench", "rates", "accel"),
             "action_bias": ("zero", "hover")}
-_NOT_FIELDS = ("config", "preset", "set")  # flags that set several fields at once
 
 
 def _count(text: str) -> int:
@@ -139,11 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _field_flags(args) -> list[str]:
     """The field flags given (their first spelling), plus --config/--preset/--set."""
-    given = [f"--{k}" for k in _NOT_FIELDS if getattr(args, k) not in (None, [])]
-    for f in dataclasses.fields(TrainConfig):
-        if getattr(args, f.name) is not None:
-            given.append(FLAG_ALIASES.get(f.name, "--" + f.name.replace("_", "-")))
-    return given
+    given = [f"--{k}" for k in ("config", "preset") if getattr(args, k) is not None]
+    given += [flags_of(f)[0] for f in dataclasses.fields(TrainConfig) if getattr(args, f.name) is not None]
+    return given + (["--set"] if args.set else [])
 
 
 def config_from_args(args) -> TrainConfig:
@@ -254,7 +251,8 @@ def main(argv=None) -> int:
         else:
             run_dir = train(config, resume=bool(args.resume), overwrite=args.overwrite, trust_pickle=args.trust_pickle)
     except Terminated:
-        print(f"quad-gym train: terminated (SIGTERM); saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
+        print(f"quad-gym train: terminated (SIGTERM); saved to {Path(config.output_dir) / config.name}",
+              file=sys.stderr)
         return 143
     except KeyboardInterrupt:
         print(f"quad-gym train: interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)

@@ -80,14 +80,13 @@ class Selection:
         def bounds(d):
             return ",".join(f"{k}={v!r}" for k, v in d.items())
 
-        argv = [str(set_dir), "--targets", bounds(self.targets), "--episodes", str(self.episodes), "--seed",
-                str(self.seed), "--since", str(self.since), "--rank", self.rank, "--reference", self.reference,
-                "--out", str(bench_dir), "--no-progress"]
+        argv = [str(set_dir), "--targets", bounds(self.targets)]
         if self.chatter:
             argv += ["--chatter", bounds(self.chatter)]
         if self.survival:
             argv += ["--survival", bounds(self.survival)]
-        return argv
+        return argv + ["--episodes", str(self.episodes), "--seed", str(self.seed), "--since", str(self.since),
+                       "--rank", self.rank, "--reference", self.reference, "--out", str(bench_dir), "--no-progress"]
 
 
 @dataclass(frozen=True)
@@ -270,7 +269,8 @@ def _parse_selection(sel, where, config: dict) -> Selection:
                              + (" with at least one target" if key == "targets" else ""))
         for s, b in bounds.items():
             if s not in scenarios:
-                raise ValueError(f"{where('selection.' + key)}: unknown scenario {s!r}; allowed: {', '.join(scenarios)}")
+                raise ValueError(f"{where('selection.' + key)}: unknown scenario {s!r}; allowed: "
+                                 f"{', '.join(scenarios)}")
             if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0 or (
                     key == "survival" and b > 1):
                 raise ValueError(f"{where('selection.' + key)}: {s}'s bound must be a number > 0"
@@ -391,7 +391,8 @@ def estimate(recipe: Recipe, n_seeds: int) -> tuple[list[float], str]:
     if rates and all(len(r) == len(recipe.stages) for r in rates):
         per_stage = [statistics.median(r[k] for r in rates if r[k]) for k in range(len(recipe.stages))]
         how = (f"each stage's env steps / the median steps/s the shipped runs of train/policies/{recipe.name} "
-               "measured in that stage (run_info.json, stages.jsonl, metrics.json; validation included, selection benches not)")
+               "measured in that stage (run_info.json, stages.jsonl, metrics.json; validation included, selection "
+               "benches not)")
     else:
         every = [v for name in recipe_names() for r in (_lineage_rates(name) or []) for v in r if v]
         rate = statistics.median(every) if every else None
@@ -423,7 +424,8 @@ def describe(recipe: Recipe, n_seeds: int | None = None, out=None) -> str:
         if st.delta and st.start != "fresh":
             lines.append(f"{'':<12} changes: " + ", ".join(f"{k}={json.dumps(v)}" for k, v in st.delta.items()))
         if st.selection:
-            lines.append(f"{'':<12} then quad-gym select " + " ".join(st.selection.argv(Path("SET"), Path("BENCH"))[1:-3]))
+            argv = st.selection.argv(Path("SET"), Path("BENCH"))[1:-3]
+            lines.append(f"{'':<12} then quad-gym select SET " + " ".join(argv))
     lines.append(f"estimated wall time: {_hms(sum(seconds))} for training ({how}; '<=': the stage may stop "
                  "earlier, at stop_rmse or max_wall_s)")
     return "\n".join(lines)
