@@ -211,6 +211,16 @@ def test_every_field_has_a_section_help_and_unit():
     assert {f.metadata["section"] for f in dataclasses.fields(TrainConfig)} == set(SECTIONS)
 
 
+def test_sections_partition_the_flat_fields():
+    c = TrainConfig(tracking_reward=0.5, task="hover")
+    parts = [c.section(s) for s in SECTIONS]
+    assert sum(len(p) for p in parts) == len(dataclasses.fields(TrainConfig))
+    assert {k: v for p in parts for k, v in p.items()} == c.to_dict()
+    assert c.section("reward")["tracking_reward"] == 0.5 and c.section("env")["task"] == "hover"
+    with pytest.raises(ValueError, match="section 'rewards': unknown"):
+        c.section("rewards")
+
+
 def test_every_shipped_config_still_loads_flat():
     files = sorted(POLICIES.glob("**/config.json"))
     assert len(files) == 16

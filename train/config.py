@@ -445,6 +445,18 @@ class TrainConfig:
         )
         return kw
 
+    # -- sections -------------------------------------------------------------------------
+    @classmethod
+    def section_fields(cls, section: str) -> list[str]:
+        """The names of the fields in ``section`` (one of ``SECTIONS``), in declaration order."""
+        if section not in SECTIONS:
+            raise ValueError(f"TrainConfig section {section!r}: unknown; allowed: {list(SECTIONS)}")
+        return [f.name for f in dataclasses.fields(cls) if f.metadata["section"] == section]
+
+    def section(self, section: str) -> dict:
+        """This config's values of one section, e.g. ``config.section("reward")``."""
+        return {name: getattr(self, name) for name in self.section_fields(section)}
+
     # -- (de)serialisation ---------------------------------------------------------------
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
