@@ -118,8 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     recipe = p.add_argument_group("recipes (train/recipes/*.toml, train.recipe)")
     recipe.add_argument("--recipe", metavar="NAME",
-                        help="train a shipped entrant end to end (its stages, warm starts, selection, packaging); "
-                             "resumes where it stopped")
+                        help="train a shipped entrant end to end from train/recipes/NAME.toml (or a recipe file "
+                             "PATH.toml): its stages, warm starts, selection, packaging; resumes where it stopped")
     recipe.add_argument("--out", metavar="DIR", help="the recipe's output folder (default runs/recipes/NAME)")
     recipe.add_argument("--dry-run", action="store_true",
                         help="print the recipe's stages, steps and estimated wall time; train nothing")

@@ -3,6 +3,7 @@
     quad-gym train --recipe ppo_residual_agdi --dry-run     # the stages, steps and an estimated wall time
     quad-gym train --recipe ppo_residual_agdi               # train, select, package: runs/recipes/<name>/
     quad-gym train --recipe ppo_tracker --seeds 1 --out runs/t1   # one run of each stage
+    quad-gym train --recipe my_variant.toml                        # a recipe file of your own
 
 A recipe file holds ``description``, ``seeds`` (runs in the set) and ``[[stages]]``, in order. A stage:
 
