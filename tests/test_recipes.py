@@ -166,7 +166,6 @@ def test_a_stage_that_would_reach_the_validation_seeds_is_refused_at_load():
 
 
 def test_cli_bad_recipe_input_exits_2_and_writes_nothing(tmp_path, capsys):
-    pytest.importorskip("stable_baselines3")
     from quad_gym.train.cli import main
 
     out = tmp_path / "out"
@@ -182,7 +181,6 @@ def test_cli_bad_recipe_input_exits_2_and_writes_nothing(tmp_path, capsys):
 
 
 def test_dry_run_prints_stages_steps_and_the_estimate_from_measured_throughput(tmp_path, capsys):
-    pytest.importorskip("stable_baselines3")
     from quad_gym.train.cli import main
 
     assert main(["--recipe", "ppo_tracker", "--dry-run", "--seeds", "2", "--out", str(tmp_path / "o")]) == 0
@@ -230,7 +228,6 @@ def test_every_shipped_config_still_loads_flat():
 
 
 def test_help_lists_every_field_with_its_default_and_unit():
-    pytest.importorskip("stable_baselines3")
     from quad_gym.train.cli import build_parser, field_help, flags_of
 
     text = " ".join(build_parser().format_help().split())
@@ -240,7 +237,6 @@ def test_help_lists_every_field_with_its_default_and_unit():
 
 
 def test_generated_flags_parse_into_the_config():
-    pytest.importorskip("stable_baselines3")
     from quad_gym.train.cli import build_parser, config_from_args
 
     args = build_parser().parse_args(["--timesteps", "2e4", "--no-norm-obs", "--residual", "--net-arch", "[32,16]",
