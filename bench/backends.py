@@ -20,6 +20,7 @@ backend: a job's numbers are a function of the job alone.
 
 from __future__ import annotations
 
+import concurrent.futures.process as cfp
 import os
 import sys
 import traceback
@@ -113,7 +114,6 @@ def _forget_manager_thread(pool) -> None:
     """Wait for the pool's manager thread to see its workers gone, and take it off the list that
     ``concurrent.futures`` wakes at exit: waking a pool whose pipe it already closed prints an
     ``OSError: [Errno 9]`` traceback after the one-line SIGTERM message."""
-    import concurrent.futures.process as cfp
 
     thread = getattr(pool, "_executor_manager_thread", None)
     if thread is None:

@@ -8,6 +8,7 @@ import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quad_gym import plugins
 from quad_gym import safe_io
 from quad_gym.baselines.rollout import controller_class
 from quad_gym.envs.batch import EnvConfig
@@ -162,7 +163,6 @@ def _policy_entrant(path: Path, name: str, trust_pickle: bool = False, allow_imp
 
 def _controller_label(ref: str) -> str:
     """A reference controller as the report names it: its class name (``agdi`` -> ``AGDI``)."""
-    from quad_gym import plugins
 
     ep = plugins.entry_points(plugins.CONTROLLERS).get(ref)
     target = ep.value if ep is not None else ref

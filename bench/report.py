@@ -27,6 +27,7 @@ from quad_gym.envs.kernel import REASONS
 from quad_gym.stats import bootstrap_ci, rate_ci
 import quad_gym
 
+from .aggregate import groups
 from .scenarios import get_scenario
 
 __all__ = ["METRICS", "TIMING", "aggregate", "termination_causes", "format_table", "write_summary_csv", "write_report", "entrant_colors"]
@@ -135,7 +136,6 @@ def termination_causes(summary, groups) -> list:
 
 
 def _termination_section(summary, plan) -> list:
-    from .aggregate import groups
 
     causes = termination_causes(summary, groups(plan))
     reasons = [r for r in REASONS if r != "none" and any(c["counts"].get(r) for c in causes)]

@@ -16,6 +16,7 @@ created or written into one :class:`BenchOutputError` line.
 
 from __future__ import annotations
 
+import stat
 import functools
 import hashlib
 import json
@@ -294,7 +295,6 @@ OUTPUT_SUFFIXES = (".jsonl", ".csv", ".txt", ".md", ".json", ".png", ".html", ".
 def _check_out_files(out: Path) -> None:
     """Refuse (one :class:`BenchOutputError` line) an ``--out`` holding a symbolic link or a
     non-regular file where the bench writes or reads its files, before any work starts."""
-    import stat
 
     for entry in os.scandir(out):
         if not entry.name.endswith(OUTPUT_SUFFIXES):

@@ -8,6 +8,9 @@ from pathlib import Path
 from quad_gym import safe_io
 from quad_gym.baselines.rollout import controller_names
 
+from .targets import check_against_plan
+from .aggregate import groups
+from . import targets as T
 from .jobs import run_job
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
 from .plots import make_plots  # matplotlib is imported inside, only when plotting
@@ -88,8 +91,6 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     if not plan.entrants:
         raise BrokenEntrantError("nothing to run: no controller or policy entrant is left")
     if targets is not None:
-        from .aggregate import groups
-        from .targets import check_against_plan
 
         check_against_plan(targets, plan, groups(plan))  # a bad file fails before any episode flies
     read_stats = ReadStats()
@@ -161,8 +162,6 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     agg = write_aggregates(out, rows, plan, plots=report and plots)
     result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
     if targets is not None:
-        from . import targets as T
-        from .aggregate import groups
 
         grp = groups(plan)
         result["targets"] = T.evaluate(targets, agg["aggregate"], grp, T.learned_groups(plan, grp))

@@ -34,9 +34,7 @@ learning curve. Seeds: see :mod:`train.config`.
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import platform
 import shutil
 import sys
@@ -52,16 +50,14 @@ from quad_gym import safe_io
 
 from .callbacks import _callback_class, _progress_class, plot_curve, progress_enabled, steps_to_run
 from .checkpoints import _load_legacy_checkpoint, check_checkpoint, restore_checkpoint, save_checkpoint, save_policy
-from .config import ALGORITHMS, TrainConfig, load_config
+from .config import TrainConfig
 from .model import make_env, make_model, zero_init_residual
 from .run_folder import (CHECKPOINT_POLICY, LEGACY_CHECKPOINT, RUN_INFO_FILE, RUN_MARKER,
                          STAGES_FILE)
 from .set_folder import (DONE_STATUSES, has_checkpoint, refresh_set_config, run_seeds, run_status, set_name,
                          write_set_file)
 from .warm_start import check_init_policy, inherited_stages, init_source, warm_start
-from .inference.policy import refuse_pickle, TRUST_PICKLE_HELP
-from .inference.sets import is_set
-from .presets import preset
+from .inference.policy import refuse_pickle
 
 __all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
 
@@ -293,169 +289,11 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
     return set_dir
 
 
-# ---------------------------------------------------------------------------------------
-# command line
-# ---------------------------------------------------------------------------------------
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quad-gym train", description="Train a policy on QuadAGDI-v0 (stable-baselines3).",
-                                epilog="Other TrainConfig fields: --set FIELD=VALUE (train/config.py lists them).")
-    p.add_argument("--config", help="start from this config.json (other flags override it)")
-    p.add_argument("--preset", help="start from a named preset (train.presets: hover-fast); other flags override it")
-    p.add_argument("--seeds", type=int, metavar="N",
-                   help="train N independently seeded runs of the config into one policy set folder (train.sets)")
-    p.add_argument("--algo", choices=ALGORITHMS,
-                   help="learning algorithm (default ppo, the tuned one: every shipped policy); sac and td3 run but "
-                        "are UNTUNED here (defaults not tuned to fly this task; see train/README.md)")
-    p.add_argument("--task", help="task or '+' mix, e.g. random+hover (default random)")
-    p.add_argument("--wind", help="wind preset (quad_gym.wind.WIND_PRESETS) or 'none' (default none)")
-    p.add_argument("--randomize", help="randomization preset, e.g. uniform15 (default none)")
-    p.add_argument("--residual", action="store_true", default=None,
-                   help="learn a residual on top of the reference controller (AGDI)")
-    p.add_argument("--action-mode", dest="action_mode", choices=("rotors", "wrench", "rates", "accel"),
-                   help="what the policy commands (default rotors; 'rates': collective thrust and body rates "
-                        "through the env's rate loop); with --residual: what the residual corrects, "
-                        "'rotors' (rotor speeds) or 'accel' (the reference controller's acceleration, m/s^2)")
-    p.add_argument("--timesteps", dest="total_timesteps", type=_count, metavar="N",
-                   help="total env steps, e.g. 2e6 (default 2,000,000)")
-    p.add_argument("--seed", type=int, help="training seed (default 0)")
-    p.add_argument("--num-envs", dest="num_envs", type=int, help="parallel envs (default: ppo 128, sac/td3 16)")
-    p.add_argument("--initial-noise", dest="initial_noise", type=float, help="initial-state noise scale (default 0)")
-    p.add_argument("--episode-length", dest="episode_length", type=float, metavar="S",
-                   help="training episode length in seconds (default: the task's)")
-    p.add_argument("--eval-task", dest="eval_task", help="validation task (default: the first training task)")
-    p.add_argument("--eval-episode-length", dest="eval_episode_length", type=float, metavar="S",
-                   help="validation episode length in seconds")
-    p.add_argument("--eval-freq", dest="eval_freq", type=_count, metavar="N",
-                   help="env steps between validation evaluations (0: never; default 200,000)")
-    p.add_argument("--init-policy", dest="init_policy", metavar="POLICY",
-                   help="warm start: begin from this trained policy folder's weights and observation statistics "
-                        "(a policy set with --seeds N: run k from its run k; train.warm_start)")
-    p.add_argument("--output", dest="output_dir", help="parent folder of the run folder (default runs/)")
-    p.add_argument("--name", dest="run_name",
-                   help="run folder name: one plain folder name (no '/', not '.' or '..', not hidden)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="any TrainConfig field, VALUE as JSON (e.g. --set net_arch=[128,128])")
-    p.add_argument("--resume", metavar="RUN_DIR",
-                   help="continue RUN_DIR from its last checkpoint (safetensors + JSON: runs no code from files; "
-                        "a legacy pickle checkpoint needs --trust-pickle)")
-    p.add_argument("--trust-pickle", action="store_true", help=TRUST_PICKLE_HELP)
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing run folder (only one holding a quad_gym run marker)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (none anyway when stdout is not a terminal)")
-    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
-    return p
-
-
-def _count(text: str) -> int:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of steps, got {text!r}") from None
-    if not math.isfinite(v) or v != int(v):
-        raise argparse.ArgumentTypeError(f"expected a whole number of steps, got {text!r}")
-    return int(v)
-
-
-_CONFIG_FLAGS = {"config": "--config", "preset": "--preset", "algo": "--algo", "task": "--task", "wind": "--wind",
-                 "randomize": "--randomize", "residual": "--residual", "action_mode": "--action-mode",
-                 "total_timesteps": "--timesteps", "seed": "--seed", "num_envs": "--num-envs",
-                 "initial_noise": "--initial-noise", "episode_length": "--episode-length", "eval_task": "--eval-task",
-                 "eval_episode_length": "--eval-episode-length", "eval_freq": "--eval-freq", "init_policy": "--init-policy", "output_dir": "--output",
-                 "run_name": "--name", "set": "--set"}
-# the flags that set one TrainConfig field each (the others: --config, --preset, --set)
-_FIELD_FLAGS = tuple(k for k in _CONFIG_FLAGS if k not in ("config", "preset", "set"))
-
-
-def config_from_args(args) -> TrainConfig:
-    if args.resume:
-        run = Path(args.resume)
-        if run.name in ("", ".", ".."):
-            run = run.resolve()
-        base = load_config(run / "config.json").to_dict()
-        base["output_dir"] = str(run.parent)
-        base["run_name"] = run.name
-    elif args.config:
-        base = load_config(args.config).to_dict()
-    else:
-        base = {}
-    if args.preset:
-        base.update(preset(args.preset))
-    for key in _FIELD_FLAGS:
-        v = getattr(args, key)
-        if v is not None:
-            base[key] = v
-    for item in args.set:
-        if "=" not in item:
-            raise ValueError(f"--set needs FIELD=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        base[k.strip()] = _parse_value(v)
-    if args.no_progress:
-        base["progress_bar"] = False
-    return TrainConfig.from_dict(base)
-
-
-def _refuse_set_overrides(args) -> None:
-    """``--resume SET`` finishes the set's runs with the config stored in its ``set.json``; a flag that would
-    change that config is refused (named), not silently ignored."""
-    given = [flag for key, flag in _CONFIG_FLAGS.items() if getattr(args, key) not in (None, [], False)]
-    if given:
-        raise ValueError(f"--resume {args.resume} is a policy set: it continues with the config in its set.json, so "
-                         f"{', '.join(given)} would be ignored; to train a finished run further, resume that run "
-                         f"(--resume {Path(args.resume) / 'seedS'} --timesteps N)")
-
-
 def main(argv=None) -> int:
-    """``quad-gym train`` / ``python -m train.train``: returns 0; 2 on bad arguments or config;
-    1 on a runtime error (one line; ``--debug`` for the traceback); 130 on Ctrl-C, 143 on SIGTERM."""
-    args = build_parser().parse_args(argv)
+    """``quad-gym train`` (:func:`quad_gym.train.cli.main`, the command line generated from TrainConfig)."""
+    from .cli import main as cli_main  # the CLI imports this module: bound at call time
 
-    n_set = None
-    try:
-        if args.resume and is_set(args.resume):  # a policy set: finish / continue every run
-            _refuse_set_overrides(args)
-            meta = json.loads((Path(args.resume) / "set.json").read_text())
-            config = TrainConfig.from_dict(meta["config"]).replace(
-                seed=meta["seeds"][0], output_dir=str(Path(args.resume).parent), run_name=Path(args.resume).name)
-            n_set = args.seeds if args.seeds is not None else len(meta["seeds"])  # --seeds N: grow the set
-        else:
-            config = config_from_args(args)
-            n_set = args.seeds
-        if n_set is not None:
-            run_seeds(config, n_set)  # validates the count
-    except (ValueError, FileNotFoundError, KeyError) as e:
-        print(f"quad-gym train: error: {e}", file=sys.stderr)
-        return 2
-    try:
-        if n_set is not None:
-            run_dir = train_set(config, n_set, resume=bool(args.resume), overwrite=args.overwrite,
-                                trust_pickle=args.trust_pickle)
-        else:
-            run_dir = train(config, resume=bool(args.resume), overwrite=args.overwrite, trust_pickle=args.trust_pickle)
-    except Terminated:
-        print(f"quad-gym train: terminated (SIGTERM); saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print(f"quad-gym train: interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
-        return 130
-    except (FileExistsError, FileNotFoundError) as e:
-        if args.debug:
-            raise
-        print(f"quad-gym train: error: {e}", file=sys.stderr)
-        return 2
-    except Exception as e:  # noqa: BLE001 - one line for users; --debug shows the traceback
-        if args.debug:
-            raise
-        print(f"quad-gym train: error: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
-    print(f"saved run to {run_dir}")
-    return 0
+    return cli_main(argv)
 
 
 if __name__ == "__main__":
