@@ -1,13 +1,20 @@
-"""The numba cache fence: a cached quad_gym kernel is reused only if no numba source changed.
+"""The numba cache fence: a cached quad_gym kernel is reused only if none of the sources it
+is built from changed.
 
 numba keys a cached function on its own file only, but a compiled kernel also contains
 the code of every jitted function it calls or inlines from other modules (the step kernel
-holds the wind, the tasks, the mixer and the dynamics), so editing ``wind.py`` alone would
-leave a stale step kernel that runs the old physics. This module installs a cache locator
-for the files of this package that keys every cached function on the content of **all**
-the package's numba modules (any ``.py`` file under ``quad_gym/`` that imports numba) and
-on the ``QUAD_GYM_NO_BORROW`` switch; any edit there recompiles, nothing stale can run.
-Imported first by ``quad_gym/__init__.py``, before any kernel is defined.
+holds the wind, the tasks, the mixer and the dynamics) and the constants it folds (the
+layouts), so editing ``wind.py`` alone would leave a stale step kernel that runs the old
+physics. This module installs a cache locator for the files of this package that keys each
+cached function on the content of **its own module and every package module that module
+imports, transitively** (:func:`kernel_sources`: the import statements, function-level ones
+included, resolved to files under the fenced package folders), and, for kernels built on
+``envs/_borrow.py``, on the ``QUAD_GYM_NO_BORROW`` switch. Any edit to a module a kernel is
+built from recompiles it; an edit elsewhere (``metric_kernels.py`` for the step kernel)
+does not. Imported first by ``quad_gym/__init__.py``, before any kernel is defined.
+
+Every module on an import path counts, numba or not: constants reach a kernel through plain
+modules too. A parent package's ``__init__.py`` counts only when a module imports from it.
 
 It subclasses numba's ``InTreeCacheLocator`` (caches stay in ``__pycache__``) and
 registers it in ``numba.core.caching.CacheImpl._locator_classes``: internals, hence the
@@ -18,27 +25,18 @@ stale kernels.
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
+import importlib.machinery
 import os
+import sys
 
 from numba.core import caching
 
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
-
-
-def numba_sources(package_dir: str = _PACKAGE_DIR) -> list:
-    """The package's modules that use numba (their content keys every cached kernel)."""
-    out = []
-    for root, dirs, files in os.walk(package_dir):
-        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-        for name in sorted(files):
-            if name.endswith(".py"):
-                path = os.path.join(root, name)
-                with open(path, "rb") as f:
-                    if b"numba" in f.read():
-                        out.append(path)
-    return out
+#: The module whose build depends on ``QUAD_GYM_NO_BORROW``.
+BORROW_MODULE = os.path.join(_PACKAGE_DIR, "envs", "_borrow.py")
 
 
 def borrow_enabled() -> bool:
@@ -46,31 +44,99 @@ def borrow_enabled() -> bool:
     return os.environ.get("QUAD_GYM_NO_BORROW", "") != "1"
 
 
-def sources_digest(package_dir: str = _PACKAGE_DIR) -> str:
-    """A digest of every numba module's path (relative) and content, and the borrow switch."""
+@functools.lru_cache(maxsize=None)
+def _imported_names(path: str, package: str) -> tuple:
+    """The absolute module names ``path``'s import statements name (``package``: the one
+    its relative imports start from); ``from A import b`` names ``A`` and ``A.b``."""
+    with open(path, "rb") as f:
+        tree = ast.parse(f.read(), filename=path)
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1])
+                module = f"{base}.{node.module}" if node.module else base
+            else:
+                module = node.module
+            names.append(module)
+            names += [f"{module}.{a.name}" for a in node.names if a.name != "*"]
+    return tuple(dict.fromkeys(names))
+
+
+def _module_file(name: str):
+    """The source file of module ``name`` (None if there is none), found without importing
+    anything: from ``sys.modules``, else in its parent package's folders."""
+    module = sys.modules.get(name)
+    if module is not None:
+        path = getattr(module, "__file__", None)
+        return os.path.abspath(path) if path else None
+    parent, _, leaf = name.rpartition(".")
+    if not parent:
+        spec = importlib.machinery.PathFinder.find_spec(name)
+        return os.path.abspath(spec.origin) if spec is not None and spec.has_location else None
+    parent_module = sys.modules.get(parent)
+    if parent_module is not None:
+        search = list(getattr(parent_module, "__path__", []))
+    else:
+        parent_file = _module_file(parent)
+        is_package = parent_file is not None and os.path.basename(parent_file) == "__init__.py"
+        search = [os.path.dirname(parent_file)] if is_package else []
+    for folder in search:
+        for candidate in (os.path.join(folder, leaf + ".py"), os.path.join(folder, leaf, "__init__.py")):
+            if os.path.isfile(candidate):
+                return os.path.abspath(candidate)
+    return None
+
+
+def _inside(path: str, dirs: tuple) -> bool:
+    return any(path.startswith(d + os.sep) for d in dirs)
+
+
+@functools.lru_cache(maxsize=None)
+def kernel_sources(py_file: str, module_name: str, dirs: tuple) -> tuple:
+    """The files a cached function of module ``module_name`` (file ``py_file``) is built
+    from: that file and every module under ``dirs`` it imports, transitively (sorted)."""
+    py_file = os.path.abspath(py_file)
+    seen = {py_file: module_name}
+    todo = [py_file]
+    while todo:
+        path = todo.pop()
+        name = seen[path]
+        package = name if os.path.basename(path) == "__init__.py" else name.rpartition(".")[0]
+        for imported in _imported_names(path, package):
+            found = _module_file(imported)
+            if found is not None and found.endswith(".py") and found not in seen and _inside(found, dirs):
+                seen[found] = imported
+                todo.append(found)
+    return tuple(sorted(seen))
+
+
+@functools.lru_cache(maxsize=None)
+def _file_digest(path: str) -> str:
+    # Once per process: a kernel compiled in this process is what it runs.
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def sources_digest(paths, dirs: tuple) -> str:
+    """A digest of ``paths`` (each named relative to the first of ``dirs`` it lies under)
+    and their contents, plus the borrow switch when ``envs/_borrow.py`` is among them."""
     h = hashlib.sha256()
-    for path in numba_sources(package_dir):
-        with open(path, "rb") as f:
-            h.update(os.path.relpath(path, package_dir).encode())
-            h.update(b"\0")
-            h.update(f.read())
-    return f"{h.hexdigest()}-borrow={borrow_enabled()}"
-
-
-# Once per process and package: a kernel compiled in this process is what it runs.
-_stamp = functools.lru_cache(maxsize=None)(sources_digest)
-
-
-def stamp(dirs: tuple) -> str:
-    """The freshness stamp of kernels whose code comes from the numba modules under ``dirs``
-    (a package and the packages its kernels inline, e.g. ``baselines`` and ``quad_gym``)."""
-    return "+".join(_stamp(d) for d in dirs)
+    for path in sorted(paths):
+        root = next(d for d in dirs if path.startswith(d + os.sep))
+        h.update(f"{dirs.index(root)}:{os.path.relpath(path, root)}\0{_file_digest(path)}\0".encode())
+    borrow = f"-borrow={borrow_enabled()}" if BORROW_MODULE in paths else ""
+    return h.hexdigest() + borrow
 
 
 class PackageCacheLocator(caching.InTreeCacheLocator):
     """numba's in-tree locator (``__pycache__``; ``NUMBA_CACHE_DIR`` when set; numba's
     user-wide cache directory when neither is writable) for the files under
-    ``package_dir``, whose freshness stamp covers all of that package's numba code."""
+    ``package_dir``; a function's freshness stamp covers the files it is built from
+    (:func:`kernel_sources`), searched under ``stamp_dirs``."""
 
     package_dir = _PACKAGE_DIR
     stamp_dirs = (_PACKAGE_DIR,)
@@ -79,13 +145,19 @@ class PackageCacheLocator(caching.InTreeCacheLocator):
         super().__init__(py_func, py_file)
         if cache_path is not None:
             self._cache_path = cache_path
+        self._module_name = py_func.__module__ or ""
+
+    def sources(self) -> tuple:
+        """The files this function's cached code is built from."""
+        return kernel_sources(self._py_file, self._module_name, self.stamp_dirs)
 
     def get_source_stamp(self):
-        return (super().get_source_stamp(), stamp(self.stamp_dirs))
+        return (super().get_source_stamp(), sources_digest(self.sources(), self.stamp_dirs))
 
     def get_disambiguator(self):
         # The borrow and no-borrow builds are cached side by side (a test runs both).
-        return super().get_disambiguator() + ("" if borrow_enabled() else "-noborrow")
+        plain = not borrow_enabled() and BORROW_MODULE in self.sources()
+        return super().get_disambiguator() + ("-noborrow" if plain else "")
 
     @classmethod
     def from_function(cls, py_func, py_file):
@@ -111,10 +183,10 @@ def install(package_dir: str = _PACKAGE_DIR, depends_on: tuple = ()) -> type:
     """Put a :class:`PackageCacheLocator` for ``package_dir`` first in numba's locators.
 
     ``depends_on``: folders of other packages whose numba code the kernels of
-    ``package_dir`` inline (their content joins the stamp). Upper layers fence their own
-    cached kernels this way, e.g. ``baselines`` (whose controller kernels inline
-    ``quad_gym``'s mixer and fold its vehicle constants) calls
-    ``install(<baselines>, depends_on=(<quad_gym>,))``.
+    ``package_dir`` inline or whose constants they fold (the modules imported from there
+    join a kernel's stamp). Upper layers fence their own cached kernels this way, e.g.
+    ``baselines`` (whose controller kernels inline ``quad_gym``'s mixer and fold its
+    vehicle constants) calls ``install(<baselines>, depends_on=(<quad_gym>,))``.
     """
     package_dir = os.path.abspath(package_dir)
     stamp_dirs = (package_dir, *(os.path.abspath(d) for d in depends_on))

@@ -129,19 +129,38 @@ def test_held_observations_and_infos_are_never_overwritten(mode):
 def test_every_cached_kernel_of_the_package_is_fenced():
     impl = kernel.step_kernel._cache._impl
     assert isinstance(impl.locator, _numba_cache.PackageCacheLocator)
-    sources = {Path(p).relative_to(Path(quad_gym.__file__).parent).as_posix() for p in _numba_cache.numba_sources()}
-    # what the step kernel inlines or calls
+    qg = Path(quad_gym.__file__).resolve().parent
+    sources = {Path(p).relative_to(qg).as_posix() for p in impl.locator.sources()}
+    # what the step kernel inlines or calls, or whose constants it folds
     for module in ("envs/kernel.py", "envs/layout.py", "envs/_borrow.py", "dynamics.py", "mixer.py", "wind.py",
-                   "rng.py", "vehicle.py"):
+                   "rng.py", "vehicle.py", "sensors.py", "tasks/__init__.py", "tasks/_common.py", "tasks/helix.py",
+                   "tasks/hover.py", "tasks/random.py", "tasks/waypoints.py"):
         assert module in sources, module
-    assert any(s.startswith("tasks") for s in sources)
+    # ... and nothing it does not: an edit there leaves the step kernel cached
+    for module in ("metric_kernels.py", "metrics.py", "envs/quad_env.py", "envs/batch.py", "__init__.py"):
+        assert module not in sources, module
     stamp = impl.locator.get_source_stamp()
-    assert stamp[1] == _numba_cache.sources_digest()
+    assert stamp[1] == _numba_cache.sources_digest(impl.locator.sources(), (str(qg),))
+    assert stamp[1].endswith("-borrow=True")  # the borrow switch keys every kernel built on _borrow.py
+    # every cached kernel of the package has this locator, each keyed on its own sources
+    from quad_gym import dynamics, metric_kernels
+
+    for module in (kernel, dynamics, metric_kernels):
+        kernels = [v for v in vars(module).values() if hasattr(v, "_cache") and hasattr(v._cache, "_impl")
+                   and v.py_func.__module__ == module.__name__]
+        assert kernels, module
+        for k in kernels:
+            locator = k._cache._impl.locator
+            assert isinstance(locator, _numba_cache.PackageCacheLocator), (module, k)
+            assert Path(module.__file__).resolve() in {Path(p) for p in locator.sources()}
+    advance = {Path(p).relative_to(qg).as_posix() for p in dynamics.advance_block._cache._impl.locator.sources()}
+    assert advance == {"dynamics.py", "envs/layout.py", "vehicle.py"}
 
 
 def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():
     """The controllers' cached kernels inline quad_gym's mixer and fold its vehicle
-    constants: their stamp covers both packages, so an edit in either recompiles them."""
+    constants: their stamp covers the modules of both packages they import, so an edit in
+    any of them recompiles them."""
     from quad_gym.baselines import agdi, pid, se3
 
     qg = str(Path(quad_gym.__file__).resolve().parent)
@@ -154,7 +173,10 @@ def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():
             locator = k._cache._impl.locator
             assert isinstance(locator, _numba_cache.PackageCacheLocator), (module, k)
             assert locator.stamp_dirs == (bl, qg)
-            assert locator.get_source_stamp()[1] == _numba_cache.sources_digest(bl) + "+" + _numba_cache.sources_digest(qg)
+            sources = set(locator.sources())
+            for path in (module.__file__, Path(bl) / "mixer.py", Path(qg) / "mixer.py", Path(qg) / "vehicle.py"):
+                assert str(Path(path).resolve()) in sources, (module, path)
+            assert locator.get_source_stamp()[1] == _numba_cache.sources_digest(locator.sources(), (bl, qg))
 
 
 _FENCE_SCRIPT = """
@@ -165,19 +187,18 @@ if sys.argv[1] == "fenced":
     from quad_gym import _numba_cache
     _numba_cache.install({pkg!r})
 from fencepkg.caller import cached_value
-print(cached_value())
+print(cached_value(), len(cached_value.stats.cache_hits))
 """
 
 
-@pytest.mark.parametrize("fenced", [True, False])
-def test_editing_an_inlined_module_recompiles_the_cached_caller(tmp_path, fenced):
-    """A cached function inlines a function of another module, which is then edited: with
-    the fence the next process runs the new code; without it (numba alone) the stale
-    compiled code, which is what the fence is for."""
+def _fence_package(tmp_path):
+    """``fencepkg``: ``caller.cached_value`` (cached) inlines ``inlined.value``; ``unrelated``
+    is a numba module the caller does not import."""
     pkg = tmp_path / "fencepkg"
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
     (pkg / "inlined.py").write_text("from numba import njit\n\n@njit(inline='always')\ndef value():\n    return 1\n")
+    (pkg / "unrelated.py").write_text("from numba import njit\n\n@njit(cache=True)\ndef other():\n    return 1\n")
     (pkg / "caller.py").write_text(textwrap.dedent("""
         from numba import njit
         from .inlined import value
@@ -186,14 +207,38 @@ def test_editing_an_inlined_module_recompiles_the_cached_caller(tmp_path, fenced
         def cached_value():
             return value()
     """))
+    return pkg
+
+
+def _run_fence_script(tmp_path, pkg, arg):
+    """(the value, whether it came from the cache) in a fresh process."""
     script = _FENCE_SCRIPT.format(pkg_parent=str(tmp_path), root=str(ROOT), pkg=str(pkg))
+    out = subprocess.run([sys.executable, "-c", script, arg], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    value, hits = out.stdout.split()[-2:]
+    return int(value), int(hits) > 0
+
+
+@pytest.mark.parametrize("fenced", [True, False])
+def test_editing_an_inlined_module_recompiles_the_cached_caller(tmp_path, fenced):
+    """A cached function inlines a function of another module, which is then edited: with
+    the fence the next process runs the new code; without it (numba alone) the stale
+    compiled code, which is what the fence is for."""
+    pkg = _fence_package(tmp_path)
     arg = "fenced" if fenced else "plain"
-
-    def run():
-        out = subprocess.run([sys.executable, "-c", script, arg], capture_output=True, text=True, timeout=120)
-        assert out.returncode == 0, out.stderr[-2000:]
-        return int(out.stdout.split()[-1])
-
-    assert run() == 1
+    assert _run_fence_script(tmp_path, pkg, arg) == (1, False)
+    assert _run_fence_script(tmp_path, pkg, arg) == (1, True)  # cached
     (pkg / "inlined.py").write_text("from numba import njit\n\n@njit(inline='always')\ndef value():\n    return 2\n")
-    assert run() == (2 if fenced else 1)
+    assert _run_fence_script(tmp_path, pkg, arg) == ((2, False) if fenced else (1, True))
+
+
+def test_editing_a_module_the_kernel_does_not_import_keeps_it_cached(tmp_path):
+    """The key is per kernel: an edit to a numba module that the cached caller does not
+    import (directly or through its imports) leaves its compiled code in use; an edit to
+    one it imports still recompiles it."""
+    pkg = _fence_package(tmp_path)
+    assert _run_fence_script(tmp_path, pkg, "fenced") == (1, False)
+    (pkg / "unrelated.py").write_text("from numba import njit\n\n@njit(cache=True)\ndef other():\n    return 3\n")
+    assert _run_fence_script(tmp_path, pkg, "fenced") == (1, True)
+    (pkg / "inlined.py").write_text("from numba import njit\n\n@njit(inline='always')\ndef value():\n    return 4\n")
+    assert _run_fence_script(tmp_path, pkg, "fenced") == (4, False)
