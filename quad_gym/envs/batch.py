@@ -614,7 +614,7 @@ class QuadBatch:
             if not finite.all():
                 return int(np.flatnonzero(~finite)[0])
             self.base_cmd[:] = self.accel_residual_command(self.applied_actions(np.clip(actions, -1.0, 1.0)))
-        return kernel.step_kernel(episodes, outputs, settings, actions)
+        return kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
 
     def shaped_reference(self, applied: np.ndarray) -> np.ndarray:
         """``residual_accel`` mode: the reference the controller tracks at this step for the

@@ -289,137 +289,157 @@ def measure(sample, sensor, bias, key, counter, dt, obs, info):
         _clip_obs(obs, j)
 
 
-@njit(cache=True)
-def step_kernel(episodes, outputs, settings, actions):
-    """Advance every env one control period (records: :class:`Episodes`, :class:`Outputs`,
-    :class:`Settings`). Returns -1, or the index of the first env whose action is not
-    finite (then nothing at all was changed)."""
-    ep_ = Episodes(*episodes)
-    out = Outputs(*outputs)
-    st = Settings(*settings)
-    n_env = ep_.state.shape[0]
-    for n in range(n_env):
-        for i in range(4):
-            if not math.isfinite(actions[n, i]):
-                return n
-    mode, dt, dt_phys, substeps = st.mode, st.dt, st.dt_phys, st.substeps
-    # Borrowed: the caller holds the arrays, and their row views then cost no atomics.
-    state, params, nominal, actions = _borrow(ep_.state), _borrow(ep_.params), _borrow(ep_.nominal), _borrow(actions)
-    task_params, wind_params = _borrow(ep_.task_params), _borrow(ep_.wind_params)
-    wind_state, noise_keys, base_cmd = _borrow(ep_.wind_state), _borrow(ep_.noise_keys), _borrow(ep_.base_cmd)
-    t, steps, airborne, prev_action = _borrow(ep_.t), _borrow(ep_.steps), _borrow(ep_.airborne), _borrow(ep_.prev_action)
-    limits = _borrow(st.limits)
-    sensor, sensor_bias, latency = _borrow(st.sensor), _borrow(ep_.sensor_bias), _borrow(ep_.latency)
-    command_ring, sample_ring = _borrow(ep_.command_ring), _borrow(ep_.sample_ring)
-    sensing, delayed = st.sensing, st.delayed
-    ring = command_ring.shape[1]
-    obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
-    a = np.empty(4)
-    w = np.empty(4)
-    wind = np.empty(3)
-    body_rates = np.zeros(3)
-    # Per block of envs: commands and wind, then the physics of the whole block (SIMD),
-    # then observation and reward (env by env, same arithmetic as one env alone).
-    w_blk = np.empty((BLOCK, 4))
-    wind_blk = np.empty((BLOCK, 3))
-    smooth_blk = np.empty(BLOCK)
-    effort_blk = np.empty(BLOCK)
-    w_prev_blk = np.empty((BLOCK, 4))
-    switch_blk = np.zeros(BLOCK, dtype=np.int64)
-    sample_at_blk = np.zeros(BLOCK, dtype=np.int64)
-    sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
-    crash_blk = np.empty(BLOCK, dtype=np.bool_)
-    alpha = limits[CFG_ACTION_ALPHA]
-    second = limits[CFG_ACTION_ORDER] > 1.5
-    stage_at = int(limits[CFG_FILTER_STAGE_INDEX])
-    filter_stage = _borrow(ep_.filter_stage)
-    for s0 in range(0, n_env, BLOCK):
-        nb = min(BLOCK, n_env - s0)
-        for i in range(nb):
-            n = s0 + i
-            smooth = 0.0
-            effort = 0.0
-            for j in range(4):
-                v = actions[n, j]
-                v = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
-                if alpha > 0.0:  # the action low-pass (QuadBatch.applied_actions, the same arithmetic)
-                    if second:
-                        v = alpha * filter_stage[n, j] + (1.0 - alpha) * v
-                        filter_stage[n, j] = v
-                    v = alpha * prev_action[n, j] + (1.0 - alpha) * v
-                a[j] = v
-                d = v - prev_action[n, j]
-                smooth += d * d
-                effort += v * v
-            smooth_blk[i] = smooth
-            effort_blk[i] = effort
-            if mode == MODE_RATES:  # the measured rates: this step's observation, before it is overwritten
+def _make_step_kernel(delayed):
+    """The step kernel of envs with (``delayed``) or without latency. ``delayed`` is a
+    compile-time constant here, so numba prunes the branches of the other case and compiles
+    only the physics this one flies (``advance_block_delayed`` or ``advance_block``, each a
+    large kernel); the arithmetic of the branches kept is unchanged."""
+
+    @njit(cache=True)
+    def step_kernel(episodes, outputs, settings, actions):
+        """Advance every env one control period (records: :class:`Episodes`, :class:`Outputs`,
+        :class:`Settings`). Returns -1, or the index of the first env whose action is not
+        finite (then nothing at all was changed)."""
+        ep_ = Episodes(*episodes)
+        out = Outputs(*outputs)
+        st = Settings(*settings)
+        n_env = ep_.state.shape[0]
+        for n in range(n_env):
+            for i in range(4):
+                if not math.isfinite(actions[n, i]):
+                    return n
+        mode, dt, dt_phys, substeps = st.mode, st.dt, st.dt_phys, st.substeps
+        # Borrowed: the caller holds the arrays, and their row views then cost no atomics.
+        state, params, nominal, actions = _borrow(ep_.state), _borrow(ep_.params), _borrow(ep_.nominal), _borrow(actions)
+        task_params, wind_params = _borrow(ep_.task_params), _borrow(ep_.wind_params)
+        wind_state, noise_keys, base_cmd = _borrow(ep_.wind_state), _borrow(ep_.noise_keys), _borrow(ep_.base_cmd)
+        t, steps, airborne, prev_action = _borrow(ep_.t), _borrow(ep_.steps), _borrow(ep_.airborne), _borrow(ep_.prev_action)
+        limits = _borrow(st.limits)
+        sensor, sensor_bias, latency = _borrow(st.sensor), _borrow(ep_.sensor_bias), _borrow(ep_.latency)
+        command_ring, sample_ring = _borrow(ep_.command_ring), _borrow(ep_.sample_ring)
+        sensing = st.sensing
+        ring = command_ring.shape[1]
+        obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
+        a = np.empty(4)
+        w = np.empty(4)
+        wind = np.empty(3)
+        body_rates = np.zeros(3)
+        # Per block of envs: commands and wind, then the physics of the whole block (SIMD),
+        # then observation and reward (env by env, same arithmetic as one env alone).
+        w_blk = np.empty((BLOCK, 4))
+        wind_blk = np.empty((BLOCK, 3))
+        smooth_blk = np.empty(BLOCK)
+        effort_blk = np.empty(BLOCK)
+        w_prev_blk = np.empty((BLOCK, 4))
+        switch_blk = np.zeros(BLOCK, dtype=np.int64)
+        sample_at_blk = np.zeros(BLOCK, dtype=np.int64)
+        sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
+        crash_blk = np.empty(BLOCK, dtype=np.bool_)
+        alpha = limits[CFG_ACTION_ALPHA]
+        second = limits[CFG_ACTION_ORDER] > 1.5
+        stage_at = int(limits[CFG_FILTER_STAGE_INDEX])
+        filter_stage = _borrow(ep_.filter_stage)
+        for s0 in range(0, n_env, BLOCK):
+            nb = min(BLOCK, n_env - s0)
+            for i in range(nb):
+                n = s0 + i
+                smooth = 0.0
+                effort = 0.0
+                for j in range(4):
+                    v = actions[n, j]
+                    v = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+                    if alpha > 0.0:  # the action low-pass (QuadBatch.applied_actions, the same arithmetic)
+                        if second:
+                            v = alpha * filter_stage[n, j] + (1.0 - alpha) * v
+                            filter_stage[n, j] = v
+                        v = alpha * prev_action[n, j] + (1.0 - alpha) * v
+                    a[j] = v
+                    d = v - prev_action[n, j]
+                    smooth += d * d
+                    effort += v * v
+                smooth_blk[i] = smooth
+                effort_blk[i] = effort
+                if mode == MODE_RATES:  # the measured rates: this step's observation, before it is overwritten
+                    for j in range(3):
+                        body_rates[j] = obs[n, OBS_RATES_AT + j] * OBS_RATE_SCALE
+                action_to_omega(a, mode, base_cmd[n], limits, nominal[n], body_rates, w)
+                wind_step(wind_params[n], wind_state[n], noise_keys[n], steps[n], t[n], dt, state[n, STATE_POS_AT + 2], wind)
+                for j in range(4):
+                    prev_action[n, j] = a[j]
+                    w_blk[i, j] = w[j]
                 for j in range(3):
-                    body_rates[j] = obs[n, OBS_RATES_AT + j] * OBS_RATE_SCALE
-            action_to_omega(a, mode, base_cmd[n], limits, nominal[n], body_rates, w)
-            wind_step(wind_params[n], wind_state[n], noise_keys[n], steps[n], t[n], dt, state[n, STATE_POS_AT + 2], wind)
-            for j in range(4):
-                prev_action[n, j] = a[j]
-                w_blk[i, j] = w[j]
-            for j in range(3):
-                wind_blk[i, j] = wind[j]
+                    wind_blk[i, j] = wind[j]
+                if delayed:
+                    # Actuation delay q steps + r substeps: the command issued q steps ago
+                    # takes over from the one before it after r substeps of this step.
+                    k = steps[n]
+                    for j in range(4):
+                        command_ring[n, k % ring, j] = w[j]
+                    qa = latency[n, LATENCY_ACT_STEPS]
+                    for j in range(4):
+                        w_blk[i, j] = command_ring[n, (k - qa) % ring, j]
+                        w_prev_blk[i, j] = command_ring[n, (k - qa - 1) % ring, j]
+                    switch_blk[i] = latency[n, LATENCY_ACT_SUBSTEPS]
+                    sample_at_blk[i] = substeps - latency[n, LATENCY_MEAS_SUBSTEPS]
             if delayed:
-                # Actuation delay q steps + r substeps: the command issued q steps ago
-                # takes over from the one before it after r substeps of this step.
-                k = steps[n]
-                for j in range(4):
-                    command_ring[n, k % ring, j] = w[j]
-                qa = latency[n, LATENCY_ACT_STEPS]
-                for j in range(4):
-                    w_blk[i, j] = command_ring[n, (k - qa) % ring, j]
-                    w_prev_blk[i, j] = command_ring[n, (k - qa - 1) % ring, j]
-                switch_blk[i] = latency[n, LATENCY_ACT_SUBSTEPS]
-                sample_at_blk[i] = substeps - latency[n, LATENCY_MEAS_SUBSTEPS]
-        if delayed:
-            advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
-                                  wind_blk, dt_phys, substeps, airborne, limits[CFG_AIRBORNE_HEIGHT], crash_blk)
-        else:
-            advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne,
-                          limits[CFG_AIRBORNE_HEIGHT], crash_blk)
-        for i in range(nb):
-            n = s0 + i
-            t[n] += dt
-            steps[n] += 1
-            for j in range(3):
-                wind[j] = wind_blk[i, j]
-            reason, ep = observe(state[n], task_params[n], t[n], prev_action[n], wind, limits, airborne[n],
-                                 crash_blk[i], obs[n], info[n])
-            if delayed:
-                # Measurement delay q steps + r substeps: this step's sample (taken r
-                # substeps before its end) goes into the ring; the one of q steps ago is measured.
-                k = steps[n] - 1
-                for j in range(SAMPLE_SIZE):
-                    sample_ring[n, k % ring, j] = sample_blk[i, j]
-                measure(sample_ring[n, (k - latency[n, LATENCY_MEAS_STEPS]) % ring], sensor, sensor_bias[n],
-                        sensor_key(noise_keys[n]), steps[n], dt, obs[n], info[n])
-            elif sensing:
-                measure(state[n], sensor, sensor_bias[n], sensor_key(noise_keys[n]), steps[n], dt,
-                        obs[n], info[n])
-            if second:
-                for j in range(4):
-                    obs[n, stage_at + j] = filter_stage[n, j]
-            ev = 0.0
-            for j in range(3):
-                e = state[n, STATE_VEL_AT + j] - info[n, INFO_REF_AT + REF_VEL_AT + j]
-                ev += e * e
-            ev = math.sqrt(ev)
-            rx, ry, rz = state[n, STATE_RATES_AT], state[n, STATE_RATES_AT + 1], state[n, STATE_RATES_AT + 2]
-            rate = math.sqrt(rx ** 2 + ry ** 2 + rz ** 2)
-            r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth_blk[i] / 4.0
-            if mode == MODE_RESIDUAL or mode == MODE_RESIDUAL_ACCEL:  # a residual costs a little
-                r -= 0.05 * effort_blk[i] / 4.0
-            terminated[n] = reason != REASON_NONE
-            if reason != REASON_NONE:
-                r -= 10.0
-            if not math.isfinite(r):
-                r = -10.0
-            reward[n] = r
-    return -1
+                advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
+                                      wind_blk, dt_phys, substeps, airborne, limits[CFG_AIRBORNE_HEIGHT], crash_blk)
+            else:
+                advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne,
+                              limits[CFG_AIRBORNE_HEIGHT], crash_blk)
+            for i in range(nb):
+                n = s0 + i
+                t[n] += dt
+                steps[n] += 1
+                for j in range(3):
+                    wind[j] = wind_blk[i, j]
+                reason, ep = observe(state[n], task_params[n], t[n], prev_action[n], wind, limits, airborne[n],
+                                     crash_blk[i], obs[n], info[n])
+                if delayed:
+                    # Measurement delay q steps + r substeps: this step's sample (taken r
+                    # substeps before its end) goes into the ring; the one of q steps ago is measured.
+                    k = steps[n] - 1
+                    for j in range(SAMPLE_SIZE):
+                        sample_ring[n, k % ring, j] = sample_blk[i, j]
+                    measure(sample_ring[n, (k - latency[n, LATENCY_MEAS_STEPS]) % ring], sensor, sensor_bias[n],
+                            sensor_key(noise_keys[n]), steps[n], dt, obs[n], info[n])
+                elif sensing:
+                    measure(state[n], sensor, sensor_bias[n], sensor_key(noise_keys[n]), steps[n], dt,
+                            obs[n], info[n])
+                if second:
+                    for j in range(4):
+                        obs[n, stage_at + j] = filter_stage[n, j]
+                ev = 0.0
+                for j in range(3):
+                    e = state[n, STATE_VEL_AT + j] - info[n, INFO_REF_AT + REF_VEL_AT + j]
+                    ev += e * e
+                ev = math.sqrt(ev)
+                rx, ry, rz = state[n, STATE_RATES_AT], state[n, STATE_RATES_AT + 1], state[n, STATE_RATES_AT + 2]
+                rate = math.sqrt(rx ** 2 + ry ** 2 + rz ** 2)
+                r = math.exp(-ep / 0.5) + 0.2 * math.exp(-ev) - 0.02 * rate - 0.1 * smooth_blk[i] / 4.0
+                if mode == MODE_RESIDUAL or mode == MODE_RESIDUAL_ACCEL:  # a residual costs a little
+                    r -= 0.05 * effort_blk[i] / 4.0
+                terminated[n] = reason != REASON_NONE
+                if reason != REASON_NONE:
+                    r -= 10.0
+                if not math.isfinite(r):
+                    r = -10.0
+                reward[n] = r
+        return -1
+
+    return step_kernel
+
+
+#: The step kernel per case, ``STEP_KERNELS[settings.delayed]``: each compiles (or loads
+#: from the cache) on first use, so an env without latency never builds the delayed physics.
+STEP_KERNELS = {False: _make_step_kernel(False), True: _make_step_kernel(True)}
+_DELAYED_AT = Settings._fields.index("delayed")
+
+
+def step_kernel(episodes, outputs, settings, actions):
+    """Advance every env one control period with ``STEP_KERNELS[settings.delayed]`` (see
+    :func:`_make_step_kernel`; a caller that steps often picks its kernel once)."""
+    return STEP_KERNELS[bool(settings[_DELAYED_AT])](episodes, outputs, settings, actions)
 
 
 @njit(cache=True, inline="always")
@@ -454,6 +474,17 @@ def _initial_state(draws, j, start, ref, x):
         x[STATE_ROTORS_AT + k] = v[12 + k] if on[4] else draws.rotors[j, k]
 
 
+@njit(cache=True, inline="always")
+def _copy(dst, src):
+    """``dst[:] = src`` for two 1-d rows, element by element: a slice assignment compiles
+    numba's shape-mismatch message (string formatting, a sizeable share of this kernel's
+    compile time); the copy is the same."""
+    if src.shape[0] != dst.shape[0]:
+        raise ValueError("start_episodes: a row of the episode draws does not match the batch's layout")
+    for k in range(dst.shape[0]):
+        dst[k] = src[k]
+
+
 @njit(cache=True)
 def start_episodes(indices, draws, start, episodes, outputs, settings, hover_action):
     """Start the new episodes of envs ``indices`` (drawn by :meth:`QuadBatch.reset_envs`:
@@ -473,25 +504,25 @@ def start_episodes(indices, draws, start, episodes, outputs, settings, hover_act
         reference(d.task_params[j], 0.0, ref)
         x = ep_.state[i]
         _initial_state(d, j, st0, ref, x)
-        ep_.params[i, :] = d.params[j]
-        ep_.task_params[i, :] = d.task_params[j]
-        ep_.wind_params[i, :] = d.wind_params[j]
+        _copy(ep_.params[i], d.params[j])
+        _copy(ep_.task_params[i], d.task_params[j])
+        _copy(ep_.wind_params[i], d.wind_params[j])
         ep_.noise_keys[i] = d.noise_keys[j]
         wind_reset(ep_.wind_params[i], ep_.wind_state[i], ep_.noise_keys[i])
         ep_.t[i] = 0.0
         ep_.steps[i] = 0
         ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
-        ep_.prev_action[i, :] = hover_action
-        ep_.filter_stage[i, :] = hover_action
-        ep_.latency[i, :] = d.latency[j]
+        _copy(ep_.prev_action[i], hover_action)
+        _copy(ep_.filter_stage[i], hover_action)
+        _copy(ep_.latency[i], d.latency[j])
         # Before the episode the motors held their initial speeds and the vehicle its state.
         for s in range(ep_.command_ring.shape[1]):
-            ep_.command_ring[i, s, :] = x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4]
-            ep_.sample_ring[i, s, :] = x[0:SAMPLE_SIZE]
+            _copy(ep_.command_ring[i, s], x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4])
+            _copy(ep_.sample_ring[i, s], x[0:SAMPLE_SIZE])
         key = sensor_key(d.noise_keys[j])
         sensor_reset(st.sensor, ep_.sensor_bias[i], key)
         # The first step's wind (not kept: the step recomputes it from the same state).
-        ws[:] = ep_.wind_state[i]
+        _copy(ws, ep_.wind_state[i])
         wind_step(ep_.wind_params[i], ws, ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
         observe(x, ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
                 False, out.obs[i], out.info[i])
