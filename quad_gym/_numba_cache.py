@@ -21,6 +21,10 @@ registers it in ``numba.core.caching.CacheImpl._locator_classes``: internals, he
 bounded numba version in ``pyproject.toml`` and ``tests/test_speed_fences.py``. If the
 hook is missing (an untested numba), import fails with a message instead of risking
 stale kernels.
+
+Compiling takes long (the first env step of a fresh install compiles for tens of seconds):
+:class:`CompileNotice` says so in one line on stderr before the first kernel of a fenced
+package compiles in a process.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import importlib.machinery
 import os
 import sys
 
-from numba.core import caching
+from numba.core import caching, event
 
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 #: The module whose build depends on ``QUAD_GYM_NO_BORROW``.
@@ -208,4 +212,33 @@ def install(package_dir: str = _PACKAGE_DIR, depends_on: tuple = ()) -> type:
     return locator
 
 
+class CompileNotice(event.Listener):
+    """One line on stderr, before the first kernel of a fenced package compiles in this
+    process: compiling takes a while, once; later processes load the kernels from the cache.
+    A process whose kernels all come from the cache prints nothing."""
+
+    message = ("quad_gym: compiling numba kernels ({name}, ...) for this machine, once (later runs load them "
+               "from the cache); the first env step takes about {seconds} s on 2 cores")
+    seconds = "30-60"
+
+    def __init__(self):
+        self.said = False
+
+    def on_start(self, ev):
+        if self.said:
+            return
+        py_func = ev.data["dispatcher"].py_func
+        module = sys.modules.get(py_func.__module__ or "")
+        path = os.path.abspath(getattr(module, "__file__", "") or "")
+        classes = getattr(getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None),
+                          "_locator_classes", [])
+        if any(path.startswith(getattr(c, "package_dir", "\0") + os.sep) for c in classes):
+            self.said = True
+            print(self.message.format(name=py_func.__name__, seconds=self.seconds), file=sys.stderr, flush=True)
+
+    def on_end(self, ev):
+        pass
+
+
 install()
+event.register("numba:compile", CompileNotice())

@@ -117,6 +117,7 @@ SMALL = dict(scenarios=("hover_gusts", "waypoints", "hard"), controllers=("agdi"
              length_cap=1.5)
 
 
+@pytest.mark.slow
 def test_resume_after_interruption_gives_the_same_rows_as_an_uninterrupted_run(tmp_path):
     full = B.run_bench(tmp_path / "full", **SMALL, **QUICK)
     assert len(full["rows"]) == 3 * 2 * 3
@@ -144,6 +145,7 @@ def test_resume_after_interruption_gives_the_same_rows_as_an_uninterrupted_run(t
     assert _metrics_rows(_file_rows(out)) == _metrics_rows(full["rows"])
 
 
+@pytest.mark.slow
 def test_rows_do_not_depend_on_chunking_and_a_changed_scenario_is_not_reused(tmp_path):
     one = B.run_bench(tmp_path / "a", **dict(SMALL, chunk=1), **QUICK)
     three = B.run_bench(tmp_path / "b", **dict(SMALL, chunk=3), **QUICK)
@@ -188,6 +190,7 @@ def test_episode_rows_are_complete_and_json_clean(tmp_path):
     assert {"scenario", "entrant", "kind", "seed", "episode", "scenario_id", "entrant_id"} <= set(row)
 
 
+@pytest.mark.slow
 def test_local_process_pool_gives_identical_rows(tmp_path):
     kw = dict(SMALL, scenarios=("hover_gusts", "hard"), length_cap=1.0)
     serial = B.run_bench(tmp_path / "w1", workers=1, **kw, **QUICK)
@@ -195,6 +198,7 @@ def test_local_process_pool_gives_identical_rows(tmp_path):
     assert _metrics_rows(serial["rows"]) == _metrics_rows(pooled["rows"])
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_identical_rows(tmp_path):
     try:
         import ray
@@ -230,6 +234,7 @@ def tiny_policies(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_exact_actor_matches_torch_and_is_batch_invariant(tiny_policies):
     from quad_gym.train.actor import ExactActor, check_actor, extract_actor
     from quad_gym.train.policy import load_policy
@@ -265,6 +270,7 @@ def test_residual_harness_with_zero_actions_flies_exactly_agdi():
     assert np.all(np.isnan(res.attitude_desired)) and np.all(np.isnan(res.attitude_command))
 
 
+@pytest.mark.slow
 def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_policies, tmp_path):
     broken_zip = tmp_path / "broken.zip"
     broken_zip.write_bytes(np.random.default_rng(0).bytes(4096))

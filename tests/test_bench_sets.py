@@ -12,6 +12,8 @@ from quad_gym.train import aggregate as A  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
 from quad_gym.train.sets import SET_FILE, train_set  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=128, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=0,
             checkpoint_freq=0, progress_bar=False, tensorboard=False, net_arch=[8])

@@ -111,6 +111,7 @@ def test_make_after_import():
         assert isinstance(r, float) and isinstance(term, bool) and isinstance(trunc, bool)
 
 
+@pytest.mark.slow
 def test_make_with_module_prefix_in_a_fresh_interpreter(tmp_path):
     code = textwrap.dedent(
         """

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 UPPER = ("baselines", "train", "bench", "benchmarks", "scripts", "torch", "stable_baselines3")
 
 
+@pytest.mark.slow
 def test_quad_gym_imports_and_names_no_upper_package():
     """No import of an upper layer, and no ``"module:attr"`` string naming one (the form
     importlib loads), anywhere in quad_gym/."""

@@ -16,6 +16,7 @@ def test_the_readme_has_python_snippets():
     assert len(BLOCKS) >= 3 and INLINE_HELP
 
 
+@pytest.mark.slow
 def test_every_python_snippet_runs_in_order(capsys):
     namespace = {"__name__": "__readme__"}
     for k, code in enumerate(BLOCKS):

@@ -51,6 +51,7 @@ def test_a_rendering_env_pickles_and_draws_the_same_frame():
     assert np.array_equal(env.render(), twin.render())
 
 
+@pytest.mark.slow
 def test_quad_gym_imports_without_pillow_and_rendering_says_what_to_install():
     code = (
         "import sys; sys.modules['PIL'] = None\n"

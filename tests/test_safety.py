@@ -80,6 +80,7 @@ def test_malicious_policy_files_do_not_run_without_the_flag(tmp_path):
     assert mz.exists()
 
 
+@pytest.mark.slow
 def test_bench_refuses_a_malicious_policy_and_names_the_flag(tmp_path):
     folder, mz, mp = _legacy_files(tmp_path)
     out = subprocess.run([sys.executable, "-m", "quad_gym.cli", "bench", "--controllers", "none", "--no-shipped",
@@ -147,6 +148,7 @@ def test_safe_policy_files_name_only_allowed_classes(tmp_path):
         pol.act(np.zeros((1, 30), dtype=np.float32))
 
 
+@pytest.mark.slow
 def test_safe_policy_loads_without_torch(tmp_path):
     """The shipped policies load into the float64 actor with numpy only (as the bench's workers do)."""
     code = ("import sys; sys.modules['torch'] = None; sys.modules['stable_baselines3'] = None\n"
@@ -159,6 +161,7 @@ def test_safe_policy_loads_without_torch(tmp_path):
 
 
 # -- resume state without pickle ---------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_checkpoint_restores_weights_optimizer_and_statistics(tmp_path, algo):
     import torch
@@ -255,6 +258,7 @@ def test_overwrite_replaces_a_real_run(tmp_path):
 
 
 # -- SIGTERM -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_sigterm_during_training_saves_and_records_the_status(tmp_path):
     cfg = _tiny(tmp_path, total_timesteps=10_000_000, eval_freq=0, checkpoint_freq=128, run_name="long")
     cfg.to_json(tmp_path / "cfg.json")
@@ -372,6 +376,7 @@ def test_bench_disk_full_is_one_line_and_resumes(tmp_path, capsys, monkeypatch):
     assert len(R.read_rows(tmp_path / B.RESULTS_FILE)) == 6
 
 
+@pytest.mark.slow
 def test_bench_broken_or_missing_policy_is_an_error_unless_skipped(tmp_path):
     (tmp_path / "broken.safetensors").write_bytes(b"junk")
     base = [sys.executable, "-m", "quad_gym.cli", "bench", "--no-shipped", "--episodes", "1",
@@ -402,33 +407,39 @@ def test_bench_unreachable_ray_fails_fast_with_the_address():
     assert time.time() - t0 < 15
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_bench_killed_leaves_no_worker_holding_stdout(tmp_path, sig):
-    """Killing ``bench --workers 2`` ends its pool workers (and whatever holds its stdout) too."""
+    """Killing ``bench --workers 2`` ends its pool workers (and whatever holds its stdout) too.
+
+    It waits for a state, not a clock: the first job's rows in ``results.jsonl`` (the
+    workers are up and flying); the bench is then held (SIGSTOP) so that it cannot finish
+    before the signal, however fast the machine, and released after it."""
     import threading
 
     proc = subprocess.Popen([sys.executable, "-m", "quad_gym.cli", "bench", "--out", str(tmp_path), "--no-shipped",
-                             "--controllers", "agdi,pid", "--scenarios", "helix_paper", "--episodes", "8",
+                             "--controllers", "agdi,pid", "--scenarios", "helix_paper", "--episodes", "32",
                              "--chunk", "1", "--workers", "2", "--no-plots"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     err_lines = []
-    started = threading.Event()
-
-    def read_err():
-        for line in proc.stderr:
-            err_lines.append(line.decode(errors="replace"))
-            if b"jobs," in line:
-                started.set()
-
-    threading.Thread(target=read_err, daemon=True).start()
+    threading.Thread(target=lambda: err_lines.extend(line.decode(errors="replace") for line in proc.stderr),
+                     daemon=True).start()
+    results = tmp_path / "results.jsonl"
     try:
-        assert started.wait(120), "".join(err_lines)
-        time.sleep(3.0)  # the workers are up and flying
+        deadline = time.monotonic() + 600  # a hang guard only: the wait is for the first row
+        while not (results.exists() and results.stat().st_size > 0):
+            assert proc.poll() is None, "the bench ended before its first row: " + "".join(err_lines)
+            assert time.monotonic() < deadline, "no row after 600 s: " + "".join(err_lines)
+            time.sleep(0.005)
+        os.kill(proc.pid, signal.SIGSTOP)  # held: it cannot finish the remaining jobs before the signal
+        rows = results.read_text().count("\n")
+        assert proc.poll() is None and rows < 64, f"the bench finished ({rows} of 64 rows) before it could be held"
         proc.send_signal(sig)
+        os.kill(proc.pid, signal.SIGCONT)
         eof = threading.Event()
         threading.Thread(target=lambda: (proc.stdout.read(), eof.set()), daemon=True).start()
-        assert eof.wait(30), "something still holds the bench's stdout open"
-        proc.wait(timeout=30)
+        assert eof.wait(60), "something still holds the bench's stdout open"
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -151,6 +151,7 @@ def test_vecnormalize_and_vecmonitor_wrap_and_run():
     assert env.obs_rms.count > 500
 
 
+@pytest.mark.slow
 def test_ppo_smoke_learns_and_logs_finite_returns():
     import torch
     from stable_baselines3 import PPO

@@ -16,6 +16,8 @@ from quad_gym.train.scenario_select import _ratios, evaluated_policies, main, mi
 from quad_gym.train.sets import SET_FILE, train_set  # noqa: E402
 from quad_gym.train.ship_set import package  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 # a residual on AGDI: its first evaluation (step 0) is AGDI itself
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=64, eval_episodes=2,

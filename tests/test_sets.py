@@ -9,6 +9,8 @@ pytest.importorskip("stable_baselines3")
 from quad_gym.train.config import VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
 from quad_gym.train.sets import SET_FILE, load_set, refresh_set_config, run_seeds, train_set  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,
             eval_episodes=2, checkpoint_freq=0, progress_bar=False, tensorboard=False, net_arch=[16, 16])

@@ -16,6 +16,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 from quad_gym.train.config import TrainConfig  # noqa: E402
 from quad_gym.train.smooth_ppo import SmoothPPO, mean_actions, next_step_index  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 PPO_KW = dict(n_steps=64, batch_size=32, n_epochs=3, seed=3, device="cpu",
               policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16, 16])))
 

@@ -43,6 +43,7 @@ def _fingerprint() -> str:
     return h.hexdigest()
 
 
+@pytest.mark.slow
 def test_borrowed_and_plain_builds_agree_bit_for_bit():
     """QUAD_GYM_NO_BORROW=1 compiles the kernels with reference-counted views; the borrowed
     build (the default) must give the same bits. A numba that changes the array struct
@@ -127,21 +128,22 @@ def test_held_observations_and_infos_are_never_overwritten(mode):
 
 
 def test_every_cached_kernel_of_the_package_is_fenced():
-    impl = kernel.step_kernel._cache._impl
-    assert isinstance(impl.locator, _numba_cache.PackageCacheLocator)
     qg = Path(quad_gym.__file__).resolve().parent
-    sources = {Path(p).relative_to(qg).as_posix() for p in impl.locator.sources()}
-    # what the step kernel inlines or calls, or whose constants it folds
-    for module in ("envs/kernel.py", "envs/layout.py", "envs/_borrow.py", "dynamics.py", "mixer.py", "wind.py",
-                   "rng.py", "vehicle.py", "sensors.py", "tasks/__init__.py", "tasks/_common.py", "tasks/helix.py",
-                   "tasks/hover.py", "tasks/random.py", "tasks/waypoints.py"):
-        assert module in sources, module
-    # ... and nothing it does not: an edit there leaves the step kernel cached
-    for module in ("metric_kernels.py", "metrics.py", "envs/quad_env.py", "envs/batch.py", "__init__.py"):
-        assert module not in sources, module
-    stamp = impl.locator.get_source_stamp()
-    assert stamp[1] == _numba_cache.sources_digest(impl.locator.sources(), (str(qg),))
-    assert stamp[1].endswith("-borrow=True")  # the borrow switch keys every kernel built on _borrow.py
+    for delayed in (False, True):  # the step kernel with and without latency (kernel.STEP_KERNELS)
+        impl = kernel.STEP_KERNELS[delayed]._cache._impl
+        assert isinstance(impl.locator, _numba_cache.PackageCacheLocator)
+        sources = {Path(p).relative_to(qg).as_posix() for p in impl.locator.sources()}
+        # what the step kernel inlines or calls, or whose constants it folds
+        for module in ("envs/kernel.py", "envs/layout.py", "envs/_borrow.py", "dynamics.py", "mixer.py", "wind.py",
+                       "rng.py", "vehicle.py", "sensors.py", "tasks/__init__.py", "tasks/_common.py", "tasks/helix.py",
+                       "tasks/hover.py", "tasks/random.py", "tasks/waypoints.py"):
+            assert module in sources, module
+        # ... and nothing it does not: an edit there leaves the step kernel cached
+        for module in ("metric_kernels.py", "metrics.py", "envs/quad_env.py", "envs/batch.py", "__init__.py"):
+            assert module not in sources, module
+        stamp = impl.locator.get_source_stamp()
+        assert stamp[1] == _numba_cache.sources_digest(impl.locator.sources(), (str(qg),))
+        assert stamp[1].endswith("-borrow=True")  # the borrow switch keys every kernel built on _borrow.py
     # every cached kernel of the package has this locator, each keyed on its own sources
     from quad_gym import dynamics, metric_kernels
 
@@ -210,15 +212,33 @@ def _fence_package(tmp_path):
     return pkg
 
 
-def _run_fence_script(tmp_path, pkg, arg):
-    """(the value, whether it came from the cache) in a fresh process."""
+def _run_fence_script(tmp_path, pkg, arg, stderr=None):
+    """(the value, whether it came from the cache) in a fresh process; its stderr lines
+    are appended to ``stderr``."""
     script = _FENCE_SCRIPT.format(pkg_parent=str(tmp_path), root=str(ROOT), pkg=str(pkg))
     out = subprocess.run([sys.executable, "-c", script, arg], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
+    if stderr is not None:
+        stderr.extend(out.stderr.splitlines())
     value, hits = out.stdout.split()[-2:]
     return int(value), int(hits) > 0
 
 
+@pytest.mark.slow
+def test_a_process_that_compiles_says_so_once_and_a_cached_one_says_nothing(tmp_path):
+    """Compiling takes a while (a minute for the first env step on 2 cores): the first
+    compilation of a fenced package's kernel prints one line first (stderr), the only one
+    however many kernels follow; a process that loads them from the cache prints none."""
+    pkg = _fence_package(tmp_path)
+    cold, warm = [], []
+    assert _run_fence_script(tmp_path, pkg, "fenced", cold) == (1, False)
+    assert _run_fence_script(tmp_path, pkg, "fenced", warm) == (1, True)
+    notices = [line for line in cold if line.startswith("quad_gym: compiling numba kernels")]
+    assert len(notices) == 1 and "(cached_value, ...)" in notices[0] and "once" in notices[0], cold
+    assert not [line for line in warm if "compiling" in line], warm
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("fenced", [True, False])
 def test_editing_an_inlined_module_recompiles_the_cached_caller(tmp_path, fenced):
     """A cached function inlines a function of another module, which is then edited: with
@@ -232,6 +252,7 @@ def test_editing_an_inlined_module_recompiles_the_cached_caller(tmp_path, fenced
     assert _run_fence_script(tmp_path, pkg, arg) == ((2, False) if fenced else (1, True))
 
 
+@pytest.mark.slow
 def test_editing_a_module_the_kernel_does_not_import_keeps_it_cached(tmp_path):
     """The key is per kernel: an edit to a numba module that the cached caller does not
     import (directly or through its imports) leaves its compiled code in use; an edit to

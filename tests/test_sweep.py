@@ -16,6 +16,8 @@ pytest.importorskip("ray.tune")
 from quad_gym.train.config import TrainConfig  # noqa: E402
 from quad_gym.train.sweep import connect_ray, main, parse_space, trial_name, validate_space  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=128, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,

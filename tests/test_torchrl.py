@@ -14,6 +14,8 @@ torchrl_envs = pytest.importorskip("torchrl.envs")
 torch = pytest.importorskip("torch")
 from torchrl.collectors import Collector  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 # Importing torchrl sets the 'spawn' start method process-wide (at collection, for every
 # test): spawned AsyncVectorEnv workers elsewhere in the suite then miss QuadAGDI-v0.
 multiprocessing.set_start_method(_start_method, force=True)

@@ -11,6 +11,8 @@ pytest.importorskip("stable_baselines3")
 
 from quad_gym.train.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, TrainConfig, load_config  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 POLICIES = Path(__file__).resolve().parents[1] / "train" / "policies"
 
 # A tiny, fast run: hover task, short episodes, a handful of envs, no TensorBoard.

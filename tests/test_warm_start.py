@@ -15,6 +15,8 @@ from quad_gym.train.policy import load_policy  # noqa: E402
 from quad_gym.train.sets import train_set  # noqa: E402
 from quad_gym.train.train import train  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 ROOT = Path(__file__).resolve().parent.parent
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=128,

@@ -1,0 +1,116 @@
+"""The first step after install (issue 29 item 1): ``import quad_gym; env = gym.make("QuadAGDI-v0");
+env.reset(); env.step(a)`` in a fresh process, with an empty numba cache (cold) and again
+with the cache that run left (warm), side by side with an older tree.
+
+    git worktree add /work/wt-6d57592 6d57592        # the first wave's layout (top-level packages)
+    python benchmarks/first_step.py --old /work/wt-6d57592
+
+Each tree runs in a child process started in that tree with ``PYTHONPATH`` set to it and
+``NUMBA_CACHE_DIR`` pointing at a folder of its own that starts empty: the first child
+compiles everything (cold), the next ``--warm`` children load it from there (warm; the
+median is reported). Reported per run: the child's wall time from start to exit (the
+interpreter's start and ``import quad_gym`` included), its CPU time, and the snippet's own
+split (import, make, reset, step); the load average says how busy the machine was. Targets:
+cold <= 10 s, warm <= 1 s (wall). Prints a table and writes ``benchmarks/results/first_step.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from side_by_side import commit, write_result
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGETS = {"cold": 10.0, "warm": 1.0}
+
+CHILD = r'''
+import json, time
+t0 = time.perf_counter()
+import gymnasium as gym
+import numpy as np
+import quad_gym
+t1 = time.perf_counter()
+env = gym.make("QuadAGDI-v0")
+t2 = time.perf_counter()
+env.reset(seed=0)
+t3 = time.perf_counter()
+env.step(np.zeros(4, dtype=np.float32))
+t4 = time.perf_counter()
+print(json.dumps({"file": quad_gym.__file__, "import": t1 - t0, "make": t2 - t1, "reset": t3 - t2, "step": t4 - t3}))
+'''
+
+
+def first_step(tree: Path, cache: Path) -> dict:
+    """One child in ``tree`` with ``NUMBA_CACHE_DIR=cache``: its wall and CPU seconds, the
+    snippet's split, and what it wrote to stderr (the compile notice)."""
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", CHILD], cwd=tree, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if out.returncode != 0:
+        raise RuntimeError(f"the first step in {tree} failed:\n{out.stderr[-2000:]}")
+    split = json.loads(out.stdout.strip().splitlines()[-1])
+    if not Path(split.pop("file")).resolve().is_relative_to(tree.resolve()):
+        raise RuntimeError(f"the child in {tree} imported quad_gym from elsewhere")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall_s": round(wall, 2), "cpu_s": round(cpu, 2), **{k: round(v, 3) for k, v in split.items()},
+            "stderr": [line for line in out.stderr.splitlines() if line.strip()]}
+
+
+def measure(tree: Path, warm_runs: int) -> dict:
+    with tempfile.TemporaryDirectory(prefix="first_step_cache_") as cache:
+        cold = first_step(tree, Path(cache))
+        warm_all = [first_step(tree, Path(cache)) for _ in range(warm_runs)]
+    warm = sorted(warm_all, key=lambda r: r["wall_s"])[len(warm_all) // 2]
+    return {"cold": cold, "warm": warm, "warm_walls_s": [r["wall_s"] for r in warm_all],
+            "warm_median_wall_s": statistics.median(r["wall_s"] for r in warm_all)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--old", type=Path, default=None, help="a checkout of an older tree to time side by side")
+    ap.add_argument("--warm", type=int, default=3, help="warm children per tree (median kept, default 3)")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "first_step.json")
+    args = ap.parse_args(argv)
+    if args.warm < 1:
+        ap.error("--warm must be >= 1")
+    if args.old is not None and not (args.old / "quad_gym" / "__init__.py").is_file():
+        ap.error(f"--old {args.old}: not a quad_gym checkout (no quad_gym/__init__.py)")
+    trees = {"new": ROOT} | ({"old": args.old.resolve()} if args.old else {})
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    runs = {name: measure(tree, args.warm) for name, tree in trees.items()}
+    print(f"{'tree':5s} {'commit':8s} {'cache':5s} {'wall s':>7s} {'cpu s':>7s} {'import':>7s} {'make':>6s} "
+          f"{'reset':>7s} {'step':>7s}  target")
+    for name, r in runs.items():
+        for kind in ("cold", "warm"):
+            x = r[kind]
+            met = x["wall_s"] <= TARGETS[kind]
+            print(f"{name:5s} {commit(trees[name]):8s} {kind:5s} {x['wall_s']:7.2f} {x['cpu_s']:7.2f} {x['import']:7.2f} "
+                  f"{x['make']:6.2f} {x['reset']:7.2f} {x['step']:7.2f}  <= {TARGETS[kind]:g} s: "
+                  f"{'met' if met else 'MISSED'}")
+    for name, r in runs.items():
+        for line in r["cold"]["stderr"]:
+            print(f"{name} cold stderr: {line}")
+    write_result(args.out, "benchmarks/first_step.py", argv, ROOT, {
+        "old_tree": str(args.old) if args.old else None, "old_commit": commit(args.old),
+        "snippet": CHILD.strip(), "targets_wall_s": TARGETS,
+        "loadavg_start": load0, "loadavg_end": os.getloadavg(), "cpus": os.cpu_count(),
+        "runs": {name: {"commit": commit(trees[name]), **r} for name, r in runs.items()},
+        "wall_s": round(time.perf_counter() - t0, 1)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
