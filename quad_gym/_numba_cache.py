@@ -34,6 +34,7 @@ import functools
 import hashlib
 import importlib.machinery
 import os
+import re
 import sys
 
 from numba.core import caching, event
@@ -48,14 +49,33 @@ def borrow_enabled() -> bool:
     return os.environ.get("QUAD_GYM_NO_BORROW", "") != "1"
 
 
+# An import statement: ``import a.b``, ``from .a import b``, parenthesised or continued lines.
+_IMPORT = re.compile(rb"^[ \t]*(?:from[ \t]+[\w.]+[ \t]+import[ \t]*(?:\([^)]*\)|[^\n]*(?:\\\n[^\n]*)*)"
+                     rb"|import[ \t]+[^\n]*(?:\\\n[^\n]*)*)", re.M)
+
+
+def _import_nodes(source: bytes, path: str) -> list:
+    """The ``Import``/``ImportFrom`` statements of ``source``: each one the scan finds is
+    parsed alone (a whole-module parse costs milliseconds per file on every import); if
+    one does not parse alone, the whole module is parsed."""
+    nodes = []
+    for match in _IMPORT.finditer(source):
+        try:
+            nodes += ast.parse(match.group(0).strip()).body
+        except SyntaxError:
+            return [n for n in ast.walk(ast.parse(source, filename=path))
+                    if isinstance(n, (ast.Import, ast.ImportFrom))]
+    return nodes
+
+
 @functools.lru_cache(maxsize=None)
 def _imported_names(path: str, package: str) -> tuple:
     """The absolute module names ``path``'s import statements name (``package``: the one
     its relative imports start from); ``from A import b`` names ``A`` and ``A.b``."""
     with open(path, "rb") as f:
-        tree = ast.parse(f.read(), filename=path)
+        source = f.read()
     names = []
-    for node in ast.walk(tree):
+    for node in _import_nodes(source, path):
         if isinstance(node, ast.Import):
             names += [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -217,9 +237,9 @@ class CompileNotice(event.Listener):
     process: compiling takes a while, once; later processes load the kernels from the cache.
     A process whose kernels all come from the cache prints nothing."""
 
+    # benchmarks/first_step.py: the first step of a fresh install compiled for 62 CPU s here
     message = ("quad_gym: compiling numba kernels ({name}, ...) for this machine, once (later runs load them "
-               "from the cache); the first env step takes about {seconds} s on 2 cores")
-    seconds = "30-60"
+               "from the cache); the first env step takes about a minute of one CPU core")
 
     def __init__(self):
         self.said = False
@@ -234,7 +254,7 @@ class CompileNotice(event.Listener):
                           "_locator_classes", [])
         if any(path.startswith(getattr(c, "package_dir", "\0") + os.sep) for c in classes):
             self.said = True
-            print(self.message.format(name=py_func.__name__, seconds=self.seconds), file=sys.stderr, flush=True)
+            print(self.message.format(name=py_func.__name__), file=sys.stderr, flush=True)
 
     def on_end(self, ev):
         pass
