@@ -17,6 +17,8 @@ from quad_gym.train.inference.sets import SET_FILE  # noqa: E402
 from quad_gym.train.train import train_set  # noqa: E402
 from quad_gym.train.ship import package  # noqa: E402
 
+pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
+
 # a residual on AGDI: its first evaluation (step 0) is AGDI itself
 TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
             total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1, eval_freq=64, eval_episodes=2,
