@@ -47,7 +47,8 @@ def main(argv=None) -> int:
         config = EnvConfig(**env_kw)
     except (ValueError, TypeError) as e:
         p.error(str(e))
-    skip = metric_window_start(config.episode_length)
+    length = config.max_steps / config.control_rate  # the task's own length when --seconds is not given
+    skip = metric_window_start(length)
     print(f"task={args.task} wind={args.wind} randomize={args.randomize} seed={args.seed}")
     header = (f"{'controller':<10} {'end':>14} {'flown s':>8} {'pos RMSE m':>11} {'max err m':>10} {'att RMSE deg':>13} "
               f"{'att cmd deg':>13} {'wall s':>7}")

@@ -1,6 +1,7 @@
 """``quad-gym bench``: AGDI, the baseline controllers and learned policies on one scenario suite.
 
-    quad-gym bench                                   # everything, default suite (about a minute, 2 cores)
+    quad-gym bench                                   # everything, quick suite: 4 episodes each (about a minute)
+    quad-gym bench --suite full                      # the README tables' protocol: 32 episodes each
     quad-gym bench --episodes 64 --full              # more episodes, the paper's 100 s helix
     quad-gym bench --policy runs/ppo_x/best_policy.safetensors:mine --no-shipped --controllers agdi
     quad-gym bench --backend ray --ray-address auto  # the same jobs on a Ray cluster

@@ -140,13 +140,16 @@ def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_
                                         encoding="utf-8")
     written = []
     if plots:
+        from .report import group_colors
+
         try:
             for sname, per in agg.items():
                 profs = {g: it["profile"] for g, it in per.items() if "profile" in it}
                 if profs:
                     f = out / f"profile_{sname}.png"
                     A.plot_performance_profiles(profs, f, title=f"{sname}: fraction of episodes with position RMSE <= "
-                                                               "tau (terminated: never), 95 % CI")
+                                                               "tau (terminated: never), 95 % CI",
+                                                colors=group_colors(plan))
                     written.append(f)
         except ImportError:
             pass

@@ -15,10 +15,11 @@ from pathlib import Path
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.vehicle import VEHICLE_PRESETS
 
-from .plan import CHECKPOINTS, DEFAULT_CHUNK, DEFAULT_EPISODES, parse_policy_arg
+from .plan import CHECKPOINTS, DEFAULT_CHUNK, parse_policy_arg
 from .results import RESULTS_FILE, BenchOutputError
 from .run import BrokenEntrantError, StopRun, run_bench
-from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE, SCENARIOS, check_seed_base, on_vehicle
+from .scenarios import (DEFAULT_SCENARIOS, DEFAULT_SUITE, EVAL_SEED_BASE, SCENARIOS, SUITES, check_seed_base,
+                        on_vehicle)
 
 __all__ = ["build_parser", "main"]
 
@@ -89,7 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", default=None, choices=sorted(VEHICLE_PRESETS),
                    help="fly every chosen scenario on this vehicle preset (scenario@vehicle; default: each "
                         "scenario's own vehicle)")
-    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per scenario and entrant")
+    p.add_argument("--suite", choices=list(SUITES), default=DEFAULT_SUITE,
+                   help="; ".join(f"{s.name}: {s.description}" for s in SUITES.values()))
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per scenario and entrant (default: the --suite's)")
     p.add_argument("--seed", type=int, default=EVAL_SEED_BASE,
                    help="seed base: episode e of a scenario is seeded base + scenario offset + e")
     p.add_argument("--allow-training-seeds", action="store_true",
@@ -100,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="where the jobs run (ray: pip install 'quad_gym[ray]')")
     p.add_argument("--ray-address", default=None, help="address of a Ray cluster (default: start a local Ray)")
-    p.add_argument("--full", action="store_true", help="full-length episodes (helix_paper: the paper's 100 s)")
+    p.add_argument("--full", action="store_true", help="full-length episodes (helix_paper: the paper's 100 s; the episode count is --suite's)")
     p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="episodes per job (batched in one vector env)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", dest="resume", action="store_true", default=True,
@@ -113,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after K jobs, as if interrupted (finish later with the same command)")
     p.add_argument("--no-plots", action="store_true", help="write report.md without the PNG plots")
     p.add_argument("--no-progress", action="store_true",
-                   help="no progress bars (none anyway when stdout is not a terminal)")
+                   help="no progress: neither the live bar (on a terminal) nor the line per job (otherwise)")
     p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     return p
 
@@ -131,6 +135,8 @@ def main(argv=None) -> int:
         policies = [parse_policy_arg(t) for t in args.policy]
     except (argparse.ArgumentTypeError, ValueError) as e:
         parser.error(str(e))
+    if args.episodes is None:
+        args.episodes = SUITES[args.suite].episodes
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     if args.chunk < 1:
@@ -146,7 +152,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         parser.error(str(e))
     command = "quad-gym bench " + " ".join(shlex.quote(a) for a in argv)
-    progress = not args.no_progress and sys.stdout.isatty() and sys.stderr.isatty()
+    terminal = sys.stdout.isatty() and sys.stderr.isatty()
+    progress = not args.no_progress and terminal
     previous = _sigterm_as_interrupt()
     try:
         res = run_bench(args.out, scenarios=scenarios, controllers=controllers, policies=policies,
@@ -155,7 +162,8 @@ def main(argv=None) -> int:
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
-                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint)
+                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
+                        job_lines=not args.no_progress and not terminal)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

@@ -14,14 +14,14 @@ from quad_gym.baselines.rollout import controller_class
 from . import results
 from .jobs import Entrant, Job, cap_tag, policy_interface
 from .results import file_hash
-from .scenarios import get_scenario
+from .scenarios import FULL_EPISODES, get_scenario
 from quad_gym.train.sets import is_set, load_set
 
 __all__ = ["BenchPlan", "make_plan", "plan_jobs", "discover_policies", "parse_policy_arg", "policy_name_from_path",
            "run_checkpoint", "CHECKPOINTS",
            "DEFAULT_EPISODES", "DEFAULT_CHUNK", "SHIPPED_DIR"]
 
-DEFAULT_EPISODES = 32
+DEFAULT_EPISODES = FULL_EPISODES  # the API's default: the full protocol (the command's: bench.scenarios.DEFAULT_SUITE)
 DEFAULT_CHUNK = 32
 #: Shipped policies: ``train/policies/<name>/``.
 SHIPPED_DIR = Path(train.__file__).resolve().parent / "policies"

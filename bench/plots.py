@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 
-from .report import METRICS, TIMING, entrant_colors
+from .report import METRICS, TIMING, group_colors
 from .scenarios import get_scenario
 
 __all__ = ["make_plots", "plot_paths", "plot_errors", "plot_bars"]
@@ -147,61 +147,94 @@ def plot_errors(plt, sname, traces_by_entrant, names, colors, path, skip, styles
     plt.close(fig)
 
 
-def plot_bars(plt, key, label, unit, scale, log, summary, plan, colors, path, timing=False):
-    names = [e.name for e in plan.entrants]
-    hatches = {e.name: "//" for e in plan.entrants if e.kind == "policy"}  # learned policies: hatched
+def _group_values(rows, runs, scenario, key, timing):
+    """``(value, (lo, hi), per-run values)`` of one entrant group: the IQM (rates: the mean) over
+    runs x episodes with its 95 % stratified-bootstrap CI (:mod:`bench.aggregate`'s estimators, seed
+    0: deterministic), and each run's own statistic over its episodes; None without a finite value."""
+    from quad_gym.train import aggregate as A
+
+    from .aggregate import RATES
+
+    if timing:  # wall-clock columns live under "timing"; score_matrix reads "metrics"
+        rows = [dict(r, metrics=r.get("timing") or {}) for r in rows if r.get("scenario") == scenario]
+    try:
+        m, _ = A.score_matrix(rows, key, runs, scenario)
+    except ValueError:  # not flown by every run (skipped or partial)
+        return None
+    if not np.isfinite(m).any():
+        return None  # e.g. the commanded attitude of a learned policy
+    stat = "mean" if key in RATES or key == "success" else "iqm"
+    agg = A.aggregate(m)
+    value, (lo, hi) = agg[stat], agg[stat + "_ci95"]
+    if key == "success":
+        from .aggregate import _rate_ci
+
+        lo, hi = _rate_ci(m, (lo, hi))
+    per_run = [float(np.nanmean(r)) if stat == "mean" else A.iqm(r) for r in m]
+    if not np.isfinite(value):
+        return None
+    return value, (lo, hi), per_run
+
+
+def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timing=False):
+    """Per scenario (one panel each) one bar per entrant (a controller, a policy or a policy set): its
+    IQM over runs x episodes (success: the mean rate), the 95 % CI as an error bar and each of its
+    runs as a dot; an entrant's colour is the same in every plot (:func:`bench.report.group_colors`)."""
+    from .aggregate import groups
+
+    grp = groups(plan)
+    names = list(grp)
     S = len(plan.scenarios)
-    k = max(1, len(names))
-    width = 0.8 / k
-    fig, ax = plt.subplots(figsize=(min(14.0, max(8.0, 1.2 * S + 0.22 * S * k)), 4.4))
-    x = np.arange(S)
-    index = {(it["scenario"], it["entrant"]): it for it in summary if it["status"] != "skipped"}
-    any_bar = False
-    for j, name in enumerate(names):
-        means, los, his = [], [], []
-        for s in plan.scenarios:
-            it = index.get((s, name))
-            ci = (it["timing"] if timing else it["metrics"]).get(key, (np.nan,) * 3) if it else (np.nan,) * 3
-            m, lo, hi = (np.nan if v is None else v * scale for v in ci)
-            means.append(m), los.append(lo), his.append(hi)
-        means, los, his = map(np.asarray, (means, los, his))
-        ok = np.isfinite(means)
-        if log:
-            ok &= means > 0
-        if not ok.any():
-            continue
-        any_bar = True
-        yerr = np.vstack([np.maximum(means - los, 0), np.maximum(his - means, 0)])
-        xs = x + (j - (k - 1) / 2) * width
-        ax.bar(xs[ok], means[ok], width * 0.92, color=colors[name], label=name, hatch=hatches.get(name),
-               edgecolor="white" if hatches.get(name) else None, linewidth=0,
-               yerr=yerr[:, ok], capsize=2.5, error_kw={"lw": 0.9, "ecolor": "0.15"})
-        if not log:
-            for xv, mv in zip(xs[ok], means[ok]):
-                if mv == 0:
-                    ax.text(xv, 0, "0", ha="center", va="bottom", fontsize=7, color=colors[name])
-    ax.set_xticks(x)
-    ax.set_xticklabels(plan.scenarios, rotation=0)
-    if log and any_bar:
-        ax.set_yscale("log")
-    if key in ("success", "saturation"):
-        ax.set_ylim(0, 105)
-    ax.set_ylabel(f"{label} ({unit})")
+    ncol = min(S, 4)
+    nrow = -(-S // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(8.0, ncol * (0.45 * len(names) + 1.4)), 2.9 * nrow + 0.9),
+                             squeeze=False)
+    stat = "mean" if key == "success" else "IQM"
+    x = np.arange(len(names))
+    for ax, sname in zip(axes.flat, plan.scenarios):
+        drawn = False
+        for i, g in enumerate(names):
+            got = _group_values(rows, grp[g], sname, key, timing)
+            if got is None:
+                continue
+            v, (lo, hi), per_run = got
+            v, lo, hi = v * scale, lo * scale, hi * scale
+            if log and v <= 0:
+                continue
+            drawn = True
+            yerr = [[max(v - lo, 0.0)], [max(hi - v, 0.0) if np.isfinite(hi) else 0.0]]
+            ax.bar([i], [v], 0.7, color=colors[g], alpha=0.85, yerr=yerr, capsize=3,
+                   error_kw={"lw": 1.0, "ecolor": "0.15"})
+            pts = np.asarray(per_run, dtype=np.float64) * scale
+            pts = pts[np.isfinite(pts) & ((pts > 0) if log else True)]
+            if len(pts):
+                jitter = np.linspace(-0.18, 0.18, len(pts)) if len(pts) > 1 else np.zeros(1)
+                ax.scatter(i + jitter, pts, s=12, color="white", edgecolors="0.1", linewidths=0.7, zorder=3)
+        ax.set_title(sname, fontsize=9)
+        ax.set_xticks(x)
+        ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+        if log and drawn:
+            ax.set_yscale("log")
+        if key in ("success", "saturation"):
+            ax.set_ylim(0, 105)
+        ax.tick_params(axis="y", labelsize=7)
+    for ax in list(axes.flat)[S:]:
+        ax.set_visible(False)
+    for r in range(nrow):
+        axes[r, 0].set_ylabel(f"{label} ({unit})", fontsize=8)
     note = " (wall clock; varies)" if timing else ""
-    ax.set_title(f"{label}{note}: mean per entrant and scenario, 95 % bootstrap CI")
-    if key == "attitude_cmd_rmse_deg":
-        ax.text(0.99, 0.97, "learned policies command no attitude: no bar", transform=ax.transAxes,
-                ha="right", va="top", fontsize=8, color="0.3")
-    ax.legend(fontsize=8, ncol=min(len(names), 6), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
+    fig.suptitle(f"{label}{note}: {stat} per entrant over runs x episodes (bar), 95 % CI (line), each run (dot)",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
-def make_plots(out, summary, plan, traces, progress=False) -> list:
+def make_plots(out, summary, plan, traces, progress=False, rows=None) -> list:
+    """The report's PNGs; the bars need the result ``rows`` (none drawn without them)."""
     plt = _plt()
     names = [e.name for e in plan.entrants]
-    colors = entrant_colors(names)
+    colors = group_colors(plan)
     styles = {e.name: ("--" if e.kind == "policy" else "-") for e in plan.entrants}
     files = []
     tasks = []
@@ -211,10 +244,8 @@ def make_plots(out, summary, plan, traces, progress=False) -> list:
     for s in plan.scenarios:
         tasks.append(("paths", s))
         tasks.append(("error", s))
-    for m in METRICS:
-        tasks.append(("bars", m))
-    for m in TIMING:
-        tasks.append(("timing", m))
+    if rows is not None:
+        tasks += [("bars", m) for m in METRICS] + [("timing", m) for m in TIMING]
     bar = None
     if progress:
         try:
@@ -240,7 +271,7 @@ def make_plots(out, summary, plan, traces, progress=False) -> list:
         else:
             key, label, unit, scale, log = what
             f = out / f"bars_{key}.png"
-            plot_bars(plt, key, label, unit, scale, log, summary, plan, colors, f, timing=(kind == "timing"))
+            plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, f, timing=(kind == "timing"))
             files.append(f)
         if bar is not None:
             bar.update(1)

@@ -26,7 +26,8 @@ from quad_gym.metrics import bootstrap_ci, rate_ci
 
 from .scenarios import get_scenario
 
-__all__ = ["METRICS", "TIMING", "aggregate", "format_table", "write_summary_csv", "write_report", "entrant_colors"]
+__all__ = ["METRICS", "TIMING", "aggregate", "format_table", "write_summary_csv", "write_report", "entrant_colors",
+           "group_colors"]
 
 # key, label, unit, scale for display, log axis in bar charts
 METRICS = (
@@ -57,6 +58,20 @@ def entrant_colors(names) -> dict:
         else:
             out[n] = _PALETTE[(len(registered) + k) % len(_PALETTE)]
             k += 1
+    return out
+
+
+def group_colors(plan) -> dict:
+    """One colour per entrant of the report, the same in every plot: a registered controller
+    keeps its registry colour (:func:`entrant_colors`), a policy set gives all its runs
+    (``<set>.<run>``) the set's colour; ``{name: colour}`` for group names and run names alike."""
+    from .aggregate import groups
+
+    grp = groups(plan)
+    colors = entrant_colors(list(grp))
+    out = dict(colors)
+    for g, runs in grp.items():
+        out.update({r: colors[g] for r in runs})
     return out
 
 
@@ -256,7 +271,7 @@ def _versions_line() -> str:
 
 
 def write_report(out, summary, plan, traces, errors=(), plots=True, command=None, phases=None,
-                 progress=False) -> list:
+                 progress=False, rows=None) -> list:
     """``report.md`` (+ the PNG plots unless ``plots=False``); returns the plot files.
     ``phases`` (seconds of the run so far) gets ``report_s`` added."""
     t0 = time.perf_counter()
@@ -267,7 +282,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
         try:
             from .plots import make_plots  # matplotlib only when plotting
 
-            files = make_plots(out, summary, plan, traces, progress=progress)
+            files = make_plots(out, summary, plan, traces, progress=progress, rows=rows)
         except ImportError as e:  # matplotlib is an optional extra
             plot_note = f"Plots skipped: matplotlib is not installed ({e}); pip install 'quad_gym[bench]'."
     phases = phases if phases is not None else {}
@@ -342,6 +357,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
             f = out / f"bars_{key}.png"
             if f in files:
                 L += [f"![{label}]({f.name})", ""]
+    L += aggregate_section(out, plan, plots=bool(files))
     L += ["## Definitions", "",
           "- **position RMSE / max error**: of |p - p_ref| over the window (after `skip`).",
           "- **attitude RMSE**: of the geodesic angle (degrees) between the vehicle's attitude and the attitude the "
@@ -358,7 +374,29 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
           "- Files: `results.jsonl` (one row per episode), `summary.csv` (these aggregates; `timing_*` columns vary "
           "run to run), `traces.jsonl` (error traces and paths for the plots).", ""]
     (out / "report.md").write_text("\n".join(L), encoding="utf-8")
+    from .html_report import write_html_report
+
+    write_html_report(out)  # report.html: the same page, images inlined
     return files
+
+
+def aggregate_section(out, plan, plots: bool = True) -> list:
+    """report.md lines: the per-entrant aggregates (``aggregate.txt``, written by :mod:`bench.aggregate`
+    before the report) and the performance profiles, one per scenario."""
+    out = Path(out)
+    table = out / "aggregate.txt"
+    if not table.exists():
+        return []
+    L = ["## Per entrant: IQM over runs x episodes", "",
+         "A policy set's runs pooled (`aggregate.json` has everything); the bars above show the same IQMs.", "",
+         "```", table.read_text(encoding="utf-8").rstrip("\n"), "```", ""]
+    if plots:
+        for s in plan.scenarios:
+            f = out / f"profile_{s}.png"
+            if f.exists():
+                L += [f"**{s}**: performance profile (fraction of episodes with position RMSE <= tau)", "",
+                      f"![profile {s}]({f.name})", ""]
+    return L
 
 
 def _header_tail(s, plan) -> str:

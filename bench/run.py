@@ -6,34 +6,13 @@ import time
 from pathlib import Path
 
 from .jobs import run_job
+from .progress import JobProgress
 from .plan import DEFAULT_CHUNK, DEFAULT_EPISODES, make_plan, plan_jobs
 from .results import (RESULTS_FILE, TRACES_FILE, JsonlWriter, ReadStats, exclusive_output, git_commit, read_rows,
                       read_traces, row_key)
 from .scenarios import DEFAULT_SCENARIOS, EVAL_SEED_BASE
 
 __all__ = ["run_bench", "StopRun", "BrokenEntrantError"]
-
-
-class _Progress:
-    def __init__(self, total, enabled, desc, unit="job"):
-        self.bar = None
-        if enabled and total:
-            try:
-                from tqdm.auto import tqdm
-
-                self.bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=True)
-            except ImportError:
-                self.bar = None
-
-    def update(self, n=1, **postfix):
-        if self.bar is not None:
-            self.bar.update(n)
-            if postfix:
-                self.bar.set_postfix(postfix, refresh=False)
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
 
 
 class StopRun(Exception):
@@ -49,7 +28,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
-              skip_broken=False, checkpoint="final") -> dict:
+              skip_broken=False, checkpoint="final", job_lines=False) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -58,7 +37,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     written (a simulated interruption: rerun with ``resume=True`` to finish). A policy that
     cannot be loaded raises :class:`BrokenEntrantError` unless ``skip_broken`` (then it is
     reported as skipped). ``checkpoint="best"`` / ``"selected"``: the run folders in ``policies`` fly
-    that policy (:func:`bench.plan.run_checkpoint`), not their final one. Lines of ``results.jsonl`` that are unreadable, mistyped or fail
+    that policy (:func:`bench.plan.run_checkpoint`), not their final one. ``progress``: a live bar,
+    ``job_lines``: one ``log`` line per finished job (:mod:`bench.progress`). Lines of ``results.jsonl`` that are unreadable, mistyped or fail
     their checksum are skipped, counted and flown again; valid rows are always kept."""
     out = Path(out)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
@@ -100,8 +80,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
         log(f"quad-gym bench: {len(plan.jobs)} jobs, {n_eps} episodes ({len(plan.entrants)} entrants x "
             f"{len(plan.scenarios)} scenarios), backend {where}")
         writer, twriter = JsonlWriter(results_path), JsonlWriter(traces_path)
-        bar = _Progress(len(plan.jobs), progress, "bench")
-        finished = eps_done = 0
+        bar = JobProgress(plan.jobs, bar=progress, lines=job_lines, log=log)
+        finished = 0
         results = be.run(plan.jobs, run_job)
         try:
             for job, result, err in results:
@@ -118,9 +98,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
                         tr["code_id"] = plan.code_id
                     twriter.write(result["traces"])  # traces first: a row implies its trace
                     writer.write(result["rows"])
-                    eps_done += len(result["rows"])
                 finished += 1
-                bar.update(1, episodes=eps_done)
+                bar.update(job, ok=err is None)
                 if stop_after is not None and finished >= stop_after:
                     raise StopRun(f"stopped after {finished} of {len(plan.jobs)} jobs")
         finally:
@@ -156,7 +135,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
                 seen.add(k)
                 traces.append(t)
         result["plots"] = R.write_report(out, summary, plan, traces, errors=errors, plots=plots, command=command,
-                                         phases=result["phases"], progress=progress)
+                                         phases=result["phases"], progress=progress, rows=rows)
     result["wall_s"] = time.perf_counter() - t_start
     return result
 

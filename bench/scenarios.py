@@ -62,6 +62,16 @@ Scenarios (default episode length; ``--full`` length where it differs)
     ten times the X-4 Flyer's: the same wind pushes it far harder. Success: no
     termination and max position error <= 0.25 m.
 
+Suites
+======
+
+A suite is how many episodes each (scenario, entrant) flies, on every default scenario:
+``quick`` (``quad-gym bench`` with no flags: ``QUICK_EPISODES`` episodes, about a minute on
+2 cores with the kernels compiled) and ``full`` (``--suite full``: ``FULL_EPISODES``, the
+protocol behind the README's tables). Episode ``e`` has the same seed in both, so a quick
+run's rows are the first rows of the full run, bit for bit; only the CIs are wider.
+``--episodes`` overrides the suite's count.
+
 Vehicles
 ========
 
@@ -110,6 +120,11 @@ __all__ = [
     "on_vehicle",
     "waypoints_reached",
     "check_seed_base",
+    "Suite",
+    "SUITES",
+    "DEFAULT_SUITE",
+    "FULL_EPISODES",
+    "QUICK_EPISODES",
 ]
 
 #: Default base of the evaluation seeds (``--seed``).
@@ -263,6 +278,29 @@ SCENARIOS: dict = {
 }
 
 DEFAULT_SCENARIOS = tuple(SCENARIOS)
+
+
+#: Episodes per (scenario, entrant) of the full protocol (the README's tables) and of the quick default.
+FULL_EPISODES = 32
+QUICK_EPISODES = 4
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A named episode count over the default scenarios (``--suite``)."""
+
+    name: str
+    episodes: int
+    description: str
+
+
+SUITES: dict = {s.name: s for s in (
+    Suite("quick", QUICK_EPISODES, f"{QUICK_EPISODES} episodes per scenario and entrant: every entrant on every "
+                                   "scenario in about a minute (the first episodes of the full suite)"),
+    Suite("full", FULL_EPISODES, f"{FULL_EPISODES} episodes per scenario and entrant: the protocol behind the "
+                                 "README's tables"),
+)}
+DEFAULT_SUITE = "quick"
 
 
 def get_scenario(name: str) -> Scenario:

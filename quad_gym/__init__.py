@@ -1,17 +1,17 @@
 """quad_gym: quadrotor control research on the X-4 Flyer of the AGDI paper.
 
-``import quad_gym`` registers ``QuadAGDI-v0``; ``gym.make("quad_gym:QuadAGDI-v0")`` works
-without importing first. The core needs only numpy, gymnasium and numba.
+``import quad_gym`` registers ``QuadAGDI-v0`` and the per-task IDs (``QuadAGDI-Hover-v0``,
+``-Waypoints-v0``, ``-Helix-v0``, ``-Random-v0``; :mod:`quad_gym.envs`);
+``gym.make("quad_gym:QuadAGDI-v0")`` works without importing first. The core needs only numpy, gymnasium and numba.
 """
 
 from . import _numba_cache  # noqa: F401  (first: the cache fence, before any kernel is defined)
-
-from gymnasium.envs.registration import register, registry
 
 from .randomization import RANDOMIZATION_PRESETS, Randomization, make_randomization
 from .tasks import TASK_NAMES, make_task
 from .vehicle import CRAZYFLIE2, HUMMINGBIRD, VEHICLE_PRESETS, X4_FLYER, Vehicle, make_vehicle, with_aero
 from .wind import WIND_PRESETS, WindSpec, make_wind
+from .envs import register_envs  # the env IDs (the env classes import on first use)
 
 __version__ = "0.1.0"
 
@@ -43,16 +43,6 @@ def __getattr__(name):
 
         return importlib.import_module(".envs", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def register_envs() -> None:
-    """Register ``QuadAGDI-v0`` (idempotent)."""
-    if "QuadAGDI-v0" not in registry:
-        register(
-            id="QuadAGDI-v0",
-            entry_point="quad_gym.envs.quad_env:QuadAGDIEnv",
-            vector_entry_point="quad_gym.envs.vector_env:QuadAGDIVectorEnv",
-        )
 
 
 register_envs()

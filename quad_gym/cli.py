@@ -2,9 +2,12 @@
 
 The subcommands are the entry points of group ``quad_gym.commands`` (declared in
 ``pyproject.toml``, see :mod:`quad_gym.plugins`): each is a ``main(argv) -> int`` that
-gets the rest of the command line. Every command exits 2 on bad arguments and 1 with a
-one-line message on a runtime error (an exception escaping the command is caught here);
-``--debug`` shows the traceback instead. This module names no package: a command is imported
+gets the rest of the command line. Exit codes: 0 success, 1 a failed run or an unmet
+target (a one-line message; an exception escaping the command is caught here), 2 usage
+errors only (bad arguments, a dependency the command needs is not installed). Every error
+line starts with the command's name, and argparse's usage errors are one line too
+(``quad-gym COMMAND: error: ... (see quad-gym COMMAND --help)``); ``--debug`` shows the
+traceback instead. This module names no package: a command is imported
 only when it runs (so ``quad-gym --help`` needs neither torch nor matplotlib), and its
 one-line help is the first line of its module's docstring, read without importing it.
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import importlib.util
 import re
 import sys
@@ -48,6 +52,22 @@ def _parser(commands) -> argparse.ArgumentParser:
     return p
 
 
+@contextlib.contextmanager
+def one_line_usage_errors():
+    """argparse's usage errors as one line naming the command (its default prints the whole usage
+    block first, dozens of lines for ``bench``, burying the error)."""
+    original = argparse.ArgumentParser.error
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    argparse.ArgumentParser.error = error
+    try:
+        yield
+    finally:
+        argparse.ArgumentParser.error = original
+
+
 def _version() -> str:
     from . import __version__
 
@@ -72,7 +92,8 @@ def main(argv=None) -> int:
         print(f"quad-gym {name}: a dependency is missing ({e}).{hint}", file=sys.stderr)
         return 2
     try:
-        result = entry(rest)
+        with one_line_usage_errors():
+            result = entry(rest)
     except KeyboardInterrupt:
         print(f"quad-gym {name}: interrupted", file=sys.stderr)
         return 130

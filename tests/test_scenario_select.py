@@ -244,7 +244,7 @@ def test_survival_target_scores_terminations_instead_of_disqualifying(kept_set, 
 def test_cli_reports_a_bad_option_in_one_line(capsys):
     assert main(["nowhere", "--targets", "waypoints=-1"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: --targets:") and err.count("\n") == 1
+    assert err.startswith("quad-gym select: error: --targets:") and err.count("\n") == 1
     assert main(["nowhere", "--targets", "waypoints=1", "--survival", "hard=0"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: --survival: expected SCENARIO=BOUND") and err.count("\n") == 1
+    assert err.startswith("quad-gym select: error: --survival: expected SCENARIO=BOUND") and err.count("\n") == 1

@@ -176,8 +176,10 @@ def score_matrix(rows, metric: str, runs: list[str], scenario: str) -> tuple[np.
     return np.array([[by_run[r][e] for e in common] for r in runs], dtype=np.float64), common
 
 
-def plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str = "position RMSE (m)") -> None:
-    """One plot: ``profiles = {entrant: performance_profile(...)}``, log x axis, CI bands."""
+def plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str = "position RMSE (m)",
+                              colors: dict | None = None) -> None:
+    """One plot: ``profiles = {entrant: performance_profile(...)}``, log x axis, CI bands;
+    ``colors``: ``{entrant: colour}`` (default: matplotlib's cycle in order)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -185,8 +187,9 @@ def plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str
 
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for k, (name, p) in enumerate(profiles.items()):
-        ax.plot(p["tau"], p["fraction"], color=f"C{k}", label=name, lw=1.6)
-        ax.fill_between(p["tau"], p["lo"], p["hi"], color=f"C{k}", alpha=0.2, lw=0)
+        color = (colors or {}).get(name, f"C{k}")
+        ax.plot(p["tau"], p["fraction"], color=color, label=name, lw=1.6)
+        ax.fill_between(p["tau"], p["lo"], p["hi"], color=color, alpha=0.2, lw=0)
     ax.set_xscale("log")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(xlabel)

@@ -209,7 +209,8 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         by = (lambda r: (r["score"],)) if rank == "worst" else (lambda r: (r["missed"], r["shortfall"], r["score"]))
         best = min(rows, key=lambda r: (*by(r), r["timesteps"]))  # ties keep the earlier step
         if not math.isfinite(best["score"]):
-            raise ValueError(f"run {run}: every kept policy has a terminated episode on the selection episodes")
+            raise NoEligiblePolicyError(f"run {run}: every kept policy has a terminated episode on the selection "
+                                        "episodes")
         _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
                "targets": targets, "chatter": chatter, "survival": survival, "episodes": episodes, "seed": seed,
@@ -220,6 +221,10 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         chosen[name] = doc
     plot_selection(chosen, out / "selection.png")
     return chosen
+
+
+class NoEligiblePolicyError(ValueError):
+    """A result, not a usage error: no kept policy of a run qualifies (``quad-gym select`` exits 1)."""
 
 
 def plot_selection(chosen: dict, path) -> Path | None:
@@ -318,10 +323,15 @@ def main(argv=None) -> int:
         chosen = select(args.runs, targets, chatter, args.reference, args.episodes, args.seed, args.out,
                         args.workers, progress=progress, since=args.since, survival=survival,
                         rank=args.rank)
+    except (NoEligiblePolicyError, RuntimeError) as e:  # the selection ran: a failed run or an unmet target
+        if args.debug:
+            raise
+        print(f"quad-gym select: error: {e}", file=sys.stderr)
+        return 1
     except (ValueError, FileNotFoundError) as e:
         if args.debug:
             raise
-        print(f"error: {e}", file=sys.stderr)
+        print(f"quad-gym select: error: {e}", file=sys.stderr)
         return 2
     print(format_selection(chosen))
     return 0

@@ -341,6 +341,9 @@ def main(argv=None) -> int:
         base.setdefault("progress_bar", False)
         cfg = TrainConfig.from_dict(base)
         space = parse_space(args.grid, args.choice, args.uniform, args.loguniform)
+        if not space and args.seeds == 1:
+            raise ValueError("nothing to sweep: give a search space (--grid, --choice, --uniform, --loguniform) "
+                             "or --seeds N > 1")
         validate_space(cfg, space)
         if args.max_concurrent is not None and args.max_concurrent < 1:
             raise ValueError(f"--max-concurrent must be an integer >= 1, got {args.max_concurrent}")
@@ -350,12 +353,12 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError, ConnectionError) as e:
         if args.debug:
             raise
-        print(f"error: {e}", file=sys.stderr)
+        print(f"quad-gym sweep: error: {e}", file=sys.stderr)
         return 2
     except ImportError as e:
         if args.debug:
             raise
-        print(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", file=sys.stderr)
+        print(f"quad-gym sweep: error: Ray Tune is missing: pip install 'quad_gym[ray]' ({e})", file=sys.stderr)
         return 2
     print(f"sweep results in {out} (sweep.csv, sweep_summary.csv)")
     return 0

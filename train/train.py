@@ -896,7 +896,9 @@ def main(argv=None) -> int:
             raise
         print(f"quad-gym train: error: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
-    print(f"saved run to {run_dir}")
+    from .summary import run_summary
+
+    print(run_summary(run_dir))
     return 0
 
 
