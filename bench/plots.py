@@ -164,8 +164,7 @@ def _group_values(rows, runs, scenario, key, timing):
     if not np.isfinite(m).any():
         return None  # e.g. the commanded attitude of a learned policy
     stat = "mean" if key in RATES or key == "success" else "iqm"
-    agg = A.aggregate(m)
-    value, (lo, hi) = agg[stat], agg[stat + "_ci95"]
+    value, lo, hi = A.interval_estimate(m, stat)  # as A.aggregate computes it, the one statistic drawn
     if key == "success":
         from .aggregate import _rate_ci
 
@@ -174,6 +173,10 @@ def _group_values(rows, runs, scenario, key, timing):
     if not np.isfinite(value):
         return None
     return value, (lo, hi), per_run
+
+
+#: Entrant bar plots' layout, inches: axes height, room for the rotated names below, title.
+AXES_IN, LABEL_IN, TITLE_IN = 1.9, 1.25, 0.5
 
 
 def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timing=False):
@@ -187,8 +190,8 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
     S = len(plan.scenarios)
     ncol = min(S, 4)
     nrow = -(-S // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(max(8.0, ncol * (0.45 * len(names) + 1.4)), 2.9 * nrow + 0.9),
-                             squeeze=False)
+    height = nrow * (AXES_IN + LABEL_IN) + TITLE_IN
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(8.0, ncol * (0.45 * len(names) + 1.4)), height), squeeze=False)
     stat = "mean" if key == "success" else "IQM"
     x = np.arange(len(names))
     for ax, sname in zip(axes.flat, plan.scenarios):
@@ -225,7 +228,10 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
     note = " (wall clock; varies)" if timing else ""
     fig.suptitle(f"{label}{note}: {stat} per entrant over runs x episodes (bar), 95 % CI (line), each run (dot)",
                  fontsize=10)
-    fig.tight_layout()
+    # fixed margins (tight_layout measures every tick label, costlier than drawing the figure):
+    # per row the axes and LABEL_IN inches below them for the rotated entrant names
+    fig.subplots_adjust(left=0.07, right=0.99, top=1 - TITLE_IN / height, bottom=LABEL_IN / height,
+                        hspace=LABEL_IN / AXES_IN, wspace=0.28)
     fig.savefig(path)
     plt.close(fig)
 
