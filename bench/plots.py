@@ -176,7 +176,7 @@ def _group_values(rows, runs, scenario, key, timing):
 
 
 #: Entrant bar plots' layout, inches: axes height, room for the rotated names below, title.
-AXES_IN, LABEL_IN, TITLE_IN = 1.9, 1.25, 0.5
+AXES_IN, LABEL_IN, TITLE_IN = 1.9, 1.25, 0.7
 
 
 def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timing=False):
