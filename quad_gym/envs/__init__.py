@@ -21,6 +21,15 @@ env's own truncation and the wrappers that read the spec (``TimeAwareObservation
 With another ``episode_length`` or ``control_rate``, pass the matching
 ``max_episode_steps`` to ``gym.make`` (``-1``: no ``TimeLimit``, the env still truncates).
 
+The true plant parameters of an episode are ``info["params_true"]`` in both envs (at reset;
+the vector env masks it with ``"_params_true"``); the single env's ``params`` is a deprecated
+alias (:mod:`quad_gym.envs.info`).
+
+skrl: its Gymnasium vector wrapper treats every step as a transition, so on the vector env's
+default ``NextStep`` autoreset it also counts the reset step that follows an episode's end and
+logs a 100-step episode as 101 steps. Make the vector env with
+``autoreset_mode="SameStep"`` for skrl (its episode lengths and returns are then the env's).
+
 The env classes are imported on first use, so that the low-level modules (``layout``,
 used by ``quad_gym.tasks`` and ``quad_gym.wind``) import without the envs.
 """

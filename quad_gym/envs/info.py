@@ -19,7 +19,8 @@ wind                (3,)           air velocity, world frame
 time, tilt          scalar         s; angle of the body z axis from vertical (rad)
 termination         str            reason name, one of ``REASONS`` ("none", "crash", ...)
 termination_code    int            its index in ``REASONS``
-params_true         (NUM_FIELDS,)  at reset: the episode's plant parameters (``PARAM_NAMES``)
+params_true         (NUM_FIELDS,)  at reset: the episode's plant parameters (``PARAM_NAMES``):
+                                   **the** key for the true parameters, in both envs
 =================== ============== ==================================================
 
 In the vector env each array gains the env axis ((N, 3), (N,), ...), ``termination`` is
@@ -30,8 +31,10 @@ an (N,) array of ``str`` (dtype object, like Gymnasium's vector envs; ``infos["t
 at every call, with ``"_params_true"`` True only for the envs whose episode began at that
 call (reset, autoreset; unmasked rows are not to be read: zeros when no episode began,
 else those envs' current plants), which is what Gymnasium's vector envs over the single
-env report. The single env's ``reset()`` also gives ``params``: the
-``true`` and ``nominal`` parameters as dicts by name.
+env report. The single env's ``reset()`` also gives ``params``, a **deprecated alias**
+kept for existing code: the same ``true`` values as a dict by name (``dict(zip(PARAM_NAMES,
+info["params_true"]))``) and the ``nominal`` ones (``env.unwrapped.config.vehicle``); the
+vector env has no such key. New code reads ``params_true``, which means the same in both envs.
 
 ``info_format="numeric"`` (an env keyword, :data:`INFO_FORMATS`; the default is
 ``"gymnasium"``, the schema above) is for tensor-based clients (TorchRL's ``GymEnv`` and
@@ -75,23 +78,23 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool 
     spelled-out branches: this runs every step, and indexing with ``...`` costs several
     times a plain slice.)
     """
-    if rows.ndim == 1:
-        ref = rows[L.INFO_REF]
-        code = int(rows[L.INFO_REASON])
+    if rows.ndim == 1:  # the single env, every step: the layout's slices bound as module constants
+        ref = rows[_REF]
+        code = int(rows[_REASON])
         out = {
-            "position": rows[L.INFO_POS],
-            "velocity": rows[L.INFO_VEL],
-            "euler": rows[L.INFO_EULER],
-            "body_rates": rows[L.INFO_RATES],
-            "rotor_speeds": rows[L.INFO_ROTORS],
-            "reference": {"position": ref[L.REF_POS], "velocity": ref[L.REF_VEL], "acceleration": ref[L.REF_ACC],
-                          "yaw": ref[L.REF_YAW], "yaw_rate": ref[L.REF_YAW_RATE], "yaw_acc": ref[L.REF_YAW_ACC]},
+            "position": rows[_POS],
+            "velocity": rows[_VEL],
+            "euler": rows[_EULER],
+            "body_rates": rows[_RATES],
+            "rotor_speeds": rows[_ROTORS],
+            "reference": {"position": ref[_REF_POS], "velocity": ref[_REF_VEL], "acceleration": ref[_REF_ACC],
+                          "yaw": ref[_REF_YAW], "yaw_rate": ref[_REF_YAW_RATE], "yaw_acc": ref[_REF_YAW_ACC]},
             "reference_vector": ref,
-            "measured": rows[L.INFO_MEASURED],
-            "wind": rows[L.INFO_WIND],
-            "time": rows[L.INFO_TIME],
-            "tilt": rows[L.INFO_TILT],
-            "termination": L.REASONS[code],
+            "measured": rows[_MEASURED],
+            "wind": rows[_WIND],
+            "time": rows[_TIME],
+            "tilt": rows[_TILT],
+            "termination": _REASONS[code],
             "termination_code": code,
         }
         if numeric:  # numpy scalars only: clients read every value's dtype
@@ -127,6 +130,12 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool 
     return out
 
 
+_POS, _VEL, _EULER, _RATES, _ROTORS = L.INFO_POS, L.INFO_VEL, L.INFO_EULER, L.INFO_RATES, L.INFO_ROTORS
+_REF, _MEASURED, _WIND, _TIME, _TILT, _REASON = (L.INFO_REF, L.INFO_MEASURED, L.INFO_WIND, L.INFO_TIME, L.INFO_TILT,
+                                                 L.INFO_REASON)
+_REF_POS, _REF_VEL, _REF_ACC = L.REF_POS, L.REF_VEL, L.REF_ACC
+_REF_YAW, _REF_YAW_RATE, _REF_YAW_ACC = L.REF_YAW, L.REF_YAW_RATE, L.REF_YAW_ACC
+_REASONS = L.REASONS
 _REFERENCE_KEYS = ("position", "velocity", "acceleration", "yaw", "yaw_rate", "yaw_acc")
 _KEYS = ("position", "velocity", "euler", "body_rates", "rotor_speeds", "reference", "reference_vector", "measured",
          "wind", "time", "tilt", "termination", "termination_code")

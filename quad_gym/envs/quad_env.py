@@ -16,6 +16,22 @@ from ..vehicle import NUM_FIELDS
 __all__ = ["QuadAGDIEnv"]
 
 
+def _compiled_step(batch: QuadBatch, actions: np.ndarray):
+    """The compiled step kernel for this env's argument types, to call without numba's dispatcher
+    (which resolves the types of the kernel's 30 array arguments at every call: ~1 us of a
+    single env's ~8 us step), or False where ``QuadBatch.step`` does more than call the kernel
+    (``residual_accel`` mode) or no compiled version matches. Valid for the env's lifetime: its
+    arrays keep their types. Found after the batch's first step, which loads or compiles it."""
+    from . import kernel
+
+    if batch.mode == kernel.MODE_RESIDUAL_ACCEL:
+        return False
+    dispatcher = kernel.step_kernel
+    args = (*batch._args, actions)
+    compiled = getattr(dispatcher, "overloads", {}).get(tuple(dispatcher.typeof_pyval(x) for x in args))
+    return getattr(compiled, "entry_point", None) or False
+
+
 class QuadAGDIEnv(JsonSpec, gym.Env):
     """
     ## Description
@@ -140,8 +156,10 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     takes. ``measured`` is what the sensors measured (``sensors``, ``latency``); the
     observation's position and velocity errors, rotation, body rates and yaw error are
     computed from the same measurement; every other entry is true. With the defaults
-    (``sensors="none"``, no latency) ``measured`` is the true state. At reset also ``params_true`` (the plant's parameter vector) and ``params``: the
-    ``true`` (perturbed) and ``nominal`` vehicle parameters in effect for the episode. The
+    (``sensors="none"``, no latency) ``measured`` is the true state. At reset also ``params_true``, the
+    episode's plant parameter vector (``quad_gym.vehicle.PARAM_NAMES``; the key for the true
+    parameters in both envs), and ``params``, a deprecated alias of it: the ``true`` (perturbed)
+    and ``nominal`` vehicle parameters as dicts by name. The
     vector env gives the same keys with the env axis first and ``"_key"`` masks; the full
     table is in :mod:`quad_gym.envs.info`. ``info_format="numeric"`` gives only numbers
     and numeric arrays, the same keys at every step: without ``reference``,
@@ -196,6 +214,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
 
     ## Version History
 
+    * Per-task IDs ``QuadAGDI-Hover-v0``, ``-Waypoints-v0``, ``-Helix-v0``, ``-Random-v0``: this env
+      with the task fixed and ``max_episode_steps`` in the spec (:mod:`quad_gym.envs`).
     * v0: initial release; later additions are keyword arguments that default to the
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
@@ -217,6 +237,9 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
         self.observation_space = spaces.Box(-L.OBS_LIMIT, L.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
+        self._numeric_info = self.config.info_format == "numeric"
+        self._kernel = None  # the step kernel's compiled entry, found at the first step (_compiled_step)
+        self._bind_rows()
         self._needs_reset = True
         self._renderer = None
         if render_mode is not None:
@@ -245,29 +268,56 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
             raise RuntimeError("QuadAGDIEnv.step() called before reset()")
         b = self._batch
         a = self._action
-        if np.shape(action) != (4,):
+        shape = action.shape if type(action) is np.ndarray else np.shape(action)
+        if shape != (4,):
             raise ValueError(f"action must have shape (4,), got {np.shape(action)}")
         try:
             a[0] = action
         except (ValueError, TypeError):
             raise ValueError(f"action must be 4 numbers, got {action!r}") from None
-        if b.step(a) >= 0:
+        kernel = self._kernel
+        if kernel:
+            episodes, outputs, settings = b._args
+            bad = kernel(episodes, outputs, settings, a)
+        else:
+            bad = b.step(a)
+            if kernel is None:
+                self._kernel = _compiled_step(b, a)
+        if bad >= 0:
             raise ValueError(f"action must be finite (no NaN or inf), got {np.asarray(action).tolist()}")
-        b.refresh_reference_command()
-        terminated = bool(b.terminated[0])
-        truncated = (not terminated) and int(b.steps[0]) >= b.max_steps
+        if b.controller is not None:
+            b.refresh_reference_command()
+        terminated = b.terminated.item(0)
+        truncated = (not terminated) and b.steps.item(0) >= b.max_steps
         if self._renderer is not None:
             self._renderer.record(b)
             if self.render_mode == "human":
                 self.render()
-        return b.obs[0].copy(), float(b.reward[0]), terminated, truncated, self._info(reset=False)
+        obs = self._obs_row.copy()
+        if self._numeric_info:
+            return obs, b.reward.item(0), terminated, truncated, self._info(reset=False)
+        return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy())
+
+    def _bind_rows(self) -> None:
+        """Views of env 0's observation and info rows, made once (the batch's arrays live as long as it)."""
+        self._obs_row, self._info_row = self._batch.obs[0], self._batch.info[0]
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_kernel"] = None  # a compiled function's entry does not pickle: found again at the next step
+        del state["_obs_row"], state["_info_row"]  # a pickled view would be a copy: bound again
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._bind_rows()
 
     def _info(self, reset: bool) -> dict:
         """The info in the env's ``info_format`` (:mod:`quad_gym.envs.info`): ``"numeric"`` has
         the same keys at every call (``params_true`` included), ``"gymnasium"`` adds the
         reset-only keys at reset."""
         b = self._batch
-        if self.config.info_format == "numeric":
+        if self._numeric_info:
             info = info_views(b.info[0].copy(), numeric=True)
             info["params_true"] = b.params[0, :NUM_FIELDS].copy()
             return info
