@@ -44,7 +44,7 @@ class JobProgress:
                 return
             self._bar = tqdm(total=self.total_eps, desc="bench", unit="ep", dynamic_ncols=True, leave=True,
                              bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} episodes "
-                                        "[{elapsed}{postfix}]")
+                                        "[{elapsed}{postfix}]")  # tqdm puts ", " before the postfix
             self._bar.set_postfix_str(self._text(), refresh=True)
             self._stop = threading.Event()
             self._thread = threading.Thread(target=self._tick, args=(refresh_s,), daemon=True)
@@ -59,9 +59,9 @@ class JobProgress:
 
     def _text(self) -> str:
         if not self.jobs_done:
-            return (f"; jobs 0/{self.total_jobs}; the first jobs load the kernels (a fresh install compiles them "
+            return (f"jobs 0/{self.total_jobs}; the first jobs load the kernels (a fresh install compiles them "
                     "once, minutes)")
-        return f"; jobs {self.jobs_done}/{self.total_jobs}; ETA {format_seconds(self.eta())}"
+        return f"jobs {self.jobs_done}/{self.total_jobs}; ETA {format_seconds(self.eta())}"
 
     def _tick(self, every: float) -> None:
         while not self._stop.wait(every):

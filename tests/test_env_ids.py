@@ -96,3 +96,39 @@ def test_per_task_envs_pickle_and_remake_from_their_spec():
     again = gym.make(env.spec)
     assert again.spec.max_episode_steps == 3175 and again.unwrapped.config.task.name == "waypoints"
     assert gym.make(gym.envs.registration.EnvSpec.from_json(env.spec.to_json())).unwrapped.config.task.name == "waypoints"
+
+
+def test_params_true_is_the_one_key_in_both_envs_and_params_its_alias():
+    from quad_gym.envs import QuadAGDIVectorEnv
+    from quad_gym.vehicle import PARAM_NAMES
+
+    single = gym.make("QuadAGDI-v0", randomize="uniform15")
+    _, info = single.reset(seed=11)
+    vec = QuadAGDIVectorEnv(2, randomize="uniform15")
+    _, infos = vec.reset(seed=[11, 12])
+    np.testing.assert_array_equal(info["params_true"], infos["params_true"][0])
+    assert infos["_params_true"].all()
+    assert info["params"]["true"] == dict(zip(PARAM_NAMES, info["params_true"].tolist()))
+    assert "params" not in infos
+
+
+def test_the_compiled_kernel_entry_steps_exactly_as_the_dispatcher():
+    fast, slow = gym.make("QuadAGDI-v0", wind="paper"), gym.make("QuadAGDI-v0", wind="paper")
+    fast.reset(seed=4)
+    slow.reset(seed=4)
+    acts = np.random.default_rng(0).uniform(-1, 1, (300, 4)).astype(np.float32)
+    for k, a in enumerate(acts):
+        if k == 1:
+            assert fast.unwrapped._kernel  # found at the first step
+            slow.unwrapped._kernel = False  # the dispatcher, through QuadBatch.step
+        rf, rs = fast.step(a), slow.step(a)
+        np.testing.assert_array_equal(rf[0], rs[0])
+        assert rf[1:4] == rs[1:4]
+        np.testing.assert_array_equal(rf[4]["position"], rs[4]["position"])
+        if rf[2] or rf[3]:
+            break
+    with pytest.raises(ValueError, match="finite"):
+        fast.step(np.array([np.nan, 0, 0, 0], dtype=np.float32))
+    twin = pickle.loads(pickle.dumps(fast))
+    assert twin.unwrapped._kernel is None
+    np.testing.assert_array_equal(twin.step(acts[0])[0], fast.step(acts[0])[0])
