@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 from .report import METRICS, TIMING, group_colors
 from .scenarios import get_scenario
 
-__all__ = ["make_plots", "plot_paths", "plot_errors", "plot_bars"]
+__all__ = ["make_plots", "draw_plots", "plot_paths", "plot_errors", "plot_bars"]
 
 
 def _plt():
@@ -236,22 +238,18 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
     plt.close(fig)
 
 
-def make_plots(out, summary, plan, traces, progress=False, rows=None) -> list:
-    """The report's PNGs; the bars need the result ``rows`` (none drawn without them)."""
-    plt = _plt()
-    names = [e.name for e in plan.entrants]
-    colors = group_colors(plan)
-    styles = {e.name: ("--" if e.kind == "policy" else "-") for e in plan.entrants}
-    files = []
-    tasks = []
-    by_scen = {}
-    for t in traces:
-        by_scen.setdefault(t["scenario"], {}).setdefault(t["entrant"], []).append(t)
-    for s in plan.scenarios:
-        tasks.append(("paths", s))
-        tasks.append(("error", s))
+def make_plots(out, summary, plan, traces, progress=False, rows=None, workers=1) -> list:
+    """The report's PNGs; the bars need the result ``rows`` (none drawn without them).
+
+    ``workers=2`` (the bench's ``--workers``) draws every other plot in one helper process
+    (spawned: matplotlib is not fork-safe) while this one draws the rest: drawing is most of
+    the report's time. The files are the same either way."""
+    tasks = [(kind, s) for s in plan.scenarios for kind in ("paths", "error")]
     if rows is not None:
         tasks += [("bars", m) for m in METRICS] + [("timing", m) for m in TIMING]
+    light = dataclasses.replace(plan, policy_info={}, jobs=[], expected=set())  # what drawing needs, cheap to send
+    tasks = list(enumerate(tasks))  # (place in the report, task)
+    mine, helper = (tasks[0::2], tasks[1::2]) if workers > 1 and len(tasks) > 1 else (tasks, [])
     bar = None
     if progress:
         try:
@@ -260,27 +258,59 @@ def make_plots(out, summary, plan, traces, progress=False, rows=None) -> list:
             bar = tqdm(total=len(tasks), desc="plots", unit="plot", dynamic_ncols=True)
         except ImportError:
             bar = None
-    for kind, what in tasks:
+    pool = future = None
+    if helper:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .backends import _pool_worker_init  # Ctrl-C to the parent; exits with it
+
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"), initializer=_pool_worker_init)
+        future = pool.submit(draw_plots, Path(out), helper, summary, light, traces, rows)
+    try:
+        files = draw_plots(Path(out), mine, summary, light, traces, rows, bar=bar)
+        if future is not None:
+            files += future.result()
+            if bar is not None:
+                bar.update(len(helper))
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+        if bar is not None:
+            bar.close()
+    return [f for _, f in sorted(files)]
+
+
+def draw_plots(out, tasks, summary, plan, traces, rows, bar=None) -> list:
+    """Draw ``tasks``, ``(i, ("paths" | "error", scenario))`` or ``(i, ("bars" | "timing", metric))``;
+    returns ``[(i, file)]``."""
+    plt = _plt()
+    names = [e.name for e in plan.entrants]
+    colors = group_colors(plan)
+    styles = {e.name: ("--" if e.kind == "policy" else "-") for e in plan.entrants}
+    by_scen = {}
+    for t in traces:
+        by_scen.setdefault(t["scenario"], {}).setdefault(t["entrant"], []).append(t)
+    files = []
+    for i, (kind, what) in tasks:
         if kind == "paths":
             per = {n: next((t for t in by_scen.get(what, {}).get(n, []) if "path" in t), None) for n in names}
             per = {n: t for n, t in per.items() if t is not None}
             if per:
                 f = out / f"paths_{what}.png"
                 plot_paths(plt, what, per, names, colors, f, styles)
-                files.append(f)
+                files.append((i, f))
         elif kind == "error":
             per = {n: sorted(by_scen.get(what, {}).get(n, []), key=lambda t: t["seed"]) for n in names}
             if any(per.values()):
                 f = out / f"error_{what}.png"
                 plot_errors(plt, what, per, names, colors, f, get_scenario(what).skip, styles)
-                files.append(f)
+                files.append((i, f))
         else:
             key, label, unit, scale, log = what
             f = out / f"bars_{key}.png"
             plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, f, timing=(kind == "timing"))
-            files.append(f)
+            files.append((i, f))
         if bar is not None:
             bar.update(1)
-    if bar is not None:
-        bar.close()
     return files

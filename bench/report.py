@@ -271,7 +271,7 @@ def _versions_line() -> str:
 
 
 def write_report(out, summary, plan, traces, errors=(), plots=True, command=None, phases=None,
-                 progress=False, rows=None) -> list:
+                 progress=False, rows=None, workers=1) -> list:
     """``report.md`` (+ the PNG plots unless ``plots=False``); returns the plot files.
     ``phases`` (seconds of the run so far) gets ``report_s`` added."""
     t0 = time.perf_counter()
@@ -282,7 +282,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
         try:
             from .plots import make_plots  # matplotlib only when plotting
 
-            files = make_plots(out, summary, plan, traces, progress=progress, rows=rows)
+            files = make_plots(out, summary, plan, traces, progress=progress, rows=rows, workers=workers)
         except ImportError as e:  # matplotlib is an optional extra
             plot_note = f"Plots skipped: matplotlib is not installed ({e}); pip install 'quad_gym[bench]'."
     phases = phases if phases is not None else {}

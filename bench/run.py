@@ -135,7 +135,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
                 seen.add(k)
                 traces.append(t)
         result["plots"] = R.write_report(out, summary, plan, traces, errors=errors, plots=plots, command=command,
-                                         phases=result["phases"], progress=progress, rows=rows)
+                                         phases=result["phases"], progress=progress, rows=rows,
+                                         workers=workers if backend == "local" else 1)
     result["wall_s"] = time.perf_counter() - t_start
     return result
 

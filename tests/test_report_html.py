@@ -84,8 +84,13 @@ def test_report_renders_in_headless_chromium_with_every_image_loaded(tmp_path):
 
     out = tmp_path / "bench"
     res = run_bench(out, scenarios=["hover_gusts", "waypoints"], controllers=["agdi", "pid"], shipped=False,
-                    episodes=2, length_cap=1.0, workers=1, progress=False, log=lambda m: None)
+                    episodes=2, length_cap=1.0, workers=2, progress=False, log=lambda m: None)
     assert not res["errors"]
+    from quad_gym.bench.plots import make_plots  # the helper process draws the same files, in the same order
+
+    (tmp_path / "alone").mkdir()
+    alone = make_plots(tmp_path / "alone", res["summary"], res["plan"], [], rows=res["rows"], workers=1)
+    assert [f.name for f in res["plots"] if not f.name.startswith(("paths_", "error_"))] == [f.name for f in alone]
     page = out / "report.html"
     shown = len(re.findall(r"!\[[^\]]*\]\(", (out / "report.md").read_text(encoding="utf-8")))
     assert shown >= 10  # paths, errors, per-entrant bars, profiles
