@@ -4,7 +4,7 @@ The bar counts episodes (jobs and the ETA in its text) and is redrawn every seco
 background thread, so the clock moves even while the first jobs wait for their workers
 to load (or, on a fresh install, compile) the kernels; the text says so until the first
 job is back. The ETA weighs the jobs left by :attr:`bench.jobs.Job.cost` (seconds flown x
-envs), not by count: the longest jobs start first. Without a terminal each finished job
+envs), not by count (the longest jobs start first), at the rate since the first job was back. Without a terminal each finished job
 is one plain line on the log (a file, CI), with the same counts.
 """
 
@@ -32,8 +32,8 @@ class JobProgress:
         self.total_eps = sum(len(j.seeds) for j in jobs)
         self.total_cost = sum(j.cost for j in jobs) or 1.0
         self.jobs_done = self.eps_done = 0
-        self.cost_done = 0.0
-        self.t0 = time.perf_counter()
+        self.cost_done = self.cost_first = 0.0
+        self.t0 = self.t_first = time.perf_counter()
         self.lines, self.log = lines, log
         self._bar = self._stop = self._thread = None
         self._lock = threading.Lock()
@@ -51,11 +51,16 @@ class JobProgress:
             self._thread.start()
 
     def eta(self) -> float | None:
-        """Seconds left, from the cost flown so far (None before the first job is back)."""
+        """Seconds left at the rate since the first job came back (the wait for the first one is the
+        workers loading, or compiling, the kernels: not the rate of the rest); until a second job
+        is back, at the first one's rate. None before the first."""
         if not self.cost_done:
             return None
-        elapsed = time.perf_counter() - self.t0
-        return elapsed * (self.total_cost - self.cost_done) / self.cost_done
+        left = self.total_cost - self.cost_done
+        since = time.perf_counter() - self.t_first
+        if self.cost_done > self.cost_first and since > 0:
+            return since * left / (self.cost_done - self.cost_first)
+        return (self.t_first - self.t0) * left / self.cost_done
 
     def _text(self) -> str:
         if not self.jobs_done:
@@ -73,6 +78,8 @@ class JobProgress:
             self.jobs_done += 1
             self.eps_done += len(job.seeds) if ok else 0
             self.cost_done += job.cost
+            if self.jobs_done == 1:
+                self.t_first, self.cost_first = time.perf_counter(), self.cost_done
             if self._bar is not None:
                 self._bar.update(len(job.seeds))
                 self._bar.set_postfix_str(self._text(), refresh=True)

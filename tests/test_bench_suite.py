@@ -67,16 +67,19 @@ class _Job:
 
 def test_job_lines_count_jobs_and_episodes_and_weigh_the_eta_by_cost():
     lines = []
-    p = JobProgress([_Job(4, 3.0), _Job(4, 1.0)], lines=True, log=lines.append)
+    p = JobProgress([_Job(4, 3.0), _Job(4, 1.0), _Job(4, 1.0)], lines=True, log=lines.append)
     assert p.eta() is None  # nothing back yet
-    p.t0 -= 6.0  # as if 6 s had passed
+    p.t0 -= 60.0  # as if the first job came back after 60 s (the kernels loading)
     p.update(_Job(4, 3.0))
-    assert p.eta() == pytest.approx(2.0, rel=0.05)  # 3 of 4 cost units in 6 s: 1 unit left, 2 s
+    assert p.eta() == pytest.approx(40.0, rel=0.05)  # 3 of 5 cost units in 60 s: 2 units left, 40 s
+    p.t_first -= 4.0  # the next job, 1 unit, 4 s after the first: the rate since then
     p.update(_Job(4, 1.0, "pid"), ok=False)
+    assert p.eta() == pytest.approx(4.0, rel=0.05)  # 1 unit left at 1 unit per 4 s
+    p.update(_Job(4, 1.0))
     p.close()
-    assert len(lines) == 2
-    assert lines[0].startswith("bench: job 1/2 done: hover_gusts / agdi, 4 episodes; 4/8 episodes, 6 s elapsed")
-    assert lines[1].startswith("bench: job 2/2 FAILED: hover_gusts / pid") and "4/8 episodes" in lines[1]
+    assert len(lines) == 3
+    assert lines[0].startswith("bench: job 1/3 done: hover_gusts / agdi, 4 episodes; 4/12 episodes, 60 s elapsed")
+    assert lines[1].startswith("bench: job 2/3 FAILED: hover_gusts / pid") and "4/12 episodes" in lines[1]
     assert format_seconds(42.4) == "42 s" and format_seconds(125) == "2 min 05 s"
 
 
