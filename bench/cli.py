@@ -104,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="where the jobs run (ray: pip install 'quad_gym[ray]')")
     p.add_argument("--ray-address", default=None, help="address of a Ray cluster (default: start a local Ray)")
-    p.add_argument("--full", action="store_true", help="full-length episodes (helix_paper: the paper's 100 s; the episode count is --suite's)")
+    p.add_argument("--full", action="store_true",
+                   help="full-length episodes (helix_paper: the paper's 100 s; the episode count is --suite's)")
     p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="episodes per job (batched in one vector env)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", dest="resume", action="store_true", default=True,

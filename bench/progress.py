@@ -4,8 +4,9 @@ The bar counts episodes (jobs and the ETA in its text) and is redrawn every seco
 background thread, so the clock moves even while the first jobs wait for their workers
 to load (or, on a fresh install, compile) the kernels; the text says so until the first
 job is back. The ETA weighs the jobs left by :attr:`bench.jobs.Job.cost` (seconds flown x
-envs), not by count (the longest jobs start first), at the rate since the first job was back. Without a terminal each finished job
-is one plain line on the log (a file, CI), with the same counts.
+envs), not by count (the longest jobs start first), at the rate since the first job was
+back. Without a terminal each finished job is one plain line on the log (a file, CI), with
+the same counts.
 """
 
 from __future__ import annotations

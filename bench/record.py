@@ -41,13 +41,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("entrant", metavar="ENTRANT",
                    help="a registered controller, a shipped policy (a set's run: SET.RUN) or a policy folder, "
                         ".safetensors file or set folder")
-    p.add_argument("--scenario", default="helix_paper", help=f"bench scenario ({', '.join(SCENARIOS)}; "
-                                                             "SCENARIO@VEHICLE for another vehicle; default helix_paper)")
+    p.add_argument("--scenario", default="helix_paper",
+                   help=f"bench scenario ({', '.join(SCENARIOS)}; SCENARIO@VEHICLE for another vehicle; "
+                        "default helix_paper)")
     p.add_argument("--out", default=None, metavar="FILE.gif|FILE.mp4",
                    help="output video (default: <entrant>_<scenario>.gif in this folder)")
-    p.add_argument("--seconds", type=float, default=6.0, help="flight time recorded (default 6; the episode may end first)")
-    p.add_argument("--seed", type=int, default=None, help="episode seed (default: the bench's episode 0 of the scenario)")
-    p.add_argument("--every", type=int, default=5, help="one frame every K control steps (default 5: real speed at 100 Hz)")
+    p.add_argument("--seconds", type=float, default=6.0,
+                   help="flight time recorded (default 6; the episode may end first)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="episode seed (default: the bench's episode 0 of the scenario)")
+    p.add_argument("--every", type=int, default=5,
+                   help="one frame every K control steps (default 5: real speed at 100 Hz)")
     p.add_argument("--scale", type=float, default=0.5,
                    help="central fraction of each view kept, in (0, 1] (default 0.5: +-2 m around the vehicle)")
     p.add_argument("--trust-pickle", action="store_true", help="allow a legacy SB3 .zip policy (runs pickled code)")

@@ -95,7 +95,9 @@ def test_per_task_envs_pickle_and_remake_from_their_spec():
     np.testing.assert_array_equal(env.step(a)[0], twin.step(a)[0])
     again = gym.make(env.spec)
     assert again.spec.max_episode_steps == 3175 and again.unwrapped.config.task.name == "waypoints"
-    assert gym.make(gym.envs.registration.EnvSpec.from_json(env.spec.to_json())).unwrapped.config.task.name == "waypoints"
+    from gymnasium.envs.registration import EnvSpec
+
+    assert gym.make(EnvSpec.from_json(env.spec.to_json())).unwrapped.config.task.name == "waypoints"
 
 
 def test_params_true_is_the_one_key_in_both_envs_and_params_its_alias():

@@ -39,7 +39,8 @@ def test_no_entrant_is_a_one_line_usage_error(capsys):
 
 def test_a_missing_video_backend_names_the_extra(monkeypatch, capsys, tmp_path):
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name.startswith("imageio") else real(name, *a))
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name.startswith("imageio") else real(name, *a))
     assert cli.main(["record", "agdi", "--out", str(tmp_path / "a.mp4")]) == 2
     err = _err(capsys)
     assert "writing .mp4 needs imageio, imageio_ffmpeg: pip install 'quad_gym[video]'" in err

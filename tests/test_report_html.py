@@ -9,7 +9,8 @@ import pytest
 from quad_gym.bench.html_report import markdown_to_html, write_html_report
 
 # A 1x1 PNG (a real image: the browser test checks that every image decodes).
-PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8DwHwAFBQIAX8jx0gAAAABJRU5ErkJggg==")
+PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8DwHwAFBQIAX8jx0gAAAABJRU5E"
+                       "rkJggg==")
 
 MD = """# quad_gym benchmark
 
