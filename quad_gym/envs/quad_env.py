@@ -272,7 +272,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         if shape != (4,):
             raise ValueError(f"action must have shape (4,), got {np.shape(action)}")
         try:
-            a[0] = action
+            self._action_row[...] = action
         except (ValueError, TypeError):
             raise ValueError(f"action must be 4 numbers, got {action!r}") from None
         kernel = self._kernel
@@ -299,13 +299,13 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy())
 
     def _bind_rows(self) -> None:
-        """Views of env 0's observation and info rows, made once (the batch's arrays live as long as it)."""
-        self._obs_row, self._info_row = self._batch.obs[0], self._batch.info[0]
+        """Views of env 0's action, observation and info rows, made once (the arrays live as long as the env)."""
+        self._action_row, self._obs_row, self._info_row = self._action[0], self._batch.obs[0], self._batch.info[0]
 
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_kernel"] = None  # a compiled function's entry does not pickle: found again at the next step
-        del state["_obs_row"], state["_info_row"]  # a pickled view would be a copy: bound again
+        del state["_action_row"], state["_obs_row"], state["_info_row"]  # a pickled view would be a copy
         return state
 
     def __setstate__(self, state):
