@@ -29,6 +29,8 @@ from quad_gym import safe_io
 from quad_gym import stats as A
 from quad_gym.stats import wilson_ci
 
+from .colors import colors_for_groups
+
 __all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS"]
 
 RATES = ("success", "terminated")
@@ -140,13 +142,15 @@ def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_
                        "aggregate file")
     written = []
     if plots:
+
         try:
             for sname, per in agg.items():
                 profs = {g: it["profile"] for g, it in per.items() if "profile" in it}
                 if profs:
                     f = out / f"profile_{sname}.png"
                     _plot_performance_profiles(profs, f, title=f"{sname}: fraction of episodes with position RMSE <= "
-                                                               "tau (terminated: never), 95 % CI")
+                                                               "tau (terminated: never), 95 % CI",
+                                                colors=colors_for_groups(groups(plan)))
                     written.append(f)
         except ImportError:
             pass
@@ -167,7 +171,8 @@ def _dumps(doc) -> str:
     return json.dumps(_clean(doc), indent=1) + "\n"
 
 
-def _plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str = "position RMSE (m)") -> None:
+def _plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: str = "position RMSE (m)",
+                               colors: dict | None = None) -> None:
     """One plot: ``profiles = {entrant: performance_profile(...)}``, log x axis, CI bands."""
     import matplotlib  # optional (the plot extra): only when plotting
 
@@ -176,8 +181,9 @@ def _plot_performance_profiles(profiles: dict, path, title: str = "", xlabel: st
 
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for k, (name, p) in enumerate(profiles.items()):
-        ax.plot(p["tau"], p["fraction"], color=f"C{k}", label=name, lw=1.6)
-        ax.fill_between(p["tau"], p["lo"], p["hi"], color=f"C{k}", alpha=0.2, lw=0)
+        color = (colors or {}).get(name, f"C{k}")  # the entrant's colour in every plot (bench.colors)
+        ax.plot(p["tau"], p["fraction"], color=color, label=name, lw=1.6)
+        ax.fill_between(p["tau"], p["lo"], p["hi"], color=color, alpha=0.2, lw=0)
     ax.set_xscale("log")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(xlabel)

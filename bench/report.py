@@ -22,15 +22,17 @@ import numpy as np
 import numba
 
 from quad_gym import safe_io
-from quad_gym.baselines.rollout import controller_names
 from quad_gym.envs.kernel import REASONS
 from quad_gym.stats import bootstrap_ci, rate_ci
 import quad_gym
 
 from .aggregate import groups
+from .colors import colors_for_groups, entrant_colors
+from .html_report import write_html_report
 from .scenarios import get_scenario
 
-__all__ = ["METRICS", "TIMING", "aggregate", "termination_causes", "format_table", "write_summary_csv", "write_report", "entrant_colors"]
+__all__ = ["METRICS", "TIMING", "aggregate", "termination_causes", "format_table", "write_summary_csv", "write_report",
+           "entrant_colors", "group_colors"]
 
 # key, label, unit, scale for display, log axis in bar charts
 METRICS = (
@@ -46,22 +48,9 @@ METRICS = (
 TIMING = (("compute_us_per_step", "compute*", "us/step", 1.0, True),)
 
 #: Plot colours (matplotlib's tab10 order, then two more).
-_PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
-            "#7f7f7f", "#393b79", "#637939")
-
-
-def entrant_colors(names) -> dict:
-    """A registered controller keeps one colour in every plot (its place in the registry);
-    other entrants take the colours after the controllers', in order."""
-    registered = controller_names()
-    out, k = {}, 0
-    for n in names:
-        if n in registered:
-            out[n] = _PALETTE[registered.index(n) % len(_PALETTE)]
-        else:
-            out[n] = _PALETTE[(len(registered) + k) % len(_PALETTE)]
-            k += 1
-    return out
+def group_colors(plan) -> dict:
+    """One colour per entrant of the report, the same in every plot (:func:`bench.colors.colors_for_groups`)."""
+    return colors_for_groups(groups(plan))
 
 
 def _f(v) -> float:
@@ -294,9 +283,9 @@ def _versions_line() -> str:
 
 
 def write_report(out, summary, plan, traces, errors=(), plots=True, command=None, phases=None,
-                 progress=False, make_plots=None) -> list:
-    """``report.md`` (+ the PNG plots by ``make_plots``, :func:`bench.plots.make_plots`, unless ``plots=False``;
-    passed in because the plots module reads this one's metric table); returns the plot files.
+                 progress=False, make_plots=None, rows=None, workers=1) -> list:
+    """``report.md`` and ``report.html`` (+ the PNG plots by ``make_plots``, :func:`bench.plots.make_plots`, unless
+    ``plots=False``; passed in because the plots module reads this one's metric table); returns the plot files.
     ``phases`` (seconds of the run so far) gets ``report_s`` added."""
     t0 = time.perf_counter()
     out = Path(out)
@@ -304,7 +293,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
     plot_note = None
     if plots and make_plots is not None:
         try:
-            files = make_plots(out, summary, plan, traces, progress=progress)
+            files = make_plots(out, summary, plan, traces, progress=progress, rows=rows, workers=workers)
         except ImportError as e:  # matplotlib is an optional extra
             plot_note = f"Plots skipped: matplotlib is not installed ({e}); pip install 'quad_gym[bench]'."
     phases = phases if phases is not None else {}
@@ -380,6 +369,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
             f = out / f"bars_{key}.png"
             if f in files:
                 L += [f"![{label}]({f.name})", ""]
+    L += aggregate_section(out, plan, plots=bool(files))
     L += ["## Definitions", "",
           "- **position RMSE / max error**: of |p - p_ref| over the window (after `skip`).",
           "- **attitude RMSE**: of the geodesic angle (degrees) between the vehicle's attitude and the attitude the "
@@ -396,7 +386,27 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
           "- Files: `results.jsonl` (one row per episode), `summary.csv` (these aggregates; `timing_*` columns vary "
           "run to run), `traces.jsonl` (error traces and paths for the plots).", ""]
     safe_io.write_text(out / "report.md", "\n".join(L), "bench report")
+    write_html_report(out)  # report.html: the same page, images inlined
     return files
+
+
+def aggregate_section(out, plan, plots: bool = True) -> list:
+    """report.md lines: the per-entrant aggregates (``aggregate.txt``, written by :mod:`bench.aggregate`
+    before the report) and the performance profiles, one per scenario."""
+    out = Path(out)
+    table = out / "aggregate.txt"
+    if not table.exists():
+        return []
+    L = ["## Per entrant: IQM over runs x episodes", "",
+         "A policy set's runs pooled (`aggregate.json` has everything); the bars above show the same IQMs.", "",
+         "```", table.read_text(encoding="utf-8").rstrip("\n"), "```", ""]
+    if plots:
+        for s in plan.scenarios:
+            f = out / f"profile_{s}.png"
+            if f.exists():
+                L += [f"**{s}**: performance profile (fraction of episodes with position RMSE <= tau)", "",
+                      f"![profile {s}]({f.name})", ""]
+    return L
 
 
 def _header_tail(s, plan) -> str:

@@ -28,6 +28,7 @@ from .inference.sets import is_set
 from .presets import preset
 from .recipe import describe, load_recipe, plan, run_recipe
 from .set_folder import run_seeds
+from .summary import run_summary
 from .train import Terminated, train, train_set
 
 __all__ = ["build_parser", "config_from_args", "main", "FLAG_ALIASES", "flags_of", "field_help"]
@@ -282,7 +283,7 @@ def main(argv=None) -> int:
             raise
         print(f"quad-gym train: error: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
-    print(f"saved run to {run_dir}")
+    print(run_summary(run_dir))  # final and best validation, where the policy is, the bench command
     return 0
 
 

@@ -357,6 +357,9 @@ def main(argv=None) -> int:
         base.setdefault("progress_bar", False)
         cfg = TrainConfig.from_dict(base)
         space = parse_space(args.grid, args.choice, args.uniform, args.loguniform)
+        if not space and args.seeds == 1:
+            raise ValueError("nothing to sweep: give a search space (--grid, --choice, --uniform, --loguniform) "
+                             "or --seeds N > 1")
         validate_space(cfg, space)
         if args.max_concurrent is not None and args.max_concurrent < 1:
             raise ValueError(f"--max-concurrent must be an integer >= 1, got {args.max_concurrent}")
@@ -364,9 +367,9 @@ def main(argv=None) -> int:
                         ray_address=args.ray_address, connect_timeout=args.connect_timeout,
                         max_concurrent=args.max_concurrent, search_seed=args.search_seed)
     except (ValueError, FileNotFoundError, ConnectionError) as e:
-        return user_error(f"error: {e}", args.debug)
+        return user_error(f"quad-gym sweep: error: {e}", args.debug)
     except ImportError as e:
-        return user_error(f"quad-gym sweep needs Ray Tune: pip install 'quad_gym[ray]' ({e})", args.debug)
+        return user_error(f"quad-gym sweep: error: Ray Tune is missing: pip install 'quad_gym[ray]' ({e})", args.debug)
     print(f"sweep results in {out} (sweep.csv, sweep_summary.csv)")
     return 0
 
