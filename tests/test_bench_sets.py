@@ -113,7 +113,8 @@ def test_ship_set_keeps_a_resumed_runs_stages_and_names_them(tiny_set, tmp_path)
     import shutil
 
     from quad_gym.train.ship import package
-    from quad_gym.train.train import STAGES_FILE, main
+    from quad_gym.train.cli import main
+    from quad_gym.train.train import STAGES_FILE
 
     s = shutil.copytree(tiny_set, tmp_path / "tiny")
     run0 = s / json.loads((s / "set.json").read_text())["runs"][0]

@@ -150,7 +150,7 @@ def test_the_default_reference_controller_is_a_registered_name_and_code_paths_st
 @pytest.mark.slow  # the train CLI imports torch and stable-baselines3
 def test_train_cli_needs_allow_import_for_an_import_path(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
-    from quad_gym.train.train import build_parser, config_from_args, main
+    from quad_gym.train.cli import build_parser, config_from_args, main
 
     argv = ["--task", "hover", "--residual", "--set", "reference_controller=payload:ctrl", "--output", str(tmp_path)]
     assert main(argv) == 2
@@ -621,7 +621,7 @@ def test_sweep_names_stay_inside_output_and_eval_freq_0_is_refused_before_any_tr
 
 def test_train_output_that_is_a_file_is_one_line(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
-    from quad_gym.train.train import main
+    from quad_gym.train.cli import main
 
     f = tmp_path / "file"
     f.write_text("x")

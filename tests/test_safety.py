@@ -92,7 +92,7 @@ def test_bench_refuses_a_malicious_policy_and_names_the_flag(tmp_path):
 
 
 def test_train_resume_refuses_a_malicious_checkpoint(tmp_path):
-    from quad_gym.train.train import main
+    from quad_gym.train.cli import main
 
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
@@ -209,7 +209,7 @@ def test_run_name_must_be_one_plain_folder_name(name):
 
 
 def test_cli_rejects_dangerous_names_and_leaves_files(tmp_path, monkeypatch, capsys):
-    from quad_gym.train.train import main
+    from quad_gym.train.cli import main
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "precious.txt").write_text("keep")
@@ -264,7 +264,7 @@ def test_overwrite_replaces_a_real_run(tmp_path):
 def test_sigterm_during_training_saves_and_records_the_status(tmp_path):
     cfg = _tiny(tmp_path, total_timesteps=10_000_000, eval_freq=0, checkpoint_freq=128, run_name="long")
     cfg.to_json(tmp_path / "cfg.json")
-    proc = subprocess.Popen([sys.executable, "-m", "quad_gym.train.train", "--config", str(tmp_path / "cfg.json")],
+    proc = subprocess.Popen([sys.executable, "-m", "quad_gym.train.cli", "--config", str(tmp_path / "cfg.json")],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     info_file = tmp_path / "long" / "run_info.json"
     first_checkpoint = tmp_path / "long" / "checkpoints" / "last.json"  # learn() is running

@@ -89,7 +89,7 @@ def test_set_with_different_observation_spaces_is_a_one_line_error(tmp_path):
 
 
 def test_cli_seeds_trains_a_set_and_rejects_bad_counts(tmp_path, capsys):
-    from quad_gym.train.train import main
+    from quad_gym.train.cli import main
 
     assert main(["--seeds", "0", "--output", str(tmp_path)]) == 2
     assert "--seeds" in capsys.readouterr().err

@@ -138,7 +138,8 @@ def test_config_validates_the_terms():
 
 def test_a_smoothed_run_trains_saves_as_ppo_and_resumes(tmp_path):
     from quad_gym.train.inference.policy import load_policy
-    from quad_gym.train.train import main, make_env, make_model, train
+    from quad_gym.train.cli import main
+    from quad_gym.train.train import make_env, make_model, train
 
     cfg = TrainConfig(task="hover", episode_length=0.5, total_timesteps=256, num_envs=4, n_steps=32, batch_size=64,
                       n_epochs=1, eval_freq=128, eval_episodes=2, checkpoint_freq=128, progress_bar=False,

@@ -93,7 +93,7 @@ def test_config_json_roundtrip_and_mix(tmp_path):
 
 
 def test_main_rejects_bad_config(capsys):
-    from quad_gym.train.train import main
+    from quad_gym.train.cli import main
 
     assert main(["--algo", "ppo", "--timesteps", "-5"]) == 2
     assert "total_timesteps" in capsys.readouterr().err
@@ -182,7 +182,8 @@ def test_same_seed_same_result(tmp_path):
 
 
 def test_resume_continues_from_last_checkpoint(tmp_path):
-    from quad_gym.train.train import main, train
+    from quad_gym.train.cli import main
+    from quad_gym.train.train import train
 
     run = train(_tiny(tmp_path))
     assert main(["--resume", str(run), "--timesteps", "512", "--no-progress"]) == 0
@@ -195,7 +196,8 @@ def test_resume_continues_from_last_checkpoint(tmp_path):
 
 
 def test_a_resume_keeps_each_earlier_stage_in_stages_jsonl(tmp_path):
-    from quad_gym.train.train import STAGES_FILE, main, train
+    from quad_gym.train.cli import main
+    from quad_gym.train.train import STAGES_FILE, train
 
     run = train(_tiny(tmp_path))
     first = {f: (run / f).read_text() for f in ("config.json", "run_info.json")}

@@ -137,7 +137,7 @@ def test_labelled_parts_let_one_task_appear_twice():
 
 
 def test_cli_init_policy_flag(source, tmp_path):
-    from quad_gym.train.train import main
+    from quad_gym.train.cli import main
 
     assert main(["--task", "hover", "--timesteps", "0", "--num-envs", "4", "--set", "n_steps=32",
                  "--set", "batch_size=64", "--set", "net_arch=[16,16]", "--set", "obs_error_integral=0.5",

@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import platform
 import shutil
-import sys
 import time
 from pathlib import Path
 import signal
@@ -59,7 +58,7 @@ from .set_folder import (DONE_STATUSES, has_checkpoint, refresh_set_config, run_
 from .warm_start import check_init_policy, inherited_stages, init_source, warm_start
 from .inference.policy import refuse_pickle
 
-__all__ = ["train", "main", "make_env", "make_model", "zero_init_residual"]
+__all__ = ["train", "train_set", "make_env", "make_model", "zero_init_residual"]
 
 
 def _versions() -> dict:
@@ -287,14 +286,3 @@ def train_set(config: TrainConfig, n: int, resume: bool = False, overwrite: bool
         kw = {"trust_pickle": True} if trust_pickle else {}
         train_fn(c, resume=resume and has_ckpt, overwrite=overwrite or (resume and not has_ckpt), **kw)
     return set_dir
-
-
-def main(argv=None) -> int:
-    """``quad-gym train`` (:func:`quad_gym.train.cli.main`, the command line generated from TrainConfig)."""
-    from .cli import main as cli_main  # the CLI imports this module: bound at call time
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
