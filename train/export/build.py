@@ -121,14 +121,12 @@ class ExportedController(Controller):
     name = "exported"
     detail = "exported C entrant"
 
-    def __init__(self, folder, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1, build_dir=None):
+    def __init__(self, folder, vehicle: Vehicle = X4_FLYER, dt: float = 0.01, num_envs: int = 1, build_dir=None,
+                 run: str | None = None):
         super().__init__(vehicle, dt, num_envs)
-        manifest = read_manifest(folder)
-        if manifest["format"] != "c":
-            raise ValueError(f"exported entrant {folder}: format {manifest['format']!r} cannot fly (give a --format c export)")
-        sub = manifest["runs"][0]
+        sub = exported_run(folder, run)
         self.folder = Path(folder) / sub["folder"]
-        self.entrant = manifest["entrant"] + (f"/{sub['run']}" if sub["run"] else "")
+        self.entrant = read_manifest(folder)["entrant"] + (f"/{sub['run']}" if sub["run"] else "")
         self.hash = sub["hash"]
         if not np.array_equal(np.asarray(sub["vehicle"]), vehicle.to_array()):
             raise ValueError(f"exported entrant {self.entrant!r} was exported for another vehicle than this env's nominal "
@@ -158,11 +156,25 @@ class ExportedController(Controller):
         return self.omega
 
 
-def exported_factory(folder, build_dir=None):
+def exported_run(folder, run: str | None = None) -> dict:
+    """The manifest entry of run ``run`` of the C export in ``folder`` (None: its only run)."""
+    manifest = read_manifest(folder)
+    if manifest["format"] != "c":
+        raise ValueError(f"exported entrant {folder}: format {manifest['format']!r} cannot fly (give a --format c export)")
+    runs = manifest["runs"]
+    names = [r["run"] for r in runs]
+    if run is None and len(runs) > 1:
+        raise ValueError(f"exported entrant {folder} holds {len(runs)} runs: name one ({', '.join(names)})")
+    if run is not None and run not in names:
+        raise ValueError(f"exported entrant {folder}: no run {run!r} (runs: {', '.join(names) or 'none'})")
+    return runs[0] if run is None else runs[names.index(run)]
+
+
+def exported_factory(folder, build_dir=None, run: str | None = None):
     """``factory(vehicle=, dt=, num_envs=)`` of :class:`ExportedController` for ``folder`` (the
     form the runners build controllers with)."""
 
     def factory(vehicle=X4_FLYER, dt=0.01, num_envs=1):
-        return ExportedController(folder, vehicle=vehicle, dt=dt, num_envs=num_envs, build_dir=build_dir)
+        return ExportedController(folder, vehicle=vehicle, dt=dt, num_envs=num_envs, build_dir=build_dir, run=run)
 
     return factory

@@ -18,7 +18,7 @@ import numpy as np
 from quad_gym.vehicle import (P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z, P_ARM, P_B, P_G, P_JX, P_JY, P_JZ, P_K,
                               P_MASS, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y, P_SPIN, Vehicle)
 
-__all__ = ["c_float", "Table", "CProgram", "vehicle_tables", "fragment", "FRAGMENTS"]
+__all__ = ["c_float", "Table", "Block", "CProgram", "vehicle_tables", "fragment", "FRAGMENTS"]
 
 FRAGMENTS = Path(__file__).resolve().parent / "c"
 
@@ -56,6 +56,32 @@ class Table:
         for i, (macro, _, _) in enumerate(self.entries):
             if macro:
                 lines.append(f"#define {macro} ({self.name}[{i}])")
+        return "\n".join(lines)
+
+
+@dataclass
+class Block:
+    """A constant array without per-entry names (weights): ``static const TYPE name[...] = {...}``."""
+
+    name: str
+    values: np.ndarray
+    comment: str = ""
+    ctype: str = "float"
+
+    def c(self) -> str:
+        arr = np.asarray(self.values)
+        dims = "".join(f"[{n}]" for n in arr.shape)
+        fmt = c_float if self.ctype == "float" else (lambda v: str(int(v)))
+        flat = [fmt(v) for v in arr.ravel()]
+        per = 8 if self.ctype == "float" else 4
+        lines = [f"/* {self.comment} */"] if self.comment else []
+        lines.append(f"static const {self.ctype} {self.name}{dims} = {{")
+        if arr.ndim == 2:  # one brace per row (-Wmissing-braces)
+            w = arr.shape[1]
+            lines += ["    {" + ", ".join(flat[i:i + w]) + "}," for i in range(0, len(flat), w)]
+        else:
+            lines += ["    " + ", ".join(flat[i:i + per]) + "," for i in range(0, len(flat), per)]
+        lines.append("};")
         return "\n".join(lines)
 
 
@@ -107,6 +133,7 @@ class CProgram:
     tables: list  # Table objects
     fragments: list  # C fragment names, in order
     defines: dict = field(default_factory=dict)  # public #defines of the header
+    macros: list = field(default_factory=list)  # private #define lines of the source (feature switches)
 
     def header(self) -> str:
         P, guard = self.prefix, self.prefix.upper() + "_H"
@@ -144,6 +171,7 @@ class CProgram:
                 "#include <math.h>", "", f'#include "{P}.h"', ""]
         for t in self.tables:
             out += [t.c(), ""]
+        out += self.macros + ([""] if self.macros else [])
         out += [f"static const {P}_state qg_zero_state; /* all zero: the state after a reset */", ""]
         for name in self.fragments:
             out += [fragment(name, P).rstrip(), ""]

@@ -119,7 +119,7 @@ def export(entrant, fmt: str, out, *, overwrite: bool = False, run: str | None =
     else:
         from .learned import learned_files
 
-        files, runs = learned_files(ent, fmt)
+        files, runs = learned_files(ent, fmt, vehicle)
     manifest = {"entrant": ent.name, "format": fmt, "runs": runs, "quad_gym": quad_gym.__version__}
     return outdir.write_files(out, files, manifest, delete)
 

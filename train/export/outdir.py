@@ -71,8 +71,12 @@ def prepare(out, overwrite: bool) -> list:
     return [_safe_relative(name, out) for name in old.get("files", {})] + [out / MANIFEST]
 
 
+def _bytes(data) -> bytes:
+    return data if isinstance(data, bytes) else data.encode()
+
+
 def write_files(out, files: dict, manifest: dict, delete: list) -> dict:
-    """Delete ``delete`` (from :func:`prepare`), write ``files`` ({relative path: text}) and the
+    """Delete ``delete`` (from :func:`prepare`), write ``files`` ({relative path: text or bytes}) and the
     manifest listing them; returns the manifest."""
     out = Path(out)
     for path in delete:
@@ -82,10 +86,10 @@ def write_files(out, files: dict, manifest: dict, delete: list) -> dict:
         if path.is_dir() and not any(path.iterdir()):
             path.rmdir()  # a run sub-folder the previous export made, now empty
     manifest = dict(manifest, manifest=FORMAT,
-                    files={name: hashlib.sha256(text.encode()).hexdigest() for name, text in sorted(files.items())})
-    for name, text in sorted(files.items()):
+                    files={name: hashlib.sha256(_bytes(data)).hexdigest() for name, data in sorted(files.items())})
+    for name, data in sorted(files.items()):
         path = _safe_relative(name, out)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        path.write_bytes(_bytes(data))
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest

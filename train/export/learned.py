@@ -1,0 +1,184 @@
+"""Export of learned runs: the C program (observation, features, MLP, action map) and the ONNX actor.
+
+The C reproduces what the simulator does around the network when the bench flies the
+policy: the env's observation (:func:`quad_gym.envs.kernel.observe`), the policy's extra
+entries (:mod:`train.obs_integral`: error integral, fine error), the frozen normalisation, the
+actor MLP (:meth:`train.policy.LearnedPolicy.actor_spec`), the action clip, the env's action
+low-pass and action map (rotors, wrench through the mixer, or the body-rate loop and the
+mixer). A residual policy also needs its reference controller's export (AGDI), which
+:data:`controllers.EXPORTERS` does not have yet: it is refused with a named error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import quad_gym
+from quad_gym.envs import layout as L
+from quad_gym.vehicle import P_ROTOR_X, P_ROTOR_Y
+
+from .ccode import Block, CProgram, Table, c_float, check_finite, vehicle_tables
+from .contract import contract_lines, entrant_hash
+from .errors import NotExportableError
+
+__all__ = ["learned_files", "policy_hash", "policy_interface_config", "C_MODES"]
+
+#: action modes the C program implements (quad_gym.envs.kernel.ACTION_MODES codes)
+C_MODES = {"rotors": 0, "wrench": 1, "rates": 4}
+_ACT_NAMES = ("identity", "tanh", "relu", "elu", "leaky_relu", "sigmoid", "silu")
+
+
+def policy_hash(run_dir) -> str:
+    """sha256 over the run's stored files (weights, architecture, normalisation, config)."""
+    from quad_gym.train.policy import policy_files
+
+    from .contract import file_sha256
+
+    files = policy_files(run_dir)
+    return entrant_hash({"policy": {p.name: file_sha256(p) for p in files}})
+
+
+def policy_interface_config(pol, vehicle):
+    """The env config the policy flies in: its training interface (action mode, rate,
+    low-pass, rate loop) on ``vehicle``, as the bench builds it (:func:`bench.jobs.policy_env_kwargs`)."""
+    from quad_gym.bench.jobs import policy_env_kwargs, policy_interface
+    from quad_gym.envs.batch import EnvConfig
+
+    return EnvConfig(**policy_env_kwargs(policy_interface(pol.env_kwargs()), {"vehicle": vehicle}))
+
+
+def _load(run_dir, name):
+    from quad_gym.train.obs_integral import augmenter_spec
+    from quad_gym.train.policy import load_policy
+
+    pol = load_policy(run_dir)
+    spec = pol.actor_spec()
+    if spec is None:
+        raise NotExportableError(f"entrant {name!r}: its actor is not a plain MLP (train.policy.actor_spec), "
+                                 "it cannot be exported")
+    return pol, spec, augmenter_spec(pol.config)
+
+
+def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
+    mode = cfg.action_mode
+    v = cfg.vehicle
+    p = v.to_array()
+    dt = cfg.dt
+    order = int(cfg.action_filter_order)
+    base = L.OBS_SIZE + (L.FILTER_STAGE_OBS_SIZE if order == 2 else 0)
+    bound = float(aug.get("error_integral") or 0.0) if aug else 0.0
+    fine = float(aug.get("fine_error") or 0.0) if aug else 0.0
+    obs_size = base + (3 if bound > 0 else 0) + (6 if fine > 0 else 0)
+    if obs_size != spec["obs_size"]:
+        raise NotExportableError(f"entrant {provenance[0]}: observation of {spec['obs_size']} entries, the export "
+                                 f"builds {obs_size}")
+    hover = _hover_action(mode, v)
+    sx = 0.5 * sum(abs(p[P_ROTOR_Y + i]) for i in range(4))
+    sy = 0.5 * sum(abs(p[P_ROTOR_X + i]) for i in range(4))
+    hi2 = v.omega_max ** 2
+    rate_gain = np.asarray(cfg.rate_gain, dtype=np.float64).reshape(-1) if mode == "rates" else np.zeros(3)
+    rate_limit = np.asarray(cfg.rate_limits, dtype=np.float64).reshape(-1) if mode == "rates" else np.zeros(3)
+    clip = spec["clip_obs"] if np.isfinite(spec["clip_obs"]) else float(np.finfo(np.float32).max)
+    interface = Table("qg_interface", [
+        ("QG_OBS_POS_SCALE", L.OBS_POS_SCALE, "m per observation unit"),
+        ("QG_OBS_VEL_SCALE", L.OBS_VEL_SCALE, "m/s"), ("QG_OBS_RATE_SCALE", L.OBS_RATE_SCALE, "rad/s"),
+        ("QG_OBS_REF_SCALE", L.OBS_REF_SCALE, "m/s and m/s^2"), ("QG_OBS_LIMIT", L.OBS_LIMIT, "saturation"),
+        ("QG_INTEGRAL_BOUND", bound or 1.0, "error integral bound B, m s"),
+        ("QG_FINE_SCALE", fine or 1.0, "fine error scale s, m"),
+        ("QG_CLIP_OBS", clip, "clip of the normalised observation"),
+        ("QG_ACTION_ALPHA", cfg.action_alpha, "action low-pass weight exp(-dt / tau) (0: off)"),
+        ("QG_THRUST_RANGE", 4.0 * v.b * hi2, "wrench/rates: thrust at action +1, N"),
+        ("QG_TORQUE_X", v.arm * v.b * hi2 * sx, "wrench: torques at action +1, N m"),
+        ("QG_TORQUE_Y", v.arm * v.b * hi2 * sy, ""), ("QG_TORQUE_Z", 2.0 * v.k * hi2, ""),
+    ], "the env's observation and action interface (quad_gym.envs.layout, EnvConfig)")
+    layers = np.asarray(spec["table"], dtype=np.int64)
+    weights, table = [], []
+    for off, n_in, n_out, act in layers:
+        w = np.asarray(spec["params"][off:off + n_in * n_out]).reshape(n_in, n_out)
+        b = np.asarray(spec["params"][off + n_in * n_out:off + n_in * n_out + n_out])
+        table.append((sum(x.size for x in weights), n_in, n_out, act))
+        weights += [np.ascontiguousarray(w.T).ravel(), b]
+    flat = np.concatenate(weights)
+    mean, scale = np.asarray(spec["obs_mean"]), np.asarray(spec["obs_scale"])
+    check_finite(np.concatenate([flat, mean, 1.0 / scale]), "policy weights and normalisation")
+    width = int(max(obs_size, layers[:, 1].max(), layers[:, 2].max()))
+    tables = vehicle_tables(v, dt) + [
+        interface,
+        Block("QG_HOVER_ACTION", np.asarray(hover), "the previous action at a reset (the env's hover action)"),
+    ] + ([Block("QG_RATE_GAIN", rate_gain, "rates: body-rate loop gain, 1/s"),
+          Block("QG_RATE_LIMIT", rate_limit, "rates: body rate at action +-1, rad/s")] if mode == "rates" else []) + [
+        Block("QG_OBS_MEAN", mean, "observation normalisation: mean"),
+        Block("QG_OBS_INV_SCALE", 1.0 / scale, "1 / sqrt(var + eps)"),
+        Block("QG_LAYERS", np.asarray(table, dtype=np.int64), "layers: weight offset, n_in, n_out, activation "
+              f"({', '.join(f'{i} {a}' for i, a in enumerate(_ACT_NAMES))})", ctype="int"),
+        Block("QG_WEIGHTS", flat, f"actor weights, {flat.size} floats: per layer (n_out, n_in) row-major, then biases"),
+    ]
+    defines = {"DT": c_float(dt), "ENTRANT_HASH": f'"{digest}"', "OBS_SIZE": str(obs_size)}
+    macros = [f"#define QG_OBS_SIZE {obs_size}", f"#define QG_MLP_WIDTH {width}", f"#define QG_NUM_LAYERS {len(table)}",
+              f"#define QG_ACTION_MODE {C_MODES[mode]}", f"#define QG_FILTER_ORDER {order}",
+              f"#define QG_ERROR_INTEGRAL {int(bound > 0)}", f"#define QG_FINE_ERROR {int(fine > 0)}"]
+    arch = " -> ".join([str(obs_size)] + [f"{n_out} {_ACT_NAMES[a]}" for _, _, n_out, a in table])
+    law = [f"Law: learned policy, action mode {mode!r}: the env's observation ({base} entries: errors, rotation,",
+           "rates, reference, previous action), " + ("the error integral (bound %g m s), " % bound if bound else "")
+           + ("the fine error (scale %g m), " % fine if fine else "") + "the frozen normalisation,",
+           f"the MLP {arch}, the clip to [-1, 1], the action low-pass (tau {cfg.action_time_constant:g} s, "
+           f"order {order}) and the action map",
+           {"rotors": "(rotor speeds linear in the action).",
+            "wrench": "(collective thrust and body torques through the mixer).",
+            "rates": "(collective thrust, the body-rate loop, then the mixer)."}[mode],
+           "The observation is built from measured[] in float32; the rotation matrix from the Euler angles."]
+    fields_ = ["float prev_action[4];  /* the previous applied action (the low-pass state) */",
+               "float filter_stage[4]; /* action_filter_order 2: the low-pass's first stage */",
+               "float integral[3];     /* error integral, m s */",
+               "float attitude_command[3]; /* NaN: a policy commands no attitude */",
+               "int started;           /* 1 once a step ran since the reset */"]
+    prog = CProgram(prefix=prefix, title="learned policy exported by quad_gym", provenance=provenance,
+                    contract=contract_lines(prefix, v, dt, law), state_fields=fields_, tables=tables,
+                    fragments=["common.c", "rotmat.c", "policy.c"], defines=defines, macros=macros)
+    return prog
+
+
+def _hover_action(mode: str, v) -> list:
+    if mode == "rotors":
+        return [2.0 * (w - v.omega_min) / (v.omega_max - v.omega_min) - 1.0 for w in v.hover_omegas]
+    return [2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0]
+
+
+def learned_files(ent, fmt: str, vehicle="x4_flyer"):
+    """``({relative path: text}, runs)`` of every run of the learned entrant ``ent``."""
+    from .exporter import c_prefix
+
+    loaded = []
+    for run_dir, run in ent.runs:  # every check before any text is made
+        label = f"{ent.name}/{run}" if run else ent.name
+        pol, spec, aug = _load(run_dir, label)
+        cfg = policy_interface_config(pol, vehicle)
+        if fmt == "c" and cfg.action_mode not in C_MODES:
+            raise NotExportableError(
+                f"entrant {label!r} cannot be exported to C: action mode {cfg.action_mode!r} (a residual on "
+                f"{pol.config.reference_controller}) needs its reference controller's export, which is not "
+                f"available yet (C exports action modes {', '.join(C_MODES)}; --format onnx exports its actor)")
+        loaded.append((run_dir, run, label, pol, spec, aug, cfg))
+    files, runs = {}, []
+    for run_dir, run, label, pol, spec, aug, cfg in loaded:
+        digest = policy_hash(run_dir)
+        prefix = c_prefix(ent.name, run)
+        folder = run or "."
+        at = "" if folder == "." else folder + "/"
+        if fmt == "c":
+            provenance = [f"Entrant: learned policy {label!r} ({pol.config.algo}, action mode {cfg.action_mode!r}), "
+                          f"vehicle {vehicle}, {1.0 / cfg.dt:g} Hz",
+                          f"Entrant hash (sha256 of its weights, architecture, normalisation, config): {digest}",
+                          f"Written by quad_gym {quad_gym.__version__} (quad-gym export); do not edit."]
+            prog = _c_program(pol, spec, aug, cfg, prefix, provenance, digest)
+            names = {f"{at}{prefix}.h": prog.header(), f"{at}{prefix}.c": prog.source()}
+        else:
+            from .onnx_export import onnx_bytes
+
+            names = {f"{at}{prefix}.onnx": onnx_bytes(spec, f"{label} ({digest[:12]})")}
+        files.update(names)
+        runs.append({"run": run, "folder": folder, "prefix": prefix, "hash": digest, "kind": "policy",
+                     "action_mode": cfg.action_mode, "obs_size": int(spec["obs_size"]),
+                     "vehicle": cfg.vehicle.to_array().tolist(), "dt": cfg.dt,
+                     "files": sorted(n.rpartition("/")[2] for n in names)})
+    return files, runs
