@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
                         "config.json, or such a .safetensors file (train.policy.load_policy); loading runs no code "
                         "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
+    p.add_argument("--exported", action="append", default=[], metavar="DIR",
+                   help="a C export (quad-gym export --format c --out DIR), flown through ctypes like a native "
+                        "entrant (each run of an exported set); repeatable")
     p.add_argument("--checkpoint", choices=CHECKPOINTS, default="final",
                    help="which policy of a run folder given with --policy (or of each run of a set) flies: its final "
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
@@ -155,7 +158,8 @@ def main(argv=None) -> int:
                         workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                         stop_after=args.stop_after, progress=progress, plots=not args.no_plots,
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
-                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint)
+                        trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
+                        exported=args.exported)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

@@ -137,6 +137,11 @@ def run_job(job: Job) -> dict:
 
         r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task
+    elif ent.kind == "exported":  # a C export through ctypes (quad_gym.train.export.build)
+        from quad_gym.train.export.build import factory_from_spec
+
+        r = rollout(factory_from_spec(ent.path), num_envs=len(job.seeds), seed=[int(s) for s in job.seeds], **env_kw)
+        task_spec = EnvConfig(**env_kw).task
     else:
         raise ValueError(f"unknown entrant kind {ent.kind!r}")
     wall = time.perf_counter() - t0

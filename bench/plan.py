@@ -185,7 +185,7 @@ class BenchPlan:
 
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
-              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final") -> BenchPlan:
+              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final", exported=()) -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run.
     ``checkpoint="best"`` flies the validation-best policy (``best_policy.*``) of every run folder
     given in ``policies`` (a set's runs included) instead of its final one (``policy.*``),
@@ -196,6 +196,11 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
         entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
+    for folder in exported:  # C exports (quad-gym export), flown through ctypes as controllers
+        from quad_gym.train.export.build import bench_entrants
+
+        for name, spec, fingerprint, detail in bench_entrants(folder):
+            entrants.append(Entrant(name=name, kind="exported", path=spec, fingerprint=fingerprint, detail=detail))
     own, own_sets, skipped = expand_sets([(Path(p), n) for p, n in policies], log)
     if checkpoint != "final":
         chosen = []

@@ -178,3 +178,24 @@ def exported_factory(folder, build_dir=None, run: str | None = None):
         return ExportedController(folder, vehicle=vehicle, dt=dt, num_envs=num_envs, build_dir=build_dir, run=run)
 
     return factory
+
+
+def bench_entrants(folder) -> list:
+    """``[(name, spec, fingerprint, detail)]``: one bench entrant per run of the C export in
+    ``folder`` (``quad-gym bench --exported``); ``spec`` is ``FOLDER`` or ``FOLDER#RUN`` for
+    :func:`factory_from_spec`, the fingerprint the entrant's hash (a changed export is a new entrant)."""
+    manifest = read_manifest(folder)
+    if manifest["format"] != "c":
+        raise ValueError(f"--exported {folder}: a {manifest['format']!r} export cannot fly (give a --format c export)")
+    out = []
+    for r in manifest["runs"]:
+        label = manifest["entrant"] + (f"/{r['run']}" if r["run"] else "")
+        spec = str(Path(folder).resolve()) + (f"#{r['run']}" if r["run"] else "")
+        out.append((f"{label}@c", spec, f"c-{r['hash'][:16]}", f"exported C of {label} ({r['prefix']}.c)"))
+    return out
+
+
+def factory_from_spec(spec: str):
+    """:func:`exported_factory` of a :func:`bench_entrants` spec ``FOLDER`` or ``FOLDER#RUN``."""
+    folder, _, run = spec.partition("#")
+    return exported_factory(folder, run=run or None)
