@@ -170,14 +170,19 @@ def exported_run(folder, run: str | None = None) -> dict:
     return runs[0] if run is None else runs[names.index(run)]
 
 
-def exported_factory(folder, build_dir=None, run: str | None = None):
-    """``factory(vehicle=, dt=, num_envs=)`` of :class:`ExportedController` for ``folder`` (the
-    form the runners build controllers with)."""
+def exported_factory(folder, build_dir=None, run: str | None = None) -> type:
+    """A controller class for the C export in ``folder`` (run ``run`` of a set), built as
+    ``cls(vehicle=, dt=, num_envs=)`` like a registered controller, so that every runner
+    (:func:`quad_gym.baselines.rollout.run_episodes`, ``rollout``, the bench) flies it."""
+    sub = exported_run(folder, run)
 
-    def factory(vehicle=X4_FLYER, dt=0.01, num_envs=1):
-        return ExportedController(folder, vehicle=vehicle, dt=dt, num_envs=num_envs, build_dir=build_dir, run=run)
+    class Exported(ExportedController):
+        name = f"{read_manifest(folder)['entrant']}{'/' + sub['run'] if sub['run'] else ''}@c"
 
-    return factory
+        def __init__(self, vehicle=X4_FLYER, dt=0.01, num_envs=1):
+            super().__init__(folder, vehicle=vehicle, dt=dt, num_envs=num_envs, build_dir=build_dir, run=run)
+
+    return Exported
 
 
 def bench_entrants(folder) -> list:
