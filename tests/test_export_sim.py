@@ -1,0 +1,86 @@
+"""Exported C entrants flown closed-loop in the batched simulator beside their Python entrant.
+
+On every default bench scenario (bench/scenarios.py, its own vehicle), the same episodes are
+flown twice: by the Python entrant as the bench flies it, and by its C export through ctypes
+(:class:`quad_gym.train.export.build.ExportedController`). The rotor commands must agree to a
+relative tolerance at every step both flew, and every bench metric of every episode within 1 %.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from quad_gym.baselines.rollout import run_episodes
+from quad_gym.bench.jobs import policy_env_kwargs, policy_interface
+from quad_gym.bench.scenarios import DEFAULT_SCENARIOS, SCENARIOS
+from quad_gym.train.actor import ExactActor
+from quad_gym.train.export import export
+from quad_gym.train.export.build import compiler, exported_factory
+from quad_gym.train.export.exporter import resolve_entrant
+from quad_gym.train.obs_integral import augmenter_spec, wrap_actor
+from quad_gym.train.policy import load_policy
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(compiler() is None, reason="no C compiler (cc or $CC) on this host")]
+
+#: (entrant, run, episodes per scenario, rotor tolerance, scenario -> looser tolerance).
+#: The issue's 1e-4 holds except where the law amplifies float32 rounding of its inputs: SE(3)
+#: differentiates R_d twice (x 1/dt^2; "hard" saturates rotors near omega_min, where the relative
+#: error is largest; the Python law fed float32-rounded inputs deviates as much, 1.5e-3), and the
+#: learned policies' normalisation divides entries of tiny training variance (the fine error's
+#: tanh(e / 5 cm), the rotation) - measured values in docs/deploy.md.
+CASES = [
+    ("pid", None, 1, 1e-4, {}),
+    ("se3", None, 1, 1e-4, {"hard": 3e-3}),
+    ("ppo_hover_fast", "seed0", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 6e-4}),
+    ("ppo_tracker", "seed250000000", 1, 1e-3, {"sensors_latency": 1.5e-2, "hard": 2e-3}),
+]
+
+
+def _same_metrics(a: dict, b: dict, rtol=0.01) -> list:
+    """The records' differences beyond ``rtol``; not ``return``: the reward's action penalties
+    are those of the action interface flown (the policy's own, the export's ``rotors``)."""
+    bad = []
+    for key, va in a.items():
+        if key == "return":
+            continue
+        vb = b[key]
+        if isinstance(va, float) and isinstance(vb, float):
+            if math.isnan(va) and math.isnan(vb):
+                continue
+            if not abs(va - vb) <= rtol * max(abs(va), 1e-6):
+                bad.append((key, va, vb))
+        elif va != vb and key != "waypoint_closest":
+            bad.append((key, va, vb))
+    return bad
+
+
+@pytest.mark.parametrize("entrant,run,episodes,rtol,looser", CASES, ids=[c[0] for c in CASES])
+def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path, entrant, run, episodes, rtol, looser):
+    steps = 0
+    for name in DEFAULT_SCENARIOS:
+        sc = SCENARIOS[name]
+        kw, seeds = sc.env_kwargs(), sc.seeds(episodes)
+        vehicle = kw.get("vehicle", "x4_flyer")
+        out = tmp_path / f"{vehicle}"
+        if not out.exists():
+            export(entrant, "c", out, run=run, vehicle=vehicle)
+        opts = dict(skip=sc.skip, bound=sc.bound, waypoint_tolerance=sc.waypoint_tolerance, traces=("omega_cmd",))
+        ent = resolve_entrant(entrant, run)
+        if ent.controller is not None:
+            py = run_episodes(entrant, kw, seeds, **opts)
+        else:  # as the bench flies a policy: its interface on the scenario, the exact actor
+            pol = load_policy(ent.runs[0][0])
+            actor = wrap_actor(ExactActor(pol.actor_spec()), augmenter_spec(pol.config))
+            py = run_episodes(actor, policy_env_kwargs(policy_interface(pol.env_kwargs()), kw), seeds, **opts)
+        c = run_episodes(exported_factory(out, build_dir=tmp_path / "build"), kw, seeds, **opts)
+        for rec_py, rec_c in zip(py.records, c.records, strict=True):
+            assert _same_metrics(rec_py, rec_c) == [], name
+        w_py, w_c = py.rollout.omega_cmd, c.rollout.omega_cmd
+        assert w_py.shape == w_c.shape
+        both = np.isfinite(w_py).all(-1) & np.isfinite(w_c).all(-1)
+        assert np.array_equal(both, np.isfinite(w_py).all(-1)), name  # the same steps were flown
+        rel = np.abs(w_c[both] - w_py[both]) / np.abs(w_py[both])
+        assert rel.max() < looser.get(name, rtol), (name, float(rel.max()))
+        steps += int(both.sum())
+    assert steps >= 10_000
