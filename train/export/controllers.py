@@ -10,6 +10,7 @@ import inspect
 import math
 from dataclasses import fields
 
+from quad_gym.baselines.agdi import AGDI, GDI, AGDIPaper
 from quad_gym.baselines.pid import PID
 from quad_gym.baselines.se3 import SE3
 
@@ -78,14 +79,52 @@ def _se3(ctrl) -> tuple:
     return law, fields_, _gain_table(g, derived), ["common.c", "rotmat.c", "position.c", "se3.c"]
 
 
+def _agdi(ctrl) -> tuple:
+    from quad_gym.baselines import agdi as A
+
+    if ctrl.projector != "scaled" or not ctrl.null_space:
+        raise ValueError("only AGDI's default projector='scaled' with the null-space control is exported")
+    row = A._pack_gains(ctrl.vehicle_gains, ctrl.dt)  # what the kernel flies: the vehicle's gains, derived constants
+    g = ctrl.vehicle_gains
+    names = [f.name for f in fields(g)] + ["f00", "f01", "f10", "f11", "h0", "h1", "e_nu", "e_c", "a_pdot", "tilt_rad"]
+    assert len(names) == len(row) == A.GAINS_SIZE
+    kernel = [(f"G_{n.upper()}", float(v), n) for n, v in zip(names, row)]
+    v = ctrl.vehicle
+    derived = [("G_THRUST_MIN", g.thrust_min_ratio * v.mass * v.g, "thrust floor, N"),
+               ("G_THRUST_MAX", g.thrust_max_ratio * 4.0 * v.b * v.omega_max ** 2, "thrust ceiling, N"),
+               ("G_WN2", g.filt_wn ** 2, "command filter wn^2"), ("G_ZW2", 2.0 * g.filt_zeta * g.filt_wn, "2 zeta wn")]
+    check_finite([x for _, x, _ in kernel + derived], type(g).__name__)
+    tables = [Table("qg_gains", kernel, "AGDIGains in the vehicle's units (gains_for_vehicle), then the kernel's "
+                                        "derived constants (_pack_gains: filter ZOH, exp factors, tilt in rad)"),
+              Table("qg_derived", derived, "constants derived from the gains, computed once in float64")]
+    sliding = bool(ctrl._sliding)
+    law = [f"Law: {'AGDI' if sliding else 'GDI'} (quad_gym/baselines/agdi.py, docs/agdi.md): outer PD loop -> thrust and",
+           "(phi_d, theta_d) by a 2x2 Newton step of eqs (20)-(23) -> second-order command filter (exact",
+           "ZOH) -> attitude constraint chi'' + a1 chi' + a2 chi = 0 as A tau = B -> dynamically scaled inverse",
+           "A* = A^T / (A A^T + nu) with nu floored at nu_min -> null-space control P zeta"
+           + (" -> adaptive sliding-mode term -C A* sat(s / Phi)" if sliding else " (no sliding-mode term)"),
+           "-> mixer."]
+    fields_ = ["float fphi[2];       /* command filter: filtered phi_d and its rate */",
+               "float ftheta[2];     /* filtered theta_d and its rate */",
+               "float nu;            /* dynamic scale factor (eq 40) */",
+               "float chat;          /* adaptive gain C_hat (eq 55) */",
+               "float ichi;          /* int chi dt */",
+               "float pprev[6];      /* previous projector P (00, 11, 22, 01, 02, 12) */",
+               "float pdot[6];       /* filtered P' */",
+               "float attitude_command[3]; /* filtered (phi_d, theta_d), psi_d, rad (for logging) */",
+               "int initialized;     /* 1 once a step ran since the reset */"]
+    return law, fields_, tables, ["common.c", "agdi.c"], {"QG_SLIDING": int(sliding)}
+
+
 #: controller class -> writer of its C program parts
-EXPORTERS = {PID: _pid, SE3: _se3}
+EXPORTERS = {PID: _pid, SE3: _se3, AGDI: _agdi, AGDIPaper: _agdi, GDI: _agdi}
 
 
 def controller_program(name: str, ctrl, prefix: str, provenance: list, digest: str) -> CProgram:
     """The :class:`CProgram` of the built controller ``ctrl`` (its nominal vehicle and period)."""
-    law, state_fields, tables, frags = EXPORTERS[type(ctrl)](ctrl)
+    law, state_fields, tables, frags, *switches = EXPORTERS[type(ctrl)](ctrl)
+    macros = [f"#define {k} {v}" for k, v in (switches[0] if switches else {}).items()]
     return CProgram(prefix=prefix, title=f"controller {name!r} exported by quad_gym", provenance=provenance,
                     contract=contract_lines(prefix, ctrl.vehicle, ctrl.dt, law), state_fields=state_fields,
                     tables=vehicle_tables(ctrl.vehicle, ctrl.dt) + tables, fragments=frags,
-                    defines={"DT": c_float(ctrl.dt), "ENTRANT_HASH": f'"{digest}"'})
+                    defines={"DT": c_float(ctrl.dt), "ENTRANT_HASH": f'"{digest}"'}, macros=macros)
