@@ -63,7 +63,9 @@ def test_c_source_is_self_contained_float32_c99(tmp_path):
 def test_c_compiles_pedantic_without_double_promotion(tmp_path):
     export("se3", "c", tmp_path / "se3")
     export(HOVER_RUN[0], "c", tmp_path / "hover", run=HOVER_RUN[1])
-    for folder, prefix in ((tmp_path / "se3", "qg_se3"), (tmp_path / "hover" / "seed0", "qg_ppo_hover_fast_seed0")):
+    export("ppo_residual_agdi", "c", tmp_path / "residual", run="seed0")  # the policy composed with AGDI's C
+    for folder, prefix in ((tmp_path / "se3", "qg_se3"), (tmp_path / "hover" / "seed0", "qg_ppo_hover_fast_seed0"),
+                           (tmp_path / "residual" / "seed0", "qg_ppo_residual_agdi_seed0")):
         res = subprocess.run([compiler(), *C_FLAGS, "-pedantic", "-Wdouble-promotion", "-Wshadow", "-Os", "-c",
                               str(folder / f"{prefix}.c"), "-o", str(tmp_path / f"{prefix}.o")],
                              capture_output=True, text=True)
@@ -86,12 +88,11 @@ def test_a_controller_without_export_hook_is_named():
         export(_Custom, "c", "/nonexistent/never-written")
 
 
-def test_controller_to_onnx_and_residual_policy_to_c_are_refused(tmp_path):
+def test_bad_entrants_are_named_and_nothing_is_written(tmp_path):
     with pytest.raises(NotExportableError, match="--format onnx is for learned policies"):
         export("pid", "onnx", tmp_path / "a")
-    with pytest.raises(NotExportableError, match=r"'ppo_residual_agdi/seed0' cannot be exported to C: action mode "
-                                                 r"'residual_accel'"):
-        export("ppo_residual_agdi", "c", tmp_path / "b")
+    with pytest.raises(ExportError, match=r"--vehicle 'x5' is not one of"):
+        export("pid", "c", tmp_path / "b", vehicle="x5")
     with pytest.raises(ExportError, match=r"unknown entrant 'nope'"):
         export("nope", "c", tmp_path / "c")
     with pytest.raises(ExportError, match=r"--run 'seedX' is not a run of set 'ppo_hover_fast'"):
@@ -146,9 +147,11 @@ def _random_inputs(rng, n, steps):
 
 
 #: Largest relative rotor-command difference of one C step against the Python law fed the same
-#: float32 inputs. SE(3)'s feed-forward differentiates R_d twice numerically (W_d, W_d'), which
-#: multiplies the float32 rounding of R_d (6e-8) by 1/dt^2: its bound is looser (docs/deploy.md).
-STEP_RTOL = {"pid": 1e-4, "se3": 5e-4}
+#: float32 inputs (measured here: pid 9e-6, gdi 1.4e-5, agdi_paper 1.4e-5, se3 1.5e-4, agdi 1.8e-4).
+#: SE(3)'s feed-forward differentiates R_d twice numerically (W_d, W_d'), which multiplies the
+#: float32 rounding of R_d (6e-8) by 1/dt^2; AGDI's sliding term multiplies s by 1/Phi = 23 inside
+#: its boundary layer: their bounds are looser (docs/deploy.md).
+STEP_RTOL = {"pid": 1e-4, "gdi": 1e-4, "agdi_paper": 1e-4, "se3": 5e-4, "agdi": 5e-4}
 
 
 @needs_cc
@@ -197,7 +200,7 @@ def test_cli_exit_codes_and_one_line_errors(tmp_path, capsys):
     assert "qg_pid.c, qg_pid.h" in capsys.readouterr().out
     for argv, what in ((["pid", "--format", "c", "--out", str(tmp_path / "pid")], "OutputFolderError"),
                        (["pid", "--format", "so", "--out", str(tmp_path / "x")], "UnknownFormatError"),
-                       (["agdi", "--format", "c", "--out", str(tmp_path / "x")], "NotExportableError")):
+                       ([f"{__name__}:_Custom", "--format", "c", "--out", str(tmp_path / "x")], "NotExportableError")):
         assert export_main(argv) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith(f"quad-gym export: error: {what}: ")

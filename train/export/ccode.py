@@ -116,9 +116,9 @@ def rotor_lines(vehicle: Vehicle) -> list:
             for i in range(4)]
 
 
-def fragment(name: str, prefix: str) -> str:
-    """The C fragment ``c/NAME`` with its ``${P}`` set to ``prefix``."""
-    return string.Template((FRAGMENTS / name).read_text()).substitute(P=prefix)
+def fragment(name: str, prefix: str, **subs) -> str:
+    """The C fragment ``c/NAME`` with its ``${P}`` set to ``prefix`` (and any other ``${X}`` to ``subs``)."""
+    return string.Template((FRAGMENTS / name).read_text()).substitute(P=prefix, **subs)
 
 
 @dataclass
@@ -134,6 +134,8 @@ class CProgram:
     fragments: list  # C fragment names, in order
     defines: dict = field(default_factory=dict)  # public #defines of the header
     macros: list = field(default_factory=list)  # private #define lines of the source (feature switches)
+    subs: dict = field(default_factory=dict)  # the fragments' other ${X} placeholders
+    types: list = field(default_factory=list)  # header lines before the state struct (nested state types)
 
     def header(self) -> str:
         P, guard = self.prefix, self.prefix.upper() + "_H"
@@ -144,7 +146,8 @@ class CProgram:
         out += [" */", f"#ifndef {guard}", f"#define {guard}", ""]
         for name, value in self.defines.items():
             out.append(f"#define {P.upper()}_{name} {value}")
-        out += ["", "/* Caller-owned state: one per vehicle; nothing else is kept between calls. */", "typedef struct {"]
+        out += [""] + self.types
+        out += ["/* Caller-owned state: one per vehicle; nothing else is kept between calls. */", "typedef struct {"]
         out += [f"    {decl}" for decl in self.state_fields]
         out += [f"}} {P}_state;", "",
                 f"/* Once, before the first step (the state is then as after a reset). */",
@@ -174,7 +177,7 @@ class CProgram:
         out += self.macros + ([""] if self.macros else [])
         out += [f"static const {P}_state qg_zero_state; /* all zero: the state after a reset */", ""]
         for name in self.fragments:
-            out += [fragment(name, P).rstrip(), ""]
+            out += [fragment(name, P, **self.subs).rstrip(), ""]
         return "\n".join(out)
 
 

@@ -113,7 +113,7 @@ def _agdi(ctrl) -> tuple:
                "float pdot[6];       /* filtered P' */",
                "float attitude_command[3]; /* filtered (phi_d, theta_d), psi_d, rad (for logging) */",
                "int initialized;     /* 1 once a step ran since the reset */"]
-    return law, fields_, tables, ["common.c", "agdi.c"], {"QG_SLIDING": int(sliding)}
+    return law, fields_, tables, ["common.c", "agdi.c", "agdi_init.c"], {"QG_SLIDING": int(sliding)}
 
 
 #: controller class -> writer of its C program parts
@@ -124,7 +124,8 @@ def controller_program(name: str, ctrl, prefix: str, provenance: list, digest: s
     """The :class:`CProgram` of the built controller ``ctrl`` (its nominal vehicle and period)."""
     law, state_fields, tables, frags, *switches = EXPORTERS[type(ctrl)](ctrl)
     macros = [f"#define {k} {v}" for k, v in (switches[0] if switches else {}).items()]
-    return CProgram(prefix=prefix, title=f"controller {name!r} exported by quad_gym", provenance=provenance,
+    subs = {"A": prefix, "AS": f"{prefix}_state", "AZ": "qg_zero_state", "LINK": ""}  # agdi.c as the entrant itself
+    return CProgram(prefix=prefix, title=f"controller {name!r} exported by quad_gym", provenance=provenance, subs=subs,
                     contract=contract_lines(prefix, ctrl.vehicle, ctrl.dt, law), state_fields=state_fields,
                     tables=vehicle_tables(ctrl.vehicle, ctrl.dt) + tables, fragments=frags,
                     defines={"DT": c_float(ctrl.dt), "ENTRANT_HASH": f'"{digest}"'}, macros=macros)

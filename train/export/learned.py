@@ -5,8 +5,8 @@ policy: the env's observation (:func:`quad_gym.envs.kernel.observe`), the policy
 entries (:mod:`train.obs_integral`: error integral, fine error), the frozen normalisation, the
 actor MLP (:meth:`train.policy.LearnedPolicy.actor_spec`), the action clip, the env's action
 low-pass and action map (rotors, wrench through the mixer, or the body-rate loop and the
-mixer). A residual policy also needs its reference controller's export (AGDI), which
-:data:`controllers.EXPORTERS` does not have yet: it is refused with a named error.
+mixer, or the residual on the reference controller's acceleration, composed with that
+controller's own C as static functions).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from .errors import NotExportableError
 __all__ = ["learned_files", "policy_hash", "policy_interface_config", "C_MODES"]
 
 #: action modes the C program implements (quad_gym.envs.kernel.ACTION_MODES codes)
-C_MODES = {"rotors": 0, "wrench": 1, "rates": 4}
+C_MODES = {"rotors": 0, "wrench": 1, "residual_accel": 3, "rates": 4}
 _ACT_NAMES = ("identity", "tanh", "relu", "elu", "leaky_relu", "sigmoid", "silu")
 
 
@@ -90,6 +90,7 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
         ("QG_THRUST_RANGE", 4.0 * v.b * hi2, "wrench/rates: thrust at action +1, N"),
         ("QG_TORQUE_X", v.arm * v.b * hi2 * sx, "wrench: torques at action +1, N m"),
         ("QG_TORQUE_Y", v.arm * v.b * hi2 * sy, ""), ("QG_TORQUE_Z", 2.0 * v.k * hi2, ""),
+        ("QG_ACCEL_SCALE", cfg.residual_accel_scale, "residual_accel: m/s^2 (rad/s^2 on yaw) at action +-1"),
     ], "the env's observation and action interface (quad_gym.envs.layout, EnvConfig)")
     layers = np.asarray(spec["table"], dtype=np.int64)
     weights, table = [], []
@@ -125,23 +126,50 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
            f"order {order}) and the action map",
            {"rotors": "(rotor speeds linear in the action).",
             "wrench": "(collective thrust and body torques through the mixer).",
-            "rates": "(collective thrust, the body-rate loop, then the mixer)."}[mode],
+            "rates": "(collective thrust, the body-rate loop, then the mixer).",
+            "residual_accel": "(the reference controller's command for the shaped reference, below)."}[mode],
            "The observation is built from measured[] in float32; the rotation matrix from the Euler angles."]
     fields_ = ["float prev_action[4];  /* the previous applied action (the low-pass state) */",
                "float filter_stage[4]; /* action_filter_order 2: the low-pass's first stage */",
                "float integral[3];     /* error integral, m s */",
                "float attitude_command[3]; /* NaN: a policy commands no attitude */",
                "int started;           /* 1 once a step ran since the reset */"]
+    frags, subs, types = ["common.c", "rotmat.c", "policy.c"], {}, []
+    if mode == "residual_accel":  # the reference controller's C, as static functions over a nested state
+        from .controllers import EXPORTERS
+
+        ref = reference_controller(pol, cfg)
+        ref_law, ref_fields, ref_tables, ref_frags, switches = EXPORTERS[type(ref)](ref)
+        tables += ref_tables
+        macros += [f"#define {k} {x}" for k, x in switches.items()]
+        macros += ["", f"static const {prefix}_ref_state qg_ref_zero; /* the reference controller after a reset */"]
+        frags = ["common.c", "rotmat.c", "agdi.c", "policy.c"]
+        subs = {"A": "qg_ref", "AS": f"{prefix}_ref_state", "AZ": "qg_ref_zero", "LINK": "static "}
+        types = ["/* The reference controller's state, part of the policy's. */", "typedef struct {"]
+        types += [f"    {f}" for f in ref_fields] + [f"}} {prefix}_ref_state;", ""]
+        fields_.append(f"{prefix}_ref_state ref; /* the reference controller ({type(ref).__name__}) */")
+        law += [f"Residual: the action adds {cfg.residual_accel_scale:g} m/s^2 (rad/s^2 on yaw) per unit to the reference",
+                "acceleration the reference controller tracks; its rotor command flies. " + " ".join(ref_law)]
     prog = CProgram(prefix=prefix, title="learned policy exported by quad_gym", provenance=provenance,
                     contract=contract_lines(prefix, v, dt, law), state_fields=fields_, tables=tables,
-                    fragments=["common.c", "rotmat.c", "policy.c"], defines=defines, macros=macros)
+                    fragments=frags, defines=defines, macros=macros, subs=subs, types=types)
     return prog
 
 
 def _hover_action(mode: str, v) -> list:
+    """The env's previous action at a reset (``QuadBatch._hover_action``)."""
     if mode == "rotors":
         return [2.0 * (w - v.omega_min) / (v.omega_max - v.omega_min) - 1.0 for w in v.hover_omegas]
-    return [2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0]
+    if mode in ("wrench", "rates"):
+        return [2.0 * v.mass * v.g / v.max_thrust - 1.0, 0.0, 0.0, 0.0]
+    return [0.0, 0.0, 0.0, 0.0]
+
+
+def reference_controller(pol, cfg):
+    """The residual's reference controller as the env builds it (its nominal vehicle and rate)."""
+    from quad_gym.envs.batch import load_controller
+
+    return load_controller(pol.config.reference_controller, cfg.vehicle, cfg.dt, 1)
 
 
 def learned_files(ent, fmt: str, vehicle="x4_flyer"):
@@ -155,9 +183,15 @@ def learned_files(ent, fmt: str, vehicle="x4_flyer"):
         cfg = policy_interface_config(pol, vehicle)
         if fmt == "c" and cfg.action_mode not in C_MODES:
             raise NotExportableError(
-                f"entrant {label!r} cannot be exported to C: action mode {cfg.action_mode!r} (a residual on "
-                f"{pol.config.reference_controller}) needs its reference controller's export, which is not "
-                f"available yet (C exports action modes {', '.join(C_MODES)}; --format onnx exports its actor)")
+                f"entrant {label!r} cannot be exported to C: action mode {cfg.action_mode!r} is not one the C "
+                f"export implements ({', '.join(C_MODES)}; --format onnx exports its actor)")
+        if fmt == "c" and cfg.action_mode == "residual_accel":
+            from .controllers import EXPORTERS
+
+            ref = reference_controller(pol, cfg)
+            if type(ref) not in EXPORTERS:
+                raise NotExportableError(f"entrant {label!r} cannot be exported to C: its reference controller "
+                                         f"{pol.config.reference_controller} has no export hook")
         loaded.append((run_dir, run, label, pol, spec, aug, cfg))
     files, runs = {}, []
     for run_dir, run, label, pol, spec, aug, cfg in loaded:

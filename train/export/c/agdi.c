@@ -1,5 +1,6 @@
 /* ---- AGDI / GDI (baselines/agdi.py, _agdi_kernel), line for line in float32 ---- */
 
+
 /* Angle wrapped to (-pi, pi] (baselines.agdi._wrap_pi: -pi maps to pi). */
 static float qg_wrap_pi_closed(float a)
 {
@@ -10,19 +11,14 @@ static float qg_wrap_pi_closed(float a)
     return w;
 }
 
-void ${P}_reset(${P}_state *st)
+${LINK}void ${A}_reset(${AS} *st)
 {
-    *st = qg_zero_state;
+    *st = ${AZ};
     st->nu = G_NU0 > G_NU_MIN ? G_NU0 : G_NU_MIN;
     st->chat = QG_SLIDING ? G_CHAT0 : 0.0f;
 }
 
-void ${P}_init(${P}_state *st)
-{
-    ${P}_reset(st);
-}
-
-int ${P}_step(${P}_state *st, const float measured[12], const float reference[12], float omega[4])
+${LINK}int ${A}_step(${AS} *st, const float measured[12], const float reference[12], float omega[4])
 {
     const float *m = measured, *r = reference;
     const float phi = m[6], theta = m[7], psi = m[8];

@@ -11,6 +11,9 @@ void ${P}_reset(${P}_state *st)
     for (j = 0; j < 3; j++) {
         st->attitude_command[j] = NAN; /* a policy commands no attitude */
     }
+#if QG_ACTION_MODE == 3
+    qg_ref_reset(&st->ref);
+#endif
 }
 
 void ${P}_init(${P}_state *st)
@@ -156,6 +159,18 @@ int ${P}_step(${P}_state *st, const float measured[12], const float reference[12
 #elif QG_ACTION_MODE == 1 /* wrench */
     return qg_mix(QG_THRUST_RANGE * 0.5f * (a[0] + 1.0f), a[1] * QG_TORQUE_X, a[2] * QG_TORQUE_Y, a[3] * QG_TORQUE_Z,
                   omega);
+#elif QG_ACTION_MODE == 3 /* residual_accel: the action shapes the reference controller's reference */
+    {
+        float shaped[12];
+        for (j = 0; j < 12; j++) {
+            shaped[j] = reference[j];
+        }
+        for (j = 0; j < 3; j++) {
+            shaped[6 + j] += QG_ACCEL_SCALE * a[j]; /* m/s^2 on the reference acceleration */
+        }
+        shaped[11] += QG_ACCEL_SCALE * a[3]; /* rad/s^2 on the yaw acceleration */
+        return qg_ref_step(&st->ref, measured, shaped, omega);
+    }
 #else /* rates: the body-rate loop tau = J (K (w_cmd - w)) + w x J w, then the mixer */
     {
         const float p = measured[9], q = measured[10], r = measured[11];

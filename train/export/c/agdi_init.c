@@ -1,0 +1,4 @@
+void ${P}_init(${P}_state *st)
+{
+    ${P}_reset(st);
+}
