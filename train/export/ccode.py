@@ -112,7 +112,8 @@ def vehicle_tables(vehicle: Vehicle, dt: float) -> list:
 def rotor_lines(vehicle: Vehicle) -> list:
     p = vehicle.to_array()
     return [f"rotor {i + 1}: at ({p[P_ROTOR_X + i] * p[P_ARM]:+.4f}, {p[P_ROTOR_Y + i] * p[P_ARM]:+.4f}) m in body x, y; "
-            f"spin {'+z (counter-clockwise seen from above)' if p[P_SPIN + i] > 0 else '-z (clockwise seen from above)'}"
+            f"{'clockwise' if p[P_SPIN + i] > 0 else 'counter-clockwise'} seen from above (reaction torque "
+            f"{'+z' if p[P_SPIN + i] > 0 else '-z'})"
             for i in range(4)]
 
 
@@ -162,7 +163,8 @@ class CProgram:
                 f"#define QG_ENTRANT_STATE {P}_state", f"#define QG_ENTRANT_INIT {P}_init",
                 f"#define QG_ENTRANT_RESET {P}_reset", f"#define QG_ENTRANT_STEP {P}_step",
                 f"#define QG_ENTRANT_EULER_FROM_QUAT {P}_euler_from_quat",
-                f"#define QG_ENTRANT_HASH {P.upper()}_ENTRANT_HASH", f"#define QG_ENTRANT_DT {P.upper()}_DT", "",
+                f"#define QG_ENTRANT_HASH {P.upper()}_ENTRANT_HASH", f"#define QG_ENTRANT_DT {P.upper()}_DT",
+                f"#define QG_ENTRANT_OMEGA_MAX {P.upper()}_OMEGA_MAX", "",
                 f"#endif /* {guard} */", ""]
         return "\n".join(out)
 

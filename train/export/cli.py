@@ -35,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="replace a previous export in --out (deletes only the files its manifest lists)")
     p.add_argument("--run", default=None, help="a set: export only this run (default: every run)")
-    p.add_argument("--vehicle", default="x4_flyer", help=f"nominal vehicle compiled in ({', '.join(VEHICLE_PRESETS)})")
+    p.add_argument("--vehicle", default="x4_flyer",
+                   help=f"nominal vehicle compiled in: a preset ({', '.join(VEHICLE_PRESETS)}) or a JSON object "
+                        "{\"preset\": NAME, FIELD: VALUE, ...} (e.g. the real Crazyflie's rotor_spin, docs/deploy.md)")
     p.add_argument("--rate", type=float, default=100.0,
                    help="a controller: control rate compiled in, Hz (a learned policy keeps its training rate)")
     p.add_argument("--check", action="store_true", help="--format c: compile the export with the host cc afterwards")

@@ -128,4 +128,5 @@ def controller_program(name: str, ctrl, prefix: str, provenance: list, digest: s
     return CProgram(prefix=prefix, title=f"controller {name!r} exported by quad_gym", provenance=provenance, subs=subs,
                     contract=contract_lines(prefix, ctrl.vehicle, ctrl.dt, law), state_fields=state_fields,
                     tables=vehicle_tables(ctrl.vehicle, ctrl.dt) + tables, fragments=frags,
-                    defines={"DT": c_float(ctrl.dt), "ENTRANT_HASH": f'"{digest}"'}, macros=macros)
+                    defines={"DT": c_float(ctrl.dt), "ENTRANT_HASH": f'"{digest}"',
+                             "OMEGA_MIN": c_float(ctrl.vehicle.omega_min), "OMEGA_MAX": c_float(ctrl.vehicle.omega_max)}, macros=macros)

@@ -8,6 +8,7 @@ one named by ``run``) or the name of a shipped policy (``train/policies/NAME``).
 from __future__ import annotations
 
 import importlib
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,23 @@ def c_prefix(*parts) -> str:
     """A C identifier prefix from names: ``qg_`` + lower-case alphanumerics and underscores."""
     text = "_".join(p for p in parts if p)
     return "qg_" + (re.sub(r"[^0-9a-zA-Z]+", "_", text).strip("_").lower() or "entrant")
+
+
+def parse_vehicle(vehicle):
+    """A preset name, or a JSON object ``{"preset": name, field: value, ...}`` (a preset with some
+    fields changed, :func:`quad_gym.vehicle.make_vehicle`), checked; returns the name or the dict."""
+    if isinstance(vehicle, str) and vehicle.lstrip().startswith("{"):
+        try:
+            vehicle = json.loads(vehicle)
+        except ValueError as e:
+            raise ExportError(f"--vehicle: not a JSON object ({e})") from None
+    if isinstance(vehicle, str) and vehicle not in VEHICLE_PRESETS:
+        raise ExportError(f"--vehicle {vehicle!r} is not one of {', '.join(VEHICLE_PRESETS)} (or a JSON object)")
+    try:
+        make_vehicle(vehicle)
+    except (TypeError, ValueError) as e:
+        raise ExportError(f"--vehicle: {e}") from None
+    return vehicle
 
 
 def _controller_from_ref(ref: str):
@@ -107,8 +125,7 @@ def export(entrant, fmt: str, out, *, overwrite: bool = False, run: str | None =
     runs before the first file is written."""
     if fmt not in FORMATS:
         raise UnknownFormatError(f"--format {fmt!r} is not one of {', '.join(FORMATS)}")
-    if isinstance(vehicle, str) and vehicle not in VEHICLE_PRESETS:
-        raise ExportError(f"--vehicle {vehicle!r} is not one of {', '.join(VEHICLE_PRESETS)}")
+    vehicle = parse_vehicle(vehicle)
     ent = resolve_entrant(entrant, run)
     delete = outdir.prepare(out, overwrite)
     if ent.controller is not None:
@@ -132,7 +149,7 @@ def _controller_files(ent: Entrant, vehicle_name, control_rate: float):
     digest = controller_hash(ent.name, ctrl)
     prefix = c_prefix(ent.name)
     provenance = [f"Entrant: controller {ent.name!r} ({ent.controller.__module__}.{ent.controller.__qualname__}), "
-                  f"default gains, vehicle {vehicle_name if isinstance(vehicle_name, str) else 'custom'}, "
+                  f"default gains, vehicle {vehicle_name if isinstance(vehicle_name, str) else json.dumps(vehicle_name, sort_keys=True)}, "
                   f"{float(control_rate):g} Hz",
                   f"Entrant hash (sha256 of its class source, gains, vehicle, period): {digest}",
                   f"Written by quad_gym {quad_gym.__version__} (quad-gym export); do not edit."]

@@ -11,6 +11,8 @@ controller's own C as static functions).
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 import quad_gym
@@ -114,7 +116,8 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
               f"({', '.join(f'{i} {a}' for i, a in enumerate(_ACT_NAMES))})", ctype="int"),
         Block("QG_WEIGHTS", flat, f"actor weights, {flat.size} floats: per layer (n_out, n_in) row-major, then biases"),
     ]
-    defines = {"DT": c_float(dt), "ENTRANT_HASH": f'"{digest}"', "OBS_SIZE": str(obs_size)}
+    defines = {"DT": c_float(dt), "OMEGA_MIN": c_float(v.omega_min), "OMEGA_MAX": c_float(v.omega_max),
+               "ENTRANT_HASH": f'"{digest}"', "OBS_SIZE": str(obs_size)}
     macros = [f"#define QG_OBS_SIZE {obs_size}", f"#define QG_MLP_WIDTH {width}", f"#define QG_NUM_LAYERS {len(table)}",
               f"#define QG_ACTION_MODE {C_MODES[mode]}", f"#define QG_FILTER_ORDER {order}",
               f"#define QG_ERROR_INTEGRAL {int(bound > 0)}", f"#define QG_FINE_ERROR {int(fine > 0)}"]
@@ -201,7 +204,8 @@ def learned_files(ent, fmt: str, vehicle="x4_flyer"):
         at = "" if folder == "." else folder + "/"
         if fmt == "c":
             provenance = [f"Entrant: learned policy {label!r} ({pol.config.algo}, action mode {cfg.action_mode!r}), "
-                          f"vehicle {vehicle}, {1.0 / cfg.dt:g} Hz",
+                          f"vehicle {vehicle if isinstance(vehicle, str) else json.dumps(vehicle, sort_keys=True)}, "
+                          f"{1.0 / cfg.dt:g} Hz",
                           f"Entrant hash (sha256 of its weights, architecture, normalisation, config): {digest}",
                           f"Written by quad_gym {quad_gym.__version__} (quad-gym export); do not edit."]
             prog = _c_program(pol, spec, aug, cfg, prefix, provenance, digest)

@@ -1,0 +1,3 @@
+/* Host stub of the firmware's app.h. */
+#pragma once
+void appMain(void);
