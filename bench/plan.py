@@ -185,7 +185,8 @@ class BenchPlan:
 
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
-              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final", exported=()) -> BenchPlan:
+              shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final",
+              exported=()) -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run.
     ``checkpoint="best"`` flies the validation-best policy (``best_policy.*``) of every run folder
     given in ``policies`` (a set's runs included) instead of its final one (``policy.*``),

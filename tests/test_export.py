@@ -3,6 +3,7 @@ output folder's manifest, and one C step against the Python law (closed-loop fli
 tests/test_export_sim.py)."""
 
 import hashlib
+import importlib.util
 import re
 import subprocess
 
@@ -30,8 +31,13 @@ def test_export_is_byte_identical_for_the_same_entrant(tmp_path):
     for i in (1, 2):
         export("pid", "c", tmp_path / f"pid{i}")
         export(HOVER_RUN[0], "c", tmp_path / f"hover{i}", run=HOVER_RUN[1])
-    assert _files(tmp_path / "pid1") == _files(tmp_path / "pid2")
-    assert _files(tmp_path / "hover1") == _files(tmp_path / "hover2")
+        export("ppo_residual_agdi", "c", tmp_path / f"residual{i}", run="seed0")
+    for name in ("pid", "hover", "residual"):
+        assert _files(tmp_path / f"{name}1") == _files(tmp_path / f"{name}2")
+    if importlib.util.find_spec("onnx") is not None:
+        for i in (1, 2):
+            export(HOVER_RUN[0], "onnx", tmp_path / f"onnx{i}", run=HOVER_RUN[1])
+        assert _files(tmp_path / "onnx1") == _files(tmp_path / "onnx2")
     export("pid", "c", tmp_path / "pid_200", control_rate=200.0)
     assert _files(tmp_path / "pid1")["qg_pid.c"] != _files(tmp_path / "pid_200")["qg_pid.c"]
 
@@ -139,7 +145,8 @@ def _random_inputs(rng, n, steps):
     ref[..., 6] = -np.sin(t) * 2.0
     ref[..., 9] = 0.3
     meas = ref.copy()
-    meas[..., :12] += rng.normal(size=(1, n, 12)) * np.array([0.3, 0.3, 0.2, 0.5, 0.5, 0.3, 0.1, 0.1, 0.3, 0.5, 0.5, 0.2])
+    spread = np.array([0.3, 0.3, 0.2, 0.5, 0.5, 0.3, 0.1, 0.1, 0.3, 0.5, 0.5, 0.2])
+    meas[..., :12] += rng.normal(size=(1, n, 12)) * spread
     meas[..., 9:] = ref[..., 9:]
     meas[..., 6:9] = meas[..., 6:9] + 0.05 * np.sin(3 * t)[..., None]
     meas[..., 9:12] = rng.normal(size=(1, n, 3)) * 0.3

@@ -75,7 +75,8 @@ def test_app_flies_the_export_like_the_python_entrant(tmp_path):
     forces = _run(exe, rows)
     vehicle = make_vehicle(CF_VEHICLE)
     pid = make_controller("pid", vehicle, 1.0 / RATE, 1)
-    want = np.array([(pid.compute(m[None], r[None])[0] / vehicle.omega_max) ** 2 for m, r in zip(meas, ref)])
+    omega = np.array([pid.compute(m[None], r[None])[0].copy() for m, r in zip(meas, ref, strict=True)])
+    want = (omega / vehicle.omega_max) ** 2
     assert np.all((forces >= 0.0) & (forces <= 1.0))
     np.testing.assert_allclose(forces, want, rtol=0, atol=2e-5)
 

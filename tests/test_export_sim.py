@@ -95,3 +95,20 @@ def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path
         assert rel.max() < looser.get(name, rtol), (name, float(rel.max()))
         steps += int(both.sum())
     assert steps >= 10_000
+
+
+def test_bench_flies_an_export_like_its_python_entrant(tmp_path):
+    from quad_gym.bench.cli import main as bench_main
+    from quad_gym.bench.results import read_rows
+
+    export("pid", "c", tmp_path / "pid")
+    out = tmp_path / "bench"
+    assert bench_main(["--controllers", "pid", "--no-shipped", "--exported", str(tmp_path / "pid"), "--episodes", "2",
+                       "--scenarios", "hover_gusts,random_turbulence", "--workers", "1", "--no-plots",
+                       "--no-progress", "--out", str(out)]) == 0
+    rows = read_rows(out / "results.jsonl")
+    by = {(r["entrant"], r["scenario"], r["seed"]): r for r in rows}
+    exported = [r for r in rows if r["entrant"] == "pid@c"]
+    assert len(exported) == 4 and all(r["kind"] == "exported" for r in exported)
+    for r in exported:
+        assert _same_metrics(by[("pid", r["scenario"], r["seed"])]["metrics"], r["metrics"]) == []

@@ -129,8 +129,8 @@ class ExportedController(Controller):
         self.entrant = read_manifest(folder)["entrant"] + (f"/{sub['run']}" if sub["run"] else "")
         self.hash = sub["hash"]
         if not np.array_equal(np.asarray(sub["vehicle"]), vehicle.to_array()):
-            raise ValueError(f"exported entrant {self.entrant!r} was exported for another vehicle than this env's nominal "
-                             f"one (export it again with --vehicle)")
+            raise ValueError(f"exported entrant {self.entrant!r} was exported for another vehicle than this env's "
+                             "nominal one (export it again with --vehicle)")
         if abs(sub["dt"] - self.dt) > 1e-12:
             raise ValueError(f"exported entrant {self.entrant!r} runs at dt={sub['dt']:g} s, the env at {self.dt:g} s "
                              f"(export it again with --rate {1.0 / self.dt:g})")
@@ -160,7 +160,8 @@ def exported_run(folder, run: str | None = None) -> dict:
     """The manifest entry of run ``run`` of the C export in ``folder`` (None: its only run)."""
     manifest = read_manifest(folder)
     if manifest["format"] != "c":
-        raise ValueError(f"exported entrant {folder}: format {manifest['format']!r} cannot fly (give a --format c export)")
+        raise ValueError(f"exported entrant {folder}: format {manifest['format']!r} cannot fly "
+                         "(give a --format c export)")
     runs = manifest["runs"]
     names = [r["run"] for r in runs]
     if run is None and len(runs) > 1:

@@ -98,20 +98,23 @@ def vehicle_tables(vehicle: Vehicle, dt: float) -> list:
         ("QG_JX", p[P_JX], "inertia, kg m^2"), ("QG_JY", p[P_JY], ""), ("QG_JZ", p[P_JZ], ""),
         ("QG_OMEGA_MIN", p[P_OMEGA_MIN], "rotor speed range, rad/s"), ("QG_OMEGA_MAX", p[P_OMEGA_MAX], ""),
         ("QG_OMEGA_MIN_SQ", lo, "rad^2/s^2"), ("QG_OMEGA_MAX_SQ", hi, ""),
-        ("QG_B", b, "thrust coefficient, N s^2"), ("QG_ARM", d, "arm, m"), ("QG_K", k, "drag torque coefficient, N m s^2"),
+        ("QG_B", b, "thrust coefficient, N s^2"), ("QG_ARM", d, "arm, m"),
+        ("QG_K", k, "drag torque coefficient, N m s^2"),
         ("QG_INV_4B", 1.0 / (4.0 * b), "mixer: 1 / (4 b)"), ("QG_INV_2DB", 1.0 / (2.0 * d * b), "1 / (2 arm b)"),
         ("QG_INV_4K", 1.0 / (4.0 * k), "1 / (4 k)"),
         ("QG_BASE_LO", max(lo / ti for ti in t), "collective range of the squared speeds"),
         ("QG_BASE_HI", min(hi / ti for ti in t), ""),
     ], "nominal vehicle (quad_gym.vehicle) and control period")
-    alloc = [Table(f"QG_ALLOC_{c.upper()}", [(None, v, "") for v in p[at:at + 4]], f"allocation column {c} (quad_gym.vehicle.allocation)")
+    alloc = [Table(f"QG_ALLOC_{c.upper()}", [(None, v, "") for v in p[at:at + 4]],
+                   f"allocation column {c} (quad_gym.vehicle.allocation)")
              for c, at in (("t", P_ALLOC_T), ("x", P_ALLOC_X), ("y", P_ALLOC_Y), ("z", P_ALLOC_Z))]
     return [scalars] + alloc
 
 
 def rotor_lines(vehicle: Vehicle) -> list:
     p = vehicle.to_array()
-    return [f"rotor {i + 1}: at ({p[P_ROTOR_X + i] * p[P_ARM]:+.4f}, {p[P_ROTOR_Y + i] * p[P_ARM]:+.4f}) m in body x, y; "
+    return [f"rotor {i + 1}: at ({p[P_ROTOR_X + i] * p[P_ARM]:+.4f}, {p[P_ROTOR_Y + i] * p[P_ARM]:+.4f}) m in body "
+            "x, y; "
             f"{'clockwise' if p[P_SPIN + i] > 0 else 'counter-clockwise'} seen from above (reaction torque "
             f"{'+z' if p[P_SPIN + i] > 0 else '-z'})"
             for i in range(4)]
@@ -151,13 +154,13 @@ class CProgram:
         out += ["/* Caller-owned state: one per vehicle; nothing else is kept between calls. */", "typedef struct {"]
         out += [f"    {decl}" for decl in self.state_fields]
         out += [f"}} {P}_state;", "",
-                f"/* Once, before the first step (the state is then as after a reset). */",
+                "/* Once, before the first step (the state is then as after a reset). */",
                 f"void {P}_init({P}_state *st);",
-                f"/* At the start of every flight: integrators, filters and previous values cleared. */",
+                "/* At the start of every flight: integrators, filters and previous values cleared. */",
                 f"void {P}_reset({P}_state *st);",
                 f"/* One control step (every {P.upper()}_DT seconds); returns 1 when the mixer saturated. */",
                 f"int {P}_step({P}_state *st, const float measured[12], const float reference[12], float omega[4]);",
-                f"/* Euler angles (phi, theta, psi) of a unit quaternion (w, x, y, z), as the simulator's. */",
+                "/* Euler angles (phi, theta, psi) of a unit quaternion (w, x, y, z), as the simulator's. */",
                 f"void {P}_euler_from_quat(const float q[4], float euler[3]);", "",
                 "/* Generic names, for code written for any exported entrant (examples/crazyflie_app). */",
                 f"#define QG_ENTRANT_STATE {P}_state", f"#define QG_ENTRANT_INIT {P}_init",

@@ -88,7 +88,7 @@ def _agdi(ctrl) -> tuple:
     g = ctrl.vehicle_gains
     names = [f.name for f in fields(g)] + ["f00", "f01", "f10", "f11", "h0", "h1", "e_nu", "e_c", "a_pdot", "tilt_rad"]
     assert len(names) == len(row) == A.GAINS_SIZE
-    kernel = [(f"G_{n.upper()}", float(v), n) for n, v in zip(names, row)]
+    kernel = [(f"G_{n.upper()}", float(v), n) for n, v in zip(names, row, strict=True)]
     v = ctrl.vehicle
     derived = [("G_THRUST_MIN", g.thrust_min_ratio * v.mass * v.g, "thrust floor, N"),
                ("G_THRUST_MAX", g.thrust_max_ratio * 4.0 * v.b * v.omega_max ** 2, "thrust ceiling, N"),
@@ -98,7 +98,8 @@ def _agdi(ctrl) -> tuple:
                                         "derived constants (_pack_gains: filter ZOH, exp factors, tilt in rad)"),
               Table("qg_derived", derived, "constants derived from the gains, computed once in float64")]
     sliding = bool(ctrl._sliding)
-    law = [f"Law: {'AGDI' if sliding else 'GDI'} (quad_gym/baselines/agdi.py, docs/agdi.md): outer PD loop -> thrust and",
+    law = [f"Law: {'AGDI' if sliding else 'GDI'} (quad_gym/baselines/agdi.py, docs/agdi.md): outer PD loop -> thrust "
+           "and",
            "(phi_d, theta_d) by a 2x2 Newton step of eqs (20)-(23) -> second-order command filter (exact",
            "ZOH) -> attitude constraint chi'' + a1 chi' + a2 chi = 0 as A tau = B -> dynamically scaled inverse",
            "A* = A^T / (A A^T + nu) with nu floored at nu_min -> null-space control P zeta"
@@ -129,4 +130,5 @@ def controller_program(name: str, ctrl, prefix: str, provenance: list, digest: s
                     contract=contract_lines(prefix, ctrl.vehicle, ctrl.dt, law), state_fields=state_fields,
                     tables=vehicle_tables(ctrl.vehicle, ctrl.dt) + tables, fragments=frags,
                     defines={"DT": c_float(ctrl.dt), "ENTRANT_HASH": f'"{digest}"',
-                             "OMEGA_MIN": c_float(ctrl.vehicle.omega_min), "OMEGA_MAX": c_float(ctrl.vehicle.omega_max)}, macros=macros)
+                             "OMEGA_MIN": c_float(ctrl.vehicle.omega_min),
+                             "OMEGA_MAX": c_float(ctrl.vehicle.omega_max)}, macros=macros)

@@ -95,7 +95,7 @@ def _table(rows) -> str:
                       str(r["flash_bytes"]), str(r["static_ram_bytes"]), str(r["state_bytes"]),
                       str(r["stack_bound_bytes"]), f"{r.get('m4f_us_estimate', float('nan')):.0f}"])
     widths = [max(len(x[i]) for x in lines) for i in range(len(head))]
-    out = ["  ".join(x.ljust(w) for x, w in zip(line, widths)) for line in lines]
+    out = ["  ".join(x.ljust(w) for x, w in zip(line, widths, strict=True)) for line in lines]
     out.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(out)
 

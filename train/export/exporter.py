@@ -98,7 +98,8 @@ def _learned_entrant(text: str, run: str | None) -> Entrant:
         path = SHIPPED_DIR / text
     if not path.is_dir():
         shipped = sorted(p.name for p in SHIPPED_DIR.iterdir() if p.is_dir()) if SHIPPED_DIR.is_dir() else []
-        raise ExportError(f"unknown entrant {text!r}: give a registered controller ({', '.join(plugins.controller_names())}), "
+        controllers = ", ".join(plugins.controller_names())
+        raise ExportError(f"unknown entrant {text!r}: give a registered controller ({controllers}), "
                           f"a shipped policy ({', '.join(shipped)}) or a policy run or set folder")
     name = path.resolve().name
     if is_set(path):
@@ -141,6 +142,10 @@ def export(entrant, fmt: str, out, *, overwrite: bool = False, run: str | None =
     return outdir.write_files(out, files, manifest, delete)
 
 
+def _vehicle_label(vehicle) -> str:
+    return vehicle if isinstance(vehicle, str) else json.dumps(vehicle, sort_keys=True)
+
+
 def _controller_files(ent: Entrant, vehicle_name, control_rate: float):
     vehicle = make_vehicle(vehicle_name)
     if not (isinstance(control_rate, (int, float)) and 1.0 <= float(control_rate) <= 10_000.0):
@@ -149,7 +154,7 @@ def _controller_files(ent: Entrant, vehicle_name, control_rate: float):
     digest = controller_hash(ent.name, ctrl)
     prefix = c_prefix(ent.name)
     provenance = [f"Entrant: controller {ent.name!r} ({ent.controller.__module__}.{ent.controller.__qualname__}), "
-                  f"default gains, vehicle {vehicle_name if isinstance(vehicle_name, str) else json.dumps(vehicle_name, sort_keys=True)}, "
+                  f"default gains, vehicle {_vehicle_label(vehicle_name)}, "
                   f"{float(control_rate):g} Hz",
                   f"Entrant hash (sha256 of its class source, gains, vehicle, period): {digest}",
                   f"Written by quad_gym {quad_gym.__version__} (quad-gym export); do not edit."]

@@ -151,7 +151,8 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
         types = ["/* The reference controller's state, part of the policy's. */", "typedef struct {"]
         types += [f"    {f}" for f in ref_fields] + [f"}} {prefix}_ref_state;", ""]
         fields_.append(f"{prefix}_ref_state ref; /* the reference controller ({type(ref).__name__}) */")
-        law += [f"Residual: the action adds {cfg.residual_accel_scale:g} m/s^2 (rad/s^2 on yaw) per unit to the reference",
+        law += [f"Residual: the action adds {cfg.residual_accel_scale:g} m/s^2 (rad/s^2 on yaw) per unit to the "
+                "reference",
                 "acceleration the reference controller tracks; its rotor command flies. " + " ".join(ref_law)]
     prog = CProgram(prefix=prefix, title="learned policy exported by quad_gym", provenance=provenance,
                     contract=contract_lines(prefix, v, dt, law), state_fields=fields_, tables=tables,

@@ -54,7 +54,8 @@ def onnx_bytes(spec: dict, title: str) -> bytes:
             nodes.append(helper.make_node(_ACT_OPS[int(act)], [f"z{i}"], [y]))
         x = y
     nodes.append(helper.make_node("Clip", [x, const("act_lo", -1.0), const("act_hi", 1.0)], ["action"]))
-    graph = helper.make_graph(nodes, "actor", [helper.make_tensor_value_info("observation", TensorProto.FLOAT, ["N", d])],
+    graph = helper.make_graph(nodes, "actor",
+                              [helper.make_tensor_value_info("observation", TensorProto.FLOAT, ["N", d])],
                               [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", 4])], inits)
     model = helper.make_model(graph, producer_name="quad_gym", opset_imports=[helper.make_opsetid("", OPSET)],
                               doc_string=f"quad_gym actor of {title}: observation (N, {d}) -> action (N, 4) in [-1, 1]")
