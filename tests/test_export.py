@@ -27,6 +27,7 @@ def _files(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow  # eight exports, ONNX included (~4 s)
 def test_export_is_byte_identical_for_the_same_entrant(tmp_path):
     for i in (1, 2):
         export("pid", "c", tmp_path / f"pid{i}")
