@@ -112,3 +112,20 @@ def test_bench_flies_an_export_like_its_python_entrant(tmp_path):
     assert len(exported) == 4 and all(r["kind"] == "exported" for r in exported)
     for r in exported:
         assert _same_metrics(by[("pid", r["scenario"], r["seed"])]["metrics"], r["metrics"]) == []
+
+
+def test_onnx_equals_the_trained_torch_actor_for_every_shipped_run(tmp_path):
+    ort = pytest.importorskip("onnxruntime", reason="the 'export' extra (onnxruntime) is not installed")
+    pytest.importorskip("torch", reason="the 'rl' extra (torch) is not installed")
+    from quad_gym.train.export.exporter import SHIPPED_DIR
+
+    rng = np.random.default_rng(2)
+    for name in sorted(p.name for p in SHIPPED_DIR.iterdir() if p.is_dir()):
+        m = export(name, "onnx", tmp_path / name)
+        for r in m["runs"]:
+            pol = load_policy(SHIPPED_DIR / name / r["run"] if r["run"] else SHIPPED_DIR / name)
+            spec = pol.actor_spec()
+            obs = (rng.normal(size=(128, spec["obs_size"])) * 3 * spec["obs_scale"] + spec["obs_mean"]).astype(np.float32)
+            sess = ort.InferenceSession(str(tmp_path / name / r["folder"] / f"{r['prefix']}.onnx"))
+            got = sess.run(["action"], {"observation": obs})[0]
+            assert np.max(np.abs(got - pol.act(obs))) < 1e-5, (name, r["run"])
