@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a learned policy: a folder with policy.safetensors, policy.json, obs_norm.json and "
                         "config.json, or such a .safetensors file (train.inference.policy.load_policy); loading runs no code "
                         "from the files (a legacy SB3 .zip needs --trust-pickle); repeatable")
+    p.add_argument("--exported", action="append", default=[], metavar="DIR",
+                   help="a C export (quad-gym export --format c --out DIR), flown through ctypes like a native "
+                        "entrant (each run of an exported set); repeatable")
     p.add_argument("--checkpoint", choices=CHECKPOINTS, default="final",
                    help="which policy of a run folder given with --policy (or of each run of a set) flies: its final "
                         "policy.* (default), its validation-best best_policy.* or the selected_policy.* that "
@@ -193,7 +196,7 @@ def main(argv=None) -> int:
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
                         trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
                         targets=targets, allow_imports=tuple(args.allow_import),
-                        job_lines=not args.no_progress and not terminal)
+                        job_lines=not args.no_progress and not terminal, exported=args.exported)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

@@ -19,6 +19,7 @@ from quad_gym.envs import layout as L
 from quad_gym.envs.batch import EnvConfig
 from quad_gym.train.inference.actor import ExactActor, PaddedActor
 from quad_gym.train.inference.augment import wrap_actor
+from quad_gym.train.inference.interface import POLICY_ENV_KEYS, policy_env_kwargs, policy_interface
 from quad_gym.train.inference.policy import load_policy
 
 from .results import clean, round_list, versions
@@ -30,10 +31,6 @@ __all__ = ["Entrant", "Job", "run_job", "episode_row", "policy_env_kwargs", "pol
 ERROR_TRACE_DT = 0.1  # s, position-error trace resolution
 PATH_TRACE_DT = 0.05  # s, path trace resolution (episode 0 only)
 #: Env settings that belong to a policy's interface (taken from its training config).
-POLICY_ENV_KEYS = ("action_mode", "residual_scale", "residual_accel_scale", "reference_controller", "control_rate",
-                   "physics_rate", "action_time_constant", "action_filter_order", "rate_gain", "rate_limits")
-
-
 @dataclass(frozen=True)
 class Entrant:
     """A controller (``kind="controller"``, ``name`` a registered controller) or a learned policy."""
@@ -91,18 +88,6 @@ def _load_cached_policy(entrant: Entrant):
     return pol
 
 
-def policy_interface(train_kw: dict) -> dict:
-    """A policy's interface settings (``POLICY_ENV_KEYS``) from its training env kwargs."""
-    return {k: train_kw[k] for k in POLICY_ENV_KEYS if train_kw.get(k) is not None}
-
-
-def policy_env_kwargs(policy_env: dict | None, scenario_kwargs: dict) -> dict:
-    """The scenario's env kwargs with a policy's interface settings (``POLICY_ENV_KEYS``)."""
-    kw = dict(scenario_kwargs)
-    kw.update(policy_env or {})
-    return kw
-
-
 def episode_row(sc, r, n: int, task_spec) -> dict:
     """Metrics of episode ``n`` of rollout ``r`` on scenario ``sc`` (:func:`baselines.rollout.episode_record`)."""
     return episode_record(r, n, skip=sc.skip, bound=sc.bound, task=task_spec, waypoint_tolerance=sc.waypoint_tolerance)
@@ -137,6 +122,11 @@ def run_job(job: Job) -> dict:
 
         r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task
+    elif ent.kind == "exported":  # a C export through ctypes (quad_gym.train.export.build)
+        from quad_gym.train.export.build import factory_from_spec
+
+        r = rollout(factory_from_spec(ent.path), num_envs=len(job.seeds), seed=[int(s) for s in job.seeds], **env_kw)
+        task_spec = EnvConfig(**env_kw).task
     else:
         raise ValueError(f"unknown entrant kind {ent.kind!r}")
     wall = time.perf_counter() - t0

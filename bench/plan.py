@@ -15,6 +15,7 @@ from quad_gym.envs.batch import EnvConfig
 from quad_gym.train.inference.actor import check_actor, extract_actor
 from quad_gym.train.inference.augment import augmenter_spec
 from quad_gym.train.inference.policy import load_policy, policy_files
+from quad_gym.train.export.build import bench_entrants  # C exports fly through ctypes as controllers
 from quad_gym.train.inference.sets import is_set, load_set
 from quad_gym.train.run_folder import SHIPPED_DIR  # the shipped policies: train/policies/<name>/
 
@@ -192,7 +193,7 @@ class BenchPlan:
 
 def make_plan(scenarios, controllers, policies, episodes, base, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               shipped=True, log=print, shipped_dir=None, trust_pickle=False, checkpoint="final",
-              allow_imports=()) -> BenchPlan:
+              allow_imports=(), exported=()) -> BenchPlan:
     """Entrants (loading each policy once to check it) and the episodes of a complete run.
     ``checkpoint="best"`` flies the validation-best policy (``best_policy.*``) of every run folder
     given in ``policies`` (a set's runs included) instead of its final one (``policy.*``),
@@ -203,6 +204,9 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
     entrants, skipped, policy_info = [], [], {}
     for c in controllers:
         entrants.append(Entrant(name=c, kind="controller", detail=controller_class(c).detail))
+    for folder in exported:  # C exports (quad-gym export), flown through ctypes as controllers
+        for name, spec, fingerprint, detail in bench_entrants(folder):
+            entrants.append(Entrant(name=name, kind="exported", path=spec, fingerprint=fingerprint, detail=detail))
     own, own_sets, skipped = expand_sets([(Path(p), n) for p, n in policies], log, allow_imports)
     if checkpoint != "final":
         chosen = []

@@ -38,7 +38,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               episodes=DEFAULT_EPISODES, base=EVAL_SEED_BASE, full=False, length_cap=None, chunk=DEFAULT_CHUNK,
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
-              skip_broken=False, checkpoint="final", targets=None, allow_imports=(), job_lines=False) -> dict:
+              skip_broken=False, checkpoint="final", targets=None, allow_imports=(), job_lines=False,
+              exported=()) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -63,7 +64,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     if controllers is None:
         controllers = controller_names()
     plan = make_plan(scenarios, controllers, policies, episodes, base, full, length_cap, chunk, shipped, log,
-                     shipped_dir, trust_pickle, checkpoint, allow_imports)
+                     shipped_dir, trust_pickle, checkpoint, allow_imports, exported=exported)
     t_plan = time.perf_counter() - t_start
     if plan.skipped and not skip_broken:
         raise BrokenEntrantError("; ".join(f"cannot load policy {n!r}: {r.splitlines()[0]}" for n, _, r in plan.skipped)

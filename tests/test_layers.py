@@ -5,7 +5,8 @@
 A layer imports only layers below it; training and the bench are independent of each other (the
 bench flies policies through ``quad_gym.train.inference`` alone), and no module imports itself back
 through a circle. ``quad_gym.train.config`` and ``quad_gym.train.run_folder`` are the run folder's schema (what
-``config.json`` holds, the file names): reading a policy needs them, so they sit in the inference layer.
+``config.json`` holds, the file names): reading a policy needs them, so they sit in the inference layer;
+so does ``quad_gym.train.export`` (an entrant written out as C or ONNX: it reads policies, never trains).
 Imports inside functions are read too (an AST walk, not the import system); above the core they are
 allowed only for the optional heavy dependencies (and platform-only modules), each with a comment.
 """
@@ -21,12 +22,12 @@ PACKAGE_DIRS = {"quad_gym": ROOT / "quad_gym", "quad_gym.baselines": ROOT / "bas
                 "quad_gym.train": ROOT / "train", "quad_gym.bench": ROOT / "bench"}
 # Layer of a module: the longest matching prefix; lower numbers are lower layers.
 LAYERS = {"quad_gym": 0, "quad_gym.baselines": 1, "quad_gym.train.inference": 2, "quad_gym.train.config": 2,
-          "quad_gym.train.run_folder": 2,
+          "quad_gym.train.run_folder": 2, "quad_gym.train.export": 2,
           "quad_gym.train": 3, "quad_gym.bench": 3}
 INDEPENDENT = ("quad_gym.train", "quad_gym.bench")
 # Optional dependencies (extras) that a function may import late, so that importing quad_gym needs none of them.
 LAZY_OK = ("torch", "stable_baselines3", "ray", "matplotlib", "safetensors", "tqdm", "tensorboard", "PIL",
-           "fcntl", "msvcrt")  # and the platform-only modules, imported where the platform has them
+           "onnx", "onnxruntime", "fcntl", "msvcrt")  # and the platform-only modules, imported where the platform has them
 # The core keeps its deliberate late imports (PEP 562 attributes, the renderer, tomllib on 3.10, numba's
 # cache internals): they serve `import quad_gym`'s speed and name nothing above the core, which the
 # layers test checks. The rule below is for the layers built on it.

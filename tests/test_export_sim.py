@@ -1,0 +1,131 @@
+"""Exported C entrants flown closed-loop in the batched simulator beside their Python entrant.
+
+On every default bench scenario (bench/scenarios.py, its own vehicle), the same episodes are
+flown twice: by the Python entrant as the bench flies it, and by its C export through ctypes
+(:class:`quad_gym.train.export.build.ExportedController`). The rotor commands must agree to a
+relative tolerance at every step both flew, and every bench metric of every episode within 1 %.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from quad_gym.baselines.rollout import run_episodes
+from quad_gym.bench.jobs import policy_env_kwargs, policy_interface
+from quad_gym.bench.scenarios import DEFAULT_SCENARIOS, SCENARIOS
+from quad_gym.train.inference.actor import ExactActor
+from quad_gym.train.export import export
+from quad_gym.train.export.build import compiler, exported_factory
+from quad_gym.train.export.exporter import resolve_entrant
+from quad_gym.train.inference.augment import augmenter_spec, wrap_actor
+from quad_gym.train.inference.policy import load_policy
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(compiler() is None, reason="no C compiler (cc or $CC) on this host")]
+
+#: (entrant, run, episodes per scenario, rotor tolerance, scenario -> looser tolerance).
+#: The issue's 1e-4 holds except where the law amplifies the float32 rounding of its inputs.
+#: "hard" (8 m/s wind, severe turbulence) drives rotors down to omega_min, where a relative error
+#: is largest: SE(3) differentiates R_d twice (x 1/dt^2; the Python law fed float32-rounded inputs
+#: deviates by 1.5e-3 from itself), AGDI's inverse divides by A A^T + nu. The learned policies'
+#: normalisation divides entries of tiny training variance (the fine error tanh(e / 5 cm), the
+#: rotation). Measured values: docs/deploy.md.
+CASES = [
+    ("pid", None, 1, 1e-4, {}),
+    ("se3", None, 1, 1e-4, {"hard": 3e-3}),
+    ("agdi", None, 1, 1e-4, {"hard": 2e-3}),
+    ("gdi", None, 1, 1e-4, {"hard": 4e-3}),
+    ("agdi_paper", None, 1, 1e-4, {"hard": 4e-3, "waypoints": 1e-2, "helix_paper": 3e-4}),
+    ("ppo_residual_agdi", "seed0", 1, 1e-4, {"hard": 5e-3}),
+    ("ppo_hover_fast", "seed0", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 6e-4}),
+    ("ppo_tracker", "seed250000000", 1, 1e-3, {"sensors_latency": 1.5e-2, "hard": 2e-3}),
+]
+#: Absolute floors of the 1 % metric check. chatter (mean |omega(t) - omega(t - dt)|) of a smooth
+#: flight is ~0.05 rad/s, and a few float32 ulps of omega per step (3e-5 rad/s each at 500 rad/s)
+#: move it by ~1e-3 rad/s; agdi_paper's limit cycle (no nu floor, docs/agdi.md) by more.
+METRIC_FLOOR = {"chatter": 2e-3, "chatter_steady": 2e-3}
+LIMIT_CYCLE_FLOOR = {"chatter": 0.05, "chatter_steady": 0.05}
+
+
+def _same_metrics(a: dict, b: dict, rtol=0.01, floors=METRIC_FLOOR) -> list:
+    """The records' differences beyond ``rtol``; not ``return``: the reward's action penalties
+    are those of the action interface flown (the policy's own, the export's ``rotors``)."""
+    bad = []
+    for key, va in a.items():
+        if key == "return":
+            continue
+        vb = b[key]
+        if isinstance(va, float) and isinstance(vb, float):
+            if math.isnan(va) and math.isnan(vb):
+                continue
+            if not abs(va - vb) <= max(rtol * abs(va), floors.get(key, 1e-6)):
+                bad.append((key, va, vb))
+        elif va != vb and key != "waypoint_closest":
+            bad.append((key, va, vb))
+    return bad
+
+
+@pytest.mark.parametrize("entrant,run,episodes,rtol,looser", CASES, ids=[c[0] for c in CASES])
+def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path, entrant, run, episodes, rtol, looser):
+    steps = 0
+    for name in DEFAULT_SCENARIOS:
+        sc = SCENARIOS[name]
+        kw, seeds = sc.env_kwargs(), sc.seeds(episodes)
+        vehicle = kw.get("vehicle", "x4_flyer")
+        out = tmp_path / f"{vehicle}"
+        if not out.exists():
+            export(entrant, "c", out, run=run, vehicle=vehicle)
+        opts = dict(skip=sc.skip, bound=sc.bound, waypoint_tolerance=sc.waypoint_tolerance, traces=("omega_cmd",))
+        ent = resolve_entrant(entrant, run)
+        if ent.controller is not None:
+            py = run_episodes(entrant, kw, seeds, **opts)
+        else:  # as the bench flies a policy: its interface on the scenario, the exact actor
+            pol = load_policy(ent.runs[0][0])
+            actor = wrap_actor(ExactActor(pol.actor_spec()), augmenter_spec(pol.config))
+            py = run_episodes(actor, policy_env_kwargs(policy_interface(pol.env_kwargs()), kw), seeds, **opts)
+        c = run_episodes(exported_factory(out, build_dir=tmp_path / "build"), kw, seeds, **opts)
+        for rec_py, rec_c in zip(py.records, c.records, strict=True):
+            floors = LIMIT_CYCLE_FLOOR if entrant == "agdi_paper" else METRIC_FLOOR
+            assert _same_metrics(rec_py, rec_c, floors=floors) == [], name
+        w_py, w_c = py.rollout.omega_cmd, c.rollout.omega_cmd
+        assert w_py.shape == w_c.shape
+        both = np.isfinite(w_py).all(-1) & np.isfinite(w_c).all(-1)
+        assert np.array_equal(both, np.isfinite(w_py).all(-1)), name  # the same steps were flown
+        rel = np.abs(w_c[both] - w_py[both]) / np.abs(w_py[both])
+        assert rel.max() < looser.get(name, rtol), (name, float(rel.max()))
+        steps += int(both.sum())
+    assert steps >= 10_000
+
+
+def test_bench_flies_an_export_like_its_python_entrant(tmp_path):
+    from quad_gym.bench.cli import main as bench_main
+    from quad_gym.bench.results import read_rows
+
+    export("pid", "c", tmp_path / "pid")
+    out = tmp_path / "bench"
+    assert bench_main(["--controllers", "pid", "--no-shipped", "--exported", str(tmp_path / "pid"), "--episodes", "2",
+                       "--scenarios", "hover_gusts,random_turbulence", "--workers", "1", "--no-plots",
+                       "--no-progress", "--out", str(out)]) == 0
+    rows = read_rows(out / "results.jsonl")
+    by = {(r["entrant"], r["scenario"], r["seed"]): r for r in rows}
+    exported = [r for r in rows if r["entrant"] == "pid@c"]
+    assert len(exported) == 4 and all(r["kind"] == "exported" for r in exported)
+    for r in exported:
+        assert _same_metrics(by[("pid", r["scenario"], r["seed"])]["metrics"], r["metrics"]) == []
+
+
+def test_onnx_equals_the_trained_torch_actor_for_every_shipped_run(tmp_path):
+    ort = pytest.importorskip("onnxruntime", reason="the 'export' extra (onnxruntime) is not installed")
+    pytest.importorskip("torch", reason="the 'rl' extra (torch) is not installed")
+    from quad_gym.train.export.exporter import SHIPPED_DIR
+
+    rng = np.random.default_rng(2)
+    for name in sorted(p.name for p in SHIPPED_DIR.iterdir() if p.is_dir()):
+        m = export(name, "onnx", tmp_path / name)
+        for r in m["runs"]:
+            pol = load_policy(SHIPPED_DIR / name / r["run"] if r["run"] else SHIPPED_DIR / name)
+            spec = pol.actor_spec()
+            obs = (rng.normal(size=(128, spec["obs_size"])) * 3 * spec["obs_scale"] + spec["obs_mean"]).astype(np.float32)
+            sess = ort.InferenceSession(str(tmp_path / name / r["folder"] / f"{r['prefix']}.onnx"))
+            got = sess.run(["action"], {"observation": obs})[0]
+            assert np.max(np.abs(got - pol.act(obs))) < 1e-5, (name, r["run"])
