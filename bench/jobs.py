@@ -17,6 +17,7 @@ import numpy as np
 from quad_gym.baselines.rollout import episode_record, policy_rollout, rollout
 from quad_gym.envs import layout as L
 from quad_gym.envs.batch import EnvConfig
+from quad_gym.train.export.build import factory_from_spec
 from quad_gym.train.inference.actor import ExactActor, PaddedActor
 from quad_gym.train.inference.augment import wrap_actor
 from quad_gym.train.inference.interface import POLICY_ENV_KEYS, policy_env_kwargs, policy_interface
@@ -123,8 +124,6 @@ def run_job(job: Job) -> dict:
         r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
         task_spec = EnvConfig(**kw).task
     elif ent.kind == "exported":  # a C export through ctypes (quad_gym.train.export.build)
-        from quad_gym.train.export.build import factory_from_spec
-
         r = rollout(factory_from_spec(ent.path), num_envs=len(job.seeds), seed=[int(s) for s in job.seeds], **env_kw)
         task_spec = EnvConfig(**env_kw).task
     else:

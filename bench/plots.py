@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +13,10 @@ import numpy as np
 from quad_gym.safe_io import save_figure
 from quad_gym.envs import layout as L
 
+from quad_gym import stats as A
+
+from .aggregate import RATES, _rate_ci, groups
+from .backends import _pool_worker_init  # Ctrl-C to the parent; exits with it
 from .report import METRICS, TIMING, group_colors
 from .scenarios import get_scenario
 
@@ -156,10 +162,6 @@ def _group_values(rows, runs, scenario, key, timing):
     """``(value, (lo, hi), per-run values)`` of one entrant group: the IQM (rates: the mean) over
     runs x episodes with its 95 % stratified-bootstrap CI (:mod:`bench.aggregate`'s estimators, seed
     0: deterministic), and each run's own statistic over its episodes; None without a finite value."""
-    from quad_gym.train import aggregate as A
-
-    from .aggregate import RATES
-
     if timing:  # wall-clock columns live under "timing"; score_matrix reads "metrics"
         rows = [dict(r, metrics=r.get("timing") or {}) for r in rows if r.get("scenario") == scenario]
     try:
@@ -171,8 +173,6 @@ def _group_values(rows, runs, scenario, key, timing):
     stat = "mean" if key in RATES or key == "success" else "iqm"
     value, lo, hi = A.interval_estimate(m, stat)  # as A.aggregate computes it, the one statistic drawn
     if key == "success":
-        from .aggregate import _rate_ci
-
         lo, hi = _rate_ci(m, (lo, hi))
     per_run = [float(np.nanmean(r)) if stat == "mean" else A.iqm(r) for r in m]
     if not np.isfinite(value):
@@ -188,8 +188,6 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
     """Per scenario (one panel each) one bar per entrant (a controller, a policy or a policy set): its
     IQM over runs x episodes (success: the mean rate), the 95 % CI as an error bar and each of its
     runs as a dot; an entrant's colour is the same in every plot (:func:`bench.report.group_colors`)."""
-    from .aggregate import groups
-
     grp = groups(plan)
     names = list(grp)
     S = len(plan.scenarios)
@@ -263,11 +261,6 @@ def make_plots(out, summary, plan, traces, progress=False, rows=None, workers=1)
             bar = None
     pool = future = None
     if helper:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        from .backends import _pool_worker_init  # Ctrl-C to the parent; exits with it
-
         pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"), initializer=_pool_worker_init)
         future = pool.submit(draw_plots, Path(out), helper, summary, light, traces, rows)
     try:

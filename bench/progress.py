@@ -40,7 +40,7 @@ class JobProgress:
         self._lock = threading.Lock()
         if bar and self.total_jobs:
             try:
-                from tqdm.auto import tqdm
+                from tqdm.auto import tqdm  # tqdm (optional): only for a live bar on a terminal
             except ImportError:
                 return
             self._bar = tqdm(total=self.total_eps, desc="bench", unit="ep", dynamic_ncols=True, leave=True,

@@ -26,7 +26,19 @@ import os
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
+
+from quad_gym import render
+from quad_gym.baselines.rollout import controller_names
+from quad_gym.train.inference.actor import ExactActor, PaddedActor, extract_actor
+from quad_gym.train.inference.augment import augmenter_spec, wrap_actor
+from quad_gym.train.inference.interface import policy_interface
+from quad_gym.train.inference.policy import load_policy
+from quad_gym.train.inference.sets import is_set, load_set
+
+from .plan import MODE_ONLY_KEYS, SHIPPED_DIR, discover_policies
+from .scenarios import EVAL_SEED_BASE, SCENARIOS, get_scenario
 
 __all__ = ["main", "build_parser", "resolve_entrant", "record", "VIDEO_SUFFIXES"]
 
@@ -35,8 +47,6 @@ VIDEO_SUFFIXES = {".gif": (("PIL",), "render"), ".mp4": (("imageio", "imageio_ff
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .scenarios import SCENARIOS
-
     p = argparse.ArgumentParser(prog="quad-gym record", description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("entrant", metavar="ENTRANT",
                    help="a registered controller, a shipped policy (a set's run: SET.RUN) or a policy folder, "
@@ -62,9 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_entrant(text: str, trust_pickle: bool = False):
     """``(label, env_kwargs, act)``: ``act(obs) -> action`` for one env, ``env_kwargs`` the entrant's
     interface settings (merged over the scenario's). Raises ValueError naming what is allowed."""
-    from quad_gym.baselines.rollout import controller_names
-
-    from .plan import SHIPPED_DIR, discover_policies
 
     if text in controller_names():
         zero = np.zeros(4, dtype=np.float32)
@@ -84,14 +91,6 @@ def resolve_entrant(text: str, trust_pickle: bool = False):
 
 
 def _policy(path: Path, label: str, trust_pickle: bool):
-    from quad_gym.train.actor import ExactActor, PaddedActor, extract_actor
-    from quad_gym.train.obs_integral import augmenter_spec, wrap_actor
-    from quad_gym.train.policy import load_policy
-    from quad_gym.train.sets import is_set, load_set
-
-    from .jobs import policy_interface
-    from .plan import MODE_ONLY_KEYS
-
     if is_set(path):
         path = load_set(path)[0][0]  # a set: its first run
     pol = load_policy(path, torch_threads=1, trust_pickle=trust_pickle)
@@ -121,10 +120,8 @@ def _check_output(out: Path) -> str:
 
 
 def _frames(env_kwargs, act, seed, seconds, every, scale, label):
-    import gymnasium as gym
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw  # pillow (the render extra): only when drawing frames
 
-    from quad_gym import render
 
     env = gym.make("QuadAGDI-v0", render_mode="rgb_array", **env_kwargs)
     obs, info = env.reset(seed=seed)
@@ -155,9 +152,8 @@ def _frames(env_kwargs, act, seed, seconds, every, scale, label):
 
 def _save(frames, path: Path, suffix: str, frame_ms: int) -> None:
     if suffix == ".gif":
-        from PIL import Image
+        from PIL import Image  # pillow (the render extra): only for a GIF
 
-        from quad_gym import render
 
         colors = [render._BG, (0, 0, 0), *render._COLORS.values()]  # the renderer's own colours: no dithering
         pal = Image.new("P", (1, 1))
@@ -166,7 +162,7 @@ def _save(frames, path: Path, suffix: str, frame_ms: int) -> None:
         q = [f.quantize(palette=pal, dither=Image.Dither.NONE) for f in frames]
         q[0].save(path, save_all=True, append_images=q[1:], duration=frame_ms, loop=0, optimize=True)
     else:
-        import imageio.v2 as imageio
+        import imageio.v2 as imageio  # imageio (the video extra): only for an MP4
 
         with imageio.get_writer(path, fps=1000.0 / frame_ms, macro_block_size=1) as writer:
             for f in frames:
@@ -176,8 +172,6 @@ def _save(frames, path: Path, suffix: str, frame_ms: int) -> None:
 def record(entrant: str, scenario: str, out, seconds: float = 6.0, seed=None, every: int = 5, scale: float = 0.5,
            trust_pickle: bool = False) -> dict:
     """Fly ``entrant`` on ``scenario`` and write the video ``out``; returns ``{"path", "frames", "bytes"}``."""
-    from .scenarios import EVAL_SEED_BASE, get_scenario
-
     out = Path(out)
     suffix = _check_output(out)
     sc = get_scenario(scenario)  # ValueError naming the known scenarios

@@ -71,6 +71,8 @@ class Targets:
 def _read(path: Path) -> dict:
     try:
         text = safe_io.read_bytes(path, "--targets file")  # a regular file, size-capped
+    except FileNotFoundError:
+        raise TargetsError(f"--targets: {path} is not a file") from None
     except (OSError, ValueError) as e:
         raise TargetsError(f"--targets: {e}") from None
     try:

@@ -98,7 +98,7 @@ def _warm_up_kernels():
     kernel.observe(b.state[0].copy(), b.task_params[0], 0.0, b.prev_action[0], np.zeros(3), b.limits, True, False,
                    np.zeros(b.obs_size, np.float32), np.zeros(L.INFO_SIZE))
     try:
-        from quad_gym.train.actor import mlp_forward
+        from quad_gym.train.inference.actor import mlp_forward
     except ImportError:  # the rl extra is not installed: no policy tests either
         return
     mlp_forward(np.zeros((1, 2)), np.zeros(6), np.array([[0, 2, 2, 1]], dtype=np.int64), np.empty((1, 2)))

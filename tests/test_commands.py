@@ -16,7 +16,7 @@ def _one_line(capsys, command):
     return err
 
 
-@pytest.mark.parametrize("command, words", [("select", "the following arguments are required: runs, --targets"),
+@pytest.mark.parametrize("command, words", [("select", "the following arguments are required: runs"),
                                             ("record", "the following arguments are required: ENTRANT")])
 def test_a_command_that_needs_arguments_says_so_in_one_line(command, words, capsys):
     with pytest.raises(SystemExit) as e:
@@ -43,7 +43,7 @@ def test_sweep_with_nothing_to_sweep_is_a_usage_error(capsys):
 
 def test_select_exits_1_for_a_result_and_2_for_bad_input(monkeypatch, capsys):
     pytest.importorskip("stable_baselines3")
-    from quad_gym.train import scenario_select as S
+    from quad_gym.bench import select as S
 
     def no_policy_qualifies(*a, **k):
         raise S.NoEligiblePolicyError("run r: every kept policy has a terminated episode on the selection episodes")

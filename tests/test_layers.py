@@ -27,7 +27,7 @@ LAYERS = {"quad_gym": 0, "quad_gym.baselines": 1, "quad_gym.train.inference": 2,
 INDEPENDENT = ("quad_gym.train", "quad_gym.bench")
 # Optional dependencies (extras) that a function may import late, so that importing quad_gym needs none of them.
 LAZY_OK = ("torch", "stable_baselines3", "ray", "matplotlib", "safetensors", "tqdm", "tensorboard", "PIL",
-           "onnx", "onnxruntime", "fcntl", "msvcrt")  # and the platform-only modules, imported where the platform has them
+           "onnx", "onnxruntime", "imageio", "fcntl", "msvcrt")  # and the platform-only modules, imported where the platform has them
 # The core keeps its deliberate late imports (PEP 562 attributes, the renderer, tomllib on 3.10, numba's
 # cache internals): they serve `import quad_gym`'s speed and name nothing above the core, which the
 # layers test checks. The rule below is for the layers built on it.

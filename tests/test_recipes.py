@@ -279,7 +279,7 @@ def _sha(path: Path) -> str:
 @pytest.mark.parametrize("name", R.recipe_names())
 def test_every_recipe_runs_end_to_end_at_tiny_scale(name, tmp_path):
     pytest.importorskip("stable_baselines3")
-    from quad_gym.train.policy import load_policy
+    from quad_gym.train.inference.policy import load_policy
 
     small = R.shrink(R.load_recipe(name), 512, length_cap=0.5, **TINY)
     out = tmp_path / name

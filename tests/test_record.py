@@ -79,7 +79,7 @@ def test_a_controller_flies_its_own_episode_as_the_zero_residual():
 def test_a_shipped_set_run_resolves_and_flies(tmp_path):
     pytest.importorskip("safetensors")
     from quad_gym.bench.plan import discover_policies
-    from quad_gym.train.sets import is_set, load_set
+    from quad_gym.train.inference.sets import is_set, load_set
 
     sets = [(p, n) for p, n in discover_policies() if is_set(p)]
     if not sets:

@@ -14,6 +14,9 @@ import math
 import shlex
 from pathlib import Path
 
+from .config import selection_score
+from .inference.sets import is_set, load_set
+
 __all__ = ["run_summary", "evaluations"]
 
 
@@ -32,8 +35,6 @@ def _metrics(row: dict) -> str:
 
 
 def _best(rows: list, run_dir: Path) -> dict:
-    from .checkpoint_select import selection_score
-
     try:
         cfg = json.loads((run_dir / "config.json").read_text())
     except (OSError, ValueError):
@@ -55,7 +56,6 @@ def _one_run(run_dir: Path) -> list[str]:
 def run_summary(run_dir) -> str:
     """The end-of-run summary of a run folder or a policy set folder (several lines)."""
     run_dir = Path(run_dir)
-    from .sets import is_set, load_set
 
     runs = [p for p, _ in load_set(run_dir)] if is_set(run_dir) else [run_dir]
     what = f"policy set of {len(runs)} runs" if is_set(run_dir) else "run"
