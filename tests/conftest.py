@@ -68,6 +68,7 @@ def _warm_up_kernels():
     from quad_gym.baselines import rollout as R
     from quad_gym.envs import kernel
     from quad_gym.envs import layout as L
+    from quad_gym.metrics import MetricStream
 
     env = gym.make("QuadAGDI-v0", task="random")
     env.reset(seed=0)
@@ -91,6 +92,12 @@ def _warm_up_kernels():
     dynamics.derivative(state, np.full(4, vehicle.hover_omega), np.zeros(3), p)
     dynamics.states_to_measured(state[None].copy(), np.empty((1, 12)))
     mixer.mix(np.zeros((1, 4)), p[None], np.empty((1, 4)), np.zeros(1, dtype=np.bool_))
+    mixer.mix_numpy(np.zeros(4), p)  # (its parameters are a read-only view: another signature)
+    stream = MetricStream(2, 0.01, (np.full(2, 100.0), np.full(2, 1200.0)), np.full(2, 600.0), np.full(2, 9.81),
+                          block=64, skip=0.5, steady_after=0.2, bound=2.0)
+    xyz = np.zeros((1, 2, 3))  # rows of (T, N, .) series, as the tests feed it
+    stream.add_row(0, np.ones((1, 2), dtype=np.bool_)[0], xyz[0], np.zeros((1, 2, 12))[0], xyz[0], xyz[0],
+                   np.full((1, 2, 4), 600.0)[0], np.zeros((1, 2))[0])
     task = tasks.make_task("helix").sample_params(0)
     tasks.reference_batch(np.stack([task, task]), np.zeros(2), np.empty((2, L.REF_SIZE)))
     wind.wind_series("moderate_turbulence", 0, 0.01, 4)
