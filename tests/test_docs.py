@@ -331,7 +331,7 @@ def test_every_command_and_option_the_docs_name_exists():
 
 
 @pytest.mark.parametrize("text, expect", [
-    ("See `scripts/residual_targets.py`.", {"path"}),
+    ("See `benchmarks/residual_targets.py`.", {"path"}),  # a research script that left the tree
     ("See [the guide](docs/nope.md).", {"path"}),
     ("`quad_gym.metrics.no_such_function`", {"module"}),
     ("`baselines.agdi.AGDI` works only from a checkout", {"module"}),
