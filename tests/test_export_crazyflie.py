@@ -18,7 +18,7 @@ from quad_gym.vehicle import make_vehicle
 APP = Path(__file__).resolve().parent.parent / "examples" / "crazyflie_app"
 #: The real Crazyflie's spin directions: its power distribution (power_distribution_quadrotor.c)
 #: speeds M2 and M4 up for a +z torque, so theirs is the +z reaction torque (quad_gym's spin +1).
-CF_VEHICLE = {"preset": "crazyflie2", "rotor_spin": [-1, 1, -1, 1]}
+CF_VEHICLE = "crazyflie2"  # the preset has the firmware's spin directions (M1 and M3 counter-clockwise)
 RATE = 500.0  # Hz, the firmware's ATTITUDE_RATE: 2 stabilizer ticks per step
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler (cc or $CC) on this host")

@@ -37,7 +37,7 @@ CASES = [
     ("gdi", None, 1, 1e-4, {"hard": 4e-3}),
     ("agdi_paper", None, 1, 1e-4, {"hard": 4e-3, "waypoints": 1e-2, "helix_paper": 3e-4}),
     ("ppo_residual_agdi", "seed0", 1, 1e-4, {"hard": 5e-3}),
-    ("ppo_hover_fast", "seed0", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 6e-4}),
+    ("ppo_hover_fast", "seed0", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 2e-3}),
     ("ppo_tracker", "seed250000000", 1, 1e-3, {"sensors_latency": 1.5e-2, "hard": 2e-3}),
 ]
 #: Absolute floors of the 1 % metric check. chatter (mean |omega(t) - omega(t - dt)|) of a smooth

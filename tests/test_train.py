@@ -234,7 +234,9 @@ def test_interrupt_saves_what_was_learned(tmp_path, monkeypatch):
 
     monkeypatch.setattr(T, "_callback_class", interrupting)
     cfg = _tiny(tmp_path, total_timesteps=2048)
-    assert T.main(["--config", _write(cfg, tmp_path / "cfg.json"), "--no-progress"]) == 130
+    from quad_gym.train.cli import main
+
+    assert main(["--config", _write(cfg, tmp_path / "cfg.json"), "--no-progress"]) == 130
     run = tmp_path / cfg.name
     info = json.loads((run / "run_info.json").read_text())
     assert info["status"] == "interrupted" and 0 < info["num_timesteps"] < 2048

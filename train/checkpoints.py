@@ -19,7 +19,7 @@ from .model import _algo_class
 from .inference.policy import warn_pickle
 from .inference.policy_format import algo_name, restore_obs_norm, save_policy_files
 from .run_folder import CHECKPOINT_BUFFER, CHECKPOINT_POLICY, CHECKPOINT_STATE, LEGACY_CHECKPOINT, NORM_FILE
-from .safe_state import load_state, save_state
+from . import safe_state  # called through the module: a test can fail its writes
 
 __all__ = ["save_policy", "training_state", "save_checkpoint", "restore_checkpoint"]
 
@@ -62,11 +62,11 @@ def save_checkpoint(model, env, run_dir: Path) -> None:
     a failed write (a full disk) leaves the previous checkpoint whole, never half of a new one."""
     with safe_io.atomic_folder(run_dir / "checkpoints", "checkpoint") as ck:
         save_policy_files(model, env, ck, prefix="last_", full_norm=True)
-        save_state(ck / CHECKPOINT_STATE, training_state(model))
+        safe_state.save_state(ck / CHECKPOINT_STATE, training_state(model))
         rb = getattr(model, "replay_buffer", None)
         if rb is not None:
             arrays = {k: getattr(rb, k) for k in _BUFFER_ARRAYS if getattr(rb, k, None) is not None}
-            save_state(ck / CHECKPOINT_BUFFER, {"pos": int(rb.pos), "full": bool(rb.full), "arrays": arrays})
+            safe_state.save_state(ck / CHECKPOINT_BUFFER, {"pos": int(rb.pos), "full": bool(rb.full), "arrays": arrays})
         safe_io.write_json(ck / "last.json", {"num_timesteps": int(model.num_timesteps), "time": time.time()},
                            "checkpoint")
 
@@ -91,7 +91,7 @@ def restore_checkpoint(model, env, ck: Path) -> None:
     weights = load(safe_io.read_bytes(ck / CHECKPOINT_POLICY, "checkpoint weights", safe_io.WEIGHTS_MAX_BYTES))
     model.policy.load_state_dict({k: th.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
     restore_obs_norm(env, safe_io.read_json(ck / f"last_{NORM_FILE}", "checkpoint normalisation file"))
-    st = load_state(ck / CHECKPOINT_STATE, as_torch=True)
+    st = safe_state.load_state(ck / CHECKPOINT_STATE, as_torch=True)
     if st["algo"] != algo_name(model):
         raise ValueError(f"--resume: checkpoint {ck} is of algorithm {st['algo']!r}, the config says "
                          f"{algo_name(model)!r}")
@@ -105,7 +105,7 @@ def restore_checkpoint(model, env, ck: Path) -> None:
     model._episode_num = int(st["episode_num"])
     rb = getattr(model, "replay_buffer", None)
     if rb is not None and (ck / CHECKPOINT_BUFFER).exists():
-        buf = load_state(ck / CHECKPOINT_BUFFER)
+        buf = safe_state.load_state(ck / CHECKPOINT_BUFFER)
         for k, a in buf["arrays"].items():
             if getattr(rb, k).shape != a.shape:
                 raise ValueError(f"--resume: replay buffer {k} in {ck} has shape {a.shape}, expected {getattr(rb, k).shape}")
