@@ -14,6 +14,7 @@ allowed only for the optional heavy dependencies (and platform-only modules), ea
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,6 +83,7 @@ def layer(mod: str):
     return best
 
 
+@functools.lru_cache(maxsize=1)  # one walk of the tree serves every test here
 def _graph():
     mods = modules()
     edges = {}
