@@ -319,6 +319,7 @@ def test_policies_run_next_to_controllers_and_a_broken_file_is_skipped(tiny_poli
                                                                                             "resid")])
 
 
+@pytest.mark.slow  # near the fast tier's 2 CPU-s guard on a fresh machine
 def test_shipped_policies_are_discovered(tiny_policies, tmp_path):
     root = tmp_path / "policies"
     root.mkdir()

@@ -229,6 +229,7 @@ def test_bootstrap_interval_level_is_honoured():
     assert abs(covered - reps * 0.5) <= 3.5 * sd + 0.05 * reps, covered
 
 
+@pytest.mark.slow  # near the fast tier's 2 CPU-s guard on a fresh machine
 def test_metric_stream_row_by_row_equals_blocks_bit_for_bit():
     """MetricStream fed one row at a time (add_row, folded every ``block`` rows) gives the
     same bits as the same rows in blocks of that size (add), and the episode_metrics values:

@@ -131,6 +131,7 @@ def fake_plugin(tmp_path, monkeypatch):
     sys.modules.pop("fake_quad_plugin", None)
 
 
+@pytest.mark.slow  # near the fast tier's 2 CPU-s guard on a fresh machine
 def test_a_third_party_distribution_adds_a_controller_and_a_command(fake_plugin, capsys):
     from quad_gym.baselines.rollout import controller_names, rollout
 

@@ -154,7 +154,8 @@ def test_crazyflie_matches_foerster_2015_and_the_bitcraze_firmware():
     def omega(cmd):  # eq 3.4, rad/s
         return 0.04076521 * cmd + 380.8359
 
-    hover_cmd = next(c for c in np.arange(1000.0, 65535.0, 0.01) if thrust(c) >= v.mass * v.g / 4)
+    cmds = np.linspace(1000.0, 65535.0, 2_000_001)  # the hover command, to 0.03 of a PWM step
+    hover_cmd = cmds[np.searchsorted(thrust(cmds), v.mass * v.g / 4)]
     assert v.b * omega(hover_cmd) ** 2 == pytest.approx(thrust(hover_cmd), rel=1e-5)  # trim: both maps
     assert v.b * v.omega_max**2 == pytest.approx(thrust(65535.0), rel=1e-12)  # full command: the ceiling
     assert v.max_thrust / (v.mass * v.g) == pytest.approx(2.326, abs=1e-3)
