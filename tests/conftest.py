@@ -61,10 +61,16 @@ def _warm_up_kernels():
     registered controller through the rollout (its kernel, the rollout's and the metric
     stream's), and the kernels unit tests call directly (dynamics, mixer, tasks, wind,
     observation, the float64 policy actor)."""
+    import importlib.metadata
+
     import gymnasium as gym
 
     import quad_gym
     from quad_gym import dynamics, mixer, tasks, wind
+
+    # The first scan of the installed distributions' metadata (entry points) reads every
+    # dist-info of a fresh venv from disk: seconds, paid here rather than by a plugin test.
+    importlib.metadata.entry_points()
     from quad_gym.baselines import rollout as R
     from quad_gym.envs import kernel
     from quad_gym.envs import layout as L

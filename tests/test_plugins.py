@@ -150,6 +150,7 @@ def test_a_third_party_distribution_adds_a_controller_and_a_command(fake_plugin,
     assert "fake-cmd" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # installs a fake distribution and rescans the metadata
 def test_cli_lists_the_commands_and_explains_a_missing_dependency(tmp_path, monkeypatch, capsys):
     assert cli.main([]) == 0
     out = capsys.readouterr().out
