@@ -13,15 +13,14 @@ TEXT = README.read_text(encoding="utf-8")
 BLOCKS = re.findall(r"^```python\n(.*?)^```", TEXT, re.S | re.M)
 INLINE_HELP = re.findall(r"`(help\([\w.]+\))`", TEXT)
 #: Blocks that train or fly a benchmark take more than a unit test's couple of seconds.
-SLOW = ("train(", "run_bench(")
 
 
 def test_the_readme_has_python_snippets():
     assert len(BLOCKS) >= 4 and INLINE_HELP
 
 
-@pytest.mark.parametrize("k", [pytest.param(k, marks=pytest.mark.slow) if any(w in b for w in SLOW) else k
-                               for k, b in enumerate(BLOCKS)])
+@pytest.mark.slow  # each snippet is a whole script (a 1024-env batch, flights, training, a bench)
+@pytest.mark.parametrize("k", range(len(BLOCKS)))
 def test_every_python_snippet_runs_as_a_script(k, tmp_path, monkeypatch, capsys):
     script = tmp_path / f"readme_block_{k + 1}.py"
     script.write_text(BLOCKS[k], encoding="utf-8")
