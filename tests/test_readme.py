@@ -12,7 +12,6 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 TEXT = README.read_text(encoding="utf-8")
 BLOCKS = re.findall(r"^```python\n(.*?)^```", TEXT, re.S | re.M)
 INLINE_HELP = re.findall(r"`(help\([\w.]+\))`", TEXT)
-#: Blocks that train or fly a benchmark take more than a unit test's couple of seconds.
 
 
 def test_the_readme_has_python_snippets():
