@@ -13,6 +13,7 @@ runs both.
   missed them) are listed at the end of the run.
 """
 
+import gc
 import os
 import time
 
@@ -126,6 +127,8 @@ def numba_warm_up(request):
     _compile_log.where = None
     t0 = time.perf_counter()
     _warm_up_kernels()
+    gc.collect()
+    gc.freeze()  # what the warm-up built stays: later full collections need not walk it
     total = time.perf_counter() - t0
     compiled = [(name, s) for where, name, s in _compile_log.events if where is None]
     spent = sum(s for _, s in compiled)
@@ -154,11 +157,28 @@ def _cpu_seconds() -> float:
     return time.process_time() + children.ru_utime + children.ru_stime
 
 
+# CPU seconds the interpreter spent in garbage collection: a full collection walks the whole
+# session's heap (numba's compiled kernels, torch once imported) and lands on whichever test
+# happens to allocate then, so the guard leaves it out of that test's time.
+_gc = {"cpu": 0.0, "start": None}
+
+
+def _gc_clock(phase, info):
+    if phase == "start":
+        _gc["start"] = time.process_time()
+    elif _gc["start"] is not None:
+        _gc["cpu"] += time.process_time() - _gc["start"]
+        _gc["start"] = None
+
+
+gc.callbacks.append(_gc_clock)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item):
-    t0 = _cpu_seconds()
+    t0, g0 = _cpu_seconds(), _gc["cpu"]
     yield
-    item._quad_gym_cpu_s = _cpu_seconds() - t0
+    item._quad_gym_cpu_s = _cpu_seconds() - t0 - (_gc["cpu"] - g0)
 
 
 @pytest.hookimpl(hookwrapper=True)
