@@ -29,6 +29,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from quad_gym.command_line import user_error
 from quad_gym import render
 from quad_gym.baselines.rollout import controller_names
 from quad_gym.train.inference.actor import ExactActor, PaddedActor, extract_actor
@@ -196,16 +197,8 @@ def main(argv=None) -> int:
     try:
         res = record(args.entrant, args.scenario, out, args.seconds, args.seed, args.every, args.scale,
                      args.trust_pickle)
-    except ModuleNotFoundError as e:  # a video backend that is not installed: the extra to install
-        if args.debug:
-            raise
-        print(f"quad-gym record: error: {e}", file=sys.stderr)
-        return 2
-    except (ValueError, FileNotFoundError) as e:
-        if args.debug:
-            raise
-        print(f"quad-gym record: error: {e}", file=sys.stderr)
-        return 2
+    except (ModuleNotFoundError, ValueError, FileNotFoundError) as e:  # a missing video backend names its extra
+        return user_error(f"quad-gym record: error: {e}", args.debug, code=2)
     print(f"{res['path']}: {res['frames']} frames, {res['bytes'] / 1e6:.2f} MB ({args.entrant} on {args.scenario}, "
           f"seed {res['seed']})")
     return 0

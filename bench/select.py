@@ -57,6 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_gym.command_line import user_error
 from quad_gym import safe_io
 from quad_gym.baselines.rollout import controller_names, run_episodes
 from quad_gym.safe_io import save_figure
@@ -436,15 +437,9 @@ def main(argv=None) -> int:
                         args.workers, progress=progress, since=args.since, survival=survival,
                         rank=args.rank)
     except (NoEligiblePolicyError, RuntimeError) as e:  # the selection ran: a failed run or an unmet target
-        if args.debug:
-            raise
-        print(f"quad-gym select: error: {e}", file=sys.stderr)
-        return 1
+        return user_error(f"quad-gym select: error: {e}", args.debug, code=1)
     except (ValueError, FileNotFoundError) as e:
-        if args.debug:
-            raise
-        print(f"quad-gym select: error: {e}", file=sys.stderr)
-        return 2
+        return user_error(f"quad-gym select: error: {e}", args.debug, code=2)
     print(format_selection(chosen))
     return 0
 

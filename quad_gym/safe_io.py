@@ -89,15 +89,7 @@ def open_regular(path, what: str = "file", follow: bool = True) -> int:
         if os.path.isdir(path):
             raise UnsafePathError(f"{what} {path} is a folder, not a regular file") from None
         raise UnsafePathError(f"cannot open {what} {path}: {e.strerror or e}") from None
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode):
-        os.close(fd)
-        raise UnsafePathError(f"{what} {path} is {_kind(st.st_mode)}, not a regular file")
-    if _NONBLOCK:
-        import fcntl
-
-        fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~_NONBLOCK)
-    return fd
+    return _regular_blocking(fd, lambda kind: f"{what} {path} is {kind}, not a regular file")
 
 
 def read_bytes(path, what: str = "file", cap: int = JSON_MAX_BYTES, follow: bool = True) -> bytes:
@@ -255,10 +247,16 @@ def _open_nofollow(path: Path, flags: int, what: str) -> int:
         if os.path.islink(path):
             raise UnsafePathError(f"cannot write {what} {path}: it is a symbolic link (not followed)") from None
         raise
+    return _regular_blocking(fd, lambda kind: f"cannot write {what} {path}: it is {kind}, not a regular file")
+
+
+def _regular_blocking(fd: int, refusal) -> int:
+    """``fd`` if it is a regular file, made blocking again (it was opened non-blocking so that a
+    FIFO cannot hang the open); else it is closed and :class:`UnsafePathError` ``refusal(kind)`` raised."""
     st = os.fstat(fd)
     if not stat.S_ISREG(st.st_mode):
         os.close(fd)
-        raise UnsafePathError(f"cannot write {what} {path}: it is {_kind(st.st_mode)}, not a regular file")
+        raise UnsafePathError(refusal(_kind(st.st_mode)))
     if _NONBLOCK:
         import fcntl
 

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from quad_gym import plugins, safe_io
+from quad_gym.command_line import user_error
 
 from .config import ALGORITHMS, SECTIONS, TrainConfig, load_config
 from .inference.policy import TRUST_PICKLE_HELP
@@ -221,10 +222,7 @@ def _recipe(args) -> int:
         print(f"quad-gym train: interrupted; the same command resumes --recipe {recipe.name}", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - one line for users; --debug shows the traceback
-        if args.debug:
-            raise
-        print(f"quad-gym train: error: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+        return user_error(f"quad-gym train: error: {type(e).__name__}: {e}", args.debug, code=1)
     print(f"saved the set to {out}")
     return 0
 
@@ -274,15 +272,9 @@ def main(argv=None) -> int:
         print(f"quad-gym train: interrupted; saved to {Path(config.output_dir) / config.name}", file=sys.stderr)
         return 130
     except (FileExistsError, FileNotFoundError, safe_io.UnsafePathError) as e:
-        if args.debug:
-            raise
-        print(f"quad-gym train: error: {e}", file=sys.stderr)
-        return 2
+        return user_error(f"quad-gym train: error: {e}", args.debug)
     except Exception as e:  # noqa: BLE001 - one line for users; --debug shows the traceback
-        if args.debug:
-            raise
-        print(f"quad-gym train: error: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+        return user_error(f"quad-gym train: error: {type(e).__name__}: {e}", args.debug, code=1)
     print(run_summary(run_dir))  # final and best validation, where the policy is, the bench command
     return 0
 
