@@ -136,6 +136,18 @@ def test_labelled_parts_let_one_task_appear_twice():
         TrainConfig(task="random+random@hard", task_env={"random@calm": hard})
 
 
+def test_a_part_of_a_mix_may_fly_sensors_and_latency_alone():
+    real = {"sensors": "mocap", "latency": {"measurement": [0.008, 0.024], "actuation": [0.0, 0.008]}}
+    c = TrainConfig(task="helix+helix@real", num_envs=4, task_env={"helix@real": real})
+    clean, sensed = c.env_kwargs_list()
+    assert "sensors" not in clean and "latency" not in clean
+    assert sensed["sensors"] == "mocap" and sensed["latency"] == real["latency"]
+    with pytest.raises(ValueError, match="sensors"):  # the env's own check, per part
+        TrainConfig(task="helix+helix@real", num_envs=4, task_env={"helix@real": {"sensors": "radar"}})
+    with pytest.raises(ValueError, match="task_env"):
+        TrainConfig(task="helix+helix@real", num_envs=4, task_env={"helix@real": {"vehicle": "crazyflie2"}})
+
+
 def test_cli_init_policy_flag(source, tmp_path):
     from quad_gym.train.cli import main
 

@@ -37,7 +37,8 @@ __all__ = ["TrainConfig", "SECTIONS", "ALGORITHMS", "VALIDATION_SEED_BASE", "TES
            "selection_score", "best_row"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
-TASK_ENV_KEYS = ("wind", "randomize", "initial_noise", "episode_length")
+# Per-part settings of a mix; sensors and latency let one part train on the real vehicle's measurements.
+TASK_ENV_KEYS = ("wind", "randomize", "initial_noise", "episode_length", "sensors", "latency")
 VALIDATION_SEED_BASE = 1_000_000_000
 TEST_SEED_BASE = 2_000_000_000
 # How a run ranks its validation evaluations (TrainConfig.select_by; selection_score below).
