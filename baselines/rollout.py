@@ -44,6 +44,7 @@ from quad_gym.envs.batch import EnvConfig
 from .scenario_batch import _RESET_CACHE, ScenarioBatch  # noqa: F401 - _RESET_CACHE: the tests clear it here
 
 __all__ = ["Rollout", "Episodes", "EpisodeRecorder", "metric_stream", "run_episodes", "episode_record", "rollout", "policy_rollout",
+           "fly_side_by_side",
            "make_controller", "controller_names", "controller_class", "is_controller"]
 
 
@@ -548,6 +549,15 @@ def rollout(controller="agdi", num_envs: int = 1, seed=0, controller_kwargs=None
     return _fly(controller, env_kwargs, seeds, series=ALL_SERIES if record else (), initial_state=initial_state,
                 controller_kwargs=controller_kwargs, record_attrs=record_attrs if record else (),
                 stop_early=not record, controller=True)
+
+
+def fly_side_by_side(entrant, env_kwargs: list, seeds: list, *, controller: bool) -> Rollout:
+    """Full time series of groups of episodes flown as one batch: ``env_kwargs[g]`` with the seeds
+    ``seeds[g]`` (a list per group; every group on the same vehicle and control rate), by a
+    controller (``controller=True``: a name, class, factory or instance) or an ``act(obs)`` policy.
+    Episode ``n`` of group ``g`` is column ``sum(len(seeds[:g])) + n``, bit for bit what it would be
+    flown alone (the bench's lag check flies the same seeds twice this way)."""
+    return _fly(entrant, list(env_kwargs), [list(s) for s in seeds], series=ALL_SERIES, controller=controller)
 
 
 def policy_rollout(act, seeds, env_kwargs: dict, initial_state=None) -> Rollout:

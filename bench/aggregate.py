@@ -19,6 +19,7 @@ and ``profile_<scenario>.png``. Bootstrap seed 0, 2000 replicates: deterministic
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -27,11 +28,12 @@ import numpy as np
 
 from quad_gym import safe_io
 from quad_gym import stats as A
+from quad_gym.flyable import FLYABLE, run_verdict
 from quad_gym.stats import wilson_ci
 
 from .colors import colors_for_groups
 
-__all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS"]
+__all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS", "flyable_of_rows"]
 
 RATES = ("success", "terminated")
 
@@ -55,13 +57,39 @@ def groups(plan) -> dict:
     return out
 
 
+#: The per-episode metrics the flyable verdict reads (``position_rmse_lag`` / ``terminated_lag``: the lag check).
+FLYABLE_KEYS = ("saturation", "high_frequency", "position_rmse", "position_rmse_lag", "terminated", "terminated_lag")
+
+
+def flyable_of_rows(rows, thresholds=FLYABLE) -> dict | None:
+    """One run's flyable figures (:func:`quad_gym.flyable.run_verdict`) from its rows on one scenario;
+    None when the rows have no lag check (``--no-lag-check``) or there are none."""
+    ms = [r.get("metrics") or {} for r in rows]
+    if not ms or any(m.get("position_rmse_lag", "missing") == "missing" for m in ms):
+        return None
+    col = {k: np.array([np.nan if m.get(k) is None else float(m[k]) for m in ms]) for k in FLYABLE_KEYS}
+    return run_verdict(col["saturation"], col["high_frequency"], col["position_rmse"], col["position_rmse_lag"],
+                       col["terminated"] > 0, col["terminated_lag"] > 0, thresholds)
+
+
+def _flyable_runs(rows, runs, scenario, thresholds=FLYABLE) -> dict | None:
+    """``{"runs": {run: figures}, "count": flyable runs, "of": runs}`` or None (no lag check)."""
+    per = {}
+    for run in runs:
+        v = flyable_of_rows([r for r in rows if r.get("scenario") == scenario and r.get("entrant") == run], thresholds)
+        if v is None:
+            return None
+        per[run] = v
+    return {"runs": per, "count": sum(v["flyable"] for v in per.values()), "of": len(per)}
+
+
 def _profile_scores(rows, runs, scenario) -> np.ndarray:
     m, _ = A.score_matrix(rows, "position_rmse", runs, scenario)
     t, _ = A.score_matrix(rows, "terminated", runs, scenario)
     return np.where(t > 0, np.inf, m)
 
 
-def aggregate_rows(rows, plan, reps: int = A.DEFAULT_REPS) -> dict:
+def aggregate_rows(rows, plan, reps: int = A.DEFAULT_REPS, flyable=FLYABLE) -> dict:
     """``{scenario: {group: {"runs", "episodes", metric: aggregate(...)}, "profile": ...}}``."""
     out: dict = {}
     grp = groups(plan)
@@ -77,6 +105,7 @@ def aggregate_rows(rows, plan, reps: int = A.DEFAULT_REPS) -> dict:
                     if key in RATES:
                         item[key]["mean_ci95"] = _rate_ci(m, item[key]["mean_ci95"])
                 item["episodes"] = len(eps)
+                item["flyable"] = _flyable_runs(rows, runs, sname, flyable)
                 prof = _profile_scores(rows, runs, sname)
             except ValueError:  # no episode flown by every run (a skipped or partial entrant)
                 continue
@@ -110,7 +139,7 @@ def _c(a: dict, stat: str, digits: int = 3) -> str:
     return f"{f(p)} [{f(lo)}, {f(hi)}]"
 
 
-def format_aggregate(agg: dict) -> str:
+def format_aggregate(agg: dict, flyable=FLYABLE) -> str:
     """The table: per scenario, one line per entrant group."""
     lines = ["Aggregates over runs x episodes (IQM and mean, 95 % stratified bootstrap CI; runs: per-run mean"
              " min / median / max)"]
@@ -121,24 +150,52 @@ def format_aggregate(agg: dict) -> str:
         lines.append(f"{sname}")
         w = max(len(g) for g in per) + 2
         lines.append(f"{'entrant':<{w}}{'runs':>5}{'eps':>5}  {'RMSE IQM':<30}{'RMSE mean':<30}{'RMSE per run':<28}"
-                     f"{'success':<20}{'terminated':<20}{'chatter IQM':<24}")
+                     f"{'worst run':<11}{'flyable':<9}{'success':<20}{'terminated':<20}{'chatter IQM':<24}")
         for g, it in per.items():
             sp = it["position_rmse"]["spread"]
             runs = f"{sp['min']:.3g} / {sp['median']:.3g} / {sp['max']:.3g}" if it["position_rmse"]["runs"] > 1 else "-"
             lines.append(f"{g:<{w}}{len(it['runs']):>5}{it['episodes']:>5}  {_c(it['position_rmse'], 'iqm'):<30}"
-                         f"{_c(it['position_rmse'], 'mean'):<30}{runs:<28}{_c(it['success'], 'mean', 2):<20}"
+                         f"{_c(it['position_rmse'], 'mean'):<30}{runs:<28}{sp['max']:<11.3g}{_fly_cell(it):<9}"
+                         f"{_c(it['success'], 'mean', 2):<20}"
                          f"{_c(it['terminated'], 'mean', 2):<20}{_c(it['chatter'], 'iqm'):<24}")
+    lines += ["", "worst run: the largest per-run mean RMSE. flyable k/n: runs with saturation <= "
+              f"{flyable.saturation:.0%}, rotor-command power above 20 Hz <= {flyable.high_frequency:.0%} and RMSE with "
+              f"an unmodelled 30 ms motor lag <= {flyable.lag_sensitivity:g}x their RMSE without (quad_gym.flyable; "
+              "docs/benchmark.md, \"Flyable\")."]
+    lines += _flyable_section(agg)
     return "\n".join(lines)
 
 
-def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_REPS) -> dict:
+def _fly_cell(item) -> str:
+    f = item.get("flyable")
+    return "-" if f is None else f"{f['count']}/{f['of']}"
+
+
+def _flyable_section(agg: dict) -> list:
+    """Per scenario and run: the three flyable figures, and which bound a non-flyable run misses."""
+    out = []
+    for sname, per in agg.items():
+        rows = [(run, v) for it in per.values() if it.get("flyable") for run, v in it["flyable"]["runs"].items()]
+        if not rows:
+            continue
+        out += ["", f"{sname}: flyable figures per run (saturation, power above 20 Hz, RMSE with 30 ms lag / without)"]
+        w = max(len(r) for r, _ in rows) + 2
+        for run, v in rows:
+            missed = [k for k in ("saturation", "high_frequency", "lag_sensitivity") if not v[k + "_ok"]]
+            out.append(f"  {run:<{w}}sat {v['saturation']:7.1%}   hf {v['high_frequency']:7.2%}   lag "
+                       f"{v['lag_sensitivity']:6.3g}x   " + ("flyable" if v["flyable"] else "NOT flyable: " + ", ".join(missed)))
+    return out
+
+
+def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_REPS, flyable=FLYABLE) -> dict:
     """Compute and write ``aggregate.json``, ``aggregate.txt`` and the profile plots; returns
     ``{"aggregate": ..., "table": ..., "plots": [...]}``."""
     out = Path(out)
-    agg = aggregate_rows(rows, plan, reps=reps)
-    table = format_aggregate(agg)
+    agg = aggregate_rows(rows, plan, reps=reps, flyable=flyable)
+    table = format_aggregate(agg, flyable)
     safe_io.write_text(out / "aggregate.txt", table + "\n", "aggregate table")
-    safe_io.write_text(out / "aggregate.json", _dumps({"groups": groups(plan), "reps": reps, "seed": 0, "scenarios": agg}),
+    safe_io.write_text(out / "aggregate.json", _dumps({"groups": groups(plan), "reps": reps, "seed": 0,
+                                                    "flyable_thresholds": dataclasses.asdict(flyable), "scenarios": agg}),
                        "aggregate file")
     written = []
     if plots:

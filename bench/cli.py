@@ -15,6 +15,7 @@ import signal
 import threading
 
 from quad_gym.baselines.rollout import controller_names
+from quad_gym.flyable import FLYABLE, parse_thresholds
 from quad_gym.safe_io import UnsafePathError
 from quad_gym.vehicle import VEHICLE_PRESETS
 from quad_gym.train.inference.policy import TRUST_PICKLE_HELP
@@ -143,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a TOML or JSON file of per-scenario bounds on each learned entrant's IQM ratio to AGDI's "
                         "(position_rmse, position_max, chatter) and on its rates (max_terminated, min_success); "
                         "writes OUT/targets.txt and exits 1 when a target is unmet (docs/benchmark.md)")
+    p.add_argument("--flyable", default=None, metavar="KEY=VALUE,...",
+                   help="bounds of the flyable verdict, any of saturation (share of steps at a rotor limit, "
+                        f"default {FLYABLE.saturation:g}), high_frequency (share of rotor-command power above 20 Hz, "
+                        f"default {FLYABLE.high_frequency:g}) and lag_sensitivity (RMSE with a 30 ms motor lag / "
+                        f"without, default {FLYABLE.lag_sensitivity:g}); docs/benchmark.md, 'Flyable'")
     p.add_argument("--no-plots", action="store_true", help="write report.md without the PNG plots")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress: neither the live bar (on a terminal) nor the line per job (otherwise)")
@@ -162,6 +168,7 @@ def main(argv=None) -> int:
         scenarios = on_vehicle(scenarios, args.vehicle)
         policies = [parse_policy_arg(t) for t in args.policy]
         targets = load_targets(args.targets, scenarios) if args.targets else None
+        flyable = parse_thresholds(args.flyable) if args.flyable is not None else FLYABLE
         for module in args.allow_import:
             if not all(part.isidentifier() for part in module.split(".")):
                 raise ValueError(f"--allow-import {module!r}: expected a module name such as 'my_pkg.controllers'")
@@ -196,7 +203,7 @@ def main(argv=None) -> int:
                         command=command.strip(), log=lambda m: print(m, file=sys.stderr, flush=True),
                         trust_pickle=args.trust_pickle, skip_broken=args.skip_broken, checkpoint=args.checkpoint,
                         targets=targets, allow_imports=tuple(args.allow_import),
-                        job_lines=not args.no_progress and not terminal, exported=args.exported)
+                        job_lines=not args.no_progress and not terminal, exported=args.exported, flyable=flyable)
     except StopRun as e:
         print(f"quad-gym bench: {e}; the finished episodes are in {Path(args.out) / RESULTS_FILE} "
               "(rerun the same command to resume)", file=sys.stderr)

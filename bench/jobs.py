@@ -14,9 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quad_gym.baselines.rollout import episode_record, policy_rollout, rollout
+from quad_gym.baselines.rollout import episode_record, fly_side_by_side
 from quad_gym.envs import layout as L
 from quad_gym.envs.batch import EnvConfig
+from quad_gym.flyable import high_frequency_share, lag_overrides
+from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN
 from quad_gym.train.export.build import factory_from_spec
 from quad_gym.train.inference.actor import ExactActor, PaddedActor
 from quad_gym.train.inference.augment import wrap_actor
@@ -73,7 +75,7 @@ class Job:
         if self.length_cap is not None:
             length = min(length, self.length_cap)
         per_step = 1.5 if self.entrant.kind == "policy" else 1.0
-        return length * per_step * (0.5 + len(self.seeds) / 16)
+        return length * per_step * (0.5 + 2 * len(self.seeds) / 16)  # x 2: the lag check
 
 
 _POLICY_CACHE: dict = {}
@@ -98,17 +100,26 @@ def cap_tag(cap) -> str:
     return "" if cap is None else f"-cap{float(cap):g}"
 
 
+def _lag_twin(env_kw: dict) -> dict:
+    """The lag check's env settings: ``env_kw`` with the unmodelled 30 ms motor lag
+    (:func:`quad_gym.flyable.lag_overrides`) on top of its own plant overrides."""
+    cfg = EnvConfig(**env_kw)
+    return dict(env_kw, plant_overrides={**dict(cfg.plant_overrides), **lag_overrides(cfg.vehicle)})
+
+
 def run_job(job: Job) -> dict:
-    """Fly a job's episodes as one batch; returns ``{"rows": [...], "traces": [...]}``."""
+    """Fly a job's episodes as one batch, with the same episodes flown beside them under an
+    unmodelled 30 ms motor lag (the flyable verdict's lag check, :mod:`quad_gym.flyable`); returns
+    ``{"rows": [...], "traces": [...]}``."""
     sc = get_scenario(job.scenario)
     env_kw = sc.env_kwargs(job.full)
     if job.length_cap is not None:
         env_kw["episode_length"] = min(env_kw["episode_length"], float(job.length_cap))
     t0 = time.perf_counter()
     ent = job.entrant
+    seeds = [int(s) for s in job.seeds]
     if ent.kind == "controller":
-        r = rollout(ent.name, num_envs=len(job.seeds), seed=[int(s) for s in job.seeds], **env_kw)
-        task_spec = EnvConfig(**env_kw).task
+        entrant, kw = ent.name, env_kw
     elif ent.kind == "policy":
         kw = policy_env_kwargs(job.policy_env, env_kw)
         if job.actor is not None:
@@ -120,16 +131,17 @@ def run_job(job: Job) -> dict:
                 kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
-
-        r = policy_rollout(wrap_actor(actor, job.obs_augment), job.seeds, kw)
-        task_spec = EnvConfig(**kw).task
+        entrant = wrap_actor(actor, job.obs_augment)
     elif ent.kind == "exported":  # a C export through ctypes (quad_gym.train.export.build)
-        r = rollout(factory_from_spec(ent.path), num_envs=len(job.seeds), seed=[int(s) for s in job.seeds], **env_kw)
-        task_spec = EnvConfig(**env_kw).task
+        entrant, kw = factory_from_spec(ent.path), env_kw
     else:
         raise ValueError(f"unknown entrant kind {ent.kind!r}")
+    groups = [kw, _lag_twin(kw)]
+    r = fly_side_by_side(entrant, groups, [seeds, seeds], controller=ent.kind != "policy")
+    task_spec = EnvConfig(**kw).task
     wall = time.perf_counter() - t0
     n_env = len(job.seeds)
+    n_flown = 2 * n_env
     dt = float(r.t[1] - r.t[0]) if len(r.t) > 1 else 0.01
     stride_e = max(1, int(round(ERROR_TRACE_DT / dt)))
     stride_p = max(1, int(round(PATH_TRACE_DT / dt)))
@@ -138,15 +150,18 @@ def run_job(job: Job) -> dict:
     rows, traces = [], []
     for n, (e, seed) in enumerate(zip(job.episodes, job.seeds)):
         m = episode_row(sc, r, n, task_spec)
+        ep = r.episode(n)
+        m["high_frequency"] = high_frequency_share(np.clip(ep["omega_cmd"], *_limits(r, n)), dt)
+        lag = episode_row(sc, r, n + n_env, task_spec)  # the same episode with the motor lag
+        m["position_rmse_lag"], m["terminated_lag"] = lag["position_rmse"], lag["terminated"]
         rows.append({
             "scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id, "kind": ent.kind,
             "episode": int(e), "seed": int(seed), "full": bool(job.full),
             "metrics": clean(m),
-            "timing": {"compute_us_per_step": clean(r.compute_time / n_env * 1e6),
-                       "job_wall_s": round(wall, 4), "job_episodes": n_env},
+            "timing": {"compute_us_per_step": clean(r.compute_time / n_flown * 1e6),
+                       "job_wall_s": round(wall, 4), "job_episodes": n_flown},
             "versions": vers,
         })
-        ep = r.episode(n)
         err = np.linalg.norm(ep["measured"][:, L.MEAS_POS] - ep["reference"][:, L.REF_POS], axis=1)
         tr = {"scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id,
               "episode": int(e), "seed": int(seed), "dt": dt * stride_e, "error": round_list(err[::stride_e]),
@@ -157,3 +172,9 @@ def run_job(job: Job) -> dict:
             tr["ref"] = round_list(ep["reference"][::stride_p, 0:3], 3)
         traces.append(tr)
     return {"rows": rows, "traces": traces}
+
+
+def _limits(r, n: int) -> tuple:
+    """Episode ``n``'s rotor limits (its plant's; what the env clips commands to)."""
+    p = r.params_true[n]
+    return p[P_OMEGA_MIN], p[P_OMEGA_MAX]

@@ -23,10 +23,11 @@ import numba
 
 from quad_gym import safe_io
 from quad_gym.envs.kernel import REASONS
+from quad_gym.flyable import FLYABLE
 from quad_gym.stats import bootstrap_ci, rate_ci
 import quad_gym
 
-from .aggregate import groups
+from .aggregate import flyable_of_rows, groups
 from .colors import colors_for_groups, entrant_colors
 from .html_report import write_html_report
 from .scenarios import get_scenario
@@ -60,7 +61,7 @@ def _f(v) -> float:
 # ---------------------------------------------------------------------------------------
 # Aggregation
 # ---------------------------------------------------------------------------------------
-def aggregate(rows, plan) -> list:
+def aggregate(rows, plan, flyable=FLYABLE) -> list:
     """One dict per (scenario, entrant) of the plan, in plan order (skipped entrants too)."""
     by = {}
     for r in rows:
@@ -90,6 +91,7 @@ def aggregate(rows, plan) -> list:
             item["termination_times"] = [float(r["metrics"]["duration"]) for r in rs
                                          if r["metrics"].get("termination", "none") != "none"]
             item["crashes"] = sum(reasons.values())
+            item["flyable"] = flyable_of_rows(rs, flyable) if rs else None
             item["crash_rate"] = rate_ci([r["metrics"].get("termination", "none") != "none" for r in rs])
             if rs and "waypoints_total" in rs[0]["metrics"]:
                 item["waypoints"] = (sum(int(r["metrics"]["waypoints_reached"]) for r in rs),
@@ -200,7 +202,7 @@ def format_table(summary, plan) -> str:
     """Plain aligned text, one block per scenario (means [95 % CI])."""
     scale = {k: s for k, _, _, s, _ in METRICS}
     lines = []
-    heads = ["entrant", "n", "term."] + [h for _, h, _ in _TABLE_COLS] + ["compute us*"]
+    heads = ["entrant", "n", "term."] + [h for _, h, _ in _TABLE_COLS] + ["hf %", "lag x", "flyable", "compute us*"]
     for sname in plan.scenarios:
         items = [it for it in summary if it["scenario"] == sname]
         body = []
@@ -211,6 +213,7 @@ def format_table(summary, plan) -> str:
             row = [it["entrant"], str(it["n"]), str(it["crashes"])]
             for key, _, ci in _TABLE_COLS:
                 row.append(_cell(it["metrics"][key], scale[key], ci))
+            row += _flyable_cells(it.get("flyable"))
             row.append(_cell(it["timing"]["compute_us_per_step"], 1.0, False))
             body.append(row)
         widths = [max(len(h), *(len(r[i]) for r in body if len(r) > i and len(r) == len(heads))) if body else len(h)
@@ -228,6 +231,14 @@ def format_table(summary, plan) -> str:
                  "bounds). att RMSE: geodesic angle to the attitude the reference implies (thrust along a_ref + g e_z, reference yaw). att cmd: to the attitude the inner loop was commanded (learned policies command none: —). effort: mean (omega/omega_hover)^2. sat: steps with a rotor at a limit. "
                  "* compute time per control step per env, wall clock (varies run to run).")
     return "\n".join(lines)
+
+
+def _flyable_cells(f) -> list:
+    """The table's hf %, lag x and flyable cells of one entrant (``-``: no lag check)."""
+    if f is None:
+        return ["-", "-", "-"]
+    lag = f["lag_sensitivity"]
+    return [_num(f["high_frequency"], 100.0), "inf" if lag == math.inf else _num(lag), "yes" if f["flyable"] else "NO"]
 
 
 def _g(v) -> str:

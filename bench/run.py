@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from quad_gym import safe_io
+from quad_gym.flyable import FLYABLE
 from quad_gym.baselines.rollout import controller_names
 
 from .targets import check_against_plan
@@ -39,7 +40,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               backend="local", workers=1, ray_address=None, resume=True, stop_after=None, progress=True,
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
               skip_broken=False, checkpoint="final", targets=None, allow_imports=(), job_lines=False,
-              exported=()) -> dict:
+              exported=(), flyable=FLYABLE) -> dict:
     """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
@@ -54,7 +55,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     ``job_lines``: one ``log`` line per finished job (:mod:`bench.progress`). Lines of ``results.jsonl`` that
     are unreadable, mistyped or fail their checksum are skipped, counted and flown again; valid rows are always
     kept. ``allow_imports``: modules a policy's config may name as its reference controller (files name
-    registered controllers only otherwise; ``--allow-import``)."""
+    registered controllers only otherwise; ``--allow-import``). ``flyable``: the bounds of the flyable
+    verdict (:class:`quad_gym.flyable.FlyableThresholds`; ``--flyable``)."""
     out = Path(out)
     results_path, traces_path = out / RESULTS_FILE, out / TRACES_FILE
     if not resume:
@@ -132,14 +134,14 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     rows = sorted(uniq.values(), key=lambda r: (plan.scenarios.index(r["scenario"]), r["entrant"], r["seed"]))
     t_jobs = time.perf_counter() - t_start - t_plan
 
-    summary = R.aggregate(rows, plan)
+    summary = R.aggregate(rows, plan, flyable)
     table = R.format_table(summary, plan)
     safe_io.write_text(out / "table.txt", table + "\n", "bench table")
     R.write_summary_csv(out / "summary.csv", summary, plan)
     result = {"plan": plan, "rows": rows, "summary": summary, "errors": errors, "table": table, "out": out,
               "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}
 
-    agg = write_aggregates(out, rows, plan, plots=report and plots)
+    agg = write_aggregates(out, rows, plan, plots=report and plots, flyable=flyable)
     result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
     if targets is not None:
 
