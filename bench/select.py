@@ -20,7 +20,9 @@ episodes, metrics and IQM) and keeps, per run, the one that meets the targets be
 * ``score`` = ``max(ratio / bound)`` over the targets, the chatter bounds and the survival
   targets: below 1 means every target is met on these episodes, and the score says by how much
   the worst one is missed or met;
-* a policy with a terminated episode on a target or chatter scenario is not eligible; among the
+* a policy with a terminated episode on a target or chatter scenario, or not flyable
+  (:mod:`quad_gym.flyable`: saturation, power above 20 Hz, lag sensitivity) on any of the
+  scenarios, is not eligible; among the
   others the lowest score wins, ties the earlier step (``--rank misses``: the fewest targets
   missed, then the lowest sum of ``ln(part)`` over the missed ones, how far they are missed in
   log units);
@@ -142,6 +144,9 @@ def _ratios(scenarios: dict, entrant: str, reference: str, targets: dict, chatte
     out.update({f"chatter:{s}": r(s, "chatter") for s in chatter})
     out.update({f"survival:{s}": 1.0 - scenarios[s][entrant]["terminated"]["mean"] for s in survival})
     out["terminated"] = sum(scenarios[s][entrant]["terminated"]["mean"] for s in {*targets, *chatter})
+    # flyable (quad_gym.flyable) on every scenario it is judged on; rows without the lag check count as flyable
+    out["unflyable"] = sorted(s for s in {*targets, *chatter, *survival}
+                              if (scenarios[s][entrant].get("flyable") or {"count": 1, "of": 1})["count"] < 1)
     return out
 
 
@@ -210,21 +215,21 @@ def select(runs, targets: dict, chatter: dict | None = None, reference: str = "a
         for step, _ in kept[name]:
             r = _ratios(agg, f"{name}@{step}", reference, targets, chatter, survival)
             parts = score_parts(r, targets, chatter, survival)
-            eligible = r["terminated"] == 0
+            eligible = r["terminated"] == 0 and not r["unflyable"]
             r["score"] = max(parts) if eligible else math.inf
             r["missed"], r["shortfall"] = misses(parts) if eligible else (math.inf, math.inf)
             rows.append({"timesteps": step, **r})
         by = (lambda r: (r["score"],)) if rank == "worst" else (lambda r: (r["missed"], r["shortfall"], r["score"]))
         best = min(rows, key=lambda r: (*by(r), r["timesteps"]))  # ties keep the earlier step
         if not math.isfinite(best["score"]):
-            raise NoEligiblePolicyError(f"run {run}: every kept policy has a terminated episode on the selection "
-                                        "episodes")
+            raise NoEligiblePolicyError(f"run {run}: every kept policy has a terminated episode or is not flyable "
+                                        "(quad_gym.flyable) on the selection episodes")
         _copy_selected(dict(kept[name])[best["timesteps"]], run)
         doc = {"selected_timesteps": best["timesteps"], "selected": best, "candidates": rows, "reference": reference,
                "targets": targets, "chatter": chatter, "survival": survival, "episodes": episodes, "seed": seed,
                "length_cap": length_cap, "since": since, "rank": rank, "bench": str(out),
                "rule": RANKS[rank] + ", among the policies with no terminated episode on a target or chatter "
-                       "scenario; ties: earlier step"}
+                       "scenario and flyable on every selection scenario; ties: earlier step"}
         safe_io.write_json(run / SELECTION_FILE, clean(doc), "selection file", indent=2)  # inf score -> null
         chosen[name] = doc
     plot_selection(chosen, out / "selection.png")

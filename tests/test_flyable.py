@@ -139,3 +139,17 @@ def test_the_aggregate_counts_flyable_runs_and_names_the_bound_a_run_misses():
     strict = aggregate_rows(rows, plan, reps=50, flyable=FlyableThresholds(lag_sensitivity=1.05))
     assert strict["hover_gusts"]["s"]["flyable"]["count"] == 1  # r0's 1.1 now misses; r2's 0.11 / 0.3 does not
     assert flyable_of_rows([{"metrics": {"saturation": 0.0}}]) is None  # rows without the lag check
+
+
+def test_selection_counts_a_checkpoint_unflyable_on_any_of_its_scenarios():
+    from quad_gym.bench.select import _ratios
+
+    def item(rmse, flyable):
+        return {"position_rmse": {"iqm": rmse}, "chatter": {"iqm": 1.0}, "terminated": {"mean": 0.0},
+                "flyable": {"count": int(flyable), "of": 1}}
+
+    agg = {"hover_gusts": {"agdi": item(0.02, True), "p@1": item(0.01, True), "p@2": item(0.005, True)},
+           "waypoints": {"agdi": item(0.01, True), "p@1": item(0.01, True), "p@2": item(0.005, False)}}
+    args = ({"hover_gusts": 1.05}, {"waypoints": 2.0}, {})
+    assert _ratios(agg, "p@1", "agdi", *args)["unflyable"] == []
+    assert _ratios(agg, "p@2", "agdi", *args)["unflyable"] == ["waypoints"]  # a chatter scenario counts too
