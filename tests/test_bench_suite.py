@@ -16,6 +16,7 @@ QUIET = dict(progress=False, plots=False, shipped=False, log=lambda m: None)
 
 
 def _spy(monkeypatch):
+    """The keyword arguments ``quad-gym bench`` hands to ``run_bench``, which is stopped before it flies."""
     seen = {}
 
     def spy(out, **kw):

@@ -86,14 +86,8 @@ def test_demo_short_episode_has_a_metric_window(capsys):
 
 def test_bench_progress_is_off_without_a_terminal(monkeypatch, tmp_path):
     import quad_gym.bench.cli as C
+    from test_bench_suite import _spy
 
-    seen = {}
-
-    def spy(out, **kw):
-        seen.update(kw)
-        raise KeyboardInterrupt  # stop before flying anything
-
-    monkeypatch.setattr(C, "run_bench", spy)
-    monkeypatch.setattr("sys.stdout", io.StringIO())
+    seen = _spy(monkeypatch)
     assert C.main(["--out", str(tmp_path), "--controllers", "agdi", "--no-shipped"]) == 130
     assert seen["progress"] is False

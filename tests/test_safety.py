@@ -20,14 +20,7 @@ pytest.importorskip("stable_baselines3")
 from quad_gym.train.config import TrainConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = dict(task="hover", wind="none", randomize="none", initial_noise=0.2, episode_length=0.5,
-            total_timesteps=256, num_envs=4, n_steps=32, batch_size=64, n_epochs=1,
-            buffer_size=2000, learning_starts=64, gradient_steps=1, eval_freq=128, eval_episodes=2,
-            checkpoint_freq=128, progress_bar=False, tensorboard=False, net_arch=[16, 16])
-
-
-def _tiny(out, **kw):
-    return TrainConfig(**{**TINY, "output_dir": str(out), **kw})
+from test_train import _tiny  # noqa: E402  (the tiny, fast training run)
 
 
 class _Payload:

@@ -127,6 +127,16 @@ def test_held_observations_and_infos_are_never_overwritten(mode):
 # --- the numba cache fence ----------------------------------------------------------------
 
 
+def _fenced_locators(module) -> list:
+    """The cache locators of ``module``'s own cached kernels, each checked to be the package's fence."""
+    kernels = [v for v in vars(module).values() if hasattr(v, "_cache") and hasattr(v._cache, "_impl")
+               and v.py_func.__module__ == module.__name__]
+    assert kernels, module
+    for k in kernels:
+        assert isinstance(k._cache._impl.locator, _numba_cache.PackageCacheLocator), (module, k)
+    return [k._cache._impl.locator for k in kernels]
+
+
 def test_every_cached_kernel_of_the_package_is_fenced():
     qg = Path(quad_gym.__file__).resolve().parent
     for delayed in (False, True):  # the step kernel with and without latency (kernel.STEP_KERNELS)
@@ -148,12 +158,7 @@ def test_every_cached_kernel_of_the_package_is_fenced():
     from quad_gym import dynamics, metric_kernels
 
     for module in (kernel, dynamics, metric_kernels):
-        kernels = [v for v in vars(module).values() if hasattr(v, "_cache") and hasattr(v._cache, "_impl")
-                   and v.py_func.__module__ == module.__name__]
-        assert kernels, module
-        for k in kernels:
-            locator = k._cache._impl.locator
-            assert isinstance(locator, _numba_cache.PackageCacheLocator), (module, k)
+        for locator in _fenced_locators(module):
             assert Path(module.__file__).resolve() in {Path(p) for p in locator.sources()}
     advance = {Path(p).relative_to(qg).as_posix() for p in dynamics.advance_block._cache._impl.locator.sources()}
     assert advance == {"dynamics.py", "envs/layout.py", "vehicle.py", "presets.py"}  # vehicle.py imports presets.py
@@ -168,12 +173,7 @@ def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():
     qg = str(Path(quad_gym.__file__).resolve().parent)
     bl = str(Path(agdi.__file__).resolve().parent)
     for module in (agdi, pid, se3):
-        kernels = [v for v in vars(module).values() if hasattr(v, "_cache") and hasattr(v._cache, "_impl")
-                   and v.py_func.__module__ == module.__name__]
-        assert kernels, module
-        for k in kernels:
-            locator = k._cache._impl.locator
-            assert isinstance(locator, _numba_cache.PackageCacheLocator), (module, k)
+        for locator in _fenced_locators(module):
             assert locator.stamp_dirs == (bl, qg)
             sources = set(locator.sources())
             for path in (module.__file__, Path(bl) / "mixer.py", Path(qg) / "mixer.py", Path(qg) / "vehicle.py"):
