@@ -13,8 +13,9 @@ and a performance
 profile per scenario (fraction of episodes with position RMSE <= tau, terminated episodes
 counted as never below any tau), one plot per scenario.
 
-Outputs in the bench folder: ``aggregate.json`` (everything), ``aggregate.txt`` (the table)
-and ``profile_<scenario>.png``. Bootstrap seed 0, 2000 replicates: deterministic.
+Outputs in the bench folder: ``aggregate.json`` (everything), ``aggregate.txt`` (the table),
+``ranking.md`` (the README's table: IQMs, an entrant credited on a scenario only where all its runs are
+flyable) and ``profile_<scenario>.png``. Bootstrap seed 0, 2000 replicates: deterministic.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from quad_gym.stats import wilson_ci
 
 from .colors import colors_for_groups
 
-__all__ = ["groups", "aggregate_rows", "format_aggregate", "write_aggregates", "METRICS", "flyable_of_rows"]
+__all__ = ["groups", "aggregate_rows", "format_aggregate", "format_ranking", "write_aggregates", "METRICS", "flyable_of_rows"]
 
 RATES = ("success", "terminated")
 
@@ -166,6 +167,43 @@ def format_aggregate(agg: dict, flyable=FLYABLE) -> str:
     return "\n".join(lines)
 
 
+def format_ranking(agg: dict) -> str:
+    """``ranking.md``: position-RMSE IQM per entrant (rows) and scenario (columns), crediting an entrant
+    on a scenario only where every run is flyable: a run that is not strikes its entrant's value
+    through, with the count of flyable runs; the lowest credited value per scenario is bold."""
+    scen = [s for s, per in agg.items() if per]
+    entrants = list(dict.fromkeys(g for s in scen for g in agg[s]))
+    best = {}
+    for s in scen:
+        credited = [it["position_rmse"]["iqm"] for it in agg[s].values() if _credited(it)]
+        best[s] = min(credited) if credited else None
+    lines = ["| entrant | runs | " + " | ".join(f"`{s}`" for s in scen) + " |",
+             "|---|---|" + "---|" * len(scen)]
+    for g in entrants:
+        runs = next(len(agg[s][g]["runs"]) for s in scen if g in agg[s])
+        cells = []
+        for s in scen:
+            it = agg[s].get(g)
+            if it is None:
+                cells.append("")
+                continue
+            v = it["position_rmse"]["iqm"]
+            text = f"{v:.3g}" if math.isfinite(v) else "inf"
+            if not _credited(it):
+                f = it.get("flyable")
+                text = f"~~{text}~~ " + ("no lag check" if f is None else f"{f['count']}/{f['of']}")
+            elif v == best[s]:
+                text = f"**{text}**"
+            cells.append(text)
+        lines.append(f"| `{g}` | {runs} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _credited(item) -> bool:
+    f = item.get("flyable")
+    return f is not None and f["count"] == f["of"]
+
+
 def _fly_cell(item) -> str:
     f = item.get("flyable")
     return "-" if f is None else f"{f['count']}/{f['of']}"
@@ -194,6 +232,7 @@ def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_
     agg = aggregate_rows(rows, plan, reps=reps, flyable=flyable)
     table = format_aggregate(agg, flyable)
     safe_io.write_text(out / "aggregate.txt", table + "\n", "aggregate table")
+    safe_io.write_text(out / "ranking.md", format_ranking(agg) + "\n", "ranking table")
     safe_io.write_text(out / "aggregate.json", _dumps({"groups": groups(plan), "reps": reps, "seed": 0,
                                                     "flyable_thresholds": dataclasses.asdict(flyable), "scenarios": agg}),
                        "aggregate file")

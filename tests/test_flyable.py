@@ -153,3 +153,15 @@ def test_selection_counts_a_checkpoint_unflyable_on_any_of_its_scenarios():
     args = ({"hover_gusts": 1.05}, {"waypoints": 2.0}, {})
     assert _ratios(agg, "p@1", "agdi", *args)["unflyable"] == []
     assert _ratios(agg, "p@2", "agdi", *args)["unflyable"] == ["waypoints"]  # a chatter scenario counts too
+
+
+def test_the_ranking_credits_only_entrants_whose_runs_are_all_flyable():
+    from quad_gym.bench.aggregate import format_ranking
+
+    def item(iqm, count, of):
+        return {"runs": ["r"] * of, "position_rmse": {"iqm": iqm}, "flyable": {"count": count, "of": of}}
+
+    agg = {"hover_gusts": {"agdi": item(0.02, 1, 1), "fast": item(0.01, 4, 5), "smooth": item(0.015, 5, 5)}}
+    rows = {line.split("|")[1].strip(): line for line in format_ranking(agg).splitlines()[2:]}
+    assert "~~0.01~~ 4/5" in rows["`fast`"]  # the lowest value is not credited: one run is not flyable
+    assert "**0.015**" in rows["`smooth`"] and "**" not in rows["`agdi`"]
