@@ -12,7 +12,9 @@ validation, saving) is the time to a flying policy. The stopped policy is then t
 once on ``--test-episodes`` (default 100) held-out test episodes (seeds ``TEST_SEED_BASE +
 k``): the validation conditions (hover, paper wind, start offsets up to 0.1 m, 10 s), RMSE
 over the whole episode (start transient included).
-Target: 0 crashes and RMSE <= 0.10 m, in <= 60 s (median over the seeds).
+Each stopped policy also flies the bench's ``hover_gusts`` (its held-out seeds, ``--flyable-episodes``
+episodes, with the bench's lag check) for the flyable verdict (:mod:`quad_gym.flyable`).
+Target (issue 31): on every seed 0 crashes, RMSE <= 0.10 m and flyable, in <= 15 s (median over the seeds).
 
 Before the timed runs it imports torch and stable-baselines3 and builds, steps and validates
 a small copy of the config once (numba compiles its kernels on their first use in a fresh
@@ -43,7 +45,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-TARGET_S = 60.0
+TARGET_S = 15.0
 TARGET_RMSE = 0.10
 
 
@@ -74,7 +76,17 @@ def startup(cfg) -> dict:
     return {"import_s": round(t1 - t0, 2), "numba_warmup_s": round(time.perf_counter() - t1, 2)}
 
 
-def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict], dict]:
+def flyable_verdicts(set_dir: Path, episodes: int, out: Path) -> dict:
+    """``{run: flyable figures}`` of the set's runs on the bench's ``hover_gusts`` (held-out seeds)."""
+    from quad_gym.bench.run import run_bench
+
+    run_bench(out, scenarios=("hover_gusts",), controllers=[], policies=[(set_dir, "set")], shipped=False,
+              episodes=episodes, progress=False, plots=False, report=False, resume=False, log=lambda *a: None)
+    agg = json.loads((out / "aggregate.json").read_text())["scenarios"]["hover_gusts"]["set"]["flyable"]
+    return {run.split(".", 1)[1]: v for run, v in agg["runs"].items()}
+
+
+def run_seeds_timed(n: int, runs: Path, test_episodes: int, flyable_episodes: int) -> tuple[list[dict], dict]:
     """Train the preset's set of ``n`` runs (``quad-gym train --preset hover-fast --seeds n``:
     independent seeds, disjoint training episodes) timing each ``train()`` call, then test each."""
     from quad_gym.train.config import TEST_SEED_BASE, TrainConfig
@@ -98,6 +110,7 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
     started = startup(cfg)
     set_dir = train_set(cfg, n, overwrite=True, train_fn=timed)
     meta = json.loads((set_dir / "set.json").read_text())
+    verdicts = flyable_verdicts(set_dir, flyable_episodes, runs / "flyable_bench")
     results = []
     for seed, name in zip(meta["seeds"], meta["runs"]):
         run = set_dir / name
@@ -114,10 +127,15 @@ def run_seeds_timed(n: int, runs: Path, test_episodes: int) -> tuple[list[dict],
             "env_steps": info.get("num_timesteps"), "status": info.get("status"),
             "test": {"episodes": test_episodes, "crashes": s["crashes"], "position_rmse": s["position_rmse"],
                      "position_rmse_ci95": s["position_rmse_ci95"]},
-            "met": bool(s["crashes"] == 0 and s["position_rmse"] <= TARGET_RMSE),
+            "flyable": verdicts[name],
+            "met": bool(s["crashes"] == 0 and s["position_rmse"] <= TARGET_RMSE and verdicts[name]["flyable"]),
             "curve": [{"wall_s": r["wall_s"], "timesteps": int(r["timesteps"]), "crash_rate": r["crash_rate"],
                        "position_rmse": r["position_rmse"]} for r in curve]})
     return results, started
+
+
+def _ratio(v) -> str:
+    return "inf" if v is None else f"{v:.3g}"  # aggregate.json writes an infinite lag sensitivity as null
 
 
 def plot(results: list[dict], path: Path) -> None:
@@ -150,22 +168,25 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, default=3, help="number of seeded runs (default 3; the median is over them)")
     p.add_argument("--test-episodes", type=int, default=100)
+    p.add_argument("--flyable-episodes", type=int, default=32, help="hover_gusts episodes of the flyable verdict")
     p.add_argument("--runs", default="runs/time_to_hover", help="where the run folders go")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args(argv)
     load0 = os.getloadavg()
-    results, started = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes)
+    results, started = run_seeds_timed(args.seeds, Path(args.runs), args.test_episodes, args.flyable_episodes)
     med = statistics.median(r["wall_s"] for r in results)
     print(f"startup once per process (not in the runs): imports {started['import_s']:.1f} s, numba kernels "
           f"{started['numba_warmup_s']:.1f} s (compiled on a fresh checkout, else loaded from the cache)")
-    print(f"{'seed':>6} {'wall s':>8} {'CPU s':>7} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}")
+    print(f"{'seed':>6} {'wall s':>8} {'CPU s':>7} {'env steps':>10} {'status':>18} {'crashes':>8} {'test RMSE m':>12}"
+          f" {'sat %':>6} {'hf %':>6} {'lag x':>6} {'flyable':>8}")
     for r in results:
-        t = r["test"]
+        t, f = r["test"], r["flyable"]
         print(f"{r['seed']:>6} {r['wall_s']:>8.1f} {r['cpu_s']:>7.1f} {r['env_steps']:>10} {r['status']:>18} "
-              f"{t['crashes']:>4}/{t['episodes']:<3} {t['position_rmse']:>12.4f}")
+              f"{t['crashes']:>4}/{t['episodes']:<3} {t['position_rmse']:>12.4f} {100 * f['saturation']:>6.2f} "
+              f"{100 * f['high_frequency']:>6.3f} {_ratio(f['lag_sensitivity']):>6} {'yes' if f['flyable'] else 'NO':>8}")
     all_met = all(r["met"] for r in results)
     print(f"median wall clock {med:.1f} s (target <= {TARGET_S:.0f} s: {'met' if med <= TARGET_S else 'missed'}); "
-          f"test target (0 crashes, RMSE <= {TARGET_RMSE} m) {'met' if all_met else 'missed'} by "
+          f"test target (0 crashes, RMSE <= {TARGET_RMSE} m, flyable) {'met' if all_met else 'missed'} by "
           f"{sum(r['met'] for r in results)}/{len(results)} seeds")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,7 @@
 
 ``hover-fast`` -- time to a flying policy (benchmarks/time_to_hover.py measures it)
     PPO from scratch on the hover task under the paper's wind (``"paper"``: 3 m/s mean,
-    1 m/s gust, Dryden turbulence), nominal plant, random start offsets
+    1 m/s gust, Dryden turbulence), nominal plant with a random motor lag, random start offsets
     (``initial_noise=0.3``). Learning stops at the first validation evaluation (16
     episodes of 10 s on the validation seeds, start offsets up to 0.1 m) with no crash and
     position RMSE <= 0.08 m (``stop_rmse``; the target on the test seeds is <= 0.10 m, with
@@ -16,7 +16,10 @@
     pushes a memoryless policy into; short 5 s episodes; many small PPO iterations
     (128 envs x 32 steps, 4 epochs of 1024-minibatches); and an 80 ms low-pass on the
     actions (``action_time_constant=0.08``), without which the learned thrust and
-    torques switch bang-bang (~150 rad/s of rotor chatter per step, against ~1 with it).
+    torques switch bang-bang (~150 rad/s of rotor chatter per step, against ~1 with it); and
+    motors that lag by 0 to 40 ms per episode (``randomize={"motor_tau": ("abs", 0, 0.04)}``),
+    without which the policies lean on thrust that appears at once and lose 1.7-3x their
+    accuracy when the motors lag 30 ms (not flyable, :mod:`quad_gym.flyable`; docs/experiments.md).
 """
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ __all__ = ["PRESETS", "preset"]
 
 PRESETS: dict[str, dict] = {
     "hover-fast": dict(
-        algo="ppo", task="hover", wind="paper", randomize="none", initial_noise=0.3, episode_length=5.0,
+        algo="ppo", task="hover", wind="paper", randomize={"motor_tau": ["abs", 0.0, 0.04]}, initial_noise=0.3,
+        episode_length=5.0,
         action_mode="wrench", total_timesteps=3_000_000, num_envs=128, n_steps=32, batch_size=1024, n_epochs=4,
         learning_rate=3e-3, gamma=0.98, use_sde=True, sde_sample_freq=4, log_std_init=-2.0, action_bias="hover",
         obs_error_integral=0.5, action_time_constant=0.08,
