@@ -189,6 +189,11 @@ class EpisodeRecorder:
         self.record_state(k + 1, info)
         if self.just_done.any():
             self.record_state(k + 1, info["final_info"], self.just_done)
+        if "guard_triggers" in info:  # residual_guard: the episode's trigger count so far (Rollout.extras)
+            g = self.extras.setdefault("guard_triggers", np.zeros(self.alive.shape))
+            g[k + 1] = info["guard_triggers"]
+            if self.just_done.any():
+                g[k + 1, self.just_done] = info["final_info"]["guard_triggers"][self.just_done]
         if "reward" in self.keep:
             self.rec["reward"][k + 1] = reward
         self.alive[k + 1] = self.running

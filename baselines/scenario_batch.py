@@ -104,6 +104,8 @@ class ScenarioBatch:
             return infos[0]
         keys = ("measured", "position", "velocity", "euler", "body_rates", "reference_vector", "rotor_speeds", "wind",
                 "termination", "termination_code")
+        if all("guard_triggers" in inf for inf in infos):  # every group guarded (residual_guard)
+            keys += ("guard_triggers",)
         out = {k: np.concatenate([inf[k] for inf in infos]) for k in keys}
         if dones is not None and any(d.any() for d in dones):
             out["final_info"] = {k: np.concatenate([inf.get("final_info", inf)[k] for inf in infos]) for k in keys}

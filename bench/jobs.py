@@ -20,7 +20,7 @@ from quad_gym.envs.batch import EnvConfig
 from quad_gym.train.export.build import factory_from_spec
 from quad_gym.train.inference.actor import ExactActor, PaddedActor
 from quad_gym.train.inference.augment import wrap_actor
-from quad_gym.train.inference.interface import POLICY_ENV_KEYS, policy_env_kwargs, policy_interface
+from quad_gym.train.inference.interface import POLICY_ENV_KEYS, policy_env_kwargs, policy_interface, with_residual_guard
 from quad_gym.train.inference.policy import load_policy
 
 from .results import clean, round_list, versions
@@ -118,6 +118,7 @@ def run_job(job: Job) -> dict:
             actor = PaddedActor(pol.act, pol.observation_size)
             if job.policy_env is None:
                 kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
+        kw = with_residual_guard(kw)  # a residual entrant flies with the guard (its default envelope)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
 
@@ -138,6 +139,8 @@ def run_job(job: Job) -> dict:
     rows, traces = [], []
     for n, (e, seed) in enumerate(zip(job.episodes, job.seeds)):
         m = episode_row(sc, r, n, task_spec)
+        if "guard_triggers" in r.extras:  # a guarded residual entrant: its episode's trigger count
+            m["guard_triggers"] = int(np.nanmax(r.extras["guard_triggers"][:, n]))
         rows.append({
             "scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id, "kind": ent.kind,
             "episode": int(e), "seed": int(seed), "full": bool(job.full),

@@ -123,6 +123,8 @@ class TrainConfig:
     action_time_constant: float = _f(0.0, "env", "the env's action low-pass time constant (0: off)", "s")
     action_filter_order: int = _f(1, "env", "low-pass stages of action_time_constant each, 1 or 2 "
                                   "(2: the env observes stage 1)")
+    action_rate_limit: float = _f(0.0, "env", "the env's action rate limit after the low-pass: the most the "
+                                  "applied action moves per second (0: off)", "1/s")
     initial_noise: float = _f(0.0, "env", "initial-state noise scale")
     episode_length: float | None = _f(None, "env", "training episode length (None: the task's)", "s")
     task_env: dict = _f(None, "env", "per part of a mix: env settings that differ from the fields above, "
@@ -257,7 +259,7 @@ class TrainConfig:
                 bad(name, "must be a number > 0")
         for name in ("ent_coef", "action_noise", "tracking_reward", "chatter_penalty", "residual_penalty",
                      "obs_error_integral", "obs_fine_error", "smooth_temporal", "smooth_spatial",
-                     "mean_action_penalty"):
+                     "mean_action_penalty", "action_rate_limit"):
             v = getattr(self, name)
             if not _is_num(v) or v < 0:
                 bad(name, "must be a number >= 0")
@@ -342,7 +344,8 @@ class TrainConfig:
             bad("env_options", "must be a dict of QuadAGDI-v0 keyword arguments")
         clash = set(self.env_options) & {"task", "task_options", "wind", "randomize", "action_mode",
                                          "reference_controller", "residual_scale", "residual_accel_scale", "initial_noise",
-                                         "episode_length", "action_time_constant", "action_filter_order"}
+                                         "episode_length", "action_time_constant", "action_filter_order",
+                                         "action_rate_limit"}
         if clash:
             bad("env_options", f"must not repeat fields of TrainConfig {sorted(clash)}")
         r = self.resolved_values()
@@ -413,6 +416,8 @@ class TrainConfig:
             kw["action_time_constant"] = self.action_time_constant
         if self.action_filter_order != 1:
             kw["action_filter_order"] = self.action_filter_order
+        if self.action_rate_limit:  # only when on, like the low-pass
+            kw["action_rate_limit"] = self.action_rate_limit
         return kw
 
     def env_kwargs_list(self) -> list[dict]:

@@ -24,6 +24,7 @@ from . import kernel
 from . import layout as L
 from .info import INFO_FORMATS, info_views
 from .reference_controller import compute_masked, compute_peek, load_controller
+from .residual_guard import ResidualGuard, make_residual_guard
 
 __all__ = ["EnvConfig", "QuadBatch", "DEFAULT_REFERENCE_CONTROLLER", "UnknownArgumentError", "ResetError"]
 
@@ -102,6 +103,8 @@ class EnvConfig:
     action_filter_order: int = 1
     rate_gain: float | tuple = 20.0
     rate_limits: float | tuple = (6.0, 6.0, 3.0)
+    action_rate_limit: float = 0.0
+    residual_guard: ResidualGuard | dict | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -172,6 +175,15 @@ class EnvConfig:
         set_("action_filter_order", int(order))
         if order == 2 and self.action_time_constant == 0:
             raise ValueError("action_filter_order=2 needs action_time_constant > 0 s (the time constant of each stage)")
+        set_("action_rate_limit", _positive("action_rate_limit", self.action_rate_limit, allow_zero=True,
+                                             unit=" action units/s"))
+        try:
+            set_("residual_guard", make_residual_guard(self.residual_guard))
+        except TypeError as e:
+            raise ValueError(f"residual_guard: {e}") from None
+        if self.residual_guard is not None and self.action_mode not in ("residual", "residual_accel"):
+            raise ValueError("residual_guard hands control back to the reference controller: it needs action_mode "
+                             f"'residual' or 'residual_accel', got {self.action_mode!r}")
         # The rate loop's gain is bounded by the control rate (see _rate_triple), so it is checked
         # against it in "rates" mode only; elsewhere the loop does not run, and a setting that is
         # not the default would be silently ignored: an error instead.
@@ -230,6 +242,11 @@ class EnvConfig:
         tau = self.action_time_constant
         return math.exp(-self.dt / tau) if tau > 0 else 0.0
 
+    @property
+    def guard_hold_steps(self) -> int:
+        """``residual_guard``'s hold time in control steps (at least the triggering one)."""
+        return max(1, math.ceil(self.residual_guard.hold_s * self.control_rate - 1e-9)) if self.residual_guard else 0
+
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
         """``EnvConfig(**kwargs)``, with an unknown keyword an :class:`UnknownArgumentError` naming it."""
@@ -267,6 +284,7 @@ class EnvConfig:
         cfg[L.CFG_FILTER_STAGE_INDEX] = self.base_observation_size
         cfg[L.CFG_RATE_GAIN] = self.rate_gain
         cfg[L.CFG_RATE_LIMIT] = self.rate_limits
+        cfg[L.CFG_ACTION_MAX_STEP] = self.action_rate_limit * self.dt
         return cfg
 
     @property
@@ -347,22 +365,67 @@ class QuadBatch:
         self.hover_action = self._hover_action()
         self._allocate_draws()
         self.controller = None
+        self.guard = config.residual_guard
+        self.guard_hold = np.zeros(n, dtype=np.int64)  # steps the guard still holds the residual at zero
         if self.mode in (kernel.MODE_RESIDUAL, kernel.MODE_RESIDUAL_ACCEL):
             self.controller = load_controller(config.reference_controller, config.vehicle, self.dt, n)
 
     def applied_actions(self, clipped: np.ndarray) -> np.ndarray:
-        """The actions the next step applies for the clipped actions ``clipped`` (N, 4): the
-        low-pass ``alpha * prev_action + (1 - alpha) * clipped`` when
-        ``action_time_constant > 0`` (with ``action_filter_order=2`` its input is first
-        ``alpha * filter_stage + (1 - alpha) * clipped``; the step kernel's arithmetic, bit
-        for bit), else ``clipped`` itself. After the step they are ``prev_action`` and the observation's
-        previous-action entries."""
+        """The actions the next step applies for the clipped actions ``clipped`` (N, 4), the
+        step kernel's arithmetic bit for bit: the low-pass ``alpha * prev_action + (1 - alpha)
+        * clipped`` when ``action_time_constant > 0`` (with ``action_filter_order=2`` its input
+        is first ``alpha * filter_stage + (1 - alpha) * clipped``), then the rate limit (a change
+        from ``prev_action`` of at most ``action_rate_limit * dt``), and zero for the envs the
+        residual guard holds (:meth:`guarded`). After the step they are ``prev_action`` and the
+        observation's previous-action entries: what the reward's smoothness term, the penalty
+        wrappers and the bench's command record all read."""
+        smoothed = self._smoothed(clipped)
+        if self.guard is not None:
+            held = self.guarded(smoothed)
+            if held.any():
+                smoothed = np.where(held[:, None], 0.0, smoothed)
+        return smoothed
+
+    def _smoothed(self, clipped: np.ndarray) -> np.ndarray:
+        """``clipped`` through the low-pass and the rate limit (:meth:`applied_actions`)."""
         alpha = self.limits[L.CFG_ACTION_ALPHA]
+        v = clipped
         if alpha > 0.0:
             if self.config.action_filter_order == 2:
-                clipped = alpha * self.filter_stage + (1.0 - alpha) * clipped
-            return alpha * self.prev_action + (1.0 - alpha) * clipped
-        return clipped
+                v = alpha * self.filter_stage + (1.0 - alpha) * v
+            v = alpha * self.prev_action + (1.0 - alpha) * v
+        max_step = self.limits[L.CFG_ACTION_MAX_STEP]
+        if max_step > 0.0:
+            prev = self.prev_action
+            d = v - prev
+            v = np.where(d > max_step, prev + max_step, np.where(d < -max_step, prev - max_step, v))
+        return v
+
+    def guarded(self, smoothed: np.ndarray) -> np.ndarray:
+        """(N,) bool: the envs whose residual the guard holds at zero at the next step, for the
+        residuals ``smoothed`` (:meth:`_smoothed`) the step would otherwise apply: those still in
+        their hold time and those outside the envelope now (:mod:`quad_gym.envs.residual_guard`)."""
+        return (self.guard_hold > 0) | self.guard.violated(self.info[:, L.INFO_MEASURED], smoothed)
+
+    def _apply_guard(self, actions: np.ndarray) -> np.ndarray:
+        """Before a step: engage the guard where the envelope is left (count the trigger, restart
+        the hold), and for every env it holds zero the residual at once: the action and the
+        low-pass and rate-limit states (``prev_action``, ``filter_stage``). Returns the actions
+        to step (a copy where any env is held)."""
+        violated = self.guard.violated(self.info[:, L.INFO_MEASURED], self._smoothed(np.clip(actions, -1.0, 1.0)))
+        info = self.info
+        info[:, L.INFO_GUARD_TRIGGERS] += violated & (self.guard_hold == 0)
+        self.guard_hold[violated] = self.config.guard_hold_steps
+        held = self.guard_hold > 0
+        info[:, L.INFO_GUARD_ACTIVE] = held
+        if not held.any():
+            return actions
+        self.guard_hold[held] -= 1
+        self.prev_action[held] = 0.0
+        self.filter_stage[held] = 0.0
+        actions = actions.copy()
+        actions[held] = 0.0
+        return actions
 
     def _hover_action(self) -> np.ndarray:
         v = self.nominal_vehicle
@@ -402,6 +465,10 @@ class QuadBatch:
                     raise ResetError(int(i), e) from e
             m = len(chunk)
             kernel.start_episodes(chunk, tuple(a[:m] for a in d), start, *self._args, self.hover_action)
+            if self.guard is not None:  # a new episode starts unguarded, its trigger count at zero
+                self.guard_hold[chunk] = 0
+                self.info[chunk, L.INFO_GUARD_ACTIVE] = 0.0
+                self.info[chunk, L.INFO_GUARD_TRIGGERS] = 0.0
 
     def _draw(self, j: int, rng: np.random.Generator) -> None:
         """One env's episode into row ``j`` of the draw buffers (rows of a fixed plant or a
@@ -536,11 +603,14 @@ class QuadBatch:
         """One control period for every env; returns -1 or the index of a non-finite action
         (then no env was stepped)."""
         episodes, outputs, settings = self._args
-        if self.mode == kernel.MODE_RESIDUAL_ACCEL:
+        if self.mode == kernel.MODE_RESIDUAL_ACCEL or self.guard is not None:
             finite = np.isfinite(actions).all(axis=1)
             if not finite.all():
                 return int(np.flatnonzero(~finite)[0])
-            self.base_cmd[:] = self.accel_residual_command(self.applied_actions(np.clip(actions, -1.0, 1.0)))
+            if self.guard is not None:
+                actions = self._apply_guard(actions)
+        if self.mode == kernel.MODE_RESIDUAL_ACCEL:  # (the guard's zeros are already in actions and prev_action)
+            self.base_cmd[:] = self.accel_residual_command(self._smoothed(np.clip(actions, -1.0, 1.0)))
         return kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
 
     def shaped_reference(self, applied: np.ndarray) -> np.ndarray:
@@ -568,7 +638,7 @@ class QuadBatch:
     # -- reporting -------------------------------------------------------------------
     def info_dict(self, i: int) -> dict:
         """Env ``i``'s info in the schema of :mod:`quad_gym.envs.info` (copies, SI units)."""
-        return info_views(self.info[i].copy())
+        return info_views(self.info[i].copy(), guard=self.guard is not None)
 
     def reset_info(self, i: int) -> dict:
         """:meth:`info_dict` plus the reset-only keys: ``params_true`` and ``params``."""

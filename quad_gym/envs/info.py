@@ -19,6 +19,9 @@ wind                (3,)           air velocity, world frame
 time, tilt          scalar         s; angle of the body z axis from vertical (rad)
 termination         str            reason name, one of ``REASONS`` ("none", "crash", ...)
 termination_code    int            its index in ``REASONS``
+guard_active        bool           (``residual_guard`` only) the guard held the residual at zero
+                                   at the step just taken
+guard_triggers      int            (``residual_guard`` only) times the guard engaged this episode
 params_true         (NUM_FIELDS,)  at reset: the episode's plant parameters (``PARAM_NAMES``):
                                    **the** key for the true parameters, in both envs
 =================== ============== ==================================================
@@ -68,13 +71,14 @@ NON_NUMERIC_KEYS = ("reference", "termination", "params")
 #: ``data_equivalence`` and other clients cannot handle numpy's fixed-width str dtype).
 REASON_NAMES = np.array(L.REASONS, dtype=object)
 
-def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool = False) -> dict:
+def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool = False, guard: bool = False) -> dict:
     """The info dict of ``rows``: one info vector (INFO_SIZE,) or a batch (N, INFO_SIZE).
 
     The arrays are views of ``rows`` (pass a copy the caller may keep). ``masks``: an (N,)
     bool array used as every ``"_key"`` mask of a batch (the vector env passes one shared,
     read-only all-True array); None adds no masks. ``numeric``: the ``"numeric"`` format's
-    keys (without ``reference`` and ``termination``; the envs add ``params_true``). (Two
+    keys (without ``reference`` and ``termination``; the envs add ``params_true``). ``guard``:
+    add ``guard_active`` and ``guard_triggers`` (an env with ``residual_guard``). (Two
     spelled-out branches: this runs every step, and indexing with ``...`` costs several
     times a plain slice.)
     """
@@ -100,6 +104,10 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool 
         if numeric:  # numpy scalars only: clients read every value's dtype
             del out["reference"], out["termination"]
             out["termination_code"] = np.int64(code)
+        if guard:
+            active, triggers = rows[L.INFO_GUARD_ACTIVE] > 0.5, int(rows[L.INFO_GUARD_TRIGGERS])
+            out["guard_active"] = np.bool_(active) if numeric else bool(active)
+            out["guard_triggers"] = np.int64(triggers) if numeric else triggers
         return out
     ref = rows[:, L.INFO_REF]
     codes = rows[:, L.INFO_REASON].astype(np.int64)
@@ -122,10 +130,13 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool 
     }
     if numeric:
         del out["reference"], out["termination"]
+    if guard:
+        out["guard_active"] = rows[:, L.INFO_GUARD_ACTIVE] > 0.5
+        out["guard_triggers"] = rows[:, L.INFO_GUARD_TRIGGERS].astype(np.int64)
     if masks is not None:
         for name in _REFERENCE_KEYS:
             reference["_" + name] = masks
-        for name in (_NUMERIC_KEYS if numeric else _KEYS):
+        for name in (_NUMERIC_KEYS if numeric else _KEYS) + (_GUARD_KEYS if guard else ()):
             out["_" + name] = masks
     return out
 
@@ -140,3 +151,4 @@ _REFERENCE_KEYS = ("position", "velocity", "acceleration", "yaw", "yaw_rate", "y
 _KEYS = ("position", "velocity", "euler", "body_rates", "rotor_speeds", "reference", "reference_vector", "measured",
          "wind", "time", "tilt", "termination", "termination_code")
 _NUMERIC_KEYS = tuple(k for k in _KEYS if k not in NON_NUMERIC_KEYS)
+_GUARD_KEYS = ("guard_active", "guard_triggers")

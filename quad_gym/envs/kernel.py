@@ -30,7 +30,7 @@ from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
 from .layout import (
-    CFG_ACTION_ALPHA, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    CFG_ACTION_ALPHA, CFG_ACTION_MAX_STEP, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT, CFG_RESIDUAL_SCALE, CFG_SIZE,
     INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
@@ -65,7 +65,7 @@ class Episodes(NamedTuple):
     t: np.ndarray  # (N,) episode time, s
     steps: np.ndarray  # (N,) int64 control steps taken
     airborne: np.ndarray  # (N,) bool: has been above CFG_AIRBORNE_HEIGHT (contact is then a crash)
-    prev_action: np.ndarray  # (N, 4) last applied action (clipped, then low-passed if action_time_constant > 0)
+    prev_action: np.ndarray  # (N, 4) last applied action (clipped, low-passed, rate-limited; QuadBatch.applied_actions)
     filter_stage: np.ndarray  # (N, 4) action_filter_order = 2: the low-pass's first stage (its input is the clipped action)
     base_cmd: np.ndarray  # (N, 4) residual modes: the reference controller's rotor command, rad/s
     #   ("residual": at the state reached, before the action; "residual_accel": this step's, for the shaped reference)
@@ -336,6 +336,7 @@ def _make_step_kernel(delayed):
         sample_blk = np.empty((BLOCK, SAMPLE_SIZE))
         crash_blk = np.empty(BLOCK, dtype=np.bool_)
         alpha = limits[CFG_ACTION_ALPHA]
+        max_step = limits[CFG_ACTION_MAX_STEP]
         second = limits[CFG_ACTION_ORDER] > 1.5
         stage_at = int(limits[CFG_FILTER_STAGE_INDEX])
         filter_stage = _borrow(ep_.filter_stage)
@@ -353,8 +354,14 @@ def _make_step_kernel(delayed):
                             v = alpha * filter_stage[n, j] + (1.0 - alpha) * v
                             filter_stage[n, j] = v
                         v = alpha * prev_action[n, j] + (1.0 - alpha) * v
-                    a[j] = v
                     d = v - prev_action[n, j]
+                    if max_step > 0.0:  # the rate limit, after the low-pass (QuadBatch.applied_actions)
+                        if d > max_step:
+                            v = prev_action[n, j] + max_step
+                        elif d < -max_step:
+                            v = prev_action[n, j] - max_step
+                        d = v - prev_action[n, j]
+                    a[j] = v
                     smooth += d * d
                     effort += v * v
                 smooth_blk[i] = smooth

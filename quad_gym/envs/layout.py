@@ -112,7 +112,11 @@ INFO_TILT = 33
 #: no latency.
 INFO_MEASURED_AT = 34
 INFO_MEASURED_SIZE = 12
-INFO_SIZE = 46
+#: ``residual_guard`` (residual modes; 0 without it): 1 while the guard held the residual at zero
+#: at the step just taken, and the episode's count of guard triggers so far.
+INFO_GUARD_ACTIVE = 46
+INFO_GUARD_TRIGGERS = 47
+INFO_SIZE = 48
 INFO_POS = _span(INFO_POS_AT, 3)
 INFO_VEL = _span(INFO_VEL_AT, 3)
 INFO_EULER = _span(INFO_EULER_AT, 3)
@@ -170,7 +174,8 @@ CFG_ACTION_ORDER = 7  # 1 or 2: one low-pass stage, or two in cascade (the first
 CFG_FILTER_STAGE_INDEX = 8  # where the observation holds that first stage (action_filter_order = 2)
 CFG_RATE_GAIN_AT = 9  # 9-11: "rates" mode's rate-loop gains (roll, pitch, yaw), 1/s
 CFG_RATE_LIMIT_AT = 12  # 12-14: "rates" mode's body-rate command at +-1, rad/s
-CFG_SIZE = 15
+CFG_ACTION_MAX_STEP = 15  # action_rate_limit * dt: the most the applied action moves per step (0 = off)
+CFG_SIZE = 16
 CFG_RATE_GAIN = _span(CFG_RATE_GAIN_AT, 3)
 CFG_RATE_LIMIT = _span(CFG_RATE_LIMIT_AT, 3)
 #: ``action_filter_order = 2``: the filter's first stage, appended to the observation.

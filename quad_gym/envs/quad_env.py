@@ -20,11 +20,11 @@ def _compiled_step(batch: QuadBatch, actions: np.ndarray):
     """The compiled step kernel for this env's argument types, to call without numba's dispatcher
     (which resolves the types of the kernel's 30 array arguments at every call: ~1 us of a
     single env's ~8 us step), or False where ``QuadBatch.step`` does more than call the kernel
-    (``residual_accel`` mode) or no compiled version matches. Valid for the env's lifetime: its
+    (``residual_accel`` mode, the residual guard) or no compiled version matches. Valid for the env's lifetime: its
     arrays keep their types. Found after the batch's first step, which loads or compiles it."""
     from . import kernel
 
-    if batch.mode == kernel.MODE_RESIDUAL_ACCEL:
+    if batch.mode == kernel.MODE_RESIDUAL_ACCEL or batch.guard is not None:
         return False
     dispatcher = kernel.STEP_KERNELS[bool(batch.settings.delayed)]  # the per-latency-case kernel
     args = (*batch._args, actions)
@@ -240,6 +240,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         self.observation_space = spaces.Box(-L.OBS_LIMIT, L.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self._action = np.zeros((1, 4))
         self._numeric_info = self.config.info_format == "numeric"
+        self._guard = self.config.residual_guard is not None
         self._kernel = None  # the step kernel's compiled entry, found at the first step (_compiled_step)
         self._bind_rows()
         self._needs_reset = True
@@ -301,7 +302,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         obs = self._obs_row.copy()
         if self._numeric_info:
             return obs, b.reward.item(0), terminated, truncated, self._info(reset=False)
-        return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy())
+        return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy(), guard=self._guard)
 
     def _bind_rows(self) -> None:
         """Views of env 0's action, observation and info rows, made once (the arrays live as long as the env)."""
@@ -323,7 +324,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         reset-only keys at reset."""
         b = self._batch
         if self._numeric_info:
-            info = info_views(b.info[0].copy(), numeric=True)
+            info = info_views(b.info[0].copy(), numeric=True, guard=b.guard is not None)
             info["params_true"] = b.params[0, :NUM_FIELDS].copy()
             return info
         return b.reset_info(0) if reset else b.info_dict(0)

@@ -90,6 +90,8 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
         ("QG_FINE_SCALE", fine or 1.0, "fine error scale s, m"),
         ("QG_CLIP_OBS", clip, "clip of the normalised observation"),
         ("QG_ACTION_ALPHA", cfg.action_alpha, "action low-pass weight exp(-dt / tau) (0: off)"),
+        ("QG_ACTION_MAX_STEP", cfg.action_rate_limit * dt, "action rate limit: the most the applied action moves "
+         "per step (0: off)"),
         ("QG_THRUST_RANGE", 4.0 * v.b * hi2, "wrench/rates: thrust at action +1, N"),
         ("QG_TORQUE_X", v.arm * v.b * hi2 * sx, "wrench: torques at action +1, N m"),
         ("QG_TORQUE_Y", v.arm * v.b * hi2 * sy, ""), ("QG_TORQUE_Z", 2.0 * v.k * hi2, ""),
@@ -127,7 +129,8 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
            "rates, reference, previous action), " + ("the error integral (bound %g m s), " % bound if bound else "")
            + ("the fine error (scale %g m), " % fine if fine else "") + "the frozen normalisation,",
            f"the MLP {arch}, the clip to [-1, 1], the action low-pass (tau {cfg.action_time_constant:g} s, "
-           f"order {order}) and the action map",
+           f"order {order}), " + (f"the rate limit ({cfg.action_rate_limit:g} per s) " if cfg.action_rate_limit else "")
+           + "and the action map",
            {"rotors": "(rotor speeds linear in the action).",
             "wrench": "(collective thrust and body torques through the mixer).",
             "rates": "(collective thrust, the body-rate loop, then the mixer).",

@@ -136,7 +136,7 @@ int ${P}_step(${P}_state *st, const float measured[12], const float reference[12
     int j;
     qg_observe(st, measured, reference, obs);
     qg_actor(obs, a);
-    /* the env's action low-pass (quad_gym.envs.kernel.step_kernel) */
+    /* the env's action low-pass and rate limit (quad_gym.envs.kernel.step_kernel) */
     for (j = 0; j < 4; j++) {
         float v = a[j];
         if (QG_ACTION_ALPHA > 0.0f) {
@@ -145,6 +145,14 @@ int ${P}_step(${P}_state *st, const float measured[12], const float reference[12
             st->filter_stage[j] = v;
 #endif
             v = QG_ACTION_ALPHA * st->prev_action[j] + (1.0f - QG_ACTION_ALPHA) * v;
+        }
+        if (QG_ACTION_MAX_STEP > 0.0f) { /* the rate limit, after the low-pass */
+            float d = v - st->prev_action[j];
+            if (d > QG_ACTION_MAX_STEP) {
+                v = st->prev_action[j] + QG_ACTION_MAX_STEP;
+            } else if (d < -QG_ACTION_MAX_STEP) {
+                v = st->prev_action[j] - QG_ACTION_MAX_STEP;
+            }
         }
         a[j] = v;
         st->prev_action[j] = v;
