@@ -64,6 +64,7 @@ CANDIDATES = {
     "rate2.5": {"max_tilt_deg": 20.0, "max_rate": 2.5, "max_residual": 0.8, "hold_s": 2.0},
     "rate2": {"max_tilt_deg": 20.0, "max_rate": 2.0, "max_residual": 0.8, "hold_s": 2.0},
     "rate1.5": {"max_tilt_deg": 20.0, "max_rate": 1.5, "max_residual": 0.8, "hold_s": 2.0},
+    "rate1": {"max_tilt_deg": 20.0, "max_rate": 1.0, "max_residual": 0.8, "hold_s": 2.0},
 }
 
 def cases() -> dict:
@@ -105,7 +106,9 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--split", choices=["validation", "test"], default="validation")
     ap.add_argument("--episodes", type=int, default=8, help="episodes per case (default 8)")
+    ap.add_argument("--first-episode", type=int, default=0, help="index of the first episode (seed offset)")
     ap.add_argument("--cases", default="", help="comma-separated subset of the cases (default all)")
+    ap.add_argument("--candidates", default="", help="validation: comma-separated subset of CANDIDATES (default all)")
     ap.add_argument("--out", type=Path, default=None,
                     help="default benchmarks/results/residual_guard.json (test), residual_guard_validation.json")
     args = ap.parse_args(argv)
@@ -113,7 +116,11 @@ def main(argv=None) -> None:
         suffix = "" if args.split == "test" else "_validation"
         args.out = ROOT / "benchmarks" / "results" / f"residual_guard{suffix}.json"
     base = VALIDATION_SEED_BASE if args.split == "validation" else EVAL_SEED_BASE
-    settings = dict(CANDIDATES) if args.split == "validation" else {"default": RESIDUAL_GUARD}
+    picked = [c for c in args.candidates.split(",") if c] or list(CANDIDATES)
+    if set(picked) - set(CANDIDATES):
+        raise SystemExit(f"--candidates: unknown {sorted(set(picked) - set(CANDIDATES))}; allowed: {list(CANDIDATES)}")
+    settings = {n: CANDIDATES[n] for n in CANDIDATES if n in picked} if args.split == "validation" \
+        else {"default": RESIDUAL_GUARD}
     settings = {"off": None, **settings}
     runs = sorted(p for p in SET.iterdir() if p.is_dir())
     policies = [load_policy(p, torch_threads=1) for p in runs]
@@ -125,7 +132,7 @@ def main(argv=None) -> None:
     table, t0 = {}, time.perf_counter()
     for case in chosen:
         env, skip, offset = all_cases[case]
-        seeds = [base + offset + k for k in range(args.episodes)]
+        seeds = [base + offset + k for k in range(args.first_episode, args.first_episode + args.episodes)]
         row, agdi_cache = {}, {}
         for run, pol in zip(runs, policies):
             kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env)
@@ -149,14 +156,15 @@ def main(argv=None) -> None:
               for name in settings}
     pick = None
     if args.split == "validation":
-        guarded = [n for n in CANDIDATES]
+        guarded = [n for n in settings if n != "off"]
         pick = min(guarded, key=lambda n: (totals[n]["worse_terminations"], guarded.index(n)))
     print("\ntotals over cases and runs (episodes the residual terminates that AGDI alone completes; triggers):")
     for name, tot in totals.items():
         print(f"  {name:8s} worse {tot['worse_terminations']:3d}  triggers {tot['triggers']:5d}"
               + ("   <- the rule's choice" if name == pick else ""))
     write_result(args.out, "benchmarks/residual_guard.py", argv, ROOT, {
-        "split": args.split, "seed_base": base, "episodes": args.episodes, "runs": [p.name for p in runs],
+        "split": args.split, "seed_base": base, "episodes": args.episodes, "first_episode": args.first_episode,
+        "runs": [p.name for p in runs],
         "settings": settings, "cases": table, "totals": totals, "choice": pick,
         "wall_s": round(time.perf_counter() - t0, 1)})
 

@@ -163,7 +163,7 @@ def test_c_export_emits_the_rate_limit(tmp_path):
 
 #: Digests of short rollouts flown at commit 5171691 (before the rate limit and the guard
 #: existed), with the same code as below: with both off, every env and policy flies those bits.
-BEFORE = {"ppo_hover_fast": "8abf5d2d6335d8a1", "ppo_residual_agdi": "93dd0d18f9cc6ea7",
+BEFORE = {"ppo_tracking": "f64805acc8ac4007", "ppo_hover_fast": "8abf5d2d6335d8a1", "ppo_residual_agdi": "93dd0d18f9cc6ea7",
           "rotors": "d00ca6232e1ffb04", "wrench": "5b41e6692a022ed7", "rates": "48651b21c53722e5",
           "residual": "48c64184f4d6e597", "residual_accel": "5ac45c3233761e82"}
 
@@ -176,7 +176,8 @@ def _policy_digest(entrant):
     from quad_gym.train.inference.interface import policy_env_kwargs, policy_interface
     from quad_gym.train.inference.policy import load_policy
 
-    pol = load_policy(SHIPPED_DIR / entrant / "seed0")
+    folder = SHIPPED_DIR / entrant
+    pol = load_policy(folder if (folder / "config.json").exists() else folder / "seed0")
     kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), {"task": "random", "wind": "moderate_turbulence",
                                                                   "randomize": "uniform15", "episode_length": 1.0})
     r = policy_rollout(wrap_actor(ExactActor(pol.actor_spec()), augmenter_spec(pol.config)), [5, 6], kw)
@@ -198,7 +199,7 @@ def _env_digest(mode):
     return h.hexdigest()[:16]
 
 
-@pytest.mark.parametrize("entrant", ["ppo_hover_fast", "ppo_residual_agdi"])
+@pytest.mark.parametrize("entrant", ["ppo_tracking", "ppo_hover_fast", "ppo_residual_agdi"])  # rotors, wrench, residual
 def test_a_rotors_and_a_residual_policy_fly_as_before_bit_for_bit(entrant):
     assert _policy_digest(entrant) == BEFORE[entrant]
 

@@ -89,7 +89,25 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     cascades two such stages (``s_t = alpha s_{t-1} + (1 - alpha) a_t``, then ``u_t = alpha
     u_{t-1} + (1 - alpha) s_t``, both starting at hover): white noise on the action then
     reaches ``u`` attenuated by ``(dt / tau)^2`` instead of ``dt / tau`` at high frequency,
-    and the first stage ``s`` is appended to the observation.
+    and the first stage ``s`` is appended to the observation. ``action_rate_limit = r``
+    (action units per second, default 0 = off) then bounds the applied action's change:
+    ``u_t = u_{t-1} + clip(v_t - u_{t-1}, -r dt, r dt)``, ``v_t`` the low-pass's output (the
+    clipped action when it is off), so a step of size ``s`` in the action arrives after ``s /
+    r`` seconds as a linear ramp. Both work in every action mode, and ``u`` is the one applied
+    command: the action map's input, the observation's previous action, the reward's
+    smoothness term, the training wrappers' penalties and the bench's command record.
+
+    ``residual_guard`` (residual modes, default None = off) hands control back to the
+    reference controller when the vehicle or the residual leaves an envelope: a dict with
+    ``max_tilt_deg`` (tilt of the *measured* attitude), ``max_rate`` (norm of the measured body
+    rates, rad/s), ``max_residual`` (largest entry of the residual the step would apply, in
+    action units) and ``hold_s`` (default 0.5 s); a missing bound is not checked, each given
+    one must be positive. Checked before every step: outside the envelope the applied residual
+    is zero at once (the low-pass and rate-limit states too, so the reference controller alone
+    flies) for ``hold_s``, restarted while it stays outside; then the residual returns through
+    the low-pass and rate limit. Each engagement counts one trigger (info ``guard_triggers``;
+    ``guard_active`` says whether the guard held the step just taken). The bench flies its
+    residual entrants with ``quad_gym.train.inference.interface.RESIDUAL_GUARD``.
 
     Actions outside ``[-1, 1]`` are clipped (the Gymnasium convention for a ``Box``);
     NaN or infinite entries raise ``ValueError`` and leave the state unchanged; a wrong
@@ -166,7 +184,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     table is in :mod:`quad_gym.envs.info`. ``info_format="numeric"`` gives only numbers
     and numeric arrays, the same keys at every step: without ``reference``,
     ``termination`` and ``params`` (their numeric twins stay) and with ``params_true``
-    at every step, as tensor-based clients (TorchRL) need.
+    at every step, as tensor-based clients (TorchRL) need. With ``residual_guard`` every info
+    also has ``guard_active`` and ``guard_triggers`` (see Action Space).
 
     ## Arguments
 
@@ -176,7 +195,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     residual_scale=0.1, residual_accel_scale=2.0, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
     action_time_constant=0, action_filter_order=1, rate_gain=20, rate_limits=(6, 6, 3),
-    render_mode=None)``
+    action_rate_limit=0, residual_guard=None, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -199,7 +218,9 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
-      ``action_filter_order``: 1 or 2 stages of it (2 needs ``action_time_constant > 0``).
+      ``action_filter_order``: 1 or 2 stages of it (2 needs ``action_time_constant > 0``);
+      ``action_rate_limit``: the rate limit after it, a finite number >= 0 (action units/s).
+    * ``residual_guard``: None or the envelope dict (see Action Space), residual modes only.
     * ``rate_gain``, ``rate_limits`` (``"rates"`` mode; see Action Space): a number or 3
       (roll, pitch, yaw); the gain in (0, ``control_rate``] 1/s (its product with the
       control period at most 1), the limits in (0, 50] rad/s.
@@ -221,7 +242,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * v0: initial release; later additions are keyword arguments that default to the
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
-      ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``).
+      ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``, ``action_rate_limit``,
+      ``residual_guard``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
