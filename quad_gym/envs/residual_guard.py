@@ -10,7 +10,9 @@ the largest entry of that residual exceeds ``max_residual`` (action units: 1 is 
 ``hold_s`` seconds (restarted while the envelope is still left), the applied residual is
 zero at once: its low-pass and rate-limit states are zeroed too, so the reference
 controller alone flies; afterwards the residual returns through the low-pass and rate limit.
-A trigger is counted when the guard engages, not at each held step.
+A trigger is counted when the guard engages, not at each held step. The reward's smoothness
+term of a held step sees the zeroed state: the hand-back itself is not the policy's and is not
+penalised (the penalty wrappers, which compare applied commands across steps, do see it).
 """
 
 from __future__ import annotations

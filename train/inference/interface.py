@@ -12,7 +12,7 @@ POLICY_ENV_KEYS = ("action_mode", "residual_scale", "residual_accel_scale", "ref
 
 #: The bench's envelope for residual entrants (``residual_guard``, quad_gym.envs.residual_guard):
 #: chosen on validation seeds (benchmarks/residual_guard.py, docs/experiments.md).
-RESIDUAL_GUARD = {"max_tilt_deg": 20.0, "max_rate": 2.0, "max_residual": 0.8, "hold_s": 2.0}
+RESIDUAL_GUARD = {"max_tilt_deg": 20.0, "max_rate": 1.5, "max_residual": 0.8, "hold_s": 2.0}
 
 _RESIDUAL_MODES = ("residual", "residual_accel")
 
