@@ -22,7 +22,7 @@ from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN
 from quad_gym.train.export.build import factory_from_spec
 from quad_gym.train.inference.actor import ExactActor, PaddedActor
 from quad_gym.train.inference.augment import wrap_actor
-from quad_gym.train.inference.interface import POLICY_ENV_KEYS, policy_env_kwargs, policy_interface
+from quad_gym.train.inference.interface import POLICY_ENV_KEYS, policy_env_kwargs, policy_interface, with_residual_guard
 from quad_gym.train.inference.policy import load_policy
 
 from .results import clean, round_list, versions
@@ -129,6 +129,7 @@ def run_job(job: Job) -> dict:
             actor = PaddedActor(pol.act, pol.observation_size)
             if job.policy_env is None:
                 kw = policy_env_kwargs(policy_interface(pol.env_kwargs()), env_kw)
+        kw = with_residual_guard(kw)  # a residual entrant flies with the guard (its default envelope)
         # the policy's own extra observations (error integral), built exactly as in training;
         # a fresh actor per job: its state starts at the episodes' reset
         entrant = wrap_actor(actor, job.obs_augment)
@@ -154,6 +155,8 @@ def run_job(job: Job) -> dict:
         m["high_frequency"] = high_frequency_share(np.clip(ep["omega_cmd"], *_limits(r, n)), dt)
         lag = episode_row(sc, r, n + n_env, task_spec)  # the same episode with the motor lag
         m["position_rmse_lag"], m["terminated_lag"] = lag["position_rmse"], lag["terminated"]
+        if "guard_triggers" in r.extras:  # a guarded residual entrant: its episode's trigger count
+            m["guard_triggers"] = int(np.nanmax(r.extras["guard_triggers"][:, n]))
         rows.append({
             "scenario": sc.name, "scenario_id": sid, "entrant": ent.name, "entrant_id": ent.id, "kind": ent.kind,
             "episode": int(e), "seed": int(seed), "full": bool(job.full),
