@@ -20,8 +20,8 @@ Rule (docs/experiments.md, fixed before the numbers): on validation seeds, the l
 candidate (``CANDIDATES`` is ordered loosest first) with 0 worse terminations over every case
 and run; if none has 0, the one with the fewest, ties to the looser. The chosen envelope is
 ``quad_gym.train.inference.interface.RESIDUAL_GUARD``; ``--split test`` reports it on the
-bench's seeds. Prints a table and writes ``benchmarks/results/residual_guard.json`` (validation:
-``residual_guard_validation.json``).
+bench's seeds. Prints a table and writes ``benchmarks/results/residual_guard.json`` (validation, a
+research record: ``runs/residual_guard_validation.json``, outside the tree).
 """
 
 from __future__ import annotations
@@ -110,11 +110,12 @@ def main(argv=None) -> None:
     ap.add_argument("--cases", default="", help="comma-separated subset of the cases (default all)")
     ap.add_argument("--candidates", default="", help="validation: comma-separated subset of CANDIDATES (default all)")
     ap.add_argument("--out", type=Path, default=None,
-                    help="default benchmarks/results/residual_guard.json (test), residual_guard_validation.json")
+                    help="default benchmarks/results/residual_guard.json (test); validation, a research record: "
+                         "runs/residual_guard_validation.json (outside the tree)")
     args = ap.parse_args(argv)
     if args.out is None:
-        suffix = "" if args.split == "test" else "_validation"
-        args.out = ROOT / "benchmarks" / "results" / f"residual_guard{suffix}.json"
+        args.out = (ROOT / "benchmarks" / "results" / "residual_guard.json" if args.split == "test"
+                    else Path("runs") / "residual_guard_validation.json")
     base = VALIDATION_SEED_BASE if args.split == "validation" else EVAL_SEED_BASE
     picked = [c for c in args.candidates.split(",") if c] or list(CANDIDATES)
     if set(picked) - set(CANDIDATES):
