@@ -163,7 +163,8 @@ def test_c_export_emits_the_rate_limit(tmp_path):
 
 #: Digests of short rollouts flown at commit 5171691 (before the rate limit and the guard
 #: existed), with the same code as below: with both off, every env and policy flies those bits.
-BEFORE = {"ppo_tracking": "f64805acc8ac4007", "ppo_hover_fast": "8abf5d2d6335d8a1", "ppo_residual_agdi": "93dd0d18f9cc6ea7",
+#: (ppo_hover_fast: the set retrained with a random motor lag, flown on the 5171691 code.)
+BEFORE = {"ppo_tracking": "f64805acc8ac4007", "ppo_hover_fast": "851b4c20c2100713", "ppo_residual_agdi": "93dd0d18f9cc6ea7",
           "rotors": "d00ca6232e1ffb04", "wrench": "5b41e6692a022ed7", "rates": "48651b21c53722e5",
           "residual": "48c64184f4d6e597", "residual_accel": "5ac45c3233761e82"}
 

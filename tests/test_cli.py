@@ -4,7 +4,6 @@ progress bars when stdout is not a terminal (issue 11, item 7)."""
 
 import argparse
 import importlib
-import io
 import math
 
 import pytest
