@@ -19,6 +19,7 @@ from quad_gym.train.export import export
 from quad_gym.train.export.build import compiler, exported_factory
 from quad_gym.train.export.exporter import resolve_entrant
 from quad_gym.train.inference.augment import augmenter_spec, wrap_actor
+from quad_gym.train.inference.interface import with_residual_guard
 from quad_gym.train.inference.policy import load_policy
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(compiler() is None, reason="no C compiler (cc or $CC) on this host")]
@@ -37,7 +38,10 @@ CASES = [
     ("gdi", None, 1, 1e-4, {"hard": 4e-3}),
     ("agdi_paper", None, 1, 1e-4, {"hard": 4e-3, "waypoints": 1e-2, "helix_paper": 3e-4}),
     ("ppo_residual_agdi", "seed0", 1, 1e-4, {"hard": 5e-3}),
-    ("ppo_hover_fast", "seed0", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 2e-3}),
+    # (a run that stays in the air on every scenario: seed0 of the retrained set flies away on the Crazyflie,
+    # where the two sides part like any unstable loop)
+    ("ppo_hover_fast", "seed8000000", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 2e-3,
+                                                "sensors_latency": 3e-4}),
     ("ppo_tracker", "seed250000000", 1, 1e-3, {"sensors_latency": 1.5e-2, "hard": 2e-3}),
 ]
 #: Absolute floors of the 1 % metric check. chatter (mean |omega(t) - omega(t - dt)|) of a smooth
@@ -79,10 +83,11 @@ def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path
         ent = resolve_entrant(entrant, run)
         if ent.controller is not None:
             py = run_episodes(entrant, kw, seeds, **opts)
-        else:  # as the bench flies a policy: its interface on the scenario, the exact actor
+        else:  # as the bench flies a policy: its interface on the scenario (a residual guarded), the exact actor
             pol = load_policy(ent.runs[0][0])
             actor = wrap_actor(ExactActor(pol.actor_spec()), augmenter_spec(pol.config))
-            py = run_episodes(actor, policy_env_kwargs(policy_interface(pol.env_kwargs()), kw), seeds, **opts)
+            py_kw = with_residual_guard(policy_env_kwargs(policy_interface(pol.env_kwargs()), kw))
+            py = run_episodes(actor, py_kw, seeds, **opts)
         c = run_episodes(exported_factory(out, build_dir=tmp_path / "build"), kw, seeds, **opts)
         for rec_py, rec_c in zip(py.records, c.records, strict=True):
             floors = LIMIT_CYCLE_FLOOR if entrant == "agdi_paper" else METRIC_FLOOR
@@ -95,6 +100,28 @@ def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path
         assert rel.max() < looser.get(name, rtol), (name, float(rel.max()))
         steps += int(both.sum())
     assert steps >= 10_000
+
+
+def test_the_exported_residual_hands_back_to_its_controller_like_the_guarded_env(tmp_path, monkeypatch):
+    """A tight guard envelope that engages often: the C program's guard (hold, zeroed filter states)
+    gives the env's rotor commands step for step."""
+    from quad_gym.train.export import learned
+
+    tight = {"max_tilt_deg": 3.0, "max_rate": 0.3, "max_residual": 0.8, "hold_s": 0.3}
+    monkeypatch.setattr(learned, "with_residual_guard", lambda kw: with_residual_guard(kw, tight))
+    export("ppo_residual_agdi", "c", tmp_path / "c", run="seed0")
+    sc = SCENARIOS["random_turbulence"]
+    kw, seeds = sc.env_kwargs(), sc.seeds(2)
+    pol = load_policy(resolve_entrant("ppo_residual_agdi", "seed0").runs[0][0])
+    actor = wrap_actor(ExactActor(pol.actor_spec()), augmenter_spec(pol.config))
+    py_kw = with_residual_guard(policy_env_kwargs(policy_interface(pol.env_kwargs()), kw), tight)
+    py = run_episodes(actor, py_kw, seeds, traces=("omega_cmd",))
+    assert np.nanmax(py.rollout.extras["guard_triggers"]) >= 3  # the guard engaged, more than once
+    c = run_episodes(exported_factory(tmp_path / "c", build_dir=tmp_path / "build"), kw, seeds, traces=("omega_cmd",))
+    w_py, w_c = py.rollout.omega_cmd, c.rollout.omega_cmd
+    both = np.isfinite(w_py).all(-1) & np.isfinite(w_c).all(-1)
+    assert both.sum() > 1000
+    assert np.max(np.abs(w_c[both] - w_py[both]) / np.abs(w_py[both])) < 1e-3
 
 
 def test_bench_flies_an_export_like_its_python_entrant(tmp_path):

@@ -12,6 +12,7 @@ controller's own C as static functions).
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from quad_gym.vehicle import P_ROTOR_X, P_ROTOR_Y
 
 from quad_gym.envs.batch import EnvConfig, load_controller
 from quad_gym.train.inference.augment import augmenter_spec
-from quad_gym.train.inference.interface import policy_env_kwargs, policy_interface
+from quad_gym.train.inference.interface import policy_env_kwargs, policy_interface, with_residual_guard
 from quad_gym.train.inference.policy import load_policy, policy_files
 
 from .ccode import Block, CProgram, Table, c_float, c_prefix, check_finite, vehicle_tables
@@ -47,9 +48,28 @@ def policy_hash(run_dir) -> str:
 
 def policy_interface_config(pol, vehicle):
     """The env config the policy flies in: its training interface (action mode, rate,
-    low-pass, rate loop) on ``vehicle``, as the bench builds it (:func:`bench.jobs.policy_env_kwargs`)."""
+    low-pass, rate loop) on ``vehicle``, and a residual's guard, as the bench builds it
+    (:func:`bench.jobs.run_job`)."""
 
-    return EnvConfig(**policy_env_kwargs(policy_interface(pol.env_kwargs()), {"vehicle": vehicle}))
+    return EnvConfig(**with_residual_guard(policy_env_kwargs(policy_interface(pol.env_kwargs()), {"vehicle": vehicle})))
+
+
+def _guard_rows(cfg) -> list:
+    """The residual guard's constants (quad_gym.envs.residual_guard; unbounded keys never trigger)."""
+    g = cfg.residual_guard
+    if g is None:
+        return []
+    cos_tilt = math.cos(math.radians(g.max_tilt_deg)) if g.max_tilt_deg < 180.0 else -2.0
+    return [("QG_GUARD_COS_TILT", cos_tilt, "guard: cos of the largest tilt (cos phi cos theta below it engages)"),
+            ("QG_GUARD_RATE2", g.max_rate ** 2 if math.isfinite(g.max_rate) else float(np.finfo(np.float32).max),
+             "guard: the largest squared body-rate norm, rad^2/s^2"),
+            ("QG_GUARD_MAX_RESIDUAL", g.max_residual if math.isfinite(g.max_residual)
+             else float(np.finfo(np.float32).max), "guard: the largest |applied residual| entry"),
+            ("QG_GUARD_HOLD_STEPS", float(cfg.guard_hold_steps), "guard: control steps it holds the residual at 0")]
+
+
+def _guard_text(g) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in g.as_dict().items())
 
 
 def _load(run_dir, name):
@@ -96,7 +116,7 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
         ("QG_TORQUE_X", v.arm * v.b * hi2 * sx, "wrench: torques at action +1, N m"),
         ("QG_TORQUE_Y", v.arm * v.b * hi2 * sy, ""), ("QG_TORQUE_Z", 2.0 * v.k * hi2, ""),
         ("QG_ACCEL_SCALE", cfg.residual_accel_scale, "residual_accel: m/s^2 (rad/s^2 on yaw) at action +-1"),
-    ], "the env's observation and action interface (quad_gym.envs.layout, EnvConfig)")
+    ] + _guard_rows(cfg), "the env's observation and action interface (quad_gym.envs.layout, EnvConfig)")
     layers = np.asarray(spec["table"], dtype=np.int64)
     weights, table = [], []
     for off, n_in, n_out, act in layers:
@@ -123,13 +143,15 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
                "ENTRANT_HASH": f'"{digest}"', "OBS_SIZE": str(obs_size)}
     macros = [f"#define QG_OBS_SIZE {obs_size}", f"#define QG_MLP_WIDTH {width}", f"#define QG_NUM_LAYERS {len(table)}",
               f"#define QG_ACTION_MODE {C_MODES[mode]}", f"#define QG_FILTER_ORDER {order}",
-              f"#define QG_ERROR_INTEGRAL {int(bound > 0)}", f"#define QG_FINE_ERROR {int(fine > 0)}"]
+              f"#define QG_ERROR_INTEGRAL {int(bound > 0)}", f"#define QG_FINE_ERROR {int(fine > 0)}",
+              f"#define QG_GUARD {int(cfg.residual_guard is not None)}"]
     arch = " -> ".join([str(obs_size)] + [f"{n_out} {_ACT_NAMES[a]}" for _, _, n_out, a in table])
     law = [f"Law: learned policy, action mode {mode!r}: the env's observation ({base} entries: errors, rotation,",
            "rates, reference, previous action), " + ("the error integral (bound %g m s), " % bound if bound else "")
            + ("the fine error (scale %g m), " % fine if fine else "") + "the frozen normalisation,",
            f"the MLP {arch}, the clip to [-1, 1], the action low-pass (tau {cfg.action_time_constant:g} s, "
            f"order {order}), " + (f"the rate limit ({cfg.action_rate_limit:g} per s) " if cfg.action_rate_limit else "")
+           + (f"the residual guard ({_guard_text(cfg.residual_guard)}) " if cfg.residual_guard else "")
            + "and the action map",
            {"rotors": "(rotor speeds linear in the action).",
             "wrench": "(collective thrust and body torques through the mixer).",
@@ -140,7 +162,9 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
                "float filter_stage[4]; /* action_filter_order 2: the low-pass's first stage */",
                "float integral[3];     /* error integral, m s */",
                "float attitude_command[3]; /* NaN: a policy commands no attitude */",
-               "int started;           /* 1 once a step ran since the reset */"]
+               "int started;           /* 1 once a step ran since the reset */",
+               "int guard_hold;        /* residual guard: steps it still holds the residual at zero */",
+               "int guard_triggers;    /* residual guard: times it engaged since the reset */"]
     frags, subs, types = ["common.c", "rotmat.c", "policy.c"], {}, []
     if mode == "residual_accel":  # the reference controller's C, as static functions over a nested state
 

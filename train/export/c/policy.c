@@ -136,7 +136,8 @@ int ${P}_step(${P}_state *st, const float measured[12], const float reference[12
     int j;
     qg_observe(st, measured, reference, obs);
     qg_actor(obs, a);
-    /* the env's action low-pass and rate limit (quad_gym.envs.kernel.step_kernel) */
+    /* the env's action low-pass and rate limit (quad_gym.envs.kernel.step_kernel); the states are
+     * committed after the residual guard, which may zero them */
     for (j = 0; j < 4; j++) {
         float v = a[j];
         if (QG_ACTION_ALPHA > 0.0f) {
@@ -155,7 +156,29 @@ int ${P}_step(${P}_state *st, const float measured[12], const float reference[12
             }
         }
         a[j] = v;
-        st->prev_action[j] = v;
+    }
+#if QG_GUARD /* the residual guard (quad_gym.envs.residual_guard) on the measured state and this residual */
+    {
+        const float p = measured[9], q = measured[10], r = measured[11];
+        int out = cosf(measured[6]) * cosf(measured[7]) < QG_GUARD_COS_TILT || p * p + q * q + r * r > QG_GUARD_RATE2;
+        for (j = 0; j < 4; j++) {
+            out = out || fabsf(a[j]) > QG_GUARD_MAX_RESIDUAL;
+        }
+        if (out) {
+            st->guard_triggers += st->guard_hold == 0;
+            st->guard_hold = (int)QG_GUARD_HOLD_STEPS;
+        }
+        if (st->guard_hold > 0) { /* the reference controller alone: the residual and its filter states at 0 */
+            st->guard_hold--;
+            for (j = 0; j < 4; j++) {
+                a[j] = 0.0f;
+                st->filter_stage[j] = 0.0f;
+            }
+        }
+    }
+#endif
+    for (j = 0; j < 4; j++) {
+        st->prev_action[j] = a[j];
     }
     /* the env's action map (quad_gym.envs.kernel.action_to_omega) */
 #if QG_ACTION_MODE == 0 /* rotors */
