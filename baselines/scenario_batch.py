@@ -14,6 +14,7 @@ import numpy as np
 from quad_gym.envs import kernel as K
 from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+from quad_gym.estimator import estimator_step
 
 __all__ = ["ScenarioBatch"]
 
@@ -21,6 +22,12 @@ __all__ = ["ScenarioBatch"]
 _RESET_CACHE: OrderedDict = OrderedDict()
 _RESET_CACHE_SIZE = 4
 _RESET_CACHE_MAX_ENVS = 4096
+
+
+def _copy_estimator(settings_est):
+    """A chunk's ``(settings, estimator)`` with the estimator's per-env arrays copied."""
+    settings, est = settings_est
+    return settings, None if est is None else (tuple(x.copy() for x in est[0]), est[1])
 
 
 class ScenarioBatch:
@@ -88,7 +95,7 @@ class ScenarioBatch:
             _RESET_CACHE.move_to_end(key)
             info, reward, terminated, max_steps, chunks = kept
             sc.info, sc.reward, sc._terminated, sc.max_steps = info.copy(), reward.copy(), terminated.copy(), max_steps
-            sc._chunks = [(g0, g1, tuple(x.copy() for x in episodes), obs.copy(), settings)
+            sc._chunks = [(g0, g1, tuple(x.copy() for x in episodes), obs.copy(), _copy_estimator(settings))
                           for g0, g1, episodes, obs, settings in chunks]
             sc._calls = None
         return sc
@@ -96,7 +103,7 @@ class ScenarioBatch:
     def _fused_arrays(self, copy=False):
         c = (lambda x: x.copy()) if copy else (lambda x: x)
         return (c(self.info), c(self.reward), c(self._terminated), self.max_steps,
-                [(g0, g1, tuple(c(x) for x in episodes), c(obs), settings)
+                [(g0, g1, tuple(c(x) for x in episodes), c(obs), _copy_estimator(settings) if copy else settings)
                  for g0, g1, episodes, obs, settings in self._chunks])
 
     def _merge(self, infos, dones=None):
@@ -129,9 +136,13 @@ class ScenarioBatch:
         terminated = cat([b.terminated for b in batches])
         self.max_steps = np.concatenate([np.full(len(ss), b.max_steps) for b, ss in zip(batches, self.seeds)])
 
-        def key(b):  # every kernel setting, and the per-env array shapes
-            return (tuple(x.tobytes() if isinstance(x, np.ndarray) else x for x in b.settings), b.obs.shape[1:],
-                    tuple(x.shape[1:] for x in b.episodes))
+        def flat(settings):
+            return tuple(x.tobytes() if isinstance(x, np.ndarray) else x for x in settings)
+
+        def key(b):  # every kernel setting (the estimator's too), and the per-env array shapes
+            est = None if b.estimator is None else (flat(b.estimator.settings),
+                                                    tuple(x.shape[1:] for x in b.estimator.arrays))
+            return (flat(b.settings), b.obs.shape[1:], tuple(x.shape[1:] for x in b.episodes), est)
 
         self._chunks = []  # (first group, last group + 1, episodes, obs, settings)
         g0 = 0
@@ -139,7 +150,11 @@ class ScenarioBatch:
             if g == len(batches) or key(batches[g]) != key(batches[g0]):
                 part = batches[g0:g]
                 episodes = tuple(cat(list(xs)) for xs in zip(*(tuple(b.episodes) for b in part)))
-                self._chunks.append((g0, g, episodes, cat([b.obs for b in part]), tuple(part[0].settings)))
+                # estimator="ekf": its arrays fused the same way, stepped after the kernel (quad_gym.estimator)
+                est = None if part[0].estimator is None else (
+                    tuple(cat(list(xs)) for xs in zip(*(tuple(b.estimator.arrays) for b in part))),
+                    tuple(part[0].estimator.settings))
+                self._chunks.append((g0, g, episodes, cat([b.obs for b in part]), (tuple(part[0].settings), est)))
                 g0 = g
         self._terminated = terminated
         self._calls = None
@@ -148,7 +163,7 @@ class ScenarioBatch:
         """``(first env, last env + 1, kernel arguments)`` for each run of consecutive active
         scenarios within a chunk (views of the fused arrays: no copies)."""
         calls = []
-        for g0, g1, episodes, obs, settings in self._chunks:
+        for g0, g1, episodes, obs, settings_est in self._chunks:
             base = self.slices[g0].start
             g = g0
             while g < g1:
@@ -161,7 +176,12 @@ class ScenarioBatch:
                 a, b = self.slices[g].start, self.slices[h - 1].stop
                 views = tuple(x[a - base:b - base] for x in episodes)
                 outputs = (obs[a - base:b - base], self.reward[a:b], self._terminated[a:b], self.info[a:b])
-                calls.append((a, b, (views, outputs, settings)))
+                settings, est = settings_est
+                if est is not None:
+                    e = K.Episodes(*views)
+                    est = (tuple(x[a - base:b - base] for x in est[0]), est[1], e.state, e.params, e.noise_keys,
+                           e.steps, e.latency, outputs[3], outputs[0])
+                calls.append((a, b, (views, outputs, settings), est))
                 g = h
         return calls
 
@@ -170,10 +190,12 @@ class ScenarioBatch:
         ended is not stepped (:meth:`retire`)."""
         if self._calls is None:
             self._calls = self._kernel_calls()
-        for a, b, (episodes, outputs, settings) in self._calls:
+        for a, b, (episodes, outputs, settings), est in self._calls:
             bad = K.step_kernel(episodes, outputs, settings, actions[a:b])
             if bad >= 0:
                 raise ValueError(f"actions[{a + bad}] must be finite (no NaN or inf), got {actions[a + bad].tolist()}")
+            if est is not None:
+                estimator_step(*est)
 
     def retire(self, running) -> None:
         """Stop stepping the scenarios none of whose episodes is running."""

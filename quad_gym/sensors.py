@@ -46,6 +46,36 @@ stability used as the random-walk density: an upper bound).
 
 ``sensors`` also accepts a :class:`SensorSpec`, a dict of its fields (``{"preset":
 "mocap", "pos_noise": 0.002}`` starts from a preset) or None.
+
+IMU (:class:`IMUSpec`, ``imu=`` in the env; used by the onboard estimator,
+:mod:`quad_gym.estimator`): a gyroscope and an accelerometer, onboard, so not delayed by
+the measurement latency. Sampled once per control period ``dt`` (not at the physics
+substeps: it sees the state at the control-step boundaries), it outputs what a flight
+stack's coning- and sculling-compensated integration of a fast IMU gives per period, plus
+the latest gyro sample for the rate loop::
+
+    rate_mean  = Log(q_k^-1 q_k+1) / dt + b_g + sigma_g / sqrt(dt) n    (delta angle / dt)
+    force_mean = R_k^T ((v_k+1 - v_k) / dt - g) + b_a + sigma_a / sqrt(dt) n   (delta velocity / dt)
+    gyro       = omega_k+1 + b_g + sigma_g sqrt(1 / (2 dt)) n           (instantaneous, Nyquist band)
+
+``force_mean`` is the specific force, body frame at the period's start, world gravity ``g =
+(0, 0, -g)``: a vehicle at rest (or in uniform motion) reads ``+g`` along its body z (up),
+the datasheet's "+1 g for the Z channel" (BMI088 datasheet section 8.2). ``sigma`` are
+noise densities: the mean of white noise of density ``sigma`` over ``dt`` has std ``sigma /
+sqrt(dt)``. The biases start at ``N(0, bias^2)`` per episode and walk by ``bias_walk
+sqrt(dt) n`` per period; every output saturates at +-``range`` per axis.
+
+``IMU_PRESETS["bmi088"]``: the Bosch BMI088 of the Crazyflie 2.1 (datasheet BST-BMI088-DS001,
+rev. 1.3, table 1 and 2). Gyro: noise density 0.014 deg/s/sqrt(Hz); turn-on bias 0.1 deg/s
+(chosen: the residual after the startup calibration, 10 % of the +-1 deg/s zero-rate
+offset); bias walk 2 deg/h per sqrt(s) (the 2 deg/h bias stability taken as the walk
+density, an upper bound); range +-2000 deg/s (the Crazyflie firmware's
+``sensors_bmi088_bmp388.c``, ``BMI088_GYRO_RANGE_2000_DPS``). Accelerometer: noise density
+175 ug/sqrt(Hz); turn-on bias 20 mg (the datasheet's typical zero-g offset; flight stacks
+do not calibrate it at startup); bias walk 0.1 mg per sqrt(s) (chosen: the datasheet gives
+no accelerometer bias stability; its 0.2 mg/K offset drift over a few K per minute of flight
+is of this order); range +-24 g (the firmware's ``BMI088_ACCEL_RANGE_24G``).
+``IMU_PRESETS["ideal"]``: no noise, no bias, no saturation.
 """
 
 from __future__ import annotations
@@ -62,7 +92,8 @@ from .presets import resolve_preset
 from .rng import splitmix64
 
 __all__ = ["SensorSpec", "SENSOR_PRESETS", "make_sensors", "SENSOR_PARAM_SIZE", "SENSOR_STATE_SIZE",
-           "sensor_key", "sensor_reset", "sensor_sample"]
+           "sensor_key", "sensor_reset", "sensor_sample", "IMUSpec", "IMU_PRESETS", "make_imu", "IMU_PARAM_SIZE",
+           "IMU_STATE_SIZE", "imu_key", "imu_reset", "imu_sample", "imu_gyro"]
 
 _GROUPS = ("pos", "vel", "att", "rate")
 _KINDS = ("noise", "bias", "bias_walk")
@@ -227,3 +258,141 @@ def sensor_sample(sp, bias, key, counter, dt, x):
             qw * dw - qx * dx - qy * dy - qz * dz, qw * dx + qx * dw + qy * dz - qz * dy,
             qw * dy - qx * dz + qy * dw + qz * dx, qw * dz + qx * dy - qy * dx + qz * dw,
             x[10] + rx, x[11] + ry, x[12] + rz)
+
+
+# -- IMU --------------------------------------------------------------------------------
+
+#: IMU parameters in kernel order (IMUSpec.to_array).
+IMU_PARAM_SIZE = 8
+#: Per-env IMU state: gyro bias (3), accelerometer bias (3).
+IMU_STATE_SIZE = 6
+_IMU_SALT = np.uint64(0x1A0_0B41_7E55_C0DE)
+_G0 = 9.80665  # standard gravity, m/s^2 per g (datasheet units)
+
+
+@dataclass(frozen=True)
+class IMUSpec:
+    """Gyroscope and accelerometer of the IMU (see the module docstring). Noise densities in
+    rad/s/sqrt(Hz) and m/s^2/sqrt(Hz), turn-on bias std in rad/s and m/s^2, bias walk per
+    sqrt(s), ranges (saturation per axis) in rad/s and m/s^2. Each >= 0 and finite (a range
+    > 0, ``math.inf`` for none), else ``ValueError``."""
+
+    gyro_noise_density: float = 0.0
+    gyro_bias: float = 0.0
+    gyro_bias_walk: float = 0.0
+    gyro_range: float = math.inf
+    accel_noise_density: float = 0.0
+    accel_bias: float = 0.0
+    accel_bias_walk: float = 0.0
+    accel_range: float = math.inf
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            is_range = f.name.endswith("_range")
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or math.isnan(v) \
+                    or v < 0 or (is_range and v == 0) or (not is_range and math.isinf(v)):
+                rule = "a number > 0 (math.inf: no saturation)" if is_range else "a finite number >= 0"
+                raise ValueError(f"IMUSpec.{f.name} must be {rule}, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+
+    def to_array(self) -> np.ndarray:
+        return np.array([getattr(self, f.name) for f in dataclasses.fields(self)])
+
+
+IMU_PRESETS = {
+    "ideal": IMUSpec(),
+    "bmi088": IMUSpec(gyro_noise_density=0.014 * _DEG, gyro_bias=0.1 * _DEG, gyro_bias_walk=2.0 / 3600.0 * _DEG,
+                      gyro_range=2000.0 * _DEG, accel_noise_density=175e-6 * _G0, accel_bias=20e-3 * _G0,
+                      accel_bias_walk=0.1e-3 * _G0, accel_range=24.0 * _G0),
+}
+
+
+def make_imu(imu=None) -> IMUSpec:
+    """Resolve the env's ``imu=`` argument: None (``"bmi088"``), a preset name, a dict of
+    :class:`IMUSpec` fields (``"preset"`` to start from one) or an ``IMUSpec``."""
+    return resolve_preset("imu", imu, IMUSpec, IMU_PRESETS, default="bmi088", from_dict=_imu_from_dict)
+
+
+def _imu_from_dict(fields: dict) -> IMUSpec:
+    base = make_imu(fields.pop("preset")) if "preset" in fields else IMU_PRESETS["ideal"]
+    names = {f.name for f in dataclasses.fields(IMUSpec)}
+    unknown = set(fields) - names
+    if unknown:
+        raise ValueError(f"imu: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
+    return dataclasses.replace(base, **fields)
+
+
+@njit(cache=True, inline="always")
+def imu_key(noise_key):
+    """The IMU's key, derived from the episode's noise key (independent of the sensors')."""
+    return splitmix64(np.uint64(noise_key) ^ _IMU_SALT)
+
+
+@njit(cache=True, inline="always")
+def imu_reset(ip, bias, key):
+    """Draw the turn-on biases (gyro, accelerometer) into ``bias`` (6,) (counter 0, channels 5, 6)."""
+    for g in range(2):
+        s = ip[1 + 4 * g]
+        a, b, c = _three(key, 0, 5 + g)
+        bias[3 * g], bias[3 * g + 1], bias[3 * g + 2] = s * a, s * b, s * c
+
+
+@njit(cache=True, inline="always")
+def _saturate(v, lim):
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+@njit(cache=True, inline="always")
+def imu_gyro(ip, bias, key, counter, dt, w, out):
+    """The gyro sample of body rates ``w`` into ``out[6:9]`` (noise over the Nyquist band of
+    the control rate, channel 2); ``imu_sample`` calls it, a reset calls it alone (counter 0)."""
+    s = ip[0] * math.sqrt(0.5 / dt)
+    n1, n2, n3 = _three(key, counter, 2)
+    out[6] = _saturate(w[0] + bias[0] + s * n1, ip[3])
+    out[7] = _saturate(w[1] + bias[1] + s * n2, ip[3])
+    out[8] = _saturate(w[2] + bias[2] + s * n3, ip[3])
+
+
+@njit(cache=True, inline="always")
+def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
+    """One IMU output at control step ``counter`` (>= 1) over the period from the state
+    (``v0``, ``q0``) to (``v1``, ``q1``, body rates ``w1``): ``out`` (9,) = mean rate (3),
+    mean specific force (3), latest gyro sample (3) (module docstring); then the biases
+    ``bias`` (6,) walk one period. ``g`` > 0 the plant's gravity, m/s^2."""
+    # Log(q0^-1 q1): the rotation vector of the period, body frame at its start.
+    w0, x0, y0, z0 = q0[0], -q0[1], -q0[2], -q0[3]
+    dw = w0 * q1[0] - x0 * q1[1] - y0 * q1[2] - z0 * q1[3]
+    dx = w0 * q1[1] + x0 * q1[0] + y0 * q1[3] - z0 * q1[2]
+    dy = w0 * q1[2] - x0 * q1[3] + y0 * q1[0] + z0 * q1[1]
+    dz = w0 * q1[3] + x0 * q1[2] - y0 * q1[1] + z0 * q1[0]
+    if dw < 0.0:  # the short way round
+        dw, dx, dy, dz = -dw, -dx, -dy, -dz
+    sn = math.sqrt(dx * dx + dy * dy + dz * dz)
+    scale = 2.0 * math.atan2(sn, dw) / sn if sn > 1e-300 else 2.0
+    scale /= dt
+    # Specific force: R0^T ((v1 - v0) / dt - g_vec), g_vec = (0, 0, -g).
+    ax, ay, az = (v1[0] - v0[0]) / dt, (v1[1] - v0[1]) / dt, (v1[2] - v0[2]) / dt + g
+    qw, qx, qy, qz = q0[0], q0[1], q0[2], q0[3]
+    fx = (1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy + qw * qz) * ay + 2.0 * (qx * qz - qw * qy) * az
+    fy = 2.0 * (qx * qy - qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay + 2.0 * (qy * qz + qw * qx) * az
+    fz = 2.0 * (qx * qz + qw * qy) * ax + 2.0 * (qy * qz - qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
+    sg = ip[0] / math.sqrt(dt)
+    sa = ip[4] / math.sqrt(dt)
+    n1, n2, n3 = _three(key, counter, 0)
+    out[0] = _saturate(scale * dx + bias[0] + sg * n1, ip[3])
+    out[1] = _saturate(scale * dy + bias[1] + sg * n2, ip[3])
+    out[2] = _saturate(scale * dz + bias[2] + sg * n3, ip[3])
+    n1, n2, n3 = _three(key, counter, 1)
+    out[3] = _saturate(fx + bias[3] + sa * n1, ip[7])
+    out[4] = _saturate(fy + bias[4] + sa * n2, ip[7])
+    out[5] = _saturate(fz + bias[5] + sa * n3, ip[7])
+    imu_gyro(ip, bias, key, counter, dt, w1, out)
+    sq = math.sqrt(dt)
+    for grp in range(2):
+        s = ip[2 + 4 * grp] * sq
+        if s > 0.0:
+            a, b, c = _three(key, counter, 3 + grp)
+            bias[3 * grp] += s * a
+            bias[3 * grp + 1] += s * b
+            bias[3 * grp + 2] += s * c

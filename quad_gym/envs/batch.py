@@ -16,7 +16,8 @@ import numpy as np
 
 from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
-from ..sensors import SENSOR_STATE_SIZE, SensorSpec, make_sensors
+from ..estimator import Estimator, make_estimator
+from ..sensors import SENSOR_STATE_SIZE, IMUSpec, SensorSpec, make_imu, make_sensors
 from ..tasks import TaskSpec, make_task
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
@@ -102,6 +103,8 @@ class EnvConfig:
     action_filter_order: int = 1
     rate_gain: float | tuple = 20.0
     rate_limits: float | tuple = (6.0, 6.0, 3.0)
+    estimator: str | None = "none"
+    imu: IMUSpec | str | dict | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -152,7 +155,9 @@ class EnvConfig:
             self.vehicle.replace(**dict(self.plant_overrides))
         except (ValueError, TypeError) as e:
             raise ValueError(f"plant_overrides: {e}") from None
+        sensors_given = self.sensors is not None and not (isinstance(self.sensors, str) and self.sensors == "none")
         set_("sensors", make_sensors(self.sensors))
+        self._check_estimator(sensors_given)
         set_("latency", make_latency(self.latency))
         self.latency.warn_off_grid(1.0 / pr)
         # Every plant a reset can draw must be valid: checked now, not at a random reset.
@@ -192,6 +197,21 @@ class EnvConfig:
                 "reference_controller must be a registered controller name, 'module:Class' or a "
                 f"factory(vehicle=, dt=, num_envs=), got {rc!r}"
             )
+
+    def _check_estimator(self, sensors_given: bool) -> None:
+        """``estimator`` / ``imu`` (quad_gym.estimator): the EKF needs measurements to fuse, and
+        an IMU is only read by it."""
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("estimator", make_estimator(self.estimator))
+        if self.estimator == "none":
+            if self.imu is not None:
+                raise ValueError(f"imu sets the IMU of estimator='ekf'; with estimator='none' it would be ignored "
+                                 f"(got {self.imu!r})")
+            return
+        if not sensors_given:
+            raise ValueError(f"estimator={self.estimator!r} needs sensors to fuse (sensors='mocap', 'onboard', a "
+                             "SensorSpec or a dict of its fields), got sensors='none'")
+        set_("imu", make_imu(self.imu))
 
     # initial_noise s offsets the attitude by up to +-0.2 s rad: s <= 2.5 pi keeps it within
     # the |theta| <= pi/2 enforced on an explicit initial state (and velocity, rates within theirs).
@@ -339,6 +359,10 @@ class QuadBatch:
             for name, array in record._asdict().items():
                 setattr(self, name, array)
         self.limits = self.settings.limits
+        # The onboard estimator (estimator="ekf"): its own arrays and compiled functions, run after the step kernel.
+        self.estimator = None
+        if config.estimator != "none":
+            self.estimator = Estimator(self, config.imu, config.sensors, ring + 1 if delayed else 2)
         self._base_action = np.zeros((n, 4))
         self.max_steps = config.max_steps
         self.dt = config.dt
@@ -402,6 +426,8 @@ class QuadBatch:
                     raise ResetError(int(i), e) from e
             m = len(chunk)
             kernel.start_episodes(chunk, tuple(a[:m] for a in d), start, *self._args, self.hover_action)
+            if self.estimator is not None:
+                self.estimator.reset(chunk)
 
     def _draw(self, j: int, rng: np.random.Generator) -> None:
         """One env's episode into row ``j`` of the draw buffers (rows of a fixed plant or a
@@ -541,7 +567,10 @@ class QuadBatch:
             if not finite.all():
                 return int(np.flatnonzero(~finite)[0])
             self.base_cmd[:] = self.accel_residual_command(self.applied_actions(np.clip(actions, -1.0, 1.0)))
-        return kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
+        bad = kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
+        if bad < 0 and self.estimator is not None:
+            self.estimator.update()
+        return bad
 
     def shaped_reference(self, applied: np.ndarray) -> np.ndarray:
         """``residual_accel`` mode: the reference the controller tracks at this step for the

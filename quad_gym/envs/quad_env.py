@@ -284,6 +284,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         if kernel:
             episodes, outputs, settings = b._args
             bad = kernel(episodes, outputs, settings, a)
+            if bad < 0 and b.estimator is not None:
+                b.estimator.update()
         else:
             bad = b.step(a)
             if kernel is None:
@@ -299,7 +301,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
             if self.render_mode == "human":
                 self.render()
         obs = self._obs_row.copy()
-        if self._numeric_info:
+        if self._numeric_info or b.estimator is not None:
             return obs, b.reward.item(0), terminated, truncated, self._info(reset=False)
         return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy())
 
@@ -325,8 +327,11 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         if self._numeric_info:
             info = info_views(b.info[0].copy(), numeric=True)
             info["params_true"] = b.params[0, :NUM_FIELDS].copy()
-            return info
-        return b.reset_info(0) if reset else b.info_dict(0)
+        else:
+            info = b.reset_info(0) if reset else b.info_dict(0)
+        if b.estimator is not None:
+            b.estimator.add_info(info, 0)
+        return info
 
     # ------------------------------------------------------------------------------
     @property

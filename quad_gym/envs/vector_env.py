@@ -337,12 +337,24 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         if self.config.info_format == "numeric":  # every key at every call: params_true too
             infos = info_views(info, masks, numeric=True)
             infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), masks
-            return infos
-        infos = info_views(info, masks)
+            return self._estimator_info(infos, masks, rows)
+        infos = self._estimator_info(info_views(info, masks), masks, rows)
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
         else:
             infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), began.copy()
+        return infos
+
+    def _estimator_info(self, infos: dict, masks, rows) -> dict:
+        """``estimator="ekf"``: the ``"estimate"`` and ``"sensed"`` keys (rows not in ``rows`` zero)."""
+        est = self._batch.estimator
+        if est is None:
+            return infos
+        est.add_info(infos, None, masks)
+        if rows is not None:
+            sensed = np.zeros_like(infos["sensed"])
+            sensed[rows] = infos["sensed"][rows]
+            infos["sensed"] = sensed
         return infos
 
     def close_extras(self, **kwargs):

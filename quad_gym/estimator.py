@@ -1,0 +1,465 @@
+"""Onboard state estimation: an error-state EKF fusing the IMU with the late, noisy sensor measurements.
+
+``estimator="ekf"`` (with ``sensors`` and optionally ``latency`` and ``imu``) puts a flight
+stack's estimator between the sensors and everything that acts: the controllers' measured
+state (``info["measured"]``) and the policies' observation become the estimate; ``info``
+adds ``"estimate"`` (the same 12 values) and ``"sensed"`` (what the sensors delivered: the
+delayed, noisy measurement the filter fused); the truth stays in the other keys.
+
+Filter (per env, batched, numba). Nominal state ``x = (p, v, q, b_g, b_a)`` (world position
+and velocity, attitude quaternion body to world, gyro and accelerometer biases) and a 15-state
+error ``dx = (dp, dv, dtheta, db_g, db_a)`` with ``q_true = q (x) Exp(dtheta)`` (body-frame
+attitude error; Sola, "Quaternion kinematics for the error-state Kalman filter", 2017, sections
+5-7). Propagation over ``h`` with the IMU's period outputs (:mod:`quad_gym.sensors`:
+mean rate ``w_m``, mean specific force ``f_m``)::
+
+    w = w_m - b_g,  f = f_m - b_a,  a = R(q) f + g
+    p += v h + a h^2 / 2,  v += a h,  q = q (x) Exp(w h)
+    P = F P F^T + Q,  F = I + h A:  dp' = dv;  dv' = -R [f]x dtheta - R db_a;
+                                    dtheta' = -[w]x dtheta - db_g;  biases: random walks
+
+``Q`` is the IMU's own noise model (the period mean of white noise of density ``s`` has
+variance ``s^2 / dt``; the biases' walks), so the filter is consistent with the simulated
+IMU. Correction: the sensors' position (3) and attitude (3, as ``Log(q^-1 q_m)``) with
+``R = diag(pos_noise^2, att_noise^2)`` of the ``SensorSpec`` (turn-on biases and walks of
+the position and attitude channels are not modelled: unobservable from these measurements),
+as six scalar updates, then injected into the nominal state. Start: the first measurement
+(position, velocity, attitude; biases 0) with ``P0 = diag(pos_noise^2, vel_noise^2,
+att_noise^2, gyro_bias^2, accel_bias^2)``.
+
+Delay compensation (the delayed fusion horizon of PX4's EKF2): the filter runs at ``t - D``,
+``D`` the episode's measurement delay (``latency``, whole substeps), where the measurement
+arriving now was taken; it is propagated over the IMU periods that span ``[t - dt - D,
+t - D]`` (two partial periods when ``D`` is not a whole number of control periods) and
+corrected there. The output is then predicted from it to ``t`` through the IMU periods kept
+in a ring buffer (nominal state only, no covariance): what a controller would get from a
+flight stack at ``t``. Before ``D`` has elapsed the horizon stays at 0 (the measurements
+are then of the initial state). The body rates output is the latest gyro sample minus the
+estimated gyro bias.
+
+Numerical floors (so that a noise-free configuration is well posed): measurement and
+initial standard deviations of at least 1e-9 (m, m/s, rad, rad/s, m/s^2), IMU noise
+densities in the filter of at least 1e-5 m/s^2/sqrt(Hz) and 1e-6 rad/s/sqrt(Hz), far below
+any real IMU's (the BMI088: 1.7e-3 and 2.4e-4), so a real configuration's filter is unchanged.
+
+Determinism: the IMU's noise is hashed from the episode's noise key (:func:`quad_gym.sensors.imu_key`)
+and the control step; the filter is deterministic arithmetic per env, so a batch equals its
+single envs bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .dynamics import euler_to_quat, quat_to_euler
+from .envs.kernel import _clip_obs, _write_rotation
+from .envs.layout import (
+    INFO_MEASURED_AT, INFO_MEASURED_SIZE, INFO_REF_AT, LATENCY_MEAS_STEPS, LATENCY_MEAS_SUBSTEPS, OBS_POS_ERR_AT,
+    OBS_POS_SCALE, OBS_PREV_ACTION_AT, OBS_RATE_SCALE, OBS_RATES_AT, OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS,
+    OBS_YAW_ERR_SIN, REF_VEL_AT, REF_YAW, STATE_QUAT_AT, STATE_RATES_AT, STATE_VEL_AT,
+)
+from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample
+from .vehicle import P_G
+
+__all__ = ["ESTIMATORS", "make_estimator", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "estimator_reset",
+           "estimator_step"]
+
+#: The values of the env's ``estimator`` keyword.
+ESTIMATORS = ("none", "ekf")
+#: Nominal state: p (0-2), v (3-5), q (6-9), b_g (10-12), b_a (13-15).
+NOMINAL_SIZE = 16
+#: Error state: dp (0-2), dv (3-5), dtheta (6-8), db_g (9-11), db_a (12-14).
+ERROR_SIZE = 15
+# IMU output of one period: mean rate (3), mean specific force (3); then the gyro sample (3).
+_IMU_OUT = 9
+_PERIOD = 6
+
+_FLOOR_STD = 1e-9
+_FLOOR_ACCEL_DENSITY = 1e-5
+_FLOOR_GYRO_DENSITY = 1e-6
+
+# Filter model vector (Estimator.model): densities, walks, measurement stds, initial stds.
+M_ACCEL, M_GYRO, M_GYRO_WALK, M_ACCEL_WALK, M_POS, M_ATT = range(6)
+M_P0_AT = 6  # 6-10: initial std of p, v, theta, b_g, b_a
+MODEL_SIZE = 11
+
+
+def make_estimator(estimator) -> str:
+    """The env's ``estimator=`` argument: None or one of :data:`ESTIMATORS`."""
+    if estimator is None:
+        return "none"
+    if not isinstance(estimator, str) or estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {list(ESTIMATORS)} or None, got {estimator!r}")
+    return estimator
+
+
+def filter_model(imu: IMUSpec, sensors: SensorSpec) -> np.ndarray:
+    """The filter's noise model (layout ``M_*``) for this IMU and these sensors."""
+    f = _FLOOR_STD
+    return np.array([
+        max(imu.accel_noise_density, _FLOOR_ACCEL_DENSITY), max(imu.gyro_noise_density, _FLOOR_GYRO_DENSITY),
+        imu.gyro_bias_walk, imu.accel_bias_walk, max(sensors.pos_noise, f), max(sensors.att_noise, f),
+        max(sensors.pos_noise, f), max(sensors.vel_noise, f), max(sensors.att_noise, f), max(imu.gyro_bias, f),
+        max(imu.accel_bias, f),
+    ])
+
+
+class EstimatorArrays(NamedTuple):
+    """Per-env arrays (leading axis N)."""
+
+    imu_bias: np.ndarray  # (N, 6) the IMU's true biases: gyro, accelerometer
+    prev: np.ndarray  # (N, 7) true velocity and quaternion at the last control-step boundary (the IMU's)
+    periods: np.ndarray  # (N, ring, 6) the IMU's period outputs, period j in row j % ring
+    gyro: np.ndarray  # (N, 3) the latest gyro sample
+    nominal: np.ndarray  # (N, NOMINAL_SIZE) the filter's state at its horizon
+    cov: np.ndarray  # (N, ERROR_SIZE, ERROR_SIZE) its error covariance
+    horizon: np.ndarray  # (N,) int64 the filter's time, physics substeps since the episode start
+    sensed: np.ndarray  # (N, 12) the sensors' measurement fused at the last step
+    output: np.ndarray  # (N, 13) the estimate at the current time: p, v, q, body rates
+
+
+class EstimatorSettings(NamedTuple):
+    imu: np.ndarray  # (IMU_PARAM_SIZE,) IMUSpec.to_array
+    model: np.ndarray  # (MODEL_SIZE,) filter_model
+    dt: float
+    dt_phys: float
+    substeps: int
+    delayed: bool  # the env has latency (its per-env delays are in the batch's latency array)
+
+
+class Estimator:
+    """The EKF of one ``QuadBatch`` (made by it when ``estimator="ekf"``)."""
+
+    def __init__(self, batch, imu: IMUSpec, sensors: SensorSpec, ring: int):
+        n = batch.n
+        self.batch = batch
+        self.arrays = EstimatorArrays(
+            imu_bias=np.zeros((n, IMU_STATE_SIZE)), prev=np.zeros((n, 7)), periods=np.zeros((n, ring, _PERIOD)),
+            gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)), cov=np.zeros((n, ERROR_SIZE, ERROR_SIZE)),
+            horizon=np.zeros(n, dtype=np.int64), sensed=np.zeros((n, INFO_MEASURED_SIZE)), output=np.zeros((n, 13)),
+        )
+        st = batch.settings
+        self.settings = EstimatorSettings(imu=imu.to_array(), model=filter_model(imu, sensors), dt=st.dt,
+                                          dt_phys=st.dt_phys, substeps=st.substeps, delayed=bool(st.delayed))
+        b = batch
+        self._args = (tuple(self.arrays), tuple(self.settings), b.state, b.params, b.noise_keys, b.steps, b.latency,
+                      b.info, b.obs)
+
+    def reset(self, indices: np.ndarray) -> None:
+        """Start the filters of envs ``indices`` (after the batch started their episodes)."""
+        estimator_reset(np.asarray(indices, dtype=np.int64), *self._args)
+
+    def update(self) -> None:
+        """One control step of every env's IMU and filter (after the batch's step kernel)."""
+        estimator_step(*self._args)
+
+    def add_info(self, info: dict, i: int | None = None, masks=None) -> dict:
+        """Add ``"estimate"`` and ``"sensed"`` to an info dict of env ``i`` (None: the whole batch)."""
+        rows = slice(None) if i is None else i
+        info["estimate"] = info["measured"]
+        info["sensed"] = self.arrays.sensed[rows].copy()
+        if masks is not None:
+            info["_estimate"] = info["_sensed"] = masks
+        return info
+
+
+def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
+    """Normalized estimation error squared of every env's filter against the true ``state``
+    (N, STATE_SIZE) and the true IMU biases, at the filter's horizon (the current time
+    without measurement delay): ``dx^T P^-1 dx``, chi-square with 15 degrees of freedom
+    for a consistent filter."""
+    from .dynamics import quat_to_rotmat
+
+    x = arrays.nominal
+    n = x.shape[0]
+    dx = np.empty((n, ERROR_SIZE))
+    dx[:, 0:3] = state[:, 0:3] - x[:, 0:3]
+    dx[:, 3:6] = state[:, 3:6] - x[:, 3:6]
+    r_est = quat_to_rotmat(x[:, 6:10])
+    r_true = quat_to_rotmat(state[:, 6:10])
+    dr = np.einsum("nji,njk->nik", r_est, r_true)  # R_est^T R_true = Exp(dtheta)
+    angle = np.arccos(np.clip((np.trace(dr, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.stack([dr[:, 2, 1] - dr[:, 1, 2], dr[:, 0, 2] - dr[:, 2, 0], dr[:, 1, 0] - dr[:, 0, 1]], axis=1)
+    s = np.sin(angle)
+    dx[:, 6:9] = axis * np.where(s > 1e-12, angle / (2.0 * np.where(s > 1e-12, s, 1.0)), 0.5)[:, None]
+    dx[:, 9:15] = arrays.imu_bias - x[:, 10:16]
+    return np.einsum("ni,ni->n", dx, np.linalg.solve(arrays.cov, dx[:, :, None])[:, :, 0])
+
+
+# -- kernels --------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _rot(q, r):
+    """Rotation matrix (body to world) of the quaternion ``q`` into ``r`` (3, 3)."""
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    r[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r[0, 1] = 2.0 * (qx * qy - qw * qz)
+    r[0, 2] = 2.0 * (qx * qz + qw * qy)
+    r[1, 0] = 2.0 * (qx * qy + qw * qz)
+    r[1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r[1, 2] = 2.0 * (qy * qz - qw * qx)
+    r[2, 0] = 2.0 * (qx * qz - qw * qy)
+    r[2, 1] = 2.0 * (qy * qz + qw * qx)
+    r[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+@njit(cache=True, inline="always")
+def _rotate_by(q, ax, ay, az):
+    """``q (x) Exp((ax, ay, az))`` in place, normalised."""
+    th = math.sqrt(ax * ax + ay * ay + az * az)
+    if th > 1e-12:
+        c, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
+    else:
+        c, s = 1.0 - th * th / 8.0, 0.5 - th * th / 48.0
+    dw, dx, dy, dz = c, s * ax, s * ay, s * az
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    w = qw * dw - qx * dx - qy * dy - qz * dz
+    x = qw * dx + qx * dw + qy * dz - qz * dy
+    y = qw * dy - qx * dz + qy * dw + qz * dx
+    z = qw * dz + qx * dy - qy * dx + qz * dw
+    m = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    q[0], q[1], q[2], q[3] = w * m, x * m, y * m, z * m
+
+
+@njit(cache=True, inline="always")
+def _propagate_nominal(x, u, h, g, r):
+    """The nominal state ``x`` over ``h`` s with the IMU period output ``u`` (``r`` scratch 3x3)."""
+    q = x[6:10]
+    _rot(q, r)
+    fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
+    for i in range(3):
+        a = r[i, 0] * fx + r[i, 1] * fy + r[i, 2] * fz - (g if i == 2 else 0.0)
+        x[i] += x[3 + i] * h + 0.5 * a * h * h
+        x[3 + i] += a * h
+    _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
+
+
+@njit(cache=True, inline="always")
+def _apply_f(src, transposed, out, h, avt, r, wx, wy, wz, s):
+    """``out = F S`` for ``S = src`` (or ``src^T``), F = I + h A the error-state transition
+    (block-sparse: about 40 multiply-adds per column instead of 225); ``s`` scratch (15,)."""
+    for c in range(15):
+        for i in range(15):
+            s[i] = src[c, i] if transposed else src[i, c]
+        for i in range(3):
+            out[i, c] = s[i] + h * s[3 + i]
+            out[3 + i, c] = s[3 + i] + h * (avt[i, 0] * s[6] + avt[i, 1] * s[7] + avt[i, 2] * s[8]
+                                            - r[i, 0] * s[12] - r[i, 1] * s[13] - r[i, 2] * s[14])
+            out[9 + i, c] = s[9 + i]
+            out[12 + i, c] = s[12 + i]
+        # dtheta' = dtheta - h (w x dtheta) - h db_g
+        out[6, c] = s[6] - h * (wy * s[8] - wz * s[7] + s[9])
+        out[7, c] = s[7] - h * (wz * s[6] - wx * s[8] + s[10])
+        out[8, c] = s[8] - h * (wx * s[7] - wy * s[6] + s[11])
+
+
+@njit(cache=True, inline="always")
+def _propagate(x, p, u, h, g, model, dt, r, avt, m, s):
+    """Nominal state and covariance over ``h`` s with the IMU period output ``u``."""
+    _rot(x[6:10], r)
+    fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
+    wx, wy, wz = u[0] - x[10], u[1] - x[11], u[2] - x[12]
+    for i in range(3):  # -R [f]x
+        avt[i, 0] = -(r[i, 1] * fz - r[i, 2] * fy)
+        avt[i, 1] = -(r[i, 2] * fx - r[i, 0] * fz)
+        avt[i, 2] = -(r[i, 0] * fy - r[i, 1] * fx)
+    _apply_f(p, False, m, h, avt, r, wx, wy, wz, s)
+    _apply_f(m, True, p, h, avt, r, wx, wy, wz, s)
+    for i in range(15):
+        for j in range(i):
+            v = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = v
+            p[j, i] = v
+    # The IMU's noise over h: the period mean's noise (variance s^2 / dt) held for h.
+    qa = model[0] * model[0] / dt * h * h
+    qg = model[1] * model[1] / dt * h * h
+    for i in range(3):
+        p[i, i] += 0.25 * qa * h * h
+        p[i, 3 + i] += 0.5 * qa * h
+        p[3 + i, i] += 0.5 * qa * h
+        p[3 + i, 3 + i] += qa
+        p[6 + i, 6 + i] += qg
+        p[9 + i, 9 + i] += model[2] * model[2] * h
+        p[12 + i, 12 + i] += model[3] * model[3] * h
+    _propagate_nominal(x, u, h, g, r)
+
+
+@njit(cache=True, inline="always")
+def _advance(x, p, periods, h0, h1, substeps, dt_phys, g, model, dt, r, avt, m, s, with_cov):
+    """Propagate from substep ``h0`` to ``h1`` of the episode through the IMU periods that
+    span it (period j covers substeps ``[(j - 1) S, j S]``)."""
+    ring = periods.shape[0]
+    j = h0 // substeps + 1
+    while (j - 1) * substeps < h1:
+        lo = max((j - 1) * substeps, h0)
+        hi = min(j * substeps, h1)
+        if hi > lo:
+            u = periods[j % ring]
+            if with_cov:
+                _propagate(x, p, u, (hi - lo) * dt_phys, g, model, dt, r, avt, m, s)
+            else:
+                _propagate_nominal(x, u, (hi - lo) * dt_phys, g, r)
+        j += 1
+
+
+@njit(cache=True, inline="always")
+def _scalar_update(p, dx, idx, y, var, row):
+    """One scalar measurement of error-state entry ``idx`` with innovation ``y - dx[idx]``."""
+    s = p[idx, idx] + var
+    innov = y - dx[idx]
+    for j in range(15):
+        row[j] = p[idx, j]
+    for i in range(15):
+        k = row[i] / s
+        dx[i] += k * innov
+        for j in range(15):
+            p[i, j] -= k * row[j]
+
+
+@njit(cache=True, inline="always")
+def _fuse(x, p, meas, model, dx, row):
+    """Correct with the measured position and attitude (Euler angles) of ``meas`` (12,)."""
+    for i in range(15):
+        dx[i] = 0.0
+    qw, qx, qy, qz = euler_to_quat(meas[6], meas[7], meas[8])
+    # Log(q^-1 q_m): the measured attitude error, body frame.
+    aw, ax, ay, az = x[6], -x[7], -x[8], -x[9]
+    ew = aw * qw - ax * qx - ay * qy - az * qz
+    ex = aw * qx + ax * qw + ay * qz - az * qy
+    ey = aw * qy - ax * qz + ay * qw + az * qx
+    ez = aw * qz + ax * qy - ay * qx + az * qw
+    if ew < 0.0:
+        ew, ex, ey, ez = -ew, -ex, -ey, -ez
+    sn = math.sqrt(ex * ex + ey * ey + ez * ez)
+    sc = 2.0 * math.atan2(sn, ew) / sn if sn > 1e-300 else 2.0
+    vp = model[M_POS] * model[M_POS]
+    va = model[M_ATT] * model[M_ATT]
+    for i in range(3):
+        _scalar_update(p, dx, i, meas[i] - x[i], vp, row)
+    _scalar_update(p, dx, 6, sc * ex, va, row)
+    _scalar_update(p, dx, 7, sc * ey, va, row)
+    _scalar_update(p, dx, 8, sc * ez, va, row)
+    for i in range(6):
+        x[i] += dx[i]
+    for i in range(6):
+        x[10 + i] += dx[9 + i]
+    _rotate_by(x[6:10], dx[6], dx[7], dx[8])
+
+
+@njit(cache=True, inline="always")
+def _write_output(out, gyro, x, info, obs):
+    """The estimate at the current time ``out`` (13,: p, v, q, rates) into the measured info
+    entries and the observation (as ``quad_gym.envs.kernel.measure`` writes a measurement)."""
+    qw, qx, qy, qz = out[6], out[7], out[8], out[9]
+    phi, theta, psi = quat_to_euler(qw, qx, qy, qz)
+    for j in range(3):
+        out[10 + j] = gyro[j] - x[10 + j]
+        info[INFO_MEASURED_AT + j] = out[j]
+        info[INFO_MEASURED_AT + 3 + j] = out[3 + j]
+        info[INFO_MEASURED_AT + 9 + j] = out[10 + j]
+        obs[OBS_POS_ERR_AT + j] = (out[j] - info[INFO_REF_AT + j]) / OBS_POS_SCALE
+        obs[OBS_VEL_ERR_AT + j] = (out[3 + j] - info[INFO_REF_AT + REF_VEL_AT + j]) / OBS_VEL_SCALE
+        obs[OBS_RATES_AT + j] = out[10 + j] / OBS_RATE_SCALE
+    info[INFO_MEASURED_AT + 6] = phi
+    info[INFO_MEASURED_AT + 7] = theta
+    info[INFO_MEASURED_AT + 8] = psi
+    _write_rotation(obs, qw, qx, qy, qz)
+    dpsi = psi - info[INFO_REF_AT + REF_YAW]
+    obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
+    obs[OBS_YAW_ERR_COS] = math.cos(dpsi)
+    for j in range(OBS_PREV_ACTION_AT):
+        _clip_obs(obs, j)
+
+
+@njit(cache=True)
+def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps, latency, info, obs):
+    """Start the IMU and the filter of envs ``indices`` from their first measurement."""
+    a = EstimatorArrays(*arrays)
+    st = EstimatorSettings(*settings)
+    model = st.model
+    u = np.empty(_IMU_OUT)
+    for i in indices:
+        key = imu_key(noise_keys[i])
+        imu_reset(st.imu, a.imu_bias[i], key)
+        for j in range(3):
+            a.prev[i, j] = state[i, STATE_VEL_AT + j]
+        for j in range(4):
+            a.prev[i, 3 + j] = state[i, STATE_QUAT_AT + j]
+        a.horizon[i] = 0
+        meas = info[i, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
+        x = a.nominal[i]
+        for j in range(12):
+            a.sensed[i, j] = meas[j]
+        for j in range(6):
+            x[j] = meas[j]
+        x[6], x[7], x[8], x[9] = euler_to_quat(meas[6], meas[7], meas[8])
+        for j in range(10, 16):
+            x[j] = 0.0
+        p = a.cov[i]
+        for r in range(15):
+            for c in range(15):
+                p[r, c] = 0.0
+        for j in range(15):
+            s = model[M_P0_AT + j // 3]
+            p[j, j] = s * s
+        imu_gyro(st.imu, a.imu_bias[i], key, 0, st.dt, state[i, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+        for j in range(3):
+            a.gyro[i, j] = u[6 + j]
+        out = a.output[i]
+        for j in range(10):
+            out[j] = x[j]
+        _write_output(out, a.gyro[i], x, info[i], obs[i])
+
+
+@njit(cache=True)
+def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, info, obs):
+    """After a control step of the batch: every env's IMU output, then its filter propagated
+    to its horizon and corrected with the measurement the sensors delivered, then the
+    estimate predicted to the current time and written where the measurement was."""
+    a = EstimatorArrays(*arrays)
+    st = EstimatorSettings(*settings)
+    model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
+    ring = a.periods.shape[1]
+    u = np.empty(_IMU_OUT)
+    r = np.empty((3, 3))
+    avt = np.empty((3, 3))
+    m = np.empty((15, 15))
+    dx = np.empty(15)
+    row = np.empty(15)
+    xo = np.empty(NOMINAL_SIZE)
+    for n in range(state.shape[0]):
+        k = steps[n]
+        g = params[n, P_G]
+        prev = a.prev[n]
+        imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                   state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
+                   state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+        for j in range(_PERIOD):
+            a.periods[n, k % ring, j] = u[j]
+        for j in range(3):
+            a.gyro[n, j] = u[6 + j]
+            prev[j] = state[n, STATE_VEL_AT + j]
+        for j in range(4):
+            prev[3 + j] = state[n, STATE_QUAT_AT + j]
+        delay = latency[n, LATENCY_MEAS_STEPS] * substeps + latency[n, LATENCY_MEAS_SUBSTEPS] if st.delayed else 0
+        now = k * substeps
+        h1 = max(now - delay, 0)
+        x = a.nominal[n]
+        _advance(x, a.cov[n], a.periods[n], a.horizon[n], h1, substeps, dt_phys, g, model, dt, r, avt, m, row, True)
+        a.horizon[n] = h1
+        meas = info[n, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
+        for j in range(12):
+            a.sensed[n, j] = meas[j]
+        _fuse(x, a.cov[n], meas, model, dx, row)
+        out = a.output[n]
+        for j in range(NOMINAL_SIZE):  # the output predictor works on a copy (its biases included)
+            xo[j] = x[j]
+        _advance(xo, m, a.periods[n], h1, now, substeps, dt_phys, g, model, dt, r, avt, m, row, False)
+        for j in range(10):
+            out[j] = xo[j]
+        _write_output(out, a.gyro[n], xo, info[n], obs[n])
