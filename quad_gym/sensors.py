@@ -93,7 +93,7 @@ from .rng import splitmix64
 
 __all__ = ["SensorSpec", "SENSOR_PRESETS", "make_sensors", "SENSOR_PARAM_SIZE", "SENSOR_STATE_SIZE",
            "sensor_key", "sensor_reset", "sensor_sample", "IMUSpec", "IMU_PRESETS", "make_imu", "IMU_PARAM_SIZE",
-           "IMU_STATE_SIZE", "imu_key", "imu_reset", "imu_sample", "imu_gyro"]
+           "IMU_STATE_SIZE", "imu_key", "imu_reset", "imu_sample", "imu_gyro", "imu_series"]
 
 _GROUPS = ("pos", "vel", "att", "rate")
 _KINDS = ("noise", "bias", "bias_walk")
@@ -396,3 +396,18 @@ def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
             bias[3 * grp] += s * a
             bias[3 * grp + 1] += s * b
             bias[3 * grp + 2] += s * c
+
+
+@njit(cache=True)
+def imu_series(ip, noise_key, dt, g, vel, quat, rates, out, biases):
+    """The IMU along a sampled trajectory (for tests and analysis): ``vel`` (T, 3), ``quat``
+    (T, 4), ``rates`` (T, 3) at the control-step boundaries give ``out[k - 1]`` (T - 1, 9),
+    :func:`imu_sample` at step k, and ``biases[k - 1]`` (T - 1, 6), the biases it read;
+    ``ip`` is ``IMUSpec.to_array()``, the biases start from ``noise_key`` like an episode's."""
+    bias = np.empty(IMU_STATE_SIZE)
+    key = imu_key(noise_key)
+    imu_reset(ip, bias, key)
+    for k in range(1, vel.shape[0]):
+        for j in range(IMU_STATE_SIZE):
+            biases[k - 1, j] = bias[j]
+        imu_sample(ip, bias, key, k, dt, g, vel[k - 1], quat[k - 1], vel[k], quat[k], rates[k], out[k - 1])
