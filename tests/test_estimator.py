@@ -1,0 +1,170 @@
+"""The onboard EKF in the loop (estimator="ekf", quad_gym.estimator): exactness without noise,
+consistency (NEES), batch == single env, determinism, bad input."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from quad_gym.envs import kernel as K
+from quad_gym.envs import layout as L
+from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+from quad_gym.estimator import ERROR_SIZE, nees
+from quad_gym.plugins import controller_class
+from quad_gym.sensors import SensorSpec
+
+MOCAP_LATE = dict(sensors="mocap", latency={"measurement": 0.016, "actuation": 0.004}, estimator="ekf")
+
+
+def _fly_agdi(n, steps, seed=0, each=None, **kw):
+    """AGDI flying the helix (scenario B conditions) through the estimate; ``each(batch)`` after every step."""
+    env = QuadAGDIVectorEnv(num_envs=n, **{"task": "helix", "wind": "paper", "randomize": "paper", **kw})
+    b = env.batch
+    env.reset(seed=seed)
+    ctrl = controller_class("agdi")(vehicle=env.config.vehicle, dt=env.config.dt, num_envs=n)
+    act = np.zeros((n, 4))
+    for _ in range(steps):
+        omega = ctrl.compute(np.ascontiguousarray(b.info[:, L.INFO_MEASURED]), np.ascontiguousarray(b.info[:, L.INFO_REF]))
+        K.omega_to_rotor_action(omega, b.nominal, act)
+        env.step(act.astype(np.float32))
+        if each is not None:
+            each(b)
+    return env
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compiled():
+    """Compile (or load) the estimator's kernels once, outside the timed tests."""
+    _fly_agdi(2, 2, **MOCAP_LATE)
+    _fly_agdi(2, 2, sensors=SensorSpec(), estimator="ekf", imu="ideal")
+    env = gym.make("QuadAGDI-v0", **MOCAP_LATE)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+
+
+def test_noise_free_estimate_equals_the_truth():
+    """Zero noise, zero latency: the IMU's period increments of velocity and attitude are
+    exact, so attitude and rates are exact to rounding; position is integrated by the
+    trapezoid rule (error jerk dt^3 / 12 per period, ~1e-7 m under the paper wind) and then
+    replaced by the exact measurement (gain 1 - 1e-5: the measurement floor 1e-9 m against
+    the process floor), so it stays within 1e-8 m; each correction assigns part of that
+    residual to the velocity with a gain of order 1 / dt, hence 1e-4 m/s."""
+    worst = np.zeros(12)
+
+    def check(b):
+        np.maximum(worst, np.abs(b.info[:, L.INFO_MEASURED] - b.info[:, 0:12]).max(axis=0), out=worst)
+
+    _fly_agdi(2, 300, each=check, sensors=SensorSpec(), estimator="ekf", imu="ideal")
+    assert worst[0:3].max() < 1e-8
+    assert worst[3:6].max() < 1e-4
+    assert worst[6:9].max() < 1e-12
+    assert worst[9:12].max() < 1e-12
+
+
+def _chi2_quantile(p, k):
+    """Wilson-Hilferty: the chi-square quantile, relative error < 1e-3 for k >= 100."""
+    z = {0.025: -1.959964, 0.975: 1.959964}[p]
+    return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+@pytest.mark.slow
+def test_nees_lies_in_its_95_percent_band():
+    """Mocap sensors and the BMI088, no latency (the filter's horizon is the present), AGDI
+    on the helix for 10 s: the mean NEES over N episodes at each step is chi-square(15 N) / N
+    for a consistent filter; it lies in that 95 % band at >= 90 % of the steps (95 %
+    expected) and its time average is 15 within 5 %."""
+    n = 24
+    means = []
+    _fly_agdi(n, 1000, seed=11, each=lambda b: means.append(nees(b.estimator.arrays, b.state).mean()),
+              sensors="mocap", estimator="ekf")
+    means = np.array(means)
+    lo, hi = _chi2_quantile(0.025, ERROR_SIZE * n) / n, _chi2_quantile(0.975, ERROR_SIZE * n) / n
+    inside = np.mean((means >= lo) & (means <= hi))
+    assert inside >= 0.9, (inside, means.mean(), lo, hi)
+    assert abs(means.mean() / ERROR_SIZE - 1.0) < 0.05, means.mean()
+
+
+def test_delay_compensation_recovers_the_noise_free_tracking():
+    """With 16 ms of measurement delay the raw measurement lags the truth by about speed x
+    delay (3.7 m/s x 16 ms = 6 cm on the helix); the estimate, predicted to the present, is
+    within a few mm."""
+    lag, err = [], []
+
+    def check(b):
+        truth = b.info[:, L.INFO_POS]
+        lag.append(np.abs(b.estimator.arrays.sensed[:, 0:3] - truth).max())
+        err.append(np.abs(b.info[:, L.INFO_MEASURED][:, 0:3] - truth).max())
+
+    _fly_agdi(2, 200, **MOCAP_LATE, each=check)
+    assert np.mean(lag[50:]) > 0.04
+    assert np.mean(err[50:]) < 0.004
+
+
+def test_batch_equals_single_env_bit_for_bit():
+    kw = dict(MOCAP_LATE, wind="moderate_turbulence")
+    venv = QuadAGDIVectorEnv(num_envs=3, **kw)
+    obs_v, info_v = venv.reset(seed=40)
+    singles = [gym.make("QuadAGDI-v0", **kw) for _ in range(3)]
+    firsts = [e.reset(seed=40 + i) for i, e in enumerate(singles)]
+    for i, (o, inf) in enumerate(firsts):
+        np.testing.assert_array_equal(obs_v[i], o)
+        np.testing.assert_array_equal(info_v["sensed"][i], inf["sensed"])
+    rng = np.random.default_rng(0)
+    hover = venv.batch.hover_action.astype(np.float32)
+    for _ in range(30):
+        a = (hover + 0.05 * rng.standard_normal((3, 4))).astype(np.float32)
+        obs_v, _, _, _, info_v = venv.step(a)
+        for i, e in enumerate(singles):
+            o, _, _, _, inf = e.step(a[i])
+            np.testing.assert_array_equal(obs_v[i], o)
+            np.testing.assert_array_equal(info_v["estimate"][i], inf["estimate"])
+            np.testing.assert_array_equal(info_v["sensed"][i], inf["sensed"])
+    np.testing.assert_array_equal(info_v["estimate"], info_v["measured"])
+
+
+def test_seeded_deterministic_and_seed_dependent():
+    def run(seed):
+        env = gym.make("QuadAGDI-v0", **MOCAP_LATE)
+        env.reset(seed=seed)
+        a = env.unwrapped.batch.hover_action.astype(np.float32)
+        for _ in range(20):
+            obs, *_, info = env.step(a)
+        return obs, info["estimate"]
+
+    a, b, c = run(5), run(5), run(6)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.array_equal(a[1], c[1])
+
+
+def test_the_observation_carries_the_estimate():
+    env = gym.make("QuadAGDI-v0", **MOCAP_LATE)
+    obs, info = env.reset(seed=3)
+    for _ in range(5):
+        obs, *_, info = env.step(env.unwrapped.batch.hover_action.astype(np.float32))
+    est, ref = info["estimate"], info["reference"]
+    np.testing.assert_allclose(obs[L.OBS_POS_ERR], (est[0:3] - ref["position"]) / L.OBS_POS_SCALE, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(obs[L.OBS_RATES], est[9:12] / L.OBS_RATE_SCALE, rtol=1e-6, atol=1e-7)
+    assert not np.array_equal(info["sensed"], info["estimate"])
+    assert set(info) >= {"estimate", "sensed", "position", "measured"}
+
+
+def test_off_by_default():
+    env = gym.make("QuadAGDI-v0", sensors="mocap")
+    assert env.unwrapped.batch.estimator is None
+    _, info = env.reset(seed=0)
+    assert "estimate" not in info and "sensed" not in info
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"estimator": "ekf"}, "estimator='ekf' needs sensors"),
+    ({"estimator": "ekf", "sensors": "none"}, "estimator='ekf' needs sensors"),
+    ({"estimator": "kalman", "sensors": "mocap"}, "estimator must be one of"),
+    ({"imu": "bmi088"}, "imu sets the IMU of estimator='ekf'"),
+    ({"estimator": "ekf", "sensors": "mocap", "imu": {"accel_noise_density": -1.0}}, "IMUSpec.accel_noise_density"),
+])
+def test_bad_input_is_a_one_line_error_at_construction(kwargs, message):
+    with pytest.raises(ValueError, match=message) as e:
+        gym.make("QuadAGDI-v0", **kwargs)
+    assert "\n" not in str(e.value)
