@@ -240,12 +240,13 @@ def _propagate_nominal(x, u, h, g, r):
 
 
 @njit(cache=True, inline="always")
-def _apply_f(src, transposed, out, h, avt, r, wx, wy, wz, s):
-    """``out = F S`` for ``S = src`` (or ``src^T``), F = I + h A the error-state transition
-    (block-sparse: about 40 multiply-adds per column instead of 225); ``s`` scratch (15,)."""
+def _apply_f(src, out, h, avt, r, wx, wy, wz, s):
+    """``out = F src^T``, F = I + h A the error-state transition (block-sparse: about 40
+    multiply-adds per column instead of 225; reading rows of ``src``, contiguous); ``s``
+    scratch (15,). ``F P F^T = F (F P^T)^T`` for a symmetric ``P``: two calls."""
     for c in range(15):
         for i in range(15):
-            s[i] = src[c, i] if transposed else src[i, c]
+            s[i] = src[c, i]
         for i in range(3):
             out[i, c] = s[i] + h * s[3 + i]
             out[3 + i, c] = s[3 + i] + h * (avt[i, 0] * s[6] + avt[i, 1] * s[7] + avt[i, 2] * s[8]
@@ -268,8 +269,8 @@ def _propagate(x, p, u, h, g, model, dt, r, avt, m, s):
         avt[i, 0] = -(r[i, 1] * fz - r[i, 2] * fy)
         avt[i, 1] = -(r[i, 2] * fx - r[i, 0] * fz)
         avt[i, 2] = -(r[i, 0] * fy - r[i, 1] * fx)
-    _apply_f(p, False, m, h, avt, r, wx, wy, wz, s)
-    _apply_f(m, True, p, h, avt, r, wx, wy, wz, s)
+    _apply_f(p, m, h, avt, r, wx, wy, wz, s)
+    _apply_f(m, p, h, avt, r, wx, wy, wz, s)
     for i in range(15):
         for j in range(i):
             v = 0.5 * (p[i, j] + p[j, i])
@@ -314,11 +315,14 @@ def _scalar_update(p, dx, idx, y, var, row):
     innov = y - dx[idx]
     for j in range(15):
         row[j] = p[idx, j]
-    for i in range(15):
+    for i in range(15):  # P -= K P[idx], on the upper triangle (P stays symmetric: mirrored below)
         k = row[i] / s
         dx[i] += k * innov
-        for j in range(15):
+        for j in range(i, 15):
             p[i, j] -= k * row[j]
+    for i in range(15):
+        for j in range(i):
+            p[i, j] = p[j, i]
 
 
 @njit(cache=True, inline="always")
@@ -416,7 +420,9 @@ def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps,
         _write_output(out, a.gyro[i], x, info[i], obs[i])
 
 
-@njit(cache=True)
+# Reassociation lets LLVM vectorise the covariance loops; no-NaN / no-inf assumptions stay off
+# (a diverged env's NaNs must stay NaNs). Deterministic per machine, like the rest.
+@njit(cache=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
 def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, info, obs):
     """After a control step of the batch: every env's IMU output, then its filter propagated
     to its horizon and corrected with the measurement the sensors delivered, then the

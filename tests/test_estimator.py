@@ -68,7 +68,6 @@ def _chi2_quantile(p, k):
     return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
 
 
-@pytest.mark.slow
 def test_nees_lies_in_its_95_percent_band():
     """Mocap sensors and the BMI088, no latency (the filter's horizon is the present), AGDI
     on the helix for 10 s: the mean NEES over N episodes at each step is chi-square(15 N) / N
