@@ -166,7 +166,10 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     table is in :mod:`quad_gym.envs.info`. ``info_format="numeric"`` gives only numbers
     and numeric arrays, the same keys at every step: without ``reference``,
     ``termination`` and ``params`` (their numeric twins stay) and with ``params_true``
-    at every step, as tensor-based clients (TorchRL) need.
+    at every step, as tensor-based clients (TorchRL) need. With ``estimator="ekf"``
+    ``measured`` (and the observation) is the onboard estimate, ``estimate`` the same 12
+    values and ``sensed`` (12,) the sensors' raw, delayed measurement the filter fused; the
+    true state stays in ``position``, ``velocity``, ``euler``, ``body_rates``.
 
     ## Arguments
 
@@ -176,7 +179,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     residual_scale=0.1, residual_accel_scale=2.0, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
     action_time_constant=0, action_filter_order=1, rate_gain=20, rate_limits=(6, 6, 3),
-    render_mode=None)``
+    estimator="none", imu=None, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -196,6 +199,13 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``latency``: measurement and actuation delays in s (``quad_gym.latency.LatencySpec``,
       a dict ``{"measurement": s, "actuation": s}``, or one number: the measurement
       delay); a pair ``(lo, hi)`` is drawn per episode. Applied at physics substeps.
+    * ``estimator``: ``"none"`` (default) or ``"ekf"``: an onboard error-state EKF
+      (``quad_gym.estimator``) fuses the IMU with the sensors' position and attitude,
+      compensating the measurement latency; every controller and policy then sees its
+      estimate instead of the raw measurement. Needs ``sensors`` (not ``"none"``; a
+      zero-noise ``SensorSpec()`` is a perfect sensor).
+    * ``imu``: the estimator's IMU (``quad_gym.sensors.IMUSpec``, a preset ``"bmi088"``
+      (default) or ``"ideal"``, or a dict of its fields); only with ``estimator="ekf"``.
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
@@ -221,7 +231,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * v0: initial release; later additions are keyword arguments that default to the
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
-      ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``).
+      ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``, ``estimator`` with ``imu``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
