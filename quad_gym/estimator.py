@@ -19,7 +19,7 @@ mean rate ``w_m``, mean specific force ``f_m``)::
                                     dtheta' = -[w]x dtheta - db_g;  biases: random walks
 
 ``Q`` is the IMU's own noise model (the period mean of white noise of density ``s`` has
-variance ``s^2 / dt``; the biases' walks), so the filter is consistent with the simulated
+variance ``s^2 / (2 dt)``, ``s`` the datasheet's one-sided density; the biases' walks), so the filter is consistent with the simulated
 IMU. Correction: the sensors' position (3) and attitude (3, as ``Log(q^-1 q_m)``) with
 ``R = diag(pos_noise^2, att_noise^2)`` of the ``SensorSpec`` (turn-on biases and walks of
 the position and attitude channels are not modelled: unobservable from these measurements),
@@ -276,9 +276,9 @@ def _propagate(x, p, u, h, g, model, dt, r, avt, m, s):
             v = 0.5 * (p[i, j] + p[j, i])
             p[i, j] = v
             p[j, i] = v
-    # The IMU's noise over h: the period mean's noise (variance s^2 / dt) held for h.
-    qa = model[0] * model[0] / dt * h * h
-    qg = model[1] * model[1] / dt * h * h
+    # The IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h.
+    qa = model[0] * model[0] / (2.0 * dt) * h * h
+    qg = model[1] * model[1] / (2.0 * dt) * h * h
     for i in range(3):
         p[i, i] += 0.25 * qa * h * h
         p[i, 3 + i] += 0.5 * qa * h

@@ -54,16 +54,19 @@ substeps: it sees the state at the control-step boundaries), it outputs what a f
 stack's coning- and sculling-compensated integration of a fast IMU gives per period, plus
 the latest gyro sample for the rate loop::
 
-    rate_mean  = Log(q_k^-1 q_k+1) / dt + b_g + sigma_g / sqrt(dt) n    (delta angle / dt)
-    force_mean = R_k^T ((v_k+1 - v_k) / dt - g) + b_a + sigma_a / sqrt(dt) n   (delta velocity / dt)
-    gyro       = omega_k+1 + b_g + sigma_g sqrt(1 / (2 dt)) n           (instantaneous, Nyquist band)
+    rate_mean  = Log(q_k^-1 q_k+1) / dt + b_g + sigma_g / sqrt(2 dt) n    (delta angle / dt)
+    force_mean = R_k^T ((v_k+1 - v_k) / dt - g) + b_a + sigma_a / sqrt(2 dt) n   (delta velocity / dt)
+    gyro       = omega_k+1 + b_g + sigma_g / sqrt(2 dt) n              (instantaneous, Nyquist band)
 
 ``force_mean`` is the specific force, body frame at the period's start, world gravity ``g =
 (0, 0, -g)``: a vehicle at rest (or in uniform motion) reads ``+g`` along its body z (up),
 the datasheet's "+1 g for the Z channel" (BMI088 datasheet section 8.2). ``sigma`` are
-noise densities: the mean of white noise of density ``sigma`` over ``dt`` has std ``sigma /
-sqrt(dt)``. The biases start at ``N(0, bias^2)`` per episode and walk by ``bias_walk
-sqrt(dt) n`` per period; every output saturates at +-``range`` per axis.
+noise densities as datasheets give them (rms noise per sqrt(Hz) of bandwidth, one-sided): the
+mean over ``dt`` (noise bandwidth ``1 / (2 dt)``) and a sample band-limited to the Nyquist
+band ``1 / (2 dt)`` both have std ``sigma / sqrt(2 dt)``; for a filter's continuous-time
+model (two-sided intensity ``sigma^2 / 2``) the period mean's variance is ``sigma^2 / (2 dt)``.
+The biases start at ``N(0, bias^2)`` per episode and walk by ``bias_walk sqrt(dt) n`` per
+period; every output saturates at +-``range`` per axis.
 
 ``IMU_PRESETS["bmi088"]``: the Bosch BMI088 of the Crazyflie 2.1 (datasheet BST-BMI088-DS001,
 rev. 1.3, table 1 and 2). Gyro: noise density 0.014 deg/s/sqrt(Hz); turn-on bias 0.1 deg/s
@@ -347,7 +350,7 @@ def _saturate(v, lim):
 def imu_gyro(ip, bias, key, counter, dt, w, out):
     """The gyro sample of body rates ``w`` into ``out[6:9]`` (noise over the Nyquist band of
     the control rate, channel 2); ``imu_sample`` calls it, a reset calls it alone (counter 0)."""
-    s = ip[0] * math.sqrt(0.5 / dt)
+    s = ip[0] / math.sqrt(2.0 * dt)
     n1, n2, n3 = _three(key, counter, 2)
     out[6] = _saturate(w[0] + bias[0] + s * n1, ip[3])
     out[7] = _saturate(w[1] + bias[1] + s * n2, ip[3])
@@ -377,8 +380,8 @@ def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
     fx = (1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy + qw * qz) * ay + 2.0 * (qx * qz - qw * qy) * az
     fy = 2.0 * (qx * qy - qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay + 2.0 * (qy * qz + qw * qx) * az
     fz = 2.0 * (qx * qz + qw * qy) * ax + 2.0 * (qy * qz - qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
-    sg = ip[0] / math.sqrt(dt)
-    sa = ip[4] / math.sqrt(dt)
+    sg = ip[0] / math.sqrt(2.0 * dt)
+    sa = ip[4] / math.sqrt(2.0 * dt)
     n1, n2, n3 = _three(key, counter, 0)
     out[0] = _saturate(scale * dx + bias[0] + sg * n1, ip[3])
     out[1] = _saturate(scale * dy + bias[1] + sg * n2, ip[3])

@@ -63,15 +63,15 @@ def test_constant_rotation_integrates_to_the_known_angle():
 
 
 def test_noise_std_matches_the_density():
-    """White noise of density s averaged over dt has std s / sqrt(dt); the gyro sample is
-    band-limited to the Nyquist band 1 / (2 dt)."""
+    """A datasheet's (one-sided) density s: the mean over dt and the sample band-limited to
+    the Nyquist band 1 / (2 dt) both have std s / sqrt(2 dt)."""
     spec = IMUSpec(gyro_noise_density=BMI088.gyro_noise_density, accel_noise_density=BMI088.accel_noise_density)
     out, _ = _series(spec, *_still(20001))
     std = out.std(axis=0)
-    sg, sa = spec.gyro_noise_density / math.sqrt(DT), spec.accel_noise_density / math.sqrt(DT)
+    sg, sa = spec.gyro_noise_density / math.sqrt(2 * DT), spec.accel_noise_density / math.sqrt(2 * DT)
     np.testing.assert_allclose(std[0:3], sg, rtol=0.03)  # 20000 samples: std's relative error ~0.5 %
     np.testing.assert_allclose(std[3:6], sa, rtol=0.03)
-    np.testing.assert_allclose(std[6:9], spec.gyro_noise_density * math.sqrt(0.5 / DT), rtol=0.03)
+    np.testing.assert_allclose(std[6:9], sg, rtol=0.03)
     np.testing.assert_allclose(out[:, 3:6].mean(axis=0), [0.0, 0.0, G], atol=5 * sa / math.sqrt(20000))
     corr = np.corrcoef(out[:-1, 0], out[1:, 0])[0, 1]
     assert abs(corr) < 0.05  # white
