@@ -62,7 +62,7 @@ from .envs.layout import (
     OBS_POS_SCALE, OBS_PREV_ACTION_AT, OBS_RATE_SCALE, OBS_RATES_AT, OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS,
     OBS_YAW_ERR_SIN, REF_VEL_AT, REF_YAW, STATE_QUAT_AT, STATE_RATES_AT, STATE_VEL_AT,
 )
-from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample
+from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, log_scale
 from .vehicle import P_G
 
 __all__ = ["ESTIMATORS", "make_estimator", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "estimator_reset",
@@ -210,12 +210,16 @@ def _rot(q, r):
 
 @njit(cache=True, inline="always")
 def _rotate_by(q, ax, ay, az):
-    """``q (x) Exp((ax, ay, az))`` in place, normalised."""
-    th = math.sqrt(ax * ax + ay * ay + az * az)
-    if th > 1e-12:
-        c, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
+    """``q (x) Exp((ax, ay, az))`` in place, normalised. Below 0.05 rad by the series of
+    cos(th / 2) and sin(th / 2) / th to th^4 (truncation < th^6 / 46080 = 4e-13): the per-step
+    rotations are that small, and two transcendental calls per rotation cost more than the rest."""
+    th2 = ax * ax + ay * ay + az * az
+    if th2 < 0.0025:
+        c = 1.0 + th2 * (-0.125 + th2 / 384.0)
+        s = 0.5 + th2 * (-1.0 / 48.0 + th2 / 3840.0)
     else:
-        c, s = 1.0 - th * th / 8.0, 0.5 - th * th / 48.0
+        th = math.sqrt(th2)
+        c, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
     dw, dx, dy, dz = c, s * ax, s * ay, s * az
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     w = qw * dw - qx * dx - qy * dy - qz * dz
@@ -260,8 +264,30 @@ def _apply_f(src, out, h, avt, r, wx, wy, wz, s):
 
 
 @njit(cache=True, inline="always")
-def _propagate(x, p, u, h, g, model, dt, r, avt, m, s):
-    """Nominal state and covariance over ``h`` s with the IMU period output ``u``."""
+def _apply_f_upper(src, out, h, avt, r, wx, wy, wz, s):
+    """:func:`_apply_f` where only the upper triangle of ``out`` is needed (a symmetric
+    result): per column, the row blocks that start at or above the diagonal."""
+    for c in range(15):
+        for i in range(15):
+            s[i] = src[c, i]
+        for i in range(3):
+            out[i, c] = s[i] + h * s[3 + i]
+        if c >= 3:
+            for i in range(3):
+                out[3 + i, c] = s[3 + i] + h * (avt[i, 0] * s[6] + avt[i, 1] * s[7] + avt[i, 2] * s[8]
+                                                - r[i, 0] * s[12] - r[i, 1] * s[13] - r[i, 2] * s[14])
+        if c >= 6:
+            out[6, c] = s[6] - h * (wy * s[8] - wz * s[7] + s[9])
+            out[7, c] = s[7] - h * (wz * s[6] - wx * s[8] + s[10])
+            out[8, c] = s[8] - h * (wx * s[7] - wy * s[6] + s[11])
+        if c >= 9:
+            for i in range(9, c + 1):
+                out[i, c] = s[i]
+
+
+@njit(cache=True, inline="always")
+def _propagate_cov(x, p, u, h, model, dt, r, avt, m, s):
+    """The covariance over ``h`` s, linearised at the nominal state ``x`` with the IMU period output ``u``."""
     _rot(x[6:10], r)
     fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
     wx, wy, wz = u[0] - x[10], u[1] - x[11], u[2] - x[12]
@@ -270,12 +296,10 @@ def _propagate(x, p, u, h, g, model, dt, r, avt, m, s):
         avt[i, 1] = -(r[i, 2] * fx - r[i, 0] * fz)
         avt[i, 2] = -(r[i, 0] * fy - r[i, 1] * fx)
     _apply_f(p, m, h, avt, r, wx, wy, wz, s)
-    _apply_f(m, p, h, avt, r, wx, wy, wz, s)
-    for i in range(15):
+    _apply_f_upper(m, p, h, avt, r, wx, wy, wz, s)
+    for i in range(15):  # the lower triangle from the upper (P stays exactly symmetric)
         for j in range(i):
-            v = 0.5 * (p[i, j] + p[j, i])
-            p[i, j] = v
-            p[j, i] = v
+            p[i, j] = p[j, i]
     # The IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h.
     qa = model[0] * model[0] / (2.0 * dt) * h * h
     qg = model[1] * model[1] / (2.0 * dt) * h * h
@@ -287,24 +311,27 @@ def _propagate(x, p, u, h, g, model, dt, r, avt, m, s):
         p[6 + i, 6 + i] += qg
         p[9 + i, 9 + i] += model[2] * model[2] * h
         p[12 + i, 12 + i] += model[3] * model[3] * h
-    _propagate_nominal(x, u, h, g, r)
 
 
 @njit(cache=True, inline="always")
 def _advance(x, p, periods, h0, h1, substeps, dt_phys, g, model, dt, r, avt, m, s, with_cov):
-    """Propagate from substep ``h0`` to ``h1`` of the episode through the IMU periods that
-    span it (period j covers substeps ``[(j - 1) S, j S]``)."""
+    """Propagate the nominal state from substep ``h0`` to ``h1`` of the episode through the
+    IMU periods that span it (period j covers substeps ``[(j - 1) S, j S]``), and with
+    ``with_cov`` the covariance once over the whole span (at most one control period),
+    linearised at its start with the first period's output: with latency the span straddles
+    two periods, whose outputs differ by one period's change of rate and force, and one
+    covariance step instead of two halves the filter's cost."""
+    if h1 <= h0:
+        return
     ring = periods.shape[0]
     j = h0 // substeps + 1
+    if with_cov:
+        _propagate_cov(x, p, periods[j % ring], (h1 - h0) * dt_phys, model, dt, r, avt, m, s)
     while (j - 1) * substeps < h1:
         lo = max((j - 1) * substeps, h0)
         hi = min(j * substeps, h1)
         if hi > lo:
-            u = periods[j % ring]
-            if with_cov:
-                _propagate(x, p, u, (hi - lo) * dt_phys, g, model, dt, r, avt, m, s)
-            else:
-                _propagate_nominal(x, u, (hi - lo) * dt_phys, g, r)
+            _propagate_nominal(x, periods[j % ring], (hi - lo) * dt_phys, g, r)
         j += 1
 
 
@@ -313,16 +340,15 @@ def _scalar_update(p, dx, idx, y, var, row):
     """One scalar measurement of error-state entry ``idx`` with innovation ``y - dx[idx]``."""
     s = p[idx, idx] + var
     innov = y - dx[idx]
-    for j in range(15):
+    for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
+        row[j] = p[j, idx]
+    for j in range(idx, 15):
         row[j] = p[idx, j]
-    for i in range(15):  # P -= K P[idx], on the upper triangle (P stays symmetric: mirrored below)
+    for i in range(15):  # P -= K P[idx] on the upper triangle; _fuse mirrors it at the end
         k = row[i] / s
         dx[i] += k * innov
         for j in range(i, 15):
             p[i, j] -= k * row[j]
-    for i in range(15):
-        for j in range(i):
-            p[i, j] = p[j, i]
 
 
 @njit(cache=True, inline="always")
@@ -340,7 +366,7 @@ def _fuse(x, p, meas, model, dx, row):
     if ew < 0.0:
         ew, ex, ey, ez = -ew, -ex, -ey, -ez
     sn = math.sqrt(ex * ex + ey * ey + ez * ez)
-    sc = 2.0 * math.atan2(sn, ew) / sn if sn > 1e-300 else 2.0
+    sc = log_scale(sn, ew)
     vp = model[M_POS] * model[M_POS]
     va = model[M_ATT] * model[M_ATT]
     for i in range(3):
@@ -348,6 +374,9 @@ def _fuse(x, p, meas, model, dx, row):
     _scalar_update(p, dx, 6, sc * ex, va, row)
     _scalar_update(p, dx, 7, sc * ey, va, row)
     _scalar_update(p, dx, 8, sc * ez, va, row)
+    for i in range(15):
+        for j in range(i):
+            p[i, j] = p[j, i]
     for i in range(6):
         x[i] += dx[i]
     for i in range(6):

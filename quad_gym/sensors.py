@@ -347,14 +347,47 @@ def _saturate(v, lim):
 
 
 @njit(cache=True, inline="always")
-def imu_gyro(ip, bias, key, counter, dt, w, out):
-    """The gyro sample of body rates ``w`` into ``out[6:9]`` (noise over the Nyquist band of
-    the control rate, channel 2); ``imu_sample`` calls it, a reset calls it alone (counter 0)."""
+def log_scale(sn, cw):
+    """``2 atan2(sn, cw) / sn``, the factor that turns the vector part of a unit quaternion
+    (``cw >= 0``, ``sn`` the vector part's norm) into its rotation vector. Below 0.05 rad of
+    half-angle by the series of atan(x) / x to x^8 (truncation < x^10 / 11 = 1e-14 relative),
+    which costs a few multiplications instead of a transcendental call per step."""
+    if sn < 0.05 * cw:
+        x = sn / cw
+        x2 = x * x
+        return 2.0 / cw * (1.0 + x2 * (-1.0 / 3.0 + x2 * (0.2 + x2 * (-1.0 / 7.0 + x2 / 9.0))))
+    return 2.0 * math.atan2(sn, cw) / sn
+
+
+@njit(cache=True, inline="always")
+def _three_at(base, channel):
+    """``_three(key, counter, channel)`` from ``base = _counter_hash(key, counter)``: the
+    same numbers, the first two hashes shared by the channels of one step."""
+    h = splitmix64(base ^ np.uint64(channel))
+    h2 = splitmix64(h)
+    h3 = splitmix64(h2)
+    return _lanes_normal(h), _lanes_normal(h2), _lanes_normal(h3)
+
+
+@njit(cache=True, inline="always")
+def _counter_hash(key, counter):
+    return splitmix64(splitmix64(key) ^ np.uint64(counter))
+
+
+@njit(cache=True, inline="always")
+def _gyro_at(ip, bias, base, dt, w, out):
     s = ip[0] / math.sqrt(2.0 * dt)
-    n1, n2, n3 = _three(key, counter, 2)
+    n1, n2, n3 = _three_at(base, 2)
     out[6] = _saturate(w[0] + bias[0] + s * n1, ip[3])
     out[7] = _saturate(w[1] + bias[1] + s * n2, ip[3])
     out[8] = _saturate(w[2] + bias[2] + s * n3, ip[3])
+
+
+@njit(cache=True, inline="always")
+def imu_gyro(ip, bias, key, counter, dt, w, out):
+    """The gyro sample of body rates ``w`` into ``out[6:9]`` (noise over the Nyquist band of
+    the control rate, channel 2); ``imu_sample`` takes one, a reset calls it alone (counter 0)."""
+    _gyro_at(ip, bias, _counter_hash(key, counter), dt, w, out)
 
 
 @njit(cache=True, inline="always")
@@ -372,7 +405,7 @@ def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
     if dw < 0.0:  # the short way round
         dw, dx, dy, dz = -dw, -dx, -dy, -dz
     sn = math.sqrt(dx * dx + dy * dy + dz * dz)
-    scale = 2.0 * math.atan2(sn, dw) / sn if sn > 1e-300 else 2.0
+    scale = log_scale(sn, dw)
     scale /= dt
     # Specific force: R0^T ((v1 - v0) / dt - g_vec), g_vec = (0, 0, -g).
     ax, ay, az = (v1[0] - v0[0]) / dt, (v1[1] - v0[1]) / dt, (v1[2] - v0[2]) / dt + g
@@ -382,20 +415,21 @@ def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
     fz = 2.0 * (qx * qz + qw * qy) * ax + 2.0 * (qy * qz - qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
     sg = ip[0] / math.sqrt(2.0 * dt)
     sa = ip[4] / math.sqrt(2.0 * dt)
-    n1, n2, n3 = _three(key, counter, 0)
+    base = _counter_hash(key, counter)
+    n1, n2, n3 = _three_at(base, 0)
     out[0] = _saturate(scale * dx + bias[0] + sg * n1, ip[3])
     out[1] = _saturate(scale * dy + bias[1] + sg * n2, ip[3])
     out[2] = _saturate(scale * dz + bias[2] + sg * n3, ip[3])
-    n1, n2, n3 = _three(key, counter, 1)
+    n1, n2, n3 = _three_at(base, 1)
     out[3] = _saturate(fx + bias[3] + sa * n1, ip[7])
     out[4] = _saturate(fy + bias[4] + sa * n2, ip[7])
     out[5] = _saturate(fz + bias[5] + sa * n3, ip[7])
-    imu_gyro(ip, bias, key, counter, dt, w1, out)
+    _gyro_at(ip, bias, base, dt, w1, out)
     sq = math.sqrt(dt)
     for grp in range(2):
         s = ip[2 + 4 * grp] * sq
         if s > 0.0:
-            a, b, c = _three(key, counter, 3 + grp)
+            a, b, c = _three_at(base, 3 + grp)
             bias[3 * grp] += s * a
             bias[3 * grp + 1] += s * b
             bias[3 * grp + 2] += s * c
