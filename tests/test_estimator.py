@@ -27,7 +27,7 @@ def _fly_agdi(n, steps, seed=0, each=None, **kw):
     for _ in range(steps):
         omega = ctrl.compute(np.ascontiguousarray(b.info[:, L.INFO_MEASURED]), np.ascontiguousarray(b.info[:, L.INFO_REF]))
         K.omega_to_rotor_action(omega, b.nominal, act)
-        env.step(act.astype(np.float32))
+        env.step(act)
         if each is not None:
             each(b)
     return env
@@ -167,3 +167,17 @@ def test_bad_input_is_a_one_line_error_at_construction(kwargs, message):
     with pytest.raises(ValueError, match=message) as e:
         gym.make("QuadAGDI-v0", **kwargs)
     assert "\n" not in str(e.value)
+
+
+def test_controller_rollouts_fly_on_the_estimate():
+    """The rollout's fused batch (quad_gym.baselines.scenario_batch) runs the filter too: the
+    controller's input (``sensed``) is the estimate a vector env gives, bit for bit."""
+    from quad_gym.baselines.rollout import rollout
+
+    kw = dict(task="helix", wind="paper", randomize="paper", **MOCAP_LATE)
+    r = rollout("agdi", num_envs=2, seed=21, episode_length=0.3, **kw)
+    seen = []
+    env = _fly_agdi(2, 30, seed=21, each=lambda b: seen.append(b.info[:, L.INFO_MEASURED].copy()), **kw)
+    np.testing.assert_array_equal(r.sensed[1:31], np.array(seen))
+    raw = env.batch.estimator.arrays.sensed
+    assert not np.array_equal(r.sensed[30], raw)  # the estimate, not the raw measurement
