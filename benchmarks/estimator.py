@@ -14,8 +14,9 @@ Prints a table and writes ``benchmarks/results/estimator.json``:
    (``quad_gym.vehicle.with_motor_lag("crazyflie2")``) **and the EKF**: AGDI's terminations in
    ``--cf-episodes`` (100) hover-gust episodes (the ``crazyflie_gusts`` conditions). Target 0.
 3. **Speed**: env-steps/s of the vector env at N = 4096 with IMU + EKF + latency (mocap,
-   16 + 4 ms), beside the same env without the EKF, hover actions. Target >= 0.6M/s. On a
-   shared machine the number is a lower bound: the load is printed beside it.
+   16 + 4 ms), beside the same env without the EKF, hover actions, per CPU-second (best of
+   three). Target >= 0.6M/s. On a shared machine the number is a lower bound (other jobs
+   share the caches and the cores' other hyperthreads): the load is printed beside it.
 
 Episode seeds: ``SEED_BASE + e`` (fresh seeds, not the bench's evaluation seeds).
 """
@@ -84,11 +85,11 @@ def speed(n: int, steps: int) -> dict:
         actions = np.repeat(venv.batch.hover_action[None], n, axis=0).astype(np.float32)
         venv.step(actions)  # compile / load
         best = 0.0
-        for _ in range(3):  # best of three: the machine is shared
-            t0 = time.perf_counter()
+        for _ in range(3):  # best of three, per CPU-second (as benchmarks/speed.py): the machine is shared
+            t0 = time.process_time()
             for _ in range(steps):
                 venv.step(actions)
-            best = max(best, n * steps / (time.perf_counter() - t0))
+            best = max(best, n * steps / (time.process_time() - t0))
         out[name] = best
     out["load_average"] = os.getloadavg()[0]
     out["cpus"] = os.cpu_count()
@@ -118,7 +119,7 @@ def main(argv=None) -> int:
     for name, r in res["crazyflie"]["rows"].items():
         print(f"  {name:10} terminated {r['terminated']:3d}   RMSE {r['rmse']:.4f} m   chatter {r['chatter']:.2f} rad/s")
     s = res["speed"]["steps_per_s"]
-    print(f"Speed, N = {n_speed}, mocap + 16/4 ms latency: {s['no_ekf'] / 1e6:.3f}M steps/s without the EKF, "
+    print(f"Speed, N = {n_speed}, mocap + 16/4 ms latency, per CPU-second: {s['no_ekf'] / 1e6:.3f}M steps/s without the EKF, "
           f"{s['ekf'] / 1e6:.3f}M with (load average {s['load_average']:.1f} on {s['cpus']} CPUs)")
     if not args.quick:
         args.out.parent.mkdir(parents=True, exist_ok=True)
