@@ -30,8 +30,8 @@ att_noise^2, gyro_bias^2, accel_bias^2)``.
 Delay compensation (the delayed fusion horizon of PX4's EKF2): the filter runs at ``t - D``,
 ``D`` the episode's measurement delay (``latency``, whole substeps), where the measurement
 arriving now was taken; it is propagated over the IMU periods that span ``[t - dt - D,
-t - D]`` (two partial periods when ``D`` is not a whole number of control periods) and
-corrected there. The output is then predicted from it to ``t`` through the IMU periods kept
+t - D]`` (two partial periods when ``D`` is not a whole number of control periods; the
+covariance in one step over the span, linearised at its start) and corrected there. The output is then predicted from it to ``t`` through the IMU periods kept
 in a ring buffer (nominal state only, no covariance): what a controller would get from a
 flight stack at ``t``. Before ``D`` has elapsed the horizon stays at 0 (the measurements
 are then of the initial state). The body rates output is the latest gyro sample minus the
