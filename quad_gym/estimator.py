@@ -243,121 +243,89 @@ def _propagate_nominal(x, u, h, g, r):
     _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
 
 
-@njit(cache=True, inline="always")
-def _apply_f(src, out, h, avt, r, wx, wy, wz, s):
-    """``out = F src^T``, F = I + h A the error-state transition (block-sparse: about 40
-    multiply-adds per column instead of 225; reading rows of ``src``, contiguous); ``s``
-    scratch (15,). ``F P F^T = F (F P^T)^T`` for a symmetric ``P``: two calls."""
-    for c in range(15):
-        for i in range(15):
-            s[i] = src[c, i]
-        for i in range(3):
-            out[i, c] = s[i] + h * s[3 + i]
-            out[3 + i, c] = s[3 + i] + h * (avt[i, 0] * s[6] + avt[i, 1] * s[7] + avt[i, 2] * s[8]
-                                            - r[i, 0] * s[12] - r[i, 1] * s[13] - r[i, 2] * s[14])
-            out[9 + i, c] = s[9 + i]
-            out[12 + i, c] = s[12 + i]
-        # dtheta' = dtheta - h (w x dtheta) - h db_g
-        out[6, c] = s[6] - h * (wy * s[8] - wz * s[7] + s[9])
-        out[7, c] = s[7] - h * (wz * s[6] - wx * s[8] + s[10])
-        out[8, c] = s[8] - h * (wx * s[7] - wy * s[6] + s[11])
+#: Envs per block of the covariance work: each array of it has the env innermost, (15, 15, _BLOCK),
+#: so the 15 x 15 arithmetic runs as SIMD across envs (the same per-env arithmetic in every lane,
+#: so a batch still equals its single envs bit for bit; a short last block is padded).
+_BLOCK = 8
 
 
 @njit(cache=True, inline="always")
-def _apply_f_upper(src, out, h, avt, r, wx, wy, wz, s):
-    """:func:`_apply_f` where only the upper triangle of ``out`` is needed (a symmetric
-    result): per column, the row blocks that start at or above the diagonal."""
-    for c in range(15):
-        for i in range(15):
-            s[i] = src[c, i]
-        for i in range(3):
-            out[i, c] = s[i] + h * s[3 + i]
-        if c >= 3:
-            for i in range(3):
-                out[3 + i, c] = s[3 + i] + h * (avt[i, 0] * s[6] + avt[i, 1] * s[7] + avt[i, 2] * s[8]
-                                                - r[i, 0] * s[12] - r[i, 1] * s[13] - r[i, 2] * s[14])
-        if c >= 6:
-            out[6, c] = s[6] - h * (wy * s[8] - wz * s[7] + s[9])
-            out[7, c] = s[7] - h * (wz * s[6] - wx * s[8] + s[10])
-            out[8, c] = s[8] - h * (wx * s[7] - wy * s[6] + s[11])
-        if c >= 9:
-            for i in range(9, c + 1):
-                out[i, c] = s[i]
-
-
-@njit(cache=True, inline="always")
-def _propagate_cov(x, p, u, h, model, dt, r, avt, m, s):
-    """The covariance over ``h`` s, linearised at the nominal state ``x`` with the IMU period output ``u``."""
+def _linearise(x, u, r, b, rb, avb, wb):
+    """Env ``b`` of the block: the error-state transition's data at the nominal state ``x``
+    with the IMU period output ``u``: R, -R [f]x and the rate w (``r`` scratch 3x3)."""
     _rot(x[6:10], r)
     fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
-    wx, wy, wz = u[0] - x[10], u[1] - x[11], u[2] - x[12]
-    for i in range(3):  # -R [f]x
-        avt[i, 0] = -(r[i, 1] * fz - r[i, 2] * fy)
-        avt[i, 1] = -(r[i, 2] * fx - r[i, 0] * fz)
-        avt[i, 2] = -(r[i, 0] * fy - r[i, 1] * fx)
-    _apply_f(p, m, h, avt, r, wx, wy, wz, s)
-    _apply_f_upper(m, p, h, avt, r, wx, wy, wz, s)
+    for i in range(3):
+        for j in range(3):
+            rb[i, j, b] = r[i, j]
+        avb[i, 0, b] = -(r[i, 1] * fz - r[i, 2] * fy)
+        avb[i, 1, b] = -(r[i, 2] * fx - r[i, 0] * fz)
+        avb[i, 2, b] = -(r[i, 0] * fy - r[i, 1] * fx)
+    wb[0, b], wb[1, b], wb[2, b] = u[0] - x[10], u[1] - x[11], u[2] - x[12]
+
+
+@njit(cache=True, inline="always")
+def _block_apply_f(src, out, hb, avb, rb, wb, upper):
+    """``out = F src^T`` per env of the block, F = I + h A the error-state transition
+    (block-sparse: about 40 multiply-adds per column instead of 225). ``F P F^T = F (F P^T)^T``
+    for a symmetric P: two calls, the second with ``upper`` (only the row blocks that reach
+    the upper triangle)."""
+    for c in range(15):
+        for i in range(3):
+            for b in range(_BLOCK):
+                out[i, c, b] = src[c, i, b] + hb[b] * src[c, 3 + i, b]
+        if not upper or c >= 3:
+            for i in range(3):
+                for b in range(_BLOCK):
+                    out[3 + i, c, b] = src[c, 3 + i, b] + hb[b] * (
+                        avb[i, 0, b] * src[c, 6, b] + avb[i, 1, b] * src[c, 7, b] + avb[i, 2, b] * src[c, 8, b]
+                        - rb[i, 0, b] * src[c, 12, b] - rb[i, 1, b] * src[c, 13, b] - rb[i, 2, b] * src[c, 14, b])
+        if not upper or c >= 6:  # dtheta' = dtheta - h (w x dtheta) - h db_g
+            for b in range(_BLOCK):
+                s6, s7, s8 = src[c, 6, b], src[c, 7, b], src[c, 8, b]
+                out[6, c, b] = s6 - hb[b] * (wb[1, b] * s8 - wb[2, b] * s7 + src[c, 9, b])
+                out[7, c, b] = s7 - hb[b] * (wb[2, b] * s6 - wb[0, b] * s8 + src[c, 10, b])
+                out[8, c, b] = s8 - hb[b] * (wb[0, b] * s7 - wb[1, b] * s6 + src[c, 11, b])
+        for i in range(9, 15):
+            if not upper or c >= i:
+                for b in range(_BLOCK):
+                    out[i, c, b] = src[c, i, b]
+
+
+@njit(cache=True, inline="always")
+def _block_propagate(pb, mb, hb, avb, rb, wb, model, dt):
+    """The covariances of the block over each env's ``h`` (``h = 0``: unchanged), plus the
+    IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h."""
+    _block_apply_f(pb, mb, hb, avb, rb, wb, False)
+    _block_apply_f(mb, pb, hb, avb, rb, wb, True)
     for i in range(15):  # the lower triangle from the upper (P stays exactly symmetric)
         for j in range(i):
-            p[i, j] = p[j, i]
-    # The IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h.
-    qa = model[0] * model[0] / (2.0 * dt) * h * h
-    qg = model[1] * model[1] / (2.0 * dt) * h * h
+            for b in range(_BLOCK):
+                pb[i, j, b] = pb[j, i, b]
+    ca = model[M_ACCEL] * model[M_ACCEL] / (2.0 * dt)
+    cg = model[M_GYRO] * model[M_GYRO] / (2.0 * dt)
+    wg, wa = model[M_GYRO_WALK] * model[M_GYRO_WALK], model[M_ACCEL_WALK] * model[M_ACCEL_WALK]
+    for b in range(_BLOCK):
+        h = hb[b]
+        qa = ca * h * h
+        qg = cg * h * h
+        for i in range(3):
+            pb[i, i, b] += 0.25 * qa * h * h
+            pb[i, 3 + i, b] += 0.5 * qa * h
+            pb[3 + i, i, b] += 0.5 * qa * h
+            pb[3 + i, 3 + i, b] += qa
+            pb[6 + i, 6 + i, b] += qg
+            pb[9 + i, 9 + i, b] += wg * h
+            pb[12 + i, 12 + i, b] += wa * h
+
+
+@njit(cache=True, inline="always")
+def _innovations(x, meas, b, yb):
+    """Env ``b``'s measured position error and attitude error ``Log(q^-1 q_m)`` (body frame)
+    against the nominal state ``x``, into ``yb[:, b]`` (6,)."""
     for i in range(3):
-        p[i, i] += 0.25 * qa * h * h
-        p[i, 3 + i] += 0.5 * qa * h
-        p[3 + i, i] += 0.5 * qa * h
-        p[3 + i, 3 + i] += qa
-        p[6 + i, 6 + i] += qg
-        p[9 + i, 9 + i] += model[2] * model[2] * h
-        p[12 + i, 12 + i] += model[3] * model[3] * h
-
-
-@njit(cache=True, inline="always")
-def _advance(x, p, periods, h0, h1, substeps, dt_phys, g, model, dt, r, avt, m, s, with_cov):
-    """Propagate the nominal state from substep ``h0`` to ``h1`` of the episode through the
-    IMU periods that span it (period j covers substeps ``[(j - 1) S, j S]``), and with
-    ``with_cov`` the covariance once over the whole span (at most one control period),
-    linearised at its start with the first period's output: with latency the span straddles
-    two periods, whose outputs differ by one period's change of rate and force, and one
-    covariance step instead of two halves the filter's cost."""
-    if h1 <= h0:
-        return
-    ring = periods.shape[0]
-    j = h0 // substeps + 1
-    if with_cov:
-        _propagate_cov(x, p, periods[j % ring], (h1 - h0) * dt_phys, model, dt, r, avt, m, s)
-    while (j - 1) * substeps < h1:
-        lo = max((j - 1) * substeps, h0)
-        hi = min(j * substeps, h1)
-        if hi > lo:
-            _propagate_nominal(x, periods[j % ring], (hi - lo) * dt_phys, g, r)
-        j += 1
-
-
-@njit(cache=True, inline="always")
-def _scalar_update(p, dx, idx, y, var, row):
-    """One scalar measurement of error-state entry ``idx`` with innovation ``y - dx[idx]``."""
-    s = p[idx, idx] + var
-    innov = y - dx[idx]
-    for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
-        row[j] = p[j, idx]
-    for j in range(idx, 15):
-        row[j] = p[idx, j]
-    for i in range(15):  # P -= K P[idx] on the upper triangle; _fuse mirrors it at the end
-        k = row[i] / s
-        dx[i] += k * innov
-        for j in range(i, 15):
-            p[i, j] -= k * row[j]
-
-
-@njit(cache=True, inline="always")
-def _fuse(x, p, meas, model, dx, row):
-    """Correct with the measured position and attitude (Euler angles) of ``meas`` (12,)."""
-    for i in range(15):
-        dx[i] = 0.0
+        yb[i, b] = meas[i] - x[i]
     qw, qx, qy, qz = euler_to_quat(meas[6], meas[7], meas[8])
-    # Log(q^-1 q_m): the measured attitude error, body frame.
     aw, ax, ay, az = x[6], -x[7], -x[8], -x[9]
     ew = aw * qw - ax * qx - ay * qy - az * qz
     ex = aw * qx + ax * qw + ay * qz - az * qy
@@ -365,23 +333,57 @@ def _fuse(x, p, meas, model, dx, row):
     ez = aw * qz + ax * qy - ay * qx + az * qw
     if ew < 0.0:
         ew, ex, ey, ez = -ew, -ex, -ey, -ez
-    sn = math.sqrt(ex * ex + ey * ey + ez * ez)
-    sc = log_scale(sn, ew)
+    sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew)
+    yb[3, b], yb[4, b], yb[5, b] = sc * ex, sc * ey, sc * ez
+
+
+@njit(cache=True, inline="always")
+def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib):
+    """The six scalar measurements (position, attitude) of every env of the block, in
+    sequence: error state ``dxb`` (15, B) from 0, covariance ``pb`` updated on its upper
+    triangle (``P -= K P[idx]``) and mirrored at the end."""
     vp = model[M_POS] * model[M_POS]
     va = model[M_ATT] * model[M_ATT]
-    for i in range(3):
-        _scalar_update(p, dx, i, meas[i] - x[i], vp, row)
-    _scalar_update(p, dx, 6, sc * ex, va, row)
-    _scalar_update(p, dx, 7, sc * ey, va, row)
-    _scalar_update(p, dx, 8, sc * ez, va, row)
+    for i in range(15):
+        for b in range(_BLOCK):
+            dxb[i, b] = 0.0
+    for mi in range(6):
+        idx = mi if mi < 3 else mi + 3
+        var = vp if mi < 3 else va
+        for b in range(_BLOCK):
+            sb[b] = 1.0 / (pb[idx, idx, b] + var)
+            ib[b] = yb[mi, b] - dxb[idx, b]
+        for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
+            for b in range(_BLOCK):
+                rowb[j, b] = pb[j, idx, b]
+        for j in range(idx, 15):
+            for b in range(_BLOCK):
+                rowb[j, b] = pb[idx, j, b]
+        for i in range(15):
+            for b in range(_BLOCK):
+                kb[b] = rowb[i, b] * sb[b]
+                dxb[i, b] += kb[b] * ib[b]
+            for j in range(i, 15):
+                for b in range(_BLOCK):
+                    pb[i, j, b] -= kb[b] * rowb[j, b]
     for i in range(15):
         for j in range(i):
-            p[i, j] = p[j, i]
-    for i in range(6):
-        x[i] += dx[i]
-    for i in range(6):
-        x[10 + i] += dx[9 + i]
-    _rotate_by(x[6:10], dx[6], dx[7], dx[8])
+            for b in range(_BLOCK):
+                pb[i, j, b] = pb[j, i, b]
+
+
+@njit(cache=True, inline="always")
+def _advance(x, periods, h0, h1, substeps, dt_phys, g, r):
+    """Propagate the nominal state ``x`` from substep ``h0`` to ``h1`` of the episode through
+    the IMU periods that span it (period j covers substeps ``[(j - 1) S, j S]``)."""
+    ring = periods.shape[0]
+    j = h0 // substeps + 1
+    while (j - 1) * substeps < h1:
+        lo = max((j - 1) * substeps, h0)
+        hi = min(j * substeps, h1)
+        if hi > lo:
+            _propagate_nominal(x, periods[j % ring], (hi - lo) * dt_phys, g, r)
+        j += 1
 
 
 @njit(cache=True, inline="always")
@@ -455,46 +457,92 @@ def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps,
 def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, info, obs):
     """After a control step of the batch: every env's IMU output, then its filter propagated
     to its horizon and corrected with the measurement the sensors delivered, then the
-    estimate predicted to the current time and written where the measurement was."""
+    estimate predicted to the current time and written where the measurement was.
+
+    The covariance is propagated once over the span to the new horizon (at most one control
+    period), linearised at its start with the first period's IMU output: with latency the
+    span straddles two periods, whose outputs differ by one period's change of rate and force.
+    Per block of ``_BLOCK`` envs: the scalar work env by env (IMU, nominal state, innovations),
+    the covariance work across the block, then the correction and the output env by env."""
     a = EstimatorArrays(*arrays)
     st = EstimatorSettings(*settings)
     model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
     ring = a.periods.shape[1]
     u = np.empty(_IMU_OUT)
     r = np.empty((3, 3))
-    avt = np.empty((3, 3))
-    m = np.empty((15, 15))
-    dx = np.empty(15)
-    row = np.empty(15)
     xo = np.empty(NOMINAL_SIZE)
-    for n in range(state.shape[0]):
-        k = steps[n]
-        g = params[n, P_G]
-        prev = a.prev[n]
-        imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
-                   state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
-                   state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
-        for j in range(_PERIOD):
-            a.periods[n, k % ring, j] = u[j]
-        for j in range(3):
-            a.gyro[n, j] = u[6 + j]
-            prev[j] = state[n, STATE_VEL_AT + j]
-        for j in range(4):
-            prev[3 + j] = state[n, STATE_QUAT_AT + j]
-        delay = latency[n, LATENCY_MEAS_STEPS] * substeps + latency[n, LATENCY_MEAS_SUBSTEPS] if st.delayed else 0
-        now = k * substeps
-        h1 = max(now - delay, 0)
-        x = a.nominal[n]
-        _advance(x, a.cov[n], a.periods[n], a.horizon[n], h1, substeps, dt_phys, g, model, dt, r, avt, m, row, True)
-        a.horizon[n] = h1
-        meas = info[n, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
-        for j in range(12):
-            a.sensed[n, j] = meas[j]
-        _fuse(x, a.cov[n], meas, model, dx, row)
-        out = a.output[n]
-        for j in range(NOMINAL_SIZE):  # the output predictor works on a copy (its biases included)
-            xo[j] = x[j]
-        _advance(xo, m, a.periods[n], h1, now, substeps, dt_phys, g, model, dt, r, avt, m, row, False)
-        for j in range(10):
-            out[j] = xo[j]
-        _write_output(out, a.gyro[n], xo, info[n], obs[n])
+    pb = np.zeros((15, 15, _BLOCK))
+    mb = np.zeros((15, 15, _BLOCK))
+    rb = np.zeros((3, 3, _BLOCK))
+    avb = np.zeros((3, 3, _BLOCK))
+    wb = np.zeros((3, _BLOCK))
+    hb = np.zeros(_BLOCK)
+    yb = np.zeros((6, _BLOCK))
+    dxb = np.zeros((15, _BLOCK))
+    rowb = np.zeros((15, _BLOCK))
+    kb = np.zeros(_BLOCK)
+    sb = np.zeros(_BLOCK)
+    ib = np.zeros(_BLOCK)
+    n_env = state.shape[0]
+    for s0 in range(0, n_env, _BLOCK):
+        nb = min(_BLOCK, n_env - s0)
+        for b in range(nb):
+            n = s0 + b
+            k = steps[n]
+            g = params[n, P_G]
+            prev = a.prev[n]
+            imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                       state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
+                       state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+            for j in range(_PERIOD):
+                a.periods[n, k % ring, j] = u[j]
+            for j in range(3):
+                a.gyro[n, j] = u[6 + j]
+                prev[j] = state[n, STATE_VEL_AT + j]
+            for j in range(4):
+                prev[3 + j] = state[n, STATE_QUAT_AT + j]
+            delay = latency[n, LATENCY_MEAS_STEPS] * substeps + latency[n, LATENCY_MEAS_SUBSTEPS] if st.delayed else 0
+            h0 = a.horizon[n]
+            h1 = max(k * substeps - delay, 0)
+            x = a.nominal[n]
+            if h1 > h0:
+                _linearise(x, a.periods[n, (h0 // substeps + 1) % ring], r, b, rb, avb, wb)
+                hb[b] = (h1 - h0) * dt_phys
+                _advance(x, a.periods[n], h0, h1, substeps, dt_phys, g, r)
+            else:
+                hb[b] = 0.0
+            a.horizon[n] = h1
+            meas = info[n, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
+            for j in range(12):
+                a.sensed[n, j] = meas[j]
+            _innovations(x, meas, b, yb)
+            p = a.cov[n]
+            for i in range(15):
+                for j in range(15):
+                    pb[i, j, b] = p[i, j]
+        for b in range(nb, _BLOCK):  # padding: a well-posed filter that nothing reads
+            hb[b] = 0.0
+            for i in range(15):
+                for j in range(15):
+                    pb[i, j, b] = 1.0 if i == j else 0.0
+        _block_propagate(pb, mb, hb, avb, rb, wb, model, dt)
+        _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib)
+        for b in range(nb):
+            n = s0 + b
+            p = a.cov[n]
+            for i in range(15):
+                for j in range(15):
+                    p[i, j] = pb[i, j, b]
+            x = a.nominal[n]
+            for i in range(6):
+                x[i] += dxb[i, b]
+                x[10 + i] += dxb[9 + i, b]
+            _rotate_by(x[6:10], dxb[6, b], dxb[7, b], dxb[8, b])
+            for j in range(NOMINAL_SIZE):  # the output predictor works on a copy (its biases included)
+                xo[j] = x[j]
+            now = steps[n] * substeps
+            _advance(xo, a.periods[n], a.horizon[n], now, substeps, dt_phys, params[n, P_G], r)
+            out = a.output[n]
+            for j in range(10):
+                out[j] = xo[j]
+            _write_output(out, a.gyro[n], xo, info[n], obs[n])
