@@ -243,10 +243,11 @@ def _propagate_nominal(x, u, h, g, r):
     _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
 
 
-#: Envs per block of the covariance work: each array of it has the env innermost, (15, 15, _BLOCK),
+#: Envs per block of the covariance work (16: fastest of 4-32 with AVX-512; the physics uses 16 too);
+#: each array of it has the env innermost, (15, 15, _BLOCK),
 #: so the 15 x 15 arithmetic runs as SIMD across envs (the same per-env arithmetic in every lane,
 #: so a batch still equals its single envs bit for bit; a short last block is padded).
-_BLOCK = 8
+_BLOCK = 16
 
 
 @njit(cache=True, inline="always")
