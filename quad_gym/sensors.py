@@ -52,7 +52,10 @@ IMU (:class:`IMUSpec`, ``imu=`` in the env; used by the onboard estimator,
 the measurement latency. Sampled once per control period ``dt`` (not at the physics
 substeps: it sees the state at the control-step boundaries), it outputs what a flight
 stack's coning- and sculling-compensated integration of a fast IMU gives per period, plus
-the latest gyro sample for the rate loop::
+the latest gyro sample for the rate loop. The period's increments of velocity and attitude
+depend only on its end states, so they are those of an IMU of any rate integrated without
+error (a real one at 1-2 kHz adds a small integration error, not modelled); the noise of
+their means does not depend on the rate either (see below)::
 
     rate_mean  = Log(q_k^-1 q_k+1) / dt + b_g + sigma_g / sqrt(2 dt) n    (delta angle / dt)
     force_mean = R_k^T ((v_k+1 - v_k) / dt - g) + b_a + sigma_a / sqrt(2 dt) n   (delta velocity / dt)
