@@ -35,7 +35,6 @@ import numpy as np
 
 from quad_gym.baselines.rollout import run_episodes
 from quad_gym.bench.scenarios import get_scenario
-from quad_gym.envs import kernel as K
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.vehicle import with_motor_lag
 
