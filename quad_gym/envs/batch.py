@@ -16,7 +16,8 @@ import numpy as np
 
 from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
-from ..sensors import SENSOR_STATE_SIZE, SensorSpec, make_sensors
+from ..estimator import Estimator, make_estimator
+from ..sensors import SENSOR_STATE_SIZE, IMUSpec, SensorSpec, make_imu, make_sensors
 from ..tasks import TaskSpec, make_task
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
@@ -105,6 +106,8 @@ class EnvConfig:
     rate_limits: float | tuple = (6.0, 6.0, 3.0)
     action_rate_limit: float = 0.0
     residual_guard: ResidualGuard | dict | None = None
+    estimator: str | None = "none"
+    imu: IMUSpec | str | dict | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -155,7 +158,9 @@ class EnvConfig:
             self.vehicle.replace(**dict(self.plant_overrides))
         except (ValueError, TypeError) as e:
             raise ValueError(f"plant_overrides: {e}") from None
+        sensors_given = self.sensors is not None and not (isinstance(self.sensors, str) and self.sensors == "none")
         set_("sensors", make_sensors(self.sensors))
+        self._check_estimator(sensors_given)
         set_("latency", make_latency(self.latency))
         self.latency.warn_off_grid(1.0 / pr)
         # Every plant a reset can draw must be valid: checked now, not at a random reset.
@@ -204,6 +209,21 @@ class EnvConfig:
                 "reference_controller must be a registered controller name, 'module:Class' or a "
                 f"factory(vehicle=, dt=, num_envs=), got {rc!r}"
             )
+
+    def _check_estimator(self, sensors_given: bool) -> None:
+        """``estimator`` / ``imu`` (quad_gym.estimator): the EKF needs measurements to fuse, and
+        an IMU is only read by it."""
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("estimator", make_estimator(self.estimator))
+        if self.estimator == "none":
+            if self.imu is not None:
+                raise ValueError(f"imu sets the IMU of estimator='ekf'; with estimator='none' it would be ignored "
+                                 f"(got {self.imu!r})")
+            return
+        if not sensors_given:
+            raise ValueError(f"estimator={self.estimator!r} needs sensors to fuse (sensors='mocap', 'onboard', a "
+                             "SensorSpec or a dict of its fields), got sensors='none'")
+        set_("imu", make_imu(self.imu))
 
     # initial_noise s offsets the attitude by up to +-0.2 s rad: s <= 2.5 pi keeps it within
     # the |theta| <= pi/2 enforced on an explicit initial state (and velocity, rates within theirs).
@@ -357,6 +377,10 @@ class QuadBatch:
             for name, array in record._asdict().items():
                 setattr(self, name, array)
         self.limits = self.settings.limits
+        # The onboard estimator (estimator="ekf"): its own arrays and compiled functions, run after the step kernel.
+        self.estimator = None
+        if config.estimator != "none":
+            self.estimator = Estimator(self, config.imu, config.sensors, ring + 1 if delayed else 2)
         self._base_action = np.zeros((n, 4))
         self.max_steps = config.max_steps
         self.dt = config.dt
@@ -469,6 +493,8 @@ class QuadBatch:
                 self.guard_hold[chunk] = 0
                 self.info[chunk, L.INFO_GUARD_ACTIVE] = 0.0
                 self.info[chunk, L.INFO_GUARD_TRIGGERS] = 0.0
+            if self.estimator is not None:
+                self.estimator.reset(chunk)
 
     def _draw(self, j: int, rng: np.random.Generator) -> None:
         """One env's episode into row ``j`` of the draw buffers (rows of a fixed plant or a
@@ -611,7 +637,10 @@ class QuadBatch:
                 actions = self._apply_guard(actions)
         if self.mode == kernel.MODE_RESIDUAL_ACCEL:  # (the guard's zeros are already in actions and prev_action)
             self.base_cmd[:] = self.accel_residual_command(self._smoothed(np.clip(actions, -1.0, 1.0)))
-        return kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
+        bad = kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
+        if bad < 0 and self.estimator is not None:
+            self.estimator.update()
+        return bad
 
     def shaped_reference(self, applied: np.ndarray) -> np.ndarray:
         """``residual_accel`` mode: the reference the controller tracks at this step for the

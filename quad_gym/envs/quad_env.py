@@ -186,6 +186,10 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     ``termination`` and ``params`` (their numeric twins stay) and with ``params_true``
     at every step, as tensor-based clients (TorchRL) need. With ``residual_guard`` every info
     also has ``guard_active`` and ``guard_triggers`` (see Action Space).
+    With ``estimator="ekf"``
+    ``measured`` (and the observation) is the onboard estimate, ``estimate`` the same 12
+    values and ``sensed`` (12,) the sensors' raw, delayed measurement the filter fused; the
+    true state stays in ``position``, ``velocity``, ``euler``, ``body_rates``.
 
     ## Arguments
 
@@ -195,7 +199,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     residual_scale=0.1, residual_accel_scale=2.0, reference_controller="agdi", task_options={},
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
     action_time_constant=0, action_filter_order=1, rate_gain=20, rate_limits=(6, 6, 3),
-    action_rate_limit=0, residual_guard=None, render_mode=None)``
+    action_rate_limit=0, residual_guard=None, estimator="none", imu=None, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -215,6 +219,13 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``latency``: measurement and actuation delays in s (``quad_gym.latency.LatencySpec``,
       a dict ``{"measurement": s, "actuation": s}``, or one number: the measurement
       delay); a pair ``(lo, hi)`` is drawn per episode. Applied at physics substeps.
+    * ``estimator``: ``"none"`` (default) or ``"ekf"``: an onboard error-state EKF
+      (``quad_gym.estimator``) fuses the IMU with the sensors' position and attitude,
+      compensating the measurement latency; every controller and policy then sees its
+      estimate instead of the raw measurement. Needs ``sensors`` (not ``"none"``; a
+      zero-noise ``SensorSpec()`` is a perfect sensor).
+    * ``imu``: the estimator's IMU (``quad_gym.sensors.IMUSpec``, a preset ``"bmi088"``
+      (default) or ``"ideal"``, or a dict of its fields); only with ``estimator="ekf"``.
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
@@ -243,7 +254,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
       ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``, ``action_rate_limit``,
-      ``residual_guard``).
+      ``residual_guard``, ``estimator`` with ``imu``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
@@ -307,6 +318,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         if kernel:
             episodes, outputs, settings = b._args
             bad = kernel(episodes, outputs, settings, a)
+            if bad < 0 and b.estimator is not None:
+                b.estimator.update()
         else:
             bad = b.step(a)
             if kernel is None:
@@ -322,7 +335,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
             if self.render_mode == "human":
                 self.render()
         obs = self._obs_row.copy()
-        if self._numeric_info:
+        if self._numeric_info or b.estimator is not None:
             return obs, b.reward.item(0), terminated, truncated, self._info(reset=False)
         return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy(), guard=self._guard)
 
@@ -348,8 +361,11 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         if self._numeric_info:
             info = info_views(b.info[0].copy(), numeric=True, guard=b.guard is not None)
             info["params_true"] = b.params[0, :NUM_FIELDS].copy()
-            return info
-        return b.reset_info(0) if reset else b.info_dict(0)
+        else:
+            info = b.reset_info(0) if reset else b.info_dict(0)
+        if b.estimator is not None:
+            b.estimator.add_info(info, 0)
+        return info
 
     # ------------------------------------------------------------------------------
     @property
