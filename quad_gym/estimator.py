@@ -1,0 +1,549 @@
+"""Onboard state estimation: an error-state EKF fusing the IMU with the late, noisy sensor measurements.
+
+``estimator="ekf"`` (with ``sensors`` and optionally ``latency`` and ``imu``) puts a flight
+stack's estimator between the sensors and everything that acts: the controllers' measured
+state (``info["measured"]``) and the policies' observation become the estimate; ``info``
+adds ``"estimate"`` (the same 12 values) and ``"sensed"`` (what the sensors delivered: the
+delayed, noisy measurement the filter fused); the truth stays in the other keys.
+
+Filter (per env, batched, numba). Nominal state ``x = (p, v, q, b_g, b_a)`` (world position
+and velocity, attitude quaternion body to world, gyro and accelerometer biases) and a 15-state
+error ``dx = (dp, dv, dtheta, db_g, db_a)`` with ``q_true = q (x) Exp(dtheta)`` (body-frame
+attitude error; Sola, "Quaternion kinematics for the error-state Kalman filter", 2017, sections
+5-7). Propagation over ``h`` with the IMU's period outputs (:mod:`quad_gym.sensors`:
+mean rate ``w_m``, mean specific force ``f_m``)::
+
+    w = w_m - b_g,  f = f_m - b_a,  a = R(q) f + g
+    p += v h + a h^2 / 2,  v += a h,  q = q (x) Exp(w h)
+    P = F P F^T + Q,  F = I + h A:  dp' = dv;  dv' = -R [f]x dtheta - R db_a;
+                                    dtheta' = -[w]x dtheta - db_g;  biases: random walks
+
+``Q`` is the IMU's own noise model (the period mean of white noise of density ``s`` has
+variance ``s^2 / (2 dt)``, ``s`` the datasheet's one-sided density; the biases' walks), so the filter is consistent with the simulated
+IMU. Correction: the sensors' position (3) and attitude (3, as ``Log(q^-1 q_m)``) with
+``R = diag(pos_noise^2, att_noise^2)`` of the ``SensorSpec`` (turn-on biases and walks of
+the position and attitude channels are not modelled: unobservable from these measurements),
+as six scalar updates, then injected into the nominal state. Start: the first measurement
+(position, velocity, attitude; biases 0) with ``P0 = diag(pos_noise^2, vel_noise^2,
+att_noise^2, gyro_bias^2, accel_bias^2)``.
+
+Delay compensation (the delayed fusion horizon of PX4's EKF2): the filter runs at ``t - D``,
+``D`` the episode's measurement delay (``latency``, whole substeps), where the measurement
+arriving now was taken; it is propagated over the IMU periods that span ``[t - dt - D,
+t - D]`` (two partial periods when ``D`` is not a whole number of control periods; the
+covariance in one step over the span, linearised at its start) and corrected there. The output is then predicted from it to ``t`` through the IMU periods kept
+in a ring buffer (nominal state only, no covariance): what a controller would get from a
+flight stack at ``t``. Before ``D`` has elapsed the horizon stays at 0 (the measurements
+are then of the initial state). The body rates output is the latest gyro sample minus the
+estimated gyro bias.
+
+Numerical floors (so that a noise-free configuration is well posed): measurement and
+initial standard deviations of at least 1e-9 (m, m/s, rad, rad/s, m/s^2), IMU noise
+densities in the filter of at least 1e-5 m/s^2/sqrt(Hz) and 1e-6 rad/s/sqrt(Hz), far below
+any real IMU's (the BMI088: 1.7e-3 and 2.4e-4), so a real configuration's filter is unchanged.
+
+Determinism: the IMU's noise is hashed from the episode's noise key (:func:`quad_gym.sensors.imu_key`)
+and the control step; the filter is deterministic arithmetic per env, so a batch equals its
+single envs bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .dynamics import euler_to_quat, quat_to_euler
+from .envs.kernel import _clip_obs, _write_rotation
+from .envs.layout import (
+    INFO_MEASURED_AT, INFO_MEASURED_SIZE, INFO_REF_AT, LATENCY_MEAS_STEPS, LATENCY_MEAS_SUBSTEPS, OBS_POS_ERR_AT,
+    OBS_POS_SCALE, OBS_PREV_ACTION_AT, OBS_RATE_SCALE, OBS_RATES_AT, OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS,
+    OBS_YAW_ERR_SIN, REF_VEL_AT, REF_YAW, STATE_QUAT_AT, STATE_RATES_AT, STATE_VEL_AT,
+)
+from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, log_scale
+from .vehicle import P_G
+
+__all__ = ["ESTIMATORS", "make_estimator", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "estimator_reset",
+           "estimator_step"]
+
+#: The values of the env's ``estimator`` keyword.
+ESTIMATORS = ("none", "ekf")
+#: Nominal state: p (0-2), v (3-5), q (6-9), b_g (10-12), b_a (13-15).
+NOMINAL_SIZE = 16
+#: Error state: dp (0-2), dv (3-5), dtheta (6-8), db_g (9-11), db_a (12-14).
+ERROR_SIZE = 15
+# IMU output of one period: mean rate (3), mean specific force (3); then the gyro sample (3).
+_IMU_OUT = 9
+_PERIOD = 6
+
+_FLOOR_STD = 1e-9
+_FLOOR_ACCEL_DENSITY = 1e-5
+_FLOOR_GYRO_DENSITY = 1e-6
+
+# Filter model vector (Estimator.model): densities, walks, measurement stds, initial stds.
+M_ACCEL, M_GYRO, M_GYRO_WALK, M_ACCEL_WALK, M_POS, M_ATT = range(6)
+M_P0_AT = 6  # 6-10: initial std of p, v, theta, b_g, b_a
+MODEL_SIZE = 11
+
+
+def make_estimator(estimator) -> str:
+    """The env's ``estimator=`` argument: None or one of :data:`ESTIMATORS`."""
+    if estimator is None:
+        return "none"
+    if not isinstance(estimator, str) or estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {list(ESTIMATORS)} or None, got {estimator!r}")
+    return estimator
+
+
+def filter_model(imu: IMUSpec, sensors: SensorSpec) -> np.ndarray:
+    """The filter's noise model (layout ``M_*``) for this IMU and these sensors."""
+    f = _FLOOR_STD
+    return np.array([
+        max(imu.accel_noise_density, _FLOOR_ACCEL_DENSITY), max(imu.gyro_noise_density, _FLOOR_GYRO_DENSITY),
+        imu.gyro_bias_walk, imu.accel_bias_walk, max(sensors.pos_noise, f), max(sensors.att_noise, f),
+        max(sensors.pos_noise, f), max(sensors.vel_noise, f), max(sensors.att_noise, f), max(imu.gyro_bias, f),
+        max(imu.accel_bias, f),
+    ])
+
+
+class EstimatorArrays(NamedTuple):
+    """Per-env arrays (leading axis N)."""
+
+    imu_bias: np.ndarray  # (N, 6) the IMU's true biases: gyro, accelerometer
+    prev: np.ndarray  # (N, 7) true velocity and quaternion at the last control-step boundary (the IMU's)
+    periods: np.ndarray  # (N, ring, 6) the IMU's period outputs, period j in row j % ring
+    gyro: np.ndarray  # (N, 3) the latest gyro sample
+    nominal: np.ndarray  # (N, NOMINAL_SIZE) the filter's state at its horizon
+    cov: np.ndarray  # (N, ERROR_SIZE, ERROR_SIZE) its error covariance
+    horizon: np.ndarray  # (N,) int64 the filter's time, physics substeps since the episode start
+    sensed: np.ndarray  # (N, 12) the sensors' measurement fused at the last step
+    output: np.ndarray  # (N, 13) the estimate at the current time: p, v, q, body rates
+
+
+class EstimatorSettings(NamedTuple):
+    imu: np.ndarray  # (IMU_PARAM_SIZE,) IMUSpec.to_array
+    model: np.ndarray  # (MODEL_SIZE,) filter_model
+    dt: float
+    dt_phys: float
+    substeps: int
+    delayed: bool  # the env has latency (its per-env delays are in the batch's latency array)
+
+
+class Estimator:
+    """The EKF of one ``QuadBatch`` (made by it when ``estimator="ekf"``)."""
+
+    def __init__(self, batch, imu: IMUSpec, sensors: SensorSpec, ring: int):
+        n = batch.n
+        self.batch = batch
+        self.arrays = EstimatorArrays(
+            imu_bias=np.zeros((n, IMU_STATE_SIZE)), prev=np.zeros((n, 7)), periods=np.zeros((n, ring, _PERIOD)),
+            gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)), cov=np.zeros((n, ERROR_SIZE, ERROR_SIZE)),
+            horizon=np.zeros(n, dtype=np.int64), sensed=np.zeros((n, INFO_MEASURED_SIZE)), output=np.zeros((n, 13)),
+        )
+        st = batch.settings
+        self.settings = EstimatorSettings(imu=imu.to_array(), model=filter_model(imu, sensors), dt=st.dt,
+                                          dt_phys=st.dt_phys, substeps=st.substeps, delayed=bool(st.delayed))
+        b = batch
+        self._args = (tuple(self.arrays), tuple(self.settings), b.state, b.params, b.noise_keys, b.steps, b.latency,
+                      b.info, b.obs)
+
+    def reset(self, indices: np.ndarray) -> None:
+        """Start the filters of envs ``indices`` (after the batch started their episodes)."""
+        estimator_reset(np.asarray(indices, dtype=np.int64), *self._args)
+
+    def update(self) -> None:
+        """One control step of every env's IMU and filter (after the batch's step kernel)."""
+        estimator_step(*self._args)
+
+    def add_info(self, info: dict, i: int | None = None, masks=None) -> dict:
+        """Add ``"estimate"`` and ``"sensed"`` to an info dict of env ``i`` (None: the whole batch)."""
+        rows = slice(None) if i is None else i
+        info["estimate"] = info["measured"]
+        info["sensed"] = self.arrays.sensed[rows].copy()
+        if masks is not None:
+            info["_estimate"] = info["_sensed"] = masks
+        return info
+
+
+def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
+    """Normalized estimation error squared of every env's filter against the true ``state``
+    (N, STATE_SIZE) and the true IMU biases, at the filter's horizon (the current time
+    without measurement delay): ``dx^T P^-1 dx``, chi-square with 15 degrees of freedom
+    for a consistent filter."""
+    from .dynamics import quat_to_rotmat
+
+    x = arrays.nominal
+    n = x.shape[0]
+    dx = np.empty((n, ERROR_SIZE))
+    dx[:, 0:3] = state[:, 0:3] - x[:, 0:3]
+    dx[:, 3:6] = state[:, 3:6] - x[:, 3:6]
+    r_est = quat_to_rotmat(x[:, 6:10])
+    r_true = quat_to_rotmat(state[:, 6:10])
+    dr = np.einsum("nji,njk->nik", r_est, r_true)  # R_est^T R_true = Exp(dtheta)
+    angle = np.arccos(np.clip((np.trace(dr, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.stack([dr[:, 2, 1] - dr[:, 1, 2], dr[:, 0, 2] - dr[:, 2, 0], dr[:, 1, 0] - dr[:, 0, 1]], axis=1)
+    s = np.sin(angle)
+    dx[:, 6:9] = axis * np.where(s > 1e-12, angle / (2.0 * np.where(s > 1e-12, s, 1.0)), 0.5)[:, None]
+    dx[:, 9:15] = arrays.imu_bias - x[:, 10:16]
+    return np.einsum("ni,ni->n", dx, np.linalg.solve(arrays.cov, dx[:, :, None])[:, :, 0])
+
+
+# -- kernels --------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _rot(q, r):
+    """Rotation matrix (body to world) of the quaternion ``q`` into ``r`` (3, 3)."""
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    r[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r[0, 1] = 2.0 * (qx * qy - qw * qz)
+    r[0, 2] = 2.0 * (qx * qz + qw * qy)
+    r[1, 0] = 2.0 * (qx * qy + qw * qz)
+    r[1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r[1, 2] = 2.0 * (qy * qz - qw * qx)
+    r[2, 0] = 2.0 * (qx * qz - qw * qy)
+    r[2, 1] = 2.0 * (qy * qz + qw * qx)
+    r[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+@njit(cache=True, inline="always")
+def _rotate_by(q, ax, ay, az):
+    """``q (x) Exp((ax, ay, az))`` in place, normalised. Below 0.05 rad by the series of
+    cos(th / 2) and sin(th / 2) / th to th^4 (truncation < th^6 / 46080 = 4e-13): the per-step
+    rotations are that small, and two transcendental calls per rotation cost more than the rest."""
+    th2 = ax * ax + ay * ay + az * az
+    if th2 < 0.0025:
+        c = 1.0 + th2 * (-0.125 + th2 / 384.0)
+        s = 0.5 + th2 * (-1.0 / 48.0 + th2 / 3840.0)
+    else:
+        th = math.sqrt(th2)
+        c, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
+    dw, dx, dy, dz = c, s * ax, s * ay, s * az
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    w = qw * dw - qx * dx - qy * dy - qz * dz
+    x = qw * dx + qx * dw + qy * dz - qz * dy
+    y = qw * dy - qx * dz + qy * dw + qz * dx
+    z = qw * dz + qx * dy - qy * dx + qz * dw
+    m = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    q[0], q[1], q[2], q[3] = w * m, x * m, y * m, z * m
+
+
+@njit(cache=True, inline="always")
+def _propagate_nominal(x, u, h, g, r):
+    """The nominal state ``x`` over ``h`` s with the IMU period output ``u`` (``r`` scratch 3x3)."""
+    q = x[6:10]
+    _rot(q, r)
+    fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
+    for i in range(3):
+        a = r[i, 0] * fx + r[i, 1] * fy + r[i, 2] * fz - (g if i == 2 else 0.0)
+        x[i] += x[3 + i] * h + 0.5 * a * h * h
+        x[3 + i] += a * h
+    _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
+
+
+#: Envs per block of the covariance work (16: fastest of 4-32 with AVX-512; the physics uses 16 too);
+#: each array of it has the env innermost, (15, 15, _BLOCK),
+#: so the 15 x 15 arithmetic runs as SIMD across envs (the same per-env arithmetic in every lane,
+#: so a batch still equals its single envs bit for bit; a short last block is padded).
+_BLOCK = 16
+
+
+@njit(cache=True, inline="always")
+def _linearise(x, u, r, b, rb, avb, wb):
+    """Env ``b`` of the block: the error-state transition's data at the nominal state ``x``
+    with the IMU period output ``u``: R, -R [f]x and the rate w (``r`` scratch 3x3)."""
+    _rot(x[6:10], r)
+    fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
+    for i in range(3):
+        for j in range(3):
+            rb[i, j, b] = r[i, j]
+        avb[i, 0, b] = -(r[i, 1] * fz - r[i, 2] * fy)
+        avb[i, 1, b] = -(r[i, 2] * fx - r[i, 0] * fz)
+        avb[i, 2, b] = -(r[i, 0] * fy - r[i, 1] * fx)
+    wb[0, b], wb[1, b], wb[2, b] = u[0] - x[10], u[1] - x[11], u[2] - x[12]
+
+
+@njit(cache=True, inline="always")
+def _block_apply_f(src, out, hb, avb, rb, wb, upper):
+    """``out = F src^T`` per env of the block, F = I + h A the error-state transition
+    (block-sparse: about 40 multiply-adds per column instead of 225). ``F P F^T = F (F P^T)^T``
+    for a symmetric P: two calls, the second with ``upper`` (only the row blocks that reach
+    the upper triangle)."""
+    for c in range(15):
+        for i in range(3):
+            for b in range(_BLOCK):
+                out[i, c, b] = src[c, i, b] + hb[b] * src[c, 3 + i, b]
+        if not upper or c >= 3:
+            for i in range(3):
+                for b in range(_BLOCK):
+                    out[3 + i, c, b] = src[c, 3 + i, b] + hb[b] * (
+                        avb[i, 0, b] * src[c, 6, b] + avb[i, 1, b] * src[c, 7, b] + avb[i, 2, b] * src[c, 8, b]
+                        - rb[i, 0, b] * src[c, 12, b] - rb[i, 1, b] * src[c, 13, b] - rb[i, 2, b] * src[c, 14, b])
+        if not upper or c >= 6:  # dtheta' = dtheta - h (w x dtheta) - h db_g
+            for b in range(_BLOCK):
+                s6, s7, s8 = src[c, 6, b], src[c, 7, b], src[c, 8, b]
+                out[6, c, b] = s6 - hb[b] * (wb[1, b] * s8 - wb[2, b] * s7 + src[c, 9, b])
+                out[7, c, b] = s7 - hb[b] * (wb[2, b] * s6 - wb[0, b] * s8 + src[c, 10, b])
+                out[8, c, b] = s8 - hb[b] * (wb[0, b] * s7 - wb[1, b] * s6 + src[c, 11, b])
+        for i in range(9, 15):
+            if not upper or c >= i:
+                for b in range(_BLOCK):
+                    out[i, c, b] = src[c, i, b]
+
+
+@njit(cache=True, inline="always")
+def _block_propagate(pb, mb, hb, avb, rb, wb, model, dt):
+    """The covariances of the block over each env's ``h`` (``h = 0``: unchanged), plus the
+    IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h."""
+    _block_apply_f(pb, mb, hb, avb, rb, wb, False)
+    _block_apply_f(mb, pb, hb, avb, rb, wb, True)
+    for i in range(15):  # the lower triangle from the upper (P stays exactly symmetric)
+        for j in range(i):
+            for b in range(_BLOCK):
+                pb[i, j, b] = pb[j, i, b]
+    ca = model[M_ACCEL] * model[M_ACCEL] / (2.0 * dt)
+    cg = model[M_GYRO] * model[M_GYRO] / (2.0 * dt)
+    wg, wa = model[M_GYRO_WALK] * model[M_GYRO_WALK], model[M_ACCEL_WALK] * model[M_ACCEL_WALK]
+    for b in range(_BLOCK):
+        h = hb[b]
+        qa = ca * h * h
+        qg = cg * h * h
+        for i in range(3):
+            pb[i, i, b] += 0.25 * qa * h * h
+            pb[i, 3 + i, b] += 0.5 * qa * h
+            pb[3 + i, i, b] += 0.5 * qa * h
+            pb[3 + i, 3 + i, b] += qa
+            pb[6 + i, 6 + i, b] += qg
+            pb[9 + i, 9 + i, b] += wg * h
+            pb[12 + i, 12 + i, b] += wa * h
+
+
+@njit(cache=True, inline="always")
+def _innovations(x, meas, b, yb):
+    """Env ``b``'s measured position error and attitude error ``Log(q^-1 q_m)`` (body frame)
+    against the nominal state ``x``, into ``yb[:, b]`` (6,)."""
+    for i in range(3):
+        yb[i, b] = meas[i] - x[i]
+    qw, qx, qy, qz = euler_to_quat(meas[6], meas[7], meas[8])
+    aw, ax, ay, az = x[6], -x[7], -x[8], -x[9]
+    ew = aw * qw - ax * qx - ay * qy - az * qz
+    ex = aw * qx + ax * qw + ay * qz - az * qy
+    ey = aw * qy - ax * qz + ay * qw + az * qx
+    ez = aw * qz + ax * qy - ay * qx + az * qw
+    if ew < 0.0:
+        ew, ex, ey, ez = -ew, -ex, -ey, -ez
+    sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew)
+    yb[3, b], yb[4, b], yb[5, b] = sc * ex, sc * ey, sc * ez
+
+
+@njit(cache=True, inline="always")
+def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib):
+    """The six scalar measurements (position, attitude) of every env of the block, in
+    sequence: error state ``dxb`` (15, B) from 0, covariance ``pb`` updated on its upper
+    triangle (``P -= K P[idx]``) and mirrored at the end."""
+    vp = model[M_POS] * model[M_POS]
+    va = model[M_ATT] * model[M_ATT]
+    for i in range(15):
+        for b in range(_BLOCK):
+            dxb[i, b] = 0.0
+    for mi in range(6):
+        idx = mi if mi < 3 else mi + 3
+        var = vp if mi < 3 else va
+        for b in range(_BLOCK):
+            sb[b] = 1.0 / (pb[idx, idx, b] + var)
+            ib[b] = yb[mi, b] - dxb[idx, b]
+        for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
+            for b in range(_BLOCK):
+                rowb[j, b] = pb[j, idx, b]
+        for j in range(idx, 15):
+            for b in range(_BLOCK):
+                rowb[j, b] = pb[idx, j, b]
+        for i in range(15):
+            for b in range(_BLOCK):
+                kb[b] = rowb[i, b] * sb[b]
+                dxb[i, b] += kb[b] * ib[b]
+            for j in range(i, 15):
+                for b in range(_BLOCK):
+                    pb[i, j, b] -= kb[b] * rowb[j, b]
+    for i in range(15):
+        for j in range(i):
+            for b in range(_BLOCK):
+                pb[i, j, b] = pb[j, i, b]
+
+
+@njit(cache=True, inline="always")
+def _advance(x, periods, h0, h1, substeps, dt_phys, g, r):
+    """Propagate the nominal state ``x`` from substep ``h0`` to ``h1`` of the episode through
+    the IMU periods that span it (period j covers substeps ``[(j - 1) S, j S]``)."""
+    ring = periods.shape[0]
+    j = h0 // substeps + 1
+    while (j - 1) * substeps < h1:
+        lo = max((j - 1) * substeps, h0)
+        hi = min(j * substeps, h1)
+        if hi > lo:
+            _propagate_nominal(x, periods[j % ring], (hi - lo) * dt_phys, g, r)
+        j += 1
+
+
+@njit(cache=True, inline="always")
+def _write_output(out, gyro, x, info, obs):
+    """The estimate at the current time ``out`` (13,: p, v, q, rates) into the measured info
+    entries and the observation (as ``quad_gym.envs.kernel.measure`` writes a measurement)."""
+    qw, qx, qy, qz = out[6], out[7], out[8], out[9]
+    phi, theta, psi = quat_to_euler(qw, qx, qy, qz)
+    for j in range(3):
+        out[10 + j] = gyro[j] - x[10 + j]
+        info[INFO_MEASURED_AT + j] = out[j]
+        info[INFO_MEASURED_AT + 3 + j] = out[3 + j]
+        info[INFO_MEASURED_AT + 9 + j] = out[10 + j]
+        obs[OBS_POS_ERR_AT + j] = (out[j] - info[INFO_REF_AT + j]) / OBS_POS_SCALE
+        obs[OBS_VEL_ERR_AT + j] = (out[3 + j] - info[INFO_REF_AT + REF_VEL_AT + j]) / OBS_VEL_SCALE
+        obs[OBS_RATES_AT + j] = out[10 + j] / OBS_RATE_SCALE
+    info[INFO_MEASURED_AT + 6] = phi
+    info[INFO_MEASURED_AT + 7] = theta
+    info[INFO_MEASURED_AT + 8] = psi
+    _write_rotation(obs, qw, qx, qy, qz)
+    dpsi = psi - info[INFO_REF_AT + REF_YAW]
+    obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
+    obs[OBS_YAW_ERR_COS] = math.cos(dpsi)
+    for j in range(OBS_PREV_ACTION_AT):
+        _clip_obs(obs, j)
+
+
+@njit(cache=True)
+def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps, latency, info, obs):
+    """Start the IMU and the filter of envs ``indices`` from their first measurement."""
+    a = EstimatorArrays(*arrays)
+    st = EstimatorSettings(*settings)
+    model = st.model
+    u = np.empty(_IMU_OUT)
+    for i in indices:
+        key = imu_key(noise_keys[i])
+        imu_reset(st.imu, a.imu_bias[i], key)
+        for j in range(3):
+            a.prev[i, j] = state[i, STATE_VEL_AT + j]
+        for j in range(4):
+            a.prev[i, 3 + j] = state[i, STATE_QUAT_AT + j]
+        a.horizon[i] = 0
+        meas = info[i, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
+        x = a.nominal[i]
+        for j in range(12):
+            a.sensed[i, j] = meas[j]
+        for j in range(6):
+            x[j] = meas[j]
+        x[6], x[7], x[8], x[9] = euler_to_quat(meas[6], meas[7], meas[8])
+        for j in range(10, 16):
+            x[j] = 0.0
+        p = a.cov[i]
+        for r in range(15):
+            for c in range(15):
+                p[r, c] = 0.0
+        for j in range(15):
+            s = model[M_P0_AT + j // 3]
+            p[j, j] = s * s
+        imu_gyro(st.imu, a.imu_bias[i], key, 0, st.dt, state[i, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+        for j in range(3):
+            a.gyro[i, j] = u[6 + j]
+        out = a.output[i]
+        for j in range(10):
+            out[j] = x[j]
+        _write_output(out, a.gyro[i], x, info[i], obs[i])
+
+
+# Reassociation lets LLVM vectorise the covariance loops; no-NaN / no-inf assumptions stay off
+# (a diverged env's NaNs must stay NaNs). Deterministic per machine, like the rest.
+@njit(cache=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
+def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, info, obs):
+    """After a control step of the batch: every env's IMU output, then its filter propagated
+    to its horizon and corrected with the measurement the sensors delivered, then the
+    estimate predicted to the current time and written where the measurement was.
+
+    The covariance is propagated once over the span to the new horizon (at most one control
+    period), linearised at its start with the first period's IMU output: with latency the
+    span straddles two periods, whose outputs differ by one period's change of rate and force.
+    Per block of ``_BLOCK`` envs: the scalar work env by env (IMU, nominal state, innovations),
+    the covariance work across the block, then the correction and the output env by env."""
+    a = EstimatorArrays(*arrays)
+    st = EstimatorSettings(*settings)
+    model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
+    ring = a.periods.shape[1]
+    u = np.empty(_IMU_OUT)
+    r = np.empty((3, 3))
+    xo = np.empty(NOMINAL_SIZE)
+    pb = np.zeros((15, 15, _BLOCK))
+    mb = np.zeros((15, 15, _BLOCK))
+    rb = np.zeros((3, 3, _BLOCK))
+    avb = np.zeros((3, 3, _BLOCK))
+    wb = np.zeros((3, _BLOCK))
+    hb = np.zeros(_BLOCK)
+    yb = np.zeros((6, _BLOCK))
+    dxb = np.zeros((15, _BLOCK))
+    rowb = np.zeros((15, _BLOCK))
+    kb = np.zeros(_BLOCK)
+    sb = np.zeros(_BLOCK)
+    ib = np.zeros(_BLOCK)
+    n_env = state.shape[0]
+    for s0 in range(0, n_env, _BLOCK):
+        nb = min(_BLOCK, n_env - s0)
+        for b in range(nb):
+            n = s0 + b
+            k = steps[n]
+            g = params[n, P_G]
+            prev = a.prev[n]
+            imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                       state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
+                       state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+            for j in range(_PERIOD):
+                a.periods[n, k % ring, j] = u[j]
+            for j in range(3):
+                a.gyro[n, j] = u[6 + j]
+                prev[j] = state[n, STATE_VEL_AT + j]
+            for j in range(4):
+                prev[3 + j] = state[n, STATE_QUAT_AT + j]
+            delay = latency[n, LATENCY_MEAS_STEPS] * substeps + latency[n, LATENCY_MEAS_SUBSTEPS] if st.delayed else 0
+            h0 = a.horizon[n]
+            h1 = max(k * substeps - delay, 0)
+            x = a.nominal[n]
+            if h1 > h0:
+                _linearise(x, a.periods[n, (h0 // substeps + 1) % ring], r, b, rb, avb, wb)
+                hb[b] = (h1 - h0) * dt_phys
+                _advance(x, a.periods[n], h0, h1, substeps, dt_phys, g, r)
+            else:
+                hb[b] = 0.0
+            a.horizon[n] = h1
+            meas = info[n, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
+            for j in range(12):
+                a.sensed[n, j] = meas[j]
+            _innovations(x, meas, b, yb)
+            p = a.cov[n]
+            for i in range(15):
+                for j in range(15):
+                    pb[i, j, b] = p[i, j]
+        for b in range(nb, _BLOCK):  # padding: a well-posed filter that nothing reads
+            hb[b] = 0.0
+            for i in range(15):
+                for j in range(15):
+                    pb[i, j, b] = 1.0 if i == j else 0.0
+        _block_propagate(pb, mb, hb, avb, rb, wb, model, dt)
+        _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib)
+        for b in range(nb):
+            n = s0 + b
+            p = a.cov[n]
+            for i in range(15):
+                for j in range(15):
+                    p[i, j] = pb[i, j, b]
+            x = a.nominal[n]
+            for i in range(6):
+                x[i] += dxb[i, b]
+                x[10 + i] += dxb[9 + i, b]
+            _rotate_by(x[6:10], dxb[6, b], dxb[7, b], dxb[8, b])
+            for j in range(NOMINAL_SIZE):  # the output predictor works on a copy (its biases included)
+                xo[j] = x[j]
+            now = steps[n] * substeps
+            _advance(xo, a.periods[n], a.horizon[n], now, substeps, dt_phys, params[n, P_G], r)
+            out = a.output[n]
+            for j in range(10):
+                out[j] = xo[j]
+            _write_output(out, a.gyro[n], xo, info[n], obs[n])
