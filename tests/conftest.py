@@ -84,6 +84,10 @@ def _warm_up_kernels():
                         latency=0.02, sensors="onboard", wind="moderate_turbulence")
     venv.reset(seed=0)
     venv.step(np.zeros((3, 4), dtype=np.float32))
+    ekf = gym.make_vec("QuadAGDI-v0", num_envs=2, vectorization_mode="vector_entry_point", sensors="mocap",
+                       latency=0.02, estimator="ekf")  # the estimator's kernels (quad_gym.estimator)
+    ekf.reset(seed=0)
+    ekf.step(np.zeros((2, 4), dtype=np.float32))
     for name in R.controller_names():
         R.rollout(name, num_envs=2, seed=0, episode_length=0.05)
         R.rollout(name, num_envs=2, seed=0, episode_length=0.05, record=False)
