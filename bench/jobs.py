@@ -102,9 +102,11 @@ def cap_tag(cap) -> str:
 
 def _lag_twin(env_kw: dict) -> dict:
     """The lag check's env settings: ``env_kw`` with the unmodelled 30 ms motor lag
-    (:func:`quad_gym.flyable.lag_overrides`) on top of its own plant overrides."""
+    (:func:`quad_gym.flyable.lag_overrides`) on top of its own plant overrides (a longer lag
+    they give is kept)."""
     cfg = EnvConfig(**env_kw)
-    return dict(env_kw, plant_overrides={**dict(cfg.plant_overrides), **lag_overrides(cfg.vehicle)})
+    plant = cfg.vehicle.replace(**dict(cfg.plant_overrides))
+    return dict(env_kw, plant_overrides={**dict(cfg.plant_overrides), **lag_overrides(plant)})
 
 
 def run_job(job: Job) -> dict:

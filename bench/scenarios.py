@@ -42,6 +42,19 @@ Scenarios (default episode length; ``--full`` length where it differs)
     no mean wind) with +-15 % uniform errors on mass, inertia, thrust, drag coefficients
     and arm length (``"uniform15"``). Success: no termination and max error <= 0.5 m.
 
+``sensors_latency_ekf`` (20 s)
+    The ``sensors_latency`` conditions with the onboard estimator in the loop
+    (``estimator="ekf"``, :mod:`quad_gym.estimator`: an error-state EKF on the BMI088 IMU,
+    corrected by the mocap position and attitude, compensating the measurement delay):
+    every entrant sees the estimate. Metrics on the true state after 5 s. Success as
+    ``sensors_latency``.
+
+``crazyflie_onboard`` (10 s)
+    The ``crazyflie_gusts`` conditions as a Crazyflie flies them on its own: ``onboard``
+    sensors (UWB-class position, 5 cm noise), 30 ms measurement and 4 ms actuation delay,
+    the motor lag Förster measured (64.7 ms; unmodelled: ``plant_overrides``) and the EKF in
+    the loop. Success: no termination and max position error <= 0.25 m.
+
 ``hard`` (20 s)
     Random smooth trajectories in strong wind: 8 m/s mean in a random direction per
     episode, a 3 m/s gust of 6 s period along it, severe Dryden turbulence (W20 = 45 kn),
@@ -86,7 +99,7 @@ Seeds
 
 Episode ``e`` (0, 1, 2, ...) of scenario ``s`` uses the env seed
 ``base + s.seed_offset + e`` with ``base = EVAL_SEED_BASE = 3_000_000_000`` by default
-(``--seed`` changes the base) and offsets 0, 10_000, ..., 60_000 in the order above (at most ``MAX_EPISODES = 10_000`` episodes per scenario, so the ranges never
+(``--seed`` changes the base) and offsets 0, 10_000, ..., 80_000, one per scenario (at most ``MAX_EPISODES = 10_000`` episodes per scenario, so the ranges never
 overlap). A scenario's episodes therefore do not depend on how many episodes are run,
 on the chunking into jobs, on the number of workers or backend, or on which other
 scenarios or entrants are run.
@@ -96,7 +109,7 @@ run with seed ``s`` is seeded ``s + i``, resumed runs ``s + num_timesteps + i``;
 validation requires ``s + total_timesteps + num_envs < 10^9``), validation (model
 selection) ``VALIDATION_SEED_BASE + k = 10^9 + k``, held-out test (``train.evaluate``)
 ``TEST_SEED_BASE + k = 2 * 10^9 + k``. The benchmark's default seeds
-``[3_000_000_000, 3_000_050_000)`` are disjoint from all three. :func:`check_seed_base`
+``[3_000_000_000, 3_000_090_000)`` are disjoint from all three. :func:`check_seed_base`
 refuses a ``--seed`` base below ``2 * 10^9`` (training or model-selection seeds) unless
 ``--allow-training-seeds`` is given.
 """
@@ -109,7 +122,7 @@ import json
 from dataclasses import dataclass
 
 from quad_gym.metrics import WAYPOINT_TOLERANCE, waypoints_reached
-from quad_gym.vehicle import VEHICLE_PRESETS
+from quad_gym.vehicle import VEHICLE_PRESETS, with_motor_lag
 
 __all__ = [
     "Scenario",
@@ -265,6 +278,30 @@ SCENARIOS: dict = {
             bound=0.25,
             seed_offset=60_000,
             description="hold (0,0,5) m; 2 m/s mean + 3 m/s, 5 s gusts; Crazyflie 2.x preset",
+        ),
+        Scenario(
+            name="sensors_latency_ekf",
+            title="Helix B through mocap sensors with 20 ms latency, an onboard EKF in the loop",
+            env={"task": "helix", "wind": "paper", "randomize": "paper", "sensors": "mocap",
+                 "latency": {"measurement": 0.016, "actuation": 0.004}, "estimator": "ekf"},
+            length=20.0,
+            bound=0.5,
+            seed_offset=70_000,
+            skip=5.0,
+            description="sensors_latency with the error-state EKF (BMI088 IMU, delay compensation) between the "
+                        "sensors and every entrant; metrics after 5 s",
+        ),
+        Scenario(
+            name="crazyflie_onboard",
+            title="Crazyflie 2.x under gusts on onboard sensors, 34 ms latency, lagging motors, an EKF",
+            env={"task": "hover", "wind": "gusts", "randomize": "none", "vehicle": "crazyflie2",
+                 "plant_overrides": {"motor_tau": with_motor_lag("crazyflie2").motor_tau},
+                 "sensors": "onboard", "latency": {"measurement": 0.030, "actuation": 0.004}, "estimator": "ekf"},
+            length=10.0,
+            bound=0.25,
+            seed_offset=80_000,
+            description="crazyflie_gusts on onboard sensors (UWB-class position), 30 + 4 ms latency, Förster's "
+                        "64.7 ms motor lag (unmodelled), the EKF in the loop",
         ),
         Scenario(
             name="hard",

@@ -43,7 +43,7 @@ def test_scenarios_build_valid_envs_and_have_disjoint_documented_seeds():
     from quad_gym.train import config as C
 
     assert list(SCENARIOS) == ["hover_gusts", "waypoints", "helix_paper", "random_turbulence", "sensors_latency",
-                               "crazyflie_gusts", "hard"]
+                               "crazyflie_gusts", "sensors_latency_ekf", "crazyflie_onboard", "hard"]
     ranges = []
     for sc in SCENARIOS.values():
         cfg = EnvConfig(**sc.env_kwargs())
