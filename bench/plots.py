@@ -289,8 +289,9 @@ def draw_plots(out, tasks, summary, plan, traces, rows, bar=None) -> list:
         by_scen.setdefault(t["scenario"], {}).setdefault(t["entrant"], []).append(t)
     files = []
     for i, (kind, what) in tasks:
-        if kind == "paths":
-            per = {n: next((t for t in by_scen.get(what, {}).get(n, []) if "path" in t), None) for n in names}
+        if kind == "paths":  # one path per entrant: a set's first run (its runs fly the same episode)
+            firsts = [runs[0] for runs in groups(plan).values()]
+            per = {n: next((t for t in by_scen.get(what, {}).get(n, []) if "path" in t), None) for n in firsts}
             per = {n: t for n, t in per.items() if t is not None}
             if per:
                 f = out / f"paths_{what}.png"
