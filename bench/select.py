@@ -287,9 +287,10 @@ def format_selection(chosen: dict) -> str:
     for name, doc in chosen.items():
         b = doc["selected"]
         ratios = ", ".join(f"{k} {v:.3f}" for k, v in b.items()
-                           if k not in ("timesteps", "score", "terminated", "missed", "shortfall"))
+                           if k not in ("timesteps", "score", "terminated", "missed", "shortfall", "unflyable"))
+        unflyable = f", not flyable on {', '.join(b['unflyable'])}" if b.get("unflyable") else ""
         lines.append(f"{name}: step {b['timesteps']}, score {b['score']:.3f}, missed {b['missed']}, shortfall "
-                     f"{b['shortfall']:.3f} ({ratios})")
+                     f"{b['shortfall']:.3f} ({ratios}{unflyable})")
     return "\n".join(lines)
 
 

@@ -155,6 +155,17 @@ def test_selection_counts_a_checkpoint_unflyable_on_any_of_its_scenarios():
     assert _ratios(agg, "p@2", "agdi", *args)["unflyable"] == ["waypoints"]  # a chatter scenario counts too
 
 
+def test_the_selection_summary_prints_a_chosen_row_with_its_unflyable_list():
+    from quad_gym.bench.select import format_selection
+
+    row = {"timesteps": 5, "hover_gusts": 0.9, "terminated": 0.0, "unflyable": [], "score": 0.857, "missed": 0,
+           "shortfall": 0.0}
+    assert format_selection({"r": {"selected": row}}) == (
+        "r: step 5, score 0.857, missed 0, shortfall 0.000 (hover_gusts 0.900)")
+    line = format_selection({"r": {"selected": {**row, "unflyable": ["waypoints"]}}})
+    assert line.endswith("(hover_gusts 0.900, not flyable on waypoints)")
+
+
 def test_the_ranking_credits_only_entrants_whose_runs_are_all_flyable():
     from quad_gym.bench.aggregate import format_ranking
 
