@@ -41,8 +41,11 @@ CASES = [
     # (a run that stays in the air on every scenario: seed0 of the retrained set flies away on the Crazyflie,
     # where the two sides part like any unstable loop)
     ("ppo_hover_fast", "seed8000000", 4, 1e-4, {"random_turbulence": 3e-4, "crazyflie_gusts": 2e-3,
-                                                "sensors_latency": 3e-4}),
-    ("ppo_tracker", "seed250000000", 1, 1e-3, {"sensors_latency": 1.5e-2, "hard": 2e-3}),
+                                                "sensors_latency": 3e-4, "crazyflie_onboard": 2e-3}),
+    # (the tracker's noise-driven chatter through the EKF: 5.9e-2 measured on sensors_latency_ekf, 5.1e-2 on
+    # crazyflie_onboard; hover-fast's 5.8e-4 there)
+    ("ppo_tracker", "seed250000000", 1, 1e-3, {"sensors_latency": 1.5e-2, "sensors_latency_ekf": 0.1,
+                                               "crazyflie_onboard": 0.1, "hard": 2e-3}),
 ]
 #: Absolute floors of the 1 % metric check. chatter (mean |omega(t) - omega(t - dt)|) of a smooth
 #: flight is ~0.05 rad/s, and a few float32 ulps of omega per step (3e-5 rad/s each at 500 rad/s)
@@ -96,7 +99,8 @@ def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path
         assert w_py.shape == w_c.shape
         both = np.isfinite(w_py).all(-1) & np.isfinite(w_c).all(-1)
         assert np.array_equal(both, np.isfinite(w_py).all(-1)), name  # the same steps were flown
-        rel = np.abs(w_c[both] - w_py[both]) / np.abs(w_py[both])
+        # relative to the command, floored at 1 rad/s: a rotor commanded to rest (omega_min = 0) gives 0 / 0
+        rel = np.abs(w_c[both] - w_py[both]) / np.maximum(np.abs(w_py[both]), 1.0)
         assert rel.max() < looser.get(name, rtol), (name, float(rel.max()))
         steps += int(both.sum())
     assert steps >= 10_000

@@ -235,7 +235,7 @@ def test_survival_target_scores_terminations_instead_of_disqualifying(kept_set, 
     fake = {"waypoints": {"p": ent(0.02, 0.0), "q": ent(0.01, 0.0625), "agdi": ent(0.01, 0.0)},
             "hard": {"p": ent(0.5, 0.5), "q": ent(0.3, 0.0), "agdi": ent(0.2, 0.0)}}
     p_, q_ = (_ratios(fake, e, "agdi", {"waypoints": 1.05}, {}, {"hard": 0.75}) for e in ("p", "q"))
-    assert p_ == {"waypoints": 2.0, "survival:hard": 0.5, "terminated": 0.0}
+    assert p_ == {"waypoints": 2.0, "survival:hard": 0.5, "terminated": 0.0, "unflyable": []}
     assert score(p_, {"waypoints": 1.05}, {}, {"hard": 0.75}) == pytest.approx(2.0 / 1.05)
     assert q_["terminated"] == 0.0625  # select() gives q an infinite score: not eligible
     with pytest.raises(ValueError, match=r"survival: 'waypoints' is also a --targets or --chatter scenario"):
