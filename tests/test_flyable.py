@@ -176,3 +176,15 @@ def test_the_ranking_credits_only_entrants_whose_runs_are_all_flyable():
     rows = {line.split("|")[1].strip(): line for line in format_ranking(agg).splitlines()[2:]}
     assert "~~0.01~~ 4/5" in rows["`fast`"]  # the lowest value is not credited: one run is not flyable
     assert "**0.015**" in rows["`smooth`"] and "**" not in rows["`agdi`"]
+
+
+def test_the_lag_check_keeps_a_scenarios_own_longer_unmodelled_lag():
+    from quad_gym.bench.jobs import _lag_twin
+
+    kw = get_scenario("crazyflie_onboard").env_kwargs()
+    own = kw["plant_overrides"]["motor_tau"]  # Förster's 64.7 ms, unmodelled
+    assert own > LAG_CHECK_TAU
+    twin = _lag_twin(kw)["plant_overrides"]
+    assert twin == {"motor_tau": own, "motor_tau_down": own}
+    plain = _lag_twin(get_scenario("hover_gusts").env_kwargs())["plant_overrides"]
+    assert plain == {"motor_tau": LAG_CHECK_TAU, "motor_tau_down": LAG_CHECK_TAU}
