@@ -55,12 +55,11 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .dynamics import euler_to_quat, quat_to_euler
-from .envs.kernel import _clip_obs, _write_rotation
+from .dynamics import euler_to_quat
+from .envs.kernel import write_measurement
 from .envs.layout import (
-    INFO_MEASURED_AT, INFO_MEASURED_SIZE, INFO_REF_AT, LATENCY_MEAS_STEPS, LATENCY_MEAS_SUBSTEPS, OBS_POS_ERR_AT,
-    OBS_POS_SCALE, OBS_PREV_ACTION_AT, OBS_RATE_SCALE, OBS_RATES_AT, OBS_VEL_ERR_AT, OBS_VEL_SCALE, OBS_YAW_ERR_COS,
-    OBS_YAW_ERR_SIN, REF_VEL_AT, REF_YAW, STATE_QUAT_AT, STATE_RATES_AT, STATE_VEL_AT,
+    INFO_MEASURED_AT, INFO_MEASURED_SIZE, LATENCY_MEAS_STEPS, LATENCY_MEAS_SUBSTEPS, STATE_QUAT_AT, STATE_RATES_AT,
+    STATE_VEL_AT,
 )
 from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, log_scale
 from .vehicle import P_G
@@ -390,26 +389,11 @@ def _advance(x, periods, h0, h1, substeps, dt_phys, g, r):
 @njit(cache=True, inline="always")
 def _write_output(out, gyro, x, info, obs):
     """The estimate at the current time ``out`` (13,: p, v, q, rates) into the measured info
-    entries and the observation (as ``quad_gym.envs.kernel.measure`` writes a measurement)."""
-    qw, qx, qy, qz = out[6], out[7], out[8], out[9]
-    phi, theta, psi = quat_to_euler(qw, qx, qy, qz)
+    entries and the observation, as :func:`quad_gym.envs.kernel.measure` writes a measurement;
+    the rates are the gyro's less the estimated bias."""
     for j in range(3):
         out[10 + j] = gyro[j] - x[10 + j]
-        info[INFO_MEASURED_AT + j] = out[j]
-        info[INFO_MEASURED_AT + 3 + j] = out[3 + j]
-        info[INFO_MEASURED_AT + 9 + j] = out[10 + j]
-        obs[OBS_POS_ERR_AT + j] = (out[j] - info[INFO_REF_AT + j]) / OBS_POS_SCALE
-        obs[OBS_VEL_ERR_AT + j] = (out[3 + j] - info[INFO_REF_AT + REF_VEL_AT + j]) / OBS_VEL_SCALE
-        obs[OBS_RATES_AT + j] = out[10 + j] / OBS_RATE_SCALE
-    info[INFO_MEASURED_AT + 6] = phi
-    info[INFO_MEASURED_AT + 7] = theta
-    info[INFO_MEASURED_AT + 8] = psi
-    _write_rotation(obs, qw, qx, qy, qz)
-    dpsi = psi - info[INFO_REF_AT + REF_YAW]
-    obs[OBS_YAW_ERR_SIN] = math.sin(dpsi)
-    obs[OBS_YAW_ERR_COS] = math.cos(dpsi)
-    for j in range(OBS_PREV_ACTION_AT):
-        _clip_obs(obs, j)
+    write_measurement(out, info, obs)
 
 
 @njit(cache=True)

@@ -7,7 +7,21 @@ passes its presets and how a dict becomes a spec.
 
 from __future__ import annotations
 
-__all__ = ["resolve_preset"]
+import dataclasses
+
+__all__ = ["resolve_preset", "replace_fields"]
+
+
+def replace_fields(param: str, fields: dict, base, make):
+    """A dict of a dataclass spec's fields as that spec: ``make(fields["preset"])`` (else ``base``) with
+    the other fields replaced; an unknown field is a one-line ``ValueError`` naming ``param``."""
+    fields = dict(fields)
+    start = make(fields.pop("preset")) if "preset" in fields else base
+    names = {f.name for f in dataclasses.fields(start)}
+    unknown = set(fields) - names
+    if unknown:
+        raise ValueError(f"{param}: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
+    return dataclasses.replace(start, **fields)
 
 
 def resolve_preset(param: str, value, spec_type: type, presets: dict, *, default: str | None = None, from_dict=None,

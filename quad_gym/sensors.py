@@ -93,7 +93,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .presets import resolve_preset
+from .presets import replace_fields, resolve_preset
 
 from .rng import splitmix64
 
@@ -171,12 +171,7 @@ def make_sensors(sensors=None) -> SensorSpec:
 
 
 def _sensors_from_dict(fields: dict) -> SensorSpec:
-    base = make_sensors(fields.pop("preset")) if "preset" in fields else SENSOR_PRESETS["none"]
-    names = {f.name for f in dataclasses.fields(SensorSpec)}
-    unknown = set(fields) - names
-    if unknown:
-        raise ValueError(f"sensors: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
-    return dataclasses.replace(base, **fields)
+    return replace_fields("sensors", fields, SENSOR_PRESETS["none"], make_sensors)
 
 
 # -- kernels --------------------------------------------------------------------------------
@@ -321,12 +316,7 @@ def make_imu(imu=None) -> IMUSpec:
 
 
 def _imu_from_dict(fields: dict) -> IMUSpec:
-    base = make_imu(fields.pop("preset")) if "preset" in fields else IMU_PRESETS["ideal"]
-    names = {f.name for f in dataclasses.fields(IMUSpec)}
-    unknown = set(fields) - names
-    if unknown:
-        raise ValueError(f"imu: unknown field(s) {sorted(unknown)}; allowed: {sorted(names)}")
-    return dataclasses.replace(base, **fields)
+    return replace_fields("imu", fields, IMU_PRESETS["ideal"], make_imu)
 
 
 @njit(cache=True, inline="always")

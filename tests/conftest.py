@@ -88,6 +88,11 @@ def _warm_up_kernels():
                        latency=0.02, estimator="ekf")  # the estimator's kernels (quad_gym.estimator)
     ekf.reset(seed=0)
     ekf.step(np.zeros((2, 4), dtype=np.float32))
+    from quad_gym.sensors import IMU_PRESETS, imu_series
+
+    still = np.zeros((2, 3))
+    imu_series(IMU_PRESETS["bmi088"].to_array(), np.uint64(0), 0.01, 9.81, still, np.array([[1.0, 0, 0, 0]] * 2),
+               still, np.empty((1, 9)), np.empty((1, 6)))
     for name in R.controller_names():
         R.rollout(name, num_envs=2, seed=0, episode_length=0.05)
         R.rollout(name, num_envs=2, seed=0, episode_length=0.05, record=False)

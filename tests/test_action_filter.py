@@ -30,19 +30,20 @@ def test_a_constant_action_is_approached_as_the_first_order_step_response(mode):
         np.testing.assert_allclose(obs[L.OBS_PREV_ACTION], expected, atol=2e-7)  # float32 observation
 
 
+def flown_rows(actions, **env_kwargs) -> list:
+    """The observations and rewards of a random-task vector env (seed 7) flying ``actions`` (T, N, 4)."""
+    env = QuadAGDIVectorEnv(num_envs=actions.shape[1], task="random", **env_kwargs)
+    obs, _ = env.reset(seed=7)
+    rows = [obs]
+    for a in actions:
+        obs, r, *_ = env.step(a)
+        rows += [obs, r]
+    return rows
+
+
 def test_off_by_default_and_zero_is_the_unfiltered_env_bit_for_bit():
-    rng = np.random.default_rng(3)
-    actions = rng.uniform(-1.3, 1.3, (40, 4, 4))
-    outs = []
-    for kw in ({}, {"action_time_constant": 0.0}):
-        env = QuadAGDIVectorEnv(num_envs=4, task="random", **kw)
-        obs, _ = env.reset(seed=7)
-        rows = [obs]
-        for a in actions:
-            obs, r, *_ = env.step(a)
-            rows += [obs, r]
-        outs.append(rows)
-    for x, y in zip(*outs):
+    actions = np.random.default_rng(3).uniform(-1.3, 1.3, (40, 4, 4))
+    for x, y in zip(flown_rows(actions), flown_rows(actions, action_time_constant=0.0)):
         assert np.array_equal(x, y)
 
 

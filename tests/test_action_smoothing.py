@@ -94,18 +94,11 @@ def test_bad_rate_limit_is_a_one_line_error_naming_it(value):
 
 
 def test_off_is_the_unlimited_env_bit_for_bit():
-    rng = np.random.default_rng(3)
-    actions = rng.uniform(-1.3, 1.3, (30, 2, 4))
-    outs = []
-    for kw in ({}, {"action_rate_limit": 0.0}):
-        env = QuadAGDIVectorEnv(num_envs=2, task="random", action_mode="residual", **kw)
-        obs, _ = env.reset(seed=7)
-        rows = [obs]
-        for a in actions:
-            obs, r, *_ = env.step(a)
-            rows += [obs, r]
-        outs.append(rows)
-    for x, y in zip(*outs):
+    from test_action_filter import flown_rows
+
+    actions = np.random.default_rng(3).uniform(-1.3, 1.3, (30, 2, 4))
+    for x, y in zip(flown_rows(actions, action_mode="residual"),
+                    flown_rows(actions, action_mode="residual", action_rate_limit=0.0)):
         assert np.array_equal(x, y)
 
 

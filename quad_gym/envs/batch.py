@@ -431,12 +431,13 @@ class QuadBatch:
         their hold time and those outside the envelope now (:mod:`quad_gym.envs.residual_guard`)."""
         return (self.guard_hold > 0) | self.guard.violated(self.info[:, L.INFO_MEASURED], smoothed)
 
-    def _apply_guard(self, actions: np.ndarray) -> np.ndarray:
+    def _apply_guard(self, actions: np.ndarray, smoothed: np.ndarray) -> np.ndarray:
         """Before a step: engage the guard where the envelope is left (count the trigger, restart
         the hold), and for every env it holds zero the residual at once: the action and the
         low-pass and rate-limit states (``prev_action``, ``filter_stage``). Returns the actions
-        to step (a copy where any env is held)."""
-        violated = self.guard.violated(self.info[:, L.INFO_MEASURED], self._smoothed(np.clip(actions, -1.0, 1.0)))
+        to step (a copy where any env is held); ``smoothed`` (their :meth:`_smoothed` residuals) is zeroed
+        in place for the held envs, so that it is what the step applies."""
+        violated = self.guard.violated(self.info[:, L.INFO_MEASURED], smoothed)
         info = self.info
         info[:, L.INFO_GUARD_TRIGGERS] += violated & (self.guard_hold == 0)
         self.guard_hold[violated] = self.config.guard_hold_steps
@@ -449,6 +450,7 @@ class QuadBatch:
         self.filter_stage[held] = 0.0
         actions = actions.copy()
         actions[held] = 0.0
+        smoothed[held] = 0.0  # = the low-pass and rate limit of a zero action from zeroed states
         return actions
 
     def _hover_action(self) -> np.ndarray:
@@ -633,10 +635,11 @@ class QuadBatch:
             finite = np.isfinite(actions).all(axis=1)
             if not finite.all():
                 return int(np.flatnonzero(~finite)[0])
+            smoothed = self._smoothed(np.clip(actions, -1.0, 1.0))
             if self.guard is not None:
-                actions = self._apply_guard(actions)
-        if self.mode == kernel.MODE_RESIDUAL_ACCEL:  # (the guard's zeros are already in actions and prev_action)
-            self.base_cmd[:] = self.accel_residual_command(self._smoothed(np.clip(actions, -1.0, 1.0)))
+                actions = self._apply_guard(actions, smoothed)
+            if self.mode == kernel.MODE_RESIDUAL_ACCEL:
+                self.base_cmd[:] = self.accel_residual_command(smoothed)
         bad = kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
         if bad < 0 and self.estimator is not None:
             self.estimator.update()

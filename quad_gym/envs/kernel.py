@@ -268,7 +268,14 @@ def measure(sample, sensor, bias, key, counter, dt, obs, info):
     """The sensors' view of the (possibly delayed) rigid-body ``sample`` (SAMPLE_SIZE):
     writes ``info[INFO_MEASURED]`` and the measured entries of ``obs`` (position and
     velocity errors, rotation, rates, yaw error), after :func:`observe` filled the rest."""
-    m = sensor_sample(sensor, bias, key, counter, dt, sample)
+    write_measurement(sensor_sample(sensor, bias, key, counter, dt, sample), info, obs)
+
+
+@njit(cache=True, inline="always")
+def write_measurement(m, info, obs):
+    """A measurement ``m`` (13,: position, velocity, attitude quaternion, body rates) into
+    ``info[INFO_MEASURED]`` and the measured entries of ``obs`` (the sensors' and the
+    estimator's output alike)."""
     qw, qx, qy, qz = m[6], m[7], m[8], m[9]
     phi, theta, psi = quat_to_euler(qw, qx, qy, qz)
     for j in range(3):

@@ -47,7 +47,8 @@ class ResidualGuard:
         (pos, vel, euler, rates) and the residuals (N, 4) the step would apply."""
         out = np.max(np.abs(residual), axis=1) > self.max_residual
         if self.max_tilt_deg < 180.0:  # cos(tilt) = cos(phi) cos(theta) (Z-Y-X Euler angles)
-            cos_tilt = np.cos(measured[:, L.MEAS_EULER][:, 0]) * np.cos(measured[:, L.MEAS_EULER][:, 1])
+            euler = measured[:, L.MEAS_EULER]
+            cos_tilt = np.cos(euler[:, 0]) * np.cos(euler[:, 1])
             out |= cos_tilt < math.cos(math.radians(self.max_tilt_deg))
         if math.isfinite(self.max_rate):
             rates = measured[:, L.MEAS_RATES]
