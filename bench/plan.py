@@ -244,21 +244,50 @@ def make_plan(scenarios, controllers, policies, episodes, base, full=False, leng
     return plan
 
 
+def _batches(plan: BenchPlan) -> list:
+    """The entrants as lists flown together: each policy set's runs that share one policy
+    interface and have exact actors in one list (their per-step Python work is then paid once
+    for all of them), every other entrant alone."""
+    by_name = {e.name: e for e in plan.entrants}
+    in_set = {}
+    for runs in plan.sets.values():
+        present = [by_name[r] for r in runs if r in by_name]
+        keyed = {}
+        for ent in present:
+            info = plan.policy_info.get(ent.name, {})
+            if ent.kind != "policy" or info.get("actor") is None:
+                continue
+            key = repr((info.get("policy_env"), info.get("obs_augment")))
+            keyed.setdefault(key, []).append(ent)
+        for batch in keyed.values():
+            for ent in batch:
+                in_set[ent.name] = batch
+    out, seen = [], set()
+    for ent in plan.entrants:
+        batch = in_set.get(ent.name, [ent])
+        if batch[0].name not in seen:
+            seen.add(batch[0].name)
+            out.append(batch)
+    return out
+
+
 def plan_jobs(plan: BenchPlan, done: set) -> list:
-    """Jobs for the episodes not in ``done``, longest first (better packing on the workers)."""
+    """Jobs for the episodes not in ``done``, longest first (better packing on the workers); a set's
+    runs (:func:`_batches`) share their jobs, each job the same episodes for every run."""
     jobs = []
     for name in plan.scenarios:
         sc = get_scenario(name)
         sid = sc.fingerprint(plan.full) + cap_tag(plan.length_cap)
-        for ent in plan.entrants:
+        for batch in _batches(plan):
             missing = [e for e in range(plan.episodes)
-                       if (name, sid, ent.name, ent.id, plan.code_id, sc.seed(e, plan.base)) not in done]
-            info = plan.policy_info.get(ent.name, {}) if ent.kind == "policy" else {}
+                       if any((name, sid, ent.name, ent.id, plan.code_id, sc.seed(e, plan.base)) not in done
+                              for ent in batch)]
+            infos = [plan.policy_info.get(ent.name, {}) if ent.kind == "policy" else {} for ent in batch]
             for i in range(0, len(missing), plan.chunk):
                 eps = tuple(missing[i:i + plan.chunk])
-                jobs.append(Job(scenario=name, full=plan.full, entrant=ent, episodes=eps,
+                jobs.append(Job(scenario=name, full=plan.full, entrants=tuple(batch), episodes=eps,
                                 seeds=tuple(sc.seed(e, plan.base) for e in eps), trace_episode=0,
-                                length_cap=plan.length_cap, actor=info.get("actor"),
-                                policy_env=info.get("policy_env"), obs_augment=info.get("obs_augment")))
+                                length_cap=plan.length_cap, actors=tuple(info.get("actor") for info in infos),
+                                policy_env=infos[0].get("policy_env"), obs_augment=infos[0].get("obs_augment")))
     jobs.sort(key=lambda j: -j.cost)
     return jobs

@@ -198,7 +198,9 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
     stat = "mean" if key == "success" else "IQM"
     x = np.arange(len(names))
     for ax, sname in zip(axes.flat, plan.scenarios):
-        drawn = False
+        # one bar, one error-bar and one scatter call per panel (a call per entrant costs more
+        # than drawing them)
+        at, heights, lows, highs, fills, dots_x, dots_y = [], [], [], [], [], [], []
         for i, g in enumerate(names):
             got = _group_values(rows, grp[g], sname, key, timing)
             if got is None:
@@ -207,15 +209,23 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
             v, lo, hi = v * scale, lo * scale, hi * scale
             if log and v <= 0:
                 continue
-            drawn = True
-            yerr = [[max(v - lo, 0.0)], [max(hi - v, 0.0) if np.isfinite(hi) else 0.0]]
-            ax.bar([i], [v], 0.7, color=colors[g], alpha=0.85, yerr=yerr, capsize=3,
-                   error_kw={"lw": 1.0, "ecolor": "0.15"})
+            at.append(i)
+            heights.append(v)
+            lows.append(max(v - lo, 0.0))
+            highs.append(max(hi - v, 0.0) if np.isfinite(hi) else 0.0)
+            fills.append(colors[g])
             pts = np.asarray(per_run, dtype=np.float64) * scale
             pts = pts[np.isfinite(pts) & ((pts > 0) if log else True)]
             if len(pts):
-                jitter = np.linspace(-0.18, 0.18, len(pts)) if len(pts) > 1 else np.zeros(1)
-                ax.scatter(i + jitter, pts, s=12, color="white", edgecolors="0.1", linewidths=0.7, zorder=3)
+                dots_x.append(i + (np.linspace(-0.18, 0.18, len(pts)) if len(pts) > 1 else np.zeros(1)))
+                dots_y.append(pts)
+        drawn = bool(at)
+        if drawn:
+            ax.bar(at, heights, 0.7, color=fills, alpha=0.85, yerr=[lows, highs], capsize=3,
+                   error_kw={"lw": 1.0, "ecolor": "0.15"})
+        if dots_x:
+            ax.scatter(np.concatenate(dots_x), np.concatenate(dots_y), s=12, color="white", edgecolors="0.1",
+                       linewidths=0.7, zorder=3)
         ax.set_title(sname, fontsize=9)
         ax.set_xticks(x)
         ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)

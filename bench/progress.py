@@ -30,7 +30,7 @@ class JobProgress:
 
     def __init__(self, jobs, bar: bool = False, lines: bool = False, log=print, refresh_s: float = 1.0):
         self.total_jobs = len(jobs)
-        self.total_eps = sum(len(j.seeds) for j in jobs)
+        self.total_eps = sum(j.episode_count for j in jobs)
         self.total_cost = sum(j.cost for j in jobs) or 1.0
         self.jobs_done = self.eps_done = 0
         self.cost_done = self.cost_first = 0.0
@@ -77,17 +77,17 @@ class JobProgress:
     def update(self, job, ok: bool = True) -> None:
         with self._lock:
             self.jobs_done += 1
-            self.eps_done += len(job.seeds) if ok else 0
+            self.eps_done += job.episode_count if ok else 0
             self.cost_done += job.cost
             if self.jobs_done == 1:
                 self.t_first, self.cost_first = time.perf_counter(), self.cost_done
             if self._bar is not None:
-                self._bar.update(len(job.seeds))
+                self._bar.update(job.episode_count)
                 self._bar.set_postfix_str(self._text(), refresh=True)
         if self.lines:
             elapsed = time.perf_counter() - self.t0
             self.log(f"bench: job {self.jobs_done}/{self.total_jobs} {'done' if ok else 'FAILED'}: {job.scenario} / "
-                     f"{job.entrant.name}, {len(job.seeds)} episodes; {self.eps_done}/{self.total_eps} episodes, "
+                     f"{job.label}, {job.episode_count} episodes; {self.eps_done}/{self.total_eps} episodes, "
                      f"{format_seconds(elapsed)} elapsed, ETA {format_seconds(self.eta() or 0.0)}")
 
     def close(self) -> None:

@@ -87,7 +87,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
         log(f"quad-gym bench: {stale} rows of {results_path} are from other settings or code versions "
             "(ignored; --fresh discards them)")
     plan.jobs = plan_jobs(plan, done)
-    n_eps = sum(len(j.seeds) for j in plan.jobs)
+    n_eps = sum(j.episode_count for j in plan.jobs)
     if done:
         log(f"quad-gym bench: resuming: {len(done)} of {len(plan.expected)} episodes already in {results_path}")
     errors = []
@@ -105,9 +105,9 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
             for job, result, err in results:
                 if err is not None:
                     first = err.splitlines()[0]
-                    log(f"quad-gym bench: job {job.scenario}/{job.entrant.name} (episodes {job.episodes[0]}.."
+                    log(f"quad-gym bench: job {job.scenario}/{job.label} (episodes {job.episodes[0]}.."
                         f"{job.episodes[-1]}) failed: {first}")
-                    errors.append({"scenario": job.scenario, "entrant": job.entrant.name, "error": err})
+                    errors.extend({"scenario": job.scenario, "entrant": e.name, "error": err} for e in job.entrants)
                 else:
                     for row in result["rows"]:
                         row["versions"] = dict(row["versions"], git=commit)

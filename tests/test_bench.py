@@ -4,6 +4,7 @@ Runs are kept tiny (few episodes, episodes capped at ~1-2 s with ``length_cap``)
 whole file stays well under a minute on a 2-core machine.
 """
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -407,3 +408,23 @@ def test_a_rates_policy_flies_with_the_rate_loop_it_was_trained_with(tmp_path):
     for r in res["rows"]:
         rmse.setdefault(r["entrant"], []).append(r["metrics"]["position_rmse"])
     assert rmse["trained_loop"] != rmse["default_loop"]
+
+
+def test_a_sets_runs_flown_as_one_job_give_each_runs_rows_bit_for_bit():
+    """plan_jobs batches a set's runs into one job (bench.jobs.run_job: run-major columns, lag twins
+    after): every row equals the row of that run flown alone, and the plan makes one job per chunk."""
+    from quad_gym.bench.jobs import run_job
+    from quad_gym.bench.plan import make_plan, plan_jobs
+
+    plan = make_plan(["hover_gusts"], [], [], 2, EVAL_SEED_BASE, length_cap=0.6, log=lambda *a: None)
+    plan.jobs = plan_jobs(plan, set())
+    together = next(j for j in plan.jobs if j.entrants[0].name.startswith("ppo_residual_agdi."))
+    assert len(together.entrants) == len(plan.sets["ppo_residual_agdi"]) >= 2
+    assert together.episode_count == 2 * len(together.entrants)
+    rows = run_job(dataclasses.replace(together, entrants=together.entrants[:2], actors=together.actors[:2]))["rows"]
+    for j in range(2):
+        alone = run_job(dataclasses.replace(together, entrants=together.entrants[j:j + 1],
+                                            actors=together.actors[j:j + 1]))["rows"]
+        mine = [r for r in rows if r["entrant"] == together.entrants[j].name]
+        assert [r["metrics"] for r in mine] == [r["metrics"] for r in alone] and len(mine) == 2
+    assert rows[0]["metrics"] != rows[2]["metrics"]  # two different policies on the same episode

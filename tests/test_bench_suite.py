@@ -63,7 +63,7 @@ def test_quick_rows_are_the_first_rows_of_a_longer_run_bit_for_bit(tmp_path):
 class _Job:
     def __init__(self, n, cost, name="agdi"):
         self.seeds, self.cost, self.scenario = tuple(range(n)), cost, "hover_gusts"
-        self.entrant = type("E", (), {"name": name})()
+        self.label, self.episode_count = name, n
 
 
 def test_job_lines_count_jobs_and_episodes_and_weigh_the_eta_by_cost():

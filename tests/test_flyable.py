@@ -103,7 +103,7 @@ def test_the_lag_check_raises_both_time_constants_and_keeps_a_longer_own_lag():
 def test_a_bench_job_flies_the_lag_check_beside_its_episodes_bit_for_bit():
     sc = get_scenario("hover_gusts")
     seeds = tuple(sc.seed(e, 3_000_000_000) for e in range(2))
-    rows = run_job(Job("hover_gusts", False, Entrant("pid", "controller"), (0, 1), seeds))["rows"]
+    rows = run_job(Job("hover_gusts", False, (Entrant("pid", "controller"),), (0, 1), seeds))["rows"]
     kw = dict(sc.env_kwargs(False))
     alone = run_episodes("pid", kw, seeds, skip=sc.skip, bound=sc.bound).records
     lagged = run_episodes("pid", dict(kw, plant_overrides=lag_overrides(make_vehicle("x4_flyer"))), seeds,

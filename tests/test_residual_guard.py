@@ -152,8 +152,8 @@ def test_a_bench_row_of_a_residual_entrant_counts_its_guard_triggers():
 
     pol = load_policy(SHIPPED_DIR / "ppo_residual_agdi" / "seed0")
     ent = Entrant(name="ppo_residual_agdi", kind="policy", path=str(SHIPPED_DIR / "ppo_residual_agdi" / "seed0"))
-    job = Job(scenario="hard", full=False, entrant=ent, episodes=(0, 1), seeds=(3_000_040_000, 3_000_040_001),
-              length_cap=3.0, actor=pol.actor_spec(), policy_env=policy_interface(pol.env_kwargs()),
+    job = Job(scenario="hard", full=False, entrants=(ent,), episodes=(0, 1), seeds=(3_000_040_000, 3_000_040_001),
+              length_cap=3.0, actors=(pol.actor_spec(),), policy_env=policy_interface(pol.env_kwargs()),
               obs_augment=augmenter_spec(pol.config))
     rows = run_job(job)["rows"]
     assert [isinstance(r["metrics"]["guard_triggers"], int) for r in rows] == [True, True]

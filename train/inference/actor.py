@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["mlp_forward", "extract_actor", "ExactActor", "check_actor", "PaddedActor", "POLICY_BATCH"]
+__all__ = ["mlp_forward", "extract_actor", "ExactActor", "RoutedActor", "check_actor", "PaddedActor", "POLICY_BATCH"]
 
 #: Rows per torch call of :class:`PaddedActor` (fixed, so float32 products keep one shape).
 POLICY_BATCH = 32
@@ -99,6 +99,36 @@ class ExactActor:
         out = np.empty((x.shape[0], 4))
         mlp_forward(np.ascontiguousarray(x), self.params, self.table, out)
         return np.clip(out, -1.0, 1.0)
+
+
+class RoutedActor:
+    """Several actors side by side in one batch: rows come in blocks of ``block``, block ``j``
+    going to ``actors[j % len(actors)]`` (the bench flies a set's runs on the same episodes as
+    one batch: run-major, the nominal episodes then their lag twins). Each row goes through its
+    own actor alone, and :class:`ExactActor` is row by row, so every row's action is bit for bit
+    what that actor gives when it flies alone."""
+
+    def __init__(self, actors, block: int):
+        if not actors or block < 1:
+            raise ValueError("RoutedActor needs at least one actor and a block of >= 1 rows")
+        self.actors = list(actors)
+        self.block = int(block)
+        self._rows: dict = {}
+
+    def _route(self, n: int) -> list:
+        rows = self._rows.get(n)
+        if rows is None:
+            owner = (np.arange(n) // self.block) % len(self.actors)
+            rows = self._rows[n] = [np.flatnonzero(owner == j) for j in range(len(self.actors))]
+        return rows
+
+    def __call__(self, obs) -> np.ndarray:
+        obs = np.asarray(obs)
+        out = np.empty((obs.shape[0], 4))
+        for act, rows in zip(self.actors, self._route(obs.shape[0])):
+            if rows.size:
+                out[rows] = act(obs[rows])
+        return out
 
 
 def check_actor(spec, policy, n: int = 64, tol: float = 1e-4) -> float:

@@ -142,6 +142,13 @@ def policy_files(path) -> tuple[Path, ...]:
 # ---------------------------------------------------------------------------------------
 # The policy
 # ---------------------------------------------------------------------------------------
+class _NoOptimizer:
+    """What an inference-only SB3 policy gets as its optimizer: nothing (the weights are loaded, never trained)."""
+
+    def __init__(self, params, lr=None, **kwargs):
+        del params, lr, kwargs
+
+
 class LearnedPolicy:
     """A trained policy as data: weights, architecture, frozen observation normalisation, config.
 
@@ -174,6 +181,7 @@ class LearnedPolicy:
             module, attr = _POLICY_CLASSES[self.arch["policy_class"]]
             cls = getattr(importlib.import_module(module), attr)
             kwargs = _kwargs_from_json(self.arch["policy_kwargs"])
+            kwargs["optimizer_class"] = _NoOptimizer  # inference only: a torch optimizer imports torch._dynamo (~2 s)
             pol = cls(_box_from(self.arch["observation_space"]), _box_from(self.arch["action_space"]),
                       lambda _: 0.0, **kwargs)
             pol.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in self.weights.items()}, strict=True)
