@@ -238,19 +238,22 @@ def write_aggregates(out, rows, plan, plots: bool = True, reps: int = A.DEFAULT_
                        "aggregate file")
     written = []
     if plots:
-
         try:
+            colors = colors_for_groups(groups(plan))
             for sname, per in agg.items():
                 profs = {g: it["profile"] for g, it in per.items() if "profile" in it}
                 if profs:
-                    f = out / f"profile_{sname}.png"
-                    _plot_performance_profiles(profs, f, title=f"{sname}: fraction of episodes with position RMSE <= "
-                                                               "tau (terminated: never), 95 % CI",
-                                                colors=colors_for_groups(groups(plan)))
-                    written.append(f)
+                    written.append(plot_profiles(sname, profs, out / f"profile_{sname}.png", colors))
         except ImportError:
             pass
     return {"aggregate": agg, "table": table, "plots": written}
+
+
+def plot_profiles(sname: str, profiles: dict, path, colors: dict) -> Path:
+    """``profile_<scenario>.png``: the scenario's performance profiles (``{group: profile}``)."""
+    _plot_performance_profiles(profiles, path, title=f"{sname}: fraction of episodes with position RMSE <= "
+                                                     "tau (terminated: never), 95 % CI", colors=colors)
+    return Path(path)
 
 
 def _clean(v):

@@ -15,7 +15,7 @@ from quad_gym.envs import layout as L
 
 from quad_gym import stats as A
 
-from .aggregate import RATES, _rate_ci, groups
+from .aggregate import RATES, _rate_ci, groups, plot_profiles
 from .backends import _pool_worker_init  # Ctrl-C to the parent; exits with it
 from .report import METRICS, TIMING, group_colors
 from .scenarios import get_scenario
@@ -107,7 +107,11 @@ def _bootstrap_band(E, n_boot=400, level=0.95, seed=0):
         idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
         means = np.nanmean(E[idx], axis=1)  # (n_boot, T)
         a = (1 - level) / 2
-        lo, hi = np.nanquantile(means, [a, 1 - a], axis=0)
+        lo, hi = np.full((2, means.shape[1]), np.nan)
+        full = np.isfinite(means).all(axis=0)  # np.quantile is vectorised; nanquantile loops over columns
+        lo[full], hi[full] = np.quantile(means[:, full], [a, 1 - a], axis=0)
+        if not full.all():
+            lo[~full], hi[~full] = np.nanquantile(means[:, ~full], [a, 1 - a], axis=0)
     return mean, lo, hi
 
 
@@ -249,8 +253,9 @@ def plot_bars(plt, key, label, unit, scale, log, rows, plan, colors, path, timin
     plt.close(fig)
 
 
-def make_plots(out, summary, plan, traces, progress=False, rows=None, workers=1) -> list:
-    """The report's PNGs; the bars need the result ``rows`` (none drawn without them).
+def make_plots(out, summary, plan, traces, progress=False, rows=None, workers=1, aggregate=None) -> list:
+    """The report's PNGs; the bars need the result ``rows`` (none drawn without them), the
+    performance profiles ``aggregate`` (:func:`bench.aggregate.aggregate_rows`; none without it).
 
     ``workers=2`` (the bench's ``--workers``) draws every other plot in one helper process
     (spawned: matplotlib is not fork-safe) while this one draws the rest: drawing is most of
@@ -258,6 +263,9 @@ def make_plots(out, summary, plan, traces, progress=False, rows=None, workers=1)
     tasks = [(kind, s) for s in plan.scenarios for kind in ("paths", "error")]
     if rows is not None:
         tasks += [("bars", m) for m in METRICS] + [("timing", m) for m in TIMING]
+    if aggregate is not None:
+        tasks += [("profile", (s, {g: it["profile"] for g, it in aggregate.get(s, {}).items() if "profile" in it}))
+                  for s in plan.scenarios]
     light = dataclasses.replace(plan, policy_info={}, jobs=[], expected=set())  # what drawing needs, cheap to send
     tasks = list(enumerate(tasks))  # (place in the report, task)
     mine, helper = (tasks[0::2], tasks[1::2]) if workers > 1 and len(tasks) > 1 else (tasks, [])
@@ -312,6 +320,12 @@ def draw_plots(out, tasks, summary, plan, traces, rows, bar=None) -> list:
             if any(per.values()):
                 f = out / f"error_{what}.png"
                 plot_errors(plt, what, per, names, colors, f, get_scenario(what).skip, styles)
+                files.append((i, f))
+        elif kind == "profile":
+            sname, profiles = what
+            if profiles:
+                f = out / f"profile_{sname}.png"
+                plot_profiles(sname, profiles, f, colors)
                 files.append((i, f))
         else:
             key, label, unit, scale, log = what

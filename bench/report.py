@@ -294,7 +294,7 @@ def _versions_line() -> str:
 
 
 def write_report(out, summary, plan, traces, errors=(), plots=True, command=None, phases=None,
-                 progress=False, make_plots=None, rows=None, workers=1) -> list:
+                 progress=False, make_plots=None, rows=None, workers=1, aggregate=None) -> list:
     """``report.md`` and ``report.html`` (+ the PNG plots by ``make_plots``, :func:`bench.plots.make_plots`, unless
     ``plots=False``; passed in because the plots module reads this one's metric table); returns the plot files.
     ``phases`` (seconds of the run so far) gets ``report_s`` added."""
@@ -304,7 +304,7 @@ def write_report(out, summary, plan, traces, errors=(), plots=True, command=None
     plot_note = None
     if plots and make_plots is not None:
         try:
-            files = make_plots(out, summary, plan, traces, progress=progress, rows=rows, workers=workers)
+            files = make_plots(out, summary, plan, traces, progress=progress, rows=rows, workers=workers, aggregate=aggregate)
         except ImportError as e:  # matplotlib is an optional extra
             plot_note = f"Plots skipped: matplotlib is not installed ({e}); pip install 'quad_gym[bench]'."
     phases = phases if phases is not None else {}

@@ -141,7 +141,8 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
     result = {"plan": plan, "rows": rows, "summary": summary, "errors": errors, "table": table, "out": out,
               "plots": [], "phases": {"plan_s": t_plan, "jobs_s": t_jobs}}
 
-    agg = write_aggregates(out, rows, plan, plots=report and plots, flyable=flyable)
+    # the profile plots are drawn with the report's, in its plot processes
+    agg = write_aggregates(out, rows, plan, plots=False, flyable=flyable)
     result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
     if targets is not None:
 
@@ -158,7 +159,9 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
                 traces.append(t)
         result["plots"] = R.write_report(out, summary, plan, traces, errors=errors, plots=plots, command=command,
                                          phases=result["phases"], progress=progress, make_plots=make_plots,
-                                         rows=rows, workers=workers if backend == "local" else 1)
+                                         rows=rows, workers=workers if backend == "local" else 1,
+                                         aggregate=agg["aggregate"])
+        result["aggregate_plots"] = [f for f in result["plots"] if f.name.startswith("profile_")]
     result["wall_s"] = time.perf_counter() - t_start
     return result
 

@@ -156,3 +156,25 @@ def test_bars_are_one_per_entrant_with_the_aggregate_iqm_and_runs_as_dots(tmp_pa
     assert [round(x) for x, _, _ in drawn["bars"]] == [0, 1] and drawn["dots"] == 2
     assert [h for _, h, _ in drawn["bars"]] == [agg[n]["position_rmse"]["iqm"] for n in ("agdi", "pid")]
     assert (tmp_path / "b.png").stat().st_size > 0
+
+
+def test_error_band_is_the_percentile_bootstrap_of_the_mean_with_ended_episodes():
+    """plots._bootstrap_band: the vectorised quantile equals numpy's nanquantile of the resampled
+    means (to rounding), NaN where every resampled episode had ended."""
+    import warnings
+
+    from quad_gym.bench.plots import _bootstrap_band
+
+    rng = np.random.default_rng(1)
+    E = rng.random((6, 300))
+    E[2, 200:] = np.nan  # one episode ended at 2 s
+    E[:, 290:] = np.nan  # all of them at 2.9 s
+    mean, lo, hi = _bootstrap_band(E)
+    idx = np.random.default_rng(0).integers(0, 6, size=(400, 6))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        means = np.nanmean(E[idx], axis=1)
+        ref = np.nanquantile(means, [0.025, 0.975], axis=0)
+    np.testing.assert_allclose(np.vstack([lo, hi]), ref, rtol=0, atol=1e-12)
+    assert np.isnan(lo[290:]).all() and np.isfinite(lo[:290]).all()
+    assert np.all(lo[:290] <= mean[:290]) and np.all(mean[:290] <= hi[:290])
