@@ -84,6 +84,7 @@ copy of that file's ``"gains"``.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, fields, replace
 
@@ -100,7 +101,9 @@ from .mixer import command_wrench
 __all__ = [
     "AGDI",
     "AGDIPaper",
+    "AGDIIntegral",
     "GDI",
+    "integral_gains",
     "paper_gains",
     "sampled_stiffness_limit",
     "nu_floor_for_stability",
@@ -167,10 +170,19 @@ class AGDIGains(Gains):
     phi_bl: float = 0.043287293939859674  # boundary layer Phi of sat(s / Phi)
     chat0: float = 0.0  # C_hat(0)
     chat_max: float = 0.02628535650664078  # projection bound: C_hat is kept in [0, chat_max] (not in the paper)
+    # Online mass estimate in the thrust law (not in the paper; docs/agdi.md "The mass estimate"):
+    # m_hat = m (1 + rho), rho' = -(ki_z / g) (z - z_ref), |rho| <= mass_est_max, frozen while the
+    # thrust or the mixer saturated at the previous step. ki_z = 0: rho stays 0, the law as printed.
+    ki_z: float = 0.0  # 1/s^3, the altitude integral's gain at hover
+    mass_est_max: float = 0.5  # bound of |m_hat / m - 1| (anti-windup), < 1
+    # Beyond 60 deg tilt (c(theta)c(phi) < 0.5) the thrust is scaled by 1 - w + 2 w c(theta)c(phi):
+    # w = 1 projects it onto the body axis as SE(3) does (no thrust towards the ground when
+    # inverted); w = 0 keeps the printed law with its 0.5 floor (full thrust when inverted).
+    tilt_thrust_taper: float = 0.0
 
     _tuned_file = "agdi.json"
-    _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3", "nu_min")
-    _below = {"tilt_max_deg": 80.0, "thrust_min_ratio": 1.0}
+    _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3", "nu_min", "ki_z", "tilt_thrust_taper")
+    _below = {"tilt_max_deg": 80.0, "thrust_min_ratio": 1.0, "mass_est_max": 1.0}
 
     def __post_init__(self) -> None:
         validate_gains(self)
@@ -178,13 +190,16 @@ class AGDIGains(Gains):
             raise ValueError(f"AGDIGains.chat0 must be <= chat_max={self.chat_max!r}, got {self.chat0!r}")
         if not self.thrust_max_ratio <= 1.0:
             raise ValueError(f"AGDIGains.thrust_max_ratio must be <= 1, got {self.thrust_max_ratio!r}")
+        if not self.tilt_thrust_taper <= 1.0:
+            raise ValueError(f"AGDIGains.tilt_thrust_taper must be in [0, 1], got {self.tilt_thrust_taper!r}")
 
 
 _NAMES = tuple(f.name for f in fields(AGDIGains))
 (C1, C2, C3, C4, C5, C6, ACC_XY_MAX, TILT_MAX_DEG, THRUST_MIN_RATIO, THRUST_MAX_RATIO, FILT_WN,
  FILT_ZETA, KAPPA1, KAPPA2, KAPPA3, GA1, GA2, GAMMA, NU0, EA_GUARD, NU_MIN, Q_RP, Q_YAW, EPS, PDOT_WEIGHT,
- PDOT_TAU, ETA, G1, G2, EPS0, PHI_BL, CHAT0, CHAT_MAX) = range(len(_NAMES))
+ PDOT_TAU, ETA, G1, G2, EPS0, PHI_BL, CHAT0, CHAT_MAX, KI_Z, MASS_EST_MAX, TILT_THRUST_TAPER) = range(len(_NAMES))
 assert _NAMES[CHAT0] == "chat0" and _NAMES[Q_RP] == "q_rp" and _NAMES[ETA] == "eta" and _NAMES[NU_MIN] == "nu_min"
+assert _NAMES[KI_Z] == "ki_z" and _NAMES[MASS_EST_MAX] == "mass_est_max"
 # Derived per-env constants appended to the gains row (computed once in Python).
 _NG = len(_NAMES)
 (F00, F01, F10, F11, H0, H1, E_NU, E_C, A_PDOT, TILT_RAD) = range(_NG, _NG + 10)
@@ -199,7 +214,9 @@ _ST_CHAT = 6
 _ST_ICHI = 7  # int chi dt
 _ST_PPREV = 8  # 8-13: previous projector, symmetric entries (00, 11, 22, 01, 02, 12)
 _ST_PDOT = 14  # 14-19: filtered P'
-STATE_SIZE = 20
+_ST_RHO = 20  # relative mass error of the estimate, m_hat = m (1 + rho)
+_ST_HELD = 21  # 1 if the thrust limit or the mixer saturated at the previous step (rho frozen)
+STATE_SIZE = 22
 
 
 class D:
@@ -281,11 +298,23 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         ct, stt = math.cos(theta), math.sin(theta)
         cps, sps = math.cos(psi), math.sin(psi)
 
+        # ---------------- mass estimate (deviation, ki_z = 0: rho = 0 and m_hat = m exactly)
+        kiz = g_[KI_Z]
+        if kiz > 0.0 and s_[_ST_HELD] == 0.0:
+            rho = s_[_ST_RHO] - kiz / grav * (m_[2] - r_[2]) * dt
+            rmax = g_[MASS_EST_MAX]
+            s_[_ST_RHO] = rmax if rho > rmax else (-rmax if rho < -rmax else rho)
+        mhat = mass * (1.0 + s_[_ST_RHO])
+
         # ---------------- thrust, eq (28) z-up without its spurious minus
         ctcf = ct * cf
+        taper = 1.0
         if ctcf < 0.5:
+            taper = 1.0 - g_[TILT_THRUST_TAPER] * (1.0 - 2.0 * ctcf)
             ctcf = 0.5
-        thrust = mass * (az + grav) / ctcf
+        thrust = mhat * (az + grav) / ctcf
+        if taper != 1.0:  # beyond 60 deg tilt, with tilt_thrust_taper > 0
+            thrust *= taper
         tmin = g_[THRUST_MIN_RATIO] * mass * grav
         tmax = g_[THRUST_MAX_RATIO] * 4.0 * p_[P_B] * p_[P_OMEGA_MAX] * p_[P_OMEGA_MAX]
         thr_lim = False
@@ -301,7 +330,7 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         else:  # far from level: linearise about level attitude instead
             th0, ph0 = 0.0, 0.0
             c0t, s0t, c0f, s0f = 1.0, 0.0, 1.0, 0.0
-        tm = thrust / mass
+        tm = thrust / mhat
         n1 = tm * (cps * s0t * c0f + sps * s0f)
         n2 = tm * (sps * s0t * c0f - cps * s0f)
         m11 = tm * cps * c0t * c0f
@@ -523,6 +552,7 @@ def _agdi_kernel(meas, ref, params, gains, st, diag, wrench, omega, flags, dt, m
         flags[n, 1] = acc_lim
         flags[n, 2] = tilt_lim
         flags[n, 3] = thr_lim
+        s_[_ST_HELD] = 1.0 if (thr_lim or flags[n, 0]) else 0.0
         s_[_ST_INIT] = 1.0
 
         # ---------------- diagnostics
@@ -781,6 +811,11 @@ class AGDI(Controller):
         """Outer-loop (phi_d, theta_d) before the command filter, (N, 2)."""
         return self.diag[:, D.ATT_CMD]
 
+    @property
+    def mass_ratio(self) -> np.ndarray:
+        """The mass estimate over the nominal mass, ``m_hat / m = 1 + rho`` (N,); 1 with ``ki_z = 0``."""
+        return 1.0 + self._state[:, _ST_RHO]
+
 
 PAPER_GAINS_FILE = "agdi_paper.json"
 
@@ -803,6 +838,29 @@ class AGDIPaper(AGDI):
     @classmethod
     def default_gains(cls) -> AGDIGains:
         return paper_gains()
+
+
+def integral_gains() -> AGDIGains:
+    """The gains of :class:`AGDIIntegral`: ``AGDIGains()`` with the ``"agdi_integral"`` entry of
+    ``baselines/tuned/agdi.json`` (``ki_z``, ``mass_est_max``, ``tilt_thrust_taper``)."""
+    data = json.loads((TUNED_DIR / AGDIGains._tuned_file).read_text())
+    return AGDIGains().replace(**{k: float(v) for k, v in data["agdi_integral"].items()})
+
+
+class AGDIIntegral(AGDI):
+    """:class:`AGDI` with its two model-error deviations on (:func:`integral_gains`): the online
+    mass estimate in the thrust law (``ki_z > 0``) and the thrust taper beyond 60 deg tilt
+    (``tilt_thrust_taper = 1``); flown beside ``agdi`` until they become its default
+    (docs/agdi.md, "Model error: the mass estimate and the tilt taper")."""
+
+    name = "agdi_integral"
+    detail = "AGDI with an online mass estimate and the tilt thrust taper (docs/agdi.md)"
+    feedback_gains = AGDI.feedback_gains + ("ki_z",)
+    filter_constants = AGDI.filter_constants + ("mass_est_max",)
+
+    @classmethod
+    def default_gains(cls) -> AGDIGains:
+        return integral_gains()
 
 
 class GDI(AGDI):
