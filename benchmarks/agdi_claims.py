@@ -20,6 +20,11 @@ holds the pass/fail bound of each claim. Controllers: ``agdi`` (the shipped, flo
 5. **Sensor noise** (white, on what the controller sees), helix, ``--noise-streams``
    streams (seeds 1000+): rotor chatter (mean |delta omega| per step) with 95 % CIs.
 6. **Adaptive gain on +50 % inertia**: AGDI against AGDI with g2 = 0 (no adaptation).
+7. **Model error** (``--model-episodes`` seeded episodes each): a calm helix on a plant
+   40 % heavier than the controllers' nominal mass (env rollouts, start offsets drawn with
+   ``initial_noise`` 0.5, RMSE after 5 s); the recovery from a 150 deg roll at 10 m
+   (probes, pitch and yaw of the start drawn per seed); scenario B (helix, paper wind,
+   -10 % parameters, 100 s, the seeds of ``benchmarks/controller_targets.py``).
 """
 
 from __future__ import annotations
@@ -39,16 +44,18 @@ sys.path.insert(0, str(ROOT))
 
 from quad_gym.baselines.agdi import AGDI, AGDIGains  # noqa: E402
 from quad_gym.baselines.probes import probe, recovery_metrics, step_metrics  # noqa: E402
+from quad_gym.baselines.rollout import episode_record, rollout  # noqa: E402
 from quad_gym.stats import bootstrap_ci  # noqa: E402
 from quad_gym.envs import layout as L  # noqa: E402
 from quad_gym.vehicle import X4_FLYER  # noqa: E402
 
-CONTROLLERS = ("agdi", "agdi_paper", "gdi", "pid", "se3")
+CONTROLLERS = ("agdi", "agdi_paper", "gdi", "pid", "se3", "agdi_integral")
 HIGH = {"position": (0.0, 0.0, 10.0)}
 STARTS = {
     "roll 60 deg": dict(euler0=(math.radians(60), 0.0, 0.0)),
     "roll 85 deg": dict(euler0=(math.radians(85), 0.0, 0.0)),
     "roll 120 deg": dict(euler0=(math.radians(120), 0.0, 0.0)),
+    "roll 150 deg": dict(euler0=(math.radians(150), 0.0, 0.0)),
     "pitch 89.97 deg": dict(euler0=(0.0, math.radians(89.97), 0.0)),
     "p = 5 rad/s": dict(rates0=(5.0, 0.0, 0.0)),
     "p = q = r = 5 rad/s": dict(rates0=(5.0, 5.0, 5.0)),
@@ -79,7 +86,7 @@ def recovery():
 def torque_and_force():
     out = {}
     print("\n2-3. Disturbance steps at t = 1 s, hover (settled = 4-7 s after the step)")
-    print(f"{'controller':<11} {'roll 0.1 N m: peak deg':>23} {'pos cm':>7} {'yaw 0.05 N m: deg':>18} "
+    print(f"{'controller':<14} {'roll 0.1 N m: peak deg':>23} {'pos cm':>7} {'yaw 0.05 N m: deg':>18} "
           f"{'thrust +4 N: dz cm':>19} {'wind 5 m/s: dx cm':>18}")
     for c in CONTROLLERS:
         rx = probe(c, duration=8.0, step_time=1.0, torque_step=(0.1, 0.0, 0.0))
@@ -93,7 +100,7 @@ def torque_and_force():
                "yaw_torque_yaw_settled_deg": float(mz["yaw_settled_deg"][0]), "thrust_step_dz_m": dz,
                "wind_step_dx_m": dx, "exact_fraction": min(rx["exact_fraction"], rz["exact_fraction"], rt["exact_fraction"])}
         out[c] = row
-        print(f"{c:<11} {row['roll_torque_att_peak_deg']:>23.3f} {100 * row['roll_torque_pos_settled_m']:>7.2f} "
+        print(f"{c:<14} {row['roll_torque_att_peak_deg']:>23.3f} {100 * row['roll_torque_pos_settled_m']:>7.2f} "
               f"{row['yaw_torque_yaw_settled_deg']:>18.3f} {100 * dz:>19.2f} {100 * dx:>18.2f}")
     return out
 
@@ -114,7 +121,7 @@ def yaw():
         row = {"helix_yaw_rmse_deg": float(np.sqrt(np.mean(e**2))), "step_time_to_9deg_s": float(reach[0] - 1.0),
                "step_overshoot_deg": over, "turn_max_error_deg": float(np.abs(_yaw_err_deg(rt)).max())}
         out[c] = row
-        print(f"{c:<11} {row['helix_yaw_rmse_deg']:>10.4f} {row['step_time_to_9deg_s']:>8.2f} {over:>8.1f} "
+        print(f"{c:<14} {row['helix_yaw_rmse_deg']:>10.4f} {row['step_time_to_9deg_s']:>8.2f} {over:>8.1f} "
               f"{row['turn_max_error_deg']:>8.2f}")
     return out
 
@@ -163,9 +170,49 @@ def adaptation():
     return out
 
 
+PAYLOAD = dict(task="helix", wind="none", randomize="none", plant_overrides={"mass": 1.4 * X4_FLYER.mass},
+               initial_noise=0.5)
+SCENARIO_B = dict(task="helix", wind="paper", randomize="paper")
+MODEL_SEED = 2_000_000  # the first seed of benchmarks/controller_targets.py (no training seed)
+
+
+def _seeded_rmse(c, env, episodes):
+    r = rollout(c, num_envs=episodes, seed=MODEL_SEED, **env)
+    rows = [episode_record(r, n, skip=5.0) for n in range(episodes)]
+    rmse = [m["position_rmse"] for m in rows]
+    return {"position_rmse": list(bootstrap_ci(rmse)), "position_max": float(max(m["position_max"] for m in rows)),
+            "terminated": int(sum(m["terminated"] for m in rows)), "episodes": episodes}
+
+
+def model_error(episodes):
+    out = {"payload_plus40": {}, "roll150": {}, "scenario_b": {}}
+    print(f"\n7. Model error, {episodes} seeded episodes each: payload +40 % (calm helix) position RMSE m "
+          f"[95 % CI] / terminated; 150 deg roll at 10 m: height lost m, peak position error m (mean / max), "
+          f"crashed; scenario B position RMSE m")
+    rng = np.random.default_rng(MODEL_SEED)
+    starts = [(math.radians(150.0), math.radians(rng.uniform(-10.0, 10.0)), rng.uniform(-math.pi, math.pi))
+              for _ in range(episodes)]
+    for c in CONTROLLERS:
+        pay = out["payload_plus40"][c] = _seeded_rmse(c, PAYLOAD, episodes)
+        rec = [recovery_metrics(probe(c, duration=10.0, task_options=HIGH, euler0=e)) for e in starts]
+        loss = [float(m["altitude_loss"][0]) for m in rec]
+        peak = [float(m["position_max"][0]) for m in rec]
+        roll = out["roll150"][c] = {"altitude_loss_mean": float(np.mean(loss)), "altitude_loss_max": max(loss),
+                                    "position_max_mean": float(np.mean(peak)), "position_max_max": max(peak),
+                                    "crashed": int(sum(bool(m["crashed"][0]) for m in rec)), "episodes": episodes}
+        b = out["scenario_b"][c] = _seeded_rmse(c, SCENARIO_B, episodes)
+        p_mean, p_lo, p_hi = pay["position_rmse"]
+        print(f"{c:<14} payload {p_mean:.4f} [{p_lo:.4f}, {p_hi:.4f}] / {pay['terminated']}   roll 150: "
+              f"{roll['altitude_loss_mean']:.2f} / {roll['altitude_loss_max']:.2f} m lost, peak "
+              f"{roll['position_max_mean']:.2f} / {roll['position_max_max']:.2f} m, {roll['crashed']} crashed   "
+              f"scenario B {b['position_rmse'][0]:.5f} / {b['terminated']}")
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--noise-streams", type=int, default=8, help="noise streams per case (default 8)")
+    p.add_argument("--model-episodes", type=int, default=8, help="seeded episodes per model-error case (default 8)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "agdi_claims.json"))
     args = p.parse_args(argv)
     t0 = time.perf_counter()
@@ -174,6 +221,7 @@ def main(argv=None) -> int:
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "recovery": recovery(), "disturbance_steps": torque_and_force(), "yaw": yaw(),
         "sensor_noise": noise(args.noise_streams), "adaptation_inertia_plus50": adaptation(),
+        "model_error": model_error(args.model_episodes),
     }
     res["wall_s"] = time.perf_counter() - t0
     out = Path(args.out)

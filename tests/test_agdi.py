@@ -585,3 +585,146 @@ def test_agdi_chatter_on_a_crazyflie_under_gusts_is_like_se3s():
     chatter = {c: np.mean([r["chatter"] for r in rs]) for c, rs in rec.items()}
     assert chatter["agdi"] <= 2.0 * chatter["se3"]
     assert all(r["saturation"] == 0.0 and not r["terminated"] for r in rec["agdi"])
+
+
+# ---------------------------------------------------------------- model error: mass estimate, tilt taper
+
+#: sha256 (first 16 hex) of the rotor commands of agdi, agdi_paper and gdi flying a 150 deg roll
+#: recovery and a helix, 2 s each, on a plant 40 % heavier than nominal, flown at commit 388d5c1
+#: (before ki_z and tilt_thrust_taper existed): with both at 0 every variant flies those bits.
+TODAYS_LAW_DIGEST = "d02e2e802c1d67df"
+HEAVY = X4_FLYER.replace(mass=1.4 * M)
+
+
+def test_model_error_terms_at_zero_fly_todays_law_bit_for_bit():
+    import hashlib
+
+    from quad_gym.baselines.probes import probe
+
+    h = hashlib.sha256()
+    for name in ("agdi", "agdi_paper", "gdi"):
+        for kw in (dict(task_options={"position": (0.0, 0.0, 10.0)}, euler0=(math.radians(150), 0.0, 0.0)),
+                   dict(task="helix")):
+            r = probe(name, duration=2.0, plant=HEAVY, **kw)
+            h.update(np.ascontiguousarray(r["omega"]).tobytes())
+    assert h.hexdigest()[:16] == TODAYS_LAW_DIGEST
+    for cls in (AGDI, AGDIPaper, GDI):
+        g = cls(num_envs=1).gains
+        assert g.ki_z == 0.0 and g.tilt_thrust_taper == 0.0
+
+
+def _hover_at_10m(plant, gains, duration):
+    from quad_gym.baselines.probes import probe
+
+    holder = {}
+
+    def make(**k):
+        holder["c"] = AGDI(gains=gains, **k)
+        return holder["c"]
+
+    r = probe(make, duration=duration, task_options={"position": (0.0, 0.0, 10.0)}, plant=plant)
+    return r, holder["c"]
+
+
+@pytest.mark.parametrize("ratio", [0.8, 1.3])
+def test_mass_estimate_rejects_a_thrust_deficit_to_zero_altitude_error(ratio):
+    """Hover on a plant of ``ratio`` times the nominal mass. Without the estimate the PD loop
+    settles where c6 dz = g (1 - ratio), i.e. dz = -g (ratio - 1) / c6; with it the steady
+    state of rho' = -(ki_z / g) dz is dz = 0, so the thrust m (1 + rho) g equals the plant's
+    weight: rho = ratio - 1 exactly (both to the decay of the slowest closed-loop pole)."""
+    plant = X4_FLYER.replace(mass=ratio * M)
+    g0 = AGDIGains()
+    r, c = _hover_at_10m(plant, g0, 15.0)
+    dz = r["measured"][-50:, 0, 2] - 10.0
+    np.testing.assert_allclose(dz, -G * (ratio - 1.0) / g0.c6, rtol=1e-4)
+    assert c.mass_ratio[0] == 1.0
+    g1 = g0.replace(ki_z=20.0)
+    r, c = _hover_at_10m(plant, g1, 40.0)
+    dz = r["measured"][-50:, 0, 2] - 10.0
+    assert np.max(np.abs(dz)) < 1e-5, dz
+    assert c.mass_ratio[0] == pytest.approx(ratio, abs=1e-5)
+
+
+def test_mass_estimate_is_bounded_and_frozen_under_saturation():
+    """Anti-windup: (a) a steady altitude error above the reference drives rho down by
+    ki_z dz dt / g per step, exactly, until it stops at -mass_est_max; (b) below the
+    reference the thrust saturates at once, so rho moves on the first step only (no
+    saturation has been seen yet) and then stays frozen."""
+    g = AGDIGains(ki_z=20.0, mass_est_max=0.3)
+    c = AGDI(num_envs=1, gains=g)
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    above = _at_ref(ref)
+    above[0, 2] += 0.05
+    step = g.ki_z / G * 0.05 * c.dt
+    for k in range(1, 11):
+        c.compute(above, ref)
+        assert not c.flags[0, 3] and not c.saturated[0]
+        assert c.mass_ratio[0] == pytest.approx(1.0 - k * step, rel=1e-12)
+    seen = []
+    for _ in range(1000):
+        c.compute(above, ref)
+        seen.append(c.mass_ratio[0])
+    assert min(seen) == pytest.approx(1.0 - g.mass_est_max, rel=1e-15) == seen[-1]
+    c.reset()
+    below = _at_ref(ref)
+    below[0, 2] -= 1.0
+    c.compute(below, ref)
+    first = c.mass_ratio[0]
+    assert first == pytest.approx(1.0 + g.ki_z / G * 1.0 * c.dt, rel=1e-12)
+    for _ in range(200):
+        c.compute(below, ref)
+        assert c.flags[0, 3]  # the thrust limit
+    assert c.mass_ratio[0] == first
+    c.reset()
+    assert c.mass_ratio[0] == 1.0
+
+
+@pytest.mark.parametrize("roll_deg", [50.0, 70.0, 120.0, 150.0])
+def test_tilt_thrust_taper_closed_form(roll_deg):
+    """On the reference (zero errors, hover), the thrust at a measured roll phi is
+    m g / max(cos phi, 0.5), times 1 - w (1 - 2 cos phi) beyond 60 deg, clamped to the limits:
+    the taper changes nothing below 60 deg and, at w = 1, gives the thrust floor when inverted."""
+    ref = np.zeros((1, 12))
+    ref[0, 2] = 5.0
+    meas = _at_ref(ref, att=(math.radians(roll_deg), 0.0, 0.0))
+    cphi = math.cos(math.radians(roll_deg))
+    lo, hi = 0.2 * M * G, 0.85 * 4.0 * X4_FLYER.b * X4_FLYER.omega_max**2
+    for w in (0.0, 0.5, 1.0):
+        c = AGDI(num_envs=1, gains=AGDIGains(tilt_thrust_taper=w))
+        c.compute(meas, ref)
+        taper = 1.0 if cphi >= 0.5 else 1.0 - w * (1.0 - 2.0 * cphi)
+        expect = min(max(M * G / max(cphi, 0.5) * taper, lo), hi)
+        assert c.wrench[0, 0] == pytest.approx(expect, rel=1e-12), (w, roll_deg)
+    if roll_deg == 150.0:
+        assert c.wrench[0, 0] == pytest.approx(lo, rel=1e-12)
+
+
+def test_tilt_thrust_taper_cuts_the_height_lost_from_a_150_deg_roll():
+    """From hover at 10 m rolled 150 deg, today's law pushes at full thrust towards the
+    ground until it is past 90 deg; the taper does not. Measured: 5.1 m lost without,
+    3.3 m with (benchmarks/agdi_claims.py, section 1)."""
+    from quad_gym.baselines.probes import probe, recovery_metrics
+
+    lost = {}
+    for w in (0.0, 1.0):
+        r = probe(lambda _w=w, **k: AGDI(gains=AGDIGains(tilt_thrust_taper=_w), **k), duration=6.0,
+                  task_options={"position": (0.0, 0.0, 10.0)}, euler0=(math.radians(150), 0.0, 0.0))
+        m = recovery_metrics(r)
+        assert not m["crashed"][0]
+        lost[w] = float(m["altitude_loss"][0])
+    assert lost[1.0] < 0.75 * lost[0.0], lost
+
+
+def test_model_error_gains_validated_and_the_registered_variant():
+    for bad in (dict(ki_z=-1.0), dict(mass_est_max=1.0), dict(mass_est_max=0.0), dict(tilt_thrust_taper=-0.1),
+                dict(tilt_thrust_taper=1.5), dict(ki_z=float("nan"))):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            AGDIGains(**bad)
+    from quad_gym.baselines.agdi import AGDIIntegral, integral_gains
+    from quad_gym.baselines.rollout import controller_class
+
+    assert controller_class("agdi_integral") is AGDIIntegral
+    g = AGDIIntegral(num_envs=1).gains
+    assert g == integral_gains() and g.ki_z > 0.0 and g.tilt_thrust_taper == 1.0
+    assert g.replace(ki_z=0.0, tilt_thrust_taper=0.0, mass_est_max=AGDIGains().mass_est_max) == AGDIGains()
