@@ -5,7 +5,7 @@ same controller without the adaptive sliding-mode term of eq (53) (the paper's o
 ablation). Both are batched: ``compute(measured (N, 12), reference (N, 12)) -> omega
 (N, 4)`` evaluates the whole batch in one ``@njit`` kernel (:func:`_agdi_kernel`), a
 loop over envs with scalar arithmetic and no allocation; every internal state (command
-filter, nu, C_hat, int chi, previous projector) lives in ``self._state`` (N, 20).
+filter, nu, C_hat, int chi, previous projector, mass estimate) lives in ``self._state`` (N, 22).
 Frames and layouts: ``docs/conventions.md``. Design notes, every paper ambiguity and what
 was chosen, and the measured behaviour: ``docs/agdi.md`` (summarised below).
 
@@ -19,7 +19,12 @@ Structure, one control step (equation numbers of the paper)
    negative thrust in hover): ``T = m (a_cmd,z + g) / (c(theta) c(phi))`` with the
    measured angles (``c(theta)c(phi)`` floored at 0.5), clamped to
    ``[thrust_min_ratio m g, thrust_max_ratio 4 b omega_max^2]`` so the mixer keeps
-   roll/pitch margin.
+   roll/pitch margin. Two deviations, off (0) in ``agdi``, ``agdi_paper`` and ``gdi``, on in
+   ``agdi_integral``: an online mass estimate ``m_hat = m (1 + rho)``,
+   ``rho' = -(ki_z / g)(z - z_ref)``, ``|rho| <= mass_est_max``, frozen after a thrust-limit
+   or mixer saturation, replaces m here and in step 3; beyond 60 deg tilt the thrust is
+   scaled by ``1 - w (1 - 2 c(theta)c(phi))`` (``w = tilt_thrust_taper``), so that it no
+   longer pushes towards the ground when inverted (docs/agdi.md, "Model error").
 3. **Desired roll/pitch, eqs (20)-(23) z-up.** ``f(theta, phi) = T/m [c(psi)s(theta)c(phi)
    + s(psi)s(phi), s(psi)s(theta)c(phi) - c(psi)s(phi)]`` (the horizontal part of
    ``R e_z T/m``, eq 20 with its z-down sign flipped). Linearised about the measured

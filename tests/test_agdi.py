@@ -728,3 +728,9 @@ def test_model_error_gains_validated_and_the_registered_variant():
     g = AGDIIntegral(num_envs=1).gains
     assert g == integral_gains() and g.ki_z > 0.0 and g.tilt_thrust_taper == 1.0
     assert g.replace(ki_z=0.0, tilt_thrust_taper=0.0, mass_est_max=AGDIGains().mass_est_max) == AGDIGains()
+    from quad_gym.train.export.controllers import EXPORTERS
+
+    assert AGDIIntegral not in EXPORTERS  # agdi.c has neither term: exporting it is a named error
+    for on in (dict(ki_z=1.0), dict(tilt_thrust_taper=0.5)):
+        with pytest.raises(ValueError, match=next(iter(on))):
+            EXPORTERS[AGDI](AGDI(num_envs=1, gains=AGDIGains(**on)))
