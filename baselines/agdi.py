@@ -848,8 +848,11 @@ class AGDIPaper(AGDI):
 def integral_gains() -> AGDIGains:
     """The gains of :class:`AGDIIntegral`: ``AGDIGains()`` with the ``"agdi_integral"`` entry of
     ``baselines/tuned/agdi.json`` (``ki_z``, ``mass_est_max``, ``tilt_thrust_taper``)."""
-    data = json.loads((TUNED_DIR / AGDIGains._tuned_file).read_text())
-    return AGDIGains().replace(**{k: float(v) for k, v in data["agdi_integral"].items()})
+    path = TUNED_DIR / AGDIGains._tuned_file
+    entry = json.loads(path.read_text()).get("agdi_integral")
+    if not isinstance(entry, dict):  # a tuner rerun rewrites the file without it
+        raise ValueError(f"{path}: no \"agdi_integral\" entry (ki_z, mass_est_max, tilt_thrust_taper) for AGDIIntegral")
+    return AGDIGains().replace(**{k: float(v) for k, v in entry.items()})
 
 
 class AGDIIntegral(AGDI):
