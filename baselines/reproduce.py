@@ -29,7 +29,8 @@ from quad_gym.stats import bootstrap_ci
 from quad_gym.vehicle import X4_FLYER
 
 from .rollout import controller_names, run_episodes
-from .agdi import AGDIGains, D, particular_torques
+from .agdi import AGDIGains, D
+from .agdi_equations import particular_torques
 
 SCENARIOS = {
     "A": {"task": "waypoints", "wind": "none", "randomize": "none", "skip": 0.0},

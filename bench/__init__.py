@@ -30,13 +30,16 @@ do not depend on chunking, and the workers need neither torch nor stable-baselin
 Architectures it does not recognise fall back to torch in fixed, zero-padded batches of
 ``POLICY_BATCH`` rows (the entrant's details say which).
 
-*Scenarios*: :mod:`bench.scenarios` (``--scenarios``, default all five).
+*Scenarios*: :mod:`bench.scenarios` (``--scenarios``, default all nine).
 
 *Work unit*: one job = one (scenario, entrant, chunk of up to ``--chunk`` seeds) whose
-episodes run together as one batched ``QuadAGDIVectorEnv`` (``num_envs`` = chunk size).
+episodes run together as one batched ``QuadAGDIVectorEnv`` (``num_envs`` = chunk size), beside
+their lag twins (the flyable verdict's lag check). A policy set's runs that share one policy
+interface share their jobs: the runs' episodes fly in one batch, each run's rows through its own
+actor (``RoutedActor``), so the per-step Python work is paid once for the set.
 Episode ``e`` of a scenario always has seed ``base + offset + e`` and the vector env is
-bit-identical to single envs, so the numbers do not depend on chunking, ``--workers``,
-the backend, or on resuming.
+bit-identical to single envs, so the numbers do not depend on chunking, on which runs fly
+together, ``--workers``, the backend, or on resuming.
 
 Outputs (``--out``, default ``results/bench``)
 ---------------------------------------------

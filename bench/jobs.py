@@ -1,5 +1,6 @@
-"""The benchmark's work unit: a :class:`Job` flies a chunk of episodes of one entrant on one
-scenario as one batch and turns each episode into a result row and a trace.
+"""The benchmark's work unit: a :class:`Job` flies a chunk of episodes of one entrant (or of a
+policy set's runs, side by side) on one scenario as one batch and turns each episode into a
+result row and a trace.
 
 Episodes are flown by the shared runner (:mod:`baselines.rollout`); metrics come from
 :func:`quad_gym.metrics.episode_metrics` (see :mod:`bench` for the row format). A job is a

@@ -18,16 +18,13 @@ from quad_gym.baselines.agdi import (
     CHAT_UNIT_GAINS,
     NU_MIN,
     NU_UNIT_GAINS,
-    attitude_F_G,
     gains_for_vehicle,
     inertia_scale,
     nu_floor_for_stability,
-    null_projector,
     paper_gains,
-    particular_torques,
     sampled_stiffness_limit,
-    scaled_inverse,
 )
+from quad_gym.baselines.agdi_equations import attitude_F_G, null_projector, particular_torques, scaled_inverse
 from quad_gym.baselines.rollout import run_episodes
 from quad_gym.baselines.tuning.agdi import AT_REST, SCENARIOS, Scenario, scenario_env
 from quad_gym.tasks import make_task, reference_trajectory
