@@ -6,7 +6,10 @@ benches, the no-borrow build, anything over the limit below on a warm cache). ``
 runs both.
 
 * :func:`numba_warm_up` (session, autouse) builds the kernels the tests fly, once, before
-  the first test, and prints what it compiled and how long it took; no unit test pays it.
+  the first test (the steps of ``tests/_kernel_warm_up.py``), and prints what it compiled and
+  how long it took; no unit test pays it. On its first compilation it starts a second process
+  that compiles the same steps in another order into the same cache (``QUAD_GYM_WARM_UP_HELPER=0``
+  turns it off), so a cold cache is built on two cores.
 * :func:`pytest_runtest_makereport` fails an unmarked test whose call phase takes more than
   ``FAST_TEST_LIMIT_S`` (2 s, CPU time; ``QUAD_GYM_FAST_TEST_LIMIT_S`` overrides it): mark
   it ``@pytest.mark.slow`` or make it faster. Kernels a test compiled itself (the warm-up
@@ -14,13 +17,19 @@ runs both.
 """
 
 import gc
+import importlib.util
 import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 FAST_TEST_LIMIT_S = float(os.environ.get("QUAD_GYM_FAST_TEST_LIMIT_S", "2"))
+WARM_UP_SCRIPT = Path(__file__).with_name("_kernel_warm_up.py")
+_helper = None  # the warm-up's compiling helper process (_start_compile_helper)
 
 
 class _CompileLog:
@@ -33,6 +42,7 @@ class _CompileLog:
         self.events = []  # (test node id or None for the warm-up, kernel, seconds)
         self.where = None
         self.summary = ""  # the warm-up's line
+        self.on_first_compile = None  # called (once) when the warm-up starts its first compilation
         self._depth = 0
         self._t0 = 0.0
         log = self
@@ -42,6 +52,9 @@ class _CompileLog:
                 log._depth += 1
                 if log._depth == 1:
                     log._t0 = time.perf_counter()
+                    if log.on_first_compile is not None:
+                        first, log.on_first_compile = log.on_first_compile, None
+                        first()
 
             def on_end(self, ev):
                 log._depth -= 1
@@ -56,75 +69,34 @@ class _CompileLog:
 _compile_log = None
 
 
-def _warm_up_kernels():
-    """Fly what the fast tier flies, briefly: the single and vector env (their step and
-    reset kernels, with and without latency and sensors, the random task's draws), every
-    registered controller through the rollout (its kernel, the rollout's and the metric
-    stream's), and the kernels unit tests call directly (dynamics, mixer, tasks, wind,
-    observation, the float64 policy actor)."""
-    import importlib.metadata
+def _load_warm_up():
+    """tests/_kernel_warm_up.py (the warm-up steps), loaded by path: tests/ is not a package."""
+    spec = importlib.util.spec_from_file_location("_kernel_warm_up", WARM_UP_SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
-    import gymnasium as gym
 
-    import quad_gym
-    from quad_gym import dynamics, mixer, tasks, wind
+def _start_compile_helper():
+    """On the warm-up's first compilation (an empty or stale cache): a second process compiling
+    the warm-up's steps in its own order into the same cache (``tests/_kernel_warm_up.py``), so both
+    cores compile; stopped once this process has them all."""
+    global _helper
+    if _helper is None and os.environ.get("QUAD_GYM_WARM_UP_HELPER", "1") != "0":
+        _helper = subprocess.Popen([sys.executable, str(WARM_UP_SCRIPT), "--helper"], stdin=subprocess.DEVNULL,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
-    # The first scan of the installed distributions' metadata (entry points) reads every
-    # dist-info of a fresh venv from disk: seconds, paid here rather than by a plugin test.
-    importlib.metadata.entry_points()
-    from quad_gym.baselines import rollout as R
-    from quad_gym.envs import kernel
-    from quad_gym.envs import layout as L
-    from quad_gym.metrics import MetricStream
 
-    env = gym.make("QuadAGDI-v0", task="random")
-    env.reset(seed=0)
-    env.step(env.action_space.sample())
-    venv = gym.make_vec("QuadAGDI-v0", num_envs=3, vectorization_mode="vector_entry_point",
-                        latency=0.02, sensors="onboard", wind="moderate_turbulence")
-    venv.reset(seed=0)
-    venv.step(np.zeros((3, 4), dtype=np.float32))
-    ekf = gym.make_vec("QuadAGDI-v0", num_envs=2, vectorization_mode="vector_entry_point", sensors="mocap",
-                       latency=0.02, estimator="ekf")  # the estimator's kernels (quad_gym.estimator)
-    ekf.reset(seed=0)
-    ekf.step(np.zeros((2, 4), dtype=np.float32))
-    from quad_gym.sensors import IMU_PRESETS, imu_series
-
-    still = np.zeros((2, 3))
-    imu_series(IMU_PRESETS["bmi088"].to_array(), np.uint64(0), 0.01, 9.81, still, np.array([[1.0, 0, 0, 0]] * 2),
-               still, np.empty((1, 9)), np.empty((1, 6)))
-    for name in R.controller_names():
-        R.rollout(name, num_envs=2, seed=0, episode_length=0.05)
-        R.rollout(name, num_envs=2, seed=0, episode_length=0.05, record=False)
-    short = {"task": "hover", "wind": "gusts", "randomize": "none", "vehicle": "crazyflie2", "episode_length": 0.05}
-    for name in ("agdi", "se3"):
-        R.run_episodes(name, short, [0, 1], streaming=True)
-    R.policy_rollout(lambda obs: np.zeros((obs.shape[0], 4)), [0], {"episode_length": 0.05, "action_mode": "rates"})
-    vehicle = quad_gym.X4_FLYER
-    p = vehicle.to_array()
-    state = dynamics.make_state(position=(0, 0, 1), rotors=(vehicle.hover_omega,) * 4)
-    dynamics.simulate(state[None].copy(), np.full((1, 4), vehicle.hover_omega), np.zeros((1, 3)), p[None], 0.002, 1,
-                      np.zeros(1, dtype=np.bool_))
-    dynamics.derivative(state, np.full(4, vehicle.hover_omega), np.zeros(3), p)
-    dynamics.states_to_measured(state[None].copy(), np.empty((1, 12)))
-    mixer.mix(np.zeros((1, 4)), p[None], np.empty((1, 4)), np.zeros(1, dtype=np.bool_))
-    mixer.mix_numpy(np.zeros(4), p)  # (its parameters are a read-only view: another signature)
-    stream = MetricStream(2, 0.01, (np.full(2, 100.0), np.full(2, 1200.0)), np.full(2, 600.0), np.full(2, 9.81),
-                          block=64, skip=0.5, steady_after=0.2, bound=2.0)
-    xyz = np.zeros((1, 2, 3))  # rows of (T, N, .) series, as the tests feed it
-    stream.add_row(0, np.ones((1, 2), dtype=np.bool_)[0], xyz[0], np.zeros((1, 2, 12))[0], xyz[0], xyz[0],
-                   np.full((1, 2, 4), 600.0)[0], np.zeros((1, 2))[0])
-    task = tasks.make_task("helix").sample_params(0)
-    tasks.reference_batch(np.stack([task, task]), np.zeros(2), np.empty((2, L.REF_SIZE)))
-    wind.wind_series("moderate_turbulence", 0, 0.01, 4)
-    b = env.unwrapped.batch
-    kernel.observe(b.state[0].copy(), b.task_params[0], 0.0, b.prev_action[0], np.zeros(3), b.limits, True, False,
-                   np.zeros(b.obs_size, np.float32), np.zeros(L.INFO_SIZE))
-    try:
-        from quad_gym.train.inference.actor import mlp_forward
-    except ImportError:  # the rl extra is not installed: no policy tests either
-        return
-    mlp_forward(np.zeros((1, 2)), np.zeros(6), np.array([[0, 2, 2, 1]], dtype=np.int64), np.empty((1, 2)))
+def _stop_compile_helper() -> bool:
+    """Stop the helper if it runs; True if there was one."""
+    global _helper
+    if _helper is None:
+        return False
+    if _helper.poll() is None:
+        _helper.terminate()
+    _helper.wait()
+    _helper = None
+    return True
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -135,7 +107,12 @@ def numba_warm_up(request):
         _compile_log = _CompileLog()
     _compile_log.where = None
     t0 = time.perf_counter()
-    _warm_up_kernels()
+    _compile_log.on_first_compile = _start_compile_helper
+    try:
+        _load_warm_up().warm_up()
+    finally:
+        _compile_log.on_first_compile = None
+        helped = _stop_compile_helper()
     gc.collect()
     gc.freeze()  # what the warm-up built stays: later full collections need not walk it
     total = time.perf_counter() - t0
@@ -143,7 +120,8 @@ def numba_warm_up(request):
     spent = sum(s for _, s in compiled)
     detail = ", ".join(f"{name.rsplit('.', 1)[-1]} {s:.1f} s" for name, s in sorted(compiled, key=lambda e: -e[1]))
     line = (f"numba warm-up: {total:.1f} s; compiled {len(compiled)} kernels in {spent:.1f} s"
-            + (f" ({detail})" if compiled else " (everything else came from the cache)"))
+            + (f" ({detail})" if compiled else " (everything else came from the cache)")
+            + ("; a second process compiled beside it (tests/_kernel_warm_up.py)" if helped else ""))
     _compile_log.summary = line
     reporter = request.config.pluginmanager.get_plugin("terminalreporter")
     capture = request.config.pluginmanager.get_plugin("capturemanager")
