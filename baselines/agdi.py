@@ -684,6 +684,11 @@ def _pack_gains(g: AGDIGains, dt: float) -> np.ndarray:
 _PROJECTORS = ("scaled", "exact")
 
 
+def _diag_view(column, doc: str) -> property:
+    """A read-only property viewing ``self.diag[:, column]``."""
+    return property(lambda self: self.diag[:, column], doc=doc)
+
+
 class AGDI(Controller):
     """Adaptive Generalized Dynamic Inversion (paper sections IV-VI), batched.
 
@@ -785,32 +790,13 @@ class AGDI(Controller):
         self.attitude_desired[:, 2] = self.diag[:, _D_ATT_DES + 2]
         return self.omega
 
-    # Diagnostics (views into self.diag).
-    @property
-    def nu(self) -> np.ndarray:
-        return self.diag[:, D.NU]
-
-    @property
-    def c_hat(self) -> np.ndarray:
-        return self.diag[:, D.CHAT]
-
-    @property
-    def s(self) -> np.ndarray:
-        return self.diag[:, D.S]
-
-    @property
-    def chi(self) -> np.ndarray:
-        return self.diag[:, D.CHI]
-
-    @property
-    def att_des(self) -> np.ndarray:
-        """Filtered desired attitude (phi_d, theta_d, psi_d), rad, (N, 3)."""
-        return self.diag[:, D.ATT_DES]
-
-    @property
-    def att_cmd(self) -> np.ndarray:
-        """Outer-loop (phi_d, theta_d) before the command filter, (N, 2)."""
-        return self.diag[:, D.ATT_CMD]
+    # Diagnostics: views into self.diag.
+    nu = _diag_view(D.NU, "Dynamic scale factor nu of eq 40 (N,).")
+    c_hat = _diag_view(D.CHAT, "Adaptive gain C_hat of eq 55 (N,).")
+    s = _diag_view(D.S, "Sliding variable s of eq 56 (N,).")
+    chi = _diag_view(D.CHI, "chi of eq 31, rad^2 (N,).")
+    att_des = _diag_view(D.ATT_DES, "Filtered desired attitude (phi_d, theta_d, psi_d), rad, (N, 3).")
+    att_cmd = _diag_view(D.ATT_CMD, "Outer-loop (phi_d, theta_d) before the command filter, (N, 2).")
 
     @property
     def mass_ratio(self) -> np.ndarray:
