@@ -290,4 +290,10 @@ def plan_jobs(plan: BenchPlan, done: set) -> list:
                                 length_cap=plan.length_cap, actors=tuple(info.get("actor") for info in infos),
                                 policy_env=infos[0].get("policy_env"), obs_augment=infos[0].get("obs_augment")))
     jobs.sort(key=lambda j: -j.cost)
+    # The first two jobs go to two workers at once: a policy job and a controller job build
+    # different step kernels (the vector env's and the fused batch's), so on a cold cache
+    # the two workers compile side by side instead of the same kernel twice.
+    other = next((k for k, j in enumerate(jobs[1:], 1) if j.kind != jobs[0].kind), None) if jobs else None
+    if other is not None and other > 1:
+        jobs.insert(1, jobs.pop(other))
     return jobs
