@@ -49,9 +49,10 @@ import numpy as np
 from numba import njit
 
 from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
-from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K,
-                      P_MASS, P_MOTOR_TAU, P_MOTOR_TAU_DOWN, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z,
-                      P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
+from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_MODEL, P_DRAG_QUAD, P_FLAPPING, P_G, P_GE_BODY,
+                      P_GE_MODEL, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_TAU, P_MOTOR_TAU_DOWN, P_OMEGA_MAX,
+                      P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y,
+                      P_SPIN)
 
 __all__ = [
     "S",
@@ -77,15 +78,37 @@ class S:
 
 
 @njit(cache=True, inline="always")
-def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v, va, aero):
+def _ground_ratio(zi, radius, c_ge, d, diag, k_body):
+    """Sanchez-Cuevas et al.'s multirotor thrust ratio ``1 / (1 - c S)`` at rotor height ``zi``
+    (held at >= R/2), S as :func:`quad_gym.vehicle.multirotor_ground_terms`."""
+    zz = zi if zi > 0.5 * radius else 0.5 * radius
+    q = radius / (4.0 * zz)
+    r2, z2 = radius * radius, 4.0 * zz * zz
+    s = q * q + r2 * zz / (d * d + z2) ** 1.5 + 0.5 * r2 * zz / (2.0 * d * d + z2) ** 1.5 \
+        + 2.0 * r2 * k_body * zz / (diag * diag + z2) ** 1.5
+    return 1.0 / (1.0 - c_ge * s)
+
+
+@njit(cache=True, inline="always")
+def _rotor_drag_at_hub(wi, px, py, vbx, vby, vbz, pr, qr, rr, kxy, kz):
+    """RotorPy's rotor drag ``H = -w_i diag(kxy, kxy, kz) v_i`` of a rotor at ``(px, py, 0)`` (body
+    frame, m), ``v_i = v_B + Omega x r_i`` its local airspeed: (H, r_i x H), six numbers."""
+    hx = -wi * kxy * (vbx - rr * py)
+    hy = -wi * kxy * (vby + rr * px)
+    hz = -wi * kz * (vbz + pr * py - qr * px)
+    return hx, hy, hz, py * hz, -px * hz, px * hy - py * hx
+
+
+@njit(cache=True, inline="always")
+def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, aero):
     """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
 
     Scalar in, tuple out, so that the same code serves one vehicle (:func:`_advance_one`)
     and a SIMD block of vehicles (:func:`advance_block`). ``z``: height (ground effect
-    only); ``f``: (sum w^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`;
-    ``wind``: (3,) tuple; ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the
-    aerodynamics tuple (rotor radius, ground effect, rotor drag xy, z, rotational
-    damping); ``aero``: False skips the optional aerodynamics (callers pass a constant,
+    only); ``f``: (sum w^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`; ``w``:
+    the four rotor speeds behind ``f`` (per-rotor aerodynamics only); ``wind``: (3,) tuple;
+    ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the aerodynamics tuple of
+    :func:`_aero`; ``aero``: False skips the optional aerodynamics (callers pass a constant,
     so the compiled code without it is the code that never had it).
     """
     m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
@@ -105,28 +128,66 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v, va, ae
     fz = -cd * vrz
     if aero:
         radius, c_ge, kxy, kz, c_rot = va[0], va[1], va[2], va[3], va[4]
-        # Ground effect (Cheeseman-Bennett), at the centre-of-mass height, which is held at
-        # >= R/2 (ratio 4/3 for c = 1): the formula diverges at z = R/4.
-        zz = z if z > 0.5 * radius else 0.5 * radius
-        qge = radius / (4.0 * zz)
-        ratio = 1.0 / (1.0 - c_ge * qge * qge)
-        thrust *= ratio
-        tx *= ratio
-        ty *= ratio
-        # Rotor drag: F_B = -(sum w) diag(kxy, kxy, kz) R^T v_rel, applied at the centre of mass.
         r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
         r12 = 2.0 * (qx * qy - qw * qz)
         r21 = 2.0 * (qx * qy + qw * qz)
         r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
         r31 = 2.0 * (qx * qz - qw * qy)
         r32 = 2.0 * (qy * qz + qw * qx)
-        ws = f[4]
-        bx = -ws * kxy * (r11 * vrx + r21 * vry + r31 * vrz)
-        by = -ws * kxy * (r12 * vrx + r22 * vry + r32 * vrz)
-        bz = -ws * kz * (r13 * vrx + r23 * vry + r33 * vrz)
+        px1, px2, px3, px4, py1, py2, py3, py4 = va[11], va[12], va[13], va[14], va[15], va[16], va[17], va[18]
+        if va[5] == 0.0:
+            # Ground effect (Cheeseman-Bennett), at the centre-of-mass height, which is held at
+            # >= R/2 (ratio 4/3 for c = 1): the formula diverges at z = R/4.
+            zz = z if z > 0.5 * radius else 0.5 * radius
+            qge = radius / (4.0 * zz)
+            ratio = 1.0 / (1.0 - c_ge * qge * qge)
+            thrust *= ratio
+            tx *= ratio
+            ty *= ratio
+        else:
+            # Multirotor ground effect (Sanchez-Cuevas et al. 2017), per rotor at its own hub
+            # height z + (R r_i)_z: each rotor's thrust times its ratio.
+            d, diag, k_body = va[9], va[10], va[6]
+            a1 = w[0] * w[0] * _ground_ratio(z + r31 * px1 + r32 * py1, radius, c_ge, d, diag, k_body)
+            a2 = w[1] * w[1] * _ground_ratio(z + r31 * px2 + r32 * py2, radius, c_ge, d, diag, k_body)
+            a3 = w[2] * w[2] * _ground_ratio(z + r31 * px3 + r32 * py3, radius, c_ge, d, diag, k_body)
+            a4 = w[3] * w[3] * _ground_ratio(z + r31 * px4 + r32 * py4, radius, c_ge, d, diag, k_body)
+            thrust = b * (((a1 + a2) + a3) + a4)
+            tx = v[8] * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
+            ty = v[8] * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
+        # Air velocity in the body frame, R^T v_rel.
+        vbx = r11 * vrx + r21 * vry + r31 * vrz
+        vby = r12 * vrx + r22 * vry + r32 * vrz
+        vbz = r13 * vrx + r23 * vry + r33 * vrz
+        if va[7] == 0.0:
+            # Rotor drag: F_B = -(sum w) diag(kxy, kxy, kz) R^T v_rel, applied at the centre of mass.
+            ws = f[4]
+            bx = -ws * kxy * vbx
+            by = -ws * kxy * vby
+            bz = -ws * kz * vbz
+        else:
+            # RotorPy: each rotor's drag at its hub from its local airspeed (rotation included),
+            # with its moment about the centre of mass.
+            h1 = _rotor_drag_at_hub(w[0], px1, py1, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+            h2 = _rotor_drag_at_hub(w[1], px2, py2, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+            h3 = _rotor_drag_at_hub(w[2], px3, py3, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+            h4 = _rotor_drag_at_hub(w[3], px4, py4, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+            bx = ((h1[0] + h2[0]) + h3[0]) + h4[0]
+            by = ((h1[1] + h2[1]) + h3[1]) + h4[1]
+            bz = ((h1[2] + h2[2]) + h3[2]) + h4[2]
+            tx += ((h1[3] + h2[3]) + h3[3]) + h4[3]
+            ty += ((h1[4] + h2[4]) + h3[4]) + h4[4]
+            tz += ((h1[5] + h2[5]) + h3[5]) + h4[5]
         fx += r11 * bx + r12 * by + r13 * bz
         fy += r21 * bx + r22 * by + r23 * bz
         fz += r31 * bx + r32 * by + r33 * bz
+        k_flap = va[8]
+        if k_flap != 0.0:
+            # RotorPy's blade-flapping moment -k_flap w_i (v_i x e_z) = -k_flap w_i (v_iy, -v_ix, 0).
+            sx = ((w[0] * (vbx - rr * py1) + w[1] * (vbx - rr * py2)) + w[2] * (vbx - rr * py3)) + w[3] * (vbx - rr * py4)
+            sy = ((w[0] * (vby + rr * px1) + w[1] * (vby + rr * px2)) + w[2] * (vby + rr * px3)) + w[3] * (vby + rr * px4)
+            tx -= k_flap * sy
+            ty += k_flap * sx
         # Rotational air damping.
         tx -= c_rot * pr
         ty -= c_rot * qr
@@ -149,17 +210,25 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v, va, ae
 
 
 @njit(cache=True, inline="always")
-def _stage(x, k, s, f, wind, v, va, aero):
+def _stage(x, k, s, f, w, wind, v, va, aero):
     """RK4 stage: the derivative at ``x + s k`` (rigid-body part; x, y do not enter)."""
     return _rb_derivative(x[2] + s * k[2], x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6],
                           x[7] + s * k[7], x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
-                          x[12] + s * k[12], f, wind, v, va, aero)
+                          x[12] + s * k[12], f, w, wind, v, va, aero)
 
 
 @njit(cache=True, inline="always")
 def _motor_decay(s, tau_m):
     """exp(-s / tau_m): what is left of the motor lag's initial error s into the step."""
     return math.exp(-s / tau_m) if tau_m > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def _rotor_speeds(w0, wc, e):
+    """The four rotor speeds ``wc + (w0 - wc) e_i`` (exact motor lag; as in :func:`_rotor_forces`)
+    that the per-rotor aerodynamics need; unused, so compiled away, without them."""
+    return (wc[0] + (w0[0] - wc[0]) * e[0], wc[1] + (w0[1] - wc[1]) * e[1], wc[2] + (w0[2] - wc[2]) * e[2],
+            wc[3] + (w0[3] - wc[3]) * e[3])
 
 
 @njit(cache=True, inline="always")
@@ -184,7 +253,7 @@ def _rotor_forces(w0, wc, e, v):
 
 #: Length of the vehicle tuple of :func:`_vehicle` and the aero tuple of :func:`_aero`.
 _VEH = 22
-_AER = 5
+_AER = 19
 
 
 @njit(cache=True, inline="always")
@@ -200,14 +269,23 @@ def _vehicle(p):
 
 @njit(cache=True, inline="always")
 def _aero(p):
-    """(rotor radius, ground effect, rotor drag xy, rotor drag z, rotational damping)."""
-    return (p[P_ROTOR_RADIUS], p[P_GROUND_EFFECT], p[P_ROTOR_DRAG_XY], p[P_ROTOR_DRAG_Z], p[P_ROT_DAMPING])
+    """(rotor radius, ground effect, rotor drag xy, rotor drag z, rotational damping, ground-effect
+    model, K_b, rotor-drag model, k_flap, neighbour spacing d, diagonal, rotor x 1-4, rotor y 1-4),
+    the rotor positions in m in the body frame (spacings as ``Vehicle.rotor_spacings``)."""
+    a = p[P_ARM]
+    x1, x2, x3, x4 = a * p[P_ROTOR_X], a * p[P_ROTOR_X + 1], a * p[P_ROTOR_X + 2], a * p[P_ROTOR_X + 3]
+    y1, y2, y3, y4 = a * p[P_ROTOR_Y], a * p[P_ROTOR_Y + 1], a * p[P_ROTOR_Y + 2], a * p[P_ROTOR_Y + 3]
+    d = ((math.hypot(x1 - x2, y1 - y2) + math.hypot(x2 - x3, y2 - y3))
+         + (math.hypot(x3 - x4, y3 - y4) + math.hypot(x4 - x1, y4 - y1))) / 4.0
+    diag = (math.hypot(x1 - x3, y1 - y3) + math.hypot(x2 - x4, y2 - y4)) / 2.0
+    return (p[P_ROTOR_RADIUS], p[P_GROUND_EFFECT], p[P_ROTOR_DRAG_XY], p[P_ROTOR_DRAG_Z], p[P_ROT_DAMPING],
+            p[P_GE_MODEL], p[P_GE_BODY], p[P_DRAG_MODEL], p[P_FLAPPING], d, diag, x1, x2, x3, x4, y1, y2, y3, y4)
 
 
 @njit(cache=True, inline="always")
 def _has_aero(p):
     return p[P_GROUND_EFFECT] != 0.0 or p[P_ROTOR_DRAG_XY] != 0.0 or p[P_ROTOR_DRAG_Z] != 0.0 \
-        or p[P_ROT_DAMPING] != 0.0
+        or p[P_ROT_DAMPING] != 0.0 or p[P_FLAPPING] != 0.0
 
 
 @njit(cache=True, inline="always")
@@ -229,12 +307,15 @@ def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
     ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
     f = _rotor_forces(w0, wc, ea, v)
-    k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v, va, aero)
+    w = _rotor_speeds(w0, wc, ea)
+    k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w, wind, v, va, aero)
     f = _rotor_forces(w0, wc, eb, v)
-    k2 = _stage(x, k1, hh, f, wind, v, va, aero)
-    k3 = _stage(x, k2, hh, f, wind, v, va, aero)
+    w = _rotor_speeds(w0, wc, eb)
+    k2 = _stage(x, k1, hh, f, w, wind, v, va, aero)
+    k3 = _stage(x, k2, hh, f, w, wind, v, va, aero)
     f = _rotor_forces(w0, wc, ec, v)
-    k4 = _stage(x, k3, h, f, wind, v, va, aero)
+    w = _rotor_speeds(w0, wc, ec)
+    k4 = _stage(x, k3, h, f, w, wind, v, va, aero)
     h6 = h / 6.0
     y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
     y1 = x[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -332,7 +413,9 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
                  buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i],
                  buf[o + 19, i], buf[o + 20, i], buf[o + 21, i])
             o = _B_AERO
-            va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i])
+            va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i], buf[o + 6, i],
+                  buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i], buf[o + 12, i],
+                  buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i])
             o = _B_DECAY
             e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
             y, contact = _rk4_substep(x, wc, e, w, v, va, dt, aero)
@@ -463,8 +546,9 @@ def simulate(state, omega_cmd, wind, params, dt, substeps, contact):
 @njit(cache=True)
 def _derivative_kernel(x, omega, wind, p, out):
     v = _vehicle(p)
-    f = _rotor_forces((omega[0], omega[1], omega[2], omega[3]), (omega[0], omega[1], omega[2], omega[3]), (0.0, 0.0, 0.0, 0.0), v)
-    d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f,
+    w = (omega[0], omega[1], omega[2], omega[3])
+    f = _rotor_forces(w, w, (0.0, 0.0, 0.0, 0.0), v)
+    d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w,
                        (wind[0], wind[1], wind[2]), v, _aero(p), _has_aero(p))
     for j in range(13):
         out[j] = d[j]
@@ -553,4 +637,4 @@ def make_state(position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), euler=(0.0, 0
     return x
 
 
-assert NUM_PARAMS == 47
+assert NUM_PARAMS == 51

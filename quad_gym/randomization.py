@@ -52,7 +52,8 @@ __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RAND
 
 # Parameters that may be perturbed (rotor limits and g are design constants, not errors).
 RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau",
-                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping", "motor_tau_down")
+                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping", "motor_tau_down", "ground_effect_body",
+                "rotor_flapping")
 _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 

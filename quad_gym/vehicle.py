@@ -87,9 +87,15 @@ from .presets import resolve_preset
 
 __all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
            "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
-           "make_vehicle", "vehicle_to_json", "with_aero", "with_motor_lag", "allocation", "vehicle_sources"]
+           "make_vehicle", "vehicle_to_json", "with_aero", "with_motor_lag", "allocation", "vehicle_sources",
+           "rotorpy_rotor_drag", "multirotor_ground_terms", "GROUND_EFFECT_MODELS", "ROTOR_DRAG_MODELS"]
 
 NUM_ROTORS = 4
+
+#: The ground-effect and rotor-drag models (``Vehicle.ground_effect_model``, ``rotor_drag_model``);
+#: the kernels get the index as a number.
+GROUND_EFFECT_MODELS = ("single", "multirotor")
+ROTOR_DRAG_MODELS = ("com", "rotorpy")
 
 #: Rotor positions in units of ``arm``: plus layout (rotor 1 on +x, then clockwise seen
 #: from above: -y, -x, +y) and X layout (the same order turned 45 deg clockwise: front-right,
@@ -107,8 +113,11 @@ _SCALARS = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", 
 _GEOMETRY = tuple(f"rotor_x{i + 1}" for i in range(4)) + tuple(f"rotor_y{i + 1}" for i in range(4)) \
     + tuple(f"spin{i + 1}" for i in range(4))
 _AERO = ("rotor_radius", "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
-_MOTOR = ("motor_tau_down",)  # last, so that every older column keeps its index
-PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO + _MOTOR
+_MOTOR = ("motor_tau_down",)  # after the older columns, so that every older column keeps its index
+# The aerodynamic model choices and coefficients added after motor_tau_down (same reason). The
+# model names are columns too, as codes: _GROUND_EFFECT_MODELS / _ROTOR_DRAG_MODELS indices.
+_AERO_EXTRAS = ("ground_effect_model", "ground_effect_body", "rotor_drag_model", "rotor_flapping")
+PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO + _MOTOR + _AERO_EXTRAS
 NUM_FIELDS = len(PARAM_NAMES)
 #: Derived columns: the allocation (see :func:`allocation`): squared rotor speeds
 #: ``w_i^2 = t_i T/(4b) + x_i tau_x/(2 arm b) + y_i tau_y/(2 arm b) + z_i tau_z/(4k)``.
@@ -124,7 +133,8 @@ P_ROTOR_Y = 17  # 17-20: rotor y positions / arm
 P_SPIN = 21  # 21-24: spin directions
 P_ROTOR_RADIUS, P_GROUND_EFFECT, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROT_DAMPING = range(25, 30)
 P_MOTOR_TAU_DOWN = 30  # the spin-down time constant (motor_tau, when the vehicle gives None)
-P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = 31, 35, 39, 43  # 4 columns each
+P_GE_MODEL, P_GE_BODY, P_DRAG_MODEL, P_FLAPPING = (PARAM_NAMES.index(n) for n in _AERO_EXTRAS)
+P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = (NUM_FIELDS + 4 * i for i in range(4))  # 4 columns each
 
 
 class P:
@@ -137,6 +147,8 @@ class P:
     SPIN = slice(P_SPIN, P_SPIN + 4)
     ROTOR_RADIUS, GROUND_EFFECT, ROTOR_DRAG_XY, ROTOR_DRAG_Z, ROT_DAMPING = range(25, 30)
     MOTOR_TAU_DOWN = P_MOTOR_TAU_DOWN
+    GROUND_EFFECT_MODEL, GROUND_EFFECT_BODY, ROTOR_DRAG_MODEL, ROTOR_FLAPPING = (P_GE_MODEL, P_GE_BODY, P_DRAG_MODEL,
+                                                                                 P_FLAPPING)
 
 
 def _exact_inverse(m):
@@ -185,6 +197,31 @@ def _number(name, value):
     return float(value)
 
 
+def _model_name(name, names, code):
+    if code not in range(len(names)):
+        raise ValueError(f"parameter vector: column {name} must be one of the codes {list(range(len(names)))} "
+                         f"({', '.join(names)}), got {code!r}")
+    return names[int(code)]
+
+
+def _rotor_spacings(arm, rotor_xy):
+    xy = [(arm * x, arm * y) for x, y in rotor_xy]
+    gap = [math.hypot(xy[i][0] - xy[j][0], xy[i][1] - xy[j][1]) for i, j in ((0, 1), (1, 2), (2, 3), (3, 0), (0, 2), (1, 3))]
+    return ((gap[0] + gap[1]) + (gap[2] + gap[3])) / 4.0, (gap[4] + gap[5]) / 2.0
+
+
+def multirotor_ground_terms(z, radius, d, b, k_body):
+    """The sum S in Sanchez-Cuevas et al.'s thrust ratio T_IGE / T_OGE = 1 / (1 - S) at rotor height
+    ``z`` (held at >= R/2 as the single-rotor model): the rotor's own image (Cheeseman-Bennett),
+    the images of its two neighbours (spacing ``d``), of the diagonal one (``sqrt(2) d``) and the
+    body term (diagonal ``b``, empirical ``k_body`` = K_b); see :mod:`quad_gym.dynamics`."""
+    z = max(z, 0.5 * radius)
+    r2, z2 = radius * radius, 4.0 * z * z
+    q = radius / (4.0 * z)
+    return (q * q + r2 * z / (d * d + z2) ** 1.5 + 0.5 * r2 * z / (2.0 * d * d + z2) ** 1.5
+            + 2.0 * r2 * k_body * z / (b * b + z2) ** 1.5)
+
+
 @dataclass(frozen=True)
 class Vehicle:
     """Physical parameters of a four-rotor vehicle (SI units); defaults: the X-4 Flyer.
@@ -215,6 +252,10 @@ class Vehicle:
     rotor_drag_z: float = 0.0  # kg/rad, rotor drag along the rotor axis (0 = off)
     rot_damping: float = 0.0  # N m s/rad, rotational air damping (0 = off)
     motor_tau_down: float | None = None  # s, spin-down time constant (None: motor_tau)
+    ground_effect_model: str = "single"  # "single": Cheeseman-Bennett at the CoM; "multirotor": Sanchez-Cuevas per rotor
+    ground_effect_body: float = 2.0  # K_b, the body term of the "multirotor" ground effect (Sanchez-Cuevas et al. fit)
+    rotor_drag_model: str = "com"  # "com": Förster's drag at the CoM; "rotorpy": per rotor at its hub (RotorPy)
+    rotor_flapping: float = 0.0  # kg m/rad, RotorPy's blade-flapping moment coefficient k_flap (0 = off)
 
     def __post_init__(self) -> None:
         for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g", "rotor_radius"):
@@ -229,6 +270,14 @@ class Vehicle:
                              f"got {self.motor_tau_down!r}")
         if self.ground_effect > 2.0:
             raise ValueError(f"Vehicle.ground_effect must be in [0, 2] (1 = Cheeseman-Bennett), got {self.ground_effect!r}")
+        if self.ground_effect_model not in GROUND_EFFECT_MODELS:
+            raise ValueError(f"Vehicle.ground_effect_model must be one of {list(GROUND_EFFECT_MODELS)}, "
+                             f"got {self.ground_effect_model!r}")
+        if self.rotor_drag_model not in ROTOR_DRAG_MODELS:
+            raise ValueError(f"Vehicle.rotor_drag_model must be one of {list(ROTOR_DRAG_MODELS)}, got {self.rotor_drag_model!r}")
+        for name in ("ground_effect_body", "rotor_flapping"):
+            if _number(name, getattr(self, name)) < 0:
+                raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         if _number("omega_max", self.omega_max) <= self.omega_min:
             raise ValueError(
                 f"Vehicle.omega_max must be finite and > omega_min={self.omega_min}, got {self.omega_max!r}"
@@ -246,6 +295,14 @@ class Vehicle:
         if min(alloc[0]) <= 0.0:
             raise ValueError(f"Vehicle cannot hover: with rotor_xy={self.rotor_xy!r} some rotor would need a "
                              f"non-positive thrust to hold the weight without torque")
+        if self.ground_effect_model == "multirotor" and self.ground_effect > 0.0:
+            worst = self.ground_effect * max(multirotor_ground_terms(z, self.rotor_radius, *self.rotor_spacings,
+                                                                     self.ground_effect_body)
+                                             for z in self.rotor_radius * np.geomspace(0.5, 50.0, 400))
+            if worst >= 0.95:
+                raise ValueError(f"Vehicle.ground_effect_body={self.ground_effect_body!r} (with ground_effect="
+                                 f"{self.ground_effect!r}) makes the multirotor ground effect diverge near the ground "
+                                 f"(c * sum of terms reaches {worst:.3f}, must stay below 0.95): lower either")
         if max(self.hover_omegas) >= self.omega_max:
             raise ValueError(
                 f"Vehicle cannot hover: hover rotor speed {max(self.hover_omegas):.1f} rad/s is not below "
@@ -309,6 +366,13 @@ class Vehicle:
         return self.motor_tau if self.motor_tau_down is None else float(self.motor_tau_down)
 
     @property
+    def rotor_spacings(self) -> tuple:
+        """(d, b) m: the mean distance between neighbouring rotors (1-2, 2-3, 3-4, 4-1) and the mean
+        diagonal (1-3, 2-4), the spacings of the multirotor ground effect (sqrt(2) arm and 2 arm
+        for the plus and X layouts)."""
+        return _rotor_spacings(self.arm, self.rotor_xy)
+
+    @property
     def inertia(self) -> np.ndarray:
         return np.diag([self.Jx, self.Jy, self.Jz])
 
@@ -330,7 +394,8 @@ class Vehicle:
 
     @property
     def has_aero(self) -> bool:
-        return bool(self.ground_effect or self.rotor_drag_xy or self.rotor_drag_z or self.rot_damping)
+        return bool(self.ground_effect or self.rotor_drag_xy or self.rotor_drag_z or self.rot_damping
+                    or self.rotor_flapping)
 
     def replace(self, **changes) -> "Vehicle":
         """A copy with some parameters changed (validated like the constructor)."""
@@ -346,6 +411,8 @@ class Vehicle:
         values += [p[0] for p in xy] + [p[1] for p in xy] + list(self.rotor_spin)
         values += [float(getattr(self, n)) for n in _AERO]
         values.append(self.spin_down_tau)
+        values += [float(GROUND_EFFECT_MODELS.index(self.ground_effect_model)), float(self.ground_effect_body),
+                   float(ROTOR_DRAG_MODELS.index(self.rotor_drag_model)), float(self.rotor_flapping)]
         for col in allocation(self.rotor_xy, self.rotor_spin):
             values += list(col)
         return np.array(values, dtype=np.float64)
@@ -361,6 +428,10 @@ class Vehicle:
         d["rotor_spin"] = tuple(float(s) for s in values[P_SPIN:P_SPIN + 4])
         down = float(values[P_MOTOR_TAU_DOWN])
         d["motor_tau_down"] = None if down == d["motor_tau"] else down
+        d["ground_effect_model"] = _model_name("ground_effect_model", GROUND_EFFECT_MODELS, values[P_GE_MODEL])
+        d["ground_effect_body"] = float(values[P_GE_BODY])
+        d["rotor_drag_model"] = _model_name("rotor_drag_model", ROTOR_DRAG_MODELS, values[P_DRAG_MODEL])
+        d["rotor_flapping"] = float(values[P_FLAPPING])
         return cls(**d)
 
     def as_dict(self) -> dict:
@@ -481,6 +552,30 @@ _PRESET_AERO = {
 }
 
 
+#: RotorPy's own rotor-drag coefficients for the two vehicles it models (Folk et al., "RotorPy: A
+#: Python-based multirotor simulator with aerodynamics for education and research", 2023;
+#: spencerfolk/rotorpy at 9b760b8, rotorpy/vehicles/crazyflie_params.py and hummingbird_params.py).
+#: RotorPy's airframes are not quad_gym's (its Hummingbird: 0.5 kg, X frame; quad_gym's: RotorS,
+#: 0.68 kg, plus frame), so :func:`with_aero` keeps each preset's own source and these are for
+#: comparing with RotorPy: ``with_aero(name, rotor_drag_model="rotorpy").replace(**rotorpy_rotor_drag(name))``.
+_ROTORPY_ROTOR_DRAG = {
+    "crazyflie2": {"rotor_drag_xy": 10.2506e-07,  # k_d, kg/rad (RotorPy cites Förster 2015)
+                   "rotor_drag_z": 7.553e-07,  # k_z, kg/rad ("induced inflow coefficient")
+                   "rotor_flapping": 0.0},  # k_flap, kg m/rad
+    "hummingbird": {"rotor_drag_xy": 1.19e-04,  # k_d, kg/rad
+                    "rotor_drag_z": 2.32e-04,  # k_z, kg/rad
+                    "rotor_flapping": 0.0},  # k_flap, kg m/rad
+}
+
+
+def rotorpy_rotor_drag(name: str) -> dict:
+    """RotorPy's rotor-drag coefficients ``{rotor_drag_xy, rotor_drag_z, rotor_flapping}`` for preset
+    ``name`` (see ``_ROTORPY_ROTOR_DRAG`` for the source)."""
+    if name not in _ROTORPY_ROTOR_DRAG:
+        raise ValueError(f"rotorpy_rotor_drag: RotorPy has coefficients for {sorted(_ROTORPY_ROTOR_DRAG)}, got {name!r}")
+    return dict(_ROTORPY_ROTOR_DRAG[name])
+
+
 def vehicle_sources(name: str | None = None):
     """Where each preset's numbers come from (one preset, or all as a dict)."""
     return dict(_PRESET_SOURCES) if name is None else _PRESET_SOURCES[name]
@@ -530,17 +625,20 @@ def with_motor_lag(name: str) -> Vehicle:
     return make_vehicle(name).replace(**_PRESET_MOTOR_LAG[name])
 
 
-def with_aero(vehicle: str | Vehicle) -> Vehicle:
+def with_aero(vehicle: str | Vehicle, ground_effect_model: str = "single", rotor_drag_model: str = "com") -> Vehicle:
     """A vehicle with its published aerodynamics on (ground effect, rotor drag): preset
     ``vehicle`` (a name), or a :class:`Vehicle` with those of the preset it is nearest to (the
-    preset :func:`vehicle_to_json` names: the one it differs from in the fewest fields)."""
+    preset :func:`vehicle_to_json` names: the one it differs from in the fewest fields).
+    ``ground_effect_model`` and ``rotor_drag_model`` choose the models (see :class:`Vehicle`);
+    the coefficients stay the preset's own."""
+    models = {"ground_effect_model": ground_effect_model, "rotor_drag_model": rotor_drag_model}
     if isinstance(vehicle, Vehicle):
         nearest = vehicle_to_json(vehicle)
-        return vehicle.replace(**_PRESET_AERO[nearest if isinstance(nearest, str) else nearest["preset"]])
+        return vehicle.replace(**_PRESET_AERO[nearest if isinstance(nearest, str) else nearest["preset"]], **models)
     if not isinstance(vehicle, str) or vehicle not in _PRESET_AERO:
         raise ValueError(f"with_aero: expected a preset name {sorted(_PRESET_AERO)} or a quad_gym.Vehicle, "
                          f"got {vehicle!r}")
-    return make_vehicle(vehicle).replace(**_PRESET_AERO[vehicle])
+    return make_vehicle(vehicle).replace(**_PRESET_AERO[vehicle], **models)
 
 
 def pack_params(vehicles) -> np.ndarray:
