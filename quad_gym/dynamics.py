@@ -28,10 +28,19 @@ Optional aerodynamics (off unless the vehicle's coefficients are non-zero; sourc
 ``quad_gym.vehicle``), added to the forces and torques above:
 
 * ground effect: thrust and roll/pitch torques times ``1 / (1 - c (R / 4 z)^2)``
-  (Cheeseman-Bennett) at the centre-of-mass height ``z``, held at ``z >= R/2``;
+  (Cheeseman-Bennett) at the centre-of-mass height ``z``, held at ``z >= R/2``; or, with
+  ``ground_effect_model="multirotor"``, each rotor's thrust ``b w_i^2`` times Sanchez-Cuevas et
+  al.'s ratio ``1 / (1 - c S(z_i))`` at its own hub height ``z_i = z + (R r_i)_z`` (held at
+  ``>= R/2``), the thrust and the roll/pitch torques summed from those;
 * rotor drag ``F_B = -(sum_i w_i) diag(k_xy, k_xy, k_z) R^T (v - w)`` (Förster 2015,
-  Faessler et al. 2018), applied at the centre of mass;
+  Faessler et al. 2018), applied at the centre of mass; or, with ``rotor_drag_model="rotorpy"``
+  (RotorPy), ``H_i = -w_i diag(k_xy, k_xy, k_z) (R^T (v - w) + Omega x r_i)`` at each hub, with
+  the moments ``r_i x H_i``;
+* RotorPy's blade-flapping moment ``-k_flap w_i (v_i x e_z)`` per rotor;
 * rotational damping ``tau = -c_rot Omega``.
+
+The models and their sources are in :mod:`quad_gym.vehicle`. The model choice is a number
+in the parameter row, so a block of vehicles with any mix of models runs one compiled code.
 
 Integration: classic fixed-step RK4, ``substeps`` steps of ``dt`` per call, with the
 wind and rotor command held over the call (zero-order hold at the control rate).

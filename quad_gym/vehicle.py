@@ -71,6 +71,29 @@ Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dyn
 * ``rot_damping`` (N m s/rad): rotational air damping ``tau = -c_rot Omega`` (the
   aerodynamic friction torque of Bouabdallah, "Design and control of quadrotors with
   application to autonomous flying", EPFL thesis 3727, 2007).
+* ``ground_effect_model``: ``"single"`` (default) is the Cheeseman-Bennett ratio above, one
+  ratio at the centre-of-mass height; ``"multirotor"`` is the quadrotor ground effect of
+  Sanchez-Cuevas, Heredia & Ollero ("Characterization of the aerodynamic ground effect and its
+  influence in multirotor control", Int. J. Aerospace Eng. 2017, 1823056, eqs 3-4)::
+
+      T_IGE / T_OGE = 1 / (1 - c S),   S = (R/4z)^2 + R^2 z / (d^2 + 4 z^2)^(3/2)
+                      + (R^2/2) z / (2 d^2 + 4 z^2)^(3/2) + 2 R^2 K_b z / (b^2 + 4 z^2)^(3/2)
+
+  the rotor's own image, its two neighbours' (spacing ``d``), the diagonal one's and the
+  body's (diagonal ``b``, ``K_b = ground_effect_body``, 2 the authors' fit to their
+  quadrotor), evaluated for each rotor at its own hub height, so a tilted vehicle near the
+  ground feels the levelling moment. ``d``, ``b``: :attr:`Vehicle.rotor_spacings`. ``c`` is
+  ``ground_effect`` as above; ``d, b -> infinity`` is Cheeseman-Bennett.
+* ``rotor_drag_model``: ``"com"`` (default) is the rotor drag above, at the centre of mass;
+  ``"rotorpy"`` is RotorPy's (Folk et al., "RotorPy: a Python-based multirotor simulator with
+  aerodynamics for education and research", 2023; ``rotorpy/vehicles/multirotor.py``): each
+  rotor's drag ``H_i = -w_i diag(k_xy, k_xy, k_z) v_i`` acts at its hub, with the local airspeed
+  ``v_i = R^T (v - wind) + Omega x r_i``, so it has the moment ``r_i x H_i`` (yaw and roll/pitch
+  damping, and moments from unequal rotor speeds). The same ``k_xy``, ``k_z``; with no
+  rotation and equal rotor speeds both models give the same force. ``rotorpy_rotor_drag(name)``
+  gives RotorPy's own coefficients for its two vehicles.
+* ``rotor_flapping`` (kg m/rad): RotorPy's blade-flapping moment ``-k_flap w_i (v_i x e_z)`` per
+  rotor (``k_flap``; RotorPy has 0 for both its vehicles), with either drag model.
 """
 
 from __future__ import annotations
