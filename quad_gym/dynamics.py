@@ -277,10 +277,21 @@ def _vehicle(p):
 
 
 @njit(cache=True, inline="always")
+def _has_aero(p):
+    return p[P_GROUND_EFFECT] != 0.0 or p[P_ROTOR_DRAG_XY] != 0.0 or p[P_ROTOR_DRAG_Z] != 0.0 \
+        or p[P_ROT_DAMPING] != 0.0 or p[P_FLAPPING] != 0.0
+
+
+@njit(cache=True, inline="always")
 def _aero(p):
     """(rotor radius, ground effect, rotor drag xy, rotor drag z, rotational damping, ground-effect
     model, K_b, rotor-drag model, k_flap, neighbour spacing d, diagonal, rotor x 1-4, rotor y 1-4),
-    the rotor positions in m in the body frame (spacings as ``Vehicle.rotor_spacings``)."""
+    the rotor positions in m in the body frame (spacings as ``Vehicle.rotor_spacings``; zeros,
+    not computed, for a vehicle without optional aerodynamics: it never reads them)."""
+    if not _has_aero(p):
+        z = 0.0
+        return (p[P_ROTOR_RADIUS], p[P_GROUND_EFFECT], p[P_ROTOR_DRAG_XY], p[P_ROTOR_DRAG_Z], p[P_ROT_DAMPING],
+                p[P_GE_MODEL], p[P_GE_BODY], p[P_DRAG_MODEL], p[P_FLAPPING], z, z, z, z, z, z, z, z, z, z)
     a = p[P_ARM]
     x1, x2, x3, x4 = a * p[P_ROTOR_X], a * p[P_ROTOR_X + 1], a * p[P_ROTOR_X + 2], a * p[P_ROTOR_X + 3]
     y1, y2, y3, y4 = a * p[P_ROTOR_Y], a * p[P_ROTOR_Y + 1], a * p[P_ROTOR_Y + 2], a * p[P_ROTOR_Y + 3]
@@ -289,12 +300,6 @@ def _aero(p):
     diag = (math.hypot(x1 - x3, y1 - y3) + math.hypot(x2 - x4, y2 - y4)) / 2.0
     return (p[P_ROTOR_RADIUS], p[P_GROUND_EFFECT], p[P_ROTOR_DRAG_XY], p[P_ROTOR_DRAG_Z], p[P_ROT_DAMPING],
             p[P_GE_MODEL], p[P_GE_BODY], p[P_DRAG_MODEL], p[P_FLAPPING], d, diag, x1, x2, x3, x4, y1, y2, y3, y4)
-
-
-@njit(cache=True, inline="always")
-def _has_aero(p):
-    return p[P_GROUND_EFFECT] != 0.0 or p[P_ROTOR_DRAG_XY] != 0.0 or p[P_ROTOR_DRAG_Z] != 0.0 \
-        or p[P_ROT_DAMPING] != 0.0 or p[P_FLAPPING] != 0.0
 
 
 @njit(cache=True, inline="always")

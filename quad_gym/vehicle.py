@@ -80,9 +80,11 @@ Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dyn
                       + (R^2/2) z / (2 d^2 + 4 z^2)^(3/2) + 2 R^2 K_b z / (b^2 + 4 z^2)^(3/2)
 
   the rotor's own image, its two neighbours' (spacing ``d``), the diagonal one's and the
-  body's (diagonal ``b``, ``K_b = ground_effect_body``, 2 the authors' fit to their
-  quadrotor), evaluated for each rotor at its own hub height, so a tilted vehicle near the
-  ground feels the levelling moment. ``d``, ``b``: :attr:`Vehicle.rotor_spacings`. ``c`` is
+  body's (diagonal ``b``, ``K_b = ground_effect_body``; the default 2 is the fit reported for
+  the authors' quadrotor in the public reimplementations of their model, not yet checked
+  against the paper's text). The paper evaluates it at one height for a level vehicle; here
+  each rotor gets it at its own hub height, so a tilted vehicle near the ground feels a
+  levelling moment. ``d``, ``b``: :attr:`Vehicle.rotor_spacings`. ``c`` is
   ``ground_effect`` as above; ``d, b -> infinity`` is Cheeseman-Bennett.
 * ``rotor_drag_model``: ``"com"`` (default) is the rotor drag above, at the centre of mass;
   ``"rotorpy"`` is RotorPy's (Folk et al., "RotorPy: a Python-based multirotor simulator with
