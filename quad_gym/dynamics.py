@@ -445,7 +445,8 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
 def _load_block(buf, state, params, start, count, wind, dt, airborne):
     """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle and aero
     tuples, motor decays, take-off flag) into the block buffer; True if any of them has
-    optional aerodynamics. The rotor commands are loaded by :func:`_saturate_command`."""
+    optional aerodynamics (only then are the aero tuples loaded: the code without them never
+    reads them). The rotor commands are loaded by :func:`_saturate_command`."""
     aero = False
     for i in range(count):
         n = start + i
@@ -457,9 +458,6 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         v = _vehicle(p)
         for j in range(_VEH):
             buf[_B_VEH + j, i] = v[j]
-        va = _aero(p)
-        for j in range(_AER):
-            buf[_B_AERO + j, i] = va[j]
         aero |= _has_aero(p)
         tau_m, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
         buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
@@ -470,6 +468,11 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         buf[_B_DECAY + 5, i] = _motor_decay(dt, tau_d)
         buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
         buf[_B_CRASH, i] = 0.0
+    if aero:  # only a block with optional aerodynamics reads the aero tuples
+        for i in range(count):
+            va = _aero(params[start + i])
+            for j in range(_AER):
+                buf[_B_AERO + j, i] = va[j]
     return aero
 
 
