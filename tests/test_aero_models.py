@@ -2,6 +2,7 @@
 the multirotor ground effect of Sanchez-Cuevas et al. (2017), per rotor, and RotorPy's rotor drag
 at each hub (rotation-induced airspeed, the moments r_i x H_i, blade flapping)."""
 
+import json
 import math
 
 import numpy as np
@@ -11,7 +12,7 @@ from test_action_filter import flown_rows
 from quad_gym.dynamics import STATE_SIZE, advance_block, derivative, make_state, quat_to_rotmat, simulate
 from quad_gym.randomization import make_randomization
 from quad_gym.vehicle import (CRAZYFLIE2, HUMMINGBIRD, P_OMEGA_MAX, VEHICLE_PRESETS, X4_FLYER, X_LAYOUT, Vehicle,
-                              rotorpy_rotor_drag, with_aero)
+                              make_vehicle, rotorpy_rotor_drag, vehicle_to_json, with_aero)
 
 BARE = dict(drag_lin=0.0, drag_quad=0.0)
 DEFAULTS = dict(ground_effect_model="single", ground_effect_body=2.0, rotor_drag_model="com", rotor_flapping=0.0)
@@ -266,11 +267,12 @@ def test_a_body_coefficient_that_makes_the_ground_effect_diverge_is_refused():
     CRAZYFLIE2.replace(ground_effect_body=20.0)  # unused by the single-rotor model
 
 
-def test_parameter_rows_round_trip_the_models_and_reject_unknown_codes():
+def test_parameter_rows_and_json_round_trip_the_models_and_reject_unknown_codes():
     v = with_aero("hummingbird", ground_effect_model="multirotor", rotor_drag_model="rotorpy").replace(
         rotor_flapping=1e-6, ground_effect_body=1.5)
     row = v.to_array()
     assert Vehicle.from_array(row) == v
+    assert make_vehicle(json.loads(json.dumps(vehicle_to_json(v)))) == v
     row[list(v.as_dict()).index("rotor_drag_model")] = 2.0
     with pytest.raises(ValueError, match="rotor_drag_model"):
         Vehicle.from_array(row)
