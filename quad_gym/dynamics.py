@@ -108,6 +108,85 @@ def _rotor_drag_at_hub(wi, px, py, vbx, vby, vbz, pr, qr, rr, kxy, kz):
     return hx, hy, hz, py * hz, -px * hz, px * hy - py * hx
 
 
+@njit(cache=True)
+def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty, tz, f, w, v, va):
+    """The optional aerodynamics of :func:`_rb_derivative`: the thrust and torques with the ground
+    effect, rotor drag, flapping and rotational damping applied, and the rotor drag's force in the
+    world frame, ``(thrust, tx, ty, tz, fx, fy, fz)``. A function of its own, not inlined: the
+    default path never calls it, and its code is compiled once rather than in every RK4 stage of
+    every kernel (inlined, it made the kernels several times slower to compile)."""
+    r13 = 2.0 * (qx * qz + qw * qy)
+    r23 = 2.0 * (qy * qz - qw * qx)
+    r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    b = v[1]
+    radius, c_ge, kxy, kz, c_rot = va[0], va[1], va[2], va[3], va[4]
+    r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r12 = 2.0 * (qx * qy - qw * qz)
+    r21 = 2.0 * (qx * qy + qw * qz)
+    r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r31 = 2.0 * (qx * qz - qw * qy)
+    r32 = 2.0 * (qy * qz + qw * qx)
+    px1, px2, px3, px4, py1, py2, py3, py4 = va[11], va[12], va[13], va[14], va[15], va[16], va[17], va[18]
+    if va[5] == 0.0:
+        # Ground effect (Cheeseman-Bennett), at the centre-of-mass height, which is held at
+        # >= R/2 (ratio 4/3 for c = 1): the formula diverges at z = R/4.
+        zz = z if z > 0.5 * radius else 0.5 * radius
+        qge = radius / (4.0 * zz)
+        ratio = 1.0 / (1.0 - c_ge * qge * qge)
+        thrust *= ratio
+        tx *= ratio
+        ty *= ratio
+    else:
+        # Multirotor ground effect (Sanchez-Cuevas et al. 2017), per rotor at its own hub
+        # height z + (R r_i)_z: each rotor's thrust times its ratio.
+        d, diag, k_body = va[9], va[10], va[6]
+        a1 = w[0] * w[0] * _ground_ratio(z + r31 * px1 + r32 * py1, radius, c_ge, d, diag, k_body)
+        a2 = w[1] * w[1] * _ground_ratio(z + r31 * px2 + r32 * py2, radius, c_ge, d, diag, k_body)
+        a3 = w[2] * w[2] * _ground_ratio(z + r31 * px3 + r32 * py3, radius, c_ge, d, diag, k_body)
+        a4 = w[3] * w[3] * _ground_ratio(z + r31 * px4 + r32 * py4, radius, c_ge, d, diag, k_body)
+        thrust = b * (((a1 + a2) + a3) + a4)
+        tx = v[8] * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
+        ty = v[8] * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
+    # Air velocity in the body frame, R^T v_rel.
+    vbx = r11 * vrx + r21 * vry + r31 * vrz
+    vby = r12 * vrx + r22 * vry + r32 * vrz
+    vbz = r13 * vrx + r23 * vry + r33 * vrz
+    if va[7] == 0.0:
+        # Rotor drag: F_B = -(sum w) diag(kxy, kxy, kz) R^T v_rel, applied at the centre of mass.
+        ws = f[4]
+        bx = -ws * kxy * vbx
+        by = -ws * kxy * vby
+        bz = -ws * kz * vbz
+    else:
+        # RotorPy: each rotor's drag at its hub from its local airspeed (rotation included),
+        # with its moment about the centre of mass.
+        h1 = _rotor_drag_at_hub(w[0], px1, py1, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+        h2 = _rotor_drag_at_hub(w[1], px2, py2, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+        h3 = _rotor_drag_at_hub(w[2], px3, py3, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+        h4 = _rotor_drag_at_hub(w[3], px4, py4, vbx, vby, vbz, pr, qr, rr, kxy, kz)
+        bx = ((h1[0] + h2[0]) + h3[0]) + h4[0]
+        by = ((h1[1] + h2[1]) + h3[1]) + h4[1]
+        bz = ((h1[2] + h2[2]) + h3[2]) + h4[2]
+        tx += ((h1[3] + h2[3]) + h3[3]) + h4[3]
+        ty += ((h1[4] + h2[4]) + h3[4]) + h4[4]
+        tz += ((h1[5] + h2[5]) + h3[5]) + h4[5]
+    dfx = r11 * bx + r12 * by + r13 * bz
+    dfy = r21 * bx + r22 * by + r23 * bz
+    dfz = r31 * bx + r32 * by + r33 * bz
+    k_flap = va[8]
+    if k_flap != 0.0:
+        # RotorPy's blade-flapping moment -k_flap w_i (v_i x e_z) = -k_flap w_i (v_iy, -v_ix, 0).
+        sx = ((w[0] * (vbx - rr * py1) + w[1] * (vbx - rr * py2)) + w[2] * (vbx - rr * py3)) + w[3] * (vbx - rr * py4)
+        sy = ((w[0] * (vby + rr * px1) + w[1] * (vby + rr * px2)) + w[2] * (vby + rr * px3)) + w[3] * (vby + rr * px4)
+        tx -= k_flap * sy
+        ty += k_flap * sx
+    # Rotational air damping.
+    tx -= c_rot * pr
+    ty -= c_rot * qr
+    tz -= c_rot * rr
+    return thrust, tx, ty, tz, dfx, dfy, dfz
+
+
 @njit(cache=True, inline="always")
 def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, aero):
     """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
@@ -136,71 +215,11 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va,
     fy = -cd * vry
     fz = -cd * vrz
     if aero:
-        radius, c_ge, kxy, kz, c_rot = va[0], va[1], va[2], va[3], va[4]
-        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r12 = 2.0 * (qx * qy - qw * qz)
-        r21 = 2.0 * (qx * qy + qw * qz)
-        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r31 = 2.0 * (qx * qz - qw * qy)
-        r32 = 2.0 * (qy * qz + qw * qx)
-        px1, px2, px3, px4, py1, py2, py3, py4 = va[11], va[12], va[13], va[14], va[15], va[16], va[17], va[18]
-        if va[5] == 0.0:
-            # Ground effect (Cheeseman-Bennett), at the centre-of-mass height, which is held at
-            # >= R/2 (ratio 4/3 for c = 1): the formula diverges at z = R/4.
-            zz = z if z > 0.5 * radius else 0.5 * radius
-            qge = radius / (4.0 * zz)
-            ratio = 1.0 / (1.0 - c_ge * qge * qge)
-            thrust *= ratio
-            tx *= ratio
-            ty *= ratio
-        else:
-            # Multirotor ground effect (Sanchez-Cuevas et al. 2017), per rotor at its own hub
-            # height z + (R r_i)_z: each rotor's thrust times its ratio.
-            d, diag, k_body = va[9], va[10], va[6]
-            a1 = w[0] * w[0] * _ground_ratio(z + r31 * px1 + r32 * py1, radius, c_ge, d, diag, k_body)
-            a2 = w[1] * w[1] * _ground_ratio(z + r31 * px2 + r32 * py2, radius, c_ge, d, diag, k_body)
-            a3 = w[2] * w[2] * _ground_ratio(z + r31 * px3 + r32 * py3, radius, c_ge, d, diag, k_body)
-            a4 = w[3] * w[3] * _ground_ratio(z + r31 * px4 + r32 * py4, radius, c_ge, d, diag, k_body)
-            thrust = b * (((a1 + a2) + a3) + a4)
-            tx = v[8] * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
-            ty = v[8] * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
-        # Air velocity in the body frame, R^T v_rel.
-        vbx = r11 * vrx + r21 * vry + r31 * vrz
-        vby = r12 * vrx + r22 * vry + r32 * vrz
-        vbz = r13 * vrx + r23 * vry + r33 * vrz
-        if va[7] == 0.0:
-            # Rotor drag: F_B = -(sum w) diag(kxy, kxy, kz) R^T v_rel, applied at the centre of mass.
-            ws = f[4]
-            bx = -ws * kxy * vbx
-            by = -ws * kxy * vby
-            bz = -ws * kz * vbz
-        else:
-            # RotorPy: each rotor's drag at its hub from its local airspeed (rotation included),
-            # with its moment about the centre of mass.
-            h1 = _rotor_drag_at_hub(w[0], px1, py1, vbx, vby, vbz, pr, qr, rr, kxy, kz)
-            h2 = _rotor_drag_at_hub(w[1], px2, py2, vbx, vby, vbz, pr, qr, rr, kxy, kz)
-            h3 = _rotor_drag_at_hub(w[2], px3, py3, vbx, vby, vbz, pr, qr, rr, kxy, kz)
-            h4 = _rotor_drag_at_hub(w[3], px4, py4, vbx, vby, vbz, pr, qr, rr, kxy, kz)
-            bx = ((h1[0] + h2[0]) + h3[0]) + h4[0]
-            by = ((h1[1] + h2[1]) + h3[1]) + h4[1]
-            bz = ((h1[2] + h2[2]) + h3[2]) + h4[2]
-            tx += ((h1[3] + h2[3]) + h3[3]) + h4[3]
-            ty += ((h1[4] + h2[4]) + h3[4]) + h4[4]
-            tz += ((h1[5] + h2[5]) + h3[5]) + h4[5]
-        fx += r11 * bx + r12 * by + r13 * bz
-        fy += r21 * bx + r22 * by + r23 * bz
-        fz += r31 * bx + r32 * by + r33 * bz
-        k_flap = va[8]
-        if k_flap != 0.0:
-            # RotorPy's blade-flapping moment -k_flap w_i (v_i x e_z) = -k_flap w_i (v_iy, -v_ix, 0).
-            sx = ((w[0] * (vbx - rr * py1) + w[1] * (vbx - rr * py2)) + w[2] * (vbx - rr * py3)) + w[3] * (vbx - rr * py4)
-            sy = ((w[0] * (vby + rr * px1) + w[1] * (vby + rr * px2)) + w[2] * (vby + rr * px3)) + w[3] * (vby + rr * px4)
-            tx -= k_flap * sy
-            ty += k_flap * sx
-        # Rotational air damping.
-        tx -= c_rot * pr
-        ty -= c_rot * qr
-        tz -= c_rot * rr
+        thrust, tx, ty, tz, dfx, dfy, dfz = _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty,
+                                                        tz, f, w, v, va)
+        fx += dfx
+        fy += dfy
+        fz += dfz
     return (
         vx,
         vy,
