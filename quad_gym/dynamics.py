@@ -24,6 +24,18 @@ Equations (paper section II, written z-up, see the conventions for why):
   the motor, not a clip of the user's action. Rotor gyroscopic and blade-flapping
   effects are neglected, as in the paper.
 
+Optional rotor extras (off unless the vehicle sets them; see ``quad_gym.vehicle.Vehicle``):
+
+* per-rotor scales ``s_i``: ``T_i = b s_i w_i^2`` and reaction torque ``k s_i w_i^2``;
+* centre-of-mass offset ``c``: thrust moments ``sum_i (r_i - c) x (0, 0, T_i)``, i.e.
+  ``tau_x -= c_y T``, ``tau_y += c_x T`` (``c_z`` has no moment arm for thrusts along body z);
+* rotor-acceleration limit ``a``: ``w' = clip((w_cmd - w) / tau_m, -a, a)``, solved exactly
+  like the lag: a ramp ``w_0 +- a s`` until ``|w_cmd - w| = tau_m a`` (at
+  ``s_1 = |w_cmd - w_0| / a - tau_m``), then ``w_cmd -+ tau_m a exp(-(s - s_1) / tau_m)``.
+
+They run in the same compiled variant as the optional aerodynamics (the block-level
+``aero`` flag), so the default path's arithmetic is the code that never had either.
+
 Optional aerodynamics (off unless the vehicle's coefficients are non-zero; sources in
 ``quad_gym.vehicle``), added to the forces and torques above:
 
@@ -49,9 +61,9 @@ import numpy as np
 from numba import njit
 
 from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
-from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K,
-                      P_MASS, P_MOTOR_TAU, P_MOTOR_TAU_DOWN, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z,
-                      P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
+from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_COM, P_DRAG_LIN, P_DRAG_QUAD, P_G, P_GROUND_EFFECT, P_JX, P_JY, P_JZ,
+                      P_K, P_MASS, P_MOTOR_ACCEL_MAX, P_MOTOR_TAU, P_MOTOR_TAU_DOWN, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING,
+                      P_ROTOR_B_SCALE, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
 
 __all__ = [
     "S",
@@ -82,7 +94,7 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, wind, v, va, ae
 
     Scalar in, tuple out, so that the same code serves one vehicle (:func:`_advance_one`)
     and a SIMD block of vehicles (:func:`advance_block`). ``z``: height (ground effect
-    only); ``f``: (sum w^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`;
+    only); ``f``: (sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`;
     ``wind``: (3,) tuple; ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the
     aerodynamics tuple (rotor radius, ground effect, rotor drag xy, z, rotational
     damping); ``aero``: False skips the optional aerodynamics (callers pass a constant,
@@ -163,28 +175,69 @@ def _motor_decay(s, tau_m):
 
 
 @njit(cache=True, inline="always")
-def _rotor_forces(w0, wc, e, v):
-    """(sum w^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``wc + (w0 - wc) e_i`` (exact
-    motor lag, ``e`` the 4-tuple of per-rotor decays from :func:`_motor_decay`).
+def _lag_speeds(w0, wc, e):
+    """Rotor speeds ``wc + (w0 - wc) e_i`` of the exact motor lag (``e``: the 4-tuple of
+    per-rotor decays from :func:`_motor_decay`)."""
+    return (wc[0] + (w0[0] - wc[0]) * e[0], wc[1] + (w0[1] - wc[1]) * e[1], wc[2] + (w0[2] - wc[2]) * e[2],
+            wc[3] + (w0[3] - wc[3]) * e[3])
+
+
+@njit(cache=True, inline="always")
+def _limited_speed(w0, wc, e, s, up, vr):
+    """One rotor's speed ``s`` into the substep under the lag with ``|w'| <= a`` (exact).
+
+    ``e``: the lag's decay at ``s``; ``up``: the rotor spins up; ``vr``: the rotor-extras tuple
+    (:func:`_rotor_extras`). The ramp lasts ``s1 = |wc - w0| / a - tau``; with ``s1 <= 0``
+    (no limit: ``1/a`` stored as 0, or a step the lag takes below the limit) it is the lag
+    itself, bit for bit."""
+    lag = wc + (w0 - wc) * e
+    tau, inv_tau = (vr[8], vr[9]) if up else (vr[10], vr[11])
+    d = wc - w0
+    s1 = abs(d) * vr[7] - tau
+    rate = vr[6] if d >= 0.0 else -vr[6]
+    ramp = w0 + rate * s
+    # min(): the tail is also computed (not used) on the ramp, where its exponent is > 0.
+    tail = wc - rate * tau * math.exp(min(s1 - s, 0.0) * inv_tau)
+    return lag if s1 <= 0.0 else (ramp if s <= s1 else tail)
+
+
+@njit(cache=True, inline="always")
+def _limited_speeds(w0, wc, e, s, up, vr):
+    """:func:`_limited_speed` for the four rotors (``up``: 4-tuple of directions)."""
+    return (_limited_speed(w0[0], wc[0], e[0], s, up[0], vr), _limited_speed(w0[1], wc[1], e[1], s, up[1], vr),
+            _limited_speed(w0[2], wc[2], e[2], s, up[2], vr), _limited_speed(w0[3], wc[3], e[3], s, up[3], vr))
+
+
+@njit(cache=True, inline="always")
+def _rotor_forces(w, v, vr, extras):
+    """(sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``w`` (4-tuple).
 
     The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
     any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
-    +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc."""
-    w1 = wc[0] + (w0[0] - wc[0]) * e[0]
-    w2 = wc[1] + (w0[1] - wc[1]) * e[1]
-    w3 = wc[2] + (w0[2] - wc[2]) * e[2]
-    w4 = wc[3] + (w0[3] - wc[3]) * e[3]
+    +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc. ``extras``
+    (a constant, see :func:`_rb_derivative`'s ``aero``) adds the rotor scales ``s_i`` and the
+    centre-of-mass offset of ``vr`` (:func:`_rotor_extras`); without it ``s_i = 1``."""
+    w1, w2, w3, w4 = w
     a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    if extras:
+        a1, a2, a3, a4 = a1 * vr[0], a2 * vr[1], a3 * vr[2], a4 * vr[3]
     db, k = v[8], v[9]
     tx = db * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
     ty = db * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
     tz = k * (((v[18] * a1 + v[19] * a2) + v[20] * a3) + v[21] * a4)
-    return a1 + a2 + a3 + a4, tx, ty, tz, w1 + w2 + w3 + w4
+    total = a1 + a2 + a3 + a4
+    if extras:
+        # Thrust moment of the offset: (r_i - c) x T_i e_z = r_i x T_i e_z - (c_y T, -c_x T, 0).
+        tx -= vr[4] * total
+        ty -= vr[5] * total
+    return total, tx, ty, tz, w1 + w2 + w3 + w4
 
 
-#: Length of the vehicle tuple of :func:`_vehicle` and the aero tuple of :func:`_aero`.
+#: Length of the vehicle tuple of :func:`_vehicle`, the aero tuple of :func:`_aero` and the
+#: rotor-extras tuple of :func:`_rotor_extras`.
 _VEH = 22
 _AER = 5
+_ROT = 12
 
 
 @njit(cache=True, inline="always")
@@ -211,14 +264,39 @@ def _has_aero(p):
 
 
 @njit(cache=True, inline="always")
-def _rk4_substep(x, wc, e, wind, v, va, h, aero):
+def _rotor_extras(p):
+    """(s_1..s_4, b c_y, -b c_x, a_max, 1/a_max, tau_up, 1/tau_up, tau_down, 1/tau_down),
+    each inverse 0 where its value is 0 (no limit; ideal motors). ``+ 0.0`` and ``0.0 -``
+    make a zero offset +0.0, so that subtracting its moment is exact, even of a -0.0."""
+    b, a = p[P_B], p[P_MOTOR_ACCEL_MAX]
+    tau_u, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
+    return (p[P_ROTOR_B_SCALE], p[P_ROTOR_B_SCALE + 1], p[P_ROTOR_B_SCALE + 2], p[P_ROTOR_B_SCALE + 3],
+            b * p[P_COM + 1] + 0.0, 0.0 - b * p[P_COM], a, 1.0 / a if a > 0.0 else 0.0,
+            tau_u, 1.0 / tau_u if tau_u > 0.0 else 0.0, tau_d, 1.0 / tau_d if tau_d > 0.0 else 0.0)
+
+
+@njit(cache=True, inline="always")
+def _has_rotor_extras(p):
+    return p[P_ROTOR_B_SCALE] != 1.0 or p[P_ROTOR_B_SCALE + 1] != 1.0 or p[P_ROTOR_B_SCALE + 2] != 1.0 \
+        or p[P_ROTOR_B_SCALE + 3] != 1.0 or p[P_COM] != 0.0 or p[P_COM + 1] != 0.0 or p[P_MOTOR_ACCEL_MAX] != 0.0
+
+
+@njit(cache=True, inline="always")
+def _has_options(p):
+    """Whether vehicle ``p`` needs the compiled variant with the optional physics."""
+    return _has_aero(p) or _has_rotor_extras(p)
+
+
+@njit(cache=True, inline="always")
+def _rk4_substep(x, wc, e, wind, v, va, vr, h, aero):
     """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
 
     ``wc``: saturated rotor commands (4-tuple); ``e``: the motor decays at 0, h/2 and h
     (:func:`_motor_decay`) of spin-up, then the same three of spin-down; ``wind``, ``v``,
-    ``va``, ``aero``: see :func:`_rb_derivative`. Each rotor takes the decays of its direction:
+    ``va``, ``aero``: see :func:`_rb_derivative` (``aero`` also switches on the rotor extras
+    ``vr`` of :func:`_rotor_extras`). Each rotor takes the decays of its direction:
     with the command constant over the substep it approaches it without crossing, so the
-    direction at the start holds throughout and the lag stays exact.
+    direction at the start holds throughout and the lag (and the acceleration limit) stays exact.
     Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
     vectorises.
     """
@@ -228,12 +306,21 @@ def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     ea = (e[0] if u1 else e[3], e[0] if u2 else e[3], e[0] if u3 else e[3], e[0] if u4 else e[3])
     eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
     ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
-    f = _rotor_forces(w0, wc, ea, v)
+    if aero:
+        up = (u1, u2, u3, u4)
+        wa = _limited_speeds(w0, wc, ea, 0.0, up, vr)
+        wb = _limited_speeds(w0, wc, eb, hh, up, vr)
+        wd = _limited_speeds(w0, wc, ec, h, up, vr)
+    else:
+        wa = _lag_speeds(w0, wc, ea)
+        wb = _lag_speeds(w0, wc, eb)
+        wd = _lag_speeds(w0, wc, ec)
+    f = _rotor_forces(wa, v, vr, aero)
     k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v, va, aero)
-    f = _rotor_forces(w0, wc, eb, v)
+    f = _rotor_forces(wb, v, vr, aero)
     k2 = _stage(x, k1, hh, f, wind, v, va, aero)
     k3 = _stage(x, k2, hh, f, wind, v, va, aero)
-    f = _rotor_forces(w0, wc, ec, v)
+    f = _rotor_forces(wd, v, vr, aero)
     k4 = _stage(x, k3, h, f, wind, v, va, aero)
     h6 = h / 6.0
     y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
@@ -249,11 +336,8 @@ def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     y10 = x[10] + h6 * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
     y11 = x[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
     y12 = x[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
-    # Motors: exact solution of the first-order lag.
-    m1 = wc[0] + (w0[0] - wc[0]) * ec[0]
-    m2 = wc[1] + (w0[1] - wc[1]) * ec[1]
-    m3 = wc[2] + (w0[2] - wc[2]) * ec[2]
-    m4 = wc[3] + (w0[3] - wc[3]) * ec[3]
+    # Motors: exact solution of the first-order lag (and the acceleration limit).
+    m1, m2, m3, m4 = wd
     # Keep the quaternion on the unit sphere.
     n = math.sqrt(y6 * y6 + y7 * y7 + y8 * y8 + y9 * y9)
     y6 /= n
@@ -288,15 +372,16 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     w = (wind[0], wind[1], wind[2])
     v = _vehicle(p)
     va = _aero(p)
+    vr = _rotor_extras(p)
     s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15], x[16])
     contact = False
-    if _has_aero(p):
+    if _has_options(p):
         for _ in range(substeps):
-            s, c = _rk4_substep(s, wc, e, w, v, va, dt, True)
+            s, c = _rk4_substep(s, wc, e, w, v, va, vr, dt, True)
             contact |= c
     else:
         for _ in range(substeps):
-            s, c = _rk4_substep(s, wc, e, w, v, va, dt, False)
+            s, c = _rk4_substep(s, wc, e, w, v, va, vr, dt, False)
             contact |= c
     for j in range(STATE_SIZE):
         x[j] = s[j]
@@ -304,14 +389,16 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
 
 
 #: Vehicles per SIMD block of :func:`advance_block`, and the rows of its buffer (state,
-#: saturated commands, wind, vehicle tuple, aero tuple, motor decays), one column per vehicle.
+#: saturated commands, wind, vehicle tuple, aero tuple, motor decays, rotor extras), one
+#: column per vehicle.
 BLOCK = 16
 _B_WC = 17
 _B_WIND = 21
 _B_VEH = 24
 _B_AERO = _B_VEH + _VEH
 _B_DECAY = _B_AERO + _AER
-_B_AIRBORNE = _B_DECAY + 6  # 1.0 once the vehicle has been above the airborne height
+_B_ROT = _B_DECAY + 6
+_B_AIRBORNE = _B_ROT + _ROT  # 1.0 once the vehicle has been above the airborne height
 _B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any substep
 _BLOCK_ROWS = _B_CRASH + 1
 
@@ -335,7 +422,10 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
             va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i])
             o = _B_DECAY
             e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
-            y, contact = _rk4_substep(x, wc, e, w, v, va, dt, aero)
+            o = _B_ROT
+            vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
+                  buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+            y, contact = _rk4_substep(x, wc, e, w, v, va, vr, dt, aero)
             up = buf[_B_AIRBORNE, i]
             buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
             buf[_B_AIRBORNE, i] = 1.0 if y[2] > airborne_height else up
@@ -346,9 +436,9 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
 
 @njit(cache=True, inline="always")
 def _load_block(buf, state, params, start, count, wind, dt, airborne):
-    """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle and aero
-    tuples, motor decays, take-off flag) into the block buffer; True if any of them has
-    optional aerodynamics. The rotor commands are loaded by :func:`_saturate_command`."""
+    """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle, aero and
+    rotor-extras tuples, motor decays, take-off flag) into the block buffer; True if any of
+    them has optional aerodynamics or rotor extras. The rotor commands are loaded by :func:`_saturate_command`."""
     aero = False
     for i in range(count):
         n = start + i
@@ -363,7 +453,10 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         va = _aero(p)
         for j in range(_AER):
             buf[_B_AERO + j, i] = va[j]
-        aero |= _has_aero(p)
+        vr = _rotor_extras(p)
+        for j in range(_ROT):
+            buf[_B_ROT + j, i] = vr[j]
+        aero |= _has_options(p)
         tau_m, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
         buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
         buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
@@ -400,7 +493,7 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborn
     """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
     bit for bit, a block at a time: the block is transposed into a buffer of constant
     shape so that the loop over its vehicles compiles to SIMD code (several times faster).
-    A block without optional aerodynamics runs the code compiled without them.
+    A block without optional aerodynamics or rotor extras runs the code compiled without them.
     ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
     Ground contact is checked at every substep: ``airborne`` (N,) bool becomes True once a
     vehicle is above ``airborne_height`` (m) and ``crashed[i]`` (>= count,) says whether
@@ -463,9 +556,10 @@ def simulate(state, omega_cmd, wind, params, dt, substeps, contact):
 @njit(cache=True)
 def _derivative_kernel(x, omega, wind, p, out):
     v = _vehicle(p)
-    f = _rotor_forces((omega[0], omega[1], omega[2], omega[3]), (omega[0], omega[1], omega[2], omega[3]), (0.0, 0.0, 0.0, 0.0), v)
+    opt = _has_options(p)
+    f = _rotor_forces((omega[0], omega[1], omega[2], omega[3]), v, _rotor_extras(p), opt)
     d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f,
-                       (wind[0], wind[1], wind[2]), v, _aero(p), _has_aero(p))
+                       (wind[0], wind[1], wind[2]), v, _aero(p), opt)
     for j in range(13):
         out[j] = d[j]
 
@@ -553,4 +647,4 @@ def make_state(position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), euler=(0.0, 0
     return x
 
 
-assert NUM_PARAMS == 47
+assert NUM_PARAMS == 55

@@ -32,6 +32,13 @@ nothing, so a ``randomize`` dict (or ``Randomization``) that asks for one is a
 ``ValueError`` saying so; the presets and the float shorthand are relative changes of
 whatever their parameters are and leave a zero nominal at 0 (e.g. the Crazyflie's
 ``drag_quad``).
+
+Per-rotor and vector fields: ``rotor_b_scale`` (nominal 1, relative or absolute) and
+``com_offset`` (nominal 0: absolute, m) give every column the same range and draw each
+independently, e.g. ``{"rotor_b_scale": ("abs", 0.95, 1.05), "com_offset": ("abs", -0.002,
+0.002)}`` (a +-5 % spread per rotor, a +-2 mm offset per axis); their columns
+(``rotor_b_scale1``..``4``, ``com_x``, ``com_y``, ``com_z``) can be given one by one
+instead. ``motor_accel_max`` (rad/s^2, nominal 0 = no limit) takes an absolute range.
 """
 
 from __future__ import annotations
@@ -46,13 +53,13 @@ import numpy as np
 
 from .presets import resolve_preset
 
-from .vehicle import PARAM_NAMES, Vehicle
+from .vehicle import _ROTOR_EXTRAS, COLUMN_GROUPS, PARAM_NAMES, Vehicle, replace_columns
 
 __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RANDOMIZABLE"]
 
 # Parameters that may be perturbed (rotor limits and g are design constants, not errors).
 RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau",
-                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping", "motor_tau_down")
+                "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping", "motor_tau_down") + _ROTOR_EXTRAS
 _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
@@ -88,9 +95,10 @@ class Randomization:
         if self.zero_nominal not in ("error", "keep"):
             raise ValueError(f"Randomization.zero_nominal must be 'error' or 'keep', got {self.zero_nominal!r}")
         clean = {}
-        for name, rng in dict(self.ranges).items():
+        for name, rng in _expand_groups(dict(self.ranges)).items():
             if name not in RANDOMIZABLE:
-                raise ValueError(f"randomize: unknown parameter {name!r}; allowed: {list(RANDOMIZABLE)}")
+                raise ValueError(f"randomize: unknown parameter {name!r}; allowed: "
+                                 f"{list(RANDOMIZABLE) + list(COLUMN_GROUPS)}")
             if isinstance(rng, (tuple, list)) and len(rng) == 3 and rng[0] == ABSOLUTE:
                 lo, hi = rng[1], rng[2]
                 if not (_is_number(lo) and _is_number(hi) and math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
@@ -162,7 +170,7 @@ class Randomization:
         changes = {name: (v if kind == ABSOLUTE else _nominal(nominal, name) * (1.0 + v))
                    for name, (kind, v) in self.draws(rng).items()}
         try:
-            return nominal.replace(**changes) if changes else nominal
+            return replace_columns(nominal, changes)
         except ValueError as e:
             raise ValueError(f"randomize: the perturbed plant is not a valid vehicle: {e}") from None
 
@@ -200,7 +208,7 @@ class Randomization:
 
         def plant(us):
             changes = {n: (u if ab else _nominal(nominal, n) * (1.0 + u)) for n, u, ab in zip(names, us, absolute)}
-            return nominal.replace(**changes).replace(**overrides)
+            return replace_columns(nominal, changes).replace(**overrides)
 
         for corner in itertools.product(*ends):
             try:
@@ -227,6 +235,19 @@ class Randomization:
                     f"randomize: the ranges of {culprits} can draw a plant that is not a valid vehicle "
                     f"(at {at}{extra}: {e}); narrow them"
                 ) from None
+
+
+def _expand_groups(ranges: dict) -> dict:
+    """A tuple field's key (``COLUMN_GROUPS``: ``rotor_b_scale``, ``com_offset``) becomes the
+    same range on each of its columns, each drawn independently."""
+    out = {}
+    for name, rng in ranges.items():
+        for column in COLUMN_GROUPS.get(name, (name,)):
+            if column in out:
+                raise ValueError(f"randomize: {column!r} is given twice (once through {name!r}); give either "
+                                 f"the field or its columns {list(COLUMN_GROUPS.get(name, ()))}")
+            out[column] = rng
+    return out
 
 
 def _fixed(names, u):

@@ -55,6 +55,12 @@ X-4 Flyer choices the paper does not give, documented:
   (``None``: the same as ``motor_tau``). The kernel integrates it exactly: over a substep the
   command is constant, so the rotor approaches it monotonically and never changes direction.
   0 = ideal motors: the paper's assumption, and the X-4 Flyer's default.
+  ``motor_accel_max`` (rad/s^2, 0 = none) bounds ``|dw/dt|`` on top of the lag (exact too).
+
+Rotor extras (all off by default; see :class:`Vehicle`): ``rotor_b_scale`` (per-rotor thrust
+and drag-torque scale), ``com_offset`` (centre of mass off the rotors' centre, m) and
+``motor_accel_max``. The controllers keep the nominal allocation, so a spread or an offset
+leaves a trim torque; :attr:`Vehicle.trim_omegas` are the plant's own hover speeds.
 
 Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dynamics`):
 
@@ -87,7 +93,7 @@ from .presets import resolve_preset
 
 __all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
            "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
-           "make_vehicle", "vehicle_to_json", "with_aero", "with_motor_lag", "allocation", "vehicle_sources"]
+           "make_vehicle", "vehicle_to_json", "replace_columns", "COLUMN_GROUPS", "with_aero", "with_motor_lag", "allocation", "vehicle_sources"]
 
 NUM_ROTORS = 4
 
@@ -107,8 +113,13 @@ _SCALARS = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", 
 _GEOMETRY = tuple(f"rotor_x{i + 1}" for i in range(4)) + tuple(f"rotor_y{i + 1}" for i in range(4)) \
     + tuple(f"spin{i + 1}" for i in range(4))
 _AERO = ("rotor_radius", "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping")
-_MOTOR = ("motor_tau_down",)  # last, so that every older column keeps its index
-PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO + _MOTOR
+_MOTOR = ("motor_tau_down",)  # after the older columns, so that each keeps its index
+#: What a real rotor set has that the nominal model lacks (all off by default): the per-rotor
+#: thrust-coefficient scales, the centre-of-mass offset, the rotor-acceleration limit.
+_ROTOR_EXTRAS = tuple(f"rotor_b_scale{i + 1}" for i in range(4)) + ("com_x", "com_y", "com_z", "motor_accel_max")
+PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO + _MOTOR + _ROTOR_EXTRAS
+#: The tuple fields of the rotor extras and their columns (see :func:`replace_columns`).
+COLUMN_GROUPS = {"rotor_b_scale": _ROTOR_EXTRAS[:4], "com_offset": _ROTOR_EXTRAS[4:7]}
 NUM_FIELDS = len(PARAM_NAMES)
 #: Derived columns: the allocation (see :func:`allocation`): squared rotor speeds
 #: ``w_i^2 = t_i T/(4b) + x_i tau_x/(2 arm b) + y_i tau_y/(2 arm b) + z_i tau_z/(4k)``.
@@ -124,7 +135,10 @@ P_ROTOR_Y = 17  # 17-20: rotor y positions / arm
 P_SPIN = 21  # 21-24: spin directions
 P_ROTOR_RADIUS, P_GROUND_EFFECT, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROT_DAMPING = range(25, 30)
 P_MOTOR_TAU_DOWN = 30  # the spin-down time constant (motor_tau, when the vehicle gives None)
-P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = 31, 35, 39, 43  # 4 columns each
+P_ROTOR_B_SCALE = PARAM_NAMES.index("rotor_b_scale1")  # 4 columns: per-rotor thrust-coefficient scales
+P_COM = PARAM_NAMES.index("com_x")  # 3 columns: centre-of-mass offset (x, y, z), m
+P_MOTOR_ACCEL_MAX = PARAM_NAMES.index("motor_accel_max")
+P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = (NUM_FIELDS + 4 * i for i in range(4))  # 4 columns each
 
 
 class P:
@@ -137,6 +151,9 @@ class P:
     SPIN = slice(P_SPIN, P_SPIN + 4)
     ROTOR_RADIUS, GROUND_EFFECT, ROTOR_DRAG_XY, ROTOR_DRAG_Z, ROT_DAMPING = range(25, 30)
     MOTOR_TAU_DOWN = P_MOTOR_TAU_DOWN
+    ROTOR_B_SCALE = slice(P_ROTOR_B_SCALE, P_ROTOR_B_SCALE + 4)
+    COM = slice(P_COM, P_COM + 3)
+    MOTOR_ACCEL_MAX = P_MOTOR_ACCEL_MAX
 
 
 def _exact_inverse(m):
@@ -192,6 +209,30 @@ class Vehicle:
     Construct with keyword arguments to change any parameter, e.g.
     ``Vehicle(mass=4.4)`` or ``X4_FLYER.replace(motor_tau=0.03)``. Every value is
     checked; an out-of-range value raises ``ValueError`` naming the parameter.
+
+    What a real vehicle has that the nominal model lacks (each off by default, and off is
+    bit for bit the model without it; the controllers keep the nominal allocation, so each
+    leaves the trim torque a real airframe has):
+
+    * ``rotor_b_scale`` (4 numbers > 0, 1 = nominal): per-rotor thrust-coefficient scale
+      ``s_i``, rotor ``i`` gives ``T_i = b s_i w_i^2`` (prop and motor spread, wear). Its
+      reaction torque scales alike, ``k s_i w_i^2``: the torque-to-thrust ratio ``k / b``
+      is a property of the blade shape, and a rotor whose speed-to-thrust map is off (a
+      weaker motor or ESC calibration, a slightly different prop) moves thrust and drag
+      torque together.
+    * ``com_offset`` (m, body frame, ``(cx, cy, cz)``, ``|c| < arm``): the centre of mass
+      relative to the geometric centre of the rotors. The thrust moments are
+      ``sum_i (r_i - c) x (0, 0, T_i)``, i.e. ``tau_x -= cy T``, ``tau_y += cx T``. ``cz``
+      changes nothing in this model: every thrust is along body z, parallel to the
+      offset's z component, so ``(0, 0, cz) x (0, 0, T_i) = 0`` (only in-plane forces at
+      the rotors would act through it). The state is the centre of mass's, and ``Jx, Jy,
+      Jz`` are about it.
+    * ``motor_accel_max`` (rad/s^2, 0 = no limit): the rotors follow the first-order lag
+      but ``|dw/dt|`` never exceeds it (a current-limited ESC). Integrated exactly: with
+      the command constant over a substep the rotor ramps at the limit until
+      ``|w_cmd - w| = tau a_max``, then follows the exponential; ``tau = 0`` with a limit
+      is a pure ramp. None of the presets' sources (Förster 2015, RotorS) gives one, so
+      it is 0 in every preset.
     """
 
     mass: float = 4.0  # kg, Table I
@@ -215,13 +256,16 @@ class Vehicle:
     rotor_drag_z: float = 0.0  # kg/rad, rotor drag along the rotor axis (0 = off)
     rot_damping: float = 0.0  # N m s/rad, rotational air damping (0 = off)
     motor_tau_down: float | None = None  # s, spin-down time constant (None: motor_tau)
+    rotor_b_scale: tuple = (1.0, 1.0, 1.0, 1.0)  # per-rotor thrust (and drag torque) scale s_i
+    com_offset: tuple = (0.0, 0.0, 0.0)  # m, body frame: centre of mass - centre of the rotors
+    motor_accel_max: float = 0.0  # rad/s^2, rotor acceleration limit (0 = none)
 
     def __post_init__(self) -> None:
         for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g", "rotor_radius"):
             if _number(name, getattr(self, name)) <= 0:
                 raise ValueError(f"Vehicle.{name} must be a finite number > 0, got {getattr(self, name)!r}")
         for name in ("drag_lin", "drag_quad", "motor_tau", "omega_min", "rotor_drag_xy", "rotor_drag_z",
-                     "rot_damping", "ground_effect"):
+                     "rot_damping", "ground_effect", "motor_accel_max"):
             if _number(name, getattr(self, name)) < 0:
                 raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         if self.motor_tau_down is not None and _number("motor_tau_down", self.motor_tau_down) < 0:
@@ -256,9 +300,38 @@ class Vehicle:
                 f"Vehicle cannot hover: hover rotor speed {min(self.hover_omegas):.1f} rad/s is not above "
                 f"omega_min={self.omega_min} rad/s"
             )
+        self._check_rotor_extras()
         # The triangle inequality J_i + J_j >= J_k of a rigid body is deliberately not
         # enforced: the X-4 Flyer is nearly flat (Jx + Jy = 1.10 Jz), so independent
         # +-15 % inertia errors can cross it, and Euler's equations do not need it.
+
+    def _check_rotor_extras(self) -> None:
+        scales = self._geometry("rotor_b_scale", self.rotor_b_scale, 0)
+        object.__setattr__(self, "rotor_b_scale", scales)
+        if any(s <= 0.0 for s in scales):
+            raise ValueError(f"Vehicle.rotor_b_scale entries must be finite numbers > 0 (1 = nominal thrust), "
+                             f"got {scales!r}")
+        try:
+            com = tuple(_number("com_offset", c) for c in self.com_offset)
+        except TypeError:
+            com = ()
+        if len(com) != 3:
+            raise ValueError(f"Vehicle.com_offset must be 3 finite numbers (cx, cy, cz) in m, got {self.com_offset!r}")
+        object.__setattr__(self, "com_offset", com)
+        if math.sqrt(com[0] ** 2 + com[1] ** 2 + com[2] ** 2) >= self.arm:
+            raise ValueError(f"Vehicle.com_offset must lie within the arm (|com_offset| < arm = {self.arm} m), "
+                             f"got {com!r}")
+        if scales == (1.0, 1.0, 1.0, 1.0) and com[:2] == (0.0, 0.0):
+            return  # the nominal trim, checked above
+        trim = self.trim_thrusts
+        if min(trim) <= 0.0:
+            raise ValueError(f"Vehicle cannot hover: with com_offset={com!r} rotor {trim.index(min(trim)) + 1} would "
+                             f"need a non-positive thrust to hold the weight without torque")
+        for i, w in enumerate(self.trim_omegas):
+            if not self.omega_min < w < self.omega_max:
+                raise ValueError(
+                    f"Vehicle cannot hover: with rotor_b_scale={scales!r}, com_offset={com!r} rotor {i + 1} needs "
+                    f"{w:.1f} rad/s to trim, outside ({self.omega_min}, {self.omega_max}) rad/s")
 
     @staticmethod
     def _geometry(name, value, width):
@@ -283,12 +356,16 @@ class Vehicle:
         return tuple(out)
 
     def __getattr__(self, name):
-        # The flattened geometry columns of PARAM_NAMES read like fields (rotor_x1, spin3...).
+        # The flattened columns of PARAM_NAMES read like fields (rotor_x1, spin3, rotor_b_scale2, com_x...).
         if name in _GEOMETRY:
             i = int(name[-1]) - 1
             if name.startswith("spin"):
                 return self.rotor_spin[i]
             return self.rotor_xy[i][0 if name.startswith("rotor_x") else 1]
+        if name in _ROTOR_EXTRAS and name != "motor_accel_max":
+            if name.startswith("com_"):
+                return self.com_offset["xyz".index(name[-1])]
+            return self.rotor_b_scale[int(name[-1]) - 1]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     # Derived quantities -------------------------------------------------
@@ -302,6 +379,30 @@ class Vehicle:
         """Per-rotor hover speeds (equal for a symmetric layout): the weight, no torque."""
         base = self.mass * self.g / (4.0 * self.b)
         return tuple(math.sqrt(base * t) for t in allocation(self.rotor_xy, self.rotor_spin)[0])
+
+    @property
+    def trim_thrusts(self) -> tuple:
+        """Per-rotor thrusts (N) that hold the weight with no torque about the centre of mass:
+        ``T_i = m g (t_i / 4 + (ax_i cy - ay_i cx) / (2 arm))`` with the allocation columns
+        ``t, ax, ay`` (:func:`allocation`); the yaw row needs none, as every rotor's drag
+        torque is ``k / b`` times its thrust whatever its scale."""
+        t, ax, ay, _ = allocation(self.rotor_xy, self.rotor_spin)
+        cx, cy = self.com_offset[0], self.com_offset[1]
+        w = self.mass * self.g
+        return tuple(w * (t[i] / 4.0 + (ax[i] * cy - ay[i] * cx) / (2.0 * self.arm)) for i in range(4))
+
+    @property
+    def trim_omegas(self) -> tuple:
+        """Per-rotor speeds (rad/s) giving :attr:`trim_thrusts` with the rotor scales: the
+        plant's own hover, which the controllers' nominal allocation does not know."""
+        return tuple(math.sqrt(f / (self.b * s)) for f, s in zip(self.trim_thrusts, self.rotor_b_scale))
+
+    @property
+    def has_rotor_extras(self) -> bool:
+        """Whether the physics has a rotor spread, an offset that moves the thrust moments,
+        or an acceleration limit (``cz`` alone changes nothing)."""
+        return (self.rotor_b_scale != (1.0, 1.0, 1.0, 1.0) or self.com_offset[:2] != (0.0, 0.0)
+                or self.motor_accel_max != 0.0)
 
     @property
     def spin_down_tau(self) -> float:
@@ -346,6 +447,7 @@ class Vehicle:
         values += [p[0] for p in xy] + [p[1] for p in xy] + list(self.rotor_spin)
         values += [float(getattr(self, n)) for n in _AERO]
         values.append(self.spin_down_tau)
+        values += list(self.rotor_b_scale) + list(self.com_offset) + [float(self.motor_accel_max)]
         for col in allocation(self.rotor_xy, self.rotor_spin):
             values += list(col)
         return np.array(values, dtype=np.float64)
@@ -361,6 +463,9 @@ class Vehicle:
         d["rotor_spin"] = tuple(float(s) for s in values[P_SPIN:P_SPIN + 4])
         down = float(values[P_MOTOR_TAU_DOWN])
         d["motor_tau_down"] = None if down == d["motor_tau"] else down
+        d["rotor_b_scale"] = tuple(float(s) for s in values[P_ROTOR_B_SCALE:P_ROTOR_B_SCALE + 4])
+        d["com_offset"] = tuple(float(c) for c in values[P_COM:P_COM + 3])
+        d["motor_accel_max"] = float(values[P_MOTOR_ACCEL_MAX])
         return cls(**d)
 
     def as_dict(self) -> dict:
@@ -451,7 +556,8 @@ _PRESET_SOURCES = {
         "drag_lin, the full model in with_aero(). Bitcraze firmware (platform_defaults_cf2.h, "
         "power_distribution_quadrotor.c): arm 0.046 m, motors M1 front-right, M2 back-right, M3 back-left, "
         "M4 front-left, M1 and M3 counter-clockwise. Rotor radius 0.0231348 m: gym-pybullet-drones cf2x.urdf. "
-        "omega_min 0: brushed motors stop."
+        "omega_min 0: brushed motors stop. No rotor-acceleration limit in Förster's model (a first-order "
+        "lag only): motor_accel_max 0."
     ),
     "hummingbird": (
         "RotorS (ethz-asl/rotors_simulator, hummingbird.xacro; Furrer et al., 'RotorS - a modular Gazebo "
@@ -460,7 +566,7 @@ _PRESET_SOURCES = {
         "rad/s (thrust-to-weight 3.60), time_constant_up 0.0125 s and time_constant_down 0.025 s, rotor "
         "radius 0.1 m, rotor_drag_coefficient 8.06428e-5 kg/rad (in-plane rotor drag, linearised at hover "
         "in drag_lin, the full model in with_aero()). Plus frame: rotors front (cw), left (ccw), back (cw), "
-        "right (ccw)."
+        "right (ccw). RotorS's motor model is the first-order lag with no acceleration limit: motor_accel_max 0."
     ),
 }
 
@@ -541,6 +647,16 @@ def with_aero(vehicle: str | Vehicle) -> Vehicle:
         raise ValueError(f"with_aero: expected a preset name {sorted(_PRESET_AERO)} or a quad_gym.Vehicle, "
                          f"got {vehicle!r}")
     return make_vehicle(vehicle).replace(**_PRESET_AERO[vehicle])
+
+
+def replace_columns(vehicle: Vehicle, changes: dict) -> Vehicle:
+    """``vehicle.replace`` with ``changes`` keyed by ``PARAM_NAMES`` columns: the columns of a
+    tuple field (``COLUMN_GROUPS``, e.g. ``rotor_b_scale2``, ``com_x``) go into that field."""
+    changes = dict(changes)
+    for field_name, columns in COLUMN_GROUPS.items():
+        if any(c in changes for c in columns):
+            changes[field_name] = tuple(changes.pop(c, getattr(vehicle, c)) for c in columns)
+    return vehicle.replace(**changes) if changes else vehicle
 
 
 def pack_params(vehicles) -> np.ndarray:
