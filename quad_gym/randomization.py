@@ -184,7 +184,7 @@ class Randomization:
         Every corner of the box of ranges is built (each randomized parameter at its low
         and at its high end, ``plant_overrides`` applied after, as at a reset): the vehicle
         checks are monotone in each parameter, so a box whose corners are all valid holds
-        only valid plants. At most 2^10 corners (~20 ms for ``uniform30``; a box found
+        only valid plants (the four ``rotor_b_scale`` columns count as one). At most 2^10 corners (~20 ms for ``uniform30``; a box found
         valid is remembered, so constructing many envs of one config checks it once).
         """
         overrides = dict(plant_overrides or {})
@@ -210,7 +210,21 @@ class Randomization:
             changes = {n: (u if ab else _nominal(nominal, n) * (1.0 + u)) for n, u, ab in zip(names, us, absolute)}
             return replace_columns(nominal, changes).replace(**overrides)
 
-        for corner in itertools.product(*ends):
+        # Each rotor's checks depend on its own scale alone, monotonically, so the scale columns
+        # move together: all at their low ends, then all at their high ends reach every rotor's
+        # extremes (2 corners for the four instead of 16).
+        tied = [k for k, n in enumerate(names) if n in COLUMN_GROUPS["rotor_b_scale"]]
+        axes = [[k] for k in range(len(names)) if k not in tied] + ([tied] if tied else [])
+
+        def corners():
+            for choice in itertools.product(*(range(max(len(ends[k]) for k in axis)) for axis in axes)):
+                corner = [0.0] * len(names)
+                for axis, c in zip(axes, choice):
+                    for k in axis:
+                        corner[k] = ends[k][min(c, len(ends[k]) - 1)]
+                yield tuple(corner)
+
+        for corner in corners():
             try:
                 plant(corner)
             except ValueError as e:
