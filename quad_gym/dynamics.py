@@ -182,9 +182,11 @@ def _lag_speeds(w0, wc, e):
             wc[3] + (w0[3] - wc[3]) * e[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _limited_speed(w0, wc, e, s, up, vr):
     """One rotor's speed ``s`` into the substep under the lag with ``|w'| <= a`` (exact).
+    A plain function, not inlined by numba: its twelve IR inlines per substep tripled the
+    block kernel's compile time; the call costs only the optional path.
 
     ``e``: the lag's decay at ``s``; ``up``: the rotor spins up; ``vr``: the rotor-extras tuple
     (:func:`_rotor_extras`). The ramp lasts ``s1 = |wc - w0| / a - tau``; with ``s1 <= 0``
@@ -288,33 +290,36 @@ def _has_options(p):
 
 
 @njit(cache=True, inline="always")
-def _rk4_substep(x, wc, e, wind, v, va, vr, h, aero):
-    """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
-
-    ``wc``: saturated rotor commands (4-tuple); ``e``: the motor decays at 0, h/2 and h
-    (:func:`_motor_decay`) of spin-up, then the same three of spin-down; ``wind``, ``v``,
-    ``va``, ``aero``: see :func:`_rb_derivative` (``aero`` also switches on the rotor extras
-    ``vr`` of :func:`_rotor_extras`). Each rotor takes the decays of its direction:
-    with the command constant over the substep it approaches it without crossing, so the
-    direction at the start holds throughout and the lag (and the acceleration limit) stays exact.
-    Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
-    vectorises.
-    """
-    hh = 0.5 * h
-    w0 = (x[13], x[14], x[15], x[16])
+def _motor_stages(w0, wc, e, vr, h, limited):
+    """The rotor speeds (three 4-tuples) at 0, h/2 and h into a substep from ``w0`` (4-tuple)
+    under the saturated commands ``wc``: the exact lag, and with ``limited`` (a constant) its
+    acceleration limit (``vr``: :func:`_rotor_extras`). ``e``: the motor decays at 0, h/2 and h
+    (:func:`_motor_decay`) of spin-up, then the same three of spin-down. Each rotor takes the
+    decays of its direction: with the command constant over the substep it approaches it
+    without crossing, so the direction at the start holds throughout and the solution stays
+    exact. The motors do not depend on the rigid body, so they can run ahead of it."""
     u1, u2, u3, u4 = wc[0] >= w0[0], wc[1] >= w0[1], wc[2] >= w0[2], wc[3] >= w0[3]
     ea = (e[0] if u1 else e[3], e[0] if u2 else e[3], e[0] if u3 else e[3], e[0] if u4 else e[3])
     eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
     ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
-    if aero:
+    if limited:
         up = (u1, u2, u3, u4)
-        wa = _limited_speeds(w0, wc, ea, 0.0, up, vr)
-        wb = _limited_speeds(w0, wc, eb, hh, up, vr)
-        wd = _limited_speeds(w0, wc, ec, h, up, vr)
-    else:
-        wa = _lag_speeds(w0, wc, ea)
-        wb = _lag_speeds(w0, wc, eb)
-        wd = _lag_speeds(w0, wc, ec)
+        return (_limited_speeds(w0, wc, ea, 0.0, up, vr), _limited_speeds(w0, wc, eb, 0.5 * h, up, vr),
+                _limited_speeds(w0, wc, ec, h, up, vr))
+    return _lag_speeds(w0, wc, ea), _lag_speeds(w0, wc, eb), _lag_speeds(w0, wc, ec)
+
+
+@njit(cache=True, inline="always")
+def _rk4_substep(x, wa, wb, wd, wind, v, va, vr, h, aero):
+    """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
+
+    ``wa``, ``wb``, ``wd``: the rotor speeds at 0, h/2 and h (:func:`_motor_stages`; the
+    rotors end the step at ``wd``); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`
+    (``aero`` also switches on the rotor extras ``vr`` of :func:`_rotor_extras`).
+    Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
+    vectorises.
+    """
+    hh = 0.5 * h
     f = _rotor_forces(wa, v, vr, aero)
     k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wind, v, va, aero)
     f = _rotor_forces(wb, v, vr, aero)
@@ -377,11 +382,13 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     contact = False
     if _has_options(p):
         for _ in range(substeps):
-            s, c = _rk4_substep(s, wc, e, w, v, va, vr, dt, True)
+            wa, wb, wd = _motor_stages((s[13], s[14], s[15], s[16]), wc, e, vr, dt, True)
+            s, c = _rk4_substep(s, wa, wb, wd, w, v, va, vr, dt, True)
             contact |= c
     else:
         for _ in range(substeps):
-            s, c = _rk4_substep(s, wc, e, w, v, va, vr, dt, False)
+            wa, wb, wd = _motor_stages((s[13], s[14], s[15], s[16]), wc, e, vr, dt, False)
+            s, c = _rk4_substep(s, wa, wb, wd, w, v, va, vr, dt, False)
             contact |= c
     for j in range(STATE_SIZE):
         x[j] = s[j]
@@ -389,8 +396,8 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
 
 
 #: Vehicles per SIMD block of :func:`advance_block`, and the rows of its buffer (state,
-#: saturated commands, wind, vehicle tuple, aero tuple, motor decays, rotor extras), one
-#: column per vehicle.
+#: saturated commands, wind, vehicle tuple, aero tuple, motor decays, rotor extras, the rotor
+#: speeds at the RK4 stages of a substep with the optional physics), one column per vehicle.
 BLOCK = 16
 _B_WC = 17
 _B_WIND = 21
@@ -398,7 +405,8 @@ _B_VEH = 24
 _B_AERO = _B_VEH + _VEH
 _B_DECAY = _B_AERO + _AER
 _B_ROT = _B_DECAY + 6
-_B_AIRBORNE = _B_ROT + _ROT  # 1.0 once the vehicle has been above the airborne height
+_B_STAGES = _B_ROT + _ROT
+_B_AIRBORNE = _B_STAGES + 12  # 1.0 once the vehicle has been above the airborne height
 _B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any substep
 _BLOCK_ROWS = _B_CRASH + 1
 
@@ -406,8 +414,25 @@ _BLOCK_ROWS = _B_CRASH + 1
 @njit(cache=True, inline="always")
 def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
     """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles),
-    tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``)."""
+    tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``).
+    With ``aero`` the motors' stage speeds are computed in a loop of their own first (rows
+    ``_B_STAGES``): the acceleration limit's branches and exponentials stay out of the big loop,
+    which keeps its compile time near that of the code without them."""
     for _ in range(substeps):
+        if aero:
+            for i in range(count):
+                w0 = (buf[13, i], buf[14, i], buf[15, i], buf[16, i])
+                wc = (buf[_B_WC, i], buf[_B_WC + 1, i], buf[_B_WC + 2, i], buf[_B_WC + 3, i])
+                o = _B_DECAY
+                e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
+                o = _B_ROT
+                vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
+                      buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+                wa, wb, wd = _motor_stages(w0, wc, e, vr, dt, True)
+                o = _B_STAGES
+                buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i] = wa
+                buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i] = wb
+                buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i] = wd
         for i in range(count):
             x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
                  buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
@@ -425,7 +450,14 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
             o = _B_ROT
             vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
                   buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
-            y, contact = _rk4_substep(x, wc, e, w, v, va, vr, dt, aero)
+            if aero:
+                o = _B_STAGES
+                wa = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i])
+                wb = (buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i])
+                wd = (buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+            else:
+                wa, wb, wd = _motor_stages((x[13], x[14], x[15], x[16]), wc, e, vr, dt, False)
+            y, contact = _rk4_substep(x, wa, wb, wd, w, v, va, vr, dt, aero)
             up = buf[_B_AIRBORNE, i]
             buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
             buf[_B_AIRBORNE, i] = 1.0 if y[2] > airborne_height else up
@@ -453,9 +485,6 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         va = _aero(p)
         for j in range(_AER):
             buf[_B_AERO + j, i] = va[j]
-        vr = _rotor_extras(p)
-        for j in range(_ROT):
-            buf[_B_ROT + j, i] = vr[j]
         aero |= _has_options(p)
         tau_m, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
         buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
@@ -466,6 +495,11 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         buf[_B_DECAY + 5, i] = _motor_decay(dt, tau_d)
         buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
         buf[_B_CRASH, i] = 0.0
+    if aero:  # only a block that flies them needs the rotor extras, its default vehicles' too
+        for i in range(count):
+            vr = _rotor_extras(params[start + i])
+            for j in range(_ROT):
+                buf[_B_ROT + j, i] = vr[j]
     return aero
 
 
