@@ -279,8 +279,10 @@ def _rotor_extras(p):
 
 @njit(cache=True, inline="always")
 def _has_rotor_extras(p):
-    return p[P_ROTOR_B_SCALE] != 1.0 or p[P_ROTOR_B_SCALE + 1] != 1.0 or p[P_ROTOR_B_SCALE + 2] != 1.0 \
-        or p[P_ROTOR_B_SCALE + 3] != 1.0 or p[P_COM] != 0.0 or p[P_COM + 1] != 0.0 or p[P_MOTOR_ACCEL_MAX] != 0.0
+    # Bitwise, not short-circuit: no branches in the block loader's loop (every default
+    # vehicle evaluates all seven anyway).
+    return (p[P_ROTOR_B_SCALE] != 1.0) | (p[P_ROTOR_B_SCALE + 1] != 1.0) | (p[P_ROTOR_B_SCALE + 2] != 1.0) \
+        | (p[P_ROTOR_B_SCALE + 3] != 1.0) | (p[P_COM] != 0.0) | (p[P_COM + 1] != 0.0) | (p[P_MOTOR_ACCEL_MAX] != 0.0)
 
 
 @njit(cache=True, inline="always")
