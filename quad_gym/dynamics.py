@@ -24,6 +24,18 @@ Equations (paper section II, written z-up, see the conventions for why):
   the motor, not a clip of the user's action. Rotor gyroscopic and blade-flapping
   effects are neglected, as in the paper.
 
+Optional rotor extras (off unless the vehicle sets them; see ``quad_gym.vehicle.Vehicle``):
+
+* per-rotor scales ``s_i``: ``T_i = b s_i w_i^2`` and reaction torque ``k s_i w_i^2``;
+* centre-of-mass offset ``c``: thrust moments ``sum_i (r_i - c) x (0, 0, T_i)``, i.e.
+  ``tau_x -= c_y T``, ``tau_y += c_x T`` (``c_z`` has no moment arm for thrusts along body z);
+* rotor-acceleration limit ``a``: ``w' = clip((w_cmd - w) / tau_m, -a, a)``, solved exactly
+  like the lag: a ramp ``w_0 +- a s`` until ``|w_cmd - w| = tau_m a`` (at
+  ``s_1 = |w_cmd - w_0| / a - tau_m``), then ``w_cmd -+ tau_m a exp(-(s - s_1) / tau_m)``.
+
+They run in the same compiled variant as the optional aerodynamics (the block-level
+``aero`` flag), so the default path's arithmetic is the code that never had either.
+
 Optional aerodynamics (off unless the vehicle's coefficients are non-zero; sources in
 ``quad_gym.vehicle``), added to the forces and torques above:
 
@@ -58,10 +70,10 @@ import numpy as np
 from numba import njit
 
 from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
-from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_DRAG_LIN, P_DRAG_MODEL, P_DRAG_QUAD, P_FLAPPING, P_G, P_GE_BODY,
-                      P_GE_MODEL, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_TAU, P_MOTOR_TAU_DOWN, P_OMEGA_MAX,
-                      P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y,
-                      P_SPIN)
+from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_COM, P_DRAG_LIN, P_DRAG_MODEL, P_DRAG_QUAD, P_FLAPPING, P_G, P_GE_BODY,
+                      P_GE_MODEL, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_ACCEL_MAX, P_MOTOR_TAU,
+                      P_MOTOR_TAU_DOWN, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_B_SCALE, P_ROTOR_DRAG_XY,
+                      P_ROTOR_DRAG_Z, P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
 
 __all__ = [
     "S",
@@ -109,7 +121,7 @@ def _rotor_drag_at_hub(wi, px, py, vbx, vby, vbz, pr, qr, rr, kxy, kz):
 
 
 @njit(cache=True)
-def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty, tz, f, w, v, va):
+def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty, tz, f, w, v, va, vr):
     """The optional aerodynamics of :func:`_rb_derivative`: the thrust and torques with the ground
     effect, rotor drag, flapping and rotational damping applied, and the rotor drag's force in the
     world frame, ``(thrust, tx, ty, tz, fx, fy, fz)``. A function of its own, not inlined: the
@@ -140,13 +152,16 @@ def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty, tz
         # Multirotor ground effect (Sanchez-Cuevas et al. 2017), per rotor at its own hub
         # height z + (R r_i)_z: each rotor's thrust times its ratio.
         d, diag, k_body = va[9], va[10], va[6]
-        a1 = w[0] * w[0] * _ground_ratio(z + r31 * px1 + r32 * py1, radius, c_ge, d, diag, k_body)
-        a2 = w[1] * w[1] * _ground_ratio(z + r31 * px2 + r32 * py2, radius, c_ge, d, diag, k_body)
-        a3 = w[2] * w[2] * _ground_ratio(z + r31 * px3 + r32 * py3, radius, c_ge, d, diag, k_body)
-        a4 = w[3] * w[3] * _ground_ratio(z + r31 * px4 + r32 * py4, radius, c_ge, d, diag, k_body)
-        thrust = b * (((a1 + a2) + a3) + a4)
-        tx = v[8] * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
-        ty = v[8] * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
+        # Each rotor's thrust b s_i w_i^2 (the rotor scales of vr; 1 without them) times its ratio,
+        # the moments about the centre of mass as in _rotor_forces.
+        a1 = w[0] * w[0] * vr[0] * _ground_ratio(z + r31 * px1 + r32 * py1, radius, c_ge, d, diag, k_body)
+        a2 = w[1] * w[1] * vr[1] * _ground_ratio(z + r31 * px2 + r32 * py2, radius, c_ge, d, diag, k_body)
+        a3 = w[2] * w[2] * vr[2] * _ground_ratio(z + r31 * px3 + r32 * py3, radius, c_ge, d, diag, k_body)
+        a4 = w[3] * w[3] * vr[3] * _ground_ratio(z + r31 * px4 + r32 * py4, radius, c_ge, d, diag, k_body)
+        total = ((a1 + a2) + a3) + a4
+        thrust = b * total
+        tx = v[8] * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4) - vr[4] * total
+        ty = v[8] * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4) - vr[5] * total
     # Air velocity in the body frame, R^T v_rel.
     vbx = r11 * vrx + r21 * vry + r31 * vrz
     vby = r12 * vrx + r22 * vry + r32 * vrz
@@ -188,15 +203,16 @@ def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty, tz
 
 
 @njit(cache=True, inline="always")
-def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, aero):
+def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, vr, aero):
     """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
 
     Scalar in, tuple out, so that the same code serves one vehicle (:func:`_advance_one`)
     and a SIMD block of vehicles (:func:`advance_block`). ``z``: height (ground effect
-    only); ``f``: (sum w^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`; ``w``:
+    only); ``f``: (sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`; ``w``:
     the four rotor speeds behind ``f`` (per-rotor aerodynamics only); ``wind``: (3,) tuple;
     ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the aerodynamics tuple of
-    :func:`_aero`; ``aero``: False skips the optional aerodynamics (callers pass a constant,
+    :func:`_aero`; ``vr``: the rotor-extras tuple of :func:`_rotor_extras`; ``aero``: False skips
+    the optional physics (callers pass a constant,
     so the compiled code without it is the code that never had it).
     """
     m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
@@ -216,7 +232,7 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va,
     fz = -cd * vrz
     if aero:
         thrust, tx, ty, tz, dfx, dfy, dfz = _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty,
-                                                        tz, f, w, v, va)
+                                                        tz, f, w, v, va, vr)
         fx += dfx
         fy += dfy
         fz += dfz
@@ -238,11 +254,11 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va,
 
 
 @njit(cache=True, inline="always")
-def _stage(x, k, s, f, w, wind, v, va, aero):
+def _stage(x, k, s, f, w, wind, v, va, vr, aero):
     """RK4 stage: the derivative at ``x + s k`` (rigid-body part; x, y do not enter)."""
     return _rb_derivative(x[2] + s * k[2], x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6],
                           x[7] + s * k[7], x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
-                          x[12] + s * k[12], f, w, wind, v, va, aero)
+                          x[12] + s * k[12], f, w, wind, v, va, vr, aero)
 
 
 @njit(cache=True, inline="always")
@@ -252,36 +268,71 @@ def _motor_decay(s, tau_m):
 
 
 @njit(cache=True, inline="always")
-def _rotor_speeds(w0, wc, e):
-    """The four rotor speeds ``wc + (w0 - wc) e_i`` (exact motor lag; as in :func:`_rotor_forces`)
-    that the per-rotor aerodynamics need; unused, so compiled away, without them."""
+def _lag_speeds(w0, wc, e):
+    """Rotor speeds ``wc + (w0 - wc) e_i`` of the exact motor lag (``e``: the 4-tuple of
+    per-rotor decays from :func:`_motor_decay`)."""
     return (wc[0] + (w0[0] - wc[0]) * e[0], wc[1] + (w0[1] - wc[1]) * e[1], wc[2] + (w0[2] - wc[2]) * e[2],
             wc[3] + (w0[3] - wc[3]) * e[3])
 
 
+@njit(cache=True)
+def _limited_speed(w0, wc, e, s, up, vr):
+    """One rotor's speed ``s`` into the substep under the lag with ``|w'| <= a`` (exact).
+    A plain function, not inlined by numba: its twelve IR inlines per substep tripled the
+    block kernel's compile time; the call costs only the optional path.
+
+    ``e``: the lag's decay at ``s``; ``up``: the rotor spins up; ``vr``: the rotor-extras tuple
+    (:func:`_rotor_extras`). The ramp lasts ``s1 = |wc - w0| / a - tau``; with ``s1 <= 0``
+    (no limit: ``1/a`` stored as 0, or a step the lag takes below the limit) it is the lag
+    itself, bit for bit."""
+    lag = wc + (w0 - wc) * e
+    tau, inv_tau = (vr[8], vr[9]) if up else (vr[10], vr[11])
+    d = wc - w0
+    s1 = abs(d) * vr[7] - tau
+    rate = vr[6] if d >= 0.0 else -vr[6]
+    ramp = w0 + rate * s
+    # min(): the tail is also computed (not used) on the ramp, where its exponent is > 0.
+    tail = wc - rate * tau * math.exp(min(s1 - s, 0.0) * inv_tau)
+    return lag if s1 <= 0.0 else (ramp if s <= s1 else tail)
+
+
 @njit(cache=True, inline="always")
-def _rotor_forces(w0, wc, e, v):
-    """(sum w^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``wc + (w0 - wc) e_i`` (exact
-    motor lag, ``e`` the 4-tuple of per-rotor decays from :func:`_motor_decay`).
+def _limited_speeds(w0, wc, e, s, up, vr):
+    """:func:`_limited_speed` for the four rotors (``up``: 4-tuple of directions)."""
+    return (_limited_speed(w0[0], wc[0], e[0], s, up[0], vr), _limited_speed(w0[1], wc[1], e[1], s, up[1], vr),
+            _limited_speed(w0[2], wc[2], e[2], s, up[2], vr), _limited_speed(w0[3], wc[3], e[3], s, up[3], vr))
+
+
+@njit(cache=True, inline="always")
+def _rotor_forces(w, v, vr, extras):
+    """(sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``w`` (4-tuple).
 
     The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
     any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
-    +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc."""
-    w1 = wc[0] + (w0[0] - wc[0]) * e[0]
-    w2 = wc[1] + (w0[1] - wc[1]) * e[1]
-    w3 = wc[2] + (w0[2] - wc[2]) * e[2]
-    w4 = wc[3] + (w0[3] - wc[3]) * e[3]
+    +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc. ``extras``
+    (a constant, see :func:`_rb_derivative`'s ``aero``) adds the rotor scales ``s_i`` and the
+    centre-of-mass offset of ``vr`` (:func:`_rotor_extras`); without it ``s_i = 1``."""
+    w1, w2, w3, w4 = w
     a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    if extras:
+        a1, a2, a3, a4 = a1 * vr[0], a2 * vr[1], a3 * vr[2], a4 * vr[3]
     db, k = v[8], v[9]
     tx = db * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
     ty = db * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
     tz = k * (((v[18] * a1 + v[19] * a2) + v[20] * a3) + v[21] * a4)
-    return a1 + a2 + a3 + a4, tx, ty, tz, w1 + w2 + w3 + w4
+    total = a1 + a2 + a3 + a4
+    if extras:
+        # Thrust moment of the offset: (r_i - c) x T_i e_z = r_i x T_i e_z - (c_y T, -c_x T, 0).
+        tx -= vr[4] * total
+        ty -= vr[5] * total
+    return total, tx, ty, tz, w1 + w2 + w3 + w4
 
 
-#: Length of the vehicle tuple of :func:`_vehicle` and the aero tuple of :func:`_aero`.
+#: Length of the vehicle tuple of :func:`_vehicle`, the aero tuple of :func:`_aero` and the
+#: rotor-extras tuple of :func:`_rotor_extras`.
 _VEH = 22
 _AER = 19
+_ROT = 12
 
 
 @njit(cache=True, inline="always")
@@ -305,7 +356,7 @@ def _has_aero(p):
 def _aero(p):
     """(rotor radius, ground effect, rotor drag xy, rotor drag z, rotational damping, ground-effect
     model, K_b, rotor-drag model, k_flap, neighbour spacing d, diagonal, rotor x 1-4, rotor y 1-4),
-    the rotor positions in m in the body frame (spacings as ``Vehicle.rotor_spacings``; zeros,
+    the rotor hubs in m in the body frame about the centre of mass (spacings as ``Vehicle.rotor_spacings``; zeros,
     not computed, for a vehicle without optional aerodynamics: it never reads them)."""
     if not _has_aero(p):
         z = 0.0
@@ -317,38 +368,79 @@ def _aero(p):
     d = ((math.hypot(x1 - x2, y1 - y2) + math.hypot(x2 - x3, y2 - y3))
          + (math.hypot(x3 - x4, y3 - y4) + math.hypot(x4 - x1, y4 - y1))) / 4.0
     diag = (math.hypot(x1 - x3, y1 - y3) + math.hypot(x2 - x4, y2 - y4)) / 2.0
+    # The hubs about the centre of mass (its offset's x and y; its z, along the thrusts, is left out
+    # of these models): where the per-rotor ground effect and rotor drag act.
+    cx, cy = p[P_COM], p[P_COM + 1]
     return (p[P_ROTOR_RADIUS], p[P_GROUND_EFFECT], p[P_ROTOR_DRAG_XY], p[P_ROTOR_DRAG_Z], p[P_ROT_DAMPING],
-            p[P_GE_MODEL], p[P_GE_BODY], p[P_DRAG_MODEL], p[P_FLAPPING], d, diag, x1, x2, x3, x4, y1, y2, y3, y4)
+            p[P_GE_MODEL], p[P_GE_BODY], p[P_DRAG_MODEL], p[P_FLAPPING], d, diag, x1 - cx, x2 - cx, x3 - cx, x4 - cx,
+            y1 - cy, y2 - cy, y3 - cy, y4 - cy)
 
 
 @njit(cache=True, inline="always")
-def _rk4_substep(x, wc, e, wind, v, va, h, aero):
-    """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
+def _rotor_extras(p):
+    """(s_1..s_4, b c_y, -b c_x, a_max, 1/a_max, tau_up, 1/tau_up, tau_down, 1/tau_down),
+    each inverse 0 where its value is 0 (no limit; ideal motors). ``+ 0.0`` and ``0.0 -``
+    make a zero offset +0.0, so that subtracting its moment is exact, even of a -0.0."""
+    b, a = p[P_B], p[P_MOTOR_ACCEL_MAX]
+    tau_u, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
+    return (p[P_ROTOR_B_SCALE], p[P_ROTOR_B_SCALE + 1], p[P_ROTOR_B_SCALE + 2], p[P_ROTOR_B_SCALE + 3],
+            b * p[P_COM + 1] + 0.0, 0.0 - b * p[P_COM], a, 1.0 / a if a > 0.0 else 0.0,
+            tau_u, 1.0 / tau_u if tau_u > 0.0 else 0.0, tau_d, 1.0 / tau_d if tau_d > 0.0 else 0.0)
 
-    ``wc``: saturated rotor commands (4-tuple); ``e``: the motor decays at 0, h/2 and h
-    (:func:`_motor_decay`) of spin-up, then the same three of spin-down; ``wind``, ``v``,
-    ``va``, ``aero``: see :func:`_rb_derivative`. Each rotor takes the decays of its direction:
-    with the command constant over the substep it approaches it without crossing, so the
-    direction at the start holds throughout and the lag stays exact.
-    Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
-    vectorises.
-    """
-    hh = 0.5 * h
-    w0 = (x[13], x[14], x[15], x[16])
+
+@njit(cache=True, inline="always")
+def _has_rotor_extras(p):
+    # Bitwise, not short-circuit: no branches in the block loader's loop (every default
+    # vehicle evaluates all seven anyway).
+    return (p[P_ROTOR_B_SCALE] != 1.0) | (p[P_ROTOR_B_SCALE + 1] != 1.0) | (p[P_ROTOR_B_SCALE + 2] != 1.0) \
+        | (p[P_ROTOR_B_SCALE + 3] != 1.0) | (p[P_COM] != 0.0) | (p[P_COM + 1] != 0.0) | (p[P_MOTOR_ACCEL_MAX] != 0.0)
+
+
+@njit(cache=True, inline="always")
+def _has_options(p):
+    """Whether vehicle ``p`` needs the compiled variant with the optional physics."""
+    return _has_aero(p) or _has_rotor_extras(p)
+
+
+@njit(cache=True, inline="always")
+def _motor_stages(w0, wc, e, vr, h, limited):
+    """The rotor speeds (three 4-tuples) at 0, h/2 and h into a substep from ``w0`` (4-tuple)
+    under the saturated commands ``wc``: the exact lag, and with ``limited`` (a constant) its
+    acceleration limit (``vr``: :func:`_rotor_extras`). ``e``: the motor decays at 0, h/2 and h
+    (:func:`_motor_decay`) of spin-up, then the same three of spin-down. Each rotor takes the
+    decays of its direction: with the command constant over the substep it approaches it
+    without crossing, so the direction at the start holds throughout and the solution stays
+    exact. The motors do not depend on the rigid body, so they can run ahead of it."""
     u1, u2, u3, u4 = wc[0] >= w0[0], wc[1] >= w0[1], wc[2] >= w0[2], wc[3] >= w0[3]
     ea = (e[0] if u1 else e[3], e[0] if u2 else e[3], e[0] if u3 else e[3], e[0] if u4 else e[3])
     eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
     ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
-    f = _rotor_forces(w0, wc, ea, v)
-    w = _rotor_speeds(w0, wc, ea)
-    k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w, wind, v, va, aero)
-    f = _rotor_forces(w0, wc, eb, v)
-    w = _rotor_speeds(w0, wc, eb)
-    k2 = _stage(x, k1, hh, f, w, wind, v, va, aero)
-    k3 = _stage(x, k2, hh, f, w, wind, v, va, aero)
-    f = _rotor_forces(w0, wc, ec, v)
-    w = _rotor_speeds(w0, wc, ec)
-    k4 = _stage(x, k3, h, f, w, wind, v, va, aero)
+    if limited:
+        up = (u1, u2, u3, u4)
+        return (_limited_speeds(w0, wc, ea, 0.0, up, vr), _limited_speeds(w0, wc, eb, 0.5 * h, up, vr),
+                _limited_speeds(w0, wc, ec, h, up, vr))
+    return _lag_speeds(w0, wc, ea), _lag_speeds(w0, wc, eb), _lag_speeds(w0, wc, ec)
+
+
+@njit(cache=True, inline="always")
+def _rk4_substep(x, wa, wb, wd, wind, v, va, vr, h, aero):
+    """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
+
+    ``wa``, ``wb``, ``wd``: the rotor speeds at 0, h/2 and h (:func:`_motor_stages`; the
+    rotors end the step at ``wd``); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`
+    (``aero`` also switches on the rotor extras ``vr`` of :func:`_rotor_extras`).
+    Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
+    vectorises.
+    """
+    hh = 0.5 * h
+    f = _rotor_forces(wa, v, vr, aero)
+    k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wa, wind, v, va, vr,
+                        aero)
+    f = _rotor_forces(wb, v, vr, aero)
+    k2 = _stage(x, k1, hh, f, wb, wind, v, va, vr, aero)
+    k3 = _stage(x, k2, hh, f, wb, wind, v, va, vr, aero)
+    f = _rotor_forces(wd, v, vr, aero)
+    k4 = _stage(x, k3, h, f, wd, wind, v, va, vr, aero)
     h6 = h / 6.0
     y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
     y1 = x[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -363,11 +455,8 @@ def _rk4_substep(x, wc, e, wind, v, va, h, aero):
     y10 = x[10] + h6 * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
     y11 = x[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
     y12 = x[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
-    # Motors: exact solution of the first-order lag.
-    m1 = wc[0] + (w0[0] - wc[0]) * ec[0]
-    m2 = wc[1] + (w0[1] - wc[1]) * ec[1]
-    m3 = wc[2] + (w0[2] - wc[2]) * ec[2]
-    m4 = wc[3] + (w0[3] - wc[3]) * ec[3]
+    # Motors: exact solution of the first-order lag (and the acceleration limit).
+    m1, m2, m3, m4 = wd
     # Keep the quaternion on the unit sphere.
     n = math.sqrt(y6 * y6 + y7 * y7 + y8 * y8 + y9 * y9)
     y6 /= n
@@ -402,15 +491,18 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     w = (wind[0], wind[1], wind[2])
     v = _vehicle(p)
     va = _aero(p)
+    vr = _rotor_extras(p)
     s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15], x[16])
     contact = False
-    if _has_aero(p):
+    if _has_options(p):
         for _ in range(substeps):
-            s, c = _rk4_substep(s, wc, e, w, v, va, dt, True)
+            wa, wb, wd = _motor_stages((s[13], s[14], s[15], s[16]), wc, e, vr, dt, True)
+            s, c = _rk4_substep(s, wa, wb, wd, w, v, va, vr, dt, True)
             contact |= c
     else:
         for _ in range(substeps):
-            s, c = _rk4_substep(s, wc, e, w, v, va, dt, False)
+            wa, wb, wd = _motor_stages((s[13], s[14], s[15], s[16]), wc, e, vr, dt, False)
+            s, c = _rk4_substep(s, wa, wb, wd, w, v, va, vr, dt, False)
             contact |= c
     for j in range(STATE_SIZE):
         x[j] = s[j]
@@ -418,14 +510,17 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
 
 
 #: Vehicles per SIMD block of :func:`advance_block`, and the rows of its buffer (state,
-#: saturated commands, wind, vehicle tuple, aero tuple, motor decays), one column per vehicle.
+#: saturated commands, wind, vehicle tuple, aero tuple, motor decays, rotor extras, the rotor
+#: speeds at the RK4 stages of a substep with the optional physics), one column per vehicle.
 BLOCK = 16
 _B_WC = 17
 _B_WIND = 21
 _B_VEH = 24
 _B_AERO = _B_VEH + _VEH
 _B_DECAY = _B_AERO + _AER
-_B_AIRBORNE = _B_DECAY + 6  # 1.0 once the vehicle has been above the airborne height
+_B_ROT = _B_DECAY + 6
+_B_STAGES = _B_ROT + _ROT
+_B_AIRBORNE = _B_STAGES + 12  # 1.0 once the vehicle has been above the airborne height
 _B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any substep
 _BLOCK_ROWS = _B_CRASH + 1
 
@@ -433,8 +528,25 @@ _BLOCK_ROWS = _B_CRASH + 1
 @njit(cache=True, inline="always")
 def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
     """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles),
-    tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``)."""
+    tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``).
+    With ``aero`` the motors' stage speeds are computed in a loop of their own first (rows
+    ``_B_STAGES``): the acceleration limit's branches and exponentials stay out of the big loop,
+    which keeps its compile time near that of the code without them."""
     for _ in range(substeps):
+        if aero:
+            for i in range(count):
+                w0 = (buf[13, i], buf[14, i], buf[15, i], buf[16, i])
+                wc = (buf[_B_WC, i], buf[_B_WC + 1, i], buf[_B_WC + 2, i], buf[_B_WC + 3, i])
+                o = _B_DECAY
+                e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
+                o = _B_ROT
+                vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
+                      buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+                wa, wb, wd = _motor_stages(w0, wc, e, vr, dt, True)
+                o = _B_STAGES
+                buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i] = wa
+                buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i] = wb
+                buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i] = wd
         for i in range(count):
             x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
                  buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
@@ -451,7 +563,17 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
                   buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i])
             o = _B_DECAY
             e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
-            y, contact = _rk4_substep(x, wc, e, w, v, va, dt, aero)
+            o = _B_ROT
+            vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
+                  buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+            if aero:
+                o = _B_STAGES
+                wa = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i])
+                wb = (buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i])
+                wd = (buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+            else:
+                wa, wb, wd = _motor_stages((x[13], x[14], x[15], x[16]), wc, e, vr, dt, False)
+            y, contact = _rk4_substep(x, wa, wb, wd, w, v, va, vr, dt, aero)
             up = buf[_B_AIRBORNE, i]
             buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
             buf[_B_AIRBORNE, i] = 1.0 if y[2] > airborne_height else up
@@ -462,10 +584,11 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
 
 @njit(cache=True, inline="always")
 def _load_block(buf, state, params, start, count, wind, dt, airborne):
-    """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle and aero
-    tuples, motor decays, take-off flag) into the block buffer; True if any of them has
-    optional aerodynamics (only then are the aero tuples loaded: the code without them never
-    reads them). The rotor commands are loaded by :func:`_saturate_command`."""
+    """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle, aero and
+    rotor-extras tuples, motor decays, take-off flag) into the block buffer; True if any of
+    them has optional aerodynamics or rotor extras (only then are the aero and rotor-extras
+    tuples loaded: the code without them never reads them). The rotor commands are loaded by
+    :func:`_saturate_command`."""
     aero = False
     for i in range(count):
         n = start + i
@@ -477,7 +600,7 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         v = _vehicle(p)
         for j in range(_VEH):
             buf[_B_VEH + j, i] = v[j]
-        aero |= _has_aero(p)
+        aero |= _has_options(p)
         tau_m, tau_d = p[P_MOTOR_TAU], p[P_MOTOR_TAU_DOWN]
         buf[_B_DECAY, i] = _motor_decay(0.0, tau_m)
         buf[_B_DECAY + 1, i] = _motor_decay(0.5 * dt, tau_m)
@@ -487,11 +610,14 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
         buf[_B_DECAY + 5, i] = _motor_decay(dt, tau_d)
         buf[_B_AIRBORNE, i] = 1.0 if airborne[n] else 0.0
         buf[_B_CRASH, i] = 0.0
-    if aero:  # only a block with optional aerodynamics reads the aero tuples
+    if aero:  # only a block that flies the optional physics reads these, its default vehicles' too
         for i in range(count):
             va = _aero(params[start + i])
             for j in range(_AER):
                 buf[_B_AERO + j, i] = va[j]
+            vr = _rotor_extras(params[start + i])
+            for j in range(_ROT):
+                buf[_B_ROT + j, i] = vr[j]
     return aero
 
 
@@ -519,7 +645,7 @@ def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborn
     """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
     bit for bit, a block at a time: the block is transposed into a buffer of constant
     shape so that the loop over its vehicles compiles to SIMD code (several times faster).
-    A block without optional aerodynamics runs the code compiled without them.
+    A block without optional aerodynamics or rotor extras runs the code compiled without them.
     ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
     Ground contact is checked at every substep: ``airborne`` (N,) bool becomes True once a
     vehicle is above ``airborne_height`` (m) and ``crashed[i]`` (>= count,) says whether
@@ -582,10 +708,12 @@ def simulate(state, omega_cmd, wind, params, dt, substeps, contact):
 @njit(cache=True)
 def _derivative_kernel(x, omega, wind, p, out):
     v = _vehicle(p)
+    opt = _has_options(p)
     w = (omega[0], omega[1], omega[2], omega[3])
-    f = _rotor_forces(w, w, (0.0, 0.0, 0.0, 0.0), v)
+    vr = _rotor_extras(p)
+    f = _rotor_forces(w, v, vr, opt)
     d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w,
-                       (wind[0], wind[1], wind[2]), v, _aero(p), _has_aero(p))
+                       (wind[0], wind[1], wind[2]), v, _aero(p), vr, opt)
     for j in range(13):
         out[j] = d[j]
 
@@ -673,4 +801,4 @@ def make_state(position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), euler=(0.0, 0
     return x
 
 
-assert NUM_PARAMS == 51
+assert NUM_PARAMS == 59
