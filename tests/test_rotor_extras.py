@@ -289,3 +289,30 @@ def test_bad_extra_ranges_are_errors_at_construction():
         make_randomization({"com_offset": ("abs", 0.0, 0.001), "com_y": ("abs", 0.0, 0.002)})
     with pytest.raises(ValueError, match="motor_accel_max"):
         gym.make("QuadAGDI-v0", randomize={"motor_accel_max": ("abs", -1.0, 1.0)})
+
+
+def test_the_per_rotor_aerodynamics_take_the_rotor_scales_and_the_offset_centre_of_mass():
+    """Rotor extras beside the multirotor ground effect and RotorPy's hub drag, against closed forms:
+    level at height z, equal rotor speeds w, scales s (equal) and offset c = (cx, cy, 0):
+    az = T / m - g with T = 4 b s w^2 / (1 - S(z)), pitch acceleration cx T / Jy, roll -cy T / Jx;
+    translating at vx in still air, each hub's drag -w kxy vx along x acts at (x_i - cx, y_i - cy),
+    so the yaw moment about the centre of mass is sum -(y_i - cy) hx = 4 cy hx, hx = -w kxy vx."""
+    from quad_gym.dynamics import derivative, make_state
+    from quad_gym.vehicle import X4_FLYER, multirotor_ground_terms
+
+    s, cx, cy, w, z = 1.03, 0.004, -0.003, 850.0, 0.4
+    v = X4_FLYER.replace(rotor_b_scale=(s,) * 4, com_offset=(cx, cy, 0.0), ground_effect=1.0,
+                         ground_effect_model="multirotor")
+    d, diag = v.rotor_spacings
+    ratio = 1.0 / (1.0 - multirotor_ground_terms(z, v.rotor_radius, d, diag, v.ground_effect_body))
+    thrust = 4.0 * v.b * s * w * w * ratio
+    out = derivative(make_state(position=(0, 0, z)), np.full(4, w), np.zeros(3), v.to_array())
+    assert out[5] == pytest.approx(thrust / v.mass - v.g, rel=1e-12)
+    assert out[11] == pytest.approx(cx * thrust / v.Jy, rel=1e-9)
+    assert out[10] == pytest.approx(-cy * thrust / v.Jx, rel=1e-9)
+
+    kxy, vx = 2e-4, 3.0
+    v = X4_FLYER.replace(com_offset=(cx, cy, 0.0), rotor_drag_xy=kxy, rotor_drag_model="rotorpy")
+    out = derivative(make_state(position=(0, 0, 5.0), velocity=(vx, 0, 0)), np.full(4, w), np.zeros(3), v.to_array())
+    hx = -w * kxy * vx
+    assert out[12] == pytest.approx(4.0 * cy * hx / v.Jz, rel=1e-9)
