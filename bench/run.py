@@ -41,7 +41,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
               report=True, plots=True, command=None, log=print, shipped_dir=None, trust_pickle=False,
               skip_broken=False, checkpoint="final", targets=None, allow_imports=(), job_lines=False,
               exported=(), flyable=FLYABLE) -> dict:
-    """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", ...}``.
+    """Run the benchmark into ``out``; returns ``{"plan", "rows", "summary", "errors", "table", "aggregate", ...}``.
 
     ``controllers``: registered names (None: every registered controller).
     ``policies``: ``[(path, name), ...]``. ``backend``: "local" (``workers`` processes, 1 =
@@ -143,7 +143,7 @@ def run_bench(out, scenarios=DEFAULT_SCENARIOS, controllers=None, policies=(), s
 
     # the profile plots are drawn with the report's, in its plot processes
     agg = write_aggregates(out, rows, plan, plots=False, flyable=flyable)
-    result["aggregate_table"], result["aggregate_plots"] = agg["table"], agg["plots"]
+    result["aggregate"], result["aggregate_table"], result["aggregate_plots"] = agg["aggregate"], agg["table"], agg["plots"]
     if targets is not None:
 
         grp = groups(plan)

@@ -90,8 +90,10 @@ def test_report_renders_in_headless_chromium_with_every_image_loaded(tmp_path):
     from quad_gym.bench.plots import make_plots  # the helper process draws the same files, in the same order
 
     (tmp_path / "alone").mkdir()
-    alone = make_plots(tmp_path / "alone", res["summary"], res["plan"], [], rows=res["rows"], workers=1)
+    alone = make_plots(tmp_path / "alone", res["summary"], res["plan"], [], rows=res["rows"], workers=1,
+                       aggregate=res["aggregate"])
     assert [f.name for f in res["plots"] if not f.name.startswith(("paths_", "error_"))] == [f.name for f in alone]
+    assert {f.name for f in res["aggregate_plots"]} == {"profile_hover_gusts.png", "profile_waypoints.png"}
     page = out / "report.html"
     shown = len(re.findall(r"!\[[^\]]*\]\(", (out / "report.md").read_text(encoding="utf-8")))
     assert shown >= 10  # paths, errors, per-entrant bars, profiles
