@@ -117,14 +117,24 @@ def _policy_actor():
     mlp_forward(np.zeros((1, 2)), np.zeros(6), np.array([[0, 2, 2, 1]], dtype=np.int64), np.empty((1, 2)))
 
 
+def _matplotlib():
+    # Not a kernel, but seconds on a first import (pyplot, the font cache): paid here, not by the
+    # first plotting test.
+    try:
+        from quad_gym.bench.plots import _plt
+    except ImportError:  # the plot extra is not installed: no plotting tests either
+        return
+    _plt()
+
+
 #: In the order the tests' process runs them.
 STEPS = (_entry_points, _single_env, _vector_env_sensors_latency, _estimator, _controllers, _dynamics_and_mixer,
-         _metrics_tasks_wind, _policy_actor)
+         _metrics_tasks_wind, _policy_actor, _matplotlib)
 #: The helper's order on a cold cache: the vector env's step kernel first (the tests' process
 #: compiles the single env's meanwhile, the other large one), then the rest from the other end,
 #: so that the two processes meet with about half the compile time each.
 HELPER_STEPS = (_vector_env_sensors_latency, _policy_actor, _metrics_tasks_wind, _dynamics_and_mixer, _controllers,
-                _estimator, _single_env, _entry_points)
+                _estimator, _single_env, _entry_points, _matplotlib)
 
 
 def warm_up(helper: bool = False) -> None:

@@ -53,7 +53,7 @@ def _metrics(rows):
 
 
 def test_quick_rows_are_the_first_rows_of_a_longer_run_bit_for_bit(tmp_path):
-    kw = dict(scenarios=("hover_gusts", "hard"), controllers=("agdi",), length_cap=1.0, workers=1, **QUIET)
+    kw = dict(scenarios=("hover_gusts", "hard"), controllers=("agdi",), length_cap=0.6, workers=1, report=False, **QUIET)
     quick = _metrics(B.run_bench(tmp_path / "q", episodes=2, chunk=2, **kw)["rows"])
     full = _metrics(B.run_bench(tmp_path / "f", episodes=3, chunk=3, **kw)["rows"])
     assert len(quick) == 4 and len(full) == 6
@@ -127,8 +127,8 @@ def test_bars_are_one_per_entrant_with_the_aggregate_iqm_and_runs_as_dots(tmp_pa
     from quad_gym.bench.plots import _group_values, _plt, plot_bars
     from quad_gym.bench.report import group_colors
 
-    res = B.run_bench(tmp_path, scenarios=("hover_gusts",), controllers=("agdi", "pid"), episodes=4, length_cap=1.0,
-                      workers=1, **QUIET)
+    res = B.run_bench(tmp_path, scenarios=("hover_gusts",), controllers=("agdi", "pid"), episodes=4, length_cap=0.6,
+                      workers=1, report=False, **QUIET)
     rows, plan = res["rows"], res["plan"]
     agg = aggregate_rows(rows, plan)["hover_gusts"]
     for name in ("agdi", "pid"):
