@@ -80,6 +80,25 @@ def test_rotational_damping_decays_a_single_axis_spin_exponentially():
     assert s[0, 10] == pytest.approx(3.0 * math.exp(-c * 0.5 / v.Jx), rel=1e-9)
 
 
+def fly_one_by_one_and_in_blocks(params, state, cmd, wind, dt=0.002, substeps=5):
+    """A mixed batch flown vehicle by vehicle (``dynamics.simulate``) and in SIMD blocks
+    (``advance_block``), every vehicle airborne so that each substep's contact counts: (states one
+    by one, their contacts, states in blocks, the blocks' crash flags)."""
+    n = len(state)
+    one_by_one = state.copy()
+    contact = np.zeros(n, dtype=np.bool_)
+    simulate(one_by_one, cmd, wind, params, dt, substeps, contact)
+    blocks = state.copy()
+    airborne = np.ones(n, dtype=np.bool_)
+    crashed, flags = np.zeros(n, dtype=np.bool_), np.zeros(16, dtype=np.bool_)
+    for s0 in range(0, n, 16):
+        nb = min(16, n - s0)
+        advance_block(blocks, params, s0, nb, cmd[s0:s0 + nb].copy(), wind[s0:s0 + nb].copy(), dt, substeps,
+                      airborne, 0.05, flags)
+        crashed[s0:s0 + nb] = flags[:nb]
+    return one_by_one, contact, blocks, crashed
+
+
 def test_block_physics_with_aero_equals_single_vehicle_physics_bit_for_bit():
     rng = np.random.default_rng(3)
     vs = [with_aero("crazyflie2"), CRAZYFLIE2, with_aero("hummingbird").replace(rot_damping=1e-5), X4_FLYER]
@@ -90,17 +109,8 @@ def test_block_physics_with_aero_equals_single_vehicle_physics_bit_for_bit():
                                  rotors=(params[i, 10] * 0.6,) * 4) for i in range(n)])
     cmd = params[:, P_OMEGA_MAX:P_OMEGA_MAX + 1] * rng.uniform(0.5, 0.8, (n, 4))
     wind = rng.uniform(-3, 3, (n, 3))
-    a = state.copy()
-    contact = np.zeros(n, dtype=np.bool_)
-    simulate(a, cmd, wind, params, 0.002, 5, contact)
-    b = state.copy()
-    airborne = np.ones(n, dtype=np.bool_)  # so that every substep contact counts
-    crashed = np.zeros(16, dtype=np.bool_)
-    for s0 in range(0, n, 16):
-        nb = min(16, n - s0)
-        advance_block(b, params, s0, nb, cmd[s0:s0 + nb].copy(), wind[s0:s0 + nb].copy(), 0.002, 5,
-                      airborne, 0.05, crashed)
-        assert np.array_equal(crashed[:nb], contact[s0:s0 + nb])
+    a, contact, b, crashed = fly_one_by_one_and_in_blocks(params, state, cmd, wind)
+    assert np.array_equal(crashed, contact)
     assert np.array_equal(a, b)
     assert a.shape == (n, STATE_SIZE)
 

@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 from test_action_filter import flown_rows
+from test_aero import fly_one_by_one_and_in_blocks
 
-from quad_gym.dynamics import STATE_SIZE, advance_block, derivative, make_state, quat_to_rotmat, simulate
+from quad_gym.dynamics import STATE_SIZE, derivative, make_state, quat_to_rotmat, simulate
 from quad_gym.randomization import make_randomization
 from quad_gym.vehicle import (CRAZYFLIE2, HUMMINGBIRD, P_OMEGA_MAX, VEHICLE_PRESETS, X4_FLYER, X_LAYOUT, Vehicle,
                               make_vehicle, rotorpy_rotor_drag, vehicle_to_json, with_aero)
@@ -225,16 +226,7 @@ def test_block_physics_with_the_new_models_equals_single_vehicle_physics_bit_for
                                  rotors=(params[i, P_OMEGA_MAX] * 0.6,) * 4) for i in range(n)])
     cmd = params[:, P_OMEGA_MAX:P_OMEGA_MAX + 1] * rng.uniform(0.5, 0.8, (n, 4))
     wind = rng.uniform(-3, 3, (n, 3))
-    a = state.copy()
-    contact = np.zeros(n, dtype=np.bool_)
-    simulate(a, cmd, wind, params, 0.002, 5, contact)
-    b = state.copy()
-    airborne = np.ones(n, dtype=np.bool_)
-    crashed = np.zeros(16, dtype=np.bool_)
-    for s0 in range(0, n, 16):
-        nb = min(16, n - s0)
-        advance_block(b, params, s0, nb, cmd[s0:s0 + nb].copy(), wind[s0:s0 + nb].copy(), 0.002, 5,
-                      airborne, 0.05, crashed)
+    a, contact, b, _ = fly_one_by_one_and_in_blocks(params, state, cmd, wind)
     assert np.array_equal(a, b)
     assert a.shape == (n, STATE_SIZE)
     # The new models moved the states (the comparison is not between two unchanged rollouts).

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import quad_gym  # noqa: F401  (registers the env)
-from quad_gym.dynamics import S, STATE_SIZE, advance_block, derivative, make_state, simulate
+from test_aero import fly_one_by_one_and_in_blocks
+from quad_gym.dynamics import S, STATE_SIZE, derivative, make_state, simulate
 from quad_gym.randomization import make_randomization
 from quad_gym.vehicle import (CRAZYFLIE2, HUMMINGBIRD, PARAM_NAMES, VEHICLE_PRESETS, X4_FLYER, P, Vehicle,
                               make_vehicle, vehicle_to_json, with_aero)
@@ -68,16 +69,7 @@ def test_mixed_block_with_the_extras_equals_one_vehicle_at_a_time_bit_for_bit():
                                  rotors=tuple(params[i, P.OMEGA_MAX] * rng.uniform(0.3, 0.9, 4))) for i in range(n)])
     cmd = params[:, P.OMEGA_MAX:P.OMEGA_MAX + 1] * rng.uniform(0.2, 1.0, (n, 4))
     wind = rng.uniform(-3, 3, (n, 3))
-    one_by_one = state.copy()
-    contact = np.zeros(n, dtype=np.bool_)
-    simulate(one_by_one, cmd, wind, params, DT, 5, contact)
-    blocks = state.copy()
-    airborne = np.ones(n, dtype=np.bool_)
-    crashed = np.zeros(16, dtype=np.bool_)
-    for s0 in range(0, n, 16):
-        nb = min(16, n - s0)
-        advance_block(blocks, params, s0, nb, cmd[s0:s0 + nb].copy(), wind[s0:s0 + nb].copy(), DT, 5, airborne, 0.05,
-                      crashed)
+    one_by_one, _, blocks, _ = fly_one_by_one_and_in_blocks(params, state, cmd, wind, DT)
     assert np.array_equal(one_by_one, blocks)
     # The extras changed something: the plain vehicles differ from their spread siblings.
     alone = state[1:2].copy()
