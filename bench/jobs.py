@@ -131,7 +131,7 @@ def _policy_actor(job: Job, env_kw: dict):
     """A policy job's ``act(obs)`` and env settings: its runs' exact actors side by side
     (:class:`~quad_gym.train.inference.actor.RoutedActor`), or one policy's torch forward pass."""
     kw = policy_env_kwargs(job.policy_env, env_kw)
-    if all(a is not None for a in job.actors) and job.actors:
+    if job.actors and all(a is not None for a in job.actors):
         actors = [ExactActor(a) for a in job.actors]
         actor = actors[0] if len(actors) == 1 else RoutedActor(actors, len(job.seeds))
     else:

@@ -121,15 +121,13 @@ def _rotor_drag_at_hub(wi, px, py, vbx, vby, vbz, pr, qr, rr, kxy, kz):
 
 
 @njit(cache=True)
-def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty, tz, f, w, v, va, vr):
+def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, r13, r23, r33, pr, qr, rr, thrust, tx, ty, tz, f, w, v, va, vr):
     """The optional aerodynamics of :func:`_rb_derivative`: the thrust and torques with the ground
     effect, rotor drag, flapping and rotational damping applied, and the rotor drag's force in the
     world frame, ``(thrust, tx, ty, tz, fx, fy, fz)``. A function of its own, not inlined: the
     default path never calls it, and its code is compiled once rather than in every RK4 stage of
-    every kernel (inlined, it made the kernels several times slower to compile)."""
-    r13 = 2.0 * (qx * qz + qw * qy)
-    r23 = 2.0 * (qy * qz - qw * qx)
-    r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    every kernel (inlined, it made the kernels several times slower to compile). ``r13``, ``r23``,
+    ``r33``: the body z axis in the world, as the caller has it."""
     b = v[1]
     radius, c_ge, kxy, kz, c_rot = va[0], va[1], va[2], va[3], va[4]
     r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
@@ -231,8 +229,8 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va,
     fy = -cd * vry
     fz = -cd * vrz
     if aero:
-        thrust, tx, ty, tz, dfx, dfy, dfz = _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, pr, qr, rr, thrust, tx, ty,
-                                                        tz, f, w, v, va, vr)
+        thrust, tx, ty, tz, dfx, dfy, dfz = _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, r13, r23, r33, pr, qr, rr,
+                                                        thrust, tx, ty, tz, f, w, v, va, vr)
         fx += dfx
         fy += dfy
         fz += dfz
