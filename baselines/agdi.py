@@ -96,6 +96,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba import njit
 
+from quad_gym._jit import inlined
 from quad_gym.envs import layout as L
 from quad_gym.vehicle import P_B, P_OMEGA_MAX, X4_FLYER, Vehicle, make_vehicle
 
@@ -261,7 +262,7 @@ MODE_NO_NULL = 4  # ablation: drop the null-space control (P zeta = 0)
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _wrap_pi(a):
     """Angle wrapped to (-pi, pi] (:func:`baselines.common.wrap_pi`, with -pi itself mapped to pi)."""
     w = wrap_pi(a)

@@ -2,7 +2,7 @@
 
 Angle wrapping, the euler-to-rotation map, the acceleration and tilt limits, the anti-windup
 integrals and the per-env vehicle terms: one definition each, so the controllers cannot drift apart
-in what they mean by them. Each is ``inline="always"``: the kernels compile to what they did when
+in what they mean by them. Each is ``@inlined`` (:mod:`quad_gym._jit`): the kernels compile to what they did when
 the lines stood in them (the same IEEE operations in the same order).
 """
 
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
 
+from quad_gym._jit import inlined
 from quad_gym.vehicle import P_G, P_JX, P_JY, P_JZ, P_MASS
 
 from .mixer import command_wrench
@@ -20,13 +20,13 @@ __all__ = ["wrap_pi", "euler_to_rotmat", "limit_accel", "integrate_position_erro
            "finish_step"]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def wrap_pi(a):
     """Angle wrapped to (-pi, pi]."""
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
-@njit(cache=True, inline="always")
+@inlined
 def euler_to_rotmat(phi, theta, psi):
     """R = Rz(psi) Ry(theta) Rx(phi), row-major as a 9-tuple (body to world)."""
     cf, sf = math.cos(phi), math.sin(phi)
@@ -37,7 +37,7 @@ def euler_to_rotmat(phi, theta, psi):
             -st, ct * sf, ct * cf)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def limit_accel(ax, ay, az, acc_xy_max, acc_z_max, tan_tilt, g):
     """Acceleration and tilt limits (see the module docstring, step 2).
 
@@ -61,7 +61,7 @@ def limit_accel(ax, ay, az, acc_xy_max, acc_z_max, tan_tilt, g):
     return ax, ay, az, limited
 
 
-@njit(cache=True, inline="always")
+@inlined
 def integrate_position_error(s_, i0, ex, ey, ez, dt, freeze, ki_xy, ki_z, imax):
     """Position-error integral in ``s_[i0:i0+3]`` with anti-windup: frozen while ``freeze``
     (a limit or the mixer saturated), and clamped so that ``|ki * integral| <= imax``
@@ -73,7 +73,7 @@ def integrate_position_error(s_, i0, ex, ey, ez, dt, freeze, ki_xy, ki_z, imax):
     clamp_integral(s_, i0, ki_xy, ki_z, imax)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def clamp_integral(s_, i0, ki_xy, ki_z, imax):
     """Clamp the three integrals ``s_[i0:i0+3]`` (x, y and z gains ``ki_xy``, ``ki_xy``, ``ki_z``) so
     that ``|ki * integral| <= imax``; an integral whose gain is 0 is zeroed."""
@@ -87,13 +87,13 @@ def clamp_integral(s_, i0, ki_xy, ki_z, imax):
             s_[i0 + j] = 0.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def vehicle_terms(p_):
     """``(mass, g, Jx, Jy, Jz)`` of one env's vehicle parameter row (``quad_gym.vehicle.P_*``)."""
     return p_[P_MASS], p_[P_G], p_[P_JX], p_[P_JY], p_[P_JZ]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def finish_step(n, thrust, tx, ty, tz, p_, s_, i_sat, i_init, wrench, omega, saturated):
     """The end of a cascaded controller's step for env ``n``: the wrench through the mixer
     (:func:`baselines.mixer.command_wrench`) into ``omega[n]``; the saturation flag in ``saturated[n]``

@@ -1,12 +1,12 @@
 """The inverse mixer lives in :mod:`quad_gym.mixer` (the env's ``wrench`` action mode uses it
 too); this module re-exports it for controller code, with the controllers' shared last step."""
 
-from numba import njit
 
+from quad_gym._jit import inlined
 from quad_gym.mixer import mix, mix_numpy, mix_one  # noqa: F401
 
 
-@njit(cache=True, inline="always")
+@inlined
 def command_wrench(n, thrust, tx, ty, tz, p, wrench, omega):
     """Env ``n``'s commanded wrench [T, tau_x, tau_y, tau_z] into ``wrench[n]`` (before the
     mixer's saturation) and mixed into rotor speeds ``omega[n]`` (nominal vehicle ``p``);

@@ -62,6 +62,7 @@ from dataclasses import dataclass, fields
 
 from numba import njit
 
+from quad_gym._jit import inlined
 from .base import Gains, KernelController, validate_gains
 from .common import (clamp_integral, euler_to_rotmat, finish_step, integrate_position_error, limit_accel, vehicle_terms,
                      wrap_pi)
@@ -135,7 +136,7 @@ _ST_SAT = 18  # 1 if the mixer saturated at the previous step
 PID_STATE_SIZE = 19
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _lpf_alpha(dt, tau):
     return dt / (tau + dt)
 

@@ -69,6 +69,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ._jit import inlined
 from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
 from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_COM, P_DRAG_LIN, P_DRAG_MODEL, P_DRAG_QUAD, P_FLAPPING, P_G, P_GE_BODY,
                       P_GE_MODEL, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_ACCEL_MAX, P_MOTOR_TAU,
@@ -87,6 +88,11 @@ __all__ = [
     "derivative",
 ]
 
+#: The physics helpers: inlined, with numpy's error model stated (a zero divisor, impossible for a
+#: valid vehicle and a unit quaternion, gives inf or NaN rather than raising), as the block
+#: kernels have it, whichever kernel compiles them first (see :mod:`quad_gym._jit`).
+_inlined = inlined(error_model="numpy")
+
 
 class S:
     """Column slices of the state array, for Python code (layout: ``quad_gym.envs.layout``)."""
@@ -98,7 +104,7 @@ class S:
     ROTORS = STATE_ROTORS
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _ground_ratio(zi, radius, c_ge, d, diag, k_body):
     """Sanchez-Cuevas et al.'s multirotor thrust ratio ``1 / (1 - c S)`` at rotor height ``zi``
     (held at >= R/2), S as :func:`quad_gym.vehicle.multirotor_ground_terms`."""
@@ -110,7 +116,7 @@ def _ground_ratio(zi, radius, c_ge, d, diag, k_body):
     return 1.0 / (1.0 - c_ge * s)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _rotor_drag_at_hub(wi, px, py, vbx, vby, vbz, pr, qr, rr, kxy, kz):
     """RotorPy's rotor drag ``H = -w_i diag(kxy, kxy, kz) v_i`` of a rotor at ``(px, py, 0)`` (body
     frame, m), ``v_i = v_B + Omega x r_i`` its local airspeed: (H, r_i x H), six numbers."""
@@ -200,7 +206,7 @@ def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, r13, r23, r33, pr, qr, rr, thr
     return thrust, tx, ty, tz, dfx, dfy, dfz
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, vr, aero):
     """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
 
@@ -251,7 +257,7 @@ def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va,
     )
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _stage(x, k, s, f, w, wind, v, va, vr, aero):
     """RK4 stage: the derivative at ``x + s k`` (rigid-body part; x, y do not enter)."""
     return _rb_derivative(x[2] + s * k[2], x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6],
@@ -259,13 +265,13 @@ def _stage(x, k, s, f, w, wind, v, va, vr, aero):
                           x[12] + s * k[12], f, w, wind, v, va, vr, aero)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _motor_decay(s, tau_m):
     """exp(-s / tau_m): what is left of the motor lag's initial error s into the step."""
     return math.exp(-s / tau_m) if tau_m > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _lag_speeds(w0, wc, e):
     """Rotor speeds ``wc + (w0 - wc) e_i`` of the exact motor lag (``e``: the 4-tuple of
     per-rotor decays from :func:`_motor_decay`)."""
@@ -294,14 +300,14 @@ def _limited_speed(w0, wc, e, s, up, vr):
     return lag if s1 <= 0.0 else (ramp if s <= s1 else tail)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _limited_speeds(w0, wc, e, s, up, vr):
     """:func:`_limited_speed` for the four rotors (``up``: 4-tuple of directions)."""
     return (_limited_speed(w0[0], wc[0], e[0], s, up[0], vr), _limited_speed(w0[1], wc[1], e[1], s, up[1], vr),
             _limited_speed(w0[2], wc[2], e[2], s, up[2], vr), _limited_speed(w0[3], wc[3], e[3], s, up[3], vr))
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _rotor_forces(w, v, vr, extras):
     """(sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``w`` (4-tuple).
 
@@ -333,7 +339,7 @@ _AER = 19
 _ROT = 12
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _vehicle(p):
     """The constants the derivative needs, as a tuple: m, b, c_lin, c_quad, g, Jx, Jy, Jz,
     d b, k, then per rotor y_i (roll arm), -x_i (pitch arm), spin_i (see :func:`_rb_derivative`)."""
@@ -344,13 +350,13 @@ def _vehicle(p):
             p[P_SPIN], p[P_SPIN + 1], p[P_SPIN + 2], p[P_SPIN + 3])
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _has_aero(p):
     return p[P_GROUND_EFFECT] != 0.0 or p[P_ROTOR_DRAG_XY] != 0.0 or p[P_ROTOR_DRAG_Z] != 0.0 \
         or p[P_ROT_DAMPING] != 0.0 or p[P_FLAPPING] != 0.0
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _aero(p):
     """(rotor radius, ground effect, rotor drag xy, rotor drag z, rotational damping, ground-effect
     model, K_b, rotor-drag model, k_flap, neighbour spacing d, diagonal, rotor x 1-4, rotor y 1-4),
@@ -374,7 +380,7 @@ def _aero(p):
             y1 - cy, y2 - cy, y3 - cy, y4 - cy)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _rotor_extras(p):
     """(s_1..s_4, b c_y, -b c_x, a_max, 1/a_max, tau_up, 1/tau_up, tau_down, 1/tau_down),
     each inverse 0 where its value is 0 (no limit; ideal motors). ``+ 0.0`` and ``0.0 -``
@@ -386,7 +392,7 @@ def _rotor_extras(p):
             tau_u, 1.0 / tau_u if tau_u > 0.0 else 0.0, tau_d, 1.0 / tau_d if tau_d > 0.0 else 0.0)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _has_rotor_extras(p):
     # Bitwise, not short-circuit: no branches in the block loader's loop (every default
     # vehicle evaluates all seven anyway).
@@ -394,13 +400,13 @@ def _has_rotor_extras(p):
         | (p[P_ROTOR_B_SCALE + 3] != 1.0) | (p[P_COM] != 0.0) | (p[P_COM + 1] != 0.0) | (p[P_MOTOR_ACCEL_MAX] != 0.0)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _has_options(p):
     """Whether vehicle ``p`` needs the compiled variant with the optional physics."""
     return _has_aero(p) or _has_rotor_extras(p)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _motor_stages(w0, wc, e, vr, h, limited):
     """The rotor speeds (three 4-tuples) at 0, h/2 and h into a substep from ``w0`` (4-tuple)
     under the saturated commands ``wc``: the exact lag, and with ``limited`` (a constant) its
@@ -420,7 +426,7 @@ def _motor_stages(w0, wc, e, vr, h, limited):
     return _lag_speeds(w0, wc, ea), _lag_speeds(w0, wc, eb), _lag_speeds(w0, wc, ec)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _rk4_substep(x, wa, wb, wd, wind, v, va, vr, h, aero):
     """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
 
@@ -474,7 +480,7 @@ def _rk4_substep(x, wa, wb, wd, wind, v, va, vr, h, aero):
     return (y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11, y12, m1, m2, m3, m4), contact
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     """Advance one vehicle's 17-state ``x`` in place; returns True on ground contact.
 
@@ -523,7 +529,7 @@ _B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any 
 _BLOCK_ROWS = _B_CRASH + 1
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
     """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles),
     tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``).
@@ -580,7 +586,7 @@ def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
             buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _load_block(buf, state, params, start, count, wind, dt, airborne):
     """Transpose vehicles ``start .. start + count - 1`` (state, wind, vehicle, aero and
     rotor-extras tuples, motor decays, take-off flag) into the block buffer; True if any of
@@ -619,7 +625,7 @@ def _load_block(buf, state, params, start, count, wind, dt, airborne):
     return aero
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _saturate_command(buf, i, p, wcmd):
     """Block vehicle ``i``'s rotor command ``wcmd`` (4,), saturated to its motors' range."""
     lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
@@ -628,7 +634,7 @@ def _saturate_command(buf, i, p, wcmd):
         buf[_B_WC + j, i] = lo if c < lo else (hi if c > hi else c)
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def _store_block(buf, state, start, count, airborne, crashed):
     """The block buffer's states and flags back into the batch."""
     for i in range(count):
@@ -729,7 +735,7 @@ def derivative(state, omega, wind, vehicle_params) -> np.ndarray:
 # --- attitude helpers -------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@_inlined
 def quat_to_euler(qw, qx, qy, qz):
     """Z-Y-X Euler angles (phi, theta, psi) of a unit quaternion; finite everywhere."""
     phi = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
@@ -740,6 +746,9 @@ def quat_to_euler(qw, qx, qy, qz):
     return phi, theta, psi
 
 
+# numba's IR inlining, not @inlined: the EKF's attitude update (quad_gym.estimator) computes
+# different last bits of the estimate through an LLVM-inlined copy (its sines and cosines),
+# which would move the estimator scenarios' bench rows.
 @njit(cache=True, inline="always")
 def euler_to_quat(phi, theta, psi):
     """Unit quaternion (w, x, y, z) of Z-Y-X Euler angles."""

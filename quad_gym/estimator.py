@@ -192,6 +192,10 @@ def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
 # -- kernels --------------------------------------------------------------------------------
 
 
+
+# The filter's helpers, and the IMU helpers of quad_gym.sensors it calls, stay on numba's IR
+# inlining (not quad_gym._jit.inlined): compiled as LLVM-inlined helpers they give the estimate
+# other last bits, which would move the estimator scenarios' bench rows.
 @njit(cache=True, inline="always")
 def _rot(q, r):
     """Rotation matrix (body to world) of the quaternion ``q`` into ``r`` (3, 3)."""

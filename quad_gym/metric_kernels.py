@@ -18,6 +18,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ._jit import inlined
+
 # Rows of the accumulator ``acc`` (ACC_ROWS, N): totals over the window (t >= skip, ``_W``)
 # and over the whole episode (``_A``), counts, flags, and the current block's partial sums.
 (POS_W, POS_A, POS_NW, POS_NA, ATT_W, ATT_A, ATT_NW, ATT_NA, CMD_W, CMD_A, CMD_NW, CMD_NA,
@@ -40,7 +42,7 @@ def new_accumulator(n: int) -> np.ndarray:
     return acc
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _euler_quat(phi, theta, psi):
     """``metrics.euler_to_quaternion`` of one attitude (the same expressions)."""
     cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
@@ -50,7 +52,7 @@ def _euler_quat(phi, theta, psi):
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _reference_quat(ref, g):
     """``metrics.reference_attitude`` of one reference row (flatness frame, then Shepperd)."""
     zx, zy, zz = ref[6], ref[7], ref[8] + g
@@ -87,14 +89,14 @@ def _reference_quat(ref, g):
     return (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _clip(v, lo, hi):
     """``np.clip`` of one value (NaN stays NaN)."""
     v = lo if v < lo else v
     return hi if v > hi else v
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _angle_args(q, p, buf, target, r, n):
     """The two ``arctan2`` arguments of ``metrics.attitude_angle(q, p)`` into ``buf``."""
     qw, qx, qy, qz = q

@@ -26,12 +26,13 @@ import math
 import numpy as np
 from numba import njit
 
+from ._jit import inlined
 from .vehicle import P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z, P_ARM, P_B, P_K, P_OMEGA_MAX, P_OMEGA_MIN
 
 __all__ = ["mix", "mix_one"]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _room(base, offset, lo, hi, s):
     """Largest ``s' <= s`` with ``lo <= base + s' offset <= hi`` (``base`` inside the range)."""
     if offset > 0.0:

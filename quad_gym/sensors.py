@@ -93,6 +93,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ._jit import inlined
 from .presets import replace_fields, resolve_preset
 
 from .rng import splitmix64
@@ -177,7 +178,7 @@ def _sensors_from_dict(fields: dict) -> SensorSpec:
 # -- kernels --------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@inlined
 def sensor_key(noise_key):
     """The sensors' key, derived from the episode's noise key."""
     return splitmix64(np.uint64(noise_key) ^ _SENSOR_SALT)
@@ -187,7 +188,7 @@ _LANE = 1.0 / 65536.0
 _SQRT3 = math.sqrt(3.0)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _lanes_normal(h):
     """An approximately standard normal from the four 16-bit lanes of ``h``: the
     Irwin-Hall sum of four uniforms, centred and scaled to unit variance (support
@@ -199,7 +200,7 @@ def _lanes_normal(h):
     return (s - 2.0) * _SQRT3
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _three(key, counter, channel):
     """Three approximately standard normals of one hashed (key, counter, channel)."""
     h = splitmix64(splitmix64(splitmix64(key) ^ np.uint64(counter)) ^ np.uint64(channel))
@@ -208,7 +209,7 @@ def _three(key, counter, channel):
     return _lanes_normal(h), _lanes_normal(h2), _lanes_normal(h3)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def sensor_reset(sp, bias, key):
     """Draw the turn-on biases (counter 0, channels 8-11) into ``bias`` (12,)."""
     for g in range(4):
@@ -220,7 +221,7 @@ def sensor_reset(sp, bias, key):
             bias[3 * g], bias[3 * g + 1], bias[3 * g + 2] = 0.0, 0.0, 0.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _group(sp, bias, key, counter, g, sq):
     """Group ``g``'s error (bias + white noise, 3 axes); then its bias takes a random-walk step."""
     ex, ey, ez = bias[3 * g], bias[3 * g + 1], bias[3 * g + 2]
@@ -239,7 +240,7 @@ def _group(sp, bias, key, counter, g, sq):
     return ex, ey, ez
 
 
-@njit(cache=True, inline="always")
+@inlined
 def sensor_sample(sp, bias, key, counter, dt, x):
     """One measurement at control step ``counter`` (>= 0) of the rigid-body sample ``x``
     (position, velocity, quaternion, rates): returns the corrupted 13 values as a tuple
@@ -319,6 +320,7 @@ def _imu_from_dict(fields: dict) -> IMUSpec:
     return replace_fields("imu", fields, IMU_PRESETS["ideal"], make_imu)
 
 
+# The IMU helpers stay on numba's IR inlining (see quad_gym.estimator, their caller).
 @njit(cache=True, inline="always")
 def imu_key(noise_key):
     """The IMU's key, derived from the episode's noise key (independent of the sensors')."""

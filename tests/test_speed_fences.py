@@ -161,7 +161,7 @@ def test_every_cached_kernel_of_the_package_is_fenced():
         for locator in _fenced_locators(module):
             assert Path(module.__file__).resolve() in {Path(p) for p in locator.sources()}
     advance = {Path(p).relative_to(qg).as_posix() for p in dynamics.advance_block._cache._impl.locator.sources()}
-    assert advance == {"dynamics.py", "envs/layout.py", "vehicle.py", "presets.py"}  # vehicle.py imports presets.py
+    assert advance == {"dynamics.py", "_jit.py", "envs/layout.py", "vehicle.py", "presets.py"}  # vehicle.py imports presets.py
 
 
 def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():

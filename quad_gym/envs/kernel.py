@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .._jit import inlined
 from ..dynamics import BLOCK, advance_block, advance_block_delayed, euler_to_quat, quat_to_euler
 from ..mixer import mix_one
 from ..sensors import sensor_key, sensor_reset, sensor_sample
@@ -44,9 +45,9 @@ __all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "s
            "action_to_omega", "omega_to_rotor_action", "ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH",
            "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES", "OBS_SIZE", "RESIDUAL_OBS_SIZE", "OBS_LIMIT", "INFO_SIZE", "CFG_SIZE", "REASONS"]
 
-# The same source as quad_gym.wind.wind_step, inlined into the kernels by numba (its row
-# views then need no reference counting); only ever compiled as part of them, so no cache.
-wind_step = njit(cache=False, inline="always")(_wind_step_dispatcher.py_func)
+# The same source as quad_gym.wind.wind_step, as a helper the kernels inline (its row views
+# then need no reference counting).
+wind_step = inlined(_wind_step_dispatcher.py_func)
 
 MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_RATES = 0, 1, 2, 3, 4
 ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel", "rates")
@@ -122,7 +123,7 @@ class InitialState(NamedTuple):
 # (free in compiled code). Passing the NamedTuple itself works too, only slower.
 
 
-@njit(cache=True, inline="always")
+@inlined
 def action_to_omega(a, mode, base, cfg, nominal, rates, out):
     """Map one clipped action to rotor-speed commands (rad/s), nominal vehicle. ``cfg`` is the
     env's settings vector (layout ``CFG_*``); ``rates`` (3,) the measured body rates, rad/s
@@ -165,7 +166,7 @@ def action_to_omega(a, mode, base, cfg, nominal, rates, out):
             out[i] = base[i]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _write_rotation(obs, qw, qx, qy, qz):
     """The rotation matrix of the unit quaternion into the observation (row-major), one
     copy for the true and the sensed observation."""
@@ -181,7 +182,7 @@ def _write_rotation(obs, qw, qx, qy, qz):
     obs[o + 8] = 1.0 - 2.0 * (qx * qx + qy * qy)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def observe(state, task_params, t, prev_action, wind, limits, airborne, touched_down, obs, info):
     """Fill obs (float32) and info for one env; returns (termination reason code, |e_p|).
 
@@ -252,7 +253,7 @@ def observe(state, task_params, t, prev_action, wind, limits, airborne, touched_
     return reason, ep
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _clip_obs(obs, j):
     v = obs[j]
     if v > OBS_LIMIT:
@@ -263,7 +264,7 @@ def _clip_obs(obs, j):
         obs[j] = 0.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def measure(sample, sensor, bias, key, counter, dt, obs, info):
     """The sensors' view of the (possibly delayed) rigid-body ``sample`` (SAMPLE_SIZE):
     writes ``info[INFO_MEASURED]`` and the measured entries of ``obs`` (position and
@@ -271,7 +272,7 @@ def measure(sample, sensor, bias, key, counter, dt, obs, info):
     write_measurement(sensor_sample(sensor, bias, key, counter, dt, sample), info, obs)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def write_measurement(m, info, obs):
     """A measurement ``m`` (13,: position, velocity, attitude quaternion, body rates) into
     ``info[INFO_MEASURED]`` and the measured entries of ``obs`` (the sensors' and the
@@ -456,7 +457,7 @@ def step_kernel(episodes, outputs, settings, actions):
     return STEP_KERNELS[bool(settings[_DELAYED_AT])](episodes, outputs, settings, actions)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _initial_state(draws, j, start, ref, x):
     """Env ``j`` of ``draws``'s initial state into ``x`` (STATE_SIZE): on the reference at
     t = 0 (position, velocity, yaw; the helix starts at 3.7 m/s), plus the drawn offsets,
@@ -488,7 +489,7 @@ def _initial_state(draws, j, start, ref, x):
         x[STATE_ROTORS_AT + k] = v[12 + k] if on[4] else draws.rotors[j, k]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _copy(dst, src):
     """``dst[:] = src`` for two 1-d rows, element by element: a slice assignment compiles
     numba's shape-mismatch message (string formatting, a sizeable share of this kernel's

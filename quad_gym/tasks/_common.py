@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from numba import njit
 
+from .._jit import inlined
 from ..envs.layout import TASK_BODY_AT, TASK_PARAM_SIZE, TASK_TYPE
 
 __all__ = ["TaskSpec", "TASK_BODY_AT", "TASK_PARAM_SIZE", "TASK_TYPE"]
@@ -138,12 +138,12 @@ class TaskSpec:
 _TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True, inline="always")
+@inlined
 def wrap(a):
     return math.pi - (math.pi - a) % _TWO_PI
 
 
-@njit(cache=True, inline="always")
+@inlined
 def quintic(u):
     """s, s', s'' of s(u) = 10u^3 - 15u^4 + 6u^5 (u in [0, 1])."""
     u2 = u * u
@@ -153,7 +153,7 @@ def quintic(u):
     return s, ds, dds
 
 
-@njit(cache=True, inline="always")
+@inlined
 def time_warp(t, ramp):
     """tau, tau', tau'' of the start-from-rest warp (tau' = quintic(t / ramp))."""
     if ramp <= 0.0 or t >= ramp:
