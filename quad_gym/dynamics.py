@@ -71,7 +71,7 @@ from numba import njit
 
 from ._jit import inlined
 from .envs.layout import STATE_POS, STATE_QUAT, STATE_RATES, STATE_ROTORS, STATE_SIZE, STATE_VEL
-from .vehicle import (NUM_PARAMS, P_ARM, P_B, P_COM, P_DRAG_LIN, P_DRAG_MODEL, P_DRAG_QUAD, P_FLAPPING, P_G, P_GE_BODY,
+from .vehicle import (NUM_PARAMS, PARAM_NAMES, P_ARM, P_B, P_COM, P_DRAG_LIN, P_DRAG_MODEL, P_DRAG_QUAD, P_FLAPPING, P_G, P_GE_BODY,
                       P_GE_MODEL, P_GROUND_EFFECT, P_JX, P_JY, P_JZ, P_K, P_MASS, P_MOTOR_ACCEL_MAX, P_MOTOR_TAU,
                       P_MOTOR_TAU_DOWN, P_OMEGA_MAX, P_OMEGA_MIN, P_ROT_DAMPING, P_ROTOR_B_SCALE, P_ROTOR_DRAG_XY,
                       P_ROTOR_DRAG_Z, P_ROTOR_RADIUS, P_ROTOR_X, P_ROTOR_Y, P_SPIN)
@@ -206,63 +206,77 @@ def _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, r13, r23, r33, pr, qr, rr, thr
     return thrust, tx, ty, tz, dfx, dfy, dfz
 
 
-@_inlined
-def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, vr, aero):
-    """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
-
-    Scalar in, tuple out, so that the same code serves one vehicle (:func:`_advance_one`)
-    and a SIMD block of vehicles (:func:`advance_block`). ``z``: height (ground effect
-    only); ``f``: (sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`; ``w``:
-    the four rotor speeds behind ``f`` (per-rotor aerodynamics only); ``wind``: (3,) tuple;
-    ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the aerodynamics tuple of
-    :func:`_aero`; ``vr``: the rotor-extras tuple of :func:`_rotor_extras`; ``aero``: False skips
-    the optional physics (callers pass a constant,
-    so the compiled code without it is the code that never had it).
-    """
-    m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
-    thrust = b * f[0]
-    tx, ty, tz = f[1], f[2], f[3]
-    # Third column of R(q): body z axis in the world.
-    r13 = 2.0 * (qx * qz + qw * qy)
-    r23 = 2.0 * (qy * qz - qw * qx)
-    r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    vrx = vx - wind[0]
-    vry = vy - wind[1]
-    vrz = vz - wind[2]
-    vrel = math.sqrt(vrx * vrx + vry * vry + vrz * vrz)
-    cd = c_lin + c_quad * vrel
-    fx = -cd * vrx
-    fy = -cd * vry
-    fz = -cd * vrz
-    if aero:
-        thrust, tx, ty, tz, dfx, dfy, dfz = _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, r13, r23, r33, pr, qr, rr,
-                                                        thrust, tx, ty, tz, f, w, v, va, vr)
-        fx += dfx
-        fy += dfy
-        fz += dfz
-    return (
-        vx,
-        vy,
-        vz,
-        (r13 * thrust + fx) / m,
-        (r23 * thrust + fy) / m,
-        (r33 * thrust + fz) / m - g,
-        0.5 * (-qx * pr - qy * qr - qz * rr),
-        0.5 * (qw * pr + qy * rr - qz * qr),
-        0.5 * (qw * qr + qz * pr - qx * rr),
-        0.5 * (qw * rr + qx * qr - qy * pr),
-        (tx - (jz - jy) * qr * rr) / jx,
-        (ty - (jx - jz) * rr * pr) / jy,
-        (tz - (jy - jx) * pr * qr) / jz,
-    )
+def _cases(make):
+    """``{False: make(False), True: make(True)}``: a helper built for both values of its flag (with or
+    without the optional physics), each a compile-time constant of its copy, so that numba compiles
+    only the code of the case a kernel flies (``TABLE[flag]`` picks it, in Python)."""
+    return {flag: make(flag) for flag in (False, True)}
 
 
-@_inlined
-def _stage(x, k, s, f, w, wind, v, va, vr, aero):
-    """RK4 stage: the derivative at ``x + s k`` (rigid-body part; x, y do not enter)."""
-    return _rb_derivative(x[2] + s * k[2], x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6],
-                          x[7] + s * k[7], x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
-                          x[12] + s * k[12], f, w, wind, v, va, vr, aero)
+@_cases
+def _RB_DERIVATIVE(aero):
+    @_inlined
+    def _rb_derivative(z, vx, vy, vz, qw, qx, qy, qz, pr, qr, rr, f, w, wind, v, va, vr):
+        """Time derivative of the 13 rigid-body states (a tuple) for rotor forces ``f``.
+
+        Scalar in, tuple out, so that the same code serves one vehicle (:func:`_advance_one`)
+        and a SIMD block of vehicles (:func:`advance_block`). ``z``: height (ground effect
+        only); ``f``: (sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`; ``w``:
+        the four rotor speeds behind ``f`` (per-rotor aerodynamics only); ``wind``: (3,) tuple;
+        ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the aerodynamics tuple of
+        :func:`_aero`; ``vr``: the rotor-extras tuple of :func:`_rotor_extras`; ``aero``: False skips
+        the optional physics (callers pass a constant,
+        so the compiled code without it is the code that never had it).
+        """
+        m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
+        thrust = b * f[0]
+        tx, ty, tz = f[1], f[2], f[3]
+        # Third column of R(q): body z axis in the world.
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        vrx = vx - wind[0]
+        vry = vy - wind[1]
+        vrz = vz - wind[2]
+        vrel = math.sqrt(vrx * vrx + vry * vry + vrz * vrz)
+        cd = c_lin + c_quad * vrel
+        fx = -cd * vrx
+        fy = -cd * vry
+        fz = -cd * vrz
+        if aero:
+            thrust, tx, ty, tz, dfx, dfy, dfz = _aero_terms(z, vrx, vry, vrz, qw, qx, qy, qz, r13, r23, r33, pr, qr, rr,
+                                                            thrust, tx, ty, tz, f, w, v, va, vr)
+            fx += dfx
+            fy += dfy
+            fz += dfz
+        return (
+            vx,
+            vy,
+            vz,
+            (r13 * thrust + fx) / m,
+            (r23 * thrust + fy) / m,
+            (r33 * thrust + fz) / m - g,
+            0.5 * (-qx * pr - qy * qr - qz * rr),
+            0.5 * (qw * pr + qy * rr - qz * qr),
+            0.5 * (qw * qr + qz * pr - qx * rr),
+            0.5 * (qw * rr + qx * qr - qy * pr),
+            (tx - (jz - jy) * qr * rr) / jx,
+            (ty - (jx - jz) * rr * pr) / jy,
+            (tz - (jy - jx) * pr * qr) / jz,
+        )
+    return _rb_derivative
+
+
+@_cases
+def _STAGE(aero):
+    _rb_derivative = _RB_DERIVATIVE[aero]
+    @_inlined
+    def _stage(x, k, s, f, w, wind, v, va, vr):
+        """RK4 stage: the derivative at ``x + s k`` (rigid-body part; x, y do not enter)."""
+        return _rb_derivative(x[2] + s * k[2], x[3] + s * k[3], x[4] + s * k[4], x[5] + s * k[5], x[6] + s * k[6],
+                              x[7] + s * k[7], x[8] + s * k[8], x[9] + s * k[9], x[10] + s * k[10], x[11] + s * k[11],
+                              x[12] + s * k[12], f, w, wind, v, va, vr)
+    return _stage
 
 
 @_inlined
@@ -307,29 +321,32 @@ def _limited_speeds(w0, wc, e, s, up, vr):
             _limited_speed(w0[2], wc[2], e[2], s, up[2], vr), _limited_speed(w0[3], wc[3], e[3], s, up[3], vr))
 
 
-@_inlined
-def _rotor_forces(w, v, vr, extras):
-    """(sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``w`` (4-tuple).
+@_cases
+def _ROTOR_FORCES(extras):
+    @_inlined
+    def _rotor_forces(w, v, vr):
+        """(sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) for rotor speeds ``w`` (4-tuple).
 
-    The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
-    any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
-    +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc. ``extras``
-    (a constant, see :func:`_rb_derivative`'s ``aero``) adds the rotor scales ``s_i`` and the
-    centre-of-mass offset of ``vr`` (:func:`_rotor_extras`); without it ``s_i = 1``."""
-    w1, w2, w3, w4 = w
-    a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
-    if extras:
-        a1, a2, a3, a4 = a1 * vr[0], a2 * vr[1], a3 * vr[2], a4 * vr[3]
-    db, k = v[8], v[9]
-    tx = db * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
-    ty = db * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
-    tz = k * (((v[18] * a1 + v[19] * a2) + v[20] * a3) + v[21] * a4)
-    total = a1 + a2 + a3 + a4
-    if extras:
-        # Thrust moment of the offset: (r_i - c) x T_i e_z = r_i x T_i e_z - (c_y T, -c_x T, 0).
-        tx -= vr[4] * total
-        ty -= vr[5] * total
-    return total, tx, ty, tz, w1 + w2 + w3 + w4
+        The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
+        any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
+        +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc. ``extras``
+        (a constant, see :func:`_rb_derivative`'s ``aero``) adds the rotor scales ``s_i`` and the
+        centre-of-mass offset of ``vr`` (:func:`_rotor_extras`); without it ``s_i = 1``."""
+        w1, w2, w3, w4 = w
+        a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        if extras:
+            a1, a2, a3, a4 = a1 * vr[0], a2 * vr[1], a3 * vr[2], a4 * vr[3]
+        db, k = v[8], v[9]
+        tx = db * (((v[10] * a1 + v[11] * a2) + v[12] * a3) + v[13] * a4)
+        ty = db * (((v[14] * a1 + v[15] * a2) + v[16] * a3) + v[17] * a4)
+        tz = k * (((v[18] * a1 + v[19] * a2) + v[20] * a3) + v[21] * a4)
+        total = a1 + a2 + a3 + a4
+        if extras:
+            # Thrust moment of the offset: (r_i - c) x T_i e_z = r_i x T_i e_z - (c_y T, -c_x T, 0).
+            tx -= vr[4] * total
+            ty -= vr[5] * total
+        return total, tx, ty, tz, w1 + w2 + w3 + w4
+    return _rotor_forces
 
 
 #: Length of the vehicle tuple of :func:`_vehicle`, the aero tuple of :func:`_aero` and the
@@ -406,78 +423,87 @@ def _has_options(p):
     return _has_aero(p) or _has_rotor_extras(p)
 
 
-@_inlined
-def _motor_stages(w0, wc, e, vr, h, limited):
-    """The rotor speeds (three 4-tuples) at 0, h/2 and h into a substep from ``w0`` (4-tuple)
-    under the saturated commands ``wc``: the exact lag, and with ``limited`` (a constant) its
-    acceleration limit (``vr``: :func:`_rotor_extras`). ``e``: the motor decays at 0, h/2 and h
-    (:func:`_motor_decay`) of spin-up, then the same three of spin-down. Each rotor takes the
-    decays of its direction: with the command constant over the substep it approaches it
-    without crossing, so the direction at the start holds throughout and the solution stays
-    exact. The motors do not depend on the rigid body, so they can run ahead of it."""
-    u1, u2, u3, u4 = wc[0] >= w0[0], wc[1] >= w0[1], wc[2] >= w0[2], wc[3] >= w0[3]
-    ea = (e[0] if u1 else e[3], e[0] if u2 else e[3], e[0] if u3 else e[3], e[0] if u4 else e[3])
-    eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
-    ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
-    if limited:
-        up = (u1, u2, u3, u4)
-        return (_limited_speeds(w0, wc, ea, 0.0, up, vr), _limited_speeds(w0, wc, eb, 0.5 * h, up, vr),
-                _limited_speeds(w0, wc, ec, h, up, vr))
-    return _lag_speeds(w0, wc, ea), _lag_speeds(w0, wc, eb), _lag_speeds(w0, wc, ec)
+@_cases
+def _MOTOR_STAGES(limited):
+    @_inlined
+    def _motor_stages(w0, wc, e, vr, h):
+        """The rotor speeds (three 4-tuples) at 0, h/2 and h into a substep from ``w0`` (4-tuple)
+        under the saturated commands ``wc``: the exact lag, and with ``limited`` (a constant) its
+        acceleration limit (``vr``: :func:`_rotor_extras`). ``e``: the motor decays at 0, h/2 and h
+        (:func:`_motor_decay`) of spin-up, then the same three of spin-down. Each rotor takes the
+        decays of its direction: with the command constant over the substep it approaches it
+        without crossing, so the direction at the start holds throughout and the solution stays
+        exact. The motors do not depend on the rigid body, so they can run ahead of it."""
+        u1, u2, u3, u4 = wc[0] >= w0[0], wc[1] >= w0[1], wc[2] >= w0[2], wc[3] >= w0[3]
+        ea = (e[0] if u1 else e[3], e[0] if u2 else e[3], e[0] if u3 else e[3], e[0] if u4 else e[3])
+        eb = (e[1] if u1 else e[4], e[1] if u2 else e[4], e[1] if u3 else e[4], e[1] if u4 else e[4])
+        ec = (e[2] if u1 else e[5], e[2] if u2 else e[5], e[2] if u3 else e[5], e[2] if u4 else e[5])
+        if limited:
+            up = (u1, u2, u3, u4)
+            return (_limited_speeds(w0, wc, ea, 0.0, up, vr), _limited_speeds(w0, wc, eb, 0.5 * h, up, vr),
+                    _limited_speeds(w0, wc, ec, h, up, vr))
+        return _lag_speeds(w0, wc, ea), _lag_speeds(w0, wc, eb), _lag_speeds(w0, wc, ec)
+    return _motor_stages
 
 
-@_inlined
-def _rk4_substep(x, wa, wb, wd, wind, v, va, vr, h, aero):
-    """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
+@_cases
+def _RK4_SUBSTEP(aero):
+    _rotor_forces = _ROTOR_FORCES[aero]
+    _rb_derivative = _RB_DERIVATIVE[aero]
+    _stage = _STAGE[aero]
+    @_inlined
+    def _rk4_substep(x, wa, wb, wd, wind, v, va, vr, h):
+        """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
 
-    ``wa``, ``wb``, ``wd``: the rotor speeds at 0, h/2 and h (:func:`_motor_stages`; the
-    rotors end the step at ``wd``); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`
-    (``aero`` also switches on the rotor extras ``vr`` of :func:`_rotor_extras`).
-    Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
-    vectorises.
-    """
-    hh = 0.5 * h
-    f = _rotor_forces(wa, v, vr, aero)
-    k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wa, wind, v, va, vr,
-                        aero)
-    f = _rotor_forces(wb, v, vr, aero)
-    k2 = _stage(x, k1, hh, f, wb, wind, v, va, vr, aero)
-    k3 = _stage(x, k2, hh, f, wb, wind, v, va, vr, aero)
-    f = _rotor_forces(wd, v, vr, aero)
-    k4 = _stage(x, k3, h, f, wd, wind, v, va, vr, aero)
-    h6 = h / 6.0
-    y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-    y1 = x[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-    y2 = x[2] + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-    y3 = x[3] + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-    y4 = x[4] + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-    y5 = x[5] + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-    y6 = x[6] + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
-    y7 = x[7] + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
-    y8 = x[8] + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
-    y9 = x[9] + h6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
-    y10 = x[10] + h6 * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
-    y11 = x[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
-    y12 = x[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
-    # Motors: exact solution of the first-order lag (and the acceleration limit).
-    m1, m2, m3, m4 = wd
-    # Keep the quaternion on the unit sphere.
-    n = math.sqrt(y6 * y6 + y7 * y7 + y8 * y8 + y9 * y9)
-    y6 /= n
-    y7 /= n
-    y8 /= n
-    y9 /= n
-    # Ground plane: no penetration, downward and sliding motion stopped.
-    contact = y2 < 0.0
-    stop = contact & (y5 < 0.0)
-    y2 = 0.0 if contact else y2
-    y3 = 0.0 if stop else y3
-    y4 = 0.0 if stop else y4
-    y5 = 0.0 if stop else y5
-    y10 = 0.0 if stop else y10
-    y11 = 0.0 if stop else y11
-    y12 = 0.0 if stop else y12
-    return (y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11, y12, m1, m2, m3, m4), contact
+        ``wa``, ``wb``, ``wd``: the rotor speeds at 0, h/2 and h (:func:`_motor_stages`; the
+        rotors end the step at ``wd``); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`
+        (``aero`` also switches on the rotor extras ``vr`` of :func:`_rotor_extras`).
+        Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
+        vectorises.
+        """
+        hh = 0.5 * h
+        f = _rotor_forces(wa, v, vr)
+        k1 = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, wa, wind, v, va,
+                            vr)
+        f = _rotor_forces(wb, v, vr)
+        k2 = _stage(x, k1, hh, f, wb, wind, v, va, vr)
+        k3 = _stage(x, k2, hh, f, wb, wind, v, va, vr)
+        f = _rotor_forces(wd, v, vr)
+        k4 = _stage(x, k3, h, f, wd, wind, v, va, vr)
+        h6 = h / 6.0
+        y0 = x[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        y1 = x[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        y2 = x[2] + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        y3 = x[3] + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        y4 = x[4] + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        y5 = x[5] + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        y6 = x[6] + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+        y7 = x[7] + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+        y8 = x[8] + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+        y9 = x[9] + h6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+        y10 = x[10] + h6 * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
+        y11 = x[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
+        y12 = x[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
+        # Motors: exact solution of the first-order lag (and the acceleration limit).
+        m1, m2, m3, m4 = wd
+        # Keep the quaternion on the unit sphere.
+        n = math.sqrt(y6 * y6 + y7 * y7 + y8 * y8 + y9 * y9)
+        y6 /= n
+        y7 /= n
+        y8 /= n
+        y9 /= n
+        # Ground plane: no penetration, downward and sliding motion stopped.
+        contact = y2 < 0.0
+        stop = contact & (y5 < 0.0)
+        y2 = 0.0 if contact else y2
+        y3 = 0.0 if stop else y3
+        y4 = 0.0 if stop else y4
+        y5 = 0.0 if stop else y5
+        y10 = 0.0 if stop else y10
+        y11 = 0.0 if stop else y11
+        y12 = 0.0 if stop else y12
+        return (y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11, y12, m1, m2, m3, m4), contact
+    return _rk4_substep
 
 
 @_inlined
@@ -500,13 +526,13 @@ def _advance_one(x, wcmd, wind, p, dt, substeps, work):
     contact = False
     if _has_options(p):
         for _ in range(substeps):
-            wa, wb, wd = _motor_stages((s[13], s[14], s[15], s[16]), wc, e, vr, dt, True)
-            s, c = _rk4_substep(s, wa, wb, wd, w, v, va, vr, dt, True)
+            wa, wb, wd = _motor_stages_options((s[13], s[14], s[15], s[16]), wc, e, vr, dt)
+            s, c = _rk4_substep_options(s, wa, wb, wd, w, v, va, vr, dt)
             contact |= c
     else:
         for _ in range(substeps):
-            wa, wb, wd = _motor_stages((s[13], s[14], s[15], s[16]), wc, e, vr, dt, False)
-            s, c = _rk4_substep(s, wa, wb, wd, w, v, va, vr, dt, False)
+            wa, wb, wd = _motor_stages_plain((s[13], s[14], s[15], s[16]), wc, e, vr, dt)
+            s, c = _rk4_substep_plain(s, wa, wb, wd, w, v, va, vr, dt)
             contact |= c
     for j in range(STATE_SIZE):
         x[j] = s[j]
@@ -529,61 +555,74 @@ _B_CRASH = _B_AIRBORNE + 1  # 1.0 once it touched the ground after that, in any 
 _BLOCK_ROWS = _B_CRASH + 1
 
 
-@_inlined
-def _block_substeps(buf, count, dt, substeps, aero, airborne_height):
-    """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles),
-    tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``).
-    With ``aero`` the motors' stage speeds are computed in a loop of their own first (rows
-    ``_B_STAGES``): the acceleration limit's branches and exponentials stay out of the big loop,
-    which keeps its compile time near that of the code without them."""
-    for _ in range(substeps):
-        if aero:
+@_cases
+def _BLOCK_SUBSTEPS(aero):
+    _motor_stages = _MOTOR_STAGES[aero]
+    _rk4_substep = _RK4_SUBSTEP[aero]
+    @_inlined
+    def _block_substeps(buf, count, dt, substeps, airborne_height):
+        """``substeps`` RK4 steps of the block in ``buf`` (the SIMD loop over its vehicles),
+        tracking take-off and touchdown at every substep (rows ``_B_AIRBORNE``, ``_B_CRASH``).
+        With ``aero`` the motors' stage speeds are computed in a loop of their own first (rows
+        ``_B_STAGES``): the acceleration limit's branches and exponentials stay out of the big loop,
+        which keeps its compile time near that of the code without them."""
+        for _ in range(substeps):
+            if aero:
+                for i in range(count):
+                    w0 = (buf[13, i], buf[14, i], buf[15, i], buf[16, i])
+                    wc = (buf[_B_WC, i], buf[_B_WC + 1, i], buf[_B_WC + 2, i], buf[_B_WC + 3, i])
+                    o = _B_DECAY
+                    e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
+                    o = _B_ROT
+                    vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
+                          buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+                    wa, wb, wd = _motor_stages(w0, wc, e, vr, dt)
+                    o = _B_STAGES
+                    buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i] = wa
+                    buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i] = wb
+                    buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i] = wd
             for i in range(count):
-                w0 = (buf[13, i], buf[14, i], buf[15, i], buf[16, i])
+                x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
+                     buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
                 wc = (buf[_B_WC, i], buf[_B_WC + 1, i], buf[_B_WC + 2, i], buf[_B_WC + 3, i])
+                w = (buf[_B_WIND, i], buf[_B_WIND + 1, i], buf[_B_WIND + 2, i])
+                o = _B_VEH
+                v = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i], buf[o + 6, i],
+                     buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i], buf[o + 12, i],
+                     buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i],
+                     buf[o + 19, i], buf[o + 20, i], buf[o + 21, i])
+                o = _B_AERO
+                va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i], buf[o + 6, i],
+                      buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i], buf[o + 12, i],
+                      buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i])
                 o = _B_DECAY
                 e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
                 o = _B_ROT
                 vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
                       buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
-                wa, wb, wd = _motor_stages(w0, wc, e, vr, dt, True)
-                o = _B_STAGES
-                buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i] = wa
-                buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i] = wb
-                buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i] = wd
-        for i in range(count):
-            x = (buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[7, i], buf[8, i],
-                 buf[9, i], buf[10, i], buf[11, i], buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i])
-            wc = (buf[_B_WC, i], buf[_B_WC + 1, i], buf[_B_WC + 2, i], buf[_B_WC + 3, i])
-            w = (buf[_B_WIND, i], buf[_B_WIND + 1, i], buf[_B_WIND + 2, i])
-            o = _B_VEH
-            v = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i], buf[o + 6, i],
-                 buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i], buf[o + 12, i],
-                 buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i],
-                 buf[o + 19, i], buf[o + 20, i], buf[o + 21, i])
-            o = _B_AERO
-            va = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i], buf[o + 6, i],
-                  buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i], buf[o + 12, i],
-                  buf[o + 13, i], buf[o + 14, i], buf[o + 15, i], buf[o + 16, i], buf[o + 17, i], buf[o + 18, i])
-            o = _B_DECAY
-            e = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i])
-            o = _B_ROT
-            vr = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i], buf[o + 4, i], buf[o + 5, i],
-                  buf[o + 6, i], buf[o + 7, i], buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
-            if aero:
-                o = _B_STAGES
-                wa = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i])
-                wb = (buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i])
-                wd = (buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
-            else:
-                wa, wb, wd = _motor_stages((x[13], x[14], x[15], x[16]), wc, e, vr, dt, False)
-            y, contact = _rk4_substep(x, wa, wb, wd, w, v, va, vr, dt, aero)
-            up = buf[_B_AIRBORNE, i]
-            buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
-            buf[_B_AIRBORNE, i] = 1.0 if y[2] > airborne_height else up
-            buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i] = y[0], y[1], y[2], y[3], y[4], y[5]
-            buf[6, i], buf[7, i], buf[8, i], buf[9, i], buf[10, i], buf[11, i] = y[6], y[7], y[8], y[9], y[10], y[11]
-            buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
+                if aero:
+                    o = _B_STAGES
+                    wa = (buf[o, i], buf[o + 1, i], buf[o + 2, i], buf[o + 3, i])
+                    wb = (buf[o + 4, i], buf[o + 5, i], buf[o + 6, i], buf[o + 7, i])
+                    wd = (buf[o + 8, i], buf[o + 9, i], buf[o + 10, i], buf[o + 11, i])
+                else:
+                    wa, wb, wd = _motor_stages((x[13], x[14], x[15], x[16]), wc, e, vr, dt)
+                y, contact = _rk4_substep(x, wa, wb, wd, w, v, va, vr, dt)
+                up = buf[_B_AIRBORNE, i]
+                buf[_B_CRASH, i] = 1.0 if (contact and up > 0.0) else buf[_B_CRASH, i]
+                buf[_B_AIRBORNE, i] = 1.0 if y[2] > airborne_height else up
+                buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i] = y[0], y[1], y[2], y[3], y[4], y[5]
+                buf[6, i], buf[7, i], buf[8, i], buf[9, i], buf[10, i], buf[11, i] = y[6], y[7], y[8], y[9], y[10], y[11]
+                buf[12, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i] = y[12], y[13], y[14], y[15], y[16]
+    return _block_substeps
+
+
+# The two cases by name, for the kernels (numba resolves globals, not dictionary lookups).
+_motor_stages_plain, _motor_stages_options = _MOTOR_STAGES[False], _MOTOR_STAGES[True]
+_rk4_substep_plain, _rk4_substep_options = _RK4_SUBSTEP[False], _RK4_SUBSTEP[True]
+_block_substeps_plain, _block_substeps_options = _BLOCK_SUBSTEPS[False], _BLOCK_SUBSTEPS[True]
+_rotor_forces_plain, _rotor_forces_options = _ROTOR_FORCES[False], _ROTOR_FORCES[True]
+_rb_derivative_plain, _rb_derivative_options = _RB_DERIVATIVE[False], _RB_DERIVATIVE[True]
 
 
 @_inlined
@@ -644,56 +683,104 @@ def _store_block(buf, state, start, count, airborne, crashed):
         crashed[i] = buf[_B_CRASH, i] > 0.0
 
 
-@njit(cache=True, error_model="numpy")
-def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborne, airborne_height, crashed):
-    """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
-    bit for bit, a block at a time: the block is transposed into a buffer of constant
-    shape so that the loop over its vehicles compiles to SIMD code (several times faster).
-    A block without optional aerodynamics or rotor extras runs the code compiled without them.
-    ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
-    Ground contact is checked at every substep: ``airborne`` (N,) bool becomes True once a
-    vehicle is above ``airborne_height`` (m) and ``crashed[i]`` (>= count,) says whether
-    block vehicle ``i`` touched the ground after that in any substep of this call (an
-    impact and lift-off inside one control period is still a crash).
-    ``error_model="numpy"``: a zero divisor (impossible for a valid vehicle and a unit
-    quaternion) would give inf/NaN here instead of raising ``ZeroDivisionError``.
-    """
-    buf = np.empty((_BLOCK_ROWS, BLOCK))
-    aero = _load_block(buf, state, params, start, count, wind, dt, airborne)
-    for i in range(count):
-        _saturate_command(buf, i, params[start + i], wcmd[i])
-    if aero:
-        _block_substeps(buf, count, dt, substeps, True, airborne_height)
-    else:
-        _block_substeps(buf, count, dt, substeps, False, airborne_height)
-    _store_block(buf, state, start, count, airborne, crashed)
+def _make_advance_block(options):
+    """:func:`advance_block` (``options``: any vehicle) or :func:`advance_block_plain` (vehicles
+    without optional physics only; ``options`` is a compile-time constant, so numba compiles
+    only the physics the case flies)."""
 
-
-@njit(cache=True, error_model="numpy")
-def advance_block_delayed(state, params, start, count, wcmd_prev, wcmd, switch, sample_at, sample, wind, dt,
-                          substeps, airborne, airborne_height, crashed):
-    """:func:`advance_block` with latency: vehicle ``start + i`` flies ``wcmd_prev[i]`` for
-    its first ``switch[i]`` substeps, then ``wcmd[i]``; its rigid-body state (the first 13
-    entries) after ``sample_at[i]`` substeps (1..substeps) is written to ``sample[i]``.
-
-    The block runs one substep at a time through the same SIMD loop as
-    :func:`advance_block` (so the same bits per substep); between substeps a short scalar
-    loop switches commands and takes the samples."""
-    buf = np.empty((_BLOCK_ROWS, BLOCK))
-    aero = _load_block(buf, state, params, start, count, wind, dt, airborne)
-    for j in range(substeps):
+    @njit(cache=True, error_model="numpy")
+    def advance_block(state, params, start, count, wcmd, wind, dt, substeps, airborne, airborne_height, crashed):
+        """:func:`_advance_one` for vehicles ``start .. start + count - 1`` (``count <= BLOCK``),
+        bit for bit, a block at a time: the block is transposed into a buffer of constant
+        shape so that the loop over its vehicles compiles to SIMD code (several times faster).
+        A block without optional aerodynamics or rotor extras runs the code compiled without them.
+        ``wcmd`` (>= count, 4) and ``wind`` (>= count, 3) are indexed from 0 for the block.
+        Ground contact is checked at every substep: ``airborne`` (N,) bool becomes True once a
+        vehicle is above ``airborne_height`` (m) and ``crashed[i]`` (>= count,) says whether
+        block vehicle ``i`` touched the ground after that in any substep of this call (an
+        impact and lift-off inside one control period is still a crash).
+        ``error_model="numpy"``: a zero divisor (impossible for a valid vehicle and a unit
+        quaternion) would give inf/NaN here instead of raising ``ZeroDivisionError``.
+        """
+        buf = np.empty((_BLOCK_ROWS, BLOCK))
+        aero = _load_block(buf, state, params, start, count, wind, dt, airborne)
+        if aero and not options:
+            raise ValueError(_PLAIN_ERROR)
         for i in range(count):
-            if j == 0 or j == switch[i]:
-                _saturate_command(buf, i, params[start + i], wcmd_prev[i] if j < switch[i] else wcmd[i])
-        if aero:
-            _block_substeps(buf, count, dt, 1, True, airborne_height)
+            _saturate_command(buf, i, params[start + i], wcmd[i])
+        if options:  # (a compile-time constant: the plain kernel has no code for the optional physics)
+            if aero:
+                _block_substeps_options(buf, count, dt, substeps, airborne_height)
+            else:
+                _block_substeps_plain(buf, count, dt, substeps, airborne_height)
         else:
-            _block_substeps(buf, count, dt, 1, False, airborne_height)
-        for i in range(count):
-            if j + 1 == sample_at[i]:
-                for r in range(13):
-                    sample[i, r] = buf[r, i]
-    _store_block(buf, state, start, count, airborne, crashed)
+            _block_substeps_plain(buf, count, dt, substeps, airborne_height)
+        _store_block(buf, state, start, count, airborne, crashed)
+
+    return advance_block
+
+
+def _make_advance_block_delayed(options):
+    """:func:`advance_block_delayed` or :func:`advance_block_delayed_plain` (see
+    :func:`_make_advance_block`)."""
+
+    @njit(cache=True, error_model="numpy")
+    def advance_block_delayed(state, params, start, count, wcmd_prev, wcmd, switch, sample_at, sample, wind, dt,
+                              substeps, airborne, airborne_height, crashed):
+        """:func:`advance_block` with latency: vehicle ``start + i`` flies ``wcmd_prev[i]`` for
+        its first ``switch[i]`` substeps, then ``wcmd[i]``; its rigid-body state (the first 13
+        entries) after ``sample_at[i]`` substeps (1..substeps) is written to ``sample[i]``.
+
+        The block runs one substep at a time through the same SIMD loop as
+        :func:`advance_block` (so the same bits per substep); between substeps a short scalar
+        loop switches commands and takes the samples."""
+        buf = np.empty((_BLOCK_ROWS, BLOCK))
+        aero = _load_block(buf, state, params, start, count, wind, dt, airborne)
+        if aero and not options:
+            raise ValueError(_PLAIN_ERROR)
+        for j in range(substeps):
+            for i in range(count):
+                if j == 0 or j == switch[i]:
+                    _saturate_command(buf, i, params[start + i], wcmd_prev[i] if j < switch[i] else wcmd[i])
+            if options:
+                if aero:
+                    _block_substeps_options(buf, count, dt, 1, airborne_height)
+                else:
+                    _block_substeps_plain(buf, count, dt, 1, airborne_height)
+            else:
+                _block_substeps_plain(buf, count, dt, 1, airborne_height)
+            for i in range(count):
+                if j + 1 == sample_at[i]:
+                    for r in range(13):
+                        sample[i, r] = buf[r, i]
+        _store_block(buf, state, start, count, airborne, crashed)
+
+    return advance_block_delayed
+
+
+_PLAIN_ERROR = ("advance_block_plain: a vehicle with optional physics (OPTIONAL_PHYSICS) reached the kernel "
+                "compiled without it; use advance_block")
+#: The block physics for any vehicle, and the ``_plain`` twins for vehicles without optional
+#: physics (:func:`needs_optional_physics` False), which compile to about half the code (the
+#: step kernel of an env whose plants cannot have it uses them; a vehicle with it raises there).
+advance_block = _make_advance_block(True)
+advance_block_plain = _make_advance_block(False)
+advance_block_delayed = _make_advance_block_delayed(True)
+advance_block_delayed_plain = _make_advance_block_delayed(False)
+
+_OPTIONAL_COLUMNS = (P_GROUND_EFFECT, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROT_DAMPING, P_FLAPPING, P_ROTOR_B_SCALE,
+                     P_ROTOR_B_SCALE + 1, P_ROTOR_B_SCALE + 2, P_ROTOR_B_SCALE + 3, P_COM, P_COM + 1, P_MOTOR_ACCEL_MAX)
+#: The parameters whose values other than their neutral ones need the optional physics (the
+#: columns :func:`_has_options` reads; the neutral value is 1 for the rotor scales, else 0).
+OPTIONAL_PHYSICS = tuple(PARAM_NAMES[c] for c in _OPTIONAL_COLUMNS)
+_NEUTRAL = np.array([0.0] * 5 + [1.0] * 4 + [0.0] * 3)
+
+
+def needs_optional_physics(params) -> bool:
+    """Whether any row of ``params`` (..., NUM_PARAMS) is a vehicle the ``_plain`` kernels cannot fly
+    (numpy; the same test as the kernels' :func:`_has_options`)."""
+    cols = np.asarray(params, dtype=np.float64)[..., list(_OPTIONAL_COLUMNS)]
+    return bool(np.any(cols != _NEUTRAL))
 
 
 @njit(cache=True)
@@ -715,9 +802,15 @@ def _derivative_kernel(x, omega, wind, p, out):
     opt = _has_options(p)
     w = (omega[0], omega[1], omega[2], omega[3])
     vr = _rotor_extras(p)
-    f = _rotor_forces(w, v, vr, opt)
-    d = _rb_derivative(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w,
-                       (wind[0], wind[1], wind[2]), v, _aero(p), vr, opt)
+    wd = (wind[0], wind[1], wind[2])
+    if opt:
+        f = _rotor_forces_options(w, v, vr)
+        d = _rb_derivative_options(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w, wd, v,
+                                   _aero(p), vr)
+    else:
+        f = _rotor_forces_plain(w, v, vr)
+        d = _rb_derivative_plain(x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], f, w, wd, v,
+                                 _aero(p), vr)
     for j in range(13):
         out[j] = d[j]
 

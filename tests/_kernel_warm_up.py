@@ -52,6 +52,20 @@ def _vector_env_sensors_latency():
     venv.step(np.zeros((3, 4), dtype=np.float32))
 
 
+def _kernel_cases():
+    import gymnasium as gym
+
+    from quad_gym import with_aero
+
+    # The step kernel's other cases (quad_gym.envs.kernel.STEP_KERNELS): sensors without latency,
+    # and plants with the optional physics, without and with latency.
+    for kw in ({"sensors": "mocap"}, {"vehicle": with_aero("crazyflie2")},
+               {"vehicle": with_aero("crazyflie2"), "latency": 0.02}):
+        venv = gym.make_vec("QuadAGDI-v0", num_envs=2, vectorization_mode="vector_entry_point", **kw)
+        venv.reset(seed=0)
+        venv.step(np.zeros((2, 4), dtype=np.float32))
+
+
 def _estimator():
     import gymnasium as gym
 
@@ -129,12 +143,12 @@ def _matplotlib():
 
 #: In the order the tests' process runs them.
 STEPS = (_entry_points, _single_env, _vector_env_sensors_latency, _estimator, _controllers, _dynamics_and_mixer,
-         _metrics_tasks_wind, _policy_actor, _matplotlib)
+         _metrics_tasks_wind, _policy_actor, _kernel_cases, _matplotlib)
 #: The helper's order on a cold cache: the vector env's step kernel first (the tests' process
 #: compiles the single env's meanwhile, the other large one), then the rest from the other end,
 #: so that the two processes meet with about half the compile time each.
-HELPER_STEPS = (_vector_env_sensors_latency, _policy_actor, _metrics_tasks_wind, _dynamics_and_mixer, _controllers,
-                _estimator, _single_env, _entry_points, _matplotlib)
+HELPER_STEPS = (_vector_env_sensors_latency, _kernel_cases, _policy_actor, _metrics_tasks_wind, _dynamics_and_mixer,
+                _controllers, _estimator, _single_env, _entry_points, _matplotlib)
 
 
 def warm_up(helper: bool = False) -> None:

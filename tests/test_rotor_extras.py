@@ -308,3 +308,47 @@ def test_the_per_rotor_aerodynamics_take_the_rotor_scales_and_the_offset_centre_
     out = derivative(make_state(position=(0, 0, 5.0), velocity=(vx, 0, 0)), np.full(4, w), np.zeros(3), v.to_array())
     hx = -w * kxy * vx
     assert out[12] == pytest.approx(4.0 * cy * hx / v.Jz, rel=1e-9)
+
+
+def test_the_plain_block_kernel_flies_default_vehicles_bit_for_bit_and_refuses_the_others():
+    """``advance_block_plain`` (compiled without the optional physics, for envs whose plants
+    cannot have it) gives the bits of ``advance_block`` on vehicles without it, and raises on
+    one with it rather than flying it without."""
+    from quad_gym.dynamics import advance_block, advance_block_plain
+
+    rng = np.random.default_rng(5)
+    params = np.stack([v.to_array() for v in (X4_FLYER, CRAZYFLIE2, HUMMINGBIRD.replace(motor_tau=0.02))] * 4)
+    n = len(params)
+    state = np.stack([make_state(position=(0, 0, 1.0), velocity=rng.uniform(-1, 1, 3), euler=rng.uniform(-0.3, 0.3, 3),
+                                 rotors=tuple(params[i, P.OMEGA_MAX] * rng.uniform(0.3, 0.9, 4))) for i in range(n)])
+    cmd = params[:, P.OMEGA_MAX:P.OMEGA_MAX + 1] * rng.uniform(0.2, 1.0, (n, 4))
+    wind = rng.uniform(-3, 3, (n, 3))
+    runs = []
+    for kernel in (advance_block, advance_block_plain):
+        x, airborne, crashed = state.copy(), np.ones(n, dtype=np.bool_), np.zeros(16, dtype=np.bool_)
+        kernel(x, params, 0, n, cmd.copy(), wind.copy(), DT, 5, airborne, 0.05, crashed)
+        runs.append(x)
+    assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0], state)
+    params[3] = X4_FLYER.replace(com_offset=(0.001, 0.0, 0.0)).to_array()
+    with pytest.raises(ValueError, match="optional physics"):
+        advance_block_plain(state.copy(), params, 0, n, cmd.copy(), wind.copy(), DT, 5, np.ones(n, dtype=np.bool_),
+                            0.05, np.zeros(16, dtype=np.bool_))
+
+
+def test_each_optional_physics_column_selects_the_full_kernel():
+    """``needs_optional_physics`` (numpy, which picks an env's kernel) says yes exactly where the
+    kernels' own test (``_has_options``) does, column by column; an env compiles the full block
+    physics only when its plants may have it (nominal plant, overrides or randomization)."""
+    from quad_gym.dynamics import OPTIONAL_PHYSICS, _has_options, needs_optional_physics
+    from quad_gym.envs import kernel
+
+    base = X4_FLYER.to_array()
+    assert not needs_optional_physics(base) and not _has_options(base)
+    for name in OPTIONAL_PHYSICS:
+        p = base.copy()
+        p[PARAM_NAMES.index(name)] = 0.97 if name.startswith("rotor_b_scale") else 1e-3
+        assert needs_optional_physics(p) and _has_options(p), name
+    options = [kernel.kernel_case(gym.make("QuadAGDI-v0", **kw).unwrapped.batch.settings)[2] for kw in (
+        {}, {"vehicle": "crazyflie2"}, {"vehicle": with_aero("crazyflie2")}, {"plant_overrides": {"motor_accel_max": 1e4}},
+        {"randomize": {"rotor_b_scale": ("abs", 0.95, 1.05)}}, {"randomize": {"com_offset": ("abs", -0.001, 0.001)}})]
+    assert options == [False, False, True, True, True, True]

@@ -139,8 +139,8 @@ def _fenced_locators(module) -> list:
 
 def test_every_cached_kernel_of_the_package_is_fenced():
     qg = Path(quad_gym.__file__).resolve().parent
-    for delayed in (False, True):  # the step kernel with and without latency (kernel.STEP_KERNELS)
-        impl = kernel.STEP_KERNELS[delayed]._cache._impl
+    for case in kernel.STEP_KERNELS:  # the step kernel of each case (latency, sensing, optional physics)
+        impl = kernel.STEP_KERNELS[case]._cache._impl
         assert isinstance(impl.locator, _numba_cache.PackageCacheLocator)
         sources = {Path(p).relative_to(qg).as_posix() for p in impl.locator.sources()}
         # what the step kernel inlines or calls, or whose constants it folds

@@ -160,13 +160,13 @@ def test_numpy_scalars_are_accepted_and_normalised_without_a_recompile():
     assert e1.config.randomize == e2.config.randomize
     assert make_randomization({"mass": np.float32(0.25)}).ranges["mass"] == (-0.25, 0.25)
     e2.reset(seed=1), e2.step(np.zeros(4))  # compile the float64 signatures once
-    compiled = len(K.STEP_KERNELS[False].signatures)
+    compiled = len(K.STEP_KERNELS[K.kernel_case(e2.batch.settings)].signatures)
     o1, _ = e1.reset(seed=1)
     o2, _ = e2.reset(seed=1)
     assert np.array_equal(o1, o2)
     for _ in range(20):
         assert np.array_equal(e1.step(np.zeros(4))[0], e2.step(np.zeros(4))[0])
-    assert len(K.STEP_KERNELS[False].signatures) == compiled
+    assert len(K.STEP_KERNELS[K.kernel_case(e2.batch.settings)].signatures) == compiled
 
 
 def test_task_options_apply_to_a_task_spec_too():

@@ -16,10 +16,11 @@ import numpy as np
 
 from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
+from ..dynamics import OPTIONAL_PHYSICS, needs_optional_physics
 from ..estimator import Estimator, make_estimator
 from ..sensors import SENSOR_STATE_SIZE, IMUSpec, SensorSpec, make_imu, make_sensors
 from ..tasks import TaskSpec, make_task
-from ..vehicle import NUM_FIELDS, NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
+from ..vehicle import COLUMN_GROUPS, NUM_FIELDS, NUM_PARAMS, X4_FLYER, Vehicle, make_vehicle
 from ..wind import WindSpec, make_wind
 from . import kernel
 from . import layout as L
@@ -74,6 +75,17 @@ MAX_CONTROL_RATE = 10_000.0  # Hz
 MAX_PHYSICS_RATE = 100_000.0  # Hz (1e12 Hz would run 1e10 RK4 substeps per control step)
 MIN_CONTROL_RATE = 1.0  # Hz
 MAX_EPISODE_LENGTH = 1e7  # s (1e9 control steps at 100 Hz)
+
+
+def _may_need_options(config) -> bool:
+    """Whether a plant this config draws may have optional physics (``dynamics.OPTIONAL_PHYSICS``):
+    its nominal plant has them, or its randomization draws one of those parameters. Only then
+    do the envs compile and run the block physics that has them (a plant with them reaching the
+    kernel compiled without them raises there)."""
+    plant = config.vehicle.replace(**dict(config.plant_overrides))
+    ranges = getattr(config.randomize, "ranges", {})
+    names = set(OPTIONAL_PHYSICS) | set(COLUMN_GROUPS)
+    return needs_optional_physics(plant.to_array()) or any(name in names for name in ranges)
 
 
 @dataclass(frozen=True)
@@ -367,7 +379,7 @@ class QuadBatch:
         self.settings = kernel.Settings(
             mode=self.mode, dt=config.dt, dt_phys=1.0 / config.physics_rate, substeps=config.substeps,
             limits=config.config_vector(), sensor=config.sensors.to_array(),
-            sensing=bool(config.sensors.enabled or delayed), delayed=bool(delayed),
+            sensing=bool(config.sensors.enabled or delayed), delayed=bool(delayed), options=_may_need_options(config),
         )
         # What the kernels are called with (see kernel.py: plain tuples type faster).
         self._args = (tuple(self.episodes), tuple(self.outputs), tuple(self.settings))
@@ -640,7 +652,7 @@ class QuadBatch:
                 actions = self._apply_guard(actions, smoothed)
             if self.mode == kernel.MODE_RESIDUAL_ACCEL:
                 self.base_cmd[:] = self.accel_residual_command(smoothed)
-        bad = kernel.STEP_KERNELS[self.settings.delayed](episodes, outputs, settings, actions)
+        bad = kernel.STEP_KERNELS[kernel.kernel_case(settings)](episodes, outputs, settings, actions)
         if bad < 0 and self.estimator is not None:
             self.estimator.update()
         return bad

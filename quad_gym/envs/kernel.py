@@ -22,7 +22,8 @@ import numpy as np
 from numba import njit
 
 from .._jit import inlined
-from ..dynamics import BLOCK, advance_block, advance_block_delayed, euler_to_quat, quat_to_euler
+from ..dynamics import (BLOCK, advance_block, advance_block_delayed, advance_block_delayed_plain, advance_block_plain,
+                        euler_to_quat, quat_to_euler)
 from ..mixer import mix_one
 from ..sensors import sensor_key, sensor_reset, sensor_sample
 from ..tasks import reference
@@ -96,6 +97,7 @@ class Settings(NamedTuple):
     sensor: np.ndarray  # (SENSOR_PARAM_SIZE,) the sensor model (SensorSpec.to_array)
     sensing: bool  # measurements differ from the true state (sensor noise or latency)
     delayed: bool  # latency on: ring buffers and the substep-resolved physics
+    options: bool  # a plant may have optional physics (dynamics.needs_optional_physics): the full block physics
 
 
 class EpisodeDraws(NamedTuple):
@@ -297,11 +299,12 @@ def write_measurement(m, info, obs):
         _clip_obs(obs, j)
 
 
-def _make_step_kernel(delayed):
-    """The step kernel of envs with (``delayed``) or without latency. ``delayed`` is a
-    compile-time constant here, so numba prunes the branches of the other case and compiles
-    only the physics this one flies (``advance_block_delayed`` or ``advance_block``, each a
-    large kernel); the arithmetic of the branches kept is unchanged."""
+def _make_step_kernel(delayed, sensing, options):
+    """The step kernel of one case (:data:`STEP_KERNELS`): with (``delayed``) or without
+    latency, with or without sensor noise (``sensing``), for plants with or without optional
+    physics (``options``). Each is a compile-time constant here, so numba prunes the branches of
+    the other cases and compiles only what this one runs (the default env: no measurement model,
+    the plain block physics); the arithmetic of the branches kept is unchanged."""
 
     @njit(cache=True)
     def step_kernel(episodes, outputs, settings, actions):
@@ -325,7 +328,6 @@ def _make_step_kernel(delayed):
         limits = _borrow(st.limits)
         sensor, sensor_bias, latency = _borrow(st.sensor), _borrow(ep_.sensor_bias), _borrow(ep_.latency)
         command_ring, sample_ring = _borrow(ep_.command_ring), _borrow(ep_.sample_ring)
-        sensing = st.sensing
         ring = command_ring.shape[1]
         obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
         a = np.empty(4)
@@ -396,12 +398,17 @@ def _make_step_kernel(delayed):
                         w_prev_blk[i, j] = command_ring[n, (k - qa - 1) % ring, j]
                     switch_blk[i] = latency[n, LATENCY_ACT_SUBSTEPS]
                     sample_at_blk[i] = substeps - latency[n, LATENCY_MEAS_SUBSTEPS]
-            if delayed:
+            up = limits[CFG_AIRBORNE_HEIGHT]
+            if delayed and options:
                 advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
-                                      wind_blk, dt_phys, substeps, airborne, limits[CFG_AIRBORNE_HEIGHT], crash_blk)
+                                      wind_blk, dt_phys, substeps, airborne, up, crash_blk)
+            elif delayed:
+                advance_block_delayed_plain(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk,
+                                            sample_blk, wind_blk, dt_phys, substeps, airborne, up, crash_blk)
+            elif options:
+                advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne, up, crash_blk)
             else:
-                advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne,
-                              limits[CFG_AIRBORNE_HEIGHT], crash_blk)
+                advance_block_plain(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne, up, crash_blk)
             for i in range(nb):
                 n = s0 + i
                 t[n] += dt
@@ -445,16 +452,24 @@ def _make_step_kernel(delayed):
     return step_kernel
 
 
-#: The step kernel per case, ``STEP_KERNELS[settings.delayed]``: each compiles (or loads
-#: from the cache) on first use, so an env without latency never builds the delayed physics.
-STEP_KERNELS = {False: _make_step_kernel(False), True: _make_step_kernel(True)}
-_DELAYED_AT = Settings._fields.index("delayed")
+#: The step kernel per case ``(delayed, sensing, options)`` (:func:`kernel_case`; latency
+#: implies sensing): each compiles (or loads from the cache) on first use, so an env builds
+#: only the physics and measurement model it flies.
+STEP_KERNELS = {(d, s, o): _make_step_kernel(d, s, o) for d in (False, True) for s in (False, True) for o in (False, True)
+                if s or not d}
+_CASE_AT = tuple(Settings._fields.index(f) for f in ("delayed", "sensing", "options"))
+
+
+def kernel_case(settings) -> tuple:
+    """``(delayed, sensing, options)`` of a :class:`Settings` (or its tuple): the key of
+    :data:`STEP_KERNELS`."""
+    return tuple(bool(settings[i]) for i in _CASE_AT)
 
 
 def step_kernel(episodes, outputs, settings, actions):
-    """Advance every env one control period with ``STEP_KERNELS[settings.delayed]`` (see
-    :func:`_make_step_kernel`; a caller that steps often picks its kernel once)."""
-    return STEP_KERNELS[bool(settings[_DELAYED_AT])](episodes, outputs, settings, actions)
+    """Advance every env one control period with its case's kernel (:data:`STEP_KERNELS`; a
+    caller that steps often picks its kernel once)."""
+    return STEP_KERNELS[kernel_case(settings)](episodes, outputs, settings, actions)
 
 
 @inlined
@@ -500,55 +515,70 @@ def _copy(dst, src):
         dst[k] = src[k]
 
 
-@njit(cache=True)
+def _make_start_episodes(sensing):
+    """:func:`start_episodes` for envs with or without a measurement model (``sensing``)."""
+
+    @njit(cache=True)
+    def start_episodes(indices, draws, start, episodes, outputs, settings, hover_action):
+        """Start the new episodes of envs ``indices`` (drawn by :meth:`QuadBatch.reset_envs`:
+        ``draws`` an :class:`EpisodeDraws` whose row ``j`` belongs to env ``indices[j]``,
+        ``start`` an :class:`InitialState`): write them into the batch and compute their first
+        observations. One call for all of them instead of a dozen row assignments each."""
+        d = EpisodeDraws(*draws)
+        st0 = InitialState(*start)
+        ep_ = Episodes(*episodes)
+        out = Outputs(*outputs)
+        st = Settings(*settings)
+        ref = np.empty(REF_SIZE)
+        wind = np.empty(3)
+        ws = np.empty(ep_.wind_state.shape[1])
+        for j in range(indices.shape[0]):
+            i = indices[j]
+            reference(d.task_params[j], 0.0, ref)
+            x = ep_.state[i]
+            _initial_state(d, j, st0, ref, x)
+            _copy(ep_.params[i], d.params[j])
+            _copy(ep_.task_params[i], d.task_params[j])
+            _copy(ep_.wind_params[i], d.wind_params[j])
+            ep_.noise_keys[i] = d.noise_keys[j]
+            wind_reset(ep_.wind_params[i], ep_.wind_state[i], ep_.noise_keys[i])
+            ep_.t[i] = 0.0
+            ep_.steps[i] = 0
+            ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
+            _copy(ep_.prev_action[i], hover_action)
+            _copy(ep_.filter_stage[i], hover_action)
+            _copy(ep_.latency[i], d.latency[j])
+            # Before the episode the motors held their initial speeds and the vehicle its state.
+            for s in range(ep_.command_ring.shape[1]):
+                _copy(ep_.command_ring[i, s], x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4])
+                _copy(ep_.sample_ring[i, s], x[0:SAMPLE_SIZE])
+            key = sensor_key(d.noise_keys[j])
+            sensor_reset(st.sensor, ep_.sensor_bias[i], key)
+            # The first step's wind (not kept: the step recomputes it from the same state).
+            _copy(ws, ep_.wind_state[i])
+            wind_step(ep_.wind_params[i], ws, ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
+            observe(x, ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
+                    False, out.obs[i], out.info[i])
+            if sensing:
+                measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
+            if st.limits[CFG_ACTION_ORDER] > 1.5:
+                at = int(st.limits[CFG_FILTER_STAGE_INDEX])
+                for k in range(4):
+                    out.obs[i, at + k] = hover_action[k]
+            out.terminated[i] = False
+            out.reward[i] = 0.0
+
+    return start_episodes
+
+
+START_EPISODES = {False: _make_start_episodes(False), True: _make_start_episodes(True)}
+_SENSING_AT = Settings._fields.index("sensing")
+
+
 def start_episodes(indices, draws, start, episodes, outputs, settings, hover_action):
-    """Start the new episodes of envs ``indices`` (drawn by :meth:`QuadBatch.reset_envs`:
-    ``draws`` an :class:`EpisodeDraws` whose row ``j`` belongs to env ``indices[j]``,
-    ``start`` an :class:`InitialState`): write them into the batch and compute their first
-    observations. One call for all of them instead of a dozen row assignments each."""
-    d = EpisodeDraws(*draws)
-    st0 = InitialState(*start)
-    ep_ = Episodes(*episodes)
-    out = Outputs(*outputs)
-    st = Settings(*settings)
-    ref = np.empty(REF_SIZE)
-    wind = np.empty(3)
-    ws = np.empty(ep_.wind_state.shape[1])
-    for j in range(indices.shape[0]):
-        i = indices[j]
-        reference(d.task_params[j], 0.0, ref)
-        x = ep_.state[i]
-        _initial_state(d, j, st0, ref, x)
-        _copy(ep_.params[i], d.params[j])
-        _copy(ep_.task_params[i], d.task_params[j])
-        _copy(ep_.wind_params[i], d.wind_params[j])
-        ep_.noise_keys[i] = d.noise_keys[j]
-        wind_reset(ep_.wind_params[i], ep_.wind_state[i], ep_.noise_keys[i])
-        ep_.t[i] = 0.0
-        ep_.steps[i] = 0
-        ep_.airborne[i] = x[STATE_POS_AT + 2] > st.limits[CFG_AIRBORNE_HEIGHT]
-        _copy(ep_.prev_action[i], hover_action)
-        _copy(ep_.filter_stage[i], hover_action)
-        _copy(ep_.latency[i], d.latency[j])
-        # Before the episode the motors held their initial speeds and the vehicle its state.
-        for s in range(ep_.command_ring.shape[1]):
-            _copy(ep_.command_ring[i, s], x[STATE_ROTORS_AT:STATE_ROTORS_AT + 4])
-            _copy(ep_.sample_ring[i, s], x[0:SAMPLE_SIZE])
-        key = sensor_key(d.noise_keys[j])
-        sensor_reset(st.sensor, ep_.sensor_bias[i], key)
-        # The first step's wind (not kept: the step recomputes it from the same state).
-        _copy(ws, ep_.wind_state[i])
-        wind_step(ep_.wind_params[i], ws, ep_.noise_keys[i], 0, 0.0, st.dt, x[STATE_POS_AT + 2], wind)
-        observe(x, ep_.task_params[i], 0.0, ep_.prev_action[i], wind, st.limits, ep_.airborne[i],
-                False, out.obs[i], out.info[i])
-        if st.sensing:
-            measure(x, st.sensor, ep_.sensor_bias[i], key, 0, st.dt, out.obs[i], out.info[i])
-        if st.limits[CFG_ACTION_ORDER] > 1.5:
-            at = int(st.limits[CFG_FILTER_STAGE_INDEX])
-            for k in range(4):
-                out.obs[i, at + k] = hover_action[k]
-        out.terminated[i] = False
-        out.reward[i] = 0.0
+    """Start the new episodes of envs ``indices`` with the kernel of the env's case
+    (:data:`START_EPISODES`, keyed by ``settings.sensing``)."""
+    return START_EPISODES[bool(settings[_SENSING_AT])](indices, draws, start, episodes, outputs, settings, hover_action)
 
 
 @njit(cache=True)
