@@ -80,7 +80,7 @@ Suites
 ======
 
 A suite is how many episodes each (scenario, entrant) flies, on every default scenario:
-``quick`` (``quad-gym bench`` with no flags: ``QUICK_EPISODES`` episodes, under 40 s on
+``quick`` (``quad-gym bench`` with no flags: ``QUICK_EPISODES`` episodes, under a minute on
 2 cores with the kernels compiled) and ``full`` (``--suite full``: ``FULL_EPISODES``, the
 protocol behind the README's tables). Episode ``e`` has the same seed in both, so a quick
 run's rows are the first rows of the full run, bit for bit; only the CIs are wider.
@@ -335,7 +335,7 @@ class Suite:
 
 SUITES: dict = {s.name: s for s in (
     Suite("quick", QUICK_EPISODES, f"{QUICK_EPISODES} episodes per scenario and entrant: every entrant on every "
-                                   "scenario in under 40 s here (the first episodes of the full suite)"),
+                                   "scenario in under a minute here (the first episodes of the full suite)"),
     Suite("full", FULL_EPISODES, f"{FULL_EPISODES} episodes per scenario and entrant: the protocol behind the "
                                  "README's tables"),
 )}
