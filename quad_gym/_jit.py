@@ -7,10 +7,13 @@ cache entry of its own: each kernel's cache holds its copy. It can still be call
 (tests do), compiling there on first use.
 
 numba's own ``inline="always"`` copies a helper's IR into every call site and types the
-copy again. That made the first step of a fresh install compile for 43 s here; with
-``@inlined`` it took 25 s. The machine code per step is unchanged: the same IEEE operations
-in the same order, so the same bits (``benchmarks/first_step.py``,
-``benchmarks/speed_vs.py``).
+copy again: it was most of the first step's compile time (``benchmarks/first_step.py``: 38 s
+with it, 20 s with ``@inlined``, side by side). The machine code per step is unchanged: the
+same IEEE operations in the same order, the same bench rows bit for bit. Three keep numba's
+inlining because through LLVM their results moved in the last bits, for reasons not found:
+``dynamics.euler_to_quat``, the EKF's block propagation (``estimator._block_apply_f``,
+``_block_propagate``) and the IMU's gyro sample (``sensors._gyro_at``); their neighbours
+stay with them.
 
 A helper compiled without an explicit ``error_model`` takes the one of the kernel that first
 compiles it. The physics helpers state theirs (``dynamics._inlined``), so their code does not
