@@ -162,7 +162,7 @@ class ScenarioBatch:
         self._calls = None
 
     def _kernel_calls(self):
-        """``(first env, last env + 1, kernel arguments)`` for each run of consecutive active
+        """``(first env, last env + 1, step kernel, kernel arguments)`` for each run of consecutive active
         scenarios within a chunk (views of the fused arrays: no copies)."""
         calls = []
         for g0, g1, episodes, obs, settings_est in self._chunks:
@@ -183,7 +183,7 @@ class ScenarioBatch:
                     e = K.Episodes(*views)
                     est = (tuple(x[a - base:b - base] for x in est[0]), est[1], e.state, e.params, e.noise_keys,
                            e.steps, e.latency, outputs[3], outputs[0])
-                calls.append((a, b, (views, outputs, settings), est))
+                calls.append((a, b, K.STEP_KERNELS[K.kernel_case(settings)], (views, outputs, settings), est))
                 g = h
         return calls
 
@@ -192,8 +192,8 @@ class ScenarioBatch:
         ended is not stepped (:meth:`retire`)."""
         if self._calls is None:
             self._calls = self._kernel_calls()
-        for a, b, (episodes, outputs, settings), est in self._calls:
-            bad = K.step_kernel(episodes, outputs, settings, actions[a:b])
+        for a, b, step_kernel, (episodes, outputs, settings), est in self._calls:
+            bad = step_kernel(episodes, outputs, settings, actions[a:b])
             if bad >= 0:
                 raise ValueError(f"actions[{a + bad}] must be finite (no NaN or inf), got {actions[a + bad].tolist()}")
             if est is not None:

@@ -224,9 +224,9 @@ def _RB_DERIVATIVE(aero):
         only); ``f``: (sum s_i w_i^2, tau_x, tau_y, tau_z, sum w) from :func:`_rotor_forces`; ``w``:
         the four rotor speeds behind ``f`` (per-rotor aerodynamics only); ``wind``: (3,) tuple;
         ``v``: the vehicle tuple of :func:`_vehicle`; ``va``: the aerodynamics tuple of
-        :func:`_aero`; ``vr``: the rotor-extras tuple of :func:`_rotor_extras`; ``aero``: False skips
-        the optional physics (callers pass a constant,
-        so the compiled code without it is the code that never had it).
+        :func:`_aero`; ``vr``: the rotor-extras tuple of :func:`_rotor_extras`. ``aero`` (this copy's
+        flag, :func:`_cases`): False leaves out the optional physics, so the compiled code without
+        it is the code that never had it.
         """
         m, b, c_lin, c_quad, g, jx, jy, jz = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
         thrust = b * f[0]
@@ -330,7 +330,7 @@ def _ROTOR_FORCES(extras):
         The torques use the vehicle's normalised geometry (rotor y, -x and spin per rotor), so
         any four-rotor layout is this one code; for the plus layout the coefficients are 0 and
         +-1 and the sums are bit for bit the paper's ``d b (w4^2 - w2^2)`` etc. ``extras``
-        (a constant, see :func:`_rb_derivative`'s ``aero``) adds the rotor scales ``s_i`` and the
+        (this copy's flag, :func:`_cases`) adds the rotor scales ``s_i`` and the
         centre-of-mass offset of ``vr`` (:func:`_rotor_extras`); without it ``s_i = 1``."""
         w1, w2, w3, w4 = w
         a1, a2, a3, a4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
@@ -428,7 +428,7 @@ def _MOTOR_STAGES(limited):
     @_inlined
     def _motor_stages(w0, wc, e, vr, h):
         """The rotor speeds (three 4-tuples) at 0, h/2 and h into a substep from ``w0`` (4-tuple)
-        under the saturated commands ``wc``: the exact lag, and with ``limited`` (a constant) its
+        under the saturated commands ``wc``: the exact lag, and with ``limited`` (this copy's flag) its
         acceleration limit (``vr``: :func:`_rotor_extras`). ``e``: the motor decays at 0, h/2 and h
         (:func:`_motor_decay`) of spin-up, then the same three of spin-down. Each rotor takes the
         decays of its direction: with the command constant over the substep it approaches it
@@ -456,8 +456,8 @@ def _RK4_SUBSTEP(aero):
         """One RK4 step of ``h`` s of the 17-state tuple ``x``: returns (new state tuple, contact).
 
         ``wa``, ``wb``, ``wd``: the rotor speeds at 0, h/2 and h (:func:`_motor_stages`; the
-        rotors end the step at ``wd``); ``wind``, ``v``, ``va``, ``aero``: see :func:`_rb_derivative`
-        (``aero`` also switches on the rotor extras ``vr`` of :func:`_rotor_extras`).
+        rotors end the step at ``wd``); ``wind``, ``v``, ``va``: see :func:`_rb_derivative` (this
+        copy's ``aero`` also switches on the rotor extras ``vr`` of :func:`_rotor_extras`).
         Straight-line code on scalars (the ground plane as selects), so a loop over vehicles
         vectorises.
         """

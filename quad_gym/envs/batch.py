@@ -83,9 +83,8 @@ def _may_need_options(config) -> bool:
     do the envs compile and run the block physics that has them (a plant with them reaching the
     kernel compiled without them raises there)."""
     plant = config.vehicle.replace(**dict(config.plant_overrides))
-    ranges = getattr(config.randomize, "ranges", {})
     names = set(OPTIONAL_PHYSICS) | set(COLUMN_GROUPS)
-    return needs_optional_physics(plant.to_array()) or any(name in names for name in ranges)
+    return needs_optional_physics(plant.to_array()) or any(name in names for name in config.randomize.ranges)
 
 
 @dataclass(frozen=True)
@@ -381,6 +380,8 @@ class QuadBatch:
             limits=config.config_vector(), sensor=config.sensors.to_array(),
             sensing=bool(config.sensors.enabled or delayed), delayed=bool(delayed), options=_may_need_options(config),
         )
+        #: The key of this batch's step kernel in ``kernel.STEP_KERNELS`` (fixed for its lifetime).
+        self.kernel_case = kernel.kernel_case(self.settings)
         # What the kernels are called with (see kernel.py: plain tuples type faster).
         self._args = (tuple(self.episodes), tuple(self.outputs), tuple(self.settings))
         # Each array is also a plain attribute (batch.state, batch.task_params, batch.obs,
@@ -652,7 +653,7 @@ class QuadBatch:
                 actions = self._apply_guard(actions, smoothed)
             if self.mode == kernel.MODE_RESIDUAL_ACCEL:
                 self.base_cmd[:] = self.accel_residual_command(smoothed)
-        bad = kernel.STEP_KERNELS[kernel.kernel_case(settings)](episodes, outputs, settings, actions)
+        bad = kernel.STEP_KERNELS[self.kernel_case](episodes, outputs, settings, actions)
         if bad < 0 and self.estimator is not None:
             self.estimator.update()
         return bad

@@ -26,7 +26,7 @@ def _compiled_step(batch: QuadBatch, actions: np.ndarray):
 
     if batch.mode == kernel.MODE_RESIDUAL_ACCEL or batch.guard is not None:
         return False
-    dispatcher = kernel.STEP_KERNELS[kernel.kernel_case(batch.settings)]  # the kernel of the env's case
+    dispatcher = kernel.STEP_KERNELS[batch.kernel_case]  # the kernel of the env's case
     args = (*batch._args, actions)
     compiled = getattr(dispatcher, "overloads", {}).get(tuple(dispatcher.typeof_pyval(x) for x in args))
     return getattr(compiled, "entry_point", None) or False
