@@ -67,7 +67,7 @@ from .rate_filter import RM_P0, rate_filter_step, rate_model
 from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, log_scale
 from .vehicle import P_G
 
-__all__ = ["ESTIMATORS", "make_estimator", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "estimator_reset",
+__all__ = ["ESTIMATORS", "make_estimator", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "covariance", "estimator_reset",
            "estimator_step"]
 
 #: The values of the env's ``estimator`` keyword.
@@ -118,7 +118,7 @@ class EstimatorArrays(NamedTuple):
     periods: np.ndarray  # (N, ring, 6) the IMU's period outputs, period j in row j % ring
     gyro: np.ndarray  # (N, 3) the latest gyro sample
     nominal: np.ndarray  # (N, NOMINAL_SIZE) the filter's state at its horizon
-    cov: np.ndarray  # (N, ERROR_SIZE, ERROR_SIZE) its error covariance
+    cov: np.ndarray  # (ceil(N / B), ERROR_SIZE, ERROR_SIZE, B) its error covariance, blocked: env n at [n // B, :, :, n % B]
     horizon: np.ndarray  # (N,) int64 the filter's time, physics substeps since the episode start
     sensed: np.ndarray  # (N, 12) the sensors' measurement fused at the last step
     output: np.ndarray  # (N, 13) the estimate at the current time: p, v, q, body rates
@@ -135,6 +135,7 @@ class EstimatorSettings(NamedTuple):
     substeps: int
     delayed: bool  # the env has latency (its per-env delays are in the batch's latency array)
     rate_model: np.ndarray  # (RATE_MODEL_SIZE,) the rate filter's nominal vehicle and gain (rate_filter.rate_model)
+    lanes: int  # _BLOCK, passed at run time (see _BLOCK)
 
 
 class Estimator:
@@ -143,9 +144,11 @@ class Estimator:
     def __init__(self, batch, imu: IMUSpec, sensors: SensorSpec, ring: int, rate_process_noise: float):
         n = batch.n
         self.batch = batch
+        cov = np.zeros((-(-n // _BLOCK), ERROR_SIZE, ERROR_SIZE, _BLOCK))
+        cov[:, range(ERROR_SIZE), range(ERROR_SIZE), :] = 1.0  # the padding lanes of a short last block: well posed
         self.arrays = EstimatorArrays(
             imu_bias=np.zeros((n, IMU_STATE_SIZE)), prev=np.zeros((n, 7)), periods=np.zeros((n, ring, _PERIOD)),
-            gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)), cov=np.zeros((n, ERROR_SIZE, ERROR_SIZE)),
+            gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)), cov=cov,
             horizon=np.zeros(n, dtype=np.int64), sensed=np.zeros((n, INFO_MEASURED_SIZE)), output=np.zeros((n, 13)),
             rate=np.zeros((n, 3)), rotors=np.zeros((n, 4)), rate_var=np.zeros((n, 3)),
         )
@@ -153,7 +156,8 @@ class Estimator:
         self.settings = EstimatorSettings(imu=imu.to_array(), model=filter_model(imu, sensors), dt=st.dt,
                                           dt_phys=st.dt_phys, substeps=st.substeps, delayed=bool(st.delayed),
                                           rate_model=rate_model(batch.nominal_vehicle.to_array(), st.dt_phys, st.dt,
-                                                                     imu.gyro_noise_density, rate_process_noise))
+                                                                     imu.gyro_noise_density, rate_process_noise),
+                                          lanes=_BLOCK)
         b = batch
         self._args = (tuple(self.arrays), tuple(self.settings), b.state, b.params, b.noise_keys, b.steps, b.latency,
                       b.command_ring, b.info, b.obs)
@@ -196,7 +200,7 @@ def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
     s = np.sin(angle)
     dx[:, 6:9] = axis * np.where(s > 1e-12, angle / (2.0 * np.where(s > 1e-12, s, 1.0)), 0.5)[:, None]
     dx[:, 9:15] = arrays.imu_bias - x[:, 10:16]
-    return np.einsum("ni,ni->n", dx, np.linalg.solve(arrays.cov, dx[:, :, None])[:, :, 0])
+    return np.einsum("ni,ni->n", dx, np.linalg.solve(covariance(arrays), dx[:, :, None])[:, :, 0])
 
 
 # -- kernels --------------------------------------------------------------------------------
@@ -258,11 +262,21 @@ def _propagate_nominal(x, u, h, g, r):
     _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
 
 
-#: Envs per block of the covariance work (16: fastest of 4-32 with AVX-512; the physics uses 16 too);
-#: each array of it has the env innermost, (15, 15, _BLOCK),
-#: so the 15 x 15 arithmetic runs as SIMD across envs (the same per-env arithmetic in every lane,
-#: so a batch still equals its single envs bit for bit; a short last block is padded).
+#: Envs per block of the covariance work (16: fastest of 16-128 here, AVX2; the physics uses 16 too).
+#: Each array of it has the env innermost, (15, 15, _BLOCK), and the covariances are stored so
+#: (``EstimatorArrays.cov``): the 15 x 15 arithmetic runs as SIMD across envs (the same per-env
+#: arithmetic in every lane, so a batch still equals its single envs bit for bit; a short last
+#: block is padded). The kernels get the lane count at run time (``EstimatorSettings.lanes``):
+#: with a compile-time 16, LLVM unrolls the lane loops fully and then cannot vectorise them (it
+#: cannot prove the block arrays apart), so they ran scalar; with a run-time count it
+#: vectorises them behind run-time alias checks (the covariance work 2.4x faster).
 _BLOCK = 16
+
+
+def covariance(arrays: EstimatorArrays) -> np.ndarray:
+    """Every env's error covariance, (N, ERROR_SIZE, ERROR_SIZE), from the blocked store."""
+    c = arrays.cov
+    return c.transpose(0, 3, 1, 2).reshape(-1, ERROR_SIZE, ERROR_SIZE)[:arrays.nominal.shape[0]]
 
 
 @njit(cache=True, inline="always")
@@ -288,23 +302,23 @@ def _block_apply_f(src, out, hb, avb, rb, wb, upper):
     the upper triangle)."""
     for c in range(15):
         for i in range(3):
-            for b in range(_BLOCK):
+            for b in range(hb.shape[0]):
                 out[i, c, b] = src[c, i, b] + hb[b] * src[c, 3 + i, b]
         if not upper or c >= 3:
             for i in range(3):
-                for b in range(_BLOCK):
+                for b in range(hb.shape[0]):
                     out[3 + i, c, b] = src[c, 3 + i, b] + hb[b] * (
                         avb[i, 0, b] * src[c, 6, b] + avb[i, 1, b] * src[c, 7, b] + avb[i, 2, b] * src[c, 8, b]
                         - rb[i, 0, b] * src[c, 12, b] - rb[i, 1, b] * src[c, 13, b] - rb[i, 2, b] * src[c, 14, b])
         if not upper or c >= 6:  # dtheta' = dtheta - h (w x dtheta) - h db_g
-            for b in range(_BLOCK):
+            for b in range(hb.shape[0]):
                 s6, s7, s8 = src[c, 6, b], src[c, 7, b], src[c, 8, b]
                 out[6, c, b] = s6 - hb[b] * (wb[1, b] * s8 - wb[2, b] * s7 + src[c, 9, b])
                 out[7, c, b] = s7 - hb[b] * (wb[2, b] * s6 - wb[0, b] * s8 + src[c, 10, b])
                 out[8, c, b] = s8 - hb[b] * (wb[0, b] * s7 - wb[1, b] * s6 + src[c, 11, b])
         for i in range(9, 15):
             if not upper or c >= i:
-                for b in range(_BLOCK):
+                for b in range(hb.shape[0]):
                     out[i, c, b] = src[c, i, b]
 
 
@@ -316,12 +330,12 @@ def _block_propagate(pb, mb, hb, avb, rb, wb, model, dt):
     _block_apply_f(mb, pb, hb, avb, rb, wb, True)
     for i in range(15):  # the lower triangle from the upper (P stays exactly symmetric)
         for j in range(i):
-            for b in range(_BLOCK):
+            for b in range(hb.shape[0]):
                 pb[i, j, b] = pb[j, i, b]
     ca = model[M_ACCEL] * model[M_ACCEL] / (2.0 * dt)
     cg = model[M_GYRO] * model[M_GYRO] / (2.0 * dt)
     wg, wa = model[M_GYRO_WALK] * model[M_GYRO_WALK], model[M_ACCEL_WALK] * model[M_ACCEL_WALK]
-    for b in range(_BLOCK):
+    for b in range(hb.shape[0]):
         h = hb[b]
         qa = ca * h * h
         qg = cg * h * h
@@ -361,30 +375,30 @@ def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib):
     vp = model[M_POS] * model[M_POS]
     va = model[M_ATT] * model[M_ATT]
     for i in range(15):
-        for b in range(_BLOCK):
+        for b in range(sb.shape[0]):
             dxb[i, b] = 0.0
     for mi in range(6):
         idx = mi if mi < 3 else mi + 3
         var = vp if mi < 3 else va
-        for b in range(_BLOCK):
+        for b in range(sb.shape[0]):
             sb[b] = 1.0 / (pb[idx, idx, b] + var)
             ib[b] = yb[mi, b] - dxb[idx, b]
         for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
-            for b in range(_BLOCK):
+            for b in range(sb.shape[0]):
                 rowb[j, b] = pb[j, idx, b]
         for j in range(idx, 15):
-            for b in range(_BLOCK):
+            for b in range(sb.shape[0]):
                 rowb[j, b] = pb[idx, j, b]
         for i in range(15):
-            for b in range(_BLOCK):
+            for b in range(sb.shape[0]):
                 kb[b] = rowb[i, b] * sb[b]
                 dxb[i, b] += kb[b] * ib[b]
             for j in range(i, 15):
-                for b in range(_BLOCK):
+                for b in range(sb.shape[0]):
                     pb[i, j, b] -= kb[b] * rowb[j, b]
     for i in range(15):
         for j in range(i):
-            for b in range(_BLOCK):
+            for b in range(sb.shape[0]):
                 pb[i, j, b] = pb[j, i, b]
 
 
@@ -450,13 +464,14 @@ def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps,
         x[6], x[7], x[8], x[9] = euler_to_quat(meas[6], meas[7], meas[8])
         for j in range(10, 16):
             x[j] = 0.0
-        p = a.cov[i]
+        p = a.cov[i // st.lanes]
+        lane = i % st.lanes
         for r in range(15):
             for c in range(15):
-                p[r, c] = 0.0
+                p[r, c, lane] = 0.0
         for j in range(15):
             s = model[M_P0_AT + j // 3]
-            p[j, j] = s * s
+            p[j, j, lane] = s * s
         imu_gyro(st.imu, a.imu_bias[i], key, 0, st.dt, state[i, STATE_RATES_AT:STATE_RATES_AT + 3], u)
         for j in range(3):
             a.gyro[i, j] = u[6 + j]
@@ -484,7 +499,7 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     period), linearised at its start with the first period's IMU output: with latency the
     span straddles two periods, whose outputs differ by one period's change of rate and force.
     Per block of ``_BLOCK`` envs: the scalar work env by env (IMU, nominal state, innovations),
-    the covariance work across the block, then the correction and the output env by env."""
+    the covariance work across the block in place in its blocked store, then the correction and the output env by env."""
     a = EstimatorArrays(*arrays)
     st = EstimatorSettings(*settings)
     model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
@@ -493,21 +508,22 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     r = np.empty((3, 3))
     xo = np.empty(NOMINAL_SIZE)
     z = np.empty(3)
-    pb = np.zeros((15, 15, _BLOCK))
-    mb = np.zeros((15, 15, _BLOCK))
-    rb = np.zeros((3, 3, _BLOCK))
-    avb = np.zeros((3, 3, _BLOCK))
-    wb = np.zeros((3, _BLOCK))
-    hb = np.zeros(_BLOCK)
-    yb = np.zeros((6, _BLOCK))
-    dxb = np.zeros((15, _BLOCK))
-    rowb = np.zeros((15, _BLOCK))
-    kb = np.zeros(_BLOCK)
-    sb = np.zeros(_BLOCK)
-    ib = np.zeros(_BLOCK)
+    lanes = st.lanes
+    mb = np.zeros((15, 15, lanes))
+    rb = np.zeros((3, 3, lanes))
+    avb = np.zeros((3, 3, lanes))
+    wb = np.zeros((3, lanes))
+    hb = np.zeros(lanes)
+    yb = np.zeros((6, lanes))
+    dxb = np.zeros((15, lanes))
+    rowb = np.zeros((15, lanes))
+    kb = np.zeros(lanes)
+    sb = np.zeros(lanes)
+    ib = np.zeros(lanes)
     n_env = state.shape[0]
-    for s0 in range(0, n_env, _BLOCK):
-        nb = min(_BLOCK, n_env - s0)
+    for s0 in range(0, n_env, lanes):
+        nb = min(lanes, n_env - s0)
+        pb = a.cov[s0 // lanes]
         for b in range(nb):
             n = s0 + b
             k = steps[n]
@@ -538,23 +554,14 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
             for j in range(12):
                 a.sensed[n, j] = meas[j]
             _innovations(x, meas, b, yb)
-            p = a.cov[n]
-            for i in range(15):
-                for j in range(15):
-                    pb[i, j, b] = p[i, j]
-        for b in range(nb, _BLOCK):  # padding: a well-posed filter that nothing reads
+        for b in range(nb, lanes):  # padding: a well-posed filter that nothing reads, held still
             hb[b] = 0.0
-            for i in range(15):
-                for j in range(15):
-                    pb[i, j, b] = 1.0 if i == j else 0.0
+            for i in range(6):
+                yb[i, b] = 0.0
         _block_propagate(pb, mb, hb, avb, rb, wb, model, dt)
         _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib)
         for b in range(nb):
             n = s0 + b
-            p = a.cov[n]
-            for i in range(15):
-                for j in range(15):
-                    p[i, j] = pb[i, j, b]
             x = a.nominal[n]
             for i in range(6):
                 x[i] += dxb[i, b]
