@@ -269,7 +269,7 @@ def _propagate_nominal(x, u, h, g, r):
 #: block is padded). The kernels get the lane count at run time (``EstimatorSettings.lanes``):
 #: with a compile-time 16, LLVM unrolls the lane loops fully and then cannot vectorise them (it
 #: cannot prove the block arrays apart), so they ran scalar; with a run-time count it
-#: vectorises them behind run-time alias checks (the covariance work 2.4x faster).
+#: vectorises them behind run-time alias checks (the filter 1.7-2.4 -> 1.05 us per env and step).
 _BLOCK = 16
 
 
