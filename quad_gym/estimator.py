@@ -269,7 +269,10 @@ def _propagate_nominal(x, u, h, g, r):
 #: block is padded). The kernels get the lane count at run time (``EstimatorSettings.lanes``):
 #: with a compile-time 16, LLVM unrolls the lane loops fully and then cannot vectorise them (it
 #: cannot prove the block arrays apart), so they ran scalar; with a run-time count it
-#: vectorises them behind run-time alias checks (the filter 1.7-2.4 -> 1.05 us per env and step).
+#: vectorises them behind run-time alias checks (the filter 1.7-2.4 -> 1.1-1.2 us per env and
+#: step). The row loops around them run to ``size`` (ERROR_SIZE, read from the store's shape at
+#: run time) for the same reason: unrolled, each copy of a vectorised loop compiled again (the
+#: kernel's compile 35 s -> 57 s); as loops, 29 s, for 10 % of the filter's speed.
 _BLOCK = 16
 
 
@@ -295,12 +298,12 @@ def _linearise(x, u, r, b, rb, avb, wb):
 
 
 @njit(cache=True, inline="always")
-def _block_apply_f(src, out, hb, avb, rb, wb, upper):
+def _block_apply_f(src, out, hb, avb, rb, wb, upper, size):
     """``out = F src^T`` per env of the block, F = I + h A the error-state transition
     (block-sparse: about 40 multiply-adds per column instead of 225). ``F P F^T = F (F P^T)^T``
     for a symmetric P: two calls, the second with ``upper`` (only the row blocks that reach
     the upper triangle)."""
-    for c in range(15):
+    for c in range(size):
         for i in range(3):
             for b in range(hb.shape[0]):
                 out[i, c, b] = src[c, i, b] + hb[b] * src[c, 3 + i, b]
@@ -316,19 +319,19 @@ def _block_apply_f(src, out, hb, avb, rb, wb, upper):
                 out[6, c, b] = s6 - hb[b] * (wb[1, b] * s8 - wb[2, b] * s7 + src[c, 9, b])
                 out[7, c, b] = s7 - hb[b] * (wb[2, b] * s6 - wb[0, b] * s8 + src[c, 10, b])
                 out[8, c, b] = s8 - hb[b] * (wb[0, b] * s7 - wb[1, b] * s6 + src[c, 11, b])
-        for i in range(9, 15):
+        for i in range(9, size):
             if not upper or c >= i:
                 for b in range(hb.shape[0]):
                     out[i, c, b] = src[c, i, b]
 
 
 @njit(cache=True, inline="always")
-def _block_propagate(pb, mb, hb, avb, rb, wb, model, dt):
+def _block_propagate(pb, mb, hb, avb, rb, wb, model, dt, size):
     """The covariances of the block over each env's ``h`` (``h = 0``: unchanged), plus the
     IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h."""
-    _block_apply_f(pb, mb, hb, avb, rb, wb, False)
-    _block_apply_f(mb, pb, hb, avb, rb, wb, True)
-    for i in range(15):  # the lower triangle from the upper (P stays exactly symmetric)
+    _block_apply_f(pb, mb, hb, avb, rb, wb, False, size)
+    _block_apply_f(mb, pb, hb, avb, rb, wb, True, size)
+    for i in range(size):  # the lower triangle from the upper (P stays exactly symmetric)
         for j in range(i):
             for b in range(hb.shape[0]):
                 pb[i, j, b] = pb[j, i, b]
@@ -368,13 +371,13 @@ def _innovations(x, meas, b, yb):
 
 
 @njit(cache=True, inline="always")
-def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib):
+def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib, size):
     """The six scalar measurements (position, attitude) of every env of the block, in
     sequence: error state ``dxb`` (15, B) from 0, covariance ``pb`` updated on its upper
     triangle (``P -= K P[idx]``) and mirrored at the end."""
     vp = model[M_POS] * model[M_POS]
     va = model[M_ATT] * model[M_ATT]
-    for i in range(15):
+    for i in range(size):
         for b in range(sb.shape[0]):
             dxb[i, b] = 0.0
     for mi in range(6):
@@ -386,17 +389,17 @@ def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib):
         for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
             for b in range(sb.shape[0]):
                 rowb[j, b] = pb[j, idx, b]
-        for j in range(idx, 15):
+        for j in range(idx, size):
             for b in range(sb.shape[0]):
                 rowb[j, b] = pb[idx, j, b]
-        for i in range(15):
+        for i in range(size):
             for b in range(sb.shape[0]):
                 kb[b] = rowb[i, b] * sb[b]
                 dxb[i, b] += kb[b] * ib[b]
-            for j in range(i, 15):
+            for j in range(i, size):
                 for b in range(sb.shape[0]):
                     pb[i, j, b] -= kb[b] * rowb[j, b]
-    for i in range(15):
+    for i in range(size):
         for j in range(i):
             for b in range(sb.shape[0]):
                 pb[i, j, b] = pb[j, i, b]
@@ -509,6 +512,7 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     xo = np.empty(NOMINAL_SIZE)
     z = np.empty(3)
     lanes = st.lanes
+    size = a.cov.shape[1]  # ERROR_SIZE, as a run-time value (see _BLOCK)
     mb = np.zeros((15, 15, lanes))
     rb = np.zeros((3, 3, lanes))
     avb = np.zeros((3, 3, lanes))
@@ -558,8 +562,8 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
             hb[b] = 0.0
             for i in range(6):
                 yb[i, b] = 0.0
-        _block_propagate(pb, mb, hb, avb, rb, wb, model, dt)
-        _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib)
+        _block_propagate(pb, mb, hb, avb, rb, wb, model, dt, size)
+        _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib, size)
         for b in range(nb):
             n = s0 + b
             x = a.nominal[n]
