@@ -34,7 +34,12 @@ t - D]`` (two partial periods when ``D`` is not a whole number of control period
 covariance in one step over the span, linearised at its start) and corrected there. The output is then predicted from it to ``t`` through the IMU periods kept
 in a ring buffer (nominal state only, no covariance): what a controller would get from a
 flight stack at ``t``. Before ``D`` has elapsed the horizon stays at 0 (the measurements
-are then of the initial state). The body rates output is the latest gyro sample less the
+are then of the initial state). The output filter (the output predictor of PX4's EKF2, which runs on and is pulled toward the
+delayed estimate): each step the previous output is propagated over the newest IMU period and
+then moved the fraction ``g = dt / (dt + tau)`` of the way to that prediction from the horizon
+(``tau`` = ``estimator_output_tau``, :data:`DEFAULT_OUTPUT_TAU`; 0: the prediction itself).
+Recomputed every step, the prediction carries each step's Kalman correction and a new window
+of IMU noise, and the controllers turn that jitter into rotor chatter. The body rates output is the latest gyro sample less the
 estimated gyro bias, through the model-based rate filter of :mod:`quad_gym.rate_filter`
 (Euler's equation driven by the rotor commands the plant receives; ``rate_process_noise``
 sets its gain, ``math.inf`` gives the gyro less bias as it is).
@@ -58,6 +63,7 @@ import numpy as np
 from numba import njit
 
 from .dynamics import euler_to_quat
+from .ekf_covariance import _BLOCK, M_P0_AT, _block_fuse, _block_propagate, _linearise, _rot, unblock
 from .envs.kernel import write_measurement
 from .envs.layout import (
     INFO_MEASURED_AT, INFO_MEASURED_SIZE, LATENCY_ACT_STEPS, LATENCY_ACT_SUBSTEPS, LATENCY_MEAS_STEPS,
@@ -67,7 +73,7 @@ from .rate_filter import RM_P0, rate_filter_step, rate_model
 from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, log_scale
 from .vehicle import P_G
 
-__all__ = ["ESTIMATORS", "make_estimator", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "covariance", "estimator_reset",
+__all__ = ["ESTIMATORS", "DEFAULT_OUTPUT_TAU", "make_estimator", "make_output_tau", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "covariance", "estimator_reset",
            "estimator_step"]
 
 #: The values of the env's ``estimator`` keyword.
@@ -84,12 +90,6 @@ _FLOOR_STD = 1e-9
 _FLOOR_ACCEL_DENSITY = 1e-5
 _FLOOR_GYRO_DENSITY = 1e-6
 
-# Filter model vector (Estimator.model): densities, walks, measurement stds, initial stds.
-M_ACCEL, M_GYRO, M_GYRO_WALK, M_ACCEL_WALK, M_POS, M_ATT = range(6)
-M_P0_AT = 6  # 6-10: initial std of p, v, theta, b_g, b_a
-MODEL_SIZE = 11
-
-
 def make_estimator(estimator) -> str:
     """The env's ``estimator=`` argument: None or one of :data:`ESTIMATORS`."""
     if estimator is None:
@@ -97,6 +97,22 @@ def make_estimator(estimator) -> str:
     if not isinstance(estimator, str) or estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {list(ESTIMATORS)} or None, got {estimator!r}")
     return estimator
+
+
+#: The output filter's time constant, s (``estimator_output_tau``; 0: off). 7/300 s is the gain
+#: 0.3 per 10 ms control step that the output-filter study chose (docs/experiments.md): AGDI's
+#: helix chatter through mocap, latency and the EKF 8.6x -> 4.4x noise-free at the same RMSE.
+DEFAULT_OUTPUT_TAU = 0.07 / 3
+
+
+def make_output_tau(value) -> float:
+    """The env's ``estimator_output_tau=``: None (:data:`DEFAULT_OUTPUT_TAU`) or a finite number >= 0 s."""
+    if value is None:
+        return DEFAULT_OUTPUT_TAU
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"estimator_output_tau must be a finite number >= 0 in seconds (0: the output filter off), "
+                         f"got {value!r}")
+    return float(value)
 
 
 def filter_model(imu: IMUSpec, sensors: SensorSpec) -> np.ndarray:
@@ -129,19 +145,21 @@ class EstimatorArrays(NamedTuple):
 
 class EstimatorSettings(NamedTuple):
     imu: np.ndarray  # (IMU_PARAM_SIZE,) IMUSpec.to_array
-    model: np.ndarray  # (MODEL_SIZE,) filter_model
+    model: np.ndarray  # (ekf_covariance.MODEL_SIZE,) filter_model
     dt: float
     dt_phys: float
     substeps: int
     delayed: bool  # the env has latency (its per-env delays are in the batch's latency array)
     rate_model: np.ndarray  # (RATE_MODEL_SIZE,) the rate filter's nominal vehicle and gain (rate_filter.rate_model)
     lanes: int  # _BLOCK, passed at run time (see _BLOCK)
+    output_gain: float  # the output filter's gain per control step, dt / (dt + output_tau); 1: off
 
 
 class Estimator:
     """The EKF of one ``QuadBatch`` (made by it when ``estimator="ekf"``)."""
 
-    def __init__(self, batch, imu: IMUSpec, sensors: SensorSpec, ring: int, rate_process_noise: float):
+    def __init__(self, batch, imu: IMUSpec, sensors: SensorSpec, ring: int, rate_process_noise: float,
+                 output_tau: float = 0.0):
         n = batch.n
         self.batch = batch
         cov = np.zeros((-(-n // _BLOCK), ERROR_SIZE, ERROR_SIZE, _BLOCK))
@@ -157,7 +175,7 @@ class Estimator:
                                           dt_phys=st.dt_phys, substeps=st.substeps, delayed=bool(st.delayed),
                                           rate_model=rate_model(batch.nominal_vehicle.to_array(), st.dt_phys, st.dt,
                                                                      imu.gyro_noise_density, rate_process_noise),
-                                          lanes=_BLOCK)
+                                          lanes=_BLOCK, output_gain=st.dt / (st.dt + output_tau))
         b = batch
         self._args = (tuple(self.arrays), tuple(self.settings), b.state, b.params, b.noise_keys, b.steps, b.latency,
                       b.command_ring, b.info, b.obs)
@@ -178,6 +196,11 @@ class Estimator:
         if masks is not None:
             info["_estimate"] = info["_sensed"] = masks
         return info
+
+
+def covariance(arrays: EstimatorArrays) -> np.ndarray:
+    """Every env's error covariance, (N, ERROR_SIZE, ERROR_SIZE), from the blocked store."""
+    return unblock(arrays.cov, arrays.nominal.shape[0])
 
 
 def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
@@ -207,26 +230,11 @@ def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
 
 
 
-# The filter's helpers, and the IMU helpers of quad_gym.sensors and the rate filter's of
+# The filter's helpers (here and in quad_gym.ekf_covariance), and the IMU helpers of quad_gym.sensors and the rate filter's of
 # quad_gym.rate_filter it calls, stay on numba's IR inlining (not quad_gym._jit.inlined): as LLVM-inlined helpers _block_apply_f (and
 # _block_propagate around it) and sensors._gyro_at give the estimate other last bits, which would
 # move the estimator scenarios' bench rows. The others keep their bits either way; moved alone
 # they saved about 3 s of the EKF env's ~30 s first step, so the filter stays one piece.
-@njit(cache=True, inline="always")
-def _rot(q, r):
-    """Rotation matrix (body to world) of the quaternion ``q`` into ``r`` (3, 3)."""
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    r[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r[0, 1] = 2.0 * (qx * qy - qw * qz)
-    r[0, 2] = 2.0 * (qx * qz + qw * qy)
-    r[1, 0] = 2.0 * (qx * qy + qw * qz)
-    r[1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r[1, 2] = 2.0 * (qy * qz - qw * qx)
-    r[2, 0] = 2.0 * (qx * qz - qw * qy)
-    r[2, 1] = 2.0 * (qy * qz + qw * qx)
-    r[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
-
-
 @njit(cache=True, inline="always")
 def _rotate_by(q, ax, ay, az):
     """``q (x) Exp((ax, ay, az))`` in place, normalised. Below 0.05 rad by the series of
@@ -262,96 +270,6 @@ def _propagate_nominal(x, u, h, g, r):
     _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
 
 
-#: Envs per block of the covariance work (16: fastest of 16-128 here, AVX2; the physics uses 16 too).
-#: Each array of it has the env innermost, (15, 15, _BLOCK), and the covariances are stored so
-#: (``EstimatorArrays.cov``): the 15 x 15 arithmetic runs as SIMD across envs (the same per-env
-#: arithmetic in every lane, so a batch still equals its single envs bit for bit; a short last
-#: block is padded). The kernels get the lane count at run time (``EstimatorSettings.lanes``):
-#: with a compile-time 16, LLVM unrolls the lane loops fully and then cannot vectorise them (it
-#: cannot prove the block arrays apart), so they ran scalar; with a run-time count it
-#: vectorises them behind run-time alias checks (the filter 1.7-2.4 -> 1.1-1.2 us per env and
-#: step). The row loops around them run to ``size`` (ERROR_SIZE, read from the store's shape at
-#: run time) for the same reason: unrolled, each copy of a vectorised loop compiled again (the
-#: kernel's compile 35 s -> 57 s); as loops, 29 s, for 10 % of the filter's speed.
-_BLOCK = 16
-
-
-def covariance(arrays: EstimatorArrays) -> np.ndarray:
-    """Every env's error covariance, (N, ERROR_SIZE, ERROR_SIZE), from the blocked store."""
-    c = arrays.cov
-    return c.transpose(0, 3, 1, 2).reshape(-1, ERROR_SIZE, ERROR_SIZE)[:arrays.nominal.shape[0]]
-
-
-@njit(cache=True, inline="always")
-def _linearise(x, u, r, b, rb, avb, wb):
-    """Env ``b`` of the block: the error-state transition's data at the nominal state ``x``
-    with the IMU period output ``u``: R, -R [f]x and the rate w (``r`` scratch 3x3)."""
-    _rot(x[6:10], r)
-    fx, fy, fz = u[3] - x[13], u[4] - x[14], u[5] - x[15]
-    for i in range(3):
-        for j in range(3):
-            rb[i, j, b] = r[i, j]
-        avb[i, 0, b] = -(r[i, 1] * fz - r[i, 2] * fy)
-        avb[i, 1, b] = -(r[i, 2] * fx - r[i, 0] * fz)
-        avb[i, 2, b] = -(r[i, 0] * fy - r[i, 1] * fx)
-    wb[0, b], wb[1, b], wb[2, b] = u[0] - x[10], u[1] - x[11], u[2] - x[12]
-
-
-@njit(cache=True, inline="always")
-def _block_apply_f(src, out, hb, avb, rb, wb, upper, size):
-    """``out = F src^T`` per env of the block, F = I + h A the error-state transition
-    (block-sparse: about 40 multiply-adds per column instead of 225). ``F P F^T = F (F P^T)^T``
-    for a symmetric P: two calls, the second with ``upper`` (only the row blocks that reach
-    the upper triangle)."""
-    for c in range(size):
-        for i in range(3):
-            for b in range(hb.shape[0]):
-                out[i, c, b] = src[c, i, b] + hb[b] * src[c, 3 + i, b]
-        if not upper or c >= 3:
-            for i in range(3):
-                for b in range(hb.shape[0]):
-                    out[3 + i, c, b] = src[c, 3 + i, b] + hb[b] * (
-                        avb[i, 0, b] * src[c, 6, b] + avb[i, 1, b] * src[c, 7, b] + avb[i, 2, b] * src[c, 8, b]
-                        - rb[i, 0, b] * src[c, 12, b] - rb[i, 1, b] * src[c, 13, b] - rb[i, 2, b] * src[c, 14, b])
-        if not upper or c >= 6:  # dtheta' = dtheta - h (w x dtheta) - h db_g
-            for b in range(hb.shape[0]):
-                s6, s7, s8 = src[c, 6, b], src[c, 7, b], src[c, 8, b]
-                out[6, c, b] = s6 - hb[b] * (wb[1, b] * s8 - wb[2, b] * s7 + src[c, 9, b])
-                out[7, c, b] = s7 - hb[b] * (wb[2, b] * s6 - wb[0, b] * s8 + src[c, 10, b])
-                out[8, c, b] = s8 - hb[b] * (wb[0, b] * s7 - wb[1, b] * s6 + src[c, 11, b])
-        for i in range(9, size):
-            if not upper or c >= i:
-                for b in range(hb.shape[0]):
-                    out[i, c, b] = src[c, i, b]
-
-
-@njit(cache=True, inline="always")
-def _block_propagate(pb, mb, hb, avb, rb, wb, model, dt, size):
-    """The covariances of the block over each env's ``h`` (``h = 0``: unchanged), plus the
-    IMU's noise over h: the period mean's noise (variance s^2 / (2 dt)) held for h."""
-    _block_apply_f(pb, mb, hb, avb, rb, wb, False, size)
-    _block_apply_f(mb, pb, hb, avb, rb, wb, True, size)
-    for i in range(size):  # the lower triangle from the upper (P stays exactly symmetric)
-        for j in range(i):
-            for b in range(hb.shape[0]):
-                pb[i, j, b] = pb[j, i, b]
-    ca = model[M_ACCEL] * model[M_ACCEL] / (2.0 * dt)
-    cg = model[M_GYRO] * model[M_GYRO] / (2.0 * dt)
-    wg, wa = model[M_GYRO_WALK] * model[M_GYRO_WALK], model[M_ACCEL_WALK] * model[M_ACCEL_WALK]
-    for b in range(hb.shape[0]):
-        h = hb[b]
-        qa = ca * h * h
-        qg = cg * h * h
-        for i in range(3):
-            pb[i, i, b] += 0.25 * qa * h * h
-            pb[i, 3 + i, b] += 0.5 * qa * h
-            pb[3 + i, i, b] += 0.5 * qa * h
-            pb[3 + i, 3 + i, b] += qa
-            pb[6 + i, 6 + i, b] += qg
-            pb[9 + i, 9 + i, b] += wg * h
-            pb[12 + i, 12 + i, b] += wa * h
-
-
 @njit(cache=True, inline="always")
 def _innovations(x, meas, b, yb):
     """Env ``b``'s measured position error and attitude error ``Log(q^-1 q_m)`` (body frame)
@@ -368,41 +286,6 @@ def _innovations(x, meas, b, yb):
         ew, ex, ey, ez = -ew, -ex, -ey, -ez
     sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew)
     yb[3, b], yb[4, b], yb[5, b] = sc * ex, sc * ey, sc * ez
-
-
-@njit(cache=True, inline="always")
-def _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib, size):
-    """The six scalar measurements (position, attitude) of every env of the block, in
-    sequence: error state ``dxb`` (15, B) from 0, covariance ``pb`` updated on its upper
-    triangle (``P -= K P[idx]``) and mirrored at the end."""
-    vp = model[M_POS] * model[M_POS]
-    va = model[M_ATT] * model[M_ATT]
-    for i in range(size):
-        for b in range(sb.shape[0]):
-            dxb[i, b] = 0.0
-    for mi in range(6):
-        idx = mi if mi < 3 else mi + 3
-        var = vp if mi < 3 else va
-        for b in range(sb.shape[0]):
-            sb[b] = 1.0 / (pb[idx, idx, b] + var)
-            ib[b] = yb[mi, b] - dxb[idx, b]
-        for j in range(idx):  # row idx, read from the upper triangle (the one kept up to date)
-            for b in range(sb.shape[0]):
-                rowb[j, b] = pb[j, idx, b]
-        for j in range(idx, size):
-            for b in range(sb.shape[0]):
-                rowb[j, b] = pb[idx, j, b]
-        for i in range(size):
-            for b in range(sb.shape[0]):
-                kb[b] = rowb[i, b] * sb[b]
-                dxb[i, b] += kb[b] * ib[b]
-            for j in range(i, size):
-                for b in range(sb.shape[0]):
-                    pb[i, j, b] -= kb[b] * rowb[j, b]
-    for i in range(size):
-        for j in range(i):
-            for b in range(sb.shape[0]):
-                pb[i, j, b] = pb[j, i, b]
 
 
 @njit(cache=True, inline="always")
@@ -510,6 +393,7 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     u = np.empty(_IMU_OUT)
     r = np.empty((3, 3))
     xo = np.empty(NOMINAL_SIZE)
+    xs = np.empty(NOMINAL_SIZE)
     z = np.empty(3)
     lanes = st.lanes
     size = a.cov.shape[1]  # ERROR_SIZE, as a run-time value (see _BLOCK)
@@ -578,6 +462,29 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
             _filter_rate(st.rate_model, a.rate[n], a.rate_var[n], a.rotors[n], a.gyro[n], xo, command_ring[n], latency[n],
                          st.delayed, substeps, dt_phys, steps[n] - 1, z)
             out = a.output[n]
-            for j in range(10):
-                out[j] = xo[j]
+            gain = st.output_gain
+            if gain < 1.0 and steps[n] > 1:  # the output filter (module docstring): from the last output
+                for j in range(10):
+                    xs[j] = out[j]
+                for j in range(10, 16):
+                    xs[j] = xo[j]
+                _propagate_nominal(xs, a.periods[n, steps[n] % ring], substeps * dt_phys, params[n, P_G], r)
+                for j in range(6):
+                    out[j] = xs[j] + gain * (xo[j] - xs[j])
+                # toward the prediction: q = qs (x) Exp(g Log(qs^-1 qo))
+                aw, ax, ay, az = xs[6], -xs[7], -xs[8], -xs[9]
+                qw, qx, qy, qz = xo[6], xo[7], xo[8], xo[9]
+                ew = aw * qw - ax * qx - ay * qy - az * qz
+                ex = aw * qx + ax * qw + ay * qz - az * qy
+                ey = aw * qy - ax * qz + ay * qw + az * qx
+                ez = aw * qz + ax * qy - ay * qx + az * qw
+                if ew < 0.0:
+                    ew, ex, ey, ez = -ew, -ex, -ey, -ez
+                sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew) * gain
+                _rotate_by(xs[6:10], sc * ex, sc * ey, sc * ez)
+                for j in range(6, 10):
+                    out[j] = xs[j]
+            else:
+                for j in range(10):
+                    out[j] = xo[j]
             _write_output(out, a.rate[n], info[n], obs[n])

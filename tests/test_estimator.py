@@ -43,20 +43,23 @@ def compiled():
     env.step(env.action_space.sample())
 
 
-def test_noise_free_estimate_equals_the_truth():
+@pytest.mark.parametrize("output_tau", [0.0, None])
+def test_noise_free_estimate_equals_the_truth(output_tau):
     """Zero noise, zero latency: the IMU's period increments of velocity and attitude are
     exact, so attitude and rates are exact to rounding; position is integrated by the
     trapezoid rule (error jerk dt^3 / 12 per period, ~1e-7 m under the paper wind) and then
     replaced by the exact measurement (gain 1 - 1e-5: the measurement floor 1e-9 m against
     the process floor), so it stays within 1e-8 m; each correction assigns part of that
-    residual to the velocity with a gain of order 1 / dt, hence 1e-4 m/s."""
+    residual to the velocity with a gain of order 1 / dt, hence 1e-4 m/s. The output filter
+    (default ``estimator_output_tau``, gain g = 0.3 per step) carries its own integration
+    error on: e = (1 - g) (e + d) settles at (1 - g) d / g, about 2.3 x 1e-7 m (< 1e-6)."""
     worst = np.zeros(12)
 
     def check(b):
         np.maximum(worst, np.abs(b.info[:, L.INFO_MEASURED] - b.info[:, 0:12]).max(axis=0), out=worst)
 
-    _fly_agdi(2, 300, each=check, sensors=SensorSpec(), estimator="ekf", imu="ideal")
-    assert worst[0:3].max() < 1e-8
+    _fly_agdi(2, 300, each=check, sensors=SensorSpec(), estimator="ekf", imu="ideal", estimator_output_tau=output_tau)
+    assert worst[0:3].max() < (1e-8 if output_tau == 0.0 else 1e-6)
     assert worst[3:6].max() < 1e-4
     assert worst[6:9].max() < 1e-12
     assert worst[9:12].max() < 1e-12
@@ -98,6 +101,34 @@ def test_delay_compensation_recovers_the_noise_free_tracking():
     _fly_agdi(2, 200, **MOCAP_LATE, each=check)
     assert np.mean(lag[50:]) > 0.04
     assert np.mean(err[50:]) < 0.004
+
+
+def test_output_filter_quiets_the_estimate_at_the_same_accuracy():
+    """Mocap + 16/4 ms latency + the BMI088, AGDI on the helix, the same episodes with the
+    output filter (the default) and without it (``estimator_output_tau=0``): the estimate's
+    step-to-step change departs from the truth's by at most 0.65x as much in position and
+    attitude and 0.75x in velocity (measured 0.40-0.43x, 0.50-0.56x, 0.57-0.64x), the body
+    rates (the rate filter's) unchanged within 5 %, and the mean error per axis within 20 %
+    (measured 1.0-1.12x: the output follows the delayed estimate within a few steps)."""
+    def run(tau):
+        jitter, err, prev = [], [], []
+
+        def check(b):
+            est, truth = b.info[:, L.INFO_MEASURED].copy(), b.info[:, 0:12].copy()
+            if prev:
+                jitter.append(np.abs((est - prev[0]) - (truth - prev[1])).mean(axis=0))
+            prev[:] = [est, truth]
+            err.append(np.abs(est - truth).mean(axis=0))
+
+        _fly_agdi(2, 300, **MOCAP_LATE, estimator_output_tau=tau, each=check)
+        return np.mean(jitter[50:], axis=0), np.mean(err[50:], axis=0)
+
+    (j0, e0), (j1, e1) = run(0.0), run(None)
+    ratio = j1 / j0
+    assert ratio[0:3].max() < 0.65 and ratio[6:9].max() < 0.65, ratio
+    assert ratio[3:6].max() < 0.75, ratio
+    assert np.all(np.abs(ratio[9:12] - 1.0) < 0.05), ratio
+    assert np.all(e1 < 1.2 * e0), e1 / e0
 
 
 def test_batch_equals_single_env_bit_for_bit():
@@ -162,6 +193,10 @@ def test_off_by_default():
     ({"estimator": "kalman", "sensors": "mocap"}, "estimator must be one of"),
     ({"imu": "bmi088"}, "imu sets the IMU of estimator='ekf'"),
     ({"estimator": "ekf", "sensors": "mocap", "imu": {"accel_noise_density": -1.0}}, "IMUSpec.accel_noise_density"),
+    ({"estimator": "ekf", "sensors": "mocap", "estimator_output_tau": -0.01}, "estimator_output_tau must be a finite"),
+    ({"estimator": "ekf", "sensors": "mocap", "estimator_output_tau": float("inf")}, "estimator_output_tau must be"),
+    ({"estimator": "ekf", "sensors": "mocap", "estimator_output_tau": "slow"}, "estimator_output_tau must be"),
+    ({"sensors": "mocap", "estimator_output_tau": 0.05}, "estimator_output_tau sets the output filter"),
 ])
 def test_bad_input_is_a_one_line_error_at_construction(kwargs, message):
     with pytest.raises(ValueError, match=message) as e:

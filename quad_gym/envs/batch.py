@@ -100,7 +100,7 @@ class QuadBatch:
         self.estimator = None
         if config.estimator != "none":
             self.estimator = Estimator(self, config.imu, config.sensors, ring + 1 if delayed else 2,
-                                       config.rate_process_noise)
+                                       config.rate_process_noise, config.estimator_output_tau)
         self._base_action = np.zeros((n, 4))
         self.max_steps = config.max_steps
         self.dt = config.dt

@@ -16,7 +16,7 @@ import numpy as np
 from ..latency import LatencySpec, make_latency
 from ..randomization import Randomization, make_randomization
 from ..blocks import OPTIONAL_PHYSICS, needs_optional_physics
-from ..estimator import make_estimator
+from ..estimator import make_estimator, make_output_tau
 from ..rate_filter import make_rate_process_noise
 from ..sensors import IMUSpec, SensorSpec, make_imu, make_sensors
 from ..tasks import TaskSpec, make_task
@@ -111,6 +111,7 @@ class EnvConfig:
     estimator: str | None = "none"
     imu: IMUSpec | str | dict | None = None
     rate_process_noise: float | None = None
+    estimator_output_tau: float | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -214,17 +215,19 @@ class EnvConfig:
             )
 
     def _check_estimator(self, sensors_given: bool) -> None:
-        """``estimator`` / ``imu`` / ``rate_process_noise`` (quad_gym.estimator): the EKF needs
-        measurements to fuse, and an IMU and a rate filter are only read by it."""
+        """``estimator`` / ``imu`` / ``rate_process_noise`` / ``estimator_output_tau`` (quad_gym.estimator):
+        the EKF needs measurements to fuse, and an IMU, a rate filter and an output filter are only read by it."""
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         set_("estimator", make_estimator(self.estimator))
         if self.estimator == "none":
-            for name in ("imu", "rate_process_noise"):
+            parts = {"imu": "IMU", "rate_process_noise": "rate filter", "estimator_output_tau": "output filter"}
+            for name, part in parts.items():
                 if getattr(self, name) is not None:
-                    raise ValueError(f"{name} sets the {'IMU' if name == 'imu' else 'rate filter'} of estimator='ekf'; "
+                    raise ValueError(f"{name} sets the {part} of estimator='ekf'; "
                                      f"with estimator='none' it would be ignored (got {getattr(self, name)!r})")
             return
         set_("rate_process_noise", make_rate_process_noise(self.rate_process_noise))
+        set_("estimator_output_tau", make_output_tau(self.estimator_output_tau))
         if not sensors_given:
             raise ValueError(f"estimator={self.estimator!r} needs sensors to fuse (sensors='mocap', 'onboard', a "
                              "SensorSpec or a dict of its fields), got sensors='none'")

@@ -200,7 +200,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
     action_time_constant=0, action_filter_order=1, rate_gain=20, rate_limits=(6, 6, 3),
     action_rate_limit=0, residual_guard=None, estimator="none", imu=None, rate_process_noise=None,
-    render_mode=None)``
+    estimator_output_tau=None, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -230,6 +230,9 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``rate_process_noise``: the estimator's body-rate filter (``quad_gym.rate_filter``): the
       unmodelled angular acceleration it allows for, rad/s^2/sqrt(Hz), > 0 (None: 0.001;
       ``math.inf``: the raw gyro less bias); only with ``estimator="ekf"``.
+    * ``estimator_output_tau``: the time constant of the estimator's output filter, s, >= 0
+      (None: 7/300 s, the gain 0.3 per 10 ms step; 0: off, the delayed estimate predicted to
+      now as it is; ``quad_gym.estimator``); only with ``estimator="ekf"``.
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
@@ -258,7 +261,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
       ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``, ``action_rate_limit``,
-      ``residual_guard``, ``estimator`` with ``imu`` and ``rate_process_noise``).
+      ``residual_guard``, ``estimator`` with ``imu``, ``rate_process_noise`` and ``estimator_output_tau``).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
