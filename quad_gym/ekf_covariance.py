@@ -9,10 +9,9 @@ in every SIMD lane (a batch equals its single envs bit for bit). The kernels of
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
-__all__ = ["M_ACCEL", "M_GYRO", "M_GYRO_WALK", "M_ACCEL_WALK", "M_POS", "M_ATT", "M_P0_AT", "MODEL_SIZE", "unblock"]
+__all__ = ["M_ACCEL", "M_GYRO", "M_GYRO_WALK", "M_ACCEL_WALK", "M_POS", "M_ATT", "M_P0_AT", "MODEL_SIZE"]
 
 # Filter model vector (Estimator.model): densities, walks, measurement stds, initial stds.
 M_ACCEL, M_GYRO, M_GYRO_WALK, M_ACCEL_WALK, M_POS, M_ATT = range(6)
@@ -36,22 +35,18 @@ def _rot(q, r):
 
 
 #: Envs per block of the covariance work (16: fastest of 16-128 here, AVX2; the physics uses 16 too).
-#: Each array of it has the env innermost, (15, 15, _BLOCK), and the covariances are stored so
-#: (``EstimatorArrays.cov``): the 15 x 15 arithmetic runs as SIMD across envs (the same per-env
+#: Each array of it has the env innermost, (15, 15, _BLOCK) (the covariances are copied in and
+#: out: every estimator array keeps the env as its leading axis, which the bench's fused
+#: scenario batches concatenate and slice by env): the 15 x 15 arithmetic runs as SIMD across envs (the same per-env
 #: arithmetic in every lane, so a batch still equals its single envs bit for bit; a short last
 #: block is padded). The kernels get the lane count at run time (``EstimatorSettings.lanes``):
 #: with a compile-time 16, LLVM unrolls the lane loops fully and then cannot vectorise them (it
 #: cannot prove the block arrays apart), so they ran scalar; with a run-time count it
 #: vectorises them behind run-time alias checks (the filter 1.7-2.4 -> 1.1-1.2 us per env and
-#: step). The row loops around them run to ``size`` (ERROR_SIZE, read from the store's shape at
+#: step, measured with a blocked store since undone). The row loops around them run to ``size`` (ERROR_SIZE, read from the store's shape at
 #: run time) for the same reason: unrolled, each copy of a vectorised loop compiled again (the
 #: kernel's compile 35 s -> 57 s); as loops, 29 s, for 10 % of the filter's speed.
 _BLOCK = 16
-
-
-def unblock(cov: np.ndarray, n: int) -> np.ndarray:
-    """The blocked store ``cov`` (ceil(n / B), 15, 15, B) as (n, 15, 15)."""
-    return cov.transpose(0, 3, 1, 2).reshape(-1, cov.shape[1], cov.shape[2])[:n]
 
 
 @njit(cache=True, inline="always")

@@ -63,7 +63,7 @@ import numpy as np
 from numba import njit
 
 from .dynamics import euler_to_quat
-from .ekf_covariance import _BLOCK, M_P0_AT, _block_fuse, _block_propagate, _linearise, _rot, unblock
+from .ekf_covariance import _BLOCK, M_P0_AT, _block_fuse, _block_propagate, _linearise, _rot
 from .envs.kernel import write_measurement
 from .envs.layout import (
     INFO_MEASURED_AT, INFO_MEASURED_SIZE, LATENCY_ACT_STEPS, LATENCY_ACT_SUBSTEPS, LATENCY_MEAS_STEPS,
@@ -134,7 +134,7 @@ class EstimatorArrays(NamedTuple):
     periods: np.ndarray  # (N, ring, 6) the IMU's period outputs, period j in row j % ring
     gyro: np.ndarray  # (N, 3) the latest gyro sample
     nominal: np.ndarray  # (N, NOMINAL_SIZE) the filter's state at its horizon
-    cov: np.ndarray  # (ceil(N / B), ERROR_SIZE, ERROR_SIZE, B) its error covariance, blocked: env n at [n // B, :, :, n % B]
+    cov: np.ndarray  # (N, ERROR_SIZE, ERROR_SIZE) its error covariance
     horizon: np.ndarray  # (N,) int64 the filter's time, physics substeps since the episode start
     sensed: np.ndarray  # (N, 12) the sensors' measurement fused at the last step
     output: np.ndarray  # (N, 13) the estimate at the current time: p, v, q, body rates
@@ -162,11 +162,10 @@ class Estimator:
                  output_tau: float = 0.0):
         n = batch.n
         self.batch = batch
-        cov = np.zeros((-(-n // _BLOCK), ERROR_SIZE, ERROR_SIZE, _BLOCK))
-        cov[:, range(ERROR_SIZE), range(ERROR_SIZE), :] = 1.0  # the padding lanes of a short last block: well posed
         self.arrays = EstimatorArrays(
             imu_bias=np.zeros((n, IMU_STATE_SIZE)), prev=np.zeros((n, 7)), periods=np.zeros((n, ring, _PERIOD)),
-            gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)), cov=cov,
+            gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)),
+            cov=np.zeros((n, ERROR_SIZE, ERROR_SIZE)),
             horizon=np.zeros(n, dtype=np.int64), sensed=np.zeros((n, INFO_MEASURED_SIZE)), output=np.zeros((n, 13)),
             rate=np.zeros((n, 3)), rotors=np.zeros((n, 4)), rate_var=np.zeros((n, 3)),
         )
@@ -199,8 +198,8 @@ class Estimator:
 
 
 def covariance(arrays: EstimatorArrays) -> np.ndarray:
-    """Every env's error covariance, (N, ERROR_SIZE, ERROR_SIZE), from the blocked store."""
-    return unblock(arrays.cov, arrays.nominal.shape[0])
+    """Every env's error covariance, (N, ERROR_SIZE, ERROR_SIZE)."""
+    return arrays.cov
 
 
 def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
@@ -268,6 +267,32 @@ def _propagate_nominal(x, u, h, g, r):
         x[i] += x[3 + i] * h + 0.5 * a * h * h
         x[3 + i] += a * h
     _rotate_by(q, (u[0] - x[10]) * h, (u[1] - x[11]) * h, (u[2] - x[12]) * h)
+
+
+@njit(cache=True, inline="always")
+def _output_filter(out, xo, xs, period, h, g, gain, r):
+    """The output filter (module docstring): the previous output ``out`` (its p, v, q; the
+    biases of the prediction ``xo``) propagated over the newest IMU period, then moved the
+    fraction ``gain`` toward ``xo`` (``q = qs (x) Exp(gain Log(qs^-1 qo))``); ``xs`` scratch."""
+    for j in range(10):
+        xs[j] = out[j]
+    for j in range(10, 16):
+        xs[j] = xo[j]
+    _propagate_nominal(xs, period, h, g, r)
+    for j in range(6):
+        out[j] = xs[j] + gain * (xo[j] - xs[j])
+    aw, ax, ay, az = xs[6], -xs[7], -xs[8], -xs[9]
+    qw, qx, qy, qz = xo[6], xo[7], xo[8], xo[9]
+    ew = aw * qw - ax * qx - ay * qy - az * qz
+    ex = aw * qx + ax * qw + ay * qz - az * qy
+    ey = aw * qy - ax * qz + ay * qw + az * qx
+    ez = aw * qz + ax * qy - ay * qx + az * qw
+    if ew < 0.0:
+        ew, ex, ey, ez = -ew, -ex, -ey, -ez
+    sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew) * gain
+    _rotate_by(xs[6:10], sc * ex, sc * ey, sc * ez)
+    for j in range(6, 10):
+        out[j] = xs[j]
 
 
 @njit(cache=True, inline="always")
@@ -350,14 +375,13 @@ def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps,
         x[6], x[7], x[8], x[9] = euler_to_quat(meas[6], meas[7], meas[8])
         for j in range(10, 16):
             x[j] = 0.0
-        p = a.cov[i // st.lanes]
-        lane = i % st.lanes
+        p = a.cov[i]
         for r in range(15):
             for c in range(15):
-                p[r, c, lane] = 0.0
+                p[r, c] = 0.0
         for j in range(15):
             s = model[M_P0_AT + j // 3]
-            p[j, j, lane] = s * s
+            p[j, j] = s * s
         imu_gyro(st.imu, a.imu_bias[i], key, 0, st.dt, state[i, STATE_RATES_AT:STATE_RATES_AT + 3], u)
         for j in range(3):
             a.gyro[i, j] = u[6 + j]
@@ -385,7 +409,7 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     period), linearised at its start with the first period's IMU output: with latency the
     span straddles two periods, whose outputs differ by one period's change of rate and force.
     Per block of ``_BLOCK`` envs: the scalar work env by env (IMU, nominal state, innovations),
-    the covariance work across the block in place in its blocked store, then the correction and the output env by env."""
+    the covariance work across the block, then the correction and the output env by env."""
     a = EstimatorArrays(*arrays)
     st = EstimatorSettings(*settings)
     model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
@@ -397,6 +421,7 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     z = np.empty(3)
     lanes = st.lanes
     size = a.cov.shape[1]  # ERROR_SIZE, as a run-time value (see _BLOCK)
+    pb = np.zeros((15, 15, lanes))
     mb = np.zeros((15, 15, lanes))
     rb = np.zeros((3, 3, lanes))
     avb = np.zeros((3, 3, lanes))
@@ -411,7 +436,6 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     n_env = state.shape[0]
     for s0 in range(0, n_env, lanes):
         nb = min(lanes, n_env - s0)
-        pb = a.cov[s0 // lanes]
         for b in range(nb):
             n = s0 + b
             k = steps[n]
@@ -442,14 +466,23 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
             for j in range(12):
                 a.sensed[n, j] = meas[j]
             _innovations(x, meas, b, yb)
-        for b in range(nb, lanes):  # padding: a well-posed filter that nothing reads, held still
+            p = a.cov[n]
+            for i in range(15):
+                for j in range(15):
+                    pb[i, j, b] = p[i, j]
+        for b in range(nb, lanes):  # padding: a well-posed filter that nothing reads
             hb[b] = 0.0
-            for i in range(6):
-                yb[i, b] = 0.0
+            for i in range(15):
+                for j in range(15):
+                    pb[i, j, b] = 1.0 if i == j else 0.0
         _block_propagate(pb, mb, hb, avb, rb, wb, model, dt, size)
         _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib, size)
         for b in range(nb):
             n = s0 + b
+            p = a.cov[n]
+            for i in range(15):
+                for j in range(15):
+                    p[i, j] = pb[i, j, b]
             x = a.nominal[n]
             for i in range(6):
                 x[i] += dxb[i, b]
@@ -463,27 +496,8 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
                          st.delayed, substeps, dt_phys, steps[n] - 1, z)
             out = a.output[n]
             gain = st.output_gain
-            if gain < 1.0 and steps[n] > 1:  # the output filter (module docstring): from the last output
-                for j in range(10):
-                    xs[j] = out[j]
-                for j in range(10, 16):
-                    xs[j] = xo[j]
-                _propagate_nominal(xs, a.periods[n, steps[n] % ring], substeps * dt_phys, params[n, P_G], r)
-                for j in range(6):
-                    out[j] = xs[j] + gain * (xo[j] - xs[j])
-                # toward the prediction: q = qs (x) Exp(g Log(qs^-1 qo))
-                aw, ax, ay, az = xs[6], -xs[7], -xs[8], -xs[9]
-                qw, qx, qy, qz = xo[6], xo[7], xo[8], xo[9]
-                ew = aw * qw - ax * qx - ay * qy - az * qz
-                ex = aw * qx + ax * qw + ay * qz - az * qy
-                ey = aw * qy - ax * qz + ay * qw + az * qx
-                ez = aw * qz + ax * qy - ay * qx + az * qw
-                if ew < 0.0:
-                    ew, ex, ey, ez = -ew, -ex, -ey, -ez
-                sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew) * gain
-                _rotate_by(xs[6:10], sc * ex, sc * ey, sc * ez)
-                for j in range(6, 10):
-                    out[j] = xs[j]
+            if gain < 1.0 and steps[n] > 1:
+                _output_filter(out, xo, xs, a.periods[n, steps[n] % ring], substeps * dt_phys, params[n, P_G], gain, r)
             else:
                 for j in range(10):
                     out[j] = xo[j]
