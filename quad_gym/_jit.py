@@ -9,11 +9,11 @@ cache entry of its own: each kernel's cache holds its copy. It can still be call
 numba's own ``inline="always"`` copies a helper's IR into every call site and types the
 copy again: it was most of the first step's compile time (``benchmarks/first_step.py``: 38 s
 with it, 20 s with ``@inlined``, side by side). The machine code per step is unchanged: the
-same IEEE operations in the same order, the same bench rows bit for bit. Three keep numba's
-inlining because through LLVM their results moved in the last bits, for reasons not found:
-``dynamics.euler_to_quat``, the EKF's block propagation (``estimator._block_apply_f``,
-``_block_propagate``) and the IMU's gyro sample (``sensors._gyro_at``); their neighbours
-stay with them.
+same IEEE operations in the same order, the same bench rows bit for bit. The EKF's helpers keep
+numba's inlining (:mod:`quad_gym.estimator`, at its kernels): an ``@inlined`` helper is compiled
+with its own fast-math flags, so inside the estimator step (``reassoc``, ``contract``) its
+results moved in the last bits; compiled with the step's flags they keep every bit, but the
+filter ran 5-30 % slower. ``dynamics.euler_to_quat``, which the filter also calls, stays with them.
 
 A helper compiled without an explicit ``error_model`` takes the one of the kernel that first
 compiles it. The physics helpers state theirs (``dynamics._inlined``), so their code does not

@@ -4,7 +4,7 @@ Propagation ``P = F P F^T + Q`` with the block-sparse transition F of the 15-sta
 ``(dp, dv, dtheta, db_g, db_a)`` and the six scalar measurement updates (position, attitude),
 each on ``_BLOCK`` envs at once with the env innermost, so that the same per-env arithmetic runs
 in every SIMD lane (a batch equals its single envs bit for bit). The kernels of
-:mod:`quad_gym.estimator` inline these helpers (numba IR inlining: their bits depend on it).
+:mod:`quad_gym.estimator` inline these helpers (numba IR inlining, with its fast-math flags: why, at its kernels).
 """
 
 from __future__ import annotations

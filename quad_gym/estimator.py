@@ -229,11 +229,12 @@ def nees(arrays: EstimatorArrays, state: np.ndarray) -> np.ndarray:
 
 
 
-# The filter's helpers (here and in quad_gym.ekf_covariance), and the IMU helpers of quad_gym.sensors and the rate filter's of
-# quad_gym.rate_filter it calls, stay on numba's IR inlining (not quad_gym._jit.inlined): as LLVM-inlined helpers _block_apply_f (and
-# _block_propagate around it) and sensors._gyro_at give the estimate other last bits, which would
-# move the estimator scenarios' bench rows. The others keep their bits either way; moved alone
-# they saved about 3 s of the EKF env's ~30 s first step, so the filter stays one piece.
+# The filter's helpers (here and in quad_gym.ekf_covariance), and the IMU and rate-filter helpers it
+# calls, stay on numba's IR inlining (not quad_gym._jit.inlined), which lowers them with this step's
+# fast-math flags. As @inlined helpers compiled without those flags they gave the estimate other
+# last bits; compiled with them (inlined(fastmath=...)) every bit held (400 steps of two EKF
+# scenarios) and the step compiled in 11-13 s instead of 15-19 s, but the filter ran 5-30 % slower
+# (1.64-2.07 against 1.44-1.65 us per env and step, alternating runs): the filter stays one piece.
 @njit(cache=True, inline="always")
 def _rotate_by(q, ax, ay, az):
     """``q (x) Exp((ax, ay, az))`` in place, normalised. Below 0.05 rad by the series of
