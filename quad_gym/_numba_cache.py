@@ -235,7 +235,8 @@ def install(package_dir: str = _PACKAGE_DIR, depends_on: tuple = ()) -> type:
 class CompileNotice(event.Listener):
     """One line on stderr, before the first kernel of a fenced package compiles in this
     process: compiling takes a while, once; later processes load the kernels from the cache.
-    A process whose kernels all come from the cache prints nothing."""
+    A process whose kernels all come from the cache prints nothing. An env that knows which of
+    its kernels are to compile says so first, with their estimate (:meth:`announce`)."""
 
     # benchmarks/first_step.py: the first step of a fresh install takes 14-15 s here with two processes
     # compiling at once (quad_gym._parallel_compile), 20-21 s with one (QUAD_GYM_COMPILE_AHEAD=0)
@@ -244,6 +245,15 @@ class CompileNotice(event.Listener):
 
     def __init__(self):
         self.said = False
+
+    def announce(self, names, seconds: float) -> None:
+        """The line for the kernels ``names`` an env is about to compile, which take about
+        ``seconds`` (:func:`quad_gym._parallel_compile.compile_seconds`); once per process."""
+        if self.said:
+            return
+        self.said = True
+        print(self.message.format(name=", ".join(names[:2]), seconds=int(5 * round(seconds / 5.0)) or 5),
+              file=sys.stderr, flush=True)
 
     def on_start(self, ev):
         if self.said:
@@ -264,4 +274,6 @@ class CompileNotice(event.Listener):
 
 
 install()
-event.register("numba:compile", CompileNotice())
+#: The process's notice (:meth:`CompileNotice.announce` for an env's kernels).
+NOTICE = CompileNotice()
+event.register("numba:compile", NOTICE)

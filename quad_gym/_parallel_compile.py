@@ -41,14 +41,14 @@ import time
 from numba.core import dispatcher as _dispatcher_module
 from numba.core import sigutils
 
-from ._numba_cache import PackageCacheLocator
+from ._numba_cache import NOTICE, PackageCacheLocator
 
 try:
     import fcntl
 except ImportError:  # not POSIX: every process compiles for itself, as numba does
     fcntl = None
 
-__all__ = ["compile_ahead", "compile_unclaimed", "enabled", "is_cached", "lock_path"]
+__all__ = ["compile_ahead", "compile_seconds", "compile_unclaimed", "enabled", "is_cached", "lock_path"]
 
 #: The environment switch: ``0`` starts no compile-ahead helper.
 SWITCH = "QUAD_GYM_COMPILE_AHEAD"
@@ -169,23 +169,42 @@ def _find(module: str, name: str, key):
 _HELPER = f"import sys; from {__name__} import _main; sys.exit(_main())"
 
 
+#: About how long each env kernel compiles alone on an empty cache, in seconds, on the 2-core
+#: machines this project is measured on (``benchmarks/first_step.py``, one process: the default
+#: env's reset and step kernels 10 + 12 s, of 21-22 s; the EKF env's 44 s with its estimator's 2
+#: and 18 s; the callees the reset and step kernels share compile once, with the first).
+COMPILE_SECONDS = {"start_episodes": 10.0, "step_kernel": 12.0, "estimator_reset": 2.0, "estimator_step": 18.0}
+
+
+def compile_seconds(names, helper: bool) -> float:
+    """The first step's rough compile time for the kernels ``names`` (:data:`COMPILE_SECONDS`; 2 s for
+    another): their sum in one process; with the helper, the longest of them or 0.65 of the sum,
+    whichever is more (measured: the default env 15 s, the EKF env 27 s)."""
+    costs = [COMPILE_SECONDS.get(n, 2.0) for n in names]
+    total = sum(costs)
+    return max(max(costs), 0.65 * total) if helper and len(costs) > 1 else total
+
+
 def compile_ahead(kernels) -> tuple:
     """``kernels``: ``(module, name, key, args)`` of the kernels this process is about to call, in
     the order it calls them (``module.name``, or ``module.name[key]`` where ``key`` is not None,
     called with ``args``). Where two or more are neither compiled nor cached, a helper process
     compiles all but the first, in order, while this process goes on to compile the first.
+    Where any is to compile, the process's compile notice names them first, with their estimate
+    (:func:`compile_seconds`), with or without the helper.
     Returns the kernels handed to the helper, for :func:`compile_unclaimed` (empty where nothing
     is to gain, the switch is off or the helper did not start)."""
-    if not enabled():
-        return ()
     todo = []
     for module, name, key, args in kernels:
         dispatcher = _find(module, name, key)
         sig = signature(dispatcher, args)
         if not is_cached(dispatcher, sig):
             todo.append((module, name, key, sig, dispatcher))
+    if todo:
+        names = [item[4].py_func.__name__ for item in todo]
+        NOTICE.announce(names, compile_seconds(names, helper=enabled()))
     ahead = tuple(todo[1:])
-    if not ahead:
+    if not ahead or not enabled():
         return ()
     payload = pickle.dumps([item[:4] for item in ahead])
     # The helper imports what this process imported: the same quad_gym, hence the same cache.

@@ -64,7 +64,7 @@ def _start_flight(cache: Path, ahead: bool) -> subprocess.Popen:
 def _finish(process: subprocess.Popen) -> dict:
     out, err = process.communicate(timeout=600)
     assert process.returncode == 0, err[-3000:]
-    return json.loads(out.strip().splitlines()[-1])
+    return {**json.loads(out.strip().splitlines()[-1]), "stderr": err.splitlines()}
 
 
 def _default_env_kernels(env):
@@ -74,6 +74,18 @@ def _default_env_kernels(env):
     reset_args = (np.zeros(1, dtype=np.int64), tuple(a[:1] for a in d), b._no_overrides, *b._args, b.hover_action)
     return [("quad_gym.envs.kernel", "START_EPISODES", False, reset_args),
             ("quad_gym.envs.kernel", "STEP_KERNELS", b.kernel_case, (*b._args, np.zeros((1, 4))))]
+
+
+def test_the_compile_estimate_is_the_sum_alone_and_the_longer_of_the_longest_and_0_65_of_it_with_the_helper():
+    default, ekf = ["start_episodes", "step_kernel"], ["start_episodes", "estimator_reset", "step_kernel",
+                                                       "estimator_step"]
+    assert PC.compile_seconds(default, helper=False) == 22.0
+    assert PC.compile_seconds(default, helper=True) == pytest.approx(0.65 * 22.0)  # 14.3: "about 15 s"
+    assert PC.compile_seconds(ekf, helper=False) == 42.0
+    assert PC.compile_seconds(ekf, helper=True) == pytest.approx(0.65 * 42.0)  # 27.3 (measured 27 s)
+    # the estimator alone (the physics cached): the helper compiles its step while this process its reset
+    assert PC.compile_seconds(["estimator_reset", "estimator_step"], helper=True) == 18.0
+    assert PC.compile_seconds(["imu_series"], helper=True) == 2.0  # not an env kernel
 
 
 def test_an_env_whose_kernels_are_cached_starts_no_helper(monkeypatch):
@@ -145,6 +157,10 @@ def test_on_an_empty_cache_a_helper_compiles_the_step_kernel_and_the_env_flies_t
     assert any(".start_episodes(" in n for n in names), names
     assert not any(".step_kernel(" in n for n in names), names  # the helper's, loaded from the cache
     assert result["digest"] == _flight_digest()  # this process's kernels, compiled however the cache had them
+    # one line first, naming the env's kernels and their estimate with the helper
+    notices = [line for line in result["stderr"] if line.startswith("quad_gym: compiling numba kernels")]
+    assert notices == ["quad_gym: compiling numba kernels (start_episodes, step_kernel, ...) for this machine, once "
+                       "(later runs load them from the cache); the first env step takes about 15 s"], result["stderr"]
 
 
 @pytest.mark.slow
