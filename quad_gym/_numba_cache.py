@@ -264,10 +264,8 @@ class CompileNotice(event.Listener):
         classes = getattr(getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None),
                           "_locator_classes", [])
         if any(path.startswith(getattr(c, "package_dir", "\0") + os.sep) for c in classes):
-            self.said = True
             one_process = os.environ.get("QUAD_GYM_COMPILE_AHEAD", "1") == "0"
-            print(self.message.format(name=py_func.__name__, seconds=20 if one_process else 15), file=sys.stderr,
-                  flush=True)
+            self.announce([py_func.__name__], 20 if one_process else 15)
 
     def on_end(self, ev):
         pass

@@ -271,6 +271,20 @@ def _propagate_nominal(x, u, h, g, r):
 
 
 @njit(cache=True, inline="always")
+def _log_between(pw, px, py, pz, qw, qx, qy, qz):
+    """``Log(p^-1 q)`` of unit quaternions p, q as ``(scale, ex, ey, ez)``: the rotation vector
+    is ``scale * (ex, ey, ez)`` (the shorter way round)."""
+    aw, ax, ay, az = pw, -px, -py, -pz
+    ew = aw * qw - ax * qx - ay * qy - az * qz
+    ex = aw * qx + ax * qw + ay * qz - az * qy
+    ey = aw * qy - ax * qz + ay * qw + az * qx
+    ez = aw * qz + ax * qy - ay * qx + az * qw
+    if ew < 0.0:
+        ew, ex, ey, ez = -ew, -ex, -ey, -ez
+    return log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew), ex, ey, ez
+
+
+@njit(cache=True, inline="always")
 def _output_filter(out, xo, xs, period, h, g, gain, r):
     """The output filter (module docstring): the previous output ``out`` (its p, v, q; the
     biases of the prediction ``xo``) propagated over the newest IMU period, then moved the
@@ -282,15 +296,8 @@ def _output_filter(out, xo, xs, period, h, g, gain, r):
     _propagate_nominal(xs, period, h, g, r)
     for j in range(6):
         out[j] = xs[j] + gain * (xo[j] - xs[j])
-    aw, ax, ay, az = xs[6], -xs[7], -xs[8], -xs[9]
-    qw, qx, qy, qz = xo[6], xo[7], xo[8], xo[9]
-    ew = aw * qw - ax * qx - ay * qy - az * qz
-    ex = aw * qx + ax * qw + ay * qz - az * qy
-    ey = aw * qy - ax * qz + ay * qw + az * qx
-    ez = aw * qz + ax * qy - ay * qx + az * qw
-    if ew < 0.0:
-        ew, ex, ey, ez = -ew, -ex, -ey, -ez
-    sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew) * gain
+    sc, ex, ey, ez = _log_between(xs[6], xs[7], xs[8], xs[9], xo[6], xo[7], xo[8], xo[9])
+    sc *= gain
     _rotate_by(xs[6:10], sc * ex, sc * ey, sc * ez)
     for j in range(6, 10):
         out[j] = xs[j]
@@ -303,14 +310,7 @@ def _innovations(x, meas, b, yb):
     for i in range(3):
         yb[i, b] = meas[i] - x[i]
     qw, qx, qy, qz = euler_to_quat(meas[6], meas[7], meas[8])
-    aw, ax, ay, az = x[6], -x[7], -x[8], -x[9]
-    ew = aw * qw - ax * qx - ay * qy - az * qz
-    ex = aw * qx + ax * qw + ay * qz - az * qy
-    ey = aw * qy - ax * qz + ay * qw + az * qx
-    ez = aw * qz + ax * qy - ay * qx + az * qw
-    if ew < 0.0:
-        ew, ex, ey, ez = -ew, -ex, -ey, -ez
-    sc = log_scale(math.sqrt(ex * ex + ey * ey + ez * ez), ew)
+    sc, ex, ey, ez = _log_between(x[6], x[7], x[8], x[9], qw, qx, qy, qz)
     yb[3, b], yb[4, b], yb[5, b] = sc * ex, sc * ey, sc * ez
 
 
