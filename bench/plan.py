@@ -272,8 +272,9 @@ def _batches(plan: BenchPlan) -> list:
 
 
 def plan_jobs(plan: BenchPlan, done: set) -> list:
-    """Jobs for the episodes not in ``done``, longest first (better packing on the workers); a set's
-    runs (:func:`_batches`) share their jobs, each job the same episodes for every run."""
+    """Jobs for the episodes not in ``done``: each scenario's longest, then the rest, longest first
+    (better packing on the workers); a set's runs (:func:`_batches`) share their jobs, each job the
+    same episodes for every run."""
     jobs = []
     for name in plan.scenarios:
         sc = get_scenario(name)
@@ -290,6 +291,15 @@ def plan_jobs(plan: BenchPlan, done: set) -> list:
                                 length_cap=plan.length_cap, actors=tuple(info.get("actor") for info in infos),
                                 policy_env=infos[0].get("policy_env"), obs_augment=infos[0].get("obs_augment")))
     jobs.sort(key=lambda j: -j.cost)
+    # Each scenario's longest job first, then the rest longest first: on a cold cache the
+    # workers then compile different scenarios' kernels side by side, where two jobs of one
+    # scenario had one worker wait for the other's compile (quad_gym._parallel_compile's lock).
+    # Quick bench on empty caches, alternating: 88.5-89.0 s against 97.4-102.8 s, rows unchanged.
+    first = {}
+    for k, j in enumerate(jobs):
+        first.setdefault(j.scenario, k)
+    lead = set(first.values())
+    jobs = [j for k, j in enumerate(jobs) if k in lead] + [j for k, j in enumerate(jobs) if k not in lead]
     # The first two jobs go to two workers at once: a policy job and a controller job build
     # different step kernels (the vector env's and the fused batch's), so on a cold cache
     # the two workers compile side by side instead of the same kernel twice.

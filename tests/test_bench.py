@@ -428,3 +428,21 @@ def test_a_sets_runs_flown_as_one_job_give_each_runs_rows_bit_for_bit():
         mine = [r for r in rows if r["entrant"] == together.entrants[j].name]
         assert [r["metrics"] for r in mine] == [r["metrics"] for r in alone] and len(mine) == 2
     assert rows[0]["metrics"] != rows[2]["metrics"]  # two different policies on the same episode
+
+
+def test_the_plan_starts_each_scenarios_longest_job_before_any_scenarios_second():
+    """plan_jobs: on a cold cache two workers then compile different scenarios' kernels side by
+    side; after those leaders the jobs stay longest first, and every job is planned once."""
+    from quad_gym.bench.plan import make_plan, plan_jobs
+
+    scenarios = ["helix_paper", "hover_gusts", "sensors_latency"]
+    plan = make_plan(scenarios, ["agdi", "pid", "se3"], [], 4, EVAL_SEED_BASE, shipped=False, log=lambda *a: None)
+    jobs = plan_jobs(plan, set())
+    leaders = jobs[:len(scenarios)]
+    assert sorted(j.scenario for j in leaders) == sorted(scenarios)
+    for s in scenarios:  # each leader is its scenario's costliest job
+        assert next(j for j in leaders if j.scenario == s).cost == max(j.cost for j in jobs if j.scenario == s)
+    rest = [j.cost for j in jobs[len(scenarios):]]
+    assert rest == sorted(rest, reverse=True)
+    keys = {(j.scenario, j.entrants[0].name, j.episodes) for j in jobs}
+    assert len(keys) == len(jobs) == sum(len(range(0, 4, plan.chunk)) for _ in scenarios for _ in range(3))
