@@ -38,7 +38,10 @@ Per-rotor and vector fields: ``rotor_b_scale`` (nominal 1, relative or absolute)
 independently, e.g. ``{"rotor_b_scale": ("abs", 0.95, 1.05), "com_offset": ("abs", -0.002,
 0.002)}`` (a +-5 % spread per rotor, a +-2 mm offset per axis); their columns
 (``rotor_b_scale1``..``4``, ``com_x``, ``com_y``, ``com_z``) can be given one by one
-instead. ``motor_accel_max`` (rad/s^2, nominal 0 = no limit) takes an absolute range.
+instead. ``motor_accel_max`` (rad/s^2, nominal 0 = no limit) takes an absolute range. A vehicle with
+a battery (:func:`quad_gym.vehicle.with_battery`) randomizes ``battery_charge`` (0-1, the charge an
+episode starts at), ``battery_resistance`` (Ohm) and ``battery_capacity`` (Ah), e.g.
+``{"battery_charge": ("abs", 0.1, 1.0), "battery_resistance": ("abs", 0.163, 0.28)}``.
 """
 
 from __future__ import annotations
@@ -58,9 +61,10 @@ from .vehicle import _ROTOR_EXTRAS, COLUMN_GROUPS, PARAM_NAMES, Vehicle, replace
 __all__ = ["Randomization", "RANDOMIZATION_PRESETS", "make_randomization", "RANDOMIZABLE"]
 
 # Parameters that may be perturbed (rotor limits and g are design constants, not errors).
+_BATTERY_RANDOMIZABLE = ("battery_capacity", "battery_charge", "battery_resistance")
 RANDOMIZABLE = ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "drag_lin", "drag_quad", "motor_tau",
                 "ground_effect", "rotor_drag_xy", "rotor_drag_z", "rot_damping", "motor_tau_down", "ground_effect_body",
-                "rotor_flapping") + _ROTOR_EXTRAS
+                "rotor_flapping") + _ROTOR_EXTRAS + _BATTERY_RANDOMIZABLE
 _UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
 _PAPER_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 
@@ -139,7 +143,15 @@ class Randomization:
     def check_vehicle(self, nominal: Vehicle) -> None:
         """Raise ``ValueError`` for a relative range on a parameter whose nominal is 0 (it
         would change nothing) unless ``zero_nominal="keep"``. (Whether every draw gives a
-        valid vehicle is :meth:`check_extremes`.)"""
+        valid vehicle is :meth:`check_extremes`.) A battery parameter needs a vehicle with a battery,
+        and an absolute capacity range above 0 (0 is no battery)."""
+        battery = [n for n in self.ranges if n in _BATTERY_RANDOMIZABLE]
+        if battery and nominal.battery_capacity == 0.0:
+            raise ValueError(f"randomize{battery}: the vehicle has no battery (battery_capacity 0); give it one, "
+                             f"e.g. vehicle=quad_gym.vehicle.with_battery('crazyflie2')")
+        capacity = self.ranges.get("battery_capacity", ("rel",))
+        if capacity[0] == ABSOLUTE and capacity[1] <= 0.0:
+            raise ValueError(f"randomize['battery_capacity'] = {capacity!r} must stay above 0 Ah (0 is no battery)")
         if self.zero_nominal == "keep":
             return
         for name, rng in self.ranges.items():

@@ -35,8 +35,9 @@ Presets (``VEHICLE_PRESETS``, ``vehicle="name"`` in the env):
   RotorS; 12.5 ms up / 25 ms down motor lag on.
 
 Each preset's sources are in :mod:`quad_gym.vehicle_data` (``PRESET_SOURCES``, printed by
-``vehicle_sources()``). :func:`with_aero` returns a preset with its published
-aerodynamic coefficients switched on.
+``vehicle_sources()``). :func:`with_aero` returns a preset with its published aerodynamic
+coefficients switched on, :func:`with_battery` the Crazyflie with its battery (the ``battery_*``
+fields, ``thrust_of_voltage``, ``motor_power``; the model: :mod:`quad_gym.battery`).
 
 X-4 Flyer choices the paper does not give, documented:
 
@@ -118,17 +119,18 @@ from .params import (ALLOC_NAMES, COLUMN_GROUPS, GROUND_EFFECT_MODELS, NUM_FIELD
                      P_ROT_DAMPING, P_ROTOR_B_SCALE, P_ROTOR_DRAG_XY, P_ROTOR_DRAG_Z, P_ROTOR_RADIUS, P_ROTOR_X,
                      P_ROTOR_Y, P_SPIN, PARAM_NAMES, PLUS_LAYOUT, PLUS_SPIN, ROTOR_DRAG_MODELS, X_LAYOUT,
                      allocation)
-from .params import _AERO, _GEOMETRY, _ROTOR_EXTRAS, _SCALARS
+from .params import _AERO, _BATTERY, _GEOMETRY, _ROTOR_EXTRAS, _SCALARS
+from .battery import check_battery
 from .presets import resolve_preset
-from .vehicle_data import (CF_B, CF_CMD_MAX, CF_MASS, CF_OMEGA_HOVER, CF_POLE, CF_POLE_TS, CF_ROTOR_DRAG_XY,
-                           CF_ROTOR_DRAG_Z, CF_TORQUE_PER_THRUST, HB_B, HB_MASS, HB_ROTOR_DRAG, cf_thrust,
-                           rotorpy_rotor_drag, vehicle_sources)  # noqa: F401 (the last two: re-exported)
+from .vehicle_data import (CF_B, CF_BATTERY_RESISTANCE, CF_CMD_MAX, CF_COMPENSATION_TAU, CF_MASS, CF_MOTOR_POWER,
+                           CF_OMEGA_HOVER, CF_POLE, CF_POLE_TS, CF_ROTOR_DRAG_XY, CF_THRUST_OF_VOLTAGE,
+                           CF_TORQUE_PER_THRUST, HB_B, HB_MASS, HB_ROTOR_DRAG, PRESET_AERO, PRESET_BATTERY,
+                           PRESET_MOTOR_LAG, cf_thrust, rotorpy_rotor_drag, vehicle_sources)  # noqa: F401 (the last two: re-exported)
 
-__all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT",
-           "PLUS_SPIN", "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params",
-           "make_vehicle", "vehicle_to_json", "replace_columns", "COLUMN_GROUPS", "with_aero", "with_motor_lag",
-           "allocation", "vehicle_sources", "rotorpy_rotor_drag", "multirotor_ground_terms", "GROUND_EFFECT_MODELS",
-           "ROTOR_DRAG_MODELS"]
+__all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS", "PLUS_LAYOUT", "X_LAYOUT", "PLUS_SPIN",
+           "PARAM_NAMES", "ALLOC_NAMES", "NUM_PARAMS", "NUM_FIELDS", "P", "pack_params", "make_vehicle", "vehicle_to_json",
+           "replace_columns", "COLUMN_GROUPS", "with_aero", "with_motor_lag", "with_battery", "allocation",
+           "vehicle_sources", "rotorpy_rotor_drag", "multirotor_ground_terms", "GROUND_EFFECT_MODELS", "ROTOR_DRAG_MODELS"]
 
 def _number(name, value):
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
@@ -223,6 +225,13 @@ class Vehicle:
     ground_effect_body: float = 2.0  # K_b, the body term of the "multirotor" ground effect (Sanchez-Cuevas et al. fit)
     rotor_drag_model: str = "com"  # "com": Förster's drag at the CoM; "rotorpy": per rotor at its hub (RotorPy)
     rotor_flapping: float = 0.0  # kg m/rad, RotorPy's blade-flapping moment coefficient k_flap (0 = off)
+    battery_capacity: float = 0.0  # Ah (0 = no battery: an ideal supply; quad_gym.battery)
+    battery_charge: float = 1.0  # state of charge at an episode's start, 0-1
+    battery_resistance: float = 0.0  # Ohm, the pack and supply path
+    battery_cells: int = 1  # LiPo cells in series
+    battery_filter_tau: float = 0.0  # s, the thrust compensation's voltage low-pass (0 = exact compensation)
+    thrust_of_voltage: tuple = ()  # (c0, c1, c2, c3): N per motor against motor volts (the battery needs it)
+    motor_power: tuple = ()  # (P_idle W, W per N of total thrust) (the battery needs it)
 
     def __post_init__(self) -> None:
         for name in ("mass", "arm", "Jx", "Jy", "Jz", "b", "k", "g", "rotor_radius"):
@@ -281,6 +290,7 @@ class Vehicle:
                 f"omega_min={self.omega_min} rad/s"
             )
         self._check_rotor_extras()
+        check_battery(self, _number)
         # The triangle inequality J_i + J_j >= J_k of a rigid body is deliberately not
         # enforced: the X-4 Flyer is nearly flat (Jx + Jy = 1.10 Jz), so independent
         # +-15 % inertia errors can cross it, and Euler's equations do not need it.
@@ -342,6 +352,9 @@ class Vehicle:
             if name.startswith("spin"):
                 return self.rotor_spin[i]
             return self.rotor_xy[i][0 if name.startswith("rotor_x") else 1]
+        if name in _BATTERY[5:]:  # the maps' columns, thrust_of_voltage0..3 and motor_power0..1 (0 without a map)
+            values = self.__dict__[name[:-1]]
+            return values[int(name[-1])] if values else 0.0
         if name in _ROTOR_EXTRAS and name != "motor_accel_max":
             if name.startswith("com_"):
                 return self.com_offset["xyz".index(name[-1])]
@@ -438,6 +451,7 @@ class Vehicle:
         values += list(self.rotor_b_scale) + list(self.com_offset) + [float(self.motor_accel_max)]
         values += [float(GROUND_EFFECT_MODELS.index(self.ground_effect_model)), float(self.ground_effect_body),
                    float(ROTOR_DRAG_MODELS.index(self.rotor_drag_model)), float(self.rotor_flapping)]
+        values += [float(getattr(self, n)) for n in _BATTERY]
         for col in allocation(self.rotor_xy, self.rotor_spin):
             values += list(col)
         return np.array(values, dtype=np.float64)
@@ -460,6 +474,9 @@ class Vehicle:
         d["ground_effect_body"] = float(values[P_GE_BODY])
         d["rotor_drag_model"] = _model_name("rotor_drag_model", ROTOR_DRAG_MODELS, values[P_DRAG_MODEL])
         d["rotor_flapping"] = float(values[P_FLAPPING])
+        d.update({n: float(values[PARAM_NAMES.index(n)]) for n in _BATTERY[:5]}, battery_cells=int(values[P.BATTERY_CELLS]))
+        for name, cols in (("thrust_of_voltage", P.THRUST_OF_VOLTAGE), ("motor_power", P.MOTOR_POWER)):
+            d[name] = tuple(float(c) for c in values[cols]) if values[cols].any() else ()
         return cls(**d)
 
     def as_dict(self) -> dict:
@@ -482,6 +499,9 @@ CRAZYFLIE2 = Vehicle(
     # Firmware motor order M1 front-right, M2 back-right, M3 back-left, M4 front-left; its mixer
     # (m1 = T - r - p - y, m2 = T - r + p + y, ...) makes M1 and M3 counter-clockwise.
     rotor_xy=X_LAYOUT, rotor_spin=(-1.0, 1.0, -1.0, 1.0), rotor_radius=0.0231348,
+    # The battery's maps (off: battery_capacity 0; with_battery("crazyflie2") switches it on).
+    thrust_of_voltage=CF_THRUST_OF_VOLTAGE, motor_power=CF_MOTOR_POWER, battery_resistance=CF_BATTERY_RESISTANCE,
+    battery_filter_tau=CF_COMPENSATION_TAU,
 )
 
 # -- AscTec Hummingbird: RotorS, one source for all (vehicle_data).
@@ -495,23 +515,6 @@ HUMMINGBIRD = Vehicle(
 )
 
 VEHICLE_PRESETS = {"x4_flyer": X4_FLYER, "crazyflie2": CRAZYFLIE2, "hummingbird": HUMMINGBIRD}
-
-#: Published motor time constants per preset (:func:`with_motor_lag`; the Crazyflie's and the
-#: Hummingbird's are their defaults already, the X-4 Flyer's paper gives none).
-_PRESET_MOTOR_LAG = {
-    "x4_flyer": {},  # the paper gives none: ideal motors
-    "crazyflie2": {"motor_tau": -CF_POLE_TS / math.log(CF_POLE)},  # 64.7 ms, Förster eq 3.16
-    "hummingbird": {"motor_tau": 0.0125, "motor_tau_down": 0.025},  # RotorS
-}
-
-#: Published aerodynamic coefficients per preset (switched on by :func:`with_aero`).
-_PRESET_AERO = {
-    "x4_flyer": {"ground_effect": 1.0},
-    "crazyflie2": {"ground_effect": 1.0, "rotor_drag_xy": CF_ROTOR_DRAG_XY, "rotor_drag_z": CF_ROTOR_DRAG_Z,
-                   "drag_lin": 0.0},
-    "hummingbird": {"ground_effect": 1.0, "rotor_drag_xy": HB_ROTOR_DRAG, "drag_lin": 0.0},
-}
-
 
 def make_vehicle(vehicle) -> Vehicle:
     """Resolve the env's ``vehicle=`` argument: a :class:`Vehicle`, a preset name, or a dict
@@ -551,10 +554,19 @@ def vehicle_to_json(vehicle: Vehicle):
 
 
 def with_motor_lag(name: str) -> Vehicle:
-    """Preset ``name`` with its published motor time constants (see ``_PRESET_MOTOR_LAG``)."""
-    if name not in _PRESET_MOTOR_LAG:
-        raise ValueError(f"with_motor_lag: unknown preset {name!r}; allowed: {list(_PRESET_MOTOR_LAG)}")
-    return make_vehicle(name).replace(**_PRESET_MOTOR_LAG[name])
+    """Preset ``name`` with its published motor time constants (see ``PRESET_MOTOR_LAG``)."""
+    if name not in PRESET_MOTOR_LAG:
+        raise ValueError(f"with_motor_lag: unknown preset {name!r}; allowed: {list(PRESET_MOTOR_LAG)}")
+    return make_vehicle(name).replace(**PRESET_MOTOR_LAG[name])
+
+
+def with_battery(name: str, charge: float = 1.0) -> Vehicle:
+    """Preset ``name`` with its battery on (see ``PRESET_BATTERY``; only the Crazyflie has the motor
+    maps it needs), starting episodes at ``charge`` (0-1): :mod:`quad_gym.battery`."""
+    if name not in PRESET_BATTERY:
+        raise ValueError(f"with_battery: a battery needs the motors' voltage-to-thrust map, which only "
+                         f"{sorted(PRESET_BATTERY)} has; got {name!r}")
+    return make_vehicle(name).replace(**PRESET_BATTERY[name], battery_charge=charge)
 
 
 def with_aero(vehicle: str | Vehicle, ground_effect_model: str = "single", rotor_drag_model: str = "com") -> Vehicle:
@@ -566,11 +578,11 @@ def with_aero(vehicle: str | Vehicle, ground_effect_model: str = "single", rotor
     models = {"ground_effect_model": ground_effect_model, "rotor_drag_model": rotor_drag_model}
     if isinstance(vehicle, Vehicle):
         nearest = vehicle_to_json(vehicle)
-        return vehicle.replace(**_PRESET_AERO[nearest if isinstance(nearest, str) else nearest["preset"]], **models)
-    if not isinstance(vehicle, str) or vehicle not in _PRESET_AERO:
-        raise ValueError(f"with_aero: expected a preset name {sorted(_PRESET_AERO)} or a quad_gym.Vehicle, "
+        return vehicle.replace(**PRESET_AERO[nearest if isinstance(nearest, str) else nearest["preset"]], **models)
+    if not isinstance(vehicle, str) or vehicle not in PRESET_AERO:
+        raise ValueError(f"with_aero: expected a preset name {sorted(PRESET_AERO)} or a quad_gym.Vehicle, "
                          f"got {vehicle!r}")
-    return make_vehicle(vehicle).replace(**_PRESET_AERO[vehicle], **models)
+    return make_vehicle(vehicle).replace(**PRESET_AERO[vehicle], **models)
 
 
 def replace_columns(vehicle: Vehicle, changes: dict) -> Vehicle:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 __all__ = ["vehicle_sources", "rotorpy_rotor_drag"]
 
 # -- Crazyflie 2.0: Förster, "System Identification of the Crazyflie 2.0 Nano Quadrocopter",
@@ -41,12 +43,60 @@ CF_OMEGA_HOVER = CF_OMEGA_OF_CMD[0] + CF_OMEGA_OF_CMD[1] * cf_hover_cmd(CF_MASS)
 CF_B = CF_MASS * 9.81 / 4.0 / CF_OMEGA_HOVER**2
 CF_ROTOR_DRAG_XY, CF_ROTOR_DRAG_Z = 9.1785e-7, 10.311e-7  # kg/rad, Förster Kaero (ch. 4)
 
+# The battery (quad_gym.battery). Motor thrust per motor (N) against motor voltage, the firmware's
+# cubic for the stock ("legacy") propellers of Förster's Crazyflie 2.0: platform_defaults_cf2.h
+# (CONFIG_CRAZYFLIE_LEGACY_PROPELLERS: VMOTOR2THRUST0..3), fitted on Bitcraze's thrust stand in 2025.
+CF_THRUST_OF_VOLTAGE = (-0.014830744918356092, 0.04724465241828281, -0.01847364358025878, 0.005960923942142)
+#: Bitcraze's 2015 thrust-stand table, (amps, thrust g, volts) per row, 0 to 93.75 % PWM
+#: (docs/functional-areas/pwm-to-thrust.md of bitcraze/crazyflie-firmware).
+CF_THRUST_STAND_2015 = (
+    (0.24, 0.0, 4.01), (0.37, 1.6, 3.98), (0.56, 4.8, 3.95), (0.75, 7.9, 3.92), (0.94, 10.9, 3.88),
+    (1.15, 13.9, 3.84), (1.37, 17.3, 3.80), (1.59, 21.0, 3.76), (1.83, 24.4, 3.71), (2.11, 28.6, 3.67),
+    (2.39, 32.8, 3.65), (2.71, 37.3, 3.62), (3.06, 41.7, 3.56), (3.46, 46.0, 3.48), (3.88, 51.9, 3.40),
+    (4.44, 57.9, 3.30))
+_AMPS, _GRAMS, _VOLTS = (np.array(c) for c in zip(*CF_THRUST_STAND_2015))
+_GRAM = 9.80665e-3  # N
+#: (P_idle W, W per N of total thrust): the least-squares line of volts x amps against thrust over
+#: the table (Bitcraze: "the power vs. thrust is linear"); 1.07 W idle (electronics), 24.0 W per N.
+CF_MOTOR_POWER = tuple(float(c) for c in np.polyfit(_GRAMS * _GRAM, _VOLTS * _AMPS, 1)[::-1])
+#: Ohm: the table's voltage falls 0.163 V per A, the resistance of the Crazyflie's supply path (the
+#: bench supply's cables, the connector, the board; Bitcraze: "the 'internal resistance' of the
+#: battery is not really there but instead the resistance of the cables"). A cell adds its own: the
+#: firmware's battery test passes a sag below 0.70 V at its test duty (BAT_LOADING_SAG_THRESHOLD,
+#: src/config/config.h), about 0.28 Ohm at the table's 2.5 A there; randomize between the two.
+CF_BATTERY_RESISTANCE = float(-np.polyfit(_AMPS, _VOLTS, 1)[0])
+CF_BATTERY_CAPACITY = 0.250  # Ah: Bitcraze's "250mAh LiPo battery" datasheet, the one the Crazyflie 2.1 ships with
+#: s: the compensation's low-pass of the battery voltage, b = 0.01 per 1 kHz stabilizer tick
+#: (stabilizer.c, batteryCompensation): -1 ms / ln(0.99).
+CF_COMPENSATION_TAU = -0.001 / math.log(0.99)
+
 
 # -- AscTec Hummingbird: RotorS (ethz-asl/rotors_simulator, rotors_description/urdf/hummingbird.xacro;
 # Furrer et al., "RotorS - a modular Gazebo MAV simulator framework", 2016), one source for all.
 HB_B = 8.54858e-06  # N s^2, motor_constant
 HB_ROTOR_DRAG = 8.06428e-05  # kg/rad, rotor_drag_coefficient (in-plane, |w| v_perp, as rotor_drag_xy)
 HB_MASS = 0.68  # kg, the body link (the four 9 g rotor links are left out, as the T/W of 3.6 assumes)
+
+
+#: Published motor time constants per preset (``with_motor_lag``; the Crazyflie's and the
+#: Hummingbird's are their defaults already, the X-4 Flyer's paper gives none).
+PRESET_MOTOR_LAG = {
+    "x4_flyer": {},  # the paper gives none: ideal motors
+    "crazyflie2": {"motor_tau": -CF_POLE_TS / math.log(CF_POLE)},  # 64.7 ms, Förster eq 3.16
+    "hummingbird": {"motor_tau": 0.0125, "motor_tau_down": 0.025},  # RotorS
+}
+
+#: Published aerodynamic coefficients per preset (switched on by ``with_aero``).
+PRESET_AERO = {
+    "x4_flyer": {"ground_effect": 1.0},
+    "crazyflie2": {"ground_effect": 1.0, "rotor_drag_xy": CF_ROTOR_DRAG_XY, "rotor_drag_z": CF_ROTOR_DRAG_Z,
+                   "drag_lin": 0.0},
+    "hummingbird": {"ground_effect": 1.0, "rotor_drag_xy": HB_ROTOR_DRAG, "drag_lin": 0.0},
+}
+
+#: The battery per preset (switched on by ``with_battery``): only the Crazyflie's motors have a
+#: published voltage-to-thrust map (the maps themselves are on the preset: CRAZYFLIE2).
+PRESET_BATTERY = {"crazyflie2": {"battery_capacity": CF_BATTERY_CAPACITY}}
 
 
 #: Where every preset number comes from.
@@ -69,7 +119,12 @@ PRESET_SOURCES = {
         "power_distribution_quadrotor.c): arm 0.046 m, motors M1 front-right, M2 back-right, M3 back-left, "
         "M4 front-left, M1 and M3 counter-clockwise. Rotor radius 0.0231348 m: gym-pybullet-drones cf2x.urdf. "
         "omega_min 0: brushed motors stop. No rotor-acceleration limit in Förster's model (a first-order "
-        "lag only): motor_accel_max 0."
+        "lag only): motor_accel_max 0. Battery (off unless with_battery('crazyflie2')): motor thrust against "
+        "motor voltage, the firmware's cubic for the stock propellers (platform_defaults_cf2.h, "
+        "VMOTOR2THRUST0..3); power 1.07 W + 24.0 W per N of thrust and supply resistance 0.163 Ohm, fitted "
+        "to Bitcraze's 2015 thrust-stand table (pwm-to-thrust.md); 250 mAh, one cell (Bitcraze's battery "
+        "datasheet); the compensation's voltage filter 99.5 ms (stabilizer.c, b = 0.01 at 1 kHz); the "
+        "open-circuit voltage curve of pm_stm32f4.c."
     ),
     "hummingbird": (
         "RotorS (ethz-asl/rotors_simulator, hummingbird.xacro; Furrer et al., 'RotorS - a modular Gazebo "

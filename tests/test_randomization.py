@@ -9,7 +9,7 @@ import pytest
 
 import quad_gym  # noqa: F401
 from quad_gym.randomization import RANDOMIZABLE, RANDOMIZATION_PRESETS, Randomization, make_randomization
-from quad_gym.vehicle import PARAM_NAMES, X4_FLYER, P, Vehicle
+from quad_gym.vehicle import PARAM_NAMES, X4_FLYER, P, Vehicle, with_battery
 
 PAPER_SEVEN = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm")
 UNIFORM_SET = ("mass", "Jx", "Jy", "Jz", "b", "k", "arm", "drag_lin", "drag_quad")
@@ -150,8 +150,8 @@ def test_invalid_perturbed_plant_raises_value_error():
 
 
 def test_all_randomizable_parameters_can_be_perturbed():
-    nominal = X4_FLYER.replace(motor_tau=0.02, ground_effect=0.5, rotor_drag_xy=1e-5, rotor_drag_z=2e-5,
-                               rot_damping=1e-3)
+    nominal = with_battery("crazyflie2", 0.5).replace(motor_tau=0.02, ground_effect=0.5, rotor_drag_xy=1e-5,
+                                                        rotor_drag_z=2e-5, rot_damping=1e-3)  # a battery: its three too
     rand = make_randomization({n: (0.05, 0.05) for n in RANDOMIZABLE})
     plant = rand.sample(nominal, np.random.default_rng(0)).as_dict()
     for n in PARAM_NAMES:

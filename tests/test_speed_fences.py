@@ -161,9 +161,9 @@ def test_every_cached_kernel_of_the_package_is_fenced():
         for locator in _fenced_locators(module):
             assert Path(module.__file__).resolve() in {Path(p) for p in locator.sources()}
     advance = {Path(p).relative_to(qg).as_posix() for p in blocks.advance_block._cache._impl.locator.sources()}
-    # dynamics.py imports aero.py; vehicle.py imports presets.py, params.py and vehicle_data.py
+    # dynamics.py imports aero.py; vehicle.py imports presets.py, params.py, vehicle_data.py and battery.py (its checks)
     assert advance == {"blocks.py", "dynamics.py", "aero.py", "_jit.py", "envs/layout.py", "vehicle.py", "presets.py", "params.py",
-                       "vehicle_data.py"}
+                       "vehicle_data.py", "battery.py"}
 
 
 def test_controller_kernels_are_fenced_on_baselines_and_quad_gym_sources():

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from .. import _parallel_compile
+from ..battery import BATTERY_STATE_SIZE, start_batteries
 from ..estimator import Estimator
 from ..sensors import SENSOR_STATE_SIZE
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, Vehicle
@@ -71,7 +72,10 @@ class QuadBatch:
             latency=np.zeros((n, L.LATENCY_SIZE), dtype=np.int64),
             command_ring=np.zeros((n, ring, 4)),
             sample_ring=np.zeros((n, ring, L.SAMPLE_SIZE)),
+            battery=np.zeros((n, BATTERY_STATE_SIZE)),
         )
+        #: Whether the plants have a battery (the nominal one has; quad_gym.battery).
+        self.has_battery = config.vehicle.replace(**dict(config.plant_overrides)).battery_capacity > 0.0
         self.obs_size = config.observation_size
         self.accel_scale = config.residual_accel_scale
         self.outputs = kernel.Outputs(
@@ -214,6 +218,8 @@ class QuadBatch:
             ahead = self._compile_ahead(args) if self._first_reset else ()
             self._first_reset = False
             kernel.start_episodes(*args)
+            if self.has_battery:
+                start_batteries(self.params, self.state, self.battery, self.info, chunk)
             if self.guard is not None:  # a new episode starts unguarded, its trigger count at zero
                 self.guard_hold[chunk] = 0
                 self.info[chunk, L.INFO_GUARD_ACTIVE] = 0.0
@@ -408,7 +414,7 @@ class QuadBatch:
     # -- reporting -------------------------------------------------------------------
     def info_dict(self, i: int) -> dict:
         """Env ``i``'s info in the schema of :mod:`quad_gym.envs.info` (copies, SI units)."""
-        return info_views(self.info[i].copy(), guard=self.guard is not None)
+        return info_views(self.info[i].copy(), guard=self.guard is not None, battery=self.has_battery)
 
     def reset_info(self, i: int) -> dict:
         """:meth:`info_dict` plus the reset-only keys: ``params_true`` and ``params``."""

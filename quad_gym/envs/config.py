@@ -69,13 +69,14 @@ MAX_EPISODE_LENGTH = 1e7  # s (1e9 control steps at 100 Hz)
 
 
 def _may_need_options(config) -> bool:
-    """Whether a plant this config draws may have optional physics (``blocks.OPTIONAL_PHYSICS``):
-    its nominal plant has them, or its randomization draws one of those parameters. Only then
+    """Whether a plant this config draws may have optional physics (``blocks.OPTIONAL_PHYSICS``) or a
+    battery: its nominal plant has them, or its randomization draws one of those parameters. Only then
     do the envs compile and run the block physics that has them (a plant with them reaching the
     kernel compiled without them raises there)."""
     plant = config.vehicle.replace(**dict(config.plant_overrides))
     names = set(OPTIONAL_PHYSICS) | set(COLUMN_GROUPS)
-    return needs_optional_physics(plant.to_array()) or any(name in names for name in config.randomize.ranges)
+    return needs_optional_physics(plant.to_array()) or any(name in names for name in config.randomize.ranges) \
+        or plant.battery_capacity > 0.0  # the battery runs in the same kernel case
 
 
 @dataclass(frozen=True)

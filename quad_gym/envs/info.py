@@ -22,6 +22,8 @@ termination_code    int            its index in ``REASONS``
 guard_active        bool           (``residual_guard`` only) the guard held the residual at zero
                                    at the step just taken
 guard_triggers      int            (``residual_guard`` only) times the guard engaged this episode
+battery_charge      float          (a vehicle with a battery only) its charge, 0-1, after the step
+battery_voltage     float          (a vehicle with a battery only) its terminal voltage over the step, V
 params_true         (NUM_FIELDS,)  at reset: the episode's plant parameters (``PARAM_NAMES``):
                                    **the** key for the true parameters, in both envs
 =================== ============== ==================================================
@@ -71,14 +73,16 @@ NON_NUMERIC_KEYS = ("reference", "termination", "params")
 #: ``data_equivalence`` and other clients cannot handle numpy's fixed-width str dtype).
 REASON_NAMES = np.array(L.REASONS, dtype=object)
 
-def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool = False, guard: bool = False) -> dict:
+def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool = False, guard: bool = False,
+               battery: bool = False) -> dict:
     """The info dict of ``rows``: one info vector (INFO_SIZE,) or a batch (N, INFO_SIZE).
 
     The arrays are views of ``rows`` (pass a copy the caller may keep). ``masks``: an (N,)
     bool array used as every ``"_key"`` mask of a batch (the vector env passes one shared,
     read-only all-True array); None adds no masks. ``numeric``: the ``"numeric"`` format's
     keys (without ``reference`` and ``termination``; the envs add ``params_true``). ``guard``:
-    add ``guard_active`` and ``guard_triggers`` (an env with ``residual_guard``). (Two
+    add ``guard_active`` and ``guard_triggers`` (an env with ``residual_guard``); ``battery``: add
+    ``battery_charge`` and ``battery_voltage`` (a vehicle with a battery). (Two
     spelled-out branches: this runs every step, and indexing with ``...`` costs several
     times a plain slice.)
     """
@@ -108,6 +112,8 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool 
             active, triggers = rows[L.INFO_GUARD_ACTIVE] > 0.5, int(rows[L.INFO_GUARD_TRIGGERS])
             out["guard_active"] = np.bool_(active) if numeric else bool(active)
             out["guard_triggers"] = np.int64(triggers) if numeric else triggers
+        if battery:
+            out["battery_charge"], out["battery_voltage"] = rows[L.INFO_BATTERY_CHARGE], rows[L.INFO_BATTERY_VOLTAGE]
         return out
     ref = rows[:, L.INFO_REF]
     codes = rows[:, L.INFO_REASON].astype(np.int64)
@@ -133,10 +139,13 @@ def info_views(rows: np.ndarray, masks: np.ndarray | None = None, numeric: bool 
     if guard:
         out["guard_active"] = rows[:, L.INFO_GUARD_ACTIVE] > 0.5
         out["guard_triggers"] = rows[:, L.INFO_GUARD_TRIGGERS].astype(np.int64)
+    if battery:
+        out["battery_charge"], out["battery_voltage"] = rows[:, L.INFO_BATTERY_CHARGE], rows[:, L.INFO_BATTERY_VOLTAGE]
     if masks is not None:
         for name in _REFERENCE_KEYS:
             reference["_" + name] = masks
-        for name in (_NUMERIC_KEYS if numeric else _KEYS) + (_GUARD_KEYS if guard else ()):
+        extra = (_GUARD_KEYS if guard else ()) + (_BATTERY_KEYS if battery else ())
+        for name in (_NUMERIC_KEYS if numeric else _KEYS) + extra:
             out["_" + name] = masks
     return out
 
@@ -152,3 +161,4 @@ _KEYS = ("position", "velocity", "euler", "body_rates", "rotor_speeds", "referen
          "wind", "time", "tilt", "termination", "termination_code")
 _NUMERIC_KEYS = tuple(k for k in _KEYS if k not in NON_NUMERIC_KEYS)
 _GUARD_KEYS = ("guard_active", "guard_triggers")
+_BATTERY_KEYS = ("battery_charge", "battery_voltage")

@@ -22,11 +22,13 @@ import numpy as np
 from numba import njit
 
 from .._jit import inlined
+from ..battery import battery_period
 from ..blocks import BLOCK, advance_block, advance_block_delayed, advance_block_delayed_plain, advance_block_plain
 from ..dynamics import euler_to_quat, quat_to_euler
 from ..mixer import mix_one
 from ..sensors import sensor_key, sensor_reset, sensor_sample
 from ..tasks import reference
+from ..params import P_BATTERY_CAPACITY
 from ..vehicle import P_ARM, P_B, P_JX, P_JY, P_JZ, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
 from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
@@ -75,6 +77,7 @@ class Episodes(NamedTuple):
     latency: np.ndarray  # (N, LATENCY_SIZE) int64 this episode's delays (layout LATENCY_*)
     command_ring: np.ndarray  # (N, ring, 4) rotor commands of the last ring control steps (actuation delay)
     sample_ring: np.ndarray  # (N, ring, SAMPLE_SIZE) sampled states of the last ring steps (measurement delay)
+    battery: np.ndarray  # (N, BATTERY_STATE_SIZE) charge, voltage, filtered voltage (quad_gym.battery; with one)
 
 
 class Outputs(NamedTuple):
@@ -327,7 +330,7 @@ def _make_step_kernel(delayed, sensing, options):
         t, steps, airborne, prev_action = _borrow(ep_.t), _borrow(ep_.steps), _borrow(ep_.airborne), _borrow(ep_.prev_action)
         limits = _borrow(st.limits)
         sensor, sensor_bias, latency = _borrow(st.sensor), _borrow(ep_.sensor_bias), _borrow(ep_.latency)
-        command_ring, sample_ring = _borrow(ep_.command_ring), _borrow(ep_.sample_ring)
+        command_ring, sample_ring, battery = _borrow(ep_.command_ring), _borrow(ep_.sample_ring), _borrow(ep_.battery)
         ring = command_ring.shape[1]
         obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
         a = np.empty(4)
@@ -400,6 +403,8 @@ def _make_step_kernel(delayed, sensing, options):
                         w_prev_blk[i, j] = command_ring[n, (k - qa - 1) % ring, j]
                     switch_blk[i] = latency[n, LATENCY_ACT_SUBSTEPS]
                     sample_at_blk[i] = substeps - latency[n, LATENCY_MEAS_SUBSTEPS]
+                if options and params[n, P_BATTERY_CAPACITY] > 0.0:  # what the battery lets the motors deliver
+                    battery_period(params[n], state[n], battery[n], dt, w_blk[i], w_prev_blk[i], delayed, info[n])
             up = limits[CFG_AIRBORNE_HEIGHT]
             if delayed and options:
                 advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,

@@ -116,7 +116,11 @@ INFO_MEASURED_SIZE = 12
 #: at the step just taken, and the episode's count of guard triggers so far.
 INFO_GUARD_ACTIVE = 46
 INFO_GUARD_TRIGGERS = 47
-INFO_SIZE = 48
+#: A vehicle with a battery (quad_gym.battery; 0 without): its charge (0-1) at the end of the step
+#: just taken, and its terminal voltage (V) during it.
+INFO_BATTERY_CHARGE = 48
+INFO_BATTERY_VOLTAGE = 49
+INFO_SIZE = 50
 INFO_POS = _span(INFO_POS_AT, 3)
 INFO_VEL = _span(INFO_VEL_AT, 3)
 INFO_EULER = _span(INFO_EULER_AT, 3)

@@ -185,7 +185,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     and numeric arrays, the same keys at every step: without ``reference``,
     ``termination`` and ``params`` (their numeric twins stay) and with ``params_true``
     at every step, as tensor-based clients (TorchRL) need. With ``residual_guard`` every info
-    also has ``guard_active`` and ``guard_triggers`` (see Action Space).
+    also has ``guard_active`` and ``guard_triggers`` (see Action Space); with a vehicle that has
+    a battery, ``battery_charge`` (0-1) and ``battery_voltage`` (V).
     With ``estimator="ekf"``
     ``measured`` (and the observation) is the onboard estimate, ``estimate`` the same 12
     values and ``sensed`` (12,) the sensors' raw, delayed measurement the filter fused; the
@@ -211,7 +212,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``physics_rate`` must be an integer multiple of ``control_rate``.
     * ``vehicle``: a ``quad_gym.Vehicle`` or a preset name (``"x4_flyer"`` (default),
       ``"crazyflie2"``, ``"hummingbird"``; ``quad_gym.vehicle.VEHICLE_PRESETS``).
-      ``quad_gym.vehicle.with_aero(name)`` is a preset with its published aerodynamics on.
+      ``quad_gym.vehicle.with_aero(name)`` is a preset with its published aerodynamics on,
+      ``with_battery("crazyflie2", charge)`` the Crazyflie with its battery (``quad_gym.battery``).
     * ``plant_overrides``: unmodelled plant properties set after randomization, e.g.
       ``{"motor_tau": 0.05}`` (a 50 ms rotor lag the controllers do not know about).
     * ``sensors``: ``"none" | "mocap" | "onboard"`` (``quad_gym.sensors.SENSOR_PRESETS``,
@@ -261,7 +263,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
       ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``, ``action_rate_limit``,
-      ``residual_guard``, ``estimator`` with ``imu``, ``rate_process_noise`` and ``estimator_output_tau``).
+      ``residual_guard``, ``estimator`` with ``imu``, ``rate_process_noise`` and ``estimator_output_tau``);
+      the vehicle's battery fields (``battery_capacity`` 0, no battery, by default).
     """
 
     # render_fps is the control rate (one frame per step, so videos play at real speed);
@@ -281,6 +284,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         self._action = np.zeros((1, 4))
         self._numeric_info = self.config.info_format == "numeric"
         self._guard = self.config.residual_guard is not None
+        self._battery = self._batch.has_battery
         self._kernel = None  # the step kernel's compiled entry, found at the first step (_compiled_step)
         self._bind_rows()
         self._needs_reset = True
@@ -344,7 +348,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         obs = self._obs_row.copy()
         if self._numeric_info or b.estimator is not None:
             return obs, b.reward.item(0), terminated, truncated, self._info(reset=False)
-        return obs, b.reward.item(0), terminated, truncated, info_views(self._info_row.copy(), guard=self._guard)
+        info = info_views(self._info_row.copy(), guard=self._guard, battery=self._battery)
+        return obs, b.reward.item(0), terminated, truncated, info
 
     def _bind_rows(self) -> None:
         """Views of env 0's action, observation and info rows, made once (the arrays live as long as the env)."""
@@ -366,7 +371,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
         reset-only keys at reset."""
         b = self._batch
         if self._numeric_info:
-            info = info_views(b.info[0].copy(), numeric=True, guard=b.guard is not None)
+            info = info_views(b.info[0].copy(), numeric=True, guard=b.guard is not None, battery=b.has_battery)
             info["params_true"] = b.params[0, :NUM_FIELDS].copy()
         else:
             info = b.reset_info(0) if reset else b.info_dict(0)

@@ -335,10 +335,10 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         masks = self._all_true if masks is None else masks
         info = self._info_pool.copy(b.info) if rows is None else self._rows_pool.take(b.info, rows)
         if self.config.info_format == "numeric":  # every key at every call: params_true too
-            infos = info_views(info, masks, numeric=True, guard=b.guard is not None)
+            infos = info_views(info, masks, numeric=True, guard=b.guard is not None, battery=b.has_battery)
             infos["params_true"], infos["_params_true"] = b.params[:, :NUM_FIELDS].copy(), masks
             return self._estimator_info(infos, masks, rows)
-        infos = self._estimator_info(info_views(info, masks, guard=b.guard is not None), masks, rows)
+        infos = self._estimator_info(info_views(info, masks, guard=b.guard is not None, battery=b.has_battery), masks, rows)
         if began is None or not began.any():
             infos["params_true"], infos["_params_true"] = self._no_params, self._none_began
         else:
