@@ -15,9 +15,10 @@ Once per control period, for each env with a battery (:func:`battery_period`, in
    bitcraze/crazyflie-firmware) asks each motor for the voltage ``v`` that gives the commanded thrust
    by the motor's cubic fit ``T(v) = c0 + c1 v + c2 v^2 + c3 v^3`` (``Vehicle.thrust_of_voltage``;
    the Crazyflie's: ``platform_defaults_cf2.h``), as the duty ``v / V_f`` of its low-passed supply
-   voltage ``V_f``, capped at 1. The motor then gets ``min(v / V_f, 1) V``: the thrust ceiling
-   ``T(V)`` as the pack sags and drains, and, for ``battery_filter_tau`` after a sudden sag, less
-   than commanded (the filter: ``stabilizer.c``'s ``b = 0.01`` per 1 kHz tick, a 99.5 ms constant).
+   voltage ``V_f``, capped at 1; a thrust command above ``battery_thrust_cap`` is capped first (the
+   firmware's ``THRUST_MAX``, 0.12 N per motor, which the cubic reaches down to 2.98 V). The motor
+   then gets ``min(v / V_f, 1) V``: the thrust ceiling ``T(V)`` as the pack sags and drains, and,
+   for ``battery_filter_tau`` after a sudden sag, less than commanded (the filter: ``stabilizer.c``'s ``b = 0.01`` per 1 kHz tick, a 99.5 ms constant).
    Each rotor's command becomes the speed at which the nominal rotor gives the motor's thrust,
    ``w = sqrt(T(v) / b)`` (its thrust-coefficient spread, ``rotor_b_scale``, stays in the physics).
 4. **Drain.** ``charge -= I dt / (3600 capacity)`` (capacity in Ah), never below 0.
@@ -35,7 +36,8 @@ import numpy as np
 from ._jit import inlined
 from .envs.layout import INFO_BATTERY_CHARGE, INFO_BATTERY_VOLTAGE, STATE_ROTORS_AT
 from .params import (P_B, P_BATTERY_CAPACITY, P_BATTERY_CELLS, P_BATTERY_CHARGE, P_BATTERY_FILTER_TAU,
-                     P_BATTERY_RESISTANCE, P_MOTOR_POWER, P_OMEGA_MAX, P_OMEGA_MIN, P_THRUST_OF_VOLTAGE)
+                     P_BATTERY_RESISTANCE, P_BATTERY_THRUST_CAP, P_MOTOR_POWER, P_OMEGA_MAX, P_OMEGA_MIN,
+                     P_THRUST_OF_VOLTAGE)
 
 __all__ = ["LIPO_OCV", "BATTERY_STATE_SIZE", "open_circuit_voltage", "terminal_voltage", "motor_voltage_for",
            "battery_period", "start_batteries", "check_battery"]
@@ -101,13 +103,15 @@ def battery_period(p, x, bat, dt, w_now, w_prev, both, info):
     volts = terminal_voltage(open_circuit_voltage(bat[0], p[P_BATTERY_CELLS]), p[P_BATTERY_RESISTANCE], power)
     tau = p[P_BATTERY_FILTER_TAU]
     bat[2] = volts if tau <= 0.0 else bat[2] + (1.0 - math.exp(-dt / tau)) * (volts - bat[2])
-    lo, hi = p[P_OMEGA_MIN], p[P_OMEGA_MAX]
+    lo, hi, cap = p[P_OMEGA_MIN], p[P_OMEGA_MAX], p[P_BATTERY_THRUST_CAP]
     for k in range(2 if both else 1):
         w_row = w_now if k == 0 else w_prev
         for j in range(4):
             wc = w_row[j]
             wc = lo if wc < lo else (hi if wc > hi else wc)
-            duty = motor_voltage_for(b * wc * wc, c0, c1, c2, c3) / bat[2]
+            ask = b * wc * wc
+            ask = cap if 0.0 < cap < ask else ask
+            duty = motor_voltage_for(ask, c0, c1, c2, c3) / bat[2]
             thrust = _thrust_at((duty if duty < 1.0 else 1.0) * volts, c0, c1, c2, c3)
             w_row[j] = math.sqrt(thrust / b) if thrust > 0.0 else 0.0
     charge = bat[0] - power / volts * dt / (3600.0 * p[P_BATTERY_CAPACITY])
@@ -142,7 +146,7 @@ def check_battery(v, number) -> None:
             object.__setattr__(v, name, tuple(number(name, c) for c in getattr(v, name)))
         except TypeError:
             raise ValueError(f"Vehicle.{name} must be a tuple of numbers, got {getattr(v, name)!r}") from None
-    for name in ("battery_capacity", "battery_resistance", "battery_filter_tau"):
+    for name in ("battery_capacity", "battery_resistance", "battery_filter_tau", "battery_thrust_cap"):
         value = getattr(v, name)
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
             raise ValueError(f"Vehicle.{name} must be a finite number >= 0, got {value!r}")

@@ -47,12 +47,12 @@ _ROTOR_EXTRAS = tuple(f"rotor_b_scale{i + 1}" for i in range(4)) + ("com_x", "co
 # model names are columns too, as codes: _GROUND_EFFECT_MODELS / _ROTOR_DRAG_MODELS indices.
 _AERO_EXTRAS = ("ground_effect_model", "ground_effect_body", "rotor_drag_model", "rotor_flapping")
 # The battery (quad_gym.battery; capacity 0 = none) and the motor maps it needs, after the rest (same reason).
-_BATTERY = ("battery_capacity", "battery_charge", "battery_resistance", "battery_cells", "battery_filter_tau") \
-    + tuple(f"thrust_of_voltage{i}" for i in range(4)) + ("motor_power0", "motor_power1")
+_BATTERY = ("battery_capacity", "battery_charge", "battery_resistance", "battery_cells", "battery_filter_tau",
+            "battery_thrust_cap") + tuple(f"thrust_of_voltage{i}" for i in range(4)) + ("motor_power0", "motor_power1")
 PARAM_NAMES = _SCALARS + _GEOMETRY + _AERO + _MOTOR + _ROTOR_EXTRAS + _AERO_EXTRAS + _BATTERY
 #: The tuple fields and their columns (see :func:`replace_columns`).
 COLUMN_GROUPS = {"rotor_b_scale": _ROTOR_EXTRAS[:4], "com_offset": _ROTOR_EXTRAS[4:7],
-                 "thrust_of_voltage": _BATTERY[5:9], "motor_power": _BATTERY[9:]}
+                 "thrust_of_voltage": _BATTERY[6:10], "motor_power": _BATTERY[10:]}
 NUM_FIELDS = len(PARAM_NAMES)
 #: Derived columns: the allocation (see :func:`allocation`): squared rotor speeds
 #: ``w_i^2 = t_i T/(4b) + x_i tau_x/(2 arm b) + y_i tau_y/(2 arm b) + z_i tau_z/(4k)``.
@@ -72,8 +72,8 @@ P_ROTOR_B_SCALE = PARAM_NAMES.index("rotor_b_scale1")  # 4 columns: per-rotor th
 P_COM = PARAM_NAMES.index("com_x")  # 3 columns: centre-of-mass offset (x, y, z), m
 P_MOTOR_ACCEL_MAX = PARAM_NAMES.index("motor_accel_max")
 P_GE_MODEL, P_GE_BODY, P_DRAG_MODEL, P_FLAPPING = (PARAM_NAMES.index(n) for n in _AERO_EXTRAS)
-(P_BATTERY_CAPACITY, P_BATTERY_CHARGE, P_BATTERY_RESISTANCE, P_BATTERY_CELLS,
- P_BATTERY_FILTER_TAU) = (PARAM_NAMES.index(n) for n in _BATTERY[:5])
+(P_BATTERY_CAPACITY, P_BATTERY_CHARGE, P_BATTERY_RESISTANCE, P_BATTERY_CELLS, P_BATTERY_FILTER_TAU,
+ P_BATTERY_THRUST_CAP) = (PARAM_NAMES.index(n) for n in _BATTERY[:6])
 P_THRUST_OF_VOLTAGE = PARAM_NAMES.index("thrust_of_voltage0")  # 4 columns: c0..c3
 P_MOTOR_POWER = PARAM_NAMES.index("motor_power0")  # 2 columns: P_idle W, W per N
 P_ALLOC_T, P_ALLOC_X, P_ALLOC_Y, P_ALLOC_Z = (NUM_FIELDS + 4 * i for i in range(4))  # 4 columns each
@@ -95,7 +95,7 @@ class P:
     GROUND_EFFECT_MODEL, GROUND_EFFECT_BODY, ROTOR_DRAG_MODEL, ROTOR_FLAPPING = (P_GE_MODEL, P_GE_BODY, P_DRAG_MODEL,
                                                                                  P_FLAPPING)
     BATTERY_CAPACITY, BATTERY_CHARGE, BATTERY_RESISTANCE = P_BATTERY_CAPACITY, P_BATTERY_CHARGE, P_BATTERY_RESISTANCE
-    BATTERY_CELLS, BATTERY_FILTER_TAU = P_BATTERY_CELLS, P_BATTERY_FILTER_TAU
+    BATTERY_CELLS, BATTERY_FILTER_TAU, BATTERY_THRUST_CAP = P_BATTERY_CELLS, P_BATTERY_FILTER_TAU, P_BATTERY_THRUST_CAP
     THRUST_OF_VOLTAGE = slice(P_THRUST_OF_VOLTAGE, P_THRUST_OF_VOLTAGE + 4)
     MOTOR_POWER = slice(P_MOTOR_POWER, P_MOTOR_POWER + 2)
 

@@ -55,7 +55,11 @@ stack's coning- and sculling-compensated integration of a fast IMU gives per per
 the latest gyro sample for the rate loop. The period's increments of velocity and attitude
 depend only on its end states, so they are those of an IMU of any rate integrated without
 error (a real one at 1-2 kHz adds a small integration error, not modelled); the noise of
-their means does not depend on the rate either (see below)::
+their means does not depend on the rate either (see below). Per-period means are also what the
+Crazyflie's own EKF takes: it averages the 1 kHz gyro and accelerometer samples between its 100 Hz
+predictions (``axis3fSubSamplerAccumulate``, ``src/modules/src/estimator/estimator_kalman.c`` of
+bitcraze/crazyflie-firmware); what sampling at the substeps would add is each sample's own
+saturation within a period::
 
     rate_mean  = Log(q_k^-1 q_k+1) / dt + b_g + sigma_g / sqrt(2 dt) n    (delta angle / dt)
     force_mean = R_k^T ((v_k+1 - v_k) / dt - g) + b_a + sigma_a / sqrt(2 dt) n   (delta velocity / dt)

@@ -230,6 +230,7 @@ class Vehicle:
     battery_resistance: float = 0.0  # Ohm, the pack and supply path
     battery_cells: int = 1  # LiPo cells in series
     battery_filter_tau: float = 0.0  # s, the thrust compensation's voltage low-pass (0 = exact compensation)
+    battery_thrust_cap: float = 0.0  # N per rotor, the compensation's largest thrust command (0 = none)
     thrust_of_voltage: tuple = ()  # (c0, c1, c2, c3): N per motor against motor volts (the battery needs it)
     motor_power: tuple = ()  # (P_idle W, W per N of total thrust) (the battery needs it)
 
@@ -352,7 +353,7 @@ class Vehicle:
             if name.startswith("spin"):
                 return self.rotor_spin[i]
             return self.rotor_xy[i][0 if name.startswith("rotor_x") else 1]
-        if name in _BATTERY[5:]:  # the maps' columns, thrust_of_voltage0..3 and motor_power0..1 (0 without a map)
+        if name in _BATTERY[6:]:  # the maps' columns, thrust_of_voltage0..3 and motor_power0..1 (0 without a map)
             values = self.__dict__[name[:-1]]
             return values[int(name[-1])] if values else 0.0
         if name in _ROTOR_EXTRAS and name != "motor_accel_max":
@@ -474,7 +475,7 @@ class Vehicle:
         d["ground_effect_body"] = float(values[P_GE_BODY])
         d["rotor_drag_model"] = _model_name("rotor_drag_model", ROTOR_DRAG_MODELS, values[P_DRAG_MODEL])
         d["rotor_flapping"] = float(values[P_FLAPPING])
-        d.update({n: float(values[PARAM_NAMES.index(n)]) for n in _BATTERY[:5]}, battery_cells=int(values[P.BATTERY_CELLS]))
+        d.update({n: float(values[PARAM_NAMES.index(n)]) for n in _BATTERY[:6]}, battery_cells=int(values[P.BATTERY_CELLS]))
         for name, cols in (("thrust_of_voltage", P.THRUST_OF_VOLTAGE), ("motor_power", P.MOTOR_POWER)):
             d[name] = tuple(float(c) for c in values[cols]) if values[cols].any() else ()
         return cls(**d)
@@ -561,8 +562,7 @@ def with_motor_lag(name: str) -> Vehicle:
 
 
 def with_battery(name: str, charge: float = 1.0) -> Vehicle:
-    """Preset ``name`` with its battery on (see ``PRESET_BATTERY``; only the Crazyflie has the motor
-    maps it needs), starting episodes at ``charge`` (0-1): :mod:`quad_gym.battery`."""
+    """Preset ``name`` with its battery on, episodes starting at ``charge`` (0-1) (``PRESET_BATTERY``, :mod:`.battery`)."""
     if name not in PRESET_BATTERY:
         raise ValueError(f"with_battery: a battery needs the motors' voltage-to-thrust map, which only "
                          f"{sorted(PRESET_BATTERY)} has; got {name!r}")

@@ -66,6 +66,10 @@ CF_MOTOR_POWER = tuple(float(c) for c in np.polyfit(_GRAMS * _GRAM, _VOLTS * _AM
 #: src/config/config.h), about 0.28 Ohm at the table's 2.5 A there; randomize between the two.
 CF_BATTERY_RESISTANCE = float(-np.polyfit(_AMPS, _VOLTS, 1)[0])
 CF_BATTERY_CAPACITY = 0.250  # Ah: Bitcraze's "250mAh LiPo battery" datasheet, the one the Crazyflie 2.1 ships with
+#: N per motor: the compensated firmware's largest thrust command (THRUST_MAX, platform_defaults_cf2.h, legacy
+#: propellers; "a trade-off between consistency of thrust over all battery levels and maximum performance with a
+#: full battery"): the cubic gives it down to 2.98 V. Förster's full-command thrust (omega_max) is 0.160 N.
+CF_THRUST_CAP = 0.12
 #: s: the compensation's low-pass of the battery voltage, b = 0.01 per 1 kHz stabilizer tick
 #: (stabilizer.c, batteryCompensation): -1 ms / ln(0.99).
 CF_COMPENSATION_TAU = -0.001 / math.log(0.99)
@@ -96,7 +100,7 @@ PRESET_AERO = {
 
 #: The battery per preset (switched on by ``with_battery``): only the Crazyflie's motors have a
 #: published voltage-to-thrust map (the maps themselves are on the preset: CRAZYFLIE2).
-PRESET_BATTERY = {"crazyflie2": {"battery_capacity": CF_BATTERY_CAPACITY}}
+PRESET_BATTERY = {"crazyflie2": {"battery_capacity": CF_BATTERY_CAPACITY, "battery_thrust_cap": CF_THRUST_CAP}}
 
 
 #: Where every preset number comes from.
@@ -123,7 +127,8 @@ PRESET_SOURCES = {
         "motor voltage, the firmware's cubic for the stock propellers (platform_defaults_cf2.h, "
         "VMOTOR2THRUST0..3); power 1.07 W + 24.0 W per N of thrust and supply resistance 0.163 Ohm, fitted "
         "to Bitcraze's 2015 thrust-stand table (pwm-to-thrust.md); 250 mAh, one cell (Bitcraze's battery "
-        "datasheet); the compensation's voltage filter 99.5 ms (stabilizer.c, b = 0.01 at 1 kHz); the "
+        "datasheet); the compensation's voltage filter 99.5 ms (stabilizer.c, b = 0.01 at 1 kHz) and its thrust "
+        "cap 0.12 N per motor (THRUST_MAX); the "
         "open-circuit voltage curve of pm_stm32f4.c."
     ),
     "hummingbird": (

@@ -40,6 +40,8 @@ def test_the_crazyflie_maps_are_the_cited_numbers_and_reproduce_the_2015_thrust_
     assert CRAZYFLIE2.battery_capacity == 0.0  # off unless asked for
     assert with_battery("crazyflie2").battery_capacity == 0.250  # Bitcraze's 250 mAh battery
     assert CRAZYFLIE2.battery_filter_tau == pytest.approx(0.0995, abs=1e-4)  # b = 0.01 at 1 kHz
+    assert with_battery("crazyflie2").battery_thrust_cap == 0.12  # THRUST_MAX, legacy propellers
+    assert thrust_of(2.98) == pytest.approx(0.12, abs=5e-4)  # the lowest voltage that still gives it
     amps, grams, volts = (np.array(c) for c in zip(*D.CF_THRUST_STAND_2015))
     assert len(amps) == 16 and grams[-1] == 57.9 and amps[-1] == 4.44
     # Power against thrust, within 0.16 W of every row (Bitcraze: linear); the rows above 10 g within 5 %.
@@ -129,7 +131,7 @@ def _settled_full_thrust(charge, steps=120, **changes):
 
 @pytest.mark.parametrize("charge", [0.05, 0.3, 0.6])
 def test_a_sagging_pack_caps_the_rotors_at_the_speed_its_voltage_gives(charge):
-    v, info = _settled_full_thrust(charge, battery_filter_tau=0.0)
+    v, info = _settled_full_thrust(charge, battery_filter_tau=0.0, battery_thrust_cap=0.0)
     w = info["rotor_speeds"]
     ceiling = math.sqrt(thrust_of(info["battery_voltage"]) / v.b)
     assert ceiling < v.omega_max  # the sag binds: below the 3.35 V at which the cubic reaches omega_max
@@ -137,16 +139,25 @@ def test_a_sagging_pack_caps_the_rotors_at_the_speed_its_voltage_gives(charge):
 
 
 def test_a_full_cell_under_the_same_load_does_not_cap_the_rotors():
-    v, info = _settled_full_thrust(1.0, battery_filter_tau=0.0, motor_tau=0.0, steps=20)
+    v, info = _settled_full_thrust(1.0, battery_filter_tau=0.0, battery_thrust_cap=0.0, motor_tau=0.0, steps=20)
     assert info["battery_voltage"] > 3.4
     np.testing.assert_allclose(info["rotor_speeds"], v.omega_max, rtol=1e-6)
+
+
+@pytest.mark.parametrize("charge", [1.0, 0.3])
+def test_the_firmwares_thrust_cap_holds_full_command_at_0_12_newton_per_motor(charge):
+    # THRUST_MAX (platform_defaults_cf2.h): the compensation never asks a motor for more; the cubic
+    # delivers it at any voltage above 2.98 V, so the cap, not the sag, binds down to low charge.
+    v, info = _settled_full_thrust(charge, battery_filter_tau=0.0, motor_tau=0.0, steps=20)
+    assert v.battery_thrust_cap == 0.12 and info["battery_voltage"] > 2.98
+    np.testing.assert_allclose(v.b * info["rotor_speeds"] ** 2, 0.12, rtol=1e-12)
 
 
 def test_after_a_sudden_sag_the_filtered_compensation_falls_short_and_recovers():
     # From hover, command full thrust: the voltage drops at once, the firmware's filtered estimate of it
     # lags (99.5 ms), so the duty it computes is too small until it catches up.
     def first_steps(tau):
-        env = _env(1.0, battery_filter_tau=tau, motor_tau=0.0)
+        env = _env(1.0, battery_filter_tau=tau, battery_thrust_cap=0.0, motor_tau=0.0)
         env.reset(seed=0)  # in hover, the compensation settled on the hover voltage
         return np.array([env.step(np.ones(4))[4]["rotor_speeds"][0] for _ in range(60)])
     exact, filtered = first_steps(0.0), first_steps(CRAZYFLIE2.battery_filter_tau)
