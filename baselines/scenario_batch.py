@@ -14,11 +14,13 @@ import numpy as np
 from quad_gym.envs import kernel as K
 from quad_gym.envs import layout as L
 from quad_gym.envs.vector_env import QuadAGDIVectorEnv
-from quad_gym.estimator import estimator_step
+from quad_gym.estimator import EstimatorArrays, estimator_step
 
 __all__ = ["ScenarioBatch"]
 
 #: Fused batches just after their reset (:meth:`ScenarioBatch.fused`), the most recent last.
+_IMU_STATES = EstimatorArrays._fields.index("imu_states")
+_IMU_SAMPLES = K.Episodes._fields.index("imu_samples")
 _RESET_CACHE: OrderedDict = OrderedDict()
 _RESET_CACHE_SIZE = 4
 _RESET_CACHE_MAX_ENVS = 4096
@@ -156,6 +158,10 @@ class ScenarioBatch:
                 est = None if part[0].estimator is None else (
                     tuple(cat(list(xs)) for xs in zip(*(tuple(b.estimator.arrays) for b in part))),
                     tuple(part[0].estimator.settings))
+                if est is not None:  # the IMU's sample states: one array the kernel writes and the filter reads
+                    arrays = list(est[0])
+                    arrays[_IMU_STATES] = episodes[_IMU_SAMPLES]
+                    est = (tuple(arrays), est[1])
                 self._chunks.append((g0, g, episodes, cat([b.obs for b in part]), (tuple(part[0].settings), est)))
                 g0 = g
         self._terminated = terminated

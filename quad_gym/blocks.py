@@ -203,10 +203,12 @@ def _make_advance_block_delayed(options):
 
     @njit(cache=True, error_model="numpy")
     def advance_block_delayed(state, params, start, count, wcmd_prev, wcmd, switch, sample_at, sample, wind, dt,
-                              substeps, airborne, airborne_height, crashed):
+                              substeps, airborne, airborne_height, crashed, imu_samples, imu_every):
         """:func:`advance_block` with latency: vehicle ``start + i`` flies ``wcmd_prev[i]`` for
         its first ``switch[i]`` substeps, then ``wcmd[i]``; its rigid-body state (the first 13
-        entries) after ``sample_at[i]`` substeps (1..substeps) is written to ``sample[i]``.
+        entries) after ``sample_at[i]`` substeps (1..substeps) is written to ``sample[i]``, and
+        with ``imu_every`` > 0 its velocity, quaternion and rates after every ``imu_every``-th
+        substep to ``imu_samples[start + i]`` (the IMU's samples, :func:`quad_gym.sensors.imu_sample_rate`).
 
         The block runs one substep at a time through the same SIMD loop as
         :func:`advance_block` (so the same bits per substep); between substeps a short scalar
@@ -230,6 +232,11 @@ def _make_advance_block_delayed(options):
                 if j + 1 == sample_at[i]:
                     for r in range(13):
                         sample[i, r] = buf[r, i]
+            if imu_every > 0 and (j + 1) % imu_every == 0:
+                at = (j + 1) // imu_every - 1
+                for i in range(count):
+                    for r in range(10):
+                        imu_samples[start + i, at, r] = buf[3 + r, i]
         _store_block(buf, state, start, count, airborne, crashed)
 
     return advance_block_delayed

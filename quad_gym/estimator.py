@@ -70,7 +70,8 @@ from .envs.layout import (
     LATENCY_MEAS_SUBSTEPS, STATE_POS, STATE_QUAT, STATE_QUAT_AT, STATE_RATES_AT, STATE_VEL, STATE_VEL_AT,
 )
 from .rate_filter import RM_P0, rate_filter_step, rate_model
-from .sensors import IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, log_scale
+from .sensors import (IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, imu_reset, imu_sample, imu_sample_rate,
+                      log_scale)
 from .vehicle import P_G
 
 __all__ = ["ESTIMATORS", "DEFAULT_OUTPUT_TAU", "make_estimator", "make_output_tau", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "covariance", "estimator_reset",
@@ -141,6 +142,7 @@ class EstimatorArrays(NamedTuple):
     rate: np.ndarray  # (N, 3) the rate filter's estimate (quad_gym.rate_filter), bias removed
     rotors: np.ndarray  # (N, 4) its rotor speeds (the commands through the nominal motor lag)
     rate_var: np.ndarray  # (N, 3) its error variance per axis, (rad/s)^2
+    imu_states: np.ndarray  # (N, K, IMU_SAMPLE_SIZE) the batch's imu_samples: an IMU at its own rate (K = 0: none)
 
 
 class EstimatorSettings(NamedTuple):
@@ -167,13 +169,16 @@ class Estimator:
             gyro=np.zeros((n, 3)), nominal=np.zeros((n, NOMINAL_SIZE)),
             cov=np.zeros((n, ERROR_SIZE, ERROR_SIZE)),
             horizon=np.zeros(n, dtype=np.int64), sensed=np.zeros((n, INFO_MEASURED_SIZE)), output=np.zeros((n, 13)),
-            rate=np.zeros((n, 3)), rotors=np.zeros((n, 4)), rate_var=np.zeros((n, 3)),
+            rate=np.zeros((n, 3)), rotors=np.zeros((n, 4)), rate_var=np.zeros((n, 3)), imu_states=batch.imu_samples,
         )
+        # An IMU at its own rate gives the rate filter its last sample, K times the period mean's variance.
+        per_period = max(batch.imu_samples.shape[1], 1)
         st = batch.settings
         self.settings = EstimatorSettings(imu=imu.to_array(), model=filter_model(imu, sensors), dt=st.dt,
                                           dt_phys=st.dt_phys, substeps=st.substeps, delayed=bool(st.delayed),
                                           rate_model=rate_model(batch.nominal_vehicle.to_array(), st.dt_phys, st.dt,
-                                                                     imu.gyro_noise_density, rate_process_noise),
+                                                                     imu.gyro_noise_density * math.sqrt(per_period),
+                                                                     rate_process_noise),
                                           lanes=_BLOCK, output_gain=st.dt / (st.dt + output_tau))
         b = batch
         self._args = (tuple(self.arrays), tuple(self.settings), b.state, b.params, b.noise_keys, b.steps, b.latency,
@@ -383,7 +388,9 @@ def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps,
         for j in range(15):
             s = model[M_P0_AT + j // 3]
             p[j, j] = s * s
-        imu_gyro(st.imu, a.imu_bias[i], key, 0, st.dt, state[i, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+        samples = a.imu_states.shape[1]
+        h = st.dt / samples if samples > 0 else st.dt  # the gyro's band: its sample's at its own rate
+        imu_gyro(st.imu, a.imu_bias[i], key, 0, h, state[i, STATE_RATES_AT:STATE_RATES_AT + 3], u)
         for j in range(3):
             a.gyro[i, j] = u[6 + j]
             a.rate[i, j] = u[6 + j]  # the rate filter starts from the first gyro sample (the bias estimate is 0)
@@ -435,6 +442,7 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
     sb = np.zeros(lanes)
     ib = np.zeros(lanes)
     n_env = state.shape[0]
+    samples = a.imu_states.shape[1]
     for s0 in range(0, n_env, lanes):
         nb = min(lanes, n_env - s0)
         for b in range(nb):
@@ -442,9 +450,13 @@ def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, 
             k = steps[n]
             g = params[n, P_G]
             prev = a.prev[n]
-            imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
-                       state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
-                       state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+            if samples > 0:
+                imu_sample_rate(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                                a.imu_states[n], samples, u)
+            else:
+                imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                           state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
+                           state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
             for j in range(_PERIOD):
                 a.periods[n, k % ring, j] = u[j]
             for j in range(3):

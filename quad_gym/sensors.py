@@ -49,10 +49,10 @@ stability used as the random-walk density: an upper bound).
 
 IMU (:class:`IMUSpec`, ``imu=`` in the env; used by the onboard estimator,
 :mod:`quad_gym.estimator`): a gyroscope and an accelerometer, onboard, so not delayed by
-the measurement latency. Sampled once per control period ``dt`` (not at the physics
-substeps: it sees the state at the control-step boundaries), it outputs what a flight
-stack's coning- and sculling-compensated integration of a fast IMU gives per period, plus
-the latest gyro sample for the rate loop. The period's increments of velocity and attitude
+the measurement latency. By default (``IMUSpec.rate`` 0) it sees the state at the control-step
+boundaries and outputs what a flight stack's coning- and sculling-compensated integration of a
+fast IMU gives per period, plus the latest gyro sample for the rate loop; with a rate it samples
+at the physics substeps (:func:`imu_sample_rate`). The period's increments of velocity and attitude
 depend only on its end states, so they are those of an IMU of any rate integrated without
 error (a real one at 1-2 kHz adds a small integration error, not modelled); the noise of
 their means does not depend on the rate either (see below). Per-period means are also what the
@@ -104,7 +104,8 @@ from .rng import splitmix64
 
 __all__ = ["SensorSpec", "SENSOR_PRESETS", "make_sensors", "SENSOR_PARAM_SIZE", "SENSOR_STATE_SIZE",
            "sensor_key", "sensor_reset", "sensor_sample", "IMUSpec", "IMU_PRESETS", "make_imu", "IMU_PARAM_SIZE",
-           "IMU_STATE_SIZE", "imu_key", "imu_reset", "imu_sample", "imu_gyro", "imu_series"]
+           "IMU_STATE_SIZE", "IMU_SAMPLE_SIZE", "imu_key", "imu_reset", "imu_sample", "imu_sample_rate", "imu_gyro",
+           "imu_series"]
 
 _GROUPS = ("pos", "vel", "att", "rate")
 _KINDS = ("noise", "bias", "bias_walk")
@@ -269,7 +270,7 @@ def sensor_sample(sp, bias, key, counter, dt, x):
 # -- IMU --------------------------------------------------------------------------------
 
 #: IMU parameters in kernel order (IMUSpec.to_array).
-IMU_PARAM_SIZE = 8
+IMU_PARAM_SIZE = 9
 #: Per-env IMU state: gyro bias (3), accelerometer bias (3).
 IMU_STATE_SIZE = 6
 _IMU_SALT = np.uint64(0x1A0_0B41_7E55_C0DE)
@@ -281,7 +282,10 @@ class IMUSpec:
     """Gyroscope and accelerometer of the IMU (see the module docstring). Noise densities in
     rad/s/sqrt(Hz) and m/s^2/sqrt(Hz), turn-on bias std in rad/s and m/s^2, bias walk per
     sqrt(s), ranges (saturation per axis) in rad/s and m/s^2. Each >= 0 and finite (a range
-    > 0, ``math.inf`` for none), else ``ValueError``."""
+    > 0, ``math.inf`` for none), else ``ValueError``. ``rate`` (Hz): 0 gives each control period's
+    means from its end states (exact, as an IMU of any rate integrated without error); a rate
+    samples at the physics substeps, every ``physics_rate / rate``-th (a multiple of the control
+    rate that divides the physics rate, checked by the env): :func:`imu_sample_rate`."""
 
     gyro_noise_density: float = 0.0
     gyro_bias: float = 0.0
@@ -291,6 +295,7 @@ class IMUSpec:
     accel_bias: float = 0.0
     accel_bias_walk: float = 0.0
     accel_range: float = math.inf
+    rate: float = 0.0  # Hz, samples per second (0: per-period outputs from the period's end states)
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -432,6 +437,56 @@ def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
             bias[3 * grp] += s * a
             bias[3 * grp + 1] += s * b
             bias[3 * grp + 2] += s * c
+
+
+#: One IMU sample's state (``QuadBatch.imu_samples``): velocity (3), quaternion (4), body rates (3).
+IMU_SAMPLE_SIZE = 10
+
+
+@njit(cache=True, inline="always")
+def imu_sample_rate(ip, bias, key, counter, dt, g, v0, q0, samples, count, out):
+    """:func:`imu_sample` of an IMU sampling at its own rate (``IMUSpec.rate``): ``count`` samples
+    over the period, taken of the states ``samples`` (count, IMU_SAMPLE_SIZE) at its end and at
+    every ``dt / count`` before it (from the period's start state ``v0``, ``q0``). Sample ``s``:
+    the gyro reads the body rates then, the accelerometer the specific force over the sample
+    interval (body frame at its start), each with its own white noise over the sample band
+    (``sigma / sqrt(2 h)``, ``h = dt / count``) and saturated on its own; ``out`` gets the means
+    of the period's samples (the Crazyflie's EKF averages its 1 kHz samples so) and its last
+    gyro sample; then the biases walk one period, as :func:`imu_sample`."""
+    h = dt / count
+    sg = ip[0] / math.sqrt(2.0 * h)
+    sa = ip[4] / math.sqrt(2.0 * h)
+    base = _counter_hash(key, counter)
+    pvx, pvy, pvz = v0[0], v0[1], v0[2]
+    qw, qx, qy, qz = q0[0], q0[1], q0[2], q0[3]
+    mx = my = mz = fx = fy = fz = 0.0
+    for s in range(count):
+        row = samples[s]
+        n1, n2, n3 = _three_at(base, 16 + 2 * s)
+        out[6] = _saturate(row[7] + bias[0] + sg * n1, ip[3])
+        out[7] = _saturate(row[8] + bias[1] + sg * n2, ip[3])
+        out[8] = _saturate(row[9] + bias[2] + sg * n3, ip[3])
+        mx, my, mz = mx + out[6], my + out[7], mz + out[8]
+        ax, ay, az = (row[0] - pvx) / h, (row[1] - pvy) / h, (row[2] - pvz) / h + g
+        bx = (1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy + qw * qz) * ay + 2.0 * (qx * qz - qw * qy) * az
+        by = 2.0 * (qx * qy - qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay + 2.0 * (qy * qz + qw * qx) * az
+        bz = 2.0 * (qx * qz + qw * qy) * ax + 2.0 * (qy * qz - qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
+        n1, n2, n3 = _three_at(base, 17 + 2 * s)
+        fx += _saturate(bx + bias[3] + sa * n1, ip[7])
+        fy += _saturate(by + bias[4] + sa * n2, ip[7])
+        fz += _saturate(bz + bias[5] + sa * n3, ip[7])
+        pvx, pvy, pvz = row[0], row[1], row[2]
+        qw, qx, qy, qz = row[3], row[4], row[5], row[6]
+    out[0], out[1], out[2] = mx / count, my / count, mz / count
+    out[3], out[4], out[5] = fx / count, fy / count, fz / count
+    sq = math.sqrt(dt)
+    for grp in range(2):
+        sw = ip[2 + 4 * grp] * sq
+        if sw > 0.0:
+            a, b, c = _three_at(base, 3 + grp)
+            bias[3 * grp] += sw * a
+            bias[3 * grp + 1] += sw * b
+            bias[3 * grp + 2] += sw * c
 
 
 @njit(cache=True)

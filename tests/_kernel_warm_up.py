@@ -70,7 +70,7 @@ def _estimator():
     import gymnasium as gym
 
     import quad_gym  # noqa: F401
-    from quad_gym.sensors import IMU_PRESETS, imu_series
+    from quad_gym.sensors import IMU_PRESETS, imu_key, imu_reset, imu_sample_rate, imu_series
 
     ekf = gym.make_vec("QuadAGDI-v0", num_envs=2, vectorization_mode="vector_entry_point", sensors="mocap",
                        latency=0.02, estimator="ekf")  # the estimator's kernels (quad_gym.estimator)
@@ -79,6 +79,10 @@ def _estimator():
     still = np.zeros((2, 3))
     imu_series(IMU_PRESETS["bmi088"].to_array(), np.uint64(0), 0.01, 9.81, still, np.array([[1.0, 0, 0, 0]] * 2),
                still, np.empty((1, 9)), np.empty((1, 6)))
+    ip, bias, key = IMU_PRESETS["bmi088"].to_array(), np.zeros(6), np.uint64(imu_key(np.uint64(0)))  # at its own rate
+    imu_reset(ip, bias, key)
+    imu_sample_rate(ip, bias, key, 1, 0.01, 9.81, np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros((5, 10)), 5,
+                    np.empty(9))
 
 
 def _controllers():

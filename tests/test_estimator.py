@@ -71,16 +71,23 @@ def _chi2_quantile(p, k):
     return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
 
 
-def test_nees_lies_in_its_95_percent_band():
+@pytest.mark.parametrize("imu", [None, {"preset": "bmi088", "rate": 500}])
+def test_nees_lies_in_its_95_percent_band(imu):
     """Mocap sensors and the BMI088, no latency (the filter's horizon is the present), AGDI
     on the helix for 10 s: the mean NEES over N episodes at each step is chi-square(15 N) / N
     for a consistent filter; it lies in that 95 % band at >= 90 % of the steps (95 %
-    expected) and its time average is 15 within 5 %."""
+    expected) and its time average is 15 within 5 %. Sampling at each 500 Hz substep, the
+    IMU's period means carry what the filter's model leaves out (the samples' quadrature: point
+    rates, not the period's rotation; each sample's force in its own frame, as the Crazyflie's
+    EKF averages them): the filter reads a little overconfident, its mean NEES 1-1.25x 15 (17.2)."""
     n = 24
     means = []
     _fly_agdi(n, 1000, seed=11, each=lambda b: means.append(nees(b.estimator.arrays, b.state).mean()),
-              sensors="mocap", estimator="ekf")
+              sensors="mocap", estimator="ekf", **({} if imu is None else {"imu": imu}))
     means = np.array(means)
+    if imu is not None:
+        assert ERROR_SIZE < means.mean() < 1.25 * ERROR_SIZE, means.mean()
+        return
     lo, hi = _chi2_quantile(0.025, ERROR_SIZE * n) / n, _chi2_quantile(0.975, ERROR_SIZE * n) / n
     inside = np.mean((means >= lo) & (means <= hi))
     assert inside >= 0.9, (inside, means.mean(), lo, hi)
@@ -131,8 +138,9 @@ def test_output_filter_quiets_the_estimate_at_the_same_accuracy():
     assert np.all(e1 < 1.2 * e0), e1 / e0
 
 
-def test_batch_equals_single_env_bit_for_bit():
-    kw = dict(MOCAP_LATE, wind="moderate_turbulence")
+@pytest.mark.parametrize("imu", [None, {"preset": "bmi088", "rate": 500}])
+def test_batch_equals_single_env_bit_for_bit(imu):
+    kw = dict(MOCAP_LATE, wind="moderate_turbulence", **({} if imu is None else {"imu": imu}))
     venv = QuadAGDIVectorEnv(num_envs=3, **kw)
     obs_v, info_v = venv.reset(seed=40)
     singles = [gym.make("QuadAGDI-v0", **kw) for _ in range(3)]
@@ -197,6 +205,8 @@ def test_off_by_default():
     ({"estimator": "ekf", "sensors": "mocap", "estimator_output_tau": float("inf")}, "estimator_output_tau must be"),
     ({"estimator": "ekf", "sensors": "mocap", "estimator_output_tau": "slow"}, "estimator_output_tau must be"),
     ({"sensors": "mocap", "estimator_output_tau": 0.05}, "estimator_output_tau sets the output filter"),
+    ({"estimator": "ekf", "sensors": "mocap", "imu": {"rate": 300}}, "imu rate \\(300 Hz\\) must be a multiple"),
+    ({"estimator": "ekf", "sensors": "mocap", "imu": {"rate": 50}}, "imu rate \\(50 Hz\\) must be a multiple"),
 ])
 def test_bad_input_is_a_one_line_error_at_construction(kwargs, message):
     with pytest.raises(ValueError, match=message) as e:
@@ -216,3 +226,32 @@ def test_controller_rollouts_fly_on_the_estimate():
     np.testing.assert_array_equal(r.sensed[1:31], np.array(seen))
     raw = env.batch.estimator.arrays.sensed
     assert not np.array_equal(r.sensed[30], raw)  # the estimate, not the raw measurement
+
+
+def test_an_imu_at_its_own_rate_samples_the_substeps_and_flies_like_the_per_period_one():
+    """``imu={"rate": 500}``: the kernel records each substep's state (velocity, quaternion, rates) for
+    the IMU's samples, and the last one is the step's end state; a noise-free IMU's period mean of
+    the sampled rates is then within the substeps' quadrature of the exact one, so the noise-free
+    estimate tracks the truth as the per-period IMU's does (to 1e-3 rad, 1e-3 m), with or without
+    latency; AGDI on the helix through mocap, latency and the BMI088 flies within 3 % of its RMSE
+    with the per-period IMU."""
+    for latency in (None, MOCAP_LATE["latency"]):
+        env = QuadAGDIVectorEnv(num_envs=2, task="helix", sensors=SensorSpec(), estimator="ekf",
+                                imu={"preset": "ideal", "rate": 500}, latency=latency)
+        env.reset(seed=3)
+        b = env.batch
+        assert b.imu_samples.shape == (2, 5, 10) and b.settings.delayed
+        hover = np.repeat(b.hover_action[None], 2, axis=0)
+        worst = np.zeros(12)
+        for _ in range(150):
+            env.step(hover)
+            np.testing.assert_array_equal(b.imu_samples[:, -1], b.state[:, 3:13])
+            np.maximum(worst, np.abs(b.info[:, L.INFO_MEASURED] - b.info[:, 0:12]).max(axis=0), out=worst)
+        assert worst[0:3].max() < 1e-3 and worst[6:9].max() < 1e-3, worst
+
+    def rmse(**kw):
+        err = []
+        _fly_agdi(4, 1000, seed=5, each=lambda b: err.append(np.linalg.norm(b.info[:, L.INFO_POS] - b.info[:, L.INFO_REF][:, 0:3], axis=1)),
+                  **MOCAP_LATE, **kw)
+        return float(np.sqrt(np.mean(np.square(err[500:]))))
+    assert rmse(imu={"preset": "bmi088", "rate": 500}) == pytest.approx(rmse(), rel=0.03)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from quad_gym.sensors import IMU_PRESETS, IMUSpec, imu_series, make_imu
+from quad_gym.sensors import IMU_PRESETS, IMUSpec, imu_key, imu_reset, imu_sample_rate, imu_series, make_imu
 
 DT = 0.01
 G = 9.81
@@ -119,7 +119,8 @@ def test_bmi088_preset_cites_the_datasheet_numbers():
 
 
 @pytest.mark.parametrize("bad", [{"accel_noise_density": -1e-3}, {"gyro_noise_density": float("nan")},
-                                 {"gyro_range": 0.0}, {"accel_bias": float("inf")}, {"gyro_bias_walk": True}])
+                                 {"gyro_range": 0.0}, {"accel_bias": float("inf")}, {"gyro_bias_walk": True},
+                                 {"rate": -500.0}, {"rate": float("inf")}])
 def test_bad_spec_is_a_named_error(bad):
     name = next(iter(bad))
     with pytest.raises(ValueError, match=f"IMUSpec.{name} must be"):
@@ -134,3 +135,65 @@ def test_make_imu_forms():
         make_imu("mpu6050")
     with pytest.raises(ValueError, match="unknown field"):
         make_imu({"gyro_noise": 1.0})
+
+
+# -- an IMU at its own rate (IMUSpec.rate): imu_sample_rate over the substep states ---------------
+
+
+def _rate_series(spec, vel, quat, rates, count, key=7):
+    """``imu_sample_rate`` along states at every ``DT / count`` (rows 0, 1, ...): period k's
+    outputs from rows ``(k - 1) count + 1 .. k count``, as the kernel records them."""
+    ip, bias, k = spec.to_array(), np.empty(6), np.uint64(imu_key(np.uint64(key)))
+    imu_reset(ip, bias, k)
+    rows = np.column_stack([vel, quat, rates])
+    periods = (len(vel) - 1) // count
+    out = np.empty((periods, 9))
+    for p in range(periods):
+        at = p * count
+        imu_sample_rate(ip, bias, k, p + 1, DT, G, vel[at], quat[at], rows[at + 1:at + count + 1], count, out[p])
+    return out
+
+
+def test_sampled_at_its_own_rate_at_rest_reads_plus_g_and_a_known_rotation_its_angle():
+    out = _rate_series(IMUSpec(), *_still(21), count=5)
+    np.testing.assert_allclose(out[:, 3:6], np.tile([0.0, 0.0, G], (4, 1)), atol=1e-12)
+    axis, rate, n = np.array([1.0, 2.0, -2.0]) / 3.0, 2.5, 1001
+    ang = rate * (DT / 5) * np.arange(n)
+    quat = np.column_stack([np.cos(ang / 2), np.sin(ang / 2)[:, None] * axis])
+    out = _rate_series(IMUSpec(), np.zeros((n, 3)), quat, np.tile(rate * axis, (n, 1)), count=5)
+    np.testing.assert_allclose(out[:, 0:3].sum(axis=0) * DT, rate * 2.0 * axis, atol=1e-9)  # 5 rad in 2 s
+    np.testing.assert_allclose(out[:, 6:9], np.tile(rate * axis, (200, 1)), atol=1e-15)
+    # Spinning in place: each sample reads gravity's reaction in the body frame at its interval's start.
+    from quad_gym.dynamics import quat_to_rotmat
+
+    up = np.einsum("nji,j->ni", quat_to_rotmat(quat[:-1]), [0.0, 0.0, G])  # R^T (0, 0, g) per interval
+    np.testing.assert_allclose(out[:, 3:6], up.reshape(200, 5, 3).mean(axis=1), atol=1e-12)
+
+
+def test_sampled_noise_is_each_samples_band_and_the_means_the_periods():
+    """Density s at K samples per period: a sample has std s sqrt(K / (2 dt)) (its own band), the
+    period's mean of K of them s / sqrt(2 dt), as the per-period IMU's."""
+    spec = IMUSpec(gyro_noise_density=BMI088.gyro_noise_density, accel_noise_density=BMI088.accel_noise_density)
+    count = 5
+    out = _rate_series(spec, *_still(count * 8000 + 1), count=count)
+    std = out.std(axis=0)
+    sg, sa = spec.gyro_noise_density / math.sqrt(2 * DT), spec.accel_noise_density / math.sqrt(2 * DT)
+    np.testing.assert_allclose(std[0:3], sg, rtol=0.05)
+    np.testing.assert_allclose(std[3:6], sa, rtol=0.05)
+    np.testing.assert_allclose(std[6:9], sg * math.sqrt(count), rtol=0.05)
+    assert abs(np.corrcoef(out[:-1, 0], out[1:, 0])[0, 1]) < 0.05
+
+
+def test_each_sample_saturates_on_its_own():
+    """Rates flicking 0, 2, 0, 2, 0 rad/s within a period on a 1.5 rad/s gyro: the samples read
+    0, 1.5, ...: mean 0.6; the period's true mean rate (0.8) is inside the range, so an IMU that
+    saturates only its period means would read 0.8."""
+    spec = IMUSpec(gyro_range=1.5)
+    ip, bias, key = spec.to_array(), np.zeros(6), np.uint64(imu_key(np.uint64(1)))
+    rows = np.zeros((5, 10))
+    rows[:, 3] = 1.0  # level
+    rows[[1, 3], 7] = 2.0
+    out = np.empty(9)
+    imu_sample_rate(ip, bias, key, 1, DT, G, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), rows, 5, out)
+    assert out[0] == pytest.approx(0.6)
+    assert out[6] == 0.0  # the last sample

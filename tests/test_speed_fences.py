@@ -156,8 +156,9 @@ def test_every_cached_kernel_of_the_package_is_fenced():
         assert stamp[1].endswith("-borrow=True")  # the borrow switch keys every kernel built on _borrow.py
     # every cached kernel of the package has this locator, each keyed on its own sources
     from quad_gym import blocks, dynamics, metric_kernels
+    from quad_gym.envs import action_map
 
-    for module in (kernel, blocks, dynamics, metric_kernels):
+    for module in (action_map, blocks, dynamics, metric_kernels):  # (the step kernels: above)
         for locator in _fenced_locators(module):
             assert Path(module.__file__).resolve() in {Path(p) for p in locator.sources()}
     advance = {Path(p).relative_to(qg).as_posix() for p in blocks.advance_block._cache._impl.locator.sources()}

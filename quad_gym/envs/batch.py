@@ -15,7 +15,7 @@ import numpy as np
 from .. import _parallel_compile
 from ..battery import BATTERY_STATE_SIZE, start_batteries
 from ..estimator import Estimator
-from ..sensors import SENSOR_STATE_SIZE
+from ..sensors import IMU_SAMPLE_SIZE, SENSOR_STATE_SIZE
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, Vehicle
 from . import kernel
 from . import layout as L
@@ -52,8 +52,9 @@ class QuadBatch:
         self.nominal_vehicle = config.vehicle
         nominal = np.repeat(config.vehicle.to_array()[None], n, axis=0)
         dt_phys = 1.0 / config.physics_rate
-        delayed = config.latency.enabled
-        ring = config.latency.max_steps(dt_phys, config.substeps) if delayed else 1
+        imu_every = config.imu_every  # an IMU at its own rate samples inside the substep-resolved (delayed) physics
+        delayed = config.latency.enabled or imu_every > 0
+        ring = config.latency.max_steps(dt_phys, config.substeps) if config.latency.enabled else 1
         self.episodes = kernel.Episodes(
             state=np.zeros((n, L.STATE_SIZE)),
             params=nominal.copy(),
@@ -73,6 +74,7 @@ class QuadBatch:
             command_ring=np.zeros((n, ring, 4)),
             sample_ring=np.zeros((n, ring, L.SAMPLE_SIZE)),
             battery=np.zeros((n, BATTERY_STATE_SIZE)),
+            imu_samples=np.zeros((n, config.substeps // imu_every if imu_every else 0, IMU_SAMPLE_SIZE)),
         )
         #: Whether the plants have a battery (the nominal one has; quad_gym.battery).
         self.has_battery = config.vehicle.replace(**dict(config.plant_overrides)).battery_capacity > 0.0
@@ -88,6 +90,7 @@ class QuadBatch:
             mode=self.mode, dt=config.dt, dt_phys=1.0 / config.physics_rate, substeps=config.substeps,
             limits=config.config_vector(), sensor=config.sensors.to_array(),
             sensing=bool(config.sensors.enabled or delayed), delayed=bool(delayed), options=_may_need_options(config),
+            imu_every=imu_every,
         )
         #: The key of this batch's step kernel in ``kernel.STEP_KERNELS`` (fixed for its lifetime).
         self.kernel_case = kernel.kernel_case(self.settings)

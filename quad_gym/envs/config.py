@@ -68,6 +68,10 @@ MIN_CONTROL_RATE = 1.0  # Hz
 MAX_EPISODE_LENGTH = 1e7  # s (1e9 control steps at 100 Hz)
 
 
+def _whole(x: float) -> bool:
+    return x >= 1.0 - 1e-9 and abs(x - round(x)) < 1e-9
+
+
 def _may_need_options(config) -> bool:
     """Whether a plant this config draws may have optional physics (``blocks.OPTIONAL_PHYSICS``) or a
     battery: its nominal plant has them, or its randomization draws one of those parameters. Only then
@@ -233,6 +237,15 @@ class EnvConfig:
             raise ValueError(f"estimator={self.estimator!r} needs sensors to fuse (sensors='mocap', 'onboard', a "
                              "SensorSpec or a dict of its fields), got sensors='none'")
         set_("imu", make_imu(self.imu))
+        rate = self.imu.rate
+        if rate > 0 and not (_whole(rate / self.control_rate) and _whole(self.physics_rate / rate)):
+            raise ValueError(f"imu rate ({rate:g} Hz) must be a multiple of control_rate ({self.control_rate:g} Hz) "
+                             f"that divides physics_rate ({self.physics_rate:g} Hz): it samples at the physics substeps")
+
+    @property
+    def imu_every(self) -> int:
+        """Physics substeps per IMU sample (``imu.rate``; 0: the IMU's per-period outputs)."""
+        return int(round(self.physics_rate / self.imu.rate)) if self.estimator != "none" and self.imu.rate > 0 else 0
 
     # initial_noise s offsets the attitude by up to +-0.2 s rad: s <= 2.5 pi keeps it within
     # the |theta| <= pi/2 enforced on an explicit initial state (and velocity, rates within theirs).

@@ -25,16 +25,16 @@ from .._jit import inlined
 from ..battery import battery_period
 from ..blocks import BLOCK, advance_block, advance_block_delayed, advance_block_delayed_plain, advance_block_plain
 from ..dynamics import euler_to_quat, quat_to_euler
-from ..mixer import mix_one
 from ..sensors import sensor_key, sensor_reset, sensor_sample
 from ..tasks import reference
 from ..params import P_BATTERY_CAPACITY
-from ..vehicle import P_ARM, P_B, P_JX, P_JY, P_JZ, P_K, P_OMEGA_MAX, P_OMEGA_MIN, P_ROTOR_X, P_ROTOR_Y
 from ..wind import wind_reset
 from ..wind import wind_step as _wind_step_dispatcher
 from ._borrow import borrow as _borrow
+from .action_map import (ACTION_MODES, MODE_RATES, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_ROTORS,  # noqa: F401
+                         MODE_WRENCH, action_to_omega, omega_to_rotor_action)
 from .layout import (
-    CFG_ACTION_ALPHA, CFG_ACTION_MAX_STEP, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT, CFG_RESIDUAL_SCALE, CFG_SIZE,
+    CFG_ACTION_ALPHA, CFG_ACTION_MAX_STEP, CFG_ACTION_ORDER, CFG_FILTER_STAGE_INDEX, CFG_AIRBORNE_HEIGHT, CFG_BOX_XY, CFG_BOX_Z, CFG_COS_MAX_TILT, CFG_MAX_POS_ERR, CFG_SIZE,
     INFO_EULER_AT, INFO_MEASURED_AT, INFO_POS_AT, INFO_RATES_AT, INFO_REASON, INFO_REF, INFO_REF_AT, INFO_ROTORS_AT, INFO_SIZE,
     INFO_TILT, INFO_TIME, INFO_VEL_AT, INFO_WIND_AT, OBS_LIMIT, OBS_POS_ERR_AT, OBS_POS_SCALE, OBS_PREV_ACTION_AT,
     OBS_RATE_SCALE, OBS_RATES_AT, OBS_REF_ACC_AT, OBS_REF_SCALE, OBS_REF_VEL_AT, OBS_ROTATION_AT, OBS_SIZE,
@@ -52,8 +52,6 @@ __all__ = ["Episodes", "Outputs", "Settings", "EpisodeDraws", "InitialState", "s
 # then need no reference counting).
 wind_step = inlined(_wind_step_dispatcher.py_func)
 
-MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_RATES = 0, 1, 2, 3, 4
-ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel", "rates")
 
 
 class Episodes(NamedTuple):
@@ -78,6 +76,7 @@ class Episodes(NamedTuple):
     command_ring: np.ndarray  # (N, ring, 4) rotor commands of the last ring control steps (actuation delay)
     sample_ring: np.ndarray  # (N, ring, SAMPLE_SIZE) sampled states of the last ring steps (measurement delay)
     battery: np.ndarray  # (N, BATTERY_STATE_SIZE) charge, voltage, filtered voltage (quad_gym.battery; with one)
+    imu_samples: np.ndarray  # (N, K, IMU_SAMPLE_SIZE) the step's states at the IMU's K samples (imu.rate; K = 0 without)
 
 
 class Outputs(NamedTuple):
@@ -101,6 +100,7 @@ class Settings(NamedTuple):
     sensing: bool  # measurements differ from the true state (sensor noise or latency)
     delayed: bool  # latency on: ring buffers and the substep-resolved physics
     options: bool  # a plant may have optional physics (blocks.needs_optional_physics): the full block physics
+    imu_every: int  # substeps per IMU sample (imu.rate, delayed physics; 0: no samples)
 
 
 class EpisodeDraws(NamedTuple):
@@ -126,49 +126,6 @@ class InitialState(NamedTuple):
 # numba types a plain tuple of arrays in C but a NamedTuple through Python (~1.7 us more
 # per call), so callers pass ``tuple(record)`` and the kernels rebuild the named record
 # (free in compiled code). Passing the NamedTuple itself works too, only slower.
-
-
-@inlined
-def action_to_omega(a, mode, base, cfg, nominal, rates, out):
-    """Map one clipped action to rotor-speed commands (rad/s), nominal vehicle. ``cfg`` is the
-    env's settings vector (layout ``CFG_*``); ``rates`` (3,) the measured body rates, rad/s
-    (read by ``"rates"`` mode only)."""
-    lo = nominal[P_OMEGA_MIN]
-    hi = nominal[P_OMEGA_MAX]
-    if mode == MODE_ROTORS:
-        for i in range(4):
-            out[i] = lo + 0.5 * (a[i] + 1.0) * (hi - lo)
-    elif mode == MODE_WRENCH:
-        b, d, k = nominal[P_B], nominal[P_ARM], nominal[P_K]
-        thrust = 0.5 * (a[0] + 1.0) * 4.0 * b * hi * hi
-        txy = d * b * hi * hi
-        tz = 2.0 * k * hi * hi
-        # Torque scale per axis from the rotor geometry: half the summed moment arms
-        # (exactly 1 for the plus layout, sqrt 2 for the X layout of the same arm).
-        sx = 0.5 * (abs(nominal[P_ROTOR_Y]) + abs(nominal[P_ROTOR_Y + 1]) + abs(nominal[P_ROTOR_Y + 2])
-                    + abs(nominal[P_ROTOR_Y + 3]))
-        sy = 0.5 * (abs(nominal[P_ROTOR_X]) + abs(nominal[P_ROTOR_X + 1]) + abs(nominal[P_ROTOR_X + 2])
-                    + abs(nominal[P_ROTOR_X + 3]))
-        mix_one(thrust, a[1] * (txy * sx), a[2] * (txy * sy), a[3] * tz, nominal, out)
-    elif mode == MODE_RATES:
-        # Collective thrust as in "wrench"; the body-rate loop an autopilot runs innermost:
-        # tau = J (K (w_cmd - w)) + w x J w with the nominal inertia, then the same mixer.
-        b = nominal[P_B]
-        thrust = 0.5 * (a[0] + 1.0) * 4.0 * b * hi * hi
-        jx, jy, jz = nominal[P_JX], nominal[P_JY], nominal[P_JZ]
-        p, q, r = rates[0], rates[1], rates[2]
-        g, m = CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT
-        tx = jx * cfg[g] * (a[1] * cfg[m] - p) + (jz - jy) * q * r
-        ty = jy * cfg[g + 1] * (a[2] * cfg[m + 1] - q) + (jx - jz) * r * p
-        tz = jz * cfg[g + 2] * (a[3] * cfg[m + 2] - r) + (jy - jx) * p * q
-        mix_one(thrust, tx, ty, tz, nominal, out)
-    elif mode == MODE_RESIDUAL:
-        half = 0.5 * (hi - lo) * cfg[CFG_RESIDUAL_SCALE]
-        for i in range(4):
-            out[i] = base[i] + half * a[i]
-    else:  # MODE_RESIDUAL_ACCEL: the action went into the reference; the controller's command flies
-        for i in range(4):
-            out[i] = base[i]
 
 
 @inlined
@@ -331,6 +288,7 @@ def _make_step_kernel(delayed, sensing, options):
         limits = _borrow(st.limits)
         sensor, sensor_bias, latency = _borrow(st.sensor), _borrow(ep_.sensor_bias), _borrow(ep_.latency)
         command_ring, sample_ring, battery = _borrow(ep_.command_ring), _borrow(ep_.sample_ring), _borrow(ep_.battery)
+        imu_samples = _borrow(ep_.imu_samples)
         ring = command_ring.shape[1]
         obs, reward, terminated, info = _borrow(out.obs), _borrow(out.reward), _borrow(out.terminated), _borrow(out.info)
         a = np.empty(4)
@@ -408,10 +366,11 @@ def _make_step_kernel(delayed, sensing, options):
             up = limits[CFG_AIRBORNE_HEIGHT]
             if delayed and options:
                 advance_block_delayed(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
-                                      wind_blk, dt_phys, substeps, airborne, up, crash_blk)
+                                      wind_blk, dt_phys, substeps, airborne, up, crash_blk, imu_samples, st.imu_every)
             elif delayed:
-                advance_block_delayed_plain(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk,
-                                            sample_blk, wind_blk, dt_phys, substeps, airborne, up, crash_blk)
+                advance_block_delayed_plain(state, params, s0, nb, w_prev_blk, w_blk, switch_blk, sample_at_blk, sample_blk,
+                                            wind_blk, dt_phys, substeps, airborne, up, crash_blk, imu_samples,
+                                            st.imu_every)
             elif options:
                 advance_block(state, params, s0, nb, w_blk, wind_blk, dt_phys, substeps, airborne, up, crash_blk)
             else:
@@ -588,13 +547,3 @@ def start_episodes(indices, draws, start, episodes, outputs, settings, hover_act
     """Start the new episodes of envs ``indices`` with the kernel of the env's case
     (:data:`START_EPISODES`, keyed by ``settings.sensing``)."""
     return START_EPISODES[bool(settings[_SENSING_AT])](indices, draws, start, episodes, outputs, settings, hover_action)
-
-
-@njit(cache=True)
-def omega_to_rotor_action(omega, nominal, out):
-    """Inverse of the ``rotors`` action map (for controllers acting through the env)."""
-    for n in range(omega.shape[0]):
-        lo = nominal[n, P_OMEGA_MIN]
-        hi = nominal[n, P_OMEGA_MAX]
-        for i in range(4):
-            out[n, i] = 2.0 * (omega[n, i] - lo) / (hi - lo) - 1.0

@@ -228,7 +228,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       estimate instead of the raw measurement. Needs ``sensors`` (not ``"none"``; a
       zero-noise ``SensorSpec()`` is a perfect sensor).
     * ``imu``: the estimator's IMU (``quad_gym.sensors.IMUSpec``, a preset ``"bmi088"``
-      (default) or ``"ideal"``, or a dict of its fields); only with ``estimator="ekf"``.
+      (default) or ``"ideal"``, or a dict of its fields, ``rate`` to sample at the physics
+      substeps); only with ``estimator="ekf"``.
     * ``rate_process_noise``: the estimator's body-rate filter (``quad_gym.rate_filter``): the
       unmodelled angular acceleration it allows for, rad/s^2/sqrt(Hz), > 0 (None: 0.001;
       ``math.inf``: the raw gyro less bias); only with ``estimator="ekf"``.
