@@ -17,7 +17,8 @@ Prints a table and writes ``benchmarks/results/estimator.json``:
    rate filter, and without the EKF: AGDI's terminations in ``--cf-episodes`` (100)
    hover-gust episodes (the ``crazyflie_gusts`` conditions). Target 0.
 3. **Speed**: env-steps/s of the vector env at N = 4096 with IMU + EKF + latency (mocap,
-   16 + 4 ms), beside the same env without the EKF, hover actions, per CPU-second (best of
+   16 + 4 ms), beside the same env without the EKF and with its IMU sampling at each 500 Hz
+   substep (``imu={"preset": "bmi088", "rate": 500}``), hover actions, per CPU-second (best of
    three). Target >= 0.6M/s. On a shared machine the number is a lower bound (other jobs
    share the caches and the cores' other hyperthreads): the load is printed beside it.
 
@@ -84,7 +85,8 @@ def crazyflie(episodes: int) -> dict:
 def speed(n: int, steps: int) -> dict:
     env = dict(get_scenario("sensors_latency").env_kwargs())
     out = {}
-    for name, kw in (("no_ekf", env), ("ekf", {**env, "estimator": "ekf"})):
+    for name, kw in (("no_ekf", env), ("ekf", {**env, "estimator": "ekf"}),
+                     ("ekf_imu_500", {**env, "estimator": "ekf", "imu": {"preset": "bmi088", "rate": 500}})):
         venv = QuadAGDIVectorEnv(num_envs=n, **kw)
         venv.reset(seed=SEED_BASE)
         actions = np.repeat(venv.batch.hover_action[None], n, axis=0).astype(np.float32)
@@ -125,7 +127,8 @@ def main(argv=None) -> int:
         print(f"  {name:14} terminated {r['terminated']:3d}   RMSE {r['rmse']:.4f} m   chatter {r['chatter']:.2f} rad/s")
     s = res["speed"]["steps_per_s"]
     print(f"Speed, N = {n_speed}, mocap + 16/4 ms latency, per CPU-second: {s['no_ekf'] / 1e6:.3f}M steps/s without the EKF, "
-          f"{s['ekf'] / 1e6:.3f}M with (load average {s['load_average']:.1f} on {s['cpus']} CPUs)")
+          f"{s['ekf'] / 1e6:.3f}M with, {s['ekf_imu_500'] / 1e6:.3f}M with its IMU sampling at 500 Hz "
+          f"(load average {s['load_average']:.1f} on {s['cpus']} CPUs)")
     if not args.quick:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(res, indent=1, default=str) + "\n")
