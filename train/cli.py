@@ -1,4 +1,4 @@
-"""``quad-gym train``: the command line, generated from :class:`~train.config.TrainConfig`'s fields.
+"""``quad-gym train``: train a policy with stable-baselines3, one flag per TrainConfig field.
 
     quad-gym train --task random+hover --initial-noise 0.5 --timesteps 5e6
     quad-gym train --config train/policies/ppo_tracking/config.json           # repeat a run
