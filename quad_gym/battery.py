@@ -23,8 +23,10 @@ Once per control period, for each env with a battery (:func:`battery_period`, in
    ``w = sqrt(T(v) / b)`` (its thrust-coefficient spread, ``rotor_b_scale``, stays in the physics).
 4. **Drain.** ``charge -= I dt / (3600 capacity)`` (capacity in Ah), never below 0.
 
-Not modelled: the cell's own dynamics beyond ``R`` (relaxation, temperature), and the firmware's
-low-battery landing (3.2 V for 5 s, ``DEFAULT_BAT_LOW_VOLTAGE``): a vehicle flies on to 0 %.
+Not modelled: the cell's own dynamics beyond ``R`` (relaxation, temperature); the firmware's
+low-battery landing (3.2 V for 5 s, ``DEFAULT_BAT_LOW_VOLTAGE``): a vehicle flies on to 0 %; and
+its stop of a motor asked for less than ``THRUST_MIN`` (12.8 mN, a fifth of hover's): here such a
+motor gives what it is asked.
 """
 
 from __future__ import annotations
