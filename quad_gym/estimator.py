@@ -75,7 +75,7 @@ from .sensors import (IMU_STATE_SIZE, IMUSpec, SensorSpec, imu_gyro, imu_key, im
 from .vehicle import P_G
 
 __all__ = ["ESTIMATORS", "DEFAULT_OUTPUT_TAU", "make_estimator", "make_output_tau", "Estimator", "NOMINAL_SIZE", "ERROR_SIZE", "nees", "covariance", "estimator_reset",
-           "estimator_step"]
+           "estimator_step", "ESTIMATOR_STEPS"]
 
 #: The values of the env's ``estimator`` keyword.
 ESTIMATORS = ("none", "ekf")
@@ -183,6 +183,9 @@ class Estimator:
         b = batch
         self._args = (tuple(self.arrays), tuple(self.settings), b.state, b.params, b.noise_keys, b.steps, b.latency,
                       b.command_ring, b.info, b.obs)
+        #: The key of this estimator's step kernel in ``ESTIMATOR_STEPS`` (an IMU at its own rate or not).
+        self.case = batch.imu_samples.shape[1] > 0
+        self._step = ESTIMATOR_STEPS[self.case]
 
     def reset(self, indices: np.ndarray) -> None:
         """Start the filters of envs ``indices`` (after the batch started their episodes)."""
@@ -190,7 +193,7 @@ class Estimator:
 
     def update(self) -> None:
         """One control step of every env's IMU and filter (after the batch's step kernel)."""
-        estimator_step(*self._args)
+        self._step(*self._args)
 
     def add_info(self, info: dict, i: int | None = None, masks=None) -> dict:
         """Add ``"estimate"`` and ``"sensed"`` to an info dict of env ``i`` (None: the whole batch)."""
@@ -406,112 +409,131 @@ def estimator_reset(indices, arrays, settings, state, params, noise_keys, steps,
 
 # Reassociation lets LLVM vectorise the covariance loops; no-NaN / no-inf assumptions stay off
 # (a diverged env's NaNs must stay NaNs). Deterministic per machine, like the rest.
-@njit(cache=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
-def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, command_ring, info, obs):
-    """After a control step of the batch: every env's IMU output, then its filter propagated
-    to its horizon and corrected with the measurement the sensors delivered, then the
-    estimate predicted to the current time and written where the measurement was, its body
-    rates from the rate filter (:mod:`quad_gym.rate_filter`).
+def _make_estimator_step(sampled):
+    """:func:`estimator_step` for an IMU at its own rate (``sampled``: ``IMUSpec.rate`` > 0, its
+    samples in ``imu_states``) or with per-period outputs; a compile-time constant, so that an env
+    compiles only the IMU it has (the sampling one costs the step about 6 s more to compile)."""
 
-    The covariance is propagated once over the span to the new horizon (at most one control
-    period), linearised at its start with the first period's IMU output: with latency the
-    span straddles two periods, whose outputs differ by one period's change of rate and force.
-    Per block of ``_BLOCK`` envs: the scalar work env by env (IMU, nominal state, innovations),
-    the covariance work across the block, then the correction and the output env by env."""
-    a = EstimatorArrays(*arrays)
-    st = EstimatorSettings(*settings)
-    model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
-    ring = a.periods.shape[1]
-    u = np.empty(_IMU_OUT)
-    r = np.empty((3, 3))
-    xo = np.empty(NOMINAL_SIZE)
-    xs = np.empty(NOMINAL_SIZE)
-    z = np.empty(3)
-    lanes = st.lanes
-    size = a.cov.shape[1]  # ERROR_SIZE, as a run-time value (see _BLOCK)
-    pb = np.zeros((15, 15, lanes))
-    mb = np.zeros((15, 15, lanes))
-    rb = np.zeros((3, 3, lanes))
-    avb = np.zeros((3, 3, lanes))
-    wb = np.zeros((3, lanes))
-    hb = np.zeros(lanes)
-    yb = np.zeros((6, lanes))
-    dxb = np.zeros((15, lanes))
-    rowb = np.zeros((15, lanes))
-    kb = np.zeros(lanes)
-    sb = np.zeros(lanes)
-    ib = np.zeros(lanes)
-    n_env = state.shape[0]
-    samples = a.imu_states.shape[1]
-    for s0 in range(0, n_env, lanes):
-        nb = min(lanes, n_env - s0)
-        for b in range(nb):
-            n = s0 + b
-            k = steps[n]
-            g = params[n, P_G]
-            prev = a.prev[n]
-            if samples > 0:
-                imu_sample_rate(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
-                                a.imu_states[n], samples, u)
-            else:
-                imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
-                           state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
-                           state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
-            for j in range(_PERIOD):
-                a.periods[n, k % ring, j] = u[j]
-            for j in range(3):
-                a.gyro[n, j] = u[6 + j]
-                prev[j] = state[n, STATE_VEL_AT + j]
-            for j in range(4):
-                prev[3 + j] = state[n, STATE_QUAT_AT + j]
-            delay = latency[n, LATENCY_MEAS_STEPS] * substeps + latency[n, LATENCY_MEAS_SUBSTEPS] if st.delayed else 0
-            h0 = a.horizon[n]
-            h1 = max(k * substeps - delay, 0)
-            x = a.nominal[n]
-            if h1 > h0:
-                _linearise(x, a.periods[n, (h0 // substeps + 1) % ring], r, b, rb, avb, wb)
-                hb[b] = (h1 - h0) * dt_phys
-                _advance(x, a.periods[n], h0, h1, substeps, dt_phys, g, r)
-            else:
+    @njit(cache=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
+    def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, command_ring, info, obs):
+        """After a control step of the batch: every env's IMU output, then its filter propagated
+        to its horizon and corrected with the measurement the sensors delivered, then the
+        estimate predicted to the current time and written where the measurement was, its body
+        rates from the rate filter (:mod:`quad_gym.rate_filter`).
+
+        The covariance is propagated once over the span to the new horizon (at most one control
+        period), linearised at its start with the first period's IMU output: with latency the
+        span straddles two periods, whose outputs differ by one period's change of rate and force.
+        Per block of ``_BLOCK`` envs: the scalar work env by env (IMU, nominal state, innovations),
+        the covariance work across the block, then the correction and the output env by env."""
+        a = EstimatorArrays(*arrays)
+        st = EstimatorSettings(*settings)
+        model, substeps, dt, dt_phys = st.model, st.substeps, st.dt, st.dt_phys
+        ring = a.periods.shape[1]
+        u = np.empty(_IMU_OUT)
+        r = np.empty((3, 3))
+        xo = np.empty(NOMINAL_SIZE)
+        xs = np.empty(NOMINAL_SIZE)
+        z = np.empty(3)
+        lanes = st.lanes
+        size = a.cov.shape[1]  # ERROR_SIZE, as a run-time value (see _BLOCK)
+        pb = np.zeros((15, 15, lanes))
+        mb = np.zeros((15, 15, lanes))
+        rb = np.zeros((3, 3, lanes))
+        avb = np.zeros((3, 3, lanes))
+        wb = np.zeros((3, lanes))
+        hb = np.zeros(lanes)
+        yb = np.zeros((6, lanes))
+        dxb = np.zeros((15, lanes))
+        rowb = np.zeros((15, lanes))
+        kb = np.zeros(lanes)
+        sb = np.zeros(lanes)
+        ib = np.zeros(lanes)
+        n_env = state.shape[0]
+        samples = a.imu_states.shape[1]
+        for s0 in range(0, n_env, lanes):
+            nb = min(lanes, n_env - s0)
+            for b in range(nb):
+                n = s0 + b
+                k = steps[n]
+                g = params[n, P_G]
+                prev = a.prev[n]
+                if sampled:
+                    imu_sample_rate(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                                    a.imu_states[n], samples, u)
+                else:
+                    imu_sample(st.imu, a.imu_bias[n], imu_key(noise_keys[n]), k, dt, g, prev[0:3], prev[3:7],
+                               state[n, STATE_VEL_AT:STATE_VEL_AT + 3], state[n, STATE_QUAT_AT:STATE_QUAT_AT + 4],
+                               state[n, STATE_RATES_AT:STATE_RATES_AT + 3], u)
+                for j in range(_PERIOD):
+                    a.periods[n, k % ring, j] = u[j]
+                for j in range(3):
+                    a.gyro[n, j] = u[6 + j]
+                    prev[j] = state[n, STATE_VEL_AT + j]
+                for j in range(4):
+                    prev[3 + j] = state[n, STATE_QUAT_AT + j]
+                delay = latency[n, LATENCY_MEAS_STEPS] * substeps + latency[n, LATENCY_MEAS_SUBSTEPS] if st.delayed else 0
+                h0 = a.horizon[n]
+                h1 = max(k * substeps - delay, 0)
+                x = a.nominal[n]
+                if h1 > h0:
+                    _linearise(x, a.periods[n, (h0 // substeps + 1) % ring], r, b, rb, avb, wb)
+                    hb[b] = (h1 - h0) * dt_phys
+                    _advance(x, a.periods[n], h0, h1, substeps, dt_phys, g, r)
+                else:
+                    hb[b] = 0.0
+                a.horizon[n] = h1
+                meas = info[n, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
+                for j in range(12):
+                    a.sensed[n, j] = meas[j]
+                _innovations(x, meas, b, yb)
+                p = a.cov[n]
+                for i in range(15):
+                    for j in range(15):
+                        pb[i, j, b] = p[i, j]
+            for b in range(nb, lanes):  # padding: a well-posed filter that nothing reads
                 hb[b] = 0.0
-            a.horizon[n] = h1
-            meas = info[n, INFO_MEASURED_AT:INFO_MEASURED_AT + INFO_MEASURED_SIZE]
-            for j in range(12):
-                a.sensed[n, j] = meas[j]
-            _innovations(x, meas, b, yb)
-            p = a.cov[n]
-            for i in range(15):
-                for j in range(15):
-                    pb[i, j, b] = p[i, j]
-        for b in range(nb, lanes):  # padding: a well-posed filter that nothing reads
-            hb[b] = 0.0
-            for i in range(15):
-                for j in range(15):
-                    pb[i, j, b] = 1.0 if i == j else 0.0
-        _block_propagate(pb, mb, hb, avb, rb, wb, model, dt, size)
-        _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib, size)
-        for b in range(nb):
-            n = s0 + b
-            p = a.cov[n]
-            for i in range(15):
-                for j in range(15):
-                    p[i, j] = pb[i, j, b]
-            x = a.nominal[n]
-            for i in range(6):
-                x[i] += dxb[i, b]
-                x[10 + i] += dxb[9 + i, b]
-            _rotate_by(x[6:10], dxb[6, b], dxb[7, b], dxb[8, b])
-            for j in range(NOMINAL_SIZE):  # the output predictor works on a copy (its biases included)
-                xo[j] = x[j]
-            now = steps[n] * substeps
-            _advance(xo, a.periods[n], a.horizon[n], now, substeps, dt_phys, params[n, P_G], r)
-            _filter_rate(st.rate_model, a.rate[n], a.rate_var[n], a.rotors[n], a.gyro[n], xo, command_ring[n], latency[n],
-                         st.delayed, substeps, dt_phys, steps[n] - 1, z)
-            out = a.output[n]
-            gain = st.output_gain
-            if gain < 1.0 and steps[n] > 1:
-                _output_filter(out, xo, xs, a.periods[n, steps[n] % ring], substeps * dt_phys, params[n, P_G], gain, r)
-            else:
-                for j in range(10):
-                    out[j] = xo[j]
-            _write_output(out, a.rate[n], info[n], obs[n])
+                for i in range(15):
+                    for j in range(15):
+                        pb[i, j, b] = 1.0 if i == j else 0.0
+            _block_propagate(pb, mb, hb, avb, rb, wb, model, dt, size)
+            _block_fuse(pb, dxb, yb, model, rowb, kb, sb, ib, size)
+            for b in range(nb):
+                n = s0 + b
+                p = a.cov[n]
+                for i in range(15):
+                    for j in range(15):
+                        p[i, j] = pb[i, j, b]
+                x = a.nominal[n]
+                for i in range(6):
+                    x[i] += dxb[i, b]
+                    x[10 + i] += dxb[9 + i, b]
+                _rotate_by(x[6:10], dxb[6, b], dxb[7, b], dxb[8, b])
+                for j in range(NOMINAL_SIZE):  # the output predictor works on a copy (its biases included)
+                    xo[j] = x[j]
+                now = steps[n] * substeps
+                _advance(xo, a.periods[n], a.horizon[n], now, substeps, dt_phys, params[n, P_G], r)
+                _filter_rate(st.rate_model, a.rate[n], a.rate_var[n], a.rotors[n], a.gyro[n], xo, command_ring[n], latency[n],
+                             st.delayed, substeps, dt_phys, steps[n] - 1, z)
+                out = a.output[n]
+                gain = st.output_gain
+                if gain < 1.0 and steps[n] > 1:
+                    _output_filter(out, xo, xs, a.periods[n, steps[n] % ring], substeps * dt_phys, params[n, P_G], gain, r)
+                else:
+                    for j in range(10):
+                        out[j] = xo[j]
+                _write_output(out, a.rate[n], info[n], obs[n])
+
+    return estimator_step
+
+
+#: The estimator step per case (``sampled``, :func:`_make_estimator_step`): each compiles on first use.
+ESTIMATOR_STEPS = {False: _make_estimator_step(False), True: _make_estimator_step(True)}
+_IMU_STATES_AT = EstimatorArrays._fields.index("imu_states")
+
+
+def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, command_ring, info, obs):
+    """One step of every env's estimator, by the kernel of its IMU's case (:data:`ESTIMATOR_STEPS`; a
+    caller that steps often picks it once, as :class:`Estimator` does)."""
+    kernel = ESTIMATOR_STEPS[arrays[_IMU_STATES_AT].shape[1] > 0]
+    return kernel(arrays, settings, state, params, noise_keys, steps, latency, command_ring, info, obs)

@@ -71,7 +71,11 @@ def _chi2_quantile(p, k):
     return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
 
 
-@pytest.mark.parametrize("imu", [None, {"preset": "bmi088", "rate": 500}])
+# An IMU at its own rate compiles its own estimator step (about 20 s): those cases run in the slow tier.
+SAMPLED = pytest.param({"preset": "bmi088", "rate": 500}, marks=pytest.mark.slow, id="imu_500hz")
+
+
+@pytest.mark.parametrize("imu", [None, SAMPLED])
 def test_nees_lies_in_its_95_percent_band(imu):
     """Mocap sensors and the BMI088, no latency (the filter's horizon is the present), AGDI
     on the helix for 10 s: the mean NEES over N episodes at each step is chi-square(15 N) / N
@@ -138,7 +142,7 @@ def test_output_filter_quiets_the_estimate_at_the_same_accuracy():
     assert np.all(e1 < 1.2 * e0), e1 / e0
 
 
-@pytest.mark.parametrize("imu", [None, {"preset": "bmi088", "rate": 500}])
+@pytest.mark.parametrize("imu", [None, SAMPLED])
 def test_batch_equals_single_env_bit_for_bit(imu):
     kw = dict(MOCAP_LATE, wind="moderate_turbulence", **({} if imu is None else {"imu": imu}))
     venv = QuadAGDIVectorEnv(num_envs=3, **kw)
@@ -228,6 +232,7 @@ def test_controller_rollouts_fly_on_the_estimate():
     assert not np.array_equal(r.sensed[30], raw)  # the estimate, not the raw measurement
 
 
+@pytest.mark.slow
 def test_an_imu_at_its_own_rate_samples_the_substeps_and_flies_like_the_per_period_one():
     """``imu={"rate": 500}``: the kernel records each substep's state (velocity, quaternion, rates) for
     the IMU's samples, and the last one is the step's end state; a noise-free IMU's period mean of

@@ -242,7 +242,7 @@ class QuadBatch:
             kernels.append(("quad_gym.estimator", "estimator_reset", None, (reset_args[0], *est._args)))
         kernels.append(("quad_gym.envs.kernel", "STEP_KERNELS", self.kernel_case, (*self._args, np.zeros((self.n, 4)))))
         if est is not None:
-            kernels.append(("quad_gym.estimator", "estimator_step", None, est._args))
+            kernels.append(("quad_gym.estimator", "ESTIMATOR_STEPS", est.case, est._args))
         return _parallel_compile.compile_ahead(kernels)
 
     def _draw(self, j: int, rng: np.random.Generator) -> None:
