@@ -57,10 +57,9 @@ X-4 Flyer choices the paper does not give, documented:
   0 = ideal motors: the paper's assumption, and the X-4 Flyer's default.
   ``motor_accel_max`` (rad/s^2, 0 = none) bounds ``|dw/dt|`` on top of the lag (exact too).
 
-Rotor extras (all off by default; see :class:`Vehicle`): ``rotor_b_scale`` (per-rotor thrust
-and drag-torque scale), ``com_offset`` (centre of mass off the rotors' centre, m) and
-``motor_accel_max``. The controllers keep the nominal allocation, so a spread or an offset
-leaves a trim torque; :attr:`Vehicle.trim_omegas` are the plant's own hover speeds.
+Rotor extras (all off by default; see :class:`Vehicle`): ``rotor_b_scale`` (per-rotor thrust and
+drag-torque scale), ``com_offset`` (centre of mass off the rotors' centre, m), ``motor_accel_max``;
+the controllers keep the nominal allocation (:attr:`Vehicle.trim_omegas`: the plant's own hover).
 
 Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dynamics`):
 
@@ -98,8 +97,8 @@ Optional aerodynamics (all off, i.e. 0, by default; models in :mod:`quad_gym.dyn
   rotor's drag ``H_i = -w_i diag(k_xy, k_xy, k_z) v_i`` acts at its hub, with the local airspeed
   ``v_i = R^T (v - wind) + Omega x r_i``, so it has the moment ``r_i x H_i`` (yaw and roll/pitch
   damping, and moments from unequal rotor speeds). The same ``k_xy``, ``k_z``; with no
-  rotation and equal rotor speeds both models give the same force. ``rotorpy_rotor_drag(name)``
-  gives RotorPy's own coefficients for its two vehicles.
+  rotation and equal rotor speeds both models give the same force (RotorPy's own coefficients:
+  ``rotorpy_rotor_drag(name)``).
 * ``rotor_flapping`` (kg m/rad): RotorPy's blade-flapping moment ``-k_flap w_i (v_i x e_z)`` per
   rotor (``k_flap``; RotorPy has 0 for both its vehicles), with either drag model.
 """
@@ -133,6 +132,8 @@ __all__ = ["Vehicle", "X4_FLYER", "CRAZYFLIE2", "HUMMINGBIRD", "VEHICLE_PRESETS"
            "vehicle_sources", "rotorpy_rotor_drag", "multirotor_ground_terms", "GROUND_EFFECT_MODELS", "ROTOR_DRAG_MODELS"]
 
 def _number(name, value):
+    if type(value) is float and value - value == 0.0:  # the common case first (a finite float; inf - inf is NaN)
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
             or not math.isfinite(value):
         raise ValueError(f"Vehicle.{name} must be a finite number, got {value!r}")
@@ -292,9 +293,8 @@ class Vehicle:
             )
         self._check_rotor_extras()
         check_battery(self, _number)
-        # The triangle inequality J_i + J_j >= J_k of a rigid body is deliberately not
-        # enforced: the X-4 Flyer is nearly flat (Jx + Jy = 1.10 Jz), so independent
-        # +-15 % inertia errors can cross it, and Euler's equations do not need it.
+        # The triangle inequality J_i + J_j >= J_k of a rigid body is deliberately not enforced: the X-4 Flyer is
+        # nearly flat (Jx + Jy = 1.10 Jz), so independent +-15 % inertia errors cross it; Euler's equations do not care.
 
     def _check_rotor_extras(self) -> None:
         scales = self._geometry("rotor_b_scale", self.rotor_b_scale, 0)
