@@ -36,8 +36,10 @@ from quad_gym.baselines.rollout import run_episodes
 from quad_gym.battery import open_circuit_voltage, terminal_voltage
 from quad_gym.bench.scenarios import get_scenario
 from quad_gym.envs.quad_env import QuadAGDIEnv
-from quad_gym.envs.vector_env import QuadAGDIVectorEnv
 from quad_gym.vehicle import CRAZYFLIE2, with_battery
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from estimator import hover_steps_per_s  # noqa: E402  (one speed loop for the benchmark scripts)
 
 SEED_BASE = 4_200_000_000
 OUT = Path(__file__).resolve().parent / "results" / "battery.json"
@@ -92,19 +94,9 @@ def agdi(env: dict, episodes: int) -> dict:
 
 
 def speed(n: int, steps: int) -> dict:
-    out = {}
-    for name, vehicle in (("no_battery", CRAZYFLIE2), ("battery", with_battery("crazyflie2"))):
-        venv = QuadAGDIVectorEnv(num_envs=n, vehicle=vehicle, task="hover", wind="gusts", randomize="none")
-        venv.reset(seed=SEED_BASE)
-        actions = np.repeat(venv.batch.hover_action[None], n, axis=0).astype(np.float32)
-        venv.step(actions)  # compile / load
-        best = 0.0
-        for _ in range(3):
-            t0 = time.process_time()
-            for _ in range(steps):
-                venv.step(actions)
-            best = max(best, n * steps / (time.process_time() - t0))
-        out[name] = best
+    kw = {"task": "hover", "wind": "gusts", "randomize": "none"}
+    out = {name: hover_steps_per_s(n, steps, SEED_BASE, vehicle=vehicle, **kw)
+           for name, vehicle in (("no_battery", CRAZYFLIE2), ("battery", with_battery("crazyflie2")))}
     return {"num_envs": n, "steps": steps, "steps_per_s": out, "load_average": os.getloadavg()[0],
             "cpus": os.cpu_count()}
 

@@ -82,22 +82,28 @@ def crazyflie(episodes: int) -> dict:
     return {"env": env_json, "episodes": episodes, "rows": out}
 
 
+def hover_steps_per_s(n: int, steps: int, seed: int, **env_kwargs) -> float:
+    """Env-steps per CPU-second of the vector env of ``n`` envs holding the hover action, best of
+    three rounds of ``steps`` (as benchmarks/speed.py: the machine is shared); after one step that
+    compiles or loads the kernels. Also used by benchmarks/battery.py."""
+    venv = QuadAGDIVectorEnv(num_envs=n, **env_kwargs)
+    venv.reset(seed=seed)
+    actions = np.repeat(venv.batch.hover_action[None], n, axis=0).astype(np.float32)
+    venv.step(actions)
+    best = 0.0
+    for _ in range(3):
+        t0 = time.process_time()
+        for _ in range(steps):
+            venv.step(actions)
+        best = max(best, n * steps / (time.process_time() - t0))
+    return best
+
+
 def speed(n: int, steps: int) -> dict:
     env = dict(get_scenario("sensors_latency").env_kwargs())
-    out = {}
-    for name, kw in (("no_ekf", env), ("ekf", {**env, "estimator": "ekf"}),
-                     ("ekf_imu_500", {**env, "estimator": "ekf", "imu": {"preset": "bmi088", "rate": 500}})):
-        venv = QuadAGDIVectorEnv(num_envs=n, **kw)
-        venv.reset(seed=SEED_BASE)
-        actions = np.repeat(venv.batch.hover_action[None], n, axis=0).astype(np.float32)
-        venv.step(actions)  # compile / load
-        best = 0.0
-        for _ in range(3):  # best of three, per CPU-second (as benchmarks/speed.py): the machine is shared
-            t0 = time.process_time()
-            for _ in range(steps):
-                venv.step(actions)
-            best = max(best, n * steps / (time.process_time() - t0))
-        out[name] = best
+    cases = (("no_ekf", env), ("ekf", {**env, "estimator": "ekf"}),
+             ("ekf_imu_500", {**env, "estimator": "ekf", "imu": {"preset": "bmi088", "rate": 500}}))
+    out = {name: hover_steps_per_s(n, steps, SEED_BASE, **kw) for name, kw in cases}
     out["load_average"] = os.getloadavg()[0]
     out["cpus"] = os.cpu_count()
     return {"num_envs": n, "steps": steps, "steps_per_s": out}

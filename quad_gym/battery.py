@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
+from numba import njit
 
 from ._jit import inlined
 from .envs.layout import INFO_BATTERY_CHARGE, INFO_BATTERY_VOLTAGE, STATE_ROTORS_AT
@@ -50,8 +50,8 @@ __all__ = ["LIPO_OCV", "BATTERY_STATE_SIZE", "open_circuit_voltage", "terminal_v
 LIPO_OCV = (3.00, 3.78, 3.83, 3.87, 3.89, 3.92, 3.96, 4.00, 4.04, 4.10, 4.20)
 
 #: Per-env battery state (``QuadBatch.battery``): charge (0-1), terminal voltage (V), the
-#: compensation's filtered voltage (V).
-BATTERY_STATE_SIZE = 3
+#: compensation's filtered voltage (V), that filter's gain per control period (set at the start).
+BATTERY_STATE_SIZE = 4
 
 
 @inlined
@@ -89,6 +89,16 @@ def motor_voltage_for(thrust, c0, c1, c2, c3):
 
 
 @inlined
+def _power(p, x):
+    """The electrical power (W) the rotors of vehicle ``p`` in state ``x`` draw (the module's step 1)."""
+    load = 0.0
+    for j in range(4):
+        w = x[STATE_ROTORS_AT + j]
+        load += p[P_B] * w * w
+    return p[P_MOTOR_POWER] + p[P_MOTOR_POWER + 1] * load
+
+
+@inlined
 def battery_period(p, x, bat, dt, w_now, w_prev, both, info):
     """One control period of the battery of vehicle ``p`` (capacity > 0) in state ``x``, its state
     ``bat`` (:data:`BATTERY_STATE_SIZE`) updated in place: the rotor commands ``w_now`` (4,) (and
@@ -97,14 +107,10 @@ def battery_period(p, x, bat, dt, w_now, w_prev, both, info):
     b = p[P_B]
     c0, c1, c2, c3 = p[P_THRUST_OF_VOLTAGE], p[P_THRUST_OF_VOLTAGE + 1], p[P_THRUST_OF_VOLTAGE + 2], \
         p[P_THRUST_OF_VOLTAGE + 3]
-    load = 0.0
-    for j in range(4):
-        w = x[STATE_ROTORS_AT + j]
-        load += b * w * w
-    power = p[P_MOTOR_POWER] + p[P_MOTOR_POWER + 1] * load
+    power = _power(p, x)
     volts = terminal_voltage(open_circuit_voltage(bat[0], p[P_BATTERY_CELLS]), p[P_BATTERY_RESISTANCE], power)
-    tau = p[P_BATTERY_FILTER_TAU]
-    bat[2] = volts if tau <= 0.0 else bat[2] + (1.0 - math.exp(-dt / tau)) * (volts - bat[2])
+    gain = bat[3]
+    bat[2] = volts if gain >= 1.0 else bat[2] + gain * (volts - bat[2])
     lo, hi, cap = p[P_OMEGA_MIN], p[P_OMEGA_MAX], p[P_BATTERY_THRUST_CAP]
     for k in range(2 if both else 1):
         w_row = w_now if k == 0 else w_prev
@@ -123,21 +129,22 @@ def battery_period(p, x, bat, dt, w_now, w_prev, both, info):
     info[INFO_BATTERY_VOLTAGE] = volts
 
 
-def start_batteries(params, state, battery, info, indices) -> None:
-    """Envs ``indices``' new episodes (numpy): the battery at its drawn charge, under the load of the
-    initial rotor speeds, and the compensation settled on that voltage (as it is after any time on it)."""
-    p = params[indices]
-    charge = p[:, P_BATTERY_CHARGE]
-    emf = p[:, P_BATTERY_CELLS] * np.interp(charge, np.linspace(0.0, 1.0, len(LIPO_OCV)), LIPO_OCV)
-    w = state[indices, STATE_ROTORS_AT:STATE_ROTORS_AT + 4]
-    power = p[:, P_MOTOR_POWER] + p[:, P_MOTOR_POWER + 1] * p[:, P_B] * np.sum(w * w, axis=1)
-    disc = emf * emf - 4.0 * p[:, P_BATTERY_RESISTANCE] * power
-    volts = np.where(disc > 0.0, 0.5 * (emf + np.sqrt(np.maximum(disc, 0.0))), 0.5 * emf)
-    battery[indices, 0] = charge
-    battery[indices, 1] = volts
-    battery[indices, 2] = volts
-    info[indices, INFO_BATTERY_CHARGE] = charge
-    info[indices, INFO_BATTERY_VOLTAGE] = volts
+@njit(cache=True)
+def start_batteries(params, state, battery, info, indices, dt):
+    """Envs ``indices``' new episodes: the battery at its drawn charge, under the load of the initial
+    rotor speeds, and the compensation settled on that voltage (as it is after any time on it),
+    its filter's gain per control period ``dt`` fixed for the episode."""
+    for i in indices:
+        p = params[i]
+        volts = terminal_voltage(open_circuit_voltage(p[P_BATTERY_CHARGE], p[P_BATTERY_CELLS]),
+                                 p[P_BATTERY_RESISTANCE], _power(p, state[i]))
+        tau = p[P_BATTERY_FILTER_TAU]
+        battery[i, 0] = p[P_BATTERY_CHARGE]
+        battery[i, 1] = volts
+        battery[i, 2] = volts
+        battery[i, 3] = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
+        info[i, INFO_BATTERY_CHARGE] = p[P_BATTERY_CHARGE]
+        info[i, INFO_BATTERY_VOLTAGE] = volts
 
 
 def check_battery(v, number) -> None:

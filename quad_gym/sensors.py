@@ -388,6 +388,19 @@ def _gyro_at(ip, bias, base, dt, w, out):
 
 
 @njit(cache=True, inline="always")
+def _walk_biases(ip, bias, base, dt):
+    """The gyro's and the accelerometer's biases ``bias`` (6,) walk one period of ``dt`` (channels 3, 4 of ``base``)."""
+    sq = math.sqrt(dt)
+    for grp in range(2):
+        s = ip[2 + 4 * grp] * sq
+        if s > 0.0:
+            a, b, c = _three_at(base, 3 + grp)
+            bias[3 * grp] += s * a
+            bias[3 * grp + 1] += s * b
+            bias[3 * grp + 2] += s * c
+
+
+@njit(cache=True, inline="always")
 def imu_gyro(ip, bias, key, counter, dt, w, out):
     """The gyro sample of body rates ``w`` into ``out[6:9]`` (noise over the Nyquist band of
     the control rate, channel 2); ``imu_sample`` takes one, a reset calls it alone (counter 0)."""
@@ -429,14 +442,7 @@ def imu_sample(ip, bias, key, counter, dt, g, v0, q0, v1, q1, w1, out):
     out[4] = _saturate(fy + bias[4] + sa * n2, ip[7])
     out[5] = _saturate(fz + bias[5] + sa * n3, ip[7])
     _gyro_at(ip, bias, base, dt, w1, out)
-    sq = math.sqrt(dt)
-    for grp in range(2):
-        s = ip[2 + 4 * grp] * sq
-        if s > 0.0:
-            a, b, c = _three_at(base, 3 + grp)
-            bias[3 * grp] += s * a
-            bias[3 * grp + 1] += s * b
-            bias[3 * grp + 2] += s * c
+    _walk_biases(ip, bias, base, dt)
 
 
 #: One IMU sample's state (``QuadBatch.imu_samples``): velocity (3), quaternion (4), body rates (3).
@@ -479,14 +485,7 @@ def imu_sample_rate(ip, bias, key, counter, dt, g, v0, q0, samples, count, out):
         qw, qx, qy, qz = row[3], row[4], row[5], row[6]
     out[0], out[1], out[2] = mx / count, my / count, mz / count
     out[3], out[4], out[5] = fx / count, fy / count, fz / count
-    sq = math.sqrt(dt)
-    for grp in range(2):
-        sw = ip[2 + 4 * grp] * sq
-        if sw > 0.0:
-            a, b, c = _three_at(base, 3 + grp)
-            bias[3 * grp] += sw * a
-            bias[3 * grp + 1] += sw * b
-            bias[3 * grp + 2] += sw * c
+    _walk_biases(ip, bias, base, dt)
 
 
 @njit(cache=True)

@@ -56,11 +56,12 @@ def _kernel_cases():
     import gymnasium as gym
 
     from quad_gym import with_aero
+    from quad_gym.vehicle import with_battery
 
     # The step kernel's other cases (quad_gym.envs.kernel.STEP_KERNELS): sensors without latency,
-    # and plants with the optional physics, without and with latency.
+    # and plants with the optional physics, without and with latency; a battery's start kernel.
     for kw in ({"sensors": "mocap"}, {"vehicle": with_aero("crazyflie2")},
-               {"vehicle": with_aero("crazyflie2"), "latency": 0.02}):
+               {"vehicle": with_aero("crazyflie2"), "latency": 0.02}, {"vehicle": with_battery("crazyflie2")}):
         venv = gym.make_vec("QuadAGDI-v0", num_envs=2, vectorization_mode="vector_entry_point", **kw)
         venv.reset(seed=0)
         venv.step(np.zeros((2, 4), dtype=np.float32))

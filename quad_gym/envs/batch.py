@@ -222,7 +222,7 @@ class QuadBatch:
             self._first_reset = False
             kernel.start_episodes(*args)
             if self.has_battery:
-                start_batteries(self.params, self.state, self.battery, self.info, chunk)
+                start_batteries(self.params, self.state, self.battery, self.info, chunk, self.dt)
             if self.guard is not None:  # a new episode starts unguarded, its trigger count at zero
                 self.guard_hold[chunk] = 0
                 self.info[chunk, L.INFO_GUARD_ACTIVE] = 0.0

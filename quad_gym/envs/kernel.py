@@ -75,7 +75,7 @@ class Episodes(NamedTuple):
     latency: np.ndarray  # (N, LATENCY_SIZE) int64 this episode's delays (layout LATENCY_*)
     command_ring: np.ndarray  # (N, ring, 4) rotor commands of the last ring control steps (actuation delay)
     sample_ring: np.ndarray  # (N, ring, SAMPLE_SIZE) sampled states of the last ring steps (measurement delay)
-    battery: np.ndarray  # (N, BATTERY_STATE_SIZE) charge, voltage, filtered voltage (quad_gym.battery; with one)
+    battery: np.ndarray  # (N, BATTERY_STATE_SIZE) charge, voltage, filtered voltage, filter gain (quad_gym.battery)
     imu_samples: np.ndarray  # (N, K, IMU_SAMPLE_SIZE) the step's states at the IMU's K samples (imu.rate; K = 0 without)
 
 
