@@ -14,6 +14,8 @@ import pytest
 from quad_gym.baselines.rollout import run_episodes
 from quad_gym.bench.jobs import policy_env_kwargs, policy_interface
 from quad_gym.bench.scenarios import DEFAULT_SCENARIOS, SCENARIOS
+from quad_gym.envs.config import EnvConfig
+from quad_gym.envs.delay_prediction import delay_seconds
 from quad_gym.train.inference.actor import ExactActor
 from quad_gym.train.export import export
 from quad_gym.train.export.build import compiler, exported_factory
@@ -77,6 +79,20 @@ def _same_metrics(a: dict, b: dict, rtol=0.01, floors=METRIC_FLOOR) -> list:
     return bad
 
 
+def _obs_delay(entrant, run, kw) -> float:
+    """What the export predicts over on this scenario: the latency the Python entrant's env predicts over
+    (``obs_predict_delay``, quad_gym.envs.delay_prediction), 0 for a controller or where nothing is predicted."""
+    ent = resolve_entrant(entrant, run)
+    if ent.controller is not None:
+        return 0.0
+    pol = load_policy(ent.runs[0][0])
+    cfg = EnvConfig(**policy_env_kwargs(policy_interface(pol.env_kwargs()), kw))
+    if not cfg.predicts_delay:
+        return 0.0
+    lat = np.asarray([cfg.latency.sample(None, 1.0 / cfg.physics_rate, cfg.substeps)])
+    return float(delay_seconds(lat, cfg.substeps, 1.0 / cfg.physics_rate)[0])
+
+
 @pytest.mark.parametrize("entrant,run,episodes,rtol,looser", CASES, ids=[c[0] for c in CASES])
 def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path, entrant, run, episodes, rtol, looser):
     steps = 0
@@ -84,9 +100,10 @@ def test_export_flies_like_the_python_entrant_on_every_default_scenario(tmp_path
         sc = SCENARIOS[name]
         kw, seeds = sc.env_kwargs(), sc.seeds(episodes)
         vehicle = kw.get("vehicle", "x4_flyer")
-        out = tmp_path / f"{vehicle}"
+        delay = _obs_delay(entrant, run, kw)
+        out = tmp_path / f"{vehicle}-{delay:g}"
         if not out.exists():
-            export(entrant, "c", out, run=run, vehicle=vehicle)
+            export(entrant, "c", out, run=run, vehicle=vehicle, obs_delay=delay)
         opts = dict(skip=sc.skip, bound=sc.bound, waypoint_tolerance=sc.waypoint_tolerance, traces=("omega_cmd",))
         ent = resolve_entrant(entrant, run)
         if ent.controller is not None:

@@ -15,6 +15,7 @@ import numpy as np
 from .. import _parallel_compile
 from ..battery import BATTERY_STATE_SIZE, start_batteries
 from ..estimator import Estimator
+from .delay_prediction import delay_seconds, predict_observation
 from ..sensors import IMU_SAMPLE_SIZE, SENSOR_STATE_SIZE
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, Vehicle
 from . import kernel
@@ -108,6 +109,8 @@ class QuadBatch:
         if config.estimator != "none":
             self.estimator = Estimator(self, config.imu, config.sensors, ring + 1 if delayed else 2,
                                        config.rate_process_noise, config.estimator_output_tau)
+        # obs_predict_delay (quad_gym.envs.delay_prediction): each env's latency in s, set at its reset.
+        self.obs_delay = np.zeros(n) if config.predicts_delay else None
         self._base_action = np.zeros((n, 4))
         self.max_steps = config.max_steps
         self.dt = config.dt
@@ -229,6 +232,9 @@ class QuadBatch:
                 self.info[chunk, L.INFO_GUARD_TRIGGERS] = 0.0
             if self.estimator is not None:
                 self.estimator.reset(chunk)
+            if self.obs_delay is not None:
+                self.obs_delay[chunk] = delay_seconds(self.latency[chunk], self.substeps, self.dt_phys)
+                predict_observation(self.obs, self.obs_delay, chunk)
             _parallel_compile.compile_unclaimed(ahead)
 
     def _compile_ahead(self, reset_args) -> tuple:
@@ -390,6 +396,8 @@ class QuadBatch:
         bad = kernel.STEP_KERNELS[self.kernel_case](episodes, outputs, settings, actions)
         if bad < 0 and self.estimator is not None:
             self.estimator.update()
+        if bad < 0 and self.obs_delay is not None:
+            predict_observation(self.obs, self.obs_delay)
         return bad
 
     def shaped_reference(self, applied: np.ndarray) -> np.ndarray:

@@ -117,6 +117,7 @@ class EnvConfig:
     imu: IMUSpec | str | dict | None = None
     rate_process_noise: float | None = None
     estimator_output_tau: float | None = None
+    obs_predict_delay: bool = False
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -218,6 +219,16 @@ class EnvConfig:
                 "reference_controller must be a registered controller name, 'module:Class' or a "
                 f"factory(vehicle=, dt=, num_envs=), got {rc!r}"
             )
+        if not isinstance(self.obs_predict_delay, (bool, np.bool_)):
+            raise ValueError(f"obs_predict_delay must be True or False, got {self.obs_predict_delay!r}")
+        set_("obs_predict_delay", bool(self.obs_predict_delay))
+
+    @property
+    def predicts_delay(self) -> bool:
+        """Whether the policy observation is predicted over the latency (``obs_predict_delay``,
+        :mod:`quad_gym.envs.delay_prediction`): asked for, with latency and no estimator (the EKF's
+        estimate is already at the current time); elsewhere the option is a no-op."""
+        return self.obs_predict_delay and self.latency.enabled and self.estimator == "none"
 
     def _check_estimator(self, sensors_given: bool) -> None:
         """``estimator`` / ``imu`` / ``rate_process_noise`` / ``estimator_output_tau`` (quad_gym.estimator):

@@ -20,11 +20,11 @@ def _compiled_step(batch: QuadBatch, actions: np.ndarray):
     """The compiled step kernel for this env's argument types, to call without numba's dispatcher
     (which resolves the types of the kernel's 30 array arguments at every call: ~1 us of a
     single env's ~8 us step), or False where ``QuadBatch.step`` does more than call the kernel
-    (``residual_accel`` mode, the residual guard) or no compiled version matches. Valid for the env's lifetime: its
+    (``residual_accel`` mode, the residual guard, the delay prediction) or no compiled version matches. Valid for the env's lifetime: its
     arrays keep their types. Found after the batch's first step, which loads or compiles it."""
     from . import kernel
 
-    if batch.mode == kernel.MODE_RESIDUAL_ACCEL or batch.guard is not None:
+    if batch.mode == kernel.MODE_RESIDUAL_ACCEL or batch.guard is not None or batch.obs_delay is not None:
         return False
     dispatcher = kernel.STEP_KERNELS[batch.kernel_case]  # the kernel of the env's case
     args = (*batch._args, actions)
@@ -201,7 +201,7 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     plant_overrides={}, sensors="none", latency=None, info_format="gymnasium",
     action_time_constant=0, action_filter_order=1, rate_gain=20, rate_limits=(6, 6, 3),
     action_rate_limit=0, residual_guard=None, estimator="none", imu=None, rate_process_noise=None,
-    estimator_output_tau=None, render_mode=None)``
+    estimator_output_tau=None, obs_predict_delay=False, render_mode=None)``
 
     * ``task``: ``"hover" | "waypoints" | "helix" | "random"`` or a ``TaskSpec``;
       ``task_options`` are passed to ``make_task``.
@@ -236,6 +236,11 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
     * ``estimator_output_tau``: the time constant of the estimator's output filter, s, >= 0
       (None: 7/300 s, the gain 0.3 per 10 ms step; 0: off, the delayed estimate predicted to
       now as it is; ``quad_gym.estimator``); only with ``estimator="ekf"``.
+    * ``obs_predict_delay``: False (default) or True: with ``latency`` and no estimator, the
+      observation's position error and rotation are predicted over the episode's measurement
+      plus actuation delay from the measured velocity and body rates (``quad_gym.envs.delay_prediction``);
+      ``info["measured"]``, the residual's reference controller and the guard keep the raw
+      measurement. Without latency, or with ``estimator="ekf"`` (its estimate is current), a no-op.
     * ``info_format``: ``"gymnasium"`` (default) or ``"numeric"`` (see Info;
       ``quad_gym.envs.info.INFO_FORMATS``).
     * ``action_time_constant``: the action low-pass (see Action Space), in [0, 1] s;
@@ -264,7 +269,8 @@ class QuadAGDIEnv(JsonSpec, gym.Env):
       earlier behaviour (``info_format``, ``action_time_constant``, ``sensors``, ``latency``,
       ``action_mode="residual_accel"`` with ``residual_accel_scale``, ``action_filter_order``,
       ``action_mode="rates"`` with ``rate_gain`` and ``rate_limits``, ``action_rate_limit``,
-      ``residual_guard``, ``estimator`` with ``imu``, ``rate_process_noise`` and ``estimator_output_tau``);
+      ``residual_guard``, ``estimator`` with ``imu``, ``rate_process_noise`` and ``estimator_output_tau``,
+      ``obs_predict_delay``);
       the vehicle's battery fields (``battery_capacity`` 0, no battery, by default).
     """
 

@@ -42,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "{\"preset\": NAME, FIELD: VALUE, ...} (e.g. the real Crazyflie's rotor_spin, docs/deploy.md)")
     p.add_argument("--rate", type=float, default=100.0,
                    help="a controller: control rate compiled in, Hz (a learned policy keeps its training rate)")
+    p.add_argument("--obs-delay", type=float, default=0.0, metavar="S",
+                   help="--format c, a policy with obs_predict_delay: the age of the state estimate it is given plus the "
+                        "actuation delay, s, its observation is predicted over (default 0: the estimate is current, as "
+                        "the Crazyflie's Kalman filter gives it)")
     p.add_argument("--check", action="store_true", help="--format c: compile the export with the host cc afterwards")
     p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     return p
@@ -51,7 +55,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
         manifest = export(args.entrant, args.format, args.out, overwrite=args.overwrite, run=args.run,
-                          vehicle=args.vehicle, control_rate=args.rate)
+                          vehicle=args.vehicle, control_rate=args.rate, obs_delay=args.obs_delay)
         if args.check and args.format == "c":
 
 

@@ -114,7 +114,7 @@ def _learned_entrant(text: str, run: str | None) -> Entrant:
 
 
 def export(entrant, fmt: str, out, *, overwrite: bool = False, run: str | None = None, vehicle="x4_flyer",
-           control_rate: float = 100.0) -> dict:
+           control_rate: float = 100.0, obs_delay: float = 0.0) -> dict:
     """Export ``entrant`` as ``fmt`` (:data:`FORMATS`) into the folder ``out``; returns its manifest.
 
     A controller is exported for ``vehicle`` (a preset name) at ``control_rate`` Hz (both
@@ -123,16 +123,21 @@ def export(entrant, fmt: str, out, *, overwrite: bool = False, run: str | None =
     if fmt not in FORMATS:
         raise UnknownFormatError(f"--format {fmt!r} is not one of {', '.join(FORMATS)}")
     vehicle = parse_vehicle(vehicle)
+    if isinstance(obs_delay, bool) or not isinstance(obs_delay, (int, float)) or not 0.0 <= obs_delay <= 1.0:
+        raise NotExportableError(f"--obs-delay must be a number of seconds in [0, 1], got {obs_delay!r}")
     ent = resolve_entrant(entrant, run)
     delete = outdir.prepare(out, overwrite)
     if ent.controller is not None:
+        if obs_delay:
+            raise NotExportableError(f"--obs-delay is for a learned policy with obs_predict_delay; {ent.name!r} is a "
+                                     "controller")
         if fmt != "c":
             raise NotExportableError(f"entrant {ent.name!r} is a controller: --format onnx is for learned policies "
                                      "(use --format c)")
         files, runs = _controller_files(ent, vehicle, control_rate)
     else:
 
-        files, runs = learned_files(ent, fmt, vehicle)
+        files, runs = learned_files(ent, fmt, vehicle, float(obs_delay))
     manifest = {"entrant": ent.name, "format": fmt, "runs": runs, "quad_gym": quad_gym.__version__}
     return outdir.write_files(out, files, manifest, delete)
 

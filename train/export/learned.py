@@ -82,7 +82,7 @@ def _load(run_dir, name):
     return pol, spec, augmenter_spec(pol.config)
 
 
-def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
+def _c_program(pol, spec, aug, cfg, prefix, provenance, digest, obs_delay: float = 0.0) -> CProgram:
     mode = cfg.action_mode
     v = cfg.vehicle
     p = v.to_array()
@@ -116,6 +116,8 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
         ("QG_TORQUE_X", v.arm * v.b * hi2 * sx, "wrench: torques at action +1, N m"),
         ("QG_TORQUE_Y", v.arm * v.b * hi2 * sy, ""), ("QG_TORQUE_Z", 2.0 * v.k * hi2, ""),
         ("QG_ACCEL_SCALE", cfg.residual_accel_scale, "residual_accel: m/s^2 (rad/s^2 on yaw) at action +-1"),
+        ("QG_OBS_DELAY", obs_delay, "obs_predict_delay: the measurement's age plus the actuation delay, s, the "
+         "observation is predicted over (0: the state estimate is current)"),
     ] + _guard_rows(cfg), "the env's observation and action interface (quad_gym.envs.layout, EnvConfig)")
     layers = np.asarray(spec["table"], dtype=np.int64)
     weights, table = [], []
@@ -144,7 +146,7 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
     macros = [f"#define QG_OBS_SIZE {obs_size}", f"#define QG_MLP_WIDTH {width}", f"#define QG_NUM_LAYERS {len(table)}",
               f"#define QG_ACTION_MODE {C_MODES[mode]}", f"#define QG_FILTER_ORDER {order}",
               f"#define QG_ERROR_INTEGRAL {int(bound > 0)}", f"#define QG_FINE_ERROR {int(fine > 0)}",
-              f"#define QG_GUARD {int(cfg.residual_guard is not None)}"]
+              f"#define QG_GUARD {int(cfg.residual_guard is not None)}", f"#define QG_PREDICT_DELAY {int(obs_delay > 0)}"]
     arch = " -> ".join([str(obs_size)] + [f"{n_out} {_ACT_NAMES[a]}" for _, _, n_out, a in table])
     law = [f"Law: learned policy, action mode {mode!r}: the env's observation ({base} entries: errors, rotation,",
            "rates, reference, previous action), " + ("the error integral (bound %g m s), " % bound if bound else "")
@@ -157,7 +159,9 @@ def _c_program(pol, spec, aug, cfg, prefix, provenance, digest) -> CProgram:
             "wrench": "(collective thrust and body torques through the mixer).",
             "rates": "(collective thrust, the body-rate loop, then the mixer).",
             "residual_accel": "(the reference controller's command for the shaped reference, below)."}[mode],
-           "The observation is built from measured[] in float32; the rotation matrix from the Euler angles."]
+           "The observation is built from measured[] in float32; the rotation matrix from the Euler angles"
+           + (f"; its position error and rotation predicted over {obs_delay:g} s (obs_predict_delay)." if obs_delay
+              else ".")]
     fields_ = ["float prev_action[4];  /* the previous applied action (the low-pass state) */",
                "float filter_stage[4]; /* action_filter_order 2: the low-pass's first stage */",
                "float integral[3];     /* error integral, m s */",
@@ -202,8 +206,9 @@ def reference_controller(pol, cfg):
     return load_controller(pol.config.reference_controller, cfg.vehicle, cfg.dt, 1)
 
 
-def learned_files(ent, fmt: str, vehicle="x4_flyer"):
-    """``({relative path: text}, runs)`` of every run of the learned entrant ``ent``."""
+def learned_files(ent, fmt: str, vehicle="x4_flyer", obs_delay: float = 0.0):
+    """``({relative path: text}, runs)`` of every run of the learned entrant ``ent``; ``obs_delay`` (s): what a
+    policy with ``obs_predict_delay`` predicts its observation over in C (0: the estimate it is given is current)."""
 
     loaded = []
     for run_dir, run in ent.runs:  # every check before any text is made
@@ -220,6 +225,12 @@ def learned_files(ent, fmt: str, vehicle="x4_flyer"):
             if type(ref) not in EXPORTERS:
                 raise NotExportableError(f"entrant {label!r} cannot be exported to C: its reference controller "
                                          f"{pol.config.reference_controller} has no export hook")
+        if obs_delay and not cfg.obs_predict_delay:
+            raise NotExportableError(f"--obs-delay: entrant {label!r} does not predict its observation "
+                                     "(obs_predict_delay is off in its config); leave --obs-delay at 0")
+        if obs_delay and fmt != "c":
+            raise NotExportableError("--obs-delay is for --format c (an ONNX actor takes the env's observation, "
+                                     "already predicted)")
         loaded.append((run_dir, run, label, pol, spec, aug, cfg))
     files, runs = {}, []
     for run_dir, run, label, pol, spec, aug, cfg in loaded:
@@ -233,7 +244,7 @@ def learned_files(ent, fmt: str, vehicle="x4_flyer"):
                           f"{1.0 / cfg.dt:g} Hz",
                           f"Entrant hash (sha256 of its weights, architecture, normalisation, config): {digest}",
                           f"Written by quad_gym {quad_gym.__version__} (quad-gym export); do not edit."]
-            prog = _c_program(pol, spec, aug, cfg, prefix, provenance, digest)
+            prog = _c_program(pol, spec, aug, cfg, prefix, provenance, digest, obs_delay)
             names = {f"{at}{prefix}.h": prog.header(), f"{at}{prefix}.c": prog.source()}
         else:
 

@@ -8,7 +8,7 @@ __all__ = ["POLICY_ENV_KEYS", "RESIDUAL_GUARD", "policy_interface", "policy_env_
 #: Env keyword arguments that belong to a policy (its trained interface), not to a scenario.
 POLICY_ENV_KEYS = ("action_mode", "residual_scale", "residual_accel_scale", "reference_controller", "control_rate",
                    "physics_rate", "action_time_constant", "action_filter_order", "action_rate_limit", "rate_gain",
-                   "rate_limits")
+                   "rate_limits", "obs_predict_delay")
 
 #: The bench's envelope for residual entrants (``residual_guard``, quad_gym.envs.residual_guard):
 #: chosen on validation seeds (benchmarks/residual_guard.py, docs/experiments.md).

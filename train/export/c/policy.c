@@ -43,6 +43,39 @@ static void qg_observe(${P}_state *st, const float *m, const float *r, float obs
     for (j = 0; j < 4; j++) {
         obs[26 + j] = st->prev_action[j];
     }
+#if QG_PREDICT_DELAY
+    { /* obs_predict_delay (quad_gym.envs.delay_prediction): position error + D v, R exp(D [w]x) */
+        const float D = QG_OBS_DELAY;
+        float t[3], K[9], K2[9], E[9], Rp[9], a, s, c;
+        int i, k;
+        for (j = 0; j < 3; j++) {
+            obs[j] += D * m[3 + j] / QG_OBS_POS_SCALE;
+            t[j] = D * m[9 + j];
+        }
+        a = sqrtf(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]);
+        s = a < 1e-4f ? 1.0f - a * a / 6.0f : sinf(a) / a;
+        c = a < 1e-4f ? 0.5f - a * a / 24.0f : (1.0f - cosf(a)) / (a * a);
+        K[0] = 0.0f; K[1] = -t[2]; K[2] = t[1];
+        K[3] = t[2]; K[4] = 0.0f; K[5] = -t[0];
+        K[6] = -t[1]; K[7] = t[0]; K[8] = 0.0f;
+        for (i = 0; i < 3; i++) {
+            for (k = 0; k < 3; k++) {
+                K2[3 * i + k] = K[3 * i] * K[k] + K[3 * i + 1] * K[3 + k] + K[3 * i + 2] * K[6 + k];
+            }
+        }
+        for (i = 0; i < 9; i++) {
+            E[i] = (i % 4 == 0 ? 1.0f : 0.0f) + s * K[i] + c * K2[i];
+        }
+        for (i = 0; i < 3; i++) {
+            for (k = 0; k < 3; k++) {
+                Rp[3 * i + k] = R[3 * i] * E[k] + R[3 * i + 1] * E[3 + k] + R[3 * i + 2] * E[6 + k];
+            }
+        }
+        for (j = 0; j < 9; j++) {
+            obs[6 + j] = Rp[j];
+        }
+    }
+#endif
     for (j = 0; j < 30; j++) {
         float v = obs[j];
         obs[j] = v > QG_OBS_LIMIT ? QG_OBS_LIMIT : (v < -QG_OBS_LIMIT ? -QG_OBS_LIMIT : (v != v ? 0.0f : v));
