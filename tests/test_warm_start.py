@@ -134,6 +134,8 @@ def test_labelled_parts_let_one_task_appear_twice():
             TrainConfig(task=bad)
     with pytest.raises(ValueError, match="task_env"):
         TrainConfig(task="random+random@hard", task_env={"random@calm": hard})
+    with pytest.raises(ValueError, match="part 'waypoints@2': .*not starting with a digit"):
+        TrainConfig(task="waypoints+waypoints@2")
 
 
 def test_a_part_of_a_mix_may_fly_sensors_and_latency_alone():

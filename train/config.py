@@ -331,7 +331,8 @@ class TrainConfig:
         for part in parts:
             base, _, label = part.partition("@")
             if "@" in part and not (base and label.isidentifier()):
-                bad("task", f"part {part!r}: a labelled part is 'task@label', the label letters, digits or '_'")
+                bad("task", f"part {part!r}: a labelled part is 'task@label', its label letters, digits and '_', "
+                            "not starting with a digit (e.g. 'waypoints@again')")
         if len(set(parts)) < len(parts):
             bad("task", f"repeats a part ({self.task!r}); label the repeats, e.g. 'random+random@hard'")
         unknown = (set(self.task_options) - set(parts) - {self.task_of(t) for t in parts}
