@@ -107,7 +107,7 @@ def test_env_predicts_the_measurement_and_keeps_info_raw():
     assert moved > 1e-3  # the helix moves at metres per second: the prediction shows
 
 
-@pytest.mark.parametrize("kwargs", [dict(task="helix"), dict(SENSED, latency=0.0)])
+@pytest.mark.parametrize("kwargs", [dict(task="helix"), dict(SENSED, latency=0.0), dict(SENSED, estimator="ekf")])
 def test_no_latency_is_a_no_op(kwargs):
     a = _fly(gym.make("QuadAGDI-v0", **kwargs), steps=15)
     b = _fly(gym.make("QuadAGDI-v0", obs_predict_delay=True, **kwargs), steps=15)
