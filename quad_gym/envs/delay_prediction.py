@@ -7,12 +7,13 @@ policy reads them and its action acts ``D_a`` later. A constant-rate prediction 
     e_p <- e_p + D v              (v = the measured velocity, world frame)
     R   <- R exp(D [w]x)          (w = the measured body rates; R body to world)
 
-the two-line predictor of the project's control review (AGDI
-0.0477 -> 0.0381 m on ``sensors_latency``). Velocity error, body rates and yaw error stay as
-measured. Only the policy observation changes: ``info["measured"]`` and a residual's reference
-controller keep the raw measurement, so AGDI under a residual flies exactly as alone. With
-``estimator="ekf"`` the estimate is already at the current time, and with no latency there is
-nothing to predict: then the option is a no-op (the observation bit-identical).
+the two-line predictor the project's control review proposed. Velocity error, body rates and yaw
+error stay as measured (predicting the velocity error too moved the shipped residual's
+``sensors_latency`` RMSE by under 1 %, docs/experiments.md). Only the policy observation
+changes: ``info["measured"]`` and a residual's reference controller keep the raw measurement, so
+AGDI under a residual flies exactly as alone. With ``estimator="ekf"`` the estimate is already at
+the current time, and with no latency there is nothing to predict: then the option is a no-op
+(the observation bit-identical).
 """
 
 from __future__ import annotations
