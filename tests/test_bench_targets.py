@@ -192,13 +192,15 @@ def test_cli_targets_exit_1_when_unmet_0_when_met_and_2_on_a_bad_file(tmp_path, 
     assert "unknown scenario 'waypoints'" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name, entrant, count", [("ppo_residual_agdi", "ppo_residual_agdi", 7),
+@pytest.mark.parametrize("name, entrant, count", [("ppo_residual_agdi", "ppo_residual_agdi", 16),
                                                   ("ppo_tracker", "ppo_tracker", 5)])
 def test_the_example_targets_files_load_and_name_a_shipped_entrant(name, entrant, count):
     from pathlib import Path
 
     from quad_gym.bench.plan import SHIPPED_DIR
+    from quad_gym.bench.scenarios import SCENARIOS as BENCH_SCENARIOS
 
-    tg = T.load_targets(Path(__file__).resolve().parents[1] / "examples" / "targets" / f"{name}.toml", SCENARIOS)
+    tg = T.load_targets(Path(__file__).resolve().parents[1] / "examples" / "targets" / f"{name}.toml",
+                        tuple(BENCH_SCENARIOS))
     assert tg.entrants == (entrant,) and tg.reference == "agdi" and len(tg.targets) == count
     assert (SHIPPED_DIR / entrant).is_dir()
