@@ -170,3 +170,13 @@ def test_export_obs_delay_bad_input_is_named_before_writing(tmp_path, entrant, d
     with pytest.raises(NotExportableError, match=match):
         export(entrant, "c", tmp_path / "out", obs_delay=delay)
     assert not (tmp_path / "out").exists()
+
+
+def test_gymnasium_checker_and_spec_round_trip():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("QuadAGDI-v0", obs_predict_delay=True, **SENSED)
+    check_env(env.unwrapped, skip_render_check=True)
+    again = gym.make(env.spec)
+    assert again.spec.kwargs["obs_predict_delay"] is True
+    assert np.array_equal(again.reset(seed=2)[0], env.reset(seed=2)[0])
