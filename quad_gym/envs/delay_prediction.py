@@ -36,12 +36,12 @@ def delay_seconds(latency: np.ndarray, substeps: int, dt_phys: float) -> np.ndar
 def predict_observation(obs: np.ndarray, delay: np.ndarray, rows=None) -> None:
     """Predict ``obs`` (N, D) float32 in place over ``delay`` (N,) s; only ``rows`` (indices or
     None: all) and only where the delay is > 0. Entries stay within the observation's +-OBS_LIMIT."""
+    delay = np.asarray(delay, dtype=np.float64)
     idx = np.arange(obs.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
-    d = np.asarray(delay, dtype=np.float64)[idx]
-    keep = d > 0.0
-    if not keep.any():
+    idx = idx[delay[idx] > 0.0]
+    if idx.size == 0:
         return
-    idx, d = idx[keep], d[keep]
+    d = delay[idx]
     o = obs[idx].astype(np.float64)
     v = o[:, L.OBS_VEL_ERR] * L.OBS_VEL_SCALE + o[:, L.OBS_REF_VEL] * L.OBS_REF_SCALE
     pos = o[:, L.OBS_POS_ERR] + d[:, None] * v / L.OBS_POS_SCALE

@@ -20,8 +20,9 @@ def _compiled_step(batch: QuadBatch, actions: np.ndarray):
     """The compiled step kernel for this env's argument types, to call without numba's dispatcher
     (which resolves the types of the kernel's 30 array arguments at every call: ~1 us of a
     single env's ~8 us step), or False where ``QuadBatch.step`` does more than call the kernel
-    (``residual_accel`` mode, the residual guard, the delay prediction) or no compiled version matches. Valid for the env's lifetime: its
-    arrays keep their types. Found after the batch's first step, which loads or compiles it."""
+    (``residual_accel`` mode, the residual guard, the delay prediction) or no compiled version
+    matches. Valid for the env's lifetime: its arrays keep their types. Found after the batch's
+    first step, which loads or compiles it."""
     from . import kernel
 
     if batch.mode == kernel.MODE_RESIDUAL_ACCEL or batch.guard is not None or batch.obs_delay is not None:
