@@ -14,7 +14,7 @@ from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from quad_gym.train.config import TrainConfig  # noqa: E402
-from quad_gym.train.smooth_ppo import SmoothPPO, mean_actions, next_step_index  # noqa: E402
+from quad_gym.train.smooth_ppo import SmoothPPO, evaluate_with_mean, mean_actions, next_step_index  # noqa: E402
 
 pytestmark = pytest.mark.slow  # trains, runs Ray or spawns Pythons: the slow tier
 
@@ -76,6 +76,46 @@ def test_the_terms_are_the_mean_action_distances_of_their_definition():
     assert total.requires_grad  # it is a loss term, not a logged number
 
 
+def test_the_sampled_terms_are_the_same_distances_on_the_minibatch_head():
+    # smooth_samples = k: the terms of their definition on the minibatch's first k samples, mu the loss's own
+    # mean action; the successors' and the perturbed means from one forward pass change no value
+    model = SmoothPPO("MlpPolicy", _pendulum(), smooth_temporal=2.0, smooth_spatial=0.5, smooth_sigma=0.1,
+                      mean_action_penalty=0.25, smooth_samples=10, **PPO_KW)
+    model.learn(64)
+    buf = model.rollout_buffer
+    obs_all = buf.to_torch(buf.observations)
+    successor = next_step_index(buf.episode_starts)
+    idx = np.concatenate([[63, 127], np.arange(0, 128, 3)])  # the head holds two samples without a successor
+    obs, actions = obs_all[idx], buf.to_torch(buf.actions[idx])
+    values, log_prob, entropy, mu = evaluate_with_mean(model.policy, obs, actions)
+    ref = model.policy.evaluate_actions(obs, actions)
+    for got, want in zip((values, log_prob, entropy), ref):
+        assert th.equal(got, want)  # the same forward pass as SB3's
+    assert th.equal(mu, mean_actions(model.policy, obs))
+    logs = {"temporal": [], "spatial": [], "magnitude": []}
+    th.manual_seed(5)
+    total = model._smoothness_sampled(obs, mu, idx, successor, logs)
+    logs_full = {"temporal": [], "spatial": [], "magnitude": []}
+    th.manual_seed(5)
+    full = model._smoothness(obs[:10], idx[:10], successor, logs_full)  # the original form on the head
+    for k in logs:
+        assert logs[k] == [pytest.approx(logs_full[k][0], rel=1e-6)], k
+    assert total.item() == pytest.approx(full.item(), rel=1e-6)
+    assert (successor[idx[:10]] == -1).sum() == 2  # the temporal term skipped them, as the original does
+
+
+def test_the_sampled_form_with_every_sample_takes_the_original_step():
+    # smooth_samples = batch_size: the same loss, one shared forward; the update equal up to float rounding
+    kw = dict(smooth_temporal=2.0, smooth_spatial=0.5, mean_action_penalty=0.25, **PPO_KW)
+    th.manual_seed(0)
+    a = SmoothPPO("MlpPolicy", _pendulum(), **kw).learn(128)
+    b = SmoothPPO("MlpPolicy", _pendulum(), smooth_samples=PPO_KW["batch_size"], **kw).learn(128)
+    pa, pb = _params(a), _params(b)
+    assert any(not th.equal(pa[k], pb[k]) for k in pa)  # not the same computation: rounding differs ...
+    for k in pa:
+        th.testing.assert_close(pa[k], pb[k], rtol=1e-4, atol=1e-5)  # ... by rounding only
+
+
 def _rollout_distances(model, steps=400):
     """Mean |mu(s_t) - mu(s_t+1)| and |mu(s) - mu(s + 0.1 N)| along a deterministic rollout."""
     env = gym.make("Pendulum-v1", max_episode_steps=steps)
@@ -132,8 +172,14 @@ def test_config_validates_the_terms():
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="smooth_sigma"):
             TrainConfig(smooth_sigma=bad)
+    for bad, why in ((0, ">= 1"), (2.5, ">= 1"), (True, ">= 1"), (4097, "batch_size = 4096")):
+        with pytest.raises(ValueError, match=f"smooth_samples.*{why}"):
+            TrainConfig(smooth_temporal=1.0, smooth_samples=bad, num_envs=256, batch_size=4096)
+    with pytest.raises(ValueError, match="smooth_samples: needs a smoothness term"):
+        TrainConfig(smooth_samples=512)
+    assert TrainConfig(smooth_spatial=1.0, smooth_samples=512).smooth_samples == 512
     c = TrainConfig()
-    assert (c.smooth_temporal, c.smooth_spatial, c.mean_action_penalty) == (0.0, 0.0, 0.0)  # off by default
+    assert (c.smooth_temporal, c.smooth_spatial, c.mean_action_penalty, c.smooth_samples) == (0.0, 0.0, 0.0, None)
 
 
 def test_a_smoothed_run_trains_saves_as_ppo_and_resumes(tmp_path):

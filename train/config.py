@@ -187,6 +187,11 @@ class TrainConfig:
                                "(CAPS; 0: off)")
     smooth_sigma: float = _f(0.05, "reward", "the spatial term's observation noise sigma",
                              "normalised obs units")
+    # PPO only, train.smooth_ppo: the terms on this many samples of each minibatch, the loss's own mean action
+    # reused (faster); None: every sample, the original computation (recipes trained with it reproduce bit for bit)
+    smooth_samples: int | None = _f(None, "reward", "the smoothness terms on this many samples of each minibatch, "
+                                    "sharing the loss's mean action (faster; None: all, the original form)",
+                                    "samples")
     # PPO only, train.smooth_ppo: add lambda_M E|mu(s)| (a residual's mu = 0 is the reference controller)
     mean_action_penalty: float = _f(0.0, "reward", "PPO loss term lambda_M E|mu(s)|, the mean action's norm "
                                     "(0: off)")
@@ -323,6 +328,12 @@ class TrainConfig:
         for name in ("smooth_temporal", "smooth_spatial", "mean_action_penalty"):
             if getattr(self, name) > 0 and self.algo != "ppo":
                 bad(name, f"is a PPO loss term (train.smooth_ppo); algo is {self.algo!r}")
+        if self.smooth_samples is not None:
+            if not _is_int(self.smooth_samples) or self.smooth_samples < 1:
+                bad("smooth_samples", "must be an integer >= 1 or None")
+            if self.smooth_temporal == self.smooth_spatial == self.mean_action_penalty == 0:
+                bad("smooth_samples", "needs a smoothness term (smooth_temporal, smooth_spatial or "
+                                      "mean_action_penalty > 0)")
         if self.residual_penalty > 0 and not self.residual:
             bad("residual_penalty", "needs residual=True (it penalises the residual action)")
         if not isinstance(self.task_options, dict) or not all(isinstance(v, dict) for v in self.task_options.values()):
@@ -354,6 +365,8 @@ class TrainConfig:
         r = self.resolved_values()
         if r["batch_size"] > r["num_envs"] * self.n_steps and self.algo == "ppo":
             bad("batch_size", f"must be <= num_envs * n_steps = {r['num_envs'] * self.n_steps} for PPO")
+        if self.smooth_samples is not None and self.smooth_samples > r["batch_size"]:
+            bad("smooth_samples", f"must be <= the minibatch, batch_size = {r['batch_size']}")
         if self.seed + self.total_timesteps + r["num_envs"] >= VALIDATION_SEED_BASE:
             bad("seed", f"seed + total_timesteps + num_envs must stay below {VALIDATION_SEED_BASE} "
                         "(training seeds are disjoint from validation/test seeds)")

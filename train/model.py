@@ -62,7 +62,8 @@ def make_model(config: TrainConfig, env, tensorboard_log: str | None = None):
         if config.smooth_temporal > 0 or config.smooth_spatial > 0 or config.mean_action_penalty > 0:
             from .smooth_ppo import SmoothPPO as PPO  # noqa: N814 - PPO plus the CAPS loss terms
             smooth = dict(smooth_temporal=config.smooth_temporal, smooth_spatial=config.smooth_spatial,
-                          smooth_sigma=config.smooth_sigma, mean_action_penalty=config.mean_action_penalty)
+                          smooth_sigma=config.smooth_sigma, mean_action_penalty=config.mean_action_penalty,
+                          smooth_samples=config.smooth_samples)
         model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=r["batch_size"], n_epochs=config.n_epochs,
                     gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
                     vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,

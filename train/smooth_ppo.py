@@ -29,6 +29,15 @@ bias the advantage does not pay for is driven out rather than merely shrunk.
 clipping as stable-baselines3's ``PPO.train``: with every weight 0 it is that update bit for
 bit, ``tests/test_smooth_ppo.py``) with the terms added. ``make_model`` uses this class
 only when a weight is > 0, so runs without smoothing train with SB3's PPO itself.
+
+``smooth_samples`` (``TrainConfig.smooth_samples``) is the faster form of the same terms:
+they are taken on the first ``smooth_samples`` samples of each minibatch (a uniform subset:
+the minibatch is a random permutation's slice, so no extra draw), ``mu(s_t)`` is the mean
+the PPO loss already computed, and ``mu(s_t+1)`` and ``mu(s~_t)`` come from one forward
+pass. The estimate of each expectation stays unbiased; of a smoothed update's five policy
+forwards per sample, the full-size ones drop to the two PPO itself needs (``python -m
+quad_gym.train.ppo_throughput --smooth 3 --smooth-samples 1024``). ``None`` keeps the
+original computation, so recipes trained with it give their weights bit for bit.
 """
 
 from __future__ import annotations
@@ -39,7 +48,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
-__all__ = ["SmoothPPO", "mean_actions", "next_step_index"]
+__all__ = ["SmoothPPO", "evaluate_with_mean", "mean_actions", "next_step_index"]
 
 
 def mean_actions(policy, obs: th.Tensor) -> th.Tensor:
@@ -62,11 +71,13 @@ class SmoothPPO(PPO):
     """stable-baselines3 PPO plus the CAPS terms (module docstring); weights per action unit."""
 
     def __init__(self, *args, smooth_temporal: float = 0.0, smooth_spatial: float = 0.0,
-                 smooth_sigma: float = 0.05, mean_action_penalty: float = 0.0, **kwargs):
+                 smooth_sigma: float = 0.05, mean_action_penalty: float = 0.0,
+                 smooth_samples: int | None = None, **kwargs):
         self.smooth_temporal = float(smooth_temporal)
         self.smooth_spatial = float(smooth_spatial)
         self.smooth_sigma = float(smooth_sigma)
         self.mean_action_penalty = float(mean_action_penalty)
+        self.smooth_samples = None if smooth_samples is None else int(smooth_samples)
         super().__init__(*args, **kwargs)
 
     def train(self) -> None:
@@ -82,7 +93,10 @@ class SmoothPPO(PPO):
         for epoch in range(self.n_epochs):
             approx_kl_divs = []
             for idx, data in _minibatches_with_indices(buf, self.batch_size):
-                values, log_prob, entropy = self.policy.evaluate_actions(data.observations, data.actions)
+                if self.smooth_samples is None:
+                    values, log_prob, entropy = self.policy.evaluate_actions(data.observations, data.actions)
+                else:
+                    values, log_prob, entropy, mu = evaluate_with_mean(self.policy, data.observations, data.actions)
                 values = values.flatten()
                 advantages = data.advantages
                 if self.normalize_advantage and len(advantages) > 1:
@@ -95,7 +109,10 @@ class SmoothPPO(PPO):
                 value_loss = F.mse_loss(data.returns, values_pred)
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
-                loss = loss + self._smoothness(data.observations, idx, successor, logs)
+                if self.smooth_samples is None:
+                    loss = loss + self._smoothness(data.observations, idx, successor, logs)
+                else:
+                    loss = loss + self._smoothness_sampled(data.observations, mu, idx, successor, logs)
 
                 logs["pg"].append(policy_loss.item())
                 logs["clip"].append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
@@ -161,6 +178,50 @@ class SmoothPPO(PPO):
             total = total + self.mean_action_penalty * d
             logs["magnitude"].append(d.item())
         return total
+
+
+    def _smoothness_sampled(self, obs: th.Tensor, mu: th.Tensor, idx: np.ndarray, successor: np.ndarray,
+                            logs: dict):
+        """The terms of :meth:`_smoothness` on the minibatch's first ``smooth_samples`` samples, ``mu``
+        the loss's own mean action, the successors' and the perturbed means from one forward pass."""
+        k = min(self.smooth_samples, len(idx))
+        obs, mu, idx = obs[:k], mu[:k], idx[:k]
+        total, parts = 0.0, []
+        if self.smooth_temporal > 0:
+            nxt = successor[idx]
+            keep = nxt >= 0
+            if keep.any():
+                parts.append(self.rollout_buffer.to_torch(self.rollout_buffer.observations[nxt[keep]]))
+        if self.smooth_spatial > 0:
+            parts.append(obs + self.smooth_sigma * th.randn_like(obs))
+        other = mean_actions(self.policy, th.cat(parts)) if parts else None
+        if self.smooth_temporal > 0 and keep.any():
+            d = th.linalg.vector_norm(mu[th.as_tensor(keep)] - other[:int(keep.sum())], dim=-1).mean()
+            total = total + self.smooth_temporal * d
+            logs["temporal"].append(d.item())
+        if self.smooth_spatial > 0:
+            d = th.linalg.vector_norm(mu - other[-k:], dim=-1).mean()
+            total = total + self.smooth_spatial * d
+            logs["spatial"].append(d.item())
+        if self.mean_action_penalty > 0:
+            d = th.linalg.vector_norm(mu, dim=-1).mean()
+            total = total + self.mean_action_penalty * d
+            logs["magnitude"].append(d.item())
+        return total
+
+
+def evaluate_with_mean(policy, obs: th.Tensor, actions: th.Tensor):
+    """``policy.evaluate_actions(obs, actions)`` (stable-baselines3's ``ActorCriticPolicy``: values,
+    log-probabilities, entropy) plus the Gaussian's mean, from the same forward pass."""
+    features = policy.extract_features(obs)
+    if policy.share_features_extractor:
+        latent_pi, latent_vf = policy.mlp_extractor(features)
+    else:
+        latent_pi = policy.mlp_extractor.forward_actor(features[0])
+        latent_vf = policy.mlp_extractor.forward_critic(features[1])
+    distribution = policy._get_action_dist_from_latent(latent_pi)
+    return (policy.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy(),
+            distribution.distribution.mean)
 
 
 def _minibatches_with_indices(buf, batch_size: int):
