@@ -39,6 +39,7 @@ from quad_gym import metrics as M
 from quad_gym import plugins
 from quad_gym.envs import kernel as K
 from quad_gym.envs import layout as L
+from quad_gym.envs.action_map import actions_to_omegas
 from quad_gym.vehicle import P_OMEGA_MAX, P_OMEGA_MIN, Vehicle
 from quad_gym.envs.batch import EnvConfig
 
@@ -452,8 +453,8 @@ def _action_to_omega(venv, a, out):
         out[:] = batch.accel_residual_command(a, peek=True)
     else:  # wrench and rates: the env's own map ("rates" reads the measured body rates of this step's observation)
         rates = batch.obs[:, L.OBS_RATES].astype(np.float64) * L.OBS_RATE_SCALE
-        for n in range(a.shape[0]):
-            K.action_to_omega(a[n], batch.mode, batch.base_cmd[n], batch.limits, nominal[n], rates[n], out[n])
+        actions_to_omegas(np.ascontiguousarray(a, dtype=np.float64), batch.mode, batch.base_cmd, batch.limits,
+                          nominal, rates, out)
 
 
 # ---------------------------------------------------------------------------------------

@@ -19,7 +19,8 @@ Prints a table and writes ``benchmarks/results/estimator.json``:
 3. **Speed**: env-steps/s of the vector env at N = 4096 with IMU + EKF + latency (mocap,
    16 + 4 ms), beside the same env without the EKF and with its IMU sampling at each 500 Hz
    substep (``imu={"preset": "bmi088", "rate": 500}``), hover actions, per CPU-second (best of
-   three). Target >= 0.6M/s. On a shared machine the number is a lower bound (other jobs
+   three), and the EKF env per wall-clock second on one thread and with ``threads=2`` (the kernels
+   over two env ranges side by side, :mod:`quad_gym.envs.env_threads`). Target >= 0.6M/s. On a shared machine the number is a lower bound (other jobs
    share the caches and the cores' other hyperthreads): the load is printed beside it.
 
 Episode seeds: ``SEED_BASE + e`` (fresh seeds, not the bench's evaluation seeds).
@@ -82,20 +83,21 @@ def crazyflie(episodes: int) -> dict:
     return {"env": env_json, "episodes": episodes, "rows": out}
 
 
-def hover_steps_per_s(n: int, steps: int, seed: int, **env_kwargs) -> float:
+def hover_steps_per_s(n: int, steps: int, seed: int, clock=time.process_time, **env_kwargs) -> float:
     """Env-steps per CPU-second of the vector env of ``n`` envs holding the hover action, best of
     three rounds of ``steps`` (as benchmarks/speed.py: the machine is shared); after one step that
-    compiles or loads the kernels. Also used by benchmarks/battery.py."""
+    compiles or loads the kernels. ``clock=time.perf_counter``: per wall-clock second (the
+    rows with ``threads``, whose CPU seconds add up across threads). Also used by benchmarks/battery.py."""
     venv = QuadAGDIVectorEnv(num_envs=n, **env_kwargs)
     venv.reset(seed=seed)
     actions = np.repeat(venv.batch.hover_action[None], n, axis=0).astype(np.float32)
     venv.step(actions)
     best = 0.0
     for _ in range(3):
-        t0 = time.process_time()
+        t0 = clock()
         for _ in range(steps):
             venv.step(actions)
-        best = max(best, n * steps / (time.process_time() - t0))
+        best = max(best, n * steps / (clock() - t0))
     return best
 
 
@@ -104,6 +106,10 @@ def speed(n: int, steps: int) -> dict:
     cases = (("no_ekf", env), ("ekf", {**env, "estimator": "ekf"}),
              ("ekf_imu_500", {**env, "estimator": "ekf", "imu": {"preset": "bmi088", "rate": 500}}))
     out = {name: hover_steps_per_s(n, steps, SEED_BASE, **kw) for name, kw in cases}
+    # the same EKF env on one and on two threads (quad_gym.envs.env_threads), per wall-clock second
+    for threads in (1, 2):
+        out[f"ekf_threads{threads}_wall"] = hover_steps_per_s(n, steps, SEED_BASE, time.perf_counter,
+                                                              threads=threads, **cases[1][1])
     out["load_average"] = os.getloadavg()[0]
     out["cpus"] = os.cpu_count()
     return {"num_envs": n, "steps": steps, "steps_per_s": out}
@@ -135,6 +141,8 @@ def main(argv=None) -> int:
     print(f"Speed, N = {n_speed}, mocap + 16/4 ms latency, per CPU-second: {s['no_ekf'] / 1e6:.3f}M steps/s without the EKF, "
           f"{s['ekf'] / 1e6:.3f}M with, {s['ekf_imu_500'] / 1e6:.3f}M with its IMU sampling at 500 Hz "
           f"(load average {s['load_average']:.1f} on {s['cpus']} CPUs)")
+    print(f"  per wall-clock second, with the EKF: {s['ekf_threads1_wall'] / 1e6:.3f}M on one thread, "
+          f"{s['ekf_threads2_wall'] / 1e6:.3f}M with threads=2")
     if not args.quick:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(res, indent=1, default=str) + "\n")

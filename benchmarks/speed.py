@@ -51,13 +51,16 @@ RESULTS_DIR = ROOT / "benchmarks" / "results"
 DEFAULT_SIZES = (1, 16, 256, 1024, 4096)
 BIG_N = 65536
 
-#: name -> (case key, kind, threshold, unit); kind "min": rate >= threshold,
-#: "max_us": microseconds per call <= threshold.
+#: name -> (case key, kind, threshold, unit); kind "min": rate >= threshold, "min_wall": the same on
+#: the wall clock alone, "max_us": microseconds per call <= threshold.
 TARGETS = {
     "batched env >= 1,000,000 env-steps/s at N=4096 (random actions)": ("vec_n4096", "min", 1_000_000, "env-steps/s"),
     "batched AGDI >= 1,000,000 calls/s at N=4096": ("ctrl_agdi_n4096", "min", 1_000_000, "calls/s"),
     "batched env, sensors + latency on, >= 800,000 env-steps/s at N=4096":
         ("vec_n4096_sensors_latency", "min", 800_000, "env-steps/s"),
+    # issue 29: 1.5M at N = 4096; on two threads the CPU seconds add up, so the wall clock judges it
+    "batched env, threads=2, >= 1,500,000 env-steps/s per wall-clock second at N=4096 (random actions)":
+        ("vec_n4096_threads2", "min_wall", 1_500_000, "env-steps/s"),
     "single env >= 50,000 steps/s through gym.make": ("single_default", "min", 50_000, "steps/s"),
     "one AGDI call <= 20 us (N=1)": ("ctrl_agdi_n1", "max_us", 20.0, "us/call"),
     "random-task draw <= 50 us per reset whatever the duration (1e6 s)": ("task_random_1e6s", "max_us", 50.0, "us/call"),
@@ -320,9 +323,11 @@ def judge(results):
         if r is None:
             out.append({"target": name, "case": key, "status": "not measured"})
             continue
-        if kind == "min":
+        if kind in ("min", "min_wall"):
             vc, vw = r["best_cpu"], r["best_wall"]
             met_c, met_w = vc >= thr, vw >= thr
+            if kind == "min_wall":  # the CPU rate is reported, not judged
+                met_c = met_w
             margin_c, margin_w = vc / thr, vw / thr
         else:
             vc, vw = r["us_per_call_best_cpu"], r["us_per_call_best_wall"]
@@ -433,6 +438,7 @@ def main(argv=None):
     for n in sizes:
         cases.append(vector_env_case(f"vec_n{n}", f"make_vec N={n}, defaults", n))
     if 4096 in sizes:
+        cases.append(vector_env_case("vec_n4096_threads2", "make_vec N=4096, defaults, threads=2", 4096, threads=2))
         cases.append(vector_env_case("vec_n4096_nowind", "make_vec N=4096, wind=None", 4096, wind=None))
         cases.append(vector_env_case("vec_n4096_hover", "make_vec N=4096, defaults, near-hover actions", 4096, "hover"))
         # Gymnasium's other autoreset modes, side by side with vec_n4096 (SameStep).

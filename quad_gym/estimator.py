@@ -64,6 +64,7 @@ from numba import njit
 
 from .dynamics import euler_to_quat
 from .ekf_covariance import _BLOCK, M_P0_AT, _block_fuse, _block_propagate, _linearise, _rot
+from .envs.env_threads import EnvThreads
 from .envs.kernel import write_measurement
 from .envs.layout import (
     INFO_MEASURED_AT, INFO_MEASURED_SIZE, LATENCY_ACT_STEPS, LATENCY_ACT_SUBSTEPS, LATENCY_MEAS_STEPS,
@@ -186,6 +187,11 @@ class Estimator:
         #: The key of this estimator's step kernel in ``ESTIMATOR_STEPS`` (an IMU at its own rate or not).
         self.case = batch.imu_samples.shape[1] > 0
         self._step = ESTIMATOR_STEPS[self.case]
+        self._threads = None
+
+    def use_threads(self, threads: int) -> None:
+        """Run :meth:`update` over env ranges on ``threads`` threads (quad_gym.envs.env_threads)."""
+        self._threads = EnvThreads(self.batch.n, threads, self._args, shared=(1,))
 
     def reset(self, indices: np.ndarray) -> None:
         """Start the filters of envs ``indices`` (after the batch started their episodes)."""
@@ -193,7 +199,10 @@ class Estimator:
 
     def update(self) -> None:
         """One control step of every env's IMU and filter (after the batch's step kernel)."""
-        self._step(*self._args)
+        if self._threads is None or not self._threads.parallel:
+            self._step(*self._args)
+        else:
+            self._threads.run(self._step)
 
     def add_info(self, info: dict, i: int | None = None, masks=None) -> dict:
         """Add ``"estimate"`` and ``"sensed"`` to an info dict of env ``i`` (None: the whole batch)."""
@@ -414,7 +423,7 @@ def _make_estimator_step(sampled):
     samples in ``imu_states``) or with per-period outputs; a compile-time constant, so that an env
     compiles only the IMU it has (the sampling one costs the step about 6 s more to compile)."""
 
-    @njit(cache=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
+    @njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
     def estimator_step(arrays, settings, state, params, noise_keys, steps, latency, command_ring, info, obs):
         """After a control step of the batch: every env's IMU output, then its filter propagated
         to its horizon and corrected with the measurement the sensors delivered, then the

@@ -211,3 +211,23 @@ def test_a_policy_and_a_controller_record_the_plants_their_seeds_drew():
     ctrl = rollout("pid", num_envs=2, seed=[3, 4], **kw)
     np.testing.assert_array_equal(flown.params_true, ctrl.params_true)
     assert not np.array_equal(flown.params_true[0], flown.params_true[1])
+
+
+@pytest.mark.parametrize("mode", ["rotors", "wrench", "rates", "residual"])
+def test_the_batched_action_map_is_the_per_env_map_row_by_row(mode):
+    # quad_gym.envs.action_map.actions_to_omegas: what the runners call once per step for a policy's
+    # recorded rotor commands; every row must be action_to_omega's, bit for bit
+    from quad_gym.envs.action_map import action_to_omega, actions_to_omegas
+    from quad_gym.envs.vector_env import QuadAGDIVectorEnv
+
+    env = QuadAGDIVectorEnv(num_envs=37, randomize="uniform15", action_mode=mode)
+    env.reset(seed=4)
+    b = env.batch
+    rng = np.random.default_rng(0)
+    a, rates = rng.uniform(-1, 1, (37, 4)), rng.normal(0.0, 2.0, (37, 3))
+    one, batched = np.zeros((37, 4)), np.zeros((37, 4))
+    for n in range(37):
+        action_to_omega(a[n], b.mode, b.base_cmd[n], b.limits, b.nominal[n], rates[n], one[n])
+    actions_to_omegas(a, b.mode, b.base_cmd, b.limits, b.nominal, rates, batched)
+    assert np.array_equal(one, batched)
+    assert len(np.unique(batched)) > 37  # rows differ: per-env plants, actions and rates were used

@@ -2,7 +2,8 @@
 
 The step kernel (:mod:`quad_gym.envs.kernel`) applies :func:`action_to_omega` to the clipped, smoothed
 action (the modes: :class:`quad_gym.envs.QuadAGDIEnv`'s docstring, "Action Space");
-:func:`omega_to_rotor_action` inverts the ``rotors`` map for controllers that act through the env.
+:func:`omega_to_rotor_action` inverts the ``rotors`` map for controllers that act through the env;
+:func:`actions_to_omegas` is the map over a batch, for runners that call it from Python.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from ..vehicle import P_ARM, P_B, P_JX, P_JY, P_JZ, P_K, P_OMEGA_MAX, P_OMEGA_MI
 from .layout import CFG_RATE_GAIN_AT, CFG_RATE_LIMIT_AT, CFG_RESIDUAL_SCALE
 
 __all__ = ["ACTION_MODES", "MODE_ROTORS", "MODE_WRENCH", "MODE_RESIDUAL", "MODE_RESIDUAL_ACCEL", "MODE_RATES",
-           "action_to_omega", "omega_to_rotor_action"]
+           "action_to_omega", "actions_to_omegas", "omega_to_rotor_action"]
 
 MODE_ROTORS, MODE_WRENCH, MODE_RESIDUAL, MODE_RESIDUAL_ACCEL, MODE_RATES = 0, 1, 2, 3, 4
 ACTION_MODES = ("rotors", "wrench", "residual", "residual_accel", "rates")
@@ -62,6 +63,15 @@ def action_to_omega(a, mode, base, cfg, nominal, rates, out):
     else:  # MODE_RESIDUAL_ACCEL: the action went into the reference; the controller's command flies
         for i in range(4):
             out[i] = base[i]
+
+
+@njit(cache=True)
+def actions_to_omegas(a, mode, base, cfg, nominal, rates, out):
+    """:func:`action_to_omega` for every row of ``a`` (N, 4) into ``out`` (N, 4); ``base``, ``nominal``
+    and ``rates`` per row. One call per step: a Python loop over the rows paid a compiled call's
+    dispatch per env (half of a wrench policy's validation step)."""
+    for n in range(a.shape[0]):
+        action_to_omega(a[n], mode, base[n], cfg, nominal[n], rates[n], out[n])
 
 
 @njit(cache=True)

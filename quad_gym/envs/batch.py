@@ -16,6 +16,7 @@ from .. import _parallel_compile
 from ..battery import BATTERY_STATE_SIZE, start_batteries
 from ..estimator import Estimator
 from .delay_prediction import delay_seconds, predict_observation
+from .env_threads import EnvThreads
 from ..sensors import IMU_SAMPLE_SIZE, SENSOR_STATE_SIZE
 from ..vehicle import NUM_FIELDS, NUM_PARAMS, Vehicle
 from . import kernel
@@ -46,7 +47,7 @@ class QuadBatch:
     ``batch.limits``, ...). They are allocated once: write into them, never rebind.
     """
 
-    def __init__(self, config: EnvConfig, num_envs: int):
+    def __init__(self, config: EnvConfig, num_envs: int, threads: int = 1):
         self.config = config
         self.n = n = int(num_envs)
         self.mode = kernel.ACTION_MODES.index(config.action_mode)
@@ -109,6 +110,10 @@ class QuadBatch:
         if config.estimator != "none":
             self.estimator = Estimator(self, config.imu, config.sensors, ring + 1 if delayed else 2,
                                        config.rate_process_noise, config.estimator_output_tau)
+        # threads > 1 (quad_gym.envs.env_threads): the step kernel and the estimator over env ranges side by side
+        self._threads = EnvThreads(n, threads, self._args, shared=(2,))
+        if self.estimator is not None:
+            self.estimator.use_threads(threads)
         # obs_predict_delay (quad_gym.envs.delay_prediction): each env's latency in s, set at its reset.
         self.obs_delay = np.zeros(n) if config.predicts_delay else None
         self._base_action = np.zeros((n, 4))
@@ -393,7 +398,14 @@ class QuadBatch:
                 actions = self._apply_guard(actions, smoothed)
             if self.mode == kernel.MODE_RESIDUAL_ACCEL:
                 self.base_cmd[:] = self.accel_residual_command(smoothed)
-        bad = kernel.STEP_KERNELS[self.kernel_case](episodes, outputs, settings, actions)
+        step = kernel.STEP_KERNELS[self.kernel_case]
+        if not self._threads.parallel:
+            bad = step(episodes, outputs, settings, actions)
+        else:  # the kernel's own check, before any range steps: a non-finite action changes nothing
+            finite = np.isfinite(actions).all(axis=1)
+            bad = -1 if finite.all() else int(np.flatnonzero(~finite)[0])
+            if bad < 0:
+                self._threads.run(step, (actions,))
         if bad < 0 and self.estimator is not None:
             self.estimator.update()
         if bad < 0 and self.obs_delay is not None:

@@ -266,7 +266,7 @@ def _make_step_kernel(delayed, sensing, options):
     the other cases and compiles only what this one runs (the default env: no measurement model,
     the plain block physics); the arithmetic of the branches kept is unchanged."""
 
-    @njit(cache=True)
+    @njit(cache=True, nogil=True)
     def step_kernel(episodes, outputs, settings, actions):
         """Advance every env one control period (records: :class:`Episodes`, :class:`Outputs`,
         :class:`Settings`). Returns -1, or the index of the first env whose action is not

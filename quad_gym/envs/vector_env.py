@@ -39,6 +39,10 @@ returns it; it takes the same keyword arguments as ``QuadAGDI-v0``.
   ``quad_gym.vehicle.PARAM_NAMES``. ``info_format="numeric"``: numbers only, the same keys
   at every call (``params_true`` every env's current plant, all masks True), as the single
   env in that format gives through Gymnasium's vector envs (:mod:`quad_gym.envs.info`).
+* ``threads`` (default 1): the step kernel and the estimator run over that many env ranges
+  side by side (:mod:`quad_gym.envs.env_threads`; ranges of at least 256 envs), each env's
+  arithmetic unchanged, so the episodes are the same bit for bit at any count (tested).
+  Worth it where N is large and cores are free (``python benchmarks/speed.py``).
 * A non-finite action raises ``ValueError`` naming the env index, before any env moves.
 """
 
@@ -54,6 +58,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import layout as L
 from .batch import SEED_LIMIT, EnvConfig, QuadBatch, ResetError
+from .env_threads import check_threads
 from .info import info_views
 from .spec_json import JsonSpec
 from ..vehicle import NUM_FIELDS
@@ -180,7 +185,7 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
 
     def __init__(self, num_envs: int = 1, render_mode: str | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 max_episode_steps: int | None = None, **kwargs):
+                 max_episode_steps: int | None = None, threads: int = 1, **kwargs):
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
@@ -190,7 +195,8 @@ class QuadAGDIVectorEnv(JsonSpec, VectorEnv):
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self.max_episode_steps = _max_episode_steps(max_episode_steps)
         self.config = EnvConfig.from_kwargs(**kwargs)
-        self._batch = QuadBatch(self.config, self.num_envs)
+        self.threads = check_threads(threads)
+        self._batch = QuadBatch(self.config, self.num_envs, self.threads)
         self.single_action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
         self.single_observation_space = spaces.Box(-L.OBS_LIMIT, L.OBS_LIMIT, (self._batch.obs_size,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
