@@ -19,8 +19,8 @@ Structure, one control step (equation numbers of the paper)
    negative thrust in hover): ``T = m (a_cmd,z + g) / (c(theta) c(phi))`` with the
    measured angles (``c(theta)c(phi)`` floored at 0.5), clamped to
    ``[thrust_min_ratio m g, thrust_max_ratio 4 b omega_max^2]`` so the mixer keeps
-   roll/pitch margin. Two deviations, off (0) in ``agdi``, ``agdi_paper`` and ``gdi``, on in
-   ``agdi_integral``: an online mass estimate ``m_hat = m (1 + rho)``,
+   roll/pitch margin. Two deviations, on in ``agdi``, off (0) in ``agdi_nominal``, ``agdi_paper``
+   and ``gdi``: an online mass estimate ``m_hat = m (1 + rho)``,
    ``rho' = -(ki_z / g)(z - z_ref)``, ``|rho| <= mass_est_max``, frozen after a thrust-limit
    or mixer saturation, replaces m here and in step 3; beyond 60 deg tilt the thrust is
    scaled by ``1 - w (1 - 2 c(theta)c(phi))`` (``w = tilt_thrust_taper``), so that it no
@@ -107,9 +107,9 @@ from .mixer import command_wrench
 __all__ = [
     "AGDI",
     "AGDIPaper",
-    "AGDIIntegral",
+    "AGDINominal",
     "GDI",
-    "integral_gains",
+    "MODEL_ERROR_OFF",
     "paper_gains",
     "sampled_stiffness_limit",
     "nu_floor_for_stability",
@@ -175,16 +175,17 @@ class AGDIGains(Gains):
     # Online mass estimate in the thrust law (not in the paper; docs/agdi.md "The mass estimate"):
     # m_hat = m (1 + rho), rho' = -(ki_z / g) (z - z_ref), |rho| <= mass_est_max, frozen while the
     # thrust or the mixer saturated at the previous step. ki_z = 0: rho stays 0, the law as printed.
-    ki_z: float = 0.0  # 1/s^3, the altitude integral's gain at hover
+    # 20: set by design (docs/agdi.md "The mass estimate": the integral's pole near ki_z / c6 = 0.5 1/s).
+    ki_z: float = 20.0  # 1/s^3, the altitude integral's gain at hover
     mass_est_max: float = 0.5  # bound of |m_hat / m - 1| (anti-windup), < 1
     # Beyond 60 deg tilt (c(theta)c(phi) < 0.5) the thrust is scaled by 1 - w + 2 w c(theta)c(phi):
     # w = 1 projects it onto the body axis as SE(3) does (no thrust towards the ground when
     # inverted); w = 0 keeps the printed law with its 0.5 floor (full thrust when inverted).
-    tilt_thrust_taper: float = 0.0
+    tilt_thrust_taper: float = 1.0
     # Yaw deferral (docs/agdi.md "The yaw deferral"): beyond this roll/pitch error (deg) the yaw
     # weight kappa3 falls linearly to 0 at twice it, so a large yaw error does not take the
     # torque that brakes a flip recovery; 0 = eq (31) as printed.
-    yaw_defer_deg: float = 0.0
+    yaw_defer_deg: float = 15.0
 
     _tuned_file = "agdi.json"
     _nonneg = ("gamma", "pdot_weight", "pdot_tau", "eta", "g2", "chat0", "kappa3", "nu_min", "ki_z", "tilt_thrust_taper",
@@ -749,8 +750,8 @@ class AGDI(Controller):
     # "feedback gain" caused all of the old 3/64 divergences; PID's and SE(3)'s filters were
     # not perturbed). nu_min is the nu law's floor, a gain like gamma.
     feedback_gains = ("c1", "c2", "c3", "c4", "c5", "c6", "kappa1", "kappa2", "kappa3", "a1", "a2",
-                      "gamma", "nu_min", "q_rp", "q_yaw", "eps", "eta", "g1", "g2")
-    filter_constants = ("filt_wn", "filt_zeta", "chat_max")
+                      "gamma", "nu_min", "q_rp", "q_yaw", "eps", "eta", "g1", "g2", "ki_z")
+    filter_constants = ("filt_wn", "filt_zeta", "chat_max", "mass_est_max")
     Gains = AGDIGains
     _sliding = True
 
@@ -859,37 +860,33 @@ class AGDIPaper(AGDI):
 
     name = "agdi_paper"
     detail = "AGDI with eq (40) as printed (no nu floor), first tuning"
+    feedback_gains = AGDI.feedback_gains[:-1]  # without ki_z (0 here): the gain-error draws of the law as printed
+    filter_constants = AGDI.filter_constants[:-1]
 
     @classmethod
     def default_gains(cls) -> AGDIGains:
         return paper_gains()
 
 
-def integral_gains() -> AGDIGains:
-    """The gains of :class:`AGDIIntegral`: ``AGDIGains()`` with the ``"agdi_integral"`` entry of
-    ``baselines/tuned/agdi.json`` (``ki_z``, ``mass_est_max``, ``tilt_thrust_taper``, ``yaw_defer_deg``)."""
-    path = TUNED_DIR / AGDIGains._tuned_file
-    entry = json.loads(path.read_text()).get("agdi_integral")
-    if not isinstance(entry, dict):  # a tuner rerun rewrites the file without it
-        raise ValueError(f"{path}: no \"agdi_integral\" entry (ki_z, mass_est_max, tilt_thrust_taper) for AGDIIntegral")
-    return AGDIGains().replace(**{k: float(v) for k, v in entry.items()})
+#: The model-error deviations switched off (docs/agdi.md, "Model error"): the law without them.
+MODEL_ERROR_OFF = {"ki_z": 0.0, "tilt_thrust_taper": 0.0, "yaw_defer_deg": 0.0}
 
 
-class AGDIIntegral(AGDI):
-    """:class:`AGDI` with its three model-error deviations on (:func:`integral_gains`): the online
-    mass estimate in the thrust law (``ki_z > 0``), the thrust taper beyond 60 deg tilt
-    (``tilt_thrust_taper = 1``) and the yaw deferral beyond a 15 deg tilt error
-    (``yaw_defer_deg``); flown beside ``agdi`` until they become its default (docs/agdi.md,
-    "Model error")."""
+class AGDINominal(AGDI):
+    """:class:`AGDI` trusting its nominal model: its gains with the three model-error deviations
+    off (:data:`MODEL_ERROR_OFF`: no mass estimate, no thrust taper beyond 60 deg, no yaw
+    deferral). The registered ``agdi`` until 2026-12-25, when the deviations became its default;
+    the base the shipped residual set was trained on, and the ablation of the deviations."""
 
-    name = "agdi_integral"
-    detail = "AGDI with an online mass estimate, the tilt thrust taper and the yaw deferral (docs/agdi.md)"
-    feedback_gains = AGDI.feedback_gains + ("ki_z",)
-    filter_constants = AGDI.filter_constants + ("mass_est_max",)
+    name = "agdi_nominal"
+    detail = "AGDI without its model-error terms (no mass estimate, tilt taper or yaw deferral)"
+    # the gain lists of the law without the terms: its gain-error draws are agdi's before the change
+    feedback_gains = AGDI.feedback_gains[:-1]
+    filter_constants = AGDI.filter_constants[:-1]
 
     @classmethod
     def default_gains(cls) -> AGDIGains:
-        return integral_gains()
+        return AGDIGains().replace(**MODEL_ERROR_OFF)
 
 
 class GDI(AGDI):
@@ -900,6 +897,8 @@ class GDI(AGDI):
 
     name = "gdi"
     detail = "generalized dynamic inversion (AGDI without adaptation)"
+    feedback_gains = AGDI.feedback_gains[:-1]  # as agdi_paper's
+    filter_constants = AGDI.filter_constants[:-1]
     _sliding = False
 
     @classmethod

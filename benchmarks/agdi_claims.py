@@ -50,7 +50,7 @@ from quad_gym.stats import bootstrap_ci  # noqa: E402
 from quad_gym.envs import layout as L  # noqa: E402
 from quad_gym.vehicle import X4_FLYER  # noqa: E402
 
-CONTROLLERS = ("agdi", "agdi_paper", "gdi", "pid", "se3", "agdi_integral")
+CONTROLLERS = ("agdi", "agdi_paper", "gdi", "pid", "se3", "agdi_nominal")
 HIGH = {"position": (0.0, 0.0, 10.0)}
 STARTS = {
     "roll 60 deg": dict(euler0=(math.radians(60), 0.0, 0.0)),

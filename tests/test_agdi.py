@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from quad_gym.baselines.agdi import (
+    MODEL_ERROR_OFF,
     AGDI,
     D,
     FLAG_TILT,
@@ -22,7 +23,6 @@ from quad_gym.baselines.agdi import (
     NU_UNIT_GAINS,
     gains_for_vehicle,
     inertia_scale,
-    integral_gains,
     nu_floor_for_stability,
     paper_gains,
     sampled_stiffness_limit,
@@ -117,7 +117,7 @@ def test_F_G_match_euler_kinematics():
 def test_kernel_matches_numpy_reference():
     """The kernel's particular torque A* B (and chi, chi') equals the numpy version."""
     rng = np.random.default_rng(4)
-    c = AGDI(num_envs=3, gains=AGDIGains(kappa1=0.7, kappa2=1.3, kappa3=0.4))
+    c = AGDI(num_envs=3, gains=AGDIGains(kappa1=0.7, kappa2=1.3, kappa3=0.4, **MODEL_ERROR_OFF))  # the printed law
     meas = rng.normal(size=(3, 12)) * 0.2
     ref = rng.normal(size=(3, 12)) * 0.2
     for _ in range(3):
@@ -135,7 +135,7 @@ def test_null_term_in_null_space_exact_projector():
     """With the exact projector, A (P zeta) = 0: the null control (eq 52, pre-multiplied
     by P) does not disturb the attitude constraint A tau = B."""
     rng = np.random.default_rng(8)
-    c = AGDI(num_envs=4, projector="exact", gains=AGDIGains(kappa1=0.7, kappa2=1.3, kappa3=0.4))
+    c = AGDI(num_envs=4, projector="exact", gains=AGDIGains(kappa1=0.7, kappa2=1.3, kappa3=0.4, **MODEL_ERROR_OFF))
     meas = rng.normal(size=(4, 12)) * 0.3
     ref = rng.normal(size=(4, 12)) * 0.3
     for _ in range(3):
@@ -626,13 +626,15 @@ def test_model_error_terms_at_zero_fly_todays_law_bit_for_bit():
     from quad_gym.baselines.probes import probe
 
     h = hashlib.sha256()
-    for name in ("agdi", "agdi_paper", "gdi"):
+    for name in ("agdi_nominal", "agdi_paper", "gdi"):  # agdi_nominal: agdi before the terms became its default
         for kw in (dict(task_options={"position": (0.0, 0.0, 10.0)}, euler0=(math.radians(150), 0.0, 0.0)),
                    dict(task="helix")):
             r = probe(name, duration=2.0, plant=HEAVY, **kw)
             h.update(np.ascontiguousarray(r["omega"]).tobytes())
     assert h.hexdigest()[:16] == TODAYS_LAW_DIGEST
-    for cls in (AGDI, AGDIPaper, GDI):
+    from quad_gym.baselines.agdi import AGDINominal
+
+    for cls in (AGDINominal, AGDIPaper, GDI):
         g = cls(num_envs=1).gains
         assert g.ki_z == 0.0 and g.tilt_thrust_taper == 0.0 and g.yaw_defer_deg == 0.0
 
@@ -657,7 +659,7 @@ def test_mass_estimate_rejects_a_thrust_deficit_to_zero_altitude_error(ratio):
     state of rho' = -(ki_z / g) dz is dz = 0, so the thrust m (1 + rho) g equals the plant's
     weight: rho = ratio - 1 exactly (both to the decay of the slowest closed-loop pole)."""
     plant = X4_FLYER.replace(mass=ratio * M)
-    g0 = AGDIGains()
+    g0 = AGDIGains(ki_z=0.0)
     r, c = _hover_at_10m(plant, g0, 15.0)
     dz = r["measured"][-50:, 0, 2] - 10.0
     np.testing.assert_allclose(dz, -G * (ratio - 1.0) / g0.c6, rtol=1e-4)
@@ -771,7 +773,7 @@ def test_yaw_deferral_recovers_a_flip_with_a_large_yaw_error():
 
     crashed = {}
     for d in (0.0, 15.0):
-        r = probe(lambda _d=d, **k: AGDI(gains=integral_gains().replace(yaw_defer_deg=_d), **k), duration=8.0,
+        r = probe(lambda _d=d, **k: AGDI(gains=AGDIGains().replace(yaw_defer_deg=_d), **k), duration=8.0,
                   task_options={"position": (0.0, 0.0, 10.0)}, euler0=(math.radians(150), 0.0, math.radians(155)))
         crashed[d] = bool(recovery_metrics(r)["crashed"][0])
     assert crashed == {0.0: True, 15.0: False}
@@ -782,14 +784,19 @@ def test_model_error_gains_validated_and_the_registered_variant():
                 dict(tilt_thrust_taper=1.5), dict(ki_z=float("nan"))):
         with pytest.raises(ValueError, match=next(iter(bad))):
             AGDIGains(**bad)
-    from quad_gym.baselines.agdi import AGDIIntegral, integral_gains
+    from quad_gym.baselines.agdi import MODEL_ERROR_OFF, AGDINominal
     from quad_gym.baselines.rollout import controller_class
 
-    assert controller_class("agdi_integral") is AGDIIntegral
-    g = AGDIIntegral(num_envs=1).gains
-    assert g == integral_gains() and g.ki_z > 0.0 and g.tilt_thrust_taper == 1.0
-    assert g.replace(ki_z=0.0, tilt_thrust_taper=0.0, yaw_defer_deg=0.0, mass_est_max=AGDIGains().mass_est_max) == AGDIGains()
+    # agdi flies the three terms by default (docs/agdi.md "Model error"); agdi_nominal, agdi_paper and gdi do not
+    g = AGDI(num_envs=1).gains
+    assert (g.ki_z, g.mass_est_max, g.tilt_thrust_taper, g.yaw_defer_deg) == (20.0, 0.5, 1.0, 15.0)
+    assert controller_class("agdi_nominal") is AGDINominal
+    assert AGDINominal(num_envs=1).gains == g.replace(**MODEL_ERROR_OFF)
+    for off in (AGDINominal(num_envs=1).gains, paper_gains(), GDI(num_envs=1).gains):
+        assert (off.ki_z, off.tilt_thrust_taper, off.yaw_defer_deg) == (0.0, 0.0, 0.0)
+    # the law without the terms keeps the gain lists (and so the gain-error draws) agdi had before them
+    assert AGDINominal.feedback_gains == AGDI.feedback_gains[:-1] and AGDI.feedback_gains[-1] == "ki_z"
     from quad_gym.train.export.controllers import EXPORTERS
 
-    law = EXPORTERS[AGDIIntegral](AGDIIntegral(num_envs=1))[0]  # agdi.c flies its terms (tests/test_export.py)
+    law = EXPORTERS[AGDI](AGDI(num_envs=1))[0]  # agdi.c flies its terms (tests/test_export.py)
     assert any("mass estimate ki_z = 20" in line and "yaw deferral from 15 deg" in line for line in law)

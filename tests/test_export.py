@@ -159,7 +159,7 @@ def _random_inputs(rng, n, steps):
 #: SE(3)'s feed-forward differentiates R_d twice numerically (W_d, W_d'), which multiplies the
 #: float32 rounding of R_d (6e-8) by 1/dt^2; AGDI's sliding term multiplies s by 1/Phi = 23 inside
 #: its boundary layer: their bounds are looser (docs/deploy.md).
-STEP_RTOL = {"pid": 1e-4, "gdi": 1e-4, "agdi_paper": 1e-4, "se3": 5e-4, "agdi": 5e-4, "agdi_integral": 5e-4}
+STEP_RTOL = {"pid": 1e-4, "gdi": 1e-4, "agdi_paper": 1e-4, "se3": 5e-4, "agdi": 5e-4, "agdi_nominal": 5e-4}
 
 
 def _c_and_python(tmp_path, name, n):
@@ -197,18 +197,18 @@ def test_c_step_equals_the_python_law(tmp_path, name):
 
 @needs_cc
 def test_c_step_equals_the_python_law_through_the_model_error_terms(tmp_path):
-    """agdi_integral's deviations in C: the mass estimate (altitude errors, frozen after a limited
+    """agdi's model-error deviations in C: the mass estimate (altitude errors, frozen after a limited
     step), the thrust taper (tilts beyond 60 deg) and the yaw deferral (tilt errors beyond 15 deg,
     with large yaw errors) give the Python law's commands."""
     n, steps = 16, 120
-    c, py = _c_and_python(tmp_path, "agdi_integral", n)
+    c, py = _c_and_python(tmp_path, "agdi", n)
     meas, ref = _random_inputs(np.random.default_rng(1), n, steps)
     tilt = np.radians(np.linspace(5.0, 150.0, n))  # env i tilted by tilt[i], rolling and pitching
     meas[..., 6] = tilt * np.cos(np.linspace(0.0, 2.0, steps))[:, None]
     meas[..., 7] = 0.3 * tilt * np.sin(np.linspace(0.0, 2.0, steps))[:, None]
     meas[..., 8] = np.linspace(-3.0, 3.0, n)  # yaw errors up to 172 deg
     meas[..., 2] = ref[..., 2] + np.linspace(-1.0, 1.0, n)  # altitude errors drive the mass estimate
-    assert _worst_step_difference(c, py, meas, ref) < STEP_RTOL["agdi_integral"]
+    assert _worst_step_difference(c, py, meas, ref) < STEP_RTOL["agdi"]
     assert np.all(py.mass_ratio != 1.0)  # the estimate moved in every env
 
 

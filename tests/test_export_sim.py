@@ -37,7 +37,7 @@ CASES = [
     ("pid", None, 1, 1e-4, {}),
     ("se3", None, 1, 1e-4, {"hard": 3e-3}),
     ("agdi", None, 1, 1e-4, {"hard": 2e-3}),
-    ("agdi_integral", None, 1, 1e-4, {"hard": 2e-3}),
+    ("agdi_nominal", None, 1, 1e-4, {"hard": 2e-3}),
     ("gdi", None, 1, 1e-4, {"hard": 4e-3}),
     ("agdi_paper", None, 1, 1e-4, {"hard": 4e-3, "waypoints": 1e-2, "helix_paper": 3e-4}),
     ("ppo_residual_agdi", "seed0", 1, 1e-4, {"hard": 5e-3}),

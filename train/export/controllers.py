@@ -10,7 +10,7 @@ import inspect
 import math
 from dataclasses import fields
 
-from quad_gym.baselines.agdi import AGDI, GDI, AGDIIntegral, AGDIPaper
+from quad_gym.baselines.agdi import AGDI, GDI, AGDINominal, AGDIPaper
 from quad_gym.baselines.pid import PID
 from quad_gym.baselines.se3 import SE3
 
@@ -124,7 +124,7 @@ def _agdi(ctrl) -> tuple:
 
 
 #: controller class -> writer of its C program parts
-EXPORTERS = {PID: _pid, SE3: _se3, AGDI: _agdi, AGDIPaper: _agdi, GDI: _agdi, AGDIIntegral: _agdi}
+EXPORTERS = {PID: _pid, SE3: _se3, AGDI: _agdi, AGDIPaper: _agdi, GDI: _agdi, AGDINominal: _agdi}
 
 
 def controller_program(name: str, ctrl, prefix: str, provenance: list, digest: str) -> CProgram:
