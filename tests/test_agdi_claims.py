@@ -157,19 +157,23 @@ def test_torque_step_rejection(ctrl):
 
 def test_force_steps_leave_the_pd_offset():
     """A thrust step of 4 N (10 % of the weight, along body z: a payload released) and a
-    5 m/s wind step (a lateral drag step) from t = 1 s: AGDI's PD outer loop has no
-    integral action, so the settled offset is F / (m c) (c6 vertical, c2 lateral; NOTES).
+    5 m/s wind step (a lateral drag step) from t = 1 s: the PD outer loop of ``agdi_nominal``
+    has no integral action, so the settled offset is F / (m c) (c6 vertical, c2 lateral; NOTES).
     Bound: within 10 % of that prediction (measured: 0.0250 m against 0.0250, 0.0350 against
-    0.0347)."""
+    0.0347). ``agdi``'s mass estimate takes the vertical one out (measured 0.07 cm settled,
+    4-7 s after the step; its pole is near 0.5 1/s), not the lateral one (the same 3.50 cm)."""
     g = AGDIGains()
-    r = probe("agdi", duration=8.0, step_time=1.0, thrust_step=4.0)
+    r = probe("agdi_nominal", duration=8.0, step_time=1.0, thrust_step=4.0)
     assert r["exact_fraction"] == 1.0
     z_off = r["measured"][-100:, 0, 2].mean() - r["reference"][-1, 0, 2]
     assert z_off == pytest.approx(4.0 / (X4_FLYER.mass * g.c6), rel=0.10)
-    r = probe("agdi", duration=8.0, step_time=1.0, wind_step=(5.0, 0.0, 0.0))
+    r = probe("agdi", duration=8.0, step_time=1.0, thrust_step=4.0)
+    assert abs(r["measured"][-100:, 0, 2].mean() - r["reference"][-1, 0, 2]) < 0.1 * z_off
     drag = (X4_FLYER.drag_lin + X4_FLYER.drag_quad * 5.0) * 5.0
-    x_off = r["measured"][-100:, 0, 0].mean() - r["reference"][-1, 0, 0]
-    assert x_off == pytest.approx(drag / (X4_FLYER.mass * g.c2), rel=0.10)
+    for name in ("agdi_nominal", "agdi"):
+        r = probe(name, duration=8.0, step_time=1.0, wind_step=(5.0, 0.0, 0.0))
+        x_off = r["measured"][-100:, 0, 0].mean() - r["reference"][-1, 0, 0]
+        assert x_off == pytest.approx(drag / (X4_FLYER.mass * g.c2), rel=0.10), name
 
 
 # ---------------------------------------------------------------- yaw tracking
