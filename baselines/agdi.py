@@ -89,7 +89,6 @@ copy of that file's ``"gains"``.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, fields, replace
 

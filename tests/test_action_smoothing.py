@@ -182,7 +182,10 @@ def _policy_digest(entrant):
 
 
 def _env_digest(mode):
-    env = QuadAGDIVectorEnv(num_envs=3, task="random", action_mode=mode, autoreset_mode="SameStep", episode_length=0.5)
+    # the residual modes' reference: the law the digests were recorded with (agdi before its model-error terms)
+    ref = {"reference_controller": "agdi_nominal"} if mode.startswith("residual") else {}
+    env = QuadAGDIVectorEnv(num_envs=3, task="random", action_mode=mode, autoreset_mode="SameStep", episode_length=0.5,
+                            **ref)
     obs, info = env.reset(seed=9)
     h = hashlib.sha256(obs.tobytes())
     rng = np.random.default_rng(1)

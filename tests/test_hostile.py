@@ -180,7 +180,8 @@ def test_every_shipped_entrant_loads_with_no_flag_and_its_reference_is_the_regis
     for d in sorted(SHIPPED.iterdir()):
         for run in ([p for p, _ in load_set(d)] if is_set(d) else [d]):
             pol = load_policy(run)
-            assert pol.config.reference_controller == "agdi"
+            # the residual set names the law it was trained on; the others keep the default
+            assert pol.config.reference_controller == ("agdi_nominal" if d.name == "ppo_residual_agdi" else "agdi")
             n += 1
     assert n == 16
 
