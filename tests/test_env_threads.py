@@ -87,3 +87,23 @@ def test_make_vec_passes_threads_and_bad_counts_are_named():
             check_threads(bad)
         with pytest.raises(ValueError, match="threads"):
             QuadAGDIVectorEnv(num_envs=4, threads=bad)
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_threaded_env_steps_its_own_arrays(how):
+    import copy
+    import pickle
+
+    kw = {"sensors": "mocap", "latency": {"measurement": 0.016, "actuation": 0.004}, "estimator": "ekf"}
+    env = QuadAGDIVectorEnv(num_envs=N, threads=2, **kw)
+    env.reset(seed=5)
+    twin = copy.deepcopy(env) if how == "deepcopy" else pickle.loads(pickle.dumps(env))
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        a = rng.uniform(-1.0, 1.0, (N, 4)).astype(np.float32)
+        o1, o2 = env.step(a)[0], twin.step(a)[0]
+        assert np.array_equal(o1, o2)
+    b1, b2 = env.unwrapped.batch, twin.unwrapped.batch
+    assert np.array_equal(b1.state, b2.state) and b1.state is not b2.state
+    assert np.array_equal(b1.estimator.arrays.cov, b2.estimator.arrays.cov)
+    assert b2.steps[0] == 10  # the copy's own arrays moved, through its rebuilt views

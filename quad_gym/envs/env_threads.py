@@ -71,8 +71,20 @@ class EnvThreads:
 
     def __init__(self, n: int, threads: int, args: tuple, shared: tuple[int, ...]):
         self.ranges = env_ranges(n, threads)
-        shared = frozenset(shared)
-        self.args = [_rows(args, lo, hi, shared) for lo, hi in self.ranges]
+        self._source, self._shared = args, frozenset(shared)
+        self.args = self._views()
+
+    def _views(self) -> list:
+        return [_rows(self._source, lo, hi, self._shared) for lo, hi in self.ranges]
+
+    # A pickle (or deep copy) keeps the source arrays as the batch's own (its memo), but would turn
+    # the views into copies of their own: they are rebuilt from the source instead.
+    def __getstate__(self) -> dict:
+        return {"ranges": self.ranges, "_source": self._source, "_shared": self._shared}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.args = self._views()
 
     @property
     def parallel(self) -> bool:
