@@ -165,20 +165,14 @@ class SmoothPPO(PPO):
             keep = nxt >= 0
             if keep.any():
                 obs_next = self.rollout_buffer.to_torch(self.rollout_buffer.observations[nxt[keep]])
-                d = th.linalg.vector_norm(mu[th.as_tensor(keep)] - mean_actions(self.policy, obs_next), dim=-1).mean()
-                total = total + self.smooth_temporal * d
-                logs["temporal"].append(d.item())
+                total = _add_term(total, self.smooth_temporal, mu[th.as_tensor(keep)] - mean_actions(self.policy, obs_next),
+                                  "temporal", logs)
         if self.smooth_spatial > 0:
             near = obs + self.smooth_sigma * th.randn_like(obs)
-            d = th.linalg.vector_norm(mu - mean_actions(self.policy, near), dim=-1).mean()
-            total = total + self.smooth_spatial * d
-            logs["spatial"].append(d.item())
+            total = _add_term(total, self.smooth_spatial, mu - mean_actions(self.policy, near), "spatial", logs)
         if self.mean_action_penalty > 0:
-            d = th.linalg.vector_norm(mu, dim=-1).mean()
-            total = total + self.mean_action_penalty * d
-            logs["magnitude"].append(d.item())
+            total = _add_term(total, self.mean_action_penalty, mu, "magnitude", logs)
         return total
-
 
     def _smoothness_sampled(self, obs: th.Tensor, mu: th.Tensor, idx: np.ndarray, successor: np.ndarray,
                             logs: dict):
@@ -196,18 +190,20 @@ class SmoothPPO(PPO):
             parts.append(obs + self.smooth_sigma * th.randn_like(obs))
         other = mean_actions(self.policy, th.cat(parts)) if parts else None
         if self.smooth_temporal > 0 and keep.any():
-            d = th.linalg.vector_norm(mu[th.as_tensor(keep)] - other[:int(keep.sum())], dim=-1).mean()
-            total = total + self.smooth_temporal * d
-            logs["temporal"].append(d.item())
+            total = _add_term(total, self.smooth_temporal, mu[th.as_tensor(keep)] - other[:int(keep.sum())],
+                              "temporal", logs)
         if self.smooth_spatial > 0:
-            d = th.linalg.vector_norm(mu - other[-k:], dim=-1).mean()
-            total = total + self.smooth_spatial * d
-            logs["spatial"].append(d.item())
+            total = _add_term(total, self.smooth_spatial, mu - other[-k:], "spatial", logs)
         if self.mean_action_penalty > 0:
-            d = th.linalg.vector_norm(mu, dim=-1).mean()
-            total = total + self.mean_action_penalty * d
-            logs["magnitude"].append(d.item())
+            total = _add_term(total, self.mean_action_penalty, mu, "magnitude", logs)
         return total
+
+
+def _add_term(total, weight: float, diff: th.Tensor, key: str, logs: dict):
+    """``total + weight * E||diff||`` (the norm per sample, over the action), the mean logged under ``key``."""
+    d = th.linalg.vector_norm(diff, dim=-1).mean()
+    logs[key].append(d.item())
+    return total + weight * d
 
 
 def evaluate_with_mean(policy, obs: th.Tensor, actions: th.Tensor):
